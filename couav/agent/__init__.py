@@ -1,0 +1,1 @@
+"""The UAV agent: autopilot interface, command queue, exception monitor, recorder."""

@@ -1,0 +1,62 @@
+"""The ``couav`` program: one entry point, one thin module per subcommand.
+
+Each subcommand module under ``couav/cli/`` defines ``register(subparsers)``,
+which adds its parser and sets ``func`` to a function ``(args) -> int``. The
+module parses, calls one library function and prints; it holds no logic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from couav.errors import CouavError
+
+# Subcommand modules, in the order ``couav --help`` lists them. A module that is
+# not there yet is skipped, so the CLI grows with the library.
+SUBCOMMANDS = ("router", "sim", "agent", "fleet", "cmd", "task", "plan", "energy", "monitor", "demo")
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """Wrong arguments: one line naming the problem, exit 2, never a traceback."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="couav", description="couav: a platform for cooperative UAV fleets")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f"couav.cli.{name}")
+        except ModuleNotFoundError as e:
+            if e.name == f"couav.cli.{name}":
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except CouavError as e:
+        print(f"couav {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

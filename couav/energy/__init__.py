@@ -1,0 +1,1 @@
+"""Flight model, energy models, log readers and the diagnosis: no transport."""

@@ -1,0 +1,68 @@
+"""Frames: WGS-84 geodetic <-> local east-north-up around a home point.
+
+The conversions are pymap3d's; couav never writes its own geodesy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+
+from couav.errors import ValidationError
+
+
+@dataclass(frozen=True)
+class GeoPoint:
+    lat: float  # degrees
+    lon: float  # degrees
+    alt: float  # metres above mean sea level (WGS-84 ellipsoid height is used as AMSL)
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("lat", -90.0, 90.0), ("lon", -180.0, 180.0), ("alt", -1000.0, 20000.0)):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+                raise ValidationError(f"must be a number in [{lo}, {hi}], got {v!r}", name)
+
+    @classmethod
+    def parse(cls, text: str) -> "GeoPoint":
+        """Parse ``LAT,LON,ALT`` as given on a command line."""
+        parts = text.split(",")
+        if len(parts) != 3:
+            raise ValidationError(f"expected LAT,LON,ALT, got {text!r}")
+        try:
+            lat, lon, alt = (float(p) for p in parts)
+        except ValueError:
+            raise ValidationError(f"expected three numbers LAT,LON,ALT, got {text!r}") from None
+        return cls(lat, lon, alt)
+
+    def as_dict(self) -> dict[str, float]:
+        return {"lat": self.lat, "lon": self.lon, "alt": self.alt}
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    """A local ENU frame (metres) whose origin is a home point."""
+
+    origin: GeoPoint
+
+    def to_enu(self, lat, lon, alt):
+        """Geodetic (degrees, m AMSL) to local (east, north, up) in metres; arrays or scalars."""
+        o = self.origin
+        return pymap3d.geodetic2enu(lat, lon, alt, o.lat, o.lon, o.alt)
+
+    def to_geodetic(self, east, north, up):
+        """Local (east, north, up) in metres to (lat, lon, alt); arrays or scalars."""
+        o = self.origin
+        return pymap3d.enu2geodetic(east, north, up, o.lat, o.lon, o.alt)
+
+    def point(self, east: float, north: float, up: float) -> GeoPoint:
+        lat, lon, alt = self.to_geodetic(east, north, up)
+        return GeoPoint(float(lat), float(lon), float(alt))
+
+
+def distance_enu(a, b) -> float:
+    """Euclidean distance between two local points (any dimension)."""
+    return float(np.linalg.norm(np.asarray(a, float) - np.asarray(b, float)))

@@ -1,0 +1,1 @@
+"""Fleet path planning under connectivity and coverage: pure computation, no I/O."""

@@ -1,0 +1,1 @@
+"""Fleet API, task files, decentralised step synchronisation, cooperation services."""

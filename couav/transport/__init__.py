@@ -1,0 +1,1 @@
+"""Zenoh transport: the key scheme, message schemas and the session wrapper (Bus)."""

@@ -1,0 +1,1 @@
+"""The simulated world: MAVLink vehicles built on the flight model in couav.energy."""

@@ -1,0 +1,67 @@
+"""Flight record v1: round trip, the spec's rules, and records cut off by a crash."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from couav.errors import ValidationError
+from couav.records import Commanded, FlightRecord, RecordMeta, RecordWriter, read_record, write_record
+
+
+def _record(n=5):
+    t = np.arange(n, dtype=float) * 0.1
+    cols = {"t": t, "x": t * 2, "y": -t, "z": np.full(n, 10.0), "voltage": np.full(n, 12.0),
+            "current": np.full(n, 10.0), "mode": np.array(["HOLD"] * n, dtype=object)}
+    meta = RecordMeta(uav_id="u1", uav_type="quad-3s", source="sim", mass_kg=1.5,
+                      commanded=Commanded(4.0, [[0, 0, 10], [10, 0, 10]]), origin={"lat": 31.9, "lon": 118.8, "alt": 10})
+    return FlightRecord(cols, meta, "r")
+
+
+def test_round_trip(tmp_path):
+    rec = _record()
+    write_record(tmp_path / "f", rec)
+    back = read_record(tmp_path / "f.csv")
+    assert np.allclose(back["x"], rec["x"]) and list(back["mode"]) == ["HOLD"] * 5
+    assert back.meta.uav_id == "u1" and back.meta.commanded.waypoints[1] == [10.0, 0.0, 10.0]
+    assert np.allclose(back.power(), 120.0)
+
+
+def test_csv_without_json_and_unknown_columns(tmp_path):
+    (tmp_path / "a.csv").write_text("t,lat,lon,alt,foo,voltage\n0,31.9,118.8,10,zz,\n1,31.9001,118.8,10,zz,11.9\n")
+    rec = read_record(tmp_path / "a.csv")
+    assert rec.meta.uav_id is None and "foo" not in rec.columns
+    assert math.isnan(rec["voltage"][0]) and rec["voltage"][1] == 11.9
+    pos = rec.local_position()
+    assert pos[0] == pytest.approx([0, 0, 0], abs=1e-6) and pos[1][1] == pytest.approx(11.1, abs=0.1)
+
+
+@pytest.mark.parametrize("text,what", [
+    ("t,x,y\n0,1,2\n", "position"),
+    ("x,y,z\n0,1,2\n", "'t'"),
+    ("t,x,y,z\n0,0,0,0\n0,1,1,1\n", "strictly increasing"),
+    ("t,x,y,z\n0,a,0,0\n", "not a number"),
+    ("", "empty"),
+])
+def test_bad_records_are_refused_with_the_reason(tmp_path, text, what):
+    (tmp_path / "b.csv").write_text(text)
+    with pytest.raises(ValidationError, match=what):
+        read_record(tmp_path / "b.csv")
+
+
+def test_other_version_is_refused(tmp_path):
+    write_record(tmp_path / "v", _record())
+    (tmp_path / "v.json").write_text(json.dumps({"version": 2}))
+    with pytest.raises(ValidationError, match="version 2"):
+        read_record(tmp_path / "v.csv")
+
+
+def test_torn_last_line_is_dropped(tmp_path):
+    with RecordWriter(tmp_path / "w", ["t", "x", "y", "z"]) as w:
+        for i in range(10):
+            w.write_row({"t": i, "x": i, "y": 0, "z": 1})
+    p = tmp_path / "w.csv"
+    p.write_text(p.read_text() + "10,10.5")  # what a kill mid-write leaves
+    rec = read_record(p)
+    assert len(rec) == 10 and rec.t[-1] == 9
