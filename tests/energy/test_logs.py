@@ -1,0 +1,160 @@
+"""Log readers on the paper's real field logs, on binary and telemetry forms, and on bad input."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from couav.energy.logs import LogWarning, log_format, read_flight, read_flights
+from couav.errors import ValidationError
+from couav.records import FlightRecord, read_record, write_record
+
+from . import logfiles
+
+
+def _energy_j(r: FlightRecord) -> float:
+    p = r.power()
+    ok = np.isfinite(p)
+    return float(np.trapezoid(p[ok], r.t[ok]))
+
+
+def _distance_m(r: FlightRecord) -> float:
+    p = r.local_position()[:, :2]
+    ok = np.all(np.isfinite(p), axis=1)
+    return float(np.sum(np.linalg.norm(np.diff(p[ok], axis=0), axis=1)))
+
+
+@pytest.fixture(scope="module")
+def field(shared_dir):
+    return shared_dir / "data" / "couav-field"
+
+
+# Figures the field README states (~ by GPS): duration s, distance m, energy kJ.
+README = {"d2p5-single_CID1_SPD4.log": (127, 370, 17), "d2p5-single_CID2_SPD4.log": (163, 420, 22)}
+
+
+@pytest.mark.parametrize("name", sorted(README))
+def test_field_log_matches_readme(field, name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LogWarning)  # a clean log loads without warnings
+        r = read_flight(field / name)
+    dur, dist, kj = README[name]
+    assert abs(r.t[-1] - dur) < 3
+    assert abs(_distance_m(r) - dist) / dist < 0.03
+    assert abs(_energy_j(r) / 1000 - kj) / kj < 0.05
+    v, i = r["voltage"], r["current"]
+    assert 9.5 < np.nanmin(v) and np.nanmax(v) < 12.7  # a 3S pack, in volts (log: centivolts)
+    assert 5 < np.nanmedian(i[r["z"] > 2]) < 60         # amps in hover/cruise (log: centiamps)
+    assert r.meta.battery.cells == 3 and r.meta.battery.capacity_mah == 5200
+    # the commanded speed (WPNAV_SPEED) is the speed the controller's target slid at along the legs;
+    # note: both "SPD4" single logs were flown at 5 m/s, the d2p5 log at 4 m/s
+    ok = np.isfinite(r["tx"])
+    tt = np.arange(r.t[ok][0], r.t[ok][-1], 0.5)
+    tgt = np.column_stack([np.interp(tt, r.t[ok], r["tx"][ok]), np.interp(tt, r.t[ok], r["ty"][ok])])
+    plateau = np.percentile(np.linalg.norm(np.diff(tgt, axis=0), axis=1) / 0.5, 90)
+    assert r.meta.commanded.speed_mps == pytest.approx(plateau, rel=0.03)
+    # the commanded corners: the 5 target points plus home and the landing point
+    assert 5 <= len(r.meta.commanded.waypoints) <= 12
+    assert r.meta.origin is not None and {"tx", "ty", "tz"} <= set(r.columns)
+
+
+def test_commanded_path_is_what_the_vehicle_flew(field):
+    r = read_flight(field / "d2p5-single_CID1_SPD4.log")
+    pos = r.local_position()
+    wps = np.array(r.meta.commanded.waypoints)
+    # every commanded corner was visited within a few metres (the leash of WPNAV is ~8 m at 4 m/s)
+    for w in wps[1:-1]:
+        assert np.nanmin(np.linalg.norm(pos[:, :2] - w[:2], axis=1)) < 3.0
+    assert r.meta.commanded.hold_s[1] > 1.0  # the agent held at each point (go-to, then next step)
+
+
+def test_several_arming_cycles_and_gaps_warn_not_crash(field):
+    path = field / "d2p5_CID1_SPD4.log"
+    with pytest.warns(LogWarning, match="arming cycle"):
+        flights = read_flights(path)
+    assert len(flights) == 1  # two cycles lasted under 0.2 s: no flight
+    r = flights[0]
+    assert r.meta.extra["log"]["cycles"] == 3 and r.meta.extra["log"]["cycle"] == 3
+    assert 130 < r.t[-1] < 150 and abs(_distance_m(r) - 370) < 15
+
+
+def test_binary_dataflash_reads_like_text(field, tmp_path):
+    text = field / "d2p5-single_CID1_SPD4.log"
+    binary = logfiles.text_log_to_bin(text, tmp_path / "f.bin")
+    assert log_format(binary) == "dataflash-bin"
+    a, b = read_flight(text), read_flight(binary)
+    assert abs(a.t[-1] - b.t[-1]) < 0.01
+    assert _energy_j(a) == pytest.approx(_energy_j(b), rel=1e-3)
+    assert _distance_m(a) == pytest.approx(_distance_m(b), rel=1e-3)
+
+
+def test_units_come_from_fmtu_not_position(tmp_path):
+    # Curr is declared as A with multiplier 0.01 (centiamps) and comes before Volt in the FMT
+    r = read_flight(logfiles.modern_bin(tmp_path / "m.bin"))
+    assert np.nanmedian(r["current"]) == pytest.approx(200 / 12, rel=1e-3)
+    assert np.nanmedian(r["voltage"]) == pytest.approx(12.0)
+    assert _energy_j(r) == pytest.approx(200 * 25, rel=0.03)
+    assert _distance_m(r) == pytest.approx(100, rel=0.02)
+
+
+def test_log_without_battery_warns_and_keeps_positions(tmp_path):
+    with pytest.warns(LogWarning, match="no battery data"):
+        r = read_flight(logfiles.modern_bin(tmp_path / "nobat.bin", with_battery=False))
+    assert "voltage" not in r and np.all(np.isnan(r.power()))
+    assert _distance_m(r) == pytest.approx(100, rel=0.02)
+
+
+def test_tlog_with_gap(tmp_path):
+    path = logfiles.tlog(tmp_path / "f.tlog", gap=(10.0, 14.0))
+    assert log_format(path) == "tlog"
+    with pytest.warns(LogWarning, match="gap"):
+        r = read_flight(path)
+    assert np.nanmedian(r["voltage"]) == pytest.approx(12.0) and np.nanmedian(r["current"]) == pytest.approx(15.0)
+    assert r.meta.commanded is not None and len(r.meta.commanded.waypoints) >= 1
+    x = r["x"]
+    assert np.nanmax(x) > 100  # flew east
+    # nothing invented inside the gap: no rows there
+    assert np.max(np.diff(r.t)) == pytest.approx(4.2, abs=0.05)
+
+
+def test_record_files_round_trip(tmp_path, field):
+    r = read_flight(field / "d2p5-single_CID2_SPD4.log")
+    p = write_record(tmp_path / "cid2", r)
+    back = read_flights(p)[0]
+    assert _energy_j(back) == pytest.approx(_energy_j(r), rel=1e-6)
+    assert json.loads(p.with_suffix(".json").read_text())["commanded"]["speed_mps"] == r.meta.commanded.speed_mps
+
+
+@pytest.mark.parametrize("content", [b"", b"hello, this is a text file\n", bytes(range(256)) * 10,
+                                     b"%PDF-1.4 not a log"])
+def test_not_a_log_is_refused_with_a_message(tmp_path, content):
+    p = tmp_path / "thing.log"
+    p.write_bytes(content)
+    with pytest.raises(ValidationError, match="not a flight log|is empty"):
+        read_flights(p)
+
+
+def test_missing_file_and_directory(tmp_path):
+    with pytest.raises(ValidationError, match="no such file"):
+        read_flights(tmp_path / "nope.log")
+    with pytest.raises(ValidationError, match="directory"):
+        read_flights(tmp_path)
+
+
+def test_text_log_without_flight_messages(tmp_path):
+    p = tmp_path / "params.log"
+    p.write_text("FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\n"
+                 "FMT, 129, 31, PARM, QNf, TimeUS,Name,Value\nPARM, 1, FOO, 1\n")
+    with pytest.raises(ValidationError, match="not a flight log"):
+        read_flights(p)
+
+
+def test_torn_text_log_loads_what_is_there(field, tmp_path):
+    text = (field / "d2p5-single_CID1_SPD4.log").read_bytes()
+    p = tmp_path / "torn.log"
+    p.write_bytes(text[: len(text) // 2] + b"GPS, 12")
+    r = read_flight(p)
+    assert 40 < r.t[-1] < 120
