@@ -1,0 +1,203 @@
+"""The key-expression scheme: the one place in couav that spells a Zenoh key.
+
+Every key starts with ``couav/``. Per-UAV keys put the UAV id in the second
+chunk (``couav/<id>/status``); fleet-wide keys use a reserved word there
+(``couav/sync/...``, ``couav/alive/<id>``, ``couav/gs/heartbeat``). Because ids
+are validated against a strict pattern and the reserved words, an id can never
+inject ``*``, ``**``, ``$`` or ``/`` into a key, nor collide with a fleet-wide
+key: ``couav/*/status`` matches only UAVs.
+
+Functions return plain ``str`` key expressions, ready for :class:`couav.transport.Bus`.
+"""
+
+from __future__ import annotations
+
+import re
+
+from couav.errors import ValidationError
+
+PREFIX = "couav"
+
+ID_PATTERN = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
+"""UAV ids and task ids: a lower-case letter, then up to 31 of ``[a-z0-9_-]``."""
+
+RESERVED = frozenset(
+    {
+        # chunks the scheme uses in the id position or in per-UAV keys
+        "sync", "alive", "gs", "all", "fleet", "admin", "router", "monitor", "sim", "swarm",
+        "status", "cmd", "ack", "param", "event", "task", "ping", "syncmsg", "heartbeat",
+        # words that read as wildcards or broadcast in CLIs and logs
+        "any", "none", "null", "self", "star",
+    }
+)
+"""Words that are never a UAV or task id (``couav cmd all ...`` means every UAV)."""
+
+# Per-UAV key kinds: couav/<id>/<kind>. Queryables (ping, syncmsg) follow the same shape.
+UAV_KINDS = ("status", "cmd", "ack", "param", "event", "task", "ping", "syncmsg")
+
+
+def _validate(value: object, what: str) -> str:
+    if not isinstance(value, str):
+        raise ValidationError(f"{what} must be a string, got {type(value).__name__}", path=what)
+    if not ID_PATTERN.fullmatch(value):
+        raise ValidationError(
+            f"{value!r} is not a valid {what.replace('_', ' ')}: it must match {ID_PATTERN.pattern} "
+            "(lower-case letter first; letters, digits, '_' and '-'; at most 32 characters)",
+            path=what,
+        )
+    if value in RESERVED:
+        raise ValidationError(f"{value!r} is a reserved word of the key scheme, not a {what.replace('_', ' ')}", path=what)
+    return value
+
+
+def validate_uav_id(uav_id: object) -> str:
+    """Return ``uav_id`` if it is a valid UAV id, else raise :class:`ValidationError` naming it."""
+    return _validate(uav_id, "uav_id")
+
+
+def validate_task_id(task_id: object) -> str:
+    """Task ids follow the UAV id rules (they are a key chunk too)."""
+    return _validate(task_id, "task_id")
+
+
+def validate_step(step: object) -> int:
+    if isinstance(step, bool) or not isinstance(step, int) or step < 0 or step > 1_000_000:
+        raise ValidationError(f"step must be an integer in [0, 1000000], got {step!r}", path="step")
+    return step
+
+
+def is_valid_uav_id(uav_id: object) -> bool:
+    try:
+        validate_uav_id(uav_id)
+    except ValidationError:
+        return False
+    return True
+
+
+def _uav_key(uav_id: str, kind: str) -> str:
+    return f"{PREFIX}/{validate_uav_id(uav_id)}/{kind}"
+
+
+def status(uav_id: str) -> str:
+    """``couav/<id>/status``: the agent's periodic :class:`~couav.transport.messages.Status`."""
+    return _uav_key(uav_id, "status")
+
+
+def cmd(uav_id: str) -> str:
+    """``couav/<id>/cmd``: :class:`~couav.transport.messages.Command` to one UAV."""
+    return _uav_key(uav_id, "cmd")
+
+
+def ack(uav_id: str) -> str:
+    """``couav/<id>/ack``: the agent's :class:`~couav.transport.messages.Ack` of each command."""
+    return _uav_key(uav_id, "ack")
+
+
+def param(uav_id: str) -> str:
+    """``couav/<id>/param``: :class:`~couav.transport.messages.ParamSet` for one UAV."""
+    return _uav_key(uav_id, "param")
+
+
+def event(uav_id: str) -> str:
+    """``couav/<id>/event``: the agent's :class:`~couav.transport.messages.Event` (exceptions)."""
+    return _uav_key(uav_id, "event")
+
+
+def task(uav_id: str) -> str:
+    """``couav/<id>/task``: a :class:`~couav.transport.messages.TaskAssignment` for one UAV."""
+    return _uav_key(uav_id, "task")
+
+
+def ping(uav_id: str) -> str:
+    """``couav/<id>/ping``: queryable answering :class:`Ping` with :class:`Pong`."""
+    return _uav_key(uav_id, "ping")
+
+
+def sync_msg(uav_id: str) -> str:
+    """``couav/<id>/syncmsg``: queryable for the paper's ``sendSyncMsg`` (application data)."""
+    return _uav_key(uav_id, "syncmsg")
+
+
+def sync(task_id: str, step: int, uav_id: str) -> str:
+    """``couav/sync/<task>/<step>/<id>``: ``uav_id`` finished ``step`` of ``task_id``."""
+    return f"{PREFIX}/sync/{validate_task_id(task_id)}/{validate_step(step)}/{validate_uav_id(uav_id)}"
+
+
+def alive(uav_id: str) -> str:
+    """``couav/alive/<id>``: the agent's liveliness token (presence, no central allocation)."""
+    return f"{PREFIX}/alive/{validate_uav_id(uav_id)}"
+
+
+def gs_heartbeat() -> str:
+    """``couav/gs/heartbeat``: the ground station's :class:`GsHeartbeat` (agents' link health)."""
+    return f"{PREFIX}/gs/heartbeat"
+
+
+def gs_alive() -> str:
+    """``couav/gs/alive``: liveliness token of a ground station (monitor, Fleet application)."""
+    return f"{PREFIX}/gs/alive"
+
+
+# ---- wildcards ------------------------------------------------------------------------------
+
+
+def all_status() -> str:
+    """``couav/*/status``: every UAV's status (``*`` is one chunk: never matches sync keys)."""
+    return f"{PREFIX}/*/status"
+
+
+def all_events() -> str:
+    return f"{PREFIX}/*/event"
+
+
+def all_acks() -> str:
+    return f"{PREFIX}/*/ack"
+
+
+def all_alive() -> str:
+    """``couav/alive/*``: liveliness of every UAV agent."""
+    return f"{PREFIX}/alive/*"
+
+
+def sync_step(task_id: str, step: int) -> str:
+    """``couav/sync/<task>/<step>/*``: every arrival at ``step`` of ``task_id``."""
+    return f"{PREFIX}/sync/{validate_task_id(task_id)}/{validate_step(step)}/*"
+
+
+def sync_task(task_id: str) -> str:
+    """``couav/sync/<task>/*/*``: every arrival of ``task_id``, all steps."""
+    return f"{PREFIX}/sync/{validate_task_id(task_id)}/*/*"
+
+
+# ---- parsing received keys -------------------------------------------------------------------
+
+
+def parse_uav_id(key: str, kind: str) -> str:
+    """The UAV id in a received ``key`` of ``kind`` (``status``, ..., ``alive`` or ``sync``).
+
+    Raises :class:`ValidationError` when the key does not have that shape or the id is
+    invalid, so a key from a foreign program never yields a bogus id.
+    """
+    parts = str(key).split("/")
+    if kind == "alive":
+        ok = len(parts) == 3 and parts[0] == PREFIX and parts[1] == "alive"
+        uav_id = parts[2] if ok else None
+    elif kind == "sync":
+        ok = len(parts) == 5 and parts[0] == PREFIX and parts[1] == "sync"
+        uav_id = parts[4] if ok else None
+    elif kind in UAV_KINDS:
+        ok = len(parts) == 3 and parts[0] == PREFIX and parts[2] == kind
+        uav_id = parts[1] if ok else None
+    else:
+        raise ValidationError(f"unknown key kind {kind!r}", path="kind")
+    if uav_id is None:
+        raise ValidationError(f"key {key!r} is not a couav {kind} key", path="key")
+    return validate_uav_id(uav_id)
+
+
+def parse_sync(key: str) -> tuple[str, int, str]:
+    """``(task_id, step, uav_id)`` of a ``couav/sync/<task>/<step>/<id>`` key."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[0] != PREFIX or parts[1] != "sync" or not parts[3].isdigit():
+        raise ValidationError(f"key {key!r} is not a couav sync key", path="key")
+    return validate_task_id(parts[2]), validate_step(int(parts[3])), validate_uav_id(parts[4])

@@ -1,0 +1,28 @@
+"""Fixtures for the transport tests: real Zenoh sessions in child processes on free ports."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from couav.transport.testing import Child, config_json
+
+PEER = str(Path(__file__).with_name("peer.py"))
+
+
+@pytest.fixture
+def spawn():
+    """``spawn(role, config, *args)`` starts ``peer.py`` in a child process, stopped at teardown."""
+    children: list[Child] = []
+
+    def start(role: str, config, *args: str, env: dict[str, str] | None = None) -> Child:
+        child = Child.python(PEER, role, "--config", config_json(config), *args, env=env)
+        children.append(child)
+        return child
+
+    try:
+        yield start
+    finally:
+        for c in children:
+            c.stop()
