@@ -1,0 +1,201 @@
+"""Everything checked about a task before any UAV moves.
+
+:func:`problems_of` returns every problem of a task document, structural (from
+:func:`couav.swarm.task.parse_task`) and semantic (here), each with its path, so a
+user fixes a file in one pass. :func:`check_task` and :func:`load_task` raise one
+:class:`~couav.errors.ValidationError` carrying all of them; a task with any problem
+is never distributed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from couav.errors import Problem, ValidationError
+from couav.geo import GeoPoint, LocalFrame
+from couav.swarm.task import Action, Task, parse_task_detailed, read_document
+
+FINAL_KINDS = ("land", "rtl")
+
+
+def _ordinal(n: int) -> str:
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"
+
+
+def _sequence_problems(task: Task, skip: set[str]) -> list[Problem]:
+    """First/last kinds, step order, and where synchronised actions may stand."""
+    problems: list[Problem] = []
+    for uav in task.uavs:
+        if uav in skip:
+            continue
+        acts = task.actions_of(uav)
+        if acts[0].kind != "takeoff":
+            problems.append(Problem(f"{acts[0].path}.kind", f"{uav}'s first action must be takeoff, got {acts[0].kind}"))
+        if acts[-1].kind not in FINAL_KINDS:
+            problems.append(Problem(f"{acts[-1].path}.kind", f"{uav}'s last action must be land or rtl, got {acts[-1].kind}"))
+        prev: Action | None = None
+        for a in acts:
+            if prev is not None:
+                if a.step < prev.step:
+                    problems.append(Problem(f"{a.path}.step", f"steps out of order for {uav}: step {a.step} comes after step {prev.step} ({prev.path})"))
+                elif a.step == prev.step and prev.sync:
+                    problems.append(Problem(f"{a.path}.step", f"step {a.step} of {uav} already ended at its synchronised action {prev.path}; a synchronised action must be the last of its step"))
+            prev = a
+    return problems
+
+
+def _sync_count_problems(task: Task) -> list[Problem]:
+    counts = {u: sum(a.sync for a in task.actions_of(u)) for u in task.uavs}
+    if len(set(counts.values())) <= 1:
+        return []
+    # The most common count (on a tie, the larger) is the reference; every UAV off it is named, at its last action.
+    ref = max(set(counts.values()), key=lambda c: (list(counts.values()).count(c), c))
+    ref_uav = next(u for u, c in counts.items() if c == ref)
+    problems = []
+    for u, c in counts.items():
+        if c != ref:
+            acts = task.actions_of(u)
+            syncs = [a for a in acts if a.sync]
+            where = (syncs[-1] if syncs else acts[-1]).path
+            problems.append(Problem(f"{where}.sync", f"{u} has {c} synchronised actions but {ref_uav} has {ref}: every UAV must meet every barrier, or they wait forever"))
+    return problems
+
+
+def planned_positions(task: Task) -> dict[int, tuple[float, float, float] | None]:
+    """Where each action leaves its UAV (east, north, up) in the task frame, by action index.
+
+    None where it cannot be known before flight (a lat/lon target without a task origin,
+    or a goby after one). ``goby`` accumulates from the previous planned position.
+    """
+    frame = LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt)) if task.origin else None
+    out: dict[int, tuple[float, float, float] | None] = {}
+    for uav in task.uavs:
+        e0, n0 = task.start.get(uav, (0.0, 0.0))
+        pos: tuple[float, float, float] | None = (e0, n0, 0.0)
+        for a in task.actions_of(uav):
+            if a.kind == "takeoff":
+                pos = None if pos is None else (pos[0], pos[1], a.alt)
+            elif a.kind in ("goto", "land") and a.has_geodetic_target:
+                if frame is None:
+                    pos = None
+                else:
+                    e, n, _ = frame.to_enu(a.lat, a.lon, task.origin.alt)
+                    up = a.alt if a.alt is not None else (pos[2] if pos else None)
+                    pos = None if up is None else (float(e), float(n), up)
+            elif a.kind in ("goto", "land") and a.has_local_target:
+                up = a.alt if a.alt is not None else (pos[2] if pos else None)
+                pos = None if up is None else (a.east, a.north, up)
+            elif a.kind == "goby" and pos is not None:
+                pos = (pos[0] + a.east, pos[1] + a.north, a.alt if a.alt is not None else pos[2])
+            elif a.kind == "rtl":
+                pos = (e0, n0, pos[2] if pos else 0.0)
+            if a.kind == "land" and pos is not None:
+                pos = (pos[0], pos[1], 0.0)
+            out[a.index] = pos
+    return out
+
+
+def _geofence_problems(task: Task) -> list[Problem]:
+    fence = task.geofence
+    if fence is None:
+        return []
+    problems = []
+    horizontal = fence.polygon is not None or fence.center is not None
+    positions = planned_positions(task)
+    for a in task.actions:
+        pos = positions.get(a.index)
+        if pos is None:
+            if horizontal and a.kind in ("goto", "goby", "land") and (a.has_geodetic_target or a.has_local_target):
+                problems.append(Problem(f"{a.path}.lat" if a.has_geodetic_target else f"{a.path}.north",
+                                        "target cannot be checked against the geofence: lat/lon targets need the task's origin"))
+            continue
+        e, n, up = pos
+        moves = a.kind in ("goto", "goby", "rtl") or (a.kind == "land" and (a.has_local_target or a.has_geodetic_target))
+        if moves and not fence.contains_horizontal(e, n):
+            key = "lat" if a.has_geodetic_target else "north" if a.has_local_target else "kind"
+            problems.append(Problem(f"{a.path}.{key}", f"target (east {e:.1f} m, north {n:.1f} m) is outside the geofence"))
+        if a.kind == "takeoff" and not fence.contains_horizontal(e, n):
+            problems.append(Problem(f"{a.path}.kind", f"{a.uav} starts (east {e:.1f} m, north {n:.1f} m) outside the geofence"))
+        sets_alt = a.kind == "takeoff" or a.alt is not None
+        if sets_alt and fence.max_alt is not None and up > fence.max_alt:
+            problems.append(Problem(f"{a.path}.alt", f"altitude {up:g} m is above the geofence's max_alt {fence.max_alt:g} m"))
+        if sets_alt and fence.min_alt is not None and a.kind in ("goto", "goby") and up < fence.min_alt:
+            problems.append(Problem(f"{a.path}.alt", f"altitude {up:g} m is below the geofence's min_alt {fence.min_alt:g} m"))
+    return problems
+
+
+def semantic_problems(task: Task, incomplete: set[str] | None = frozenset()) -> list[Problem]:
+    """Problems of the well-formed part of a task (kinds in sequence, barriers, geofence).
+
+    ``incomplete``: UAVs with an action that did not parse, whose sequence is not judged
+    (None: an action's UAV is unknown, so nothing across UAVs is judged either).
+    """
+    if not task.actions:
+        return []
+    if incomplete is None:
+        return _geofence_problems(task)
+    problems = _sequence_problems(task, incomplete) + _geofence_problems(task)
+    if not incomplete:
+        problems += _sync_count_problems(task)
+    return problems
+
+
+def _all_problems(doc: object) -> tuple[Task | None, list[Problem]]:
+    task, problems, incomplete = parse_task_detailed(doc)
+    if task is not None:
+        problems = problems + semantic_problems(task, incomplete)
+    return task, sorted(problems, key=lambda p: (_index_of(p.path), p.path))
+
+
+def _index_of(path: str) -> int:
+    if path.startswith("actions[") and "]" in path:
+        try:
+            return int(path[len("actions["):path.index("]")])
+        except ValueError:
+            pass
+    return -1
+
+
+def problems_of(doc: object) -> list[Problem]:
+    """Every problem of a task document, ordered by action index (top-level keys first)."""
+    return _all_problems(doc)[1]
+
+
+def check_task(doc: object, policy: str | None = None) -> Task:
+    """The :class:`Task` of ``doc``, or :class:`ValidationError` with every problem."""
+    task, problems = _all_problems(doc)
+    if problems:
+        raise ValidationError(problems)
+    return task.with_policy(policy) if policy else task
+
+
+def validate_task(task: Task) -> Task:
+    """Check a :class:`Task` built in code (e.g. by a planner) with the file rules."""
+    return check_task(task.to_dict())
+
+
+def load_task(path: str | Path, policy: str | None = None) -> Task:
+    """Read and check a task file (JSON or YAML; the original platform's format too)."""
+    from couav.swarm.legacy import is_legacy, legacy_to_document
+
+    doc = read_document(path)
+    if is_legacy(doc):
+        doc = legacy_to_document(doc)
+    return check_task(doc, policy)
+
+
+def describe(task: Task) -> str:
+    """One line a person reads after a task passed: who flies, how many actions and barriers."""
+    from couav.swarm.steps import barrier_count
+
+    return (f"{task.name}: {len(task.uavs)} UAVs ({', '.join(task.uavs)}), {len(task.actions)} actions, "
+            f"{barrier_count(task)} synchronised steps, policy {task.policy}")
+
+
+def validate_file(path: str | Path) -> list[Problem]:
+    """Every problem of a task file, new format or the original platform's (old key names)."""
+    from couav.swarm.legacy import is_legacy, legacy_problems
+
+    doc = read_document(path)
+    return legacy_problems(doc) if is_legacy(doc) else problems_of(doc)
