@@ -1,0 +1,323 @@
+"""Waypoint missions flown by the position controller: take off, waypoints, return, land.
+
+:class:`FleetNavigator` sequences missions for every vehicle of a :class:`FleetModel` (the
+offline mode); :class:`Navigator` is the same sequencer for one :class:`Multirotor` (a MAVLink
+vehicle's AUTO mode). A waypoint with no hold is passed once inside its acceptance radius (the
+sqrt controller has slowed the vehicle down before it); a waypoint with a hold, and the last
+one, must be reached and the vehicle nearly stopped.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Sequence
+
+import numpy as np
+
+from couav.energy.model.fleet import FleetModel
+from couav.errors import Problem, ValidationError
+
+
+class Phase(IntEnum):
+    IDLE = 0        # no mission running: the navigator leaves the vehicle alone
+    TAKEOFF = 1
+    MISSION = 2
+    RETURN = 3
+    LAND = 4
+    LANDED = 5      # done (and disarmed if the navigator disarms on landing)
+    PAUSED = 6      # braking or holding mid-mission; resume() continues
+
+
+_TAKEOFF, _LAND = int(Phase.TAKEOFF), int(Phase.LAND)
+
+
+@dataclass
+class Mission:
+    """What one vehicle is to fly, local ENU metres from home."""
+
+    waypoints: list[list[float]]
+    speed_mps: float | None = None           # None: the vehicle type's cruise speed
+    speeds: list[float | None] | None = None  # per waypoint: speed on the leg toward it (DO_CHANGE_SPEED)
+    hold_s: list[float] | None = None
+    takeoff_alt_m: float | None = None       # None: the first waypoint's altitude
+    land: bool = True                        # land at the end (at home when return_home)
+    return_home: bool = False
+    acceptance_radius_m: float | None = None
+
+    def __post_init__(self) -> None:
+        problems: list[Problem] = []
+        try:
+            wps = np.array(self.waypoints, dtype=float)
+        except (TypeError, ValueError):
+            raise ValidationError("must be a list of [east, north, up] points", "waypoints") from None
+        if wps.ndim != 2 or wps.shape[1] != 3 or len(wps) == 0:
+            raise ValidationError("must be a non-empty list of [east, north, up] points", "waypoints")
+        for k, w in enumerate(wps):
+            if not np.all(np.isfinite(w)):
+                problems.append(Problem(f"waypoints[{k}]", f"must be finite numbers, got {list(w)}"))
+            elif w[2] < 0:
+                problems.append(Problem(f"waypoints[{k}].z", f"is below the ground: {w[2]}"))
+        self.waypoints = wps.tolist()
+        for name in ("speeds", "hold_s"):
+            lst = getattr(self, name)
+            if lst is not None and len(lst) != len(wps):
+                problems.append(Problem(name, f"has {len(lst)} entries for {len(wps)} waypoints"))
+        for k, s in enumerate(self.speeds or []):
+            if s is not None and not (math.isfinite(s) and s > 0):
+                problems.append(Problem(f"speeds[{k}]", f"must be a positive speed, got {s!r}"))
+        for k, h in enumerate(self.hold_s or []):
+            if not (math.isfinite(h) and h >= 0):
+                problems.append(Problem(f"hold_s[{k}]", f"must be >= 0 seconds, got {h!r}"))
+        for name in ("speed_mps", "takeoff_alt_m", "acceptance_radius_m"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                problems.append(Problem(name, f"must be a positive number, got {v!r}"))
+        if problems:
+            raise ValidationError(problems)
+
+    def path_length_m(self, start=None) -> float:
+        pts = np.array(self.waypoints)
+        if start is not None:
+            pts = np.vstack([start, pts])
+        return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+
+
+@dataclass
+class NavEvent:
+    uav: int            # vehicle index in the fleet
+    kind: str           # "takeoff_done", "reached", "mission_done", "landed"
+    item: int           # waypoint index for "reached", else -1
+    time_s: float
+
+
+@dataclass
+class _Plan:
+    mission: Mission
+    home: np.ndarray
+    wps: np.ndarray
+    speeds: np.ndarray
+    hold: np.ndarray
+    stop: np.ndarray      # must stop at waypoint k (hold or last)
+    radius: float
+    events: list[NavEvent] = field(default_factory=list)
+
+
+class FleetNavigator:
+    """Flies one :class:`Mission` per vehicle of a fleet; call :meth:`step` after each ``fleet.step``."""
+
+    def __init__(self, fleet: FleetModel, disarm_on_land: bool = True) -> None:
+        self.fleet = fleet
+        n = fleet.n
+        self.disarm_on_land = disarm_on_land
+        self.phase = np.full(n, Phase.IDLE, dtype=np.int64)
+        self.item = np.full(n, -1, dtype=np.int64)
+        self.hold_left = np.full(n, np.nan)
+        self._plans: list[_Plan | None] = [None] * n
+        self._paused_phase = np.full(n, Phase.IDLE, dtype=np.int64)
+        self._screen = np.full(n, 1.0)  # a vehicle farther than this from its target has nothing to do
+
+    # --- control --------------------------------------------------------------
+    def start(self, i: int, mission: Mission, item: int = 0) -> None:
+        """Start ``mission`` on vehicle ``i`` at waypoint ``item`` (taking off first when on the ground)."""
+        if not 0 <= item < len(mission.waypoints):
+            raise ValidationError(f"mission has no item {item} (it has {len(mission.waypoints)})", "item")
+        f = self.fleet
+        t = f.types[i]
+        wps = np.array(mission.waypoints, float)
+        base = mission.speed_mps if mission.speed_mps is not None else t.limits.speed_h_mps
+        speeds = np.array([base if s is None else s for s in (mission.speeds or [None] * len(wps))], float)
+        hold = np.array(mission.hold_s or [0.0] * len(wps), float)
+        stop = hold > 0
+        stop[-1] = True
+        radius = mission.acceptance_radius_m or t.nav.acceptance_radius_m
+        self._screen[i] = max(radius, 1.0)
+        self._plans[i] = _Plan(mission, f.position[i].copy(), wps, speeds, hold, stop, radius)
+        if not f.armed[i]:
+            f.armed[i] = True
+            f.target[i] = f.position[i]
+            f.v_ref[i] = f.a_ref[i] = f.vel_int[i] = 0.0
+        self.item[i] = item
+        self.hold_left[i] = np.nan
+        if f.position[i, 2] < 0.5:
+            alt = mission.takeoff_alt_m if mission.takeoff_alt_m is not None else max(wps[item, 2], 1.0)
+            self.phase[i] = Phase.TAKEOFF
+            f.goto(i, (f.position[i, 0], f.position[i, 1], alt))
+        else:
+            self._goto_item(i, item)
+
+    def pause(self, i: int) -> None:
+        if self.phase[i] in (Phase.TAKEOFF, Phase.MISSION, Phase.RETURN):
+            self._paused_phase[i] = self.phase[i]
+            self.phase[i] = Phase.PAUSED
+            self.fleet.hold(i)
+
+    def resume(self, i: int) -> None:
+        if self.phase[i] == Phase.PAUSED:
+            self.phase[i] = self._paused_phase[i]
+            self._retarget(i)
+
+    def stop(self, i: int) -> None:
+        """Forget the mission: the vehicle keeps its current target."""
+        self.phase[i] = Phase.IDLE
+
+    def set_speed(self, i: int, speed_mps: float) -> None:
+        """DO_CHANGE_SPEED: this speed from now on, for every remaining leg."""
+        plan = self._plans[i]
+        if plan is None:
+            return
+        plan.speeds[max(self.item[i], 0):] = speed_mps
+        if self.phase[i] in (Phase.MISSION, Phase.RETURN):
+            self._retarget(i)
+
+    def events(self, i: int) -> list[NavEvent]:
+        plan = self._plans[i]
+        return [] if plan is None else plan.events
+
+    @property
+    def done(self) -> np.ndarray:
+        return (self.phase == Phase.LANDED) | (self.phase == Phase.IDLE)
+
+    # --- sequencing -----------------------------------------------------------
+    def _goto_item(self, i: int, k: int) -> None:
+        plan = self._plans[i]
+        self.item[i] = k
+        self.phase[i] = Phase.MISSION
+        self.fleet.goto(i, plan.wps[k], speed_h=float(plan.speeds[k]))
+
+    def _retarget(self, i: int) -> None:
+        ph = self.phase[i]
+        plan = self._plans[i]
+        f = self.fleet
+        if ph == Phase.MISSION:
+            self._goto_item(i, int(self.item[i]))
+        elif ph == Phase.TAKEOFF:
+            alt = plan.mission.takeoff_alt_m if plan.mission.takeoff_alt_m is not None else max(plan.wps[0, 2], 1.0)
+            f.goto(i, (plan.home[0], plan.home[1], alt))
+        elif ph == Phase.RETURN:
+            f.goto(i, (plan.home[0], plan.home[1], f.position[i, 2]), speed_h=float(plan.speeds[-1]))
+
+    def _emit(self, i: int, kind: str, item: int = -1) -> None:
+        self._plans[i].events.append(NavEvent(i, kind, item, self.fleet.time_s))
+
+    def _after_last(self, i: int) -> None:
+        plan = self._plans[i]
+        f = self.fleet
+        self._emit(i, "mission_done")
+        if plan.mission.return_home:
+            self.phase[i] = Phase.RETURN
+            f.goto(i, (plan.home[0], plan.home[1], f.position[i, 2]), speed_h=float(plan.speeds[-1]))
+        elif plan.mission.land:
+            self.phase[i] = Phase.LAND
+            f.land(i)
+        else:
+            self.phase[i] = Phase.IDLE  # hover at the last waypoint
+
+    def step(self, dt: float) -> None:
+        """Advance every running mission by what the vehicles did in the last ``dt``."""
+        ph = self.phase
+        active = (ph >= _TAKEOFF) & (ph <= _LAND)
+        f = self.fleet
+        err = f.target - f.position
+        dist = np.sqrt(np.einsum("ij,ij->i", err, err))
+        # Cheap vectorised screen; the few vehicles with something to do are handled one by one.
+        near = active & ((dist < self._screen) | (ph == _LAND))
+        if not near.any():
+            return
+        speed = np.sqrt(np.einsum("ij,ij->i", f.velocity, f.velocity))
+        for i in np.flatnonzero(near):
+            self._step_one(int(i), float(dist[i]), float(speed[i]), dt)
+
+    def _step_one(self, i: int, dist: float, speed: float, dt: float) -> None:
+        f = self.fleet
+        plan = self._plans[i]
+        ph = self.phase[i]
+        slow = speed <= f.types[i].nav.arrive_speed_mps
+        if ph == Phase.TAKEOFF:
+            if abs(f.target[i, 2] - f.position[i, 2]) < 0.5:
+                self._emit(i, "takeoff_done")
+                self._goto_item(i, int(self.item[i]))
+        elif ph == Phase.MISSION:
+            k = int(self.item[i])
+            if dist >= plan.radius:
+                return
+            if not plan.stop[k]:
+                self._emit(i, "reached", k)
+                self._goto_item(i, k + 1)
+                return
+            if not slow and math.isnan(self.hold_left[i]):
+                return
+            if math.isnan(self.hold_left[i]):
+                self._emit(i, "reached", k)
+                self.hold_left[i] = plan.hold[k]
+            self.hold_left[i] -= dt
+            if self.hold_left[i] <= 0.0:
+                self.hold_left[i] = np.nan
+                if k + 1 < len(plan.wps):
+                    self._goto_item(i, k + 1)
+                else:
+                    self._after_last(i)
+        elif ph == Phase.RETURN:
+            if dist < plan.radius and slow:
+                if plan.mission.land:
+                    self.phase[i] = Phase.LAND
+                    f.land(i)
+                else:
+                    self.phase[i] = Phase.IDLE
+        elif ph == Phase.LAND:
+            if f.on_ground[i]:
+                self.phase[i] = Phase.LANDED
+                self._emit(i, "landed")
+                if self.disarm_on_land:
+                    f.armed[i] = False
+
+
+class Navigator:
+    """The mission sequencer of one :class:`~couav.energy.model.multirotor.Multirotor`."""
+
+    def __init__(self, vehicle, disarm_on_land: bool = True) -> None:
+        self.vehicle = vehicle
+        self._nav = FleetNavigator(vehicle.fleet, disarm_on_land) if vehicle._owner else None
+        if self._nav is None:
+            raise ValidationError("a Navigator drives a Multirotor that owns its model; use FleetNavigator for a fleet")
+        self._seen = 0
+
+    def start(self, mission: Mission, item: int = 0) -> None:
+        self._seen = len(self._nav.events(0))
+        self._nav.start(0, mission, item)
+
+    def pause(self) -> None:
+        self._nav.pause(0)
+
+    def resume(self) -> None:
+        self._nav.resume(0)
+
+    def stop(self) -> None:
+        self._nav.stop(0)
+
+    def set_speed(self, speed_mps: float) -> None:
+        self._nav.set_speed(0, speed_mps)
+
+    def step(self, dt: float) -> list[NavEvent]:
+        """Sequence after the vehicle's step; returns the events of this step (e.g. waypoint reached)."""
+        self._nav.step(dt)
+        ev = self._nav.events(0)
+        new, self._seen = ev[self._seen:], len(ev)
+        return new
+
+    @property
+    def phase(self) -> Phase:
+        return Phase(int(self._nav.phase[0]))
+
+    @property
+    def current(self) -> int:
+        """Index of the waypoint being flown to (-1 before a mission)."""
+        return int(self._nav.item[0])
+
+    @property
+    def done(self) -> bool:
+        return bool(self._nav.done[0])
+
+
+__all__ = ["Phase", "Mission", "NavEvent", "FleetNavigator", "Navigator"]
