@@ -1,0 +1,216 @@
+"""The monitor's ears and mouth on the bus: subscriptions into the view model, commands out.
+
+The monitor must know *which* UAV sent garbage: the :class:`~couav.transport.Bus`
+hands every rejected payload to ``on_reject`` with its key, the UAV id comes from
+that key, and the UAV is marked instead of the payload vanishing. A message whose
+``id`` disagrees with its key is garbage too (one UAV cannot speak for another).
+
+Callbacks run on Zenoh's threads; each only hands over to
+:class:`~couav.monitor.state.MonitorState`, which takes its own lock. The Bus
+logs and counts a callback that raises; the subscription goes on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import logging
+import os
+import threading
+import time
+
+from couav.errors import CouavError, DecodeError, ValidationError
+from couav.monitor import gui_keys
+from couav.monitor.gui_messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
+from couav.monitor.gui_spec import parse_spec
+from couav.monitor.plan_view import PlanView
+from couav.monitor.state import MonitorState
+from couav.transport import Bus, keys
+from couav.transport.messages import Ack, Command, Event, GsHeartbeat, Status, SyncArrival
+
+log = logging.getLogger("couav.monitor.feed")
+
+GUI_EVENT_TIMEOUT_S = 10.0
+HEARTBEAT_PERIOD_S = 1.0
+
+
+class MonitorFeed:
+    """Subscribes a :class:`MonitorState` to the fleet and sends the operator's commands."""
+
+    def __init__(self, bus: Bus, state: MonitorState, sender: str = "monitor") -> None:
+        self.bus, self.state = bus, state
+        self.sender = f"{sender}-{os.getpid()}"
+        self._seq = itertools.count(1)
+        self._gui_seq: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._heartbeat: threading.Thread | None = None
+
+    # ------------------------------------------------------------------ set-up
+    def start(self, heartbeat: bool = True) -> "MonitorFeed":
+        b = self.bus
+        b.subscribe(keys.all_status(), Status, self._on_status, on_reject=self._on_reject("status"))
+        b.subscribe(keys.all_events(), Event, self._on_event, on_reject=self._on_reject("event"))
+        b.subscribe(keys.all_acks(), Ack, self._on_ack, on_reject=self._on_reject("ack"))
+        b.subscribe(gui_keys.all_sync(), SyncArrival, self._on_sync)
+        b.subscribe(gui_keys.plan(), MonitorPlan, self._on_plan, on_reject=self._on_bad_plan)
+        b.subscribe(gui_keys.all_gui_specs(), GuiSpec, self._on_gui_spec, on_reject=self._on_bad_spec)
+        b.watch_liveliness(keys.all_alive(), self._on_alive)
+        b.watch_liveliness(gui_keys.all_gui_alive(), self._on_gui_alive)
+        b.declare_liveliness(keys.gs_alive())
+        # applications (and a plan) published before the monitor started: ask for them
+        for reply in b.query_sync(gui_keys.all_gui_specs(), MonitorHello(), GuiSpec, timeout=1.0):
+            self._on_gui_spec(reply.key, reply.msg)
+        for reply in b.query_sync(gui_keys.plan(), MonitorHello(), MonitorPlan, timeout=0.5):
+            self._on_plan(reply.key, reply.msg)
+        if heartbeat:
+            self._heartbeat = threading.Thread(target=self._beat, name="monitor-heartbeat", daemon=True)
+            self._heartbeat.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._heartbeat is not None:
+            self._heartbeat.join(2)
+
+    def _beat(self) -> None:
+        """The ground station's heartbeat: agents judge their link to the ground by it."""
+        seq = 0
+        while not self._stop.wait(HEARTBEAT_PERIOD_S if seq else 0):
+            seq += 1
+            try:
+                self.bus.put(keys.gs_heartbeat(), GsHeartbeat(t=time.time(), seq=seq, sender=self.sender))
+            except CouavError as e:
+                log.debug("heartbeat: %s", e)
+
+    # ------------------------------------------------------------------ fleet in
+    def _on_reject(self, kind: str):
+        def on_reject(key: str, payload: bytes, err: DecodeError) -> None:
+            try:
+                uav_id = keys.parse_uav_id(key, kind)
+            except ValidationError:
+                return  # not a couav key shape: nothing to attribute it to
+            self.state.on_garbage(uav_id, key, str(err))
+        return on_reject
+
+    def _own(self, key: str, kind: str, msg: object) -> bool:
+        """Does ``msg`` come from the UAV whose key it is on? If not, it is garbage from that UAV."""
+        try:
+            uav_id = keys.parse_uav_id(key, kind)
+        except ValidationError:
+            return False
+        claimed = getattr(msg, "id", None)
+        if claimed is not None and claimed != uav_id:
+            self.state.on_garbage(uav_id, key, f"{kind} claims id {claimed!r} on {uav_id}'s key")
+            return False
+        return True
+
+    def _on_status(self, key: str, msg: Status) -> None:
+        if self._own(key, "status", msg):
+            self.state.on_status(msg)
+
+    def _on_event(self, key: str, msg: Event) -> None:
+        if self._own(key, "event", msg):
+            self.state.on_event(msg)
+
+    def _on_ack(self, key: str, msg: Ack) -> None:
+        if self._own(key, "ack", msg):
+            if msg.id is None:
+                msg = dataclasses.replace(msg, id=keys.parse_uav_id(key, "ack"))
+            self.state.on_ack(msg)
+
+    def _on_sync(self, key: str, msg: SyncArrival) -> None:
+        try:
+            task, step, uav_id = keys.parse_sync(key)
+        except ValidationError:
+            return
+        if (msg.task_id, msg.step, msg.id) != (task, step, uav_id):
+            log.warning("sync arrival on %s disagrees with its key", key)
+            return
+        self.state.on_sync(task, step, uav_id)
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        try:
+            uav_id = keys.parse_uav_id(key, "alive")
+        except ValidationError:
+            return
+        self.state.on_alive(uav_id, alive)
+
+    # ------------------------------------------------------------------ plan and GUI apps in
+    def _on_plan(self, key: str, msg: MonitorPlan) -> None:
+        try:
+            plan = PlanView.from_json(msg.plan)
+        except ValidationError as e:
+            self.state.log("monitor", "warning", "plan", f"refused a plan: {e}"[:1000])
+            return
+        self.state.set_plan(plan, started=msg.started)
+        self.state.log("monitor", "info", "plan",
+                       f"plan {plan.name!r}: {len(plan.routes)} routes, {len(plan.targets)} targets")
+
+    def _on_bad_plan(self, key: str, payload: bytes, err: DecodeError) -> None:
+        self.state.log("monitor", "warning", "plan", f"refused a plan: {err}"[:1000])
+
+    def _on_bad_spec(self, key: str, payload: bytes, err: DecodeError) -> None:
+        try:
+            app = gui_keys.parse_app(key)
+        except ValidationError:
+            return
+        self.state.log(app, "warning", "gui", f"refused panels of {app}: {err}"[:1000])
+
+    def _on_gui_spec(self, key: str, msg: GuiSpec) -> None:
+        try:
+            app = gui_keys.parse_app(key)
+        except ValidationError:
+            return
+        try:
+            spec = parse_spec({"app": msg.app, "seq": msg.seq, "title": msg.title, "panels": list(msg.panels),
+                               "overlays": list(msg.overlays)}, app)
+        except ValidationError as e:
+            self.state.log(app, "warning", "gui", f"refused panels of {app}: {e}"[:1000])
+            return
+        with self._lock:
+            if spec["seq"] < self._gui_seq.get(app, -1):
+                return  # an older spec arriving late
+            self._gui_seq[app] = spec["seq"]
+        self.state.set_gui(app, self._to_local(spec))
+
+    def _to_local(self, spec: dict) -> dict:
+        """Overlays given in lat/lon are drawn in the monitor's local frame."""
+        frame = self.state.frame
+        for o in spec["overlays"]:
+            if o["geo"] and frame is not None:
+                pts = []
+                for lat, lon in o["points"]:
+                    e, n, _ = frame.to_enu(lat, lon, frame.origin.alt)
+                    pts.append([round(float(e), 2), round(float(n), 2)])
+                o["points"], o["geo"] = pts, False
+        return spec
+
+    def _on_gui_alive(self, key: str, alive: bool) -> None:
+        try:
+            app = gui_keys.parse_app(key)
+        except ValidationError:
+            return
+        if not alive:
+            self.state.set_gui(app, None)
+            with self._lock:
+                self._gui_seq.pop(app, None)
+            self.state.log(app, "info", "gui", f"application {app} went away; its panels are removed")
+
+    # ------------------------------------------------------------------ out
+    def send_command(self, uav_id: str, kind: str, args: dict | None = None, high: bool = False) -> str:
+        """Publish one Command; returns its ``cmd_id`` (the ack comes back through the state)."""
+        cmd_id = f"{self.sender}.{next(self._seq)}"
+        msg = Command(cmd_id=cmd_id, kind=kind, args=dict(args or {}), priority="high" if high else "normal",
+                      seq=next(self._seq), t=time.time(), sender=self.sender)
+        self.bus.put(keys.cmd(uav_id), msg)
+        self.state.log(uav_id, "info", "command", f"sent {kind} ({cmd_id})")
+        return cmd_id
+
+    def gui_event(self, event: GuiEvent, timeout: float = GUI_EVENT_TIMEOUT_S) -> GuiReply:
+        """Deliver an operator action to its application; the callback's reply (blocking)."""
+        replies = self.bus.query_sync(gui_keys.gui_event(event.app), event, GuiReply, timeout=timeout)
+        if not replies:
+            raise CouavError(f"application {event.app!r} did not answer within {timeout:.0f} s")
+        return replies[0].msg
+

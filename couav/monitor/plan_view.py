@@ -1,0 +1,155 @@
+"""What the monitor draws of a plan: timed routes, target points, a geofence.
+
+A plan reaches the monitor as a JSON document (from an application over the bus,
+from ``couav demo``, or derived from a task file the operator started). This
+module is that document's typed, validated form; the planner's own types stay in
+``couav.plan`` and are converted with :func:`PlanView.from_plan` when available.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from couav.errors import Problem, ValidationError
+from couav.geo import GeoPoint
+
+MAX_POINTS = 20000  # per document: enough for any real plan, small enough to bound memory
+
+
+def _num(v: Any, path: str, problems: list[Problem]) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        problems.append(Problem(path, f"must be a finite number, got {v!r}"))
+        return 0.0
+    return float(v)
+
+
+def _points(raw: Any, path: str, problems: list[Problem], dims: int) -> list[tuple[float, ...]]:
+    if not isinstance(raw, list):
+        problems.append(Problem(path, "must be a list of points"))
+        return []
+    if len(raw) > MAX_POINTS:
+        problems.append(Problem(path, f"has {len(raw)} points, at most {MAX_POINTS} allowed"))
+        return []
+    out = []
+    for i, p in enumerate(raw):
+        if not isinstance(p, (list, tuple)) or len(p) not in (2, 3):
+            problems.append(Problem(f"{path}[{i}]", "must be [east, north] or [east, north, up]"))
+            continue
+        vals = [_num(x, f"{path}[{i}][{j}]", problems) for j, x in enumerate(p)]
+        if dims == 3 and len(vals) == 2:
+            vals.append(0.0)
+        out.append(tuple(vals[:dims]))
+    return out
+
+
+@dataclass(frozen=True)
+class RouteView:
+    """One UAV's planned route in local ENU metres, optionally with planned times (s from start)."""
+
+    uav: str
+    points: tuple[tuple[float, float, float], ...]
+    times: tuple[float, ...] | None = None
+    energy_j: float | None = None  # predicted energy for the whole route
+
+    def position_at(self, t: float) -> tuple[float, float, float] | None:
+        """Planned position ``t`` seconds after the start, by linear interpolation; None without times."""
+        if not self.times or not self.points:
+            return None
+        ts, ps = self.times, self.points
+        if t <= ts[0]:
+            return ps[0]
+        for i in range(1, len(ts)):
+            if t <= ts[i]:
+                span = ts[i] - ts[i - 1]
+                f = 0.0 if span <= 0 else (t - ts[i - 1]) / span
+                a, b = ps[i - 1], ps[i]
+                return tuple(a[k] + f * (b[k] - a[k]) for k in range(3))  # type: ignore[return-value]
+        return ps[-1]
+
+    @property
+    def duration_s(self) -> float | None:
+        return (self.times[-1] - self.times[0]) if self.times else None
+
+
+@dataclass(frozen=True)
+class PlanView:
+    name: str = "plan"
+    origin: GeoPoint | None = None
+    routes: tuple[RouteView, ...] = ()
+    targets: tuple[tuple[float, float], ...] = ()
+    geofence: tuple[tuple[float, float], ...] = ()  # polygon, ENU metres
+    comm_range_m: float | None = None
+
+    def to_json(self) -> dict:
+        return {
+            "name": self.name,
+            "origin": self.origin.as_dict() if self.origin else None,
+            "routes": [
+                {"uav": r.uav, "points": [list(p) for p in r.points],
+                 "times": list(r.times) if r.times else None, "energy_j": r.energy_j}
+                for r in self.routes
+            ],
+            "targets": [list(p) for p in self.targets],
+            "geofence": [list(p) for p in self.geofence],
+            "comm_range_m": self.comm_range_m,
+        }
+
+    @classmethod
+    def from_json(cls, d: Mapping) -> "PlanView":
+        """Validate a plan document; every problem is reported at once with its path."""
+        problems: list[Problem] = []
+        if not isinstance(d, Mapping):
+            raise ValidationError("a plan must be a JSON object")
+        name = d.get("name", "plan")
+        if not isinstance(name, str) or not 0 < len(name) <= 64:
+            problems.append(Problem("name", "must be a string of 1..64 characters"))
+            name = "plan"
+        origin = None
+        if d.get("origin") is not None:
+            o = d["origin"]
+            try:
+                origin = GeoPoint(float(o["lat"]), float(o["lon"]), float(o.get("alt", 0.0)))
+            except (TypeError, KeyError, ValueError, ValidationError) as e:
+                problems.append(Problem("origin", f"must be {{lat, lon, alt}}: {e}"))
+        routes = []
+        raw_routes = d.get("routes", [])
+        if not isinstance(raw_routes, list):
+            problems.append(Problem("routes", "must be a list"))
+            raw_routes = []
+        for i, r in enumerate(raw_routes):
+            p = f"routes[{i}]"
+            if not isinstance(r, Mapping):
+                problems.append(Problem(p, "must be an object"))
+                continue
+            uav = r.get("uav")
+            if not isinstance(uav, str) or not uav:
+                problems.append(Problem(f"{p}.uav", "must be a UAV id"))
+                uav = "?"
+            pts = _points(r.get("points", []), f"{p}.points", problems, 3)
+            times = None
+            if r.get("times") is not None:
+                raw_t = r["times"]
+                if not isinstance(raw_t, list) or len(raw_t) != len(pts):
+                    problems.append(Problem(f"{p}.times", "must be a list with one time per point"))
+                else:
+                    times = tuple(_num(t, f"{p}.times[{j}]", problems) for j, t in enumerate(raw_t))
+                    if any(b < a for a, b in zip(times, times[1:])):
+                        problems.append(Problem(f"{p}.times", "must not decrease"))
+            energy = None
+            if r.get("energy_j") is not None:
+                energy = _num(r["energy_j"], f"{p}.energy_j", problems)
+            routes.append(RouteView(uav, tuple(pts), times, energy))  # type: ignore[arg-type]
+        targets = _points(d.get("targets", []), "targets", problems, 2)
+        fence = _points(d.get("geofence", []) or [], "geofence", problems, 2)
+        if fence and len(fence) < 3:
+            problems.append(Problem("geofence", "a polygon needs at least 3 points"))
+        rng = d.get("comm_range_m")
+        if rng is not None:
+            rng = _num(rng, "comm_range_m", problems)
+            if rng <= 0:
+                problems.append(Problem("comm_range_m", "must be positive"))
+        if problems:
+            raise ValidationError(problems)
+        return cls(name, origin, tuple(routes), tuple(targets), tuple(fence), rng)  # type: ignore[arg-type]

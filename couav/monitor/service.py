@@ -1,0 +1,70 @@
+"""One monitor process: a Bus, the view model, the feed and the HTTP server, started and stopped together."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+from typing import Callable
+
+from couav.monitor.feed import MonitorFeed
+from couav.monitor.server import HttpAddress, MonitorServer, TaskStarter
+from couav.monitor.state import MonitorConfig, MonitorState
+from couav.transport import Bus, BusConfig
+
+log = logging.getLogger("couav.monitor")
+
+
+class MonitorService:
+    """``async with MonitorService(...) as m: print(m.url)``; everything is closed on exit."""
+
+    def __init__(self, http: HttpAddress = HttpAddress(), bus_config: BusConfig | None = None,
+                 config: MonitorConfig | None = None, task_starter: TaskStarter | None = None) -> None:
+        self.http, self.bus_config, self.config = http, bus_config, config or MonitorConfig()
+        self.task_starter = task_starter
+        self.bus: Bus | None = None
+        self.state = MonitorState(self.config)
+        self.feed: MonitorFeed | None = None
+        self.server: MonitorServer | None = None
+        self.url = ""
+
+    async def __aenter__(self) -> "MonitorService":
+        loop = asyncio.get_running_loop()
+        self.bus = await loop.run_in_executor(None, Bus, self.bus_config)
+        try:
+            self.feed = MonitorFeed(self.bus, self.state)
+            await loop.run_in_executor(None, self.feed.start)
+            self.server = MonitorServer(self.state, self.feed, self.task_starter)
+            self.url = await self.server.start(self.http)
+        except BaseException:
+            await self.__aexit__(None, None, None)
+            raise
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        if self.server is not None:
+            await self.server.stop()
+        if self.feed is not None:
+            self.feed.close()
+        if self.bus is not None:
+            self.bus.close()
+
+
+async def _serve(http: HttpAddress, bus_config: BusConfig | None, config: MonitorConfig,
+                 on_ready: Callable[[str], None]) -> None:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError):  # not the main thread
+            pass
+    async with MonitorService(http, bus_config, config) as m:
+        on_ready(m.url)
+        await stop.wait()
+
+
+def run_monitor(http: HttpAddress, bus_config: BusConfig | None = None, config: MonitorConfig | None = None,
+                on_ready: Callable[[str], None] = print) -> None:
+    """Serve until SIGINT or SIGTERM; ``on_ready(url)`` once the page can be loaded."""
+    asyncio.run(_serve(http, bus_config, config or MonitorConfig(), on_ready))
