@@ -1,0 +1,179 @@
+"""The planning problem, validated once so that every planner can trust it.
+
+Positions are local ENU metres (x east, y north). The fleet starts at ``starts``
+(default: every UAV at the depot) and, if ``return_to_depot``, ends at the depot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from couav.errors import Problem as Issue
+from couav.errors import ValidationError
+
+Connectivity = Literal["fleet", "pairwise"]
+CONNECTIVITY_MODES: tuple[str, ...] = ("fleet", "pairwise")
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """m UAVs with range ``comm_range`` must pass within ``tolerance`` of every point.
+
+    ``connectivity='fleet'``: at every moment the graph of UAV pairs closer than
+    ``comm_range`` is connected (one network). ``'pairwise'``: the paper's wording,
+    every UAV is within range of at least one other (the fleet may split in groups).
+    ``free_start``: the planner chooses where the fleet starts (the paper's costing,
+    which has no depot); ``starts`` is then ignored.
+    """
+
+    points: np.ndarray
+    n_uavs: int
+    comm_range: float
+    depot: tuple[float, float] = (0.0, 0.0)
+    return_to_depot: bool = True
+    connectivity: Connectivity = "fleet"
+    tolerance: float = 0.5
+    speed: float = 1.0
+    starts: np.ndarray | None = field(default=None)
+    free_start: bool = False
+
+    def __post_init__(self) -> None:
+        issues: list[Issue] = []
+        pts = _as_points(self.points, "points", issues)
+        if pts is not None:
+            if len(pts) == 0:
+                issues.append(Issue("points", "no target points"))
+            else:
+                _check_duplicates(pts, "points", issues)
+        if isinstance(self.n_uavs, bool) or not isinstance(self.n_uavs, (int, np.integer)):
+            issues.append(Issue("n_uavs", f"must be an integer, got {self.n_uavs!r}"))
+        elif self.n_uavs < 1:
+            issues.append(Issue("n_uavs", f"need at least one UAV, got {self.n_uavs}"))
+        if not _finite(self.comm_range) or float(self.comm_range) <= 0:
+            issues.append(Issue("comm_range", f"must be a positive number of metres, got {self.comm_range!r}"))
+        depot = None
+        try:
+            depot = tuple(float(v) for v in self.depot)
+            if len(depot) != 2 or not all(math.isfinite(v) for v in depot):
+                raise ValueError
+        except (TypeError, ValueError):
+            issues.append(Issue("depot", f"must be two finite numbers x,y, got {self.depot!r}"))
+            depot = None
+        if self.connectivity not in CONNECTIVITY_MODES:
+            issues.append(Issue("connectivity", f"must be one of {', '.join(CONNECTIVITY_MODES)}, got {self.connectivity!r}"))
+        if not _finite(self.tolerance) or float(self.tolerance) < 0:
+            issues.append(Issue("tolerance", f"must be a non-negative number of metres, got {self.tolerance!r}"))
+        if not _finite(self.speed) or float(self.speed) <= 0:
+            issues.append(Issue("speed", f"must be a positive speed in m/s, got {self.speed!r}"))
+        if not isinstance(self.free_start, bool):
+            issues.append(Issue("free_start", f"must be true or false, got {self.free_start!r}"))
+        if not isinstance(self.return_to_depot, bool):
+            issues.append(Issue("return_to_depot", f"must be true or false, got {self.return_to_depot!r}"))
+        starts = None
+        if self.starts is not None:
+            starts = _as_points(self.starts, "starts", issues)
+            if starts is not None and isinstance(self.n_uavs, int) and len(starts) != self.n_uavs:
+                issues.append(Issue("starts", f"need one start per UAV ({self.n_uavs}), got {len(starts)}"))
+        if (
+            not issues
+            and self.connectivity == "pairwise"
+            and self.n_uavs < 2
+        ):
+            issues.append(Issue("connectivity", "pairwise connectivity needs at least two UAVs"))
+        if issues:
+            raise ValidationError(issues)
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "depot", depot)
+        object.__setattr__(self, "n_uavs", int(self.n_uavs))
+        object.__setattr__(self, "comm_range", float(self.comm_range))
+        object.__setattr__(self, "tolerance", float(self.tolerance))
+        object.__setattr__(self, "speed", float(self.speed))
+        if starts is None:
+            starts = np.repeat(np.asarray(depot, float)[None, :], self.n_uavs, axis=0)
+        starts.setflags(write=False)
+        object.__setattr__(self, "starts", starts)
+
+    @property
+    def n_points(self) -> int:
+        return len(self.points)
+
+    @property
+    def m(self) -> int:
+        return self.n_uavs
+
+    @property
+    def depot_xy(self) -> np.ndarray:
+        return np.asarray(self.depot, float)
+
+    @property
+    def starts_at_depot(self) -> bool:
+        return not self.free_start and bool(np.all(self.starts == self.depot_xy[None, :]))
+
+    @property
+    def chain_width(self) -> float:
+        """Largest extent of a connected fleet: (m-1) links of length ``comm_range``."""
+        return (self.n_uavs - 1) * self.comm_range
+
+    def with_points(self, points: np.ndarray, starts: np.ndarray | None = None) -> "Problem":
+        """The same fleet on other targets (used by replanning)."""
+        return Problem(
+            points=points, n_uavs=self.n_uavs, comm_range=self.comm_range, depot=self.depot,
+            return_to_depot=self.return_to_depot, connectivity=self.connectivity,
+            tolerance=self.tolerance, speed=self.speed, starts=starts,
+        )
+
+    def paper_setting(self) -> "Problem":
+        """The paper's costing: no depot, the fleet starts and ends where the planner likes."""
+        return Problem(
+            points=self.points, n_uavs=self.n_uavs, comm_range=self.comm_range, depot=self.depot,
+            return_to_depot=False, connectivity=self.connectivity, tolerance=self.tolerance,
+            speed=self.speed, free_start=True,
+        )
+
+
+def _as_points(value: object, path: str, issues: list[Issue]) -> np.ndarray | None:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        issues.append(Issue(path, "must be a list of [x, y] pairs of numbers"))
+        return None
+    if arr.size == 0:
+        return arr.reshape(0, 2)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        issues.append(Issue(path, f"must be a list of [x, y] pairs, got shape {arr.shape}"))
+        return None
+    bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+    for i in bad[:10]:
+        issues.append(Issue(f"{path}[{i}]", f"must be finite numbers, got {arr[i].tolist()}"))
+    if len(bad) > 10:
+        issues.append(Issue(path, f"{len(bad) - 10} more non-finite points"))
+    if len(bad):
+        return None
+    arr.setflags(write=False)
+    return arr
+
+
+def _check_duplicates(pts: np.ndarray, path: str, issues: list[Issue]) -> None:
+    _, first, counts = np.unique(pts, axis=0, return_index=True, return_counts=True)
+    dup_rows = np.flatnonzero(counts > 1)
+    for r in dup_rows[:10]:
+        i = int(first[r])
+        j = [int(k) for k in np.flatnonzero((pts == pts[i]).all(axis=1)) if k != i]
+        issues.append(Issue(f"{path}[{j[0]}]", f"duplicates {path}[{i}] {pts[i].tolist()}"))
+
+
+def random_points(n: int, side: float, seed: int) -> np.ndarray:
+    """The paper's instances: n points uniform in [0, side]^2, numpy ``default_rng(seed)``."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValidationError(f"need at least one point, got {n!r}", "n_points")
+    if not _finite(side) or side <= 0:
+        raise ValidationError(f"must be a positive side in metres, got {side!r}", "area")
+    return np.random.default_rng(seed).uniform(0.0, float(side), (n, 2))

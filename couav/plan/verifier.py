@@ -1,0 +1,237 @@
+"""Check a timed plan against the problem: speed, coverage, connectivity at every moment.
+
+Connectivity is checked exactly, not by sampling. Between consecutive
+breakpoints of all routes every UAV moves on a straight line at constant
+speed, so the relative position of two UAVs is affine in time and their
+distance is a convex function of time on that sub-interval. Hence:
+
+* a link that holds (distance <= range) at both ends of a sub-interval holds
+  throughout it; if the links holding at both ends already connect the fleet
+  (or give every UAV a partner, in pairwise mode), the sub-interval is fine;
+* otherwise each pair's set of times within range is one interval (a sublevel
+  set of a convex function), whose ends are roots of a quadratic. The link
+  graph is constant between consecutive such roots, so checking the graph at
+  every root and at the midpoint between consecutive roots decides the whole
+  sub-interval exactly.
+
+The only slack is numerical: a distance counts as within range if it is at
+most ``range * (1 + 1e-9) + 1e-9`` m; coverage and speed use the same
+relative and absolute slack.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from couav.plan.problem import Problem
+from couav.plan.routes import TimedRoutes
+
+REL_SLACK = 1e-9
+ABS_SLACK = 1e-9
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One broken constraint: what, when (s on the plan clock) and which UAV(s)."""
+
+    kind: str  # "speed" | "coverage" | "connectivity" | "start" | "end" | "clock" | "fleet"
+    time: float | None
+    uavs: tuple[int, ...]
+    detail: str
+    target: int | None = None
+    until: float | None = None
+
+    def __str__(self) -> str:
+        when = "" if self.time is None else f" at t={self.time:.3f}s" + ("" if self.until is None else f"..{self.until:.3f}s")
+        who = f" uav {','.join(map(str, self.uavs))}" if self.uavs else ""
+        return f"{self.kind}{when}{who}: {self.detail}"
+
+
+@dataclass(frozen=True)
+class Verification:
+    ok: bool
+    violations: tuple[Violation, ...] = field(default_factory=tuple)
+
+    def of_kind(self, kind: str) -> list[Violation]:
+        return [v for v in self.violations if v.kind == kind]
+
+    def summary(self) -> str:
+        if self.ok:
+            return "verified: speed, coverage and connectivity hold at every moment"
+        kinds: dict[str, int] = {}
+        for v in self.violations:
+            kinds[v.kind] = kinds.get(v.kind, 0) + 1
+        return "NOT verified: " + ", ".join(f"{n} {k}" for k, n in kinds.items()) + f"; first: {self.violations[0]}"
+
+
+def within(d: np.ndarray | float, limit: float) -> np.ndarray:
+    return np.asarray(d) <= limit * (1 + REL_SLACK) + ABS_SLACK
+
+
+def verify(problem: Problem, routes: TimedRoutes) -> Verification:
+    """Every violation of ``problem`` by ``routes``, each with its time and UAV(s)."""
+    out: list[Violation] = []
+    if len(routes) != problem.n_uavs:
+        out.append(Violation("fleet", None, (), f"{len(routes)} routes for {problem.n_uavs} UAVs"))
+        return Verification(False, tuple(out))
+    out += _check_clock_and_ends(problem, routes)
+    out += _check_speed(problem, routes)
+    out += _check_coverage(problem, routes)
+    if problem.n_uavs > 1 and not any(v.kind == "clock" for v in out):
+        out += check_connectivity(routes, problem.comm_range, problem.connectivity)
+    return Verification(not out, tuple(out))
+
+
+def _check_clock_and_ends(problem: Problem, routes: TimedRoutes) -> list[Violation]:
+    out = []
+    for j, r in enumerate(routes):
+        if abs(r.times[0]) > ABS_SLACK:
+            out.append(Violation("clock", float(r.times[0]), (j,), "route must start at t=0 on the shared clock"))
+        back = np.flatnonzero(np.diff(r.times) < 0)
+        if len(back):
+            out.append(Violation("clock", float(r.times[back[0]]), (j,), "waypoint times go backwards"))
+        if not problem.free_start and np.linalg.norm(r.xy[0] - problem.starts[j]) > 1e-6:
+            out.append(Violation("start", 0.0, (j,), f"starts at {r.xy[0].tolist()}, not at {problem.starts[j].tolist()}"))
+        if problem.return_to_depot and np.linalg.norm(r.xy[-1] - problem.depot_xy) > 1e-6:
+            out.append(Violation("end", r.end_time, (j,), f"ends at {r.xy[-1].tolist()}, not at the depot {list(problem.depot)}"))
+    return out
+
+
+def _check_speed(problem: Problem, routes: TimedRoutes) -> list[Violation]:
+    out = []
+    v = problem.speed
+    for j, r in enumerate(routes):
+        ds = np.linalg.norm(np.diff(r.xy, axis=0), axis=1)
+        dt = np.diff(r.times)
+        bad = np.flatnonzero(ds > v * np.maximum(dt, 0) * (1 + REL_SLACK) + ABS_SLACK)
+        for k in bad:
+            speed = "instantaneous" if dt[k] <= 0 else f"{ds[k] / dt[k]:.3f} m/s"
+            out.append(Violation("speed", float(r.times[k]), (j,), f"segment {k} needs {speed} > {v:g} m/s", until=float(r.times[k + 1])))
+    return out
+
+
+def _check_coverage(problem: Problem, routes: TimedRoutes) -> list[Violation]:
+    pts = shapely.points(problem.points)
+    best = np.full(problem.n_points, np.inf)
+    for r in routes:
+        geom = shapely.Point(r.xy[0]) if len(r.xy) == 1 else shapely.LineString(r.xy)
+        best = np.minimum(best, shapely.distance(pts, geom))
+    out = []
+    for i in np.flatnonzero(~within(best, problem.tolerance)):
+        out.append(Violation("coverage", None, (), f"target {i} {problem.points[i].tolist()} passed at best {best[i]:.3f} m away (tolerance {problem.tolerance:g} m)", target=int(i)))
+    return out
+
+
+def _links_ok(held: np.ndarray, pairs: np.ndarray, m: int, mode: str) -> np.ndarray:
+    """For each row of ``held`` (K, n_pairs): is the link graph connected / everyone partnered."""
+    if mode == "pairwise":
+        deg = np.zeros((len(held), m), dtype=int)
+        for p, (a, b) in enumerate(pairs):
+            deg[:, a] += held[:, p]
+            deg[:, b] += held[:, p]
+        return (deg > 0).all(axis=1)
+    labels = np.tile(np.arange(m), (len(held), 1))
+    for _ in range(m):
+        before = labels.copy()
+        for p, (a, b) in enumerate(pairs):
+            h = held[:, p]
+            lo = np.minimum(labels[:, a], labels[:, b])
+            labels[h, a] = lo[h]
+            labels[h, b] = lo[h]
+        if np.array_equal(before, labels):
+            break
+    return (labels == 0).all(axis=1)
+
+
+def _cut_off(pos: np.ndarray, w: float, mode: str) -> tuple[int, ...]:
+    """The UAVs to blame at one moment: isolated ones, or those outside the largest component."""
+    m = len(pos)
+    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+    adj = within(d, w) & ~np.eye(m, dtype=bool)
+    if mode == "pairwise":
+        return tuple(int(i) for i in np.flatnonzero(~adj.any(axis=1)))
+    seen = np.zeros(m, bool)
+    comps = []
+    for s in range(m):
+        if seen[s]:
+            continue
+        stack, comp = [s], []
+        seen[s] = True
+        while stack:
+            u = stack.pop()
+            comp.append(u)
+            for v in np.flatnonzero(adj[u] & ~seen):
+                seen[v] = True
+                stack.append(v)
+        comps.append(comp)
+    comps.sort(key=len, reverse=True)
+    return tuple(sorted(int(i) for c in comps[1:] for i in c))
+
+
+def check_connectivity(routes: TimedRoutes, comm_range: float, mode: str = "fleet") -> list[Violation]:
+    """Exact connectivity check at every moment of the plan (see the module docstring)."""
+    m = len(routes)
+    T = routes.breakpoints()
+    P = routes.positions(T)  # (K, m, 2)
+    ia, ib = np.triu_indices(m, 1)
+    pairs = np.column_stack([ia, ib])
+    D = np.linalg.norm(P[:, ia, :] - P[:, ib, :], axis=2)  # (K, n_pairs)
+    ok_at = within(D, comm_range)
+    if len(T) == 1:
+        if _links_ok(ok_at, pairs, m, mode)[0]:
+            return []
+        return [Violation("connectivity", float(T[0]), _cut_off(P[0], comm_range, mode), "fleet not connected")]
+    held = ok_at[:-1] & ok_at[1:]
+    fine = _links_ok(held, pairs, m, mode)
+    raw: list[tuple[float, float, tuple[int, ...]]] = []
+    for k in np.flatnonzero(~fine):
+        raw += _exact_interval(T[k], T[k + 1], P[k], P[k + 1], pairs, comm_range, mode)
+    # merge touching pieces with the same culprits into one violation
+    out: list[Violation] = []
+    for t0, t1, who in raw:
+        if out and out[-1].uavs == who and abs(out[-1].until - t0) <= 1e-9:
+            out[-1] = Violation("connectivity", out[-1].time, who, out[-1].detail, until=t1)
+        else:
+            what = "no UAV within range" if mode == "pairwise" else "cut off from the rest of the fleet"
+            out.append(Violation("connectivity", t0, who, what, until=t1))
+    return out
+
+
+def _exact_interval(t0, t1, P0, P1, pairs, w, mode) -> list[tuple[float, float, tuple[int, ...]]]:
+    r0 = P0[pairs[:, 0]] - P0[pairs[:, 1]]
+    dr = (P1[pairs[:, 0]] - P1[pairs[:, 1]]) - r0
+    a = (dr * dr).sum(axis=1)
+    b = 2 * (r0 * dr).sum(axis=1)
+    c = (r0 * r0).sum(axis=1) - w * w
+    events = [0.0, 1.0]
+    disc = b * b - 4 * a * c
+    nz = (a > 1e-15) & (disc >= 0)
+    sq = np.sqrt(np.where(nz, disc, 0.0))
+    for root in (((-b - sq) / (2 * np.where(nz, a, 1)))[nz], ((-b + sq) / (2 * np.where(nz, a, 1)))[nz]):
+        events += [float(s) for s in root if 0.0 < s < 1.0]
+    ev = np.unique(events)
+    samples = np.unique(np.concatenate([ev, (ev[:-1] + ev[1:]) / 2]))
+    # Runs of bad samples; a run reaches out to the neighbouring good samples,
+    # which are the roots where the link graph changes (exact boundaries).
+    runs: list[list] = []
+    previous_bad = False
+    ts = t0 + samples * (t1 - t0)
+    for idx, s in enumerate(samples):
+        pos = P0 + s * (P1 - P0)
+        ok = within(np.linalg.norm(r0 + s * dr, axis=1), w)
+        if _links_ok(ok[None, :], pairs, len(P0), mode)[0]:
+            if previous_bad:
+                runs[-1][1] = float(ts[idx])
+            previous_bad = False
+            continue
+        who = _cut_off(pos, w, mode)
+        if previous_bad and runs[-1][2] == who:
+            runs[-1][1] = float(ts[idx])
+        else:
+            start = float(ts[idx - 1]) if idx > 0 and not previous_bad else float(ts[idx])
+            runs.append([start, float(ts[idx]), who])
+        previous_bad = True
+    return [tuple(r) for r in runs]
