@@ -1,0 +1,315 @@
+"""The decentralised step barrier: the agents of a task synchronise among themselves.
+
+The paper's platform sends every "step done" to one central monitor, which counts and
+then releases everyone: two hops, and no progress when the ground station is slow or
+gone. Here each agent that finishes step ``k`` publishes a :class:`SyncArrival` on
+``couav/sync/<task>/<k>/<id>``; every agent subscribes to its task's arrivals and
+releases *itself* the moment it has seen every live member arrive: one hop from the
+last arrival to every release, and the ground station only watches.
+
+What makes it robust:
+
+- **Membership** is the task's member list, refined by liveliness (``couav/alive/<id>``):
+  a member whose token goes, or that never shows one within ``join_grace_s``, is dead.
+  The task's policy decides: ``abort`` makes every waiter raise :class:`StepAborted`
+  (the runner then holds the UAV), ``continue`` drops the member from every later
+  barrier and reports it through ``on_member_lost``.
+- **Lost or early announcements**: arrivals of future steps are kept; while waiting,
+  an agent asks (a Zenoh query on ``couav/sync/<task>/<k>/*``) every member's
+  queryable for its arrival at ``k`` every ``resync_s``, so a sample published before
+  its subscription existed is not lost, and the query itself carries the asker's own
+  arrival.
+- **Duplicates and late announcements** are idempotent: an arrival is a set member.
+- **A restarted agent** comes back with a new ``incarnation``: its earlier run (and its
+  place in the task) is gone, so an arrival with a different incarnation than the one
+  first seen counts as that member's death, never as an arrival.
+- **Several tasks** in flight use separate barriers: every key carries the task id.
+- A member that has finished its whole task announces it (:meth:`StepBarrier.finish`,
+  step = number of barriers); its later exit is not a death.
+
+Only :mod:`couav.transport` is used, so the barrier runs (and is tested) without an
+autopilot or a simulator.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Literal
+
+from couav.errors import CouavError, CouavTimeout, ValidationError
+from couav.transport import keys
+from couav.transport.bus import Bus, Handle
+from couav.transport.messages import SyncArrival
+
+log = logging.getLogger(__name__)
+
+Policy = Literal["abort", "continue"]
+
+
+class StepAborted(CouavError):
+    """The task stopped at a barrier because a member died and the policy is ``abort``."""
+
+    def __init__(self, task_id: str, step: int, reason: str) -> None:
+        self.task_id, self.step, self.reason = task_id, step, reason
+        super().__init__(f"task {task_id} aborted at step {step}: {reason}")
+
+
+@dataclass(frozen=True)
+class MemberLost:
+    """A member dropped out of the task: ``step`` is the barrier it had not yet passed."""
+
+    uav_id: str
+    step: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class Release:
+    """What :meth:`StepBarrier.arrive_and_wait` returns: step ``step`` is over for everyone."""
+
+    step: int
+    arrived_at: float  # time.monotonic() of this agent's own arrival
+    released_at: float  # time.monotonic() of the release
+    members: tuple[str, ...]  # the members the barrier waited for
+    lost: tuple[str, ...] = ()  # members dropped (policy continue) so far
+
+    @property
+    def waited_s(self) -> float:
+        return self.released_at - self.arrived_at
+
+
+@dataclass
+class _Member:
+    incarnation: str | None = None
+    seen_alive: bool = False
+    alive: bool = False
+    finished: bool = False
+    lost: MemberLost | None = None
+    arrived: set[int] = field(default_factory=set)
+
+
+class StepBarrier:
+    """One agent's side of the barriers of one task. Use ``async with`` (or :meth:`start`/:meth:`close`).
+
+    ``steps`` is the number of barriers of the task (the same for every member); it lets
+    :meth:`finish` announce the end of the task.
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        task_id: str,
+        uav_id: str,
+        members: Iterable[str],
+        *,
+        incarnation: str,
+        policy: Policy = "abort",
+        steps: int | None = None,
+        join_grace_s: float = 5.0,
+        resync_s: float = 0.25,
+        on_member_lost: Callable[[MemberLost], None] | None = None,
+    ) -> None:
+        self.bus = bus
+        self.task_id = keys.validate_task_id(task_id)
+        self.uav_id = keys.validate_uav_id(uav_id)
+        self.members = tuple(keys.validate_uav_id(m) for m in members)
+        if self.uav_id not in self.members:
+            raise ValidationError(f"{uav_id!r} is not a member of task {task_id} ({', '.join(self.members)})", "members")
+        if policy not in ("abort", "continue"):
+            raise ValidationError(f"must be abort or continue, got {policy!r}", "policy")
+        self.policy: Policy = policy
+        self.incarnation = incarnation
+        self.steps = steps
+        self.join_grace_s = join_grace_s
+        self.resync_s = resync_s
+        self.on_member_lost = on_member_lost
+        self._m: dict[str, _Member] = {m: _Member() for m in self.members}
+        me = self._m[self.uav_id]
+        me.incarnation, me.seen_alive, me.alive = incarnation, True, True
+        self.current = 0  # the step this agent is in (next barrier it will arrive at)
+        self.failure: StepAborted | None = None
+        self._changed: asyncio.Event | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._handles: list[Handle] = []
+        self._grace: asyncio.TimerHandle | None = None
+        self._started_at = 0.0
+        self.lost: dict[str, MemberLost] = {}
+
+    # ---- lifecycle ------------------------------------------------------------------------
+
+    async def start(self) -> "StepBarrier":
+        self._loop = asyncio.get_running_loop()
+        self._changed = asyncio.Event()
+        self._started_at = time.monotonic()
+        self._handles.append(self.bus.subscribe(keys.sync_task(self.task_id), SyncArrival, self._on_arrival, loop=self._loop))
+        self._handles.append(self.bus.watch_liveliness(keys.all_alive(), self._on_liveliness, loop=self._loop))
+        self._grace = self._loop.call_later(self.join_grace_s, self._grace_over)
+        return self
+
+    def close(self) -> None:
+        if self._grace is not None:
+            self._grace.cancel()
+        for h in self._handles:
+            h.close()
+        self._handles.clear()
+
+    async def __aenter__(self) -> "StepBarrier":
+        return await self.start()
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- what others tell us ----------------------------------------------------------------
+
+    def _wake(self) -> None:
+        if self._changed is not None:
+            self._changed.set()
+
+    def _on_arrival(self, key: str, msg: SyncArrival) -> None:
+        self._record(msg)
+
+    def _record(self, msg: SyncArrival) -> None:
+        if msg.task_id != self.task_id or msg.id == self.uav_id:
+            return
+        m = self._m.get(msg.id)
+        if m is None or m.lost is not None:
+            return  # not a member, or already dropped (a restarted agent cannot rejoin)
+        if m.incarnation is None:
+            m.incarnation = msg.incarnation
+        elif msg.incarnation != m.incarnation:
+            self._lose(msg.id, f"{msg.id} restarted (new incarnation): its earlier run of the task is gone")
+            return
+        if self.steps is not None and msg.step >= self.steps:
+            m.finished = True
+        if msg.step not in m.arrived:
+            m.arrived.add(msg.step)
+            self._wake()
+
+    def _on_liveliness(self, key: str, alive: bool) -> None:
+        try:
+            uav = keys.parse_uav_id(key, "alive")
+        except ValidationError:
+            return
+        m = self._m.get(uav)
+        if m is None or uav == self.uav_id:
+            return
+        m.alive = alive
+        if alive:
+            m.seen_alive = True
+        elif not m.finished:
+            self._lose(uav, f"{uav} died (its liveliness token went away) during step {self._step_of(uav)}")
+
+    def _grace_over(self) -> None:
+        for uav, m in self._m.items():
+            if not m.seen_alive and m.lost is None and not m.finished:
+                self._lose(uav, f"{uav} never came alive within {self.join_grace_s:g} s of the task's start")
+
+    def _step_of(self, uav: str) -> int:
+        """The step a member is in: one past the last barrier it is known to have passed."""
+        m = self._m[uav]
+        k = 0
+        while k in m.arrived:
+            k += 1
+        return k
+
+    def _lose(self, uav: str, reason: str) -> None:
+        m = self._m[uav]
+        if m.lost is not None:
+            return
+        m.lost = MemberLost(uav, self._step_of(uav), reason)
+        self.lost[uav] = m.lost
+        log.warning("task %s: %s", self.task_id, reason)
+        if self.policy == "abort" and self.failure is None:
+            self.failure = StepAborted(self.task_id, self.current, reason)
+        if self.on_member_lost is not None:
+            try:
+                self.on_member_lost(m.lost)
+            except Exception:  # a callback's bug must not break the barrier
+                log.exception("on_member_lost callback failed")
+        self._wake()
+
+    # ---- queries: catch up on arrivals that were published before we listened -----------------
+
+    def _arrival(self, step: int) -> SyncArrival:
+        return SyncArrival(task_id=self.task_id, step=step, id=self.uav_id, t=time.time(), incarnation=self.incarnation)
+
+    def _answerer(self, step: int) -> Callable[[str, SyncArrival], SyncArrival]:
+        def answer(key: str, request: SyncArrival) -> SyncArrival:
+            self._record(request)  # the asker is at ``step`` too: count it
+            return self._arrival(step)
+
+        return answer
+
+    async def _catch_up(self, step: int) -> None:
+        try:
+            replies = await self.bus.query(keys.sync_step(self.task_id, step), self._arrival(step), SyncArrival,
+                                           timeout=max(self.resync_s, 0.2))
+        except CouavError as e:
+            log.debug("catch-up query failed: %s", e)
+            return
+        for r in replies:
+            self._record(r.msg)
+
+    # ---- the barrier ----------------------------------------------------------------------
+
+    def required(self) -> tuple[str, ...]:
+        """The members a barrier waits for now: those not lost (policy continue)."""
+        return tuple(m for m in self.members if self._m[m].lost is None)
+
+    def missing(self, step: int) -> tuple[str, ...]:
+        return tuple(m for m in self.required() if m != self.uav_id and step not in self._m[m].arrived)
+
+    def check(self) -> None:
+        """Raise :class:`StepAborted` if the task has been aborted (for a runner between actions)."""
+        if self.failure is not None:
+            raise self.failure
+
+    async def arrive_and_wait(self, step: int, timeout: float | None = None) -> Release:
+        """Announce that this agent finished ``step`` and wait until every live member has.
+
+        Raises :class:`StepAborted` (policy abort, a member died) or :class:`CouavTimeout`
+        naming the members still missing after ``timeout`` seconds.
+        """
+        if self._changed is None:
+            raise CouavError("StepBarrier.start() was not called")
+        if step != self.current:
+            raise ValidationError(f"arrived at step {step} but this agent is in step {self.current}", "step")
+        self.check()
+        arrived_at = time.monotonic()
+        me = self._m[self.uav_id]
+        me.arrived.add(step)
+        self._handles.append(self.bus.queryable(keys.sync(self.task_id, step, self.uav_id), SyncArrival,
+                                                self._answerer(step), loop=self._loop))
+        self.bus.put(keys.sync(self.task_id, step, self.uav_id), self._arrival(step), express=True)
+        deadline = None if timeout is None else arrived_at + timeout
+        next_query = arrived_at + self.resync_s
+        while True:
+            self.check()
+            if not self.missing(step):
+                self.current = step + 1
+                return Release(step, arrived_at, time.monotonic(), self.required(), tuple(self.lost))
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                raise CouavTimeout(f"task {self.task_id} step {step}: still waiting for {', '.join(self.missing(step))} after {timeout:g} s")
+            if now >= next_query:
+                next_query = now + self.resync_s
+                asyncio.ensure_future(self._catch_up(step))
+            wake_at = min(next_query, deadline) if deadline is not None else next_query
+            self._changed.clear()
+            try:
+                await asyncio.wait_for(self._changed.wait(), max(0.0, wake_at - time.monotonic()))
+            except asyncio.TimeoutError:
+                pass
+
+    def finish(self) -> None:
+        """Announce that this agent completed its whole task (its later exit is not a death)."""
+        final = self.steps if self.steps is not None else self.current
+        self.bus.put(keys.sync(self.task_id, final, self.uav_id), self._arrival(final), express=True)
+
+    def status(self) -> dict[str, object]:
+        """Who has arrived where, for logs and events."""
+        return {u: {"arrived": sorted(m.arrived), "alive": m.alive, "lost": m.lost.reason if m.lost else None}
+                for u, m in self._m.items()}
