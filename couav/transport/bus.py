@@ -25,7 +25,7 @@ import threading
 import time
 import weakref
 from dataclasses import dataclass
-from typing import Any, AsyncIterator, Awaitable, Callable, Generic, TypeVar
+from typing import Any, Awaitable, Callable, Generic, Literal, TypeVar
 
 import zenoh
 
@@ -40,6 +40,7 @@ M = TypeVar("M")
 R = TypeVar("R")
 
 _OPEN_BUSES: "weakref.WeakSet[Bus]" = weakref.WeakSet()
+_PRIORITY = {"normal": zenoh.Priority.DATA, "high": zenoh.Priority.INTERACTIVE_HIGH}
 
 
 @atexit.register
@@ -190,7 +191,7 @@ class Bus:
         self.config = config if config is not None else BusConfig.local()
         self._lock = threading.Lock()
         self._handles: set[Handle] = set()
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[tuple[str, Any], zenoh.Publisher] = {}
         self._closed = False
         self._warned: set[tuple[str, str]] = set()
         self.rejected: collections.Counter[tuple[str, str]] = collections.Counter()
@@ -326,25 +327,47 @@ class Bus:
 
     # ---- publish / subscribe ----------------------------------------------------------------
 
-    def put(self, key: str, msg: messages.Record, *, express: bool = False) -> None:
-        """Publish ``msg`` on ``key`` (a concrete key from :mod:`couav.transport.keys`)."""
-        self.put_raw(key, messages.encode(msg), express=express)
+    def put(self, key: str, msg: messages.Record, *, block: bool = True, express: bool = False,
+            priority: Literal["normal", "high"] | None = None) -> None:
+        """Publish ``msg`` on ``key`` (a concrete key from :mod:`couav.transport.keys`).
 
-    def put_raw(self, key: str, payload: bytes, *, express: bool = False) -> None:
+        ``block`` (default): under congestion, wait for the queue rather than drop (Zenoh's own
+        default drops, which would lose a command after a burst). ``block=False`` suits telemetry
+        where the next sample supersedes this one. ``priority`` defaults to ``"high"`` for
+        high-priority commands and critical/emergency events, else ``"normal"``.
+        """
+        if priority is None:
+            urgent = (isinstance(msg, messages.Command) and msg.priority == "high") or (
+                isinstance(msg, messages.Event) and msg.severity in ("critical", "emergency"))
+            priority = "high" if urgent else "normal"
+        self.put_raw(key, messages.encode(msg), block=block, express=express, priority=priority)
+
+    def put_raw(self, key: str, payload: bytes, *, block: bool = True, express: bool = False,
+                priority: Literal["normal", "high"] = "normal") -> None:
         """Publish raw bytes (tools and tests; couav code uses :meth:`put`)."""
         self._check_open()
+        opts = (block, express, priority)
         try:
-            pub = self._publishers.get(key)
-            if pub is None and len(self._publishers) < 1024:
+            pub = self._publishers.get((key, opts))
+            if pub is None:
                 with self._lock:
-                    pub = self._publishers.get(key)
-                    if pub is None:
-                        pub = self._session.declare_publisher(key, express=express or None)
-                        self._publishers[key] = pub
-            if pub is not None and not express:
+                    self._check_open()
+                    pub = self._publishers.get((key, opts))
+                    if pub is None and len(self._publishers) < 4096:
+                        pub = self._session.declare_publisher(
+                            key,
+                            congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+                            priority=_PRIORITY[priority],
+                            express=express,
+                        )
+                        self._publishers[(key, opts)] = pub
+            if pub is not None:
                 pub.put(payload)
-            else:
-                self._session.put(key, payload, express=express or None)
+            else:  # very many distinct keys: do not cache
+                self._session.put(
+                    key, payload, express=express, priority=_PRIORITY[priority],
+                    congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+                )
         except zenoh.ZError as e:
             raise TransportError(f"put on {key!r} failed: {e}") from None
 
@@ -352,10 +375,10 @@ class Bus:
         """Block until some subscriber matches ``key`` (so a first put is not lost); False on timeout."""
         self._check_open()
         with self._lock:
-            pub = self._publishers.get(key)
+            pub = self._publishers.get((key, "probe"))
             if pub is None:
                 pub = self._session.declare_publisher(key)
-                self._publishers[key] = pub
+                self._publishers[(key, "probe")] = pub
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if pub.matching_status.matching:

@@ -68,8 +68,11 @@ def fld(
 
 
 class _Fail(Exception):
-    def __init__(self, path: str, message: str) -> None:
-        self.path, self.message = path, message
+    """Validation failure inside the coercer; carries every problem found (first is ``path``)."""
+
+    def __init__(self, path: str, message: str, problems: list[Problem] | None = None) -> None:
+        self.problems = problems or [Problem(path, message)]
+        self.path, self.message = self.problems[0].path, self.problems[0].message
 
 
 def _join(base: str, name: str) -> str:
@@ -228,22 +231,26 @@ def _build(cls: type, data: dict, path: str) -> Any:
     try:
         return cls(**kwargs)
     except ValidationError as e:
-        first = e.problems[0] if e.problems else Problem("", str(e))
-        raise _Fail(_join(path, first.path) if first.path else path, first.message) from None
+        problems = [Problem(_join(path, p.path) if p.path else path, p.message) for p in e.problems]
+        raise _Fail("", "", problems or [Problem(path, str(e))]) from None
 
 
 class Record:
     """Base of messages and their nested records: validates every field on construction."""
 
     def __post_init__(self) -> None:
+        problems: list[Problem] = []
         for f, tp in _fields(type(self)):
             value = getattr(self, f.name)
             try:
                 canon = _coerce(value, tp, f.metadata, f.name)
             except _Fail as e:
-                raise ValidationError([Problem(e.path, e.message)]) from None
+                problems.extend(e.problems)
+                continue
             if canon is not value:
                 object.__setattr__(self, f.name, canon)
+        if problems:
+            raise ValidationError(problems)
         problems = self.check()
         if problems:
             raise ValidationError(problems)
@@ -322,7 +329,7 @@ def decode(msg_type: type[M], data: bytes | bytearray | memoryview) -> M:
     try:
         return _build(msg_type, obj, "")  # type: ignore[return-value]
     except _Fail as e:
-        raise DecodeError([Problem(e.path, e.message)]) from None
+        raise DecodeError(e.problems) from None
     except RecursionError:
         raise DecodeError("payload nested too deeply") from None
 
@@ -469,7 +476,7 @@ class Command(Record):
                     try:
                         _coerce(item, Waypoint, {}, f"args.items[{i}]")
                     except _Fail as e:
-                        problems.append(Problem(e.path, e.message))
+                        problems.extend(e.problems)
         return problems
 
     @property

@@ -100,6 +100,12 @@ class Child:
             if line.startswith(prefix):
                 return line
 
+    def send(self, line: str) -> None:
+        """Write one line to the child's stdin."""
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
     def signal(self, sig: int) -> None:
         try:
             os.killpg(self.proc.pid, sig)

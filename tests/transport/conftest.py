@@ -8,16 +8,17 @@ import pytest
 
 from couav.transport.testing import Child, config_json
 
-PEER = str(Path(__file__).with_name("peer.py"))
+PEER = str(Path(__file__).with_name("transport_peer.py"))
 
 
 @pytest.fixture
 def spawn():
-    """``spawn(role, config, *args)`` starts ``peer.py`` in a child process, stopped at teardown."""
+    """``spawn(role, config, *args)`` starts ``transport_peer.py`` in a child process, stopped at teardown."""
     children: list[Child] = []
 
     def start(role: str, config, *args: str, env: dict[str, str] | None = None) -> Child:
-        child = Child.python(PEER, role, "--config", config_json(config), *args, env=env)
+        text = config if isinstance(config, str) else config_json(config)
+        child = Child.python(PEER, role, "--config", text, *args, env=env)
         children.append(child)
         return child
 

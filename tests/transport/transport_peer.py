@@ -1,14 +1,17 @@
 """A couav bus peer in its own process, driven by the transport tests.
 
-``python peer.py ROLE --config JSON [options]``: opens a Bus, does ROLE, prints
+``python transport_peer.py ROLE --config JSON [options]``: opens a Bus (``{"local": true}``
+is :meth:`BusConfig.local`), does ROLE, prints
 ``READY <zid>`` once set up and then one line per thing it observed; exits when
 stdin closes (its test ends) or on SIGTERM. Roles:
 
 - ``status``: publish ``--count`` Status messages for ``--id`` at ``--rate`` Hz (after a match).
 - ``alive``: hold the liveliness token of ``--id``.
 - ``responder``: hold the token and answer ``ping`` and ``syncmsg`` queries for ``--id``.
-- ``listen``: print every Status seen on ``couav/*/status`` as ``STATUS <id> <seq>``.
-- ``mesh``: hold the token of ``--id``, publish its status at 5 Hz, print ``SEEN <id>`` per new id.
+- ``listen``: print every Status seen on ``couav/*/status`` as ``STATUS <id> <seq>``, every
+  rejected payload as ``REJECTED <key> <total> <path>``.
+- ``mesh``: hold the token of ``--id``, publish its status at 5 Hz, print ``SEEN <id>`` per new id;
+  on the stdin line ``report`` print ``HEARD <ids heard in the last second>``.
 """
 
 from __future__ import annotations
@@ -38,15 +41,25 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=50.0)
     args = ap.parse_args()
     conf = json.loads(args.config)
-    config = BusConfig(**conf)
+    # {"local": true}: the zero-config default (rendezvous from $COUAV_RENDEZVOUS)
+    config = BusConfig.local() if conf.pop("local", False) else BusConfig(**conf)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
     out_lock = threading.Lock()
+    heard: dict[str, float] = {}  # mesh role: id -> monotonic time of its last status
 
     def say(line: str) -> None:
         with out_lock:
             print(line, flush=True)
+
+    def read_stdin() -> None:
+        for line in sys.stdin:  # "report": which ids were heard in the last second
+            if line.strip() == "report":
+                now = time.monotonic()
+                say("HEARD " + ",".join(sorted(i for i, t in list(heard.items()) if now - t < 1.0)))
+        stop.set()
+
+    threading.Thread(target=read_stdin, daemon=True).start()
 
     with Bus(config) as bus:
         if args.role == "status":
@@ -70,12 +83,14 @@ def main() -> int:
             bus.declare_liveliness(keys.alive(args.id))
             say(f"READY {bus.zid}")
         elif args.role == "listen":
-            bus.subscribe(keys.all_status(), m.Status, lambda k, s: say(f"STATUS {s.id} {s.queue_len}"))
+            bus.subscribe(keys.all_status(), m.Status, lambda k, s: say(f"STATUS {s.id} {s.queue_len}"),
+                          on_reject=lambda k, data, err: say(f"REJECTED {k} {bus.rejected_total} {err.path or '-'}"))
             say(f"READY {bus.zid}")
         elif args.role == "mesh":
             seen: set[str] = set()
 
             def on_status(key: str, s: m.Status) -> None:
+                heard[s.id] = time.monotonic()
                 if s.id not in seen:
                     seen.add(s.id)
                     say(f"SEEN {s.id}")

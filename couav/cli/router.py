@@ -1,0 +1,43 @@
+"""``couav router``: run the ground station's Zenoh router until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("router", help="run the ground station's Zenoh router",
+                              description="Run a Zenoh session in router mode. It joins the local "
+                                          "rendezvous (tcp/127.0.0.1:7447, or $COUAV_RENDEZVOUS) unless "
+                                          "--no-rendezvous, and listens on every --listen endpoint.")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", default=[],
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)")
+    p.add_argument("--config", metavar="FILE", help="deployment file (TOML)")
+    p.add_argument("--auth", metavar="FILE", help="user/password file, one 'user:password' per line")
+    p.add_argument("--tls-cert", metavar="PEM", help="this router's TLS certificate")
+    p.add_argument("--tls-key", metavar="PEM", help="this router's TLS private key")
+    p.add_argument("--tls-root-ca", metavar="PEM", help="CA that client certificates must chain to")
+    p.add_argument("--tls-mutual", action="store_true", help="require client certificates (mTLS)")
+    p.add_argument("--no-rendezvous", action="store_true", help="do not join the local rendezvous")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from couav.transport.config import TlsConfig
+    from couav.transport.router import router_config, serve
+
+    tls = None
+    if args.tls_cert or args.tls_key or args.tls_root_ca:
+        tls = TlsConfig(root_ca=args.tls_root_ca, cert=args.tls_cert, key=args.tls_key, mutual=args.tls_mutual)
+    config = router_config(args.config, args.listen, args.auth, tls, rendezvous=not args.no_rendezvous)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+
+    def ready(bus) -> None:
+        eps = list(config.listen) + ([config.rendezvous] if bus.holds_rendezvous else [])
+        print(f"couav router {bus.zid} listening on {', '.join(eps) or 'an ephemeral port'}", flush=True)
+
+    serve(config, stop, ready)
+    return 0

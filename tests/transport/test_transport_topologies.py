@@ -1,0 +1,103 @@
+"""Who reaches whom: a gossip mesh of peers with no router, clients through `couav router`,
+and the zero-config rendezvous (simultaneous start, holder exit, takeover)."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+
+from couav.transport import BusConfig, free_port
+from couav.transport.testing import Child
+
+LOCAL = '{"local": true}'
+
+
+def _seen(child: Child, ids: set[str], timeout: float = 15.0) -> set[str]:
+    """Wait until ``child`` printed ``SEEN <id>`` for every id in ``ids``; return what it saw."""
+    deadline = time.monotonic() + timeout
+    got = {line.split()[1] for line in child.seen if line.startswith("SEEN")}
+    while not ids <= got and time.monotonic() < deadline:
+        try:
+            got.add(child.expect("SEEN", timeout=max(0.05, deadline - time.monotonic())).split()[1])
+        except TimeoutError:
+            break
+    return got
+
+
+def test_peers_mesh_by_gossip_without_router_and_survive_the_first_peer(spawn):
+    port = free_port()
+    first = spawn("mesh", BusConfig.for_test(port), "--id", "first")
+    first.expect("READY")
+    others = {i: spawn("mesh", BusConfig.for_test(None, [port]), "--id", i) for i in ("p1", "p2", "p3")}
+    everyone = {"first", *others}
+    for i, c in others.items():
+        assert _seen(c, everyone) >= everyone, f"{i} saw {c.seen}"
+    first.signal(signal.SIGKILL)  # the only listener anyone was told about
+    time.sleep(1.2)  # statuses heard in the last second are all from after the kill
+    for i, c in others.items():
+        c.send("report")
+        heard = set(c.expect("HEARD").split()[1].split(","))
+        assert heard == set(others), f"{i} heard {heard} after the first peer died"
+    lonely = spawn("mesh", BusConfig.for_test(None, []), "--id", "lonely")  # no endpoint, no multicast
+    lonely.expect("READY")
+    time.sleep(1.0)
+    lonely.send("report")
+    assert lonely.expect("HEARD").split()[1] == "lonely"  # reaches nobody: nothing leaks off loopback config
+
+
+def test_client_router_client_through_couav_router(spawn):
+    port = free_port()
+    router = Child([sys.executable, "-m", "couav.cli.main", "router", "--no-rendezvous",
+                    "--listen", f"tcp/127.0.0.1:{port}"])
+    try:
+        assert "listening on tcp/127.0.0.1:" in router.expect("couav router", timeout=15)
+        client = BusConfig.client(f"tcp/127.0.0.1:{port}")
+        listener = spawn("listen", client)
+        listener.expect("READY")
+        talker = spawn("status", client, "--id", "uav7", "--count", "5")
+        talker.expect("SENT", timeout=15)
+        lines = [listener.expect("STATUS", timeout=10) for _ in range(5)]
+        assert lines == [f"STATUS uav7 {i}" for i in range(5)]
+    finally:
+        router.signal(signal.SIGTERM)
+        try:
+            router.proc.wait(5)
+        finally:
+            router.stop()
+    assert router.proc.returncode == 0
+
+
+def test_client_without_router_fails_with_a_clear_error():
+    port = free_port()
+    from couav.errors import TransportError
+    from couav.transport import Bus
+
+    try:
+        Bus(BusConfig.client(f"tcp/127.0.0.1:{port}"))
+    except TransportError as e:
+        assert "client" in str(e)
+    else:  # pragma: no cover
+        raise AssertionError("a client with no router must not open")
+
+
+def test_rendezvous_zero_config_race_exit_and_takeover(spawn):
+    env = {"COUAV_RENDEZVOUS": str(free_port())}
+    ids = ["ra", "rb", "rc"]
+    kids = {i: spawn("mesh", LOCAL, "--id", i, env=env) for i in ids}  # all at the same moment
+    roles = {i: c.expect("READY", timeout=15).split()[2] for i, c in kids.items()}
+    assert sorted(roles.values()) == ["HOLDER", "JOINER", "JOINER"], roles
+    for i, c in kids.items():
+        assert _seen(c, set(ids)) >= set(ids), f"{i} saw {c.seen}"
+    holder = next(i for i, r in roles.items() if r == "HOLDER")
+    kids[holder].stop()  # the holder exits
+    survivors = [i for i in ids if i != holder]
+    time.sleep(1.2)
+    for i in survivors:  # the mesh outlives the holder
+        kids[i].send("report")
+        assert kids[i].expect("HEARD").split()[1] == ",".join(sorted(survivors))
+    new = spawn("mesh", LOCAL, "--id", "rd", env=env)
+    assert new.expect("READY", timeout=15).split()[2] == "HOLDER"  # takes the rendezvous over
+    assert _seen(new, {"rd", *survivors}) >= {"rd", *survivors}
+    for i in survivors:  # the others reconnected to the new holder and see the newcomer
+        assert "rd" in _seen(kids[i], {"rd"}), f"{i} saw {kids[i].seen}"
