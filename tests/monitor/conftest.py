@@ -1,0 +1,153 @@
+"""Fixtures: a real `couav monitor` process and real Zenoh publishers in other processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from couav.transport import free_port
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent.parent
+
+
+class Proc:
+    """A child process in its own group, with stdin to steer it and its output kept."""
+
+    def __init__(self, argv: list[str], log: Path) -> None:
+        self.lines: list[str] = []
+        self.cond = threading.Condition()
+        self.log = open(log, "w")
+        self.p = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True, bufsize=1, start_new_session=True, cwd=REPO,
+                                  env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _drain(self) -> None:
+        for line in self.p.stdout:
+            self.log.write(line)
+            self.log.flush()
+            with self.cond:
+                self.lines.append(line.rstrip("\n"))
+                self.cond.notify_all()
+
+    def wait_for(self, pattern: str, timeout: float = 20.0) -> re.Match:
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        with self.cond:
+            while True:
+                for line in self.lines:
+                    m = rx.search(line)
+                    if m:
+                        return m
+                if self.p.poll() is not None:
+                    raise AssertionError(f"process exited ({self.p.returncode}); output:\n" + "\n".join(self.lines[-20:]))
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError(f"no /{pattern}/ within {timeout} s; output:\n" + "\n".join(self.lines[-20:]))
+                self.cond.wait(min(left, 0.2))
+
+    def matching(self, pattern: str) -> list[str]:
+        rx = re.compile(pattern)
+        with self.cond:
+            return [line for line in self.lines if rx.search(line)]
+
+    def send(self, line: str) -> None:
+        self.p.stdin.write(line + "\n")
+        self.p.stdin.flush()
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            try:
+                os.killpg(self.p.pid, signal.SIGTERM)
+                self.p.wait(8)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.p.pid, signal.SIGKILL)
+                self.p.wait(5)
+            except ProcessLookupError:
+                pass
+        self.log.close()
+
+
+class Monitor:
+    def __init__(self, proc: Proc, url: str, port: int) -> None:
+        self.proc, self.url, self.zenoh_port = proc, url, port
+
+    def get(self, path: str) -> dict:
+        with urllib.request.urlopen(self.url + path.lstrip("/"), timeout=5) as r:
+            return json.loads(r.read())
+
+    def post(self, path: str, body: dict) -> tuple[int, dict]:
+        req = urllib.request.Request(self.url + path.lstrip("/"), data=json.dumps(body).encode(),
+                                     headers={"Content-Type": "application/json"}, method="POST")
+        try:
+            with urllib.request.urlopen(req, timeout=15) as r:
+                return r.status, json.loads(r.read())
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read())
+
+    def wait_state(self, pred, timeout: float = 15.0, what: str = "condition") -> dict:
+        deadline = time.monotonic() + timeout
+        state = None
+        while time.monotonic() < deadline:
+            state = self.get("/api/state")
+            if pred(state):
+                return state
+            time.sleep(0.1)
+        raise AssertionError(f"{what} not reached within {timeout} s; last state uavs: "
+                             f"{[(u['id'], u['lost_reason']) for u in state['uavs']] if state else None}")
+
+
+def start_monitor(tmp: Path) -> Monitor:
+    port = free_port()
+    dep = tmp / "deploy.toml"
+    dep.write_text(f'[bus]\nlisten = ["tcp/127.0.0.1:{port}"]\nrendezvous = "off"\n')
+    proc = Proc([sys.executable, "-m", "couav.cli.main", "monitor", "--http", "127.0.0.1:0", "--zenoh", str(dep),
+                 "--comm-range", "50"], tmp / "monitor.log")
+    m = proc.wait_for(r"serving (http://\S+)", 30)
+    return Monitor(proc, m.group(1), port)
+
+
+def start_fakes(tmp: Path, port: int, uavs: str, name: str = "fakes") -> Proc:
+    proc = Proc([sys.executable, str(HERE / "fake_uavs.py"), "--connect", str(port), "--uavs", uavs],
+                tmp / f"{name}.log")
+    proc.wait_for("fake uavs ready", 30)
+    return proc
+
+
+def start_app(tmp: Path, port: int, name: str = "testapp") -> Proc:
+    proc = Proc([sys.executable, str(HERE / "gui_test_app.py"), "--connect", str(port), "--name", name],
+                tmp / f"app-{name}.log")
+    proc.wait_for("app ready", 30)
+    return proc
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    """A monitor, two fake UAVs (uav1, uav2) and a GUI test application, each its own process."""
+    tmp = tmp_path_factory.mktemp("monitor")
+    procs: list[Proc] = []
+    try:
+        mon = start_monitor(tmp)
+        procs.append(mon.proc)
+        fakes = start_fakes(tmp, mon.zenoh_port, "uav1,uav2")
+        procs.append(fakes)
+        app = start_app(tmp, mon.zenoh_port)
+        procs.append(app)
+        mon.wait_state(lambda s: {u["id"] for u in s["uavs"]} >= {"uav1", "uav2"} and "testapp" in s["gui"],
+                       20, "both UAVs and the application on the monitor")
+        yield {"monitor": mon, "fakes": fakes, "app": app, "tmp": tmp}
+    finally:
+        for p in reversed(procs):
+            p.stop()

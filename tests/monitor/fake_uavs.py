@@ -1,0 +1,119 @@
+"""A separate process that speaks for a few UAVs on the real bus: the monitor's tests drive it.
+
+Each UAV flies a circle around home (position, heading, velocity, battery that
+drains), declares its liveliness token, publishes Status at ``--rate`` Hz, and
+acknowledges every Command it receives (``done``). Lines on stdin steer it:
+
+- ``garbage ID``: ID's next statuses are random bytes (until ``sane ID``)
+- ``vanish ID``: ID stops talking and its liveliness token goes
+- ``event ID SEVERITY KIND TEXT``: publish an Event
+- ``sync TASK STEP ID``: publish a step arrival
+- ``quit``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import threading
+import time
+
+from couav.transport import Bus, BusConfig, keys
+from couav.transport.messages import Ack, Command, Event, Status, SyncArrival
+
+HOME = (47.397742, 8.545594, 488.0)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--connect", type=int, required=True)
+    ap.add_argument("--uavs", default="uav1,uav2")
+    ap.add_argument("--rate", type=float, default=10.0)
+    ap.add_argument("--radius", type=float, default=20.0)
+    ap.add_argument("--speed", type=float, default=5.0)
+    args = ap.parse_args()
+    ids = args.uavs.split(",")
+    bus = Bus(BusConfig.for_test(None, [args.connect]))
+    tokens = {u: bus.declare_liveliness(keys.alive(u)) for u in ids}
+    mode = {u: "ok" for u in ids}
+    lock = threading.Lock()
+    last_cmd: dict[str, str] = {}
+
+    def on_cmd(key: str, cmd: Command) -> None:
+        uav = keys.parse_uav_id(key, "cmd")
+        with lock:
+            if mode.get(uav) != "ok":
+                return
+            last_cmd[uav] = cmd.kind
+        bus.put(keys.ack(uav), Ack(cmd_id=cmd.cmd_id, state="done", reason=f"{cmd.kind} done", t=time.time(), id=uav))
+        print(f"cmd {uav} {cmd.kind} {cmd.cmd_id}", flush=True)
+
+    for u in ids:
+        bus.subscribe(keys.cmd(u), Command, on_cmd)
+
+    def commands() -> None:
+        for line in sys.stdin:
+            parts = line.split()
+            if not parts:
+                continue
+            with lock:
+                if parts[0] == "quit":
+                    mode["__quit"] = "quit"
+                    return
+                if parts[0] == "garbage":
+                    mode[parts[1]] = "garbage"
+                elif parts[0] == "sane":
+                    mode[parts[1]] = "ok"
+                elif parts[0] == "vanish":
+                    mode[parts[1]] = "gone"
+                    tokens.pop(parts[1]).close()
+            if parts[0] == "event":
+                bus.put(keys.event(parts[1]), Event(id=parts[1], t=time.time(), severity=parts[2], kind=parts[3],
+                                                    message=" ".join(parts[4:])))
+            elif parts[0] == "sync":
+                task, step, uav = parts[1], int(parts[2]), parts[3]
+                bus.put(keys.sync(task, step, uav),
+                        SyncArrival(task_id=task, step=step, id=uav, t=time.time(), incarnation="x"))
+            print(f"did {' '.join(parts)}", flush=True)
+
+    threading.Thread(target=commands, daemon=True).start()
+    print(f"fake uavs ready pid={os.getpid()}", flush=True)
+    t0 = time.monotonic()
+    period = 1.0 / args.rate
+    from couav.geo import GeoPoint, LocalFrame
+
+    frame = LocalFrame(GeoPoint(*HOME))
+    omega = args.speed / args.radius
+    try:
+        while mode.get("__quit") != "quit":
+            t = time.monotonic() - t0
+            for i, u in enumerate(ids):
+                with lock:
+                    m = mode[u]
+                    held = last_cmd.get(u) in ("hold", "land", "rtl")
+                if m == "gone":
+                    continue
+                if m == "garbage":
+                    bus.put_raw(keys.status(u), os.urandom(40))
+                    continue
+                phase = 0.0 if held else omega * t + i * 2 * math.pi / len(ids)
+                cx, cy = 30.0 * i, 0.0
+                e, n = cx + args.radius * math.cos(phase), cy + args.radius * math.sin(phase)
+                ve, vn = (0.0, 0.0) if held else (-args.speed * math.sin(phase), args.speed * math.cos(phase))
+                lat, lon, alt = frame.to_geodetic(e, n, 20.0)
+                heading = math.degrees(math.atan2(ve, vn)) % 360.0
+                bus.put(keys.status(u), Status(
+                    id=u, t=time.time(), vt=t, lat=float(lat), lon=float(lon), alt=float(alt), rel_alt=20.0,
+                    vx=ve, vy=vn, vz=0.0, heading=heading, armed=True, mode="HOLD" if held else "MISSION",
+                    in_air=True, battery_v=16.4 - 0.01 * t, battery_a=12.0, battery_pct=max(0.0, 95.0 - 0.1 * t),
+                    gps_ok=True, step=1, task="search", home_lat=HOME[0], home_lon=HOME[1], home_alt=HOME[2]))
+            time.sleep(period)
+    finally:
+        bus.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

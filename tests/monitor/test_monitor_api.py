@@ -1,0 +1,156 @@
+"""GET /api/state and the controls, against real Zenoh publishers in other processes."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from tests.monitor.conftest import start_fakes
+
+pytestmark = pytest.mark.timeout(120)
+
+BAD_TASK = {
+    "version": 1, "name": "bad", "policy": "abort",
+    "actions": [
+        {"kind": "goto", "uav": "uav1", "step": 0, "sync": True, "north": 5, "east": 5},   # first is not takeoff
+        {"kind": "takeoff", "uav": "uav2", "step": 0, "sync": True, "alt": "high"},         # wrong type
+        {"kind": "fly", "uav": "uav2", "step": 1, "sync": False},                            # unknown kind
+        {"kind": "land", "uav": "uav1", "step": 1, "sync": False, "colour": "red"},          # unknown key
+    ],
+}
+
+
+RULES_TASK = {
+    "version": 1, "name": "rules", "policy": "abort",
+    "actions": [
+        {"kind": "goto", "uav": "uav1", "step": 0, "sync": True, "north": 5, "east": 5},    # first is not takeoff
+        {"kind": "takeoff", "uav": "uav2", "step": 0, "sync": True, "alt": 10},
+        {"kind": "hold", "uav": "uav2", "step": 1, "sync": False, "hold_s": 2},            # last is not land/rtl
+        {"kind": "land", "uav": "uav1", "step": 1, "sync": False},
+    ],
+}
+
+
+def _uav(state: dict, uav_id: str) -> dict:
+    return next(u for u in state["uavs"] if u["id"] == uav_id)
+
+
+def test_state_reflects_real_publishers(fleet):
+    mon = fleet["monitor"]
+    s1 = mon.get("/api/state")
+    u1 = _uav(s1, "uav1")
+    for key in ("id", "lat", "lon", "alt", "battery_pct", "mode", "step"):
+        assert key in u1
+    assert u1["mode"] == "MISSION" and u1["step"] == 1 and not u1["lost"]
+    assert 47.39 < u1["lat"] < 47.40 and 8.54 < u1["lon"] < 8.55 and u1["alt"] == pytest.approx(508.0, abs=0.5)
+    assert s1["origin"]["lat"] == pytest.approx(47.397742)
+    time.sleep(0.6)
+    s2 = mon.get("/api/state")
+    u1b = _uav(s2, "uav1")
+    moved = ((u1b["east"] - u1["east"]) ** 2 + (u1b["north"] - u1["north"]) ** 2) ** 0.5
+    assert moved > 1.0, "the UAV flies at 5 m/s: it must have moved"
+    assert u1b["speed"] == pytest.approx(5.0, abs=0.1)
+    assert u1b["energy"]["flown_j"] > u1["energy"]["flown_j"] > 0
+    assert len(u1b["trail"]) > 3
+    # uav1 circles at 20 m radius around (0, 0), uav2 around (30, 0): within the 50 m range
+    link = next(l for l in s2["links"] if {l["a"], l["b"]} == {"uav1", "uav2"})
+    assert link["distance_m"] < 90 and 0 <= link["quality"] <= 1
+    assert link["class"] in ("good", "weak", "broken")
+
+
+def test_events_and_step_progress(fleet):
+    mon, fakes = fleet["monitor"], fleet["fakes"]
+    fakes.send("event uav2 warning battery_low battery at 25 percent")
+    fakes.send("sync search 1 uav1")
+    s = mon.wait_state(lambda s: any(e["kind"] == "battery_low" for e in s["events"])
+                       and any(t["task"] == "search" and t["arrived"] for t in s["steps"]), 10, "event and sync")
+    ev = next(e for e in s["events"] if e["kind"] == "battery_low")
+    assert ev["severity"] == "warning" and ev["uav"] == "uav2" and "25 percent" in ev["text"]
+    step = next(t for t in s["steps"] if t["task"] == "search")
+    assert step["current_step"] == 1 and step["arrived"] == ["uav1"] and step["waiting_for"] == ["uav2"]
+
+
+def test_command_needs_confirmation_and_shows_the_ack(fleet):
+    mon, fakes = fleet["monitor"], fleet["fakes"]
+    status, body = mon.post("/api/command", {"uav": "uav1", "kind": "hold"})
+    assert status == 409 and body["needs_confirmation"]
+    time.sleep(0.3)
+    assert not fakes.matching(r"^cmd uav1 hold"), "an unconfirmed command must not be sent"
+    status, body = mon.post("/api/command", {"uav": "uav1", "kind": "hold", "confirm": True})
+    assert status == 200, body
+    assert [a["state"] for a in body["acks"]] == ["done"]
+    assert body["acks"][0]["cmd_id"] == body["sent"][0]["cmd_id"]
+    fakes.wait_for(r"^cmd uav1 hold")
+    s = mon.wait_state(lambda s: _uav(s, "uav1")["mode"] == "HOLD", 5, "uav1 holding")
+    assert any(a["cmd_id"] == body["sent"][0]["cmd_id"] and a["state"] == "done" for a in s["acks"])
+    # bad input: unknown UAV, unknown kind; the monitor answers and keeps going
+    assert mon.post("/api/command", {"uav": "ghost", "kind": "land", "confirm": True})[0] == 404
+    assert mon.post("/api/command", {"uav": "uav1", "kind": "explode", "confirm": True})[0] == 400
+    assert mon.post("/api/command", {"uav": "*", "kind": "land", "confirm": True})[0] == 400
+
+
+def test_bad_task_file_shows_every_error_and_sends_nothing(fleet):
+    mon, fakes = fleet["monitor"], fleet["fakes"]
+    before = len(fakes.matching(r"^cmd "))
+    status, body = mon.post("/api/task/start", {"name": "bad.json", "text": json.dumps(BAD_TASK), "confirm": True})
+    assert status == 400 and not body["ok"]
+    paths = [p["path"] for p in body["problems"]]
+    assert paths == ["actions[1].alt", "actions[2].kind", "actions[3].colour"], body["problems"]
+    s = mon.get("/api/state")
+    assert s["task_errors"]["ok"] is False and len(s["task_errors"]["problems"]) == len(body["problems"])
+    time.sleep(0.5)
+    assert len(fakes.matching(r"^cmd ")) == before, "a task with errors must send nothing"
+    # a structurally sound task with rule errors: every one of them, and still nothing sent
+    status, body = mon.post("/api/task/start", {"name": "rules.json", "text": json.dumps(RULES_TASK), "confirm": True})
+    assert status == 400
+    assert [p["path"] for p in body["problems"]] == ["actions[0].kind", "actions[2].kind"], body["problems"]
+    time.sleep(0.3)
+    assert len(fakes.matching(r"^cmd ")) == before
+    status, body = mon.post("/api/task/validate", {"name": "broken.yaml", "text": "actions: [1, 2"})
+    assert status == 200 and not body["ok"] and "YAML" in body["problems"][0]["message"]
+
+
+def test_gui_app_callback_over_the_bus(fleet):
+    mon, app = fleet["monitor"], fleet["app"]
+    spec = mon.get("/api/state")["gui"]["testapp"]
+    types = [w["type"] for w in spec["panels"][0]["widgets"]]
+    assert {"number", "text", "select", "label", "table", "plot", "button"} <= set(types)
+    assert spec["overlays"][0]["type"] == "polygon"
+    status, body = mon.post("/api/gui/testapp/event", {"widget": "go", "values": {"count": 4, "note": "x",
+                                                                                  "mode": "fast"}})
+    assert status == 200 and body == {"ok": True, "message": "made 4 marks"}
+    app.wait_for(r"clicked count=4 mode=fast note=x")
+    s = mon.wait_state(lambda s: any(o["id"] == "marks" for o in s["gui"]["testapp"]["overlays"]), 5, "marks")
+    marks = next(o for o in s["gui"]["testapp"]["overlays"] if o["id"] == "marks")
+    assert len(marks["points"]) == 4
+    # a callback's error comes back to the operator; out-of-range input never reaches the app
+    status, body = mon.post("/api/gui/testapp/event", {"widget": "go", "values": {"count": 2, "note": "fail"}})
+    assert status == 200 and body["ok"] is False and "fail" in body["message"]
+    status, body = mon.post("/api/gui/testapp/event", {"widget": "go", "values": {"count": 99}})
+    assert status == 400 and "outside" in body["error"]
+    assert mon.post("/api/gui/nosuchapp/event", {"widget": "go"})[0] == 404
+
+
+def test_garbage_and_disappearing_uav_are_marked_lost(fleet):
+    mon, tmp = fleet["monitor"], fleet["tmp"]
+    fakes = start_fakes(tmp, mon.zenoh_port, "uav8,uav9", name="fakes-bad")
+    try:
+        mon.wait_state(lambda s: {"uav8", "uav9"} <= {u["id"] for u in s["uavs"] if not u["lost"]}, 15, "uav8, uav9")
+        fakes.send("garbage uav8")
+        s = mon.wait_state(lambda s: _uav(s, "uav8")["lost"], 5, "uav8 lost")
+        assert "garbage" in _uav(s, "uav8")["lost_reason"] and _uav(s, "uav8")["bad_payloads"] > 0
+        assert not _uav(s, "uav9")["lost"], "one UAV's garbage must not touch another"
+        assert any(e["uav"] == "uav8" and e["kind"] == "garbage" for e in s["events"])
+        fakes.send("vanish uav9")
+        s = mon.wait_state(lambda s: _uav(s, "uav9")["lost"], 5, "uav9 lost")
+        assert "liveliness" in _uav(s, "uav9")["lost_reason"]
+        # the monitor keeps working: the others still update, and a lost UAV drops out of the link graph
+        t0 = _uav(s, "uav1")["t"]
+        s = mon.wait_state(lambda s: _uav(s, "uav1")["t"] > t0, 5, "uav1 still updating")
+        assert all("uav9" not in (l["a"], l["b"]) for l in s["links"])
+        fakes.send("sane uav8")
+        mon.wait_state(lambda s: not _uav(s, "uav8")["lost"], 5, "uav8 back")
+    finally:
+        fakes.stop()
