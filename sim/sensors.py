@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from couav.errors import ValidationError
+from sim.wind import ar1
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,30 @@ class Gps:
         self.fix_time[k] = t
         self.fixes += 1
         return due
+
+    def series(self, t: np.ndarray, true_position: np.ndarray, true_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fixes of every receiver at each time of ``t`` (T,) at once: (T, n, 3) positions and velocities.
+
+        The same draws in the same order as calling :meth:`update` at those times, so the same values.
+        """
+        t = np.asarray(t, float)
+        T = len(t)
+        z = self.rng.standard_normal((T, 3, self.n, 3))
+        gaps = np.empty((T, self.n))
+        if T:
+            gaps[0] = np.where(np.isfinite(self.fix_time), t[0] - self.fix_time, self.period)
+            gaps[1:] = np.diff(t)[:, None]
+        decay = np.exp(-gaps[..., None] / self.tau[None])
+        kicks = self.bias_std[None] * np.sqrt(1.0 - decay ** 2) * z[:, 0]
+        bias = ar1(self.bias, np.ascontiguousarray(np.broadcast_to(decay, kicks.shape)), kicks)
+        pos = true_position + bias + self.noise[None] * z[:, 1]
+        vel = true_velocity + self.vel_noise[None] * z[:, 2]
+        if T:
+            self.bias = bias[-1].copy()
+            self.position, self.velocity = pos[-1].copy(), vel[-1].copy()
+            self.fix_time[:] = t[-1]
+            self.fixes += T
+        return pos, vel
 
 
 __all__ = ["GpsSpec", "Gps"]

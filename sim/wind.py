@@ -10,9 +10,21 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from couav.errors import ValidationError
+
+
+@numba.njit(cache=True)
+def ar1(x0, decay, kicks):
+    """x[k] = decay[k] * x[k-1] + kicks[k] along axis 0, from x[-1] = x0: a Gauss-Markov series, fast."""
+    out = np.empty_like(kicks)
+    x = x0.copy()
+    for k in range(kicks.shape[0]):
+        x = decay[k] * x + kicks[k]
+        out[k] = x
+    return out
 
 
 @dataclass(frozen=True)
@@ -70,6 +82,16 @@ class WindField:
         self.gust *= self._decay
         self.gust += self._kick * self.rng.standard_normal((self.n, 3))
         return self.steady + self.gust
+
+    def series(self, dt: float, steps: int) -> np.ndarray:
+        """The next ``steps`` results of :meth:`step` at once, (steps, n, 3): same draws, same values."""
+        decay = np.exp(-dt / self.tau)                       # (n, 1)
+        kick = self.std * np.sqrt(1.0 - decay ** 2)          # (n, 3)
+        z = self.rng.standard_normal((steps, self.n, 3))
+        g = ar1(self.gust, np.ascontiguousarray(np.broadcast_to(decay, z.shape)), kick * z)
+        if steps:
+            self.gust = g[-1].copy()
+        return self.steady + g
 
     @property
     def current(self) -> np.ndarray:

@@ -24,11 +24,13 @@ def ocv_table(batteries: list[BatteryParams]) -> np.ndarray:
 
 def ocv(table: np.ndarray, soc: np.ndarray) -> np.ndarray:
     """Open-circuit voltage of each pack (rows of ``table``) at its ``soc``."""
-    x = np.clip(soc, 0.0, 1.0) * 100.0
+    x = np.minimum(np.maximum(soc, 0.0), 1.0) * 100.0
     i = np.minimum(x.astype(np.int64), 99)
     f = x - i
-    rows = np.arange(table.shape[0])
-    return table[rows, i] * (1.0 - f) + table[rows, i + 1] * f
+    flat = table.ravel()
+    k = i + np.arange(0, table.size, table.shape[1])
+    lo = flat.take(k)
+    return lo + (flat.take(k + 1) - lo) * f
 
 
 def current_for_power(power_w, open_circuit_v, resistance_ohm):

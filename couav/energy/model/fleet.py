@@ -13,9 +13,11 @@ from typing import Sequence
 
 import numpy as np
 
-from couav.energy.model.battery import current_for_power, ocv, ocv_table
-from couav.energy.model.controller import SqrtLimits, shape_reference, tracking_accel, velocity_demand
-from couav.energy.model.power import G, RotorParams, _norm, power_terms
+import numba
+
+from couav.energy.model.battery import ocv, ocv_table
+from couav.energy.model.controller import shape_reference, tracking_accel, velocity_demand
+from couav.energy.model.power import G, RotorParams, power_scalar, rotor_param_matrix
 from couav.energy.model.vehicle import VehicleType, load_vehicle_type
 from couav.errors import ValidationError
 
@@ -41,6 +43,91 @@ def _per_vehicle(v, n: int, what: str, lo: float, hi: float, lo_open: bool = Fal
     if a.shape != (n,) or bad.any():
         raise ValidationError(f"must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {v!r}", what)
     return a
+
+
+# Columns of the per-vehicle controller/airframe matrix the step kernel reads.
+(_POS_GAIN, _VEL_GAIN, _VEL_I_GAIN, _INT_MAX, _SHAPE_GAIN, _ACCEL_H, _ACCEL_Z, _JERK, _TILT_ACC, _CLIMB_ACC,
+ _K_DRAG, _IDLE, _NC) = range(13)
+
+
+@numba.njit(cache=True)
+def _ocv(table, i, soc):
+    x = min(max(soc, 0.0), 1.0) * (table.shape[1] - 1)
+    k = min(int(x), table.shape[1] - 2)
+    f = x - k
+    return table[i, k] + (table[i, k + 1] - table[i, k]) * f
+
+
+@numba.njit(cache=True)
+def _step_fleet(dt, rp, cp, ocv_table, r_int, capacity_c, v_empty, armed, mass, rho, target, speed_h, speed_up,
+                speed_down, wind, pos, vel, acc, acc_cmd, v_ref, a_ref, vel_int, yaw, on_ground, soc, power,
+                voltage, current, energy, charge, empty):
+    """One step of every vehicle: controller, point-mass dynamics with drag and ground, power, battery."""
+    v_old = np.empty(3)
+    for i in range(pos.shape[0]):
+        c = cp[i]
+        ex = target[i, 0] - pos[i, 0]
+        ey = target[i, 1] - pos[i, 1]
+        ez = target[i, 2] - pos[i, 2]
+        vdx, vdy, vdz = velocity_demand(ex, ey, ez, speed_h[i], speed_up[i], speed_down[i], c[_POS_GAIN],
+                                        c[_ACCEL_H], c[_ACCEL_Z], dt)
+        shape_reference(vdx, vdy, vdz, v_ref[i], a_ref[i], c[_SHAPE_GAIN], c[_ACCEL_H], c[_ACCEL_Z], c[_JERK], dt)
+        tracking_accel(v_ref[i], a_ref[i], vel[i], vel_int[i], c[_K_DRAG], c[_VEL_GAIN], c[_VEL_I_GAIN],
+                       c[_INT_MAX], c[_TILT_ACC], c[_CLIMB_ACC], dt, acc_cmd[i])
+        if not armed[i]:  # motors off: nothing holds the vehicle up
+            acc_cmd[i, 0] = 0.0
+            acc_cmd[i, 1] = 0.0
+            acc_cmd[i, 2] = -G
+        # Point mass: commanded (thrust) acceleration plus body drag in the real air.
+        vax = vel[i, 0] - wind[i, 0]
+        vay = vel[i, 1] - wind[i, 1]
+        vaz = vel[i, 2] - wind[i, 2]
+        sa = math.sqrt(vax * vax + vay * vay + vaz * vaz)
+        kd = c[_K_DRAG] * sa
+        for j in range(3):
+            v_old[j] = vel[i, j]
+        vel[i, 0] += (acc_cmd[i, 0] - kd * vax) * dt
+        vel[i, 1] += (acc_cmd[i, 1] - kd * vay) * dt
+        vel[i, 2] += (acc_cmd[i, 2] - kd * vaz) * dt
+        for j in range(3):
+            pos[i, j] += vel[i, j] * dt
+        # Ground: it stops a descent; a vehicle resting on it (not climbing, or motors off) stays put.
+        grounded = False
+        if pos[i, 2] <= 0.0:
+            pos[i, 2] = 0.0
+            if vel[i, 2] < 0.0:
+                vel[i, 2] = 0.0
+            if v_ref[i, 2] <= 0.0 or not armed[i]:
+                grounded = True
+                for j in range(3):
+                    vel[i, j] = 0.0
+                    v_ref[i, j] = 0.0
+                    a_ref[i, j] = 0.0
+                    vel_int[i, j] = 0.0
+        on_ground[i] = grounded
+        for j in range(3):
+            acc[i, j] = (vel[i, j] - v_old[j]) / dt
+        # Heading: face the target (ArduPilot WP_YAW_BEHAVIOR 2), kept when close to it.
+        if ex * ex + ey * ey > 1.0:
+            yaw[i] = math.atan2(ex, ey)
+        # Power, then the battery that delivers it.
+        if grounded or not armed[i]:
+            p = rp[i, 7] + (c[_IDLE] if armed[i] else 0.0)
+        else:
+            r = rp[i]
+            p = power_scalar(r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11], r[12],
+                             vel[i, 0] - wind[i, 0], vel[i, 1] - wind[i, 1], vel[i, 2] - wind[i, 2],
+                             acc[i, 0], acc[i, 1], acc[i, 2], vel[i, 0], vel[i, 1], vel[i, 2], mass[i], rho[i])[7]
+        e = _ocv(ocv_table, i, soc[i])
+        disc = max(e * e - 4.0 * r_int[i] * p, 0.0)
+        cur = 2.0 * p / (e + math.sqrt(disc))
+        power[i] = p
+        current[i] = cur
+        voltage[i] = e - cur * r_int[i]
+        charge[i] += cur * dt
+        energy[i] += p * dt
+        soc[i] = max(soc[i] - cur * dt / capacity_c[i], 0.0)
+        empty[i] = soc[i] <= 0.0 or voltage[i] < v_empty[i]
 
 
 class FleetModel:
@@ -82,13 +169,19 @@ class FleetModel:
         self.r_int = np.array([t.battery.internal_resistance_ohm for t in self.types])
         self.capacity_c = np.array([t.battery.capacity_c for t in self.types])
         self.v_empty = np.array([t.battery.min_cell_v * t.battery.cells for t in self.types])
-        self._pos_ctl = SqrtLimits(np.column_stack([self.pos_gain, self.pos_gain]),
-                                   np.column_stack([self.accel_h, self.accel_z]))
-        self._shape_ctl = SqrtLimits(np.column_stack([self.shape_gain, self.shape_gain]),
-                                     np.column_stack([self.jerk, self.jerk]))
-        self._accel_max = np.column_stack([self.accel_h, self.accel_z])
-        self._int_max = self.vel_i_max / np.maximum(self.vel_i_gain, 1e-9)
-        self._tilt_accel_max = G * np.tan(self.tilt_max)
+        self._rp = rotor_param_matrix([t.rotor for t in self.types])
+        self._idle = np.array([t.rotor.idle_w for t in self.types])
+        self._cp = np.zeros((n, _NC))
+        self._cp[:, _POS_GAIN] = self.pos_gain
+        self._cp[:, _VEL_GAIN] = self.vel_gain
+        self._cp[:, _VEL_I_GAIN] = self.vel_i_gain
+        self._cp[:, _INT_MAX] = self.vel_i_max / np.maximum(self.vel_i_gain, 1e-9)
+        self._cp[:, _SHAPE_GAIN] = self.shape_gain
+        self._cp[:, _ACCEL_H] = self.accel_h
+        self._cp[:, _ACCEL_Z] = self.accel_z
+        self._cp[:, _JERK] = self.jerk
+        self._cp[:, _TILT_ACC] = G * np.tan(self.tilt_max)
+        self._cp[:, _IDLE] = self._idle
         self.time_s = 0.0
         self.set_mass()
         # State.
@@ -122,7 +215,8 @@ class FleetModel:
         self.mass = self.mass0 + self.payload_kg
         tw = np.array([t.rotor.max_thrust_to_weight for t in self.types])
         self.climb_accel_max = tw * self.mass0 / self.mass * G - G
-        self._k_drag = 0.5 * self.air_density * self.rotor.drag_area_m2 / self.mass
+        self._cp[:, _CLIMB_ACC] = self.climb_accel_max
+        self._cp[:, _K_DRAG] = 0.5 * self.air_density * self.rotor.drag_area_m2 / self.mass
 
     # --- commands (per vehicle index) -------------------------------------------
     def goto(self, i, target, speed_h=None, speed_up=None, speed_down=None) -> None:
@@ -166,64 +260,15 @@ class FleetModel:
     # --- physics ---------------------------------------------------------------
     def step(self, dt: float, wind_enu=None) -> None:
         """Advance all vehicles by ``dt`` s in ``wind_enu`` (m/s the air moves toward, (3,) or (n, 3))."""
-        n = self.n
         if wind_enu is None:
             self.wind[:] = 0.0
         else:
             self.wind[:] = wind_enu
-        p, v = self.position, self.velocity
-        err = self.target - p
-        speed_max = np.empty((n, 2))
-        speed_max[:, 0] = self.speed_h
-        speed_max[:, 1] = np.where(err[:, 2] > 0.0, self.speed_up, self.speed_down)
-        v_des = velocity_demand(err, self._pos_ctl, speed_max, dt)
-        shape_reference(v_des, self.v_ref, self.a_ref, self._shape_ctl, self._accel_max, self.jerk, dt)
-        k_drag = self._k_drag
-        drag_ff = (k_drag * _norm(v))[:, None] * v  # the controller assumes still air
-        a_cmd = tracking_accel(self.v_ref, self.a_ref, v, self.vel_int, drag_ff, self.vel_gain, self.vel_i_gain,
-                               self._int_max, self._tilt_accel_max, self.climb_accel_max, dt)
-        if not self.armed.all():
-            a_cmd[~self.armed] = (0.0, 0.0, -G)  # motors off: nothing holds the vehicle up
-        airspeed = v - self.wind
-        drag = -(k_drag * _norm(airspeed))[:, None] * airspeed
-        a = a_cmd + drag
-        v_new = v + a * dt
-        p += v_new * dt
-        # Ground contact: the ground stops a descent; a vehicle resting on it stays put.
-        below = p[:, 2] <= 0.0
-        grounded = below & ((self.v_ref[:, 2] <= 0.0) | ~self.armed)
-        if below.any():
-            p[below, 2] = 0.0
-            v_new[below, 2] = np.maximum(v_new[below, 2], 0.0)
-            if grounded.any():
-                v_new[grounded] = 0.0
-                self.v_ref[grounded] = 0.0
-                self.a_ref[grounded] = 0.0
-                self.vel_int[grounded] = 0.0
-        self.acceleration = (v_new - v) / dt
-        self.velocity = v_new
-        self.accel_cmd = a_cmd
-        self.on_ground = grounded
-        # Heading: face the target (ArduPilot WP_YAW_BEHAVIOR 2), kept when close to it.
-        far = np.hypot(err[:, 0], err[:, 1]) > 1.0
-        if far.any():
-            self.yaw[far] = np.arctan2(err[far, 0], err[far, 1])
-        # Power and battery.
-        terms = power_terms(self.rotor, airspeed + (v_new - v), self.acceleration, self.velocity, self.mass,
-                            self.air_density)
-        pw = terms.electrical_w
-        rest = grounded | ~self.armed
-        if rest.any():
-            pw = np.where(rest, self.rotor.avionics_w + np.where(self.armed, self.rotor.idle_w, 0.0), pw)
-        e = ocv(self.ocv_table, self.soc)
-        cur = current_for_power(pw, e, self.r_int)
-        self.current = cur
-        self.voltage = e - cur * self.r_int
-        self.power_w = pw
-        self.charge_used_c += cur * dt
-        self.energy_j += pw * dt
-        self.soc = np.maximum(self.soc - cur * dt / self.capacity_c, 0.0)
-        self.battery_empty = (self.soc <= 0.0) | (self.voltage < self.v_empty)
+        _step_fleet(dt, self._rp, self._cp, self.ocv_table, self.r_int, self.capacity_c, self.v_empty,
+                    self.armed, self.mass, self.air_density, self.target, self.speed_h, self.speed_up,
+                    self.speed_down, self.wind, self.position, self.velocity, self.acceleration, self.accel_cmd,
+                    self.v_ref, self.a_ref, self.vel_int, self.yaw, self.on_ground, self.soc, self.power_w,
+                    self.voltage, self.current, self.energy_j, self.charge_used_c, self.battery_empty)
         self.time_s += dt
 
     # --- derived ---------------------------------------------------------------

@@ -57,8 +57,9 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
         max_time_s: float = 3600.0, record_every: int = 1) -> FleetTrajectory:
     """Fly ``missions[i]`` with vehicle ``types[i]`` from ``start[i]`` (default home, on the ground).
 
-    ``wind`` is a steady (3,) or (n, 3) vector, or a function of time and positions. Stops when every
-    vehicle has landed (or finished a mission without landing) or at ``max_time_s``.
+    ``wind`` (m/s, toward) is a steady (3,) or (n, 3) vector, a series (steps, n, 3) whose row k is the
+    wind during step k (the last row holds after its end), or a function of time and positions.
+    Stops when every vehicle has landed (or finished a mission without landing) or at ``max_time_s``.
     """
     types = [load_vehicle_type(t) for t in types]
     n = len(types)
@@ -70,9 +71,17 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
     nav = FleetNavigator(fleet)
     for i, m in enumerate(missions):
         nav.start(i, m)
-    steady = None
-    if wind is None or not callable(wind):
-        steady = np.zeros((n, 3)) if wind is None else np.broadcast_to(np.asarray(wind, float), (n, 3)).copy()
+    steady = series = None
+    if wind is None:
+        steady = np.zeros((n, 3))
+    elif not callable(wind):
+        w = np.asarray(wind, float)
+        if w.ndim == 3:
+            if w.shape[1:] != (n, 3):
+                raise ValidationError(f"wind series must be (steps, {n}, 3), got {w.shape}", "wind")
+            series = w
+        else:
+            steady = np.broadcast_to(w, (n, 3)).copy()
     steps = int(np.ceil(max_time_s / dt))
     cap = steps // record_every + 2
     rec = {k: np.empty((cap, n, 3)) for k in ("position", "velocity", "acceleration", "target", "wind")}
@@ -102,7 +111,12 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
 
     sample()
     for k in range(1, steps + 1):
-        w = steady if steady is not None else wind(fleet.time_s, fleet.position)
+        if steady is not None:
+            w = steady
+        elif series is not None:
+            w = series[min(k - 1, len(series) - 1)]
+        else:
+            w = wind(fleet.time_s, fleet.position)
         fleet.step(dt, w)
         nav.step(dt)
         done = nav.done

@@ -30,7 +30,7 @@ class Phase(IntEnum):
     PAUSED = 6      # braking or holding mid-mission; resume() continues
 
 
-_TAKEOFF, _LAND = int(Phase.TAKEOFF), int(Phase.LAND)
+_IDLE, _TAKEOFF, _LAND, _LANDED = int(Phase.IDLE), int(Phase.TAKEOFF), int(Phase.LAND), int(Phase.LANDED)
 
 
 @dataclass
@@ -177,7 +177,7 @@ class FleetNavigator:
 
     @property
     def done(self) -> np.ndarray:
-        return (self.phase == Phase.LANDED) | (self.phase == Phase.IDLE)
+        return (self.phase == _LANDED) | (self.phase == _IDLE)
 
     # --- sequencing -----------------------------------------------------------
     def _goto_item(self, i: int, k: int) -> None:

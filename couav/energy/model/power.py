@@ -1,19 +1,73 @@
-"""Electrical power of a multirotor from rotor physics, as plain vectorised functions.
+"""Electrical power of a multirotor from rotor physics.
 
-Every argument broadcasts: one vehicle along a recorded flight (arrays of shape (T, 3)), or a
-fleet at one instant (shape (n, 3)). The energy models integrate these along flights; the
-simulator calls the same functions each step. Equations: docs/simulator.md, "Power".
+One formula, :func:`power_scalar`, compiled with numba: the flight model calls it for every
+vehicle at every step, and :func:`power_terms` / :func:`power_w` apply it element-wise to numpy
+arrays of any broadcastable shapes, so the energy models integrate exactly the simulator's power
+along a recorded flight. Equations: docs/simulator.md, "Power".
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, fields
 
+import numba
 import numpy as np
 
 from couav.energy.model.vehicle import RotorParams
 
 G = 9.80665  # m/s^2
+
+# The RotorParams fields the power formula reads, in the order power_scalar takes them.
+POWER_FIELDS = ("rotors", "rotor_radius_m", "figure_of_merit", "induced_factor", "tip_speed_mps", "drag_area_m2",
+                "drivetrain_efficiency", "avionics_w", "accel_factor", "brake_recovery", "climb_factor",
+                "descent_recovery", "forward_flight")
+
+
+@numba.njit(cache=True, fastmath=False)
+def power_scalar(rotors, radius, fm, kappa, tip_speed, cda, eta, avionics, accel_f, brake_r, climb_f, descent_r,
+                 forward, vax, vay, vaz, ax, ay, az, vx, vy, vz, m, rho):
+    """Power terms of one vehicle at one instant.
+
+    ``va*``: airspeed vector (vehicle minus wind), ``a*``: acceleration, ``v*``: ground velocity
+    (m/s, m/s^2, ENU); ``m`` kg, ``rho`` kg/m^3. Returns (thrust N, induced W, profile W,
+    parasitic W, climb W, accel W, mechanical W, electrical W).
+    """
+    sa = math.sqrt(vax * vax + vay * vay + vaz * vaz)
+    hd = 0.5 * rho * cda
+    tx = m * ax + hd * sa * vax
+    ty = m * ay + hd * sa * vay
+    tz = m * (az + G) + hd * sa * vaz
+    thrust = math.sqrt(tx * tx + ty * ty + tz * tz)
+    area = math.pi * rotors * radius * radius
+    v0 = math.sqrt(thrust / (2.0 * rho * area))          # induced velocity of hover at this thrust
+    ideal = thrust * v0
+    # Forward flight: Glauert's momentum theory for the induced velocity; profile power grows as
+    # (1 + 3 mu^2). The rotor disk sees the horizontal airspeed.
+    vh2 = (vax * vax + vay * vay) * forward * forward
+    r2 = vh2 / max(v0 * v0, 1e-18)
+    induced = kappa * ideal * math.sqrt(math.sqrt(1.0 + 0.25 * r2 * r2) - 0.5 * r2)
+    profile = ideal * (1.0 / fm - kappa) * (1.0 + 3.0 * vh2 / (tip_speed * tip_speed))
+    parasitic = hd * sa * sa * sa
+    pot = m * G * vz
+    climb = climb_f * pot if pot > 0.0 else descent_r * pot
+    kin = m * (ax * vx + ay * vy + az * vz)
+    accel = accel_f * kin if kin > 0.0 else brake_r * kin
+    aero = induced + profile
+    # The rotors keep spinning whatever energy comes back: shaft power never falls below a
+    # quarter of the aerodynamic power of the moment.
+    mech = max(aero + parasitic + climb + accel, 0.25 * aero)
+    return thrust, induced, profile, parasitic, climb, accel, mech, mech / eta + avionics
+
+
+@numba.njit(cache=True)
+def _power_loop(p, va, a, v, m, rho, out):
+    for i in range(va.shape[0]):
+        r = power_scalar(p[i, 0], p[i, 1], p[i, 2], p[i, 3], p[i, 4], p[i, 5], p[i, 6], p[i, 7], p[i, 8], p[i, 9],
+                         p[i, 10], p[i, 11], p[i, 12], va[i, 0], va[i, 1], va[i, 2], a[i, 0], a[i, 1], a[i, 2],
+                         v[i, 0], v[i, 1], v[i, 2], m[i], rho[i])
+        for k in range(8):
+            out[k, i] = r[k]
 
 
 @dataclass
@@ -30,50 +84,23 @@ class PowerTerms:
     electrical_w: np.ndarray
 
 
-def _norm(x: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("...i,...i->...", x, x))
-
-
-def thrust_vector(rotor: RotorParams, airspeed, accel, mass, air_density) -> np.ndarray:
-    """Rotor thrust (N, ENU) that gives ``accel`` against gravity and body drag."""
-    va = np.asarray(airspeed, float)
-    m = np.asarray(mass, float)[..., None]
-    half_rho_cda = (0.5 * np.asarray(air_density, float) * np.asarray(rotor.drag_area_m2, float))[..., None]
-    t = m * np.asarray(accel, float) + half_rho_cda * _norm(va)[..., None] * va
-    t[..., 2] += m[..., 0] * G
-    return t
-
-
 def power_terms(rotor: RotorParams, airspeed, accel, velocity, mass, air_density) -> PowerTerms:
-    """Power of flight with ``airspeed`` (vehicle minus wind), ``accel`` and ground ``velocity`` (m/s, ENU)."""
+    """Power of flight with ``airspeed`` (vehicle minus wind), ``accel`` and ground ``velocity``.
+
+    Vectors are (..., 3) ENU (m/s, m/s^2); ``mass`` (kg, with payload), ``air_density`` (kg/m^3) and
+    every field of ``rotor`` may be scalars or arrays broadcastable to the vectors' leading shape.
+    """
     va = np.asarray(airspeed, float)
-    v = np.asarray(velocity, float)
     a = np.asarray(accel, float)
-    m = np.asarray(mass, float)
-    rho = np.asarray(air_density, float)
-    thrust = _norm(thrust_vector(rotor, va, a, m, rho))
-    area = np.pi * rotor.rotors * np.square(rotor.rotor_radius_m)
-    v0 = np.sqrt(thrust / (2.0 * rho * area))           # hover induced velocity at this thrust
-    ideal = thrust * v0
-    # Forward flight: Glauert's momentum theory for induced velocity, profile power grows as
-    # (1 + 3 mu^2). The disk sees the horizontal airspeed.
-    vh2 = (va[..., 0] ** 2 + va[..., 1] ** 2) * rotor.forward_flight ** 2
-    r2 = vh2 / np.maximum(v0 * v0, 1e-18)
-    induced = rotor.induced_factor * ideal * np.sqrt(np.sqrt(1.0 + 0.25 * r2 * r2) - 0.5 * r2)
-    profile0 = ideal * (1.0 / rotor.figure_of_merit - rotor.induced_factor)
-    profile = profile0 * (1.0 + 3.0 * vh2 / np.square(rotor.tip_speed_mps))
-    speed_air = _norm(va)
-    parasitic = 0.5 * rho * rotor.drag_area_m2 * speed_air ** 3
-    pot = m * G * v[..., 2]
-    climb = np.where(pot > 0, rotor.climb_factor, rotor.descent_recovery) * pot
-    kin = m * np.einsum("...i,...i->...", a, v)
-    accel_w = np.where(kin > 0, rotor.accel_factor, rotor.brake_recovery) * kin
-    aero = induced + profile
-    # Rotors keep spinning whatever energy comes back: the shaft power never falls below a
-    # quarter of the aerodynamic power of the moment.
-    mech = np.maximum(aero + parasitic + climb + accel_w, 0.25 * aero)
-    elec = mech / rotor.drivetrain_efficiency + rotor.avionics_w
-    return PowerTerms(thrust, induced, profile, parasitic, climb, accel_w, mech, elec)
+    v = np.asarray(velocity, float)
+    lead = np.broadcast_shapes(va.shape[:-1], a.shape[:-1], v.shape[:-1], np.shape(mass), np.shape(air_density),
+                               *(np.shape(getattr(rotor, f)) for f in POWER_FIELDS))
+    flat = lambda x: np.ascontiguousarray(np.broadcast_to(x, lead + (3,)).reshape(-1, 3), dtype=float)  # noqa: E731
+    one = lambda x: np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), lead).reshape(-1))  # noqa: E731
+    params = np.column_stack([one(getattr(rotor, f)) for f in POWER_FIELDS])
+    out = np.empty((8, params.shape[0]))
+    _power_loop(params, flat(va), flat(a), flat(v), one(mass), one(air_density), out)
+    return PowerTerms(*(o.reshape(lead) for o in out))
 
 
 def power_w(rotor: RotorParams, airspeed, accel, velocity, mass, air_density) -> np.ndarray:
@@ -87,4 +114,12 @@ def hover_power_w(rotor: RotorParams, mass, air_density=1.225) -> np.ndarray:
     return power_w(rotor, z, z, z, mass, air_density)
 
 
-__all__ = ["G", "PowerTerms", "thrust_vector", "power_terms", "power_w", "hover_power_w"]
+def rotor_param_matrix(rotors: list[RotorParams]) -> np.ndarray:
+    """(n, len(POWER_FIELDS)) parameters in :func:`power_scalar`'s order."""
+    return np.array([[float(getattr(r, f)) for f in POWER_FIELDS] for r in rotors])
+
+
+assert set(POWER_FIELDS) <= {f.name for f in fields(RotorParams)}
+
+__all__ = ["G", "POWER_FIELDS", "PowerTerms", "power_scalar", "power_terms", "power_w", "hover_power_w",
+           "rotor_param_matrix"]

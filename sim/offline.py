@@ -1,0 +1,145 @@
+"""Fast offline mode: fly many vehicles' missions with no MAVLink and return flight records.
+
+The fleet is stepped together by couav's flight model (``couav.energy.model.fly``, the same step
+as a MAVLink vehicle's); this module adds the world: seeded gusts and a GPS. Each flight comes back
+as two flight records sampled at the GPS fixes:
+
+- ``measured``: ``x, y, z, vx, vy, vz`` are the GPS's (what MAVLink reports, what a field log
+  holds), with the battery, mode, commanded target and speed; metadata ``extra.position = "gps"``.
+- ``truth``: the same rows with the true position and velocity, plus ``airspeed`` and the true
+  wind (``wind_x, wind_y``); metadata ``extra.position = "true"``.
+
+:meth:`SimFlight.write` puts them in ``DIR/NAME.csv`` and ``DIR/NAME.truth.csv`` (each with its JSON).
+Every random element comes from the flight's seed: the same seed gives the same flight, whatever
+other flights are flown beside it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from couav.energy.model import Mission, NavEvent, VehicleType, load_vehicle_type
+from couav.energy.model.fly import PHASE_NAMES, FleetTrajectory, fly
+from couav.geo import GeoPoint
+from couav.records import Battery, Commanded, FlightRecord, RecordMeta, write_record
+from couav.errors import ValidationError
+from sim.sensors import Gps, GpsSpec
+from sim.wind import WindField, WindSpec
+from sim.world import DEFAULT_HOME
+
+
+@dataclass
+class FlightSpec:
+    """One vehicle's flight: its mission and every condition it flies in."""
+
+    mission: Mission
+    vehicle: str | VehicleType = "quad-3s"
+    uav_id: str | None = None                   # default: uav<index+1>
+    payload_kg: float = 0.0
+    air_density: float = 1.225
+    soc: float = 1.0
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wind: WindSpec = field(default_factory=WindSpec)
+    gps: GpsSpec = field(default_factory=GpsSpec)
+    overrides: dict = field(default_factory=dict)  # dotted vehicle-type fields: {"rotor.drag_area_m2": 0.06}
+    seed: int | None = None                     # default: from simulate()'s seed and the flight's index
+
+
+@dataclass
+class SimFlight:
+    measured: FlightRecord
+    truth: FlightRecord
+    events: list[NavEvent]
+    energy_j: float                             # drawn from the battery, whole record
+    flight_time_s: float                        # take-off to touch-down (or to the end of the record)
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return self.measured.name
+
+    def write(self, directory: str | Path) -> tuple[Path, Path]:
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        return write_record(d / f"{self.name}.csv", self.measured), write_record(d / f"{self.name}.truth.csv", self.truth)
+
+
+def _columns(traj: FleetTrajectory, i: int, pos: np.ndarray, vel: np.ndarray) -> dict[str, np.ndarray]:
+    target = traj.target[:, i]
+    return {
+        "t": traj.t.copy(), "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2],
+        "vx": vel[:, 0], "vy": vel[:, 1], "vz": vel[:, 2],
+        "voltage": traj.voltage[:, i], "current": traj.current[:, i], "power": traj.power_w[:, i],
+        "payload_kg": np.full(len(traj.t), traj.payload_kg[i]),
+        "mode": np.array([PHASE_NAMES[int(p)] for p in traj.phase[:, i]], dtype=object),
+        "armed": traj.armed[:, i].astype(float),
+        "tx": target[:, 0], "ty": target[:, 1], "tz": np.maximum(target[:, 2], 0.0),  # a landing aims below 0
+        "cmd_speed": traj.cmd_speed[:, i],
+    }
+
+
+def _flight_time(traj: FleetTrajectory, i: int) -> float:
+    airborne = traj.position[:, i, 2] > 0.05
+    if not airborne.any():
+        return 0.0
+    k = np.flatnonzero(airborne)
+    return float(traj.t[min(k[-1] + 1, len(traj.t) - 1)] - traj.t[max(k[0] - 1, 0)])
+
+
+def simulate(flights: Sequence[FlightSpec], seed: int = 0, dt: float = 0.1, max_time_s: float = 3600.0,
+             home: GeoPoint = DEFAULT_HOME) -> list[SimFlight]:
+    """Fly every flight together; records are sampled at each flight's GPS rate (must be the same for all)."""
+    flights = list(flights)
+    if not flights:
+        return []
+    n = len(flights)
+    rates = {f.gps.rate_hz for f in flights}
+    if len(rates) != 1:
+        raise ValidationError(f"all flights of one run need the same GPS rate, got {sorted(rates)}", "gps.rate_hz")
+    every = round(1.0 / (rates.pop() * dt))
+    if every < 1 or abs(every * dt * next(iter({f.gps.rate_hz for f in flights})) - 1.0) > 1e-6:
+        raise ValidationError(f"dt {dt} s must divide the GPS period", "dt")
+    root = np.random.SeedSequence(seed)
+    seeds = [f.seed if f.seed is not None else int(s.generate_state(1)[0]) for f, s in zip(flights, root.spawn(n))]
+    types = []
+    for k, f in enumerate(flights):
+        vt = load_vehicle_type(f.vehicle)
+        types.append(vt.with_overrides(f.overrides) if f.overrides else vt)
+    steps = int(np.ceil(max_time_s / dt))
+    worlds = [np.random.SeedSequence(s).spawn(2) for s in seeds]
+    calm = all(f.wind.gust_std_mps == 0 for f in flights)
+    if calm:
+        wind = np.stack([f.wind.steady_enu for f in flights])
+    else:
+        wind = np.concatenate([WindField(f.wind, 1, w[0]).series(dt, steps) for f, w in zip(flights, worlds)], axis=1)
+    traj = fly(types, [f.mission for f in flights], dt=dt, payload_kg=[f.payload_kg for f in flights],
+               air_density=[f.air_density for f in flights], soc=[f.soc for f in flights],
+               start=[f.start for f in flights], wind=wind, max_time_s=max_time_s, record_every=every)
+    out = []
+    for i, (f, vt, s, w) in enumerate(zip(flights, types, seeds, worlds)):
+        gps = Gps(f.gps, 1, w[1])
+        mpos, mvel = gps.series(traj.t, traj.position[:, i:i + 1], traj.velocity[:, i:i + 1])
+        name = f.uav_id or f"uav{i + 1}"
+        m = f.mission
+        meta = dict(uav_id=name, uav_type=vt.name, source="sim", mass_kg=vt.mass_kg, payload_kg=f.payload_kg,
+                    battery=Battery(vt.battery.cells, vt.battery.capacity_mah), origin=home.as_dict(),
+                    commanded=Commanded(m.speed_mps if m.speed_mps is not None else vt.limits.speed_h_mps,
+                                        [list(map(float, p)) for p in m.waypoints], m.hold_s))
+        common = {"seed": s, "air_density": f.air_density, "wind": asdict(f.wind), "gps": asdict(f.gps),
+                  "overrides": dict(f.overrides), "dt": dt, "pair": name}
+        measured = FlightRecord(_columns(traj, i, mpos[:, 0], mvel[:, 0]),
+                                RecordMeta(**meta, notes="couav offline simulation: GPS-measured position",
+                                           extra={**common, "position": "gps"}), name)
+        tcols = _columns(traj, i, traj.position[:, i], traj.velocity[:, i])
+        tcols.update(airspeed=traj.airspeed()[:, i], wind_x=traj.wind[:, i, 0], wind_y=traj.wind[:, i, 1])
+        truth = FlightRecord(tcols, RecordMeta(**meta, notes="couav offline simulation: true position",
+                                               extra={**common, "position": "true"}), f"{name}.truth")
+        out.append(SimFlight(measured, truth, traj.events[i], float(traj.energy_j[i]), _flight_time(traj, i), s))
+    return out
+
+
+__all__ = ["FlightSpec", "SimFlight", "simulate"]
