@@ -1,0 +1,216 @@
+"""N simulated MAVLink vehicles in one process: one asyncio loop, fixed physics steps.
+
+Vehicle i (1-based) has MAVLink system id i and its own UDP socket on 127.0.0.1; it
+sends to 127.0.0.1:(base_port + i), where an agent listens with
+``udpin://127.0.0.1:<base_port + i>``, and answers whatever address packets come from.
+Physics steps at a fixed ``dt`` of vehicle time for every vehicle together, paced by
+:class:`sim.clock.SimClock`; telemetry goes out between steps.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from couav.errors import ValidationError
+from couav.geo import GeoPoint, LocalFrame
+from couav.records import Battery, RecordMeta, RecordWriter
+from sim.clock import SimClock
+from sim.mavlink.vehicle import MavlinkVehicle
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich)
+DEFAULT_BASE_PORT = 14540
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    uavs: int = 1
+    base_port: int = DEFAULT_BASE_PORT
+    home: GeoPoint = DEFAULT_HOME
+    spacing_m: float = 5.0
+    vehicle_type: str = "quad-3s"
+    wind_enu: tuple[float, float] = (0.0, 0.0)  # m/s, the direction the air moves toward
+    speedup: float = 1.0
+    seed: int = 0
+    record_dir: Path | None = None
+    record_hz: float = 10.0
+    dt: float = 0.02
+    max_wall_hz: float = 50.0
+    host: str = "127.0.0.1"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.uavs, int) or not 1 <= self.uavs <= 250:
+            raise ValidationError(f"uavs must be an integer in 1..250, got {self.uavs!r}", "uavs")
+        if not 0 <= self.base_port <= 65535 - self.uavs:
+            raise ValidationError(f"base port {self.base_port} + {self.uavs} vehicles leaves 1..65535", "base_port")
+        if not (math.isfinite(self.spacing_m) and self.spacing_m >= 0):
+            raise ValidationError(f"spacing must be >= 0 m, got {self.spacing_m!r}", "spacing")
+        if not all(math.isfinite(w) for w in self.wind_enu) or math.hypot(*self.wind_enu) > 40:
+            raise ValidationError(f"wind must be finite and at most 40 m/s, got {self.wind_enu!r}", "wind")
+        if not (math.isfinite(self.record_hz) and 0 < self.record_hz <= 1 / self.dt):
+            raise ValidationError(f"record rate must be in (0, {1 / self.dt:g}] Hz", "record_hz")
+
+    def address(self, system_id: int) -> str:
+        """The URL an agent gives MAVSDK to reach vehicle ``system_id``."""
+        return f"udpin://{self.host}:{self.base_port + system_id}"
+
+
+def grid_positions(n: int, spacing: float) -> list[np.ndarray]:
+    """n start positions on a square grid of ``spacing`` metres centred on home (ENU, on the ground)."""
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    out = []
+    for i in range(n):
+        r, c = divmod(i, cols)
+        out.append(np.array([(c - (cols - 1) / 2) * spacing, (r - (rows - 1) / 2) * spacing, 0.0]))
+    return out
+
+
+BodyFactory = Callable[[FleetConfig, int, np.ndarray], object]
+
+
+def _default_body(config: FleetConfig, system_id: int, position: np.ndarray):
+    from sim.mavlink.bodies import make_body
+
+    return make_body(config, system_id, position)
+
+
+class _Endpoint(asyncio.DatagramProtocol):
+    def __init__(self, vehicle_ref: list) -> None:
+        self._ref = vehicle_ref
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        if self._ref:
+            self._ref[0].datagram(data, addr)
+
+    def error_received(self, exc) -> None:  # ICMP port unreachable while no agent listens: normal
+        pass
+
+
+class Fleet:
+    """The vehicles, their sockets and their records. ``run`` until ``stop`` is set."""
+
+    def __init__(self, config: FleetConfig, body_factory: BodyFactory = _default_body) -> None:
+        self.config = config
+        self.frame = LocalFrame(config.home)
+        self.clock = SimClock(speedup=config.speedup, dt=config.dt)
+        self.vehicles: list[MavlinkVehicle] = []
+        self._transports: list[asyncio.DatagramTransport] = []
+        self._writers: list[tuple[RecordWriter, RecordWriter]] = []
+        self._body_factory = body_factory
+        self._next_record = 0.0
+        self._unix_epoch = time.time()
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        positions = grid_positions(self.config.uavs, self.config.spacing_m)
+        bodies = [self._body_factory(self.config, i + 1, positions[i]) for i in range(self.config.uavs)]
+        try:
+            for i, body in enumerate(bodies):
+                sysid = i + 1
+                ref: list = []
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                sock.bind((self.config.host, 0))
+                transport, _ = await loop.create_datagram_endpoint(lambda r=ref: _Endpoint(r), sock=sock)
+                self._transports.append(transport)
+                vehicle = MavlinkVehicle(
+                    sysid, body, self.frame, self.clock, (self.config.host, self.config.base_port + sysid),
+                    transport.sendto, vehicle_type=getattr(body, "mav_type", 2), seed=self.config.seed,
+                    max_wall_hz=self.config.max_wall_hz, unix_epoch=self._unix_epoch)
+                ref.append(vehicle)
+                self.vehicles.append(vehicle)
+            if self.config.record_dir is not None:
+                for v in self.vehicles:
+                    self._writers.append(self._open_records(v))
+        except BaseException:
+            self.close()
+            raise
+
+    def _open_records(self, v: MavlinkVehicle) -> tuple[RecordWriter, RecordWriter]:
+        b = v.body
+        meta = RecordMeta(uav_id=f"uav{v.system_id}", uav_type=self.config.vehicle_type, source="sim",
+                          mass_kg=getattr(b, "mass_kg", None), payload_kg=getattr(b, "payload_kg", 0.0),
+                          battery=Battery(int(b.cells), float(b.capacity_mah)), origin=self.config.home.as_dict(),
+                          notes="couav sim (MAVLink): true position, local ENU from origin")
+        d = Path(self.config.record_dir)
+        true = RecordWriter(d / f"uav{v.system_id}.csv",
+                            ["t", "x", "y", "z", "vx", "vy", "vz", "voltage", "current", "power", "airspeed",
+                             "wind_x", "wind_y", "payload_kg", "mode", "armed", "tx", "ty", "tz", "cmd_speed"], meta)
+        gmeta = RecordMeta(**{**meta.__dict__, "notes": "couav sim (MAVLink): measured (GPS) position, as reported over MAVLink", "extra": {}})
+        measured = RecordWriter(d / f"uav{v.system_id}.gps.csv", ["t", "lat", "lon", "alt", "vx", "vy", "vz"], gmeta)
+        return true, measured
+
+    def _record(self) -> None:
+        t = self.clock.now
+        for v, (true, measured) in zip(self.vehicles, self._writers):
+            b, ap = v.body, v.autopilot
+            p, vel, w = b.position, b.velocity, b.wind
+            tgt = ap.target
+            air = vel - w
+            true.write_row({
+                "t": t, "x": p[0], "y": p[1], "z": p[2], "vx": vel[0], "vy": vel[1], "vz": vel[2],
+                "voltage": b.voltage, "current": b.current, "power": b.power_w,
+                "airspeed": float(np.linalg.norm(air)), "wind_x": w[0], "wind_y": w[1],
+                "payload_kg": getattr(b, "payload_kg", 0.0), "mode": ap.mode.label, "armed": ap.armed,
+                "tx": None if tgt is None else tgt[0], "ty": None if tgt is None else tgt[1],
+                "tz": None if tgt is None else tgt[2], "cmd_speed": ap.cruise_speed})
+            fix = b.gps()
+            if fix.ok:
+                lat, lon, alt = self.frame.to_geodetic(*(float(c) for c in fix.position))
+                measured.write_row({"t": t, "lat": float(lat), "lon": float(lon), "alt": float(alt),
+                                    "vx": fix.velocity[0], "vy": fix.velocity[1], "vz": fix.velocity[2]})
+
+    def step(self, n: int = 1) -> None:
+        """Advance every vehicle by ``n`` physics steps (recording as due)."""
+        dt = self.clock.dt
+        for _ in range(n):
+            for v in self.vehicles:
+                v.step(dt)
+            self.clock.advance()
+            if self._writers and self.clock.now + 1e-9 >= self._next_record:
+                self._record()
+                self._next_record += 1.0 / self.config.record_hz
+
+    async def run(self, stop: asyncio.Event) -> None:
+        """Step and stream in real time (times the speed-up) until ``stop`` is set."""
+        max_catch_up = max(1, int(0.1 * self.config.speedup / self.clock.dt))
+        while not stop.is_set():
+            n = min(self.clock.steps_due(), max_catch_up)
+            if n:
+                self.step(n)
+            wall = time.monotonic()
+            for v in self.vehicles:
+                v.send_due(wall)
+            await asyncio.sleep(min(0.01, max(0.001, self.clock.wall_until_next_step())))
+
+    def close(self) -> None:
+        for true, measured in self._writers:
+            true.close()
+            measured.close()
+        self._writers.clear()
+        for t in self._transports:
+            t.close()
+        self._transports.clear()
+
+
+async def run_fleet(config: FleetConfig, stop: asyncio.Event, on_ready: Callable[["Fleet"], None] | None = None,
+                    body_factory: BodyFactory = _default_body) -> None:
+    """Open the fleet, call ``on_ready``, fly until ``stop``; always closes sockets and records."""
+    fleet = Fleet(config, body_factory)
+    await fleet.open()
+    try:
+        if on_ready is not None:
+            on_ready(fleet)
+        await fleet.run(stop)
+    finally:
+        fleet.close()

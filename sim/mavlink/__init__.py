@@ -1,0 +1,1 @@
+"""MAVLink vehicles that MAVSDK flies like PX4: protocol, modes, parameters, missions."""

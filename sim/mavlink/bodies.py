@@ -1,0 +1,154 @@
+"""The body a MAVLink vehicle flies: ``sim.world.SimulatedUAV`` seen through :class:`Airframe`.
+
+Two things a real PX4 has that the world does not, added here:
+
+* an *estimate*: PX4 reports (and flies) its EKF estimate, not raw GPS. Here the estimate is
+  the true position plus a low-passed GPS error (time constant ``EST_TAU_S``): the GPS's slow
+  bias stays, its white noise is smoothed away, as an EKF fusing IMU and baro would.
+* flying the estimate: a go-to target is an estimated position, so the body is steered to
+  ``target - estimate_error``. The reported position therefore converges on the target and the
+  true track carries the GPS error, as with a real vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pymavlink.dialects.v20 import common as C
+
+from couav.energy.model import hover_power_w
+from sim.mavlink.airframe import GpsFix
+from sim.world import SimulatedUAV, UAVConfig
+from sim.wind import WindSpec
+
+EST_TAU_S = 1.0
+RETARGET_M = 0.2  # re-steer a go-to when the estimate error has moved this much
+
+_MAV_TYPES = {3: C.MAV_TYPE_TRICOPTER, 4: C.MAV_TYPE_QUADROTOR, 6: C.MAV_TYPE_HEXAROTOR, 8: C.MAV_TYPE_OCTOROTOR}
+
+
+def wind_spec(wind_enu, gust_std_mps: float = 0.0) -> WindSpec:
+    """An ENU wind vector (toward) as the world's spec (speed, where it blows from)."""
+    e, n = float(wind_enu[0]), float(wind_enu[1])
+    speed = math.hypot(e, n)
+    from_deg = math.degrees(math.atan2(-e, -n)) % 360.0 if speed > 0 else 0.0
+    return WindSpec(speed_mps=speed, from_deg=from_deg, gust_std_mps=gust_std_mps)
+
+
+class WorldAirframe:
+    """A :class:`SimulatedUAV` as the autopilot's :class:`~sim.mavlink.airframe.Airframe`."""
+
+    def __init__(self, uav: SimulatedUAV) -> None:
+        self.uav = uav
+        self.model = uav.model
+        vt = uav.vehicle_type
+        self.vehicle_type = vt
+        self.mav_type = _MAV_TYPES.get(vt.rotor.rotors, C.MAV_TYPE_GENERIC)
+        self.payload_kg = float(uav.config.payload_kg)
+        self.hover_power_w = float(np.asarray(hover_power_w(vt.rotor, vt.mass_kg + self.payload_kg, uav.config.air_density)))
+        self._err = np.zeros(3)
+        self._have_err = False
+        self._goal: tuple[np.ndarray, float | None, float | None, float | None] | None = None
+        self._goal_err = np.zeros(3)
+        self._gps_failed = False
+        self._drain = 1.0
+        self._update_err(1.0)
+
+    # --- what the autopilot reads ----------------------------------------------------
+    position = property(lambda s: s.model.position)
+    velocity = property(lambda s: s.model.velocity)
+    on_ground = property(lambda s: s.model.on_ground)
+    attitude = property(lambda s: s.model.attitude)  # roll, pitch, yaw from north clockwise
+    soc = property(lambda s: s.model.battery.soc)
+    voltage = property(lambda s: s.model.battery.voltage)
+    current = property(lambda s: s.model.battery.current)
+    power_w = property(lambda s: s.model.power_w)
+    wind = property(lambda s: s.model.wind)
+    cells = property(lambda s: s.model.battery.cells)
+    capacity_mah = property(lambda s: s.model.battery.capacity_mah)
+    mass_kg = property(lambda s: float(s.vehicle_type.mass_kg))
+
+    @property
+    def estimate(self) -> np.ndarray:
+        return self.model.position + self._err
+
+    def gps(self) -> GpsFix:
+        spec = self.uav.gps.specs[0]
+        ok = not self._gps_failed and bool(np.all(np.isfinite(self.uav.measured_position)))
+        return GpsFix(self.estimate, self.model.velocity + (self.uav.measured_velocity - self.model.velocity) * 0.3,
+                      ok, spec.satellites if ok else 0, spec.eph_m, spec.epv_m, raw=self.uav.measured_position)
+
+    def param_defaults(self) -> dict[str, float]:
+        """PX4 parameters that describe this vehicle type, so MAVLink flies it like the offline model."""
+        lim, nav = self.vehicle_type.limits, self.vehicle_type.nav
+        return {"MPC_XY_CRUISE": lim.speed_h_mps, "MPC_XY_VEL_MAX": lim.max_speed_h_mps,
+                "MPC_Z_VEL_MAX_UP": lim.speed_up_mps, "MPC_TKO_SPEED": lim.speed_up_mps,
+                "MPC_Z_VEL_MAX_DN": lim.speed_down_mps, "MPC_LAND_SPEED": lim.land_speed_mps,
+                "NAV_ACC_RAD": nav.acceptance_radius_m}
+
+    # --- faults ------------------------------------------------------------------------
+    def set_soc(self, soc: float) -> None:
+        # The model's battery view is read-only; its state array is the one place soc lives.
+        self.model.fleet.soc[self.model.index] = float(soc)
+
+    def set_drain_factor(self, factor: float) -> None:
+        self._drain = float(factor)
+
+    def set_gps_failed(self, failed: bool) -> None:
+        self._gps_failed = bool(failed)
+
+    # --- commands ----------------------------------------------------------------------
+    def goto(self, target, speed_h=None, speed_up=None, speed_down=None) -> None:
+        t = np.asarray(target, float)
+        self._goal = (t, speed_h, speed_up, speed_down)
+        self._goal_err = self._err.copy()
+        self._steer()
+
+    def _steer(self) -> None:
+        t, h, up, down = self._goal
+        aim = t - self._goal_err
+        if t[2] > 0:
+            aim[2] = max(aim[2], 0.0)
+        self.model.goto(aim, h, up, down)
+
+    def hold(self) -> None:
+        self._goal = None
+        self.model.hold()
+
+    def land(self, speed: float | None = None) -> None:
+        self._goal = None
+        self.model.land(speed)
+
+    def step(self, dt: float, armed: bool) -> None:
+        m = self.model
+        if m.armed != armed:
+            m.armed = armed
+        soc0 = m.battery.soc
+        self.uav.step(dt)
+        if self._drain != 1.0:
+            used = soc0 - m.battery.soc
+            self.set_soc(max(0.0, m.battery.soc - (self._drain - 1.0) * used))
+        self._update_err(dt)
+        if self._goal is not None and np.linalg.norm(self._err - self._goal_err) > RETARGET_M:
+            self._goal_err = self._err.copy()
+            self._steer()
+
+    def _update_err(self, dt: float) -> None:
+        meas = self.uav.measured_position
+        if not np.all(np.isfinite(meas)) or self._gps_failed:
+            return
+        e = meas - self.model.position
+        if not self._have_err:
+            self._err, self._have_err = e, True
+        else:
+            self._err += (e - self._err) * min(1.0, dt / EST_TAU_S)
+
+
+def make_body(config, system_id: int, position: np.ndarray) -> WorldAirframe:
+    """The world body of vehicle ``system_id`` of a :class:`sim.fleet.FleetConfig`."""
+    uav = SimulatedUAV(UAVConfig(uav_id=f"uav{system_id}", vehicle=config.vehicle_type,
+                                 position=tuple(float(c) for c in position), home=config.home,
+                                 wind=wind_spec(config.wind_enu, getattr(config, "gust_std_mps", 0.0)),
+                                 seed=config.seed * 1000 + system_id))
+    return WorldAirframe(uav)

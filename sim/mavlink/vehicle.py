@@ -1,0 +1,641 @@
+"""One simulated PX4 vehicle on MAVLink: its system id, its UDP peer(s), its streams.
+
+It answers what MAVSDK asks the way PX4 does (commands with COMMAND_ACK, parameters,
+missions, message requests and intervals, PING, TIMESYNC) and streams telemetry at
+rates given in vehicle time. Rates are capped in wall time (``max_wall_hz``) so that a
+high speed-up does not turn into thousands of packets per second, and the heartbeat is
+kept at least at 1 Hz of wall time whatever the speed-up, because MAVSDK's connection
+timeout (3 s) runs on the wall clock.
+
+Messages addressed to another system, or to a component other than the autopilot, are
+ignored.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import random
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as C
+
+from couav.errors import ValidationError
+from couav.geo import LocalFrame
+from sim.clock import SimClock
+from sim.mavlink.airframe import Airframe
+from sim.mavlink.autopilot import ACCEPTED, DENIED, UNSUPPORTED, Autopilot, Events
+from sim.mavlink.mission import FENCE, MISSION, MissionServer
+from sim.mavlink.params import ParamStore
+from sim.mavlink.px4_modes import FlightMode, from_main_sub
+
+log = logging.getLogger(__name__)
+
+AUTOPILOT_COMPONENT = C.MAV_COMP_ID_AUTOPILOT1
+PX4_VERSION = (1, 15, 0)
+
+# Default stream rates in vehicle Hz, close to PX4's "normal" UDP profile.
+DEFAULT_RATES_HZ: dict[int, float] = {
+    C.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    C.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    C.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
+    C.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+    C.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 5.0,
+    C.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
+    C.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    C.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    C.MAVLINK_MSG_ID_ALTITUDE: 2.0,
+    C.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    C.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    C.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+}
+# Messages that can be streamed or sent once on request.
+STREAMABLE = frozenset(DEFAULT_RATES_HZ)
+ONE_SHOT = frozenset({C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, C.MAVLINK_MSG_ID_FLIGHT_INFORMATION})
+
+SENSORS = (C.MAV_SYS_STATUS_SENSOR_3D_GYRO | C.MAV_SYS_STATUS_SENSOR_3D_ACCEL | C.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | C.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | C.MAV_SYS_STATUS_SENSOR_GPS
+           | C.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | C.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | C.MAV_SYS_STATUS_SENSOR_YAW_POSITION | C.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | C.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | C.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | C.MAV_SYS_STATUS_AHRS | C.MAV_SYS_STATUS_SENSOR_BATTERY | C.MAV_SYS_STATUS_PREARM_CHECK)
+
+CAPABILITIES = (C.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | C.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | C.MAV_PROTOCOL_CAPABILITY_MISSION_INT | C.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | C.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | C.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | C.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | C.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+
+Send = Callable[[bytes, tuple[str, int]], None]
+
+
+@dataclass
+class _Stream:
+    interval_s: float  # vehicle seconds; <= 0 means off
+    next_sim: float = 0.0
+    last_wall: float = -math.inf
+
+
+@dataclass
+class Command:
+    """COMMAND_LONG and COMMAND_INT as one thing (x, y in degrees for global frames)."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    frame: int | None = None  # COMMAND_INT only
+
+    @classmethod
+    def from_msg(cls, m) -> "Command":
+        if m.get_type() == "COMMAND_INT":
+            glob = m.frame in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                               C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                               C.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+            x = m.x * 1e-7 if glob else float(m.x)
+            y = m.y * 1e-7 if glob else float(m.y)
+            return cls(m.command, (m.param1, m.param2, m.param3, m.param4, x, y, m.z), m.frame)
+        return cls(m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7))
+
+
+class MavlinkVehicle:
+    """The MAVLink face of one simulated vehicle. Fed datagrams, sends datagrams."""
+
+    def __init__(self, system_id: int, body: Airframe, frame: LocalFrame, clock: SimClock,
+                 peer: tuple[str, int], send: Send, *, vehicle_type: int = C.MAV_TYPE_QUADROTOR,
+                 seed: int = 0, max_wall_hz: float = 50.0, param_overrides: dict[str, float] | None = None,
+                 unix_epoch: float | None = None) -> None:
+        if not 1 <= system_id <= 250:
+            raise ValidationError(f"system id must be in 1..250, got {system_id}", "system_id")
+        self.system_id = system_id
+        self.body = body
+        self.frame = frame
+        self.clock = clock
+        self.vehicle_type = vehicle_type
+        self.peers: list[tuple[str, int]] = [peer]
+        self._send_raw = send
+        self._rng = random.Random(seed * 7919 + system_id)
+        self.max_wall_hz = max_wall_hz
+        self._unix_epoch = time.time() if unix_epoch is None else unix_epoch
+        self._mav = C.MAVLink(None, srcSystem=system_id, srcComponent=AUTOPILOT_COMPONENT)
+        self._mav.robust_parsing = True
+        self._parser = C.MAVLink(None, srcSystem=system_id, srcComponent=AUTOPILOT_COMPONENT)
+        self._parser.robust_parsing = True
+        defaults = body.param_defaults() if hasattr(body, "param_defaults") else {}
+        self.params = ParamStore(overrides={"MAV_SYS_ID": system_id, **defaults, **(param_overrides or {})})
+        self.autopilot = Autopilot(body, frame, self.params, Events(
+            text=self.send_text, mission_current=lambda seq: self._send_mission_current(),
+            item_reached=self._send_item_reached, home_changed=lambda: self._queue_now(C.MAVLINK_MSG_ID_HOME_POSITION)),
+            gcs_silence=lambda: time.monotonic() - self._last_gcs_wall)
+        self._last_gcs_wall = time.monotonic()
+        self.missions = MissionServer(self.send, self._mission_changed)
+        self.origin_local = np.array(body.gps().position, float)  # the EKF origin LOCAL_POSITION_NED is relative to
+        self._streams = {mid: _Stream(1.0 / hz) for mid, hz in DEFAULT_RATES_HZ.items()}
+        self._link_off_until = -math.inf
+        self._pending_link_off = 0.0
+        self._takeoff_time_unix_us = 0
+        self._arming_time_unix_us = 0
+        self.packets_in = self.packets_out = 0
+        self._after_ack: list[int] = []
+        self._wire_params()
+
+    # --- parameters with side effects ------------------------------------------------
+    def _wire_params(self) -> None:
+        p = self.params
+        p.on_set("SIM_BAT_SOC", lambda n, v: v >= 0 and self.body.set_soc(v))
+        p.on_set("SIM_BAT_DRAIN", lambda n, v: self.body.set_drain_factor(v))
+        p.on_set("SIM_GPS_FAIL", lambda n, v: self.body.set_gps_failed(bool(v)))
+        p.on_set("SIM_LINK_OFF_S", lambda n, v: setattr(self, "_pending_link_off", v))
+        p.on_set("MPC_XY_CRUISE", lambda n, v: setattr(self.autopilot, "cruise_speed", v))
+
+    @property
+    def link_up(self) -> bool:
+        return self.clock.now >= self._link_off_until
+
+    # --- sending -----------------------------------------------------------------------
+    def send(self, msg) -> None:
+        if not self.link_up:
+            return
+        data = msg.pack(self._mav)
+        for peer in self.peers:
+            if self.params.get("SIM_LINK_LOSS") > 0 and self._rng.random() < self.params.get("SIM_LINK_LOSS"):
+                continue
+            self._send_raw(data, peer)
+            self.packets_out += 1
+
+    def send_text(self, severity: int, text: str) -> None:
+        self.send(C.MAVLink_statustext_message(severity, text[:50].encode()))
+
+    # --- receiving ---------------------------------------------------------------------
+    def datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        """One UDP datagram from ``addr``: parse and handle every message in it."""
+        if not self.link_up:
+            return
+        loss = self.params.get("SIM_LINK_LOSS")
+        if loss > 0 and self._rng.random() < loss:
+            return
+        try:
+            msgs = self._parser.parse_buffer(data) or []
+        except Exception as e:  # a malformed packet must never stop the vehicle
+            log.debug("uav%d: bad packet from %s: %s", self.system_id, addr, e)
+            return
+        for m in msgs:
+            if m.get_type() == "BAD_DATA" or m.get_srcSystem() == self.system_id:
+                continue
+            tgt_sys = getattr(m, "target_system", 0)
+            tgt_comp = getattr(m, "target_component", 0)
+            if tgt_sys not in (0, self.system_id) or tgt_comp not in (0, AUTOPILOT_COMPONENT):
+                continue
+            if addr not in self.peers:
+                self.peers.append(addr)
+            self.packets_in += 1
+            handler = self._HANDLERS.get(m.get_type())
+            if handler is not None:
+                try:
+                    handler(self, m)
+                except Exception:  # a bug in one handler must not take the vehicle down
+                    log.exception("uav%d: handling %s failed", self.system_id, m.get_type())
+        if self._pending_link_off > 0:
+            self._link_off_until = self.clock.now + self._pending_link_off
+            self._pending_link_off = 0.0
+
+    def _on_heartbeat(self, m) -> None:
+        if m.type == C.MAV_TYPE_GCS or m.autopilot == C.MAV_AUTOPILOT_INVALID:
+            self._last_gcs_wall = time.monotonic()
+            self.autopilot.gcs_heartbeat()
+
+    def _on_command(self, m) -> None:
+        cmd = Command.from_msg(m)
+        result, _ = self._execute(cmd)
+        self.send(C.MAVLink_command_ack_message(cmd.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+        # Requested messages go after the ACK, as PX4 sends them.
+        for mid in self._after_ack:
+            self._send_message(mid, m.get_srcSystem(), m.get_srcComponent())
+        self._after_ack = []
+
+    def _execute(self, cmd: Command) -> tuple[int, str]:
+        ap = self.autopilot
+        p = cmd.params
+        c = cmd.command
+        if c == C.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = abs(p[1] - 21196.0) < 0.5
+            return ap.arm(force) if p[0] >= 0.5 else ap.disarm(force)
+        if c == C.MAV_CMD_NAV_TAKEOFF:
+            return ap.takeoff(p[6] if math.isfinite(p[6]) else None)
+        if c == C.MAV_CMD_NAV_LAND:
+            return ap.land()
+        if c == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return ap.start_rtl()
+        if c == C.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return DENIED, "only PX4 custom modes are supported"
+            mode = from_main_sub(int(p[1]), int(p[2]))
+            if mode is None:
+                return UNSUPPORTED, f"mode {int(p[1])}/{int(p[2])} is not simulated"
+            return ap.set_mode(mode)
+        if c == C.MAV_CMD_DO_REPOSITION:
+            return ap.reposition(self._global_target(cmd), p[0] if p[0] > 0 else None)
+        if c == C.MAV_CMD_DO_CHANGE_SPEED:
+            return ap.change_speed(int(p[0]), p[1])
+        if c == C.MAV_CMD_MISSION_START:
+            first = int(p[0]) if math.isfinite(p[0]) and p[0] > 0 else None
+            return ap.start_mission(first)
+        if c == C.MAV_CMD_DO_SET_MISSION_CURRENT:
+            return ap.set_mission_current(int(p[0]))
+        if c == C.MAV_CMD_DO_SET_HOME:
+            return self._set_home(cmd)
+        if c == C.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(int(p[0]), p[1])
+        if c == C.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = int(p[0])
+            if mid not in self._streams:
+                return DENIED, "not a stream"
+            s = self._streams[mid]
+            self.send(C.MAVLink_message_interval_message(mid, int(s.interval_s * 1e6) if s.interval_s > 0 else -1))
+            return ACCEPTED, ""
+        if c == C.MAV_CMD_REQUEST_MESSAGE:
+            return self._request(int(p[0]))
+        if c == C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._request(C.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        if c == C.MAV_CMD_REQUEST_FLIGHT_INFORMATION:
+            return self._request(C.MAVLINK_MSG_ID_FLIGHT_INFORMATION)
+        return UNSUPPORTED, ""
+
+    def _global_target(self, cmd: Command) -> np.ndarray | None:
+        lat, lon, alt = cmd.params[4], cmd.params[5], cmd.params[6]
+        relative = cmd.frame in (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        cur = self.autopilot.pos
+        if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0 and lon == 0):
+            e, n = cur[0], cur[1]
+        else:
+            e, n, _ = (float(v) for v in self.frame.to_enu(lat, lon, self.frame.origin.alt))
+        if math.isfinite(alt):
+            amsl = alt + self.autopilot.home_geo.alt if relative else alt
+            u = amsl - self.frame.origin.alt
+        else:
+            u = cur[2]
+        return np.array([e, n, u])
+
+    def _set_home(self, cmd: Command) -> tuple[int, str]:
+        ap = self.autopilot
+        if cmd.params[0] >= 0.5:
+            ap.home_local = np.array(ap.pos, float)
+        else:
+            t = self._global_target(cmd)
+            ap.home_local = t
+        self._queue_now(C.MAVLINK_MSG_ID_HOME_POSITION)
+        return ACCEPTED, ""
+
+    def _set_interval(self, mid: int, interval_us: float) -> tuple[int, str]:
+        if mid not in self._streams:
+            return DENIED, f"message {mid} is not streamed by this vehicle"
+        s = self._streams[mid]
+        if interval_us == 0:
+            hz = DEFAULT_RATES_HZ[mid]
+            s.interval_s = 1.0 / hz
+        elif interval_us < 0:
+            if mid == C.MAVLINK_MSG_ID_HEARTBEAT:
+                return DENIED, "the heartbeat cannot be stopped"
+            s.interval_s = 0.0
+        else:
+            s.interval_s = interval_us * 1e-6
+        s.next_sim = self.clock.now
+        return ACCEPTED, ""
+
+    def _request(self, mid: int) -> tuple[int, str]:
+        if mid in STREAMABLE or mid in ONE_SHOT:
+            self._after_ack = self._after_ack + [mid]
+            return ACCEPTED, ""
+        return UNSUPPORTED, f"message {mid} is not provided"
+
+    # --- parameters --------------------------------------------------------------------
+    def _param_value(self, name: str, dest: tuple[int, int] | None = None) -> None:
+        value, mav_type = self.params.wire_value(name)
+        self.send(C.MAVLink_param_value_message(name.encode(), value, mav_type, len(self.params), self.params.index(name)))
+
+    def _on_param_request_list(self, m) -> None:
+        for name in self.params.names():
+            self._param_value(name)
+
+    def _on_param_request_read(self, m) -> None:
+        name = self.params.name_at(m.param_index) if m.param_index >= 0 else _param_name(m.param_id)
+        if name is not None and name in self.params:
+            self._param_value(name)
+        # An unknown name gets no answer, as from PX4: the client times out.
+
+    def _on_param_set(self, m) -> None:
+        name = _param_name(m.param_id)
+        if name not in self.params:
+            self.send_text(C.MAV_SEVERITY_ERROR, f"Parameter {name} does not exist")
+            return
+        spec = self.params.spec(name)
+        if m.param_type != spec.mav_type:
+            self.send_text(C.MAV_SEVERITY_ERROR, f"Parameter {name}: wrong type {m.param_type}")
+        else:
+            try:
+                self.params.set(name, ParamStore.from_wire(m.param_value, m.param_type))
+            except ValidationError as e:
+                self.send_text(C.MAV_SEVERITY_ERROR, str(e))
+        self._param_value(name)  # the stored value: equal to the request only if it was taken
+
+    # --- missions ----------------------------------------------------------------------
+    def _mission_changed(self, mission_type: int) -> None:
+        self.autopilot.mission_changed(mission_type, self.missions.plans[mission_type])
+
+    def _on_mission_count(self, m) -> None:
+        self.missions.handle_count(m, time.monotonic())
+
+    def _on_mission_item(self, m) -> None:
+        self.missions.handle_item(m, time.monotonic())
+
+    def _on_mission_request_list(self, m) -> None:
+        self.missions.handle_request_list(m)
+
+    def _on_mission_request(self, m) -> None:
+        self.missions.handle_request(m)
+
+    def _on_mission_clear_all(self, m) -> None:
+        self.missions.handle_clear_all(m)
+
+    def _on_mission_set_current(self, m) -> None:
+        result, _ = self.autopilot.set_mission_current(m.seq)
+        self._send_mission_current()
+
+    def _send_mission_current(self) -> None:
+        ap = self.autopilot
+        n = len(ap.mission_items)
+        if n == 0:
+            state = C.MISSION_STATE_NO_MISSION
+        elif ap.mission_finished:
+            state = C.MISSION_STATE_COMPLETE
+        elif ap.mode == FlightMode.MISSION and ap.armed:
+            state = C.MISSION_STATE_ACTIVE
+        elif ap.mission_current > 0:
+            state = C.MISSION_STATE_PAUSED
+        else:
+            state = C.MISSION_STATE_NOT_STARTED
+        mode = 1 if ap.mode == FlightMode.MISSION else 2
+        self.send(C.MAVLink_mission_current_message(ap.mission_current, n, state, mode))
+
+    def _send_item_reached(self, seq: int) -> None:
+        self.send(C.MAVLink_mission_item_reached_message(seq))
+
+    # --- PING, TIMESYNC, legacy SET_MODE ----------------------------------------------------
+    def _on_ping(self, m) -> None:
+        if m.target_system == 0 and m.target_component == 0:
+            self.send(C.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()))
+
+    def _on_timesync(self, m) -> None:
+        if m.tc1 == 0:
+            self.send(C.MAVLink_timesync_message(self.clock.boot_us() * 1000, m.ts1))
+
+    def _on_set_mode(self, m) -> None:
+        mode = from_main_sub((m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF)
+        if m.base_mode & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and mode is not None:
+            self.autopilot.set_mode(mode)
+
+    _HANDLERS: dict[str, Callable] = {
+        "HEARTBEAT": _on_heartbeat,
+        "COMMAND_LONG": _on_command,
+        "COMMAND_INT": _on_command,
+        "PARAM_REQUEST_LIST": _on_param_request_list,
+        "PARAM_REQUEST_READ": _on_param_request_read,
+        "PARAM_SET": _on_param_set,
+        "MISSION_COUNT": _on_mission_count,
+        "MISSION_ITEM_INT": _on_mission_item,
+        "MISSION_ITEM": _on_mission_item,
+        "MISSION_REQUEST_LIST": _on_mission_request_list,
+        "MISSION_REQUEST_INT": _on_mission_request,
+        "MISSION_REQUEST": _on_mission_request,
+        "MISSION_CLEAR_ALL": _on_mission_clear_all,
+        "MISSION_SET_CURRENT": _on_mission_set_current,
+        "PING": _on_ping,
+        "TIMESYNC": _on_timesync,
+        "SET_MODE": _on_set_mode,
+    }
+
+    # --- time ----------------------------------------------------------------------------
+    def step(self, dt: float) -> None:
+        """One physics step of ``dt`` vehicle seconds (the fleet calls it)."""
+        was_armed, was_air = self.autopilot.armed, self.autopilot.in_air
+        self.autopilot.step(dt)
+        now_us = self.unix_us()
+        if self.autopilot.armed and not was_armed:
+            self._arming_time_unix_us = now_us
+        if self.autopilot.in_air and not was_air:
+            self._takeoff_time_unix_us = now_us
+        if self._link_off_until != -math.inf and self.link_up:
+            self._link_off_until = -math.inf
+            self.params.set("SIM_LINK_OFF_S", 0.0)
+
+    def unix_us(self) -> int:
+        return int((self._unix_epoch + self.clock.now) * 1e6)
+
+    def _queue_now(self, mid: int) -> None:
+        s = self._streams.get(mid)
+        if s is not None:
+            s.next_sim = self.clock.now
+            s.last_wall = -math.inf
+
+    def send_due(self, wall: float) -> None:
+        """Send every stream that is due in vehicle time and allowed by the wall-time cap."""
+        if not self.link_up:
+            return
+        now = self.clock.now
+        min_wall = 1.0 / self.max_wall_hz
+        for mid, s in self._streams.items():
+            heartbeat_overdue = mid == C.MAVLINK_MSG_ID_HEARTBEAT and wall - s.last_wall >= 1.0
+            if not heartbeat_overdue:
+                if s.interval_s <= 0 or now < s.next_sim or wall - s.last_wall < min_wall:
+                    continue
+            self._send_message(mid)
+            s.last_wall = wall
+            s.next_sim = max(s.next_sim + s.interval_s, now) if s.interval_s > 0 else now + 1.0
+        self.missions.poll(wall)
+
+    # --- message builders ------------------------------------------------------------------
+    def _send_message(self, mid: int, target_system: int = 0, target_component: int = 0) -> None:
+        build = self._BUILDERS.get(mid)
+        if build is not None:
+            self.send(build(self))
+
+    def _heartbeat(self):
+        ap = self.autopilot
+        base = C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | C.MAV_MODE_FLAG_STABILIZE_ENABLED | C.MAV_MODE_FLAG_GUIDED_ENABLED | C.MAV_MODE_FLAG_AUTO_ENABLED
+        if ap.armed:
+            base |= C.MAV_MODE_FLAG_SAFETY_ARMED
+        status = C.MAV_STATE_ACTIVE if ap.armed else C.MAV_STATE_STANDBY
+        if ap.battery_level >= 2 and ap.armed:
+            status = C.MAV_STATE_CRITICAL
+        return C.MAVLink_heartbeat_message(self.vehicle_type, C.MAV_AUTOPILOT_PX4, base, ap.mode.custom_mode, status, 3)
+
+    def _geo(self, enu) -> tuple[float, float, float]:
+        lat, lon, alt = self.frame.to_geodetic(float(enu[0]), float(enu[1]), float(enu[2]))
+        return float(lat), float(lon), float(alt)
+
+    def _fix(self):
+        return self.body.gps()
+
+    def _global_position_int(self):
+        fix = self._fix()
+        lat, lon, alt = self._geo(fix.position)
+        home_alt = self.autopilot.home_geo.alt
+        v = fix.velocity
+        yaw_ned = self.body.attitude[2] % (2 * math.pi)
+        return C.MAVLink_global_position_int_message(
+            self.clock.boot_ms(), _i7(lat), _i7(lon), int(alt * 1000), int((alt - home_alt) * 1000),
+            _cm(v[1]), _cm(v[0]), _cm(-v[2]), int(math.degrees(yaw_ned) * 100) % 36000)
+
+    def _local_position_ned(self):
+        fix = self._fix()
+        d = fix.position - self.origin_local
+        v = fix.velocity
+        return C.MAVLink_local_position_ned_message(self.clock.boot_ms(), d[1], d[0], -d[2], v[1], v[0], -v[2])
+
+    def _attitude(self):
+        roll, pitch, yaw = self.body.attitude
+        return C.MAVLink_attitude_message(self.clock.boot_ms(), roll, pitch, _wrap(yaw), 0.0, 0.0, 0.0)
+
+    def _attitude_quaternion(self):
+        roll, pitch, yaw = self.body.attitude
+        q = _quat(roll, pitch, yaw)
+        return C.MAVLink_attitude_quaternion_message(self.clock.boot_ms(), *q, 0.0, 0.0, 0.0)
+
+    def _gps_raw_int(self):
+        fix = self._fix()
+        lat, lon, alt = self._geo(fix.position if fix.raw is None else fix.raw)
+        v = fix.velocity
+        speed = float(np.hypot(v[0], v[1]))
+        cog = int(math.degrees(math.atan2(v[0], v[1])) * 100) % 36000 if speed > 0.2 else 65535
+        if not fix.ok:
+            return C.MAVLink_gps_raw_int_message(self.clock.boot_us(), C.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0, 65535, 0)
+        return C.MAVLink_gps_raw_int_message(
+            self.clock.boot_us(), C.GPS_FIX_TYPE_3D_FIX, _i7(lat), _i7(lon), int(alt * 1000),
+            int(fix.eph_m * 100), int(fix.epv_m * 100), int(speed * 100), cog, fix.satellites,
+            int(alt * 1000), int(fix.eph_m * 1000), int(fix.epv_m * 1000), 300, 0, 0)
+
+    def _sys_status(self):
+        ap = self.autopilot
+        health = SENSORS
+        if not self._fix().ok:
+            health &= ~C.MAV_SYS_STATUS_SENSOR_GPS
+        if not self._fix().ok or self.body.soc <= self.params.get("BAT_CRIT_THR"):
+            health &= ~C.MAV_SYS_STATUS_PREARM_CHECK
+        if ap.battery_level >= 2:
+            health &= ~C.MAV_SYS_STATUS_SENSOR_BATTERY
+        return C.MAVLink_sys_status_message(
+            SENSORS, SENSORS, health, 250, int(self.body.voltage * 1000), int(self.body.current * 100),
+            int(round(self.body.soc * 100)), 0, 0, 0, 0, 0, 0)
+
+    def _battery_status(self):
+        b = self.body
+        cells = max(1, int(b.cells))
+        per_cell = int(b.voltage / cells * 1000)
+        voltages = [per_cell] * min(cells, 10) + [65535] * (10 - min(cells, 10))
+        ext = [per_cell if i < cells - 10 else 0 for i in range(4)]
+        consumed = int((1.0 - b.soc) * b.capacity_mah)
+        charge = {0: C.MAV_BATTERY_CHARGE_STATE_OK, 1: C.MAV_BATTERY_CHARGE_STATE_LOW,
+                  2: C.MAV_BATTERY_CHARGE_STATE_CRITICAL, 3: C.MAV_BATTERY_CHARGE_STATE_EMERGENCY}[self.autopilot.battery_level]
+        return C.MAVLink_battery_status_message(
+            0, C.MAV_BATTERY_FUNCTION_ALL, C.MAV_BATTERY_TYPE_LIPO, 32767, voltages, int(b.current * 100),
+            consumed, -1, int(round(b.soc * 100)), 0, charge, ext, 0, 0)
+
+    def _extended_sys_state(self):
+        return C.MAVLink_extended_sys_state_message(C.MAV_VTOL_STATE_UNDEFINED, self.autopilot.landed_state)
+
+    def _home_position(self):
+        ap = self.autopilot
+        h = ap.home_local
+        lat, lon, alt = self._geo(h)
+        d = h - self.origin_local
+        return C.MAVLink_home_position_message(_i7(lat), _i7(lon), int(alt * 1000), d[1], d[0], -d[2],
+                                               [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.clock.boot_us())
+
+    def _altitude(self):
+        fix = self._fix()
+        amsl = self.frame.origin.alt + float(fix.position[2])
+        home_alt = self.autopilot.home_geo.alt
+        local = float(fix.position[2] - self.origin_local[2])
+        return C.MAVLink_altitude_message(self.clock.boot_us(), amsl, amsl, local, amsl - home_alt, math.nan,
+                                          max(0.0, amsl - home_alt))
+
+    def _vfr_hud(self):
+        v = self.body.velocity
+        air = v - self.body.wind
+        yaw_ned = self.body.attitude[2] % (2 * math.pi)
+        throttle = int(min(100, max(0, 50 * self.body.power_w / max(1.0, self._hover_power())))) if self.autopilot.armed else 0
+        fix = self._fix()
+        return C.MAVLink_vfr_hud_message(float(np.linalg.norm(air[:2])), float(np.hypot(v[0], v[1])),
+                                         int(math.degrees(yaw_ned)) % 360, throttle,
+                                         self.frame.origin.alt + float(fix.position[2]), float(v[2]))
+
+    def _hover_power(self) -> float:
+        return getattr(self.body, "hover_power_w", 150.0)
+
+    def _system_time(self):
+        return C.MAVLink_system_time_message(self.unix_us(), self.clock.boot_ms())
+
+    def _mission_current(self):
+        ap = self.autopilot
+        n = len(ap.mission_items)
+        state = C.MISSION_STATE_NO_MISSION if n == 0 else C.MISSION_STATE_COMPLETE if ap.mission_finished else (
+            C.MISSION_STATE_ACTIVE if ap.mode == FlightMode.MISSION and ap.armed else C.MISSION_STATE_NOT_STARTED)
+        return C.MAVLink_mission_current_message(ap.mission_current, n, state, 1 if ap.mode == FlightMode.MISSION else 2)
+
+    def _autopilot_version(self):
+        major, minor, patch = PX4_VERSION
+        sw = (major << 24) | (minor << 16) | (patch << 8) | 0xFF
+        uid = 0x434F554156000000 | self.system_id  # "COUAV" + system id
+        return C.MAVLink_autopilot_version_message(CAPABILITIES, sw, 0, 0, 0, list(b"couavsim"), [0] * 8, [0] * 8,
+                                                   0, 0, uid, [0] * 18)
+
+    def _flight_information(self):
+        return C.MAVLink_flight_information_message(self.clock.boot_ms(), self._arming_time_unix_us,
+                                                    self._takeoff_time_unix_us, self.system_id)
+
+    _BUILDERS: dict[int, Callable] = {
+        C.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
+        C.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
+        C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
+        C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position_int,
+        C.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position_ned,
+        C.MAVLINK_MSG_ID_ATTITUDE: _attitude,
+        C.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: _attitude_quaternion,
+        C.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw_int,
+        C.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,
+        C.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
+        C.MAVLINK_MSG_ID_ALTITUDE: _altitude,
+        C.MAVLINK_MSG_ID_VFR_HUD: _vfr_hud,
+        C.MAVLINK_MSG_ID_SYSTEM_TIME: _system_time,
+        C.MAVLINK_MSG_ID_MISSION_CURRENT: _mission_current,
+        C.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
+        C.MAVLINK_MSG_ID_FLIGHT_INFORMATION: _flight_information,
+    }
+
+
+def _param_name(pid) -> str:
+    if isinstance(pid, bytes):
+        pid = pid.decode("ascii", "replace")
+    return pid.split("\x00", 1)[0]
+
+
+def _i7(deg: float) -> int:
+    return int(round(deg * 1e7))
+
+
+def _cm(v: float) -> int:
+    return int(round(v * 100))
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
