@@ -1,0 +1,477 @@
+"""The UAV agent: the middleware between one autopilot and the rest of the fleet.
+
+One process, one :class:`~couav.transport.bus.Bus` (Zenoh session), one
+:class:`~couav.agent.autopilot.Autopilot`. The agent
+
+- publishes :class:`Status` on ``couav/<id>/status`` at the status rate and holds
+  the liveliness token ``couav/alive/<id>`` while it runs;
+- takes :class:`Command`\\ s on ``couav/<id>/cmd``: validated (:mod:`couav.agent.commands`),
+  acknowledged on ``couav/<id>/ack`` (accepted, then done or failed; or rejected,
+  always with the reason), run from a FIFO queue, hold/land/rtl pre-empting it;
+- takes :class:`ParamSet`\\ s on ``couav/<id>/param``, validated as a whole;
+- takes :class:`TaskAssignment`\\ s on ``couav/<id>/task`` and hands them to the
+  task runner (:mod:`couav.agent.tasking`);
+- answers ``ping`` and ``syncmsg`` queries (the paper's ``ping(ID)`` and
+  ``sendSyncMsg``; the application's sync-message handler is a hook, echo by default);
+- runs the exception monitor on every status and acts on what it finds;
+- records the flight (:mod:`couav.agent.recorder`).
+
+On stop (SIGINT/SIGTERM in ``couav agent``) it leaves the UAV safe: flying and not
+already landing or returning, it is told to hold; then the record and the session
+are closed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import math
+import secrets
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Awaitable, Callable
+
+from couav.agent import commands as c
+from couav.agent.autopilot import Autopilot, LinkLost, Telemetry
+from couav.agent.flight import Flight
+from couav.agent.monitor import ExceptionMonitor, Finding
+from couav.agent.params import AgentParams, apply_param_set
+from couav.agent.queue import NORMAL, OPERATOR, CommandQueue, Job, QueueRefused
+from couav.agent.recorder import FlightRecorder
+from couav.agent.tasking import load_task_runner
+from couav.errors import CouavError, DecodeError, ValidationError
+from couav.geo import GeoPoint
+from couav.transport import keys
+from couav.transport.bus import Bus, BusConfig
+from couav.transport.messages import (
+    Ack,
+    Command,
+    Event,
+    GsHeartbeat,
+    ParamSet,
+    Ping,
+    Pong,
+    Status,
+    SyncMsg,
+    SyncMsgReply,
+    TaskAction,
+    TaskAssignment,
+    peek,
+)
+
+log = logging.getLogger(__name__)
+
+SyncMsgHandler = Callable[[SyncMsg], "dict | Awaitable[dict]"]
+RECENT_CMD_IDS = 4096  # a cmd_id seen among the last this many is a duplicate (never executed twice)
+MOTION_KINDS = ("takeoff", "goto", "goby", "mission")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    uav_id: str
+    autopilot_url: str
+    bus: BusConfig | None = None  # None: the local rendezvous (BusConfig.local())
+    record_dir: Path | None = None
+    params: AgentParams = field(default_factory=AgentParams)
+    connect_timeout_s: float = 30.0
+    record_source: str = "field"
+
+    def __post_init__(self) -> None:
+        keys.validate_uav_id(self.uav_id)
+
+
+def _finite(v: float) -> float | None:
+    return v if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+def _clean(data: Any) -> Any:
+    """Event data as msgpack-able, finite values (NaN becomes None)."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {str(k): _clean(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [_clean(v) for v in data]
+    if data is None or isinstance(data, (bool, int, str)):
+        return data
+    return str(data)
+
+
+class Agent:
+    """One UAV's agent. ``await agent.run(stop)`` until ``stop`` is set."""
+
+    def __init__(self, config: AgentConfig, autopilot: Autopilot | None = None,
+                 sync_msg_handler: SyncMsgHandler | None = None) -> None:
+        self.config = config
+        self.uav_id = config.uav_id
+        self.incarnation = secrets.token_hex(8)
+        self._params = config.params
+        if autopilot is None:
+            from couav.agent.mavsdk_autopilot import MavsdkAutopilot
+
+            autopilot = MavsdkAutopilot(config.autopilot_url)
+        self.autopilot = autopilot
+        self.bus: Bus | None = None
+        self._sync_msg_handler = sync_msg_handler or (lambda msg: dict(msg.info))
+        self.queue = CommandQueue(self._on_job_end)
+        self.flight = Flight(autopilot, lambda: self._params, self._on_commanded, self._on_speed)
+        self.monitor = ExceptionMonitor(self._params, time.monotonic())
+        self.recorder = (FlightRecorder(config.record_dir, self.uav_id, config.record_source)
+                         if config.record_dir is not None else None)
+        self._peers: set[str] = set()
+        self._recent_cmds: collections.OrderedDict[str, None] = collections.OrderedDict()
+        self._task_id: str | None = None
+        self._step: int | None = None
+        self._monitor_seq = 0
+        self._last_tel = Telemetry()
+        self._last_status: Status | None = None
+        self.status_count = 0
+        self.ready = asyncio.Event()
+
+    # ---- AgentContext (for the task runner) --------------------------------------------------
+    @property
+    def params(self) -> AgentParams:
+        return self._params
+
+    @property
+    def home(self) -> GeoPoint | None:
+        return self.autopilot.telemetry().home
+
+    def telemetry(self) -> Telemetry:
+        return self.autopilot.telemetry()
+
+    def set_step(self, task_id: str | None, step: int | None) -> None:
+        self._task_id, self._step = task_id, step
+
+    def action_from_task(self, action: TaskAction, index: int) -> c.Action:
+        return c.action_from_task(action, index, self._params)
+
+    async def perform(self, action: c.Action) -> None:
+        await self.flight.perform(action)
+
+    def alive_peers(self) -> frozenset[str]:
+        return frozenset(self._peers)
+
+    def emit_event(self, kind: str, severity: str, message: str, **data: Any) -> None:
+        t = time.time()
+        data = _clean(data)
+        level = {"info": logging.INFO, "warning": logging.WARNING}.get(severity, logging.ERROR)
+        log.log(level, "%s [%s] %s: %s", self.uav_id, severity, kind, message)
+        if self.recorder is not None:
+            tel = self._last_tel
+            self.recorder.event({"t": t, "vt": tel.vehicle_time_s, "severity": severity, "kind": kind,
+                                 "message": message, "data": data})
+        if self.bus is not None and not self.bus.closed:
+            try:
+                self.bus.put(keys.event(self.uav_id), Event(id=self.uav_id, t=t, severity=severity, kind=kind,
+                                                            message=message[:1024], data=data))
+            except (CouavError, ValueError) as e:
+                log.error("event %s not published: %s", kind, e)
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event, on_ready: Callable[["Agent"], None] | None = None) -> None:
+        loop = asyncio.get_running_loop()
+        self.bus = Bus(self.config.bus)
+        tasks: list[asyncio.Task] = []
+        try:
+            await self.autopilot.connect(self.config.connect_timeout_s)
+            self._declare(loop)
+            tasks = [asyncio.create_task(self.queue.run(), name="queue"),
+                     asyncio.create_task(self._status_loop(), name="status"),
+                     asyncio.create_task(self._watch_link(), name="link")]
+            self.ready.set()
+            if on_ready is not None:
+                on_ready(self)
+            stopper = asyncio.create_task(stop.wait())
+            done, _ = await asyncio.wait([stopper, *tasks], return_when=asyncio.FIRST_COMPLETED)
+            stopper.cancel()
+            for t in done:
+                if t is not stopper and t.exception() is not None:
+                    raise t.exception()
+        finally:
+            await self._shutdown(tasks)
+
+    def _declare(self, loop: asyncio.AbstractEventLoop) -> None:
+        bus, uid = self.bus, self.uav_id
+        bus.subscribe(keys.cmd(uid), Command, self._on_command, loop=loop, on_reject=self._on_bad_command)
+        bus.subscribe(keys.param(uid), ParamSet, self._on_param, loop=loop, on_reject=self._on_bad_param)
+        bus.subscribe(keys.task(uid), TaskAssignment, self._on_task, loop=loop, on_reject=self._on_bad_task)
+        bus.subscribe(keys.gs_heartbeat(), GsHeartbeat, self._on_heartbeat, loop=loop)
+        bus.watch_liveliness(keys.all_alive(), self._on_alive, loop=loop)
+        bus.queryable(keys.ping(uid), Ping, self._on_ping)
+        bus.queryable(keys.sync_msg(uid), SyncMsg, self._on_sync_msg, loop=loop)
+        bus.declare_liveliness(keys.alive(uid))
+
+    async def _shutdown(self, tasks: list[asyncio.Task]) -> None:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            try:
+                await t
+            except (asyncio.CancelledError, Exception):
+                pass
+        tel = self.autopilot.telemetry()
+        if tel.connected and tel.in_air and tel.mode not in ("LAND", "RTL", "HOLD"):
+            try:
+                await asyncio.wait_for(self.autopilot.hold(), 5.0)
+                self.emit_event("agent_stopping", "warning", "agent stopping: UAV told to hold", **self._where(tel))
+            except (CouavError, asyncio.TimeoutError) as e:
+                self.emit_event("agent_stopping", "critical", f"agent stopping: hold failed ({e})")
+        elif tel.in_air:
+            self.emit_event("agent_stopping", "warning", f"agent stopping: UAV left in {tel.mode}")
+        if self.recorder is not None:
+            self.recorder.close()
+        if self.bus is not None:
+            self.bus.close()
+        await self.autopilot.close()
+
+    # ---- status and monitor ----------------------------------------------------------------
+    async def _status_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        failures = 0
+        while True:
+            try:
+                self._tick()
+                failures = 0
+            except (CouavError, ValueError) as e:  # one bad snapshot must not stop the status
+                failures += 1
+                if failures in (1, 10, 100) or failures % 1000 == 0:
+                    log.error("%s: status tick failed (%d in a row): %s", self.uav_id, failures, e)
+            next_t += 1.0 / self._params.status_rate_hz
+            delay = next_t - loop.time()
+            if delay < -0.5:
+                next_t, delay = loop.time(), 0.0
+            await asyncio.sleep(max(delay, 0.0))
+
+    def _tick(self) -> None:
+        tel = self.autopilot.telemetry()
+        now = time.monotonic()
+        self.monitor.note_peers(len(self._peers), now)
+        for f in self.monitor.check(tel, now):
+            self._react(f)
+        self._last_tel = tel
+        status = self._status(tel, now)
+        if status is not None:
+            self.bus.put(keys.status(self.uav_id), status)
+            self._last_status = status
+            self.status_count += 1
+        if self.recorder is not None:
+            self.recorder.write(tel)
+
+    def _status(self, tel: Telemetry, now: float) -> Status | None:
+        if not tel.has_position:
+            return None
+        cur = self.queue.current
+        home = tel.home
+        return Status(
+            id=self.uav_id, t=time.time(), vt=max(tel.vehicle_time_s or 0.0, 0.0),
+            lat=tel.lat, lon=tel.lon, alt=tel.alt, rel_alt=tel.rel_alt if math.isfinite(tel.rel_alt) else 0.0,
+            vx=tel.vx, vy=tel.vy, vz=tel.vz, heading=tel.heading % 360.0,
+            armed=tel.armed, mode=tel.mode, in_air=tel.in_air,
+            battery_v=_finite(tel.battery_v), battery_a=_finite(tel.battery_a),
+            battery_pct=min(max(tel.battery_pct, 0.0), 100.0) if math.isfinite(tel.battery_pct) else None,
+            gps_ok=tel.gps_ok, step=self._step, task=self._task_id, queue_len=len(self.queue),
+            cmd_id=cur.job_id[:64] if cur is not None and cur.data == "command" else None,
+            link_ok=self.monitor.link_ok(now), autopilot_ok=tel.connected,
+            home_lat=home.lat if home else None, home_lon=home.lon if home else None,
+            home_alt=home.alt if home else None,
+        )
+
+    def _on_commanded(self, target: GeoPoint | None, speed: float | None) -> None:
+        if self.recorder is not None:
+            self.recorder.command(target, speed if speed is not None else self.flight.cruise_speed)
+
+    def _on_speed(self, speed: float) -> None:
+        if self.recorder is not None:
+            self.recorder.speed(speed)
+
+    def _where(self, tel: Telemetry) -> dict:
+        return {"lat": tel.lat, "lon": tel.lon, "rel_alt": tel.rel_alt} if tel.has_position else {}
+
+    def _react(self, f: Finding) -> None:
+        self.emit_event(f.kind, f.severity, f.message, **f.data)
+        if f.action is None:
+            return
+        if f.action == "drop":
+            self.queue.drop_all(f"autopilot link lost before it was done: {f.message}")
+            return
+        self._monitor_seq += 1
+        job_id = f"monitor-{f.kind}-{self._monitor_seq}"
+        if f.action == "return_inside":
+            lat, lon, rel_alt = f.target
+            run = lambda: self._return_inside(lat, lon, rel_alt)  # noqa: E731
+        else:
+            action = {"hold": c.Hold(), "land": c.Land(), "rtl": c.Rtl()}[f.action]
+            run = lambda: self.flight.perform(action)  # noqa: E731
+        try:
+            self.queue.submit(Job(job_id, f.action, run, rank=f.rank, data=f.kind,
+                                  epoch=self.autopilot.link_epoch))
+        except QueueRefused as e:
+            log.info("%s: monitor action %s not taken: %s", self.uav_id, f.action, e)
+
+    async def _return_inside(self, lat: float, lon: float, rel_alt: float) -> None:
+        """Hold (stop the excursion), then fly back to a point inside the fence."""
+        await self.flight.perform(c.Hold())
+        if self.autopilot.telemetry().ground_speed >= 0.5:
+            await self.flight.wait_until(lambda t: t.ground_speed < 0.5, 5.0, "stop before returning inside")
+        home = self.home
+        if home is None:
+            raise CouavError("no home position: cannot compute the return altitude")
+        await self.flight.fly_to(GeoPoint(lat, lon, home.alt + rel_alt), None, "return inside the geofence")
+
+    async def _watch_link(self) -> None:
+        async for up in self.autopilot.link_changes():
+            tel = self.autopilot.telemetry()
+            self._tick_link(tel, up)
+
+    def _tick_link(self, tel: Telemetry, up: bool) -> None:
+        # The status loop catches the change within one period too; this reacts at once.
+        for f in self.monitor.check(tel, time.monotonic()):
+            self._react(f)
+
+    # ---- bus callbacks (all on the event loop) ---------------------------------------------
+    def _ack(self, cmd_id: str, state: str, reason: str = "") -> None:
+        if self.bus is None or self.bus.closed:
+            return
+        self.bus.put(keys.ack(self.uav_id), Ack(cmd_id=cmd_id[:64], state=state, reason=reason[:1024],
+                                                t=time.time(), id=self.uav_id))
+
+    def _on_bad_command(self, key: str, payload: bytes, err: DecodeError) -> None:
+        cmd_id = peek(payload, "cmd_id")
+        cmd_id = cmd_id[:64] if isinstance(cmd_id, str) else ""
+        self._ack(cmd_id, "rejected", f"unreadable command: {err}")
+
+    def _on_command(self, key: str, cmd: Command) -> None:
+        if cmd.cmd_id in self._recent_cmds:
+            self._ack(cmd.cmd_id, "rejected", f"duplicate cmd_id {cmd.cmd_id!r}: already received, not run twice")
+            return
+        self._recent_cmds[cmd.cmd_id] = None
+        if len(self._recent_cmds) > RECENT_CMD_IDS:
+            self._recent_cmds.popitem(last=False)
+        try:
+            action, target = self._accept(cmd)
+        except (ValidationError, QueueRefused) as e:
+            self._ack(cmd.cmd_id, "rejected", str(e))
+            return
+        rank = OPERATOR if c.is_high_priority(cmd) else NORMAL
+        epoch = self.autopilot.link_epoch
+        job = Job(cmd.cmd_id, cmd.kind, lambda: self._run_command(action, epoch), rank=rank, target=target,
+                  epoch=epoch, data="command")
+        try:
+            self.queue.submit(job)
+        except QueueRefused as e:
+            self._ack(cmd.cmd_id, "rejected", str(e))
+            return
+        self._ack(cmd.cmd_id, "accepted")
+
+    def _accept(self, cmd: Command) -> tuple[c.Action, GeoPoint | None]:
+        action = c.parse_command(cmd, self._params)
+        tel = self.autopilot.telemetry()
+        if not tel.connected:
+            raise ValidationError("the autopilot link is down: command not accepted", "kind")
+        if cmd.kind in MOTION_KINDS and self.monitor.battery_critical:
+            raise ValidationError(f"battery {tel.battery_pct:.0f}% is below the critical threshold "
+                                  f"{self._params.battery_crit_pct:g}%: no new flight", "kind")
+        high = c.is_high_priority(cmd)
+        planned = None if high else self.queue.planned_end()
+        start = planned if planned is not None else (tel.position if tel.has_position else None)
+        target = c.check_target(action, start, tel.home, self._params)
+        return action, target
+
+    async def _run_command(self, action: c.Action, epoch: int) -> None:
+        if self.autopilot.link_epoch != epoch:
+            raise LinkLost("accepted before the autopilot link was lost; not executed on the new link")
+        await self.flight.perform(action)
+
+    def _on_job_end(self, job: Job, state: str, reason: str) -> None:
+        if job.data == "command":
+            self._ack(job.job_id, state, reason)
+        elif job.data == "task":
+            self.set_step(None, None)
+            if state == "done":
+                self.emit_event("task_done", "info", f"task {job.job_id} complete", task=job.job_id)
+            else:
+                self.emit_event("task_failed", "warning", f"task {job.job_id} ended: {reason}", task=job.job_id)
+        elif state == "failed":
+            self.emit_event("emergency_action_failed", "critical", f"{job.kind} for {job.data} failed: {reason}",
+                            action=job.kind)
+
+    def _on_param(self, key: str, ps: ParamSet) -> None:
+        try:
+            new = apply_param_set(self._params, ps)
+        except ValidationError as e:
+            self.emit_event("param_rejected", "warning", f"parameter setting rejected, nothing applied: {e}",
+                            problems=[str(p) for p in e.problems], seq=ps.seq)
+            return
+        self._params = new
+        self.monitor.params = new
+        self.emit_event("params_set", "info", "parameters applied", seq=ps.seq, **new.describe())
+
+    def _on_bad_param(self, key: str, payload: bytes, err: DecodeError) -> None:
+        self.emit_event("param_rejected", "warning", f"unreadable parameter setting, nothing applied: {err}")
+
+    def _on_task(self, key: str, assignment: TaskAssignment) -> None:
+        if assignment.uav_id != self.uav_id:
+            self.emit_event("task_rejected", "warning", f"task {assignment.task_id} is addressed to "
+                            f"{assignment.uav_id!r}, not {self.uav_id!r}", task=assignment.task_id)
+            return
+        runner_cls = load_task_runner()
+        if runner_cls is None:
+            self.emit_event("task_rejected", "warning", "this agent has no task runner (couav.agent.task_runner)",
+                            task=assignment.task_id)
+            return
+        runner = runner_cls(self.autopilot, self.bus, self)
+        job = Job(assignment.task_id, "task", lambda: runner.run(assignment), rank=NORMAL, data="task")
+        try:
+            self.queue.submit(job)
+        except QueueRefused as e:
+            self.emit_event("task_rejected", "warning", f"task {assignment.task_id}: {e}", task=assignment.task_id)
+            return
+        self.emit_event("task_accepted", "info", f"task {assignment.task_id} queued ({len(assignment.actions)} "
+                        "actions)", task=assignment.task_id)
+
+    def _on_bad_task(self, key: str, payload: bytes, err: DecodeError) -> None:
+        self.emit_event("task_rejected", "warning", f"unreadable task assignment: {err}")
+
+    def _on_heartbeat(self, key: str, hb: GsHeartbeat) -> None:
+        self.monitor.note_ground_heartbeat(time.monotonic())
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        try:
+            uid = keys.parse_uav_id(key, "alive")
+        except ValidationError:
+            return
+        if uid == self.uav_id:
+            return
+        (self._peers.add if alive else self._peers.discard)(uid)
+
+    def _on_ping(self, key: str, ping: Ping) -> Pong:
+        # runs on a Zenoh thread: reads nothing mutable, answers at once
+        return Pong(id=self.uav_id, t=ping.t, seq=ping.seq, t_reply=time.time())
+
+    async def _on_sync_msg(self, key: str, msg: SyncMsg) -> SyncMsgReply:
+        try:
+            result = self._sync_msg_handler(msg)
+            if asyncio.iscoroutine(result) or isinstance(result, asyncio.Future):
+                result = await result
+            return SyncMsgReply(id=self.uav_id, info=dict(result or {}), ok=True, t=time.time())
+        except Exception as e:  # the application's handler failed: say so to the sender
+            return SyncMsgReply(id=self.uav_id, info={}, ok=False, reason=f"{type(e).__name__}: {e}"[:1024],
+                                t=time.time())
+
+
+def serve(config: AgentConfig, on_ready: Callable[[Agent], None] | None = None) -> None:
+    """Run one agent until SIGINT or SIGTERM (what ``couav agent`` does)."""
+    import signal
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await Agent(config).run(stop, on_ready)
+
+    asyncio.run(main())

@@ -1,0 +1,217 @@
+"""Flying one action to completion through the autopilot interface.
+
+The autopilot acknowledges a command when it accepts it; *done* is for the agent
+to see in telemetry: a go-to is done within the acceptance radius, a take-off at
+its altitude, a landing on the ground. Time limits are counted on the vehicle's
+clock (so a flight at 10x speed-up times out as the same flight would), with a
+generous wall-clock cap in case that clock stalls.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from typing import Callable
+
+from couav.agent import commands as c
+from couav.agent.autopilot import Autopilot, MissionItem, Telemetry
+from couav.agent.params import AgentParams
+from couav.errors import AutopilotError, CouavTimeout
+from couav.geo import GeoPoint, LocalFrame
+
+POLL_S = 0.05  # wall seconds between telemetry looks while waiting
+MIN_SPEED_FOR_ETA = 0.5
+
+
+class Flight:
+    """Performs actions on one autopilot; tells ``on_command(target, speed)`` what is commanded."""
+
+    def __init__(self, autopilot: Autopilot, params: Callable[[], AgentParams],
+                 on_command: Callable[[GeoPoint | None, float | None], None] = lambda t, s: None,
+                 on_speed: Callable[[float], None] = lambda s: None) -> None:
+        self.ap = autopilot
+        self._params = params
+        self._on_command = on_command  # a new position target (None: none, e.g. holding) and its speed
+        self._on_speed = on_speed
+        self.speed: float | None = None  # the commanded horizontal speed (None: the default speed)
+
+    @property
+    def params(self) -> AgentParams:
+        return self._params()
+
+    @property
+    def cruise_speed(self) -> float:
+        return self.speed if self.speed is not None else self.params.default_speed
+
+    def home(self) -> GeoPoint | None:
+        return self.ap.telemetry().home
+
+    # ---- waiting ----------------------------------------------------------------------------
+    async def wait_until(self, done: Callable[[Telemetry], bool], vehicle_s: float, what: str) -> Telemetry:
+        """Poll telemetry until ``done``; :class:`CouavTimeout` after ``vehicle_s`` on the vehicle's clock."""
+        t0 = self.ap.telemetry().vehicle_time_s
+        wall0 = time.monotonic()
+        wall_cap = 3.0 * vehicle_s + 10.0
+        while True:
+            tel = self.ap.telemetry()
+            if done(tel):
+                return tel
+            if not tel.connected:
+                raise AutopilotError(f"{what}: the autopilot link was lost")
+            vt = tel.vehicle_time_s
+            if (vt is not None and t0 is not None and vt - t0 > vehicle_s) or time.monotonic() - wall0 > wall_cap:
+                raise CouavTimeout(f"{what} not done within {vehicle_s:.0f} s")
+            await asyncio.sleep(POLL_S)
+
+    async def sleep_vehicle(self, seconds: float) -> None:
+        """Wait ``seconds`` on the vehicle's clock."""
+        t0 = self.ap.telemetry().vehicle_time_s
+        if t0 is None:
+            await asyncio.sleep(seconds)
+            return
+        wall0 = time.monotonic()
+        while True:
+            vt = self.ap.telemetry().vehicle_time_s
+            if (vt is not None and vt - t0 >= seconds) or time.monotonic() - wall0 > 3 * seconds + 10:
+                return
+            await asyncio.sleep(min(POLL_S, max(seconds / 20, 0.005)))
+
+    # ---- actions ----------------------------------------------------------------------------
+    async def perform(self, action: c.Action) -> None:
+        handler = getattr(self, f"_do_{action.kind}")
+        await handler(action)
+
+    async def _do_arm(self, a: c.Arm) -> None:
+        if not self.ap.telemetry().armed:
+            await self.ap.arm()
+            await self.wait_until(lambda t: t.armed, 10.0, "arm")
+
+    async def _do_disarm(self, a: c.Disarm) -> None:
+        if self.ap.telemetry().in_air:
+            raise AutopilotError("disarm refused: the UAV is in the air (land first)")
+        await self.ap.disarm()
+        await self.wait_until(lambda t: not t.armed, 10.0, "disarm")
+
+    async def _do_takeoff(self, a: c.Takeoff) -> None:
+        tel = self.ap.telemetry()
+        home = tel.home
+        if home is None or not tel.has_position:
+            raise AutopilotError("takeoff refused: no home position / GPS fix yet")
+        c.check_target(a, tel.position, home, self.params)
+        if tel.in_air:  # already flying: a take-off to an altitude is a climb or descent where it is
+            await self._fly_to(GeoPoint(tel.lat, tel.lon, home.alt + a.alt), None, "takeoff (in the air)")
+            return
+        self._on_command(GeoPoint(tel.lat, tel.lon, home.alt + a.alt), None)
+        if not tel.armed:
+            await self.ap.arm()
+            await self.wait_until(lambda t: t.armed, 10.0, "arm for takeoff")
+        await self.ap.takeoff(a.alt)
+        await self.wait_until(lambda t: t.in_air and t.rel_alt >= a.alt - max(0.5, 0.05 * a.alt),
+                              a.alt / 0.5 + 30.0, f"takeoff to {a.alt:g} m")
+
+    async def _do_goto(self, a: c.Goto) -> None:
+        tel = self._flying("goto")
+        target = c.check_target(a, tel.position, tel.home, self.params)
+        await self._fly_to(target, a.speed, "goto")
+
+    async def _do_goby(self, a: c.Goby) -> None:
+        tel = self._flying("goby")
+        target = c.check_target(a, tel.position, tel.home, self.params)
+        await self._fly_to(target, a.speed, "goby")
+
+    async def _do_set_speed(self, a: c.SetSpeed) -> None:
+        self.speed = a.speed
+        self._on_speed(a.speed)
+        if self.ap.telemetry().in_air:
+            await self.ap.set_speed(a.speed)
+
+    async def _do_hold(self, a: c.Hold) -> None:
+        tel = self.ap.telemetry()
+        if not tel.in_air:
+            if a.hold_s:
+                await self.sleep_vehicle(a.hold_s)
+            return
+        self._on_command(tel.position, None)
+        await self.ap.hold()
+        await self.wait_until(lambda t: t.mode == "HOLD" or not t.in_air, 10.0, "hold")
+        if a.hold_s:
+            await self.sleep_vehicle(a.hold_s)
+
+    async def _do_land(self, a: c.Land) -> None:
+        tel = self.ap.telemetry()
+        if not tel.in_air:
+            return
+        if tel.home is not None and tel.has_position:
+            self._on_command(GeoPoint(tel.lat, tel.lon, tel.home.alt), None)
+        await self.ap.land()
+        await self.wait_until(lambda t: not t.in_air, max(tel.rel_alt, 1.0) / 0.3 + 60.0, "land")
+
+    async def _do_rtl(self, a: c.Rtl) -> None:
+        tel = self.ap.telemetry()
+        if not tel.in_air:
+            return
+        home = tel.home
+        eta = 120.0
+        if home is not None and tel.has_position:
+            self._on_command(home, None)
+            e, n, _ = LocalFrame(home).to_enu(tel.lat, tel.lon, tel.alt)
+            eta += 3.0 * math.hypot(e, n) / max(self.cruise_speed, MIN_SPEED_FOR_ETA) + max(tel.rel_alt, 0) / 0.3
+        await self.ap.rtl()
+        await self.wait_until(lambda t: not t.in_air, eta, "return to launch")
+
+    async def _do_mission(self, a: c.Mission) -> None:
+        tel = self._flying("mission")
+        c.check_target(a, tel.position, tel.home, self.params)
+        items = [MissionItem(w.lat, w.lon, w.alt, w.speed, w.hold_s) for w in a.items]
+        await self.ap.upload_mission(items)
+        self._on_command(GeoPoint(items[0].lat, items[0].lon, tel.home.alt + items[0].rel_alt), None)
+        await self.ap.start_mission()
+        legs = 0.0
+        prev = tel.position
+        for w in items:
+            p = GeoPoint(w.lat, w.lon, tel.home.alt + w.rel_alt)
+            e, n, u = LocalFrame(prev).to_enu(p.lat, p.lon, p.alt)
+            legs += math.sqrt(e * e + n * n + u * u) + (w.hold_s or 0.0) * self.cruise_speed
+            prev = p
+        last = [-1]
+
+        def progressed(t: Telemetry) -> bool:
+            pr = self.ap.mission_progress()
+            if pr.current != last[0] and 0 <= pr.current < len(items):
+                last[0] = pr.current
+                w = items[pr.current]
+                self._on_command(GeoPoint(w.lat, w.lon, tel.home.alt + w.rel_alt), w.speed)
+            return pr.finished
+
+        await self.wait_until(progressed, 3.0 * legs / max(self.cruise_speed, MIN_SPEED_FOR_ETA) + 60.0, "mission")
+
+    # ---- helpers ----------------------------------------------------------------------------
+    def _flying(self, what: str) -> Telemetry:
+        tel = self.ap.telemetry()
+        if not tel.in_air:
+            raise AutopilotError(f"{what} refused: the UAV is not in the air (take off first)")
+        if not tel.has_position or tel.home is None:
+            raise AutopilotError(f"{what} refused: no position / home yet")
+        return tel
+
+    async def fly_to(self, target: GeoPoint, speed: float | None, what: str) -> None:
+        """Fly straight to ``target`` (AMSL) and hover there."""
+        await self._fly_to(target, speed, what)
+
+    async def _fly_to(self, target: GeoPoint, speed: float | None, what: str) -> None:
+        speed = speed if speed is not None else self.cruise_speed
+        tel = self.ap.telemetry()
+        frame = LocalFrame(target)
+        self._on_command(target, speed)
+        await self.ap.goto(target.lat, target.lon, target.alt, speed)
+        r = self.params.acceptance_radius_m
+        e, n, u = frame.to_enu(tel.lat, tel.lon, tel.alt)
+        dist = math.sqrt(e * e + n * n + u * u)
+
+        def arrived(t: Telemetry) -> bool:
+            e, n, u = frame.to_enu(t.lat, t.lon, t.alt)
+            return math.hypot(e, n) <= r and abs(u) <= r + 0.5
+
+        await self.wait_until(arrived, 2.0 * dist / max(speed, MIN_SPEED_FOR_ETA) + 30.0,
+                              f"{what} to ({target.lat:.6f}, {target.lon:.6f})")

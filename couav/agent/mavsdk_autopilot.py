@@ -1,0 +1,375 @@
+"""The :class:`~couav.agent.autopilot.Autopilot` for MAVLink autopilots, through MAVSDK (4.x native API).
+
+This is the only module of couav that calls MAVSDK. It uses MAVSDK's synchronous
+ctypes classes: telemetry getters return MAVSDK's cached latest values in
+microseconds, so a snapshot is read on the event loop without a thread hop;
+commands block until the autopilot's COMMAND_ACK, so they run on a small thread
+pool of their own and the loop stays free.
+
+Link loss and reconnection: MAVSDK marks the system disconnected when its
+heartbeats stop and connected again when they resume (the same system object).
+Each connection increments :attr:`MavsdkAutopilot.link_epoch`. While disconnected
+every command raises :class:`LinkLost` without reaching MAVSDK (whose own
+retransmissions would otherwise deliver it after the link came back), and a
+command that was sent just before the loss and whose acknowledgement arrives on
+a later link is reported failed, never silently kept.
+
+Vehicle time: MAVSDK's telemetry does not expose the autopilot's boot clock, so
+it is read from ``GLOBAL_POSITION_INT.time_boot_ms`` (then ``SYSTEM_TIME``) with
+MAVSDK's MavlinkDirect plugin, and extrapolated between messages with the rate
+at which that clock has been observed to run against the wall clock (the
+simulator's speed-up). When the autopilot sends neither, vehicle time falls back
+to the agent's monotonic clock since connection (documented in docs/agent.md).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import logging
+import math
+import threading
+import time
+from typing import AsyncIterator, Callable, Sequence, TypeVar
+
+from mavsdk import Configuration, Mavsdk
+from mavsdk.component_type import ComponentType
+from mavsdk.logging import LogLevel, log_subscribe
+from mavsdk.plugins.action import Action, ActionError, ActionResult
+from mavsdk.plugins.mavlink_direct import MavlinkDirect
+from mavsdk.plugins.mission import Mission, MissionError, MissionItem as MsdkMissionItem, MissionPlan
+from mavsdk.plugins.param import Param, ParamError
+from mavsdk.plugins.telemetry import FixType, FlightMode, LandedState, Telemetry as MsdkTelemetry
+
+from couav.agent.autopilot import (
+    Autopilot,
+    CommandDenied,
+    LinkLost,
+    MissionItem,
+    MissionProgress,
+    Telemetry,
+)
+from couav.errors import AutopilotError, CouavTimeout
+from couav.geo import GeoPoint
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+_MODE_NAMES = {
+    FlightMode.RETURN_TO_LAUNCH: "RTL",
+}
+_DENIED = {ActionResult.COMMAND_DENIED, ActionResult.COMMAND_DENIED_NOT_LANDED,
+           ActionResult.COMMAND_DENIED_LANDED_STATE_UNKNOWN, ActionResult.UNSUPPORTED,
+           ActionResult.PARAMETER_ERROR, ActionResult.INVALID_ARGUMENT}
+_LOG_HOOKED = False
+
+
+def _route_mavsdk_logs() -> None:
+    """MAVSDK's own log lines go to Python logging (``couav.agent.mavsdk``) instead of stdout."""
+    global _LOG_HOOKED
+    if _LOG_HOOKED:
+        return
+    mlog = logging.getLogger("couav.agent.mavsdk")
+    levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.DEBUG,
+              LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR}
+
+    def on_log(level, message, file, line) -> bool:
+        mlog.log(levels.get(level, logging.INFO), "%s", message)
+        return True
+
+    log_subscribe(on_log)
+    _LOG_HOOKED = True
+
+
+class VehicleClock:
+    """The autopilot's boot clock, extrapolated between messages at its observed rate."""
+
+    MAX_EXTRAPOLATE_S = 1.0  # wall seconds; beyond that the clock is stale and stops advancing
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._ref: tuple[float, float] | None = None  # (vehicle s, monotonic s) at the rate window start
+        self._last: tuple[float, float] | None = None
+        self.rate = 1.0  # vehicle seconds per wall second
+        self.source = "monotonic"
+
+    def observe(self, vehicle_s: float, mono: float, source: str) -> None:
+        with self._lock:
+            if self._last is not None and vehicle_s < self._last[0] - 0.5:
+                self._ref = None  # the autopilot rebooted: its clock started again
+            if self._ref is None:
+                self._ref = (vehicle_s, mono)
+            elif mono - self._ref[1] >= 2.0:
+                rate = (vehicle_s - self._ref[0]) / (mono - self._ref[1])
+                if 0.05 <= rate <= 1000.0:
+                    self.rate = rate
+                if mono - self._ref[1] >= 10.0:  # a sliding-ish window: follow a changed speed-up
+                    self._ref = self._last
+            self._last = (vehicle_s, mono)
+            self.source = source
+
+    def now(self, mono: float | None = None) -> float | None:
+        mono = time.monotonic() if mono is None else mono
+        with self._lock:
+            if self._last is None:
+                return None
+            v, m = self._last
+            return v + self.rate * min(max(mono - m, 0.0), self.MAX_EXTRAPOLATE_S)
+
+
+class MavsdkAutopilot(Autopilot):
+    """One MAVLink vehicle reached at a MAVSDK connection URL (``udpin://127.0.0.1:14541``)."""
+
+    def __init__(self, url: str, command_threads: int = 3) -> None:
+        self.url = url
+        self._mavsdk: Mavsdk | None = None
+        self._system = None
+        self._pool = concurrent.futures.ThreadPoolExecutor(command_threads, thread_name_prefix="mavsdk-cmd")
+        self._epoch = 0
+        self._connected = False
+        self._listeners: list[asyncio.Queue[bool]] = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._clock = VehicleClock()
+        self._mono_at_connect = time.monotonic()
+        self._subs: list[tuple[Callable, object]] = []
+        self._closed = False
+
+    # ---- link ---------------------------------------------------------------------------
+    async def connect(self, timeout_s: float = 30.0) -> None:
+        _route_mavsdk_logs()
+        self._loop = asyncio.get_running_loop()
+        # As a ground station (system id 245): a companion computer would take the vehicle's own
+        # system id, which some autopilots (and the simulator) drop as their own echo.
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._mavsdk = Mavsdk(config)
+        try:
+            await self._loop.run_in_executor(self._pool, self._mavsdk.add_any_connection_with_handle, self.url)
+        except Exception as e:
+            raise AutopilotError(f"cannot open MAVLink connection {self.url!r}: {e}") from None
+        fut: asyncio.Future = self._loop.create_future()
+        loop = self._loop
+
+        def found(system) -> None:
+            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(system))
+
+        handle = self._mavsdk.first_autopilot_async(timeout_s, found)
+        try:
+            system = await asyncio.wait_for(fut, timeout_s + 2.0)
+        except asyncio.TimeoutError:
+            system = None
+        finally:
+            self._mavsdk.cancel_first_autopilot(handle)
+        if system is None:
+            raise CouavTimeout(f"no autopilot heard on {self.url} within {timeout_s:g} s")
+        self._system = system
+        self._action = Action(system)
+        self._telemetry = MsdkTelemetry(system)
+        self._mission = Mission(system)
+        self._param = Param(system)
+        self._direct = MavlinkDirect(system)
+        h = system.subscribe_is_connected(lambda connected, _ud: self._on_link(bool(connected)))
+        self._subs.append((system.unsubscribe_is_connected, h))
+        for name in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):
+            h = self._direct.subscribe_message(name, self._on_clock_message)
+            self._subs.append((self._direct.unsubscribe_message, h))
+        self._set_link(True)
+
+    def _on_clock_message(self, msg, _user_data=None) -> None:
+        # MAVSDK's thread. GLOBAL_POSITION_INT is preferred; SYSTEM_TIME only when it is all there is.
+        try:
+            boot_ms = json.loads(msg.fields_json).get("time_boot_ms")
+        except (ValueError, AttributeError):
+            return
+        if not isinstance(boot_ms, (int, float)) or boot_ms <= 0:
+            return
+        if msg.message_name == "SYSTEM_TIME" and self._clock.source == "GLOBAL_POSITION_INT":
+            return
+        self._clock.observe(boot_ms / 1000.0, time.monotonic(), msg.message_name)
+
+    def _on_link(self, connected: bool) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(self._set_link, connected)
+            except RuntimeError:
+                pass
+
+    def _set_link(self, connected: bool) -> None:
+        if connected == self._connected:
+            return
+        self._connected = connected
+        if connected:
+            self._epoch += 1
+        log.info("autopilot link %s (epoch %d)", "up" if connected else "down", self._epoch)
+        for q in self._listeners:
+            q.put_nowait(connected)
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._connected = False
+        for unsubscribe, handle in self._subs:
+            try:
+                unsubscribe(handle)
+            except Exception as e:  # pragma: no cover - teardown is best effort
+                log.debug("unsubscribe: %s", e)
+        self._subs.clear()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+            self._mavsdk = None
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    @property
+    def link_epoch(self) -> int:
+        return self._epoch
+
+    @property
+    def vehicle_time_source(self) -> str:
+        return self._clock.source
+
+    async def link_changes(self) -> AsyncIterator[bool]:
+        q: asyncio.Queue[bool] = asyncio.Queue()
+        self._listeners.append(q)
+        try:
+            while True:
+                yield await q.get()
+        finally:
+            self._listeners.remove(q)
+
+    # ---- telemetry ----------------------------------------------------------------------
+    def telemetry(self) -> Telemetry:
+        if self._system is None or self._closed:
+            return Telemetry()
+        t = self._telemetry
+        pos = t.position()
+        vel = t.velocity_ned()
+        bat = t.battery()
+        gps = t.gps_info()
+        health = t.health()
+        home = t.home()
+        heading = t.heading().heading_deg
+        if not math.isfinite(heading):
+            heading = t.attitude_euler().yaw_deg
+        heading = heading % 360.0 if math.isfinite(heading) else 0.0
+        mode = t.flight_mode()
+        pct = bat.remaining_percent  # MAVSDK 2+ reports 0..100
+        vt = self._clock.now()
+        if vt is None:
+            vt = time.monotonic() - self._mono_at_connect
+        home_pt = None
+        if math.isfinite(home.latitude_deg) and math.isfinite(home.absolute_altitude_m) and \
+                (home.latitude_deg != 0.0 or home.longitude_deg != 0.0):
+            home_pt = GeoPoint(home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
+        has_fix = gps.fix_type >= FixType.FIX_3D
+        return Telemetry(
+            connected=self._connected,
+            vehicle_time_s=vt,
+            lat=pos.latitude_deg, lon=pos.longitude_deg, alt=pos.absolute_altitude_m, rel_alt=pos.relative_altitude_m,
+            vx=vel.east_m_s, vy=vel.north_m_s, vz=-vel.down_m_s,
+            heading=heading,
+            armed=bool(t.armed()),
+            in_air=bool(t.in_air()),
+            landed_state=LandedState(t.landed_state()).name,
+            mode=_MODE_NAMES.get(mode, FlightMode(mode).name),
+            battery_v=bat.voltage_v, battery_a=bat.current_battery_a, battery_pct=pct,
+            gps_ok=bool(has_fix and health.is_global_position_ok),
+            gps_sats=int(gps.num_satellites),
+            home=home_pt,
+        )
+
+    # ---- commands -----------------------------------------------------------------------
+    async def _call(self, what: str, fn: Callable[..., T], *args) -> T:
+        """Run a blocking MAVSDK call off the loop, refusing it when the link is down or changed."""
+        if not self._connected or self._system is None:
+            raise LinkLost(f"{what}: the autopilot link is down; command not sent")
+        epoch = self._epoch
+        loop = asyncio.get_running_loop()
+        try:
+            result = await loop.run_in_executor(self._pool, fn, *args)
+        except ActionError as e:
+            raise self._action_error(what, e.result) from None
+        except (MissionError, ParamError) as e:
+            raise AutopilotError(f"{what} failed: {getattr(e.result, 'name', e.result)}") from None
+        except RuntimeError as e:  # pool shut down
+            raise LinkLost(f"{what}: the autopilot interface is closed ({e})") from None
+        if epoch != self._epoch:
+            raise LinkLost(f"{what}: the autopilot link dropped and came back while it was sent; "
+                           "it is not counted as done")
+        return result
+
+    def _action_error(self, what: str, result: ActionResult) -> AutopilotError:
+        name = getattr(result, "name", str(result))
+        if result in _DENIED:
+            return CommandDenied(f"{what} refused by the autopilot: {name}")
+        if result in (ActionResult.NO_SYSTEM, ActionResult.CONNECTION_ERROR, ActionResult.TIMEOUT):
+            return LinkLost(f"{what}: no answer from the autopilot ({name})")
+        return AutopilotError(f"{what} failed: {name}")
+
+    async def arm(self) -> None:
+        await self._call("arm", self._action.arm)
+
+    async def disarm(self) -> None:
+        await self._call("disarm", self._action.disarm)
+
+    async def takeoff(self, rel_alt: float) -> None:
+        await self._call("set takeoff altitude", self._action.set_takeoff_altitude, float(rel_alt))
+        await self._call("takeoff", self._action.takeoff)
+
+    async def goto(self, lat: float, lon: float, alt: float, speed: float | None = None) -> None:
+        if speed is not None:
+            await self.set_speed(speed)
+        await self._call("goto", self._action.goto_location, float(lat), float(lon), float(alt), float("nan"))
+
+    async def set_speed(self, speed: float) -> None:
+        await self._call("set speed", self._action.set_current_speed, float(speed))
+
+    async def hold(self) -> None:
+        await self._call("hold", self._action.hold)
+
+    async def land(self) -> None:
+        await self._call("land", self._action.land)
+
+    async def rtl(self) -> None:
+        await self._call("return to launch", self._action.return_to_launch)
+
+    async def upload_mission(self, items: Sequence[MissionItem]) -> None:
+        plan = MissionPlan([
+            MsdkMissionItem(latitude_deg=w.lat, longitude_deg=w.lon, relative_altitude_m=w.rel_alt,
+                            speed_m_s=w.speed, is_fly_through=False, loiter_time_s=w.hold_s)
+            for w in items
+        ])
+        await self._call("mission upload", self._mission.upload_mission, plan)
+
+    async def start_mission(self) -> None:
+        await self._call("mission start", self._mission.start_mission)
+
+    def mission_progress(self) -> MissionProgress:
+        p = self._mission.mission_progress()
+        return MissionProgress(int(p.current), int(p.total))
+
+    async def get_param(self, name: str) -> float | int:
+        try:
+            return await self._call(f"get {name}", self._param.get_param_float, name)
+        except AutopilotError as e:
+            if "WRONG_TYPE" not in str(e):
+                raise
+        return await self._call(f"get {name}", self._param.get_param_int, name)
+
+    async def set_param(self, name: str, value: float | int) -> None:
+        if isinstance(value, int) and not isinstance(value, bool):
+            try:
+                await self._call(f"set {name}", self._param.set_param_int, name, value)
+                return
+            except AutopilotError as e:
+                if "WRONG_TYPE" not in str(e):
+                    raise
+        await self._call(f"set {name}", self._param.set_param_float, name, float(value))
+
+
+__all__ = ["MavsdkAutopilot", "VehicleClock"]

@@ -1,0 +1,123 @@
+"""The agent's flight record (``shared/specs/flight-record.md``), written as it flies.
+
+One row per status the agent publishes: time on the vehicle's clock (seconds since
+the record started), position both in the local ENU frame from home and in
+WGS-84, velocity, battery, mode, and what the UAV was commanded at that moment
+(``tx``, ``ty``, ``tz``, ``cmd_speed``). Rows are flushed whole at least every
+half second (:class:`couav.records.RecordWriter`), so an agent killed with SIGKILL
+leaves a valid record missing at most its last second.
+
+Beside ``NAME.csv`` and ``NAME.json`` the recorder keeps ``NAME.events.jsonl``:
+every exception the agent published, one JSON object per line, flushed at once.
+
+The record starts when home is known (the ENU origin); before that there is no
+frame to write ``x, y, z`` in.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from couav.agent.autopilot import Telemetry
+from couav.geo import GeoPoint, LocalFrame
+from couav.records import Commanded, RecordMeta, RecordWriter
+
+COLUMNS = ("t", "x", "y", "z", "lat", "lon", "alt", "vx", "vy", "vz", "voltage", "current", "mode", "armed",
+           "tx", "ty", "tz", "cmd_speed")
+
+
+class FlightRecorder:
+    def __init__(self, directory: str | os.PathLike, uav_id: str, source: str = "field",
+                 time_source: str = "autopilot", flush_s: float = 0.5) -> None:
+        self.dir = Path(directory)
+        self.uav_id = uav_id
+        self.source = source
+        self.time_source = time_source
+        self.flush_s = flush_s
+        self.frame: LocalFrame | None = None
+        self.writer: RecordWriter | None = None
+        self.meta: RecordMeta | None = None
+        self._t0: float | None = None
+        self._target: tuple[float, float, float] | None = None
+        self._speed: float | None = None
+        self._events = None
+        self._pending_target: GeoPoint | None = None
+        self.name = f"{uav_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+
+    @property
+    def path(self) -> Path:
+        return self.dir / f"{self.name}.csv"
+
+    def _start(self, home: GeoPoint) -> None:
+        self.frame = LocalFrame(home)
+        self.meta = RecordMeta(uav_id=self.uav_id, source=self.source, origin=home.as_dict(),
+                               commanded=Commanded(speed_mps=self._speed, waypoints=[]),
+                               notes=f"recorded by couav agent; t is the vehicle clock ({self.time_source})")
+        self.writer = RecordWriter(self.path, COLUMNS, self.meta, flush_s=self.flush_s)
+        self._events = open(self.dir / f"{self.name}.events.jsonl", "a", encoding="utf-8")
+
+    def command(self, target: GeoPoint | None, speed: float | None) -> None:
+        """The UAV is now commanded to ``target`` (None: no position target, e.g. hold) at ``speed``."""
+        if speed is not None:
+            self._speed = speed
+        if target is None:
+            self._target = None
+            return
+        if self.frame is None:
+            self._pending_target = target
+            return
+        e, n, u = self.frame.to_enu(target.lat, target.lon, target.alt)
+        self._target = (float(e), float(n), float(u))
+        if self.meta is not None and self.writer is not None:
+            self.meta.commanded.waypoints.append([round(v, 3) for v in self._target])
+            if self.meta.commanded.speed_mps is None:
+                self.meta.commanded.speed_mps = self._speed
+            self.writer.update_meta(self.meta)
+
+    def speed(self, speed: float) -> None:
+        """The commanded speed changed (the target did not)."""
+        self._speed = speed
+
+    def write(self, tel: Telemetry) -> None:
+        if self.writer is None:
+            if tel.home is None or tel.vehicle_time_s is None:
+                return
+            self._start(tel.home)
+            if self._pending_target is not None:
+                self.command(self._pending_target, None)
+                self._pending_target = None
+        if not tel.has_position or tel.vehicle_time_s is None:
+            return
+        if self._t0 is None:
+            self._t0 = tel.vehicle_time_s
+        e, n, u = self.frame.to_enu(tel.lat, tel.lon, tel.alt)
+        tx, ty, tz = self._target if self._target is not None else (None, None, None)
+        self.writer.write_row({
+            "t": tel.vehicle_time_s - self._t0, "x": float(e), "y": float(n), "z": float(u),
+            "lat": tel.lat, "lon": tel.lon, "alt": tel.alt, "vx": tel.vx, "vy": tel.vy, "vz": tel.vz,
+            "voltage": _or_none(tel.battery_v), "current": _or_none(tel.battery_a), "mode": tel.mode,
+            "armed": tel.armed, "tx": tx, "ty": ty, "tz": tz, "cmd_speed": self._speed,
+        })
+
+    def event(self, record: dict[str, Any]) -> None:
+        if self._events is None:
+            self.dir.mkdir(parents=True, exist_ok=True)
+            self._events = open(self.dir / f"{self.name}.events.jsonl", "a", encoding="utf-8")
+        self._events.write(json.dumps(record, default=str) + "\n")
+        self._events.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        if self._events is not None:
+            self._events.close()
+            self._events = None
+
+
+def _or_none(v: float) -> float | None:
+    return v if math.isfinite(v) else None

@@ -1,0 +1,47 @@
+"""``couav agent``: run the UAV agent for one autopilot until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("agent", help="run the UAV agent for one autopilot",
+                              description="Connect to one autopilot (MAVSDK connection URL) and serve it on "
+                                          "the couav bus: status, commands, parameters, tasks, exceptions.")
+    p.add_argument("--id", required=True, metavar="ID", help="this UAV's id, e.g. uav1")
+    p.add_argument("--autopilot", required=True, metavar="URL",
+                   help="MAVSDK connection URL, e.g. udpin://127.0.0.1:14541 (the simulator's vehicle 1)")
+    p.add_argument("--zenoh", metavar="CONFIG", help="deployment file (TOML) with the bus configuration")
+    p.add_argument("--record", metavar="DIR", help="write the flight record into DIR")
+    p.add_argument("--params", metavar="FILE", help="initial parameters (YAML or JSON)")
+    p.add_argument("--status-rate", type=float, metavar="HZ", help="status rate (default 10 Hz)")
+    p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
+                   help="give up when no autopilot is heard within S seconds (default 30)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from couav.agent.agent import AgentConfig, serve
+    from couav.agent.params import AgentParams, load_params_file
+    from couav.errors import ValidationError
+    from couav.transport.config import bus_config_from_file
+
+    params = load_params_file(args.params) if args.params else AgentParams()
+    if args.status_rate is not None:
+        if not 0.1 <= args.status_rate <= 100.0:
+            raise ValidationError(f"--status-rate {args.status_rate:g} is outside [0.1, 100] Hz")
+        params = dataclasses.replace(params, status_rate_hz=args.status_rate)
+    config = AgentConfig(uav_id=args.id, autopilot_url=args.autopilot,
+                         bus=bus_config_from_file(args.zenoh) if args.zenoh else None,
+                         record_dir=Path(args.record) if args.record else None, params=params,
+                         connect_timeout_s=args.connect_timeout)
+
+    def ready(agent) -> None:
+        where = f", recording to {agent.recorder.dir}" if agent.recorder else ""
+        print(f"couav agent {agent.uav_id} connected to {args.autopilot} (bus {agent.bus.zid}){where}", flush=True)
+
+    serve(config, ready)
+    return 0

@@ -1,0 +1,100 @@
+"""Test-side ground station: one Bus that sends commands and collects status, acks and events."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from typing import Callable
+
+from couav.transport import keys
+from couav.transport.bus import Bus, BusConfig
+from couav.transport.messages import Ack, Command, Event, GsHeartbeat, ParamSet, Status, encode
+
+
+class Ground:
+    def __init__(self, uav_id: str, rendezvous_port: int) -> None:
+        self.uav_id = uav_id
+        self.bus = Bus(BusConfig.local(rendezvous_port))
+        self.lock = threading.Lock()
+        self.status: list[tuple[float, Status]] = []  # (monotonic receive time, status)
+        self.acks: list[Ack] = []
+        self.events: list[Event] = []
+        self._ids = itertools.count(1)
+        self.bus.subscribe(keys.status(uav_id), Status, lambda k, m: self._add(self.status, (time.monotonic(), m)))
+        self.bus.subscribe(keys.ack(uav_id), Ack, lambda k, m: self._add(self.acks, m))
+        self.bus.subscribe(keys.event(uav_id), Event, lambda k, m: self._add(self.events, m))
+        self._hb_stop = threading.Event()
+        self._hb: threading.Thread | None = None
+
+    def _add(self, lst, item) -> None:
+        with self.lock:
+            lst.append(item)
+
+    def close(self) -> None:
+        self.stop_heartbeat()
+        self.bus.close()
+
+    # ---- sending --------------------------------------------------------------------------
+    def send(self, kind: str, priority: str = "normal", cmd_id: str | None = None, **args) -> str:
+        cmd_id = cmd_id or f"c{next(self._ids)}"
+        self.bus.put(keys.cmd(self.uav_id), Command(cmd_id=cmd_id, kind=kind, args=args, priority=priority,
+                                                    t=time.time(), sender="test"))
+        return cmd_id
+
+    def send_raw(self, body: dict) -> None:
+        import msgpack
+
+        self.bus.put_raw(keys.cmd(self.uav_id), msgpack.packb({"_k": "command", "_v": 1, **body}))
+
+    def set_params(self, **values) -> None:
+        self.bus.put(keys.param(self.uav_id), ParamSet(**values))
+
+    def start_heartbeat(self, period_s: float = 0.2) -> None:
+        def beat():
+            for seq in itertools.count():
+                if self._hb_stop.wait(period_s):
+                    return
+                self.bus.put(keys.gs_heartbeat(), GsHeartbeat(t=time.time(), seq=seq, sender="test"))
+
+        self._hb_stop.clear()
+        self._hb = threading.Thread(target=beat, daemon=True)
+        self._hb.start()
+
+    def stop_heartbeat(self) -> None:
+        self._hb_stop.set()
+        if self._hb is not None:
+            self._hb.join(2)
+            self._hb = None
+
+    # ---- waiting --------------------------------------------------------------------------
+    def wait(self, pred: Callable[[], object], timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                got = pred()
+            if got:
+                return got
+            time.sleep(0.02)
+        raise AssertionError(f"timed out after {timeout:g} s waiting for {what}; last status: {self.last()}; "
+                             f"acks: {[(a.cmd_id, a.state, a.reason) for a in self.acks[-6:]]}; "
+                             f"events: {[(e.kind, e.message) for e in self.events[-6:]]}")
+
+    def last(self) -> Status | None:
+        with self.lock:
+            return self.status[-1][1] if self.status else None
+
+    def ack(self, cmd_id: str, state: str, timeout: float = 10.0) -> Ack:
+        return self.wait(lambda: next((a for a in self.acks if a.cmd_id == cmd_id and a.state == state), None),
+                         timeout, f"ack {state} of {cmd_id}")
+
+    def final(self, cmd_id: str, timeout: float = 30.0) -> Ack:
+        return self.wait(lambda: next((a for a in self.acks if a.cmd_id == cmd_id
+                                       and a.state in ("done", "failed", "rejected")), None),
+                         timeout, f"final ack of {cmd_id}")
+
+    def event(self, kind: str, timeout: float = 10.0) -> Event:
+        return self.wait(lambda: next((e for e in self.events if e.kind == kind), None), timeout, f"event {kind}")
+
+    def status_where(self, pred: Callable[[Status], bool], timeout: float, what: str) -> Status:
+        return self.wait(lambda: next((s for _, s in reversed(self.status[-5:]) if pred(s)), None), timeout, what)
