@@ -169,6 +169,61 @@ def sync_task(task_id: str) -> str:
     return f"{PREFIX}/sync/{validate_task_id(task_id)}/*/*"
 
 
+def sync_member(task_id: str, uav_id: str) -> str:
+    """``couav/sync/<task>/*/<id>``: every arrival of one member of ``task_id``."""
+    return f"{PREFIX}/sync/{validate_task_id(task_id)}/*/{validate_uav_id(uav_id)}"
+
+
+# ---- the monitor and its GUI APIs ------------------------------------------------------------
+# ``monitor`` is reserved, so none of these can collide with a UAV's keys. Application names
+# follow the id rules.
+
+
+def validate_app(app: object) -> str:
+    return _validate(app, "app")
+
+
+def monitor_plan() -> str:
+    """``couav/monitor/plan``: the plan the monitor page draws."""
+    return f"{PREFIX}/monitor/plan"
+
+
+def gui_spec(app: str) -> str:
+    """``couav/monitor/gui/<app>/spec``: an application's panels and overlays (put and queryable)."""
+    return f"{PREFIX}/monitor/gui/{validate_app(app)}/spec"
+
+
+def gui_event(app: str) -> str:
+    """``couav/monitor/gui/<app>/event``: the application's queryable for operator actions."""
+    return f"{PREFIX}/monitor/gui/{validate_app(app)}/event"
+
+
+def gui_alive(app: str) -> str:
+    """``couav/monitor/gui/<app>/alive``: the application's liveliness token."""
+    return f"{PREFIX}/monitor/gui/{validate_app(app)}/alive"
+
+
+def all_gui_specs() -> str:
+    return f"{PREFIX}/monitor/gui/*/spec"
+
+
+def all_gui_alive() -> str:
+    return f"{PREFIX}/monitor/gui/*/alive"
+
+
+def all_sync() -> str:
+    """``couav/sync/*/*/*``: every step arrival of every task (the monitor watches them)."""
+    return f"{PREFIX}/sync/*/*/*"
+
+
+def parse_app(key: str) -> str:
+    """The application name in a ``couav/monitor/gui/<app>/...`` key (validated)."""
+    parts = str(key).split("/")
+    if len(parts) != 5 or parts[:3] != [PREFIX, "monitor", "gui"]:
+        raise ValidationError(f"key {key!r} is not a couav GUI key", path="key")
+    return validate_app(parts[3])
+
+
 # ---- parsing received keys -------------------------------------------------------------------
 
 
