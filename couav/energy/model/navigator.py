@@ -45,6 +45,7 @@ class Mission:
     land: bool = True                        # land at the end (at home when return_home)
     return_home: bool = False
     acceptance_radius_m: float | None = None
+    stop_at_waypoints: bool = False          # stop at every waypoint, as a go-to per point does (GUIDED)
 
     def __post_init__(self) -> None:
         problems: list[Problem] = []
@@ -129,7 +130,7 @@ class FleetNavigator:
         base = mission.speed_mps if mission.speed_mps is not None else t.limits.speed_h_mps
         speeds = np.array([base if s is None else s for s in (mission.speeds or [None] * len(wps))], float)
         hold = np.array(mission.hold_s or [0.0] * len(wps), float)
-        stop = hold > 0
+        stop = (hold > 0) | bool(mission.stop_at_waypoints)
         stop[-1] = True
         radius = mission.acceptance_radius_m or t.nav.acceptance_radius_m
         self._screen[i] = max(radius, 1.0)

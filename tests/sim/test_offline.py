@@ -1,0 +1,104 @@
+"""Offline mode: fleets of flights as flight records, measured and true, with per-flight conditions."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from couav.energy.model import Mission
+from couav.errors import ValidationError
+from couav.records import read_record
+from sim.offline import FlightSpec, simulate
+from sim.sensors import Gps, GpsSpec
+from sim.wind import WindField, WindSpec
+
+SQUARE = Mission([[0, 0, 10], [80, 0, 10], [80, 80, 10], [0, 80, 10]], speed_mps=5.0, hold_s=[0, 2.0, 0, 0])
+
+
+def test_flights_come_back_as_measured_and_true_records(tmp_path):
+    flights = simulate([FlightSpec(SQUARE, uav_id="a", wind=WindSpec(3, 90, 0.5)),
+                        FlightSpec(SQUARE, vehicle="hexa-6s", uav_id="b", payload_kg=1.0)], seed=1)
+    assert [f.name for f in flights] == ["a", "b"]
+    for f in flights:
+        m, t = f.measured, f.truth
+        assert len(m) == len(t) and np.array_equal(m.t, t.t)
+        assert np.allclose(np.diff(m.t), 0.2)                     # one row per 5 Hz GPS fix
+        err = np.linalg.norm(m.local_position() - t.local_position(), axis=1)
+        assert 0.3 < np.mean(err) < 5.0                          # GPS noise and bias, not a copy
+        assert np.all(t["z"] >= 0) and t["z"].max() == pytest.approx(10.0, abs=0.3)
+        assert m.meta.extra["position"] == "gps" and t.meta.extra["position"] == "true"
+        assert m.meta.commanded.waypoints == SQUARE.waypoints and m.meta.commanded.hold_s == [0, 2.0, 0, 0]
+        assert "airspeed" in t and "airspeed" not in m and "wind_x" in t
+        assert m["mode"][0] == "takeoff" and m["mode"][-1] == "landed"
+        e = np.sum(m.power()[:-1] * np.diff(m.t))
+        assert e == pytest.approx(f.energy_j, rel=0.03)           # the record's power integrates to the energy
+        assert 60 < f.flight_time_s < 200
+    assert flights[1].measured.meta.uav_type == "hexa-6s" and flights[1].measured.meta.battery.cells == 6
+    kinds = [e.kind for e in flights[0].events]
+    assert kinds.count("reached") == 4 and kinds[-1] == "landed"
+    paths = flights[0].write(tmp_path)
+    back = read_record(paths[0])
+    truth = read_record(paths[1])
+    assert back.meta.extra["position"] == "gps" and truth.meta.extra["position"] == "true"
+    np.testing.assert_allclose(back["x"], flights[0].measured["x"], atol=1e-6)
+    np.testing.assert_allclose(truth["airspeed"], flights[0].truth["airspeed"], atol=1e-6)
+
+
+def test_per_flight_overrides_change_the_energy():
+    base = FlightSpec(SQUARE, gps=GpsSpec.perfect())
+    specs = [base,
+             FlightSpec(SQUARE, gps=GpsSpec.perfect(), payload_kg=0.5),
+             FlightSpec(SQUARE, gps=GpsSpec.perfect(), air_density=1.0),
+             FlightSpec(SQUARE, gps=GpsSpec.perfect(), overrides={"rotor.drag_area_m2": 0.2}),
+             FlightSpec(SQUARE, gps=GpsSpec.perfect(), overrides={"battery.internal_resistance_ohm": 0.2})]
+    e = [f.energy_j for f in simulate(specs)]
+    assert e[1] > 1.1 * e[0] and e[2] > 1.05 * e[0] and e[3] > 1.01 * e[0]
+    sag = simulate(specs)[4].measured
+    assert np.min(sag["voltage"]) < np.min(simulate(specs[:1])[0].measured["voltage"]) - 1.0
+    perfect = simulate([base])[0]
+    np.testing.assert_array_equal(perfect.measured["x"], perfect.truth["x"])
+
+
+def test_bad_flight_specs_are_refused():
+    with pytest.raises(ValidationError, match="rotor.nope"):
+        simulate([FlightSpec(SQUARE, overrides={"rotor.nope": 1.0})])
+    with pytest.raises(ValidationError, match="mass_kg"):
+        simulate([FlightSpec(SQUARE, overrides={"mass_kg": -2})])
+    with pytest.raises(ValidationError, match="air_density"):
+        simulate([FlightSpec(SQUARE, air_density=0.0)])
+    with pytest.raises(ValidationError, match="wind.gust_std_mps"):
+        WindSpec(3, 0, -1)
+    with pytest.raises(ValidationError, match="gps.rate_hz"):
+        simulate([FlightSpec(SQUARE), FlightSpec(SQUARE, gps=GpsSpec(rate_hz=10))])
+    with pytest.raises(ValidationError, match="unknown vehicle type"):
+        simulate([FlightSpec(SQUARE, vehicle="octo-12s")])
+
+
+def test_series_of_the_world_equal_its_steps():
+    """Offline draws gusts and GPS fixes in bulk; they are the values a stepped world would draw."""
+    a, b = WindField(WindSpec(5, 30, 1.0, 3.0), 1, 4), WindField(WindSpec(5, 30, 1.0, 3.0), 1, 4)
+    stepped = np.array([a.step(0.1) for _ in range(300)])
+    np.testing.assert_array_equal(stepped, b.series(0.1, 300))
+    assert np.std(stepped[:, 0, 0]) > 0.3
+    t = np.arange(0, 30, 0.2)
+    pos = np.random.default_rng(0).normal(size=(len(t), 1, 3))
+    g1, g2 = Gps(GpsSpec(), 1, 9), Gps(GpsSpec(), 1, 9)
+    fixes = []
+    for k, tk in enumerate(t):
+        g1.update(tk, pos[k], pos[k])
+        fixes.append(g1.position.copy())
+    np.testing.assert_array_equal(np.array(fixes), g2.series(t, pos, pos)[0])
+
+
+def test_twenty_uavs_ten_minutes_fly_fast():
+    rng = np.random.default_rng(2)
+    specs = [FlightSpec(Mission(np.column_stack([rng.uniform(-300, 300, (30, 2)), np.full(30, 15.0)]).tolist(),
+                                speed_mps=5.0), wind=WindSpec(3, 270, 0.7)) for _ in range(20)]
+    simulate(specs[:1], max_time_s=5)           # compile outside the clock
+    t0 = time.perf_counter()
+    out = simulate(specs, max_time_s=600)
+    wall = time.perf_counter() - t0
+    assert len(out) == 20 and all(f.measured.t[-1] == pytest.approx(600, abs=0.2) for f in out)
+    assert wall < 3.0                            # the bench measures the real factor (target >= 1000x)

@@ -1,0 +1,306 @@
+"""Physics of the flight model: limits, waypoints, wind, battery, power, reproducibility, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from couav.energy.model import (FleetModel, Mission, Multirotor, Navigator, hover_power_w, load_vehicle_type,
+                                power_terms, power_w)
+from couav.energy.model.fly import fly
+from couav.errors import ValidationError
+from sim.offline import FlightSpec, simulate
+from sim.wind import WindSpec
+
+QUAD = load_vehicle_type("quad-3s")
+
+
+def _hspeed(v):
+    return np.hypot(v[..., 0], v[..., 1])
+
+
+def test_speed_acceleration_and_jerk_limits_hold():
+    m = Mission([[0, 0, 20], [200, 0, 20], [200, 150, 5]], speed_mps=4.0)
+    tr = fly([QUAD], [m], dt=0.05)
+    lim = QUAD.limits
+    v, a = tr.velocity[:, 0], tr.acceleration[:, 0]
+    assert _hspeed(v).max() == pytest.approx(lim.speed_h_mps, abs=0.05)   # cruises at the commanded speed
+    assert _hspeed(v).max() <= lim.speed_h_mps + 0.05
+    assert v[:, 2].max() <= lim.speed_up_mps + 0.05
+    assert v[:, 2].min() >= -lim.speed_down_mps - 0.05
+    assert _hspeed(a).max() <= 1.15 * lim.accel_h_mps2
+    airborne = tr.position[1:, 0, 2] > 0.2
+    jerk = np.linalg.norm(np.diff(a, axis=0), axis=1) / np.diff(tr.t)
+    assert np.percentile(jerk[airborne], 99) <= 1.5 * lim.jerk_mps3
+    assert tr.events[0][-1].kind == "landed"
+
+
+def test_commanded_speed_is_clipped_to_vehicle_maximum():
+    tr = fly([QUAD], [Mission([[0, 0, 10], [600, 0, 10]], speed_mps=40.0)], dt=0.1)
+    assert _hspeed(tr.velocity[:, 0]).max() <= QUAD.limits.max_speed_h_mps + 0.05
+
+
+def _zigzag(n_legs: int, length: float, alt: float = 10.0) -> list[list[float]]:
+    """``n_legs`` legs of equal length, total ``length``, turning 90 degrees at each waypoint."""
+    leg = length / n_legs
+    pts, p, d = [[0.0, 0.0, alt]], np.zeros(2), np.array([1.0, 0.0])
+    for k in range(n_legs):
+        p = p + leg * d
+        pts.append([p[0], p[1], alt])
+        d = np.array([d[1], d[0]]) if k % 2 == 0 else np.array([d[1], d[0]])
+    return pts
+
+
+def test_more_waypoints_at_same_length_take_longer():
+    times = []
+    for legs in (1, 4, 12):
+        wps = _zigzag(legs, 360.0)
+        assert Mission(wps).path_length_m() == pytest.approx(360.0)
+        tr = fly([QUAD], [Mission(wps, speed_mps=4.0)], dt=0.1)
+        times.append(tr.end_s[0])
+    assert times[0] < times[1] < times[2]
+    assert times[2] - times[0] > 11 * 2.0  # every extra stop-and-go waypoint costs seconds
+
+
+def test_flying_time_against_speed_bends_like_the_field_tests(shared_dir):
+    """Time falls with speed, but less than 1/speed: acceleration at every waypoint (paper, speed sweep)."""
+    rows = np.loadtxt(shared_dir / "data/couav-paper/speed_sweep_flying_time.csv", delimiter=",", skiprows=1)
+    rng = np.random.default_rng(3)
+    wps = np.column_stack([rng.uniform(0, 120, (30, 2)), np.full(30, 10.0)]).tolist()
+    speeds = rows[:, 0]
+    t = np.array([fly([QUAD], [Mission(wps, speed_mps=float(s))], dt=0.1).end_s[0] for s in speeds])
+    assert np.all(np.diff(t) < 0)
+    ratio_sim, ratio_field = t[0] / t[-1], rows[0, 1] / rows[-1, 1]
+    assert ratio_sim < 0.75 * speeds[-1] / speeds[0]        # far from time ~ 1 / speed
+    assert abs(ratio_sim - ratio_field) < 0.5 * ratio_field  # the field's bend, qualitatively
+
+
+def test_crosswind_drift_is_corrected_and_airspeed_differs_from_ground_speed():
+    # Wind from the north at 6 m/s with gusts while flying east along y = 0.
+    spec = FlightSpec(Mission([[0, 0, 15], [250, 0, 15]], speed_mps=5.0, land=False),
+                      wind=WindSpec(6.0, 0.0, gust_std_mps=1.0), seed=11)
+    f = simulate([spec])[0]
+    tr = f.truth
+    cruise = (tr["x"] > 20) & (tr["x"] < 230)
+    cross = np.abs(tr["y"][cruise])
+    assert cross.max() > 0.05          # the wind pushes it off the line
+    assert cross.max() < 3.0           # and the controller pulls it back
+    assert np.abs(tr["y"][-1]) < 1.0 and abs(tr["x"][-1] - 250) < 2.0
+    ground = np.hypot(tr["vx"], tr["vy"])[cruise]
+    assert np.mean(np.abs(tr["airspeed"][cruise] - ground)) > 1.0
+    assert np.mean(tr["wind_y"][cruise]) == pytest.approx(-6.0, abs=0.6)  # the air moves south
+
+
+def test_hover_holds_position_in_steady_wind():
+    m = Multirotor(QUAD, position=(0, 0, 10))
+    m.goto((0, 0, 10))
+    for _ in range(600):
+        m.step(0.05, wind_enu=(4.0, -3.0, 0.0))
+    assert np.linalg.norm(m.position - (0, 0, 10)) < 0.2
+    assert m.airspeed == pytest.approx(5.0, abs=0.2)
+    roll, pitch, _ = m.attitude
+    assert abs(roll) + abs(pitch) > 0.02  # it leans into the wind
+
+
+def test_voltage_sags_under_load_and_over_the_flight():
+    m = Multirotor(QUAD)
+    m.step(0.1)                                      # armed on the ground: idle
+    v_idle, i_idle = m.battery.voltage, m.battery.current
+    m.goto((0, 0, 30), speed_up=2.5)
+    for _ in range(40):
+        m.step(0.1)
+    v_climb, i_climb = m.battery.voltage, m.battery.current
+    assert i_climb > 5 * i_idle and v_climb < v_idle - 0.3
+    assert m.battery.voltage * m.battery.current == pytest.approx(m.power_w, rel=1e-9)
+    r = QUAD.battery.internal_resistance_ohm
+    assert v_idle - v_climb == pytest.approx((i_climb - i_idle) * r, rel=0.1)  # sag = I R (soc barely moved)
+    tr = fly([QUAD], [Mission([[0, 0, 10], [300, 0, 10], [0, 0, 10], [300, 0, 10]], speed_mps=5)], dt=0.1)
+    cruise = (tr.phase[:, 0] == 2) & (np.abs(tr.power_w[:, 0] - np.median(tr.power_w[:, 0])) < 3)
+    v = tr.voltage[cruise, 0]
+    assert v[-1] < v[0] - 0.05                      # same power, lower voltage later: the charge went down
+    assert tr.current[cruise, 0][-1] > tr.current[cruise, 0][0]  # so the current rises
+    assert np.all(np.diff(tr.soc[:, 0]) <= 0)
+
+
+def test_power_from_rotor_physics():
+    hover = hover_power_w(QUAD.rotor, QUAD.mass_kg)
+    assert 130 <= hover <= 180                      # the field logs: ~17 kJ over ~127 s
+    more = hover_power_w(QUAD.rotor, QUAD.mass_kg + 0.5)
+    ideal = lambda m: m ** 1.5                      # noqa: E731  momentum theory
+    assert (more - QUAD.rotor.avionics_w) / (hover - QUAD.rotor.avionics_w) == pytest.approx(
+        ideal(2.0) / ideal(1.5), rel=1e-6)
+    assert hover_power_w(QUAD.rotor, QUAD.mass_kg, 1.0) > hover  # thinner air costs more
+    z = np.zeros(3)
+    speeds = np.array([[s, 0.0, 0.0] for s in (0, 4, 8, 16)])
+    p = power_w(QUAD.rotor, speeds, np.zeros((4, 3)), speeds, QUAD.mass_kg, 1.225)
+    assert p[1] < p[0] and p[3] > p[1]              # the bucket: induced falls, parasitic + profile grow
+    climb = power_terms(QUAD.rotor, z, z, (0, 0, 2.0), QUAD.mass_kg, 1.225)
+    assert climb.climb_w == pytest.approx(QUAD.mass_kg * 9.80665 * 2.0)
+    acc = power_terms(QUAD.rotor, (3, 0, 0), (1, 0, 0), (3, 0, 0), QUAD.mass_kg, 1.225)
+    assert acc.accel_w == pytest.approx(QUAD.mass_kg * 3.0)
+    off = QUAD.with_overrides({"rotor.accel_factor": 0.0, "rotor.climb_factor": 0.0})
+    assert power_terms(off.rotor, (3, 0, 0), (1, 0, 0), (3, 0, 0), QUAD.mass_kg, 1.225).accel_w == 0.0
+    # Broadcasting: per-sample masses and rotor fields as arrays.
+    pw = power_w(QUAD.rotor, np.zeros((5, 3)), np.zeros((5, 3)), np.zeros((5, 3)), np.linspace(1.4, 1.8, 5), 1.225)
+    assert pw.shape == (5,) and np.all(np.diff(pw) > 0)
+
+
+def test_power_w_along_a_recorded_flight_is_the_simulators_power():
+    tr = fly([QUAD], [Mission([[0, 0, 10], [80, 0, 14], [80, 60, 8]], speed_mps=5)], dt=0.1,
+             wind=(2.0, 1.0, 0.0), payload_kg=0.3)
+    fl = (tr.phase[:, 0] >= 1) & (tr.phase[:, 0] <= 3) & (tr.position[:, 0, 2] > 0.1)
+    p = power_w(QUAD.rotor, tr.velocity[fl, 0] - tr.wind[fl, 0], tr.acceleration[fl, 0], tr.velocity[fl, 0],
+                QUAD.mass_kg + 0.3, 1.225)
+    np.testing.assert_allclose(p, tr.power_w[fl, 0], rtol=1e-12)
+
+
+def test_multirotor_flies_the_same_physics_as_the_fleet():
+    mission = Mission([[0, 0, 10], [60, 20, 10], [0, 40, 12]], speed_mps=4.0, hold_s=[0, 3.0, 0])
+    m = Multirotor(QUAD, payload_kg=0.2)
+    nav = Navigator(m)
+    nav.start(mission)
+    pos = []
+    while not nav.done:
+        m.step(0.1, wind_enu=(1.0, 0.5, 0.0))
+        nav.step(0.1)
+        pos.append(m.position)
+        assert len(pos) < 5000
+    tr = fly([QUAD, "hexa-6s"], [mission, mission], dt=0.1, payload_kg=[0.2, 0.0], wind=(1.0, 0.5, 0.0))
+    n = len(pos)
+    np.testing.assert_array_equal(np.array(pos), tr.position[1:n + 1, 0])
+    kinds = [e.kind for e in nav._nav.events(0)]
+    assert kinds == ["takeoff_done", "reached", "reached", "reached", "mission_done", "landed"]
+
+
+def test_ground_contact_goto_hold_land_and_disarm():
+    m = Multirotor(QUAD)
+    assert m.on_ground
+    m.goto((0, 0, -5))                   # cannot go below the ground
+    for _ in range(20):
+        m.step(0.1)
+    assert m.position[2] == 0.0 and m.on_ground
+    m.goto((30, 0, 10))
+    for _ in range(150):
+        m.step(0.1)
+    assert not m.on_ground and m.position[2] > 5
+    m.hold()
+    held = m.target
+    for _ in range(150):
+        m.step(0.1)
+    assert m.arrived(0.5) and np.linalg.norm(m.position - held) < 0.5
+    assert np.linalg.norm(held[:2] - (30, 0)) < 15
+    m.land()
+    for _ in range(400):
+        m.step(0.1)
+        if m.on_ground:
+            break
+    assert m.on_ground and m.position[2] == 0.0 and m.arrived()
+    m.goto((0, 0, 10))
+    m.armed = False                      # disarmed: no thrust, no lift, avionics only
+    for _ in range(10):
+        m.step(0.1)
+    assert m.on_ground and m.power_w == pytest.approx(QUAD.rotor.avionics_w)
+    flying = Multirotor(QUAD, position=(0, 0, 20))
+    flying.armed = False
+    for _ in range(50):
+        flying.step(0.1)
+    assert flying.on_ground                  # falls
+
+
+def test_attitude_follows_acceleration_and_heading():
+    m = Multirotor(QUAD, position=(0, 0, 10))
+    m.goto((0, 100, 10))                  # north: heading 0, accelerating forward = nose down
+    for _ in range(10):
+        m.step(0.1)
+    roll, pitch, yaw = m.attitude
+    assert yaw == pytest.approx(0.0, abs=1e-6) and pitch < -0.02 and abs(roll) < 0.01
+    m2 = Multirotor(QUAD, position=(0, 0, 10))
+    m2.goto((100, 0, 10))                 # east: heading +90 degrees
+    for _ in range(10):
+        m2.step(0.1)
+    assert m2.attitude[2] == pytest.approx(np.pi / 2, abs=1e-6) and m2.attitude[1] < -0.02
+
+
+def test_same_seed_same_flight_and_independent_of_companions():
+    mission = Mission([[0, 0, 10], [100, 40, 10], [20, 80, 10]], speed_mps=5)
+    spec = lambda seed: FlightSpec(mission, wind=WindSpec(4, 200, 1.5), seed=seed)  # noqa: E731
+    a = simulate([spec(5)])[0]
+    b = simulate([FlightSpec(Mission([[0, 0, 5], [10, 0, 5]])), spec(5)])[1]
+    for col in ("x", "y", "z", "power", "voltage"):
+        np.testing.assert_array_equal(a.measured[col], b.measured[col])
+        np.testing.assert_array_equal(a.truth[col], b.truth[col])
+    c = simulate([spec(6)])[0]
+    assert not np.array_equal(a.truth["x"][: len(c.truth)], c.truth["x"][: len(a.truth)])
+
+
+# --- bad input ------------------------------------------------------------------
+
+def test_unknown_vehicle_type_is_refused_naming_it():
+    with pytest.raises(ValidationError, match="quad-9s"):
+        load_vehicle_type("quad-9s")
+    with pytest.raises(ValidationError, match="quad-9s"):
+        FleetModel(["quad-9s"])
+
+
+def test_malformed_vehicle_file_is_refused_naming_the_file(tmp_path):
+    bad = tmp_path / "mine.json"
+    bad.write_text('{"name": "mine", "mass_kg": 1.2,,}')
+    with pytest.raises(ValidationError, match="mine.json is not valid JSON"):
+        load_vehicle_type(bad)
+    bad.write_text('[1, 2]')
+    with pytest.raises(ValidationError, match="must be a JSON object"):
+        load_vehicle_type(bad)
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"mass_kg": -1.0}, "mass_kg"),
+    ({"battery": {"capacity_mah": 0}}, "battery.capacity_mah"),
+    ({"battery": {"cells": 2.5}}, "battery.cells"),
+    ({"rotor": {"figure_of_merit": 1.4}}, "rotor.figure_of_merit"),
+    ({"rotor": {"rotor_radius_m": "big"}}, "rotor.rotor_radius_m"),
+    ({"limits": {"accel_h_mps2": 0}}, "limits.accel_h_mps2"),
+    ({"limits": {"sped_h_mps": 4}}, "limits.sped_h_mps"),
+    ({"battery": {"ocv_curve": [[0, 4.2], [1, 3.0]]}}, "battery.ocv_curve"),
+    ({"name": ""}, "name"),
+])
+def test_impossible_parameter_is_refused_naming_the_field(tmp_path, change, field):
+    d = QUAD.to_json()
+    for k, v in change.items():
+        if isinstance(v, dict):
+            d[k].update(v)
+        else:
+            d[k] = v
+    p = tmp_path / "v.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValidationError) as e:
+        load_vehicle_type(p)
+    assert field in [pr.path for pr in e.value.problems]
+    assert field in str(e.value)
+
+
+def test_user_vehicle_file_is_loaded(tmp_path):
+    d = QUAD.to_json()
+    d.update(name="heavy-quad", mass_kg=2.2)
+    p = tmp_path / "heavy.json"
+    p.write_text(json.dumps(d))
+    vt = load_vehicle_type(str(p))
+    assert vt.name == "heavy-quad" and hover_power_w(vt.rotor, vt.mass_kg) > hover_power_w(QUAD.rotor, QUAD.mass_kg)
+    assert load_vehicle_type("hexa-6s").battery.cells == 6
+
+
+def test_bad_commands_and_missions_are_refused():
+    m = Multirotor(QUAD)
+    with pytest.raises(ValidationError, match="target"):
+        m.goto((0, float("nan"), 3))
+    with pytest.raises(ValidationError, match="speed_h"):
+        m.goto((0, 0, 3), speed_h=-2)
+    with pytest.raises(ValidationError, match="payload_kg"):
+        Multirotor(QUAD, payload_kg=5.0)
+    with pytest.raises(ValidationError) as e:
+        Mission([[0, 0, 10], [5, 5, -3]], hold_s=[1.0])
+    paths = [p.path for p in e.value.problems]
+    assert "waypoints[1].z" in paths and "hold_s" in paths
+    with pytest.raises(ValidationError, match="no field"):
+        QUAD.with_overrides({"rotor.nope": 1})
