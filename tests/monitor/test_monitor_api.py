@@ -154,3 +154,35 @@ def test_garbage_and_disappearing_uav_are_marked_lost(fleet):
         mon.wait_state(lambda s: not _uav(s, "uav8")["lost"], 5, "uav8 back")
     finally:
         fakes.stop()
+
+
+def test_search_example_plans_and_shows_the_plan_before_flying(fleet):
+    from tests.monitor.conftest import HERE, REPO, Proc
+    import sys
+
+    mon, tmp = fleet["monitor"], fleet["tmp"]
+    dep = tmp / "app.toml"
+    dep.write_text(f'[bus]\nconnect = ["tcp/127.0.0.1:{mon.zenoh_port}"]\nlisten = ["tcp/127.0.0.1:0"]\n'
+                   'rendezvous = "off"\n')
+    app = Proc([sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--zenoh", str(dep)],
+               tmp / "search-app.log")
+    try:
+        app.wait_for("search application ready", 30)
+        mon.wait_state(lambda s: "search" in s["gui"], 10, "the search panel")
+        values = {"uavs": 3, "area": 100, "points": 12, "range": 40, "seed": 2, "algo": "best"}
+        status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": values})
+        assert status == 200 and body["ok"], body
+        assert "planned 12 targets for 3 UAVs" in body["message"]
+        s = mon.wait_state(lambda s: s["plan"] is not None and s["plan"]["name"] == "search-2", 10, "the plan")
+        plan = s["plan"]
+        assert [r["uav"] for r in plan["routes"]] == ["uav1", "uav2", "uav3"]
+        assert len(plan["targets"]) == 12 and len(plan["geofence"]) == 4 and plan["comm_range_m"] == 40
+        assert all(len(r["points"]) == len(r["times"]) >= 2 for r in plan["routes"])
+        assert s["plan_elapsed_s"] is None, "shown, not flown"
+        table = next(w for w in s["gui"]["search"]["panels"][1]["widgets"] if w["id"] == "routes")
+        assert len(table["rows"]) == 3
+        # bad operator input is refused before the application sees it
+        status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": {**values, "uavs": 0}})
+        assert status == 400
+    finally:
+        app.stop()

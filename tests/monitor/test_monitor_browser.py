@@ -1,0 +1,114 @@
+"""The page in headless Chromium (Debian's /usr/bin/chromium, driven by Playwright).
+
+The page loads with no console errors, shows the UAVs moving, a control sends a
+command that is acknowledged, a GUI-API button calls back into its application,
+and a bad task file lists every error. A screenshot is kept in artifacts/.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from tests.monitor.conftest import REPO
+from tests.monitor.test_monitor_api import BAD_TASK
+
+pytestmark = pytest.mark.timeout(150)
+
+CHROMIUM = os.environ.get("COUAV_CHROMIUM", "/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        "--disable-dev-shm-usage"]
+ARTIFACTS = REPO / "artifacts"
+
+
+@pytest.fixture(scope="module")
+def page(fleet, tmp_path_factory):
+    sync_api = pytest.importorskip("playwright.sync_api")
+    if not shutil.which(CHROMIUM):
+        pytest.fail(f"{CHROMIUM} is missing: run scripts/ensure-chromium.sh (make test does)")
+    profile = tmp_path_factory.mktemp("chromium-profile")
+    with sync_api.sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(str(profile), executable_path=CHROMIUM, headless=True, args=ARGS,
+                                                    viewport={"width": 1600, "height": 950})
+        try:
+            pg = ctx.new_page()
+            errors: list[str] = []
+            pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            pg.on("pageerror", lambda e: errors.append(str(e)))
+            pg.goto(fleet["monitor"].url)
+            pg.wait_for_selector("#fleet tbody tr[data-id=uav2]", timeout=15000)
+            pg.errors = errors  # type: ignore[attr-defined]
+            yield pg
+        finally:
+            ctx.close()
+
+
+def test_page_loads_without_console_errors_and_shows_moving_uavs(page):
+    page.wait_for_function("() => document.querySelector('#conn').textContent === 'live'", timeout=10000)
+    rows = page.locator("#fleet tbody tr")
+    assert rows.count() >= 2
+    assert page.locator("#fleet tbody tr[data-id=uav1] td").nth(1).inner_text() in ("MISSION", "HOLD")
+    e0 = page.evaluate("() => S.uavs.find(u => u.id === 'uav2').east")
+    page.wait_for_timeout(800)
+    e1 = page.evaluate("() => S.uavs.find(u => u.id === 'uav2').east")
+    assert abs(e1 - e0) > 0.5, "the page must show the UAV moving"
+    # the map canvas was drawn (not blank)
+    drawn = page.evaluate("""() => { const c = document.querySelector('#map'); const g = c.getContext('2d');
+        const d = g.getImageData(0, 0, c.width, c.height).data; let n = 0;
+        for (let i = 0; i < d.length; i += 4 * 97) if (d[i] + d[i+1] + d[i+2] > 0) n++; return n; }""")
+    assert drawn > 100
+    assert page.errors == [], page.errors
+
+
+def test_control_asks_for_confirmation_and_shows_the_ack(page, fleet):
+    fakes = fleet["fakes"]
+    before = len(fakes.matching(r"^cmd uav2 rtl"))
+    page.click("#fleet tbody tr[data-id=uav2] button[data-cmd=rtl]")
+    page.wait_for_selector("#modal:not(.hidden)")
+    page.click("#modal-cancel")
+    page.wait_for_timeout(300)
+    assert len(fakes.matching(r"^cmd uav2 rtl")) == before, "cancelled: nothing sent"
+    page.click("#fleet tbody tr[data-id=uav2] button[data-cmd=rtl]")
+    page.wait_for_selector("#modal:not(.hidden)")
+    page.click("#modal-ok")
+    page.wait_for_selector(".toast:has-text('uav2: rtl done')", timeout=8000)
+    fakes.wait_for(r"^cmd uav2 rtl")
+    page.wait_for_selector("#acks li.ack-done:has-text('uav2')", timeout=5000)
+
+
+def test_gui_api_button_calls_back_into_the_application(page, fleet):
+    page.wait_for_selector("#app-testapp #w-testapp-go", timeout=10000)
+    page.fill("#w-testapp-count", "5")
+    page.select_option("#w-testapp-mode", "fast")
+    page.click("#w-testapp-go")
+    page.wait_for_selector(".toast:has-text('testapp: made 5 marks')", timeout=8000)
+    fleet["app"].wait_for(r"clicked count=5 mode=fast note=hello")
+    page.wait_for_selector("#w-testapp-result:has-text('count=5')", timeout=5000)
+
+
+def test_bad_task_file_lists_every_error(page, fleet, tmp_path):
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(BAD_TASK))
+    before = len(fleet["fakes"].matching(r"^cmd "))
+    page.set_input_files("#task-file", str(f))
+    page.wait_for_selector("#task-problems li", timeout=8000)
+    items = page.locator("#task-problems li").all_inner_texts()
+    assert len(items) == 3 and any("colour" in t for t in items) and any("alt" in t for t in items)
+    page.click("#start-btn")  # validation fails again, so no confirmation and nothing sent
+    page.wait_for_timeout(800)
+    assert page.locator("#modal:not(.hidden)").count() == 0
+    assert len(fleet["fakes"].matching(r"^cmd ")) == before
+
+
+def test_screenshot_artifact(page):
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.wait_for_timeout(1500)  # let trails grow
+    out = ARTIFACTS / "monitor.png"
+    page.screenshot(path=str(out))
+    assert out.stat().st_size > 20000
+    assert page.errors == [], page.errors
