@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
+import re
 import signal
 import threading
+
+
+def _endpoint(text: str) -> str:
+    if not re.fullmatch(r"(tcp|udp|tls|quic|ws)/.+:\d{1,5}", text):
+        raise argparse.ArgumentTypeError(f"{text!r} is not an endpoint like tcp/127.0.0.1:7448")
+    return text
 
 
 def register(subparsers) -> None:
@@ -11,7 +19,7 @@ def register(subparsers) -> None:
                               description="Run a Zenoh session in router mode. It joins the local "
                                           "rendezvous (tcp/127.0.0.1:7447, or $COUAV_RENDEZVOUS) unless "
                                           "--no-rendezvous, and listens on every --listen endpoint.")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", default=[],
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", default=[], type=_endpoint,
                    help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)")
     p.add_argument("--config", metavar="FILE", help="deployment file (TOML)")
     p.add_argument("--auth", metavar="FILE", help="user/password file, one 'user:password' per line")

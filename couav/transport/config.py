@@ -87,6 +87,8 @@ class BusConfig:
     gossip: bool = True
     lease_ms: int = 10_000
     keep_alive: int = 4
+    connect_timeout_ms: int = 5000
+    """How long a client waits for its router at open (peers never wait: they retry in the background)."""
     user: str | None = None
     password: str | None = None
     auth_file: str | None = None
@@ -97,7 +99,15 @@ class BusConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "listen", tuple(self.listen))
         object.__setattr__(self, "connect", tuple(self.connect))
+        if isinstance(self.tls, dict):  # from JSON/TOML
+            object.__setattr__(self, "tls", TlsConfig(**self.tls))
         problems = []
+        for name in ("multicast", "gossip"):
+            if not isinstance(getattr(self, name), bool):
+                problems.append(Problem(name, f"{getattr(self, name)!r} is not true or false"))
+        for name in ("user", "password", "auth_file", "multicast_interface"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), str):
+                problems.append(Problem(name, "must be a string"))
         if self.mode not in ("peer", "client", "router"):
             problems.append(Problem("mode", f"{self.mode!r} is not one of peer, client, router"))
         for name in ("listen", "connect"):
@@ -113,6 +123,9 @@ class BusConfig:
             problems.append(Problem("lease_ms", f"{self.lease_ms!r} is not an integer in [100, 3600000]"))
         if isinstance(self.keep_alive, bool) or not isinstance(self.keep_alive, int) or not 1 <= self.keep_alive <= 100:
             problems.append(Problem("keep_alive", f"{self.keep_alive!r} is not an integer in [1, 100]"))
+        if isinstance(self.connect_timeout_ms, bool) or not isinstance(self.connect_timeout_ms, int) \
+                or not 0 <= self.connect_timeout_ms <= 600_000:
+            problems.append(Problem("connect_timeout_ms", f"{self.connect_timeout_ms!r} is not an integer in [0, 600000]"))
         if (self.user is None) != (self.password is None):
             problems.append(Problem("user", "user and password go together"))
         if self.mode == "client" and not (self.connect or self.rendezvous):
@@ -165,7 +178,7 @@ class BusConfig:
                 "endpoints": connect_eps,
                 # keep retrying (rendezvous takeover: the new holder is reached again)
                 "exit_on_failure": self.mode == "client",
-                "timeout_ms": 0 if self.mode != "client" else 5000,
+                "timeout_ms": 0 if self.mode != "client" else self.connect_timeout_ms,
                 "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
             },
             "listen": {"endpoints": listen_eps, "exit_on_failure": True},
@@ -213,7 +226,7 @@ class BusConfig:
 # ---- deployment file --------------------------------------------------------------------------
 
 _BUS_KEYS = {"mode", "listen", "connect", "rendezvous", "multicast", "multicast_interface", "gossip",
-             "lease_ms", "keep_alive", "user", "password", "auth_file", "tls", "zenoh"}
+             "lease_ms", "keep_alive", "connect_timeout_ms", "user", "password", "auth_file", "tls", "zenoh"}
 _TLS_KEYS = {"root_ca", "cert", "key", "mutual", "verify_name"}
 
 
@@ -228,7 +241,7 @@ def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusCo
             problems.append(Problem(f"bus.{k}", f"unknown key (known: {', '.join(sorted(_BUS_KEYS))})"))
     kw: dict[str, Any] = {}
     for k in ("mode", "rendezvous", "multicast", "multicast_interface", "gossip", "lease_ms", "keep_alive",
-              "user", "password", "auth_file"):
+              "connect_timeout_ms", "user", "password", "auth_file"):
         if k in bus:
             kw[k] = bus[k]
     for k in ("listen", "connect"):
@@ -259,14 +272,15 @@ def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusCo
             problems.append(Problem("bus.zenoh", "must be a table of raw Zenoh config paths"))
         else:
             kw["extra"] = dict(bus["zenoh"])
+    try:
+        config = BusConfig(**kw)
+    except ValidationError as e:
+        problems.extend(Problem(f"bus.{p.path}", p.message) for p in e.problems)
+    except TypeError as e:
+        problems.append(Problem("bus", f"bad value: {e}"))
     if problems:
         raise ValidationError(problems)
-    try:
-        return BusConfig(**kw)
-    except ValidationError as e:
-        raise ValidationError([Problem(f"bus.{p.path}", p.message) for p in e.problems]) from None
-    except TypeError as e:
-        raise ValidationError(f"bad value: {e}", path="bus") from None
+    return config
 
 
 def _resolve(value: Any, base: Path | None) -> Any:
