@@ -130,7 +130,7 @@ def test_power_from_rotor_physics():
     more = hover_power_w(QUAD.rotor, QUAD.mass_kg + 0.5)
     ideal = lambda m: m ** 1.5                      # noqa: E731  momentum theory
     assert (more - QUAD.rotor.avionics_w) / (hover - QUAD.rotor.avionics_w) == pytest.approx(
-        ideal(2.0) / ideal(1.5), rel=1e-6)
+        ideal(QUAD.mass_kg + 0.5) / ideal(QUAD.mass_kg), rel=1e-6)
     assert hover_power_w(QUAD.rotor, QUAD.mass_kg, 1.0) > hover  # thinner air costs more
     z = np.zeros(3)
     speeds = np.array([[s, 0.0, 0.0] for s in (0, 4, 8, 16)])

@@ -61,7 +61,7 @@ def _ocv(table, i, soc):
 @numba.njit(cache=True)
 def _step_fleet(dt, rp, cp, ocv_table, r_int, capacity_c, v_empty, armed, mass, rho, target, speed_h, speed_up,
                 speed_down, wind, pos, vel, acc, acc_cmd, v_ref, a_ref, vel_int, yaw, on_ground, soc, power,
-                voltage, current, energy, charge, empty):
+                voltage, current, energy, charge, empty, target_dist, speed):
     """One step of every vehicle: controller, point-mass dynamics with drag and ground, power, battery."""
     v_old = np.empty(3)
     for i in range(pos.shape[0]):
@@ -128,6 +128,11 @@ def _step_fleet(dt, rp, cp, ocv_table, r_int, capacity_c, v_empty, armed, mass, 
         energy[i] += p * dt
         soc[i] = max(soc[i] - cur * dt / capacity_c[i], 0.0)
         empty[i] = soc[i] <= 0.0 or voltage[i] < v_empty[i]
+        dx = target[i, 0] - pos[i, 0]
+        dy = target[i, 1] - pos[i, 1]
+        dz = target[i, 2] - pos[i, 2]
+        target_dist[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
+        speed[i] = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
 
 
 class FleetModel:
@@ -207,6 +212,8 @@ class FleetModel:
         self.energy_j = np.zeros(n)
         self.charge_used_c = np.zeros(n)
         self.battery_empty = self.voltage < self.v_empty
+        self.target_dist = np.zeros(n)   # |target - position| after the last step
+        self.speed = np.zeros(n)         # |velocity| after the last step
 
     def set_mass(self, payload_kg=None) -> None:
         """Change the payload (kg per vehicle) in flight, e.g. after a drop."""
@@ -225,6 +232,7 @@ class FleetModel:
         if t.shape[-1:] != (3,) or not np.all(np.isfinite(t)):
             raise ValidationError(f"target must be 3 finite numbers (east, north, up), got {target!r}", "target")
         self.target[i] = t
+        self._refresh_dist()
         for arr, default, v, name in ((self.speed_h, self.default_speed_h, speed_h, "speed_h"),
                                       (self.speed_up, self.default_speed_up, speed_up, "speed_up"),
                                       (self.speed_down, self.default_speed_down, speed_down, "speed_down")):
@@ -249,13 +257,19 @@ class FleetModel:
     def hold(self, i) -> None:
         """Brake to a stop and hold there."""
         self.target[i] = self.stopping_point(i)
+        self._refresh_dist()
 
     def land(self, i, speed=None) -> None:
         """Descend in place at the landing speed until the ground stops the vehicle."""
         t = self.stopping_point(i)
         t[..., 2] = -1.0  # below the ground: the vehicle keeps descending until it touches down
         self.target[i] = t
+        self._refresh_dist()
         self.speed_down[i] = self.land_speed[i] if speed is None else speed
+
+    def _refresh_dist(self) -> None:
+        d = self.target - self.position
+        self.target_dist = np.sqrt(np.einsum("ij,ij->i", d, d))
 
     # --- physics ---------------------------------------------------------------
     def step(self, dt: float, wind_enu=None) -> None:
@@ -268,7 +282,8 @@ class FleetModel:
                     self.armed, self.mass, self.air_density, self.target, self.speed_h, self.speed_up,
                     self.speed_down, self.wind, self.position, self.velocity, self.acceleration, self.accel_cmd,
                     self.v_ref, self.a_ref, self.vel_int, self.yaw, self.on_ground, self.soc, self.power_w,
-                    self.voltage, self.current, self.energy_j, self.charge_used_c, self.battery_empty)
+                    self.voltage, self.current, self.energy_j, self.charge_used_c, self.battery_empty,
+                    self.target_dist, self.speed)
         self.time_s += dt
 
     # --- derived ---------------------------------------------------------------

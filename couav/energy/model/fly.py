@@ -118,14 +118,16 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
         else:
             w = wind(fleet.time_s, fleet.position)
         fleet.step(dt, w)
-        nav.step(dt)
-        done = nav.done
-        newly = done & np.isnan(end_s)
-        if newly.any():
-            end_s[newly] = fleet.time_s
-        if k % record_every == 0 or done.all():
+        finished = False
+        if nav.step(dt):
+            done = nav.done
+            newly = done & np.isnan(end_s)
+            if newly.any():
+                end_s[newly] = fleet.time_s
+            finished = bool(done.all())
+        if k % record_every == 0 or finished:
             sample()
-        if done.all():
+        if finished:
             break
     end_s[np.isnan(end_s)] = fleet.time_s
     cut = slice(0, r)

@@ -118,6 +118,8 @@ class FleetNavigator:
         self._plans: list[_Plan | None] = [None] * n
         self._paused_phase = np.full(n, Phase.IDLE, dtype=np.int64)
         self._screen = np.full(n, 1.0)  # a vehicle farther than this from its target has nothing to do
+        self._watch = np.full(n, -1.0)  # per vehicle: the screen of its phase (-1 idle, inf while landing)
+        self._changed = False
 
     # --- control --------------------------------------------------------------
     def start(self, i: int, mission: Mission, item: int = 0) -> None:
@@ -143,7 +145,7 @@ class FleetNavigator:
         self.hold_left[i] = np.nan
         if f.position[i, 2] < 0.5:
             alt = mission.takeoff_alt_m if mission.takeoff_alt_m is not None else max(wps[item, 2], 1.0)
-            self.phase[i] = Phase.TAKEOFF
+            self._set_phase(i, Phase.TAKEOFF)
             f.goto(i, (f.position[i, 0], f.position[i, 1], alt))
         else:
             self._goto_item(i, item)
@@ -151,17 +153,17 @@ class FleetNavigator:
     def pause(self, i: int) -> None:
         if self.phase[i] in (Phase.TAKEOFF, Phase.MISSION, Phase.RETURN):
             self._paused_phase[i] = self.phase[i]
-            self.phase[i] = Phase.PAUSED
+            self._set_phase(i, Phase.PAUSED)
             self.fleet.hold(i)
 
     def resume(self, i: int) -> None:
         if self.phase[i] == Phase.PAUSED:
-            self.phase[i] = self._paused_phase[i]
+            self._set_phase(i, self._paused_phase[i])
             self._retarget(i)
 
     def stop(self, i: int) -> None:
         """Forget the mission: the vehicle keeps its current target."""
-        self.phase[i] = Phase.IDLE
+        self._set_phase(i, Phase.IDLE)
 
     def set_speed(self, i: int, speed_mps: float) -> None:
         """DO_CHANGE_SPEED: this speed from now on, for every remaining leg."""
@@ -181,10 +183,16 @@ class FleetNavigator:
         return (self.phase == _LANDED) | (self.phase == _IDLE)
 
     # --- sequencing -----------------------------------------------------------
+    def _set_phase(self, i: int, phase) -> None:
+        self.phase[i] = phase
+        self._changed = True
+        p = int(phase)
+        self._watch[i] = np.inf if p == _LAND else (self._screen[i] if _TAKEOFF <= p < _LAND else -1.0)
+
     def _goto_item(self, i: int, k: int) -> None:
         plan = self._plans[i]
         self.item[i] = k
-        self.phase[i] = Phase.MISSION
+        self._set_phase(i, Phase.MISSION)
         self.fleet.goto(i, plan.wps[k], speed_h=float(plan.speeds[k]))
 
     def _retarget(self, i: int) -> None:
@@ -207,28 +215,25 @@ class FleetNavigator:
         f = self.fleet
         self._emit(i, "mission_done")
         if plan.mission.return_home:
-            self.phase[i] = Phase.RETURN
+            self._set_phase(i, Phase.RETURN)
             f.goto(i, (plan.home[0], plan.home[1], f.position[i, 2]), speed_h=float(plan.speeds[-1]))
         elif plan.mission.land:
-            self.phase[i] = Phase.LAND
+            self._set_phase(i, Phase.LAND)
             f.land(i)
         else:
-            self.phase[i] = Phase.IDLE  # hover at the last waypoint
+            self._set_phase(i, Phase.IDLE)  # hover at the last waypoint
 
-    def step(self, dt: float) -> None:
-        """Advance every running mission by what the vehicles did in the last ``dt``."""
-        ph = self.phase
-        active = (ph >= _TAKEOFF) & (ph <= _LAND)
+    def step(self, dt: float) -> bool:
+        """Advance every running mission by what the vehicles did in the last ``dt``; True if a phase changed."""
         f = self.fleet
-        err = f.target - f.position
-        dist = np.sqrt(np.einsum("ij,ij->i", err, err))
-        # Cheap vectorised screen; the few vehicles with something to do are handled one by one.
-        near = active & ((dist < self._screen) | (ph == _LAND))
-        if not near.any():
-            return
-        speed = np.sqrt(np.einsum("ij,ij->i", f.velocity, f.velocity))
-        for i in np.flatnonzero(near):
-            self._step_one(int(i), float(dist[i]), float(speed[i]), dt)
+        # Cheap vectorised screen (the distances come from the step kernel); the few vehicles with
+        # something to do are handled one by one.
+        near = f.target_dist < self._watch
+        self._changed = False
+        if near.any():
+            for i in np.flatnonzero(near):
+                self._step_one(int(i), float(f.target_dist[i]), float(f.speed[i]), dt)
+        return self._changed
 
     def _step_one(self, i: int, dist: float, speed: float, dt: float) -> None:
         f = self.fleet
@@ -262,13 +267,13 @@ class FleetNavigator:
         elif ph == Phase.RETURN:
             if dist < plan.radius and slow:
                 if plan.mission.land:
-                    self.phase[i] = Phase.LAND
+                    self._set_phase(i, Phase.LAND)
                     f.land(i)
                 else:
-                    self.phase[i] = Phase.IDLE
+                    self._set_phase(i, Phase.IDLE)
         elif ph == Phase.LAND:
             if f.on_ground[i]:
-                self.phase[i] = Phase.LANDED
+                self._set_phase(i, Phase.LANDED)
                 self._emit(i, "landed")
                 if self.disarm_on_land:
                     f.armed[i] = False

@@ -1,0 +1,103 @@
+"""Simulator benchmark: the offline mode's speed (and, from bench/sim_mavlink.py, the MAVLink mode's cost).
+
+Offline: 20 UAVs each flying a 10-minute mission (30 random waypoints over 600 m x 600 m at 5 m/s,
+3 m/s wind with gusts, 5 Hz GPS), as flight records. Baseline measured in the same run: the same
+physics stepped one vehicle at a time through ``sim.world.SimulatedUAV`` (how a naive offline loop
+over the MAVLink-mode objects would do it).
+
+Run: ``.venv/bin/python bench/sim.py [--repeats 3]``. Last line: one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from couav.energy.model import Mission  # noqa: E402
+from sim.offline import FlightSpec, simulate  # noqa: E402
+from sim.wind import WindSpec  # noqa: E402
+from sim.world import SimulatedUAV, UAVConfig  # noqa: E402
+
+N_UAVS = 20
+SIM_S = 600.0
+
+
+def _missions(seed: int = 0) -> list[Mission]:
+    rng = np.random.default_rng(seed)
+    return [Mission(np.column_stack([rng.uniform(-300, 300, (30, 2)), np.full(30, 15.0)]).tolist(), speed_mps=5.0)
+            for _ in range(N_UAVS)]
+
+
+def offline_figures(repeats: int) -> dict:
+    missions = _missions()
+    specs = [FlightSpec(m, wind=WindSpec(3.0, 270.0, 0.7), uav_id=f"uav{i + 1}") for i, m in enumerate(missions)]
+    t0 = time.perf_counter()
+    simulate(specs[:1], max_time_s=1.0)
+    warmup = time.perf_counter() - t0   # loading numba's cache (or compiling, on a fresh checkout)
+    walls = {}
+    for dt in (0.1, 0.05):
+        w = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            flights = simulate(specs, dt=dt, max_time_s=SIM_S)
+            w.append(time.perf_counter() - t0)
+        assert len(flights) == N_UAVS and all(f.measured.t[-1] >= SIM_S - 0.3 for f in flights)
+        walls[dt] = statistics.median(w)
+    # Baseline: one SimulatedUAV at a time, the same physics, for 60 s, scaled to 600 s.
+    base_s = 60.0
+    t0 = time.perf_counter()
+    for i, m in enumerate(missions):
+        u = SimulatedUAV(UAVConfig(uav_id=str(i), wind=WindSpec(3.0, 270.0, 0.7), seed=i))
+        u.start_mission(m)
+        for _ in range(int(base_s / 0.1)):
+            u.step(0.1)
+    base_wall = (time.perf_counter() - t0) * SIM_S / base_s
+    return {"warmup_s": warmup, "wall_dt01": walls[0.1], "wall_dt005": walls[0.05], "baseline_wall": base_wall}
+
+
+def mavlink_figures(args: argparse.Namespace) -> dict:
+    """MAVLINK PART, owned by the MAVLink engineer: ``bench/sim_mavlink.py`` defines
+    ``measure(args) -> {"mavlink_vehicles": 20, "mavlink_cpu_fraction": f, ...}`` (20 MAVLink vehicles in
+    real time with their telemetry read by one MAVSDK instance). Until that file exists, nothing."""
+    path = Path(__file__).with_name("sim_mavlink.py")
+    if not path.exists():
+        return {}
+    spec = importlib.util.spec_from_file_location("sim_mavlink_bench", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.measure(args)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    args, _ = ap.parse_known_args()
+    off = offline_figures(args.repeats)
+    rt = SIM_S / off["wall_dt01"]
+    print(f"offline mode: {N_UAVS} UAVs x {SIM_S:.0f} s simulated (gusts + GPS, records at 5 Hz)")
+    print(f"{'variant':44s} {'wall s':>8s} {'x real time':>12s}")
+    print(f"{'batched fleet, dt 0.1 s (default)':44s} {off['wall_dt01']:8.3f} {rt:12.0f}")
+    print(f"{'batched fleet, dt 0.05 s':44s} {off['wall_dt005']:8.3f} {SIM_S / off['wall_dt005']:12.0f}")
+    print(f"{'baseline: one SimulatedUAV at a time, dt 0.1':44s} {off['baseline_wall']:8.3f} "
+          f"{SIM_S / off['baseline_wall']:12.0f}")
+    print(f"numba cache load / compile before the first flight: {off['warmup_s']:.2f} s (not in the figures)")
+    figures = {"offline_uavs": N_UAVS, "offline_sim_seconds": SIM_S, "offline_wall_s": round(off["wall_dt01"], 4),
+               "offline_realtime_factor": round(rt, 1), "offline_dt_s": 0.1,
+               "offline_realtime_factor_dt005": round(SIM_S / off["wall_dt005"], 1),
+               "offline_baseline_realtime_factor": round(SIM_S / off["baseline_wall"], 1)}
+    figures.update(mavlink_figures(args))
+    print(json.dumps(figures))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
