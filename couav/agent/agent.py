@@ -128,7 +128,7 @@ class Agent:
         self._last_tel = Telemetry()
         self._last_status: Status | None = None
         self.status_count = 0
-        self.ready = asyncio.Event()
+        self._immediate: set[asyncio.Future] = set()
 
     # ---- AgentContext (for the task runner) --------------------------------------------------
     @property
@@ -181,7 +181,6 @@ class Agent:
             tasks = [asyncio.create_task(self.queue.run(), name="queue"),
                      asyncio.create_task(self._status_loop(), name="status"),
                      asyncio.create_task(self._watch_link(), name="link")]
-            self.ready.set()
             if on_ready is not None:
                 on_ready(self)
             stopper = asyncio.create_task(stop.wait())
@@ -205,6 +204,7 @@ class Agent:
         bus.declare_liveliness(keys.alive(uid))
 
     async def _shutdown(self, tasks: list[asyncio.Task]) -> None:
+        tasks = tasks + list(self._immediate)
         for t in tasks:
             t.cancel()
         for t in tasks:
@@ -356,8 +356,14 @@ class Agent:
         except (ValidationError, QueueRefused) as e:
             self._ack(cmd.cmd_id, "rejected", str(e))
             return
-        rank = OPERATOR if c.is_high_priority(cmd) else NORMAL
         epoch = self.autopilot.link_epoch
+        if cmd.kind in c.IMMEDIATE_KINDS:
+            self._ack(cmd.cmd_id, "accepted")
+            task = asyncio.ensure_future(self._run_immediate(cmd.cmd_id, action, epoch))
+            self._immediate.add(task)
+            task.add_done_callback(self._immediate.discard)
+            return
+        rank = OPERATOR if c.is_high_priority(cmd) else NORMAL
         job = Job(cmd.cmd_id, cmd.kind, lambda: self._run_command(action, epoch), rank=rank, target=target,
                   epoch=epoch, data="command")
         try:
@@ -380,6 +386,17 @@ class Agent:
         start = planned if planned is not None else (tel.position if tel.has_position else None)
         target = c.check_target(action, start, tel.home, self._params)
         return action, target
+
+    async def _run_immediate(self, cmd_id: str, action: c.Action, epoch: int) -> None:
+        try:
+            await self._run_command(action, epoch)
+        except CouavError as e:
+            self._ack(cmd_id, "failed", str(e))
+        except asyncio.CancelledError:
+            self._ack(cmd_id, "failed", "the agent is stopping")
+            raise
+        else:
+            self._ack(cmd_id, "done")
 
     async def _run_command(self, action: c.Action, epoch: int) -> None:
         if self.autopilot.link_epoch != epoch:

@@ -16,6 +16,7 @@ mission waypoints; the agent converts to AMSL for the autopilot.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, Mapping, Union
 
@@ -82,6 +83,15 @@ class Rtl:
 
 
 @dataclass(frozen=True)
+class SetAutopilotParam:
+    """Write one autopilot parameter (``RTL_RETURN_ALT``, the simulator's ``SIM_*`` faults...)."""
+
+    name: str
+    value: float
+    kind = "set_autopilot_param"
+
+
+@dataclass(frozen=True)
 class MissionWaypoint:
     lat: float
     lon: float
@@ -96,7 +106,7 @@ class Mission:
     kind = "mission"
 
 
-Action = Union[Arm, Disarm, Takeoff, Goto, Goby, SetSpeed, Hold, Land, Rtl, Mission]
+Action = Union[Arm, Disarm, Takeoff, Goto, Goby, SetSpeed, Hold, Land, Rtl, Mission, SetAutopilotParam]
 
 # kind -> (class, required args, optional args)
 _SCHEMA: dict[str, tuple[type, tuple[str, ...], tuple[str, ...]]] = {
@@ -110,8 +120,13 @@ _SCHEMA: dict[str, tuple[type, tuple[str, ...], tuple[str, ...]]] = {
     "land": (Land, (), ()),
     "rtl": (Rtl, (), ()),
     "mission": (Mission, ("items",), ()),
+    "set_autopilot_param": (SetAutopilotParam, ("name", "value"), ()),
 }
-assert set(_SCHEMA) == set(COMMAND_KINDS), "commands.py and transport COMMAND_KINDS disagree"
+assert set(COMMAND_KINDS) <= set(_SCHEMA), "every transport COMMAND_KINDS kind needs a schema here"
+
+IMMEDIATE_KINDS = ("set_autopilot_param",)
+"""Kinds that do not move the UAV: run at once beside the queue, not after it."""
+PARAM_NAME = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")  # a MAVLink param id: at most 16 characters
 
 _RANGES = {
     "lat": (-90.0, 90.0), "lon": (-180.0, 180.0), "alt": (-100.0, 10_000.0),
@@ -170,6 +185,14 @@ def parse_action(kind: Any, args: Any, params: AgentParams, base: str = "args") 
         if problems:
             raise ValidationError(problems)
         return Mission(items)
+    if kind == "set_autopilot_param":
+        name = args.get("name")
+        if name is not None and (not isinstance(name, str) or not PARAM_NAME.fullmatch(name)):
+            problems.append(Problem(f"{base}.name", f"{name!r} is not a parameter name ({PARAM_NAME.pattern})"))
+        value = _number(args["value"], f"{base}.value", problems) if args.get("value") is not None else None
+        if problems:
+            raise ValidationError(problems)
+        return SetAutopilotParam(name, value)
     values = _numbers(args, required + optional, base, problems)
     if "speed" in values and values["speed"] is not None:
         if values["speed"] <= 0 or values["speed"] > params.max_speed:

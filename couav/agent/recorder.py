@@ -95,6 +95,8 @@ class FlightRecorder:
             return
         if self._t0 is None:
             self._t0 = tel.vehicle_time_s
+            self.meta.extra["vehicle_time_t0_s"] = self._t0  # t = 0 on the autopilot's clock (Status.vt)
+            self.writer.update_meta(self.meta)
         e, n, u = self.frame.to_enu(tel.lat, tel.lon, tel.alt)
         tx, ty, tz = self._target if self._target is not None else (None, None, None)
         self.writer.write_row({

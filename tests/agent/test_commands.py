@@ -98,3 +98,11 @@ def test_task_action():
     with pytest.raises(ValidationError) as e:
         c.action_from_task(bad, 4, P)
     assert e.value.path == "actions[4].lat"
+
+
+def test_set_autopilot_param():
+    assert c.parse_action("set_autopilot_param", {"name": "SIM_BAT_SOC", "value": 0.1}, P) == \
+        c.SetAutopilotParam("SIM_BAT_SOC", 0.1)
+    with pytest.raises(ValidationError) as e:
+        c.parse_action("set_autopilot_param", {"name": "sim bat; rm", "value": "x"}, P)
+    assert {p.path for p in e.value.problems} == {"args.name", "args.value"}

@@ -1,0 +1,78 @@
+"""Integration fixtures: ``couav sim`` and ``couav agent`` as separate processes on free ports."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from couav.supervise import Child, Supervisor
+from couav.transport.config import free_port
+
+from .ground import Ground
+
+SPEEDUP = 10.0
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Flying:
+    ground: Ground
+    sim: Child
+    agent: Child
+    sup: Supervisor
+    record_dir: Path
+    speedup: float = SPEEDUP
+
+    def takeoff(self, alt: float = 10.0) -> None:
+        g = self.ground
+        cid = g.send("takeoff", alt=alt)
+        assert g.final(cid, 30).state == "done", g.acks
+
+
+@pytest.fixture
+def fly(tmp_path):
+    """``fly(params={...}, rate=10, heartbeat=True)`` starts a simulator and an agent; all stopped after."""
+    sup = Supervisor(tmp_path / "logs")
+    grounds: list[Ground] = []
+
+    def start(params: dict | None = None, rate: float | None = None, heartbeat: bool = True,
+              record: bool = True) -> Flying:
+        udp = free_udp_port()
+        rendezvous = free_port()
+        env = {"COUAV_RENDEZVOUS": str(rendezvous)}
+        sim = sup.couav("sim", "sim", "--uavs", "1", "--base-port", str(udp - 1), "--speedup", str(SPEEDUP), env=env)
+        sim.wait_for(r"uav1 system_id=1", 30)
+        ground = Ground("u1", rendezvous)  # subscribed before the agent starts: it sees its first status
+        grounds.append(ground)
+        if heartbeat:
+            ground.start_heartbeat(0.2)
+        args = ["-v", "agent", "--id", "u1", "--autopilot", f"udpin://127.0.0.1:{udp}", "--connect-timeout", "20"]
+        if record:
+            args += ["--record", str(tmp_path / "rec")]
+        if params:
+            f = tmp_path / "params.json"
+            f.write_text(json.dumps(params))
+            args += ["--params", str(f)]
+        if rate is not None:
+            args += ["--status-rate", str(rate)]
+        agent = sup.couav("agent", *args, env=env)
+        agent.wait_for(r"couav agent u1 connected", 40)
+        ground.wait(lambda: len(ground.status) >= 3, 15, "first status")
+        return Flying(ground, sim, agent, sup, tmp_path / "rec")
+
+    try:
+        yield start
+    finally:
+        for g in grounds:
+            g.close()
+        sup.stop_all()

@@ -1,0 +1,187 @@
+"""The agent against ``couav sim`` over real MAVSDK and Zenoh, each in its own process."""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import pytest
+
+from couav.geo import GeoPoint, LocalFrame
+from couav.records import read_record
+
+pytestmark = pytest.mark.slow
+
+STATUS_FIELDS = ("id", "t", "lat", "lon", "alt", "rel_alt", "vx", "vy", "vz", "heading", "armed", "mode", "in_air",
+                 "battery_v", "battery_a", "battery_pct", "gps_ok", "step", "vt")
+
+
+def enu(status, home: GeoPoint):
+    e, n, u = LocalFrame(home).to_enu(status.lat, status.lon, status.alt)
+    return float(e), float(n), float(u)
+
+
+def home_of(g) -> GeoPoint:
+    s = g.last()
+    return GeoPoint(s.home_lat, s.home_lon, s.home_alt)
+
+
+def test_status_rate_and_fields(fly):
+    f = fly(rate=5.0)
+    g = f.ground
+    time.sleep(3.0)
+    with g.lock:
+        window = [(t, s) for t, s in g.status if t >= g.status[-1][0] - 2.0]
+    rate = (len(window) - 1) / (window[-1][0] - window[0][0])
+    assert 4.5 <= rate <= 5.5, rate
+    s = window[-1][1]
+    for name in STATUS_FIELDS:
+        assert hasattr(s, name)
+    assert s.id == "u1" and s.gps_ok and not s.in_air and s.battery_v > 10 and s.step is None
+    assert abs(s.t - time.time()) < 2.0
+    # vehicle time runs at the simulator's speed-up
+    (t0, s0), (t1, s1) = window[0], window[-1]
+    assert (s1.vt - s0.vt) / (t1 - t0) == pytest.approx(f.speedup, rel=0.2)
+
+
+def test_goto_queue_in_order_and_bad_input_rejected(fly):
+    f = fly(params={"geofence": {"shape": "circle", "lat": 47.397742, "lon": 8.545594, "radius_m": 200,
+                                 "ceiling_m": 60}})
+    g = f.ground
+    home = home_of(g)
+    frame = LocalFrame(home)
+    f.takeoff(10)
+    targets = [(0, 25), (20, 25), (20, 0)]  # east, north
+    ids = []
+    for e, n in targets:
+        p = frame.point(e, n, 0)
+        ids.append(g.send("goto", lat=p.lat, lon=p.lon, alt=12))
+    # bad input while the queue flies: each rejected with the reason, the queue goes on
+    out = frame.point(0, 300, 0)
+    bad = {
+        "unknown kind": (g.send("teleport", x=1), "unknown command kind 'teleport'"),
+        "outside fence": (g.send("goto", lat=out.lat, lon=out.lon, alt=10), "outside the geofence"),
+        "above ceiling": (g.send("goby", north=0, east=0, up=80), "above the geofence ceiling"),
+    }
+    g.send_raw({"cmd_id": "wrongtype", "kind": "goto", "args": {"lat": "north", "lon": 8.5}})
+    g.send_raw({"cmd_id": "nan", "kind": "goto", "args": {"lat": math.nan, "lon": 8.5}})
+    bad["wrong type"] = ("wrongtype", "args.lat: expected a number, got str")
+    bad["nan"] = ("nan", "args.lat: nan is not a finite number")
+    for what, (cid, words) in bad.items():
+        a = g.final(cid, 5)
+        assert a.state == "rejected" and words in a.reason, (what, a)
+    done_at = []
+    for cid in ids:
+        assert g.final(cid, 40).state == "done"
+        with g.lock:
+            done_at.append(next(a.t for a in g.acks if a.cmd_id == cid and a.state == "done"))
+    assert done_at == sorted(done_at)
+    # the track visited each target, in order
+    with g.lock:
+        track = [enu(s, home) for _, s in g.status]
+    firsts = []
+    for e, n in targets:
+        close = [i for i, (x, y, _) in enumerate(track) if math.hypot(x - e, y - n) < 2.0]
+        assert close, (e, n)
+        firsts.append(close[0])
+    assert firsts == sorted(firsts)
+
+
+def test_high_priority_hold_preempts_queue(fly):
+    f = fly()
+    g = f.ground
+    home = home_of(g)
+    f.takeoff(10)
+    far = LocalFrame(home).point(0, 150, 10)
+    g1 = g.send("goto", lat=far.lat, lon=far.lon, alt=10)
+    g2 = g.send("goby", north=0, east=30)
+    g.ack(g1, "accepted")
+    g.status_where(lambda s: s.vy > 2.0, 20, "flying north")
+    h = g.send("hold")
+    assert g.final(h, 10).state == "done"
+    a1, a2 = g.final(g1, 5), g.final(g2, 5)
+    assert a1.state == "failed" and "pre-empted by hold" in a1.reason
+    assert a2.state == "failed" and "pre-empted by hold" in a2.reason
+    time.sleep(1.0)
+    s = g.last()
+    assert s.mode == "HOLD" and math.hypot(s.vx, s.vy) < 0.5
+    _, n, _ = enu(s, home)
+    assert n < 140
+
+
+def test_critical_battery_lands(fly):
+    f = fly(params={"battery_warn_pct": 30, "battery_crit_pct": 15, "battery_crit_action": "land"})
+    g = f.ground
+    home = home_of(g)
+    f.takeoff(15)
+    far = LocalFrame(home).point(100, 0, 15)
+    cid = g.send("goto", lat=far.lat, lon=far.lon, alt=15)
+    g.status_where(lambda s: s.vx > 1.0, 20, "flying east")
+    p = g.send("set_autopilot_param", name="SIM_BAT_SOC", value=0.10)
+    assert g.final(p, 10).state == "done"
+    ev = g.event("battery_critical", 15)
+    assert ev.severity == "emergency" and "landing" in ev.message
+    a = g.final(cid, 10)
+    assert a.state == "failed" and "pre-empted by land" in a.reason
+    g.status_where(lambda s: s.mode == "LAND", 10, "landing")
+    s = g.status_where(lambda s: not s.in_air, 60, "landed")
+    assert s.battery_pct <= 15
+    # no new flight on a critical battery
+    t = g.send("takeoff", alt=5)
+    assert g.final(t, 5).state == "rejected" and "critical" in g.final(t, 5).reason
+
+
+def test_geofence_breach_holds_and_returns_inside(fly):
+    f = fly()
+    g = f.ground
+    home = home_of(g)
+    f.takeoff(10)
+    cid = g.send("goby", north=60, east=0)
+    assert g.final(cid, 40).state == "done"
+    g.set_params(geofence={"shape": "circle", "lat": home.lat, "lon": home.lon, "radius_m": 40.0, "ceiling_m": 50})
+    ev = g.event("geofence_breach", 10)
+    assert ev.severity == "critical" and "left the geofence at" in ev.message and "outside the edge" in ev.message
+    assert ev.data["margin_m"] < 0 and "return_to" in ev.data
+    g.event("geofence_inside", 40)
+    s = g.status_where(lambda s: math.hypot(s.vx, s.vy) < 0.3, 20, "stopped inside")
+    e, n, _ = enu(s, home)
+    assert math.hypot(e, n) < 40.0
+    # and it holds there: the emergency action finished
+    assert not any(ev.kind == "emergency_action_failed" for ev in g.events)
+
+
+def test_ground_heartbeat_loss_holds_then_rtl(fly):
+    f = fly(params={"link_loss_timeout_s": 1.5, "link_loss_rtl_s": 2.0})
+    g = f.ground
+    f.takeoff(10)
+    cid = g.send("goby", north=200, east=0)  # 40 s of vehicle time: still flying when the link times out
+    g.status_where(lambda s: s.vy > 1.0, 20, "flying north")
+    g.stop_heartbeat()
+    t_stop = time.monotonic()
+    ev = g.event("link_lost", 10)
+    assert "holding" in ev.message and ev.severity == "warning"
+    g.status_where(lambda s: s.mode == "HOLD", 5, "hold after link loss")
+    assert g.final(cid, 5).state == "failed"
+    ev2 = g.event("link_lost_rtl", 10)
+    assert time.monotonic() - t_stop >= 3.0 and ev2.severity == "critical"
+    g.status_where(lambda s: s.mode == "RTL", 5, "returning to launch")
+
+
+def test_sigkill_record_valid_to_last_second(fly):
+    f = fly()
+    g = f.ground
+    f.takeoff(10)
+    g.send("goby", north=50, east=0)
+    time.sleep(3.0)
+    last_vt = g.last().vt
+    f.agent.signal(signal.SIGKILL)
+    f.agent.proc.wait(5)
+    csvs = list(f.record_dir.glob("u1-*.csv"))
+    assert len(csvs) == 1
+    rec = read_record(csvs[0])
+    t0 = rec.meta.extra["vehicle_time_t0_s"]
+    assert len(rec) > 20
+    lost_vehicle_s = last_vt - (t0 + rec.t[-1])
+    assert lost_vehicle_s <= 1.0 * f.speedup + 0.5, lost_vehicle_s  # at most the last wall second
+    assert rec["z"].max() > 8.0 and "tx" in rec and "cmd_speed" in rec
