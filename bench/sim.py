@@ -43,15 +43,16 @@ def offline_figures(repeats: int) -> dict:
     t0 = time.perf_counter()
     simulate(specs[:1], max_time_s=1.0)
     warmup = time.perf_counter() - t0   # loading numba's cache (or compiling, on a fresh checkout)
-    walls = {}
+    walls, cpus = {}, {}
     for dt in (0.1, 0.05):
-        w = []
+        w, c = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             flights = simulate(specs, dt=dt, max_time_s=SIM_S)
             w.append(time.perf_counter() - t0)
+            c.append(time.process_time() - c0)
         assert len(flights) == N_UAVS and all(f.measured.t[-1] >= SIM_S - 0.3 for f in flights)
-        walls[dt] = statistics.median(w)
+        walls[dt], cpus[dt] = statistics.median(w), statistics.median(c)
     # Baseline: one SimulatedUAV at a time, the same physics, for 60 s, scaled to 600 s.
     base_s = 60.0
     t0 = time.perf_counter()
@@ -61,7 +62,8 @@ def offline_figures(repeats: int) -> dict:
         for _ in range(int(base_s / 0.1)):
             u.step(0.1)
     base_wall = (time.perf_counter() - t0) * SIM_S / base_s
-    return {"warmup_s": warmup, "wall_dt01": walls[0.1], "wall_dt005": walls[0.05], "baseline_wall": base_wall}
+    return {"warmup_s": warmup, "wall_dt01": walls[0.1], "wall_dt005": walls[0.05], "baseline_wall": base_wall,
+            "cpu_dt01": cpus[0.1], "cpu_dt005": cpus[0.05]}
 
 
 def mavlink_figures(args: argparse.Namespace) -> dict:
@@ -84,14 +86,17 @@ def main() -> int:
     off = offline_figures(args.repeats)
     rt = SIM_S / off["wall_dt01"]
     print(f"offline mode: {N_UAVS} UAVs x {SIM_S:.0f} s simulated (gusts + GPS, records at 5 Hz)")
-    print(f"{'variant':44s} {'wall s':>8s} {'x real time':>12s}")
-    print(f"{'batched fleet, dt 0.1 s (default)':44s} {off['wall_dt01']:8.3f} {rt:12.0f}")
-    print(f"{'batched fleet, dt 0.05 s':44s} {off['wall_dt005']:8.3f} {SIM_S / off['wall_dt005']:12.0f}")
+    print(f"{'variant':44s} {'wall s':>8s} {'x real time':>12s} {'CPU s':>8s} {'x (CPU)':>9s}")
+    print(f"{'batched fleet, dt 0.1 s (default)':44s} {off['wall_dt01']:8.3f} {rt:12.0f} {off['cpu_dt01']:8.3f} "
+          f"{SIM_S / off['cpu_dt01']:9.0f}")
+    print(f"{'batched fleet, dt 0.05 s':44s} {off['wall_dt005']:8.3f} {SIM_S / off['wall_dt005']:12.0f} "
+          f"{off['cpu_dt005']:8.3f} {SIM_S / off['cpu_dt005']:9.0f}")
     print(f"{'baseline: one SimulatedUAV at a time, dt 0.1':44s} {off['baseline_wall']:8.3f} "
           f"{SIM_S / off['baseline_wall']:12.0f}")
     print(f"numba cache load / compile before the first flight: {off['warmup_s']:.2f} s (not in the figures)")
     figures = {"offline_uavs": N_UAVS, "offline_sim_seconds": SIM_S, "offline_wall_s": round(off["wall_dt01"], 4),
                "offline_realtime_factor": round(rt, 1), "offline_dt_s": 0.1,
+               "offline_cpu_s": round(off["cpu_dt01"], 4), "offline_cpu_realtime_factor": round(SIM_S / off["cpu_dt01"], 1),
                "offline_realtime_factor_dt005": round(SIM_S / off["wall_dt005"], 1),
                "offline_baseline_realtime_factor": round(SIM_S / off["baseline_wall"], 1)}
     figures.update(mavlink_figures(args))
