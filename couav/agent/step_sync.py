@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Literal
@@ -75,6 +76,7 @@ class Release:
     released_at: float  # time.monotonic() of the release
     members: tuple[str, ...]  # the members the barrier waited for
     lost: tuple[str, ...] = ()  # members dropped (policy continue) so far
+    known_at: float | None = None  # time.monotonic() the last arrival was counted (on Zenoh's thread)
 
     @property
     def waited_s(self) -> float:
@@ -132,10 +134,17 @@ class StepBarrier:
         self.current = 0  # the step this agent is in (next barrier it will arrive at)
         self.failure: StepAborted | None = None
         self._changed: asyncio.Event | None = None
+        self._aborted: asyncio.Event | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._handles: list[Handle] = []
         self._grace: asyncio.TimerHandle | None = None
         self._started_at = 0.0
+        self._waiting: int | None = None  # the step being waited at, if any
+        self._known_at: float | None = None
+        # Arrivals are counted on Zenoh's threads under this lock and the event loop is woken
+        # only when the awaited barrier completes (or a member is lost): with N agents each
+        # sees N arrivals per step, and a loop wake-up per arrival costs more than the count.
+        self._lock = threading.RLock()
         self.lost: dict[str, MemberLost] = {}
 
     # ---- lifecycle ------------------------------------------------------------------------
@@ -143,9 +152,14 @@ class StepBarrier:
     async def start(self) -> "StepBarrier":
         self._loop = asyncio.get_running_loop()
         self._changed = asyncio.Event()
+        self._aborted = asyncio.Event()
         self._started_at = time.monotonic()
-        self._handles.append(self.bus.subscribe(keys.sync_task(self.task_id), SyncArrival, self._on_arrival, loop=self._loop))
-        self._handles.append(self.bus.watch_liveliness(keys.all_alive(), self._on_liveliness, loop=self._loop))
+        self._handles.append(self.bus.subscribe(keys.sync_task(self.task_id), SyncArrival, self._on_arrival))
+        self._handles.append(self.bus.watch_liveliness(keys.all_alive(), self._on_liveliness))
+        # One queryable for all our arrivals of this task, declared up front: a declaration at
+        # arrival time would travel to every peer on the critical path of the release.
+        self._handles.append(self.bus.queryable(keys.sync_member(self.task_id, self.uav_id), SyncArrival,
+                                                self._answer))
         self._grace = self._loop.call_later(self.join_grace_s, self._grace_over)
         return self
 
@@ -165,13 +179,19 @@ class StepBarrier:
     # ---- what others tell us ----------------------------------------------------------------
 
     def _wake(self) -> None:
-        if self._changed is not None:
-            self._changed.set()
+        if self._changed is None or self._loop is None:
+            return
+        try:
+            self._loop.call_soon_threadsafe(self._changed.set)
+        except RuntimeError:  # the loop is closed: nobody waits any more
+            pass
 
     def _on_arrival(self, key: str, msg: SyncArrival) -> None:
-        self._record(msg)
+        with self._lock:
+            self._record(msg)
 
     def _record(self, msg: SyncArrival) -> None:
+        """Count an arrival (lock held)."""
         if msg.task_id != self.task_id or msg.id == self.uav_id:
             return
         m = self._m.get(msg.id)
@@ -186,26 +206,30 @@ class StepBarrier:
             m.finished = True
         if msg.step not in m.arrived:
             m.arrived.add(msg.step)
-            self._wake()
+            if self._waiting is not None and not self.missing(self._waiting):
+                self._known_at = time.monotonic()
+                self._wake()
 
     def _on_liveliness(self, key: str, alive: bool) -> None:
         try:
             uav = keys.parse_uav_id(key, "alive")
         except ValidationError:
             return
-        m = self._m.get(uav)
-        if m is None or uav == self.uav_id:
-            return
-        m.alive = alive
-        if alive:
-            m.seen_alive = True
-        elif not m.finished:
-            self._lose(uav, f"{uav} died (its liveliness token went away) during step {self._step_of(uav)}")
+        with self._lock:
+            m = self._m.get(uav)
+            if m is None or uav == self.uav_id:
+                return
+            m.alive = alive
+            if alive:
+                m.seen_alive = True
+            elif not m.finished:
+                self._lose(uav, f"{uav} died (its liveliness token went away) during step {self._step_of(uav)}")
 
     def _grace_over(self) -> None:
-        for uav, m in self._m.items():
-            if not m.seen_alive and m.lost is None and not m.finished:
-                self._lose(uav, f"{uav} never came alive within {self.join_grace_s:g} s of the task's start")
+        with self._lock:
+            for uav, m in self._m.items():
+                if not m.seen_alive and m.lost is None and not m.finished:
+                    self._lose(uav, f"{uav} never came alive within {self.join_grace_s:g} s of the task's start")
 
     def _step_of(self, uav: str) -> int:
         """The step a member is in: one past the last barrier it is known to have passed."""
@@ -216,6 +240,7 @@ class StepBarrier:
         return k
 
     def _lose(self, uav: str, reason: str) -> None:
+        """Drop a member (lock held); the callback runs on the event loop."""
         m = self._m[uav]
         if m.lost is not None:
             return
@@ -224,24 +249,35 @@ class StepBarrier:
         log.warning("task %s: %s", self.task_id, reason)
         if self.policy == "abort" and self.failure is None:
             self.failure = StepAborted(self.task_id, self.current, reason)
-        if self.on_member_lost is not None:
+            if self._loop is not None and self._aborted is not None:
+                try:
+                    self._loop.call_soon_threadsafe(self._aborted.set)
+                except RuntimeError:
+                    pass
+        if self.on_member_lost is not None and self._loop is not None:
             try:
-                self.on_member_lost(m.lost)
-            except Exception:  # a callback's bug must not break the barrier
-                log.exception("on_member_lost callback failed")
+                self._loop.call_soon_threadsafe(self._notify_lost, m.lost)
+            except RuntimeError:
+                pass
         self._wake()
+
+    def _notify_lost(self, lost: MemberLost) -> None:
+        try:
+            self.on_member_lost(lost)  # type: ignore[misc]
+        except Exception:  # a callback's bug must not break the barrier
+            log.exception("on_member_lost callback failed")
 
     # ---- queries: catch up on arrivals that were published before we listened -----------------
 
     def _arrival(self, step: int) -> SyncArrival:
         return SyncArrival(task_id=self.task_id, step=step, id=self.uav_id, t=time.time(), incarnation=self.incarnation)
 
-    def _answerer(self, step: int) -> Callable[[str, SyncArrival], SyncArrival]:
-        def answer(key: str, request: SyncArrival) -> SyncArrival:
-            self._record(request)  # the asker is at ``step`` too: count it
-            return self._arrival(step)
-
-        return answer
+    def _answer(self, key: str, request: SyncArrival) -> SyncArrival | None:
+        """A peer at ``request.step`` asks who has arrived there: count it, and answer if we have."""
+        with self._lock:
+            self._record(request)
+            mine = request.step in self._m[self.uav_id].arrived
+        return self._arrival(request.step) if mine else None
 
     async def _catch_up(self, step: int) -> None:
         try:
@@ -250,8 +286,11 @@ class StepBarrier:
         except CouavError as e:
             log.debug("catch-up query failed: %s", e)
             return
-        for r in replies:
-            self._record(r.msg)
+        with self._lock:
+            for r in replies:
+                self._record(r.msg)
+            if self._waiting == step and not self.missing(step):
+                self._changed.set()
 
     # ---- the barrier ----------------------------------------------------------------------
 
@@ -260,7 +299,16 @@ class StepBarrier:
         return tuple(m for m in self.members if self._m[m].lost is None)
 
     def missing(self, step: int) -> tuple[str, ...]:
-        return tuple(m for m in self.required() if m != self.uav_id and step not in self._m[m].arrived)
+        return tuple(m for m in self.required()
+                     if m != self.uav_id and step not in self._m[m].arrived and not self._m[m].finished)
+
+    async def aborted(self) -> StepAborted:
+        """Wait until the task is aborted (a runner races this against the action it flies)."""
+        if self._aborted is None:
+            raise CouavError("StepBarrier.start() was not called")
+        await self._aborted.wait()
+        assert self.failure is not None
+        return self.failure
 
     def check(self) -> None:
         """Raise :class:`StepAborted` if the task has been aborted (for a runner between actions)."""
@@ -279,18 +327,22 @@ class StepBarrier:
             raise ValidationError(f"arrived at step {step} but this agent is in step {self.current}", "step")
         self.check()
         arrived_at = time.monotonic()
-        me = self._m[self.uav_id]
-        me.arrived.add(step)
-        self._handles.append(self.bus.queryable(keys.sync(self.task_id, step, self.uav_id), SyncArrival,
-                                                self._answerer(step), loop=self._loop))
+        with self._lock:
+            self._m[self.uav_id].arrived.add(step)
+            self._waiting = step
+            self._known_at = None
         self.bus.put(keys.sync(self.task_id, step, self.uav_id), self._arrival(step), express=True)
         deadline = None if timeout is None else arrived_at + timeout
         next_query = arrived_at + self.resync_s
         while True:
             self.check()
-            if not self.missing(step):
-                self.current = step + 1
-                return Release(step, arrived_at, time.monotonic(), self.required(), tuple(self.lost))
+            with self._lock:
+                done = not self.missing(step)
+                if done:
+                    self.current = step + 1
+                    self._waiting = None
+                    now = time.monotonic()
+                    return Release(step, arrived_at, now, self.required(), tuple(self.lost), self._known_at or now)
             now = time.monotonic()
             if deadline is not None and now >= deadline:
                 raise CouavTimeout(f"task {self.task_id} step {step}: still waiting for {', '.join(self.missing(step))} after {timeout:g} s")
@@ -298,7 +350,7 @@ class StepBarrier:
                 next_query = now + self.resync_s
                 asyncio.ensure_future(self._catch_up(step))
             wake_at = min(next_query, deadline) if deadline is not None else next_query
-            self._changed.clear()
+            self._changed.clear()  # a wake-up scheduled since the check runs after this: none is lost
             try:
                 await asyncio.wait_for(self._changed.wait(), max(0.0, wake_at - time.monotonic()))
             except asyncio.TimeoutError:
