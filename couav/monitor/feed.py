@@ -20,7 +20,7 @@ import threading
 import time
 
 from couav.errors import CouavError, DecodeError, ValidationError
-from couav.monitor import gui_keys
+
 from couav.monitor.gui_messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
 from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
@@ -32,7 +32,6 @@ log = logging.getLogger("couav.monitor.feed")
 
 GUI_EVENT_TIMEOUT_S = 10.0
 HEARTBEAT_PERIOD_S = 1.0
-
 
 class MonitorFeed:
     """Subscribes a :class:`MonitorState` to the fleet and sends the operator's commands."""
@@ -52,16 +51,16 @@ class MonitorFeed:
         b.subscribe(keys.all_status(), Status, self._on_status, on_reject=self._on_reject("status"))
         b.subscribe(keys.all_events(), Event, self._on_event, on_reject=self._on_reject("event"))
         b.subscribe(keys.all_acks(), Ack, self._on_ack, on_reject=self._on_reject("ack"))
-        b.subscribe(gui_keys.all_sync(), SyncArrival, self._on_sync)
-        b.subscribe(gui_keys.plan(), MonitorPlan, self._on_plan, on_reject=self._on_bad_plan)
-        b.subscribe(gui_keys.all_gui_specs(), GuiSpec, self._on_gui_spec, on_reject=self._on_bad_spec)
+        b.subscribe(keys.all_sync(), SyncArrival, self._on_sync)
+        b.subscribe(keys.monitor_plan(), MonitorPlan, self._on_plan, on_reject=self._on_bad_plan)
+        b.subscribe(keys.all_gui_specs(), GuiSpec, self._on_gui_spec, on_reject=self._on_bad_spec)
         b.watch_liveliness(keys.all_alive(), self._on_alive)
-        b.watch_liveliness(gui_keys.all_gui_alive(), self._on_gui_alive)
+        b.watch_liveliness(keys.all_gui_alive(), self._on_gui_alive)
         b.declare_liveliness(keys.gs_alive())
         # applications (and a plan) published before the monitor started: ask for them
-        for reply in b.query_sync(gui_keys.all_gui_specs(), MonitorHello(), GuiSpec, timeout=1.0):
+        for reply in b.query_sync(keys.all_gui_specs(), MonitorHello(), GuiSpec, timeout=1.0):
             self._on_gui_spec(reply.key, reply.msg)
-        for reply in b.query_sync(gui_keys.plan(), MonitorHello(), MonitorPlan, timeout=0.5):
+        for reply in b.query_sync(keys.monitor_plan(), MonitorHello(), MonitorPlan, timeout=0.5):
             self._on_plan(reply.key, reply.msg)
         if heartbeat:
             self._heartbeat = threading.Thread(target=self._beat, name="monitor-heartbeat", daemon=True)
@@ -152,14 +151,14 @@ class MonitorFeed:
 
     def _on_bad_spec(self, key: str, payload: bytes, err: DecodeError) -> None:
         try:
-            app = gui_keys.parse_app(key)
+            app = keys.parse_app(key)
         except ValidationError:
             return
         self.state.log(app, "warning", "gui", f"refused panels of {app}: {err}"[:1000])
 
     def _on_gui_spec(self, key: str, msg: GuiSpec) -> None:
         try:
-            app = gui_keys.parse_app(key)
+            app = keys.parse_app(key)
         except ValidationError:
             return
         try:
@@ -188,7 +187,7 @@ class MonitorFeed:
 
     def _on_gui_alive(self, key: str, alive: bool) -> None:
         try:
-            app = gui_keys.parse_app(key)
+            app = keys.parse_app(key)
         except ValidationError:
             return
         if not alive:
@@ -209,7 +208,7 @@ class MonitorFeed:
 
     def gui_event(self, event: GuiEvent, timeout: float = GUI_EVENT_TIMEOUT_S) -> GuiReply:
         """Deliver an operator action to its application; the callback's reply (blocking)."""
-        replies = self.bus.query_sync(gui_keys.gui_event(event.app), event, GuiReply, timeout=timeout)
+        replies = self.bus.query_sync(keys.gui_event(event.app), event, GuiReply, timeout=timeout)
         if not replies:
             raise CouavError(f"application {event.app!r} did not answer within {timeout:.0f} s")
         return replies[0].msg

@@ -1,7 +1,7 @@
 """GUI APIs: an application adds its own panels, controls and map overlays to the monitor's page.
 
 The application runs in its own process and talks to the monitor over the bus
-(keys in :mod:`couav.monitor.gui_keys`)::
+(keys in :mod:`couav.transport.keys`, "the monitor and its GUI APIs")::
 
     with GuiApp("search", title="Emergency search") as app:
         p = app.panel("setup", "Search set-up")
@@ -34,17 +34,16 @@ import time
 from typing import Any, Callable, Iterable, Sequence
 
 from couav.errors import CouavError, ValidationError
-from couav.monitor import gui_keys
+
 from couav.monitor.gui_messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
 from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
-from couav.transport import Bus, BusConfig
+from couav.transport import Bus, BusConfig, keys
 
 log = logging.getLogger("couav.monitor.gui_api")
 
 Values = dict[str, Any]
 Callback = Callable[[Values], "str | None"]
-
 
 class Panel:
     """A titled box of widgets on the page. Made by :meth:`GuiApp.panel`."""
@@ -105,13 +104,12 @@ class Panel:
         return self._add({"type": "plot", "id": widget_id, "label": label, "xlabel": xlabel, "ylabel": ylabel,
                           "series": [dict(s) for s in series]}, None)
 
-
 class GuiApp:
     """One application's presence on the monitor's page: its panels, overlays and callbacks."""
 
     def __init__(self, name: str, title: str = "", *, bus: Bus | None = None,
                  bus_config: BusConfig | None = None) -> None:
-        self.name = gui_keys.validate_app(name)
+        self.name = keys.validate_app(name)
         self.title = title or name
         self._own_bus = bus is None
         self.bus = bus if bus is not None else Bus(bus_config)
@@ -127,9 +125,9 @@ class GuiApp:
         self._handles: list[Any] = []
         try:
             self._handles += [
-                self.bus.queryable(gui_keys.gui_event(self.name), GuiEvent, self._on_event, handler_timeout=15.0),
-                self.bus.queryable(gui_keys.gui_spec(self.name), MonitorHello, lambda k, m: self._spec()),
-                self.bus.declare_liveliness(gui_keys.gui_alive(self.name)),
+                self.bus.queryable(keys.gui_event(self.name), GuiEvent, self._on_event, handler_timeout=15.0),
+                self.bus.queryable(keys.gui_spec(self.name), MonitorHello, lambda k, m: self._spec()),
+                self.bus.declare_liveliness(keys.gui_alive(self.name)),
             ]
         except BaseException:
             self.close()
@@ -204,8 +202,8 @@ class GuiApp:
             first = self._plan is None
             self._plan = msg
         if first:
-            self._handles.append(self.bus.queryable(gui_keys.plan(), MonitorHello, lambda k, m: self._plan))
-        self.bus.put(gui_keys.plan(), msg)
+            self._handles.append(self.bus.queryable(keys.monitor_plan(), MonitorHello, lambda k, m: self._plan))
+        self.bus.put(keys.monitor_plan(), msg)
 
     # ------------------------------------------------------------------ publication
     def _spec(self) -> GuiSpec:
@@ -224,7 +222,7 @@ class GuiApp:
         # the monitor would refuse a bad spec: say so here, where the mistake is
         parse_spec({"app": spec.app, "seq": spec.seq, "title": spec.title, "panels": list(spec.panels),
                     "overlays": list(spec.overlays)}, self.name)
-        self.bus.put(gui_keys.gui_spec(self.name), spec)
+        self.bus.put(keys.gui_spec(self.name), spec)
 
     # ------------------------------------------------------------------ callbacks
     def _on_event(self, key: str, ev: GuiEvent) -> GuiReply:
@@ -234,6 +232,14 @@ class GuiApp:
                 self.values[ev.widget] = ev.value
             values = dict(self.values)
             fn = self._callbacks.get(ev.widget)
+            changed = False  # inputs show what the operator set, on every page that is open
+            for p in self.panels:
+                for w in p.widgets:
+                    if w["type"] in ("text", "number", "select") and w["id"] in values and w["value"] != values[w["id"]]:
+                        w["value"] = values[w["id"]]
+                        changed = True
+        if changed:
+            self.publish()
         if fn is None:
             return GuiReply(ok=True, message="", t=time.time())
         try:
@@ -270,7 +276,6 @@ class GuiApp:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
 
 class _Batch:
     def __init__(self, app: GuiApp) -> None:

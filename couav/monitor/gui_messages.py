@@ -1,7 +1,7 @@
 """Typed messages between applications and the monitor (msgpack, like every couav message).
 
 TO MOVE into ``couav/transport/messages.py`` (requested from the transport owner),
-with the keys of :mod:`couav.monitor.gui_keys`. They are registered with the same
+next to the keys that moved to :mod:`couav.transport.keys`. They are registered with the same
 :func:`~couav.transport.messages.message` decorator, so the :class:`Bus` encodes,
 decodes and rejects them like any other message.
 

@@ -18,6 +18,7 @@ const fmt = (v, d = 1) => (v === null || v === undefined || Number.isNaN(v)) ? "
 const css = (name) => getComputedStyle(document.body).getPropertyValue(name).trim();
 
 let S = null;              // latest state from the monitor
+let dismissed = "";        // the critical alert the operator clicked away
 let selected = null;       // selected UAV id
 const colors = {};         // UAV id -> colour
 const view = { cx: 0, cy: 0, scale: 4, fitted: false, follow: true };
@@ -143,7 +144,13 @@ function renderSummary() {
   s.innerHTML = "";
   s.append(el("span", {}, el("b", { text: String(n) }), " UAVs · ", el("b", { text: String(air) }), " in air · "));
   s.append(el("span", { class: lost ? "bad" : "", text: `${lost} lost` }));
-  s.append(el("span", { text: ` · range ${fmt(S.comm_range_m, 0)} m · ${warn} warnings` }));
+  s.append(el("span", { text: ` · range ${fmt(S.comm_range_m, 0)} m · ${warn} warning${warn === 1 ? "" : "s"}` }));
+  const crit = S.events.filter((e) => e.severity === "critical" || e.severity === "emergency");
+  const last = crit[crit.length - 1], a = $("#alert");
+  if (last && S.wall_time - last.t < 120 && String(last.t) !== dismissed) {
+    a.textContent = `${last.severity.toUpperCase()} ${last.uav}: ${last.kind} ${last.text}`;
+    a.dataset.t = String(last.t); a.classList.remove("hidden");
+  } else a.classList.add("hidden");
   const g = S.graph, b = $("#graph-badge");
   if (g.components === 0) { b.textContent = "graph: no UAVs"; b.className = "badge"; }
   else if (!g.connected) { b.textContent = `graph BROKEN: ${g.components} parts`; b.className = "badge bad"; }
@@ -409,7 +416,7 @@ function keepInView() {
   for (const u of S.uavs) {
     if (u.east === null || u.lost) continue;
     const [x, y] = toScreen(u.east, u.north, r.width, r.height);
-    if (x < 20 || y < 20 || x > r.width - 20 || y > r.height - 20) { fit(); return; }
+    if (x < 40 || y < 40 || x > r.width - 90 || y > r.height - 40) { fit(); return; }
   }
 }
 let tileCache = {};
@@ -580,5 +587,6 @@ $("#settings-btn").addEventListener("click", async () => {
   const { status, data } = await post("/api/settings", { tiles_url: inp.value.trim() || null });
   toast(status === 200 ? (data.tiles_url ? "tiles: " + data.tiles_url : "grid only") : data.error, status === 200 ? "good" : "bad");
 });
+$("#alert").addEventListener("click", (ev) => { dismissed = ev.target.dataset.t || ""; ev.target.classList.add("hidden"); });
 updateFollow();
 connect();
