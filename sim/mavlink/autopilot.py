@@ -223,7 +223,8 @@ class MissionRun(Task):
         else:
             ap.mission_finished = True
             if item.command != C.MAV_CMD_NAV_LAND:
-                ap.body.hold()
+                at = ap.item_local(item) if item.command in msn.POSITIONED else None
+                Wait(None, at=at).start(ap)  # a finished mission loiters at its last waypoint
             ap.on_mission_current(ap.mission_current)
 
     def mark_reached(self, ap) -> None:
@@ -248,7 +249,7 @@ class _ReachThenWait(Task):
             ap.mission_task_reached()
             if self.hold == 0.0:
                 return True
-            self.waiting = Wait(self.hold)
+            self.waiting = Wait(self.hold, at=self.goto.target)  # loiter at the waypoint, as PX4 does
             self.waiting.start(ap)
         return self.waiting.update(ap, dt)
 

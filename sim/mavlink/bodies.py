@@ -113,12 +113,20 @@ class WorldAirframe:
         self.model.goto(aim, h, up, down)
 
     def hold(self) -> None:
-        self._goal = None
-        self.model.hold()
+        """Brake and hold where braking ends, in the estimate's frame (as a go-to there)."""
+        stop = self.model.fleet.stopping_point(self.model.index)
+        self._goal = (stop + self._err, None, None, None)
+        self._goal_err = self._err.copy()
+        self._steer()
 
     def land(self, speed: float | None = None) -> None:
-        self._goal = None
-        self.model.land(speed)
+        """Descend where braking ends (estimate frame) until the ground stops the body."""
+        stop = self.model.fleet.stopping_point(self.model.index) + self._err
+        stop[2] = -1.0  # below the ground: keeps descending until it touches down
+        down = float(self.vehicle_type.limits.land_speed_mps) if speed is None else speed
+        self._goal = (stop, None, None, down)
+        self._goal_err = self._err.copy()
+        self._steer()
 
     def step(self, dt: float, armed: bool) -> None:
         m = self.model

@@ -208,7 +208,12 @@ class MavlinkVehicle:
 
     def _on_command(self, m) -> None:
         cmd = Command.from_msg(m)
+        before = (self.autopilot.mode, self.autopilot.armed, self.autopilot.landed_state)
         result, _ = self._execute(cmd)
+        if (self.autopilot.mode, self.autopilot.armed, self.autopilot.landed_state) != before:
+            # State a GCS shows: send it now rather than at the next 1 Hz heartbeat.
+            self._queue_now(C.MAVLINK_MSG_ID_HEARTBEAT)
+            self._queue_now(C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
         self.send(C.MAVLink_command_ack_message(cmd.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
         # Requested messages go after the ACK, as PX4 sends them.
         for mid in self._after_ack:
@@ -323,22 +328,31 @@ class MavlinkVehicle:
         name = self.params.name_at(m.param_index) if m.param_index >= 0 else _param_name(m.param_id)
         if name is not None and name in self.params:
             self._param_value(name)
-        # An unknown name gets no answer, as from PX4: the client times out.
+        else:
+            self._param_error(m, _param_name(m.param_id), m.param_index, C.MAV_PARAM_ERROR_DOES_NOT_EXIST)
 
     def _on_param_set(self, m) -> None:
         name = _param_name(m.param_id)
         if name not in self.params:
-            self.send_text(C.MAV_SEVERITY_ERROR, f"Parameter {name} does not exist")
+            self._param_error(m, name, -1, C.MAV_PARAM_ERROR_DOES_NOT_EXIST)
             return
         spec = self.params.spec(name)
         if m.param_type != spec.mav_type:
-            self.send_text(C.MAV_SEVERITY_ERROR, f"Parameter {name}: wrong type {m.param_type}")
-        else:
-            try:
-                self.params.set(name, ParamStore.from_wire(m.param_value, m.param_type))
-            except ValidationError as e:
-                self.send_text(C.MAV_SEVERITY_ERROR, str(e))
-        self._param_value(name)  # the stored value: equal to the request only if it was taken
+            self.send_text(C.MAV_SEVERITY_ERROR, f"{name}: wrong type {m.param_type}")
+            self._param_error(m, name, self.params.index(name), 6)  # MAV_PARAM_ERROR_TYPE_UNSUPPORTED
+            return
+        try:
+            self.params.set(name, ParamStore.from_wire(m.param_value, m.param_type))
+        except ValidationError as e:
+            self.send_text(C.MAV_SEVERITY_ERROR, str(e))
+            code = C.MAV_PARAM_ERROR_READ_ONLY if "read-only" in str(e) else C.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+            self._param_error(m, name, self.params.index(name), code)
+            return
+        self._param_value(name)
+
+    def _param_error(self, m, name: str, index: int, error: int) -> None:
+        """PARAM_ERROR (MAVLink's answer to a failed read or write; MAVSDK 4 understands it)."""
+        self.send(C.MAVLink_param_error_message(m.get_srcSystem(), m.get_srcComponent(), name.encode()[:16], index, error))
 
     # --- missions ----------------------------------------------------------------------
     def _mission_changed(self, mission_type: int) -> None:

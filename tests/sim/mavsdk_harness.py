@@ -1,0 +1,147 @@
+"""Start ``couav sim`` in its own process on free UDP ports, and connect real MAVSDK to it.
+
+Tests import the pieces they need: ``start_sim`` (a context manager that always stops the
+process group it started) and ``connect`` (an async context manager around one MAVSDK
+instance and one vehicle).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.geofence import GeofenceAsync
+from mavsdk.asyncio.plugins.info import InfoAsync
+from mavsdk.asyncio.plugins.mission import MissionAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_base_port(n: int) -> int:
+    """A base port P such that UDP ports P+1..P+n on 127.0.0.1 are free right now."""
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1] - 1
+        if base + n > 65535:
+            continue
+        socks = []
+        try:
+            for k in range(1, n + 1):
+                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(t)
+                t.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for t in socks:
+                t.close()
+    raise RuntimeError("no run of free UDP ports found")
+
+
+@dataclass
+class SimProcess:
+    proc: subprocess.Popen
+    base_port: int
+    uavs: int
+    lines: list[str]
+
+    def url(self, system_id: int) -> str:
+        return f"udpin://127.0.0.1:{self.base_port + system_id}"
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGTERM the process group, wait; SIGKILL if it does not stop. Returns the exit code."""
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        return self.proc.returncode
+
+
+@contextlib.contextmanager
+def start_sim(uavs: int = 1, speedup: float = 10.0, extra: list[str] | None = None, ready_timeout: float = 60.0):
+    """``couav sim`` in a new process group; yields once it printed its vehicle lines."""
+    base = free_base_port(uavs)
+    cmd = [sys.executable, "-m", "couav.cli.main", "sim", "--uavs", str(uavs), "--base-port", str(base),
+           "--speedup", str(speedup), "--seed", "1", *(extra or [])]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    sim = SimProcess(proc, base, uavs, [])
+    try:
+        deadline = time.monotonic() + ready_timeout
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                raise RuntimeError(f"couav sim exited early ({proc.wait()}): {proc.stderr.read()}")
+            sim.lines.append(line.rstrip("\n"))
+            if line.startswith("couav sim:"):
+                break
+        else:
+            raise RuntimeError("couav sim did not get ready in time")
+        yield sim
+    finally:
+        sim.stop()
+
+
+@dataclass
+class Vehicle:
+    mavsdk: Mavsdk
+    system: object
+    action: ActionAsync
+    telemetry: TelemetryAsync
+    mission: MissionAsync
+    param: ParamAsync
+    info: InfoAsync
+    geofence: GeofenceAsync
+
+    async def until(self, predicate, timeout: float = 20.0, every: float = 0.05, what: str = "condition"):
+        """Poll ``await predicate()`` until true; fail the test with ``what`` after ``timeout`` wall seconds."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if await predicate():
+                return
+            await asyncio.sleep(every)
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+@contextlib.asynccontextmanager
+async def connect(url: str, timeout: float = 15.0):
+    """One MAVSDK instance listening on ``url``, with the plugins of its first autopilot."""
+    mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        await mavsdk.add_any_connection(url)
+        system = await mavsdk.first_autopilot(timeout)
+        assert system is not None, f"no autopilot on {url} within {timeout} s"
+        v = Vehicle(mavsdk, system, ActionAsync(system), TelemetryAsync(system), MissionAsync(system),
+                    ParamAsync(system), InfoAsync(system), GeofenceAsync(system))
+        await v.until(lambda: _health_ok(v), 15.0, what="health all ok (position, home, armable)")
+        yield v
+    finally:
+        mavsdk.destroy()
+
+
+async def _health_ok(v: Vehicle) -> bool:
+    h = await v.telemetry.health()
+    return h.is_global_position_ok and h.is_home_position_ok and h.is_armable
+
+
+def run(coro):
+    return asyncio.run(coro)

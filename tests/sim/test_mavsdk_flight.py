@@ -1,0 +1,312 @@
+"""Real MAVSDK (native 4.x) flies ``couav sim`` vehicles the way it flies PX4.
+
+One simulator process (8 vehicles, 10x speed-up) serves the module; each test takes its own
+vehicle, so the tests do not share state.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from mavsdk.asyncio.plugins.action import ActionError, ActionResult
+from mavsdk.asyncio.plugins.info import InfoError
+from mavsdk.asyncio.plugins.geofence import FenceType, GeofenceData, Point, Polygon
+from mavsdk.asyncio.plugins.mission import MissionError, MissionItem, MissionPlan
+from mavsdk.asyncio.plugins.param import ParamError, ParamResult
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
+
+from couav.geo import GeoPoint, LocalFrame
+from mavsdk_harness import connect, run, start_sim
+
+pytestmark = pytest.mark.slow
+SPEEDUP = 10.0
+
+
+@pytest.fixture(scope="module")
+def sim():
+    with start_sim(uavs=8, speedup=SPEEDUP) as s:
+        yield s
+
+
+async def _home_frame(v) -> LocalFrame:
+    h = await v.telemetry.home()
+    return LocalFrame(GeoPoint(h.latitude_deg, h.longitude_deg, h.absolute_altitude_m))
+
+
+async def _local(v, frame: LocalFrame) -> np.ndarray:
+    p = await v.telemetry.position()
+    return np.array([float(c) for c in frame.to_enu(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)])
+
+
+async def _takeoff(v, alt: float) -> None:
+    await v.action.set_takeoff_altitude(alt)
+    await v.action.arm()
+    await v.action.takeoff()
+
+    async def at_alt():
+        p = await v.telemetry.position()
+        return abs(p.relative_altitude_m - alt) < 0.5 and await v.telemetry.flight_mode() == FlightMode.HOLD
+
+    await v.until(at_alt, 20, what=f"hovering at {alt} m in Hold")
+
+
+async def _land_and_disarm(v) -> None:
+    await v.action.land()
+
+    async def landed():
+        return not await v.telemetry.in_air() and not await v.telemetry.armed()
+
+    await v.until(landed, 30, what="landed and auto-disarmed")
+
+
+def test_vehicle_lines_name_every_address(sim):
+    lines = [ln for ln in sim.lines if ln.startswith("uav")]
+    assert len(lines) == 8
+    assert lines[0] == f"uav1 system_id=1 udpin://127.0.0.1:{sim.base_port + 1}"
+    assert lines[7].endswith(f"udpin://127.0.0.1:{sim.base_port + 8}")
+
+
+def test_telemetry_at_rest(sim):
+    async def body():
+        async with connect(sim.url(1)) as v:
+            assert await v.system.get_system_id() == 1
+            pos = await v.telemetry.position()
+            # PX4 SITL's default home; vehicle 1 is at the corner of the 3x3 grid, 5 m spacing.
+            frame = LocalFrame(GeoPoint(47.397742, 8.545594, 488.0))
+            e, n, u = frame.to_enu(pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m)
+            assert math.hypot(e - (-5.0), n - (-5.0)) < 6.0  # within GPS bias of its start point
+            assert abs(pos.relative_altitude_m) < 3.0
+            bat = await v.telemetry.battery()
+            assert 99.0 <= bat.remaining_percent <= 100.0
+            assert 12.0 < bat.voltage_v < 12.8  # a full 3S pack at rest
+            assert await v.telemetry.flight_mode() == FlightMode.HOLD
+            assert await v.telemetry.armed() is False
+            assert await v.telemetry.in_air() is False
+            assert await v.telemetry.landed_state() == LandedState.ON_GROUND
+            gps = await v.telemetry.gps_info()
+            assert gps.num_satellites >= 8
+            version = await v.info.get_version()
+            assert (version.flight_sw_major, version.flight_sw_minor) == (1, 15)
+            factors = []
+
+            async def measured():  # MAVSDK estimates it from vehicle timestamps against its wall clock
+                try:
+                    factors.append(await v.info.get_speed_factor())
+                except InfoError:
+                    return False
+                return math.isfinite(factors[-1])
+
+            await v.until(measured, 10, every=0.2, what="MAVSDK's speed-factor estimate")
+            time.sleep(1.5)  # let its running estimate settle
+            factors.append(await v.info.get_speed_factor())
+            assert SPEEDUP * 0.6 < factors[-1] < SPEEDUP * 1.4, factors[-1]
+
+    run(body())
+
+
+def test_commands_the_vehicle_must_refuse(sim):
+    async def body():
+        async with connect(sim.url(2)) as v:
+            with pytest.raises(ActionError) as e:
+                await v.action.takeoff()  # disarmed
+            assert e.value.result == ActionResult.COMMAND_DENIED
+            with pytest.raises(ActionError) as e:
+                await v.action.goto_location(47.3978, 8.5456, 500.0, 0.0)  # on the ground
+            assert e.value.result == ActionResult.COMMAND_DENIED
+            with pytest.raises(ActionError) as e:
+                await v.action.do_orbit(10.0, 2.0, 0, 47.3978, 8.5456, 500.0)  # not simulated
+            assert e.value.result == ActionResult.UNSUPPORTED
+            with pytest.raises(MissionError):
+                await v.mission.start_mission()  # no mission uploaded
+            await _takeoff(v, 3.0)
+            with pytest.raises(ActionError) as e:
+                await v.action.disarm()  # in the air
+            assert e.value.result == ActionResult.COMMAND_DENIED
+            assert await v.telemetry.armed() is True
+            await _land_and_disarm(v)
+
+    run(body())
+
+
+def test_takeoff_goto_hold_land(sim):
+    async def body():
+        async with connect(sim.url(3)) as v:
+            await _takeoff(v, 5.0)
+            assert await v.telemetry.in_air() is True
+            frame = await _home_frame(v)
+            start = await _local(v, frame)
+            goal = start + np.array([12.0, 8.0, 3.0])
+            lat, lon, alt = frame.to_geodetic(*goal)
+            await v.action.goto_location(float(lat), float(lon), float(alt), 0.0)
+            assert await v.telemetry.flight_mode() == FlightMode.HOLD  # PX4 repositions in Hold
+
+            async def arrived():
+                vel = await v.telemetry.velocity_ned()
+                slow = math.hypot(vel.north_m_s, vel.east_m_s, vel.down_m_s) < 0.3
+                return slow and np.linalg.norm(await _local(v, frame) - goal) < 1.0
+
+            await v.until(arrived, 30, what="arrival at the go-to point")
+            await v.action.hold()
+            p1 = await _local(v, frame)
+            time.sleep(0.5)  # 5 s of vehicle time
+            p2 = await _local(v, frame)
+            assert np.linalg.norm(p2 - p1) < 1.0  # holds its position (within GPS noise)
+            await _land_and_disarm(v)
+            assert np.linalg.norm((await _local(v, frame))[:2] - goal[:2]) < 2.0  # landed where it was
+            assert await v.telemetry.flight_mode() == FlightMode.LAND
+
+    run(body())
+
+
+def test_mission_upload_download_run_then_return(sim):
+    async def body():
+        async with connect(sim.url(4)) as v:
+            frame = await _home_frame(v)
+            await v.param.set_param_float("RTL_RETURN_ALT", 12.0)
+            await v.param.set_param_float("RTL_DESCEND_ALT", 6.0)
+            legs = [(15.0, 0.0, 8.0, 6.0), (15.0, 15.0, 10.0, None), (0.0, 15.0, 8.0, 4.0), (5.0, 5.0, 8.0, None)]
+            items = []
+            for e, n, up, speed in legs:
+                lat, lon, _ = frame.to_geodetic(e, n, 0.0)
+                items.append(MissionItem(float(lat), float(lon), up, speed, False, acceptance_radius_m=1.0))
+            await v.mission.upload_mission(MissionPlan(items))
+            got = (await v.mission.download_mission()).mission_items
+            assert len(got) == len(items)
+            for a, b in zip(items, got):
+                assert abs(a.latitude_deg - b.latitude_deg) < 1e-7 and abs(a.longitude_deg - b.longitude_deg) < 1e-7
+                assert abs(a.relative_altitude_m - b.relative_altitude_m) < 1e-3
+            assert math.isclose(got[0].speed_m_s, 6.0) and math.isclose(got[2].speed_m_s, 4.0)
+
+            await v.action.arm()
+            frame = await _home_frame(v)  # home is where it armed
+            await v.mission.start_mission()
+            seen = []
+
+            async def finished():
+                prog = await v.mission.mission_progress()
+                if not seen or seen[-1] != prog.current:
+                    seen.append(prog.current)
+                return await v.mission.is_mission_finished()
+
+            await v.until(finished, 40, what="mission finished")
+            assert seen == sorted(seen) and seen[-1] == len(items), seen  # progress never goes back
+            assert await v.telemetry.flight_mode() == FlightMode.MISSION
+            last = await _local(v, frame)
+            assert np.linalg.norm(last[:2] - np.array([5.0, 5.0])) < 1.5
+
+            await v.action.return_to_launch()
+            await v.until(lambda: _mode_is(v, FlightMode.RETURN_TO_LAUNCH), 2, what="Return mode")
+            peak = 0.0
+
+            async def home_and_disarmed():
+                nonlocal peak
+                peak = max(peak, (await v.telemetry.position()).relative_altitude_m)
+                return not await v.telemetry.armed()
+
+            await v.until(home_and_disarmed, 40, what="RTL landing and disarm")
+            assert peak > 11.0  # climbed to RTL_RETURN_ALT
+            assert np.linalg.norm((await _local(v, frame))[:2]) < 2.0  # landed at home
+
+    run(body())
+
+
+def test_parameters_get_set_and_integer_encoding(sim):
+    async def body():
+        async with connect(sim.url(5)) as v:
+            assert await v.param.get_param_int("NAV_DLL_ACT") == 0
+            await v.param.set_param_int("NAV_DLL_ACT", 2)
+            assert await v.param.get_param_int("NAV_DLL_ACT") == 2  # int32 bytes in the float field
+            assert await v.param.get_param_int("CAL_GYRO0_ID") == 1310988  # a large int survives the encoding
+            await v.param.set_param_float("MIS_TAKEOFF_ALT", 7.5)
+            assert await v.param.get_param_float("MIS_TAKEOFF_ALT") == 7.5
+            assert await v.action.get_takeoff_altitude() == 7.5
+            await v.action.set_return_to_launch_altitude(25.0)  # MAVSDK writes RTL_RETURN_ALT
+            assert await v.param.get_param_float("RTL_RETURN_ALT") == 25.0
+            all_params = await v.param.get_all_params()
+            names = {p.name for p in all_params.int_params} | {p.name for p in all_params.float_params}
+            assert {"SIM_BAT_SOC", "SIM_GPS_FAIL", "SIM_LINK_OFF_S", "RTL_RETURN_ALT"} <= names
+            with pytest.raises(ParamError) as e:
+                await v.param.get_param_float("NO_SUCH_PARAM")
+            assert e.value.result == ParamResult.DOES_NOT_EXIST
+            with pytest.raises(ParamError):
+                await v.param.set_param_float("MIS_TAKEOFF_ALT", -5.0)  # impossible: refused, kept
+            assert await v.param.get_param_float("MIS_TAKEOFF_ALT") == 7.5
+            with pytest.raises(ParamError):
+                await v.param.set_param_float("NAV_DLL_ACT", 1.0)  # an INT32 parameter written as float
+            assert await v.param.get_param_int("NAV_DLL_ACT") == 2
+
+    run(body())
+
+
+def test_fault_injection_battery_and_gps(sim):
+    async def body():
+        async with connect(sim.url(6)) as v:
+            await v.param.set_param_float("SIM_BAT_SOC", 0.2)
+
+            async def soc_20():
+                return abs((await v.telemetry.battery()).remaining_percent - 20.0) <= 1.0
+
+            await v.until(soc_20, 10, what="battery at 20 %")
+            await v.param.set_param_float("SIM_BAT_SOC", 0.05)
+            await v.until(lambda: _not_armable(v), 10, what="not armable on a critical battery")
+            with pytest.raises(ActionError) as e:
+                await v.action.arm()
+            assert e.value.result == ActionResult.COMMAND_DENIED
+            await v.param.set_param_float("SIM_BAT_SOC", 0.9)
+            await v.param.set_param_int("SIM_GPS_FAIL", 1)
+
+            async def gps_lost():
+                return not (await v.telemetry.health()).is_global_position_ok
+
+            await v.until(gps_lost, 10, what="global position reported lost")
+            with pytest.raises(ActionError):
+                await v.action.arm()
+            await v.param.set_param_int("SIM_GPS_FAIL", 0)
+            await v.until(lambda: _armable(v), 10, what="armable again")
+            await v.action.arm()
+            await v.action.disarm()
+
+    run(body())
+
+
+async def _mode_is(v, mode) -> bool:
+    return await v.telemetry.flight_mode() == mode
+
+
+async def _armable(v) -> bool:
+    return (await v.telemetry.health()).is_armable
+
+
+async def _not_armable(v) -> bool:
+    return not (await v.telemetry.health()).is_armable
+
+
+def test_geofence_upload_and_breach_holds(sim):
+    async def body():
+        async with connect(sim.url(7)) as v:
+            frame = await _home_frame(v)
+            await v.param.set_param_int("GF_ACTION", 2)  # hold on breach
+            corners = [(-20.0, -20.0), (20.0, -20.0), (20.0, 20.0), (-20.0, 20.0)]
+            pts = []
+            for e, n in corners:
+                lat, lon, _ = frame.to_geodetic(e, n, 0.0)
+                pts.append(Point(float(lat), float(lon)))
+            await v.geofence.upload_geofence(GeofenceData([Polygon(pts, FenceType.INCLUSION)], []))
+            await _takeoff(v, 4.0)
+            lat, lon, alt = frame.to_geodetic(60.0, 0.0, 4.0)
+            await v.action.goto_location(float(lat), float(lon), float(alt), 0.0)
+
+            async def stopped_at_fence():
+                p = await _local(v, frame)
+                vel = await v.telemetry.velocity_ned()
+                return p[0] > 19.0 and math.hypot(vel.north_m_s, vel.east_m_s) < 0.3
+
+            await v.until(stopped_at_fence, 30, what="hold after the geofence breach")
+            assert (await _local(v, frame))[0] < 30.0  # braked near the fence, far short of 60 m
+            await v.geofence.clear_geofence()
+            await _land_and_disarm(v)
+
+    run(body())
