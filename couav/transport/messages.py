@@ -738,3 +738,57 @@ __all__ = [
     "Status", "Command", "Waypoint", "Ack", "Event", "Geofence", "ParamSet", "TaskAction",
     "TaskAssignment", "SyncArrival", "GsHeartbeat", "Ping", "Pong", "SyncMsg", "SyncMsgReply",
 ]
+
+
+def _describe_type(tp: Any) -> str:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join("null" if a is type(None) else _describe_type(a) for a in args)
+    if origin is Literal:
+        return "one of " + ", ".join(map(str, args))
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"list of {_describe_type(args[0])}"
+        return "[" + ", ".join(_describe_type(a) for a in args) + "]"
+    if origin is dict:
+        return "map of data" if args[1] is Any else f"map of {_describe_type(args[1])}"
+    if tp is Any:
+        return "data"
+    return getattr(tp, "__name__", str(tp))
+
+
+def schema_markdown() -> str:
+    """Markdown tables of every registered message and nested record (``docs/protocol.md``)."""
+    nested = [Waypoint, Geofence, TaskAction]
+    out = []
+    own = [c for c in REGISTRY.values() if c.__module__ == __name__]  # not other packages' messages
+    for cls in [*sorted(own, key=lambda c: c.KIND), *nested]:
+        head = f"### `{cls.__name__}`"
+        if cls in REGISTRY.values():
+            head += f" (kind `{cls.KIND}`, version {cls.VERSION})"
+        doc = " ".join((cls.__doc__ or "").strip().split("\n\n")[0].split())
+        out += [head, "", doc, "",
+                "| field | type | default | constraint | meaning |", "|---|---|---|---|---|"]
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            meta = f.metadata
+            tp = _describe_type(hints[f.name])
+            default = "required" if f.default is dataclasses.MISSING else f"`{f.default!r}`"
+            cons = []
+            lo, hi = meta.get("lo"), meta.get("hi")
+            if lo is not None and hi is not None:
+                cons.append(f"[{lo:g}, {hi:g}{')' if meta.get('hi_open') else ']'}")
+            elif lo is not None:
+                cons.append(f">= {lo:g}")
+            elif hi is not None:
+                cons.append(f"<= {hi:g}")
+            if meta.get("uav_id"):
+                cons.append("id")
+            if meta.get("pattern") is not None:
+                cons.append(f"`{meta['pattern'].pattern}`")
+            if meta.get("max_len") is not None:
+                cons.append(f"max {meta['max_len']}")
+            out.append(f"| `{f.name}` | `{tp}` | {default} | {' '.join(cons).replace('|', '/')} | {meta.get('doc', '')} |")
+        out.append("")
+    return "\n".join(out)
+
