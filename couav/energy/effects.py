@@ -1,0 +1,228 @@
+"""Physical effects the energy diagnosis can switch on, and the flight model's power along a flight.
+
+A :class:`Effects` is a set of parameter values. It turns into (a) vehicle-type overrides and
+arguments for a re-simulation with the shared flight model (``couav.energy.model``), and (b) the
+model's power evaluated along a *measured* flight (its own velocities and accelerations), which
+is what fitting uses: one vectorised call per evaluation instead of a simulation.
+
+The baseline couav calibrates is the flight model with every effect off: still air, payload
+ignored, no extra energy to accelerate or climb, the vehicle type's power-versus-airspeed curve,
+sea-level air, a battery without internal resistance, exact positions. Each effect adds one
+piece of physics back, with the parameters the diagnosis estimates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from couav.energy.model import VehicleType, load_vehicle_type, power_terms
+from couav.energy.model.battery import current_for_power, ocv_of
+from couav.errors import ValidationError
+from couav.records import FlightRecord
+
+RHO0 = 1.225  # kg/m^3, ISA sea level
+CAUSES = ("wind", "payload", "acceleration", "climb", "battery_sag", "gps_noise", "speed", "air_density")
+# which residual each cause is tested on
+CHANNEL = {"battery_sag": "voltage", "gps_noise": "distance"}
+GRID_DT = 0.2  # s: flights are evaluated on a uniform grid
+
+
+@dataclass
+class Effects:
+    """Parameter values of the model. Defaults are the baseline (every effect off)."""
+
+    figure_of_merit: float | None = None    # calibrated hover efficiency (None: the vehicle type's)
+    drag_area_m2: float | None = None       # speed: parasitic drag area (None: the vehicle type's)
+    wind_e: float = 0.0                     # wind: steady wind, m/s toward east / north
+    wind_n: float = 0.0
+    payload_factor: float = 0.0             # payload: share of the record's payload mass that is flown
+    accel_factor: float = 0.0               # acceleration: x kinetic-energy rate when speeding up
+    climb_factor: float = 0.0               # climb: x potential-energy rate when climbing
+    density_exponent: float = 0.0           # air_density: rho used = RHO0 * (rho_record / RHO0) ** k
+    resistance_ohm: float = 0.0             # battery_sag: pack internal resistance
+    gps_sigma_m: float = 0.0                # gps_noise: position noise per axis of the measurement
+
+    def replace(self, **kw) -> "Effects":
+        return replace(self, **kw)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def vehicle(self, base: VehicleType) -> VehicleType:
+        o = {"rotor.accel_factor": self.accel_factor, "rotor.brake_recovery": 0.0,
+             "rotor.climb_factor": self.climb_factor, "rotor.descent_recovery": 0.0,
+             "battery.internal_resistance_ohm": self.resistance_ohm}
+        if self.figure_of_merit is not None:
+            o["rotor.figure_of_merit"] = self.figure_of_merit
+        if self.drag_area_m2 is not None:
+            o["rotor.drag_area_m2"] = self.drag_area_m2
+        return base.with_overrides(o)
+
+    def rotor(self, base: VehicleType):
+        """The rotor parameters with these effects (no validation: the fit's inner loop calls it)."""
+        kw = {"accel_factor": self.accel_factor, "brake_recovery": 0.0, "climb_factor": self.climb_factor,
+              "descent_recovery": 0.0}
+        if self.figure_of_merit is not None:
+            kw["figure_of_merit"] = self.figure_of_merit
+        if self.drag_area_m2 is not None:
+            kw["drag_area_m2"] = self.drag_area_m2
+        return replace(base.rotor, **kw)
+
+    @property
+    def wind_enu(self) -> np.ndarray:
+        return np.array([self.wind_e, self.wind_n, 0.0])
+
+
+def flight_conditions(record: FlightRecord) -> tuple[float, float]:
+    """(payload kg, air density kg/m^3) a record says it flew with; sea level and none when unsaid."""
+    payload = record.meta.payload_kg or 0.0
+    if "payload_kg" in record:
+        payload = float(np.nanmedian(record["payload_kg"]))
+    rho = record.meta.extra.get("air_density_kgm3", RHO0)
+    return float(payload), float(rho)
+
+
+@dataclass
+class Sampled:
+    """A measured flight on a uniform grid: what the power model needs, and what was measured."""
+
+    name: str
+    t: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    airborne: np.ndarray
+    power: np.ndarray          # measured, W (NaN where not measured)
+    voltage: np.ndarray
+    current: np.ndarray
+    payload_kg: float | np.ndarray
+    air_density: float | np.ndarray
+    capacity_mah: float | None
+    mass_kg: float | np.ndarray | None
+
+
+def _smooth(x: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1 or len(x) < n:
+        return x
+    k = np.ones(n) / n
+    pad = np.pad(x, [(n // 2, n - 1 - n // 2)] + [(0, 0)] * (x.ndim - 1), mode="edge")
+    return np.apply_along_axis(lambda c: np.convolve(c, k, mode="valid"), 0, pad)
+
+
+def sample(record: FlightRecord, dt: float = GRID_DT) -> Sampled:
+    """Resample a record on a uniform grid; velocity and acceleration from smoothed positions."""
+    pos = record.local_position()
+    ok = np.all(np.isfinite(pos), axis=1)
+    if ok.sum() < 5:
+        raise ValidationError(f"{record.name}: fewer than 5 rows with a position: nothing to evaluate the model on")
+    t = record.t
+    tg = np.arange(t[ok][0], t[ok][-1] + 1e-9, dt)
+    P = np.column_stack([np.interp(tg, t[ok], pos[ok, k]) for k in range(3)])
+    if all(c in record for c in ("vx", "vy", "vz")):
+        v = np.column_stack([record[c] for c in ("vx", "vy", "vz")])
+        vok = np.all(np.isfinite(v), axis=1)
+        V = np.column_stack([np.interp(tg, t[vok], v[vok, k]) for k in range(3)]) if vok.sum() > 5 else None
+    else:
+        V = None
+    if V is None:
+        V = np.gradient(_smooth(P, 5), dt, axis=0)
+    V = _smooth(V, 3)
+    A = np.gradient(_smooth(V, 5), dt, axis=0)
+
+    def col(name):
+        if name in record:
+            c = record[name]
+            m = np.isfinite(c)
+            return np.interp(tg, t[m], c[m]) if m.sum() > 1 else np.full(len(tg), np.nan)
+        return np.full(len(tg), np.nan)
+
+    power = record.power()
+    pm = np.isfinite(power)
+    Pw = np.interp(tg, t[pm], power[pm]) if pm.sum() > 1 else np.full(len(tg), np.nan)
+    z0 = np.nanpercentile(P[:, 2], 2)
+    airborne = ((P[:, 2] - z0) > 0.4) | (np.linalg.norm(V, axis=1) > 0.6)
+    payload, rho = flight_conditions(record)
+    cap = record.meta.battery.capacity_mah if record.meta.battery else None
+    return Sampled(record.name, tg, P, V, A, airborne, Pw, col("voltage"), col("current"), payload, rho, cap,
+                   record.meta.mass_kg)
+
+
+def model_power(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
+    """The flight model's electrical power along a measured flight (W, one per grid row)."""
+    rotor = e.rotor(base)
+    mass = np.where(np.isfinite(s.mass_kg), s.mass_kg, base.mass_kg) + e.payload_factor * s.payload_kg
+    rho = RHO0 * (s.air_density / RHO0) ** e.density_exponent
+    air = s.vel - e.wind_enu
+    p = power_terms(rotor, air, s.acc, s.vel, mass, rho).electrical_w
+    ground = rotor.avionics_w + rotor.idle_w
+    return np.where(s.airborne, p, ground)
+
+
+def stack(samples: list[Sampled]) -> Sampled:
+    """Several flights as one (per-row payload, density and mass), so a fit evaluates them in one call."""
+    n = [len(s.t) for s in samples]
+    per_row = lambda f: np.concatenate([np.full(k, np.nan if getattr(s, f) is None else getattr(s, f), float)  # noqa: E731
+                                        for s, k in zip(samples, n)])
+    cat = lambda f: np.concatenate([getattr(s, f) for s in samples])  # noqa: E731
+    out = Sampled("+".join(s.name for s in samples), cat("t"), cat("pos"), cat("vel"), cat("acc"), cat("airborne"),
+                  cat("power"), cat("voltage"), cat("current"), per_row("payload_kg"), per_row("air_density"),
+                  None, per_row("mass_kg"))
+    # 1 s bins that never straddle two flights
+    bins, off = [], 0
+    for s in samples:
+        b = np.floor((s.t - s.t[0]) / 1.0).astype(int)
+        bins.append(b + off)
+        off += int(b.max()) + 1 if len(b) else 0
+    out.bins = np.concatenate(bins)  # type: ignore[attr-defined]
+    return out
+
+
+def model_voltage(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
+    """Terminal voltage from the measured current: OCV at the charge used so far, minus I R."""
+    veh = base
+    cap = s.capacity_mah or veh.battery.capacity_mah
+    i = np.nan_to_num(s.current)
+    used_c = np.concatenate([[0.0], np.cumsum(0.5 * (i[1:] + i[:-1]) * np.diff(s.t))])
+    soc = np.clip(1.0 - used_c / (cap * 3.6), 0, 1)
+    v0 = np.nanmax(s.voltage[: max(3, len(s.voltage) // 50)]) if np.any(np.isfinite(s.voltage)) else np.nan
+    # the pack's start charge from its resting voltage before take-off
+    grid = np.linspace(0, 1, 201)
+    ocv = ocv_of(veh.battery, grid)
+    soc0 = float(np.interp(v0, ocv, grid)) if np.isfinite(v0) else 1.0
+    return ocv_of(veh.battery, np.clip(soc - (1.0 - soc0), 0, 1)) - i * e.resistance_ohm
+
+
+def measured_distance_inflation(step_m: np.ndarray, sigma: float, rng_seed: int = 0) -> float:
+    """Expected measured length / true length of a path sampled with steps ``step_m`` when each fix
+    has Gaussian noise ``sigma`` per horizontal axis (Monte Carlo, fixed seed: deterministic)."""
+    if sigma <= 0 or len(step_m) == 0:
+        return 1.0
+    rng = np.random.default_rng(rng_seed)
+    n = min(len(step_m), 4000)
+    steps = np.resize(step_m, n)
+    noise = rng.normal(0.0, sigma, (n + 1, 2))
+    d = np.diff(noise, axis=0)
+    meas = np.hypot(steps + d[:, 0], d[:, 1])
+    return float(np.sum(meas) / max(np.sum(steps), 1e-9))
+
+
+def estimate_gps_sigma(record: FlightRecord) -> float:
+    """Position noise per axis from second differences of the fixes, m.
+
+    For white noise, x_k - 2 x_{k-1} + x_{k-2} has variance 6 sigma^2; a smooth flight adds
+    almost nothing at GPS rates (1 m/s^2 x (0.2 s)^2 = 4 cm). Robust (median absolute deviation),
+    so turns at waypoints do not count as noise.
+    """
+    p = record.local_position()[:, :2]
+    ok = np.all(np.isfinite(p), axis=1)
+    p = p[ok]
+    # rows between fixes (a battery sample interpolated onto the path) would hide noise: keep fixes only
+    keep = np.concatenate([[True], np.any(np.abs(np.diff(p, axis=0)) > 0, axis=1)])
+    p = p[keep]
+    if len(p) < 10:
+        return 0.0
+    d2 = p[2:] - 2 * p[1:-1] + p[:-2]
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0) * 1.4826
+    return float(np.mean(mad) / np.sqrt(6.0))

@@ -1,0 +1,95 @@
+"""What a flight costs and covers, measured the same way for simulated and measured records."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from couav.errors import ValidationError
+from couav.records import FlightRecord
+
+
+@dataclass(frozen=True)
+class FlightSummary:
+    """Totals of one flight: the quantities the paper's model works on."""
+
+    name: str
+    time_s: float
+    distance_m: float          # horizontal path length of the positions, as the paper measured it (GPS)
+    energy_j: float            # NaN when the record has no battery data
+    climb_m: float = 0.0       # total ascent
+
+    @property
+    def mean_power_w(self) -> float:
+        return self.energy_j / self.time_s if self.time_s > 0 else float("nan")
+
+
+def positions(record: FlightRecord) -> np.ndarray:
+    try:
+        return record.local_position()
+    except Exception as e:  # a geodetic record without an origin or fixes
+        raise ValidationError(f"{record.name}: no usable position ({e})") from None
+
+
+def path_length(xy: np.ndarray) -> float:
+    ok = np.all(np.isfinite(xy), axis=1)
+    p = xy[ok]
+    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else 0.0
+
+
+def cumulative_distance(record: FlightRecord) -> np.ndarray:
+    """Horizontal distance flown up to each row (held across rows without a position)."""
+    xy = positions(record)[:, :2]
+    ok = np.all(np.isfinite(xy), axis=1)
+    step = np.zeros(len(xy))
+    idx = np.flatnonzero(ok)
+    if len(idx) > 1:
+        step[idx[1:]] = np.linalg.norm(np.diff(xy[idx], axis=0), axis=1)
+    return np.cumsum(step)
+
+
+def cumulative_energy(record: FlightRecord) -> np.ndarray:
+    """Energy drawn from the battery up to each row, J (trapezoids over rows with a power value)."""
+    p = record.power()
+    t = record.t
+    ok = np.isfinite(p)
+    out = np.full(len(t), np.nan)
+    if ok.sum() < 2:
+        return out
+    tt, pp = t[ok], p[ok]
+    e = np.concatenate([[0.0], np.cumsum(0.5 * (pp[1:] + pp[:-1]) * np.diff(tt))])
+    return np.interp(t, tt, e)
+
+
+def summarize(record: FlightRecord) -> FlightSummary:
+    pos = positions(record)
+    if not np.any(np.all(np.isfinite(pos), axis=1)):
+        raise ValidationError(f"{record.name}: the record has no position in any row")
+    e = cumulative_energy(record)
+    z = pos[:, 2]
+    zf = z[np.isfinite(z)]
+    climb = float(np.sum(np.clip(np.diff(zf), 0, None))) if len(zf) > 1 else 0.0
+    return FlightSummary(record.name, float(record.t[-1] - record.t[0]), path_length(pos[:, :2]),
+                         float(e[-1]) if np.isfinite(e[-1]) else float("nan"), climb)
+
+
+def airborne_interval(record: FlightRecord, min_height_m: float = 0.5) -> tuple[float, float]:
+    """First and last time the vehicle was above the ground by ``min_height_m`` (the whole record when never)."""
+    z = positions(record)[:, 2]
+    ok = np.isfinite(z)
+    if ok.sum() < 2:
+        return float(record.t[0]), float(record.t[-1])
+    ground = float(np.nanpercentile(z[ok], 2))
+    up = ok & (z - ground > min_height_m)
+    if not up.any():
+        return float(record.t[0]), float(record.t[-1])
+    idx = np.flatnonzero(up)
+    return float(record.t[idx[0]]), float(record.t[idx[-1]])
+
+
+def summarize_airborne(record: FlightRecord) -> FlightSummary:
+    """Totals from take-off to touch-down: time on the ground armed is not flying time."""
+    t0, t1 = airborne_interval(record)
+    s = summarize(record.slice((record.t >= t0) & (record.t <= t1)))
+    return s

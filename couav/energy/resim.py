@@ -1,0 +1,88 @@
+"""Re-simulate a commanded path with the shared flight model (the simulator's offline mode, no noise).
+
+The diagnosis and the physics model call this to fly what a measured flight was *asked* to fly,
+with given effects (steady wind, payload, air density, vehicle parameters), and compare.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from couav.energy.effects import RHO0, Effects, flight_conditions
+from couav.energy.model import Mission, VehicleType
+from couav.energy.model.fly import fly
+from couav.errors import ValidationError
+from couav.records import Commanded, FlightRecord, RecordMeta
+
+
+def mission_from_commanded(cmd: Commanded, start: np.ndarray | None = None) -> tuple[Mission, np.ndarray]:
+    """A mission and a start point from a record's ``commanded``: the first point, when on the ground
+    near the start, is where it took off; a last point on the ground is where it landed."""
+    if cmd is None or not cmd.waypoints:
+        raise ValidationError("the record has no commanded path (metadata 'commanded', tx/ty/tz columns or "
+                              "autopilot targets): nothing to re-simulate", "commanded")
+    w = np.array(cmd.waypoints, float)
+    holds = list(cmd.hold_s) if cmd.hold_s else [0.0] * len(w)
+    if start is None:
+        start = np.array([w[0, 0], w[0, 1], 0.0])
+    if len(w) > 1 and w[0, 2] < 1.0 and np.hypot(*(w[0, :2] - start[:2])) < 5.0:
+        w, holds = w[1:], holds[1:]
+    land = True
+    if len(w) > 1 and w[-1, 2] < 1.0:
+        w[-1, 2] = w[-2, 2]  # the landing point: fly there at the last height, then land
+    w[:, 2] = np.maximum(w[:, 2], 1.0)
+    holds = [float(h) if np.isfinite(h) else 0.0 for h in holds]
+    return Mission(w.tolist(), speed_mps=cmd.speed_mps, hold_s=holds, land=land), start
+
+
+def commanded_of(record: FlightRecord) -> Commanded:
+    if record.meta.commanded is not None and record.meta.commanded.waypoints:
+        return record.meta.commanded
+    if all(c in record for c in ("tx", "ty", "tz")):
+        from couav.energy.logs.common import reconstruct_waypoints
+
+        tp = np.column_stack([record["tx"], record["ty"], record["tz"]])
+        wps, holds = reconstruct_waypoints(record.t, tp)
+        speed = float(np.nanmedian(record["cmd_speed"])) if "cmd_speed" in record else None
+        return Commanded(speed, wps, holds)
+    raise ValidationError(f"{record.name}: no commanded path (metadata 'commanded' or tx/ty/tz columns): "
+                          "cannot re-simulate it", "commanded")
+
+
+def start_of(record: FlightRecord) -> np.ndarray:
+    p = record.local_position()
+    ok = np.all(np.isfinite(p), axis=1)
+    if not ok.any():
+        raise ValidationError(f"{record.name}: no position in any row", "position")
+    s = p[ok][0].copy()
+    s[2] = 0.0
+    return s
+
+
+def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: float = 0.1,
+               fix_dt: float = 0.2) -> FlightRecord:
+    """Fly ``record``'s commanded path with the model; the result is a flight record (source ``sim``)."""
+    mission, start = mission_from_commanded(commanded_of(record), start_of(record))
+    payload, rho_rec = flight_conditions(record)
+    rho = RHO0 * (rho_rec / RHO0) ** effects.density_exponent
+    veh = effects.vehicle(base)
+    cap = record.meta.battery.capacity_mah if record.meta.battery else None
+    if cap and cap != veh.battery.capacity_mah:
+        veh = veh.with_overrides({"battery.capacity_mah": cap})
+    if record.meta.mass_kg:
+        veh = veh.with_overrides({"mass_kg": record.meta.mass_kg})
+    tr = fly([veh], [mission], dt=dt, payload_kg=effects.payload_factor * payload, air_density=rho,
+             start=[start.tolist()], wind=effects.wind_enu, max_time_s=max(600.0, 4 * float(record.t[-1])),
+             record_every=max(1, int(round(fix_dt / dt))))
+    cols = {"t": tr.t, "x": tr.position[:, 0, 0], "y": tr.position[:, 0, 1], "z": tr.position[:, 0, 2],
+            "vx": tr.velocity[:, 0, 0], "vy": tr.velocity[:, 0, 1], "vz": tr.velocity[:, 0, 2],
+            "voltage": tr.voltage[:, 0], "current": tr.current[:, 0], "power": tr.power_w[:, 0],
+            "tx": tr.target[:, 0, 0], "ty": tr.target[:, 0, 1], "tz": tr.target[:, 0, 2],
+            "armed": tr.armed[:, 0].astype(float)}
+    end = tr.end_s[0]
+    keep = cols["t"] <= end + 1e-9
+    cols = {k: v[keep] for k, v in cols.items()}
+    meta = RecordMeta(uav_id=record.meta.uav_id, uav_type=base.name, source="sim", mass_kg=veh.mass_kg,
+                      payload_kg=effects.payload_factor * payload, origin=record.meta.origin,
+                      commanded=commanded_of(record), notes=f"re-simulation of {record.name}")
+    return FlightRecord(cols, meta, f"{record.name}.sim")
