@@ -25,9 +25,11 @@ from couav.plan.base import Planner, register
 from couav.plan.problem import Problem
 from couav.plan.routes import Route, TimedRoutes
 from couav.plan.stations import PlanningFailed, solve_stations
+from couav.plan.sweep import best_sweep
 from couav.plan.tour import visiting_order
 from couav.plan.verifier import verify
 
+TOUR_MAX_POINTS = 300  # LKH on a dense matrix takes ~25 s at n = 1000; sweeps win there anyway
 RANGE_MARGIN = 1e-6  # relative: stations plan links this much inside the range
 REACH_FACTOR = 0.9  # owners are planned within 0.9 * tolerance of their target
 
@@ -147,7 +149,10 @@ class BestPlanner(Planner):
         return routes
 
     def _candidates(self, problem: Problem):
-        yield "chain-tour", lambda: self._chain_tour(problem)
+        if problem.n_points <= TOUR_MAX_POINTS:
+            yield "chain-tour", lambda: self._chain_tour(problem)
+        if problem.n_uavs > 1 and problem.starts_at_depot or problem.free_start:
+            yield "sweep", lambda: TimedRoutes.from_stations(best_sweep(problem), problem.speed)
         if problem.connectivity == "pairwise" and problem.n_uavs >= 4 and problem.starts_at_depot:
             yield "pairs-sectors", lambda: self._pairs(problem)
         from couav.plan.greedy import GreedyPlanner

@@ -62,3 +62,15 @@ def test_single_target_and_collinear_targets():
     for pts in ([[30.0, 40.0]], [[10.0, 10.0], [20.0, 20.0], [30.0, 30.0]]):
         for algo in ("greedy", "psa", "best"):
             assert plan(Problem(pts, 3, 10.0), algo).verified
+
+
+def test_sweep_is_connected_by_construction_on_dense_targets():
+    from couav.plan.routes import TimedRoutes
+    from couav.plan.sweep import sweep_stations
+
+    pr = Problem(random_points(400, 200.0, 9), 8, 10.0)
+    for narrow in (False, True):
+        for axis in (0, 1):
+            st = sweep_stations(pr, axis, False, False, narrow)
+            v = verify(pr, TimedRoutes.from_stations(st, pr.speed))
+            assert v.ok, v.summary()
