@@ -24,7 +24,8 @@ def test_flights_come_back_as_measured_and_true_records(tmp_path):
     for f in flights:
         m, t = f.measured, f.truth
         assert len(m) == len(t) and np.array_equal(m.t, t.t)
-        assert np.allclose(np.diff(m.t), 0.2)                     # one row per 5 Hz GPS fix
+        gaps = np.diff(m.t)
+        assert np.allclose(gaps[:-1], 0.2) and 0 < gaps[-1] <= 0.2  # a row per 5 Hz GPS fix, and the landing
         err = np.linalg.norm(m.local_position() - t.local_position(), axis=1)
         assert 0.3 < np.mean(err) < 5.0                          # GPS noise and bias, not a copy
         assert np.all(t["z"] >= 0) and t["z"].max() == pytest.approx(10.0, abs=0.3)

@@ -61,12 +61,14 @@ def shape_reference(vdx, vdy, vdz, v_ref, a_ref, gain, accel_h, accel_z, jerk, d
     dz = wz - a_ref[2]
     dn = math.sqrt(dx * dx + dy * dy + dz * dz)
     k = min(dn, jerk * dt) / dn if dn > 1e-12 else 0.0
+    # Trapezoidal: the acceleration ramps over the step (second order in dt, so the flight hardly
+    # depends on the step size).
+    v_ref[0] += (a_ref[0] + 0.5 * dx * k) * dt
+    v_ref[1] += (a_ref[1] + 0.5 * dy * k) * dt
+    v_ref[2] += (a_ref[2] + 0.5 * dz * k) * dt
     a_ref[0] += dx * k
     a_ref[1] += dy * k
     a_ref[2] += dz * k
-    v_ref[0] += a_ref[0] * dt
-    v_ref[1] += a_ref[1] * dt
-    v_ref[2] += a_ref[2] * dt
 
 
 @numba.njit(cache=True)

@@ -90,7 +90,7 @@ def _step_fleet(dt, rp, cp, ocv_table, r_int, capacity_c, v_empty, armed, mass, 
         vel[i, 1] += (acc_cmd[i, 1] - kd * vay) * dt
         vel[i, 2] += (acc_cmd[i, 2] - kd * vaz) * dt
         for j in range(3):
-            pos[i, j] += vel[i, j] * dt
+            pos[i, j] += 0.5 * (v_old[j] + vel[i, j]) * dt  # trapezoidal
         # Ground: it stops a descent; a vehicle resting on it (not climbing, or motors off) stays put.
         grounded = False
         if pos[i, 2] <= 0.0:
