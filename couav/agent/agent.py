@@ -213,7 +213,8 @@ class Agent:
             except (asyncio.CancelledError, Exception):
                 pass
         tel = self.autopilot.telemetry()
-        if tel.connected and tel.in_air and tel.mode not in ("LAND", "RTL", "HOLD"):
+        # HOLD is not enough to skip: PX4 flies a go-to (reposition) in HOLD mode too.
+        if tel.connected and tel.in_air and tel.mode not in ("LAND", "RTL"):
             try:
                 await asyncio.wait_for(self.autopilot.hold(), 5.0)
                 self.emit_event("agent_stopping", "warning", "agent stopping: UAV told to hold", **self._where(tel))

@@ -87,7 +87,7 @@ class SetAutopilotParam:
     """Write one autopilot parameter (``RTL_RETURN_ALT``, the simulator's ``SIM_*`` faults...)."""
 
     name: str
-    value: float
+    value: float | int  # an int is written as an integer parameter, a float as a float one
     kind = "set_autopilot_param"
 
 
@@ -192,7 +192,7 @@ def parse_action(kind: Any, args: Any, params: AgentParams, base: str = "args") 
         value = _number(args["value"], f"{base}.value", problems) if args.get("value") is not None else None
         if problems:
             raise ValidationError(problems)
-        return SetAutopilotParam(name, value)
+        return SetAutopilotParam(name, int(args["value"]) if isinstance(args["value"], int) else value)
     values = _numbers(args, required + optional, base, problems)
     if "speed" in values and values["speed"] is not None:
         if values["speed"] <= 0 or values["speed"] > params.max_speed:

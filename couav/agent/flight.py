@@ -187,8 +187,7 @@ class Flight:
         await self.wait_until(progressed, 3.0 * legs / max(self.cruise_speed, MIN_SPEED_FOR_ETA) + 60.0, "mission")
 
     async def _do_set_autopilot_param(self, a: c.SetAutopilotParam) -> None:
-        value = int(a.value) if float(a.value).is_integer() else a.value
-        await self.ap.set_param(a.name, value)
+        await self.ap.set_param(a.name, a.value)
 
     # ---- helpers ----------------------------------------------------------------------------
     def _flying(self, what: str) -> Telemetry:

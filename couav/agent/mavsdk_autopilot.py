@@ -357,19 +357,26 @@ class MavsdkAutopilot(Autopilot):
         try:
             return await self._call(f"get {name}", self._param.get_param_float, name)
         except AutopilotError as e:
-            if "WRONG_TYPE" not in str(e):
+            if not _wrong_type(e):
                 raise
         return await self._call(f"get {name}", self._param.get_param_int, name)
 
     async def set_param(self, name: str, value: float | int) -> None:
-        if isinstance(value, int) and not isinstance(value, bool):
-            try:
-                await self._call(f"set {name}", self._param.set_param_int, name, value)
-                return
-            except AutopilotError as e:
-                if "WRONG_TYPE" not in str(e):
-                    raise
-        await self._call(f"set {name}", self._param.set_param_float, name, float(value))
+        """Write as the type ``value`` has; if the autopilot holds the other type, as that one."""
+        as_int = isinstance(value, int) and not isinstance(value, bool)
+        first = (self._param.set_param_int, int(value)) if as_int else (self._param.set_param_float, float(value))
+        try:
+            await self._call(f"set {name}", first[0], name, first[1])
+            return
+        except AutopilotError as e:
+            if not _wrong_type(e) or (not as_int and not float(value).is_integer()):
+                raise
+        second = (self._param.set_param_float, float(value)) if as_int else (self._param.set_param_int, int(value))
+        await self._call(f"set {name}", second[0], name, second[1])
+
+
+def _wrong_type(e: AutopilotError) -> bool:
+    return "WRONG_TYPE" in str(e) or "TYPE_UNSUPPORTED" in str(e)
 
 
 __all__ = ["MavsdkAutopilot", "VehicleClock"]

@@ -31,6 +31,7 @@ class Flying:
     agent: Child
     sup: Supervisor
     record_dir: Path
+    rendezvous: str
     speedup: float = SPEEDUP
 
     def takeoff(self, alt: float = 10.0) -> None:
@@ -68,7 +69,7 @@ def fly(tmp_path):
         agent = sup.couav("agent", *args, env=env)
         agent.wait_for(r"couav agent u1 connected", 40)
         ground.wait(lambda: len(ground.status) >= 3, 15, "first status")
-        return Flying(ground, sim, agent, sup, tmp_path / "rec")
+        return Flying(ground, sim, agent, sup, tmp_path / "rec", str(rendezvous))
 
     try:
         yield start

@@ -185,3 +185,62 @@ def test_sigkill_record_valid_to_last_second(fly):
     lost_vehicle_s = last_vt - (t0 + rec.t[-1])
     assert lost_vehicle_s <= 1.0 * f.speedup + 0.5, lost_vehicle_s  # at most the last wall second
     assert rec["z"].max() > 8.0 and "tx" in rec and "cmd_speed" in rec
+
+
+def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
+    f = fly()
+    g = f.ground
+    home = home_of(g)
+    f.takeoff(10)
+    far = LocalFrame(home).point(0, 200, 10)
+    g1 = g.send("goto", lat=far.lat, lon=far.lon, alt=10)
+    g2 = g.send("goby", north=0, east=20)
+    g.status_where(lambda s: s.vy > 1.0, 20, "flying north")
+    p = g.send("set_autopilot_param", name="SIM_LINK_OFF_S", value=80.0)  # 8 s of wall time at 10x
+    g.final(p, 10)
+    ev = g.event("autopilot_link_lost", 15)
+    assert ev.severity == "critical"
+    for cid in (g1, g2):
+        a = g.final(cid, 5)
+        assert a.state == "failed" and "autopilot link lost" in a.reason, a
+    s = g.status_where(lambda s: not s.autopilot_ok, 5, "status says the autopilot is gone")
+    during = g.send("goby", north=5, east=0)
+    a = g.final(during, 5)
+    assert a.state == "rejected" and "link is down" in a.reason
+    g.event("autopilot_link_restored", 30)
+    g.status_where(lambda s: s.autopilot_ok and s.mode == "HOLD", 10, "holding after the link returned")
+    # nothing stale was flown after the reconnection: neither the goto nor the goby resumed
+    time.sleep(1.0)
+    assert math.hypot(g.last().vx, g.last().vy) < 0.5
+    after = g.send("goby", north=-10, east=0)
+    assert g.final(after, 30).state == "done"
+
+
+def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
+    from couav.transport import keys
+    from couav.transport.messages import Ping, Pong, SyncMsg, SyncMsgReply
+
+    f = fly()
+    g = f.ground
+    replies = g.bus.query_sync(keys.ping("u1"), Ping(t=time.time(), seq=7), Pong, timeout=2.0)
+    assert len(replies) == 1 and replies[0].msg.seq == 7 and replies[0].msg.id == "u1"
+    r = g.bus.query_sync(keys.sync_msg("u1"), SyncMsg(info={"hello": [1, 2]}, t=time.time()), SyncMsgReply, 2.0)
+    assert r[0].msg.ok and r[0].msg.info == {"hello": [1, 2]}
+    f.takeoff(10)
+    g.send("goby", north=200, east=0)
+    g.status_where(lambda s: s.vy > 1.0, 20, "flying north")
+    assert f.agent.stop(15) == 0
+    ev = g.event("agent_stopping", 5)
+    assert "told to hold" in ev.message
+    csv = next(f.record_dir.glob("u1-*.csv"))
+    assert len(read_record(csv)) > 10
+    # a new agent on the same vehicle finds it hovering where the first one left it
+    home = home_of(g)
+    _, n_stop, _ = enu(g.last(), home)
+    second = f.sup.couav("agent2", "agent", "--id", "u1", "--autopilot", f.agent.argv[f.agent.argv.index("--autopilot") + 1],
+                         env={"COUAV_RENDEZVOUS": f.rendezvous})
+    second.wait_for(r"couav agent u1 connected", 30)
+    time.sleep(1.5)
+    s = g.last()
+    _, n, _ = enu(s, home)
+    assert s.in_air and math.hypot(s.vx, s.vy) < 0.5 and n < n_stop + 15.0, (s, n_stop)
