@@ -138,7 +138,8 @@ class Fleet:
 
     def _open_records(self, v: MavlinkVehicle) -> tuple[RecordWriter, RecordWriter]:
         b = v.body
-        meta = RecordMeta(uav_id=f"uav{v.system_id}", uav_type=self.config.vehicle_type, source="sim",
+        vt = getattr(b, "vehicle_type", None)
+        meta = RecordMeta(uav_id=f"uav{v.system_id}", uav_type=getattr(vt, "name", self.config.vehicle_type), source="sim",
                           mass_kg=getattr(b, "mass_kg", None), payload_kg=getattr(b, "payload_kg", 0.0),
                           battery=Battery(int(b.cells), float(b.capacity_mah)), origin=self.config.home.as_dict(),
                           notes="couav sim (MAVLink): true position, local ENU from origin")

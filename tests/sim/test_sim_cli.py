@@ -1,0 +1,67 @@
+"""``couav sim`` refuses bad input with one line naming the problem."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from couav.cli.main import main
+from mavsdk_harness import REPO
+
+
+def _run(capsys, *argv) -> tuple[int, str]:
+    try:
+        rc = main(["sim", *argv])
+    except SystemExit as e:  # argparse errors
+        rc = e.code
+    err = capsys.readouterr().err.strip()
+    return rc, err
+
+
+def test_unknown_vehicle_type(capsys):
+    rc, err = _run(capsys, "--type", "tricopter-9000", "--base-port", "30000")
+    assert rc == 1 and len(err.splitlines()) == 1
+    assert "tricopter-9000" in err and "quad-3s" in err  # names it and what is known
+
+
+def test_malformed_vehicle_file(capsys, tmp_path):
+    f = tmp_path / "broken.json"
+    f.write_text('{"name": "x", "mass_kg": ', encoding="utf-8")
+    rc, err = _run(capsys, "--type", str(f))
+    assert rc == 1 and len(err.splitlines()) == 1 and "broken.json" in err and "JSON" in err
+
+
+def test_impossible_vehicle_parameter(capsys, tmp_path):
+    d = json.loads((REPO / "couav/energy/vehicles/quad-3s.json").read_text())
+    d["mass_kg"] = -1.5
+    d["battery"]["capacity_mah"] = 0
+    f = tmp_path / "bad-quad.json"
+    f.write_text(json.dumps(d), encoding="utf-8")
+    rc, err = _run(capsys, "--type", str(f))
+    assert rc == 1 and len(err.splitlines()) == 1
+    assert "mass_kg" in err and "capacity_mah" in err
+
+
+@pytest.mark.parametrize("argv, rc, word", [
+    (["--uavs", "0"], 1, "uavs"),
+    (["--speedup", "0"], 1, "speedup"),
+    (["--spacing", "-3"], 1, "spacing"),
+    (["--base-port", "65530", "--uavs", "10"], 1, "base port"),
+    (["--wind", "5"], 2, "--wind"),
+    (["--wind", "-2,90"], 2, "--wind"),
+    (["--home", "91,0,0"], 2, "--home"),
+    (["--uavs", "two"], 2, "--uavs"),
+])
+def test_bad_arguments(capsys, argv, rc, word):
+    got_rc, err = _run(capsys, *argv)
+    assert got_rc == rc and len(err.splitlines()) == 1 and word in err, err
+
+
+def test_error_is_one_line_and_exit_1_from_the_program():
+    p = subprocess.run([sys.executable, "-m", "couav.cli.main", "sim", "--type", "nope"], cwd=REPO,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1
+    assert p.stderr.strip().count("\n") == 0 and "nope" in p.stderr and "Traceback" not in p.stderr
