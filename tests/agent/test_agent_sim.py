@@ -77,6 +77,7 @@ def test_goto_queue_in_order_and_bad_input_rejected(fly):
         with g.lock:
             done_at.append(next(a.t for a in g.acks if a.cmd_id == cid and a.state == "done"))
     assert done_at == sorted(done_at)
+    time.sleep(0.5)  # the statuses after the last arrival
     # the track visited each target, in order
     with g.lock:
         track = [enu(s, home) for _, s in g.status]
