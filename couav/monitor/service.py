@@ -7,12 +7,60 @@ import logging
 import signal
 from typing import Callable
 
+from couav.errors import CouavError
 from couav.monitor.feed import MonitorFeed
 from couav.monitor.server import HttpAddress, MonitorServer, TaskStarter
 from couav.monitor.state import MonitorConfig, MonitorState
 from couav.transport import Bus, BusConfig
 
 log = logging.getLogger("couav.monitor")
+
+
+class FleetTaskStarter:
+    """Starts a checked task from the page with ``couav.Fleet.run`` on the monitor's own bus,
+    and follows it in the background; the outcome goes to the event log."""
+
+    def __init__(self, bus: Bus, state: MonitorState) -> None:
+        self.bus, self.state = bus, state
+        self.running: set[asyncio.Task] = set()
+
+    async def __call__(self, task) -> str:
+        try:
+            from couav.swarm.fleet import Fleet
+        except ImportError:
+            raise CouavError("this installation has no couav.swarm Fleet to run tasks with") from None
+        fleet = Fleet(bus=self.bus, name="monitor", heartbeat_s=None)  # the monitor sends the heartbeat
+        await fleet.open()
+        try:
+            await fleet.wait_for_uavs(task.uavs, timeout=5.0)
+        except CouavError:
+            missing = [u for u in task.uavs if not fleet.is_alive(u)]
+            await fleet.close()
+            raise CouavError(f"no live agent for {', '.join(missing)}: nothing was sent") from None
+        job = asyncio.ensure_future(self._follow(fleet, task))
+        self.running.add(job)
+        job.add_done_callback(self.running.discard)
+        return task.name
+
+    async def _follow(self, fleet, task) -> None:
+        try:
+            report = await fleet.run(task)
+            self.state.log("monitor", "info" if report.completed else "critical", "task", report.summary()[:1000])
+        except CouavError as e:
+            self.state.log("monitor", "critical", "task", f"task {task.name} failed: {e}"[:1000])
+        except asyncio.CancelledError:
+            pass
+        finally:
+            await fleet.close()
+
+    async def stop(self) -> None:
+        for job in list(self.running):
+            job.cancel()
+        for job in list(self.running):
+            try:
+                await job
+            except BaseException:
+                pass
 
 
 class MonitorService:
@@ -27,6 +75,7 @@ class MonitorService:
         self.feed: MonitorFeed | None = None
         self.server: MonitorServer | None = None
         self.url = ""
+        self._starter: FleetTaskStarter | None = None
 
     async def __aenter__(self) -> "MonitorService":
         loop = asyncio.get_running_loop()
@@ -34,6 +83,8 @@ class MonitorService:
         try:
             self.feed = MonitorFeed(self.bus, self.state)
             await loop.run_in_executor(None, self.feed.start)
+            if self.task_starter is None:
+                self.task_starter = self._starter = FleetTaskStarter(self.bus, self.state)
             self.server = MonitorServer(self.state, self.feed, self.task_starter)
             self.url = await self.server.start(self.http)
         except BaseException:
@@ -44,6 +95,8 @@ class MonitorService:
     async def __aexit__(self, *exc) -> None:
         if self.server is not None:
             await self.server.stop()
+        if self._starter is not None:
+            await self._starter.stop()
         if self.feed is not None:
             self.feed.close()
         if self.bus is not None:
