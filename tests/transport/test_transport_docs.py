@@ -12,9 +12,13 @@ DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 
 
 def test_message_tables_are_current():
-    assert schema_markdown() in DOC.read_text(), (
-        "docs/protocol.md is stale: regenerate its message reference with "
-        "python -c 'from couav.transport.messages import schema_markdown; print(schema_markdown())'")
+    text = DOC.read_text()
+    begin = text.index("<!-- message tables:")
+    begin = text.index("\n", begin) + 1
+    end = text.index("<!-- end of message tables -->")
+    assert text[begin:end] == schema_markdown(), (
+        "docs/protocol.md is stale: regenerate its message tables with "
+        ".venv/bin/python -c 'from couav.transport.messages import update_doc; update_doc()'")
 
 
 def test_every_key_function_is_documented():

@@ -6,7 +6,8 @@ import dataclasses
 import math
 import types
 import typing
-from typing import Any, Literal
+from dataclasses import dataclass as dc
+from typing import Any, ClassVar, Literal
 
 import msgpack
 import pytest
@@ -49,6 +50,8 @@ def strategy(tp: Any, meta: dict) -> st.SearchStrategy:
         return st.tuples(*[strategy(a, {}) for a in args])
     if origin is dict:
         return st.dictionaries(st.text(max_size=8), free_data, max_size=5)
+    if tp is Any:
+        return free_data
     if dataclasses.is_dataclass(tp):
         return record(tp)
     if tp is float:
@@ -231,3 +234,25 @@ def test_registry_is_complete():
     kinds = set(m.REGISTRY)
     assert {"status", "command", "ack", "event", "param", "task", "sync", "gs_heartbeat", "ping", "pong",
             "syncmsg", "syncmsg_reply"} <= kinds
+
+
+def test_registering_an_identical_schema_returns_the_registered_class_and_a_different_one_fails():
+    @m.message
+    @dc(frozen=True)
+    class MonitorHello(m.Record):
+        """A monitor's query for the specs and plan that were published before it started."""
+
+        KIND: ClassVar[str] = "monitor_hello"
+        VERSION: ClassVar[int] = 1
+
+        t: float = m.fld(0.0, lo=0.0)
+
+    assert MonitorHello is m.MonitorHello
+    with pytest.raises(TypeError, match="already registered"):
+        @m.message
+        @dc(frozen=True)
+        class Status(m.Record):
+            KIND: ClassVar[str] = "status"
+            VERSION: ClassVar[int] = 1
+
+            id: str = m.fld()
