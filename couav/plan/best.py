@@ -135,15 +135,20 @@ class BestPlanner(Planner):
 
     def routes(self, problem: Problem) -> TimedRoutes:
         candidates: list[tuple[str, TimedRoutes]] = []
+        why: list[str] = []
         for name, make in self._candidates(problem):
             try:
                 r = make()
-            except PlanningFailed:
+            except PlanningFailed as e:
+                why.append(f"{name}: {e}")
                 continue
-            if r is not None and verify(problem, r).ok:
+            v = verify(problem, r)
+            if v.ok:
                 candidates.append((name, r))
+            else:
+                why.append(f"{name}: {v.summary()}")
         if not candidates:
-            raise PlanningFailed("best: no candidate plan passed the verifier")
+            raise PlanningFailed("best: no candidate plan passed the verifier (" + "; ".join(why) + ")")
         name, routes = min(candidates, key=lambda c: (c[1].longest_m, c[1].duration_s))
         self._notes = {"chosen": name, "candidates": {n: round(r.longest_m, 3) for n, r in candidates}}
         return routes

@@ -1,0 +1,100 @@
+"""From a plan to flight steps: per-UAV waypoints with times, and where to synchronise.
+
+The planner's routes are synchronised at every station (that is what makes
+them checkable). In flight, a barrier at every waypoint costs waiting time;
+this module keeps only the barriers that connectivity needs. Between two
+sync points every UAV flies its own waypoints without stopping, at its own
+constant speed chosen so that all reach the sync point together (the one
+with the longest path at nominal speed). A window is accepted only if
+the exact connectivity check passes on that unsynchronised motion, so the
+flight steps are as safe as the plan. The conversion of ``FlightSteps`` into a
+couav task document (couav.swarm) is done there, not here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from couav.plan.problem import Problem
+from couav.plan.routes import Route, TimedRoutes
+from couav.plan.verifier import check_connectivity
+
+MAX_WINDOW = 64  # bounds the search cost; a sync every 64 stations at the least
+
+
+@dataclass(frozen=True, eq=False)
+class FlightSteps:
+    """Per UAV the ordered waypoints ``[t, x, y]`` (same count for all), and the sync indices.
+
+    ``sync_points`` are waypoint indices (always including the first and the
+    last) at which every UAV must arrive before any leaves. ``routes`` is the
+    resulting schedule (no waiting between sync points), checked for
+    connectivity; ``synchronised_duration_s`` is the plan's fully synchronised
+    duration, for comparison.
+    """
+
+    waypoints: tuple[np.ndarray, ...]
+    sync_points: tuple[int, ...]
+    speed: float
+    routes: TimedRoutes
+    synchronised_duration_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.routes.duration_s
+
+
+def common_stations(routes: TimedRoutes) -> np.ndarray:
+    """All routes resampled at the union of their breakpoints: (K, m, 2)."""
+    return routes.positions(routes.breakpoints())
+
+
+def _drop_repeats(st: np.ndarray) -> np.ndarray:
+    keep = np.ones(len(st), bool)
+    keep[1:] = np.abs(np.diff(st, axis=0)).max(axis=(1, 2)) > 1e-12
+    return st[keep]
+
+
+def _schedule(st: np.ndarray, syncs: list[int], speed: float, t0: float = 0.0) -> TimedRoutes:
+    """All UAVs leave a sync point together and reach the next one together.
+
+    Within a window each UAV flies its own waypoints at its own constant speed
+    (the longest path at nominal speed, the others slower), so nobody waits at
+    intermediate waypoints. A one-step window is exactly the planned lockstep.
+    """
+    m = st.shape[1]
+    rows = [[[t0, *st[0, j]]] for j in range(m)]
+    t = t0
+    for a, b in zip(syncs[:-1], syncs[1:]):
+        seg = np.linalg.norm(np.diff(st[a:b + 1], axis=0), axis=2)  # (b-a, m)
+        total = seg.sum(axis=0)
+        T = float(total.max()) / speed
+        for j in range(m):
+            frac = np.cumsum(seg[:, j]) / total[j] if total[j] > 0 else np.arange(1, b - a + 1) / (b - a)
+            for k in range(b - a):
+                rows[j].append([t + frac[k] * T, *st[a + k + 1, j]])
+        t += T
+    return TimedRoutes(tuple(Route(np.array(r)) for r in rows))
+
+
+def flight_steps(problem: Problem, routes: TimedRoutes) -> FlightSteps:
+    """Waypoints and the fewest sync points (greedy, longest windows first) that keep the fleet connected."""
+    st = _drop_repeats(common_stations(routes))
+    K = len(st)
+    syncs = [0]
+    a = 0
+    while a < K - 1:
+        b = min(a + 1, K - 1)
+        nxt = min(a + MAX_WINDOW, K - 1)
+        while b < nxt:
+            trial = _schedule(st[a:b + 2], [0, b + 1 - a], problem.speed)
+            if check_connectivity(trial, problem.comm_range, problem.connectivity) if problem.n_uavs > 1 else []:
+                break
+            b += 1
+        syncs.append(b)
+        a = b
+    sched = _schedule(st, syncs, problem.speed)
+    wps = tuple(np.array(r.waypoints) for r in _schedule(st, list(range(K)), problem.speed))
+    return FlightSteps(wps, tuple(syncs), problem.speed, sched, routes.duration_s)
