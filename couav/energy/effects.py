@@ -152,7 +152,8 @@ def sample(record: FlightRecord, dt: float = GRID_DT) -> Sampled:
 def model_power(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
     """The flight model's electrical power along a measured flight (W, one per grid row)."""
     rotor = e.rotor(base)
-    mass = np.where(np.isfinite(s.mass_kg), s.mass_kg, base.mass_kg) + e.payload_factor * s.payload_kg
+    m = np.asarray(np.nan if s.mass_kg is None else s.mass_kg, float)
+    mass = np.where(np.isfinite(m), m, base.mass_kg) + e.payload_factor * np.asarray(s.payload_kg, float)
     rho = RHO0 * (s.air_density / RHO0) ** e.density_exponent
     air = s.vel - e.wind_enu
     p = power_terms(rotor, air, s.acc, s.vel, mass, rho).electrical_w

@@ -1,0 +1,84 @@
+"""Physics model: fitted to flights of a type, held-out errors, files with a version."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from couav.energy.diagnosis.synthetic import generate
+from couav.energy.effects import model_power, sample
+from couav.energy.metrics import summarize_airborne
+from couav.energy.physics_model import ModelWarning, PhysicsModel
+from couav.errors import ValidationError
+from couav.records import FlightRecord
+
+
+@pytest.fixture(scope="module")
+def flights():
+    recs, truth = generate("none", seed=7, flights=4)
+    return recs, truth
+
+
+def test_fit_recovers_hover_efficiency_and_holds_out(flights):
+    recs, truth = flights
+    m = PhysicsModel.fit(recs, "quad-3s")
+    assert m.effects.figure_of_merit == pytest.approx(truth.effects.figure_of_merit, rel=0.02)
+    h = m.heldout
+    assert h["cv"] == "leave-one-flight-out" and len(h["flights"]) == 4
+    assert h["energy_error_pct"] < 2.0
+    assert 0 < m.energy_rel_sigma < 0.03
+    p = m.predict_energy(recs[0])
+    assert p.sigma == pytest.approx(abs(p.value) * m.energy_rel_sigma)
+    measured = summarize_airborne(recs[0]).energy_j
+    assert abs(p.value - measured) < 3 * p.sigma + 0.01 * p.value
+
+
+def test_save_load_round_trip(flights, tmp_path):
+    recs, _ = flights
+    m = PhysicsModel.fit(recs[:3], "quad-3s")
+    path = m.save(tmp_path / "quad.json")
+    back = PhysicsModel.load(path)
+    assert back.effects == m.effects and back.energy_rel_sigma == m.energy_rel_sigma
+    assert back.vehicle == m.vehicle
+    s = sample(recs[3])
+    assert np.allclose(model_power(s, back.vehicle, back.effects), model_power(s, m.vehicle, m.effects))
+
+
+def test_model_file_of_another_version_is_refused(flights, tmp_path):
+    recs, _ = flights
+    path = PhysicsModel.fit(recs[:2], "quad-3s", validate=False).save(tmp_path / "m.json")
+    d = json.loads(path.read_text())
+    d["version"] = 99
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValidationError, match="version 99 is not supported"):
+        PhysicsModel.load(path)
+    path.write_text('{"hello": 1}')
+    with pytest.raises(ValidationError, match="not a couav energy model file"):
+        PhysicsModel.load(path)
+    path.write_text("not json")
+    with pytest.raises(ValidationError, match="not JSON"):
+        PhysicsModel.load(path)
+
+
+def test_one_flight_warns_that_uncertainty_is_a_prior(flights):
+    recs, _ = flights
+    with pytest.warns(ModelWarning, match="prior"):
+        m = PhysicsModel.fit(recs[:1], "quad-3s")
+    assert m.energy_rel_sigma == pytest.approx(0.10)
+
+
+def test_flights_without_battery_data(flights):
+    recs, _ = flights
+    bare = FlightRecord({k: v for k, v in recs[0].columns.items() if k not in ("voltage", "current")},
+                        recs[0].meta, "bare")
+    with pytest.warns(ModelWarning, match="no battery data: bare"):
+        PhysicsModel.fit([bare] + recs[1:3], "quad-3s", validate=False)
+    with pytest.raises(ValidationError, match="none of the flights has battery data"):
+        PhysicsModel.fit([bare], "quad-3s")
+
+
+def test_unknown_vehicle_type(flights):
+    with pytest.raises(ValidationError):
+        PhysicsModel.fit(flights[0], "octo-12s-nonexistent")
