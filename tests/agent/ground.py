@@ -22,10 +22,16 @@ class Ground:
         self.events: list[Event] = []
         self._ids = itertools.count(1)
         self.bus.subscribe(keys.status(uav_id), Status, lambda k, m: self._add(self.status, (time.monotonic(), m)))
-        self.bus.subscribe(keys.ack(uav_id), Ack, lambda k, m: self._add(self.acks, m))
+        self.ack_rx: dict[tuple[str, str], float] = {}  # (cmd_id, state) -> wall time received
+        self.bus.subscribe(keys.ack(uav_id), Ack, self._on_ack)
         self.bus.subscribe(keys.event(uav_id), Event, lambda k, m: self._add(self.events, m))
         self._hb_stop = threading.Event()
         self._hb: threading.Thread | None = None
+
+    def _on_ack(self, key: str, ack: Ack) -> None:
+        with self.lock:
+            self.ack_rx[(ack.cmd_id, ack.state)] = time.time()
+            self.acks.append(ack)
 
     def _add(self, lst, item) -> None:
         with self.lock:
