@@ -43,7 +43,7 @@ class FleetConfig:
     speedup: float = 1.0
     seed: int = 0
     record_dir: Path | None = None
-    record_hz: float = 10.0
+    record_hz: float = 5.0  # the GPS rate: one row per fix, as the offline mode writes
     dt: float = 0.02
     max_wall_hz: float = 50.0
     host: str = "127.0.0.1"
@@ -75,6 +75,10 @@ def grid_positions(n: int, spacing: float) -> list[np.ndarray]:
         out.append(np.array([(c - (cols - 1) / 2) * spacing, (r - (rows - 1) / 2) * spacing, 0.0]))
     return out
 
+
+_COLUMNS = ["t", "x", "y", "z", "vx", "vy", "vz", "voltage", "current", "power", "payload_kg", "mode", "armed",
+            "tx", "ty", "tz", "cmd_speed"]
+_TRUTH_COLUMNS = ["airspeed", "wind_x", "wind_y"]
 
 BodyFactory = Callable[[FleetConfig, int, np.ndarray], object]
 
@@ -137,39 +141,38 @@ class Fleet:
             raise
 
     def _open_records(self, v: MavlinkVehicle) -> tuple[RecordWriter, RecordWriter]:
+        """``uavI.csv`` (GPS-measured, as a field log) and ``uavI.truth.csv``, as the offline mode writes them."""
         b = v.body
         vt = getattr(b, "vehicle_type", None)
-        meta = RecordMeta(uav_id=f"uav{v.system_id}", uav_type=getattr(vt, "name", self.config.vehicle_type), source="sim",
-                          mass_kg=getattr(b, "mass_kg", None), payload_kg=getattr(b, "payload_kg", 0.0),
-                          battery=Battery(int(b.cells), float(b.capacity_mah)), origin=self.config.home.as_dict(),
-                          notes="couav sim (MAVLink): true position, local ENU from origin")
+        common = dict(uav_id=f"uav{v.system_id}", uav_type=getattr(vt, "name", self.config.vehicle_type), source="sim",
+                      mass_kg=getattr(b, "mass_kg", None), payload_kg=getattr(b, "payload_kg", 0.0),
+                      battery=Battery(int(b.cells), float(b.capacity_mah)), origin=self.config.home.as_dict())
+        extra = {"seed": self.config.seed, "speedup": self.config.speedup, "system_id": v.system_id,
+                 "wind_enu": list(self.config.wind_enu)}
         d = Path(self.config.record_dir)
-        true = RecordWriter(d / f"uav{v.system_id}.csv",
-                            ["t", "x", "y", "z", "vx", "vy", "vz", "voltage", "current", "power", "airspeed",
-                             "wind_x", "wind_y", "payload_kg", "mode", "armed", "tx", "ty", "tz", "cmd_speed"], meta)
-        gmeta = RecordMeta(**{**meta.__dict__, "notes": "couav sim (MAVLink): measured (GPS) position, as reported over MAVLink", "extra": {}})
-        measured = RecordWriter(d / f"uav{v.system_id}.gps.csv", ["t", "lat", "lon", "alt", "vx", "vy", "vz"], gmeta)
-        return true, measured
+        measured = RecordWriter(d / f"uav{v.system_id}.csv", _COLUMNS, RecordMeta(
+            **common, notes="couav sim (MAVLink mode): GPS-measured position", extra={**extra, "position": "gps"}))
+        true = RecordWriter(d / f"uav{v.system_id}.truth.csv", _COLUMNS + _TRUTH_COLUMNS, RecordMeta(
+            **common, notes="couav sim (MAVLink mode): true position", extra={**extra, "position": "true"}))
+        return measured, true
 
     def _record(self) -> None:
         t = self.clock.now
-        for v, (true, measured) in zip(self.vehicles, self._writers):
+        for v, (measured, true) in zip(self.vehicles, self._writers):
             b, ap = v.body, v.autopilot
-            p, vel, w = b.position, b.velocity, b.wind
             tgt = ap.target
-            air = vel - w
-            true.write_row({
-                "t": t, "x": p[0], "y": p[1], "z": p[2], "vx": vel[0], "vy": vel[1], "vz": vel[2],
-                "voltage": b.voltage, "current": b.current, "power": b.power_w,
-                "airspeed": float(np.linalg.norm(air)), "wind_x": w[0], "wind_y": w[1],
-                "payload_kg": getattr(b, "payload_kg", 0.0), "mode": ap.mode.label, "armed": ap.armed,
-                "tx": None if tgt is None else tgt[0], "ty": None if tgt is None else tgt[1],
-                "tz": None if tgt is None else tgt[2], "cmd_speed": ap.cruise_speed})
             fix = b.gps()
+            raw = fix.raw if fix.raw is not None else fix.position
+            row = {"t": t, "voltage": b.voltage, "current": b.current, "power": b.power_w,
+                   "payload_kg": getattr(b, "payload_kg", 0.0), "mode": ap.mode.label, "armed": ap.armed,
+                   "tx": None if tgt is None else tgt[0], "ty": None if tgt is None else tgt[1],
+                   "tz": None if tgt is None else max(0.0, tgt[2]), "cmd_speed": ap.cruise_speed}
             if fix.ok:
-                lat, lon, alt = self.frame.to_geodetic(*(float(c) for c in fix.position))
-                measured.write_row({"t": t, "lat": float(lat), "lon": float(lon), "alt": float(alt),
-                                    "vx": fix.velocity[0], "vy": fix.velocity[1], "vz": fix.velocity[2]})
+                measured.write_row({**row, "x": raw[0], "y": raw[1], "z": raw[2], "vx": fix.velocity[0],
+                                    "vy": fix.velocity[1], "vz": fix.velocity[2]})
+            p, vel, w = b.position, b.velocity, b.wind
+            true.write_row({**row, "x": p[0], "y": p[1], "z": p[2], "vx": vel[0], "vy": vel[1], "vz": vel[2],
+                            "airspeed": float(np.linalg.norm(vel - w)), "wind_x": w[0], "wind_y": w[1]})
 
     def step(self, n: int = 1) -> None:
         """Advance every vehicle by ``n`` physics steps (recording as due)."""
@@ -195,9 +198,9 @@ class Fleet:
             await asyncio.sleep(min(0.01, max(0.001, self.clock.wall_until_next_step())))
 
     def close(self) -> None:
-        for true, measured in self._writers:
-            true.close()
+        for measured, true in self._writers:
             measured.close()
+            true.close()
         self._writers.clear()
         for t in self._transports:
             t.close()

@@ -59,12 +59,13 @@ def test_sigterm_stops_cleanly_and_closes_records(tmp_path):
 
         run(body())
         assert sim.stop() == 0
-    true = read_record(tmp_path / "uav1.csv")
-    measured = read_record(tmp_path / "uav1.gps.csv")
-    other = read_record(tmp_path / "uav2.csv")
+    measured = read_record(tmp_path / "uav1.csv")  # GPS, like a field log
+    true = read_record(tmp_path / "uav1.truth.csv")
+    other = read_record(tmp_path / "uav2.truth.csv")
     assert len(true) > 20 and len(measured) > 20 and len(other) > 20
     assert true.meta.uav_type == "quad-3s" and true.meta.source == "sim" and true.meta.battery.cells == 3
-    assert true.frame == "local" and measured.frame == "geodetic"
+    assert true.frame == measured.frame == "local"
+    assert measured.meta.extra["position"] == "gps" and true.meta.extra["position"] == "true"
     z = true.local_position()[:, 2]
     assert z.max() > 3.5 and z[0] == 0.0  # true altitude: from the ground to above the takeoff height
     assert set(true["mode"]) >= {"Hold", "Takeoff"}
@@ -72,4 +73,5 @@ def test_sigterm_stops_cleanly_and_closes_records(tmp_path):
     # Measured and true tracks are the same flight, apart by the GPS error.
     m = measured.local_position()
     tm = np.interp(measured.t, true.t, z)
+    assert "airspeed" in true and "wind_x" in true
     assert np.median(np.abs(m[:, 2] - tm)) < 5.0
