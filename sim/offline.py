@@ -26,7 +26,7 @@ from couav.energy.model import Mission, NavEvent, VehicleType, load_vehicle_type
 from couav.energy.model.fly import PHASE_NAMES, FleetTrajectory, fly
 from couav.geo import GeoPoint
 from couav.records import Battery, Commanded, FlightRecord, RecordMeta, write_record
-from couav.errors import ValidationError
+from couav.errors import Problem, ValidationError
 from sim.sensors import Gps, GpsSpec
 from sim.wind import WindField, WindSpec
 from sim.world import DEFAULT_HOME
@@ -90,12 +90,33 @@ def _flight_time(traj: FleetTrajectory, i: int) -> float:
     return float(traj.t[min(k[-1] + 1, len(traj.t) - 1)] - traj.t[max(k[0] - 1, 0)])
 
 
+def _check(flights: list, dt: float, max_time_s: float) -> None:
+    problems = []
+    for k, f in enumerate(flights):
+        if not isinstance(f, FlightSpec):
+            problems.append(Problem(f"flights[{k}]", f"must be a FlightSpec, got {type(f).__name__}"))
+            continue
+        for name, cls in (("mission", Mission), ("wind", WindSpec), ("gps", GpsSpec)):
+            if not isinstance(getattr(f, name), cls):
+                problems.append(Problem(f"flights[{k}].{name}", f"must be a {cls.__name__}, "
+                                                                f"got {type(getattr(f, name)).__name__}"))
+        if not isinstance(f.overrides, dict):
+            problems.append(Problem(f"flights[{k}].overrides", "must be a dict of dotted vehicle fields"))
+    if not (isinstance(max_time_s, (int, float)) and 0 < max_time_s <= 86400):
+        problems.append(Problem("max_time_s", f"must be in (0, 86400] s, got {max_time_s!r}"))
+    if not (isinstance(dt, (int, float)) and 0.001 <= dt <= 0.5):
+        problems.append(Problem("dt", f"must be in [0.001, 0.5] s, got {dt!r}"))
+    if problems:
+        raise ValidationError(problems)
+
+
 def simulate(flights: Sequence[FlightSpec], seed: int = 0, dt: float = 0.1, max_time_s: float = 3600.0,
              home: GeoPoint = DEFAULT_HOME) -> list[SimFlight]:
     """Fly every flight together; records are sampled at each flight's GPS rate (must be the same for all)."""
     flights = list(flights)
     if not flights:
         return []
+    _check(flights, dt, max_time_s)
     n = len(flights)
     rates = {f.gps.rate_hz for f in flights}
     if len(rates) != 1:

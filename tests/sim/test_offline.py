@@ -75,6 +75,9 @@ def test_bad_flight_specs_are_refused():
         simulate([FlightSpec(SQUARE), FlightSpec(SQUARE, gps=GpsSpec(rate_hz=10))])
     with pytest.raises(ValidationError, match="unknown vehicle type"):
         simulate([FlightSpec(SQUARE, vehicle="octo-12s")])
+    with pytest.raises(ValidationError) as e:
+        simulate([FlightSpec(SQUARE), FlightSpec([[0, 0, 1]], wind="calm")], dt=2.0)
+    assert {"flights[1].mission", "flights[1].wind", "dt"} <= {p.path for p in e.value.problems}
 
 
 def test_series_of_the_world_equal_its_steps():
