@@ -23,7 +23,6 @@ import inspect
 import logging
 import threading
 import time
-import weakref
 from dataclasses import dataclass
 from typing import Any, Awaitable, Callable, Generic, Literal, TypeVar
 
@@ -39,17 +38,25 @@ log = logging.getLogger(__name__)
 M = TypeVar("M")
 R = TypeVar("R")
 
-_OPEN_BUSES: "weakref.WeakSet[Bus]" = weakref.WeakSet()
+_OPEN_BUSES: "set[Bus]" = set()  # strong refs: an unreferenced open Bus still has live callbacks
 _PRIORITY = {"normal": zenoh.Priority.DATA, "high": zenoh.Priority.INTERACTIVE_HIGH}
 
 
-@atexit.register
 def _close_all() -> None:
     for bus in list(_OPEN_BUSES):
         try:
             bus.close()
         except Exception:  # pragma: no cover - best effort at exit
             pass
+
+
+# Zenoh's callback threads are not daemons, and the interpreter joins those *before* it runs
+# atexit hooks: a forgotten session would hang the process at exit. threading's own exit hook
+# runs before that join, so close every open Bus there (plain atexit as a fallback).
+try:
+    threading._register_atexit(_close_all)  # type: ignore[attr-defined]
+except (AttributeError, RuntimeError):  # pragma: no cover - other Pythons
+    atexit.register(_close_all)
 
 
 def _reason(err: DecodeError) -> str:
@@ -303,7 +310,8 @@ class Bus:
             if inspect.isawaitable(result):
                 asyncio.ensure_future(result)
         except Exception:
-            self.callback_errors += 1
+            with self._lock:
+                self.callback_errors += 1
             log.exception("callback %r failed", fn)
 
     def _dispatcher(self, callback: Callable[..., Any], loop: asyncio.AbstractEventLoop | None) -> Callable[..., None]:
@@ -535,7 +543,8 @@ class Bus:
                     return
                 query.reply(qkey if wildcard else key, messages.encode(reply))
             except Exception as e:
-                self.callback_errors += 1
+                with self._lock:
+                    self.callback_errors += 1
                 log.exception("queryable %s handler failed", key)
                 _reply_err(query, f"handler failed: {type(e).__name__}: {e}")
             finally:
