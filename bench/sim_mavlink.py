@@ -111,7 +111,8 @@ def measure(args: argparse.Namespace) -> dict:
             "mavlink_cpu_fraction_1_vehicle": round(base_frac, 4),
             "mavlink_position_hz_per_vehicle": round(full["rates"]["position"], 1),
             "mavlink_connected": full["connected"],
-            "mavlink_mavsdk_cpu_fraction": round(full["mavsdk_cpu_s"] / full["wall_s"] / CORES, 4)}
+            "mavlink_mavsdk_cpu_fraction": round(full["mavsdk_cpu_s"] / full["wall_s"] / CORES, 4),
+            "mavlink_window_s": window, "load_avg_1m": round(os.getloadavg()[0], 2)}
 
 
 def main() -> int:

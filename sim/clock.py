@@ -54,7 +54,7 @@ class SimClock:
             slip = lag - self.max_lag_s
             self._start += slip
             self.slipped_s += slip
-        target = int((self.wall() - self._start) * self.speedup / self.dt)
+        target = int((self.wall() - self._start) * self.speedup / self.dt + 1e-6)
         return max(0, target - self.steps)
 
     def advance(self, n: int = 1) -> None:

@@ -28,6 +28,30 @@ def wire_to_int(value: float) -> int:
     return struct.unpack("<i", struct.pack("<f", value))[0]
 
 
+# A Python float cannot carry a signalling NaN: converting one sets its quiet bit. The ints whose
+# bytes are such a NaN (-8388607..-4194305 and above 2139095040) therefore travel as raw bytes:
+# packed by hand on the way out, read from the frame on the way in.
+
+def param_value_frame(mav, name: str, value: float, is_int: bool, mav_type: int, count: int, index: int) -> bytes:
+    """A PARAM_VALUE frame whose value field holds the exact bytes (int32 bytewise or float32)."""
+    from pymavlink.dialects.v20 import common as C
+
+    msg = C.MAVLink_param_value_message(name.encode(), 0.0, mav_type, count, index)
+    raw = struct.pack("<i", int(value)) if is_int else struct.pack("<f", value)
+    payload = raw + struct.pack("<HH16sB", count, index, name.encode()[:16], mav_type)
+    return msg._pack(mav, msg.crc_extra, payload)
+
+
+def raw_param_int(msg) -> int | None:
+    """The int32 in a received PARAM_SET's value field, read from the frame's bytes."""
+    buf = bytes(msg.get_msgbuf())
+    if not buf:
+        return None
+    start = 10 if buf[0] == 0xFD else 6
+    payload = buf[start:start + buf[1]].ljust(4, b"\x00")
+    return struct.unpack_from("<i", payload)[0]
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     name: str

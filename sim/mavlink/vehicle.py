@@ -29,7 +29,7 @@ from sim.clock import SimClock
 from sim.mavlink.airframe import Airframe
 from sim.mavlink.autopilot import ACCEPTED, DENIED, UNSUPPORTED, Autopilot, Events
 from sim.mavlink.mission import FENCE, MISSION, MissionServer
-from sim.mavlink.params import ParamStore
+from sim.mavlink.params import ParamStore, param_value_frame, raw_param_int
 from sim.mavlink.px4_modes import FlightMode, from_main_sub
 
 log = logging.getLogger(__name__)
@@ -156,9 +156,12 @@ class MavlinkVehicle:
 
     # --- sending -----------------------------------------------------------------------
     def send(self, msg) -> None:
+        if self.link_up:
+            self.send_frame(msg.pack(self._mav))
+
+    def send_frame(self, data: bytes) -> None:
         if not self.link_up:
             return
-        data = msg.pack(self._mav)
         for peer in self.peers:
             if self.params.get("SIM_LINK_LOSS") > 0 and self._rng.random() < self.params.get("SIM_LINK_LOSS"):
                 continue
@@ -316,9 +319,10 @@ class MavlinkVehicle:
         return UNSUPPORTED, f"message {mid} is not provided"
 
     # --- parameters --------------------------------------------------------------------
-    def _param_value(self, name: str, dest: tuple[int, int] | None = None) -> None:
-        value, mav_type = self.params.wire_value(name)
-        self.send(C.MAVLink_param_value_message(name.encode(), value, mav_type, len(self.params), self.params.index(name)))
+    def _param_value(self, name: str) -> None:
+        spec = self.params.spec(name)
+        self.send_frame(param_value_frame(self._mav, name, self.params.get(name), spec.is_int, spec.mav_type,
+                                          len(self.params), self.params.index(name)))
 
     def _on_param_request_list(self, m) -> None:
         for name in self.params.names():
@@ -342,7 +346,8 @@ class MavlinkVehicle:
             self._param_error(m, name, self.params.index(name), 6)  # MAV_PARAM_ERROR_TYPE_UNSUPPORTED
             return
         try:
-            self.params.set(name, ParamStore.from_wire(m.param_value, m.param_type))
+            raw = raw_param_int(m) if m.param_type == C.MAV_PARAM_TYPE_INT32 else None
+            self.params.set(name, raw if raw is not None else ParamStore.from_wire(m.param_value, m.param_type))
         except ValidationError as e:
             self.send_text(C.MAV_SEVERITY_ERROR, str(e))
             code = C.MAV_PARAM_ERROR_READ_ONLY if "read-only" in str(e) else C.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE

@@ -1,0 +1,253 @@
+"""Unit tests of the MAVLink vehicle's pure parts: PX4 modes, parameter encoding, the mission
+protocol state machine, the speed-up clock, the autopilot on the real flight model."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+from pymavlink.dialects.v20 import common as C
+
+from couav.errors import ValidationError
+from couav.geo import GeoPoint, LocalFrame
+from sim.clock import SimClock
+from sim.mavlink import mission as msn
+from sim.mavlink.autopilot import ACCEPTED, DENIED, IN_AIR, ON_GROUND, Autopilot
+from sim.mavlink.bodies import make_body, wind_spec
+from sim.mavlink.params import MAV_PARAM_TYPE_INT32, ParamStore, int_to_wire, param_value_frame, raw_param_int, wire_to_int
+from sim.mavlink.px4_modes import FlightMode, decode_custom_mode, from_main_sub
+
+
+# --- PX4 modes ----------------------------------------------------------------------------
+
+def test_px4_custom_mode_bytes():
+    assert FlightMode.HOLD.custom_mode == 0x03040000  # main 4 (AUTO) in byte 2, sub 3 (LOITER) in byte 3
+    assert FlightMode.MISSION.custom_mode == 0x04040000
+    assert FlightMode.POSCTL.custom_mode == 0x00030000
+    for mode in FlightMode:
+        assert decode_custom_mode(mode.custom_mode) is mode
+    assert from_main_sub(4, 5) is FlightMode.RTL
+    assert from_main_sub(3, 99) is FlightMode.POSCTL  # a non-AUTO main mode ignores the sub mode
+    assert from_main_sub(4, 99) is None and from_main_sub(42, 0) is None
+
+
+# --- parameters ---------------------------------------------------------------------------
+
+@given(st.integers(min_value=-2**31, max_value=2**31 - 1))
+def test_int32_bytewise_encoding_round_trips_on_the_wire(v):
+    """Every int32, including those whose bytes are a signalling NaN a Python float would change."""
+    mav = C.MAVLink(None, srcSystem=1, srcComponent=1)
+    frame = param_value_frame(mav, "X_INT", v, True, MAV_PARAM_TYPE_INT32, 1, 0)
+    got = C.MAVLink(None, 2, 2).parse_buffer(frame)[0]
+    assert got.get_type() == "PARAM_VALUE" and got.param_id == "X_INT"
+    assert raw_param_int(got) == v
+    ps = C.MAVLink_param_set_message(1, 1, b"X_INT", 0.0, MAV_PARAM_TYPE_INT32)
+    buf = bytearray(ps.pack(mav))
+    assert raw_param_int(C.MAVLink(None, 2, 2).parse_buffer(bytes(buf))[0]) == 0
+
+
+@given(st.integers(min_value=-4194304, max_value=2**31 - 2**23 - 1))
+def test_int32_bytewise_float_helpers_round_trip_outside_signalling_nans(v):
+    assert wire_to_int(int_to_wire(v)) == v
+
+
+def test_bytewise_is_not_a_float_cast():
+    assert int_to_wire(1) != 1.0 and int_to_wire(1) == struct.unpack("<f", b"\x01\x00\x00\x00")[0]
+    p = ParamStore()
+    value, t = p.wire_value("NAV_DLL_ACT")
+    assert t == MAV_PARAM_TYPE_INT32 and wire_to_int(value) == 0
+    assert ParamStore.from_wire(int_to_wire(3), MAV_PARAM_TYPE_INT32) == 3
+    assert ParamStore.from_wire(2.5, 9) == 2.5
+
+
+def test_param_validation_names_the_parameter_and_keeps_the_value():
+    p = ParamStore()
+    for name, bad in (("MIS_TAKEOFF_ALT", -1.0), ("NAV_DLL_ACT", 1.5), ("SIM_BAT_SOC", 2.0), ("RTL_RETURN_ALT", math.nan)):
+        before = p.get(name)
+        with pytest.raises(ValidationError) as e:
+            p.set(name, bad)
+        assert name in str(e.value) and e.value.path == name
+        assert p.get(name) == before
+    with pytest.raises(ValidationError, match="NOPE"):
+        p.set("NOPE", 1.0)
+    with pytest.raises(ValidationError, match="read-only"):
+        p.set("MAV_SYS_ID", 3)
+
+
+def test_param_hooks_run_on_set():
+    p = ParamStore()
+    seen = []
+    p.on_set("SIM_BAT_SOC", lambda n, v: seen.append((n, v)))
+    p.set("SIM_BAT_SOC", 0.25)
+    assert seen == [("SIM_BAT_SOC", 0.25)]
+
+
+# --- mission protocol ---------------------------------------------------------------------
+
+def _item(seq, cmd=C.MAV_CMD_NAV_WAYPOINT, mt=0, frame=C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+    m = C.MAVLink_mission_item_int_message(1, 1, seq, frame, cmd, 0, 1, 0.0, 1.0, 0.0, 0.0, 473977000 + seq,
+                                           85456000, 10.0, mt)
+    m._header = C.MAVLink_header(m.id, srcSystem=245, srcComponent=190)
+    return m
+
+
+def _msg(cls, *args):
+    m = cls(*args)
+    m._header = C.MAVLink_header(m.id, srcSystem=245, srcComponent=190)
+    return m
+
+
+class _Server:
+    def __init__(self):
+        self.sent, self.changed = [], []
+        self.s = msn.MissionServer(self.sent.append, self.changed.append)
+
+    def upload(self, items, mt=0, wall=0.0):
+        self.s.handle_count(_msg(C.MAVLink_mission_count_message, 1, 1, len(items), mt), wall)
+        for it in items:
+            self.s.handle_item(it, wall)
+        return self.sent[-1]
+
+
+def test_upload_requests_each_item_then_acks():
+    srv = _Server()
+    ack = srv.upload([_item(0), _item(1), _item(2)])
+    reqs = [m for m in srv.sent if m.get_type() == "MISSION_REQUEST_INT"]
+    assert [r.seq for r in reqs] == [0, 1, 2] and all(r.target_system == 245 for r in reqs)
+    assert ack.get_type() == "MISSION_ACK" and ack.type == msn.ACCEPTED
+    assert len(srv.s.plans[msn.MISSION]) == 3 and srv.changed == [msn.MISSION]
+
+
+def test_refused_item_keeps_the_old_plan():
+    srv = _Server()
+    srv.upload([_item(0)])
+    ack = srv.upload([_item(0), _item(1, C.MAV_CMD_DO_JUMP)])
+    assert ack.type == msn.UNSUPPORTED and len(srv.s.plans[msn.MISSION]) == 1
+    ack = srv.upload([_item(0, frame=C.MAV_FRAME_LOCAL_NED)])
+    assert ack.type == msn.UNSUPPORTED_FRAME
+
+
+def test_fence_items_go_to_their_own_plan_and_are_checked():
+    srv = _Server()
+    poly = C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+    items = []
+    for k in range(3):
+        m = _item(k, poly, mt=msn.FENCE)
+        m.param1 = 3.0
+        items.append(m)
+    assert srv.upload(items, mt=msn.FENCE).type == msn.ACCEPTED
+    assert len(srv.s.plans[msn.FENCE]) == 3 and srv.s.plans[msn.MISSION] == []
+    bad = _item(0, C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, mt=msn.FENCE)
+    bad.param1 = 0.0  # no radius
+    assert srv.upload([bad], mt=msn.FENCE).type == 6  # MAV_MISSION_INVALID_PARAM1
+    assert srv.upload([_item(0, mt=msn.FENCE)], mt=msn.FENCE).type == msn.UNSUPPORTED  # a waypoint is no fence item
+
+
+def test_lost_request_is_repeated_then_given_up():
+    srv = _Server()
+    srv.s.handle_count(_msg(C.MAVLink_mission_count_message, 1, 1, 2, 0), 0.0)
+    srv.s.poll(0.1)
+    assert sum(m.get_type() == "MISSION_REQUEST_INT" for m in srv.sent) == 1
+    for k in range(1, 8):
+        srv.s.poll(0.6 * k)
+    assert srv.sent[-1].get_type() == "MISSION_ACK" and srv.sent[-1].type == msn.ERROR
+
+
+def test_download_and_clear():
+    srv = _Server()
+    srv.upload([_item(0), _item(1)])
+    srv.s.handle_request_list(_msg(C.MAVLink_mission_request_list_message, 1, 1, 0))
+    assert srv.sent[-1].get_type() == "MISSION_COUNT" and srv.sent[-1].count == 2
+    srv.s.handle_request(_msg(C.MAVLink_mission_request_int_message, 1, 1, 1, 0))
+    assert srv.sent[-1].get_type() == "MISSION_ITEM_INT" and srv.sent[-1].seq == 1
+    srv.s.handle_request(_msg(C.MAVLink_mission_request_int_message, 1, 1, 5, 0))
+    assert srv.sent[-1].get_type() == "MISSION_ACK" and srv.sent[-1].type == msn.INVALID_SEQUENCE
+    srv.s.handle_clear_all(_msg(C.MAVLink_mission_clear_all_message, 1, 1, 0))
+    assert srv.sent[-1].type == msn.ACCEPTED and srv.s.plans[msn.MISSION] == []
+
+
+# --- clock --------------------------------------------------------------------------------
+
+class _Wall:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_clock_runs_at_the_speedup_and_lets_excess_lag_slip():
+    wall = _Wall()
+    c = SimClock(speedup=10.0, dt=0.02, max_lag_s=0.25, wall=wall)
+    wall.t += 0.1  # 1 s of vehicle time due
+    n = c.steps_due()
+    assert n == 50
+    c.advance(n)
+    assert c.now == pytest.approx(1.0) and c.boot_ms() == 1000
+    wall.t += 5.0  # a 5 s stall of the process: only 0.25 s of wall time is caught up
+    n = c.steps_due()
+    assert n == pytest.approx(0.25 * 10 / 0.02, abs=1)
+    assert c.slipped_s == pytest.approx(4.75, abs=0.01)
+    for bad in ({"speedup": 0}, {"speedup": -1}, {"dt": 0}, {"dt": 1.0}):
+        with pytest.raises(ValidationError):
+            SimClock(**bad)
+
+
+# --- the autopilot on the real flight model -------------------------------------------------
+
+class _Cfg:
+    vehicle_type = "quad-3s"
+    home = GeoPoint(47.397742, 8.545594, 488.0)
+    wind_enu = (0.0, 0.0)
+    seed = 3
+
+
+def _autopilot():
+    body = make_body(_Cfg, 1, np.zeros(3))
+    params = ParamStore(overrides=body.param_defaults())
+    texts = []
+    from sim.mavlink.autopilot import Events
+
+    ap = Autopilot(body, LocalFrame(_Cfg.home), params, Events(text=lambda s, t: texts.append(t)), gcs_silence=lambda: 0.0)
+    return ap, texts
+
+
+def _run(ap, seconds, dt=0.02):
+    for _ in range(int(seconds / dt)):
+        ap.step(dt)
+
+
+def test_autopilot_takeoff_hold_land_and_auto_disarm():
+    ap, texts = _autopilot()
+    assert ap.takeoff()[0] == DENIED and "disarm" in texts[-1]
+    assert ap.arm()[0] == ACCEPTED
+    assert ap.takeoff()[0] == ACCEPTED
+    _run(ap, 8.0)
+    assert ap.landed_state == IN_AIR and ap.mode == FlightMode.HOLD
+    assert abs(ap.pos[2] - ap.home_local[2] - ap.p("MIS_TAKEOFF_ALT")) < 0.3
+    assert ap.arm()[0] == ACCEPTED  # already armed
+    assert ap.disarm()[0] == DENIED  # in the air
+    assert ap.land()[0] == ACCEPTED
+    _run(ap, 15.0)
+    assert ap.landed_state == ON_GROUND and not ap.armed  # COM_DISARM_LAND after touchdown
+
+
+def test_autopilot_battery_failsafe_returns_when_asked_to():
+    ap, texts = _autopilot()
+    ap.params.set("COM_LOW_BAT_ACT", 1)
+    ap.arm()
+    ap.takeoff()
+    _run(ap, 6.0)
+    ap.body.set_soc(0.06)
+    _run(ap, 0.2)
+    assert ap.mode == FlightMode.RTL and any("critical" in t for t in texts)
+
+
+def test_wind_spec_from_enu_vector():
+    w = wind_spec((0.0, -5.0))  # air moving south: a north wind
+    assert w.speed_mps == pytest.approx(5.0) and w.from_deg == pytest.approx(0.0)
+    w = wind_spec((3.0, 0.0))  # air moving east: a west wind
+    assert w.from_deg == pytest.approx(270.0)
