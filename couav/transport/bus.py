@@ -24,7 +24,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Awaitable, Callable, Generic, Literal, TypeVar
+from typing import Any, Callable, Generic, Literal, TypeVar
 
 import zenoh
 
@@ -500,28 +500,30 @@ class Bus:
         self,
         key: str,
         msg_type: type[M],
-        handler: Callable[[str, M], messages.Record | None | Awaitable[messages.Record | None]],
+        handler: Callable[[str, M], Any],
         *,
         loop: asyncio.AbstractEventLoop | None = None,
         handler_timeout: float = 5.0,
     ) -> Handle:
-        """Answer queries on ``key``: ``handler(key, request)`` returns the reply message.
+        """Answer queries on ``key``: ``handler(query_key, request)`` returns the reply.
 
-        With ``loop=``, the handler runs on that event loop (it may be ``async``); the
-        Zenoh thread waits up to ``handler_timeout`` for it. A bad request, a handler
-        error or ``None`` gets an error reply (the querier skips it).
+        The handler returns a message (sent on the query's key if that is concrete, else on
+        ``key``), a ``(reply_key, message)`` pair (for a wildcard queryable answering with a
+        concrete key), or ``None`` for no reply. With ``loop=``, the handler runs on that
+        event loop (it may be ``async``); the Zenoh thread waits up to ``handler_timeout``.
+        A bad request or a handler error gets an error reply (the querier skips it).
         """
         self._check_open()
-        wildcard = "*" in key or "$" in key
+        wildcard = wildcard_query(key)
 
-        def run_handler(qkey: str, request: M) -> messages.Record | None:
+        def run_handler(qkey: str, request: M) -> Any:
             if loop is None:
                 result = handler(qkey, request)
                 if inspect.isawaitable(result):
                     raise TransportError("an async queryable handler needs loop=")
                 return result
 
-            async def call() -> messages.Record | None:
+            async def call() -> Any:
                 result = handler(qkey, request)
                 return await result if inspect.isawaitable(result) else result
 
@@ -539,9 +541,12 @@ class Bus:
                     return
                 reply = run_handler(qkey, request)
                 if reply is None:
-                    _reply_err(query, "no reply")
                     return
-                query.reply(qkey if wildcard else key, messages.encode(reply))
+                if isinstance(reply, tuple):
+                    reply_key, reply = reply
+                else:
+                    reply_key = key if wildcard_query(qkey) and not wildcard else qkey
+                query.reply(reply_key, messages.encode(reply))
             except Exception as e:
                 with self._lock:
                     self.callback_errors += 1
@@ -634,6 +639,10 @@ class Bus:
         if not event.wait(timeout + 2.0):
             raise TransportError(f"query {keyexpr!r} did not finish")
         return box[0]
+
+
+def wildcard_query(key: str) -> bool:
+    return "*" in key or "$" in key
 
 
 def _reply_err(query: zenoh.Query, text: str) -> None:

@@ -103,3 +103,26 @@ def test_sigstop_is_detected_by_the_lease(spawn):
 
         hung_for = asyncio.run(watch())
     assert 0.2 < hung_for < 3.0
+
+
+def test_wildcard_queryable_answers_with_a_concrete_key_or_not_at_all():
+    port = free_port()
+    with Bus(BusConfig.for_test(port)) as a, Bus(BusConfig.for_test(None, [port])) as b:
+        arrived = {3}
+
+        def answer(qkey: str, req: m.SyncArrival):
+            if req.step not in arrived:
+                return None  # nothing to say: no reply, not an error
+            mine = m.SyncArrival(task_id="t1", step=req.step, id="u1", t=1.0, incarnation="i1")
+            return keys.sync("t1", req.step, "u1"), mine
+
+        a.queryable(keys.sync_member("t1", "u1"), m.SyncArrival, answer)
+        assert b.wait_for_peers(1)
+        time.sleep(0.2)
+        ask = lambda step: b.query_sync(keys.sync_step("t1", step),  # noqa: E731
+                                        m.SyncArrival(task_id="t1", step=step, id="u2", t=1.0, incarnation="i2"),
+                                        m.SyncArrival, timeout=2)
+        replies = ask(3)
+        assert [(r.key, keys.parse_sync(r.key)) for r in replies] == [("couav/sync/t1/3/u1", ("t1", 3, "u1"))]
+        assert ask(4) == []
+        assert a.callback_errors == 0
