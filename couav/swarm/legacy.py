@@ -4,7 +4,9 @@ The old format (``shared/data/couav-tasks/README.md``) is a bare JSON list of ac
 with ``Action_type`` (0 arm-and-takeoff {Alt}, 1 go-to {Lat, Lon, Alt, Time}, 2 go-by
 {N, E, Alt, Time} in metres from the current position, 3 land {Lat, Lon}, 0,0 = where
 it is), ``CID`` (1-based connection id), ``Step`` (the action's sequence number in its
-drone's task) and ``Sync``. ``Time`` is the old time limit in seconds (0 = none).
+drone's task) and ``Sync``. ``Time`` is the leg's expected duration in seconds: the old
+agent flew a go-by at distance / Time (0 = its default speed), so a go-by's Time becomes
+``speed``; a go-to's Time cannot (its distance depends on where the UAV is) and is dropped.
 
 Conversion is one action to one action, in file order, so an index in a problem is the
 same in both files; problems found by couav's rules are reported with the old key names
@@ -130,8 +132,9 @@ def convert_legacy(doc: object, cid_map: Mapping[int, str] | Sequence[str] | Non
             a["north"], a["east"] = float(raw["N"]), float(raw["E"])
         if t == 1 or (t == 3 and (raw.get("Lat", 0) != 0 or raw.get("Lon", 0) != 0)):
             a["lat"], a["lon"] = float(raw["Lat"]), float(raw["Lon"])
-        if t in (1, 2) and raw.get("Time", 0) > 0:
-            a["time_limit_s"] = float(raw["Time"])
+        if t == 2 and raw.get("Time", 0) > 0 and math.hypot(raw["N"], raw["E"]) > 0:
+            # the old agent set airspeed = distance / Time: Time is the leg's expected duration
+            a["speed"] = round(math.hypot(raw["N"], raw["E"]) / float(raw["Time"]), 6)
         actions.append(a)
     if finish is not None and not problems:
         last: dict[str, dict[str, Any]] = {}

@@ -36,7 +36,7 @@ MAX_STEP = 1_000_000
 
 # Which optional keys each kind takes; anything else given is a problem (never silently ignored).
 ALLOWED: dict[str, frozenset[str]] = {
-    "takeoff": frozenset({"alt", "speed", "hold_s", "time_limit_s"}),
+    "takeoff": frozenset({"alt", "hold_s", "time_limit_s"}),
     "goto": frozenset({"alt", "lat", "lon", "north", "east", "speed", "hold_s", "time_limit_s"}),
     "goby": frozenset({"alt", "north", "east", "speed", "hold_s", "time_limit_s"}),
     "hold": frozenset({"hold_s", "time_limit_s"}),

@@ -28,7 +28,7 @@ def test_multiple_drones_validates_and_converts(shared_dir):
     assert task.uavs == ["red", "blue"] and len(task.actions) == 30
     red = task.actions_of("red")
     assert red[0].kind == "takeoff" and red[0].alt == 10 and red[0].sync
-    assert red[2].kind == "goby" and (red[2].north, red[2].east) == (30.0, 0.0) and red[2].time_limit_s == 5.0
+    assert red[2].kind == "goby" and (red[2].north, red[2].east) == (30.0, 0.0) and red[2].speed == 6.0  # 30 m in Time 5 s
     assert red[-1].kind == "land" and red[-1].lat is None  # Lat/Lon 0,0: land where it is
     assert sum(a.sync for a in red) == 2
 

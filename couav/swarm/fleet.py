@@ -1,0 +1,445 @@
+"""``couav.Fleet``: what a swarm application holds (asyncio).
+
+One Zenoh session. Agents are discovered by liveliness (``couav/alive/<id>``); the
+latest :class:`Status` of each is kept; statuses and events reach the application as
+callbacks or async streams. Commands go to one UAV, a set, or all at once (sent
+concurrently through :class:`~couav.swarm.fanout.FanOut`), and come back as the
+agents' acknowledgements. ``ping`` and ``send_sync_msg`` are the paper's swarm APIs;
+``run`` hands out a task and follows it to the end (:mod:`couav.swarm.run`).
+
+Errors are distinct: :class:`UnknownUAV` (no live agent has that id),
+:class:`UAVGone` (it was alive and went away while we waited),
+:class:`CommandTimeout` (no acknowledgement in time), :class:`CommandRejected`
+(the agent refused or failed it, with its reason).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import itertools
+import logging
+import secrets
+import time
+from typing import Any, AsyncIterator, Callable, Iterable, Literal
+
+from couav.errors import CommandRejected, CommandTimeout, CouavError, UAVGone, UnknownUAV, ValidationError
+from couav.swarm.fanout import FanOut, PerUAV
+from couav.transport import keys
+from couav.transport.bus import Bus, Handle
+from couav.transport.config import BusConfig
+from couav.transport.messages import (
+    Ack, Command, Event, GsHeartbeat, Ping, Pong, Status, SyncMsg, SyncMsgReply,
+)
+
+log = logging.getLogger(__name__)
+
+Wait = Literal["accepted", "done"]
+Targets = str | Iterable[str]
+
+
+class _Broadcast:
+    """Fan-in of bus callbacks to application callbacks and async streams, on the loop."""
+
+    def __init__(self) -> None:
+        self.callbacks: list[Callable[[Any], Any]] = []
+        self.queues: list[asyncio.Queue] = []
+
+    def push(self, item: Any) -> None:
+        for cb in list(self.callbacks):
+            try:
+                r = cb(item)
+                if asyncio.iscoroutine(r):
+                    asyncio.ensure_future(r)
+            except Exception:  # an application callback's bug must not stop the fleet
+                log.exception("fleet callback %r failed", cb)
+        for q in list(self.queues):
+            if q.full():
+                q.get_nowait()  # a slow consumer loses the oldest, never blocks the bus
+            q.put_nowait(item)
+
+    async def stream(self, maxsize: int) -> AsyncIterator[Any]:
+        q: asyncio.Queue = asyncio.Queue(maxsize)
+        self.queues.append(q)
+        try:
+            while True:
+                yield await q.get()
+        finally:
+            self.queues.remove(q)
+
+
+class Fleet(FanOut):
+    """The fleet as an application sees it. ``async with couav.Fleet() as fleet: ...``
+
+    ``config``: how to join the bus (default: the zero-config local rendezvous).
+    ``heartbeat_s``: period of the ground-station heartbeat the agents' link-loss
+    detection listens for (None: send none, e.g. a passive observer).
+    """
+
+    def __init__(self, config: BusConfig | None = None, *, bus: Bus | None = None, name: str = "fleet",
+                 command_timeout: float = 5.0, heartbeat_s: float | None = 0.5) -> None:
+        self._config = config
+        self._bus = bus
+        self._own_bus = bus is None
+        self.name = name
+        self.command_timeout = command_timeout
+        self.heartbeat_s = heartbeat_s
+        self._alive: set[str] = set()
+        self._ever: set[str] = set()
+        self._status: dict[str, Status] = {}
+        self._status_at: dict[str, float] = {}
+        self._statuses = _Broadcast()
+        self._events = _Broadcast()
+        self._alive_changes = _Broadcast()
+        self.recent_events: collections.deque[Event] = collections.deque(maxlen=1000)
+        self._acks: dict[str, asyncio.Queue[Ack]] = {}
+        self._pending: dict[str, set[asyncio.Future]] = collections.defaultdict(set)
+        self._handles: list[Handle] = []
+        self._seq = itertools.count(1)
+        self._prefix = f"{name[:20]}-{secrets.token_hex(3)}"
+        self._heartbeat: asyncio.Task | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._changed: asyncio.Event | None = None
+
+    # ---- lifecycle --------------------------------------------------------------------------
+
+    @property
+    def bus(self) -> Bus:
+        if self._bus is None:
+            raise CouavError("the fleet is not open (use 'async with Fleet() as fleet')")
+        return self._bus
+
+    async def open(self) -> "Fleet":
+        self._loop = asyncio.get_running_loop()
+        self._changed = asyncio.Event()
+        if self._bus is None:
+            self._bus = Bus(self._config)
+        bus, loop = self._bus, self._loop
+        self._handles += [
+            bus.watch_liveliness(keys.all_alive(), self._on_alive, loop=loop),
+            bus.subscribe(keys.all_status(), Status, self._on_status, loop=loop),
+            bus.subscribe(keys.all_events(), Event, self._on_event, loop=loop),
+            bus.subscribe(keys.all_acks(), Ack, self._on_ack, loop=loop),
+            bus.declare_liveliness(keys.gs_alive()),
+        ]
+        if self.heartbeat_s:
+            self._heartbeat = asyncio.ensure_future(self._beat())
+        return self
+
+    async def close(self) -> None:
+        if self._heartbeat is not None:
+            self._heartbeat.cancel()
+            try:
+                await self._heartbeat
+            except (asyncio.CancelledError, CouavError):
+                pass
+        for h in self._handles:
+            h.close()
+        self._handles.clear()
+        if self._own_bus and self._bus is not None:
+            self._bus.close()
+            self._bus = None
+
+    async def __aenter__(self) -> "Fleet":
+        return await self.open()
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def _beat(self) -> None:
+        for seq in itertools.count():
+            self.bus.put(keys.gs_heartbeat(), GsHeartbeat(t=time.time(), seq=seq, sender=self.name))
+            await asyncio.sleep(self.heartbeat_s)
+
+    # ---- what the bus tells us ----------------------------------------------------------------
+
+    def _kick(self) -> None:
+        if self._changed is not None:
+            self._changed.set()
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        try:
+            uav = keys.parse_uav_id(key, "alive")
+        except ValidationError:
+            return
+        if alive:
+            self._alive.add(uav)
+            self._ever.add(uav)
+        else:
+            self._alive.discard(uav)
+            for fut in list(self._pending.get(uav, ())):
+                if not fut.done():
+                    fut.set_exception(UAVGone(f"{uav} went away (its liveliness token disappeared)"))
+        self._alive_changes.push((uav, alive))
+        self._kick()
+
+    def _on_status(self, key: str, st: Status) -> None:
+        self._status[st.id] = st
+        self._status_at[st.id] = time.monotonic()
+        self._statuses.push(st)
+        self._kick()
+
+    def _on_event(self, key: str, ev: Event) -> None:
+        self.recent_events.append(ev)
+        self._events.push(ev)
+        self._kick()
+
+    def _on_ack(self, key: str, ack: Ack) -> None:
+        q = self._acks.get(ack.cmd_id)
+        if q is not None:
+            q.put_nowait(ack)
+
+    # ---- who is there -----------------------------------------------------------------------
+
+    @property
+    def uavs(self) -> list[str]:
+        """Ids of the agents alive now, sorted."""
+        return sorted(self._alive)
+
+    def is_alive(self, uav_id: str) -> bool:
+        return uav_id in self._alive
+
+    def status(self, uav_id: str) -> Status | None:
+        """The latest status of ``uav_id`` (None before its first); UnknownUAV if never seen."""
+        if uav_id not in self._alive and uav_id not in self._status:
+            raise UnknownUAV(f"no agent {uav_id!r} (alive: {', '.join(self.uavs) or 'none'})")
+        return self._status.get(uav_id)
+
+    def statuses(self) -> dict[str, Status]:
+        """Latest status of every live UAV."""
+        return {u: s for u, s in self._status.items() if u in self._alive}
+
+    def status_age(self, uav_id: str) -> float | None:
+        t = self._status_at.get(uav_id)
+        return None if t is None else time.monotonic() - t
+
+    def on_status(self, callback: Callable[[Status], Any]) -> Callable[[], None]:
+        """Call ``callback(status)`` for every status; returns a function that stops it."""
+        self._statuses.callbacks.append(callback)
+        return lambda: self._statuses.callbacks.remove(callback)
+
+    def on_event(self, callback: Callable[[Event], Any]) -> Callable[[], None]:
+        self._events.callbacks.append(callback)
+        return lambda: self._events.callbacks.remove(callback)
+
+    def on_alive(self, callback: Callable[[tuple[str, bool]], Any]) -> Callable[[], None]:
+        """``callback((uav_id, alive))`` when an agent appears or goes."""
+        self._alive_changes.callbacks.append(callback)
+        return lambda: self._alive_changes.callbacks.remove(callback)
+
+    def status_stream(self, maxsize: int = 1000) -> AsyncIterator[Status]:
+        """``async for status in fleet.status_stream(): ...``"""
+        return self._statuses.stream(maxsize)
+
+    def event_stream(self, maxsize: int = 1000) -> AsyncIterator[Event]:
+        return self._events.stream(maxsize)
+
+    async def until(self, predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+        """Wait until ``predicate()`` is true (re-checked on every status, event, liveliness change)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            got = predicate()
+            if got:
+                return got
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise CouavError(f"timed out after {timeout:g} s waiting for {what}")
+            assert self._changed is not None
+            self._changed.clear()
+            try:
+                await asyncio.wait_for(self._changed.wait(), min(left, 0.5))
+            except asyncio.TimeoutError:
+                pass
+
+    async def wait_for_uavs(self, n: int | Iterable[str], timeout: float = 30.0, with_status: bool = True) -> list[str]:
+        """Wait until ``n`` agents (or the named ones) are alive (and have sent a status)."""
+        want = None if isinstance(n, int) else set(n)
+
+        def ready():
+            alive = {u for u in self._alive if not with_status or u in self._status}
+            if want is None:
+                return len(alive) >= n
+            return want <= alive
+
+        await self.until(ready, timeout, f"UAVs {sorted(want) if want else n}")
+        return self.uavs
+
+    def resolve(self, targets: Targets) -> list[str]:
+        """``"all"``, one id or several ids -> the ids, each checked to be alive (UnknownUAV)."""
+        if isinstance(targets, str):
+            if targets == "all":
+                if not self._alive:
+                    raise UnknownUAV("no agent is alive")
+                return self.uavs
+            targets = [targets]
+        ids = list(dict.fromkeys(targets))
+        for u in ids:
+            keys.validate_uav_id(u)
+        unknown = [u for u in ids if u not in self._alive]
+        if unknown:
+            raise UnknownUAV(f"no live agent {', '.join(map(repr, unknown))} (alive: {', '.join(self.uavs) or 'none'})")
+        return ids
+
+    # ---- commands ---------------------------------------------------------------------------
+
+    def _track(self, uav: str, fut: asyncio.Future) -> None:
+        self._pending[uav].add(fut)
+        fut.add_done_callback(lambda f: self._pending[uav].discard(f))
+
+    async def _await(self, uav: str, aw, timeout: float, timeout_error: CouavError):
+        """Await ``aw`` but fail with UAVGone if ``uav`` goes away, ``timeout_error`` after ``timeout``."""
+        assert self._loop is not None
+        gone = self._loop.create_future()
+        self._track(uav, gone)
+        task = asyncio.ensure_future(aw)
+        try:
+            done, _ = await asyncio.wait({task, gone}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            if task in done:
+                return task.result()
+            if gone in done:
+                raise gone.exception()  # type: ignore[misc]
+            raise timeout_error
+        finally:
+            task.cancel()
+            if not gone.done():
+                gone.cancel()
+
+    async def command_one(self, uav_id: str, kind: str, args: dict | None = None, *, wait: Wait = "accepted",
+                          timeout: float | None = None, priority: str = "normal") -> Ack:
+        """Send one command to one UAV; the ``accepted`` (or with ``wait="done"``, the final) ack.
+
+        Raises UnknownUAV, UAVGone, CommandTimeout, or CommandRejected (rejected or failed).
+        """
+        self.resolve(uav_id)
+        timeout = self.command_timeout if timeout is None else timeout
+        cmd_id = f"{self._prefix}-{next(self._seq)}"
+        cmd = Command(cmd_id=cmd_id, kind=kind, args=dict(args or {}), priority=priority, seq=next(self._seq),
+                      t=time.time(), sender=self.name)  # validated here: a bad command never leaves
+        q: asyncio.Queue[Ack] = asyncio.Queue()
+        self._acks[cmd_id] = q
+
+        async def final() -> Ack:
+            while True:
+                ack = await q.get()
+                if ack.state in ("rejected", "failed"):
+                    raise CommandRejected(uav_id, cmd_id, ack.reason or ack.state)
+                if ack.state == wait or ack.state == "done":
+                    return ack
+
+        try:
+            self.bus.put(keys.cmd(uav_id), cmd)
+            return await self._await(uav_id, final(), timeout, CommandTimeout(
+                f"{uav_id}: no {'acknowledgement' if wait == 'accepted' else 'completion'} of {kind} "
+                f"({cmd_id}) within {timeout:g} s"))
+        finally:
+            self._acks.pop(cmd_id, None)
+
+    async def command(self, targets: Targets, kind: str, args: dict | None = None, *, wait: Wait = "accepted",
+                      timeout: float | None = None, priority: str = "normal") -> dict[str, PerUAV[Ack]]:
+        """Send a command to one UAV, a set, or ``"all"`` at once; a result or an error per UAV."""
+        ids = self.resolve(targets)
+        return await self.fan_out(ids, lambda u: self.command_one(u, kind, args, wait=wait, timeout=timeout,
+                                                                   priority=priority))
+
+    async def ping(self, uav_id: str, timeout: float = 2.0) -> float:
+        """Round-trip time to ``uav_id``'s agent, in seconds (the paper's ``ping(ID)``)."""
+        self.resolve(uav_id)
+        seq = next(self._seq)
+        t0 = time.monotonic()
+
+        async def ask() -> float:
+            replies = await self.bus.query(keys.ping(uav_id), Ping(t=time.time(), seq=seq), Pong, timeout=timeout)
+            for r in replies:
+                if r.msg.id == uav_id and r.msg.seq == seq:
+                    return time.monotonic() - t0
+            raise CommandTimeout(f"{uav_id}: no answer to ping within {timeout:g} s")
+
+        return await self._await(uav_id, ask(), timeout + 1.0, CommandTimeout(f"{uav_id}: no answer to ping"))
+
+    async def ping_many(self, targets: Targets = "all", timeout: float = 2.0) -> dict[str, PerUAV[float]]:
+        return await self.fan_out(self.resolve(targets), lambda u: self.ping(u, timeout))
+
+    async def send_sync_msg(self, uav_id: str, info: dict[str, Any], callback: Callable[[dict], Any] | None = None,
+                            timeout: float = 2.0) -> dict[str, Any]:
+        """Deliver application data to ``uav_id``'s agent; its reply (the paper's ``sendSyncMsg``).
+
+        With ``callback``, it is also called with the reply. A reply with ``ok=False`` raises
+        CommandRejected with the agent's reason.
+        """
+        self.resolve(uav_id)
+        msg = SyncMsg(info=dict(info), t=time.time(), sender=self.name)
+
+        async def ask() -> SyncMsgReply:
+            replies = await self.bus.query(keys.sync_msg(uav_id), msg, SyncMsgReply, timeout=timeout)
+            for r in replies:
+                if r.msg.id == uav_id:
+                    return r.msg
+            raise CommandTimeout(f"{uav_id}: no reply to sync message within {timeout:g} s")
+
+        reply = await self._await(uav_id, ask(), timeout + 1.0, CommandTimeout(f"{uav_id}: no reply to sync message"))
+        if not reply.ok:
+            raise CommandRejected(uav_id, "syncmsg", reply.reason)
+        if callback is not None:
+            r = callback(dict(reply.info))
+            if asyncio.iscoroutine(r):
+                await r
+        return dict(reply.info)
+
+    # ---- tasks ------------------------------------------------------------------------------
+
+    async def run(self, task, *, policy: str | None = None, timeout: float = 3600.0,
+                  on_progress: Callable[[Any], Any] | None = None):
+        """Distribute ``task`` (a :class:`~couav.swarm.task.Task` or a file path) and follow it to
+        the end; returns a :class:`~couav.swarm.run.TaskReport` (``.completed``)."""
+        from couav.swarm.run import run_task
+
+        return await run_task(self, task, policy=policy, timeout=timeout, on_progress=on_progress)
+
+
+# ---- one-shot helpers for the command line ------------------------------------------------------
+
+
+async def _with_fleet(config: BusConfig | None, wait_s: float, fn, heartbeat: bool = False):
+    async with Fleet(config, name="cli", heartbeat_s=0.5 if heartbeat else None) as fleet:
+        # liveliness history and the first statuses arrive within a status period or two
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and not (fleet.uavs and set(fleet.uavs) <= set(fleet._status)):
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(min(0.3, max(0.0, deadline - time.monotonic())))
+        return await fn(fleet)
+
+
+def fleet_snapshot(config: BusConfig | None = None, wait_s: float = 2.0) -> list[tuple[str, Status | None]]:
+    """The UAVs alive now and their latest status (``couav fleet status``)."""
+
+    async def snap(fleet: Fleet):
+        return [(u, fleet._status.get(u)) for u in fleet.uavs]
+
+    return asyncio.run(_with_fleet(config, wait_s, snap))
+
+
+def format_status_table(rows: list[tuple[str, Status | None]]) -> str:
+    head = f"{'id':<12} {'mode':<10} {'armed':<5} {'lat':>11} {'lon':>11} {'alt m':>7} {'battery':>8} {'step':>5} task"
+    out = [head]
+    for u, s in rows:
+        if s is None:
+            out.append(f"{u:<12} {'(no status yet)'}")
+            continue
+        batt = f"{s.battery_pct:.0f}%" if s.battery_pct is not None else "-"
+        step = "-" if s.step is None else str(s.step)
+        out.append(f"{u:<12} {s.mode:<10} {'yes' if s.armed else 'no':<5} {s.lat:>11.6f} {s.lon:>11.6f} "
+                   f"{s.rel_alt:>7.1f} {batt:>8} {step:>5} {s.task or '-'}")
+    if not rows:
+        out.append("(no UAV alive)")
+    return "\n".join(out)
+
+
+def command_once(targets: Targets, kind: str, args: dict, *, config: BusConfig | None = None, wait: Wait = "accepted",
+                 priority: str = "normal",
+                 timeout: float = 5.0, discover_s: float = 2.0) -> dict[str, PerUAV[Ack]]:
+    """Send one command (``couav cmd``) and return each UAV's acknowledgement or error."""
+
+    async def send(fleet: Fleet):
+        return await fleet.command(targets, kind, args, wait=wait, timeout=timeout, priority=priority)
+
+    return asyncio.run(_with_fleet(config, discover_s, send, heartbeat=True))

@@ -1,0 +1,272 @@
+"""End to end: ``couav sim`` with 3 vehicles, one ``couav agent`` process per UAV, a Fleet.
+
+One simulator and three agents serve the whole module (starting them is the expensive
+part); tests run in order: a synchronised 3-UAV task checked from the flight records,
+the legacy ``multiple-drones.json``, the Fleet API, then agents killed mid-task under
+each policy (the killed agent is restarted for the next test).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import signal
+import socket
+from pathlib import Path
+
+import pytest
+
+import couav
+from couav.errors import CommandRejected, UnknownUAV
+from couav.supervise import Supervisor
+from couav.swarm.legacy import legacy_to_document
+from couav.swarm.validate import check_task
+from couav.transport.config import BusConfig, free_port
+
+pytestmark = pytest.mark.slow
+
+SPEEDUP = 10.0
+UAVS = ("uav1", "uav2", "uav3")
+
+
+def free_udp_block(n: int) -> int:
+    """A base port such that base+1..base+n are free UDP ports."""
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1] - 1
+        socks = []
+        try:
+            for i in range(1, n + 1):
+                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(t)
+                t.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for t in socks:
+                t.close()
+    raise RuntimeError("no block of free UDP ports")
+
+
+class World:
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.sup = Supervisor(root / "logs")
+        self.rendezvous = free_port()
+        self.env = {"COUAV_RENDEZVOUS": str(self.rendezvous)}
+        self.base = free_udp_block(len(UAVS))
+        self.sim = self.sup.couav("sim", "sim", "--uavs", str(len(UAVS)), "--base-port", str(self.base),
+                                  "--speedup", str(SPEEDUP), "--spacing", "8", env=self.env)
+        self.sim.wait_for(rf"uav{len(UAVS)} system_id={len(UAVS)}", 30)
+        self.agents = {}
+        self.generation = 0
+        for i, u in enumerate(UAVS, 1):
+            self.start_agent(u, i)
+        for u in UAVS:
+            self.agents[u].wait_for(rf"couav agent {u} connected", 60)
+
+    def start_agent(self, uav: str, index: int | None = None):
+        index = index or UAVS.index(uav) + 1
+        self.generation += 1
+        rec = self.root / "rec" / f"{uav}-{self.generation}"
+        self.agents[uav] = self.sup.couav(f"agent-{uav}-{self.generation}", "agent", "--id", uav, "--autopilot",
+                                          f"udpin://127.0.0.1:{self.base + index}", "--connect-timeout", "30",
+                                          "--record", str(rec), "--status-rate", "20", env=self.env)
+        self.agents[uav].rec_dir = rec
+        return self.agents[uav]
+
+    def fleet(self) -> couav.Fleet:
+        return couav.Fleet(BusConfig.local(self.rendezvous), name="test")
+
+    def close(self) -> None:
+        self.sup.stop_all()
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    w = World(tmp_path_factory.mktemp("fleet"))
+    try:
+        yield w
+    finally:
+        w.close()
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+def sync_task(legs: dict[str, list[float]], policy: str = "abort", name: str = "sync3") -> couav.swarm.task.Task:
+    """Each UAV: takeoff (sync), then one east leg per step (sync), then land. Legs differ in
+    length, so the barriers really make the fast ones wait."""
+    acts = []
+    for u, lengths in legs.items():
+        acts.append({"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 8 + 2 * UAVS.index(u)})
+        for k, east in enumerate(lengths, 1):
+            acts.append({"kind": "goby", "uav": u, "step": k, "sync": True, "north": 0.0, "east": east, "speed": 5})
+        acts.append({"kind": "land", "uav": u, "step": len(lengths) + 1, "sync": False})
+    return check_task({"name": name, "policy": policy, "actions": acts})
+
+
+def events_of(agent) -> list[dict]:
+    out = []
+    for f in sorted(Path(agent.rec_dir).glob("*.events.jsonl")):
+        out += [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+    return out
+
+
+def records_of(agent):
+    from couav.records import read_record
+
+    return [read_record(p) for p in sorted(Path(agent.rec_dir).glob("*.csv"))]
+
+
+def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world):
+    legs = {"uav1": [30.0, 5.0], "uav2": [5.0, 30.0], "uav3": [15.0, 15.0]}
+    task = sync_task(legs)
+
+    async def go():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=30)
+            seen = []
+            report = await fleet.run(task, timeout=240, on_progress=lambda p: seen.append((p.uav_id, p.steps_done)))
+            return report, seen
+
+    report, seen = run(go())
+    assert report.completed, report.summary()
+    assert all(p.steps_done == 4 for p in report.uavs.values())
+    assert {u for u, _ in seen} == set(UAVS)
+
+    # From the agents' own records. Events carry the wall clock (one clock for every process
+    # here, exact at the moment of the event) and the vehicle clock of the last telemetry sample.
+    arrived: dict[int, dict[str, float]] = {}
+    released: dict[int, dict[str, float]] = {}
+    arrived_vt: dict[int, dict[str, float]] = {}
+    for u in UAVS:
+        for e in events_of(world.agents[u]):
+            if e["data"].get("task") == report.task_id and e["kind"] in ("step_arrived", "step_released"):
+                (arrived if e["kind"] == "step_arrived" else released).setdefault(e["data"]["step"], {})[u] = e["t"]
+                if e["kind"] == "step_arrived":
+                    arrived_vt.setdefault(e["data"]["step"], {})[u] = e["vt"]
+    assert sorted(arrived) == [0, 1, 2]
+    for k in arrived:
+        assert set(arrived[k]) == set(UAVS) == set(released[k])
+        last = max(arrived[k].values())
+        assert min(released[k].values()) >= last, f"step {k}: released before the last arrival"
+    # ...and the commanded target of each UAV stays the step's until the last UAV has arrived.
+    for u in UAVS:
+        rec = records_of(world.agents[u])[-1]
+        t0 = rec.meta.extra["vehicle_time_t0_s"]
+        vt = rec.t + t0
+        tx, ty = rec["tx"], rec["ty"]
+        for k in (0, 1):  # steps 1 and 2 are legs east; a new leg means a new commanded east
+            mine, last = arrived_vt[k][u], max(arrived_vt[k].values())
+            window = (vt >= mine) & (vt < last)
+            if window.sum() >= 2:
+                xs = tx[window]
+                assert (abs(xs - xs[0]) < 0.5).all(), f"{u} got a new target in step {k + 1} before everyone finished step {k}"
+    # the fast ones waited: uav2 finished leg 1 (5 m) well before uav1 (30 m)
+    assert arrived_vt[1]["uav1"] - arrived_vt[1]["uav2"] > 2.0
+
+
+def test_the_legacy_multiple_drones_file_flies(world, shared_dir):
+    doc = json.loads((shared_dir / "data" / "couav-tasks" / "multiple-drones.json").read_text())
+    task = check_task(legacy_to_document(doc, cid_map={1: "uav1", 2: "uav2"}, name="multiple-drones"))
+
+    async def go():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(["uav1", "uav2"], timeout=30)
+            return await fleet.run(task, timeout=300)
+
+    report = run(go())
+    assert report.completed, report.summary()
+    assert report.uavs["uav1"].steps_done == report.uavs["uav1"].steps_total
+
+
+def test_fleet_api_status_commands_ping_sync_msg_and_errors(world):
+    async def go():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=30)
+            st = fleet.status("uav1")
+            assert st is not None and st.id == "uav1"
+            got = []
+            stop = fleet.on_status(got.append)
+            stream = fleet.status_stream()
+            first = await asyncio.wait_for(stream.__anext__(), 5)
+            assert first.id in UAVS
+            await stream.aclose()
+            stop()
+            assert got
+            rtt = await fleet.ping("uav2")
+            assert 0 < rtt < 1.0
+            pings = await fleet.ping_many("all")
+            assert set(pings) == set(UAVS) and all(p.ok for p in pings.values())
+            reply = await fleet.send_sync_msg("uav3", {"hello": 1})
+            assert reply == {"hello": 1}  # the default agent handler echoes
+            seen = []
+            await fleet.send_sync_msg("uav3", {"x": [1, 2]}, callback=seen.append)
+            assert seen == [{"x": [1, 2]}]
+            with pytest.raises(UnknownUAV):
+                await fleet.command("nobody", "hold")
+            with pytest.raises(UnknownUAV):
+                await fleet.ping("uav9")
+            # a set of UAVs at once; each answers for itself
+            res = await fleet.command(["uav1", "uav2"], "set_speed", {"speed": 4.0})
+            assert set(res) == {"uav1", "uav2"} and all(r.ok and r.value.state == "accepted" for r in res.values())
+            # a bad command is refused by the agent with its reason (nothing moves)
+            res = await fleet.command("uav1", "goto", {"lat": 47.0})
+            assert not res["uav1"].ok and isinstance(res["uav1"].error, CommandRejected)
+    run(go())
+
+
+def _kill_mid_task(world, policy: str):
+    legs = {"uav1": [10.0, 10.0, 10.0], "uav2": [10.0, 10.0, 10.0], "uav3": [10.0, 60.0, 10.0]}
+    task = sync_task(legs, policy=policy, name=f"kill-{policy}")
+
+    async def go():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=40)
+            run_ = asyncio.ensure_future(fleet.run(task, timeout=240))
+            # kill uav3 while it flies its long second leg (the others wait at barrier 2)
+            def in_step_2():
+                if run_.done():  # the task ended before uav3 reached its long leg: say why
+                    raise AssertionError(run_.result().summary())
+                st = fleet.status("uav3")
+                return st is not None and st.step == 2
+
+            await fleet.until(in_step_2, 120, "uav3 in step 2")
+            await asyncio.sleep(0.3)
+            world.agents["uav3"].signal(signal.SIGKILL)
+            report = await run_
+            return report, {u: fleet.status(u) for u in ("uav1", "uav2")}
+
+    try:
+        return run(go())
+    finally:
+        world.agents["uav3"].stop()
+        world.start_agent("uav3").wait_for(r"couav agent uav3 connected", 60)
+
+
+def test_killing_an_agent_with_policy_abort_stops_everyone(world):
+    report, statuses = _kill_mid_task(world, "abort")
+    assert not report.completed
+    assert report.uavs["uav3"].state == "lost"
+    for u in ("uav1", "uav2"):
+        p = report.uavs[u]
+        assert p.state == "failed" and "uav3" in p.reason, report.summary()
+        assert p.steps_done == 2  # they passed barriers 0 and 1, then held at 2
+        assert statuses[u].in_air and statuses[u].mode == "HOLD"
+    assert [n.index for n in report.not_visited if n.uav_id == "uav3"]  # its remaining legs
+
+
+def test_killing_an_agent_with_policy_continue_lets_the_survivors_finish(world):
+    report, statuses = _kill_mid_task(world, "continue")
+    assert not report.completed  # the task as a whole was not: uav3's targets were not visited
+    assert report.uavs["uav3"].state == "lost"
+    for u in ("uav1", "uav2"):
+        assert report.uavs[u].state == "done", report.summary()
+    nv = [n for n in report.not_visited if n.uav_id == "uav3"]
+    assert [n.kind for n in nv] == ["goby", "goby"]  # its second (interrupted) and third legs
+    assert all(n.target is not None for n in nv)
