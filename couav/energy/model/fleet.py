@@ -15,7 +15,7 @@ import numpy as np
 
 import numba
 
-from couav.energy.model.battery import ocv, ocv_table
+from couav.energy.model.battery import current_scalar, ocv, ocv_scalar, ocv_table
 from couav.energy.model.controller import shape_reference, tracking_accel, velocity_demand
 from couav.energy.model.power import G, RotorParams, power_scalar, rotor_param_matrix
 from couav.energy.model.vehicle import VehicleType, load_vehicle_type
@@ -48,14 +48,6 @@ def _per_vehicle(v, n: int, what: str, lo: float, hi: float, lo_open: bool = Fal
 # Columns of the per-vehicle controller/airframe matrix the step kernel reads.
 (_POS_GAIN, _VEL_GAIN, _VEL_I_GAIN, _INT_MAX, _SHAPE_GAIN, _ACCEL_H, _ACCEL_Z, _JERK, _TILT_ACC, _CLIMB_ACC,
  _K_DRAG, _IDLE, _NC) = range(13)
-
-
-@numba.njit(cache=True)
-def _ocv(table, i, soc):
-    x = min(max(soc, 0.0), 1.0) * (table.shape[1] - 1)
-    k = min(int(x), table.shape[1] - 2)
-    f = x - k
-    return table[i, k] + (table[i, k + 1] - table[i, k]) * f
 
 
 @numba.njit(cache=True)
@@ -118,9 +110,8 @@ def _step_fleet(dt, rp, cp, ocv_table, r_int, capacity_c, v_empty, armed, mass, 
             p = power_scalar(r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11], r[12],
                              vel[i, 0] - wind[i, 0], vel[i, 1] - wind[i, 1], vel[i, 2] - wind[i, 2],
                              acc[i, 0], acc[i, 1], acc[i, 2], vel[i, 0], vel[i, 1], vel[i, 2], mass[i], rho[i])[7]
-        e = _ocv(ocv_table, i, soc[i])
-        disc = max(e * e - 4.0 * r_int[i] * p, 0.0)
-        cur = 2.0 * p / (e + math.sqrt(disc))
+        e = ocv_scalar(ocv_table, i, soc[i])
+        cur = current_scalar(p, e, r_int[i])
         power[i] = p
         current[i] = cur
         voltage[i] = e - cur * r_int[i]
