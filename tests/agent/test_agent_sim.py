@@ -119,6 +119,11 @@ def test_critical_battery_lands(fly):
     far = LocalFrame(home).point(100, 0, 15)
     cid = g.send("goto", lat=far.lat, lon=far.lon, alt=15)
     g.status_where(lambda s: s.vx > 1.0, 20, "flying east")
+    p = g.send("set_autopilot_param", name="SIM_BAT_SOC", value=0.25)
+    assert g.final(p, 10).state == "done"
+    warn = g.event("battery_low", 15)
+    assert warn.severity == "warning" and "at or below the warning 30%" in warn.message
+    assert g.last().in_air and not any(e.kind == "battery_critical" for e in g.events)
     p = g.send("set_autopilot_param", name="SIM_BAT_SOC", value=0.10)
     assert g.final(p, 10).state == "done"
     ev = g.event("battery_critical", 15)
@@ -245,3 +250,18 @@ def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
     s = g.last()
     _, n, _ = enu(s, home)
     assert s.in_air and math.hypot(s.vx, s.vy) < 0.5 and n < n_stop + 15.0, (s, n_stop)
+
+
+def test_gps_loss_event_and_hold(fly):
+    f = fly()
+    g = f.ground
+    f.takeoff(10)
+    cid = g.send("goby", north=200, east=0)
+    g.status_where(lambda s: s.vy > 1.0, 20, "flying north")
+    p = g.send("set_autopilot_param", name="SIM_GPS_FAIL", value=1)
+    assert g.final(p, 10).state == "done"
+    ev = g.event("gps_lost", 10)
+    assert ev.severity == "critical" and "holding" in ev.message and "lat" in ev.data
+    a = g.final(cid, 10)
+    assert a.state == "failed" and "pre-empted by hold" in a.reason
+    g.status_where(lambda s: not s.gps_ok, 5, "status reports the GPS loss")
