@@ -1,0 +1,269 @@
+"""Plan feasibility: will each UAV's battery carry it through its route?
+
+``predict_plan`` flies every UAV's route with the flight model (one fleet, one call) using the
+fitted physics model of its vehicle type, and returns per UAV the energy with its uncertainty, the
+battery left at landing and a verdict; for a plan that fails, what would make it feasible. The
+planning and swarm code call this before a task starts; ``couav energy predict`` prints it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from couav.energy.model import Mission, VehicleType, list_vehicle_types, load_vehicle_type
+from couav.energy.model.fly import fly
+from couav.energy.physics_model import PRIOR_REL_SIGMA, ModelWarning, PhysicsModel
+from couav.errors import Problem, ValidationError
+
+RESERVE = 0.20      # battery share to land with
+CONFIDENCE = 2.0    # verdicts hold at this many sigma of the energy prediction
+
+
+@dataclass
+class UAVRoute:
+    uav_id: str
+    vehicle_type: str
+    waypoints: list[list[float]]            # ENU m from home, in order
+    speed_mps: float | None = None
+    hold_s: list[float] | None = None
+    payload_kg: float = 0.0
+    start: list[float] | None = None        # default: home, on the ground
+
+
+@dataclass
+class UAVVerdict:
+    uav_id: str
+    vehicle_type: str
+    feasible: bool
+    energy_j: float
+    energy_sigma_j: float
+    flight_time_s: float
+    distance_m: float
+    battery_left_pct: float                 # expected state of charge at landing
+    battery_left_low_pct: float             # at CONFIDENCE sigma more energy
+    charge_used_mah: float
+    capacity_mah: float
+    reason: str = ""
+    suggestions: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Feasibility:
+    feasible: bool
+    uavs: list[UAVVerdict]
+    reserve_pct: float
+    confidence_sigma: float
+    suggestions: list[str]
+    notes: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return _clean(asdict(self))
+
+
+def _clean(o):
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_clean(v) for v in o]
+    if isinstance(o, float):
+        return round(o, 4) if math.isfinite(o) else None
+    return o
+
+
+def _models_by_type(models) -> dict[str, PhysicsModel]:
+    if models is None:
+        return {}
+    if isinstance(models, PhysicsModel):
+        return {models.vehicle.name: models}
+    if isinstance(models, Mapping):
+        return dict(models)
+    return {m.vehicle.name: m for m in models}
+
+
+def predict_plan(routes: Sequence[UAVRoute], models=None, reserve: float = RESERVE,
+                 confidence_sigma: float = CONFIDENCE, suggest: bool = True) -> Feasibility:
+    """Energy per UAV with uncertainty, battery left at landing, verdict, and what would fix a failure."""
+    if not routes:
+        raise ValidationError("the plan has no UAV routes", "uavs")
+    by_type = _models_by_type(models)
+    notes: list[str] = []
+    problems = []
+    vehicles: list[VehicleType] = []
+    sigmas: list[float] = []
+    for i, r in enumerate(routes):
+        if by_type:
+            m = by_type.get(r.vehicle_type)
+            if m is None:
+                problems.append(Problem(f"uavs[{i}].vehicle_type", f"{r.uav_id}: the model knows vehicle type(s) "
+                                        f"{sorted(by_type)}, not {r.vehicle_type!r}"))
+                continue
+            # the model's vehicle with its fitted effects, as it was fitted
+            v = m.effects.vehicle(m.vehicle)
+            vehicles.append(v)
+            sigmas.append(m.energy_rel_sigma)
+        else:
+            if r.vehicle_type not in list_vehicle_types() and not Path(r.vehicle_type).exists():
+                problems.append(Problem(f"uavs[{i}].vehicle_type", f"{r.uav_id}: unknown vehicle type "
+                                        f"{r.vehicle_type!r} (known: {list_vehicle_types()})"))
+                continue
+            vehicles.append(load_vehicle_type(r.vehicle_type))
+            sigmas.append(PRIOR_REL_SIGMA)
+    if problems:
+        raise ValidationError(problems)
+    if not by_type:
+        notes.append(f"no fitted model: the vehicle types' nominal parameters, with a {PRIOR_REL_SIGMA:.0%} prior "
+                     "uncertainty that no measured flight has checked")
+        warnings.warn(notes[-1], ModelWarning, stacklevel=2)
+    verdicts = _fly(routes, vehicles, sigmas, reserve, confidence_sigma)
+    suggestions: list[str] = []
+    if suggest and not all(v.feasible for v in verdicts):
+        for v, r, veh, s in zip(verdicts, routes, vehicles, sigmas):
+            if not v.feasible:
+                v.suggestions = _suggest(v, r, veh, s, reserve, confidence_sigma)
+                suggestions += [f"{v.uav_id}: {x}" for x in v.suggestions]
+    return Feasibility(all(v.feasible for v in verdicts), verdicts, 100 * reserve, confidence_sigma, suggestions, notes)
+
+
+def _missions(routes: Sequence[UAVRoute]) -> list[Mission]:
+    out = []
+    for i, r in enumerate(routes):
+        try:
+            out.append(Mission(r.waypoints, speed_mps=r.speed_mps, hold_s=r.hold_s, land=True))
+        except ValidationError as e:
+            raise ValidationError([Problem(f"uavs[{i}].{p.path}", f"{r.uav_id}: {p.message}") for p in e.problems]) from None
+    return out
+
+
+def _fly(routes, vehicles, sigmas, reserve, k) -> list[UAVVerdict]:
+    starts = [r.start if r.start is not None else [0.0, 0.0, 0.0] for r in routes]
+    longest = sum(_length(r) for r in routes) / max(0.5, min(r.speed_mps or 1.0 for r in routes))
+    tr = fly(vehicles, _missions(routes), dt=0.2, payload_kg=[r.payload_kg for r in routes], start=starts,
+             max_time_s=max(1800.0, 4 * longest), record_every=5)
+    out = []
+    for i, (r, veh, s) in enumerate(zip(routes, vehicles, sigmas)):
+        e = float(tr.energy_j[i])
+        cap = veh.battery.capacity_mah
+        soc_end = float(tr.soc[-1, i])
+        used = (1.0 - soc_end)
+        low = 1.0 - used * (1.0 + k * s)
+        empty = bool(np.any(tr.voltage[:, i] < veh.battery.min_cell_v * veh.battery.cells * 0.98) & (soc_end <= 0.01))
+        reason = ""
+        feasible = low >= reserve and not empty and soc_end > 0.01
+        if soc_end <= 0.01:  # ran dry: how much charge the route needs, from a pack too big to run dry
+            big = veh.with_overrides({"battery.capacity_mah": cap * 20})
+            t2 = fly([big], [_missions([r])[0]], dt=0.2, payload_kg=r.payload_kg, start=[starts[i]],
+                     max_time_s=max(1800.0, 4 * longest), record_every=5)
+            used = (1.0 - float(t2.soc[-1, 0])) * 20
+            e = float(t2.energy_j[0])
+            low = 1.0 - used * (1.0 + k * s)
+            tr_end, dist_pos = float(t2.end_s[0]), t2.position[:, 0, :2]
+        else:
+            tr_end, dist_pos = float(tr.end_s[i]), tr.position[:, i, :2]
+        dist = float(np.sum(np.linalg.norm(np.diff(dist_pos, axis=0), axis=1)))
+        if not feasible:
+            reason = ("the battery runs empty before landing" if soc_end <= 0.01 else
+                      f"lands with {100 * low:.0f} % at {k:g} sigma, below the {100 * reserve:.0f} % reserve")
+        out.append(UAVVerdict(r.uav_id, r.vehicle_type, feasible, e, e * s, tr_end, dist,
+                              100 * max(0.0, 1.0 - used), 100 * low, used * cap, cap, reason))
+    return out
+
+
+def _length(r: UAVRoute) -> float:
+    p = np.array(([r.start] if r.start else [[0, 0, 0]]) + list(r.waypoints), float)
+    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+
+
+def _suggest(v: UAVVerdict, r: UAVRoute, veh: VehicleType, s: float, reserve: float, k: float) -> list[str]:
+    out = []
+    need = v.charge_used_mah * (1 + k * s) / (1 - reserve)
+    if need <= 4 * v.capacity_mah:
+        out.append(f"a bigger battery: at least {math.ceil(need / 100) * 100:.0f} mAh (now {v.capacity_mah:.0f} mAh)")
+    share = v.charge_used_mah * (1 + k * s) / ((1 - reserve) * v.capacity_mah)
+    n = max(2, math.ceil(share))
+    out.append(f"more UAVs: split this route over {n} UAVs of type {veh.name} (each flies about 1/{n} of it)")
+    # a lower speed, if one makes it: fly the same route at slower speeds
+    cruise = r.speed_mps or veh.limits.speed_h_mps
+    for f in (0.8, 0.6):
+        slower = UAVRoute(r.uav_id, r.vehicle_type, r.waypoints, cruise * f, r.hold_s, r.payload_kg, r.start)
+        try:
+            w = _fly([slower], [veh], [s], reserve, k)[0]
+        except ValidationError:
+            break
+        if w.feasible:
+            out.append(f"a lower speed: {cruise * f:.1f} m/s lands with {w.battery_left_low_pct:.0f} % at {k:g} sigma")
+            break
+    else:
+        faster = UAVRoute(r.uav_id, r.vehicle_type, r.waypoints, min(cruise * 1.3, veh.limits.max_speed_h_mps),
+                          r.hold_s, r.payload_kg, r.start)
+        w = _fly([faster], [veh], [s], reserve, k)[0]
+        if w.feasible:
+            out.append(f"a higher speed: {faster.speed_mps:.1f} m/s (less time hovering) lands with "
+                       f"{w.battery_left_low_pct:.0f} %")
+        else:
+            out.append("no speed between 0.6x and 1.3x of the cruise speed makes it feasible")
+    return out
+
+
+# --- plan documents -------------------------------------------------------------------------------
+
+def routes_from_document(doc, default_type: str | None = None) -> list[UAVRoute]:
+    """Routes from a plan JSON: couav's energy plan (``uavs: [{id, waypoints, ...}]``) or a ``couav plan``
+    document (``routes`` of [t, x, y] per UAV, ``speed``; flown at ``altitude_m``, default 10 m)."""
+    if not isinstance(doc, Mapping):
+        raise ValidationError("a plan must be a JSON object")
+    vt = doc.get("vehicle_type", default_type)
+    alt = float(doc.get("altitude_m", 10.0))
+    out: list[UAVRoute] = []
+    problems: list[Problem] = []
+    if "uavs" in doc:
+        for i, u in enumerate(doc["uavs"]):
+            if not isinstance(u, Mapping) or "waypoints" not in u:
+                problems.append(Problem(f"uavs[{i}]", "needs waypoints: [[east, north, up], ...]"))
+                continue
+            t = u.get("vehicle_type", vt)
+            if t is None:
+                problems.append(Problem(f"uavs[{i}].vehicle_type", "no vehicle type (here or for the plan)"))
+                continue
+            out.append(UAVRoute(str(u.get("id", f"uav{i + 1}")), t, [list(map(float, w)) for w in u["waypoints"]],
+                                u.get("speed_mps", doc.get("speed_mps")), u.get("hold_s"),
+                                float(u.get("payload_kg", 0.0)), u.get("start")))
+    elif "routes" in doc:
+        if vt is None:
+            problems.append(Problem("vehicle_type", "a couav plan document does not say the vehicle type: "
+                                    "pass one (--vehicle-type)"))
+        else:
+            depot = list(doc.get("depot", [0.0, 0.0]))[:2]
+            for i, route in enumerate(doc["routes"]):
+                pts = [[float(p[1]), float(p[2]), alt] for p in route]
+                pts = [p for j, p in enumerate(pts) if j == 0 or p != pts[j - 1]]
+                out.append(UAVRoute(f"uav{i + 1}", vt, pts, doc.get("speed"), None, 0.0, depot + [0.0]))
+    else:
+        problems.append(Problem("", "a plan needs 'uavs' (couav energy plan) or 'routes' (couav plan document)"))
+    if problems:
+        raise ValidationError(problems)
+    return out
+
+
+def read_plan(path: str | Path, default_type: str | None = None) -> list[UAVRoute]:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ValidationError(f"no such plan file: {p}") from None
+    if p.suffix in (".yaml", ".yml"):
+        import yaml
+
+        doc = yaml.safe_load(text)
+    else:
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValidationError(f"{p} is not valid JSON: {e}") from None
+    return routes_from_document(doc, default_type)

@@ -1,0 +1,105 @@
+"""Plan feasibility and the `couav energy` CLI (run as a real subprocess)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import warnings
+
+import pytest
+
+from couav.energy.diagnosis.synthetic import generate
+from couav.energy.physics_model import ModelWarning, PhysicsModel
+from couav.energy.predict import UAVRoute, predict_plan, routes_from_document
+from couav.errors import ValidationError
+from couav.records import write_record
+
+SQUARE = [[60, 0, 10], [60, 60, 10], [0, 60, 10], [0, 0, 10]]
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    recs, _ = generate("none", 21, flights=3)
+    d = tmp_path_factory.mktemp("m")
+    m = PhysicsModel.fit(recs, "quad-3s")
+    return m, m.save(d / "quad.json"), [write_record(d / r.name, r) for r in recs]
+
+
+def test_feasible_and_infeasible_routes(model):
+    m, _, _ = model
+    far = [[1500, 0, 10], [1500, 1500, 10], [0, 1500, 10], [0, 0, 10]]
+    f = predict_plan([UAVRoute("near", "quad-3s", SQUARE, 4.0), UAVRoute("far", "quad-3s", far, 4.0)], m)
+    near, farv = f.uavs
+    assert near.feasible and not farv.feasible and not f.feasible
+    assert near.energy_sigma_j == pytest.approx(near.energy_j * m.energy_rel_sigma)
+    assert 50 < near.battery_left_pct < 100 and near.battery_left_low_pct < near.battery_left_pct
+    assert near.distance_m == pytest.approx(240, rel=0.1)
+    assert farv.reason and any("bigger battery" in s or "more UAVs" in s for s in farv.suggestions)
+    assert any(s.startswith("far: ") for s in f.suggestions)
+
+
+def test_plan_for_a_vehicle_type_the_model_does_not_know(model):
+    m, _, _ = model
+    with pytest.raises(ValidationError, match="the model knows vehicle type.*not 'hexa-6s'"):
+        predict_plan([UAVRoute("a", "hexa-6s", SQUARE, 4.0)], m)
+    with pytest.raises(ValidationError, match="unknown vehicle type 'zeppelin'"):
+        predict_plan([UAVRoute("a", "zeppelin", SQUARE, 4.0)])
+
+
+def test_without_a_model_it_warns_what_is_missing():
+    with pytest.warns(ModelWarning, match="no fitted model"):
+        f = predict_plan([UAVRoute("a", "quad-3s", SQUARE, 4.0)])
+    assert f.uavs[0].energy_sigma_j == pytest.approx(0.1 * f.uavs[0].energy_j)
+
+
+def test_plan_documents():
+    r = routes_from_document({"vehicle_type": "quad-3s", "speed_mps": 5, "uavs": [{"id": "u1", "waypoints": SQUARE}]})
+    assert r[0].uav_id == "u1" and r[0].speed_mps == 5
+    r = routes_from_document({"speed": 4, "depot": [0, 0], "routes": [[[0, 0, 0], [10, 50, 0], [20, 50, 50]]]},
+                             default_type="quad-3s")
+    assert r[0].waypoints[-1] == [50.0, 50.0, 10.0]
+    with pytest.raises(ValidationError, match="does not say the vehicle type"):
+        routes_from_document({"routes": [[[0, 0, 0]]]})
+    with pytest.raises(ValidationError, match=r"uavs\[0\]"):
+        routes_from_document({"vehicle_type": "quad-3s", "uavs": [{"id": "x"}]})
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "couav.cli.main", "energy", *map(str, args)], capture_output=True,
+                          text=True, timeout=240, cwd=cwd)
+
+
+def test_cli_predict_and_diagnose_json(model, tmp_path):
+    _, model_path, records = model
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"vehicle_type": "quad-3s", "speed_mps": 4, "uavs": [{"id": "u1", "waypoints": SQUARE}]}))
+    p = _cli("predict", plan, "--model", model_path, "--json")
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert out["feasible"] and out["uavs"][0]["energy_sigma_j"] > 0
+    p = _cli("diagnose", *records, "--model", model_path, "--json", "--report", tmp_path / "rep")
+    assert p.returncode == 0, p.stderr
+    j = json.loads(p.stdout)
+    assert set(j) >= {"flights", "baseline", "extended", "causes", "gain"} and j["causes"] == []
+    assert (tmp_path / "rep" / "report.md").exists() and list((tmp_path / "rep").glob("flight-*.png"))
+
+
+def test_cli_bad_input_is_one_line(tmp_path):
+    bad = tmp_path / "m.json"
+    bad.write_text(json.dumps({"format": "couav-energy-model", "version": 7}))
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"vehicle_type": "quad-3s", "uavs": [{"id": "u1", "waypoints": SQUARE}]}))
+    p = _cli("predict", plan, "--model", bad)
+    assert p.returncode == 1 and "version 7 is not supported" in p.stderr and "Traceback" not in p.stderr
+    junk = tmp_path / "junk.log"
+    junk.write_text("not a log at all\n")
+    p = _cli("convert", junk, tmp_path / "out")
+    assert p.returncode == 1 and "not a flight log" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_cli_convert_field_log(shared_dir, tmp_path):
+    p = _cli("convert", shared_dir / "data" / "couav-field" / "d2p5_CID1_SPD4.log", tmp_path / "flight")
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "flight.csv").exists() and (tmp_path / "flight.json").exists()
+    assert "arming cycle" in p.stderr  # the warning says what was left out
