@@ -106,3 +106,54 @@ def test_twenty_uavs_ten_minutes_fly_fast():
     wall = time.perf_counter() - t0
     assert len(out) == 20 and all(f.measured.t[-1] == pytest.approx(600, abs=0.2) for f in out)
     assert wall < 3.0                            # the bench measures the real factor (target >= 1000x)
+
+
+def test_simulated_uav_keeps_true_and_measured_and_writes_both(tmp_path):
+    from couav.records import RecordWriter
+    from sim.world import SimulatedUAV, UAVConfig
+
+    u = SimulatedUAV(UAVConfig(uav_id="7", wind=WindSpec(4, 45, 0.8), seed=3))
+    assert u.model.on_ground and not u.model.armed
+    u.start_mission(Mission([[0, 0, 10], [60, 0, 10]], speed_mps=5))
+    cols = ["t", "x", "y", "z", "vx", "vy", "vz", "voltage", "current", "power", "payload_kg", "mode", "armed",
+            "tx", "ty", "tz", "cmd_speed"]
+    with RecordWriter(tmp_path / "m.csv", cols, u.record_meta()) as wm, \
+            RecordWriter(tmp_path / "t.csv", cols + ["airspeed", "wind_x", "wind_y"], u.record_meta()) as wt:
+        for k in range(2000):
+            u.step(0.05)
+            if k % 4 == 3:
+                wm.write_row(u.record_row())
+                wt.write_row(u.record_row(truth=True))
+            if u.navigator.done:
+                break
+    assert u.navigator.done and u.model.on_ground
+    m, t = read_record(tmp_path / "m.csv"), read_record(tmp_path / "t.csv")
+    err = np.linalg.norm(m.local_position() - t.local_position(), axis=1)
+    assert 0.3 < err.mean() < 5 and np.all(t["z"] >= 0)
+    assert m.meta.uav_id == "7" and m.meta.source == "sim" and m.meta.origin["lat"] == pytest.approx(31.887)
+    assert np.isfinite(t["airspeed"]).all() and np.mean(np.abs(t["wind_x"])) > 1.0
+    g = u.measured_geodetic()
+    assert g.lat == pytest.approx(31.887, abs=0.01)
+    # Same config, same seed: the same world.
+    u2 = SimulatedUAV(UAVConfig(uav_id="7", wind=WindSpec(4, 45, 0.8), seed=3))
+    u2.start_mission(Mission([[0, 0, 10], [60, 0, 10]], speed_mps=5))
+    for _ in range(k + 1):
+        u2.step(0.05)
+    np.testing.assert_array_equal(u2.true_position, u.true_position)
+    np.testing.assert_array_equal(u2.measured_position, u.measured_position)
+
+
+def test_gust_and_gps_statistics_match_their_specs():
+    w = WindField(WindSpec(0.0, 0.0, gust_std_mps=1.5, gust_tau_s=4.0), 1, 1).series(0.1, 200_000)[:, 0]
+    assert np.std(w[:, 0]) == pytest.approx(1.5, rel=0.1) and np.std(w[:, 2]) == pytest.approx(0.75, rel=0.1)
+    x = w[:, 0] - w[:, 0].mean()
+    lag = int(4.0 / 0.1)
+    rho = np.dot(x[:-lag], x[lag:]) / np.dot(x, x)
+    assert rho == pytest.approx(np.exp(-1.0), abs=0.08)          # correlation time 4 s
+    spec = GpsSpec(noise_h_m=0.3, bias_h_m=1.0, bias_tau_s=30.0)
+    t = np.arange(0, 20_000, 0.2)
+    zero = np.zeros((len(t), 1, 3))
+    pos, _ = Gps(spec, 1, 2).series(t, zero, zero)
+    e = pos[:, 0, 0]
+    assert np.std(e) == pytest.approx(np.hypot(0.3, 1.0), rel=0.15)
+    assert np.std(np.diff(e)) == pytest.approx(0.3 * np.sqrt(2), rel=0.1)  # fix to fix: the white noise

@@ -304,3 +304,66 @@ def test_bad_commands_and_missions_are_refused():
     assert "waypoints[1].z" in paths and "hold_s" in paths
     with pytest.raises(ValidationError, match="no field"):
         QUAD.with_overrides({"rotor.nope": 1})
+
+
+# --- the mission sequencer ---------------------------------------------------------
+
+def _run(m: Multirotor, nav: Navigator, dt: float = 0.1, limit_s: float = 600.0, until=None):
+    events = []
+    t = 0.0
+    while not nav.done and t < limit_s:
+        m.step(dt)
+        events += nav.step(dt)
+        t += dt
+        if until is not None and until(events):
+            break
+    return events
+
+
+def test_hold_time_stop_at_waypoints_and_return_home():
+    m = Multirotor(QUAD)
+    nav = Navigator(m)
+    wps = [[0, 0, 10], [40, 0, 10], [40, 40, 10]]
+    nav.start(Mission(wps, speed_mps=4, hold_s=[0, 6.0, 0], return_home=True))
+    ev = _run(m, nav)
+    reached = {e.item: e.time_s for e in ev if e.kind == "reached"}
+    assert sorted(reached) == [0, 1, 2]
+    landed = [e for e in ev if e.kind == "landed"][0]
+    assert np.linalg.norm(m.position[:2]) < 2.5 and m.on_ground and not m.armed   # back home, landed, disarmed
+    assert landed.time_s > reached[2] + 40 / 4
+    plain = Multirotor(QUAD)
+    nav2 = Navigator(plain)
+    nav2.start(Mission(wps, speed_mps=4))
+    r2 = {e.item: e.time_s for e in _run(plain, nav2) if e.kind == "reached"}
+    assert reached[2] - reached[1] > 6.0 + 40 / 4         # held 6 s, then 40 m from rest
+    assert reached[2] > r2[2] + 6.0 + 1.0                 # the hold, and the stop before it
+    stop = Multirotor(QUAD)
+    nav3 = Navigator(stop)
+    nav3.start(Mission(_zigzag(6, 120.0), speed_mps=4, stop_at_waypoints=True))
+    free = fly([QUAD], [Mission(_zigzag(6, 120.0), speed_mps=4)], dt=0.1).end_s[0]
+    ev3 = _run(stop, nav3)
+    assert ev3[-1].time_s > free + 5 * 0.5   # a full stop at each of the 5 corners costs more than passing
+
+
+def test_pause_resume_and_change_speed():
+    m = Multirotor(QUAD)
+    nav = Navigator(m)
+    nav.start(Mission([[0, 0, 10], [300, 0, 10]], speed_mps=4))
+    _run(m, nav, limit_s=30)
+    assert _hspeed(m.velocity) == pytest.approx(4.0, abs=0.05)
+    nav.pause()
+    assert nav.phase.name == "PAUSED"
+    for _ in range(100):
+        m.step(0.1)
+        nav.step(0.1)
+    assert _hspeed(m.velocity) < 0.05
+    x_paused = m.position[0]
+    assert nav.current == 1
+    nav.resume()
+    nav.set_speed(8.0)
+    _run(m, nav, limit_s=25)
+    assert _hspeed(m.velocity) == pytest.approx(8.0, abs=0.1) and m.position[0] > x_paused + 100
+    ev = _run(m, nav)
+    assert ev[-1].kind == "landed" and abs(m.position[0] - 300) < 2.5
+    with pytest.raises(ValidationError, match="item"):
+        nav.start(Mission([[0, 0, 10]]), item=3)
