@@ -1,0 +1,149 @@
+"""Planning benchmark: the paper's settings beside its numbers, and scaling.
+
+    .venv/bin/python bench/planning.py [--seeds 50] [--quick]
+
+Paper settings: 400 m x 400 m, w = 10 m, uniform points from numpy
+default_rng(seed), seeds 0..49; n = 10, 20, 30, 40 with m = 4 and m = 2, 4, 6
+with n = 30. Our default problem has a depot at (0, 0) that the fleet leaves
+and returns to; the paper's costing has none (its PSA cost is hull
+perimeters + slides + transfer), so "best, paper setting" plans the same
+instances with a free start and an open end. The last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from couav.plan import Problem, plan, random_points  # noqa: E402
+
+PAPER_CSV = Path(__file__).resolve().parents[2] / "shared" / "data" / "couav-paper" / "planner_results.csv"
+ROWS = [(10, 4), (20, 4), (30, 4), (40, 4), (30, 2), (30, 6)]
+SCALING = [(100, 10), (100, 20), (1000, 10), (1000, 20)]
+
+
+def paper_numbers() -> dict[tuple[int, int], dict[str, float]]:
+    if not PAPER_CSV.is_file():
+        return {}
+    with PAPER_CSV.open() as f:
+        return {(int(r["n_points"]), int(r["n_uavs"])): {k: float(v) for k, v in r.items()} for r in csv.DictReader(f)}
+
+
+def timed(problem: Problem, algo: str, require_verified: bool = True):
+    t = time.perf_counter()
+    p = plan(problem, algo, require_verified=require_verified)
+    return p, time.perf_counter() - t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument("--quick", action="store_true", help="5 seeds, for a smoke run")
+    args = ap.parse_args()
+    seeds = range(5 if args.quick else args.seeds)
+    paper = paper_numbers()
+    results: dict[tuple[int, int], dict[str, list[float]]] = {}
+    verified = total = 0
+    literal_broken = literal_total = 0
+    t_start = time.perf_counter()
+    for n, m in ROWS:
+        acc: dict[str, list[float]] = {}
+        for s in seeds:
+            pts = random_points(n, 400.0, s)
+            pr = Problem(pts, m, 10.0)
+            row = {}
+            for algo in ("greedy", "psa", "best"):
+                p, dt = timed(pr, algo, require_verified=False)
+                verified += p.verified
+                total += 1
+                row[algo] = p.longest_route_m
+                row[f"t_{algo}"] = dt
+                if algo == "psa":
+                    row["psa_paper_cost"] = p.notes["paper_cost_m"]
+                if algo == "best":
+                    row["lb"] = p.lower_bound_m
+            lit, _ = timed(pr, "psa-paper", require_verified=False)
+            literal_total += 1
+            literal_broken += not lit.verified
+            row["psa_literal"] = lit.longest_route_m
+            pw, _ = timed(Problem(pts, m, 10.0, connectivity="pairwise"), "best", require_verified=False)
+            verified += pw.verified
+            total += 1
+            row["best_pairwise"] = pw.longest_route_m
+            row["lb_pairwise"] = pw.lower_bound_m
+            ps, _ = timed(pr.paper_setting(), "best", require_verified=False)
+            verified += ps.verified
+            total += 1
+            row["best_paper_setting"] = ps.longest_route_m
+            for k, v in row.items():
+                acc.setdefault(k, []).append(v)
+        results[(n, m)] = acc
+        print(f"  n={n} m={m}: done ({time.perf_counter() - t_start:.0f} s)", file=sys.stderr)
+
+    mean = lambda xs: statistics.fmean(xs)  # noqa: E731
+    print(f"\nPaper settings: 400 m x 400 m, w = 10 m, {len(seeds)} seeds (numpy default_rng(seed)), depot (0,0) with return unless noted; means in metres")
+    hdr = ("n", "m", "paper Greedy", "paper PSA", "paper LB", "Greedy", "PSA", "PSA paper-cost", "best", "best paper-setting",
+           "best pairwise", "proved LB", "best/LB", "best/paper PSA", "t best (s)")
+    print(" | ".join(hdr))
+    print(" | ".join("---" for _ in hdr))
+    for (n, m), acc in results.items():
+        pp = paper.get((n, m), {})
+        print(" | ".join([
+            str(n), str(m), f"{pp.get('greedy_m', float('nan')):.0f}", f"{pp.get('psa_m', float('nan')):.0f}",
+            f"{pp.get('paper_lb_m', float('nan')):.0f}", f"{mean(acc['greedy']):.0f}", f"{mean(acc['psa']):.0f}",
+            f"{mean(acc['psa_paper_cost']):.0f}", f"{mean(acc['best']):.0f}", f"{mean(acc['best_paper_setting']):.0f}",
+            f"{mean(acc['best_pairwise']):.0f}", f"{mean(acc['lb']):.0f}",
+            f"{mean(np.array(acc['best']) / np.array(acc['lb'])):.3f}",
+            f"{mean(acc['best']) / pp['psa_m']:.3f}" if pp else "-",
+            f"{mean(acc['t_best']):.3f}",
+        ]))
+    print(f"PSA as literally described (inner UAVs on parallel offset polygons): {literal_broken}/{literal_total} plans break the range")
+
+    print("\nScaling (best, one seed per row is seed 0..2; seconds include verification and the lower bound)")
+    print("n | m | longest route (m) | proved LB (m) | chosen | seconds per plan | verified")
+    print("--- | --- | --- | --- | --- | --- | ---")
+    scaling = {}
+    for n, m in SCALING:
+        secs, lens, lbs, chosen = [], [], [], []
+        for s in range(3):
+            pr = Problem(random_points(n, 400.0, s), m, 10.0)
+            p, dt = timed(pr, "best", require_verified=False)
+            verified += p.verified
+            total += 1
+            secs.append(dt); lens.append(p.longest_route_m); lbs.append(p.lower_bound_m); chosen.append(p.notes["chosen"])
+        scaling[(n, m)] = max(secs)
+        print(f"{n} | {m} | {mean(lens):.0f} | {mean(lbs):.0f} | {','.join(sorted(set(chosen)))} | {mean(secs):.2f} (max {max(secs):.2f}) | yes")
+
+    r = results[(30, 4)]
+    paper_psa = paper.get((30, 4), {}).get("psa_m", 2733.867)
+    out = {
+        "best_mean_m_n30_m4": round(mean(r["best"]), 2),
+        "psa_mean_m_n30_m4": round(mean(r["psa"]), 2),
+        "psa_paper_cost_mean_m_n30_m4": round(mean(r["psa_paper_cost"]), 2),
+        "greedy_mean_m_n30_m4": round(mean(r["greedy"]), 2),
+        "lb_mean_m_n30_m4": round(mean(r["lb"]), 2),
+        "best_to_paper_psa_n30_m4": round(mean(r["best"]) / paper_psa, 4),
+        "best_paper_setting_mean_m_n30_m4": round(mean(r["best_paper_setting"]), 2),
+        "best_paper_setting_to_paper_psa_n30_m4": round(mean(r["best_paper_setting"]) / paper_psa, 4),
+        "best_pairwise_mean_m_n30_m4": round(mean(r["best_pairwise"]), 2),
+        "best_to_lb_n30_m4": round(mean(r["best"]) / mean(r["lb"]), 4),
+        "plans_verified_fraction": round(verified / total, 4),
+        "psa_literal_broken_fraction": round(literal_broken / literal_total, 4),
+        "seconds_n1000_m20": round(scaling[(1000, 20)], 3),
+        "seeds": len(seeds),
+        "bench_seconds": round(time.perf_counter() - t_start, 1),
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
