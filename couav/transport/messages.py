@@ -408,7 +408,7 @@ class Status(Record):
     vx: float = fld(lo=-500.0, hi=500.0, doc="east velocity, m/s")
     vy: float = fld(lo=-500.0, hi=500.0, doc="north velocity, m/s")
     vz: float = fld(lo=-500.0, hi=500.0, doc="up velocity, m/s")
-    heading: float = fld(lo=0.0, hi=360.0, hi_open=True, doc="degrees from north, clockwise")
+    heading: float = fld(lo=0.0, hi=360.0, doc="degrees from north, clockwise (360 == 0: x % 360 can round to 360)")
     armed: bool = fld()
     mode: str = fld(max_len=32, doc="flight mode name, e.g. HOLD, TAKEOFF, MISSION")
     in_air: bool = fld()

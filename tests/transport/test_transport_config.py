@@ -117,3 +117,15 @@ def test_tls_router_and_client(tmp_path):
             assert c.routers()
         with pytest.raises(TransportError):  # a client that cannot verify the router is refused
             Bus(BusConfig.client(f"tls/localhost:{port}", connect_timeout_ms=500))
+
+
+@pytest.mark.parametrize("config", [
+    BusConfig.local(17447), BusConfig.for_test(0, [1234]), BusConfig.client("tcp/127.0.0.1:1234"),
+    BusConfig.router("tcp/127.0.0.1:1234"), BusConfig(multicast=True, multicast_interface="lo", lease_ms=500),
+    BusConfig(user="u", password="p", auth_file="/tmp/users", tls=TlsConfig(root_ca="/tmp/ca.pem", cert="/tmp/c.pem",
+                                                                            key="/tmp/c.key", mutual=True)),
+])
+def test_zenoh_accepts_every_generated_config(config):
+    zenoh.Config.from_json5(config.to_json5())
+    zenoh.Config.from_json5(config.to_json5(("tcp/127.0.0.1:0",)))
+

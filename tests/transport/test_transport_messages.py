@@ -149,7 +149,7 @@ def wire(msg: m.Record, **changes: Any) -> bytes:
 
 @pytest.mark.parametrize("field,value,path", [
     ("lat", float("nan"), "lat"), ("lat", 91.0, "lat"), ("lon", -181.0, "lon"), ("alt", math.inf, "alt"),
-    ("heading", 360.0, "heading"), ("battery_pct", 101.0, "battery_pct"), ("armed", 1, "armed"),
+    ("heading", 360.5, "heading"), ("heading", -0.1, "heading"), ("battery_pct", 101.0, "battery_pct"), ("armed", 1, "armed"),
     ("id", "UAV", "id"), ("id", "*", "id"), ("step", 1.5, "step"), ("step", True, "step"), ("mode", 7, "mode"),
 ])
 def test_bad_status_field_names_its_path(field, value, path):

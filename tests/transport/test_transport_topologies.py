@@ -74,7 +74,7 @@ def test_client_without_router_fails_with_a_clear_error():
     from couav.transport import Bus
 
     try:
-        Bus(BusConfig.client(f"tcp/127.0.0.1:{port}"))
+        Bus(BusConfig.client(f"tcp/127.0.0.1:{port}", connect_timeout_ms=500))
     except TransportError as e:
         assert "client" in str(e)
     else:  # pragma: no cover
