@@ -7,7 +7,9 @@ commands block until the autopilot's COMMAND_ACK, so they run on a small thread
 pool of their own and the loop stays free.
 
 Link loss and reconnection: MAVSDK marks the system disconnected when its
-heartbeats stop and connected again when they resume (the same system object).
+heartbeats stop and connected again when they resume (the same system object);
+while the link stays down the connection is also re-opened every few seconds, for
+links MAVSDK does not recover by itself (a serial port that went away).
 Each connection increments :attr:`MavsdkAutopilot.link_epoch`. While disconnected
 every command raises :class:`LinkLost` without reaching MAVSDK (whose own
 retransmissions would otherwise deliver it after the link came back), and a
@@ -121,8 +123,12 @@ class VehicleClock:
 class MavsdkAutopilot(Autopilot):
     """One MAVLink vehicle reached at a MAVSDK connection URL (``udpin://127.0.0.1:14541``)."""
 
-    def __init__(self, url: str, command_threads: int = 3) -> None:
+    def __init__(self, url: str, command_threads: int = 3, reopen_after_s: float = 5.0) -> None:
         self.url = url
+        self.reopen_after_s = reopen_after_s
+        self.reopens = 0
+        self._conn = None
+        self._watchdog: asyncio.Task | None = None
         self._mavsdk: Mavsdk | None = None
         self._system = None
         self._pool = concurrent.futures.ThreadPoolExecutor(command_threads, thread_name_prefix="mavsdk-cmd")
@@ -144,7 +150,8 @@ class MavsdkAutopilot(Autopilot):
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(config)
         try:
-            await self._loop.run_in_executor(self._pool, self._mavsdk.add_any_connection_with_handle, self.url)
+            self._conn = await self._loop.run_in_executor(self._pool, self._mavsdk.add_any_connection_with_handle,
+                                                          self.url)
         except Exception as e:
             raise AutopilotError(f"cannot open MAVLink connection {self.url!r}: {e}") from None
         fut: asyncio.Future = self._loop.create_future()
@@ -174,6 +181,34 @@ class MavsdkAutopilot(Autopilot):
             h = self._direct.subscribe_message(name, self._on_clock_message)
             self._subs.append((self._direct.unsubscribe_message, h))
         self._set_link(True)
+        self._watchdog = asyncio.create_task(self._reopen_while_down(), name="mavlink-reopen")
+
+    async def _reopen_while_down(self) -> None:
+        """Re-open the connection while the link stays down (a serial port that went away and came
+        back, a network interface that was reset): MAVSDK recovers a UDP link by itself, not those."""
+        down_since: float | None = None
+        while not self._closed:
+            await asyncio.sleep(1.0)
+            if self._connected:
+                down_since = None
+                continue
+            now = time.monotonic()
+            if down_since is None:
+                down_since = now
+            elif now - down_since >= self.reopen_after_s:
+                down_since = now
+                try:
+                    await asyncio.get_running_loop().run_in_executor(self._pool, self._reopen)
+                except Exception as e:  # stay down, try again later
+                    log.warning("re-opening %s failed: %s", self.url, e)
+
+    def _reopen(self) -> None:
+        if self._mavsdk is None or self._closed:
+            return
+        self._mavsdk.remove_connection(self._conn)
+        self._conn = self._mavsdk.add_any_connection_with_handle(self.url)
+        self.reopens += 1
+        log.info("autopilot link down for %.0f s: re-opened %s", self.reopen_after_s, self.url)
 
     def _on_clock_message(self, msg, _user_data=None) -> None:
         # MAVSDK's thread. GLOBAL_POSITION_INT is preferred; SYSTEM_TIME only when it is all there is.
@@ -210,6 +245,8 @@ class MavsdkAutopilot(Autopilot):
             return
         self._closed = True
         self._connected = False
+        if self._watchdog is not None:
+            self._watchdog.cancel()
         for unsubscribe, handle in self._subs:
             try:
                 unsubscribe(handle)

@@ -202,7 +202,7 @@ def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
     g1 = g.send("goto", lat=far.lat, lon=far.lon, alt=10)
     g2 = g.send("goby", north=0, east=20)
     g.status_where(lambda s: s.vy > 1.0, 20, "flying north")
-    p = g.send("set_autopilot_param", name="SIM_LINK_OFF_S", value=80.0)  # 8 s of wall time at 10x
+    p = g.send("set_autopilot_param", name="SIM_LINK_OFF_S", value=130.0)  # 13 s of wall time at 10x
     g.final(p, 10)
     ev = g.event("autopilot_link_lost", 15)
     assert ev.severity == "critical"
@@ -214,6 +214,8 @@ def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
     a = g.final(during, 5)
     assert a.state == "rejected" and "link is down" in a.reason
     g.event("autopilot_link_restored", 30)
+    # down long enough for the agent to re-open its MAVLink connection once, and recover through it
+    assert any("re-opened" in line for line in f.agent.lines()), f.agent.lines()[-5:]
     g.status_where(lambda s: s.autopilot_ok and s.mode == "HOLD", 10, "holding after the link returned")
     # nothing stale was flown after the reconnection: neither the goto nor the goby resumed
     time.sleep(1.0)
