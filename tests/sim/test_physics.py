@@ -367,3 +367,8 @@ def test_pause_resume_and_change_speed():
     assert ev[-1].kind == "landed" and abs(m.position[0] - 300) < 2.5
     with pytest.raises(ValidationError, match="item"):
         nav.start(Mission([[0, 0, 10]]), item=3)
+    with pytest.raises(ValidationError, match="speed_mps"):
+        nav.set_speed(-1.0)
+    nav.start(Mission([[300, 0, 5], [300, 10, 5]]))   # a second mission on the same navigator: its events
+    ev2 = _run(m, nav)
+    assert [e.kind for e in ev2][:2] == ["takeoff_done", "reached"] and ev2[-1].kind == "landed"

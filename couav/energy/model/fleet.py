@@ -11,9 +11,8 @@ import math
 from dataclasses import fields
 from typing import Sequence
 
-import numpy as np
-
 import numba
+import numpy as np
 
 from couav.energy.model.battery import current_scalar, ocv, ocv_scalar, ocv_table
 from couav.energy.model.controller import shape_reference, tracking_accel, velocity_demand
@@ -252,6 +251,8 @@ class FleetModel:
 
     def land(self, i, speed=None) -> None:
         """Descend in place at the landing speed until the ground stops the vehicle."""
+        if speed is not None and not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+            raise ValidationError(f"must be a positive number of m/s, got {speed!r}", "land_speed")
         t = self.stopping_point(i)
         t[..., 2] = -1.0  # below the ground: the vehicle keeps descending until it touches down
         self.target[i] = t
@@ -265,6 +266,8 @@ class FleetModel:
     # --- physics ---------------------------------------------------------------
     def step(self, dt: float, wind_enu=None) -> None:
         """Advance all vehicles by ``dt`` s in ``wind_enu`` (m/s the air moves toward, (3,) or (n, 3))."""
+        if not 0.0 < dt <= 1.0:
+            raise ValidationError(f"a step must be in (0, 1] s, got {dt!r}", "dt")
         if wind_enu is None:
             self.wind[:] = 0.0
         else:
@@ -293,8 +296,6 @@ class FleetModel:
     def airspeed(self) -> np.ndarray:
         return np.linalg.norm(self.velocity - self.wind, axis=1)
 
-    def distance_to_target(self) -> np.ndarray:
-        return np.linalg.norm(self.target - self.position, axis=1)
 
 
 __all__ = ["FleetModel"]

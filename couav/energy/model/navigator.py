@@ -167,6 +167,8 @@ class FleetNavigator:
 
     def set_speed(self, i: int, speed_mps: float) -> None:
         """DO_CHANGE_SPEED: this speed from now on, for every remaining leg."""
+        if not (isinstance(speed_mps, (int, float)) and math.isfinite(speed_mps) and speed_mps > 0):
+            raise ValidationError(f"must be a positive number of m/s, got {speed_mps!r}", "speed_mps")
         plan = self._plans[i]
         if plan is None:
             return
@@ -290,8 +292,8 @@ class Navigator:
         self._seen = 0
 
     def start(self, mission: Mission, item: int = 0) -> None:
-        self._seen = len(self._nav.events(0))
         self._nav.start(0, mission, item)
+        self._seen = 0  # a new mission has a new event list
 
     def pause(self) -> None:
         self._nav.pause(0)
