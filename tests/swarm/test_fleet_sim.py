@@ -221,6 +221,59 @@ def test_fleet_api_status_commands_ping_sync_msg_and_errors(world):
     run(go())
 
 
+def _couav(world, *args, timeout=120):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, **world.env)
+    return subprocess.run([sys.executable, "-m", "couav.cli.main", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def test_command_line_fleet_status_cmd_and_task_run(world, tmp_path):
+    st = _couav(world, "fleet", "status", "--wait", "3")
+    assert st.returncode == 0, st.stderr
+    lines = st.stdout.splitlines()
+    assert lines[0].split()[:3] == ["id", "mode", "armed"]
+    assert sorted(line.split()[0] for line in lines[1:]) == list(UAVS)
+
+    ack = _couav(world, "cmd", "uav2", "set_speed", "speed=5")
+    assert ack.returncode == 0 and ack.stdout.strip() == "uav2: accepted", (ack.stdout, ack.stderr)
+    bad = _couav(world, "cmd", "all", "goto", "lat=47.0")
+    assert bad.returncode == 1 and all("CommandRejected" in line for line in bad.stdout.splitlines())
+    assert len(bad.stdout.splitlines()) == 3
+    nobody = _couav(world, "cmd", "zulu", "hold")
+    assert nobody.returncode == 1 and "no live agent 'zulu'" in nobody.stderr
+
+    # a task with an error: refused with every problem, and nothing moves
+    acts = [{"kind": "takeoff", "uav": "uav1", "step": 0, "sync": True, "alt": 5},
+            {"kind": "goby", "uav": "uav1", "step": 1, "sync": False, "north": "ten", "east": 0},
+            {"kind": "land", "uav": "uav1", "step": 2, "sync": False}]
+    bad_task = tmp_path / "bad.json"
+    bad_task.write_text(json.dumps({"actions": acts}))
+    r = _couav(world, "task", "run", str(bad_task), "--no-progress")
+    assert r.returncode == 1 and "actions[1].north" in r.stderr
+    assert all(not s.in_air for s in _statuses(world).values())
+
+    acts[1]["north"] = 10.0
+    good = tmp_path / "good.yaml"
+    good.write_text(json.dumps({"name": "cli-run", "actions": acts}))
+    r = _couav(world, "task", "run", str(good))
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    assert "completed" in r.stdout and "uav1: done, 2/2 steps" in r.stdout
+    assert "uav1" in r.stderr  # the progress bar
+
+
+def _statuses(world):
+    async def go():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=20)
+            return fleet.statuses()
+
+    return run(go())
+
+
 def _kill_mid_task(world, policy: str):
     legs = {"uav1": [10.0, 10.0, 10.0], "uav2": [10.0, 10.0, 10.0], "uav3": [10.0, 60.0, 10.0]}
     task = sync_task(legs, policy=policy, name=f"kill-{policy}")

@@ -1,0 +1,73 @@
+"""Collision avoidance: closest point of approach for every pair, and who yields.
+
+Two UAVs at ``p1``, ``p2`` moving at ``v1``, ``v2`` are closest at
+``t* = -(dp . dv) / |dv|^2`` (clamped to ``[0, horizon]``), at distance ``|dp + dv t*|``.
+A predicted separation below ``min_sep`` is a conflict; the UAV of lower priority
+(a fixed rule: a given order, else the larger id) holds until the conflict is gone,
+judged with its *planned* velocity so that it does not resume straight into it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+from typing import Sequence
+
+import numpy as np
+
+from couav.swarm.services.state import UAVState
+
+
+def closest_approach(p1, v1, p2, v2, horizon: float) -> tuple[float, float]:
+    """``(t, d)``: when within ``[0, horizon]`` s two constant-velocity UAVs are closest, and how close (m)."""
+    dp = np.asarray(p2, float) - np.asarray(p1, float)
+    dv = np.asarray(v2, float) - np.asarray(v1, float)
+    vv = float(dv @ dv)
+    t = 0.0 if vv < 1e-12 else float(np.clip(-(dp @ dv) / vv, 0.0, horizon))
+    return t, float(np.linalg.norm(dp + dv * t))
+
+
+@dataclass(frozen=True)
+class Conflict:
+    a: str
+    b: str
+    t_cpa: float  # s from now
+    d_cpa: float  # m
+    yielder: str  # who holds
+    right_of_way: str
+
+
+def yielder(a: str, b: str, priority: Sequence[str] = ()) -> str:
+    """The fixed rule: earlier in ``priority`` goes first; ids not in it come after, in id order."""
+    rank = {u: i for i, u in enumerate(priority)}
+    key = lambda u: (rank.get(u, len(rank)), u)  # noqa: E731
+    return max((a, b), key=key)
+
+
+def predict_conflicts(states: Sequence[UAVState], min_sep: float, horizon: float,
+                      priority: Sequence[str] = ()) -> list[Conflict]:
+    """Every pair predicted closer than ``min_sep`` within ``horizon`` s, with who yields.
+
+    A held UAV is taken at rest; the others at their commanded (else measured) velocity.
+    """
+    out = []
+    for s1, s2 in combinations(states, 2):
+        v1 = np.zeros(3) if s1.held else s1.moving_velocity
+        v2 = np.zeros(3) if s2.held else s2.moving_velocity
+        t, d = closest_approach(s1.pos, v1, s2.pos, v2, horizon)
+        if d < min_sep:
+            y = yielder(s1.uav_id, s2.uav_id, priority)
+            out.append(Conflict(s1.uav_id, s2.uav_id, t, d, y, s2.uav_id if y == s1.uav_id else s1.uav_id))
+    return out
+
+
+def may_resume(held: UAVState, others: Sequence[UAVState], min_sep: float, horizon: float) -> bool:
+    """Would ``held``, moving on along its leg, stay ``min_sep`` from every other UAV over ``horizon``?"""
+    v = held.leg.planned_velocity(held.pos) if held.leg is not None else np.zeros(3)
+    for o in others:
+        if o.uav_id == held.uav_id:
+            continue
+        _, d = closest_approach(held.pos, v, o.pos, np.zeros(3) if o.held else o.moving_velocity, horizon)
+        if d < min_sep:
+            return False
+    return True

@@ -1,0 +1,91 @@
+"""Cooperation services: the pure logic (no bus, no simulator)."""
+
+import numpy as np
+import pytest
+
+from couav.swarm.services.collision import closest_approach, may_resume, predict_conflicts, yielder
+from couav.swarm.services.connectivity import (
+    LinkLimits, LinkQuality, components, degraded_links, first_disconnection, is_connected, link_graph,
+    may_release, runaways,
+)
+from couav.swarm.services.divergence import DivergenceTracker, deviation
+from couav.swarm.services.state import Leg, UAVState
+
+
+def P(*xs):
+    return np.array(xs, float)
+
+
+def uav(uid, pos, target=None, speed=5.0, vel=(0, 0, 0), held=False):
+    pos = P(*pos, 10)[:3] if len(pos) == 2 else P(*pos)
+    leg = Leg(pos.copy(), P(*target, pos[2]), speed) if target is not None else None
+    return UAVState(uid, pos, P(*vel), leg, held)
+
+
+def test_closest_approach_of_crossing_and_parallel_tracks():
+    t, d = closest_approach(P(0, 0, 0), P(1, 0, 0), P(10, -10, 0), P(0, 1, 0), horizon=60)
+    assert t == pytest.approx(10.0) and d == pytest.approx(0.0, abs=1e-9)  # both at (10, 0) at t=10
+    t, d = closest_approach(P(0, 0, 0), P(1, 0, 0), P(0, 3, 0), P(1, 0, 0), horizon=60)
+    assert t == 0.0 and d == pytest.approx(3.0)  # parallel, same speed: always 3 m apart
+    t, d = closest_approach(P(0, 0, 0), P(-1, 0, 0), P(10, 0, 0), P(1, 0, 0), horizon=60)
+    assert t == 0.0 and d == pytest.approx(10.0)  # moving apart: closest now
+    t, d = closest_approach(P(0, 0, 0), P(1, 0, 0), P(100, 0, 0), P(-1, 0, 0), horizon=10)
+    assert t == 10.0 and d == pytest.approx(80.0)  # beyond the horizon: judged at its end
+
+
+def test_conflicts_and_the_fixed_priority_rule():
+    a = uav("alpha", (0, -30), target=(0, 30))  # north at 5 m/s
+    b = uav("bravo", (-30, 0), target=(30, 0))  # east at 5 m/s: they meet at (0, 0) at t = 6 s
+    c = uav("charlie", (200, 200))
+    conflicts = predict_conflicts([a, b, c], min_sep=5, horizon=10)
+    assert len(conflicts) == 1 and conflicts[0].yielder == "bravo" and conflicts[0].t_cpa == pytest.approx(6.0)
+    assert predict_conflicts([a, b], min_sep=5, horizon=4) == []  # not within the look-ahead
+    assert yielder("alpha", "bravo", priority=["bravo"]) == "alpha"
+    assert yielder("u2", "u10") == "u2"  # same rank: the larger id (string order) yields
+    # bravo holds; it may resume only once alpha has gone by
+    held_b = UAVState("bravo", b.pos, P(0, 0, 0), b.leg, held=True)
+    assert not may_resume(held_b, [a], min_sep=5, horizon=10)
+    a_past = uav("alpha", (0, 20), target=(0, 30))
+    assert may_resume(held_b, [a_past], min_sep=5, horizon=10)
+
+
+def test_link_graph_range_and_measured_quality():
+    pos = {"a": P(0, 0, 10), "b": P(40, 0, 10), "c": P(90, 0, 10)}
+    lim = LinkLimits(comm_range=50)
+    g = link_graph(pos, lim)
+    assert g == {"a": {"b"}, "b": {"a", "c"}, "c": {"b"}} and is_connected(g)
+    bad = {("b", "c"): LinkQuality(rtt_s=0.9, loss=0.0)}
+    g2 = link_graph(pos, lim, bad)
+    assert not is_connected(g2) and components(g2) == [{"a", "b"}, {"c"}]
+    assert degraded_links(lim, bad) == [("b", "c")]
+    assert degraded_links(lim, {("a", "b"): LinkQuality(rtt_s=0.01, loss=0.5)}) == [("a", "b")]
+
+
+def test_look_ahead_holds_the_runaway_until_it_would_stay_connected():
+    lim = LinkLimits(comm_range=40)
+    a = uav("a", (0, 0))
+    b = uav("b", (20, 0), target=(100, 0))  # runs away east
+    c = uav("c", (0, 20))
+    assert first_disconnection([a, b, c], lim, horizon=20) == pytest.approx(4.5)  # b passes 40 m from a and c
+    assert runaways([a, b, c], lim, horizon=20) == ["b"]
+    held = [a, UAVState("b", b.pos, P(0, 0, 0), b.leg, held=True), c]
+    assert not may_release("b", held, lim, horizon=20)
+    # once a and c follow east, b may go
+    a2, c2 = uav("a", (0, 0), target=(80, 0)), uav("c", (0, 20), target=(80, 20))
+    assert may_release("b", [a2, UAVState("b", b.pos, P(0, 0, 0), b.leg, held=True), c2], lim, horizon=20)
+    # a fixed ground station counts as a node
+    assert first_disconnection([a, c], lim, horizon=5, fixed={"gs": P(100, 100, 0)}) == 0.0
+
+
+def test_divergence_reissues_then_asks_the_planner():
+    leg = Leg(P(0, 0, 10), P(100, 0, 10), 5.0)
+    assert deviation(P(50, 4, 10), leg) == pytest.approx(4.0)
+    assert deviation(P(-3, 4, 10), leg) == pytest.approx(5.0)  # before the start: distance to it
+    tr = DivergenceTracker(threshold=3.0, max_reissues=2, settle_s=3.0)
+    s = UAVState("u", P(50, 6, 10), P(5, 0, 0), leg)
+    assert [d.action for d in tr.decide([s], now=0.0)] == ["reissue"]
+    assert tr.decide([s], now=1.0) == []  # settling
+    assert [d.action for d in tr.decide([s], now=4.0)] == ["reissue"]
+    assert [d.action for d in tr.decide([s], now=8.0)] == ["replan"]
+    on_track = UAVState("u", P(60, 1, 10), P(5, 0, 0), leg)
+    assert tr.decide([on_track], now=20.0) == []
