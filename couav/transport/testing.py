@@ -107,6 +107,9 @@ class Child:
         self.proc.stdin.flush()
 
     def signal(self, sig: int) -> None:
+        """Signal the child's process group, only while the child is alive (never a reused id)."""
+        if self.proc.poll() is not None:
+            return
         try:
             os.killpg(self.proc.pid, sig)
         except ProcessLookupError:
@@ -115,6 +118,7 @@ class Child:
     def stop(self, timeout: float = 5.0) -> int | None:
         """Close stdin (a clean exit), then SIGTERM, then SIGKILL the group."""
         if self.proc.poll() is None:
+            self.signal(signal.SIGCONT)  # a stopped child cannot exit cleanly
             try:
                 if self.proc.stdin:
                     self.proc.stdin.close()
@@ -127,13 +131,11 @@ class Child:
                 try:
                     self.proc.wait(timeout / 2)
                 except subprocess.TimeoutExpired:
-                    pass
-        self.signal(signal.SIGCONT)
-        self.signal(signal.SIGKILL)  # the whole group, even after a clean exit (grandchildren)
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:  # pragma: no cover
-            pass
+                    self.signal(signal.SIGKILL)
+                    try:
+                        self.proc.wait(timeout)
+                    except subprocess.TimeoutExpired:  # pragma: no cover
+                        pass
         return self.proc.returncode
 
     def __enter__(self) -> "Child":
