@@ -101,3 +101,37 @@ def test_rendezvous_zero_config_race_exit_and_takeover(spawn):
     assert _seen(new, {"rd", *survivors}) >= {"rd", *survivors}
     for i in survivors:  # the others reconnected to the new holder and see the newcomer
         assert "rd" in _seen(kids[i], {"rd"}), f"{i} saw {kids[i].seen}"
+
+
+def test_a_plain_zenoh_peer_on_the_rendezvous_hears_couav(spawn):
+    """The recipe of docs/protocol.md: no couav code on the listening side, only zenoh + msgpack."""
+    import json
+
+    import msgpack
+    import zenoh
+
+    port = free_port()
+    env = {"COUAV_RENDEZVOUS": str(port)}
+    talker = spawn("mesh", LOCAL, "--id", "talker", env=env)
+    assert talker.expect("READY", timeout=15).split()[2] == "HOLDER"
+    conf = zenoh.Config.from_json5(json.dumps({
+        "mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+        "listen": {"endpoints": ["tcp/127.0.0.1:0"]}, "scouting": {"multicast": {"enabled": False}},
+    }))
+    got: list[tuple[str, dict]] = []
+    alive: list[str] = []
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber(
+            "couav/*/status", lambda s: got.append((str(s.key_expr), msgpack.unpackb(s.payload.to_bytes()))))
+        tokens = session.liveliness().declare_subscriber(
+            "couav/alive/*", lambda s: alive.append(str(s.key_expr)), history=True)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not (got and alive):
+            time.sleep(0.05)
+        sub.undeclare()
+        tokens.undeclare()
+    assert got and got[0][0] == "couav/talker/status"
+    body = got[0][1]
+    assert body["_k"] == "status" and body["_v"] == 1 and body["id"] == "talker" and -90 <= body["lat"] <= 90
+    assert alive == ["couav/alive/talker"]
+
