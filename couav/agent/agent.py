@@ -204,6 +204,8 @@ class Agent:
         bus.declare_liveliness(keys.alive(uid))
 
     async def _shutdown(self, tasks: list[asyncio.Task]) -> None:
+        self.queue.close("the agent is stopping")  # every queued command gets its final ack
+        await asyncio.sleep(0)  # let the queue report the running job
         tasks = tasks + list(self._immediate)
         for t in tasks:
             t.cancel()

@@ -235,9 +235,13 @@ def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
     r = g.bus.query_sync(keys.sync_msg("u1"), SyncMsg(info={"hello": [1, 2]}, t=time.time()), SyncMsgReply, 2.0)
     assert r[0].msg.ok and r[0].msg.info == {"hello": [1, 2]}
     f.takeoff(10)
-    g.send("goby", north=200, east=0)
+    running = g.send("goby", north=200, east=0)
+    queued = g.send("goby", north=0, east=10)
     g.status_where(lambda s: s.vy > 1.0, 20, "flying north")
     assert f.agent.stop(15) == 0
+    for cid in (running, queued):  # every command got its final word
+        a = g.final(cid, 5)
+        assert a.state == "failed" and "agent is stopping" in a.reason, a
     ev = g.event("agent_stopping", 5)
     assert "told to hold" in ev.message
     csv = next(f.record_dir.glob("u1-*.csv"))
