@@ -62,9 +62,13 @@ class Gps:
         self.velocity = np.full((self.n, 3), np.nan)
         self.fix_time = np.full(self.n, -np.inf)
         self.fixes = 0
+        self._next_due = -np.inf            # no receiver has a fix due before this time
+        self._none = np.zeros(self.n, dtype=bool)
 
     def update(self, t: float, true_position: np.ndarray, true_velocity: np.ndarray) -> np.ndarray:
         """Take the fixes due at time ``t``; returns the mask of vehicles that got a new fix."""
+        if t < self._next_due:
+            return self._none
         due = t - self.fix_time >= self.period - 1e-9
         if not due.any():
             return due
@@ -77,6 +81,7 @@ class Gps:
         self.velocity[k] = true_velocity[k] + self.vel_noise[k] * z[2]
         self.fix_time[k] = t
         self.fixes += 1
+        self._next_due = float(np.min(self.fix_time + self.period)) - 1e-9
         return due
 
     def series(self, t: np.ndarray, true_position: np.ndarray, true_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -101,6 +106,7 @@ class Gps:
             self.position, self.velocity = pos[-1].copy(), vel[-1].copy()
             self.fix_time[:] = t[-1]
             self.fixes += T
+            self._next_due = float(np.min(self.fix_time + self.period)) - 1e-9
         return pos, vel
 
 
