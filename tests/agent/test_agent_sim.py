@@ -271,3 +271,25 @@ def test_gps_loss_event_and_hold(fly):
     a = g.final(cid, 10)
     assert a.state == "failed" and "pre-empted by hold" in a.reason
     g.status_where(lambda s: not s.gps_ok, 5, "status reports the GPS loss")
+
+
+def test_mission_command_flies_every_waypoint(fly):
+    f = fly()
+    g = f.ground
+    home = home_of(g)
+    frame = LocalFrame(home)
+    f.takeoff(10)
+    pts = [(0, 20), (20, 20), (20, 0)]
+    items = [dict(zip(("lat", "lon"), (frame.point(e, n, 0).lat, frame.point(e, n, 0).lon)), alt=12.0)
+             for e, n in pts]
+    cid = g.send("mission", items=items)
+    assert g.final(cid, 60).state == "done", g.acks[-3:]
+    time.sleep(0.5)
+    with g.lock:
+        track = [enu(s, home) for _, s in g.status]
+    for e, n in pts:
+        assert min(math.hypot(x - e, y - n) for x, y, _ in track) < 2.5, (e, n)
+    g.send_raw({"cmd_id": "badmission", "kind": "mission",
+                "args": {"items": [{"lat": items[0]["lat"], "lon": items[0]["lon"], "alt": "high"}]}})
+    a = g.final("badmission", 5)
+    assert a.state == "rejected" and "args.items[0].alt" in a.reason
