@@ -1,0 +1,118 @@
+"""The agent's acceptance rules, with a scripted autopilot (no bus, no MAVLink: pure logic)."""
+
+import asyncio
+
+import pytest
+
+from couav.agent.agent import Agent, AgentConfig
+from couav.agent.autopilot import Autopilot, LinkLost, MissionProgress, Telemetry
+from couav.agent.commands import Hold
+from couav.agent.params import AgentParams, apply_param_set
+from couav.geo import GeoPoint, LocalFrame
+from couav.transport.messages import Command, Geofence, ParamSet
+
+HOME = GeoPoint(47.397742, 8.545594, 488.0)
+F = LocalFrame(HOME)
+
+
+class ScriptedAutopilot(Autopilot):
+    """Reports whatever telemetry the test sets; records the commands it is given."""
+
+    def __init__(self) -> None:
+        p = F.point(0, 0, 10)
+        self.tel = Telemetry(connected=True, vehicle_time_s=1.0, lat=p.lat, lon=p.lon, alt=p.alt, rel_alt=10.0,
+                             armed=True, in_air=True, mode="HOLD", battery_pct=80.0, gps_ok=True, home=HOME)
+        self.calls: list[tuple] = []
+        self.epoch = 1
+
+    async def connect(self, timeout_s=30.0): ...
+    async def close(self): ...
+    connected = property(lambda self: self.tel.connected)
+    link_epoch = property(lambda self: self.epoch)
+
+    async def link_changes(self):
+        await asyncio.Event().wait()
+        yield True
+
+    def telemetry(self):
+        return self.tel
+
+    async def _record(self, *call):
+        self.calls.append(call)
+
+    async def arm(self): await self._record("arm")
+    async def disarm(self): await self._record("disarm")
+    async def takeoff(self, rel_alt): await self._record("takeoff", rel_alt)
+    async def goto(self, lat, lon, alt, speed=None): await self._record("goto", lat, lon, alt, speed)
+    async def set_speed(self, speed): await self._record("set_speed", speed)
+    async def hold(self): await self._record("hold")
+    async def land(self): await self._record("land")
+    async def rtl(self): await self._record("rtl")
+    async def upload_mission(self, items): await self._record("upload", items)
+    async def start_mission(self): await self._record("start")
+    def mission_progress(self): return MissionProgress(0, 0)
+    async def get_param(self, name): return 0
+    async def set_param(self, name, value): await self._record("param", name, value)
+
+
+def make_agent(params=None):
+    ap = ScriptedAutopilot()
+    agent = Agent(AgentConfig("u1", "scripted://", params=params or AgentParams()), autopilot=ap)
+    acks = []
+    agent._ack = lambda cmd_id, state, reason="": acks.append((cmd_id, state, reason))
+    return agent, ap, acks
+
+
+def cmd(cid, kind, **args):
+    return Command(cmd_id=cid, kind=kind, args=args)
+
+
+def fenced():
+    return apply_param_set(AgentParams(), ParamSet(geofence=Geofence(shape="circle", lat=HOME.lat, lon=HOME.lon,
+                                                                      radius_m=100.0, ceiling_m=50.0)))
+
+
+def test_duplicate_cmd_id_never_runs_twice():
+    agent, ap, acks = make_agent()
+    agent._on_command("k", cmd("a1", "goby", north=5, east=0))
+    agent._on_command("k", cmd("a1", "goby", north=5, east=0))
+    assert acks[0] == ("a1", "accepted", "")
+    assert acks[1][1] == "rejected" and "duplicate cmd_id" in acks[1][2]
+    assert len(agent.queue) == 1
+
+
+def test_queued_gobys_are_checked_from_where_the_queue_leaves_the_uav():
+    agent, ap, acks = make_agent(fenced())
+    for i in range(3):
+        agent._on_command("k", cmd(f"g{i}", "goby", north=40, east=0))
+    states = [(cid, st) for cid, st, _ in acks]
+    assert states == [("g0", "accepted"), ("g1", "accepted"), ("g2", "rejected")]
+    assert "outside the geofence" in acks[2][2]  # the third would end 120 m north
+    # a hold does not inherit the plan: it is checked from where the UAV is
+    agent._on_command("k", cmd("h", "hold"))
+    assert acks[-1] == ("h", "accepted", "")
+
+
+def test_no_flight_on_a_critical_battery_and_nothing_while_the_link_is_down():
+    agent, ap, acks = make_agent()
+    ap.tel = ap.tel.with_(battery_pct=10.0)
+    agent.monitor.check(ap.tel, 0.0)
+    agent._on_command("k", cmd("t", "takeoff", alt=5))
+    agent._on_command("k", cmd("l", "land"))
+    assert acks[0][1] == "rejected" and "critical" in acks[0][2]
+    assert acks[1] == ("l", "accepted", "")
+    ap.tel = ap.tel.with_(connected=False)
+    agent._on_command("k", cmd("h", "hold"))
+    assert acks[2][1] == "rejected" and "link is down" in acks[2][2]
+
+
+def test_a_command_from_before_a_reconnection_is_not_flown():
+    agent, ap, acks = make_agent()
+
+    async def main():
+        with pytest.raises(LinkLost, match="not executed on the new link"):
+            await agent._run_command(Hold(), 0)  # accepted on epoch 0, the link is now on epoch 1
+        await agent._run_command(Hold(), 1)
+
+    asyncio.run(main())
+    assert ap.calls == [("hold",)]
