@@ -247,11 +247,12 @@ class MonitorState:
             u._vt0 = float(vt)
         if u._last_power is not None:
             dt = float(vt) - u._last_power[0]
-            if 0 < dt < 10:  # a clock jump or a long gap is not integrated
+            if 0 < dt < 10:
                 u.energy_flown_j += 0.5 * (p + u._last_power[1]) * dt
                 u.energy_series.append((float(vt) - u._vt0, u.energy_flown_j))
-            elif dt < 0:  # vehicle clock restarted
-                u._vt0 = float(vt)
+            elif dt != 0:  # a clock jump or a long gap is not integrated; the series' time goes on from here
+                last_x = u.energy_series[-1][0] if u.energy_series else 0.0
+                u._vt0 = float(vt) - last_x
         u._last_power = (float(vt), p)
 
     # ----------------------------------------------------------------- derived views

@@ -151,3 +151,84 @@ def fleet(tmp_path_factory):
     finally:
         for p in reversed(procs):
             p.stop()
+
+
+def _udp_base(n: int) -> int:
+    import socket
+
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + n < 65535:
+            return base
+    raise RuntimeError("no UDP port block")
+
+
+def start_sim_and_agents(tmp: Path, zenoh_port: int, n: int, speedup: float = 5.0) -> list[Proc]:
+    """`couav sim` with n vehicles and one `couav agent` per vehicle, on the monitor's bus."""
+    peer = tmp / "peer.toml"
+    peer.write_text(f'[bus]\nconnect = ["tcp/127.0.0.1:{zenoh_port}"]\nlisten = ["tcp/127.0.0.1:0"]\n'
+                    'rendezvous = "off"\n')
+    base = _udp_base(n)
+    procs = [Proc([sys.executable, "-m", "couav.cli.main", "sim", "--uavs", str(n), "--base-port", str(base),
+                   "--speedup", str(speedup)], tmp / "sim.log")]
+    try:
+        procs[0].wait_for(r"couav sim: \d+ vehicle", 30)
+        for i in range(1, n + 1):
+            procs.append(Proc([sys.executable, "-m", "couav.cli.main", "agent", "--id", f"uav{i}", "--autopilot",
+                               f"udpin://127.0.0.1:{base + i}", "--zenoh", str(peer)], tmp / f"agent{i}.log"))
+        for p in procs[1:]:
+            p.wait_for("connected to", 40)
+    except BaseException:
+        for p in reversed(procs):
+            p.stop()
+        raise
+    return procs
+
+
+def send_commands(zenoh_port: int, commands: list[tuple[str, str, dict]], timeout: float = 20.0) -> dict:
+    """Send Commands from a test-side bus session; wait for each one's final ack. cmd_id -> state."""
+    from couav.transport import Bus, BusConfig, keys
+    from couav.transport.messages import Ack, Command
+
+    bus = Bus(BusConfig.for_test(None, [zenoh_port]))
+    states: dict[str, str] = {}
+    try:
+        bus.subscribe(keys.all_acks(), Ack, lambda k, a: states.__setitem__(a.cmd_id, a.state))
+        time.sleep(0.5)
+        ids = []
+        for i, (uav, kind, args) in enumerate(commands):
+            cid = f"test.{kind}.{uav}.{i}"
+            ids.append(cid)
+            bus.put(keys.cmd(uav), Command(cmd_id=cid, kind=kind, args=args, t=time.time(), sender="test"))
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not all(states.get(c) in ("done", "rejected", "failed") for c in ids):
+            time.sleep(0.1)
+        return {c: states.get(c, "none") for c in ids}
+    finally:
+        bus.close()
+
+
+@pytest.fixture(scope="module")
+def real_fleet(tmp_path_factory):
+    """A monitor, `couav sim` with two vehicles and their agents, flying, and a GUI test application."""
+    tmp = tmp_path_factory.mktemp("monitor-real")
+    procs: list[Proc] = []
+    try:
+        mon = start_monitor(tmp)
+        procs.append(mon.proc)
+        procs += start_sim_and_agents(tmp, mon.zenoh_port, 2)
+        app = start_app(tmp, mon.zenoh_port)
+        procs.append(app)
+        mon.wait_state(lambda s: {u["id"] for u in s["uavs"] if not u["lost"] and u["gps_ok"]} == {"uav1", "uav2"}
+                       and "testapp" in s["gui"], 30, "both agents and the application on the monitor")
+        cmds = [(u, k, a) for u in ("uav1", "uav2") for k, a in (("arm", {}), ("takeoff", {"alt": 10.0}))]
+        states = send_commands(mon.zenoh_port, cmds, 40)
+        assert all(s == "done" for s in states.values()), states
+        moves = send_commands(mon.zenoh_port, [("uav1", "goby", {"north": 60.0, "east": 0.0, "speed": 3.0}),
+                                               ("uav2", "goby", {"north": 0.0, "east": 60.0, "speed": 3.0})], 1)
+        yield {"monitor": mon, "app": app, "tmp": tmp, "moves": moves}
+    finally:
+        for p in reversed(procs):
+            p.stop()

@@ -1,8 +1,10 @@
 """The page in headless Chromium (Debian's /usr/bin/chromium, driven by Playwright).
 
-The page loads with no console errors, shows the UAVs moving, a control sends a
-command that is acknowledged, a GUI-API button calls back into its application,
-and a bad task file lists every error. A screenshot is kept in artifacts/.
+With `couav sim` and one real `couav agent` per UAV: the page loads with no console
+errors, shows the UAVs flying, a control (with its confirmation) sends a command that
+the agent acknowledges, a GUI-API button calls back into its application process,
+and a bad task file lists every error with nothing sent. A screenshot is kept in
+artifacts/monitor.png.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ ARTIFACTS = REPO / "artifacts"
 
 
 @pytest.fixture(scope="module")
-def page(fleet, tmp_path_factory):
+def page(real_fleet, tmp_path_factory):
     sync_api = pytest.importorskip("playwright.sync_api")
     if not shutil.which(CHROMIUM):
         pytest.fail(f"{CHROMIUM} is missing: run scripts/ensure-chromium.sh (make test does)")
@@ -40,7 +42,7 @@ def page(fleet, tmp_path_factory):
             errors: list[str] = []
             pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             pg.on("pageerror", lambda e: errors.append(str(e)))
-            pg.goto(fleet["monitor"].url)
+            pg.goto(real_fleet["monitor"].url)
             pg.wait_for_selector("#fleet tbody tr[data-id=uav2]", timeout=15000)
             pg.errors = errors  # type: ignore[attr-defined]
             yield pg
@@ -53,10 +55,10 @@ def test_page_loads_without_console_errors_and_shows_moving_uavs(page):
     rows = page.locator("#fleet tbody tr")
     assert rows.count() >= 2
     assert page.locator("#fleet tbody tr[data-id=uav1] td").nth(1).inner_text() in ("MISSION", "HOLD")
+    page.wait_for_function("() => S.uavs.every(u => u.in_air && u.rel_alt > 8)", timeout=15000)
     e0 = page.evaluate("() => S.uavs.find(u => u.id === 'uav2').east")
-    page.wait_for_timeout(800)
-    e1 = page.evaluate("() => S.uavs.find(u => u.id === 'uav2').east")
-    assert abs(e1 - e0) > 0.5, "the page must show the UAV moving"
+    page.wait_for_function(f"() => Math.abs(S.uavs.find(u => u.id === 'uav2').east - {e0}) > 2", timeout=15000)
+    assert page.evaluate("() => S.uavs.find(u => u.id === 'uav1').trail.length") > 5
     # the map canvas was drawn (not blank)
     drawn = page.evaluate("""() => { const c = document.querySelector('#map'); const g = c.getContext('2d');
         const d = g.getImageData(0, 0, c.width, c.height).data; let n = 0;
@@ -65,36 +67,39 @@ def test_page_loads_without_console_errors_and_shows_moving_uavs(page):
     assert page.errors == [], page.errors
 
 
-def test_control_asks_for_confirmation_and_shows_the_ack(page, fleet):
-    fakes = fleet["fakes"]
-    before = len(fakes.matching(r"^cmd uav2 rtl"))
-    page.click("#fleet tbody tr[data-id=uav2] button[data-cmd=rtl]")
+def test_control_asks_for_confirmation_and_the_agent_acknowledges(page, real_fleet):
+    mon = real_fleet["monitor"]
+    mine = lambda: [a for a in mon.get("/api/state")["acks"] if a["cmd_id"].startswith("monitor-")]  # noqa: E731
+    n_acks = len(mine())
+    page.click("#fleet tbody tr[data-id=uav2] button[data-cmd=hold]")
     page.wait_for_selector("#modal:not(.hidden)")
     page.click("#modal-cancel")
-    page.wait_for_timeout(300)
-    assert len(fakes.matching(r"^cmd uav2 rtl")) == before, "cancelled: nothing sent"
-    page.click("#fleet tbody tr[data-id=uav2] button[data-cmd=rtl]")
+    page.wait_for_timeout(500)
+    assert len(mine()) == n_acks, "cancelled: nothing sent, nothing acknowledged"
+    page.click("#fleet tbody tr[data-id=uav2] button[data-cmd=hold]")
     page.wait_for_selector("#modal:not(.hidden)")
     page.click("#modal-ok")
-    page.wait_for_selector(".toast:has-text('uav2: rtl done')", timeout=8000)
-    fakes.wait_for(r"^cmd uav2 rtl")
-    page.wait_for_selector("#acks li.ack-done:has-text('uav2')", timeout=5000)
+    page.wait_for_selector(".toast:has-text('uav2: hold accepted'), .toast:has-text('uav2: hold done')", timeout=8000)
+    page.wait_for_selector("#acks li.ack-done:has-text('uav2')", timeout=10000)
+    s = mon.wait_state(lambda s: next(u for u in s["uavs"] if u["id"] == "uav2")["speed"] < 0.5, 15, "uav2 holding")
+    assert next(u for u in s["uavs"] if u["id"] == "uav2")["mode"] == "HOLD"
 
 
-def test_gui_api_button_calls_back_into_the_application(page, fleet):
+def test_gui_api_button_calls_back_into_the_application(page, real_fleet):
     page.wait_for_selector("#app-testapp #w-testapp-go", timeout=10000)
     page.fill("#w-testapp-count", "5")
     page.select_option("#w-testapp-mode", "fast")
     page.click("#w-testapp-go")
     page.wait_for_selector(".toast:has-text('testapp: made 5 marks')", timeout=8000)
-    fleet["app"].wait_for(r"clicked count=5 mode=fast note=hello")
+    real_fleet["app"].wait_for(r"clicked count=5 mode=fast note=hello")
     page.wait_for_selector("#w-testapp-result:has-text('count=5')", timeout=5000)
 
 
-def test_bad_task_file_lists_every_error(page, fleet, tmp_path):
+def test_bad_task_file_lists_every_error(page, real_fleet, tmp_path):
+    mon = real_fleet["monitor"]
     f = tmp_path / "bad.json"
     f.write_text(json.dumps(BAD_TASK))
-    before = len(fleet["fakes"].matching(r"^cmd "))
+    before = [a for a in mon.get("/api/state")["acks"] if a["cmd_id"].startswith("monitor-")]
     page.set_input_files("#task-file", str(f))
     page.wait_for_selector("#task-problems li", timeout=8000)
     items = page.locator("#task-problems li").all_inner_texts()
@@ -102,7 +107,9 @@ def test_bad_task_file_lists_every_error(page, fleet, tmp_path):
     page.click("#start-btn")  # validation fails again, so no confirmation and nothing sent
     page.wait_for_timeout(800)
     assert page.locator("#modal:not(.hidden)").count() == 0
-    assert len(fleet["fakes"].matching(r"^cmd ")) == before
+    s = mon.get("/api/state")
+    assert [a for a in s["acks"] if a["cmd_id"].startswith("monitor-")] == before, "nothing was sent"
+    assert all(u["step"] is None for u in s["uavs"])
 
 
 def test_screenshot_artifact(page):

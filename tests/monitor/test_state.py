@@ -128,3 +128,15 @@ def test_plan_document_reports_every_problem():
     good = PlanView(name="p", origin=HOME, routes=(RouteView("a", ((0, 0, 1), (1, 1, 1)), (0.0, 2.0), 5.0),),
                     targets=((1.0, 2.0),), geofence=((0, 0), (1, 0), (1, 1)), comm_range_m=40.0)
     assert PlanView.from_json(good.to_json()) == good
+
+
+def test_energy_series_survives_a_vehicle_clock_jump():
+    s = MonitorState(MonitorConfig())
+    for vt in (0.0, 1.0, 2.0):
+        s.on_status(at("a", 0, 0, vt=vt))
+    s.on_status(at("a", 0, 0, vt=0.5))  # the agent switched to the autopilot's clock
+    s.on_status(at("a", 0, 0, vt=1.5))
+    series = s.to_json()["uavs"][0]["energy_series"]
+    xs = [x for x, _ in series]
+    assert xs == sorted(xs) and xs[-1] == pytest.approx(3.0)
+    assert s.uavs["a"].energy_flown_j == pytest.approx(3 * 160.0)  # the jump itself is not integrated
