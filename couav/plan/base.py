@@ -25,6 +25,8 @@ class Planner(ABC):
     name: str = ""
     #: planners that implement the paper literally may return plans the verifier rejects
     may_violate: bool = False
+    #: (routes, verification) when the planner already verified the routes it returned
+    verified = None
 
     @abstractmethod
     def routes(self, problem: Problem) -> TimedRoutes:
@@ -66,7 +68,8 @@ def plan(problem: Problem, algo: str = "best", *, require_verified: bool = True)
     t0 = time.perf_counter()
     routes = planner.routes(problem)
     seconds = time.perf_counter() - t0
-    verification = verify(problem, routes)
+    done = getattr(planner, "verified", None)  # a planner that verified its own answer
+    verification = done[1] if done is not None and done[0] is routes else verify(problem, routes)
     if require_verified and not verification.ok:
         raise PlanningFailed(f"{algo}: {verification.summary()}")
     lb = lower_bound(problem)

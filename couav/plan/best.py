@@ -10,11 +10,14 @@
    of the mission time). Links that hold at both ends of a synchronised step
    hold along it, so the plan is connected at every moment.
 4. Repeat 2-3 with the centre taken from the solution, keep the best.
+5. Polish (n <= 60): one pass of local search handing each target to the
+   next-nearest UAV, kept when the longest route shrinks.
 
 Pairwise mode may also split the fleet into pairs (a triple if m is odd),
 each pair taking the targets of one sector around the depot.
-The result is verified before it is offered; the greedy and PSA plans are
-candidates too, so ``best`` is never worse than the baselines.
+Candidates are verified shortest first and the first that passes is offered;
+the greedy (n <= 300; above, only as a fallback) and PSA plans are candidates
+too, so ``best`` is never worse than the baselines it computed.
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ from couav.plan.sweep import best_sweep
 from couav.plan.tour import visiting_order
 from couav.plan.verifier import verify
 
-TOUR_MAX_POINTS = 300  # LKH on a dense matrix takes ~25 s at n = 1000; sweeps win there anyway
+SMALL = 300  # above this, greedy is computed only as a fallback
+TOUR_MAX_POINTS = 200  # LKH on a dense matrix takes ~25 s at n = 1000; sweeps win there anyway
+POLISH_MAX_POINTS = 60  # owner local search costs one SOCP per target and pass
 RANGE_MARGIN = 1e-6  # relative: stations plan links this much inside the range
 REACH_FACTOR = 0.9  # owners are planned within 0.9 * tolerance of their target
 
@@ -93,7 +98,36 @@ class ChainSolver:
                            self.end, time_weight=0.0, n_uavs=1).stations[:, 0, :]
         return c
 
-    def plan(self, targets: np.ndarray, iterations: int = 3) -> np.ndarray:
+    def length(self, st: np.ndarray) -> float:
+        return float(np.linalg.norm(np.diff(st, axis=0), axis=2).sum(axis=0).max())
+
+    def polish(self, targets: np.ndarray, st: np.ndarray, passes: int) -> np.ndarray:
+        """Local search on owners: hand each target to the next-nearest UAV, keep it if shorter."""
+        lead = 0 if self.starts is None else 1
+        if self.m == 1 or passes <= 0:
+            return st
+        at = st[lead:lead + len(targets)]
+        owner = np.argmin(np.linalg.norm(at - targets[:, None, :], axis=2), axis=1)
+        best = self.length(st)
+        for _ in range(passes):
+            improved = False
+            for k in range(len(targets)):
+                d = np.linalg.norm(st[lead + k] - targets[k], axis=1)
+                d[owner[k]] = np.inf
+                trial = owner.copy()
+                trial[k] = int(np.argmin(d))
+                try:
+                    cand = self.solve(targets, trial)
+                except PlanningFailed:
+                    continue
+                length = self.length(cand)
+                if length < best - 1e-6:
+                    best, owner, st, improved = length, trial, cand, True
+            if not improved:
+                break
+        return st
+
+    def plan(self, targets: np.ndarray, iterations: int = 3, polish_passes: int = 0) -> np.ndarray:
         m, w = self.m, self.p.comm_range
         lead = 0 if self.starts is None else 1
         if m == 1:
@@ -112,7 +146,7 @@ class ChainSolver:
             if length < best_len:
                 best, best_len = st, length
             centre = st.mean(axis=1)
-        return best
+        return self.polish(targets, best, polish_passes)
 
 
 def _sectors(points: np.ndarray, depot: np.ndarray, groups: int) -> list[np.ndarray]:
@@ -126,6 +160,7 @@ def _sectors(points: np.ndarray, depot: np.ndarray, groups: int) -> list[np.ndar
 class BestPlanner(Planner):
     time_weight = 0.05
     iterations = 3
+    polish_passes = 1
 
     def __init__(self) -> None:
         self._notes: dict = {}
@@ -134,24 +169,30 @@ class BestPlanner(Planner):
         return self._notes
 
     def routes(self, problem: Problem) -> TimedRoutes:
-        candidates: list[tuple[str, TimedRoutes]] = []
+        proposals: list[tuple[str, TimedRoutes]] = []
         why: list[str] = []
         for name, make in self._candidates(problem):
             try:
-                r = make()
+                proposals.append((name, make()))
             except PlanningFailed as e:
                 why.append(f"{name}: {e}")
-                continue
+        # verify the shortest first; the first that passes wins
+        proposals.sort(key=lambda c: (c[1].longest_m, c[1].duration_s))
+        for name, r in self._with_fallback(problem, proposals):
             v = verify(problem, r)
             if v.ok:
-                candidates.append((name, r))
-            else:
-                why.append(f"{name}: {v.summary()}")
-        if not candidates:
-            raise PlanningFailed("best: no candidate plan passed the verifier (" + "; ".join(why) + ")")
-        name, routes = min(candidates, key=lambda c: (c[1].longest_m, c[1].duration_s))
-        self._notes = {"chosen": name, "candidates": {n: round(r.longest_m, 3) for n, r in candidates}}
-        return routes
+                self.verified = (r, v)
+                self._notes = {"chosen": name, "candidates": {n: round(c.longest_m, 3) for n, c in proposals}}
+                return r
+            why.append(f"{name}: {v.summary()}")
+        raise PlanningFailed("best: no candidate plan passed the verifier (" + "; ".join(why) + ")")
+
+    def _with_fallback(self, problem: Problem, proposals):
+        yield from proposals
+        if not any(n == "greedy" for n, _ in proposals):
+            from couav.plan.greedy import GreedyPlanner  # only if all else failed: slow for large n
+
+            yield "greedy", GreedyPlanner().routes(problem)
 
     def _candidates(self, problem: Problem):
         if problem.n_points <= TOUR_MAX_POINTS:
@@ -162,7 +203,8 @@ class BestPlanner(Planner):
             yield "pairs-sectors", lambda: self._pairs(problem)
         from couav.plan.greedy import GreedyPlanner
         from couav.plan.psa import PSAPlanner
-        yield "greedy", lambda: GreedyPlanner().routes(problem)
+        if problem.n_points <= SMALL:
+            yield "greedy", lambda: GreedyPlanner().routes(problem)
         yield "psa", lambda: PSAPlanner().routes(problem)
 
     def _group_stations(self, problem: Problem, uavs: list[int], points: np.ndarray, pairwise: bool) -> np.ndarray:
@@ -182,7 +224,9 @@ class BestPlanner(Planner):
         closed = problem.return_to_depot and problem.starts_at_depot
         order = visiting_order(points, origin, closed)
         solver = ChainSolver(problem, uavs, starts, links, self.time_weight)
-        return solver.plan(points[order], self.iterations)
+        passes = self.polish_passes if len(points) <= POLISH_MAX_POINTS else 0
+        iterations = self.iterations if len(points) <= 100 else 1
+        return solver.plan(points[order], iterations, passes)
 
     def _chain_tour(self, problem: Problem) -> TimedRoutes:
         st = self._group_stations(problem, list(range(problem.n_uavs)), problem.points, False)

@@ -63,23 +63,19 @@ def sweep_stations(problem: Problem, axis: int, reverse_lanes: bool, reverse_fir
             mine = mine[np.argsort(pts[mine, 0])]
             wanted.append((pts[mine, 0], pts[mine, 1]) if len(mine) else (np.array([lo[0]]), np.array([centres[j]])))
 
-        held = centres.copy()
-
-        def desired(x: float) -> np.ndarray:
-            if narrow:
-                return np.array([np.interp(x, xs, ys) for xs, ys in wanted])
-            return held.copy()
-
-        y = desired(start)
+        order = np.argsort(pts[idx, 0] * (1 if forward else -1), kind="stable")
+        xs_all = np.concatenate([[start], pts[idx[order], 0], [end]])
+        if narrow:  # straight from one own target to the next: one interpolation per UAV
+            want = np.column_stack([np.interp(xs_all, xs, ys) for xs, ys in wanted])
+        y = want[0].copy() if narrow else centres.copy()
         _pull(y, 0, s)
         stations.append(np.column_stack([np.full(m, start), y]))
-        order = np.argsort(pts[idx, 0] * (1 if forward else -1), kind="stable")
-        for i, j in zip(idx[order], owner[order]):
+        for k, (i, j) in enumerate(zip(idx[order], owner[order]), start=1):
             a, c = pts[i]
-            y = desired(a)
+            if narrow:
+                y = want[k].copy()
             y[j] = c
             _pull(y, int(j), s)
-            held[:] = y
             stations.append(np.column_stack([np.full(m, a), y.copy()]))
         stations.append(np.column_stack([np.full(m, end), y.copy()]))
         forward = not forward
