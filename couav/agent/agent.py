@@ -126,6 +126,7 @@ class Agent:
         self._step: int | None = None
         self._monitor_seq = 0
         self._last_tel = Telemetry()
+        self._target: GeoPoint | None = None  # where the UAV is commanded to now
         self._last_status: Status | None = None
         self.status_count = 0
         self._immediate: set[asyncio.Future] = set()
@@ -253,7 +254,7 @@ class Agent:
         tel = self.autopilot.telemetry()
         now = time.monotonic()
         self.monitor.note_peers(len(self._peers), now)
-        for f in self.monitor.check(tel, now):
+        for f in self.monitor.check(tel, now, self._target):
             self._react(f)
         self._last_tel = tel
         status = self._status(tel, now)
@@ -284,6 +285,7 @@ class Agent:
         )
 
     def _on_commanded(self, target: GeoPoint | None, speed: float | None) -> None:
+        self._target = target
         if self.recorder is not None:
             self.recorder.command(target, speed if speed is not None else self.flight.cruise_speed)
 
@@ -332,7 +334,7 @@ class Agent:
 
     def _tick_link(self, tel: Telemetry, up: bool) -> None:
         # The status loop catches the change within one period too; this reacts at once.
-        for f in self.monitor.check(tel, time.monotonic()):
+        for f in self.monitor.check(tel, time.monotonic(), self._target):
             self._react(f)
 
     # ---- bus callbacks (all on the event loop) ---------------------------------------------

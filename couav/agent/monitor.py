@@ -26,7 +26,7 @@ from typing import Any
 from couav.agent.autopilot import Telemetry
 from couav.agent.params import AgentParams
 from couav.agent.queue import CRITICAL, OPERATOR, SAFETY
-from couav.geo import LocalFrame
+from couav.geo import GeoPoint, LocalFrame
 
 BATTERY_HYSTERESIS_PCT = 5.0
 LOOKAHEAD_S = 1.0  # "heading out of the fence within the next second at current velocity"
@@ -84,14 +84,16 @@ class ExceptionMonitor:
         return self._battery_critical
 
     # ---- the check ---------------------------------------------------------------------
-    def check(self, tel: Telemetry, now: float) -> list[Finding]:
+    def check(self, tel: Telemetry, now: float, target: GeoPoint | None = None) -> list[Finding]:
+        """Findings for snapshot ``tel`` at monotonic time ``now``; ``target`` is where the UAV is
+        commanded to (a UAV stopping at a target inside the fence is not heading out of it)."""
         out: list[Finding] = []
         self._autopilot_link(tel, out)
         if not tel.connected:
             return out  # the rest would judge stale values
         self._battery(tel, out)
         self._gps(tel, out)
-        self._geofence(tel, out)
+        self._geofence(tel, target, out)
         self._link(tel, now, out)
         return out
 
@@ -144,7 +146,7 @@ class ExceptionMonitor:
                                "GPS position lost" + (": holding" if tel.in_air else ""), where,
                                action="hold" if tel.in_air else None, rank=SAFETY))
 
-    def _geofence(self, tel: Telemetry, out: list[Finding]) -> None:
+    def _geofence(self, tel: Telemetry, target: GeoPoint | None, out: list[Finding]) -> None:
         fence = self.params.geofence
         if fence is None or not tel.has_position or not tel.gps_ok or not tel.in_air:
             return
@@ -174,6 +176,12 @@ class ExceptionMonitor:
             self._outside = False
             out.append(Finding("geofence_inside", "info", "back inside the geofence", where))
         heading_out = ahead_margin < 0 or ahead_above > 0
+        if heading_out and target is not None and fence.contains(target.lat, target.lon, target.alt - (tel.alt - tel.rel_alt)):
+            # flying to a target inside the fence and about to stop there: not leaving
+            e, n, u = LocalFrame(tel.position).to_enu(target.lat, target.lon, target.alt)
+            to_go = math.sqrt(e * e + n * n + u * u)
+            speed = math.sqrt(tel.vx ** 2 + tel.vy ** 2 + tel.vz ** 2)
+            heading_out = to_go > speed * LOOKAHEAD_S + self.params.acceptance_radius_m
         if heading_out and not outside and not self._predicted and not self._outside:
             self._predicted = True
             out.append(Finding("geofence_predicted", "warning",

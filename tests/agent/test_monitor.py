@@ -115,3 +115,13 @@ def test_gps_lost_holds_and_autopilot_link():
     assert kinds(f) == ["autopilot_link_lost"] and f[0].action == "drop"
     f = m.check(flying(), 0.5)
     assert kinds(f) == ["autopilot_link_restored"] and f[0].action == "hold"
+
+
+def test_stopping_at_a_target_near_the_edge_is_not_heading_out():
+    m = ExceptionMonitor(fenced(), 0.0)
+    m.note_ground_heartbeat(0.0)
+    near_edge = F.point(0, 97, 20)
+    assert m.check(flying(n=94.0, vy=4.0), 0.1, target=near_edge) == []  # 3 m to go at 4 m/s: it stops there
+    far_out = F.point(0, 150, 20)
+    f = m.check(flying(n=94.0, vy=8.0), 0.2, target=far_out)
+    assert kinds(f) == ["geofence_predicted"]
