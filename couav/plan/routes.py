@@ -8,10 +8,14 @@ waypoint a UAV holds its first position, after its last it holds the last.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from couav.errors import ValidationError
+
+if TYPE_CHECKING:
+    from couav.plan.verifier import Verification
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,7 +123,7 @@ class Plan:
 
     algo: str
     routes: TimedRoutes
-    verification: "object"
+    verification: "Verification"
     lower_bound_m: float
     seconds: float = 0.0
     notes: dict = field(default_factory=dict)
