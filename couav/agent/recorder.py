@@ -47,7 +47,11 @@ class FlightRecorder:
         self._speed: float | None = None
         self._events = None
         self._pending_target: GeoPoint | None = None
-        self.name = f"{uav_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+        stamp = f"{uav_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+        self.name, n = stamp, 1
+        while (self.dir / f"{self.name}.csv").exists() or (self.dir / f"{self.name}.events.jsonl").exists():
+            n += 1  # an agent restarted within the same second: never overwrite a record
+            self.name = f"{stamp}-{n}"
 
     @property
     def path(self) -> Path:

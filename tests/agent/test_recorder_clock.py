@@ -53,3 +53,13 @@ def test_vehicle_clock_rate_and_reboot():
     assert c.now(10.0) == pytest.approx(130.0 + 10.0 * c.MAX_EXTRAPOLATE_S)  # stale: stops advancing
     c.observe(1.0, 3.2, "GLOBAL_POSITION_INT")  # autopilot rebooted
     assert c.now(3.2) == pytest.approx(1.0)
+
+
+def test_a_restarted_agent_never_overwrites_a_record(tmp_path):
+    a = FlightRecorder(tmp_path, "u1")
+    a.write(tel(1.0))
+    a.close()
+    b = FlightRecorder(tmp_path, "u1")
+    b.write(tel(2.0))
+    b.close()
+    assert a.path != b.path and a.path.exists() and b.path.exists()
