@@ -100,11 +100,13 @@ def _check_scalar_meta(value: Any, meta: dict, path: str) -> None:
 
 
 def _free_data(value: Any, path: str, depth: int = 0) -> Any:
-    """Free-form msgpack-able data: str-keyed maps, lists, str, int, finite float, bool, None."""
+    """Free-form msgpack-able data: str-keyed maps, lists, str, bytes, int, finite float, bool, None."""
     if depth > MAX_DEPTH:
         raise _Fail(path, f"nested deeper than {MAX_DEPTH}")
-    if value is None or isinstance(value, (bool, str)):
+    if value is None or isinstance(value, (bool, str, bytes)):
         return value
+    if isinstance(value, (bytearray, memoryview)):
+        return bytes(value)
     if isinstance(value, int):
         if not -(2**63) <= value < 2**64:
             raise _Fail(path, "integer out of 64-bit range")

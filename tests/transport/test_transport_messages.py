@@ -23,7 +23,7 @@ from couav.transport.keys import ID_PATTERN, RESERVED
 ids = st.from_regex(ID_PATTERN, fullmatch=True).filter(lambda s: s not in RESERVED)
 free_data = st.recursive(
     st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.floats(allow_nan=False, allow_infinity=False)
-    | st.text(max_size=20),
+    | st.text(max_size=20) | st.binary(max_size=8),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
     max_leaves=12,
 )
