@@ -44,9 +44,6 @@ class Flight:
     def cruise_speed(self) -> float:
         return self.speed if self.speed is not None else self.params.default_speed
 
-    def home(self) -> GeoPoint | None:
-        return self.ap.telemetry().home
-
     # ---- waiting ----------------------------------------------------------------------------
     async def wait_until(self, done: Callable[[Telemetry], bool], vehicle_s: float, what: str) -> Telemetry:
         """Poll telemetry until ``done``; :class:`CouavTimeout` after ``vehicle_s`` on the vehicle's clock."""
@@ -100,7 +97,7 @@ class Flight:
             raise AutopilotError("takeoff refused: no home position / GPS fix yet")
         c.check_target(a, tel.position, home, self.params)
         if tel.in_air:  # already flying: a take-off to an altitude is a climb or descent where it is
-            await self._fly_to(GeoPoint(tel.lat, tel.lon, home.alt + a.alt), None, "takeoff (in the air)")
+            await self.fly_to(GeoPoint(tel.lat, tel.lon, home.alt + a.alt), None, "takeoff (in the air)")
             return
         self._on_command(GeoPoint(tel.lat, tel.lon, home.alt + a.alt), None)
         if not tel.armed:
@@ -113,12 +110,12 @@ class Flight:
     async def _do_goto(self, a: c.Goto) -> None:
         tel = self._flying("goto")
         target = c.check_target(a, tel.position, tel.home, self.params)
-        await self._fly_to(target, a.speed, "goto")
+        await self.fly_to(target, a.speed, "goto")
 
     async def _do_goby(self, a: c.Goby) -> None:
         tel = self._flying("goby")
         target = c.check_target(a, tel.position, tel.home, self.params)
-        await self._fly_to(target, a.speed, "goby")
+        await self.fly_to(target, a.speed, "goby")
 
     async def _do_set_speed(self, a: c.SetSpeed) -> None:
         self.speed = a.speed
@@ -165,6 +162,7 @@ class Flight:
         c.check_target(a, tel.position, tel.home, self.params)
         items = [MissionItem(w.lat, w.lon, w.alt, w.speed, w.hold_s) for w in a.items]
         await self.ap.upload_mission(items)
+        await self.ap.set_speed(self.cruise_speed)  # legs without a speed of their own fly at the cruise speed
         self._on_command(GeoPoint(items[0].lat, items[0].lon, tel.home.alt + items[0].rel_alt), None)
         await self.ap.start_mission()
         legs = 0.0
@@ -179,10 +177,10 @@ class Flight:
         def progressed(t: Telemetry) -> bool:
             pr = self.ap.mission_progress()
             if pr.current != last[0] and 0 <= pr.current < len(items):
-                last[0] = pr.current
+                last[0] = pr.current  # seen running: a "finished" left over from an earlier mission no longer counts
                 w = items[pr.current]
                 self._on_command(GeoPoint(w.lat, w.lon, tel.home.alt + w.rel_alt), w.speed)
-            return pr.finished
+            return last[0] >= 0 and pr.finished
 
         await self.wait_until(progressed, 3.0 * legs / max(self.cruise_speed, MIN_SPEED_FOR_ETA) + 60.0, "mission")
 
@@ -199,10 +197,7 @@ class Flight:
         return tel
 
     async def fly_to(self, target: GeoPoint, speed: float | None, what: str) -> None:
-        """Fly straight to ``target`` (AMSL) and hover there."""
-        await self._fly_to(target, speed, what)
-
-    async def _fly_to(self, target: GeoPoint, speed: float | None, what: str) -> None:
+        """Fly straight to ``target`` (AMSL) and hover there; no fence check (callers check)."""
         speed = speed if speed is not None else self.cruise_speed
         tel = self.ap.telemetry()
         frame = LocalFrame(target)
