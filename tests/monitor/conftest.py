@@ -226,8 +226,9 @@ def real_fleet(tmp_path_factory):
         cmds = [(u, k, a) for u in ("uav1", "uav2") for k, a in (("arm", {}), ("takeoff", {"alt": 10.0}))]
         states = send_commands(mon.zenoh_port, cmds, 40)
         assert all(s == "done" for s in states.values()), states
-        moves = send_commands(mon.zenoh_port, [("uav1", "goby", {"north": 60.0, "east": 0.0, "speed": 3.0}),
-                                               ("uav2", "goby", {"north": 0.0, "east": 60.0, "speed": 3.0})], 1)
+        # slow, long legs (100 s of vehicle time, 20 s at 5x) so the UAVs are still flying when the page looks
+        moves = send_commands(mon.zenoh_port, [("uav1", "goby", {"north": 150.0, "east": 0.0, "speed": 1.5}),
+                                               ("uav2", "goby", {"north": 0.0, "east": 150.0, "speed": 1.5})], 1)
         yield {"monitor": mon, "app": app, "tmp": tmp, "moves": moves}
     finally:
         for p in reversed(procs):

@@ -57,7 +57,9 @@ def test_page_loads_without_console_errors_and_shows_moving_uavs(page):
     assert page.locator("#fleet tbody tr[data-id=uav1] td").nth(1).inner_text() in ("MISSION", "HOLD")
     page.wait_for_function("() => S.uavs.every(u => u.in_air && u.rel_alt > 8)", timeout=15000)
     e0 = page.evaluate("() => S.uavs.find(u => u.id === 'uav2').east")
-    page.wait_for_function(f"() => Math.abs(S.uavs.find(u => u.id === 'uav2').east - {e0}) > 2", timeout=15000)
+    page.wait_for_timeout(1500)
+    e1 = page.evaluate("() => S.uavs.find(u => u.id === 'uav2').east")
+    assert abs(e1 - e0) > 1.0, f"the page must show uav2 flying east: {e0} -> {e1}"
     assert page.evaluate("() => S.uavs.find(u => u.id === 'uav1').trail.length") > 5
     # the map canvas was drawn (not blank)
     drawn = page.evaluate("""() => { const c = document.querySelector('#map'); const g = c.getContext('2d');
