@@ -106,3 +106,30 @@ def test_set_autopilot_param():
     with pytest.raises(ValidationError) as e:
         c.parse_action("set_autopilot_param", {"name": "sim bat; rm", "value": "x"}, P)
     assert {p.path for p in e.value.problems} == {"args.name", "args.value"}
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+                       lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+                       max_leaves=8)
+
+
+@settings(max_examples=300, deadline=None)
+@given(kind=st.sampled_from(sorted(c._SCHEMA)) | st.text(max_size=10),
+       args=st.dictionaries(st.sampled_from(["lat", "lon", "alt", "north", "east", "up", "speed", "hold_s", "items",
+                                             "name", "value", "x"]), _values, max_size=5))
+def test_any_input_is_an_action_or_a_validation_error(kind, args):
+    try:
+        action = c.parse_action(kind, args, FENCED)
+    except ValidationError as e:
+        assert e.problems and all(p.message for p in e.problems)
+        return
+    for name in ("lat", "lon", "alt", "north", "east", "up", "speed", "hold_s"):
+        v = getattr(action, name, None)
+        assert v is None or math.isfinite(v)
+    if action.kind in ("goto", "goby", "takeoff"):
+        try:
+            c.check_target(action, HOME, HOME, FENCED)
+        except ValidationError:
+            pass
