@@ -40,6 +40,7 @@ R = TypeVar("R")
 
 _OPEN_BUSES: "set[Bus]" = set()  # strong refs: an unreferenced open Bus still has live callbacks
 _PRIORITY = {"normal": zenoh.Priority.DATA, "high": zenoh.Priority.INTERACTIVE_HIGH}
+_MAX_REJECT_KEYS = 10_000
 
 
 def _close_all() -> None:
@@ -295,24 +296,43 @@ class Bus:
     def _reject(self, key: str, err: DecodeError) -> None:
         reason = _reason(err)
         with self._lock:
-            self.rejected[(key, reason)] += 1
-            first = (key, reason) not in self._warned
-            self._warned.add((key, reason))
+            # bounded: a sender spraying random keys must not grow the counter without end
+            slot = (key, reason) if len(self.rejected) < _MAX_REJECT_KEYS or (key, reason) in self.rejected \
+                else ("*", reason)
+            self.rejected[slot] += 1
+            first = slot not in self._warned
+            self._warned.add(slot)
         log.log(logging.WARNING if first else logging.DEBUG, "rejected payload on %s: %s", key, err)
 
     @property
     def rejected_total(self) -> int:
         return sum(self.rejected.values())
 
+    def _callback_failed(self, fn: Any, exc: BaseException) -> None:
+        with self._lock:
+            self.callback_errors += 1
+        log.error("callback %r failed", fn, exc_info=exc)
+
     def _call(self, fn: Callable[..., Any], *args: Any) -> None:
         try:
             result = fn(*args)
-            if inspect.isawaitable(result):
-                asyncio.ensure_future(result)
-        except Exception:
-            with self._lock:
-                self.callback_errors += 1
-            log.exception("callback %r failed", fn)
+        except Exception as e:
+            self._callback_failed(fn, e)
+            return
+        if inspect.isawaitable(result):  # an async callback: run it as a task on this loop
+            try:
+                task = asyncio.ensure_future(result)
+            except RuntimeError as e:  # no loop on this (Zenoh) thread
+                if inspect.iscoroutine(result):
+                    result.close()
+                self._callback_failed(fn, TransportError(f"an async callback needs loop= ({e})"))
+                return
+
+            def done(t: asyncio.Future) -> None:
+                if not t.cancelled() and t.exception() is not None:
+                    self._callback_failed(fn, t.exception())  # type: ignore[arg-type]
+
+            task.add_done_callback(done)
 
     def _dispatcher(self, callback: Callable[..., Any], loop: asyncio.AbstractEventLoop | None) -> Callable[..., None]:
         if loop is None:

@@ -85,3 +85,33 @@ def test_async_context_manager_and_stream_between_two_sessions():
 
     key, ev = asyncio.run(run())
     assert key == "couav/uav1/event" and ev.kind == "battery_low" and ev.data == {"pct": 9.5}
+
+
+def test_async_callbacks_run_on_the_loop_and_their_errors_are_counted():
+    port = free_port()
+
+    async def run():
+        loop = asyncio.get_running_loop()
+        seen: list[int] = []
+        async with Bus(BusConfig.for_test(port)) as rx, Bus(BusConfig.for_test(None, [port])) as tx:
+            async def on_status(key, s):
+                await asyncio.sleep(0)
+                seen.append(s.queue_len)
+                if s.queue_len == 1:
+                    raise ValueError("async bug")
+
+            rx.subscribe(keys.all_status(), m.Status, on_status, loop=loop)
+            rx.subscribe(keys.all_status(), m.Status, on_status)  # async without loop=: counted error
+            assert tx.wait_matching(keys.status("a"), 5)
+            from transport_peer import status
+
+            tx.put(keys.status("a"), status("a", 0))
+            tx.put(keys.status("a"), status("a", 1))
+            for _ in range(200):
+                if len(seen) >= 2 and rx.callback_errors >= 3:
+                    break
+                await asyncio.sleep(0.01)
+            return seen, rx.callback_errors
+
+    seen, errors = asyncio.run(run())
+    assert seen == [0, 1] and errors == 3  # one raised on the loop, two without a loop
