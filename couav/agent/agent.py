@@ -182,6 +182,8 @@ class Agent:
             tasks = [asyncio.create_task(self.queue.run(), name="queue"),
                      asyncio.create_task(self._status_loop(), name="status"),
                      asyncio.create_task(self._watch_link(), name="link")]
+            if self._params.geofence is not None:  # from --params
+                self._spawn(self._upload_fence())
             if on_ready is not None:
                 on_ready(self)
             stopper = asyncio.create_task(stop.wait())
@@ -364,9 +366,7 @@ class Agent:
         epoch = self.autopilot.link_epoch
         if cmd.kind in c.IMMEDIATE_KINDS:
             self._ack(cmd.cmd_id, "accepted")
-            task = asyncio.ensure_future(self._run_immediate(cmd.cmd_id, action, epoch))
-            self._immediate.add(task)
-            task.add_done_callback(self._immediate.discard)
+            self._spawn(self._run_immediate(cmd.cmd_id, action, epoch))
             return
         rank = OPERATOR if c.is_high_priority(cmd) else NORMAL
         job = Job(cmd.cmd_id, cmd.kind, lambda: self._run_command(action, epoch), rank=rank, target=target,
@@ -428,9 +428,28 @@ class Agent:
             self.emit_event("param_rejected", "warning", f"parameter setting rejected, nothing applied: {e}",
                             problems=[str(p) for p in e.problems], seq=ps.seq)
             return
+        fence_changed = ps.geofence is not None
         self._params = new
         self.monitor.params = new
         self.emit_event("params_set", "info", "parameters applied", seq=ps.seq, **new.describe())
+        if fence_changed:
+            self._spawn(self._upload_fence())
+
+    def _spawn(self, coro) -> None:
+        task = asyncio.ensure_future(coro)
+        self._immediate.add(task)
+        task.add_done_callback(self._immediate.discard)
+
+    async def _upload_fence(self) -> None:
+        fence = self._params.geofence
+        try:
+            taken = await self.autopilot.upload_geofence(fence.spec if fence is not None else None)
+        except CouavError as e:
+            self.emit_event("geofence_upload_failed", "warning", f"the autopilot did not take the geofence ({e}); "
+                            "the agent enforces it alone")
+            return
+        if taken:
+            log.info("%s: geofence uploaded to the autopilot (%s)", self.uav_id, fence.describe() if fence else "cleared")
 
     def _on_bad_param(self, key: str, payload: bytes, err: DecodeError) -> None:
         self.emit_event("param_rejected", "warning", f"unreadable parameter setting, nothing applied: {err}")

@@ -26,10 +26,13 @@ import asyncio
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, replace
-from typing import AsyncIterator, Sequence
+from typing import TYPE_CHECKING, AsyncIterator, Sequence
 
 from couav.errors import AutopilotError
 from couav.geo import GeoPoint, LocalFrame
+
+if TYPE_CHECKING:  # pragma: no cover
+    from couav.transport.messages import Geofence as GeofenceSpec
 
 
 class LinkLost(AutopilotError):
@@ -206,6 +209,12 @@ class Autopilot(ABC):
 
     @abstractmethod
     async def set_param(self, name: str, value: float | int) -> None: ...
+
+    async def upload_geofence(self, fence: "GeofenceSpec | None") -> bool:
+        """Give the autopilot the fence too (``None`` clears it), as a second line of defence that
+        holds even if the agent dies. Returns False when this autopilot cannot take one. The agent
+        enforces the fence itself either way."""
+        return False
 
     # ---- built on the primitives ----------------------------------------------------
     def goby_target(self, north: float, east: float, up: float = 0.0, start: GeoPoint | None = None) -> GeoPoint:

@@ -39,6 +39,7 @@ from mavsdk import Configuration, Mavsdk
 from mavsdk.component_type import ComponentType
 from mavsdk.logging import LogLevel, log_subscribe
 from mavsdk.plugins.action import Action, ActionError, ActionResult
+from mavsdk.plugins.geofence import Circle, FenceType, Geofence, GeofenceData, GeofenceError, Point, Polygon
 from mavsdk.plugins.mavlink_direct import MavlinkDirect
 from mavsdk.plugins.mission import Mission, MissionError, MissionItem as MsdkMissionItem, MissionPlan
 from mavsdk.plugins.param import Param, ParamError
@@ -174,6 +175,7 @@ class MavsdkAutopilot(Autopilot):
         self._telemetry = MsdkTelemetry(system)
         self._mission = Mission(system)
         self._param = Param(system)
+        self._geofence = Geofence(system)
         self._direct = MavlinkDirect(system)
         h = system.subscribe_is_connected(lambda connected, _ud: self._on_link(bool(connected)))
         self._subs.append((system.unsubscribe_is_connected, h))
@@ -331,7 +333,7 @@ class MavsdkAutopilot(Autopilot):
             result = await loop.run_in_executor(self._pool, fn, *args)
         except ActionError as e:
             raise self._action_error(what, e.result) from None
-        except (MissionError, ParamError) as e:
+        except (MissionError, ParamError, GeofenceError) as e:
             raise AutopilotError(f"{what} failed: {getattr(e.result, 'name', e.result)}") from None
         except RuntimeError as e:  # pool shut down
             raise LinkLost(f"{what}: the autopilot interface is closed ({e})") from None
@@ -389,6 +391,19 @@ class MavsdkAutopilot(Autopilot):
     def mission_progress(self) -> MissionProgress:
         p = self._mission.mission_progress()
         return MissionProgress(int(p.current), int(p.total))
+
+    async def upload_geofence(self, fence) -> bool:
+        """The fence's shape as an inclusion fence (MAVLink mission protocol, fence items); the
+        ceiling is not part of it (PX4 takes a vertical limit as the parameter GF_MAX_VER_DIST)."""
+        if fence is None:
+            await self._call("geofence clear", self._geofence.clear_geofence)
+            return True
+        if fence.shape == "circle":
+            data = GeofenceData(circles=[Circle(Point(fence.lat, fence.lon), float(fence.radius_m), FenceType.INCLUSION)])
+        else:
+            data = GeofenceData(polygons=[Polygon([Point(la, lo) for la, lo in fence.polygon], FenceType.INCLUSION)])
+        await self._call("geofence upload", self._geofence.upload_geofence, data)
+        return True
 
     async def get_param(self, name: str) -> float | int:
         try:

@@ -155,6 +155,8 @@ def test_geofence_breach_holds_and_returns_inside(fly):
     assert math.hypot(e, n) < 40.0
     # and it holds there: the emergency action finished
     assert not any(ev.kind == "emergency_action_failed" for ev in g.events)
+    # the autopilot got the fence too, as a second line of defence
+    assert any("geofence uploaded to the autopilot (circle r=40 m" in line for line in f.agent.lines())
 
 
 def test_ground_heartbeat_loss_holds_then_rtl(fly):
