@@ -372,3 +372,25 @@ def test_pause_resume_and_change_speed():
     nav.start(Mission([[300, 0, 5], [300, 10, 5]]))   # a second mission on the same navigator: its events
     ev2 = _run(m, nav)
     assert [e.kind for e in ev2][:2] == ["takeoff_done", "reached"] and ev2[-1].kind == "landed"
+
+
+def test_battery_polarisation_builds_up_under_load():
+    """The optional RC branch: at constant load the sag grows with its time constant, then settles."""
+    vt = QUAD.with_overrides({"battery.polarization_ohm": 0.04, "battery.polarization_tau_s": 20.0})
+    plain, pol = Multirotor(QUAD, position=(0, 0, 10)), Multirotor(vt, position=(0, 0, 10))
+    for m in (plain, pol):
+        m.goto((0, 0, 10))
+    gap, vpol = [], []
+    for k in range(1200):
+        plain.step(0.1)
+        pol.step(0.1)
+        if k in (10, 200, 1199):
+            gap.append(plain.battery.voltage - pol.battery.voltage)
+            vpol.append(float(pol.fleet.v_pol[0]))
+    i = pol.battery.current
+    assert vpol[0] < 0.1 * 0.04 * i                           # little at first
+    assert vpol[1] == pytest.approx(0.04 * i * (1 - np.exp(-20.1 / 20.0)), rel=0.1)
+    assert vpol[2] == pytest.approx(0.04 * i, rel=0.02)       # settled at I * R_pol
+    # The terminal voltage sags by that, and a little more: a lower voltage draws more current.
+    assert all(g >= v for g, v in zip(gap, vpol)) and gap[2] < vpol[2] * 1.2
+    assert pol.battery.voltage * pol.battery.current == pytest.approx(pol.power_w, rel=1e-9)

@@ -50,7 +50,7 @@ def _per_vehicle(v, n: int, what: str, lo: float, hi: float, lo_open: bool = Fal
 
 
 @numba.njit(cache=True)
-def _step_fleet(dt, rp, cp, ocv_table, r_int, capacity_c, v_empty, armed, mass, rho, target, speed_h, speed_up,
+def _step_fleet(dt, rp, cp, ocv_table, r_int, r_pol, tau_pol, v_pol, capacity_c, v_empty, armed, mass, rho, target, speed_h, speed_up,
                 speed_down, wind, pos, vel, acc, acc_cmd, v_ref, a_ref, vel_int, yaw, on_ground, soc, power,
                 voltage, current, energy, charge, empty, target_dist, speed):
     """One step of every vehicle: controller, point-mass dynamics with drag and ground, power, battery."""
@@ -109,11 +109,13 @@ def _step_fleet(dt, rp, cp, ocv_table, r_int, capacity_c, v_empty, armed, mass, 
             p = power_scalar(r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11], r[12],
                              vel[i, 0] - wind[i, 0], vel[i, 1] - wind[i, 1], vel[i, 2] - wind[i, 2],
                              acc[i, 0], acc[i, 1], acc[i, 2], vel[i, 0], vel[i, 1], vel[i, 2], mass[i], rho[i])[7]
-        e = ocv_scalar(ocv_table, i, soc[i])
+        # The polarisation branch's voltage lags the current (first order, time constant tau_pol).
+        e = ocv_scalar(ocv_table, i, soc[i]) - v_pol[i]
         cur = current_scalar(p, e, r_int[i])
         power[i] = p
         current[i] = cur
         voltage[i] = e - cur * r_int[i]
+        v_pol[i] += (cur * r_pol[i] - v_pol[i]) * (1.0 - math.exp(-dt / tau_pol[i]))
         charge[i] += cur * dt
         energy[i] += p * dt
         soc[i] = max(soc[i] - cur * dt / capacity_c[i], 0.0)
@@ -162,6 +164,9 @@ class FleetModel:
         self.shape_gain = arr(C, "vel_shape_gain")
         self.ocv_table = ocv_table([t.battery for t in self.types])
         self.r_int = np.array([t.battery.internal_resistance_ohm for t in self.types])
+        self.r_pol = np.array([t.battery.polarization_ohm for t in self.types])
+        self.tau_pol = np.array([t.battery.polarization_tau_s for t in self.types])
+        self.v_pol = np.zeros(n)  # polarisation voltage, V
         self.capacity_c = np.array([t.battery.capacity_c for t in self.types])
         self.v_empty = np.array([t.battery.min_cell_v * t.battery.cells for t in self.types])
         self._rp = rotor_param_matrix([t.rotor for t in self.types])
@@ -272,7 +277,8 @@ class FleetModel:
             self.wind[:] = 0.0
         else:
             self.wind[:] = wind_enu
-        _step_fleet(dt, self._rp, self._cp, self.ocv_table, self.r_int, self.capacity_c, self.v_empty,
+        _step_fleet(dt, self._rp, self._cp, self.ocv_table, self.r_int, self.r_pol, self.tau_pol, self.v_pol,
+                    self.capacity_c, self.v_empty,
                     self.armed, self.mass, self.air_density, self.target, self.speed_h, self.speed_up,
                     self.speed_down, self.wind, self.position, self.velocity, self.acceleration, self.accel_cmd,
                     self.v_ref, self.a_ref, self.vel_int, self.yaw, self.on_ground, self.soc, self.power_w,

@@ -58,6 +58,8 @@ class BatteryParams:
     cells: int = 3
     capacity_mah: float = 5200.0
     internal_resistance_ohm: float = 0.05   # whole pack, including wiring
+    polarization_ohm: float = 0.0           # RC branch: sag that builds up under load over polarization_tau_s
+    polarization_tau_s: float = 20.0
     ocv_curve: tuple[tuple[float, float], ...] = LIPO_OCV_CURVE  # (soc, volts per cell)
     min_cell_v: float = 3.3                 # below this under load the pack counts as empty
 
@@ -146,6 +148,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "rotor.forward_flight": (0.0, 1.0, False),
     "battery.cells": (1, 30, False), "battery.capacity_mah": (0.0, 1e7, True),
     "battery.internal_resistance_ohm": (0.0, 10.0, False), "battery.min_cell_v": (2.0, 4.5, False),
+    "battery.polarization_ohm": (0.0, 10.0, False), "battery.polarization_tau_s": (0.0, 1e5, True),
     "limits.speed_h_mps": (0.0, 100.0, True), "limits.max_speed_h_mps": (0.0, 100.0, True),
     "limits.speed_up_mps": (0.0, 50.0, True), "limits.speed_down_mps": (0.0, 50.0, True),
     "limits.accel_h_mps2": (0.0, 50.0, True), "limits.accel_z_mps2": (0.0, 50.0, True),
