@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import sys
 
@@ -10,6 +11,19 @@ import pytest
 from tests.monitor.conftest import Proc, start_monitor
 
 pytestmark = pytest.mark.timeout(120)
+
+
+GOOD_TASK = {
+    "version": 1, "name": "hop", "policy": "abort",
+    "actions": [
+        {"kind": "takeoff", "uav": "uav1", "step": 0, "sync": True, "alt": 5},
+        {"kind": "takeoff", "uav": "uav2", "step": 0, "sync": True, "alt": 5},
+        {"kind": "goby", "uav": "uav1", "step": 1, "sync": True, "north": 5, "east": 0},
+        {"kind": "goby", "uav": "uav2", "step": 1, "sync": True, "north": 0, "east": 5},
+        {"kind": "land", "uav": "uav1", "step": 2, "sync": False},
+        {"kind": "land", "uav": "uav2", "step": 2, "sync": False},
+    ],
+}
 
 
 def _udp_port() -> int:
@@ -52,6 +66,20 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         assert all(a["cmd_id"].startswith("monitor-") for a in acks.values())
         s = mon.get("/api/state")
         assert {a["cmd_id"] for a in s["acks"]} >= {a["cmd_id"] for a in acks.values()}
+
+        # a valid task file started from the page: asks for confirmation, then flies with step sync
+        text = json.dumps(GOOD_TASK)
+        status, body = mon.post("/api/task/start", {"name": "hop.json", "text": text})
+        assert status == 409 and body["needs_confirmation"]
+        status, body = mon.post("/api/task/start", {"name": "hop.json", "text": text, "confirm": True})
+        assert status == 200 and body["ok"], body
+        s = mon.wait_state(lambda s: any(e["kind"] == "task" and "completed in" in e["text"] for e in s["events"]),
+                           60, "the task's end")
+        (end,) = [e for e in s["events"] if e["kind"] == "task" and "completed in" in e["text"]]
+        assert "NOT completed" not in end["text"] and end["severity"] == "info", end
+        (t,) = [t for t in s["steps"] if t["task"].startswith("hop")]
+        assert t["members"] == ["uav1", "uav2"] and t["steps_done"] >= 2 and t["waiting_for"] == []
+        assert all(u["in_air"] is False for u in s["uavs"]), "the task ends with a landing"
     finally:
         for p in reversed(procs):
             p.stop()
