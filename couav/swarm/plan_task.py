@@ -1,0 +1,60 @@
+"""From a fleet plan to a task: the planner's flight steps as synchronised actions.
+
+``couav.plan.handoff.flight_steps`` keeps only the barriers that connectivity
+needs; here each remaining window becomes one task step. Within a window every
+UAV flies its own waypoints at its own constant speed (the planner's schedule),
+so all reach the barrier together and nobody waits at intermediate waypoints.
+UAVs fly on altitude layers (``alt_m + i * layer_m``) so that routes crossing
+in plan view never meet in the air.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from couav.errors import ValidationError
+from couav.geo import GeoPoint
+from couav.plan.handoff import FlightSteps
+from couav.swarm.task import Action, Geofence, Origin, Task
+from couav.swarm.validate import validate_task
+
+MIN_SPEED = 0.2  # m/s: below this an autopilot's speed setpoint means little; such legs are waits
+
+
+def task_from_steps(steps: FlightSteps, uav_ids: Sequence[str], origin: GeoPoint, *, alt_m: float = 10.0,
+                    layer_m: float = 2.0, name: str = "search", policy: str = "abort",
+                    geofence: Geofence | None = None, return_home: bool = True) -> Task:
+    """One takeoff, the plan's waypoints (a step per sync window), then home and land."""
+    m = len(steps.waypoints)
+    if len(uav_ids) != m:
+        raise ValidationError(f"the plan has {m} routes but {len(uav_ids)} UAV ids were given", "uav_ids")
+    sync_at = set(steps.sync_points[1:])
+    actions: list[Action] = []
+    for j, uav in enumerate(uav_ids):
+        wp = steps.waypoints[j]
+        alt = alt_m + j * layer_m
+        timed = steps.routes[j].waypoints  # [t, x, y] of the schedule actually flown
+        step = 0
+        actions.append(Action("takeoff", uav, step, True, alt=alt))
+        step += 1
+        for k in range(1, len(wp)):
+            dt = float(timed[k, 0] - timed[k - 1, 0])
+            dist = float(np.linalg.norm(wp[k, 1:] - wp[k - 1, 1:]))
+            speed = max(dist / dt, MIN_SPEED) if dt > 1e-9 else steps.speed
+            sync = k in sync_at
+            actions.append(Action("goto", uav, step, sync, alt=alt, east=float(wp[k, 1]), north=float(wp[k, 2]),
+                                  speed=round(min(speed, steps.speed), 3)))
+            if sync:
+                step += 1
+        if return_home:
+            home = wp[0]
+            actions.append(Action("goto", uav, step, True, alt=alt, east=float(home[1]), north=float(home[2]),
+                                  speed=steps.speed))
+            step += 1
+        actions.append(Action("land", uav, step, False))
+    task = Task(tuple(actions), name=name, policy=policy, origin=Origin(origin.lat, origin.lon, origin.alt),
+                geofence=geofence, start={u: (float(steps.waypoints[j][0, 1]), float(steps.waypoints[j][0, 2]))
+                                          for j, u in enumerate(uav_ids)})
+    return validate_task(task)
