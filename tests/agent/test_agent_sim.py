@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import signal
+import socket
 import time
 
 import pytest
@@ -295,3 +296,52 @@ def test_mission_command_flies_every_waypoint(fly):
                 "args": {"items": [{"lat": items[0]["lat"], "lon": items[0]["lon"], "alt": "high"}]}})
     a = g.final("badmission", 5)
     assert a.state == "rejected" and "args.items[0].alt" in a.reason
+
+
+def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path):
+    """No ground station at all: two agents hear each other, so neither holds; when one is killed,
+    the survivor has neither ground nor peer and holds after the link-loss timeout."""
+    import json
+
+    from couav.supervise import Supervisor
+    from couav.transport.config import free_port
+
+    from .conftest import SPEEDUP, free_udp_port
+    from .ground import Ground
+
+    udp, rendezvous = free_udp_port(), free_port()
+    for _ in range(20):  # vehicle 2 sends to udp + 1: make sure that one is free too
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", udp + 1))
+                break
+            except OSError:
+                udp = free_udp_port()
+    env = {"COUAV_RENDEZVOUS": str(rendezvous)}
+    params = tmp_path / "p.json"
+    params.write_text(json.dumps({"link_loss_timeout_s": 1.5, "link_loss_rtl_s": 30}))
+    with Supervisor(tmp_path / "logs") as sup:
+        sim = sup.couav("sim", "sim", "--uavs", "2", "--base-port", str(udp - 1), "--speedup", str(SPEEDUP), env=env)
+        sim.wait_for(r"uav2 system_id=2", 30)
+        grounds = {u: Ground(u, rendezvous) for u in ("u1", "u2")}  # listeners only: no heartbeat
+        try:
+            agents = {}
+            for i, u in enumerate(("u1", "u2")):
+                agents[u] = sup.couav(u, "agent", "--id", u, "--autopilot", f"udpin://127.0.0.1:{udp + i}",
+                                      "--params", str(params), env=env)
+            for u, a in agents.items():
+                a.wait_for(rf"couav agent {u} connected", 40)
+            for u, g in grounds.items():
+                g.wait(lambda: len(g.status) >= 3, 15, f"{u} status")
+                cid = g.send("takeoff", alt=10)
+                assert g.final(cid, 30).state == "done", g.acks
+            time.sleep(3.0)  # twice the timeout with no ground station: peers are enough
+            for g in grounds.values():
+                assert not any(e.kind == "link_lost" for e in g.events) and g.last().link_ok
+            agents["u2"].signal(signal.SIGKILL)
+            ev = grounds["u1"].event("link_lost", 15)
+            assert "no peer" in ev.message
+            grounds["u1"].status_where(lambda s: s.mode == "HOLD" and not s.link_ok, 5, "u1 holding, link not ok")
+        finally:
+            for g in grounds.values():
+                g.close()
