@@ -43,6 +43,9 @@ class Effects:
     density_exponent: float = 0.0           # air_density: rho used = RHO0 * (rho_record / RHO0) ** k
     resistance_ohm: float = 0.0             # battery_sag: pack internal resistance
     gps_sigma_m: float = 0.0                # gps_noise: position noise per axis of the measurement
+    loss_ohm: float = 0.0                   # battery_sag: I^2 R loss behind the power sensor (ESCs, motors,
+                                            # wiring): current rises as voltage falls, and so does the loss
+    speed_factor: float = 1.0               # calibration: flown cruise speed / commanded speed
 
     def replace(self, **kw) -> "Effects":
         return replace(self, **kw)
@@ -157,8 +160,20 @@ def model_power(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
     rho = RHO0 * (s.air_density / RHO0) ** e.density_exponent
     air = s.vel - e.wind_enu
     p = power_terms(rotor, air, s.acc, s.vel, mass, rho).electrical_w
+    if e.loss_ohm > 0:
+        v = s.voltage if np.any(np.isfinite(s.voltage)) else np.full(len(s.t), base.battery.cells * 3.8)
+        p = with_loss(p, np.where(np.isfinite(v), v, np.nanmedian(v)), e.loss_ohm)
     ground = rotor.avionics_w + rotor.idle_w
     return np.where(s.airborne, p, ground)
+
+
+def with_loss(p_model: np.ndarray, voltage: np.ndarray, loss_ohm: float) -> np.ndarray:
+    """Power at the sensor when the load also burns I^2 R with I = P / V: R P^2 / V^2 - P + P_model = 0."""
+    if loss_ohm <= 0:
+        return p_model
+    a = loss_ohm / np.maximum(voltage, 1.0) ** 2
+    disc = np.maximum(1.0 - 4.0 * a * p_model, 0.0)
+    return 2.0 * p_model / (1.0 + np.sqrt(disc))
 
 
 def stack(samples: list[Sampled]) -> Sampled:

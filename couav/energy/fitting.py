@@ -13,12 +13,13 @@ from couav.energy.model import VehicleType
 BOUNDS = {
     "figure_of_merit": (0.15, 0.98), "drag_area_m2": (0.0, 1.0), "wind_e": (-20.0, 20.0), "wind_n": (-20.0, 20.0),
     "payload_factor": (0.0, 10.0), "accel_factor": (0.0, 20.0), "climb_factor": (0.0, 10.0),
-    "density_exponent": (-3.0, 5.0),
+    "density_exponent": (-3.0, 5.0), "loss_ohm": (0.0, 2.0),
 }
 # free parameters each cause adds to the fit
 CAUSE_PARAMS = {
     "wind": ("wind_e", "wind_n"), "payload": ("payload_factor",), "acceleration": ("accel_factor",),
     "climb": ("climb_factor",), "speed": ("drag_area_m2",), "air_density": ("density_exponent",),
+    "battery_sag": ("loss_ohm",),
 }
 BIN_S = 1.0
 
@@ -55,6 +56,8 @@ def fit_power(samples: list[Sampled], base: VehicleType, start: Effects, free: t
         v = getattr(start, k)
         if v is None:
             v = getattr(base.rotor, k)
+        if k == "loss_ohm" and v == 0:
+            v = 0.05
         lo, hi = BOUNDS[k]
         x0.append(float(np.clip(v, lo + 1e-6, hi - 1e-6)))
 
@@ -100,3 +103,21 @@ def voltage_mse(s: Sampled, base: VehicleType, e: Effects) -> float:
         return float("nan")
     r = model_voltage(s, base, e)[ok] - s.voltage[ok]
     return float(np.mean(r ** 2))
+
+
+def fit_speed_factor(records, base: VehicleType, e: Effects, bounds=(0.8, 1.15)) -> Effects:
+    """Calibrate the flown cruise speed against the commanded one so re-simulated flying times match."""
+    from scipy.optimize import minimize_scalar
+
+    from couav.energy.metrics import summarize_airborne
+    from couav.energy.resim import resimulate
+
+    meas = np.array([summarize_airborne(r).time_s for r in records])
+
+    def cost(f):
+        sim = np.array([summarize_airborne(resimulate(r, base, e.replace(speed_factor=float(f)), dt=0.2)).time_s
+                        for r in records])
+        return float(np.mean((sim / meas - 1.0) ** 2))
+
+    sol = minimize_scalar(cost, bounds=bounds, method="bounded", options={"xatol": 0.004, "maxiter": 14})
+    return e.replace(speed_factor=float(sol.x))

@@ -62,7 +62,10 @@ def start_of(record: FlightRecord) -> np.ndarray:
 def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: float = 0.1,
                fix_dt: float = 0.2) -> FlightRecord:
     """Fly ``record``'s commanded path with the model; the result is a flight record (source ``sim``)."""
-    mission, start = mission_from_commanded(commanded_of(record), start_of(record))
+    cmd = commanded_of(record)
+    if effects.speed_factor != 1.0 and cmd.speed_mps:
+        cmd = Commanded(cmd.speed_mps * effects.speed_factor, cmd.waypoints, cmd.hold_s)
+    mission, start = mission_from_commanded(cmd, start_of(record))
     payload, rho_rec = flight_conditions(record)
     rho = RHO0 * (rho_rec / RHO0) ** effects.density_exponent
     veh = effects.vehicle(base)
@@ -72,11 +75,17 @@ def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: fl
     if record.meta.mass_kg:
         veh = veh.with_overrides({"mass_kg": record.meta.mass_kg})
     tr = fly([veh], [mission], dt=dt, payload_kg=effects.payload_factor * payload, air_density=rho,
+             soc=start_soc(record, veh),
              start=[start.tolist()], wind=effects.wind_enu, max_time_s=max(600.0, 4 * float(record.t[-1])),
              record_every=max(1, int(round(fix_dt / dt))))
+    power = tr.power_w[:, 0]
+    if effects.loss_ohm > 0:  # the loss behind the sensor (no hook in the flight model yet: added here)
+        from couav.energy.effects import with_loss
+
+        power = np.where(tr.armed[:, 0], with_loss(power, tr.voltage[:, 0], effects.loss_ohm), power)
     cols = {"t": tr.t, "x": tr.position[:, 0, 0], "y": tr.position[:, 0, 1], "z": tr.position[:, 0, 2],
             "vx": tr.velocity[:, 0, 0], "vy": tr.velocity[:, 0, 1], "vz": tr.velocity[:, 0, 2],
-            "voltage": tr.voltage[:, 0], "current": tr.current[:, 0], "power": tr.power_w[:, 0],
+            "voltage": tr.voltage[:, 0], "current": tr.current[:, 0], "power": power,
             "tx": tr.target[:, 0, 0], "ty": tr.target[:, 0, 1], "tz": tr.target[:, 0, 2],
             "armed": tr.armed[:, 0].astype(float)}
     end = tr.end_s[0]
@@ -86,3 +95,18 @@ def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: fl
                       payload_kg=effects.payload_factor * payload, origin=record.meta.origin,
                       commanded=commanded_of(record), notes=f"re-simulation of {record.name}")
     return FlightRecord(cols, meta, f"{record.name}.sim")
+
+
+def start_soc(record: FlightRecord, veh: VehicleType) -> float:
+    """State of charge at take-off from the pack's resting voltage in the first seconds (full when unknown)."""
+    from couav.energy.model.battery import ocv_of
+
+    if "voltage" not in record:
+        return 1.0
+    v = record["voltage"]
+    first = v[(record.t - record.t[0]) < 3.0]
+    first = first[np.isfinite(first)]
+    if len(first) == 0:
+        return 1.0
+    grid = np.linspace(0.0, 1.0, 201)
+    return float(np.clip(np.interp(float(np.max(first)), ocv_of(veh.battery, grid), grid), 0.02, 1.0))

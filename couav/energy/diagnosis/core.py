@@ -21,18 +21,22 @@ import numpy as np
 
 from couav.energy.effects import CHANNEL, CAUSES, RHO0, Effects, Sampled, estimate_gps_sigma, flight_conditions, \
     measured_distance_inflation, model_power, sample
-from couav.energy.fitting import CAUSE_PARAMS, fit_power, fit_resistance, power_mse, voltage_mse
+from couav.energy.fitting import CAUSE_PARAMS, fit_power, fit_resistance, fit_speed_factor, power_mse, voltage_mse
 from couav.energy.metrics import cumulative_distance, summarize_airborne
 from couav.energy.model import G, VehicleType, hover_power_w, load_vehicle_type, power_terms
 from couav.energy.resim import resimulate
 from couav.errors import ValidationError
 from couav.records import FlightRecord
 
-THRESHOLD = 0.20      # a cause must cut held-out MSE by this share
+THRESHOLD = 0.30      # the first cause must cut held-out MSE by this share
+LATER_THRESHOLD = 0.40  # each further cause, given the ones named: residuals of a misspecified model invite
+                        # small real-but-spurious fixes, so the bar is higher
 MAX_CAUSES = 3
+SPEED_CALIBRATION_ABOVE = 0.01  # mean flying-time error that calls for calibrating the flown speed
 MIN_GPS_INFLATION = 0.02  # inside the 2 % distance target: not worth naming
 TEST = ("leave-one-flight-out cross-validation: a cause is named when it cuts the held-out mean squared "
-        f"error of its residual by at least {THRESHOLD:.0%} and lowers it on more than half of the flights")
+        f"error of its residual by at least {THRESHOLD:.0%} ({LATER_THRESHOLD:.0%} for a cause tested after others "
+        "were named) and lowers it on more than half of the flights")
 
 
 @dataclass
@@ -200,7 +204,8 @@ def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, can
     # --- step 2: forward selection on held-out error ---------------------------------------
     named: list[str] = []
     tested: list[dict] = []
-    power_cands = [c for c in candidates if c not in CHANNEL]
+    # battery_sag has a power part too (the I^2 R loss behind the sensor grows as the voltage falls)
+    power_cands = [c for c in candidates if c not in CHANNEL or c == "battery_sag"]
     current_pw = _loo_power(samples, base, start, named)
     while len(named) < MAX_CAUSES:
         best = None
@@ -221,7 +226,8 @@ def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, can
             better = float(np.mean(trial < current_pw))
             row = _row(c, "power", red, better, "", after=named)
             tested.append(row)
-            if red >= threshold and better > 0.5 and (best is None or red > best[1]):
+            bar = threshold if not named else max(threshold, LATER_THRESHOLD)
+            if red >= bar and better > 0.5 and (best is None or red > best[1]):
                 best = (c, red, trial, row)
         if best is None:
             break
@@ -233,8 +239,9 @@ def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, can
         row = _row("battery_sag", "voltage", red, better, "")
         tested.append(row)
         if red is not None and red >= threshold and better > 0.5:
-            named.append("battery_sag")
             row["named"] = True
+            if "battery_sag" not in named:
+                named.append("battery_sag")
     gps_sigma = 0.0
     base_eff = fit_power(samples, base, start, ("figure_of_merit",))
     sims0 = [resimulate(r, base, base_eff) for r in records]  # in-sample: only for the gps test's distances
@@ -250,12 +257,20 @@ def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, can
             gps_sigma = 0.0
 
     # --- step 1 and 3: held-out re-simulations of the baseline and of the extended model --------
+    # the cruise speed the autopilot really flew is calibrated too when the commanded speed does not
+    # reproduce the flying times (ArduCopter rarely reaches WPNAV_SPEED on short legs)
+    t_err = [abs(summarize_airborne(s).time_s / summarize_airborne(r).time_s - 1) for r, s in zip(records, sims0)]
+    calibrate_speed = bool(np.mean(t_err) > SPEED_CALIBRATION_ABOVE)
     base_rows, ext_rows, comps = [], [], []
     sigmas = [estimate_gps_sigma(r) for r in records]
     for i, r in enumerate(records):
         train = [s for j, s in enumerate(samples) if j != i]
         e0 = fit_power(train, base, start, ("figure_of_merit",))
         e1 = _fit(train, base, start, named)
+        if calibrate_speed:
+            train_r = [x for j, x in enumerate(records) if j != i]
+            e0 = fit_speed_factor(train_r, base, e0)
+            e1 = e1.replace(speed_factor=e0.speed_factor)
         s_i = float(np.median([sg for j, sg in enumerate(sigmas) if j != i])) if "gps_noise" in named else 0.0
         sim0, sim1 = resimulate(r, base, e0), resimulate(r, base, e1)
         meas = summarize_airborne(r)
@@ -269,6 +284,11 @@ def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, can
     baseline, extended = _errors(base_rows), _errors(ext_rows)
     full = _fit(samples, base, start, named)
     full_base = fit_power(samples, base, start, ("figure_of_merit",))
+    if calibrate_speed:
+        full_base = fit_speed_factor(records, base, full_base)
+        full = full.replace(speed_factor=full_base.speed_factor)
+        notes.append(f"flying times did not match at the commanded speed (mean {100 * np.mean(t_err):.1f} %): "
+                     f"calibrated the flown cruise speed to {full_base.speed_factor:.3f} x commanded")
     causes = []
     for name in named:
         ev = next(t for t in tested if t["cause"] == name and t.get("named"))
@@ -282,7 +302,7 @@ def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, can
                   "distance": ratio(baseline.distance_error_pct, extended.distance_error_pct),
                   "power": ratio(baseline.power_rmse_w, extended.power_rmse_w)}
     return Diagnosis([r.name for r in records], base.name, baseline, extended, causes, gain, by_channel, TEST.replace(
-        f"{THRESHOLD:.0%}", f"{threshold:.0%}"), notes, tested, full_base, full, comps)
+        f"least {THRESHOLD:.0%}", f"least {threshold:.0%}"), notes, tested, full_base, full, comps)
 
 
 def _row(cause, channel, red, better, note, after=()):
@@ -410,7 +430,7 @@ def _report_params(name: str, e: Effects, base: VehicleType, samples: list[Sampl
         h1 = float(hover_power_w(veh.rotor, m, RHO0 * (1.1) ** e.density_exponent))
         return {"density_exponent": e.density_exponent, "hover_power_change_pct_per_10pct_density": 100 * (h1 / h0 - 1)}
     if name == "battery_sag":
-        return {"resistance_ohm": e.resistance_ohm}
+        return {"resistance_ohm": e.resistance_ohm, "loss_ohm": e.loss_ohm}
     if name == "gps_noise":
         return {"sigma_m": gps_sigma}
     return {}

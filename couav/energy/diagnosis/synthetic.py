@@ -124,8 +124,8 @@ def generate(effect: str, seed: int, flights: int = 6, vehicle: str = "quad-3s",
         vel = tr.velocity[keep, 0].copy()
         if effect == "gps_noise":
             pos[:, :2] += rng.normal(0, e.gps_sigma_m, (len(t), 2))
-        else:  # a good GPS: slow wander (Gauss-Markov, 0.5 m, 1200 s) and millimetres of jitter
-            pos[:, :2] += _gauss_markov(rng, t, 0.5, 1200.0) + rng.normal(0, 0.005, (len(t), 2))
+        else:  # a good GPS: slow wander (Gauss-Markov, 0.3 m, 3000 s) and millimetres of jitter
+            pos[:, :2] += _gauss_markov(rng, t, 0.3, 3000.0) + rng.normal(0, 0.002, (len(t), 2))
         pos[:, 2] += rng.normal(0, 0.05, len(t))
         vel += rng.normal(0, 0.05, vel.shape)
         p_true = tr.power_w[keep, 0]

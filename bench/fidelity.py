@@ -1,0 +1,239 @@
+"""Fidelity study: couav's simulation against the paper's field logs and the paper's own series.
+
+Writes plots to docs/fidelity/ and prints the figures docs/fidelity.md quotes; last line one JSON.
+
+    .venv/bin/python bench/fidelity.py [--shared ../shared]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from couav.energy.diagnosis import diagnose  # noqa: E402
+from couav.energy.diagnosis.report import write_report  # noqa: E402
+from couav.energy.effects import Effects, measured_distance_inflation, sample  # noqa: E402
+from couav.energy.logs import read_flight  # noqa: E402
+from couav.energy.metrics import summarize_airborne  # noqa: E402
+from couav.energy.model import Mission, load_vehicle_type  # noqa: E402
+from couav.energy.model.fly import fly  # noqa: E402
+from couav.energy.paper_study import load_single_task, multi_task_gap, segment_power, single_task_study, speed_sweep_fit  # noqa: E402
+
+FIELD = ["d2p5-single_CID1_SPD4.log", "d2p5-single_CID2_SPD4.log", "d2p5_CID1_SPD4.log"]
+LAT = 31.887  # the field
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def field_study(shared: Path, out: Path) -> dict:
+    paths = [shared / "data" / "couav-field" / f for f in FIELD]
+    d = diagnose(paths, keep_comparisons=True)
+    write_report(d, out / "field")
+    flights = []
+    for c in d.comparisons:
+        flights.append({k: c.rows[m][k] for m in ("baseline", "extended") for k in c.rows[m]} | {
+            "baseline_energy_err_pct": 100 * (c.rows["baseline"]["energy_sim_j"] / c.rows["baseline"]["energy_meas_j"] - 1),
+            "extended_energy_err_pct": 100 * (c.rows["extended"]["energy_sim_j"] / c.rows["extended"]["energy_meas_j"] - 1),
+            "extended_time_err_pct": 100 * (c.rows["extended"]["time_sim_s"] / c.rows["extended"]["time_meas_s"] - 1),
+            "extended_distance_err_pct": 100 * (c.rows["extended"]["distance_sim_m"] / c.rows["extended"]["distance_meas_m"] - 1),
+            "name": c.name})
+    # power through each flight: cruise segments, linear trend, with the voltage
+    trends = []
+    for p in paths:
+        r = read_flight(p)
+        s = sample(r)
+        v = np.hypot(s.vel[:, 0], s.vel[:, 1])
+        m = s.airborne & (np.abs(s.vel[:, 2]) < 0.3) & (v > 3) & (np.linalg.norm(s.acc, axis=1) < 0.3)
+        slope = np.polyfit(s.t[m], s.power[m], 1)[0]
+        trends.append({"flight": r.name, "cruise_power_slope_w_per_s": float(slope),
+                       "cruise_power_first_third_w": float(np.mean(s.power[m][: m.sum() // 3])),
+                       "cruise_power_last_third_w": float(np.mean(s.power[m][-(m.sum() // 3):])),
+                       "voltage_start_v": float(np.nanmax(r["voltage"][:50])), "voltage_end_v": float(np.nanmin(r["voltage"][-50:])),
+                       "current_first_third_a": float(np.nanmean(s.current[m][: m.sum() // 3])),
+                       "current_last_third_a": float(np.nanmean(s.current[m][-(m.sum() // 3):])),
+                       "gps_speed_p90_mps": float(np.percentile(v[s.airborne], 90)),
+                       "commanded_speed_mps": r.meta.commanded.speed_mps})
+    return {"diagnosis": d.as_dict(), "summary": d.summary(), "flights": flights, "power_trends": trends,
+            "calibration": d.warnings}
+
+
+def distance_hypotheses(shared: Path, rng: np.random.Generator) -> dict:
+    """Why the paper's simulator is ~9.5 % short: candidate mechanisms, each quantified."""
+    k = 1.0 / np.cos(np.radians(LAT))
+    ratios = []
+    for _ in range(200):  # 30 random points in 120 m x 120 m, visited in nearest-neighbour order
+        pts = rng.uniform(0, 120, (30, 2))
+        order, left = [0], list(range(1, 30))
+        while left:
+            last = pts[order[-1]]
+            j = min(left, key=lambda i: np.hypot(*(pts[i] - last)))
+            order.append(j)
+            left.remove(j)
+        p = pts[order]
+        true = np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))
+        q = p.copy()
+        q[:, 0] *= k  # east-west metres from degrees of longitude without cos(latitude)
+        ratios.append(np.sum(np.linalg.norm(np.diff(q, axis=0), axis=1)) / true)
+    field_logs = []
+    for f in FIELD:
+        r = read_flight(shared / "data" / "couav-field" / f)
+        p = r.local_position()[:, :2]
+        ok = np.all(np.isfinite(p), axis=1)
+        true = np.sum(np.linalg.norm(np.diff(p[ok], axis=0), axis=1))
+        q = p[ok].copy()
+        q[:, 0] *= k
+        field_logs.append(float(np.sum(np.linalg.norm(np.diff(q, axis=0), axis=1)) / true))
+    # GPS noise: sigma that inflates a 1061 m, 580 s flight (5 Hz fixes) by 11.4 % (= 10.2 % short)
+    steps = np.full(int(580 * 5), 1061.0 / (580 * 5))
+    sig = {f"{s:.2f}": measured_distance_inflation(steps, s) for s in (0.05, 0.1, 0.2, 0.3, 0.5)}
+    return {"no_cos_lat_inflation_random_tours": float(np.mean(ratios)), "no_cos_lat_inflation_sd": float(np.std(ratios)),
+            "no_cos_lat_inflation_field_logs": field_logs, "gps_white_noise_inflation_by_sigma_m": sig}
+
+
+def speed_bend(out: Path) -> dict:
+    """couav's flight model flying one 30-point task at 2..6 m/s, with WPNAV_ACCEL 1 m/s^2 and with 20."""
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 120, (30, 2))
+    order, left = [0], list(range(1, 30))
+    while left:
+        last = pts[order[-1]]
+        j = min(left, key=lambda i: np.hypot(*(pts[i] - last)))
+        order.append(j)
+        left.remove(j)
+    wps = [[float(x), float(y), 10.0] for x, y in pts[order]]
+    base = load_vehicle_type("quad-3s")
+    res = {}
+    speeds = [2.0, 3.0, 4.0, 5.0, 6.0]
+    for label, acc in (("accel_1", 1.0), ("accel_20", 20.0)):
+        veh = base.with_overrides({"limits.accel_h_mps2": acc, "limits.jerk_mps3": 50.0 if acc > 5 else base.limits.jerk_mps3})
+        ms = [Mission(wps, speed_mps=v, land=True) for v in speeds]
+        tr = fly([veh] * len(speeds), ms, dt=0.1, max_time_s=1500, record_every=10)
+        t = tr.end_s
+        X = np.column_stack([1 / np.array(speeds), np.ones(5), np.array(speeds)])
+        coef, *_ = np.linalg.lstsq(X, t, rcond=None)
+        res[label] = {"times_s": t.tolist(), "k_s2_per_m": float(coef[2]), "L_m": float(coef[0])}
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(speeds, res["accel_1"]["times_s"], "o-", label="couav model, WPNAV_ACCEL 1 m/s²")
+    ax.plot(speeds, res["accel_20"]["times_s"], "s--", label="couav model, 20 m/s² (no acceleration)")
+    ax.set_xlabel("preset speed (m/s)")
+    ax.set_ylabel("flying time (s)")
+    ax.set_title("30-point task: time against speed")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "speed-bend-model.png", dpi=110)
+    plt.close(fig)
+    return res
+
+
+def paper_plots(shared: Path, out: Path) -> None:
+    plt = _plt()
+    field, sim = load_single_task(shared / "data" / "couav-paper" / "single_task_timeseries.csv")
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for s, lab in ((field, "field"), (sim, "paper's simulator")):
+        t, p = segment_power(s)
+        ax[0].plot(t, p, "o-", ms=3, label=lab)
+        ax[1].plot(s.t, s.distance_m, label=lab)
+    ax[0].set_xlabel("time (s)")
+    ax[0].set_ylabel("mean power over 20 s (W)")
+    ax[0].set_title("paper's single task: power")
+    ax[1].set_xlabel("time (s)")
+    ax[1].set_ylabel("distance (m)")
+    ax[1].set_title("paper's single task: distance")
+    for a in ax:
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "paper-series.png", dpi=110)
+    plt.close(fig)
+    import csv
+
+    rows = list(csv.DictReader(open(shared / "data" / "couav-paper" / "speed_sweep_flying_time.csv")))
+    v = [float(r["preset_speed_mps"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(v, [float(r["field_time_s"]) for r in rows], "o-", label="paper field")
+    ax.plot(v, [float(r["sim_time_s"]) for r in rows], "s--", label="paper simulator")
+    ax.set_xlabel("preset speed (m/s)")
+    ax.set_ylabel("flying time (s)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "paper-speed-sweep.png", dpi=110)
+    plt.close(fig)
+
+
+def sag_demo() -> dict:
+    """The hexa-6s of the paper's series flying 580 s: electrical power and current through the flight."""
+    veh = load_vehicle_type("hexa-6s")
+    wps = [[60.0 * np.cos(a), 60.0 * np.sin(a), 10.0] for a in np.linspace(0, 14 * np.pi, 60)]
+    tr = fly([veh], [Mission(wps, speed_mps=4.0, land=True)], dt=0.1, max_time_s=700, record_every=10)
+    air = tr.position[:, 0, 2] > 5
+    t, p, i, v = tr.t[air], tr.power_w[air, 0], tr.current[air, 0], tr.voltage[air, 0]
+    third = len(t) // 3
+    return {"flight_s": float(tr.end_s[0]), "energy_kj": float(tr.energy_j[0] / 1000),
+            "power_first_last_third_w": [float(p[:third].mean()), float(p[-third:].mean())],
+            "current_first_last_third_a": [float(i[:third].mean()), float(i[-third:].mean())],
+            "voltage_first_last_third_v": [float(v[:third].mean()), float(v[-third:].mean())]}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--shared", default=str(ROOT.parent / "shared"))
+    ap.add_argument("--out", default=str(ROOT / "docs" / "fidelity"))
+    a = ap.parse_args()
+    shared, out = Path(a.shared), Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    warnings.simplefilter("ignore")
+    t0 = time.time()
+    field = field_study(shared, out)
+    paper = {k: single_task_study(shared / "data" / "couav-paper" / "single_task_timeseries.csv", kernel=k)
+             for k in ("rbf", "poly", "linear")}
+    multi = multi_task_gap(shared / "data" / "couav-paper" / "multi_task_field_vs_sim.csv")
+    sweep = speed_sweep_fit(shared / "data" / "couav-paper" / "speed_sweep_flying_time.csv")
+    dist = distance_hypotheses(shared, np.random.default_rng(0))
+    bend = speed_bend(out)
+    sag = sag_demo()
+    paper_plots(shared, out)
+    print(field["summary"])
+    for f in field["flights"]:
+        print(f"  {f['name']:24s} extended: energy {f['extended_energy_err_pct']:+.2f} %, time {f['extended_time_err_pct']:+.2f} %, "
+              f"distance {f['extended_distance_err_pct']:+.2f} % | baseline energy {f['baseline_energy_err_pct']:+.2f} %")
+    for tr in field["power_trends"]:
+        print("  trend", json.dumps(tr))
+    for k, s in paper.items():
+        print(f"paper series, kernel {k}: step-1 held-out {s['step1_heldout_energy_error_pct']:.2f} %, two-step "
+              f"{s['two_step_error_pct']:+.2f} % (sigma {s['two_step_sigma_kj']:.1f} kJ)")
+    print("paper series:", json.dumps({k: v for k, v in paper["linear"].items() if "pct" in k or "slope" in k or "power" in k}))
+    print("multi-task:", json.dumps(multi))
+    print("speed sweep:", json.dumps(sweep))
+    print("distance hypotheses:", json.dumps(dist))
+    print("speed bend, couav model:", json.dumps(bend))
+    print("battery sag, hexa-6s 580 s:", json.dumps(sag))
+    d = field["diagnosis"]
+    print(json.dumps({"field_flights": len(d["flights"]), "field_baseline_energy_error_pct": d["baseline"]["energy_error_pct"],
+                      "field_extended_energy_error_pct": d["extended"]["energy_error_pct"],
+                      "field_extended_distance_error_pct": d["extended"]["distance_error_pct"],
+                      "field_extended_time_error_pct": d["extended"]["time_error_pct"],
+                      "field_causes": [c["name"] for c in d["causes"]], "field_gain": d["gain"],
+                      "paper_two_step_error_pct": paper["linear"]["two_step_error_pct"],
+                      "paper_multi_task_gap_pct": multi["energy_gap_pct_mean_abs_over_field"],
+                      "seconds": round(time.time() - t0, 1)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
