@@ -157,3 +157,25 @@ def test_gust_and_gps_statistics_match_their_specs():
     e = pos[:, 0, 0]
     assert np.std(e) == pytest.approx(np.hypot(0.3, 1.0), rel=0.15)
     assert np.std(np.diff(e)) == pytest.approx(0.3 * np.sqrt(2), rel=0.1)  # fix to fix: the white noise
+
+
+def test_offline_flight_equals_the_stepped_world_with_the_same_seed():
+    """Offline mode and a SimulatedUAV (what a MAVLink vehicle wraps) are one world: same seed, same flight."""
+    from sim.world import SimulatedUAV, UAVConfig
+
+    mission = Mission([[0, 0, 10], [70, 30, 12], [10, 60, 10]], speed_mps=5, hold_s=[0, 2, 0])
+    wind = WindSpec(4, 120, 1.0)
+    off = simulate([FlightSpec(mission, wind=wind, seed=21, payload_kg=0.2)], dt=0.1)[0]
+    u = SimulatedUAV(UAVConfig(wind=wind, seed=21, payload_kg=0.2))
+    u.start_mission(mission)
+    true, meas = [u.true_position], [u.measured_position]
+    while not u.navigator.done:
+        u.step(0.1)
+        if len(true) < len(off.truth) and abs(u.time_s - off.truth.t[len(true)]) < 1e-6:
+            true.append(u.true_position)
+            meas.append(u.measured_position)
+        assert u.time_s < 400
+    n = len(true)
+    assert n > 0.9 * len(off.truth)
+    np.testing.assert_allclose(np.array(true), off.truth.local_position()[:n], atol=1e-9)
+    np.testing.assert_allclose(np.array(meas), off.measured.local_position()[:n], atol=1e-9)
