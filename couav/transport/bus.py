@@ -41,6 +41,7 @@ R = TypeVar("R")
 _OPEN_BUSES: "set[Bus]" = set()  # strong refs: an unreferenced open Bus still has live callbacks
 _PRIORITY = {"normal": zenoh.Priority.DATA, "high": zenoh.Priority.INTERACTIVE_HIGH}
 _MAX_REJECT_KEYS = 10_000
+RENDEZVOUS_CHECK_S = 3.0
 
 
 def _close_all() -> None:
@@ -208,6 +209,21 @@ class Bus:
         """Exceptions raised by user callbacks (logged with their traceback)."""
         self._session, self.holds_rendezvous = open_session(self.config)
         _OPEN_BUSES.add(self)
+        self._rendezvous_check: threading.Timer | None = None
+        if self.config.rendezvous and not self.holds_rendezvous:
+            self._rendezvous_check = threading.Timer(RENDEZVOUS_CHECK_S, self._check_rendezvous)
+            self._rendezvous_check.daemon = True
+            self._rendezvous_check.start()
+
+    def _check_rendezvous(self) -> None:
+        """The rendezvous port was busy but nobody answers there: say so (a foreign program?)."""
+        try:
+            if not self._closed and not self.peers() and not self.routers():
+                log.warning("rendezvous %s is taken but no Zenoh peer answers there after %.0f s: is another "
+                            "program using that port? Set COUAV_RENDEZVOUS to a free port for every couav "
+                            "process", self.config.rendezvous, RENDEZVOUS_CHECK_S)
+        except Exception:  # pragma: no cover - session closing meanwhile
+            pass
 
     # ---- lifecycle --------------------------------------------------------------------------
 
@@ -247,6 +263,8 @@ class Bus:
             if self._closed:
                 return
             self._closed = True
+            if self._rendezvous_check is not None:
+                self._rendezvous_check.cancel()
             handles = list(self._handles)
             publishers = list(self._publishers.values())
             self._publishers.clear()

@@ -22,6 +22,7 @@ from typing import Any, Literal
 from couav.errors import Problem, ValidationError
 
 DEFAULT_RENDEZVOUS_PORT = 7447
+LOCAL_OPEN_TIMEOUT_MS = 2000
 RENDEZVOUS_ENV = "COUAV_RENDEZVOUS"
 """Environment variable overriding the rendezvous: a port (``17447``) or an endpoint
 (``tcp/127.0.0.1:17447``). Tests set it to a free port so they never touch 7447."""
@@ -89,6 +90,10 @@ class BusConfig:
     keep_alive: int = 4
     connect_timeout_ms: int = 5000
     """How long a client waits for its router at open (peers never wait: they retry in the background)."""
+    open_timeout_ms: int | None = None
+    """Zenoh handshake timeout (``transport/unicast/open_timeout``; None: Zenoh's 10 s). The local
+    rendezvous uses 2 s, so a port held by something that is not Zenoh (or a frozen holder) delays
+    a starting process by 2 s, not 10."""
     user: str | None = None
     password: str | None = None
     auth_file: str | None = None
@@ -126,6 +131,9 @@ class BusConfig:
         if isinstance(self.connect_timeout_ms, bool) or not isinstance(self.connect_timeout_ms, int) \
                 or not 0 <= self.connect_timeout_ms <= 600_000:
             problems.append(Problem("connect_timeout_ms", f"{self.connect_timeout_ms!r} is not an integer in [0, 600000]"))
+        if self.open_timeout_ms is not None and (isinstance(self.open_timeout_ms, bool) or not isinstance(
+                self.open_timeout_ms, int) or not 100 <= self.open_timeout_ms <= 600_000):
+            problems.append(Problem("open_timeout_ms", f"{self.open_timeout_ms!r} is not an integer in [100, 600000]"))
         if (self.user is None) != (self.password is None):
             problems.append(Problem("user", "user and password go together"))
         if self.mode == "client" and not (self.connect or self.rendezvous):
@@ -138,6 +146,7 @@ class BusConfig:
     @classmethod
     def local(cls, port: int | str | None = None, **kw: Any) -> "BusConfig":
         """Zero-config peer on this machine: the rendezvous at ``port``, ``$COUAV_RENDEZVOUS`` or 7447."""
+        kw.setdefault("open_timeout_ms", LOCAL_OPEN_TIMEOUT_MS)
         return cls(mode=kw.pop("mode", "peer"), rendezvous=rendezvous_endpoint(port), **kw)
 
     @classmethod
@@ -188,6 +197,8 @@ class BusConfig:
             },
             "transport": {"link": {"tx": {"lease": self.lease_ms, "keep_alive": self.keep_alive}}},
         }
+        if self.open_timeout_ms is not None:
+            conf["transport"]["unicast"] = {"open_timeout": self.open_timeout_ms}
         if self.multicast and self.multicast_interface:
             conf["scouting"]["multicast"]["interface"] = self.multicast_interface
         auth: dict[str, Any] = {}
@@ -226,7 +237,8 @@ class BusConfig:
 # ---- deployment file --------------------------------------------------------------------------
 
 _BUS_KEYS = {"mode", "listen", "connect", "rendezvous", "multicast", "multicast_interface", "gossip",
-             "lease_ms", "keep_alive", "connect_timeout_ms", "user", "password", "auth_file", "tls", "zenoh"}
+             "lease_ms", "keep_alive", "connect_timeout_ms", "open_timeout_ms", "user", "password", "auth_file",
+             "tls", "zenoh"}
 _TLS_KEYS = {"root_ca", "cert", "key", "mutual", "verify_name"}
 
 
@@ -241,7 +253,7 @@ def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusCo
             problems.append(Problem(f"bus.{k}", f"unknown key (known: {', '.join(sorted(_BUS_KEYS))})"))
     kw: dict[str, Any] = {}
     for k in ("mode", "rendezvous", "multicast", "multicast_interface", "gossip", "lease_ms", "keep_alive",
-              "connect_timeout_ms", "user", "password", "auth_file"):
+              "connect_timeout_ms", "open_timeout_ms", "user", "password", "auth_file"):
         if k in bus:
             kw[k] = bus[k]
     for k in ("listen", "connect"):
@@ -254,6 +266,7 @@ def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusCo
         kw["rendezvous"] = None
     elif "rendezvous" not in bus and not bus.get("listen") and not bus.get("connect"):
         kw["rendezvous"] = rendezvous_endpoint(None)  # zero-config default
+        kw.setdefault("open_timeout_ms", LOCAL_OPEN_TIMEOUT_MS)
     if "tls" in bus:
         t = bus["tls"]
         if not isinstance(t, dict):

@@ -26,6 +26,7 @@ def test_defaults_are_safe_and_zero_config(monkeypatch):
     assert c.rendezvous == "tcp/127.0.0.1:7447"
     assert z["scouting"]["multicast"]["enabled"] is False and z["scouting"]["gossip"]["enabled"] is True
     assert z["connect"]["endpoints"] == ["tcp/127.0.0.1:7447"]
+    assert z["transport"]["unicast"]["open_timeout"] == 2000  # loopback handshakes: do not wait 10 s
     monkeypatch.setenv("COUAV_RENDEZVOUS", "17999")
     assert BusConfig.local().rendezvous == "tcp/127.0.0.1:17999"
     monkeypatch.setenv("COUAV_RENDEZVOUS", "tcp/127.0.0.1:18000")

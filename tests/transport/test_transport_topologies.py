@@ -135,3 +135,25 @@ def test_a_plain_zenoh_peer_on_the_rendezvous_hears_couav(spawn):
     assert body["_k"] == "status" and body["_v"] == 1 and body["id"] == "talker" and -90 <= body["lat"] <= 90
     assert alive == ["couav/alive/talker"]
 
+
+
+def test_a_foreign_program_on_the_rendezvous_port_is_reported(caplog, monkeypatch):
+    import logging
+    import socket
+
+    from couav.transport import Bus
+    from couav.transport import bus as bus_module
+
+    monkeypatch.setattr(bus_module, "RENDEZVOUS_CHECK_S", 0.3)
+    with socket.socket() as squatter:  # not Zenoh: accepts nothing, answers nothing
+        squatter.bind(("127.0.0.1", 0))
+        squatter.listen()
+        port = squatter.getsockname()[1]
+        with caplog.at_level(logging.WARNING, logger="couav.transport.bus"):
+            t0 = time.monotonic()
+            with Bus(BusConfig.local(port)) as bus:
+                opened_in = time.monotonic() - t0
+                assert not bus.holds_rendezvous
+                time.sleep(1.0)
+    assert opened_in < 5.0  # the handshake with the squatter times out after 2 s, not Zenoh's 10
+    assert any("no Zenoh peer answers" in r.message and "COUAV_RENDEZVOUS" in r.message for r in caplog.records)
