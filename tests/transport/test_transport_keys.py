@@ -68,3 +68,23 @@ def test_parse_back():
                       ("couav/alive/UAV", "alive"), ("couav/alive/a/b", "alive")]:
         with pytest.raises(ValidationError):
             keys.parse_uav_id(bad, kind)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.text(max_size=40) | st.text(alphabet="abyz09_-*/$?# A", min_size=1, max_size=34))
+def test_no_accepted_id_can_change_the_shape_of_a_key(text):
+    import zenoh
+
+    try:
+        uav_id = keys.validate_uav_id(text)
+    except ValidationError:
+        return
+    for bad in "*/$?#\\ \n":
+        assert bad not in uav_id
+    key = keys.status(uav_id)
+    assert zenoh.KeyExpr(key) and key.count("/") == 2  # a valid, concrete, 3-chunk key
+    assert keys.parse_uav_id(key, "status") == uav_id
