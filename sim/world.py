@@ -117,7 +117,7 @@ class SimulatedUAV:
         vel = f.velocity[0] if truth else self.gps.velocity[0]
         row = {"t": self.time_s, "x": pos[0], "y": pos[1], "z": pos[2], "vx": vel[0], "vy": vel[1], "vz": vel[2],
                "voltage": f.voltage[0], "current": f.current[0], "power": f.power_w[0],
-               "payload_kg": f.payload_kg[0], "mode": PHASE_NAMES[int(self.navigator._nav.phase[0])],
+               "payload_kg": f.payload_kg[0], "mode": PHASE_NAMES[int(self.navigator.phase)],
                "armed": bool(f.armed[0]), "tx": f.target[0, 0], "ty": f.target[0, 1], "tz": max(f.target[0, 2], 0.0),
                "cmd_speed": f.speed_h[0]}
         if truth:

@@ -170,7 +170,7 @@ def test_multirotor_flies_the_same_physics_as_the_fleet():
     tr = fly([QUAD, "hexa-6s"], [mission, mission], dt=0.1, payload_kg=[0.2, 0.0], wind=(1.0, 0.5, 0.0))
     n = len(pos)
     np.testing.assert_array_equal(np.array(pos), tr.position[1:n + 1, 0])
-    kinds = [e.kind for e in nav._nav.events(0)]
+    kinds = [e.kind for e in nav.events]
     assert kinds == ["takeoff_done", "reached", "reached", "reached", "mission_done", "landed"]
 
 

@@ -319,6 +319,11 @@ class Navigator:
         return Phase(int(self._nav.phase[0]))
 
     @property
+    def events(self) -> list[NavEvent]:
+        """Every event of the current mission so far."""
+        return list(self._nav.events(0))
+
+    @property
     def current(self) -> int:
         """Index of the waypoint being flown to (-1 before a mission)."""
         return int(self._nav.item[0])
