@@ -128,3 +128,44 @@ def tlog(out: Path, seconds: float = 30.0, gap: tuple[float, float] | None = Non
                                                               10.0, 0, 0, 0, 0, 0, 0, 0, 0))
     out.write_bytes(bytes(buf))
     return out
+
+
+def ulog(out: Path, seconds: float = 30.0) -> Path:
+    """A PX4 ULog (format version 1, written by the spec) of a 5 m/s flight north at 12 V x 15 A."""
+    topics = {
+        "vehicle_gps_position": ("Q ddd fff", ["uint64_t timestamp", "double latitude_deg", "double longitude_deg",
+                                              "double altitude_msl_m", "float vel_n_m_s", "float vel_e_m_s",
+                                              "float vel_d_m_s"]),
+        "battery_status": ("Q ff", ["uint64_t timestamp", "float voltage_v", "float current_a"]),
+        "vehicle_status": ("Q B", ["uint64_t timestamp", "uint8_t arming_state"]),
+        "vehicle_local_position": ("Q fff ddf", ["uint64_t timestamp", "float x", "float y", "float z",
+                                                 "double ref_lat", "double ref_lon", "float ref_alt"]),
+        "vehicle_local_position_setpoint": ("Q fff", ["uint64_t timestamp", "float x", "float y", "float z"]),
+    }
+    buf = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 0))
+
+    def msg(kind: bytes, payload: bytes) -> None:
+        buf.extend(struct.pack("<HB", len(payload), kind[0]) + payload)
+
+    msg(b"B", bytes(16) + struct.pack("<QQQ", 0, 0, 0))
+    for name, (_, fields) in topics.items():
+        msg(b"F", (name + ":" + "".join(f + ";" for f in fields)).encode())
+    ids = {}
+    for i, name in enumerate(topics):
+        ids[name] = i
+        msg(b"A", struct.pack("<BH", 0, i) + name.encode())
+    lat0, lon0 = 47.0, 8.0
+    for k in range(int(seconds * 5)):
+        t = int(k * 0.2 * 1e6) + 1_000_000
+        north = 5.0 * max(0.0, k * 0.2 - 2.0)
+
+        def data(name, *vals):
+            msg(b"D", struct.pack("<H", ids[name]) + struct.pack("<" + topics[name][0].replace(" ", ""), t, *vals))
+
+        data("vehicle_gps_position", lat0 + north / 111_195.0, lon0, 500.0, 5.0, 0.0, 0.0)
+        data("battery_status", 12.0, 15.0)
+        data("vehicle_status", 2 if 0 < k < seconds * 5 - 3 else 1)
+        data("vehicle_local_position", north, 0.0, -10.0, lat0, lon0, 490.0)
+        data("vehicle_local_position_setpoint", 150.0, 0.0, -10.0)
+    out.write_bytes(bytes(buf))
+    return out

@@ -158,3 +158,12 @@ def test_torn_text_log_loads_what_is_there(field, tmp_path):
     p.write_bytes(text[: len(text) // 2] + b"GPS, 12")
     r = read_flight(p)
     assert 40 < r.t[-1] < 120
+
+
+def test_ulog(tmp_path):
+    path = logfiles.ulog(tmp_path / "f.ulg")
+    assert log_format(path) == "ulog"
+    r = read_flight(path)
+    assert np.nanmedian(r["voltage"]) == pytest.approx(12.0) and np.nanmedian(r["current"]) == pytest.approx(15.0)
+    assert _distance_m(r) == pytest.approx(5.0 * (r.t[-1] - 1.8), rel=0.1)
+    assert r.meta.commanded is not None and r.meta.commanded.waypoints[-1][:2] == pytest.approx([0.0, 150.0], abs=0.5)
