@@ -76,6 +76,7 @@ class MonitorServer:
         r.add_post("/api/gui/{app}/event", self._gui_event)
         r.add_post("/api/settings", self._settings)
         self._runner: web.AppRunner | None = None
+        self._snap: tuple[float, bytes] | None = None
         self.url = ""
 
     # ------------------------------------------------------------------ lifecycle
@@ -142,6 +143,13 @@ class MonitorServer:
         return web.Response(text=f.read_text("utf-8"), content_type=types[ext],
                             headers={"Cache-Control": "no-cache"})
 
+    def _snapshot(self) -> bytes:
+        """The view as JSON, computed at most once per stream period however many pages watch."""
+        now = time.monotonic()
+        if self._snap is None or now - self._snap[0] >= STREAM_PERIOD_S * 0.8:
+            self._snap = (now, json.dumps(self.state.to_json(), separators=(",", ":")).encode("utf-8"))
+        return self._snap[1]
+
     async def _state(self, request: web.Request) -> web.Response:
         return web.json_response(self.state.to_json())
 
@@ -150,8 +158,7 @@ class MonitorServer:
         await resp.prepare(request)
         try:
             while True:
-                data = json.dumps(self.state.to_json(), separators=(",", ":"))
-                await resp.write(f"data: {data}\n\n".encode("utf-8"))
+                await resp.write(b"data: " + self._snapshot() + b"\n\n")
                 await asyncio.sleep(STREAM_PERIOD_S)
         except (ConnectionResetError, asyncio.CancelledError):
             pass

@@ -145,8 +145,8 @@ class MonitorState:
                 e, n, up = self.frame.to_enu(s.lat, s.lon, s.alt)
                 u.enu = (float(e), float(n), float(up))
                 last = u.trail[-1] if u.trail else None
-                if last is None or math.dist(last, u.enu) >= self.config.trail_min_step_m:
-                    u.trail.append(u.enu)
+                if last is None or math.dist(last, u.enu[:2]) >= self.config.trail_min_step_m:
+                    u.trail.append([round(u.enu[0], 2), round(u.enu[1], 2)])  # as the page gets it
                 self._mark_visited(u.enu)
             self._integrate_energy(u, s)
             task = getattr(s, "task", None)
@@ -249,9 +249,9 @@ class MonitorState:
             dt = float(vt) - u._last_power[0]
             if 0 < dt < 10:
                 u.energy_flown_j += 0.5 * (p + u._last_power[1]) * dt
-                u.energy_series.append((float(vt) - u._vt0, u.energy_flown_j))
+                u.energy_series.append([round(float(vt) - u._vt0, 1), round(u.energy_flown_j, 1)])
             elif dt != 0:  # a clock jump or a long gap is not integrated; the series' time goes on from here
-                last_x = u.energy_series[-1][0] if u.energy_series else 0.0
+                last_x = u.energy_series[-1][0] if u.energy_series else 0.0  # already rounded: fine
                 u._vt0 = float(vt) - last_x
         u._last_power = (float(vt), p)
 
@@ -277,20 +277,30 @@ class MonitorState:
                         "quality": round(q, 3), "class": cls})
         return out
 
-    def _predicted_positions(self, active: list[UavView], tau: float, now: float) -> np.ndarray:
+    def _predicted_positions(self, active: list[UavView], taus: np.ndarray, now: float) -> np.ndarray:
+        """Positions (len(taus), m, 2) ahead: along the timed plan when it is flown, else the velocity."""
         routes = {r.uav: r for r in self.plan.routes} if self.plan else {}
-        pts = []
-        for u in active:
+        out = np.empty((len(taus), len(active), 2))
+        for j, u in enumerate(active):
             r = routes.get(u.id)
-            p = r.position_at(now - self.plan_started + tau) if (r and self.plan_started is not None) else None
-            if p is None:  # no timed plan: extrapolate the current velocity (vx east, vy north)
+            if r is not None and r.times and self.plan_started is not None:
+                t = now - self.plan_started + taus
+                ts = np.asarray(r.times)
+                pts = np.asarray(r.points)
+                out[:, j, 0] = np.interp(t, ts, pts[:, 0])
+                out[:, j, 1] = np.interp(t, ts, pts[:, 1])
+            else:  # no timed plan: extrapolate the current velocity (vx east, vy north)
                 ve, vn = _f(u.status.get("vx")), _f(u.status.get("vy"))
-                p = (u.enu[0] + ve * tau, u.enu[1] + vn * tau, u.enu[2])
-            pts.append(p[:2])
-        return np.asarray(pts, float).reshape(-1, 2)
+                out[:, j, 0] = u.enu[0] + ve * taus
+                out[:, j, 1] = u.enu[1] + vn * taus
+        return out
 
     def graph_outlook(self, now: float) -> dict:
-        """Is the fleet's link graph connected now, and when (within the look-ahead) would it break?"""
+        """Is the fleet's link graph connected now, and when (within the look-ahead) would it break?
+
+        All look-ahead steps at once: reachability by repeated squaring of the adjacency
+        matrices (m is small), so the page's 4 Hz refresh stays cheap.
+        """
         active = self._active(now)
         rng = self.comm_range()
         result = {"connected": True, "components": 1 if active else 0, "breaks_in_s": None,
@@ -298,23 +308,27 @@ class MonitorState:
         if len(active) < 2:
             return result
         ids = [u.id for u in active]
-        steps = int(self.config.lookahead_s / self.config.lookahead_step_s)
-        for k in range(steps + 1):
-            tau = k * self.config.lookahead_step_s
-            pts = self._predicted_positions(active, tau, now)
-            d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
-            n, labels = connected_components(csr_matrix(d <= rng), directed=False)
-            if k == 0:
-                result["connected"] = n == 1
-                result["components"] = int(n)
-                result["min_margin_m"] = round(float(rng - _bottleneck(d)), 2)
-            if n > 1:
-                result["breaks_in_s"] = tau
-                # the link that goes: the shortest pair between two components
-                masked = np.where(labels[:, None] != labels[None, :], d, np.inf)
-                i, j = np.unravel_index(int(np.argmin(masked)), masked.shape)
-                result["break_link"] = [ids[i], ids[j]]
-                break
+        m = len(ids)
+        taus = np.arange(int(self.config.lookahead_s / self.config.lookahead_step_s) + 1) * self.config.lookahead_step_s
+        pts = self._predicted_positions(active, taus, now)
+        d = np.linalg.norm(pts[:, :, None, :] - pts[:, None, :, :], axis=-1)  # (K, m, m)
+        reach = (d <= rng).astype(np.float32)
+        for _ in range(max(1, math.ceil(math.log2(m)))):
+            reach = np.minimum(reach @ reach, 1.0)
+        connected = (reach[:, 0, :] > 0).all(axis=1)
+        n0, _ = connected_components(csr_matrix(d[0] <= rng), directed=False)
+        result["connected"] = bool(connected[0])
+        result["components"] = int(n0)
+        result["min_margin_m"] = round(float(rng - _bottleneck(d[0])), 2)
+        broken = np.flatnonzero(~connected)
+        if len(broken):
+            k = int(broken[0])
+            result["breaks_in_s"] = float(taus[k])
+            _, labels = connected_components(csr_matrix(d[k] <= rng), directed=False)
+            # the link that goes: the shortest pair between two components
+            masked = np.where(labels[:, None] != labels[None, :], d[k], np.inf)
+            i, j = np.unravel_index(int(np.argmin(masked)), masked.shape)
+            result["break_link"] = [ids[i], ids[j]]
         return result
 
     def step_progress(self) -> list[dict]:
@@ -365,9 +379,9 @@ class MonitorState:
                     "lost": lost is not None, "lost_reason": lost, "alive": u.alive,
                     "age_s": round(now - u.last_valid, 2) if u.last_valid else None,
                     "bad_payloads": u.bad_payloads, "link_quality": quality.get(u.id),
-                    "trail": [[_r(p[0]), _r(p[1])] for p in u.trail],
+                    "trail": list(u.trail),
                     "energy": self._energy(u),
-                    "energy_series": [[round(t, 1), round(e, 1)] for t, e in u.energy_series],
+                    "energy_series": list(u.energy_series),
                 })
             plan = self.plan.to_json() if self.plan else None
             return {

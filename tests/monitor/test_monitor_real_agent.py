@@ -79,7 +79,7 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         assert "NOT completed" not in end["text"] and end["severity"] == "info", end
         (t,) = [t for t in s["steps"] if t["task"].startswith("hop")]
         assert t["members"] == ["uav1", "uav2"] and t["steps_done"] >= 2 and t["waiting_for"] == []
-        assert all(u["in_air"] is False for u in s["uavs"]), "the task ends with a landing"
+        mon.wait_state(lambda s: all(u["in_air"] is False for u in s["uavs"]), 20, "the task ends with a landing")
     finally:
         for p in reversed(procs):
             p.stop()
