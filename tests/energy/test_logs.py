@@ -167,3 +167,21 @@ def test_ulog(tmp_path):
     assert np.nanmedian(r["voltage"]) == pytest.approx(12.0) and np.nanmedian(r["current"]) == pytest.approx(15.0)
     assert _distance_m(r) == pytest.approx(5.0 * (r.t[-1] - 1.8), rel=0.1)
     assert r.meta.commanded is not None and r.meta.commanded.waypoints[-1][:2] == pytest.approx([0.0, 150.0], abs=0.5)
+
+
+def test_missing_message_types_warn_what_is_left_out(tmp_path):
+    # no NTUN/CTUN/CMD in this log: no commanded path, said in a warning; the rest loads
+    with pytest.warns(LogWarning, match="no commanded path"):
+        r = read_flight(logfiles.modern_bin(tmp_path / "m.bin"))
+    assert r.meta.commanded is None and "voltage" in r
+
+
+def test_commanded_path_from_target_columns(field):
+    from couav.energy.resim import commanded_of
+
+    r = read_flight(field / "d2p5-single_CID1_SPD4.log")
+    from_meta = commanded_of(r)
+    r.meta.commanded = None  # only the tx, ty, tz columns are left
+    from_cols = commanded_of(r)
+    assert len(from_cols.waypoints) == len(from_meta.waypoints)
+    assert np.allclose(from_cols.waypoints, from_meta.waypoints, atol=0.5)
