@@ -142,6 +142,10 @@ def test_power_from_rotor_physics():
     assert acc.accel_w == pytest.approx(QUAD.mass_kg * 3.0)
     off = QUAD.with_overrides({"rotor.accel_factor": 0.0, "rotor.climb_factor": 0.0})
     assert power_terms(off.rotor, (3, 0, 0), (1, 0, 0), (3, 0, 0), QUAD.mass_kg, 1.225).accel_w == 0.0
+    from couav.energy.model import air_density
+    assert air_density(0.0) == pytest.approx(1.225, abs=0.001)
+    assert air_density(2000.0) == pytest.approx(1.007, abs=0.002)
+    assert air_density(0.0, temperature_c=35.0) == pytest.approx(1.146, abs=0.002)
     # Broadcasting: per-sample masses and rotor fields as arrays.
     pw = power_w(QUAD.rotor, np.zeros((5, 3)), np.zeros((5, 3)), np.zeros((5, 3)), np.linspace(1.4, 1.8, 5), 1.225)
     assert pw.shape == (5,) and np.all(np.diff(pw) > 0)

@@ -114,6 +114,18 @@ def hover_power_w(rotor: RotorParams, mass, air_density=1.225) -> np.ndarray:
     return power_w(rotor, z, z, z, mass, air_density)
 
 
+def air_density(altitude_m=0.0, temperature_c=None, pressure_pa=None):
+    """Air density, kg/m^3, of the ISA troposphere at ``altitude_m`` (above mean sea level).
+
+    ``temperature_c`` and ``pressure_pa`` replace the standard values when measured (ideal gas).
+    """
+    h = np.asarray(altitude_m, float)
+    t_std = 288.15 - 0.0065 * h
+    p = 101325.0 * (t_std / 288.15) ** 5.25588 if pressure_pa is None else np.asarray(pressure_pa, float)
+    t = t_std if temperature_c is None else np.asarray(temperature_c, float) + 273.15
+    return p / (287.05 * t)
+
+
 def rotor_param_matrix(rotors: list[RotorParams]) -> np.ndarray:
     """(n, len(POWER_FIELDS)) parameters in :func:`power_scalar`'s order."""
     return np.array([[float(getattr(r, f)) for f in POWER_FIELDS] for r in rotors])
@@ -122,4 +134,4 @@ def rotor_param_matrix(rotors: list[RotorParams]) -> np.ndarray:
 assert set(POWER_FIELDS) <= {f.name for f in fields(RotorParams)}
 
 __all__ = ["G", "POWER_FIELDS", "PowerTerms", "power_scalar", "power_terms", "power_w", "hover_power_w",
-           "rotor_param_matrix"]
+           "air_density", "rotor_param_matrix"]
