@@ -254,9 +254,9 @@ def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
     _, n_stop, _ = enu(g.last(), home)
     second = f.sup.couav("agent2", "agent", "--id", "u1", "--autopilot", f.agent.argv[f.agent.argv.index("--autopilot") + 1],
                          env={"COUAV_RENDEZVOUS": f.rendezvous})
+    t_second = time.time()
     second.wait_for(r"couav agent u1 connected", 30)
-    time.sleep(1.5)
-    s = g.last()
+    s = g.status_where(lambda s: s.t > t_second + 1.0, 15, "status from the second agent")
     _, n, _ = enu(s, home)
     assert s.in_air and math.hypot(s.vx, s.vy) < 0.5 and n < n_stop + 15.0, (s, n_stop)
 
