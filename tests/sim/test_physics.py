@@ -302,6 +302,10 @@ def test_bad_commands_and_missions_are_refused():
         m.goto((0, 0, 3), speed_h=-2)
     with pytest.raises(ValidationError, match="payload_kg"):
         Multirotor(QUAD, payload_kg=5.0)
+    with pytest.raises(ValidationError, match="wind"):
+        m.step(0.1, wind_enu=(1.0, 2.0))
+    with pytest.raises(ValidationError, match="dt"):
+        m.step(0.0)
     with pytest.raises(ValidationError) as e:
         Mission([[0, 0, 10], [5, 5, -3]], hold_s=[1.0])
     paths = [p.path for p in e.value.problems]

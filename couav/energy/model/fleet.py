@@ -276,7 +276,10 @@ class FleetModel:
         if wind_enu is None:
             self.wind[:] = 0.0
         else:
-            self.wind[:] = wind_enu
+            try:
+                self.wind[:] = wind_enu
+            except (ValueError, TypeError):
+                raise ValidationError(f"wind must be (3,) or ({self.n}, 3) m/s, got {wind_enu!r}", "wind_enu") from None
         _step_fleet(dt, self._rp, self._cp, self.ocv_table, self.r_int, self.r_pol, self.tau_pol, self.v_pol,
                     self.capacity_c, self.v_empty,
                     self.armed, self.mass, self.air_density, self.target, self.speed_h, self.speed_up,

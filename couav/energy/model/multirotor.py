@@ -65,7 +65,7 @@ class Multirotor:
     def step(self, dt: float, wind_enu=None) -> None:
         if not self._owner:
             raise CouavError("this Multirotor is a view of a shared FleetModel: step the fleet")
-        self.fleet.step(dt, None if wind_enu is None else np.asarray(wind_enu, float).reshape(1, 3))
+        self.fleet.step(dt, wind_enu)
 
     # --- state (copies, so a caller cannot change the model by accident) -------
     @property
