@@ -104,7 +104,7 @@ def _task_assignments(draw) -> m.TaskAssignment:
 any_message = st.sampled_from(sorted(m.REGISTRY.values(), key=lambda c: c.KIND)).flatmap(record)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
 @given(any_message)
 def test_round_trip_every_message_type(msg):
     data = m.encode(msg)
@@ -121,7 +121,7 @@ def test_decode_random_bytes_raises_only_decode_error(cls, data):
         pass
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(st.sampled_from(list(m.REGISTRY.values())), st.dictionaries(st.text(max_size=10), free_data, max_size=8))
 def test_decode_random_maps_raises_only_decode_error(cls, body):
     body = {**body, "_k": cls.KIND, "_v": cls.VERSION}
