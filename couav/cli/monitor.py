@@ -5,29 +5,46 @@ from __future__ import annotations
 import argparse
 
 
+def _address(text: str):
+    from couav.errors import ValidationError
+    from couav.monitor.address import HttpAddress
+
+    try:
+        return HttpAddress.parse(text)
+    except ValidationError as e:
+        raise argparse.ArgumentTypeError(str(e.problems[0].message)) from None
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("monitor", help="serve the ground station's web monitor")
-    p.add_argument("--http", default="127.0.0.1:8080", metavar="HOST:PORT",
+    p.add_argument("--http", type=_address, default="127.0.0.1:8080", metavar="HOST:PORT",
                    help="address to serve the page on (default 127.0.0.1:8080; port 0 picks a free one)")
     p.add_argument("--zenoh", metavar="CONFIG", help="deployment file (TOML) whose [bus] table says how to join")
-    p.add_argument("--comm-range", type=float, default=60.0, metavar="M",
+    p.add_argument("--comm-range", type=_positive, default=60.0, metavar="M",
                    help="the fleet's communication range in metres, for link quality (a plan's own range wins)")
-    p.add_argument("--battery-capacity-kj", type=float, default=None, metavar="KJ",
+    p.add_argument("--battery-capacity-kj", type=_positive, default=None, metavar="KJ",
                    help="usable energy of a full pack, for the predicted energy left at landing")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from couav.errors import ValidationError
     from couav.monitor import run_monitor
-    from couav.monitor.server import HttpAddress
     from couav.monitor.state import MonitorConfig
     from couav.transport import bus_config_from_file
 
-    if args.comm_range <= 0:
-        raise ValidationError("--comm-range must be positive")
     cap = args.battery_capacity_kj * 1000.0 if args.battery_capacity_kj else None
     config = MonitorConfig(comm_range_m=args.comm_range, battery_capacity_j=cap)
-    run_monitor(HttpAddress.parse(args.http), bus_config_from_file(args.zenoh), config,
+    bus_config = bus_config_from_file(args.zenoh)  # a bad deployment file: one line, before anything starts
+    run_monitor(args.http, bus_config, config,
                 on_ready=lambda url: print(f"couav monitor: serving {url}", flush=True))
     return 0

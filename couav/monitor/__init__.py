@@ -6,4 +6,11 @@
 
 from __future__ import annotations
 
-from couav.monitor.service import MonitorService, run_monitor  # noqa: F401
+
+def __getattr__(name: str):
+    # the service pulls in Zenoh, aiohttp and scipy: only when asked for
+    if name in ("MonitorService", "run_monitor"):
+        from couav.monitor import service
+
+        return getattr(service, name)
+    raise AttributeError(f"module 'couav.monitor' has no attribute {name!r}")

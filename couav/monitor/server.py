@@ -20,7 +20,6 @@ import json
 import logging
 import re
 import time
-from dataclasses import dataclass
 from importlib import resources
 from typing import Any, Awaitable, Callable
 
@@ -28,6 +27,7 @@ from aiohttp import web
 
 from couav.errors import CouavError, UnknownUAV, ValidationError
 from couav.monitor import controls
+from couav.monitor.address import HttpAddress
 from couav.monitor.feed import MonitorFeed
 from couav.monitor.gui_messages import GuiEvent
 from couav.monitor.gui_spec import coerce_values, widget
@@ -38,19 +38,6 @@ log = logging.getLogger("couav.monitor.server")
 STREAM_PERIOD_S = 0.25
 TILES_URL = re.compile(r"^(https?://[^\s\"'<>]+|/[^\s\"'<>]*)$")
 TaskStarter = Callable[[Any], Awaitable[str]]
-
-
-@dataclass(frozen=True)
-class HttpAddress:
-    host: str = "127.0.0.1"
-    port: int = 8080
-
-    @classmethod
-    def parse(cls, text: str) -> "HttpAddress":
-        host, sep, port = text.rpartition(":")
-        if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
-            raise ValidationError(f"expected HOST:PORT, got {text!r}", path="--http")
-        return cls(host or "127.0.0.1", int(port))
 
 
 def _static_dir():

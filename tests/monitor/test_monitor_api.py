@@ -186,3 +186,40 @@ def test_search_example_plans_and_shows_the_plan_before_flying(fleet):
         assert status == 400
     finally:
         app.stop()
+
+
+def test_map_tile_setting_is_validated(fleet):
+    mon = fleet["monitor"]
+    status, body = mon.post("/api/settings", {"tiles_url": "http://tiles.local/{z}/{x}/{y}.png"})
+    assert status == 200 and body["tiles_url"] == "http://tiles.local/{z}/{x}/{y}.png"
+    assert mon.get("/api/state")["tiles_url"] == "http://tiles.local/{z}/{x}/{y}.png"
+    for bad in ("javascript:alert(1)", "http://x/no-placeholders.png", "http://a b/{z}/{x}/{y}", 5):
+        assert mon.post("/api/settings", {"tiles_url": bad})[0] == 400, bad
+    assert mon.post("/api/settings", {"tiles_url": None}) == (200, {"tiles_url": None})
+
+
+def test_cli_bad_arguments_are_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "couav.cli.main", "monitor", *args], capture_output=True,
+                              text=True, timeout=30)
+
+    r = run("--http", "nonsense")
+    assert r.returncode == 2 and "--http" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run("--comm-range", "-5")
+    assert r.returncode == 2 and "positive" in r.stderr
+    r = run("--zenoh", str(tmp_path / "missing.toml"), "--http", "127.0.0.1:0")
+    assert r.returncode == 1 and "does not exist" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    import socket
+
+    from couav.transport import free_port
+
+    dep = tmp_path / "d.toml"
+    dep.write_text(f'[bus]\nlisten = ["tcp/127.0.0.1:{free_port()}"]\nrendezvous = "off"\n')
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        r = run("--zenoh", str(dep), "--http", f"127.0.0.1:{busy.getsockname()[1]}")
+    assert r.returncode == 1 and "cannot serve" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
