@@ -24,6 +24,8 @@ What makes it robust:
   place in the task) is gone, so an arrival with a different incarnation than the one
   first seen counts as that member's death, never as an arrival.
 - **Several tasks** in flight use separate barriers: every key carries the task id.
+- A member whose run of the task ends while its agent lives on (an action failed, an
+  operator's command pre-empted it) is lost too: its agent's ``task_failed`` event says so.
 - A member that has finished its whole task announces it (:meth:`StepBarrier.finish`,
   step = number of barriers); its later exit is not a death.
 
@@ -43,11 +45,13 @@ from typing import Callable, Iterable, Literal
 from couav.errors import CouavError, CouavTimeout, ValidationError
 from couav.transport import keys
 from couav.transport.bus import Bus, Handle
-from couav.transport.messages import SyncArrival
+from couav.transport.messages import Event, SyncArrival
 
 log = logging.getLogger(__name__)
 
 Policy = Literal["abort", "continue"]
+TASK_ENDED_EVENTS = ("task_failed", "task_aborted")
+"""Agent events (``data.task`` = the task id) that say a member's run of a task is over."""
 
 
 class StepAborted(CouavError):
@@ -156,6 +160,11 @@ class StepBarrier:
         self._started_at = time.monotonic()
         self._handles.append(self.bus.subscribe(keys.sync_task(self.task_id), SyncArrival, self._on_arrival))
         self._handles.append(self.bus.watch_liveliness(keys.all_alive(), self._on_liveliness))
+        # A member whose agent lives on but whose run of this task ended (an action failed, an
+        # operator's hold pre-empted it) will never arrive either: its agent's event says so.
+        for m in self.members:
+            if m != self.uav_id:
+                self._handles.append(self.bus.subscribe(keys.event(m), Event, self._on_event))
         # One queryable for all our arrivals of this task, declared up front: a declaration at
         # arrival time would travel to every peer on the critical path of the release.
         self._handles.append(self.bus.queryable(keys.sync_member(self.task_id, self.uav_id), SyncArrival,
@@ -209,6 +218,13 @@ class StepBarrier:
             if self._waiting is not None and not self.missing(self._waiting):
                 self._known_at = time.monotonic()
                 self._wake()
+
+    def _on_event(self, key: str, ev: Event) -> None:
+        if ev.kind in TASK_ENDED_EVENTS and ev.data.get("task") == self.task_id:
+            with self._lock:
+                m = self._m.get(ev.id)
+                if m is not None and not m.finished and ev.id != self.uav_id:
+                    self._lose(ev.id, f"{ev.id}'s run of the task ended: {ev.message}")
 
     def _on_liveliness(self, key: str, alive: bool) -> None:
         try:

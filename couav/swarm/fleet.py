@@ -23,7 +23,10 @@ import secrets
 import time
 from typing import Any, AsyncIterator, Callable, Iterable, Literal
 
+import numpy as np
+
 from couav.errors import CommandRejected, CommandTimeout, CouavError, UAVGone, UnknownUAV, ValidationError
+from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.fanout import FanOut, PerUAV
 from couav.transport import keys
 from couav.transport.bus import Bus, Handle
@@ -77,7 +80,7 @@ class Fleet(FanOut):
     """
 
     def __init__(self, config: BusConfig | None = None, *, bus: Bus | None = None, name: str = "fleet",
-                 command_timeout: float = 5.0, heartbeat_s: float | None = 0.5) -> None:
+                 command_timeout: float = 5.0, heartbeat_s: float | None = 0.5, origin: GeoPoint | None = None) -> None:
         self._config = config
         self._bus = bus
         self._own_bus = bus is None
@@ -100,6 +103,12 @@ class Fleet(FanOut):
         self._heartbeat: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._changed: asyncio.Event | None = None
+        self._origin = origin
+        self.legs: dict[str, Any] = {}  # uav -> services.state.Leg: the move the application commanded
+        self._leg_cmd: dict[str, str] = {}  # uav -> cmd_id of that move
+        self.gates: list[Callable[[str, Any], str | None]] = []
+        """Checks a new move must pass before it is sent: ``gate(uav_id, leg)`` returns why it must
+        wait, or None. The cooperation services register theirs and send a held move later."""
 
     # ---- lifecycle --------------------------------------------------------------------------
 
@@ -185,6 +194,9 @@ class Fleet(FanOut):
         self._kick()
 
     def _on_ack(self, key: str, ack: Ack) -> None:
+        if ack.id is not None and ack.state == "done" and self._leg_cmd.get(ack.id) == ack.cmd_id:
+            self.legs.pop(ack.id, None)  # the move is over (a cancelled one stays: services resume it)
+            self._leg_cmd.pop(ack.id, None)
         q = self._acks.get(ack.cmd_id)
         if q is not None:
             q.put_nowait(ack)
@@ -280,6 +292,54 @@ class Fleet(FanOut):
             raise UnknownUAV(f"no live agent {', '.join(map(repr, unknown))} (alive: {', '.join(self.uavs) or 'none'})")
         return ids
 
+    # ---- the common frame -------------------------------------------------------------------
+
+    @property
+    def frame(self) -> LocalFrame | None:
+        """The fleet's local ENU frame: ``origin`` if given, else the home of the lowest live id."""
+        if self._origin is None:
+            for u in sorted(self._status):
+                st = self._status[u]
+                if st.home_lat is not None and st.home_lon is not None and st.home_alt is not None:
+                    self._origin = GeoPoint(st.home_lat, st.home_lon, st.home_alt)
+                    break
+        return LocalFrame(self._origin) if self._origin is not None else None
+
+    def position(self, uav_id: str) -> np.ndarray | None:
+        """``uav_id``'s position (east, north, up) in :attr:`frame`, metres; None before a status."""
+        st, frame = self._status.get(uav_id), self.frame
+        if st is None or frame is None:
+            return None
+        return np.array(frame.to_enu(st.lat, st.lon, st.alt), float)
+
+    def _leg_for(self, uav_id: str, kind: str, args: dict):
+        from couav.swarm.services.state import Leg
+
+        start, frame, st = self.position(uav_id), self.frame, self._status.get(uav_id)
+        if start is None or frame is None or st is None:
+            return None
+        speed = float(args.get("speed") or 5.0)
+        if kind == "goto" and "lat" in args and "lon" in args:
+            home_alt = st.home_alt if st.home_alt is not None else frame.origin.alt
+            up = home_alt + float(args["alt"]) - frame.origin.alt if "alt" in args else start[2]
+            e, n, _ = frame.to_enu(float(args["lat"]), float(args["lon"]), frame.origin.alt)
+            return Leg(start, np.array([float(e), float(n), up]), speed)
+        if kind == "goby" and "north" in args and "east" in args:
+            return Leg(start, start + np.array([float(args["east"]), float(args["north"]), float(args.get("up", 0.0))]),
+                       speed)
+        return None
+
+    def goto_enu(self, uav_id: str, east: float, north: float, alt: float, speed: float | None = None, **kw):
+        """``goto`` a point of the fleet's frame (east, north metres; alt above the UAV's home)."""
+        frame = self.frame
+        if frame is None:
+            raise CouavError("the fleet's frame is not known yet (no home position reported)")
+        lat, lon, _ = frame.to_geodetic(east, north, 0.0)
+        args = {"lat": float(lat), "lon": float(lon), "alt": alt}
+        if speed is not None:
+            args["speed"] = speed
+        return self.command_one(uav_id, "goto", args, **kw)
+
     # ---- commands ---------------------------------------------------------------------------
 
     def _track(self, uav: str, fut: asyncio.Future) -> None:
@@ -305,7 +365,7 @@ class Fleet(FanOut):
                 gone.cancel()
 
     async def command_one(self, uav_id: str, kind: str, args: dict | None = None, *, wait: Wait = "accepted",
-                          timeout: float | None = None, priority: str = "normal") -> Ack:
+                          timeout: float | None = None, priority: str = "normal", _service: bool = False) -> Ack:
         """Send one command to one UAV; the ``accepted`` (or with ``wait="done"``, the final) ack.
 
         Raises UnknownUAV, UAVGone, CommandTimeout, or CommandRejected (rejected or failed).
@@ -326,6 +386,20 @@ class Fleet(FanOut):
                 if ack.state == wait or ack.state == "done":
                     return ack
 
+        if not _service:  # what the application wants a UAV to do (the services keep it going)
+            if kind in ("goto", "goby"):
+                leg = self._leg_for(uav_id, kind, cmd.args)
+                if leg is not None:
+                    self.legs[uav_id], self._leg_cmd[uav_id] = leg, cmd_id
+                    for gate in list(self.gates):
+                        why = gate(uav_id, leg)
+                        if why:  # not sent now: the service that holds it sends it when it may go
+                            return Ack(cmd_id=cmd_id, state="accepted", reason=f"held: {why}", t=time.time(), id=uav_id)
+            elif kind in ("hold", "land", "rtl", "mission", "takeoff"):
+                self.legs.pop(uav_id, None)
+                self._leg_cmd.pop(uav_id, None)
+        elif kind == "goto" and uav_id in self.legs:
+            self._leg_cmd[uav_id] = cmd_id  # a service re-issued the move: its completion ends the leg
         try:
             self.bus.put(keys.cmd(uav_id), cmd)
             return await self._await(uav_id, final(), timeout, CommandTimeout(

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import signal
 import socket
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import couav
@@ -58,8 +59,19 @@ class World:
         self.rendezvous = free_port()
         self.env = {"COUAV_RENDEZVOUS": str(self.rendezvous)}
         self.base = free_udp_block(len(UAVS))
+        # the module flies many tasks one after another: a quad with a pack big enough for all of them
+        from importlib.resources import files
+
+        vehicle = json.loads(files("couav.energy").joinpath("vehicles/quad-3s.json").read_text())
+        vehicle["name"], vehicle["battery"]["capacity_mah"] = "quad-3s-test", 60000
+        # The simulated autopilot calls a waypoint reached within its nav acceptance radius (2 m) and
+        # stops correcting there, while the agent calls a move done within 1 m: with GPS noise the
+        # agent may then wait forever. A tighter radius on the vehicle keeps the two consistent.
+        vehicle["nav"]["acceptance_radius_m"] = 0.5
+        (root / "quad-test.json").write_text(json.dumps(vehicle))
         self.sim = self.sup.couav("sim", "sim", "--uavs", str(len(UAVS)), "--base-port", str(self.base),
-                                  "--speedup", str(SPEEDUP), "--spacing", "8", env=self.env)
+                                  "--speedup", str(SPEEDUP), "--spacing", "8", "--type", str(root / "quad-test.json"),
+                                  env=self.env)
         self.sim.wait_for(rf"uav{len(UAVS)} system_id={len(UAVS)}", 30)
         self.agents = {}
         self.generation = 0
@@ -123,13 +135,141 @@ def records_of(agent):
     return [read_record(p) for p in sorted(Path(agent.rec_dir).glob("*.csv"))]
 
 
+# ---- cooperation services (first: the UAVs are still on their home grid) ----------------------------
+
+
+class Track:
+    """Every status seen, for separation and connectivity checks over a whole flight."""
+
+    def __init__(self, fleet) -> None:
+        self.fleet = fleet
+        self.samples: list[dict[str, np.ndarray]] = []
+        fleet.on_status(lambda st: self.samples.append({u: p for u in fleet.uavs if (p := fleet.position(u)) is not None}))
+
+    def min_distance(self, a: str, b: str) -> float:
+        return min(float(np.linalg.norm(s[a] - s[b])) for s in self.samples if a in s and b in s)
+
+
+async def _settled(fleet, uavs=UAVS, timeout: float = 40.0) -> None:
+    """Wait until the UAVs are alive, on the ground and disarmed. (A takeoff sent while the
+    autopilot is about to auto-disarm after a landing can be refused: wait that out.)"""
+    await fleet.wait_for_uavs(uavs, timeout=timeout)
+    await fleet.until(lambda: all((s := fleet.statuses().get(u)) is not None and not s.in_air and not s.armed
+                                  for u in uavs), timeout, f"{', '.join(uavs)} landed and disarmed")
+
+
+async def _airborne(fleet, alts: dict[str, float]) -> None:
+    res = await fleet.fan_out(alts, lambda u: fleet.command_one(u, "takeoff", {"alt": alts[u]}, wait="done", timeout=60))
+    assert all(r.ok for r in res.values()), res
+
+
+async def _arrive(fleet, uav: str, target, tol: float = 2.0, timeout: float = 60.0) -> None:
+    await fleet.until(lambda: (p := fleet.position(uav)) is not None and np.linalg.norm(p[:2] - np.asarray(target)[:2]) < tol
+                      and uav not in fleet.legs, timeout, f"{uav} at {target}")
+
+
+def test_a_move_that_would_break_connectivity_is_held_until_it_would_not(world):
+    from couav.swarm.services.connectivity import LinkLimits, is_connected, link_graph
+    from couav.swarm.services.runner import ConnectivityConfig, CooperationServices
+
+    comm = 30.0
+
+    async def go():
+        async with world.fleet() as fleet:
+            await _settled(fleet)
+            await _airborne(fleet, {"uav1": 8.0, "uav2": 12.0, "uav3": 16.0})
+            base = {u: fleet.position(u) for u in UAVS}
+            track = Track(fleet)
+            cfg = ConnectivityConfig(comm_range=comm, horizon_s=12.0, ping_period_s=0.5)
+            async with CooperationServices(fleet, connectivity=cfg) as svc:
+                far = base["uav2"][:2] + np.array([0.0, 45.0])
+                await fleet.goto_enu("uav2", *far, alt=12.0, speed=5.0)
+                await fleet.until(lambda: any(e.kind == "connectivity_hold" for e in svc.events), 10, "a hold")
+                await asyncio.sleep(1.5)
+                moved = float(np.linalg.norm(fleet.position("uav2")[:2] - base["uav2"][:2]))
+                assert moved < comm / 2, (moved, [(e.uav_id, e.kind, e.message) for e in svc.events])  # held near where it started
+                # uav1 and uav3 follow north: now uav2's move keeps everyone connected
+                for u in ("uav1", "uav3"):
+                    await fleet.goto_enu(u, *(base[u][:2] + np.array([0.0, 30.0])), alt=fleet.position(u)[2], speed=5.0)
+                await _arrive(fleet, "uav2", far, timeout=90)
+                await _arrive(fleet, "uav1", base["uav1"][:2] + np.array([0.0, 30.0]))
+            await fleet.command(list(UAVS), "land", wait="done", timeout=60)
+            return track, svc.events, svc.quality
+
+    track, events, quality = run(go())
+    kinds = [(e.uav_id, e.kind) for e in events]
+    assert ("uav2", "connectivity_hold") in kinds and ("uav2", "connectivity_clear") in kinds
+    assert ("gs", "uav1") in quality and quality[("gs", "uav1")].loss == 0.0  # links measured by ping
+    limits = LinkLimits(comm)
+    broken = [s for s in track.samples if len(s) == 3 and not is_connected(link_graph(s, limits))]
+    assert not broken, f"{len(broken)} of {len(track.samples)} samples disconnected"
+
+
+def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
+    from couav.swarm.services.collision import predict_conflicts
+    from couav.swarm.services.runner import CollisionConfig, CooperationServices
+
+    min_sep = 6.0
+
+    async def go():
+        async with world.fleet() as fleet:
+            await _settled(fleet)
+            await _airborne(fleet, {"uav1": 10.0, "uav2": 10.0})
+            p1, p2 = fleet.position("uav1"), fleet.position("uav2")
+            d = (p2 - p1)[:2] / np.linalg.norm((p2 - p1)[:2])
+            perp = np.array([-d[1], d[0]])
+            t1, t2 = p2[:2] + 40 * perp, p1[:2] + 40 * perp  # they swap sides: the tracks cross half way
+            track = Track(fleet)
+            async with CooperationServices(fleet, collision=CollisionConfig(min_sep=min_sep, horizon_s=10.0)) as svc:
+                await fleet.goto_enu("uav1", *t1, alt=10.0, speed=5.0)
+                await fleet.goto_enu("uav2", *t2, alt=10.0, speed=5.0)
+                # without the service this is a collision course
+                assert predict_conflicts(svc.states(), min_sep, 20.0)
+                await _arrive(fleet, "uav1", t1)
+                await _arrive(fleet, "uav2", t2)
+            await fleet.command(["uav1", "uav2"], "land", wait="done", timeout=60)
+            return track, svc.events
+
+    track, events = run(go())
+    kinds = [(e.uav_id, e.kind) for e in events]
+    assert ("uav2", "collision_hold") in kinds and ("uav2", "collision_clear") in kinds  # the fixed rule: uav2 yields
+    assert ("uav1", "collision_hold") not in kinds
+    assert track.min_distance("uav1", "uav2") >= min_sep, track.min_distance("uav1", "uav2")
+
+
+def test_a_uav_pushed_off_its_path_is_brought_back(world):
+    from couav.swarm.services.runner import CooperationServices, DivergenceConfig
+    from couav.transport import keys
+    from couav.transport.messages import Command
+
+    async def go():
+        async with world.fleet() as fleet:
+            await _settled(fleet)
+            await _airborne(fleet, {"uav3": 12.0})
+            start = fleet.position("uav3")
+            target = start[:2] + np.array([0.0, 50.0])
+            async with CooperationServices(fleet, divergence=DivergenceConfig(threshold=3.0, settle_s=1.5)) as svc:
+                await fleet.goto_enu("uav3", *target, alt=12.0, speed=5.0)
+                await fleet.until(lambda: fleet.position("uav3")[1] - start[1] > 15, 30, "uav3 under way")
+                # the gust: something outside the fleet's plan shoves uav3 15 m east (it pre-empts the goto)
+                fleet.bus.put(keys.cmd("uav3"), Command(cmd_id="gust-1", kind="goby", args={"north": 0.0, "east": 15.0},
+                                                        priority="high", t=time.time(), sender="wind"))
+                await fleet.until(lambda: any(e.kind == "divergence_reissue" for e in svc.events), 30, "a re-issue")
+                await _arrive(fleet, "uav3", target, tol=1.5)
+            await fleet.command_one("uav3", "land", wait="done", timeout=60)
+            return svc.events
+
+    events = run(go())
+    assert [e.kind for e in events].count("divergence_reissue") >= 1
+
+
 def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world):
     legs = {"uav1": [30.0, 5.0], "uav2": [5.0, 30.0], "uav3": [15.0, 15.0]}
     task = sync_task(legs)
 
     async def go():
         async with world.fleet() as fleet:
-            await fleet.wait_for_uavs(UAVS, timeout=30)
+            await _settled(fleet)
             seen = []
             report = await fleet.run(task, timeout=240, on_progress=lambda p: seen.append((p.uav_id, p.steps_done)))
             return report, seen
@@ -177,7 +317,7 @@ def test_the_legacy_multiple_drones_file_flies(world, shared_dir):
 
     async def go():
         async with world.fleet() as fleet:
-            await fleet.wait_for_uavs(["uav1", "uav2"], timeout=30)
+            await _settled(fleet, ["uav1", "uav2"])
             return await fleet.run(task, timeout=300)
 
     report = run(go())
@@ -257,6 +397,7 @@ def test_command_line_fleet_status_cmd_and_task_run(world, tmp_path):
     assert all(not s.in_air for s in _statuses(world).values())
 
     acts[1]["north"] = 10.0
+    _statuses(world)  # (waits until every UAV is on the ground and disarmed)
     good = tmp_path / "good.yaml"
     good.write_text(json.dumps({"name": "cli-run", "actions": acts}))
     r = _couav(world, "task", "run", str(good))
@@ -268,7 +409,7 @@ def test_command_line_fleet_status_cmd_and_task_run(world, tmp_path):
 def _statuses(world):
     async def go():
         async with world.fleet() as fleet:
-            await fleet.wait_for_uavs(UAVS, timeout=20)
+            await _settled(fleet)
             return fleet.statuses()
 
     return run(go())
@@ -280,7 +421,7 @@ def _kill_mid_task(world, policy: str):
 
     async def go():
         async with world.fleet() as fleet:
-            await fleet.wait_for_uavs(UAVS, timeout=40)
+            await _settled(fleet)
             run_ = asyncio.ensure_future(fleet.run(task, timeout=240))
             # kill uav3 while it flies its long second leg (the others wait at barrier 2)
             def in_step_2():
@@ -295,11 +436,17 @@ def _kill_mid_task(world, policy: str):
             report = await run_
             return report, {u: fleet.status(u) for u in ("uav1", "uav2")}
 
+    async def land_all():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=40)
+            await fleet.command([u for u, st in fleet.statuses().items() if st.in_air], "land", wait="done", timeout=90)
+
     try:
         return run(go())
     finally:
         world.agents["uav3"].stop()
         world.start_agent("uav3").wait_for(r"couav agent uav3 connected", 60)
+        run(land_all())
 
 
 def test_killing_an_agent_with_policy_abort_stops_everyone(world):

@@ -210,3 +210,19 @@ def test_an_agent_that_joins_late_catches_up_and_a_finished_member_may_leave(swa
     swarm.children["c"].stop()
     time.sleep(0.5)
     assert not any(line.startswith(("aborted", "lost")) for u in ("a", "b") for line in swarm.children[u].seen)
+
+
+def test_a_member_whose_run_failed_is_lost_while_its_agent_lives(swarm):
+    from couav.transport.messages import Event
+
+    for u in ("a", "b"):
+        swarm.start(u)
+    swarm.ready()
+    swarm.join("t", ["a", "b"], policy="abort")
+    swarm.arrive("a", "t", 0)
+    time.sleep(0.3)
+    # b's agent is alive, but its task ended (say an action timed out): a must not wait forever
+    swarm.hub.put(keys.event("b"), Event(id="b", t=time.time(), severity="warning", kind="task_failed",
+                                         message="goby not done within 42 s", data={"task": "t"}))
+    line = swarm.result("a", "t", 0)
+    assert line.startswith("aborted t 0") and "b's run of the task ended: goby not done" in line

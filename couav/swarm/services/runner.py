@@ -1,0 +1,275 @@
+"""The cooperation services running over a :class:`couav.Fleet`.
+
+Every ``period_s`` the runner takes each live UAV's position and velocity (the fleet's
+common ENU frame) and the move the application commanded through the Fleet
+(:attr:`Fleet.legs`), asks the pure services what to do, and does it: a ``hold``
+(high priority) for a UAV that must wait, the same ``goto`` again when it may go on
+or when it has diverged, the planner hook when re-issuing is not enough. Each decision
+is published as an :class:`Event` of that UAV (``couav/<id>/event``, ``data.source`` =
+``services``) and kept in :attr:`CooperationServices.events`.
+
+Scope: the services steer moves commanded through the Fleet (``goto``/``goby``). A hold
+pre-empts whatever the agent runs, so they are not meant to run beside a task, whose
+step discipline the agents keep themselves.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from couav.errors import CouavError
+from couav.swarm.services import collision as col
+from couav.swarm.services import connectivity as con
+from couav.swarm.services.divergence import DivergenceTracker
+from couav.swarm.services.state import UAVState
+from couav.transport import keys
+from couav.transport.messages import Event
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class CollisionConfig:
+    min_sep: float = 6.0  # m
+    horizon_s: float = 8.0  # vehicle seconds of look-ahead
+    priority: tuple[str, ...] = ()
+
+
+@dataclass
+class ConnectivityConfig:
+    comm_range: float = 100.0  # m
+    horizon_s: float = 8.0
+    dt_s: float = 0.5
+    max_rtt_s: float = 0.5
+    max_loss: float = 0.2
+    ground: np.ndarray | None = None  # (east, north, up) of the ground station, if it is a node
+    ping_period_s: float = 1.0
+
+
+@dataclass
+class DivergenceConfig:
+    threshold: float = 3.0
+    max_reissues: int = 2
+    settle_s: float = 2.0
+    replan: Callable[[Mapping[str, np.ndarray]], Any] | None = None  # e.g. divergence.PlanReplanner
+
+
+@dataclass
+class ServiceEvent:
+    t: float
+    uav_id: str
+    kind: str
+    message: str
+    data: dict = field(default_factory=dict)
+
+
+class CooperationServices:
+    """``async with CooperationServices(fleet, collision=CollisionConfig(), ...):`` runs them in the background."""
+
+    def __init__(self, fleet, *, collision: CollisionConfig | None = None, connectivity: ConnectivityConfig | None = None,
+                 divergence: DivergenceConfig | None = None, period_s: float = 0.05) -> None:
+        self.fleet = fleet
+        self.collision = collision
+        self.connectivity = connectivity
+        self.divergence = divergence
+        self.period_s = period_s
+        self.held: dict[str, set[str]] = {}  # uav -> the services holding it ("collision", "connectivity")
+        self.events: list[ServiceEvent] = []
+        self.quality: dict[tuple[str, str], con.LinkQuality] = {}
+        self._tracker = DivergenceTracker(divergence.threshold, divergence.max_reissues, divergence.settle_s) if divergence else None
+        self._tasks: list[asyncio.Task] = []
+        self._pings: dict[str, list[bool]] = {}
+        self._degraded: set[tuple[str, str]] = set()
+        self._disconnected_reported = False
+
+    async def __aenter__(self) -> "CooperationServices":
+        if self.connectivity is not None:
+            self.fleet.gates.append(self._connectivity_gate)
+        self._tasks.append(asyncio.ensure_future(self._loop()))
+        if self.connectivity is not None and self.connectivity.ping_period_s:
+            self._tasks.append(asyncio.ensure_future(self._measure_links()))
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self._connectivity_gate in self.fleet.gates:
+            self.fleet.gates.remove(self._connectivity_gate)
+        for t in self._tasks:
+            t.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+
+    # ---- state ------------------------------------------------------------------------------
+
+    def states(self) -> list[UAVState]:
+        fleet, out = self.fleet, []
+        for u in fleet.uavs:
+            pos, st = fleet.position(u), fleet.statuses().get(u)
+            if pos is None or st is None:
+                continue
+            out.append(UAVState(u, pos, np.array([st.vx, st.vy, st.vz]), fleet.legs.get(u), bool(self.held.get(u))))
+        return out
+
+    def _event(self, uav: str, kind: str, message: str, severity: str = "warning", **data: Any) -> None:
+        self.events.append(ServiceEvent(time.time(), uav, kind, message, data))
+        log.info("%s %s: %s", uav, kind, message)
+        try:
+            self.fleet.bus.put(keys.event(uav), Event(id=uav, t=time.time(), severity=severity, kind=kind,
+                                                      message=message[:1024], data={"source": "services", **data}))
+        except CouavError as e:
+            log.warning("service event not published: %s", e)
+
+    # ---- acting -----------------------------------------------------------------------------
+
+    async def _hold(self, uav: str, why: str, message: str, **data: Any) -> None:
+        first = not self.held.get(uav)
+        self.held.setdefault(uav, set()).add(why)
+        if first:
+            self._event(uav, f"{why}_hold", message, **data)
+            try:
+                await self.fleet.command_one(uav, "hold", priority="high", _service=True)
+            except CouavError as e:
+                self._event(uav, "service_failed", f"hold for {why} failed: {e}", severity="critical")
+
+    async def _release(self, uav: str, why: str, message: str) -> None:
+        reasons = self.held.get(uav, set())
+        if why not in reasons:
+            return
+        reasons.discard(why)
+        self._event(uav, f"{why}_clear", message, severity="info")
+        if not reasons:
+            self.held.pop(uav, None)
+            await self._reissue(uav, f"{why} clear")
+
+    async def _reissue(self, uav: str, why: str) -> None:
+        leg = self.fleet.legs.get(uav)
+        if leg is None:
+            return
+        frame = self.fleet.frame
+        lat, lon, _ = frame.to_geodetic(float(leg.target[0]), float(leg.target[1]), 0.0)
+        st = self.fleet.statuses().get(uav)
+        home_alt = st.home_alt if st is not None and st.home_alt is not None else frame.origin.alt
+        alt = float(leg.target[2]) + frame.origin.alt - home_alt
+        try:
+            await self.fleet.command_one(uav, "goto", {"lat": float(lat), "lon": float(lon), "alt": alt,
+                                                       "speed": leg.speed}, _service=True)
+        except CouavError as e:
+            self._event(uav, "service_failed", f"re-issuing the target ({why}) failed: {e}", severity="critical")
+
+    # ---- the services -----------------------------------------------------------------------
+
+    async def _collision(self, states: list[UAVState]) -> None:
+        cfg = self.collision
+        conflicts = col.predict_conflicts(states, cfg.min_sep, cfg.horizon_s, cfg.priority)
+        for c in conflicts:
+            if "collision" not in self.held.get(c.yielder, set()):
+                await self._hold(c.yielder, "collision", f"yields to {c.right_of_way}: predicted {c.d_cpa:.1f} m "
+                                 f"apart in {c.t_cpa:.1f} s (minimum {cfg.min_sep:g} m)", other=c.right_of_way,
+                                 d_cpa=round(c.d_cpa, 2), t_cpa=round(c.t_cpa, 2))
+        for s in states:
+            if "collision" in self.held.get(s.uav_id, set()) and col.may_resume(s, states, cfg.min_sep, cfg.horizon_s):
+                await self._release(s.uav_id, "collision", "conflict gone: resuming its move")
+
+    def _limits(self) -> tuple[con.LinkLimits, dict | None]:
+        cfg = self.connectivity
+        return con.LinkLimits(cfg.comm_range, cfg.max_rtt_s, cfg.max_loss), ({"gs": cfg.ground} if cfg.ground is not None else None)
+
+    def _connectivity_gate(self, uav: str, leg) -> str | None:
+        """Before a new move is sent: would it break the link graph within the look-ahead?"""
+        from dataclasses import replace
+
+        cfg = self.connectivity
+        limits, fixed = self._limits()
+        states = [replace(s, leg=leg, held=False) if s.uav_id == uav else s for s in self.states()]
+        if con.first_disconnection(states, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality) is None:
+            return None
+        at_rest = [replace(s, held=True) if s.uav_id == uav else s for s in states]
+        if con.first_disconnection(at_rest, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality) is not None:
+            return None  # disconnected anyway: holding this move would not help (reported by the loop)
+        reason = f"its move would disconnect the fleet (range {cfg.comm_range:g} m)"
+        self.held.setdefault(uav, set()).add("connectivity")
+        self._event(uav, "connectivity_hold", reason + "; not started")
+        return reason
+
+    async def _connectivity(self, states: list[UAVState]) -> None:
+        cfg = self.connectivity
+        limits = con.LinkLimits(cfg.comm_range, cfg.max_rtt_s, cfg.max_loss)
+        fixed = {"gs": cfg.ground} if cfg.ground is not None else None
+        degraded = set(con.degraded_links(limits, self.quality))
+        for pair in degraded - self._degraded:
+            q = self.quality[pair]
+            self._event(pair[1] if pair[0] == "gs" else pair[0], "link_degraded",
+                        f"link {pair[0]}-{pair[1]} degraded (rtt {q.rtt_s}, loss {q.loss})", a=pair[0], b=pair[1])
+        self._degraded = degraded
+        for u in con.runaways(states, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality):
+            await self._hold(u, "connectivity", f"its move would disconnect the fleet (range {cfg.comm_range:g} m)")
+        states = self.states()
+        for s in states:
+            if "connectivity" in self.held.get(s.uav_id, set()) and con.may_release(
+                    s.uav_id, states, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality):
+                await self._release(s.uav_id, "connectivity", "the fleet stays connected with it moving: resuming")
+        pos = {s.uav_id: s.pos for s in states}
+        if fixed:
+            pos.update(fixed)
+        now_connected = con.is_connected(con.link_graph(pos, limits, self.quality))
+        if not now_connected and not self._disconnected_reported and states:
+            self._event(states[0].uav_id, "fleet_disconnected", "the link graph is not connected now",
+                        severity="critical", components=[sorted(c) for c in con.components(con.link_graph(pos, limits))])
+        self._disconnected_reported = not now_connected
+
+    async def _divergence(self, states: list[UAVState]) -> None:
+        for d in self._tracker.decide(states, time.monotonic()):
+            if d.action == "reissue":
+                self._event(d.uav_id, "divergence_reissue", f"{d.deviation:.1f} m off its planned leg: target re-issued",
+                            deviation=round(d.deviation, 2))
+                await self._reissue(d.uav_id, "divergence")
+            else:
+                self._event(d.uav_id, "divergence_replan", f"{d.deviation:.1f} m off after re-issuing: asking the planner",
+                            deviation=round(d.deviation, 2))
+                if self.divergence.replan is not None:
+                    try:
+                        self.divergence.replan({s.uav_id: s.pos for s in states})
+                    except CouavError as e:
+                        self._event(d.uav_id, "service_failed", f"replanning failed: {e}", severity="critical")
+
+    async def step(self) -> None:
+        """One round of every configured service (the loop calls it; tests may too)."""
+        states = self.states()
+        if not states:
+            return
+        if self.collision is not None:
+            await self._collision(states)
+            states = self.states()
+        if self.connectivity is not None:
+            await self._connectivity(states)
+            states = self.states()
+        if self._tracker is not None:
+            await self._divergence(states)
+
+    async def _loop(self) -> None:
+        while True:
+            try:
+                await self.step()
+            except CouavError as e:
+                log.warning("cooperation services: %s", e)
+            await asyncio.sleep(self.period_s)
+
+    async def _measure_links(self) -> None:
+        """Ground-to-UAV link quality from pings: round trip and loss over the last 10."""
+        cfg = self.connectivity
+        while True:
+            for u in self.fleet.uavs:
+                hist = self._pings.setdefault(u, [])
+                try:
+                    rtt = await self.fleet.ping(u, timeout=cfg.max_rtt_s * 2)
+                    hist.append(True)
+                except CouavError:
+                    rtt = None
+                    hist.append(False)
+                del hist[:-10]
+                self.quality[("gs", u)] = con.LinkQuality(rtt_s=rtt, loss=1.0 - sum(hist) / len(hist))
+            await asyncio.sleep(cfg.ping_period_s)
