@@ -221,10 +221,13 @@ def test_attitude_follows_acceleration_and_heading():
     roll, pitch, yaw = m.attitude
     assert yaw == pytest.approx(0.0, abs=1e-6) and pitch < -0.02 and abs(roll) < 0.01
     m2 = Multirotor(QUAD, position=(0, 0, 10))
-    m2.goto((100, 0, 10))                 # east: heading +90 degrees
-    for _ in range(10):
+    m2.goto((100, 0, 10))                 # east: heading +90 degrees, turning at the yaw-rate limit
+    yaws = []
+    for _ in range(15):
         m2.step(0.1)
-    assert m2.attitude[2] == pytest.approx(np.pi / 2, abs=1e-6) and m2.attitude[1] < -0.02
+        yaws.append(m2.attitude[2])
+    assert np.max(np.diff(yaws)) <= np.radians(QUAD.limits.yaw_rate_deg_s) * 0.1 + 1e-9
+    assert yaws[-1] == pytest.approx(np.pi / 2, abs=1e-6) and m2.attitude[1] < -0.02
 
 
 def test_same_seed_same_flight_and_independent_of_companions():

@@ -46,7 +46,7 @@ def _per_vehicle(v, n: int, what: str, lo: float, hi: float, lo_open: bool = Fal
 
 # Columns of the per-vehicle controller/airframe matrix the step kernel reads.
 (_POS_GAIN, _VEL_GAIN, _VEL_I_GAIN, _INT_MAX, _SHAPE_GAIN, _ACCEL_H, _ACCEL_Z, _JERK, _TILT_ACC, _CLIMB_ACC,
- _K_DRAG, _IDLE, _NC) = range(13)
+ _K_DRAG, _IDLE, _YAW_RATE, _NC) = range(14)
 
 
 @numba.njit(cache=True)
@@ -99,8 +99,10 @@ def _step_fleet(dt, rp, cp, ocv_table, r_int, r_pol, tau_pol, v_pol, capacity_c,
         for j in range(3):
             acc[i, j] = (vel[i, j] - v_old[j]) / dt
         # Heading: face the target (ArduPilot WP_YAW_BEHAVIOR 2), kept when close to it.
-        if ex * ex + ey * ey > 1.0:
-            yaw[i] = math.atan2(ex, ey)
+        if ex * ex + ey * ey > 1.0 and not grounded:
+            turn = (math.atan2(ex, ey) - yaw[i] + math.pi) % (2.0 * math.pi) - math.pi
+            step = c[_YAW_RATE] * dt
+            yaw[i] = (yaw[i] + min(max(turn, -step), step) + math.pi) % (2.0 * math.pi) - math.pi
         # Power, then the battery that delivers it.
         if grounded or not armed[i]:
             p = rp[i, 7] + (c[_IDLE] if armed[i] else 0.0)
@@ -182,6 +184,7 @@ class FleetModel:
         self._cp[:, _JERK] = self.jerk
         self._cp[:, _TILT_ACC] = G * np.tan(self.tilt_max)
         self._cp[:, _IDLE] = self._idle
+        self._cp[:, _YAW_RATE] = np.radians(arr(L, "yaw_rate_deg_s"))
         self.time_s = 0.0
         self.set_mass()
         # State.

@@ -81,6 +81,7 @@ class LimitParams:
     jerk_mps3: float = 5.0                  # trajectory jerk limit
     tilt_max_deg: float = 45.0              # ANGLE_MAX
     land_speed_mps: float = 0.5             # LAND_SPEED
+    yaw_rate_deg_s: float = 90.0            # heading changes no faster than this
 
 
 @dataclass(frozen=True)
@@ -153,7 +154,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "limits.speed_up_mps": (0.0, 50.0, True), "limits.speed_down_mps": (0.0, 50.0, True),
     "limits.accel_h_mps2": (0.0, 50.0, True), "limits.accel_z_mps2": (0.0, 50.0, True),
     "limits.jerk_mps3": (0.0, 500.0, True), "limits.tilt_max_deg": (0.0, 80.0, True),
-    "limits.land_speed_mps": (0.0, 20.0, True),
+    "limits.land_speed_mps": (0.0, 20.0, True), "limits.yaw_rate_deg_s": (0.0, 3600.0, True),
     "controller.pos_gain": (0.0, 20.0, True), "controller.vel_gain": (0.0, 50.0, True),
     "controller.vel_i_gain": (0.0, 50.0, False), "controller.vel_i_max_mps2": (0.0, 50.0, False),
     "controller.vel_shape_gain": (0.0, 50.0, True),
