@@ -400,7 +400,6 @@ class Autopilot:
     def _disarm(self, why: str) -> None:
         self.armed = False
         self.task = None
-        self.body.hold()
         self._text(C.MAV_SEVERITY_INFO, why)
 
     def takeoff(self, alt_amsl: float | None = None) -> Result:

@@ -130,6 +130,8 @@ class WorldAirframe:
 
     def step(self, dt: float, armed: bool) -> None:
         m = self.model
+        if not armed:
+            self._goal = None  # motors off: no target (arming restarts at rest where it stands)
         if m.armed != armed:
             m.armed = armed
         soc0 = m.battery.soc

@@ -139,6 +139,7 @@ class MavlinkVehicle:
         self._arming_time_unix_us = 0
         self.packets_in = self.packets_out = 0
         self._after_ack: list[int] = []
+        self._last_reached = -1
         self._wire_params()
 
     # --- parameters with side effects ------------------------------------------------
@@ -169,6 +170,7 @@ class MavlinkVehicle:
             self.packets_out += 1
 
     def send_text(self, severity: int, text: str) -> None:
+        log.debug("uav%d: %s", self.system_id, text)
         self.send(C.MAVLink_statustext_message(severity, text[:50].encode()))
 
     # --- receiving ---------------------------------------------------------------------
@@ -211,6 +213,7 @@ class MavlinkVehicle:
 
     def _on_command(self, m) -> None:
         cmd = Command.from_msg(m)
+        log.debug("uav%d: command %d %s", self.system_id, cmd.command, cmd.params)
         before = (self.autopilot.mode, self.autopilot.armed, self.autopilot.landed_state)
         result, _ = self._execute(cmd)
         if (self.autopilot.mode, self.autopilot.armed, self.autopilot.landed_state) != before:
@@ -361,6 +364,8 @@ class MavlinkVehicle:
 
     # --- missions ----------------------------------------------------------------------
     def _mission_changed(self, mission_type: int) -> None:
+        if mission_type == MISSION:
+            self._last_reached = -1
         self.autopilot.mission_changed(mission_type, self.missions.plans[mission_type])
 
     def _on_mission_count(self, m) -> None:
@@ -399,6 +404,8 @@ class MavlinkVehicle:
         self.send(C.MAVLink_mission_current_message(ap.mission_current, n, state, mode))
 
     def _send_item_reached(self, seq: int) -> None:
+        log.debug("uav%d: mission item %d reached", self.system_id, seq)
+        self._last_reached = seq
         self.send(C.MAVLink_mission_item_reached_message(seq))
 
     # --- PING, TIMESYNC, legacy SET_MODE ----------------------------------------------------
@@ -597,7 +604,12 @@ class MavlinkVehicle:
         return C.MAVLink_system_time_message(self.unix_us(), self.clock.boot_ms())
 
     def _mission_current(self):
+        # Unlike PX4, the last MISSION_ITEM_REACHED is repeated with every periodic MISSION_CURRENT:
+        # a GCS that lost it (a dropped packet, a reconnection resets MAVSDK's progress) still learns
+        # that the mission finished.
         ap = self.autopilot
+        if 0 <= self._last_reached <= ap.mission_current:  # not one from before a restart
+            self.send(C.MAVLink_mission_item_reached_message(self._last_reached))
         n = len(ap.mission_items)
         state = C.MISSION_STATE_NO_MISSION if n == 0 else C.MISSION_STATE_COMPLETE if ap.mission_finished else (
             C.MISSION_STATE_ACTIVE if ap.mode == FlightMode.MISSION and ap.armed else C.MISSION_STATE_NOT_STARTED)

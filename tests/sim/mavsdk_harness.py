@@ -14,6 +14,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,25 +81,37 @@ class SimProcess:
 def start_sim(uavs: int = 1, speedup: float = 10.0, extra: list[str] | None = None, ready_timeout: float = 60.0):
     """``couav sim`` in a new process group; yields once it printed its vehicle lines."""
     base = free_base_port(uavs)
-    cmd = [sys.executable, "-m", "couav.cli.main", "sim", "--uavs", str(uavs), "--base-port", str(base),
+    verbose = ["-vv"] if os.environ.get("COUAV_SIM_DEBUG") else []  # simulator debug log into its stderr file
+    cmd = [sys.executable, "-m", "couav.cli.main", *verbose, "sim", "--uavs", str(uavs), "--base-port", str(base),
            "--speedup", str(speedup), "--seed", "1", *(extra or [])]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    # stderr to a file, never an unread pipe: a full pipe would block the simulator mid-flight.
+    err = tempfile.NamedTemporaryFile("w+", prefix="couav-sim-", suffix=".log", delete=False)
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True, start_new_session=True)
     sim = SimProcess(proc, base, uavs, [])
+    ok = False
     try:
         deadline = time.monotonic() + ready_timeout
         while time.monotonic() < deadline:
             line = proc.stdout.readline()
             if not line:
-                raise RuntimeError(f"couav sim exited early ({proc.wait()}): {proc.stderr.read()}")
+                raise RuntimeError(f"couav sim exited early ({proc.wait()}): {Path(err.name).read_text()[-2000:]}")
             sim.lines.append(line.rstrip("\n"))
             if line.startswith("couav sim:"):
                 break
         else:
             raise RuntimeError("couav sim did not get ready in time")
         yield sim
+        ok = True
     finally:
         sim.stop()
+        proc.stdout.close()
+        err.close()
+        if os.environ.get("COUAV_SIM_DEBUG"):
+            import shutil
+            shutil.copy(err.name, os.environ["COUAV_SIM_DEBUG"])
+        if not ok:  # show what the simulator said, in the failing test's report
+            print(f"--- couav sim stderr (tail) ---\n{Path(err.name).read_text()[-4000:]}", file=sys.stderr)
+        os.unlink(err.name)
 
 
 @dataclass
@@ -123,7 +136,7 @@ class Vehicle:
 
 
 @contextlib.asynccontextmanager
-async def connect(url: str, timeout: float = 15.0):
+async def connect(url: str, timeout: float = 30.0):
     """One MAVSDK instance listening on ``url``, with the plugins of its first autopilot."""
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
@@ -132,7 +145,7 @@ async def connect(url: str, timeout: float = 15.0):
         assert system is not None, f"no autopilot on {url} within {timeout} s"
         v = Vehicle(mavsdk, system, ActionAsync(system), TelemetryAsync(system), MissionAsync(system),
                     ParamAsync(system), InfoAsync(system), GeofenceAsync(system))
-        await v.until(lambda: _health_ok(v), 15.0, what="health all ok (position, home, armable)")
+        await v.until(lambda: _health_ok(v), 30.0, what="health all ok (position, home, armable)")
         yield v
     finally:
         mavsdk.destroy()
