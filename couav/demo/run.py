@@ -172,7 +172,7 @@ def _run(cfg: DemoConfig, out: Path, sup: Supervisor) -> dict:
 
 
 async def _fly(cfg: DemoConfig, out: Path, sup: Supervisor, ids: list[str], bus_config: BusConfig, url: str) -> dict:
-    from couav.monitor.gui_messages import MonitorHello, MonitorPlan
+    from couav.transport.messages import MonitorHello, MonitorPlan
     from couav.monitor.plan_view import plan_view_from_routes
     from couav.plan import base as planning
     from couav.plan.problem import Problem, random_points

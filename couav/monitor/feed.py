@@ -21,7 +21,7 @@ import time
 
 from couav.errors import CouavError, DecodeError, ValidationError
 
-from couav.monitor.gui_messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
+from couav.transport.messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
 from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
 from couav.monitor.state import MonitorState

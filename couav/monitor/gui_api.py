@@ -35,7 +35,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 from couav.errors import CouavError, ValidationError
 
-from couav.monitor.gui_messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
+from couav.transport.messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
 from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
 from couav.transport import Bus, BusConfig, keys

@@ -29,7 +29,7 @@ from couav.errors import CouavError, UnknownUAV, ValidationError
 from couav.monitor import controls
 from couav.monitor.address import HttpAddress
 from couav.monitor.feed import MonitorFeed
-from couav.monitor.gui_messages import GuiEvent
+from couav.transport.messages import GuiEvent
 from couav.monitor.gui_spec import coerce_values, widget
 from couav.monitor.state import MonitorState
 
