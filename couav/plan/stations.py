@@ -61,76 +61,96 @@ def solve_stations(
     S = n + lead + (end is not None)  # stations: start, one per target, end
     nx = S * m * 2
 
-    def xi(s: int, j: int, c: int) -> int:
-        return (s * m + j) * 2 + c
-
     n_steps = S - 1
     li0 = nx  # step lengths l[s, j]
     ti0 = li0 + n_steps * m  # step times tau[s]
     L_idx = ti0 + n_steps  # longest route
     nvar = L_idx + 1
-
-    rows, cols, vals, b = [], [], [], []
+    X = np.arange(nx).reshape(S, m, 2)
+    Lv = (li0 + np.arange(n_steps * m)).reshape(n_steps, m)
+    blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (rows, cols, vals), rows local
+    bvec: list[np.ndarray] = []
     cones = []
-    r = 0
+    r0 = 0
 
-    def add(row, col, val):
-        rows.append(row); cols.append(col); vals.append(val)
+    def block(rows, cols, vals, b, n_rows):
+        nonlocal r0
+        blocks.append((np.asarray(rows) + r0, np.asarray(cols), np.asarray(vals, float)))
+        bvec.append(np.asarray(b, float))
+        r0 += n_rows
 
     # equalities: start (and end) stations
     fixed = [(0, starts)] if starts is not None else []
     if end is not None:
         fixed.append((S - 1, np.repeat(np.asarray(end, float)[None, :], m, axis=0)))
-    n_eq = 0
-    for s, pos in fixed:
-        for j in range(m):
-            for c in range(2):
-                add(r, xi(s, j, c), 1.0); b.append(pos[j, c]); r += 1; n_eq += 1
-    if n_eq:
-        cones.append(clarabel.ZeroConeT(n_eq))
-    # non-negative: sum_s l[s,j] <= L ; l[s,j] <= tau[s]
-    n_nn = 0
-    for j in range(m):
-        for s in range(n_steps):
-            add(r, li0 + s * m + j, 1.0)
-        add(r, L_idx, -1.0); b.append(0.0); r += 1; n_nn += 1
+    if fixed:
+        cols = np.concatenate([X[s].ravel() for s, _ in fixed])
+        vals = np.concatenate([pos.ravel() for _, pos in fixed])
+        block(np.arange(len(cols)), cols, np.ones(len(cols)), vals, len(cols))
+        cones.append(clarabel.ZeroConeT(len(cols)))
+    # non-negative: sum_s l[s,j] - L <= 0 ; l[s,j] - tau[s] <= 0
+    rows = np.concatenate([np.tile(np.arange(m), n_steps), np.arange(m)])
+    cols = np.concatenate([Lv.ravel(), np.full(m, L_idx)])
+    vals = np.concatenate([np.ones(n_steps * m), -np.ones(m)])
+    n_nn = m
+    block(rows, cols, vals, np.zeros(m), m)
     if time_weight > 0:
-        for s in range(n_steps):
-            for j in range(m):
-                add(r, li0 + s * m + j, 1.0); add(r, ti0 + s, -1.0); b.append(0.0); r += 1; n_nn += 1
+        k = np.arange(n_steps * m)
+        block(np.concatenate([k, k]), np.concatenate([Lv.ravel(), ti0 + k // m]),
+              np.concatenate([np.ones(len(k)), -np.ones(len(k))]), np.zeros(len(k)), len(k))
+        n_nn += len(k)
     cones.append(clarabel.NonnegativeConeT(n_nn))
-    # second-order cones, all of dimension 3
-    n_soc = 0
-    for s in range(n_steps):  # (l, x_{s+1} - x_s) in SOC
-        for j in range(m):
-            add(r, li0 + s * m + j, -1.0); b.append(0.0)
-            for c in range(2):
-                add(r + 1 + c, xi(s + 1, j, c), -1.0); add(r + 1 + c, xi(s, j, c), 1.0); b.append(0.0)
-            r += 3; n_soc += 1
-    for s in range(S):  # links at every station
-        for a, bb in links:
-            b.append(comm_range)
-            for c in range(2):
-                add(r + 1 + c, xi(s, a, c), -1.0); add(r + 1 + c, xi(s, bb, c), 1.0); b.append(0.0)
-            r += 3; n_soc += 1
-    for k in range(n):  # coverage
-        s = k + lead
-        b.append(reach)
-        for c in range(2):
-            add(r + 1 + c, xi(s, int(owner[k]), c), -1.0); b.append(-float(targets[k, c]))
-        r += 3; n_soc += 1
-    cones += [clarabel.SecondOrderConeT(3)] * n_soc
 
+    def soc3(head_cols, head_vals, head_b, diff_plus, diff_minus, tail_b):
+        """Cones (t, u, v): row 0 = head, rows 1-2 = x[diff_plus] - x[diff_minus] (as s = b - A x)."""
+        q = len(tail_b)
+        base = 3 * np.arange(q)
+        rows = [base[head_vals != 0]] if head_cols is not None else []
+        cols = [head_cols[head_vals != 0]] if head_cols is not None else []
+        vals = [-head_vals[head_vals != 0]] if head_cols is not None else []
+        for c in range(2):
+            rows += [base + 1 + c]
+            cols += [diff_plus[:, c]]
+            vals += [-np.ones(q)]
+            if diff_minus is not None:
+                rows += [base + 1 + c]
+                cols += [diff_minus[:, c]]
+                vals += [np.ones(q)]
+        b = np.zeros(3 * q)
+        b[base] = head_b
+        b[base + 1] = tail_b[:, 0]
+        b[base + 2] = tail_b[:, 1]
+        block(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), b, 3 * q)
+        cones.extend([clarabel.SecondOrderConeT(3)] * q)
+
+    # steps: (l, x_{s+1} - x_s) in SOC
+    q = n_steps * m
+    soc3(Lv.ravel(), np.ones(q), np.zeros(q), X[1:].reshape(-1, 2), X[:-1].reshape(-1, 2), np.zeros((q, 2)))
+    # links at every station: (w, x_a - x_b) in SOC
+    if links:
+        la = np.array([a for a, _ in links])
+        lb = np.array([bb for _, bb in links])
+        q = S * len(links)
+        soc3(None, None, np.full(q, comm_range), X[:, la].reshape(-1, 2), X[:, lb].reshape(-1, 2), np.zeros((q, 2)))
+    # coverage: (reach, x_owner - p) in SOC
+    if n:
+        own = X[lead + np.arange(n), np.asarray(owner, int)]
+        soc3(None, None, np.full(n, reach), own, None, -np.asarray(targets, float))
+    rows = np.concatenate([blk[0] for blk in blocks])
+    cols = np.concatenate([blk[1] for blk in blocks])
+    vals = np.concatenate([blk[2] for blk in blocks])
+    b = np.concatenate(bvec)
+    r = r0
     A = sp.csc_matrix((vals, (rows, cols)), shape=(r, nvar))
-    q = np.zeros(nvar)
-    q[L_idx] = 1.0
+    qv = np.zeros(nvar)
+    qv[L_idx] = 1.0
     if time_weight > 0:
-        q[ti0:ti0 + n_steps] = time_weight
+        qv[ti0:ti0 + n_steps] = time_weight
     P = sp.csc_matrix((nvar, nvar))
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.max_iter = max_iter
-    solver = clarabel.DefaultSolver(P, q, A, np.asarray(b, float), cones, settings)
+    solver = clarabel.DefaultSolver(P, qv, A, b, cones, settings)
     sol = solver.solve()
     status = str(sol.status)
     if "Solved" not in status:
