@@ -82,7 +82,7 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("NAV_ACC_RAD", 2.0, lo=0.05, hi=200.0, doc="waypoint acceptance radius when the item gives none, m"),
     ParamSpec("COM_DISARM_LAND", 2.0, lo=-1.0, hi=20.0, doc="auto-disarm after landing, s (-1: never)"),
     ParamSpec("COM_DISARM_PRFLT", 10.0, lo=-1.0, hi=60.0, doc="auto-disarm when armed but not taking off, s (-1: never)"),
-    ParamSpec("COM_DL_LOSS_T", 10.0, lo=5.0, hi=300.0, doc="no GCS heartbeat for this long is a data-link loss, s"),
+    ParamSpec("COM_DL_LOSS_T", 10.0, lo=5.0, hi=300.0, doc="no GCS heartbeat for this long (WALL seconds: a GCS beats in wall time) is a data-link loss"),
     ParamSpec("NAV_DLL_ACT", 0, is_int=True, lo=0, hi=3, doc="on data-link loss: 0 nothing, 1 hold, 2 RTL, 3 land"),
     ParamSpec("COM_LOW_BAT_ACT", 0, is_int=True, lo=0, hi=3, doc="0 warn, 1 RTL at critical, 2 land at emergency, 3 both"),
     ParamSpec("BAT_LOW_THR", 0.15, lo=0.0, hi=0.5, doc="low battery state of charge"),

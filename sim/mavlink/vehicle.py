@@ -71,6 +71,7 @@ CAPABILITIES = (C.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | C.MAV_PROTOCOL_CAPABIL
                 | C.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | C.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 
 Send = Callable[[bytes, tuple[str, int]], None]
+MAX_PEERS = 8  # addresses a vehicle streams to: its configured one and the first others it hears from
 
 
 @dataclass
@@ -193,7 +194,7 @@ class MavlinkVehicle:
             tgt_comp = getattr(m, "target_component", 0)
             if tgt_sys not in (0, self.system_id) or tgt_comp not in (0, AUTOPILOT_COMPONENT):
                 continue
-            if addr not in self.peers:
+            if addr not in self.peers and len(self.peers) < MAX_PEERS:
                 self.peers.append(addr)
             self.packets_in += 1
             handler = self._HANDLERS.get(m.get_type())

@@ -251,3 +251,29 @@ def test_wind_spec_from_enu_vector():
     assert w.speed_mps == pytest.approx(5.0) and w.from_deg == pytest.approx(0.0)
     w = wind_spec((3.0, 0.0))  # air moving east: a west wind
     assert w.from_deg == pytest.approx(270.0)
+
+
+def test_drain_factor_multiplies_the_charge_drawn():
+    socs = []
+    for factor in (1.0, 10.0):
+        ap, _ = _autopilot()
+        ap.body.set_drain_factor(factor)
+        ap.arm()
+        ap.takeoff()
+        _run(ap, 2.0)
+        s0 = ap.body.soc
+        _run(ap, 10.0)
+        socs.append(s0 - ap.body.soc)
+    assert socs[0] > 0 and socs[1] == pytest.approx(10 * socs[0], rel=0.1)
+
+
+def test_kill_in_flight_drops_the_vehicle():
+    ap, _ = _autopilot()
+    ap.arm()
+    ap.takeoff()
+    _run(ap, 6.0)
+    assert ap.in_air
+    assert ap.disarm(force=True)[0] == ACCEPTED and not ap.armed
+    assert ap.arm()[0] == DENIED  # falling: cannot re-arm in the air
+    _run(ap, 3.0)
+    assert ap.landed_state == ON_GROUND and ap.body.on_ground
