@@ -62,12 +62,16 @@ def power_scalar(rotors, radius, fm, kappa, tip_speed, cda, eta, avionics, accel
 
 @numba.njit(cache=True)
 def _power_loop(p, va, a, v, m, rho, out):
-    for i in range(va.shape[0]):
-        r = power_scalar(p[i, 0], p[i, 1], p[i, 2], p[i, 3], p[i, 4], p[i, 5], p[i, 6], p[i, 7], p[i, 8], p[i, 9],
-                         p[i, 10], p[i, 11], p[i, 12], va[i, 0], va[i, 1], va[i, 2], a[i, 0], a[i, 1], a[i, 2],
-                         v[i, 0], v[i, 1], v[i, 2], m[i], rho[i])
-        for k in range(8):
-            out[k, i] = r[k]
+    # An input with one row is the same for every sample (a scalar broadcast without copying).
+    for i in range(out.shape[1]):
+        k = 0 if p.shape[0] == 1 else i
+        iv, ia, iw = (0 if va.shape[0] == 1 else i), (0 if a.shape[0] == 1 else i), (0 if v.shape[0] == 1 else i)
+        r = power_scalar(p[k, 0], p[k, 1], p[k, 2], p[k, 3], p[k, 4], p[k, 5], p[k, 6], p[k, 7], p[k, 8], p[k, 9],
+                         p[k, 10], p[k, 11], p[k, 12], va[iv, 0], va[iv, 1], va[iv, 2], a[ia, 0], a[ia, 1], a[ia, 2],
+                         v[iw, 0], v[iw, 1], v[iw, 2], m[0 if m.shape[0] == 1 else i],
+                         rho[0 if rho.shape[0] == 1 else i])
+        for j in range(8):
+            out[j, i] = r[j]
 
 
 @dataclass
@@ -93,13 +97,25 @@ def power_terms(rotor: RotorParams, airspeed, accel, velocity, mass, air_density
     va = np.asarray(airspeed, float)
     a = np.asarray(accel, float)
     v = np.asarray(velocity, float)
-    lead = np.broadcast_shapes(va.shape[:-1], a.shape[:-1], v.shape[:-1], np.shape(mass), np.shape(air_density),
-                               *(np.shape(getattr(rotor, f)) for f in POWER_FIELDS))
-    flat = lambda x: np.ascontiguousarray(np.broadcast_to(x, lead + (3,)).reshape(-1, 3), dtype=float)  # noqa: E731
-    one = lambda x: np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), lead).reshape(-1))  # noqa: E731
-    params = np.column_stack([one(getattr(rotor, f)) for f in POWER_FIELDS])
-    out = np.empty((8, params.shape[0]))
-    _power_loop(params, flat(va), flat(a), flat(v), one(mass), one(air_density), out)
+    fields_ = [np.asarray(getattr(rotor, f), float) for f in POWER_FIELDS]
+    m, rho = np.asarray(mass, float), np.asarray(air_density, float)
+    lead = np.broadcast_shapes(va.shape[:-1], a.shape[:-1], v.shape[:-1], m.shape, rho.shape,
+                               *(x.shape for x in fields_))
+    size = int(np.prod(lead))
+
+    def rows(x: np.ndarray, width: int) -> np.ndarray:
+        """(size, width), or (1, width) when the same for every sample."""
+        shape = x.shape[:-1] if width == 3 else x.shape
+        if int(np.prod(shape)) == 1:
+            return np.ascontiguousarray(x.reshape(1, width))
+        return np.ascontiguousarray(np.broadcast_to(x, lead + ((3,) if width == 3 else ())).reshape(size, width))
+
+    if all(x.ndim == 0 for x in fields_):
+        params = np.array([[float(x) for x in fields_]])
+    else:
+        params = np.column_stack([np.broadcast_to(x, lead).reshape(-1) for x in fields_])
+    out = np.empty((8, size))
+    _power_loop(params, rows(va, 3), rows(a, 3), rows(v, 3), rows(m, 1)[:, 0], rows(rho, 1)[:, 0], out)
     return PowerTerms(*(o.reshape(lead) for o in out))
 
 
