@@ -134,8 +134,12 @@ class Fleet:
                 ref.append(vehicle)
                 self.vehicles.append(vehicle)
             if self.config.record_dir is not None:
-                for v in self.vehicles:
-                    self._writers.append(self._open_records(v))
+                try:
+                    for v in self.vehicles:
+                        self._writers.append(self._open_records(v))
+                except OSError as e:
+                    raise ValidationError(f"cannot write flight records in {self.config.record_dir}: {e.strerror}",
+                                          "record") from None
         except BaseException:
             self.close()
             raise

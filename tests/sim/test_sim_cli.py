@@ -60,6 +60,13 @@ def test_bad_arguments(capsys, argv, rc, word):
     assert got_rc == rc and len(err.splitlines()) == 1 and word in err, err
 
 
+def test_unwritable_record_directory(capsys, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    rc, err = _run(capsys, "--record", str(blocker / "records"), "--base-port", "30000")
+    assert rc == 1 and len(err.splitlines()) == 1 and "records" in err
+
+
 def test_error_is_one_line_and_exit_1_from_the_program():
     p = subprocess.run([sys.executable, "-m", "couav.cli.main", "sim", "--type", "nope"], cwd=REPO,
                        capture_output=True, text=True, timeout=60)
