@@ -26,7 +26,7 @@ from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
 from couav.monitor.state import MonitorState
 from couav.transport import Bus, keys
-from couav.transport.messages import Ack, Command, Event, GsHeartbeat, Status, SyncArrival
+from couav.transport.messages import Ack, Command, Event, GsHeartbeat, Status, SyncArrival, TaskAssignment
 
 log = logging.getLogger("couav.monitor.feed")
 
@@ -44,6 +44,7 @@ class MonitorFeed:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._heartbeat: threading.Thread | None = None
+        self._task_watched: set[str] = set()
 
     # ------------------------------------------------------------------ set-up
     def start(self, heartbeat: bool = True) -> "MonitorFeed":
@@ -106,7 +107,24 @@ class MonitorFeed:
 
     def _on_status(self, key: str, msg: Status) -> None:
         if self._own(key, "status", msg):
+            self._watch_tasks(msg.id)
             self.state.on_status(msg)
+
+    def _watch_tasks(self, uav_id: str) -> None:
+        """Each UAV's task assignments (members, steps) from the first time it is heard of."""
+        with self._lock:
+            if uav_id in self._task_watched:
+                return
+            self._task_watched.add(uav_id)
+        self.bus.subscribe(keys.task(uav_id), TaskAssignment, self._on_task)
+
+    def _on_task(self, key: str, msg: TaskAssignment) -> None:
+        if keys.parse_uav_id(key, "task") != msg.uav_id:
+            self.state.on_garbage(msg.uav_id, key, "task assignment for another UAV on this key")
+            return
+        # every step ends with an arrival (the last one too, when the fleet has landed)
+        steps = len({a.step for a in msg.actions})
+        self.state.set_task(msg.task_id, set(msg.members), steps)
 
     def _on_event(self, key: str, msg: Event) -> None:
         if self._own(key, "event", msg):
@@ -133,6 +151,8 @@ class MonitorFeed:
             uav_id = keys.parse_uav_id(key, "alive")
         except ValidationError:
             return
+        if alive:
+            self._watch_tasks(uav_id)
         self.state.on_alive(uav_id, alive)
 
     # ------------------------------------------------------------------ plan and GUI apps in

@@ -206,6 +206,7 @@ class MonitorState:
             self.plan_started = self._clock()
 
     def set_task(self, name: str, members: set[str], steps: int) -> None:
+        """A task's members and number of synchronised steps (from its assignments)."""
         with self._lock:
             self.task_members[name] = set(members)
             self.task_steps[name] = steps

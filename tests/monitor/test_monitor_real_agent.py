@@ -78,7 +78,8 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         (end,) = [e for e in s["events"] if e["kind"] == "task" and "completed in" in e["text"]]
         assert "NOT completed" not in end["text"] and end["severity"] == "info", end
         (t,) = [t for t in s["steps"] if t["task"].startswith("hop")]
-        assert t["members"] == ["uav1", "uav2"] and t["steps_done"] >= 2 and t["waiting_for"] == []
+        assert t["members"] == ["uav1", "uav2"] and t["waiting_for"] == []
+        assert t["steps_total"] == 3 and t["steps_done"] == 3, t  # from the agents' task assignments
         mon.wait_state(lambda s: all(u["in_air"] is False for u in s["uavs"]), 20, "the task ends with a landing")
     finally:
         for p in reversed(procs):

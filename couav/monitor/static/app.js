@@ -218,9 +218,9 @@ function renderTask() {
   }
   const st = $("#steps"); st.innerHTML = "";
   for (const t of S.steps) {
-    const total = t.steps_total || Math.max(t.current_step + 1, t.steps_done);
     const bar = el("div", { class: "step-bar" }, el("div"));
-    bar.firstChild.style.width = `${Math.min(100, 100 * t.steps_done / Math.max(total, 1))}%`;
+    // without the task's size (no assignment seen) the bar stays empty rather than guess
+    bar.firstChild.style.width = t.steps_total ? `${Math.min(100, 100 * t.steps_done / t.steps_total)}%` : "0%";
     st.append(el("div", { class: "step-row" }, el("b", { text: t.task }),
       el("span", { text: `step ${t.current_step}${t.steps_total ? " / " + t.steps_total : ""}` }), bar));
     if (t.waiting_for.length) {
@@ -361,7 +361,7 @@ function linePlot(c, series, xlabel, ylabel) {
   }
   const xs_ = niceStep(x1 - x0, 6);
   for (let x = Math.ceil(x0 / xs_) * xs_; x <= x1 + 1e-9; x += xs_) g.fillText(String(+x.toFixed(1)), X(x) - 6, h - 8);
-  if (xlabel) g.fillText(xlabel, w - R - g.measureText(xlabel).width, h - 8);
+  if (xlabel) g.fillText(xlabel, w - R - g.measureText(xlabel).width, T + 8);
   if (ylabel) g.fillText(ylabel, L + 4, T + 8);
   let lx = L + 8;
   for (const s of series) {
@@ -380,9 +380,13 @@ function drawEnergy() {
     series.push({ name: u.id, color: colorOf(u.id), pts });
     const pred = u.energy ? u.energy.predicted_j : null;
     if (pred !== null) {
+      // the prediction over the planned duration, then held at its total for comparison
       const r = routes[u.id], dur = r && r.times ? r.times[r.times.length - 1] - r.times[0] : null;
-      const tEnd = dur || (pts.length ? pts[pts.length - 1][0] : 1);
-      series.push({ name: "", color: colorOf(u.id), dash: true, pts: [[0, 0], [tEnd, pred / 1000]] });
+      const now = pts.length ? pts[pts.length - 1][0] : 0;
+      const tEnd = dur || Math.max(now, 1);
+      const p = [[0, 0], [tEnd, pred / 1000]];
+      if (now > tEnd) p.push([now, pred / 1000]);
+      series.push({ name: "", color: colorOf(u.id), dash: true, pts: p });
     }
   }
   linePlot($("#energy"), series, "vehicle time s", "flown — / predicted - -");
