@@ -127,6 +127,7 @@ class MavsdkAutopilot(Autopilot):
     def __init__(self, url: str, command_threads: int = 3, reopen_after_s: float = 5.0) -> None:
         self.url = url
         self.reopen_after_s = reopen_after_s
+        self.state_timeout_s = 10.0  # connect() waits this long for the first value of each telemetry kind
         self.reopens = 0
         self._conn = None
         self._watchdog: asyncio.Task | None = None
@@ -182,8 +183,41 @@ class MavsdkAutopilot(Autopilot):
         for name in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):
             h = self._direct.subscribe_message(name, self._on_clock_message)
             self._subs.append((self._direct.unsubscribe_message, h))
+        await self._first_values(min(timeout_s, self.state_timeout_s))
         self._set_link(True)
         self._watchdog = asyncio.create_task(self._reopen_while_down(), name="mavlink-reopen")
+
+    async def _first_values(self, timeout_s: float) -> None:
+        """Wait until every telemetry value the status reports has arrived once.
+
+        MAVSDK's getters return defaults (not armed, on the ground, mode unknown) until the
+        first message of each kind: a status built before that would report a flying UAV as
+        landed. Each stream is subscribed to until its first value, then dropped."""
+        loop = asyncio.get_running_loop()
+        t = self._telemetry
+        streams = {name: (getattr(t, f"subscribe_{name}"), getattr(t, f"unsubscribe_{name}"))
+                   for name in ("position", "home", "in_air", "landed_state", "armed", "flight_mode", "battery",
+                                "gps_info")}
+        missing = set(streams)
+        all_seen = loop.create_future()
+        handles: dict[str, object] = {}
+
+        def seen(name: str) -> None:
+            if name in missing:
+                missing.discard(name)
+                if not missing and not all_seen.done():
+                    all_seen.set_result(None)
+
+        for name, (subscribe, _) in streams.items():
+            handles[name] = subscribe(lambda _data, _ud, name=name: loop.call_soon_threadsafe(seen, name))
+        try:
+            await asyncio.wait_for(asyncio.shield(all_seen), timeout_s)
+        except asyncio.TimeoutError:
+            log.warning("no %s from the autopilot within %.0f s: reported as unknown until they come",
+                        ", ".join(sorted(missing)), timeout_s)
+        finally:
+            for name, handle in handles.items():
+                streams[name][1](handle)
 
     async def _reopen_while_down(self) -> None:
         """Re-open the connection while the link stays down (a serial port that went away and came

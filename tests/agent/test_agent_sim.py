@@ -248,7 +248,7 @@ def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
     ev = g.event("agent_stopping", 5)
     assert "told to hold" in ev.message
     csv = next(f.record_dir.glob("u1-*.csv"))
-    assert len(read_record(csv)) > 10
+    assert read_record(csv)["z"].max() > 8.0  # closed cleanly, with the flight in it
     # a new agent on the same vehicle finds it hovering where the first one left it
     home = home_of(g)
     _, n_stop, _ = enu(g.last(), home)
