@@ -64,6 +64,7 @@ class UavView:
     energy_series: deque = field(default_factory=lambda: deque(maxlen=400))  # (vt since first, J)
     _last_power: tuple[float, float] | None = None  # (vt, W)
     _vt0: float | None = None
+    _pct0: float | None = None  # battery percent when the energy count began
 
     def lost_reason(self, now: float, stale_s: float) -> str | None:
         if not self.alive:
@@ -246,6 +247,8 @@ class MonitorState:
         p = float(v) * float(a)
         if u._vt0 is None:
             u._vt0 = float(vt)
+            pct = getattr(s, "battery_pct", None)
+            u._pct0 = float(pct) if _finite(pct) else None
         if u._last_power is not None:
             dt = float(vt) - u._last_power[0]
             if 0 < dt < 10:
@@ -347,16 +350,25 @@ class MonitorState:
         return out
 
     def _energy(self, u: UavView) -> dict:
+        """Predicted and flown energy, and the battery percent predicted at landing.
+
+        The pack's usable energy is the configured capacity or, without one, measured: the
+        energy flown so far over the percent it took (once at least 2 % went).
+        """
         pred = None
         if self.plan:
             for r in self.plan.routes:
                 if r.uav == u.id:
                     pred = r.energy_j
+        pct = u.status.get("battery_pct")
+        cap, measured = self.config.battery_capacity_j, False
+        if not cap and u._pct0 is not None and _finite(pct) and u._pct0 - pct >= 2.0 and u.energy_flown_j > 0:
+            cap, measured = u.energy_flown_j / ((u._pct0 - pct) / 100.0), True
         left = None
-        cap, pct = self.config.battery_capacity_j, u.status.get("battery_pct")
         if cap and pred is not None and _finite(pct):
-            left = round(100.0 * (cap * pct / 100.0 - max(pred - u.energy_flown_j, 0.0)) / cap, 1)
-        return {"predicted_j": pred, "flown_j": round(u.energy_flown_j, 1), "left_at_landing_pct": left}
+            left = round(pct - 100.0 * max(pred - u.energy_flown_j, 0.0) / cap, 1)
+        return {"predicted_j": pred, "flown_j": round(u.energy_flown_j, 1), "left_at_landing_pct": left,
+                "capacity_j": round(cap, 0) if cap else None, "capacity_measured": measured}
 
     def to_json(self) -> dict:
         """The whole view, as the page and ``GET /api/state`` see it."""

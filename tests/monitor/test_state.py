@@ -140,3 +140,15 @@ def test_energy_series_survives_a_vehicle_clock_jump():
     xs = [x for x, _ in series]
     assert xs == sorted(xs) and xs[-1] == pytest.approx(3.0)
     assert s.uavs["a"].energy_flown_j == pytest.approx(3 * 160.0)  # the jump itself is not integrated
+
+
+def test_energy_left_at_landing_with_a_measured_capacity():
+    s = MonitorState(MonitorConfig())  # no configured capacity
+    s.set_plan(PlanView(origin=HOME, routes=(RouteView("a", ((0, 0, 20), (10, 0, 20)), None, 10_000.0),)))
+    s.on_status(at("a", 0, 0, vt=0.0, battery_pct=90.0))
+    assert s.to_json()["uavs"][0]["energy"]["left_at_landing_pct"] is None  # nothing measured yet
+    for k in range(1, 6):  # 160 W x 25 s = 4 kJ for 2 %: 200 kJ a pack
+        s.on_status(at("a", 0, 0, vt=5.0 * k, battery_pct=90.0 - 0.4 * k))
+    e = s.to_json()["uavs"][0]["energy"]
+    assert e["capacity_measured"] and e["capacity_j"] == pytest.approx(200_000.0)
+    assert e["left_at_landing_pct"] == pytest.approx(88.0 - 100 * 6_000 / 200_000, abs=0.05)

@@ -195,6 +195,7 @@ function renderFleet() {
     const left = u.energy ? u.energy.left_at_landing_pct : null;
     c[7].textContent = left === null ? "—" : fmt(left, 0) + " %";
     c[7].className = left !== null && left < 10 ? "crit" : left !== null && left < 20 ? "low" : "";
+    c[7].title = u.energy && u.energy.capacity_j ? `pack ${fmt(u.energy.capacity_j / 1000, 0)} kJ (${u.energy.capacity_measured ? "measured in flight" : "configured"}); predicted ${fmt((u.energy.predicted_j || 0) / 1000, 1)} kJ, flown ${fmt(u.energy.flown_j / 1000, 1)} kJ` : "needs a plan with predicted energy";
     c[8].textContent = u.link_quality === null ? "—" : fmt(u.link_quality * 100, 0) + " %";
     c[8].className = u.link_quality === null ? "" : u.link_quality <= 0 ? "crit" : u.link_quality < 1 - 0.8 ? "low" : "";
     c[9].textContent = u.step === null ? "—" : String(u.step);
