@@ -121,13 +121,14 @@ def simulate(flights: Sequence[FlightSpec], seed: int = 0, dt: float = 0.1, max_
     rates = {f.gps.rate_hz for f in flights}
     if len(rates) != 1:
         raise ValidationError(f"all flights of one run need the same GPS rate, got {sorted(rates)}", "gps.rate_hz")
-    every = round(1.0 / (rates.pop() * dt))
-    if every < 1 or abs(every * dt * next(iter({f.gps.rate_hz for f in flights})) - 1.0) > 1e-6:
-        raise ValidationError(f"dt {dt} s must divide the GPS period", "dt")
+    rate = rates.pop()
+    every = round(1.0 / (rate * dt))
+    if every < 1 or abs(every * dt * rate - 1.0) > 1e-6:
+        raise ValidationError(f"dt {dt} s must divide the GPS period {1.0 / rate} s", "dt")
     root = np.random.SeedSequence(seed)
     seeds = [f.seed if f.seed is not None else int(s.generate_state(1)[0]) for f, s in zip(flights, root.spawn(n))]
     types = []
-    for k, f in enumerate(flights):
+    for f in flights:
         vt = load_vehicle_type(f.vehicle)
         types.append(vt.with_overrides(f.overrides) if f.overrides else vt)
     steps = int(np.ceil(max_time_s / dt))
