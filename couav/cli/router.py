@@ -22,6 +22,9 @@ def register(subparsers) -> None:
     p.add_argument("--listen", action="append", metavar="ENDPOINT", default=[], type=_endpoint,
                    help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)")
     p.add_argument("--config", metavar="FILE", help="deployment file (TOML)")
+    p.add_argument("--deployment", metavar="FILE",
+                   help="secured deployment file (docs/deployment.md): TLS, user/password and ACL of its router "
+                        "identity; excludes the other options")
     p.add_argument("--auth", metavar="FILE", help="user/password file, one 'user:password' per line")
     p.add_argument("--tls-cert", metavar="PEM", help="this router's TLS certificate")
     p.add_argument("--tls-key", metavar="PEM", help="this router's TLS private key")
@@ -32,13 +35,18 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from couav.transport.config import TlsConfig
-    from couav.transport.router import router_config, serve
+    from couav.errors import ValidationError
+    from couav.transport.router import serve
 
-    tls = None
-    if args.tls_cert or args.tls_key or args.tls_root_ca:
-        tls = TlsConfig(root_ca=args.tls_root_ca, cert=args.tls_cert, key=args.tls_key, mutual=args.tls_mutual)
-    config = router_config(args.config, args.listen, args.auth, tls, rendezvous=not args.no_rendezvous)
+    if args.deployment:
+        if args.config or args.listen or args.auth or args.tls_cert or args.tls_key or args.tls_root_ca:
+            raise ValidationError("--deployment gives the router's whole configuration: drop --config, --listen, "
+                                  "--auth and --tls-*", path="deployment")
+        from couav.transport.deployment import router_bus_config
+
+        config = router_bus_config(args.deployment)
+    else:
+        config = _flags_config(args)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -49,3 +57,13 @@ def run(args) -> int:
 
     serve(config, stop, ready)
     return 0
+
+
+def _flags_config(args):
+    from couav.transport.config import TlsConfig
+    from couav.transport.router import router_config
+
+    tls = None
+    if args.tls_cert or args.tls_key or args.tls_root_ca:
+        tls = TlsConfig(root_ca=args.tls_root_ca, cert=args.tls_cert, key=args.tls_key, mutual=args.tls_mutual)
+    return router_config(args.config, args.listen, args.auth, tls, rendezvous=not args.no_rendezvous)

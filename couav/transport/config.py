@@ -238,7 +238,7 @@ class BusConfig:
 
 _BUS_KEYS = {"mode", "listen", "connect", "rendezvous", "multicast", "multicast_interface", "gossip",
              "lease_ms", "keep_alive", "connect_timeout_ms", "open_timeout_ms", "user", "password", "auth_file",
-             "tls", "zenoh"}
+             "tls", "zenoh", "deployment", "identity"}
 _TLS_KEYS = {"root_ca", "cert", "key", "mutual", "verify_name"}
 
 
@@ -248,6 +248,8 @@ def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusCo
     bus = doc.get("bus", {})
     if not isinstance(bus, dict):
         raise ValidationError("bus must be a table", path="bus")
+    if "deployment" in doc or "deployment" in bus:
+        return _secured_bus_config(doc, bus, base)
     for k in bus:
         if k not in _BUS_KEYS:
             problems.append(Problem(f"bus.{k}", f"unknown key (known: {', '.join(sorted(_BUS_KEYS))})"))
@@ -294,6 +296,29 @@ def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusCo
     if problems:
         raise ValidationError(problems)
     return config
+
+
+def _secured_bus_config(doc: dict[str, Any], bus: dict[str, Any], base: Path | None) -> BusConfig:
+    """A secured deployment (``couav.transport.deployment``): either this file is the deployment
+    (``[deployment]`` + ``[[identity]]``) or its ``[bus]`` names one (``deployment = "file"``) and
+    ``identity``. The identity may also come from ``$COUAV_IDENTITY``."""
+    from couav.transport.deployment import IDENTITY_ENV, Deployment
+
+    extra = sorted(set(bus) - {"deployment", "identity"})
+    if extra:
+        raise ValidationError([Problem(f"bus.{k}", "set by the deployment file in a secured deployment")
+                               for k in extra])
+    identity = bus.get("identity") or os.environ.get(IDENTITY_ENV)
+    if not isinstance(identity, str) or not identity:
+        raise ValidationError(f"a secured deployment needs this process's identity (bus.identity or ${IDENTITY_ENV})",
+                              path="bus.identity")
+    if "deployment" in bus:
+        ref = bus["deployment"]
+        if not isinstance(ref, str):
+            raise ValidationError("must be the path of a deployment file", path="bus.deployment")
+        path = Path(_resolve(ref, base))
+        return Deployment.from_file(path).bus_config(identity)
+    return Deployment.from_dict(doc, base=base).bus_config(identity)
 
 
 def _resolve(value: Any, base: Path | None) -> Any:
