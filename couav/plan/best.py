@@ -10,8 +10,9 @@
    of the mission time). Links that hold at both ends of a synchronised step
    hold along it, so the plan is connected at every moment.
 4. Repeat 2-3 with the centre taken from the solution, keep the best.
-5. Polish (n <= 60): one pass of local search handing each target to the
-   next-nearest UAV, kept when the longest route shrinks.
+5. Polish (n <= 60): two passes of local search handing each target to the
+   next-nearest UAV, each trial re-optimising a window of 9 stations, kept
+   when the longest route shrinks.
 
 Pairwise mode may also split the fleet into pairs (a triple if m is odd),
 each pair taking the targets of one sector around the depot.
@@ -101,30 +102,56 @@ class ChainSolver:
     def length(self, st: np.ndarray) -> float:
         return float(np.linalg.norm(np.diff(st, axis=0), axis=2).sum(axis=0).max())
 
-    def polish(self, targets: np.ndarray, st: np.ndarray, passes: int) -> np.ndarray:
-        """Local search on owners: hand each target to the next-nearest UAV, keep it if shorter."""
+    def polish(self, targets: np.ndarray, st: np.ndarray, passes: int, half_window: int = 4) -> np.ndarray:
+        """Local search on owners: hand each target to the next-nearest UAV, keep it if shorter.
+
+        Each trial re-optimises only a window of stations around the target (the
+        rest of the plan fixed, its lengths carried as offsets), so a trial is a
+        tiny SOCP; the accepted plan is always a feasible, fully known plan. A
+        final full solve with the new owners keeps the better of the two.
+        """
         lead = 0 if self.starts is None else 1
         if self.m == 1 or passes <= 0:
             return st
+        p = self.p
+        S = len(st)
         at = st[lead:lead + len(targets)]
         owner = np.argmin(np.linalg.norm(at - targets[:, None, :], axis=2), axis=1)
         best = self.length(st)
         for _ in range(passes):
             improved = False
             for k in range(len(targets)):
-                d = np.linalg.norm(st[lead + k] - targets[k], axis=1)
+                sk = lead + k
+                a, b = max(0, sk - half_window), min(S - 1, sk + half_window)
+                if a == sk or b == sk:  # a free end station: nothing fixed to anchor the window
+                    continue
+                d = np.linalg.norm(st[sk] - targets[k], axis=1)
                 d[owner[k]] = np.inf
                 trial = owner.copy()
                 trial[k] = int(np.argmin(d))
+                steps = np.linalg.norm(np.diff(st, axis=0), axis=2)  # (S-1, m)
+                outside = steps.sum(axis=0) - steps[a:b].sum(axis=0)
+                ks = np.arange(a + 1 - lead, b - lead)  # targets strictly inside the window
                 try:
-                    cand = self.solve(targets, trial)
+                    win = solve_stations(
+                        st[a], targets[ks], trial[ks], self.links, p.comm_range * (1 - RANGE_MARGIN),
+                        p.tolerance * REACH_FACTOR, st[b], time_weight=self.time_weight, route_offsets=outside,
+                    ).stations
                 except PlanningFailed:
                     continue
+                cand = st.copy()
+                cand[a:b + 1] = win
                 length = self.length(cand)
                 if length < best - 1e-6:
                     best, owner, st, improved = length, trial, cand, True
             if not improved:
                 break
+        try:
+            full = self.solve(targets, owner)
+            if self.length(full) < best:
+                st = full
+        except PlanningFailed:
+            pass
         return st
 
     def plan(self, targets: np.ndarray, iterations: int = 3, polish_passes: int = 0) -> np.ndarray:
@@ -160,7 +187,7 @@ def _sectors(points: np.ndarray, depot: np.ndarray, groups: int) -> list[np.ndar
 class BestPlanner(Planner):
     time_weight = 0.05
     iterations = 3
-    polish_passes = 1
+    polish_passes = 2
 
     def __init__(self) -> None:
         self._notes: dict = {}

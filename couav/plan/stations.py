@@ -45,11 +45,14 @@ def solve_stations(
     time_weight: float = 0.1,
     max_iter: int = 200,
     n_uavs: int | None = None,
+    route_offsets: np.ndarray | None = None,
 ) -> StationResult:
     """Optimal stations for a fixed visiting order and fixed owners (see module docstring).
 
     ``starts`` (m, 2) fixes the first station, or ``None`` with ``n_uavs`` given
-    lets the optimiser choose it; ``end`` fixes a common last station (the depot).
+    lets the optimiser choose it; ``end`` fixes the last station, (2,) for a common
+    point (the depot) or (m, 2). ``route_offsets`` (m,) are lengths already flown
+    outside this stretch (for re-optimising a window of a longer plan).
     """
     if starts is not None:
         starts = np.asarray(starts, float)
@@ -82,7 +85,9 @@ def solve_stations(
     # equalities: start (and end) stations
     fixed = [(0, starts)] if starts is not None else []
     if end is not None:
-        fixed.append((S - 1, np.repeat(np.asarray(end, float)[None, :], m, axis=0)))
+        end = np.asarray(end, float)
+        end = np.repeat(end[None, :], m, axis=0) if end.ndim == 1 else end
+        fixed.append((S - 1, end))
     if fixed:
         cols = np.concatenate([X[s].ravel() for s, _ in fixed])
         vals = np.concatenate([pos.ravel() for _, pos in fixed])
@@ -93,7 +98,8 @@ def solve_stations(
     cols = np.concatenate([Lv.ravel(), np.full(m, L_idx)])
     vals = np.concatenate([np.ones(n_steps * m), -np.ones(m)])
     n_nn = m
-    block(rows, cols, vals, np.zeros(m), m)
+    offsets = np.zeros(m) if route_offsets is None else -np.asarray(route_offsets, float)
+    block(rows, cols, vals, offsets, m)
     if time_weight > 0:
         k = np.arange(n_steps * m)
         block(np.concatenate([k, k]), np.concatenate([Lv.ravel(), ti0 + k // m]),
