@@ -14,6 +14,8 @@ def register(subparsers) -> None:
                    help="MAVSDK connection URL, e.g. udpin://127.0.0.1:14541 (the simulator's vehicle 1)")
     p.add_argument("--zenoh", metavar="CONFIG", help="deployment file (TOML) with the bus configuration")
     p.add_argument("--record", metavar="DIR", help="write the flight record into DIR")
+    p.add_argument("--record-source", choices=("field", "sim"), default="field",
+                   help="the record's 'source' metadata: 'sim' when the autopilot is simulated (default field)")
     p.add_argument("--params", metavar="FILE", help="initial parameters (YAML or JSON)")
     p.add_argument("--status-rate", type=float, metavar="HZ", help="status rate (default 10 Hz)")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
@@ -37,7 +39,7 @@ def run(args) -> int:
     config = AgentConfig(uav_id=args.id, autopilot_url=args.autopilot,
                          bus=bus_config_from_file(args.zenoh) if args.zenoh else None,
                          record_dir=Path(args.record) if args.record else None, params=params,
-                         connect_timeout_s=args.connect_timeout)
+                         connect_timeout_s=args.connect_timeout, record_source=args.record_source)
 
     def ready(agent) -> None:
         where = f", recording to {agent.recorder.dir}" if agent.recorder else ""

@@ -59,7 +59,7 @@ def fly(tmp_path):
             ground.start_heartbeat(0.2)
         args = ["-v", "agent", "--id", "u1", "--autopilot", f"udpin://127.0.0.1:{udp}", "--connect-timeout", "20"]
         if record:
-            args += ["--record", str(tmp_path / "rec")]
+            args += ["--record", str(tmp_path / "rec"), "--record-source", "sim"]
         if params:
             f = tmp_path / "params.json"
             f.write_text(json.dumps(params))

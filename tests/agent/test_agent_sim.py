@@ -190,6 +190,7 @@ def test_sigkill_record_valid_to_last_second(fly):
     assert len(csvs) == 1
     rec = read_record(csvs[0])
     t0 = rec.meta.extra["vehicle_time_t0_s"]
+    assert rec.meta.source == "sim" and rec.meta.uav_id == "u1" and rec.meta.origin is not None
     assert len(rec) > 20
     lost_vehicle_s = last_vt - (t0 + rec.t[-1])
     assert lost_vehicle_s <= 1.0 * f.speedup + 0.5, lost_vehicle_s  # at most the last wall second
