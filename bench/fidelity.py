@@ -73,6 +73,24 @@ def field_study(shared: Path, out: Path) -> dict:
             "calibration": d.warnings}
 
 
+def paper_step1_on_field(shared: Path) -> dict:
+    """The paper's step 1 on the field logs, leave one flight out: linear E(T, D), and E = mean power x T."""
+    from sklearn.linear_model import LinearRegression
+
+    S = [summarize_airborne(read_flight(shared / "data" / "couav-field" / f)) for f in FIELD]
+    T = np.array([s.time_s for s in S])
+    D = np.array([s.distance_m for s in S])
+    E = np.array([s.energy_j for s in S])
+    lin, pt = [], []
+    for i in range(len(S)):
+        m = np.arange(len(S)) != i
+        lr = LinearRegression().fit(np.column_stack([T[m], D[m]]), E[m])
+        lin.append(100 * (lr.predict([[T[i], D[i]]])[0] / E[i] - 1))
+        pt.append(100 * (np.sum(E[m]) / np.sum(T[m]) * T[i] / E[i] - 1))
+    return {"linear_T_D_errors_pct": lin, "mean_power_times_measured_T_errors_pct": pt,
+            "mean_power_times_measured_T_mean_abs_pct": float(np.mean(np.abs(pt)))}
+
+
 def distance_hypotheses(shared: Path, rng: np.random.Generator) -> dict:
     """Why the paper's simulator is ~9.5 % short: candidate mechanisms, each quantified."""
     k = 1.0 / np.cos(np.radians(LAT))
@@ -205,6 +223,7 @@ def main() -> int:
     multi = multi_task_gap(shared / "data" / "couav-paper" / "multi_task_field_vs_sim.csv")
     sweep = speed_sweep_fit(shared / "data" / "couav-paper" / "speed_sweep_flying_time.csv")
     dist = distance_hypotheses(shared, np.random.default_rng(0))
+    step1 = paper_step1_on_field(shared)
     bend = speed_bend(out)
     sag = sag_demo()
     paper_plots(shared, out)
@@ -221,6 +240,7 @@ def main() -> int:
     print("multi-task:", json.dumps(multi))
     print("speed sweep:", json.dumps(sweep))
     print("distance hypotheses:", json.dumps(dist))
+    print("paper step 1 on the field logs (held out):", json.dumps(step1))
     print("speed bend, couav model:", json.dumps(bend))
     print("battery sag, hexa-6s 580 s:", json.dumps(sag))
     d = field["diagnosis"]

@@ -32,7 +32,7 @@ THRESHOLD = 0.30      # the first cause must cut held-out MSE by this share
 LATER_THRESHOLD = 0.40  # each further cause, given the ones named: residuals of a misspecified model invite
                         # small real-but-spurious fixes, so the bar is higher
 MAX_CAUSES = 3
-SPEED_CALIBRATION_ABOVE = 0.01  # mean flying-time error that calls for calibrating the flown speed
+SPEED_CALIBRATION_ABOVE = 0.02  # mean flying-time error (the 2 % target) above which the flown speed is calibrated
 MIN_GPS_INFLATION = 0.02  # inside the 2 % distance target: not worth naming
 TEST = ("leave-one-flight-out cross-validation: a cause is named when it cuts the held-out mean squared "
         f"error of its residual by at least {THRESHOLD:.0%} ({LATER_THRESHOLD:.0%} for a cause tested after others "
@@ -267,10 +267,10 @@ def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, can
         train = [s for j, s in enumerate(samples) if j != i]
         e0 = fit_power(train, base, start, ("figure_of_merit",))
         e1 = _fit(train, base, start, named)
-        if calibrate_speed:
+        if calibrate_speed:  # each model its own: a named wind, say, already explains part of the time
             train_r = [x for j, x in enumerate(records) if j != i]
             e0 = fit_speed_factor(train_r, base, e0)
-            e1 = e1.replace(speed_factor=e0.speed_factor)
+            e1 = fit_speed_factor(train_r, base, e1) if named else e1.replace(speed_factor=e0.speed_factor)
         s_i = float(np.median([sg for j, sg in enumerate(sigmas) if j != i])) if "gps_noise" in named else 0.0
         sim0, sim1 = resimulate(r, base, e0), resimulate(r, base, e1)
         meas = summarize_airborne(r)
@@ -286,7 +286,7 @@ def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, can
     full_base = fit_power(samples, base, start, ("figure_of_merit",))
     if calibrate_speed:
         full_base = fit_speed_factor(records, base, full_base)
-        full = full.replace(speed_factor=full_base.speed_factor)
+        full = fit_speed_factor(records, base, full) if named else full.replace(speed_factor=full_base.speed_factor)
         notes.append(f"flying times did not match at the commanded speed (mean {100 * np.mean(t_err):.1f} %): "
                      f"calibrated the flown cruise speed to {full_base.speed_factor:.3f} x commanded")
     causes = []
