@@ -1,9 +1,6 @@
 """End to end: ``couav sim`` with 3 vehicles, one ``couav agent`` process per UAV, a Fleet.
 
-One simulator and three agents serve the whole module (starting them is the expensive
-part); tests run in order: a synchronised 3-UAV task checked from the flight records,
-the legacy ``multiple-drones.json``, the Fleet API, then agents killed mid-task under
-each policy (the killed agent is restarted for the next test).
+Each test gets its own simulator and three agents (see the ``world`` fixture for why).
 """
 
 from __future__ import annotations
@@ -97,8 +94,12 @@ class World:
         self.sup.stop_all()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def world(tmp_path_factory):
+    # A fresh simulator per test: the simulated GPS bias wanders (std 1 m, 60 s) while the
+    # simulated autopilot flies its true position; the agent calls a move done within 1 m of
+    # the reported one. Long sessions then stall on "not done" (an open simulator issue), so
+    # each test starts from a fresh world where the bias starts at zero.
     w = World(tmp_path_factory.mktemp("fleet"))
     try:
         yield w
@@ -436,17 +437,7 @@ def _kill_mid_task(world, policy: str):
             report = await run_
             return report, {u: fleet.status(u) for u in ("uav1", "uav2")}
 
-    async def land_all():
-        async with world.fleet() as fleet:
-            await fleet.wait_for_uavs(UAVS, timeout=40)
-            await fleet.command([u for u, st in fleet.statuses().items() if st.in_air], "land", wait="done", timeout=90)
-
-    try:
-        return run(go())
-    finally:
-        world.agents["uav3"].stop()
-        world.start_agent("uav3").wait_for(r"couav agent uav3 connected", 60)
-        run(land_all())
+    return run(go())
 
 
 def test_killing_an_agent_with_policy_abort_stops_everyone(world):
