@@ -5,6 +5,8 @@ Two things a real PX4 has that the world does not, added here:
 * an *estimate*: PX4 reports (and flies) its EKF estimate, not raw GPS. Here the estimate is
   the true position plus a low-passed GPS error (time constant ``EST_TAU_S``): the GPS's slow
   bias stays, its white noise is smoothed away, as an EKF fusing IMU and baro would.
+* a barometer: PX4 takes altitude from the barometer, not GPS, so the estimate's vertical error
+  is a slow Gauss-Markov drift (``BARO_STD_M``, ``BARO_TAU_S``, seeded), not the GPS's metres.
 * flying the estimate: a go-to target is an estimated position, so the body is steered to
   ``target - estimate_error``. The reported position therefore converges on the target and the
   true track carries the GPS error, as with a real vehicle.
@@ -23,6 +25,8 @@ from sim.world import SimulatedUAV, UAVConfig
 from sim.wind import WindSpec
 
 EST_TAU_S = 1.0
+BARO_STD_M = 0.3
+BARO_TAU_S = 120.0
 RETARGET_M = 0.2  # re-steer a go-to when the estimate error has moved this much
 
 _MAV_TYPES = {3: C.MAV_TYPE_TRICOPTER, 4: C.MAV_TYPE_QUADROTOR, 6: C.MAV_TYPE_HEXAROTOR, 8: C.MAV_TYPE_OCTOROTOR}
@@ -39,8 +43,10 @@ def wind_spec(wind_enu, gust_std_mps: float = 0.0) -> WindSpec:
 class WorldAirframe:
     """A :class:`SimulatedUAV` as the autopilot's :class:`~sim.mavlink.airframe.Airframe`."""
 
-    def __init__(self, uav: SimulatedUAV) -> None:
+    def __init__(self, uav: SimulatedUAV, seed: int = 0) -> None:
         self.uav = uav
+        self._baro_rng = np.random.default_rng([seed, 0xBA20])
+        self._baro = BARO_STD_M * float(self._baro_rng.standard_normal())
         self.model = uav.model
         vt = uav.vehicle_type
         self.vehicle_type = vt
@@ -145,14 +151,16 @@ class WorldAirframe:
             self._steer()
 
     def _update_err(self, dt: float) -> None:
+        decay = math.exp(-dt / BARO_TAU_S)
+        self._baro = self._baro * decay + BARO_STD_M * math.sqrt(1.0 - decay * decay) * float(self._baro_rng.standard_normal())
         meas = self.uav.measured_position
-        if not np.all(np.isfinite(meas)) or self._gps_failed:
-            return
-        e = meas - self.model.position
-        if not self._have_err:
-            self._err, self._have_err = e, True
-        else:
-            self._err += (e - self._err) * min(1.0, dt / EST_TAU_S)
+        if np.all(np.isfinite(meas)) and not self._gps_failed:
+            e = meas - self.model.position
+            if not self._have_err:
+                self._err[:2], self._have_err = e[:2], True
+            else:
+                self._err[:2] += (e[:2] - self._err[:2]) * min(1.0, dt / EST_TAU_S)
+        self._err[2] = self._baro
 
 
 def make_body(config, system_id: int, position: np.ndarray) -> WorldAirframe:
@@ -161,4 +169,4 @@ def make_body(config, system_id: int, position: np.ndarray) -> WorldAirframe:
                                  position=tuple(float(c) for c in position), home=config.home,
                                  wind=wind_spec(config.wind_enu, getattr(config, "gust_std_mps", 0.0)),
                                  seed=config.seed * 1000 + system_id))
-    return WorldAirframe(uav)
+    return WorldAirframe(uav, seed=config.seed * 1000 + system_id)
