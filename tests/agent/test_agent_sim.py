@@ -137,6 +137,15 @@ def test_critical_battery_lands(fly):
     # no new flight on a critical battery
     t = g.send("takeoff", alt=5)
     assert g.final(t, 5).state == "rejected" and "critical" in g.final(t, 5).reason
+    # every exception is recorded beside the flight record, with its vehicle time
+    import json
+
+    lines = next(f.record_dir.glob("u1-*.events.jsonl")).read_text().splitlines()
+    recorded = [json.loads(line) for line in lines]
+    kinds = [r["kind"] for r in recorded]
+    assert kinds.index("battery_low") < kinds.index("battery_critical")
+    crit = recorded[kinds.index("battery_critical")]
+    assert crit["severity"] == "emergency" and crit["vt"] > 0 and crit["data"]["battery_pct"] <= 15
 
 
 def test_geofence_breach_holds_and_returns_inside(fly):
