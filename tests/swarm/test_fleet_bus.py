@@ -1,0 +1,65 @@
+"""The Fleet's distinct errors over a real bus, without a simulator.
+
+A stand-in agent process (``barrier_agent.py``) holds a liveliness token but never
+answers commands: a command to it times out; killing it while a command waits gives
+UAVGone; an id nobody holds gives UnknownUAV, before anything is sent.
+"""
+
+import asyncio
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+import couav
+from couav.errors import CommandTimeout, UAVGone, UnknownUAV
+from couav.swarm.validate import check_task
+from couav.transport.bus import Bus
+from couav.transport.config import BusConfig, free_port
+from couav.transport.testing import Child, config_json
+
+AGENT = str(Path(__file__).with_name("barrier_agent.py"))
+
+
+@pytest.fixture
+def mute_agent():
+    port = free_port()
+    hub = Bus(BusConfig.for_test(port))
+    child = Child.python(AGENT, "mute", "m-1", config_json(BusConfig.for_test(None, [port])))
+    try:
+        child.expect("ready", 20)
+        yield port, child
+    finally:
+        child.stop()
+        hub.close()
+
+
+def test_unknown_timeout_and_gone_are_distinct(mute_agent):
+    port, child = mute_agent
+    task = check_task({"actions": [{"kind": "takeoff", "uav": "ghost", "step": 0, "sync": False, "alt": 5},
+                                   {"kind": "land", "uav": "ghost", "step": 1, "sync": False}]})
+
+    async def go():
+        async with couav.Fleet(BusConfig.for_test(None, [port]), heartbeat_s=None) as fleet:
+            await fleet.wait_for_uavs(["mute"], timeout=10, with_status=False)
+            with pytest.raises(UnknownUAV, match="ghost"):
+                await fleet.run(task)  # refused before any assignment is sent
+            with pytest.raises(UnknownUAV):
+                await fleet.command_one("ghost", "hold")
+            t0 = time.monotonic()
+            with pytest.raises(CommandTimeout, match="mute: no acknowledgement of hold"):
+                await fleet.command_one("mute", "hold", timeout=0.5)
+            assert time.monotonic() - t0 < 2.0
+            res = await fleet.command("all", "hold", timeout=0.5)
+            assert isinstance(res["mute"].error, CommandTimeout)
+            waiting = asyncio.ensure_future(fleet.command_one("mute", "land", timeout=20.0))
+            await asyncio.sleep(0.3)
+            child.signal(signal.SIGKILL)
+            with pytest.raises(UAVGone, match="mute went away"):
+                await asyncio.wait_for(waiting, 15)
+            assert not fleet.is_alive("mute")
+            with pytest.raises(UnknownUAV):
+                await fleet.ping("mute")
+
+    asyncio.run(go())
