@@ -277,3 +277,38 @@ def test_kill_in_flight_drops_the_vehicle():
     assert ap.arm()[0] == DENIED  # falling: cannot re-arm in the air
     _run(ap, 3.0)
     assert ap.landed_state == ON_GROUND and ap.body.on_ground
+
+
+def test_vehicle_messages_for_a_hexa_on_6s():
+    """Heartbeat type and battery cells follow the vehicle type; other systems' commands get no ACK."""
+    from sim.mavlink.vehicle import MavlinkVehicle
+
+    class HexaCfg(_Cfg):
+        vehicle_type = "hexa-6s"
+
+    sent = []
+    body = make_body(HexaCfg, 3, np.zeros(3))
+    clock = SimClock(speedup=1.0)
+    v = MavlinkVehicle(3, body, LocalFrame(HexaCfg.home), clock, ("127.0.0.1", 9), lambda data, peer: sent.append(data),
+                       vehicle_type=body.mav_type)
+    parser = C.MAVLink(None, 250, 190)
+
+    def decoded():
+        out = [m for d in sent for m in (parser.parse_buffer(d) or [])]
+        sent.clear()
+        return out
+
+    v.send_due(wall=1e9)
+    msgs = {m.get_type(): m for m in decoded()}
+    assert msgs["HEARTBEAT"].type == C.MAV_TYPE_HEXAROTOR and msgs["HEARTBEAT"].autopilot == C.MAV_AUTOPILOT_PX4
+    bat = msgs["BATTERY_STATUS"]
+    assert sum(1 for c in bat.voltages if c != 65535) == 6 and 24.0 < sum(c for c in bat.voltages if c != 65535) / 1000 < 25.3
+    gcs = C.MAVLink(None, 250, 190)
+    arm_other = C.MAVLink_command_long_message(4, 1, C.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs)
+    v.datagram(arm_other, ("127.0.0.1", 5000))
+    assert not any(m.get_type() == "COMMAND_ACK" for m in decoded()) and not v.autopilot.armed
+    arm_me = C.MAVLink_command_long_message(3, 1, C.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs)
+    v.datagram(arm_me, ("127.0.0.1", 5000))
+    acks = [m for m in decoded() if m.get_type() == "COMMAND_ACK"]
+    assert len(acks) == 2 and all(a.result == C.MAV_RESULT_ACCEPTED for a in acks)  # to both peers
+    assert v.autopilot.armed and ("127.0.0.1", 5000) in v.peers
