@@ -330,14 +330,10 @@ class Agent:
         await self.flight.fly_to(GeoPoint(lat, lon, home.alt + rel_alt), None, "return inside the geofence")
 
     async def _watch_link(self) -> None:
-        async for up in self.autopilot.link_changes():
-            tel = self.autopilot.telemetry()
-            self._tick_link(tel, up)
-
-    def _tick_link(self, tel: Telemetry, up: bool) -> None:
-        # The status loop catches the change within one period too; this reacts at once.
-        for f in self.monitor.check(tel, time.monotonic(), self._target):
-            self._react(f)
+        """React to the autopilot link going or coming at once (the status loop would within a period)."""
+        async for _up in self.autopilot.link_changes():
+            for f in self.monitor.check(self.autopilot.telemetry(), time.monotonic(), self._target):
+                self._react(f)
 
     # ---- bus callbacks (all on the event loop) ---------------------------------------------
     def _ack(self, cmd_id: str, state: str, reason: str = "") -> None:

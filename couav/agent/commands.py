@@ -244,7 +244,7 @@ def parse_command(cmd: Command, params: AgentParams) -> Action:
 # ---- where a motion goes ---------------------------------------------------------------------
 
 
-def motion_target(action: Action, start: GeoPoint, home: GeoPoint, params: AgentParams) -> GeoPoint | None:
+def motion_target(action: Action, start: GeoPoint, home: GeoPoint) -> GeoPoint | None:
     """Where ``action`` flown from ``start`` ends (AMSL), or None if it does not move the UAV on its own."""
     if isinstance(action, Takeoff):
         return GeoPoint(start.lat, start.lon, home.alt + action.alt)
@@ -281,7 +281,7 @@ def check_target(action: Action, start: GeoPoint | None, home: GeoPoint | None, 
             else:
                 raise ValidationError(f"the UAV's position is not known yet (no GPS fix): cannot check a {action.kind}",
                                       "args")
-        target = motion_target(action, start, home, params)
+        target = motion_target(action, start, home)
         path = {"takeoff": "args.alt", "goby": "args.north"}.get(action.kind, "args.lat")
         legs.append((start, target, path))
     fence = params.geofence

@@ -9,7 +9,7 @@ from typing import Callable
 
 from couav.transport import keys
 from couav.transport.bus import Bus, BusConfig
-from couav.transport.messages import Ack, Command, Event, GsHeartbeat, ParamSet, Status, encode
+from couav.transport.messages import Ack, Command, Event, GsHeartbeat, ParamSet, Status
 
 
 class Ground:
