@@ -455,12 +455,17 @@ class Agent:
             self.emit_event("task_rejected", "warning", f"task {assignment.task_id} is addressed to "
                             f"{assignment.uav_id!r}, not {self.uav_id!r}", task=assignment.task_id)
             return
-        runner_cls = load_task_runner()
-        if runner_cls is None:
-            self.emit_event("task_rejected", "warning", "this agent has no task runner (couav.agent.task_runner)",
+        try:
+            runner_cls = load_task_runner()
+            if runner_cls is None:
+                raise CouavError("this agent has no task runner (couav.agent.task_runner)")
+            runner = runner_cls(self.autopilot, self.bus, self)
+        except Exception as e:  # a broken runner must not take the agent down: refuse the task, say why
+            if not isinstance(e, CouavError):
+                log.exception("task runner for %s failed to start", assignment.task_id)
+            self.emit_event("task_rejected", "warning", f"task {assignment.task_id} not started: {e}",
                             task=assignment.task_id)
             return
-        runner = runner_cls(self.autopilot, self.bus, self)
         job = Job(assignment.task_id, "task", lambda: runner.run(assignment), rank=NORMAL, data="task")
         try:
             self.queue.submit(job)

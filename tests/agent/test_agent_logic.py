@@ -116,3 +116,25 @@ def test_a_command_from_before_a_reconnection_is_not_flown():
 
     asyncio.run(main())
     assert ap.calls == [("hold",)]
+
+
+def test_a_task_whose_runner_cannot_start_is_refused_with_the_reason(monkeypatch):
+    from couav.agent import agent as agent_module
+    from couav.transport.messages import TaskAction, TaskAssignment
+
+    class Broken:
+        def __init__(self, autopilot, bus, ctx):
+            raise RuntimeError("barrier unavailable")
+
+    agent, ap, acks = make_agent()
+    events = []
+    agent.emit_event = lambda kind, severity, message, **data: events.append((kind, message))
+    monkeypatch.setattr(agent_module, "load_task_runner", lambda: Broken)
+    task = TaskAssignment(task_id="t1", uav_id="u1", members=("u1",), policy="abort",
+                          actions=(TaskAction(kind="takeoff", step=0, sync=True, alt=10.0),))
+    agent._on_task("k", task)
+    assert events == [("task_rejected", "task t1 not started: barrier unavailable")]
+    assert len(agent.queue) == 0
+    other = TaskAssignment(task_id="t2", uav_id="u2", members=("u2",), policy="abort", actions=())
+    agent._on_task("k", other)
+    assert events[-1][0] == "task_rejected" and "addressed to 'u2'" in events[-1][1]
