@@ -92,6 +92,9 @@ def _one(n: int, window_s: float) -> dict:
 
 
 def measure(args: argparse.Namespace) -> dict:
+    from mavsdk import LogLevel, log_subscribe
+
+    log_subscribe(lambda level, message, file, line: level < LogLevel.WARN)  # MAVSDK's debug chatter off
     window = float(getattr(args, "mavlink_window", 20.0) or 20.0)
     n = 20
     full = _one(n, window)
