@@ -312,3 +312,37 @@ def test_vehicle_messages_for_a_hexa_on_6s():
     acks = [m for m in decoded() if m.get_type() == "COMMAND_ACK"]
     assert len(acks) == 2 and all(a.result == C.MAV_RESULT_ACCEPTED for a in acks)  # to both peers
     assert v.autopilot.armed and ("127.0.0.1", 5000) in v.peers
+
+
+def _mission_item(seq, cmd, frame, p1=0.0, p2=0.0, x=0, y=0, z=0.0):
+    return msn.Item(seq, frame, cmd, 0, 1, p1, p2, -1.0 if cmd == C.MAV_CMD_DO_CHANGE_SPEED else 0.0, 0.0, x, y, z)
+
+
+def test_mission_flies_each_leg_at_its_do_change_speed_and_reports_every_item():
+    ap, _ = _autopilot()
+    reached, current = [], []
+    ap.events.item_reached = reached.append
+    ap.events.mission_current = current.append
+    frame = ap.frame
+    pts = [frame.to_geodetic(60.0, 0.0, 0.0), frame.to_geodetic(0.0, 0.0, 0.0)]
+    wp = [(int(round(lat * 1e7)), int(round(lon * 1e7))) for lat, lon, _ in pts]
+    rel = C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = [_mission_item(0, C.MAV_CMD_DO_CHANGE_SPEED, msn.FRAME_MISSION, 1.0, 2.0),
+             _mission_item(1, C.MAV_CMD_NAV_WAYPOINT, rel, 0.0, 1.0, *wp[0], 8.0),
+             _mission_item(2, C.MAV_CMD_DO_CHANGE_SPEED, msn.FRAME_MISSION, 1.0, 6.0),
+             _mission_item(3, C.MAV_CMD_NAV_WAYPOINT, rel, 0.0, 1.0, *wp[1], 8.0),
+             _mission_item(4, C.MAV_CMD_NAV_LAND, rel, 0.0, 0.0, *wp[1], 0.0)]
+    ap.mission_changed(msn.MISSION, items)
+    ap.arm()
+    assert ap.start_mission()[0] == ACCEPTED
+    speeds = {1: [], 3: []}
+    for _ in range(int(120 / 0.02)):
+        ap.step(0.02)
+        if ap.mission_current in speeds and ap.in_air and ap.pos[2] > 7.0:
+            speeds[ap.mission_current].append(float(np.hypot(*ap.body.velocity[:2])))
+        if ap.mission_finished and not ap.armed:
+            break
+    assert ap.mission_finished and not ap.armed and ap.landed_state == ON_GROUND
+    assert reached == [0, 1, 2, 3, 4] and current[-1] == 4
+    assert max(speeds[1]) == pytest.approx(2.0, abs=0.3)  # the first leg at 2 m/s
+    assert max(speeds[3]) == pytest.approx(6.0, abs=0.6)  # the way back at 6 m/s
