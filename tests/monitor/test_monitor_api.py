@@ -169,18 +169,23 @@ def test_search_example_plans_and_shows_the_plan_before_flying(fleet):
     try:
         app.wait_for("search application ready", 30)
         mon.wait_state(lambda s: "search" in s["gui"], 10, "the search panel")
-        values = {"uavs": 3, "area": 100, "points": 12, "range": 40, "seed": 2, "algo": "best"}
+        # the fake UAVs circle up to 70 m apart: a range that keeps them connected where they stand
+        values = {"uavs": 3, "area": 100, "points": 12, "range": 100, "speed": 4, "seed": 2, "algo": "best"}
+        status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": values})
+        assert status == 200 and body == {"ok": False, "message": "3 UAVs asked for, 2 alive: uav1, uav2"}
+        values["uavs"] = 2  # the live fleet: the fake UAVs
         status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": values})
         assert status == 200 and body["ok"], body
-        assert "planned 12 targets for 3 UAVs" in body["message"]
+        assert "planned 12 targets for 2 UAVs" in body["message"]
         s = mon.wait_state(lambda s: s["plan"] is not None and s["plan"]["name"] == "search-2", 10, "the plan")
         plan = s["plan"]
-        assert [r["uav"] for r in plan["routes"]] == ["uav1", "uav2", "uav3"]
-        assert len(plan["targets"]) == 12 and len(plan["geofence"]) == 4 and plan["comm_range_m"] == 40
+        assert [r["uav"] for r in plan["routes"]] == ["uav1", "uav2"]
+        assert len(plan["targets"]) == 12 and len(plan["geofence"]) == 4 and plan["comm_range_m"] == 100
         assert all(len(r["points"]) == len(r["times"]) >= 2 for r in plan["routes"])
+        assert all(r["energy_j"] > 1000 for r in plan["routes"]), "predicted by couav.energy"
         assert s["plan_elapsed_s"] is None, "shown, not flown"
         table = next(w for w in s["gui"]["search"]["panels"][1]["widgets"] if w["id"] == "routes")
-        assert len(table["rows"]) == 3
+        assert len(table["rows"]) == 2 and all(r[3] > 1 for r in table["rows"])
         # bad operator input is refused before the application sees it
         status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": {**values, "uavs": 0}})
         assert status == 400
