@@ -30,6 +30,8 @@ from couav.geo import GeoPoint, LocalFrame
 
 BATTERY_HYSTERESIS_PCT = 5.0
 LOOKAHEAD_S = 1.0  # "heading out of the fence within the next second at current velocity"
+# ... or within twice the vehicle time between two checks, if longer: the monitor looks at the status
+# rate (wall clock), and in a simulation at 10x speed-up 10 Hz is one look per vehicle second.
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,8 @@ class ExceptionMonitor:
         self._gps_lost = False
         self._gps_seen = False
         self._ap_lost = False
+        self._last_vt: float | None = None
+        self.lookahead_s = LOOKAHEAD_S
 
     # ---- inputs besides telemetry ----------------------------------------------------------
     def note_ground_heartbeat(self, now: float) -> None:
@@ -91,6 +95,10 @@ class ExceptionMonitor:
         self._autopilot_link(tel, out)
         if not tel.connected:
             return out  # the rest would judge stale values
+        vt = tel.vehicle_time_s
+        if vt is not None and self._last_vt is not None and 0.0 < vt - self._last_vt < 10.0:
+            self.lookahead_s = max(LOOKAHEAD_S, 2.0 * (vt - self._last_vt))
+        self._last_vt = vt
         self._battery(tel, out)
         self._gps(tel, out)
         self._geofence(tel, target, out)
@@ -152,9 +160,10 @@ class ExceptionMonitor:
             return
         margin = fence.margin(tel.lat, tel.lon)
         above = tel.rel_alt - fence.ceiling_m if math.isfinite(tel.rel_alt) else -math.inf
-        ahead = LocalFrame(tel.position).point(tel.vx * LOOKAHEAD_S, tel.vy * LOOKAHEAD_S, tel.vz * LOOKAHEAD_S)
+        la = self.lookahead_s
+        ahead = LocalFrame(tel.position).point(tel.vx * la, tel.vy * la, tel.vz * la)
         ahead_margin = fence.margin(ahead.lat, ahead.lon)
-        ahead_above = (tel.rel_alt + tel.vz * LOOKAHEAD_S) - fence.ceiling_m
+        ahead_above = (tel.rel_alt + tel.vz * la) - fence.ceiling_m
         where = {**_pos(tel), "margin_m": round(margin, 2), "fence": fence.describe()}
         outside = margin < 0 or above > 0
         if outside and not self._outside:
@@ -181,11 +190,11 @@ class ExceptionMonitor:
             e, n, u = LocalFrame(tel.position).to_enu(target.lat, target.lon, target.alt)
             to_go = math.sqrt(e * e + n * n + u * u)
             speed = math.sqrt(tel.vx ** 2 + tel.vy ** 2 + tel.vz ** 2)
-            heading_out = to_go > speed * LOOKAHEAD_S + self.params.acceptance_radius_m
+            heading_out = to_go > speed * la + self.params.acceptance_radius_m
         if heading_out and not outside and not self._predicted and not self._outside:
             self._predicted = True
             out.append(Finding("geofence_predicted", "warning",
-                               f"heading out of the geofence within {LOOKAHEAD_S:g} s at "
+                               f"heading out of the geofence within {la:.1f} s at "
                                f"{math.hypot(tel.vx, tel.vy):.1f} m/s from ({tel.lat:.6f}, {tel.lon:.6f}): holding",
                                {**where, "velocity": [round(tel.vx, 2), round(tel.vy, 2), round(tel.vz, 2)]},
                                action="hold", rank=SAFETY))

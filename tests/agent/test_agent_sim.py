@@ -355,3 +355,27 @@ def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path):
         finally:
             for g in grounds.values():
                 g.close()
+
+
+def test_heading_out_of_the_fence_holds_before_it_leaves(fly):
+    f = fly()
+    g = f.ground
+    home = home_of(g)
+    f.takeoff(10)
+    assert g.final(g.send("set_speed", speed=3.0), 5).state == "done"
+    cid = g.send("goby", north=80, east=0)
+    s = g.status_where(lambda s: s.vy > 2.8 and enu(s, home)[1] > 15, 30, "cruising north at 3 m/s")
+    _, n, _ = enu(s, home)
+    # a fence whose edge is ~8 m ahead: inside now, out within the monitor's look-ahead at this speed
+    # (2 vehicle seconds here: twice the vehicle time between two looks at 10 Hz and 10x)
+    radius = n + 8.0
+    g.set_params(geofence={"shape": "circle", "lat": home.lat, "lon": home.lon, "radius_m": radius, "ceiling_m": 50})
+    ev = g.event("geofence_predicted", 10)
+    assert ev.severity == "warning" and "heading out of the geofence within" in ev.message
+    a = g.final(cid, 10)
+    assert a.state == "failed" and "pre-empted by hold" in a.reason
+    s = g.status_where(lambda s: math.hypot(s.vx, s.vy) < 0.3, 20, "stopped")
+    time.sleep(2.0)  # if it slid out while braking, the breach rule brings it back
+    s = g.status_where(lambda s: math.hypot(s.vx, s.vy) < 0.3, 20, "stopped")
+    e, n2, _ = enu(s, home)
+    assert math.hypot(e, n2) <= radius
