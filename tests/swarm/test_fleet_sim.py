@@ -219,7 +219,9 @@ def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
             p1, p2 = fleet.position("uav1"), fleet.position("uav2")
             d = (p2 - p1)[:2] / np.linalg.norm((p2 - p1)[:2])
             perp = np.array([-d[1], d[0]])
-            t1, t2 = p2[:2] + 40 * perp, p1[:2] + 40 * perp  # they swap sides: the tracks cross half way
+            # they swap sides: the tracks cross half way, 35 m (7 s) ahead: the yielder needs about
+            # 13 m to brake from 5 m/s at the vehicle's 1 m/s² (plus the latency of a loaded machine)
+            t1, t2 = p2[:2] + 70 * perp, p1[:2] + 70 * perp
             track = Track(fleet)
             async with CooperationServices(fleet, collision=CollisionConfig(min_sep=min_sep, horizon_s=10.0)) as svc:
                 await fleet.goto_enu("uav1", *t1, alt=10.0, speed=5.0)
