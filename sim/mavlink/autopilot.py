@@ -78,7 +78,7 @@ class Goto(Task):
 
     def update(self, ap, dt):
         d = ap.pos - self.target
-        return float(np.hypot(d[0], d[1])) <= self.accept_radius and abs(d[2]) <= max(MISSION_ALT_ACCEPT_M, 0.0)
+        return float(np.hypot(d[0], d[1])) <= self.accept_radius and abs(d[2]) <= MISSION_ALT_ACCEPT_M
 
 
 @dataclass
@@ -122,7 +122,7 @@ class Land(Task):
         return False
 
 
-class Sequence_(Task):
+class Chain(Task):
     """Tasks one after another (RTL is climb, return, descend, wait, land)."""
 
     def __init__(self, tasks: list[Task]) -> None:
@@ -197,11 +197,11 @@ class MissionRun(Task):
         elif cmd == C.MAV_CMD_NAV_LAND:
             target = ap.item_local(item) if (item.x or item.y) else ap.pos
             p = ap.pos
-            self.sub = Sequence_([Goto(np.array([target[0], target[1], p[2]]), ap.p("NAV_ACC_RAD")), Land()])
+            self.sub = Chain([Goto(np.array([target[0], target[1], p[2]]), ap.p("NAV_ACC_RAD")), Land()])
         elif cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self.sub = None
             ap.mission_finished = True
-            ap.start_rtl(from_mission=True)
+            ap.start_rtl()
             return
         elif cmd == C.MAV_CMD_NAV_DELAY:
             self.sub = Wait(item.param1 if item.param1 >= 0 else 0.0)
@@ -223,8 +223,9 @@ class MissionRun(Task):
         else:
             ap.mission_finished = True
             if item.command != C.MAV_CMD_NAV_LAND:
-                at = ap.item_local(item) if item.command in msn.POSITIONED else None
-                Wait(None, at=at).start(ap)  # a finished mission loiters at its last waypoint
+                # A finished mission loiters at its last waypoint (trailing DO items have no position).
+                last = next((it for it in reversed(ap.mission_items) if it.command in msn.POSITIONED), None)
+                Wait(None, at=None if last is None else ap.item_local(last)).start(ap)
             ap.on_mission_current(ap.mission_current)
 
     def mark_reached(self, ap) -> None:
@@ -412,7 +413,7 @@ class Autopilot:
             return self._deny(f"Takeoff denied: altitude {rel:.1f} m above home is out of range")
         self.mode = FlightMode.TAKEOFF
         climb = Climb(self.home_local[2] + rel)
-        self._set_task(Sequence_([_Takeoff(climb), _SwitchMode(FlightMode.HOLD, climb)]),
+        self._set_task(Chain([_Takeoff(climb), _SwitchMode(FlightMode.HOLD, climb)]),
                        TAKING_OFF if not self.in_air else IN_AIR)
         return ACCEPTED, ""
 
@@ -430,7 +431,7 @@ class Autopilot:
             self._set_task(Wait(None))
         return ACCEPTED, ""
 
-    def start_rtl(self, from_mission: bool = False) -> Result:
+    def start_rtl(self) -> Result:
         if not self.body.gps().ok:
             return self._deny("RTL denied: no position")
         self.mode = FlightMode.RTL
@@ -447,7 +448,7 @@ class Autopilot:
         if delay != 0:
             tasks.append(Wait(None if delay < 0 else delay))
         tasks.append(Land())
-        self._set_task(Sequence_(tasks))
+        self._set_task(Chain(tasks))
         return ACCEPTED, ""
 
     def set_mode(self, mode: FlightMode) -> Result:
@@ -482,7 +483,7 @@ class Autopilot:
         self.mode = FlightMode.HOLD
         p = self.pos
         t = p.copy() if target is None else np.where(np.isfinite(target), target, p)
-        self._set_task(Sequence_([Goto(t, 0.5), Wait(None)]))
+        self._set_task(Chain([Goto(t, 0.5), Wait(None)]))
         return ACCEPTED, ""
 
     def change_speed(self, kind: int, speed: float) -> Result:
@@ -500,8 +501,8 @@ class Autopilot:
     def _retarget_speed(self) -> None:
         """Re-issue the current go-to so a new cruise speed applies to the leg in flight."""
         t = self.task
-        while isinstance(t, (Sequence_, MissionRun, _ReachThenWait)):
-            if isinstance(t, Sequence_):
+        while isinstance(t, (Chain, MissionRun, _ReachThenWait)):
+            if isinstance(t, Chain):
                 t = t.tasks[t.i] if t.i < len(t.tasks) else None
             elif isinstance(t, MissionRun):
                 t = t.sub
@@ -524,7 +525,7 @@ class Autopilot:
             self._fence = _build_fence(self, items) if items else None
             self._fence_breached = False
 
-    def start_mission(self, first: int | None = None, ) -> Result:
+    def start_mission(self, first: int | None = None) -> Result:
         if not self.mission_items:
             return self._deny("Mission start denied: no mission")
         if first is not None:
@@ -638,8 +639,8 @@ class Autopilot:
     def target(self) -> np.ndarray | None:
         """Where the current go-to leads (for records' tx, ty, tz)."""
         t = self.task
-        while isinstance(t, (Sequence_, MissionRun, _ReachThenWait, _Takeoff)):
-            if isinstance(t, Sequence_):
+        while isinstance(t, (Chain, MissionRun, _ReachThenWait, _Takeoff)):
+            if isinstance(t, Chain):
                 t = t.tasks[t.i] if t.i < len(t.tasks) else None
             elif isinstance(t, MissionRun):
                 t = t.sub

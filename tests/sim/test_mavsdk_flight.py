@@ -181,7 +181,7 @@ def test_mission_upload_download_run_then_return(sim):
             assert math.isclose(got[0].speed_m_s, 6.0) and math.isclose(got[2].speed_m_s, 4.0)
 
             await v.action.arm()
-            frame = await _home_frame(v)  # home is where it armed
+            plan_frame, frame = frame, await _home_frame(v)  # waypoints were placed from the old home; RTL goes to the new one
             await v.mission.start_mission()
             seen = []
 
@@ -194,8 +194,8 @@ def test_mission_upload_download_run_then_return(sim):
             await v.until(finished, 90, what="mission finished")
             assert seen == sorted(seen) and seen[-1] == len(items), seen  # progress never goes back
             assert await v.telemetry.flight_mode() == FlightMode.MISSION
-            last = await _local(v, frame)
-            assert np.linalg.norm(last[:2] - np.array([5.0, 5.0])) < 1.5
+            last = await _local(v, plan_frame)
+            assert np.linalg.norm(last[:2] - np.array([5.0, 5.0])) < 1.2  # at the last waypoint
 
             await v.action.return_to_launch()
             await v.until(lambda: _mode_is(v, FlightMode.RETURN_TO_LAUNCH), 5, what="Return mode")
@@ -351,7 +351,6 @@ def test_link_drop_is_seen_by_mavsdk_and_recovers(sim):
 def test_mission_pause_resume_set_current_and_land_item(sim):
     async def body():
         async with connect(sim.url(2)) as v:  # vehicle 2 ended landed and disarmed
-            await v.action.arm()
             frame = await _home_frame(v)
             pts = [(10.0, 0.0), (10.0, 10.0), (0.0, 10.0), (0.0, 0.0)]
             items = []
