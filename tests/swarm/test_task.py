@@ -217,3 +217,32 @@ def test_schema_names_the_same_keys_and_kinds_as_the_code():
         names = rule["then"].get("propertyNames")
         if names:
             assert set(names["enum"]) == set(task_mod.COMPULSORY) | task_mod.ALLOWED[kind]
+
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+_junk = st.recursive(st.none() | st.booleans() | st.integers(-5, 10**7) | st.floats(allow_nan=True) | st.text(max_size=8),
+                     lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+                     max_leaves=6)
+
+
+@settings(max_examples=80, deadline=None)
+@given(index=st.integers(0, 9), key=st.sampled_from(task_mod.COMPULSORY + task_mod.OPTIONAL + ("zzz",)), value=_junk)
+def test_any_bad_value_is_a_problem_with_a_path_never_a_crash(index, key, value):
+    doc = good_doc()
+    doc["actions"][index][key] = value
+    problems = problems_of(doc)  # never raises
+    if problems:
+        assert all(p.path and p.message for p in problems)
+        with pytest.raises(ValidationError):
+            check_task(doc)
+    else:
+        check_task(doc)  # what passes validation builds a task
+
+
+@settings(max_examples=40, deadline=None)
+@given(doc=_junk)
+def test_any_document_at_all_gives_problems_not_a_crash(doc):
+    problems = problems_of(doc)
+    assert problems  # nothing random is a valid task
