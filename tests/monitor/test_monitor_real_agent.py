@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from tests.monitor.conftest import Proc, start_monitor
+from tests.monitor.conftest import REPO, Proc, start_monitor
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -42,7 +42,7 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
                         'rendezvous = "off"\n')
         base = _udp_port()
         sim = Proc([sys.executable, "-m", "couav.cli.main", "sim", "--uavs", "2", "--base-port", str(base),
-                    "--speedup", "5"], tmp_path / "sim.log")
+                    "--speedup", "10"], tmp_path / "sim.log")
         procs.append(sim)
         sim.wait_for("couav sim: 2 vehicle", 30)
         for i in (1, 2):
@@ -81,6 +81,28 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         assert t["members"] == ["uav1", "uav2"] and t["waiting_for"] == []
         assert t["steps_total"] == 3 and t["steps_done"] == 3, t  # from the agents' task assignments
         mon.wait_state(lambda s: all(u["in_air"] is False for u in s["uavs"]), 20, "the task ends with a landing")
+
+        # the GUI-API search example: plan from where they stand, shown first, then flown when asked to
+        app = Proc([sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--zenoh", str(peer)],
+                   tmp_path / "search-app.log")
+        procs.append(app)
+        app.wait_for("search application ready", 30)
+        mon.wait_state(lambda s: "search" in s["gui"], 10, "the search panel")
+        v = {"uavs": 2, "area": 40, "points": 6, "range": 40, "speed": 4, "seed": 4, "algo": "best"}
+        status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": v})
+        assert status == 200 and body["ok"], body
+        s = mon.wait_state(lambda s: s["plan"] is not None and s["plan"]["name"] == "search-4", 10, "the plan")
+        assert s["plan_elapsed_s"] is None and all(not u["in_air"] for u in s["uavs"]), "shown before it flies"
+        status, body = mon.post("/api/gui/search/event", {"widget": "fly", "values": v})
+        assert status == 200 and body["ok"], body
+
+        def summary(s):
+            return next(w for w in s["gui"]["search"]["panels"][0]["widgets"] if w["id"] == "summary")["text"]
+
+        s = mon.wait_state(lambda s: "completed in" in summary(s) or "failed" in summary(s), 90, "the search flown")
+        assert "NOT completed" not in summary(s) and "failed" not in summary(s), summary(s)
+        assert s["plan_elapsed_s"] is not None, "the plan's clock started at takeoff"
+        assert len(s["visited"]) == 6, f"targets visited on the monitor: {s['visited']}"
     finally:
         for p in reversed(procs):
             p.stop()
