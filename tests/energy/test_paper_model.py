@@ -15,8 +15,13 @@ def paper(shared_dir):
     return shared_dir / "data" / "couav-paper"
 
 
-def test_two_step_model_on_single_task_series(paper):
-    s = single_task_study(paper / "single_task_timeseries.csv", kernel="linear")
+@pytest.fixture(scope="module")
+def linear(paper):
+    return single_task_study(paper / "single_task_timeseries.csv", kernel="linear")
+
+
+def test_two_step_model_on_single_task_series(linear):
+    s = linear
     # the series as the paper gives it: sim ~10 % short of the field's distance, 5 % longer in time
     assert 9.0 < s["sim_distance_short_pct"] < 11.0
     assert 4.0 < s["sim_time_long_pct"] < 6.0
@@ -27,16 +32,16 @@ def test_two_step_model_on_single_task_series(paper):
     assert s["two_step_sigma_kj"] > 0
 
 
-def test_rbf_kernel_cannot_extrapolate_in_time(paper):
+def test_rbf_kernel_cannot_extrapolate_in_time(paper, linear):
     # the paper's "non-linear kernel ridge": an RBF kernel falls to zero away from its training
     # points, so blocks of the flight it did not see are predicted badly
     rbf = single_task_study(paper / "single_task_timeseries.csv", kernel="rbf")
-    lin = single_task_study(paper / "single_task_timeseries.csv", kernel="linear")
+    lin = linear
     assert rbf["step1_heldout_energy_error_pct"] > 3 * lin["step1_heldout_energy_error_pct"]
 
 
-def test_paper_simulator_power_climbs_measured_is_flat(paper):
-    s = single_task_study(paper / "single_task_timeseries.csv", kernel="linear")
+def test_paper_simulator_power_climbs_measured_is_flat(linear):
+    s = linear
     assert s["sim_power_rise_pct"] > 50                  # 326 W -> 525 W
     assert abs(s["field_power_slope_w_per_s"]) < 0.05    # ~ -9 W over 580 s
     # the simulator's energy is a quadratic in time to 0.2 %: a linear power ramp, not physics
