@@ -196,10 +196,21 @@ class Fleet:
             n = min(self.clock.steps_due(), max_catch_up)
             if n:
                 self.step(n)
+            self._convert_positions()
             wall = time.monotonic()
             for v in self.vehicles:
                 v.send_due(wall)
             await asyncio.sleep(min(0.01, max(0.001, self.clock.wall_until_next_step())))
+
+    def _convert_positions(self) -> None:
+        """Every vehicle's estimate and raw GPS fix to WGS-84 in one pymap3d call (it is costly per call)."""
+        fixes = [v.body.gps() for v in self.vehicles]
+        pts = np.array([f.position for f in fixes] + [f.position if f.raw is None else f.raw for f in fixes], float)
+        lat, lon, alt = self.frame.to_geodetic(pts[:, 0], pts[:, 1], pts[:, 2])
+        n = len(fixes)
+        for i, v in enumerate(self.vehicles):
+            v.set_geodetic((float(lat[i]), float(lon[i]), float(alt[i])),
+                           (float(lat[n + i]), float(lon[n + i]), float(alt[n + i])))
 
     def close(self) -> None:
         for measured, true in self._writers:

@@ -326,8 +326,17 @@ class Autopilot:
         return self.landed_state != ON_GROUND
 
     @property
+    def home_local(self) -> np.ndarray:
+        return self._home_local
+
+    @home_local.setter
+    def home_local(self, enu) -> None:
+        self._home_local = np.array(enu, float)
+        self._home_geo = self.frame.point(*(float(c) for c in self._home_local))  # converted once, read often
+
+    @property
     def home_geo(self):
-        return self.frame.point(*self.home_local)
+        return self._home_geo
 
     def item_local(self, item: msn.Item) -> np.ndarray:
         """A mission item's position in the local frame (relative altitudes are above home)."""

@@ -15,6 +15,7 @@ Two things a real PX4 has that the world does not, added here:
 from __future__ import annotations
 
 import math
+import random
 
 import numpy as np
 from pymavlink.dialects.v20 import common as C
@@ -45,8 +46,10 @@ class WorldAirframe:
 
     def __init__(self, uav: SimulatedUAV, seed: int = 0) -> None:
         self.uav = uav
-        self._baro_rng = np.random.default_rng([seed, 0xBA20])
-        self._baro = BARO_STD_M * float(self._baro_rng.standard_normal())
+        self._baro_rng = random.Random(seed * 7 + 0xBA20)
+        self._baro = BARO_STD_M * self._baro_rng.gauss(0.0, 1.0)
+        self._fix: GpsFix | None = None  # per-step caches: many messages read the same state
+        self._attitude: tuple[float, float, float] | None = None
         self.model = uav.model
         vt = uav.vehicle_type
         self.vehicle_type = vt
@@ -59,13 +62,19 @@ class WorldAirframe:
         self._goal_err = np.zeros(3)
         self._gps_failed = False
         self._drain = 1.0
+        self._fix_t = -math.inf
         self._update_err(1.0)
 
     # --- what the autopilot reads ----------------------------------------------------
     position = property(lambda s: s.model.position)
     velocity = property(lambda s: s.model.velocity)
     on_ground = property(lambda s: s.model.on_ground)
-    attitude = property(lambda s: s.model.attitude)  # roll, pitch, yaw from north clockwise
+    @property
+    def attitude(self) -> tuple[float, float, float]:
+        """Roll, pitch, yaw (rad; yaw from north clockwise, as MAVLink)."""
+        if self._attitude is None:
+            self._attitude = self.model.attitude
+        return self._attitude
     soc = property(lambda s: s.model.battery.soc)
     voltage = property(lambda s: s.model.battery.voltage)
     current = property(lambda s: s.model.battery.current)
@@ -80,10 +89,14 @@ class WorldAirframe:
         return self.model.position + self._err
 
     def gps(self) -> GpsFix:
-        spec = self.uav.gps.specs[0]
-        ok = not self._gps_failed and bool(np.all(np.isfinite(self.uav.measured_position)))
-        return GpsFix(self.estimate, self.model.velocity + (self.uav.measured_velocity - self.model.velocity) * 0.3,
-                      ok, spec.satellites if ok else 0, spec.eph_m, spec.epv_m, raw=self.uav.measured_position)
+        if self._fix is None:
+            spec = self.uav.gps.specs[0]
+            raw = self.uav.measured_position
+            ok = not self._gps_failed and bool(np.isfinite(raw).all())
+            v = self.model.velocity
+            self._fix = GpsFix(self.estimate, v + (self.uav.measured_velocity - v) * 0.3, ok,
+                               spec.satellites if ok else 0, spec.eph_m, spec.epv_m, raw=raw)
+        return self._fix
 
     def param_defaults(self) -> dict[str, float]:
         """PX4 parameters that describe this vehicle type, so MAVLink flies it like the offline model."""
@@ -103,6 +116,7 @@ class WorldAirframe:
 
     def set_gps_failed(self, failed: bool) -> None:
         self._gps_failed = bool(failed)
+        self._fix = None
 
     # --- commands ----------------------------------------------------------------------
     def goto(self, target, speed_h=None, speed_up=None, speed_down=None) -> None:
@@ -142,25 +156,34 @@ class WorldAirframe:
             m.armed = armed
         soc0 = m.battery.soc
         self.uav.step(dt)
+        self._fix = self._attitude = None
         if self._drain != 1.0:
             used = soc0 - m.battery.soc
             self.set_soc(max(0.0, m.battery.soc - (self._drain - 1.0) * used))
         self._update_err(dt)
-        if self._goal is not None and np.linalg.norm(self._err - self._goal_err) > RETARGET_M:
-            self._goal_err = self._err.copy()
-            self._steer()
 
     def _update_err(self, dt: float) -> None:
+        """Baro drift every step; the horizontal error only when the GPS took a new fix (5 Hz)."""
         decay = math.exp(-dt / BARO_TAU_S)
-        self._baro = self._baro * decay + BARO_STD_M * math.sqrt(1.0 - decay * decay) * float(self._baro_rng.standard_normal())
-        meas = self.uav.measured_position
-        if np.all(np.isfinite(meas)) and not self._gps_failed:
-            e = meas - self.model.position
-            if not self._have_err:
-                self._err[:2], self._have_err = e[:2], True
-            else:
-                self._err[:2] += (e[:2] - self._err[:2]) * min(1.0, dt / EST_TAU_S)
+        self._baro = self._baro * decay + BARO_STD_M * math.sqrt(1.0 - decay * decay) * self._baro_rng.gauss(0.0, 1.0)
         self._err[2] = self._baro
+        fix_t = float(self.uav.gps.fix_time[0])
+        if fix_t == self._fix_t or self._gps_failed:
+            return
+        since = fix_t - self._fix_t if math.isfinite(self._fix_t) else math.inf
+        self._fix_t = fix_t
+        meas = self.uav.gps.position[0]
+        if not (math.isfinite(meas[0]) and math.isfinite(meas[1])):
+            return
+        true = self.model.fleet.position[self.model.index]
+        ex, ey = meas[0] - true[0], meas[1] - true[1]
+        k = 1.0 if not self._have_err else min(1.0, since / EST_TAU_S)
+        self._have_err = True
+        self._err[0] += (ex - self._err[0]) * k
+        self._err[1] += (ey - self._err[1]) * k
+        if self._goal is not None and math.hypot(*(self._err - self._goal_err)) > RETARGET_M:
+            self._goal_err = self._err.copy()
+            self._steer()
 
 
 def make_body(config, system_id: int, position: np.ndarray) -> WorldAirframe:

@@ -141,6 +141,7 @@ class MavlinkVehicle:
         self.packets_in = self.packets_out = 0
         self._after_ack: list[int] = []
         self._last_reached = -1
+        self._geo_cache: tuple | None = None
         self._wire_params()
 
     # --- parameters with side effects ------------------------------------------------
@@ -502,12 +503,23 @@ class MavlinkVehicle:
         lat, lon, alt = self.frame.to_geodetic(float(enu[0]), float(enu[1]), float(enu[2]))
         return float(lat), float(lon), float(alt)
 
+    def set_geodetic(self, estimate: tuple[float, float, float], raw: tuple[float, float, float]) -> None:
+        """This step's estimate and raw fix in WGS-84, converted by the fleet for all vehicles at once."""
+        self._geo_cache = (self.clock.steps, estimate, raw)
+
+    def _geo_fix(self, raw: bool = False) -> tuple[float, float, float]:
+        c = self._geo_cache
+        if c is not None and c[0] == self.clock.steps:
+            return c[2] if raw else c[1]
+        fix = self._fix()
+        return self._geo(fix.raw if raw and fix.raw is not None else fix.position)
+
     def _fix(self):
         return self.body.gps()
 
     def _global_position_int(self):
         fix = self._fix()
-        lat, lon, alt = self._geo(fix.position)
+        lat, lon, alt = self._geo_fix()
         home_alt = self.autopilot.home_geo.alt
         v = fix.velocity
         yaw_ned = self.body.attitude[2] % (2 * math.pi)
@@ -532,7 +544,7 @@ class MavlinkVehicle:
 
     def _gps_raw_int(self):
         fix = self._fix()
-        lat, lon, alt = self._geo(fix.position if fix.raw is None else fix.raw)
+        lat, lon, alt = self._geo_fix(raw=True)
         v = fix.velocity
         speed = float(np.hypot(v[0], v[1]))
         cog = int(math.degrees(math.atan2(v[0], v[1])) * 100) % 36000 if speed > 0.2 else 65535
