@@ -63,3 +63,21 @@ def test_unknown_timeout_and_gone_are_distinct(mute_agent):
                 await fleet.ping("mute")
 
     asyncio.run(go())
+
+
+def test_a_task_nobody_accepts_is_reported_not_flown(mute_agent):
+    from couav.swarm.run import run_task
+
+    port, _child = mute_agent
+    task = check_task({"name": "quiet", "actions": [
+        {"kind": "takeoff", "uav": "mute", "step": 0, "sync": False, "alt": 5},
+        {"kind": "land", "uav": "mute", "step": 1, "sync": False}]})
+
+    async def go():
+        async with couav.Fleet(BusConfig.for_test(None, [port]), heartbeat_s=None) as fleet:
+            await fleet.wait_for_uavs(["mute"], timeout=10, with_status=False)
+            return await run_task(fleet, task, accept_timeout=1.0)
+
+    report = asyncio.run(go())
+    assert not report.completed and report.uavs["mute"].state == "rejected"
+    assert "no answer within 1 s" in report.reason and "NOT completed" in report.summary()
