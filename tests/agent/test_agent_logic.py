@@ -138,3 +138,33 @@ def test_a_task_whose_runner_cannot_start_is_refused_with_the_reason(monkeypatch
     other = TaskAssignment(task_id="t2", uav_id="u2", members=("u2",), policy="abort", actions=())
     agent._on_task("k", other)
     assert events[-1][0] == "task_rejected" and "addressed to 'u2'" in events[-1][1]
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_arg = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(-1e5, 1e5, allow_nan=False),
+                 st.text(max_size=5), st.lists(st.dictionaries(st.sampled_from(["lat", "lon", "alt"]),
+                                                               st.floats(-100, 100, allow_nan=False)), max_size=3))
+
+
+@settings(max_examples=200, deadline=None)
+@given(kind=st.sampled_from(["arm", "disarm", "takeoff", "goto", "goby", "set_speed", "hold", "land", "rtl",
+                             "mission", "set_autopilot_param", "jump", "x_y"]),
+       args=st.dictionaries(st.sampled_from(["lat", "lon", "alt", "north", "east", "up", "speed", "hold_s",
+                                             "items", "name", "value", "yaw"]), _arg, max_size=4),
+       priority=st.sampled_from(["normal", "high"]))
+def test_every_command_gets_exactly_one_first_ack(kind, args, priority):
+    agent, ap, acks = make_agent(fenced())
+    try:
+        c = Command(cmd_id="f1", kind=kind, args=args, priority=priority)
+    except Exception:
+        return  # the message itself refuses it: the decoder's job (and the agent acks decode errors)
+
+    async def main():
+        agent._on_command("k", c)
+
+    asyncio.run(main())
+    firsts = [a for a in acks if a[0] == "f1"]
+    assert len(firsts) == 1 and firsts[0][1] in ("accepted", "rejected")
+    if firsts[0][1] == "rejected":
+        assert firsts[0][2] and len(agent.queue) == 0
