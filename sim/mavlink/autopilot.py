@@ -12,6 +12,7 @@ command is refused, as PX4 does.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -39,6 +40,7 @@ ALT_TOLERANCE_M = 0.3  # takeoff / altitude targets count as reached within this
 MISSION_ALT_ACCEPT_M = 0.8
 
 Result = tuple[int, str]
+OFFBOARD_TIMEOUT_S = 0.5  # wall time, as PX4's COM_OF_LOSS_T: setpoints must keep coming (MAVSDK sends 20 Hz)
 
 
 # --- tasks: one thing the vehicle is doing, advanced every step ---------------------------
@@ -119,6 +121,34 @@ class Land(Task):
             ap.touched_down()
             return True
         self._retarget(ap)
+        return False
+
+
+class Offboard(Task):
+    """Follow the latest offboard setpoint: a position (go there) or a velocity (a target moving ahead)."""
+
+    LOOKAHEAD_S = 2.0
+
+    def start(self, ap):
+        self.update(ap, 0.0)
+
+    def update(self, ap, dt):
+        sp = ap.offboard_setpoint
+        if sp is None:
+            return False
+        kind, vec = sp
+        if kind == "position":
+            ap.body.goto(vec, speed_h=ap.p("MPC_XY_VEL_MAX"), speed_up=ap.p("MPC_Z_VEL_MAX_UP"),
+                         speed_down=ap.p("MPC_Z_VEL_MAX_DN"))
+        else:
+            p = ap.pos
+            vh = float(np.hypot(vec[0], vec[1]))
+            # far enough ahead that the position controller is speed-limited, not slowing down to arrive
+            target = p + vec * max(self.LOOKAHEAD_S, float(np.linalg.norm(vec)))
+            target[2] = max(target[2], ap.home_local[2] - 1.0)
+            ap.body.goto(target, speed_h=max(vh, 0.05), speed_up=max(vec[2], 0.05), speed_down=max(-vec[2], 0.05))
+        if ap.landed_state == ON_GROUND and ap.pos[2] - ap.home_local[2] > 0.3:
+            ap.landed_state = IN_AIR
         return False
 
 
@@ -311,6 +341,9 @@ class Autopilot:
         self._gps_lost = False
         self._fence_breached = False
         self._fence = None
+        self.offboard_setpoint: tuple[str, np.ndarray] | None = None
+        self._offboard_at = -math.inf  # wall time of the last setpoint
+        self.wall: Callable[[], float] = time.monotonic
 
     # --- small helpers --------------------------------------------------------
     @property
@@ -474,7 +507,11 @@ class Autopilot:
         if mode == FlightMode.TAKEOFF:
             return self.takeoff()
         if mode == FlightMode.OFFBOARD:
-            return self._deny("Switching to Offboard denied: no offboard setpoints")
+            if self.wall() - self._offboard_at > OFFBOARD_TIMEOUT_S:
+                return self._deny("Switching to Offboard denied: no offboard setpoints")
+            self.mode = FlightMode.OFFBOARD
+            self._set_task(Offboard())
+            return ACCEPTED, ""
         return self._deny(f"Switching to {mode.label} denied: no RC")
 
     def _plain_mode(self, mode: FlightMode) -> Result:
@@ -519,6 +556,11 @@ class Autopilot:
                 t = t.goto if t.waiting is None else None
         if isinstance(t, Goto):
             t.start(self)
+
+    def set_offboard_setpoint(self, kind: str, vec: np.ndarray) -> None:
+        """SET_POSITION_TARGET_*: ``kind`` is "position" (local ENU) or "velocity" (ENU m/s)."""
+        self.offboard_setpoint = (kind, np.asarray(vec, float))
+        self._offboard_at = self.wall()
 
     # --- mission ----------------------------------------------------------------
     def mission_changed(self, mission_type: int, items: list[msn.Item]) -> None:
@@ -581,6 +623,10 @@ class Autopilot:
             self.landed_state = ON_GROUND
 
     def _failsafes(self) -> None:
+        if self.mode == FlightMode.OFFBOARD and self.wall() - self._offboard_at > OFFBOARD_TIMEOUT_S:
+            self._text(C.MAV_SEVERITY_CRITICAL, "Failsafe: offboard setpoints lost, holding")
+            self.offboard_setpoint = None
+            self.hold()
         if not self.armed:
             return
         if self.landed_state == ON_GROUND:

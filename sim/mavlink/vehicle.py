@@ -419,6 +419,31 @@ class MavlinkVehicle:
         if m.tc1 == 0:
             self.send(C.MAVLink_timesync_message(self.clock.boot_us() * 1000, m.ts1))
 
+    def _on_position_target_local(self, m) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame, from the EKF origin): position or velocity."""
+        if m.coordinate_frame not in (C.MAV_FRAME_LOCAL_NED, C.MAV_FRAME_LOCAL_OFFSET_NED):
+            return
+        self._position_target(m.type_mask, (m.y, m.x, -m.z), (m.vy, m.vx, -m.vz),
+                              self.origin_local if m.coordinate_frame == C.MAV_FRAME_LOCAL_NED else self.autopilot.pos)
+
+    def _on_position_target_global(self, m) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT: lat/lon in 1e-7 degrees, altitude AMSL or above home."""
+        base = None
+        pos = None
+        if not m.type_mask & 0b111:
+            relative = m.coordinate_frame in (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            amsl = m.alt + (self.autopilot.home_geo.alt if relative else 0.0)
+            e, n, u = self.frame.to_enu(m.lat_int * 1e-7, m.lon_int * 1e-7, amsl)
+            pos, base = (float(e), float(n), float(u)), np.zeros(3)
+        self._position_target(m.type_mask, pos, (m.vy, m.vx, -m.vz), base)
+
+    def _position_target(self, mask: int, pos_enu, vel_enu, base) -> None:
+        if not mask & 0b111 and pos_enu is not None:  # x, y, z used
+            self.autopilot.set_offboard_setpoint("position", np.asarray(base, float) + np.asarray(pos_enu, float))
+        elif not mask & 0b111000:  # vx, vy, vz used
+            self.autopilot.set_offboard_setpoint("velocity", np.asarray(vel_enu, float))
+        # acceleration, attitude and rate setpoints are not simulated: ignored
+
     def _on_set_mode(self, m) -> None:
         mode = from_main_sub((m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF)
         if m.base_mode & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and mode is not None:
@@ -442,6 +467,8 @@ class MavlinkVehicle:
         "PING": _on_ping,
         "TIMESYNC": _on_timesync,
         "SET_MODE": _on_set_mode,
+        "SET_POSITION_TARGET_LOCAL_NED": _on_position_target_local,
+        "SET_POSITION_TARGET_GLOBAL_INT": _on_position_target_global,
     }
 
     # --- time ----------------------------------------------------------------------------

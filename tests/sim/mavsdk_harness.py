@@ -24,6 +24,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.geofence import GeofenceAsync
 from mavsdk.asyncio.plugins.info import InfoAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
@@ -124,6 +125,7 @@ class Vehicle:
     param: ParamAsync
     info: InfoAsync
     geofence: GeofenceAsync
+    offboard: OffboardAsync
 
     async def until(self, predicate, timeout: float = 20.0, every: float = 0.05, what: str = "condition"):
         """Poll ``await predicate()`` until true; fail the test with ``what`` after ``timeout`` wall seconds."""
@@ -144,7 +146,7 @@ async def connect(url: str, timeout: float = 30.0):
         system = await mavsdk.first_autopilot(timeout)
         assert system is not None, f"no autopilot on {url} within {timeout} s"
         v = Vehicle(mavsdk, system, ActionAsync(system), TelemetryAsync(system), MissionAsync(system),
-                    ParamAsync(system), InfoAsync(system), GeofenceAsync(system))
+                    ParamAsync(system), InfoAsync(system), GeofenceAsync(system), OffboardAsync(system))
         await v.until(lambda: _health_ok(v), 30.0, what="health all ok (position, home, armable)")
         yield v
     finally:

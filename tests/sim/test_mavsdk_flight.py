@@ -387,3 +387,37 @@ def test_mission_pause_resume_set_current_and_land_item(sim):
             assert np.linalg.norm((await _local(v, frame))[:2]) < 4.0  # the landing item is at home
 
     run(body())
+
+
+def test_offboard_position_and_velocity_setpoints(sim):
+    from mavsdk.asyncio.plugins.offboard import OffboardError, PositionNedYaw, VelocityNedYaw
+
+    async def body():
+        async with connect(sim.url(3)) as v:  # vehicle 3 ended landed and disarmed
+            await _takeoff(v, 4.0)
+            with pytest.raises(OffboardError):
+                await v.offboard.start()  # no setpoint yet: PX4 refuses
+            frame = await _home_frame(v)
+            ned = await v.telemetry.position_velocity_ned()
+            n0, e0 = ned.position.north_m, ned.position.east_m
+            await v.offboard.set_position_ned(PositionNedYaw(n0 + 8.0, e0 - 6.0, -6.0, 0.0))
+            await v.offboard.start()
+            await v.until(lambda: _mode_is(v, FlightMode.OFFBOARD), 5, what="Offboard mode")
+
+            async def at_setpoint():
+                p = (await v.telemetry.position_velocity_ned()).position
+                return math.hypot(p.north_m - n0 - 8.0, p.east_m - e0 + 6.0) < 0.7 and abs(p.down_m + 6.0) < 0.5
+
+            await v.until(at_setpoint, 60, what="the offboard position setpoint")
+            await v.offboard.set_velocity_ned(VelocityNedYaw(0.0, 2.0, 0.0, 0.0))  # 2 m/s east
+
+            async def moving_east():
+                vel = await v.telemetry.velocity_ned()
+                return abs(vel.east_m_s - 2.0) < 0.25 and abs(vel.north_m_s) < 0.25
+
+            await v.until(moving_east, 30, what="2 m/s east under a velocity setpoint")
+            await v.offboard.stop()  # MAVSDK switches to Hold
+            await v.until(lambda: _mode_is(v, FlightMode.HOLD), 5, what="Hold after offboard")
+            await _land_and_disarm(v)
+
+    run(body())
