@@ -19,7 +19,11 @@ def main() -> int:
         p = app.panel("setup", "Set-up")
         p.number("count", "Count", value=3, min=1, max=10, step=1)
         p.text("note", "Note", value="hello")
-        p.select("mode", "Mode", ["fast", "careful"], value="careful")
+        def mode_changed(values):
+            print(f"mode changed to {values['mode']}", flush=True)
+            return f"mode is now {values['mode']}"
+
+        p.select("mode", "Mode", ["fast", "careful"], value="careful", on_change=mode_changed)
         p.label("result", "not clicked yet")
         p.table("rows", ["k", "v"], [["a", 1]])
         p.plot("curve", [{"name": "y", "x": [0, 1, 2], "y": [0, 1, 4], "color": "#ffd166"}], xlabel="x")

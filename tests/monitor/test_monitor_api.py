@@ -131,6 +131,12 @@ def test_gui_app_callback_over_the_bus(fleet):
     status, body = mon.post("/api/gui/testapp/event", {"widget": "go", "values": {"count": 99}})
     assert status == 400 and "outside" in body["error"]
     assert mon.post("/api/gui/nosuchapp/event", {"widget": "go"})[0] == 404
+    # a change of an input calls its on_change, and the inputs then show the operator's values
+    status, body = mon.post("/api/gui/testapp/event", {"widget": "mode", "value": "fast", "values": {"mode": "fast"}})
+    assert status == 200 and body == {"ok": True, "message": "mode is now fast"}
+    app.wait_for(r"mode changed to fast")
+    s = mon.wait_state(lambda s: next(w for w in s["gui"]["testapp"]["panels"][0]["widgets"]
+                                      if w["id"] == "mode")["value"] == "fast", 5, "the select showing fast")
 
 
 def test_garbage_and_disappearing_uav_are_marked_lost(fleet):

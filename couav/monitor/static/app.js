@@ -262,9 +262,12 @@ function renderApps() {
   }
   for (const [app, spec] of Object.entries(S.gui)) {
     if (appSeq[app] === spec.seq) continue;
+    let card = document.getElementById("app-" + app);
+    const focus = document.activeElement;
+    // never redraw an input from under the operator's fingers: wait until it loses focus
+    if (card && focus && card.contains(focus) && ["INPUT", "SELECT"].includes(focus.tagName)) continue;
     appSeq[app] = spec.seq;
     const vals = appValues[app] = appValues[app] || {};
-    let card = document.getElementById("app-" + app);
     const fresh = el("section", { class: "card app-card", id: "app-" + app },
       el("h2", {}, el("span", { text: spec.title }), el("span", { class: "tag", text: "app: " + app })));
     for (const p of spec.panels) {
