@@ -346,3 +346,22 @@ def test_mission_flies_each_leg_at_its_do_change_speed_and_reports_every_item():
     assert reached == [0, 1, 2, 3, 4] and current[-1] == 4
     assert max(speeds[1]) == pytest.approx(2.0, abs=0.3)  # the first leg at 2 m/s
     assert max(speeds[3]) == pytest.approx(6.0, abs=0.6)  # the way back at 6 m/s
+
+
+def test_offboard_takeoff_from_the_ground_and_setpoint_loss_holds():
+    ap, texts = _autopilot()
+    wall = [0.0]
+    ap.wall = lambda: wall[0]
+    assert ap.set_mode(FlightMode.OFFBOARD)[0] == DENIED  # no setpoint yet
+    ap.set_offboard_setpoint("position", ap.home_local + np.array([3.0, 0.0, 5.0]))
+    assert ap.set_mode(FlightMode.OFFBOARD)[0] == ACCEPTED
+    assert ap.arm()[0] == ACCEPTED
+    for _ in range(int(10 / 0.02)):
+        wall[0] += 0.002  # setpoints keep coming (the wall clock barely moves at 10x)
+        ap.set_offboard_setpoint("position", ap.home_local + np.array([3.0, 0.0, 5.0]))
+        ap.step(0.02)
+    assert ap.landed_state == IN_AIR and ap.mode == FlightMode.OFFBOARD
+    assert np.linalg.norm(ap.pos - ap.home_local - np.array([3.0, 0.0, 5.0])) < 0.5
+    wall[0] += 1.0  # no setpoint for a second of wall time
+    ap.step(0.02)
+    assert ap.mode == FlightMode.HOLD and any("offboard" in t for t in texts)
