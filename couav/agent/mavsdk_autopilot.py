@@ -404,6 +404,14 @@ class MavsdkAutopilot(Autopilot):
 
     async def hold(self) -> None:
         await self._call("hold", self._action.hold)
+        # PX4 flies a go-to (reposition) in HOLD mode, and a switch to the mode it is already in may
+        # leave that reposition running: pin the hold to where the vehicle is now.
+        tel = self.telemetry()
+        if tel.in_air and tel.gps_ok and tel.has_position:
+            try:
+                await self._call("hold position", self._action.goto_location, tel.lat, tel.lon, tel.alt, float("nan"))
+            except AutopilotError as e:  # HOLD itself was accepted; the pin is a refinement
+                log.debug("hold position not pinned: %s", e)
 
     async def land(self) -> None:
         await self._call("land", self._action.land)
