@@ -1,23 +1,18 @@
 """`couav demo --headless` with a small fleet: every target visited, connected throughout, a report."""
 
 import json
-import os
 import subprocess
 import sys
 
 import pytest
 
-from couav.transport.config import free_port
-
 
 @pytest.mark.slow
 def test_headless_demo_small_fleet(tmp_path):
-    env = dict(os.environ, COUAV_RENDEZVOUS=str(free_port()))
-    base = 30000 + (os.getpid() % 2000) * 10  # a UDP range of our own (vehicle i uses base+i)
     out = tmp_path / "demo"
     proc = subprocess.run([sys.executable, "-m", "couav.cli.main", "demo", "--headless", "--uavs", "3", "--points", "8",
-                           "--area", "50", "--speedup", "10", "--base-port", str(base), "--out", str(out), "--no-progress"],
-                          env=env, capture_output=True, text=True, timeout=240, start_new_session=True)
+                           "--area", "50", "--speedup", "10", "--out", str(out), "--no-progress"],
+                          capture_output=True, text=True, timeout=240, start_new_session=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["uavs"] == 3 and result["points"] == 8

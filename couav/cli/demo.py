@@ -22,7 +22,7 @@ def register(sub) -> None:
     p.add_argument("--range", dest="comm_range", type=float, default=20.0, help="communication range, m (default 20)")
     p.add_argument("--headless", action="store_true", help="no monitor")
     p.add_argument("--http", default="127.0.0.1:8080", help="where the monitor serves its page (default 127.0.0.1:8080)")
-    p.add_argument("--base-port", type=int, default=14540, help="simulator UDP base port (default 14540)")
+    p.add_argument("--base-port", type=int, default=None, help="simulator UDP base port (default: a free block)")
     p.add_argument("--home", type=GeoPoint.parse, default=None, help="LAT,LON,ALT of the home point")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="where the report and records go (default out/demo)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

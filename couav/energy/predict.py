@@ -35,6 +35,8 @@ class UAVRoute:
     hold_s: list[float] | None = None
     payload_kg: float = 0.0
     start: list[float] | None = None        # default: home, on the ground
+    speeds: list[float] | None = None       # per waypoint: speed on the leg toward it (None: speed_mps)
+    stop_at_waypoints: bool = False         # stop at every waypoint, as an agent's go-to per point does
 
 
 @dataclass
@@ -135,7 +137,8 @@ def _missions(routes: Sequence[UAVRoute]) -> list[Mission]:
     out = []
     for i, r in enumerate(routes):
         try:
-            out.append(Mission(r.waypoints, speed_mps=r.speed_mps, hold_s=r.hold_s, land=True))
+            out.append(Mission(r.waypoints, speed_mps=r.speed_mps, speeds=r.speeds, hold_s=r.hold_s, land=True,
+                               stop_at_waypoints=r.stop_at_waypoints))
         except ValidationError as e:
             raise ValidationError([Problem(f"uavs[{i}].{p.path}", f"{r.uav_id}: {p.message}") for p in e.problems]) from None
     return out

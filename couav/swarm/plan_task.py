@@ -14,6 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
+from couav.energy.predict import UAVRoute
 from couav.errors import ValidationError
 from couav.geo import GeoPoint
 from couav.plan.handoff import FlightSteps
@@ -58,3 +59,27 @@ def task_from_steps(steps: FlightSteps, uav_ids: Sequence[str], origin: GeoPoint
                 geofence=geofence, start={u: (float(steps.waypoints[j][0, 1]), float(steps.waypoints[j][0, 2]))
                                           for j, u in enumerate(uav_ids)})
     return validate_task(task)
+
+
+def prediction_routes(task: Task, vehicle_type: str, default_speed: float) -> list[UAVRoute]:
+    """What each UAV of ``task`` will fly, for ``couav.energy.predict``: the goto targets relative to
+    its start, the speed of every leg, and a stop at every waypoint (an agent flies each goto on
+    its own, so the vehicle brakes at every target)."""
+    routes = []
+    for uav in task.uavs:
+        if uav not in task.start:
+            raise ValidationError(f"the task gives no start for {uav}: the energy check needs one", f"start.{uav}")
+        se, sn = task.start[uav]
+        alt = 0.0
+        wps, speeds = [], []
+        for a in task.actions_of(uav):
+            if a.kind == "takeoff":
+                alt = a.alt
+            elif a.kind == "goto":
+                if a.east is None or a.north is None:
+                    raise ValidationError(f"{a.path}: the energy check needs north/east targets", a.path)
+                alt = a.alt if a.alt is not None else alt
+                wps.append([a.east - se, a.north - sn, alt])
+                speeds.append(a.speed or default_speed)
+        routes.append(UAVRoute(uav, vehicle_type, wps, speed_mps=default_speed, speeds=speeds, stop_at_waypoints=True))
+    return routes
