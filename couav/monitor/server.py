@@ -201,12 +201,20 @@ class MonitorServer:
         from couav.transport.keys import validate_task_id
 
         validate_task_id(task)
-        members = sorted(self.state.task_members.get(task, set()))
-        if not members:
+        known = self.state.task_members.get(task, set())
+        if not known:
             raise ValidationError(f"no task {task!r} is known to the monitor", path="task")
+        members = sorted(u for u in known if u in self.state.uavs and self.state.uavs[u].alive)
+        if not members:
+            raise CouavError(f"no member of task {task!r} is alive")
         if body.get("confirm") is not True:
             raise controls.NeedsConfirmation(f"{kind} changes what the UAVs do: confirm it first")
-        sent = [controls.Sent(u, self.feed.send_command(u, kind, {"task": task}, high=True), kind) for u in members]
+        if kind == "abort":  # an agent ends its task when a hold takes over: everyone holds, the task stops
+            sent = [controls.Sent(u, self.feed.send_command(u, "hold", {}, high=True), "hold") for u in members]
+            self.state.log("monitor", "warning", "task", f"abort {task}: hold sent to {', '.join(members)}")
+        else:  # pause/resume: agents that do not implement them reject them, and the page shows it
+            sent = [controls.Sent(u, self.feed.send_command(u, kind, {"task": task}, high=True), kind)
+                    for u in members]
         acks = await controls.wait_acks(self.state, sent, 3.0)
         return web.json_response({"sent": [s.__dict__ for s in sent], "acks": acks})
 

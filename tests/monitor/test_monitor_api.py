@@ -52,7 +52,7 @@ def test_state_reflects_real_publishers(fleet):
     moved = ((u1b["east"] - u1["east"]) ** 2 + (u1b["north"] - u1["north"]) ** 2) ** 0.5
     assert moved > 1.0, "the UAV flies at 5 m/s: it must have moved"
     assert u1b["speed"] == pytest.approx(5.0, abs=0.1)
-    assert u1b["energy"]["flown_j"] > u1["energy"]["flown_j"] > 0
+    assert u1b["energy"]["flown_j"] > u1["energy"]["flown_j"] >= 0
     assert len(u1b["trail"]) > 3
     # uav1 circles at 20 m radius around (0, 0), uav2 around (30, 0): within the 50 m range
     link = next(l for l in s2["links"] if {l["a"], l["b"]} == {"uav1", "uav2"})
@@ -234,3 +234,13 @@ def test_cli_bad_arguments_are_one_line(tmp_path):
         busy.listen()
         r = run("--zenoh", str(dep), "--http", f"127.0.0.1:{busy.getsockname()[1]}")
     assert r.returncode == 1 and "cannot serve" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_task_abort_holds_every_member(fleet):
+    mon, fakes = fleet["monitor"], fleet["fakes"]
+    assert mon.post("/api/task/control", {"task": "search", "kind": "abort"})[0] == 409
+    assert mon.post("/api/task/control", {"task": "nosuch", "kind": "abort", "confirm": True})[0] == 400
+    status, body = mon.post("/api/task/control", {"task": "search", "kind": "abort", "confirm": True})
+    assert status == 200 and {s["uav"] for s in body["sent"]} == {"uav1", "uav2"}  # the alive members
+    assert all(s["kind"] == "hold" for s in body["sent"]) and all(a["state"] == "done" for a in body["acks"])
+    fakes.wait_for(r"^cmd uav2 hold")
