@@ -165,7 +165,7 @@ class PSAPlanner(Planner):
         stations: list[np.ndarray] = []
         paper_cost = 0.0
         slides = 0.0
-        for ri, (r, c) in enumerate(zip(rounds, cs)):
+        for r, c in zip(rounds, cs):
             paper_cost += r.perimeter
             if r.single:
                 fr = r.V[0] + ks * ww * np.array([0.0, 1.0])
