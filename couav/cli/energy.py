@@ -29,7 +29,8 @@ def register(subparsers) -> None:
     f.set_defaults(func=run_fit)
 
     pr = sub.add_parser("predict", help="energy and verdict per UAV for a plan")
-    pr.add_argument("plan", metavar="PLAN", help="plan JSON/YAML (uavs with waypoints, or a `couav plan` document)")
+    pr.add_argument("plan", metavar="PLAN|TASK", help="plan JSON/YAML (uavs with waypoints, or a `couav plan` "
+                    "document), or a swarm task file")
     pr.add_argument("--model", action="append", help="fitted model file (once per vehicle type)")
     pr.add_argument("--vehicle-type", help="vehicle type for plans that do not say")
     pr.add_argument("--reserve", type=float, default=0.2, help="battery share to land with (default 0.2)")
@@ -84,11 +85,23 @@ def run_fit(args: argparse.Namespace) -> int:
 
 def run_predict(args: argparse.Namespace) -> int:
     from couav.energy.physics_model import PhysicsModel
-    from couav.energy.predict import predict_plan, read_plan
+    from couav.energy.predict import predict_plan, read_plan, routes_from_task
+    from couav.errors import ValidationError
+    from couav.swarm.task import parse_task, read_document
 
     _warnings_to_stderr()
     models = [PhysicsModel.load(m) for m in args.model or []]
-    routes = read_plan(args.plan, args.vehicle_type)
+    doc = read_document(args.plan)
+    if isinstance(doc, dict) and "actions" in doc:  # a swarm task file
+        task, problems = parse_task(doc)
+        if problems:
+            raise ValidationError(problems)
+        vt = args.vehicle_type or (models[0].vehicle.name if len(models) == 1 else None)
+        if vt is None:
+            raise ValidationError("a task file does not say the vehicle type: pass --vehicle-type (or one --model)")
+        routes = routes_from_task(task, vt)
+    else:
+        routes = read_plan(args.plan, args.vehicle_type)
     f = predict_plan(routes, models or None, reserve=args.reserve)
     if args.json:
         print(json.dumps(f.as_dict()))

@@ -270,3 +270,53 @@ def read_plan(path: str | Path, default_type: str | None = None) -> list[UAVRout
         except json.JSONDecodeError as e:
             raise ValidationError(f"{p} is not valid JSON: {e}") from None
     return routes_from_document(doc, default_type)
+
+
+def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
+    """Routes from a validated swarm task (``couav.swarm.task.Task``; read by attribute, not imported:
+    ``energy`` does not depend on ``swarm``). Takeoff sets the height, goto/goby add waypoints (local
+    north/east, or lat/lon through the task's origin), hold adds to the last waypoint's hold, rtl
+    returns to the start; the route ends with a landing. ``goby`` moves from where the UAV is."""
+    from couav.geo import GeoPoint, LocalFrame
+
+    frame = LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt)) if task.origin else None
+    out: list[UAVRoute] = []
+    problems: list[Problem] = []
+    for uav in task.uavs:
+        start = list(task.start.get(uav, (0.0, 0.0))) + [0.0]
+        alt, wps, holds, speeds = 10.0, [], [], []
+        for a in task.actions_of(uav):
+            if a.kind == "takeoff":
+                alt = float(a.alt)
+                wps.append([start[0], start[1], alt])
+                holds.append(float(a.hold_s or 0.0))
+            elif a.kind in ("goto", "goby"):
+                if a.alt is not None:
+                    alt = float(a.alt)
+                here = wps[-1] if wps else start
+                if a.kind == "goby":  # relative to where the UAV is when the action starts
+                    e, n = here[0] + float(a.east or 0.0), here[1] + float(a.north or 0.0)
+                elif a.has_local_target:
+                    e, n = float(a.east), float(a.north)
+                elif a.has_geodetic_target and frame is not None:
+                    e, n, _ = frame.to_enu(a.lat, a.lon, frame.origin.alt)
+                    e, n = float(e), float(n)
+                else:
+                    problems.append(Problem(a.path, f"{uav}: a lat/lon target needs the task's origin"))
+                    continue
+                wps.append([e, n, alt])
+                holds.append(float(a.hold_s or 0.0))
+                if a.speed:
+                    speeds.append(float(a.speed))
+            elif a.kind == "hold" and holds:
+                holds[-1] += float(a.hold_s or 0.0)
+            elif a.kind == "rtl":
+                wps.append([start[0], start[1], alt])
+                holds.append(0.0)
+        if not wps:
+            problems.append(Problem("actions", f"{uav}: no waypoint to fly"))
+            continue
+        out.append(UAVRoute(uav, vehicle_type, wps, max(speeds) if speeds else None, holds, 0.0, start))
+    if problems:
+        raise ValidationError(problems)
+    return out

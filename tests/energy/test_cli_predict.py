@@ -103,3 +103,44 @@ def test_cli_convert_field_log(shared_dir, tmp_path):
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "flight.csv").exists() and (tmp_path / "flight.json").exists()
     assert "arming cycle" in p.stderr  # the warning says what was left out
+
+
+TASK = """version: 1
+name: survey
+policy: abort
+origin: {lat: 47.3977, lon: 8.5456, alt: 488}
+start: {alpha: {east: 0, north: 0}, bravo: {east: 5, north: 0}}
+actions:
+  - {kind: takeoff, uav: alpha, step: 0, sync: true, alt: 10}
+  - {kind: takeoff, uav: bravo, step: 0, sync: true, alt: 10}
+  - {kind: goto, uav: alpha, step: 1, sync: false, north: 40, east: 0, speed: 5}
+  - {kind: goby, uav: alpha, step: 2, sync: true, north: 0, east: 20}
+  - {kind: goto, uav: bravo, step: 1, sync: true, lat: 47.3980, lon: 8.5460, alt: 15}
+  - {kind: land, uav: alpha, step: 3, sync: false}
+  - {kind: rtl, uav: bravo, step: 2, sync: false}
+"""
+
+
+def test_routes_from_a_swarm_task():
+    from couav.energy.predict import routes_from_task
+    from couav.swarm.task import parse_task
+    import yaml
+
+    task, problems = parse_task(yaml.safe_load(TASK))
+    assert not problems
+    alpha, bravo = routes_from_task(task, "quad-3s")
+    assert alpha.waypoints == [[0.0, 0.0, 10.0], [0.0, 40.0, 10.0], [20.0, 40.0, 10.0]]  # goby is relative
+    assert alpha.speed_mps == 5.0
+    assert bravo.waypoints[-1][:2] == [5.0, 0.0]                                          # rtl: back to start
+    assert bravo.waypoints[1][0] == pytest.approx(30.3, abs=0.5) and bravo.waypoints[1][2] == 15.0  # lat/lon via origin
+
+
+def test_cli_predict_task_file(tmp_path):
+    p = tmp_path / "task.yaml"
+    p.write_text(TASK)
+    r = _cli("predict", p)
+    assert r.returncode == 1 and "--vehicle-type" in r.stderr
+    r = _cli("predict", p, "--vehicle-type", "quad-3s", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert [u["uav_id"] for u in out["uavs"]] == ["alpha", "bravo"] and out["feasible"]
