@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import signal
 import sys
 from pathlib import Path
@@ -21,8 +22,6 @@ def _home(text: str) -> GeoPoint:
 
 def _wind(text: str) -> tuple[float, float]:
     """``SPEED,FROM_DEG`` (meteorological: where it blows from) -> ENU vector toward (m/s)."""
-    import math
-
     parts = text.split(",")
     try:
         speed, from_deg = (float(p) for p in parts)
