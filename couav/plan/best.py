@@ -271,4 +271,7 @@ class BestPlanner(Planner):
             tr = TimedRoutes.from_stations(st, problem.speed)
             for j, r in zip(uavs, tr):
                 routes[j] = r
+        for j in range(m):  # a group left without targets (fewer targets than groups) waits at the depot
+            if routes[j] is None:
+                routes[j] = Route(np.array([[0.0, *problem.starts[j]]]))
         return TimedRoutes(tuple(routes))

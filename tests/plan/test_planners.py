@@ -74,3 +74,25 @@ def test_sweep_is_connected_by_construction_on_dense_targets():
             st = sweep_stations(pr, axis, False, False, narrow)
             v = verify(pr, TimedRoutes.from_stations(st, pr.speed))
             assert v.ok, v.summary()
+
+
+def test_lower_bound_below_every_verified_plan_in_varied_settings():
+    rng = np.random.default_rng(123)
+    for _ in range(25):
+        n, m = int(rng.integers(1, 15)), int(rng.integers(1, 6))
+        side = float(rng.uniform(20, 300))
+        kw = dict(depot=tuple(rng.uniform(-50, side + 50, 2)), return_to_depot=bool(rng.integers(0, 2)),
+                  tolerance=float(rng.uniform(0, 3)))
+        mode = int(rng.integers(0, 3))
+        if mode == 1 and m >= 2:
+            kw["connectivity"] = "pairwise"
+        pr = Problem(rng.uniform(0, side, (n, 2)), m, float(rng.uniform(3, 40)), **kw)
+        if mode == 2:
+            pr = pr.paper_setting()
+        p = plan(pr, "best")
+        assert p.verified and p.lower_bound_m <= p.longest_route_m + 1e-6
+
+
+def test_pairwise_with_fewer_targets_than_pairs():
+    p = plan(Problem([[50.0, 40.0]], 6, 10.0, connectivity="pairwise"), "best")
+    assert p.verified
