@@ -10,7 +10,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as C
 
-from mavsdk_harness import start_sim
+from .mavsdk_harness import start_sim
 
 pytestmark = pytest.mark.slow
 SPEEDUP = 10.0

@@ -19,7 +19,7 @@ from mavsdk.asyncio.plugins.param import ParamError, ParamResult
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
 from couav.geo import GeoPoint, LocalFrame
-from mavsdk_harness import connect, run, start_sim
+from .mavsdk_harness import connect, run, start_sim
 
 pytestmark = pytest.mark.slow
 SPEEDUP = 10.0

@@ -10,7 +10,7 @@ import pytest
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from couav.records import read_record
-from mavsdk_harness import connect, run, start_sim
+from .mavsdk_harness import connect, run, start_sim
 
 pytestmark = pytest.mark.slow
 

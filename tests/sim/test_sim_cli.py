@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from couav.cli.main import main
-from mavsdk_harness import REPO
+from .mavsdk_harness import REPO
 
 
 def _run(capsys, *argv) -> tuple[int, str]:

@@ -1,0 +1,1 @@
+"""Simulator tests: physics and offline mode, MAVLink vehicles against real MAVSDK."""
