@@ -425,6 +425,204 @@ def run_kill9_trials(workdir: Path, seed: int, trials: int) -> dict:
             "kill9_record_valid": all(r["kill9_record_valid"] for r in runs)}
 
 
+# ---- router kill and partition: StepBarrier agents (tests/swarm/barrier_agent.py) -------------
+
+BARRIER_AGENT = str(ROOT / "tests" / "swarm" / "barrier_agent.py")
+
+
+class Lines:
+    """A child process's stdout lines with their arrival time (monotonic), read on a thread."""
+
+    def __init__(self, argv: list[str]) -> None:
+        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                     text=True, start_new_session=True, cwd=str(ROOT), env={**os.environ,
+                                                                                          "PYTHONUNBUFFERED": "1"})
+        self.lines: list[tuple[float, str]] = []
+        self.lock = threading.Lock()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            with self.lock:
+                self.lines.append((time.monotonic(), line.strip()))
+
+    def send(self, obj: dict) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(json.dumps(obj) + "\n")
+        self.proc.stdin.flush()
+
+    def find(self, prefix: str, timeout: float, after: float = 0.0) -> tuple[float, str] | None:
+        deadline = time.monotonic() + timeout
+        while True:
+            with self.lock:
+                for t, line in self.lines:
+                    if t >= after and line.startswith(prefix):
+                        return t, line
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                return None
+            time.sleep(0.02)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.close()  # type: ignore[union-attr]
+                self.proc.wait(5)
+            except (OSError, subprocess.TimeoutExpired):
+                try:
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                    self.proc.wait(5)
+                except (ProcessLookupError, subprocess.TimeoutExpired):
+                    pass
+
+
+def barrier_agent(uav: str, config: dict) -> Lines:
+    return Lines([sys.executable, BARRIER_AGENT, uav, f"{uav}-inc1", json.dumps(config)])
+
+
+def run_router_kill(workdir: Path, steps_after: int = 5) -> dict:
+    """Two barrier agents (peers, gossip on) that only know the router's endpoint; the router is
+    SIGKILLed after step 0; do steps 1..N still release on both (peer to peer)?"""
+    sup = Supervisor(workdir / "logs-router-kill")
+    r = free_port()
+    agents: list[Lines] = []
+    try:
+        router = sup.couav("router", "router", "--no-rendezvous", "--listen", f"tcp/127.0.0.1:{r}")
+        router.wait_for("couav router", 30)
+        for uav in ("ka", "kb"):
+            cfg = {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"], "connect": [f"tcp/127.0.0.1:{r}"],
+                   "gossip": True, "lease_ms": 3000}
+            agents.append(barrier_agent(uav, cfg))
+        for a in agents:
+            if a.find("ready", 30) is None:
+                raise RuntimeError("barrier agent did not start")
+        for a in agents:
+            a.send({"op": "join", "task": "rk", "members": ["ka", "kb"], "policy": "continue", "steps": 20, "grace": 10})
+        for a in agents:
+            a.find("joined rk", 15)
+            a.send({"op": "arrive", "task": "rk", "step": 0})
+        before = all(a.find("released rk 0 ", 20) for a in agents)
+        time.sleep(2.0)  # gossip has told each peer the other's locator; they link directly
+        router.signal(signal.SIGKILL)
+        router.proc.wait(10)
+        killed = time.monotonic()
+        released = 0
+        for k in range(1, steps_after + 1):
+            for a in agents:
+                a.send({"op": "arrive", "task": "rk", "step": k})
+            released += sum(1 for a in agents if a.find(f"released rk {k} ", 20))
+        lost = [line for a in agents for _, line in a.lines if line.startswith("lost")]
+        return {"router_kill_step0_released": before, "router_kill_steps_after": steps_after,
+                "router_kill_releases_after": released, "router_kill_members_lost": len(lost),
+                "router_kill_sync_continued": bool(before and released == 2 * steps_after and not lost),
+                "router_kill_after_s": round(time.monotonic() - killed, 1)}
+    finally:
+        for a in agents:
+            a.stop()
+        sup.stop_all()
+
+
+class Link:
+    """A TCP relay between two peers: the only path between them. ``cut()`` blackholes it (bytes
+    are read and dropped, connections stay open: a silent partition, detected only by the lease)."""
+
+    def __init__(self, target_port: int) -> None:
+        self.target = target_port
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(16)
+        self.port = self.server.getsockname()[1]
+        self.blackhole = threading.Event()
+        self.closed = threading.Event()
+        self.socks: list[socket.socket] = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while not self.closed.is_set():
+            try:
+                client, _ = self.server.accept()
+            except OSError:
+                return
+            try:
+                upstream = socket.create_connection(("127.0.0.1", self.target), timeout=5)
+            except OSError:
+                client.close()
+                continue
+            self.socks += [client, upstream]
+            for a, b in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
+        try:
+            while not self.closed.is_set():
+                data = src.recv(65536)
+                if not data:
+                    break
+                if not self.blackhole.is_set():
+                    dst.sendall(data)
+        except OSError:
+            pass
+        finally:
+            for s_ in (src, dst):
+                try:
+                    s_.close()
+                except OSError:
+                    pass
+
+    def cut(self) -> None:
+        self.blackhole.set()
+
+    def close(self) -> None:
+        self.closed.set()
+        self.server.close()
+        for s_ in self.socks:
+            try:
+                s_.close()
+            except OSError:
+                pass
+
+
+def run_partition(workdir: Path, lease_ms: int = 3000) -> dict:
+    """Two barrier agents whose only link is a relay; after step 0 the relay goes silent and both
+    arrive at step 1: each must declare the other lost within the lease (+1 s target)."""
+    pa = free_port()
+    link = Link(pa)
+    agents: list[Lines] = []
+    try:
+        agents.append(barrier_agent("pa", {"mode": "peer", "listen": [f"tcp/127.0.0.1:{pa}"], "gossip": False,
+                                            "lease_ms": lease_ms}))
+        agents.append(barrier_agent("pb", {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"],
+                                            "connect": [f"tcp/127.0.0.1:{link.port}"], "gossip": False,
+                                            "lease_ms": lease_ms}))
+        for a in agents:
+            if a.find("ready", 30) is None:
+                raise RuntimeError("barrier agent did not start")
+        for a in agents:
+            a.send({"op": "join", "task": "pt", "members": ["pa", "pb"], "policy": "continue", "steps": 5, "grace": 10})
+        for a in agents:
+            a.find("joined pt", 15)
+            a.send({"op": "arrive", "task": "pt", "step": 0})
+        if not all(a.find("released pt 0 ", 20) for a in agents):
+            raise RuntimeError("step 0 was not released before the partition")
+        link.cut()
+        cut_at = time.monotonic()
+        for a in agents:
+            a.send({"op": "arrive", "task": "pt", "step": 1})
+        found = [a.find("lost pt", lease_ms / 1000 + 15, after=cut_at) for a in agents]
+        detect = [None if f is None else round(f[0] - cut_at, 2) for f in found]
+        released = [bool(a.find("released pt 1 ", 5, after=cut_at)) for a in agents]  # continue: goes on alone
+        spurious = sum(1 for a in agents for t, line in a.lines if t < cut_at and line.startswith("lost"))
+        return {"partition_lease_s": lease_ms / 1000, "partition_detect_s_each": detect,
+                "partition_detect_s": None if None in detect else max(detect),
+                "partition_losses_before_cut": spurious,
+                "partition_continued_alone": all(released)}
+    finally:
+        for a in agents:
+            a.stop()
+        link.close()
+
+
 # ---- soak -----------------------------------------------------------------------------------
 
 PUBLISHER = r"""
@@ -539,7 +737,7 @@ def main() -> int:
     ap.add_argument("--full", action="store_true", help="10-minute soak (default: 60 s)")
     ap.add_argument("--payloads", type=int, default=100_000)
     ap.add_argument("--soak-s", type=float, default=None)
-    ap.add_argument("--only", default="fuzz,auth,kill9,soak")
+    ap.add_argument("--only", default="fuzz,auth,kill9,router,partition,soak")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--kill9-trials", type=int, default=3, help="SIGKILL this many times (the worst is reported)")
     args = ap.parse_args()
@@ -554,6 +752,8 @@ def main() -> int:
         for name, fn in (("fuzz", lambda: run_fuzz(args.payloads, args.seed, work)),
                          ("auth", lambda: run_auth(work)),
                          ("kill9", lambda: run_kill9_trials(work, args.seed, args.kill9_trials)),
+                         ("router", lambda: run_router_kill(work)),
+                         ("partition", lambda: run_partition(work)),
                          ("soak", lambda: run_soak(work, soak_s))):
             if name not in parts:
                 continue
