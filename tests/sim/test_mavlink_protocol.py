@@ -97,7 +97,7 @@ def test_heartbeat_is_px4_quadrotor_and_beats_in_wall_time(gcs):
     span_s = (times[-1] - times[0]) / 1000.0
     # ~10 vehicle seconds per wall second (less when the shared machine is loaded: the clock slips)
     assert 4.0 <= span_s <= 12.5
-    assert abs(len(hbs) - span_s) <= 2.0  # 1 Hz of vehicle time, however fast that runs
+    assert abs(len(hbs) - span_s) <= 3.0  # 1 Hz of vehicle time however fast it runs (window edges: +-1 each)
 
 
 def test_ignores_messages_for_another_system(gcs):
@@ -195,7 +195,16 @@ def test_mission_upload_refused_item_keeps_old_plan(gcs):
     gcs.send(C.MAVLink_mission_request_list_message(2, 1, 0))
     count = gcs.wait("MISSION_COUNT", 1.0)
     assert count.count == 2  # the refused uploads left the accepted plan in place
+    gcs.send(C.MAVLink_mission_ack_message(2, 1, 0, 0))  # end the download
+    assert gcs.command(C.MAV_CMD_MISSION_START, 0, 1).result == C.MAV_RESULT_ACCEPTED
+    hb = gcs.wait("HEARTBEAT", 1.0, lambda m: m.custom_mode == (4 << 16) | (4 << 24))
+    assert hb is not None  # AUTO / MISSION
+    assert gcs.command(C.MAV_CMD_DO_SET_MISSION_CURRENT, 1).result == C.MAV_RESULT_ACCEPTED
+    assert gcs.wait("MISSION_CURRENT", 1.0, lambda m: m.seq == 1) is not None
+    assert gcs.command(C.MAV_CMD_DO_SET_MISSION_CURRENT, 5).result == C.MAV_RESULT_DENIED
+    assert gcs.command(C.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == C.MAV_RESULT_ACCEPTED  # back to Hold
     gcs.send(C.MAVLink_mission_clear_all_message(2, 1, 0))
     assert gcs.wait("MISSION_ACK", 1.0).type == C.MAV_MISSION_ACCEPTED
     gcs.send(C.MAVLink_mission_request_list_message(2, 1, 0))
     assert gcs.wait("MISSION_COUNT", 1.0).count == 0
+    assert gcs.command(C.MAV_CMD_MISSION_START, 0, 0).result == C.MAV_RESULT_DENIED  # nothing to fly
