@@ -71,6 +71,11 @@ def main() -> int:
     from couav.plan.handoff import flight_steps
     from couav.plan.problem import Problem, random_points
 
+    try:  # imported now, not in the first callback (the flight model compiles on import)
+        from couav.energy.predict import UAVRoute, predict_plan
+    except ImportError:
+        UAVRoute = predict_plan = None
+
     planning._load()
     algos = sorted(planning.REGISTRY)
     with GuiApp("search", title="Emergency search", bus_config=bus_config) as app:
@@ -131,9 +136,7 @@ def main() -> int:
 
         def predict(ids, steps, starts, speed) -> dict | None:
             """Energy per UAV and battery left at landing (couav.energy), or None where unavailable."""
-            try:
-                from couav.energy.predict import UAVRoute, predict_plan
-            except ImportError:
+            if predict_plan is None:
                 return None
             routes = [UAVRoute(u, VEHICLE, [[float(x - starts[j][0]), float(y - starts[j][1]), ALT_M + j * LAYER_M]
                                             for _, x, y in steps.waypoints[j][1:]] + [[0.0, 0.0, ALT_M + j * LAYER_M]],

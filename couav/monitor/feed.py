@@ -26,12 +26,15 @@ from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
 from couav.monitor.state import MonitorState
 from couav.transport import Bus, keys
-from couav.transport.messages import Ack, Command, Event, GsHeartbeat, Status, SyncArrival, TaskAssignment
+from couav.transport.messages import (Ack, Command, Event, GsHeartbeat, Ping, Pong, Status, SyncArrival,
+                                      TaskAssignment)
 
 log = logging.getLogger("couav.monitor.feed")
 
-GUI_EVENT_TIMEOUT_S = 10.0
+GUI_EVENT_TIMEOUT_S = 30.0  # an application's callback may plan; the operator sees it waiting
 HEARTBEAT_PERIOD_S = 1.0
+PING_PERIOD_S = 2.0
+PING_TIMEOUT_S = 0.5
 
 class MonitorFeed:
     """Subscribes a :class:`MonitorState` to the fleet and sends the operator's commands."""
@@ -44,6 +47,7 @@ class MonitorFeed:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._heartbeat: threading.Thread | None = None
+        self._pinger: threading.Thread | None = None
         self._task_watched: set[str] = set()
 
     # ------------------------------------------------------------------ set-up
@@ -66,12 +70,32 @@ class MonitorFeed:
         if heartbeat:
             self._heartbeat = threading.Thread(target=self._beat, name="monitor-heartbeat", daemon=True)
             self._heartbeat.start()
+            self._pinger = threading.Thread(target=self._ping_loop, name="monitor-ping", daemon=True)
+            self._pinger.start()
         return self
+
+    def _ping_loop(self) -> None:
+        """The ground link's round trip to every live UAV (the agents answer ``ping`` queries)."""
+        seq = 0
+        while not self._stop.wait(PING_PERIOD_S):
+            for uav_id in [u.id for u in list(self.state.uavs.values()) if u.alive]:
+                if self._stop.is_set():
+                    return
+                seq += 1
+                t0 = time.monotonic()
+                try:
+                    replies = self.bus.query_sync(keys.ping(uav_id), Ping(t=time.time(), seq=seq), Pong,
+                                                  timeout=PING_TIMEOUT_S)
+                except CouavError:
+                    replies = []
+                ok = any(r.msg.seq == seq and r.msg.id == uav_id for r in replies)
+                self.state.on_ping(uav_id, (time.monotonic() - t0) * 1000.0 if ok else None)
 
     def close(self) -> None:
         self._stop.set()
-        if self._heartbeat is not None:
-            self._heartbeat.join(2)
+        for t in (self._heartbeat, self._pinger):
+            if t is not None:
+                t.join(3)
 
     def _beat(self) -> None:
         """The ground station's heartbeat: agents judge their link to the ground by it."""

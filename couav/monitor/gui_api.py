@@ -22,7 +22,7 @@ the operator sees them, already checked against their widgets (numbers are
 floats within their bounds, selects one of their options). Its return value
 (a string, or None) is shown to the operator; an exception is shown as an error.
 Callbacks run on a Zenoh thread and should finish within a few seconds
-(the monitor waits 10 s); longer work belongs in the application's own thread.
+(the monitor waits 30 s); longer work belongs in the application's own thread.
 """
 
 from __future__ import annotations
@@ -125,7 +125,7 @@ class GuiApp:
         self._handles: list[Any] = []
         try:
             self._handles += [
-                self.bus.queryable(keys.gui_event(self.name), GuiEvent, self._on_event, handler_timeout=15.0),
+                self.bus.queryable(keys.gui_event(self.name), GuiEvent, self._on_event, handler_timeout=35.0),
                 self.bus.queryable(keys.gui_spec(self.name), MonitorHello, lambda k, m: self._spec()),
                 self.bus.declare_liveliness(keys.gui_alive(self.name)),
             ]

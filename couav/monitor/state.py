@@ -65,6 +65,7 @@ class UavView:
     _last_power: tuple[float, float] | None = None  # (vt, W)
     _vt0: float | None = None
     _pct0: float | None = None  # battery percent when the energy count began
+    pings: deque = field(default_factory=lambda: deque(maxlen=10))  # round trips in ms, None for a loss
 
     def lost_reason(self, now: float, stale_s: float) -> str | None:
         if not self.alive:
@@ -172,6 +173,13 @@ class MonitorState:
                 self._log(uav_id, "info" if alive else "critical", "liveliness",
                           "appeared" if alive else "disappeared (liveliness token gone)")
             u.alive = alive
+
+    def on_ping(self, uav_id: str, rtt_ms: float | None) -> None:
+        """One ground-link round trip (None: no answer in time)."""
+        with self._lock:
+            u = self.uavs.get(uav_id)
+            if u is not None:
+                u.pings.append(rtt_ms)
 
     def on_event(self, e: Any) -> None:
         with self._lock:
@@ -392,6 +400,7 @@ class MonitorState:
                     "lost": lost is not None, "lost_reason": lost, "alive": u.alive,
                     "age_s": round(now - u.last_valid, 2) if u.last_valid else None,
                     "bad_payloads": u.bad_payloads, "link_quality": quality.get(u.id),
+                    "ground_link": _ground_link(u.pings),
                     "trail": list(u.trail),
                     "energy": self._energy(u),
                     "energy_series": list(u.energy_series),
@@ -415,6 +424,15 @@ class MonitorState:
                 "counters": dict(self.counters),
                 "tiles_url": self.tiles_url,
             }
+
+
+def _ground_link(pings: deque) -> dict | None:
+    """The last round trips to the ground: median RTT and the share lost."""
+    if not pings:
+        return None
+    ok = sorted(p for p in pings if p is not None)
+    return {"rtt_ms": round(ok[len(ok) // 2], 1) if ok else None,
+            "loss": round(1.0 - len(ok) / len(pings), 2), "samples": len(pings)}
 
 
 def _bottleneck(d: np.ndarray) -> float:

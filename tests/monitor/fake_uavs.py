@@ -39,7 +39,13 @@ def main() -> int:
     tokens = {u: bus.declare_liveliness(keys.alive(u)) for u in ids}
     mode = {u: "ok" for u in ids}
     lock = threading.Lock()
+    out_lock = threading.Lock()
     last_cmd: dict[str, str] = {}
+
+    def say(line: str) -> None:  # callbacks run on several threads: one whole line at a time
+        with out_lock:
+            sys.stdout.write(line + "\n")
+            sys.stdout.flush()
 
     def on_cmd(key: str, cmd: Command) -> None:
         uav = keys.parse_uav_id(key, "cmd")
@@ -48,7 +54,7 @@ def main() -> int:
                 return
             last_cmd[uav] = cmd.kind
         bus.put(keys.ack(uav), Ack(cmd_id=cmd.cmd_id, state="done", reason=f"{cmd.kind} done", t=time.time(), id=uav))
-        print(f"cmd {uav} {cmd.kind} {cmd.cmd_id}", flush=True)
+        say(f"cmd {uav} {cmd.kind} {cmd.cmd_id}")
 
     for u in ids:
         bus.subscribe(keys.cmd(u), Command, on_cmd)
@@ -76,7 +82,7 @@ def main() -> int:
                 task, step, uav = parts[1], int(parts[2]), parts[3]
                 bus.put(keys.sync(task, step, uav),
                         SyncArrival(task_id=task, step=step, id=uav, t=time.time(), incarnation="x"))
-            print(f"did {' '.join(parts)}", flush=True)
+            say(f"did {' '.join(parts)}")
 
     threading.Thread(target=commands, daemon=True).start()
     print(f"fake uavs ready pid={os.getpid()}", flush=True)

@@ -55,6 +55,9 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
                                       and u["gps_ok"]} == {"uav1", "uav2"}, 20, "both agents' full statuses")
         u1 = next(u for u in s["uavs"] if u["id"] == "uav1")
         assert u1["battery_pct"] is not None and u1["in_air"] is False and u1["armed"] is False
+        s = mon.wait_state(lambda s: all(u["ground_link"] and u["ground_link"]["rtt_ms"] is not None
+                                         for u in s["uavs"]), 15, "ground-link pings answered by the agents")
+        assert all(u["ground_link"]["rtt_ms"] < 500 for u in s["uavs"])
         link = s["links"][0]
         assert link["class"] == "good" and link["distance_m"] < 15  # 5 m apart on the ground, plus GPS noise
         status, body = mon.post("/api/command", {"uav": "all", "kind": "hold", "confirm": True, "timeout": 8})

@@ -152,3 +152,12 @@ def test_energy_left_at_landing_with_a_measured_capacity():
     e = s.to_json()["uavs"][0]["energy"]
     assert e["capacity_measured"] and e["capacity_j"] == pytest.approx(200_000.0)
     assert e["left_at_landing_pct"] == pytest.approx(88.0 - 100 * 6_000 / 200_000, abs=0.05)
+
+
+def test_ground_link_from_pings():
+    s = MonitorState(MonitorConfig())
+    s.on_status(at("a", 0, 0))
+    for rtt in (2.0, None, 4.0, 3.0):
+        s.on_ping("a", rtt)
+    g = s.to_json()["uavs"][0]["ground_link"]
+    assert g == {"rtt_ms": 3.0, "loss": 0.25, "samples": 4}

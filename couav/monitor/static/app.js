@@ -198,6 +198,9 @@ function renderFleet() {
     c[7].title = u.energy && u.energy.capacity_j ? `pack ${fmt(u.energy.capacity_j / 1000, 0)} kJ (${u.energy.capacity_measured ? "measured in flight" : "configured"}); predicted ${fmt((u.energy.predicted_j || 0) / 1000, 1)} kJ, flown ${fmt(u.energy.flown_j / 1000, 1)} kJ` : "needs a plan with predicted energy";
     c[8].textContent = u.link_quality === null ? "—" : fmt(u.link_quality * 100, 0) + " %";
     c[8].className = u.link_quality === null ? "" : u.link_quality <= 0 ? "crit" : u.link_quality < 1 - 0.8 ? "low" : "";
+    const gl = u.ground_link;
+    c[8].title = "best link to another UAV (distance against the range)" + (gl ? `; ground: ${gl.rtt_ms === null ? "no answer" : fmt(gl.rtt_ms, 1) + " ms"}, ${fmt(gl.loss * 100, 0)} % lost of the last ${gl.samples} pings` : "");
+    if (gl && gl.loss >= 0.5) c[8].className = "crit";
     c[9].textContent = u.step === null ? "—" : String(u.step);
     r.className = (u.lost ? "lost " : "") + (selected === u.id ? "sel" : "");
   }
