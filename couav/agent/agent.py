@@ -177,6 +177,7 @@ class Agent:
         self.bus = Bus(self.config.bus)
         tasks: list[asyncio.Task] = []
         try:
+            await self._refuse_duplicate(loop)
             await self.autopilot.connect(self.config.connect_timeout_s)
             self._declare(loop)
             tasks = [asyncio.create_task(self.queue.run(), name="queue"),
@@ -194,6 +195,18 @@ class Agent:
                     raise t.exception()
         finally:
             await self._shutdown(tasks)
+
+    async def _refuse_duplicate(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Two agents under one id would both take its commands: refuse to be the second."""
+        key = keys.alive(self.uav_id)
+        if not await loop.run_in_executor(None, self.bus.wait_for_peers, 1, 1.0):
+            return  # alone on the bus: nobody to clash with
+        for _ in range(3):  # a predecessor killed a moment ago may still be listed: give it time to go
+            if key not in await loop.run_in_executor(None, self.bus.alive, key, 1.0):
+                return
+            await asyncio.sleep(1.0)
+        raise CouavError(f"an agent with id {self.uav_id!r} is already running (its liveliness token {key} "
+                         "is present); stop it or choose another --id")
 
     def _declare(self, loop: asyncio.AbstractEventLoop) -> None:
         bus, uid = self.bus, self.uav_id

@@ -44,6 +44,12 @@ def test_status_rate_and_fields(fly):
     # vehicle time runs at the simulator's speed-up
     (t0, s0), (t1, s1) = window[0], window[-1]
     assert (s1.vt - s0.vt) / (t1 - t0) == pytest.approx(f.speedup, rel=0.2)
+    # a second agent under the same id refuses to start, with one line saying why
+    twin = f.sup.couav("twin", "agent", "--id", "u1", "--autopilot", "udpin://127.0.0.1:9",
+                       env={"COUAV_RENDEZVOUS": f.rendezvous})
+    twin.wait_for(r"an agent with id 'u1' is already running", 20)
+    assert twin.proc.wait(10) == 1
+    assert f.agent.alive() and g.last().t > time.time() - 1.0
 
 
 def test_goto_queue_in_order_and_bad_input_rejected(fly):
