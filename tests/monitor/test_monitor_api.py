@@ -209,31 +209,32 @@ def test_map_tile_setting_is_validated(fleet):
     assert mon.post("/api/settings", {"tiles_url": None}) == (200, {"tiles_url": None})
 
 
-def test_cli_bad_arguments_are_one_line(tmp_path):
-    import subprocess
-    import sys
-
-    def run(*args):
-        return subprocess.run([sys.executable, "-m", "couav.cli.main", "monitor", *args], capture_output=True,
-                              text=True, timeout=30)
-
-    r = run("--http", "nonsense")
-    assert r.returncode == 2 and "--http" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    r = run("--comm-range", "-5")
-    assert r.returncode == 2 and "positive" in r.stderr
-    r = run("--zenoh", str(tmp_path / "missing.toml"), "--http", "127.0.0.1:0")
-    assert r.returncode == 1 and "does not exist" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+def test_cli_bad_arguments_are_one_line(tmp_path, capsys):
     import socket
 
+    from couav.cli.main import main
     from couav.transport import free_port
 
+    def run(*args) -> tuple[int, str]:
+        try:
+            rc = main(["monitor", *args])
+        except SystemExit as e:  # argparse: bad arguments
+            rc = e.code
+        return rc, capsys.readouterr().err
+
+    rc, err = run("--http", "nonsense")
+    assert rc == 2 and "--http" in err and len(err.strip().splitlines()) == 1
+    rc, err = run("--comm-range", "-5")
+    assert rc == 2 and "positive" in err
+    rc, err = run("--zenoh", str(tmp_path / "missing.toml"), "--http", "127.0.0.1:0")
+    assert rc == 1 and "does not exist" in err and len(err.strip().splitlines()) == 1
     dep = tmp_path / "d.toml"
     dep.write_text(f'[bus]\nlisten = ["tcp/127.0.0.1:{free_port()}"]\nrendezvous = "off"\n')
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
-        r = run("--zenoh", str(dep), "--http", f"127.0.0.1:{busy.getsockname()[1]}")
-    assert r.returncode == 1 and "cannot serve" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        rc, err = run("--zenoh", str(dep), "--http", f"127.0.0.1:{busy.getsockname()[1]}")
+    assert rc == 1 and "cannot serve" in err and len(err.strip().splitlines()) == 1, err
 
 
 def test_task_abort_holds_every_member(fleet):
