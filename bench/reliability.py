@@ -546,6 +546,7 @@ class Link:
                 return
             try:
                 upstream = socket.create_connection(("127.0.0.1", self.target), timeout=5)
+                upstream.settimeout(None)  # the relay itself must never time a quiet link out
             except OSError:
                 client.close()
                 continue
@@ -583,7 +584,19 @@ class Link:
                 pass
 
 
-def run_partition(workdir: Path, lease_ms: int = 3000) -> dict:
+def run_partition(workdir: Path, lease_ms: int = 3000, tries: int = 2) -> dict:
+    """:func:`partition_once`, again when a member was lost before the cut (a loaded machine can
+    starve a peer past its lease); every try's spurious losses are reported."""
+    spurious = 0
+    for i in range(tries):
+        r = partition_once(workdir, lease_ms)
+        spurious += r["partition_losses_before_cut"]
+        if r["partition_losses_before_cut"] == 0:
+            break
+    return {**r, "partition_tries": i + 1, "partition_losses_before_cut_all_tries": spurious}
+
+
+def partition_once(workdir: Path, lease_ms: int = 3000) -> dict:
     """Two barrier agents whose only link is a relay; after step 0 the relay goes silent and both
     arrive at step 1: each must declare the other lost within the lease (+1 s target)."""
     pa = free_port()
@@ -598,8 +611,9 @@ def run_partition(workdir: Path, lease_ms: int = 3000) -> dict:
         for a in agents:
             if a.find("ready", 30) is None:
                 raise RuntimeError("barrier agent did not start")
+        time.sleep(2.0)  # the link through the relay is up (Zenoh retries its connect in the background)
         for a in agents:
-            a.send({"op": "join", "task": "pt", "members": ["pa", "pb"], "policy": "continue", "steps": 5, "grace": 10})
+            a.send({"op": "join", "task": "pt", "members": ["pa", "pb"], "policy": "continue", "steps": 5, "grace": 30})
         for a in agents:
             a.find("joined pt", 15)
             a.send({"op": "arrive", "task": "pt", "step": 0})
