@@ -9,14 +9,25 @@ round by round interleaved (so machine load hits both alike):
 - central (the paper): every agent sends its arrival to one monitor process, which
   counts and then publishes one release to all (two hops).
 
-Each round, every agent waits a random 0-20 ms (so arrivals are spread), arrives, and
+Each round, every agent waits a random 0-SPREAD ms (so arrivals are spread), arrives, and
 records its arrival and release times (``time.monotonic()``, one clock for every process
-on Linux). The figure is the time from the round's last arrival to its last release.
+on Linux). The figure is the time from the round's last arrival (taken just before its
+put) to its last release (taken on the agent's event loop, where a runner would go on).
+
+Kept alike for the two, so that only the barrier differs: the same processes, sessions and
+transport options (express puts, same priority); arrivals are counted on Zenoh's thread
+(the barrier's own callback; the monitor's callback) and each agent's event loop is woken
+once, by a future resolved with ``call_soon_threadsafe``.
+
+Where the time goes is printed too (medians over rounds, ms after the last arrival's put):
+when the first and the last other agent heard the release on Zenoh's thread, the hop from
+there to the agent's loop and, for the central way, when the monitor heard the last arrival
+and how long its release put took.
 
     .venv/bin/python bench/sync.py [--rounds 40] [--sizes 4,10,20]
 
 Last line: one JSON object (``sync_ms_median_n20``, ``central_ms_median_n20``,
-``sync_to_central_ratio_n20``, and the same for every N).
+``sync_to_central_ratio_n20``, the same for every N, the breakdown, and the load average).
 """
 
 from __future__ import annotations
@@ -24,10 +35,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import random
 import statistics
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -59,12 +72,23 @@ async def agent(uav: str, members: list[str], rounds: int, spread_s: float, conf
     out = []
     with Bus(config) as bus:
         bus.declare_liveliness(keys.alive(uav))
-        released: dict[int, asyncio.Event] = {}
+        released: dict[int, asyncio.Future[None]] = {}  # central: step -> released (on the loop)
+        heard: dict[int, float] = {}  # central: step -> release seen on Zenoh's thread
 
-        def on_release(_key: str, msg: SyncArrival) -> None:
-            released.setdefault(msg.step, asyncio.Event()).set()
+        def release_step(step: int) -> None:
+            fut = released.setdefault(step, loop.create_future())
+            if not fut.done():
+                fut.set_result(None)
 
-        bus.subscribe(release_key(CEN), SyncArrival, on_release, loop=loop)
+        def on_release(_key: str, msg: SyncArrival) -> None:  # Zenoh's thread, like the barrier's count
+            heard.setdefault(msg.step, time.monotonic())
+            loop.call_soon_threadsafe(release_step, msg.step)
+
+        def time_out(fut: asyncio.Future[None]) -> None:
+            if not fut.done():
+                fut.set_exception(TimeoutError("no central release in 30 s"))
+
+        bus.subscribe(release_key(CEN), SyncArrival, on_release)
         async with StepBarrier(bus, DEC, uav, members, incarnation=f"{uav}-{rng.random()}", join_grace_s=60.0) as barrier:
             print("ready", flush=True)
             await wait_go()
@@ -73,23 +97,32 @@ async def agent(uav: str, members: list[str], rounds: int, spread_s: float, conf
                     await asyncio.sleep(rng.uniform(0.0, spread_s))
                     if mode == DEC:
                         rel = await barrier.arrive_and_wait(r, timeout=30.0)
-                        out.append((mode, r, rel.arrived_at, rel.released_at))
+                        out.append((mode, r, rel.arrived_at, rel.released_at, rel.known_at))
                     else:
-                        ev = released.setdefault(r, asyncio.Event())
+                        fut = released.setdefault(r, loop.create_future())
+                        timer = loop.call_later(30.0, time_out, fut)
                         t0 = time.monotonic()
                         bus.put(keys.sync(CEN, r, uav), SyncArrival(task_id=CEN, step=r, id=uav, t=time.time(),
                                                                     incarnation=uav), express=True)
-                        await asyncio.wait_for(ev.wait(), 30.0)
-                        out.append((mode, r, t0, time.monotonic()))
+                        await fut
+                        t1 = time.monotonic()
+                        timer.cancel()
+                        out.append((mode, r, t0, t1, heard.get(r, t1)))
             barrier.finish()
             await asyncio.sleep(0.5)  # let the others see the finish before the token goes
     print("result " + json.dumps(out), flush=True)
 
 
 async def monitor(n: int, config: BusConfig) -> None:
-    """The paper's flight monitor: collect every arrival of a step, then release all."""
+    """The paper's flight monitor: collect every arrival of a step, then release all.
+
+    It counts on Zenoh's thread, as the barrier does, so neither pays a loop hop before
+    deciding. On a "dump" line it prints, per step, when it heard the last arrival and when
+    its release put returned.
+    """
     loop = asyncio.get_running_loop()
     arrived: dict[int, set[str]] = {}
+    timing: dict[int, tuple[float, float]] = {}
     with Bus(config) as bus:
         bus.declare_liveliness(keys.gs_alive())
 
@@ -99,15 +132,54 @@ async def monitor(n: int, config: BusConfig) -> None:
                 return
             got.add(msg.id)
             if len(got) == n:
+                heard = time.monotonic()
                 bus.put(release_key(CEN), SyncArrival(task_id=CEN, step=msg.step, id=MONITOR, t=time.time(),
                                                       incarnation=MONITOR), express=True)
+                timing[msg.step] = (heard, time.monotonic())
 
-        bus.subscribe(keys.sync_task(CEN), SyncArrival, on_arrival, loop=loop)
+        bus.subscribe(keys.sync_task(CEN), SyncArrival, on_arrival)
         print("ready", flush=True)
+        await loop.run_in_executor(None, sys.stdin.readline)  # "dump"
+        print("monitor " + json.dumps(timing), flush=True)
         await loop.run_in_executor(None, sys.stdin.read)  # until stdin closes
 
 
-def run_size(n: int, rounds: int, warmup: int, spread_ms: float) -> dict[str, list[float]]:
+@dataclass(frozen=True)
+class Round:
+    """One barrier round, in ms after the last arrival's put (one clock for every process)."""
+
+    last_release: float  # the figure: the last agent's release on its event loop
+    first_heard: float  # the first other agent saw the release on Zenoh's thread
+    last_heard: float  # the last one did
+    loop_hop: float  # median over agents: Zenoh's thread -> the agent's event loop
+    monitor_heard: float | None = None  # central: the monitor saw the last arrival
+    monitor_put: float | None = None  # central: its release put took this long
+
+
+def summarise(rows: list[tuple], monitor_timing: dict[int, tuple[float, float]], n: int, warmup: int,
+              rounds: int) -> dict[str, list[Round]]:
+    out: dict[str, list[Round]] = {DEC: [], CEN: []}
+    for mode in (DEC, CEN):
+        for r in range(warmup, rounds):
+            pts = [(a, b, k) for m, rr, a, b, k in rows if m == mode and rr == r]
+            if len(pts) != n:
+                continue
+            last = max(a for a, _, _ in pts)
+            others = [(a, b, k) for a, b, k in pts if a != last] or pts
+            heard = sorted(k for _, _, k in others)
+            mon = monitor_timing.get(r) if mode == CEN else None
+            out[mode].append(Round(
+                last_release=(max(b for _, b, _ in pts) - last) * 1e3,
+                first_heard=(heard[0] - last) * 1e3,
+                last_heard=(heard[-1] - last) * 1e3,
+                loop_hop=statistics.median(b - k for _, b, k in others) * 1e3,
+                monitor_heard=None if mon is None else (mon[0] - last) * 1e3,
+                monitor_put=None if mon is None else (mon[1] - mon[0]) * 1e3,
+            ))
+    return out
+
+
+def run_size(n: int, rounds: int, warmup: int, spread_ms: float) -> dict[str, list[Round]]:
     port = free_port()
     hub = Bus(BusConfig.for_test(port))
     conf = config_json(BusConfig.for_test(None, [port]))
@@ -131,17 +203,18 @@ def run_size(n: int, rounds: int, warmup: int, spread_ms: float) -> dict[str, li
         rows = []
         for c in children[1:]:
             rows += json.loads(c.expect("result ", 60 + rounds * 5)[len("result "):])
+        mon.send("dump")
+        timing = {int(k): tuple(v) for k, v in json.loads(mon.expect("monitor ", 30)[len("monitor "):]).items()}
     finally:
         for c in children:
             c.stop()
         hub.close()
-    lat: dict[str, list[float]] = {DEC: [], CEN: []}
-    for mode in (DEC, CEN):
-        for r in range(warmup, rounds):
-            pts = [(a, b) for m, rr, a, b in rows if m == mode and rr == r]
-            if len(pts) == n:
-                lat[mode].append((max(b for _, b in pts) - max(a for a, _ in pts)) * 1000.0)
-    return lat
+    return summarise(rows, timing, n, warmup, rounds)
+
+
+def median_of(rs: list[Round], name: str) -> float | None:
+    xs = [getattr(r, name) for r in rs if getattr(r, name) is not None]
+    return round(statistics.median(xs), 3) if xs else None
 
 
 def main() -> int:
@@ -164,20 +237,32 @@ def main() -> int:
         asyncio.run(monitor(args.n, BusConfig(**json.loads(args.config))))
         return 0
 
-    figures: dict[str, float] = {}
-    print(f"{'N':>3} {'barrier':<15} {'rounds':>6} {'median ms':>10} {'p90 ms':>8} {'max ms':>8}")
+    figures: dict[str, float | None] = {"load_avg_1m_start": round(os.getloadavg()[0], 2)}
+    stages = ("first_heard", "last_heard", "loop_hop", "monitor_heard", "monitor_put")
+    print(f"{'N':>3} {'barrier':<14} {'rounds':>6} {'median':>7} {'p90':>7} {'max':>7} | {'heard 1st':>9} "
+          f"{'heard last':>10} {'loop hop':>8} {'mon heard':>9} {'mon put':>7}   (ms after the last arrival's put)")
     for n in (int(s) for s in args.sizes.split(",")):
-        lat = run_size(n, args.rounds, args.warmup, args.spread_ms)
+        by_mode = run_size(n, args.rounds, args.warmup, args.spread_ms)
         for mode, label in ((DEC, "decentralised"), (CEN, "central")):
-            xs = sorted(lat[mode])
+            rs = by_mode[mode]
+            xs = sorted(r.last_release for r in rs)
             med = statistics.median(xs)
             p90 = xs[min(len(xs) - 1, int(0.9 * len(xs)))]
-            print(f"{n:>3} {label:<15} {len(xs):>6} {med:>10.2f} {p90:>8.2f} {xs[-1]:>8.2f}")
             key = "sync" if mode == DEC else "central"
+            parts = {s: median_of(rs, s) for s in stages}
+            cells = " ".join(f"{'-' if parts[s] is None else f'{parts[s]:.2f}':>{w}}"
+                             for s, w in zip(stages, (9, 10, 8, 9, 7)))
+            print(f"{n:>3} {label:<14} {len(xs):>6} {med:>7.2f} {p90:>7.2f} {xs[-1]:>7.2f} | {cells}")
             figures[f"{key}_ms_median_n{n}"] = round(med, 3)
             figures[f"{key}_ms_p90_n{n}"] = round(p90, 3)
+            for s in stages:
+                if parts[s] is not None:
+                    figures[f"{key}_{s}_ms_n{n}"] = parts[s]
         figures[f"sync_to_central_ratio_n{n}"] = round(figures[f"sync_ms_median_n{n}"] / figures[f"central_ms_median_n{n}"], 3)
-    print("time from the last arrival to the last release; the two barriers interleaved round by round in the same processes")
+    figures["load_avg_1m_end"] = round(os.getloadavg()[0], 2)
+    print("time from the last arrival to the last release; the two barriers interleaved round by round in the same "
+          f"processes; load average {figures['load_avg_1m_start']} at the start, {figures['load_avg_1m_end']} at the end "
+          f"({os.cpu_count()} cores)")
     print(json.dumps(figures))
     return 0
 

@@ -137,7 +137,10 @@ class StepBarrier:
         me.incarnation, me.seen_alive, me.alive = incarnation, True, True
         self.current = 0  # the step this agent is in (next barrier it will arrive at)
         self.failure: StepAborted | None = None
-        self._changed: asyncio.Event | None = None
+        # The waiter's wake-up: a future per wait, resolved on the loop. Cheaper than an
+        # asyncio.Event awaited through wait_for (that wraps the wait in a task: two more loop
+        # iterations per wake-up), and with N agents every agent is woken once per barrier.
+        self._wakeup: asyncio.Future[None] | None = None
         self._aborted: asyncio.Event | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._handles: list[Handle] = []
@@ -155,7 +158,6 @@ class StepBarrier:
 
     async def start(self) -> "StepBarrier":
         self._loop = asyncio.get_running_loop()
-        self._changed = asyncio.Event()
         self._aborted = asyncio.Event()
         self._started_at = time.monotonic()
         self._handles.append(self.bus.subscribe(keys.sync_task(self.task_id), SyncArrival, self._on_arrival))
@@ -188,12 +190,19 @@ class StepBarrier:
     # ---- what others tell us ----------------------------------------------------------------
 
     def _wake(self) -> None:
-        if self._changed is None or self._loop is None:
+        """Wake the waiter (from any thread)."""
+        if self._loop is None:
             return
         try:
-            self._loop.call_soon_threadsafe(self._changed.set)
+            self._loop.call_soon_threadsafe(self._resolve_wakeup)
         except RuntimeError:  # the loop is closed: nobody waits any more
             pass
+
+    def _resolve_wakeup(self) -> None:
+        """Wake the waiter (on the loop)."""
+        fut = self._wakeup
+        if fut is not None and not fut.done():
+            fut.set_result(None)
 
     def _on_arrival(self, key: str, msg: SyncArrival) -> None:
         with self._lock:
@@ -306,7 +315,7 @@ class StepBarrier:
             for r in replies:
                 self._record(r.msg)
             if self._waiting == step and not self.missing(step):
-                self._changed.set()
+                self._resolve_wakeup()
 
     # ---- the barrier ----------------------------------------------------------------------
 
@@ -337,7 +346,8 @@ class StepBarrier:
         Raises :class:`StepAborted` (policy abort, a member died) or :class:`CouavTimeout`
         naming the members still missing after ``timeout`` seconds.
         """
-        if self._changed is None:
+        loop = self._loop
+        if loop is None:
             raise CouavError("StepBarrier.start() was not called")
         if step != self.current:
             raise ValidationError(f"arrived at step {step} but this agent is in step {self.current}", "step")
@@ -351,6 +361,9 @@ class StepBarrier:
         deadline = None if timeout is None else arrived_at + timeout
         next_query = arrived_at + self.resync_s
         while True:
+            # The wake-up is armed before the state is checked: a wake-up that runs after the
+            # check resolves this future, one that ran before it is seen by the check.
+            wakeup = self._wakeup = loop.create_future()
             self.check()
             with self._lock:
                 done = not self.missing(step)
@@ -366,11 +379,11 @@ class StepBarrier:
                 next_query = now + self.resync_s
                 asyncio.ensure_future(self._catch_up(step))
             wake_at = min(next_query, deadline) if deadline is not None else next_query
-            self._changed.clear()  # a wake-up scheduled since the check runs after this: none is lost
+            timer = loop.call_later(max(0.0, wake_at - time.monotonic()), self._resolve_wakeup)
             try:
-                await asyncio.wait_for(self._changed.wait(), max(0.0, wake_at - time.monotonic()))
-            except asyncio.TimeoutError:
-                pass
+                await wakeup
+            finally:
+                timer.cancel()
 
     def finish(self) -> None:
         """Announce that this agent completed its whole task (its later exit is not a death)."""
