@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from couav.demo import analysis, report
-from couav.energy.predict import predict_plan
+from couav.energy.predict import predict_plan, routes_from_task
 from couav.errors import CouavError, Problem, ValidationError
 from couav.geo import GeoPoint, LocalFrame
 from couav.plan import base as planner
@@ -41,7 +41,7 @@ from couav.plan.problem import random_points
 from couav.records import read_record
 from couav.supervise import Supervisor
 from couav.swarm.fleet import Fleet
-from couav.swarm.plan_task import prediction_routes, task_from_steps
+from couav.swarm.plan_task import task_from_steps
 from couav.swarm.run import run_task
 from couav.swarm.task import Geofence
 from couav.transport import keys
@@ -240,15 +240,15 @@ async def _fly(opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor) -> 
         steps = flight_steps(problem, plan.routes)
         _say(f"planned {opts.points} targets in {time.monotonic() - t0:.1f} s: longest route "
              f"{plan.longest_route_m:.0f} m (proved lower bound {plan.lower_bound_m:.0f} m), verified: {plan.verified}, "
-             f"{len(steps.sync_points) - 1} synchronised steps")
+             f"{len(steps.waypoints[0]) - 1} waypoints per UAV, a barrier at each")
 
         lo = np.minimum(points.min(axis=0), starts.min(axis=0)) - 15.0
         hi = np.maximum(points.max(axis=0), starts.max(axis=0)) + 15.0
         fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
         task = task_from_steps(steps, ids, opts.home, alt_m=opts.alt, layer_m=opts.layer, name=f"search-{opts.seed}",
-                               geofence=Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0))
+                               sync_every_waypoint=True, geofence=Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0))
 
-        feas = predict_plan(prediction_routes(task, opts.vehicle_type, opts.speed), reserve=opts.reserve_pct / 100)
+        feas = predict_plan(routes_from_task(task, opts.vehicle_type), reserve=opts.reserve_pct / 100)
         for v in feas.uavs:
             _say(f"  {v.uav_id}: {v.energy_j / 1000:.1f} ± {v.energy_sigma_j / 1000:.1f} kJ predicted, "
                  f"{v.battery_left_pct:.0f} % left at landing: {'ok' if v.feasible else 'NOT FEASIBLE: ' + v.reason}")

@@ -276,7 +276,9 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
     """Routes from a validated swarm task (``couav.swarm.task.Task``; read by attribute, not imported:
     ``energy`` does not depend on ``swarm``). Takeoff sets the height, goto/goby add waypoints (local
     north/east, or lat/lon through the task's origin), hold adds to the last waypoint's hold, rtl
-    returns to the start; the route ends with a landing. ``goby`` moves from where the UAV is."""
+    returns to the start; the route ends with a landing. ``goby`` moves from where the UAV is.
+    Every leg keeps its own speed, and the vehicle stops at every waypoint: an agent flies each
+    action on its own, so the autopilot brakes at every target."""
     from couav.geo import GeoPoint, LocalFrame
 
     frame = LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt)) if task.origin else None
@@ -290,6 +292,7 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
                 alt = float(a.alt)
                 wps.append([start[0], start[1], alt])
                 holds.append(float(a.hold_s or 0.0))
+                speeds.append(None)
             elif a.kind in ("goto", "goby"):
                 if a.alt is not None:
                     alt = float(a.alt)
@@ -306,17 +309,19 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
                     continue
                 wps.append([e, n, alt])
                 holds.append(float(a.hold_s or 0.0))
-                if a.speed:
-                    speeds.append(float(a.speed))
+                speeds.append(float(a.speed) if a.speed else None)
             elif a.kind == "hold" and holds:
                 holds[-1] += float(a.hold_s or 0.0)
             elif a.kind == "rtl":
                 wps.append([start[0], start[1], alt])
                 holds.append(0.0)
+                speeds.append(float(a.speed) if a.speed else None)
         if not wps:
             problems.append(Problem("actions", f"{uav}: no waypoint to fly"))
             continue
-        out.append(UAVRoute(uav, vehicle_type, wps, max(speeds) if speeds else None, holds, 0.0, start))
+        given = [v for v in speeds if v is not None]
+        out.append(UAVRoute(uav, vehicle_type, wps, max(given) if given else None, holds, 0.0, start,
+                            speeds=speeds, stop_at_waypoints=True))
     if problems:
         raise ValidationError(problems)
     return out

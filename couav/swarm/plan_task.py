@@ -14,7 +14,6 @@ from typing import Sequence
 
 import numpy as np
 
-from couav.energy.predict import UAVRoute
 from couav.errors import ValidationError
 from couav.geo import GeoPoint
 from couav.plan.handoff import FlightSteps
@@ -26,12 +25,19 @@ MIN_SPEED = 0.2  # m/s: below this an autopilot's speed setpoint means little; s
 
 def task_from_steps(steps: FlightSteps, uav_ids: Sequence[str], origin: GeoPoint, *, alt_m: float = 10.0,
                     layer_m: float = 2.0, name: str = "search", policy: str = "abort",
-                    geofence: Geofence | None = None, return_home: bool = True) -> Task:
-    """One takeoff, the plan's waypoints (a step per sync window), then home and land."""
+                    geofence: Geofence | None = None, return_home: bool = True,
+                    sync_every_waypoint: bool = False) -> Task:
+    """One takeoff, the plan's waypoints (a step per sync window), then home and land.
+
+    ``sync_every_waypoint``: a barrier at every waypoint, not only where connectivity needs one.
+    Right when the UAVs stop at every waypoint anyway (an agent flies each goto on its own):
+    the stops cost each UAV a different time, so without a barrier the fleet drifts from the
+    planned relative motion within a window; with one, every leg is flown as planned.
+    """
     m = len(steps.waypoints)
     if len(uav_ids) != m:
         raise ValidationError(f"the plan has {m} routes but {len(uav_ids)} UAV ids were given", "uav_ids")
-    sync_at = set(steps.sync_points[1:])
+    sync_at = set(range(1, len(steps.waypoints[0]))) if sync_every_waypoint else set(steps.sync_points[1:])
     actions: list[Action] = []
     for j, uav in enumerate(uav_ids):
         wp = steps.waypoints[j]
@@ -60,26 +66,3 @@ def task_from_steps(steps: FlightSteps, uav_ids: Sequence[str], origin: GeoPoint
                                           for j, u in enumerate(uav_ids)})
     return validate_task(task)
 
-
-def prediction_routes(task: Task, vehicle_type: str, default_speed: float) -> list[UAVRoute]:
-    """What each UAV of ``task`` will fly, for ``couav.energy.predict``: the goto targets relative to
-    its start, the speed of every leg, and a stop at every waypoint (an agent flies each goto on
-    its own, so the vehicle brakes at every target)."""
-    routes = []
-    for uav in task.uavs:
-        if uav not in task.start:
-            raise ValidationError(f"the task gives no start for {uav}: the energy check needs one", f"start.{uav}")
-        se, sn = task.start[uav]
-        alt = 0.0
-        wps, speeds = [], []
-        for a in task.actions_of(uav):
-            if a.kind == "takeoff":
-                alt = a.alt
-            elif a.kind == "goto":
-                if a.east is None or a.north is None:
-                    raise ValidationError(f"{a.path}: the energy check needs north/east targets", a.path)
-                alt = a.alt if a.alt is not None else alt
-                wps.append([a.east - se, a.north - sn, alt])
-                speeds.append(a.speed or default_speed)
-        routes.append(UAVRoute(uav, vehicle_type, wps, speed_mps=default_speed, speeds=speeds, stop_at_waypoints=True))
-    return routes
