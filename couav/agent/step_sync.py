@@ -153,6 +153,7 @@ class StepBarrier:
         # sees N arrivals per step, and a loop wake-up per arrival costs more than the count.
         self._lock = threading.RLock()
         self.lost: dict[str, MemberLost] = {}
+        self._unreported: list[MemberLost] = []  # losses not yet passed to on_member_lost
 
     # ---- lifecycle ------------------------------------------------------------------------
 
@@ -280,17 +281,26 @@ class StepBarrier:
                 except RuntimeError:
                     pass
         if self.on_member_lost is not None and self._loop is not None:
+            self._unreported.append(m.lost)
             try:
-                self._loop.call_soon_threadsafe(self._notify_lost, m.lost)
+                self._loop.call_soon_threadsafe(self._report_lost)
             except RuntimeError:
                 pass
         self._wake()
 
-    def _notify_lost(self, lost: MemberLost) -> None:
-        try:
-            self.on_member_lost(lost)  # type: ignore[misc]
-        except Exception:  # a callback's bug must not break the barrier
-            log.exception("on_member_lost callback failed")
+    def _report_lost(self) -> None:
+        """Pass the losses not yet reported to ``on_member_lost`` (on the loop).
+
+        Also called before a release or an abort is returned: a release that relied on a
+        loss (policy continue) comes after the loss's report, whichever was scheduled first.
+        """
+        with self._lock:
+            todo, self._unreported = self._unreported, []
+        for lost in todo:
+            try:
+                self.on_member_lost(lost)  # type: ignore[misc]
+            except Exception:  # a callback's bug must not break the barrier
+                log.exception("on_member_lost callback failed")
 
     # ---- queries: catch up on arrivals that were published before we listened -----------------
 
@@ -364,14 +374,19 @@ class StepBarrier:
             # The wake-up is armed before the state is checked: a wake-up that runs after the
             # check resolves this future, one that ran before it is seen by the check.
             wakeup = self._wakeup = loop.create_future()
-            self.check()
+            if self.failure is not None:
+                self._report_lost()
+                raise self.failure
             with self._lock:
                 done = not self.missing(step)
                 if done:
                     self.current = step + 1
                     self._waiting = None
                     now = time.monotonic()
-                    return Release(step, arrived_at, now, self.required(), tuple(self.lost), self._known_at or now)
+                    release = Release(step, arrived_at, now, self.required(), tuple(self.lost), self._known_at or now)
+            if done:
+                self._report_lost()
+                return release
             now = time.monotonic()
             if deadline is not None and now >= deadline:
                 raise CouavTimeout(f"task {self.task_id} step {step}: still waiting for {', '.join(self.missing(step))} after {timeout:g} s")
