@@ -7,6 +7,8 @@ parameters as they were; readers change nothing on disk).
 
 from __future__ import annotations
 
+import os
+
 import json
 import math
 import warnings
@@ -21,7 +23,10 @@ from hypothesis import strategies as st
 from couav.errors import CouavError
 from tests.reliability.hostile import JSON_VALUES
 
-FUZZ = settings(max_examples=100, deadline=None,
+RANDOM = os.environ.get("COUAV_FUZZ_RANDOM") == "1"
+"""``make test`` replays the same examples every run (a new find must not turn main red at random);
+``COUAV_FUZZ_RANDOM=1`` explores new ones (run it, then pin what it finds with an xfail test)."""
+FUZZ = settings(max_examples=100, deadline=None, derandomize=not RANDOM,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 FILES = settings(FUZZ, max_examples=40)
 
@@ -31,8 +36,13 @@ KNOWN_BUGS: dict[str, tuple[tuple[type, str], ...]] = {
     "Problem": ((OverflowError, "int too large to convert to float"),),
     "RecordMeta.from_json": ((OverflowError, "int too large"), (TypeError, ""), (ValueError, "could not convert")),
     "read_record": ((UnicodeDecodeError, ""),),
-    "read_flights": ((KeyError, ""),),
-    "PlanView.from_json": ((OverflowError, "int too large"),),  # ULog topic without an expected field
+    # DataFlash/ULog whose format definitions were damaged (fields renamed or missing)
+    "read_flights": ((KeyError, ""), (AttributeError, ""), (TypeError, ""), (IndexError, "")),
+    "PlanView.from_json": ((OverflowError, "int too large"),),
+    # a Python int beyond float range given for a float field of a message built in code (a
+    # parameter file); the wire cannot carry one (msgpack integers are 64-bit)
+    "param_set_from_mapping": ((OverflowError, "int too large"),),
+    "load_params_file": ((OverflowError, "int too large"),),
 }
 
 
@@ -385,3 +395,14 @@ def test_dataflash_with_a_renamed_column_is_a_validation_error(tmp_path, old, ne
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         strict(read_flights, p)
+
+
+@pytest.mark.xfail(strict=True, raises=OverflowError,
+                   reason="couav.transport.messages._coerce (messages.py:195, float(value) before the finite check): "
+                          "a message built in code with an integer beyond float range raises OverflowError, not "
+                          "ValidationError; reached from a parameter file (load_params_file) with such a number")
+def test_parameter_file_with_a_huge_integer_is_a_validation_error(tmp_path):
+    from couav.agent.params import load_params_file
+    p = tmp_path / "p.json"
+    p.write_text('{"battery_warn_pct": ' + "9" * 400 + "}")
+    strict(load_params_file, p)

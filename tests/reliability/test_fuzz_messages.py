@@ -3,6 +3,8 @@ never another exception. A decoded message is valid: it encodes again and decode
 
 from __future__ import annotations
 
+import os
+
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -13,7 +15,10 @@ from tests.reliability.hostile import WIRE_VALUES, field_swapped, mutated, valid
 
 KINDS = sorted(m.REGISTRY)
 EXAMPLES = valid_examples()
-FUZZ = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+RANDOM = os.environ.get("COUAV_FUZZ_RANDOM") == "1"
+"""``make test`` replays the same examples every run (a new find must not turn main red at random);
+``COUAV_FUZZ_RANDOM=1`` explores new ones (run it, then pin what it finds with an xfail test)."""
+FUZZ = settings(max_examples=120, deadline=None, derandomize=not RANDOM, suppress_health_check=[HealthCheck.too_slow])
 EACH_KIND = settings(FUZZ, max_examples=40)  # every registered kind, fewer examples each
 
 
