@@ -4,7 +4,7 @@ The fleet is stepped together by couav's flight model (``couav.energy.model.fly`
 as a MAVLink vehicle's); this module adds the world: seeded gusts and a GPS. Each flight comes back
 as two flight records sampled at the GPS fixes:
 
-- ``measured``: ``x, y, z, vx, vy, vz`` are the GPS's (what MAVLink reports, what a field log
+- ``measured``: ``x, y, z, vx, vy, vz`` are the raw GPS fixes (GPS_RAW_INT, what a field log
   holds), with the battery, mode, commanded target and speed; metadata ``extra.position = "gps"``.
 - ``truth``: the same rows with the true position and velocity, plus ``airspeed`` and the true
   wind (``wind_x, wind_y``); metadata ``extra.position = "true"``.
@@ -12,6 +12,11 @@ as two flight records sampled at the GPS fixes:
 :meth:`SimFlight.write` puts them in ``DIR/NAME.csv`` and ``DIR/NAME.truth.csv`` (each with its JSON).
 Every random element comes from the flight's seed: the same seed gives the same flight, whatever
 other flights are flown beside it.
+
+The vehicles fly their navigation estimate (``sim.sensors.NavEstimator``), as the MAVLink mode's
+do: the estimate's error does not depend on the flight, so its whole series is drawn first and the
+flight model's controllers fly ``true + error`` to their targets. ``SimFlight.estimate`` holds it
+at each row (what GLOBAL_POSITION_INT would have reported).
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from couav.energy.model.fly import PHASE_NAMES, FleetTrajectory, fly
 from couav.geo import GeoPoint
 from couav.records import Battery, Commanded, FlightRecord, RecordMeta, write_record
 from couav.errors import Problem, ValidationError
-from sim.sensors import Gps, GpsSpec
+from sim.sensors import EstimateSpec, Gps, GpsSpec, NavEstimator
 from sim.wind import WindField, WindSpec
 from sim.world import DEFAULT_HOME
 
@@ -45,6 +50,7 @@ class FlightSpec:
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     wind: WindSpec = field(default_factory=WindSpec)
     gps: GpsSpec = field(default_factory=GpsSpec)
+    estimate: EstimateSpec = field(default_factory=EstimateSpec)
     overrides: dict = field(default_factory=dict)  # dotted vehicle-type fields: {"rotor.drag_area_m2": 0.06}
     seed: int | None = None                     # default: from simulate()'s seed and the flight's index
 
@@ -57,6 +63,7 @@ class SimFlight:
     energy_j: float                             # drawn from the battery, whole record
     flight_time_s: float                        # take-off to touch-down (or to the end of the record)
     seed: int
+    estimate: np.ndarray | None = None          # (T, 3) the navigation estimate at each row, ENU m
 
     @property
     def name(self) -> str:
@@ -96,7 +103,7 @@ def _check(flights: list, dt: float, max_time_s: float) -> None:
         if not isinstance(f, FlightSpec):
             problems.append(Problem(f"flights[{k}]", f"must be a FlightSpec, got {type(f).__name__}"))
             continue
-        for name, cls in (("mission", Mission), ("wind", WindSpec), ("gps", GpsSpec)):
+        for name, cls in (("mission", Mission), ("wind", WindSpec), ("gps", GpsSpec), ("estimate", EstimateSpec)):
             if not isinstance(getattr(f, name), cls):
                 problems.append(Problem(f"flights[{k}].{name}", f"must be a {cls.__name__}, "
                                                                 f"got {type(getattr(f, name)).__name__}"))
@@ -132,19 +139,38 @@ def simulate(flights: Sequence[FlightSpec], seed: int = 0, dt: float = 0.1, max_
         vt = load_vehicle_type(f.vehicle)
         types.append(vt.with_overrides(f.overrides) if f.overrides else vt)
     steps = int(np.ceil(max_time_s / dt))
-    worlds = [np.random.SeedSequence(s).spawn(2) for s in seeds]
+    worlds = [np.random.SeedSequence(s).spawn(3) for s in seeds]  # wind, GPS, estimate: as SimulatedUAV's
     calm = all(f.wind.gust_std_mps == 0 for f in flights)
     if calm:
         wind = np.stack([f.wind.steady_enu for f in flights])
     else:
         wind = np.concatenate([WindField(f.wind, 1, w[0]).series(dt, steps) for f, w in zip(flights, worlds)], axis=1)
+    # The GPS and the estimate at every fix the flight can have (fix j at j * every steps), drawn first:
+    # their errors do not depend on where the vehicles fly. Step k flies the estimate of fix (k - 1) // every.
+    fix_t = np.arange(steps // every + 1) * (every * dt)
+    gps_err, vel_err, est_err = [], [], []
+    for f, w in zip(flights, worlds):
+        ge, ve = Gps(f.gps, 1, w[1]).error_series(fix_t)
+        gps_err.append(ge)
+        vel_err.append(ve)
+        est_err.append(NavEstimator(f.estimate, 1, w[2]).series(fix_t, ge))
+    gps_err, vel_err, est_err = (np.concatenate(a, axis=1) for a in (gps_err, vel_err, est_err))
     traj = fly(types, [f.mission for f in flights], dt=dt, payload_kg=[f.payload_kg for f in flights],
                air_density=[f.air_density for f in flights], soc=[f.soc for f in flights],
-               start=[f.start for f in flights], wind=wind, max_time_s=max_time_s, record_every=every)
+               start=[f.start for f in flights], wind=wind, max_time_s=max_time_s, record_every=every,
+               estimate_error=np.repeat(est_err, every, axis=0)[:steps])
+    # Rows are at the fixes, and the last one may be where the flight ended between two fixes: there the
+    # GPS still shows its last fix (the row before), while the estimate moves on with the vehicle.
+    phase = traj.t / (every * dt)
+    fix_of_row = np.minimum(np.floor(phase + 1e-6).astype(int), len(fix_t) - 1)
+    mpos_all = traj.position + gps_err[fix_of_row]
+    mvel_all = traj.velocity + vel_err[fix_of_row]
+    est_all = traj.position + est_err[fix_of_row]
+    stale = np.flatnonzero(np.abs(phase - np.round(phase)) > 1e-6)
+    stale = stale[stale > 0]
+    mpos_all[stale], mvel_all[stale] = mpos_all[stale - 1], mvel_all[stale - 1]
     out = []
     for i, (f, vt, s, w) in enumerate(zip(flights, types, seeds, worlds)):
-        gps = Gps(f.gps, 1, w[1])
-        mpos, mvel = gps.series(traj.t, traj.position[:, i:i + 1], traj.velocity[:, i:i + 1])
         name = f.uav_id or f"uav{i + 1}"
         m = f.mission
         meta = dict(uav_id=name, uav_type=vt.name, source="sim", mass_kg=vt.mass_kg, payload_kg=f.payload_kg,
@@ -152,15 +178,16 @@ def simulate(flights: Sequence[FlightSpec], seed: int = 0, dt: float = 0.1, max_
                     commanded=Commanded(m.speed_mps if m.speed_mps is not None else vt.limits.speed_h_mps,
                                         [list(map(float, p)) for p in m.waypoints], m.hold_s))
         common = {"seed": s, "air_density": f.air_density, "wind": asdict(f.wind), "gps": asdict(f.gps),
-                  "overrides": dict(f.overrides), "dt": dt, "pair": name}
-        measured = FlightRecord(_columns(traj, i, mpos[:, 0], mvel[:, 0]),
+                  "estimate": asdict(f.estimate), "overrides": dict(f.overrides), "dt": dt, "pair": name}
+        measured = FlightRecord(_columns(traj, i, mpos_all[:, i], mvel_all[:, i]),
                                 RecordMeta(**meta, notes="couav offline simulation: GPS-measured position",
                                            extra={**common, "position": "gps"}), name)
         tcols = _columns(traj, i, traj.position[:, i], traj.velocity[:, i])
         tcols.update(airspeed=traj.airspeed()[:, i], wind_x=traj.wind[:, i, 0], wind_y=traj.wind[:, i, 1])
         truth = FlightRecord(tcols, RecordMeta(**meta, notes="couav offline simulation: true position",
                                                extra={**common, "position": "true"}), f"{name}.truth")
-        out.append(SimFlight(measured, truth, traj.events[i], float(traj.energy_j[i]), _flight_time(traj, i), s))
+        out.append(SimFlight(measured, truth, traj.events[i], float(traj.energy_j[i]), _flight_time(traj, i), s,
+                             est_all[:, i].copy()))
     return out
 
 

@@ -1,8 +1,11 @@
-"""A simulated UAV: couav's flight model flown in a world with wind and a GPS.
+"""A simulated UAV: couav's flight model flown in a world with wind, a GPS and a navigation estimate.
 
 ``SimulatedUAV`` is what a MAVLink vehicle wraps: ``step(dt)`` advances the true state (wind ->
-model -> mission sequencer -> GPS); the true state and the measured one are both exposed, and a
-flight-record row of either can be taken at any time.
+model -> mission sequencer -> GPS -> estimate). Like a real autopilot, the vehicle flies its
+*estimate* (``estimated_position``: true position + the GPS's slow bias + smoothed noise, baro
+height): the estimate converges on a target and the true position is off by the estimate's error.
+The true, the estimated and the raw GPS position are all exposed, and a flight-record row of the
+measured (GPS) or true state can be taken at any time.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from couav.energy.model import Mission, Multirotor, Navigator, NavEvent, Vehicle
 from couav.energy.model.fly import PHASE_NAMES
 from couav.geo import GeoPoint, LocalFrame
 from couav.records import Battery, RecordMeta
-from sim.sensors import Gps, GpsSpec
+from sim.sensors import EstimateSpec, Gps, GpsSpec, NavEstimator
 from sim.wind import WindField, WindSpec
 
 DEFAULT_HOME = GeoPoint(31.887, 118.814, 10.0)  # the field logs' site, Southeast University, Nanjing
@@ -35,6 +38,7 @@ class UAVConfig:
     soc: float = 1.0
     wind: WindSpec = field(default_factory=WindSpec)
     gps: GpsSpec = field(default_factory=GpsSpec)
+    estimate: EstimateSpec = field(default_factory=EstimateSpec)
     seed: int = 0
     overrides: dict = field(default_factory=dict)            # dotted vehicle-type fields, e.g. {"mass_kg": 1.6}
 
@@ -51,13 +55,15 @@ class SimulatedUAV:
         self.model = Multirotor(vt, config.payload_kg, config.position, config.air_density, config.soc,
                                 armed=False)
         self.navigator = Navigator(self.model)
-        seeds = np.random.SeedSequence(config.seed).spawn(2)
+        seeds = np.random.SeedSequence(config.seed).spawn(3)  # spawn(2) had the same first two
         self.wind = WindField(config.wind, 1, seeds[0])
         self.gps = Gps(config.gps, 1, seeds[1])
+        self.estimator = NavEstimator(config.estimate, 1, seeds[2])
+        self.gps_failed = False   # a lost GPS (fault injection): the estimate holds its horizontal error
         self.frame = LocalFrame(config.home)
         self.home_enu = np.array(config.position, float)
         self.time_s = 0.0
-        self.gps.update(0.0, self.model.fleet.position, self.model.fleet.velocity)
+        self._sense()
 
     # --- world ----------------------------------------------------------------
     def step(self, dt: float) -> list[NavEvent]:
@@ -66,8 +72,16 @@ class SimulatedUAV:
         self.model.step(dt, w[0])
         events = self.navigator.step(dt)
         self.time_s = self.model.time_s
-        self.gps.update(self.time_s, self.model.fleet.position, self.model.fleet.velocity)
+        self._sense()
         return events
+
+    def _sense(self) -> None:
+        """GPS fix when due; the estimate takes it and the controller flies the new estimate from the next step."""
+        f = self.model.fleet
+        due = self.gps.update(self.time_s, f.position, f.velocity)
+        if due.any():
+            self.estimator.update(self.time_s, due, self.gps.error, not self.gps_failed)
+            f.estimate_error[self.model.index] = self.estimator.error[0]
 
     def start_mission(self, mission: Mission, item: int = 0) -> None:
         self.navigator.start(mission, item)
@@ -82,8 +96,18 @@ class SimulatedUAV:
         return self.model.velocity
 
     @property
+    def estimated_position(self) -> np.ndarray:
+        """Where the vehicle believes it is, ENU m: what it flies and reports (GLOBAL_POSITION_INT)."""
+        return self.model.estimate
+
+    @property
+    def estimate_error(self) -> np.ndarray:
+        """Estimate minus true position, ENU m (held between GPS fixes)."""
+        return self.estimator.error[0].copy()
+
+    @property
     def measured_position(self) -> np.ndarray:
-        """The last GPS fix, ENU m (what MAVLink reports)."""
+        """The last raw GPS fix, ENU m (GPS_RAW_INT; the measured flight record)."""
         return self.gps.position[0].copy()
 
     @property

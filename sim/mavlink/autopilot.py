@@ -529,7 +529,7 @@ class Autopilot:
         self.mode = FlightMode.HOLD
         p = self.pos
         t = p.copy() if target is None else np.where(np.isfinite(target), target, p)
-        self._set_task(Chain([Goto(t, 0.5), Wait(None)]))
+        self._set_task(Chain([Goto(t, 0.5), Wait(None, at=t)]))  # PX4 loiters AT the reposition point
         return ACCEPTED, ""
 
     def change_speed(self, kind: int, speed: float) -> Result:

@@ -1,21 +1,15 @@
 """The body a MAVLink vehicle flies: ``sim.world.SimulatedUAV`` seen through :class:`Airframe`.
 
-Two things a real PX4 has that the world does not, added here:
-
-* an *estimate*: PX4 reports (and flies) its EKF estimate, not raw GPS. Here the estimate is
-  the true position plus a low-passed GPS error (time constant ``EST_TAU_S``): the GPS's slow
-  bias stays, its white noise is smoothed away, as an EKF fusing IMU and baro would.
-* a barometer: PX4 takes altitude from the barometer, not GPS, so the estimate's vertical error
-  is a slow Gauss-Markov drift (``BARO_STD_M``, ``BARO_TAU_S``, seeded), not the GPS's metres.
-* flying the estimate: a go-to target is an estimated position, so the body is steered to
-  ``target - estimate_error``. The reported position therefore converges on the target and the
-  true track carries the GPS error, as with a real vehicle.
+PX4 reports and flies its EKF estimate, not raw GPS; the world models that estimate
+(``sim.sensors.NavEstimator``: the GPS's slow bias kept, its white noise smoothed, baro height) and
+its flight model flies it, so a go-to target is an estimated position: the reported position
+converges on the target and the true track carries the estimate's error, as with a real vehicle.
+GPS_RAW_INT carries the raw fix (``GpsFix.raw``). The offline mode flies the same estimate.
 """
 
 from __future__ import annotations
 
 import math
-import random
 
 import numpy as np
 from pymavlink.dialects.v20 import common as C
@@ -24,11 +18,6 @@ from couav.energy.model import hover_power_w
 from sim.mavlink.airframe import GpsFix
 from sim.world import SimulatedUAV, UAVConfig
 from sim.wind import WindSpec
-
-EST_TAU_S = 1.0
-BARO_STD_M = 0.3
-BARO_TAU_S = 120.0
-RETARGET_M = 0.2  # re-steer a go-to when the estimate error has moved this much
 
 _MAV_TYPES = {3: C.MAV_TYPE_TRICOPTER, 4: C.MAV_TYPE_QUADROTOR, 6: C.MAV_TYPE_HEXAROTOR, 8: C.MAV_TYPE_OCTOROTOR}
 
@@ -46,8 +35,6 @@ class WorldAirframe:
 
     def __init__(self, uav: SimulatedUAV, seed: int = 0) -> None:
         self.uav = uav
-        self._baro_rng = random.Random(seed * 7 + 0xBA20)
-        self._baro = BARO_STD_M * self._baro_rng.gauss(0.0, 1.0)
         self._fix: GpsFix | None = None  # per-step caches: many messages read the same state
         self._attitude: tuple[float, float, float] | None = None
         self.model = uav.model
@@ -56,14 +43,9 @@ class WorldAirframe:
         self.mav_type = _MAV_TYPES.get(vt.rotor.rotors, C.MAV_TYPE_GENERIC)
         self.payload_kg = float(uav.config.payload_kg)
         self.hover_power_w = float(np.asarray(hover_power_w(vt.rotor, vt.mass_kg + self.payload_kg, uav.config.air_density)))
-        self._err = np.zeros(3)
-        self._have_err = False
-        self._goal: tuple[np.ndarray, float | None, float | None, float | None] | None = None
-        self._goal_err = np.zeros(3)
         self._gps_failed = False
         self._drain = 1.0
-        self._fix_t = -math.inf
-        self._update_err(1.0)
+        self._pending = None  # a command given while disarmed
 
     # --- what the autopilot reads ----------------------------------------------------
     position = property(lambda s: s.model.position)
@@ -86,7 +68,7 @@ class WorldAirframe:
 
     @property
     def estimate(self) -> np.ndarray:
-        return self.model.position + self._err
+        return self.uav.estimated_position
 
     def gps(self) -> GpsFix:
         if self._fix is None:
@@ -116,74 +98,41 @@ class WorldAirframe:
 
     def set_gps_failed(self, failed: bool) -> None:
         self._gps_failed = bool(failed)
+        self.uav.gps_failed = self._gps_failed  # the estimate holds its horizontal error meanwhile
         self._fix = None
 
-    # --- commands ----------------------------------------------------------------------
-    def goto(self, target, speed_h=None, speed_up=None, speed_down=None) -> None:
-        t = np.asarray(target, float)
-        self._goal = (t, speed_h, speed_up, speed_down)
-        self._goal_err = self._err.copy()
-        self._steer()
+    # --- commands (targets are estimated positions: the flight model flies the estimate) -----
+    def _command(self, fn, *args) -> None:
+        fn(*args)
+        # Given before the motors are on (takeoff right after arm): applied again once armed, since
+        # arming restarts the model at rest.
+        self._pending = None if self.model.armed else (fn, args)
 
-    def _steer(self) -> None:
-        t, h, up, down = self._goal
-        aim = t - self._goal_err
-        if t[2] > 0:
-            aim[2] = max(aim[2], 0.0)
-        self.model.goto(aim, h, up, down)
+    def goto(self, target, speed_h=None, speed_up=None, speed_down=None) -> None:
+        self._command(self.model.goto, np.asarray(target, float), speed_h, speed_up, speed_down)
 
     def hold(self) -> None:
-        """Brake and hold where braking ends, in the estimate's frame (as a go-to there)."""
-        stop = self.model.fleet.stopping_point(self.model.index)
-        self._goal = (stop + self._err, None, None, None)
-        self._goal_err = self._err.copy()
-        self._steer()
+        """Brake and hold where braking ends."""
+        self._command(self.model.hold)
 
     def land(self, speed: float | None = None) -> None:
-        """Descend where braking ends (estimate frame) until the ground stops the body."""
-        stop = self.model.fleet.stopping_point(self.model.index) + self._err
-        stop[2] = -1.0  # below the ground: keeps descending until it touches down
-        down = float(self.vehicle_type.limits.land_speed_mps) if speed is None else speed
-        self._goal = (stop, None, None, down)
-        self._goal_err = self._err.copy()
-        self._steer()
+        """Descend where braking ends until the ground stops the body."""
+        self._command(self.model.land, float(self.vehicle_type.limits.land_speed_mps) if speed is None else speed)
 
     def step(self, dt: float, armed: bool) -> None:
         m = self.model
-        if not armed:
-            self._goal = None  # motors off: no target (arming restarts at rest where it stands)
         if m.armed != armed:
-            m.armed = armed
+            m.armed = armed  # arming restarts at rest where the estimate is; disarming forgets the target
+            if armed and self._pending is not None:
+                fn, args = self._pending
+                fn(*args)
+            self._pending = None
         soc0 = m.battery.soc
         self.uav.step(dt)
         self._fix = self._attitude = None
         if self._drain != 1.0:
             used = soc0 - m.battery.soc
             self.set_soc(max(0.0, m.battery.soc - (self._drain - 1.0) * used))
-        self._update_err(dt)
-
-    def _update_err(self, dt: float) -> None:
-        """Baro drift every step; the horizontal error only when the GPS took a new fix (5 Hz)."""
-        decay = math.exp(-dt / BARO_TAU_S)
-        self._baro = self._baro * decay + BARO_STD_M * math.sqrt(1.0 - decay * decay) * self._baro_rng.gauss(0.0, 1.0)
-        self._err[2] = self._baro
-        fix_t = float(self.uav.gps.fix_time[0])
-        if fix_t == self._fix_t or self._gps_failed:
-            return
-        since = fix_t - self._fix_t if math.isfinite(self._fix_t) else math.inf
-        self._fix_t = fix_t
-        meas = self.uav.gps.position[0]
-        if not (math.isfinite(meas[0]) and math.isfinite(meas[1])):
-            return
-        true = self.model.fleet.position[self.model.index]
-        ex, ey = meas[0] - true[0], meas[1] - true[1]
-        k = 1.0 if not self._have_err else min(1.0, since / EST_TAU_S)
-        self._have_err = True
-        self._err[0] += (ex - self._err[0]) * k
-        self._err[1] += (ey - self._err[1]) * k
-        if self._goal is not None and math.hypot(*(self._err - self._goal_err)) > RETARGET_M:
-            self._goal_err = self._err.copy()
-            self._steer()
 
 
 def make_body(config, system_id: int, position: np.ndarray) -> WorldAirframe:

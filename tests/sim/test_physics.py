@@ -405,3 +405,172 @@ def test_battery_polarisation_builds_up_under_load():
     # The terminal voltage sags by that, and a little more: a lower voltage draws more current.
     assert all(g >= v for g, v in zip(gap, vpol)) and gap[2] < vpol[2] * 1.2
     assert pol.battery.voltage * pol.battery.current == pytest.approx(pol.power_w, rel=1e-9)
+
+
+# --- the vehicle flies its navigation estimate, as a real autopilot does -------------------------
+
+def _hover_at(target, seed: int, wait_s: float = 40.0):
+    """A SimulatedUAV armed and sent to ``target``: estimate, truth, estimate error, GPS bias over the last 5 s."""
+    from sim.world import SimulatedUAV, UAVConfig
+
+    u = SimulatedUAV(UAVConfig(seed=seed))
+    u.model.armed = True
+    u.model.goto(target)
+    rows = []
+    for k in range(int(wait_s / 0.02)):
+        u.step(0.02)
+        if k * 0.02 > wait_s - 5.0:  # settled
+            rows.append((u.estimated_position, u.true_position, u.estimate_error, u.gps.bias[0].copy()))
+    est, true, err, bias = (np.array(c) for c in zip(*rows))
+    return est, true, err, bias, u
+
+
+@pytest.mark.parametrize("seed", [0, 3, 10])
+def test_reported_position_converges_on_the_target_and_the_truth_carries_the_gps_bias(seed):
+    target = np.array([30.0, 20.0, 10.0])
+    est, true, err, bias, u = _hover_at(target, seed)
+    assert np.linalg.norm(err.mean(axis=0)[:2]) > 0.8   # a GPS bias big enough to tell the frames apart
+    # What the vehicle reports (the estimate) is on the target, as PX4's controller puts it there ...
+    assert np.linalg.norm(est.mean(axis=0) - target) < 0.3
+    assert np.percentile(np.linalg.norm(est - target, axis=1), 95) < 0.5
+    # ... the true vehicle is off by the estimate's error, which horizontally is the GPS's slow bias,
+    np.testing.assert_allclose(true.mean(axis=0), (target - err).mean(axis=0), atol=0.3)
+    assert np.linalg.norm((true - (target - bias)).mean(axis=0)[:2]) < 0.5
+    # and the raw GPS fix (GPS_RAW_INT, the measured record) is true + bias + white noise.
+    np.testing.assert_allclose(u.measured_position - u.gps.bias[0], u.true_position, atol=4 * 0.6 + 0.5)
+
+
+def test_estimate_is_the_gps_bias_with_smoothed_noise_and_baro_height():
+    from sim.sensors import EstimateSpec, Gps, GpsSpec, NavEstimator
+
+    spec = GpsSpec(noise_h_m=0.3, bias_h_m=1.0, bias_tau_s=60.0, bias_v_m=1.5)
+    t = np.arange(0, 20_000, 0.2)
+    gerr, _ = Gps(spec, 1, 5).error_series(t)
+    e = NavEstimator(EstimateSpec(gps_tau_s=1.0, baro_std_m=0.3, baro_tau_s=120.0), 1, 6).series(t, gerr)[:, 0]
+    g = gerr[:, 0]
+    # Horizontally: the bias stays (std ~1 m), fix-to-fix jitter is a fraction of the GPS's.
+    assert np.std(e[:, 0]) == pytest.approx(1.0, rel=0.2)
+    assert np.std(np.diff(e[:, 0])) < 0.3 * np.std(np.diff(g[:, 0]))
+    assert np.std(e[:, 0] - g[:, 0]) == pytest.approx(0.3, rel=0.2)  # the white noise is what it drops
+    # Vertically: the baro's drift, not the GPS's 1.5 m.
+    assert np.std(e[:, 2]) == pytest.approx(0.3, rel=0.25)
+    assert np.std(e[:, 2] - g[:, 2]) > 1.2
+
+
+def test_estimator_series_equals_stepping_and_a_lost_gps_holds_the_error():
+    from sim.sensors import EstimateSpec, NavEstimator
+
+    t = np.arange(0, 60, 0.2)
+    g = np.random.default_rng(1).normal(size=(len(t), 2, 3))
+    a, b = NavEstimator(EstimateSpec(), 2, 9), NavEstimator(EstimateSpec(), 2, 9)
+    ser = a.series(t, g)
+    stepped = []
+    for k, tk in enumerate(t):
+        b.update(tk, np.ones(2, bool), g[k])
+        stepped.append(b.error.copy())
+    np.testing.assert_allclose(np.array(stepped), ser, atol=1e-12)
+    held = b.error[:, :2].copy()
+    b.update(60.0, np.ones(2, bool), g[-1] + 5.0, gps_ok=np.array([False, True]))
+    np.testing.assert_array_equal(b.error[0, :2], held[0])   # GPS lost: dead reckoning keeps the error
+    assert np.all(np.abs(b.error[1, :2] - held[1]) > 0.5)     # GPS fine: it takes the (jumped) fix
+
+
+def test_offline_flights_fly_the_estimate_and_keep_true_and_measured(tmp_path):
+    m = Mission([[0, 0, 10], [40, 0, 10], [40, 30, 12]], speed_mps=4.0, hold_s=[0, 0, 5], land=False)
+    f = simulate([FlightSpec(m, seed=4)], dt=0.1)[0]
+    last = np.array(m.waypoints[-1])
+    hover = f.truth.t >= f.truth.t[-1] - 3.0      # holding at the last waypoint
+    est = f.estimate[hover]
+    true = f.truth.local_position()[hover]
+    meas = f.measured.local_position()[hover]
+    assert np.linalg.norm(est.mean(axis=0) - last) < 0.3               # reported: on the target
+    off = np.linalg.norm(true.mean(axis=0)[:2] - last[:2])
+    assert off > 0.1 and off == pytest.approx(np.linalg.norm((est - true).mean(axis=0)[:2]), abs=0.3)
+    # The measured record is the raw GPS: the energy diagnosis's gps_noise effect (distance inflated
+    # by the white noise) is still there.
+    dist = lambda p: np.sum(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1))  # noqa: E731
+    all_meas, all_true = f.measured.local_position(), f.truth.local_position()
+    assert dist(all_meas) > 1.1 * dist(all_true) and dist(f.estimate) < 1.05 * dist(all_true)
+    assert np.std(meas[:, 0] - true[:, 0]) > 0.2             # hovering, the GPS still jitters
+    assert f.measured.meta.extra["position"] == "gps" and f.measured.meta.extra["estimate"]["gps_tau_s"] == 1.0
+
+
+def test_landed_vehicle_does_not_hop_when_its_estimate_drifts():
+    from sim.sensors import EstimateSpec
+    from sim.world import SimulatedUAV, UAVConfig
+
+    # A large baro drift while armed on the ground: the vehicle stays on it (PX4's takeoff trigger and
+    # setpoint reset while landed).
+    u = SimulatedUAV(UAVConfig(seed=2, estimate=EstimateSpec(baro_std_m=1.0, baro_tau_s=300.0)))
+    u.model.armed = True
+    z0 = u.estimated_position[2]
+    zs, ests = [], []
+    for _ in range(int(60 / 0.02)):
+        u.step(0.02)
+        zs.append(u.true_position[2])
+        ests.append(u.estimated_position[2])
+    assert z0 - min(ests) > 0.3     # the estimate drifted down: a fixed height setpoint would lift it
+    assert max(zs) == 0.0 and u.model.on_ground
+    u.model.goto(u.estimated_position + np.array([0.0, 0.0, 5.0]))   # a real takeoff still lifts it
+    for _ in range(int(10 / 0.02)):
+        u.step(0.02)
+    assert u.true_position[2] > 3.0
+
+
+@pytest.mark.slow
+def test_mavsdk_sees_the_vehicle_on_its_target_while_the_truth_carries_the_bias(tmp_path):
+    """Through couav sim and real MAVSDK: the reported position settles on a go-to target (an agent's
+    1 m arrival check passes with room to spare); the true record sits off by the GPS bias."""
+    import asyncio
+    import time
+
+    from couav.geo import GeoPoint, LocalFrame
+    from couav.records import read_record
+
+    from .mavsdk_harness import connect, run, start_sim
+
+    reported = []
+    with start_sim(uavs=1, speedup=10.0, extra=["--record", str(tmp_path)]) as s:
+        async def body():
+            async with connect(s.url(1)) as v:
+                await v.action.set_takeoff_altitude(5.0)
+                await v.action.arm()
+                await v.action.takeoff()
+
+                async def up():
+                    return (await v.telemetry.position()).relative_altitude_m > 4.5
+
+                await v.until(up, 45, what="take-off")
+                h = await v.telemetry.home()
+                frame = LocalFrame(GeoPoint(h.latitude_deg, h.longitude_deg, h.absolute_altitude_m))
+                goal = np.array([12.0, 8.0, 6.0])
+                lat, lon, alt = frame.to_geodetic(*goal)
+                await v.action.goto_location(float(lat), float(lon), float(alt), 0.0)
+
+                async def local():
+                    p = await v.telemetry.position()
+                    return np.array(frame.to_enu(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m), float)
+
+                async def near():
+                    return np.linalg.norm((await local())[:2] - goal[:2]) < 1.0
+
+                await v.until(near, 60, what="arrival within 1 m (reported)")
+                time.sleep(0.5)  # 5 s of vehicle time to settle
+                t_end = time.monotonic() + 0.8
+                while time.monotonic() < t_end:
+                    reported.append(await local())
+                    await asyncio.sleep(0.05)
+                return float(lat), float(lon), float(alt)
+
+        goal_geo = run(body())
+    est = np.array(reported)
+    goal = np.array([12.0, 8.0, 6.0])
+    assert len(est) > 5 and np.linalg.norm(est.mean(axis=0)[:2] - goal[:2]) < 0.3
+    truth, meas = read_record(tmp_path / "uav1.truth.csv"), read_record(tmp_path / "uav1.csv")
+    origin = truth.meta.origin
+    goal_rec = np.array(LocalFrame(GeoPoint(origin["lat"], origin["lon"], origin["alt"])).to_enu(*goal_geo), float)
+    window = truth.t >= truth.t[-1] - 6.0                      # the hover at the goal, vehicle time
+    true_h = truth.local_position()[window, :2].mean(axis=0)
+    gps_h = meas.local_position()[meas.t >= meas.t[-1] - 6.0, :2].mean(axis=0)
+    assert np.linalg.norm(true_h - goal_rec[:2]) > 0.3        # truly off the target, by the GPS error ...
+    assert np.linalg.norm(gps_h - goal_rec[:2]) < 0.5          # ... that the GPS sees as being on it

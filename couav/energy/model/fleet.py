@@ -49,17 +49,31 @@ def _per_vehicle(v, n: int, what: str, lo: float, hi: float, lo_open: bool = Fal
  _K_DRAG, _IDLE, _YAW_RATE, _NC) = range(14)
 
 
+# On the ground, a target less than this above the estimate does not lift the vehicle (PX4's takeoff
+# trigger, FlightTask::_checkTakeoff); the height setpoint then follows the estimate.
+TAKEOFF_TRIGGER_M = 0.2
+
+
 @numba.njit(cache=True)
 def _step_fleet(dt, rp, cp, ocv_table, r_int, r_pol, tau_pol, v_pol, capacity_c, v_empty, armed, mass, rho, target, speed_h, speed_up,
-                speed_down, wind, pos, vel, acc, acc_cmd, v_ref, a_ref, vel_int, yaw, on_ground, soc, power,
+                speed_down, wind, pos, est_err, vel, acc, acc_cmd, v_ref, a_ref, vel_int, yaw, on_ground, soc, power,
                 voltage, current, energy, charge, empty, target_dist, speed):
-    """One step of every vehicle: controller, point-mass dynamics with drag and ground, power, battery."""
+    """One step of every vehicle: controller, point-mass dynamics with drag and ground, power, battery.
+
+    The controller flies the estimate ``pos + est_err`` to the target (as an autopilot flies its
+    EKF's estimate); the dynamics move the true ``pos``.
+    """
     v_old = np.empty(3)
     for i in range(pos.shape[0]):
         c = cp[i]
-        ex = target[i, 0] - pos[i, 0]
-        ey = target[i, 1] - pos[i, 1]
-        ez = target[i, 2] - pos[i, 2]
+        ex = target[i, 0] - (pos[i, 0] + est_err[i, 0])
+        ey = target[i, 1] - (pos[i, 1] + est_err[i, 1])
+        ez = target[i, 2] - (pos[i, 2] + est_err[i, 2])
+        if on_ground[i] and ez < TAKEOFF_TRIGGER_M:
+            # Landed and not asked to take off: the height setpoint follows the estimate (as PX4 resets
+            # its setpoint to the current state while landed), so a drifting estimate does not lift it.
+            target[i, 2] = pos[i, 2] + est_err[i, 2]
+            ez = 0.0
         vdx, vdy, vdz = velocity_demand(ex, ey, ez, speed_h[i], speed_up[i], speed_down[i], c[_POS_GAIN],
                                         c[_ACCEL_H], c[_ACCEL_Z], dt)
         shape_reference(vdx, vdy, vdz, v_ref[i], a_ref[i], c[_SHAPE_GAIN], c[_ACCEL_H], c[_ACCEL_Z], c[_JERK], dt)
@@ -122,15 +136,21 @@ def _step_fleet(dt, rp, cp, ocv_table, r_int, r_pol, tau_pol, v_pol, capacity_c,
         energy[i] += p * dt
         soc[i] = max(soc[i] - cur * dt / capacity_c[i], 0.0)
         empty[i] = soc[i] <= 0.0 or voltage[i] < v_empty[i]
-        dx = target[i, 0] - pos[i, 0]
-        dy = target[i, 1] - pos[i, 1]
-        dz = target[i, 2] - pos[i, 2]
+        dx = target[i, 0] - (pos[i, 0] + est_err[i, 0])
+        dy = target[i, 1] - (pos[i, 1] + est_err[i, 1])
+        dz = target[i, 2] - (pos[i, 2] + est_err[i, 2])
         target_dist[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
         speed[i] = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
 
 
 class FleetModel:
-    """True state of n vehicles (ENU m, m/s, m/s^2 from home) and their controllers' targets."""
+    """True state of n vehicles (ENU m, m/s, m/s^2 from home) and their controllers' targets.
+
+    ``estimate_error`` (n, 3) is each vehicle's navigation error, estimate minus true position
+    (zero unless a world sets it: ``sim`` puts its GPS/baro estimate here every fix). Targets,
+    ``target_dist``, ``stopping_point`` and the controller are all in the estimate's frame, as on
+    a real autopilot; the dynamics, the ground and the power move the true state.
+    """
 
     def __init__(self, types: Sequence[VehicleType | str], payload_kg=0.0, position=(0.0, 0.0, 0.0),
                  air_density=1.225, soc=1.0, armed=True) -> None:
@@ -196,6 +216,7 @@ class FleetModel:
         self.a_ref = np.zeros((n, 3))
         self.vel_int = np.zeros((n, 3))
         self.wind = np.zeros((n, 3))
+        self.estimate_error = np.zeros((n, 3))
         self.target = self.position.copy()
         self.speed_h = self.default_speed_h.copy()
         self.speed_up = self.default_speed_up.copy()
@@ -241,12 +262,17 @@ class FleetModel:
                     raise ValidationError(f"must be a positive number of m/s, got {v!r}", name)
                 arr[i] = min(float(v), self.max_speed_h[i] if name == "speed_h" else float(v))
 
+    @property
+    def estimate(self) -> np.ndarray:
+        """(n, 3) where the vehicles believe they are (true position + ``estimate_error``): what they fly."""
+        return self.position + self.estimate_error
+
     def stopping_point(self, i) -> np.ndarray:
-        """Where vehicle(s) ``i`` come to rest braking from their reference velocity at full deceleration."""
+        """Where vehicle(s) ``i`` believe they come to rest braking from their reference velocity at full deceleration."""
         v = self.v_ref[i]
         ah = self.accel_h[i]
         az = self.accel_z[i]
-        p = self.position[i].copy()
+        p = self.position[i] + self.estimate_error[i]
         p[..., :2] += v[..., :2] * (np.linalg.norm(v[..., :2], axis=-1) / (2.0 * ah))[..., None]
         p[..., 2] += v[..., 2] * np.abs(v[..., 2]) / (2.0 * az)
         p[..., 2] = np.maximum(p[..., 2], 0.0)
@@ -268,7 +294,7 @@ class FleetModel:
         self.speed_down[i] = self.land_speed[i] if speed is None else speed
 
     def _refresh_dist(self) -> None:
-        d = self.target - self.position
+        d = self.target - self.position - self.estimate_error
         self.target_dist = np.sqrt(np.einsum("ij,ij->i", d, d))
 
     # --- physics ---------------------------------------------------------------
@@ -286,7 +312,7 @@ class FleetModel:
         _step_fleet(dt, self._rp, self._cp, self.ocv_table, self.r_int, self.r_pol, self.tau_pol, self.v_pol,
                     self.capacity_c, self.v_empty,
                     self.armed, self.mass, self.air_density, self.target, self.speed_h, self.speed_up,
-                    self.speed_down, self.wind, self.position, self.velocity, self.acceleration, self.accel_cmd,
+                    self.speed_down, self.wind, self.position, self.estimate_error, self.velocity, self.acceleration, self.accel_cmd,
                     self.v_ref, self.a_ref, self.vel_int, self.yaw, self.on_ground, self.soc, self.power_w,
                     self.voltage, self.current, self.energy_j, self.charge_used_c, self.battery_empty,
                     self.target_dist, self.speed)

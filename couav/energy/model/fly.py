@@ -54,11 +54,14 @@ class FleetTrajectory:
 
 def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: float = 0.1,
         payload_kg=0.0, air_density=1.225, soc=1.0, start=None, wind: WindFn | np.ndarray | None = None,
-        max_time_s: float = 3600.0, record_every: int = 1) -> FleetTrajectory:
+        max_time_s: float = 3600.0, record_every: int = 1, estimate_error: np.ndarray | None = None) -> FleetTrajectory:
     """Fly ``missions[i]`` with vehicle ``types[i]`` from ``start[i]`` (default home, on the ground).
 
     ``wind`` (m/s, toward) is a steady (3,) or (n, 3) vector, a series (steps, n, 3) whose row k is the
     wind during step k (the last row holds after its end), or a function of time and positions.
+    ``estimate_error`` (m, estimate minus truth; default none) is what the vehicles' navigation gets
+    wrong, as a steady (3,)/(n, 3) vector or a (steps, n, 3) series like the wind's: the controllers fly
+    the estimate, so the true track is off by it (``sim.offline`` passes its GPS/baro estimate).
     Stops when every vehicle has landed (or finished a mission without landing) or at ``max_time_s``.
     """
     types = [load_vehicle_type(t) for t in types]
@@ -68,6 +71,22 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
     if not (0.001 <= dt <= 0.5):
         raise ValidationError(f"dt must be in [0.001, 0.5] s, got {dt!r}", "dt")
     fleet = FleetModel(types, payload_kg, (0.0, 0.0, 0.0) if start is None else start, air_density, soc)
+    err_series = None
+    if estimate_error is not None:
+        e = np.asarray(estimate_error, float)
+        if e.ndim == 3:
+            if e.shape[1:] != (n, 3) or len(e) == 0:
+                raise ValidationError(f"estimate error series must be (steps, {n}, 3), got {e.shape}", "estimate_error")
+            err_series = e
+            fleet.estimate_error[:] = e[0]
+        else:
+            try:
+                fleet.estimate_error[:] = np.broadcast_to(e, (n, 3))
+            except ValueError:
+                raise ValidationError(f"estimate error must be (3,), ({n}, 3) or (steps, {n}, 3), got {e.shape}",
+                                      "estimate_error") from None
+        if not np.all(np.isfinite(e)):
+            raise ValidationError("estimate error must be finite", "estimate_error")
     nav = FleetNavigator(fleet)
     for i, m in enumerate(missions):
         nav.start(i, m)
@@ -117,6 +136,8 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
             w = series[min(k - 1, len(series) - 1)]
         else:
             w = wind(fleet.time_s, fleet.position)
+        if err_series is not None:
+            fleet.estimate_error[:] = err_series[min(k - 1, len(err_series) - 1)]
         fleet.step(dt, w)
         finished = False
         if nav.step(dt):

@@ -55,10 +55,10 @@ class Multirotor:
 
     @armed.setter
     def armed(self, value: bool) -> None:
-        """Motors on or off; switching on resets the controller to rest at the current position."""
+        """Motors on or off; switching on resets the controller to rest where the vehicle believes it is."""
         i = self.index
         if value and not self.fleet.armed[i]:
-            self.fleet.target[i] = self.fleet.position[i]
+            self.fleet.target[i] = self.fleet.position[i] + self.fleet.estimate_error[i]
             self.fleet.v_ref[i] = self.fleet.a_ref[i] = self.fleet.vel_int[i] = 0.0
         self.fleet.armed[i] = bool(value)
 
@@ -75,6 +75,11 @@ class Multirotor:
     @property
     def position(self) -> np.ndarray:
         return self.fleet.position[self.index].copy()
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """Where the vehicle believes it is (true position + the fleet's ``estimate_error``): what it flies."""
+        return self.fleet.position[self.index] + self.fleet.estimate_error[self.index]
 
     @property
     def velocity(self) -> np.ndarray:
@@ -120,11 +125,11 @@ class Multirotor:
         return float(self.fleet.mass[self.index])
 
     def arrived(self, tol: float | None = None) -> bool:
-        """At the target (within ``tol`` m, default the acceptance radius) and nearly stopped."""
+        """At the target by its estimate (within ``tol`` m, default the acceptance radius) and nearly stopped."""
         nav = self.vehicle_type.nav
         tol = nav.acceptance_radius_m if tol is None else tol
         i = self.index
-        d = np.linalg.norm(self.fleet.target[i] - self.fleet.position[i])
+        d = np.linalg.norm(self.fleet.target[i] - self.estimate)
         if self.fleet.target[i][2] < 0:  # landing target: arrived on the ground
             return self.on_ground
         return bool(d <= tol and np.linalg.norm(self.fleet.velocity[i]) <= nav.arrive_speed_mps)

@@ -136,17 +136,18 @@ class FleetNavigator:
         stop[-1] = True
         radius = mission.acceptance_radius_m or t.nav.acceptance_radius_m
         self._screen[i] = max(radius, 1.0)
-        self._plans[i] = _Plan(mission, f.position[i].copy(), wps, speeds, hold, stop, radius)
+        est = f.position[i] + f.estimate_error[i]  # the navigator knows the estimate, not the truth
+        self._plans[i] = _Plan(mission, est, wps, speeds, hold, stop, radius)
         if not f.armed[i]:
             f.armed[i] = True
-            f.target[i] = f.position[i]
+            f.target[i] = est
             f.v_ref[i] = f.a_ref[i] = f.vel_int[i] = 0.0
         self.item[i] = item
         self.hold_left[i] = np.nan
-        if f.position[i, 2] < 0.5:
+        if f.position[i, 2] < 0.5:  # on the ground (a land detector knows it, whatever the estimate says)
             alt = mission.takeoff_alt_m if mission.takeoff_alt_m is not None else max(wps[item, 2], 1.0)
             self._set_phase(i, Phase.TAKEOFF)
-            f.goto(i, (f.position[i, 0], f.position[i, 1], alt))
+            f.goto(i, (est[0], est[1], alt))
         else:
             self._goto_item(i, item)
 
@@ -207,7 +208,10 @@ class FleetNavigator:
             alt = plan.mission.takeoff_alt_m if plan.mission.takeoff_alt_m is not None else max(plan.wps[0, 2], 1.0)
             f.goto(i, (plan.home[0], plan.home[1], alt))
         elif ph == Phase.RETURN:
-            f.goto(i, (plan.home[0], plan.home[1], f.position[i, 2]), speed_h=float(plan.speeds[-1]))
+            f.goto(i, (plan.home[0], plan.home[1], self._est_z(i)), speed_h=float(plan.speeds[-1]))
+
+    def _est_z(self, i: int) -> float:
+        return float(self.fleet.position[i, 2] + self.fleet.estimate_error[i, 2])
 
     def _emit(self, i: int, kind: str, item: int = -1) -> None:
         self._plans[i].events.append(NavEvent(i, kind, item, self.fleet.time_s))
@@ -218,7 +222,7 @@ class FleetNavigator:
         self._emit(i, "mission_done")
         if plan.mission.return_home:
             self._set_phase(i, Phase.RETURN)
-            f.goto(i, (plan.home[0], plan.home[1], f.position[i, 2]), speed_h=float(plan.speeds[-1]))
+            f.goto(i, (plan.home[0], plan.home[1], self._est_z(i)), speed_h=float(plan.speeds[-1]))
         elif plan.mission.land:
             self._set_phase(i, Phase.LAND)
             f.land(i)
@@ -243,7 +247,7 @@ class FleetNavigator:
         ph = self.phase[i]
         slow = speed <= f.types[i].nav.arrive_speed_mps
         if ph == Phase.TAKEOFF:
-            if abs(f.target[i, 2] - f.position[i, 2]) < 0.5:
+            if abs(f.target[i, 2] - self._est_z(i)) < 0.5:
                 self._emit(i, "takeoff_done")
                 self._goto_item(i, int(self.item[i]))
         elif ph == Phase.MISSION:
