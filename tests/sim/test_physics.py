@@ -574,3 +574,16 @@ def test_mavsdk_sees_the_vehicle_on_its_target_while_the_truth_carries_the_bias(
     gps_h = meas.local_position()[meas.t >= meas.t[-1] - 6.0, :2].mean(axis=0)
     assert np.linalg.norm(true_h - goal_rec[:2]) > 0.3        # truly off the target, by the GPS error ...
     assert np.linalg.norm(gps_h - goal_rec[:2]) < 0.5          # ... that the GPS sees as being on it
+
+
+def test_bad_estimate_parameters_are_refused_naming_them():
+    from sim.sensors import EstimateSpec
+
+    with pytest.raises(ValidationError, match="estimate.baro_std_m"):
+        EstimateSpec(baro_std_m=-0.1)
+    with pytest.raises(ValidationError, match="estimate.gps_tau_s"):
+        EstimateSpec(gps_tau_s=0.0)
+    with pytest.raises(ValidationError, match=r"flights\[0\].estimate"):
+        simulate([FlightSpec(Mission([[0, 0, 5]]), estimate={"gps_tau_s": 1.0})])
+    with pytest.raises(ValidationError, match="estimate_error"):
+        fly([QUAD], [Mission([[0, 0, 5]])], estimate_error=np.zeros((10, 2, 3)))
