@@ -584,16 +584,25 @@ class Link:
                 pass
 
 
-def run_partition(workdir: Path, lease_ms: int = 3000, tries: int = 2) -> dict:
+def run_partition(workdir: Path, lease_ms: int = 3000, tries: int = 3) -> dict:
     """:func:`partition_once`, again when a member was lost before the cut (a loaded machine can
     starve a peer past its lease); every try's spurious losses are reported."""
     spurious = 0
+    failures: list[str] = []
+    r: dict = {}
     for i in range(tries):
-        r = partition_once(workdir, lease_ms)
+        try:
+            r = partition_once(workdir, lease_ms)
+        except RuntimeError as e:  # the link never came up before the cut: try again
+            failures.append(str(e))
+            continue
         spurious += r["partition_losses_before_cut"]
         if r["partition_losses_before_cut"] == 0:
             break
-    return {**r, "partition_tries": i + 1, "partition_losses_before_cut_all_tries": spurious}
+    if not r:
+        raise RuntimeError("; ".join(failures))
+    return {**r, "partition_tries": i + 1, "partition_losses_before_cut_all_tries": spurious,
+            "partition_failed_tries": failures}
 
 
 def partition_once(workdir: Path, lease_ms: int = 3000) -> dict:
@@ -605,19 +614,22 @@ def partition_once(workdir: Path, lease_ms: int = 3000) -> dict:
     try:
         agents.append(barrier_agent("pa", {"mode": "peer", "listen": [f"tcp/127.0.0.1:{pa}"], "gossip": False,
                                             "lease_ms": lease_ms}))
+        if agents[0].find("ready", 30) is None:  # listening before pb's first connect through the relay
+            raise RuntimeError("barrier agent pa did not start")
         agents.append(barrier_agent("pb", {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"],
                                             "connect": [f"tcp/127.0.0.1:{link.port}"], "gossip": False,
                                             "lease_ms": lease_ms}))
-        for a in agents:
-            if a.find("ready", 30) is None:
-                raise RuntimeError("barrier agent did not start")
-        time.sleep(2.0)  # the link through the relay is up (Zenoh retries its connect in the background)
+        if agents[1].find("ready", 30) is None:
+            raise RuntimeError("barrier agent pb did not start")
+        if not wait(lambda: len(link.socks) >= 2, 20):
+            raise RuntimeError("pb never connected through the relay")
+        time.sleep(1.0)
         for a in agents:
             a.send({"op": "join", "task": "pt", "members": ["pa", "pb"], "policy": "continue", "steps": 5, "grace": 30})
         for a in agents:
             a.find("joined pt", 15)
             a.send({"op": "arrive", "task": "pt", "step": 0})
-        if not all(a.find("released pt 0 ", 20) for a in agents):
+        if not all(a.find("released pt 0 ", 40) for a in agents):
             raise RuntimeError("step 0 was not released before the partition")
         link.cut()
         cut_at = time.monotonic()
@@ -630,6 +642,7 @@ def partition_once(workdir: Path, lease_ms: int = 3000) -> dict:
         return {"partition_lease_s": lease_ms / 1000, "partition_detect_s_each": detect,
                 "partition_detect_s": None if None in detect else max(detect),
                 "partition_losses_before_cut": spurious,
+                "partition_relay_connections": len(link.socks) // 2,
                 "partition_continued_alone": all(released)}
     finally:
         for a in agents:
