@@ -61,8 +61,6 @@ sys.path.insert(0, str(ROOT))
 
 import msgpack  # noqa: E402
 
-from couav.agent.commands import parse_command  # noqa: E402
-from couav.agent.params import AgentParams, apply_param_set  # noqa: E402
 from couav.errors import CouavError  # noqa: E402
 from couav.supervise import Supervisor  # noqa: E402
 from couav.transport import keys  # noqa: E402
@@ -175,8 +173,11 @@ def wait(pred, timeout: float, step: float = 0.05) -> bool:
 # ---- fuzz -----------------------------------------------------------------------------------
 
 
-def is_bad(kind: str, payload: bytes, params: AgentParams) -> bool:
+def is_bad(kind: str, payload: bytes, params) -> bool:
     """True when the agent must refuse ``payload`` on ``kind`` (by the shared schema or its own checks)."""
+    from couav.agent.commands import parse_command
+    from couav.agent.params import apply_param_set
+
     try:
         msg = m.decode(TYPES[kind], payload)
     except CouavError:
@@ -198,6 +199,8 @@ def make_payloads(n: int, seed: int) -> list[tuple[str, bytes]]:
     for kind, _ in SHARE:
         valid = [m.encode(x) for x in examples[EXAMPLE_KIND[kind]]]
         gens[kind] = random_payloads(rng, valid, kind, TYPES[kind])
+    from couav.agent.params import AgentParams
+
     params = AgentParams()
     kinds = [k for k, _ in SHARE]
     weights = [w for _, w in SHARE]
