@@ -148,3 +148,15 @@ def test_uav_cannot_command_another_uav_but_ground_station_can(deployment, secur
     assert sorted(got) == sorted(["GOT couav/uav2/cmd good-1", "GOT couav/uav2/param 2", "GOT couav/uav2/task 3"]), got
     assert not any("evil" in line or "mixed" in line for line in agent_side.seen)
     assert gs_side.expect("GOT couav/uav1/status", timeout=5) == "GOT couav/uav1/status 7"
+
+
+def test_router_cli_refuses_a_bad_deployment_in_one_line(tmp_path, deployment):
+    import subprocess
+    import sys
+    missing = subprocess.run([sys.executable, "-m", "couav.cli.main", "router", "--deployment",
+                              str(tmp_path / "nope.toml")], capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 1 and "does not exist" in missing.stderr
+    assert len(missing.stderr.strip().splitlines()) == 1 and "Traceback" not in missing.stderr
+    both = subprocess.run([sys.executable, "-m", "couav.cli.main", "router", "--deployment", str(deployment),
+                           "--listen", "tcp/127.0.0.1:1"], capture_output=True, text=True, timeout=60)
+    assert both.returncode == 1 and "--deployment gives the router's whole configuration" in both.stderr
