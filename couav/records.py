@@ -81,12 +81,19 @@ class RecordMeta:
         if isinstance(kw.get("battery"), Mapping):
             b = kw["battery"]
             try:
-                kw["battery"] = Battery(int(b["cells"]), float(b["capacity_mah"]))
-            except (KeyError, TypeError, ValueError):
+                kw["battery"] = Battery(int(b["cells"]), _finite_float(b["capacity_mah"]))
+            except (KeyError, TypeError, ValueError, OverflowError):
                 raise ValidationError("battery needs integer cells and numeric capacity_mah", f"{where}battery") from None
         if isinstance(kw.get("commanded"), Mapping):
             c = kw["commanded"]
-            kw["commanded"] = Commanded(c.get("speed_mps"), [list(map(float, w)) for w in c.get("waypoints", [])], c.get("hold_s"))
+            try:
+                wps = [[_finite_float(v) for v in w] for w in c.get("waypoints", [])]
+                if any(len(w) != 3 for w in wps):
+                    raise ValueError
+            except (TypeError, ValueError, OverflowError):
+                raise ValidationError("commanded.waypoints must be a list of [x, y, z] numbers",
+                                      f"{where}commanded.waypoints") from None
+            kw["commanded"] = Commanded(c.get("speed_mps"), wps, c.get("hold_s"))
         if kw.get("source") is not None and kw["source"] not in SOURCES:
             raise ValidationError(f"source must be one of {SOURCES}, got {kw['source']!r}", f"{where}source")
         meta = cls(**kw)
@@ -171,6 +178,15 @@ class FlightRecord:
 
 # --- reading -----------------------------------------------------------------
 
+def _finite_float(v) -> float:
+    if isinstance(v, (bool, str)):
+        raise TypeError(v)
+    f = float(v)
+    if not math.isfinite(f):
+        raise ValueError(v)
+    return f
+
+
 def _float_or_nan(s: str) -> float:
     return float(s) if s.strip() != "" else math.nan
 
@@ -215,8 +231,8 @@ def read_record(path: str | os.PathLike) -> FlightRecord:
     if json_path.exists():
         try:
             meta = RecordMeta.from_json(json.loads(json_path.read_text(encoding="utf-8")))
-        except json.JSONDecodeError as e:
-            raise ValidationError(f"{json_path} is not valid JSON: {e}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ValidationError(f"{json_path} is not valid UTF-8 JSON: {e}") from None
     return FlightRecord(columns, meta, csv_path.stem)
 
 

@@ -19,8 +19,12 @@ MAX_POINTS = 20000  # per document: enough for any real plan, small enough to bo
 
 
 def _num(v: Any, path: str, problems: list[Problem]) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        problems.append(Problem(path, f"must be a finite number, got {v!r}"))
+    try:
+        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    except OverflowError:  # an integer beyond float range
+        ok = False
+    if not ok:
+        problems.append(Problem(path, f"must be a finite number, got {str(v)[:40]}"))
         return 0.0
     return float(v)
 

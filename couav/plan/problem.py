@@ -20,7 +20,12 @@ CONNECTIVITY_MODES: tuple[str, ...] = ("fleet", "pairwise")
 
 
 def _finite(v: object) -> bool:
-    return isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool) and math.isfinite(float(v))
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # an integer beyond float range
+        return False
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,7 +69,7 @@ class Problem:
             depot = tuple(float(v) for v in self.depot)
             if len(depot) != 2 or not all(math.isfinite(v) for v in depot):
                 raise ValueError
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             issues.append(Issue("depot", f"must be two finite numbers x,y, got {self.depot!r}"))
             depot = None
         if self.connectivity not in CONNECTIVITY_MODES:
@@ -142,7 +147,7 @@ class Problem:
 def _as_points(value: object, path: str, issues: list[Issue]) -> np.ndarray | None:
     try:
         arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         issues.append(Issue(path, "must be a list of [x, y] pairs of numbers"))
         return None
     if arr.size == 0:

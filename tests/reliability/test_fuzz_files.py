@@ -33,12 +33,6 @@ FILES = settings(FUZZ, max_examples=40)
 
 KNOWN_BUGS: dict[str, tuple[tuple[type, str], ...]] = {
     # each has its own strict xfail test below; the broad fuzz tests go on looking for others
-    "Problem": ((OverflowError, "int too large to convert to float"),),
-    "RecordMeta.from_json": ((OverflowError, "int too large"), (TypeError, ""), (ValueError, "could not convert")),
-    "read_record": ((UnicodeDecodeError, ""),),
-    # DataFlash/ULog whose format definitions were damaged (fields renamed or missing)
-    "read_flights": ((KeyError, ""), (AttributeError, ""), (TypeError, ""), (IndexError, "")),
-    "PlanView.from_json": ((OverflowError, "int too large"),),
     # a Python int beyond float range given for a float field of a message built in code (a
     # parameter file); the wire cannot carry one (msgpack integers are 64-bit)
     "param_set_from_mapping": ((OverflowError, "int too large"),),
@@ -267,18 +261,12 @@ def test_record_metadata_edited_anywhere(meta):
     only_couav_errors(RecordMeta.from_json, meta)
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError,
-                   reason="couav.records.RecordMeta.from_json: commanded.waypoints that is not a list of lists "
-                          "(None, [1, 2]) raises TypeError, not ValidationError")
 @pytest.mark.parametrize("bad", [None, [1, 2], 5])
 def test_record_metadata_with_bad_waypoints_is_a_validation_error(bad):
     from couav.records import RecordMeta
     strict(RecordMeta.from_json, {"version": 1, "commanded": {"waypoints": bad}})
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="couav.records.RecordMeta.from_json: a waypoint coordinate that is not a number "
-                          "raises ValueError, not ValidationError")
 def test_record_metadata_with_text_waypoints_is_a_validation_error():
     from couav.records import RecordMeta
     strict(RecordMeta.from_json, {"version": 1, "commanded": {"waypoints": [["a", 1, 2]]}})
@@ -292,9 +280,6 @@ def strict(fn, *args, **kw):
         return None
 
 
-@pytest.mark.xfail(strict=True, raises=UnicodeDecodeError,
-                   reason="couav.records.read_record: a sidecar NAME.json that is not UTF-8 raises "
-                          "UnicodeDecodeError (json_path.read_text is outside the try), not ValidationError")
 def test_flight_record_with_a_binary_json_sidecar_is_a_validation_error(tmp_path):
     from couav.records import read_record
     csv_path = good_record_files(tmp_path)
@@ -303,17 +288,11 @@ def test_flight_record_with_a_binary_json_sidecar_is_a_validation_error(tmp_path
     strict(read_record, csv_path)
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason="couav.records.RecordMeta.from_json: an integer beyond float range in battery.capacity_mah "
-                          "raises OverflowError, not ValidationError")
 def test_record_metadata_with_a_huge_capacity_is_a_validation_error():
     from couav.records import RecordMeta
     strict(RecordMeta.from_json, {"version": 1, "battery": {"cells": 4, "capacity_mah": 10**400}})
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason="couav.plan.Problem: a tolerance/speed/comm_range integer beyond float range raises "
-                          "OverflowError (float() in _finite), not ValidationError")
 def test_planning_problem_with_a_huge_integer_is_a_validation_error():
     from couav.plan import Problem
     strict(Problem, points=[[0, 0], [10, 0]], n_uavs=2, comm_range=50.0, tolerance=10**400)
@@ -357,10 +336,6 @@ def test_each_undamaged_log_reads(tmp_path):
         assert only_couav_errors(read_flights, p), kind
 
 
-@pytest.mark.xfail(strict=True, raises=KeyError,
-                   reason="couav.energy.logs.ulog.read_ulog: a ULog whose vehicle_gps_position format lacks "
-                          "'timestamp' (or both latitude_deg and lat) raises KeyError, not ValidationError; other damaged "
-                          "formats give TypeError or IndexError at ulog.py:53-55 (a column missing or 0-d)")
 @pytest.mark.parametrize("old, new", [(b"timestamp;", b"timestamx;"), (b"latitude_deg;", b"latitudexdeg;")])
 def test_ulog_with_a_renamed_gps_field_is_a_validation_error(tmp_path, old, new):
     from couav.energy.logs import read_flights
@@ -372,17 +347,11 @@ def test_ulog_with_a_renamed_gps_field_is_a_validation_error(tmp_path, old, new)
     strict(read_flights, p)
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason="couav.monitor.plan_view.PlanView.from_json: a coordinate integer beyond float range "
-                          "(valid JSON) raises OverflowError in _num/_points, not ValidationError")
 def test_monitor_plan_with_a_huge_integer_is_a_validation_error():
     from couav.monitor.plan_view import PlanView
     strict(PlanView.from_json, {**GOOD_PLAN, "targets": [[10**400, 1.0]]})
 
 
-@pytest.mark.xfail(strict=True, raises=AttributeError,
-                   reason="couav.energy.logs.dataflash.read_dataflash: a DataFlash log whose FMT for EV lacks 'Id' "
-                          "(or GPS/ORGN lacks 'Lat') raises AttributeError (m.Id / m.Lat), not ValidationError")
 @pytest.mark.parametrize("old, new", [(b"TimeUS,Id\x00", b"TimeUS,Ix\x00"),
                                       (b"TimeUS,I,Status,Lat,", b"TimeUS,I,Status,Lax,")])
 def test_dataflash_with_a_renamed_column_is_a_validation_error(tmp_path, old, new):

@@ -59,6 +59,15 @@ def read_flights(path: str | Path) -> list[FlightRecord]:
     p = Path(path)
     if kind == "record":
         return [read_record(p)]
+    try:
+        return _read_log(p, kind)
+    except (KeyError, AttributeError, IndexError, TypeError) as e:
+        # a format definition (FMT, ULog format) damaged or missing a field the reader needs
+        raise ValidationError(f"{p.name}: damaged {kind} log: a message lacks a field the reader needs "
+                              f"({type(e).__name__}: {e})") from None
+
+
+def _read_log(p: Path, kind: str) -> list[FlightRecord]:
     if kind.startswith("dataflash"):
         from .dataflash import localise, read_dataflash
 
