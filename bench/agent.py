@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import statistics
 import sys
 import tempfile
@@ -38,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from couav.supervise import Supervisor  # noqa: E402
+from couav.supervise import Supervisor, free_udp_port  # noqa: E402
 from couav.transport.config import free_port  # noqa: E402
 
 from agent.ground import Ground  # noqa: E402  (tests/agent/ground.py: the test-side ground station)
@@ -66,12 +65,6 @@ def rss_mib(pid: int) -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024.0
     return float("nan")
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def measure(pid: int, seconds: float) -> tuple[float, float]:

@@ -62,7 +62,7 @@ sys.path.insert(0, str(ROOT))
 import msgpack  # noqa: E402
 
 from couav.errors import CouavError  # noqa: E402
-from couav.supervise import Supervisor  # noqa: E402
+from couav.supervise import Supervisor, free_udp_port  # noqa: E402
 from couav.transport import keys  # noqa: E402
 from couav.transport import messages as m  # noqa: E402
 from couav.transport.bus import Bus, BusConfig  # noqa: E402
@@ -73,12 +73,6 @@ UAV = "uav1"
 SHARE = (("cmd", 0.50), ("param", 0.20), ("task", 0.20), ("syncmsg", 0.05), ("ping", 0.05))
 TYPES = {"cmd": m.Command, "param": m.ParamSet, "task": m.TaskAssignment, "syncmsg": m.SyncMsg, "ping": m.Ping}
 EXAMPLE_KIND = {"cmd": "command", "param": "param", "task": "task", "syncmsg": "syncmsg", "ping": "ping"}
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def rss_kib(pid: int) -> int:

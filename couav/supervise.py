@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -18,6 +19,35 @@ from pathlib import Path
 from typing import Sequence
 
 from couav.errors import CouavError, CouavTimeout
+
+
+def free_udp_port() -> int:
+    """A UDP port free now on loopback (racy by nature: use it at once)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_udp_block(n: int) -> int:
+    """A base port P such that UDP ports P+1..P+n are free on loopback now (simulated vehicle i
+    sends to P+i)."""
+    for _ in range(50):
+        base = free_udp_port() - 1
+        if base + n > 65535:
+            continue
+        socks = []
+        try:
+            for i in range(1, n + 1):
+                u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(u)
+                u.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for u in socks:
+                u.close()
+    raise CouavError(f"no block of {n} free UDP ports on loopback")
 
 
 class ChildFailed(CouavError):

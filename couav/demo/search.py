@@ -39,7 +39,7 @@ from couav.plan.handoff import flight_steps
 from couav.plan.problem import Problem as PlanProblem
 from couav.plan.problem import random_points
 from couav.records import read_record
-from couav.supervise import Supervisor
+from couav.supervise import Supervisor, free_udp_block
 from couav.swarm.fleet import Fleet
 from couav.swarm.plan_task import task_from_steps
 from couav.swarm.run import run_task
@@ -92,29 +92,6 @@ class DemoOptions:
 
 
 # --- ports -------------------------------------------------------------------------------------
-
-def free_udp_block(n: int) -> int:
-    """A base port whose next ``n`` UDP ports are free on loopback (vehicle i sends to base+i)."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + n >= 65535:
-            continue
-        socks = []
-        try:
-            for i in range(1, n + 1):
-                u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(u)
-                u.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for u in socks:
-                u.close()
-    raise CouavError("no free block of UDP ports for the simulator")
-
 
 def http_or_free(addr: str) -> str:
     """``addr`` when its port is free, else the same host on a port the OS picks."""

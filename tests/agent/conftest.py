@@ -3,25 +3,17 @@
 from __future__ import annotations
 
 import json
-import os
-import socket
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from couav.supervise import Child, Supervisor
+from couav.supervise import Child, Supervisor, free_udp_port
 from couav.transport.config import free_port
 
 from .ground import Ground
 
 SPEEDUP = 10.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from couav.transport import free_port
+from couav.supervise import free_udp_block
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent.parent
@@ -153,24 +154,12 @@ def fleet(tmp_path_factory):
             p.stop()
 
 
-def _udp_base(n: int) -> int:
-    import socket
-
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + n < 65535:
-            return base
-    raise RuntimeError("no UDP port block")
-
-
 def start_sim_and_agents(tmp: Path, zenoh_port: int, n: int, speedup: float = 5.0) -> list[Proc]:
     """`couav sim` with n vehicles and one `couav agent` per vehicle, on the monitor's bus."""
     peer = tmp / "peer.toml"
     peer.write_text(f'[bus]\nconnect = ["tcp/127.0.0.1:{zenoh_port}"]\nlisten = ["tcp/127.0.0.1:0"]\n'
                     'rendezvous = "off"\n')
-    base = _udp_base(n)
+    base = free_udp_block(n)
     procs = [Proc([sys.executable, "-m", "couav.cli.main", "sim", "--uavs", str(n), "--base-port", str(base),
                    "--speedup", str(speedup)], tmp / "sim.log")]
     try:

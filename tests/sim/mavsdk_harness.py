@@ -11,7 +11,6 @@ import asyncio
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -28,30 +27,9 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
+from couav.supervise import free_udp_block
+
 REPO = Path(__file__).resolve().parents[2]
-
-
-def free_base_port(n: int) -> int:
-    """A base port P such that UDP ports P+1..P+n on 127.0.0.1 are free right now."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1] - 1
-        if base + n > 65535:
-            continue
-        socks = []
-        try:
-            for k in range(1, n + 1):
-                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(t)
-                t.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for t in socks:
-                t.close()
-    raise RuntimeError("no run of free UDP ports found")
 
 
 @dataclass
@@ -81,7 +59,7 @@ class SimProcess:
 @contextlib.contextmanager
 def start_sim(uavs: int = 1, speedup: float = 10.0, extra: list[str] | None = None, ready_timeout: float = 60.0):
     """``couav sim`` in a new process group; yields once it printed its vehicle lines."""
-    base = free_base_port(uavs)
+    base = free_udp_block(uavs)
     verbose = ["-vv"] if os.environ.get("COUAV_SIM_DEBUG") else []  # simulator debug log into its stderr file
     cmd = [sys.executable, "-m", "couav.cli.main", *verbose, "sim", "--uavs", str(uavs), "--base-port", str(base),
            "--speedup", str(speedup), "--seed", "1", *(extra or [])]
