@@ -8,6 +8,7 @@ One process, one :class:`~couav.transport.bus.Bus` (Zenoh session), one
 - takes :class:`Command`\\ s on ``couav/<id>/cmd``: validated (:mod:`couav.agent.commands`),
   acknowledged on ``couav/<id>/ack`` (accepted, then done or failed; or rejected,
   always with the reason), run from a FIFO queue, hold/land/rtl pre-empting it;
+  ``pause``/``resume`` act at once on the running task without ending it;
 - takes :class:`ParamSet`\\ s on ``couav/<id>/param``, validated as a whole;
 - takes :class:`TaskAssignment`\\ s on ``couav/<id>/task`` and hands them to the
   task runner (:mod:`couav.agent.tasking`);
@@ -127,6 +128,9 @@ class Agent:
         self._monitor_seq = 0
         self._last_tel = Telemetry()
         self._target: GeoPoint | None = None  # where the UAV is commanded to now
+        self._target_speed: float | None = None
+        self._resume_target: tuple[GeoPoint | None, float | None] | None = None  # while paused: where it goes on
+        self._task_runners: dict[Job, Any] = {}  # task job -> its runner (for pause/resume)
         self._last_status: Status | None = None
         self.status_count = 0
         self._immediate: set[asyncio.Future] = set()
@@ -297,10 +301,23 @@ class Agent:
             link_ok=self.monitor.link_ok(now), autopilot_ok=tel.connected,
             home_lat=home.lat if home else None, home_lon=home.lon if home else None,
             home_alt=home.alt if home else None,
+            **self._target_fields(),
         )
+
+    def _target_fields(self) -> dict:
+        runner = self._current_runner()
+        paused = runner is not None and runner.paused
+        target, speed = self._resume_target if paused and self._resume_target else (self._target, self._target_speed)
+        out: dict = {"paused": paused}
+        if target is not None and all(math.isfinite(v) for v in (target.lat, target.lon, target.alt)):
+            out.update(target_lat=target.lat, target_lon=target.lon, target_alt=target.alt)
+            if speed is not None and math.isfinite(speed):
+                out["target_speed"] = min(max(speed, 0.0), 100.0)
+        return out
 
     def _on_commanded(self, target: GeoPoint | None, speed: float | None) -> None:
         self._target = target
+        self._target_speed = speed if speed is not None or target is None else self.flight.cruise_speed
         if self.recorder is not None:
             self.recorder.command(target, speed if speed is not None else self.flight.cruise_speed)
 
@@ -369,6 +386,9 @@ class Agent:
             self._recent_cmds.popitem(last=False)
         try:
             action, target = self._accept(cmd)
+            if isinstance(action, (c.Pause, c.Resume)):
+                self._task_control(cmd.cmd_id, action)
+                return
         except (ValidationError, QueueRefused) as e:
             self._ack(cmd.cmd_id, "rejected", str(e))
             return
@@ -401,6 +421,47 @@ class Agent:
         target = c.check_target(action, start, tel.home, self._params)
         return action, target
 
+    # ---- pause / resume of the running task -------------------------------------------------
+    def _current_runner(self):
+        cur = self.queue.current
+        return self._task_runners.get(cur) if cur is not None and cur.data == "task" else None
+
+    def _task_control(self, cmd_id: str, action: "c.Pause | c.Resume") -> None:
+        """Pause or resume the running task beside the queue: the task job keeps running."""
+        cur, runner = self.queue.current, self._current_runner()
+        if runner is None:
+            raise ValidationError(f"no task is running: nothing to {action.kind}", "kind")
+        if action.task is not None and action.task != cur.job_id:
+            raise ValidationError(f"task {action.task!r} is not the one running ({cur.job_id!r})", "args.task")
+        if isinstance(action, c.Resume) and action.by not in runner.pausers:
+            who = ", ".join(sorted(runner.pausers)) or "no one"
+            raise ValidationError(f"task {cur.job_id} is not paused by {action.by} (paused by: {who})", "args.by")
+        self._ack(cmd_id, "accepted")
+        if isinstance(action, c.Pause):
+            if runner.paused:
+                runner.pausers.add(action.by)
+                self._ack(cmd_id, "done", f"already paused (by {', '.join(sorted(runner.pausers))})")
+                return
+            self._resume_target = (self._target, self._target_speed)
+        self._spawn(self._pause_or_resume(cmd_id, runner, action))
+
+    async def _pause_or_resume(self, cmd_id: str, runner, action: "c.Pause | c.Resume") -> None:
+        try:
+            if isinstance(action, c.Pause):
+                await runner.pause(action.by)
+                self._ack(cmd_id, "done", "holding; the task is paused")
+            else:
+                running = await runner.resume(action.by)
+                if running:
+                    self._resume_target = None
+                self._ack(cmd_id, "done", "the task goes on" if running else
+                          f"still paused by {', '.join(sorted(runner.pausers))}")
+        except CouavError as e:
+            self._ack(cmd_id, "failed", str(e))
+        except asyncio.CancelledError:
+            self._ack(cmd_id, "failed", "the agent is stopping")
+            raise
+
     async def _run_immediate(self, cmd_id: str, action: c.Action, epoch: int) -> None:
         try:
             await self._run_command(action, epoch)
@@ -418,6 +479,8 @@ class Agent:
         await self.flight.perform(action)
 
     def _on_job_end(self, job: Job, state: str, reason: str) -> None:
+        if self._task_runners.pop(job, None) is not None:
+            self._resume_target = None
         if job.data == "command":
             self._ack(job.job_id, state, reason)
         elif job.data == "task":
@@ -480,9 +543,11 @@ class Agent:
                             task=assignment.task_id)
             return
         job = Job(assignment.task_id, "task", lambda: runner.run(assignment), rank=NORMAL, data="task")
+        self._task_runners[job] = runner
         try:
             self.queue.submit(job)
         except QueueRefused as e:
+            self._task_runners.pop(job, None)
             self.emit_event("task_rejected", "warning", f"task {assignment.task_id}: {e}", task=assignment.task_id)
             return
         self.emit_event("task_accepted", "info", f"task {assignment.task_id} queued ({len(assignment.actions)} "

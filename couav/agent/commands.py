@@ -92,6 +92,24 @@ class SetAutopilotParam:
 
 
 @dataclass(frozen=True)
+class Pause:
+    """Suspend the running task: hold where it is; the task stays alive (``by`` names who pauses)."""
+
+    task: str | None = None  # the task meant; None: whichever runs
+    by: str = "operator"
+    kind = "pause"
+
+
+@dataclass(frozen=True)
+class Resume:
+    """Lift ``by``'s pause; the task goes on (its suspended action re-issued) once no one holds it."""
+
+    task: str | None = None
+    by: str = "operator"
+    kind = "resume"
+
+
+@dataclass(frozen=True)
 class MissionWaypoint:
     lat: float
     lon: float
@@ -106,7 +124,8 @@ class Mission:
     kind = "mission"
 
 
-Action = Union[Arm, Disarm, Takeoff, Goto, Goby, SetSpeed, Hold, Land, Rtl, Mission, SetAutopilotParam]
+Action = Union[Arm, Disarm, Takeoff, Goto, Goby, SetSpeed, Hold, Land, Rtl, Mission, SetAutopilotParam, Pause,
+               Resume]
 
 # kind -> (class, required args, optional args)
 _SCHEMA: dict[str, tuple[type, tuple[str, ...], tuple[str, ...]]] = {
@@ -121,12 +140,16 @@ _SCHEMA: dict[str, tuple[type, tuple[str, ...], tuple[str, ...]]] = {
     "rtl": (Rtl, (), ()),
     "mission": (Mission, ("items",), ()),
     "set_autopilot_param": (SetAutopilotParam, ("name", "value"), ()),
+    "pause": (Pause, (), ("task", "by")),
+    "resume": (Resume, (), ("task", "by")),
 }
 assert set(COMMAND_KINDS) <= set(_SCHEMA), "every transport COMMAND_KINDS kind needs a schema here"
 
 IMMEDIATE_KINDS = ("set_autopilot_param",)
 """Kinds that do not move the UAV: run at once beside the queue, not after it."""
 PARAM_NAME = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")  # a MAVLink param id: at most 16 characters
+TASK_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+PAUSER = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 
 _RANGES = {
     "lat": (-90.0, 90.0), "lon": (-180.0, 180.0), "alt": (-100.0, 10_000.0),
@@ -193,6 +216,15 @@ def parse_action(kind: Any, args: Any, params: AgentParams, base: str = "args") 
         if problems:
             raise ValidationError(problems)
         return SetAutopilotParam(name, int(args["value"]) if isinstance(args["value"], int) else value)
+    if kind in ("pause", "resume"):
+        task, by = args.get("task"), args.get("by", "operator")
+        if task is not None and (not isinstance(task, str) or not TASK_ID.fullmatch(task)):
+            problems.append(Problem(f"{base}.task", f"{task!r} is not a task id ({TASK_ID.pattern})"[:200]))
+        if not isinstance(by, str) or not PAUSER.fullmatch(by):
+            problems.append(Problem(f"{base}.by", f"{by!r} is not a pauser name ({PAUSER.pattern})"[:200]))
+        if problems:
+            raise ValidationError(problems)
+        return cls(task=task, by=by)
     values = _numbers(args, required + optional, base, problems)
     if "speed" in values and values["speed"] is not None:
         if values["speed"] <= 0 or values["speed"] > params.max_speed:

@@ -18,6 +18,15 @@ Task-action semantics beyond one agent action:
 A member lost under policy ``abort`` (at a barrier or mid-step) makes the runner stop
 the current action, hold where it is, and fail with the reason; under ``continue`` the
 runner goes on and reports the lost member as an event.
+
+Pause and resume (:meth:`TaskRunner.pause`, :meth:`TaskRunner.resume`, the agent's
+``pause``/``resume`` commands) suspend the task without ending it: the action under way
+is cancelled and the UAV holds where it is; its time limit stops counting; the task
+stays a live member of its barrier (the others simply wait at the next one). Several
+parties may pause at once (``by``: the operator, the connectivity or collision
+service); the task goes on when the last of them resumes: the suspended action is
+issued again toward the same target (a ``goby`` toward the point it was heading for,
+not a new offset from where it stopped; a ``hold_s`` hover for what was left of it).
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ import asyncio
 import logging
 from typing import TYPE_CHECKING
 
+from couav.agent import commands as c
 from couav.agent.step_sync import MemberLost, StepAborted, StepBarrier
 from couav.errors import CouavError, CouavTimeout
 from couav.geo import LocalFrame
@@ -48,6 +58,116 @@ class TaskRunner:
         self.ctx = ctx
         self.join_grace_s = join_grace_s
         self.barrier: StepBarrier | None = None
+        self.task_id: str | None = None
+        self.pausers: set[str] = set()  # who holds the task paused now (empty: it runs)
+        self._running = asyncio.Event()
+        self._running.set()
+        self._action: asyncio.Task | None = None  # the agent action under way
+        self._suspended: asyncio.Task | None = None  # the action a pause cancelled
+        self._pause_hold: asyncio.Task | None = None
+        self._paused_vt0: float | None = None  # vehicle time the current pause began
+        self._paused_vt = 0.0  # vehicle seconds spent paused before it
+
+    # ---- pause and resume --------------------------------------------------------------------
+
+    @property
+    def paused(self) -> bool:
+        return bool(self.pausers)
+
+    def _vt(self) -> float | None:
+        return self.ctx.telemetry().vehicle_time_s
+
+    def paused_vt(self) -> float:
+        """Vehicle seconds this task has spent paused so far (time limits do not count them)."""
+        vt = self._vt()
+        current = vt - self._paused_vt0 if self._paused_vt0 is not None and vt is not None else 0.0
+        return self._paused_vt + max(current, 0.0)
+
+    async def pause(self, by: str = "operator") -> None:
+        """Suspend the task for ``by``; returns once the UAV is told to hold (CouavError if it cannot)."""
+        first = not self.pausers
+        self.pausers.add(by)
+        if not first:
+            return
+        self._running.clear()
+        self._paused_vt0 = self._vt()
+        action = self._action
+        if action is not None and not action.done():
+            self._suspended = action
+            action.cancel()
+            await asyncio.gather(action, return_exceptions=True)
+        self.ctx.emit_event("task_paused", "info", f"task {self.task_id} paused by {by}", task=self.task_id, by=by)
+        hold = asyncio.ensure_future(self.ctx.perform(c.Hold()))
+        self._pause_hold = hold
+        await asyncio.shield(hold)
+
+    async def resume(self, by: str = "operator") -> bool:
+        """Lift ``by``'s pause; True if the task runs again (False: others still hold it)."""
+        self.pausers.discard(by)
+        if self.pausers:
+            return False
+        if self._running.is_set():
+            return True
+        hold, self._pause_hold = self._pause_hold, None
+        if hold is not None and not hold.done():
+            hold.cancel()
+            await asyncio.gather(hold, return_exceptions=True)
+        if self._paused_vt0 is not None:
+            vt = self._vt()
+            self._paused_vt += max((vt - self._paused_vt0) if vt is not None else 0.0, 0.0)
+            self._paused_vt0 = None
+        self.ctx.emit_event("task_resumed", "info", f"task {self.task_id} resumed by {by}", task=self.task_id, by=by)
+        self._running.set()
+        return True
+
+    def _resumable(self, action, target, hold_vt0: float | None):
+        """What to issue on resume for ``action`` interrupted by a pause: the same target, what was left."""
+        if isinstance(action, c.Goby) and target is not None:
+            home = self.ctx.home
+            return c.Goto(target.lat, target.lon, target.alt - home.alt, action.speed) if home is not None else action
+        if isinstance(action, c.Hold) and action.hold_s and hold_vt0 is not None:
+            now = self._paused_vt0 if self._paused_vt0 is not None else self._vt()
+            done = now - hold_vt0 if now is not None else 0.0
+            return c.Hold(max(action.hold_s - max(done, 0.0), 0.0))
+        return action
+
+    def _target_of(self, action):
+        """Where a relative move would end, from where it starts now (for re-issuing it after a pause)."""
+        if not isinstance(action, c.Goby):
+            return None
+        tel, home = self.ctx.telemetry(), self.ctx.home
+        if home is None or not tel.has_position:
+            return None
+        return c.motion_target(action, tel.position, home)
+
+    async def _fly(self, actions: list) -> None:
+        """Perform ``actions`` in order; an action a pause cancels is issued again once resumed."""
+        i = 0
+        target = hold_vt0 = None
+        fresh = True
+        while i < len(actions):
+            await self._running.wait()
+            action = actions[i]
+            if fresh:
+                target = self._target_of(action)
+            hold_vt0 = self._vt() if isinstance(action, c.Hold) else None
+            work = asyncio.ensure_future(self.ctx.perform(action))
+            self._action = work
+            try:
+                await asyncio.wait({work})
+            except asyncio.CancelledError:
+                work.cancel()
+                raise
+            finally:
+                self._action = None
+            if work.cancelled() and self._suspended is work:
+                self._suspended = None
+                actions[i] = self._resumable(action, target, hold_vt0)
+                fresh = False
+                continue
+            work.result()
+            i += 1
+            fresh = True
 
     # ---- one task action -> the agent's actions ----------------------------------------------
 
@@ -89,11 +209,13 @@ class TaskRunner:
             return
         task = asyncio.ensure_future(coro)
         t0 = self.ctx.telemetry().vehicle_time_s
+        p0 = self.paused_vt()
         try:
             while not task.done():
                 await asyncio.wait({task}, timeout=0.05)
                 vt = self.ctx.telemetry().vehicle_time_s
-                if t0 is not None and vt is not None and vt - t0 > limit_s and not task.done():
+                active = vt - t0 - (self.paused_vt() - p0) if t0 is not None and vt is not None else 0.0
+                if active > limit_s and not task.done():
                     task.cancel()
                     raise CouavTimeout(f"{what} took longer than its time limit {limit_s:g} s (vehicle time)")
             task.result()
@@ -106,11 +228,7 @@ class TaskRunner:
         assert self.barrier is not None
         actions = self._expand(a, index)
 
-        async def fly() -> None:
-            for action in actions:
-                await self.ctx.perform(action)
-
-        work = asyncio.ensure_future(self._timed(fly(), a.time_limit_s, f"actions[{index}] ({a.kind})"))
+        work = asyncio.ensure_future(self._timed(self._fly(actions), a.time_limit_s, f"actions[{index}] ({a.kind})"))
         aborted = asyncio.ensure_future(self.barrier.aborted())
         try:
             await asyncio.wait({work, aborted}, return_when=asyncio.FIRST_COMPLETED)
@@ -142,6 +260,7 @@ class TaskRunner:
 
     async def run(self, assignment: TaskAssignment) -> None:
         ctx = self.ctx
+        self.task_id = assignment.task_id
         steps = sum(1 for a in assignment.actions if a.sync)
         self.barrier = StepBarrier(self.bus, assignment.task_id, ctx.uav_id, assignment.members,
                                    incarnation=ctx.incarnation, policy=assignment.policy, steps=steps,
@@ -168,3 +287,5 @@ class TaskRunner:
                 raise
             finally:
                 ctx.set_step(None, None)
+                if self._pause_hold is not None and not self._pause_hold.done():
+                    self._pause_hold.cancel()

@@ -24,7 +24,7 @@ from couav.transport import keys
 UAV_COMMANDS = ("hold", "land", "rtl")
 """One UAV or all: the high-priority commands every agent executes at once."""
 TASK_COMMANDS = ("pause", "resume", "abort")
-"""Task controls, sent to every member of the task (agents that do not know them reject them)."""
+"""Task controls, sent to every member of the task (pause/resume keep the task alive; abort holds everyone)."""
 MOVES = frozenset(UAV_COMMANDS + TASK_COMMANDS + ("start",))
 MAX_TASK_BYTES = 2 * 1024 * 1024
 

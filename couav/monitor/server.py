@@ -212,7 +212,7 @@ class MonitorServer:
         if kind == "abort":  # an agent ends its task when a hold takes over: everyone holds, the task stops
             sent = [controls.Sent(u, self.feed.send_command(u, "hold", {}, high=True), "hold") for u in members]
             self.state.log("monitor", "warning", "task", f"abort {task}: hold sent to {', '.join(members)}")
-        else:  # pause/resume: agents that do not implement them reject them, and the page shows it
+        else:  # pause/resume: each agent holds its task where it is / re-issues the suspended action
             sent = [controls.Sent(u, self.feed.send_command(u, kind, {"task": task}, high=True), kind)
                     for u in members]
         acks = await controls.wait_acks(self.state, sent, 3.0)

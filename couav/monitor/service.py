@@ -37,14 +37,17 @@ class FleetTaskStarter:
             missing = [u for u in task.uavs if not fleet.is_alive(u)]
             await fleet.close()
             raise CouavError(f"no live agent for {', '.join(missing)}: nothing was sent") from None
-        job = asyncio.ensure_future(self._follow(fleet, task))
+        from couav.swarm.steps import new_task_id
+
+        task_id = new_task_id(task.name)  # the id the agents run it under: the page pauses/resumes by it
+        job = asyncio.ensure_future(self._follow(fleet, task, task_id))
         self.running.add(job)
         job.add_done_callback(self.running.discard)
-        return task.name
+        return task_id
 
-    async def _follow(self, fleet, task) -> None:
+    async def _follow(self, fleet, task, task_id: str) -> None:
         try:
-            report = await fleet.run(task)
+            report = await fleet.run(task, task_id=task_id)
             self.state.log("monitor", "info" if report.completed else "critical", "task", report.summary()[:1000])
         except CouavError as e:
             self.state.log("monitor", "critical", "task", f"task {task.name} failed: {e}"[:1000])

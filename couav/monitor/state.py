@@ -32,6 +32,7 @@ SEVERITIES = ("info", "warning", "critical", "emergency")
 STATUS_FIELDS = (
     "t", "vt", "lat", "lon", "alt", "rel_alt", "vx", "vy", "vz", "heading", "armed", "mode", "in_air",
     "battery_v", "battery_a", "battery_pct", "gps_ok", "step", "task", "link_ok", "autopilot_ok", "queue_len",
+    "paused",
 )
 
 

@@ -105,6 +105,7 @@ class Fleet(FanOut):
         self._changed: asyncio.Event | None = None
         self._origin = origin
         self.legs: dict[str, Any] = {}  # uav -> services.state.Leg: the move the application commanded
+        self.tasks: dict[str, str] = {}  # uav -> id of the task this Fleet runs on it now (see run())
         self._leg_cmd: dict[str, str] = {}  # uav -> cmd_id of that move
         self.gates: list[Callable[[str, Any], str | None]] = []
         """Checks a new move must pass before it is sent: ``gate(uav_id, leg)`` returns why it must
@@ -415,6 +416,22 @@ class Fleet(FanOut):
         return await self.fan_out(ids, lambda u: self.command_one(u, kind, args, wait=wait, timeout=timeout,
                                                                    priority=priority))
 
+    async def pause(self, targets: Targets, *, task: str | None = None, by: str | None = None,
+                    wait: Wait = "done", timeout: float | None = None) -> dict[str, PerUAV[Ack]]:
+        """Pause the task each target runs: it holds where it is, the task stays alive (see ``resume``).
+
+        ``task``: refuse unless that task is the one running; ``by``: who pauses (default the
+        operator): a task paused by several goes on when every one of them has resumed it.
+        """
+        return await self.command(targets, "pause", _task_args(task, by), wait=wait, timeout=timeout,
+                                  priority="high")
+
+    async def resume(self, targets: Targets, *, task: str | None = None, by: str | None = None,
+                     wait: Wait = "done", timeout: float | None = None) -> dict[str, PerUAV[Ack]]:
+        """Lift ``by``'s pause; the suspended action is issued again toward the same target."""
+        return await self.command(targets, "resume", _task_args(task, by), wait=wait, timeout=timeout,
+                                  priority="high")
+
     async def ping(self, uav_id: str, timeout: float = 2.0) -> float:
         """Round-trip time to ``uav_id``'s agent, in seconds (the paper's ``ping(ID)``)."""
         self.resolve(uav_id)
@@ -462,12 +479,17 @@ class Fleet(FanOut):
     # ---- tasks ------------------------------------------------------------------------------
 
     async def run(self, task, *, policy: str | None = None, timeout: float = 3600.0,
-                  on_progress: Callable[[Any], Any] | None = None):
+                  on_progress: Callable[[Any], Any] | None = None, task_id: str | None = None):
         """Distribute ``task`` (a :class:`~couav.swarm.task.Task` or a file path) and follow it to
-        the end; returns a :class:`~couav.swarm.run.TaskReport` (``.completed``)."""
+        the end; returns a :class:`~couav.swarm.run.TaskReport` (``.completed``). ``task_id``: run
+        it under that id (default: a fresh one from its name)."""
         from couav.swarm.run import run_task
 
-        return await run_task(self, task, policy=policy, timeout=timeout, on_progress=on_progress)
+        return await run_task(self, task, policy=policy, timeout=timeout, on_progress=on_progress, task_id=task_id)
+
+
+def _task_args(task: str | None, by: str | None) -> dict[str, str]:
+    return {k: v for k, v in (("task", task), ("by", by)) if v is not None}
 
 
 # ---- one-shot helpers for the command line ------------------------------------------------------

@@ -83,13 +83,17 @@ def _not_visited(task: Task, uav: str, from_step: int) -> list[NotVisited]:
 
 
 async def run_task(fleet, task: Task | str | Path, *, policy: str | None = None, timeout: float = 3600.0,
-                   accept_timeout: float = 10.0, on_progress: Callable[[UAVProgress], Any] | None = None) -> TaskReport:
-    """Distribute ``task`` to its UAVs' agents and follow it until every UAV is done, failed or lost."""
+                   accept_timeout: float = 10.0, on_progress: Callable[[UAVProgress], Any] | None = None,
+                   task_id: str | None = None) -> TaskReport:
+    """Distribute ``task`` to its UAVs' agents and follow it until every UAV is done, failed or lost.
+
+    ``task_id``: the id to run it under (default a fresh one from its name), for callers that
+    must know it before it starts (to pause or resume it, say)."""
     task = load_task(task) if isinstance(task, (str, Path)) else validate_task(task)
     if policy is not None:
         task = task.with_policy(policy)
     members = fleet.resolve(task.uavs)  # UnknownUAV before anything is sent
-    tid = new_task_id(task.name)
+    tid = keys.validate_task_id(task_id) if task_id is not None else new_task_id(task.name)
     n_barriers = barrier_count(task)
     steps = split_steps(task)
     progress = {u: UAVProgress(u, len(steps[u])) for u in members}
@@ -146,6 +150,7 @@ async def run_task(fleet, task: Task | str | Path, *, policy: str | None = None,
     stop_alive = fleet.on_alive(on_alive)
     try:
         for u, a in assignments(task, tid, members).items():
+            fleet.tasks[u] = tid  # before it is sent: a service must pause this UAV, never hold it
             fleet.bus.put(keys.task(u), a)
 
         async def accept(u: str) -> bool:
@@ -178,6 +183,9 @@ async def run_task(fleet, task: Task | str | Path, *, policy: str | None = None,
             except asyncio.TimeoutError:
                 pass
     finally:
+        for u in members:
+            if fleet.tasks.get(u) == tid:
+                del fleet.tasks[u]
         handle.close()
         stop_event()
         stop_alive()

@@ -427,12 +427,23 @@ class Status(Record):
     home_lat: float | None = _lat(None)
     home_lon: float | None = _lon(None)
     home_alt: float | None = fld(None, lo=-1000.0, hi=100_000.0, doc="home, m AMSL")
+    target_lat: float | None = _lat(None)
+    target_lon: float | None = _lon(None)
+    target_alt: float | None = fld(None, lo=-1000.0, hi=100_000.0,
+                                   doc="where the UAV is commanded to go, m AMSL (while paused: where it resumes to)")
+    target_speed: float | None = fld(None, lo=0.0, hi=100.0, doc="the commanded speed toward the target, m/s")
+    paused: bool = fld(False, doc="its task is paused (pause command): holding, task alive")
 
 
-COMMAND_KINDS = ("arm", "disarm", "takeoff", "goto", "goby", "set_speed", "hold", "land", "rtl", "mission")
+COMMAND_KINDS = ("arm", "disarm", "takeoff", "goto", "goby", "set_speed", "hold", "land", "rtl", "mission",
+                 "pause", "resume")
 """Command kinds every agent understands (task actions add more: see ``TaskAction.kind``)."""
 
 HIGH_PRIORITY_KINDS = ("hold", "land", "rtl")
+"""Kinds that pre-empt the queue (cancel what runs, tasks included)."""
+
+TASK_CONTROL_KINDS = ("pause", "resume")
+"""Kinds that act at once on the running task without ending it (never queued, never pre-empting)."""
 
 
 @dataclass(frozen=True)
@@ -831,7 +842,8 @@ class MonitorHello(Record):
 
 
 __all__ = [
-    "MAX_PAYLOAD", "REGISTRY", "COMMAND_KINDS", "HIGH_PRIORITY_KINDS", "TASK_ACTION_KINDS", "ARG_RANGES",
+    "MAX_PAYLOAD", "REGISTRY", "COMMAND_KINDS", "HIGH_PRIORITY_KINDS", "TASK_CONTROL_KINDS", "TASK_ACTION_KINDS",
+    "ARG_RANGES",
     "Record", "message", "encode", "decode", "peek",
     "Status", "Command", "Waypoint", "Ack", "Event", "Geofence", "ParamSet", "TaskAction",
     "TaskAssignment", "SyncArrival", "GsHeartbeat", "Ping", "Pong", "SyncMsg", "SyncMsgReply",

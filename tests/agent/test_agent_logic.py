@@ -168,3 +168,71 @@ def test_every_command_gets_exactly_one_first_ack(kind, args, priority):
     assert len(firsts) == 1 and firsts[0][1] in ("accepted", "rejected")
     if firsts[0][1] == "rejected":
         assert firsts[0][2] and len(agent.queue) == 0
+
+
+# ---- pause and resume of a running task -------------------------------------------------------
+
+
+def test_pause_holds_a_running_task_and_resume_reissues_the_same_target():
+    from couav.transport.bus import Bus
+    from couav.transport.config import BusConfig
+    from couav.transport.messages import TaskAction, TaskAssignment
+
+    agent, ap, acks = make_agent()
+
+    def state(cid):
+        return [s for c, s, _ in acks if c == cid]
+
+    async def until(pred, what, timeout=5.0):
+        for _ in range(int(timeout / 0.01)):
+            if pred():
+                return
+            await asyncio.sleep(0.01)
+        raise AssertionError(f"not within {timeout} s: {what}; acks {acks}, calls {ap.calls}")
+
+    async def main():
+        with Bus(BusConfig.for_test()) as bus:
+            agent.bus = bus
+            q = asyncio.create_task(agent.queue.run())
+            try:
+                agent._on_command("k", cmd("p0", "pause"))  # nothing to pause yet
+                assert acks[-1][:2] == ("p0", "rejected") and "no task is running" in acks[-1][2]
+                acts = (TaskAction(kind="goby", step=0, sync=True, north=30.0, east=0.0, speed=4.0),)
+                agent._on_task("k", TaskAssignment(task_id="t1", uav_id="u1", members=("u1",), policy="abort",
+                                                   actions=acts))
+                await until(lambda: any(c[0] == "goto" for c in ap.calls), "the goby under way")
+                first = next(c for c in ap.calls if c[0] == "goto")
+                agent._on_command("k", cmd("r0", "resume"))  # not paused
+                assert acks[-1][:2] == ("r0", "rejected") and "not paused" in acks[-1][2]
+                agent._on_command("k", cmd("p1", "pause", task="other"))  # not the task that runs
+                assert acks[-1][:2] == ("p1", "rejected") and "'t1'" in acks[-1][2]
+                agent._on_command("k", cmd("p2", "pause", task="t1", by="Bad By"))
+                assert acks[-1][:2] == ("p2", "rejected") and "args.by" in acks[-1][2]
+                agent._on_command("k", cmd("p3", "pause", task="t1"))
+                await until(lambda: "done" in state("p3"), "pause done")
+                assert state("p3") == ["accepted", "done"] and ap.calls[-1] == ("hold",)
+                assert agent.queue.current is not None and agent.queue.current.data == "task"  # the task lives on
+                f = agent._target_fields()
+                assert f["paused"] is True
+                e, n, _ = F.to_enu(f["target_lat"], f["target_lon"], f["target_alt"])
+                assert (round(float(e), 2), round(float(n), 2)) == (0.0, 30.0)  # where it resumes to, not the hold
+                agent._on_command("k", cmd("p4", "pause", by="connectivity"))  # a second pauser
+                await until(lambda: "done" in state("p4"), "second pause done")
+                agent._on_command("k", cmd("r1", "resume"))
+                await until(lambda: "done" in state("r1"), "resume by the operator")
+                assert "still paused by connectivity" in acks[-1][2]
+                assert sum(c[0] == "goto" for c in ap.calls) == 1  # not re-issued while someone holds it
+                agent._on_command("k", cmd("r2", "resume", by="connectivity"))
+                await until(lambda: "done" in state("r2"), "resume by the service")
+                await until(lambda: sum(c[0] == "goto" for c in ap.calls) == 2, "the goby re-issued")
+                again = [c for c in ap.calls if c[0] == "goto"][-1]
+                assert again[1:4] == pytest.approx(first[1:4], abs=1e-7) and again[4] == 4.0  # the same target
+                assert agent._target_fields()["paused"] is False
+                p = F.point(0, 30, 10)  # it arrives: the task completes
+                ap.tel = ap.tel.__class__(**{**ap.tel.__dict__, "lat": p.lat, "lon": p.lon, "alt": p.alt})
+                await until(lambda: agent.queue.current is None, "the task complete")
+            finally:
+                q.cancel()
+                await asyncio.gather(q, return_exceptions=True)
+
+    asyncio.run(main())

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import socket
 import sys
+import time
 
 import pytest
 
@@ -18,8 +19,8 @@ GOOD_TASK = {
     "actions": [
         {"kind": "takeoff", "uav": "uav1", "step": 0, "sync": True, "alt": 5},
         {"kind": "takeoff", "uav": "uav2", "step": 0, "sync": True, "alt": 5},
-        {"kind": "goby", "uav": "uav1", "step": 1, "sync": True, "north": 5, "east": 0},
-        {"kind": "goby", "uav": "uav2", "step": 1, "sync": True, "north": 0, "east": 5},
+        {"kind": "goby", "uav": "uav1", "step": 1, "sync": True, "north": 10, "east": 0, "speed": 1},
+        {"kind": "goby", "uav": "uav2", "step": 1, "sync": True, "north": 0, "east": 10, "speed": 1},
         {"kind": "land", "uav": "uav1", "step": 2, "sync": False},
         {"kind": "land", "uav": "uav2", "step": 2, "sync": False},
     ],
@@ -76,6 +77,22 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         assert status == 409 and body["needs_confirmation"]
         status, body = mon.post("/api/task/start", {"name": "hop.json", "text": text, "confirm": True})
         assert status == 200 and body["ok"], body
+        task_id = body["task"]
+
+        # pause in the middle of the legs (10 m at 1 m/s): both agents hold, the task stays alive; resume
+        def ended(s):
+            return any(e["kind"] == "task" and "completed in" in e["text"] for e in s["events"])
+
+        mon.wait_state(lambda s: all(u["step"] == 1 for u in s["uavs"]), 30, "both UAVs on their legs")
+        status, body = mon.post("/api/task/control", {"task": task_id, "kind": "pause", "confirm": True})
+        assert status == 200 and [a["state"] for a in body["acks"]] == ["done", "done"], body
+        s = mon.wait_state(lambda s: all(u["paused"] for u in s["uavs"]), 5, "both UAVs paused")
+        time.sleep(2.0)  # 20 s of vehicle time: the legs would be over by now
+        s = mon.get("/api/state")
+        assert not ended(s) and all(u["paused"] and u["step"] == 1 for u in s["uavs"]), s["uavs"]
+        status, body = mon.post("/api/task/control", {"task": task_id, "kind": "resume", "confirm": True})
+        assert status == 200 and [a["state"] for a in body["acks"]] == ["done", "done"], body
+        assert all(a["reason"] == "the task goes on" for a in body["acks"]), body
         s = mon.wait_state(lambda s: any(e["kind"] == "task" and "completed in" in e["text"] for e in s["events"]),
                            60, "the task's end")
         (end,) = [e for e in s["events"] if e["kind"] == "task" and "completed in" in e["text"]]

@@ -150,6 +150,14 @@ class Track:
     def min_distance(self, a: str, b: str) -> float:
         return min(float(np.linalg.norm(s[a] - s[b])) for s in self.samples if a in s and b in s)
 
+    def min_distance_under_way(self, a: str, b: str, moved: float = 3.0) -> float:
+        """The pair's closest approach once either has left where it was first seen by ``moved`` m
+        (horizontally): what a collision service controls. On the home grid they start 8 m apart,
+        which the simulated GPS bias can make look like 6 m before anyone moves."""
+        first = next(s for s in self.samples if a in s and b in s)
+        return min(float(np.linalg.norm(s[a] - s[b])) for s in self.samples if a in s and b in s
+                   and max(np.linalg.norm((s[u] - first[u])[:2]) for u in (a, b)) > moved)
+
 
 async def _settled(fleet, uavs=UAVS, timeout: float = 40.0) -> None:
     """Wait until the UAVs are alive, on the ground and disarmed. (A takeoff sent while the
@@ -221,7 +229,9 @@ def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
             perp = np.array([-d[1], d[0]])
             # they swap sides: the tracks cross half way, 35 m (7 s) ahead: the yielder needs about
             # 13 m to brake from 5 m/s at the vehicle's 1 m/s² (plus the latency of a loaded machine)
-            t1, t2 = p2[:2] + 70 * perp, p1[:2] + 70 * perp
+            # the ends are 20 m apart: a yielder resumes only with min_sep + resume_margin to spare, which
+            # ends 8 m apart (6 m through the simulated GPS bias) would not leave it
+            t1, t2 = p2[:2] + 70 * perp + 6 * d, p1[:2] + 70 * perp - 6 * d
             track = Track(fleet)
             async with CooperationServices(fleet, collision=CollisionConfig(min_sep=min_sep, horizon_s=10.0)) as svc:
                 await fleet.goto_enu("uav1", *t1, alt=10.0, speed=5.0)
@@ -237,7 +247,53 @@ def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
     kinds = [(e.uav_id, e.kind) for e in events]
     assert ("uav2", "collision_hold") in kinds and ("uav2", "collision_clear") in kinds  # the fixed rule: uav2 yields
     assert ("uav1", "collision_hold") not in kinds
-    assert track.min_distance("uav1", "uav2") >= min_sep, track.min_distance("uav1", "uav2")
+    assert track.min_distance_under_way("uav1", "uav2") >= min_sep, track.min_distance_under_way("uav1", "uav2")
+
+
+def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yielder(world):
+    """The collision service acts on UAVs flying a task: it pauses the yielder's task (which stays
+    alive, so its barrier waits for it) and resumes it when clear; the task still completes."""
+    from couav.swarm.services.runner import CollisionConfig, CooperationServices
+
+    min_sep = 6.0
+
+    async def go():
+        async with world.fleet() as fleet:
+            await _settled(fleet)
+            frame = fleet.frame
+            homes = {u: np.array(frame.to_enu(st.home_lat, st.home_lon, st.home_alt))
+                     for u in ("uav1", "uav2") if (st := fleet.status(u)) is not None}
+            d = (homes["uav2"] - homes["uav1"])[:2] / np.linalg.norm((homes["uav2"] - homes["uav1"])[:2])
+            perp = np.array([-d[1], d[0]])
+            # they swap sides on the way out: the tracks cross half way, 35 m ahead (see the test above);
+            # the ends are 20 m apart, so the one that waits is not kept waiting by the other hovering there
+            ends = {"uav1": homes["uav2"][:2] + 70 * perp + 6 * d, "uav2": homes["uav1"][:2] + 70 * perp - 6 * d}
+            acts = []
+            for u in ("uav1", "uav2"):
+                e, n = ends[u] - homes[u][:2]  # a task's north/east are metres from the UAV's own home
+                acts += [{"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 10},
+                         {"kind": "goto", "uav": u, "step": 1, "sync": True, "north": float(n), "east": float(e),
+                          "alt": 10, "speed": 5},
+                         {"kind": "land", "uav": u, "step": 2, "sync": False}]
+            task = check_task({"name": "cross", "policy": "abort", "actions": acts})
+            track = Track(fleet)
+            async with CooperationServices(fleet, collision=CollisionConfig(min_sep=min_sep, horizon_s=10.0)) as svc:
+                report = await fleet.run(task, timeout=120)
+            return report, track, svc.events
+
+    report, track, events = run(go())
+    kinds = [(e.uav_id, e.kind) for e in events]
+    assert report.completed, (report.summary(), [(e.uav_id, e.kind, e.message) for e in events])
+    assert ("uav2", "collision_hold") in kinds and ("uav2", "collision_clear") in kinds, kinds
+    assert ("uav1", "collision_hold") not in kinds
+    hold = next(e for e in events if e.kind == "collision_hold")
+    assert hold.data["task"] == report.task_id and "paused" in hold.message
+    agent = [(e["kind"], e["data"]) for e in events_of(world.agents["uav2"])]
+    paused = [d for k, d in agent if k == "task_paused"]
+    assert paused and paused[0]["by"] == "collision" and paused[0]["task"] == report.task_id
+    assert any(k == "task_resumed" for k, _ in agent)
+    assert not any(k == "task_failed" for k, _ in agent)  # paused, never pre-empted
+    assert track.min_distance_under_way("uav1", "uav2") >= min_sep, track.min_distance_under_way("uav1", "uav2")
 
 
 def test_a_uav_pushed_off_its_path_is_brought_back(world):

@@ -89,3 +89,18 @@ def test_divergence_reissues_then_asks_the_planner():
     assert [d.action for d in tr.decide([s], now=8.0)] == ["replan"]
     on_track = UAVState("u", P(60, 1, 10), P(5, 0, 0), leg)
     assert tr.decide([on_track], now=20.0) == []
+
+
+def test_a_close_pair_that_is_not_closing_in_is_no_conflict_and_a_resume_looks_along_the_legs():
+    from couav.swarm.services.collision import min_separation_if_resumed
+
+    # side by side 5 m apart, climbing (a takeoff): closer than 6 m, but a hold would not part them
+    a = UAVState("a", P(0, 0, 5), P(0, 0, 1), Leg(P(0, 0, 5), P(0, 0, 10), 5.0))
+    b = UAVState("b", P(5, 0, 5), P(0, 0, 1), Leg(P(5, 0, 5), P(5, 0, 10), 5.0))
+    assert predict_conflicts([a, b], min_sep=6, horizon=10) == []
+    # b waits; a hovers at its target 9 m beyond b's target on b's line: at constant velocity b
+    # would fly on into a, along its leg it stops 9 m short
+    a_hover = UAVState("a", P(0, 49, 10), P(0, 0, 0), Leg(P(0, 49, 10), P(0, 49, 10), 5.0))
+    b_held = UAVState("b", P(0, 0, 10), P(0, 0, 0), Leg(P(0, 0, 10), P(0, 40, 10), 5.0), held=True)
+    assert min_separation_if_resumed(b_held, [a_hover], 20.0) == pytest.approx(9.0, abs=0.01)
+    assert may_resume(b_held, [a_hover], min_sep=6, horizon=20)

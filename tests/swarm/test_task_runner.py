@@ -130,3 +130,43 @@ def test_continue_goes_on_without_a_member_that_never_came():
     assert [a.kind for a in ctx.performed] == ["takeoff", "land"]
     lost = [d for k, d in ctx.events if k == "member_lost"]
     assert lost and lost[0]["uav"] == "other"
+
+
+def test_a_paused_action_does_not_run_out_of_its_time_limit_and_a_hold_resumes_for_what_was_left():
+    ctx = StandIn(action_s=1.0)
+    slow = ctx.perform
+    gate = {"goby_calls": 0}
+
+    async def perform(action):
+        if isinstance(action, c.Goby):  # the leg takes 3 s of vehicle time, 150 ms of wall time
+            gate["goby_calls"] += 1
+            for _ in range(30):
+                await asyncio.sleep(0.005)
+                ctx.vt += 0.1
+            return
+        await slow(action)
+
+    ctx.perform = perform
+    acts = [A("takeoff", 0, alt=5.0), A("goby", 1, north=20.0, east=0.0, time_limit_s=5.0), A("land", 2)]
+
+    async def scenario(bus):
+        runner = TaskRunner(None, bus, ctx)
+        job = asyncio.ensure_future(runner.run(assignment(acts)))
+        while gate["goby_calls"] == 0:
+            await asyncio.sleep(0.005)
+        await asyncio.sleep(0.05)
+        await runner.pause()
+        assert runner.paused and isinstance(ctx.performed[-1], c.Hold)
+        for _ in range(40):  # 20 s of vehicle time pass while paused: far over the 5 s limit
+            ctx.vt += 0.5
+            await asyncio.sleep(0.005)
+        assert not job.done()
+        assert await runner.resume()
+        await asyncio.wait_for(job, 10)
+        return runner
+
+    runner = run(scenario)
+    assert gate["goby_calls"] == 2  # the leg was issued again after the pause
+    assert runner.paused_vt() == pytest.approx(20.0, abs=1.0)
+    kinds = [k for k, _ in ctx.events]
+    assert kinds.index("task_paused") < kinds.index("task_resumed")

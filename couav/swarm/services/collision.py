@@ -9,7 +9,8 @@ judged with its *planned* velocity so that it does not resume straight into it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from itertools import combinations
 from typing import Sequence
 
@@ -48,26 +49,48 @@ def predict_conflicts(states: Sequence[UAVState], min_sep: float, horizon: float
                       priority: Sequence[str] = ()) -> list[Conflict]:
     """Every pair predicted closer than ``min_sep`` within ``horizon`` s, with who yields.
 
-    A held UAV is taken at rest; the others at their commanded (else measured) velocity.
+    A held UAV is taken at rest; the others at their commanded (else measured) velocity. A pair
+    that is not closing in (closest now) is no conflict: holding one of them would not part them,
+    and pausing a UAV in a task that its neighbour waits for at a barrier would stall both.
     """
     out = []
     for s1, s2 in combinations(states, 2):
         v1 = np.zeros(3) if s1.held else s1.moving_velocity
         v2 = np.zeros(3) if s2.held else s2.moving_velocity
         t, d = closest_approach(s1.pos, v1, s2.pos, v2, horizon)
-        if d < min_sep:
+        if d < min_sep and t > 0.0:  # closing in: a pair already apart and not closing gains nothing by a hold
             y = yielder(s1.uav_id, s2.uav_id, priority)
             out.append(Conflict(s1.uav_id, s2.uav_id, t, d, y, s2.uav_id if y == s1.uav_id else s1.uav_id))
     return out
 
 
-def may_resume(held: UAVState, others: Sequence[UAVState], min_sep: float, horizon: float) -> bool:
-    """Would ``held``, moving on along its leg, stay ``min_sep`` from every other UAV over ``horizon``?"""
-    v = held.leg.planned_velocity(held.pos) if held.leg is not None else np.zeros(3)
+def separation_along(a: UAVState, b: UAVState, horizon: float, a_moving: bool = True, b_moving: bool = True,
+                     dt: float = 0.1) -> tuple[float, float]:
+    """``(t, d)``: the closest two UAVs come within ``horizon`` s, each flying its leg *and stopping at
+    its target* (or straight on at its velocity without a leg; at rest when not moving)."""
+    best_t, best_d = 0.0, float(np.linalg.norm(a.pos - b.pos))
+    for t in np.arange(dt, horizon + 1e-9, dt):
+        d = float(np.linalg.norm(a.position_at(float(t), a_moving) - b.position_at(float(t), b_moving)))
+        if d < best_d:
+            best_t, best_d = float(t), d
+    return best_t, best_d
+
+
+def min_separation_if_resumed(held: UAVState, others: Sequence[UAVState], horizon: float) -> float:
+    """How close ``held``, moving on along its leg, would come to any other UAV within ``horizon``.
+
+    Along the legs, not at constant velocity: a UAV that stops at its target does not fly on
+    through a neighbour hovering just beyond it (which would keep a yielder waiting for ever)."""
+    d_min = math.inf
     for o in others:
         if o.uav_id == held.uav_id:
             continue
-        _, d = closest_approach(held.pos, v, o.pos, np.zeros(3) if o.held else o.moving_velocity, horizon)
-        if d < min_sep:
-            return False
-    return True
+        d_min = min(d_min, separation_along(held, o, horizon, True, not o.held)[1])
+        if not o.held and o.leg is not None:  # still speeding up (or slowed): as it moves now, too
+            d_min = min(d_min, separation_along(held, replace(o, leg=None), horizon, True, True)[1])
+    return d_min
+
+
+def may_resume(held: UAVState, others: Sequence[UAVState], min_sep: float, horizon: float) -> bool:
+    """Would ``held``, moving on along its leg, stay ``min_sep`` from every other UAV over ``horizon``?"""
+    return min_separation_if_resumed(held, others, horizon) >= min_sep

@@ -8,15 +8,19 @@ or when it has diverged, the planner hook when re-issuing is not enough. Each de
 is published as an :class:`Event` of that UAV (``couav/<id>/event``, ``data.source`` =
 ``services``) and kept in :attr:`CooperationServices.events`.
 
-Scope: the services steer moves commanded through the Fleet (``goto``/``goby``). A hold
-pre-empts whatever the agent runs, so they are not meant to run beside a task, whose
-step discipline the agents keep themselves.
+Moves commanded through the Fleet (``goto``/``goby``) are held with a ``hold`` and
+resumed by re-issuing the ``goto``. A UAV flying a task (its status names the task and
+the target the agent flies to) is instead *paused* (``pause`` with ``by`` = the
+service) and *resumed*: the task stays alive and keeps its step discipline (a paused
+member makes the others wait at the next barrier), and the agent re-issues the
+interrupted action itself.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
@@ -27,7 +31,7 @@ from couav.errors import CouavError
 from couav.swarm.services import collision as col
 from couav.swarm.services import connectivity as con
 from couav.swarm.services.divergence import DivergenceTracker
-from couav.swarm.services.state import UAVState
+from couav.swarm.services.state import Leg, UAVState
 from couav.transport import keys
 from couav.transport.messages import Event
 
@@ -39,6 +43,10 @@ class CollisionConfig:
     min_sep: float = 6.0  # m
     horizon_s: float = 8.0  # vehicle seconds of look-ahead
     priority: tuple[str, ...] = ()
+    # Hysteresis: a yielder goes on only when its predicted separation clears min_sep by this much.
+    # Resuming at exactly min_sep leaves nothing for the status latency, the autopilot's acceleration
+    # and GPS noise: the pair then passes a few centimetres inside the minimum.
+    resume_margin: float = 1.5  # m
 
 
 @dataclass
@@ -80,6 +88,7 @@ class CooperationServices:
         self.divergence = divergence
         self.period_s = period_s
         self.held: dict[str, set[str]] = {}  # uav -> the services holding it ("collision", "connectivity")
+        self.paused: dict[str, tuple[str, str]] = {}  # uav flying a task -> (task, by): paused, not held
         self.events: list[ServiceEvent] = []
         self.quality: dict[tuple[str, str], con.LinkQuality] = {}
         self._tracker = DivergenceTracker(divergence.threshold, divergence.max_reissues, divergence.settle_s) if divergence else None
@@ -102,6 +111,12 @@ class CooperationServices:
         for t in self._tasks:
             t.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
+        for uav, (task, by) in list(self.paused.items()):  # never leave a task paused behind
+            self.paused.pop(uav, None)
+            try:
+                await self.fleet.command_one(uav, "resume", {"task": task, "by": by}, priority="high", _service=True)
+            except CouavError as e:
+                log.warning("%s: resuming task %s on exit failed: %s", uav, task, e)
 
     # ---- state ------------------------------------------------------------------------------
 
@@ -111,8 +126,30 @@ class CooperationServices:
             pos, st = fleet.position(u), fleet.statuses().get(u)
             if pos is None or st is None:
                 continue
-            out.append(UAVState(u, pos, np.array([st.vx, st.vy, st.vz]), fleet.legs.get(u), bool(self.held.get(u))))
+            leg = fleet.legs.get(u) or self._task_leg(st, pos)
+            out.append(UAVState(u, pos, np.array([st.vx, st.vy, st.vz]), leg, bool(self.held.get(u))))
         return out
+
+    def _task_of(self, uav: str) -> str | None:
+        """The task ``uav`` flies now: one this Fleet runs on it (known before its status says so), or
+        the one its status names; None for a move commanded through the Fleet."""
+        if uav in self.fleet.legs:
+            return None
+        st = self.fleet.statuses().get(uav)
+        return self.fleet.tasks.get(uav) or (st.task if st is not None else None)
+
+    def _airborne(self, states: list[UAVState]) -> list[UAVState]:
+        sts = self.fleet.statuses()
+        return [s for s in states if (st := sts.get(s.uav_id)) is not None and st.in_air]
+
+    def _task_leg(self, st, pos: np.ndarray) -> Leg | None:
+        """The move a task is flying now, from the target its agent reports (while paused: where it resumes to)."""
+        frame = self.fleet.frame
+        if st.task is None or st.target_lat is None or st.target_lon is None or st.target_alt is None or frame is None:
+            return None
+        target = np.array(frame.to_enu(st.target_lat, st.target_lon, st.target_alt), float)
+        speed = st.target_speed if st.target_speed else max(float(np.hypot(st.vx, st.vy)), 1.0)
+        return Leg(pos, target, float(speed))
 
     def _event(self, uav: str, kind: str, message: str, severity: str = "warning", **data: Any) -> None:
         self.events.append(ServiceEvent(time.time(), uav, kind, message, data))
@@ -129,21 +166,38 @@ class CooperationServices:
         first = not self.held.get(uav)
         self.held.setdefault(uav, set()).add(why)
         if first:
-            self._event(uav, f"{why}_hold", message, **data)
+            task = self._task_of(uav)
+            self._event(uav, f"{why}_hold", message + (f" (task {task} paused)" if task else ""),
+                        **({"task": task} if task else {}), **data)
             try:
-                await self.fleet.command_one(uav, "hold", priority="high", _service=True)
+                if task:  # inside a task: pause it (the task stays alive), never a hold (that would end it)
+                    self.paused[uav] = (task, why)
+                    await self.fleet.command_one(uav, "pause", {"task": task, "by": why}, priority="high",
+                                                 _service=True)
+                else:
+                    await self.fleet.command_one(uav, "hold", priority="high", _service=True)
             except CouavError as e:
+                self.paused.pop(uav, None)
                 self._event(uav, "service_failed", f"hold for {why} failed: {e}", severity="critical")
 
-    async def _release(self, uav: str, why: str, message: str) -> None:
+    async def _release(self, uav: str, why: str, message: str, **data: Any) -> None:
         reasons = self.held.get(uav, set())
         if why not in reasons:
             return
         reasons.discard(why)
-        self._event(uav, f"{why}_clear", message, severity="info")
+        self._event(uav, f"{why}_clear", message, severity="info", **data)
         if not reasons:
             self.held.pop(uav, None)
-            await self._reissue(uav, f"{why} clear")
+            if uav in self.paused:
+                task, by = self.paused.pop(uav)
+                try:
+                    await self.fleet.command_one(uav, "resume", {"task": task, "by": by}, priority="high",
+                                                 _service=True)
+                except CouavError as e:
+                    self._event(uav, "service_failed", f"resuming task {task} ({why} clear) failed: {e}",
+                                severity="critical")
+            else:
+                await self._reissue(uav, f"{why} clear")
 
     async def _reissue(self, uav: str, why: str) -> None:
         leg = self.fleet.legs.get(uav)
@@ -164,6 +218,7 @@ class CooperationServices:
 
     async def _collision(self, states: list[UAVState]) -> None:
         cfg = self.collision
+        states = self._airborne(states)  # UAVs on the ground do not collide (and cannot yield)
         conflicts = col.predict_conflicts(states, cfg.min_sep, cfg.horizon_s, cfg.priority)
         for c in conflicts:
             if "collision" not in self.held.get(c.yielder, set()):
@@ -171,8 +226,13 @@ class CooperationServices:
                                  f"apart in {c.t_cpa:.1f} s (minimum {cfg.min_sep:g} m)", other=c.right_of_way,
                                  d_cpa=round(c.d_cpa, 2), t_cpa=round(c.t_cpa, 2))
         for s in states:
-            if "collision" in self.held.get(s.uav_id, set()) and col.may_resume(s, states, cfg.min_sep, cfg.horizon_s):
-                await self._release(s.uav_id, "collision", "conflict gone: resuming its move")
+            if "collision" not in self.held.get(s.uav_id, set()):
+                continue
+            d = col.min_separation_if_resumed(s, states, cfg.horizon_s)
+            if d >= cfg.min_sep + cfg.resume_margin:
+                await self._release(s.uav_id, "collision", f"conflict gone (going on, it would keep {d:.1f} m): "
+                                    "resuming its move", d_min=round(d, 2) if math.isfinite(d) else None,
+                                    leg=s.leg is not None)
 
     def _limits(self) -> tuple[con.LinkLimits, dict | None]:
         cfg = self.connectivity
