@@ -384,6 +384,22 @@ def test_the_legacy_multiple_drones_file_flies(world, shared_dir):
     assert report.uavs["uav1"].steps_done == report.uavs["uav1"].steps_total
 
 
+def test_the_legacy_psa_file_converted_with_repairs_flies_to_the_end(world, shared_dir):
+    """PSA.json needs ``--renumber-steps --finish land`` to validate; then it flies (15 steps each)."""
+    doc = json.loads((shared_dir / "data" / "couav-tasks" / "PSA.json").read_text())
+    task = check_task(legacy_to_document(doc, cid_map={1: "uav1", 2: "uav2"}, name="PSA", renumber_steps=True,
+                                         finish="land"))
+
+    async def go():
+        async with world.fleet() as fleet:
+            await _settled(fleet, ["uav1", "uav2"])
+            return await fleet.run(task, timeout=300)
+
+    report = run(go())
+    assert report.completed, report.summary()
+    assert all(p.steps_done == p.steps_total == 15 for p in report.uavs.values()), report.summary()
+
+
 def test_fleet_api_status_commands_ping_sync_msg_and_errors(world):
     async def go():
         async with world.fleet() as fleet:
