@@ -192,7 +192,10 @@ def _coerce(value: Any, tp: Any, meta: dict, path: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise _Fail(path, f"expected a number, got {type(value).__name__}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond float range (only from code or a file: msgpack ints are 64-bit)
+            raise _Fail(path, "is not a finite number (an integer beyond float range)") from None
         if not math.isfinite(value):
             raise _Fail(path, f"{value!r} is not a finite number")
     elif tp is int:

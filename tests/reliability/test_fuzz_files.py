@@ -32,11 +32,7 @@ FILES = settings(FUZZ, max_examples=40)
 
 
 KNOWN_BUGS: dict[str, tuple[tuple[type, str], ...]] = {
-    # each has its own strict xfail test below; the broad fuzz tests go on looking for others
-    # a Python int beyond float range given for a float field of a message built in code (a
-    # parameter file); the wire cannot carry one (msgpack integers are 64-bit)
-    "param_set_from_mapping": ((OverflowError, "int too large"),),
-    "load_params_file": ((OverflowError, "int too large"),),
+    # each would have its own strict xfail test below; the broad fuzz tests go on looking for others
 }
 
 
@@ -366,10 +362,6 @@ def test_dataflash_with_a_renamed_column_is_a_validation_error(tmp_path, old, ne
         strict(read_flights, p)
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason="couav.transport.messages._coerce (messages.py:195, float(value) before the finite check): "
-                          "a message built in code with an integer beyond float range raises OverflowError, not "
-                          "ValidationError; reached from a parameter file (load_params_file) with such a number")
 def test_parameter_file_with_a_huge_integer_is_a_validation_error(tmp_path):
     from couav.agent.params import load_params_file
     p = tmp_path / "p.json"
