@@ -8,7 +8,6 @@ from __future__ import annotations
 import asyncio
 import json
 import signal
-import socket
 import time
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import pytest
 
 import couav
 from couav.errors import CommandRejected, UnknownUAV
-from couav.supervise import Supervisor
+from couav.supervise import Supervisor, free_udp_block
 from couav.swarm.legacy import legacy_to_document
 from couav.swarm.validate import check_task
 from couav.transport.config import BusConfig, free_port
@@ -26,27 +25,6 @@ pytestmark = pytest.mark.slow
 
 SPEEDUP = 10.0
 UAVS = ("uav1", "uav2", "uav3")
-
-
-def free_udp_block(n: int) -> int:
-    """A base port such that base+1..base+n are free UDP ports."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1] - 1
-        socks = []
-        try:
-            for i in range(1, n + 1):
-                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(t)
-                t.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for t in socks:
-                t.close()
-    raise RuntimeError("no block of free UDP ports")
 
 
 class World:
