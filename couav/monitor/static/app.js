@@ -185,7 +185,9 @@ function renderFleet() {
     const c = r.cells;
     c[0].lastChild.textContent = u.id;
     c[0].title = u.lost ? `lost: ${u.lost_reason}` : `last status ${fmt(u.age_s, 1)} s ago`;
-    c[1].textContent = u.mode || "—";
+    c[1].textContent = (u.mode || "—") + (u.paused ? " · paused" : "");
+    c[1].className = u.paused ? "low" : "";
+    c[1].title = u.paused ? "its task is paused (pause/resume from the task panel)" : "";
     c[2].textContent = u.armed ? "yes" : "no";
     c[3].textContent = fmt(u.rel_alt, 1);
     c[4].textContent = fmt(u.speed, 1);
