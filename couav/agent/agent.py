@@ -67,6 +67,7 @@ log = logging.getLogger(__name__)
 SyncMsgHandler = Callable[[SyncMsg], "dict | Awaitable[dict]"]
 RECENT_CMD_IDS = 4096  # a cmd_id seen among the last this many is a duplicate (never executed twice)
 MOTION_KINDS = ("takeoff", "goto", "goby", "mission")
+PEER_WAIT_S = 3.0  # how long a starting agent looks for peers before it takes its id as free
 
 
 @dataclass(frozen=True)
@@ -203,7 +204,9 @@ class Agent:
     async def _refuse_duplicate(self, loop: asyncio.AbstractEventLoop) -> None:
         """Two agents under one id would both take its commands: refuse to be the second."""
         key = keys.alive(self.uav_id)
-        if not await loop.run_in_executor(None, self.bus.wait_for_peers, 1, 1.0):
+        # a loaded machine or a slow link can take a few seconds to join the mesh: looking too
+        # soon would find no one and let a second agent in under the same id
+        if not await loop.run_in_executor(None, self.bus.wait_for_peers, 1, PEER_WAIT_S):
             return  # alone on the bus: nobody to clash with
         for _ in range(3):  # a predecessor killed a moment ago may still be listed: give it time to go
             if key not in await loop.run_in_executor(None, self.bus.alive, key, 1.0):
