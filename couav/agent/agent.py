@@ -204,14 +204,18 @@ class Agent:
     async def _refuse_duplicate(self, loop: asyncio.AbstractEventLoop) -> None:
         """Two agents under one id would both take its commands: refuse to be the second."""
         key = keys.alive(self.uav_id)
-        # a loaded machine or a slow link can take a few seconds to join the mesh: looking too
-        # soon would find no one and let a second agent in under the same id
         if not await loop.run_in_executor(None, self.bus.wait_for_peers, 1, PEER_WAIT_S):
             return  # alone on the bus: nobody to clash with
+        # the first peer reached may not be the twin: gossip connects us to the others over the
+        # next moments, so look for the token for a while before taking the id as free
+        deadline = time.monotonic() + PEER_WAIT_S
+        while key not in await loop.run_in_executor(None, self.bus.alive, key, 1.0):
+            if time.monotonic() >= deadline:
+                return
         for _ in range(3):  # a predecessor killed a moment ago may still be listed: give it time to go
+            await asyncio.sleep(1.0)
             if key not in await loop.run_in_executor(None, self.bus.alive, key, 1.0):
                 return
-            await asyncio.sleep(1.0)
         raise CouavError(f"an agent with id {self.uav_id!r} is already running (its liveliness token {key} "
                          "is present); stop it or choose another --id")
 
