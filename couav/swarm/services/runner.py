@@ -47,10 +47,6 @@ class CollisionConfig:
     # Resuming at exactly min_sep leaves nothing for the status latency, the autopilot's acceleration
     # and GPS noise: the pair then passes a few centimetres inside the minimum.
     resume_margin: float = 1.5  # m
-    # A hold is not instant: the status latency, the brake to a stop and GPS noise carry the yielder
-    # on. A conflict is therefore declared when the predicted separation falls below
-    # min_sep + hold_margin, so the pair stays outside min_sep itself.
-    hold_margin: float = 1.0  # m
 
 
 @dataclass
@@ -223,7 +219,7 @@ class CooperationServices:
     async def _collision(self, states: list[UAVState]) -> None:
         cfg = self.collision
         states = self._airborne(states)  # UAVs on the ground do not collide (and cannot yield)
-        conflicts = col.predict_conflicts(states, cfg.min_sep + cfg.hold_margin, cfg.horizon_s, cfg.priority)
+        conflicts = col.predict_conflicts(states, cfg.min_sep, cfg.horizon_s, cfg.priority)
         for c in conflicts:
             if "collision" not in self.held.get(c.yielder, set()):
                 await self._hold(c.yielder, "collision", f"yields to {c.right_of_way}: predicted {c.d_cpa:.1f} m "
