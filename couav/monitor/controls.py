@@ -9,16 +9,14 @@ page lists them, and nothing goes on the bus.
 from __future__ import annotations
 
 import asyncio
-import json
 import time
 from dataclasses import dataclass
-from pathlib import PurePath
 from typing import Any
 
-import yaml
 
 from couav.errors import CouavError, Problem, ValidationError
 from couav.monitor.state import MonitorState
+from couav.swarm.task import parse_document
 from couav.transport import keys
 
 UAV_COMMANDS = ("hold", "land", "rtl")
@@ -44,16 +42,7 @@ def parse_task_text(text: str, filename: str = "task.json") -> Any:
     """A task document from uploaded text (JSON or YAML by extension); ValidationError if unreadable."""
     if len(text.encode("utf-8", "replace")) > MAX_TASK_BYTES:
         raise ValidationError(f"task file is larger than {MAX_TASK_BYTES} bytes")
-    try:
-        if PurePath(filename).suffix.lower() == ".json":
-            return json.loads(text)
-        return yaml.safe_load(text)
-    except json.JSONDecodeError as e:
-        raise ValidationError(f"{filename}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1} column {mark.column + 1}" if mark else ""
-        raise ValidationError(f"{filename}: not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+    return parse_document(text, filename)
 
 
 def check_task_text(text: str, filename: str = "task.json") -> tuple[Any, list[Problem]]:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field, replace
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any, Mapping
 
 import yaml
@@ -434,16 +434,21 @@ def read_document(path: str | Path) -> object:
         raise ValidationError(f"no such file: {p}") from None
     except (OSError, UnicodeDecodeError) as e:
         raise ValidationError(f"cannot read {p}: {e}") from None
+    return parse_document(text, str(p))
+
+
+def parse_document(text: str, name: str) -> object:
+    """JSON or YAML text (by the extension of ``name``; YAML also reads JSON) into plain data."""
     try:
-        if p.suffix.lower() == ".json":
+        if PurePath(name).suffix.lower() == ".json":
             return json.loads(text)
         return yaml.safe_load(text)
     except json.JSONDecodeError as e:
-        raise ValidationError(f"{p}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+        raise ValidationError(f"{name}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1} column {mark.column + 1}" if mark else ""
-        raise ValidationError(f"{p}: not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+        raise ValidationError(f"{name}: not valid YAML{where}: {getattr(e, 'problem', e)}") from None
 
 
 def dump_task(task: Task, path: str | Path) -> Path:
