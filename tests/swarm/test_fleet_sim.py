@@ -290,7 +290,7 @@ def test_a_uav_pushed_off_its_path_is_brought_back(world):
                 await fleet.until(lambda: fleet.position("uav3")[1] - start[1] > 15, 30, "uav3 under way")
                 # the gust: something outside the fleet's plan shoves uav3 15 m east (it pre-empts the goto)
                 fleet.bus.put(keys.cmd("uav3"), Command(cmd_id="gust-1", kind="goby", args={"north": 0.0, "east": 15.0},
-                                                        priority="high", t=time.time(), sender="wind"))
+                                                        priority="high", seq=1, t=time.time(), sender="wind"))
                 await fleet.until(lambda: any(e.kind == "divergence_reissue" for e in svc.events), 30, "a re-issue")
                 await _arrive(fleet, "uav3", target, tol=1.5)
             await fleet.command_one("uav3", "land", wait="done", timeout=60)
