@@ -10,9 +10,10 @@
    of the mission time). Links that hold at both ends of a synchronised step
    hold along it, so the plan is connected at every moment.
 4. Repeat 2-3 with the centre taken from the solution, keep the best.
-5. Polish (n <= 60): two passes of local search handing each target to the
-   next-nearest UAV, each trial re-optimising a window of 9 stations, kept
-   when the longest route shrinks.
+5. Polish (n <= 60): up to four passes of local search handing each target to
+   another UAV (nearest first), each trial re-optimising a window of 9
+   stations, kept when the longest route shrinks; at most ``polish_seconds``
+   of wall clock per plan.
 
 Pairwise mode may also split the fleet into pairs (a triple if m is odd),
 each pair taking the targets of one sector around the depot.
@@ -22,6 +23,8 @@ too, so ``best`` is never worse than the baselines it computed.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -102,13 +105,17 @@ class ChainSolver:
     def length(self, st: np.ndarray) -> float:
         return float(np.linalg.norm(np.diff(st, axis=0), axis=2).sum(axis=0).max())
 
-    def polish(self, targets: np.ndarray, st: np.ndarray, passes: int, half_window: int = 4) -> np.ndarray:
-        """Local search on owners: hand each target to the next-nearest UAV, keep it if shorter.
+    def polish(self, targets: np.ndarray, st: np.ndarray, passes: int, half_window: int = 4,
+               deadline: float | None = None) -> np.ndarray:
+        """Local search on owners: hand a target to another UAV, keep it if the longest route shrinks.
 
-        Each trial re-optimises only a window of stations around the target (the
-        rest of the plan fixed, its lengths carried as offsets), so a trial is a
-        tiny SOCP; the accepted plan is always a feasible, fully known plan. A
-        final full solve with the new owners keeps the better of the two.
+        For each target every other UAV is tried, nearest first, until one trial
+        improves. Each trial re-optimises only a window of stations around the
+        target (the rest of the plan fixed, its lengths carried as offsets), so a
+        trial is a tiny SOCP; the accepted plan is always a feasible, fully known
+        plan. The search stops after ``passes`` passes, a pass without change, or
+        at ``deadline`` (``time.perf_counter()``). A final full solve with the new
+        owners keeps the better of the two.
         """
         lead = 0 if self.starts is None else 1
         if self.m == 1 or passes <= 0:
@@ -121,29 +128,34 @@ class ChainSolver:
         for _ in range(passes):
             improved = False
             for k in range(len(targets)):
+                if deadline is not None and time.perf_counter() > deadline:
+                    break
                 sk = lead + k
                 a, b = max(0, sk - half_window), min(S - 1, sk + half_window)
                 if a == sk or b == sk:  # a free end station: nothing fixed to anchor the window
                     continue
                 d = np.linalg.norm(st[sk] - targets[k], axis=1)
-                d[owner[k]] = np.inf
-                trial = owner.copy()
-                trial[k] = int(np.argmin(d))
                 steps = np.linalg.norm(np.diff(st, axis=0), axis=2)  # (S-1, m)
                 outside = steps.sum(axis=0) - steps[a:b].sum(axis=0)
                 ks = np.arange(a + 1 - lead, b - lead)  # targets strictly inside the window
-                try:
-                    win = solve_stations(
-                        st[a], targets[ks], trial[ks], self.links, p.comm_range * (1 - RANGE_MARGIN),
-                        p.tolerance * REACH_FACTOR, st[b], time_weight=self.time_weight, route_offsets=outside,
-                    ).stations
-                except PlanningFailed:
-                    continue
-                cand = st.copy()
-                cand[a:b + 1] = win
-                length = self.length(cand)
-                if length < best - 1e-6:
-                    best, owner, st, improved = length, trial, cand, True
+                for alt in np.argsort(d):
+                    if alt == owner[k]:
+                        continue
+                    trial = owner.copy()
+                    trial[k] = int(alt)
+                    try:
+                        win = solve_stations(
+                            st[a], targets[ks], trial[ks], self.links, p.comm_range * (1 - RANGE_MARGIN),
+                            p.tolerance * REACH_FACTOR, st[b], time_weight=self.time_weight, route_offsets=outside,
+                        ).stations
+                    except PlanningFailed:
+                        continue
+                    cand = st.copy()
+                    cand[a:b + 1] = win
+                    length = self.length(cand)
+                    if length < best - 1e-6:
+                        best, owner, st, improved = length, trial, cand, True
+                        break
             if not improved:
                 break
         try:
@@ -154,7 +166,8 @@ class ChainSolver:
             pass
         return st
 
-    def plan(self, targets: np.ndarray, iterations: int = 3, polish_passes: int = 0) -> np.ndarray:
+    def plan(self, targets: np.ndarray, iterations: int = 3, polish_passes: int = 0,
+             deadline: float | None = None) -> np.ndarray:
         m, w = self.m, self.p.comm_range
         lead = 0 if self.starts is None else 1
         if m == 1:
@@ -173,7 +186,7 @@ class ChainSolver:
             if length < best_len:
                 best, best_len = st, length
             centre = st.mean(axis=1)
-        return self.polish(targets, best, polish_passes)
+        return self.polish(targets, best, polish_passes, deadline=deadline)
 
 
 def _sectors(points: np.ndarray, depot: np.ndarray, groups: int) -> list[np.ndarray]:
@@ -187,15 +200,19 @@ def _sectors(points: np.ndarray, depot: np.ndarray, groups: int) -> list[np.ndar
 class BestPlanner(Planner):
     time_weight = 0.05
     iterations = 3
-    polish_passes = 2
+    polish_passes = 4
+    #: wall-clock budget of the owner search per plan (s); the rest of a plan is bounded work
+    polish_seconds = 3.0
 
     def __init__(self) -> None:
         self._notes: dict = {}
+        self._deadline: float | None = None
 
     def notes(self) -> dict:
         return self._notes
 
     def routes(self, problem: Problem) -> TimedRoutes:
+        self._deadline = time.perf_counter() + self.polish_seconds
         proposals: list[tuple[str, TimedRoutes]] = []
         why: list[str] = []
         for name, make in self._candidates(problem):
@@ -253,7 +270,7 @@ class BestPlanner(Planner):
         solver = ChainSolver(problem, uavs, starts, links, self.time_weight)
         passes = self.polish_passes if len(points) <= POLISH_MAX_POINTS else 0
         iterations = self.iterations if len(points) <= 100 else 1
-        return solver.plan(points[order], iterations, passes)
+        return solver.plan(points[order], iterations, passes, deadline=self._deadline)
 
     def _chain_tour(self, problem: Problem) -> TimedRoutes:
         st = self._group_stations(problem, list(range(problem.n_uavs)), problem.points, False)
