@@ -18,6 +18,9 @@ A route through the depot f reaches, in direction u, at least
 when it passes within R of every target; by fact 1, summing over UAVs, the
 reaches in each direction are at least those of levels R_i = tol + i*w. The
 bound on the sum of route lengths, divided by m, bounds the longest one.
+
+For at most five targets the mean-reach tour bound (reach_tour.py) is added,
+computed exactly by enumerating the orders.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import numpy as np
 from couav.plan.problem import Problem
 
 N_DIRECTIONS = 720
+REACH_TOUR_IN_BOUND_MAX_POINTS = 5  # 60 orders, a few tens of ms
 
 
 @lru_cache(maxsize=8)
@@ -121,5 +125,16 @@ def lower_bound(problem: Problem, n_dir: int = N_DIRECTIONS) -> LowerBound:
                 b = max(b, closed_bound(wd) - float(np.linalg.norm(s - d)))
             best = max(best, b)
         parts["every_uav"] = best
+    # Bound C (fleet mode, one common start or a free start, few targets): the mean-reach tour,
+    # exact by enumerating the orders (reach_tour.py); less a relative 1e-6 for the solver's accuracy.
+    if (problem.connectivity == "fleet" and (at_depot or problem.free_start)
+            and problem.n_points <= REACH_TOUR_IN_BOUND_MAX_POINTS):
+        from couav.plan.reach_tour import reach_tour_bound
+        from couav.plan.stations import PlanningFailed
+
+        try:
+            parts["mean_reach_tour"] = reach_tour_bound(problem) * (1 - 1e-6)
+        except PlanningFailed:
+            pass
     value = max(parts.values(), default=0.0)
     return LowerBound(max(0.0, value), parts)
