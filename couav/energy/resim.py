@@ -11,13 +11,18 @@ import numpy as np
 from couav.energy.effects import RHO0, Effects, flight_conditions
 from couav.energy.model import Mission, VehicleType
 from couav.energy.model.fly import fly
+from couav.energy.model.leash import LeashNavigator
+from couav.energy.model.navigator import FleetNavigator
 from couav.errors import ValidationError
 from couav.records import Commanded, FlightRecord, RecordMeta
 
 
+LAND_IN_PLACE_M = 2.0
+
+
 def mission_from_commanded(cmd: Commanded, start: np.ndarray | None = None) -> tuple[Mission, np.ndarray]:
-    """A mission and a start point from a record's ``commanded``: the first point, when on the ground
-    near the start, is where it took off; a last point on the ground is where it landed."""
+    """A mission and a start point from a record's ``commanded``: the first points, when on the ground
+    near the start, are where it took off; a last point on the ground is where it landed."""
     if cmd is None or not cmd.waypoints:
         raise ValidationError("the record has no commanded path (metadata 'commanded', tx/ty/tz columns or "
                               "autopilot targets): nothing to re-simulate", "commanded")
@@ -25,11 +30,14 @@ def mission_from_commanded(cmd: Commanded, start: np.ndarray | None = None) -> t
     holds = list(cmd.hold_s) if cmd.hold_s else [0.0] * len(w)
     if start is None:
         start = np.array([w[0, 0], w[0, 1], 0.0])
-    if len(w) > 1 and w[0, 2] < 1.0 and np.hypot(*(w[0, :2] - start[:2])) < 5.0:
-        w, holds = w[1:], holds[1:]
+    while len(w) > 1 and w[0, 2] < 1.0 and np.hypot(*(w[0, :2] - start[:2])) < 5.0:
+        w, holds = w[1:], holds[1:]  # on the ground where it took off
     land = True
     if len(w) > 1 and w[-1, 2] < 1.0:
-        w[-1, 2] = w[-2, 2]  # the landing point: fly there at the last height, then land
+        if np.hypot(*(w[-1, :2] - w[-2, :2])) < LAND_IN_PLACE_M:
+            w, holds = w[:-1], holds[:-1]  # landed where it last stopped (a land mode drifts a little)
+        else:
+            w[-1, 2] = w[-2, 2]  # the landing point: fly there at the last height, then land
     w[:, 2] = np.maximum(w[:, 2], 1.0)
     holds = [float(h) if np.isfinite(h) else 0.0 for h in holds]
     return Mission(w.tolist(), speed_mps=cmd.speed_mps, hold_s=holds, land=land), start
@@ -42,7 +50,7 @@ def commanded_of(record: FlightRecord) -> Commanded:
         from couav.energy.logs.common import reconstruct_waypoints
 
         tp = np.column_stack([record["tx"], record["ty"], record["tz"]])
-        wps, holds = reconstruct_waypoints(record.t, tp)
+        wps, holds = reconstruct_waypoints(record.t, tp, position=record.local_position())
         speed = float(np.nanmedian(record["cmd_speed"])) if "cmd_speed" in record else None
         return Commanded(speed, wps, holds)
     raise ValidationError(f"{record.name}: no commanded path (metadata 'commanded' or tx/ty/tz columns): "
@@ -68,7 +76,8 @@ def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: fl
     mission, start = mission_from_commanded(cmd, start_of(record))
     payload, rho_rec = flight_conditions(record)
     rho = RHO0 * (rho_rec / RHO0) ** effects.density_exponent
-    veh = effects.vehicle(base)
+    navigator, nav_overrides = autopilot_navigation(record)
+    veh = effects.vehicle(base.with_overrides(nav_overrides) if nav_overrides else base)
     cap = record.meta.battery.capacity_mah if record.meta.battery else None
     if cap and cap != veh.battery.capacity_mah:
         veh = veh.with_overrides({"battery.capacity_mah": cap})
@@ -77,7 +86,7 @@ def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: fl
     tr = fly([veh], [mission], dt=dt, payload_kg=effects.payload_factor * payload, air_density=rho,
              soc=start_soc(record, veh),
              start=[start.tolist()], wind=effects.wind_enu, max_time_s=max(600.0, 4 * float(record.t[-1])),
-             record_every=max(1, int(round(fix_dt / dt))))
+             record_every=max(1, int(round(fix_dt / dt))), navigator=navigator)
     power = tr.power_w[:, 0]
     if effects.loss_ohm > 0:  # the loss behind the sensor (no hook in the flight model yet: added here)
         from couav.energy.effects import with_loss
@@ -95,6 +104,28 @@ def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: fl
                       payload_kg=effects.payload_factor * payload, origin=record.meta.origin,
                       commanded=commanded_of(record), notes=f"re-simulation of {record.name}")
     return FlightRecord(cols, meta, f"{record.name}.sim")
+
+
+# ArduPilot parameter -> (vehicle-type field, factor to SI)
+_NAV_FIELDS = {"WPNAV_ACCEL": ("limits.accel_h_mps2", 0.01), "WPNAV_ACCEL_Z": ("limits.accel_z_mps2", 0.01),
+               "WPNAV_SPEED_UP": ("limits.speed_up_mps", 0.01), "WPNAV_SPEED_DN": ("limits.speed_down_mps", 0.01),
+               "WPNAV_RADIUS": ("nav.acceptance_radius_m", 0.01), "LAND_SPEED": ("limits.land_speed_mps", 0.01),
+               "POS_XY_P": ("controller.pos_gain", 1.0)}
+
+
+def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], dict]:
+    """How the record's autopilot flew between waypoints: the navigator, and the vehicle-type overrides
+    its logged navigation parameters give (acceleration limits, climb and descent speeds, radius)."""
+    ap = record.meta.extra.get("autopilot") if isinstance(record.meta.extra, dict) else None
+    if not isinstance(ap, dict):
+        return FleetNavigator, {}
+    params = ap.get("params") or {}
+    over = {}
+    for k, (path, f) in _NAV_FIELDS.items():
+        v = params.get(k)
+        if isinstance(v, (int, float)) and np.isfinite(v) and v > 0:
+            over[path] = float(v) * f
+    return (LeashNavigator if ap.get("navigation") == "leash" else FleetNavigator), over
 
 
 def start_soc(record: FlightRecord, veh: VehicleType) -> float:

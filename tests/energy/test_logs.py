@@ -56,8 +56,8 @@ def test_field_log_matches_readme(field, name):
     tgt = np.column_stack([np.interp(tt, r.t[ok], r["tx"][ok]), np.interp(tt, r.t[ok], r["ty"][ok])])
     plateau = np.percentile(np.linalg.norm(np.diff(tgt, axis=0), axis=1) / 0.5, 90)
     assert r.meta.commanded.speed_mps == pytest.approx(plateau, rel=0.03)
-    # the commanded corners: the 5 target points plus home and the landing point
-    assert 5 <= len(r.meta.commanded.waypoints) <= 12
+    # the commanded points: the task's stops plus home, the top of the take-off and the landing point
+    assert 5 <= len(r.meta.commanded.waypoints) <= 14
     assert r.meta.origin is not None and {"tx", "ty", "tz"} <= set(r.columns)
 
 
@@ -68,7 +68,42 @@ def test_commanded_path_is_what_the_vehicle_flew(field):
     # every commanded corner was visited within a few metres (the leash of WPNAV is ~8 m at 4 m/s)
     for w in wps[1:-1]:
         assert np.nanmin(np.linalg.norm(pos[:, :2] - w[:2], axis=1)) < 3.0
-    assert r.meta.commanded.hold_s[1] > 1.0  # the agent held at each point (go-to, then next step)
+    # a stop on the straight line between two others is a stop too (a corner search misses it)
+    stops = [k for k in range(1, len(wps) - 1) if r.meta.commanded.hold_s[k] > 0]
+    off_line = []
+    for k in stops:
+        a, b, c = wps[k - 1, :2], wps[k, :2], wps[k + 1, :2]
+        off_line.append(abs(np.cross(c - a, b - a)) / np.linalg.norm(c - a))
+    assert min(off_line) < 1.0 and len(stops) >= 6
+
+
+def _legs(record, still_mps=1.0):
+    """How many times the vehicle sped up beyond ``still_mps`` (one per leg flown between stops)."""
+    from couav.energy.effects import sample
+
+    s = sample(record)
+    moving = np.hypot(s.vel[:, 0], s.vel[:, 1]) > still_mps
+    return int(np.sum(moving[1:] & ~moving[:-1]))
+
+
+@pytest.mark.parametrize("name", ["d2p5-single_CID1_SPD4.log", "d2p5_CID1_SPD4.log"])
+def test_resimulation_stops_where_the_vehicle_stopped(field, name):
+    """The re-simulated flight (ArduCopter's sliding target, from the log's WPNAV parameters) makes
+    as many legs as the measured one, and its flying time is within 4 %."""
+    from couav.energy.effects import Effects
+    from couav.energy.metrics import summarize_airborne
+    from couav.energy.model import load_vehicle_type
+    from couav.energy.resim import resimulate
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        r = read_flight(field / name)
+    assert r.meta.extra["autopilot"]["navigation"] == "leash"
+    assert r.meta.extra["autopilot"]["params"]["WPNAV_ACCEL"] == 100
+    sim = resimulate(r, load_vehicle_type("quad-3s"), Effects())
+    assert _legs(sim) == _legs(r)
+    t_meas, t_sim = summarize_airborne(r).time_s, summarize_airborne(sim).time_s
+    assert abs(t_sim / t_meas - 1) < 0.04
 
 
 def test_several_arming_cycles_and_gaps_warn_not_crash(field):

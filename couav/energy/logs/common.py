@@ -100,33 +100,125 @@ def interp_gapped(t_out: np.ndarray, t_in: np.ndarray, v: np.ndarray, max_gap_s:
     return out
 
 
-def reconstruct_waypoints(t: np.ndarray, target: np.ndarray, tol_m: float = 1.0, still_mps: float = 0.05,
-                          min_hold_s: float = 1.0) -> tuple[list[list[float]], list[float]]:
-    """Corners of the commanded (target) path, and how long the target stayed at each.
+STOP_HOLD_MIN_S = 0.1  # a stop with no dwell after arrival: still a stop (the model stops where hold > 0)
 
-    The position controller's target slides along straight legs between the commanded
-    points, so the commanded points are the corners of its path (Douglas-Peucker via
-    shapely) plus the places where it stood still.
+
+def simplify_3d(points: np.ndarray, tol_m: float) -> np.ndarray:
+    """Douglas-Peucker in 3-D (shapely's simplify ignores heights, so a climb's corner would be lost)."""
+    keep = np.zeros(len(points), bool)
+    keep[[0, -1]] = True
+    todo = [(0, len(points) - 1)]
+    while todo:
+        a, b = todo.pop()
+        if b - a < 2:
+            continue
+        d = points[b] - points[a]
+        n = float(np.linalg.norm(d))
+        rel = points[a + 1:b] - points[a]
+        if n < 1e-9:
+            dist = np.linalg.norm(rel, axis=1)
+        else:
+            dist = np.linalg.norm(np.cross(rel, d / n), axis=1)
+        k = int(np.argmax(dist))
+        if dist[k] > tol_m:
+            m = a + 1 + k
+            keep[m] = True
+            todo += [(a, m), (m, b)]
+    return points[keep]
+
+
+GRID_S = 0.1
+
+
+def _target_stops(t: np.ndarray, p: np.ndarray, tol_m: float, still_mps: float, min_still_s: float):
+    """The target on a uniform grid, and the [first, last] grid rows of each stretch where it stood still."""
+    tg = np.arange(t[0], t[-1] + 1e-9, GRID_S)
+    P = np.column_stack([np.interp(tg, t, p[:, k]) for k in range(3)])
+    if len(tg) < 3:
+        return tg, P, []
+    still = np.linalg.norm(np.gradient(P, GRID_S, axis=0), axis=1) < still_mps
+    stops: list[list[int]] = []
+    k = 0
+    while k < len(still):
+        if not still[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(still) and still[j + 1]:
+            j += 1
+        if (j - k + 1) * GRID_S >= min_still_s:
+            if stops and np.linalg.norm(P[k] - P[stops[-1][1]]) < tol_m:
+                stops[-1][1] = j
+            else:
+                stops.append([k, j])
+        k = j + 1
+    return tg, P, stops
+
+
+def reconstruct_waypoints(t: np.ndarray, target: np.ndarray, tol_m: float = 1.0, still_mps: float = 0.05,
+                          min_still_s: float = 0.5, position: np.ndarray | None = None, radius_m: float = 2.0,
+                          arrive_mps: float = 0.5) -> tuple[list[list[float]], list[float]]:
+    """The commanded points of a flight from the position controller's target, and the hold at each.
+
+    An autopilot's target slides along straight legs and stands still at each commanded point
+    until the next command, so the commanded points are where the target stood still (in time
+    order: a point on a straight line between two others is a stop too, which a corner search
+    misses) plus the corners of its path between them (3-D Douglas-Peucker: points passed
+    without stopping). The hold at a stop is the time from the vehicle's arrival (within
+    ``radius_m`` and slower than ``arrive_mps``, as the flight model counts it) to the target's
+    departure; without ``position`` it is the time the target stood still.
     """
+    t_rows = np.asarray(t, float)
     ok = np.all(np.isfinite(target), axis=1)
-    t, p = t[ok], target[ok]
+    t, p = t_rows[ok], target[ok]
     if len(p) < 2:
         return ([p[0].tolist()] if len(p) else []), ([0.0] if len(p) else [])
-    line = LineString(p)
-    simple = np.asarray(line.simplify(tol_m, preserve_topology=False).coords)
-    # hold time at each corner: time the target spent within tol of it, in one stretch
-    waypoints, holds = [], []
-    dt = np.gradient(t)
-    speed = np.linalg.norm(np.gradient(p, axis=0), axis=1) / np.maximum(dt, 1e-6)
-    for c in simple:
-        d = np.linalg.norm(p - c, axis=1)
-        near = d <= tol_m
-        hold = float(np.sum(dt[near & (speed < still_mps)]))
-        if waypoints and np.linalg.norm(np.asarray(waypoints[-1]) - c) < tol_m:
-            holds[-1] = max(holds[-1], hold)
-            continue
+    tg, P, stops = _target_stops(t, p, tol_m, still_mps, min_still_s)
+    dt = GRID_S
+    if len(tg) < 3:
+        return [p[0].tolist(), p[-1].tolist()], [0.0, 0.0]
+    pos_ok = False
+    if position is not None:
+        ok_p = np.all(np.isfinite(position), axis=1)
+        pos_ok = ok_p.sum() > 1
+        if pos_ok:  # the vehicle on the same grid: where it was, how fast
+            X = np.column_stack([np.interp(tg, t_rows[ok_p], position[ok_p, c]) for c in range(3)])
+            vel = np.linalg.norm(np.gradient(X, dt, axis=0), axis=1)
+    waypoints: list[list[float]] = []
+    holds: list[float] = []
+
+    def corners(a: int, b: int) -> None:
+        """Points passed without stopping between grid rows a and b (exclusive)."""
+        if b - a < 3:
+            return
+        seg = P[a:b + 1]
+        if np.ptp(seg, axis=0).max() < tol_m:
+            return
+        for c in simplify_3d(seg, tol_m)[1:-1]:
+            waypoints.append([float(x) for x in c])
+            holds.append(0.0)
+
+    prev = 0
+    if not stops or stops[0][0] > 0:
+        waypoints.append([float(x) for x in P[0]])
+        holds.append(0.0)
+    for a, b in stops:
+        corners(prev, a)
+        c = P[(a + b) // 2]
+        hold = (b - a + 1) * dt
+        if pos_ok:
+            near = (np.linalg.norm(X - c, axis=1) <= radius_m) & (vel <= arrive_mps)
+            lo = prev  # since the vehicle left the previous stop
+            arrived = np.flatnonzero(near[lo:b + 1])
+            hold = (b + 1 - (lo + arrived[0])) * dt if len(arrived) else 0.0
         waypoints.append([float(x) for x in c])
-        holds.append(hold if hold >= min_hold_s else 0.0)
+        holds.append(max(float(hold), STOP_HOLD_MIN_S) if a > 0 else float(hold))
+        prev = b
+    if prev < len(P) - 1:
+        corners(prev, len(P) - 1)
+        if np.linalg.norm(P[-1] - P[prev]) >= tol_m or not stops:
+            waypoints.append([float(x) for x in P[-1]])
+            holds.append(0.0)
     return waypoints, holds
 
 
@@ -194,7 +286,8 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
     commanded = None
     if tgt:
         tp = np.column_stack([cols["tx"], cols["ty"], cols["tz"]])
-        wps, holds = reconstruct_waypoints(cols["t"], tp)
+        xyz = np.column_stack([cols["x"], cols["y"], cols["z"]])
+        wps, holds = reconstruct_waypoints(cols["t"], tp, position=xyz)
         commanded = Commanded(parts.speed_mps, wps, holds)
     elif parts.mission_geo:
         la, lo_, al = (np.array(v) for v in zip(*parts.mission_geo))

@@ -198,6 +198,7 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
                       notes=f"converted from {path.name}" + (f" ({firmware})" if firmware else ""))
     if battery and "voltage" in battery.values:
         meta.battery = battery_meta(battery.values["voltage"], params.get("BATT_CAPACITY"))
+    meta.extra["autopilot"] = autopilot_meta(firmware, params)
     speed = params.get("WPNAV_SPEED")
     parts = LogParts(path.name, position, battery, modes=modes, armed_intervals=cycles, meta=meta,
                      speed_mps=float(speed) / 100.0 if speed else None, mission_geo=mission)
@@ -246,6 +247,20 @@ def _increasing(s: Series) -> Series:
     mono = np.maximum.accumulate(np.where(np.isfinite(s.t), s.t, -np.inf))
     keep &= s.t >= mono
     return Series(s.t[keep], {k: v[keep] for k, v in s.values.items()})
+
+
+NAV_PARAMS = ("WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_ACCEL_Z", "WPNAV_RADIUS", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
+              "LAND_SPEED", "POS_XY_P")
+
+
+def autopilot_meta(firmware: str, params: dict) -> dict:
+    """Firmware, how it navigates between waypoints, and its navigation parameters as logged (PARM).
+
+    ArduCopter up to 4.0 moves a target along each leg on a leash (AC_WPNav); 4.1 and later use
+    S-curves, which couav does not model (re-simulated with the direct navigator)."""
+    m = re.search(r"Copter V(\d+)\.(\d+)", firmware)
+    nav = "leash" if m and (int(m.group(1)), int(m.group(2))) <= (4, 0) else "direct"
+    return {"firmware": firmware, "navigation": nav, "params": {k: float(params[k]) for k in NAV_PARAMS if k in params}}
 
 
 def _uav_type(frame_msg: str, params: dict) -> str | None:

@@ -54,7 +54,8 @@ class FleetTrajectory:
 
 def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: float = 0.1,
         payload_kg=0.0, air_density=1.225, soc=1.0, start=None, wind: WindFn | np.ndarray | None = None,
-        max_time_s: float = 3600.0, record_every: int = 1, estimate_error: np.ndarray | None = None) -> FleetTrajectory:
+        max_time_s: float = 3600.0, record_every: int = 1, estimate_error: np.ndarray | None = None,
+        navigator: type[FleetNavigator] = FleetNavigator) -> FleetTrajectory:
     """Fly ``missions[i]`` with vehicle ``types[i]`` from ``start[i]`` (default home, on the ground).
 
     ``wind`` (m/s, toward) is a steady (3,) or (n, 3) vector, a series (steps, n, 3) whose row k is the
@@ -62,6 +63,8 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
     ``estimate_error`` (m, estimate minus truth; default none) is what the vehicles' navigation gets
     wrong, as a steady (3,)/(n, 3) vector or a (steps, n, 3) series like the wind's: the controllers fly
     the estimate, so the true track is off by it (``sim.offline`` passes its GPS/baro estimate).
+    ``navigator`` sequences the missions: :class:`FleetNavigator` (the waypoint is the controller's
+    target) or a subclass such as ``couav.energy.model.leash.LeashNavigator`` (ArduCopter's sliding target).
     Stops when every vehicle has landed (or finished a mission without landing) or at ``max_time_s``.
     """
     types = [load_vehicle_type(t) for t in types]
@@ -87,7 +90,7 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
                                       "estimate_error") from None
         if not np.all(np.isfinite(e)):
             raise ValidationError("estimate error must be finite", "estimate_error")
-    nav = FleetNavigator(fleet)
+    nav = navigator(fleet)
     for i, m in enumerate(missions):
         nav.start(i, m)
     steady = series = None
