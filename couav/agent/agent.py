@@ -5,7 +5,10 @@ One process, one :class:`~couav.transport.bus.Bus` (Zenoh session), one
 
 - publishes :class:`Status` on ``couav/<id>/status`` at the status rate and holds
   the liveliness token ``couav/alive/<id>`` while it runs;
-- takes :class:`Command`\\ s on ``couav/<id>/cmd``: validated (:mod:`couav.agent.commands`),
+- takes :class:`Command`\\ s on ``couav/<id>/cmd``: first through the replay guard
+  (:mod:`couav.transport.replay`: stale, from the future or a ``seq`` already used by its
+  sender is refused; a retransmission — same sender, ``cmd_id`` and ``seq`` — is answered
+  with the command's latest ack and not run again), then validated (:mod:`couav.agent.commands`),
   acknowledged on ``couav/<id>/ack`` (accepted, then done or failed; or rejected,
   always with the reason), run from a FIFO queue, hold/land/rtl pre-empting it;
   ``pause``/``resume`` act at once on the running task without ending it;
@@ -46,6 +49,7 @@ from couav.errors import CouavError, DecodeError, ValidationError
 from couav.geo import GeoPoint
 from couav.transport import keys
 from couav.transport.bus import Bus, BusConfig
+from couav.transport.replay import ReplayGuard
 from couav.transport.messages import (
     Ack,
     Command,
@@ -79,9 +83,21 @@ class AgentConfig:
     params: AgentParams = field(default_factory=AgentParams)
     connect_timeout_s: float = 30.0
     record_source: str = "field"
+    replay_window_s: float = 10.0  # a command sent longer ago (or ahead) than this is refused as stale
 
     def __post_init__(self) -> None:
         keys.validate_uav_id(self.uav_id)
+        ReplayGuard(self.replay_window_s)  # a bad window is a ValidationError here, not at the first command
+
+
+@dataclass
+class _Received:
+    """A command taken past the replay guard: who sent it and the latest ack it was given."""
+
+    sender: str
+    seq: int
+    state: str = ""
+    reason: str = ""
 
 
 def _finite(v: float) -> float | None:
@@ -123,7 +139,8 @@ class Agent:
         self.recorder = (FlightRecorder(config.record_dir, self.uav_id, config.record_source)
                          if config.record_dir is not None else None)
         self._peers: set[str] = set()
-        self._recent_cmds: collections.OrderedDict[str, None] = collections.OrderedDict()
+        self._recent_cmds: collections.OrderedDict[str, _Received] = collections.OrderedDict()
+        self.replay = ReplayGuard(config.replay_window_s)
         self._task_id: str | None = None
         self._step: int | None = None
         self._monitor_seq = 0
@@ -373,6 +390,13 @@ class Agent:
                 self._react(f)
 
     # ---- bus callbacks (all on the event loop) ---------------------------------------------
+    def _answer(self, cmd_id: str, state: str, reason: str = "") -> None:
+        """Ack a received command and remember it: a retransmission is answered with the latest."""
+        received = self._recent_cmds.get(cmd_id)
+        if received is not None:
+            received.state, received.reason = state, reason
+        self._ack(cmd_id, state, reason)
+
     def _ack(self, cmd_id: str, state: str, reason: str = "") -> None:
         if self.bus is None or self.bus.closed:
             return
@@ -385,10 +409,20 @@ class Agent:
         self._ack(cmd_id, "rejected", f"unreadable command: {err}")
 
     def _on_command(self, key: str, cmd: Command) -> None:
-        if cmd.cmd_id in self._recent_cmds:
+        prior = self._recent_cmds.get(cmd.cmd_id)
+        if (prior is not None and (prior.sender, prior.seq) == (cmd.sender, cmd.seq) and prior.state
+                and self.replay.is_fresh(cmd.t)):
+            # the sender did not hear the ack and sent the same command again: tell it where it is
+            self._ack(cmd.cmd_id, prior.state, prior.reason)
+            return
+        why = self.replay.admit_command(cmd)
+        if why is not None:
+            self._ack(cmd.cmd_id, "rejected", why)
+            return
+        if prior is not None:
             self._ack(cmd.cmd_id, "rejected", f"duplicate cmd_id {cmd.cmd_id!r}: already received, not run twice")
             return
-        self._recent_cmds[cmd.cmd_id] = None
+        self._recent_cmds[cmd.cmd_id] = _Received(cmd.sender, cmd.seq)
         if len(self._recent_cmds) > RECENT_CMD_IDS:
             self._recent_cmds.popitem(last=False)
         try:
@@ -397,11 +431,11 @@ class Agent:
                 self._task_control(cmd.cmd_id, action)
                 return
         except (ValidationError, QueueRefused) as e:
-            self._ack(cmd.cmd_id, "rejected", str(e))
+            self._answer(cmd.cmd_id, "rejected", str(e))
             return
         epoch = self.autopilot.link_epoch
         if cmd.kind in c.IMMEDIATE_KINDS:
-            self._ack(cmd.cmd_id, "accepted")
+            self._answer(cmd.cmd_id, "accepted")
             self._spawn(self._run_immediate(cmd.cmd_id, action, epoch))
             return
         rank = OPERATOR if c.is_high_priority(cmd) else NORMAL
@@ -410,9 +444,9 @@ class Agent:
         try:
             self.queue.submit(job)
         except QueueRefused as e:
-            self._ack(cmd.cmd_id, "rejected", str(e))
+            self._answer(cmd.cmd_id, "rejected", str(e))
             return
-        self._ack(cmd.cmd_id, "accepted")
+        self._answer(cmd.cmd_id, "accepted")
 
     def _accept(self, cmd: Command) -> tuple[c.Action, GeoPoint | None]:
         action = c.parse_command(cmd, self._params)
@@ -443,11 +477,11 @@ class Agent:
         if isinstance(action, c.Resume) and action.by not in runner.pausers:
             who = ", ".join(sorted(runner.pausers)) or "no one"
             raise ValidationError(f"task {cur.job_id} is not paused by {action.by} (paused by: {who})", "args.by")
-        self._ack(cmd_id, "accepted")
+        self._answer(cmd_id, "accepted")
         if isinstance(action, c.Pause):
             if runner.paused:
                 runner.pausers.add(action.by)
-                self._ack(cmd_id, "done", f"already paused (by {', '.join(sorted(runner.pausers))})")
+                self._answer(cmd_id, "done", f"already paused (by {', '.join(sorted(runner.pausers))})")
                 return
             self._resume_target = (self._target, self._target_speed)
         self._spawn(self._pause_or_resume(cmd_id, runner, action))
@@ -456,29 +490,29 @@ class Agent:
         try:
             if isinstance(action, c.Pause):
                 await runner.pause(action.by)
-                self._ack(cmd_id, "done", "holding; the task is paused")
+                self._answer(cmd_id, "done", "holding; the task is paused")
             else:
                 running = await runner.resume(action.by)
                 if running:
                     self._resume_target = None
-                self._ack(cmd_id, "done", "the task goes on" if running else
+                self._answer(cmd_id, "done", "the task goes on" if running else
                           f"still paused by {', '.join(sorted(runner.pausers))}")
         except CouavError as e:
-            self._ack(cmd_id, "failed", str(e))
+            self._answer(cmd_id, "failed", str(e))
         except asyncio.CancelledError:
-            self._ack(cmd_id, "failed", "the agent is stopping")
+            self._answer(cmd_id, "failed", "the agent is stopping")
             raise
 
     async def _run_immediate(self, cmd_id: str, action: c.Action, epoch: int) -> None:
         try:
             await self._run_command(action, epoch)
         except CouavError as e:
-            self._ack(cmd_id, "failed", str(e))
+            self._answer(cmd_id, "failed", str(e))
         except asyncio.CancelledError:
-            self._ack(cmd_id, "failed", "the agent is stopping")
+            self._answer(cmd_id, "failed", "the agent is stopping")
             raise
         else:
-            self._ack(cmd_id, "done")
+            self._answer(cmd_id, "done")
 
     async def _run_command(self, action: c.Action, epoch: int) -> None:
         if self.autopilot.link_epoch != epoch:
@@ -489,7 +523,7 @@ class Agent:
         if self._task_runners.pop(job, None) is not None:
             self._resume_target = None
         if job.data == "command":
-            self._ack(job.job_id, state, reason)
+            self._answer(job.job_id, state, reason)
         elif job.data == "task":
             self.set_step(None, None)
             if state == "done":

@@ -18,6 +18,8 @@ def register(subparsers) -> None:
                    help="the record's 'source' metadata: 'sim' when the autopilot is simulated (default field)")
     p.add_argument("--params", metavar="FILE", help="initial parameters (YAML or JSON)")
     p.add_argument("--status-rate", type=float, metavar="HZ", help="status rate (default 10 Hz)")
+    p.add_argument("--replay-window", type=float, default=10.0, metavar="S",
+                   help="refuse a command sent more than S seconds ago or ahead of this clock (default 10)")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
                    help="give up when no autopilot is heard within S seconds (default 30)")
     p.set_defaults(func=run)
@@ -39,7 +41,8 @@ def run(args) -> int:
     config = AgentConfig(uav_id=args.id, autopilot_url=args.autopilot,
                          bus=bus_config_from_file(args.zenoh) if args.zenoh else None,
                          record_dir=Path(args.record) if args.record else None, params=params,
-                         connect_timeout_s=args.connect_timeout, record_source=args.record_source)
+                         connect_timeout_s=args.connect_timeout, record_source=args.record_source,
+                         replay_window_s=args.replay_window)
 
     def ready(agent) -> None:
         where = f", recording to {agent.recorder.dir}" if agent.recorder else ""

@@ -26,6 +26,7 @@ from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
 from couav.monitor.state import MonitorState
 from couav.transport import Bus, keys
+from couav.transport.replay import SendSequence, sender_name
 from couav.transport.messages import (Ack, Command, Event, GsHeartbeat, Ping, Pong, Status, SyncArrival,
                                       TaskAssignment)
 
@@ -41,8 +42,9 @@ class MonitorFeed:
 
     def __init__(self, bus: Bus, state: MonitorState, sender: str = "monitor") -> None:
         self.bus, self.state = bus, state
-        self.sender = f"{sender}-{os.getpid()}"
+        self.sender = sender_name(f"{sender}-{os.getpid()}")  # unique per monitor (commands' replay guard)
         self._seq = itertools.count(1)
+        self._cmd_seq = SendSequence()  # replay protection: increasing, and above a restarted monitor's
         self._gui_seq: dict[str, int] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -245,7 +247,7 @@ class MonitorFeed:
         """Publish one Command; returns its ``cmd_id`` (the ack comes back through the state)."""
         cmd_id = f"{self.sender}.{next(self._seq)}"
         msg = Command(cmd_id=cmd_id, kind=kind, args=dict(args or {}), priority="high" if high else "normal",
-                      seq=next(self._seq), t=time.time(), sender=self.sender)
+                      seq=self._cmd_seq.next(), t=time.time(), sender=self.sender)
         self.bus.put(keys.cmd(uav_id), msg)
         self.state.log(uav_id, "info", "command", f"sent {kind} ({cmd_id})")
         return cmd_id

@@ -34,6 +34,7 @@ from couav.transport.config import BusConfig
 from couav.transport.messages import (
     Ack, Command, Event, GsHeartbeat, Ping, Pong, Status, SyncMsg, SyncMsgReply,
 )
+from couav.transport.replay import SendSequence
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +100,8 @@ class Fleet(FanOut):
         self._pending: dict[str, set[asyncio.Future]] = collections.defaultdict(set)
         self._handles: list[Handle] = []
         self._seq = itertools.count(1)
-        self._prefix = f"{name[:20]}-{secrets.token_hex(3)}"
+        self._prefix = f"{name[:20]}-{secrets.token_hex(3)}"  # also the commands' sender: unique per Fleet
+        self._cmd_seq = SendSequence()  # replay protection: increasing, and above a predecessor's
         self._heartbeat: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._changed: asyncio.Event | None = None
@@ -374,8 +376,9 @@ class Fleet(FanOut):
         self.resolve(uav_id)
         timeout = self.command_timeout if timeout is None else timeout
         cmd_id = f"{self._prefix}-{next(self._seq)}"
-        cmd = Command(cmd_id=cmd_id, kind=kind, args=dict(args or {}), priority=priority, seq=next(self._seq),
-                      t=time.time(), sender=self.name)  # validated here: a bad command never leaves
+        # validated here: a bad command never leaves
+        cmd = Command(cmd_id=cmd_id, kind=kind, args=dict(args or {}), priority=priority,
+                      seq=self._cmd_seq.next(), t=time.time(), sender=self._prefix)
         q: asyncio.Queue[Ack] = asyncio.Queue()
         self._acks[cmd_id] = q
 

@@ -17,11 +17,13 @@ since the epoch) or use a new ``sender`` name.
 
 The guard is pure logic: :meth:`check` decides without changing anything, :meth:`admit`
 decides and records; the agent calls :meth:`admit` once per received command and acks
-``rejected`` with the returned reason.
+``rejected`` with the returned reason. Senders number their commands with a
+:class:`SendSequence` and name themselves with :func:`sender_name`.
 """
 
 from __future__ import annotations
 
+import secrets
 import threading
 import time
 from collections import OrderedDict
@@ -90,6 +92,37 @@ class ReplayGuard:
 
     def last_seq(self, sender: str) -> int | None:
         return self._last.get(sender)
+
+    def is_fresh(self, t: float) -> bool:
+        """Whether a command sent at ``t`` is inside the window (the time test of :meth:`check` alone)."""
+        return abs(self.clock() - t) <= self.window_s
+
+
+class SendSequence:
+    """A sender's ``seq``: increasing by at least one per call, and never below the clock in
+    milliseconds since the epoch, so that a restarted sender under the same name starts above
+    every ``seq`` it used before (unless it sent over 1000 commands a second for a while)."""
+
+    def __init__(self, clock: Callable[[], float] = time.time) -> None:
+        self._clock = clock
+        self._last = 0
+        self._lock = threading.Lock()
+
+    def next(self) -> int:
+        with self._lock:
+            self._last = max(self._last + 1, int(self._clock() * 1000))
+            return self._last
+
+    __next__ = next
+
+    def __iter__(self) -> "SendSequence":
+        return self
+
+
+def sender_name(name: str) -> str:
+    """``name`` plus a random suffix: unique per sender instance (two ``couav cmd`` runs, two
+    monitors, two Fleets of one application), within the message's 64 characters."""
+    return f"{name[:48]}-{secrets.token_hex(4)}"
 
 
 def _bucket(reason: str) -> str:

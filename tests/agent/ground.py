@@ -10,6 +10,7 @@ from typing import Callable
 from couav.transport import keys
 from couav.transport.bus import Bus, BusConfig
 from couav.transport.messages import Ack, Command, Event, GsHeartbeat, ParamSet, Status
+from couav.transport.replay import SendSequence, sender_name
 
 
 class Ground:
@@ -21,6 +22,8 @@ class Ground:
         self.acks: list[Ack] = []
         self.events: list[Event] = []
         self._ids = itertools.count(1)
+        self.sender = sender_name("test")
+        self._seq = SendSequence()
         self.bus.subscribe(keys.status(uav_id), Status, lambda k, m: self._add(self.status, (time.monotonic(), m)))
         self.ack_rx: dict[tuple[str, str], float] = {}  # (cmd_id, state) -> wall time received
         self.bus.subscribe(keys.ack(uav_id), Ack, self._on_ack)
@@ -45,7 +48,7 @@ class Ground:
     def send(self, kind: str, priority: str = "normal", cmd_id: str | None = None, **args) -> str:
         cmd_id = cmd_id or f"c{next(self._ids)}"
         self.bus.put(keys.cmd(self.uav_id), Command(cmd_id=cmd_id, kind=kind, args=args, priority=priority,
-                                                    t=time.time(), sender="test"))
+                                                    seq=self._seq.next(), t=time.time(), sender=self.sender))
         return cmd_id
 
     def send_raw(self, body: dict) -> None:

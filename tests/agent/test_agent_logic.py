@@ -1,6 +1,7 @@
 """The agent's acceptance rules, with a scripted autopilot (no bus, no MAVLink: pure logic)."""
 
 import asyncio
+import time
 
 import pytest
 
@@ -10,6 +11,7 @@ from couav.agent.commands import Hold
 from couav.agent.params import AgentParams, apply_param_set
 from couav.geo import GeoPoint, LocalFrame
 from couav.transport.messages import Command, Geofence, ParamSet
+from couav.transport.replay import SendSequence
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 F = LocalFrame(HOME)
@@ -63,8 +65,11 @@ def make_agent(params=None):
     return agent, ap, acks
 
 
+_SEQ = SendSequence()
+
+
 def cmd(cid, kind, **args):
-    return Command(cmd_id=cid, kind=kind, args=args)
+    return Command(cmd_id=cid, kind=kind, args=args, seq=_SEQ.next(), t=time.time(), sender="test")
 
 
 def fenced():
@@ -156,7 +161,8 @@ _arg = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats
 def test_every_command_gets_exactly_one_first_ack(kind, args, priority):
     agent, ap, acks = make_agent(fenced())
     try:
-        c = Command(cmd_id="f1", kind=kind, args=args, priority=priority)
+        c = Command(cmd_id="f1", kind=kind, args=args, priority=priority, seq=_SEQ.next(), t=time.time(),
+                    sender="test")
     except Exception:
         return  # the message itself refuses it: the decoder's job (and the agent acks decode errors)
 

@@ -180,9 +180,11 @@ def send_commands(zenoh_port: int, commands: list[tuple[str, str, dict]], timeou
     """Send Commands from a test-side bus session; wait for each one's final ack. cmd_id -> state."""
     from couav.transport import Bus, BusConfig, keys
     from couav.transport.messages import Ack, Command
+    from couav.transport.replay import SendSequence, sender_name
 
     bus = Bus(BusConfig.for_test(None, [zenoh_port]))
     states: dict[str, str] = {}
+    sender, seq = sender_name("test"), SendSequence()
     try:
         bus.subscribe(keys.all_acks(), Ack, lambda k, a: states.__setitem__(a.cmd_id, a.state))
         time.sleep(0.5)
@@ -190,7 +192,8 @@ def send_commands(zenoh_port: int, commands: list[tuple[str, str, dict]], timeou
         for i, (uav, kind, args) in enumerate(commands):
             cid = f"test.{kind}.{uav}.{i}"
             ids.append(cid)
-            bus.put(keys.cmd(uav), Command(cmd_id=cid, kind=kind, args=args, t=time.time(), sender="test"))
+            bus.put(keys.cmd(uav), Command(cmd_id=cid, kind=kind, args=args, seq=seq.next(), t=time.time(),
+                                           sender=sender))
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not all(states.get(c) in ("done", "rejected", "failed") for c in ids):
             time.sleep(0.1)

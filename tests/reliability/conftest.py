@@ -67,3 +67,72 @@ def peers():
     finally:
         for c in started:
             c.stop()
+
+
+# ---- the simulator and real agents (faults) ---------------------------------------------------------
+
+
+class Flock:
+    """``couav sim`` with one vehicle per id and one ``couav agent`` process per UAV, on free ports
+    (the pattern of tests/swarm's world, with the agents' options and restarts in the test's hands)."""
+
+    def __init__(self, root: Path, uavs: tuple[str, ...], speedup: float = 10.0, agent_args: tuple[str, ...] = ()) -> None:
+        from couav.supervise import Supervisor, free_udp_block
+
+        self.root, self.uavs, self.agent_args = root, uavs, agent_args
+        self.sup = Supervisor(root / "logs")
+        self.rendezvous = free_port()
+        self.env = {"COUAV_RENDEZVOUS": str(self.rendezvous)}
+        self.base = free_udp_block(len(uavs))
+        self.agents: dict = {}
+        self.generation = 0
+        try:
+            self.sim = self.sup.couav("sim", "sim", "--uavs", str(len(uavs)), "--base-port", str(self.base),
+                                      "--speedup", str(speedup), "--spacing", "8", env=self.env)
+            self.sim.wait_for(rf"uav{len(uavs)} system_id={len(uavs)}", 30)
+            for u in uavs:
+                self.start_agent(u, wait=False)
+            for u in uavs:
+                self.agents[u].wait_for(rf"couav agent {u} connected", 60)
+        except BaseException:
+            self.sup.stop_all()
+            raise
+
+    def start_agent(self, uav: str, wait: bool = True, extra: tuple[str, ...] = ()):
+        """Start (or start again) ``uav``'s agent, recording into a fresh folder per start."""
+        self.generation += 1
+        rec = self.root / "rec" / f"{uav}-{self.generation}"
+        index = self.uavs.index(uav) + 1
+        child = self.sup.couav(f"agent-{uav}-{self.generation}", "agent", "--id", uav, "--autopilot",
+                               f"udpin://127.0.0.1:{self.base + index}", "--connect-timeout", "30", "--record",
+                               str(rec), "--record-source", "sim", *self.agent_args, *extra, env=self.env)
+        child.rec_dir = rec
+        self.agents[uav] = child
+        if wait:
+            child.wait_for(rf"couav agent {uav} connected", 60)
+        return child
+
+    def bus_config(self):
+        from couav.transport.config import BusConfig
+
+        return BusConfig.local(self.rendezvous)
+
+    def close(self) -> None:
+        self.sup.stop_all()
+
+
+@pytest.fixture
+def flock(tmp_path):
+    """``flock(("uav1", "uav2"), agent_args=(...))``: started on call, every process stopped after."""
+    made: list[Flock] = []
+
+    def start(uavs: tuple[str, ...] = ("uav1",), **kw) -> Flock:
+        f = Flock(tmp_path / f"flock{len(made)}", uavs, **kw)
+        made.append(f)
+        return f
+
+    try:
+        yield start
+    finally:
+        for f in made:
+            f.close()
