@@ -193,39 +193,48 @@ def test_a_move_that_would_break_connectivity_is_held_until_it_would_not(world):
 
 
 def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
-    from couav.swarm.services.collision import predict_conflicts
+    from couav.swarm.services.collision import separation_along
     from couav.swarm.services.runner import CollisionConfig, CooperationServices
+    from couav.swarm.services.state import Leg, UAVState
 
     min_sep = 6.0
 
     async def go():
         async with world.fleet() as fleet:
             await _settled(fleet)
-            await _airborne(fleet, {"uav1": 10.0, "uav2": 10.0})
-            p1, p2 = fleet.position("uav1"), fleet.position("uav2")
+            await _airborne(fleet, {"uav2": 10.0, "uav3": 10.0})
+            p1, p2 = fleet.position("uav2"), fleet.position("uav3")
             d = (p2 - p1)[:2] / np.linalg.norm((p2 - p1)[:2])
             perp = np.array([-d[1], d[0]])
             # they swap sides: the tracks cross half way, 35 m (7 s) ahead: the yielder needs about
             # 13 m to brake from 5 m/s at the vehicle's 1 m/s² (plus the latency of a loaded machine)
-            # the ends are 20 m apart: a yielder resumes only with min_sep + resume_margin to spare, which
-            # ends 8 m apart (6 m through the simulated GPS bias) would not leave it
+            # the ends are 23 m apart: a yielder resumes only with min_sep + resume_margin to spare, which
+            # ends 8 m apart (6 m through the simulated GPS bias) would not leave it. uav2 and uav3 are
+            # diagonal on the home grid (11.3 m): the one that goes first passes the other's start
+            # about 11 m away, not 7.8 m (uav1-uav2, 8 m), which the GPS bias brought to 5.5 m
             t1, t2 = p2[:2] + 70 * perp + 6 * d, p1[:2] + 70 * perp - 6 * d
+            # Without the service this is a collision course: the commanded straight paths, flown at
+            # the commanded speed from where each UAV is now, pass closer than the minimum. (From the
+            # commands, not from what the service sees after them: it may already hold the yielder.)
+            planned = [UAVState(u, p, np.zeros(3), Leg(p, np.r_[t, p[2]], 5.0))
+                       for u, p, t in (("uav2", p1, t1), ("uav3", p2, t2))]
+            t_cpa, d_cpa = separation_along(*planned, horizon=60.0)
+            assert d_cpa < min_sep / 2 and t_cpa > 3.0, (t_cpa, d_cpa)
             track = Track(fleet)
             async with CooperationServices(fleet, collision=CollisionConfig(min_sep=min_sep, horizon_s=10.0)) as svc:
-                await fleet.goto_enu("uav1", *t1, alt=10.0, speed=5.0)
-                await fleet.goto_enu("uav2", *t2, alt=10.0, speed=5.0)
-                # without the service this is a collision course
-                assert predict_conflicts(svc.states(), min_sep, 20.0)
-                await _arrive(fleet, "uav1", t1)
-                await _arrive(fleet, "uav2", t2)
-            await fleet.command(["uav1", "uav2"], "land", wait="done", timeout=60)
+                await fleet.goto_enu("uav2", *t1, alt=10.0, speed=5.0)
+                await fleet.goto_enu("uav3", *t2, alt=10.0, speed=5.0)
+                await _arrive(fleet, "uav2", t1)
+                await _arrive(fleet, "uav3", t2)
+            await fleet.command(["uav2", "uav3"], "land", wait="done", timeout=60)
             return track, svc.events
 
     track, events = run(go())
     kinds = [(e.uav_id, e.kind) for e in events]
-    assert ("uav2", "collision_hold") in kinds and ("uav2", "collision_clear") in kinds  # the fixed rule: uav2 yields
-    assert ("uav1", "collision_hold") not in kinds
-    assert track.min_distance_under_way("uav1", "uav2") >= min_sep, track.min_distance_under_way("uav1", "uav2")
+    assert ("uav3", "collision_hold") in kinds and ("uav3", "collision_clear") in kinds  # the fixed rule: uav3 yields
+    assert ("uav2", "collision_hold") not in kinds
+    assert track.min_distance_under_way("uav2", "uav3") >= min_sep, (
+        track.min_distance_under_way("uav2", "uav3"), [(e.t, e.uav_id, e.kind, e.message) for e in events])
 
 
 def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yielder(world):
@@ -240,14 +249,14 @@ def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yi
             await _settled(fleet)
             frame = fleet.frame
             homes = {u: np.array(frame.to_enu(st.home_lat, st.home_lon, st.home_alt))
-                     for u in ("uav1", "uav2") if (st := fleet.status(u)) is not None}
-            d = (homes["uav2"] - homes["uav1"])[:2] / np.linalg.norm((homes["uav2"] - homes["uav1"])[:2])
+                     for u in ("uav2", "uav3") if (st := fleet.status(u)) is not None}
+            d = (homes["uav3"] - homes["uav2"])[:2] / np.linalg.norm((homes["uav3"] - homes["uav2"])[:2])
             perp = np.array([-d[1], d[0]])
             # they swap sides on the way out: the tracks cross half way, 35 m ahead (see the test above);
-            # the ends are 20 m apart, so the one that waits is not kept waiting by the other hovering there
-            ends = {"uav1": homes["uav2"][:2] + 70 * perp + 6 * d, "uav2": homes["uav1"][:2] + 70 * perp - 6 * d}
+            # the ends are 23 m apart, so the one that waits is not kept waiting by the other hovering there
+            ends = {"uav2": homes["uav3"][:2] + 70 * perp + 6 * d, "uav3": homes["uav2"][:2] + 70 * perp - 6 * d}
             acts = []
-            for u in ("uav1", "uav2"):
+            for u in ("uav2", "uav3"):
                 e, n = ends[u] - homes[u][:2]  # a task's north/east are metres from the UAV's own home
                 acts += [{"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 10},
                          {"kind": "goto", "uav": u, "step": 1, "sync": True, "north": float(n), "east": float(e),
@@ -262,16 +271,16 @@ def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yi
     report, track, events = run(go())
     kinds = [(e.uav_id, e.kind) for e in events]
     assert report.completed, (report.summary(), [(e.uav_id, e.kind, e.message) for e in events])
-    assert ("uav2", "collision_hold") in kinds and ("uav2", "collision_clear") in kinds, kinds
-    assert ("uav1", "collision_hold") not in kinds
+    assert ("uav3", "collision_hold") in kinds and ("uav3", "collision_clear") in kinds, kinds
+    assert ("uav2", "collision_hold") not in kinds
     hold = next(e for e in events if e.kind == "collision_hold")
     assert hold.data["task"] == report.task_id and "paused" in hold.message
-    agent = [(e["kind"], e["data"]) for e in events_of(world.agents["uav2"])]
+    agent = [(e["kind"], e["data"]) for e in events_of(world.agents["uav3"])]
     paused = [d for k, d in agent if k == "task_paused"]
     assert paused and paused[0]["by"] == "collision" and paused[0]["task"] == report.task_id
     assert any(k == "task_resumed" for k, _ in agent)
     assert not any(k == "task_failed" for k, _ in agent)  # paused, never pre-empted
-    assert track.min_distance_under_way("uav1", "uav2") >= min_sep, track.min_distance_under_way("uav1", "uav2")
+    assert track.min_distance_under_way("uav2", "uav3") >= min_sep, track.min_distance_under_way("uav2", "uav3")
 
 
 def test_a_uav_pushed_off_its_path_is_brought_back(world):

@@ -104,3 +104,51 @@ def test_a_close_pair_that_is_not_closing_in_is_no_conflict_and_a_resume_looks_a
     b_held = UAVState("b", P(0, 0, 10), P(0, 0, 0), Leg(P(0, 0, 10), P(0, 40, 10), 5.0), held=True)
     assert min_separation_if_resumed(b_held, [a_hover], 20.0) == pytest.approx(9.0, abs=0.01)
     assert may_resume(b_held, [a_hover], min_sep=6, horizon=20)
+
+
+def test_a_hovering_uav_never_yields_and_two_hovering_uavs_are_no_conflict():
+    # bravo hovers (waiting at a barrier, say) on alpha's path: alpha yields, whatever the priority
+    alpha = uav("alpha", (0, -30), target=(0, 30))
+    bravo = UAVState("bravo", P(0, 0, 10), P(0.05, -0.1, 0), None)
+    (c,) = predict_conflicts([alpha, bravo], min_sep=5, horizon=10)
+    assert c.yielder == "alpha" and c.right_of_way == "bravo"
+    (c,) = predict_conflicts([alpha, bravo], min_sep=5, horizon=10, priority=["alpha"])
+    assert c.yielder == "alpha"  # holding bravo, at rest already, would change nothing
+    # two hovering UAVs 4 m apart, their velocities GPS noise: a hold would not part them
+    a = UAVState("a", P(0, 0, 10), P(0.1, 0, 0), None)
+    b = UAVState("b", P(4, 0, 10), P(-0.1, 0, 0), None)
+    assert predict_conflicts([a, b], min_sep=6, horizon=10) == []
+
+
+def test_the_hold_margin_catches_a_near_miss_ahead_but_not_a_pair_already_that_close():
+    # a near miss ahead: head-on on parallel tracks 6.5 m apart (minimum 6), 60 m away now
+    a = uav("a", (0, -30), target=(0, 30))
+    b = uav("b", (6.5, 30), target=(6.5, -30))
+    assert predict_conflicts([a, b], min_sep=6, horizon=10) == []
+    (c,) = predict_conflicts([a, b], min_sep=6, horizon=10, margin=1.0)
+    assert c.d_cpa == pytest.approx(6.5, abs=0.05)
+    # 6.8 m apart now, closest 6.7 m in a moment: inside min_sep + margin, but a hold would not change that
+    near = uav("a", (0, 0), target=(0, 30))
+    other = UAVState("b", P(6.7, 1.0, 10), P(0, 0, 0), None)
+    assert predict_conflicts([near, other], min_sep=6, horizon=10, margin=1.0) == []
+
+
+def test_two_yielders_held_close_to_each_other_may_go_on_while_a_moving_one_needs_the_margin():
+    a_held = uav("a", (0, 0), target=(0, 40), held=True)
+    b_held = uav("b", (6.5, 0), target=(6.5, -40), held=True)
+    assert may_resume(a_held, [b_held], min_sep=6, horizon=10, margin=1.5)  # b stays where it is
+    b_moving = uav("b", (6.5, 0), target=(6.5, -40))
+    assert not may_resume(a_held, [b_moving], min_sep=6, horizon=10, margin=1.5)
+
+
+def test_a_bad_collision_config_names_its_field():
+    from couav.errors import ValidationError
+    from couav.swarm.services.runner import CollisionConfig
+
+    with pytest.raises(ValidationError) as e:
+        CollisionConfig(hold_margin=-1.0)
+    assert e.value.path == "collision.hold_margin"
+    with pytest.raises(ValidationError) as e:
+        CollisionConfig(min_sep=0)
+    assert e.value.path == "collision.min_sep"
+    assert CollisionConfig(hold_margin=0.0).hold_margin == 0.0

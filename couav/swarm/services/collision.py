@@ -3,7 +3,8 @@
 Two UAVs at ``p1``, ``p2`` moving at ``v1``, ``v2`` are closest at
 ``t* = -(dp . dv) / |dv|^2`` (clamped to ``[0, horizon]``), at distance ``|dp + dv t*|``.
 A predicted separation below ``min_sep`` is a conflict; the UAV of lower priority
-(a fixed rule: a given order, else the larger id) holds until the conflict is gone,
+(a fixed rule: a given order, else the larger id; but always the moving one when the other is
+at rest) holds until the conflict is gone,
 judged with its *planned* velocity so that it does not resume straight into it.
 """
 
@@ -28,6 +29,10 @@ def closest_approach(p1, v1, p2, v2, horizon: float) -> tuple[float, float]:
     return t, float(np.linalg.norm(dp + dv * t))
 
 
+AT_REST_MPS = 0.5
+"""Slower than this (m/s) a UAV is taken at rest: GPS and velocity noise of a hovering vehicle."""
+
+
 @dataclass(frozen=True)
 class Conflict:
     a: str
@@ -46,20 +51,34 @@ def yielder(a: str, b: str, priority: Sequence[str] = ()) -> str:
 
 
 def predict_conflicts(states: Sequence[UAVState], min_sep: float, horizon: float,
-                      priority: Sequence[str] = ()) -> list[Conflict]:
+                      priority: Sequence[str] = (), margin: float = 0.0) -> list[Conflict]:
     """Every pair predicted closer than ``min_sep`` within ``horizon`` s, with who yields.
 
+    ``margin``: a pair predicted closer than ``min_sep + margin`` is a conflict too when its
+    approach is still ahead (it will close in by more than the margin): a hold does not stop the
+    yielder at once. A pair already about as close as it will get (a crossing that starts near
+    the minimum) is not held for the margin alone.
+
     A held UAV is taken at rest; the others at their commanded (else measured) velocity. A pair
-    that is not closing in (closest now) is no conflict: holding one of them would not part them,
+    that is not closing in (closest now), or closing slower than ``AT_REST_MPS`` along the line
+    between them (two hovering UAVs whose velocities are noise), is no conflict: holding one of them would not part them,
     and pausing a UAV in a task that its neighbour waits for at a barrier would stall both.
+    When one of the pair is at rest (hovering, held, waiting at a barrier) the one that moves
+    yields, whatever the priority: holding a UAV that does not move changes nothing.
     """
     out = []
     for s1, s2 in combinations(states, 2):
         v1 = np.zeros(3) if s1.held else s1.moving_velocity
         v2 = np.zeros(3) if s2.held else s2.moving_velocity
+        dp, dv = s2.pos - s1.pos, v2 - v1
+        n = float(np.linalg.norm(dp))
+        if (-(dp @ dv) / n if n > 1e-9 else float(np.linalg.norm(dv))) < AT_REST_MPS:
+            continue  # not closing in faster than a hover's noise
         t, d = closest_approach(s1.pos, v1, s2.pos, v2, horizon)
-        if d < min_sep and t > 0.0:  # closing in: a pair already apart and not closing gains nothing by a hold
-            y = yielder(s1.uav_id, s2.uav_id, priority)
+        if t > 0.0 and (d < min_sep or (d < min_sep + margin and n - d > margin)):  # closing in: a pair already apart and not closing gains nothing by a hold
+            rest1, rest2 = (float(np.linalg.norm(v[:2])) < AT_REST_MPS for v in (v1, v2))
+            y = s2.uav_id if rest1 and not rest2 else s1.uav_id if rest2 and not rest1 else \
+                yielder(s1.uav_id, s2.uav_id, priority)
             out.append(Conflict(s1.uav_id, s2.uav_id, t, d, y, s2.uav_id if y == s1.uav_id else s1.uav_id))
     return out
 
@@ -76,21 +95,39 @@ def separation_along(a: UAVState, b: UAVState, horizon: float, a_moving: bool = 
     return best_t, best_d
 
 
-def min_separation_if_resumed(held: UAVState, others: Sequence[UAVState], horizon: float) -> float:
-    """How close ``held``, moving on along its leg, would come to any other UAV within ``horizon``.
+def resume_separations(held: UAVState, others: Sequence[UAVState], horizon: float) -> tuple[float, float]:
+    """How close ``held``, moving on along its leg, would come within ``horizon`` to the moving
+    UAVs, and to the UAVs at rest (held), as ``(d_moving, d_at_rest)``.
 
     Along the legs, not at constant velocity: a UAV that stops at its target does not fly on
     through a neighbour hovering just beyond it (which would keep a yielder waiting for ever)."""
-    d_min = math.inf
+    d_moving = d_rest = math.inf
     for o in others:
         if o.uav_id == held.uav_id:
             continue
-        d_min = min(d_min, separation_along(held, o, horizon, True, not o.held)[1])
+        d = separation_along(held, o, horizon, True, not o.held)[1]
         if not o.held and o.leg is not None:  # still speeding up (or slowed): as it moves now, too
-            d_min = min(d_min, separation_along(held, replace(o, leg=None), horizon, True, True)[1])
-    return d_min
+            d = min(d, separation_along(held, replace(o, leg=None), horizon, True, True)[1])
+        if o.held:
+            d_rest = min(d_rest, d)
+        else:
+            d_moving = min(d_moving, d)
+    return d_moving, d_rest
 
 
-def may_resume(held: UAVState, others: Sequence[UAVState], min_sep: float, horizon: float) -> bool:
-    """Would ``held``, moving on along its leg, stay ``min_sep`` from every other UAV over ``horizon``?"""
-    return min_separation_if_resumed(held, others, horizon) >= min_sep
+def min_separation_if_resumed(held: UAVState, others: Sequence[UAVState], horizon: float) -> float:
+    """How close ``held``, moving on along its leg, would come to any other UAV within ``horizon``."""
+    return min(resume_separations(held, others, horizon))
+
+
+def may_resume(held: UAVState, others: Sequence[UAVState], min_sep: float, horizon: float,
+               margin: float = 0.0) -> bool:
+    """Would ``held``, moving on along its leg, stay ``min_sep + margin`` from every moving UAV and
+    ``min_sep`` from every held one over ``horizon``?
+
+    The margin covers what the prediction of a *moving* neighbour misses (status latency, its
+    acceleration); a held neighbour stays where it is. Without that distinction two yielders held
+    closer than ``min_sep + margin`` to each other (a crossing that starts close) would wait for
+    each other for ever."""
+    d_moving, d_rest = resume_separations(held, others, horizon)
+    return d_moving >= min_sep + margin and d_rest >= min_sep

@@ -27,7 +27,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from couav.errors import CouavError
+from couav.errors import CouavError, ValidationError
 from couav.swarm.services import collision as col
 from couav.swarm.services import connectivity as con
 from couav.swarm.services.divergence import DivergenceTracker
@@ -36,6 +36,14 @@ from couav.transport import keys
 from couav.transport.messages import Event
 
 log = logging.getLogger(__name__)
+
+
+def _positive(cfg: Any, name: str, *fields: str, zero: bool = False) -> None:
+    """ValidationError naming the first field that is not a finite positive (or, ``zero``, >= 0) number."""
+    for f in fields:
+        v = getattr(cfg, f)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (v == 0 and not zero):
+            raise ValidationError(f"must be a {'non-negative' if zero else 'positive'} number, got {v!r}", f"{name}.{f}")
 
 
 @dataclass
@@ -47,6 +55,16 @@ class CollisionConfig:
     # Resuming at exactly min_sep leaves nothing for the status latency, the autopilot's acceleration
     # and GPS noise: the pair then passes a few centimetres inside the minimum.
     resume_margin: float = 1.5  # m
+    # A hold is not instant: the status latency (at the simulator's speed-up a loaded machine's
+    # 0.1 s is a vehicle second), the pause of a task's action and the brake to a stop carry the
+    # yielder on. A conflict is therefore declared when the predicted separation falls below
+    # min_sep + hold_margin (and the pair still closes in by more than that), so that the pair
+    # stays outside min_sep itself.
+    hold_margin: float = 1.0  # m
+
+    def __post_init__(self) -> None:
+        _positive(self, "collision", "min_sep", "horizon_s")
+        _positive(self, "collision", "resume_margin", "hold_margin", zero=True)
 
 
 @dataclass
@@ -98,6 +116,8 @@ class CooperationServices:
         self._disconnected_reported = False
 
     async def __aenter__(self) -> "CooperationServices":
+        if self.collision is not None:
+            self.fleet.gates.append(self._collision_gate)
         if self.connectivity is not None:
             self.fleet.gates.append(self._connectivity_gate)
         self._tasks.append(asyncio.ensure_future(self._loop()))
@@ -106,8 +126,9 @@ class CooperationServices:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        if self._connectivity_gate in self.fleet.gates:
-            self.fleet.gates.remove(self._connectivity_gate)
+        for gate in (self._collision_gate, self._connectivity_gate):
+            if gate in self.fleet.gates:
+                self.fleet.gates.remove(gate)
         for t in self._tasks:
             t.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
@@ -219,20 +240,33 @@ class CooperationServices:
     async def _collision(self, states: list[UAVState]) -> None:
         cfg = self.collision
         states = self._airborne(states)  # UAVs on the ground do not collide (and cannot yield)
-        conflicts = col.predict_conflicts(states, cfg.min_sep, cfg.horizon_s, cfg.priority)
+        conflicts = col.predict_conflicts(states, cfg.min_sep, cfg.horizon_s, cfg.priority, cfg.hold_margin)
         for c in conflicts:
             if "collision" not in self.held.get(c.yielder, set()):
                 await self._hold(c.yielder, "collision", f"yields to {c.right_of_way}: predicted {c.d_cpa:.1f} m "
                                  f"apart in {c.t_cpa:.1f} s (minimum {cfg.min_sep:g} m)", other=c.right_of_way,
                                  d_cpa=round(c.d_cpa, 2), t_cpa=round(c.t_cpa, 2))
-        for s in states:
+        # One yielder goes on per round, the first by the fixed rule: two yielders that wait for
+        # each other (each clear of the other at rest) must not both start at once.
+        rank = {u: i for i, u in enumerate(cfg.priority)}
+        for s in sorted(states, key=lambda s: (rank.get(s.uav_id, len(rank)), s.uav_id)):
             if "collision" not in self.held.get(s.uav_id, set()):
                 continue
-            d = col.min_separation_if_resumed(s, states, cfg.horizon_s)
-            if d >= cfg.min_sep + cfg.resume_margin:
+            if col.may_resume(s, states, cfg.min_sep, cfg.horizon_s, cfg.resume_margin):
+                d = col.min_separation_if_resumed(s, states, cfg.horizon_s)
                 await self._release(s.uav_id, "collision", f"conflict gone (going on, it would keep {d:.1f} m): "
                                     "resuming its move", d_min=round(d, 2) if math.isfinite(d) else None,
                                     leg=s.leg is not None)
+                break
+
+    def _collision_gate(self, uav: str, leg) -> str | None:
+        """Before a new move is sent: a UAV yielding now waits with it (the loop sends it once clear).
+
+        Sent at once, the new move would override the hold while the service still took the UAV
+        at rest: it would judge the conflict gone and let the pair fly into each other."""
+        if "collision" not in self.held.get(uav, set()):
+            return None
+        return "it yields (collision avoidance); sent when the conflict is gone"
 
     def _limits(self) -> tuple[con.LinkLimits, dict | None]:
         cfg = self.connectivity
