@@ -192,6 +192,51 @@ def test_a_move_that_would_break_connectivity_is_held_until_it_would_not(world):
     assert not broken, f"{len(broken)} of {len(track.samples)} samples disconnected"
 
 
+def test_a_planned_move_inside_a_task_that_would_break_connectivity_is_held_until_it_would_not(world):
+    """Step 1 of a task sends uav2 60 m north at 5 m/s while uav1 and uav3 follow 30 m at 1.5 m/s:
+    flown as planned, uav2 would leave the 30 m range of both. The service pauses uav2's task
+    (the task stays alive) and resumes it once the others have come far enough; the task completes
+    and the link graph never comes apart."""
+    from couav.swarm.services.connectivity import LinkLimits, is_connected, link_graph
+    from couav.swarm.services.runner import ConnectivityConfig, CooperationServices
+
+    comm = 30.0
+    north = {"uav1": (30.0, 1.5), "uav2": (60.0, 5.0), "uav3": (30.0, 1.5)}
+    acts = []
+    for u, (n, speed) in north.items():
+        acts += [{"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 8 + 4 * UAVS.index(u)},
+                 {"kind": "goto", "uav": u, "step": 1, "sync": True, "north": n, "east": 0.0,
+                  "alt": 8 + 4 * UAVS.index(u), "speed": speed},
+                 {"kind": "land", "uav": u, "step": 2, "sync": False}]
+    task = check_task({"name": "reach", "policy": "abort", "actions": acts})
+
+    async def go():
+        async with world.fleet() as fleet:
+            await _settled(fleet)
+            track = Track(fleet)
+            cfg = ConnectivityConfig(comm_range=comm, horizon_s=12.0, ping_period_s=0.0)
+            async with CooperationServices(fleet, connectivity=cfg) as svc:
+                report = await fleet.run(task, timeout=180)
+            return report, track, svc.events
+
+    report, track, events = run(go())
+    said = [(e.uav_id, e.kind, e.message) for e in events]
+    assert report.completed, (report.summary(), said)
+    kinds = [(e.uav_id, e.kind) for e in events]
+    assert ("uav2", "connectivity_hold") in kinds and ("uav2", "connectivity_clear") in kinds, said
+    hold = next(e for e in events if e.kind == "connectivity_hold")
+    assert hold.data["task"] == report.task_id and "paused" in hold.message
+    agent = [(e["kind"], e["data"]) for e in events_of(world.agents["uav2"])]
+    assert any(k == "task_paused" and d["by"] == "connectivity" for k, d in agent)
+    assert any(k == "task_resumed" for k, _ in agent) and not any(k == "task_failed" for k, _ in agent)
+    # it did reach its target 60 m north, after the pause
+    final = track.samples[-1]
+    assert final["uav2"][1] - track.samples[0]["uav2"][1] > 50.0
+    limits = LinkLimits(comm)
+    broken = [s for s in track.samples if len(s) == 3 and not is_connected(link_graph(s, limits))]
+    assert not broken, f"{len(broken)} of {len(track.samples)} samples disconnected"
+
+
 def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
     from couav.swarm.services.collision import separation_along
     from couav.swarm.services.runner import CollisionConfig, CooperationServices

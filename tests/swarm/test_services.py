@@ -152,3 +152,13 @@ def test_a_bad_collision_config_names_its_field():
         CollisionConfig(min_sep=0)
     assert e.value.path == "collision.min_sep"
     assert CollisionConfig(hold_margin=0.0).hold_margin == 0.0
+
+
+def test_the_runaway_held_is_the_one_leaving_not_a_slow_follower():
+    # uav2 starts south-east of the others and runs 60 m north at 5 m/s; the others follow 30 m at
+    # 1.5 m/s. Seen from the others' centroid uav2 points *back* at first: yet only its hold helps.
+    # (The positions and legs a run of the end-to-end test saw.)
+    f = uav("uav1", (-1.2, -0.5), target=(-1.2, 29.2), speed=1.5)
+    r = uav("uav2", (5.5, -2.2), target=(5.5, 57.8), speed=5.0)
+    g = uav("uav3", (-0.6, 8.0), target=(-0.5, 37.9), speed=1.5)
+    assert runaways([f, r, g], LinkLimits(comm_range=30), horizon=12.0) == ["uav2"]

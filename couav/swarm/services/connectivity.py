@@ -4,12 +4,13 @@ A link exists between two nodes (UAVs, and the ground station if placed) when th
 within the communication range and, where it was measured, the link is good enough
 (ping round trip and loss under their limits). The service looks ahead along every
 UAV's commanded leg; if the graph would come apart within the horizon, it holds the
-UAVs that run away (greedily: the one moving away from the rest fastest first) until
+UAVs that run away (greedily: first the one whose hold alone keeps the graph together longest) until
 the look-ahead with them moving again stays connected.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from itertools import combinations
 from typing import Mapping, Sequence
@@ -101,8 +102,11 @@ def runaways(states: Sequence[UAVState], limits: LinkLimits, horizon: float, dt:
              quality: Mapping[tuple[str, str], LinkQuality] | None = None) -> list[str]:
     """The UAVs to hold so that the look-ahead stays connected (empty if it already does).
 
-    Greedy: among the moving UAVs, hold first the one whose planned velocity points away
-    from the centroid of the others the most, until connected over the horizon.
+    Greedy: among the moving UAVs, hold first the one whose hold alone keeps the fleet connected
+    longest (for the whole horizon if it can), then, of equals, the one whose planned velocity
+    points away from the centroid of the others the most; until connected over the horizon.
+    (Judged by the direction from the centroid alone, a UAV that starts south of the others and
+    runs north past them looks like one coming back, and the slow followers get held instead.)
     """
     current = list(states)
     held: list[str] = []
@@ -118,9 +122,16 @@ def runaways(states: Sequence[UAVState], limits: LinkLimits, horizon: float, dt:
             n = np.linalg.norm(out[:2])
             return float(s.moving_velocity[:2] @ (out[:2] / n)) if n > 1e-9 else 0.0
 
-        worst = max(moving, key=lambda s: (away(s), s.uav_id))
+        def with_held(u: str) -> list[UAVState]:
+            return [replace(s, held=True) if s.uav_id == u else s for s in current]
+
+        def kept(s: UAVState) -> float:
+            t = first_disconnection(with_held(s.uav_id), limits, horizon, dt, fixed, quality)
+            return math.inf if t is None else t
+
+        worst = max(moving, key=lambda s: (kept(s), away(s), s.uav_id))
         held.append(worst.uav_id)
-        current = [replace(s, held=True) if s.uav_id == worst.uav_id else s for s in current]
+        current = with_held(worst.uav_id)
     return held
 
 
