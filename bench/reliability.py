@@ -533,6 +533,7 @@ class Link:
         self.blackhole = threading.Event()
         self.closed = threading.Event()
         self.socks: list[socket.socket] = []
+        self.forwarded = 0  # bytes passed on since the last heal()
         threading.Thread(target=self._accept, daemon=True).start()
 
     def _accept(self) -> None:
@@ -559,6 +560,7 @@ class Link:
                     break
                 if not self.blackhole.is_set():
                     dst.sendall(data)
+                    self.forwarded += len(data)
         except OSError:
             pass
         finally:
@@ -571,6 +573,11 @@ class Link:
     def cut(self) -> None:
         self.blackhole.set()
 
+    def heal(self) -> None:
+        """Forward again: what the lease closed, the peers' connect retries open anew."""
+        self.forwarded = 0
+        self.blackhole.clear()
+
     def close(self) -> None:
         self.closed.set()
         self.server.close()
@@ -581,7 +588,13 @@ class Link:
                 pass
 
 
-def run_partition(workdir: Path, lease_ms: int = 3000, tries: int = 3) -> dict:
+PARTITION_OPEN_TIMEOUT_MS = 3000
+"""The partition's peers give up a connection handshake after this (``[bus] open_timeout_ms``): a
+retry during the cut is then retried within 3 s of the heal, not Zenoh's default 10 s."""
+
+
+def run_partition(workdir: Path, lease_ms: int = 3000, tries: int = 3, policy: str = "continue",
+                  heal: bool = True) -> dict:
     """:func:`partition_once`, again when a member was lost before the cut (a loaded machine can
     starve a peer past its lease); every try's spurious losses are reported."""
     spurious = 0
@@ -589,7 +602,7 @@ def run_partition(workdir: Path, lease_ms: int = 3000, tries: int = 3) -> dict:
     r: dict = {}
     for i in range(tries):
         try:
-            r = partition_once(workdir, lease_ms)
+            r = partition_once(workdir, lease_ms, policy, heal)
         except RuntimeError as e:  # the link never came up before the cut: try again
             failures.append(str(e))
             continue
@@ -602,27 +615,31 @@ def run_partition(workdir: Path, lease_ms: int = 3000, tries: int = 3) -> dict:
             "partition_failed_tries": failures}
 
 
-def partition_once(workdir: Path, lease_ms: int = 3000) -> dict:
+def partition_once(workdir: Path, lease_ms: int = 3000, policy: str = "continue", heal: bool = True) -> dict:
     """Two barrier agents whose only link is a relay; after step 0 the relay goes silent and both
-    arrive at step 1: each must declare the other lost within the lease (+1 s target)."""
+    arrive at step 1: each must declare the other lost within the lease (+1 s target), then go on
+    alone (``continue``) or abort (``abort``). With ``heal``, the relay then forwards again: the
+    peers reconnect through it, and the next arrival shows that the task kept what its policy
+    declared (continue: step 2 released on each side without waiting for the member it lost; abort:
+    arriving again aborts at once, the task does not resume)."""
     pa = free_port()
     link = Link(pa)
     agents: list[Lines] = []
     try:
         agents.append(barrier_agent("pa", {"mode": "peer", "listen": [f"tcp/127.0.0.1:{pa}"], "gossip": False,
-                                            "lease_ms": lease_ms}))
+                                            "lease_ms": lease_ms, "open_timeout_ms": PARTITION_OPEN_TIMEOUT_MS}))
         if agents[0].find("ready", 30) is None:  # listening before pb's first connect through the relay
             raise RuntimeError("barrier agent pa did not start")
         agents.append(barrier_agent("pb", {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"],
                                             "connect": [f"tcp/127.0.0.1:{link.port}"], "gossip": False,
-                                            "lease_ms": lease_ms}))
+                                            "lease_ms": lease_ms, "open_timeout_ms": PARTITION_OPEN_TIMEOUT_MS}))
         if agents[1].find("ready", 30) is None:
             raise RuntimeError("barrier agent pb did not start")
         if not wait(lambda: len(link.socks) >= 2, 20):
             raise RuntimeError("pb never connected through the relay")
         time.sleep(1.0)
         for a in agents:
-            a.send({"op": "join", "task": "pt", "members": ["pa", "pb"], "policy": "continue", "steps": 5, "grace": 30})
+            a.send({"op": "join", "task": "pt", "members": ["pa", "pb"], "policy": policy, "steps": 5, "grace": 30})
         for a in agents:
             a.find("joined pt", 15)
             a.send({"op": "arrive", "task": "pt", "step": 0})
@@ -634,17 +651,47 @@ def partition_once(workdir: Path, lease_ms: int = 3000) -> dict:
             a.send({"op": "arrive", "task": "pt", "step": 1})
         found = [a.find("lost pt", lease_ms / 1000 + 15, after=cut_at) for a in agents]
         detect = [None if f is None else round(f[0] - cut_at, 2) for f in found]
-        released = [bool(a.find("released pt 1 ", 5, after=cut_at)) for a in agents]  # continue: goes on alone
+        outcome = "released" if policy == "continue" else "aborted"
+        after_cut = [bool(a.find(f"{outcome} pt 1 ", 5, after=cut_at)) for a in agents]
         spurious = sum(1 for a in agents for t, line in a.lines if t < cut_at and line.startswith("lost"))
-        return {"partition_lease_s": lease_ms / 1000, "partition_detect_s_each": detect,
-                "partition_detect_s": None if None in detect else max(detect),
-                "partition_losses_before_cut": spurious,
-                "partition_relay_connections": len(link.socks) // 2,
-                "partition_continued_alone": all(released)}
+        out = {"partition_policy": policy, "partition_lease_s": lease_ms / 1000, "partition_detect_s_each": detect,
+               "partition_detect_s": None if None in detect else max(detect),
+               "partition_losses_before_cut": spurious,
+               "partition_relay_connections": len(link.socks) // 2,
+               "partition_continued_alone" if policy == "continue" else "partition_aborted": all(after_cut)}
+        if heal:
+            out.update(_heal(link, agents, policy, lease_ms))
+        return out
     finally:
         for a in agents:
             a.stop()
         link.close()
+
+
+def _heal(link: Link, agents: list[Lines], policy: str, lease_ms: int) -> dict:
+    """The relay forwards again; the peers' sessions must come back through it (a new relay
+    connection carrying a handshake), and the next arrival must keep to the policy."""
+    before = len(link.socks)
+    link.heal()
+    healed_at = time.monotonic()
+    # a new connection through the relay carrying a session's handshake and declarations (~500 bytes).
+    # A connect attempt made during the cut had its handshake dropped: the peer retries only after
+    # its open timeout (Zenoh's default 10 s; these peers: PARTITION_OPEN_TIMEOUT_MS)
+    reconnected = wait(lambda: len(link.socks) > before and link.forwarded > 300, 30)
+    reconnect_s = round(time.monotonic() - healed_at, 2) if reconnected else None
+    time.sleep(lease_ms / 1000)  # longer than a lease: a half-open session would have been dropped again
+    mark = time.monotonic()
+    # continue: step 1 was released alone, step 2 is next; abort: the barrier stays at step 1, aborted
+    step, outcome = (2, "released") if policy == "continue" else (1, "aborted")
+    for a in agents:
+        a.send({"op": "arrive", "task": "pt", "step": step})
+    kept = [bool(a.find(f"{outcome} pt {step} ", 15, after=mark)) for a in agents]
+    wrong = [line for a in agents for t, line in a.lines if t >= mark and line.split()[:1] in (["timeout"],
+             ["aborted"] if policy == "continue" else ["released"])]
+    lost_again = sum(1 for a in agents for t, line in a.lines if t >= healed_at and line.startswith("lost"))
+    return {"partition_heal_reconnect_s": reconnect_s, "partition_heal_policy_kept": all(kept) and not wrong,
+            "partition_heal_next_step": outcome if all(kept) and not wrong else f"{kept} {wrong}"[:200],
+            "partition_heal_losses_reported_again": lost_again}
 
 
 # ---- soak -----------------------------------------------------------------------------------
@@ -756,12 +803,16 @@ def run_soak(workdir: Path, seconds: float, n_uavs: int = 20, per_process: int =
 # ---- main -----------------------------------------------------------------------------------
 
 
+def _prefixed(prefix: str, figures: dict) -> dict:
+    return {prefix + k.removeprefix("partition_"): v for k, v in figures.items()}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--full", action="store_true", help="10-minute soak (default: 60 s)")
     ap.add_argument("--payloads", type=int, default=100_000)
     ap.add_argument("--soak-s", type=float, default=None)
-    ap.add_argument("--only", default="fuzz,auth,kill9,router,partition,soak")
+    ap.add_argument("--only", default="fuzz,auth,kill9,router,partition,partition_abort,soak")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--kill9-trials", type=int, default=3, help="SIGKILL this many times (the worst is reported)")
     args = ap.parse_args()
@@ -778,6 +829,7 @@ def main() -> int:
                          ("kill9", lambda: run_kill9_trials(work, args.seed, args.kill9_trials)),
                          ("router", lambda: run_router_kill(work)),
                          ("partition", lambda: run_partition(work)),
+                         ("partition_abort", lambda: _prefixed("partition_abort_", run_partition(work, policy="abort"))),
                          ("soak", lambda: run_soak(work, soak_s))):
             if name not in parts:
                 continue

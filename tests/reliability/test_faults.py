@@ -1,5 +1,5 @@
 """Faults with real processes (the bench's scenarios, shorter): the router killed, a silent
-partition, a short soak. bench/reliability.py runs them at full length and prints the figures."""
+partition that heals (policy continue and abort), a short soak. bench/reliability.py runs them at full length and prints the figures."""
 
 from __future__ import annotations
 
@@ -37,6 +37,19 @@ def test_silent_partition_is_detected_within_the_lease(bench, tmp_path):
     # not before the lease could have run out, and within the lease plus 1 s
     assert all(lease_ms / 1000 - 1.5 <= d <= lease_ms / 1000 + 1.0 for d in r["partition_detect_s_each"]), r
     assert r["partition_continued_alone"], r  # policy continue: each side goes on without the other
+    # healed: the sessions come back through the relay, and the task goes on as declared: step 2
+    # released on each side, without waiting for the member it lost (lost stays lost for the task)
+    assert r["partition_heal_reconnect_s"] is not None, r
+    assert r["partition_heal_policy_kept"], r
+
+
+def test_partition_with_policy_abort_aborts_and_stays_aborted_when_it_heals(bench, tmp_path):
+    r = bench.run_partition(tmp_path, lease_ms=3000, policy="abort")
+    assert r["partition_losses_before_cut"] == 0, r
+    assert r["partition_detect_s"] is not None and r["partition_detect_s"] <= 3.0 + 1.0, r
+    assert r["partition_aborted"], r  # both sides abort at step 1
+    assert r["partition_heal_reconnect_s"] is not None, r
+    assert r["partition_heal_policy_kept"], r  # arriving again after the heal: aborted at once, not resumed
 
 
 def test_short_soak_loses_nothing(bench, tmp_path):
