@@ -354,6 +354,93 @@ def test_a_uav_pushed_off_its_path_is_brought_back(world):
     assert [e.kind for e in events].count("divergence_reissue") >= 1
 
 
+def _sim_udp_ports(pid: int) -> list[int]:
+    """The UDP ports the simulator process has bound (one per vehicle), from /proc."""
+    import os
+
+    inodes = []
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            link = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            inodes.append(link[8:-1])
+    ports = {}
+    for line in Path(f"/proc/{pid}/net/udp").read_text().splitlines()[1:]:
+        f = line.split()
+        ports[f[9]] = int(f[1].split(":")[1], 16)
+    return [ports[i] for i in inodes if i in ports]
+
+
+def _redirect_behind_the_agents_back(world, system_id: int, lat: float, lon: float) -> None:
+    """What a second ground station (or a pilot's stick) does: a MAVLink DO_REPOSITION straight to
+    the vehicle, which flies there and holds; its agent is not told and still waits for its target."""
+    import socket
+
+    from pymavlink.dialects.v20 import common as C
+
+    mav = C.MAVLink(None, srcSystem=200, srcComponent=190)
+    msg = mav.command_int_encode(system_id, 1, C.MAV_FRAME_GLOBAL_INT, C.MAV_CMD_DO_REPOSITION, 0, 0, -1.0, 0, 0,
+                                 float("nan"), int(round(lat * 1e7)), int(round(lon * 1e7)), float("nan"))
+    data = msg.pack(mav)
+    ports = _sim_udp_ports(world.sim.pid)
+    assert ports, "no UDP socket of the simulator found"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for port in ports:  # only the vehicle with that system id acts on it
+            sock.sendto(data, ("127.0.0.1", port))
+
+
+def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
+    """Mid-leg, uav3's autopilot is sent 15 m east behind its agent's back and holds there: the task
+    would wait for ever. The divergence service sees it off its planned leg and not on its way,
+    re-issues the task's current target (a pause and resume: the task stays alive), and the task
+    completes with uav3 at its target."""
+    from couav.swarm.services.runner import CooperationServices, DivergenceConfig
+
+    acts = [{"kind": "takeoff", "uav": "uav3", "step": 0, "sync": True, "alt": 12},
+            {"kind": "goto", "uav": "uav3", "step": 1, "sync": True, "north": 50.0, "east": 0.0, "alt": 12, "speed": 5},
+            {"kind": "land", "uav": "uav3", "step": 2, "sync": False}]
+    task = check_task({"name": "pushed", "policy": "abort", "actions": acts})
+
+    async def go():
+        async with world.fleet() as fleet:
+            await _settled(fleet, ["uav3"])
+            frame = fleet.frame
+            st = fleet.status("uav3")
+            home = np.array(frame.to_enu(st.home_lat, st.home_lon, st.home_alt))
+            target = home[:2] + np.array([0.0, 50.0])
+            track = Track(fleet)
+            async with CooperationServices(fleet, divergence=DivergenceConfig(threshold=3.0, settle_s=1.5)) as svc:
+                run_ = asyncio.ensure_future(fleet.run(task, timeout=150))
+
+                def under_way() -> bool:
+                    if run_.done():
+                        raise AssertionError(run_.result().summary())
+                    s, p = fleet.status("uav3"), fleet.position("uav3")
+                    return s is not None and s.step == 1 and p is not None and p[1] - home[1] > 15
+
+                await fleet.until(under_way, 60, "uav3 under way in step 1")
+                p = fleet.position("uav3")
+                lat, lon, _ = frame.to_geodetic(float(p[0]) + 15.0, float(p[1]), 0.0)
+                _redirect_behind_the_agents_back(world, 3, float(lat), float(lon))
+                await fleet.until(lambda: abs(fleet.position("uav3")[0] - home[0]) > 6.0, 20, "uav3 pushed east")
+                report = await run_
+            return report, track, svc.events, target
+
+    report, track, events, target = run(go())
+    said = [(e.uav_id, e.kind, e.message) for e in events]
+    assert report.completed, (report.summary(), said)
+    reissues = [e for e in events if e.kind == "divergence_reissue"]
+    assert reissues and reissues[0].data["task"] == report.task_id, said
+    agent = [(e["kind"], e["data"]) for e in events_of(world.agents["uav3"])]
+    assert any(k == "task_paused" and d["by"] == "divergence" for k, d in agent)
+    assert not any(k == "task_failed" for k, _ in agent)
+    # it went out of its way, and then reached its target (landed there)
+    assert max(abs(s["uav3"][0] - track.samples[0]["uav3"][0]) for s in track.samples if "uav3" in s) > 6.0
+    assert np.linalg.norm(track.samples[-1]["uav3"][:2] - target) < 3.0
+
+
 def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world):
     legs = {"uav1": [30.0, 5.0], "uav2": [5.0, 30.0], "uav3": [15.0, 15.0]}
     task = sync_task(legs)

@@ -82,13 +82,17 @@ def test_divergence_reissues_then_asks_the_planner():
     assert deviation(P(50, 4, 10), leg) == pytest.approx(4.0)
     assert deviation(P(-3, 4, 10), leg) == pytest.approx(5.0)  # before the start: distance to it
     tr = DivergenceTracker(threshold=3.0, max_reissues=2, settle_s=3.0)
-    s = UAVState("u", P(50, 6, 10), P(5, 0, 0), leg)
+    # 6 m off and drifting north (pushed off, redirected): not on its way to the target
+    s = UAVState("u", P(50, 6, 10), P(0.3, 2.0, 0), leg)
     assert [d.action for d in tr.decide([s], now=0.0)] == ["reissue"]
     assert tr.decide([s], now=1.0) == []  # settling
     assert [d.action for d in tr.decide([s], now=4.0)] == ["reissue"]
     assert [d.action for d in tr.decide([s], now=8.0)] == ["replan"]
     on_track = UAVState("u", P(60, 1, 10), P(5, 0, 0), leg)
     assert tr.decide([on_track], now=20.0) == []
+    # 6 m off but flying to its target at speed: its autopilot is bringing it back, no re-issue
+    homing = UAVState("v", P(50, 6, 10), P(4.9, -0.6, 0), leg)
+    assert tr.decide([homing], now=30.0) == []
 
 
 def test_a_close_pair_that_is_not_closing_in_is_no_conflict_and_a_resume_looks_along_the_legs():

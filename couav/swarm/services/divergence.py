@@ -1,10 +1,14 @@
 """Divergence: the actual track against the planned leg.
 
 The deviation is the distance from the UAV to the straight segment it was sent along.
-Over the threshold the service re-issues the target (a UAV pushed off by wind, or one
-whose move was interrupted, flies back onto it); when re-issuing has not brought it back
-after ``max_reissues`` tries, it asks the planner to replan the remaining targets from
-the current positions (a hook: :class:`PlanReplanner` adapts :func:`couav.plan.replan.replan`).
+Over the threshold, and while the UAV is not making its way to the target (closing on it
+at less than ``progress`` of the leg's speed: pushed off and hovering, redirected by
+someone else, its move interrupted), the service re-issues the target; when re-issuing
+has not brought it back after ``max_reissues`` tries, it asks the planner to replan the
+remaining targets from the current positions (a hook: :class:`PlanReplanner` adapts
+:func:`couav.plan.replan.replan`). A UAV off its segment but flying to its target at
+speed is left alone: its autopilot is bringing it back (a position controller flies
+straight to the target from where the wind left it), and a re-issue would change nothing.
 """
 
 from __future__ import annotations
@@ -26,6 +30,14 @@ def deviation(pos, leg: Leg) -> float:
     return float(np.linalg.norm(p - (a + ab * t)))
 
 
+def closing_speed(s: UAVState) -> float:
+    """How fast (m/s, horizontally) ``s`` closes on its leg's target now (negative: moving away)."""
+    assert s.leg is not None
+    d = (s.leg.target - s.pos)[:2]
+    n = float(np.linalg.norm(d))
+    return float(np.linalg.norm(np.asarray(s.vel, float)[:2])) if n < 1e-9 else float(np.asarray(s.vel, float)[:2] @ d / n)
+
+
 @dataclass(frozen=True)
 class Decision:
     uav_id: str
@@ -40,6 +52,7 @@ class DivergenceTracker:
     threshold: float = 3.0  # m
     max_reissues: int = 2
     settle_s: float = 3.0  # after a re-issue, give the UAV this long before judging again
+    progress: float = 0.5  # closing on its target faster than this fraction of the leg speed: on its way
 
     def __post_init__(self) -> None:
         self._tries: dict[str, tuple[int, int, float]] = {}  # uav -> (leg id, tries, last time)
@@ -50,7 +63,7 @@ class DivergenceTracker:
             if s.leg is None or s.held:
                 continue
             dev = deviation(s.pos, s.leg)
-            if dev <= self.threshold:
+            if dev <= self.threshold or closing_speed(s) >= self.progress * s.leg.speed:
                 continue
             leg_id, tries, last = self._tries.get(s.uav_id, (id(s.leg), 0, -1e9))
             if leg_id != id(s.leg):

@@ -83,6 +83,7 @@ class DivergenceConfig:
     threshold: float = 3.0
     max_reissues: int = 2
     settle_s: float = 2.0
+    progress: float = 0.5  # closing on the target faster than this fraction of the leg speed: on its way back
     replan: Callable[[Mapping[str, np.ndarray]], Any] | None = None  # e.g. divergence.PlanReplanner
 
 
@@ -109,7 +110,9 @@ class CooperationServices:
         self.paused: dict[str, tuple[str, str]] = {}  # uav flying a task -> (task, by): paused, not held
         self.events: list[ServiceEvent] = []
         self.quality: dict[tuple[str, str], con.LinkQuality] = {}
-        self._tracker = DivergenceTracker(divergence.threshold, divergence.max_reissues, divergence.settle_s) if divergence else None
+        self._tracker = DivergenceTracker(divergence.threshold, divergence.max_reissues, divergence.settle_s,
+                                          divergence.progress) if divergence else None
+        self._task_legs: dict[str, tuple[tuple, Leg]] = {}  # uav -> (its task's target, the leg toward it)
         self._tasks: list[asyncio.Task] = []
         self._pings: dict[str, list[bool]] = {}
         self._degraded: set[tuple[str, str]] = set()
@@ -164,13 +167,24 @@ class CooperationServices:
         return [s for s in states if (st := sts.get(s.uav_id)) is not None and st.in_air]
 
     def _task_leg(self, st, pos: np.ndarray) -> Leg | None:
-        """The move a task is flying now, from the target its agent reports (while paused: where it resumes to)."""
+        """The move a task is flying now, from the target its agent reports (while paused: where it resumes to).
+
+        It starts where the UAV was when that target first appeared, and stays the same object while
+        the target does: divergence measures the distance from that segment and counts its re-issues
+        per leg."""
         frame = self.fleet.frame
         if st.task is None or st.target_lat is None or st.target_lon is None or st.target_alt is None or frame is None:
+            self._task_legs.pop(st.id, None)
             return None
+        key = (st.task, st.target_lat, st.target_lon, st.target_alt, st.target_speed)
+        known = self._task_legs.get(st.id)
+        if known is not None and known[0] == key:
+            return known[1]
         target = np.array(frame.to_enu(st.target_lat, st.target_lon, st.target_alt), float)
         speed = st.target_speed if st.target_speed else max(float(np.hypot(st.vx, st.vy)), 1.0)
-        return Leg(pos, target, float(speed))
+        leg = Leg(np.asarray(pos, float).copy(), target, float(speed))
+        self._task_legs[st.id] = (key, leg)
+        return leg
 
     def _event(self, uav: str, kind: str, message: str, severity: str = "warning", **data: Any) -> None:
         self.events.append(ServiceEvent(time.time(), uav, kind, message, data))
@@ -219,6 +233,18 @@ class CooperationServices:
                                 severity="critical")
             else:
                 await self._reissue(uav, f"{why} clear")
+
+    async def _reissue_task(self, uav: str, task: str, why: str) -> None:
+        """Re-issue a task's current target: a pause and a resume by ``why``; the agent issues the
+        suspended action again toward the same target (its task stays alive, its barrier waits)."""
+        try:
+            await self.fleet.command_one(uav, "pause", {"task": task, "by": why}, priority="high", wait="done",
+                                         _service=True)
+            await self.fleet.command_one(uav, "resume", {"task": task, "by": why}, priority="high", wait="done",
+                                         _service=True)
+        except CouavError as e:
+            self._event(uav, "service_failed", f"re-issuing task {task}'s target ({why}) failed: {e}",
+                        severity="critical")
 
     async def _reissue(self, uav: str, why: str) -> None:
         leg = self.fleet.legs.get(uav)
@@ -316,11 +342,19 @@ class CooperationServices:
         self._disconnected_reported = not now_connected
 
     async def _divergence(self, states: list[UAVState]) -> None:
+        sts = self.fleet.statuses()
+        # a task paused by someone (an operator, another service) is not flying its leg: not divergence
+        states = [s for s in states if not ((st := sts.get(s.uav_id)) is not None and st.paused)]
         for d in self._tracker.decide(states, time.monotonic()):
             if d.action == "reissue":
-                self._event(d.uav_id, "divergence_reissue", f"{d.deviation:.1f} m off its planned leg: target re-issued",
-                            deviation=round(d.deviation, 2))
-                await self._reissue(d.uav_id, "divergence")
+                task = self._task_of(d.uav_id)
+                self._event(d.uav_id, "divergence_reissue", f"{d.deviation:.1f} m off its planned leg: target re-issued"
+                            + (f" (task {task})" if task else ""), deviation=round(d.deviation, 2),
+                            **({"task": task} if task else {}))
+                if task:
+                    await self._reissue_task(d.uav_id, task, "divergence")
+                else:
+                    await self._reissue(d.uav_id, "divergence")
             else:
                 self._event(d.uav_id, "divergence_replan", f"{d.deviation:.1f} m off after re-issuing: asking the planner",
                             deviation=round(d.deviation, 2))
