@@ -75,17 +75,29 @@ def summarize(record: FlightRecord) -> FlightSummary:
 
 
 def airborne_interval(record: FlightRecord, min_height_m: float = 0.5) -> tuple[float, float]:
-    """First and last time the vehicle was above the ground by ``min_height_m`` (the whole record when never)."""
+    """First and last time the vehicle was above the ground by ``min_height_m`` (the whole record when never).
+
+    The ground is found at each end separately (the lowest height in the first and in the last
+    third of the record): a barometer drifts by a metre over a flight, and a simulated record ends
+    at touch-down with hardly a sample on the ground, so one ground for the whole record would cut
+    one side's take-off and landing at another height than the other's.
+    """
     z = positions(record)[:, 2]
     ok = np.isfinite(z)
     if ok.sum() < 2:
         return float(record.t[0]), float(record.t[-1])
-    ground = float(np.nanpercentile(z[ok], 2))
-    up = ok & (z - ground > min_height_m)
-    if not up.any():
+    idx = np.flatnonzero(ok)
+    third = max(1, len(idx) // 3)
+    ground0 = float(np.percentile(z[idx[:third]], 2))
+    ground1 = float(np.percentile(z[idx[-third:]], 2))
+    up0 = ok & (z - ground0 > min_height_m)
+    up1 = ok & (z - ground1 > min_height_m)
+    if not up0.any() or not up1.any():
         return float(record.t[0]), float(record.t[-1])
-    idx = np.flatnonzero(up)
-    return float(record.t[idx[0]]), float(record.t[idx[-1]])
+    t0, t1 = float(record.t[np.flatnonzero(up0)[0]]), float(record.t[np.flatnonzero(up1)[-1]])
+    if t1 <= t0:
+        return float(record.t[0]), float(record.t[-1])
+    return t0, t1
 
 
 def summarize_airborne(record: FlightRecord) -> FlightSummary:

@@ -6,6 +6,8 @@ with given effects (steady wind, payload, air density, vehicle parameters), and 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from couav.energy.effects import RHO0, Effects, flight_conditions
@@ -74,6 +76,7 @@ def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: fl
     if effects.speed_factor != 1.0 and cmd.speed_mps:
         cmd = Commanded(cmd.speed_mps * effects.speed_factor, cmd.waypoints, cmd.hold_s)
     mission, start = mission_from_commanded(cmd, start_of(record))
+    mission = with_height_drift(mission, height_drift_m(record))
     payload, rho_rec = flight_conditions(record)
     rho = RHO0 * (rho_rec / RHO0) ** effects.density_exponent
     navigator, nav_overrides = autopilot_navigation(record)
@@ -126,6 +129,28 @@ def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], di
         if isinstance(v, (int, float)) and np.isfinite(v) and v > 0:
             over[path] = float(v) * f
     return (LeashNavigator if ap.get("navigation") == "leash" else FleetNavigator), over
+
+
+def height_drift_m(record: FlightRecord) -> float:
+    """How much lower the ground reads at landing than at take-off, m (a barometer's drift over a flight).
+
+    The autopilot holds its commanded heights in its drifting frame, so a flight whose ground reads
+    1 m low at the end was flying 1 m higher than commanded by then, and lands from that height."""
+    z = record.local_position()[:, 2]
+    idx = np.flatnonzero(np.isfinite(z))
+    if len(idx) < 6:
+        return 0.0
+    third = len(idx) // 3
+    return float(np.percentile(z[idx[-third:]], 2) - np.percentile(z[idx[:third]], 2))
+
+
+def with_height_drift(mission: Mission, drift_m: float) -> Mission:
+    """The mission flown at the true heights of a frame that drifted by ``drift_m`` over it (linearly)."""
+    if abs(drift_m) < 0.2 or len(mission.waypoints) < 2:
+        return mission
+    w = np.array(mission.waypoints, float)
+    w[:, 2] = np.maximum(w[:, 2] - drift_m * np.linspace(0.0, 1.0, len(w)), 1.0)
+    return replace(mission, waypoints=w.tolist())
 
 
 def start_soc(record: FlightRecord, veh: VehicleType) -> float:

@@ -41,7 +41,10 @@ def leash_length(speed: float, accel: float, kp: float) -> float:
 
 
 class LeashNavigator(FleetNavigator):
-    """A :class:`FleetNavigator` whose mission legs are flown with ArduCopter's sliding target."""
+    """A :class:`FleetNavigator` whose mission legs are flown with ArduCopter's sliding target.
+
+    Arrival and holds are the base navigator's: once the target has reached a stop, the vehicle
+    must come inside the acceptance radius and slow down, then it holds."""
 
     def __init__(self, fleet: FleetModel, disarm_on_land: bool = True) -> None:
         super().__init__(fleet, disarm_on_land)
@@ -95,12 +98,6 @@ class LeashNavigator(FleetNavigator):
         if length == 0:
             f.goto(i, dest, speed_h=speed_h)
 
-    def step(self, dt: float) -> bool:
-        mission = np.flatnonzero(self._sliding & (self.phase == int(Phase.MISSION)))
-        for i in mission:
-            self._advance(int(i), dt)
-        return super().step(dt)
-
     def _advance(self, i: int, dt: float) -> None:
         f = self.fleet
         t = f.types[i]
@@ -149,6 +146,12 @@ class LeashNavigator(FleetNavigator):
             target = plan.wps[k].copy()
             self._sliding[i] = False
         f.goto(i, target, speed_h=float(plan.speeds[k]))
+
+    def step(self, dt: float) -> bool:
+        mission = np.flatnonzero(self._sliding & (self.phase == int(Phase.MISSION)))
+        for i in mission:
+            self._advance(int(i), dt)
+        return super().step(dt)
 
     def _step_one(self, i: int, dist: float, speed: float, dt: float) -> None:
         if self.phase[i] == Phase.MISSION and self._sliding[i]:
