@@ -410,9 +410,10 @@ class Agent:
 
     def _on_command(self, key: str, cmd: Command) -> None:
         prior = self._recent_cmds.get(cmd.cmd_id)
-        if (prior is not None and (prior.sender, prior.seq) == (cmd.sender, cmd.seq) and prior.state
-                and self.replay.is_fresh(cmd.t)):
-            # the sender did not hear the ack and sent the same command again: tell it where it is
+        if prior is not None and (prior.sender, prior.seq) == (cmd.sender, cmd.seq) and prior.state:
+            # the sender did not hear the ack and sent the same command again: tell it where the
+            # command is (even past the window: it is not run again either way, and "stale" would
+            # tell a sender that a command it may be waiting on was refused)
             self._ack(cmd.cmd_id, prior.state, prior.reason)
             return
         why = self.replay.admit_command(cmd)

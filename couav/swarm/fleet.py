@@ -78,15 +78,26 @@ class Fleet(FanOut):
     ``config``: how to join the bus (default: the zero-config local rendezvous).
     ``heartbeat_s``: period of the ground-station heartbeat the agents' link-loss
     detection listens for (None: send none, e.g. a passive observer).
+    ``command_retries``: how many times a command is sent again, unchanged (same ``cmd_id`` and
+    ``seq``), while its awaited ack has not come: after ``retry_s``, then twice that, and so on,
+    within ``command_timeout``. The agent answers a retransmission with the command's latest ack
+    and never runs it twice, so a lost command or a lost ack costs a retry, not a timeout.
     """
 
     def __init__(self, config: BusConfig | None = None, *, bus: Bus | None = None, name: str = "fleet",
-                 command_timeout: float = 5.0, heartbeat_s: float | None = 0.5, origin: GeoPoint | None = None) -> None:
+                 command_timeout: float = 5.0, heartbeat_s: float | None = 0.5, origin: GeoPoint | None = None,
+                 command_retries: int = 3, retry_s: float = 0.5) -> None:
         self._config = config
         self._bus = bus
         self._own_bus = bus is None
         self.name = name
         self.command_timeout = command_timeout
+        if isinstance(command_retries, bool) or not isinstance(command_retries, int) or not 0 <= command_retries <= 20:
+            raise ValidationError(f"command_retries {command_retries!r} is not an integer in [0, 20]", "command_retries")
+        if not isinstance(retry_s, (int, float)) or not 0.01 <= retry_s <= 60.0:
+            raise ValidationError(f"retry_s {retry_s!r} is not a number in [0.01, 60] s", "retry_s")
+        self.command_retries, self.retry_s = command_retries, float(retry_s)
+        self.retransmissions = 0  # commands sent again for want of an ack (see command_retries)
         self.heartbeat_s = heartbeat_s
         self._alive: set[str] = set()
         self._ever: set[str] = set()
@@ -383,8 +394,15 @@ class Fleet(FanOut):
         self._acks[cmd_id] = q
 
         async def final() -> Ack:
+            gap, retries = self.retry_s, self.command_retries
             while True:
-                ack = await q.get()
+                try:
+                    ack = await (asyncio.wait_for(q.get(), gap) if retries > 0 else q.get())
+                except asyncio.TimeoutError:  # the command or its ack was lost: the same command again
+                    retries, gap = retries - 1, gap * 2
+                    self.retransmissions += 1
+                    self.bus.put(keys.cmd(uav_id), cmd)
+                    continue
                 if ack.state in ("rejected", "failed"):
                     raise CommandRejected(uav_id, cmd_id, ack.reason or ack.state)
                 if ack.state == wait or ack.state == "done":
