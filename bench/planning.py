@@ -25,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from couav.plan import Problem, plan, random_points  # noqa: E402
+from couav.plan.reach_tour import reach_tour_estimate  # noqa: E402
 
 PAPER_CSV = Path(__file__).resolve().parents[2] / "shared" / "data" / "couav-paper" / "planner_results.csv"
 ROWS = [(10, 4), (20, 4), (30, 4), (40, 4), (30, 2), (30, 6)]
@@ -44,11 +45,34 @@ def timed(problem: Problem, algo: str, require_verified: bool = True):
     return p, time.perf_counter() - t
 
 
+def reach_tour_check(k: int) -> None:
+    """How far the bench's or-opt estimate of the mean-reach tour bound is from a much stronger search."""
+    print("seed | LKH order | or-opt (bench) | 2-opt + or-opt + 4 kicks | change | seconds")
+    print("--- | --- | --- | --- | --- | ---")
+    rows = []
+    for s in range(k):
+        pr = Problem(random_points(30, 400.0, s), 4, 10.0)
+        quick = reach_tour_estimate(pr)
+        t = time.perf_counter()
+        strong = reach_tour_estimate(pr, kicks=4, seed=s)
+        rows.append((quick.length_m, strong.length_m))
+        print(f"{s} | {quick.lkh_order_m:.1f} | {quick.length_m:.1f} | {strong.length_m:.1f} | "
+              f"{strong.length_m / quick.length_m - 1:+.2%} | {time.perf_counter() - t:.0f}", flush=True)
+    q, st = np.array(rows).T
+    print(json.dumps({"reach_tour_oropt_mean_m": round(float(q.mean()), 2), "reach_tour_strong_mean_m": round(float(st.mean()), 2),
+                      "mean_change": round(float((st / q - 1).mean()), 5), "largest_drop": round(float((st / q - 1).min()), 5),
+                      "seeds": k}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=50)
     ap.add_argument("--quick", action="store_true", help="5 seeds, for a smoke run")
+    ap.add_argument("--reach-tour-check", type=int, metavar="K", default=0,
+                    help="only check the mean-reach tour estimate with a much stronger order search on seeds 0..K-1")
     args = ap.parse_args()
+    if args.reach_tour_check:
+        return reach_tour_check(args.reach_tour_check)
     seeds = range(5 if args.quick else args.seeds)
     paper = paper_numbers()
     results: dict[tuple[int, int], dict[str, list[float]]] = {}
@@ -71,6 +95,10 @@ def main() -> None:
                     row["psa_paper_cost"] = p.notes["paper_cost_m"]
                 if algo == "best":
                     row["lb"] = p.lower_bound_m
+            if (n, m) == (30, 4):  # how much room the mean-reach tour bound leaves (an estimate from above)
+                est = reach_tour_estimate(pr)
+                row["reach_tour"] = est.length_m
+                row["reach_tour_lkh"] = est.lkh_order_m
             lit, _ = timed(pr, "psa-paper", require_verified=False)
             literal_total += 1
             literal_broken += not lit.verified
@@ -106,6 +134,14 @@ def main() -> None:
             f"{mean(acc['best']) / pp['psa_m']:.3f}" if pp else "-",
             f"{mean(acc['t_best']):.3f}",
         ]))
+    r = results[(30, 4)]
+    paper_psa = paper.get((30, 4), {}).get("psa_m", 2733.867)
+    rt = np.array(r["reach_tour"])
+    print(f"\nMean-reach tour, n=30 m=4 (any plan's longest route >= the shortest tour through disks of radius "
+          f"tol+(m-1)w/2 = 15.5 m; searched orders, so these are estimates from above of that bound): "
+          f"LKH order {mean(r['reach_tour_lkh']):.0f} m, after or-opt {rt.mean():.0f} m = {rt.mean() / paper_psa:.3f} x paper PSA; "
+          f"best / it: mean {np.mean(np.array(r['best']) / rt):.3f}, max {np.max(np.array(r['best']) / rt):.3f}; "
+          f"instances with it <= 0.55 x paper PSA: {(rt <= 0.55 * paper_psa).sum()} of {len(rt)}")
     print(f"PSA as literally described (inner UAVs on parallel offset polygons): {literal_broken}/{literal_total} plans break the range")
 
     print("\nScaling (best, one seed per row is seed 0..2; seconds include verification and the lower bound)")
@@ -123,8 +159,6 @@ def main() -> None:
         scaling[(n, m)] = max(secs)
         print(f"{n} | {m} | {mean(lens):.0f} | {mean(lbs):.0f} | {','.join(sorted(set(chosen)))} | {mean(secs):.2f} (max {max(secs):.2f}) | yes")
 
-    r = results[(30, 4)]
-    paper_psa = paper.get((30, 4), {}).get("psa_m", 2733.867)
     out = {
         "best_mean_m_n30_m4": round(mean(r["best"]), 2),
         "psa_mean_m_n30_m4": round(mean(r["psa"]), 2),
@@ -136,6 +170,9 @@ def main() -> None:
         "best_paper_setting_to_paper_psa_n30_m4": round(mean(r["best_paper_setting"]) / paper_psa, 4),
         "best_pairwise_mean_m_n30_m4": round(mean(r["best_pairwise"]), 2),
         "best_to_lb_n30_m4": round(mean(r["best"]) / mean(r["lb"]), 4),
+        "reach_tour_estimate_mean_m_n30_m4": round(float(rt.mean()), 2),
+        "reach_tour_estimate_to_paper_psa_n30_m4": round(float(rt.mean()) / paper_psa, 4),
+        "best_to_reach_tour_estimate_n30_m4": round(mean(r["best"]) / float(rt.mean()), 4),
         "plans_verified_fraction": round(verified / total, 4),
         "psa_literal_broken_fraction": round(literal_broken / literal_total, 4),
         "seconds_n1000_m20": round(scaling[(1000, 20)], 3),

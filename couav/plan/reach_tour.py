@@ -80,11 +80,33 @@ class ReachTourEstimate:
     order: np.ndarray
 
 
-def reach_tour_estimate(problem: Problem, passes: int = 2) -> ReachTourEstimate:
-    """Search the orders for the bound: LKH's order of the targets, then or-opt moves costed exactly."""
+def reach_tour_estimate(problem: Problem, passes: int = 2, kicks: int = 0, seed: int = 0) -> ReachTourEstimate:
+    """Search the orders for the bound: LKH's order of the targets, then moves costed exactly.
+
+    ``kicks`` = 0: or-opt (move one target elsewhere), at most ``passes`` passes. ``kicks`` > 0: a
+    stronger and much slower search for checking the first: 2-opt and or-opt to a local optimum,
+    then that many double-bridge kicks, each followed by the same local search, the best kept.
+    """
     start, end = _ends(problem)
     order = visiting_order(problem.points, start, end is not None)
     first = best = reach_tour_length(problem, order)
+    if kicks <= 0:
+        best, order = _or_opt(problem, order, best, passes)
+        return ReachTourEstimate(best, first, order)
+    best, order = _local_optimum(problem, order, best)
+    rng = np.random.default_rng(seed)
+    for _ in range(kicks):
+        if len(order) < 4:
+            break
+        a, b, c = sorted(rng.choice(np.arange(1, len(order)), 3, replace=False))
+        kicked = np.concatenate([order[:a], order[c:], order[b:c], order[a:b]])
+        length, kicked = _local_optimum(problem, kicked, reach_tour_length(problem, kicked))
+        if length < best - 1e-6:
+            best, order = length, kicked
+    return ReachTourEstimate(best, first, order)
+
+
+def _or_opt(problem: Problem, order: np.ndarray, best: float, passes: int) -> tuple[float, np.ndarray]:
     n = len(order)
     for _ in range(passes):
         improved = False
@@ -93,10 +115,26 @@ def reach_tour_estimate(problem: Problem, passes: int = 2) -> ReachTourEstimate:
                 if j in (i, i - 1):
                     continue
                 cand = list(order)
-                cand.insert(j if j < i else j, cand.pop(i))
+                cand.insert(j, cand.pop(i))
                 length = reach_tour_length(problem, np.array(cand))
                 if length < best - 1e-6:
                     best, order, improved = length, np.array(cand), True
         if not improved:
             break
-    return ReachTourEstimate(best, first, order)
+    return best, order
+
+
+def _local_optimum(problem: Problem, order: np.ndarray, best: float) -> tuple[float, np.ndarray]:
+    """2-opt (reverse a stretch) then or-opt, repeated until neither helps."""
+    n = len(order)
+    while True:
+        before = best
+        for i in range(n - 1):
+            for j in range(i + 2, n + 1):
+                cand = np.concatenate([order[:i], order[i:j][::-1], order[j:]])
+                length = reach_tour_length(problem, cand)
+                if length < best - 1e-6:
+                    best, order = length, cand
+        best, order = _or_opt(problem, order, best, passes=n)
+        if best >= before - 1e-6:
+            return best, order

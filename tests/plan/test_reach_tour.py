@@ -59,3 +59,11 @@ def test_refuses_what_it_does_not_bound():
         reach_tour_length(small(0, 4, 2, starts=starts), np.arange(4))
     with pytest.raises(ValueError, match="at most"):
         reach_tour_bound(small(0, 8, 2))
+
+
+def test_stronger_search_is_no_worse_and_still_above_the_bound():
+    pr = small(8, 6, 3)
+    quick, strong = reach_tour_estimate(pr), reach_tour_estimate(pr, kicks=1)
+    assert strong.length_m <= quick.length_m + 1e-6
+    assert strong.length_m >= reach_tour_bound(pr) - 1e-6
+    assert sorted(strong.order) == list(range(6))
