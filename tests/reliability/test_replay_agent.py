@@ -1,0 +1,134 @@
+"""Replay protection's pieces without a simulator: the agent's acceptance order (scripted autopilot,
+no bus), the senders' sequence, and Fleet.command_one's retry over a real bus against an
+in-process stand-in agent that loses the first transmission."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import msgpack
+import pytest
+
+import couav
+from couav.errors import CommandTimeout, DecodeError, ValidationError
+from couav.transport import keys
+from couav.transport.bus import Bus
+from couav.transport.config import BusConfig, free_port
+from couav.transport.messages import Ack, Command
+from couav.transport.replay import SendSequence, sender_name
+from tests.agent.test_agent_logic import make_agent
+
+
+def command(cid: str, seq: int, t: float | None = None, sender: str = "gs") -> Command:
+    return Command(cmd_id=cid, kind="goby", args={"north": 5.0, "east": 0.0}, seq=seq,
+                   t=time.time() if t is None else t, sender=sender)
+
+
+def test_the_agent_refuses_stale_future_and_replayed_commands_before_anything_else():
+    agent, ap, acks = make_agent()
+    agent._on_command("k", command("old", 5, t=time.time() - 30))
+    agent._on_command("k", command("ahead", 6, t=time.time() + 30))
+    agent._on_command("k", command("ok", 7))
+    agent._on_command("k", command("again", 7))
+    assert [(c, s) for c, s, _ in acks] == [("old", "rejected"), ("ahead", "rejected"), ("ok", "accepted"),
+                                            ("again", "rejected")]
+    assert acks[0][2] == "stale: sent 30 s ago, window 10 s"
+    assert acks[1][2].startswith("from the future: sent 30 s ahead")
+    assert acks[3][2] == "replayed: seq 7 already seen from gs"
+    assert len(agent.queue) == 1  # only "ok"
+    assert agent.replay.accepted == 1 and agent.replay.rejected == {"stale": 1, "future": 1, "replayed": 1}
+    # refused commands leave no trace: the stale one's cmd_id is free for a fresh command
+    agent._on_command("k", command("old", 8))
+    assert acks[-1] == ("old", "accepted", "")
+
+
+def test_a_retransmission_gets_the_latest_ack_and_is_not_queued_again():
+    agent, ap, acks = make_agent()
+    first = command("g1", 10)
+    agent._on_command("k", first)
+    assert acks == [("g1", "accepted", "")] and len(agent.queue) == 1
+    agent._on_command("k", first)  # the ack was lost: the sender sends it again
+    assert acks[-1] == ("g1", "accepted", "") and len(agent.queue) == 1
+    agent._answer("g1", "done")  # what the queue reports when it ends
+    agent._on_command("k", first)
+    assert acks[-1] == ("g1", "done", "")
+    # neither a duplicate cmd_id under a new seq nor an unreadable command with that id changes
+    # what a retransmission is told
+    agent._on_command("k", command("g1", 11))
+    assert acks[-1][1] == "rejected" and "duplicate cmd_id" in acks[-1][2]
+    agent._on_bad_command("k", msgpack.packb({"_k": "command", "cmd_id": "g1", "kind": 5}), DecodeError("bad"))
+    assert acks[-1][:2] == ("g1", "rejected")
+    agent._on_command("k", first)
+    assert acks[-1] == ("g1", "done", "")
+    assert len(agent.queue) == 1
+
+
+def test_a_bad_window_is_refused_in_the_config():
+    from couav.agent.agent import AgentConfig
+
+    with pytest.raises(ValidationError, match="replay window"):
+        AgentConfig("u1", "udpin://127.0.0.1:9", replay_window_s=0.0)
+
+
+def test_send_sequence_increases_and_starts_above_a_predecessor():
+    now = [1_000.0]
+    first = SendSequence(clock=lambda: now[0])
+    seqs = [first.next() for _ in range(5)]
+    assert seqs == [1_000_000, 1_000_001, 1_000_002, 1_000_003, 1_000_004]  # one millisecond, five commands
+    now[0] += 0.5  # a restart half a second later starts above all of them
+    assert SendSequence(clock=lambda: now[0]).next() == 1_000_500 > seqs[-1]
+    now[0] -= 10.0  # the clock stepped back: still increasing
+    assert first.next() == 1_000_005
+    a, b = sender_name("fleet"), sender_name("fleet")
+    assert a != b and a.startswith("fleet-") and len(sender_name("x" * 100)) <= 64
+
+
+@pytest.fixture
+def lossy_agent():
+    """An in-process stand-in agent that drops the first transmission of each command and acks
+    every later one; records what it received."""
+    port = free_port()
+    agent = Bus(BusConfig.for_test(port))
+    received: list[Command] = []
+
+    def on_cmd(key: str, cmd: Command) -> None:
+        received.append(cmd)
+        if sum(1 for c in received if c.cmd_id == cmd.cmd_id) > 1:
+            agent.put(keys.ack("mute"), Ack(cmd_id=cmd.cmd_id, state="accepted", t=time.time(), id="mute"))
+
+    agent.subscribe(keys.cmd("mute"), Command, on_cmd)
+    agent.declare_liveliness(keys.alive("mute"))
+    try:
+        yield port, received
+    finally:
+        agent.close()
+
+
+def test_fleet_retries_the_same_command_until_acknowledged(lossy_agent):
+    port, received = lossy_agent
+
+    async def go():
+        async with couav.Fleet(BusConfig.for_test(None, [port]), heartbeat_s=None, retry_s=0.2) as fleet:
+            await fleet.wait_for_uavs(["mute"], timeout=10, with_status=False)
+            ack = await fleet.command_one("mute", "hold", timeout=5.0)
+            retried = fleet.retransmissions
+            async with couav.Fleet(BusConfig.for_test(None, [port]), heartbeat_s=None, command_retries=0) as once:
+                await once.wait_for_uavs(["mute"], timeout=10, with_status=False)
+                with pytest.raises(CommandTimeout):
+                    await once.command_one("mute", "hold", timeout=1.0)
+            return ack, retried
+
+    ack, retried = asyncio.run(go())
+    assert ack.state == "accepted" and retried >= 1
+    sent = [c for c in received if c.cmd_id == ack.cmd_id]
+    assert len(sent) == retried + 1
+    assert len({(c.cmd_id, c.seq, c.t, c.sender) for c in sent}) == 1  # each time the very same command
+    assert len(received) == len(sent) + 1  # and the Fleet without retries sent its command once
+
+
+@pytest.mark.parametrize("kw", [{"command_retries": -1}, {"command_retries": 1.5}, {"retry_s": 0.0},
+                                {"retry_s": float("nan")}])
+def test_bad_retry_settings_are_refused(kw):
+    with pytest.raises(ValidationError):
+        couav.Fleet(**kw)
