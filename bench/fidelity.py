@@ -73,6 +73,116 @@ def field_study(shared: Path, out: Path) -> dict:
             "calibration": d.warnings}
 
 
+def _legs(record) -> int:
+    s = sample(record)
+    moving = np.hypot(s.vel[:, 0], s.vel[:, 1]) > 1.0
+    return int(np.sum(moving[1:] & ~moving[:-1]))
+
+
+def navigation_study(shared: Path, out: Path) -> dict:
+    """What the re-simulation gets wrong about flying the commanded path: the direct navigator (the
+    waypoint is the controller's target) against ArduCopter's sliding target, on the baseline fit."""
+    import copy
+
+    from couav.energy.fitting import fit_power
+    from couav.energy.resim import resimulate
+
+    recs = [read_flight(shared / "data" / "couav-field" / f) for f in FIELD]
+    base = load_vehicle_type("quad-3s")
+    e = fit_power([sample(r) for r in recs], base, Effects(), ("figure_of_merit",))
+    rows, plotted = [], None
+    for r in recs:
+        direct = copy.deepcopy(r)
+        direct.meta.extra.pop("autopilot", None)  # no autopilot known: the direct navigator
+        sims = {"direct": resimulate(direct, base, e), "leash": resimulate(r, base, e)}
+        m = summarize_airborne(r)
+        row = {"flight": r.name, "legs_measured": _legs(r), "time_measured_s": m.time_s,
+               "stops_commanded": int(sum(1 for h in r.meta.commanded.hold_s[1:-1] if h > 0))}
+        for k, sim in sims.items():
+            ss = summarize_airborne(sim)
+            row |= {f"legs_{k}": _legs(sim), f"time_err_{k}_pct": 100 * (ss.time_s / m.time_s - 1),
+                    f"energy_err_{k}_pct": 100 * (ss.energy_j / m.energy_j - 1)}
+        rows.append(row)
+        if plotted is None:
+            plotted = (r, sims)
+    r, sims = plotted
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(11, 4))
+    from couav.energy.metrics import airborne_interval
+
+    def tspeed(rec):
+        ok = np.isfinite(rec["tx"]) & np.isfinite(rec["ty"])
+        tg = np.arange(rec.t[ok][0], rec.t[ok][-1], 0.1)
+        p = np.column_stack([np.interp(tg, rec.t[ok], rec[c][ok]) for c in ("tx", "ty")])
+        return tg, np.linalg.norm(np.gradient(p, 0.1, axis=0), axis=1)
+
+    t0 = airborne_interval(r)[0]
+    tg, ts = tspeed(r)
+    ax.plot(tg - t0, ts, color="0.6", lw=0.8, label="log: controller target (NTUN)")
+    ax.plot(r.t - t0, np.hypot(r["vx"], r["vy"]), "k", lw=1.2, label="log: vehicle (GPS)")
+    for k, style in (("direct", "--"), ("leash", "-")):
+        sim = sims[k]
+        ts0 = airborne_interval(sim)[0]
+        ax.plot(sim.t - ts0, np.hypot(sim["vx"], sim["vy"]), style, lw=1.2,
+                label=f"re-simulated, {'waypoint as target' if k == 'direct' else 'sliding target (AC_WPNav)'}")
+    ax.set_xlim(0, 80)
+    ax.set_xlabel("time from take-off (s)")
+    ax.set_ylabel("horizontal speed (m/s)")
+    ax.set_title(f"{r.name}: WPNAV_SPEED 5 m/s, WPNAV_ACCEL 1 m/s²")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "field-navigation.png", dpi=110)
+    plt.close(fig)
+    return {"flights": rows, "figure_of_merit": e.figure_of_merit}
+
+
+def power_offset_evidence(shared: Path) -> dict:
+    """Why d2p5_CID1_SPD4 draws more power: per flight, the power residual of the wind-fitted model
+    (mean, and its slope against the pack voltage within the flight, 10 s bins), and a thrust proxy
+    from the log (CTUN throttle x voltage^2: ArduCopter 3.3 with MOT_THST_BAT_MAX 0 does not scale
+    throttle with voltage, so rotor speed goes as throttle x voltage and thrust as its square)."""
+    from pymavlink import DFReader
+
+    from couav.energy.effects import model_power
+    from couav.energy.fitting import fit_power
+
+    recs = [read_flight(shared / "data" / "couav-field" / f) for f in FIELD]
+    base = load_vehicle_type("quad-3s")
+    S = [sample(r) for r in recs]
+    e = fit_power(S, base, Effects(), ("figure_of_merit", "wind_e", "wind_n"))
+    rows = []
+    for f, s in zip(FIELD, S):
+        use = s.airborne & np.isfinite(s.power) & np.isfinite(s.voltage)
+        res = s.power - model_power(s, base, e)
+        b = np.floor((s.t - s.t[0]) / 10).astype(int)
+        rv = np.array([(res[use & (b == k)].mean(), s.voltage[use & (b == k)].mean())
+                       for k in np.unique(b[use]) if (use & (b == k)).sum() > 30])
+        slope = float(np.polyfit(rv[:, 1], rv[:, 0], 1)[0])
+        reader = DFReader.DFReader_text(str(shared / "data" / "couav-field" / f), zero_time_base=True)
+        ct, cu, nt = [], [], []
+        while (m := reader.recv_match(type=["CTUN", "CURR", "NTUN"])) is not None:
+            k = m.get_type()
+            if k == "CTUN":
+                ct.append((m.TimeUS * 1e-6, m.ThrOut / 1000.0, m.Alt))
+            elif k == "CURR":
+                cu.append((m.TimeUS * 1e-6, m.Volt / 100.0))
+            else:
+                nt.append((m.TimeUS * 1e-6, np.hypot(m.VelX, m.VelY) / 100.0))
+        ct, cu, nt = np.array(ct), np.array(cu), np.array(nt)
+        v = np.interp(ct[:, 0], cu[:, 0], cu[:, 1])
+        spd = np.interp(ct[:, 0], nt[:, 0], nt[:, 1])
+        up = ct[:, 2] > np.percentile(ct[:, 2], 3) + 1.5
+        proxy = {}
+        for lab, m in (("hover", up & (spd < 0.4)), ("cruise", up & (spd > 3.7))):
+            proxy[lab] = float(np.mean(ct[m, 1] * v[m] ** 2))
+        rows.append({"flight": s.name, "mean_voltage_v": float(np.mean(s.voltage[use])),
+                     "mean_power_w": float(np.mean(s.power[use])),
+                     "residual_mean_w": float(np.mean(res[use])), "residual_slope_w_per_v": slope,
+                     "thrust_proxy_hover": proxy["hover"], "thrust_proxy_cruise": proxy["cruise"]})
+    return {"flights": rows, "wind_e": e.wind_e, "wind_n": e.wind_n, "figure_of_merit": e.figure_of_merit}
+
+
 def paper_step1_on_field(shared: Path) -> dict:
     """The paper's step 1 on the field logs, leave one flight out: linear E(T, D), and E = mean power x T."""
     from sklearn.linear_model import LinearRegression
@@ -218,6 +328,8 @@ def main() -> int:
     warnings.simplefilter("ignore")
     t0 = time.time()
     field = field_study(shared, out)
+    nav = navigation_study(shared, out)
+    offset = power_offset_evidence(shared)
     paper = {k: single_task_study(shared / "data" / "couav-paper" / "single_task_timeseries.csv", kernel=k)
              for k in ("rbf", "poly", "linear")}
     multi = multi_task_gap(shared / "data" / "couav-paper" / "multi_task_field_vs_sim.csv")
@@ -231,6 +343,10 @@ def main() -> int:
     for f in field["flights"]:
         print(f"  {f['name']:24s} extended: energy {f['extended_energy_err_pct']:+.2f} %, time {f['extended_time_err_pct']:+.2f} %, "
               f"distance {f['extended_distance_err_pct']:+.2f} % | baseline energy {f['baseline_energy_err_pct']:+.2f} %")
+    for row in nav["flights"]:
+        print("  navigation", json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}))
+    for row in offset["flights"]:
+        print("  power offset", json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}))
     for tr in field["power_trends"]:
         print("  trend", json.dumps(tr))
     for k, s in paper.items():

@@ -113,7 +113,8 @@ def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: fl
 _NAV_FIELDS = {"WPNAV_ACCEL": ("limits.accel_h_mps2", 0.01), "WPNAV_ACCEL_Z": ("limits.accel_z_mps2", 0.01),
                "WPNAV_SPEED_UP": ("limits.speed_up_mps", 0.01), "WPNAV_SPEED_DN": ("limits.speed_down_mps", 0.01),
                "WPNAV_RADIUS": ("nav.acceptance_radius_m", 0.01), "LAND_SPEED": ("limits.land_speed_mps", 0.01),
-               "POS_XY_P": ("controller.pos_gain", 1.0)}
+               "POS_XY_P": ("controller.pos_gain", 1.0), "VEL_XY_P": ("controller.vel_gain", 1.0),
+               "VEL_XY_I": ("controller.vel_i_gain", 1.0)}
 
 
 def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], dict]:

@@ -68,7 +68,8 @@ def text_log_to_bin(text_path: Path, out: Path, keep=("PARM", "MSG", "GPS", "CUR
     return w.save(out)
 
 
-def modern_bin(out: Path, *, with_battery: bool = True, current_mult_id: str = "B") -> Path:
+def modern_bin(out: Path, *, with_battery: bool = True, current_mult_id: str = "B",
+               mission: list[tuple[float, float]] = ()) -> Path:
     """A small synthetic ArduCopter-4-style log with FMTU units: BAT columns in a new order, current in
     centiamps as a float (unit A, multiplier 0.01), a straight 100 m flight at 5 m/s drawing 200 W."""
     w = BinWriter()
@@ -87,6 +88,11 @@ def modern_bin(out: Path, *, with_battery: bool = True, current_mult_id: str = "
     w.write("FMTU", [0, 147, "s#Avi", "F-" + current_mult_id + "0?"])
     w.write("EV", [1_000_000, 10])
     lat0, lon0 = 47.0, 8.0
+    if mission:  # mission items (AUTO): (north m, up m) from the start, as CMD messages (Lat/Lng in 1e-7 deg)
+        w.fmt(145, "CMD", "QHHHffffLLf", ["TimeUS", "CTot", "CNum", "CId", "Prm1", "Prm2", "Prm3", "Prm4",
+                                         "Lat", "Lng", "Alt"])
+        for k, (north, up) in enumerate(mission):
+            w.write("CMD", [900_000, len(mission), k + 1, 16, 0, 0, 0, 0, lat0 + north / 111_195.0, lon0, up])
     for k in range(0, 251):
         t = 1.0 + 0.1 * k
         north = max(0.0, min(100.0, (t - 2.0) * 5.0))

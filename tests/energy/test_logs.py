@@ -211,6 +211,15 @@ def test_missing_message_types_warn_what_is_left_out(tmp_path):
     assert r.meta.commanded is None and "voltage" in r
 
 
+def test_commanded_path_from_mission_items(tmp_path):
+    # no position targets (NTUN/PSCN) but mission items: the commanded path is the mission, in ENU from home
+    r = read_flight(logfiles.modern_bin(tmp_path / "m.bin", mission=[(50.0, 10.0), (100.0, 10.0)]))
+    wps = np.array(r.meta.commanded.waypoints)
+    assert wps.shape == (2, 3)
+    assert np.allclose(wps[:, 1], [50.0, 100.0], atol=0.5) and np.allclose(wps[:, 0], 0.0, atol=0.5)
+    assert np.allclose(wps[:, 2], 10.0)
+
+
 def test_commanded_path_from_target_columns(field):
     from couav.energy.resim import commanded_of
 

@@ -70,7 +70,8 @@ class LogParts:
     source_name: str
     position_geo: Series              # lat, lon, alt (deg, deg, m AMSL); optional vx, vy, vz
     battery: Series                   # voltage (V), current (A) and/or power (W)
-    target_local: Series = field(default_factory=Series.empty)  # tx, ty, tz in ENU from `home`
+    target_local: Series = field(default_factory=Series.empty)  # tx, ty, tz in ENU from `home`; optional
+                                                                # ex, ey, ez: the autopilot's own position estimate
     rel_alt: Series = field(default_factory=Series.empty)       # z: height above home, m
     modes: list[tuple[float, str]] = field(default_factory=list)
     armed_intervals: list[tuple[float, float]] = field(default_factory=list)
@@ -286,8 +287,16 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
     commanded = None
     if tgt:
         tp = np.column_stack([cols["tx"], cols["ty"], cols["tz"]])
-        xyz = np.column_stack([cols["x"], cols["y"], cols["z"]])
-        wps, holds = reconstruct_waypoints(cols["t"], tp, position=xyz)
+        # arrival at each stop from the autopilot's own position estimate when the log has it: the
+        # controller and the commanding agent act on it, and GPS fixes lag it (0.2 s in the field logs)
+        if "ex" in tgt.values:
+            t_est = tgt.t - t_abs[0]
+            xyz = np.column_stack([tgt.values[k] for k in ("ex", "ey", "ez")])
+            wps, holds = reconstruct_waypoints(t_est, np.column_stack([tgt.values[k] for k in ("tx", "ty", "tz")]),
+                                               position=xyz)
+        else:
+            xyz = np.column_stack([cols["x"], cols["y"], cols["z"]])
+            wps, holds = reconstruct_waypoints(cols["t"], tp, position=xyz)
         commanded = Commanded(parts.speed_mps, wps, holds)
     elif parts.mission_geo:
         la, lo_, al = (np.array(v) for v in zip(*parts.mission_geo))

@@ -173,19 +173,25 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
     # --- commanded path: position controller targets, relative to the EKF origin -----------
     target = Series.empty()
     rel_alt = Series.empty()
+    est: dict[str, np.ndarray] = {}
     if msgs["NTUN"] or msgs["PSCN"]:
         if msgs["NTUN"]:
             fx, fy = units.factor("NTUN", "DPosX"), units.factor("NTUN", "DPosY")
             tn = np.array([_time_s(m) for m in msgs["NTUN"]])
             north = np.array([m.DPosX for m in msgs["NTUN"]], float) * (fx or np.nan)
             east = np.array([m.DPosY for m in msgs["NTUN"]], float) * (fy or np.nan)
+            # the vehicle's own position estimate: what the controller and the agent act on (GPS lags it)
+            px, py = units.factor("NTUN", "PosX"), units.factor("NTUN", "PosY")
+            if px and py:
+                est = {"pn": np.array([m.PosX for m in msgs["NTUN"]], float) * px,
+                       "pe": np.array([m.PosY for m in msgs["NTUN"]], float) * py}
         else:
             fx, fy = units.factor("PSCN", "TPN"), units.factor("PSCE", "TPE")
             tn = np.array([_time_s(m) for m in msgs["PSCN"]])
             north = np.array([m.TPN for m in msgs["PSCN"]], float) * (fx or np.nan)
             te = np.array([_time_s(m) for m in msgs["PSCE"]])
             east = np.interp(tn, te, np.array([m.TPE for m in msgs["PSCE"]], float) * (fy or np.nan))
-        target = _increasing(Series(tn, {"n": north, "e": east}))
+        target = _increasing(Series(tn, {"n": north, "e": east} | est))
     if msgs["CTUN"]:
         fd, fa = units.factor("CTUN", "DAlt"), units.factor("CTUN", "Alt")
         tc = np.array([_time_s(m) for m in msgs["CTUN"]])
@@ -227,8 +233,11 @@ def localise(parts: LogParts, t0: float) -> None:
     tgt: Series = extra["target_ne"]
     if tgt:
         tz = np.interp(tgt.t, ctun.t, ctun.values["tz"] + off_u) if ctun else np.full(len(tgt.t), np.nan)
-        parts.target_local = Series(tgt.t, {"tx": tgt.values["e"] + float(off_e), "ty": tgt.values["n"] + float(off_n),
-                                            "tz": tz})
+        cols = {"tx": tgt.values["e"] + float(off_e), "ty": tgt.values["n"] + float(off_n), "tz": tz}
+        if "pe" in tgt.values:
+            z = np.interp(tgt.t, ctun.t, ctun.values["z"] + off_u) if ctun else np.full(len(tgt.t), np.nan)
+            cols |= {"ex": tgt.values["pe"] + float(off_e), "ey": tgt.values["pn"] + float(off_n), "ez": z}
+        parts.target_local = Series(tgt.t, cols)
 
 
 def _latest(items: list[tuple[float, GeoPoint]], t0: float) -> GeoPoint | None:
@@ -250,7 +259,7 @@ def _increasing(s: Series) -> Series:
 
 
 NAV_PARAMS = ("WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_ACCEL_Z", "WPNAV_RADIUS", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
-              "LAND_SPEED", "POS_XY_P")
+              "LAND_SPEED", "POS_XY_P", "VEL_XY_P", "VEL_XY_I")
 
 
 def autopilot_meta(firmware: str, params: dict) -> dict:
