@@ -237,6 +237,46 @@ def test_a_planned_move_inside_a_task_that_would_break_connectivity_is_held_unti
     assert not broken, f"{len(broken)} of {len(track.samples)} samples disconnected"
 
 
+def test_a_service_pause_that_the_barrier_would_keep_for_ever_is_lifted_with_an_event(world):
+    """Step 1: uav2 flies 60 m north while uav1 and uav3 only hover a moment. The connectivity
+    service pauses uav2 (it would leave the 30 m range); uav1 and uav3 reach barrier 1 and wait for
+    uav2, which waits for them to come closer: nothing would ever move. The service sees every other
+    member waiting at the barrier, lifts the pause with an event, and the task completes."""
+    from couav.swarm.services.runner import ConnectivityConfig, CooperationServices
+
+    acts = []
+    for u in UAVS:
+        alt = 8 + 4 * UAVS.index(u)
+        step1 = ({"kind": "goto", "uav": u, "step": 1, "sync": True, "north": 60.0, "east": 0.0, "alt": alt, "speed": 5}
+                 if u == "uav2" else {"kind": "hold", "uav": u, "step": 1, "sync": True, "hold_s": 1.0})
+        acts += [{"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": alt}, step1,
+                 {"kind": "land", "uav": u, "step": 2, "sync": False}]
+    task = check_task({"name": "stall", "policy": "abort", "actions": acts})
+
+    async def go():
+        async with world.fleet() as fleet:
+            await _settled(fleet)
+            cfg = ConnectivityConfig(comm_range=30.0, horizon_s=12.0, ping_period_s=0.0)
+            async with CooperationServices(fleet, connectivity=cfg) as svc:
+                report = await fleet.run(task, timeout=150)
+            return report, svc.events
+
+    report, events = run(go())
+    said = [(e.uav_id, e.kind, e.message) for e in events]
+    assert report.completed, (report.summary(), said)
+    kinds = [(e.uav_id, e.kind) for e in events]
+    assert ("uav2", "connectivity_hold") in kinds, said
+    lifted = [e for e in events if e.kind == "pause_lifted"]
+    assert lifted and lifted[0].uav_id == "uav2" and lifted[0].data["cause"] == "deadlock", said
+    assert lifted[0].data["step"] == 1 and lifted[0].data["task"] == report.task_id
+    # it was lifted only once both others waited at barrier 1 (from their own records)
+    waits = [e["t"] for u in ("uav1", "uav3") for e in events_of(world.agents[u])
+             if e["kind"] == "step_arrived" and e["data"].get("task") == report.task_id and e["data"]["step"] == 1]
+    assert len(waits) == 2 and lifted[0].t >= max(waits)
+    # and not paused again for that step: one hold, one lift
+    assert kinds.count(("uav2", "connectivity_hold")) == 1
+
+
 def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
     from couav.swarm.services.collision import separation_along
     from couav.swarm.services.runner import CollisionConfig, CooperationServices
@@ -424,7 +464,7 @@ def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
                 p = fleet.position("uav3")
                 lat, lon, _ = frame.to_geodetic(float(p[0]) + 15.0, float(p[1]), 0.0)
                 _redirect_behind_the_agents_back(world, 3, float(lat), float(lon))
-                await fleet.until(lambda: abs(fleet.position("uav3")[0] - home[0]) > 6.0, 20, "uav3 pushed east")
+                await fleet.until(lambda: any(e.kind == "divergence_reissue" for e in svc.events), 20, "a re-issue")
                 report = await run_
             return report, track, svc.events, target
 
@@ -436,8 +476,8 @@ def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
     agent = [(e["kind"], e["data"]) for e in events_of(world.agents["uav3"])]
     assert any(k == "task_paused" and d["by"] == "divergence" for k, d in agent)
     assert not any(k == "task_failed" for k, _ in agent)
-    # it went out of its way, and then reached its target (landed there)
-    assert max(abs(s["uav3"][0] - track.samples[0]["uav3"][0]) for s in track.samples if "uav3" in s) > 6.0
+    # it went out of its way (off its leg by more than the threshold), and then reached its target (landed there)
+    assert reissues[0].data["deviation"] > 3.0
     assert np.linalg.norm(track.samples[-1]["uav3"][:2] - target) < 3.0
 
 

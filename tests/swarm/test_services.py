@@ -166,3 +166,27 @@ def test_the_runaway_held_is_the_one_leaving_not_a_slow_follower():
     r = uav("uav2", (5.5, -2.2), target=(5.5, 57.8), speed=5.0)
     g = uav("uav3", (-0.6, 8.0), target=(-0.5, 37.9), speed=1.5)
     assert runaways([f, r, g], LinkLimits(comm_range=30), horizon=12.0) == ["uav2"]
+
+
+def test_a_pause_that_cannot_clear_is_lifted_with_its_cause():
+    from couav.swarm.services.stall import stalled_pause
+
+    members = {"uav1", "uav2", "uav3"}
+    # uav2 is paused in step 1; uav1 has arrived at barrier 1, uav3 is still flying: it may clear
+    assert stalled_pause("uav2", 1, members, {"uav1"}, 5.0, 60.0) is None
+    # both others wait at barrier 1 for uav2: nobody will move before it does
+    assert stalled_pause("uav2", 1, members, {"uav1", "uav3"}, 5.0, 60.0) == "deadlock"
+    # uav2 itself has arrived: the move that was paused is over
+    assert stalled_pause("uav2", 1, members, {"uav2"}, 5.0, 60.0) == "at_barrier"
+    # longer than the bound, whatever the others do
+    assert stalled_pause("uav2", 1, members, set(), 61.0, 60.0) == "timeout"
+    assert stalled_pause("uav2", 1, members, set(), 61.0, None) is None
+    # alone in its task (the others finished or were lost): no barrier partner to wait for
+    assert stalled_pause("uav2", 1, {"uav2"}, set(), 5.0, 60.0) is None
+
+
+def test_no_runaway_is_held_when_holding_would_not_reconnect_the_fleet():
+    lim = LinkLimits(comm_range=30)
+    apart = uav("a", (0, 0), target=(0, 5), speed=1.0)  # 60 m from b already: no hold reconnects them
+    b = uav("b", (0, 60))
+    assert runaways([apart, b], lim, horizon=12.0) == []

@@ -100,7 +100,8 @@ def first_disconnection(states: Sequence[UAVState], limits: LinkLimits, horizon:
 def runaways(states: Sequence[UAVState], limits: LinkLimits, horizon: float, dt: float = 0.5,
              fixed: Mapping[str, np.ndarray] | None = None,
              quality: Mapping[tuple[str, str], LinkQuality] | None = None) -> list[str]:
-    """The UAVs to hold so that the look-ahead stays connected (empty if it already does).
+    """The UAVs to hold so that the look-ahead stays connected (empty if it already does, or if
+    holding every moving UAV would not make it: a fleet already apart is reported, not frozen).
 
     Greedy: among the moving UAVs, hold first the one whose hold alone keeps the fleet connected
     longest (for the whole horizon if it can), then, of equals, the one whose planned velocity
@@ -132,6 +133,8 @@ def runaways(states: Sequence[UAVState], limits: LinkLimits, horizon: float, dt:
         worst = max(moving, key=lambda s: (kept(s), away(s), s.uav_id))
         held.append(worst.uav_id)
         current = with_held(worst.uav_id)
+    if first_disconnection(current, limits, horizon, dt, fixed, quality) is not None:
+        return []  # holding them would not keep the fleet together (disconnected where they are): hold no one
     return held
 
 

@@ -32,8 +32,9 @@ from couav.swarm.services import collision as col
 from couav.swarm.services import connectivity as con
 from couav.swarm.services.divergence import DivergenceTracker
 from couav.swarm.services.state import Leg, UAVState
+from couav.swarm.services.stall import stalled_pause
 from couav.transport import keys
-from couav.transport.messages import Event
+from couav.transport.messages import Event, SyncArrival
 
 log = logging.getLogger(__name__)
 
@@ -100,8 +101,10 @@ class CooperationServices:
     """``async with CooperationServices(fleet, collision=CollisionConfig(), ...):`` runs them in the background."""
 
     def __init__(self, fleet, *, collision: CollisionConfig | None = None, connectivity: ConnectivityConfig | None = None,
-                 divergence: DivergenceConfig | None = None, period_s: float = 0.05) -> None:
+                 divergence: DivergenceConfig | None = None, period_s: float = 0.05,
+                 max_pause_s: float | None = 120.0) -> None:
         self.fleet = fleet
+        self.max_pause_s = max_pause_s  # wall seconds a service may keep a task paused (see services.stall)
         self.collision = collision
         self.connectivity = connectivity
         self.divergence = divergence
@@ -117,8 +120,17 @@ class CooperationServices:
         self._pings: dict[str, list[bool]] = {}
         self._degraded: set[tuple[str, str]] = set()
         self._disconnected_reported = False
+        self._arrived: dict[tuple[str, int], set[str]] = {}  # (task, step) -> who has arrived at its barrier
+        self._paused_since: dict[str, float] = {}  # uav -> monotonic time its task was paused
+        self._exempt: dict[str, tuple[str, int]] = {}  # uav -> (task, step) in which a stalled pause was lifted
+        self._sync_handle = None
+        self._stall_seen: dict[str, float] = {}  # uav -> when a deadlock of its pause was first seen
+
+    STALL_GRACE_S = 1.0  # a deadlock must last this long (wall s) before its pause is lifted
 
     async def __aenter__(self) -> "CooperationServices":
+        self._sync_handle = self.fleet.bus.subscribe(keys.all_sync(), SyncArrival, self._on_arrival,
+                                                     loop=asyncio.get_running_loop())
         if self.collision is not None:
             self.fleet.gates.append(self._collision_gate)
         if self.connectivity is not None:
@@ -135,6 +147,9 @@ class CooperationServices:
         for t in self._tasks:
             t.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
+        if self._sync_handle is not None:
+            self._sync_handle.close()
+            self._sync_handle = None
         for uav, (task, by) in list(self.paused.items()):  # never leave a task paused behind
             self.paused.pop(uav, None)
             try:
@@ -198,6 +213,10 @@ class CooperationServices:
     # ---- acting -----------------------------------------------------------------------------
 
     async def _hold(self, uav: str, why: str, message: str, **data: Any) -> None:
+        task = self._task_of(uav)
+        st = self.fleet.statuses().get(uav)
+        if task and self._exempt.get(uav) == (task, st.step if st is not None else None):
+            return  # a pause of this step was lifted as stalled: pausing it again would stall again
         first = not self.held.get(uav)
         self.held.setdefault(uav, set()).add(why)
         if first:
@@ -207,6 +226,7 @@ class CooperationServices:
             try:
                 if task:  # inside a task: pause it (the task stays alive), never a hold (that would end it)
                     self.paused[uav] = (task, why)
+                    self._paused_since[uav] = time.monotonic()
                     await self.fleet.command_one(uav, "pause", {"task": task, "by": why}, priority="high",
                                                  _service=True)
                 else:
@@ -225,6 +245,7 @@ class CooperationServices:
             self.held.pop(uav, None)
             if uav in self.paused:
                 task, by = self.paused.pop(uav)
+                self._paused_since.pop(uav, None)
                 try:
                     await self.fleet.command_one(uav, "resume", {"task": task, "by": by}, priority="high",
                                                  _service=True)
@@ -364,6 +385,45 @@ class CooperationServices:
                     except CouavError as e:
                         self._event(d.uav_id, "service_failed", f"replanning failed: {e}", severity="critical")
 
+    def _on_arrival(self, _key: str, msg: SyncArrival) -> None:
+        self._arrived.setdefault((msg.task_id, msg.step), set()).add(msg.id)
+
+    async def _lift_stalled_pauses(self) -> None:
+        """Lift a service's pause that cannot clear (see :mod:`.stall`), with an event saying why."""
+        sts = self.fleet.statuses()
+        for uav, (task, by) in list(self.paused.items()):
+            st = sts.get(uav)
+            step = st.step if st is not None and st.task == task else None
+            members = {u for u, s in sts.items() if s.task == task and u in self.fleet.uavs}
+            arrived = self._arrived.get((task, step), set()) if step is not None else set()
+            since = self._paused_since.get(uav, time.monotonic())
+            cause = stalled_pause(uav, step, members, arrived, time.monotonic() - since, self.max_pause_s)
+            if cause == "deadlock":  # the others may still be settling at their step ends: give the
+                first = self._stall_seen.setdefault(uav, time.monotonic())  # service a moment to clear it
+                if time.monotonic() - first < self.STALL_GRACE_S:
+                    continue
+            self._stall_seen.pop(uav, None)
+            if cause is None:
+                continue
+            reasons = sorted(self.held.pop(uav, set()))
+            self.paused.pop(uav, None)
+            self._paused_since.pop(uav, None)
+            if step is not None:
+                self._exempt[uav] = (task, step)
+            why = {"at_barrier": f"it has arrived at barrier {step}: the paused move is over",
+                   "deadlock": f"every other member of task {task} waits for it at barrier {step}: nothing would "
+                               "ever clear the pause",
+                   "timeout": f"paused longer than {self.max_pause_s:g} s"}[cause]
+            severity = "info" if cause == "at_barrier" else "critical" if "collision" in reasons else "warning"
+            self._event(uav, "pause_lifted", f"{', '.join(reasons)} pause lifted: {why}"
+                        + ("; it goes on without the service's protection for the rest of the step"
+                           if cause != "at_barrier" else ""),
+                        severity=severity, task=task, step=step, cause=cause, by=reasons)
+            try:
+                await self.fleet.command_one(uav, "resume", {"task": task, "by": by}, priority="high", _service=True)
+            except CouavError as e:
+                self._event(uav, "service_failed", f"resuming task {task} ({cause}) failed: {e}", severity="critical")
+
     async def step(self) -> None:
         """One round of every configured service (the loop calls it; tests may too)."""
         states = self.states()
@@ -377,6 +437,8 @@ class CooperationServices:
             states = self.states()
         if self._tracker is not None:
             await self._divergence(states)
+        if self.paused:
+            await self._lift_stalled_pauses()
 
     async def _loop(self) -> None:
         while True:
