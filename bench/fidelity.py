@@ -166,10 +166,15 @@ def power_offset_evidence(shared: Path) -> dict:
             if k == "CTUN":
                 ct.append((m.TimeUS * 1e-6, m.ThrOut / 1000.0, m.Alt))
             elif k == "CURR":
-                cu.append((m.TimeUS * 1e-6, m.Volt / 100.0))
+                cu.append((m.TimeUS * 1e-6, m.Volt / 100.0, m.Curr / 100.0, m.CurrTot))
             else:
                 nt.append((m.TimeUS * 1e-6, np.hypot(m.VelX, m.VelY) / 100.0))
         ct, cu, nt = np.array(ct), np.array(cu), np.array(nt)
+        # the same integration on both sides? the log's own charge counter against trapezoids of its current
+        log = recs[FIELD.index(f)].meta.extra.get("log", {})
+        arm = (cu[:, 0] >= log.get("t_armed_s", -np.inf)) & (cu[:, 0] <= log.get("t_disarmed_s", np.inf))
+        charge_trapz = float(np.trapezoid(cu[arm, 2], cu[arm, 0]) / 3.6)
+        charge_log = float(cu[arm, 3][-1] - cu[arm, 3][0])
         v = np.interp(ct[:, 0], cu[:, 0], cu[:, 1])
         spd = np.interp(ct[:, 0], nt[:, 0], nt[:, 1])
         up = ct[:, 2] > np.percentile(ct[:, 2], 3) + 1.5
@@ -179,7 +184,8 @@ def power_offset_evidence(shared: Path) -> dict:
         rows.append({"flight": s.name, "mean_voltage_v": float(np.mean(s.voltage[use])),
                      "mean_power_w": float(np.mean(s.power[use])),
                      "residual_mean_w": float(np.mean(res[use])), "residual_slope_w_per_v": slope,
-                     "thrust_proxy_hover": proxy["hover"], "thrust_proxy_cruise": proxy["cruise"]})
+                     "thrust_proxy_hover": proxy["hover"], "thrust_proxy_cruise": proxy["cruise"],
+                     "charge_armed_trapz_mah": charge_trapz, "charge_armed_currtot_mah": charge_log})
     return {"flights": rows, "wind_e": e.wind_e, "wind_n": e.wind_n, "figure_of_merit": e.figure_of_merit}
 
 
@@ -365,6 +371,8 @@ def main() -> int:
                       "field_extended_distance_error_pct": d["extended"]["distance_error_pct"],
                       "field_extended_time_error_pct": d["extended"]["time_error_pct"],
                       "field_causes": [c["name"] for c in d["causes"]], "field_gain": d["gain"],
+                      "field_resim_time_err_pct": {k: [round(r[f"time_err_{k}_pct"], 2) for r in nav["flights"]]
+                                                   for k in ("direct", "leash")},
                       "paper_two_step_error_pct": paper["linear"]["two_step_error_pct"],
                       "paper_multi_task_gap_pct": multi["energy_gap_pct_mean_abs_over_field"],
                       "seconds": round(time.time() - t0, 1)}))
