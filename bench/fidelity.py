@@ -137,6 +137,35 @@ def navigation_study(shared: Path, out: Path) -> dict:
     return {"flights": rows, "figure_of_merit": e.figure_of_merit}
 
 
+def controller_evidence(shared: Path) -> dict:
+    """The sliding target in the logs: the autopilot's lag behind its own target against its speed
+    (NTUN; AC_PosControl's square-root law with WPNAV_ACCEL 1 m/s^2 and POS_XY_P 1 gives
+    v^2 / 2 + 0.5 m), and how far GPS speed lags the EKF velocity (cross-correlation)."""
+    from pymavlink import DFReader
+
+    rows = []
+    for f in FIELD:
+        reader = DFReader.DFReader_text(str(shared / "data" / "couav-field" / f), zero_time_base=True)
+        nt, gp = [], []
+        while (m := reader.recv_match(type=["NTUN", "GPS"])) is not None:
+            if m.get_type() == "NTUN":
+                nt.append((m.TimeUS * 1e-6, m.DPosX, m.DPosY, m.PosX, m.PosY, m.VelX, m.VelY))
+            else:
+                gp.append((m.TimeUS * 1e-6, m.Spd))
+        nt, gp = np.array(nt), np.array(gp)
+        lag = np.hypot(nt[:, 1] - nt[:, 3], nt[:, 2] - nt[:, 4]) / 100.0
+        v = np.hypot(nt[:, 5], nt[:, 6]) / 100.0
+        by_speed = {f"{v0:.1f}": [float(np.median(lag[np.abs(v - v0) < 0.1])), v0 * v0 / 2 + 0.5]
+                    for v0 in (3.0, 3.5, 4.0, 4.5) if np.sum(np.abs(v - v0) < 0.1) > 5}
+        grid = np.arange(max(nt[0, 0], gp[0, 0]) + 5, min(nt[-1, 0], gp[-1, 0]) - 5, 0.02)
+        a = np.interp(grid, nt[:, 0], v)
+        lags = np.arange(-0.6, 1.0, 0.02)
+        mse = [np.mean((a - np.interp(grid + L, gp[:, 0], gp[:, 1])) ** 2) for L in lags]
+        rows.append({"flight": f, "lag_m_and_sqrt_law_m_by_speed": by_speed,
+                     "gps_speed_lag_s": float(lags[int(np.argmin(mse))])})
+    return {"flights": rows}
+
+
 def power_offset_evidence(shared: Path) -> dict:
     """Why d2p5_CID1_SPD4 draws more power: per flight, the power residual of the wind-fitted model
     (mean, and its slope against the pack voltage within the flight, 10 s bins), and a thrust proxy
@@ -336,6 +365,7 @@ def main() -> int:
     field = field_study(shared, out)
     nav = navigation_study(shared, out)
     offset = power_offset_evidence(shared)
+    ctrl = controller_evidence(shared)
     paper = {k: single_task_study(shared / "data" / "couav-paper" / "single_task_timeseries.csv", kernel=k)
              for k in ("rbf", "poly", "linear")}
     multi = multi_task_gap(shared / "data" / "couav-paper" / "multi_task_field_vs_sim.csv")
@@ -351,6 +381,8 @@ def main() -> int:
               f"distance {f['extended_distance_err_pct']:+.2f} % | baseline energy {f['baseline_energy_err_pct']:+.2f} %")
     for row in nav["flights"]:
         print("  navigation", json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}))
+    for row in ctrl["flights"]:
+        print("  controller", json.dumps(row))
     for row in offset["flights"]:
         print("  power offset", json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}))
     for tr in field["power_trends"]:
