@@ -1,0 +1,100 @@
+"""ArduCopter's sliding-target navigation, the commanded stops read back from a target, and the
+airborne interval: the pieces the re-simulation of a field log rests on (docs/fidelity.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from couav.energy.logs.common import reconstruct_waypoints, simplify_3d
+from couav.energy.metrics import airborne_interval, summarize_airborne
+from couav.energy.model import Mission, load_vehicle_type
+from couav.energy.model.fly import fly
+from couav.energy.model.leash import LeashNavigator, leash_length
+from couav.records import FlightRecord, RecordMeta
+
+
+def test_leash_length_is_arducopters():
+    # AC_PosControl::calc_leash_length: accel / (2 kP^2) + v^2 / (2 accel) beyond the linear range
+    assert leash_length(5.0, 1.0, 1.0) == pytest.approx(13.0)
+    assert leash_length(0.5, 1.0, 1.0) == pytest.approx(1.0)   # linear range, and the 1 m minimum
+    assert leash_length(2.5, 1.0, 1.0) == pytest.approx(3.625)
+
+
+def _fly(navigator, legs_m=(60.0,), speed=5.0):
+    veh = load_vehicle_type("quad-3s")
+    x = np.cumsum([0.0, *legs_m])
+    wps = [[float(v), 0.0, 5.0] for v in x]
+    m = Mission(wps, speed_mps=speed, hold_s=[1.0] * len(wps))
+    return fly([veh], [m], dt=0.05, max_time_s=300, navigator=navigator)
+
+
+def test_sliding_target_lags_and_never_reaches_cruise_on_a_short_leg():
+    from couav.energy.model.navigator import FleetNavigator
+
+    direct, leash = _fly(FleetNavigator), _fly(LeashNavigator)
+    v_direct = np.hypot(direct.velocity[:, 0, 0], direct.velocity[:, 0, 1])
+    v_leash = np.hypot(leash.velocity[:, 0, 0], leash.velocity[:, 0, 1])
+    assert v_direct.max() == pytest.approx(5.0, abs=0.1)
+    assert 3.5 < v_leash.max() < 4.9          # 60 m at 5 m/s: the vehicle never catches up with the target
+    assert leash.end_s[0] > direct.end_s[0] + 1.0  # about 1.6 s a leg, as in the field logs
+    # the lag behind the sliding target follows the square-root law v = sqrt(2 a (e - 0.5)) at speed
+    lag = np.linalg.norm(leash.target[:, 0, :2] - leash.position[:, 0, :2], axis=1)
+    fast = (v_leash > 3.0) & (np.abs(np.gradient(v_leash, leash.t)) < 0.05)
+    assert fast.any()
+    assert np.median(lag[fast]) == pytest.approx(np.median(v_leash[fast] ** 2 / 2 + 0.5), rel=0.15)
+
+
+def test_sliding_target_stops_at_every_waypoint_and_holds():
+    tr = _fly(LeashNavigator, legs_m=(30.0, 30.0, 30.0))
+    reached = [e for e in tr.events[0] if e.kind == "reached"]
+    assert [e.item for e in reached] == [0, 1, 2, 3]
+    v = np.hypot(tr.velocity[:, 0, 0], tr.velocity[:, 0, 1])
+    for e in reached[1:]:
+        k = int(np.searchsorted(tr.t, e.time_s))
+        assert v[k] < 0.6  # arrived slow (the navigator's arrival speed), then held
+
+
+def _target_path():
+    """A target that slides 0 -> 40 m east, stands 2 s, slides on to 80 m along the same line (a stop
+    a corner search cannot see), stands 2 s, then turns north to (80, 40)."""
+    t = np.arange(0.0, 60.0, 0.1)
+    x = np.interp(t, [0, 1, 9, 11, 19, 21, 29], [0, 0, 40, 40, 80, 80, 80])
+    y = np.interp(t, [0, 21, 29], [0, 0, 40])
+    return t, np.column_stack([x, y, np.full(len(t), 5.0)])
+
+
+def test_collinear_stop_is_a_commanded_stop():
+    t, p = _target_path()
+    wps, holds = reconstruct_waypoints(t, p)
+    xy = [tuple(np.round(w[:2])) for w in wps]
+    assert (40.0, 0.0) in xy and (80.0, 0.0) in xy and (80.0, 40.0) in xy
+    k = xy.index((40.0, 0.0))
+    assert holds[k] == pytest.approx(2.0, abs=0.3)  # without positions: how long the target stood still
+
+
+def test_hold_counts_from_the_vehicles_arrival():
+    t, p = _target_path()
+    lagged = np.column_stack([np.interp(t - 1.5, t, p[:, k]) for k in range(3)])  # 1.5 s behind the target
+    wps, holds = reconstruct_waypoints(t, p, position=lagged)
+    k = [tuple(np.round(w[:2])) for w in wps].index((40.0, 0.0))
+    assert holds[k] < 1.0  # the vehicle arrived late: less of the stand-still is a hold after arrival
+
+
+def test_simplify_3d_keeps_a_climbs_corner():
+    pts = np.array([[0, 0, 0], [0, 0, 5], [30, 0, 8], [60, 0, 11]], float)
+    kept = simplify_3d(pts, 1.0)
+    assert [list(map(float, k)) for k in kept] == [[0, 0, 0], [0, 0, 5], [60, 0, 11]]
+
+
+def test_airborne_interval_against_each_ends_ground():
+    # a barometer that drifts 1 m low over the flight: take-off and landing each at 0.5 m above their own ground
+    t = np.arange(0.0, 100.0, 0.1)
+    z_true = np.interp(t, [0, 10, 12, 88, 90, 100], [0, 0, 3, 3, 0, 0])
+    drift = -t / 100.0
+    rec = FlightRecord({"t": t, "x": np.zeros_like(t), "y": np.zeros_like(t), "z": z_true + drift},
+                       RecordMeta(), "drift")
+    t0, t1 = airborne_interval(rec)
+    assert t0 == pytest.approx(10 + 0.5 / 1.5, abs=0.2)
+    assert t1 == pytest.approx(90 - 0.5 / 1.5, abs=0.3)
+    assert summarize_airborne(rec).time_s == pytest.approx(t1 - t0, abs=0.11)
