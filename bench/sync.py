@@ -2,12 +2,18 @@
 
 For N = 4, 10, 20 agents, each a separate process with its own Zenoh session (a full
 mesh on loopback, multicast off, free ports), both barriers run in the same processes,
-round by round interleaved (so machine load hits both alike):
+in the same processes:
 
 - decentralised (couav): :class:`couav.agent.step_sync.StepBarrier`; every agent
   publishes its arrival and releases itself when it has seen the last one (one hop);
-- central (the paper): every agent sends its arrival to one monitor process, which
-  counts and then publishes one release to all (two hops).
+- central, the paper's way: every agent sends its arrival to one monitor process, which
+  counts and then sends a confirmation to each UAV on its own key, one after another (the
+  paper's monitor holds one TCP connection per UAV and confirms on each: two hops, N puts);
+- central, broadcast: the same monitor releases everyone with ONE put on a key all agents
+  subscribe to (kinder to the central way than the paper: the fan-out is Zenoh's, not the
+  monitor's).
+
+The three alternate round by round, in a rotating order (so machine load hits all alike).
 
 Each round, every agent waits a random 0-SPREAD ms (so arrivals are spread), arrives, and
 records its arrival and release times (``time.monotonic()``, one clock for every process
@@ -26,8 +32,10 @@ and how long its release put took.
 
     .venv/bin/python bench/sync.py [--rounds 40] [--sizes 4,10,20]
 
-Last line: one JSON object (``sync_ms_median_n20``, ``central_ms_median_n20``,
-``sync_to_central_ratio_n20``, the same for every N, the breakdown, and the load average).
+Last line: one JSON object (``sync_ms_median_n20``, ``central_ms_median_n20`` and
+``sync_to_central_ratio_n20`` against the paper's way, ``central_broadcast_ms_median_n20`` and
+``sync_to_central_broadcast_ratio_n20`` against the broadcast, the same for every N, the
+breakdown, and the load average).
 """
 
 from __future__ import annotations
@@ -52,13 +60,15 @@ from couav.transport.config import BusConfig, free_port  # noqa: E402
 from couav.transport.messages import SyncArrival  # noqa: E402
 from couav.transport.testing import Child, config_json  # noqa: E402
 
-DEC, CEN = "bench-dec", "bench-cen"
+DEC, CEN, CENB = "bench-dec", "bench-cen", "bench-cenb"  # decentralised; central per UAV (paper); broadcast
+MODES = (DEC, CEN, CENB)
 MONITOR = "central"
 
 
-def release_key(task: str) -> str:
-    # The bench's own key for the central monitor's release (not part of couav's scheme).
-    return f"couav/bench/release/{task}"
+def release_key(task: str, uav: str | None = None) -> str:
+    # The bench's own keys for the central monitor's release (not part of couav's scheme):
+    # one per UAV for the paper's way (its own "connection"), one for all for the broadcast.
+    return f"couav/bench/release/{task}" + (f"/{uav}" if uav else "")
 
 
 async def wait_go() -> None:
@@ -72,72 +82,89 @@ async def agent(uav: str, members: list[str], rounds: int, spread_s: float, conf
     out = []
     with Bus(config) as bus:
         bus.declare_liveliness(keys.alive(uav))
-        released: dict[int, asyncio.Future[None]] = {}  # central: step -> released (on the loop)
-        heard: dict[int, float] = {}  # central: step -> release seen on Zenoh's thread
+        # central: (mode, step) -> released (on the loop); release seen on Zenoh's thread
+        released: dict[tuple[str, int], asyncio.Future[None]] = {}
+        heard: dict[tuple[str, int], float] = {}
 
-        def release_step(step: int) -> None:
-            fut = released.setdefault(step, loop.create_future())
+        def release_step(mode: str, step: int) -> None:
+            fut = released.setdefault((mode, step), loop.create_future())
             if not fut.done():
                 fut.set_result(None)
 
         def on_release(_key: str, msg: SyncArrival) -> None:  # Zenoh's thread, like the barrier's count
-            heard.setdefault(msg.step, time.monotonic())
-            loop.call_soon_threadsafe(release_step, msg.step)
+            heard.setdefault((msg.task_id, msg.step), time.monotonic())
+            loop.call_soon_threadsafe(release_step, msg.task_id, msg.step)
 
         def time_out(fut: asyncio.Future[None]) -> None:
             if not fut.done():
                 fut.set_exception(TimeoutError("no central release in 30 s"))
 
-        bus.subscribe(release_key(CEN), SyncArrival, on_release)
+        bus.subscribe(release_key(CEN, uav), SyncArrival, on_release)  # its own confirmation
+        bus.subscribe(release_key(CENB), SyncArrival, on_release)  # the broadcast
         async with StepBarrier(bus, DEC, uav, members, incarnation=f"{uav}-{rng.random()}", join_grace_s=60.0) as barrier:
             print("ready", flush=True)
             await wait_go()
             for r in range(rounds):
-                for mode in ((DEC, CEN) if r % 2 == 0 else (CEN, DEC)):
+                for mode in MODES[r % 3:] + MODES[:r % 3]:
                     await asyncio.sleep(rng.uniform(0.0, spread_s))
                     if mode == DEC:
                         rel = await barrier.arrive_and_wait(r, timeout=30.0)
                         out.append((mode, r, rel.arrived_at, rel.released_at, rel.known_at))
                     else:
-                        fut = released.setdefault(r, loop.create_future())
+                        fut = released.setdefault((mode, r), loop.create_future())
                         timer = loop.call_later(30.0, time_out, fut)
                         t0 = time.monotonic()
-                        bus.put(keys.sync(CEN, r, uav), SyncArrival(task_id=CEN, step=r, id=uav, t=time.time(),
-                                                                    incarnation=uav), express=True)
+                        bus.put(keys.sync(mode, r, uav), SyncArrival(task_id=mode, step=r, id=uav, t=time.time(),
+                                                                     incarnation=uav), express=True)
                         await fut
                         t1 = time.monotonic()
                         timer.cancel()
-                        out.append((mode, r, t0, t1, heard.get(r, t1)))
+                        out.append((mode, r, t0, t1, heard.get((mode, r), t1)))
             barrier.finish()
             await asyncio.sleep(0.5)  # let the others see the finish before the token goes
     print("result " + json.dumps(out), flush=True)
 
 
-async def monitor(n: int, config: BusConfig) -> None:
+async def monitor(members: list[str], config: BusConfig) -> None:
     """The paper's flight monitor: collect every arrival of a step, then release all.
 
-    It counts on Zenoh's thread, as the barrier does, so neither pays a loop hop before
-    deciding. On a "dump" line it prints, per step, when it heard the last arrival and when
-    its release put returned.
+    For the paper's way it confirms to each UAV on that UAV's own key, one put after another
+    (the paper: one TCP connection per UAV, a confirmation sent on each); for the broadcast
+    variant, one put that every agent hears. It counts on Zenoh's thread, as the barrier does,
+    so neither pays a loop hop before deciding. Each UAV's key is put once before the rounds
+    (its publisher declared, as the paper's connections are open before the task). On a
+    "dump" line it prints, per mode and step, when it heard the last arrival and when its last
+    release put returned.
     """
     loop = asyncio.get_running_loop()
-    arrived: dict[int, set[str]] = {}
-    timing: dict[int, tuple[float, float]] = {}
+    n = len(members)
+    arrived: dict[tuple[str, int], set[str]] = {}
+    timing: dict[str, dict[int, tuple[float, float]]] = {CEN: {}, CENB: {}}
     with Bus(config) as bus:
         bus.declare_liveliness(keys.gs_alive())
 
+        def release(mode: str, step: int) -> SyncArrival:
+            return SyncArrival(task_id=mode, step=step, id=MONITOR, t=time.time(), incarnation=MONITOR)
+
         def on_arrival(_key: str, msg: SyncArrival) -> None:
-            got = arrived.setdefault(msg.step, set())
+            got = arrived.setdefault((msg.task_id, msg.step), set())
             if msg.id in got:
                 return
             got.add(msg.id)
             if len(got) == n:
                 heard = time.monotonic()
-                bus.put(release_key(CEN), SyncArrival(task_id=CEN, step=msg.step, id=MONITOR, t=time.time(),
-                                                      incarnation=MONITOR), express=True)
-                timing[msg.step] = (heard, time.monotonic())
+                if msg.task_id == CEN:
+                    for u in members:  # one confirmation per UAV, each on its own key, one after another
+                        bus.put(release_key(CEN, u), release(CEN, msg.step), express=True)
+                else:
+                    bus.put(release_key(CENB), release(CENB, msg.step), express=True)
+                timing[msg.task_id][msg.step] = (heard, time.monotonic())
 
+        for u in members:  # "open the connections": declare each UAV's publisher before the rounds
+            bus.put(release_key(CEN, u), release(CEN, 1_000_000), express=True)
+        bus.put(release_key(CENB), release(CENB, 1_000_000), express=True)
         bus.subscribe(keys.sync_task(CEN), SyncArrival, on_arrival)
+        bus.subscribe(keys.sync_task(CENB), SyncArrival, on_arrival)
         print("ready", flush=True)
         await loop.run_in_executor(None, sys.stdin.readline)  # "dump"
         print("monitor " + json.dumps(timing), flush=True)
@@ -153,13 +180,13 @@ class Round:
     last_heard: float  # the last one did
     loop_hop: float  # median over agents: Zenoh's thread -> the agent's event loop
     monitor_heard: float | None = None  # central: the monitor saw the last arrival
-    monitor_put: float | None = None  # central: its release put took this long
+    monitor_put: float | None = None  # central: its release put(s) took this long
 
 
-def summarise(rows: list[tuple], monitor_timing: dict[int, tuple[float, float]], n: int, warmup: int,
+def summarise(rows: list[tuple], monitor_timing: dict[str, dict[int, tuple[float, float]]], n: int, warmup: int,
               rounds: int) -> dict[str, list[Round]]:
-    out: dict[str, list[Round]] = {DEC: [], CEN: []}
-    for mode in (DEC, CEN):
+    out: dict[str, list[Round]] = {m: [] for m in MODES}
+    for mode in MODES:
         for r in range(warmup, rounds):
             pts = [(a, b, k) for m, rr, a, b, k in rows if m == mode and rr == r]
             if len(pts) != n:
@@ -167,7 +194,7 @@ def summarise(rows: list[tuple], monitor_timing: dict[int, tuple[float, float]],
             last = max(a for a, _, _ in pts)
             others = [(a, b, k) for a, b, k in pts if a != last] or pts
             heard = sorted(k for _, _, k in others)
-            mon = monitor_timing.get(r) if mode == CEN else None
+            mon = monitor_timing.get(mode, {}).get(r)
             out[mode].append(Round(
                 last_release=(max(b for _, b, _ in pts) - last) * 1e3,
                 first_heard=(heard[0] - last) * 1e3,
@@ -186,7 +213,7 @@ def run_size(n: int, rounds: int, warmup: int, spread_ms: float) -> dict[str, li
     members = [f"b{i:02d}" for i in range(n)]
     children: list[Child] = []
     try:
-        mon = Child.python(__file__, "--role", "monitor", "--n", str(n), "--config", conf)
+        mon = Child.python(__file__, "--role", "monitor", "--members", ",".join(members), "--config", conf)
         children.append(mon)
         for u in members:
             children.append(Child.python(__file__, "--role", "agent", "--id", u, "--members", ",".join(members),
@@ -204,7 +231,8 @@ def run_size(n: int, rounds: int, warmup: int, spread_ms: float) -> dict[str, li
         for c in children[1:]:
             rows += json.loads(c.expect("result ", 60 + rounds * 5)[len("result "):])
         mon.send("dump")
-        timing = {int(k): tuple(v) for k, v in json.loads(mon.expect("monitor ", 30)[len("monitor "):]).items()}
+        timing = {m: {int(k): tuple(v) for k, v in per.items()}
+                  for m, per in json.loads(mon.expect("monitor ", 30)[len("monitor "):]).items()}
     finally:
         for c in children:
             c.stop()
@@ -222,7 +250,6 @@ def main() -> int:
     ap.add_argument("--role", choices=("bench", "agent", "monitor"), default="bench")
     ap.add_argument("--id")
     ap.add_argument("--members")
-    ap.add_argument("--n", type=int)
     ap.add_argument("--config")
     ap.add_argument("--rounds", type=int, default=40)
     ap.add_argument("--warmup", type=int, default=3)
@@ -234,33 +261,35 @@ def main() -> int:
         asyncio.run(agent(args.id, args.members.split(","), args.rounds, args.spread_ms / 1000.0, BusConfig(**json.loads(args.config))))
         return 0
     if args.role == "monitor":
-        asyncio.run(monitor(args.n, BusConfig(**json.loads(args.config))))
+        asyncio.run(monitor(args.members.split(","), BusConfig(**json.loads(args.config))))
         return 0
 
     figures: dict[str, float | None] = {"load_avg_1m_start": round(os.getloadavg()[0], 2)}
     stages = ("first_heard", "last_heard", "loop_hop", "monitor_heard", "monitor_put")
-    print(f"{'N':>3} {'barrier':<14} {'rounds':>6} {'median':>7} {'p90':>7} {'max':>7} | {'heard 1st':>9} "
+    print(f"{'N':>3} {'barrier':<18} {'rounds':>6} {'median':>7} {'p90':>7} {'max':>7} | {'heard 1st':>9} "
           f"{'heard last':>10} {'loop hop':>8} {'mon heard':>9} {'mon put':>7}   (ms after the last arrival's put)")
     for n in (int(s) for s in args.sizes.split(",")):
         by_mode = run_size(n, args.rounds, args.warmup, args.spread_ms)
-        for mode, label in ((DEC, "decentralised"), (CEN, "central")):
+        for mode, label in ((DEC, "decentralised"), (CEN, "central (paper)"), (CENB, "central broadcast")):
             rs = by_mode[mode]
             xs = sorted(r.last_release for r in rs)
             med = statistics.median(xs)
             p90 = xs[min(len(xs) - 1, int(0.9 * len(xs)))]
-            key = "sync" if mode == DEC else "central"
+            key = {DEC: "sync", CEN: "central", CENB: "central_broadcast"}[mode]
             parts = {s: median_of(rs, s) for s in stages}
             cells = " ".join(f"{'-' if parts[s] is None else f'{parts[s]:.2f}':>{w}}"
                              for s, w in zip(stages, (9, 10, 8, 9, 7)))
-            print(f"{n:>3} {label:<14} {len(xs):>6} {med:>7.2f} {p90:>7.2f} {xs[-1]:>7.2f} | {cells}")
+            print(f"{n:>3} {label:<18} {len(xs):>6} {med:>7.2f} {p90:>7.2f} {xs[-1]:>7.2f} | {cells}")
             figures[f"{key}_ms_median_n{n}"] = round(med, 3)
             figures[f"{key}_ms_p90_n{n}"] = round(p90, 3)
             for s in stages:
                 if parts[s] is not None:
                     figures[f"{key}_{s}_ms_n{n}"] = parts[s]
         figures[f"sync_to_central_ratio_n{n}"] = round(figures[f"sync_ms_median_n{n}"] / figures[f"central_ms_median_n{n}"], 3)
+        figures[f"sync_to_central_broadcast_ratio_n{n}"] = round(
+            figures[f"sync_ms_median_n{n}"] / figures[f"central_broadcast_ms_median_n{n}"], 3)
     figures["load_avg_1m_end"] = round(os.getloadavg()[0], 2)
-    print("time from the last arrival to the last release; the two barriers interleaved round by round in the same "
+    print("time from the last arrival to the last release; the three barriers interleaved round by round in the same "
           f"processes; load average {figures['load_avg_1m_start']} at the start, {figures['load_avg_1m_end']} at the end "
           f"({os.cpu_count()} cores)")
     print(json.dumps(figures))
