@@ -156,6 +156,11 @@ def test_a_bad_collision_config_names_its_field():
         CollisionConfig(min_sep=0)
     assert e.value.path == "collision.min_sep"
     assert CollisionConfig(hold_margin=0.0).hold_margin == 0.0
+    from couav.swarm.services.runner import CooperationServices
+
+    with pytest.raises(ValidationError) as e:
+        CooperationServices(object(), max_pause_s=-5)
+    assert e.value.path == "max_pause_s"
 
 
 def test_the_runaway_held_is_the_one_leaving_not_a_slow_follower():
@@ -190,3 +195,20 @@ def test_no_runaway_is_held_when_holding_would_not_reconnect_the_fleet():
     apart = uav("a", (0, 0), target=(0, 5), speed=1.0)  # 60 m from b already: no hold reconnects them
     b = uav("b", (0, 60))
     assert runaways([apart, b], lim, horizon=12.0) == []
+
+
+def test_the_planner_hook_replans_the_unvisited_targets_from_the_current_positions():
+    from couav.plan.problem import Problem
+    from couav.swarm.services.divergence import PlanReplanner
+
+    problem = Problem(points=np.array([[10.0, 0.0], [20.0, 0.0], [30.0, 5.0], [40.0, 0.0]]), n_uavs=2,
+                      comm_range=50.0)
+    visited = np.array([True, False, False, True])
+    got = []
+    hook = PlanReplanner(problem, lambda: visited, lambda plan, sub, idx: got.append((plan, sub, idx)) or "applied",
+                         algo="greedy")
+    assert hook({"b": np.array([15.0, 2.0, 10.0]), "a": np.array([12.0, 0.0, 10.0])}) == "applied"
+    (plan, sub, idx), = got
+    assert list(idx) == [1, 2]  # only the targets not visited yet
+    assert np.allclose(sub.starts, [[12.0, 0.0], [15.0, 2.0]])  # from where the UAVs are (in id order)
+    assert plan is not None

@@ -103,6 +103,9 @@ class CooperationServices:
     def __init__(self, fleet, *, collision: CollisionConfig | None = None, connectivity: ConnectivityConfig | None = None,
                  divergence: DivergenceConfig | None = None, period_s: float = 0.05,
                  max_pause_s: float | None = 120.0) -> None:
+        if max_pause_s is not None and (isinstance(max_pause_s, bool) or not isinstance(max_pause_s, (int, float))
+                                        or not math.isfinite(max_pause_s) or max_pause_s <= 0):
+            raise ValidationError(f"must be a positive number of seconds or None, got {max_pause_s!r}", "max_pause_s")
         self.fleet = fleet
         self.max_pause_s = max_pause_s  # wall seconds a service may keep a task paused (see services.stall)
         self.collision = collision
