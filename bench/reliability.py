@@ -1,8 +1,8 @@
-"""Reliability and security benchmark: hostile payloads, intruders, SIGKILL, a soak.
+"""Reliability and security benchmark: hostile payloads, intruders, SIGKILL, partitions, a soak.
 
     .venv/bin/python bench/reliability.py            # quick: 100,000 payloads, 60 s soak
     .venv/bin/python bench/reliability.py --full     # 10-minute soak
-    .venv/bin/python bench/reliability.py --only fuzz,auth,kill9,soak --payloads N --soak-s S
+    .venv/bin/python bench/reliability.py --only fuzz,auth,kill9,router,partition,partition_abort,soak
 
 Every part runs real processes on free loopback ports (multicast off): ``couav sim`` and
 ``couav agent`` for fuzz, auth and kill9; this process is the ground station.
@@ -36,8 +36,18 @@ Every part runs real processes on free loopback ports (multicast off): ``couav s
   ``listen``). ``soak_messages_lost``: sequence numbers missing per UAV after each one's first
   message; ``soak_memory_growth_pct``: the subscriber's VmRSS at the end against 10 s in.
 
-Not measured by this bench (printed as null): ``router_kill_sync_continued``,
-``partition_detect_s``. The last line of output is one JSON object with the figures.
+- **router**: two StepBarrier agents (tests/swarm/barrier_agent.py) that only know a ``couav
+  router``; the router gets SIGKILL after step 0; ``router_kill_sync_continued``: steps 1-5 still
+  release on both, peer to peer.
+- **partition**: two StepBarrier agents whose only link is a TCP relay here (:class:`Link`);
+  after step 0 it goes silent; ``partition_detect_s``: the later of the two ``lost`` reports
+  (lease 3 s). Then it heals: ``partition_heal_reconnect_s`` until the peers' session is back
+  through it, ``partition_heal_policy_kept``: step 2 released on each side without waiting for
+  the member lost (policy continue). **partition_abort**: the same with policy abort
+  (``partition_abort_*``): both abort, and stay aborted after the heal.
+
+A part not run (``--only``) prints its figures as null. The last line of output is one JSON
+object with the figures.
 """
 
 from __future__ import annotations

@@ -93,10 +93,6 @@ class ReplayGuard:
     def last_seq(self, sender: str) -> int | None:
         return self._last.get(sender)
 
-    def is_fresh(self, t: float) -> bool:
-        """Whether a command sent at ``t`` is inside the window (the time test of :meth:`check` alone)."""
-        return abs(self.clock() - t) <= self.window_s
-
 
 class SendSequence:
     """A sender's ``seq``: increasing by at least one per call, and never below the clock in

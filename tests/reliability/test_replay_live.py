@@ -19,8 +19,10 @@ from tests.agent.ground import Ground
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
 
-def north_of_home(g: Ground) -> float:
-    st = g.last()
+def north_of_home(g: Ground, since: float = 0.0) -> float:
+    """North of home in the first status sent at or after ``since`` (unix time; statuses can
+    arrive late on a loaded machine, and at 10x a late one is metres behind)."""
+    st = g.status_where(lambda s: s.t >= since, 10, f"a status sent after {since:.2f}")
     home = GeoPoint(st.home_lat, st.home_lon, st.home_alt)
     return float(LocalFrame(home).to_enu(st.lat, st.lon, st.alt)[1])
 
@@ -31,7 +33,8 @@ def test_replayed_stale_and_future_commands_are_refused_and_a_retransmission_is_
     try:
         g.start_heartbeat(0.2)
         g.wait(lambda: len(g.status) >= 3, 20, "first statuses")
-        assert g.final(g.send("takeoff", alt=8.0), 60).state == "done", g.acks
+        took_off = g.final(g.send("takeoff", alt=8.0), 60)
+        assert took_off.state == "done", g.acks
 
         sender, seq = "replay-test", SendSequence().next()
 
@@ -44,10 +47,11 @@ def test_replayed_stale_and_future_commands_are_refused_and_a_retransmission_is_
             return [(a.state, a.reason) for a in list(g.acks) if a.cmd_id == cmd_id]
 
         leg = {"north": 10.0, "east": 0.0, "speed": 5.0}
-        north0 = north_of_home(g)
+        north0 = north_of_home(g, took_off.t)
         original = put("r-leg", "goby", leg, seq, time.time())
-        assert g.final("r-leg", 60).state == "done", acks_of("r-leg")
-        north1 = north_of_home(g)
+        done = g.final("r-leg", 60)
+        assert done.state == "done", acks_of("r-leg")
+        north1 = north_of_home(g, done.t)
         assert 8.0 < north1 - north0 < 12.0
 
         # the sender did not hear the ack and sends the very same command again
@@ -76,7 +80,8 @@ def test_replayed_stale_and_future_commands_are_refused_and_a_retransmission_is_
         put("r-hold", "hold", {}, 1, time.time(), who="another-sender")
         assert g.final("r-hold", 20).state == "done", acks_of("r-hold")
         time.sleep(1.0)  # 10 s of simulated time: a goby run twice (or a refused one run) would show
-        assert abs(north_of_home(g) - north1) < 2.0, (north0, north1, north_of_home(g))
+        north2 = north_of_home(g, time.time())
+        assert abs(north2 - north1) < 2.0, (north0, north1, north2)
         with g.lock:
             running = {s.cmd_id for _, s in g.status if s.cmd_id}
         assert not running & {"r-replayed", "r-older", "r-stale", "r-future"}
