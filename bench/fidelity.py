@@ -69,14 +69,38 @@ def field_study(shared: Path, out: Path) -> dict:
                        "current_last_third_a": float(np.nanmean(s.current[m][-(m.sum() // 3):])),
                        "gps_speed_p90_mps": float(np.percentile(v[s.airborne], 90)),
                        "commanded_speed_mps": r.meta.commanded.speed_mps})
+    # the same diagnosis without the flown-speed calibration: how much of the energy figure it carries
+    raw = diagnose(paths, calibrate_speed=False)
     return {"diagnosis": d.as_dict(), "summary": d.summary(), "flights": flights, "power_trends": trends,
-            "calibration": d.warnings}
+            "calibration": d.warnings, "without_speed_calibration": {
+                m: {k: getattr(getattr(raw, m), k) for k in ("energy_error_pct", "time_error_pct", "distance_error_pct")}
+                for m in ("baseline", "extended")}}
 
 
 def _legs(record) -> int:
     s = sample(record)
     moving = np.hypot(s.vel[:, 0], s.vel[:, 1]) > 1.0
     return int(np.sum(moving[1:] & ~moving[:-1]))
+
+
+def overshoot_m(record) -> list[float]:
+    """How far past each stop (after the first two: home and the top of the take-off) the vehicle went
+    along its arrival direction, m: the target's stops from its NTUN track, the vehicle's from GPS."""
+    from couav.energy.logs.common import _target_stops
+
+    tp = np.column_stack([record["tx"], record["ty"], record["tz"]])
+    ok = np.all(np.isfinite(tp), axis=1)
+    tg, P, stops = _target_stops(record.t[ok], tp[ok], 1.0, 0.05, 0.5)
+    xy = record.local_position()[:, :2]
+    okp = np.all(np.isfinite(xy), axis=1)
+    X = np.column_stack([np.interp(tg, record.t[okp], xy[okp, c]) for c in range(2)])
+    out = []
+    for a, b in stops[2:]:
+        d = P[a, :2] - P[max(a - 30, 0), :2]
+        if np.linalg.norm(d) < 0.5:
+            continue  # the target did not arrive along the ground (the landing)
+        out.append(float(np.max((X[a:b + 1] - P[a, :2]) @ (d / np.linalg.norm(d)))))
+    return out
 
 
 def navigation_study(shared: Path, out: Path) -> dict:
@@ -97,10 +121,12 @@ def navigation_study(shared: Path, out: Path) -> dict:
         sims = {"direct": resimulate(direct, base, e), "leash": resimulate(r, base, e)}
         m = summarize_airborne(r)
         row = {"flight": r.name, "legs_measured": _legs(r), "time_measured_s": m.time_s,
-               "stops_commanded": int(sum(1 for h in r.meta.commanded.hold_s[1:-1] if h > 0))}
+               "stops_commanded": int(sum(1 for h in r.meta.commanded.hold_s[1:-1] if h > 0)),
+               "overshoot_measured_m": float(np.median(overshoot_m(r)))}
         for k, sim in sims.items():
             ss = summarize_airborne(sim)
             row |= {f"legs_{k}": _legs(sim), f"time_err_{k}_pct": 100 * (ss.time_s / m.time_s - 1),
+                    f"overshoot_{k}_m": float(np.median(overshoot_m(sim))),
                     f"energy_err_{k}_pct": 100 * (ss.energy_j / m.energy_j - 1)}
         rows.append(row)
         if plotted is None:
@@ -376,6 +402,7 @@ def main() -> int:
     sag = sag_demo()
     paper_plots(shared, out)
     print(field["summary"])
+    print("  without the flown-speed calibration:", json.dumps(field["without_speed_calibration"]))
     for f in field["flights"]:
         print(f"  {f['name']:24s} extended: energy {f['extended_energy_err_pct']:+.2f} %, time {f['extended_time_err_pct']:+.2f} %, "
               f"distance {f['extended_distance_err_pct']:+.2f} % | baseline energy {f['baseline_energy_err_pct']:+.2f} %")
@@ -403,6 +430,7 @@ def main() -> int:
                       "field_extended_distance_error_pct": d["extended"]["distance_error_pct"],
                       "field_extended_time_error_pct": d["extended"]["time_error_pct"],
                       "field_causes": [c["name"] for c in d["causes"]], "field_gain": d["gain"],
+                      "field_without_speed_calibration": field["without_speed_calibration"],
                       "field_resim_time_err_pct": {k: [round(r[f"time_err_{k}_pct"], 2) for r in nav["flights"]]
                                                    for k in ("direct", "leash")},
                       "paper_two_step_error_pct": paper["linear"]["two_step_error_pct"],

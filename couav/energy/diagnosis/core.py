@@ -180,8 +180,12 @@ def _usable(records: list[FlightRecord], notes: list[str]) -> list[FlightRecord]
 # --- the diagnosis -------------------------------------------------------------------------------
 
 def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, candidates=CAUSES,
-             threshold: float = THRESHOLD, keep_comparisons: bool = False) -> Diagnosis:
-    """Diagnose measured flights (records or log paths) of one vehicle type; see the module doc."""
+             threshold: float = THRESHOLD, keep_comparisons: bool = False,
+             calibrate_speed: bool | None = None) -> Diagnosis:
+    """Diagnose measured flights (records or log paths) of one vehicle type; see the module doc.
+
+    ``calibrate_speed``: calibrate the flown cruise speed (True), never (False), or when the
+    re-simulated flying times miss by more than the 2 % target on average (None)."""
     notes: list[str] = []
     records = load_measured(measured)
     if model is not None:
@@ -260,7 +264,8 @@ def diagnose(measured, vehicle: VehicleType | str | None = None, model=None, can
     # the cruise speed the autopilot really flew is calibrated too when the commanded speed does not
     # reproduce the flying times (ArduCopter rarely reaches WPNAV_SPEED on short legs)
     t_err = [abs(summarize_airborne(s).time_s / summarize_airborne(r).time_s - 1) for r, s in zip(records, sims0)]
-    calibrate_speed = bool(np.mean(t_err) > SPEED_CALIBRATION_ABOVE)
+    if calibrate_speed is None:
+        calibrate_speed = bool(np.mean(t_err) > SPEED_CALIBRATION_ABOVE)
     base_rows, ext_rows, comps = [], [], []
     sigmas = [estimate_gps_sigma(r) for r in records]
     for i, r in enumerate(records):
