@@ -257,8 +257,22 @@ def test_a_service_pause_that_the_barrier_would_keep_for_ever_is_lifted_with_an_
         async with world.fleet() as fleet:
             await _settled(fleet)
             cfg = ConnectivityConfig(comm_range=30.0, horizon_s=12.0, ping_period_s=0.0)
+            heard = []  # the services' events as any application hears them: on couav/<id>/event
+            stop = fleet.on_event(lambda ev: heard.append(ev) if ev.data.get("source") == "services" else None)
+            stream = fleet.event_stream()
+
+            async def first_lift():
+                async for ev in stream:
+                    if ev.kind == "pause_lifted":
+                        return ev
+
+            lift = asyncio.ensure_future(first_lift())
             async with CooperationServices(fleet, connectivity=cfg) as svc:
                 report = await fleet.run(task, timeout=150)
+            streamed = await asyncio.wait_for(lift, 10)
+            stop()
+            assert streamed.id == "uav2" and streamed.data["source"] == "services"
+            assert {e.kind for e in heard} >= {"connectivity_hold", "pause_lifted"}
             return report, svc.events
 
     report, events = run(go())
