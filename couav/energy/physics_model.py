@@ -44,6 +44,15 @@ class PhysicsModel:
     energy_rel_sigma: float = PRIOR_REL_SIGMA         # held-out RMS relative energy error
     heldout: dict = field(default_factory=dict)       # the held-out figures behind energy_rel_sigma
     flights: list[str] = field(default_factory=list)
+    # how the fitted flights' autopilot navigates ("leash": ArduCopter's sliding target) and the
+    # vehicle-type overrides its logged navigation parameters give: plans are flown the same way
+    navigation: str = "direct"
+    nav_overrides: dict = field(default_factory=dict)
+
+    def flown_vehicle(self) -> VehicleType:
+        """The vehicle type as it flies a plan: the fitted effects and the autopilot's navigation parameters."""
+        base = self.vehicle.with_overrides(self.nav_overrides) if self.nav_overrides else self.vehicle
+        return self.effects.vehicle(base)
 
     # --- fitting ---------------------------------------------------------------------------
     @classmethod
@@ -58,7 +67,9 @@ class PhysicsModel:
         e = fit_power(samples, base, start or Effects(), free)
         if "battery_sag" in causes:
             e = fit_resistance(samples, base, e)
-        model = cls(base, e, free, list(causes), flights=[r.name for r in usable])
+        navigation, nav_overrides = _navigation_of(usable)
+        model = cls(base, e, free, list(causes), flights=[r.name for r in usable], navigation=navigation,
+                    nav_overrides=nav_overrides)
         if validate:
             model.heldout = heldout_errors(usable, base, list(causes), start)
             rel = model.heldout.get("energy_rel_errors", [])
@@ -84,7 +95,7 @@ class PhysicsModel:
         return {"format": FORMAT, "version": VERSION, "kind": "physics", "vehicle_type": self.vehicle.name,
                 "vehicle": self.vehicle.to_json(), "effects": self.effects.as_dict(), "fitted": list(self.fitted),
                 "causes": self.causes, "energy_rel_sigma": self.energy_rel_sigma, "heldout": self.heldout,
-                "flights": self.flights}
+                "flights": self.flights, "navigation": self.navigation, "nav_overrides": self.nav_overrides}
 
     def save(self, path: str | os.PathLike) -> Path:
         p = Path(path)
@@ -118,8 +129,38 @@ class PhysicsModel:
             eff = Effects(**d["effects"])
         except (KeyError, TypeError) as e:
             raise ValidationError(f"{where}: incomplete model file ({e})") from None
+        navigation = d.get("navigation", "direct")
+        if navigation not in ("direct", "leash"):
+            raise ValidationError(f"{where}: navigation {navigation!r} is not 'direct' or 'leash'", "navigation")
+        overrides = d.get("nav_overrides", {})
+        if not isinstance(overrides, dict):
+            raise ValidationError(f"{where}: nav_overrides must be an object of vehicle-type fields", "nav_overrides")
+        try:
+            veh.with_overrides(overrides)
+        except ValidationError as e:
+            raise ValidationError(f"{where}: nav_overrides: {e}", "nav_overrides") from None
         return cls(veh, eff, tuple(d.get("fitted", ())), list(d.get("causes", [])),
-                   float(d.get("energy_rel_sigma", PRIOR_REL_SIGMA)), d.get("heldout", {}), d.get("flights", []))
+                   float(d.get("energy_rel_sigma", PRIOR_REL_SIGMA)), d.get("heldout", {}), d.get("flights", []),
+                   navigation, dict(overrides))
+
+
+def _navigation_of(records: list[FlightRecord]) -> tuple[str, dict]:
+    """How the records' autopilot navigated, when they agree ("direct" and no overrides otherwise)."""
+    from couav.energy.model.leash import LeashNavigator
+    from couav.energy.resim import autopilot_navigation
+
+    found = [autopilot_navigation(r) for r in records]
+    kinds = {nav is LeashNavigator for nav, _ in found}
+    if kinds != {True}:
+        if True in kinds:
+            warnings.warn("the flights were navigated in different ways (ArduCopter's sliding target and others): "
+                          "plans are flown with the direct navigator", ModelWarning, stacklevel=3)
+        return "direct", {}
+    overrides = found[0][1]
+    if any(o != overrides for _, o in found[1:]):
+        warnings.warn("the flights' logged navigation parameters differ: plans are flown with the first flight's",
+                      ModelWarning, stacklevel=3)
+    return "leash", dict(overrides)
 
 
 def _plain(o):

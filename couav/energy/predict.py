@@ -99,6 +99,7 @@ def predict_plan(routes: Sequence[UAVRoute], models=None, reserve: float = RESER
     problems = []
     vehicles: list[VehicleType] = []
     sigmas: list[float] = []
+    leashed: set[int] = set()   # routes flown with ArduCopter's sliding target
     for i, r in enumerate(routes):
         if by_type:
             m = by_type.get(r.vehicle_type)
@@ -106,9 +107,11 @@ def predict_plan(routes: Sequence[UAVRoute], models=None, reserve: float = RESER
                 problems.append(Problem(f"uavs[{i}].vehicle_type", f"{r.uav_id}: the model knows vehicle type(s) "
                                         f"{sorted(by_type)}, not {r.vehicle_type!r}"))
                 continue
-            # the model's vehicle with its fitted effects, as it was fitted
-            v = m.effects.vehicle(m.vehicle)
+            # the model's vehicle with its fitted effects, navigated as the fitted flights' autopilot did
+            v = m.flown_vehicle()
             vehicles.append(v)
+            if m.navigation == "leash":
+                leashed.add(len(vehicles) - 1)
             sigmas.append(m.energy_rel_sigma)
         else:
             if r.vehicle_type not in list_vehicle_types() and not Path(r.vehicle_type).exists():
@@ -123,12 +126,12 @@ def predict_plan(routes: Sequence[UAVRoute], models=None, reserve: float = RESER
         notes.append(f"no fitted model: the vehicle types' nominal parameters, with a {PRIOR_REL_SIGMA:.0%} prior "
                      "uncertainty that no measured flight has checked")
         warnings.warn(notes[-1], ModelWarning, stacklevel=2)
-    verdicts = _fly(routes, vehicles, sigmas, reserve, confidence_sigma)
+    verdicts = _fly(routes, vehicles, sigmas, reserve, confidence_sigma, leashed)
     suggestions: list[str] = []
     if suggest and not all(v.feasible for v in verdicts):
-        for v, r, veh, s in zip(verdicts, routes, vehicles, sigmas):
+        for i, (v, r, veh, s) in enumerate(zip(verdicts, routes, vehicles, sigmas)):
             if not v.feasible:
-                v.suggestions = _suggest(v, r, veh, s, reserve, confidence_sigma)
+                v.suggestions = _suggest(v, r, veh, s, reserve, confidence_sigma, i in leashed)
                 suggestions += [f"{v.uav_id}: {x}" for x in v.suggestions]
     return Feasibility(all(v.feasible for v in verdicts), verdicts, 100 * reserve, confidence_sigma, suggestions, notes)
 
@@ -144,11 +147,18 @@ def _missions(routes: Sequence[UAVRoute]) -> list[Mission]:
     return out
 
 
-def _fly(routes, vehicles, sigmas, reserve, k) -> list[UAVVerdict]:
+def _navigator(leashed):
+    from couav.energy.model.leash import leash_navigator
+    from couav.energy.model.navigator import FleetNavigator
+
+    return leash_navigator(sorted(leashed)) if leashed else FleetNavigator
+
+
+def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset()) -> list[UAVVerdict]:
     starts = [r.start if r.start is not None else [0.0, 0.0, 0.0] for r in routes]
     longest = sum(_length(r) for r in routes) / max(0.5, min(r.speed_mps or 1.0 for r in routes))
     tr = fly(vehicles, _missions(routes), dt=0.2, payload_kg=[r.payload_kg for r in routes], start=starts,
-             max_time_s=max(1800.0, 4 * longest), record_every=5)
+             max_time_s=max(1800.0, 4 * longest), record_every=5, navigator=_navigator(leashed))
     out = []
     for i, (r, veh, s) in enumerate(zip(routes, vehicles, sigmas)):
         e = float(tr.energy_j[i])
@@ -162,7 +172,8 @@ def _fly(routes, vehicles, sigmas, reserve, k) -> list[UAVVerdict]:
         if soc_end <= 0.01:  # ran dry: how much charge the route needs, from a pack too big to run dry
             big = veh.with_overrides({"battery.capacity_mah": cap * 20})
             t2 = fly([big], [_missions([r])[0]], dt=0.2, payload_kg=r.payload_kg, start=[starts[i]],
-                     max_time_s=max(1800.0, 4 * longest), record_every=5)
+                     max_time_s=max(1800.0, 4 * longest), record_every=5,
+                     navigator=_navigator({0} if i in leashed else set()))
             used = (1.0 - float(t2.soc[-1, 0])) * 20
             e = float(t2.energy_j[0])
             low = 1.0 - used * (1.0 + k * s)
@@ -183,7 +194,8 @@ def _length(r: UAVRoute) -> float:
     return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
 
 
-def _suggest(v: UAVVerdict, r: UAVRoute, veh: VehicleType, s: float, reserve: float, k: float) -> list[str]:
+def _suggest(v: UAVVerdict, r: UAVRoute, veh: VehicleType, s: float, reserve: float, k: float,
+             leash: bool = False) -> list[str]:
     out = []
     need = v.charge_used_mah * (1 + k * s) / (1 - reserve)
     if need <= 4 * v.capacity_mah:
@@ -196,7 +208,7 @@ def _suggest(v: UAVVerdict, r: UAVRoute, veh: VehicleType, s: float, reserve: fl
     for f in (0.8, 0.6):
         slower = UAVRoute(r.uav_id, r.vehicle_type, r.waypoints, cruise * f, r.hold_s, r.payload_kg, r.start)
         try:
-            w = _fly([slower], [veh], [s], reserve, k)[0]
+            w = _fly([slower], [veh], [s], reserve, k, {0} if leash else set())[0]
         except ValidationError:
             break
         if w.feasible:
@@ -205,7 +217,7 @@ def _suggest(v: UAVVerdict, r: UAVRoute, veh: VehicleType, s: float, reserve: fl
     else:
         faster = UAVRoute(r.uav_id, r.vehicle_type, r.waypoints, min(cruise * 1.3, veh.limits.max_speed_h_mps),
                           r.hold_s, r.payload_kg, r.start)
-        w = _fly([faster], [veh], [s], reserve, k)[0]
+        w = _fly([faster], [veh], [s], reserve, k, {0} if leash else set())[0]
         if w.feasible:
             out.append(f"a higher speed: {faster.speed_mps:.1f} m/s (less time hovering) lands with "
                        f"{w.battery_left_low_pct:.0f} %")

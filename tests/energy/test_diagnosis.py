@@ -81,7 +81,9 @@ def test_records_from_files(tmp_path):
     recs, _ = generate("none", 8, flights=3)
     paths = [write_record(tmp_path / r.name, r) for r in recs]
     assert read_record(paths[0]).meta.commanded.speed_mps == recs[0].meta.commanded.speed_mps
+    import couav.energy
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        d = diagnose(paths)
+        d = couav.energy.diagnose(paths)  # the entry point, from files
     assert d.flights == [r.name for r in recs]

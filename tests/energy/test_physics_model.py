@@ -82,3 +82,30 @@ def test_flights_without_battery_data(flights):
 def test_unknown_vehicle_type(flights):
     with pytest.raises(ValidationError):
         PhysicsModel.fit(flights[0], "octo-12s-nonexistent")
+
+
+def test_model_of_arducopter_flights_flies_plans_as_arducopter(shared_dir, tmp_path):
+    """Fitted on the field logs (ArduCopter 3.3), a model remembers the sliding-target navigation and the
+    logged WPNAV parameters; a plan is then flown that way (longer than with the direct navigator)."""
+    import warnings
+
+    from couav.energy.logs import read_flight
+    from couav.energy.predict import UAVRoute, predict_plan
+
+    field = shared_dir / "data" / "couav-field"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        recs = [read_flight(field / f) for f in ("d2p5-single_CID1_SPD4.log", "d2p5-single_CID2_SPD4.log")]
+    m = PhysicsModel.fit(recs, "quad-3s", validate=False)
+    assert m.navigation == "leash" and m.nav_overrides["limits.accel_h_mps2"] == pytest.approx(1.0)
+    m2 = PhysicsModel.load(m.save(tmp_path / "m.json"))
+    assert m2.navigation == "leash" and m2.nav_overrides == m.nav_overrides
+    route = [[60.0, 0.0, 5.0], [60.0, 60.0, 5.0], [0.0, 60.0, 5.0], [0.0, 0.0, 5.0]]
+    direct = PhysicsModel(m.vehicle, m.effects, m.fitted, flights=m.flights)
+    leash = predict_plan([UAVRoute("a", "quad-3s", route, 5.0, stop_at_waypoints=True)], m2).uavs[0]
+    plain = predict_plan([UAVRoute("a", "quad-3s", route, 5.0, stop_at_waypoints=True)], direct).uavs[0]
+    assert leash.flight_time_s > plain.flight_time_s + 4.0  # about 1.6 s more a leg
+    assert leash.energy_j > plain.energy_j
+    bad = m.to_json() | {"navigation": "teleport"}
+    with pytest.raises(ValidationError, match="navigation 'teleport'"):
+        PhysicsModel.from_json(bad)

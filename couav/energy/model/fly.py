@@ -55,7 +55,7 @@ class FleetTrajectory:
 def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: float = 0.1,
         payload_kg=0.0, air_density=1.225, soc=1.0, start=None, wind: WindFn | np.ndarray | None = None,
         max_time_s: float = 3600.0, record_every: int = 1, estimate_error: np.ndarray | None = None,
-        navigator: type[FleetNavigator] = FleetNavigator) -> FleetTrajectory:
+        navigator: Callable[[FleetModel], FleetNavigator] = FleetNavigator) -> FleetTrajectory:
     """Fly ``missions[i]`` with vehicle ``types[i]`` from ``start[i]`` (default home, on the ground).
 
     ``wind`` (m/s, toward) is a steady (3,) or (n, 3) vector, a series (steps, n, 3) whose row k is the
@@ -63,8 +63,9 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
     ``estimate_error`` (m, estimate minus truth; default none) is what the vehicles' navigation gets
     wrong, as a steady (3,)/(n, 3) vector or a (steps, n, 3) series like the wind's: the controllers fly
     the estimate, so the true track is off by it (``sim.offline`` passes its GPS/baro estimate).
-    ``navigator`` sequences the missions: :class:`FleetNavigator` (the waypoint is the controller's
-    target) or a subclass such as ``couav.energy.model.leash.LeashNavigator`` (ArduCopter's sliding target).
+    ``navigator`` makes the mission sequencer from the fleet: :class:`FleetNavigator` (the waypoint is
+    the controller's target) or e.g. ``couav.energy.model.leash.LeashNavigator`` (ArduCopter's sliding
+    target; ``leash.leash_navigator(indices)`` for some vehicles only).
     Stops when every vehicle has landed (or finished a mission without landing) or at ``max_time_s``.
     """
     types = [load_vehicle_type(t) for t in types]

@@ -46,9 +46,16 @@ class LeashNavigator(FleetNavigator):
     Arrival and holds are the base navigator's: once the target has reached a stop, the vehicle
     must come inside the acceptance radius and slow down, then it holds."""
 
-    def __init__(self, fleet: FleetModel, disarm_on_land: bool = True) -> None:
+    def __init__(self, fleet: FleetModel, disarm_on_land: bool = True, vehicles=None) -> None:
+        """``vehicles``: indices (or a mask) of the vehicles flown this way, the others as the base
+        navigator flies them (a fleet of mixed autopilots); None: all."""
         super().__init__(fleet, disarm_on_land)
         n = fleet.n
+        if vehicles is None:
+            self._use = np.ones(n, bool)
+        else:
+            self._use = np.zeros(n, bool)
+            self._use[np.asarray(vehicles)] = True
         self._origin = np.zeros((n, 3))
         self._unit = np.zeros((n, 3))
         self._length = np.zeros(n)
@@ -59,6 +66,9 @@ class LeashNavigator(FleetNavigator):
         self._sliding = np.zeros(n, bool)  # a leg whose target has not reached its end
 
     def _goto_item(self, i: int, k: int) -> None:
+        if not self._use[i]:
+            super()._goto_item(i, k)
+            return
         plan = self._plans[i]
         f = self.fleet
         self.item[i] = k
@@ -159,4 +169,9 @@ class LeashNavigator(FleetNavigator):
         super()._step_one(i, dist, speed, dt)
 
 
-__all__ = ["LeashNavigator", "leash_length"]
+def leash_navigator(vehicles) -> "callable":
+    """A navigator factory for ``fly(..., navigator=)`` that flies only ``vehicles`` (indices) on a leash."""
+    return lambda fleet: LeashNavigator(fleet, vehicles=vehicles)
+
+
+__all__ = ["LeashNavigator", "leash_length", "leash_navigator"]
