@@ -212,3 +212,31 @@ def test_the_planner_hook_replans_the_unvisited_targets_from_the_current_positio
     assert list(idx) == [1, 2]  # only the targets not visited yet
     assert np.allclose(sub.starts, [[12.0, 0.0], [15.0, 2.0]])  # from where the UAVs are (in id order)
     assert plan is not None
+
+
+def test_a_slow_uav_on_its_line_is_a_divergence_when_asked_for():
+    leg = Leg(P(0, 0, 10), P(200, 0, 10), 5.0)
+
+    def fly(tr, speed, t_end, held_between=None, dt=0.5):
+        """Decisions for a UAV flying the leg at ``speed`` (vehicle time 0..t_end, one state per dt)."""
+        out, x = [], 0.0
+        for k in range(int(t_end / dt) + 1):
+            t = k * dt
+            held = held_between is not None and held_between[0] <= t < held_between[1]
+            s = UAVState("u", P(x, 0.2, 10), P(0 if held else speed, 0, 0), leg, held=held, vt=t)
+            out += [(t, d.action, d.slow) for d in tr.decide([s], now=t)]
+            x += 0.0 if held else speed * dt
+        return out
+
+    # off by default: a crawl along the line is not judged
+    assert fly(DivergenceTracker(), 1.0, 30.0) == []
+    # at a fifth of the leg's speed: judged once it had time to speed up (5/1 + 5 s), re-issued twice, then replan
+    got = fly(DivergenceTracker(slow_fraction=0.5, slow_window_s=5.0, settle_s=3.0), 1.0, 30.0)
+    actions = [a for _, a, _ in got]
+    assert actions[:3] == ["reissue", "reissue", "replan"] and set(actions[3:]) <= {"replan"}
+    assert got[0][0] >= 10.0 and all(slow for _, _, slow in got)
+    assert got[1][0] - got[0][0] >= 3.0  # settling between tries
+    # at the leg's speed: never
+    assert fly(DivergenceTracker(slow_fraction=0.5), 5.0, 30.0) == []
+    # held for a while (a collision yield), then flying at speed: the hold is no slowness
+    assert fly(DivergenceTracker(slow_fraction=0.5), 5.0, 30.0, held_between=(5.0, 15.0)) == []

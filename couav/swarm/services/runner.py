@@ -85,6 +85,8 @@ class DivergenceConfig:
     max_reissues: int = 2
     settle_s: float = 2.0
     progress: float = 0.5  # closing on the target faster than this fraction of the leg speed: on its way back
+    slow_fraction: float | None = None  # set (e.g. 0.5): a UAV on its line but slower than this is diverging too
+    slow_window_s: float = 5.0  # vehicle seconds over which its progress is judged
     replan: Callable[[Mapping[str, np.ndarray]], Any] | None = None  # e.g. divergence.PlanReplanner
 
 
@@ -117,7 +119,8 @@ class CooperationServices:
         self.events: list[ServiceEvent] = []
         self.quality: dict[tuple[str, str], con.LinkQuality] = {}
         self._tracker = DivergenceTracker(divergence.threshold, divergence.max_reissues, divergence.settle_s,
-                                          divergence.progress) if divergence else None
+                                          divergence.progress, divergence.slow_fraction,
+                                          divergence.slow_window_s) if divergence else None
         self._task_legs: dict[str, tuple[tuple, Leg]] = {}  # uav -> (its task's target, the leg toward it)
         self._tasks: list[asyncio.Task] = []
         self._pings: dict[str, list[bool]] = {}
@@ -169,7 +172,7 @@ class CooperationServices:
             if pos is None or st is None:
                 continue
             leg = fleet.legs.get(u) or self._task_leg(st, pos)
-            out.append(UAVState(u, pos, np.array([st.vx, st.vy, st.vz]), leg, bool(self.held.get(u))))
+            out.append(UAVState(u, pos, np.array([st.vx, st.vy, st.vz]), leg, bool(self.held.get(u)), st.vt))
         return out
 
     def _task_of(self, uav: str) -> str | None:
@@ -372,16 +375,18 @@ class CooperationServices:
         for d in self._tracker.decide(states, time.monotonic()):
             if d.action == "reissue":
                 task = self._task_of(d.uav_id)
-                self._event(d.uav_id, "divergence_reissue", f"{d.deviation:.1f} m off its planned leg: target re-issued"
-                            + (f" (task {task})" if task else ""), deviation=round(d.deviation, 2),
+                what = "slower than planned along its leg" if d.slow else f"{d.deviation:.1f} m off its planned leg"
+                self._event(d.uav_id, "divergence_reissue", f"{what}: target re-issued"
+                            + (f" (task {task})" if task else ""), deviation=round(d.deviation, 2), slow=d.slow,
                             **({"task": task} if task else {}))
                 if task:
                     await self._reissue_task(d.uav_id, task, "divergence")
                 else:
                     await self._reissue(d.uav_id, "divergence")
             else:
-                self._event(d.uav_id, "divergence_replan", f"{d.deviation:.1f} m off after re-issuing: asking the planner",
-                            deviation=round(d.deviation, 2))
+                what = "still slow" if d.slow else f"{d.deviation:.1f} m off"
+                self._event(d.uav_id, "divergence_replan", f"{what} after re-issuing: asking the planner",
+                            deviation=round(d.deviation, 2), slow=d.slow)
                 if self.divergence.replan is not None:
                     try:
                         self.divergence.replan({s.uav_id: s.pos for s in states})

@@ -35,6 +35,7 @@ class UAVState:
     vel: np.ndarray
     leg: Leg | None = None  # the move it is commanded to make, if any
     held: bool = False  # the services hold it now
+    vt: float | None = None  # vehicle time of this state, s (the autopilot's clock)
 
     def position_at(self, t: float, moving: bool = True) -> np.ndarray:
         """Where it will be after ``t`` s: along its leg (stopping at the target) if it has one,
