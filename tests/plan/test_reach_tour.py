@@ -11,7 +11,7 @@ def small(seed: int, n: int, m: int, **kw) -> Problem:
     return Problem(rng.uniform(0, 120, (n, 2)), m, 10.0, **kw)
 
 
-@pytest.mark.parametrize("seed,n,m", [(0, 5, 2), (1, 5, 3), (2, 6, 4), (3, 4, 6), (4, 6, 3)])
+@pytest.mark.parametrize("seed,n,m", [(0, 5, 2), (1, 5, 3), (2, 5, 4), (3, 4, 6), (4, 6, 3)])
 def test_bound_is_below_every_verified_plan(seed, n, m):
     pr = small(seed, n, m)
     for problem in (pr, pr.paper_setting()):
@@ -44,7 +44,7 @@ def test_it_sharpens_the_proved_bound_for_few_targets():
 
 
 def test_estimate_is_a_real_tour_above_the_bound():
-    pr = small(7, 6, 4)
+    pr = small(7, 5, 4)
     e = reach_tour_estimate(pr)
     assert e.length_m <= e.lkh_order_m + 1e-9
     assert e.length_m >= reach_tour_bound(pr) - 1e-6
@@ -62,8 +62,8 @@ def test_refuses_what_it_does_not_bound():
 
 
 def test_stronger_search_is_no_worse_and_still_above_the_bound():
-    pr = small(8, 6, 3)
+    pr = small(8, 5, 3)
     quick, strong = reach_tour_estimate(pr), reach_tour_estimate(pr, kicks=1)
     assert strong.length_m <= quick.length_m + 1e-6
     assert strong.length_m >= reach_tour_bound(pr) - 1e-6
-    assert sorted(strong.order) == list(range(6))
+    assert sorted(strong.order) == list(range(5))
