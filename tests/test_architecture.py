@@ -1,0 +1,102 @@
+"""The import rules of docs/architecture.md, checked on the source: a layer that reaches into
+one it may not use fails here, not in a review.
+
+Only imports at module level count as the module's dependencies; an import inside a function
+is flagged too, except for the one documented exception (``couav/cli/sim.py`` starts the
+simulator lazily so that ``couav sim`` exists).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# which couav parts each part may import (itself always allowed); "*" = anything of couav.
+# couav.errors, the one exception hierarchy, is a leaf that every part may raise from.
+ALLOWED: dict[str, set[str]] = {
+    "transport": {"errors"},
+    "errors": set(),
+    "geo": {"errors"},
+    "records": {"errors", "geo"},
+    "supervise": {"errors"},
+    "plan": {"geo", "errors"},
+    "energy": {"records", "geo", "errors"},
+    "agent": {"transport", "records", "geo", "errors"},
+    "swarm": {"transport", "plan", "energy", "records", "geo", "errors"},
+    "monitor": {"transport", "swarm", "plan", "energy", "records", "geo", "errors"},
+    "demo": {"*"},
+    "cli": {"*"},
+    "__init__": {"*"},
+}
+SIM_MAY_IMPORT = {"energy", "records", "geo", "errors"}
+# pure computation: no network, no autopilot, no web server
+NO_IO_PARTS = {"plan", "energy"}
+IO_LIBRARIES = {"zenoh", "mavsdk", "aiohttp", "socket", "asyncio"}  # pymavlink reads logs: allowed
+LAZY_SIM_IMPORT_OK = {"couav/cli/sim.py"}
+
+
+def _part(path: Path) -> str:
+    rel = path.relative_to(ROOT / "couav")
+    return rel.parts[0].removesuffix(".py")
+
+
+def _imports(path: Path) -> list[tuple[str, bool]]:
+    """(module imported, at module level?) for every import in the file."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    top = {id(n) for n in tree.body}
+    for n in tree.body:  # imports under `if TYPE_CHECKING:` / try at module level count as top
+        if isinstance(n, (ast.If, ast.Try)):
+            top |= {id(m) for m in ast.walk(n)}
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(a.name, id(node) in top) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            found.append((node.module, id(node) in top))
+        elif isinstance(node, ast.ImportFrom) and node.level > 0:
+            base = path.relative_to(ROOT).parent.parts[: len(path.relative_to(ROOT).parent.parts) - node.level + 1]
+            found.append((".".join(base + ((node.module,) if node.module else ())), id(node) in top))
+    return found
+
+
+COUAV_FILES = sorted(p for p in (ROOT / "couav").rglob("*.py"))
+SIM_FILES = sorted(p for p in (ROOT / "sim").rglob("*.py"))
+
+
+@pytest.mark.parametrize("path", COUAV_FILES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_each_couav_module_imports_only_what_its_layer_may(path: Path) -> None:
+    part = _part(path)
+    allowed = ALLOWED[part]
+    rel = str(path.relative_to(ROOT))
+    bad = []
+    for module, top_level in _imports(path):
+        root = module.split(".")[0]
+        if root == "sim":
+            if not (rel in LAZY_SIM_IMPORT_OK and not top_level):
+                bad.append(f"{module} (couav never imports sim/)")
+            continue
+        if root == "couav":
+            target = module.split(".")[1] if "." in module else "__init__"
+            if target != part and "*" not in allowed and target not in allowed:
+                bad.append(f"{module} ({part} may import only {sorted(allowed) or 'nothing of couav'})")
+        elif part in NO_IO_PARTS and root in IO_LIBRARIES:
+            bad.append(f"{module} ({part} is pure computation: no network, autopilot or event loop)")
+    assert not bad, f"{rel} imports " + "; ".join(bad)
+
+
+@pytest.mark.parametrize("path", SIM_FILES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_the_simulator_uses_only_couavs_flight_model_records_and_frames(path: Path) -> None:
+    bad = [m for m, _ in _imports(path)
+           if m.split(".")[0] == "couav" and (m.split(".")[1] if "." in m else "") not in SIM_MAY_IMPORT]
+    assert not bad, f"{path.relative_to(ROOT)} imports {bad}; sim/ may use only couav.{sorted(SIM_MAY_IMPORT)}"
+
+
+def test_the_rules_see_every_part_of_the_package() -> None:
+    parts = {_part(p) for p in COUAV_FILES}
+    assert parts <= set(ALLOWED), f"parts with no rule in docs/architecture.md: {sorted(parts - set(ALLOWED))}"
+    # the check can fail: a made-up import of the swarm from the agent is caught
+    assert "swarm" not in ALLOWED["agent"] and "transport" not in ALLOWED["plan"]
