@@ -230,8 +230,7 @@ def test_a_planned_move_inside_a_task_that_would_break_connectivity_is_held_unti
     assert any(k == "task_paused" and d["by"] == "connectivity" for k, d in agent)
     assert any(k == "task_resumed" for k, _ in agent) and not any(k == "task_failed" for k, _ in agent)
     # it did reach its target 60 m north, after the pause
-    final = track.samples[-1]
-    assert final["uav2"][1] - track.samples[0]["uav2"][1] > 50.0
+    assert max(s["uav2"][1] for s in track.samples if "uav2" in s) - track.samples[0]["uav2"][1] > 55.0
     limits = LinkLimits(comm)
     broken = [s for s in track.samples if len(s) == 3 and not is_connected(link_graph(s, limits))]
     assert not broken, f"{len(broken)} of {len(track.samples)} samples disconnected"
@@ -463,7 +462,6 @@ def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
             frame = fleet.frame
             st = fleet.status("uav3")
             home = np.array(frame.to_enu(st.home_lat, st.home_lon, st.home_alt))
-            target = home[:2] + np.array([0.0, 50.0])
             track = Track(fleet)
             async with CooperationServices(fleet, divergence=DivergenceConfig(threshold=3.0, settle_s=1.5)) as svc:
                 run_ = asyncio.ensure_future(fleet.run(task, timeout=150))
@@ -475,6 +473,8 @@ def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
                     return s is not None and s.step == 1 and p is not None and p[1] - home[1] > 15
 
                 await fleet.until(under_way, 60, "uav3 under way in step 1")
+                st = fleet.status("uav3")  # where its agent flies it (from its own home, in its own estimate)
+                target = np.array(frame.to_enu(st.target_lat, st.target_lon, st.target_alt))[:2]
                 p = fleet.position("uav3")
                 lat, lon, _ = frame.to_geodetic(float(p[0]) + 15.0, float(p[1]), 0.0)
                 _redirect_behind_the_agents_back(world, 3, float(lat), float(lon))
@@ -490,9 +490,10 @@ def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
     agent = [(e["kind"], e["data"]) for e in events_of(world.agents["uav3"])]
     assert any(k == "task_paused" and d["by"] == "divergence" for k, d in agent)
     assert not any(k == "task_failed" for k, _ in agent)
-    # it went out of its way (off its leg by more than the threshold), and then reached its target (landed there)
+    # it went out of its way (off its leg by more than the threshold), and then reached its target
+    # (the agent calls a goto done within 1 m of it; where it lands drifts further, with the GPS bias)
     assert reissues[0].data["deviation"] > 3.0
-    assert np.linalg.norm(track.samples[-1]["uav3"][:2] - target) < 3.0
+    assert min(np.linalg.norm(s["uav3"][:2] - target) for s in track.samples if "uav3" in s) < 2.0
 
 
 def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world):
