@@ -226,7 +226,6 @@ class CooperationServices:
         first = not self.held.get(uav)
         self.held.setdefault(uav, set()).add(why)
         if first:
-            task = self._task_of(uav)
             self._event(uav, f"{why}_hold", message + (f" (task {task} paused)" if task else ""),
                         **({"task": task} if task else {}), **data)
             try:
@@ -239,6 +238,7 @@ class CooperationServices:
                     await self.fleet.command_one(uav, "hold", priority="high", _service=True)
             except CouavError as e:
                 self.paused.pop(uav, None)
+                self._paused_since.pop(uav, None)
                 self._event(uav, "service_failed", f"hold for {why} failed: {e}", severity="critical")
 
     async def _release(self, uav: str, why: str, message: str, **data: Any) -> None:
