@@ -1,8 +1,7 @@
 """Step synchronisation: decentralised barrier vs the paper's central monitor.
 
 For N = 4, 10, 20 agents, each a separate process with its own Zenoh session (a full
-mesh on loopback, multicast off, free ports), both barriers run in the same processes,
-in the same processes:
+mesh on loopback, multicast off, free ports), the three barriers run in the same processes:
 
 - decentralised (couav): :class:`couav.agent.step_sync.StepBarrier`; every agent
   publishes its arrival and releases itself when it has seen the last one (one hop);
@@ -30,12 +29,20 @@ when the first and the last other agent heard the release on Zenoh's thread, the
 there to the agent's loop and, for the central way, when the monitor heard the last arrival
 and how long its release put took.
 
-    .venv/bin/python bench/sync.py [--rounds 40] [--sizes 4,10,20]
+With ``--link-delay-ms 0,2,5,10`` the same is then run, for each delay L, in a routed topology
+where a hop costs what a radio hop costs: one ``couav router`` process, every agent and the
+monitor its Zenoh client through its own port of one relay process (``bench/_delay_relay.py``)
+that holds every chunk L ms each way, in order. A decentralised release then crosses two
+delayed legs (agent -> router -> agents), a central one four (agent -> router -> monitor ->
+router -> agents); the three barriers share the topology, the processes and the relay.
+
+    .venv/bin/python bench/sync.py [--rounds 40] [--sizes 4,10,20] [--link-delay-ms 0,2,5,10]
 
 Last line: one JSON object (``sync_ms_median_n20``, ``central_ms_median_n20`` and
 ``sync_to_central_ratio_n20`` against the paper's way, ``central_broadcast_ms_median_n20`` and
 ``sync_to_central_broadcast_ratio_n20`` against the broadcast, the same for every N, the
-breakdown, and the load average).
+breakdown, and the load average; per delay the same keys ending in ``_delay<L>ms``, e.g.
+``sync_to_central_ratio_n20_delay5ms``, and how late the relay wrote its chunks).
 """
 
 from __future__ import annotations
@@ -56,7 +63,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from couav.agent.step_sync import StepBarrier  # noqa: E402
 from couav.transport import keys  # noqa: E402
 from couav.transport.bus import Bus  # noqa: E402
-from couav.transport.config import BusConfig, free_port  # noqa: E402
+from couav.transport.config import BusConfig, free_port, loopback  # noqa: E402
 from couav.transport.messages import SyncArrival  # noqa: E402
 from couav.transport.testing import Child, config_json  # noqa: E402
 
@@ -206,43 +213,107 @@ def summarise(rows: list[tuple], monitor_timing: dict[str, dict[int, tuple[float
     return out
 
 
-def run_size(n: int, rounds: int, warmup: int, spread_ms: float) -> dict[str, list[Round]]:
-    port = free_port()
-    hub = Bus(BusConfig.for_test(port))
-    conf = config_json(BusConfig.for_test(None, [port]))
+RELAY = str(Path(__file__).resolve().parent / "_delay_relay.py")
+
+
+def run_size(n: int, rounds: int, warmup: int, spread_ms: float,
+             link_delay_ms: float | None = None) -> tuple[dict[str, list[Round]], dict | None]:
+    """One N: the three barriers interleaved; ``(rounds by barrier, the relay's statistics)``.
+
+    ``link_delay_ms=None``: the peer mesh on loopback (every process a peer, gossip completes the
+    mesh). Otherwise the routed topology: one ``couav router``, every agent and the monitor a Zenoh
+    client of it through its own port of one :mod:`_delay_relay` process that holds every chunk
+    ``link_delay_ms`` each way. A decentralised release then crosses two delayed legs (agent ->
+    router -> agents), a central one four (agent -> router -> monitor -> router -> agents).
+    """
     members = [f"b{i:02d}" for i in range(n)]
     children: list[Child] = []
+    hub: Bus | None = None
+    relay: Child | None = None
     try:
-        mon = Child.python(__file__, "--role", "monitor", "--members", ",".join(members), "--config", conf)
+        if link_delay_ms is None:
+            port = free_port()
+            hub = Bus(BusConfig.for_test(port))
+            confs = [config_json(BusConfig.for_test(None, [port]))] * (n + 1)
+        else:
+            router_port = free_port()
+            router = Child([sys.executable, "-m", "couav.cli.main", "router", "--no-rendezvous",
+                            "--listen", loopback(router_port)])
+            children.append(router)
+            router.expect("couav router", 60)
+            relay = Child.python(RELAY, "--target-port", str(router_port), "--count", str(n + 1),
+                                 "--delay-ms", str(link_delay_ms))
+            children.append(relay)
+            ports = [int(p) for p in relay.expect("ports ", 30)[len("ports "):].split(",")]
+            hub = Bus(BusConfig.for_test(None, [router_port], mode="client"))  # counts the alive, undelayed
+            confs = [config_json(BusConfig.for_test(None, [p], mode="client")) for p in ports]
+        mon = Child.python(__file__, "--role", "monitor", "--members", ",".join(members), "--config", confs[0])
         children.append(mon)
-        for u in members:
-            children.append(Child.python(__file__, "--role", "agent", "--id", u, "--members", ",".join(members),
-                                         "--rounds", str(rounds), "--spread-ms", str(spread_ms), "--config", conf))
-        for c in children:
+        agents = []
+        for u, conf in zip(members, confs[1:]):
+            agents.append(Child.python(__file__, "--role", "agent", "--id", u, "--members", ",".join(members),
+                                       "--rounds", str(rounds), "--spread-ms", str(spread_ms), "--config", conf))
+        children += agents
+        for c in [mon, *agents]:
             c.expect("ready", 120)
         deadline = time.monotonic() + 60
         while len(hub.alive(keys.all_alive())) < n and time.monotonic() < deadline:
             time.sleep(0.1)
         time.sleep(1.0)  # let gossip finish the mesh
-        for c in children[1:]:
-            c.proc.stdin.write("go\n")
-            c.proc.stdin.flush()
+        for c in agents:
+            c.send("go")
         rows = []
-        for c in children[1:]:
+        for c in agents:
             rows += json.loads(c.expect("result ", 60 + rounds * 5)[len("result "):])
         mon.send("dump")
         timing = {m: {int(k): tuple(v) for k, v in per.items()}
                   for m, per in json.loads(mon.expect("monitor ", 30)[len("monitor "):]).items()}
+        relay_stats = None
+        if relay is not None:
+            relay.send("stats")
+            relay_stats = json.loads(relay.expect("relay ", 30)[len("relay "):])
     finally:
-        for c in children:
+        for c in reversed(children):  # the processes first, then the relay and the router
             c.stop()
-        hub.close()
-    return summarise(rows, timing, n, warmup, rounds)
+        if hub is not None:
+            hub.close()
+    return summarise(rows, timing, n, warmup, rounds), relay_stats
 
 
 def median_of(rs: list[Round], name: str) -> float | None:
     xs = [getattr(r, name) for r in rs if getattr(r, name) is not None]
     return round(statistics.median(xs), 3) if xs else None
+
+
+STAGES = ("first_heard", "last_heard", "loop_hop", "monitor_heard", "monitor_put")
+
+
+def print_header() -> None:
+    print(f"{'N':>3} {'barrier':<18} {'rounds':>6} {'median':>7} {'p90':>7} {'max':>7} | {'heard 1st':>9} "
+          f"{'heard last':>10} {'loop hop':>8} {'mon heard':>9} {'mon put':>7}   (ms after the last arrival's put)")
+
+
+def report(by_mode: dict[str, list[Round]], n: int, suffix: str, figures: dict[str, float | None]) -> None:
+    """Print one N's rows and add its figures (keys end in ``n<N><suffix>``)."""
+    for mode, label in ((DEC, "decentralised"), (CEN, "central (paper)"), (CENB, "central broadcast")):
+        rs = by_mode[mode]
+        xs = sorted(r.last_release for r in rs)
+        med = statistics.median(xs)
+        p90 = xs[min(len(xs) - 1, int(0.9 * len(xs)))]
+        key = {DEC: "sync", CEN: "central", CENB: "central_broadcast"}[mode]
+        parts = {s: median_of(rs, s) for s in STAGES}
+        cells = " ".join(f"{'-' if parts[s] is None else f'{parts[s]:.2f}':>{w}}"
+                         for s, w in zip(STAGES, (9, 10, 8, 9, 7)))
+        print(f"{n:>3} {label:<18} {len(xs):>6} {med:>7.2f} {p90:>7.2f} {xs[-1]:>7.2f} | {cells}")
+        figures[f"{key}_ms_median_n{n}{suffix}"] = round(med, 3)
+        figures[f"{key}_ms_p90_n{n}{suffix}"] = round(p90, 3)
+        for s in STAGES:
+            if parts[s] is not None:
+                figures[f"{key}_{s}_ms_n{n}{suffix}"] = parts[s]
+    sync = figures[f"sync_ms_median_n{n}{suffix}"]
+    figures[f"sync_to_central_ratio_n{n}{suffix}"] = round(sync / figures[f"central_ms_median_n{n}{suffix}"], 3)
+    figures[f"sync_to_central_broadcast_ratio_n{n}{suffix}"] = round(
+        sync / figures[f"central_broadcast_ms_median_n{n}{suffix}"], 3)
 
 
 def main() -> int:
@@ -256,6 +327,9 @@ def main() -> int:
     ap.add_argument("--sizes", default="4,10,20")
     ap.add_argument("--spread-ms", type=float, default=200.0,
                     help="each agent arrives a random 0..SPREAD ms after the previous release")
+    ap.add_argument("--link-delay-ms", default="",
+                    help="also run, for each of these one-way delays (e.g. 0,2,5,10), the routed topology with "
+                         "every process-router leg delayed by that much each way")
     args = ap.parse_args()
     if args.role == "agent":
         asyncio.run(agent(args.id, args.members.split(","), args.rounds, args.spread_ms / 1000.0, BusConfig(**json.loads(args.config))))
@@ -264,30 +338,29 @@ def main() -> int:
         asyncio.run(monitor(args.members.split(","), BusConfig(**json.loads(args.config))))
         return 0
 
+    try:
+        delays = [float(d) for d in args.link_delay_ms.split(",") if d.strip()] if args.link_delay_ms else []
+    except ValueError:
+        ap.error(f"--link-delay-ms {args.link_delay_ms!r} is not a comma-separated list of milliseconds")
+    if any(not 0 <= d <= 1000 for d in delays):
+        ap.error("--link-delay-ms: each delay must be in 0..1000 ms")
+    sizes = [int(s) for s in args.sizes.split(",")]
     figures: dict[str, float | None] = {"load_avg_1m_start": round(os.getloadavg()[0], 2)}
-    stages = ("first_heard", "last_heard", "loop_hop", "monitor_heard", "monitor_put")
-    print(f"{'N':>3} {'barrier':<18} {'rounds':>6} {'median':>7} {'p90':>7} {'max':>7} | {'heard 1st':>9} "
-          f"{'heard last':>10} {'loop hop':>8} {'mon heard':>9} {'mon put':>7}   (ms after the last arrival's put)")
-    for n in (int(s) for s in args.sizes.split(",")):
-        by_mode = run_size(n, args.rounds, args.warmup, args.spread_ms)
-        for mode, label in ((DEC, "decentralised"), (CEN, "central (paper)"), (CENB, "central broadcast")):
-            rs = by_mode[mode]
-            xs = sorted(r.last_release for r in rs)
-            med = statistics.median(xs)
-            p90 = xs[min(len(xs) - 1, int(0.9 * len(xs)))]
-            key = {DEC: "sync", CEN: "central", CENB: "central_broadcast"}[mode]
-            parts = {s: median_of(rs, s) for s in stages}
-            cells = " ".join(f"{'-' if parts[s] is None else f'{parts[s]:.2f}':>{w}}"
-                             for s, w in zip(stages, (9, 10, 8, 9, 7)))
-            print(f"{n:>3} {label:<18} {len(xs):>6} {med:>7.2f} {p90:>7.2f} {xs[-1]:>7.2f} | {cells}")
-            figures[f"{key}_ms_median_n{n}"] = round(med, 3)
-            figures[f"{key}_ms_p90_n{n}"] = round(p90, 3)
-            for s in stages:
-                if parts[s] is not None:
-                    figures[f"{key}_{s}_ms_n{n}"] = parts[s]
-        figures[f"sync_to_central_ratio_n{n}"] = round(figures[f"sync_ms_median_n{n}"] / figures[f"central_ms_median_n{n}"], 3)
-        figures[f"sync_to_central_broadcast_ratio_n{n}"] = round(
-            figures[f"sync_ms_median_n{n}"] / figures[f"central_broadcast_ms_median_n{n}"], 3)
+    for delay in [None, *delays]:
+        if delay is None:
+            print("peer mesh on loopback (every process a peer; a release is one hop, a central one two)")
+        else:
+            print(f"\nrouted, {delay:g} ms each way on every process-router leg (one couav router, every process "
+                  "its client through the delay relay; decentralised: 2 delayed legs, central: 4)")
+        print_header()
+        for n in sizes:
+            by_mode, relay_stats = run_size(n, args.rounds, args.warmup, args.spread_ms, delay)
+            report(by_mode, n, "" if delay is None else f"_delay{delay:g}ms", figures)
+            if relay_stats is not None:
+                print(f"    relay: {relay_stats['chunks']} chunks; written after their due time by "
+                      f"{relay_stats['late_ms_median']} ms (median), {relay_stats['late_ms_p99']} ms (p99)")
+                figures[f"relay_late_ms_median_n{n}_delay{delay:g}ms"] = relay_stats["late_ms_median"]
+                figures[f"relay_late_ms_p99_n{n}_delay{delay:g}ms"] = relay_stats["late_ms_p99"]
     figures["load_avg_1m_end"] = round(os.getloadavg()[0], 2)
     print("time from the last arrival to the last release; the three barriers interleaved round by round in the same "
           f"processes; load average {figures['load_avg_1m_start']} at the start, {figures['load_avg_1m_end']} at the end "
