@@ -36,18 +36,31 @@ class DelayRelay:
         self.chunks = 0
         self.bytes = 0
         self.connections = 0
+        self.open: set[asyncio.Task] = set()
+
+    async def close(self) -> None:
+        """At the end: stop every connection still open (each task ends normally, not cancelled)."""
+        for task in self.open:
+            task.cancel()
+        await asyncio.gather(*self.open, return_exceptions=True)
 
     async def serve_one(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         """One accepted connection: open its twin to the target and pump both ways."""
         self.connections += 1
+        task = asyncio.current_task()
+        assert task is not None
+        self.open.add(task)
+        up_writer = None
         try:
             up_reader, up_writer = await asyncio.open_connection("127.0.0.1", self.target_port)
-        except OSError:
-            writer.close()
-            return
-        await asyncio.gather(self.pipe(reader, up_writer), self.pipe(up_reader, writer), return_exceptions=True)
-        for w in (writer, up_writer):
-            w.close()
+            await asyncio.gather(self.pipe(reader, up_writer), self.pipe(up_reader, writer), return_exceptions=True)
+        except (OSError, asyncio.CancelledError):  # the target refused, or the relay is closing
+            pass
+        finally:
+            for w in (writer, up_writer):
+                if w is not None:
+                    w.close()
+            self.open.discard(task)
 
     async def pipe(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         loop = asyncio.get_running_loop()
@@ -104,6 +117,7 @@ async def main(target_port: int, count: int, delay_ms: float) -> None:
             print("relay " + json.dumps(relay.stats()), flush=True)
     for s in servers:
         s.close()
+    await relay.close()
 
 
 if __name__ == "__main__":
