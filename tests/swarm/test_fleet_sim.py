@@ -407,6 +407,16 @@ def test_a_uav_pushed_off_its_path_is_brought_back(world):
     assert [e.kind for e in events].count("divergence_reissue") >= 1
 
 
+def _fly_task(world, task, uavs: list[str], timeout: float = 300.0):
+    """Fly ``task`` on the settled ``uavs`` to its end; its report."""
+    async def go():
+        async with world.fleet() as fleet:
+            await _settled(fleet, uavs)
+            return await fleet.run(task, timeout=timeout)
+
+    return run(go())
+
+
 def _sim_udp_ports(pid: int) -> list[int]:
     """The UDP ports the simulator process has bound (one per vehicle), from /proc."""
     import os
@@ -547,13 +557,7 @@ def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world
 def test_the_legacy_multiple_drones_file_flies(world, shared_dir):
     doc = json.loads((shared_dir / "data" / "couav-tasks" / "multiple-drones.json").read_text())
     task = check_task(legacy_to_document(doc, cid_map={1: "uav1", 2: "uav2"}, name="multiple-drones"))
-
-    async def go():
-        async with world.fleet() as fleet:
-            await _settled(fleet, ["uav1", "uav2"])
-            return await fleet.run(task, timeout=300)
-
-    report = run(go())
+    report = _fly_task(world, task, ["uav1", "uav2"])
     assert report.completed, report.summary()
     assert report.uavs["uav1"].steps_done == report.uavs["uav1"].steps_total
 
@@ -563,13 +567,7 @@ def test_the_legacy_psa_file_converted_with_repairs_flies_to_the_end(world, shar
     doc = json.loads((shared_dir / "data" / "couav-tasks" / "PSA.json").read_text())
     task = check_task(legacy_to_document(doc, cid_map={1: "uav1", 2: "uav2"}, name="PSA", renumber_steps=True,
                                          finish="land"))
-
-    async def go():
-        async with world.fleet() as fleet:
-            await _settled(fleet, ["uav1", "uav2"])
-            return await fleet.run(task, timeout=300)
-
-    report = run(go())
+    report = _fly_task(world, task, ["uav1", "uav2"])
     assert report.completed, report.summary()
     assert all(p.steps_done == p.steps_total == 15 for p in report.uavs.values()), report.summary()
 
