@@ -1,8 +1,9 @@
 """Start ``couav sim`` in its own process on free UDP ports, and connect real MAVSDK to it.
 
 Tests import the pieces they need: ``start_sim`` (a context manager that always stops the
-process group it started) and ``connect`` (an async context manager around one MAVSDK
-instance and one vehicle).
+process group it started), ``connect`` (an async context manager around one MAVSDK
+instance and one vehicle), and the steps most tests share: ``take_off``, ``home_frame``,
+``local_position``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.geofence import GeofenceAsync
@@ -25,8 +27,9 @@ from mavsdk.asyncio.plugins.info import InfoAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
+from couav.geo import GeoPoint, LocalFrame
 from couav.supervise import free_udp_block
 
 REPO = Path(__file__).resolve().parents[2]
@@ -134,6 +137,32 @@ async def connect(url: str, timeout: float = 30.0):
 async def _health_ok(v: Vehicle) -> bool:
     h = await v.telemetry.health()
     return h.is_global_position_ok and h.is_home_position_ok and h.is_armable
+
+
+async def take_off(v: Vehicle, alt: float, timeout: float = 45.0, *, in_hold: bool = True) -> None:
+    """Arm and take off to ``alt`` m; returns once within 0.5 m of it and, with ``in_hold``, in
+    Hold (how PX4 reports a finished take-off)."""
+    await v.action.set_takeoff_altitude(alt)
+    await v.action.arm()
+    await v.action.takeoff()
+
+    async def at_alt():
+        p = await v.telemetry.position()
+        return abs(p.relative_altitude_m - alt) < 0.5 and (not in_hold or await v.telemetry.flight_mode() == FlightMode.HOLD)
+
+    await v.until(at_alt, timeout, what=f"hovering at {alt} m" + (" in Hold" if in_hold else ""))
+
+
+async def home_frame(v: Vehicle) -> LocalFrame:
+    """The local ENU frame at the vehicle's home."""
+    h = await v.telemetry.home()
+    return LocalFrame(GeoPoint(h.latitude_deg, h.longitude_deg, h.absolute_altitude_m))
+
+
+async def local_position(v: Vehicle, frame: LocalFrame) -> np.ndarray:
+    """The vehicle's reported position in ``frame`` (east, north, up; m)."""
+    p = await v.telemetry.position()
+    return np.array([float(c) for c in frame.to_enu(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)])
 
 
 def run(coro):

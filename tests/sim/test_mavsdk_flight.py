@@ -19,7 +19,7 @@ from mavsdk.asyncio.plugins.param import ParamError, ParamResult
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
 from couav.geo import GeoPoint, LocalFrame
-from .mavsdk_harness import connect, run, start_sim
+from .mavsdk_harness import connect, home_frame, local_position, run, start_sim, take_off
 
 pytestmark = pytest.mark.slow
 SPEEDUP = 10.0
@@ -29,28 +29,6 @@ SPEEDUP = 10.0
 def sim():
     with start_sim(uavs=8, speedup=SPEEDUP) as s:
         yield s
-
-
-async def _home_frame(v) -> LocalFrame:
-    h = await v.telemetry.home()
-    return LocalFrame(GeoPoint(h.latitude_deg, h.longitude_deg, h.absolute_altitude_m))
-
-
-async def _local(v, frame: LocalFrame) -> np.ndarray:
-    p = await v.telemetry.position()
-    return np.array([float(c) for c in frame.to_enu(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)])
-
-
-async def _takeoff(v, alt: float) -> None:
-    await v.action.set_takeoff_altitude(alt)
-    await v.action.arm()
-    await v.action.takeoff()
-
-    async def at_alt():
-        p = await v.telemetry.position()
-        return abs(p.relative_altitude_m - alt) < 0.5 and await v.telemetry.flight_mode() == FlightMode.HOLD
-
-    await v.until(at_alt, 45, what=f"hovering at {alt} m in Hold")
 
 
 async def _land_and_disarm(v) -> None:
@@ -121,7 +99,7 @@ def test_commands_the_vehicle_must_refuse(sim):
             assert e.value.result == ActionResult.UNSUPPORTED
             with pytest.raises(MissionError):
                 await v.mission.start_mission()  # no mission uploaded
-            await _takeoff(v, 3.0)
+            await take_off(v, 3.0)
             with pytest.raises(ActionError) as e:
                 await v.action.disarm()  # in the air
             assert e.value.result == ActionResult.COMMAND_DENIED
@@ -134,10 +112,10 @@ def test_commands_the_vehicle_must_refuse(sim):
 def test_takeoff_goto_hold_land(sim):
     async def body():
         async with connect(sim.url(3)) as v:
-            await _takeoff(v, 5.0)
+            await take_off(v, 5.0)
             assert await v.telemetry.in_air() is True
-            frame = await _home_frame(v)
-            start = await _local(v, frame)
+            frame = await home_frame(v)
+            start = await local_position(v, frame)
             goal = start + np.array([12.0, 8.0, 3.0])
             lat, lon, alt = frame.to_geodetic(*goal)
             await v.action.goto_location(float(lat), float(lon), float(alt), 0.0)
@@ -146,16 +124,16 @@ def test_takeoff_goto_hold_land(sim):
             async def arrived():
                 vel = await v.telemetry.velocity_ned()
                 slow = math.hypot(vel.north_m_s, vel.east_m_s, vel.down_m_s) < 0.3
-                return slow and np.linalg.norm(await _local(v, frame) - goal) < 1.0
+                return slow and np.linalg.norm(await local_position(v, frame) - goal) < 1.0
 
             await v.until(arrived, 60, what="arrival at the go-to point")
             await v.action.hold()
-            p1 = await _local(v, frame)
+            p1 = await local_position(v, frame)
             time.sleep(0.5)  # 5 s of vehicle time
-            p2 = await _local(v, frame)
+            p2 = await local_position(v, frame)
             assert np.linalg.norm(p2 - p1) < 1.0  # holds its position (within GPS noise)
             await _land_and_disarm(v)
-            assert np.linalg.norm((await _local(v, frame))[:2] - goal[:2]) < 3.0  # landed where it was
+            assert np.linalg.norm((await local_position(v, frame))[:2] - goal[:2]) < 3.0  # landed where it was
             assert await v.telemetry.flight_mode() == FlightMode.LAND
 
     run(body())
@@ -164,7 +142,7 @@ def test_takeoff_goto_hold_land(sim):
 def test_mission_upload_download_run_then_return(sim):
     async def body():
         async with connect(sim.url(4)) as v:
-            frame = await _home_frame(v)
+            frame = await home_frame(v)
             await v.param.set_param_float("RTL_RETURN_ALT", 12.0)
             await v.param.set_param_float("RTL_DESCEND_ALT", 6.0)
             legs = [(15.0, 0.0, 8.0, 6.0), (15.0, 15.0, 10.0, None), (0.0, 15.0, 8.0, 4.0), (5.0, 5.0, 8.0, None)]
@@ -181,7 +159,7 @@ def test_mission_upload_download_run_then_return(sim):
             assert math.isclose(got[0].speed_m_s, 6.0) and math.isclose(got[2].speed_m_s, 4.0)
 
             await v.action.arm()
-            plan_frame, frame = frame, await _home_frame(v)  # waypoints were placed from the old home; RTL goes to the new one
+            plan_frame, frame = frame, await home_frame(v)  # waypoints were placed from the old home; RTL goes to the new one
             await v.mission.start_mission()
             seen = []
 
@@ -194,7 +172,7 @@ def test_mission_upload_download_run_then_return(sim):
             await v.until(finished, 90, what="mission finished")
             assert seen == sorted(seen) and seen[-1] == len(items), seen  # progress never goes back
             assert await v.telemetry.flight_mode() == FlightMode.MISSION
-            last = await _local(v, plan_frame)
+            last = await local_position(v, plan_frame)
             assert np.linalg.norm(last[:2] - np.array([5.0, 5.0])) < 1.2  # at the last waypoint
 
             await v.action.return_to_launch()
@@ -209,7 +187,7 @@ def test_mission_upload_download_run_then_return(sim):
             await v.until(home_and_disarmed, 90, what="RTL landing and disarm")
             assert peak > 11.0  # climbed to RTL_RETURN_ALT
             # Landed at home (20 m from the last waypoint); the estimate's GPS bias keeps wandering on the ground.
-            assert np.linalg.norm((await _local(v, frame))[:2]) < 4.0
+            assert np.linalg.norm((await local_position(v, frame))[:2]) < 4.0
 
     run(body())
 
@@ -288,7 +266,7 @@ async def _not_armable(v) -> bool:
 def test_geofence_upload_and_breach_holds(sim):
     async def body():
         async with connect(sim.url(7)) as v:
-            frame = await _home_frame(v)
+            frame = await home_frame(v)
             await v.param.set_param_int("GF_ACTION", 2)  # hold on breach
             corners = [(-20.0, -20.0), (20.0, -20.0), (20.0, 20.0), (-20.0, 20.0)]
             pts = []
@@ -296,17 +274,17 @@ def test_geofence_upload_and_breach_holds(sim):
                 lat, lon, _ = frame.to_geodetic(e, n, 0.0)
                 pts.append(Point(float(lat), float(lon)))
             await v.geofence.upload_geofence(GeofenceData([Polygon(pts, FenceType.INCLUSION)], []))
-            await _takeoff(v, 4.0)
+            await take_off(v, 4.0)
             lat, lon, alt = frame.to_geodetic(60.0, 0.0, 4.0)
             await v.action.goto_location(float(lat), float(lon), float(alt), 0.0)
 
             async def stopped_at_fence():
-                p = await _local(v, frame)
+                p = await local_position(v, frame)
                 vel = await v.telemetry.velocity_ned()
                 return p[0] > 19.0 and math.hypot(vel.north_m_s, vel.east_m_s) < 0.3
 
             await v.until(stopped_at_fence, 60, what="hold after the geofence breach")
-            assert (await _local(v, frame))[0] < 30.0  # braked near the fence, far short of 60 m
+            assert (await local_position(v, frame))[0] < 30.0  # braked near the fence, far short of 60 m
             await v.geofence.clear_geofence()
             await _land_and_disarm(v)
 
@@ -326,7 +304,7 @@ def test_link_drop_is_seen_by_mavsdk_and_recovers(sim):
 
             task = asyncio.create_task(watch())
             try:
-                await _takeoff(v, 3.0)
+                await take_off(v, 3.0)
                 await v.param.set_param_float("SIM_LINK_OFF_S", 50.0)  # 5 s of wall time at 10x
 
                 async def lost():
@@ -351,7 +329,7 @@ def test_link_drop_is_seen_by_mavsdk_and_recovers(sim):
 def test_mission_pause_resume_set_current_and_land_item(sim):
     async def body():
         async with connect(sim.url(2)) as v:  # vehicle 2 ended landed and disarmed
-            frame = await _home_frame(v)
+            frame = await home_frame(v)
             pts = [(10.0, 0.0), (10.0, 10.0), (0.0, 10.0), (0.0, 0.0)]
             items = []
             for k, (e, n) in enumerate(pts):
@@ -384,7 +362,7 @@ def test_mission_pause_resume_set_current_and_land_item(sim):
                 await v.until(landed_finished, 90, what="mission ending with its landing")
             except AssertionError:
                 raise AssertionError(f"mission did not end with its landing: {state}") from None
-            assert np.linalg.norm((await _local(v, frame))[:2]) < 4.0  # the landing item is at home
+            assert np.linalg.norm((await local_position(v, frame))[:2]) < 4.0  # the landing item is at home
 
     run(body())
 
@@ -394,10 +372,9 @@ def test_offboard_position_and_velocity_setpoints(sim):
 
     async def body():
         async with connect(sim.url(3)) as v:  # vehicle 3 ended landed and disarmed
-            await _takeoff(v, 4.0)
+            await take_off(v, 4.0)
             with pytest.raises(OffboardError):
                 await v.offboard.start()  # no setpoint yet: PX4 refuses
-            frame = await _home_frame(v)
             ned = await v.telemetry.position_velocity_ned()
             n0, e0 = ned.position.north_m, ned.position.east_m
             await v.offboard.set_position_ned(PositionNedYaw(n0 + 8.0, e0 - 6.0, -6.0, 0.0))

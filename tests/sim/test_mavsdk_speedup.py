@@ -7,10 +7,9 @@ import time
 
 import numpy as np
 import pytest
-from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from couav.records import read_record
-from .mavsdk_harness import connect, run, start_sim
+from .mavsdk_harness import connect, run, start_sim, take_off
 
 pytestmark = pytest.mark.slow
 
@@ -27,15 +26,7 @@ def test_mavsdk_stays_connected_and_flies(speedup):
     with start_sim(uavs=1, speedup=speedup) as sim:
         async def body():
             async with connect(sim.url(1)) as v:
-                await v.action.set_takeoff_altitude(2.0)
-                await v.action.arm()
-                await v.action.takeoff()
-
-                async def up():
-                    p = await v.telemetry.position()
-                    return p.relative_altitude_m > 1.5 and await v.telemetry.flight_mode() == FlightMode.HOLD
-
-                await v.until(up, 15 if speedup == 1 else 5, what="takeoff")
+                await take_off(v, 2.0, 15 if speedup == 1 else 5)
                 # MAVSDK's heartbeat timeout is 3 s of wall time: outlive it by far.
                 await _stays_connected(v, 4.5)
                 t0 = (await v.telemetry.position()).relative_altitude_m
@@ -48,14 +39,7 @@ def test_sigterm_stops_cleanly_and_closes_records(tmp_path):
     with start_sim(uavs=2, speedup=10.0, extra=["--record", str(tmp_path)]) as sim:
         async def body():
             async with connect(sim.url(1)) as v:
-                await v.action.set_takeoff_altitude(4.0)
-                await v.action.arm()
-                await v.action.takeoff()
-
-                async def up():
-                    return (await v.telemetry.position()).relative_altitude_m > 3.5
-
-                await v.until(up, 10, what="takeoff")
+                await take_off(v, 4.0, 10, in_hold=False)
 
         run(body())
         assert sim.stop() == 0

@@ -527,38 +527,26 @@ def test_mavsdk_sees_the_vehicle_on_its_target_while_the_truth_carries_the_bias(
     from couav.geo import GeoPoint, LocalFrame
     from couav.records import read_record
 
-    from .mavsdk_harness import connect, run, start_sim
+    from .mavsdk_harness import connect, home_frame, local_position, run, start_sim, take_off
 
     reported = []
     with start_sim(uavs=1, speedup=10.0, extra=["--record", str(tmp_path)]) as s:
         async def body():
             async with connect(s.url(1)) as v:
-                await v.action.set_takeoff_altitude(5.0)
-                await v.action.arm()
-                await v.action.takeoff()
-
-                async def up():
-                    return (await v.telemetry.position()).relative_altitude_m > 4.5
-
-                await v.until(up, 45, what="take-off")
-                h = await v.telemetry.home()
-                frame = LocalFrame(GeoPoint(h.latitude_deg, h.longitude_deg, h.absolute_altitude_m))
+                await take_off(v, 5.0, in_hold=False)
+                frame = await home_frame(v)
                 goal = np.array([12.0, 8.0, 6.0])
                 lat, lon, alt = frame.to_geodetic(*goal)
                 await v.action.goto_location(float(lat), float(lon), float(alt), 0.0)
 
-                async def local():
-                    p = await v.telemetry.position()
-                    return np.array(frame.to_enu(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m), float)
-
                 async def near():
-                    return np.linalg.norm((await local())[:2] - goal[:2]) < 1.0
+                    return np.linalg.norm((await local_position(v, frame))[:2] - goal[:2]) < 1.0
 
                 await v.until(near, 60, what="arrival within 1 m (reported)")
                 time.sleep(0.5)  # 5 s of vehicle time to settle
                 t_end = time.monotonic() + 0.8
                 while time.monotonic() < t_end:
-                    reported.append(await local())
+                    reported.append(await local_position(v, frame))
                     await asyncio.sleep(0.05)
                 return float(lat), float(lon), float(alt)
 
