@@ -252,14 +252,16 @@ class CooperationServices:
             if uav in self.paused:
                 task, by = self.paused.pop(uav)
                 self._paused_since.pop(uav, None)
-                try:
-                    await self.fleet.command_one(uav, "resume", {"task": task, "by": by}, priority="high",
-                                                 _service=True)
-                except CouavError as e:
-                    self._event(uav, "service_failed", f"resuming task {task} ({why} clear) failed: {e}",
-                                severity="critical")
+                await self._resume_task(uav, task, by, f"{why} clear")
             else:
                 await self._reissue(uav, f"{why} clear")
+
+    async def _resume_task(self, uav: str, task: str, by: str, context: str) -> None:
+        """Lift ``by``'s pause of ``task`` on ``uav``; a failure is a critical event naming ``context``."""
+        try:
+            await self.fleet.command_one(uav, "resume", {"task": task, "by": by}, priority="high", _service=True)
+        except CouavError as e:
+            self._event(uav, "service_failed", f"resuming task {task} ({context}) failed: {e}", severity="critical")
 
     async def _reissue_task(self, uav: str, task: str, why: str) -> None:
         """Re-issue a task's current target: a pause and a resume by ``why``; the agent issues the
@@ -427,10 +429,7 @@ class CooperationServices:
                         + ("; it goes on without the service's protection for the rest of the step"
                            if cause != "at_barrier" else ""),
                         severity=severity, task=task, step=step, cause=cause, by=reasons)
-            try:
-                await self.fleet.command_one(uav, "resume", {"task": task, "by": by}, priority="high", _service=True)
-            except CouavError as e:
-                self._event(uav, "service_failed", f"resuming task {task} ({cause}) failed: {e}", severity="critical")
+            await self._resume_task(uav, task, by, cause)
 
     async def step(self) -> None:
         """One round of every configured service (the loop calls it; tests may too)."""
