@@ -129,5 +129,9 @@ def may_resume(held: UAVState, others: Sequence[UAVState], min_sep: float, horiz
     acceleration); a held neighbour stays where it is. Without that distinction two yielders held
     closer than ``min_sep + margin`` to each other (a crossing that starts close) would wait for
     each other for ever."""
-    d_moving, d_rest = resume_separations(held, others, horizon)
-    return d_moving >= min_sep + margin and d_rest >= min_sep
+    return resume_clear(*resume_separations(held, others, horizon), min_sep, margin)
+
+
+def resume_clear(d_moving: float, d_at_rest: float, min_sep: float, margin: float = 0.0) -> bool:
+    """The rule of :func:`may_resume` on separations already computed by :func:`resume_separations`."""
+    return d_moving >= min_sep + margin and d_at_rest >= min_sep

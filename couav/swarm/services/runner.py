@@ -307,8 +307,9 @@ class CooperationServices:
         for s in sorted(states, key=lambda s: (rank.get(s.uav_id, len(rank)), s.uav_id)):
             if "collision" not in self.held.get(s.uav_id, set()):
                 continue
-            if col.may_resume(s, states, cfg.min_sep, cfg.horizon_s, cfg.resume_margin):
-                d = col.min_separation_if_resumed(s, states, cfg.horizon_s)
+            d_moving, d_rest = col.resume_separations(s, states, cfg.horizon_s)  # sampled: computed once
+            if col.resume_clear(d_moving, d_rest, cfg.min_sep, cfg.resume_margin):
+                d = min(d_moving, d_rest)
                 await self._release(s.uav_id, "collision", f"conflict gone (going on, it would keep {d:.1f} m): "
                                     "resuming its move", d_min=round(d, 2) if math.isfinite(d) else None,
                                     leg=s.leg is not None)
