@@ -105,16 +105,21 @@ def test_high_priority_hold_preempts_queue(fly):
     g1 = g.send("goto", lat=far.lat, lon=far.lon, alt=10)
     g2 = g.send("goby", north=0, east=30)
     g.ack(g1, "accepted")
-    g.status_where(lambda s: s.vy > 2.0, 20, "flying north")
+    held_from = g.status_where(lambda s: s.vy > 2.0, 20, "flying north").vt
     h = g.send("hold")
     assert g.final(h, 10).state == "done"
     a1, a2 = g.final(g1, 5), g.final(g2, 5)
     assert a1.state == "failed" and "pre-empted by hold" in a1.reason
     assert a2.state == "failed" and "pre-empted by hold" in a2.reason
-    time.sleep(1.0)
-    s = g.last()
-    assert s.mode == "HOLD" and math.hypot(s.vx, s.vy) < 0.5
-    _, n, _ = enu(s, home)
+    # at rest: every status over the last 2 s of vehicle time slower than 0.5 m/s. Counted in
+    # vehicle time, since a loaded machine runs the simulator below its speed-up.
+    def at_rest():
+        recent = [s for _, s in g.status if s.vt >= g.status[-1][1].vt - 2.0]
+        return (recent[-1].vt - recent[0].vt >= 1.8 and recent[-1].mode == "HOLD"
+                and all(math.hypot(s.vx, s.vy) < 0.5 for s in recent) and recent)
+    rest = g.wait(at_rest, 30, "the vehicle at rest in HOLD")
+    assert rest[0].vt - held_from < 15.0  # braked and settled, not crept to a stop
+    _, n, _ = enu(rest[-1], home)
     assert n < 140
 
 
