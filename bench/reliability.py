@@ -713,6 +713,7 @@ port, seconds, ids = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3].split(","
 bus = Bus(BusConfig.for_test(None, [port]))
 for i in ids:
     bus.wait_matching(keys.status(i), 20)
+    bus.wait_matching(keys.event(i), 20)
 print("READY", flush=True)
 period, n = 0.1, int(seconds * 10)
 t_start = time.monotonic()
@@ -721,6 +722,8 @@ for k in range(n):
         bus.put(keys.status(i), m.Status(id=i, t=time.time(), vt=float(k), lat=47.0, lon=8.0, alt=500.0, rel_alt=10.0,
                 vx=0.0, vy=0.0, vz=0.0, heading=90.0, armed=True, mode="HOLD", in_air=True, battery_pct=80.0,
                 queue_len=k))
+        if k % 10 == 0:  # and an event a second, numbered
+            bus.put(keys.event(i), m.Event(id=i, t=time.time(), severity="info", kind="soak", data={"seq": k // 10}))
     delay = t_start + (k + 1) * period - time.monotonic()
     if delay > 0:
         time.sleep(delay)
@@ -728,6 +731,16 @@ print("SENT", n, flush=True)
 time.sleep(1.0)
 bus.close()
 """
+
+
+def _missing(seqs: dict[str, list[int]], ids: list[str], expected: int) -> tuple[int, int]:
+    """(lost, duplicated) over every id: numbers missing after each id's first one, seen twice."""
+    lost = dup = 0
+    for i in ids:
+        got = seqs.get(i, [])
+        lost += expected - min(got) - len(set(got)) if got else expected
+        dup += len(got) - len(set(got))
+    return lost, dup
 
 
 def run_soak(workdir: Path, seconds: float, n_uavs: int = 20, per_process: int = 5) -> dict:
@@ -738,15 +751,16 @@ def run_soak(workdir: Path, seconds: float, n_uavs: int = 20, per_process: int =
                            stdin=subprocess.PIPE, text=True, start_new_session=True, cwd=str(ROOT))
     pubs: list[subprocess.Popen] = []
     seqs: dict[str, list[int]] = collections.defaultdict(list)
+    event_seqs: dict[str, list[int]] = collections.defaultdict(list)
     lines_lock = threading.Lock()
 
     def read() -> None:
         assert sub.stdout is not None
         for line in sub.stdout:
             parts = line.split()
-            if parts and parts[0] == "STATUS":
+            if parts and parts[0] in ("STATUS", "EVENT"):
                 with lines_lock:
-                    seqs[parts[1]].append(int(parts[2]))
+                    (seqs if parts[0] == "STATUS" else event_seqs)[parts[1]].append(int(parts[2]))
 
     reader = threading.Thread(target=read, daemon=True)
     try:
@@ -772,18 +786,12 @@ def run_soak(workdir: Path, seconds: float, n_uavs: int = 20, per_process: int =
         rss_end = rss_kib(sub.pid)
         elapsed = time.monotonic() - started
         expected = int(seconds * 10)
+        expected_events = (expected + 9) // 10
         with lines_lock:
-            lost = 0
-            dup = 0
-            for i in ids:
-                got = seqs.get(i, [])
-                if not got:
-                    lost += expected
-                    continue
-                first_seq = min(got)
-                lost += len(set(range(first_seq, expected)) - set(got))
-                dup += len(got) - len(set(got))
+            lost, dup = _missing(seqs, ids, expected)
+            events_lost, events_dup = _missing(event_seqs, ids, expected_events)
             received = sum(len(v) for v in seqs.values())
+            events_received = sum(len(v) for v in event_seqs.values())
         return {
             "soak_seconds": seconds,
             "soak_uavs": n_uavs,
@@ -792,6 +800,10 @@ def run_soak(workdir: Path, seconds: float, n_uavs: int = 20, per_process: int =
             "soak_messages_expected": expected * n_uavs,
             "soak_messages_lost": lost,
             "soak_duplicates": dup,
+            "soak_events_expected": expected_events * n_uavs,
+            "soak_events_received": events_received,
+            "soak_events_lost": events_lost,
+            "soak_event_duplicates": events_dup,
             "soak_rss_start_mib": round(rss_start / 1024, 1),
             "soak_rss_end_mib": round(rss_end / 1024, 1),
             "soak_memory_growth_pct": round(100.0 * (rss_end - rss_start) / max(1, rss_start), 2),

@@ -1,5 +1,5 @@
 """Faults with real processes (the bench's scenarios, shorter): the router killed, a silent
-partition that heals (policy continue and abort), a short soak. bench/reliability.py runs them at full length and prints the figures."""
+partition that heals (policy continue and abort), a one-minute soak. bench/reliability.py runs them at full length and prints the figures."""
 
 from __future__ import annotations
 
@@ -52,8 +52,10 @@ def test_partition_with_policy_abort_aborts_and_stays_aborted_when_it_heals(benc
     assert r["partition_heal_policy_kept"], r  # arriving again after the heal: aborted at once, not resumed
 
 
-def test_short_soak_loses_nothing(bench, tmp_path):
-    r = bench.run_soak(tmp_path, seconds=8.0, n_uavs=20, per_process=10)
-    assert r["soak_messages_expected"] == 20 * 80
-    assert r["soak_messages_lost"] == 0, r
-    assert r["soak_duplicates"] == 0, r
+def test_minute_soak_loses_nothing(bench, tmp_path):
+    r = bench.run_soak(tmp_path, seconds=60.0, n_uavs=20, per_process=10)
+    assert r["soak_messages_expected"] == 20 * 600 and r["soak_events_expected"] == 20 * 60
+    assert r["soak_messages_lost"] == 0 and r["soak_duplicates"] == 0, r
+    assert r["soak_events_lost"] == 0 and r["soak_event_duplicates"] == 0, r
+    assert r["soak_messages_received"] >= 20 * 590, r  # the first messages may go before links are up, no more
+    assert r["soak_memory_growth_pct"] < 5.0, r

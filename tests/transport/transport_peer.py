@@ -9,7 +9,8 @@ stdin closes (its test ends) or on SIGTERM. Roles:
 - ``alive``: hold the liveliness token of ``--id``.
 - ``responder``: hold the token and answer ``ping`` and ``syncmsg`` queries for ``--id``.
 - ``listen``: print every Status seen on ``couav/*/status`` as ``STATUS <id> <seq>``, every
-  rejected payload as ``REJECTED <key> <total> <path>``.
+  rejected payload as ``REJECTED <key> <total> <path>``, every Event as
+  ``EVENT <id> <data.seq>``.
 - ``mesh``: hold the token of ``--id``, publish its status at 5 Hz, print ``SEEN <id>`` per new id;
   on the stdin line ``report`` print ``HEARD <ids heard in the last second>``.
 """
@@ -85,6 +86,7 @@ def main() -> int:
         elif args.role == "listen":
             bus.subscribe(keys.all_status(), m.Status, lambda k, s: say(f"STATUS {s.id} {s.queue_len}"),
                           on_reject=lambda k, data, err: say(f"REJECTED {k} {bus.rejected_total} {err.path or '-'}"))
+            bus.subscribe(keys.all_events(), m.Event, lambda k, e: say(f"EVENT {e.id} {e.data.get('seq', -1)}"))
             say(f"READY {bus.zid}")
         elif args.role == "mesh":
             seen: set[str] = set()
