@@ -262,19 +262,24 @@ def paper_step1_on_field(shared: Path) -> dict:
             "mean_power_times_measured_T_mean_abs_pct": float(np.mean(np.abs(pt)))}
 
 
+def nearest_neighbour_tour(pts: np.ndarray) -> np.ndarray:
+    """The points from the first one, each next the nearest not yet visited (how the paper's tasks
+    are ordered, as far as its text says)."""
+    order, left = [0], list(range(1, len(pts)))
+    while left:
+        last = pts[order[-1]]
+        j = min(left, key=lambda i: np.hypot(*(pts[i] - last)))
+        order.append(j)
+        left.remove(j)
+    return pts[order]
+
+
 def distance_hypotheses(shared: Path, rng: np.random.Generator) -> dict:
     """Why the paper's simulator is ~9.5 % short: candidate mechanisms, each quantified."""
     k = 1.0 / np.cos(np.radians(LAT))
     ratios = []
     for _ in range(200):  # 30 random points in 120 m x 120 m, visited in nearest-neighbour order
-        pts = rng.uniform(0, 120, (30, 2))
-        order, left = [0], list(range(1, 30))
-        while left:
-            last = pts[order[-1]]
-            j = min(left, key=lambda i: np.hypot(*(pts[i] - last)))
-            order.append(j)
-            left.remove(j)
-        p = pts[order]
+        p = nearest_neighbour_tour(rng.uniform(0, 120, (30, 2)))
         true = np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))
         q = p.copy()
         q[:, 0] *= k  # east-west metres from degrees of longitude without cos(latitude)
@@ -298,14 +303,7 @@ def distance_hypotheses(shared: Path, rng: np.random.Generator) -> dict:
 def speed_bend(out: Path) -> dict:
     """couav's flight model flying one 30-point task at 2..6 m/s, with WPNAV_ACCEL 1 m/s^2 and with 20."""
     rng = np.random.default_rng(3)
-    pts = rng.uniform(0, 120, (30, 2))
-    order, left = [0], list(range(1, 30))
-    while left:
-        last = pts[order[-1]]
-        j = min(left, key=lambda i: np.hypot(*(pts[i] - last)))
-        order.append(j)
-        left.remove(j)
-    wps = [[float(x), float(y), 10.0] for x, y in pts[order]]
+    wps = [[float(x), float(y), 10.0] for x, y in nearest_neighbour_tour(rng.uniform(0, 120, (30, 2)))]
     base = load_vehicle_type("quad-3s")
     res = {}
     speeds = [2.0, 3.0, 4.0, 5.0, 6.0]
