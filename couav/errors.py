@@ -6,7 +6,9 @@ line and exits non-zero. Anything else reaching the top is a bug.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 
 class CouavError(Exception):
@@ -36,6 +38,82 @@ class ValidationError(CouavError, ValueError):
     @property
     def path(self) -> str:
         return self.problems[0].path if self.problems else ""
+
+
+# ---- numbers: one check, one wording ---------------------------------------------------------
+# Every hand-written input check asks the same question (a real number, not a bool, finite, in a
+# range, maybe whole); these answer it once so that every field's error reads the same way.
+
+
+def is_number(v: object) -> bool:
+    """True for an int or float that is not a bool and is finite (an int beyond float range is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an int too large for a float
+        return False
+
+
+def describe(v: object) -> str:
+    """A bad value for an error message, with its kind: ``string 'x'``, ``boolean True``, ``null``."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return f"boolean {v!r}"
+    if isinstance(v, str):
+        return f"string {v!r}"[:80]
+    return f"{type(v).__name__} {v!r}"[:80]
+
+
+def _fmt(x: float | int) -> str:
+    """A bound or value as a person writes it: 60 rather than 60.0, 0.5, 1e-05."""
+    if isinstance(x, float) and x.is_integer() and abs(x) < 1e15:
+        return str(int(x))
+    return repr(x) if isinstance(x, float) else str(x)
+
+
+def number_problem(v: object, *, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False,
+                   hi_open: bool = False, integer: bool = False) -> str | None:
+    """Why ``v`` is not a number in the range (``integer``: a whole one), or None if it is.
+
+    The messages: ``must be a number, got string 'x'``, ``must be a finite number, got nan``,
+    ``must be a whole number, got 2.5``, ``must be > 0 and <= 60, got 0``.
+    """
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return f"must be a number, got {describe(v)}"
+    if not is_number(v):
+        return f"must be a finite number, got {str(v)[:40]}"
+    if integer and isinstance(v, float) and not v.is_integer():
+        return f"must be a whole number, got {_fmt(v)}"
+    low = (v <= lo) if lo_open else (v < lo)
+    high = (v >= hi) if hi_open else (v > hi)
+    if low or high:
+        bounds = []
+        if lo > -math.inf:
+            bounds.append(f"{'>' if lo_open else '>='} {_fmt(lo)}")
+        if hi < math.inf:
+            bounds.append(f"{'<' if hi_open else '<='} {_fmt(hi)}")
+        return f"must be {' and '.join(bounds)}, got {_fmt(v)}"
+    return None
+
+
+def check_number(v: object, path: str, **range_: Any) -> float | int:
+    """``v`` as a float (``integer=True``: an int) if :func:`number_problem` finds nothing; else
+    :class:`ValidationError` at ``path``. Range keywords as for :func:`number_problem`."""
+    why = number_problem(v, **range_)
+    if why is not None:
+        raise ValidationError(why, path)
+    return int(v) if range_.get("integer") else float(v)  # type: ignore[arg-type]
+
+
+def number_or_problem(v: object, path: str, problems: list[Problem], **range_: Any) -> float | int | None:
+    """As :func:`check_number`, for parsers that collect every problem: appends it, returns None."""
+    why = number_problem(v, **range_)
+    if why is not None:
+        problems.append(Problem(path, why))
+        return None
+    return int(v) if range_.get("integer") else float(v)  # type: ignore[arg-type]
 
 
 class TransportError(CouavError):
