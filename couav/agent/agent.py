@@ -45,7 +45,7 @@ from couav.agent.params import AgentParams, apply_param_set
 from couav.agent.queue import NORMAL, OPERATOR, CommandQueue, Job, QueueRefused
 from couav.agent.recorder import FlightRecorder
 from couav.agent.tasking import load_task_runner
-from couav.errors import CouavError, DecodeError, ValidationError
+from couav.errors import CouavError, DecodeError, ValidationError, is_number
 from couav.geo import GeoPoint
 from couav.transport import keys
 from couav.transport.bus import Bus, BusConfig
@@ -101,7 +101,8 @@ class _Received:
 
 
 def _finite(v: float) -> float | None:
-    return v if isinstance(v, (int, float)) and math.isfinite(v) else None
+    """A telemetry reading, or None where the autopilot gave none (NaN)."""
+    return v if is_number(v) else None
 
 
 def _clean(data: Any) -> Any:

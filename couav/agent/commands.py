@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping, Union
 
 from couav.agent.params import AgentParams
-from couav.errors import Problem, ValidationError
+from couav.errors import Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint, LocalFrame
 from couav.transport.messages import COMMAND_KINDS, HIGH_PRIORITY_KINDS, Command
 
@@ -165,19 +165,8 @@ def is_high_priority(cmd: Command) -> bool:
 
 
 def _number(value: Any, path: str, problems: list[Problem]) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        problems.append(Problem(path, f"expected a number, got {type(value).__name__} {value!r}"[:200]))
-        return None
-    v = float(value)
-    if not math.isfinite(v):
-        problems.append(Problem(path, f"{value!r} is not a finite number"))
-        return None
-    name = path.rsplit(".", 1)[-1]
-    lo, hi = _RANGES.get(name, (-math.inf, math.inf))
-    if not lo <= v <= hi:
-        problems.append(Problem(path, f"{v:g} is outside [{lo:g}, {hi:g}]"))
-        return None
-    return v
+    lo, hi = _RANGES.get(path.rsplit(".", 1)[-1], (-math.inf, math.inf))
+    return number_or_problem(value, path, problems, lo=lo, hi=hi)
 
 
 def _numbers(args: Mapping, names: tuple[str, ...], base: str, problems: list[Problem]) -> dict:

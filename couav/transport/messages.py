@@ -30,7 +30,7 @@ from typing import Any, ClassVar, Literal, TypeVar
 
 import msgpack
 
-from couav.errors import DecodeError, Problem, ValidationError
+from couav.errors import DecodeError, Problem, ValidationError, number_problem
 from couav.transport.keys import ID_PATTERN, RESERVED
 
 MAX_PAYLOAD = 64 * 1024
@@ -81,10 +81,11 @@ def _join(base: str, name: str) -> str:
 
 def _check_scalar_meta(value: Any, meta: dict, path: str) -> None:
     lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is not None and value < lo:
-        raise _Fail(path, f"{value!r} is below the minimum {lo}")
-    if hi is not None and (value >= hi if meta.get("hi_open") else value > hi):
-        raise _Fail(path, f"{value!r} is above the maximum {hi}" + (" (exclusive)" if meta.get("hi_open") else ""))
+    if lo is not None or hi is not None:
+        why = number_problem(value, lo=-math.inf if lo is None else lo, hi=math.inf if hi is None else hi,
+                             hi_open=bool(meta.get("hi_open")))
+        if why is not None:
+            raise _Fail(path, why)
     if isinstance(value, str):
         max_len = meta.get("max_len")
         if max_len is not None and len(value) > max_len:
@@ -112,8 +113,8 @@ def _free_data(value: Any, path: str, depth: int = 0) -> Any:
             raise _Fail(path, "integer out of 64-bit range")
         return value
     if isinstance(value, float):
-        if not math.isfinite(value):
-            raise _Fail(path, f"{value!r} is not a finite number")
+        if (why := number_problem(value)) is not None:
+            raise _Fail(path, why)
         return value
     if isinstance(value, (list, tuple)):
         return [_free_data(v, f"{path}[{i}]", depth + 1) for i, v in enumerate(value)]
@@ -190,14 +191,9 @@ def _coerce(value: Any, tp: Any, meta: dict, path: str) -> Any:
             raise _Fail(path, f"expected a map ({tp.__name__}), got {type(value).__name__}")
         return _build(tp, value, path)
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise _Fail(path, f"expected a number, got {type(value).__name__}")
-        try:
-            value = float(value)
-        except OverflowError:  # an integer beyond float range (only from code or a file: msgpack ints are 64-bit)
-            raise _Fail(path, "is not a finite number (an integer beyond float range)") from None
-        if not math.isfinite(value):
-            raise _Fail(path, f"{value!r} is not a finite number")
+        if (why := number_problem(value)) is not None:  # an int beyond float range too (from code or a file)
+            raise _Fail(path, why)
+        value = float(value)
     elif tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise _Fail(path, f"expected an integer, got {type(value).__name__}")
@@ -497,11 +493,8 @@ class Command(Record):
         for name, value in self.args.items():
             rng = ARG_RANGES.get(name)
             path = f"args.{name}"
-            if rng is not None:
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    problems.append(Problem(path, f"expected a number, got {type(value).__name__}"))
-                elif not (rng[0] <= value <= rng[1]):
-                    problems.append(Problem(path, f"{value!r} is outside [{rng[0]}, {rng[1]}]"))
+            if rng is not None and (why := number_problem(value, lo=rng[0], hi=rng[1])) is not None:
+                problems.append(Problem(path, why))
         if "items" in self.args:
             items = self.args["items"]
             if not isinstance(items, list):

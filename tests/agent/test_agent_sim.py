@@ -73,8 +73,8 @@ def test_goto_queue_in_order_and_bad_input_rejected(fly):
     }
     g.send_raw({"cmd_id": "wrongtype", "kind": "goto", "args": {"lat": "north", "lon": 8.5}})
     g.send_raw({"cmd_id": "nan", "kind": "goto", "args": {"lat": math.nan, "lon": 8.5}})
-    bad["wrong type"] = ("wrongtype", "args.lat: expected a number, got str")
-    bad["nan"] = ("nan", "args.lat: nan is not a finite number")
+    bad["wrong type"] = ("wrongtype", "args.lat: must be a number, got string 'north'")
+    bad["nan"] = ("nan", "args.lat: must be a finite number, got nan")
     for what, (cid, words) in bad.items():
         a = g.final(cid, 5)
         assert a.state == "rejected" and words in a.reason, (what, a)

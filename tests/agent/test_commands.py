@@ -33,11 +33,11 @@ def test_unknown_kind():
 
 
 @pytest.mark.parametrize("args, path, words", [
-    ({"lat": "47.4", "lon": 8.5}, "args.lat", "expected a number, got str"),
-    ({"lat": True, "lon": 8.5}, "args.lat", "expected a number, got bool"),
-    ({"lat": math.nan, "lon": 8.5}, "args.lat", "not a finite number"),
-    ({"lat": 47.4, "lon": math.inf}, "args.lon", "not a finite number"),
-    ({"lat": 95.0, "lon": 8.5}, "args.lat", "outside"),
+    ({"lat": "47.4", "lon": 8.5}, "args.lat", "must be a number, got string '47.4'"),
+    ({"lat": True, "lon": 8.5}, "args.lat", "must be a number, got boolean True"),
+    ({"lat": math.nan, "lon": 8.5}, "args.lat", "must be a finite number, got nan"),
+    ({"lat": 47.4, "lon": math.inf}, "args.lon", "must be a finite number, got inf"),
+    ({"lat": 95.0, "lon": 8.5}, "args.lat", "must be >= -90 and <= 90, got 95"),
     ({"lon": 8.5}, "args.lat", "is required"),
     ({"lat": 47.4, "lon": 8.5, "latt": 1}, "args.latt", "is not an argument of goto"),
     ({"lat": 47.4, "lon": 8.5, "speed": 0}, "args.speed", "outside (0, 20]"),

@@ -168,7 +168,7 @@ def test_nested_path_of_a_task_action():
     body["actions"][3]["alt"] = "high"
     with pytest.raises(DecodeError) as e:
         m.decode(m.TaskAssignment, msgpack.packb(body))
-    assert e.value.path == "actions[3].alt" and "expected a number" in str(e.value)
+    assert e.value.path == "actions[3].alt" and "must be a number, got string 'high'" in str(e.value)
 
 
 def test_missing_field_wrong_kind_version_and_shape():
