@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
 
-from couav.errors import Problem, ValidationError
+from couav.errors import Problem, ValidationError, number_or_problem
 
 VEHICLES_DIR = Path(__file__).resolve().parent.parent / "vehicles"
 
@@ -167,18 +167,8 @@ _GROUPS = {"rotor": RotorParams, "battery": BatteryParams, "limits": LimitParams
 
 
 def _check_number(path: str, v: Any, problems: list[Problem]) -> float | int | None:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        problems.append(Problem(path, f"must be a number, got {v!r}"))
-        return None
-    if path in _INT_FIELDS and int(v) != v:
-        problems.append(Problem(path, f"must be a whole number, got {v!r}"))
-        return None
     lo, hi, lo_open = _RANGES[path]
-    if (v <= lo if lo_open else v < lo) or v > hi:
-        low = f"> {lo}" if lo_open else f">= {lo}"
-        problems.append(Problem(path, f"must be {low} and <= {hi}, got {v!r}"))
-        return None
-    return int(v) if path in _INT_FIELDS else float(v)
+    return number_or_problem(v, path, problems, lo=lo, hi=hi, lo_open=lo_open, integer=path in _INT_FIELDS)
 
 
 def _ocv_curve(path: str, v: Any, problems: list[Problem]) -> tuple | None:
