@@ -77,11 +77,12 @@ def number_problem(v: object, *, lo: float = -math.inf, hi: float = math.inf, lo
                    hi_open: bool = False, integer: bool = False) -> str | None:
     """Why ``v`` is not a number in the range (``integer``: a whole one), or None if it is.
 
-    The messages: ``must be a number, got string 'x'``, ``must be a finite number, got nan``,
-    ``must be a whole number, got 2.5``, ``must be > 0 and <= 60, got 0``.
+    The messages: ``must be a number, got string 'x'`` (``integer``: ``a whole number``),
+    ``must be a finite number, got nan``, ``must be a whole number, got 2.5``,
+    ``must be > 0 and <= 60, got 0``. A whole float (``4.0``) passes ``integer``.
     """
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        return f"must be a number, got {describe(v)}"
+        return f"must be a {'whole ' if integer else ''}number, got {describe(v)}"
     if not is_number(v):
         return f"must be a finite number, got {str(v)[:40]}"
     if integer and isinstance(v, float) and not v.is_integer():

@@ -34,6 +34,8 @@ def test_describe_names_the_kind_of_value():
     (-math.inf, {}, "must be a finite number, got -inf"),
     (10**400, {}, "must be a finite number, got " + "1" + "0" * 39),
     (2.5, {"integer": True}, "must be a whole number, got 2.5"),
+    ("3", {"integer": True}, "must be a whole number, got string '3'"),
+    (False, {"integer": True}, "must be a whole number, got boolean False"),
     (0, {"lo": 0, "lo_open": True, "hi": 60}, "must be > 0 and <= 60, got 0"),
     (60.5, {"lo": 0, "lo_open": True, "hi": 60.0}, "must be > 0 and <= 60, got 60.5"),
     (-1, {"lo": 0}, "must be >= 0, got -1"),

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping, Sequence
 
-from couav.errors import Problem, ValidationError
+from couav.errors import Problem, ValidationError, number_problem
 from couav.swarm.task import uav_id_problem
 
 ACTION_TYPES = {0: "takeoff", 1: "goto", 2: "goby", 3: "land"}
@@ -34,10 +34,6 @@ DATUMS = ("wgs84",)
 def is_legacy(doc: object) -> bool:
     """True for a bare list whose actions use the old keys."""
     return isinstance(doc, list) and any(isinstance(a, Mapping) and ("Action_type" in a or "CID" in a) for a in doc)
-
-
-def _num(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _cid_table(cids: list[int], cid_map: Mapping[int, str] | Sequence[str] | None, problems: list[Problem]) -> dict[int, str]:
@@ -109,8 +105,8 @@ def convert_legacy(doc: object, cid_map: Mapping[int, str] | Sequence[str] | Non
                 if k not in raw:
                     problems.append(Problem(f"{path}.{k}", f"missing (Action_type {t} needs {', '.join(REQUIRED_BY_TYPE[t])})"))
             for k in TYPE_KEYS[t]:
-                if k in raw and not _num(raw[k]):
-                    problems.append(Problem(f"{path}.{k}", f"must be a number, got {raw[k]!r}"))
+                if k in raw and (why := number_problem(raw[k])) is not None:
+                    problems.append(Problem(f"{path}.{k}", why))
             if t == 1 and goto_datum is None:
                 problems.append(Problem(f"{path}.Lat", "the original platform read go-to coordinates as GCJ-02, which couav does not convert; "
                                                        "if they are WGS-84, convert with goto_datum='wgs84' (--goto-datum wgs84)"))

@@ -23,7 +23,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from couav.errors import Problem, ValidationError
+from couav.errors import Problem, ValidationError, describe, is_number, number_or_problem
 from couav.transport.keys import ID_PATTERN, RESERVED
 
 KINDS = ("takeoff", "goto", "goby", "hold", "land", "rtl")
@@ -180,36 +180,10 @@ class Task:
 # ---- parsing: collect every problem ---------------------------------------------------------
 
 
-def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _number(v: object, path: str, lo: float, hi: float, lo_exclusive: bool, problems: list[Problem]) -> float | None:
-    if not _is_number(v):
-        problems.append(Problem(path, f"must be a number, got {_describe(v)}"))
-        return None
-    f = float(v)
-    if f < lo or f > hi or (lo_exclusive and f == lo):
-        low = f"> {lo:g}" if lo_exclusive else f">= {lo:g}"
-        problems.append(Problem(path, f"must be {low} and <= {hi:g}, got {f:g}"))
-        return None
-    return f
-
-
-def _describe(v: object) -> str:
-    if v is None:
-        return "null"
-    if isinstance(v, bool):
-        return f"boolean {v!r}"
-    if isinstance(v, str):
-        return f"string {v!r}"
-    return f"{type(v).__name__} {v!r}"[:80]
-
-
 def uav_id_problem(v: object) -> str | None:
     """Why ``v`` is not a UAV id (the transport key scheme's rules), or None."""
     if not isinstance(v, str):
-        return f"must be a UAV id string, got {_describe(v)}"
+        return f"must be a UAV id string, got {describe(v)}"
     if not ID_PATTERN.fullmatch(v):
         return f"{v!r} is not a valid UAV id (a lower-case letter, then up to 31 of a-z 0-9 _ -)"
     if v in RESERVED:
@@ -220,7 +194,7 @@ def uav_id_problem(v: object) -> str | None:
 def _parse_action(raw: object, i: int, problems: list[Problem]) -> Action | None:
     path = f"actions[{i}]"
     if not isinstance(raw, Mapping):
-        problems.append(Problem(path, f"must be an object with keys {', '.join(COMPULSORY)}, got {_describe(raw)}"))
+        problems.append(Problem(path, f"must be an object with keys {', '.join(COMPULSORY)}, got {describe(raw)}"))
         return None
     before = len(problems)
     for k in COMPULSORY:
@@ -231,17 +205,17 @@ def _parse_action(raw: object, i: int, problems: list[Problem]) -> Action | None
             problems.append(Problem(f"{path}.{k}", f"unknown key (known: {', '.join(COMPULSORY + OPTIONAL)})"))
     kind = raw.get("kind")
     if "kind" in raw and kind not in KINDS:
-        problems.append(Problem(f"{path}.kind", f"must be one of {', '.join(KINDS)}, got {_describe(kind)}"))
+        problems.append(Problem(f"{path}.kind", f"must be one of {', '.join(KINDS)}, got {describe(kind)}"))
         kind = None
     uav = raw.get("uav")
     if "uav" in raw and (why := uav_id_problem(uav)):
         problems.append(Problem(f"{path}.uav", why))
     step = raw.get("step")
-    if "step" in raw and (isinstance(step, bool) or not isinstance(step, int) or not 0 <= step <= MAX_STEP):
-        problems.append(Problem(f"{path}.step", f"must be an integer in [0, {MAX_STEP}], got {_describe(step)}"))
+    if "step" in raw:
+        step = number_or_problem(step, f"{path}.step", problems, lo=0, hi=MAX_STEP, integer=True)
     sync = raw.get("sync")
     if "sync" in raw and not isinstance(sync, bool):
-        problems.append(Problem(f"{path}.sync", f"must be true or false, got {_describe(sync)}"))
+        problems.append(Problem(f"{path}.sync", f"must be true or false, got {describe(sync)}"))
     values: dict[str, float] = {}
     for k in OPTIONAL:
         if k not in raw:
@@ -250,7 +224,7 @@ def _parse_action(raw: object, i: int, problems: list[Problem]) -> Action | None
             problems.append(Problem(f"{path}.{k}", f"not allowed for kind {kind} (allowed: {', '.join(sorted(ALLOWED[kind])) or 'none'})"))
             continue
         lo, hi, excl = NUMBER_RANGES[k]
-        v = _number(raw[k], f"{path}.{k}", lo, hi, excl, problems)
+        v = number_or_problem(raw[k], f"{path}.{k}", problems, lo=lo, hi=hi, lo_open=excl)
         if v is not None:
             values[k] = v
     if kind is not None:
@@ -280,17 +254,17 @@ def _check_kind_keys(raw: Mapping, kind: str, path: str, problems: list[Problem]
 
 def _parse_point(raw: object, path: str, problems: list[Problem]) -> tuple[float, float] | None:
     if not isinstance(raw, Mapping) or set(raw) != {"east", "north"}:
-        problems.append(Problem(path, f"must be an object {{east, north}} in metres, got {_describe(raw)}"))
+        problems.append(Problem(path, f"must be an object {{east, north}} in metres, got {describe(raw)}"))
         return None
-    e = _number(raw["east"], f"{path}.east", -1e6, 1e6, False, problems)
-    n = _number(raw["north"], f"{path}.north", -1e6, 1e6, False, problems)
+    e = number_or_problem(raw["east"], f"{path}.east", problems, lo=-1e6, hi=1e6)
+    n = number_or_problem(raw["north"], f"{path}.north", problems, lo=-1e6, hi=1e6)
     return None if e is None or n is None else (e, n)
 
 
 def _parse_geofence(raw: object, problems: list[Problem]) -> Geofence | None:
     path = "geofence"
     if not isinstance(raw, Mapping):
-        problems.append(Problem(path, f"must be an object, got {_describe(raw)}"))
+        problems.append(Problem(path, f"must be an object, got {describe(raw)}"))
         return None
     before = len(problems)
     known = {"polygon", "center", "radius", "max_alt", "min_alt"}
@@ -305,8 +279,8 @@ def _parse_geofence(raw: object, problems: list[Problem]) -> Geofence | None:
         else:
             out = []
             for j, p in enumerate(pts):
-                if not isinstance(p, list) or len(p) != 2 or not all(_is_number(c) for c in p):
-                    problems.append(Problem(f"{path}.polygon[{j}]", f"must be [east, north] in metres, got {_describe(p)}"))
+                if not isinstance(p, list) or len(p) != 2 or not all(is_number(c) for c in p):
+                    problems.append(Problem(f"{path}.polygon[{j}]", f"must be [east, north] in metres, got {describe(p)}"))
                 else:
                     out.append((float(p[0]), float(p[1])))
             if len(out) == len(pts):
@@ -323,11 +297,14 @@ def _parse_geofence(raw: object, problems: list[Problem]) -> Geofence | None:
         if "center" in raw:
             center = _parse_point(raw["center"], f"{path}.center", problems)
         if "radius" in raw:
-            radius = _number(raw["radius"], f"{path}.radius", 0.0, 1e6, True, problems)
+            radius = number_or_problem(raw["radius"], f"{path}.radius", problems, lo=0.0, hi=1e6, lo_open=True)
     if not {"polygon", "center", "radius", "max_alt"} & set(raw):
         problems.append(Problem(path, "must give polygon, center/radius or max_alt"))
-    max_alt = _number(raw["max_alt"], f"{path}.max_alt", 0.0, 10_000.0, True, problems) if "max_alt" in raw else None
-    min_alt = _number(raw["min_alt"], f"{path}.min_alt", 0.0, 10_000.0, False, problems) if "min_alt" in raw else None
+    max_alt = min_alt = None
+    if "max_alt" in raw:
+        max_alt = number_or_problem(raw["max_alt"], f"{path}.max_alt", problems, lo=0.0, hi=10_000.0, lo_open=True)
+    if "min_alt" in raw:
+        min_alt = number_or_problem(raw["min_alt"], f"{path}.min_alt", problems, lo=0.0, hi=10_000.0)
     if max_alt is not None and min_alt is not None and min_alt >= max_alt:
         problems.append(Problem(f"{path}.min_alt", f"must be below max_alt ({max_alt:g}), got {min_alt:g}"))
     if len(problems) > before:
@@ -354,30 +331,30 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
     if isinstance(doc, list):
         doc = {"actions": doc}  # a bare list of actions, as the original platform wrote them
     if not isinstance(doc, Mapping):
-        return None, [Problem("", f"a task must be an object with an 'actions' list, got {_describe(doc)}")], None
+        return None, [Problem("", f"a task must be an object with an 'actions' list, got {describe(doc)}")], None
     for k in doc:
         if k not in TOP_LEVEL:
             problems.append(Problem(str(k), f"unknown key (known: {', '.join(TOP_LEVEL)})"))
     version = doc.get("version", FORMAT_VERSION)
     if version != FORMAT_VERSION:
-        problems.append(Problem("version", f"must be {FORMAT_VERSION}, got {_describe(version)}"))
+        problems.append(Problem("version", f"must be {FORMAT_VERSION}, got {describe(version)}"))
     name = doc.get("name", "task")
     if not isinstance(name, str) or not name.strip():
-        problems.append(Problem("name", f"must be a non-empty string, got {_describe(name)}"))
+        problems.append(Problem("name", f"must be a non-empty string, got {describe(name)}"))
         name = "task"
     policy = doc.get("policy", "abort")
     if policy not in POLICIES:
-        problems.append(Problem("policy", f"must be one of {', '.join(POLICIES)}, got {_describe(policy)}"))
+        problems.append(Problem("policy", f"must be one of {', '.join(POLICIES)}, got {describe(policy)}"))
         policy = "abort"
     origin = None
     if "origin" in doc:
         o = doc["origin"]
         if not isinstance(o, Mapping) or not {"lat", "lon"} <= set(o) or not set(o) <= {"lat", "lon", "alt"}:
-            problems.append(Problem("origin", f"must be an object {{lat, lon[, alt]}}, got {_describe(o)}"))
+            problems.append(Problem("origin", f"must be an object {{lat, lon[, alt]}}, got {describe(o)}"))
         else:
-            lat = _number(o["lat"], "origin.lat", -90, 90, False, problems)
-            lon = _number(o["lon"], "origin.lon", -180, 180, False, problems)
-            alt = _number(o.get("alt", 0.0), "origin.alt", -1000, 20000, False, problems)
+            lat = number_or_problem(o["lat"], "origin.lat", problems, lo=-90, hi=90)
+            lon = number_or_problem(o["lon"], "origin.lon", problems, lo=-180, hi=180)
+            alt = number_or_problem(o.get("alt", 0.0), "origin.alt", problems, lo=-1000, hi=20000)
             if None not in (lat, lon, alt):
                 origin = Origin(lat, lon, alt)
     geofence = _parse_geofence(doc["geofence"], problems) if "geofence" in doc else None
@@ -385,7 +362,7 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
     if "start" in doc:
         s = doc["start"]
         if not isinstance(s, Mapping):
-            problems.append(Problem("start", f"must map UAV ids to {{east, north}}, got {_describe(s)}"))
+            problems.append(Problem("start", f"must map UAV ids to {{east, north}}, got {describe(s)}"))
         else:
             for u, p in s.items():
                 if why := uav_id_problem(u):
@@ -398,7 +375,7 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
         problems.append(Problem("actions", "missing (a task is an ordered list of actions)"))
         return None, problems, None
     if not isinstance(raw_actions, list):
-        problems.append(Problem("actions", f"must be a list of actions, got {_describe(raw_actions)}"))
+        problems.append(Problem("actions", f"must be a list of actions, got {describe(raw_actions)}"))
         return None, problems, None
     if not raw_actions:
         problems.append(Problem("actions", "is empty: a task needs at least one UAV's actions"))

@@ -45,6 +45,13 @@ def test_good_task_parses_into_dataclasses():
     assert pos[9] == (20.0, -20.0, 0.0)  # bravo lands where it is
 
 
+def test_a_whole_float_step_is_read_as_an_int():
+    doc = good_doc()
+    doc["actions"][1]["step"] = 1.0  # JSON and YAML writers may give a whole number as a float
+    step = check_task(doc).actions[1].step
+    assert step == 1 and type(step) is int
+
+
 def test_every_problem_is_reported_not_only_the_first():
     doc = good_doc()
     doc["actions"][1]["alt"] = "high"
@@ -71,7 +78,7 @@ def test_unknown_key():
 
 
 @pytest.mark.parametrize("key,value,word", [
-    ("step", "1", "integer"), ("step", True, "integer"), ("step", -1, "integer"), ("sync", 1, "true or false"),
+    ("step", "1", "whole number"), ("step", True, "whole number"), ("step", -1, ">= 0"), ("sync", 1, "true or false"),
     ("kind", "fly", "one of"), ("uav", 7, "UAV id"), ("uav", "Alpha", "not a valid UAV id"), ("uav", "all", "reserved"),
     ("north", "10", "number"), ("speed", 0, "> 0"), ("alt", float("nan"), "number"),
 ])
