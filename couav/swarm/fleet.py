@@ -25,7 +25,7 @@ from typing import Any, AsyncIterator, Callable, Iterable, Literal
 
 import numpy as np
 
-from couav.errors import CommandRejected, CommandTimeout, CouavError, UAVGone, UnknownUAV, ValidationError
+from couav.errors import CommandRejected, CommandTimeout, CouavError, UAVGone, UnknownUAV, ValidationError, check_number
 from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.fanout import FanOut, PerUAV
 from couav.transport import keys
@@ -92,11 +92,8 @@ class Fleet(FanOut):
         self._own_bus = bus is None
         self.name = name
         self.command_timeout = command_timeout
-        if isinstance(command_retries, bool) or not isinstance(command_retries, int) or not 0 <= command_retries <= 20:
-            raise ValidationError(f"command_retries {command_retries!r} is not an integer in [0, 20]", "command_retries")
-        if not isinstance(retry_s, (int, float)) or not 0.01 <= retry_s <= 60.0:
-            raise ValidationError(f"retry_s {retry_s!r} is not a number in [0.01, 60] s", "retry_s")
-        self.command_retries, self.retry_s = command_retries, float(retry_s)
+        self.command_retries = check_number(command_retries, "command_retries", lo=0, hi=20, integer=True)
+        self.retry_s = check_number(retry_s, "retry_s", lo=0.01, hi=60.0)  # seconds
         self.retransmissions = 0  # commands sent again for want of an ack (see command_retries)
         self.heartbeat_s = heartbeat_s
         self._alive: set[str] = set()

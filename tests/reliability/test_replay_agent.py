@@ -128,7 +128,8 @@ def test_fleet_retries_the_same_command_until_acknowledged(lossy_agent):
 
 
 @pytest.mark.parametrize("kw", [{"command_retries": -1}, {"command_retries": 1.5}, {"retry_s": 0.0},
-                                {"retry_s": float("nan")}])
+                                {"retry_s": float("nan")}, {"retry_s": True}])
 def test_bad_retry_settings_are_refused(kw):
-    with pytest.raises(ValidationError):
+    with pytest.raises(ValidationError) as e:
         couav.Fleet(**kw)
+    assert e.value.path == next(iter(kw))

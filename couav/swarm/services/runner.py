@@ -27,7 +27,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from couav.errors import CouavError, ValidationError
+from couav.errors import CouavError, check_number
 from couav.swarm.services import collision as col
 from couav.swarm.services import connectivity as con
 from couav.swarm.services.divergence import DivergenceTracker
@@ -42,9 +42,7 @@ log = logging.getLogger(__name__)
 def _positive(cfg: Any, name: str, *fields: str, zero: bool = False) -> None:
     """ValidationError naming the first field that is not a finite positive (or, ``zero``, >= 0) number."""
     for f in fields:
-        v = getattr(cfg, f)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (v == 0 and not zero):
-            raise ValidationError(f"must be a {'non-negative' if zero else 'positive'} number, got {v!r}", f"{name}.{f}")
+        check_number(getattr(cfg, f), f"{name}.{f}", lo=0, lo_open=not zero)
 
 
 @dataclass
@@ -105,9 +103,8 @@ class CooperationServices:
     def __init__(self, fleet, *, collision: CollisionConfig | None = None, connectivity: ConnectivityConfig | None = None,
                  divergence: DivergenceConfig | None = None, period_s: float = 0.05,
                  max_pause_s: float | None = 120.0) -> None:
-        if max_pause_s is not None and (isinstance(max_pause_s, bool) or not isinstance(max_pause_s, (int, float))
-                                        or not math.isfinite(max_pause_s) or max_pause_s <= 0):
-            raise ValidationError(f"must be a positive number of seconds or None, got {max_pause_s!r}", "max_pause_s")
+        if max_pause_s is not None:
+            check_number(max_pause_s, "max_pause_s", lo=0, lo_open=True)  # seconds, or None: no limit
         self.fleet = fleet
         self.max_pause_s = max_pause_s  # wall seconds a service may keep a task paused (see services.stall)
         self.collision = collision

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,7 +54,3 @@ class UAVState:
     def moving_velocity(self) -> np.ndarray:
         """The velocity it will have when moving: its leg's when it has one (a held UAV is at rest)."""
         return self.leg.planned_velocity(self.pos) if self.leg is not None else self.vel
-
-
-def finite(*xs: float) -> bool:
-    return all(math.isfinite(x) for x in xs)
