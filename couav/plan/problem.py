@@ -13,19 +13,15 @@ from typing import Literal
 import numpy as np
 
 from couav.errors import Problem as Issue
-from couav.errors import ValidationError
+from couav.errors import ValidationError, check_number, number_or_problem
 
 Connectivity = Literal["fleet", "pairwise"]
 CONNECTIVITY_MODES: tuple[str, ...] = ("fleet", "pairwise")
 
 
-def _finite(v: object) -> bool:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
-        return False
-    try:
-        return math.isfinite(float(v))
-    except OverflowError:  # an integer beyond float range
-        return False
+def _py(v: object) -> object:
+    """A numpy scalar as the Python number it holds, so that the shared number check reads it."""
+    return v.item() if isinstance(v, np.generic) else v
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,12 +54,8 @@ class Problem:
                 issues.append(Issue("points", "no target points"))
             else:
                 _check_duplicates(pts, "points", issues)
-        if isinstance(self.n_uavs, bool) or not isinstance(self.n_uavs, (int, np.integer)):
-            issues.append(Issue("n_uavs", f"must be an integer, got {self.n_uavs!r}"))
-        elif self.n_uavs < 1:
-            issues.append(Issue("n_uavs", f"need at least one UAV, got {self.n_uavs}"))
-        if not _finite(self.comm_range) or float(self.comm_range) <= 0:
-            issues.append(Issue("comm_range", f"must be a positive number of metres, got {self.comm_range!r}"))
+        n_uavs = number_or_problem(_py(self.n_uavs), "n_uavs", issues, lo=1, integer=True)
+        comm_range = number_or_problem(_py(self.comm_range), "comm_range", issues, lo=0, lo_open=True)  # m
         depot = None
         try:
             depot = tuple(float(v) for v in self.depot)
@@ -74,10 +66,8 @@ class Problem:
             depot = None
         if self.connectivity not in CONNECTIVITY_MODES:
             issues.append(Issue("connectivity", f"must be one of {', '.join(CONNECTIVITY_MODES)}, got {self.connectivity!r}"))
-        if not _finite(self.tolerance) or float(self.tolerance) < 0:
-            issues.append(Issue("tolerance", f"must be a non-negative number of metres, got {self.tolerance!r}"))
-        if not _finite(self.speed) or float(self.speed) <= 0:
-            issues.append(Issue("speed", f"must be a positive speed in m/s, got {self.speed!r}"))
+        tolerance = number_or_problem(_py(self.tolerance), "tolerance", issues, lo=0)  # m
+        speed = number_or_problem(_py(self.speed), "speed", issues, lo=0, lo_open=True)  # m/s
         if not isinstance(self.free_start, bool):
             issues.append(Issue("free_start", f"must be true or false, got {self.free_start!r}"))
         if not isinstance(self.return_to_depot, bool):
@@ -85,24 +75,20 @@ class Problem:
         starts = None
         if self.starts is not None:
             starts = _as_points(self.starts, "starts", issues)
-            if starts is not None and isinstance(self.n_uavs, int) and len(starts) != self.n_uavs:
-                issues.append(Issue("starts", f"need one start per UAV ({self.n_uavs}), got {len(starts)}"))
-        if (
-            not issues
-            and self.connectivity == "pairwise"
-            and self.n_uavs < 2
-        ):
+            if starts is not None and n_uavs is not None and len(starts) != n_uavs:
+                issues.append(Issue("starts", f"need one start per UAV ({n_uavs}), got {len(starts)}"))
+        if not issues and self.connectivity == "pairwise" and n_uavs < 2:
             issues.append(Issue("connectivity", "pairwise connectivity needs at least two UAVs"))
         if issues:
             raise ValidationError(issues)
         object.__setattr__(self, "points", pts)
         object.__setattr__(self, "depot", depot)
-        object.__setattr__(self, "n_uavs", int(self.n_uavs))
-        object.__setattr__(self, "comm_range", float(self.comm_range))
-        object.__setattr__(self, "tolerance", float(self.tolerance))
-        object.__setattr__(self, "speed", float(self.speed))
+        object.__setattr__(self, "n_uavs", n_uavs)
+        object.__setattr__(self, "comm_range", comm_range)
+        object.__setattr__(self, "tolerance", tolerance)
+        object.__setattr__(self, "speed", speed)
         if starts is None:
-            starts = np.repeat(np.asarray(depot, float)[None, :], self.n_uavs, axis=0)
+            starts = np.repeat(np.asarray(depot, float)[None, :], n_uavs, axis=0)
         starts.setflags(write=False)
         object.__setattr__(self, "starts", starts)
 
@@ -177,8 +163,6 @@ def _check_duplicates(pts: np.ndarray, path: str, issues: list[Issue]) -> None:
 
 def random_points(n: int, side: float, seed: int) -> np.ndarray:
     """The paper's instances: n points uniform in [0, side]^2, numpy ``default_rng(seed)``."""
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValidationError(f"need at least one point, got {n!r}", "n_points")
-    if not _finite(side) or side <= 0:
-        raise ValidationError(f"must be a positive side in metres, got {side!r}", "area")
-    return np.random.default_rng(seed).uniform(0.0, float(side), (n, 2))
+    n = check_number(_py(n), "n_points", lo=1, integer=True)
+    side = check_number(_py(side), "area", lo=0, lo_open=True)  # m
+    return np.random.default_rng(seed).uniform(0.0, side, (n, 2))
