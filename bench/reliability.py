@@ -39,7 +39,8 @@ Every part runs real processes on free loopback ports (multicast off): ``couav s
 - **router**: two StepBarrier agents (tests/swarm/barrier_agent.py) that only know a ``couav
   router``; the router gets SIGKILL after step 0; ``router_kill_sync_continued``: steps 1-5 still
   release on both, peer to peer.
-- **partition**: two StepBarrier agents whose only link is a TCP relay here (:class:`Link`);
+- **partition**: two StepBarrier agents whose only link is a TCP relay in this process
+  (bench/netem.py :class:`TcpRelay`, no delay);
   after step 0 it goes silent; ``partition_detect_s``: the later of the two ``lost`` reports
   (lease 3 s). Then it heals: ``partition_heal_reconnect_s`` until the peers' session is back
   through it, ``partition_heal_policy_kept``: step 2 released on each side without waiting for
@@ -58,7 +59,6 @@ import json
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -77,6 +77,7 @@ from couav.transport import keys  # noqa: E402
 from couav.transport import messages as m  # noqa: E402
 from couav.transport.bus import Bus, BusConfig  # noqa: E402
 from couav.transport.config import free_port  # noqa: E402
+from bench.netem import TcpRelay  # noqa: E402
 from tests.reliability.hostile import random_payloads, valid_examples  # noqa: E402
 
 UAV = "uav1"
@@ -529,75 +530,6 @@ def run_router_kill(workdir: Path, steps_after: int = 5) -> dict:
         sup.stop_all()
 
 
-class Link:
-    """A TCP relay between two peers: the only path between them. ``cut()`` blackholes it (bytes
-    are read and dropped, connections stay open: a silent partition, detected only by the lease)."""
-
-    def __init__(self, target_port: int) -> None:
-        self.target = target_port
-        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.server.bind(("127.0.0.1", 0))
-        self.server.listen(16)
-        self.port = self.server.getsockname()[1]
-        self.blackhole = threading.Event()
-        self.closed = threading.Event()
-        self.socks: list[socket.socket] = []
-        self.forwarded = 0  # bytes passed on since the last heal()
-        threading.Thread(target=self._accept, daemon=True).start()
-
-    def _accept(self) -> None:
-        while not self.closed.is_set():
-            try:
-                client, _ = self.server.accept()
-            except OSError:
-                return
-            try:
-                upstream = socket.create_connection(("127.0.0.1", self.target), timeout=5)
-                upstream.settimeout(None)  # the relay itself must never time a quiet link out
-            except OSError:
-                client.close()
-                continue
-            self.socks += [client, upstream]
-            for a, b in ((client, upstream), (upstream, client)):
-                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
-
-    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
-        try:
-            while not self.closed.is_set():
-                data = src.recv(65536)
-                if not data:
-                    break
-                if not self.blackhole.is_set():
-                    dst.sendall(data)
-                    self.forwarded += len(data)
-        except OSError:
-            pass
-        finally:
-            for s_ in (src, dst):
-                try:
-                    s_.close()
-                except OSError:
-                    pass
-
-    def cut(self) -> None:
-        self.blackhole.set()
-
-    def heal(self) -> None:
-        """Forward again: what the lease closed, the peers' connect retries open anew."""
-        self.forwarded = 0
-        self.blackhole.clear()
-
-    def close(self) -> None:
-        self.closed.set()
-        self.server.close()
-        for s_ in self.socks:
-            try:
-                s_.close()
-            except OSError:
-                pass
-
-
 PARTITION_OPEN_TIMEOUT_MS = 3000
 """The partition's peers give up a connection handshake after this (``[bus] open_timeout_ms``): a
 retry during the cut is then retried within 3 s of the heal, not Zenoh's default 10 s."""
@@ -633,7 +565,7 @@ def partition_once(workdir: Path, lease_ms: int = 3000, policy: str = "continue"
     declared (continue: step 2 released on each side without waiting for the member it lost; abort:
     arriving again aborts at once, the task does not resume)."""
     pa = free_port()
-    link = Link(pa)
+    link = TcpRelay(pa).start()
     agents: list[Lines] = []
     try:
         agents.append(barrier_agent("pa", {"mode": "peer", "listen": [f"tcp/127.0.0.1:{pa}"], "gossip": False,
@@ -645,7 +577,7 @@ def partition_once(workdir: Path, lease_ms: int = 3000, policy: str = "continue"
                                             "lease_ms": lease_ms, "open_timeout_ms": PARTITION_OPEN_TIMEOUT_MS}))
         if agents[1].find("ready", 30) is None:
             raise RuntimeError("barrier agent pb did not start")
-        if not wait(lambda: len(link.socks) >= 2, 20):
+        if not wait(lambda: link.connections >= 1, 20):
             raise RuntimeError("pb never connected through the relay")
         time.sleep(1.0)
         for a in agents:
@@ -667,7 +599,7 @@ def partition_once(workdir: Path, lease_ms: int = 3000, policy: str = "continue"
         out = {"partition_policy": policy, "partition_lease_s": lease_ms / 1000, "partition_detect_s_each": detect,
                "partition_detect_s": None if None in detect else max(detect),
                "partition_losses_before_cut": spurious,
-               "partition_relay_connections": len(link.socks) // 2,
+               "partition_relay_connections": link.connections,
                "partition_continued_alone" if policy == "continue" else "partition_aborted": all(after_cut)}
         if heal:
             out.update(_heal(link, agents, policy, lease_ms))
@@ -678,16 +610,16 @@ def partition_once(workdir: Path, lease_ms: int = 3000, policy: str = "continue"
         link.close()
 
 
-def _heal(link: Link, agents: list[Lines], policy: str, lease_ms: int) -> dict:
+def _heal(link: TcpRelay, agents: list[Lines], policy: str, lease_ms: int) -> dict:
     """The relay forwards again; the peers' sessions must come back through it (a new relay
     connection carrying a handshake), and the next arrival must keep to the policy."""
-    before = len(link.socks)
+    before = link.connections
     link.heal()
     healed_at = time.monotonic()
     # a new connection through the relay carrying a session's handshake and declarations (~500 bytes).
     # A connect attempt made during the cut had its handshake dropped: the peer retries only after
     # its open timeout (Zenoh's default 10 s; these peers: PARTITION_OPEN_TIMEOUT_MS)
-    reconnected = wait(lambda: len(link.socks) > before and link.forwarded > 300, 30)
+    reconnected = wait(lambda: link.connections > before and link.forwarded > 300, 30)
     reconnect_s = round(time.monotonic() - healed_at, 2) if reconnected else None
     time.sleep(lease_ms / 1000)  # longer than a lease: a half-open session would have been dropped again
     mark = time.monotonic()

@@ -31,7 +31,7 @@ and how long its release put took.
 
 With ``--link-delay-ms 0,2,5,10`` the same is then run, for each delay L, in a routed topology
 where a hop costs what a radio hop costs: one ``couav router`` process, every agent and the
-monitor its Zenoh client through its own port of one relay process (``bench/_delay_relay.py``)
+monitor its Zenoh client through its own port of one relay process (``bench/netem.py tcp``)
 that holds every chunk L ms each way, in order. A decentralised release then crosses two
 delayed legs (agent -> router -> agents), a central one four (agent -> router -> monitor ->
 router -> agents); the three barriers share the topology, the processes and the relay.
@@ -213,7 +213,7 @@ def summarise(rows: list[tuple], monitor_timing: dict[str, dict[int, tuple[float
     return out
 
 
-RELAY = str(Path(__file__).resolve().parent / "_delay_relay.py")
+RELAY = str(Path(__file__).resolve().parent / "netem.py")
 
 
 def run_size(n: int, rounds: int, warmup: int, spread_ms: float,
@@ -222,7 +222,7 @@ def run_size(n: int, rounds: int, warmup: int, spread_ms: float,
 
     ``link_delay_ms=None``: the peer mesh on loopback (every process a peer, gossip completes the
     mesh). Otherwise the routed topology: one ``couav router``, every agent and the monitor a Zenoh
-    client of it through its own port of one :mod:`_delay_relay` process that holds every chunk
+    client of it through its own port of one ``netem.py tcp`` process that holds every chunk
     ``link_delay_ms`` each way. A decentralised release then crosses two delayed legs (agent ->
     router -> agents), a central one four (agent -> router -> monitor -> router -> agents).
     """
@@ -241,7 +241,7 @@ def run_size(n: int, rounds: int, warmup: int, spread_ms: float,
                             "--listen", loopback(router_port)])
             children.append(router)
             router.expect("couav router", 60)
-            relay = Child.python(RELAY, "--target-port", str(router_port), "--count", str(n + 1),
+            relay = Child.python(RELAY, "tcp", "--target-port", str(router_port), "--count", str(n + 1),
                                  "--delay-ms", str(link_delay_ms))
             children.append(relay)
             ports = [int(p) for p in relay.expect("ports ", 30)[len("ports "):].split(",")]

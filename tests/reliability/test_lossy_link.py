@@ -4,9 +4,9 @@ acknowledged or retried (the same cmd_id and seq), none is executed twice.
 netem is the tool for this, but this container's kernel has no sch_netem (``tc qdisc add dev lo
 root netem ...`` in a ``unshare -rn`` namespace: "Specified qdisc kind is unknown"; namespaces and
 veth pairs themselves work). The equivalent used here: Zenoh over ``udp/`` endpoints (no
-retransmission in Zenoh: a datagram lost is a message lost) through :class:`LossyUdpRelay`, the
-only path between the Fleet and the agent. Nothing is created in the system: no namespace or qdisc
-to remove.
+retransmission in Zenoh: a datagram lost is a message lost) through bench/netem.py's
+:class:`LossyUdpRelay`, the only path between the Fleet and the agent. Nothing is created in the
+system: no namespace or qdisc to remove.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import couav
+from bench.netem import LossyUdpRelay
 from couav.transport.config import BusConfig, free_port
-from tests.reliability.lossy_relay import LossyUdpRelay
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
