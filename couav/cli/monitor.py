@@ -16,12 +16,14 @@ def _address(text: str):
 
 
 def _positive(text: str) -> float:
+    from couav.errors import number_problem
+
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+        raise argparse.ArgumentTypeError(number_problem(text)) from None  # must be a number, got string '...'
+    if (why := number_problem(v, lo=0, lo_open=True)) is not None:
+        raise argparse.ArgumentTypeError(why)
     return v
 
 

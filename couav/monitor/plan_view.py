@@ -8,25 +8,19 @@ module is that document's typed, validated form; the planner's own types stay in
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from couav.errors import Problem, ValidationError
+from couav.errors import Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint
 
 MAX_POINTS = 20000  # per document: enough for any real plan, small enough to bound memory
 
 
 def _num(v: Any, path: str, problems: list[Problem]) -> float:
-    try:
-        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
-    except OverflowError:  # an integer beyond float range
-        ok = False
-    if not ok:
-        problems.append(Problem(path, f"must be a finite number, got {str(v)[:40]}"))
-        return 0.0
-    return float(v)
+    """The number, or 0.0 standing in for it once its problem is noted (parsing goes on)."""
+    got = number_or_problem(v, path, problems)
+    return 0.0 if got is None else got
 
 
 def _points(raw: Any, path: str, problems: list[Problem], dims: int) -> list[tuple[float, ...]]:
@@ -151,9 +145,7 @@ class PlanView:
             problems.append(Problem("geofence", "a polygon needs at least 3 points"))
         rng = d.get("comm_range_m")
         if rng is not None:
-            rng = _num(rng, "comm_range_m", problems)
-            if rng <= 0:
-                problems.append(Problem("comm_range_m", "must be positive"))
+            rng = number_or_problem(rng, "comm_range_m", problems, lo=0, lo_open=True)
         if problems:
             raise ValidationError(problems)
         return cls(name, origin, tuple(routes), tuple(targets), tuple(fence), rng)  # type: ignore[arg-type]

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
+from couav.errors import is_number
 from couav.geo import GeoPoint, LocalFrame
 from couav.monitor.plan_view import PlanView
 
@@ -445,7 +446,7 @@ def _bottleneck(d: np.ndarray) -> float:
 
 
 def _finite(*xs: Any) -> bool:
-    return all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in xs)
+    return all(map(is_number, xs))
 
 
 def _f(x: Any) -> float:

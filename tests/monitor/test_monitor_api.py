@@ -225,7 +225,7 @@ def test_cli_bad_arguments_are_one_line(tmp_path, capsys):
     rc, err = run("--http", "nonsense")
     assert rc == 2 and "--http" in err and len(err.strip().splitlines()) == 1
     rc, err = run("--comm-range", "-5")
-    assert rc == 2 and "positive" in err
+    assert rc == 2 and "--comm-range: must be > 0, got -5" in err
     rc, err = run("--zenoh", str(tmp_path / "missing.toml"), "--http", "127.0.0.1:0")
     assert rc == 1 and "does not exist" in err and len(err.strip().splitlines()) == 1
     dep = tmp_path / "d.toml"
