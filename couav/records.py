@@ -20,7 +20,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from couav.errors import ValidationError
+from couav.errors import ValidationError, check_number
 
 VERSION = 1
 LOCAL_POSITION = ("x", "y", "z")
@@ -81,15 +81,21 @@ class RecordMeta:
         if isinstance(kw.get("battery"), Mapping):
             b = kw["battery"]
             try:
-                kw["battery"] = Battery(int(b["cells"]), _finite_float(b["capacity_mah"]))
+                capacity = check_number(b["capacity_mah"], f"{where}battery.capacity_mah")
+                kw["battery"] = Battery(int(b["cells"]), capacity)
+            except ValidationError:
+                raise
             except (KeyError, TypeError, ValueError, OverflowError):
                 raise ValidationError("battery needs integer cells and numeric capacity_mah", f"{where}battery") from None
         if isinstance(kw.get("commanded"), Mapping):
             c = kw["commanded"]
             try:
-                wps = [[_finite_float(v) for v in w] for w in c.get("waypoints", [])]
+                wps = [[check_number(v, f"{where}commanded.waypoints[{i}][{j}]") for j, v in enumerate(w)]
+                       for i, w in enumerate(c.get("waypoints", []))]
                 if any(len(w) != 3 for w in wps):
                     raise ValueError
+            except ValidationError:
+                raise
             except (TypeError, ValueError, OverflowError):
                 raise ValidationError("commanded.waypoints must be a list of [x, y, z] numbers",
                                       f"{where}commanded.waypoints") from None
@@ -177,15 +183,6 @@ class FlightRecord:
 
 
 # --- reading -----------------------------------------------------------------
-
-def _finite_float(v) -> float:
-    if isinstance(v, (bool, str)):
-        raise TypeError(v)
-    f = float(v)
-    if not math.isfinite(f):
-        raise ValueError(v)
-    return f
-
 
 def _float_or_nan(s: str) -> float:
     return float(s) if s.strip() != "" else math.nan

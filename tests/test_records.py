@@ -57,6 +57,18 @@ def test_other_version_is_refused(tmp_path):
         read_record(tmp_path / "v.csv")
 
 
+@pytest.mark.parametrize("meta, path, words", [
+    ({"battery": {"cells": 3, "capacity_mah": "big"}}, "battery.capacity_mah", "must be a number, got string 'big'"),
+    ({"battery": {"cells": 3, "capacity_mah": True}}, "battery.capacity_mah", "must be a number, got boolean True"),
+    ({"commanded": {"waypoints": [[0, 0, 5], [1, math.inf, 5]]}}, "commanded.waypoints[1][1]",
+     "must be a finite number, got inf"),
+])
+def test_bad_metadata_numbers_name_the_field(meta, path, words):
+    with pytest.raises(ValidationError) as e:
+        RecordMeta.from_json(meta)
+    assert e.value.path == path and words in str(e.value)
+
+
 def test_torn_last_line_is_dropped(tmp_path):
     with RecordWriter(tmp_path / "w", ["t", "x", "y", "z"]) as w:
         for i in range(10):
