@@ -7,6 +7,7 @@ line and exits non-zero. Anything else reaching the top is a bug.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,9 +46,14 @@ class ValidationError(CouavError, ValueError):
 # range, maybe whole); these answer it once so that every field's error reads the same way.
 
 
+def _real(v: object) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
 def is_number(v: object) -> bool:
-    """True for an int or float that is not a bool and is finite (an int beyond float range is not)."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
+    """True for a finite real number that is not a bool: an int or float, or a numpy scalar of
+    either (an int beyond float range is not)."""
+    if not _real(v):
         return False
     try:
         return math.isfinite(v)
@@ -66,8 +72,9 @@ def describe(v: object) -> str:
     return f"{type(v).__name__} {v!r}"[:80]
 
 
-def _fmt(x: float | int) -> str:
+def _fmt(v: float | int) -> str:
     """A bound or value as a person writes it: 60 rather than 60.0, 0.5, 1e-05."""
+    x = int(v) if isinstance(v, numbers.Integral) else float(v)
     if isinstance(x, float) and x.is_integer() and abs(x) < 1e15:
         return str(int(x))
     return repr(x) if isinstance(x, float) else str(x)
@@ -81,11 +88,11 @@ def number_problem(v: object, *, lo: float = -math.inf, hi: float = math.inf, lo
     ``must be a finite number, got nan``, ``must be a whole number, got 2.5``,
     ``must be > 0 and <= 60, got 0``. A whole float (``4.0``) passes ``integer``.
     """
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
+    if not _real(v):
         return f"must be a {'whole ' if integer else ''}number, got {describe(v)}"
     if not is_number(v):
         return f"must be a finite number, got {str(v)[:40]}"
-    if integer and isinstance(v, float) and not v.is_integer():
+    if integer and not isinstance(v, numbers.Integral) and not float(v).is_integer():
         return f"must be a whole number, got {_fmt(v)}"
     low = (v <= lo) if lo_open else (v < lo)
     high = (v >= hi) if hi_open else (v > hi)
@@ -99,22 +106,23 @@ def number_problem(v: object, *, lo: float = -math.inf, hi: float = math.inf, lo
     return None
 
 
-def check_number(v: object, path: str, **range_: Any) -> float | int:
-    """``v`` as a float (``integer=True``: an int) if :func:`number_problem` finds nothing; else
-    :class:`ValidationError` at ``path``. Range keywords as for :func:`number_problem`."""
-    why = number_problem(v, **range_)
-    if why is not None:
-        raise ValidationError(why, path)
-    return int(v) if range_.get("integer") else float(v)  # type: ignore[arg-type]
-
-
 def number_or_problem(v: object, path: str, problems: list[Problem], **range_: Any) -> float | int | None:
-    """As :func:`check_number`, for parsers that collect every problem: appends it, returns None."""
+    """``v`` as a Python float (``integer=True``: an int) if :func:`number_problem` finds nothing;
+    else None, with the problem at ``path`` appended (for parsers that report every problem)."""
     why = number_problem(v, **range_)
     if why is not None:
         problems.append(Problem(path, why))
         return None
     return int(v) if range_.get("integer") else float(v)  # type: ignore[arg-type]
+
+
+def check_number(v: object, path: str, **range_: Any) -> float | int:
+    """As :func:`number_or_problem`, but a problem is raised as :class:`ValidationError` at ``path``."""
+    problems: list[Problem] = []
+    got = number_or_problem(v, path, problems, **range_)
+    if got is None:
+        raise ValidationError(problems)
+    return got
 
 
 class TransportError(CouavError):

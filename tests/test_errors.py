@@ -2,18 +2,20 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from couav.errors import (Problem, ValidationError, check_number, describe, is_number, number_or_problem,
                           number_problem)
 
 
-@pytest.mark.parametrize("v", [0, -3, 2.5, 1e300, -0.0])
+@pytest.mark.parametrize("v", [0, -3, 2.5, 1e300, -0.0, np.float32(1.5), np.int64(7)])
 def test_is_number_accepts_finite_ints_and_floats(v):
     assert is_number(v) is True
 
 
-@pytest.mark.parametrize("v", [True, False, None, "1", [1], math.nan, math.inf, -math.inf, 10**400])
+@pytest.mark.parametrize("v", [True, False, None, "1", [1], math.nan, math.inf, -math.inf, 10**400, np.bool_(True),
+                               np.float32("nan"), np.array([1.0])])
 def test_is_number_refuses_bools_text_nan_inf_and_huge_ints(v):
     assert is_number(v) is False
 
@@ -52,6 +54,14 @@ def test_number_problem_wording(v, kw, message):
 ])
 def test_number_problem_none_when_in_range(v, kw):
     assert number_problem(v, **kw) is None
+
+
+def test_numpy_scalars_are_read_as_python_numbers():
+    assert type(check_number(np.float32(0.5), "x")) is float
+    assert check_number(np.float64(3.0), "n", integer=True) == 3
+    assert type(check_number(np.int64(3), "n", integer=True)) is int
+    assert number_problem(np.float32(2.5), integer=True) == "must be a whole number, got 2.5"
+    assert number_problem(np.int64(-2), lo=0) == "must be >= 0, got -2"
 
 
 def test_check_number_returns_float_or_int_and_raises_at_the_path():

@@ -19,11 +19,6 @@ Connectivity = Literal["fleet", "pairwise"]
 CONNECTIVITY_MODES: tuple[str, ...] = ("fleet", "pairwise")
 
 
-def _py(v: object) -> object:
-    """A numpy scalar as the Python number it holds, so that the shared number check reads it."""
-    return v.item() if isinstance(v, np.generic) else v
-
-
 @dataclass(frozen=True, eq=False)
 class Problem:
     """m UAVs with range ``comm_range`` must pass within ``tolerance`` of every point.
@@ -54,8 +49,8 @@ class Problem:
                 issues.append(Issue("points", "no target points"))
             else:
                 _check_duplicates(pts, "points", issues)
-        n_uavs = number_or_problem(_py(self.n_uavs), "n_uavs", issues, lo=1, integer=True)
-        comm_range = number_or_problem(_py(self.comm_range), "comm_range", issues, lo=0, lo_open=True)  # m
+        n_uavs = number_or_problem(self.n_uavs, "n_uavs", issues, lo=1, integer=True)
+        comm_range = number_or_problem(self.comm_range, "comm_range", issues, lo=0, lo_open=True)  # m
         depot = None
         try:
             depot = tuple(float(v) for v in self.depot)
@@ -66,8 +61,8 @@ class Problem:
             depot = None
         if self.connectivity not in CONNECTIVITY_MODES:
             issues.append(Issue("connectivity", f"must be one of {', '.join(CONNECTIVITY_MODES)}, got {self.connectivity!r}"))
-        tolerance = number_or_problem(_py(self.tolerance), "tolerance", issues, lo=0)  # m
-        speed = number_or_problem(_py(self.speed), "speed", issues, lo=0, lo_open=True)  # m/s
+        tolerance = number_or_problem(self.tolerance, "tolerance", issues, lo=0)  # m
+        speed = number_or_problem(self.speed, "speed", issues, lo=0, lo_open=True)  # m/s
         if not isinstance(self.free_start, bool):
             issues.append(Issue("free_start", f"must be true or false, got {self.free_start!r}"))
         if not isinstance(self.return_to_depot, bool):
@@ -163,6 +158,6 @@ def _check_duplicates(pts: np.ndarray, path: str, issues: list[Issue]) -> None:
 
 def random_points(n: int, side: float, seed: int) -> np.ndarray:
     """The paper's instances: n points uniform in [0, side]^2, numpy ``default_rng(seed)``."""
-    n = check_number(_py(n), "n_points", lo=1, integer=True)
-    side = check_number(_py(side), "area", lo=0, lo_open=True)  # m
+    n = check_number(n, "n_points", lo=1, integer=True)
+    side = check_number(side, "area", lo=0, lo_open=True)  # m
     return np.random.default_rng(seed).uniform(0.0, side, (n, 2))
