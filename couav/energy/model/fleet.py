@@ -18,7 +18,7 @@ from couav.energy.model.battery import current_scalar, ocv, ocv_scalar, ocv_tabl
 from couav.energy.model.controller import shape_reference, tracking_accel, velocity_demand
 from couav.energy.model.power import G, RotorParams, power_scalar, rotor_param_matrix
 from couav.energy.model.vehicle import VehicleType, load_vehicle_type
-from couav.errors import ValidationError
+from couav.errors import ValidationError, check_number
 
 
 def _stack(objs, cls):
@@ -258,9 +258,8 @@ class FleetModel:
             if v is None:
                 arr[i] = default[i]
             else:
-                if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v > 0):
-                    raise ValidationError(f"must be a positive number of m/s, got {v!r}", name)
-                arr[i] = min(float(v), self.max_speed_h[i] if name == "speed_h" else float(v))
+                v = check_number(v, name, lo=0, lo_open=True)  # m/s
+                arr[i] = min(v, self.max_speed_h[i] if name == "speed_h" else v)
 
     @property
     def estimate(self) -> np.ndarray:
@@ -285,8 +284,8 @@ class FleetModel:
 
     def land(self, i, speed=None) -> None:
         """Descend in place at the landing speed until the ground stops the vehicle."""
-        if speed is not None and not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
-            raise ValidationError(f"must be a positive number of m/s, got {speed!r}", "land_speed")
+        if speed is not None:
+            speed = check_number(speed, "land_speed", lo=0, lo_open=True)  # m/s
         t = self.stopping_point(i)
         t[..., 2] = -1.0  # below the ground: the vehicle keeps descending until it touches down
         self.target[i] = t

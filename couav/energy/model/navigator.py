@@ -17,7 +17,7 @@ from typing import Sequence
 import numpy as np
 
 from couav.energy.model.fleet import FleetModel
-from couav.errors import Problem, ValidationError
+from couav.errors import Problem, ValidationError, check_number, number_or_problem
 
 
 class Phase(IntEnum):
@@ -66,15 +66,14 @@ class Mission:
             if lst is not None and len(lst) != len(wps):
                 problems.append(Problem(name, f"has {len(lst)} entries for {len(wps)} waypoints"))
         for k, s in enumerate(self.speeds or []):
-            if s is not None and not (math.isfinite(s) and s > 0):
-                problems.append(Problem(f"speeds[{k}]", f"must be a positive speed, got {s!r}"))
+            if s is not None:
+                number_or_problem(s, f"speeds[{k}]", problems, lo=0, lo_open=True)  # m/s
         for k, h in enumerate(self.hold_s or []):
-            if not (math.isfinite(h) and h >= 0):
-                problems.append(Problem(f"hold_s[{k}]", f"must be >= 0 seconds, got {h!r}"))
+            number_or_problem(h, f"hold_s[{k}]", problems, lo=0)  # s
         for name in ("speed_mps", "takeoff_alt_m", "acceptance_radius_m"):
             v = getattr(self, name)
-            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                problems.append(Problem(name, f"must be a positive number, got {v!r}"))
+            if v is not None:
+                number_or_problem(v, name, problems, lo=0, lo_open=True)
         if problems:
             raise ValidationError(problems)
 
@@ -168,8 +167,7 @@ class FleetNavigator:
 
     def set_speed(self, i: int, speed_mps: float) -> None:
         """DO_CHANGE_SPEED: this speed from now on, for every remaining leg."""
-        if not (isinstance(speed_mps, (int, float)) and math.isfinite(speed_mps) and speed_mps > 0):
-            raise ValidationError(f"must be a positive number of m/s, got {speed_mps!r}", "speed_mps")
+        speed_mps = check_number(speed_mps, "speed_mps", lo=0, lo_open=True)  # m/s
         plan = self._plans[i]
         if plan is None:
             return
