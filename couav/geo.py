@@ -5,13 +5,12 @@ The conversions are pymap3d's; couav never writes its own geodesy.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import pymap3d
 
-from couav.errors import ValidationError
+from couav.errors import ValidationError, check_number
 
 
 @dataclass(frozen=True)
@@ -22,9 +21,7 @@ class GeoPoint:
 
     def __post_init__(self) -> None:
         for name, lo, hi in (("lat", -90.0, 90.0), ("lon", -180.0, 180.0), ("alt", -1000.0, 20000.0)):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
-                raise ValidationError(f"must be a number in [{lo}, {hi}], got {v!r}", name)
+            object.__setattr__(self, name, check_number(getattr(self, name), name, lo=lo, hi=hi))
 
     @classmethod
     def parse(cls, text: str) -> "GeoPoint":

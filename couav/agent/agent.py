@@ -87,7 +87,10 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         keys.validate_uav_id(self.uav_id)
-        ReplayGuard(self.replay_window_s)  # a bad window is a ValidationError here, not at the first command
+        try:  # a bad window is a ValidationError here, not at the first command
+            ReplayGuard(self.replay_window_s)
+        except ValidationError as e:  # the guard's window_s is this config's replay_window_s
+            raise ValidationError(e.problems[0].message, "replay_window_s") from None
 
 
 @dataclass

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from couav.errors import Problem, ValidationError
+from couav.errors import Problem, ValidationError, number_or_problem
 
 DEFAULT_RENDEZVOUS_PORT = 7447
 LOCAL_OPEN_TIMEOUT_MS = 2000
@@ -124,16 +124,13 @@ class BusConfig:
                 object.__setattr__(self, "rendezvous", rendezvous_endpoint(self.rendezvous))
             except ValidationError as e:
                 problems.extend(e.problems)
-        if isinstance(self.lease_ms, bool) or not isinstance(self.lease_ms, int) or not 100 <= self.lease_ms <= 3_600_000:
-            problems.append(Problem("lease_ms", f"{self.lease_ms!r} is not an integer in [100, 3600000]"))
-        if isinstance(self.keep_alive, bool) or not isinstance(self.keep_alive, int) or not 1 <= self.keep_alive <= 100:
-            problems.append(Problem("keep_alive", f"{self.keep_alive!r} is not an integer in [1, 100]"))
-        if isinstance(self.connect_timeout_ms, bool) or not isinstance(self.connect_timeout_ms, int) \
-                or not 0 <= self.connect_timeout_ms <= 600_000:
-            problems.append(Problem("connect_timeout_ms", f"{self.connect_timeout_ms!r} is not an integer in [0, 600000]"))
-        if self.open_timeout_ms is not None and (isinstance(self.open_timeout_ms, bool) or not isinstance(
-                self.open_timeout_ms, int) or not 100 <= self.open_timeout_ms <= 600_000):
-            problems.append(Problem("open_timeout_ms", f"{self.open_timeout_ms!r} is not an integer in [100, 600000]"))
+        for name, lo, hi in (("lease_ms", 100, 3_600_000), ("keep_alive", 1, 100), ("connect_timeout_ms", 0, 600_000),
+                             ("open_timeout_ms", 100, 600_000)):
+            v = getattr(self, name)
+            if v is None and name == "open_timeout_ms":
+                continue  # Zenoh's default
+            if (got := number_or_problem(v, name, problems, lo=lo, hi=hi, integer=True)) is not None:
+                object.__setattr__(self, name, got)
         if (self.user is None) != (self.password is None):
             problems.append(Problem("user", "user and password go together"))
         if self.mode == "client" and not (self.connect or self.rendezvous):

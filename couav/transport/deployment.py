@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from couav.errors import Problem, ValidationError
+from couav.errors import Problem, ValidationError, number_or_problem
 from couav.transport import keys
 from couav.transport.config import _ENDPOINT, BusConfig, TlsConfig, load_deployment
 
@@ -105,8 +105,8 @@ class Deployment:
         for k, lo, hi, default in (("lease_ms", 100, 3_600_000, 10_000), ("keep_alive", 1, 100, 4),
                                    ("open_timeout_ms", 100, 600_000, None), ("connect_timeout_ms", 0, 600_000, 5000)):
             v = dep.get(k, default)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi):
-                problems.append(Problem(f"deployment.{k}", f"{v!r} is not an integer in [{lo}, {hi}]"))
+            if v is not None:
+                v = number_or_problem(v, f"deployment.{k}", problems, lo=lo, hi=hi, integer=True)
             ints[k] = v
         raw = doc.get("identity", [])
         if not isinstance(raw, list) or not raw:

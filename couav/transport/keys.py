@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import re
 
-from couav.errors import ValidationError
+from couav.errors import ValidationError, check_number
 
 PREFIX = "couav"
 
@@ -61,9 +61,7 @@ def validate_task_id(task_id: object) -> str:
 
 
 def validate_step(step: object) -> int:
-    if isinstance(step, bool) or not isinstance(step, int) or step < 0 or step > 1_000_000:
-        raise ValidationError(f"step must be an integer in [0, 1000000], got {step!r}", path="step")
-    return step
+    return check_number(step, "step", lo=0, hi=1_000_000, integer=True)
 
 
 def is_valid_uav_id(uav_id: object) -> bool:

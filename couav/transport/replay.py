@@ -30,7 +30,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Callable
 
-from couav.errors import ValidationError
+from couav.errors import ValidationError, check_number
 
 MAX_SENDERS = 4096
 """Senders remembered; the least recently accepted is forgotten beyond this (bounded memory)."""
@@ -49,11 +49,8 @@ class ReplayGuard:
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def __post_init__(self) -> None:
-        w = self.window_s
-        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 < w <= 86_400.0 or w != w:
-            raise ValidationError(f"replay window {w!r} s is not a number in (0, 86400]", path="window_s")
-        if not isinstance(self.max_senders, int) or self.max_senders < 1:
-            raise ValidationError(f"max_senders {self.max_senders!r} is not a positive integer", path="max_senders")
+        self.window_s = check_number(self.window_s, "window_s", lo=0, lo_open=True, hi=86_400)  # s
+        self.max_senders = check_number(self.max_senders, "max_senders", lo=1, integer=True)
 
     def check(self, seq: int, t: float, sender: str) -> str | None:
         """Why ``(seq, t, sender)`` would be refused, or None when it would be accepted."""

@@ -67,7 +67,7 @@ def test_a_retransmission_gets_the_latest_ack_and_is_not_queued_again():
 def test_a_bad_window_is_refused_in_the_config():
     from couav.agent.agent import AgentConfig
 
-    with pytest.raises(ValidationError, match="replay window"):
+    with pytest.raises(ValidationError, match="replay_window_s: must be > 0 and <= 86400, got 0"):
         AgentConfig("u1", "udpin://127.0.0.1:9", replay_window_s=0.0)
 
 
