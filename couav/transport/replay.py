@@ -30,7 +30,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Callable
 
-from couav.errors import ValidationError, check_number
+from couav.errors import check_number
 
 MAX_SENDERS = 4096
 """Senders remembered; the least recently accepted is forgotten beyond this (bounded memory)."""
