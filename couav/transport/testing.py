@@ -58,8 +58,10 @@ class Child:
         self.lines: "queue.Queue[str | None]" = queue.Queue()
         self.seen: list[str] = []
         self.stderr_lines: list[str] = []
-        threading.Thread(target=self._pump, args=(self.proc.stdout, self.lines), daemon=True).start()
-        threading.Thread(target=self._drain_err, daemon=True).start()
+        self._readers = [threading.Thread(target=self._pump, args=(self.proc.stdout, self.lines), daemon=True),
+                         threading.Thread(target=self._drain_err, daemon=True)]
+        for t in self._readers:
+            t.start()
 
     @classmethod
     def python(cls, script: str, *args: str, **kw: Any) -> "Child":
@@ -136,7 +138,19 @@ class Child:
                         self.proc.wait(timeout)
                     except subprocess.TimeoutExpired:  # pragma: no cover
                         pass
+        if self.proc.returncode is not None:
+            self._close_pipes()
         return self.proc.returncode
+
+    def _close_pipes(self) -> None:
+        """Once the readers have seen the end of the output (a grandchild may still hold it open:
+        then the pipes stay open, read by their daemon threads)."""
+        for t in self._readers:
+            t.join(1.0)
+        if not any(t.is_alive() for t in self._readers):
+            for stream in (self.proc.stdout, self.proc.stderr):
+                if stream is not None:
+                    stream.close()
 
     def __enter__(self) -> "Child":
         return self
