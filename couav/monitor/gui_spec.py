@@ -19,7 +19,7 @@ import math
 import re
 from typing import Any, Mapping
 
-from couav.errors import Problem, ValidationError
+from couav.errors import Problem, ValidationError, is_number, number_or_problem, number_problem
 
 MAX_SPEC_BYTES = 256 * 1024
 MAX_WIDGETS = 200
@@ -50,8 +50,8 @@ class _Checker:
         v = d.get(key, default)
         if v is None:
             return None
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            self.bad(f"{path}.{key}", f"must be a finite number, got {_show(v)}")
+        if (why := number_problem(v)) is not None:
+            self.bad(f"{path}.{key}", why)
             return default
         return float(v)
 
@@ -75,8 +75,7 @@ class _Checker:
             return []
         out = []
         for i, p in enumerate(raw):
-            ok = isinstance(p, (list, tuple)) and len(p) == 2 and all(
-                not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) for x in p)
+            ok = isinstance(p, (list, tuple)) and len(p) == 2 and all(map(is_number, p))
             if ok and geo and not (-90 <= p[0] <= 90 and -180 <= p[1] <= 180):
                 ok = False
             if not ok:
@@ -167,7 +166,7 @@ def _widget(c: _Checker, w: Any, path: str) -> dict | None:
             if not (isinstance(xs, list) and isinstance(ys, list) and len(xs) == len(ys) <= MAX_POINTS):
                 c.bad(sp, f"x and y must be lists of equal length (at most {MAX_POINTS})")
                 continue
-            if not all(not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) for v in xs + ys):
+            if not all(map(is_number, xs + ys)):
                 c.bad(sp, "x and y must be finite numbers")
                 continue
             out["series"].append({"name": c.string(s, "name", sp, f"series {i}"), "x": xs, "y": ys,
@@ -214,10 +213,8 @@ def parse_spec(raw: bytes | str | Mapping, app: str) -> dict:
     c = _Checker()
     if raw.get("app") != app:
         c.bad("app", f"must be the application's name {app!r}, got {_show(raw.get('app'))}")
-    seq = raw.get("seq", 0)
-    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
-        c.bad("seq", "must be a non-negative integer")
-        seq = 0
+    seq = number_or_problem(raw.get("seq", 0), "seq", c.problems, lo=0, integer=True)
+    seq = 0 if seq is None else seq
     out: dict[str, Any] = {"app": app, "seq": seq, "title": c.string(raw, "title", "", app), "panels": [],
                            "overlays": []}
     panels = raw.get("panels", [])
@@ -289,8 +286,9 @@ def coerce_values(spec: Mapping, values: Mapping) -> dict[str, Any]:
                 problems.append(Problem(wid, f"{w['label'] or wid}: {_show(v)} is not a number"))
                 continue
             lo, hi = w.get("min"), w.get("max")
-            if not math.isfinite(f) or (lo is not None and f < lo) or (hi is not None and f > hi):
-                problems.append(Problem(wid, f"{w['label'] or wid}: {f:g} is outside [{lo}, {hi}]"))
+            why = number_problem(f, lo=-math.inf if lo is None else lo, hi=math.inf if hi is None else hi)
+            if why is not None:
+                problems.append(Problem(wid, f"{w['label'] or wid}: {why}"))
                 continue
             out[wid] = f
         elif w["type"] == "select":

@@ -129,7 +129,7 @@ def test_gui_app_callback_over_the_bus(fleet):
     status, body = mon.post("/api/gui/testapp/event", {"widget": "go", "values": {"count": 2, "note": "fail"}})
     assert status == 200 and body["ok"] is False and "fail" in body["message"]
     status, body = mon.post("/api/gui/testapp/event", {"widget": "go", "values": {"count": 99}})
-    assert status == 400 and "outside" in body["error"]
+    assert status == 400 and "Count: must be >= 1 and <= 10, got 99" in body["error"]
     assert mon.post("/api/gui/nosuchapp/event", {"widget": "go"})[0] == 404
     # a change of an input calls its on_change, and the inputs then show the operator's values
     status, body = mon.post("/api/gui/testapp/event", {"widget": "mode", "value": "fast", "values": {"mode": "fast"}})
