@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import signal
 import socket
 import sys
@@ -32,7 +31,7 @@ import numpy as np
 
 from couav.demo import analysis, report
 from couav.energy.predict import predict_plan, routes_from_task
-from couav.errors import CouavError, Problem, ValidationError
+from couav.errors import CouavError, Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint, LocalFrame
 from couav.plan import base as planner
 from couav.plan.handoff import flight_steps
@@ -77,14 +76,11 @@ class DemoOptions:
 
     def check(self) -> None:
         problems = []
-        if not 1 <= self.uavs <= 20:
-            problems.append(Problem("uavs", f"must be between 1 and 20, got {self.uavs}"))
-        if not 1 <= self.points <= 1000:
-            problems.append(Problem("points", f"must be between 1 and 1000, got {self.points}"))
+        for name, hi in (("uavs", 20), ("points", 1000)):
+            if (n := number_or_problem(getattr(self, name), name, problems, lo=1, hi=hi, integer=True)) is not None:
+                setattr(self, name, n)  # 4.0 is 4, as range() needs
         for name in ("area", "speed", "speedup", "comm_range", "alt", "spacing", "visit_radius"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                problems.append(Problem(name, f"must be a positive number, got {v!r}"))
+            number_or_problem(getattr(self, name), name, problems, lo=0, lo_open=True)
         if not (isinstance(self.plan_margin, (int, float)) and 0 <= self.plan_margin < self.comm_range):
             problems.append(Problem("plan_margin", "must be at least 0 and below the communication range"))
         if problems:

@@ -15,7 +15,7 @@ from couav.energy.model import Mission, VehicleType
 from couav.energy.model.fly import fly
 from couav.energy.model.leash import LeashNavigator
 from couav.energy.model.navigator import FleetNavigator
-from couav.errors import ValidationError
+from couav.errors import ValidationError, is_number
 from couav.records import Commanded, FlightRecord, RecordMeta
 
 
@@ -127,7 +127,7 @@ def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], di
     over = {}
     for k, (path, f) in _NAV_FIELDS.items():
         v = params.get(k)
-        if isinstance(v, (int, float)) and np.isfinite(v) and v > 0:
+        if is_number(v) and v > 0:
             over[path] = float(v) * f
     return (LeashNavigator if ap.get("navigation") == "leash" else FleetNavigator), over
 
