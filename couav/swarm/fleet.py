@@ -82,11 +82,14 @@ class Fleet(FanOut):
     ``seq``), while its awaited ack has not come: after ``retry_s``, then twice that, and so on,
     within ``command_timeout``. The agent answers a retransmission with the command's latest ack
     and never runs it twice, so a lost command or a lost ack costs a retry, not a timeout.
+    ``ack_poll_s``: once the agent has acknowledged a command, a final ack that is still missing
+    (``wait="done"``) is asked for by the same retransmission every ``ack_poll_s`` until the
+    timeout, so that a ``done`` lost on the link costs a poll, not the command (None: no polls).
     """
 
     def __init__(self, config: BusConfig | None = None, *, bus: Bus | None = None, name: str = "fleet",
                  command_timeout: float = 5.0, heartbeat_s: float | None = 0.5, origin: GeoPoint | None = None,
-                 command_retries: int = 3, retry_s: float = 0.5) -> None:
+                 command_retries: int = 3, retry_s: float = 0.5, ack_poll_s: float | None = 2.0) -> None:
         self._config = config
         self._bus = bus
         self._own_bus = bus is None
@@ -94,7 +97,9 @@ class Fleet(FanOut):
         self.command_timeout = command_timeout
         self.command_retries = check_number(command_retries, "command_retries", lo=0, hi=20, integer=True)
         self.retry_s = check_number(retry_s, "retry_s", lo=0.01, hi=60.0)  # seconds
+        self.ack_poll_s = None if ack_poll_s is None else check_number(ack_poll_s, "ack_poll_s", lo=0.1, hi=60.0)
         self.retransmissions = 0  # commands sent again for want of an ack (see command_retries)
+        self.ack_polls = 0  # acknowledged commands sent again for want of their final ack (ack_poll_s)
         self.heartbeat_s = heartbeat_s
         self._alive: set[str] = set()
         self._ever: set[str] = set()
@@ -392,14 +397,20 @@ class Fleet(FanOut):
 
         async def final() -> Ack:
             gap, retries = self.retry_s, self.command_retries
+            heard = False  # an ack came: the agent has the command, only its final ack may be lost
             while True:
+                wait_s = (self.ack_poll_s if heard else gap) if (heard or retries > 0) else None
                 try:
-                    ack = await (asyncio.wait_for(q.get(), gap) if retries > 0 else q.get())
+                    ack = await (asyncio.wait_for(q.get(), wait_s) if wait_s is not None else q.get())
                 except asyncio.TimeoutError:  # the command or its ack was lost: the same command again
-                    retries, gap = retries - 1, gap * 2
-                    self.retransmissions += 1
+                    if heard:
+                        self.ack_polls += 1
+                    else:
+                        retries, gap = retries - 1, gap * 2
+                        self.retransmissions += 1
                     self.bus.put(keys.cmd(uav_id), cmd)
                     continue
+                heard = True
                 if ack.state in ("rejected", "failed"):
                     raise CommandRejected(uav_id, cmd_id, ack.reason or ack.state)
                 if ack.state == wait or ack.state == "done":

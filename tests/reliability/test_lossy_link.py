@@ -25,7 +25,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 LOSS = 0.2  # each way, every datagram
 DELAY_S = 0.05
 LEG_M = 10.0
-LEGS = 4
+LEGS = 5
+LAST_LEG_M = 30.0  # long enough (~1 s here) for its done to fall inside a blackout for sure
 
 
 def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_twice(flock, tmp_path):
@@ -51,7 +52,7 @@ def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_tw
                 statuses_4s = len(arrivals)
 
                 done_ids = []
-                for i in range(LEGS):
+                for i in range(LEGS - 1):
                     if i == 1:
                         relay.blackout("up", 0.3)  # this command's first transmission is lost for sure
                     if i == 2:
@@ -60,9 +61,23 @@ def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_tw
                                                   wait="done", timeout=40)
                     done_ids.append(ack.cmd_id)
                     assert ack.state == "done"
+                # the last leg's done is lost for sure: no random loss until the agent has it, then
+                # nothing comes back for 2.5 s (the leg takes ~1 s here); a poll fetches the done
+                relay.loss, polls, lossy_arrivals = 0.0, fleet.ack_polls, list(arrivals)
+                leg = asyncio.ensure_future(fleet.command_one("uav1", "goby", {"north": LAST_LEG_M, "east": 0.0, "speed": 5.0},
+                                                              wait="done", timeout=40))
+                for _ in range(200):  # the agent runs it: a status names a command not done before
+                    if running and running[-1] is not None and running[-1] not in done_ids:
+                        break
+                    await asyncio.sleep(0.01)
+                relay.blackout("down", 2.5)
+                relay.loss = LOSS
+                ack = await leg
+                assert ack.state == "done" and fleet.ack_polls > polls, (ack, fleet.ack_polls, polls)
+                done_ids.append(ack.cmd_id)
                 n_done = len(running)
                 await asyncio.sleep(1.5)  # 15 s of simulated time: a goby run again would show
-                gaps = np.diff(arrivals)
+                gaps = np.diff(lossy_arrivals)  # the statuses under random loss and the short blackouts
                 return (start, fleet.position("uav1"), statuses_4s, float(gaps.max()), done_ids,
                         running, n_done, fleet.retransmissions)
 
@@ -77,8 +92,8 @@ def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_tw
     # every command was acknowledged, the ones whose datagrams were lost after a retry
     assert retransmissions >= 2, retransmissions
     # none executed twice: the UAV went LEGS legs north, not more, and no command ran after its done
-    north = float(end[1] - start[1])
-    assert LEGS * LEG_M - LEGS * 1.0 <= north <= LEGS * LEG_M + LEGS * 1.0, north
+    north, flown = float(end[1] - start[1]), (LEGS - 1) * LEG_M + LAST_LEG_M
+    assert flown - LEGS * 1.0 <= north <= flown + LEGS * 1.0, north
     for k, cid in enumerate(done_ids):
         assert cid not in running[n_done:], (cid, "running again after the last leg")
         later = [c for c in done_ids[k + 1:]]

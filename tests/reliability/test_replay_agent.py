@@ -127,8 +127,53 @@ def test_fleet_retries_the_same_command_until_acknowledged(lossy_agent):
     assert len(received) == len(sent) + 1  # and the Fleet without retries sent its command once
 
 
+@pytest.fixture
+def done_lost_agent():
+    """A stand-in agent whose every command finishes at once, but whose first ``done`` is lost:
+    the first transmission gets ``accepted`` only, a retransmission the latest ack, ``done``."""
+    port = free_port()
+    agent = Bus(BusConfig.for_test(port))
+    received: list[Command] = []
+
+    def on_cmd(key: str, cmd: Command) -> None:
+        received.append(cmd)
+        again = sum(1 for c in received if c.cmd_id == cmd.cmd_id) > 1
+        agent.put(keys.ack("slow"), Ack(cmd_id=cmd.cmd_id, state="done" if again else "accepted", t=time.time(), id="slow"))
+
+    agent.subscribe(keys.cmd("slow"), Command, on_cmd)
+    agent.declare_liveliness(keys.alive("slow"))
+    try:
+        yield port, received
+    finally:
+        agent.close()
+
+
+def test_fleet_polls_an_acknowledged_command_for_its_lost_done(done_lost_agent):
+    port, received = done_lost_agent
+
+    async def go():
+        cfg = BusConfig.for_test(None, [port])
+        async with couav.Fleet(cfg, heartbeat_s=None, ack_poll_s=0.2) as fleet:
+            await fleet.wait_for_uavs(["slow"], timeout=10, with_status=False)
+            t0 = time.monotonic()
+            ack = await fleet.command_one("slow", "hold", wait="done", timeout=5.0)
+            took, polls, retried = time.monotonic() - t0, fleet.ack_polls, fleet.retransmissions
+        async with couav.Fleet(cfg, heartbeat_s=None, ack_poll_s=None) as patient:  # no polls: it waits
+            await patient.wait_for_uavs(["slow"], timeout=10, with_status=False)
+            with pytest.raises(CommandTimeout):
+                await patient.command_one("slow", "hold", wait="done", timeout=1.5)
+            unpolled = patient.ack_polls
+        return ack, took, polls, retried, unpolled
+
+    ack, took, polls, retried, unpolled = asyncio.run(go())
+    assert ack.state == "done" and polls == 1 and retried == 0, (ack, polls, retried)
+    assert took < 1.0  # one poll period, not the retry back-off or the timeout
+    assert unpolled == 0 and len(received) == 2 + 1  # the polled command twice, the unpolled once
+
+
 @pytest.mark.parametrize("kw", [{"command_retries": -1}, {"command_retries": 1.5}, {"retry_s": 0.0},
-                                {"retry_s": float("nan")}, {"retry_s": True}])
+                                {"retry_s": float("nan")}, {"retry_s": True}, {"ack_poll_s": 0.0},
+                                {"ack_poll_s": "2"}])
 def test_bad_retry_settings_are_refused(kw):
     with pytest.raises(ValidationError) as e:
         couav.Fleet(**kw)
