@@ -14,7 +14,7 @@ def run(*args, timeout=30):
 @pytest.mark.parametrize("args, code, words", [
     (["--autopilot", "udpin://127.0.0.1:1"], 2, "the following arguments are required: --id"),
     (["--id", "UAV 1", "--autopilot", "udpin://127.0.0.1:1"], 1, "is not a valid uav id"),
-    (["--id", "u1", "--autopilot", "udpin://127.0.0.1:1", "--status-rate", "0"], 1, "--status-rate 0 is outside"),
+    (["--id", "u1", "--autopilot", "udpin://127.0.0.1:1", "--status-rate", "0"], 1, "--status-rate: must be >= 0.1 and <= 100, got 0"),
     (["--id", "u1", "--autopilot", "udpin://127.0.0.1:1", "--params", "/nonexistent.yaml"], 1, "cannot read parameter file"),
 ])
 def test_bad_arguments(args, code, words):

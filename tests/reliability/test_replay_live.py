@@ -95,5 +95,5 @@ def test_a_bad_replay_window_is_one_line(window):
     r = subprocess.run([sys.executable, "-m", "couav.cli.main", "agent", "--id", "u1", "--autopilot",
                         "udpin://127.0.0.1:9", "--replay-window", window], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1, (r.stdout, r.stderr)
-    assert "replay window" in r.stderr and "Traceback" not in r.stderr
+    assert "--replay-window: must be" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
