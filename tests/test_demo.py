@@ -22,3 +22,15 @@ def test_headless_demo_small_fleet(tmp_path):
     report = (out / "report.md").read_text()
     assert "trajectories.png" in report and (out / "trajectories.png").stat().st_size > 10_000
     assert (out / "link_margin.png").exists() and (out / "energy.png").exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--uavs", "0"], "--uavs: must be >= 1 and <= 20, got 0"),
+    (["--area", "-5"], "--area: must be > 0, got -5"),
+    (["--speedup", "nan"], "--speedup: must be a finite number, got nan"),
+])
+def test_bad_demo_options_are_one_line_naming_the_flag(argv, words, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "couav.cli.main", "demo", "--headless", "--out", str(tmp_path), *argv],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and not any(tmp_path.iterdir()), (r.stdout, r.stderr)  # nothing started or written
+    assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

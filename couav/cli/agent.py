@@ -25,7 +25,8 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-_FLAGS = {"uav_id": "--id", "replay_window_s": "--replay-window", "connect_timeout_s": "--connect-timeout"}
+FLAGS = {"uav_id": "--id", "replay_window_s": "--replay-window", "connect_timeout_s": "--connect-timeout"}
+"""AgentConfig's fields by the flags that set them (errors name the flag: couav.cli.main)."""
 
 
 def run(args) -> int:
@@ -33,21 +34,18 @@ def run(args) -> int:
 
     from couav.agent.agent import AgentConfig, serve
     from couav.agent.params import AgentParams, load_params_file
-    from couav.errors import Problem, ValidationError, check_number
+    from couav.errors import check_number
     from couav.transport.config import bus_config_from_file
 
     params = load_params_file(args.params) if args.params else AgentParams()
     if args.status_rate is not None:
         rate = check_number(args.status_rate, "--status-rate", lo=0.1, hi=100.0)
         params = dataclasses.replace(params, status_rate_hz=rate)
-    try:
-        config = AgentConfig(uav_id=args.id, autopilot_url=args.autopilot,
-                             bus=bus_config_from_file(args.zenoh) if args.zenoh else None,
-                             record_dir=Path(args.record) if args.record else None, params=params,
-                             connect_timeout_s=args.connect_timeout, record_source=args.record_source,
-                             replay_window_s=args.replay_window)
-    except ValidationError as e:  # a config field set from a flag: name the flag the user typed
-        raise ValidationError([Problem(_FLAGS.get(p.path, p.path), p.message) for p in e.problems]) from None
+    config = AgentConfig(uav_id=args.id, autopilot_url=args.autopilot,
+                         bus=bus_config_from_file(args.zenoh) if args.zenoh else None,
+                         record_dir=Path(args.record) if args.record else None, params=params,
+                         connect_timeout_s=args.connect_timeout, record_source=args.record_source,
+                         replay_window_s=args.replay_window)
 
     def ready(agent) -> None:
         where = f", recording to {agent.recorder.dir}" if agent.recorder else ""

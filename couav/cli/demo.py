@@ -8,6 +8,10 @@ from pathlib import Path
 from couav.geo import GeoPoint
 
 
+FLAGS = {name: f"--{name}" for name in ("uavs", "points", "area", "speed", "speedup")} | {"comm_range": "--range"}
+"""The demo options' fields by the flags that set them (errors name the flag: couav.cli.main)."""
+
+
 def register(sub) -> None:
     p = sub.add_parser("demo", help="plan, fly and watch an emergency search in the simulator",
                        description="Starts the simulator, one agent per UAV and the monitor; plans a search over "

@@ -12,7 +12,7 @@ import importlib
 import logging
 import sys
 
-from couav.errors import CouavError
+from couav.errors import CouavError, Problem, ValidationError
 
 # Subcommand modules, in the order ``couav --help`` lists them. A module that is
 # not there yet is skipped, so the CLI grows with the library.
@@ -41,6 +41,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _in_flags(e: ValidationError, func) -> ValidationError:
+    """The error with each library field the user set by a flag named by that flag: a subcommand
+    module's ``FLAGS`` maps field paths (``n_uavs``) to its options (``--uavs``)."""
+    flags = getattr(sys.modules.get(func.__module__), "FLAGS", {})
+    return ValidationError([Problem(flags.get(p.path, p.path), p.message) for p in e.problems]) if flags else e
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -51,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         return int(args.func(args) or 0)
+    except ValidationError as e:
+        print(f"couav {args.command}: error: {_in_flags(e, args.func)}", file=sys.stderr)
+        return 1
     except CouavError as e:
         print(f"couav {args.command}: error: {e}", file=sys.stderr)
         return 1

@@ -68,6 +68,11 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+FLAGS = {"n_uavs": "--uavs", "comm_range": "--range", "tolerance": "--tolerance", "depot": "--depot",
+         "n_points": "--random", "area": "--area"}
+"""Problem and random_points fields by the flags that set them (errors name the flag: couav.cli.main)."""
+
+
 def run(args) -> int:
     from couav.geo import GeoPoint, LocalFrame
     from couav.plan import Problem, plan, random_points

@@ -50,9 +50,10 @@ def test_out_writes_json_geojson_and_qgc_plans(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("argv, needle", [
-    (["--random", "5", "--uavs", "0", "--range", "10"], "n_uavs"),
-    (["--random", "5", "--uavs", "2", "--range", "0"], "comm_range"),
-    (["--random", "5", "--uavs", "2", "--range", "-3"], "comm_range"),
+    (["--random", "5", "--uavs", "0", "--range", "10"], "--uavs: must be >= 1, got 0"),
+    (["--random", "5", "--uavs", "2", "--range", "0"], "--range: must be > 0, got 0"),
+    (["--random", "5", "--uavs", "2", "--range", "-3"], "--range: must be > 0, got -3"),
+    (["--random", "0", "--uavs", "2", "--range", "10"], "--random: must be >= 1, got 0"),
 ])
 def test_bad_numbers_give_one_line_and_no_plan(capsys, argv, needle):
     rc, out, err = run(capsys, *argv)
