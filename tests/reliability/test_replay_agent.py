@@ -5,6 +5,7 @@ in-process stand-in agent that loses the first transmission."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 
 import msgpack
@@ -84,25 +85,34 @@ def test_send_sequence_increases_and_starts_above_a_predecessor():
     assert a != b and a.startswith("fleet-") and len(sender_name("x" * 100)) <= 64
 
 
-@pytest.fixture
-def lossy_agent():
-    """An in-process stand-in agent that drops the first transmission of each command and acks
-    every later one; records what it received."""
+@contextlib.contextmanager
+def stand_in_agent(uav: str, answer):
+    """An in-process stand-in agent: ``answer(times)`` is the ack state it sends for the
+    ``times``-th transmission of a command (1 for the first), or None for none. Yields its port
+    and every command it received."""
     port = free_port()
     agent = Bus(BusConfig.for_test(port))
     received: list[Command] = []
 
     def on_cmd(key: str, cmd: Command) -> None:
         received.append(cmd)
-        if sum(1 for c in received if c.cmd_id == cmd.cmd_id) > 1:
-            agent.put(keys.ack("mute"), Ack(cmd_id=cmd.cmd_id, state="accepted", t=time.time(), id="mute"))
+        state = answer(sum(1 for c in received if c.cmd_id == cmd.cmd_id))
+        if state is not None:
+            agent.put(keys.ack(uav), Ack(cmd_id=cmd.cmd_id, state=state, t=time.time(), id=uav))
 
-    agent.subscribe(keys.cmd("mute"), Command, on_cmd)
-    agent.declare_liveliness(keys.alive("mute"))
+    agent.subscribe(keys.cmd(uav), Command, on_cmd)
+    agent.declare_liveliness(keys.alive(uav))
     try:
         yield port, received
     finally:
         agent.close()
+
+
+@pytest.fixture
+def lossy_agent():
+    """Drops the first transmission of each command and acks every later one."""
+    with stand_in_agent("mute", lambda times: "accepted" if times > 1 else None) as got:
+        yield got
 
 
 def test_fleet_retries_the_same_command_until_acknowledged(lossy_agent):
@@ -129,23 +139,10 @@ def test_fleet_retries_the_same_command_until_acknowledged(lossy_agent):
 
 @pytest.fixture
 def done_lost_agent():
-    """A stand-in agent whose every command finishes at once, but whose first ``done`` is lost:
-    the first transmission gets ``accepted`` only, a retransmission the latest ack, ``done``."""
-    port = free_port()
-    agent = Bus(BusConfig.for_test(port))
-    received: list[Command] = []
-
-    def on_cmd(key: str, cmd: Command) -> None:
-        received.append(cmd)
-        again = sum(1 for c in received if c.cmd_id == cmd.cmd_id) > 1
-        agent.put(keys.ack("slow"), Ack(cmd_id=cmd.cmd_id, state="done" if again else "accepted", t=time.time(), id="slow"))
-
-    agent.subscribe(keys.cmd("slow"), Command, on_cmd)
-    agent.declare_liveliness(keys.alive("slow"))
-    try:
-        yield port, received
-    finally:
-        agent.close()
+    """Every command finishes at once, but its first ``done`` is lost: the first transmission
+    gets ``accepted`` only, a retransmission the latest ack, ``done``."""
+    with stand_in_agent("slow", lambda times: "done" if times > 1 else "accepted") as got:
+        yield got
 
 
 def test_fleet_polls_an_acknowledged_command_for_its_lost_done(done_lost_agent):
