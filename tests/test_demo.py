@@ -29,8 +29,10 @@ def test_headless_demo_small_fleet(tmp_path):
     (["--area", "-5"], "--area: must be > 0, got -5"),
     (["--speedup", "nan"], "--speedup: must be a finite number, got nan"),
 ])
-def test_bad_demo_options_are_one_line_naming_the_flag(argv, words, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "couav.cli.main", "demo", "--headless", "--out", str(tmp_path), *argv],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode != 0 and not any(tmp_path.iterdir()), (r.stdout, r.stderr)  # nothing started or written
-    assert words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+def test_bad_demo_options_are_one_line_naming_the_flag(argv, words, tmp_path, capsys):
+    from couav.cli.main import main
+
+    code = main(["demo", "--headless", "--out", str(tmp_path / "out"), *argv])
+    err = capsys.readouterr().err
+    assert code == 1 and not (tmp_path / "out").exists(), err  # nothing started or written
+    assert words in err and len(err.strip().splitlines()) == 1, err
