@@ -25,6 +25,20 @@ def _seen(child: Child, ids: set[str], timeout: float = 15.0) -> set[str]:
     return got
 
 
+def _heard(child: Child, want: set[str], gone: set[str] = frozenset(), tries: int = 10) -> set[str]:
+    """Ask ``child`` which ids it heard in the last second until that is ``want`` (a loaded machine
+    can leave a peer a second without a status from another); none of ``gone`` may ever be heard."""
+    heard: set[str] = set()
+    for _ in range(tries):
+        child.send("report")
+        heard = set(filter(None, child.expect("HEARD").split(" ", 1)[-1].strip().split(",")))
+        assert not heard & gone, f"heard {heard & gone}, which went away"
+        if heard == want:
+            break
+        time.sleep(0.3)
+    return heard
+
+
 def test_peers_mesh_by_gossip_without_router_and_survive_the_first_peer(spawn):
     port = free_port()
     first = spawn("mesh", BusConfig.for_test(port), "--id", "first")
@@ -36,8 +50,7 @@ def test_peers_mesh_by_gossip_without_router_and_survive_the_first_peer(spawn):
     first.signal(signal.SIGKILL)  # the only listener anyone was told about
     time.sleep(1.2)  # statuses heard in the last second are all from after the kill
     for i, c in others.items():
-        c.send("report")
-        heard = set(c.expect("HEARD").split()[1].split(","))
+        heard = _heard(c, set(others), gone={"first"})
         assert heard == set(others), f"{i} heard {heard} after the first peer died"
     lonely = spawn("mesh", BusConfig.for_test(None, []), "--id", "lonely")  # no endpoint, no multicast
     lonely.expect("READY")
@@ -94,8 +107,7 @@ def test_rendezvous_zero_config_race_exit_and_takeover(spawn):
     survivors = [i for i in ids if i != holder]
     time.sleep(1.2)
     for i in survivors:  # the mesh outlives the holder
-        kids[i].send("report")
-        assert kids[i].expect("HEARD").split()[1] == ",".join(sorted(survivors))
+        assert _heard(kids[i], set(survivors), gone={holder}) == set(survivors)
     new = spawn("mesh", LOCAL, "--id", "rd", env=env)
     assert new.expect("READY", timeout=15).split()[2] == "HOLDER"  # takes the rendezvous over
     assert _seen(new, {"rd", *survivors}) >= {"rd", *survivors}
