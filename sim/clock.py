@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from couav.errors import ValidationError
+from couav.errors import check_number
 
 
 @dataclass
@@ -23,10 +23,8 @@ class SimClock:
     wall: "callable" = field(default=time.monotonic, repr=False)
 
     def __post_init__(self) -> None:
-        if not (self.speedup > 0 and self.speedup <= 1000):
-            raise ValidationError(f"speedup must be in (0, 1000], got {self.speedup!r}", "speedup")
-        if not (self.dt > 0 and self.dt <= 0.1):
-            raise ValidationError(f"physics step must be in (0, 0.1] s, got {self.dt!r}", "dt")
+        self.speedup = check_number(self.speedup, "speedup", lo=0, lo_open=True, hi=1000)
+        self.dt = check_number(self.dt, "dt", lo=0, lo_open=True, hi=0.1)  # s, the physics step
         self.steps = 0
         self.slipped_s = 0.0  # wall seconds given up to keep up, for diagnostics
         self._start = self.wall()

@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from couav.errors import ValidationError
+from couav.errors import ValidationError, check_number
 from couav.geo import GeoPoint, LocalFrame
 from couav.records import Battery, RecordMeta, RecordWriter
 from sim.clock import SimClock
@@ -49,16 +49,13 @@ class FleetConfig:
     host: str = "127.0.0.1"
 
     def __post_init__(self) -> None:
-        if not isinstance(self.uavs, int) or not 1 <= self.uavs <= 250:
-            raise ValidationError(f"uavs must be an integer in 1..250, got {self.uavs!r}", "uavs")
+        object.__setattr__(self, "uavs", check_number(self.uavs, "uavs", lo=1, hi=250, integer=True))  # 4.0 is 4
         if not 0 <= self.base_port <= 65535 - self.uavs:
             raise ValidationError(f"base port {self.base_port} + {self.uavs} vehicles leaves 1..65535", "base_port")
-        if not (math.isfinite(self.spacing_m) and self.spacing_m >= 0):
-            raise ValidationError(f"spacing must be >= 0 m, got {self.spacing_m!r}", "spacing")
+        check_number(self.spacing_m, "spacing", lo=0)  # m
         if not all(math.isfinite(w) for w in self.wind_enu) or math.hypot(*self.wind_enu) > 40:
             raise ValidationError(f"wind must be finite and at most 40 m/s, got {self.wind_enu!r}", "wind")
-        if not (math.isfinite(self.record_hz) and 0 < self.record_hz <= 1 / self.dt):
-            raise ValidationError(f"record rate must be in (0, {1 / self.dt:g}] Hz", "record_hz")
+        check_number(self.record_hz, "record_hz", lo=0, lo_open=True, hi=1 / self.dt)  # Hz
 
     def address(self, system_id: int) -> str:
         """The URL an agent gives MAVSDK to reach vehicle ``system_id``."""

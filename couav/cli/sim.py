@@ -33,6 +33,11 @@ def _wind(text: str) -> tuple[float, float]:
     return (speed * math.sin(toward), speed * math.cos(toward))
 
 
+FLAGS = {"uavs": "--uavs", "base_port": "--base-port", "spacing": "--spacing", "speedup": "--speedup",
+         "wind": "--wind"}
+"""The simulator's config fields by the flags that set them (errors name the flag: couav.cli.main)."""
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("sim", help="run simulated PX4 vehicles that MAVSDK can fly",
                               description="Simulated PX4 multirotors on MAVLink/UDP. Vehicle i has system id i "

@@ -46,10 +46,11 @@ def test_impossible_vehicle_parameter(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("argv, rc, word", [
-    (["--uavs", "0"], 1, "uavs"),
-    (["--speedup", "0"], 1, "speedup"),
-    (["--spacing", "-3"], 1, "spacing"),
-    (["--base-port", "65530", "--uavs", "10"], 1, "base port"),
+    (["--uavs", "0"], 1, "--uavs: must be >= 1 and <= 250, got 0"),
+    (["--speedup", "0"], 1, "--speedup: must be > 0 and <= 1000, got 0"),
+    (["--speedup", "nan"], 1, "--speedup: must be a finite number, got nan"),
+    (["--spacing", "-3"], 1, "--spacing: must be >= 0, got -3"),
+    (["--base-port", "65530", "--uavs", "10"], 1, "--base-port: base port 65530 + 10 vehicles"),
     (["--wind", "5"], 2, "--wind"),
     (["--wind", "-2,90"], 2, "--wind"),
     (["--home", "91,0,0"], 2, "--home"),
