@@ -399,7 +399,7 @@ class Fleet(FanOut):
             gap, retries = self.retry_s, self.command_retries
             heard = False  # an ack came: the agent has the command, only its final ack may be lost
             while True:
-                wait_s = (self.ack_poll_s if heard else gap) if (heard or retries > 0) else None
+                wait_s = self.ack_poll_s if heard else (gap if retries > 0 else None)  # None: wait on
                 try:
                     ack = await (asyncio.wait_for(q.get(), wait_s) if wait_s is not None else q.get())
                 except asyncio.TimeoutError:  # the command or its ack was lost: the same command again
