@@ -70,6 +70,11 @@ class TlsConfig:
     verify_name: bool = True
 
 
+SESSION_TIMING: dict[str, tuple[int, int]] = {"lease_ms": (100, 3_600_000), "keep_alive": (1, 100),
+                                              "connect_timeout_ms": (0, 600_000), "open_timeout_ms": (100, 600_000)}
+"""The session's timing fields, whole numbers in these ranges: BusConfig's and a deployment file's."""
+
+
 @dataclass(frozen=True)
 class BusConfig:
     """How one process joins the couav Zenoh network.
@@ -124,8 +129,7 @@ class BusConfig:
                 object.__setattr__(self, "rendezvous", rendezvous_endpoint(self.rendezvous))
             except ValidationError as e:
                 problems.extend(e.problems)
-        for name, lo, hi in (("lease_ms", 100, 3_600_000), ("keep_alive", 1, 100), ("connect_timeout_ms", 0, 600_000),
-                             ("open_timeout_ms", 100, 600_000)):
+        for name, (lo, hi) in SESSION_TIMING.items():
             v = getattr(self, name)
             if v is None and name == "open_timeout_ms":
                 continue  # Zenoh's default

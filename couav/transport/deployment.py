@@ -34,7 +34,7 @@ from typing import Any, Literal
 
 from couav.errors import Problem, ValidationError, number_or_problem
 from couav.transport import keys
-from couav.transport.config import _ENDPOINT, BusConfig, TlsConfig, load_deployment
+from couav.transport.config import _ENDPOINT, SESSION_TIMING, BusConfig, TlsConfig, load_deployment
 
 Role = Literal["router", "ground", "app", "uav"]
 ROLES = ("router", "ground", "app", "uav")
@@ -102,9 +102,8 @@ class Deployment:
             problems.append(Problem("deployment.router", f"{router!r} is not a TLS endpoint like tls/127.0.0.1:7450"))
         ca = _file(dep.get("ca"), base, "deployment.ca", problems)
         ints = {}
-        for k, lo, hi, default in (("lease_ms", 100, 3_600_000, 10_000), ("keep_alive", 1, 100, 4),
-                                   ("open_timeout_ms", 100, 600_000, None), ("connect_timeout_ms", 0, 600_000, 5000)):
-            v = dep.get(k, default)
+        for k, (lo, hi) in SESSION_TIMING.items():
+            v = dep.get(k, getattr(BusConfig, k))  # BusConfig's default where the file says nothing
             if v is not None:
                 v = number_or_problem(v, f"deployment.{k}", problems, lo=lo, hi=hi, integer=True)
             ints[k] = v
