@@ -81,24 +81,21 @@ class RecordMeta:
         if isinstance(kw.get("battery"), Mapping):
             b = kw["battery"]
             try:
-                capacity = check_number(b["capacity_mah"], f"{where}battery.capacity_mah")
-                kw["battery"] = Battery(int(b["cells"]), capacity)
-            except ValidationError:
-                raise
+                cells, capacity = int(b["cells"]), b["capacity_mah"]
             except (KeyError, TypeError, ValueError, OverflowError):
                 raise ValidationError("battery needs integer cells and numeric capacity_mah", f"{where}battery") from None
+            kw["battery"] = Battery(cells, check_number(capacity, f"{where}battery.capacity_mah"))
         if isinstance(kw.get("commanded"), Mapping):
             c = kw["commanded"]
             try:
-                wps = [[check_number(v, f"{where}commanded.waypoints[{i}][{j}]") for j, v in enumerate(w)]
-                       for i, w in enumerate(c.get("waypoints", []))]
-                if any(len(w) != 3 for w in wps):
-                    raise ValueError
-            except ValidationError:
-                raise
-            except (TypeError, ValueError, OverflowError):
+                rows = [list(w) for w in c.get("waypoints", [])]
+            except TypeError:
+                rows = None
+            if rows is None or any(len(w) != 3 for w in rows):
                 raise ValidationError("commanded.waypoints must be a list of [x, y, z] numbers",
-                                      f"{where}commanded.waypoints") from None
+                                      f"{where}commanded.waypoints")
+            wps = [[check_number(v, f"{where}commanded.waypoints[{i}][{j}]") for j, v in enumerate(w)]
+                   for i, w in enumerate(rows)]
             kw["commanded"] = Commanded(c.get("speed_mps"), wps, c.get("hold_s"))
         if kw.get("source") is not None and kw["source"] not in SOURCES:
             raise ValidationError(f"source must be one of {SOURCES}, got {kw['source']!r}", f"{where}source")
