@@ -69,7 +69,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import msgpack  # noqa: E402
 
 from couav.errors import CouavError  # noqa: E402
 from couav.supervise import Supervisor, free_udp_port  # noqa: E402

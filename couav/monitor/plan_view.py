@@ -8,7 +8,7 @@ module is that document's typed, validated form; the planner's own types stay in
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 from couav.errors import Problem, ValidationError, number_or_problem

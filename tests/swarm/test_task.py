@@ -1,10 +1,8 @@
 """Task documents: parsing, every validation error with its path, files, the JSON schema."""
 
-import copy
 import json
 
 import pytest
-import yaml
 
 from couav.errors import ValidationError
 from couav.swarm import task as task_mod

@@ -11,7 +11,7 @@ from typing import Any, ClassVar, Literal
 
 import msgpack
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from couav.errors import DecodeError, ValidationError
