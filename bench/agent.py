@@ -76,7 +76,9 @@ def measure(pid: int, seconds: float) -> tuple[float, float]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=20.0, help="measurement window while flying (default 20)")
+    ap.add_argument(
+        "--seconds", type=float, default=20.0, help="measurement window while flying (default 20)"
+    )
     args = ap.parse_args()
     window = args.seconds
 
@@ -89,8 +91,19 @@ def main() -> int:
         g = Ground("u1", rendezvous)
         try:
             g.start_heartbeat(0.5)
-            agent = sup.couav("agent", "agent", "--id", "u1", "--autopilot", f"udpin://127.0.0.1:{udp}",
-                              "--record", str(tmp / "rec"), "--status-rate", "10", env=env)
+            agent = sup.couav(
+                "agent",
+                "agent",
+                "--id",
+                "u1",
+                "--autopilot",
+                f"udpin://127.0.0.1:{udp}",
+                "--record",
+                str(tmp / "rec"),
+                "--status-rate",
+                "10",
+                env=env,
+            )
             agent.wait_for(r"couav agent u1 connected", 40)
             g.wait(lambda: len(g.status) >= 5, 15, "status")
             cid = g.send("takeoff", alt=10)
@@ -138,22 +151,39 @@ def main() -> int:
     med = statistics.median(lat) if lat else float("nan")
     p99 = lat[min(len(lat) - 1, int(0.99 * len(lat)))] if lat else float("nan")
     rows = [
-        ("agent_rss_mib", f"{agent_rss:.1f}", "< 80", f"baseline {base_rss:.1f} MiB (libraries + one Zenoh session)"),
+        (
+            "agent_rss_mib",
+            f"{agent_rss:.1f}",
+            "< 80",
+            f"baseline {base_rss:.1f} MiB (libraries + one Zenoh session)",
+        ),
         ("agent_cpu_fraction", f"{agent_cpu:.3f}", "< 0.10", f"baseline {base_cpu:.3f} (idle)"),
         ("cmd_to_ack_ms_median", f"{med:.2f}", "", f"p99 {p99:.2f} ms over {len(lat)} commands"),
         ("status_rate_hz", f"{status_rate:.2f}", "10", f"flying the whole window: {still_flying}"),
     ]
-    print(f"agent benchmark: one agent, 10 Hz status, flying, {window:g} s window (machine shared with others)")
+    print(
+        f"agent benchmark: one agent, 10 Hz status, flying, {window:g} s window (machine shared with others)"
+    )
     print(f"{'figure':24} {'value':>10} {'target':>8}  note")
     for name, value, target, note in rows:
         print(f"{name:24} {value:>10} {target:>8}  {note}")
-    print(json.dumps({
-        "agent_rss_mib": round(agent_rss, 1), "agent_cpu_fraction": round(agent_cpu, 4),
-        "cmd_to_ack_ms_median": round(med, 2), "cmd_to_ack_ms_p99": round(p99, 2), "cmd_samples": len(lat),
-        "cmd_acks_lost": len(lost),
-        "status_rate_hz": round(status_rate, 2), "baseline_rss_mib": round(base_rss, 1),
-        "baseline_cpu_fraction": round(base_cpu, 4), "window_s": window, "flying": bool(still_flying),
-    }))
+    print(
+        json.dumps(
+            {
+                "agent_rss_mib": round(agent_rss, 1),
+                "agent_cpu_fraction": round(agent_cpu, 4),
+                "cmd_to_ack_ms_median": round(med, 2),
+                "cmd_to_ack_ms_p99": round(p99, 2),
+                "cmd_samples": len(lat),
+                "cmd_acks_lost": len(lost),
+                "status_rate_hz": round(status_rate, 2),
+                "baseline_rss_mib": round(base_rss, 1),
+                "baseline_cpu_fraction": round(base_cpu, 4),
+                "window_s": window,
+                "flying": bool(still_flying),
+            }
+        )
+    )
     return 0
 
 

@@ -26,7 +26,13 @@ from couav.energy.logs import read_flight  # noqa: E402
 from couav.energy.metrics import summarize_airborne  # noqa: E402
 from couav.energy.model import Mission, load_vehicle_type  # noqa: E402
 from couav.energy.model.fly import fly  # noqa: E402
-from couav.energy.paper_study import load_single_task, multi_task_gap, segment_power, single_task_study, speed_sweep_fit  # noqa: E402
+from couav.energy.paper_study import (
+    load_single_task,
+    multi_task_gap,
+    segment_power,
+    single_task_study,
+    speed_sweep_fit,
+)  # noqa: E402
 
 FIELD = ["d2p5-single_CID1_SPD4.log", "d2p5-single_CID2_SPD4.log", "d2p5_CID1_SPD4.log"]
 LAT = 31.887  # the field
@@ -47,34 +53,65 @@ def field_study(shared: Path, out: Path) -> dict:
     write_report(d, out / "field")
     flights = []
     for c in d.comparisons:
-        flights.append({k: c.rows[m][k] for m in ("baseline", "extended") for k in c.rows[m]} | {
-            "baseline_energy_err_pct": 100 * (c.rows["baseline"]["energy_sim_j"] / c.rows["baseline"]["energy_meas_j"] - 1),
-            "extended_energy_err_pct": 100 * (c.rows["extended"]["energy_sim_j"] / c.rows["extended"]["energy_meas_j"] - 1),
-            "extended_time_err_pct": 100 * (c.rows["extended"]["time_sim_s"] / c.rows["extended"]["time_meas_s"] - 1),
-            "extended_distance_err_pct": 100 * (c.rows["extended"]["distance_sim_m"] / c.rows["extended"]["distance_meas_m"] - 1),
-            "name": c.name})
+        flights.append(
+            {k: c.rows[m][k] for m in ("baseline", "extended") for k in c.rows[m]}
+            | {
+                "baseline_energy_err_pct": 100
+                * (c.rows["baseline"]["energy_sim_j"] / c.rows["baseline"]["energy_meas_j"] - 1),
+                "extended_energy_err_pct": 100
+                * (c.rows["extended"]["energy_sim_j"] / c.rows["extended"]["energy_meas_j"] - 1),
+                "extended_time_err_pct": 100
+                * (c.rows["extended"]["time_sim_s"] / c.rows["extended"]["time_meas_s"] - 1),
+                "extended_distance_err_pct": 100
+                * (
+                    c.rows["extended"]["distance_sim_m"] / c.rows["extended"]["distance_meas_m"] - 1
+                ),
+                "name": c.name,
+            }
+        )
     # power through each flight: cruise segments, linear trend, with the voltage
     trends = []
     for p in paths:
         r = read_flight(p)
         s = sample(r)
         v = np.hypot(s.vel[:, 0], s.vel[:, 1])
-        m = s.airborne & (np.abs(s.vel[:, 2]) < 0.3) & (v > 3) & (np.linalg.norm(s.acc, axis=1) < 0.3)
+        m = (
+            s.airborne
+            & (np.abs(s.vel[:, 2]) < 0.3)
+            & (v > 3)
+            & (np.linalg.norm(s.acc, axis=1) < 0.3)
+        )
         slope = np.polyfit(s.t[m], s.power[m], 1)[0]
-        trends.append({"flight": r.name, "cruise_power_slope_w_per_s": float(slope),
-                       "cruise_power_first_third_w": float(np.mean(s.power[m][: m.sum() // 3])),
-                       "cruise_power_last_third_w": float(np.mean(s.power[m][-(m.sum() // 3):])),
-                       "voltage_start_v": float(np.nanmax(r["voltage"][:50])), "voltage_end_v": float(np.nanmin(r["voltage"][-50:])),
-                       "current_first_third_a": float(np.nanmean(s.current[m][: m.sum() // 3])),
-                       "current_last_third_a": float(np.nanmean(s.current[m][-(m.sum() // 3):])),
-                       "gps_speed_p90_mps": float(np.percentile(v[s.airborne], 90)),
-                       "commanded_speed_mps": r.meta.commanded.speed_mps})
+        trends.append(
+            {
+                "flight": r.name,
+                "cruise_power_slope_w_per_s": float(slope),
+                "cruise_power_first_third_w": float(np.mean(s.power[m][: m.sum() // 3])),
+                "cruise_power_last_third_w": float(np.mean(s.power[m][-(m.sum() // 3) :])),
+                "voltage_start_v": float(np.nanmax(r["voltage"][:50])),
+                "voltage_end_v": float(np.nanmin(r["voltage"][-50:])),
+                "current_first_third_a": float(np.nanmean(s.current[m][: m.sum() // 3])),
+                "current_last_third_a": float(np.nanmean(s.current[m][-(m.sum() // 3) :])),
+                "gps_speed_p90_mps": float(np.percentile(v[s.airborne], 90)),
+                "commanded_speed_mps": r.meta.commanded.speed_mps,
+            }
+        )
     # the same diagnosis without the flown-speed calibration: how much of the energy figure it carries
     raw = diagnose(paths, calibrate_speed=False)
-    return {"diagnosis": d.as_dict(), "summary": d.summary(), "flights": flights, "power_trends": trends,
-            "calibration": d.warnings, "without_speed_calibration": {
-                m: {k: getattr(getattr(raw, m), k) for k in ("energy_error_pct", "time_error_pct", "distance_error_pct")}
-                for m in ("baseline", "extended")}}
+    return {
+        "diagnosis": d.as_dict(),
+        "summary": d.summary(),
+        "flights": flights,
+        "power_trends": trends,
+        "calibration": d.warnings,
+        "without_speed_calibration": {
+            m: {
+                k: getattr(getattr(raw, m), k)
+                for k in ("energy_error_pct", "time_error_pct", "distance_error_pct")
+            }
+            for m in ("baseline", "extended")
+        },
+    }
 
 
 def _legs(record) -> int:
@@ -99,7 +136,7 @@ def overshoot_m(record) -> list[float]:
         d = P[a, :2] - P[max(a - 30, 0), :2]
         if np.linalg.norm(d) < 0.5:
             continue  # the target did not arrive along the ground (the landing)
-        out.append(float(np.max((X[a:b + 1] - P[a, :2]) @ (d / np.linalg.norm(d)))))
+        out.append(float(np.max((X[a : b + 1] - P[a, :2]) @ (d / np.linalg.norm(d)))))
     return out
 
 
@@ -120,14 +157,21 @@ def navigation_study(shared: Path, out: Path) -> dict:
         direct.meta.extra.pop("autopilot", None)  # no autopilot known: the direct navigator
         sims = {"direct": resimulate(direct, base, e), "leash": resimulate(r, base, e)}
         m = summarize_airborne(r)
-        row = {"flight": r.name, "legs_measured": _legs(r), "time_measured_s": m.time_s,
-               "stops_commanded": int(sum(1 for h in r.meta.commanded.hold_s[1:-1] if h > 0)),
-               "overshoot_measured_m": float(np.median(overshoot_m(r)))}
+        row = {
+            "flight": r.name,
+            "legs_measured": _legs(r),
+            "time_measured_s": m.time_s,
+            "stops_commanded": int(sum(1 for h in r.meta.commanded.hold_s[1:-1] if h > 0)),
+            "overshoot_measured_m": float(np.median(overshoot_m(r))),
+        }
         for k, sim in sims.items():
             ss = summarize_airborne(sim)
-            row |= {f"legs_{k}": _legs(sim), f"time_err_{k}_pct": 100 * (ss.time_s / m.time_s - 1),
-                    f"overshoot_{k}_m": float(np.median(overshoot_m(sim))),
-                    f"energy_err_{k}_pct": 100 * (ss.energy_j / m.energy_j - 1)}
+            row |= {
+                f"legs_{k}": _legs(sim),
+                f"time_err_{k}_pct": 100 * (ss.time_s / m.time_s - 1),
+                f"overshoot_{k}_m": float(np.median(overshoot_m(sim))),
+                f"energy_err_{k}_pct": 100 * (ss.energy_j / m.energy_j - 1),
+            }
         rows.append(row)
         if plotted is None:
             plotted = (r, sims)
@@ -149,8 +193,13 @@ def navigation_study(shared: Path, out: Path) -> dict:
     for k, style in (("direct", "--"), ("leash", "-")):
         sim = sims[k]
         ts0 = airborne_interval(sim)[0]
-        ax.plot(sim.t - ts0, np.hypot(sim["vx"], sim["vy"]), style, lw=1.2,
-                label=f"re-simulated, {'waypoint as target' if k == 'direct' else 'sliding target (AC_WPNav)'}")
+        ax.plot(
+            sim.t - ts0,
+            np.hypot(sim["vx"], sim["vy"]),
+            style,
+            lw=1.2,
+            label=f"re-simulated, {'waypoint as target' if k == 'direct' else 'sliding target (AC_WPNav)'}",
+        )
     ax.set_xlim(0, 80)
     ax.set_xlabel("time from take-off (s)")
     ax.set_ylabel("horizontal speed (m/s)")
@@ -171,7 +220,9 @@ def controller_evidence(shared: Path) -> dict:
 
     rows = []
     for f in FIELD:
-        reader = DFReader.DFReader_text(str(shared / "data" / "couav-field" / f), zero_time_base=True)
+        reader = DFReader.DFReader_text(
+            str(shared / "data" / "couav-field" / f), zero_time_base=True
+        )
         nt, gp = [], []
         while (m := reader.recv_match(type=["NTUN", "GPS"])) is not None:
             if m.get_type() == "NTUN":
@@ -181,14 +232,22 @@ def controller_evidence(shared: Path) -> dict:
         nt, gp = np.array(nt), np.array(gp)
         lag = np.hypot(nt[:, 1] - nt[:, 3], nt[:, 2] - nt[:, 4]) / 100.0
         v = np.hypot(nt[:, 5], nt[:, 6]) / 100.0
-        by_speed = {f"{v0:.1f}": [float(np.median(lag[np.abs(v - v0) < 0.1])), v0 * v0 / 2 + 0.5]
-                    for v0 in (3.0, 3.5, 4.0, 4.5) if np.sum(np.abs(v - v0) < 0.1) > 5}
+        by_speed = {
+            f"{v0:.1f}": [float(np.median(lag[np.abs(v - v0) < 0.1])), v0 * v0 / 2 + 0.5]
+            for v0 in (3.0, 3.5, 4.0, 4.5)
+            if np.sum(np.abs(v - v0) < 0.1) > 5
+        }
         grid = np.arange(max(nt[0, 0], gp[0, 0]) + 5, min(nt[-1, 0], gp[-1, 0]) - 5, 0.02)
         a = np.interp(grid, nt[:, 0], v)
         lags = np.arange(-0.6, 1.0, 0.02)
         mse = [np.mean((a - np.interp(grid + L, gp[:, 0], gp[:, 1])) ** 2) for L in lags]
-        rows.append({"flight": f, "lag_m_and_sqrt_law_m_by_speed": by_speed,
-                     "gps_speed_lag_s": float(lags[int(np.argmin(mse))])})
+        rows.append(
+            {
+                "flight": f,
+                "lag_m_and_sqrt_law_m_by_speed": by_speed,
+                "gps_speed_lag_s": float(lags[int(np.argmin(mse))]),
+            }
+        )
     return {"flights": rows}
 
 
@@ -211,10 +270,17 @@ def power_offset_evidence(shared: Path) -> dict:
         use = s.airborne & np.isfinite(s.power) & np.isfinite(s.voltage)
         res = s.power - model_power(s, base, e)
         b = np.floor((s.t - s.t[0]) / 10).astype(int)
-        rv = np.array([(res[use & (b == k)].mean(), s.voltage[use & (b == k)].mean())
-                       for k in np.unique(b[use]) if (use & (b == k)).sum() > 30])
+        rv = np.array(
+            [
+                (res[use & (b == k)].mean(), s.voltage[use & (b == k)].mean())
+                for k in np.unique(b[use])
+                if (use & (b == k)).sum() > 30
+            ]
+        )
         slope = float(np.polyfit(rv[:, 1], rv[:, 0], 1)[0])
-        reader = DFReader.DFReader_text(str(shared / "data" / "couav-field" / f), zero_time_base=True)
+        reader = DFReader.DFReader_text(
+            str(shared / "data" / "couav-field" / f), zero_time_base=True
+        )
         ct, cu, nt = [], [], []
         while (m := reader.recv_match(type=["CTUN", "CURR", "NTUN"])) is not None:
             k = m.get_type()
@@ -227,7 +293,9 @@ def power_offset_evidence(shared: Path) -> dict:
         ct, cu, nt = np.array(ct), np.array(cu), np.array(nt)
         # the same integration on both sides? the log's own charge counter against trapezoids of its current
         log = recs[FIELD.index(f)].meta.extra.get("log", {})
-        arm = (cu[:, 0] >= log.get("t_armed_s", -np.inf)) & (cu[:, 0] <= log.get("t_disarmed_s", np.inf))
+        arm = (cu[:, 0] >= log.get("t_armed_s", -np.inf)) & (
+            cu[:, 0] <= log.get("t_disarmed_s", np.inf)
+        )
         charge_trapz = float(np.trapezoid(cu[arm, 2], cu[arm, 0]) / 3.6)
         charge_log = float(cu[arm, 3][-1] - cu[arm, 3][0])
         v = np.interp(ct[:, 0], cu[:, 0], cu[:, 1])
@@ -236,12 +304,25 @@ def power_offset_evidence(shared: Path) -> dict:
         proxy = {}
         for lab, m in (("hover", up & (spd < 0.4)), ("cruise", up & (spd > 3.7))):
             proxy[lab] = float(np.mean(ct[m, 1] * v[m] ** 2))
-        rows.append({"flight": s.name, "mean_voltage_v": float(np.mean(s.voltage[use])),
-                     "mean_power_w": float(np.mean(s.power[use])),
-                     "residual_mean_w": float(np.mean(res[use])), "residual_slope_w_per_v": slope,
-                     "thrust_proxy_hover": proxy["hover"], "thrust_proxy_cruise": proxy["cruise"],
-                     "charge_armed_trapz_mah": charge_trapz, "charge_armed_currtot_mah": charge_log})
-    return {"flights": rows, "wind_e": e.wind_e, "wind_n": e.wind_n, "figure_of_merit": e.figure_of_merit}
+        rows.append(
+            {
+                "flight": s.name,
+                "mean_voltage_v": float(np.mean(s.voltage[use])),
+                "mean_power_w": float(np.mean(s.power[use])),
+                "residual_mean_w": float(np.mean(res[use])),
+                "residual_slope_w_per_v": slope,
+                "thrust_proxy_hover": proxy["hover"],
+                "thrust_proxy_cruise": proxy["cruise"],
+                "charge_armed_trapz_mah": charge_trapz,
+                "charge_armed_currtot_mah": charge_log,
+            }
+        )
+    return {
+        "flights": rows,
+        "wind_e": e.wind_e,
+        "wind_n": e.wind_n,
+        "figure_of_merit": e.figure_of_merit,
+    }
 
 
 def paper_step1_on_field(shared: Path) -> dict:
@@ -258,8 +339,11 @@ def paper_step1_on_field(shared: Path) -> dict:
         lr = LinearRegression().fit(np.column_stack([T[m], D[m]]), E[m])
         lin.append(100 * (lr.predict([[T[i], D[i]]])[0] / E[i] - 1))
         pt.append(100 * (np.sum(E[m]) / np.sum(T[m]) * T[i] / E[i] - 1))
-    return {"linear_T_D_errors_pct": lin, "mean_power_times_measured_T_errors_pct": pt,
-            "mean_power_times_measured_T_mean_abs_pct": float(np.mean(np.abs(pt)))}
+    return {
+        "linear_T_D_errors_pct": lin,
+        "mean_power_times_measured_T_errors_pct": pt,
+        "mean_power_times_measured_T_mean_abs_pct": float(np.mean(np.abs(pt))),
+    }
 
 
 def nearest_neighbour_tour(pts: np.ndarray) -> np.ndarray:
@@ -296,19 +380,30 @@ def distance_hypotheses(shared: Path, rng: np.random.Generator) -> dict:
     # GPS noise: sigma that inflates a 1061 m, 580 s flight (5 Hz fixes) by 11.4 % (= 10.2 % short)
     steps = np.full(int(580 * 5), 1061.0 / (580 * 5))
     sig = {f"{s:.2f}": measured_distance_inflation(steps, s) for s in (0.05, 0.1, 0.2, 0.3, 0.5)}
-    return {"no_cos_lat_inflation_random_tours": float(np.mean(ratios)), "no_cos_lat_inflation_sd": float(np.std(ratios)),
-            "no_cos_lat_inflation_field_logs": field_logs, "gps_white_noise_inflation_by_sigma_m": sig}
+    return {
+        "no_cos_lat_inflation_random_tours": float(np.mean(ratios)),
+        "no_cos_lat_inflation_sd": float(np.std(ratios)),
+        "no_cos_lat_inflation_field_logs": field_logs,
+        "gps_white_noise_inflation_by_sigma_m": sig,
+    }
 
 
 def speed_bend(out: Path) -> dict:
     """couav's flight model flying one 30-point task at 2..6 m/s, with WPNAV_ACCEL 1 m/s^2 and with 20."""
     rng = np.random.default_rng(3)
-    wps = [[float(x), float(y), 10.0] for x, y in nearest_neighbour_tour(rng.uniform(0, 120, (30, 2)))]
+    wps = [
+        [float(x), float(y), 10.0] for x, y in nearest_neighbour_tour(rng.uniform(0, 120, (30, 2)))
+    ]
     base = load_vehicle_type("quad-3s")
     res = {}
     speeds = [2.0, 3.0, 4.0, 5.0, 6.0]
     for label, acc in (("accel_1", 1.0), ("accel_20", 20.0)):
-        veh = base.with_overrides({"limits.accel_h_mps2": acc, "limits.jerk_mps3": 50.0 if acc > 5 else base.limits.jerk_mps3})
+        veh = base.with_overrides(
+            {
+                "limits.accel_h_mps2": acc,
+                "limits.jerk_mps3": 50.0 if acc > 5 else base.limits.jerk_mps3,
+            }
+        )
         ms = [Mission(wps, speed_mps=v, land=True) for v in speeds]
         tr = fly([veh] * len(speeds), ms, dt=0.1, max_time_s=1500, record_every=10)
         t = tr.end_s
@@ -318,7 +413,9 @@ def speed_bend(out: Path) -> dict:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(speeds, res["accel_1"]["times_s"], "o-", label="couav model, WPNAV_ACCEL 1 m/s²")
-    ax.plot(speeds, res["accel_20"]["times_s"], "s--", label="couav model, 20 m/s² (no acceleration)")
+    ax.plot(
+        speeds, res["accel_20"]["times_s"], "s--", label="couav model, 20 m/s² (no acceleration)"
+    )
     ax.set_xlabel("preset speed (m/s)")
     ax.set_ylabel("flying time (s)")
     ax.set_title("30-point task: time against speed")
@@ -350,7 +447,9 @@ def paper_plots(shared: Path, out: Path) -> None:
     plt.close(fig)
     import csv
 
-    rows = list(csv.DictReader(open(shared / "data" / "couav-paper" / "speed_sweep_flying_time.csv")))
+    rows = list(
+        csv.DictReader(open(shared / "data" / "couav-paper" / "speed_sweep_flying_time.csv"))
+    )
     v = [float(r["preset_speed_mps"]) for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(v, [float(r["field_time_s"]) for r in rows], "o-", label="paper field")
@@ -367,14 +466,19 @@ def sag_demo() -> dict:
     """The hexa-6s of the paper's series flying 580 s: electrical power and current through the flight."""
     veh = load_vehicle_type("hexa-6s")
     wps = [[60.0 * np.cos(a), 60.0 * np.sin(a), 10.0] for a in np.linspace(0, 14 * np.pi, 60)]
-    tr = fly([veh], [Mission(wps, speed_mps=4.0, land=True)], dt=0.1, max_time_s=700, record_every=10)
+    tr = fly(
+        [veh], [Mission(wps, speed_mps=4.0, land=True)], dt=0.1, max_time_s=700, record_every=10
+    )
     air = tr.position[:, 0, 2] > 5
     t, p, i, v = tr.t[air], tr.power_w[air, 0], tr.current[air, 0], tr.voltage[air, 0]
     third = len(t) // 3
-    return {"flight_s": float(tr.end_s[0]), "energy_kj": float(tr.energy_j[0] / 1000),
-            "power_first_last_third_w": [float(p[:third].mean()), float(p[-third:].mean())],
-            "current_first_last_third_a": [float(i[:third].mean()), float(i[-third:].mean())],
-            "voltage_first_last_third_v": [float(v[:third].mean()), float(v[-third:].mean())]}
+    return {
+        "flight_s": float(tr.end_s[0]),
+        "energy_kj": float(tr.energy_j[0] / 1000),
+        "power_first_last_third_w": [float(p[:third].mean()), float(p[-third:].mean())],
+        "current_first_last_third_a": [float(i[:third].mean()), float(i[-third:].mean())],
+        "voltage_first_last_third_v": [float(v[:third].mean()), float(v[-third:].mean())],
+    }
 
 
 def main() -> int:
@@ -390,8 +494,12 @@ def main() -> int:
     nav = navigation_study(shared, out)
     offset = power_offset_evidence(shared)
     ctrl = controller_evidence(shared)
-    paper = {k: single_task_study(shared / "data" / "couav-paper" / "single_task_timeseries.csv", kernel=k)
-             for k in ("rbf", "poly", "linear")}
+    paper = {
+        k: single_task_study(
+            shared / "data" / "couav-paper" / "single_task_timeseries.csv", kernel=k
+        )
+        for k in ("rbf", "poly", "linear")
+    }
     multi = multi_task_gap(shared / "data" / "couav-paper" / "multi_task_field_vs_sim.csv")
     sweep = speed_sweep_fit(shared / "data" / "couav-paper" / "speed_sweep_flying_time.csv")
     dist = distance_hypotheses(shared, np.random.default_rng(0))
@@ -402,20 +510,35 @@ def main() -> int:
     print(field["summary"])
     print("  without the flown-speed calibration:", json.dumps(field["without_speed_calibration"]))
     for f in field["flights"]:
-        print(f"  {f['name']:24s} extended: energy {f['extended_energy_err_pct']:+.2f} %, time {f['extended_time_err_pct']:+.2f} %, "
-              f"distance {f['extended_distance_err_pct']:+.2f} % | baseline energy {f['baseline_energy_err_pct']:+.2f} %")
+        print(
+            f"  {f['name']:24s} extended: energy {f['extended_energy_err_pct']:+.2f} %, time {f['extended_time_err_pct']:+.2f} %, "
+            f"distance {f['extended_distance_err_pct']:+.2f} % | baseline energy {f['baseline_energy_err_pct']:+.2f} %"
+        )
     for row in nav["flights"]:
-        print("  navigation", json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}))
+        print(
+            "  navigation",
+            json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}),
+        )
     for row in ctrl["flights"]:
         print("  controller", json.dumps(row))
     for row in offset["flights"]:
-        print("  power offset", json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}))
+        print(
+            "  power offset",
+            json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}),
+        )
     for tr in field["power_trends"]:
         print("  trend", json.dumps(tr))
     for k, s in paper.items():
-        print(f"paper series, kernel {k}: step-1 held-out {s['step1_heldout_energy_error_pct']:.2f} %, two-step "
-              f"{s['two_step_error_pct']:+.2f} % (sigma {s['two_step_sigma_kj']:.1f} kJ)")
-    print("paper series:", json.dumps({k: v for k, v in paper["linear"].items() if "pct" in k or "slope" in k or "power" in k}))
+        print(
+            f"paper series, kernel {k}: step-1 held-out {s['step1_heldout_energy_error_pct']:.2f} %, two-step "
+            f"{s['two_step_error_pct']:+.2f} % (sigma {s['two_step_sigma_kj']:.1f} kJ)"
+        )
+    print(
+        "paper series:",
+        json.dumps(
+            {k: v for k, v in paper["linear"].items() if "pct" in k or "slope" in k or "power" in k}
+        ),
+    )
     print("multi-task:", json.dumps(multi))
     print("speed sweep:", json.dumps(sweep))
     print("distance hypotheses:", json.dumps(dist))
@@ -423,17 +546,27 @@ def main() -> int:
     print("speed bend, couav model:", json.dumps(bend))
     print("battery sag, hexa-6s 580 s:", json.dumps(sag))
     d = field["diagnosis"]
-    print(json.dumps({"field_flights": len(d["flights"]), "field_baseline_energy_error_pct": d["baseline"]["energy_error_pct"],
-                      "field_extended_energy_error_pct": d["extended"]["energy_error_pct"],
-                      "field_extended_distance_error_pct": d["extended"]["distance_error_pct"],
-                      "field_extended_time_error_pct": d["extended"]["time_error_pct"],
-                      "field_causes": [c["name"] for c in d["causes"]], "field_gain": d["gain"],
-                      "field_without_speed_calibration": field["without_speed_calibration"],
-                      "field_resim_time_err_pct": {k: [round(r[f"time_err_{k}_pct"], 2) for r in nav["flights"]]
-                                                   for k in ("direct", "leash")},
-                      "paper_two_step_error_pct": paper["linear"]["two_step_error_pct"],
-                      "paper_multi_task_gap_pct": multi["energy_gap_pct_mean_abs_over_field"],
-                      "seconds": round(time.time() - t0, 1)}))
+    print(
+        json.dumps(
+            {
+                "field_flights": len(d["flights"]),
+                "field_baseline_energy_error_pct": d["baseline"]["energy_error_pct"],
+                "field_extended_energy_error_pct": d["extended"]["energy_error_pct"],
+                "field_extended_distance_error_pct": d["extended"]["distance_error_pct"],
+                "field_extended_time_error_pct": d["extended"]["time_error_pct"],
+                "field_causes": [c["name"] for c in d["causes"]],
+                "field_gain": d["gain"],
+                "field_without_speed_calibration": field["without_speed_calibration"],
+                "field_resim_time_err_pct": {
+                    k: [round(r[f"time_err_{k}_pct"], 2) for r in nav["flights"]]
+                    for k in ("direct", "leash")
+                },
+                "paper_two_step_error_pct": paper["linear"]["two_step_error_pct"],
+                "paper_multi_task_gap_pct": multi["energy_gap_pct_mean_abs_over_field"],
+                "seconds": round(time.time() - t0, 1),
+            }
+        )
+    )
     return 0
 
 

@@ -54,8 +54,10 @@ class TcpRelay:
 
     def __init__(self, target_port: int, delay_s: float = 0.0) -> None:
         if not 0 < target_port < 65536 or not 0 <= delay_s <= 10.0:
-            raise ValueError(f"TcpRelay: target_port {target_port!r} not in 1..65535 "
-                             f"or delay_s {delay_s!r} not in 0..10")
+            raise ValueError(
+                f"TcpRelay: target_port {target_port!r} not in 1..65535 "
+                f"or delay_s {delay_s!r} not in 0..10"
+            )
         self.target_port = target_port
         self.delay_s = delay_s
         self.ports: list[int] = []
@@ -116,11 +118,17 @@ class TcpRelay:
         up_writer = None
         try:
             up_reader, up_writer = await asyncio.wait_for(
-                asyncio.open_connection("127.0.0.1", self.target_port), CONNECT_TIMEOUT_S)
+                asyncio.open_connection("127.0.0.1", self.target_port), CONNECT_TIMEOUT_S
+            )
             self.connections += 1
-            await asyncio.gather(self._pipe(reader, up_writer), self._pipe(up_reader, writer),
-                                 return_exceptions=True)
-        except (OSError, asyncio.TimeoutError, asyncio.CancelledError):  # refused, or the relay is closing
+            await asyncio.gather(
+                self._pipe(reader, up_writer), self._pipe(up_reader, writer), return_exceptions=True
+            )
+        except (
+            OSError,
+            asyncio.TimeoutError,
+            asyncio.CancelledError,
+        ):  # refused, or the relay is closing
             pass
         finally:
             for w in (writer, up_writer):
@@ -181,12 +189,24 @@ class TcpRelay:
 
     def stats(self) -> dict[str, float | int | bool | None]:
         late = sorted(self.lateness_s)
-        pick = (lambda q: round(late[min(len(late) - 1, int(q * len(late)))] * 1e3, 3)) if late else (lambda q: None)
-        return {"delay_ms": self.delay_s * 1e3, "connections": self.connections, "chunks": self.chunks,
-                "bytes": self.bytes, "cut": self._cut, "dropped_chunks": self.dropped_chunks,
-                "dropped_bytes": self.dropped_bytes,
-                "late_ms_median": round(statistics.median(late) * 1e3, 3) if late else None,
-                "late_ms_p90": pick(0.9), "late_ms_p99": pick(0.99), "late_ms_max": pick(1.0)}
+        pick = (
+            (lambda q: round(late[min(len(late) - 1, int(q * len(late)))] * 1e3, 3))
+            if late
+            else (lambda q: None)
+        )
+        return {
+            "delay_ms": self.delay_s * 1e3,
+            "connections": self.connections,
+            "chunks": self.chunks,
+            "bytes": self.bytes,
+            "cut": self._cut,
+            "dropped_chunks": self.dropped_chunks,
+            "dropped_bytes": self.dropped_bytes,
+            "late_ms_median": round(statistics.median(late) * 1e3, 3) if late else None,
+            "late_ms_p90": pick(0.9),
+            "late_ms_p99": pick(0.99),
+            "late_ms_max": pick(1.0),
+        }
 
     # ---- in-process: a loop of its own in a background thread -------------------------------
 
@@ -196,7 +216,9 @@ class TcpRelay:
         if self._loop is not None:
             raise RuntimeError(f"TcpRelay to port {self.target_port} already started")
         self._loop = asyncio.new_event_loop()
-        self._thread = threading.Thread(target=self._loop.run_forever, name="netem-tcp", daemon=True)
+        self._thread = threading.Thread(
+            target=self._loop.run_forever, name="netem-tcp", daemon=True
+        )
         self._thread.start()
         try:
             asyncio.run_coroutine_threadsafe(self.listen(count), self._loop).result(timeout)
@@ -245,8 +267,14 @@ class LossyUdpRelay:
     direction for a while (a burst, so that a test can be sure a given message is lost).
     :attr:`sent` and :attr:`dropped` count datagrams per direction (``up``: client to target)."""
 
-    def __init__(self, target_port: int, loss: float = 0.0, delay_s: float = 0.0, jitter_s: float = 0.0,
-                 seed: int = 1) -> None:
+    def __init__(
+        self,
+        target_port: int,
+        loss: float = 0.0,
+        delay_s: float = 0.0,
+        jitter_s: float = 0.0,
+        seed: int = 1,
+    ) -> None:
         self.target = ("127.0.0.1", target_port)
         self.loss, self.delay_s, self.jitter_s = loss, delay_s, jitter_s
         self._rng = random.Random(seed)
@@ -262,15 +290,19 @@ class LossyUdpRelay:
         self.sent = {"up": 0, "down": 0}
         self.dropped = {"up": 0, "down": 0}
         self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._receive, daemon=True),
-                         threading.Thread(target=self._deliver, daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._receive, daemon=True),
+            threading.Thread(target=self._deliver, daemon=True),
+        ]
         for t in self._threads:
             t.start()
 
     def blackout(self, direction: str, seconds: float) -> None:
         """Drop every datagram going ``up`` (client to target) or ``down`` for ``seconds``."""
         if direction not in self._blackout:
-            raise ValueError(f"LossyUdpRelay.blackout: direction {direction!r} is not 'up' or 'down'")
+            raise ValueError(
+                f"LossyUdpRelay.blackout: direction {direction!r} is not 'up' or 'down'"
+            )
         self._blackout[direction] = time.monotonic() + seconds
 
     def _receive(self) -> None:
@@ -347,9 +379,15 @@ def main() -> None:
     tcp.add_argument("--count", type=int, required=True)
     tcp.add_argument("--delay-ms", type=float, required=True)
     a = ap.parse_args()
-    bad = [f"{name} {value:g} is not in {lo}..{hi}" for name, value, lo, hi in
-           (("--target-port", a.target_port, 1, 65535), ("--count", a.count, 1, 1000),
-            ("--delay-ms", a.delay_ms, 0, 10_000)) if not lo <= value <= hi]
+    bad = [
+        f"{name} {value:g} is not in {lo}..{hi}"
+        for name, value, lo, hi in (
+            ("--target-port", a.target_port, 1, 65535),
+            ("--count", a.count, 1, 1000),
+            ("--delay-ms", a.delay_ms, 0, 10_000),
+        )
+        if not lo <= value <= hi
+    ]
     if bad:
         tcp.error("; ".join(bad))
     asyncio.run(serve_tcp(a.target_port, a.count, a.delay_ms))

@@ -81,8 +81,20 @@ from tests.reliability.hostile import random_payloads, valid_examples  # noqa: E
 
 UAV = "uav1"
 SHARE = (("cmd", 0.50), ("param", 0.20), ("task", 0.20), ("syncmsg", 0.05), ("ping", 0.05))
-TYPES = {"cmd": m.Command, "param": m.ParamSet, "task": m.TaskAssignment, "syncmsg": m.SyncMsg, "ping": m.Ping}
-EXAMPLE_KIND = {"cmd": "command", "param": "param", "task": "task", "syncmsg": "syncmsg", "ping": "ping"}
+TYPES = {
+    "cmd": m.Command,
+    "param": m.ParamSet,
+    "task": m.TaskAssignment,
+    "syncmsg": m.SyncMsg,
+    "ping": m.Ping,
+}
+EXAMPLE_KIND = {
+    "cmd": "command",
+    "param": "param",
+    "task": "task",
+    "syncmsg": "syncmsg",
+    "ping": "ping",
+}
 
 
 def rss_kib(pid: int) -> int:
@@ -148,19 +160,51 @@ def heartbeat(bus: Bus, stop: threading.Event, period_s: float = 0.2) -> threadi
             except CouavError:
                 return
             seq += 1
+
     t = threading.Thread(target=beat, daemon=True)
     t.start()
     return t
 
 
-def start_sim_and_agent(sup: Supervisor, env: dict, *, speedup: float = 1.0, sim_args: tuple = (),
-                        agent_args: tuple = (), uav: str = UAV, agent_env: dict | None = None):
+def start_sim_and_agent(
+    sup: Supervisor,
+    env: dict,
+    *,
+    speedup: float = 1.0,
+    sim_args: tuple = (),
+    agent_args: tuple = (),
+    uav: str = UAV,
+    agent_env: dict | None = None,
+):
     udp = free_udp_port()
-    sim = sup.couav("sim", "sim", "--uavs", "1", "--base-port", str(udp - 1), "--speedup", str(speedup),
-                    *sim_args, env=env)
+    sim = sup.couav(
+        "sim",
+        "sim",
+        "--uavs",
+        "1",
+        "--base-port",
+        str(udp - 1),
+        "--speedup",
+        str(speedup),
+        *sim_args,
+        env=env,
+    )
     sim.wait_for(r"uav1 system_id=1", 60)
-    agent = sup.couav(f"agent-{uav}", "-v", "agent", "--id", uav, "--autopilot", f"udpin://127.0.0.1:{udp}",
-                      "--connect-timeout", "30", "--status-rate", "10", *agent_args, env={**env, **(agent_env or {})})
+    agent = sup.couav(
+        f"agent-{uav}",
+        "-v",
+        "agent",
+        "--id",
+        uav,
+        "--autopilot",
+        f"udpin://127.0.0.1:{udp}",
+        "--connect-timeout",
+        "30",
+        "--status-rate",
+        "10",
+        *agent_args,
+        env={**env, **(agent_env or {})},
+    )
     agent.wait_for(rf"couav agent {uav} connected", 60)
     return sim, agent
 
@@ -258,9 +302,15 @@ def run_fuzz(n: int, seed: int, workdir: Path) -> dict:
             if i % 2000 == 1999:  # bounded pace: let the agent's acks catch up before more
                 wait(lambda: watch.acks["rejected"] >= sent["cmd"] - 3000, 30, 0.02)
         end_send = time.monotonic()
-        wait(lambda: watch.acks["rejected"] >= sent["cmd"]
-             and watch.events["param_rejected"] >= sent["param"]
-             and watch.events["task_rejected"] >= sent["task"], 60, 0.1)
+        wait(
+            lambda: (
+                watch.acks["rejected"] >= sent["cmd"]
+                and watch.events["param_rejected"] >= sent["param"]
+                and watch.events["task_rejected"] >= sent["task"]
+            ),
+            60,
+            0.1,
+        )
         settle = time.monotonic()
         gap = watch.max_gap(start, end_send)
         # after the storm: the agent still answers a valid ping and keeps publishing status
@@ -270,9 +320,15 @@ def run_fuzz(n: int, seed: int, workdir: Path) -> dict:
         alive = agent.alive()
         log_text = Path(agent.log_path).read_text(errors="replace")
         tracebacks = log_text.count("Traceback (most recent call last)")
-        executed = (watch.acks["accepted"] + watch.acks["done"] + watch.acks["failed"]
-                    + watch.events["params_set"] + sum(v for k, v in watch.events.items()
-                                                       if k.startswith("task") and k != "task_rejected"))
+        executed = (
+            watch.acks["accepted"]
+            + watch.acks["done"]
+            + watch.acks["failed"]
+            + watch.events["params_set"]
+            + sum(
+                v for k, v in watch.events.items() if k.startswith("task") and k != "task_rejected"
+            )
+        )
         return {
             "fuzz_payloads": sum(sent.values()),
             "fuzz_sent_by_key": dict(sent),
@@ -290,8 +346,12 @@ def run_fuzz(n: int, seed: int, workdir: Path) -> dict:
             "fuzz_task_rejected_events": watch.events["task_rejected"],
             "fuzz_query_error_replies": query_errors,
             "fuzz_query_ok_replies": query_ok_replies,
-            "fuzz_rejections_counted": (watch.acks["rejected"] + watch.events["param_rejected"]
-                                        + watch.events["task_rejected"] + query_errors),
+            "fuzz_rejections_counted": (
+                watch.acks["rejected"]
+                + watch.events["param_rejected"]
+                + watch.events["task_rejected"]
+                + query_errors
+            ),
             "fuzz_settle_s": round(settle - end_send, 1),
             "fuzz_status_max_gap_s": round(gap, 2),
             "fuzz_status_after_per_2s": after,
@@ -325,31 +385,57 @@ def run_auth(workdir: Path, n: int = 300) -> dict:
         buses.append(gs)
         watch = Watch(gs, "uav2")
         heartbeat(gs, stop)
-        sim, agent = start_sim_and_agent(sup, {}, uav="uav2", agent_args=("--zenoh", str(path)),
-                                         agent_env={"COUAV_IDENTITY": "uav2"})
+        sim, agent = start_sim_and_agent(
+            sup,
+            {},
+            uav="uav2",
+            agent_args=("--zenoh", str(path)),
+            agent_env={"COUAV_IDENTITY": "uav2"},
+        )
         wait(lambda: len(watch.status_rx) >= 5, 20)
         intruder = Bus(dep.bus_config("uav1"))
         buses.append(intruder)
         time.sleep(1.0)
         ex = valid_examples()
         for i in range(n):
-            intruder.put(keys.cmd("uav2"), m.Command(cmd_id=f"evil-{i}", kind=("arm", "takeoff")[i % 2],
-                                                     args={} if i % 2 == 0 else {"alt": 10.0}, seq=i, t=time.time(),
-                                                     sender="intruder"))
+            intruder.put(
+                keys.cmd("uav2"),
+                m.Command(
+                    cmd_id=f"evil-{i}",
+                    kind=("arm", "takeoff")[i % 2],
+                    args={} if i % 2 == 0 else {"alt": 10.0},
+                    seq=i,
+                    t=time.time(),
+                    sender="intruder",
+                ),
+            )
             if i % 10 == 0:
                 intruder.put(keys.param("uav2"), ex["param"][0])
-                intruder.put(keys.task("uav2"), m.TaskAssignment(task_id="evil", uav_id="uav2", members=("uav2",),
-                                                                 policy="abort", actions=(), t=time.time()))
+                intruder.put(
+                    keys.task("uav2"),
+                    m.TaskAssignment(
+                        task_id="evil",
+                        uav_id="uav2",
+                        members=("uav2",),
+                        policy="abort",
+                        actions=(),
+                        t=time.time(),
+                    ),
+                )
             time.sleep(0.005)
         time.sleep(2.0)
-        gs.put(keys.cmd("uav2"), m.Command(cmd_id="gs-1", kind="disarm", args={}, seq=1, t=time.time(), sender="gs"))
+        gs.put(
+            keys.cmd("uav2"),
+            m.Command(cmd_id="gs-1", kind="disarm", args={}, seq=1, t=time.time(), sender="gs"),
+        )
         got_gs = wait(lambda: any("gs-1" in ids for ids in watch.ack_ids.values()), 15)
         evil_acked = sum(1 for ids in watch.ack_ids.values() for c in ids if c.startswith("evil"))
         return {
             "unauthorised_commands_sent": n,
             "unauthorised_params_and_tasks_sent": 2 * len(range(0, n, 10)),
             "unauthorised_commands_accepted": evil_acked + watch.unsafe_status,
-            "unauthorised_params_or_tasks_seen": watch.events["params_set"] + watch.events["param_rejected"]
+            "unauthorised_params_or_tasks_seen": watch.events["params_set"]
+            + watch.events["param_rejected"]
             + watch.events["task_rejected"],
             "authorised_command_acknowledged": got_gs,
             "auth_status_received": len(watch.status_rx),
@@ -378,15 +464,33 @@ def run_kill9(workdir: Path, seed: int) -> dict:
         bus = Bus(BusConfig.local(rendezvous))
         watch = Watch(bus, UAV)
         heartbeat(bus, stop)
-        sim, agent = start_sim_and_agent(sup, env, sim_args=("--record", str(sim_dir)),
-                                         agent_args=("--record", str(rec_dir), "--record-source", "sim"))
+        sim, agent = start_sim_and_agent(
+            sup,
+            env,
+            sim_args=("--record", str(sim_dir)),
+            agent_args=("--record", str(rec_dir), "--record-source", "sim"),
+        )
         wait(lambda: len(watch.status_rx) >= 5, 20)
         t = time.time()
-        bus.put(keys.cmd(UAV), m.Command(cmd_id="k-takeoff", kind="takeoff", args={"alt": 10.0}, seq=1, t=t, sender="bench"))
+        bus.put(
+            keys.cmd(UAV),
+            m.Command(
+                cmd_id="k-takeoff", kind="takeoff", args={"alt": 10.0}, seq=1, t=t, sender="bench"
+            ),
+        )
         if not wait(lambda: "k-takeoff" in watch.ack_ids["done"], 60):
             raise RuntimeError(f"takeoff not done: {dict(watch.acks)}")
-        bus.put(keys.cmd(UAV), m.Command(cmd_id="k-leg", kind="goby", args={"north": 150.0, "east": 0.0, "speed": 5.0},
-                                         seq=2, t=time.time(), sender="bench"))
+        bus.put(
+            keys.cmd(UAV),
+            m.Command(
+                cmd_id="k-leg",
+                kind="goby",
+                args={"north": 150.0, "east": 0.0, "speed": 5.0},
+                seq=2,
+                t=time.time(),
+                sender="bench",
+            ),
+        )
         delay = rng.uniform(2.0, 8.0)
         time.sleep(delay)
         with watch.lock:
@@ -394,7 +498,9 @@ def run_kill9(workdir: Path, seed: int) -> dict:
         kill_wall = time.time()
         agent.signal(signal.SIGKILL)
         agent.proc.wait(10)
-        vt_kill = last.vt + (kill_wall - rx_wall)  # speed-up 1: vehicle time runs with the wall clock
+        vt_kill = last.vt + (
+            kill_wall - rx_wall
+        )  # speed-up 1: vehicle time runs with the wall clock
         time.sleep(1.0)
         sim.stop()  # flushes the simulator's own record
         csvs = sorted(p for p in rec_dir.rglob("*.csv"))
@@ -427,9 +533,12 @@ def run_kill9_trials(workdir: Path, seed: int, trials: int) -> dict:
         d.mkdir()
         runs.append(run_kill9(d, seed + i))
     worst = max(runs, key=lambda r: r["kill9_record_rows_lost_s"])
-    return {**worst, "kill9_trials": trials,
-            "kill9_rows_lost_s_each": [r["kill9_record_rows_lost_s"] for r in runs],
-            "kill9_record_valid": all(r["kill9_record_valid"] for r in runs)}
+    return {
+        **worst,
+        "kill9_trials": trials,
+        "kill9_rows_lost_s_each": [r["kill9_record_rows_lost_s"] for r in runs],
+        "kill9_record_valid": all(r["kill9_record_valid"] for r in runs),
+    }
 
 
 # ---- router kill and partition: StepBarrier agents (tests/swarm/barrier_agent.py) -------------
@@ -441,9 +550,16 @@ class Lines:
     """A child process's stdout lines with their arrival time (monotonic), read on a thread."""
 
     def __init__(self, argv: list[str]) -> None:
-        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                     text=True, start_new_session=True, cwd=str(ROOT), env={**os.environ,
-                                                                                          "PYTHONUNBUFFERED": "1"})
+        self.proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            start_new_session=True,
+            cwd=str(ROOT),
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         self.lines: list[tuple[float, str]] = []
         self.lock = threading.Lock()
         threading.Thread(target=self._read, daemon=True).start()
@@ -497,14 +613,28 @@ def run_router_kill(workdir: Path, steps_after: int = 5) -> dict:
         router = sup.couav("router", "router", "--no-rendezvous", "--listen", f"tcp/127.0.0.1:{r}")
         router.wait_for("couav router", 30)
         for uav in ("ka", "kb"):
-            cfg = {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"], "connect": [f"tcp/127.0.0.1:{r}"],
-                   "gossip": True, "lease_ms": 3000}
+            cfg = {
+                "mode": "peer",
+                "listen": [f"tcp/127.0.0.1:{free_port()}"],
+                "connect": [f"tcp/127.0.0.1:{r}"],
+                "gossip": True,
+                "lease_ms": 3000,
+            }
             agents.append(barrier_agent(uav, cfg))
         for a in agents:
             if a.find("ready", 30) is None:
                 raise RuntimeError("barrier agent did not start")
         for a in agents:
-            a.send({"op": "join", "task": "rk", "members": ["ka", "kb"], "policy": "continue", "steps": 20, "grace": 10})
+            a.send(
+                {
+                    "op": "join",
+                    "task": "rk",
+                    "members": ["ka", "kb"],
+                    "policy": "continue",
+                    "steps": 20,
+                    "grace": 10,
+                }
+            )
         for a in agents:
             a.find("joined rk", 15)
             a.send({"op": "arrive", "task": "rk", "step": 0})
@@ -519,10 +649,14 @@ def run_router_kill(workdir: Path, steps_after: int = 5) -> dict:
                 a.send({"op": "arrive", "task": "rk", "step": k})
             released += sum(1 for a in agents if a.find(f"released rk {k} ", 20))
         lost = [line for a in agents for _, line in a.lines if line.startswith("lost")]
-        return {"router_kill_step0_released": before, "router_kill_steps_after": steps_after,
-                "router_kill_releases_after": released, "router_kill_members_lost": len(lost),
-                "router_kill_sync_continued": bool(before and released == 2 * steps_after and not lost),
-                "router_kill_after_s": round(time.monotonic() - killed, 1)}
+        return {
+            "router_kill_step0_released": before,
+            "router_kill_steps_after": steps_after,
+            "router_kill_releases_after": released,
+            "router_kill_members_lost": len(lost),
+            "router_kill_sync_continued": bool(before and released == 2 * steps_after and not lost),
+            "router_kill_after_s": round(time.monotonic() - killed, 1),
+        }
     finally:
         for a in agents:
             a.stop()
@@ -534,8 +668,9 @@ PARTITION_OPEN_TIMEOUT_MS = 3000
 retry during the cut is then retried within 3 s of the heal, not Zenoh's default 10 s."""
 
 
-def run_partition(workdir: Path, lease_ms: int = 3000, tries: int = 3, policy: str = "continue",
-                  heal: bool = True) -> dict:
+def run_partition(
+    workdir: Path, lease_ms: int = 3000, tries: int = 3, policy: str = "continue", heal: bool = True
+) -> dict:
     """:func:`partition_once`, again when a member was lost before the cut (a loaded machine can
     starve a peer past its lease); every try's spurious losses are reported."""
     spurious = 0
@@ -552,11 +687,17 @@ def run_partition(workdir: Path, lease_ms: int = 3000, tries: int = 3, policy: s
             break
     if not r:
         raise RuntimeError("; ".join(failures))
-    return {**r, "partition_tries": i + 1, "partition_losses_before_cut_all_tries": spurious,
-            "partition_failed_tries": failures}
+    return {
+        **r,
+        "partition_tries": i + 1,
+        "partition_losses_before_cut_all_tries": spurious,
+        "partition_failed_tries": failures,
+    }
 
 
-def partition_once(workdir: Path, lease_ms: int = 3000, policy: str = "continue", heal: bool = True) -> dict:
+def partition_once(
+    workdir: Path, lease_ms: int = 3000, policy: str = "continue", heal: bool = True
+) -> dict:
     """Two barrier agents whose only link is a relay; after step 0 the relay goes silent and both
     arrive at step 1: each must declare the other lost within the lease (+1 s target), then go on
     alone (``continue``) or abort (``abort``). With ``heal``, the relay then forwards again: the
@@ -567,20 +708,51 @@ def partition_once(workdir: Path, lease_ms: int = 3000, policy: str = "continue"
     link = TcpRelay(pa).start()
     agents: list[Lines] = []
     try:
-        agents.append(barrier_agent("pa", {"mode": "peer", "listen": [f"tcp/127.0.0.1:{pa}"], "gossip": False,
-                                            "lease_ms": lease_ms, "open_timeout_ms": PARTITION_OPEN_TIMEOUT_MS}))
-        if agents[0].find("ready", 30) is None:  # listening before pb's first connect through the relay
+        agents.append(
+            barrier_agent(
+                "pa",
+                {
+                    "mode": "peer",
+                    "listen": [f"tcp/127.0.0.1:{pa}"],
+                    "gossip": False,
+                    "lease_ms": lease_ms,
+                    "open_timeout_ms": PARTITION_OPEN_TIMEOUT_MS,
+                },
+            )
+        )
+        if (
+            agents[0].find("ready", 30) is None
+        ):  # listening before pb's first connect through the relay
             raise RuntimeError("barrier agent pa did not start")
-        agents.append(barrier_agent("pb", {"mode": "peer", "listen": [f"tcp/127.0.0.1:{free_port()}"],
-                                            "connect": [f"tcp/127.0.0.1:{link.port}"], "gossip": False,
-                                            "lease_ms": lease_ms, "open_timeout_ms": PARTITION_OPEN_TIMEOUT_MS}))
+        agents.append(
+            barrier_agent(
+                "pb",
+                {
+                    "mode": "peer",
+                    "listen": [f"tcp/127.0.0.1:{free_port()}"],
+                    "connect": [f"tcp/127.0.0.1:{link.port}"],
+                    "gossip": False,
+                    "lease_ms": lease_ms,
+                    "open_timeout_ms": PARTITION_OPEN_TIMEOUT_MS,
+                },
+            )
+        )
         if agents[1].find("ready", 30) is None:
             raise RuntimeError("barrier agent pb did not start")
         if not wait(lambda: link.connections >= 1, 20):
             raise RuntimeError("pb never connected through the relay")
         time.sleep(1.0)
         for a in agents:
-            a.send({"op": "join", "task": "pt", "members": ["pa", "pb"], "policy": policy, "steps": 5, "grace": 30})
+            a.send(
+                {
+                    "op": "join",
+                    "task": "pt",
+                    "members": ["pa", "pb"],
+                    "policy": policy,
+                    "steps": 5,
+                    "grace": 30,
+                }
+            )
         for a in agents:
             a.find("joined pt", 15)
             a.send({"op": "arrive", "task": "pt", "step": 0})
@@ -594,12 +766,20 @@ def partition_once(workdir: Path, lease_ms: int = 3000, policy: str = "continue"
         detect = [None if f is None else round(f[0] - cut_at, 2) for f in found]
         outcome = "released" if policy == "continue" else "aborted"
         after_cut = [bool(a.find(f"{outcome} pt 1 ", 5, after=cut_at)) for a in agents]
-        spurious = sum(1 for a in agents for t, line in a.lines if t < cut_at and line.startswith("lost"))
-        out = {"partition_policy": policy, "partition_lease_s": lease_ms / 1000, "partition_detect_s_each": detect,
-               "partition_detect_s": None if None in detect else max(detect),
-               "partition_losses_before_cut": spurious,
-               "partition_relay_connections": link.connections,
-               "partition_continued_alone" if policy == "continue" else "partition_aborted": all(after_cut)}
+        spurious = sum(
+            1 for a in agents for t, line in a.lines if t < cut_at and line.startswith("lost")
+        )
+        out = {
+            "partition_policy": policy,
+            "partition_lease_s": lease_ms / 1000,
+            "partition_detect_s_each": detect,
+            "partition_detect_s": None if None in detect else max(detect),
+            "partition_losses_before_cut": spurious,
+            "partition_relay_connections": link.connections,
+            "partition_continued_alone" if policy == "continue" else "partition_aborted": all(
+                after_cut
+            ),
+        }
         if heal:
             out.update(_heal(link, agents, policy, lease_ms))
         return out
@@ -620,19 +800,31 @@ def _heal(link: TcpRelay, agents: list[Lines], policy: str, lease_ms: int) -> di
     # its open timeout (Zenoh's default 10 s; these peers: PARTITION_OPEN_TIMEOUT_MS)
     reconnected = wait(lambda: link.connections > before and link.forwarded > 300, 30)
     reconnect_s = round(time.monotonic() - healed_at, 2) if reconnected else None
-    time.sleep(lease_ms / 1000)  # longer than a lease: a half-open session would have been dropped again
+    time.sleep(
+        lease_ms / 1000
+    )  # longer than a lease: a half-open session would have been dropped again
     mark = time.monotonic()
     # continue: step 1 was released alone, step 2 is next; abort: the barrier stays at step 1, aborted
     step, outcome = (2, "released") if policy == "continue" else (1, "aborted")
     for a in agents:
         a.send({"op": "arrive", "task": "pt", "step": step})
     kept = [bool(a.find(f"{outcome} pt {step} ", 15, after=mark)) for a in agents]
-    wrong = [line for a in agents for t, line in a.lines if t >= mark and line.split()[:1] in (["timeout"],
-             ["aborted"] if policy == "continue" else ["released"])]
-    lost_again = sum(1 for a in agents for t, line in a.lines if t >= healed_at and line.startswith("lost"))
-    return {"partition_heal_reconnect_s": reconnect_s, "partition_heal_policy_kept": all(kept) and not wrong,
-            "partition_heal_next_step": outcome if all(kept) and not wrong else f"{kept} {wrong}"[:200],
-            "partition_heal_losses_reported_again": lost_again}
+    wrong = [
+        line
+        for a in agents
+        for t, line in a.lines
+        if t >= mark
+        and line.split()[:1] in (["timeout"], ["aborted"] if policy == "continue" else ["released"])
+    ]
+    lost_again = sum(
+        1 for a in agents for t, line in a.lines if t >= healed_at and line.startswith("lost")
+    )
+    return {
+        "partition_heal_reconnect_s": reconnect_s,
+        "partition_heal_policy_kept": all(kept) and not wrong,
+        "partition_heal_next_step": outcome if all(kept) and not wrong else f"{kept} {wrong}"[:200],
+        "partition_heal_losses_reported_again": lost_again,
+    }
 
 
 # ---- soak -----------------------------------------------------------------------------------
@@ -678,8 +870,14 @@ def run_soak(workdir: Path, seconds: float, n_uavs: int = 20, per_process: int =
     port = free_port()
     listen_cfg = json.dumps({"mode": "peer", "listen": [f"tcp/127.0.0.1:{port}"], "gossip": False})
     peer = str(ROOT / "tests" / "transport" / "transport_peer.py")
-    sub = subprocess.Popen([sys.executable, peer, "listen", "--config", listen_cfg], stdout=subprocess.PIPE,
-                           stdin=subprocess.PIPE, text=True, start_new_session=True, cwd=str(ROOT))
+    sub = subprocess.Popen(
+        [sys.executable, peer, "listen", "--config", listen_cfg],
+        stdout=subprocess.PIPE,
+        stdin=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        cwd=str(ROOT),
+    )
     pubs: list[subprocess.Popen] = []
     seqs: dict[str, list[int]] = collections.defaultdict(list)
     event_seqs: dict[str, list[int]] = collections.defaultdict(list)
@@ -702,9 +900,22 @@ def run_soak(workdir: Path, seconds: float, n_uavs: int = 20, per_process: int =
         reader.start()
         ids = [f"uav{i + 1}" for i in range(n_uavs)]
         for j in range(0, n_uavs, per_process):
-            pubs.append(subprocess.Popen([sys.executable, "-c", PUBLISHER, str(port), str(seconds),
-                                          ",".join(ids[j:j + per_process])], stdout=subprocess.PIPE, text=True,
-                                         start_new_session=True, cwd=str(ROOT)))
+            pubs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-c",
+                        PUBLISHER,
+                        str(port),
+                        str(seconds),
+                        ",".join(ids[j : j + per_process]),
+                    ],
+                    stdout=subprocess.PIPE,
+                    text=True,
+                    start_new_session=True,
+                    cwd=str(ROOT),
+                )
+            )
         for p in pubs:
             assert p.stdout is not None
             p.stdout.readline()  # READY
@@ -767,23 +978,40 @@ def main() -> int:
     ap.add_argument("--soak-s", type=float, default=None)
     ap.add_argument("--only", default="fuzz,auth,kill9,router,partition,partition_abort,soak")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--kill9-trials", type=int, default=3, help="SIGKILL this many times (the worst is reported)")
+    ap.add_argument(
+        "--kill9-trials",
+        type=int,
+        default=3,
+        help="SIGKILL this many times (the worst is reported)",
+    )
     args = ap.parse_args()
     parts = set(args.only.split(","))
     soak_s = args.soak_s or (600.0 if args.full else 60.0)
-    figures: dict = {"fuzz_payloads": None, "fuzz_crashes": None, "fuzz_bad_commands_executed": None,
-                     "unauthorised_commands_accepted": None, "kill9_record_rows_lost_s": None,
-                     "router_kill_sync_continued": None, "partition_detect_s": None,
-                     "soak_memory_growth_pct": None, "soak_messages_lost": None}
+    figures: dict = {
+        "fuzz_payloads": None,
+        "fuzz_crashes": None,
+        "fuzz_bad_commands_executed": None,
+        "unauthorised_commands_accepted": None,
+        "kill9_record_rows_lost_s": None,
+        "router_kill_sync_continued": None,
+        "partition_detect_s": None,
+        "soak_memory_growth_pct": None,
+        "soak_messages_lost": None,
+    }
     with tempfile.TemporaryDirectory(prefix="couav-rel-") as d:
         work = Path(d)
-        for name, fn in (("fuzz", lambda: run_fuzz(args.payloads, args.seed, work)),
-                         ("auth", lambda: run_auth(work)),
-                         ("kill9", lambda: run_kill9_trials(work, args.seed, args.kill9_trials)),
-                         ("router", lambda: run_router_kill(work)),
-                         ("partition", lambda: run_partition(work)),
-                         ("partition_abort", lambda: _prefixed("partition_abort_", run_partition(work, policy="abort"))),
-                         ("soak", lambda: run_soak(work, soak_s))):
+        for name, fn in (
+            ("fuzz", lambda: run_fuzz(args.payloads, args.seed, work)),
+            ("auth", lambda: run_auth(work)),
+            ("kill9", lambda: run_kill9_trials(work, args.seed, args.kill9_trials)),
+            ("router", lambda: run_router_kill(work)),
+            ("partition", lambda: run_partition(work)),
+            (
+                "partition_abort",
+                lambda: _prefixed("partition_abort_", run_partition(work, policy="abort")),
+            ),
+            ("soak", lambda: run_soak(work, soak_s)),
+        ):
             if name not in parts:
                 continue
             t = time.monotonic()

@@ -59,10 +59,16 @@ async def _fly_and_read(sim, n: int, window_s: float) -> dict:
         for s in systems:
             tel, act = TelemetryAsync(s), ActionAsync(s)
             plugins.append((s, tel, act))
-            tasks += [asyncio.create_task(read(tel.subscribe_position(), "position")),
-                      asyncio.create_task(read(tel.subscribe_battery(), "battery")),
-                      asyncio.create_task(read(tel.subscribe_flight_mode(), "flight_mode"))]
-        for s, tel, act in plugins:  # everyone hovering, so the physics and the streams are those of flight
+            tasks += [
+                asyncio.create_task(read(tel.subscribe_position(), "position")),
+                asyncio.create_task(read(tel.subscribe_battery(), "battery")),
+                asyncio.create_task(read(tel.subscribe_flight_mode(), "flight_mode")),
+            ]
+        for (
+            s,
+            tel,
+            act,
+        ) in plugins:  # everyone hovering, so the physics and the streams are those of flight
             async for h in tel.subscribe_health():
                 if h.is_armable and h.is_global_position_ok:
                     break
@@ -78,7 +84,13 @@ async def _fly_and_read(sim, n: int, window_s: float) -> dict:
         mav_cpu = time.process_time() - m0
         rates = {k: (counts[k] - k0[k]) / wall / n for k in counts}
         connected = sum([await s.is_connected() for s, _, _ in plugins])
-        return {"sim_cpu_s": cpu, "wall_s": wall, "mavsdk_cpu_s": mav_cpu, "rates": rates, "connected": connected}
+        return {
+            "sim_cpu_s": cpu,
+            "wall_s": wall,
+            "mavsdk_cpu_s": mav_cpu,
+            "rates": rates,
+            "connected": connected,
+        }
     finally:
         for t in tasks:
             t.cancel()
@@ -94,33 +106,47 @@ def _one(n: int, window_s: float) -> dict:
 def measure(args: argparse.Namespace) -> dict:
     from mavsdk import LogLevel, log_subscribe
 
-    log_subscribe(lambda level, message, file, line: level < LogLevel.WARN)  # MAVSDK's debug chatter off
+    log_subscribe(
+        lambda level, message, file, line: level < LogLevel.WARN
+    )  # MAVSDK's debug chatter off
     window = float(getattr(args, "mavlink_window", 20.0) or 20.0)
     n = 20
     full = _one(n, window)
     base = _one(1, window)
     frac = full["sim_cpu_s"] / full["wall_s"] / CORES
     base_frac = base["sim_cpu_s"] / base["wall_s"] / CORES
-    print(f"MAVLink mode, real time, one MAVSDK reading every vehicle ({window:.0f} s window, machine shared)")
-    print(f"{'vehicles':>9s} {'sim CPU s':>10s} {'share of 2 cores':>17s} {'pos/s per uav':>14s} "
-          f"{'bat/s':>7s} {'MAVSDK CPU s':>13s} {'connected':>10s}")
+    print(
+        f"MAVLink mode, real time, one MAVSDK reading every vehicle ({window:.0f} s window, machine shared)"
+    )
+    print(
+        f"{'vehicles':>9s} {'sim CPU s':>10s} {'share of 2 cores':>17s} {'pos/s per uav':>14s} "
+        f"{'bat/s':>7s} {'MAVSDK CPU s':>13s} {'connected':>10s}"
+    )
     for k, r in ((n, full), (1, base)):
-        print(f"{k:9d} {r['sim_cpu_s']:10.2f} {r['sim_cpu_s'] / r['wall_s'] / CORES:17.3f} "
-              f"{r['rates']['position']:14.1f} {r['rates']['battery']:7.1f} {r['mavsdk_cpu_s']:13.2f} "
-              f"{r['connected']:>6d}/{k}")
+        print(
+            f"{k:9d} {r['sim_cpu_s']:10.2f} {r['sim_cpu_s'] / r['wall_s'] / CORES:17.3f} "
+            f"{r['rates']['position']:14.1f} {r['rates']['battery']:7.1f} {r['mavsdk_cpu_s']:13.2f} "
+            f"{r['connected']:>6d}/{k}"
+        )
     per_vehicle = (frac - base_frac) / (n - 1)
     print(f"per extra vehicle: {per_vehicle * CORES * 100:.2f} % of one core")
-    return {"mavlink_vehicles": n, "mavlink_cpu_fraction": round(frac, 4),
-            "mavlink_cpu_fraction_1_vehicle": round(base_frac, 4),
-            "mavlink_position_hz_per_vehicle": round(full["rates"]["position"], 1),
-            "mavlink_connected": full["connected"],
-            "mavlink_mavsdk_cpu_fraction": round(full["mavsdk_cpu_s"] / full["wall_s"] / CORES, 4),
-            "mavlink_window_s": window, "load_avg_1m": round(os.getloadavg()[0], 2)}
+    return {
+        "mavlink_vehicles": n,
+        "mavlink_cpu_fraction": round(frac, 4),
+        "mavlink_cpu_fraction_1_vehicle": round(base_frac, 4),
+        "mavlink_position_hz_per_vehicle": round(full["rates"]["position"], 1),
+        "mavlink_connected": full["connected"],
+        "mavlink_mavsdk_cpu_fraction": round(full["mavsdk_cpu_s"] / full["wall_s"] / CORES, 4),
+        "mavlink_window_s": window,
+        "load_avg_1m": round(os.getloadavg()[0], 2),
+    }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--mavlink-window", type=float, default=20.0, help="measurement window, wall seconds")
+    ap.add_argument(
+        "--mavlink-window", type=float, default=20.0, help="measurement window, wall seconds"
+    )
     args, _ = ap.parse_known_args()
     print(json.dumps(measure(args)))
     return 0

@@ -67,7 +67,11 @@ from couav.transport.config import BusConfig, free_port, loopback  # noqa: E402
 from couav.transport.messages import SyncArrival  # noqa: E402
 from couav.transport.testing import Child, config_json  # noqa: E402
 
-DEC, CEN, CENB = "bench-dec", "bench-cen", "bench-cenb"  # decentralised; central per UAV (paper); broadcast
+DEC, CEN, CENB = (
+    "bench-dec",
+    "bench-cen",
+    "bench-cenb",
+)  # decentralised; central per UAV (paper); broadcast
 MODES = (DEC, CEN, CENB)
 MONITOR = "central"
 
@@ -83,7 +87,9 @@ async def wait_go() -> None:
     await loop.run_in_executor(None, sys.stdin.readline)
 
 
-async def agent(uav: str, members: list[str], rounds: int, spread_s: float, config: BusConfig) -> None:
+async def agent(
+    uav: str, members: list[str], rounds: int, spread_s: float, config: BusConfig
+) -> None:
     loop = asyncio.get_running_loop()
     rng = random.Random(uav)
     out = []
@@ -98,7 +104,9 @@ async def agent(uav: str, members: list[str], rounds: int, spread_s: float, conf
             if not fut.done():
                 fut.set_result(None)
 
-        def on_release(_key: str, msg: SyncArrival) -> None:  # Zenoh's thread, like the barrier's count
+        def on_release(
+            _key: str, msg: SyncArrival
+        ) -> None:  # Zenoh's thread, like the barrier's count
             heard.setdefault((msg.task_id, msg.step), time.monotonic())
             loop.call_soon_threadsafe(release_step, msg.task_id, msg.step)
 
@@ -108,11 +116,13 @@ async def agent(uav: str, members: list[str], rounds: int, spread_s: float, conf
 
         bus.subscribe(release_key(CEN, uav), SyncArrival, on_release)  # its own confirmation
         bus.subscribe(release_key(CENB), SyncArrival, on_release)  # the broadcast
-        async with StepBarrier(bus, DEC, uav, members, incarnation=f"{uav}-{rng.random()}", join_grace_s=60.0) as barrier:
+        async with StepBarrier(
+            bus, DEC, uav, members, incarnation=f"{uav}-{rng.random()}", join_grace_s=60.0
+        ) as barrier:
             print("ready", flush=True)
             await wait_go()
             for r in range(rounds):
-                for mode in MODES[r % 3:] + MODES[:r % 3]:
+                for mode in MODES[r % 3 :] + MODES[: r % 3]:
                     await asyncio.sleep(rng.uniform(0.0, spread_s))
                     if mode == DEC:
                         rel = await barrier.arrive_and_wait(r, timeout=30.0)
@@ -121,8 +131,13 @@ async def agent(uav: str, members: list[str], rounds: int, spread_s: float, conf
                         fut = released.setdefault((mode, r), loop.create_future())
                         timer = loop.call_later(30.0, time_out, fut)
                         t0 = time.monotonic()
-                        bus.put(keys.sync(mode, r, uav), SyncArrival(task_id=mode, step=r, id=uav, t=time.time(),
-                                                                     incarnation=uav), express=True)
+                        bus.put(
+                            keys.sync(mode, r, uav),
+                            SyncArrival(
+                                task_id=mode, step=r, id=uav, t=time.time(), incarnation=uav
+                            ),
+                            express=True,
+                        )
                         await fut
                         t1 = time.monotonic()
                         timer.cancel()
@@ -151,7 +166,9 @@ async def monitor(members: list[str], config: BusConfig) -> None:
         bus.declare_liveliness(keys.gs_alive())
 
         def release(mode: str, step: int) -> SyncArrival:
-            return SyncArrival(task_id=mode, step=step, id=MONITOR, t=time.time(), incarnation=MONITOR)
+            return SyncArrival(
+                task_id=mode, step=step, id=MONITOR, t=time.time(), incarnation=MONITOR
+            )
 
         def on_arrival(_key: str, msg: SyncArrival) -> None:
             got = arrived.setdefault((msg.task_id, msg.step), set())
@@ -161,7 +178,9 @@ async def monitor(members: list[str], config: BusConfig) -> None:
             if len(got) == n:
                 heard = time.monotonic()
                 if msg.task_id == CEN:
-                    for u in members:  # one confirmation per UAV, each on its own key, one after another
+                    for u in (
+                        members
+                    ):  # one confirmation per UAV, each on its own key, one after another
                         bus.put(release_key(CEN, u), release(CEN, msg.step), express=True)
                 else:
                     bus.put(release_key(CENB), release(CENB, msg.step), express=True)
@@ -190,8 +209,13 @@ class Round:
     monitor_put: float | None = None  # central: its release put(s) took this long
 
 
-def summarise(rows: list[tuple], monitor_timing: dict[str, dict[int, tuple[float, float]]], n: int, warmup: int,
-              rounds: int) -> dict[str, list[Round]]:
+def summarise(
+    rows: list[tuple],
+    monitor_timing: dict[str, dict[int, tuple[float, float]]],
+    n: int,
+    warmup: int,
+    rounds: int,
+) -> dict[str, list[Round]]:
     out: dict[str, list[Round]] = {m: [] for m in MODES}
     for mode in MODES:
         for r in range(warmup, rounds):
@@ -202,22 +226,25 @@ def summarise(rows: list[tuple], monitor_timing: dict[str, dict[int, tuple[float
             others = [(a, b, k) for a, b, k in pts if a != last] or pts
             heard = sorted(k for _, _, k in others)
             mon = monitor_timing.get(mode, {}).get(r)
-            out[mode].append(Round(
-                last_release=(max(b for _, b, _ in pts) - last) * 1e3,
-                first_heard=(heard[0] - last) * 1e3,
-                last_heard=(heard[-1] - last) * 1e3,
-                loop_hop=statistics.median(b - k for _, b, k in others) * 1e3,
-                monitor_heard=None if mon is None else (mon[0] - last) * 1e3,
-                monitor_put=None if mon is None else (mon[1] - mon[0]) * 1e3,
-            ))
+            out[mode].append(
+                Round(
+                    last_release=(max(b for _, b, _ in pts) - last) * 1e3,
+                    first_heard=(heard[0] - last) * 1e3,
+                    last_heard=(heard[-1] - last) * 1e3,
+                    loop_hop=statistics.median(b - k for _, b, k in others) * 1e3,
+                    monitor_heard=None if mon is None else (mon[0] - last) * 1e3,
+                    monitor_put=None if mon is None else (mon[1] - mon[0]) * 1e3,
+                )
+            )
     return out
 
 
 RELAY = str(Path(__file__).resolve().parent / "netem.py")
 
 
-def run_size(n: int, rounds: int, warmup: int, spread_ms: float,
-             link_delay_ms: float | None = None) -> tuple[dict[str, list[Round]], dict | None]:
+def run_size(
+    n: int, rounds: int, warmup: int, spread_ms: float, link_delay_ms: float | None = None
+) -> tuple[dict[str, list[Round]], dict | None]:
     """One N: the three barriers interleaved; ``(rounds by barrier, the relay's statistics)``.
 
     ``link_delay_ms=None``: the peer mesh on loopback (every process a peer, gossip completes the
@@ -237,22 +264,58 @@ def run_size(n: int, rounds: int, warmup: int, spread_ms: float,
             confs = [config_json(BusConfig.for_test(None, [port]))] * (n + 1)
         else:
             router_port = free_port()
-            router = Child([sys.executable, "-m", "couav.cli.main", "router", "--no-rendezvous",
-                            "--listen", loopback(router_port)])
+            router = Child(
+                [
+                    sys.executable,
+                    "-m",
+                    "couav.cli.main",
+                    "router",
+                    "--no-rendezvous",
+                    "--listen",
+                    loopback(router_port),
+                ]
+            )
             children.append(router)
             router.expect("couav router", 60)
-            relay = Child.python(RELAY, "tcp", "--target-port", str(router_port), "--count", str(n + 1),
-                                 "--delay-ms", str(link_delay_ms))
+            relay = Child.python(
+                RELAY,
+                "tcp",
+                "--target-port",
+                str(router_port),
+                "--count",
+                str(n + 1),
+                "--delay-ms",
+                str(link_delay_ms),
+            )
             children.append(relay)
-            ports = [int(p) for p in relay.expect("ports ", 30)[len("ports "):].split(",")]
-            hub = Bus(BusConfig.for_test(None, [router_port], mode="client"))  # counts the alive, undelayed
+            ports = [int(p) for p in relay.expect("ports ", 30)[len("ports ") :].split(",")]
+            hub = Bus(
+                BusConfig.for_test(None, [router_port], mode="client")
+            )  # counts the alive, undelayed
             confs = [config_json(BusConfig.for_test(None, [p], mode="client")) for p in ports]
-        mon = Child.python(__file__, "--role", "monitor", "--members", ",".join(members), "--config", confs[0])
+        mon = Child.python(
+            __file__, "--role", "monitor", "--members", ",".join(members), "--config", confs[0]
+        )
         children.append(mon)
         agents = []
         for u, conf in zip(members, confs[1:]):
-            agents.append(Child.python(__file__, "--role", "agent", "--id", u, "--members", ",".join(members),
-                                       "--rounds", str(rounds), "--spread-ms", str(spread_ms), "--config", conf))
+            agents.append(
+                Child.python(
+                    __file__,
+                    "--role",
+                    "agent",
+                    "--id",
+                    u,
+                    "--members",
+                    ",".join(members),
+                    "--rounds",
+                    str(rounds),
+                    "--spread-ms",
+                    str(spread_ms),
+                    "--config",
+                    conf,
+                )
+            )
         children += agents
         for c in [mon, *agents]:
             c.expect("ready", 120)
@@ -264,14 +327,16 @@ def run_size(n: int, rounds: int, warmup: int, spread_ms: float,
             c.send("go")
         rows = []
         for c in agents:
-            rows += json.loads(c.expect("result ", 60 + rounds * 5)[len("result "):])
+            rows += json.loads(c.expect("result ", 60 + rounds * 5)[len("result ") :])
         mon.send("dump")
-        timing = {m: {int(k): tuple(v) for k, v in per.items()}
-                  for m, per in json.loads(mon.expect("monitor ", 30)[len("monitor "):]).items()}
+        timing = {
+            m: {int(k): tuple(v) for k, v in per.items()}
+            for m, per in json.loads(mon.expect("monitor ", 30)[len("monitor ") :]).items()
+        }
         relay_stats = None
         if relay is not None:
             relay.send("stats")
-            relay_stats = json.loads(relay.expect("relay ", 30)[len("relay "):])
+            relay_stats = json.loads(relay.expect("relay ", 30)[len("relay ") :])
     finally:
         for c in reversed(children):  # the processes first, then the relay and the router
             c.stop()
@@ -289,21 +354,31 @@ STAGES = ("first_heard", "last_heard", "loop_hop", "monitor_heard", "monitor_put
 
 
 def print_header() -> None:
-    print(f"{'N':>3} {'barrier':<18} {'rounds':>6} {'median':>7} {'p90':>7} {'max':>7} | {'heard 1st':>9} "
-          f"{'heard last':>10} {'loop hop':>8} {'mon heard':>9} {'mon put':>7}   (ms after the last arrival's put)")
+    print(
+        f"{'N':>3} {'barrier':<18} {'rounds':>6} {'median':>7} {'p90':>7} {'max':>7} | {'heard 1st':>9} "
+        f"{'heard last':>10} {'loop hop':>8} {'mon heard':>9} {'mon put':>7}   (ms after the last arrival's put)"
+    )
 
 
-def report(by_mode: dict[str, list[Round]], n: int, suffix: str, figures: dict[str, float | None]) -> None:
+def report(
+    by_mode: dict[str, list[Round]], n: int, suffix: str, figures: dict[str, float | None]
+) -> None:
     """Print one N's rows and add its figures (keys end in ``n<N><suffix>``)."""
-    for mode, label in ((DEC, "decentralised"), (CEN, "central (paper)"), (CENB, "central broadcast")):
+    for mode, label in (
+        (DEC, "decentralised"),
+        (CEN, "central (paper)"),
+        (CENB, "central broadcast"),
+    ):
         rs = by_mode[mode]
         xs = sorted(r.last_release for r in rs)
         med = statistics.median(xs)
         p90 = xs[min(len(xs) - 1, int(0.9 * len(xs)))]
         key = {DEC: "sync", CEN: "central", CENB: "central_broadcast"}[mode]
         parts = {s: median_of(rs, s) for s in STAGES}
-        cells = " ".join(f"{'-' if parts[s] is None else f'{parts[s]:.2f}':>{w}}"
-                         for s, w in zip(STAGES, (9, 10, 8, 9, 7)))
+        cells = " ".join(
+            f"{'-' if parts[s] is None else f'{parts[s]:.2f}':>{w}}"
+            for s, w in zip(STAGES, (9, 10, 8, 9, 7))
+        )
         print(f"{n:>3} {label:<18} {len(xs):>6} {med:>7.2f} {p90:>7.2f} {xs[-1]:>7.2f} | {cells}")
         figures[f"{key}_ms_median_n{n}{suffix}"] = round(med, 3)
         figures[f"{key}_ms_p90_n{n}{suffix}"] = round(p90, 3)
@@ -311,9 +386,12 @@ def report(by_mode: dict[str, list[Round]], n: int, suffix: str, figures: dict[s
             if parts[s] is not None:
                 figures[f"{key}_{s}_ms_n{n}{suffix}"] = parts[s]
     sync = figures[f"sync_ms_median_n{n}{suffix}"]
-    figures[f"sync_to_central_ratio_n{n}{suffix}"] = round(sync / figures[f"central_ms_median_n{n}{suffix}"], 3)
+    figures[f"sync_to_central_ratio_n{n}{suffix}"] = round(
+        sync / figures[f"central_ms_median_n{n}{suffix}"], 3
+    )
     figures[f"sync_to_central_broadcast_ratio_n{n}{suffix}"] = round(
-        sync / figures[f"central_broadcast_ms_median_n{n}{suffix}"], 3)
+        sync / figures[f"central_broadcast_ms_median_n{n}{suffix}"], 3
+    )
 
 
 def main() -> int:
@@ -325,46 +403,77 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=40)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--sizes", default="4,10,20")
-    ap.add_argument("--spread-ms", type=float, default=200.0,
-                    help="each agent arrives a random 0..SPREAD ms after the previous release")
-    ap.add_argument("--link-delay-ms", default="",
-                    help="also run, for each of these one-way delays (e.g. 0,2,5,10), the routed topology with "
-                         "every process-router leg delayed by that much each way")
+    ap.add_argument(
+        "--spread-ms",
+        type=float,
+        default=200.0,
+        help="each agent arrives a random 0..SPREAD ms after the previous release",
+    )
+    ap.add_argument(
+        "--link-delay-ms",
+        default="",
+        help="also run, for each of these one-way delays (e.g. 0,2,5,10), the routed topology with "
+        "every process-router leg delayed by that much each way",
+    )
     args = ap.parse_args()
     if args.role == "agent":
-        asyncio.run(agent(args.id, args.members.split(","), args.rounds, args.spread_ms / 1000.0, BusConfig(**json.loads(args.config))))
+        asyncio.run(
+            agent(
+                args.id,
+                args.members.split(","),
+                args.rounds,
+                args.spread_ms / 1000.0,
+                BusConfig(**json.loads(args.config)),
+            )
+        )
         return 0
     if args.role == "monitor":
         asyncio.run(monitor(args.members.split(","), BusConfig(**json.loads(args.config))))
         return 0
 
     try:
-        delays = [float(d) for d in args.link_delay_ms.split(",") if d.strip()] if args.link_delay_ms else []
+        delays = (
+            [float(d) for d in args.link_delay_ms.split(",") if d.strip()]
+            if args.link_delay_ms
+            else []
+        )
     except ValueError:
-        ap.error(f"--link-delay-ms {args.link_delay_ms!r} is not a comma-separated list of milliseconds")
+        ap.error(
+            f"--link-delay-ms {args.link_delay_ms!r} is not a comma-separated list of milliseconds"
+        )
     if any(not 0 <= d <= 1000 for d in delays):
         ap.error("--link-delay-ms: each delay must be in 0..1000 ms")
     sizes = [int(s) for s in args.sizes.split(",")]
     figures: dict[str, float | None] = {"load_avg_1m_start": round(os.getloadavg()[0], 2)}
     for delay in [None, *delays]:
         if delay is None:
-            print("peer mesh on loopback (every process a peer; a release is one hop, a central one two)")
+            print(
+                "peer mesh on loopback (every process a peer; a release is one hop, a central one two)"
+            )
         else:
-            print(f"\nrouted, {delay:g} ms each way on every process-router leg (one couav router, every process "
-                  "its client through the delay relay; decentralised: 2 delayed legs, central: 4)")
+            print(
+                f"\nrouted, {delay:g} ms each way on every process-router leg (one couav router, every process "
+                "its client through the delay relay; decentralised: 2 delayed legs, central: 4)"
+            )
         print_header()
         for n in sizes:
             by_mode, relay_stats = run_size(n, args.rounds, args.warmup, args.spread_ms, delay)
             report(by_mode, n, "" if delay is None else f"_delay{delay:g}ms", figures)
             if relay_stats is not None:
-                print(f"    relay: {relay_stats['chunks']} chunks; written after their due time by "
-                      f"{relay_stats['late_ms_median']} ms (median), {relay_stats['late_ms_p99']} ms (p99)")
-                figures[f"relay_late_ms_median_n{n}_delay{delay:g}ms"] = relay_stats["late_ms_median"]
+                print(
+                    f"    relay: {relay_stats['chunks']} chunks; written after their due time by "
+                    f"{relay_stats['late_ms_median']} ms (median), {relay_stats['late_ms_p99']} ms (p99)"
+                )
+                figures[f"relay_late_ms_median_n{n}_delay{delay:g}ms"] = relay_stats[
+                    "late_ms_median"
+                ]
                 figures[f"relay_late_ms_p99_n{n}_delay{delay:g}ms"] = relay_stats["late_ms_p99"]
     figures["load_avg_1m_end"] = round(os.getloadavg()[0], 2)
-    print("time from the last arrival to the last release; the three barriers interleaved round by round in the same "
-          f"processes; load average {figures['load_avg_1m_start']} at the start, {figures['load_avg_1m_end']} at the end "
-          f"({os.cpu_count()} cores)")
+    print(
+        "time from the last arrival to the last release; the three barriers interleaved round by round in the same "
+        f"processes; load average {figures['load_avg_1m_start']} at the start, {figures['load_avg_1m_end']} at the end "
+        f"({os.cpu_count()} cores)"
+    )
     print(json.dumps(figures))
     return 0
 

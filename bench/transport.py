@@ -39,10 +39,30 @@ HANG_KEEP_ALIVE = 4
 
 
 def status(uav_id: str, seq: int, t: float | None = None) -> m.Status:
-    return m.Status(id=uav_id, t=time.time() if t is None else t, vt=float(seq), lat=47.3977, lon=8.5456,
-                    alt=488.0, rel_alt=20.0, vx=1.2, vy=-0.4, vz=0.0, heading=271.5, armed=True, mode="MISSION",
-                    in_air=True, battery_v=15.8, battery_a=9.3, battery_pct=76.0, gps_ok=True, step=2,
-                    task="survey", queue_len=seq, cmd_id="c-000123")
+    return m.Status(
+        id=uav_id,
+        t=time.time() if t is None else t,
+        vt=float(seq),
+        lat=47.3977,
+        lon=8.5456,
+        alt=488.0,
+        rel_alt=20.0,
+        vx=1.2,
+        vy=-0.4,
+        vz=0.0,
+        heading=271.5,
+        armed=True,
+        mode="MISSION",
+        in_air=True,
+        battery_v=15.8,
+        battery_a=9.3,
+        battery_pct=76.0,
+        gps_ok=True,
+        step=2,
+        task="survey",
+        queue_len=seq,
+        cmd_id="c-000123",
+    )
 
 
 # ---- child roles ----------------------------------------------------------------------------
@@ -57,7 +77,9 @@ def child_latency(config: BusConfig, count: int, rate: float, raw: bool) -> None
         bus.wait_matching(key, 20)
         time.sleep(0.5)
         if raw:  # baseline: plain Zenoh publisher, payload prepared with its timestamp patched in
-            pub = bus.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            pub = bus.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK
+            )
             for i in range(count):
                 pub.put(m.encode(status("lat", i)))
                 time.sleep(1.0 / rate)
@@ -70,7 +92,9 @@ def child_latency(config: BusConfig, count: int, rate: float, raw: bool) -> None
         sys.stdin.read()
 
 
-def child_fanin(config: BusConfig, ids: list[str], start_at: float, duration: float, rate: float) -> None:
+def child_fanin(
+    config: BusConfig, ids: list[str], start_at: float, duration: float, rate: float
+) -> None:
     with Bus(config) as bus:
         print("READY", flush=True)
         for i in ids:
@@ -117,6 +141,7 @@ def measure_latency(count: int, raw: bool) -> list[float]:
     done = threading.Event()
     with Bus(BusConfig.for_test(port)) as bus:
         if raw:
+
             def on_sample(sample) -> None:
                 now = time.time()
                 import msgpack
@@ -128,13 +153,21 @@ def measure_latency(count: int, raw: bool) -> list[float]:
 
             sub = bus.session.declare_subscriber(keys.status("lat"), on_sample)
         else:
+
             def on_status(key: str, s: m.Status) -> None:
                 lat.append((time.time() - s.t) * 1000)
                 if len(lat) >= count:
                     done.set()
 
             bus.subscribe(keys.status("lat"), m.Status, on_status)
-        child = spawn("latency", BusConfig.for_test(None, [port]), "--count", str(count), "--raw", str(int(raw)))
+        child = spawn(
+            "latency",
+            BusConfig.for_test(None, [port]),
+            "--count",
+            str(count),
+            "--raw",
+            str(int(raw)),
+        )
         try:
             child.expect("READY", 20)
             done.wait(count / 100 + 30)
@@ -145,12 +178,15 @@ def measure_latency(count: int, raw: bool) -> list[float]:
     return lat
 
 
-def measure_fanin(processes: int, per_process: int, duration: float, rate: float) -> tuple[int, int, int]:
+def measure_fanin(
+    processes: int, per_process: int, duration: float, rate: float
+) -> tuple[int, int, int]:
     port = free_port()
     received: set[tuple[str, int]] = set()
     dupes = 0
     lock = threading.Lock()
     with Bus(BusConfig.for_test(port)) as bus:
+
         def on_status(key: str, s: m.Status) -> None:
             nonlocal dupes
             with lock:
@@ -164,8 +200,20 @@ def measure_fanin(processes: int, per_process: int, duration: float, rate: float
         try:
             for p in range(processes):
                 ids = ",".join(f"pub{p}-{j}" for j in range(per_process))
-                kids.append(spawn("fanin", BusConfig.for_test(None, [port]), "--ids", ids, "--start-at",
-                                  repr(start_at), "--duration", str(duration), "--rate", str(rate)))
+                kids.append(
+                    spawn(
+                        "fanin",
+                        BusConfig.for_test(None, [port]),
+                        "--ids",
+                        ids,
+                        "--start-at",
+                        repr(start_at),
+                        "--duration",
+                        str(duration),
+                        "--rate",
+                        str(rate),
+                    )
+                )
             for k in kids:
                 k.expect("MATCHED", 30)
             if time.time() > start_at:
@@ -181,12 +229,18 @@ def measure_fanin(processes: int, per_process: int, duration: float, rate: float
             return expected, len(received), dupes
 
 
-def measure_liveliness(kill_sig: int | None, config: BusConfig, rounds: int, timeout: float) -> list[float]:
+def measure_liveliness(
+    kill_sig: int | None, config: BusConfig, rounds: int, timeout: float
+) -> list[float]:
     """Seconds from the signal (or clean exit) to the watcher seeing the token go."""
     port = free_port()
     out = []
-    watcher_config = BusConfig.for_test(port, lease_ms=config.lease_ms, keep_alive=config.keep_alive)
-    child_config = BusConfig.for_test(None, [port], lease_ms=config.lease_ms, keep_alive=config.keep_alive)
+    watcher_config = BusConfig.for_test(
+        port, lease_ms=config.lease_ms, keep_alive=config.keep_alive
+    )
+    child_config = BusConfig.for_test(
+        None, [port], lease_ms=config.lease_ms, keep_alive=config.keep_alive
+    )
     with Bus(watcher_config) as bus:
         for r in range(rounds):
             uid = f"victim{r}"
@@ -194,7 +248,9 @@ def measure_liveliness(kill_sig: int | None, config: BusConfig, rounds: int, tim
             up = threading.Event()
             seen_at: list[float] = []
 
-            def on_change(key: str, alive: bool, uid=uid, gone=gone, up=up, seen_at=seen_at) -> None:
+            def on_change(
+                key: str, alive: bool, uid=uid, gone=gone, up=up, seen_at=seen_at
+            ) -> None:
                 if key != keys.alive(uid):
                     return
                 if alive:
@@ -237,7 +293,9 @@ def main() -> int:
     ap.add_argument("--start-at", type=float)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=10.0)
-    ap.add_argument("--quick", action="store_true", help="fewer samples and a 3 s fan-in (smoke run)")
+    ap.add_argument(
+        "--quick", action="store_true", help="fewer samples and a 3 s fan-in (smoke run)"
+    )
     args = ap.parse_args()
     if args.child:
         config = BusConfig(**json.loads(args.config))
@@ -258,8 +316,12 @@ def main() -> int:
     expected, delivered, dupes = measure_fanin(5, 10, duration, 10.0)
     exit_s = measure_liveliness(None, BusConfig(), rounds, 15)
     kill_s = measure_liveliness(signal.SIGKILL, BusConfig(), rounds, 15)
-    hang_s = measure_liveliness(signal.SIGSTOP, BusConfig(lease_ms=HANG_LEASE_MS, keep_alive=HANG_KEEP_ALIVE),
-                                max(2, rounds // 2), 15)
+    hang_s = measure_liveliness(
+        signal.SIGSTOP,
+        BusConfig(lease_ms=HANG_LEASE_MS, keep_alive=HANG_KEEP_ALIVE),
+        max(2, rounds // 2),
+        15,
+    )
     result = {
         "status_latency_ms_median": round(statistics.median(typed), 3),
         "status_latency_ms_p99": round(pct(typed, 0.99), 3),
@@ -286,17 +348,39 @@ def main() -> int:
         "wall_s": round(time.time() - t_start, 1),
     }
     rows = [
-        ("status latency median (ms)", result["status_latency_ms_median"], result["raw_latency_ms_median"], "<= 1"),
-        ("status latency p99 (ms)", result["status_latency_ms_p99"], result["raw_latency_ms_p99"], ""),
+        (
+            "status latency median (ms)",
+            result["status_latency_ms_median"],
+            result["raw_latency_ms_median"],
+            "<= 1",
+        ),
+        (
+            "status latency p99 (ms)",
+            result["status_latency_ms_p99"],
+            result["raw_latency_ms_p99"],
+            "",
+        ),
         ("fan-in delivered ratio (50 pub x 10 Hz)", result["fanin_delivered_ratio"], "", "1.0"),
-        ("liveliness, SIGKILL (ms)", result["liveliness_kill9_ms"], result["liveliness_exit_ms"], "< 100"),
-        (f"liveliness, SIGSTOP, lease {HANG_LEASE_MS} ms (s)", result["liveliness_hang_s"], "", "< 3"),
+        (
+            "liveliness, SIGKILL (ms)",
+            result["liveliness_kill9_ms"],
+            result["liveliness_exit_ms"],
+            "< 100",
+        ),
+        (
+            f"liveliness, SIGSTOP, lease {HANG_LEASE_MS} ms (s)",
+            result["liveliness_hang_s"],
+            "",
+            "< 3",
+        ),
     ]
     print(f"{'figure':44} {'couav':>10} {'baseline':>10} {'target':>8}")
     for name, value, base, target in rows:
         print(f"{name:44} {value!s:>10} {base!s:>10} {target:>8}")
-    print("baselines: raw Zenoh pub/sub of the same bytes; clean exit for liveliness. "
-          f"load average {result['load_avg_1m']} on {result['cpus']} CPUs")
+    print(
+        "baselines: raw Zenoh pub/sub of the same bytes; clean exit for liveliness. "
+        f"load average {result['load_avg_1m']} on {result['cpus']} CPUs"
+    )
     print(json.dumps(result))
     return 0
 

@@ -80,8 +80,15 @@ def _fmt(v: float | int) -> str:
     return repr(x) if isinstance(x, float) else str(x)
 
 
-def number_problem(v: object, *, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False,
-                   hi_open: bool = False, integer: bool = False) -> str | None:
+def number_problem(
+    v: object,
+    *,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    integer: bool = False,
+) -> str | None:
     """Why ``v`` is not a number in the range (``integer``: a whole one), or None if it is.
 
     The messages: ``must be a number, got string 'x'`` (``integer``: ``a whole number``),
@@ -106,7 +113,9 @@ def number_problem(v: object, *, lo: float = -math.inf, hi: float = math.inf, lo
     return None
 
 
-def number_or_problem(v: object, path: str, problems: list[Problem], **range_: Any) -> float | int | None:
+def number_or_problem(
+    v: object, path: str, problems: list[Problem], **range_: Any
+) -> float | int | None:
     """``v`` as a Python float (``integer=True``: an int) if :func:`number_problem` finds nothing;
     else None, with the problem at ``path`` appended (for parsers that report every problem)."""
     why = number_problem(v, **range_)

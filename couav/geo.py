@@ -20,7 +20,11 @@ class GeoPoint:
     alt: float  # metres above mean sea level (WGS-84 ellipsoid height is used as AMSL)
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (("lat", -90.0, 90.0), ("lon", -180.0, 180.0), ("alt", -1000.0, 20000.0)):
+        for name, lo, hi in (
+            ("lat", -90.0, 90.0),
+            ("lon", -180.0, 180.0),
+            ("alt", -1000.0, 20000.0),
+        ):
             object.__setattr__(self, name, check_number(getattr(self, name), name, lo=lo, hi=hi))
 
     @classmethod

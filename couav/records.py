@@ -26,8 +26,22 @@ VERSION = 1
 LOCAL_POSITION = ("x", "y", "z")
 GEODETIC_POSITION = ("lat", "lon", "alt")
 OPTIONAL_COLUMNS = (
-    "vx", "vy", "vz", "voltage", "current", "power", "airspeed", "wind_x", "wind_y",
-    "payload_kg", "mode", "armed", "tx", "ty", "tz", "cmd_speed",
+    "vx",
+    "vy",
+    "vz",
+    "voltage",
+    "current",
+    "power",
+    "airspeed",
+    "wind_x",
+    "wind_y",
+    "payload_kg",
+    "mode",
+    "armed",
+    "tx",
+    "ty",
+    "tz",
+    "cmd_speed",
 )
 # Every column this version defines, in the order a writer puts them.
 KNOWN_COLUMNS = ("t",) + LOCAL_POSITION + GEODETIC_POSITION + OPTIONAL_COLUMNS
@@ -75,7 +89,10 @@ class RecordMeta:
             raise ValidationError("metadata must be a JSON object", where)
         version = d.get("version", VERSION)
         if version != VERSION:
-            raise ValidationError(f"flight record version {version!r} is not supported (this reader reads {VERSION})", f"{where}version")
+            raise ValidationError(
+                f"flight record version {version!r} is not supported (this reader reads {VERSION})",
+                f"{where}version",
+            )
         known = {f for f in cls.__dataclass_fields__ if f != "extra"}
         kw = {k: d[k] for k in known if k in d}
         if isinstance(kw.get("battery"), Mapping):
@@ -83,7 +100,9 @@ class RecordMeta:
             try:
                 cells, capacity = int(b["cells"]), b["capacity_mah"]
             except (KeyError, TypeError, ValueError, OverflowError):
-                raise ValidationError("battery needs integer cells and numeric capacity_mah", f"{where}battery") from None
+                raise ValidationError(
+                    "battery needs integer cells and numeric capacity_mah", f"{where}battery"
+                ) from None
             kw["battery"] = Battery(cells, check_number(capacity, f"{where}battery.capacity_mah"))
         if isinstance(kw.get("commanded"), Mapping):
             c = kw["commanded"]
@@ -92,13 +111,19 @@ class RecordMeta:
             except TypeError:
                 rows = None
             if rows is None or any(len(w) != 3 for w in rows):
-                raise ValidationError("commanded.waypoints must be a list of [x, y, z] numbers",
-                                      f"{where}commanded.waypoints")
-            wps = [[check_number(v, f"{where}commanded.waypoints[{i}][{j}]") for j, v in enumerate(w)]
-                   for i, w in enumerate(rows)]
+                raise ValidationError(
+                    "commanded.waypoints must be a list of [x, y, z] numbers",
+                    f"{where}commanded.waypoints",
+                )
+            wps = [
+                [check_number(v, f"{where}commanded.waypoints[{i}][{j}]") for j, v in enumerate(w)]
+                for i, w in enumerate(rows)
+            ]
             kw["commanded"] = Commanded(c.get("speed_mps"), wps, c.get("hold_s"))
         if kw.get("source") is not None and kw["source"] not in SOURCES:
-            raise ValidationError(f"source must be one of {SOURCES}, got {kw['source']!r}", f"{where}source")
+            raise ValidationError(
+                f"source must be one of {SOURCES}, got {kw['source']!r}", f"{where}source"
+            )
         meta = cls(**kw)
         meta.extra = {k: v for k, v in d.items() if k not in known}
         return meta
@@ -120,7 +145,9 @@ class FlightRecord:
         return self.columns[name]
 
     def __contains__(self, name: str) -> bool:
-        return name in self.columns and (name in TEXT_COLUMNS or bool(np.any(np.isfinite(self.columns[name]))))
+        return name in self.columns and (
+            name in TEXT_COLUMNS or bool(np.any(np.isfinite(self.columns[name])))
+        )
 
     def __len__(self) -> int:
         return len(self.columns["t"])
@@ -165,8 +192,14 @@ class FlightRecord:
         where = f"{self.name}: " if self.name else ""
         if "t" not in self.columns:
             raise ValidationError(f"{where}a flight record needs a 't' column", "t")
-        if not (all(c in self.columns for c in LOCAL_POSITION) or all(c in self.columns for c in GEODETIC_POSITION)):
-            raise ValidationError(f"{where}a flight record needs a position: columns x, y, z or lat, lon, alt", "position")
+        if not (
+            all(c in self.columns for c in LOCAL_POSITION)
+            or all(c in self.columns for c in GEODETIC_POSITION)
+        ):
+            raise ValidationError(
+                f"{where}a flight record needs a position: columns x, y, z or lat, lon, alt",
+                "position",
+            )
         t = self.columns["t"]
         n = len(t)
         for k, v in self.columns.items():
@@ -176,10 +209,14 @@ class FlightRecord:
             raise ValidationError(f"{where}'t' must be a number in every row", "t")
         if n > 1 and not np.all(np.diff(t) > 0):
             i = int(np.argmax(~(np.diff(t) > 0))) + 1
-            raise ValidationError(f"{where}'t' must be strictly increasing (row {i + 1}: {t[i]} after {t[i - 1]})", "t")
+            raise ValidationError(
+                f"{where}'t' must be strictly increasing (row {i + 1}: {t[i]} after {t[i - 1]})",
+                "t",
+            )
 
 
 # --- reading -----------------------------------------------------------------
+
 
 def _float_or_nan(s: str) -> float:
     return float(s) if s.strip() != "" else math.nan
@@ -197,7 +234,9 @@ def read_record(path: str | os.PathLike) -> FlightRecord:
     except UnicodeDecodeError:
         raise ValidationError(f"{csv_path} is not a UTF-8 CSV flight record") from None
     if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]  # a torn final line (writer killed mid-write) is dropped
+        text = text[
+            : text.rfind("\n") + 1
+        ]  # a torn final line (writer killed mid-write) is dropped
     reader = csv.reader(io.StringIO(text))
     try:
         header = [h.strip() for h in next(reader)]
@@ -219,8 +258,13 @@ def read_record(path: str | os.PathLike) -> FlightRecord:
                 try:
                     data[h].append(_float_or_nan(cell))
                 except ValueError:
-                    raise ValidationError(f"{csv_path}:{lineno}: column {h!r} is not a number: {cell!r}", h) from None
-    columns = {h: (np.array(v, dtype=object) if h in TEXT_COLUMNS else np.array(v, dtype=float)) for h, v in data.items()}
+                    raise ValidationError(
+                        f"{csv_path}:{lineno}: column {h!r} is not a number: {cell!r}", h
+                    ) from None
+    columns = {
+        h: (np.array(v, dtype=object) if h in TEXT_COLUMNS else np.array(v, dtype=float))
+        for h, v in data.items()
+    }
     meta = RecordMeta()
     if json_path.exists():
         try:
@@ -231,6 +275,7 @@ def read_record(path: str | os.PathLike) -> FlightRecord:
 
 
 # --- writing -----------------------------------------------------------------
+
 
 def _cell(v) -> str:
     if v is None:
@@ -267,14 +312,23 @@ class RecordWriter:
     A process killed at any moment leaves a valid record up to its last flushed row.
     """
 
-    def __init__(self, path: str | os.PathLike, columns: Iterable[str], meta: RecordMeta | None = None,
-                 flush_s: float = 0.5) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        columns: Iterable[str],
+        meta: RecordMeta | None = None,
+        flush_s: float = 0.5,
+    ) -> None:
         self.columns = list(columns)
         unknown = [c for c in self.columns if c not in KNOWN_COLUMNS]
         if unknown:
             raise ValidationError(f"flight record v1 has no column {unknown[0]!r}", unknown[0])
-        if "t" not in self.columns or not (set(LOCAL_POSITION) <= set(self.columns) or set(GEODETIC_POSITION) <= set(self.columns)):
-            raise ValidationError("a flight record needs 't' and a position (x, y, z or lat, lon, alt)")
+        if "t" not in self.columns or not (
+            set(LOCAL_POSITION) <= set(self.columns) or set(GEODETIC_POSITION) <= set(self.columns)
+        ):
+            raise ValidationError(
+                "a flight record needs 't' and a position (x, y, z or lat, lon, alt)"
+            )
         self.path = Path(path).with_suffix(".csv")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.meta = meta

@@ -57,7 +57,9 @@ class ChildFailed(CouavError):
 class Child:
     """One child process, its output teed to a log file and scanned for a ready line."""
 
-    def __init__(self, name: str, argv: Sequence[str], log_dir: Path, env: dict | None = None) -> None:
+    def __init__(
+        self, name: str, argv: Sequence[str], log_dir: Path, env: dict | None = None
+    ) -> None:
         self.name = name
         self.argv = list(argv)
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -66,8 +68,16 @@ class Child:
         self._cond = threading.Condition()
         full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
         self._log = open(self.log_path, "w", encoding="utf-8")
-        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     env=full_env, start_new_session=True, text=True, bufsize=1)
+        self.proc = subprocess.Popen(
+            self.argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=full_env,
+            start_new_session=True,
+            text=True,
+            bufsize=1,
+        )
         self._reader = threading.Thread(target=self._drain, name=f"drain-{name}", daemon=True)
         self._reader.start()
 
@@ -100,10 +110,14 @@ class Child:
                 seen = len(self._lines)
                 if self.proc.poll() is not None and not self._reader.is_alive():
                     tail = "\n".join(self._lines[-10:])
-                    raise ChildFailed(f"{self.name} exited with {self.proc.returncode} before printing /{pattern}/; last output:\n{tail}")
+                    raise ChildFailed(
+                        f"{self.name} exited with {self.proc.returncode} before printing /{pattern}/; last output:\n{tail}"
+                    )
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise CouavTimeout(f"{self.name} did not print /{pattern}/ within {timeout:.0f} s (log: {self.log_path})")
+                    raise CouavTimeout(
+                        f"{self.name} did not print /{pattern}/ within {timeout:.0f} s (log: {self.log_path})"
+                    )
                 self._cond.wait(min(left, 0.2))
 
     def lines(self) -> list[str]:
@@ -158,7 +172,9 @@ class Supervisor:
         """Raise if any child has died."""
         for c in self.children:
             if not c.alive():
-                raise ChildFailed(f"{c.name} exited unexpectedly with {c.proc.returncode} (log: {c.log_path})")
+                raise ChildFailed(
+                    f"{c.name} exited unexpectedly with {c.proc.returncode} (log: {c.log_path})"
+                )
 
     def stop_all(self) -> None:
         for c in reversed(self.children):
@@ -170,7 +186,11 @@ class Supervisor:
 
     def __exit__(self, *exc) -> None:
         # Ctrl-C during shutdown must not leave children behind.
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is threading.main_thread() else None
+        old = (
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            if threading.current_thread() is threading.main_thread()
+            else None
+        )
         try:
             self.stop_all()
         finally:

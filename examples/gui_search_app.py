@@ -37,7 +37,9 @@ MARGIN_M = 4.0  # the planner keeps links this much under the range (GPS and tra
 VEHICLE = "quad-3s"
 
 
-def live_fleet(bus_config, settle_s: float = 1.0) -> tuple[list[str], GeoPoint | None, np.ndarray | None]:
+def live_fleet(
+    bus_config, settle_s: float = 1.0
+) -> tuple[list[str], GeoPoint | None, np.ndarray | None]:
     """The UAVs alive now (each with a status), the home of the first, and where they stand in its frame."""
     from couav.swarm.fleet import Fleet
 
@@ -45,12 +47,16 @@ def live_fleet(bus_config, settle_s: float = 1.0) -> tuple[list[str], GeoPoint |
         async with Fleet(bus_config, name="search-look", heartbeat_s=None) as fleet:
             await asyncio.sleep(settle_s)  # liveliness of the agents already up
             try:
-                await fleet.until(lambda: all(fleet.status(u) is not None for u in fleet.uavs), 3.0, "statuses")
+                await fleet.until(
+                    lambda: all(fleet.status(u) is not None for u in fleet.uavs), 3.0, "statuses"
+                )
             except CouavError:
                 pass  # a UAV without a status yet is left out
             return [(u, fleet.status(u)) for u in fleet.uavs]
 
-    rows = sorted((u, s) for u, s in asyncio.run(look()) if s is not None and s.home_lat is not None)
+    rows = sorted(
+        (u, s) for u, s in asyncio.run(look()) if s is not None and s.home_lat is not None
+    )
     if not rows:
         return [], None, None
     first = rows[0][1]
@@ -91,7 +97,9 @@ def main() -> int:
             setup.select("algo", "Planner", algos, value="best" if "best" in algos else algos[0])
             setup.label("summary", "Set the search up, then press Plan.")
             result = app.panel("result", "Plan")
-            result.table("routes", ["UAV", "route m", "waypoints", "predicted kJ", "left at landing"])
+            result.table(
+                "routes", ["UAV", "route m", "waypoints", "predicted kJ", "left at landing"]
+            )
 
         @setup.button("plan", "Plan", style="primary")
         def make_plan(values: dict) -> str:
@@ -105,32 +113,71 @@ def main() -> int:
             else:  # planning ahead of the flight: from home
                 ids, home, starts = [f"uav{i + 1}" for i in range(m)], None, np.zeros((m, 2))
             targets = random_points(n, side, int(values["seed"])) - side / 2  # centred on home
-            problem = Problem(points=targets, n_uavs=m, comm_range=rng - MARGIN_M, speed=speed, starts=starts,
-                              return_to_depot=False)
+            problem = Problem(
+                points=targets,
+                n_uavs=m,
+                comm_range=rng - MARGIN_M,
+                speed=speed,
+                starts=starts,
+                return_to_depot=False,
+            )
             plan = planning.plan(problem, values["algo"])
             steps = flight_steps(problem, plan.routes)
             energy = predict(ids, steps, starts, speed)
-            half = float(np.abs(np.vstack([targets] + [w[:, 1:] for w in steps.waypoints])).max()) + 10.0
+            half = (
+                float(np.abs(np.vstack([targets] + [w[:, 1:] for w in steps.waypoints])).max())
+                + 10.0
+            )
             view = PlanView(
-                name=f"search-{int(values['seed'])}", origin=home, comm_range_m=rng,
+                name=f"search-{int(values['seed'])}",
+                origin=home,
+                comm_range_m=rng,
                 targets=tuple((float(x), float(y)) for x, y in targets),
                 geofence=((-half, -half), (half, -half), (half, half), (-half, half)),
-                routes=tuple(RouteView(u, tuple((float(x), float(y), ALT_M + j * LAYER_M)
-                                                for _, x, y in steps.routes[j].waypoints),
-                                       tuple(float(t) for t in steps.routes[j].waypoints[:, 0]),
-                                       energy[u][0] if energy else None)
-                             for j, u in enumerate(ids)))
-            last.update(problem=problem, plan=plan, steps=steps, view=view, ids=ids, home=home, energy=energy)
+                routes=tuple(
+                    RouteView(
+                        u,
+                        tuple(
+                            (float(x), float(y), ALT_M + j * LAYER_M)
+                            for _, x, y in steps.routes[j].waypoints
+                        ),
+                        tuple(float(t) for t in steps.routes[j].waypoints[:, 0]),
+                        energy[u][0] if energy else None,
+                    )
+                    for j, u in enumerate(ids)
+                ),
+            )
+            last.update(
+                problem=problem,
+                plan=plan,
+                steps=steps,
+                view=view,
+                ids=ids,
+                home=home,
+                energy=energy,
+            )
             with app.batch():
-                app.update("routes", rows=[
-                    [u, round(plan.routes[j].length, 1), len(steps.waypoints[j]),
-                     round(energy[u][0] / 1000, 1) if energy else None,
-                     f"{energy[u][1]:.0f} %" if energy else None] for j, u in enumerate(ids)])
-                app.update("summary", level="ok" if plan.verified else "warning",
-                           text=f"{values['algo']}: longest route {plan.longest_route_m:.0f} m (proved lower bound "
-                                f"{plan.lower_bound_m:.0f} m), {len(steps.sync_points) - 1} synchronised steps, "
-                                f"{steps.duration_s:.0f} s; {'verified connected' if plan.verified else 'NOT verified'}"
-                                + ("" if home else "; no live fleet: planned from home, cannot fly"))
+                app.update(
+                    "routes",
+                    rows=[
+                        [
+                            u,
+                            round(plan.routes[j].length, 1),
+                            len(steps.waypoints[j]),
+                            round(energy[u][0] / 1000, 1) if energy else None,
+                            f"{energy[u][1]:.0f} %" if energy else None,
+                        ]
+                        for j, u in enumerate(ids)
+                    ],
+                )
+                app.update(
+                    "summary",
+                    level="ok" if plan.verified else "warning",
+                    text=f"{values['algo']}: longest route {plan.longest_route_m:.0f} m (proved lower bound "
+                    f"{plan.lower_bound_m:.0f} m), {len(steps.sync_points) - 1} synchronised steps, "
+                    f"{steps.duration_s:.0f} s; {'verified connected' if plan.verified else 'NOT verified'}"
+                    + ("" if home else "; no live fleet: planned from home, cannot fly"),
+                )
             app.show_plan(view)
             return f"planned {n} targets for {m} UAVs: longest route {plan.longest_route_m:.0f} m"
 
@@ -138,24 +185,47 @@ def main() -> int:
             """Energy per UAV and battery left at landing (couav.energy), or None where unavailable."""
             if predict_plan is None:
                 return None
-            routes = [UAVRoute(u, VEHICLE, [[float(x - starts[j][0]), float(y - starts[j][1]), ALT_M + j * LAYER_M]
-                                            for _, x, y in steps.waypoints[j][1:]] + [[0.0, 0.0, ALT_M + j * LAYER_M]],
-                               speed_mps=speed) for j, u in enumerate(ids)]
+            routes = [
+                UAVRoute(
+                    u,
+                    VEHICLE,
+                    [
+                        [float(x - starts[j][0]), float(y - starts[j][1]), ALT_M + j * LAYER_M]
+                        for _, x, y in steps.waypoints[j][1:]
+                    ]
+                    + [[0.0, 0.0, ALT_M + j * LAYER_M]],
+                    speed_mps=speed,
+                )
+                for j, u in enumerate(ids)
+            ]
             feas = predict_plan(routes)
             return {v.uav_id: (v.energy_j, v.battery_left_pct) for v in feas.uavs}
 
-        @setup.button("fly", "Fly", style="danger", confirm="Fly the plan shown on the map? The UAVs will take off.")
+        @setup.button(
+            "fly",
+            "Fly",
+            style="danger",
+            confirm="Fly the plan shown on the map? The UAVs will take off.",
+        )
         def fly(values: dict) -> str:
             if "plan" not in last:
                 raise CouavError("plan first: there is nothing to fly")
             if last["home"] is None:
-                raise CouavError("the plan was made without a live fleet: plan again with the UAVs up")
+                raise CouavError(
+                    "the plan was made without a live fleet: plan again with the UAVs up"
+                )
             from couav.swarm.fleet import Fleet
             from couav.swarm.plan_task import task_from_steps
             from couav.swarm.run import run_task
 
-            task = task_from_steps(last["steps"], last["ids"], last["home"], alt_m=ALT_M, layer_m=LAYER_M,
-                                   name="search")
+            task = task_from_steps(
+                last["steps"],
+                last["ids"],
+                last["home"],
+                alt_m=ALT_M,
+                layer_m=LAYER_M,
+                name="search",
+            )
 
             def run() -> None:
                 async def go() -> None:
@@ -163,8 +233,12 @@ def main() -> int:
                         await fleet.wait_for_uavs(last["ids"], timeout=15)
                         app.show_plan(last["view"], started=True)
                         rep = await run_task(fleet, task, timeout=3600)
-                        app.update("summary", level="ok" if rep.completed else "critical",
-                                   text=rep.summary().splitlines()[0])
+                        app.update(
+                            "summary",
+                            level="ok" if rep.completed else "critical",
+                            text=rep.summary().splitlines()[0],
+                        )
+
                 try:
                     asyncio.run(go())
                 except CouavError as e:

@@ -49,12 +49,18 @@ class FleetConfig:
     host: str = "127.0.0.1"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "uavs", check_number(self.uavs, "uavs", lo=1, hi=250, integer=True))  # 4.0 is 4
+        object.__setattr__(
+            self, "uavs", check_number(self.uavs, "uavs", lo=1, hi=250, integer=True)
+        )  # 4.0 is 4
         if not 0 <= self.base_port <= 65535 - self.uavs:
-            raise ValidationError(f"base port {self.base_port} + {self.uavs} vehicles leaves 1..65535", "base_port")
+            raise ValidationError(
+                f"base port {self.base_port} + {self.uavs} vehicles leaves 1..65535", "base_port"
+            )
         check_number(self.spacing_m, "spacing", lo=0)  # m
         if not all(math.isfinite(w) for w in self.wind_enu) or math.hypot(*self.wind_enu) > 40:
-            raise ValidationError(f"wind must be finite and at most 40 m/s, got {self.wind_enu!r}", "wind")
+            raise ValidationError(
+                f"wind must be finite and at most 40 m/s, got {self.wind_enu!r}", "wind"
+            )
         check_number(self.record_hz, "record_hz", lo=0, lo_open=True, hi=1 / self.dt)  # Hz
 
     def address(self, system_id: int) -> str:
@@ -73,8 +79,25 @@ def grid_positions(n: int, spacing: float) -> list[np.ndarray]:
     return out
 
 
-_COLUMNS = ["t", "x", "y", "z", "vx", "vy", "vz", "voltage", "current", "power", "payload_kg", "mode", "armed",
-            "tx", "ty", "tz", "cmd_speed"]
+_COLUMNS = [
+    "t",
+    "x",
+    "y",
+    "z",
+    "vx",
+    "vy",
+    "vz",
+    "voltage",
+    "current",
+    "power",
+    "payload_kg",
+    "mode",
+    "armed",
+    "tx",
+    "ty",
+    "tz",
+    "cmd_speed",
+]
 _TRUTH_COLUMNS = ["airspeed", "wind_x", "wind_y"]
 
 BodyFactory = Callable[[FleetConfig, int, np.ndarray], object]
@@ -115,19 +138,31 @@ class Fleet:
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         positions = grid_positions(self.config.uavs, self.config.spacing_m)
-        bodies = [self._body_factory(self.config, i + 1, positions[i]) for i in range(self.config.uavs)]
+        bodies = [
+            self._body_factory(self.config, i + 1, positions[i]) for i in range(self.config.uavs)
+        ]
         try:
             for i, body in enumerate(bodies):
                 sysid = i + 1
                 ref: list = []
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 sock.bind((self.config.host, 0))
-                transport, _ = await loop.create_datagram_endpoint(lambda r=ref: _Endpoint(r), sock=sock)
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda r=ref: _Endpoint(r), sock=sock
+                )
                 self._transports.append(transport)
                 vehicle = MavlinkVehicle(
-                    sysid, body, self.frame, self.clock, (self.config.host, self.config.base_port + sysid),
-                    transport.sendto, vehicle_type=getattr(body, "mav_type", 2), seed=self.config.seed,
-                    max_wall_hz=self.config.max_wall_hz, unix_epoch=self._unix_epoch)
+                    sysid,
+                    body,
+                    self.frame,
+                    self.clock,
+                    (self.config.host, self.config.base_port + sysid),
+                    transport.sendto,
+                    vehicle_type=getattr(body, "mav_type", 2),
+                    seed=self.config.seed,
+                    max_wall_hz=self.config.max_wall_hz,
+                    unix_epoch=self._unix_epoch,
+                )
                 ref.append(vehicle)
                 self.vehicles.append(vehicle)
             if self.config.record_dir is not None:
@@ -135,8 +170,10 @@ class Fleet:
                     for v in self.vehicles:
                         self._writers.append(self._open_records(v))
                 except OSError as e:
-                    raise ValidationError(f"cannot write flight records in {self.config.record_dir}: {e.strerror}",
-                                          "record") from None
+                    raise ValidationError(
+                        f"cannot write flight records in {self.config.record_dir}: {e.strerror}",
+                        "record",
+                    ) from None
         except BaseException:
             self.close()
             raise
@@ -145,16 +182,40 @@ class Fleet:
         """``uavI.csv`` (GPS-measured, as a field log) and ``uavI.truth.csv``, as the offline mode writes them."""
         b = v.body
         vt = getattr(b, "vehicle_type", None)
-        common = dict(uav_id=f"uav{v.system_id}", uav_type=getattr(vt, "name", self.config.vehicle_type), source="sim",
-                      mass_kg=getattr(b, "mass_kg", None), payload_kg=getattr(b, "payload_kg", 0.0),
-                      battery=Battery(int(b.cells), float(b.capacity_mah)), origin=self.config.home.as_dict())
-        extra = {"seed": self.config.seed, "speedup": self.config.speedup, "system_id": v.system_id,
-                 "wind_enu": list(self.config.wind_enu)}
+        common = dict(
+            uav_id=f"uav{v.system_id}",
+            uav_type=getattr(vt, "name", self.config.vehicle_type),
+            source="sim",
+            mass_kg=getattr(b, "mass_kg", None),
+            payload_kg=getattr(b, "payload_kg", 0.0),
+            battery=Battery(int(b.cells), float(b.capacity_mah)),
+            origin=self.config.home.as_dict(),
+        )
+        extra = {
+            "seed": self.config.seed,
+            "speedup": self.config.speedup,
+            "system_id": v.system_id,
+            "wind_enu": list(self.config.wind_enu),
+        }
         d = Path(self.config.record_dir)
-        measured = RecordWriter(d / f"uav{v.system_id}.csv", _COLUMNS, RecordMeta(
-            **common, notes="couav sim (MAVLink mode): GPS-measured position", extra={**extra, "position": "gps"}))
-        true = RecordWriter(d / f"uav{v.system_id}.truth.csv", _COLUMNS + _TRUTH_COLUMNS, RecordMeta(
-            **common, notes="couav sim (MAVLink mode): true position", extra={**extra, "position": "true"}))
+        measured = RecordWriter(
+            d / f"uav{v.system_id}.csv",
+            _COLUMNS,
+            RecordMeta(
+                **common,
+                notes="couav sim (MAVLink mode): GPS-measured position",
+                extra={**extra, "position": "gps"},
+            ),
+        )
+        true = RecordWriter(
+            d / f"uav{v.system_id}.truth.csv",
+            _COLUMNS + _TRUTH_COLUMNS,
+            RecordMeta(
+                **common,
+                notes="couav sim (MAVLink mode): true position",
+                extra={**extra, "position": "true"},
+            ),
+        )
         return measured, true
 
     def _record(self) -> None:
@@ -164,16 +225,46 @@ class Fleet:
             tgt = ap.target
             fix = b.gps()
             raw = fix.raw if fix.raw is not None else fix.position
-            row = {"t": t, "voltage": b.voltage, "current": b.current, "power": b.power_w,
-                   "payload_kg": getattr(b, "payload_kg", 0.0), "mode": ap.mode.label, "armed": ap.armed,
-                   "tx": None if tgt is None else tgt[0], "ty": None if tgt is None else tgt[1],
-                   "tz": None if tgt is None else max(0.0, tgt[2]), "cmd_speed": ap.cruise_speed}
+            row = {
+                "t": t,
+                "voltage": b.voltage,
+                "current": b.current,
+                "power": b.power_w,
+                "payload_kg": getattr(b, "payload_kg", 0.0),
+                "mode": ap.mode.label,
+                "armed": ap.armed,
+                "tx": None if tgt is None else tgt[0],
+                "ty": None if tgt is None else tgt[1],
+                "tz": None if tgt is None else max(0.0, tgt[2]),
+                "cmd_speed": ap.cruise_speed,
+            }
             if fix.ok:
-                measured.write_row({**row, "x": raw[0], "y": raw[1], "z": raw[2], "vx": fix.velocity[0],
-                                    "vy": fix.velocity[1], "vz": fix.velocity[2]})
+                measured.write_row(
+                    {
+                        **row,
+                        "x": raw[0],
+                        "y": raw[1],
+                        "z": raw[2],
+                        "vx": fix.velocity[0],
+                        "vy": fix.velocity[1],
+                        "vz": fix.velocity[2],
+                    }
+                )
             p, vel, w = b.position, b.velocity, b.wind
-            true.write_row({**row, "x": p[0], "y": p[1], "z": p[2], "vx": vel[0], "vy": vel[1], "vz": vel[2],
-                            "airspeed": float(np.linalg.norm(vel - w)), "wind_x": w[0], "wind_y": w[1]})
+            true.write_row(
+                {
+                    **row,
+                    "x": p[0],
+                    "y": p[1],
+                    "z": p[2],
+                    "vx": vel[0],
+                    "vy": vel[1],
+                    "vz": vel[2],
+                    "airspeed": float(np.linalg.norm(vel - w)),
+                    "wind_x": w[0],
+                    "wind_y": w[1],
+                }
+            )
 
     def step(self, n: int = 1) -> None:
         """Advance every vehicle by ``n`` physics steps (recording as due)."""
@@ -202,12 +293,17 @@ class Fleet:
     def _convert_positions(self) -> None:
         """Every vehicle's estimate and raw GPS fix to WGS-84 in one pymap3d call (it is costly per call)."""
         fixes = [v.body.gps() for v in self.vehicles]
-        pts = np.array([f.position for f in fixes] + [f.position if f.raw is None else f.raw for f in fixes], float)
+        pts = np.array(
+            [f.position for f in fixes] + [f.position if f.raw is None else f.raw for f in fixes],
+            float,
+        )
         lat, lon, alt = self.frame.to_geodetic(pts[:, 0], pts[:, 1], pts[:, 2])
         n = len(fixes)
         for i, v in enumerate(self.vehicles):
-            v.set_geodetic((float(lat[i]), float(lon[i]), float(alt[i])),
-                           (float(lat[n + i]), float(lon[n + i]), float(alt[n + i])))
+            v.set_geodetic(
+                (float(lat[i]), float(lon[i]), float(alt[i])),
+                (float(lat[n + i]), float(lon[n + i]), float(alt[n + i])),
+            )
 
     def close(self) -> None:
         for measured, true in self._writers:
@@ -219,8 +315,12 @@ class Fleet:
         self._transports.clear()
 
 
-async def run_fleet(config: FleetConfig, stop: asyncio.Event, on_ready: Callable[["Fleet"], None] | None = None,
-                    body_factory: BodyFactory = _default_body) -> None:
+async def run_fleet(
+    config: FleetConfig,
+    stop: asyncio.Event,
+    on_ready: Callable[["Fleet"], None] | None = None,
+    body_factory: BodyFactory = _default_body,
+) -> None:
     """Open the fleet, call ``on_ready``, fly until ``stop``; always closes sockets and records."""
     fleet = Fleet(config, body_factory)
     await fleet.open()

@@ -43,7 +43,7 @@ class FlightSpec:
 
     mission: Mission
     vehicle: str | VehicleType = "quad-3s"
-    uav_id: str | None = None                   # default: uav<index+1>
+    uav_id: str | None = None  # default: uav<index+1>
     payload_kg: float = 0.0
     air_density: float = 1.225
     soc: float = 1.0
@@ -51,8 +51,10 @@ class FlightSpec:
     wind: WindSpec = field(default_factory=WindSpec)
     gps: GpsSpec = field(default_factory=GpsSpec)
     estimate: EstimateSpec = field(default_factory=EstimateSpec)
-    overrides: dict = field(default_factory=dict)  # dotted vehicle-type fields: {"rotor.drag_area_m2": 0.06}
-    seed: int | None = None                     # default: from simulate()'s seed and the flight's index
+    overrides: dict = field(
+        default_factory=dict
+    )  # dotted vehicle-type fields: {"rotor.drag_area_m2": 0.06}
+    seed: int | None = None  # default: from simulate()'s seed and the flight's index
 
 
 @dataclass
@@ -60,10 +62,10 @@ class SimFlight:
     measured: FlightRecord
     truth: FlightRecord
     events: list[NavEvent]
-    energy_j: float                             # drawn from the battery, whole record
-    flight_time_s: float                        # take-off to touch-down (or to the end of the record)
+    energy_j: float  # drawn from the battery, whole record
+    flight_time_s: float  # take-off to touch-down (or to the end of the record)
     seed: int
-    estimate: np.ndarray | None = None          # (T, 3) the navigation estimate at each row, ENU m
+    estimate: np.ndarray | None = None  # (T, 3) the navigation estimate at each row, ENU m
 
     @property
     def name(self) -> str:
@@ -72,19 +74,32 @@ class SimFlight:
     def write(self, directory: str | Path) -> tuple[Path, Path]:
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        return write_record(d / f"{self.name}.csv", self.measured), write_record(d / f"{self.name}.truth.csv", self.truth)
+        return write_record(d / f"{self.name}.csv", self.measured), write_record(
+            d / f"{self.name}.truth.csv", self.truth
+        )
 
 
-def _columns(traj: FleetTrajectory, i: int, pos: np.ndarray, vel: np.ndarray) -> dict[str, np.ndarray]:
+def _columns(
+    traj: FleetTrajectory, i: int, pos: np.ndarray, vel: np.ndarray
+) -> dict[str, np.ndarray]:
     target = traj.target[:, i]
     return {
-        "t": traj.t.copy(), "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2],
-        "vx": vel[:, 0], "vy": vel[:, 1], "vz": vel[:, 2],
-        "voltage": traj.voltage[:, i], "current": traj.current[:, i], "power": traj.power_w[:, i],
+        "t": traj.t.copy(),
+        "x": pos[:, 0],
+        "y": pos[:, 1],
+        "z": pos[:, 2],
+        "vx": vel[:, 0],
+        "vy": vel[:, 1],
+        "vz": vel[:, 2],
+        "voltage": traj.voltage[:, i],
+        "current": traj.current[:, i],
+        "power": traj.power_w[:, i],
         "payload_kg": np.full(len(traj.t), traj.payload_kg[i]),
         "mode": np.array([PHASE_NAMES[int(p)] for p in traj.phase[:, i]], dtype=object),
         "armed": traj.armed[:, i].astype(float),
-        "tx": target[:, 0], "ty": target[:, 1], "tz": np.maximum(target[:, 2], 0.0),  # a landing aims below 0
+        "tx": target[:, 0],
+        "ty": target[:, 1],
+        "tz": np.maximum(target[:, 2], 0.0),  # a landing aims below 0
         "cmd_speed": traj.cmd_speed[:, i],
     }
 
@@ -101,14 +116,27 @@ def _check(flights: list, dt: float, max_time_s: float) -> None:
     problems = []
     for k, f in enumerate(flights):
         if not isinstance(f, FlightSpec):
-            problems.append(Problem(f"flights[{k}]", f"must be a FlightSpec, got {type(f).__name__}"))
+            problems.append(
+                Problem(f"flights[{k}]", f"must be a FlightSpec, got {type(f).__name__}")
+            )
             continue
-        for name, cls in (("mission", Mission), ("wind", WindSpec), ("gps", GpsSpec), ("estimate", EstimateSpec)):
+        for name, cls in (
+            ("mission", Mission),
+            ("wind", WindSpec),
+            ("gps", GpsSpec),
+            ("estimate", EstimateSpec),
+        ):
             if not isinstance(getattr(f, name), cls):
-                problems.append(Problem(f"flights[{k}].{name}", f"must be a {cls.__name__}, "
-                                                                f"got {type(getattr(f, name)).__name__}"))
+                problems.append(
+                    Problem(
+                        f"flights[{k}].{name}",
+                        f"must be a {cls.__name__}, got {type(getattr(f, name)).__name__}",
+                    )
+                )
         if not isinstance(f.overrides, dict):
-            problems.append(Problem(f"flights[{k}].overrides", "must be a dict of dotted vehicle fields"))
+            problems.append(
+                Problem(f"flights[{k}].overrides", "must be a dict of dotted vehicle fields")
+            )
     if not (isinstance(max_time_s, (int, float)) and 0 < max_time_s <= 86400):
         problems.append(Problem("max_time_s", f"must be in (0, 86400] s, got {max_time_s!r}"))
     if not (isinstance(dt, (int, float)) and 0.001 <= dt <= 0.5):
@@ -117,8 +145,13 @@ def _check(flights: list, dt: float, max_time_s: float) -> None:
         raise ValidationError(problems)
 
 
-def simulate(flights: Sequence[FlightSpec], seed: int = 0, dt: float = 0.1, max_time_s: float = 3600.0,
-             home: GeoPoint = DEFAULT_HOME) -> list[SimFlight]:
+def simulate(
+    flights: Sequence[FlightSpec],
+    seed: int = 0,
+    dt: float = 0.1,
+    max_time_s: float = 3600.0,
+    home: GeoPoint = DEFAULT_HOME,
+) -> list[SimFlight]:
     """Fly every flight together; records are sampled at each flight's GPS rate (must be the same for all)."""
     flights = list(flights)
     if not flights:
@@ -127,24 +160,33 @@ def simulate(flights: Sequence[FlightSpec], seed: int = 0, dt: float = 0.1, max_
     n = len(flights)
     rates = {f.gps.rate_hz for f in flights}
     if len(rates) != 1:
-        raise ValidationError(f"all flights of one run need the same GPS rate, got {sorted(rates)}", "gps.rate_hz")
+        raise ValidationError(
+            f"all flights of one run need the same GPS rate, got {sorted(rates)}", "gps.rate_hz"
+        )
     rate = rates.pop()
     every = round(1.0 / (rate * dt))
     if every < 1 or abs(every * dt * rate - 1.0) > 1e-6:
         raise ValidationError(f"dt {dt} s must divide the GPS period {1.0 / rate} s", "dt")
     root = np.random.SeedSequence(seed)
-    seeds = [f.seed if f.seed is not None else int(s.generate_state(1)[0]) for f, s in zip(flights, root.spawn(n))]
+    seeds = [
+        f.seed if f.seed is not None else int(s.generate_state(1)[0])
+        for f, s in zip(flights, root.spawn(n))
+    ]
     types = []
     for f in flights:
         vt = load_vehicle_type(f.vehicle)
         types.append(vt.with_overrides(f.overrides) if f.overrides else vt)
     steps = int(np.ceil(max_time_s / dt))
-    worlds = [np.random.SeedSequence(s).spawn(3) for s in seeds]  # wind, GPS, estimate: as SimulatedUAV's
+    worlds = [
+        np.random.SeedSequence(s).spawn(3) for s in seeds
+    ]  # wind, GPS, estimate: as SimulatedUAV's
     calm = all(f.wind.gust_std_mps == 0 for f in flights)
     if calm:
         wind = np.stack([f.wind.steady_enu for f in flights])
     else:
-        wind = np.concatenate([WindField(f.wind, 1, w[0]).series(dt, steps) for f, w in zip(flights, worlds)], axis=1)
+        wind = np.concatenate(
+            [WindField(f.wind, 1, w[0]).series(dt, steps) for f, w in zip(flights, worlds)], axis=1
+        )
     # The GPS and the estimate at every fix the flight can have (fix j at j * every steps), drawn first:
     # their errors do not depend on where the vehicles fly. Step k flies the estimate of fix (k - 1) // every.
     fix_t = np.arange(steps // every + 1) * (every * dt)
@@ -155,10 +197,19 @@ def simulate(flights: Sequence[FlightSpec], seed: int = 0, dt: float = 0.1, max_
         vel_err.append(ve)
         est_err.append(NavEstimator(f.estimate, 1, w[2]).series(fix_t, ge))
     gps_err, vel_err, est_err = (np.concatenate(a, axis=1) for a in (gps_err, vel_err, est_err))
-    traj = fly(types, [f.mission for f in flights], dt=dt, payload_kg=[f.payload_kg for f in flights],
-               air_density=[f.air_density for f in flights], soc=[f.soc for f in flights],
-               start=[f.start for f in flights], wind=wind, max_time_s=max_time_s, record_every=every,
-               estimate_error=np.repeat(est_err, every, axis=0)[:steps])
+    traj = fly(
+        types,
+        [f.mission for f in flights],
+        dt=dt,
+        payload_kg=[f.payload_kg for f in flights],
+        air_density=[f.air_density for f in flights],
+        soc=[f.soc for f in flights],
+        start=[f.start for f in flights],
+        wind=wind,
+        max_time_s=max_time_s,
+        record_every=every,
+        estimate_error=np.repeat(est_err, every, axis=0)[:steps],
+    )
     # Rows are at the fixes, and the last one may be where the flight ended between two fixes: there the
     # GPS still shows its last fix (the row before), while the estimate moves on with the vehicle.
     phase = traj.t / (every * dt)
@@ -173,21 +224,63 @@ def simulate(flights: Sequence[FlightSpec], seed: int = 0, dt: float = 0.1, max_
     for i, (f, vt, s, w) in enumerate(zip(flights, types, seeds, worlds)):
         name = f.uav_id or f"uav{i + 1}"
         m = f.mission
-        meta = dict(uav_id=name, uav_type=vt.name, source="sim", mass_kg=vt.mass_kg, payload_kg=f.payload_kg,
-                    battery=Battery(vt.battery.cells, vt.battery.capacity_mah), origin=home.as_dict(),
-                    commanded=Commanded(m.speed_mps if m.speed_mps is not None else vt.limits.speed_h_mps,
-                                        [list(map(float, p)) for p in m.waypoints], m.hold_s))
-        common = {"seed": s, "air_density": f.air_density, "wind": asdict(f.wind), "gps": asdict(f.gps),
-                  "estimate": asdict(f.estimate), "overrides": dict(f.overrides), "dt": dt, "pair": name}
-        measured = FlightRecord(_columns(traj, i, mpos_all[:, i], mvel_all[:, i]),
-                                RecordMeta(**meta, notes="couav offline simulation: GPS-measured position",
-                                           extra={**common, "position": "gps"}), name)
+        meta = dict(
+            uav_id=name,
+            uav_type=vt.name,
+            source="sim",
+            mass_kg=vt.mass_kg,
+            payload_kg=f.payload_kg,
+            battery=Battery(vt.battery.cells, vt.battery.capacity_mah),
+            origin=home.as_dict(),
+            commanded=Commanded(
+                m.speed_mps if m.speed_mps is not None else vt.limits.speed_h_mps,
+                [list(map(float, p)) for p in m.waypoints],
+                m.hold_s,
+            ),
+        )
+        common = {
+            "seed": s,
+            "air_density": f.air_density,
+            "wind": asdict(f.wind),
+            "gps": asdict(f.gps),
+            "estimate": asdict(f.estimate),
+            "overrides": dict(f.overrides),
+            "dt": dt,
+            "pair": name,
+        }
+        measured = FlightRecord(
+            _columns(traj, i, mpos_all[:, i], mvel_all[:, i]),
+            RecordMeta(
+                **meta,
+                notes="couav offline simulation: GPS-measured position",
+                extra={**common, "position": "gps"},
+            ),
+            name,
+        )
         tcols = _columns(traj, i, traj.position[:, i], traj.velocity[:, i])
-        tcols.update(airspeed=traj.airspeed()[:, i], wind_x=traj.wind[:, i, 0], wind_y=traj.wind[:, i, 1])
-        truth = FlightRecord(tcols, RecordMeta(**meta, notes="couav offline simulation: true position",
-                                               extra={**common, "position": "true"}), f"{name}.truth")
-        out.append(SimFlight(measured, truth, traj.events[i], float(traj.energy_j[i]), _flight_time(traj, i), s,
-                             est_all[:, i].copy()))
+        tcols.update(
+            airspeed=traj.airspeed()[:, i], wind_x=traj.wind[:, i, 0], wind_y=traj.wind[:, i, 1]
+        )
+        truth = FlightRecord(
+            tcols,
+            RecordMeta(
+                **meta,
+                notes="couav offline simulation: true position",
+                extra={**common, "position": "true"},
+            ),
+            f"{name}.truth",
+        )
+        out.append(
+            SimFlight(
+                measured,
+                truth,
+                traj.events[i],
+                float(traj.energy_j[i]),
+                _flight_time(traj, i),
+                s,
+                est_all[:, i].copy(),
+            )
+        )
     return out
 
 

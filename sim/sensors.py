@@ -27,18 +27,26 @@ from sim.wind import ar1
 @dataclass(frozen=True)
 class GpsSpec:
     rate_hz: float = 5.0
-    noise_h_m: float = 0.3          # white noise std per horizontal axis
+    noise_h_m: float = 0.3  # white noise std per horizontal axis
     noise_v_m: float = 0.6
-    bias_h_m: float = 1.0           # wandering bias std per horizontal axis
+    bias_h_m: float = 1.0  # wandering bias std per horizontal axis
     bias_v_m: float = 1.5
     bias_tau_s: float = 60.0
     vel_noise_mps: float = 0.1
     satellites: int = 12
-    eph_m: float = 1.2              # reported horizontal accuracy (GPS_RAW_INT eph, as m)
+    eph_m: float = 1.2  # reported horizontal accuracy (GPS_RAW_INT eph, as m)
     epv_m: float = 1.8
 
     def __post_init__(self) -> None:
-        for name in ("noise_h_m", "noise_v_m", "bias_h_m", "bias_v_m", "vel_noise_mps", "eph_m", "epv_m"):
+        for name in (
+            "noise_h_m",
+            "noise_v_m",
+            "bias_h_m",
+            "bias_v_m",
+            "vel_noise_mps",
+            "eph_m",
+            "epv_m",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValidationError(f"must be a number >= 0, got {v!r}", f"gps.{name}")
@@ -55,7 +63,9 @@ class GpsSpec:
 class Gps:
     """GPS receivers of n vehicles. :meth:`update` takes a fix when one is due and keeps the last."""
 
-    def __init__(self, specs: GpsSpec | list[GpsSpec], n: int = 1, seed: int | np.random.SeedSequence = 0) -> None:
+    def __init__(
+        self, specs: GpsSpec | list[GpsSpec], n: int = 1, seed: int | np.random.SeedSequence = 0
+    ) -> None:
         specs = [specs] * n if isinstance(specs, GpsSpec) else list(specs)
         self.n = len(specs)
         self.specs = specs
@@ -66,12 +76,12 @@ class Gps:
         self.vel_noise = np.array([s.vel_noise_mps for s in specs])[:, None]
         self.rng = np.random.default_rng(seed)
         self.bias = self.bias_std * self.rng.standard_normal((self.n, 3))
-        self.position = np.full((self.n, 3), np.nan)   # last measured position, ENU m
-        self.error = np.full((self.n, 3), np.nan)      # its error: measured - true at the fix
+        self.position = np.full((self.n, 3), np.nan)  # last measured position, ENU m
+        self.error = np.full((self.n, 3), np.nan)  # its error: measured - true at the fix
         self.velocity = np.full((self.n, 3), np.nan)
         self.fix_time = np.full(self.n, -np.inf)
         self.fixes = 0
-        self._next_due = -np.inf            # no receiver has a fix due before this time
+        self._next_due = -np.inf  # no receiver has a fix due before this time
         self._none = np.zeros(self.n, dtype=bool)
 
     def update(self, t: float, true_position: np.ndarray, true_velocity: np.ndarray) -> np.ndarray:
@@ -85,7 +95,7 @@ class Gps:
         dt = np.where(np.isfinite(self.fix_time[k]), t - self.fix_time[k], self.period[k])[:, None]
         decay = np.exp(-dt / self.tau[k])
         z = self.rng.standard_normal((3, self.n, 3))[:, k]  # fixed draw count per fix: reproducible
-        self.bias[k] = self.bias[k] * decay + self.bias_std[k] * np.sqrt(1.0 - decay ** 2) * z[0]
+        self.bias[k] = self.bias[k] * decay + self.bias_std[k] * np.sqrt(1.0 - decay**2) * z[0]
         self.error[k] = self.bias[k] + self.noise[k] * z[1]
         self.position[k] = true_position[k] + self.error[k]
         self.velocity[k] = true_velocity[k] + self.vel_noise[k] * z[2]
@@ -108,7 +118,7 @@ class Gps:
             gaps[0] = np.where(np.isfinite(self.fix_time), t[0] - self.fix_time, self.period)
             gaps[1:] = np.diff(t)[:, None]
         decay = np.exp(-gaps[..., None] / self.tau[None])
-        kicks = self.bias_std[None] * np.sqrt(1.0 - decay ** 2) * z[:, 0]
+        kicks = self.bias_std[None] * np.sqrt(1.0 - decay**2) * z[:, 0]
         bias = ar1(self.bias, np.ascontiguousarray(np.broadcast_to(decay, kicks.shape)), kicks)
         err = bias + self.noise[None] * z[:, 1]
         verr = self.vel_noise[None] * z[:, 2]
@@ -120,7 +130,9 @@ class Gps:
             self._next_due = float(np.min(self.fix_time + self.period)) - 1e-9
         return err, verr
 
-    def series(self, t: np.ndarray, true_position: np.ndarray, true_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def series(
+        self, t: np.ndarray, true_position: np.ndarray, true_velocity: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Fixes at each time of ``t`` (T,) of vehicles at ``true_position`` (T, n, 3): (T, n, 3) positions and velocities."""
         err, verr = self.error_series(t)
         pos, vel = true_position + err, true_velocity + verr
@@ -133,9 +145,9 @@ class Gps:
 class EstimateSpec:
     """The autopilot's position estimate (EKF with GPS and baro): what it reports and what it flies."""
 
-    gps_tau_s: float = 1.0          # horizontal: the GPS error low-passed with this time constant
-    baro_std_m: float = 0.3         # vertical: barometer drift std
-    baro_tau_s: float = 120.0       # and its correlation time
+    gps_tau_s: float = 1.0  # horizontal: the GPS error low-passed with this time constant
+    baro_std_m: float = 0.3  # vertical: barometer drift std
+    baro_tau_s: float = 120.0  # and its correlation time
 
     def __post_init__(self) -> None:
         v = self.baro_std_m
@@ -156,8 +168,12 @@ class NavEstimator:
     started in its stationary distribution.
     """
 
-    def __init__(self, specs: EstimateSpec | list[EstimateSpec], n: int = 1,
-                 seed: int | np.random.SeedSequence = 0) -> None:
+    def __init__(
+        self,
+        specs: EstimateSpec | list[EstimateSpec],
+        n: int = 1,
+        seed: int | np.random.SeedSequence = 0,
+    ) -> None:
         specs = [specs] * n if isinstance(specs, EstimateSpec) else list(specs)
         self.n = len(specs)
         self.specs = specs
@@ -167,13 +183,20 @@ class NavEstimator:
         self.rng = np.random.default_rng(seed)
         self.error = np.zeros((self.n, 3))
         self.error[:, 2] = self.baro_std * self.rng.standard_normal(self.n)
-        self._have = np.zeros(self.n, dtype=bool)   # a horizontal fix has been used
-        self._last = np.full(self.n, -np.inf)       # time of the last update
+        self._have = np.zeros(self.n, dtype=bool)  # a horizontal fix has been used
+        self._last = np.full(self.n, -np.inf)  # time of the last update
 
-    def update(self, t: float, due: np.ndarray, gps_error: np.ndarray, gps_ok: np.ndarray | bool = True) -> None:
+    def update(
+        self, t: float, due: np.ndarray, gps_error: np.ndarray, gps_ok: np.ndarray | bool = True
+    ) -> None:
         """Vehicles ``due`` (mask) took a GPS fix at ``t`` with error ``gps_error`` (n, 3)."""
-        self.error[:] = self._advance(t, np.asarray(due, bool), gps_error, np.broadcast_to(gps_ok, (self.n,)),
-                                      self.rng.standard_normal(self.n))
+        self.error[:] = self._advance(
+            t,
+            np.asarray(due, bool),
+            gps_error,
+            np.broadcast_to(gps_ok, (self.n,)),
+            self.rng.standard_normal(self.n),
+        )
 
     def _advance(self, t, due, gps_error, ok, z) -> np.ndarray:
         e = self.error.copy()
@@ -183,8 +206,12 @@ class NavEstimator:
         e[k, 2] = e[k, 2] * b + self.baro_std[k] * np.sqrt(1.0 - b * b) * z[k]
         use = k[ok[k]]
         if len(use):
-            gain = np.where(self._have[use], 1.0 - np.exp(-(t - self._last[use]) / self.gps_tau[use]), 1.0)
-            e[use, :2] = (1.0 - gain[:, None]) * e[use, :2] + gain[:, None] * gps_error[use, :2]  # as series()
+            gain = np.where(
+                self._have[use], 1.0 - np.exp(-(t - self._last[use]) / self.gps_tau[use]), 1.0
+            )
+            e[use, :2] = (1.0 - gain[:, None]) * e[use, :2] + gain[:, None] * gps_error[
+                use, :2
+            ]  # as series()
             self._have[use] = True
         self._last[k] = t
         return e

@@ -29,21 +29,29 @@ def ar1(x0, decay, kicks):
 
 @dataclass(frozen=True)
 class WindSpec:
-    speed_mps: float = 0.0          # steady wind speed
-    from_deg: float = 0.0           # where it blows FROM, degrees clockwise from north (meteorological)
-    gust_std_mps: float = 0.0       # horizontal gust standard deviation per axis
-    gust_tau_s: float = 5.0         # gust correlation time
-    vertical_ratio: float = 0.5     # vertical gust std / horizontal gust std
+    speed_mps: float = 0.0  # steady wind speed
+    from_deg: float = 0.0  # where it blows FROM, degrees clockwise from north (meteorological)
+    gust_std_mps: float = 0.0  # horizontal gust standard deviation per axis
+    gust_tau_s: float = 5.0  # gust correlation time
+    vertical_ratio: float = 0.5  # vertical gust std / horizontal gust std
 
     def __post_init__(self) -> None:
         for name, lo in (("speed_mps", 0.0), ("gust_std_mps", 0.0), ("vertical_ratio", 0.0)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= lo):
                 raise ValidationError(f"must be a number >= {lo}, got {v!r}", f"wind.{name}")
-        if not (isinstance(self.gust_tau_s, (int, float)) and math.isfinite(self.gust_tau_s) and self.gust_tau_s > 0):
-            raise ValidationError(f"must be a positive number of seconds, got {self.gust_tau_s!r}", "wind.gust_tau_s")
+        if not (
+            isinstance(self.gust_tau_s, (int, float))
+            and math.isfinite(self.gust_tau_s)
+            and self.gust_tau_s > 0
+        ):
+            raise ValidationError(
+                f"must be a positive number of seconds, got {self.gust_tau_s!r}", "wind.gust_tau_s"
+            )
         if not (isinstance(self.from_deg, (int, float)) and math.isfinite(self.from_deg)):
-            raise ValidationError(f"must be a number of degrees, got {self.from_deg!r}", "wind.from_deg")
+            raise ValidationError(
+                f"must be a number of degrees, got {self.from_deg!r}", "wind.from_deg"
+            )
 
     @classmethod
     def parse(cls, text: str, gust_std_mps: float = 0.0) -> "WindSpec":
@@ -51,7 +59,9 @@ class WindSpec:
         try:
             speed, frm = (float(x) for x in text.split(","))
         except ValueError:
-            raise ValidationError(f"wind must be SPEED,FROM_DEG (m/s, degrees), got {text!r}", "wind") from None
+            raise ValidationError(
+                f"wind must be SPEED,FROM_DEG (m/s, degrees), got {text!r}", "wind"
+            ) from None
         return cls(speed, frm, gust_std_mps)
 
     @property
@@ -64,20 +74,26 @@ class WindSpec:
 class WindField:
     """The wind each of n vehicles feels; :meth:`step` advances the gusts and returns (n, 3)."""
 
-    def __init__(self, specs: WindSpec | list[WindSpec], n: int = 1, seed: int | np.random.SeedSequence = 0) -> None:
+    def __init__(
+        self, specs: WindSpec | list[WindSpec], n: int = 1, seed: int | np.random.SeedSequence = 0
+    ) -> None:
         specs = [specs] * n if isinstance(specs, WindSpec) else list(specs)
         self.n = len(specs)
         self.steady = np.stack([s.steady_enu for s in specs])
-        self.std = np.array([[s.gust_std_mps, s.gust_std_mps, s.gust_std_mps * s.vertical_ratio] for s in specs])
+        self.std = np.array(
+            [[s.gust_std_mps, s.gust_std_mps, s.gust_std_mps * s.vertical_ratio] for s in specs]
+        )
         self.tau = np.array([s.gust_tau_s for s in specs])[:, None]
         self.rng = np.random.default_rng(seed)
-        self.gust = self.std * self.rng.standard_normal((self.n, 3))  # start in the stationary distribution
+        self.gust = self.std * self.rng.standard_normal(
+            (self.n, 3)
+        )  # start in the stationary distribution
         self._dt = None
 
     def step(self, dt: float) -> np.ndarray:
         if dt != self._dt:
             self._decay = np.exp(-dt / self.tau)
-            self._kick = self.std * np.sqrt(1.0 - self._decay ** 2)
+            self._kick = self.std * np.sqrt(1.0 - self._decay**2)
             self._dt = dt
         self.gust *= self._decay
         self.gust += self._kick * self.rng.standard_normal((self.n, 3))
@@ -85,8 +101,8 @@ class WindField:
 
     def series(self, dt: float, steps: int) -> np.ndarray:
         """The next ``steps`` results of :meth:`step` at once, (steps, n, 3): same draws, same values."""
-        decay = np.exp(-dt / self.tau)                       # (n, 1)
-        kick = self.std * np.sqrt(1.0 - decay ** 2)          # (n, 3)
+        decay = np.exp(-dt / self.tau)  # (n, 1)
+        kick = self.std * np.sqrt(1.0 - decay**2)  # (n, 3)
         z = self.rng.standard_normal((steps, self.n, 3))
         g = ar1(self.gust, np.ascontiguousarray(np.broadcast_to(decay, z.shape)), kick * z)
         if steps:

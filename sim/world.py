@@ -15,14 +15,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from couav.energy.model import Mission, Multirotor, Navigator, NavEvent, VehicleType, load_vehicle_type
+from couav.energy.model import (
+    Mission,
+    Multirotor,
+    Navigator,
+    NavEvent,
+    VehicleType,
+    load_vehicle_type,
+)
 from couav.energy.model.fly import PHASE_NAMES
 from couav.geo import GeoPoint, LocalFrame
 from couav.records import Battery, RecordMeta
 from sim.sensors import EstimateSpec, Gps, GpsSpec, NavEstimator
 from sim.wind import WindField, WindSpec
 
-DEFAULT_HOME = GeoPoint(31.887, 118.814, 10.0)  # the field logs' site, Southeast University, Nanjing
+DEFAULT_HOME = GeoPoint(
+    31.887, 118.814, 10.0
+)  # the field logs' site, Southeast University, Nanjing
 
 
 @dataclass
@@ -32,7 +41,7 @@ class UAVConfig:
     uav_id: str = "1"
     vehicle: str | VehicleType = "quad-3s"
     payload_kg: float = 0.0
-    position: tuple[float, float, float] = (0.0, 0.0, 0.0)   # start, ENU m from home
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)  # start, ENU m from home
     home: GeoPoint = DEFAULT_HOME
     air_density: float = 1.225
     soc: float = 1.0
@@ -40,7 +49,9 @@ class UAVConfig:
     gps: GpsSpec = field(default_factory=GpsSpec)
     estimate: EstimateSpec = field(default_factory=EstimateSpec)
     seed: int = 0
-    overrides: dict = field(default_factory=dict)            # dotted vehicle-type fields, e.g. {"mass_kg": 1.6}
+    overrides: dict = field(
+        default_factory=dict
+    )  # dotted vehicle-type fields, e.g. {"mass_kg": 1.6}
 
 
 class SimulatedUAV:
@@ -52,14 +63,17 @@ class SimulatedUAV:
         if config.overrides:
             vt = vt.with_overrides(config.overrides)
         self.vehicle_type = vt
-        self.model = Multirotor(vt, config.payload_kg, config.position, config.air_density, config.soc,
-                                armed=False)
+        self.model = Multirotor(
+            vt, config.payload_kg, config.position, config.air_density, config.soc, armed=False
+        )
         self.navigator = Navigator(self.model)
         seeds = np.random.SeedSequence(config.seed).spawn(3)  # spawn(2) had the same first two
         self.wind = WindField(config.wind, 1, seeds[0])
         self.gps = Gps(config.gps, 1, seeds[1])
         self.estimator = NavEstimator(config.estimate, 1, seeds[2])
-        self.gps_failed = False   # a lost GPS (fault injection): the estimate holds its horizontal error
+        self.gps_failed = (
+            False  # a lost GPS (fault injection): the estimate holds its horizontal error
+        )
         self.frame = LocalFrame(config.home)
         self.home_enu = np.array(config.position, float)
         self.time_s = 0.0
@@ -128,22 +142,42 @@ class SimulatedUAV:
 
     def record_meta(self, source_notes: str = "") -> RecordMeta:
         vt = self.vehicle_type
-        return RecordMeta(uav_id=self.config.uav_id, uav_type=vt.name, source="sim", mass_kg=vt.mass_kg,
-                          payload_kg=float(self.model.fleet.payload_kg[0]),
-                          battery=Battery(vt.battery.cells, vt.battery.capacity_mah),
-                          origin=self.config.home.as_dict(), notes=source_notes,
-                          extra={"seed": self.config.seed})
+        return RecordMeta(
+            uav_id=self.config.uav_id,
+            uav_type=vt.name,
+            source="sim",
+            mass_kg=vt.mass_kg,
+            payload_kg=float(self.model.fleet.payload_kg[0]),
+            battery=Battery(vt.battery.cells, vt.battery.capacity_mah),
+            origin=self.config.home.as_dict(),
+            notes=source_notes,
+            extra={"seed": self.config.seed},
+        )
 
     def record_row(self, truth: bool = False) -> dict:
         """One flight-record row (``couav.records`` columns): measured position by default, true with ``truth``."""
         f = self.model.fleet
         pos = f.position[0] if truth else self.gps.position[0]
         vel = f.velocity[0] if truth else self.gps.velocity[0]
-        row = {"t": self.time_s, "x": pos[0], "y": pos[1], "z": pos[2], "vx": vel[0], "vy": vel[1], "vz": vel[2],
-               "voltage": f.voltage[0], "current": f.current[0], "power": f.power_w[0],
-               "payload_kg": f.payload_kg[0], "mode": PHASE_NAMES[int(self.navigator.phase)],
-               "armed": bool(f.armed[0]), "tx": f.target[0, 0], "ty": f.target[0, 1], "tz": max(f.target[0, 2], 0.0),
-               "cmd_speed": f.speed_h[0]}
+        row = {
+            "t": self.time_s,
+            "x": pos[0],
+            "y": pos[1],
+            "z": pos[2],
+            "vx": vel[0],
+            "vy": vel[1],
+            "vz": vel[2],
+            "voltage": f.voltage[0],
+            "current": f.current[0],
+            "power": f.power_w[0],
+            "payload_kg": f.payload_kg[0],
+            "mode": PHASE_NAMES[int(self.navigator.phase)],
+            "armed": bool(f.armed[0]),
+            "tx": f.target[0, 0],
+            "ty": f.target[0, 1],
+            "tz": max(f.target[0, 2], 0.0),
+            "cmd_speed": f.speed_h[0],
+        }
         if truth:
             row.update(airspeed=self.model.airspeed, wind_x=f.wind[0, 0], wind_y=f.wind[0, 1])
         return row

@@ -58,8 +58,12 @@ def _imports(path: Path) -> list[tuple[str, bool]]:
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             found.append((node.module, id(node) in top))
         elif isinstance(node, ast.ImportFrom) and node.level > 0:
-            base = path.relative_to(ROOT).parent.parts[: len(path.relative_to(ROOT).parent.parts) - node.level + 1]
-            found.append((".".join(base + ((node.module,) if node.module else ())), id(node) in top))
+            base = path.relative_to(ROOT).parent.parts[
+                : len(path.relative_to(ROOT).parent.parts) - node.level + 1
+            ]
+            found.append(
+                (".".join(base + ((node.module,) if node.module else ())), id(node) in top)
+            )
     return found
 
 
@@ -82,21 +86,33 @@ def test_each_couav_module_imports_only_what_its_layer_may(path: Path) -> None:
         if root == "couav":
             target = module.split(".")[1] if "." in module else "__init__"
             if target != part and "*" not in allowed and target not in allowed:
-                bad.append(f"{module} ({part} may import only {sorted(allowed) or 'nothing of couav'})")
+                bad.append(
+                    f"{module} ({part} may import only {sorted(allowed) or 'nothing of couav'})"
+                )
         elif part in NO_IO_PARTS and root in IO_LIBRARIES:
-            bad.append(f"{module} ({part} is pure computation: no network, autopilot or event loop)")
+            bad.append(
+                f"{module} ({part} is pure computation: no network, autopilot or event loop)"
+            )
     assert not bad, f"{rel} imports " + "; ".join(bad)
 
 
 @pytest.mark.parametrize("path", SIM_FILES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_the_simulator_uses_only_couavs_flight_model_records_and_frames(path: Path) -> None:
-    bad = [m for m, _ in _imports(path)
-           if m.split(".")[0] == "couav" and (m.split(".")[1] if "." in m else "") not in SIM_MAY_IMPORT]
-    assert not bad, f"{path.relative_to(ROOT)} imports {bad}; sim/ may use only couav.{sorted(SIM_MAY_IMPORT)}"
+    bad = [
+        m
+        for m, _ in _imports(path)
+        if m.split(".")[0] == "couav"
+        and (m.split(".")[1] if "." in m else "") not in SIM_MAY_IMPORT
+    ]
+    assert not bad, (
+        f"{path.relative_to(ROOT)} imports {bad}; sim/ may use only couav.{sorted(SIM_MAY_IMPORT)}"
+    )
 
 
 def test_the_rules_see_every_part_of_the_package() -> None:
     parts = {_part(p) for p in COUAV_FILES}
-    assert parts <= set(ALLOWED), f"parts with no rule in docs/architecture.md: {sorted(parts - set(ALLOWED))}"
+    assert parts <= set(ALLOWED), (
+        f"parts with no rule in docs/architecture.md: {sorted(parts - set(ALLOWED))}"
+    )
     # the check can fail: a made-up import of the swarm from the agent is caught
     assert "swarm" not in ALLOWED["agent"] and "transport" not in ALLOWED["plan"]

@@ -10,9 +10,30 @@ import pytest
 @pytest.mark.slow
 def test_headless_demo_small_fleet(tmp_path):
     out = tmp_path / "demo"
-    proc = subprocess.run([sys.executable, "-m", "couav.cli.main", "demo", "--headless", "--uavs", "3", "--points", "8",
-                           "--area", "50", "--speedup", "10", "--out", str(out), "--no-progress"],
-                          capture_output=True, text=True, timeout=240, start_new_session=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "couav.cli.main",
+            "demo",
+            "--headless",
+            "--uavs",
+            "3",
+            "--points",
+            "8",
+            "--area",
+            "50",
+            "--speedup",
+            "10",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        start_new_session=True,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["uavs"] == 3 and result["points"] == 8
@@ -24,11 +45,14 @@ def test_headless_demo_small_fleet(tmp_path):
     assert (out / "link_margin.png").exists() and (out / "energy.png").exists()
 
 
-@pytest.mark.parametrize("argv, words", [
-    (["--uavs", "0"], "--uavs: must be >= 1 and <= 20, got 0"),
-    (["--area", "-5"], "--area: must be > 0, got -5"),
-    (["--speedup", "nan"], "--speedup: must be a finite number, got nan"),
-])
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--uavs", "0"], "--uavs: must be >= 1 and <= 20, got 0"),
+        (["--area", "-5"], "--area: must be > 0, got -5"),
+        (["--speedup", "nan"], "--speedup: must be a finite number, got nan"),
+    ],
+)
 def test_bad_demo_options_are_one_line_naming_the_flag(argv, words, tmp_path, capsys):
     from couav.cli.main import main
 

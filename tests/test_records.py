@@ -7,15 +7,35 @@ import numpy as np
 import pytest
 
 from couav.errors import ValidationError
-from couav.records import Commanded, FlightRecord, RecordMeta, RecordWriter, read_record, write_record
+from couav.records import (
+    Commanded,
+    FlightRecord,
+    RecordMeta,
+    RecordWriter,
+    read_record,
+    write_record,
+)
 
 
 def _record(n=5):
     t = np.arange(n, dtype=float) * 0.1
-    cols = {"t": t, "x": t * 2, "y": -t, "z": np.full(n, 10.0), "voltage": np.full(n, 12.0),
-            "current": np.full(n, 10.0), "mode": np.array(["HOLD"] * n, dtype=object)}
-    meta = RecordMeta(uav_id="u1", uav_type="quad-3s", source="sim", mass_kg=1.5,
-                      commanded=Commanded(4.0, [[0, 0, 10], [10, 0, 10]]), origin={"lat": 31.9, "lon": 118.8, "alt": 10})
+    cols = {
+        "t": t,
+        "x": t * 2,
+        "y": -t,
+        "z": np.full(n, 10.0),
+        "voltage": np.full(n, 12.0),
+        "current": np.full(n, 10.0),
+        "mode": np.array(["HOLD"] * n, dtype=object),
+    }
+    meta = RecordMeta(
+        uav_id="u1",
+        uav_type="quad-3s",
+        source="sim",
+        mass_kg=1.5,
+        commanded=Commanded(4.0, [[0, 0, 10], [10, 0, 10]]),
+        origin={"lat": 31.9, "lon": 118.8, "alt": 10},
+    )
     return FlightRecord(cols, meta, "r")
 
 
@@ -29,21 +49,28 @@ def test_round_trip(tmp_path):
 
 
 def test_csv_without_json_and_unknown_columns(tmp_path):
-    (tmp_path / "a.csv").write_text("t,lat,lon,alt,foo,voltage\n0,31.9,118.8,10,zz,\n1,31.9001,118.8,10,zz,11.9\n")
+    (tmp_path / "a.csv").write_text(
+        "t,lat,lon,alt,foo,voltage\n0,31.9,118.8,10,zz,\n1,31.9001,118.8,10,zz,11.9\n"
+    )
     rec = read_record(tmp_path / "a.csv")
     assert rec.meta.uav_id is None and "foo" not in rec.columns
     assert math.isnan(rec["voltage"][0]) and rec["voltage"][1] == 11.9
     pos = rec.local_position()
-    assert pos[0] == pytest.approx([0, 0, 0], abs=1e-6) and pos[1][1] == pytest.approx(11.1, abs=0.1)
+    assert pos[0] == pytest.approx([0, 0, 0], abs=1e-6) and pos[1][1] == pytest.approx(
+        11.1, abs=0.1
+    )
 
 
-@pytest.mark.parametrize("text,what", [
-    ("t,x,y\n0,1,2\n", "position"),
-    ("x,y,z\n0,1,2\n", "'t'"),
-    ("t,x,y,z\n0,0,0,0\n0,1,1,1\n", "strictly increasing"),
-    ("t,x,y,z\n0,a,0,0\n", "not a number"),
-    ("", "empty"),
-])
+@pytest.mark.parametrize(
+    "text,what",
+    [
+        ("t,x,y\n0,1,2\n", "position"),
+        ("x,y,z\n0,1,2\n", "'t'"),
+        ("t,x,y,z\n0,0,0,0\n0,1,1,1\n", "strictly increasing"),
+        ("t,x,y,z\n0,a,0,0\n", "not a number"),
+        ("", "empty"),
+    ],
+)
 def test_bad_records_are_refused_with_the_reason(tmp_path, text, what):
     (tmp_path / "b.csv").write_text(text)
     with pytest.raises(ValidationError, match=what):
@@ -57,12 +84,26 @@ def test_other_version_is_refused(tmp_path):
         read_record(tmp_path / "v.csv")
 
 
-@pytest.mark.parametrize("meta, path, words", [
-    ({"battery": {"cells": 3, "capacity_mah": "big"}}, "battery.capacity_mah", "must be a number, got string 'big'"),
-    ({"battery": {"cells": 3, "capacity_mah": True}}, "battery.capacity_mah", "must be a number, got boolean True"),
-    ({"commanded": {"waypoints": [[0, 0, 5], [1, math.inf, 5]]}}, "commanded.waypoints[1][1]",
-     "must be a finite number, got inf"),
-])
+@pytest.mark.parametrize(
+    "meta, path, words",
+    [
+        (
+            {"battery": {"cells": 3, "capacity_mah": "big"}},
+            "battery.capacity_mah",
+            "must be a number, got string 'big'",
+        ),
+        (
+            {"battery": {"cells": 3, "capacity_mah": True}},
+            "battery.capacity_mah",
+            "must be a number, got boolean True",
+        ),
+        (
+            {"commanded": {"waypoints": [[0, 0, 5], [1, math.inf, 5]]}},
+            "commanded.waypoints[1][1]",
+            "must be a finite number, got inf",
+        ),
+    ],
+)
 def test_bad_metadata_numbers_name_the_field(meta, path, words):
     with pytest.raises(ValidationError) as e:
         RecordMeta.from_json(meta)

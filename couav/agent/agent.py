@@ -69,7 +69,9 @@ from couav.transport.messages import (
 log = logging.getLogger(__name__)
 
 SyncMsgHandler = Callable[[SyncMsg], "dict | Awaitable[dict]"]
-RECENT_CMD_IDS = 4096  # a cmd_id seen among the last this many is a duplicate (never executed twice)
+RECENT_CMD_IDS = (
+    4096  # a cmd_id seen among the last this many is a duplicate (never executed twice)
+)
 MOTION_KINDS = ("takeoff", "goto", "goby", "mission")
 PEER_WAIT_S = 3.0  # how long a starting agent looks for peers before it takes its id as free
 
@@ -83,7 +85,9 @@ class AgentConfig:
     params: AgentParams = field(default_factory=AgentParams)
     connect_timeout_s: float = 30.0
     record_source: str = "field"
-    replay_window_s: float = 10.0  # a command sent longer ago (or ahead) than this is refused as stale
+    replay_window_s: float = (
+        10.0  # a command sent longer ago (or ahead) than this is refused as stale
+    )
 
     def __post_init__(self) -> None:
         keys.validate_uav_id(self.uav_id)
@@ -124,8 +128,12 @@ def _clean(data: Any) -> Any:
 class Agent:
     """One UAV's agent. ``await agent.run(stop)`` until ``stop`` is set."""
 
-    def __init__(self, config: AgentConfig, autopilot: Autopilot | None = None,
-                 sync_msg_handler: SyncMsgHandler | None = None) -> None:
+    def __init__(
+        self,
+        config: AgentConfig,
+        autopilot: Autopilot | None = None,
+        sync_msg_handler: SyncMsgHandler | None = None,
+    ) -> None:
         self.config = config
         self.uav_id = config.uav_id
         self.incarnation = secrets.token_hex(8)
@@ -140,8 +148,11 @@ class Agent:
         self.queue = CommandQueue(self._on_job_end)
         self.flight = Flight(autopilot, lambda: self._params, self._on_commanded, self._on_speed)
         self.monitor = ExceptionMonitor(self._params, time.monotonic())
-        self.recorder = (FlightRecorder(config.record_dir, self.uav_id, config.record_source)
-                         if config.record_dir is not None else None)
+        self.recorder = (
+            FlightRecorder(config.record_dir, self.uav_id, config.record_source)
+            if config.record_dir is not None
+            else None
+        )
         self._peers: set[str] = set()
         self._recent_cmds: collections.OrderedDict[str, _Received] = collections.OrderedDict()
         self.replay = ReplayGuard(config.replay_window_s)
@@ -151,7 +162,9 @@ class Agent:
         self._last_tel = Telemetry()
         self._target: GeoPoint | None = None  # where the UAV is commanded to now
         self._target_speed: float | None = None
-        self._resume_target: tuple[GeoPoint | None, float | None] | None = None  # while paused: where it goes on
+        self._resume_target: tuple[GeoPoint | None, float | None] | None = (
+            None  # while paused: where it goes on
+        )
         self._task_runners: dict[Job, Any] = {}  # task job -> its runner (for pause/resume)
         self._last_status: Status | None = None
         self.status_count = 0
@@ -188,17 +201,36 @@ class Agent:
         log.log(level, "%s [%s] %s: %s", self.uav_id, severity, kind, message)
         if self.recorder is not None:
             tel = self._last_tel
-            self.recorder.event({"t": t, "vt": tel.vehicle_time_s, "severity": severity, "kind": kind,
-                                 "message": message, "data": data})
+            self.recorder.event(
+                {
+                    "t": t,
+                    "vt": tel.vehicle_time_s,
+                    "severity": severity,
+                    "kind": kind,
+                    "message": message,
+                    "data": data,
+                }
+            )
         if self.bus is not None and not self.bus.closed:
             try:
-                self.bus.put(keys.event(self.uav_id), Event(id=self.uav_id, t=t, severity=severity, kind=kind,
-                                                            message=message[:1024], data=data))
+                self.bus.put(
+                    keys.event(self.uav_id),
+                    Event(
+                        id=self.uav_id,
+                        t=t,
+                        severity=severity,
+                        kind=kind,
+                        message=message[:1024],
+                        data=data,
+                    ),
+                )
             except (CouavError, ValueError) as e:
                 log.error("event %s not published: %s", kind, e)
 
     # ---- lifecycle -------------------------------------------------------------------------
-    async def run(self, stop: asyncio.Event, on_ready: Callable[["Agent"], None] | None = None) -> None:
+    async def run(
+        self, stop: asyncio.Event, on_ready: Callable[["Agent"], None] | None = None
+    ) -> None:
         loop = asyncio.get_running_loop()
         self.bus = Bus(self.config.bus)
         tasks: list[asyncio.Task] = []
@@ -206,9 +238,11 @@ class Agent:
             await self._refuse_duplicate(loop)
             await self.autopilot.connect(self.config.connect_timeout_s)
             self._declare(loop)
-            tasks = [asyncio.create_task(self.queue.run(), name="queue"),
-                     asyncio.create_task(self._status_loop(), name="status"),
-                     asyncio.create_task(self._watch_link(), name="link")]
+            tasks = [
+                asyncio.create_task(self.queue.run(), name="queue"),
+                asyncio.create_task(self._status_loop(), name="status"),
+                asyncio.create_task(self._watch_link(), name="link"),
+            ]
             if self._params.geofence is not None:  # from --params
                 self._spawn(self._upload_fence())
             if on_ready is not None:
@@ -233,18 +267,28 @@ class Agent:
         while key not in await loop.run_in_executor(None, self.bus.alive, key, 1.0):
             if time.monotonic() >= deadline:
                 return
-        for _ in range(3):  # a predecessor killed a moment ago may still be listed: give it time to go
+        for _ in range(
+            3
+        ):  # a predecessor killed a moment ago may still be listed: give it time to go
             await asyncio.sleep(1.0)
             if key not in await loop.run_in_executor(None, self.bus.alive, key, 1.0):
                 return
-        raise CouavError(f"an agent with id {self.uav_id!r} is already running (its liveliness token {key} "
-                         "is present); stop it or choose another --id")
+        raise CouavError(
+            f"an agent with id {self.uav_id!r} is already running (its liveliness token {key} "
+            "is present); stop it or choose another --id"
+        )
 
     def _declare(self, loop: asyncio.AbstractEventLoop) -> None:
         bus, uid = self.bus, self.uav_id
-        bus.subscribe(keys.cmd(uid), Command, self._on_command, loop=loop, on_reject=self._on_bad_command)
-        bus.subscribe(keys.param(uid), ParamSet, self._on_param, loop=loop, on_reject=self._on_bad_param)
-        bus.subscribe(keys.task(uid), TaskAssignment, self._on_task, loop=loop, on_reject=self._on_bad_task)
+        bus.subscribe(
+            keys.cmd(uid), Command, self._on_command, loop=loop, on_reject=self._on_bad_command
+        )
+        bus.subscribe(
+            keys.param(uid), ParamSet, self._on_param, loop=loop, on_reject=self._on_bad_param
+        )
+        bus.subscribe(
+            keys.task(uid), TaskAssignment, self._on_task, loop=loop, on_reject=self._on_bad_task
+        )
         bus.subscribe(keys.gs_heartbeat(), GsHeartbeat, self._on_heartbeat, loop=loop)
         bus.watch_liveliness(keys.all_alive(), self._on_alive, loop=loop)
         bus.queryable(keys.ping(uid), Ping, self._on_ping)
@@ -267,7 +311,12 @@ class Agent:
         if tel.connected and tel.in_air and tel.mode not in ("LAND", "RTL"):
             try:
                 await asyncio.wait_for(self.autopilot.hold(), 5.0)
-                self.emit_event("agent_stopping", "warning", "agent stopping: UAV told to hold", **self._where(tel))
+                self.emit_event(
+                    "agent_stopping",
+                    "warning",
+                    "agent stopping: UAV told to hold",
+                    **self._where(tel),
+                )
             except (CouavError, asyncio.TimeoutError) as e:
                 self.emit_event("agent_stopping", "critical", f"agent stopping: hold failed ({e})")
         elif tel.in_air:
@@ -318,16 +367,34 @@ class Agent:
         cur = self.queue.current
         home = tel.home
         return Status(
-            id=self.uav_id, t=time.time(), vt=max(tel.vehicle_time_s or 0.0, 0.0),
-            lat=tel.lat, lon=tel.lon, alt=tel.alt, rel_alt=tel.rel_alt if math.isfinite(tel.rel_alt) else 0.0,
-            vx=tel.vx, vy=tel.vy, vz=tel.vz, heading=tel.heading % 360.0,
-            armed=tel.armed, mode=tel.mode, in_air=tel.in_air,
-            battery_v=_finite(tel.battery_v), battery_a=_finite(tel.battery_a),
-            battery_pct=min(max(tel.battery_pct, 0.0), 100.0) if math.isfinite(tel.battery_pct) else None,
-            gps_ok=tel.gps_ok, step=self._step, task=self._task_id, queue_len=len(self.queue),
+            id=self.uav_id,
+            t=time.time(),
+            vt=max(tel.vehicle_time_s or 0.0, 0.0),
+            lat=tel.lat,
+            lon=tel.lon,
+            alt=tel.alt,
+            rel_alt=tel.rel_alt if math.isfinite(tel.rel_alt) else 0.0,
+            vx=tel.vx,
+            vy=tel.vy,
+            vz=tel.vz,
+            heading=tel.heading % 360.0,
+            armed=tel.armed,
+            mode=tel.mode,
+            in_air=tel.in_air,
+            battery_v=_finite(tel.battery_v),
+            battery_a=_finite(tel.battery_a),
+            battery_pct=min(max(tel.battery_pct, 0.0), 100.0)
+            if math.isfinite(tel.battery_pct)
+            else None,
+            gps_ok=tel.gps_ok,
+            step=self._step,
+            task=self._task_id,
+            queue_len=len(self.queue),
             cmd_id=cur.job_id[:64] if cur is not None and cur.data == "command" else None,
-            link_ok=self.monitor.link_ok(now), autopilot_ok=tel.connected,
-            home_lat=home.lat if home else None, home_lon=home.lon if home else None,
+            link_ok=self.monitor.link_ok(now),
+            autopilot_ok=tel.connected,
+            home_lat=home.lat if home else None,
+            home_lon=home.lon if home else None,
             home_alt=home.alt if home else None,
             **self._target_fields(),
         )
@@ -335,9 +402,15 @@ class Agent:
     def _target_fields(self) -> dict:
         runner = self._current_runner()
         paused = runner is not None and runner.paused
-        target, speed = self._resume_target if paused and self._resume_target else (self._target, self._target_speed)
+        target, speed = (
+            self._resume_target
+            if paused and self._resume_target
+            else (self._target, self._target_speed)
+        )
         out: dict = {"paused": paused}
-        if target is not None and all(math.isfinite(v) for v in (target.lat, target.lon, target.alt)):
+        if target is not None and all(
+            math.isfinite(v) for v in (target.lat, target.lon, target.alt)
+        ):
             out.update(target_lat=target.lat, target_lon=target.lon, target_alt=target.alt)
             if speed is not None and math.isfinite(speed):
                 out["target_speed"] = min(max(speed, 0.0), 100.0)
@@ -345,7 +418,9 @@ class Agent:
 
     def _on_commanded(self, target: GeoPoint | None, speed: float | None) -> None:
         self._target = target
-        self._target_speed = speed if speed is not None or target is None else self.flight.cruise_speed
+        self._target_speed = (
+            speed if speed is not None or target is None else self.flight.cruise_speed
+        )
         if self.recorder is not None:
             self.recorder.command(target, speed if speed is not None else self.flight.cruise_speed)
 
@@ -372,8 +447,11 @@ class Agent:
             action = {"hold": c.Hold(), "land": c.Land(), "rtl": c.Rtl()}[f.action]
             run = lambda: self.flight.perform(action)  # noqa: E731
         try:
-            self.queue.submit(Job(job_id, f.action, run, rank=f.rank, data=f.kind,
-                                  epoch=self.autopilot.link_epoch))
+            self.queue.submit(
+                Job(
+                    job_id, f.action, run, rank=f.rank, data=f.kind, epoch=self.autopilot.link_epoch
+                )
+            )
         except QueueRefused as e:
             log.info("%s: monitor action %s not taken: %s", self.uav_id, f.action, e)
 
@@ -381,11 +459,15 @@ class Agent:
         """Hold (stop the excursion), then fly back to a point inside the fence."""
         await self.flight.perform(c.Hold())
         if self.autopilot.telemetry().ground_speed >= 0.5:
-            await self.flight.wait_until(lambda t: t.ground_speed < 0.5, 5.0, "stop before returning inside")
+            await self.flight.wait_until(
+                lambda t: t.ground_speed < 0.5, 5.0, "stop before returning inside"
+            )
         home = self.home
         if home is None:
             raise CouavError("no home position: cannot compute the return altitude")
-        await self.flight.fly_to(GeoPoint(lat, lon, home.alt + rel_alt), None, "return inside the geofence")
+        await self.flight.fly_to(
+            GeoPoint(lat, lon, home.alt + rel_alt), None, "return inside the geofence"
+        )
 
     async def _watch_link(self) -> None:
         """React to the autopilot link going or coming at once (the status loop would within a period)."""
@@ -404,8 +486,12 @@ class Agent:
     def _ack(self, cmd_id: str, state: str, reason: str = "") -> None:
         if self.bus is None or self.bus.closed:
             return
-        self.bus.put(keys.ack(self.uav_id), Ack(cmd_id=cmd_id[:64], state=state, reason=reason[:1024],
-                                                t=time.time(), id=self.uav_id))
+        self.bus.put(
+            keys.ack(self.uav_id),
+            Ack(
+                cmd_id=cmd_id[:64], state=state, reason=reason[:1024], t=time.time(), id=self.uav_id
+            ),
+        )
 
     def _on_bad_command(self, key: str, payload: bytes, err: DecodeError) -> None:
         cmd_id = peek(payload, "cmd_id")
@@ -425,7 +511,11 @@ class Agent:
             self._ack(cmd.cmd_id, "rejected", why)
             return
         if prior is not None:
-            self._ack(cmd.cmd_id, "rejected", f"duplicate cmd_id {cmd.cmd_id!r}: already received, not run twice")
+            self._ack(
+                cmd.cmd_id,
+                "rejected",
+                f"duplicate cmd_id {cmd.cmd_id!r}: already received, not run twice",
+            )
             return
         self._recent_cmds[cmd.cmd_id] = _Received(cmd.sender, cmd.seq)
         if len(self._recent_cmds) > RECENT_CMD_IDS:
@@ -444,8 +534,15 @@ class Agent:
             self._spawn(self._run_immediate(cmd.cmd_id, action, epoch))
             return
         rank = OPERATOR if c.is_high_priority(cmd) else NORMAL
-        job = Job(cmd.cmd_id, cmd.kind, lambda: self._run_command(action, epoch), rank=rank, target=target,
-                  epoch=epoch, data="command")
+        job = Job(
+            cmd.cmd_id,
+            cmd.kind,
+            lambda: self._run_command(action, epoch),
+            rank=rank,
+            target=target,
+            epoch=epoch,
+            data="command",
+        )
         try:
             self.queue.submit(job)
         except QueueRefused as e:
@@ -459,8 +556,11 @@ class Agent:
         if not tel.connected:
             raise ValidationError("the autopilot link is down: command not accepted", "kind")
         if cmd.kind in MOTION_KINDS and self.monitor.battery_critical:
-            raise ValidationError(f"battery {tel.battery_pct:.0f}% is below the critical threshold "
-                                  f"{self._params.battery_crit_pct:g}%: no new flight", "kind")
+            raise ValidationError(
+                f"battery {tel.battery_pct:.0f}% is below the critical threshold "
+                f"{self._params.battery_crit_pct:g}%: no new flight",
+                "kind",
+            )
         high = c.is_high_priority(cmd)
         planned = None if high else self.queue.planned_end()
         start = planned if planned is not None else (tel.position if tel.has_position else None)
@@ -478,15 +578,21 @@ class Agent:
         if runner is None:
             raise ValidationError(f"no task is running: nothing to {action.kind}", "kind")
         if action.task is not None and action.task != cur.job_id:
-            raise ValidationError(f"task {action.task!r} is not the one running ({cur.job_id!r})", "args.task")
+            raise ValidationError(
+                f"task {action.task!r} is not the one running ({cur.job_id!r})", "args.task"
+            )
         if isinstance(action, c.Resume) and action.by not in runner.pausers:
             who = ", ".join(sorted(runner.pausers)) or "no one"
-            raise ValidationError(f"task {cur.job_id} is not paused by {action.by} (paused by: {who})", "args.by")
+            raise ValidationError(
+                f"task {cur.job_id} is not paused by {action.by} (paused by: {who})", "args.by"
+            )
         self._answer(cmd_id, "accepted")
         if isinstance(action, c.Pause):
             if runner.paused:
                 runner.pausers.add(action.by)
-                self._answer(cmd_id, "done", f"already paused (by {', '.join(sorted(runner.pausers))})")
+                self._answer(
+                    cmd_id, "done", f"already paused (by {', '.join(sorted(runner.pausers))})"
+                )
                 return
             self._resume_target = (self._target, self._target_speed)
         self._spawn(self._pause_or_resume(cmd_id, runner, action))
@@ -500,8 +606,13 @@ class Agent:
                 running = await runner.resume(action.by)
                 if running:
                     self._resume_target = None
-                self._answer(cmd_id, "done", "the task goes on" if running else
-                          f"still paused by {', '.join(sorted(runner.pausers))}")
+                self._answer(
+                    cmd_id,
+                    "done",
+                    "the task goes on"
+                    if running
+                    else f"still paused by {', '.join(sorted(runner.pausers))}",
+                )
         except CouavError as e:
             self._answer(cmd_id, "failed", str(e))
         except asyncio.CancelledError:
@@ -521,7 +632,9 @@ class Agent:
 
     async def _run_command(self, action: c.Action, epoch: int) -> None:
         if self.autopilot.link_epoch != epoch:
-            raise LinkLost("accepted before the autopilot link was lost; not executed on the new link")
+            raise LinkLost(
+                "accepted before the autopilot link was lost; not executed on the new link"
+            )
         await self.flight.perform(action)
 
     def _on_job_end(self, job: Job, state: str, reason: str) -> None:
@@ -534,17 +647,28 @@ class Agent:
             if state == "done":
                 self.emit_event("task_done", "info", f"task {job.job_id} complete", task=job.job_id)
             else:
-                self.emit_event("task_failed", "warning", f"task {job.job_id} ended: {reason}", task=job.job_id)
+                self.emit_event(
+                    "task_failed", "warning", f"task {job.job_id} ended: {reason}", task=job.job_id
+                )
         elif state == "failed":
-            self.emit_event("emergency_action_failed", "critical", f"{job.kind} for {job.data} failed: {reason}",
-                            action=job.kind)
+            self.emit_event(
+                "emergency_action_failed",
+                "critical",
+                f"{job.kind} for {job.data} failed: {reason}",
+                action=job.kind,
+            )
 
     def _on_param(self, key: str, ps: ParamSet) -> None:
         try:
             new = apply_param_set(self._params, ps)
         except ValidationError as e:
-            self.emit_event("param_rejected", "warning", f"parameter setting rejected, nothing applied: {e}",
-                            problems=[str(p) for p in e.problems], seq=ps.seq)
+            self.emit_event(
+                "param_rejected",
+                "warning",
+                f"parameter setting rejected, nothing applied: {e}",
+                problems=[str(p) for p in e.problems],
+                seq=ps.seq,
+            )
             return
         fence_changed = ps.geofence is not None
         self._params = new
@@ -563,41 +687,72 @@ class Agent:
         try:
             taken = await self.autopilot.upload_geofence(fence.spec if fence is not None else None)
         except CouavError as e:
-            self.emit_event("geofence_upload_failed", "warning", f"the autopilot did not take the geofence ({e}); "
-                            "the agent enforces it alone")
+            self.emit_event(
+                "geofence_upload_failed",
+                "warning",
+                f"the autopilot did not take the geofence ({e}); the agent enforces it alone",
+            )
             return
         if taken:
-            log.info("%s: geofence uploaded to the autopilot (%s)", self.uav_id, fence.describe() if fence else "cleared")
+            log.info(
+                "%s: geofence uploaded to the autopilot (%s)",
+                self.uav_id,
+                fence.describe() if fence else "cleared",
+            )
 
     def _on_bad_param(self, key: str, payload: bytes, err: DecodeError) -> None:
-        self.emit_event("param_rejected", "warning", f"unreadable parameter setting, nothing applied: {err}")
+        self.emit_event(
+            "param_rejected", "warning", f"unreadable parameter setting, nothing applied: {err}"
+        )
 
     def _on_task(self, key: str, assignment: TaskAssignment) -> None:
         if assignment.uav_id != self.uav_id:
-            self.emit_event("task_rejected", "warning", f"task {assignment.task_id} is addressed to "
-                            f"{assignment.uav_id!r}, not {self.uav_id!r}", task=assignment.task_id)
+            self.emit_event(
+                "task_rejected",
+                "warning",
+                f"task {assignment.task_id} is addressed to "
+                f"{assignment.uav_id!r}, not {self.uav_id!r}",
+                task=assignment.task_id,
+            )
             return
         try:
             runner_cls = load_task_runner()
             if runner_cls is None:
                 raise CouavError("this agent has no task runner (couav.agent.task_runner)")
             runner = runner_cls(self.autopilot, self.bus, self)
-        except Exception as e:  # a broken runner must not take the agent down: refuse the task, say why
+        except (
+            Exception
+        ) as e:  # a broken runner must not take the agent down: refuse the task, say why
             if not isinstance(e, CouavError):
                 log.exception("task runner for %s failed to start", assignment.task_id)
-            self.emit_event("task_rejected", "warning", f"task {assignment.task_id} not started: {e}",
-                            task=assignment.task_id)
+            self.emit_event(
+                "task_rejected",
+                "warning",
+                f"task {assignment.task_id} not started: {e}",
+                task=assignment.task_id,
+            )
             return
-        job = Job(assignment.task_id, "task", lambda: runner.run(assignment), rank=NORMAL, data="task")
+        job = Job(
+            assignment.task_id, "task", lambda: runner.run(assignment), rank=NORMAL, data="task"
+        )
         self._task_runners[job] = runner
         try:
             self.queue.submit(job)
         except QueueRefused as e:
             self._task_runners.pop(job, None)
-            self.emit_event("task_rejected", "warning", f"task {assignment.task_id}: {e}", task=assignment.task_id)
+            self.emit_event(
+                "task_rejected",
+                "warning",
+                f"task {assignment.task_id}: {e}",
+                task=assignment.task_id,
+            )
             return
-        self.emit_event("task_accepted", "info", f"task {assignment.task_id} queued ({len(assignment.actions)} "
-                        "actions)", task=assignment.task_id)
+        self.emit_event(
+            "task_accepted",
+            "info",
+            f"task {assignment.task_id} queued ({len(assignment.actions)} actions)",
+            task=assignment.task_id,
+        )
 
     def _on_bad_task(self, key: str, payload: bytes, err: DecodeError) -> None:
         self.emit_event("task_rejected", "warning", f"unreadable task assignment: {err}")
@@ -625,8 +780,13 @@ class Agent:
                 result = await result
             return SyncMsgReply(id=self.uav_id, info=dict(result or {}), ok=True, t=time.time())
         except Exception as e:  # the application's handler failed: say so to the sender
-            return SyncMsgReply(id=self.uav_id, info={}, ok=False, reason=f"{type(e).__name__}: {e}"[:1024],
-                                t=time.time())
+            return SyncMsgReply(
+                id=self.uav_id,
+                info={},
+                ok=False,
+                reason=f"{type(e).__name__}: {e}"[:1024],
+                t=time.time(),
+            )
 
 
 def serve(config: AgentConfig, on_ready: Callable[[Agent], None] | None = None) -> None:

@@ -44,8 +44,22 @@ class CommandDenied(AutopilotError):
 
 
 # Flight-mode names the agent reports (``Status.mode``), whatever the autopilot calls them.
-MODES = ("UNKNOWN", "READY", "TAKEOFF", "HOLD", "MISSION", "RTL", "LAND", "OFFBOARD", "FOLLOW_ME",
-         "MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED")
+MODES = (
+    "UNKNOWN",
+    "READY",
+    "TAKEOFF",
+    "HOLD",
+    "MISSION",
+    "RTL",
+    "LAND",
+    "OFFBOARD",
+    "FOLLOW_ME",
+    "MANUAL",
+    "ALTCTL",
+    "POSCTL",
+    "ACRO",
+    "STABILIZED",
+)
 
 
 @dataclass(frozen=True)
@@ -57,7 +71,9 @@ class Telemetry:
     """
 
     connected: bool = False
-    vehicle_time_s: float | None = None  # the autopilot's clock (boot time), s; runs at the sim speed-up
+    vehicle_time_s: float | None = (
+        None  # the autopilot's clock (boot time), s; runs at the sim speed-up
+    )
     lat: float = math.nan
     lon: float = math.nan
     alt: float = math.nan  # m AMSL
@@ -217,12 +233,16 @@ class Autopilot(ABC):
         return False
 
     # ---- built on the primitives ----------------------------------------------------
-    def goby_target(self, north: float, east: float, up: float = 0.0, start: GeoPoint | None = None) -> GeoPoint:
+    def goby_target(
+        self, north: float, east: float, up: float = 0.0, start: GeoPoint | None = None
+    ) -> GeoPoint:
         """Where a go-by of (north, east, up) metres from ``start`` (default: here) ends."""
         origin = start if start is not None else self.telemetry().position
         return LocalFrame(origin).point(east, north, up)
 
-    async def goby(self, north: float, east: float, up: float = 0.0, speed: float | None = None) -> GeoPoint:
+    async def goby(
+        self, north: float, east: float, up: float = 0.0, speed: float | None = None
+    ) -> GeoPoint:
         """Fly ``north``/``east``/``up`` metres from here; returns the target."""
         target = self.goby_target(north, east, up)
         await self.goto(target.lat, target.lon, target.alt, speed)

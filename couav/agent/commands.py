@@ -68,7 +68,9 @@ class SetSpeed:
 
 @dataclass(frozen=True)
 class Hold:
-    hold_s: float | None = None  # hover this long, then the command is done; None: done once holding
+    hold_s: float | None = (
+        None  # hover this long, then the command is done; None: done once holding
+    )
     kind = "hold"
 
 
@@ -124,8 +126,21 @@ class Mission:
     kind = "mission"
 
 
-Action = Union[Arm, Disarm, Takeoff, Goto, Goby, SetSpeed, Hold, Land, Rtl, Mission, SetAutopilotParam, Pause,
-               Resume]
+Action = Union[
+    Arm,
+    Disarm,
+    Takeoff,
+    Goto,
+    Goby,
+    SetSpeed,
+    Hold,
+    Land,
+    Rtl,
+    Mission,
+    SetAutopilotParam,
+    Pause,
+    Resume,
+]
 
 # kind -> (class, required args, optional args)
 _SCHEMA: dict[str, tuple[type, tuple[str, ...], tuple[str, ...]]] = {
@@ -152,9 +167,14 @@ TASK_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 PAUSER = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 
 _RANGES = {
-    "lat": (-90.0, 90.0), "lon": (-180.0, 180.0), "alt": (-100.0, 10_000.0),
-    "north": (-1e5, 1e5), "east": (-1e5, 1e5), "up": (-1e4, 1e4),
-    "speed": (0.0, 100.0), "hold_s": (0.0, 86_400.0),
+    "lat": (-90.0, 90.0),
+    "lon": (-180.0, 180.0),
+    "alt": (-100.0, 10_000.0),
+    "north": (-1e5, 1e5),
+    "east": (-1e5, 1e5),
+    "up": (-1e4, 1e4),
+    "speed": (0.0, 100.0),
+    "hold_s": (0.0, 86_400.0),
 }
 MIN_FLIGHT_ALT = 1.0  # a go-to or takeoff below this many metres above home is refused
 
@@ -180,7 +200,9 @@ def _numbers(args: Mapping, names: tuple[str, ...], base: str, problems: list[Pr
 def parse_action(kind: Any, args: Any, params: AgentParams, base: str = "args") -> Action:
     """A typed action from ``kind`` and ``args``; raises :class:`ValidationError` with every problem."""
     if not isinstance(kind, str) or kind not in _SCHEMA:
-        raise ValidationError(f"unknown command kind {kind!r} (known: {', '.join(_SCHEMA)})", "kind")
+        raise ValidationError(
+            f"unknown command kind {kind!r} (known: {', '.join(_SCHEMA)})", "kind"
+        )
     if not isinstance(args, Mapping):
         raise ValidationError(f"expected a map of arguments, got {type(args).__name__}", base)
     cls, required, optional = _SCHEMA[kind]
@@ -188,7 +210,9 @@ def parse_action(kind: Any, args: Any, params: AgentParams, base: str = "args") 
     for name in args:
         if name not in required and name not in optional:
             takes = ", ".join(required + optional) or "no arguments"
-            problems.append(Problem(f"{base}.{name}", f"is not an argument of {kind} (it takes {takes})"))
+            problems.append(
+                Problem(f"{base}.{name}", f"is not an argument of {kind} (it takes {takes})")
+            )
     for name in required:
         if name not in args or args[name] is None:
             problems.append(Problem(f"{base}.{name}", f"is required for {kind}"))
@@ -200,35 +224,62 @@ def parse_action(kind: Any, args: Any, params: AgentParams, base: str = "args") 
     if kind == "set_autopilot_param":
         name = args.get("name")
         if name is not None and (not isinstance(name, str) or not PARAM_NAME.fullmatch(name)):
-            problems.append(Problem(f"{base}.name", f"{name!r} is not a parameter name ({PARAM_NAME.pattern})"))
-        value = _number(args["value"], f"{base}.value", problems) if args.get("value") is not None else None
+            problems.append(
+                Problem(f"{base}.name", f"{name!r} is not a parameter name ({PARAM_NAME.pattern})")
+            )
+        value = (
+            _number(args["value"], f"{base}.value", problems)
+            if args.get("value") is not None
+            else None
+        )
         if problems:
             raise ValidationError(problems)
-        return SetAutopilotParam(name, int(args["value"]) if isinstance(args["value"], int) else value)
+        return SetAutopilotParam(
+            name, int(args["value"]) if isinstance(args["value"], int) else value
+        )
     if kind in ("pause", "resume"):
         task, by = args.get("task"), args.get("by", "operator")
         if task is not None and (not isinstance(task, str) or not TASK_ID.fullmatch(task)):
-            problems.append(Problem(f"{base}.task", f"{task!r} is not a task id ({TASK_ID.pattern})"[:200]))
+            problems.append(
+                Problem(f"{base}.task", f"{task!r} is not a task id ({TASK_ID.pattern})"[:200])
+            )
         if not isinstance(by, str) or not PAUSER.fullmatch(by):
-            problems.append(Problem(f"{base}.by", f"{by!r} is not a pauser name ({PAUSER.pattern})"[:200]))
+            problems.append(
+                Problem(f"{base}.by", f"{by!r} is not a pauser name ({PAUSER.pattern})"[:200])
+            )
         if problems:
             raise ValidationError(problems)
         return cls(task=task, by=by)
     values = _numbers(args, required + optional, base, problems)
     if "speed" in values and values["speed"] is not None:
         if values["speed"] <= 0 or values["speed"] > params.max_speed:
-            problems.append(Problem(f"{base}.speed", f"{values['speed']:g} m/s is outside (0, {params.max_speed:g}]"))
+            problems.append(
+                Problem(
+                    f"{base}.speed", f"{values['speed']:g} m/s is outside (0, {params.max_speed:g}]"
+                )
+            )
     if kind == "takeoff":
         values.setdefault("alt", params.takeoff_alt_m)
-    if kind in ("takeoff", "goto") and values.get("alt") is not None and values["alt"] < MIN_FLIGHT_ALT:
-        problems.append(Problem(f"{base}.alt", f"{values['alt']:g} m is below the minimum flight altitude "
-                                f"{MIN_FLIGHT_ALT:g} m above home"))
+    if (
+        kind in ("takeoff", "goto")
+        and values.get("alt") is not None
+        and values["alt"] < MIN_FLIGHT_ALT
+    ):
+        problems.append(
+            Problem(
+                f"{base}.alt",
+                f"{values['alt']:g} m is below the minimum flight altitude "
+                f"{MIN_FLIGHT_ALT:g} m above home",
+            )
+        )
     if problems:
         raise ValidationError(problems)
     return cls(**values)
 
 
-def _mission_items(items: Any, base: str, params: AgentParams, problems: list[Problem]) -> tuple[MissionWaypoint, ...]:
+def _mission_items(
+    items: Any, base: str, params: AgentParams, problems: list[Problem]
+) -> tuple[MissionWaypoint, ...]:
     if items is None:
         return ()
     if not isinstance(items, (list, tuple)) or not items:
@@ -243,16 +294,28 @@ def _mission_items(items: Any, base: str, params: AgentParams, problems: list[Pr
         n_before = len(problems)
         for name in item:
             if name not in ("lat", "lon", "alt", "speed", "hold_s"):
-                problems.append(Problem(f"{path}.{name}", "is not a waypoint field (lat, lon, alt, speed, hold_s)"))
+                problems.append(
+                    Problem(
+                        f"{path}.{name}", "is not a waypoint field (lat, lon, alt, speed, hold_s)"
+                    )
+                )
         for name in ("lat", "lon", "alt"):
             if item.get(name) is None:
                 problems.append(Problem(f"{path}.{name}", "is required"))
         v = _numbers(item, ("lat", "lon", "alt", "speed", "hold_s"), path, problems)
         if len(problems) == n_before:
             if v.get("speed") is not None and not 0 < v["speed"] <= params.max_speed:
-                problems.append(Problem(f"{path}.speed", f"{v['speed']:g} m/s is outside (0, {params.max_speed:g}]"))
+                problems.append(
+                    Problem(
+                        f"{path}.speed", f"{v['speed']:g} m/s is outside (0, {params.max_speed:g}]"
+                    )
+                )
             if v["alt"] < MIN_FLIGHT_ALT:
-                problems.append(Problem(f"{path}.alt", f"{v['alt']:g} m is below {MIN_FLIGHT_ALT:g} m above home"))
+                problems.append(
+                    Problem(
+                        f"{path}.alt", f"{v['alt']:g} m is below {MIN_FLIGHT_ALT:g} m above home"
+                    )
+                )
             out.append(MissionWaypoint(**v))
     return tuple(out)
 
@@ -277,7 +340,9 @@ def motion_target(action: Action, start: GeoPoint, home: GeoPoint) -> GeoPoint |
     return None
 
 
-def check_target(action: Action, start: GeoPoint | None, home: GeoPoint | None, params: AgentParams) -> GeoPoint | None:
+def check_target(
+    action: Action, start: GeoPoint | None, home: GeoPoint | None, params: AgentParams
+) -> GeoPoint | None:
     """Check the geofence and ceiling for ``action`` flown from ``start``; returns its target.
 
     Raises :class:`ValidationError` saying where the target is and what it breaks.
@@ -287,7 +352,9 @@ def check_target(action: Action, start: GeoPoint | None, home: GeoPoint | None, 
     legs: list[tuple[GeoPoint, GeoPoint, str]] = []
     if isinstance(action, Mission):
         if home is None:
-            raise ValidationError("home is not known yet (no GPS fix): cannot check the mission", "args.items")
+            raise ValidationError(
+                "home is not known yet (no GPS fix): cannot check the mission", "args.items"
+            )
         prev = start
         for i, w in enumerate(action.items):
             t = GeoPoint(w.lat, w.lon, home.alt + w.alt)
@@ -300,8 +367,10 @@ def check_target(action: Action, start: GeoPoint | None, home: GeoPoint | None, 
             if isinstance(action, Goto) and home is not None:
                 start = GeoPoint(action.lat, action.lon, home.alt)
             else:
-                raise ValidationError(f"the UAV's position is not known yet (no GPS fix): cannot check a {action.kind}",
-                                      "args")
+                raise ValidationError(
+                    f"the UAV's position is not known yet (no GPS fix): cannot check a {action.kind}",
+                    "args",
+                )
         target = motion_target(action, start, home)
         path = {"takeoff": "args.alt", "goby": "args.north"}.get(action.kind, "args.lat")
         legs.append((start, target, path))
@@ -310,19 +379,32 @@ def check_target(action: Action, start: GeoPoint | None, home: GeoPoint | None, 
     for a, b, path in legs:
         rel = b.alt - home.alt
         if rel > 10_000.0 or rel < -100.0:
-            problems.append(Problem(path, f"target altitude {rel:.1f} m above home is not plausible"))
+            problems.append(
+                Problem(path, f"target altitude {rel:.1f} m above home is not plausible")
+            )
         if fence is None:
             continue
         where = f"({b.lat:.6f}, {b.lon:.6f}, {rel:.1f} m above home)"
         if rel > fence.ceiling_m:
-            problems.append(Problem(path.replace("lat", "alt").replace("north", "up"),
-                                    f"target {where} is above the geofence ceiling {fence.ceiling_m:g} m"))
+            problems.append(
+                Problem(
+                    path.replace("lat", "alt").replace("north", "up"),
+                    f"target {where} is above the geofence ceiling {fence.ceiling_m:g} m",
+                )
+            )
         m = fence.margin(b.lat, b.lon)
         if m < 0:
-            problems.append(Problem(path, f"target {where} is outside the geofence ({-m:.1f} m beyond its edge; "
-                                    f"{fence.describe()})"))
+            problems.append(
+                Problem(
+                    path,
+                    f"target {where} is outside the geofence ({-m:.1f} m beyond its edge; "
+                    f"{fence.describe()})",
+                )
+            )
         elif not fence.leg_inside(a, b):
-            problems.append(Problem(path, f"the straight leg to {where} crosses outside the geofence"))
+            problems.append(
+                Problem(path, f"the straight leg to {where} crosses outside the geofence")
+            )
     if problems:
         raise ValidationError(problems)
     return legs[-1][1] if legs else None
@@ -331,8 +413,13 @@ def check_target(action: Action, start: GeoPoint | None, home: GeoPoint | None, 
 # ---- task actions ----------------------------------------------------------------------------
 
 _TASK_FIELDS = {
-    "takeoff": ("alt",), "goto": ("lat", "lon", "alt", "speed"), "goby": ("north", "east", "speed"),
-    "hold": ("hold_s",), "land": (), "rtl": (), "set_speed": ("speed",),
+    "takeoff": ("alt",),
+    "goto": ("lat", "lon", "alt", "speed"),
+    "goby": ("north", "east", "speed"),
+    "hold": ("hold_s",),
+    "land": (),
+    "rtl": (),
+    "set_speed": ("speed",),
 }
 
 
@@ -345,7 +432,9 @@ def action_from_task(action: Any, index: int, params: AgentParams) -> Action:
     base = f"actions[{index}]"
     kind = action.kind
     if kind not in _TASK_FIELDS:
-        raise ValidationError(f"unknown action kind {kind!r} (known: {', '.join(_TASK_FIELDS)})", f"{base}.kind")
+        raise ValidationError(
+            f"unknown action kind {kind!r} (known: {', '.join(_TASK_FIELDS)})", f"{base}.kind"
+        )
     wanted = _TASK_FIELDS[kind]
     problems = []
     args = {}

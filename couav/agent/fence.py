@@ -45,7 +45,9 @@ class Fence:
             e, n, _ = frame.to_enu(np.array(lats), np.array(lons), np.zeros(len(lats)))
             shape = Polygon(list(zip(e, n)))
             if not shape.is_valid or shape.area <= 1.0:
-                raise ValidationError("is not a simple polygon of at least 1 m^2", "geofence.polygon")
+                raise ValidationError(
+                    "is not a simple polygon of at least 1 m^2", "geofence.polygon"
+                )
         return cls(spec, frame, shape)
 
     @property

@@ -27,12 +27,18 @@ MIN_SPEED_FOR_ETA = 0.5
 class Flight:
     """Performs actions on one autopilot; tells ``on_command(target, speed)`` what is commanded."""
 
-    def __init__(self, autopilot: Autopilot, params: Callable[[], AgentParams],
-                 on_command: Callable[[GeoPoint | None, float | None], None] = lambda t, s: None,
-                 on_speed: Callable[[float], None] = lambda s: None) -> None:
+    def __init__(
+        self,
+        autopilot: Autopilot,
+        params: Callable[[], AgentParams],
+        on_command: Callable[[GeoPoint | None, float | None], None] = lambda t, s: None,
+        on_speed: Callable[[float], None] = lambda s: None,
+    ) -> None:
         self.ap = autopilot
         self._params = params
-        self._on_command = on_command  # a new position target (None: none, e.g. holding) and its speed
+        self._on_command = (
+            on_command  # a new position target (None: none, e.g. holding) and its speed
+        )
         self._on_speed = on_speed
         self.speed: float | None = None  # the commanded horizontal speed (None: the default speed)
 
@@ -45,7 +51,9 @@ class Flight:
         return self.speed if self.speed is not None else self.params.default_speed
 
     # ---- waiting ----------------------------------------------------------------------------
-    async def wait_until(self, done: Callable[[Telemetry], bool], vehicle_s: float, what: str) -> Telemetry:
+    async def wait_until(
+        self, done: Callable[[Telemetry], bool], vehicle_s: float, what: str
+    ) -> Telemetry:
         """Poll telemetry until ``done``; :class:`CouavTimeout` after ``vehicle_s`` on the vehicle's clock."""
         t0 = self.ap.telemetry().vehicle_time_s
         wall0 = time.monotonic()
@@ -57,7 +65,9 @@ class Flight:
             if not tel.connected:
                 raise AutopilotError(f"{what}: the autopilot link was lost")
             vt = tel.vehicle_time_s
-            if (vt is not None and t0 is not None and vt - t0 > vehicle_s) or time.monotonic() - wall0 > wall_cap:
+            if (
+                vt is not None and t0 is not None and vt - t0 > vehicle_s
+            ) or time.monotonic() - wall0 > wall_cap:
                 raise CouavTimeout(f"{what} not done within {vehicle_s:.0f} s")
             await asyncio.sleep(POLL_S)
 
@@ -70,7 +80,9 @@ class Flight:
         wall0 = time.monotonic()
         while True:
             vt = self.ap.telemetry().vehicle_time_s
-            if (vt is not None and vt - t0 >= seconds) or time.monotonic() - wall0 > 3 * seconds + 10:
+            if (
+                vt is not None and vt - t0 >= seconds
+            ) or time.monotonic() - wall0 > 3 * seconds + 10:
                 return
             await asyncio.sleep(min(POLL_S, max(seconds / 20, 0.005)))
 
@@ -96,16 +108,23 @@ class Flight:
         if home is None or not tel.has_position:
             raise AutopilotError("takeoff refused: no home position / GPS fix yet")
         c.check_target(a, tel.position, home, self.params)
-        if tel.in_air:  # already flying: a take-off to an altitude is a climb or descent where it is
-            await self.fly_to(GeoPoint(tel.lat, tel.lon, home.alt + a.alt), None, "takeoff (in the air)")
+        if (
+            tel.in_air
+        ):  # already flying: a take-off to an altitude is a climb or descent where it is
+            await self.fly_to(
+                GeoPoint(tel.lat, tel.lon, home.alt + a.alt), None, "takeoff (in the air)"
+            )
             return
         self._on_command(GeoPoint(tel.lat, tel.lon, home.alt + a.alt), None)
         if not tel.armed:
             await self.ap.arm()
             await self.wait_until(lambda t: t.armed, 10.0, "arm for takeoff")
         await self.ap.takeoff(a.alt)
-        await self.wait_until(lambda t: t.in_air and t.rel_alt >= a.alt - max(0.5, 0.05 * a.alt),
-                              a.alt / 0.5 + 30.0, f"takeoff to {a.alt:g} m")
+        await self.wait_until(
+            lambda t: t.in_air and t.rel_alt >= a.alt - max(0.5, 0.05 * a.alt),
+            a.alt / 0.5 + 30.0,
+            f"takeoff to {a.alt:g} m",
+        )
 
     async def _do_goto(self, a: c.Goto) -> None:
         tel = self._flying("goto")
@@ -153,7 +172,10 @@ class Flight:
         if home is not None and tel.has_position:
             self._on_command(home, None)
             e, n, _ = LocalFrame(home).to_enu(tel.lat, tel.lon, tel.alt)
-            eta += 3.0 * math.hypot(e, n) / max(self.cruise_speed, MIN_SPEED_FOR_ETA) + max(tel.rel_alt, 0) / 0.3
+            eta += (
+                3.0 * math.hypot(e, n) / max(self.cruise_speed, MIN_SPEED_FOR_ETA)
+                + max(tel.rel_alt, 0) / 0.3
+            )
         await self.ap.rtl()
         await self.wait_until(lambda t: not t.in_air, eta, "return to launch")
 
@@ -162,8 +184,12 @@ class Flight:
         c.check_target(a, tel.position, tel.home, self.params)
         items = [MissionItem(w.lat, w.lon, w.alt, w.speed, w.hold_s) for w in a.items]
         await self.ap.upload_mission(items)
-        await self.ap.set_speed(self.cruise_speed)  # legs without a speed of their own fly at the cruise speed
-        self._on_command(GeoPoint(items[0].lat, items[0].lon, tel.home.alt + items[0].rel_alt), None)
+        await self.ap.set_speed(
+            self.cruise_speed
+        )  # legs without a speed of their own fly at the cruise speed
+        self._on_command(
+            GeoPoint(items[0].lat, items[0].lon, tel.home.alt + items[0].rel_alt), None
+        )
         await self.ap.start_mission()
         legs = 0.0
         prev = tel.position
@@ -177,12 +203,16 @@ class Flight:
         def progressed(t: Telemetry) -> bool:
             pr = self.ap.mission_progress()
             if pr.current != last[0] and 0 <= pr.current < len(items):
-                last[0] = pr.current  # seen running: a "finished" left over from an earlier mission no longer counts
+                last[0] = (
+                    pr.current
+                )  # seen running: a "finished" left over from an earlier mission no longer counts
                 w = items[pr.current]
                 self._on_command(GeoPoint(w.lat, w.lon, tel.home.alt + w.rel_alt), w.speed)
             return last[0] >= 0 and pr.finished
 
-        await self.wait_until(progressed, 3.0 * legs / max(self.cruise_speed, MIN_SPEED_FOR_ETA) + 60.0, "mission")
+        await self.wait_until(
+            progressed, 3.0 * legs / max(self.cruise_speed, MIN_SPEED_FOR_ETA) + 60.0, "mission"
+        )
 
     async def _do_set_autopilot_param(self, a: c.SetAutopilotParam) -> None:
         await self.ap.set_param(a.name, a.value)
@@ -211,5 +241,8 @@ class Flight:
             e, n, u = frame.to_enu(t.lat, t.lon, t.alt)
             return math.hypot(e, n) <= r and abs(u) <= r + 0.5
 
-        await self.wait_until(arrived, 2.0 * dist / max(speed, MIN_SPEED_FOR_ETA) + 30.0,
-                              f"{what} to ({target.lat:.6f}, {target.lon:.6f})")
+        await self.wait_until(
+            arrived,
+            2.0 * dist / max(speed, MIN_SPEED_FOR_ETA) + 30.0,
+            f"{what} to ({target.lat:.6f}, {target.lon:.6f})",
+        )

@@ -39,9 +39,22 @@ from mavsdk import Configuration, Mavsdk
 from mavsdk.component_type import ComponentType
 from mavsdk.logging import LogLevel, log_subscribe
 from mavsdk.plugins.action import Action, ActionError, ActionResult
-from mavsdk.plugins.geofence import Circle, FenceType, Geofence, GeofenceData, GeofenceError, Point, Polygon
+from mavsdk.plugins.geofence import (
+    Circle,
+    FenceType,
+    Geofence,
+    GeofenceData,
+    GeofenceError,
+    Point,
+    Polygon,
+)
 from mavsdk.plugins.mavlink_direct import MavlinkDirect
-from mavsdk.plugins.mission import Mission, MissionError, MissionItem as MsdkMissionItem, MissionPlan
+from mavsdk.plugins.mission import (
+    Mission,
+    MissionError,
+    MissionItem as MsdkMissionItem,
+    MissionPlan,
+)
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FixType, FlightMode, LandedState, Telemetry as MsdkTelemetry
 
@@ -62,9 +75,14 @@ T = TypeVar("T")
 _MODE_NAMES = {
     FlightMode.RETURN_TO_LAUNCH: "RTL",
 }
-_DENIED = {ActionResult.COMMAND_DENIED, ActionResult.COMMAND_DENIED_NOT_LANDED,
-           ActionResult.COMMAND_DENIED_LANDED_STATE_UNKNOWN, ActionResult.UNSUPPORTED,
-           ActionResult.PARAMETER_ERROR, ActionResult.INVALID_ARGUMENT}
+_DENIED = {
+    ActionResult.COMMAND_DENIED,
+    ActionResult.COMMAND_DENIED_NOT_LANDED,
+    ActionResult.COMMAND_DENIED_LANDED_STATE_UNKNOWN,
+    ActionResult.UNSUPPORTED,
+    ActionResult.PARAMETER_ERROR,
+    ActionResult.INVALID_ARGUMENT,
+}
 _LOG_HOOKED = False
 
 
@@ -74,8 +92,12 @@ def _route_mavsdk_logs() -> None:
     if _LOG_HOOKED:
         return
     mlog = logging.getLogger("couav.agent.mavsdk")
-    levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.DEBUG,
-              LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR}
+    levels = {
+        LogLevel.DEBUG: logging.DEBUG,
+        LogLevel.INFO: logging.DEBUG,
+        LogLevel.WARN: logging.WARNING,
+        LogLevel.ERROR: logging.ERROR,
+    }
 
     def on_log(level, message, file, line) -> bool:
         mlog.log(levels.get(level, logging.INFO), "%s", message)
@@ -92,7 +114,9 @@ class VehicleClock:
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._ref: tuple[float, float] | None = None  # (vehicle s, monotonic s) at the rate window start
+        self._ref: tuple[float, float] | None = (
+            None  # (vehicle s, monotonic s) at the rate window start
+        )
         self._last: tuple[float, float] | None = None
         self.rate = 1.0  # vehicle seconds per wall second
         self.source = "monotonic"
@@ -127,13 +151,17 @@ class MavsdkAutopilot(Autopilot):
     def __init__(self, url: str, command_threads: int = 3, reopen_after_s: float = 5.0) -> None:
         self.url = url
         self.reopen_after_s = reopen_after_s
-        self.state_timeout_s = 10.0  # connect() waits this long for the first value of each telemetry kind
+        self.state_timeout_s = (
+            10.0  # connect() waits this long for the first value of each telemetry kind
+        )
         self.reopens = 0
         self._conn = None
         self._watchdog: asyncio.Task | None = None
         self._mavsdk: Mavsdk | None = None
         self._system = None
-        self._pool = concurrent.futures.ThreadPoolExecutor(command_threads, thread_name_prefix="mavsdk-cmd")
+        self._pool = concurrent.futures.ThreadPoolExecutor(
+            command_threads, thread_name_prefix="mavsdk-cmd"
+        )
         self._epoch = 0
         self._connected = False
         self._listeners: list[asyncio.Queue[bool]] = []
@@ -152,8 +180,9 @@ class MavsdkAutopilot(Autopilot):
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._mavsdk = Mavsdk(config)
         try:
-            self._conn = await self._loop.run_in_executor(self._pool, self._mavsdk.add_any_connection_with_handle,
-                                                          self.url)
+            self._conn = await self._loop.run_in_executor(
+                self._pool, self._mavsdk.add_any_connection_with_handle, self.url
+            )
         except Exception as e:
             raise AutopilotError(f"cannot open MAVLink connection {self.url!r}: {e}") from None
         fut: asyncio.Future = self._loop.create_future()
@@ -195,9 +224,19 @@ class MavsdkAutopilot(Autopilot):
         landed. Each stream is subscribed to until its first value, then dropped."""
         loop = asyncio.get_running_loop()
         t = self._telemetry
-        streams = {name: (getattr(t, f"subscribe_{name}"), getattr(t, f"unsubscribe_{name}"))
-                   for name in ("position", "home", "in_air", "landed_state", "armed", "flight_mode", "battery",
-                                "gps_info")}
+        streams = {
+            name: (getattr(t, f"subscribe_{name}"), getattr(t, f"unsubscribe_{name}"))
+            for name in (
+                "position",
+                "home",
+                "in_air",
+                "landed_state",
+                "armed",
+                "flight_mode",
+                "battery",
+                "gps_info",
+            )
+        }
         missing = set(streams)
         all_seen = loop.create_future()
         handles: dict[str, object] = {}
@@ -209,12 +248,17 @@ class MavsdkAutopilot(Autopilot):
                     all_seen.set_result(None)
 
         for name, (subscribe, _) in streams.items():
-            handles[name] = subscribe(lambda _data, _ud, name=name: loop.call_soon_threadsafe(seen, name))
+            handles[name] = subscribe(
+                lambda _data, _ud, name=name: loop.call_soon_threadsafe(seen, name)
+            )
         try:
             await asyncio.wait_for(asyncio.shield(all_seen), timeout_s)
         except asyncio.TimeoutError:
-            log.warning("no %s from the autopilot within %.0f s: reported as unknown until they come",
-                        ", ".join(sorted(missing)), timeout_s)
+            log.warning(
+                "no %s from the autopilot within %.0f s: reported as unknown until they come",
+                ", ".join(sorted(missing)),
+                timeout_s,
+            )
         finally:
             for name, handle in handles.items():
                 streams[name][1](handle)
@@ -336,21 +380,31 @@ class MavsdkAutopilot(Autopilot):
         if vt is None:
             vt = time.monotonic() - self._mono_at_connect
         home_pt = None
-        if math.isfinite(home.latitude_deg) and math.isfinite(home.absolute_altitude_m) and \
-                (home.latitude_deg != 0.0 or home.longitude_deg != 0.0):
+        if (
+            math.isfinite(home.latitude_deg)
+            and math.isfinite(home.absolute_altitude_m)
+            and (home.latitude_deg != 0.0 or home.longitude_deg != 0.0)
+        ):
             home_pt = GeoPoint(home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
         has_fix = gps.fix_type >= FixType.FIX_3D
         return Telemetry(
             connected=self._connected,
             vehicle_time_s=vt,
-            lat=pos.latitude_deg, lon=pos.longitude_deg, alt=pos.absolute_altitude_m, rel_alt=pos.relative_altitude_m,
-            vx=vel.east_m_s, vy=vel.north_m_s, vz=-vel.down_m_s,
+            lat=pos.latitude_deg,
+            lon=pos.longitude_deg,
+            alt=pos.absolute_altitude_m,
+            rel_alt=pos.relative_altitude_m,
+            vx=vel.east_m_s,
+            vy=vel.north_m_s,
+            vz=-vel.down_m_s,
             heading=heading,
             armed=bool(t.armed()),
             in_air=bool(t.in_air()),
             landed_state=LandedState(t.landed_state()).name,
             mode=_MODE_NAMES.get(mode, FlightMode(mode).name),
-            battery_v=bat.voltage_v, battery_a=bat.current_battery_a, battery_pct=pct,
+            battery_v=bat.voltage_v,
+            battery_a=bat.current_battery_a,
+            battery_pct=pct,
             gps_ok=bool(has_fix and health.is_global_position_ok),
             gps_sats=int(gps.num_satellites),
             home=home_pt,
@@ -372,8 +426,10 @@ class MavsdkAutopilot(Autopilot):
         except RuntimeError as e:  # pool shut down
             raise LinkLost(f"{what}: the autopilot interface is closed ({e})") from None
         if epoch != self._epoch:
-            raise LinkLost(f"{what}: the autopilot link dropped and came back while it was sent; "
-                           "it is not counted as done")
+            raise LinkLost(
+                f"{what}: the autopilot link dropped and came back while it was sent; "
+                "it is not counted as done"
+            )
         return result
 
     def _action_error(self, what: str, result: ActionResult) -> AutopilotError:
@@ -397,7 +453,9 @@ class MavsdkAutopilot(Autopilot):
     async def goto(self, lat: float, lon: float, alt: float, speed: float | None = None) -> None:
         if speed is not None:
             await self.set_speed(speed)
-        await self._call("goto", self._action.goto_location, float(lat), float(lon), float(alt), float("nan"))
+        await self._call(
+            "goto", self._action.goto_location, float(lat), float(lon), float(alt), float("nan")
+        )
 
     async def set_speed(self, speed: float) -> None:
         await self._call("set speed", self._action.set_current_speed, float(speed))
@@ -409,7 +467,14 @@ class MavsdkAutopilot(Autopilot):
         tel = self.telemetry()
         if tel.in_air and tel.gps_ok and tel.has_position:
             try:
-                await self._call("hold position", self._action.goto_location, tel.lat, tel.lon, tel.alt, float("nan"))
+                await self._call(
+                    "hold position",
+                    self._action.goto_location,
+                    tel.lat,
+                    tel.lon,
+                    tel.alt,
+                    float("nan"),
+                )
             except AutopilotError as e:  # HOLD itself was accepted; the pin is a refinement
                 log.debug("hold position not pinned: %s", e)
 
@@ -420,11 +485,19 @@ class MavsdkAutopilot(Autopilot):
         await self._call("return to launch", self._action.return_to_launch)
 
     async def upload_mission(self, items: Sequence[MissionItem]) -> None:
-        plan = MissionPlan([
-            MsdkMissionItem(latitude_deg=w.lat, longitude_deg=w.lon, relative_altitude_m=w.rel_alt,
-                            speed_m_s=w.speed, is_fly_through=False, loiter_time_s=w.hold_s)
-            for w in items
-        ])
+        plan = MissionPlan(
+            [
+                MsdkMissionItem(
+                    latitude_deg=w.lat,
+                    longitude_deg=w.lon,
+                    relative_altitude_m=w.rel_alt,
+                    speed_m_s=w.speed,
+                    is_fly_through=False,
+                    loiter_time_s=w.hold_s,
+                )
+                for w in items
+            ]
+        )
         await self._call("mission upload", self._mission.upload_mission, plan)
 
     async def start_mission(self) -> None:
@@ -441,9 +514,15 @@ class MavsdkAutopilot(Autopilot):
             await self._call("geofence clear", self._geofence.clear_geofence)
             return True
         if fence.shape == "circle":
-            data = GeofenceData(circles=[Circle(Point(fence.lat, fence.lon), float(fence.radius_m), FenceType.INCLUSION)])
+            data = GeofenceData(
+                circles=[
+                    Circle(Point(fence.lat, fence.lon), float(fence.radius_m), FenceType.INCLUSION)
+                ]
+            )
         else:
-            data = GeofenceData(polygons=[Polygon([Point(la, lo) for la, lo in fence.polygon], FenceType.INCLUSION)])
+            data = GeofenceData(
+                polygons=[Polygon([Point(la, lo) for la, lo in fence.polygon], FenceType.INCLUSION)]
+            )
         await self._call("geofence upload", self._geofence.upload_geofence, data)
         return True
 
@@ -458,14 +537,22 @@ class MavsdkAutopilot(Autopilot):
     async def set_param(self, name: str, value: float | int) -> None:
         """Write as the type ``value`` has; if the autopilot holds the other type, as that one."""
         as_int = isinstance(value, int) and not isinstance(value, bool)
-        first = (self._param.set_param_int, int(value)) if as_int else (self._param.set_param_float, float(value))
+        first = (
+            (self._param.set_param_int, int(value))
+            if as_int
+            else (self._param.set_param_float, float(value))
+        )
         try:
             await self._call(f"set {name}", first[0], name, first[1])
             return
         except AutopilotError as e:
             if not _wrong_type(e) or (not as_int and not float(value).is_integer()):
                 raise
-        second = (self._param.set_param_float, float(value)) if as_int else (self._param.set_param_int, int(value))
+        second = (
+            (self._param.set_param_float, float(value))
+            if as_int
+            else (self._param.set_param_int, int(value))
+        )
         await self._call(f"set {name}", second[0], name, second[1])
 
 

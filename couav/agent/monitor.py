@@ -108,36 +108,80 @@ class ExceptionMonitor:
     def _autopilot_link(self, tel: Telemetry, out: list[Finding]) -> None:
         if not tel.connected and not self._ap_lost:
             self._ap_lost = True
-            out.append(Finding("autopilot_link_lost", "critical",
-                               "the MAVLink link to the autopilot is lost: queued commands dropped, "
-                               "the UAV will be told to hold when the link returns", {}, action="drop", rank=SAFETY))
+            out.append(
+                Finding(
+                    "autopilot_link_lost",
+                    "critical",
+                    "the MAVLink link to the autopilot is lost: queued commands dropped, "
+                    "the UAV will be told to hold when the link returns",
+                    {},
+                    action="drop",
+                    rank=SAFETY,
+                )
+            )
         elif tel.connected and self._ap_lost:
             self._ap_lost = False
-            out.append(Finding("autopilot_link_restored", "warning", "the autopilot link is back: holding",
-                               _pos(tel) if tel.has_position else {},
-                               action="hold" if tel.in_air else None, rank=SAFETY))
+            out.append(
+                Finding(
+                    "autopilot_link_restored",
+                    "warning",
+                    "the autopilot link is back: holding",
+                    _pos(tel) if tel.has_position else {},
+                    action="hold" if tel.in_air else None,
+                    rank=SAFETY,
+                )
+            )
 
     def _battery(self, tel: Telemetry, out: list[Finding]) -> None:
         pct, p = tel.battery_pct, self.params
         if not math.isfinite(pct):
             return
-        data = {"battery_pct": round(pct, 1), "battery_v": round(tel.battery_v, 2) if math.isfinite(tel.battery_v) else None}
+        data = {
+            "battery_pct": round(pct, 1),
+            "battery_v": round(tel.battery_v, 2) if math.isfinite(tel.battery_v) else None,
+        }
         if pct <= p.battery_crit_pct and not self._battery_critical:
             self._battery_critical = self._battery_warned = True
             action = p.battery_crit_action if tel.in_air else None
             verb = {"land": "landing now", "rtl": "returning to launch"}[p.battery_crit_action]
-            msg = (f"battery {pct:.0f}% is at or below the critical {p.battery_crit_pct:g}%: "
-                   + (verb if tel.in_air else "on the ground; take-off refused"))
-            out.append(Finding("battery_critical", "emergency" if tel.in_air else "critical", msg,
-                               {**data, "action": action}, action=action, rank=CRITICAL))
+            msg = f"battery {pct:.0f}% is at or below the critical {p.battery_crit_pct:g}%: " + (
+                verb if tel.in_air else "on the ground; take-off refused"
+            )
+            out.append(
+                Finding(
+                    "battery_critical",
+                    "emergency" if tel.in_air else "critical",
+                    msg,
+                    {**data, "action": action},
+                    action=action,
+                    rank=CRITICAL,
+                )
+            )
         elif pct <= p.battery_warn_pct and not self._battery_warned:
             self._battery_warned = True
-            out.append(Finding("battery_low", "warning",
-                               f"battery {pct:.0f}% is at or below the warning {p.battery_warn_pct:g}%", data))
+            out.append(
+                Finding(
+                    "battery_low",
+                    "warning",
+                    f"battery {pct:.0f}% is at or below the warning {p.battery_warn_pct:g}%",
+                    data,
+                )
+            )
         if self._battery_critical and pct > p.battery_crit_pct + BATTERY_HYSTERESIS_PCT:
             self._battery_critical = False
-            out.append(Finding("battery_ok", "info", f"battery {pct:.0f}% is above the critical threshold again", data))
-        if self._battery_warned and not self._battery_critical and pct > p.battery_warn_pct + BATTERY_HYSTERESIS_PCT:
+            out.append(
+                Finding(
+                    "battery_ok",
+                    "info",
+                    f"battery {pct:.0f}% is above the critical threshold again",
+                    data,
+                )
+            )
+        if (
+            self._battery_warned
+            and not self._battery_critical
+            and pct > p.battery_warn_pct + BATTERY_HYSTERESIS_PCT
+        ):
             self._battery_warned = False
 
     def _gps(self, tel: Telemetry, out: list[Finding]) -> None:
@@ -150,9 +194,16 @@ class ExceptionMonitor:
         if self._gps_seen and not self._gps_lost:
             self._gps_lost = True
             where = _pos(tel) if tel.has_position else {}
-            out.append(Finding("gps_lost", "critical",
-                               "GPS position lost" + (": holding" if tel.in_air else ""), where,
-                               action="hold" if tel.in_air else None, rank=SAFETY))
+            out.append(
+                Finding(
+                    "gps_lost",
+                    "critical",
+                    "GPS position lost" + (": holding" if tel.in_air else ""),
+                    where,
+                    action="hold" if tel.in_air else None,
+                    rank=SAFETY,
+                )
+            )
 
     def _geofence(self, tel: Telemetry, target: GeoPoint | None, out: list[Finding]) -> None:
         fence = self.params.geofence
@@ -172,32 +223,51 @@ class ExceptionMonitor:
             lat, lon = fence.nearest_inside(tel.lat, tel.lon, m)
             top = max(fence.ceiling_m - m, 0.5 * fence.ceiling_m)
             alt = min(max(tel.rel_alt, 2.0), top) if math.isfinite(tel.rel_alt) else top
-            why = (f"{-margin:.1f} m outside the edge" if margin < 0 else "") + \
-                  (" and " if margin < 0 and above > 0 else "") + \
-                  (f"{above:.1f} m above the ceiling {fence.ceiling_m:g} m" if above > 0 else "")
-            out.append(Finding("geofence_breach", "critical",
-                               f"left the geofence at ({tel.lat:.6f}, {tel.lon:.6f}, {tel.rel_alt:.1f} m): {why}; "
-                               f"holding, then returning to ({lat:.6f}, {lon:.6f}, {alt:.1f} m)",
-                               {**where, "return_to": {"lat": lat, "lon": lon, "rel_alt": alt}},
-                               action="return_inside", rank=SAFETY, target=(lat, lon, alt)))
+            why = (
+                (f"{-margin:.1f} m outside the edge" if margin < 0 else "")
+                + (" and " if margin < 0 and above > 0 else "")
+                + (f"{above:.1f} m above the ceiling {fence.ceiling_m:g} m" if above > 0 else "")
+            )
+            out.append(
+                Finding(
+                    "geofence_breach",
+                    "critical",
+                    f"left the geofence at ({tel.lat:.6f}, {tel.lon:.6f}, {tel.rel_alt:.1f} m): {why}; "
+                    f"holding, then returning to ({lat:.6f}, {lon:.6f}, {alt:.1f} m)",
+                    {**where, "return_to": {"lat": lat, "lon": lon, "rel_alt": alt}},
+                    action="return_inside",
+                    rank=SAFETY,
+                    target=(lat, lon, alt),
+                )
+            )
             return
         if not outside and self._outside and margin >= 0.5 * self.params.fence_margin_m:
             self._outside = False
             out.append(Finding("geofence_inside", "info", "back inside the geofence", where))
         heading_out = ahead_margin < 0 or ahead_above > 0
-        if heading_out and target is not None and fence.contains(target.lat, target.lon, target.alt - (tel.alt - tel.rel_alt)):
+        if (
+            heading_out
+            and target is not None
+            and fence.contains(target.lat, target.lon, target.alt - (tel.alt - tel.rel_alt))
+        ):
             # flying to a target inside the fence and about to stop there: not leaving
             e, n, u = LocalFrame(tel.position).to_enu(target.lat, target.lon, target.alt)
             to_go = math.sqrt(e * e + n * n + u * u)
-            speed = math.sqrt(tel.vx ** 2 + tel.vy ** 2 + tel.vz ** 2)
+            speed = math.sqrt(tel.vx**2 + tel.vy**2 + tel.vz**2)
             heading_out = to_go > speed * la + self.params.acceptance_radius_m
         if heading_out and not outside and not self._predicted and not self._outside:
             self._predicted = True
-            out.append(Finding("geofence_predicted", "warning",
-                               f"heading out of the geofence within {la:.1f} s at "
-                               f"{math.hypot(tel.vx, tel.vy):.1f} m/s from ({tel.lat:.6f}, {tel.lon:.6f}): holding",
-                               {**where, "velocity": [round(tel.vx, 2), round(tel.vy, 2), round(tel.vz, 2)]},
-                               action="hold", rank=SAFETY))
+            out.append(
+                Finding(
+                    "geofence_predicted",
+                    "warning",
+                    f"heading out of the geofence within {la:.1f} s at "
+                    f"{math.hypot(tel.vx, tel.vy):.1f} m/s from ({tel.lat:.6f}, {tel.lon:.6f}): holding",
+                    {**where, "velocity": [round(tel.vx, 2), round(tel.vy, 2), round(tel.vz, 2)]},
+                    action="hold",
+                    rank=SAFETY,
+                )
+            )
         elif not heading_out and self._predicted:
             self._predicted = False
 
@@ -207,18 +277,42 @@ class ExceptionMonitor:
         if age <= p.link_loss_timeout_s:
             if self._link_held or self._link_rtl:
                 self._link_held = self._link_rtl = False
-                out.append(Finding("link_restored", "info", "the ground station (or a peer) is heard again", {}))
+                out.append(
+                    Finding(
+                        "link_restored", "info", "the ground station (or a peer) is heard again", {}
+                    )
+                )
             return
         if not tel.in_air:
             return
-        data = {"silent_s": round(age, 1), "timeout_s": p.link_loss_timeout_s, **(_pos(tel) if tel.has_position else {})}
+        data = {
+            "silent_s": round(age, 1),
+            "timeout_s": p.link_loss_timeout_s,
+            **(_pos(tel) if tel.has_position else {}),
+        }
         if not self._link_held:
             self._link_held = True
-            out.append(Finding("link_lost", "warning",
-                               f"no ground-station heartbeat and no peer for {age:.1f} s "
-                               f"(timeout {p.link_loss_timeout_s:g} s): holding; return to launch in "
-                               f"{p.link_loss_rtl_s:g} s unless the link returns", data, action="hold", rank=OPERATOR))
+            out.append(
+                Finding(
+                    "link_lost",
+                    "warning",
+                    f"no ground-station heartbeat and no peer for {age:.1f} s "
+                    f"(timeout {p.link_loss_timeout_s:g} s): holding; return to launch in "
+                    f"{p.link_loss_rtl_s:g} s unless the link returns",
+                    data,
+                    action="hold",
+                    rank=OPERATOR,
+                )
+            )
         elif not self._link_rtl and age > p.link_loss_timeout_s + p.link_loss_rtl_s:
             self._link_rtl = True
-            out.append(Finding("link_lost_rtl", "critical",
-                               f"still no link after {age:.1f} s: returning to launch", data, action="rtl", rank=OPERATOR))
+            out.append(
+                Finding(
+                    "link_lost_rtl",
+                    "critical",
+                    f"still no link after {age:.1f} s: returning to launch",
+                    data,
+                    action="rtl",
+                    rank=OPERATOR,
+                )
+            )

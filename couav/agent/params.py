@@ -21,8 +21,17 @@ from couav.agent.fence import Fence
 from couav.errors import Problem, ValidationError
 from couav.transport.messages import ParamSet
 
-SETTABLE = ("geofence", "comm_range_m", "battery_warn_pct", "battery_crit_pct", "battery_crit_action",
-            "default_speed", "link_loss_timeout_s", "link_loss_rtl_s", "status_rate_hz")
+SETTABLE = (
+    "geofence",
+    "comm_range_m",
+    "battery_warn_pct",
+    "battery_crit_pct",
+    "battery_crit_action",
+    "default_speed",
+    "link_loss_timeout_s",
+    "link_loss_rtl_s",
+    "status_rate_hz",
+)
 
 
 @dataclass(frozen=True)
@@ -40,21 +49,38 @@ class AgentParams:
     status_rate_hz: float = 10.0
     # not settable over the bus (agent configuration):
     max_speed: float = 20.0
-    acceptance_radius_m: float = 1.0  # a go-to is done within this distance (horizontal and vertical)
+    acceptance_radius_m: float = (
+        1.0  # a go-to is done within this distance (horizontal and vertical)
+    )
     fence_margin_m: float = 3.0  # how far inside the fence a breach is brought back
     takeoff_alt_m: float = 10.0  # when a takeoff command gives none
 
     def check(self) -> list[Problem]:
         problems = []
         if not self.battery_crit_pct < self.battery_warn_pct:
-            problems.append(Problem("battery_crit_pct", f"{self.battery_crit_pct:g} must be below "
-                                    f"battery_warn_pct {self.battery_warn_pct:g}"))
+            problems.append(
+                Problem(
+                    "battery_crit_pct",
+                    f"{self.battery_crit_pct:g} must be below "
+                    f"battery_warn_pct {self.battery_warn_pct:g}",
+                )
+            )
         if self.default_speed > self.max_speed:
-            problems.append(Problem("default_speed", f"{self.default_speed:g} m/s is above the agent's "
-                                    f"maximum {self.max_speed:g} m/s"))
+            problems.append(
+                Problem(
+                    "default_speed",
+                    f"{self.default_speed:g} m/s is above the agent's "
+                    f"maximum {self.max_speed:g} m/s",
+                )
+            )
         if self.geofence is not None and self.takeoff_alt_m > self.geofence.ceiling_m:
-            problems.append(Problem("geofence.ceiling_m", f"{self.geofence.ceiling_m:g} m is below the "
-                                    f"default takeoff altitude {self.takeoff_alt_m:g} m"))
+            problems.append(
+                Problem(
+                    "geofence.ceiling_m",
+                    f"{self.geofence.ceiling_m:g} m is below the "
+                    f"default takeoff altitude {self.takeoff_alt_m:g} m",
+                )
+            )
         return problems
 
     def describe(self) -> dict:
@@ -94,8 +120,12 @@ def param_set_from_mapping(data: Mapping, where: str = "") -> ParamSet:
         raise ValidationError(f"{where}parameters must be a mapping of name: value")
     unknown = [k for k in data if k not in SETTABLE]
     if unknown:
-        raise ValidationError([Problem(str(k), f"{where}unknown parameter (known: {', '.join(SETTABLE)})")
-                               for k in unknown])
+        raise ValidationError(
+            [
+                Problem(str(k), f"{where}unknown parameter (known: {', '.join(SETTABLE)})")
+                for k in unknown
+            ]
+        )
     return ParamSet(**dict(data))
 
 
@@ -109,8 +139,12 @@ def load_params_file(path: str | Path, base: AgentParams | None = None) -> Agent
     try:
         data = json.loads(text) if p.suffix == ".json" else yaml.safe_load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as e:
-        raise ValidationError(f"{p} is not valid {'JSON' if p.suffix == '.json' else 'YAML'}: {e}") from None
+        raise ValidationError(
+            f"{p} is not valid {'JSON' if p.suffix == '.json' else 'YAML'}: {e}"
+        ) from None
     try:
         return apply_param_set(base or AgentParams(), param_set_from_mapping(data or {}))
     except ValidationError as e:
-        raise ValidationError([Problem(pr.path, f"{p}: {pr.message}") for pr in e.problems]) from None
+        raise ValidationError(
+            [Problem(pr.path, f"{p}: {pr.message}") for pr in e.problems]
+        ) from None

@@ -41,7 +41,9 @@ class Job:
     kind: str
     run: Callable[[], Awaitable[None]]
     rank: int = NORMAL
-    target: Any = None  # where the job leaves the UAV (GeoPoint), for checking what is queued after it
+    target: Any = (
+        None  # where the job leaves the UAV (GeoPoint), for checking what is queued after it
+    )
     epoch: int | None = None  # autopilot link epoch when accepted
     data: Any = None
     cancel_reason: str | None = field(default=None, repr=False)
@@ -77,7 +79,9 @@ class CommandQueue:
 
     def planned_end(self) -> Any:
         """The target of the last job that has one (where the UAV will be when the queue is flown)."""
-        for job in reversed([self.current, *self._pending] if self.current else list(self._pending)):
+        for job in reversed(
+            [self.current, *self._pending] if self.current else list(self._pending)
+        ):
             if job is not None and job.target is not None:
                 return job.target
         return None
@@ -92,8 +96,10 @@ class CommandQueue:
         else:
             cur = self.current
             if cur is not None and cur.rank > job.rank:
-                raise QueueRefused(f"{cur.label} is in progress and outranks {job.kind}: "
-                                   f"{cur.data if isinstance(cur.data, str) else 'emergency'}")
+                raise QueueRefused(
+                    f"{cur.label} is in progress and outranks {job.kind}: "
+                    f"{cur.data if isinstance(cur.data, str) else 'emergency'}"
+                )
             reason = f"pre-empted by {job.label}"
             self._drop_pending(reason)
             self._pending.appendleft(job)
@@ -140,7 +146,9 @@ class CommandQueue:
             elif task.exception() is not None:
                 exc = task.exception()
                 reason = str(exc) or type(exc).__name__
-                if not isinstance(exc, CouavError):  # an expected failure is a CouavError; anything else is a bug
+                if not isinstance(
+                    exc, CouavError
+                ):  # an expected failure is a CouavError; anything else is a bug
                     log.error("job %s crashed", job.label, exc_info=exc)
                 self._report(job, "failed", reason)
             else:

@@ -27,13 +27,37 @@ from couav.agent.autopilot import Telemetry
 from couav.geo import GeoPoint, LocalFrame
 from couav.records import Commanded, RecordMeta, RecordWriter
 
-COLUMNS = ("t", "x", "y", "z", "lat", "lon", "alt", "vx", "vy", "vz", "voltage", "current", "mode", "armed",
-           "tx", "ty", "tz", "cmd_speed")
+COLUMNS = (
+    "t",
+    "x",
+    "y",
+    "z",
+    "lat",
+    "lon",
+    "alt",
+    "vx",
+    "vy",
+    "vz",
+    "voltage",
+    "current",
+    "mode",
+    "armed",
+    "tx",
+    "ty",
+    "tz",
+    "cmd_speed",
+)
 
 
 class FlightRecorder:
-    def __init__(self, directory: str | os.PathLike, uav_id: str, source: str = "field",
-                 time_source: str = "autopilot", flush_s: float = 0.5) -> None:
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        uav_id: str,
+        source: str = "field",
+        time_source: str = "autopilot",
+        flush_s: float = 0.5,
+    ) -> None:
         self.dir = Path(directory)
         self.uav_id = uav_id
         self.source = source
@@ -49,7 +73,9 @@ class FlightRecorder:
         self._pending_target: GeoPoint | None = None
         stamp = f"{uav_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
         self.name, n = stamp, 1
-        while (self.dir / f"{self.name}.csv").exists() or (self.dir / f"{self.name}.events.jsonl").exists():
+        while (self.dir / f"{self.name}.csv").exists() or (
+            self.dir / f"{self.name}.events.jsonl"
+        ).exists():
             n += 1  # an agent restarted within the same second: never overwrite a record
             self.name = f"{stamp}-{n}"
 
@@ -59,9 +85,13 @@ class FlightRecorder:
 
     def _start(self, home: GeoPoint) -> None:
         self.frame = LocalFrame(home)
-        self.meta = RecordMeta(uav_id=self.uav_id, source=self.source, origin=home.as_dict(),
-                               commanded=Commanded(speed_mps=self._speed, waypoints=[]),
-                               notes=f"recorded by couav agent; t is the vehicle clock ({self.time_source})")
+        self.meta = RecordMeta(
+            uav_id=self.uav_id,
+            source=self.source,
+            origin=home.as_dict(),
+            commanded=Commanded(speed_mps=self._speed, waypoints=[]),
+            notes=f"recorded by couav agent; t is the vehicle clock ({self.time_source})",
+        )
         self.writer = RecordWriter(self.path, COLUMNS, self.meta, flush_s=self.flush_s)
         self._events = open(self.dir / f"{self.name}.events.jsonl", "a", encoding="utf-8")
 
@@ -99,16 +129,34 @@ class FlightRecorder:
             return
         if self._t0 is None:
             self._t0 = tel.vehicle_time_s
-            self.meta.extra["vehicle_time_t0_s"] = self._t0  # t = 0 on the autopilot's clock (Status.vt)
+            self.meta.extra["vehicle_time_t0_s"] = (
+                self._t0
+            )  # t = 0 on the autopilot's clock (Status.vt)
             self.writer.update_meta(self.meta)
         e, n, u = self.frame.to_enu(tel.lat, tel.lon, tel.alt)
         tx, ty, tz = self._target if self._target is not None else (None, None, None)
-        self.writer.write_row({
-            "t": tel.vehicle_time_s - self._t0, "x": float(e), "y": float(n), "z": float(u),
-            "lat": tel.lat, "lon": tel.lon, "alt": tel.alt, "vx": tel.vx, "vy": tel.vy, "vz": tel.vz,
-            "voltage": _or_none(tel.battery_v), "current": _or_none(tel.battery_a), "mode": tel.mode,
-            "armed": tel.armed, "tx": tx, "ty": ty, "tz": tz, "cmd_speed": self._speed,
-        })
+        self.writer.write_row(
+            {
+                "t": tel.vehicle_time_s - self._t0,
+                "x": float(e),
+                "y": float(n),
+                "z": float(u),
+                "lat": tel.lat,
+                "lon": tel.lon,
+                "alt": tel.alt,
+                "vx": tel.vx,
+                "vy": tel.vy,
+                "vz": tel.vz,
+                "voltage": _or_none(tel.battery_v),
+                "current": _or_none(tel.battery_a),
+                "mode": tel.mode,
+                "armed": tel.armed,
+                "tx": tx,
+                "ty": ty,
+                "tz": tz,
+                "cmd_speed": self._speed,
+            }
+        )
 
     def event(self, record: dict[str, Any]) -> None:
         if self._events is None:

@@ -80,7 +80,9 @@ class Release:
     released_at: float  # time.monotonic() of the release
     members: tuple[str, ...]  # the members the barrier waited for
     lost: tuple[str, ...] = ()  # members dropped (policy continue) so far
-    known_at: float | None = None  # time.monotonic() the last arrival was counted (on Zenoh's thread)
+    known_at: float | None = (
+        None  # time.monotonic() the last arrival was counted (on Zenoh's thread)
+    )
 
     @property
     def waited_s(self) -> float:
@@ -123,7 +125,10 @@ class StepBarrier:
         self.uav_id = keys.validate_uav_id(uav_id)
         self.members = tuple(keys.validate_uav_id(m) for m in members)
         if self.uav_id not in self.members:
-            raise ValidationError(f"{uav_id!r} is not a member of task {task_id} ({', '.join(self.members)})", "members")
+            raise ValidationError(
+                f"{uav_id!r} is not a member of task {task_id} ({', '.join(self.members)})",
+                "members",
+            )
         if policy not in ("abort", "continue"):
             raise ValidationError(f"must be abort or continue, got {policy!r}", "policy")
         self.policy: Policy = policy
@@ -161,7 +166,9 @@ class StepBarrier:
         self._loop = asyncio.get_running_loop()
         self._aborted = asyncio.Event()
         self._started_at = time.monotonic()
-        self._handles.append(self.bus.subscribe(keys.sync_task(self.task_id), SyncArrival, self._on_arrival))
+        self._handles.append(
+            self.bus.subscribe(keys.sync_task(self.task_id), SyncArrival, self._on_arrival)
+        )
         self._handles.append(self.bus.watch_liveliness(keys.all_alive(), self._on_liveliness))
         # A member whose agent lives on but whose run of this task ended (an action failed, an
         # operator's hold pre-empted it) will never arrive either: its agent's event says so.
@@ -170,8 +177,11 @@ class StepBarrier:
                 self._handles.append(self.bus.subscribe(keys.event(m), Event, self._on_event))
         # One queryable for all our arrivals of this task, declared up front: a declaration at
         # arrival time would travel to every peer on the critical path of the release.
-        self._handles.append(self.bus.queryable(keys.sync_member(self.task_id, self.uav_id), SyncArrival,
-                                                self._answer))
+        self._handles.append(
+            self.bus.queryable(
+                keys.sync_member(self.task_id, self.uav_id), SyncArrival, self._answer
+            )
+        )
         self._grace = self._loop.call_later(self.join_grace_s, self._grace_over)
         return self
 
@@ -219,7 +229,9 @@ class StepBarrier:
         if m.incarnation is None:
             m.incarnation = msg.incarnation
         elif msg.incarnation != m.incarnation:
-            self._lose(msg.id, f"{msg.id} restarted (new incarnation): its earlier run of the task is gone")
+            self._lose(
+                msg.id, f"{msg.id} restarted (new incarnation): its earlier run of the task is gone"
+            )
             return
         if self.steps is not None and msg.step >= self.steps:
             m.finished = True
@@ -249,13 +261,19 @@ class StepBarrier:
             if alive:
                 m.seen_alive = True
             elif not m.finished:
-                self._lose(uav, f"{uav} died (its liveliness token went away) during step {self._step_of(uav)}")
+                self._lose(
+                    uav,
+                    f"{uav} died (its liveliness token went away) during step {self._step_of(uav)}",
+                )
 
     def _grace_over(self) -> None:
         with self._lock:
             for uav, m in self._m.items():
                 if not m.seen_alive and m.lost is None and not m.finished:
-                    self._lose(uav, f"{uav} never came alive within {self.join_grace_s:g} s of the task's start")
+                    self._lose(
+                        uav,
+                        f"{uav} never came alive within {self.join_grace_s:g} s of the task's start",
+                    )
 
     def _step_of(self, uav: str) -> int:
         """The step a member is in: one past the last barrier it is known to have passed."""
@@ -305,7 +323,13 @@ class StepBarrier:
     # ---- queries: catch up on arrivals that were published before we listened -----------------
 
     def _arrival(self, step: int) -> SyncArrival:
-        return SyncArrival(task_id=self.task_id, step=step, id=self.uav_id, t=time.time(), incarnation=self.incarnation)
+        return SyncArrival(
+            task_id=self.task_id,
+            step=step,
+            id=self.uav_id,
+            t=time.time(),
+            incarnation=self.incarnation,
+        )
 
     def _answer(self, key: str, request: SyncArrival) -> SyncArrival | None:
         """A peer at ``request.step`` asks who has arrived there: count it, and answer if we have."""
@@ -316,8 +340,12 @@ class StepBarrier:
 
     async def _catch_up(self, step: int) -> None:
         try:
-            replies = await self.bus.query(keys.sync_step(self.task_id, step), self._arrival(step), SyncArrival,
-                                           timeout=max(self.resync_s, 0.2))
+            replies = await self.bus.query(
+                keys.sync_step(self.task_id, step),
+                self._arrival(step),
+                SyncArrival,
+                timeout=max(self.resync_s, 0.2),
+            )
         except CouavError as e:
             log.debug("catch-up query failed: %s", e)
             return
@@ -334,8 +362,11 @@ class StepBarrier:
         return tuple(m for m in self.members if self._m[m].lost is None)
 
     def missing(self, step: int) -> tuple[str, ...]:
-        return tuple(m for m in self.required()
-                     if m != self.uav_id and step not in self._m[m].arrived and not self._m[m].finished)
+        return tuple(
+            m
+            for m in self.required()
+            if m != self.uav_id and step not in self._m[m].arrived and not self._m[m].finished
+        )
 
     async def aborted(self) -> StepAborted:
         """Wait until the task is aborted (a runner races this against the action it flies)."""
@@ -360,7 +391,9 @@ class StepBarrier:
         if loop is None:
             raise CouavError("StepBarrier.start() was not called")
         if step != self.current:
-            raise ValidationError(f"arrived at step {step} but this agent is in step {self.current}", "step")
+            raise ValidationError(
+                f"arrived at step {step} but this agent is in step {self.current}", "step"
+            )
         self.check()
         arrived_at = time.monotonic()
         with self._lock:
@@ -383,13 +416,22 @@ class StepBarrier:
                     self.current = step + 1
                     self._waiting = None
                     now = time.monotonic()
-                    release = Release(step, arrived_at, now, self.required(), tuple(self.lost), self._known_at or now)
+                    release = Release(
+                        step,
+                        arrived_at,
+                        now,
+                        self.required(),
+                        tuple(self.lost),
+                        self._known_at or now,
+                    )
             if done:
                 self._report_lost()
                 return release
             now = time.monotonic()
             if deadline is not None and now >= deadline:
-                raise CouavTimeout(f"task {self.task_id} step {step}: still waiting for {', '.join(self.missing(step))} after {timeout:g} s")
+                raise CouavTimeout(
+                    f"task {self.task_id} step {step}: still waiting for {', '.join(self.missing(step))} after {timeout:g} s"
+                )
             if now >= next_query:
                 next_query = now + self.resync_s
                 asyncio.ensure_future(self._catch_up(step))
@@ -403,9 +445,17 @@ class StepBarrier:
     def finish(self) -> None:
         """Announce that this agent completed its whole task (its later exit is not a death)."""
         final = self.steps if self.steps is not None else self.current
-        self.bus.put(keys.sync(self.task_id, final, self.uav_id), self._arrival(final), express=True)
+        self.bus.put(
+            keys.sync(self.task_id, final, self.uav_id), self._arrival(final), express=True
+        )
 
     def status(self) -> dict[str, object]:
         """Who has arrived where, for logs and events."""
-        return {u: {"arrived": sorted(m.arrived), "alive": m.alive, "lost": m.lost.reason if m.lost else None}
-                for u, m in self._m.items()}
+        return {
+            u: {
+                "arrived": sorted(m.arrived),
+                "alive": m.alive,
+                "lost": m.lost.reason if m.lost else None,
+            }
+            for u, m in self._m.items()
+        }

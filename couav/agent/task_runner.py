@@ -52,7 +52,9 @@ log = logging.getLogger(__name__)
 class TaskRunner:
     """One task on one agent (constructed per assignment by the agent)."""
 
-    def __init__(self, autopilot: "Autopilot", bus: "Bus", ctx: "AgentContext", *, join_grace_s: float = 10.0) -> None:
+    def __init__(
+        self, autopilot: "Autopilot", bus: "Bus", ctx: "AgentContext", *, join_grace_s: float = 10.0
+    ) -> None:
         self.autopilot = autopilot
         self.bus = bus
         self.ctx = ctx
@@ -96,7 +98,9 @@ class TaskRunner:
             self._suspended = action
             action.cancel()
             await asyncio.gather(action, return_exceptions=True)
-        self.ctx.emit_event("task_paused", "info", f"task {self.task_id} paused by {by}", task=self.task_id, by=by)
+        self.ctx.emit_event(
+            "task_paused", "info", f"task {self.task_id} paused by {by}", task=self.task_id, by=by
+        )
         hold = asyncio.ensure_future(self.ctx.perform(c.Hold()))
         self._pause_hold = hold
         await asyncio.shield(hold)
@@ -116,7 +120,9 @@ class TaskRunner:
             vt = self._vt()
             self._paused_vt += max((vt - self._paused_vt0) if vt is not None else 0.0, 0.0)
             self._paused_vt0 = None
-        self.ctx.emit_event("task_resumed", "info", f"task {self.task_id} resumed by {by}", task=self.task_id, by=by)
+        self.ctx.emit_event(
+            "task_resumed", "info", f"task {self.task_id} resumed by {by}", task=self.task_id, by=by
+        )
         self._running.set()
         return True
 
@@ -124,7 +130,11 @@ class TaskRunner:
         """What to issue on resume for ``action`` interrupted by a pause: the same target, what was left."""
         if isinstance(action, c.Goby) and target is not None:
             home = self.ctx.home
-            return c.Goto(target.lat, target.lon, target.alt - home.alt, action.speed) if home is not None else action
+            return (
+                c.Goto(target.lat, target.lon, target.alt - home.alt, action.speed)
+                if home is not None
+                else action
+            )
         if isinstance(action, c.Hold) and action.hold_s and hold_vt0 is not None:
             now = self._paused_vt0 if self._paused_vt0 is not None else self._vt()
             done = now - hold_vt0 if now is not None else 0.0
@@ -179,27 +189,61 @@ class TaskRunner:
         if kind in ("goto", "land") and a.north is not None and a.east is not None:
             home = ctx.home
             if home is None:
-                raise CouavError(f"actions[{index}]: a north/east target needs the home position, not known yet")
+                raise CouavError(
+                    f"actions[{index}]: a north/east target needs the home position, not known yet"
+                )
             lat, lon, _ = LocalFrame(home).to_geodetic(a.east, a.north, 0.0)
-            a = TaskAction(kind=kind, step=a.step, sync=a.sync, alt=a.alt, lat=float(lat), lon=float(lon),
-                           speed=a.speed, hold_s=a.hold_s, time_limit_s=a.time_limit_s)
+            a = TaskAction(
+                kind=kind,
+                step=a.step,
+                sync=a.sync,
+                alt=a.alt,
+                lat=float(lat),
+                lon=float(lon),
+                speed=a.speed,
+                hold_s=a.hold_s,
+                time_limit_s=a.time_limit_s,
+            )
         if kind == "land" and a.lat is not None and a.lon is not None:
-            out.append(ctx.action_from_task(TaskAction(kind="goto", step=a.step, sync=False, lat=a.lat, lon=a.lon,
-                                                       speed=a.speed), index))
-            out.append(ctx.action_from_task(TaskAction(kind="land", step=a.step, sync=False), index))
+            out.append(
+                ctx.action_from_task(
+                    TaskAction(
+                        kind="goto", step=a.step, sync=False, lat=a.lat, lon=a.lon, speed=a.speed
+                    ),
+                    index,
+                )
+            )
+            out.append(
+                ctx.action_from_task(TaskAction(kind="land", step=a.step, sync=False), index)
+            )
             return out
         if kind == "rtl" and a.speed is not None:
-            out.append(ctx.action_from_task(TaskAction(kind="set_speed", step=a.step, sync=False, speed=a.speed), index))
+            out.append(
+                ctx.action_from_task(
+                    TaskAction(kind="set_speed", step=a.step, sync=False, speed=a.speed), index
+                )
+            )
             a = TaskAction(kind="rtl", step=a.step, sync=a.sync)
         hold_after = a.hold_s if kind in ("takeoff", "goto", "goby") else None
-        main = TaskAction(kind=kind, step=a.step, sync=a.sync, alt=a.alt if kind in ("takeoff", "goto") else None,
-                          lat=a.lat, lon=a.lon, north=a.north if kind == "goby" else None,
-                          east=a.east if kind == "goby" else None,
-                          speed=a.speed if kind in ("goto", "goby") else None,
-                          hold_s=a.hold_s if kind == "hold" else None)
+        main = TaskAction(
+            kind=kind,
+            step=a.step,
+            sync=a.sync,
+            alt=a.alt if kind in ("takeoff", "goto") else None,
+            lat=a.lat,
+            lon=a.lon,
+            north=a.north if kind == "goby" else None,
+            east=a.east if kind == "goby" else None,
+            speed=a.speed if kind in ("goto", "goby") else None,
+            hold_s=a.hold_s if kind == "hold" else None,
+        )
         out.append(ctx.action_from_task(main, index))
         if hold_after:
-            out.append(ctx.action_from_task(TaskAction(kind="hold", step=a.step, sync=False, hold_s=hold_after), index))
+            out.append(
+                ctx.action_from_task(
+                    TaskAction(kind="hold", step=a.step, sync=False, hold_s=hold_after), index
+                )
+            )
         return out
 
     async def _timed(self, coro, limit_s: float | None, what: str) -> None:
@@ -214,10 +258,14 @@ class TaskRunner:
             while not task.done():
                 await asyncio.wait({task}, timeout=0.05)
                 vt = self.ctx.telemetry().vehicle_time_s
-                active = vt - t0 - (self.paused_vt() - p0) if t0 is not None and vt is not None else 0.0
+                active = (
+                    vt - t0 - (self.paused_vt() - p0) if t0 is not None and vt is not None else 0.0
+                )
                 if active > limit_s and not task.done():
                     task.cancel()
-                    raise CouavTimeout(f"{what} took longer than its time limit {limit_s:g} s (vehicle time)")
+                    raise CouavTimeout(
+                        f"{what} took longer than its time limit {limit_s:g} s (vehicle time)"
+                    )
             task.result()
         finally:
             if not task.done():
@@ -228,7 +276,9 @@ class TaskRunner:
         assert self.barrier is not None
         actions = self._expand(a, index)
 
-        work = asyncio.ensure_future(self._timed(self._fly(actions), a.time_limit_s, f"actions[{index}] ({a.kind})"))
+        work = asyncio.ensure_future(
+            self._timed(self._fly(actions), a.time_limit_s, f"actions[{index}] ({a.kind})")
+        )
         aborted = asyncio.ensure_future(self.barrier.aborted())
         try:
             await asyncio.wait({work, aborted}, return_when=asyncio.FIRST_COMPLETED)
@@ -247,7 +297,9 @@ class TaskRunner:
         if not tel.in_air:
             return
         try:
-            await self.ctx.perform(self.ctx.action_from_task(TaskAction(kind="hold", step=0, sync=False), index))
+            await self.ctx.perform(
+                self.ctx.action_from_task(TaskAction(kind="hold", step=0, sync=False), index)
+            )
         except CouavError as e:  # the abort's reason matters more; say the hold failed too
             log.error("hold after abort failed: %s", e)
 
@@ -255,16 +307,31 @@ class TaskRunner:
 
     def _on_lost(self, lost: MemberLost) -> None:
         assert self.barrier is not None
-        self.ctx.emit_event("member_lost", "warning", lost.reason, task=self.barrier.task_id, uav=lost.uav_id,
-                            step=lost.step, policy=self.barrier.policy)
+        self.ctx.emit_event(
+            "member_lost",
+            "warning",
+            lost.reason,
+            task=self.barrier.task_id,
+            uav=lost.uav_id,
+            step=lost.step,
+            policy=self.barrier.policy,
+        )
 
     async def run(self, assignment: TaskAssignment) -> None:
         ctx = self.ctx
         self.task_id = assignment.task_id
         steps = sum(1 for a in assignment.actions if a.sync)
-        self.barrier = StepBarrier(self.bus, assignment.task_id, ctx.uav_id, assignment.members,
-                                   incarnation=ctx.incarnation, policy=assignment.policy, steps=steps,
-                                   join_grace_s=self.join_grace_s, on_member_lost=self._on_lost)
+        self.barrier = StepBarrier(
+            self.bus,
+            assignment.task_id,
+            ctx.uav_id,
+            assignment.members,
+            incarnation=ctx.incarnation,
+            policy=assignment.policy,
+            steps=steps,
+            join_grace_s=self.join_grace_s,
+            on_member_lost=self._on_lost,
+        )
         k = 0
         index = 0
         async with self.barrier as barrier:
@@ -274,15 +341,34 @@ class TaskRunner:
                     barrier.check()
                     await self._perform(a, index)
                     if a.sync:
-                        ctx.emit_event("step_arrived", "info", f"finished step {k}, waiting for the others",
-                                       task=assignment.task_id, step=k)
+                        ctx.emit_event(
+                            "step_arrived",
+                            "info",
+                            f"finished step {k}, waiting for the others",
+                            task=assignment.task_id,
+                            step=k,
+                        )
                         release = await barrier.arrive_and_wait(k)
-                        ctx.emit_event("step_released", "info", f"step {k} released", task=assignment.task_id,
-                                       step=k, waited_s=round(release.waited_s, 3), lost=list(release.lost))
+                        ctx.emit_event(
+                            "step_released",
+                            "info",
+                            f"step {k} released",
+                            task=assignment.task_id,
+                            step=k,
+                            waited_s=round(release.waited_s, 3),
+                            lost=list(release.lost),
+                        )
                         k += 1
                 barrier.finish()
             except StepAborted as e:
-                ctx.emit_event("task_aborted", "warning", str(e), task=assignment.task_id, step=k, reason=e.reason)
+                ctx.emit_event(
+                    "task_aborted",
+                    "warning",
+                    str(e),
+                    task=assignment.task_id,
+                    step=k,
+                    reason=e.reason,
+                )
                 await self._hold_after_abort(index)
                 raise
             finally:

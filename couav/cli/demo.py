@@ -8,27 +8,60 @@ from pathlib import Path
 from couav.geo import GeoPoint
 
 
-FLAGS = {name: f"--{name}" for name in ("uavs", "points", "area", "speed", "speedup")} | {"comm_range": "--range"}
+FLAGS = {name: f"--{name}" for name in ("uavs", "points", "area", "speed", "speedup")} | {
+    "comm_range": "--range"
+}
 """The demo options' fields by the flags that set them (errors name the flag: couav.cli.main)."""
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="plan, fly and watch an emergency search in the simulator",
-                       description="Starts the simulator, one agent per UAV and the monitor; plans a search over "
-                                   "random targets, checks the energy, flies it with step synchronisation and "
-                                   "writes a report. Prints one JSON object as its last line.")
+    p = sub.add_parser(
+        "demo",
+        help="plan, fly and watch an emergency search in the simulator",
+        description="Starts the simulator, one agent per UAV and the monitor; plans a search over "
+        "random targets, checks the energy, flies it with step synchronisation and "
+        "writes a report. Prints one JSON object as its last line.",
+    )
     p.add_argument("--uavs", type=int, default=4, help="number of UAVs (default 4)")
     p.add_argument("--points", type=int, default=30, help="number of random targets (default 30)")
-    p.add_argument("--area", type=float, default=120.0, help="side of the square search area, m (default 120)")
+    p.add_argument(
+        "--area", type=float, default=120.0, help="side of the square search area, m (default 120)"
+    )
     p.add_argument("--speed", type=float, default=4.0, help="nominal speed, m/s (default 4)")
-    p.add_argument("--speedup", type=float, default=10.0, help="simulated clock speed-up (default 10)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the targets and the simulator (default 1)")
-    p.add_argument("--range", dest="comm_range", type=float, default=20.0, help="communication range, m (default 20)")
+    p.add_argument(
+        "--speedup", type=float, default=10.0, help="simulated clock speed-up (default 10)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=1, help="seed of the targets and the simulator (default 1)"
+    )
+    p.add_argument(
+        "--range",
+        dest="comm_range",
+        type=float,
+        default=20.0,
+        help="communication range, m (default 20)",
+    )
     p.add_argument("--headless", action="store_true", help="no monitor")
-    p.add_argument("--http", default="127.0.0.1:8080", help="where the monitor serves its page (default 127.0.0.1:8080)")
-    p.add_argument("--base-port", type=int, default=None, help="simulator UDP base port (default: a free block)")
-    p.add_argument("--home", type=GeoPoint.parse, default=None, help="LAT,LON,ALT of the home point")
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="where the report and records go (default out/demo)")
+    p.add_argument(
+        "--http",
+        default="127.0.0.1:8080",
+        help="where the monitor serves its page (default 127.0.0.1:8080)",
+    )
+    p.add_argument(
+        "--base-port",
+        type=int,
+        default=None,
+        help="simulator UDP base port (default: a free block)",
+    )
+    p.add_argument(
+        "--home", type=GeoPoint.parse, default=None, help="LAT,LON,ALT of the home point"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/demo"),
+        help="where the report and records go (default out/demo)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -36,9 +69,20 @@ def register(sub) -> None:
 def run(args) -> int:
     from couav.demo.search import DemoOptions, run_demo
 
-    opts = DemoOptions(uavs=args.uavs, points=args.points, area=args.area, speed=args.speed, speedup=args.speedup,
-                       seed=args.seed, comm_range=args.comm_range, headless=args.headless, http=args.http,
-                       base_port=args.base_port, out=args.out, progress=not args.no_progress)
+    opts = DemoOptions(
+        uavs=args.uavs,
+        points=args.points,
+        area=args.area,
+        speed=args.speed,
+        speedup=args.speedup,
+        seed=args.seed,
+        comm_range=args.comm_range,
+        headless=args.headless,
+        http=args.http,
+        base_port=args.base_port,
+        out=args.out,
+        progress=not args.no_progress,
+    )
     if args.home is not None:
         opts.home = args.home
     summary = run_demo(opts)

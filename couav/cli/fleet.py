@@ -5,10 +5,20 @@ from __future__ import annotations
 
 def register(sub) -> None:
     p = sub.add_parser("fleet", help="the fleet: who is alive, and their state")
-    fsub = p.add_subparsers(dest="fleet_command", metavar="SUBCOMMAND", required=True, parser_class=type(p))
-    s = fsub.add_parser("status", help="table of the UAVs alive now (id, mode, armed, position, battery, step)")
+    fsub = p.add_subparsers(
+        dest="fleet_command", metavar="SUBCOMMAND", required=True, parser_class=type(p)
+    )
+    s = fsub.add_parser(
+        "status", help="table of the UAVs alive now (id, mode, armed, position, battery, step)"
+    )
     s.add_argument("--config", help="deployment file (TOML) with the bus configuration")
-    s.add_argument("--wait", type=float, default=2.0, metavar="S", help="listen this long for agents (default 2 s)")
+    s.add_argument(
+        "--wait",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="listen this long for agents (default 2 s)",
+    )
     s.set_defaults(func=run_status)
 
 

@@ -16,7 +16,18 @@ from couav.errors import CouavError, Problem, ValidationError
 
 # Subcommand modules, in the order ``couav --help`` lists them. A module that is
 # not there yet is skipped, so the CLI grows with the library.
-SUBCOMMANDS = ("router", "sim", "agent", "fleet", "cmd", "task", "plan", "energy", "monitor", "demo")
+SUBCOMMANDS = (
+    "router",
+    "sim",
+    "agent",
+    "fleet",
+    "cmd",
+    "task",
+    "plan",
+    "energy",
+    "monitor",
+    "demo",
+)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -28,7 +39,9 @@ class OneLineParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="couav", description="couav: a platform for cooperative UAV fleets")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     for name in SUBCOMMANDS:
         try:
@@ -45,7 +58,11 @@ def _in_flags(e: ValidationError, func) -> ValidationError:
     """The error with each library field the user set by a flag named by that flag: a subcommand
     module's ``FLAGS`` maps field paths (``n_uavs``) to its options (``--uavs``)."""
     flags = getattr(sys.modules.get(func.__module__), "FLAGS", {})
-    return ValidationError([Problem(flags.get(p.path, p.path), p.message) for p in e.problems]) if flags else e
+    return (
+        ValidationError([Problem(flags.get(p.path, p.path), p.message) for p in e.problems])
+        if flags
+        else e
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

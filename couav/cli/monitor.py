@@ -21,7 +21,9 @@ def _positive(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(number_problem(text)) from None  # must be a number, got string '...'
+        raise argparse.ArgumentTypeError(
+            number_problem(text)
+        ) from None  # must be a number, got string '...'
     if (why := number_problem(v, lo=0, lo_open=True)) is not None:
         raise argparse.ArgumentTypeError(why)
     return v
@@ -29,13 +31,32 @@ def _positive(text: str) -> float:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("monitor", help="serve the ground station's web monitor")
-    p.add_argument("--http", type=_address, default="127.0.0.1:8080", metavar="HOST:PORT",
-                   help="address to serve the page on (default 127.0.0.1:8080; port 0 picks a free one)")
-    p.add_argument("--zenoh", metavar="CONFIG", help="deployment file (TOML) whose [bus] table says how to join")
-    p.add_argument("--comm-range", type=_positive, default=60.0, metavar="M",
-                   help="the fleet's communication range in metres, for link quality (a plan's own range wins)")
-    p.add_argument("--battery-capacity-kj", type=_positive, default=None, metavar="KJ",
-                   help="usable energy of a full pack, for the predicted energy left at landing")
+    p.add_argument(
+        "--http",
+        type=_address,
+        default="127.0.0.1:8080",
+        metavar="HOST:PORT",
+        help="address to serve the page on (default 127.0.0.1:8080; port 0 picks a free one)",
+    )
+    p.add_argument(
+        "--zenoh",
+        metavar="CONFIG",
+        help="deployment file (TOML) whose [bus] table says how to join",
+    )
+    p.add_argument(
+        "--comm-range",
+        type=_positive,
+        default=60.0,
+        metavar="M",
+        help="the fleet's communication range in metres, for link quality (a plan's own range wins)",
+    )
+    p.add_argument(
+        "--battery-capacity-kj",
+        type=_positive,
+        default=None,
+        metavar="KJ",
+        help="usable energy of a full pack, for the predicted energy left at landing",
+    )
     p.set_defaults(func=run)
 
 
@@ -46,7 +67,13 @@ def run(args: argparse.Namespace) -> int:
 
     cap = args.battery_capacity_kj * 1000.0 if args.battery_capacity_kj else None
     config = MonitorConfig(comm_range_m=args.comm_range, battery_capacity_j=cap)
-    bus_config = bus_config_from_file(args.zenoh)  # a bad deployment file: one line, before anything starts
-    run_monitor(args.http, bus_config, config,
-                on_ready=lambda url: print(f"couav monitor: serving {url}", flush=True))
+    bus_config = bus_config_from_file(
+        args.zenoh
+    )  # a bad deployment file: one line, before anything starts
+    run_monitor(
+        args.http,
+        bus_config,
+        config,
+        on_ready=lambda url: print(f"couav monitor: serving {url}", flush=True),
+    )
     return 0

@@ -10,7 +10,9 @@ from pathlib import Path
 
 from couav.errors import ValidationError
 
-DEFAULT_ORIGIN = "47.397742,8.545594"  # PX4 SITL's default home (Zurich), used when no --origin is given
+DEFAULT_ORIGIN = (
+    "47.397742,8.545594"  # PX4 SITL's default home (Zurich), used when no --origin is given
+)
 
 
 def _pair(text: str, what: str) -> tuple[float, float]:
@@ -37,9 +39,13 @@ def read_points_csv(path: str) -> list[list[float]]:
             except ValueError:
                 if line_no == 1 and not rows:
                     continue  # header
-                raise ValidationError(f"{path}:{line_no}: expected two numbers x,y, got {','.join(cells)!r}", "points") from None
+                raise ValidationError(
+                    f"{path}:{line_no}: expected two numbers x,y, got {','.join(cells)!r}", "points"
+                ) from None
             if x is None:
-                raise ValidationError(f"{path}:{line_no}: expected two numbers x,y, got {','.join(cells)!r}", "points")
+                raise ValidationError(
+                    f"{path}:{line_no}: expected two numbers x,y, got {','.join(cells)!r}", "points"
+                )
             rows.append([x, y])
     if not rows:
         raise ValidationError(f"{path}: no target points in the file", "points")
@@ -47,29 +53,84 @@ def read_points_csv(path: str) -> list[list[float]]:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("plan", help="plan a connected fleet search over target points, verified, with a proved lower bound")
+    p = sub.add_parser(
+        "plan",
+        help="plan a connected fleet search over target points, verified, with a proved lower bound",
+    )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--points", metavar="FILE.csv", help="targets as rows x,y in metres (local ENU)")
-    src.add_argument("--random", metavar="N", type=int, help="N targets uniform in [0, SIDE]^2 from numpy default_rng(SEED)")
-    p.add_argument("--area", metavar="SIDE", type=float, default=400.0, help="side of the square for --random (m, default 400)")
+    src.add_argument(
+        "--points", metavar="FILE.csv", help="targets as rows x,y in metres (local ENU)"
+    )
+    src.add_argument(
+        "--random",
+        metavar="N",
+        type=int,
+        help="N targets uniform in [0, SIDE]^2 from numpy default_rng(SEED)",
+    )
+    p.add_argument(
+        "--area",
+        metavar="SIDE",
+        type=float,
+        default=400.0,
+        help="side of the square for --random (m, default 400)",
+    )
     p.add_argument("--seed", metavar="S", type=int, default=0, help="seed for --random (default 0)")
     p.add_argument("--uavs", metavar="M", type=int, required=True, help="number of UAVs")
-    p.add_argument("--range", metavar="W", type=float, required=True, dest="comm_range", help="communication range (m)")
-    p.add_argument("--depot", metavar="X,Y", type=lambda t: _pair(t, "--depot"), default=(0.0, 0.0), help="start and return point (m, default 0,0)")
+    p.add_argument(
+        "--range",
+        metavar="W",
+        type=float,
+        required=True,
+        dest="comm_range",
+        help="communication range (m)",
+    )
+    p.add_argument(
+        "--depot",
+        metavar="X,Y",
+        type=lambda t: _pair(t, "--depot"),
+        default=(0.0, 0.0),
+        help="start and return point (m, default 0,0)",
+    )
     p.add_argument("--no-return", action="store_true", help="do not return to the depot")
-    p.add_argument("--connectivity", choices=("fleet", "pairwise"), default="fleet",
-                   help="fleet: one connected network (default); pairwise: each UAV within range of another")
-    p.add_argument("--tolerance", type=float, default=0.5, help="coverage tolerance (m, default 0.5)")
-    p.add_argument("--algo", default="best", choices=("best", "psa", "greedy", "psa-paper"), help="planner (default best)")
-    p.add_argument("--out", metavar="PREFIX", help="write PREFIX.json, PREFIX.geojson and PREFIX.uavN.plan (QGroundControl)")
-    p.add_argument("--origin", metavar="LAT,LON", type=lambda t: _pair(t, "--origin"), default=_pair(DEFAULT_ORIGIN, "origin"),
-                   help=f"WGS-84 of the local origin for --out (default {DEFAULT_ORIGIN}, PX4 SITL's home)")
+    p.add_argument(
+        "--connectivity",
+        choices=("fleet", "pairwise"),
+        default="fleet",
+        help="fleet: one connected network (default); pairwise: each UAV within range of another",
+    )
+    p.add_argument(
+        "--tolerance", type=float, default=0.5, help="coverage tolerance (m, default 0.5)"
+    )
+    p.add_argument(
+        "--algo",
+        default="best",
+        choices=("best", "psa", "greedy", "psa-paper"),
+        help="planner (default best)",
+    )
+    p.add_argument(
+        "--out",
+        metavar="PREFIX",
+        help="write PREFIX.json, PREFIX.geojson and PREFIX.uavN.plan (QGroundControl)",
+    )
+    p.add_argument(
+        "--origin",
+        metavar="LAT,LON",
+        type=lambda t: _pair(t, "--origin"),
+        default=_pair(DEFAULT_ORIGIN, "origin"),
+        help=f"WGS-84 of the local origin for --out (default {DEFAULT_ORIGIN}, PX4 SITL's home)",
+    )
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
     p.set_defaults(func=run)
 
 
-FLAGS = {"n_uavs": "--uavs", "comm_range": "--range", "tolerance": "--tolerance", "depot": "--depot",
-         "n_points": "--random", "area": "--area"}
+FLAGS = {
+    "n_uavs": "--uavs",
+    "comm_range": "--range",
+    "tolerance": "--tolerance",
+    "depot": "--depot",
+    "n_points": "--random",
+    "area": "--area",
+}
 """Problem and random_points fields by the flags that set them (errors name the flag: couav.cli.main)."""
 
 
@@ -78,9 +139,21 @@ def run(args) -> int:
     from couav.plan import Problem, plan, random_points
     from couav.plan.export import geojson, plan_document, qgc_plan
 
-    points = read_points_csv(args.points) if args.points else random_points(args.random, args.area, args.seed)
-    problem = Problem(points, args.uavs, args.comm_range, depot=args.depot, return_to_depot=not args.no_return,
-                      connectivity=args.connectivity, tolerance=args.tolerance, speed=1.0)
+    points = (
+        read_points_csv(args.points)
+        if args.points
+        else random_points(args.random, args.area, args.seed)
+    )
+    problem = Problem(
+        points,
+        args.uavs,
+        args.comm_range,
+        depot=args.depot,
+        return_to_depot=not args.no_return,
+        connectivity=args.connectivity,
+        tolerance=args.tolerance,
+        speed=1.0,
+    )
     result = plan(problem, args.algo, require_verified=False)
     doc = plan_document(result, problem)
     if args.out:
@@ -90,18 +163,33 @@ def run(args) -> int:
         Path(f"{prefix}.json").write_text(json.dumps(doc))
         Path(f"{prefix}.geojson").write_text(json.dumps(geojson(result, problem, frame)))
         for j in range(problem.n_uavs):
-            Path(f"{prefix}.uav{j}.plan").write_text(json.dumps(qgc_plan(result, problem, j, frame), indent=1))
+            Path(f"{prefix}.uav{j}.plan").write_text(
+                json.dumps(qgc_plan(result, problem, j, frame), indent=1)
+            )
     if args.json:
         print(json.dumps(doc))
     else:
         lb = result.lower_bound_m
-        print(f"{result.algo}: {problem.n_points} targets, {problem.n_uavs} UAVs, range {problem.comm_range:g} m")
-        print(f"  longest route {result.longest_route_m:.1f} m, mission {result.duration_s:.1f} s at 1 m/s")
-        print(f"  proved lower bound {lb:.1f} m (ratio {result.longest_route_m / lb:.3f})" if lb > 0 else "  lower bound 0")
+        print(
+            f"{result.algo}: {problem.n_points} targets, {problem.n_uavs} UAVs, range {problem.comm_range:g} m"
+        )
+        print(
+            f"  longest route {result.longest_route_m:.1f} m, mission {result.duration_s:.1f} s at 1 m/s"
+        )
+        print(
+            f"  proved lower bound {lb:.1f} m (ratio {result.longest_route_m / lb:.3f})"
+            if lb > 0
+            else "  lower bound 0"
+        )
         print(f"  {result.verification.summary()}")
         if args.out:
-            print(f"  wrote {args.out}.json, {args.out}.geojson, {args.out}.uav0..{problem.n_uavs - 1}.plan")
+            print(
+                f"  wrote {args.out}.json, {args.out}.geojson, {args.out}.uav0..{problem.n_uavs - 1}.plan"
+            )
     if not result.verified:
-        print(f"couav plan: error: plan not verified: {result.verification.summary()}", file=sys.stderr)
+        print(
+            f"couav plan: error: plan not verified: {result.verification.summary()}",
+            file=sys.stderr,
+        )
         return 1
     return 0

@@ -15,17 +15,31 @@ def _endpoint(text: str) -> str:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("router", help="run the ground station's Zenoh router",
-                              description="Run a Zenoh session in router mode. It joins the local "
-                                          "rendezvous (tcp/127.0.0.1:7447, or $COUAV_RENDEZVOUS) unless "
-                                          "--no-rendezvous, and listens on every --listen endpoint.")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", default=[], type=_endpoint,
-                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)")
+    p = subparsers.add_parser(
+        "router",
+        help="run the ground station's Zenoh router",
+        description="Run a Zenoh session in router mode. It joins the local "
+        "rendezvous (tcp/127.0.0.1:7447, or $COUAV_RENDEZVOUS) unless "
+        "--no-rendezvous, and listens on every --listen endpoint.",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        default=[],
+        type=_endpoint,
+        help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)",
+    )
     p.add_argument("--config", metavar="FILE", help="deployment file (TOML)")
-    p.add_argument("--deployment", metavar="FILE",
-                   help="secured deployment file (docs/deployment.md): TLS, user/password and ACL of its router "
-                        "identity; excludes the other options")
-    p.add_argument("--auth", metavar="FILE", help="user/password file, one 'user:password' per line")
+    p.add_argument(
+        "--deployment",
+        metavar="FILE",
+        help="secured deployment file (docs/deployment.md): TLS, user/password and ACL of its router "
+        "identity; excludes the other options",
+    )
+    p.add_argument(
+        "--auth", metavar="FILE", help="user/password file, one 'user:password' per line"
+    )
     p.add_argument("--tls-cert", metavar="PEM", help="this router's TLS certificate")
     p.add_argument("--tls-key", metavar="PEM", help="this router's TLS private key")
     p.add_argument("--tls-root-ca", metavar="PEM", help="CA that client certificates must chain to")
@@ -39,9 +53,19 @@ def run(args) -> int:
     from couav.transport.router import serve
 
     if args.deployment:
-        if args.config or args.listen or args.auth or args.tls_cert or args.tls_key or args.tls_root_ca:
-            raise ValidationError("--deployment gives the router's whole configuration: drop --config, --listen, "
-                                  "--auth and --tls-*", path="deployment")
+        if (
+            args.config
+            or args.listen
+            or args.auth
+            or args.tls_cert
+            or args.tls_key
+            or args.tls_root_ca
+        ):
+            raise ValidationError(
+                "--deployment gives the router's whole configuration: drop --config, --listen, "
+                "--auth and --tls-*",
+                path="deployment",
+            )
         from couav.transport.deployment import router_bus_config
 
         config = router_bus_config(args.deployment)
@@ -53,7 +77,10 @@ def run(args) -> int:
 
     def ready(bus) -> None:
         eps = list(config.listen) + ([config.rendezvous] if bus.holds_rendezvous else [])
-        print(f"couav router {bus.zid} listening on {', '.join(eps) or 'an ephemeral port'}", flush=True)
+        print(
+            f"couav router {bus.zid} listening on {', '.join(eps) or 'an ephemeral port'}",
+            flush=True,
+        )
 
     serve(config, stop, ready)
     return 0
@@ -65,5 +92,9 @@ def _flags_config(args):
 
     tls = None
     if args.tls_cert or args.tls_key or args.tls_root_ca:
-        tls = TlsConfig(root_ca=args.tls_root_ca, cert=args.tls_cert, key=args.tls_key, mutual=args.tls_mutual)
-    return router_config(args.config, args.listen, args.auth, tls, rendezvous=not args.no_rendezvous)
+        tls = TlsConfig(
+            root_ca=args.tls_root_ca, cert=args.tls_cert, key=args.tls_key, mutual=args.tls_mutual
+        )
+    return router_config(
+        args.config, args.listen, args.auth, tls, rendezvous=not args.no_rendezvous
+    )

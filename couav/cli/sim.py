@@ -28,44 +28,104 @@ def _wind(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"--wind: expected SPEED,FROM_DEG, got {text!r}") from None
     if not (math.isfinite(speed) and speed >= 0 and math.isfinite(from_deg)):
-        raise argparse.ArgumentTypeError(f"--wind: speed must be >= 0 and the direction finite, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"--wind: speed must be >= 0 and the direction finite, got {text!r}"
+        )
     toward = math.radians(from_deg + 180.0)  # compass bearing the air moves toward
     return (speed * math.sin(toward), speed * math.cos(toward))
 
 
-FLAGS = {"uavs": "--uavs", "base_port": "--base-port", "spacing": "--spacing", "speedup": "--speedup",
-         "wind": "--wind"}
+FLAGS = {
+    "uavs": "--uavs",
+    "base_port": "--base-port",
+    "spacing": "--spacing",
+    "speedup": "--speedup",
+    "wind": "--wind",
+}
 """The simulator's config fields by the flags that set them (errors name the flag: couav.cli.main)."""
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("sim", help="run simulated PX4 vehicles that MAVSDK can fly",
-                              description="Simulated PX4 multirotors on MAVLink/UDP. Vehicle i has system id i "
-                                          "and sends to 127.0.0.1:(BASE_PORT+i): connect MAVSDK with "
-                                          "udpin://127.0.0.1:<BASE_PORT+i>.")
+    p = subparsers.add_parser(
+        "sim",
+        help="run simulated PX4 vehicles that MAVSDK can fly",
+        description="Simulated PX4 multirotors on MAVLink/UDP. Vehicle i has system id i "
+        "and sends to 127.0.0.1:(BASE_PORT+i): connect MAVSDK with "
+        "udpin://127.0.0.1:<BASE_PORT+i>.",
+    )
     p.add_argument("--uavs", type=int, default=1, help="number of vehicles (default 1)")
-    p.add_argument("--base-port", type=int, default=14540, help="vehicle i sends to BASE_PORT+i (default 14540)")
-    p.add_argument("--home", type=_home, default=None, help="LAT,LON,ALT of the home point (default PX4 SITL's)")
-    p.add_argument("--spacing", type=float, default=5.0, help="metres between vehicles on the ground grid (default 5)")
-    p.add_argument("--type", dest="vehicle_type", default="quad-3s", help="vehicle type name or file (default quad-3s)")
-    p.add_argument("--wind", type=_wind, default=(0.0, 0.0), help="SPEED,FROM_DEG: steady wind, m/s and where it comes from")
-    p.add_argument("--speedup", type=float, default=1.0, help="vehicle time runs this many times faster than real time")
+    p.add_argument(
+        "--base-port",
+        type=int,
+        default=14540,
+        help="vehicle i sends to BASE_PORT+i (default 14540)",
+    )
+    p.add_argument(
+        "--home",
+        type=_home,
+        default=None,
+        help="LAT,LON,ALT of the home point (default PX4 SITL's)",
+    )
+    p.add_argument(
+        "--spacing",
+        type=float,
+        default=5.0,
+        help="metres between vehicles on the ground grid (default 5)",
+    )
+    p.add_argument(
+        "--type",
+        dest="vehicle_type",
+        default="quad-3s",
+        help="vehicle type name or file (default quad-3s)",
+    )
+    p.add_argument(
+        "--wind",
+        type=_wind,
+        default=(0.0, 0.0),
+        help="SPEED,FROM_DEG: steady wind, m/s and where it comes from",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        help="vehicle time runs this many times faster than real time",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of every random element (default 0)")
-    p.add_argument("--record", type=Path, default=None, metavar="DIR", help="write a flight record per vehicle here")
+    p.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write a flight record per vehicle here",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from sim.fleet import DEFAULT_HOME, FleetConfig, run_fleet
 
-    config = FleetConfig(uavs=args.uavs, base_port=args.base_port, home=args.home or DEFAULT_HOME,
-                         spacing_m=args.spacing, vehicle_type=args.vehicle_type, wind_enu=args.wind,
-                         speedup=args.speedup, seed=args.seed, record_dir=args.record)
+    config = FleetConfig(
+        uavs=args.uavs,
+        base_port=args.base_port,
+        home=args.home or DEFAULT_HOME,
+        spacing_m=args.spacing,
+        vehicle_type=args.vehicle_type,
+        wind_enu=args.wind,
+        speedup=args.speedup,
+        seed=args.seed,
+        record_dir=args.record,
+    )
 
     def ready(fleet) -> None:
         for v in fleet.vehicles:
-            print(f"uav{v.system_id} system_id={v.system_id} {config.address(v.system_id)}", flush=True)
-        print(f"couav sim: {len(fleet.vehicles)} vehicle(s), speed-up {config.speedup:g}x; Ctrl-C to stop", flush=True)
+            print(
+                f"uav{v.system_id} system_id={v.system_id} {config.address(v.system_id)}",
+                flush=True,
+            )
+        print(
+            f"couav sim: {len(fleet.vehicles)} vehicle(s), speed-up {config.speedup:g}x; Ctrl-C to stop",
+            flush=True,
+        )
 
     async def main() -> None:
         stop = asyncio.Event()

@@ -22,9 +22,9 @@ class FlownTrack:
     """One UAV's flown positions in the search frame, on the fleet's shared vehicle clock."""
 
     uav_id: str
-    t: np.ndarray        # s, shared clock
-    xyz: np.ndarray      # (n, 3) ENU m in the search frame
-    energy_j: float      # battery energy delivered over the record
+    t: np.ndarray  # s, shared clock
+    xyz: np.ndarray  # (n, 3) ENU m in the search frame
+    energy_j: float  # battery energy delivered over the record
 
 
 def track_from_record(record: FlightRecord, frame: LocalFrame) -> FlownTrack:
@@ -54,7 +54,7 @@ def visited_targets(tracks: list[FlownTrack], points: np.ndarray, radius_m: floa
         if len(a) == 0:
             continue
         ab = b - a
-        L2 = np.maximum((ab ** 2).sum(1), 1e-12)
+        L2 = np.maximum((ab**2).sum(1), 1e-12)
         for i, p in enumerate(pts):
             if hit[i]:
                 continue
@@ -64,7 +64,9 @@ def visited_targets(tracks: list[FlownTrack], points: np.ndarray, radius_m: floa
     return hit
 
 
-def link_margin(tracks: list[FlownTrack], comm_range: float, dt: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+def link_margin(
+    tracks: list[FlownTrack], comm_range: float, dt: float = 0.2
+) -> tuple[np.ndarray, np.ndarray]:
     """The fleet's link margin over the time all UAVs were recorded: ``comm_range`` minus the longest
     edge of the minimum spanning tree of distances. The graph of links shorter than the range is
     connected exactly when the margin is positive."""
@@ -75,7 +77,10 @@ def link_margin(tracks: list[FlownTrack], comm_range: float, dt: float = 0.2) ->
     if t1 <= t0:
         return np.array([]), np.array([])
     ts = np.arange(t0, t1, dt)
-    pos = np.stack([np.column_stack([np.interp(ts, tr.t, tr.xyz[:, k]) for k in range(3)]) for tr in tracks], axis=1)
+    pos = np.stack(
+        [np.column_stack([np.interp(ts, tr.t, tr.xyz[:, k]) for k in range(3)]) for tr in tracks],
+        axis=1,
+    )
     margins = np.empty(len(ts))
     for i, p in enumerate(pos):
         d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)

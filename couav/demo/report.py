@@ -14,17 +14,38 @@ import numpy as np  # noqa: E402
 from couav.demo.analysis import FlownTrack  # noqa: E402
 
 
-def plot_trajectories(path: Path, planned: Sequence[np.ndarray], tracks: Sequence[FlownTrack],
-                      points: np.ndarray, visited: np.ndarray) -> None:
+def plot_trajectories(
+    path: Path,
+    planned: Sequence[np.ndarray],
+    tracks: Sequence[FlownTrack],
+    points: np.ndarray,
+    visited: np.ndarray,
+) -> None:
     fig, ax = plt.subplots(figsize=(7, 7))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, (wp, tr) in enumerate(zip(planned, tracks)):
         c = colours[i % len(colours)]
         ax.plot(wp[:, 0], wp[:, 1], "--", color=c, lw=1, alpha=0.7, label=f"{tr.uav_id} planned")
         ax.plot(tr.xyz[:, 0], tr.xyz[:, 1], "-", color=c, lw=1.6, label=f"{tr.uav_id} flown")
-    ax.scatter(points[visited, 0], points[visited, 1], marker="o", s=30, c="green", label="target visited", zorder=3)
+    ax.scatter(
+        points[visited, 0],
+        points[visited, 1],
+        marker="o",
+        s=30,
+        c="green",
+        label="target visited",
+        zorder=3,
+    )
     if (~visited).any():
-        ax.scatter(points[~visited, 0], points[~visited, 1], marker="x", s=50, c="red", label="target missed", zorder=3)
+        ax.scatter(
+            points[~visited, 0],
+            points[~visited, 1],
+            marker="x",
+            s=50,
+            c="red",
+            label="target missed",
+            zorder=3,
+        )
     ax.set_aspect("equal")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
@@ -36,11 +57,23 @@ def plot_trajectories(path: Path, planned: Sequence[np.ndarray], tracks: Sequenc
     plt.close(fig)
 
 
-def plot_energy(path: Path, ids: Sequence[str], predicted_kj: Sequence[float], sigma_kj: Sequence[float],
-                flown_kj: Sequence[float]) -> None:
+def plot_energy(
+    path: Path,
+    ids: Sequence[str],
+    predicted_kj: Sequence[float],
+    sigma_kj: Sequence[float],
+    flown_kj: Sequence[float],
+) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     x = np.arange(len(ids))
-    ax.bar(x - 0.2, predicted_kj, 0.4, yerr=[2 * s for s in sigma_kj], capsize=4, label="predicted (±2σ)")
+    ax.bar(
+        x - 0.2,
+        predicted_kj,
+        0.4,
+        yerr=[2 * s for s in sigma_kj],
+        capsize=4,
+        label="predicted (±2σ)",
+    )
     ax.bar(x + 0.2, flown_kj, 0.4, label="flown (battery V·I)")
     ax.set_xticks(x, ids)
     ax.set_ylabel("energy (kJ)")
@@ -59,7 +92,9 @@ def plot_link_margin(path: Path, t: np.ndarray, margin: np.ndarray, comm_range: 
     ax.axhline(0, color="red", lw=1, ls="--", label="graph breaks below 0")
     ax.set_xlabel("time (s, vehicle clock)")
     ax.set_ylabel("link margin (m)")
-    ax.set_title(f"Smallest link margin of the fleet (range {comm_range:g} m minus longest spanning-tree link)")
+    ax.set_title(
+        f"Smallest link margin of the fleet (range {comm_range:g} m minus longest spanning-tree link)"
+    )
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -82,10 +117,24 @@ def write_report(out: Path, summary: dict, rows: list[dict]) -> Path:
         "|---|---|---|---|---|",
     ]
     for r in rows:
-        err = (r["flown_kj"] - r["predicted_kj"]) / r["flown_kj"] * 100 if r["flown_kj"] else float("nan")
-        lines.append(f"| {r['id']} | {r['route_m']:.0f} | {r['predicted_kj']:.1f} ± {r['sigma_kj']:.1f} | "
-                     f"{r['flown_kj']:.1f} | {err:+.1f} % |")
-    lines += ["", "![trajectories](trajectories.png)", "", "![energy](energy.png)", "", "![link margin](link_margin.png)", ""]
+        err = (
+            (r["flown_kj"] - r["predicted_kj"]) / r["flown_kj"] * 100
+            if r["flown_kj"]
+            else float("nan")
+        )
+        lines.append(
+            f"| {r['id']} | {r['route_m']:.0f} | {r['predicted_kj']:.1f} ± {r['sigma_kj']:.1f} | "
+            f"{r['flown_kj']:.1f} | {err:+.1f} % |"
+        )
+    lines += [
+        "",
+        "![trajectories](trajectories.png)",
+        "",
+        "![energy](energy.png)",
+        "",
+        "![link margin](link_margin.png)",
+        "",
+    ]
     path = out / "report.md"
     path.write_text("\n".join(lines), encoding="utf-8")
     return path

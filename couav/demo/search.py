@@ -55,39 +55,52 @@ DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's home: a field 
 class DemoOptions:
     uavs: int = 4
     points: int = 30
-    area: float = 120.0           # side of the square search area, m
-    speed: float = 4.0            # nominal speed, m/s (the field logs' 4 m/s)
-    speedup: float = 10.0         # vehicle clock / wall clock
+    area: float = 120.0  # side of the square search area, m
+    speed: float = 4.0  # nominal speed, m/s (the field logs' 4 m/s)
+    speedup: float = 10.0  # vehicle clock / wall clock
     seed: int = 1
-    headless: bool = False        # no monitor process
+    headless: bool = False  # no monitor process
     out: Path = Path("out/demo")
-    comm_range: float = 20.0      # the fleet's communication range, m
-    plan_margin: float = 5.0      # planned links stay this much shorter than the range (GPS, tracking, altitude layers)
-    alt: float = 10.0             # lowest flight altitude above home, m
-    layer: float = 2.0            # altitude step between UAVs, so that crossing routes never meet, m
-    spacing: float = 5.0          # metres between vehicles on the ground
-    visit_radius: float = 2.0     # a target counts as visited when a flown track passes this close (GPS-class)
+    comm_range: float = 20.0  # the fleet's communication range, m
+    plan_margin: float = (
+        5.0  # planned links stay this much shorter than the range (GPS, tracking, altitude layers)
+    )
+    alt: float = 10.0  # lowest flight altitude above home, m
+    layer: float = 2.0  # altitude step between UAVs, so that crossing routes never meet, m
+    spacing: float = 5.0  # metres between vehicles on the ground
+    visit_radius: float = (
+        2.0  # a target counts as visited when a flown track passes this close (GPS-class)
+    )
     base_port: int | None = None  # simulator UDP base port; None: a free block
     http: str = "127.0.0.1:8080"
     home: GeoPoint = field(default_factory=lambda: DEFAULT_HOME)
     vehicle_type: str = "quad-3s"
-    reserve_pct: float = 20.0     # refuse a plan that would land a pack below this
+    reserve_pct: float = 20.0  # refuse a plan that would land a pack below this
     progress: bool = True
 
     def check(self) -> None:
         problems = []
         for name, hi in (("uavs", 20), ("points", 1000)):
-            if (n := number_or_problem(getattr(self, name), name, problems, lo=1, hi=hi, integer=True)) is not None:
+            if (
+                n := number_or_problem(
+                    getattr(self, name), name, problems, lo=1, hi=hi, integer=True
+                )
+            ) is not None:
                 setattr(self, name, n)  # 4.0 is 4, as range() needs
         for name in ("area", "speed", "speedup", "comm_range", "alt", "spacing", "visit_radius"):
             number_or_problem(getattr(self, name), name, problems, lo=0, lo_open=True)
-        if not (isinstance(self.plan_margin, (int, float)) and 0 <= self.plan_margin < self.comm_range):
-            problems.append(Problem("plan_margin", "must be at least 0 and below the communication range"))
+        if not (
+            isinstance(self.plan_margin, (int, float)) and 0 <= self.plan_margin < self.comm_range
+        ):
+            problems.append(
+                Problem("plan_margin", "must be at least 0 and below the communication range")
+            )
         if problems:
             raise ValidationError(problems)
 
 
 # --- ports -------------------------------------------------------------------------------------
+
 
 def http_or_free(addr: str) -> str:
     """``addr`` when its port is free, else the same host on a port the OS picks."""
@@ -103,6 +116,7 @@ def http_or_free(addr: str) -> str:
 
 # --- the run -----------------------------------------------------------------------------------
 
+
 class Ticker:
     """One progress bar per UAV (steps done of steps in its task)."""
 
@@ -111,9 +125,18 @@ class Ticker:
         if enabled:
             from tqdm import tqdm
 
-            self.bars = {u: tqdm(total=1, desc=f"{u:>6}", position=i, unit="step", leave=True, file=sys.stderr,
-                                 bar_format="{desc} {bar} {n_fmt}/{total_fmt} steps {postfix}")
-                         for i, u in enumerate(ids)}
+            self.bars = {
+                u: tqdm(
+                    total=1,
+                    desc=f"{u:>6}",
+                    position=i,
+                    unit="step",
+                    leave=True,
+                    file=sys.stderr,
+                    bar_format="{desc} {bar} {n_fmt}/{total_fmt} steps {postfix}",
+                )
+                for i, u in enumerate(ids)
+            }
 
     def update(self, p) -> None:
         bar = self.bars.get(p.uav_id)
@@ -168,8 +191,12 @@ def _run(opts: DemoOptions, out: Path) -> dict:
     ids = [f"uav{i + 1}" for i in range(opts.uavs)]
     frame = LocalFrame(opts.home)
     zport = free_port()
-    peer_toml = out / "bus.toml"  # what every child reads: connect to the demo's session, listen anywhere
-    peer_toml.write_text(f'[bus]\nconnect = ["{loopback(zport)}"]\nlisten = ["{loopback(0)}"]\nrendezvous = "off"\n')
+    peer_toml = (
+        out / "bus.toml"
+    )  # what every child reads: connect to the demo's session, listen anywhere
+    peer_toml.write_text(
+        f'[bus]\nconnect = ["{loopback(zport)}"]\nlisten = ["{loopback(0)}"]\nrendezvous = "off"\n'
+    )
     base = opts.base_port if opts.base_port is not None else free_udp_block(opts.uavs)
     home = f"{opts.home.lat},{opts.home.lon},{opts.home.alt}"
 
@@ -177,19 +204,59 @@ def _run(opts: DemoOptions, out: Path) -> dict:
     try:
         with Supervisor(out / "logs") as sup:
             if not opts.headless:
-                mon = sup.couav("monitor", "monitor", "--http", http_or_free(opts.http), "--zenoh", str(peer_toml),
-                                "--comm-range", str(opts.comm_range))
+                mon = sup.couav(
+                    "monitor",
+                    "monitor",
+                    "--http",
+                    http_or_free(opts.http),
+                    "--zenoh",
+                    str(peer_toml),
+                    "--comm-range",
+                    str(opts.comm_range),
+                )
                 url = mon.wait_for(r"serving (http://\S+)", 60).group(1)
                 _say(f"monitor at {url}")
-            sim = sup.couav("sim", "sim", "--uavs", str(opts.uavs), "--base-port", str(base), "--home", home,
-                            "--spacing", str(opts.spacing), "--speedup", str(opts.speedup), "--seed", str(opts.seed),
-                            "--type", opts.vehicle_type, "--record", str(out / "sim"))
+            sim = sup.couav(
+                "sim",
+                "sim",
+                "--uavs",
+                str(opts.uavs),
+                "--base-port",
+                str(base),
+                "--home",
+                home,
+                "--spacing",
+                str(opts.spacing),
+                "--speedup",
+                str(opts.speedup),
+                "--seed",
+                str(opts.seed),
+                "--type",
+                opts.vehicle_type,
+                "--record",
+                str(out / "sim"),
+            )
             sim.wait_for(r"couav sim: \d+ vehicle", 90)
-            agents = [sup.couav(u, "agent", "--id", u, "--autopilot", f"udpin://127.0.0.1:{base + i + 1}",
-                                "--zenoh", str(peer_toml), "--record", str(rec_dir)) for i, u in enumerate(ids)]
+            agents = [
+                sup.couav(
+                    u,
+                    "agent",
+                    "--id",
+                    u,
+                    "--autopilot",
+                    f"udpin://127.0.0.1:{base + i + 1}",
+                    "--zenoh",
+                    str(peer_toml),
+                    "--record",
+                    str(rec_dir),
+                )
+                for i, u in enumerate(ids)
+            ]
             for a in agents:
                 a.wait_for(r"connected to", 90)
-            _say(f"simulator with {opts.uavs} UAVs at {opts.speedup:g}x, {opts.uavs} agents connected")
+            _say(
+                f"simulator with {opts.uavs} UAVs at {opts.speedup:g}x, {opts.uavs} agents connected"
+            )
             flown = asyncio.run(_fly(opts, bus, ids, sup))
             for a in agents:  # SIGTERM: each agent closes its record and leaves its UAV safe
                 a.stop()
@@ -202,44 +269,86 @@ async def _fly(opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor) -> 
     """Plan from where the UAVs stand, check energy, publish the plan, fly it."""
     async with Fleet(bus=bus, name="demo", origin=opts.home) as fleet:
         await fleet.wait_for_uavs(ids, timeout=60)
-        await fleet.until(lambda: all((s := fleet.status(u)) is not None and s.gps_ok for u in ids), 60.0,
-                          "every UAV with a GPS fix")
+        await fleet.until(
+            lambda: all((s := fleet.status(u)) is not None and s.gps_ok for u in ids),
+            60.0,
+            "every UAV with a GPS fix",
+        )
         starts = np.array([fleet.position(u)[:2] for u in ids])
         points = random_points(opts.points, opts.area, opts.seed)
-        problem = PlanProblem(points=points, n_uavs=opts.uavs, comm_range=opts.comm_range - opts.plan_margin,
-                              depot=(0.0, 0.0), return_to_depot=False, starts=starts, speed=opts.speed)
+        problem = PlanProblem(
+            points=points,
+            n_uavs=opts.uavs,
+            comm_range=opts.comm_range - opts.plan_margin,
+            depot=(0.0, 0.0),
+            return_to_depot=False,
+            starts=starts,
+            speed=opts.speed,
+        )
         t0 = time.monotonic()
         plan = await asyncio.to_thread(planner.plan, problem, "best")
         steps = flight_steps(problem, plan.routes)
-        _say(f"planned {opts.points} targets in {time.monotonic() - t0:.1f} s: longest route "
-             f"{plan.longest_route_m:.0f} m (proved lower bound {plan.lower_bound_m:.0f} m), verified: {plan.verified}, "
-             f"{len(steps.waypoints[0]) - 1} waypoints per UAV, a barrier at each")
+        _say(
+            f"planned {opts.points} targets in {time.monotonic() - t0:.1f} s: longest route "
+            f"{plan.longest_route_m:.0f} m (proved lower bound {plan.lower_bound_m:.0f} m), verified: {plan.verified}, "
+            f"{len(steps.waypoints[0]) - 1} waypoints per UAV, a barrier at each"
+        )
 
         lo = np.minimum(points.min(axis=0), starts.min(axis=0)) - 15.0
         hi = np.maximum(points.max(axis=0), starts.max(axis=0)) + 15.0
         fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
-        task = task_from_steps(steps, ids, opts.home, alt_m=opts.alt, layer_m=opts.layer, name=f"search-{opts.seed}",
-                               sync_every_waypoint=True, geofence=Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0))
+        task = task_from_steps(
+            steps,
+            ids,
+            opts.home,
+            alt_m=opts.alt,
+            layer_m=opts.layer,
+            name=f"search-{opts.seed}",
+            sync_every_waypoint=True,
+            geofence=Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0),
+        )
 
-        feas = predict_plan(routes_from_task(task, opts.vehicle_type), reserve=opts.reserve_pct / 100)
+        feas = predict_plan(
+            routes_from_task(task, opts.vehicle_type), reserve=opts.reserve_pct / 100
+        )
         for v in feas.uavs:
-            _say(f"  {v.uav_id}: {v.energy_j / 1000:.1f} ± {v.energy_sigma_j / 1000:.1f} kJ predicted, "
-                 f"{v.battery_left_pct:.0f} % left at landing: {'ok' if v.feasible else 'NOT FEASIBLE: ' + v.reason}")
+            _say(
+                f"  {v.uav_id}: {v.energy_j / 1000:.1f} ± {v.energy_sigma_j / 1000:.1f} kJ predicted, "
+                f"{v.battery_left_pct:.0f} % left at landing: {'ok' if v.feasible else 'NOT FEASIBLE: ' + v.reason}"
+            )
         if not feas.feasible:
-            raise CouavError("energy check: nothing flies: " + "; ".join(feas.suggestions or
-                             [f"{v.uav_id}: {v.reason}" for v in feas.uavs if not v.feasible]))
+            raise CouavError(
+                "energy check: nothing flies: "
+                + "; ".join(
+                    feas.suggestions
+                    or [f"{v.uav_id}: {v.reason}" for v in feas.uavs if not v.feasible]
+                )
+            )
 
         energies = {v.uav_id: v.energy_j for v in feas.uavs}
         view = {
-            "name": task.name, "origin": opts.home.as_dict(), "comm_range_m": opts.comm_range,
-            "targets": [[float(x), float(y)] for x, y in points], "geofence": [list(p) for p in fence],
-            "routes": [{"uav": u, "points": [[float(x), float(y), opts.alt + j * opts.layer]
-                                             for _, x, y in steps.routes[j].waypoints],
-                        "times": [float(t) for t, _, _ in steps.routes[j].waypoints], "energy_j": energies[u]}
-                       for j, u in enumerate(ids)],
+            "name": task.name,
+            "origin": opts.home.as_dict(),
+            "comm_range_m": opts.comm_range,
+            "targets": [[float(x), float(y)] for x, y in points],
+            "geofence": [list(p) for p in fence],
+            "routes": [
+                {
+                    "uav": u,
+                    "points": [
+                        [float(x), float(y), opts.alt + j * opts.layer]
+                        for _, x, y in steps.routes[j].waypoints
+                    ],
+                    "times": [float(t) for t, _, _ in steps.routes[j].waypoints],
+                    "energy_j": energies[u],
+                }
+                for j, u in enumerate(ids)
+            ],
         }
         shown = MonitorPlan(plan=view, started=True, t=time.time())
-        answer = bus.queryable(keys.monitor_plan(), MonitorHello, lambda k, m: shown)  # a monitor that starts late asks
+        answer = bus.queryable(
+            keys.monitor_plan(), MonitorHello, lambda k, m: shown
+        )  # a monitor that starts late asks
         bus.put(keys.monitor_plan(), shown)
 
         ticker = Ticker(ids, opts.progress)
@@ -260,7 +369,9 @@ async def _fly(opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor) -> 
         return Flown(problem, plan, steps, feas, time.monotonic() - t0)
 
 
-def _report(opts: DemoOptions, out: Path, frame: LocalFrame, ids: list[str], rec_dir: Path, f: Flown) -> dict:
+def _report(
+    opts: DemoOptions, out: Path, frame: LocalFrame, ids: list[str], rec_dir: Path, f: Flown
+) -> dict:
     tracks = []
     for u in ids:
         files = sorted(rec_dir.glob(f"{u}-*.csv"))
@@ -277,19 +388,36 @@ def _report(opts: DemoOptions, out: Path, frame: LocalFrame, ids: list[str], rec
     pred_kj = [v.energy_j / 1000 for v in f.feasibility.uavs]
     sig_kj = [v.energy_sigma_j / 1000 for v in f.feasibility.uavs]
     flown_kj = [tr.energy_j / 1000 for tr in tracks]
-    report.plot_trajectories(out / "trajectories.png", [w[:, 1:] for w in f.steps.waypoints], tracks, points, visited)
+    report.plot_trajectories(
+        out / "trajectories.png", [w[:, 1:] for w in f.steps.waypoints], tracks, points, visited
+    )
     report.plot_energy(out / "energy.png", ids, pred_kj, sig_kj, flown_kj)
     report.plot_link_margin(out / "link_margin.png", ts, margin, opts.comm_range)
     summary = {
-        "uavs": opts.uavs, "points": opts.points, "visited": int(visited.sum()),
-        "connected_throughout": bool(len(margin) > 0 and margin.min() > 0) if opts.uavs > 1 else True,
+        "uavs": opts.uavs,
+        "points": opts.points,
+        "visited": int(visited.sum()),
+        "connected_throughout": bool(len(margin) > 0 and margin.min() > 0)
+        if opts.uavs > 1
+        else True,
         "min_link_margin_m": round(float(margin.min()), 2) if len(margin) else None,
-        "longest_route_m": round(f.plan.longest_route_m, 1), "lower_bound_m": round(f.plan.lower_bound_m, 1),
-        "plan_verified": f.plan.verified, "flight_time_s": round(float(flight_time), 1),
-        "energy_predicted_kj": [round(x, 2) for x in pred_kj], "energy_flown_kj": [round(x, 2) for x in flown_kj],
+        "longest_route_m": round(f.plan.longest_route_m, 1),
+        "lower_bound_m": round(f.plan.lower_bound_m, 1),
+        "plan_verified": f.plan.verified,
+        "flight_time_s": round(float(flight_time), 1),
+        "energy_predicted_kj": [round(x, 2) for x in pred_kj],
+        "energy_flown_kj": [round(x, 2) for x in flown_kj],
     }
-    rows = [{"id": u, "route_m": float(f.steps.routes[j].length), "predicted_kj": pred_kj[j], "sigma_kj": sig_kj[j],
-             "flown_kj": flown_kj[j]} for j, u in enumerate(ids)]
+    rows = [
+        {
+            "id": u,
+            "route_m": float(f.steps.routes[j].length),
+            "predicted_kj": pred_kj[j],
+            "sigma_kj": sig_kj[j],
+            "flown_kj": flown_kj[j],
+        }
+        for j, u in enumerate(ids)
+    ]
     summary["report"] = str(report.write_report(out, summary, rows))
     (out / "result.json").write_text(json.dumps(summary, indent=2))
     return summary

@@ -7,8 +7,12 @@ scikit-learn, scipy and matplotlib.
 
 from __future__ import annotations
 
-_LAZY = {"diagnose": ("couav.energy.diagnosis", "diagnose"), "read_flight": ("couav.energy.logs", "read_flight"),
-         "read_flights": ("couav.energy.logs", "read_flights"), "predict_plan": ("couav.energy.predict", "predict_plan")}
+_LAZY = {
+    "diagnose": ("couav.energy.diagnosis", "diagnose"),
+    "read_flight": ("couav.energy.logs", "read_flight"),
+    "read_flights": ("couav.energy.logs", "read_flights"),
+    "predict_plan": ("couav.energy.predict", "predict_plan"),
+}
 
 
 def __getattr__(name: str):

@@ -23,7 +23,16 @@ from couav.errors import ValidationError
 from couav.records import FlightRecord
 
 RHO0 = 1.225  # kg/m^3, ISA sea level
-CAUSES = ("wind", "payload", "acceleration", "climb", "battery_sag", "gps_noise", "speed", "air_density")
+CAUSES = (
+    "wind",
+    "payload",
+    "acceleration",
+    "climb",
+    "battery_sag",
+    "gps_noise",
+    "speed",
+    "air_density",
+)
 # which residual each cause is tested on
 CHANNEL = {"battery_sag": "voltage", "gps_noise": "distance"}
 GRID_DT = 0.2  # s: flights are evaluated on a uniform grid
@@ -33,19 +42,19 @@ GRID_DT = 0.2  # s: flights are evaluated on a uniform grid
 class Effects:
     """Parameter values of the model. Defaults are the baseline (every effect off)."""
 
-    figure_of_merit: float | None = None    # calibrated hover efficiency (None: the vehicle type's)
-    drag_area_m2: float | None = None       # speed: parasitic drag area (None: the vehicle type's)
-    wind_e: float = 0.0                     # wind: steady wind, m/s toward east / north
+    figure_of_merit: float | None = None  # calibrated hover efficiency (None: the vehicle type's)
+    drag_area_m2: float | None = None  # speed: parasitic drag area (None: the vehicle type's)
+    wind_e: float = 0.0  # wind: steady wind, m/s toward east / north
     wind_n: float = 0.0
-    payload_factor: float = 0.0             # payload: share of the record's payload mass that is flown
-    accel_factor: float = 0.0               # acceleration: x kinetic-energy rate when speeding up
-    climb_factor: float = 0.0               # climb: x potential-energy rate when climbing
-    density_exponent: float = 0.0           # air_density: rho used = RHO0 * (rho_record / RHO0) ** k
-    resistance_ohm: float = 0.0             # battery_sag: pack internal resistance
-    gps_sigma_m: float = 0.0                # gps_noise: position noise per axis of the measurement
-    loss_ohm: float = 0.0                   # battery_sag: I^2 R loss behind the power sensor (ESCs, motors,
-                                            # wiring): current rises as voltage falls, and so does the loss
-    speed_factor: float = 1.0               # calibration: flown cruise speed / commanded speed
+    payload_factor: float = 0.0  # payload: share of the record's payload mass that is flown
+    accel_factor: float = 0.0  # acceleration: x kinetic-energy rate when speeding up
+    climb_factor: float = 0.0  # climb: x potential-energy rate when climbing
+    density_exponent: float = 0.0  # air_density: rho used = RHO0 * (rho_record / RHO0) ** k
+    resistance_ohm: float = 0.0  # battery_sag: pack internal resistance
+    gps_sigma_m: float = 0.0  # gps_noise: position noise per axis of the measurement
+    loss_ohm: float = 0.0  # battery_sag: I^2 R loss behind the power sensor (ESCs, motors,
+    # wiring): current rises as voltage falls, and so does the loss
+    speed_factor: float = 1.0  # calibration: flown cruise speed / commanded speed
 
     def replace(self, **kw) -> "Effects":
         return replace(self, **kw)
@@ -54,9 +63,13 @@ class Effects:
         return asdict(self)
 
     def vehicle(self, base: VehicleType) -> VehicleType:
-        o = {"rotor.accel_factor": self.accel_factor, "rotor.brake_recovery": 0.0,
-             "rotor.climb_factor": self.climb_factor, "rotor.descent_recovery": 0.0,
-             "battery.internal_resistance_ohm": self.resistance_ohm}
+        o = {
+            "rotor.accel_factor": self.accel_factor,
+            "rotor.brake_recovery": 0.0,
+            "rotor.climb_factor": self.climb_factor,
+            "rotor.descent_recovery": 0.0,
+            "battery.internal_resistance_ohm": self.resistance_ohm,
+        }
         if self.figure_of_merit is not None:
             o["rotor.figure_of_merit"] = self.figure_of_merit
         if self.drag_area_m2 is not None:
@@ -65,8 +78,12 @@ class Effects:
 
     def rotor(self, base: VehicleType):
         """The rotor parameters with these effects (no validation: the fit's inner loop calls it)."""
-        kw = {"accel_factor": self.accel_factor, "brake_recovery": 0.0, "climb_factor": self.climb_factor,
-              "descent_recovery": 0.0}
+        kw = {
+            "accel_factor": self.accel_factor,
+            "brake_recovery": 0.0,
+            "climb_factor": self.climb_factor,
+            "descent_recovery": 0.0,
+        }
         if self.figure_of_merit is not None:
             kw["figure_of_merit"] = self.figure_of_merit
         if self.drag_area_m2 is not None:
@@ -97,7 +114,7 @@ class Sampled:
     vel: np.ndarray
     acc: np.ndarray
     airborne: np.ndarray
-    power: np.ndarray          # measured, W (NaN where not measured)
+    power: np.ndarray  # measured, W (NaN where not measured)
     voltage: np.ndarray
     current: np.ndarray
     payload_kg: float | np.ndarray
@@ -119,14 +136,20 @@ def sample(record: FlightRecord, dt: float = GRID_DT) -> Sampled:
     pos = record.local_position()
     ok = np.all(np.isfinite(pos), axis=1)
     if ok.sum() < 5:
-        raise ValidationError(f"{record.name}: fewer than 5 rows with a position: nothing to evaluate the model on")
+        raise ValidationError(
+            f"{record.name}: fewer than 5 rows with a position: nothing to evaluate the model on"
+        )
     t = record.t
     tg = np.arange(t[ok][0], t[ok][-1] + 1e-9, dt)
     P = np.column_stack([np.interp(tg, t[ok], pos[ok, k]) for k in range(3)])
     if all(c in record for c in ("vx", "vy", "vz")):
         v = np.column_stack([record[c] for c in ("vx", "vy", "vz")])
         vok = np.all(np.isfinite(v), axis=1)
-        V = np.column_stack([np.interp(tg, t[vok], v[vok, k]) for k in range(3)]) if vok.sum() > 5 else None
+        V = (
+            np.column_stack([np.interp(tg, t[vok], v[vok, k]) for k in range(3)])
+            if vok.sum() > 5
+            else None
+        )
     else:
         V = None
     if V is None:
@@ -148,20 +171,39 @@ def sample(record: FlightRecord, dt: float = GRID_DT) -> Sampled:
     airborne = ((P[:, 2] - z0) > 0.4) | (np.linalg.norm(V, axis=1) > 0.6)
     payload, rho = flight_conditions(record)
     cap = record.meta.battery.capacity_mah if record.meta.battery else None
-    return Sampled(record.name, tg, P, V, A, airborne, Pw, col("voltage"), col("current"), payload, rho, cap,
-                   record.meta.mass_kg)
+    return Sampled(
+        record.name,
+        tg,
+        P,
+        V,
+        A,
+        airborne,
+        Pw,
+        col("voltage"),
+        col("current"),
+        payload,
+        rho,
+        cap,
+        record.meta.mass_kg,
+    )
 
 
 def model_power(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
     """The flight model's electrical power along a measured flight (W, one per grid row)."""
     rotor = e.rotor(base)
     m = np.asarray(np.nan if s.mass_kg is None else s.mass_kg, float)
-    mass = np.where(np.isfinite(m), m, base.mass_kg) + e.payload_factor * np.asarray(s.payload_kg, float)
+    mass = np.where(np.isfinite(m), m, base.mass_kg) + e.payload_factor * np.asarray(
+        s.payload_kg, float
+    )
     rho = RHO0 * (s.air_density / RHO0) ** e.density_exponent
     air = s.vel - e.wind_enu
     p = power_terms(rotor, air, s.acc, s.vel, mass, rho).electrical_w
     if e.loss_ohm > 0:
-        v = s.voltage if np.any(np.isfinite(s.voltage)) else np.full(len(s.t), base.battery.cells * 3.8)
+        v = (
+            s.voltage
+            if np.any(np.isfinite(s.voltage))
+            else np.full(len(s.t), base.battery.cells * 3.8)
+        )
         p = with_loss(p, np.where(np.isfinite(v), v, np.nanmedian(v)), e.loss_ohm)
     ground = rotor.avionics_w + rotor.idle_w
     return np.where(s.airborne, p, ground)
@@ -179,12 +221,28 @@ def with_loss(p_model: np.ndarray, voltage: np.ndarray, loss_ohm: float) -> np.n
 def stack(samples: list[Sampled]) -> Sampled:
     """Several flights as one (per-row payload, density and mass), so a fit evaluates them in one call."""
     n = [len(s.t) for s in samples]
-    per_row = lambda f: np.concatenate([np.full(k, np.nan if getattr(s, f) is None else getattr(s, f), float)  # noqa: E731
-                                        for s, k in zip(samples, n)])
+    per_row = lambda f: np.concatenate(
+        [
+            np.full(k, np.nan if getattr(s, f) is None else getattr(s, f), float)  # noqa: E731
+            for s, k in zip(samples, n)
+        ]
+    )
     cat = lambda f: np.concatenate([getattr(s, f) for s in samples])  # noqa: E731
-    out = Sampled("+".join(s.name for s in samples), cat("t"), cat("pos"), cat("vel"), cat("acc"), cat("airborne"),
-                  cat("power"), cat("voltage"), cat("current"), per_row("payload_kg"), per_row("air_density"),
-                  None, per_row("mass_kg"))
+    out = Sampled(
+        "+".join(s.name for s in samples),
+        cat("t"),
+        cat("pos"),
+        cat("vel"),
+        cat("acc"),
+        cat("airborne"),
+        cat("power"),
+        cat("voltage"),
+        cat("current"),
+        per_row("payload_kg"),
+        per_row("air_density"),
+        None,
+        per_row("mass_kg"),
+    )
     # 1 s bins that never straddle two flights
     bins, off = [], 0
     for s in samples:
@@ -202,7 +260,11 @@ def model_voltage(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
     i = np.nan_to_num(s.current)
     used_c = np.concatenate([[0.0], np.cumsum(0.5 * (i[1:] + i[:-1]) * np.diff(s.t))])
     soc = np.clip(1.0 - used_c / (cap * 3.6), 0, 1)
-    v0 = np.nanmax(s.voltage[: max(3, len(s.voltage) // 50)]) if np.any(np.isfinite(s.voltage)) else np.nan
+    v0 = (
+        np.nanmax(s.voltage[: max(3, len(s.voltage) // 50)])
+        if np.any(np.isfinite(s.voltage))
+        else np.nan
+    )
     # the pack's start charge from its resting voltage before take-off
     grid = np.linspace(0, 1, 201)
     ocv = ocv_of(veh.battery, grid)

@@ -11,14 +11,24 @@ from couav.energy.effects import Effects, Sampled, model_power, model_voltage, s
 from couav.energy.model import VehicleType
 
 BOUNDS = {
-    "figure_of_merit": (0.15, 0.98), "drag_area_m2": (0.0, 1.0), "wind_e": (-20.0, 20.0), "wind_n": (-20.0, 20.0),
-    "payload_factor": (0.0, 10.0), "accel_factor": (0.0, 20.0), "climb_factor": (0.0, 10.0),
-    "density_exponent": (-3.0, 5.0), "loss_ohm": (0.0, 2.0),
+    "figure_of_merit": (0.15, 0.98),
+    "drag_area_m2": (0.0, 1.0),
+    "wind_e": (-20.0, 20.0),
+    "wind_n": (-20.0, 20.0),
+    "payload_factor": (0.0, 10.0),
+    "accel_factor": (0.0, 20.0),
+    "climb_factor": (0.0, 10.0),
+    "density_exponent": (-3.0, 5.0),
+    "loss_ohm": (0.0, 2.0),
 }
 # free parameters each cause adds to the fit
 CAUSE_PARAMS = {
-    "wind": ("wind_e", "wind_n"), "payload": ("payload_factor",), "acceleration": ("accel_factor",),
-    "climb": ("climb_factor",), "speed": ("drag_area_m2",), "air_density": ("density_exponent",),
+    "wind": ("wind_e", "wind_n"),
+    "payload": ("payload_factor",),
+    "acceleration": ("accel_factor",),
+    "climb": ("climb_factor",),
+    "speed": ("drag_area_m2",),
+    "air_density": ("density_exponent",),
     "battery_sag": ("loss_ohm",),
 }
 BIN_S = 1.0
@@ -44,12 +54,18 @@ def binned_residual(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
     return sums[cnt > 0] / cnt[cnt > 0]
 
 
-def fit_power(samples: list[Sampled], base: VehicleType, start: Effects, free: tuple[str, ...]) -> Effects:
+def fit_power(
+    samples: list[Sampled], base: VehicleType, start: Effects, free: tuple[str, ...]
+) -> Effects:
     """Effects with ``free`` parameters fitted to the measured power of ``samples``."""
     free = tuple(dict.fromkeys(free))
-    if all(np.all(np.asarray(s.payload_kg) == 0) for s in samples):  # no payload flown: its factor is not identifiable
+    if all(
+        np.all(np.asarray(s.payload_kg) == 0) for s in samples
+    ):  # no payload flown: its factor is not identifiable
         free = tuple(k for k in free if k != "payload_factor")
-    if len({round(s.air_density, 4) for s in samples}) < 2:  # one density: absorbed by the hover efficiency
+    if (
+        len({round(s.air_density, 4) for s in samples}) < 2
+    ):  # one density: absorbed by the hover efficiency
         free = tuple(k for k in free if k != "density_exponent")
     x0 = []
     for k in free:
@@ -73,13 +89,15 @@ def fit_power(samples: list[Sampled], base: VehicleType, start: Effects, free: t
         return start
     lo = [BOUNDS[k][0] for k in free]
     hi = [BOUNDS[k][1] for k in free]
-    sol = least_squares(res, np.array(x0), bounds=(lo, hi), x_scale="jac", diff_step=1e-3, max_nfev=200)
+    sol = least_squares(
+        res, np.array(x0), bounds=(lo, hi), x_scale="jac", diff_step=1e-3, max_nfev=200
+    )
     return make(sol.x)
 
 
 def power_mse(s: Sampled, base: VehicleType, e: Effects) -> float:
     r = binned_residual(s, base, e)
-    return float(np.mean(r ** 2)) if len(r) else float("nan")
+    return float(np.mean(r**2)) if len(r) else float("nan")
 
 
 def fit_resistance(samples: list[Sampled], base: VehicleType, start: Effects) -> Effects:
@@ -102,7 +120,7 @@ def voltage_mse(s: Sampled, base: VehicleType, e: Effects) -> float:
     if ok.sum() < 10:
         return float("nan")
     r = model_voltage(s, base, e)[ok] - s.voltage[ok]
-    return float(np.mean(r ** 2))
+    return float(np.mean(r**2))
 
 
 def fit_speed_factor(records, base: VehicleType, e: Effects, bounds=(0.8, 1.15)) -> Effects:
@@ -115,9 +133,17 @@ def fit_speed_factor(records, base: VehicleType, e: Effects, bounds=(0.8, 1.15))
     meas = np.array([summarize_airborne(r).time_s for r in records])
 
     def cost(f):
-        sim = np.array([summarize_airborne(resimulate(r, base, e.replace(speed_factor=float(f)), dt=0.2)).time_s
-                        for r in records])
+        sim = np.array(
+            [
+                summarize_airborne(
+                    resimulate(r, base, e.replace(speed_factor=float(f)), dt=0.2)
+                ).time_s
+                for r in records
+            ]
+        )
         return float(np.mean((sim / meas - 1.0) ** 2))
 
-    sol = minimize_scalar(cost, bounds=bounds, method="bounded", options={"xatol": 0.004, "maxiter": 14})
+    sol = minimize_scalar(
+        cost, bounds=bounds, method="bounded", options={"xatol": 0.004, "maxiter": 14}
+    )
     return e.replace(speed_factor=float(sol.x))

@@ -16,9 +16,9 @@ class FlightSummary:
 
     name: str
     time_s: float
-    distance_m: float          # horizontal path length of the positions, as the paper measured it (GPS)
-    energy_j: float            # NaN when the record has no battery data
-    climb_m: float = 0.0       # total ascent
+    distance_m: float  # horizontal path length of the positions, as the paper measured it (GPS)
+    energy_j: float  # NaN when the record has no battery data
+    climb_m: float = 0.0  # total ascent
 
     @property
     def mean_power_w(self) -> float:
@@ -70,8 +70,13 @@ def summarize(record: FlightRecord) -> FlightSummary:
     z = pos[:, 2]
     zf = z[np.isfinite(z)]
     climb = float(np.sum(np.clip(np.diff(zf), 0, None))) if len(zf) > 1 else 0.0
-    return FlightSummary(record.name, float(record.t[-1] - record.t[0]), path_length(pos[:, :2]),
-                         float(e[-1]) if np.isfinite(e[-1]) else float("nan"), climb)
+    return FlightSummary(
+        record.name,
+        float(record.t[-1] - record.t[0]),
+        path_length(pos[:, :2]),
+        float(e[-1]) if np.isfinite(e[-1]) else float("nan"),
+        climb,
+    )
 
 
 def airborne_interval(record: FlightRecord, min_height_m: float = 0.5) -> tuple[float, float]:

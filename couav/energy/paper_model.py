@@ -41,7 +41,9 @@ def _check(X: np.ndarray, y: np.ndarray, what: str) -> tuple[np.ndarray, np.ndar
         raise ValidationError(f"{what}: need (n, 2) features (time, distance) and n targets")
     ok = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(y.reshape(len(y), -1)), axis=1)
     if ok.sum() < 3:
-        raise ValidationError(f"{what}: need at least 3 flights with time, distance and energy, got {int(ok.sum())}")
+        raise ValidationError(
+            f"{what}: need at least 3 flights with time, distance and energy, got {int(ok.sum())}"
+        )
     return X[ok], y[ok]
 
 
@@ -50,8 +52,11 @@ class PaperModel:
     kernel: str = "rbf"
     energy_model: object = None
     sim_to_real: LinearRegression | None = None
-    energy_sigma_j: float = float("nan")       # held-out RMS residual of step 1
-    map_sigma: tuple[float, float] = (0.0, 0.0)  # held-out RMS residual of step 2 (time s, distance m)
+    energy_sigma_j: float = float("nan")  # held-out RMS residual of step 1
+    map_sigma: tuple[float, float] = (
+        0.0,
+        0.0,
+    )  # held-out RMS residual of step 2 (time s, distance m)
     cv: str = ""
     heldout_pred_j: np.ndarray | None = None
     notes: list[str] = field(default_factory=list)
@@ -59,7 +64,9 @@ class PaperModel:
     # -- step 1 -------------------------------------------------------------------------------
     def fit_energy(self, time_s, distance_m, energy_j, groups=None) -> "PaperModel":
         """Kernel ridge E = f(T, D); hyper-parameters chosen by inner cross-validation."""
-        X, y = _check(np.column_stack([time_s, distance_m]), np.asarray(energy_j), "paper model step 1")
+        X, y = _check(
+            np.column_stack([time_s, distance_m]), np.asarray(energy_j), "paper model step 1"
+        )
         est = self._estimator(len(y))
         self.energy_model = est.fit(X, y)
         # held-out residuals: leave one flight out (or one group, when flights share a group)
@@ -81,7 +88,9 @@ class PaperModel:
         return TransformedTargetRegressor(regressor=search, transformer=StandardScaler())
 
     # -- step 2 -------------------------------------------------------------------------------
-    def fit_sim_to_real(self, sim_time_s, sim_distance_m, real_time_s, real_distance_m) -> "PaperModel":
+    def fit_sim_to_real(
+        self, sim_time_s, sim_distance_m, real_time_s, real_distance_m
+    ) -> "PaperModel":
         Xs = np.column_stack([sim_time_s, sim_distance_m]).astype(float)
         Yr = np.column_stack([real_time_s, real_distance_m]).astype(float)
         Xs, Yr = _check(Xs, Yr, "paper model step 2")
@@ -94,12 +103,16 @@ class PaperModel:
     # -- prediction -------------------------------------------------------------------------------
     def predict_real(self, time_s, distance_m) -> list[Prediction]:
         if self.energy_model is None:
-            raise ValidationError("paper model: step 1 (energy from time and distance) is not fitted")
+            raise ValidationError(
+                "paper model: step 1 (energy from time and distance) is not fitted"
+            )
         X = np.column_stack([np.atleast_1d(time_s), np.atleast_1d(distance_m)]).astype(float)
         return [Prediction(float(v), self.energy_sigma_j) for v in self.energy_model.predict(X)]
 
     def map_sim(self, sim_time_s, sim_distance_m) -> np.ndarray:
-        X = np.column_stack([np.atleast_1d(sim_time_s), np.atleast_1d(sim_distance_m)]).astype(float)
+        X = np.column_stack([np.atleast_1d(sim_time_s), np.atleast_1d(sim_distance_m)]).astype(
+            float
+        )
         if self.sim_to_real is None:
             return X
         return self.sim_to_real.predict(X)
@@ -114,7 +127,7 @@ class PaperModel:
             et = np.array([p.value for p in self.predict_real(real[:, 0] + 1.0, real[:, 1])]) - e0
             ed = np.array([p.value for p in self.predict_real(real[:, 0], real[:, 1] + 1.0)]) - e0
             for p, a, b in zip(out, et, ed):
-                p.sigma = float(np.sqrt(p.sigma ** 2 + (a * st) ** 2 + (b * sd) ** 2))
+                p.sigma = float(np.sqrt(p.sigma**2 + (a * st) ** 2 + (b * sd) ** 2))
         return out
 
 

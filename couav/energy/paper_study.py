@@ -24,7 +24,13 @@ def load_single_task(path: str | Path) -> tuple[Series, Series]:
     rows = list(csv.DictReader(open(path, encoding="utf-8")))
 
     def get(src, name):
-        a = np.array([(float(r["t_s"]), float(r["value"])) for r in rows if r["source"] == src and r["series"] == name])
+        a = np.array(
+            [
+                (float(r["t_s"]), float(r["value"]))
+                for r in rows
+                if r["source"] == src and r["series"] == name
+            ]
+        )
         return a[np.argsort(a[:, 0])]
 
     out = []
@@ -51,7 +57,9 @@ def single_task_study(path: str | Path, kernel: str = "rbf", blocks: int = 5) ->
     field, sim = load_single_task(path)
     f = slice(1, None)  # (0, 0, 0) is not a flight
     groups = np.arange(len(field.t[f])) * blocks // len(field.t[f])
-    m = PaperModel(kernel=kernel).fit_energy(field.t[f], field.distance_m[f], field.energy_j[f], groups=groups)
+    m = PaperModel(kernel=kernel).fit_energy(
+        field.t[f], field.distance_m[f], field.energy_j[f], groups=groups
+    )
     heldout_rel = np.abs(m.heldout_pred_j - field.energy_j[f]) / field.energy_j[f]
     # step 1 alone on the simulator's (time, distance), then with step 2: the simulator's time and
     # distance mapped to the field's at the same share of the flight flown
@@ -73,21 +81,29 @@ def single_task_study(path: str | Path, kernel: str = "rbf", blocks: int = 5) ->
         "kernel": kernel,
         "step1_heldout_energy_error_pct": 100 * float(np.mean(heldout_rel)),
         "step1_heldout_cv": f"blocked {blocks}-fold over the flight",
-        "field_energy_kj": e_field / 1000, "field_time_s": float(field.t[-1]), "field_distance_m": float(field.distance_m[-1]),
-        "sim_time_s": float(sim.t[-1]), "sim_distance_m": float(sim.distance_m[-1]),
+        "field_energy_kj": e_field / 1000,
+        "field_time_s": float(field.t[-1]),
+        "field_distance_m": float(field.distance_m[-1]),
+        "sim_time_s": float(sim.t[-1]),
+        "sim_distance_m": float(sim.distance_m[-1]),
         "sim_distance_short_pct": 100 * float(1 - sim.distance_m[-1] / field.distance_m[-1]),
         "sim_time_long_pct": 100 * float(sim.t[-1] / field.t[-1] - 1),
         "paper_sim_energy_kj": float(sim.energy_j[-1]) / 1000,
         "paper_sim_energy_error_pct": 100 * float(sim.energy_j[-1] / e_field - 1),
         "step1_on_sim_energy_kj": e_sim_step1.value / 1000,
         "step1_on_sim_error_pct": 100 * (e_sim_step1.value / e_field - 1),
-        "two_step_energy_kj": e_two.value / 1000, "two_step_sigma_kj": e_two.sigma / 1000,
+        "two_step_energy_kj": e_two.value / 1000,
+        "two_step_sigma_kj": e_two.sigma / 1000,
         "two_step_error_pct": 100 * (e_two.value / e_field - 1),
-        "map_coefficients": m.sim_to_real.coef_.tolist(), "map_intercept": m.sim_to_real.intercept_.tolist(),
-        "field_power_w_first_last": [float(pf[1]), float(pf[-1])], "field_power_slope_w_per_s": float(slope_f),
-        "sim_power_w_first_last": [float(ps[0]), float(ps[-1])], "sim_power_slope_w_per_s": float(slope_s),
+        "map_coefficients": m.sim_to_real.coef_.tolist(),
+        "map_intercept": m.sim_to_real.intercept_.tolist(),
+        "field_power_w_first_last": [float(pf[1]), float(pf[-1])],
+        "field_power_slope_w_per_s": float(slope_f),
+        "sim_power_w_first_last": [float(ps[0]), float(ps[-1])],
+        "sim_power_slope_w_per_s": float(slope_s),
         "sim_power_rise_pct": 100 * float(ps[-1] / ps[0] - 1),
-        "sim_energy_quadratic_rms_j": quad_rms, "sim_energy_quadratic_coef": quad.tolist(),
+        "sim_energy_quadratic_rms_j": quad_rms,
+        "sim_energy_quadratic_coef": quad.tolist(),
     }
 
 
@@ -95,12 +111,19 @@ def multi_task_gap(path: str | Path) -> dict:
     rows = list(csv.DictReader(open(path, encoding="utf-8")))
     fe = np.array([float(r["field_energy_kJ"]) for r in rows])
     se = np.array([float(r["sim_energy_kJ"]) for r in rows])
-    short2 = np.array([1 - float(r["sim_distance_m_2uav"]) / float(r["field_distance_m_2uav"]) for r in rows])
-    short3 = np.array([1 - float(r["sim_distance_m_3uav"]) / float(r["field_distance_m_3uav"]) for r in rows])
-    return {"energy_gap_pct_mean_abs_over_field": 100 * float(np.mean(np.abs(se - fe) / fe)),
-            "energy_gap_pct_mean_abs_over_sim": 100 * float(np.mean(np.abs(se - fe) / se)),
-            "distance_short_pct_2uav": 100 * float(np.mean(short2)), "distance_short_pct_3uav": 100 * float(np.mean(short3)),
-            "n_points": [int(r["n_points"]) for r in rows]}
+    short2 = np.array(
+        [1 - float(r["sim_distance_m_2uav"]) / float(r["field_distance_m_2uav"]) for r in rows]
+    )
+    short3 = np.array(
+        [1 - float(r["sim_distance_m_3uav"]) / float(r["field_distance_m_3uav"]) for r in rows]
+    )
+    return {
+        "energy_gap_pct_mean_abs_over_field": 100 * float(np.mean(np.abs(se - fe) / fe)),
+        "energy_gap_pct_mean_abs_over_sim": 100 * float(np.mean(np.abs(se - fe) / se)),
+        "distance_short_pct_2uav": 100 * float(np.mean(short2)),
+        "distance_short_pct_3uav": 100 * float(np.mean(short3)),
+        "n_points": [int(r["n_points"]) for r in rows],
+    }
 
 
 def speed_sweep_fit(path: str | Path) -> dict:
@@ -114,7 +137,12 @@ def speed_sweep_fit(path: str | Path) -> dict:
         t = np.array([float(r[name]) for r in rows])
         coef, *_ = np.linalg.lstsq(X, t, rcond=None)
         pure, *_ = np.linalg.lstsq(np.column_stack([1 / v, np.ones_like(v)]), t, rcond=None)
-        out[name] = {"times_s": t.tolist(), "L_m": float(coef[0]), "c_s": float(coef[1]), "k_s2_per_m": float(coef[2]),
-                     "rms_s": float(np.sqrt(np.mean((X @ coef - t) ** 2))),
-                     "rms_without_kv_s": float(np.sqrt(np.mean((X[:, :2] @ pure - t) ** 2)))}
+        out[name] = {
+            "times_s": t.tolist(),
+            "L_m": float(coef[0]),
+            "c_s": float(coef[1]),
+            "k_s2_per_m": float(coef[2]),
+            "rms_s": float(np.sqrt(np.mean((X @ coef - t) ** 2))),
+            "rms_without_kv_s": float(np.sqrt(np.mean((X[:, :2] @ pure - t) ** 2))),
+        }
     return out

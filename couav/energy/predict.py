@@ -22,21 +22,21 @@ from couav.energy.model.fly import fly
 from couav.energy.physics_model import PRIOR_REL_SIGMA, ModelWarning, PhysicsModel
 from couav.errors import Problem, ValidationError
 
-RESERVE = 0.20      # battery share to land with
-CONFIDENCE = 2.0    # verdicts hold at this many sigma of the energy prediction
+RESERVE = 0.20  # battery share to land with
+CONFIDENCE = 2.0  # verdicts hold at this many sigma of the energy prediction
 
 
 @dataclass
 class UAVRoute:
     uav_id: str
     vehicle_type: str
-    waypoints: list[list[float]]            # ENU m from home, in order
+    waypoints: list[list[float]]  # ENU m from home, in order
     speed_mps: float | None = None
     hold_s: list[float] | None = None
     payload_kg: float = 0.0
-    start: list[float] | None = None        # default: home, on the ground
-    speeds: list[float] | None = None       # per waypoint: speed on the leg toward it (None: speed_mps)
-    stop_at_waypoints: bool = False         # stop at every waypoint, as an agent's go-to per point does
+    start: list[float] | None = None  # default: home, on the ground
+    speeds: list[float] | None = None  # per waypoint: speed on the leg toward it (None: speed_mps)
+    stop_at_waypoints: bool = False  # stop at every waypoint, as an agent's go-to per point does
 
 
 @dataclass
@@ -48,8 +48,8 @@ class UAVVerdict:
     energy_sigma_j: float
     flight_time_s: float
     distance_m: float
-    battery_left_pct: float                 # expected state of charge at landing
-    battery_left_low_pct: float             # at CONFIDENCE sigma more energy
+    battery_left_pct: float  # expected state of charge at landing
+    battery_left_low_pct: float  # at CONFIDENCE sigma more energy
     charge_used_mah: float
     capacity_mah: float
     reason: str = ""
@@ -89,8 +89,13 @@ def _models_by_type(models) -> dict[str, PhysicsModel]:
     return {m.vehicle.name: m for m in models}
 
 
-def predict_plan(routes: Sequence[UAVRoute], models=None, reserve: float = RESERVE,
-                 confidence_sigma: float = CONFIDENCE, suggest: bool = True) -> Feasibility:
+def predict_plan(
+    routes: Sequence[UAVRoute],
+    models=None,
+    reserve: float = RESERVE,
+    confidence_sigma: float = CONFIDENCE,
+    suggest: bool = True,
+) -> Feasibility:
     """Energy per UAV with uncertainty, battery left at landing, verdict, and what would fix a failure."""
     if not routes:
         raise ValidationError("the plan has no UAV routes", "uavs")
@@ -99,13 +104,18 @@ def predict_plan(routes: Sequence[UAVRoute], models=None, reserve: float = RESER
     problems = []
     vehicles: list[VehicleType] = []
     sigmas: list[float] = []
-    leashed: set[int] = set()   # routes flown with ArduCopter's sliding target
+    leashed: set[int] = set()  # routes flown with ArduCopter's sliding target
     for i, r in enumerate(routes):
         if by_type:
             m = by_type.get(r.vehicle_type)
             if m is None:
-                problems.append(Problem(f"uavs[{i}].vehicle_type", f"{r.uav_id}: the model knows vehicle type(s) "
-                                        f"{sorted(by_type)}, not {r.vehicle_type!r}"))
+                problems.append(
+                    Problem(
+                        f"uavs[{i}].vehicle_type",
+                        f"{r.uav_id}: the model knows vehicle type(s) "
+                        f"{sorted(by_type)}, not {r.vehicle_type!r}",
+                    )
+                )
                 continue
             # the model's vehicle with its fitted effects, navigated as the fitted flights' autopilot did
             v = m.flown_vehicle()
@@ -115,16 +125,23 @@ def predict_plan(routes: Sequence[UAVRoute], models=None, reserve: float = RESER
             sigmas.append(m.energy_rel_sigma)
         else:
             if r.vehicle_type not in list_vehicle_types() and not Path(r.vehicle_type).exists():
-                problems.append(Problem(f"uavs[{i}].vehicle_type", f"{r.uav_id}: unknown vehicle type "
-                                        f"{r.vehicle_type!r} (known: {list_vehicle_types()})"))
+                problems.append(
+                    Problem(
+                        f"uavs[{i}].vehicle_type",
+                        f"{r.uav_id}: unknown vehicle type "
+                        f"{r.vehicle_type!r} (known: {list_vehicle_types()})",
+                    )
+                )
                 continue
             vehicles.append(load_vehicle_type(r.vehicle_type))
             sigmas.append(PRIOR_REL_SIGMA)
     if problems:
         raise ValidationError(problems)
     if not by_type:
-        notes.append(f"no fitted model: the vehicle types' nominal parameters, with a {PRIOR_REL_SIGMA:.0%} prior "
-                     "uncertainty that no measured flight has checked")
+        notes.append(
+            f"no fitted model: the vehicle types' nominal parameters, with a {PRIOR_REL_SIGMA:.0%} prior "
+            "uncertainty that no measured flight has checked"
+        )
         warnings.warn(notes[-1], ModelWarning, stacklevel=2)
     verdicts = _fly(routes, vehicles, sigmas, reserve, confidence_sigma, leashed)
     suggestions: list[str] = []
@@ -133,17 +150,34 @@ def predict_plan(routes: Sequence[UAVRoute], models=None, reserve: float = RESER
             if not v.feasible:
                 v.suggestions = _suggest(v, r, veh, s, reserve, confidence_sigma, i in leashed)
                 suggestions += [f"{v.uav_id}: {x}" for x in v.suggestions]
-    return Feasibility(all(v.feasible for v in verdicts), verdicts, 100 * reserve, confidence_sigma, suggestions, notes)
+    return Feasibility(
+        all(v.feasible for v in verdicts),
+        verdicts,
+        100 * reserve,
+        confidence_sigma,
+        suggestions,
+        notes,
+    )
 
 
 def _missions(routes: Sequence[UAVRoute]) -> list[Mission]:
     out = []
     for i, r in enumerate(routes):
         try:
-            out.append(Mission(r.waypoints, speed_mps=r.speed_mps, speeds=r.speeds, hold_s=r.hold_s, land=True,
-                               stop_at_waypoints=r.stop_at_waypoints))
+            out.append(
+                Mission(
+                    r.waypoints,
+                    speed_mps=r.speed_mps,
+                    speeds=r.speeds,
+                    hold_s=r.hold_s,
+                    land=True,
+                    stop_at_waypoints=r.stop_at_waypoints,
+                )
+            )
         except ValidationError as e:
-            raise ValidationError([Problem(f"uavs[{i}].{p.path}", f"{r.uav_id}: {p.message}") for p in e.problems]) from None
+            raise ValidationError(
+                [Problem(f"uavs[{i}].{p.path}", f"{r.uav_id}: {p.message}") for p in e.problems]
+            ) from None
     return out
 
 
@@ -157,23 +191,43 @@ def _navigator(leashed):
 def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset()) -> list[UAVVerdict]:
     starts = [r.start if r.start is not None else [0.0, 0.0, 0.0] for r in routes]
     longest = sum(_length(r) for r in routes) / max(0.5, min(r.speed_mps or 1.0 for r in routes))
-    tr = fly(vehicles, _missions(routes), dt=0.2, payload_kg=[r.payload_kg for r in routes], start=starts,
-             max_time_s=max(1800.0, 4 * longest), record_every=5, navigator=_navigator(leashed))
+    tr = fly(
+        vehicles,
+        _missions(routes),
+        dt=0.2,
+        payload_kg=[r.payload_kg for r in routes],
+        start=starts,
+        max_time_s=max(1800.0, 4 * longest),
+        record_every=5,
+        navigator=_navigator(leashed),
+    )
     out = []
     for i, (r, veh, s) in enumerate(zip(routes, vehicles, sigmas)):
         e = float(tr.energy_j[i])
         cap = veh.battery.capacity_mah
         soc_end = float(tr.soc[-1, i])
-        used = (1.0 - soc_end)
+        used = 1.0 - soc_end
         low = 1.0 - used * (1.0 + k * s)
-        empty = bool(np.any(tr.voltage[:, i] < veh.battery.min_cell_v * veh.battery.cells * 0.98) & (soc_end <= 0.01))
+        empty = bool(
+            np.any(tr.voltage[:, i] < veh.battery.min_cell_v * veh.battery.cells * 0.98)
+            & (soc_end <= 0.01)
+        )
         reason = ""
         feasible = low >= reserve and not empty and soc_end > 0.01
-        if soc_end <= 0.01:  # ran dry: how much charge the route needs, from a pack too big to run dry
+        if (
+            soc_end <= 0.01
+        ):  # ran dry: how much charge the route needs, from a pack too big to run dry
             big = veh.with_overrides({"battery.capacity_mah": cap * 20})
-            t2 = fly([big], [_missions([r])[0]], dt=0.2, payload_kg=r.payload_kg, start=[starts[i]],
-                     max_time_s=max(1800.0, 4 * longest), record_every=5,
-                     navigator=_navigator({0} if i in leashed else set()))
+            t2 = fly(
+                [big],
+                [_missions([r])[0]],
+                dt=0.2,
+                payload_kg=r.payload_kg,
+                start=[starts[i]],
+                max_time_s=max(1800.0, 4 * longest),
+                record_every=5,
+                navigator=_navigator({0} if i in leashed else set()),
+            )
             used = (1.0 - float(t2.soc[-1, 0])) * 20
             e = float(t2.energy_j[0])
             low = 1.0 - used * (1.0 + k * s)
@@ -182,10 +236,27 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset()) -> list[UAVV
             tr_end, dist_pos = float(tr.end_s[i]), tr.position[:, i, :2]
         dist = float(np.sum(np.linalg.norm(np.diff(dist_pos, axis=0), axis=1)))
         if not feasible:
-            reason = ("the battery runs empty before landing" if soc_end <= 0.01 else
-                      f"lands with {100 * low:.0f} % at {k:g} sigma, below the {100 * reserve:.0f} % reserve")
-        out.append(UAVVerdict(r.uav_id, r.vehicle_type, feasible, e, e * s, tr_end, dist,
-                              100 * max(0.0, 1.0 - used), 100 * low, used * cap, cap, reason))
+            reason = (
+                "the battery runs empty before landing"
+                if soc_end <= 0.01
+                else f"lands with {100 * low:.0f} % at {k:g} sigma, below the {100 * reserve:.0f} % reserve"
+            )
+        out.append(
+            UAVVerdict(
+                r.uav_id,
+                r.vehicle_type,
+                feasible,
+                e,
+                e * s,
+                tr_end,
+                dist,
+                100 * max(0.0, 1.0 - used),
+                100 * low,
+                used * cap,
+                cap,
+                reason,
+            )
+        )
     return out
 
 
@@ -194,39 +265,64 @@ def _length(r: UAVRoute) -> float:
     return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
 
 
-def _suggest(v: UAVVerdict, r: UAVRoute, veh: VehicleType, s: float, reserve: float, k: float,
-             leash: bool = False) -> list[str]:
+def _suggest(
+    v: UAVVerdict,
+    r: UAVRoute,
+    veh: VehicleType,
+    s: float,
+    reserve: float,
+    k: float,
+    leash: bool = False,
+) -> list[str]:
     out = []
     need = v.charge_used_mah * (1 + k * s) / (1 - reserve)
     if need <= 4 * v.capacity_mah:
-        out.append(f"a bigger battery: at least {math.ceil(need / 100) * 100:.0f} mAh (now {v.capacity_mah:.0f} mAh)")
+        out.append(
+            f"a bigger battery: at least {math.ceil(need / 100) * 100:.0f} mAh (now {v.capacity_mah:.0f} mAh)"
+        )
     share = v.charge_used_mah * (1 + k * s) / ((1 - reserve) * v.capacity_mah)
     n = max(2, math.ceil(share))
-    out.append(f"more UAVs: split this route over {n} UAVs of type {veh.name} (each flies about 1/{n} of it)")
+    out.append(
+        f"more UAVs: split this route over {n} UAVs of type {veh.name} (each flies about 1/{n} of it)"
+    )
     # a lower speed, if one makes it: fly the same route at slower speeds
     cruise = r.speed_mps or veh.limits.speed_h_mps
     for f in (0.8, 0.6):
-        slower = UAVRoute(r.uav_id, r.vehicle_type, r.waypoints, cruise * f, r.hold_s, r.payload_kg, r.start)
+        slower = UAVRoute(
+            r.uav_id, r.vehicle_type, r.waypoints, cruise * f, r.hold_s, r.payload_kg, r.start
+        )
         try:
             w = _fly([slower], [veh], [s], reserve, k, {0} if leash else set())[0]
         except ValidationError:
             break
         if w.feasible:
-            out.append(f"a lower speed: {cruise * f:.1f} m/s lands with {w.battery_left_low_pct:.0f} % at {k:g} sigma")
+            out.append(
+                f"a lower speed: {cruise * f:.1f} m/s lands with {w.battery_left_low_pct:.0f} % at {k:g} sigma"
+            )
             break
     else:
-        faster = UAVRoute(r.uav_id, r.vehicle_type, r.waypoints, min(cruise * 1.3, veh.limits.max_speed_h_mps),
-                          r.hold_s, r.payload_kg, r.start)
+        faster = UAVRoute(
+            r.uav_id,
+            r.vehicle_type,
+            r.waypoints,
+            min(cruise * 1.3, veh.limits.max_speed_h_mps),
+            r.hold_s,
+            r.payload_kg,
+            r.start,
+        )
         w = _fly([faster], [veh], [s], reserve, k, {0} if leash else set())[0]
         if w.feasible:
-            out.append(f"a higher speed: {faster.speed_mps:.1f} m/s (less time hovering) lands with "
-                       f"{w.battery_left_low_pct:.0f} %")
+            out.append(
+                f"a higher speed: {faster.speed_mps:.1f} m/s (less time hovering) lands with "
+                f"{w.battery_left_low_pct:.0f} %"
+            )
         else:
             out.append("no speed between 0.6x and 1.3x of the cruise speed makes it feasible")
     return out
 
 
 # --- plan documents -------------------------------------------------------------------------------
+
 
 def routes_from_document(doc, default_type: str | None = None) -> list[UAVRoute]:
     """Routes from a plan JSON: couav's energy plan (``uavs: [{id, waypoints, ...}]``) or a ``couav plan``
@@ -244,23 +340,42 @@ def routes_from_document(doc, default_type: str | None = None) -> list[UAVRoute]
                 continue
             t = u.get("vehicle_type", vt)
             if t is None:
-                problems.append(Problem(f"uavs[{i}].vehicle_type", "no vehicle type (here or for the plan)"))
+                problems.append(
+                    Problem(f"uavs[{i}].vehicle_type", "no vehicle type (here or for the plan)")
+                )
                 continue
-            out.append(UAVRoute(str(u.get("id", f"uav{i + 1}")), t, [list(map(float, w)) for w in u["waypoints"]],
-                                u.get("speed_mps", doc.get("speed_mps")), u.get("hold_s"),
-                                float(u.get("payload_kg", 0.0)), u.get("start")))
+            out.append(
+                UAVRoute(
+                    str(u.get("id", f"uav{i + 1}")),
+                    t,
+                    [list(map(float, w)) for w in u["waypoints"]],
+                    u.get("speed_mps", doc.get("speed_mps")),
+                    u.get("hold_s"),
+                    float(u.get("payload_kg", 0.0)),
+                    u.get("start"),
+                )
+            )
     elif "routes" in doc:
         if vt is None:
-            problems.append(Problem("vehicle_type", "a couav plan document does not say the vehicle type: "
-                                    "pass one (--vehicle-type)"))
+            problems.append(
+                Problem(
+                    "vehicle_type",
+                    "a couav plan document does not say the vehicle type: "
+                    "pass one (--vehicle-type)",
+                )
+            )
         else:
             depot = list(doc.get("depot", [0.0, 0.0]))[:2]
             for i, route in enumerate(doc["routes"]):
                 pts = [[float(p[1]), float(p[2]), alt] for p in route]
                 pts = [p for j, p in enumerate(pts) if j == 0 or p != pts[j - 1]]
-                out.append(UAVRoute(f"uav{i + 1}", vt, pts, doc.get("speed"), None, 0.0, depot + [0.0]))
+                out.append(
+                    UAVRoute(f"uav{i + 1}", vt, pts, doc.get("speed"), None, 0.0, depot + [0.0])
+                )
     else:
-        problems.append(Problem("", "a plan needs 'uavs' (couav energy plan) or 'routes' (couav plan document)"))
+        problems.append(
+            Problem("", "a plan needs 'uavs' (couav energy plan) or 'routes' (couav plan document)")
+        )
     if problems:
         raise ValidationError(problems)
     return out
@@ -293,7 +408,11 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
     action on its own, so the autopilot brakes at every target."""
     from couav.geo import GeoPoint, LocalFrame
 
-    frame = LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt)) if task.origin else None
+    frame = (
+        LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt))
+        if task.origin
+        else None
+    )
     out: list[UAVRoute] = []
     problems: list[Problem] = []
     for uav in task.uavs:
@@ -317,7 +436,9 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
                     e, n, _ = frame.to_enu(a.lat, a.lon, frame.origin.alt)
                     e, n = float(e), float(n)
                 else:
-                    problems.append(Problem(a.path, f"{uav}: a lat/lon target needs the task's origin"))
+                    problems.append(
+                        Problem(a.path, f"{uav}: a lat/lon target needs the task's origin")
+                    )
                     continue
                 wps.append([e, n, alt])
                 holds.append(float(a.hold_s or 0.0))
@@ -332,8 +453,19 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
             problems.append(Problem("actions", f"{uav}: no waypoint to fly"))
             continue
         given = [v for v in speeds if v is not None]
-        out.append(UAVRoute(uav, vehicle_type, wps, max(given) if given else None, holds, 0.0, start,
-                            speeds=speeds, stop_at_waypoints=True))
+        out.append(
+            UAVRoute(
+                uav,
+                vehicle_type,
+                wps,
+                max(given) if given else None,
+                holds,
+                0.0,
+                start,
+                speeds=speeds,
+                stop_at_waypoints=True,
+            )
+        )
     if problems:
         raise ValidationError(problems)
     return out

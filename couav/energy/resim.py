@@ -22,12 +22,17 @@ from couav.records import Commanded, FlightRecord, RecordMeta
 LAND_IN_PLACE_M = 2.0
 
 
-def mission_from_commanded(cmd: Commanded, start: np.ndarray | None = None) -> tuple[Mission, np.ndarray]:
+def mission_from_commanded(
+    cmd: Commanded, start: np.ndarray | None = None
+) -> tuple[Mission, np.ndarray]:
     """A mission and a start point from a record's ``commanded``: the first points, when on the ground
     near the start, are where it took off; a last point on the ground is where it landed."""
     if cmd is None or not cmd.waypoints:
-        raise ValidationError("the record has no commanded path (metadata 'commanded', tx/ty/tz columns or "
-                              "autopilot targets): nothing to re-simulate", "commanded")
+        raise ValidationError(
+            "the record has no commanded path (metadata 'commanded', tx/ty/tz columns or "
+            "autopilot targets): nothing to re-simulate",
+            "commanded",
+        )
     w = np.array(cmd.waypoints, float)
     holds = list(cmd.hold_s) if cmd.hold_s else [0.0] * len(w)
     if start is None:
@@ -37,7 +42,10 @@ def mission_from_commanded(cmd: Commanded, start: np.ndarray | None = None) -> t
     land = True
     if len(w) > 1 and w[-1, 2] < 1.0:
         if np.hypot(*(w[-1, :2] - w[-2, :2])) < LAND_IN_PLACE_M:
-            w, holds = w[:-1], holds[:-1]  # landed where it last stopped (a land mode drifts a little)
+            w, holds = (
+                w[:-1],
+                holds[:-1],
+            )  # landed where it last stopped (a land mode drifts a little)
         else:
             w[-1, 2] = w[-2, 2]  # the landing point: fly there at the last height, then land
     w[:, 2] = np.maximum(w[:, 2], 1.0)
@@ -55,8 +63,11 @@ def commanded_of(record: FlightRecord) -> Commanded:
         wps, holds = reconstruct_waypoints(record.t, tp, position=record.local_position())
         speed = float(np.nanmedian(record["cmd_speed"])) if "cmd_speed" in record else None
         return Commanded(speed, wps, holds)
-    raise ValidationError(f"{record.name}: no commanded path (metadata 'commanded' or tx/ty/tz columns): "
-                          "cannot re-simulate it", "commanded")
+    raise ValidationError(
+        f"{record.name}: no commanded path (metadata 'commanded' or tx/ty/tz columns): "
+        "cannot re-simulate it",
+        "commanded",
+    )
 
 
 def start_of(record: FlightRecord) -> np.ndarray:
@@ -69,8 +80,9 @@ def start_of(record: FlightRecord) -> np.ndarray:
     return s
 
 
-def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: float = 0.1,
-               fix_dt: float = 0.2) -> FlightRecord:
+def resimulate(
+    record: FlightRecord, base: VehicleType, effects: Effects, dt: float = 0.1, fix_dt: float = 0.2
+) -> FlightRecord:
     """Fly ``record``'s commanded path with the model; the result is a flight record (source ``sim``)."""
     cmd = commanded_of(record)
     if effects.speed_factor != 1.0 and cmd.speed_mps:
@@ -86,35 +98,72 @@ def resimulate(record: FlightRecord, base: VehicleType, effects: Effects, dt: fl
         veh = veh.with_overrides({"battery.capacity_mah": cap})
     if record.meta.mass_kg:
         veh = veh.with_overrides({"mass_kg": record.meta.mass_kg})
-    tr = fly([veh], [mission], dt=dt, payload_kg=effects.payload_factor * payload, air_density=rho,
-             soc=start_soc(record, veh),
-             start=[start.tolist()], wind=effects.wind_enu, max_time_s=max(600.0, 4 * float(record.t[-1])),
-             record_every=max(1, int(round(fix_dt / dt))), navigator=navigator)
+    tr = fly(
+        [veh],
+        [mission],
+        dt=dt,
+        payload_kg=effects.payload_factor * payload,
+        air_density=rho,
+        soc=start_soc(record, veh),
+        start=[start.tolist()],
+        wind=effects.wind_enu,
+        max_time_s=max(600.0, 4 * float(record.t[-1])),
+        record_every=max(1, int(round(fix_dt / dt))),
+        navigator=navigator,
+    )
     power = tr.power_w[:, 0]
-    if effects.loss_ohm > 0:  # the loss behind the sensor (no hook in the flight model yet: added here)
+    if (
+        effects.loss_ohm > 0
+    ):  # the loss behind the sensor (no hook in the flight model yet: added here)
         from couav.energy.effects import with_loss
 
-        power = np.where(tr.armed[:, 0], with_loss(power, tr.voltage[:, 0], effects.loss_ohm), power)
-    cols = {"t": tr.t, "x": tr.position[:, 0, 0], "y": tr.position[:, 0, 1], "z": tr.position[:, 0, 2],
-            "vx": tr.velocity[:, 0, 0], "vy": tr.velocity[:, 0, 1], "vz": tr.velocity[:, 0, 2],
-            "voltage": tr.voltage[:, 0], "current": tr.current[:, 0], "power": power,
-            "tx": tr.target[:, 0, 0], "ty": tr.target[:, 0, 1], "tz": tr.target[:, 0, 2],
-            "armed": tr.armed[:, 0].astype(float)}
+        power = np.where(
+            tr.armed[:, 0], with_loss(power, tr.voltage[:, 0], effects.loss_ohm), power
+        )
+    cols = {
+        "t": tr.t,
+        "x": tr.position[:, 0, 0],
+        "y": tr.position[:, 0, 1],
+        "z": tr.position[:, 0, 2],
+        "vx": tr.velocity[:, 0, 0],
+        "vy": tr.velocity[:, 0, 1],
+        "vz": tr.velocity[:, 0, 2],
+        "voltage": tr.voltage[:, 0],
+        "current": tr.current[:, 0],
+        "power": power,
+        "tx": tr.target[:, 0, 0],
+        "ty": tr.target[:, 0, 1],
+        "tz": tr.target[:, 0, 2],
+        "armed": tr.armed[:, 0].astype(float),
+    }
     end = tr.end_s[0]
     keep = cols["t"] <= end + 1e-9
     cols = {k: v[keep] for k, v in cols.items()}
-    meta = RecordMeta(uav_id=record.meta.uav_id, uav_type=base.name, source="sim", mass_kg=veh.mass_kg,
-                      payload_kg=effects.payload_factor * payload, origin=record.meta.origin,
-                      commanded=commanded_of(record), notes=f"re-simulation of {record.name}")
+    meta = RecordMeta(
+        uav_id=record.meta.uav_id,
+        uav_type=base.name,
+        source="sim",
+        mass_kg=veh.mass_kg,
+        payload_kg=effects.payload_factor * payload,
+        origin=record.meta.origin,
+        commanded=commanded_of(record),
+        notes=f"re-simulation of {record.name}",
+    )
     return FlightRecord(cols, meta, f"{record.name}.sim")
 
 
 # ArduPilot parameter -> (vehicle-type field, factor to SI)
-_NAV_FIELDS = {"WPNAV_ACCEL": ("limits.accel_h_mps2", 0.01), "WPNAV_ACCEL_Z": ("limits.accel_z_mps2", 0.01),
-               "WPNAV_SPEED_UP": ("limits.speed_up_mps", 0.01), "WPNAV_SPEED_DN": ("limits.speed_down_mps", 0.01),
-               "WPNAV_RADIUS": ("nav.acceptance_radius_m", 0.01), "LAND_SPEED": ("limits.land_speed_mps", 0.01),
-               "POS_XY_P": ("controller.pos_gain", 1.0), "VEL_XY_P": ("controller.vel_gain", 1.0),
-               "VEL_XY_I": ("controller.vel_i_gain", 1.0)}
+_NAV_FIELDS = {
+    "WPNAV_ACCEL": ("limits.accel_h_mps2", 0.01),
+    "WPNAV_ACCEL_Z": ("limits.accel_z_mps2", 0.01),
+    "WPNAV_SPEED_UP": ("limits.speed_up_mps", 0.01),
+    "WPNAV_SPEED_DN": ("limits.speed_down_mps", 0.01),
+    "WPNAV_RADIUS": ("nav.acceptance_radius_m", 0.01),
+    "LAND_SPEED": ("limits.land_speed_mps", 0.01),
+    "POS_XY_P": ("controller.pos_gain", 1.0),
+    "VEL_XY_P": ("controller.vel_gain", 1.0),
+    "VEL_XY_I": ("controller.vel_i_gain", 1.0),
+}
 
 
 def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], dict]:
@@ -166,4 +215,6 @@ def start_soc(record: FlightRecord, veh: VehicleType) -> float:
     if len(first) == 0:
         return 1.0
     grid = np.linspace(0.0, 1.0, 201)
-    return float(np.clip(np.interp(float(np.max(first)), ocv_of(veh.battery, grid), grid), 0.02, 1.0))
+    return float(
+        np.clip(np.interp(float(np.max(first)), ocv_of(veh.battery, grid), grid), 0.02, 1.0)
+    )

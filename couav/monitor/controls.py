@@ -75,12 +75,15 @@ def targets(state: MonitorState, target: str) -> list[str]:
     return [target]
 
 
-def send(feed: Any, state: MonitorState, target: str, kind: str, confirm: bool,
-         args: dict | None = None) -> list[Sent]:
+def send(
+    feed: Any, state: MonitorState, target: str, kind: str, confirm: bool, args: dict | None = None
+) -> list[Sent]:
     """Send ``kind`` to ``target`` (a UAV id or ``all``): one Command per UAV, none without confirmation."""
     if kind not in UAV_COMMANDS + TASK_COMMANDS:
-        raise ValidationError(f"unknown control {kind!r}: one of {', '.join(UAV_COMMANDS + TASK_COMMANDS)}",
-                              path="kind")
+        raise ValidationError(
+            f"unknown control {kind!r}: one of {', '.join(UAV_COMMANDS + TASK_COMMANDS)}",
+            path="kind",
+        )
     if kind in MOVES and not confirm:
         raise NeedsConfirmation(f"{kind} moves UAVs: confirm it first")
     ids = targets(state, target)
@@ -96,12 +99,26 @@ async def wait_acks(state: MonitorState, sent: list[Sent], timeout: float = 3.0)
     while time.monotonic() < deadline:
         for a in list(state.acks):
             if a.cmd_id in want and (a.cmd_id not in got or got[a.cmd_id]["state"] == "accepted"):
-                got[a.cmd_id] = {"uav": a.uav, "cmd_id": a.cmd_id, "state": a.state, "reason": a.reason}
+                got[a.cmd_id] = {
+                    "uav": a.uav,
+                    "cmd_id": a.cmd_id,
+                    "state": a.state,
+                    "reason": a.reason,
+                }
         if len(got) == len(want):
             break
         await asyncio.sleep(0.05)
     out = []
     for cmd_id, s in want.items():
-        out.append(got.get(cmd_id, {"uav": s.uav, "cmd_id": cmd_id, "state": "no ack",
-                                    "reason": f"no acknowledgement within {timeout:.0f} s"}))
+        out.append(
+            got.get(
+                cmd_id,
+                {
+                    "uav": s.uav,
+                    "cmd_id": cmd_id,
+                    "state": "no ack",
+                    "reason": f"no acknowledgement within {timeout:.0f} s",
+                },
+            )
+        )
     return out

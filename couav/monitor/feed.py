@@ -27,8 +27,17 @@ from couav.monitor.plan_view import PlanView
 from couav.monitor.state import MonitorState
 from couav.transport import Bus, keys
 from couav.transport.replay import SendSequence, sender_name
-from couav.transport.messages import (Ack, Command, Event, GsHeartbeat, Ping, Pong, Status, SyncArrival,
-                                      TaskAssignment)
+from couav.transport.messages import (
+    Ack,
+    Command,
+    Event,
+    GsHeartbeat,
+    Ping,
+    Pong,
+    Status,
+    SyncArrival,
+    TaskAssignment,
+)
 
 log = logging.getLogger("couav.monitor.feed")
 
@@ -37,14 +46,19 @@ HEARTBEAT_PERIOD_S = 1.0
 PING_PERIOD_S = 2.0
 PING_TIMEOUT_S = 0.5
 
+
 class MonitorFeed:
     """Subscribes a :class:`MonitorState` to the fleet and sends the operator's commands."""
 
     def __init__(self, bus: Bus, state: MonitorState, sender: str = "monitor") -> None:
         self.bus, self.state = bus, state
-        self.sender = sender_name(f"{sender}-{os.getpid()}")  # unique per monitor (commands' replay guard)
+        self.sender = sender_name(
+            f"{sender}-{os.getpid()}"
+        )  # unique per monitor (commands' replay guard)
         self._seq = itertools.count(1)
-        self._cmd_seq = SendSequence()  # replay protection: increasing, and above a restarted monitor's
+        self._cmd_seq = (
+            SendSequence()
+        )  # replay protection: increasing, and above a restarted monitor's
         self._gui_seq: dict[str, int] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -70,9 +84,13 @@ class MonitorFeed:
         for reply in b.query_sync(keys.monitor_plan(), MonitorHello(), MonitorPlan, timeout=0.5):
             self._on_plan(reply.key, reply.msg)
         if heartbeat:
-            self._heartbeat = threading.Thread(target=self._beat, name="monitor-heartbeat", daemon=True)
+            self._heartbeat = threading.Thread(
+                target=self._beat, name="monitor-heartbeat", daemon=True
+            )
             self._heartbeat.start()
-            self._pinger = threading.Thread(target=self._ping_loop, name="monitor-ping", daemon=True)
+            self._pinger = threading.Thread(
+                target=self._ping_loop, name="monitor-ping", daemon=True
+            )
             self._pinger.start()
         return self
 
@@ -86,8 +104,12 @@ class MonitorFeed:
                 seq += 1
                 t0 = time.monotonic()
                 try:
-                    replies = self.bus.query_sync(keys.ping(uav_id), Ping(t=time.time(), seq=seq), Pong,
-                                                  timeout=PING_TIMEOUT_S)
+                    replies = self.bus.query_sync(
+                        keys.ping(uav_id),
+                        Ping(t=time.time(), seq=seq),
+                        Pong,
+                        timeout=PING_TIMEOUT_S,
+                    )
                 except CouavError:
                     replies = []
                 ok = any(r.msg.seq == seq and r.msg.id == uav_id for r in replies)
@@ -105,7 +127,9 @@ class MonitorFeed:
         while not self._stop.wait(HEARTBEAT_PERIOD_S if seq else 0):
             seq += 1
             try:
-                self.bus.put(keys.gs_heartbeat(), GsHeartbeat(t=time.time(), seq=seq, sender=self.sender))
+                self.bus.put(
+                    keys.gs_heartbeat(), GsHeartbeat(t=time.time(), seq=seq, sender=self.sender)
+                )
             except CouavError as e:
                 log.debug("heartbeat: %s", e)
 
@@ -117,6 +141,7 @@ class MonitorFeed:
             except ValidationError:
                 return  # not a couav key shape: nothing to attribute it to
             self.state.on_garbage(uav_id, key, str(err))
+
         return on_reject
 
     def _own(self, key: str, kind: str, msg: object) -> bool:
@@ -189,8 +214,12 @@ class MonitorFeed:
             self.state.log("monitor", "warning", "plan", f"refused a plan: {e}"[:1000])
             return
         self.state.set_plan(plan, started=msg.started)
-        self.state.log("monitor", "info", "plan",
-                       f"plan {plan.name!r}: {len(plan.routes)} routes, {len(plan.targets)} targets")
+        self.state.log(
+            "monitor",
+            "info",
+            "plan",
+            f"plan {plan.name!r}: {len(plan.routes)} routes, {len(plan.targets)} targets",
+        )
 
     def _on_bad_plan(self, key: str, payload: bytes, err: DecodeError) -> None:
         self.state.log("monitor", "warning", "plan", f"refused a plan: {err}"[:1000])
@@ -208,8 +237,16 @@ class MonitorFeed:
         except ValidationError:
             return
         try:
-            spec = parse_spec({"app": msg.app, "seq": msg.seq, "title": msg.title, "panels": list(msg.panels),
-                               "overlays": list(msg.overlays)}, app)
+            spec = parse_spec(
+                {
+                    "app": msg.app,
+                    "seq": msg.seq,
+                    "title": msg.title,
+                    "panels": list(msg.panels),
+                    "overlays": list(msg.overlays),
+                },
+                app,
+            )
         except ValidationError as e:
             self.state.log(app, "warning", "gui", f"refused panels of {app}: {e}"[:1000])
             return
@@ -240,14 +277,25 @@ class MonitorFeed:
             self.state.set_gui(app, None)
             with self._lock:
                 self._gui_seq.pop(app, None)
-            self.state.log(app, "info", "gui", f"application {app} went away; its panels are removed")
+            self.state.log(
+                app, "info", "gui", f"application {app} went away; its panels are removed"
+            )
 
     # ------------------------------------------------------------------ out
-    def send_command(self, uav_id: str, kind: str, args: dict | None = None, high: bool = False) -> str:
+    def send_command(
+        self, uav_id: str, kind: str, args: dict | None = None, high: bool = False
+    ) -> str:
         """Publish one Command; returns its ``cmd_id`` (the ack comes back through the state)."""
         cmd_id = f"{self.sender}.{next(self._seq)}"
-        msg = Command(cmd_id=cmd_id, kind=kind, args=dict(args or {}), priority="high" if high else "normal",
-                      seq=self._cmd_seq.next(), t=time.time(), sender=self.sender)
+        msg = Command(
+            cmd_id=cmd_id,
+            kind=kind,
+            args=dict(args or {}),
+            priority="high" if high else "normal",
+            seq=self._cmd_seq.next(),
+            t=time.time(),
+            sender=self.sender,
+        )
         self.bus.put(keys.cmd(uav_id), msg)
         self.state.log(uav_id, "info", "command", f"sent {kind} ({cmd_id})")
         return cmd_id
@@ -258,4 +306,3 @@ class MonitorFeed:
         if not replies:
             raise CouavError(f"application {event.app!r} did not answer within {timeout:.0f} s")
         return replies[0].msg
-

@@ -45,6 +45,7 @@ log = logging.getLogger("couav.monitor.gui_api")
 Values = dict[str, Any]
 Callback = Callable[[Values], "str | None"]
 
+
 class Panel:
     """A titled box of widgets on the page. Made by :meth:`GuiApp.panel`."""
 
@@ -58,8 +59,15 @@ class Panel:
         self.app.publish()
         return w
 
-    def button(self, widget_id: str, label: str, on_click: Callback | None = None, *, style: str = "normal",
-               confirm: str = "") -> Callable[[Callback], Callback] | dict:
+    def button(
+        self,
+        widget_id: str,
+        label: str,
+        on_click: Callback | None = None,
+        *,
+        style: str = "normal",
+        confirm: str = "",
+    ) -> Callable[[Callback], Callback] | dict:
         """A button; ``confirm`` is a question the page asks before calling back.
 
         Use as a decorator (``@panel.button("go", "Go")``) or pass ``on_click``.
@@ -71,44 +79,133 @@ class Panel:
         def decorate(fn: Callback) -> Callback:
             self._add(w, fn)
             return fn
+
         return decorate
 
-    def text(self, widget_id: str, label: str, value: str = "", *, placeholder: str = "",
-             on_change: Callback | None = None) -> dict:
-        return self._add({"type": "text", "id": widget_id, "label": label, "value": value,
-                          "placeholder": placeholder}, on_change)
+    def text(
+        self,
+        widget_id: str,
+        label: str,
+        value: str = "",
+        *,
+        placeholder: str = "",
+        on_change: Callback | None = None,
+    ) -> dict:
+        return self._add(
+            {
+                "type": "text",
+                "id": widget_id,
+                "label": label,
+                "value": value,
+                "placeholder": placeholder,
+            },
+            on_change,
+        )
 
-    def number(self, widget_id: str, label: str, value: float = 0.0, *, min: float | None = None,
-               max: float | None = None, step: float | None = None, on_change: Callback | None = None) -> dict:
-        return self._add({"type": "number", "id": widget_id, "label": label, "value": value, "min": min,
-                          "max": max, "step": step}, on_change)
+    def number(
+        self,
+        widget_id: str,
+        label: str,
+        value: float = 0.0,
+        *,
+        min: float | None = None,
+        max: float | None = None,
+        step: float | None = None,
+        on_change: Callback | None = None,
+    ) -> dict:
+        return self._add(
+            {
+                "type": "number",
+                "id": widget_id,
+                "label": label,
+                "value": value,
+                "min": min,
+                "max": max,
+                "step": step,
+            },
+            on_change,
+        )
 
-    def select(self, widget_id: str, label: str, options: Sequence[str], value: str | None = None, *,
-               on_change: Callback | None = None) -> dict:
+    def select(
+        self,
+        widget_id: str,
+        label: str,
+        options: Sequence[str],
+        value: str | None = None,
+        *,
+        on_change: Callback | None = None,
+    ) -> dict:
         opts = list(options)
-        return self._add({"type": "select", "id": widget_id, "label": label, "options": opts,
-                          "value": value if value is not None else (opts[0] if opts else "")}, on_change)
+        return self._add(
+            {
+                "type": "select",
+                "id": widget_id,
+                "label": label,
+                "options": opts,
+                "value": value if value is not None else (opts[0] if opts else ""),
+            },
+            on_change,
+        )
 
     def label(self, widget_id: str, text: str, *, level: str = "info") -> dict:
         """A text panel (``level``: info, ok, warning, critical); change it with :meth:`GuiApp.update`."""
-        return self._add({"type": "label", "id": widget_id, "label": "", "text": text, "level": level}, None)
+        return self._add(
+            {"type": "label", "id": widget_id, "label": "", "text": text, "level": level}, None
+        )
 
-    def table(self, widget_id: str, columns: Sequence[str], rows: Iterable[Sequence[Any]] = (), *,
-              label: str = "") -> dict:
-        return self._add({"type": "table", "id": widget_id, "label": label, "columns": list(columns),
-                          "rows": [list(r) for r in rows]}, None)
+    def table(
+        self,
+        widget_id: str,
+        columns: Sequence[str],
+        rows: Iterable[Sequence[Any]] = (),
+        *,
+        label: str = "",
+    ) -> dict:
+        return self._add(
+            {
+                "type": "table",
+                "id": widget_id,
+                "label": label,
+                "columns": list(columns),
+                "rows": [list(r) for r in rows],
+            },
+            None,
+        )
 
-    def plot(self, widget_id: str, series: Sequence[dict] = (), *, label: str = "", xlabel: str = "",
-             ylabel: str = "") -> dict:
+    def plot(
+        self,
+        widget_id: str,
+        series: Sequence[dict] = (),
+        *,
+        label: str = "",
+        xlabel: str = "",
+        ylabel: str = "",
+    ) -> dict:
         """A line plot; each series is ``{"name", "x": [...], "y": [...], "color": "#rrggbb"}``."""
-        return self._add({"type": "plot", "id": widget_id, "label": label, "xlabel": xlabel, "ylabel": ylabel,
-                          "series": [dict(s) for s in series]}, None)
+        return self._add(
+            {
+                "type": "plot",
+                "id": widget_id,
+                "label": label,
+                "xlabel": xlabel,
+                "ylabel": ylabel,
+                "series": [dict(s) for s in series],
+            },
+            None,
+        )
+
 
 class GuiApp:
     """One application's presence on the monitor's page: its panels, overlays and callbacks."""
 
-    def __init__(self, name: str, title: str = "", *, bus: Bus | None = None,
-                 bus_config: BusConfig | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        title: str = "",
+        *,
+        bus: Bus | None = None,
+        bus_config: BusConfig | None = None,
+    ) -> None:
         self.name = keys.validate_app(name)
         self.title = title or name
         self._own_bus = bus is None
@@ -125,8 +222,12 @@ class GuiApp:
         self._handles: list[Any] = []
         try:
             self._handles += [
-                self.bus.queryable(keys.gui_event(self.name), GuiEvent, self._on_event, handler_timeout=35.0),
-                self.bus.queryable(keys.gui_spec(self.name), MonitorHello, lambda k, m: self._spec()),
+                self.bus.queryable(
+                    keys.gui_event(self.name), GuiEvent, self._on_event, handler_timeout=35.0
+                ),
+                self.bus.queryable(
+                    keys.gui_spec(self.name), MonitorHello, lambda k, m: self._spec()
+                ),
                 self.bus.declare_liveliness(keys.gui_alive(self.name)),
             ]
         except BaseException:
@@ -169,17 +270,38 @@ class GuiApp:
         self.publish()
 
     # ------------------------------------------------------------------ map overlays
-    def points(self, overlay_id: str, points: Iterable[Sequence[float]], *, color: str = "#ffd166",
-               label: str = "", geo: bool = False) -> None:
+    def points(
+        self,
+        overlay_id: str,
+        points: Iterable[Sequence[float]],
+        *,
+        color: str = "#ffd166",
+        label: str = "",
+        geo: bool = False,
+    ) -> None:
         """Markers at ``[east, north]`` metres (``geo=True``: ``[lat, lon]`` degrees)."""
         self._overlay("points", overlay_id, points, color, label, geo)
 
-    def line(self, overlay_id: str, points: Iterable[Sequence[float]], *, color: str = "#4cc9f0",
-             label: str = "", geo: bool = False) -> None:
+    def line(
+        self,
+        overlay_id: str,
+        points: Iterable[Sequence[float]],
+        *,
+        color: str = "#4cc9f0",
+        label: str = "",
+        geo: bool = False,
+    ) -> None:
         self._overlay("line", overlay_id, points, color, label, geo)
 
-    def polygon(self, overlay_id: str, points: Iterable[Sequence[float]], *, color: str = "#f72585",
-                label: str = "", geo: bool = False) -> None:
+    def polygon(
+        self,
+        overlay_id: str,
+        points: Iterable[Sequence[float]],
+        *,
+        color: str = "#f72585",
+        label: str = "",
+        geo: bool = False,
+    ) -> None:
         self._overlay("polygon", overlay_id, points, color, label, geo)
 
     def remove_overlay(self, overlay_id: str) -> None:
@@ -187,12 +309,25 @@ class GuiApp:
             self.overlays.pop(overlay_id, None)
         self.publish()
 
-    def _overlay(self, kind: str, overlay_id: str, points: Iterable[Sequence[float]], color: str, label: str,
-                 geo: bool) -> None:
+    def _overlay(
+        self,
+        kind: str,
+        overlay_id: str,
+        points: Iterable[Sequence[float]],
+        color: str,
+        label: str,
+        geo: bool,
+    ) -> None:
         pts = [[float(p[0]), float(p[1])] for p in points]
         with self._lock:
-            self.overlays[overlay_id] = {"type": kind, "id": overlay_id, "points": pts, "color": color,
-                                         "label": label, "geo": geo}
+            self.overlays[overlay_id] = {
+                "type": kind,
+                "id": overlay_id,
+                "points": pts,
+                "color": color,
+                "label": label,
+                "geo": geo,
+            }
         self.publish()
 
     def show_plan(self, plan: PlanView, started: bool = False) -> None:
@@ -202,15 +337,26 @@ class GuiApp:
             first = self._plan is None
             self._plan = msg
         if first:
-            self._handles.append(self.bus.queryable(keys.monitor_plan(), MonitorHello, lambda k, m: self._plan))
+            self._handles.append(
+                self.bus.queryable(keys.monitor_plan(), MonitorHello, lambda k, m: self._plan)
+            )
         self.bus.put(keys.monitor_plan(), msg)
 
     # ------------------------------------------------------------------ publication
     def _spec(self) -> GuiSpec:
         with self._lock:
-            panels = [{"id": p.id, "title": p.title, "widgets": [dict(w) for w in p.widgets]} for p in self.panels]
-            return GuiSpec(app=self.name, seq=self._seq, title=self.title, panels=tuple(panels),
-                           overlays=tuple(dict(o) for o in self.overlays.values()), t=time.time())
+            panels = [
+                {"id": p.id, "title": p.title, "widgets": [dict(w) for w in p.widgets]}
+                for p in self.panels
+            ]
+            return GuiSpec(
+                app=self.name,
+                seq=self._seq,
+                title=self.title,
+                panels=tuple(panels),
+                overlays=tuple(dict(o) for o in self.overlays.values()),
+                t=time.time(),
+            )
 
     def publish(self) -> None:
         """Send the whole spec (done by every change; call it after editing widgets by hand)."""
@@ -220,8 +366,16 @@ class GuiApp:
             self._seq += 1
             spec = self._spec()
         # the monitor would refuse a bad spec: say so here, where the mistake is
-        parse_spec({"app": spec.app, "seq": spec.seq, "title": spec.title, "panels": list(spec.panels),
-                    "overlays": list(spec.overlays)}, self.name)
+        parse_spec(
+            {
+                "app": spec.app,
+                "seq": spec.seq,
+                "title": spec.title,
+                "panels": list(spec.panels),
+                "overlays": list(spec.overlays),
+            },
+            self.name,
+        )
         self.bus.put(keys.gui_spec(self.name), spec)
 
     # ------------------------------------------------------------------ callbacks
@@ -235,7 +389,11 @@ class GuiApp:
             changed = False  # inputs show what the operator set, on every page that is open
             for p in self.panels:
                 for w in p.widgets:
-                    if w["type"] in ("text", "number", "select") and w["id"] in values and w["value"] != values[w["id"]]:
+                    if (
+                        w["type"] in ("text", "number", "select")
+                        and w["id"] in values
+                        and w["value"] != values[w["id"]]
+                    ):
                         w["value"] = values[w["id"]]
                         changed = True
         if changed:
@@ -249,7 +407,9 @@ class GuiApp:
         except Exception as e:
             log.exception("callback of %s failed", ev.widget)
             return GuiReply(ok=False, message=f"{type(e).__name__}: {e}"[:2000], t=time.time())
-        return GuiReply(ok=True, message=str(result)[:2000] if result is not None else "", t=time.time())
+        return GuiReply(
+            ok=True, message=str(result)[:2000] if result is not None else "", t=time.time()
+        )
 
     # ------------------------------------------------------------------ lifecycle
     def wait(self, timeout: float | None = None) -> None:
@@ -276,6 +436,7 @@ class GuiApp:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
 
 class _Batch:
     def __init__(self, app: GuiApp) -> None:

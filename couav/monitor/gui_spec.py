@@ -39,10 +39,14 @@ class _Checker:
     def bad(self, path: str, msg: str) -> None:
         self.problems.append(Problem(path, msg))
 
-    def string(self, d: Mapping, key: str, path: str, default: str | None = None, max_len: int = 200) -> str:
+    def string(
+        self, d: Mapping, key: str, path: str, default: str | None = None, max_len: int = 200
+    ) -> str:
         v = d.get(key, default)
         if not isinstance(v, str) or len(v) > max_len:
-            self.bad(f"{path}.{key}", f"must be a string of at most {max_len} characters, got {_show(v)}")
+            self.bad(
+                f"{path}.{key}", f"must be a string of at most {max_len} characters, got {_show(v)}"
+            )
             return default or ""
         return v
 
@@ -79,7 +83,10 @@ class _Checker:
             if ok and geo and not (-90 <= p[0] <= 90 and -180 <= p[1] <= 180):
                 ok = False
             if not ok:
-                self.bad(f"{path}[{i}]", "must be [lat, lon] in degrees" if geo else "must be [east, north] in metres")
+                self.bad(
+                    f"{path}[{i}]",
+                    "must be [lat, lon] in degrees" if geo else "must be [east, north] in metres",
+                )
                 continue
             out.append([float(p[0]), float(p[1])])
         return out
@@ -98,7 +105,11 @@ def _widget(c: _Checker, w: Any, path: str) -> dict | None:
     if kind not in WIDGET_TYPES:
         c.bad(f"{path}.type", f"must be one of {', '.join(WIDGET_TYPES)}, got {_show(kind)}")
         return None
-    out: dict[str, Any] = {"type": kind, "id": c.ident(w, path), "label": c.string(w, "label", path, "")}
+    out: dict[str, Any] = {
+        "type": kind,
+        "id": c.ident(w, path),
+        "label": c.string(w, "label", path, ""),
+    }
     if kind == "button":
         out["style"] = w.get("style", "normal")
         if out["style"] not in ("normal", "primary", "danger"):
@@ -118,7 +129,11 @@ def _widget(c: _Checker, w: Any, path: str) -> dict | None:
             c.bad(f"{path}.value", f"{v} is outside [{lo}, {hi}]")
     elif kind == "select":
         opts = w.get("options")
-        if not isinstance(opts, list) or not opts or not all(isinstance(o, str) and len(o) <= 200 for o in opts):
+        if (
+            not isinstance(opts, list)
+            or not opts
+            or not all(isinstance(o, str) and len(o) <= 200 for o in opts)
+        ):
             c.bad(f"{path}.options", "must be a non-empty list of strings")
             opts = [""]
         out["options"] = opts
@@ -163,14 +178,22 @@ def _widget(c: _Checker, w: Any, path: str) -> dict | None:
                 c.bad(sp, "must be an object {name, x, y}")
                 continue
             xs, ys = s.get("x"), s.get("y")
-            if not (isinstance(xs, list) and isinstance(ys, list) and len(xs) == len(ys) <= MAX_POINTS):
+            if not (
+                isinstance(xs, list) and isinstance(ys, list) and len(xs) == len(ys) <= MAX_POINTS
+            ):
                 c.bad(sp, f"x and y must be lists of equal length (at most {MAX_POINTS})")
                 continue
             if not all(map(is_number, xs + ys)):
                 c.bad(sp, "x and y must be finite numbers")
                 continue
-            out["series"].append({"name": c.string(s, "name", sp, f"series {i}"), "x": xs, "y": ys,
-                                  "color": c.color(s, sp, "#4cc9f0")})
+            out["series"].append(
+                {
+                    "name": c.string(s, "name", sp, f"series {i}"),
+                    "x": xs,
+                    "y": ys,
+                    "color": c.color(s, sp, "#4cc9f0"),
+                }
+            )
     return out
 
 
@@ -190,8 +213,14 @@ def _overlay(c: _Checker, o: Any, path: str) -> dict | None:
     need = {"points": 1, "line": 2, "polygon": 3}[kind]
     if len(pts) < need and not c.problems:
         c.bad(f"{path}.points", f"a {kind} needs at least {need} point{'s' if need > 1 else ''}")
-    return {"type": kind, "id": c.ident(o, path), "label": c.string(o, "label", path, ""), "geo": geo,
-            "points": pts, "color": c.color(o, path, "#f72585")}
+    return {
+        "type": kind,
+        "id": c.ident(o, path),
+        "label": c.string(o, "label", path, ""),
+        "geo": geo,
+        "points": pts,
+        "color": c.color(o, path, "#f72585"),
+    }
 
 
 def parse_spec(raw: bytes | str | Mapping, app: str) -> dict:
@@ -215,8 +244,13 @@ def parse_spec(raw: bytes | str | Mapping, app: str) -> dict:
         c.bad("app", f"must be the application's name {app!r}, got {_show(raw.get('app'))}")
     seq = number_or_problem(raw.get("seq", 0), "seq", c.problems, lo=0, integer=True)
     seq = 0 if seq is None else seq
-    out: dict[str, Any] = {"app": app, "seq": seq, "title": c.string(raw, "title", "", app), "panels": [],
-                           "overlays": []}
+    out: dict[str, Any] = {
+        "app": app,
+        "seq": seq,
+        "title": c.string(raw, "title", "", app),
+        "panels": [],
+        "overlays": [],
+    }
     panels = raw.get("panels", [])
     if not isinstance(panels, list) or len(panels) > 20:
         c.bad("panels", "must be a list of at most 20 panels")
@@ -260,7 +294,9 @@ def parse_spec(raw: bytes | str | Mapping, app: str) -> dict:
 
 def input_ids(spec: Mapping) -> set[str]:
     """Ids of the widgets whose values an event may carry."""
-    return {w["id"] for p in spec.get("panels", []) for w in p["widgets"] if w["type"] in INPUT_TYPES}
+    return {
+        w["id"] for p in spec.get("panels", []) for w in p["widgets"] if w["type"] in INPUT_TYPES
+    }
 
 
 def widget(spec: Mapping, widget_id: str) -> dict | None:
@@ -286,19 +322,25 @@ def coerce_values(spec: Mapping, values: Mapping) -> dict[str, Any]:
                 problems.append(Problem(wid, f"{w['label'] or wid}: {_show(v)} is not a number"))
                 continue
             lo, hi = w.get("min"), w.get("max")
-            why = number_problem(f, lo=-math.inf if lo is None else lo, hi=math.inf if hi is None else hi)
+            why = number_problem(
+                f, lo=-math.inf if lo is None else lo, hi=math.inf if hi is None else hi
+            )
             if why is not None:
                 problems.append(Problem(wid, f"{w['label'] or wid}: {why}"))
                 continue
             out[wid] = f
         elif w["type"] == "select":
             if v not in w["options"]:
-                problems.append(Problem(wid, f"{w['label'] or wid}: {_show(v)} is not one of the options"))
+                problems.append(
+                    Problem(wid, f"{w['label'] or wid}: {_show(v)} is not one of the options")
+                )
                 continue
             out[wid] = v
         else:
             if not isinstance(v, str) or len(v) > 2000:
-                problems.append(Problem(wid, f"{w['label'] or wid}: must be text of at most 2000 characters"))
+                problems.append(
+                    Problem(wid, f"{w['label'] or wid}: must be text of at most 2000 characters")
+                )
                 continue
             out[wid] = v
     if problems:

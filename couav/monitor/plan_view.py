@@ -85,8 +85,12 @@ class PlanView:
             "name": self.name,
             "origin": self.origin.as_dict() if self.origin else None,
             "routes": [
-                {"uav": r.uav, "points": [list(p) for p in r.points],
-                 "times": list(r.times) if r.times else None, "energy_j": r.energy_j}
+                {
+                    "uav": r.uav,
+                    "points": [list(p) for p in r.points],
+                    "times": list(r.times) if r.times else None,
+                    "energy_j": r.energy_j,
+                }
                 for r in self.routes
             ],
             "targets": [list(p) for p in self.targets],
@@ -151,9 +155,18 @@ class PlanView:
         return cls(name, origin, tuple(routes), tuple(targets), tuple(fence), rng)  # type: ignore[arg-type]
 
 
-def plan_view_from_routes(routes, targets, uav_ids: list[str], *, alt: float = 0.0, name: str = "plan",
-                          origin: GeoPoint | None = None, geofence=(), comm_range_m: float | None = None,
-                          energy_j: list[float] | None = None) -> PlanView:
+def plan_view_from_routes(
+    routes,
+    targets,
+    uav_ids: list[str],
+    *,
+    alt: float = 0.0,
+    name: str = "plan",
+    origin: GeoPoint | None = None,
+    geofence=(),
+    comm_range_m: float | None = None,
+    energy_j: list[float] | None = None,
+) -> PlanView:
     """A :class:`PlanView` of ``couav.plan`` timed routes (``TimedRoutes``: rows ``[t, x, y]`` per UAV).
 
     ``x, y`` of the planner are east, north metres in the same local frame; ``alt`` is the
@@ -164,8 +177,19 @@ def plan_view_from_routes(routes, targets, uav_ids: list[str], *, alt: float = 0
     views = []
     for i, (uav, r) in enumerate(zip(uav_ids, routes)):
         w = r.waypoints
-        views.append(RouteView(uav, tuple((float(x), float(y), float(alt)) for _, x, y in w),
-                               tuple(float(t) for t in w[:, 0]), energy_j[i] if energy_j else None))
-    return PlanView(name=name, origin=origin, routes=tuple(views),
-                    targets=tuple((float(p[0]), float(p[1])) for p in targets),
-                    geofence=tuple((float(p[0]), float(p[1])) for p in geofence), comm_range_m=comm_range_m)
+        views.append(
+            RouteView(
+                uav,
+                tuple((float(x), float(y), float(alt)) for _, x, y in w),
+                tuple(float(t) for t in w[:, 0]),
+                energy_j[i] if energy_j else None,
+            )
+        )
+    return PlanView(
+        name=name,
+        origin=origin,
+        routes=tuple(views),
+        targets=tuple((float(p[0]), float(p[1])) for p in targets),
+        geofence=tuple((float(p[0]), float(p[1])) for p in geofence),
+        comm_range_m=comm_range_m,
+    )

@@ -47,7 +47,9 @@ def _static_dir():
 class MonitorServer:
     """The aiohttp application around one :class:`MonitorState` and its :class:`MonitorFeed`."""
 
-    def __init__(self, state: MonitorState, feed: MonitorFeed, task_starter: TaskStarter | None = None) -> None:
+    def __init__(
+        self, state: MonitorState, feed: MonitorFeed, task_starter: TaskStarter | None = None
+    ) -> None:
         self.state, self.feed = state, feed
         self.task_starter = task_starter
         self.app = web.Application(client_max_size=4 * 1024 * 1024, middlewares=[self._errors])
@@ -75,7 +77,9 @@ class MonitorServer:
             await site.start()
         except OSError as e:
             await self._runner.cleanup()
-            raise CouavError(f"cannot serve on {address.host}:{address.port}: {e.strerror or e}") from None
+            raise CouavError(
+                f"cannot serve on {address.host}:{address.port}: {e.strerror or e}"
+            ) from None
         port = site._server.sockets[0].getsockname()[1]  # the real port when 0 was asked
         self.url = f"http://{address.host}:{port}/"
         return self.url
@@ -97,12 +101,18 @@ class MonitorServer:
         except UnknownUAV as e:
             return web.json_response({"error": str(e)}, status=404)
         except ValidationError as e:
-            return web.json_response({"error": str(e), "problems": [p.__dict__ for p in e.problems]}, status=400)
+            return web.json_response(
+                {"error": str(e), "problems": [p.__dict__ for p in e.problems]}, status=400
+            )
         except CouavError as e:
-            return web.json_response({"error": str(e)}, status=504 if "did not answer" in str(e) else 400)
+            return web.json_response(
+                {"error": str(e)}, status=504 if "did not answer" in str(e) else 400
+            )
         except Exception:
             log.exception("request %s %s failed", request.method, request.path)
-            return web.json_response({"error": "internal error (see the monitor's log)"}, status=500)
+            return web.json_response(
+                {"error": "internal error (see the monitor's log)"}, status=500
+            )
 
     @staticmethod
     async def _body(request: web.Request) -> dict:
@@ -116,32 +126,47 @@ class MonitorServer:
 
     # ------------------------------------------------------------------ page
     async def _index(self, request: web.Request) -> web.Response:
-        return web.Response(text=(_static_dir() / "index.html").read_text("utf-8"), content_type="text/html")
+        return web.Response(
+            text=(_static_dir() / "index.html").read_text("utf-8"), content_type="text/html"
+        )
 
     async def _static(self, request: web.Request) -> web.Response:
         name = request.match_info["name"]
-        types = {".js": "application/javascript", ".css": "text/css", ".html": "text/html", ".svg": "image/svg+xml"}
-        ext = name[name.rfind("."):] if "." in name else ""
+        types = {
+            ".js": "application/javascript",
+            ".css": "text/css",
+            ".html": "text/html",
+            ".svg": "image/svg+xml",
+        }
+        ext = name[name.rfind(".") :] if "." in name else ""
         if "/" in name or ".." in name or ext not in types:
             raise web.HTTPNotFound()
         f = _static_dir() / name
         if not f.is_file():
             raise web.HTTPNotFound()
-        return web.Response(text=f.read_text("utf-8"), content_type=types[ext],
-                            headers={"Cache-Control": "no-cache"})
+        return web.Response(
+            text=f.read_text("utf-8"),
+            content_type=types[ext],
+            headers={"Cache-Control": "no-cache"},
+        )
 
     def _snapshot(self) -> bytes:
         """The view as JSON, computed at most once per stream period however many pages watch."""
         now = time.monotonic()
         if self._snap is None or now - self._snap[0] >= STREAM_PERIOD_S * 0.8:
-            self._snap = (now, json.dumps(self.state.to_json(), separators=(",", ":")).encode("utf-8"))
+            self._snap = (
+                now,
+                json.dumps(self.state.to_json(), separators=(",", ":")).encode("utf-8"),
+            )
         return self._snap[1]
 
     async def _state(self, request: web.Request) -> web.Response:
         return web.json_response(self.state.to_json())
 
     async def _stream(self, request: web.Request) -> web.StreamResponse:
-        resp = web.StreamResponse(headers={"Content-Type": "text/event-stream", "Cache-Control": "no-cache"})
+        resp = web.StreamResponse(
+            headers={"Content-Type": "text/event-stream", "Cache-Control": "no-cache"}
+        )
         await resp.prepare(request)
         try:
             while True:
@@ -156,7 +181,9 @@ class MonitorServer:
         body = await self._body(request)
         kind, target = body.get("kind"), body.get("uav")
         if kind not in controls.UAV_COMMANDS:
-            raise ValidationError(f"kind must be one of {', '.join(controls.UAV_COMMANDS)}, got {kind!r}", path="kind")
+            raise ValidationError(
+                f"kind must be one of {', '.join(controls.UAV_COMMANDS)}, got {kind!r}", path="kind"
+            )
         if not isinstance(target, str):
             raise ValidationError("uav must be a UAV id or 'all'", path="uav")
         sent = controls.send(self.feed, self.state, target, kind, body.get("confirm") is True)
@@ -170,25 +197,44 @@ class MonitorServer:
         task, problems = controls.check_task_text(text, name)
         self.state.set_task_errors(name, [p.__dict__ for p in problems], not problems)
         if problems:
-            self.state.log("monitor", "warning", "task", f"{name}: {len(problems)} problem(s); nothing was sent")
+            self.state.log(
+                "monitor",
+                "warning",
+                "task",
+                f"{name}: {len(problems)} problem(s); nothing was sent",
+            )
         return name, task, problems
 
     async def _task_validate(self, request: web.Request) -> web.Response:
         name, task, problems = self._checked(await self._body(request))
-        return web.json_response({"ok": not problems, "file": name, "problems": [p.__dict__ for p in problems],
-                                  "uavs": task.uavs if task is not None else []})
+        return web.json_response(
+            {
+                "ok": not problems,
+                "file": name,
+                "problems": [p.__dict__ for p in problems],
+                "uavs": task.uavs if task is not None else [],
+            }
+        )
 
     async def _task_start(self, request: web.Request) -> web.Response:
         body = await self._body(request)
         name, task, problems = self._checked(body)
         if problems:
-            return web.json_response({"ok": False, "file": name, "problems": [p.__dict__ for p in problems],
-                                      "error": f"{len(problems)} problem(s) in {name}: nothing was sent"},
-                                     status=400)
+            return web.json_response(
+                {
+                    "ok": False,
+                    "file": name,
+                    "problems": [p.__dict__ for p in problems],
+                    "error": f"{len(problems)} problem(s) in {name}: nothing was sent",
+                },
+                status=400,
+            )
         if body.get("confirm") is not True:
             raise controls.NeedsConfirmation("starting a task moves UAVs: confirm it first")
         if self.task_starter is None:
-            raise CouavError("this monitor cannot start tasks (couav.swarm's Fleet is not available)")
+            raise CouavError(
+                "this monitor cannot start tasks (couav.swarm's Fleet is not available)"
+            )
         task_id = await self.task_starter(task)
         self.state.log("monitor", "info", "task", f"started {name} as task {task_id}")
         return web.json_response({"ok": True, "task": task_id})
@@ -197,7 +243,9 @@ class MonitorServer:
         body = await self._body(request)
         kind, task = body.get("kind"), body.get("task")
         if kind not in controls.TASK_COMMANDS:
-            raise ValidationError(f"kind must be one of {', '.join(controls.TASK_COMMANDS)}", path="kind")
+            raise ValidationError(
+                f"kind must be one of {', '.join(controls.TASK_COMMANDS)}", path="kind"
+            )
         from couav.transport.keys import validate_task_id
 
         validate_task_id(task)
@@ -209,12 +257,21 @@ class MonitorServer:
             raise CouavError(f"no member of task {task!r} is alive")
         if body.get("confirm") is not True:
             raise controls.NeedsConfirmation(f"{kind} changes what the UAVs do: confirm it first")
-        if kind == "abort":  # an agent ends its task when a hold takes over: everyone holds, the task stops
-            sent = [controls.Sent(u, self.feed.send_command(u, "hold", {}, high=True), "hold") for u in members]
-            self.state.log("monitor", "warning", "task", f"abort {task}: hold sent to {', '.join(members)}")
+        if (
+            kind == "abort"
+        ):  # an agent ends its task when a hold takes over: everyone holds, the task stops
+            sent = [
+                controls.Sent(u, self.feed.send_command(u, "hold", {}, high=True), "hold")
+                for u in members
+            ]
+            self.state.log(
+                "monitor", "warning", "task", f"abort {task}: hold sent to {', '.join(members)}"
+            )
         else:  # pause/resume: each agent holds its task where it is / re-issues the suspended action
-            sent = [controls.Sent(u, self.feed.send_command(u, kind, {"task": task}, high=True), kind)
-                    for u in members]
+            sent = [
+                controls.Sent(u, self.feed.send_command(u, kind, {"task": task}, high=True), kind)
+                for u in members
+            ]
         acks = await controls.wait_acks(self.state, sent, 3.0)
         return web.json_response({"sent": [s.__dict__ for s in sent], "acks": acks})
 
@@ -222,8 +279,10 @@ class MonitorServer:
         app = request.match_info["app"]
         spec = self.state.gui.get(app)
         if spec is None:
-            raise web.HTTPNotFound(text=json.dumps({"error": f"no application {app!r}"}),
-                                   content_type="application/json")
+            raise web.HTTPNotFound(
+                text=json.dumps({"error": f"no application {app!r}"}),
+                content_type="application/json",
+            )
         body = await self._body(request)
         w = widget(spec, body.get("widget", ""))
         if w is None:
@@ -232,8 +291,14 @@ class MonitorServer:
         if not isinstance(values, dict):
             raise ValidationError("values must be an object", path="values")
         values = coerce_values(spec, values)
-        event = GuiEvent(app=app, widget=w["id"], kind="click" if w["type"] == "button" else "change",
-                         value=body.get("value"), values=values, t=time.time())
+        event = GuiEvent(
+            app=app,
+            widget=w["id"],
+            kind="click" if w["type"] == "button" else "change",
+            value=body.get("value"),
+            values=values,
+            t=time.time(),
+        )
         reply = await asyncio.get_running_loop().run_in_executor(None, self.feed.gui_event, event)
         if not reply.ok:
             self.state.log(app, "warning", "gui", f"{w['id']}: {reply.message or 'failed'}"[:500])
@@ -242,8 +307,14 @@ class MonitorServer:
     async def _settings(self, request: web.Request) -> web.Response:
         body = await self._body(request)
         url = body.get("tiles_url")
-        if url is not None and (not isinstance(url, str) or not TILES_URL.match(url) or len(url) > 500
-                                or not all(k in url for k in ("{z}", "{x}", "{y}"))):
-            raise ValidationError("tiles_url must be an http(s) URL with {z}, {x} and {y}", path="tiles_url")
+        if url is not None and (
+            not isinstance(url, str)
+            or not TILES_URL.match(url)
+            or len(url) > 500
+            or not all(k in url for k in ("{z}", "{x}", "{y}"))
+        ):
+            raise ValidationError(
+                "tiles_url must be an http(s) URL with {z}, {x} and {y}", path="tiles_url"
+            )
         self.state.tiles_url = url or None
         return web.json_response({"tiles_url": self.state.tiles_url})

@@ -28,8 +28,12 @@ class FleetTaskStarter:
         try:
             from couav.swarm.fleet import Fleet
         except ImportError:
-            raise CouavError("this installation has no couav.swarm Fleet to run tasks with") from None
-        fleet = Fleet(bus=self.bus, name="monitor", heartbeat_s=None)  # the monitor sends the heartbeat
+            raise CouavError(
+                "this installation has no couav.swarm Fleet to run tasks with"
+            ) from None
+        fleet = Fleet(
+            bus=self.bus, name="monitor", heartbeat_s=None
+        )  # the monitor sends the heartbeat
         await fleet.open()
         try:
             await fleet.wait_for_uavs(task.uavs, timeout=5.0)
@@ -39,7 +43,9 @@ class FleetTaskStarter:
             raise CouavError(f"no live agent for {', '.join(missing)}: nothing was sent") from None
         from couav.swarm.steps import new_task_id
 
-        task_id = new_task_id(task.name)  # the id the agents run it under: the page pauses/resumes by it
+        task_id = new_task_id(
+            task.name
+        )  # the id the agents run it under: the page pauses/resumes by it
         job = asyncio.ensure_future(self._follow(fleet, task, task_id))
         self.running.add(job)
         job.add_done_callback(self.running.discard)
@@ -48,7 +54,12 @@ class FleetTaskStarter:
     async def _follow(self, fleet, task, task_id: str) -> None:
         try:
             report = await fleet.run(task, task_id=task_id)
-            self.state.log("monitor", "info" if report.completed else "critical", "task", report.summary()[:1000])
+            self.state.log(
+                "monitor",
+                "info" if report.completed else "critical",
+                "task",
+                report.summary()[:1000],
+            )
         except CouavError as e:
             self.state.log("monitor", "critical", "task", f"task {task.name} failed: {e}"[:1000])
         except asyncio.CancelledError:
@@ -69,8 +80,13 @@ class FleetTaskStarter:
 class MonitorService:
     """``async with MonitorService(...) as m: print(m.url)``; everything is closed on exit."""
 
-    def __init__(self, http: HttpAddress = HttpAddress(), bus_config: BusConfig | None = None,
-                 config: MonitorConfig | None = None, task_starter: TaskStarter | None = None) -> None:
+    def __init__(
+        self,
+        http: HttpAddress = HttpAddress(),
+        bus_config: BusConfig | None = None,
+        config: MonitorConfig | None = None,
+        task_starter: TaskStarter | None = None,
+    ) -> None:
         self.http, self.bus_config, self.config = http, bus_config, config or MonitorConfig()
         self.task_starter = task_starter
         self.bus: Bus | None = None
@@ -106,8 +122,12 @@ class MonitorService:
             self.bus.close()
 
 
-async def _serve(http: HttpAddress, bus_config: BusConfig | None, config: MonitorConfig,
-                 on_ready: Callable[[str], None]) -> None:
+async def _serve(
+    http: HttpAddress,
+    bus_config: BusConfig | None,
+    config: MonitorConfig,
+    on_ready: Callable[[str], None],
+) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -120,7 +140,11 @@ async def _serve(http: HttpAddress, bus_config: BusConfig | None, config: Monito
         await stop.wait()
 
 
-def run_monitor(http: HttpAddress, bus_config: BusConfig | None = None, config: MonitorConfig | None = None,
-                on_ready: Callable[[str], None] = print) -> None:
+def run_monitor(
+    http: HttpAddress,
+    bus_config: BusConfig | None = None,
+    config: MonitorConfig | None = None,
+    on_ready: Callable[[str], None] = print,
+) -> None:
     """Serve until SIGINT or SIGTERM; ``on_ready(url)`` once the page can be loaded."""
     asyncio.run(_serve(http, bus_config, config or MonitorConfig(), on_ready))

@@ -31,8 +31,28 @@ from couav.monitor.plan_view import PlanView
 SEVERITIES = ("info", "warning", "critical", "emergency")
 
 STATUS_FIELDS = (
-    "t", "vt", "lat", "lon", "alt", "rel_alt", "vx", "vy", "vz", "heading", "armed", "mode", "in_air",
-    "battery_v", "battery_a", "battery_pct", "gps_ok", "step", "task", "link_ok", "autopilot_ok", "queue_len",
+    "t",
+    "vt",
+    "lat",
+    "lon",
+    "alt",
+    "rel_alt",
+    "vx",
+    "vy",
+    "vz",
+    "heading",
+    "armed",
+    "mode",
+    "in_air",
+    "battery_v",
+    "battery_a",
+    "battery_pct",
+    "gps_ok",
+    "step",
+    "task",
+    "link_ok",
+    "autopilot_ok",
+    "queue_len",
     "paused",
 )
 
@@ -47,7 +67,9 @@ class MonitorConfig:
     visit_radius_m: float = 3.0  # a target is visited when a UAV passes this close (horizontally)
     lookahead_s: float = 30.0  # how far ahead the graph-break prediction looks
     lookahead_step_s: float = 0.5
-    battery_capacity_j: float | None = None  # usable energy of a full pack, for energy left at landing
+    battery_capacity_j: float | None = (
+        None  # usable energy of a full pack, for energy left at landing
+    )
     events_kept: int = 500
     acks_kept: int = 100
 
@@ -67,7 +89,9 @@ class UavView:
     _last_power: tuple[float, float] | None = None  # (vt, W)
     _vt0: float | None = None
     _pct0: float | None = None  # battery percent when the energy count began
-    pings: deque = field(default_factory=lambda: deque(maxlen=10))  # round trips in ms, None for a loss
+    pings: deque = field(
+        default_factory=lambda: deque(maxlen=10)
+    )  # round trips in ms, None for a loss
 
     def lost_reason(self, now: float, stale_s: float) -> str | None:
         if not self.alive:
@@ -102,8 +126,12 @@ class AckEntry:
 class MonitorState:
     """Thread-safe view model. ``clock`` is monotonic seconds (injectable for tests)."""
 
-    def __init__(self, config: MonitorConfig | None = None, clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self,
+        config: MonitorConfig | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+    ) -> None:
         self.config = config or MonitorConfig()
         self._clock, self._wall = clock, wall
         self._lock = threading.RLock()
@@ -119,7 +147,13 @@ class MonitorState:
         self.task_steps: dict[str, int] = {}  # task -> number of synchronised steps, when known
         self.task_errors: dict[str, Any] = {"file": None, "problems": [], "ok": None}
         self.gui: dict[str, dict] = {}  # app name -> validated panel spec (see gui_spec.py)
-        self.counters: dict[str, int] = {"status": 0, "garbage": 0, "events": 0, "acks": 0, "sync": 0}
+        self.counters: dict[str, int] = {
+            "status": 0,
+            "garbage": 0,
+            "events": 0,
+            "acks": 0,
+            "sync": 0,
+        }
         self.tiles_url: str | None = None
 
     # ----------------------------------------------------------------- inputs (feed)
@@ -166,14 +200,20 @@ class MonitorState:
             first = u.garbage is None
             u.garbage = reason[:200]
             if first:
-                self._log(uav_id, "warning", "garbage", f"undecodable payload on {key}: {reason[:200]}")
+                self._log(
+                    uav_id, "warning", "garbage", f"undecodable payload on {key}: {reason[:200]}"
+                )
 
     def on_alive(self, uav_id: str, alive: bool) -> None:
         with self._lock:
             u = self._uav(uav_id)
             if u.alive != alive or not alive:
-                self._log(uav_id, "info" if alive else "critical", "liveliness",
-                          "appeared" if alive else "disappeared (liveliness token gone)")
+                self._log(
+                    uav_id,
+                    "info" if alive else "critical",
+                    "liveliness",
+                    "appeared" if alive else "disappeared (liveliness token gone)",
+                )
             u.alive = alive
 
     def on_ping(self, uav_id: str, rtt_ms: float | None) -> None:
@@ -187,8 +227,12 @@ class MonitorState:
         with self._lock:
             self.counters["events"] += 1
             sev = str(getattr(e, "severity", "info")).lower()
-            self._log(getattr(e, "id", "?"), sev if sev in SEVERITIES else "info",
-                      str(getattr(e, "kind", "event")), str(getattr(e, "message", "") or ""))
+            self._log(
+                getattr(e, "id", "?"),
+                sev if sev in SEVERITIES else "info",
+                str(getattr(e, "kind", "event")),
+                str(getattr(e, "message", "") or ""),
+            )
 
     def on_ack(self, a: Any) -> None:
         with self._lock:
@@ -244,14 +288,18 @@ class MonitorState:
     def _mark_visited(self, p: tuple[float, float, float]) -> None:
         if not self.plan or not self.plan.targets:
             return
-        r2 = self.config.visit_radius_m ** 2
+        r2 = self.config.visit_radius_m**2
         for i, (te, tn) in enumerate(self.plan.targets):
             if i not in self.visited and (p[0] - te) ** 2 + (p[1] - tn) ** 2 <= r2:
                 self.visited.add(i)
 
     def _integrate_energy(self, u: UavView, s: Any) -> None:
         """Flown energy: battery power integrated over the vehicle's clock (trapezoids)."""
-        vt, v, a = getattr(s, "vt", None), getattr(s, "battery_v", None), getattr(s, "battery_a", None)
+        vt, v, a = (
+            getattr(s, "vt", None),
+            getattr(s, "battery_v", None),
+            getattr(s, "battery_a", None),
+        )
         if not _finite(vt, v, a):
             return
         p = float(v) * float(a)
@@ -264,7 +312,9 @@ class MonitorState:
             if 0 < dt < 10:
                 u.energy_flown_j += 0.5 * (p + u._last_power[1]) * dt
                 u.energy_series.append([round(float(vt) - u._vt0, 1), round(u.energy_flown_j, 1)])
-            elif dt != 0:  # a clock jump or a long gap is not integrated; the series' time goes on from here
+            elif (
+                dt != 0
+            ):  # a clock jump or a long gap is not integrated; the series' time goes on from here
                 last_x = u.energy_series[-1][0] if u.energy_series else 0.0  # already rounded: fine
                 u._vt0 = float(vt) - last_x
         u._last_power = (float(vt), p)
@@ -276,8 +326,11 @@ class MonitorState:
         return self.config.comm_range_m
 
     def _active(self, now: float) -> list[UavView]:
-        return [u for u in self.uavs.values()
-                if u.enu is not None and u.lost_reason(now, self.config.stale_s) is None]
+        return [
+            u
+            for u in self.uavs.values()
+            if u.enu is not None and u.lost_reason(now, self.config.stale_s) is None
+        ]
 
     def links(self, now: float) -> list[dict]:
         """Every pair of active UAVs: distance, margin to the range, quality in [0, 1] and a class."""
@@ -287,11 +340,21 @@ class MonitorState:
             d = math.dist(a.enu[:2], b.enu[:2]) if a.enu and b.enu else math.inf
             q = max(0.0, min(1.0, 1.0 - d / rng))
             cls = "broken" if d > rng else "weak" if d > weak * rng else "good"
-            out.append({"a": a.id, "b": b.id, "distance_m": round(d, 2), "margin_m": round(rng - d, 2),
-                        "quality": round(q, 3), "class": cls})
+            out.append(
+                {
+                    "a": a.id,
+                    "b": b.id,
+                    "distance_m": round(d, 2),
+                    "margin_m": round(rng - d, 2),
+                    "quality": round(q, 3),
+                    "class": cls,
+                }
+            )
         return out
 
-    def _predicted_positions(self, active: list[UavView], taus: np.ndarray, now: float) -> np.ndarray:
+    def _predicted_positions(
+        self, active: list[UavView], taus: np.ndarray, now: float
+    ) -> np.ndarray:
         """Positions (len(taus), m, 2) ahead: along the timed plan when it is flown, else the velocity."""
         routes = {r.uav: r for r in self.plan.routes} if self.plan else {}
         out = np.empty((len(taus), len(active), 2))
@@ -317,13 +380,22 @@ class MonitorState:
         """
         active = self._active(now)
         rng = self.comm_range()
-        result = {"connected": True, "components": 1 if active else 0, "breaks_in_s": None,
-                  "break_link": None, "min_margin_m": None, "lookahead_s": self.config.lookahead_s}
+        result = {
+            "connected": True,
+            "components": 1 if active else 0,
+            "breaks_in_s": None,
+            "break_link": None,
+            "min_margin_m": None,
+            "lookahead_s": self.config.lookahead_s,
+        }
         if len(active) < 2:
             return result
         ids = [u.id for u in active]
         m = len(ids)
-        taus = np.arange(int(self.config.lookahead_s / self.config.lookahead_step_s) + 1) * self.config.lookahead_step_s
+        taus = (
+            np.arange(int(self.config.lookahead_s / self.config.lookahead_step_s) + 1)
+            * self.config.lookahead_step_s
+        )
         pts = self._predicted_positions(active, taus, now)
         d = np.linalg.norm(pts[:, :, None, :] - pts[:, None, :, :], axis=-1)  # (K, m, m)
         reach = (d <= rng).astype(np.float32)
@@ -354,9 +426,17 @@ class MonitorState:
             open_steps = [k for k in sorted(arrivals) if not (members and members <= arrivals[k])]
             current = open_steps[0] if open_steps else (done[-1] + 1 if done else 0)
             waited = sorted(members - arrivals.get(current, set())) if current in arrivals else []
-            out.append({"task": task, "members": sorted(members), "steps_total": self.task_steps.get(task),
-                        "steps_done": len(done), "current_step": current,
-                        "arrived": sorted(arrivals.get(current, set())), "waiting_for": waited})
+            out.append(
+                {
+                    "task": task,
+                    "members": sorted(members),
+                    "steps_total": self.task_steps.get(task),
+                    "steps_done": len(done),
+                    "current_step": current,
+                    "arrived": sorted(arrivals.get(current, set())),
+                    "waiting_for": waited,
+                }
+            )
         return out
 
     def _energy(self, u: UavView) -> dict:
@@ -372,13 +452,24 @@ class MonitorState:
                     pred = r.energy_j
         pct = u.status.get("battery_pct")
         cap, measured = self.config.battery_capacity_j, False
-        if not cap and u._pct0 is not None and _finite(pct) and u._pct0 - pct >= 2.0 and u.energy_flown_j > 0:
+        if (
+            not cap
+            and u._pct0 is not None
+            and _finite(pct)
+            and u._pct0 - pct >= 2.0
+            and u.energy_flown_j > 0
+        ):
             cap, measured = u.energy_flown_j / ((u._pct0 - pct) / 100.0), True
         left = None
         if cap and pred is not None and _finite(pct):
             left = round(pct - 100.0 * max(pred - u.energy_flown_j, 0.0) / cap, 1)
-        return {"predicted_j": pred, "flown_j": round(u.energy_flown_j, 1), "left_at_landing_pct": left,
-                "capacity_j": round(cap, 0) if cap else None, "capacity_measured": measured}
+        return {
+            "predicted_j": pred,
+            "flown_j": round(u.energy_flown_j, 1),
+            "left_at_landing_pct": left,
+            "capacity_j": round(cap, 0) if cap else None,
+            "capacity_measured": measured,
+        }
 
     def to_json(self) -> dict:
         """The whole view, as the page and ``GET /api/state`` see it."""
@@ -386,7 +477,9 @@ class MonitorState:
             now = self._clock()
             links = self.links(now)
             quality: dict[str, float] = {}
-            for link in links:  # a UAV's link quality: its best link (to stay connected it needs one)
+            for (
+                link
+            ) in links:  # a UAV's link quality: its best link (to stay connected it needs one)
                 for k in ("a", "b"):
                     quality[link[k]] = max(quality.get(link[k], 0.0), link["quality"])
             uavs = []
@@ -394,19 +487,27 @@ class MonitorState:
                 s = u.status
                 lost = u.lost_reason(now, self.config.stale_s)
                 vx, vy, vz = _f(s.get("vx")), _f(s.get("vy")), _f(s.get("vz"))  # east, north, up
-                uavs.append({
-                    "id": u.id, **{k: _clean(s.get(k)) for k in STATUS_FIELDS},
-                    "east": _r(u.enu[0]) if u.enu else None, "north": _r(u.enu[1]) if u.enu else None,
-                    "up": _r(u.enu[2]) if u.enu else None,
-                    "speed": round(math.hypot(vx, vy), 2), "climb": round(vz, 2),
-                    "lost": lost is not None, "lost_reason": lost, "alive": u.alive,
-                    "age_s": round(now - u.last_valid, 2) if u.last_valid else None,
-                    "bad_payloads": u.bad_payloads, "link_quality": quality.get(u.id),
-                    "ground_link": _ground_link(u.pings),
-                    "trail": list(u.trail),
-                    "energy": self._energy(u),
-                    "energy_series": list(u.energy_series),
-                })
+                uavs.append(
+                    {
+                        "id": u.id,
+                        **{k: _clean(s.get(k)) for k in STATUS_FIELDS},
+                        "east": _r(u.enu[0]) if u.enu else None,
+                        "north": _r(u.enu[1]) if u.enu else None,
+                        "up": _r(u.enu[2]) if u.enu else None,
+                        "speed": round(math.hypot(vx, vy), 2),
+                        "climb": round(vz, 2),
+                        "lost": lost is not None,
+                        "lost_reason": lost,
+                        "alive": u.alive,
+                        "age_s": round(now - u.last_valid, 2) if u.last_valid else None,
+                        "bad_payloads": u.bad_payloads,
+                        "link_quality": quality.get(u.id),
+                        "ground_link": _ground_link(u.pings),
+                        "trail": list(u.trail),
+                        "energy": self._energy(u),
+                        "energy_series": list(u.energy_series),
+                    }
+                )
             plan = self.plan.to_json() if self.plan else None
             return {
                 "wall_time": self._wall(),
@@ -416,7 +517,9 @@ class MonitorState:
                 "links": links,
                 "graph": self.graph_outlook(now),
                 "plan": plan,
-                "plan_elapsed_s": round(now - self.plan_started, 1) if self.plan_started is not None else None,
+                "plan_elapsed_s": round(now - self.plan_started, 1)
+                if self.plan_started is not None
+                else None,
                 "visited": sorted(self.visited),
                 "steps": self.step_progress(),
                 "events": [e.__dict__ for e in list(self.events)[-200:]],
@@ -433,8 +536,11 @@ def _ground_link(pings: deque) -> dict | None:
     if not pings:
         return None
     ok = sorted(p for p in pings if p is not None)
-    return {"rtt_ms": round(ok[len(ok) // 2], 1) if ok else None,
-            "loss": round(1.0 - len(ok) / len(pings), 2), "samples": len(pings)}
+    return {
+        "rtt_ms": round(ok[len(ok) // 2], 1) if ok else None,
+        "loss": round(1.0 - len(ok) / len(pings), 2),
+        "samples": len(pings),
+    }
 
 
 def _bottleneck(d: np.ndarray) -> float:

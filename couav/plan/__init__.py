@@ -10,5 +10,16 @@ from couav.plan.routes import Plan, Route, TimedRoutes
 from couav.plan.stations import PlanningFailed
 from couav.plan.verifier import Verification, Violation, verify
 
-__all__ = ["Plan", "PlanningFailed", "Problem", "Route", "TimedRoutes", "Verification", "Violation",
-           "algorithms", "plan", "random_points", "verify"]
+__all__ = [
+    "Plan",
+    "PlanningFailed",
+    "Problem",
+    "Route",
+    "TimedRoutes",
+    "Verification",
+    "Violation",
+    "algorithms",
+    "plan",
+    "random_points",
+    "verify",
+]

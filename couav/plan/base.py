@@ -45,6 +45,7 @@ def register(name: str):
         cls.name = name
         REGISTRY[name] = cls
         return cls
+
     return deco
 
 
@@ -63,7 +64,9 @@ def plan(problem: Problem, algo: str = "best", *, require_verified: bool = True)
     (unless ``require_verified`` is False, for showing what a literal PSA does)."""
     _load()
     if algo not in REGISTRY:
-        raise ValidationError(f"unknown algorithm {algo!r}; choose from {', '.join(sorted(REGISTRY))}", "algo")
+        raise ValidationError(
+            f"unknown algorithm {algo!r}; choose from {', '.join(sorted(REGISTRY))}", "algo"
+        )
     planner = REGISTRY[algo]()
     t0 = time.perf_counter()
     routes = planner.routes(problem)
@@ -73,5 +76,11 @@ def plan(problem: Problem, algo: str = "best", *, require_verified: bool = True)
     if require_verified and not verification.ok:
         raise PlanningFailed(f"{algo}: {verification.summary()}")
     lb = lower_bound(problem)
-    return Plan(algo=algo, routes=routes, verification=verification, lower_bound_m=lb.value_m,
-                seconds=seconds, notes={**planner.notes(), "lower_bound_parts": lb.parts})
+    return Plan(
+        algo=algo,
+        routes=routes,
+        verification=verification,
+        lower_bound_m=lb.value_m,
+        seconds=seconds,
+        notes={**planner.notes(), "lower_bound_parts": lb.parts},
+    )

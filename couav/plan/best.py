@@ -73,7 +73,7 @@ def _slot_owners(path: np.ndarray, lead: int, targets: np.ndarray, m: int, w: fl
     dirs = np.zeros_like(path)
     dirs[1:-1] = path[2:] - path[:-2]
     dirs[0], dirs[-1] = path[1] - path[0], path[-1] - path[-2]
-    dirs, centre = dirs[lead:lead + len(targets)], path[lead:lead + len(targets)]
+    dirs, centre = dirs[lead : lead + len(targets)], path[lead : lead + len(targets)]
     normal = np.column_stack([-dirs[:, 1], dirs[:, 0]])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     off = ((targets - centre) * normal).sum(axis=1)
@@ -83,7 +83,14 @@ def _slot_owners(path: np.ndarray, lead: int, targets: np.ndarray, m: int, w: fl
 class ChainSolver:
     """Stations of one connected group flying one ordered tour."""
 
-    def __init__(self, problem: Problem, uavs: list[int], starts: np.ndarray | None, links, time_weight: float):
+    def __init__(
+        self,
+        problem: Problem,
+        uavs: list[int],
+        starts: np.ndarray | None,
+        links,
+        time_weight: float,
+    ):
         self.p, self.uavs, self.starts, self.links = problem, uavs, starts, links
         self.m = len(uavs)
         self.time_weight = time_weight
@@ -92,21 +99,43 @@ class ChainSolver:
     def solve(self, targets: np.ndarray, owner: np.ndarray) -> np.ndarray:
         p = self.p
         return solve_stations(
-            self.starts, targets, owner, self.links, p.comm_range * (1 - RANGE_MARGIN),
-            p.tolerance * REACH_FACTOR, self.end, time_weight=self.time_weight, n_uavs=self.m,
+            self.starts,
+            targets,
+            owner,
+            self.links,
+            p.comm_range * (1 - RANGE_MARGIN),
+            p.tolerance * REACH_FACTOR,
+            self.end,
+            time_weight=self.time_weight,
+            n_uavs=self.m,
         ).stations
 
     def centre_path(self, targets: np.ndarray, radius: float) -> np.ndarray:
         st = None if self.starts is None else self.starts.mean(axis=0)[None]
-        c = solve_stations(st, targets, np.zeros(len(targets), int), [], 1.0, max(radius, 1e-9),
-                           self.end, time_weight=0.0, n_uavs=1).stations[:, 0, :]
+        c = solve_stations(
+            st,
+            targets,
+            np.zeros(len(targets), int),
+            [],
+            1.0,
+            max(radius, 1e-9),
+            self.end,
+            time_weight=0.0,
+            n_uavs=1,
+        ).stations[:, 0, :]
         return c
 
     def length(self, st: np.ndarray) -> float:
         return float(np.linalg.norm(np.diff(st, axis=0), axis=2).sum(axis=0).max())
 
-    def polish(self, targets: np.ndarray, st: np.ndarray, passes: int, half_window: int = 4,
-               deadline: float | None = None) -> np.ndarray:
+    def polish(
+        self,
+        targets: np.ndarray,
+        st: np.ndarray,
+        passes: int,
+        half_window: int = 4,
+        deadline: float | None = None,
+    ) -> np.ndarray:
         """Local search on owners: hand a target to another UAV, keep it if the longest route shrinks.
 
         For each target every other UAV is tried, nearest first, until one trial
@@ -122,7 +151,7 @@ class ChainSolver:
             return st
         p = self.p
         S = len(st)
-        at = st[lead:lead + len(targets)]
+        at = st[lead : lead + len(targets)]
         owner = np.argmin(np.linalg.norm(at - targets[:, None, :], axis=2), axis=1)
         best = self.length(st)
         for _ in range(passes):
@@ -145,13 +174,20 @@ class ChainSolver:
                     trial[k] = int(alt)
                     try:
                         win = solve_stations(
-                            st[a], targets[ks], trial[ks], self.links, p.comm_range * (1 - RANGE_MARGIN),
-                            p.tolerance * REACH_FACTOR, st[b], time_weight=self.time_weight, route_offsets=outside,
+                            st[a],
+                            targets[ks],
+                            trial[ks],
+                            self.links,
+                            p.comm_range * (1 - RANGE_MARGIN),
+                            p.tolerance * REACH_FACTOR,
+                            st[b],
+                            time_weight=self.time_weight,
+                            route_offsets=outside,
                         ).stations
                     except PlanningFailed:
                         continue
                     cand = st.copy()
-                    cand[a:b + 1] = win
+                    cand[a : b + 1] = win
                     length = self.length(cand)
                     if length < best - 1e-6:
                         best, owner, st, improved = length, trial, cand, True
@@ -166,8 +202,13 @@ class ChainSolver:
             pass
         return st
 
-    def plan(self, targets: np.ndarray, iterations: int = 3, polish_passes: int = 0,
-             deadline: float | None = None) -> np.ndarray:
+    def plan(
+        self,
+        targets: np.ndarray,
+        iterations: int = 3,
+        polish_passes: int = 0,
+        deadline: float | None = None,
+    ) -> np.ndarray:
         m, w = self.m, self.p.comm_range
         lead = 0 if self.starts is None else 1
         if m == 1:
@@ -226,7 +267,10 @@ class BestPlanner(Planner):
             v = verify(problem, r)
             if v.ok:
                 self.verified = (r, v)
-                self._notes = {"chosen": name, "candidates": {n: round(c.longest_m, 3) for n, c in proposals}}
+                self._notes = {
+                    "chosen": name,
+                    "candidates": {n: round(c.longest_m, 3) for n, c in proposals},
+                }
                 return r
             why.append(f"{name}: {v.summary()}")
         raise PlanningFailed("best: no candidate plan passed the verifier (" + "; ".join(why) + ")")
@@ -247,11 +291,14 @@ class BestPlanner(Planner):
             yield "pairs-sectors", lambda: self._pairs(problem)
         from couav.plan.greedy import GreedyPlanner
         from couav.plan.psa import PSAPlanner
+
         if problem.n_points <= SMALL:
             yield "greedy", lambda: GreedyPlanner().routes(problem)
         yield "psa", lambda: PSAPlanner().routes(problem)
 
-    def _group_stations(self, problem: Problem, uavs: list[int], points: np.ndarray, pairwise: bool) -> np.ndarray:
+    def _group_stations(
+        self, problem: Problem, uavs: list[int], points: np.ndarray, pairwise: bool
+    ) -> np.ndarray:
         m = len(uavs)
         starts = None if problem.free_start else problem.starts[uavs]
         if starts is not None and not np.allclose(starts, starts[0]):
@@ -288,7 +335,9 @@ class BestPlanner(Planner):
             tr = TimedRoutes.from_stations(st, problem.speed)
             for j, r in zip(uavs, tr):
                 routes[j] = r
-        for j in range(m):  # a group left without targets (fewer targets than groups) waits at the depot
+        for j in range(
+            m
+        ):  # a group left without targets (fewer targets than groups) waits at the depot
             if routes[j] is None:
                 routes[j] = Route(np.array([[0.0, *problem.starts[j]]]))
         return TimedRoutes(tuple(routes))

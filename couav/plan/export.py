@@ -40,8 +40,14 @@ def _corners(xy: np.ndarray) -> np.ndarray:
     return xy[keep]
 
 
-def qgc_plan(plan: Plan, problem: Problem, uav: int, frame: LocalFrame,
-             altitude_m: float = 20.0, altitude_step_m: float = 3.0) -> dict:
+def qgc_plan(
+    plan: Plan,
+    problem: Problem,
+    uav: int,
+    frame: LocalFrame,
+    altitude_m: float = 20.0,
+    altitude_step_m: float = 3.0,
+) -> dict:
     """One UAV's route as a QGroundControl plan document (mission items in WGS-84)."""
     alt = altitude_m + uav * altitude_step_m
     xy = _corners(plan.routes[uav].xy)
@@ -51,8 +57,14 @@ def qgc_plan(plan: Plan, problem: Problem, uav: int, frame: LocalFrame,
     items = []
 
     def item(cmd: int, params: list, altitude: float | None = None) -> None:
-        d = {"type": "SimpleItem", "autoContinue": True, "command": cmd, "doJumpId": len(items) + 1,
-             "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT, "params": params}
+        d = {
+            "type": "SimpleItem",
+            "autoContinue": True,
+            "command": cmd,
+            "doJumpId": len(items) + 1,
+            "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            "params": params,
+        }
         if altitude is not None:
             d.update({"Altitude": altitude, "AltitudeMode": 1, "AMSLAltAboveTerrain": None})
         items.append(d)
@@ -92,18 +104,49 @@ def geojson(plan: Plan, problem: Problem, frame: LocalFrame) -> dict:
     feats = []
     for j, r in enumerate(plan.routes):
         coords = lonlat(r.xy)
-        geom = {"type": "LineString", "coordinates": coords} if len(coords) > 1 else {"type": "Point", "coordinates": coords[0]}
-        feats.append({"type": "Feature", "geometry": geom,
-                      "properties": {"kind": "route", "uav": j, "length_m": round(r.length, 3),
-                                     "duration_s": round(r.end_time, 3), "algo": plan.algo}})
+        geom = (
+            {"type": "LineString", "coordinates": coords}
+            if len(coords) > 1
+            else {"type": "Point", "coordinates": coords[0]}
+        )
+        feats.append(
+            {
+                "type": "Feature",
+                "geometry": geom,
+                "properties": {
+                    "kind": "route",
+                    "uav": j,
+                    "length_m": round(r.length, 3),
+                    "duration_s": round(r.end_time, 3),
+                    "algo": plan.algo,
+                },
+            }
+        )
     for i, c in enumerate(lonlat(problem.points)):
-        feats.append({"type": "Feature", "geometry": {"type": "Point", "coordinates": c},
-                      "properties": {"kind": "target", "index": i}})
-    feats.append({"type": "Feature", "geometry": {"type": "Point", "coordinates": lonlat(problem.depot_xy[None])[0]},
-                  "properties": {"kind": "depot"}})
-    return {"type": "FeatureCollection", "features": feats,
-            "properties": {"algo": plan.algo, "longest_route_m": round(plan.longest_route_m, 3),
-                           "lower_bound_m": round(plan.lower_bound_m, 3), "verified": plan.verified}}
+        feats.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "Point", "coordinates": c},
+                "properties": {"kind": "target", "index": i},
+            }
+        )
+    feats.append(
+        {
+            "type": "Feature",
+            "geometry": {"type": "Point", "coordinates": lonlat(problem.depot_xy[None])[0]},
+            "properties": {"kind": "depot"},
+        }
+    )
+    return {
+        "type": "FeatureCollection",
+        "features": feats,
+        "properties": {
+            "algo": plan.algo,
+            "longest_route_m": round(plan.longest_route_m, 3),
+            "lower_bound_m": round(plan.lower_bound_m, 3),
+            "verified": plan.verified,
+        },
+    }
 
 
 def plan_document(plan: Plan, problem: Problem) -> dict:

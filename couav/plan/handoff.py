@@ -68,11 +68,15 @@ def _schedule(st: np.ndarray, syncs: list[int], speed: float, t0: float = 0.0) -
     rows = [[[t0, *st[0, j]]] for j in range(m)]
     t = t0
     for a, b in zip(syncs[:-1], syncs[1:]):
-        seg = np.linalg.norm(np.diff(st[a:b + 1], axis=0), axis=2)  # (b-a, m)
+        seg = np.linalg.norm(np.diff(st[a : b + 1], axis=0), axis=2)  # (b-a, m)
         total = seg.sum(axis=0)
         T = float(total.max()) / speed
         for j in range(m):
-            frac = np.cumsum(seg[:, j]) / total[j] if total[j] > 0 else np.arange(1, b - a + 1) / (b - a)
+            frac = (
+                np.cumsum(seg[:, j]) / total[j]
+                if total[j] > 0
+                else np.arange(1, b - a + 1) / (b - a)
+            )
             for k in range(b - a):
                 rows[j].append([t + frac[k] * T, *st[a + k + 1, j]])
         t += T
@@ -89,8 +93,12 @@ def flight_steps(problem: Problem, routes: TimedRoutes) -> FlightSteps:
         b = min(a + 1, K - 1)
         nxt = min(a + MAX_WINDOW, K - 1)
         while b < nxt:
-            trial = _schedule(st[a:b + 2], [0, b + 1 - a], problem.speed)
-            if check_connectivity(trial, problem.comm_range, problem.connectivity) if problem.n_uavs > 1 else []:
+            trial = _schedule(st[a : b + 2], [0, b + 1 - a], problem.speed)
+            if (
+                check_connectivity(trial, problem.comm_range, problem.connectivity)
+                if problem.n_uavs > 1
+                else []
+            ):
                 break
             b += 1
         syncs.append(b)

@@ -53,7 +53,9 @@ def _directions(n_dir: int) -> np.ndarray:
     return np.column_stack([np.cos(theta), np.sin(theta)])
 
 
-def level_widths(points: np.ndarray, radius: float, fixed: np.ndarray, n_dir: int = N_DIRECTIONS) -> np.ndarray:
+def level_widths(
+    points: np.ndarray, radius: float, fixed: np.ndarray, n_dir: int = N_DIRECTIONS
+) -> np.ndarray:
     """Least width, per direction, of a curve through every ``fixed`` point passing within ``radius`` of every point."""
     u = _directions(n_dir)
     proj = points @ u.T  # (n, N)
@@ -127,8 +129,11 @@ def lower_bound(problem: Problem, n_dir: int = N_DIRECTIONS) -> LowerBound:
         parts["every_uav"] = best
     # Bound C (fleet mode, one common start or a free start, few targets): the mean-reach tour,
     # exact by enumerating the orders (reach_tour.py); less a relative 1e-6 for the solver's accuracy.
-    if (problem.connectivity == "fleet" and (at_depot or problem.free_start)
-            and problem.n_points <= REACH_TOUR_IN_BOUND_MAX_POINTS):
+    if (
+        problem.connectivity == "fleet"
+        and (at_depot or problem.free_start)
+        and problem.n_points <= REACH_TOUR_IN_BOUND_MAX_POINTS
+    ):
         from couav.plan.reach_tour import reach_tour_bound
         from couav.plan.stations import PlanningFailed
 

@@ -50,7 +50,9 @@ class Problem:
             else:
                 _check_duplicates(pts, "points", issues)
         n_uavs = number_or_problem(self.n_uavs, "n_uavs", issues, lo=1, integer=True)
-        comm_range = number_or_problem(self.comm_range, "comm_range", issues, lo=0, lo_open=True)  # m
+        comm_range = number_or_problem(
+            self.comm_range, "comm_range", issues, lo=0, lo_open=True
+        )  # m
         depot = None
         try:
             depot = tuple(float(v) for v in self.depot)
@@ -60,18 +62,27 @@ class Problem:
             issues.append(Issue("depot", f"must be two finite numbers x,y, got {self.depot!r}"))
             depot = None
         if self.connectivity not in CONNECTIVITY_MODES:
-            issues.append(Issue("connectivity", f"must be one of {', '.join(CONNECTIVITY_MODES)}, got {self.connectivity!r}"))
+            issues.append(
+                Issue(
+                    "connectivity",
+                    f"must be one of {', '.join(CONNECTIVITY_MODES)}, got {self.connectivity!r}",
+                )
+            )
         tolerance = number_or_problem(self.tolerance, "tolerance", issues, lo=0)  # m
         speed = number_or_problem(self.speed, "speed", issues, lo=0, lo_open=True)  # m/s
         if not isinstance(self.free_start, bool):
             issues.append(Issue("free_start", f"must be true or false, got {self.free_start!r}"))
         if not isinstance(self.return_to_depot, bool):
-            issues.append(Issue("return_to_depot", f"must be true or false, got {self.return_to_depot!r}"))
+            issues.append(
+                Issue("return_to_depot", f"must be true or false, got {self.return_to_depot!r}")
+            )
         starts = None
         if self.starts is not None:
             starts = _as_points(self.starts, "starts", issues)
             if starts is not None and n_uavs is not None and len(starts) != n_uavs:
-                issues.append(Issue("starts", f"need one start per UAV ({n_uavs}), got {len(starts)}"))
+                issues.append(
+                    Issue("starts", f"need one start per UAV ({n_uavs}), got {len(starts)}")
+                )
         if not issues and self.connectivity == "pairwise" and n_uavs < 2:
             issues.append(Issue("connectivity", "pairwise connectivity needs at least two UAVs"))
         if issues:
@@ -111,17 +122,29 @@ class Problem:
     def with_points(self, points: np.ndarray, starts: np.ndarray | None = None) -> "Problem":
         """The same fleet on other targets (used by replanning)."""
         return Problem(
-            points=points, n_uavs=self.n_uavs, comm_range=self.comm_range, depot=self.depot,
-            return_to_depot=self.return_to_depot, connectivity=self.connectivity,
-            tolerance=self.tolerance, speed=self.speed, starts=starts,
+            points=points,
+            n_uavs=self.n_uavs,
+            comm_range=self.comm_range,
+            depot=self.depot,
+            return_to_depot=self.return_to_depot,
+            connectivity=self.connectivity,
+            tolerance=self.tolerance,
+            speed=self.speed,
+            starts=starts,
         )
 
     def paper_setting(self) -> "Problem":
         """The paper's costing: no depot, the fleet starts and ends where the planner likes."""
         return Problem(
-            points=self.points, n_uavs=self.n_uavs, comm_range=self.comm_range, depot=self.depot,
-            return_to_depot=False, connectivity=self.connectivity, tolerance=self.tolerance,
-            speed=self.speed, free_start=True,
+            points=self.points,
+            n_uavs=self.n_uavs,
+            comm_range=self.comm_range,
+            depot=self.depot,
+            return_to_depot=False,
+            connectivity=self.connectivity,
+            tolerance=self.tolerance,
+            speed=self.speed,
+            free_start=True,
         )
 
 

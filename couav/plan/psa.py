@@ -110,7 +110,11 @@ class _Round:
             return 0, 0.0
         rel = p[None] - self.V
         s = (rel * self.tangents).sum(axis=1)
-        dist = np.abs((rel * self.normals).sum(axis=1)) + np.maximum(-s, 0) + np.maximum(s - self.lengths, 0)
+        dist = (
+            np.abs((rel * self.normals).sum(axis=1))
+            + np.maximum(-s, 0)
+            + np.maximum(s - self.lengths, 0)
+        )
         e = int(np.argmin(dist))
         return e, float(np.clip(s[e], 0, self.lengths[e]))
 
@@ -149,8 +153,16 @@ class PSAPlanner(Planner):
         inner_v = rounds[-1].V
         dists = shapely.distance(shapely.points(inner_v), outer)
         vstar = inner_v[int(np.argmin(dists))]
-        c1 = np.array(shapely.ops.nearest_points(outer, shapely.Point(vstar))[0].coords[0]) if not rounds[0].single else rounds[0].V[0]
-        line = shapely.LineString([c1, vstar]) if np.linalg.norm(c1 - vstar) > 0 else shapely.Point(vstar)
+        c1 = (
+            np.array(shapely.ops.nearest_points(outer, shapely.Point(vstar))[0].coords[0])
+            if not rounds[0].single
+            else rounds[0].V[0]
+        )
+        line = (
+            shapely.LineString([c1, vstar])
+            if np.linalg.norm(c1 - vstar) > 0
+            else shapely.Point(vstar)
+        )
         cs = []
         for r in rounds:
             g = r.geometry()
@@ -173,7 +185,9 @@ class PSAPlanner(Planner):
                 continue
             e0, s0 = r.locate(c)
             h = len(r.V)
-            segments = [(e0, s0, float(r.lengths[e0]))] + [((e0 + i) % h, 0.0, float(r.lengths[(e0 + i) % h])) for i in range(1, h)]
+            segments = [(e0, s0, float(r.lengths[e0]))] + [
+                ((e0 + i) % h, 0.0, float(r.lengths[(e0 + i) % h])) for i in range(1, h)
+            ]
             segments.append((e0, 0.0, s0))
             for si, (e, lo, hi) in enumerate(segments):
                 A, t, n = r.V[e], r.tangents[e], r.normals[e]
@@ -189,7 +203,11 @@ class PSAPlanner(Planner):
                 last = si == len(segments) - 1
                 groups: dict[float, float] = {}
                 for sv, d in r.events.get(e, []):
-                    inside = (lo - 1e-12 <= sv < hi - 1e-12) if last else (lo - 1e-12 <= sv <= hi + 1e-12)
+                    inside = (
+                        (lo - 1e-12 <= sv < hi - 1e-12)
+                        if last
+                        else (lo - 1e-12 <= sv <= hi + 1e-12)
+                    )
                     if e == e0 and not last and si == 0 and sv < s0 - 1e-12:
                         inside = False
                     if inside:

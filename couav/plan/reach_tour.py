@@ -54,8 +54,17 @@ def reach_tour_length(problem: Problem, order: np.ndarray) -> float:
     """F_sigma(rho) for ``order``: a lower bound on every plan that covers the targets in that order."""
     start, end = _ends(problem)
     pts = problem.points[np.asarray(order, int)]
-    st = solve_stations(None if start is None else start[None], pts, np.zeros(len(pts), int), [], 1.0,
-                        mean_reach(problem), end, time_weight=0.0, n_uavs=1).stations[:, 0, :]
+    st = solve_stations(
+        None if start is None else start[None],
+        pts,
+        np.zeros(len(pts), int),
+        [],
+        1.0,
+        mean_reach(problem),
+        end,
+        time_weight=0.0,
+        n_uavs=1,
+    ).stations[:, 0, :]
     return float(np.linalg.norm(np.diff(st, axis=0), axis=1).sum())
 
 
@@ -65,7 +74,9 @@ def reach_tour_bound(problem: Problem) -> float:
     if n > EXACT_MAX_POINTS:
         raise ValueError(f"enumerating orders is for at most {EXACT_MAX_POINTS} targets, got {n}")
     best = np.inf
-    reverse_is_same = _ends(problem)[0] is None or problem.return_to_depot  # a tour and its reverse cost the same
+    reverse_is_same = (
+        _ends(problem)[0] is None or problem.return_to_depot
+    )  # a tour and its reverse cost the same
     for perm in itertools.permutations(range(n)):
         if reverse_is_same and n > 1 and perm[0] > perm[-1]:
             continue
@@ -80,7 +91,9 @@ class ReachTourEstimate:
     order: np.ndarray
 
 
-def reach_tour_estimate(problem: Problem, passes: int = 2, kicks: int = 0, seed: int = 0) -> ReachTourEstimate:
+def reach_tour_estimate(
+    problem: Problem, passes: int = 2, kicks: int = 0, seed: int = 0
+) -> ReachTourEstimate:
     """Search the orders for the bound: LKH's order of the targets, then moves costed exactly.
 
     ``kicks`` = 0: or-opt (move one target elsewhere), at most ``passes`` passes. ``kicks`` > 0: a
@@ -106,7 +119,9 @@ def reach_tour_estimate(problem: Problem, passes: int = 2, kicks: int = 0, seed:
     return ReachTourEstimate(best, first, order)
 
 
-def _or_opt(problem: Problem, order: np.ndarray, best: float, passes: int) -> tuple[float, np.ndarray]:
+def _or_opt(
+    problem: Problem, order: np.ndarray, best: float, passes: int
+) -> tuple[float, np.ndarray]:
     n = len(order)
     for _ in range(passes):
         improved = False

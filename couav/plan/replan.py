@@ -23,7 +23,9 @@ def visited_by(problem: Problem, routes: TimedRoutes, t: float) -> np.ndarray:
     return seen
 
 
-def replan(problem: Problem, positions: np.ndarray, visited: np.ndarray, algo: str = "best") -> tuple[Plan, Problem, np.ndarray]:
+def replan(
+    problem: Problem, positions: np.ndarray, visited: np.ndarray, algo: str = "best"
+) -> tuple[Plan, Problem, np.ndarray]:
     """A new verified plan from ``positions`` (m, 2) over the unvisited targets.
 
     Returns the plan, the sub-problem it solves, and the original indices of
@@ -32,17 +34,25 @@ def replan(problem: Problem, positions: np.ndarray, visited: np.ndarray, algo: s
     """
     visited = np.asarray(visited, bool)
     if visited.shape != (problem.n_points,):
-        raise ValidationError(f"need one visited flag per target ({problem.n_points}), got shape {visited.shape}", "visited")
+        raise ValidationError(
+            f"need one visited flag per target ({problem.n_points}), got shape {visited.shape}",
+            "visited",
+        )
     left = np.flatnonzero(~visited)
     if len(left) == 0:
         raise ValidationError("every target has been visited; nothing to replan", "visited")
     pos = np.asarray(positions, float)
     if pos.shape != (problem.n_uavs, 2) or not np.isfinite(pos).all():
-        raise ValidationError(f"need finite [x, y] for each of the {problem.n_uavs} UAVs, got shape {pos.shape}", "positions")
+        raise ValidationError(
+            f"need finite [x, y] for each of the {problem.n_uavs} UAVs, got shape {pos.shape}",
+            "positions",
+        )
     if problem.connectivity == "fleet" and problem.n_uavs > 1:
         from couav.plan.best import tree_links
 
         if tree_links(pos, problem.comm_range) is None:
-            raise ValidationError("the UAVs are not connected where they are; regroup before replanning", "positions")
+            raise ValidationError(
+                "the UAVs are not connected where they are; regroup before replanning", "positions"
+            )
     sub = problem.with_points(problem.points[left], starts=np.asarray(positions, float))
     return plan(sub, algo), sub, left

@@ -27,7 +27,9 @@ class Route:
     def __post_init__(self) -> None:
         w = np.array(self.waypoints, dtype=float)
         if w.ndim != 2 or w.shape[1] != 3 or len(w) == 0:
-            raise ValidationError(f"route waypoints must be rows [t, x, y], got shape {w.shape}", "waypoints")
+            raise ValidationError(
+                f"route waypoints must be rows [t, x, y], got shape {w.shape}", "waypoints"
+            )
         if not np.isfinite(w).all():
             raise ValidationError("route waypoints must be finite", "waypoints")
         w.setflags(write=False)
@@ -52,7 +54,10 @@ class Route:
     def position(self, t: np.ndarray | float) -> np.ndarray:
         """Positions at times ``t`` (held before the first and after the last waypoint)."""
         t = np.asarray(t, float)
-        return np.stack([np.interp(t, self.times, self.xy[:, 0]), np.interp(t, self.times, self.xy[:, 1])], axis=-1)
+        return np.stack(
+            [np.interp(t, self.times, self.xy[:, 0]), np.interp(t, self.times, self.xy[:, 1])],
+            axis=-1,
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,8 +112,12 @@ class TimedRoutes:
         """
         st = np.asarray(stations, float)
         if st.ndim != 3 or st.shape[2] != 2 or len(st) < 1:
-            raise ValidationError(f"stations must have shape (steps, m, 2), got {st.shape}", "stations")
-        step = np.linalg.norm(np.diff(st, axis=0), axis=2).max(axis=1) if len(st) > 1 else np.zeros(0)
+            raise ValidationError(
+                f"stations must have shape (steps, m, 2), got {st.shape}", "stations"
+            )
+        step = (
+            np.linalg.norm(np.diff(st, axis=0), axis=2).max(axis=1) if len(st) > 1 else np.zeros(0)
+        )
         t = np.concatenate([[0.0], np.cumsum(step / speed)])
         return cls(tuple(Route(np.column_stack([t, st[:, j, :]])) for j in range(st.shape[1])))
 

@@ -102,8 +102,13 @@ def solve_stations(
     block(rows, cols, vals, offsets, m)
     if time_weight > 0:
         k = np.arange(n_steps * m)
-        block(np.concatenate([k, k]), np.concatenate([Lv.ravel(), ti0 + k // m]),
-              np.concatenate([np.ones(len(k)), -np.ones(len(k))]), np.zeros(len(k)), len(k))
+        block(
+            np.concatenate([k, k]),
+            np.concatenate([Lv.ravel(), ti0 + k // m]),
+            np.concatenate([np.ones(len(k)), -np.ones(len(k))]),
+            np.zeros(len(k)),
+            len(k),
+        )
         n_nn += len(k)
     cones.append(clarabel.NonnegativeConeT(n_nn))
 
@@ -131,13 +136,27 @@ def solve_stations(
 
     # steps: (l, x_{s+1} - x_s) in SOC
     q = n_steps * m
-    soc3(Lv.ravel(), np.ones(q), np.zeros(q), X[1:].reshape(-1, 2), X[:-1].reshape(-1, 2), np.zeros((q, 2)))
+    soc3(
+        Lv.ravel(),
+        np.ones(q),
+        np.zeros(q),
+        X[1:].reshape(-1, 2),
+        X[:-1].reshape(-1, 2),
+        np.zeros((q, 2)),
+    )
     # links at every station: (w, x_a - x_b) in SOC
     if links:
         la = np.array([a for a, _ in links])
         lb = np.array([bb for _, bb in links])
         q = S * len(links)
-        soc3(None, None, np.full(q, comm_range), X[:, la].reshape(-1, 2), X[:, lb].reshape(-1, 2), np.zeros((q, 2)))
+        soc3(
+            None,
+            None,
+            np.full(q, comm_range),
+            X[:, la].reshape(-1, 2),
+            X[:, lb].reshape(-1, 2),
+            np.zeros((q, 2)),
+        )
     # coverage: (reach, x_owner - p) in SOC
     if n:
         own = X[lead + np.arange(n), np.asarray(owner, int)]
@@ -151,7 +170,7 @@ def solve_stations(
     qv = np.zeros(nvar)
     qv[L_idx] = 1.0
     if time_weight > 0:
-        qv[ti0:ti0 + n_steps] = time_weight
+        qv[ti0 : ti0 + n_steps] = time_weight
     P = sp.csc_matrix((nvar, nvar))
     settings = clarabel.DefaultSettings()
     settings.verbose = False

@@ -29,7 +29,9 @@ def _pull(y: np.ndarray, j: int, s: float) -> None:
         y[i] = min(max(y[i], y[i + 1] - s), y[i + 1] + s)
 
 
-def sweep_stations(problem: Problem, axis: int, reverse_lanes: bool, reverse_first: bool, narrow: bool = False) -> np.ndarray:
+def sweep_stations(
+    problem: Problem, axis: int, reverse_lanes: bool, reverse_first: bool, narrow: bool = False
+) -> np.ndarray:
     """Stations (S, m, 2) of a sweep with lanes along ``axis`` (0: x, 1: y).
 
     ``narrow``: strips of width w/2, so that each UAV flies straight from one of
@@ -45,7 +47,11 @@ def sweep_stations(problem: Problem, axis: int, reverse_lanes: bool, reverse_fir
     span = hi[1] - lo[1]
     lanes = max(1, int(np.ceil(span / lane_width - 1e-12)))
     strip = span / (lanes * m) if span > 0 else 0.0
-    lane_of = np.minimum(((pts[:, 1] - lo[1]) / max(strip * m, 1e-12)).astype(int), lanes - 1) if span > 0 else np.zeros(len(pts), int)
+    lane_of = (
+        np.minimum(((pts[:, 1] - lo[1]) / max(strip * m, 1e-12)).astype(int), lanes - 1)
+        if span > 0
+        else np.zeros(len(pts), int)
+    )
     lane_ids = range(lanes - 1, -1, -1) if reverse_lanes else range(lanes)
     stations: list[np.ndarray] = []
     forward = not reverse_first
@@ -55,13 +61,21 @@ def sweep_stations(problem: Problem, axis: int, reverse_lanes: bool, reverse_fir
         y = centres.copy()
         idx = np.flatnonzero(lane_of == k)
         start, end = (lo[0], hi[0]) if forward else (hi[0], lo[0])
-        owner = np.minimum(((pts[idx, 1] - base) / strip).astype(int), m - 1) if strip > 0 else np.full(len(idx), (m - 1) // 2)
+        owner = (
+            np.minimum(((pts[idx, 1] - base) / strip).astype(int), m - 1)
+            if strip > 0
+            else np.full(len(idx), (m - 1) // 2)
+        )
         # each UAV would like to fly straight from one of its targets to the next
         wanted = []
         for j in range(m):
             mine = idx[owner == j]
             mine = mine[np.argsort(pts[mine, 0])]
-            wanted.append((pts[mine, 0], pts[mine, 1]) if len(mine) else (np.array([lo[0]]), np.array([centres[j]])))
+            wanted.append(
+                (pts[mine, 0], pts[mine, 1])
+                if len(mine)
+                else (np.array([lo[0]]), np.array([centres[j]]))
+            )
 
         order = np.argsort(pts[idx, 0] * (1 if forward else -1), kind="stable")
         xs_all = np.concatenate([[start], pts[idx[order], 0], [end]])
@@ -79,7 +93,11 @@ def sweep_stations(problem: Problem, axis: int, reverse_lanes: bool, reverse_fir
             stations.append(np.column_stack([np.full(m, a), y.copy()]))
         stations.append(np.column_stack([np.full(m, end), y.copy()]))
         forward = not forward
-    st = np.array(stations)[:, :, [axis, 1 - axis]] if axis == 0 else np.array(stations)[:, :, [1, 0]]
+    st = (
+        np.array(stations)[:, :, [axis, 1 - axis]]
+        if axis == 0
+        else np.array(stations)[:, :, [1, 0]]
+    )
     if not problem.free_start:
         st = np.concatenate([problem.starts[None], st])
     if problem.return_to_depot:
@@ -90,7 +108,9 @@ def sweep_stations(problem: Problem, axis: int, reverse_lanes: bool, reverse_fir
 def best_sweep(problem: Problem) -> np.ndarray:
     """The variant (axis, lane order, first direction, strip width) with the shortest longest route."""
     best, best_len = None, np.inf
-    for axis, rl, rf, narrow in itertools.product((0, 1), (False, True), (False, True), (False, True)):
+    for axis, rl, rf, narrow in itertools.product(
+        (0, 1), (False, True), (False, True), (False, True)
+    ):
         st = sweep_stations(problem, axis, rl, rf, narrow)
         length = np.linalg.norm(np.diff(st, axis=0), axis=2).sum(axis=0).max()
         if length < best_len:

@@ -22,12 +22,16 @@ def _cycle(D: np.ndarray, runs: int) -> list[int]:
                 best, best_len = list(seq), length
         return best
     # LKH works on integers: centimetres are plenty for planning
-    tour = elkai.DistanceMatrix(np.rint(D * 100).astype(np.int64).tolist()).solve_tsp(runs=runs)[:-1]
+    tour = elkai.DistanceMatrix(np.rint(D * 100).astype(np.int64).tolist()).solve_tsp(runs=runs)[
+        :-1
+    ]
     i = tour.index(0)
     return tour[i:] + tour[:i]
 
 
-def visiting_order(points: np.ndarray, origin: np.ndarray | None, closed: bool, runs: int = 4) -> np.ndarray:
+def visiting_order(
+    points: np.ndarray, origin: np.ndarray | None, closed: bool, runs: int = 4
+) -> np.ndarray:
     """Indices of ``points`` in tour order.
 
     ``origin`` given: the path starts there; ``closed``: it returns there.
@@ -48,7 +52,7 @@ def visiting_order(points: np.ndarray, origin: np.ndarray | None, closed: bool, 
     cyc = _cycle(D, runs)
     if origin is None:
         j = cyc.index(len(D) - 1)
-        cyc = cyc[j + 1:] + cyc[:j]
+        cyc = cyc[j + 1 :] + cyc[:j]
         return np.array(cyc, int)
     if not closed:
         j = cyc.index(len(D) - 1)

@@ -45,7 +45,11 @@ class Violation:
     until: float | None = None
 
     def __str__(self) -> str:
-        when = "" if self.time is None else f" at t={self.time:.3f}s" + ("" if self.until is None else f"..{self.until:.3f}s")
+        when = (
+            ""
+            if self.time is None
+            else f" at t={self.time:.3f}s" + ("" if self.until is None else f"..{self.until:.3f}s")
+        )
         who = f" uav {','.join(map(str, self.uavs))}" if self.uavs else ""
         return f"{self.kind}{when}{who}: {self.detail}"
 
@@ -64,7 +68,11 @@ class Verification:
         kinds: dict[str, int] = {}
         for v in self.violations:
             kinds[v.kind] = kinds.get(v.kind, 0) + 1
-        return "NOT verified: " + ", ".join(f"{n} {k}" for k, n in kinds.items()) + f"; first: {self.violations[0]}"
+        return (
+            "NOT verified: "
+            + ", ".join(f"{n} {k}" for k, n in kinds.items())
+            + f"; first: {self.violations[0]}"
+        )
 
 
 def within(d: np.ndarray | float, limit: float) -> np.ndarray:
@@ -89,14 +97,34 @@ def _check_clock_and_ends(problem: Problem, routes: TimedRoutes) -> list[Violati
     out = []
     for j, r in enumerate(routes):
         if abs(r.times[0]) > ABS_SLACK:
-            out.append(Violation("clock", float(r.times[0]), (j,), "route must start at t=0 on the shared clock"))
+            out.append(
+                Violation(
+                    "clock", float(r.times[0]), (j,), "route must start at t=0 on the shared clock"
+                )
+            )
         back = np.flatnonzero(np.diff(r.times) < 0)
         if len(back):
-            out.append(Violation("clock", float(r.times[back[0]]), (j,), "waypoint times go backwards"))
+            out.append(
+                Violation("clock", float(r.times[back[0]]), (j,), "waypoint times go backwards")
+            )
         if not problem.free_start and np.linalg.norm(r.xy[0] - problem.starts[j]) > 1e-6:
-            out.append(Violation("start", 0.0, (j,), f"starts at {r.xy[0].tolist()}, not at {problem.starts[j].tolist()}"))
+            out.append(
+                Violation(
+                    "start",
+                    0.0,
+                    (j,),
+                    f"starts at {r.xy[0].tolist()}, not at {problem.starts[j].tolist()}",
+                )
+            )
         if problem.return_to_depot and np.linalg.norm(r.xy[-1] - problem.depot_xy) > 1e-6:
-            out.append(Violation("end", r.end_time, (j,), f"ends at {r.xy[-1].tolist()}, not at the depot {list(problem.depot)}"))
+            out.append(
+                Violation(
+                    "end",
+                    r.end_time,
+                    (j,),
+                    f"ends at {r.xy[-1].tolist()}, not at the depot {list(problem.depot)}",
+                )
+            )
     return out
 
 
@@ -109,7 +137,15 @@ def _check_speed(problem: Problem, routes: TimedRoutes) -> list[Violation]:
         bad = np.flatnonzero(ds > v * np.maximum(dt, 0) * (1 + REL_SLACK) + ABS_SLACK)
         for k in bad:
             speed = "instantaneous" if dt[k] <= 0 else f"{ds[k] / dt[k]:.3f} m/s"
-            out.append(Violation("speed", float(r.times[k]), (j,), f"segment {k} needs {speed} > {v:g} m/s", until=float(r.times[k + 1])))
+            out.append(
+                Violation(
+                    "speed",
+                    float(r.times[k]),
+                    (j,),
+                    f"segment {k} needs {speed} > {v:g} m/s",
+                    until=float(r.times[k + 1]),
+                )
+            )
     return out
 
 
@@ -121,7 +157,15 @@ def _check_coverage(problem: Problem, routes: TimedRoutes) -> list[Violation]:
         best = np.minimum(best, shapely.distance(pts, geom))
     out = []
     for i in np.flatnonzero(~within(best, problem.tolerance)):
-        out.append(Violation("coverage", None, (), f"target {i} {problem.points[i].tolist()} passed at best {best[i]:.3f} m away (tolerance {problem.tolerance:g} m)", target=int(i)))
+        out.append(
+            Violation(
+                "coverage",
+                None,
+                (),
+                f"target {i} {problem.points[i].tolist()} passed at best {best[i]:.3f} m away (tolerance {problem.tolerance:g} m)",
+                target=int(i),
+            )
+        )
     return out
 
 
@@ -171,7 +215,9 @@ def _cut_off(pos: np.ndarray, w: float, mode: str) -> tuple[int, ...]:
     return tuple(sorted(int(i) for c in comps[1:] for i in c))
 
 
-def check_connectivity(routes: TimedRoutes, comm_range: float, mode: str = "fleet") -> list[Violation]:
+def check_connectivity(
+    routes: TimedRoutes, comm_range: float, mode: str = "fleet"
+) -> list[Violation]:
     """Exact connectivity check at every moment of the plan (see the module docstring)."""
     m = len(routes)
     T = routes.breakpoints()
@@ -183,7 +229,11 @@ def check_connectivity(routes: TimedRoutes, comm_range: float, mode: str = "flee
     if len(T) == 1:
         if _links_ok(ok_at, pairs, m, mode)[0]:
             return []
-        return [Violation("connectivity", float(T[0]), _cut_off(P[0], comm_range, mode), "fleet not connected")]
+        return [
+            Violation(
+                "connectivity", float(T[0]), _cut_off(P[0], comm_range, mode), "fleet not connected"
+            )
+        ]
     held = ok_at[:-1] & ok_at[1:]
     fine = _links_ok(held, pairs, m, mode)
     raw: list[tuple[float, float, tuple[int, ...]]] = []
@@ -195,7 +245,11 @@ def check_connectivity(routes: TimedRoutes, comm_range: float, mode: str = "flee
         if out and out[-1].uavs == who and abs(out[-1].until - t0) <= 1e-9:
             out[-1] = Violation("connectivity", out[-1].time, who, out[-1].detail, until=t1)
         else:
-            what = "no UAV within range" if mode == "pairwise" else "cut off from the rest of the fleet"
+            what = (
+                "no UAV within range"
+                if mode == "pairwise"
+                else "cut off from the rest of the fleet"
+            )
             out.append(Violation("connectivity", t0, who, what, until=t1))
     return out
 
@@ -210,7 +264,10 @@ def _exact_interval(t0, t1, P0, P1, pairs, w, mode) -> list[tuple[float, float, 
     disc = b * b - 4 * a * c
     nz = (a > 1e-15) & (disc >= 0)
     sq = np.sqrt(np.where(nz, disc, 0.0))
-    for root in (((-b - sq) / (2 * np.where(nz, a, 1)))[nz], ((-b + sq) / (2 * np.where(nz, a, 1)))[nz]):
+    for root in (
+        ((-b - sq) / (2 * np.where(nz, a, 1)))[nz],
+        ((-b + sq) / (2 * np.where(nz, a, 1)))[nz],
+    ):
         events += [float(s) for s in root if 0.0 < s < 1.0]
     ev = np.unique(events)
     samples = np.unique(np.concatenate([ev, (ev[:-1] + ev[1:]) / 2]))

@@ -38,7 +38,9 @@ class PerUAV(Generic[T]):
 class FanOut:
     """Base of drivers over many UAVs: subclasses write the single-UAV coroutine only."""
 
-    async def fan_out(self, uav_ids: Iterable[str], one: Callable[[str], Awaitable[T]]) -> dict[str, PerUAV[T]]:
+    async def fan_out(
+        self, uav_ids: Iterable[str], one: Callable[[str], Awaitable[T]]
+    ) -> dict[str, PerUAV[T]]:
         """Run ``one(uav_id)`` for every id concurrently; a :class:`PerUAV` per id, in order.
 
         CouavErrors become that UAV's ``error``; anything else is a bug and is raised.

@@ -25,14 +25,30 @@ from typing import Any, AsyncIterator, Callable, Iterable, Literal
 
 import numpy as np
 
-from couav.errors import CommandRejected, CommandTimeout, CouavError, UAVGone, UnknownUAV, ValidationError, check_number
+from couav.errors import (
+    CommandRejected,
+    CommandTimeout,
+    CouavError,
+    UAVGone,
+    UnknownUAV,
+    ValidationError,
+    check_number,
+)
 from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.fanout import FanOut, PerUAV
 from couav.transport import keys
 from couav.transport.bus import Bus, Handle
 from couav.transport.config import BusConfig
 from couav.transport.messages import (
-    Ack, Command, Event, GsHeartbeat, Ping, Pong, Status, SyncMsg, SyncMsgReply,
+    Ack,
+    Command,
+    Event,
+    GsHeartbeat,
+    Ping,
+    Pong,
+    Status,
+    SyncMsg,
+    SyncMsgReply,
 )
 from couav.transport.replay import SendSequence
 
@@ -87,19 +103,35 @@ class Fleet(FanOut):
     timeout, so that a ``done`` lost on the link costs a poll, not the command (None: no polls).
     """
 
-    def __init__(self, config: BusConfig | None = None, *, bus: Bus | None = None, name: str = "fleet",
-                 command_timeout: float = 5.0, heartbeat_s: float | None = 0.5, origin: GeoPoint | None = None,
-                 command_retries: int = 3, retry_s: float = 0.5, ack_poll_s: float | None = 2.0) -> None:
+    def __init__(
+        self,
+        config: BusConfig | None = None,
+        *,
+        bus: Bus | None = None,
+        name: str = "fleet",
+        command_timeout: float = 5.0,
+        heartbeat_s: float | None = 0.5,
+        origin: GeoPoint | None = None,
+        command_retries: int = 3,
+        retry_s: float = 0.5,
+        ack_poll_s: float | None = 2.0,
+    ) -> None:
         self._config = config
         self._bus = bus
         self._own_bus = bus is None
         self.name = name
         self.command_timeout = command_timeout
-        self.command_retries = check_number(command_retries, "command_retries", lo=0, hi=20, integer=True)
+        self.command_retries = check_number(
+            command_retries, "command_retries", lo=0, hi=20, integer=True
+        )
         self.retry_s = check_number(retry_s, "retry_s", lo=0.01, hi=60.0)  # seconds
-        self.ack_poll_s = None if ack_poll_s is None else check_number(ack_poll_s, "ack_poll_s", lo=0.1, hi=60.0)
+        self.ack_poll_s = (
+            None if ack_poll_s is None else check_number(ack_poll_s, "ack_poll_s", lo=0.1, hi=60.0)
+        )
         self.retransmissions = 0  # commands sent again for want of an ack (see command_retries)
-        self.ack_polls = 0  # acknowledged commands sent again for want of their final ack (ack_poll_s)
+        self.ack_polls = (
+            0  # acknowledged commands sent again for want of their final ack (ack_poll_s)
+        )
         self.heartbeat_s = heartbeat_s
         self._alive: set[str] = set()
         self._ever: set[str] = set()
@@ -113,14 +145,20 @@ class Fleet(FanOut):
         self._pending: dict[str, set[asyncio.Future]] = collections.defaultdict(set)
         self._handles: list[Handle] = []
         self._seq = itertools.count(1)
-        self._prefix = f"{name[:20]}-{secrets.token_hex(3)}"  # also the commands' sender: unique per Fleet
+        self._prefix = (
+            f"{name[:20]}-{secrets.token_hex(3)}"  # also the commands' sender: unique per Fleet
+        )
         self._cmd_seq = SendSequence()  # replay protection: increasing, and above a predecessor's
         self._heartbeat: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._changed: asyncio.Event | None = None
         self._origin = origin
-        self.legs: dict[str, Any] = {}  # uav -> services.state.Leg: the move the application commanded
-        self.tasks: dict[str, str] = {}  # uav -> id of the task this Fleet runs on it now (see run())
+        self.legs: dict[
+            str, Any
+        ] = {}  # uav -> services.state.Leg: the move the application commanded
+        self.tasks: dict[
+            str, str
+        ] = {}  # uav -> id of the task this Fleet runs on it now (see run())
         self._leg_cmd: dict[str, str] = {}  # uav -> cmd_id of that move
         self.gates: list[Callable[[str, Any], str | None]] = []
         """Checks a new move must pass before it is sent: ``gate(uav_id, leg)`` returns why it must
@@ -194,7 +232,9 @@ class Fleet(FanOut):
             self._alive.discard(uav)
             for fut in list(self._pending.get(uav, ())):
                 if not fut.done():
-                    fut.set_exception(UAVGone(f"{uav} went away (its liveliness token disappeared)"))
+                    fut.set_exception(
+                        UAVGone(f"{uav} went away (its liveliness token disappeared)")
+                    )
         self._alive_changes.push((uav, alive))
         self._kick()
 
@@ -211,7 +251,9 @@ class Fleet(FanOut):
 
     def _on_ack(self, key: str, ack: Ack) -> None:
         if ack.id is not None and ack.state == "done" and self._leg_cmd.get(ack.id) == ack.cmd_id:
-            self.legs.pop(ack.id, None)  # the move is over (a cancelled one stays: services resume it)
+            self.legs.pop(
+                ack.id, None
+            )  # the move is over (a cancelled one stays: services resume it)
             self._leg_cmd.pop(ack.id, None)
         q = self._acks.get(ack.cmd_id)
         if q is not None:
@@ -279,7 +321,9 @@ class Fleet(FanOut):
             except asyncio.TimeoutError:
                 pass
 
-    async def wait_for_uavs(self, n: int | Iterable[str], timeout: float = 30.0, with_status: bool = True) -> list[str]:
+    async def wait_for_uavs(
+        self, n: int | Iterable[str], timeout: float = 30.0, with_status: bool = True
+    ) -> list[str]:
         """Wait until ``n`` agents (or the named ones) are alive (and have sent a status)."""
         want = None if isinstance(n, int) else set(n)
 
@@ -305,7 +349,9 @@ class Fleet(FanOut):
             keys.validate_uav_id(u)
         unknown = [u for u in ids if u not in self._alive]
         if unknown:
-            raise UnknownUAV(f"no live agent {', '.join(map(repr, unknown))} (alive: {', '.join(self.uavs) or 'none'})")
+            raise UnknownUAV(
+                f"no live agent {', '.join(map(repr, unknown))} (alive: {', '.join(self.uavs) or 'none'})"
+            )
         return ids
 
     # ---- the common frame -------------------------------------------------------------------
@@ -341,11 +387,17 @@ class Fleet(FanOut):
             e, n, _ = frame.to_enu(float(args["lat"]), float(args["lon"]), frame.origin.alt)
             return Leg(start, np.array([float(e), float(n), up]), speed)
         if kind == "goby" and "north" in args and "east" in args:
-            return Leg(start, start + np.array([float(args["east"]), float(args["north"]), float(args.get("up", 0.0))]),
-                       speed)
+            return Leg(
+                start,
+                start
+                + np.array([float(args["east"]), float(args["north"]), float(args.get("up", 0.0))]),
+                speed,
+            )
         return None
 
-    def goto_enu(self, uav_id: str, east: float, north: float, alt: float, speed: float | None = None, **kw):
+    def goto_enu(
+        self, uav_id: str, east: float, north: float, alt: float, speed: float | None = None, **kw
+    ):
         """``goto`` a point of the fleet's frame (east, north metres; alt above the UAV's home)."""
         frame = self.frame
         if frame is None:
@@ -369,7 +421,9 @@ class Fleet(FanOut):
         self._track(uav, gone)
         task = asyncio.ensure_future(aw)
         try:
-            done, _ = await asyncio.wait({task, gone}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            done, _ = await asyncio.wait(
+                {task, gone}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED
+            )
             if task in done:
                 return task.result()
             if gone in done:
@@ -380,8 +434,17 @@ class Fleet(FanOut):
             if not gone.done():
                 gone.cancel()
 
-    async def command_one(self, uav_id: str, kind: str, args: dict | None = None, *, wait: Wait = "accepted",
-                          timeout: float | None = None, priority: str = "normal", _service: bool = False) -> Ack:
+    async def command_one(
+        self,
+        uav_id: str,
+        kind: str,
+        args: dict | None = None,
+        *,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+        priority: str = "normal",
+        _service: bool = False,
+    ) -> Ack:
         """Send one command to one UAV; the ``accepted`` (or with ``wait="done"``, the final) ack.
 
         Raises UnknownUAV, UAVGone, CommandTimeout, or CommandRejected (rejected or failed).
@@ -390,8 +453,15 @@ class Fleet(FanOut):
         timeout = self.command_timeout if timeout is None else timeout
         cmd_id = f"{self._prefix}-{next(self._seq)}"
         # validated here: a bad command never leaves
-        cmd = Command(cmd_id=cmd_id, kind=kind, args=dict(args or {}), priority=priority,
-                      seq=self._cmd_seq.next(), t=time.time(), sender=self._prefix)
+        cmd = Command(
+            cmd_id=cmd_id,
+            kind=kind,
+            args=dict(args or {}),
+            priority=priority,
+            seq=self._cmd_seq.next(),
+            t=time.time(),
+            sender=self._prefix,
+        )
         q: asyncio.Queue[Ack] = asyncio.Queue()
         self._acks[cmd_id] = q
 
@@ -399,10 +469,16 @@ class Fleet(FanOut):
             gap, retries = self.retry_s, self.command_retries
             heard = False  # an ack came: the agent has the command, only its final ack may be lost
             while True:
-                wait_s = self.ack_poll_s if heard else (gap if retries > 0 else None)  # None: wait on
+                wait_s = (
+                    self.ack_poll_s if heard else (gap if retries > 0 else None)
+                )  # None: wait on
                 try:
-                    ack = await (asyncio.wait_for(q.get(), wait_s) if wait_s is not None else q.get())
-                except asyncio.TimeoutError:  # the command or its ack was lost: the same command again
+                    ack = await (
+                        asyncio.wait_for(q.get(), wait_s) if wait_s is not None else q.get()
+                    )
+                except (
+                    asyncio.TimeoutError
+                ):  # the command or its ack was lost: the same command again
                     if heard:
                         self.ack_polls += 1
                     else:
@@ -424,42 +500,84 @@ class Fleet(FanOut):
                     for gate in list(self.gates):
                         why = gate(uav_id, leg)
                         if why:  # not sent now: the service that holds it sends it when it may go
-                            return Ack(cmd_id=cmd_id, state="accepted", reason=f"held: {why}", t=time.time(), id=uav_id)
+                            return Ack(
+                                cmd_id=cmd_id,
+                                state="accepted",
+                                reason=f"held: {why}",
+                                t=time.time(),
+                                id=uav_id,
+                            )
             elif kind in ("hold", "land", "rtl", "mission", "takeoff"):
                 self.legs.pop(uav_id, None)
                 self._leg_cmd.pop(uav_id, None)
         elif kind == "goto" and uav_id in self.legs:
-            self._leg_cmd[uav_id] = cmd_id  # a service re-issued the move: its completion ends the leg
+            self._leg_cmd[uav_id] = (
+                cmd_id  # a service re-issued the move: its completion ends the leg
+            )
         try:
             self.bus.put(keys.cmd(uav_id), cmd)
-            return await self._await(uav_id, final(), timeout, CommandTimeout(
-                f"{uav_id}: no {'acknowledgement' if wait == 'accepted' else 'completion'} of {kind} "
-                f"({cmd_id}) within {timeout:g} s"))
+            return await self._await(
+                uav_id,
+                final(),
+                timeout,
+                CommandTimeout(
+                    f"{uav_id}: no {'acknowledgement' if wait == 'accepted' else 'completion'} of {kind} "
+                    f"({cmd_id}) within {timeout:g} s"
+                ),
+            )
         finally:
             self._acks.pop(cmd_id, None)
 
-    async def command(self, targets: Targets, kind: str, args: dict | None = None, *, wait: Wait = "accepted",
-                      timeout: float | None = None, priority: str = "normal") -> dict[str, PerUAV[Ack]]:
+    async def command(
+        self,
+        targets: Targets,
+        kind: str,
+        args: dict | None = None,
+        *,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+        priority: str = "normal",
+    ) -> dict[str, PerUAV[Ack]]:
         """Send a command to one UAV, a set, or ``"all"`` at once; a result or an error per UAV."""
         ids = self.resolve(targets)
-        return await self.fan_out(ids, lambda u: self.command_one(u, kind, args, wait=wait, timeout=timeout,
-                                                                   priority=priority))
+        return await self.fan_out(
+            ids,
+            lambda u: self.command_one(
+                u, kind, args, wait=wait, timeout=timeout, priority=priority
+            ),
+        )
 
-    async def pause(self, targets: Targets, *, task: str | None = None, by: str | None = None,
-                    wait: Wait = "done", timeout: float | None = None) -> dict[str, PerUAV[Ack]]:
+    async def pause(
+        self,
+        targets: Targets,
+        *,
+        task: str | None = None,
+        by: str | None = None,
+        wait: Wait = "done",
+        timeout: float | None = None,
+    ) -> dict[str, PerUAV[Ack]]:
         """Pause the task each target runs: it holds where it is, the task stays alive (see ``resume``).
 
         ``task``: refuse unless that task is the one running; ``by``: who pauses (default the
         operator): a task paused by several goes on when every one of them has resumed it.
         """
-        return await self.command(targets, "pause", _task_args(task, by), wait=wait, timeout=timeout,
-                                  priority="high")
+        return await self.command(
+            targets, "pause", _task_args(task, by), wait=wait, timeout=timeout, priority="high"
+        )
 
-    async def resume(self, targets: Targets, *, task: str | None = None, by: str | None = None,
-                     wait: Wait = "done", timeout: float | None = None) -> dict[str, PerUAV[Ack]]:
+    async def resume(
+        self,
+        targets: Targets,
+        *,
+        task: str | None = None,
+        by: str | None = None,
+        wait: Wait = "done",
+        timeout: float | None = None,
+    ) -> dict[str, PerUAV[Ack]]:
         """Lift ``by``'s pause; the suspended action is issued again toward the same target."""
-        return await self.command(targets, "resume", _task_args(task, by), wait=wait, timeout=timeout,
-                                  priority="high")
+        return await self.command(
+            targets, "resume", _task_args(task, by), wait=wait, timeout=timeout, priority="high"
+        )
 
     async def ping(self, uav_id: str, timeout: float = 2.0) -> float:
         """Round-trip time to ``uav_id``'s agent, in seconds (the paper's ``ping(ID)``)."""
@@ -468,19 +586,30 @@ class Fleet(FanOut):
         t0 = time.monotonic()
 
         async def ask() -> float:
-            replies = await self.bus.query(keys.ping(uav_id), Ping(t=time.time(), seq=seq), Pong, timeout=timeout)
+            replies = await self.bus.query(
+                keys.ping(uav_id), Ping(t=time.time(), seq=seq), Pong, timeout=timeout
+            )
             for r in replies:
                 if r.msg.id == uav_id and r.msg.seq == seq:
                     return time.monotonic() - t0
             raise CommandTimeout(f"{uav_id}: no answer to ping within {timeout:g} s")
 
-        return await self._await(uav_id, ask(), timeout + 1.0, CommandTimeout(f"{uav_id}: no answer to ping"))
+        return await self._await(
+            uav_id, ask(), timeout + 1.0, CommandTimeout(f"{uav_id}: no answer to ping")
+        )
 
-    async def ping_many(self, targets: Targets = "all", timeout: float = 2.0) -> dict[str, PerUAV[float]]:
+    async def ping_many(
+        self, targets: Targets = "all", timeout: float = 2.0
+    ) -> dict[str, PerUAV[float]]:
         return await self.fan_out(self.resolve(targets), lambda u: self.ping(u, timeout))
 
-    async def send_sync_msg(self, uav_id: str, info: dict[str, Any], callback: Callable[[dict], Any] | None = None,
-                            timeout: float = 2.0) -> dict[str, Any]:
+    async def send_sync_msg(
+        self,
+        uav_id: str,
+        info: dict[str, Any],
+        callback: Callable[[dict], Any] | None = None,
+        timeout: float = 2.0,
+    ) -> dict[str, Any]:
         """Deliver application data to ``uav_id``'s agent; its reply (the paper's ``sendSyncMsg``).
 
         With ``callback``, it is also called with the reply. A reply with ``ok=False`` raises
@@ -490,13 +619,17 @@ class Fleet(FanOut):
         msg = SyncMsg(info=dict(info), t=time.time(), sender=self.name)
 
         async def ask() -> SyncMsgReply:
-            replies = await self.bus.query(keys.sync_msg(uav_id), msg, SyncMsgReply, timeout=timeout)
+            replies = await self.bus.query(
+                keys.sync_msg(uav_id), msg, SyncMsgReply, timeout=timeout
+            )
             for r in replies:
                 if r.msg.id == uav_id:
                     return r.msg
             raise CommandTimeout(f"{uav_id}: no reply to sync message within {timeout:g} s")
 
-        reply = await self._await(uav_id, ask(), timeout + 1.0, CommandTimeout(f"{uav_id}: no reply to sync message"))
+        reply = await self._await(
+            uav_id, ask(), timeout + 1.0, CommandTimeout(f"{uav_id}: no reply to sync message")
+        )
         if not reply.ok:
             raise CommandRejected(uav_id, "syncmsg", reply.reason)
         if callback is not None:
@@ -507,14 +640,23 @@ class Fleet(FanOut):
 
     # ---- tasks ------------------------------------------------------------------------------
 
-    async def run(self, task, *, policy: str | None = None, timeout: float = 3600.0,
-                  on_progress: Callable[[Any], Any] | None = None, task_id: str | None = None):
+    async def run(
+        self,
+        task,
+        *,
+        policy: str | None = None,
+        timeout: float = 3600.0,
+        on_progress: Callable[[Any], Any] | None = None,
+        task_id: str | None = None,
+    ):
         """Distribute ``task`` (a :class:`~couav.swarm.task.Task` or a file path) and follow it to
         the end; returns a :class:`~couav.swarm.run.TaskReport` (``.completed``). ``task_id``: run
         it under that id (default: a fresh one from its name)."""
         from couav.swarm.run import run_task
 
-        return await run_task(self, task, policy=policy, timeout=timeout, on_progress=on_progress, task_id=task_id)
+        return await run_task(
+            self, task, policy=policy, timeout=timeout, on_progress=on_progress, task_id=task_id
+        )
 
 
 def _task_args(task: str | None, by: str | None) -> dict[str, str]:
@@ -528,13 +670,17 @@ async def _with_fleet(config: BusConfig | None, wait_s: float, fn, heartbeat: bo
     async with Fleet(config, name="cli", heartbeat_s=0.5 if heartbeat else None) as fleet:
         # liveliness history and the first statuses arrive within a status period or two
         deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline and not (fleet.uavs and set(fleet.uavs) <= set(fleet._status)):
+        while time.monotonic() < deadline and not (
+            fleet.uavs and set(fleet.uavs) <= set(fleet._status)
+        ):
             await asyncio.sleep(0.05)
         await asyncio.sleep(min(0.3, max(0.0, deadline - time.monotonic())))
         return await fn(fleet)
 
 
-def fleet_snapshot(config: BusConfig | None = None, wait_s: float = 2.0) -> list[tuple[str, Status | None]]:
+def fleet_snapshot(
+    config: BusConfig | None = None, wait_s: float = 2.0
+) -> list[tuple[str, Status | None]]:
     """The UAVs alive now and their latest status (``couav fleet status``)."""
 
     async def snap(fleet: Fleet):
@@ -552,19 +698,31 @@ def format_status_table(rows: list[tuple[str, Status | None]]) -> str:
             continue
         batt = f"{s.battery_pct:.0f}%" if s.battery_pct is not None else "-"
         step = "-" if s.step is None else str(s.step)
-        out.append(f"{u:<12} {s.mode:<10} {'yes' if s.armed else 'no':<5} {s.lat:>11.6f} {s.lon:>11.6f} "
-                   f"{s.rel_alt:>7.1f} {batt:>8} {step:>5} {s.task or '-'}")
+        out.append(
+            f"{u:<12} {s.mode:<10} {'yes' if s.armed else 'no':<5} {s.lat:>11.6f} {s.lon:>11.6f} "
+            f"{s.rel_alt:>7.1f} {batt:>8} {step:>5} {s.task or '-'}"
+        )
     if not rows:
         out.append("(no UAV alive)")
     return "\n".join(out)
 
 
-def command_once(targets: Targets, kind: str, args: dict, *, config: BusConfig | None = None, wait: Wait = "accepted",
-                 priority: str = "normal",
-                 timeout: float = 5.0, discover_s: float = 2.0) -> dict[str, PerUAV[Ack]]:
+def command_once(
+    targets: Targets,
+    kind: str,
+    args: dict,
+    *,
+    config: BusConfig | None = None,
+    wait: Wait = "accepted",
+    priority: str = "normal",
+    timeout: float = 5.0,
+    discover_s: float = 2.0,
+) -> dict[str, PerUAV[Ack]]:
     """Send one command (``couav cmd``) and return each UAV's acknowledgement or error."""
 
     async def send(fleet: Fleet):
-        return await fleet.command(targets, kind, args, wait=wait, timeout=timeout, priority=priority)
+        return await fleet.command(
+            targets, kind, args, wait=wait, timeout=timeout, priority=priority
+        )
 
     return asyncio.run(_with_fleet(config, discover_s, send, heartbeat=True))

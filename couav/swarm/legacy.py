@@ -24,19 +24,38 @@ from couav.swarm.task import uav_id_problem
 
 ACTION_TYPES = {0: "takeoff", 1: "goto", 2: "goby", 3: "land"}
 COMPULSORY = ("Action_type", "CID", "Step", "Sync")
-TYPE_KEYS = {0: ("Alt",), 1: ("Lat", "Lon", "Alt", "Time"), 2: ("N", "E", "Alt", "Time"), 3: ("Lat", "Lon")}
+TYPE_KEYS = {
+    0: ("Alt",),
+    1: ("Lat", "Lon", "Alt", "Time"),
+    2: ("N", "E", "Alt", "Time"),
+    3: ("Lat", "Lon"),
+}
 REQUIRED_BY_TYPE = {0: ("Alt",), 1: ("Lat", "Lon"), 2: ("N", "E"), 3: ()}
-NEW_TO_OLD = {"kind": "Action_type", "uav": "CID", "step": "Step", "sync": "Sync", "alt": "Alt",
-              "north": "N", "east": "E", "lat": "Lat", "lon": "Lon", "time_limit_s": "Time"}
+NEW_TO_OLD = {
+    "kind": "Action_type",
+    "uav": "CID",
+    "step": "Step",
+    "sync": "Sync",
+    "alt": "Alt",
+    "north": "N",
+    "east": "E",
+    "lat": "Lat",
+    "lon": "Lon",
+    "time_limit_s": "Time",
+}
 DATUMS = ("wgs84",)
 
 
 def is_legacy(doc: object) -> bool:
     """True for a bare list whose actions use the old keys."""
-    return isinstance(doc, list) and any(isinstance(a, Mapping) and ("Action_type" in a or "CID" in a) for a in doc)
+    return isinstance(doc, list) and any(
+        isinstance(a, Mapping) and ("Action_type" in a or "CID" in a) for a in doc
+    )
 
 
-def _cid_table(cids: list[int], cid_map: Mapping[int, str] | Sequence[str] | None, problems: list[Problem]) -> dict[int, str]:
+def _cid_table(
+    cids: list[int], cid_map: Mapping[int, str] | Sequence[str] | None, problems: list[Problem]
+) -> dict[int, str]:
     distinct = sorted(set(cids))
     if cid_map is None:
         return {c: f"uav{c}" for c in distinct}
@@ -48,7 +67,12 @@ def _cid_table(cids: list[int], cid_map: Mapping[int, str] | Sequence[str] | Non
     else:
         ids = list(cid_map)
         if len(ids) < len(distinct):
-            problems.append(Problem("cid_map", f"gives {len(ids)} UAV ids for {len(distinct)} CIDs ({', '.join(map(str, distinct))})"))
+            problems.append(
+                Problem(
+                    "cid_map",
+                    f"gives {len(ids)} UAV ids for {len(distinct)} CIDs ({', '.join(map(str, distinct))})",
+                )
+            )
         table = dict(zip(distinct, ids))
     for c, u in table.items():
         if why := uav_id_problem(u):
@@ -58,9 +82,16 @@ def _cid_table(cids: list[int], cid_map: Mapping[int, str] | Sequence[str] | Non
     return table
 
 
-def convert_legacy(doc: object, cid_map: Mapping[int, str] | Sequence[str] | None = None, *,
-                   name: str = "legacy", goto_datum: str | None = None, renumber_steps: bool = False,
-                   finish: str | None = None, policy: str = "abort") -> tuple[dict[str, Any], list[Problem]]:
+def convert_legacy(
+    doc: object,
+    cid_map: Mapping[int, str] | Sequence[str] | None = None,
+    *,
+    name: str = "legacy",
+    goto_datum: str | None = None,
+    renumber_steps: bool = False,
+    finish: str | None = None,
+    policy: str = "abort",
+) -> tuple[dict[str, Any], list[Problem]]:
     """The couav task document of an old task file, and the problems of the old file itself.
 
     ``renumber_steps`` sets each action's step to its sequence number in its UAV's task
@@ -75,7 +106,12 @@ def convert_legacy(doc: object, cid_map: Mapping[int, str] | Sequence[str] | Non
     if finish not in (None, "land", "rtl"):
         problems.append(Problem("finish", f"must be land or rtl, got {finish!r}"))
     if goto_datum is not None and goto_datum not in DATUMS:
-        problems.append(Problem("goto_datum", f"must be one of {', '.join(DATUMS)} (GCJ-02 is not converted), got {goto_datum!r}"))
+        problems.append(
+            Problem(
+                "goto_datum",
+                f"must be one of {', '.join(DATUMS)} (GCJ-02 is not converted), got {goto_datum!r}",
+            )
+        )
     parsed: list[tuple[int, Mapping]] = []
     for i, raw in enumerate(doc):
         path = f"actions[{i}]"
@@ -85,31 +121,59 @@ def convert_legacy(doc: object, cid_map: Mapping[int, str] | Sequence[str] | Non
         before = len(problems)
         for k in COMPULSORY:
             if k not in raw:
-                problems.append(Problem(f"{path}.{k}", "missing (compulsory key of the original format)"))
+                problems.append(
+                    Problem(f"{path}.{k}", "missing (compulsory key of the original format)")
+                )
         t = raw.get("Action_type")
         if "Action_type" in raw and t not in ACTION_TYPES:
-            problems.append(Problem(f"{path}.Action_type", f"must be 0 (takeoff), 1 (go-to), 2 (go-by) or 3 (land), got {t!r}"))
+            problems.append(
+                Problem(
+                    f"{path}.Action_type",
+                    f"must be 0 (takeoff), 1 (go-to), 2 (go-by) or 3 (land), got {t!r}",
+                )
+            )
             t = None
-        if "CID" in raw and (isinstance(raw["CID"], bool) or not isinstance(raw["CID"], int) or raw["CID"] < 1):
+        if "CID" in raw and (
+            isinstance(raw["CID"], bool) or not isinstance(raw["CID"], int) or raw["CID"] < 1
+        ):
             problems.append(Problem(f"{path}.CID", f"must be an integer >= 1, got {raw['CID']!r}"))
-        if "Step" in raw and (isinstance(raw["Step"], bool) or not isinstance(raw["Step"], int) or raw["Step"] < 0):
-            problems.append(Problem(f"{path}.Step", f"must be an integer >= 0, got {raw['Step']!r}"))
+        if "Step" in raw and (
+            isinstance(raw["Step"], bool) or not isinstance(raw["Step"], int) or raw["Step"] < 0
+        ):
+            problems.append(
+                Problem(f"{path}.Step", f"must be an integer >= 0, got {raw['Step']!r}")
+            )
         if "Sync" in raw and not isinstance(raw["Sync"], bool):
             problems.append(Problem(f"{path}.Sync", f"must be true or false, got {raw['Sync']!r}"))
         if t is not None:
             allowed = set(COMPULSORY) | set(TYPE_KEYS[t])
             for k in raw:
                 if k not in allowed:
-                    problems.append(Problem(f"{path}.{k}", f"unknown key for Action_type {t} (known: {', '.join(sorted(allowed))})"))
+                    problems.append(
+                        Problem(
+                            f"{path}.{k}",
+                            f"unknown key for Action_type {t} (known: {', '.join(sorted(allowed))})",
+                        )
+                    )
             for k in REQUIRED_BY_TYPE[t]:
                 if k not in raw:
-                    problems.append(Problem(f"{path}.{k}", f"missing (Action_type {t} needs {', '.join(REQUIRED_BY_TYPE[t])})"))
+                    problems.append(
+                        Problem(
+                            f"{path}.{k}",
+                            f"missing (Action_type {t} needs {', '.join(REQUIRED_BY_TYPE[t])})",
+                        )
+                    )
             for k in TYPE_KEYS[t]:
                 if k in raw and (why := number_problem(raw[k])) is not None:
                     problems.append(Problem(f"{path}.{k}", why))
             if t == 1 and goto_datum is None:
-                problems.append(Problem(f"{path}.Lat", "the original platform read go-to coordinates as GCJ-02, which couav does not convert; "
-                                                       "if they are WGS-84, convert with goto_datum='wgs84' (--goto-datum wgs84)"))
+                problems.append(
+                    Problem(
+                        f"{path}.Lat",
+                        "the original platform read go-to coordinates as GCJ-02, which couav does not convert; "
+                        "if they are WGS-84, convert with goto_datum='wgs84' (--goto-datum wgs84)",
+                    )
+                )
         if len(problems) == before:
             parsed.append((i, raw))
     table = _cid_table([raw["CID"] for _, raw in parsed], cid_map, problems)
@@ -117,8 +181,12 @@ def convert_legacy(doc: object, cid_map: Mapping[int, str] | Sequence[str] | Non
     seq: dict[int, int] = {}
     for i, raw in parsed:
         t, cid = raw["Action_type"], raw["CID"]
-        a: dict[str, Any] = {"kind": ACTION_TYPES[t], "uav": table.get(cid, f"uav{cid}"),
-                             "step": raw["Step"], "sync": raw["Sync"]}
+        a: dict[str, Any] = {
+            "kind": ACTION_TYPES[t],
+            "uav": table.get(cid, f"uav{cid}"),
+            "step": raw["Step"],
+            "sync": raw["Sync"],
+        }
         if renumber_steps:
             a["step"] = seq.get(cid, -1) + 1
         seq[cid] = a["step"] if renumber_steps else seq.get(cid, -1) + 1
@@ -181,7 +249,9 @@ def convert_file(src, dst, **kw):
     doc = read_document(src)
     kw.setdefault("name", Path(src).stem)
     if not is_legacy(doc):
-        raise ValidationError(f"{src} is not an original CoUAV task file (a JSON list of actions with Action_type, CID, Step, Sync)")
+        raise ValidationError(
+            f"{src} is not an original CoUAV task file (a JSON list of actions with Action_type, CID, Step, Sync)"
+        )
     problems = legacy_problems(doc, **kw)
     if problems:
         raise ValidationError(problems)

@@ -23,10 +23,19 @@ from couav.swarm.validate import validate_task
 MIN_SPEED = 0.2  # m/s: below this an autopilot's speed setpoint means little; such legs are waits
 
 
-def task_from_steps(steps: FlightSteps, uav_ids: Sequence[str], origin: GeoPoint, *, alt_m: float = 10.0,
-                    layer_m: float = 2.0, name: str = "search", policy: str = "abort",
-                    geofence: Geofence | None = None, return_home: bool = True,
-                    sync_every_waypoint: bool = False) -> Task:
+def task_from_steps(
+    steps: FlightSteps,
+    uav_ids: Sequence[str],
+    origin: GeoPoint,
+    *,
+    alt_m: float = 10.0,
+    layer_m: float = 2.0,
+    name: str = "search",
+    policy: str = "abort",
+    geofence: Geofence | None = None,
+    return_home: bool = True,
+    sync_every_waypoint: bool = False,
+) -> Task:
     """One takeoff, the plan's waypoints (a step per sync window), then home and land.
 
     ``sync_every_waypoint``: a barrier at every waypoint, not only where connectivity needs one.
@@ -36,8 +45,14 @@ def task_from_steps(steps: FlightSteps, uav_ids: Sequence[str], origin: GeoPoint
     """
     m = len(steps.waypoints)
     if len(uav_ids) != m:
-        raise ValidationError(f"the plan has {m} routes but {len(uav_ids)} UAV ids were given", "uav_ids")
-    sync_at = set(range(1, len(steps.waypoints[0]))) if sync_every_waypoint else set(steps.sync_points[1:])
+        raise ValidationError(
+            f"the plan has {m} routes but {len(uav_ids)} UAV ids were given", "uav_ids"
+        )
+    sync_at = (
+        set(range(1, len(steps.waypoints[0])))
+        if sync_every_waypoint
+        else set(steps.sync_points[1:])
+    )
     actions: list[Action] = []
     for j, uav in enumerate(uav_ids):
         wp = steps.waypoints[j]
@@ -51,18 +66,45 @@ def task_from_steps(steps: FlightSteps, uav_ids: Sequence[str], origin: GeoPoint
             dist = float(np.linalg.norm(wp[k, 1:] - wp[k - 1, 1:]))
             speed = max(dist / dt, MIN_SPEED) if dt > 1e-9 else steps.speed
             sync = k in sync_at
-            actions.append(Action("goto", uav, step, sync, alt=alt, east=float(wp[k, 1]), north=float(wp[k, 2]),
-                                  speed=round(min(speed, steps.speed), 3)))
+            actions.append(
+                Action(
+                    "goto",
+                    uav,
+                    step,
+                    sync,
+                    alt=alt,
+                    east=float(wp[k, 1]),
+                    north=float(wp[k, 2]),
+                    speed=round(min(speed, steps.speed), 3),
+                )
+            )
             if sync:
                 step += 1
         if return_home:
             home = wp[0]
-            actions.append(Action("goto", uav, step, True, alt=alt, east=float(home[1]), north=float(home[2]),
-                                  speed=steps.speed))
+            actions.append(
+                Action(
+                    "goto",
+                    uav,
+                    step,
+                    True,
+                    alt=alt,
+                    east=float(home[1]),
+                    north=float(home[2]),
+                    speed=steps.speed,
+                )
+            )
             step += 1
         actions.append(Action("land", uav, step, False))
-    task = Task(tuple(actions), name=name, policy=policy, origin=Origin(origin.lat, origin.lon, origin.alt),
-                geofence=geofence, start={u: (float(steps.waypoints[j][0, 1]), float(steps.waypoints[j][0, 2]))
-                                          for j, u in enumerate(uav_ids)})
+    task = Task(
+        tuple(actions),
+        name=name,
+        policy=policy,
+        origin=Origin(origin.lat, origin.lon, origin.alt),
+        geofence=geofence,
+        start={
+            u: (float(steps.waypoints[j][0, 1]), float(steps.waypoints[j][0, 2]))
+            for j, u in enumerate(uav_ids)
+        },
+    )
     return validate_task(task)
-

@@ -30,7 +30,9 @@ class UAVProgress:
     steps_total: int  # barrier steps, plus the final run after the last barrier if there is one
     state: str = "pending"  # pending, running, done, failed, lost, rejected
     steps_done: int = 0
-    arrivals: dict[int, float] = field(default_factory=dict)  # barrier step -> wall time of the arrival
+    arrivals: dict[int, float] = field(
+        default_factory=dict
+    )  # barrier step -> wall time of the arrival
     reason: str = ""
 
     @property
@@ -60,15 +62,25 @@ class TaskReport:
     duration_s: float = 0.0
 
     def summary(self) -> str:
-        lines = [f"task {self.task_id} ({self.name}, policy {self.policy}): "
-                 f"{'completed' if self.completed else 'NOT completed'} in {self.duration_s:.1f} s"
-                 + (f": {self.reason}" if self.reason else "")]
+        lines = [
+            f"task {self.task_id} ({self.name}, policy {self.policy}): "
+            f"{'completed' if self.completed else 'NOT completed'} in {self.duration_s:.1f} s"
+            + (f": {self.reason}" if self.reason else "")
+        ]
         for u, p in self.uavs.items():
-            lines.append(f"  {u}: {p.state}, {p.steps_done}/{p.steps_total} steps" + (f" ({p.reason})" if p.reason else ""))
+            lines.append(
+                f"  {u}: {p.state}, {p.steps_done}/{p.steps_total} steps"
+                + (f" ({p.reason})" if p.reason else "")
+            )
         if self.not_visited:
-            lines.append("  not visited: " + ", ".join(
-                f"{n.uav_id} actions[{n.index}] {n.kind}"
-                + (f" (e {n.target[0]:.1f}, n {n.target[1]:.1f})" if n.target else "") for n in self.not_visited))
+            lines.append(
+                "  not visited: "
+                + ", ".join(
+                    f"{n.uav_id} actions[{n.index}] {n.kind}"
+                    + (f" (e {n.target[0]:.1f}, n {n.target[1]:.1f})" if n.target else "")
+                    for n in self.not_visited
+                )
+            )
         return "\n".join(lines)
 
 
@@ -77,14 +89,23 @@ def _not_visited(task: Task, uav: str, from_step: int) -> list[NotVisited]:
     out = []
     for s in split_steps(task)[uav][from_step:]:
         for a in s.actions:
-            if a.kind in ("goto", "goby") or (a.kind == "land" and (a.has_local_target or a.has_geodetic_target)):
+            if a.kind in ("goto", "goby") or (
+                a.kind == "land" and (a.has_local_target or a.has_geodetic_target)
+            ):
                 out.append(NotVisited(uav, a.index, a.kind, pos.get(a.index)))
     return out
 
 
-async def run_task(fleet, task: Task | str | Path, *, policy: str | None = None, timeout: float = 3600.0,
-                   accept_timeout: float = 10.0, on_progress: Callable[[UAVProgress], Any] | None = None,
-                   task_id: str | None = None) -> TaskReport:
+async def run_task(
+    fleet,
+    task: Task | str | Path,
+    *,
+    policy: str | None = None,
+    timeout: float = 3600.0,
+    accept_timeout: float = 10.0,
+    on_progress: Callable[[UAVProgress], Any] | None = None,
+    task_id: str | None = None,
+) -> TaskReport:
     """Distribute ``task`` to its UAVs' agents and follow it until every UAV is done, failed or lost.
 
     ``task_id``: the id to run it under (default a fresh one from its name), for callers that
@@ -165,8 +186,11 @@ async def run_task(fleet, task: Task | str | Path, *, policy: str | None = None,
                     p.state = "rejected"
                     p.reason = str(r) or f"no answer within {accept_timeout:g} s"
             # nobody may wait at a barrier for a member that never started: stop the task everywhere
-            await fleet.command([u for u in members if fleet.is_alive(u) and u not in refused], "hold",
-                                priority="high")
+            await fleet.command(
+                [u for u in members if fleet.is_alive(u) and u not in refused],
+                "hold",
+                priority="high",
+            )
             report.reason = "; ".join(f"{u}: {progress[u].reason}" for u in refused)
             return report
 
@@ -174,7 +198,9 @@ async def run_task(fleet, task: Task | str | Path, *, policy: str | None = None,
         while not all(p.terminal for p in progress.values()):
             left = deadline - time.monotonic()
             if left <= 0:
-                await fleet.command([u for u in members if fleet.is_alive(u)], "hold", priority="high")
+                await fleet.command(
+                    [u for u in members if fleet.is_alive(u)], "hold", priority="high"
+                )
                 report.reason = f"timed out after {timeout:g} s"
                 break
             changed.clear()
@@ -201,8 +227,14 @@ async def run_task(fleet, task: Task | str | Path, *, policy: str | None = None,
     return report
 
 
-def run_task_file(path: str, *, policy: str | None = None, config: str | None = None, timeout: float = 3600.0,
-                  progress: bool = True) -> TaskReport:
+def run_task_file(
+    path: str,
+    *,
+    policy: str | None = None,
+    config: str | None = None,
+    timeout: float = 3600.0,
+    progress: bool = True,
+) -> TaskReport:
     """``couav task run``: validate, open a Fleet, run, with a progress bar per UAV."""
     from couav.swarm.fleet import Fleet
     from couav.transport.config import bus_config_from_file
@@ -216,13 +248,17 @@ def run_task_file(path: str, *, policy: str | None = None, config: str | None = 
                 await fleet.wait_for_uavs(task.uavs, timeout=15.0)
             except CouavError:
                 missing = [u for u in task.uavs if not fleet.is_alive(u)]
-                raise ValidationError(f"no live agent for {', '.join(missing)} (alive: {', '.join(fleet.uavs) or 'none'})") from None
+                raise ValidationError(
+                    f"no live agent for {', '.join(missing)} (alive: {', '.join(fleet.uavs) or 'none'})"
+                ) from None
             bars: dict[str, Any] = {}
             if progress:
                 from tqdm import tqdm
 
                 for i, u in enumerate(task.uavs):
-                    bars[u] = tqdm(total=len(split_steps(task)[u]), desc=u, position=i, unit="step", leave=True)
+                    bars[u] = tqdm(
+                        total=len(split_steps(task)[u]), desc=u, position=i, unit="step", leave=True
+                    )
 
             def on_progress(p: UAVProgress) -> None:
                 bar = bars.get(p.uav_id)

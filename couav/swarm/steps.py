@@ -66,11 +66,24 @@ def _task_action(a: Action, frame: LocalFrame | None) -> TaskAction:
         # An absolute local target travels as lat/lon: every agent then agrees on the frame.
         la, lo, _ = frame.to_geodetic(a.east, a.north, 0.0)
         lat, lon, north, east = float(la), float(lo), None, None
-    return TaskAction(kind=a.kind, step=a.step, sync=a.sync, alt=a.alt, lat=lat, lon=lon, north=north,
-                      east=east, speed=a.speed, hold_s=a.hold_s, time_limit_s=a.time_limit_s)
+    return TaskAction(
+        kind=a.kind,
+        step=a.step,
+        sync=a.sync,
+        alt=a.alt,
+        lat=lat,
+        lon=lon,
+        north=north,
+        east=east,
+        speed=a.speed,
+        hold_s=a.hold_s,
+        time_limit_s=a.time_limit_s,
+    )
 
 
-def assignments(task: Task, task_id: str | None = None, members: list[str] | None = None) -> dict[str, TaskAssignment]:
+def assignments(
+    task: Task, task_id: str | None = None, members: list[str] | None = None
+) -> dict[str, TaskAssignment]:
     """Every UAV's :class:`TaskAssignment` (``couav/<id>/task``).
 
     ``goto``/``land`` targets given as north/east are converted to lat/lon when the task
@@ -79,10 +92,20 @@ def assignments(task: Task, task_id: str | None = None, members: list[str] | Non
     """
     tid = task_id or new_task_id(task.name)
     mem = tuple(members or task.uavs)
-    frame = LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt)) if task.origin else None
+    frame = (
+        LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt))
+        if task.origin
+        else None
+    )
     now = time.time()
     return {
-        u: TaskAssignment(task_id=tid, uav_id=u, members=mem, policy=task.policy,
-                          actions=tuple(_task_action(a, frame) for a in task.actions_of(u)), t=now)
+        u: TaskAssignment(
+            task_id=tid,
+            uav_id=u,
+            members=mem,
+            policy=task.policy,
+            actions=tuple(_task_action(a, frame) for a in task.actions_of(u)),
+            t=now,
+        )
         for u in task.uavs
     }

@@ -88,7 +88,12 @@ class Action:
 
     def to_dict(self) -> dict[str, Any]:
         """The action as written in a task file (no ``index``, no unset keys)."""
-        d: dict[str, Any] = {"kind": self.kind, "uav": self.uav, "step": self.step, "sync": self.sync}
+        d: dict[str, Any] = {
+            "kind": self.kind,
+            "uav": self.uav,
+            "step": self.step,
+            "sync": self.sync,
+        }
         for k in OPTIONAL:
             v = getattr(self, k)
             if v is not None:
@@ -194,7 +199,11 @@ def uav_id_problem(v: object) -> str | None:
 def _parse_action(raw: object, i: int, problems: list[Problem]) -> Action | None:
     path = f"actions[{i}]"
     if not isinstance(raw, Mapping):
-        problems.append(Problem(path, f"must be an object with keys {', '.join(COMPULSORY)}, got {describe(raw)}"))
+        problems.append(
+            Problem(
+                path, f"must be an object with keys {', '.join(COMPULSORY)}, got {describe(raw)}"
+            )
+        )
         return None
     before = len(problems)
     for k in COMPULSORY:
@@ -202,10 +211,14 @@ def _parse_action(raw: object, i: int, problems: list[Problem]) -> Action | None
             problems.append(Problem(f"{path}.{k}", "missing (compulsory key)"))
     for k in raw:
         if k not in COMPULSORY and k not in OPTIONAL:
-            problems.append(Problem(f"{path}.{k}", f"unknown key (known: {', '.join(COMPULSORY + OPTIONAL)})"))
+            problems.append(
+                Problem(f"{path}.{k}", f"unknown key (known: {', '.join(COMPULSORY + OPTIONAL)})")
+            )
     kind = raw.get("kind")
     if "kind" in raw and kind not in KINDS:
-        problems.append(Problem(f"{path}.kind", f"must be one of {', '.join(KINDS)}, got {describe(kind)}"))
+        problems.append(
+            Problem(f"{path}.kind", f"must be one of {', '.join(KINDS)}, got {describe(kind)}")
+        )
         kind = None
     uav = raw.get("uav")
     if "uav" in raw and (why := uav_id_problem(uav)):
@@ -221,7 +234,12 @@ def _parse_action(raw: object, i: int, problems: list[Problem]) -> Action | None
         if k not in raw:
             continue
         if kind is not None and k not in ALLOWED[kind]:
-            problems.append(Problem(f"{path}.{k}", f"not allowed for kind {kind} (allowed: {', '.join(sorted(ALLOWED[kind])) or 'none'})"))
+            problems.append(
+                Problem(
+                    f"{path}.{k}",
+                    f"not allowed for kind {kind} (allowed: {', '.join(sorted(ALLOWED[kind])) or 'none'})",
+                )
+            )
             continue
         lo, hi, excl = NUMBER_RANGES[k]
         v = number_or_problem(raw[k], f"{path}.{k}", problems, lo=lo, hi=hi, lo_open=excl)
@@ -247,14 +265,20 @@ def _check_kind_keys(raw: Mapping, kind: str, path: str, problems: list[Problem]
     if kind == "goto" and not has:
         problems.append(Problem(f"{path}.north", "missing: a goto needs lat/lon or north/east"))
     if kind == "goby" and not has:
-        problems.append(Problem(f"{path}.north", "missing: a goby needs north/east (metres from where the UAV is)"))
+        problems.append(
+            Problem(
+                f"{path}.north", "missing: a goby needs north/east (metres from where the UAV is)"
+            )
+        )
     if kind == "hold" and "hold_s" not in raw:
         problems.append(Problem(f"{path}.hold_s", "missing: a hold needs hold_s (seconds)"))
 
 
 def _parse_point(raw: object, path: str, problems: list[Problem]) -> tuple[float, float] | None:
     if not isinstance(raw, Mapping) or set(raw) != {"east", "north"}:
-        problems.append(Problem(path, f"must be an object {{east, north}} in metres, got {describe(raw)}"))
+        problems.append(
+            Problem(path, f"must be an object {{east, north}} in metres, got {describe(raw)}")
+        )
         return None
     e = number_or_problem(raw["east"], f"{path}.east", problems, lo=-1e6, hi=1e6)
     n = number_or_problem(raw["north"], f"{path}.north", problems, lo=-1e6, hi=1e6)
@@ -270,43 +294,69 @@ def _parse_geofence(raw: object, problems: list[Problem]) -> Geofence | None:
     known = {"polygon", "center", "radius", "max_alt", "min_alt"}
     for k in raw:
         if k not in known:
-            problems.append(Problem(f"{path}.{k}", f"unknown key (known: {', '.join(sorted(known))})"))
+            problems.append(
+                Problem(f"{path}.{k}", f"unknown key (known: {', '.join(sorted(known))})")
+            )
     polygon = center = radius = None
     if "polygon" in raw:
         pts = raw["polygon"]
         if not isinstance(pts, list) or len(pts) < 3:
-            problems.append(Problem(f"{path}.polygon", "must be a list of at least 3 [east, north] points"))
+            problems.append(
+                Problem(f"{path}.polygon", "must be a list of at least 3 [east, north] points")
+            )
         else:
             out = []
             for j, p in enumerate(pts):
                 if not isinstance(p, list) or len(p) != 2 or not all(is_number(c) for c in p):
-                    problems.append(Problem(f"{path}.polygon[{j}]", f"must be [east, north] in metres, got {describe(p)}"))
+                    problems.append(
+                        Problem(
+                            f"{path}.polygon[{j}]",
+                            f"must be [east, north] in metres, got {describe(p)}",
+                        )
+                    )
                 else:
                     out.append((float(p[0]), float(p[1])))
             if len(out) == len(pts):
                 from shapely.geometry import Polygon
 
                 if not Polygon(out).is_valid:
-                    problems.append(Problem(f"{path}.polygon", "is not a simple polygon (its edges cross)"))
+                    problems.append(
+                        Problem(f"{path}.polygon", "is not a simple polygon (its edges cross)")
+                    )
                 polygon = tuple(out)
     if "center" in raw or "radius" in raw:
         if "polygon" in raw:
-            problems.append(Problem(f"{path}.center", "give either polygon or center/radius, not both"))
+            problems.append(
+                Problem(f"{path}.center", "give either polygon or center/radius, not both")
+            )
         if "center" not in raw or "radius" not in raw:
-            problems.append(Problem(f"{path}.{'radius' if 'center' in raw else 'center'}", "missing: center and radius go together"))
+            problems.append(
+                Problem(
+                    f"{path}.{'radius' if 'center' in raw else 'center'}",
+                    "missing: center and radius go together",
+                )
+            )
         if "center" in raw:
             center = _parse_point(raw["center"], f"{path}.center", problems)
         if "radius" in raw:
-            radius = number_or_problem(raw["radius"], f"{path}.radius", problems, lo=0.0, hi=1e6, lo_open=True)
+            radius = number_or_problem(
+                raw["radius"], f"{path}.radius", problems, lo=0.0, hi=1e6, lo_open=True
+            )
     if not {"polygon", "center", "radius", "max_alt"} & set(raw):
         problems.append(Problem(path, "must give polygon, center/radius or max_alt"))
     max_alt = min_alt = None
     if "max_alt" in raw:
-        max_alt = number_or_problem(raw["max_alt"], f"{path}.max_alt", problems, lo=0.0, hi=10_000.0, lo_open=True)
+        max_alt = number_or_problem(
+            raw["max_alt"], f"{path}.max_alt", problems, lo=0.0, hi=10_000.0, lo_open=True
+        )
     if "min_alt" in raw:
-        min_alt = number_or_problem(raw["min_alt"], f"{path}.min_alt", problems, lo=0.0, hi=10_000.0)
+        min_alt = number_or_problem(
+            raw["min_alt"], f"{path}.min_alt", problems, lo=0.0, hi=10_000.0
+        )
     if max_alt is not None and min_alt is not None and min_alt >= max_alt:
-        problems.append(Problem(f"{path}.min_alt", f"must be below max_alt ({max_alt:g}), got {min_alt:g}"))
+        problems.append(
+            Problem(f"{path}.min_alt", f"must be below max_alt ({max_alt:g}), got {min_alt:g}")
+        )
     if len(problems) > before:
         return None
     return Geofence(polygon=polygon, center=center, radius=radius, max_alt=max_alt, min_alt=min_alt)
@@ -331,7 +381,11 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
     if isinstance(doc, list):
         doc = {"actions": doc}  # a bare list of actions, as the original platform wrote them
     if not isinstance(doc, Mapping):
-        return None, [Problem("", f"a task must be an object with an 'actions' list, got {describe(doc)}")], None
+        return (
+            None,
+            [Problem("", f"a task must be an object with an 'actions' list, got {describe(doc)}")],
+            None,
+        )
     for k in doc:
         if k not in TOP_LEVEL:
             problems.append(Problem(str(k), f"unknown key (known: {', '.join(TOP_LEVEL)})"))
@@ -344,13 +398,21 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
         name = "task"
     policy = doc.get("policy", "abort")
     if policy not in POLICIES:
-        problems.append(Problem("policy", f"must be one of {', '.join(POLICIES)}, got {describe(policy)}"))
+        problems.append(
+            Problem("policy", f"must be one of {', '.join(POLICIES)}, got {describe(policy)}")
+        )
         policy = "abort"
     origin = None
     if "origin" in doc:
         o = doc["origin"]
-        if not isinstance(o, Mapping) or not {"lat", "lon"} <= set(o) or not set(o) <= {"lat", "lon", "alt"}:
-            problems.append(Problem("origin", f"must be an object {{lat, lon[, alt]}}, got {describe(o)}"))
+        if (
+            not isinstance(o, Mapping)
+            or not {"lat", "lon"} <= set(o)
+            or not set(o) <= {"lat", "lon", "alt"}
+        ):
+            problems.append(
+                Problem("origin", f"must be an object {{lat, lon[, alt]}}, got {describe(o)}")
+            )
         else:
             lat = number_or_problem(o["lat"], "origin.lat", problems, lo=-90, hi=90)
             lon = number_or_problem(o["lon"], "origin.lon", problems, lo=-180, hi=180)
@@ -362,7 +424,9 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
     if "start" in doc:
         s = doc["start"]
         if not isinstance(s, Mapping):
-            problems.append(Problem("start", f"must map UAV ids to {{east, north}}, got {describe(s)}"))
+            problems.append(
+                Problem("start", f"must map UAV ids to {{east, north}}, got {describe(s)}")
+            )
         else:
             for u, p in s.items():
                 if why := uav_id_problem(u):
@@ -375,7 +439,9 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
         problems.append(Problem("actions", "missing (a task is an ordered list of actions)"))
         return None, problems, None
     if not isinstance(raw_actions, list):
-        problems.append(Problem("actions", f"must be a list of actions, got {describe(raw_actions)}"))
+        problems.append(
+            Problem("actions", f"must be a list of actions, got {describe(raw_actions)}")
+        )
         return None, problems, None
     if not raw_actions:
         problems.append(Problem("actions", "is empty: a task needs at least one UAV's actions"))
@@ -394,8 +460,15 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
     for u in start:
         if all(a.uav != u for a in actions):
             problems.append(Problem(f"start.{u}", "names a UAV that has no actions"))
-    task = Task(actions=tuple(actions), name=name, policy=policy, origin=origin, geofence=geofence,
-                start=start, version=FORMAT_VERSION)
+    task = Task(
+        actions=tuple(actions),
+        name=name,
+        policy=policy,
+        origin=origin,
+        geofence=geofence,
+        start=start,
+        version=FORMAT_VERSION,
+    )
     return task, problems, incomplete
 
 
@@ -421,11 +494,15 @@ def parse_document(text: str, name: str) -> object:
             return json.loads(text)
         return yaml.safe_load(text)
     except json.JSONDecodeError as e:
-        raise ValidationError(f"{name}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+        raise ValidationError(
+            f"{name}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}"
+        ) from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1} column {mark.column + 1}" if mark else ""
-        raise ValidationError(f"{name}: not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+        raise ValidationError(
+            f"{name}: not valid YAML{where}: {getattr(e, 'problem', e)}"
+        ) from None
 
 
 def dump_task(task: Task, path: str | Path) -> Path:

@@ -31,16 +31,36 @@ def _sequence_problems(task: Task, skip: set[str]) -> list[Problem]:
             continue
         acts = task.actions_of(uav)
         if acts[0].kind != "takeoff":
-            problems.append(Problem(f"{acts[0].path}.kind", f"{uav}'s first action must be takeoff, got {acts[0].kind}"))
+            problems.append(
+                Problem(
+                    f"{acts[0].path}.kind",
+                    f"{uav}'s first action must be takeoff, got {acts[0].kind}",
+                )
+            )
         if acts[-1].kind not in FINAL_KINDS:
-            problems.append(Problem(f"{acts[-1].path}.kind", f"{uav}'s last action must be land or rtl, got {acts[-1].kind}"))
+            problems.append(
+                Problem(
+                    f"{acts[-1].path}.kind",
+                    f"{uav}'s last action must be land or rtl, got {acts[-1].kind}",
+                )
+            )
         prev: Action | None = None
         for a in acts:
             if prev is not None:
                 if a.step < prev.step:
-                    problems.append(Problem(f"{a.path}.step", f"steps out of order for {uav}: step {a.step} comes after step {prev.step} ({prev.path})"))
+                    problems.append(
+                        Problem(
+                            f"{a.path}.step",
+                            f"steps out of order for {uav}: step {a.step} comes after step {prev.step} ({prev.path})",
+                        )
+                    )
                 elif a.step == prev.step and prev.sync:
-                    problems.append(Problem(f"{a.path}.step", f"step {a.step} of {uav} already ended at its synchronised action {prev.path}; a synchronised action must be the last of its step"))
+                    problems.append(
+                        Problem(
+                            f"{a.path}.step",
+                            f"step {a.step} of {uav} already ended at its synchronised action {prev.path}; a synchronised action must be the last of its step",
+                        )
+                    )
             prev = a
     return problems
 
@@ -58,7 +78,12 @@ def _sync_count_problems(task: Task) -> list[Problem]:
             acts = task.actions_of(u)
             syncs = [a for a in acts if a.sync]
             where = (syncs[-1] if syncs else acts[-1]).path
-            problems.append(Problem(f"{where}.sync", f"{u} has {c} synchronised actions but {ref_uav} has {ref}: every UAV must meet every barrier, or they wait forever"))
+            problems.append(
+                Problem(
+                    f"{where}.sync",
+                    f"{u} has {c} synchronised actions but {ref_uav} has {ref}: every UAV must meet every barrier, or they wait forever",
+                )
+            )
     return problems
 
 
@@ -68,7 +93,11 @@ def planned_positions(task: Task) -> dict[int, tuple[float, float, float] | None
     None where it cannot be known before flight (a lat/lon target without a task origin,
     or a goby after one). ``goby`` accumulates from the previous planned position.
     """
-    frame = LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt)) if task.origin else None
+    frame = (
+        LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt))
+        if task.origin
+        else None
+    )
     out: dict[int, tuple[float, float, float] | None] = {}
     for uav in task.uavs:
         e0, n0 = task.start.get(uav, (0.0, 0.0))
@@ -106,22 +135,57 @@ def _geofence_problems(task: Task) -> list[Problem]:
     for a in task.actions:
         pos = positions.get(a.index)
         if pos is None:
-            if horizontal and a.kind in ("goto", "goby", "land") and (a.has_geodetic_target or a.has_local_target):
-                problems.append(Problem(f"{a.path}.lat" if a.has_geodetic_target else f"{a.path}.north",
-                                        "target cannot be checked against the geofence: lat/lon targets need the task's origin"))
+            if (
+                horizontal
+                and a.kind in ("goto", "goby", "land")
+                and (a.has_geodetic_target or a.has_local_target)
+            ):
+                problems.append(
+                    Problem(
+                        f"{a.path}.lat" if a.has_geodetic_target else f"{a.path}.north",
+                        "target cannot be checked against the geofence: lat/lon targets need the task's origin",
+                    )
+                )
             continue
         e, n, up = pos
-        moves = a.kind in ("goto", "goby", "rtl") or (a.kind == "land" and (a.has_local_target or a.has_geodetic_target))
+        moves = a.kind in ("goto", "goby", "rtl") or (
+            a.kind == "land" and (a.has_local_target or a.has_geodetic_target)
+        )
         if moves and not fence.contains_horizontal(e, n):
             key = "lat" if a.has_geodetic_target else "north" if a.has_local_target else "kind"
-            problems.append(Problem(f"{a.path}.{key}", f"target (east {e:.1f} m, north {n:.1f} m) is outside the geofence"))
+            problems.append(
+                Problem(
+                    f"{a.path}.{key}",
+                    f"target (east {e:.1f} m, north {n:.1f} m) is outside the geofence",
+                )
+            )
         if a.kind == "takeoff" and not fence.contains_horizontal(e, n):
-            problems.append(Problem(f"{a.path}.kind", f"{a.uav} starts (east {e:.1f} m, north {n:.1f} m) outside the geofence"))
+            problems.append(
+                Problem(
+                    f"{a.path}.kind",
+                    f"{a.uav} starts (east {e:.1f} m, north {n:.1f} m) outside the geofence",
+                )
+            )
         sets_alt = a.kind == "takeoff" or a.alt is not None
         if sets_alt and fence.max_alt is not None and up > fence.max_alt:
-            problems.append(Problem(f"{a.path}.alt", f"altitude {up:g} m is above the geofence's max_alt {fence.max_alt:g} m"))
-        if sets_alt and fence.min_alt is not None and a.kind in ("goto", "goby") and up < fence.min_alt:
-            problems.append(Problem(f"{a.path}.alt", f"altitude {up:g} m is below the geofence's min_alt {fence.min_alt:g} m"))
+            problems.append(
+                Problem(
+                    f"{a.path}.alt",
+                    f"altitude {up:g} m is above the geofence's max_alt {fence.max_alt:g} m",
+                )
+            )
+        if (
+            sets_alt
+            and fence.min_alt is not None
+            and a.kind in ("goto", "goby")
+            and up < fence.min_alt
+        ):
+            problems.append(
+                Problem(
+                    f"{a.path}.alt",
+                    f"altitude {up:g} m is below the geofence's min_alt {fence.min_alt:g} m",
+                )
+            )
     return problems
 
 
@@ -151,7 +215,7 @@ def _all_problems(doc: object) -> tuple[Task | None, list[Problem]]:
 def _index_of(path: str) -> int:
     if path.startswith("actions[") and "]" in path:
         try:
-            return int(path[len("actions["):path.index("]")])
+            return int(path[len("actions[") : path.index("]")])
         except ValueError:
             pass
     return -1
@@ -189,8 +253,10 @@ def describe(task: Task) -> str:
     """One line a person reads after a task passed: who flies, how many actions and barriers."""
     from couav.swarm.steps import barrier_count
 
-    return (f"{task.name}: {len(task.uavs)} UAVs ({', '.join(task.uavs)}), {len(task.actions)} actions, "
-            f"{barrier_count(task)} synchronised steps, policy {task.policy}")
+    return (
+        f"{task.name}: {len(task.uavs)} UAVs ({', '.join(task.uavs)}), {len(task.actions)} actions, "
+        f"{barrier_count(task)} synchronised steps, policy {task.policy}"
+    )
 
 
 def validate_file(path: str | Path) -> list[Problem]:

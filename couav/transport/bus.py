@@ -219,9 +219,13 @@ class Bus:
         """The rendezvous port was busy but nobody answers there: say so (a foreign program?)."""
         try:
             if not self._closed and not self.peers() and not self.routers():
-                log.warning("rendezvous %s is taken but no Zenoh peer answers there after %.0f s: is another "
-                            "program using that port? Set COUAV_RENDEZVOUS to a free port for every couav "
-                            "process", self.config.rendezvous, RENDEZVOUS_CHECK_S)
+                log.warning(
+                    "rendezvous %s is taken but no Zenoh peer answers there after %.0f s: is another "
+                    "program using that port? Set COUAV_RENDEZVOUS to a free port for every couav "
+                    "process",
+                    self.config.rendezvous,
+                    RENDEZVOUS_CHECK_S,
+                )
         except Exception:  # pragma: no cover - session closing meanwhile
             pass
 
@@ -315,8 +319,11 @@ class Bus:
         reason = _reason(err)
         with self._lock:
             # bounded: a sender spraying random keys must not grow the counter without end
-            slot = (key, reason) if len(self.rejected) < _MAX_REJECT_KEYS or (key, reason) in self.rejected \
+            slot = (
+                (key, reason)
+                if len(self.rejected) < _MAX_REJECT_KEYS or (key, reason) in self.rejected
                 else ("*", reason)
+            )
             self.rejected[slot] += 1
             first = slot not in self._warned
             self._warned.add(slot)
@@ -352,7 +359,9 @@ class Bus:
 
             task.add_done_callback(done)
 
-    def _dispatcher(self, callback: Callable[..., Any], loop: asyncio.AbstractEventLoop | None) -> Callable[..., None]:
+    def _dispatcher(
+        self, callback: Callable[..., Any], loop: asyncio.AbstractEventLoop | None
+    ) -> Callable[..., None]:
         if loop is None:
             return lambda *args: self._call(callback, *args)
 
@@ -373,8 +382,15 @@ class Bus:
 
     # ---- publish / subscribe ----------------------------------------------------------------
 
-    def put(self, key: str, msg: messages.Record, *, block: bool = True, express: bool = False,
-            priority: Literal["normal", "high"] | None = None) -> None:
+    def put(
+        self,
+        key: str,
+        msg: messages.Record,
+        *,
+        block: bool = True,
+        express: bool = False,
+        priority: Literal["normal", "high"] | None = None,
+    ) -> None:
         """Publish ``msg`` on ``key`` (a concrete key from :mod:`couav.transport.keys`).
 
         ``block`` (default): under congestion, wait for the queue rather than drop (Zenoh's own
@@ -384,12 +400,20 @@ class Bus:
         """
         if priority is None:
             urgent = (isinstance(msg, messages.Command) and msg.priority == "high") or (
-                isinstance(msg, messages.Event) and msg.severity in ("critical", "emergency"))
+                isinstance(msg, messages.Event) and msg.severity in ("critical", "emergency")
+            )
             priority = "high" if urgent else "normal"
         self.put_raw(key, messages.encode(msg), block=block, express=express, priority=priority)
 
-    def put_raw(self, key: str, payload: bytes, *, block: bool = True, express: bool = False,
-                priority: Literal["normal", "high"] = "normal") -> None:
+    def put_raw(
+        self,
+        key: str,
+        payload: bytes,
+        *,
+        block: bool = True,
+        express: bool = False,
+        priority: Literal["normal", "high"] = "normal",
+    ) -> None:
         """Publish raw bytes (tools and tests; couav code uses :meth:`put`)."""
         self._check_open()
         opts = (block, express, priority)
@@ -402,7 +426,9 @@ class Bus:
                     if pub is None and len(self._publishers) < 4096:
                         pub = self._session.declare_publisher(
                             key,
-                            congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+                            congestion_control=zenoh.CongestionControl.BLOCK
+                            if block
+                            else zenoh.CongestionControl.DROP,
                             priority=_PRIORITY[priority],
                             express=express,
                         )
@@ -411,8 +437,13 @@ class Bus:
                 pub.put(payload)
             else:  # very many distinct keys: do not cache
                 self._session.put(
-                    key, payload, express=express, priority=_PRIORITY[priority],
-                    congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+                    key,
+                    payload,
+                    express=express,
+                    priority=_PRIORITY[priority],
+                    congestion_control=zenoh.CongestionControl.BLOCK
+                    if block
+                    else zenoh.CongestionControl.DROP,
                 )
         except zenoh.ZError as e:
             raise TransportError(f"put on {key!r} failed: {e}") from None
@@ -468,7 +499,9 @@ class Bus:
             raise TransportError(f"subscribe to {keyexpr!r} failed: {e}") from None
         return self._keep(Handle(self, sub, f"subscriber {keyexpr}"))
 
-    def stream(self, keyexpr: str, msg_type: type[M], *, maxsize: int = 10_000) -> Stream[tuple[str, M]]:
+    def stream(
+        self, keyexpr: str, msg_type: type[M], *, maxsize: int = 10_000
+    ) -> Stream[tuple[str, M]]:
         """Async iterator of ``(key, msg)`` on ``keyexpr``; call from a running event loop."""
         loop = _running_loop("stream")
         s: Stream[tuple[str, M]] = Stream(loop, maxsize)
@@ -516,7 +549,9 @@ class Bus:
         """Async iterator of ``(key, alive)``; call from a running event loop."""
         loop = _running_loop("liveliness_stream")
         s: Stream[tuple[str, bool]] = Stream(loop, 10_000)
-        s._handle = self.watch_liveliness(pattern, lambda k, a: s._push_threadsafe((k, a)), history=history)
+        s._handle = self.watch_liveliness(
+            pattern, lambda k, a: s._push_threadsafe((k, a)), history=history
+        )
         return s
 
     def alive(self, pattern: str, timeout: float = 1.0) -> list[str]:

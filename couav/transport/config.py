@@ -54,7 +54,8 @@ def rendezvous_endpoint(value: str | int | None = None) -> str:
         return loopback(port)
     if not re.fullmatch(r"tcp/[^/:]+:\d{1,5}", text):
         raise ValidationError(
-            f"rendezvous {text!r} is neither a port nor an endpoint like tcp/127.0.0.1:7447", path="rendezvous"
+            f"rendezvous {text!r} is neither a port nor an endpoint like tcp/127.0.0.1:7447",
+            path="rendezvous",
         )
     return text
 
@@ -70,8 +71,12 @@ class TlsConfig:
     verify_name: bool = True
 
 
-SESSION_TIMING: dict[str, tuple[int, int]] = {"lease_ms": (100, 3_600_000), "keep_alive": (1, 100),
-                                              "connect_timeout_ms": (0, 600_000), "open_timeout_ms": (100, 600_000)}
+SESSION_TIMING: dict[str, tuple[int, int]] = {
+    "lease_ms": (100, 3_600_000),
+    "keep_alive": (1, 100),
+    "connect_timeout_ms": (0, 600_000),
+    "open_timeout_ms": (100, 600_000),
+}
 """The session's timing fields, whole numbers in these ranges: BusConfig's and a deployment file's."""
 
 
@@ -123,7 +128,11 @@ class BusConfig:
         for name in ("listen", "connect"):
             for i, ep in enumerate(getattr(self, name)):
                 if not isinstance(ep, str) or not _ENDPOINT.match(ep):
-                    problems.append(Problem(f"{name}[{i}]", f"{ep!r} is not an endpoint like tcp/127.0.0.1:7447"))
+                    problems.append(
+                        Problem(
+                            f"{name}[{i}]", f"{ep!r} is not an endpoint like tcp/127.0.0.1:7447"
+                        )
+                    )
         if self.rendezvous is not None:
             try:
                 object.__setattr__(self, "rendezvous", rendezvous_endpoint(self.rendezvous))
@@ -133,7 +142,9 @@ class BusConfig:
             v = getattr(self, name)
             if v is None and name == "open_timeout_ms":
                 continue  # Zenoh's default
-            if (got := number_or_problem(v, name, problems, lo=lo, hi=hi, integer=True)) is not None:
+            if (
+                got := number_or_problem(v, name, problems, lo=lo, hi=hi, integer=True)
+            ) is not None:
                 object.__setattr__(self, name, got)
         if (self.user is None) != (self.password is None):
             problems.append(Problem("user", "user and password go together"))
@@ -151,16 +162,24 @@ class BusConfig:
         return cls(mode=kw.pop("mode", "peer"), rendezvous=rendezvous_endpoint(port), **kw)
 
     @classmethod
-    def for_test(cls, listen_port: int | None = None, connect_ports: tuple[int, ...] | list[int] = (),
-                 **kw: Any) -> "BusConfig":
+    def for_test(
+        cls,
+        listen_port: int | None = None,
+        connect_ports: tuple[int, ...] | list[int] = (),
+        **kw: Any,
+    ) -> "BusConfig":
         """Explicit loopback endpoints, no rendezvous, no multicast: what tests use.
 
         ``listen_port=None`` listens on an ephemeral loopback port; pass ``mode="client"``
         with the router's port in ``connect_ports`` for a client.
         """
         mode = kw.pop("mode", "peer")
-        listen = () if mode == "client" else (loopback(listen_port if listen_port is not None else 0),)
-        return cls(mode=mode, listen=listen, connect=tuple(loopback(p) for p in connect_ports), **kw)
+        listen = (
+            () if mode == "client" else (loopback(listen_port if listen_port is not None else 0),)
+        )
+        return cls(
+            mode=mode, listen=listen, connect=tuple(loopback(p) for p in connect_ports), **kw
+        )
 
     @classmethod
     def client(cls, *routers: str, **kw: Any) -> "BusConfig":
@@ -168,7 +187,9 @@ class BusConfig:
 
     @classmethod
     def router(cls, *listen: str, **kw: Any) -> "BusConfig":
-        return cls(mode="router", listen=tuple(listen) or (loopback(DEFAULT_RENDEZVOUS_PORT),), **kw)
+        return cls(
+            mode="router", listen=tuple(listen) or (loopback(DEFAULT_RENDEZVOUS_PORT),), **kw
+        )
 
     def replace(self, **changes: Any) -> "BusConfig":
         return dataclasses.replace(self, **changes)
@@ -180,7 +201,11 @@ class BusConfig:
         (the rendezvous logic decides them at open time)."""
         listen_eps = list(self.listen if listen is None else listen)
         connect_eps = list(self.connect)
-        if self.rendezvous and self.rendezvous not in listen_eps and self.rendezvous not in connect_eps:
+        if (
+            self.rendezvous
+            and self.rendezvous not in listen_eps
+            and self.rendezvous not in connect_eps
+        ):
             connect_eps.append(self.rendezvous)
         conf: dict[str, Any] = {
             "mode": self.mode,
@@ -189,7 +214,11 @@ class BusConfig:
                 # keep retrying (rendezvous takeover: the new holder is reached again)
                 "exit_on_failure": self.mode == "client",
                 "timeout_ms": 0 if self.mode != "client" else self.connect_timeout_ms,
-                "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
+                "retry": {
+                    "period_init_ms": 100,
+                    "period_max_ms": 1000,
+                    "period_increase_factor": 2,
+                },
             },
             "listen": {"endpoints": listen_eps, "exit_on_failure": True},
             "scouting": {
@@ -237,9 +266,26 @@ class BusConfig:
 
 # ---- deployment file --------------------------------------------------------------------------
 
-_BUS_KEYS = {"mode", "listen", "connect", "rendezvous", "multicast", "multicast_interface", "gossip",
-             "lease_ms", "keep_alive", "connect_timeout_ms", "open_timeout_ms", "user", "password", "auth_file",
-             "tls", "zenoh", "deployment", "identity"}
+_BUS_KEYS = {
+    "mode",
+    "listen",
+    "connect",
+    "rendezvous",
+    "multicast",
+    "multicast_interface",
+    "gossip",
+    "lease_ms",
+    "keep_alive",
+    "connect_timeout_ms",
+    "open_timeout_ms",
+    "user",
+    "password",
+    "auth_file",
+    "tls",
+    "zenoh",
+    "deployment",
+    "identity",
+}
 _TLS_KEYS = {"root_ca", "cert", "key", "mutual", "verify_name"}
 
 
@@ -253,10 +299,24 @@ def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusCo
         return _secured_bus_config(doc, bus, base)
     for k in bus:
         if k not in _BUS_KEYS:
-            problems.append(Problem(f"bus.{k}", f"unknown key (known: {', '.join(sorted(_BUS_KEYS))})"))
+            problems.append(
+                Problem(f"bus.{k}", f"unknown key (known: {', '.join(sorted(_BUS_KEYS))})")
+            )
     kw: dict[str, Any] = {}
-    for k in ("mode", "rendezvous", "multicast", "multicast_interface", "gossip", "lease_ms", "keep_alive",
-              "connect_timeout_ms", "open_timeout_ms", "user", "password", "auth_file"):
+    for k in (
+        "mode",
+        "rendezvous",
+        "multicast",
+        "multicast_interface",
+        "gossip",
+        "lease_ms",
+        "keep_alive",
+        "connect_timeout_ms",
+        "open_timeout_ms",
+        "user",
+        "password",
+        "auth_file",
+    ):
         if k in bus:
             kw[k] = bus[k]
     for k in ("listen", "connect"):
@@ -279,8 +339,11 @@ def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusCo
                 if k not in _TLS_KEYS:
                     problems.append(Problem(f"bus.tls.{k}", "unknown key"))
             files = {k: _resolve(t[k], base) for k in ("root_ca", "cert", "key") if k in t}
-            kw["tls"] = TlsConfig(**files, mutual=bool(t.get("mutual", False)),
-                                  verify_name=bool(t.get("verify_name", True)))
+            kw["tls"] = TlsConfig(
+                **files,
+                mutual=bool(t.get("mutual", False)),
+                verify_name=bool(t.get("verify_name", True)),
+            )
     if "auth_file" in kw and isinstance(kw["auth_file"], str):
         kw["auth_file"] = _resolve(kw["auth_file"], base)
     if "zenoh" in bus:
@@ -307,12 +370,18 @@ def _secured_bus_config(doc: dict[str, Any], bus: dict[str, Any], base: Path | N
 
     extra = sorted(set(bus) - {"deployment", "identity"})
     if extra:
-        raise ValidationError([Problem(f"bus.{k}", "set by the deployment file in a secured deployment")
-                               for k in extra])
+        raise ValidationError(
+            [
+                Problem(f"bus.{k}", "set by the deployment file in a secured deployment")
+                for k in extra
+            ]
+        )
     identity = bus.get("identity") or os.environ.get(IDENTITY_ENV)
     if not isinstance(identity, str) or not identity:
-        raise ValidationError(f"a secured deployment needs this process's identity (bus.identity or ${IDENTITY_ENV})",
-                              path="bus.identity")
+        raise ValidationError(
+            f"a secured deployment needs this process's identity (bus.identity or ${IDENTITY_ENV})",
+            path="bus.identity",
+        )
     if "deployment" in bus:
         ref = bus["deployment"]
         if not isinstance(ref, str):

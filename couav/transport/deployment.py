@@ -41,15 +41,32 @@ ROLES = ("router", "ground", "app", "uav")
 IDENTITY_ENV = "COUAV_IDENTITY"
 """Environment variable naming this process's identity when it reads the whole deployment file."""
 
-ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
-                "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
+ALL_MESSAGES = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+)
 READ_MESSAGES = ("declare_subscriber", "query", "liveliness_query", "declare_liveliness_subscriber")
 COMMAND_KINDS = ("cmd", "param", "task")
 """Per-UAV keys only ground and app identities may put on."""
 OWN_PUT_KINDS = ("status", "ack", "event")
 OWN_QUERYABLE_KINDS = ("ping", "syncmsg")
 
-_DEPLOYMENT_KEYS = {"name", "router", "ca", "lease_ms", "keep_alive", "open_timeout_ms", "connect_timeout_ms"}
+_DEPLOYMENT_KEYS = {
+    "name",
+    "router",
+    "ca",
+    "lease_ms",
+    "keep_alive",
+    "open_timeout_ms",
+    "connect_timeout_ms",
+}
 _IDENTITY_KEYS = {"name", "role", "cert", "key", "password", "password_file"}
 
 
@@ -82,10 +99,14 @@ class Deployment:
 
     @classmethod
     def from_file(cls, path: str | os.PathLike) -> "Deployment":
-        return cls.from_dict(load_deployment(path), base=Path(path).resolve().parent, source=str(path))
+        return cls.from_dict(
+            load_deployment(path), base=Path(path).resolve().parent, source=str(path)
+        )
 
     @classmethod
-    def from_dict(cls, doc: dict[str, Any], base: Path | None = None, source: str = "") -> "Deployment":
+    def from_dict(
+        cls, doc: dict[str, Any], base: Path | None = None, source: str = ""
+    ) -> "Deployment":
         """Validate the ``[deployment]`` table and ``[[identity]]`` array (every problem reported)."""
         problems: list[Problem] = []
         dep = doc.get("deployment")
@@ -93,13 +114,26 @@ class Deployment:
             raise ValidationError("a deployment file needs a [deployment] table", path="deployment")
         for k in dep:
             if k not in _DEPLOYMENT_KEYS:
-                problems.append(Problem(f"deployment.{k}", f"unknown key (known: {', '.join(sorted(_DEPLOYMENT_KEYS))})"))
+                problems.append(
+                    Problem(
+                        f"deployment.{k}",
+                        f"unknown key (known: {', '.join(sorted(_DEPLOYMENT_KEYS))})",
+                    )
+                )
         name = dep.get("name", "couav")
         if not isinstance(name, str):
             problems.append(Problem("deployment.name", "must be a string"))
         router = dep.get("router")
-        if not isinstance(router, str) or not _ENDPOINT.match(router) or not router.startswith("tls/"):
-            problems.append(Problem("deployment.router", f"{router!r} is not a TLS endpoint like tls/127.0.0.1:7450"))
+        if (
+            not isinstance(router, str)
+            or not _ENDPOINT.match(router)
+            or not router.startswith("tls/")
+        ):
+            problems.append(
+                Problem(
+                    "deployment.router", f"{router!r} is not a TLS endpoint like tls/127.0.0.1:7450"
+                )
+            )
         ca = _file(dep.get("ca"), base, "deployment.ca", problems)
         ints = {}
         for k, (lo, hi) in SESSION_TIMING.items():
@@ -120,7 +154,12 @@ class Deployment:
                 continue
             for k in ent:
                 if k not in _IDENTITY_KEYS:
-                    problems.append(Problem(f"{path}.{k}", f"unknown key (known: {', '.join(sorted(_IDENTITY_KEYS))})"))
+                    problems.append(
+                        Problem(
+                            f"{path}.{k}",
+                            f"unknown key (known: {', '.join(sorted(_IDENTITY_KEYS))})",
+                        )
+                    )
             ident = _identity(ent, path, base, problems)
             if ident is None:
                 continue
@@ -130,10 +169,17 @@ class Deployment:
             identities.append(ident)
         routers = [x for x in identities if x.role == "router"]
         if raw and len(routers) != 1:
-            problems.append(Problem("identity", f"needs exactly one identity with role 'router', found {len(routers)}"))
+            problems.append(
+                Problem(
+                    "identity",
+                    f"needs exactly one identity with role 'router', found {len(routers)}",
+                )
+            )
         if problems:
             raise ValidationError(problems)
-        return cls(name=name, router=router, ca=ca, identities=tuple(identities), source=source, **ints)
+        return cls(
+            name=name, router=router, ca=ca, identities=tuple(identities), source=source, **ints
+        )
 
     # ---- lookups -----------------------------------------------------------------------------
 
@@ -142,7 +188,9 @@ class Deployment:
             if x.name == name:
                 return x
         known = ", ".join(x.name for x in self.identities)
-        raise ValidationError(f"identity {name!r} is not in the deployment (known: {known})", path="identity")
+        raise ValidationError(
+            f"identity {name!r} is not in the deployment (known: {known})", path="identity"
+        )
 
     @property
     def router_identity(self) -> Identity:
@@ -158,13 +206,31 @@ class Deployment:
         other identity is a client of it. Both sides use mutual TLS and user/password."""
         me = self.identity(name)
         tls = TlsConfig(root_ca=self.ca, cert=me.cert, key=me.key, mutual=True, verify_name=True)
-        common: dict[str, Any] = dict(tls=tls, user=me.name, password=me.password, rendezvous=None, multicast=False,
-                                      gossip=False, lease_ms=self.lease_ms, keep_alive=self.keep_alive,
-                                      open_timeout_ms=self.open_timeout_ms)
+        common: dict[str, Any] = dict(
+            tls=tls,
+            user=me.name,
+            password=me.password,
+            rendezvous=None,
+            multicast=False,
+            gossip=False,
+            lease_ms=self.lease_ms,
+            keep_alive=self.keep_alive,
+            open_timeout_ms=self.open_timeout_ms,
+        )
         if me.role == "router":
-            return BusConfig(mode="router", listen=(self.router,), auth_file=self.users_file(),
-                             extra={"access_control": self.access_control()}, **common)
-        return BusConfig(mode="client", connect=(self.router,), connect_timeout_ms=self.connect_timeout_ms, **common)
+            return BusConfig(
+                mode="router",
+                listen=(self.router,),
+                auth_file=self.users_file(),
+                extra={"access_control": self.access_control()},
+                **common,
+            )
+        return BusConfig(
+            mode="client",
+            connect=(self.router,),
+            connect_timeout_ms=self.connect_timeout_ms,
+            **common,
+        )
 
     def users(self) -> str:
         """The router's user/password dictionary (``user:password`` lines), every non-router identity."""
@@ -195,9 +261,18 @@ class Deployment:
         subjects: list[dict[str, Any]] = []
         policies: list[dict[str, Any]] = []
 
-        def rule(rid: str, messages: tuple[str, ...], flows: list[str], key_exprs: list[str]) -> str:
-            rules.append({"id": rid, "messages": list(messages), "flows": flows, "permission": "allow",
-                          "key_exprs": key_exprs})
+        def rule(
+            rid: str, messages: tuple[str, ...], flows: list[str], key_exprs: list[str]
+        ) -> str:
+            rules.append(
+                {
+                    "id": rid,
+                    "messages": list(messages),
+                    "flows": flows,
+                    "permission": "allow",
+                    "key_exprs": key_exprs,
+                }
+            )
             return rid
 
         everything = rule("ground-all", ALL_MESSAGES, ["ingress", "egress"], [f"{keys.PREFIX}/**"])
@@ -209,15 +284,30 @@ class Deployment:
         if ground:
             policies.append({"id": "ground", "rules": [everything], "subjects": ground})
         for uav in self.names("uav"):
-            own_put = [f"{keys.PREFIX}/{uav}/{k}" for k in OWN_PUT_KINDS] + [f"{keys.PREFIX}/sync/*/*/{uav}"]
-            own_serve = [f"{keys.PREFIX}/{uav}/{k}" for k in OWN_QUERYABLE_KINDS] + [f"{keys.PREFIX}/sync/*/*/{uav}"]
+            own_put = [f"{keys.PREFIX}/{uav}/{k}" for k in OWN_PUT_KINDS] + [
+                f"{keys.PREFIX}/sync/*/*/{uav}"
+            ]
+            own_serve = [f"{keys.PREFIX}/{uav}/{k}" for k in OWN_QUERYABLE_KINDS] + [
+                f"{keys.PREFIX}/sync/*/*/{uav}"
+            ]
             r_put = rule(f"{uav}-put", ("put",), ["ingress"], own_put)
             r_serve = rule(f"{uav}-serve", ("declare_queryable", "reply"), ["ingress"], own_serve)
             r_alive = rule(f"{uav}-alive", ("liveliness_token",), ["ingress"], [keys.alive(uav)])
             subjects.append(_subject(uav))
-            policies.append({"id": f"uav-{uav}", "rules": [r_put, r_serve, r_alive, read, deliver], "subjects": [uav]})
-        return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-                "policies": policies}
+            policies.append(
+                {
+                    "id": f"uav-{uav}",
+                    "rules": [r_put, r_serve, r_alive, read, deliver],
+                    "subjects": [uav],
+                }
+            )
+        return {
+            "enabled": True,
+            "default_permission": "deny",
+            "rules": rules,
+            "subjects": subjects,
+            "policies": policies,
+        }
 
 
 def _subject(name: str) -> dict[str, Any]:
@@ -235,7 +325,9 @@ def _file(value: Any, base: Path | None, path: str, problems: list[Problem]) -> 
     return str(p.resolve())
 
 
-def _identity(ent: dict[str, Any], path: str, base: Path | None, problems: list[Problem]) -> Identity | None:
+def _identity(
+    ent: dict[str, Any], path: str, base: Path | None, problems: list[Problem]
+) -> Identity | None:
     before = len(problems)
     name, role = ent.get("name"), ent.get("role")
     if role not in ROLES:
@@ -258,9 +350,16 @@ def _identity(ent: dict[str, Any], path: str, base: Path | None, problems: list[
             lines = Path(pf).read_text().splitlines()
             password = lines[0].strip() if lines else ""
     if not isinstance(password, str) or not password:
-        problems.append(Problem(f"{path}.password", "needs a non-empty password (or password_file)"))
+        problems.append(
+            Problem(f"{path}.password", "needs a non-empty password (or password_file)")
+        )
     elif ":" in password or any(ch.isspace() for ch in password):
-        problems.append(Problem(f"{path}.password", "must not contain ':' or white space (Zenoh's dictionary format)"))
+        problems.append(
+            Problem(
+                f"{path}.password",
+                "must not contain ':' or white space (Zenoh's dictionary format)",
+            )
+        )
     if len(problems) > before:
         return None
     return Identity(name=name, role=role, cert=cert, key=key, password=password)
@@ -270,8 +369,11 @@ def bus_config_for(path: str | os.PathLike, identity: str | None = None) -> BusC
     """The BusConfig of ``identity`` (else ``$COUAV_IDENTITY``) in the deployment file ``path``."""
     name = identity or os.environ.get(IDENTITY_ENV)
     if not name:
-        raise ValidationError(f"{path} is a deployment file: say which identity this process is "
-                              f"(bus.identity, or ${IDENTITY_ENV})", path="identity")
+        raise ValidationError(
+            f"{path} is a deployment file: say which identity this process is "
+            f"(bus.identity, or ${IDENTITY_ENV})",
+            path="identity",
+        )
     return Deployment.from_file(path).bus_config(name)
 
 

@@ -24,10 +24,31 @@ ID_PATTERN = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
 RESERVED = frozenset(
     {
         # chunks the scheme uses in the id position or in per-UAV keys
-        "sync", "alive", "gs", "all", "fleet", "admin", "router", "monitor", "sim", "swarm",
-        "status", "cmd", "ack", "param", "event", "task", "ping", "syncmsg", "heartbeat",
+        "sync",
+        "alive",
+        "gs",
+        "all",
+        "fleet",
+        "admin",
+        "router",
+        "monitor",
+        "sim",
+        "swarm",
+        "status",
+        "cmd",
+        "ack",
+        "param",
+        "event",
+        "task",
+        "ping",
+        "syncmsg",
+        "heartbeat",
         # words that read as wildcards or broadcast in CLIs and logs
-        "any", "none", "null", "self", "star",
+        "any",
+        "none",
+        "null",
+        "self",
+        "star",
     }
 )
 """Words that are never a UAV or task id (``couav cmd all ...`` means every UAV)."""
@@ -46,7 +67,10 @@ def _validate(value: object, what: str) -> str:
             path=what,
         )
     if value in RESERVED:
-        raise ValidationError(f"{value!r} is a reserved word of the key scheme, not a {what.replace('_', ' ')}", path=what)
+        raise ValidationError(
+            f"{value!r} is a reserved word of the key scheme, not a {what.replace('_', ' ')}",
+            path=what,
+        )
     return value
 
 
@@ -118,7 +142,9 @@ def sync_msg(uav_id: str) -> str:
 
 def sync(task_id: str, step: int, uav_id: str) -> str:
     """``couav/sync/<task>/<step>/<id>``: ``uav_id`` finished ``step`` of ``task_id``."""
-    return f"{PREFIX}/sync/{validate_task_id(task_id)}/{validate_step(step)}/{validate_uav_id(uav_id)}"
+    return (
+        f"{PREFIX}/sync/{validate_task_id(task_id)}/{validate_step(step)}/{validate_uav_id(uav_id)}"
+    )
 
 
 def alive(uav_id: str) -> str:

@@ -60,8 +60,15 @@ def fld(
     doc: str = "",
 ) -> Any:
     """A dataclass field with the range/shape constraints the validator checks."""
-    meta = {"lo": lo, "hi": hi, "hi_open": hi_open, "max_len": max_len, "uav_id": uav_id, "doc": doc,
-            "pattern": re.compile(pattern) if pattern else None}
+    meta = {
+        "lo": lo,
+        "hi": hi,
+        "hi_open": hi_open,
+        "max_len": max_len,
+        "uav_id": uav_id,
+        "doc": doc,
+        "pattern": re.compile(pattern) if pattern else None,
+    }
     if isinstance(default, (list, dict)):
         raise TypeError("use a tuple or None as default")
     return field(default=default, metadata=meta)
@@ -82,8 +89,12 @@ def _join(base: str, name: str) -> str:
 def _check_scalar_meta(value: Any, meta: dict, path: str) -> None:
     lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None or hi is not None:
-        why = number_problem(value, lo=-math.inf if lo is None else lo, hi=math.inf if hi is None else hi,
-                             hi_open=bool(meta.get("hi_open")))
+        why = number_problem(
+            value,
+            lo=-math.inf if lo is None else lo,
+            hi=math.inf if hi is None else hi,
+            hi_open=bool(meta.get("hi_open")),
+        )
         if why is not None:
             raise _Fail(path, why)
     if isinstance(value, str):
@@ -168,7 +179,9 @@ def _coerce(value: Any, tp: Any, meta: dict, path: str) -> Any:
             return tuple(_coerce(v, args[0], meta, f"{path}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise _Fail(path, f"expected {len(args)} items, got {len(value)}")
-        return tuple(_coerce(v, a, meta, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        return tuple(
+            _coerce(v, a, meta, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args))
+        )
     if origin is dict:
         if not isinstance(value, dict):
             raise _Fail(path, f"expected a map, got {type(value).__name__}")
@@ -180,7 +193,9 @@ def _coerce(value: Any, tp: Any, meta: dict, path: str) -> Any:
         for k, v in value.items():
             if not isinstance(k, str):
                 raise _Fail(path, f"map key {k!r} is not a string")
-            out[k] = _free_data(v, _join(path, k)) if vt is Any else _coerce(v, vt, {}, _join(path, k))
+            out[k] = (
+                _free_data(v, _join(path, k)) if vt is Any else _coerce(v, vt, {}, _join(path, k))
+            )
         return out
     if tp is Any:
         return _free_data(value, path)
@@ -191,7 +206,9 @@ def _coerce(value: Any, tp: Any, meta: dict, path: str) -> Any:
             raise _Fail(path, f"expected a map ({tp.__name__}), got {type(value).__name__}")
         return _build(tp, value, path)
     if tp is float:
-        if (why := number_problem(value)) is not None:  # an int beyond float range too (from code or a file)
+        if (
+            why := number_problem(value)
+        ) is not None:  # an int beyond float range too (from code or a file)
             raise _Fail(path, why)
         value = float(value)
     elif tp is int:
@@ -277,10 +294,18 @@ def _to_wire(value: Any) -> Any:
 
 def _schema_signature(cls: type) -> tuple:
     def meta(f: dataclasses.Field) -> tuple:
-        return tuple(sorted((k, v.pattern if isinstance(v, re.Pattern) else v) for k, v in f.metadata.items()))
+        return tuple(
+            sorted(
+                (k, v.pattern if isinstance(v, re.Pattern) else v) for k, v in f.metadata.items()
+            )
+        )
 
-    return (cls.__name__, cls.KIND, cls.VERSION,  # type: ignore[attr-defined]
-            tuple((f.name, str(f.type), repr(f.default), meta(f)) for f in dataclasses.fields(cls)))
+    return (
+        cls.__name__,
+        cls.KIND,
+        cls.VERSION,  # type: ignore[attr-defined]
+        tuple((f.name, str(f.type), repr(f.default), meta(f)) for f in dataclasses.fields(cls)),
+    )
 
 
 def message(cls: type[M]) -> type[M]:
@@ -299,8 +324,10 @@ def message(cls: type[M]) -> type[M]:
         existing = REGISTRY[kind]
         if existing is not cls and _schema_signature(existing) == _schema_signature(cls):
             return existing  # type: ignore[return-value]
-        raise TypeError(f"message kind {kind!r} is already registered by {existing.__module__}."
-                        f"{existing.__qualname__} with another schema")
+        raise TypeError(
+            f"message kind {kind!r} is already registered by {existing.__module__}."
+            f"{existing.__qualname__} with another schema"
+        )
     REGISTRY[kind] = cls
     return cls
 
@@ -344,8 +371,11 @@ def decode(msg_type: type[M], data: bytes | bytearray | memoryview) -> M:
     if isinstance(version, bool) or not isinstance(version, int):
         raise DecodeError(f"schema version {version!r} is not an integer", path="_v")
     if version != msg_type.VERSION:  # type: ignore[attr-defined]
-        raise DecodeError(f"schema version {version} of {want} is not supported (this peer speaks "
-                          f"{msg_type.VERSION})", path="_v")  # type: ignore[attr-defined]
+        raise DecodeError(
+            f"schema version {version} of {want} is not supported (this peer speaks "
+            f"{msg_type.VERSION})",
+            path="_v",
+        )  # type: ignore[attr-defined]
     try:
         return _build(msg_type, obj, "")  # type: ignore[return-value]
     except _Fail as e:
@@ -409,7 +439,9 @@ class Status(Record):
     vx: float = fld(lo=-500.0, hi=500.0, doc="east velocity, m/s")
     vy: float = fld(lo=-500.0, hi=500.0, doc="north velocity, m/s")
     vz: float = fld(lo=-500.0, hi=500.0, doc="up velocity, m/s")
-    heading: float = fld(lo=0.0, hi=360.0, doc="degrees from north, clockwise (360 == 0: x % 360 can round to 360)")
+    heading: float = fld(
+        lo=0.0, hi=360.0, doc="degrees from north, clockwise (360 == 0: x % 360 can round to 360)"
+    )
     armed: bool = fld()
     mode: str = fld(max_len=32, doc="flight mode name, e.g. HOLD, TAKEOFF, MISSION")
     in_air: bool = fld()
@@ -428,14 +460,32 @@ class Status(Record):
     home_alt: float | None = fld(None, lo=-1000.0, hi=100_000.0, doc="home, m AMSL")
     target_lat: float | None = _lat(None)
     target_lon: float | None = _lon(None)
-    target_alt: float | None = fld(None, lo=-1000.0, hi=100_000.0,
-                                   doc="where the UAV is commanded to go, m AMSL (while paused: where it resumes to)")
-    target_speed: float | None = fld(None, lo=0.0, hi=100.0, doc="the commanded speed toward the target, m/s")
+    target_alt: float | None = fld(
+        None,
+        lo=-1000.0,
+        hi=100_000.0,
+        doc="where the UAV is commanded to go, m AMSL (while paused: where it resumes to)",
+    )
+    target_speed: float | None = fld(
+        None, lo=0.0, hi=100.0, doc="the commanded speed toward the target, m/s"
+    )
     paused: bool = fld(False, doc="its task is paused (pause command): holding, task alive")
 
 
-COMMAND_KINDS = ("arm", "disarm", "takeoff", "goto", "goby", "set_speed", "hold", "land", "rtl", "mission",
-                 "pause", "resume")
+COMMAND_KINDS = (
+    "arm",
+    "disarm",
+    "takeoff",
+    "goto",
+    "goby",
+    "set_speed",
+    "hold",
+    "land",
+    "rtl",
+    "mission",
+    "pause",
+    "resume",
+)
 """Command kinds every agent understands (task actions add more: see ``TaskAction.kind``)."""
 
 HIGH_PRIORITY_KINDS = ("hold", "land", "rtl")
@@ -482,7 +532,9 @@ class Command(Record):
 
     cmd_id: str = fld(pattern=r"^[A-Za-z0-9_.:-]{1,64}$", doc="unique per sender; acks carry it")
     kind: str = fld(pattern=_KIND_PATTERN, doc="arm, takeoff, goto, ... (COMMAND_KINDS)")
-    args: dict[str, Any] = fld(doc="typed arguments: alt, lat, lon, north, east, speed, hold_s, ...")
+    args: dict[str, Any] = fld(
+        doc="typed arguments: alt, lat, lon, north, east, speed, hold_s, ..."
+    )
     priority: Literal["normal", "high"] = fld("normal")
     seq: int = fld(0, lo=0, doc="sender's sequence number (replay protection)")
     t: float = fld(0.0, lo=0.0, doc="unix time the command was sent")
@@ -558,7 +610,9 @@ class Geofence(Record):
     lat: float | None = _lat(None)
     lon: float | None = _lon(None)
     radius_m: float | None = fld(None, lo=0.0, hi=1e6, hi_open=False)
-    polygon: tuple[tuple[float, float], ...] | None = fld(None, max_len=1000, doc="[[lat, lon], ...]")
+    polygon: tuple[tuple[float, float], ...] | None = fld(
+        None, max_len=1000, doc="[[lat, lon], ...]"
+    )
 
     def check(self) -> list[Problem]:
         problems = []
@@ -576,15 +630,23 @@ class Geofence(Record):
             else:
                 for i, (la, lo) in enumerate(self.polygon):
                     if not -90 <= la <= 90:
-                        problems.append(Problem(f"polygon[{i}][0]", f"latitude {la} outside [-90, 90]"))
+                        problems.append(
+                            Problem(f"polygon[{i}][0]", f"latitude {la} outside [-90, 90]")
+                        )
                     if not -180 <= lo <= 180:
-                        problems.append(Problem(f"polygon[{i}][1]", f"longitude {lo} outside [-180, 180]"))
+                        problems.append(
+                            Problem(f"polygon[{i}][1]", f"longitude {lo} outside [-180, 180]")
+                        )
                 if not problems:
                     from shapely.geometry import Polygon
 
                     poly = Polygon([(lo, la) for la, lo in self.polygon])
                     if not poly.is_valid or poly.area <= 0:
-                        problems.append(Problem("polygon", "is not a simple polygon (edges cross or it has no area)"))
+                        problems.append(
+                            Problem(
+                                "polygon", "is not a simple polygon (edges cross or it has no area)"
+                            )
+                        )
             for name in ("lat", "lon", "radius_m"):
                 if getattr(self, name) is not None:
                     problems.append(Problem(name, "is not allowed for a polygon"))
@@ -673,7 +735,9 @@ class TaskAssignment(Record):
         prev = -1
         for i, a in enumerate(self.actions):
             if a.step < prev:
-                problems.append(Problem(f"actions[{i}].step", f"{a.step} is before the previous step {prev}"))
+                problems.append(
+                    Problem(f"actions[{i}].step", f"{a.step} is before the previous step {prev}")
+                )
             prev = a.step
         return problems
 
@@ -681,7 +745,7 @@ class TaskAssignment(Record):
 @message
 @dataclass(frozen=True)
 class SyncArrival(Record):
-    """"I finished step ``step`` of ``task_id``" (paper packet 5), on ``couav/sync/<task>/<step>/<id>``."""
+    """ "I finished step ``step`` of ``task_id``" (paper packet 5), on ``couav/sync/<task>/<step>/<id>``."""
 
     KIND: ClassVar[str] = "sync"
     VERSION: ClassVar[int] = 1
@@ -804,7 +868,9 @@ class GuiEvent(Record):
     widget: str = fld(pattern=r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
     kind: str = fld(pattern=r"^(click|change)$")
     value: Any = fld(None, doc="the widget's new value (change)")
-    values: dict[str, Any] = fld(None, max_len=200, doc="every input of the application, by widget id")
+    values: dict[str, Any] = fld(
+        None, max_len=200, doc="every input of the application, by widget id"
+    )
     t: float = fld(0.0, lo=0.0)
 
     def __post_init__(self) -> None:
@@ -838,12 +904,38 @@ class MonitorHello(Record):
 
 
 __all__ = [
-    "MAX_PAYLOAD", "REGISTRY", "COMMAND_KINDS", "HIGH_PRIORITY_KINDS", "TASK_CONTROL_KINDS", "TASK_ACTION_KINDS",
+    "MAX_PAYLOAD",
+    "REGISTRY",
+    "COMMAND_KINDS",
+    "HIGH_PRIORITY_KINDS",
+    "TASK_CONTROL_KINDS",
+    "TASK_ACTION_KINDS",
     "ARG_RANGES",
-    "Record", "message", "encode", "decode", "peek",
-    "Status", "Command", "Waypoint", "Ack", "Event", "Geofence", "ParamSet", "TaskAction",
-    "TaskAssignment", "SyncArrival", "GsHeartbeat", "Ping", "Pong", "SyncMsg", "SyncMsgReply",
-    "MonitorPlan", "GuiSpec", "GuiEvent", "GuiReply", "MonitorHello",
+    "Record",
+    "message",
+    "encode",
+    "decode",
+    "peek",
+    "Status",
+    "Command",
+    "Waypoint",
+    "Ack",
+    "Event",
+    "Geofence",
+    "ParamSet",
+    "TaskAction",
+    "TaskAssignment",
+    "SyncArrival",
+    "GsHeartbeat",
+    "Ping",
+    "Pong",
+    "SyncMsg",
+    "SyncMsgReply",
+    "MonitorPlan",
+    "GuiSpec",
+    "GuiEvent",
+    "GuiReply",
+    "MonitorHello",
 ]
 
 
@@ -874,8 +966,14 @@ def schema_markdown() -> str:
         if cls in REGISTRY.values():
             head += f" (kind `{cls.KIND}`, version {cls.VERSION})"
         doc = " ".join((cls.__doc__ or "").strip().split("\n\n")[0].split())
-        out += [head, "", doc, "",
-                "| field | type | default | constraint | meaning |", "|---|---|---|---|---|"]
+        out += [
+            head,
+            "",
+            doc,
+            "",
+            "| field | type | default | constraint | meaning |",
+            "|---|---|---|---|---|",
+        ]
         hints = typing.get_type_hints(cls)
         for f in dataclasses.fields(cls):
             meta = f.metadata
@@ -895,7 +993,9 @@ def schema_markdown() -> str:
                 cons.append(f"`{meta['pattern'].pattern}`")
             if meta.get("max_len") is not None:
                 cons.append(f"max {meta['max_len']}")
-            out.append(f"| `{f.name}` | `{tp}` | {default} | {' '.join(cons).replace('|', '/')} | {meta.get('doc', '')} |")
+            out.append(
+                f"| `{f.name}` | `{tp}` | {default} | {' '.join(cons).replace('|', '/')} | {meta.get('doc', '')} |"
+            )
         out.append("")
     return "\n".join(out)
 

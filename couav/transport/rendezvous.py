@@ -63,7 +63,11 @@ def open_session(config: BusConfig) -> tuple[zenoh.Session, bool]:
                 log.info("holding the rendezvous %s", config.rendezvous)
                 return session, True
             except zenoh.ZError as e:  # lost the race to another process: fall back
-                log.info("rendezvous %s taken meanwhile (%s); listening on an ephemeral port", config.rendezvous, e)
+                log.info(
+                    "rendezvous %s taken meanwhile (%s); listening on an ephemeral port",
+                    config.rendezvous,
+                    e,
+                )
         return _open(config, config.listen + ephemeral), False
     except zenoh.ZError as e:
         raise TransportError(f"cannot open the Zenoh session ({config.mode}): {e}") from None

@@ -44,7 +44,9 @@ class ReplayGuard:
     clock: Callable[[], float] = time.time
     max_senders: int = MAX_SENDERS
     accepted: int = 0
-    rejected: dict[str, int] = field(default_factory=lambda: {"stale": 0, "future": 0, "replayed": 0})
+    rejected: dict[str, int] = field(
+        default_factory=lambda: {"stale": 0, "future": 0, "replayed": 0}
+    )
     _last: "OrderedDict[str, int]" = field(default_factory=OrderedDict, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
@@ -64,8 +66,10 @@ class ReplayGuard:
         if last is not None and seq <= last:
             if seq == last:
                 return f"replayed: seq {seq} already seen from {sender or 'an unnamed sender'}"
-            return (f"replayed: seq {seq} from {sender or 'an unnamed sender'} is not after "
-                    f"the last accepted {last}")
+            return (
+                f"replayed: seq {seq} from {sender or 'an unnamed sender'} is not after "
+                f"the last accepted {last}"
+            )
         return None
 
     def admit(self, seq: int, t: float, sender: str) -> str | None:
@@ -119,4 +123,10 @@ def sender_name(name: str) -> str:
 
 
 def _bucket(reason: str) -> str:
-    return "stale" if reason.startswith("stale") else "future" if reason.startswith("from the future") else "replayed"
+    return (
+        "stale"
+        if reason.startswith("stale")
+        else "future"
+        if reason.startswith("from the future")
+        else "replayed"
+    )

@@ -45,7 +45,11 @@ def router_config(
 def serve(config: BusConfig, stop: threading.Event, on_ready=None) -> None:
     """Run the router until ``stop`` is set; ``on_ready(bus)`` is called once it is up."""
     with Bus(config) as bus:
-        log.info("router %s up (%s)", bus.zid, "holding the rendezvous" if bus.holds_rendezvous else "listening")
+        log.info(
+            "router %s up (%s)",
+            bus.zid,
+            "holding the rendezvous" if bus.holds_rendezvous else "listening",
+        )
         if on_ready is not None:
             on_ready(bus)
         stop.wait()

@@ -46,20 +46,30 @@ def config_json(config: BusConfig) -> str:
 class Child:
     """A child process whose stdout lines can be awaited; stopped by its own process group."""
 
-    def __init__(self, argv: Sequence[str], *, env: dict[str, str] | None = None, cwd: str | None = None) -> None:
+    def __init__(
+        self, argv: Sequence[str], *, env: dict[str, str] | None = None, cwd: str | None = None
+    ) -> None:
         full_env = dict(os.environ)
         full_env.update(env or {})
         full_env.setdefault("PYTHONUNBUFFERED", "1")
         self.argv = list(argv)
         self.proc = subprocess.Popen(
-            self.argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            env=full_env, cwd=cwd, start_new_session=True,
+            self.argv,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=full_env,
+            cwd=cwd,
+            start_new_session=True,
         )
         self.lines: "queue.Queue[str | None]" = queue.Queue()
         self.seen: list[str] = []
         self.stderr_lines: list[str] = []
-        self._readers = [threading.Thread(target=self._pump, args=(self.proc.stdout, self.lines), daemon=True),
-                         threading.Thread(target=self._drain_err, daemon=True)]
+        self._readers = [
+            threading.Thread(target=self._pump, args=(self.proc.stdout, self.lines), daemon=True),
+            threading.Thread(target=self._drain_err, daemon=True),
+        ]
         for t in self._readers:
             t.start()
 
@@ -88,16 +98,20 @@ class Child:
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
-                raise TimeoutError(f"no line {prefix!r} from {self.argv[1:3]} in {timeout}s; "
-                                   f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}")
+                raise TimeoutError(
+                    f"no line {prefix!r} from {self.argv[1:3]} in {timeout}s; "
+                    f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}"
+                )
             try:
                 line = self.lines.get(timeout=left)
             except queue.Empty:
                 continue
             if line is None:
                 self.lines.put(None)
-                raise EOFError(f"{self.argv[1:3]} exited ({self.proc.poll()}) before {prefix!r}; "
-                               f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}")
+                raise EOFError(
+                    f"{self.argv[1:3]} exited ({self.proc.poll()}) before {prefix!r}; "
+                    f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}"
+                )
             self.seen.append(line)
             if line.startswith(prefix):
                 return line

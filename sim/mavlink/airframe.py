@@ -23,7 +23,9 @@ class GpsFix:
     satellites: int = 12
     eph_m: float = 0.8
     epv_m: float = 1.2
-    raw: np.ndarray | None = None  # the last raw GPS fix, ENU m (GPS_RAW_INT); None: same as position
+    raw: np.ndarray | None = (
+        None  # the last raw GPS fix, ENU m (GPS_RAW_INT); None: same as position
+    )
 
 
 class Airframe(Protocol):
@@ -36,7 +38,9 @@ class Airframe(Protocol):
     @property
     def on_ground(self) -> bool: ...
     @property
-    def attitude(self) -> tuple[float, float, float]: ...  # roll, pitch, yaw (rad; yaw from north, clockwise)
+    def attitude(
+        self,
+    ) -> tuple[float, float, float]: ...  # roll, pitch, yaw (rad; yaw from north, clockwise)
     @property
     def soc(self) -> float: ...
     @property
@@ -58,9 +62,16 @@ class Airframe(Protocol):
     def set_soc(self, soc: float) -> None: ...
     def set_drain_factor(self, factor: float) -> None: ...
     def set_gps_failed(self, failed: bool) -> None: ...
-    def goto(self, target: Sequence[float], speed_h: float | None = None, speed_up: float | None = None,
-             speed_down: float | None = None) -> None: ...
+    def goto(
+        self,
+        target: Sequence[float],
+        speed_h: float | None = None,
+        speed_up: float | None = None,
+        speed_down: float | None = None,
+    ) -> None: ...
     def hold(self) -> None: ...
-    def land(self, speed: float | None = None) -> None: ...  # descend in place until the ground stops it
+    def land(
+        self, speed: float | None = None
+    ) -> None: ...  # descend in place until the ground stops it
     def param_defaults(self) -> dict[str, float]: ...  # PX4 parameters describing this vehicle type
     def step(self, dt: float, armed: bool) -> None: ...

@@ -40,10 +40,13 @@ ALT_TOLERANCE_M = 0.3  # takeoff / altitude targets count as reached within this
 MISSION_ALT_ACCEPT_M = 0.8
 
 Result = tuple[int, str]
-OFFBOARD_TIMEOUT_S = 0.5  # wall time, as PX4's COM_OF_LOSS_T: setpoints must keep coming (MAVSDK sends 20 Hz)
+OFFBOARD_TIMEOUT_S = (
+    0.5  # wall time, as PX4's COM_OF_LOSS_T: setpoints must keep coming (MAVSDK sends 20 Hz)
+)
 
 
 # --- tasks: one thing the vehicle is doing, advanced every step ---------------------------
+
 
 class Task:
     def start(self, ap: "Autopilot") -> None: ...
@@ -62,7 +65,12 @@ class Climb(Task):
     def start(self, ap):
         p = ap.pos
         self.target = np.array([p[0], p[1], self.alt])
-        ap.body.goto(self.target, speed_h=ap.cruise_speed, speed_up=ap.p("MPC_TKO_SPEED"), speed_down=ap.p("MPC_Z_VEL_MAX_DN"))
+        ap.body.goto(
+            self.target,
+            speed_h=ap.cruise_speed,
+            speed_up=ap.p("MPC_TKO_SPEED"),
+            speed_down=ap.p("MPC_Z_VEL_MAX_DN"),
+        )
 
     def update(self, ap, dt):
         return abs(ap.pos[2] - self.alt) < ALT_TOLERANCE_M
@@ -75,12 +83,18 @@ class Goto(Task):
     speed_h: float | None = None
 
     def start(self, ap):
-        ap.body.goto(self.target, speed_h=self.speed_h or ap.cruise_speed,
-                     speed_up=ap.p("MPC_Z_VEL_MAX_UP"), speed_down=ap.p("MPC_Z_VEL_MAX_DN"))
+        ap.body.goto(
+            self.target,
+            speed_h=self.speed_h or ap.cruise_speed,
+            speed_up=ap.p("MPC_Z_VEL_MAX_UP"),
+            speed_down=ap.p("MPC_Z_VEL_MAX_DN"),
+        )
 
     def update(self, ap, dt):
         d = ap.pos - self.target
-        return float(np.hypot(d[0], d[1])) <= self.accept_radius and abs(d[2]) <= MISSION_ALT_ACCEPT_M
+        return (
+            float(np.hypot(d[0], d[1])) <= self.accept_radius and abs(d[2]) <= MISSION_ALT_ACCEPT_M
+        )
 
 
 @dataclass
@@ -95,7 +109,12 @@ class Wait(Task):
         if self.at is None:
             ap.body.hold()
         else:
-            ap.body.goto(self.at, speed_h=ap.cruise_speed, speed_up=ap.p("MPC_Z_VEL_MAX_UP"), speed_down=ap.p("MPC_Z_VEL_MAX_DN"))
+            ap.body.goto(
+                self.at,
+                speed_h=ap.cruise_speed,
+                speed_up=ap.p("MPC_Z_VEL_MAX_UP"),
+                speed_down=ap.p("MPC_Z_VEL_MAX_DN"),
+            )
 
     def update(self, ap, dt):
         self.elapsed += dt
@@ -138,15 +157,24 @@ class Offboard(Task):
             return False
         kind, vec = sp
         if kind == "position":
-            ap.body.goto(vec, speed_h=ap.p("MPC_XY_VEL_MAX"), speed_up=ap.p("MPC_Z_VEL_MAX_UP"),
-                         speed_down=ap.p("MPC_Z_VEL_MAX_DN"))
+            ap.body.goto(
+                vec,
+                speed_h=ap.p("MPC_XY_VEL_MAX"),
+                speed_up=ap.p("MPC_Z_VEL_MAX_UP"),
+                speed_down=ap.p("MPC_Z_VEL_MAX_DN"),
+            )
         else:
             p = ap.pos
             vh = float(np.hypot(vec[0], vec[1]))
             # far enough ahead that the position controller is speed-limited, not slowing down to arrive
             target = p + vec * max(self.LOOKAHEAD_S, float(np.linalg.norm(vec)))
             target[2] = max(target[2], ap.home_local[2] - 1.0)
-            ap.body.goto(target, speed_h=max(vh, 0.05), speed_up=max(vec[2], 0.05), speed_down=max(-vec[2], 0.05))
+            ap.body.goto(
+                target,
+                speed_h=max(vh, 0.05),
+                speed_up=max(vec[2], 0.05),
+                speed_down=max(-vec[2], 0.05),
+            )
         if ap.landed_state == ON_GROUND and ap.pos[2] - ap.home_local[2] > 0.3:
             ap.landed_state = IN_AIR
         return False
@@ -216,18 +244,34 @@ class MissionRun(Task):
         cmd = item.command
         ap.on_mission_current(ap.mission_current)
         if cmd in (C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C.MAV_CMD_NAV_LOITER_UNLIM):
-            radius = item.param2 if cmd == C.MAV_CMD_NAV_WAYPOINT and item.param2 > 0 else ap.p("NAV_ACC_RAD")
-            hold = item.param1 if cmd in (C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME) else None
-            hold = max(0.0, hold) if hold is not None and math.isfinite(hold) else (None if cmd == C.MAV_CMD_NAV_LOITER_UNLIM else 0.0)
+            radius = (
+                item.param2
+                if cmd == C.MAV_CMD_NAV_WAYPOINT and item.param2 > 0
+                else ap.p("NAV_ACC_RAD")
+            )
+            hold = (
+                item.param1 if cmd in (C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME) else None
+            )
+            hold = (
+                max(0.0, hold)
+                if hold is not None and math.isfinite(hold)
+                else (None if cmd == C.MAV_CMD_NAV_LOITER_UNLIM else 0.0)
+            )
             self.sub = _ReachThenWait(Goto(ap.item_local(item), radius), hold)
         elif cmd == C.MAV_CMD_NAV_TAKEOFF:
-            alt = ap.item_local(item)[2] if item.frame in msn.GLOBAL_FRAMES else ap.home_local[2] + item.z
+            alt = (
+                ap.item_local(item)[2]
+                if item.frame in msn.GLOBAL_FRAMES
+                else ap.home_local[2] + item.z
+            )
             ap.landed_state = TAKING_OFF if ap.body.on_ground else ap.landed_state
             self.sub = _Takeoff(Climb(alt))
         elif cmd == C.MAV_CMD_NAV_LAND:
             target = ap.item_local(item) if (item.x or item.y) else ap.pos
             p = ap.pos
-            self.sub = Chain([Goto(np.array([target[0], target[1], p[2]]), ap.p("NAV_ACC_RAD")), Land()])
+            self.sub = Chain(
+                [Goto(np.array([target[0], target[1], p[2]]), ap.p("NAV_ACC_RAD")), Land()]
+            )
         elif cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self.sub = None
             ap.mission_finished = True
@@ -254,7 +298,9 @@ class MissionRun(Task):
             ap.mission_finished = True
             if item.command != C.MAV_CMD_NAV_LAND:
                 # A finished mission loiters at its last waypoint (trailing DO items have no position).
-                last = next((it for it in reversed(ap.mission_items) if it.command in msn.POSITIONED), None)
+                last = next(
+                    (it for it in reversed(ap.mission_items) if it.command in msn.POSITIONED), None
+                )
                 Wait(None, at=None if last is None else ap.item_local(last)).start(ap)
             ap.on_mission_current(ap.mission_current)
 
@@ -280,7 +326,9 @@ class _ReachThenWait(Task):
             ap.mission_task_reached()
             if self.hold == 0.0:
                 return True
-            self.waiting = Wait(self.hold, at=self.goto.target)  # loiter at the waypoint, as PX4 does
+            self.waiting = Wait(
+                self.hold, at=self.goto.target
+            )  # loiter at the waypoint, as PX4 does
             self.waiting.start(ap)
         return self.waiting.update(ap, dt)
 
@@ -302,6 +350,7 @@ class _Takeoff(Task):
 
 # --- the autopilot -----------------------------------------------------------------------
 
+
 @dataclass
 class Events:
     """Callbacks the MAVLink side turns into messages."""
@@ -313,8 +362,14 @@ class Events:
 
 
 class Autopilot:
-    def __init__(self, body: Airframe, frame: LocalFrame, params: ParamStore, events: Events | None = None,
-                 gcs_silence: Callable[[], float] | None = None) -> None:
+    def __init__(
+        self,
+        body: Airframe,
+        frame: LocalFrame,
+        params: ParamStore,
+        events: Events | None = None,
+        gcs_silence: Callable[[], float] | None = None,
+    ) -> None:
         self.body = body
         # Seconds since the last GCS heartbeat. The vehicle measures it in wall time: a GCS beats at
         # 1 Hz of wall time whatever the speed-up, so a vehicle-time timeout would fire at 10x.
@@ -365,7 +420,9 @@ class Autopilot:
     @home_local.setter
     def home_local(self, enu) -> None:
         self._home_local = np.array(enu, float)
-        self._home_geo = self.frame.point(*(float(c) for c in self._home_local))  # converted once, read often
+        self._home_geo = self.frame.point(
+            *(float(c) for c in self._home_local)
+        )  # converted once, read often
 
     @property
     def home_geo(self):
@@ -421,7 +478,13 @@ class Autopilot:
                 return self._deny("Arming denied: no GPS fix")
             if self.body.soc <= self.p("BAT_CRIT_THR"):
                 return self._deny("Arming denied: battery critical")
-            if self.mode in (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ACRO, FlightMode.ALTCTL, FlightMode.POSCTL):
+            if self.mode in (
+                FlightMode.MANUAL,
+                FlightMode.STABILIZED,
+                FlightMode.ACRO,
+                FlightMode.ALTCTL,
+                FlightMode.POSCTL,
+            ):
                 return self._deny("Arming denied: no RC in a manual mode")
         self.armed = True
         self._armed_at = self.t
@@ -436,7 +499,9 @@ class Autopilot:
             return ACCEPTED, ""
         if self.in_air and not force:
             return self._deny("Disarming denied: not landed")
-        self._disarm("Killed in flight: motors off" if self.in_air else "Disarmed by external command")
+        self._disarm(
+            "Killed in flight: motors off" if self.in_air else "Disarmed by external command"
+        )
 
         return ACCEPTED, ""
 
@@ -450,13 +515,19 @@ class Autopilot:
             return self._deny("Takeoff denied: disarm")
         if not self.body.gps().ok:
             return self._deny("Takeoff denied: no position")
-        rel = (alt_amsl - self.home_geo.alt) if alt_amsl is not None and math.isfinite(alt_amsl) else self.p("MIS_TAKEOFF_ALT")
+        rel = (
+            (alt_amsl - self.home_geo.alt)
+            if alt_amsl is not None and math.isfinite(alt_amsl)
+            else self.p("MIS_TAKEOFF_ALT")
+        )
         if not 0.5 <= rel <= 1000:
             return self._deny(f"Takeoff denied: altitude {rel:.1f} m above home is out of range")
         self.mode = FlightMode.TAKEOFF
         climb = Climb(self.home_local[2] + rel)
-        self._set_task(Chain([_Takeoff(climb), _SwitchMode(FlightMode.HOLD, climb)]),
-                       TAKING_OFF if not self.in_air else IN_AIR)
+        self._set_task(
+            Chain([_Takeoff(climb), _SwitchMode(FlightMode.HOLD, climb)]),
+            TAKING_OFF if not self.in_air else IN_AIR,
+        )
         return ACCEPTED, ""
 
     def land(self) -> Result:
@@ -468,7 +539,10 @@ class Autopilot:
     def hold(self) -> Result:
         self.mode = FlightMode.HOLD
         if self.landed_state == TAKING_OFF and self.pos[2] - self.home_local[2] < 1.0:
-            return ACCEPTED, ""  # too close to the ground to stop: the climb finishes, then it holds
+            return (
+                ACCEPTED,
+                "",
+            )  # too close to the ground to stop: the climb finishes, then it holds
         if self.in_air:
             self._set_task(Wait(None))
         return ACCEPTED, ""
@@ -529,7 +603,9 @@ class Autopilot:
         self.mode = FlightMode.HOLD
         p = self.pos
         t = p.copy() if target is None else np.where(np.isfinite(target), target, p)
-        self._set_task(Chain([Goto(t, 0.5), Wait(None, at=t)]))  # PX4 loiters AT the reposition point
+        self._set_task(
+            Chain([Goto(t, 0.5), Wait(None, at=t)])
+        )  # PX4 loiters AT the reposition point
         return ACCEPTED, ""
 
     def change_speed(self, kind: int, speed: float) -> Result:
@@ -623,7 +699,10 @@ class Autopilot:
             self.landed_state = ON_GROUND
 
     def _failsafes(self) -> None:
-        if self.mode == FlightMode.OFFBOARD and self.wall() - self._offboard_at > OFFBOARD_TIMEOUT_S:
+        if (
+            self.mode == FlightMode.OFFBOARD
+            and self.wall() - self._offboard_at > OFFBOARD_TIMEOUT_S
+        ):
             self._text(C.MAV_SEVERITY_CRITICAL, "Failsafe: offboard setpoints lost, holding")
             self.offboard_setpoint = None
             self.hold()
@@ -631,9 +710,17 @@ class Autopilot:
             return
         if self.landed_state == ON_GROUND:
             since = self._landed_at if self._landed_at is not None else self._armed_at
-            limit = self.p("COM_DISARM_LAND") if self._landed_at is not None else self.p("COM_DISARM_PRFLT")
+            limit = (
+                self.p("COM_DISARM_LAND")
+                if self._landed_at is not None
+                else self.p("COM_DISARM_PRFLT")
+            )
             if limit >= 0 and self.t - since >= limit:
-                self._disarm("Disarmed by auto disarm on land" if self._landed_at is not None else "Disarmed by auto preflight disarming")
+                self._disarm(
+                    "Disarmed by auto disarm on land"
+                    if self._landed_at is not None
+                    else "Disarmed by auto preflight disarming"
+                )
                 return
         if not self.in_air:
             return
@@ -647,12 +734,23 @@ class Autopilot:
             self._gps_lost = False
         # Battery.
         soc = self.body.soc
-        level = 3 if soc <= self.p("BAT_EMERGEN_THR") else 2 if soc <= self.p("BAT_CRIT_THR") else 1 if soc <= self.p("BAT_LOW_THR") else 0
+        level = (
+            3
+            if soc <= self.p("BAT_EMERGEN_THR")
+            else 2
+            if soc <= self.p("BAT_CRIT_THR")
+            else 1
+            if soc <= self.p("BAT_LOW_THR")
+            else 0
+        )
         if level > self._battery_level:
             self._battery_level = level
             act = int(self.p("COM_LOW_BAT_ACT"))
             name = {1: "low", 2: "critical", 3: "emergency"}[level]
-            self._text(C.MAV_SEVERITY_WARNING if level == 1 else C.MAV_SEVERITY_CRITICAL, f"Battery {name}: {soc * 100:.0f}% remaining")
+            self._text(
+                C.MAV_SEVERITY_WARNING if level == 1 else C.MAV_SEVERITY_CRITICAL,
+                f"Battery {name}: {soc * 100:.0f}% remaining",
+            )
             if level == 2 and act in (1, 3) and self.mode not in (FlightMode.RTL, FlightMode.LAND):
                 self.start_rtl()
             elif level == 3 and act in (2, 3) and self.mode != FlightMode.LAND:
@@ -729,23 +827,37 @@ def _build_fence(ap: Autopilot, items: list[msn.Item]):
     i = 0
     while i < len(items):
         it = items[i]
-        if it.command in (C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION):
+        if it.command in (
+            C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+            C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+        ):
             n = int(it.param1)
             verts = []
-            for v in items[i:i + n]:
+            for v in items[i : i + n]:
                 e, nn, _ = ap.frame.to_enu(v.lat, v.lon, ap.frame.origin.alt)
                 verts.append((float(e), float(nn)))
-            (inclusions if it.command == C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION else exclusions).append(Polygon(verts))
+            (
+                inclusions
+                if it.command == C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+                else exclusions
+            ).append(Polygon(verts))
             i += max(n, 1)
             continue
-        if it.command in (C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION):
+        if it.command in (
+            C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+            C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+        ):
             e, nn, _ = ap.frame.to_enu(it.lat, it.lon, ap.frame.origin.alt)
             shape = Point(float(e), float(nn)).buffer(it.param1, 64)
-            (inclusions if it.command == C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION else exclusions).append(shape)
+            (
+                inclusions if it.command == C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION else exclusions
+            ).append(shape)
         i += 1
 
     def inside(pos) -> bool:
         pt = Point(float(pos[0]), float(pos[1]))
-        return all(s.contains(pt) for s in inclusions) and not any(s.contains(pt) for s in exclusions)
+        return all(s.contains(pt) for s in inclusions) and not any(
+            s.contains(pt) for s in exclusions
+        )
 
     return inside

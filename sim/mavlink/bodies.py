@@ -19,7 +19,12 @@ from sim.mavlink.airframe import GpsFix
 from sim.world import SimulatedUAV, UAVConfig
 from sim.wind import WindSpec
 
-_MAV_TYPES = {3: C.MAV_TYPE_TRICOPTER, 4: C.MAV_TYPE_QUADROTOR, 6: C.MAV_TYPE_HEXAROTOR, 8: C.MAV_TYPE_OCTOROTOR}
+_MAV_TYPES = {
+    3: C.MAV_TYPE_TRICOPTER,
+    4: C.MAV_TYPE_QUADROTOR,
+    6: C.MAV_TYPE_HEXAROTOR,
+    8: C.MAV_TYPE_OCTOROTOR,
+}
 
 
 def wind_spec(wind_enu, gust_std_mps: float = 0.0) -> WindSpec:
@@ -42,7 +47,11 @@ class WorldAirframe:
         self.vehicle_type = vt
         self.mav_type = _MAV_TYPES.get(vt.rotor.rotors, C.MAV_TYPE_GENERIC)
         self.payload_kg = float(uav.config.payload_kg)
-        self.hover_power_w = float(np.asarray(hover_power_w(vt.rotor, vt.mass_kg + self.payload_kg, uav.config.air_density)))
+        self.hover_power_w = float(
+            np.asarray(
+                hover_power_w(vt.rotor, vt.mass_kg + self.payload_kg, uav.config.air_density)
+            )
+        )
         self._gps_failed = False
         self._drain = 1.0
         self._pending = None  # a command given while disarmed
@@ -51,12 +60,14 @@ class WorldAirframe:
     position = property(lambda s: s.model.position)
     velocity = property(lambda s: s.model.velocity)
     on_ground = property(lambda s: s.model.on_ground)
+
     @property
     def attitude(self) -> tuple[float, float, float]:
         """Roll, pitch, yaw (rad; yaw from north clockwise, as MAVLink)."""
         if self._attitude is None:
             self._attitude = self.model.attitude
         return self._attitude
+
     soc = property(lambda s: s.model.battery.soc)
     voltage = property(lambda s: s.model.battery.voltage)
     current = property(lambda s: s.model.battery.current)
@@ -76,17 +87,29 @@ class WorldAirframe:
             raw = self.uav.measured_position
             ok = not self._gps_failed and bool(np.isfinite(raw).all())
             v = self.model.velocity
-            self._fix = GpsFix(self.estimate, v + (self.uav.measured_velocity - v) * 0.3, ok,
-                               spec.satellites if ok else 0, spec.eph_m, spec.epv_m, raw=raw)
+            self._fix = GpsFix(
+                self.estimate,
+                v + (self.uav.measured_velocity - v) * 0.3,
+                ok,
+                spec.satellites if ok else 0,
+                spec.eph_m,
+                spec.epv_m,
+                raw=raw,
+            )
         return self._fix
 
     def param_defaults(self) -> dict[str, float]:
         """PX4 parameters that describe this vehicle type, so MAVLink flies it like the offline model."""
         lim, nav = self.vehicle_type.limits, self.vehicle_type.nav
-        return {"MPC_XY_CRUISE": lim.speed_h_mps, "MPC_XY_VEL_MAX": lim.max_speed_h_mps,
-                "MPC_Z_VEL_MAX_UP": lim.speed_up_mps, "MPC_TKO_SPEED": lim.speed_up_mps,
-                "MPC_Z_VEL_MAX_DN": lim.speed_down_mps, "MPC_LAND_SPEED": lim.land_speed_mps,
-                "NAV_ACC_RAD": nav.acceptance_radius_m}
+        return {
+            "MPC_XY_CRUISE": lim.speed_h_mps,
+            "MPC_XY_VEL_MAX": lim.max_speed_h_mps,
+            "MPC_Z_VEL_MAX_UP": lim.speed_up_mps,
+            "MPC_TKO_SPEED": lim.speed_up_mps,
+            "MPC_Z_VEL_MAX_DN": lim.speed_down_mps,
+            "MPC_LAND_SPEED": lim.land_speed_mps,
+            "NAV_ACC_RAD": nav.acceptance_radius_m,
+        }
 
     # --- faults ------------------------------------------------------------------------
     def set_soc(self, soc: float) -> None:
@@ -117,12 +140,17 @@ class WorldAirframe:
 
     def land(self, speed: float | None = None) -> None:
         """Descend where braking ends until the ground stops the body."""
-        self._command(self.model.land, float(self.vehicle_type.limits.land_speed_mps) if speed is None else speed)
+        self._command(
+            self.model.land,
+            float(self.vehicle_type.limits.land_speed_mps) if speed is None else speed,
+        )
 
     def step(self, dt: float, armed: bool) -> None:
         m = self.model
         if m.armed != armed:
-            m.armed = armed  # arming restarts at rest where the estimate is; disarming forgets the target
+            m.armed = (
+                armed  # arming restarts at rest where the estimate is; disarming forgets the target
+            )
             if armed and self._pending is not None:
                 fn, args = self._pending
                 fn(*args)
@@ -137,8 +165,14 @@ class WorldAirframe:
 
 def make_body(config, system_id: int, position: np.ndarray) -> WorldAirframe:
     """The world body of vehicle ``system_id`` of a :class:`sim.fleet.FleetConfig`."""
-    uav = SimulatedUAV(UAVConfig(uav_id=f"uav{system_id}", vehicle=config.vehicle_type,
-                                 position=tuple(float(c) for c in position), home=config.home,
-                                 wind=wind_spec(config.wind_enu, getattr(config, "gust_std_mps", 0.0)),
-                                 seed=config.seed * 1000 + system_id))
+    uav = SimulatedUAV(
+        UAVConfig(
+            uav_id=f"uav{system_id}",
+            vehicle=config.vehicle_type,
+            position=tuple(float(c) for c in position),
+            home=config.home,
+            wind=wind_spec(config.wind_enu, getattr(config, "gust_std_mps", 0.0)),
+            seed=config.seed * 1000 + system_id,
+        )
+    )
     return WorldAirframe(uav, seed=config.seed * 1000 + system_id)

@@ -21,32 +21,68 @@ INVALID_SEQUENCE, DENIED = 13, 14
 MAX_ITEMS = 1000
 
 # Global frames in which x, y are latitude/longitude and z an altitude.
-FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT = 0, 3, 5, 6
+FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT = (
+    0,
+    3,
+    5,
+    6,
+)
 FRAME_MISSION = 2
-GLOBAL_FRAMES = frozenset({FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT})
+GLOBAL_FRAMES = frozenset(
+    {FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT}
+)
 RELATIVE_FRAMES = frozenset({FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT})
 
 C = mavlink
-NAV_COMMANDS = frozenset({
-    C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TIME,
-    C.MAV_CMD_NAV_RETURN_TO_LAUNCH, C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_TAKEOFF,
-})
-POSITIONED = frozenset({C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_UNLIM, C.MAV_CMD_NAV_LOITER_TIME,
-                        C.MAV_CMD_NAV_LAND, C.MAV_CMD_NAV_TAKEOFF})
+NAV_COMMANDS = frozenset(
+    {
+        C.MAV_CMD_NAV_WAYPOINT,
+        C.MAV_CMD_NAV_LOITER_UNLIM,
+        C.MAV_CMD_NAV_LOITER_TIME,
+        C.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        C.MAV_CMD_NAV_LAND,
+        C.MAV_CMD_NAV_TAKEOFF,
+    }
+)
+POSITIONED = frozenset(
+    {
+        C.MAV_CMD_NAV_WAYPOINT,
+        C.MAV_CMD_NAV_LOITER_UNLIM,
+        C.MAV_CMD_NAV_LOITER_TIME,
+        C.MAV_CMD_NAV_LAND,
+        C.MAV_CMD_NAV_TAKEOFF,
+    }
+)
 # Commands a mission may hold that change nothing a point mass can show: accepted, "reached" at once.
-NO_OP_COMMANDS = frozenset({
-    C.MAV_CMD_IMAGE_START_CAPTURE, C.MAV_CMD_IMAGE_STOP_CAPTURE, C.MAV_CMD_VIDEO_START_CAPTURE,
-    C.MAV_CMD_VIDEO_STOP_CAPTURE, C.MAV_CMD_DO_SET_CAM_TRIGG_DIST, C.MAV_CMD_DO_MOUNT_CONTROL,
-    C.MAV_CMD_DO_MOUNT_CONFIGURE, C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, C.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
-    C.MAV_CMD_DO_SET_ROI_LOCATION, C.MAV_CMD_DO_SET_ROI_NONE, C.MAV_CMD_DO_SET_SERVO, C.MAV_CMD_DO_SET_RELAY,
-    C.MAV_CMD_DO_DIGICAM_CONTROL, C.MAV_CMD_DO_SET_CAM_TRIGG_INTERVAL,
-})
+NO_OP_COMMANDS = frozenset(
+    {
+        C.MAV_CMD_IMAGE_START_CAPTURE,
+        C.MAV_CMD_IMAGE_STOP_CAPTURE,
+        C.MAV_CMD_VIDEO_START_CAPTURE,
+        C.MAV_CMD_VIDEO_STOP_CAPTURE,
+        C.MAV_CMD_DO_SET_CAM_TRIGG_DIST,
+        C.MAV_CMD_DO_MOUNT_CONTROL,
+        C.MAV_CMD_DO_MOUNT_CONFIGURE,
+        C.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+        C.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+        C.MAV_CMD_DO_SET_ROI_LOCATION,
+        C.MAV_CMD_DO_SET_ROI_NONE,
+        C.MAV_CMD_DO_SET_SERVO,
+        C.MAV_CMD_DO_SET_RELAY,
+        C.MAV_CMD_DO_DIGICAM_CONTROL,
+        C.MAV_CMD_DO_SET_CAM_TRIGG_INTERVAL,
+    }
+)
 MISSION_COMMANDS = NAV_COMMANDS | NO_OP_COMMANDS | {C.MAV_CMD_NAV_DELAY, C.MAV_CMD_DO_CHANGE_SPEED}
-FENCE_COMMANDS = frozenset({
-    C.MAV_CMD_NAV_FENCE_RETURN_POINT, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
-    C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
-    C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
-})
+FENCE_COMMANDS = frozenset(
+    {
+        C.MAV_CMD_NAV_FENCE_RETURN_POINT,
+        C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+        C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+        C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+    }
+)
 RALLY_COMMANDS = frozenset({C.MAV_CMD_NAV_RALLY_POINT})
 ALLOWED = {MISSION: MISSION_COMMANDS, FENCE: FENCE_COMMANDS, RALLY: RALLY_COMMANDS}
 
@@ -76,8 +112,21 @@ class Item:
             y = int(round(m.y * 1e7)) if m.frame in GLOBAL_FRAMES else int(m.y)
         else:
             x, y = m.x, m.y
-        return cls(m.seq, m.frame, m.command, m.current, m.autocontinue, m.param1, m.param2, m.param3,
-                   m.param4, x, y, m.z, getattr(m, "mission_type", MISSION))
+        return cls(
+            m.seq,
+            m.frame,
+            m.command,
+            m.current,
+            m.autocontinue,
+            m.param1,
+            m.param2,
+            m.param3,
+            m.param4,
+            x,
+            y,
+            m.z,
+            getattr(m, "mission_type", MISSION),
+        )
 
     @property
     def lat(self) -> float:
@@ -89,9 +138,22 @@ class Item:
 
     def to_msg(self, target_system: int, target_component: int):
         return mavlink.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y,
-            self.z, self.mission_type)
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            self.mission_type,
+        )
 
 
 def check_item(item: Item) -> int:
@@ -109,7 +171,10 @@ def check_item(item: Item) -> int:
     if item.command in (C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, C.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION):
         if not (math.isfinite(item.param1) and item.param1 > 0):
             return 6  # MAV_MISSION_INVALID_PARAM1: radius
-    if item.command in (C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION):
+    if item.command in (
+        C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        C.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+    ):
         if not (math.isfinite(item.param1) and item.param1 >= 3):
             return 6  # vertex count
     return ACCEPTED
@@ -186,7 +251,11 @@ class MissionServer:
         up = self._upload
         assert up is not None
         up.last_request_wall = wall
-        self._send(mavlink.MAVLink_mission_request_int_message(up.peer[0], up.peer[1], len(up.items), up.mission_type))
+        self._send(
+            mavlink.MAVLink_mission_request_int_message(
+                up.peer[0], up.peer[1], len(up.items), up.mission_type
+            )
+        )
 
     def poll(self, wall: float) -> None:
         """Re-request a lost item; give the upload up after MAX_RETRIES."""
@@ -219,10 +288,25 @@ class MissionServer:
         item = plan[m.seq]
         if m.get_type() == "MISSION_REQUEST":  # legacy: answer with the float message
             g = item.frame in GLOBAL_FRAMES
-            self._send(mavlink.MAVLink_mission_item_message(
-                src[0], src[1], item.seq, item.frame, item.command, item.current, item.autocontinue,
-                item.param1, item.param2, item.param3, item.param4, item.lat if g else item.x,
-                item.lon if g else item.y, item.z, mt))
+            self._send(
+                mavlink.MAVLink_mission_item_message(
+                    src[0],
+                    src[1],
+                    item.seq,
+                    item.frame,
+                    item.command,
+                    item.current,
+                    item.autocontinue,
+                    item.param1,
+                    item.param2,
+                    item.param3,
+                    item.param4,
+                    item.lat if g else item.x,
+                    item.lon if g else item.y,
+                    item.z,
+                    mt,
+                )
+            )
         else:
             self._send(item.to_msg(*src))
 

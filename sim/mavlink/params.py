@@ -32,7 +32,10 @@ def wire_to_int(value: float) -> int:
 # bytes are such a NaN (-8388607..-4194305 and above 2139095040) therefore travel as raw bytes:
 # packed by hand on the way out, read from the frame on the way in.
 
-def param_value_frame(mav, name: str, value: float, is_int: bool, mav_type: int, count: int, index: int) -> bytes:
+
+def param_value_frame(
+    mav, name: str, value: float, is_int: bool, mav_type: int, count: int, index: int
+) -> bytes:
     """A PARAM_VALUE frame whose value field holds the exact bytes (int32 bytewise or float32)."""
     from pymavlink.dialects.v20 import common as C
 
@@ -48,7 +51,7 @@ def raw_param_int(msg) -> int | None:
     if not buf:
         return None
     start = 10 if buf[0] == 0xFD else 6
-    payload = buf[start:start + buf[1]].ljust(4, b"\x00")
+    payload = buf[start : start + buf[1]].ljust(4, b"\x00")
     return struct.unpack_from("<i", payload)[0]
 
 
@@ -69,36 +72,154 @@ class ParamSpec:
 # PX4's names and defaults for what this simulator uses, then SIM_* fault injection.
 PX4_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("MIS_TAKEOFF_ALT", 2.5, lo=0.0, hi=200.0, doc="takeoff altitude above home, m"),
-    ParamSpec("RTL_RETURN_ALT", 60.0, lo=0.0, hi=500.0, doc="RTL climbs to at least this height above home, m"),
-    ParamSpec("RTL_DESCEND_ALT", 30.0, lo=0.0, hi=500.0, doc="RTL descends to this height over home before landing, m"),
-    ParamSpec("RTL_LAND_DELAY", 0.0, lo=-1.0, hi=300.0, doc="hover over home before landing, s (-1: hover forever)"),
-    ParamSpec("MPC_XY_CRUISE", 5.0, lo=0.5, hi=20.0, doc="default horizontal speed in auto modes, m/s"),
+    ParamSpec(
+        "RTL_RETURN_ALT",
+        60.0,
+        lo=0.0,
+        hi=500.0,
+        doc="RTL climbs to at least this height above home, m",
+    ),
+    ParamSpec(
+        "RTL_DESCEND_ALT",
+        30.0,
+        lo=0.0,
+        hi=500.0,
+        doc="RTL descends to this height over home before landing, m",
+    ),
+    ParamSpec(
+        "RTL_LAND_DELAY",
+        0.0,
+        lo=-1.0,
+        hi=300.0,
+        doc="hover over home before landing, s (-1: hover forever)",
+    ),
+    ParamSpec(
+        "MPC_XY_CRUISE", 5.0, lo=0.5, hi=20.0, doc="default horizontal speed in auto modes, m/s"
+    ),
     ParamSpec("MPC_XY_VEL_MAX", 12.0, lo=0.5, hi=20.0, doc="largest horizontal speed, m/s"),
     ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, lo=0.5, hi=8.0, doc="largest climb rate, m/s"),
     ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, lo=0.5, hi=4.0, doc="largest descent rate, m/s"),
     ParamSpec("MPC_TKO_SPEED", 1.5, lo=0.5, hi=5.0, doc="takeoff climb rate, m/s"),
-    ParamSpec("MPC_LAND_SPEED", 0.7, lo=0.3, hi=3.0, doc="landing descent rate below MPC_LAND_ALT1, m/s"),
-    ParamSpec("MPC_LAND_ALT1", 10.0, lo=0.0, hi=100.0, doc="below this height a landing slows to MPC_LAND_SPEED, m"),
-    ParamSpec("NAV_ACC_RAD", 2.0, lo=0.05, hi=200.0, doc="waypoint acceptance radius when the item gives none, m"),
-    ParamSpec("COM_DISARM_LAND", 2.0, lo=-1.0, hi=20.0, doc="auto-disarm after landing, s (-1: never)"),
-    ParamSpec("COM_DISARM_PRFLT", 10.0, lo=-1.0, hi=60.0, doc="auto-disarm when armed but not taking off, s (-1: never)"),
-    ParamSpec("COM_DL_LOSS_T", 10.0, lo=5.0, hi=300.0, doc="no GCS heartbeat for this long (WALL seconds: a GCS beats in wall time) is a data-link loss"),
-    ParamSpec("NAV_DLL_ACT", 0, is_int=True, lo=0, hi=3, doc="on data-link loss: 0 nothing, 1 hold, 2 RTL, 3 land"),
-    ParamSpec("COM_LOW_BAT_ACT", 0, is_int=True, lo=0, hi=3, doc="0 warn, 1 RTL at critical, 2 land at emergency, 3 both"),
+    ParamSpec(
+        "MPC_LAND_SPEED", 0.7, lo=0.3, hi=3.0, doc="landing descent rate below MPC_LAND_ALT1, m/s"
+    ),
+    ParamSpec(
+        "MPC_LAND_ALT1",
+        10.0,
+        lo=0.0,
+        hi=100.0,
+        doc="below this height a landing slows to MPC_LAND_SPEED, m",
+    ),
+    ParamSpec(
+        "NAV_ACC_RAD",
+        2.0,
+        lo=0.05,
+        hi=200.0,
+        doc="waypoint acceptance radius when the item gives none, m",
+    ),
+    ParamSpec(
+        "COM_DISARM_LAND", 2.0, lo=-1.0, hi=20.0, doc="auto-disarm after landing, s (-1: never)"
+    ),
+    ParamSpec(
+        "COM_DISARM_PRFLT",
+        10.0,
+        lo=-1.0,
+        hi=60.0,
+        doc="auto-disarm when armed but not taking off, s (-1: never)",
+    ),
+    ParamSpec(
+        "COM_DL_LOSS_T",
+        10.0,
+        lo=5.0,
+        hi=300.0,
+        doc="no GCS heartbeat for this long (WALL seconds: a GCS beats in wall time) is a data-link loss",
+    ),
+    ParamSpec(
+        "NAV_DLL_ACT",
+        0,
+        is_int=True,
+        lo=0,
+        hi=3,
+        doc="on data-link loss: 0 nothing, 1 hold, 2 RTL, 3 land",
+    ),
+    ParamSpec(
+        "COM_LOW_BAT_ACT",
+        0,
+        is_int=True,
+        lo=0,
+        hi=3,
+        doc="0 warn, 1 RTL at critical, 2 land at emergency, 3 both",
+    ),
     ParamSpec("BAT_LOW_THR", 0.15, lo=0.0, hi=0.5, doc="low battery state of charge"),
-    ParamSpec("BAT_CRIT_THR", 0.07, lo=0.0, hi=0.5, doc="critical battery state of charge (arming refused below)"),
+    ParamSpec(
+        "BAT_CRIT_THR",
+        0.07,
+        lo=0.0,
+        hi=0.5,
+        doc="critical battery state of charge (arming refused below)",
+    ),
     ParamSpec("BAT_EMERGEN_THR", 0.05, lo=0.0, hi=0.5, doc="emergency battery state of charge"),
-    ParamSpec("GF_ACTION", 1, is_int=True, lo=0, hi=5, doc="geofence breach: 0 none, 1 warn, 2 hold, 3 RTL, 5 land"),
-    ParamSpec("CAL_GYRO0_ID", 1310988, is_int=True, doc="calibrated sensor id (MAVSDK's health check reads it)"),
+    ParamSpec(
+        "GF_ACTION",
+        1,
+        is_int=True,
+        lo=0,
+        hi=5,
+        doc="geofence breach: 0 none, 1 warn, 2 hold, 3 RTL, 5 land",
+    ),
+    ParamSpec(
+        "CAL_GYRO0_ID",
+        1310988,
+        is_int=True,
+        doc="calibrated sensor id (MAVSDK's health check reads it)",
+    ),
     ParamSpec("CAL_ACC0_ID", 1310988, is_int=True, doc="calibrated sensor id"),
     ParamSpec("CAL_MAG0_ID", 197388, is_int=True, doc="calibrated sensor id"),
     ParamSpec("SYS_HITL", 0, is_int=True, lo=0, hi=2, doc="hardware in the loop (always 0 here)"),
-    ParamSpec("MAV_SYS_ID", 1, is_int=True, lo=1, hi=250, doc="this vehicle's MAVLink system id (read-only here)"),
-    ParamSpec("SIM_BAT_SOC", -1.0, lo=-1.0, hi=1.0, doc="set the battery's state of charge now (0..1); -1: untouched"),
-    ParamSpec("SIM_BAT_DRAIN", 1.0, lo=0.0, hi=100.0, doc="multiplies the battery current drawn (faster drain for tests)"),
-    ParamSpec("SIM_GPS_FAIL", 0, is_int=True, lo=0, hi=1, doc="1: GPS has no fix (no position, arming refused, lands if flying)"),
-    ParamSpec("SIM_LINK_OFF_S", 0.0, lo=0.0, hi=3600.0, doc="drop the MAVLink link (both ways) for this many vehicle seconds"),
-    ParamSpec("SIM_LINK_LOSS", 0.0, lo=0.0, hi=1.0, doc="probability of dropping each MAVLink packet, both ways (seeded)"),
+    ParamSpec(
+        "MAV_SYS_ID",
+        1,
+        is_int=True,
+        lo=1,
+        hi=250,
+        doc="this vehicle's MAVLink system id (read-only here)",
+    ),
+    ParamSpec(
+        "SIM_BAT_SOC",
+        -1.0,
+        lo=-1.0,
+        hi=1.0,
+        doc="set the battery's state of charge now (0..1); -1: untouched",
+    ),
+    ParamSpec(
+        "SIM_BAT_DRAIN",
+        1.0,
+        lo=0.0,
+        hi=100.0,
+        doc="multiplies the battery current drawn (faster drain for tests)",
+    ),
+    ParamSpec(
+        "SIM_GPS_FAIL",
+        0,
+        is_int=True,
+        lo=0,
+        hi=1,
+        doc="1: GPS has no fix (no position, arming refused, lands if flying)",
+    ),
+    ParamSpec(
+        "SIM_LINK_OFF_S",
+        0.0,
+        lo=0.0,
+        hi=3600.0,
+        doc="drop the MAVLink link (both ways) for this many vehicle seconds",
+    ),
+    ParamSpec(
+        "SIM_LINK_LOSS",
+        0.0,
+        lo=0.0,
+        hi=1.0,
+        doc="probability of dropping each MAVLink packet, both ways (seeded)",
+    ),
 )
 
 READ_ONLY = frozenset({"MAV_SYS_ID"})
@@ -107,7 +228,9 @@ READ_ONLY = frozenset({"MAV_SYS_ID"})
 class ParamStore:
     """Typed values in PX4's order; ``on_set`` hooks react to SIM_* writes."""
 
-    def __init__(self, specs: tuple[ParamSpec, ...] = PX4_PARAMS, overrides: dict[str, float] | None = None) -> None:
+    def __init__(
+        self, specs: tuple[ParamSpec, ...] = PX4_PARAMS, overrides: dict[str, float] | None = None
+    ) -> None:
         self._specs = {s.name: s for s in specs}
         self._order = [s.name for s in specs]
         self._values: dict[str, float] = {s.name: s.default for s in specs}
@@ -173,7 +296,13 @@ class ParamStore:
         """PARAM_SET's (param_value, param_type) -> the number meant."""
         if mav_type == MAV_PARAM_TYPE_INT32:
             return wire_to_int(value)
-        if mav_type in (1, 2, 3, 4, 5):  # u8/i8/u16/i16/u32 bytewise: the low bytes hold the integer
+        if mav_type in (
+            1,
+            2,
+            3,
+            4,
+            5,
+        ):  # u8/i8/u16/i16/u32 bytewise: the low bytes hold the integer
             raw = struct.unpack("<I", struct.pack("<f", value))[0]
             width = {1: 8, 2: 8, 3: 16, 4: 16, 5: 32}[mav_type]
             raw &= (1 << width) - 1

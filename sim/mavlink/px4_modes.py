@@ -60,10 +60,17 @@ class FlightMode(enum.Enum):
 
 
 _LABELS = {
-    FlightMode.HOLD: "Hold", FlightMode.TAKEOFF: "Takeoff", FlightMode.LAND: "Land",
-    FlightMode.RTL: "ReturnToLaunch", FlightMode.MISSION: "Mission", FlightMode.POSCTL: "Posctl",
-    FlightMode.ALTCTL: "Altctl", FlightMode.OFFBOARD: "Offboard", FlightMode.MANUAL: "Manual",
-    FlightMode.STABILIZED: "Stabilized", FlightMode.ACRO: "Acro",
+    FlightMode.HOLD: "Hold",
+    FlightMode.TAKEOFF: "Takeoff",
+    FlightMode.LAND: "Land",
+    FlightMode.RTL: "ReturnToLaunch",
+    FlightMode.MISSION: "Mission",
+    FlightMode.POSCTL: "Posctl",
+    FlightMode.ALTCTL: "Altctl",
+    FlightMode.OFFBOARD: "Offboard",
+    FlightMode.MANUAL: "Manual",
+    FlightMode.STABILIZED: "Stabilized",
+    FlightMode.ACRO: "Acro",
 }
 
 

@@ -58,20 +58,38 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 STREAMABLE = frozenset(DEFAULT_RATES_HZ)
 ONE_SHOT = frozenset({C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, C.MAVLINK_MSG_ID_FLIGHT_INFORMATION})
 
-SENSORS = (C.MAV_SYS_STATUS_SENSOR_3D_GYRO | C.MAV_SYS_STATUS_SENSOR_3D_ACCEL | C.MAV_SYS_STATUS_SENSOR_3D_MAG
-           | C.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | C.MAV_SYS_STATUS_SENSOR_GPS
-           | C.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | C.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-           | C.MAV_SYS_STATUS_SENSOR_YAW_POSITION | C.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-           | C.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | C.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-           | C.MAV_SYS_STATUS_AHRS | C.MAV_SYS_STATUS_SENSOR_BATTERY | C.MAV_SYS_STATUS_PREARM_CHECK)
+SENSORS = (
+    C.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | C.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | C.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | C.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | C.MAV_SYS_STATUS_SENSOR_GPS
+    | C.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | C.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | C.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | C.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | C.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | C.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | C.MAV_SYS_STATUS_AHRS
+    | C.MAV_SYS_STATUS_SENSOR_BATTERY
+    | C.MAV_SYS_STATUS_PREARM_CHECK
+)
 
-CAPABILITIES = (C.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | C.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | C.MAV_PROTOCOL_CAPABILITY_MISSION_INT | C.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | C.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | C.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | C.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | C.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+CAPABILITIES = (
+    C.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | C.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | C.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | C.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | C.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | C.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | C.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | C.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+)
 
 Send = Callable[[bytes, tuple[str, int]], None]
-MAX_PEERS = 8  # addresses a vehicle streams to: its configured one and the first others it hears from
+MAX_PEERS = (
+    8  # addresses a vehicle streams to: its configured one and the first others it hears from
+)
 
 
 @dataclass
@@ -92,22 +110,40 @@ class Command:
     @classmethod
     def from_msg(cls, m) -> "Command":
         if m.get_type() == "COMMAND_INT":
-            glob = m.frame in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                               C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, C.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-                               C.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+            glob = m.frame in (
+                C.MAV_FRAME_GLOBAL,
+                C.MAV_FRAME_GLOBAL_INT,
+                C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                C.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                C.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+            )
             x = m.x * 1e-7 if glob else float(m.x)
             y = m.y * 1e-7 if glob else float(m.y)
             return cls(m.command, (m.param1, m.param2, m.param3, m.param4, x, y, m.z), m.frame)
-        return cls(m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7))
+        return cls(
+            m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+        )
 
 
 class MavlinkVehicle:
     """The MAVLink face of one simulated vehicle. Fed datagrams, sends datagrams."""
 
-    def __init__(self, system_id: int, body: Airframe, frame: LocalFrame, clock: SimClock,
-                 peer: tuple[str, int], send: Send, *, vehicle_type: int = C.MAV_TYPE_QUADROTOR,
-                 seed: int = 0, max_wall_hz: float = 50.0, param_overrides: dict[str, float] | None = None,
-                 unix_epoch: float | None = None) -> None:
+    def __init__(
+        self,
+        system_id: int,
+        body: Airframe,
+        frame: LocalFrame,
+        clock: SimClock,
+        peer: tuple[str, int],
+        send: Send,
+        *,
+        vehicle_type: int = C.MAV_TYPE_QUADROTOR,
+        seed: int = 0,
+        max_wall_hz: float = 50.0,
+        param_overrides: dict[str, float] | None = None,
+        unix_epoch: float | None = None,
+    ) -> None:
         if not 1 <= system_id <= 250:
             raise ValidationError(f"system id must be in 1..250, got {system_id}", "system_id")
         self.system_id = system_id
@@ -125,14 +161,26 @@ class MavlinkVehicle:
         self._parser = C.MAVLink(None, srcSystem=system_id, srcComponent=AUTOPILOT_COMPONENT)
         self._parser.robust_parsing = True
         defaults = body.param_defaults() if hasattr(body, "param_defaults") else {}
-        self.params = ParamStore(overrides={"MAV_SYS_ID": system_id, **defaults, **(param_overrides or {})})
-        self.autopilot = Autopilot(body, frame, self.params, Events(
-            text=self.send_text, mission_current=lambda seq: self._send_mission_current(),
-            item_reached=self._send_item_reached, home_changed=lambda: self._queue_now(C.MAVLINK_MSG_ID_HOME_POSITION)),
-            gcs_silence=lambda: time.monotonic() - self._last_gcs_wall)
+        self.params = ParamStore(
+            overrides={"MAV_SYS_ID": system_id, **defaults, **(param_overrides or {})}
+        )
+        self.autopilot = Autopilot(
+            body,
+            frame,
+            self.params,
+            Events(
+                text=self.send_text,
+                mission_current=lambda seq: self._send_mission_current(),
+                item_reached=self._send_item_reached,
+                home_changed=lambda: self._queue_now(C.MAVLINK_MSG_ID_HOME_POSITION),
+            ),
+            gcs_silence=lambda: time.monotonic() - self._last_gcs_wall,
+        )
         self._last_gcs_wall = time.monotonic()
         self.missions = MissionServer(self.send, self._mission_changed)
-        self.origin_local = np.array(body.gps().position, float)  # the EKF origin LOCAL_POSITION_NED is relative to
+        self.origin_local = np.array(
+            body.gps().position, float
+        )  # the EKF origin LOCAL_POSITION_NED is relative to
         self._streams = {mid: _Stream(1.0 / hz) for mid, hz in DEFAULT_RATES_HZ.items()}
         self._link_off_until = -math.inf
         self._pending_link_off = 0.0
@@ -166,7 +214,9 @@ class MavlinkVehicle:
         if not self.link_up:
             return
         for peer in self.peers:
-            if self.params.get("SIM_LINK_LOSS") > 0 and self._rng.random() < self.params.get("SIM_LINK_LOSS"):
+            if self.params.get("SIM_LINK_LOSS") > 0 and self._rng.random() < self.params.get(
+                "SIM_LINK_LOSS"
+            ):
                 continue
             self._send_raw(data, peer)
             self.packets_out += 1
@@ -222,7 +272,11 @@ class MavlinkVehicle:
             # State a GCS shows: send it now rather than at the next 1 Hz heartbeat.
             self._queue_now(C.MAVLINK_MSG_ID_HEARTBEAT)
             self._queue_now(C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
-        self.send(C.MAVLink_command_ack_message(cmd.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+        self.send(
+            C.MAVLink_command_ack_message(
+                cmd.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+            )
+        )
         # Requested messages go after the ACK, as PX4 sends them.
         for mid in self._after_ack:
             self._send_message(mid, m.get_srcSystem(), m.get_srcComponent())
@@ -266,7 +320,11 @@ class MavlinkVehicle:
             if mid not in self._streams:
                 return DENIED, "not a stream"
             s = self._streams[mid]
-            self.send(C.MAVLink_message_interval_message(mid, int(s.interval_s * 1e6) if s.interval_s > 0 else -1))
+            self.send(
+                C.MAVLink_message_interval_message(
+                    mid, int(s.interval_s * 1e6) if s.interval_s > 0 else -1
+                )
+            )
             return ACCEPTED, ""
         if c == C.MAV_CMD_REQUEST_MESSAGE:
             return self._request(int(p[0]))
@@ -278,7 +336,10 @@ class MavlinkVehicle:
 
     def _global_target(self, cmd: Command) -> np.ndarray | None:
         lat, lon, alt = cmd.params[4], cmd.params[5], cmd.params[6]
-        relative = cmd.frame in (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        relative = cmd.frame in (
+            C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        )
         cur = self.autopilot.pos
         if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0 and lon == 0):
             e, n = cur[0], cur[1]
@@ -326,8 +387,17 @@ class MavlinkVehicle:
     # --- parameters --------------------------------------------------------------------
     def _param_value(self, name: str) -> None:
         spec = self.params.spec(name)
-        self.send_frame(param_value_frame(self._mav, name, self.params.get(name), spec.is_int, spec.mav_type,
-                                          len(self.params), self.params.index(name)))
+        self.send_frame(
+            param_value_frame(
+                self._mav,
+                name,
+                self.params.get(name),
+                spec.is_int,
+                spec.mav_type,
+                len(self.params),
+                self.params.index(name),
+            )
+        )
 
     def _on_param_request_list(self, m) -> None:
         for name in self.params.names():
@@ -338,7 +408,9 @@ class MavlinkVehicle:
         if name is not None and name in self.params:
             self._param_value(name)
         else:
-            self._param_error(m, _param_name(m.param_id), m.param_index, C.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+            self._param_error(
+                m, _param_name(m.param_id), m.param_index, C.MAV_PARAM_ERROR_DOES_NOT_EXIST
+            )
 
     def _on_param_set(self, m) -> None:
         name = _param_name(m.param_id)
@@ -348,21 +420,33 @@ class MavlinkVehicle:
         spec = self.params.spec(name)
         if m.param_type != spec.mav_type:
             self.send_text(C.MAV_SEVERITY_ERROR, f"{name}: wrong type {m.param_type}")
-            self._param_error(m, name, self.params.index(name), 6)  # MAV_PARAM_ERROR_TYPE_UNSUPPORTED
+            self._param_error(
+                m, name, self.params.index(name), 6
+            )  # MAV_PARAM_ERROR_TYPE_UNSUPPORTED
             return
         try:
             raw = raw_param_int(m) if m.param_type == C.MAV_PARAM_TYPE_INT32 else None
-            self.params.set(name, raw if raw is not None else ParamStore.from_wire(m.param_value, m.param_type))
+            self.params.set(
+                name, raw if raw is not None else ParamStore.from_wire(m.param_value, m.param_type)
+            )
         except ValidationError as e:
             self.send_text(C.MAV_SEVERITY_ERROR, str(e))
-            code = C.MAV_PARAM_ERROR_READ_ONLY if "read-only" in str(e) else C.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+            code = (
+                C.MAV_PARAM_ERROR_READ_ONLY
+                if "read-only" in str(e)
+                else C.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+            )
             self._param_error(m, name, self.params.index(name), code)
             return
         self._param_value(name)
 
     def _param_error(self, m, name: str, index: int, error: int) -> None:
         """PARAM_ERROR (MAVLink's answer to a failed read or write; MAVSDK 4 understands it)."""
-        self.send(C.MAVLink_param_error_message(m.get_srcSystem(), m.get_srcComponent(), name.encode()[:16], index, error))
+        self.send(
+            C.MAVLink_param_error_message(
+                m.get_srcSystem(), m.get_srcComponent(), name.encode()[:16], index, error
+            )
+        )
 
     # --- missions ----------------------------------------------------------------------
     def _mission_changed(self, mission_type: int) -> None:
@@ -413,7 +497,9 @@ class MavlinkVehicle:
     # --- PING, TIMESYNC, legacy SET_MODE ----------------------------------------------------
     def _on_ping(self, m) -> None:
         if m.target_system == 0 and m.target_component == 0:
-            self.send(C.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()))
+            self.send(
+                C.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent())
+            )
 
     def _on_timesync(self, m) -> None:
         if m.tc1 == 0:
@@ -423,15 +509,24 @@ class MavlinkVehicle:
         """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame, from the EKF origin): position or velocity."""
         if m.coordinate_frame not in (C.MAV_FRAME_LOCAL_NED, C.MAV_FRAME_LOCAL_OFFSET_NED):
             return
-        self._position_target(m.type_mask, (m.y, m.x, -m.z), (m.vy, m.vx, -m.vz),
-                              self.origin_local if m.coordinate_frame == C.MAV_FRAME_LOCAL_NED else self.autopilot.pos)
+        self._position_target(
+            m.type_mask,
+            (m.y, m.x, -m.z),
+            (m.vy, m.vx, -m.vz),
+            self.origin_local
+            if m.coordinate_frame == C.MAV_FRAME_LOCAL_NED
+            else self.autopilot.pos,
+        )
 
     def _on_position_target_global(self, m) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT: lat/lon in 1e-7 degrees, altitude AMSL or above home."""
         base = None
         pos = None
         if not m.type_mask & 0b111:
-            relative = m.coordinate_frame in (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            relative = m.coordinate_frame in (
+                C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            )
             amsl = m.alt + (self.autopilot.home_geo.alt if relative else 0.0)
             e, n, u = self.frame.to_enu(m.lat_int * 1e-7, m.lon_int * 1e-7, amsl)
             pos, base = (float(e), float(n), float(u)), np.zeros(3)
@@ -439,7 +534,9 @@ class MavlinkVehicle:
 
     def _position_target(self, mask: int, pos_enu, vel_enu, base) -> None:
         if not mask & 0b111 and pos_enu is not None:  # x, y, z used
-            self.autopilot.set_offboard_setpoint("position", np.asarray(base, float) + np.asarray(pos_enu, float))
+            self.autopilot.set_offboard_setpoint(
+                "position", np.asarray(base, float) + np.asarray(pos_enu, float)
+            )
         elif not mask & 0b111000:  # vx, vy, vz used
             self.autopilot.set_offboard_setpoint("velocity", np.asarray(vel_enu, float))
         # acceleration, attitude and rate setpoints are not simulated: ignored
@@ -518,19 +615,28 @@ class MavlinkVehicle:
 
     def _heartbeat(self):
         ap = self.autopilot
-        base = C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | C.MAV_MODE_FLAG_STABILIZE_ENABLED | C.MAV_MODE_FLAG_GUIDED_ENABLED | C.MAV_MODE_FLAG_AUTO_ENABLED
+        base = (
+            C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | C.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | C.MAV_MODE_FLAG_GUIDED_ENABLED
+            | C.MAV_MODE_FLAG_AUTO_ENABLED
+        )
         if ap.armed:
             base |= C.MAV_MODE_FLAG_SAFETY_ARMED
         status = C.MAV_STATE_ACTIVE if ap.armed else C.MAV_STATE_STANDBY
         if ap.battery_level >= 2 and ap.armed:
             status = C.MAV_STATE_CRITICAL
-        return C.MAVLink_heartbeat_message(self.vehicle_type, C.MAV_AUTOPILOT_PX4, base, ap.mode.custom_mode, status, 3)
+        return C.MAVLink_heartbeat_message(
+            self.vehicle_type, C.MAV_AUTOPILOT_PX4, base, ap.mode.custom_mode, status, 3
+        )
 
     def _geo(self, enu) -> tuple[float, float, float]:
         lat, lon, alt = self.frame.to_geodetic(float(enu[0]), float(enu[1]), float(enu[2]))
         return float(lat), float(lon), float(alt)
 
-    def set_geodetic(self, estimate: tuple[float, float, float], raw: tuple[float, float, float]) -> None:
+    def set_geodetic(
+        self, estimate: tuple[float, float, float], raw: tuple[float, float, float]
+    ) -> None:
         """This step's estimate and raw fix in WGS-84, converted by the fleet for all vehicles at once."""
         self._geo_cache = (self.clock.steps, estimate, raw)
 
@@ -551,18 +657,30 @@ class MavlinkVehicle:
         v = fix.velocity
         yaw_ned = self.body.attitude[2] % (2 * math.pi)
         return C.MAVLink_global_position_int_message(
-            self.clock.boot_ms(), _i7(lat), _i7(lon), int(alt * 1000), int((alt - home_alt) * 1000),
-            _cm(v[1]), _cm(v[0]), _cm(-v[2]), int(math.degrees(yaw_ned) * 100) % 36000)
+            self.clock.boot_ms(),
+            _i7(lat),
+            _i7(lon),
+            int(alt * 1000),
+            int((alt - home_alt) * 1000),
+            _cm(v[1]),
+            _cm(v[0]),
+            _cm(-v[2]),
+            int(math.degrees(yaw_ned) * 100) % 36000,
+        )
 
     def _local_position_ned(self):
         fix = self._fix()
         d = fix.position - self.origin_local
         v = fix.velocity
-        return C.MAVLink_local_position_ned_message(self.clock.boot_ms(), d[1], d[0], -d[2], v[1], v[0], -v[2])
+        return C.MAVLink_local_position_ned_message(
+            self.clock.boot_ms(), d[1], d[0], -d[2], v[1], v[0], -v[2]
+        )
 
     def _attitude(self):
         roll, pitch, yaw = self.body.attitude
-        return C.MAVLink_attitude_message(self.clock.boot_ms(), roll, pitch, _wrap(yaw), 0.0, 0.0, 0.0)
+        return C.MAVLink_attitude_message(
+            self.clock.boot_ms(), roll, pitch, _wrap(yaw), 0.0, 0.0, 0.0
+        )
 
     def _attitude_quaternion(self):
         roll, pitch, yaw = self.body.attitude
@@ -576,11 +694,27 @@ class MavlinkVehicle:
         speed = float(np.hypot(v[0], v[1]))
         cog = int(math.degrees(math.atan2(v[0], v[1])) * 100) % 36000 if speed > 0.2 else 65535
         if not fix.ok:
-            return C.MAVLink_gps_raw_int_message(self.clock.boot_us(), C.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0, 65535, 0)
+            return C.MAVLink_gps_raw_int_message(
+                self.clock.boot_us(), C.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 0, 65535, 0
+            )
         return C.MAVLink_gps_raw_int_message(
-            self.clock.boot_us(), C.GPS_FIX_TYPE_3D_FIX, _i7(lat), _i7(lon), int(alt * 1000),
-            int(fix.eph_m * 100), int(fix.epv_m * 100), int(speed * 100), cog, fix.satellites,
-            int(alt * 1000), int(fix.eph_m * 1000), int(fix.epv_m * 1000), 300, 0, 0)
+            self.clock.boot_us(),
+            C.GPS_FIX_TYPE_3D_FIX,
+            _i7(lat),
+            _i7(lon),
+            int(alt * 1000),
+            int(fix.eph_m * 100),
+            int(fix.epv_m * 100),
+            int(speed * 100),
+            cog,
+            fix.satellites,
+            int(alt * 1000),
+            int(fix.eph_m * 1000),
+            int(fix.epv_m * 1000),
+            300,
+            0,
+            0,
+        )
 
     def _sys_status(self):
         ap = self.autopilot
@@ -592,8 +726,20 @@ class MavlinkVehicle:
         if ap.battery_level >= 2:
             health &= ~C.MAV_SYS_STATUS_SENSOR_BATTERY
         return C.MAVLink_sys_status_message(
-            SENSORS, SENSORS, health, 250, int(self.body.voltage * 1000), int(self.body.current * 100),
-            int(round(self.body.soc * 100)), 0, 0, 0, 0, 0, 0)
+            SENSORS,
+            SENSORS,
+            health,
+            250,
+            int(self.body.voltage * 1000),
+            int(self.body.current * 100),
+            int(round(self.body.soc * 100)),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def _battery_status(self):
         b = self.body
@@ -602,40 +748,86 @@ class MavlinkVehicle:
         voltages = [per_cell] * min(cells, 10) + [65535] * (10 - min(cells, 10))
         ext = [per_cell if i < cells - 10 else 0 for i in range(4)]
         consumed = int((1.0 - b.soc) * b.capacity_mah)
-        charge = {0: C.MAV_BATTERY_CHARGE_STATE_OK, 1: C.MAV_BATTERY_CHARGE_STATE_LOW,
-                  2: C.MAV_BATTERY_CHARGE_STATE_CRITICAL, 3: C.MAV_BATTERY_CHARGE_STATE_EMERGENCY}[self.autopilot.battery_level]
+        charge = {
+            0: C.MAV_BATTERY_CHARGE_STATE_OK,
+            1: C.MAV_BATTERY_CHARGE_STATE_LOW,
+            2: C.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+            3: C.MAV_BATTERY_CHARGE_STATE_EMERGENCY,
+        }[self.autopilot.battery_level]
         return C.MAVLink_battery_status_message(
-            0, C.MAV_BATTERY_FUNCTION_ALL, C.MAV_BATTERY_TYPE_LIPO, 32767, voltages, int(b.current * 100),
-            consumed, -1, int(round(b.soc * 100)), 0, charge, ext, 0, 0)
+            0,
+            C.MAV_BATTERY_FUNCTION_ALL,
+            C.MAV_BATTERY_TYPE_LIPO,
+            32767,
+            voltages,
+            int(b.current * 100),
+            consumed,
+            -1,
+            int(round(b.soc * 100)),
+            0,
+            charge,
+            ext,
+            0,
+            0,
+        )
 
     def _extended_sys_state(self):
-        return C.MAVLink_extended_sys_state_message(C.MAV_VTOL_STATE_UNDEFINED, self.autopilot.landed_state)
+        return C.MAVLink_extended_sys_state_message(
+            C.MAV_VTOL_STATE_UNDEFINED, self.autopilot.landed_state
+        )
 
     def _home_position(self):
         ap = self.autopilot
         h = ap.home_local
         lat, lon, alt = self._geo(h)
         d = h - self.origin_local
-        return C.MAVLink_home_position_message(_i7(lat), _i7(lon), int(alt * 1000), d[1], d[0], -d[2],
-                                               [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.clock.boot_us())
+        return C.MAVLink_home_position_message(
+            _i7(lat),
+            _i7(lon),
+            int(alt * 1000),
+            d[1],
+            d[0],
+            -d[2],
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            self.clock.boot_us(),
+        )
 
     def _altitude(self):
         fix = self._fix()
         amsl = self.frame.origin.alt + float(fix.position[2])
         home_alt = self.autopilot.home_geo.alt
         local = float(fix.position[2] - self.origin_local[2])
-        return C.MAVLink_altitude_message(self.clock.boot_us(), amsl, amsl, local, amsl - home_alt, math.nan,
-                                          max(0.0, amsl - home_alt))
+        return C.MAVLink_altitude_message(
+            self.clock.boot_us(),
+            amsl,
+            amsl,
+            local,
+            amsl - home_alt,
+            math.nan,
+            max(0.0, amsl - home_alt),
+        )
 
     def _vfr_hud(self):
         v = self.body.velocity
         air = v - self.body.wind
         yaw_ned = self.body.attitude[2] % (2 * math.pi)
-        throttle = int(min(100, max(0, 50 * self.body.power_w / max(1.0, self._hover_power())))) if self.autopilot.armed else 0
+        throttle = (
+            int(min(100, max(0, 50 * self.body.power_w / max(1.0, self._hover_power()))))
+            if self.autopilot.armed
+            else 0
+        )
         fix = self._fix()
-        return C.MAVLink_vfr_hud_message(float(np.linalg.norm(air[:2])), float(np.hypot(v[0], v[1])),
-                                         int(math.degrees(yaw_ned)) % 360, throttle,
-                                         self.frame.origin.alt + float(fix.position[2]), float(v[2]))
+        return C.MAVLink_vfr_hud_message(
+            float(np.linalg.norm(air[:2])),
+            float(np.hypot(v[0], v[1])),
+            int(math.degrees(yaw_ned)) % 360,
+            throttle,
+            self.frame.origin.alt + float(fix.position[2]),
+            float(v[2]),
+        )
 
     def _hover_power(self) -> float:
         return getattr(self.body, "hover_power_w", 150.0)
@@ -651,20 +843,36 @@ class MavlinkVehicle:
         if 0 <= self._last_reached <= ap.mission_current:  # not one from before a restart
             self.send(C.MAVLink_mission_item_reached_message(self._last_reached))
         n = len(ap.mission_items)
-        state = C.MISSION_STATE_NO_MISSION if n == 0 else C.MISSION_STATE_COMPLETE if ap.mission_finished else (
-            C.MISSION_STATE_ACTIVE if ap.mode == FlightMode.MISSION and ap.armed else C.MISSION_STATE_NOT_STARTED)
-        return C.MAVLink_mission_current_message(ap.mission_current, n, state, 1 if ap.mode == FlightMode.MISSION else 2)
+        state = (
+            C.MISSION_STATE_NO_MISSION
+            if n == 0
+            else C.MISSION_STATE_COMPLETE
+            if ap.mission_finished
+            else (
+                C.MISSION_STATE_ACTIVE
+                if ap.mode == FlightMode.MISSION and ap.armed
+                else C.MISSION_STATE_NOT_STARTED
+            )
+        )
+        return C.MAVLink_mission_current_message(
+            ap.mission_current, n, state, 1 if ap.mode == FlightMode.MISSION else 2
+        )
 
     def _autopilot_version(self):
         major, minor, patch = PX4_VERSION
         sw = (major << 24) | (minor << 16) | (patch << 8) | 0xFF
         uid = 0x434F554156000000 | self.system_id  # "COUAV" + system id
-        return C.MAVLink_autopilot_version_message(CAPABILITIES, sw, 0, 0, 0, list(b"couavsim"), [0] * 8, [0] * 8,
-                                                   0, 0, uid, [0] * 18)
+        return C.MAVLink_autopilot_version_message(
+            CAPABILITIES, sw, 0, 0, 0, list(b"couavsim"), [0] * 8, [0] * 8, 0, 0, uid, [0] * 18
+        )
 
     def _flight_information(self):
-        return C.MAVLink_flight_information_message(self.clock.boot_ms(), self._arming_time_unix_us,
-                                                    self._takeoff_time_unix_us, self.system_id)
+        return C.MAVLink_flight_information_message(
+            self.clock.boot_ms(),
+            self._arming_time_unix_us,
+            self._takeoff_time_unix_us,
+            self.system_id,
+        )
 
     _BUILDERS: dict[int, Callable] = {
         C.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
@@ -708,5 +916,9 @@ def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, f
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )

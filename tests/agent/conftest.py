@@ -38,18 +38,43 @@ def fly(tmp_path):
     sup = Supervisor(tmp_path / "logs")
     grounds: list[Ground] = []
 
-    def start(params: dict | None = None, rate: float | None = None, heartbeat: bool = True,
-              record: bool = True) -> Flying:
+    def start(
+        params: dict | None = None,
+        rate: float | None = None,
+        heartbeat: bool = True,
+        record: bool = True,
+    ) -> Flying:
         udp = free_udp_port()
         rendezvous = free_port()
         env = {"COUAV_RENDEZVOUS": str(rendezvous)}
-        sim = sup.couav("sim", "sim", "--uavs", "1", "--base-port", str(udp - 1), "--speedup", str(SPEEDUP), env=env)
+        sim = sup.couav(
+            "sim",
+            "sim",
+            "--uavs",
+            "1",
+            "--base-port",
+            str(udp - 1),
+            "--speedup",
+            str(SPEEDUP),
+            env=env,
+        )
         sim.wait_for(r"uav1 system_id=1", 30)
-        ground = Ground("u1", rendezvous)  # subscribed before the agent starts: it sees its first status
+        ground = Ground(
+            "u1", rendezvous
+        )  # subscribed before the agent starts: it sees its first status
         grounds.append(ground)
         if heartbeat:
             ground.start_heartbeat(0.2)
-        args = ["-v", "agent", "--id", "u1", "--autopilot", f"udpin://127.0.0.1:{udp}", "--connect-timeout", "20"]
+        args = [
+            "-v",
+            "agent",
+            "--id",
+            "u1",
+            "--autopilot",
+            f"udpin://127.0.0.1:{udp}",
+            "--connect-timeout",
+            "20",
+        ]
         if record:
             args += ["--record", str(tmp_path / "rec"), "--record-source", "sim"]
         if params:

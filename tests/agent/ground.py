@@ -24,7 +24,9 @@ class Ground:
         self._ids = itertools.count(1)
         self.sender = sender_name("test")
         self._seq = SendSequence()
-        self.bus.subscribe(keys.status(uav_id), Status, lambda k, m: self._add(self.status, (time.monotonic(), m)))
+        self.bus.subscribe(
+            keys.status(uav_id), Status, lambda k, m: self._add(self.status, (time.monotonic(), m))
+        )
         self.ack_rx: dict[tuple[str, str], float] = {}  # (cmd_id, state) -> wall time received
         self.bus.subscribe(keys.ack(uav_id), Ack, self._on_ack)
         self.bus.subscribe(keys.event(uav_id), Event, lambda k, m: self._add(self.events, m))
@@ -47,8 +49,18 @@ class Ground:
     # ---- sending --------------------------------------------------------------------------
     def send(self, kind: str, priority: str = "normal", cmd_id: str | None = None, **args) -> str:
         cmd_id = cmd_id or f"c{next(self._ids)}"
-        self.bus.put(keys.cmd(self.uav_id), Command(cmd_id=cmd_id, kind=kind, args=args, priority=priority,
-                                                    seq=self._seq.next(), t=time.time(), sender=self.sender))
+        self.bus.put(
+            keys.cmd(self.uav_id),
+            Command(
+                cmd_id=cmd_id,
+                kind=kind,
+                args=args,
+                priority=priority,
+                seq=self._seq.next(),
+                t=time.time(),
+                sender=self.sender,
+            ),
+        )
         return cmd_id
 
     def send_raw(self, body: dict) -> None:
@@ -64,7 +76,9 @@ class Ground:
             for seq in itertools.count():
                 if self._hb_stop.wait(period_s):
                     return
-                self.bus.put(keys.gs_heartbeat(), GsHeartbeat(t=time.time(), seq=seq, sender="test"))
+                self.bus.put(
+                    keys.gs_heartbeat(), GsHeartbeat(t=time.time(), seq=seq, sender="test")
+                )
 
         self._hb_stop.clear()
         self._hb = threading.Thread(target=beat, daemon=True)
@@ -85,25 +99,43 @@ class Ground:
             if got:
                 return got
             time.sleep(0.02)
-        raise AssertionError(f"timed out after {timeout:g} s waiting for {what}; last status: {self.last()}; "
-                             f"acks: {[(a.cmd_id, a.state, a.reason) for a in self.acks[-6:]]}; "
-                             f"events: {[(e.kind, e.message) for e in self.events[-6:]]}")
+        raise AssertionError(
+            f"timed out after {timeout:g} s waiting for {what}; last status: {self.last()}; "
+            f"acks: {[(a.cmd_id, a.state, a.reason) for a in self.acks[-6:]]}; "
+            f"events: {[(e.kind, e.message) for e in self.events[-6:]]}"
+        )
 
     def last(self) -> Status | None:
         with self.lock:
             return self.status[-1][1] if self.status else None
 
     def ack(self, cmd_id: str, state: str, timeout: float = 10.0) -> Ack:
-        return self.wait(lambda: next((a for a in self.acks if a.cmd_id == cmd_id and a.state == state), None),
-                         timeout, f"ack {state} of {cmd_id}")
+        return self.wait(
+            lambda: next((a for a in self.acks if a.cmd_id == cmd_id and a.state == state), None),
+            timeout,
+            f"ack {state} of {cmd_id}",
+        )
 
     def final(self, cmd_id: str, timeout: float = 30.0) -> Ack:
-        return self.wait(lambda: next((a for a in self.acks if a.cmd_id == cmd_id
-                                       and a.state in ("done", "failed", "rejected")), None),
-                         timeout, f"final ack of {cmd_id}")
+        return self.wait(
+            lambda: next(
+                (
+                    a
+                    for a in self.acks
+                    if a.cmd_id == cmd_id and a.state in ("done", "failed", "rejected")
+                ),
+                None,
+            ),
+            timeout,
+            f"final ack of {cmd_id}",
+        )
 
     def event(self, kind: str, timeout: float = 10.0) -> Event:
-        return self.wait(lambda: next((e for e in self.events if e.kind == kind), None), timeout, f"event {kind}")
+        return self.wait(
+            lambda: next((e for e in self.events if e.kind == kind), None), timeout, f"event {kind}"
+        )
 
     def status_where(self, pred: Callable[[Status], bool], timeout: float, what: str) -> Status:
-        return self.wait(lambda: next((s for _, s in reversed(self.status[-5:]) if pred(s)), None), timeout, what)
+        return self.wait(
+            lambda: next((s for _, s in reversed(self.status[-5:]) if pred(s)), None), timeout, what
+        )

@@ -22,13 +22,26 @@ class ScriptedAutopilot(Autopilot):
 
     def __init__(self) -> None:
         p = F.point(0, 0, 10)
-        self.tel = Telemetry(connected=True, vehicle_time_s=1.0, lat=p.lat, lon=p.lon, alt=p.alt, rel_alt=10.0,
-                             armed=True, in_air=True, mode="HOLD", battery_pct=80.0, gps_ok=True, home=HOME)
+        self.tel = Telemetry(
+            connected=True,
+            vehicle_time_s=1.0,
+            lat=p.lat,
+            lon=p.lon,
+            alt=p.alt,
+            rel_alt=10.0,
+            armed=True,
+            in_air=True,
+            mode="HOLD",
+            battery_pct=80.0,
+            gps_ok=True,
+            home=HOME,
+        )
         self.calls: list[tuple] = []
         self.epoch = 1
 
     async def connect(self, timeout_s=30.0): ...
     async def close(self): ...
+
     connected = property(lambda self: self.tel.connected)
     link_epoch = property(lambda self: self.epoch)
 
@@ -42,19 +55,44 @@ class ScriptedAutopilot(Autopilot):
     async def _record(self, *call):
         self.calls.append(call)
 
-    async def arm(self): await self._record("arm")
-    async def disarm(self): await self._record("disarm")
-    async def takeoff(self, rel_alt): await self._record("takeoff", rel_alt)
-    async def goto(self, lat, lon, alt, speed=None): await self._record("goto", lat, lon, alt, speed)
-    async def set_speed(self, speed): await self._record("set_speed", speed)
-    async def hold(self): await self._record("hold")
-    async def land(self): await self._record("land")
-    async def rtl(self): await self._record("rtl")
-    async def upload_mission(self, items): await self._record("upload", items)
-    async def start_mission(self): await self._record("start")
-    def mission_progress(self): return MissionProgress(0, 0)
-    async def get_param(self, name): return 0
-    async def set_param(self, name, value): await self._record("param", name, value)
+    async def arm(self):
+        await self._record("arm")
+
+    async def disarm(self):
+        await self._record("disarm")
+
+    async def takeoff(self, rel_alt):
+        await self._record("takeoff", rel_alt)
+
+    async def goto(self, lat, lon, alt, speed=None):
+        await self._record("goto", lat, lon, alt, speed)
+
+    async def set_speed(self, speed):
+        await self._record("set_speed", speed)
+
+    async def hold(self):
+        await self._record("hold")
+
+    async def land(self):
+        await self._record("land")
+
+    async def rtl(self):
+        await self._record("rtl")
+
+    async def upload_mission(self, items):
+        await self._record("upload", items)
+
+    async def start_mission(self):
+        await self._record("start")
+
+    def mission_progress(self):
+        return MissionProgress(0, 0)
+
+    async def get_param(self, name):
+        return 0
+
+    async def set_param(self, name, value):
+        await self._record("param", name, value)
 
 
 def make_agent(params=None):
@@ -73,8 +111,14 @@ def cmd(cid, kind, **args):
 
 
 def fenced():
-    return apply_param_set(AgentParams(), ParamSet(geofence=Geofence(shape="circle", lat=HOME.lat, lon=HOME.lon,
-                                                                      radius_m=100.0, ceiling_m=50.0)))
+    return apply_param_set(
+        AgentParams(),
+        ParamSet(
+            geofence=Geofence(
+                shape="circle", lat=HOME.lat, lon=HOME.lon, radius_m=100.0, ceiling_m=50.0
+            )
+        ),
+    )
 
 
 def test_duplicate_cmd_id_never_runs_twice():
@@ -135,8 +179,13 @@ def test_a_task_whose_runner_cannot_start_is_refused_with_the_reason(monkeypatch
     events = []
     agent.emit_event = lambda kind, severity, message, **data: events.append((kind, message))
     monkeypatch.setattr(agent_module, "load_task_runner", lambda: Broken)
-    task = TaskAssignment(task_id="t1", uav_id="u1", members=("u1",), policy="abort",
-                          actions=(TaskAction(kind="takeoff", step=0, sync=True, alt=10.0),))
+    task = TaskAssignment(
+        task_id="t1",
+        uav_id="u1",
+        members=("u1",),
+        policy="abort",
+        actions=(TaskAction(kind="takeoff", step=0, sync=True, alt=10.0),),
+    )
     agent._on_task("k", task)
     assert events == [("task_rejected", "task t1 not started: barrier unavailable")]
     assert len(agent.queue) == 0
@@ -147,22 +196,74 @@ def test_a_task_whose_runner_cannot_start_is_refused_with_the_reason(monkeypatch
 
 from hypothesis import given, settings, strategies as st  # noqa: E402
 
-_arg = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(-1e5, 1e5, allow_nan=False),
-                 st.text(max_size=5), st.lists(st.dictionaries(st.sampled_from(["lat", "lon", "alt"]),
-                                                               st.floats(-100, 100, allow_nan=False)), max_size=3))
+_arg = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**6), 10**6),
+    st.floats(-1e5, 1e5, allow_nan=False),
+    st.text(max_size=5),
+    st.lists(
+        st.dictionaries(
+            st.sampled_from(["lat", "lon", "alt"]), st.floats(-100, 100, allow_nan=False)
+        ),
+        max_size=3,
+    ),
+)
 
 
 @settings(max_examples=200, deadline=None)
-@given(kind=st.sampled_from(["arm", "disarm", "takeoff", "goto", "goby", "set_speed", "hold", "land", "rtl",
-                             "mission", "set_autopilot_param", "jump", "x_y"]),
-       args=st.dictionaries(st.sampled_from(["lat", "lon", "alt", "north", "east", "up", "speed", "hold_s",
-                                             "items", "name", "value", "yaw"]), _arg, max_size=4),
-       priority=st.sampled_from(["normal", "high"]))
+@given(
+    kind=st.sampled_from(
+        [
+            "arm",
+            "disarm",
+            "takeoff",
+            "goto",
+            "goby",
+            "set_speed",
+            "hold",
+            "land",
+            "rtl",
+            "mission",
+            "set_autopilot_param",
+            "jump",
+            "x_y",
+        ]
+    ),
+    args=st.dictionaries(
+        st.sampled_from(
+            [
+                "lat",
+                "lon",
+                "alt",
+                "north",
+                "east",
+                "up",
+                "speed",
+                "hold_s",
+                "items",
+                "name",
+                "value",
+                "yaw",
+            ]
+        ),
+        _arg,
+        max_size=4,
+    ),
+    priority=st.sampled_from(["normal", "high"]),
+)
 def test_every_command_gets_exactly_one_first_ack(kind, args, priority):
     agent, ap, acks = make_agent(fenced())
     try:
-        c = Command(cmd_id="f1", kind=kind, args=args, priority=priority, seq=_SEQ.next(), t=time.time(),
-                    sender="test")
+        c = Command(
+            cmd_id="f1",
+            kind=kind,
+            args=args,
+            priority=priority,
+            seq=_SEQ.next(),
+            t=time.time(),
+            sender="test",
+        )
     except Exception:
         return  # the message itself refuses it: the decoder's job (and the agent acks decode errors)
 
@@ -203,9 +304,15 @@ def test_pause_holds_a_running_task_and_resume_reissues_the_same_target():
             try:
                 agent._on_command("k", cmd("p0", "pause"))  # nothing to pause yet
                 assert acks[-1][:2] == ("p0", "rejected") and "no task is running" in acks[-1][2]
-                acts = (TaskAction(kind="goby", step=0, sync=True, north=30.0, east=0.0, speed=4.0),)
-                agent._on_task("k", TaskAssignment(task_id="t1", uav_id="u1", members=("u1",), policy="abort",
-                                                   actions=acts))
+                acts = (
+                    TaskAction(kind="goby", step=0, sync=True, north=30.0, east=0.0, speed=4.0),
+                )
+                agent._on_task(
+                    "k",
+                    TaskAssignment(
+                        task_id="t1", uav_id="u1", members=("u1",), policy="abort", actions=acts
+                    ),
+                )
                 await until(lambda: any(c[0] == "goto" for c in ap.calls), "the goby under way")
                 first = next(c for c in ap.calls if c[0] == "goto")
                 agent._on_command("k", cmd("r0", "resume"))  # not paused
@@ -217,25 +324,38 @@ def test_pause_holds_a_running_task_and_resume_reissues_the_same_target():
                 agent._on_command("k", cmd("p3", "pause", task="t1"))
                 await until(lambda: "done" in state("p3"), "pause done")
                 assert state("p3") == ["accepted", "done"] and ap.calls[-1] == ("hold",)
-                assert agent.queue.current is not None and agent.queue.current.data == "task"  # the task lives on
+                assert (
+                    agent.queue.current is not None and agent.queue.current.data == "task"
+                )  # the task lives on
                 f = agent._target_fields()
                 assert f["paused"] is True
                 e, n, _ = F.to_enu(f["target_lat"], f["target_lon"], f["target_alt"])
-                assert (round(float(e), 2), round(float(n), 2)) == (0.0, 30.0)  # where it resumes to, not the hold
+                assert (round(float(e), 2), round(float(n), 2)) == (
+                    0.0,
+                    30.0,
+                )  # where it resumes to, not the hold
                 agent._on_command("k", cmd("p4", "pause", by="connectivity"))  # a second pauser
                 await until(lambda: "done" in state("p4"), "second pause done")
                 agent._on_command("k", cmd("r1", "resume"))
                 await until(lambda: "done" in state("r1"), "resume by the operator")
                 assert "still paused by connectivity" in acks[-1][2]
-                assert sum(c[0] == "goto" for c in ap.calls) == 1  # not re-issued while someone holds it
+                assert (
+                    sum(c[0] == "goto" for c in ap.calls) == 1
+                )  # not re-issued while someone holds it
                 agent._on_command("k", cmd("r2", "resume", by="connectivity"))
                 await until(lambda: "done" in state("r2"), "resume by the service")
-                await until(lambda: sum(c[0] == "goto" for c in ap.calls) == 2, "the goby re-issued")
+                await until(
+                    lambda: sum(c[0] == "goto" for c in ap.calls) == 2, "the goby re-issued"
+                )
                 again = [c for c in ap.calls if c[0] == "goto"][-1]
-                assert again[1:4] == pytest.approx(first[1:4], abs=1e-7) and again[4] == 4.0  # the same target
+                assert (
+                    again[1:4] == pytest.approx(first[1:4], abs=1e-7) and again[4] == 4.0
+                )  # the same target
                 assert agent._target_fields()["paused"] is False
                 p = F.point(0, 30, 10)  # it arrives: the task completes
-                ap.tel = ap.tel.__class__(**{**ap.tel.__dict__, "lat": p.lat, "lon": p.lon, "alt": p.alt})
+                ap.tel = ap.tel.__class__(
+                    **{**ap.tel.__dict__, "lat": p.lat, "lon": p.lon, "alt": p.alt}
+                )
                 await until(lambda: agent.queue.current is None, "the task complete")
             finally:
                 q.cancel()

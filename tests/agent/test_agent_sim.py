@@ -14,8 +14,27 @@ from couav.records import read_record
 
 pytestmark = pytest.mark.slow
 
-STATUS_FIELDS = ("id", "t", "lat", "lon", "alt", "rel_alt", "vx", "vy", "vz", "heading", "armed", "mode", "in_air",
-                 "battery_v", "battery_a", "battery_pct", "gps_ok", "step", "vt")
+STATUS_FIELDS = (
+    "id",
+    "t",
+    "lat",
+    "lon",
+    "alt",
+    "rel_alt",
+    "vx",
+    "vy",
+    "vz",
+    "heading",
+    "armed",
+    "mode",
+    "in_air",
+    "battery_v",
+    "battery_a",
+    "battery_pct",
+    "gps_ok",
+    "step",
+    "vt",
+)
 
 
 def enu(status, home: GeoPoint):
@@ -45,16 +64,32 @@ def test_status_rate_and_fields(fly):
     (t0, s0), (t1, s1) = window[0], window[-1]
     assert (s1.vt - s0.vt) / (t1 - t0) == pytest.approx(f.speedup, rel=0.2)
     # a second agent under the same id refuses to start, with one line saying why
-    twin = f.sup.couav("twin", "agent", "--id", "u1", "--autopilot", "udpin://127.0.0.1:9",
-                       env={"COUAV_RENDEZVOUS": f.rendezvous})
+    twin = f.sup.couav(
+        "twin",
+        "agent",
+        "--id",
+        "u1",
+        "--autopilot",
+        "udpin://127.0.0.1:9",
+        env={"COUAV_RENDEZVOUS": f.rendezvous},
+    )
     twin.wait_for(r"an agent with id 'u1' is already running", 20)
     assert twin.proc.wait(10) == 1
     assert f.agent.alive() and g.last().t > time.time() - 1.0
 
 
 def test_goto_queue_in_order_and_bad_input_rejected(fly):
-    f = fly(params={"geofence": {"shape": "circle", "lat": 47.397742, "lon": 8.545594, "radius_m": 200,
-                                 "ceiling_m": 60}})
+    f = fly(
+        params={
+            "geofence": {
+                "shape": "circle",
+                "lat": 47.397742,
+                "lon": 8.545594,
+                "radius_m": 200,
+                "ceiling_m": 60,
+            }
+        }
+    )
     g = f.ground
     home = home_of(g)
     frame = LocalFrame(home)
@@ -111,12 +146,18 @@ def test_high_priority_hold_preempts_queue(fly):
     a1, a2 = g.final(g1, 5), g.final(g2, 5)
     assert a1.state == "failed" and "pre-empted by hold" in a1.reason
     assert a2.state == "failed" and "pre-empted by hold" in a2.reason
+
     # at rest: every status over the last 2 s of vehicle time slower than 0.5 m/s. Counted in
     # vehicle time, since a loaded machine runs the simulator below its speed-up.
     def at_rest():
         recent = [s for _, s in g.status if s.vt >= g.status[-1][1].vt - 2.0]
-        return (recent[-1].vt - recent[0].vt >= 1.8 and recent[-1].mode == "HOLD"
-                and all(math.hypot(s.vx, s.vy) < 0.5 for s in recent) and recent)
+        return (
+            recent[-1].vt - recent[0].vt >= 1.8
+            and recent[-1].mode == "HOLD"
+            and all(math.hypot(s.vx, s.vy) < 0.5 for s in recent)
+            and recent
+        )
+
     rest = g.wait(at_rest, 30, "the vehicle at rest in HOLD")
     assert rest[0].vt - held_from < 15.0  # braked and settled, not crept to a stop
     _, n, _ = enu(rest[-1], home)
@@ -166,9 +207,21 @@ def test_geofence_breach_holds_and_returns_inside(fly):
     f.takeoff(10)
     cid = g.send("goby", north=60, east=0)
     assert g.final(cid, 40).state == "done"
-    g.set_params(geofence={"shape": "circle", "lat": home.lat, "lon": home.lon, "radius_m": 40.0, "ceiling_m": 50})
+    g.set_params(
+        geofence={
+            "shape": "circle",
+            "lat": home.lat,
+            "lon": home.lon,
+            "radius_m": 40.0,
+            "ceiling_m": 50,
+        }
+    )
     ev = g.event("geofence_breach", 10)
-    assert ev.severity == "critical" and "left the geofence at" in ev.message and "outside the edge" in ev.message
+    assert (
+        ev.severity == "critical"
+        and "left the geofence at" in ev.message
+        and "outside the edge" in ev.message
+    )
     assert ev.data["margin_m"] < 0 and "return_to" in ev.data
     g.event("geofence_inside", 40)
     s = g.status_where(lambda s: math.hypot(s.vx, s.vy) < 0.3, 20, "stopped inside")
@@ -177,14 +230,18 @@ def test_geofence_breach_holds_and_returns_inside(fly):
     # and it holds there: the emergency action finished
     assert not any(ev.kind == "emergency_action_failed" for ev in g.events)
     # the autopilot got the fence too, as a second line of defence
-    assert any("geofence uploaded to the autopilot (circle r=40 m" in line for line in f.agent.lines())
+    assert any(
+        "geofence uploaded to the autopilot (circle r=40 m" in line for line in f.agent.lines()
+    )
 
 
 def test_ground_heartbeat_loss_holds_then_rtl(fly):
     f = fly(params={"link_loss_timeout_s": 1.5, "link_loss_rtl_s": 2.0})
     g = f.ground
     f.takeoff(10)
-    cid = g.send("goby", north=200, east=0)  # 40 s of vehicle time: still flying when the link times out
+    cid = g.send(
+        "goby", north=200, east=0
+    )  # 40 s of vehicle time: still flying when the link times out
     g.status_where(lambda s: s.vy > 1.0, 20, "flying north")
     g.stop_heartbeat()
     t_stop = time.monotonic()
@@ -226,7 +283,9 @@ def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
     g1 = g.send("goto", lat=far.lat, lon=far.lon, alt=10)
     g2 = g.send("goby", north=0, east=20)
     g.status_where(lambda s: s.vy > 1.0, 20, "flying north")
-    p = g.send("set_autopilot_param", name="SIM_LINK_OFF_S", value=130.0)  # 13 s of wall time at 10x
+    p = g.send(
+        "set_autopilot_param", name="SIM_LINK_OFF_S", value=130.0
+    )  # 13 s of wall time at 10x
     g.final(p, 10)
     ev = g.event("autopilot_link_lost", 15)
     assert ev.severity == "critical"
@@ -240,7 +299,9 @@ def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
     g.event("autopilot_link_restored", 30)
     # down long enough for the agent to re-open its MAVLink connection once, and recover through it
     assert any("re-opened" in line for line in f.agent.lines()), f.agent.lines()[-5:]
-    g.status_where(lambda s: s.autopilot_ok and s.mode == "HOLD", 10, "holding after the link returned")
+    g.status_where(
+        lambda s: s.autopilot_ok and s.mode == "HOLD", 10, "holding after the link returned"
+    )
     # nothing stale was flown after the reconnection: neither the goto nor the goby resumed
     time.sleep(1.0)
     assert math.hypot(g.last().vx, g.last().vy) < 0.5
@@ -256,7 +317,9 @@ def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
     g = f.ground
     replies = g.bus.query_sync(keys.ping("u1"), Ping(t=time.time(), seq=7), Pong, timeout=2.0)
     assert len(replies) == 1 and replies[0].msg.seq == 7 and replies[0].msg.id == "u1"
-    r = g.bus.query_sync(keys.sync_msg("u1"), SyncMsg(info={"hello": [1, 2]}, t=time.time()), SyncMsgReply, 2.0)
+    r = g.bus.query_sync(
+        keys.sync_msg("u1"), SyncMsg(info={"hello": [1, 2]}, t=time.time()), SyncMsgReply, 2.0
+    )
     assert r[0].msg.ok and r[0].msg.info == {"hello": [1, 2]}
     f.takeoff(10)
     running = g.send("goby", north=200, east=0)
@@ -273,8 +336,15 @@ def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
     # a new agent on the same vehicle finds it hovering where the first one left it
     home = home_of(g)
     _, n_stop, _ = enu(g.last(), home)
-    second = f.sup.couav("agent2", "agent", "--id", "u1", "--autopilot", f.agent.argv[f.agent.argv.index("--autopilot") + 1],
-                         env={"COUAV_RENDEZVOUS": f.rendezvous})
+    second = f.sup.couav(
+        "agent2",
+        "agent",
+        "--id",
+        "u1",
+        "--autopilot",
+        f.agent.argv[f.agent.argv.index("--autopilot") + 1],
+        env={"COUAV_RENDEZVOUS": f.rendezvous},
+    )
     t_second = time.time()
     second.wait_for(r"couav agent u1 connected", 30)
     s = g.status_where(lambda s: s.t > t_second + 1.0, 15, "status from the second agent")
@@ -304,8 +374,10 @@ def test_mission_command_flies_every_waypoint(fly):
     frame = LocalFrame(home)
     f.takeoff(10)
     pts = [(0, 20), (20, 20), (20, 0)]
-    items = [dict(zip(("lat", "lon"), (frame.point(e, n, 0).lat, frame.point(e, n, 0).lon)), alt=12.0)
-             for e, n in pts]
+    items = [
+        dict(zip(("lat", "lon"), (frame.point(e, n, 0).lat, frame.point(e, n, 0).lon)), alt=12.0)
+        for e, n in pts
+    ]
     cid = g.send("mission", items=items)
     assert g.final(cid, 60).state == "done", g.acks[-3:]
     time.sleep(0.5)
@@ -313,8 +385,13 @@ def test_mission_command_flies_every_waypoint(fly):
         track = [enu(s, home) for _, s in g.status]
     for e, n in pts:
         assert min(math.hypot(x - e, y - n) for x, y, _ in track) < 2.5, (e, n)
-    g.send_raw({"cmd_id": "badmission", "kind": "mission",
-                "args": {"items": [{"lat": items[0]["lat"], "lon": items[0]["lon"], "alt": "high"}]}})
+    g.send_raw(
+        {
+            "cmd_id": "badmission",
+            "kind": "mission",
+            "args": {"items": [{"lat": items[0]["lat"], "lon": items[0]["lon"], "alt": "high"}]},
+        }
+    )
     a = g.final("badmission", 5)
     assert a.state == "rejected" and "args.items[0].alt" in a.reason
 
@@ -342,14 +419,33 @@ def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path):
     params = tmp_path / "p.json"
     params.write_text(json.dumps({"link_loss_timeout_s": 1.5, "link_loss_rtl_s": 30}))
     with Supervisor(tmp_path / "logs") as sup:
-        sim = sup.couav("sim", "sim", "--uavs", "2", "--base-port", str(udp - 1), "--speedup", str(SPEEDUP), env=env)
+        sim = sup.couav(
+            "sim",
+            "sim",
+            "--uavs",
+            "2",
+            "--base-port",
+            str(udp - 1),
+            "--speedup",
+            str(SPEEDUP),
+            env=env,
+        )
         sim.wait_for(r"uav2 system_id=2", 30)
         grounds = {u: Ground(u, rendezvous) for u in ("u1", "u2")}  # listeners only: no heartbeat
         try:
             agents = {}
             for i, u in enumerate(("u1", "u2")):
-                agents[u] = sup.couav(u, "agent", "--id", u, "--autopilot", f"udpin://127.0.0.1:{udp + i}",
-                                      "--params", str(params), env=env)
+                agents[u] = sup.couav(
+                    u,
+                    "agent",
+                    "--id",
+                    u,
+                    "--autopilot",
+                    f"udpin://127.0.0.1:{udp + i}",
+                    "--params",
+                    str(params),
+                    env=env,
+                )
             for u, a in agents.items():
                 a.wait_for(rf"couav agent {u} connected", 40)
             for u, g in grounds.items():
@@ -362,7 +458,9 @@ def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path):
             agents["u2"].signal(signal.SIGKILL)
             ev = grounds["u1"].event("link_lost", 15)
             assert "no peer" in ev.message
-            grounds["u1"].status_where(lambda s: s.mode == "HOLD" and not s.link_ok, 5, "u1 holding, link not ok")
+            grounds["u1"].status_where(
+                lambda s: s.mode == "HOLD" and not s.link_ok, 5, "u1 holding, link not ok"
+            )
         finally:
             for g in grounds.values():
                 g.close()
@@ -380,7 +478,15 @@ def test_heading_out_of_the_fence_holds_before_it_leaves(fly):
     # a fence whose edge is ~8 m ahead: inside now, out within the monitor's look-ahead at this speed
     # (2 vehicle seconds here: twice the vehicle time between two looks at 10 Hz and 10x)
     radius = n + 8.0
-    g.set_params(geofence={"shape": "circle", "lat": home.lat, "lon": home.lon, "radius_m": radius, "ceiling_m": 50})
+    g.set_params(
+        geofence={
+            "shape": "circle",
+            "lat": home.lat,
+            "lon": home.lon,
+            "radius_m": radius,
+            "ceiling_m": 50,
+        }
+    )
     ev = g.event("geofence_predicted", 10)
     assert ev.severity == "warning" and "heading out of the geofence within" in ev.message
     a = g.final(cid, 10)

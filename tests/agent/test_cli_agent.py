@@ -7,16 +7,32 @@ import pytest
 
 
 def run(*args, timeout=30):
-    return subprocess.run([sys.executable, "-m", "couav.cli.main", "agent", *args], capture_output=True, text=True,
-                          timeout=timeout, env={"COUAV_RENDEZVOUS": "1", "PATH": "/usr/bin:/bin"})
+    return subprocess.run(
+        [sys.executable, "-m", "couav.cli.main", "agent", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={"COUAV_RENDEZVOUS": "1", "PATH": "/usr/bin:/bin"},
+    )
 
 
-@pytest.mark.parametrize("args, code, words", [
-    (["--autopilot", "udpin://127.0.0.1:1"], 2, "the following arguments are required: --id"),
-    (["--id", "UAV 1", "--autopilot", "udpin://127.0.0.1:1"], 1, "is not a valid uav id"),
-    (["--id", "u1", "--autopilot", "udpin://127.0.0.1:1", "--status-rate", "0"], 1, "--status-rate: must be >= 0.1 and <= 100, got 0"),
-    (["--id", "u1", "--autopilot", "udpin://127.0.0.1:1", "--params", "/nonexistent.yaml"], 1, "cannot read parameter file"),
-])
+@pytest.mark.parametrize(
+    "args, code, words",
+    [
+        (["--autopilot", "udpin://127.0.0.1:1"], 2, "the following arguments are required: --id"),
+        (["--id", "UAV 1", "--autopilot", "udpin://127.0.0.1:1"], 1, "is not a valid uav id"),
+        (
+            ["--id", "u1", "--autopilot", "udpin://127.0.0.1:1", "--status-rate", "0"],
+            1,
+            "--status-rate: must be >= 0.1 and <= 100, got 0",
+        ),
+        (
+            ["--id", "u1", "--autopilot", "udpin://127.0.0.1:1", "--params", "/nonexistent.yaml"],
+            1,
+            "cannot read parameter file",
+        ),
+    ],
+)
 def test_bad_arguments(args, code, words):
     p = run(*args)
     assert p.returncode == code, p.stderr
@@ -28,5 +44,9 @@ def test_bad_params_file_names_the_problem(tmp_path):
     f = tmp_path / "p.yaml"
     f.write_text("battery_warn_pct: 10\nbattery_crit_pct: 20\n")
     p = run("--id", "u1", "--autopilot", "udpin://127.0.0.1:1", "--params", str(f))
-    assert p.returncode == 1 and "battery_crit_pct" in p.stderr and "below battery_warn_pct" in p.stderr
+    assert (
+        p.returncode == 1
+        and "battery_crit_pct" in p.stderr
+        and "below battery_warn_pct" in p.stderr
+    )
     assert "Traceback" not in p.stderr

@@ -13,12 +13,20 @@ from couav.transport.messages import Command, Geofence, ParamSet, TaskAction
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 F = LocalFrame(HOME)
 P = AgentParams()
-FENCED = apply_param_set(P, ParamSet(geofence=Geofence(shape="circle", lat=HOME.lat, lon=HOME.lon,
-                                                       radius_m=100.0, ceiling_m=50.0)))
+FENCED = apply_param_set(
+    P,
+    ParamSet(
+        geofence=Geofence(
+            shape="circle", lat=HOME.lat, lon=HOME.lon, radius_m=100.0, ceiling_m=50.0
+        )
+    ),
+)
 
 
 def test_typed_actions():
-    assert c.parse_action("goto", {"lat": 47.4, "lon": 8.5, "alt": 20, "speed": 4}, P) == c.Goto(47.4, 8.5, 20.0, 4.0)
+    assert c.parse_action("goto", {"lat": 47.4, "lon": 8.5, "alt": 20, "speed": 4}, P) == c.Goto(
+        47.4, 8.5, 20.0, 4.0
+    )
     assert c.parse_action("takeoff", {}, P) == c.Takeoff(P.takeoff_alt_m)
     assert c.parse_action("goby", {"north": 10, "east": -5}, P) == c.Goby(10.0, -5.0)
     assert c.parse_action("hold", {"hold_s": 3}, P) == c.Hold(3.0)
@@ -32,17 +40,20 @@ def test_unknown_kind():
     assert e.value.path == "kind" and "unknown command kind 'teleport'" in str(e.value)
 
 
-@pytest.mark.parametrize("args, path, words", [
-    ({"lat": "47.4", "lon": 8.5}, "args.lat", "must be a number, got string '47.4'"),
-    ({"lat": True, "lon": 8.5}, "args.lat", "must be a number, got boolean True"),
-    ({"lat": math.nan, "lon": 8.5}, "args.lat", "must be a finite number, got nan"),
-    ({"lat": 47.4, "lon": math.inf}, "args.lon", "must be a finite number, got inf"),
-    ({"lat": 95.0, "lon": 8.5}, "args.lat", "must be >= -90 and <= 90, got 95"),
-    ({"lon": 8.5}, "args.lat", "is required"),
-    ({"lat": 47.4, "lon": 8.5, "latt": 1}, "args.latt", "is not an argument of goto"),
-    ({"lat": 47.4, "lon": 8.5, "speed": 0}, "args.speed", "outside (0, 20]"),
-    ({"lat": 47.4, "lon": 8.5, "alt": 0.2}, "args.alt", "below the minimum flight altitude"),
-])
+@pytest.mark.parametrize(
+    "args, path, words",
+    [
+        ({"lat": "47.4", "lon": 8.5}, "args.lat", "must be a number, got string '47.4'"),
+        ({"lat": True, "lon": 8.5}, "args.lat", "must be a number, got boolean True"),
+        ({"lat": math.nan, "lon": 8.5}, "args.lat", "must be a finite number, got nan"),
+        ({"lat": 47.4, "lon": math.inf}, "args.lon", "must be a finite number, got inf"),
+        ({"lat": 95.0, "lon": 8.5}, "args.lat", "must be >= -90 and <= 90, got 95"),
+        ({"lon": 8.5}, "args.lat", "is required"),
+        ({"lat": 47.4, "lon": 8.5, "latt": 1}, "args.latt", "is not an argument of goto"),
+        ({"lat": 47.4, "lon": 8.5, "speed": 0}, "args.speed", "outside (0, 20]"),
+        ({"lat": 47.4, "lon": 8.5, "alt": 0.2}, "args.alt", "below the minimum flight altitude"),
+    ],
+)
 def test_bad_goto_args(args, path, words):
     with pytest.raises(ValidationError) as e:
         c.parse_action("goto", args, P)
@@ -57,7 +68,11 @@ def test_every_problem_reported():
 
 def test_mission_item_problems_are_indexed():
     with pytest.raises(ValidationError) as e:
-        c.parse_action("mission", {"items": [{"lat": 47.4, "lon": 8.5, "alt": 10}, {"lat": 47.4, "alt": "high"}]}, P)
+        c.parse_action(
+            "mission",
+            {"items": [{"lat": 47.4, "lon": 8.5, "alt": 10}, {"lat": 47.4, "alt": "high"}]},
+            P,
+        )
     paths = {p.path for p in e.value.problems}
     assert paths == {"args.items[1].lon", "args.items[1].alt"}
 
@@ -101,8 +116,9 @@ def test_task_action():
 
 
 def test_set_autopilot_param():
-    assert c.parse_action("set_autopilot_param", {"name": "SIM_BAT_SOC", "value": 0.1}, P) == \
-        c.SetAutopilotParam("SIM_BAT_SOC", 0.1)
+    assert c.parse_action(
+        "set_autopilot_param", {"name": "SIM_BAT_SOC", "value": 0.1}, P
+    ) == c.SetAutopilotParam("SIM_BAT_SOC", 0.1)
     with pytest.raises(ValidationError) as e:
         c.parse_action("set_autopilot_param", {"name": "sim bat; rm", "value": "x"}, P)
     assert {p.path for p in e.value.problems} == {"args.name", "args.value"}
@@ -110,15 +126,39 @@ def test_set_autopilot_param():
 
 from hypothesis import given, settings, strategies as st  # noqa: E402
 
-_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-                       lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
-                       max_leaves=8)
+_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3)
+    ),
+    max_leaves=8,
+)
 
 
 @settings(max_examples=300, deadline=None)
-@given(kind=st.sampled_from(sorted(c._SCHEMA)) | st.text(max_size=10),
-       args=st.dictionaries(st.sampled_from(["lat", "lon", "alt", "north", "east", "up", "speed", "hold_s", "items",
-                                             "name", "value", "x"]), _values, max_size=5))
+@given(
+    kind=st.sampled_from(sorted(c._SCHEMA)) | st.text(max_size=10),
+    args=st.dictionaries(
+        st.sampled_from(
+            [
+                "lat",
+                "lon",
+                "alt",
+                "north",
+                "east",
+                "up",
+                "speed",
+                "hold_s",
+                "items",
+                "name",
+                "value",
+                "x",
+            ]
+        ),
+        _values,
+        max_size=5,
+    ),
+)
 def test_any_input_is_an_action_or_a_validation_error(kind, args):
     try:
         action = c.parse_action(kind, args, FENCED)

@@ -15,7 +15,9 @@ def at(e, n, u=0.0):
 
 
 def test_circle_margin_and_ceiling():
-    fence = Fence.from_spec(Geofence(shape="circle", lat=HOME.lat, lon=HOME.lon, radius_m=100.0, ceiling_m=50.0))
+    fence = Fence.from_spec(
+        Geofence(shape="circle", lat=HOME.lat, lon=HOME.lon, radius_m=100.0, ceiling_m=50.0)
+    )
     p = at(0, 60)
     assert fence.margin(p.lat, p.lon) == pytest.approx(40.0, abs=0.05)
     q = at(0, 130)

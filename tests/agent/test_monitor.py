@@ -17,15 +17,35 @@ F = LocalFrame(HOME)
 
 def flying(e=0.0, n=0.0, u=20.0, **kw):
     p = F.point(e, n, u)
-    base = dict(connected=True, vehicle_time_s=1.0, lat=p.lat, lon=p.lon, alt=p.alt, rel_alt=u, armed=True,
-                in_air=True, mode="HOLD", battery_v=11.5, battery_a=10.0, battery_pct=80.0, gps_ok=True, home=HOME)
+    base = dict(
+        connected=True,
+        vehicle_time_s=1.0,
+        lat=p.lat,
+        lon=p.lon,
+        alt=p.alt,
+        rel_alt=u,
+        armed=True,
+        in_air=True,
+        mode="HOLD",
+        battery_v=11.5,
+        battery_a=10.0,
+        battery_pct=80.0,
+        gps_ok=True,
+        home=HOME,
+    )
     base.update(kw)
     return Telemetry(**base)
 
 
 def fenced(**kw):
-    return apply_param_set(AgentParams(**kw), ParamSet(geofence=Geofence(
-        shape="circle", lat=HOME.lat, lon=HOME.lon, radius_m=100.0, ceiling_m=50.0)))
+    return apply_param_set(
+        AgentParams(**kw),
+        ParamSet(
+            geofence=Geofence(
+                shape="circle", lat=HOME.lat, lon=HOME.lon, radius_m=100.0, ceiling_m=50.0
+            )
+        ),
+    )
 
 
 def kinds(findings):
@@ -33,7 +53,9 @@ def kinds(findings):
 
 
 def test_battery_warning_once_then_critical_action():
-    m = ExceptionMonitor(AgentParams(battery_warn_pct=30, battery_crit_pct=15, battery_crit_action="land"), 0.0)
+    m = ExceptionMonitor(
+        AgentParams(battery_warn_pct=30, battery_crit_pct=15, battery_crit_action="land"), 0.0
+    )
     m.note_ground_heartbeat(0.0)
     assert m.check(flying(battery_pct=50), 0.1) == []
     f = m.check(flying(battery_pct=29), 0.2)
@@ -121,7 +143,9 @@ def test_stopping_at_a_target_near_the_edge_is_not_heading_out():
     m = ExceptionMonitor(fenced(), 0.0)
     m.note_ground_heartbeat(0.0)
     near_edge = F.point(0, 97, 20)
-    assert m.check(flying(n=94.0, vy=4.0), 0.1, target=near_edge) == []  # 3 m to go at 4 m/s: it stops there
+    assert (
+        m.check(flying(n=94.0, vy=4.0), 0.1, target=near_edge) == []
+    )  # 3 m to go at 4 m/s: it stops there
     far_out = F.point(0, 150, 20)
     f = m.check(flying(n=94.0, vy=8.0), 0.2, target=far_out)
     assert kinds(f) == ["geofence_predicted"]

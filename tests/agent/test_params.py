@@ -2,7 +2,12 @@
 
 import pytest
 
-from couav.agent.params import AgentParams, apply_param_set, load_params_file, param_set_from_mapping
+from couav.agent.params import (
+    AgentParams,
+    apply_param_set,
+    load_params_file,
+    param_set_from_mapping,
+)
 from couav.errors import ValidationError
 from couav.transport.messages import Geofence, ParamSet
 
@@ -40,8 +45,11 @@ def test_ceiling_below_takeoff_altitude_refused():
 
 
 def test_degenerate_polygon_refused_nothing_applied():
-    tiny = Geofence(shape="polygon", ceiling_m=50.0,
-                    polygon=((47.0, 8.0), (47.000001, 8.0), (47.000001, 8.000001)))  # ~0.01 m^2
+    tiny = Geofence(
+        shape="polygon",
+        ceiling_m=50.0,
+        polygon=((47.0, 8.0), (47.000001, 8.0), (47.000001, 8.000001)),
+    )  # ~0.01 m^2
     cur = AgentParams()
     with pytest.raises(ValidationError, match="geofence.polygon"):
         apply_param_set(cur, ParamSet(geofence=tiny, default_speed=9.0))
@@ -50,8 +58,10 @@ def test_degenerate_polygon_refused_nothing_applied():
 
 def test_file_yaml_and_unknown_key(tmp_path):
     f = tmp_path / "p.yaml"
-    f.write_text(f"default_speed: 7\ngeofence:\n  shape: circle\n  lat: {HOME[0]}\n  lon: {HOME[1]}\n"
-                 "  radius_m: 50\n  ceiling_m: 40\n")
+    f.write_text(
+        f"default_speed: 7\ngeofence:\n  shape: circle\n  lat: {HOME[0]}\n  lon: {HOME[1]}\n"
+        "  radius_m: 50\n  ceiling_m: 40\n"
+    )
     p = load_params_file(f)
     assert p.default_speed == 7.0 and p.geofence.spec.radius_m == 50.0
     f.write_text("default_sped: 7\n")

@@ -11,7 +11,9 @@ class Harness:
     def __init__(self):
         self.reports = []
         self.started = []
-        self.q = CommandQueue(lambda job, state, reason: self.reports.append((job.job_id, state, reason)))
+        self.q = CommandQueue(
+            lambda job, state, reason: self.reports.append((job.job_id, state, reason))
+        )
 
     def job(self, jid, dur=0.01, rank=NORMAL, fail=None):
         async def run():
@@ -19,6 +21,7 @@ class Harness:
             await asyncio.sleep(dur)
             if fail:
                 raise RuntimeError(fail)
+
         return Job(jid, "test", run, rank=rank)
 
 
@@ -39,9 +42,15 @@ def test_fifo_order_and_failures():
         await until(lambda: len(h.reports) == 4)
         runner.cancel()
         return h
+
     h = asyncio.run(main())
     assert h.started == ["j0", "j1", "j2", "j3"]
-    assert h.reports == [("j0", "done", ""), ("j1", "done", ""), ("j2", "failed", "boom"), ("j3", "done", "")]
+    assert h.reports == [
+        ("j0", "done", ""),
+        ("j1", "done", ""),
+        ("j2", "failed", "boom"),
+        ("j3", "done", ""),
+    ]
 
 
 def test_high_priority_preempts_current_and_drops_pending():
@@ -56,6 +65,7 @@ def test_high_priority_preempts_current_and_drops_pending():
         await until(lambda: len(h.reports) == 4)
         runner.cancel()
         return h
+
     h = asyncio.run(main())
     assert h.started == ["g1", "hold"]
     states = {jid: (st, r) for jid, st, r in h.reports}
@@ -78,8 +88,13 @@ def test_lower_rank_cannot_preempt_emergency():
         await until(lambda: len(h.reports) == 2)
         runner.cancel()
         return h
+
     h = asyncio.run(main())
-    assert ("battery", "failed", "link lost") in h.reports and ("after", "failed", "link lost") in h.reports
+    assert ("battery", "failed", "link lost") in h.reports and (
+        "after",
+        "failed",
+        "link lost",
+    ) in h.reports
 
 
 def test_queue_full_refused():
@@ -90,6 +105,7 @@ def test_queue_full_refused():
         h.q.submit(h.job("b"))
         with pytest.raises(QueueRefused, match="full"):
             h.q.submit(h.job("c"))
+
     asyncio.run(main())
 
 
@@ -103,5 +119,6 @@ def test_stopping_reports_running_job():
         with pytest.raises(asyncio.CancelledError):
             await runner
         return h
+
     h = asyncio.run(main())
     assert h.reports == [("long", "failed", "the agent is stopping")]

@@ -16,8 +16,22 @@ F = LocalFrame(HOME)
 
 def tel(vt, e=0.0, n=0.0, u=0.0, home=HOME):
     p = F.point(e, n, u)
-    return Telemetry(connected=True, vehicle_time_s=vt, lat=p.lat, lon=p.lon, alt=p.alt, rel_alt=u, armed=True,
-                     in_air=u > 0, mode="HOLD", battery_v=12.1, battery_a=9.5, battery_pct=90.0, gps_ok=True, home=home)
+    return Telemetry(
+        connected=True,
+        vehicle_time_s=vt,
+        lat=p.lat,
+        lon=p.lon,
+        alt=p.alt,
+        rel_alt=u,
+        armed=True,
+        in_air=u > 0,
+        mode="HOLD",
+        battery_v=12.1,
+        battery_a=9.5,
+        battery_pct=90.0,
+        gps_ok=True,
+        home=home,
+    )
 
 
 def test_record_rows_targets_and_events(tmp_path):
@@ -34,12 +48,18 @@ def test_record_rows_targets_and_events(tmp_path):
     r.close()
     rec = read_record(r.path)
     assert list(rec.t) == [0.0, 1.0, 2.5]
-    assert rec["y"][1] == pytest.approx(5.0, abs=1e-6) and rec["z"][2] == pytest.approx(10.0, abs=1e-6)
-    assert rec["ty"][0] == pytest.approx(10.0, abs=1e-6) and rec["tx"][2] == pytest.approx(20.0, abs=1e-6)
+    assert rec["y"][1] == pytest.approx(5.0, abs=1e-6) and rec["z"][2] == pytest.approx(
+        10.0, abs=1e-6
+    )
+    assert rec["ty"][0] == pytest.approx(10.0, abs=1e-6) and rec["tx"][2] == pytest.approx(
+        20.0, abs=1e-6
+    )
     assert list(rec["cmd_speed"]) == [4.0, 4.0, 4.0]
     assert rec.meta.origin == HOME.as_dict() and rec.meta.extra["vehicle_time_t0_s"] == 100.0
     assert len(rec.meta.commanded.waypoints) == 2
-    events = [json.loads(line) for line in (tmp_path / f"{r.name}.events.jsonl").read_text().splitlines()]
+    events = [
+        json.loads(line) for line in (tmp_path / f"{r.name}.events.jsonl").read_text().splitlines()
+    ]
     assert events == [{"kind": "geofence_breach", "severity": "critical"}]
 
 
@@ -50,7 +70,9 @@ def test_vehicle_clock_rate_and_reboot():
         c.observe(100.0 + i, 0.1 * i, "GLOBAL_POSITION_INT")
     assert c.rate == pytest.approx(10.0)
     assert c.now(3.05) == pytest.approx(130.5)  # extrapolated between messages
-    assert c.now(10.0) == pytest.approx(130.0 + 10.0 * c.MAX_EXTRAPOLATE_S)  # stale: stops advancing
+    assert c.now(10.0) == pytest.approx(
+        130.0 + 10.0 * c.MAX_EXTRAPOLATE_S
+    )  # stale: stops advancing
     c.observe(1.0, 3.2, "GLOBAL_POSITION_INT")  # autopilot rebooted
     assert c.now(3.2) == pytest.approx(1.0)
 

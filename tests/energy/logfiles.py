@@ -42,15 +42,22 @@ class BinWriter:
                 out.append(float(v))
             else:
                 out.append(int(float(v)))
-        self.buf += HEAD + bytes([mid]) + struct.pack("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in fmt), *out)
+        self.buf += (
+            HEAD
+            + bytes([mid])
+            + struct.pack("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in fmt), *out)
+        )
 
     def save(self, path: Path) -> Path:
         path.write_bytes(bytes(self.buf))
         return path
 
 
-def text_log_to_bin(text_path: Path, out: Path, keep=("PARM", "MSG", "GPS", "CURR", "NTUN", "CTUN", "EV", "ORGN",
-                                                      "MODE", "STRT")) -> Path:
+def text_log_to_bin(
+    text_path: Path,
+    out: Path,
+    keep=("PARM", "MSG", "GPS", "CURR", "NTUN", "CTUN", "EV", "ORGN", "MODE", "STRT"),
+) -> Path:
     """The same log in binary form: FMT lines become FMT messages, data lines are packed by their FMT."""
     w = BinWriter()
     for line in Path(text_path).read_text(encoding="utf-8", errors="replace").splitlines():
@@ -68,8 +75,13 @@ def text_log_to_bin(text_path: Path, out: Path, keep=("PARM", "MSG", "GPS", "CUR
     return w.save(out)
 
 
-def modern_bin(out: Path, *, with_battery: bool = True, current_mult_id: str = "B",
-               mission: list[tuple[float, float]] = ()) -> Path:
+def modern_bin(
+    out: Path,
+    *,
+    with_battery: bool = True,
+    current_mult_id: str = "B",
+    mission: list[tuple[float, float]] = (),
+) -> Path:
     """A small synthetic ArduCopter-4-style log with FMTU units: BAT columns in a new order, current in
     centiamps as a float (unit A, multiplier 0.01), a straight 100 m flight at 5 m/s drawing 200 W."""
     w = BinWriter()
@@ -79,8 +91,20 @@ def modern_bin(out: Path, *, with_battery: bool = True, current_mult_id: str = "
     w.fmt(130, "GPS", "QBBLLeff", ["TimeUS", "I", "Status", "Lat", "Lng", "Alt", "Spd", "GCrs"])
     w.fmt(147, "BAT", "QBfff", ["TimeUS", "Inst", "Curr", "Volt", "CurrTot"])
     w.fmt(13, "EV", "QB", ["TimeUS", "Id"])
-    for i, (k, lbl) in enumerate([("s", "s"), ("A", "A"), ("v", "V"), ("m", "m"), ("n", "m/s"), ("-", ""),
-                                  ("D", "deglatitude"), ("U", "deglongitude"), ("h", "degheading"), ("i", "Ah")]):
+    for i, (k, lbl) in enumerate(
+        [
+            ("s", "s"),
+            ("A", "A"),
+            ("v", "V"),
+            ("m", "m"),
+            ("n", "m/s"),
+            ("-", ""),
+            ("D", "deglatitude"),
+            ("U", "deglongitude"),
+            ("h", "degheading"),
+            ("i", "Ah"),
+        ]
+    ):
         w.write("UNIT", [0, ord(k), lbl])
     for k, m in [("F", 1e-6), ("B", 1e-2), ("0", 1.0), ("-", 0.0), ("?", 1.0)]:
         w.write("MULT", [0, ord(k), m])
@@ -89,10 +113,17 @@ def modern_bin(out: Path, *, with_battery: bool = True, current_mult_id: str = "
     w.write("EV", [1_000_000, 10])
     lat0, lon0 = 47.0, 8.0
     if mission:  # mission items (AUTO): (north m, up m) from the start, as CMD messages (Lat/Lng in 1e-7 deg)
-        w.fmt(145, "CMD", "QHHHffffLLf", ["TimeUS", "CTot", "CNum", "CId", "Prm1", "Prm2", "Prm3", "Prm4",
-                                         "Lat", "Lng", "Alt"])
+        w.fmt(
+            145,
+            "CMD",
+            "QHHHffffLLf",
+            ["TimeUS", "CTot", "CNum", "CId", "Prm1", "Prm2", "Prm3", "Prm4", "Lat", "Lng", "Alt"],
+        )
         for k, (north, up) in enumerate(mission):
-            w.write("CMD", [900_000, len(mission), k + 1, 16, 0, 0, 0, 0, lat0 + north / 111_195.0, lon0, up])
+            w.write(
+                "CMD",
+                [900_000, len(mission), k + 1, 16, 0, 0, 0, 0, lat0 + north / 111_195.0, lon0, up],
+            )
     for k in range(0, 251):
         t = 1.0 + 0.1 * k
         north = max(0.0, min(100.0, (t - 2.0) * 5.0))
@@ -101,7 +132,16 @@ def modern_bin(out: Path, *, with_battery: bool = True, current_mult_id: str = "
             w.write("GPS", [int(t * 1e6), 0, 3, lat, lon0, 500.0, 5.0, 0.0])
         if with_battery:
             volt, curr = 12.0, 200.0 / 12.0
-            w.write("BAT", [int(t * 1e6) + 500, 0, curr / (0.01 if current_mult_id == "B" else 1.0), volt, 0.0])
+            w.write(
+                "BAT",
+                [
+                    int(t * 1e6) + 500,
+                    0,
+                    curr / (0.01 if current_mult_id == "B" else 1.0),
+                    volt,
+                    0.0,
+                ],
+            )
     w.write("EV", [26_000_000, 11])
     return w.save(out)
 
@@ -126,12 +166,32 @@ def tlog(out: Path, seconds: float = 30.0, gap: tuple[float, float] | None = Non
         put(t, mav.MAVLink_heartbeat_message(2, 3, 1 | (128 if armed else 0), 4, 4, 3))
         east = 5.0 * max(0.0, t - 2.0)
         lon = 8.0 + east / (111_195.0 * np.cos(np.radians(47.0)))
-        put(t, mav.MAVLink_global_position_int_message(int(t * 1000) + 5000, int(47.0e7), int(lon * 1e7), 510_000,
-                                                       10_000, 0, 500, 0, 9000))
+        put(
+            t,
+            mav.MAVLink_global_position_int_message(
+                int(t * 1000) + 5000, int(47.0e7), int(lon * 1e7), 510_000, 10_000, 0, 500, 0, 9000
+            ),
+        )
         put(t, mav.MAVLink_sys_status_message(0, 0, 0, 500, 12_000, 1500, 80, 0, 0, 0, 0, 0, 0))
-        put(t, mav.MAVLink_position_target_global_int_message(int(t * 1000) + 5000, 6, 0, int(47.0e7),
-                                                              int((8.0 + 200 / (111_195.0 * np.cos(np.radians(47.0)))) * 1e7),
-                                                              10.0, 0, 0, 0, 0, 0, 0, 0, 0))
+        put(
+            t,
+            mav.MAVLink_position_target_global_int_message(
+                int(t * 1000) + 5000,
+                6,
+                0,
+                int(47.0e7),
+                int((8.0 + 200 / (111_195.0 * np.cos(np.radians(47.0)))) * 1e7),
+                10.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            ),
+        )
     out.write_bytes(bytes(buf))
     return out
 
@@ -139,14 +199,36 @@ def tlog(out: Path, seconds: float = 30.0, gap: tuple[float, float] | None = Non
 def ulog(out: Path, seconds: float = 30.0) -> Path:
     """A PX4 ULog (format version 1, written by the spec) of a 5 m/s flight north at 12 V x 15 A."""
     topics = {
-        "vehicle_gps_position": ("Q ddd fff", ["uint64_t timestamp", "double latitude_deg", "double longitude_deg",
-                                              "double altitude_msl_m", "float vel_n_m_s", "float vel_e_m_s",
-                                              "float vel_d_m_s"]),
+        "vehicle_gps_position": (
+            "Q ddd fff",
+            [
+                "uint64_t timestamp",
+                "double latitude_deg",
+                "double longitude_deg",
+                "double altitude_msl_m",
+                "float vel_n_m_s",
+                "float vel_e_m_s",
+                "float vel_d_m_s",
+            ],
+        ),
         "battery_status": ("Q ff", ["uint64_t timestamp", "float voltage_v", "float current_a"]),
         "vehicle_status": ("Q B", ["uint64_t timestamp", "uint8_t arming_state"]),
-        "vehicle_local_position": ("Q fff ddf", ["uint64_t timestamp", "float x", "float y", "float z",
-                                                 "double ref_lat", "double ref_lon", "float ref_alt"]),
-        "vehicle_local_position_setpoint": ("Q fff", ["uint64_t timestamp", "float x", "float y", "float z"]),
+        "vehicle_local_position": (
+            "Q fff ddf",
+            [
+                "uint64_t timestamp",
+                "float x",
+                "float y",
+                "float z",
+                "double ref_lat",
+                "double ref_lon",
+                "float ref_alt",
+            ],
+        ),
+        "vehicle_local_position_setpoint": (
+            "Q fff",
+            ["uint64_t timestamp", "float x", "float y", "float z"],
+        ),
     }
     buf = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 0))
 
@@ -166,7 +248,11 @@ def ulog(out: Path, seconds: float = 30.0) -> Path:
         north = 5.0 * max(0.0, k * 0.2 - 2.0)
 
         def data(name, *vals):
-            msg(b"D", struct.pack("<H", ids[name]) + struct.pack("<" + topics[name][0].replace(" ", ""), t, *vals))
+            msg(
+                b"D",
+                struct.pack("<H", ids[name])
+                + struct.pack("<" + topics[name][0].replace(" ", ""), t, *vals),
+            )
 
         data("vehicle_gps_position", lat0 + north / 111_195.0, lon0, 500.0, 5.0, 0.0, 0.0)
         data("battery_status", 12.0, 15.0)

@@ -29,7 +29,9 @@ def model(tmp_path_factory):
 def test_feasible_and_infeasible_routes(model):
     m, _, _ = model
     far = [[1500, 0, 10], [1500, 1500, 10], [0, 1500, 10], [0, 0, 10]]
-    f = predict_plan([UAVRoute("near", "quad-3s", SQUARE, 4.0), UAVRoute("far", "quad-3s", far, 4.0)], m)
+    f = predict_plan(
+        [UAVRoute("near", "quad-3s", SQUARE, 4.0), UAVRoute("far", "quad-3s", far, 4.0)], m
+    )
     near, farv = f.uavs
     assert near.feasible and not farv.feasible and not f.feasible
     assert near.energy_sigma_j == pytest.approx(near.energy_j * m.energy_rel_sigma)
@@ -54,10 +56,14 @@ def test_without_a_model_it_warns_what_is_missing():
 
 
 def test_plan_documents():
-    r = routes_from_document({"vehicle_type": "quad-3s", "speed_mps": 5, "uavs": [{"id": "u1", "waypoints": SQUARE}]})
+    r = routes_from_document(
+        {"vehicle_type": "quad-3s", "speed_mps": 5, "uavs": [{"id": "u1", "waypoints": SQUARE}]}
+    )
     assert r[0].uav_id == "u1" and r[0].speed_mps == 5
-    r = routes_from_document({"speed": 4, "depot": [0, 0], "routes": [[[0, 0, 0], [10, 50, 0], [20, 50, 50]]]},
-                             default_type="quad-3s")
+    r = routes_from_document(
+        {"speed": 4, "depot": [0, 0], "routes": [[[0, 0, 0], [10, 50, 0], [20, 50, 50]]]},
+        default_type="quad-3s",
+    )
     assert r[0].waypoints[-1] == [50.0, 50.0, 10.0]
     with pytest.raises(ValidationError, match="does not say the vehicle type"):
         routes_from_document({"routes": [[[0, 0, 0]]]})
@@ -66,14 +72,23 @@ def test_plan_documents():
 
 
 def _cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "couav.cli.main", "energy", *map(str, args)], capture_output=True,
-                          text=True, timeout=240, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "couav.cli.main", "energy", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        cwd=cwd,
+    )
 
 
 def test_cli_predict_and_diagnose_json(model, tmp_path):
     _, model_path, records = model
     plan = tmp_path / "plan.json"
-    plan.write_text(json.dumps({"vehicle_type": "quad-3s", "speed_mps": 4, "uavs": [{"id": "u1", "waypoints": SQUARE}]}))
+    plan.write_text(
+        json.dumps(
+            {"vehicle_type": "quad-3s", "speed_mps": 4, "uavs": [{"id": "u1", "waypoints": SQUARE}]}
+        )
+    )
     p = _cli("predict", plan, "--model", model_path, "--json")
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
@@ -82,24 +97,38 @@ def test_cli_predict_and_diagnose_json(model, tmp_path):
     assert p.returncode == 0, p.stderr
     j = json.loads(p.stdout)
     assert set(j) >= {"flights", "baseline", "extended", "causes", "gain"} and j["causes"] == []
-    assert (tmp_path / "rep" / "report.md").exists() and list((tmp_path / "rep").glob("flight-*.png"))
+    assert (tmp_path / "rep" / "report.md").exists() and list(
+        (tmp_path / "rep").glob("flight-*.png")
+    )
 
 
 def test_cli_bad_input_is_one_line(tmp_path):
     bad = tmp_path / "m.json"
     bad.write_text(json.dumps({"format": "couav-energy-model", "version": 7}))
     plan = tmp_path / "plan.json"
-    plan.write_text(json.dumps({"vehicle_type": "quad-3s", "uavs": [{"id": "u1", "waypoints": SQUARE}]}))
+    plan.write_text(
+        json.dumps({"vehicle_type": "quad-3s", "uavs": [{"id": "u1", "waypoints": SQUARE}]})
+    )
     p = _cli("predict", plan, "--model", bad)
-    assert p.returncode == 1 and "version 7 is not supported" in p.stderr and "Traceback" not in p.stderr
+    assert (
+        p.returncode == 1
+        and "version 7 is not supported" in p.stderr
+        and "Traceback" not in p.stderr
+    )
     junk = tmp_path / "junk.log"
     junk.write_text("not a log at all\n")
     p = _cli("convert", junk, tmp_path / "out")
-    assert p.returncode == 1 and "not a flight log" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert (
+        p.returncode == 1
+        and "not a flight log" in p.stderr
+        and len(p.stderr.strip().splitlines()) == 1
+    )
 
 
 def test_cli_convert_field_log(shared_dir, tmp_path):
-    p = _cli("convert", shared_dir / "data" / "couav-field" / "d2p5_CID1_SPD4.log", tmp_path / "flight")
+    p = _cli(
+        "convert", shared_dir / "data" / "couav-field" / "d2p5_CID1_SPD4.log", tmp_path / "flight"
+    )
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "flight.csv").exists() and (tmp_path / "flight.json").exists()
     assert "arming cycle" in p.stderr  # the warning says what was left out
@@ -129,10 +158,16 @@ def test_routes_from_a_swarm_task():
     task, problems = parse_task(yaml.safe_load(TASK))
     assert not problems
     alpha, bravo = routes_from_task(task, "quad-3s")
-    assert alpha.waypoints == [[0.0, 0.0, 10.0], [0.0, 40.0, 10.0], [20.0, 40.0, 10.0]]  # goby is relative
+    assert alpha.waypoints == [
+        [0.0, 0.0, 10.0],
+        [0.0, 40.0, 10.0],
+        [20.0, 40.0, 10.0],
+    ]  # goby is relative
     assert alpha.speed_mps == 5.0
-    assert bravo.waypoints[-1][:2] == [5.0, 0.0]                                          # rtl: back to start
-    assert bravo.waypoints[1][0] == pytest.approx(30.3, abs=0.5) and bravo.waypoints[1][2] == 15.0  # lat/lon via origin
+    assert bravo.waypoints[-1][:2] == [5.0, 0.0]  # rtl: back to start
+    assert (
+        bravo.waypoints[1][0] == pytest.approx(30.3, abs=0.5) and bravo.waypoints[1][2] == 15.0
+    )  # lat/lon via origin
 
 
 def test_cli_predict_task_file(tmp_path):

@@ -38,7 +38,12 @@ def test_hidden_effect_is_found(effect):
     for k in ("flights", "baseline", "extended", "causes", "gain"):
         assert k in j
     for part in ("baseline", "extended"):
-        assert set(j[part]) >= {"energy_error_pct", "time_error_pct", "distance_error_pct", "power_rmse_w"}
+        assert set(j[part]) >= {
+            "energy_error_pct",
+            "time_error_pct",
+            "distance_error_pct",
+            "power_rmse_w",
+        }
     if effect == "none":
         assert j["causes"] == []
 
@@ -51,8 +56,11 @@ def test_too_few_flights_is_a_clear_error():
 
 def test_flight_without_battery_is_left_out_with_a_warning():
     recs, _ = generate("none", 4, flights=4)
-    bare = FlightRecord({k: v for k, v in recs[0].columns.items() if k not in ("voltage", "current")},
-                        recs[0].meta, "bare")
+    bare = FlightRecord(
+        {k: v for k, v in recs[0].columns.items() if k not in ("voltage", "current")},
+        recs[0].meta,
+        "bare",
+    )
     with pytest.warns(UserWarning, match="bare: no battery data, left out"):
         d = diagnose([bare] + recs[1:])
     assert "bare" not in d.flights and len(d.flights) == 3
@@ -64,7 +72,9 @@ def test_record_without_position_is_refused(tmp_path):
     with pytest.raises(ValidationError, match="needs a position"):
         diagnose([p, p, p])
     recs, _ = generate("none", 5, flights=3)
-    empty = FlightRecord({**recs[0].columns, "x": np.full(len(recs[0]), np.nan)}, recs[0].meta, "empty")
+    empty = FlightRecord(
+        {**recs[0].columns, "x": np.full(len(recs[0]), np.nan)}, recs[0].meta, "empty"
+    )
     with pytest.raises(ValidationError, match="position"):
         diagnose([empty] + recs[1:])
 

@@ -47,13 +47,15 @@ def test_field_log_matches_readme(field, name):
     assert abs(_energy_j(r) / 1000 - kj) / kj < 0.05
     v, i = r["voltage"], r["current"]
     assert 9.5 < np.nanmin(v) and np.nanmax(v) < 12.7  # a 3S pack, in volts (log: centivolts)
-    assert 5 < np.nanmedian(i[r["z"] > 2]) < 60         # amps in hover/cruise (log: centiamps)
+    assert 5 < np.nanmedian(i[r["z"] > 2]) < 60  # amps in hover/cruise (log: centiamps)
     assert r.meta.battery.cells == 3 and r.meta.battery.capacity_mah == 5200
     # the commanded speed (WPNAV_SPEED) is the speed the controller's target slid at along the legs;
     # note: both "SPD4" single logs were flown at 5 m/s, the d2p5 log at 4 m/s
     ok = np.isfinite(r["tx"])
     tt = np.arange(r.t[ok][0], r.t[ok][-1], 0.5)
-    tgt = np.column_stack([np.interp(tt, r.t[ok], r["tx"][ok]), np.interp(tt, r.t[ok], r["ty"][ok])])
+    tgt = np.column_stack(
+        [np.interp(tt, r.t[ok], r["tx"][ok]), np.interp(tt, r.t[ok], r["ty"][ok])]
+    )
     plateau = np.percentile(np.linalg.norm(np.diff(tgt, axis=0), axis=1) / 0.5, 90)
     assert r.meta.commanded.speed_mps == pytest.approx(plateau, rel=0.03)
     # the commanded points: the task's stops plus home, the top of the take-off and the landing point
@@ -147,7 +149,9 @@ def test_tlog_with_gap(tmp_path):
     assert log_format(path) == "tlog"
     with pytest.warns(LogWarning, match="gap"):
         r = read_flight(path)
-    assert np.nanmedian(r["voltage"]) == pytest.approx(12.0) and np.nanmedian(r["current"]) == pytest.approx(15.0)
+    assert np.nanmedian(r["voltage"]) == pytest.approx(12.0) and np.nanmedian(
+        r["current"]
+    ) == pytest.approx(15.0)
     assert r.meta.commanded is not None and len(r.meta.commanded.waypoints) >= 1
     x = r["x"]
     assert np.nanmax(x) > 100  # flew east
@@ -160,11 +164,15 @@ def test_record_files_round_trip(tmp_path, field):
     p = write_record(tmp_path / "cid2", r)
     back = read_flights(p)[0]
     assert _energy_j(back) == pytest.approx(_energy_j(r), rel=1e-6)
-    assert json.loads(p.with_suffix(".json").read_text())["commanded"]["speed_mps"] == r.meta.commanded.speed_mps
+    assert (
+        json.loads(p.with_suffix(".json").read_text())["commanded"]["speed_mps"]
+        == r.meta.commanded.speed_mps
+    )
 
 
-@pytest.mark.parametrize("content", [b"", b"hello, this is a text file\n", bytes(range(256)) * 10,
-                                     b"%PDF-1.4 not a log"])
+@pytest.mark.parametrize(
+    "content", [b"", b"hello, this is a text file\n", bytes(range(256)) * 10, b"%PDF-1.4 not a log"]
+)
 def test_not_a_log_is_refused_with_a_message(tmp_path, content):
     p = tmp_path / "thing.log"
     p.write_bytes(content)
@@ -181,8 +189,10 @@ def test_missing_file_and_directory(tmp_path):
 
 def test_text_log_without_flight_messages(tmp_path):
     p = tmp_path / "params.log"
-    p.write_text("FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\n"
-                 "FMT, 129, 31, PARM, QNf, TimeUS,Name,Value\nPARM, 1, FOO, 1\n")
+    p.write_text(
+        "FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\n"
+        "FMT, 129, 31, PARM, QNf, TimeUS,Name,Value\nPARM, 1, FOO, 1\n"
+    )
     with pytest.raises(ValidationError, match="not a flight log"):
         read_flights(p)
 
@@ -199,9 +209,13 @@ def test_ulog(tmp_path):
     path = logfiles.ulog(tmp_path / "f.ulg")
     assert log_format(path) == "ulog"
     r = read_flight(path)
-    assert np.nanmedian(r["voltage"]) == pytest.approx(12.0) and np.nanmedian(r["current"]) == pytest.approx(15.0)
+    assert np.nanmedian(r["voltage"]) == pytest.approx(12.0) and np.nanmedian(
+        r["current"]
+    ) == pytest.approx(15.0)
     assert _distance_m(r) == pytest.approx(5.0 * (r.t[-1] - 1.8), rel=0.1)
-    assert r.meta.commanded is not None and r.meta.commanded.waypoints[-1][:2] == pytest.approx([0.0, 150.0], abs=0.5)
+    assert r.meta.commanded is not None and r.meta.commanded.waypoints[-1][:2] == pytest.approx(
+        [0.0, 150.0], abs=0.5
+    )
 
 
 def test_missing_message_types_warn_what_is_left_out(tmp_path):

@@ -17,7 +17,7 @@ from couav.records import FlightRecord, RecordMeta
 def test_leash_length_is_arducopters():
     # AC_PosControl::calc_leash_length: accel / (2 kP^2) + v^2 / (2 accel) beyond the linear range
     assert leash_length(5.0, 1.0, 1.0) == pytest.approx(13.0)
-    assert leash_length(0.5, 1.0, 1.0) == pytest.approx(1.0)   # linear range, and the 1 m minimum
+    assert leash_length(0.5, 1.0, 1.0) == pytest.approx(1.0)  # linear range, and the 1 m minimum
     assert leash_length(2.5, 1.0, 1.0) == pytest.approx(3.625)
 
 
@@ -36,7 +36,7 @@ def test_sliding_target_lags_and_never_reaches_cruise_on_a_short_leg():
     v_direct = np.hypot(direct.velocity[:, 0, 0], direct.velocity[:, 0, 1])
     v_leash = np.hypot(leash.velocity[:, 0, 0], leash.velocity[:, 0, 1])
     assert v_direct.max() == pytest.approx(5.0, abs=0.1)
-    assert 3.5 < v_leash.max() < 4.9          # 60 m at 5 m/s: the vehicle never catches up with the target
+    assert 3.5 < v_leash.max() < 4.9  # 60 m at 5 m/s: the vehicle never catches up with the target
     assert leash.end_s[0] > direct.end_s[0] + 1.0  # about 1.6 s a leg, as in the field logs
     # the lag behind the sliding target follows the square-root law v = sqrt(2 a (e - 0.5)) at speed
     lag = np.linalg.norm(leash.target[:, 0, :2] - leash.position[:, 0, :2], axis=1)
@@ -70,15 +70,21 @@ def test_collinear_stop_is_a_commanded_stop():
     xy = [tuple(np.round(w[:2])) for w in wps]
     assert (40.0, 0.0) in xy and (80.0, 0.0) in xy and (80.0, 40.0) in xy
     k = xy.index((40.0, 0.0))
-    assert holds[k] == pytest.approx(2.0, abs=0.3)  # without positions: how long the target stood still
+    assert holds[k] == pytest.approx(
+        2.0, abs=0.3
+    )  # without positions: how long the target stood still
 
 
 def test_hold_counts_from_the_vehicles_arrival():
     t, p = _target_path()
-    lagged = np.column_stack([np.interp(t - 1.5, t, p[:, k]) for k in range(3)])  # 1.5 s behind the target
+    lagged = np.column_stack(
+        [np.interp(t - 1.5, t, p[:, k]) for k in range(3)]
+    )  # 1.5 s behind the target
     wps, holds = reconstruct_waypoints(t, p, position=lagged)
     k = [tuple(np.round(w[:2])) for w in wps].index((40.0, 0.0))
-    assert holds[k] < 1.0  # the vehicle arrived late: less of the stand-still is a hold after arrival
+    assert (
+        holds[k] < 1.0
+    )  # the vehicle arrived late: less of the stand-still is a hold after arrival
 
 
 def test_simplify_3d_keeps_a_climbs_corner():
@@ -92,8 +98,11 @@ def test_airborne_interval_against_each_ends_ground():
     t = np.arange(0.0, 100.0, 0.1)
     z_true = np.interp(t, [0, 10, 12, 88, 90, 100], [0, 0, 3, 3, 0, 0])
     drift = -t / 100.0
-    rec = FlightRecord({"t": t, "x": np.zeros_like(t), "y": np.zeros_like(t), "z": z_true + drift},
-                       RecordMeta(), "drift")
+    rec = FlightRecord(
+        {"t": t, "x": np.zeros_like(t), "y": np.zeros_like(t), "z": z_true + drift},
+        RecordMeta(),
+        "drift",
+    )
     t0, t1 = airborne_interval(rec)
     assert t0 == pytest.approx(10 + 0.5 / 1.5, abs=0.2)
     assert t1 == pytest.approx(90 - 0.5 / 1.5, abs=0.3)

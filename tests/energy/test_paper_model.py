@@ -42,15 +42,15 @@ def test_rbf_kernel_cannot_extrapolate_in_time(paper, linear):
 
 def test_paper_simulator_power_climbs_measured_is_flat(linear):
     s = linear
-    assert s["sim_power_rise_pct"] > 50                  # 326 W -> 525 W
-    assert abs(s["field_power_slope_w_per_s"]) < 0.05    # ~ -9 W over 580 s
+    assert s["sim_power_rise_pct"] > 50  # 326 W -> 525 W
+    assert abs(s["field_power_slope_w_per_s"]) < 0.05  # ~ -9 W over 580 s
     # the simulator's energy is a quadratic in time to 0.2 %: a linear power ramp, not physics
     assert s["sim_energy_quadratic_rms_j"] < 0.002 * s["paper_sim_energy_kj"] * 1000
 
 
 def test_multi_task_gap_and_speed_bend(paper):
     g = multi_task_gap(paper / "multi_task_field_vs_sim.csv")
-    assert 5.0 < g["energy_gap_pct_mean_abs_over_field"] < 7.0   # the paper says 5.74 %
+    assert 5.0 < g["energy_gap_pct_mean_abs_over_field"] < 7.0  # the paper says 5.74 %
     assert 8.0 < g["distance_short_pct_2uav"] < 10.5
     sw = speed_sweep_fit(paper / "speed_sweep_flying_time.csv")
     sim = sw["sim_time_s"]

@@ -43,7 +43,9 @@ def test_save_load_round_trip(flights, tmp_path):
     assert back.effects == m.effects and back.energy_rel_sigma == m.energy_rel_sigma
     assert back.vehicle == m.vehicle
     s = sample(recs[3])
-    assert np.allclose(model_power(s, back.vehicle, back.effects), model_power(s, m.vehicle, m.effects))
+    assert np.allclose(
+        model_power(s, back.vehicle, back.effects), model_power(s, m.vehicle, m.effects)
+    )
 
 
 def test_model_file_of_another_version_is_refused(flights, tmp_path):
@@ -71,8 +73,11 @@ def test_one_flight_warns_that_uncertainty_is_a_prior(flights):
 
 def test_flights_without_battery_data(flights):
     recs, _ = flights
-    bare = FlightRecord({k: v for k, v in recs[0].columns.items() if k not in ("voltage", "current")},
-                        recs[0].meta, "bare")
+    bare = FlightRecord(
+        {k: v for k, v in recs[0].columns.items() if k not in ("voltage", "current")},
+        recs[0].meta,
+        "bare",
+    )
     with pytest.warns(ModelWarning, match="no battery data: bare"):
         PhysicsModel.fit([bare] + recs[1:3], "quad-3s", validate=False)
     with pytest.raises(ValidationError, match="none of the flights has battery data"):
@@ -95,7 +100,10 @@ def test_model_of_arducopter_flights_flies_plans_as_arducopter(shared_dir, tmp_p
     field = shared_dir / "data" / "couav-field"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        recs = [read_flight(field / f) for f in ("d2p5-single_CID1_SPD4.log", "d2p5-single_CID2_SPD4.log")]
+        recs = [
+            read_flight(field / f)
+            for f in ("d2p5-single_CID1_SPD4.log", "d2p5-single_CID2_SPD4.log")
+        ]
     m = PhysicsModel.fit(recs, "quad-3s", validate=False)
     assert m.navigation == "leash" and m.nav_overrides["limits.accel_h_mps2"] == pytest.approx(1.0)
     m2 = PhysicsModel.load(m.save(tmp_path / "m.json"))
@@ -103,7 +111,9 @@ def test_model_of_arducopter_flights_flies_plans_as_arducopter(shared_dir, tmp_p
     route = [[60.0, 0.0, 5.0], [60.0, 60.0, 5.0], [0.0, 60.0, 5.0], [0.0, 0.0, 5.0]]
     direct = PhysicsModel(m.vehicle, m.effects, m.fitted, flights=m.flights)
     leash = predict_plan([UAVRoute("a", "quad-3s", route, 5.0, stop_at_waypoints=True)], m2).uavs[0]
-    plain = predict_plan([UAVRoute("a", "quad-3s", route, 5.0, stop_at_waypoints=True)], direct).uavs[0]
+    plain = predict_plan(
+        [UAVRoute("a", "quad-3s", route, 5.0, stop_at_waypoints=True)], direct
+    ).uavs[0]
     assert leash.flight_time_s > plain.flight_time_s + 4.0  # about 1.6 s more a leg
     assert leash.energy_j > plain.energy_j
     bad = m.to_json() | {"navigation": "teleport"}

@@ -30,9 +30,17 @@ class Proc:
         self.lines: list[str] = []
         self.cond = threading.Condition()
         self.log = open(log, "w")
-        self.p = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  text=True, bufsize=1, start_new_session=True, cwd=REPO,
-                                  env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        self.p = subprocess.Popen(
+            argv,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+            cwd=REPO,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
         threading.Thread(target=self._drain, daemon=True).start()
 
     def _drain(self) -> None:
@@ -53,10 +61,16 @@ class Proc:
                     if m:
                         return m
                 if self.p.poll() is not None:
-                    raise AssertionError(f"process exited ({self.p.returncode}); output:\n" + "\n".join(self.lines[-20:]))
+                    raise AssertionError(
+                        f"process exited ({self.p.returncode}); output:\n"
+                        + "\n".join(self.lines[-20:])
+                    )
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise AssertionError(f"no /{pattern}/ within {timeout} s; output:\n" + "\n".join(self.lines[-20:]))
+                    raise AssertionError(
+                        f"no /{pattern}/ within {timeout} s; output:\n"
+                        + "\n".join(self.lines[-20:])
+                    )
                 self.cond.wait(min(left, 0.2))
 
     def matching(self, pattern: str) -> list[str]:
@@ -90,8 +104,12 @@ class Monitor:
             return json.loads(r.read())
 
     def post(self, path: str, body: dict) -> tuple[int, dict]:
-        req = urllib.request.Request(self.url + path.lstrip("/"), data=json.dumps(body).encode(),
-                                     headers={"Content-Type": "application/json"}, method="POST")
+        req = urllib.request.Request(
+            self.url + path.lstrip("/"),
+            data=json.dumps(body).encode(),
+            headers={"Content-Type": "application/json"},
+            method="POST",
+        )
         try:
             with urllib.request.urlopen(req, timeout=45) as r:
                 return r.status, json.loads(r.read())
@@ -106,30 +124,49 @@ class Monitor:
             if pred(state):
                 return state
             time.sleep(0.1)
-        raise AssertionError(f"{what} not reached within {timeout} s; last state uavs: "
-                             f"{[(u['id'], u['lost_reason']) for u in state['uavs']] if state else None}")
+        raise AssertionError(
+            f"{what} not reached within {timeout} s; last state uavs: "
+            f"{[(u['id'], u['lost_reason']) for u in state['uavs']] if state else None}"
+        )
 
 
 def start_monitor(tmp: Path) -> Monitor:
     port = free_port()
     dep = tmp / "deploy.toml"
     dep.write_text(f'[bus]\nlisten = ["tcp/127.0.0.1:{port}"]\nrendezvous = "off"\n')
-    proc = Proc([sys.executable, "-m", "couav.cli.main", "monitor", "--http", "127.0.0.1:0", "--zenoh", str(dep),
-                 "--comm-range", "50"], tmp / "monitor.log")
+    proc = Proc(
+        [
+            sys.executable,
+            "-m",
+            "couav.cli.main",
+            "monitor",
+            "--http",
+            "127.0.0.1:0",
+            "--zenoh",
+            str(dep),
+            "--comm-range",
+            "50",
+        ],
+        tmp / "monitor.log",
+    )
     m = proc.wait_for(r"serving (http://\S+)", 30)
     return Monitor(proc, m.group(1), port)
 
 
 def start_fakes(tmp: Path, port: int, uavs: str, name: str = "fakes") -> Proc:
-    proc = Proc([sys.executable, str(HERE / "fake_uavs.py"), "--connect", str(port), "--uavs", uavs],
-                tmp / f"{name}.log")
+    proc = Proc(
+        [sys.executable, str(HERE / "fake_uavs.py"), "--connect", str(port), "--uavs", uavs],
+        tmp / f"{name}.log",
+    )
     proc.wait_for("fake uavs ready", 30)
     return proc
 
 
 def start_app(tmp: Path, port: int, name: str = "testapp") -> Proc:
-    proc = Proc([sys.executable, str(HERE / "gui_test_app.py"), "--connect", str(port), "--name", name],
-                tmp / f"app-{name}.log")
+    proc = Proc(
+        [sys.executable, str(HERE / "gui_test_app.py"), "--connect", str(port), "--name", name],
+        tmp / f"app-{name}.log",
+    )
     proc.wait_for("app ready", 30)
     return proc
 
@@ -146,8 +183,11 @@ def fleet(tmp_path_factory):
         procs.append(fakes)
         app = start_app(tmp, mon.zenoh_port)
         procs.append(app)
-        mon.wait_state(lambda s: {u["id"] for u in s["uavs"]} >= {"uav1", "uav2"} and "testapp" in s["gui"],
-                       20, "both UAVs and the application on the monitor")
+        mon.wait_state(
+            lambda s: {u["id"] for u in s["uavs"]} >= {"uav1", "uav2"} and "testapp" in s["gui"],
+            20,
+            "both UAVs and the application on the monitor",
+        )
         yield {"monitor": mon, "fakes": fakes, "app": app, "tmp": tmp}
     finally:
         for p in reversed(procs):
@@ -157,16 +197,48 @@ def fleet(tmp_path_factory):
 def start_sim_and_agents(tmp: Path, zenoh_port: int, n: int, speedup: float = 5.0) -> list[Proc]:
     """`couav sim` with n vehicles and one `couav agent` per vehicle, on the monitor's bus."""
     peer = tmp / "peer.toml"
-    peer.write_text(f'[bus]\nconnect = ["tcp/127.0.0.1:{zenoh_port}"]\nlisten = ["tcp/127.0.0.1:0"]\n'
-                    'rendezvous = "off"\n')
+    peer.write_text(
+        f'[bus]\nconnect = ["tcp/127.0.0.1:{zenoh_port}"]\nlisten = ["tcp/127.0.0.1:0"]\n'
+        'rendezvous = "off"\n'
+    )
     base = free_udp_block(n)
-    procs = [Proc([sys.executable, "-m", "couav.cli.main", "sim", "--uavs", str(n), "--base-port", str(base),
-                   "--speedup", str(speedup)], tmp / "sim.log")]
+    procs = [
+        Proc(
+            [
+                sys.executable,
+                "-m",
+                "couav.cli.main",
+                "sim",
+                "--uavs",
+                str(n),
+                "--base-port",
+                str(base),
+                "--speedup",
+                str(speedup),
+            ],
+            tmp / "sim.log",
+        )
+    ]
     try:
         procs[0].wait_for(r"couav sim: \d+ vehicle", 30)
         for i in range(1, n + 1):
-            procs.append(Proc([sys.executable, "-m", "couav.cli.main", "agent", "--id", f"uav{i}", "--autopilot",
-                               f"udpin://127.0.0.1:{base + i}", "--zenoh", str(peer)], tmp / f"agent{i}.log"))
+            procs.append(
+                Proc(
+                    [
+                        sys.executable,
+                        "-m",
+                        "couav.cli.main",
+                        "agent",
+                        "--id",
+                        f"uav{i}",
+                        "--autopilot",
+                        f"udpin://127.0.0.1:{base + i}",
+                        "--zenoh",
+                        str(peer),
+                    ],
+                    tmp / f"agent{i}.log",
+                )
+            )
         for p in procs[1:]:
             p.wait_for("connected to", 40)
     except BaseException:
@@ -176,7 +248,9 @@ def start_sim_and_agents(tmp: Path, zenoh_port: int, n: int, speedup: float = 5.
     return procs
 
 
-def send_commands(zenoh_port: int, commands: list[tuple[str, str, dict]], timeout: float = 20.0) -> dict:
+def send_commands(
+    zenoh_port: int, commands: list[tuple[str, str, dict]], timeout: float = 20.0
+) -> dict:
     """Send Commands from a test-side bus session; wait for each one's final ack. cmd_id -> state."""
     from couav.transport import Bus, BusConfig, keys
     from couav.transport.messages import Ack, Command
@@ -192,10 +266,16 @@ def send_commands(zenoh_port: int, commands: list[tuple[str, str, dict]], timeou
         for i, (uav, kind, args) in enumerate(commands):
             cid = f"test.{kind}.{uav}.{i}"
             ids.append(cid)
-            bus.put(keys.cmd(uav), Command(cmd_id=cid, kind=kind, args=args, seq=seq.next(), t=time.time(),
-                                           sender=sender))
+            bus.put(
+                keys.cmd(uav),
+                Command(
+                    cmd_id=cid, kind=kind, args=args, seq=seq.next(), t=time.time(), sender=sender
+                ),
+            )
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not all(states.get(c) in ("done", "rejected", "failed") for c in ids):
+        while time.monotonic() < deadline and not all(
+            states.get(c) in ("done", "rejected", "failed") for c in ids
+        ):
             time.sleep(0.1)
         return {c: states.get(c, "none") for c in ids}
     finally:
@@ -213,14 +293,30 @@ def real_fleet(tmp_path_factory):
         procs += start_sim_and_agents(tmp, mon.zenoh_port, 2)
         app = start_app(tmp, mon.zenoh_port)
         procs.append(app)
-        mon.wait_state(lambda s: {u["id"] for u in s["uavs"] if not u["lost"] and u["gps_ok"]} == {"uav1", "uav2"}
-                       and "testapp" in s["gui"], 30, "both agents and the application on the monitor")
-        cmds = [(u, k, a) for u in ("uav1", "uav2") for k, a in (("arm", {}), ("takeoff", {"alt": 10.0}))]
+        mon.wait_state(
+            lambda s: (
+                {u["id"] for u in s["uavs"] if not u["lost"] and u["gps_ok"]} == {"uav1", "uav2"}
+                and "testapp" in s["gui"]
+            ),
+            30,
+            "both agents and the application on the monitor",
+        )
+        cmds = [
+            (u, k, a)
+            for u in ("uav1", "uav2")
+            for k, a in (("arm", {}), ("takeoff", {"alt": 10.0}))
+        ]
         states = send_commands(mon.zenoh_port, cmds, 40)
         assert all(s == "done" for s in states.values()), states
         # slow, long legs (100 s of vehicle time, 20 s at 5x) so the UAVs are still flying when the page looks
-        moves = send_commands(mon.zenoh_port, [("uav1", "goby", {"north": 150.0, "east": 0.0, "speed": 1.5}),
-                                               ("uav2", "goby", {"north": 0.0, "east": 150.0, "speed": 1.5})], 1)
+        moves = send_commands(
+            mon.zenoh_port,
+            [
+                ("uav1", "goby", {"north": 150.0, "east": 0.0, "speed": 1.5}),
+                ("uav2", "goby", {"north": 0.0, "east": 150.0, "speed": 1.5}),
+            ],
+            1,
+        )
         yield {"monitor": mon, "app": app, "tmp": tmp, "moves": moves}
     finally:
         for p in reversed(procs):

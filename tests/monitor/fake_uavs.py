@@ -53,7 +53,10 @@ def main() -> int:
             if mode.get(uav) != "ok":
                 return
             last_cmd[uav] = cmd.kind
-        bus.put(keys.ack(uav), Ack(cmd_id=cmd.cmd_id, state="done", reason=f"{cmd.kind} done", t=time.time(), id=uav))
+        bus.put(
+            keys.ack(uav),
+            Ack(cmd_id=cmd.cmd_id, state="done", reason=f"{cmd.kind} done", t=time.time(), id=uav),
+        )
         say(f"cmd {uav} {cmd.kind} {cmd.cmd_id}")
 
     for u in ids:
@@ -76,12 +79,22 @@ def main() -> int:
                     mode[parts[1]] = "gone"
                     tokens.pop(parts[1]).close()
             if parts[0] == "event":
-                bus.put(keys.event(parts[1]), Event(id=parts[1], t=time.time(), severity=parts[2], kind=parts[3],
-                                                    message=" ".join(parts[4:])))
+                bus.put(
+                    keys.event(parts[1]),
+                    Event(
+                        id=parts[1],
+                        t=time.time(),
+                        severity=parts[2],
+                        kind=parts[3],
+                        message=" ".join(parts[4:]),
+                    ),
+                )
             elif parts[0] == "sync":
                 task, step, uav = parts[1], int(parts[2]), parts[3]
-                bus.put(keys.sync(task, step, uav),
-                        SyncArrival(task_id=task, step=step, id=uav, t=time.time(), incarnation="x"))
+                bus.put(
+                    keys.sync(task, step, uav),
+                    SyncArrival(task_id=task, step=step, id=uav, t=time.time(), incarnation="x"),
+                )
             say(f"did {' '.join(parts)}")
 
     threading.Thread(target=commands, daemon=True).start()
@@ -107,14 +120,41 @@ def main() -> int:
                 phase = 0.0 if held else omega * t + i * 2 * math.pi / len(ids)
                 cx, cy = 30.0 * i, 0.0
                 e, n = cx + args.radius * math.cos(phase), cy + args.radius * math.sin(phase)
-                ve, vn = (0.0, 0.0) if held else (-args.speed * math.sin(phase), args.speed * math.cos(phase))
+                ve, vn = (
+                    (0.0, 0.0)
+                    if held
+                    else (-args.speed * math.sin(phase), args.speed * math.cos(phase))
+                )
                 lat, lon, alt = frame.to_geodetic(e, n, 20.0)
                 heading = math.degrees(math.atan2(ve, vn)) % 360.0
-                bus.put(keys.status(u), Status(
-                    id=u, t=time.time(), vt=t, lat=float(lat), lon=float(lon), alt=float(alt), rel_alt=20.0,
-                    vx=ve, vy=vn, vz=0.0, heading=heading, armed=True, mode="HOLD" if held else "MISSION",
-                    in_air=True, battery_v=16.4 - 0.01 * t, battery_a=12.0, battery_pct=max(0.0, 95.0 - 0.1 * t),
-                    gps_ok=True, step=1, task="search", home_lat=HOME[0], home_lon=HOME[1], home_alt=HOME[2]))
+                bus.put(
+                    keys.status(u),
+                    Status(
+                        id=u,
+                        t=time.time(),
+                        vt=t,
+                        lat=float(lat),
+                        lon=float(lon),
+                        alt=float(alt),
+                        rel_alt=20.0,
+                        vx=ve,
+                        vy=vn,
+                        vz=0.0,
+                        heading=heading,
+                        armed=True,
+                        mode="HOLD" if held else "MISSION",
+                        in_air=True,
+                        battery_v=16.4 - 0.01 * t,
+                        battery_a=12.0,
+                        battery_pct=max(0.0, 95.0 - 0.1 * t),
+                        gps_ok=True,
+                        step=1,
+                        task="search",
+                        home_lat=HOME[0],
+                        home_lon=HOME[1],
+                        home_alt=HOME[2],
+                    ),
+                )
             time.sleep(period)
     finally:
         bus.close()

@@ -15,10 +15,13 @@ def main() -> int:
     ap.add_argument("--connect", type=int, required=True)
     ap.add_argument("--name", default="testapp")
     args = ap.parse_args()
-    with GuiApp(args.name, title="Test application", bus_config=BusConfig.for_test(None, [args.connect])) as app:
+    with GuiApp(
+        args.name, title="Test application", bus_config=BusConfig.for_test(None, [args.connect])
+    ) as app:
         p = app.panel("setup", "Set-up")
         p.number("count", "Count", value=3, min=1, max=10, step=1)
         p.text("note", "Note", value="hello")
+
         def mode_changed(values):
             print(f"mode changed to {values['mode']}", flush=True)
             return f"mode is now {values['mode']}"
@@ -26,7 +29,9 @@ def main() -> int:
         p.select("mode", "Mode", ["fast", "careful"], value="careful", on_change=mode_changed)
         p.label("result", "not clicked yet")
         p.table("rows", ["k", "v"], [["a", 1]])
-        p.plot("curve", [{"name": "y", "x": [0, 1, 2], "y": [0, 1, 4], "color": "#ffd166"}], xlabel="x")
+        p.plot(
+            "curve", [{"name": "y", "x": [0, 1, 2], "y": [0, 1, 4], "color": "#ffd166"}], xlabel="x"
+        )
 
         @p.button("go", "Go", style="primary")
         def go(values):
@@ -38,7 +43,9 @@ def main() -> int:
             print(f"clicked count={n} mode={values['mode']} note={values['note']}", flush=True)
             return f"made {n} marks"
 
-        app.polygon("area", [(-40, -40), (60, -40), (60, 40), (-40, 40)], label="area", color="#b388ff")
+        app.polygon(
+            "area", [(-40, -40), (60, -40), (60, 40), (-40, 40)], label="area", color="#b388ff"
+        )
         print("app ready", flush=True)
         app.wait()
     return 0

@@ -12,22 +12,46 @@ from tests.monitor.conftest import start_fakes
 pytestmark = pytest.mark.timeout(120)
 
 BAD_TASK = {
-    "version": 1, "name": "bad", "policy": "abort",
+    "version": 1,
+    "name": "bad",
+    "policy": "abort",
     "actions": [
-        {"kind": "goto", "uav": "uav1", "step": 0, "sync": True, "north": 5, "east": 5},   # first is not takeoff
-        {"kind": "takeoff", "uav": "uav2", "step": 0, "sync": True, "alt": "high"},         # wrong type
-        {"kind": "fly", "uav": "uav2", "step": 1, "sync": False},                            # unknown kind
-        {"kind": "land", "uav": "uav1", "step": 1, "sync": False, "colour": "red"},          # unknown key
+        {
+            "kind": "goto",
+            "uav": "uav1",
+            "step": 0,
+            "sync": True,
+            "north": 5,
+            "east": 5,
+        },  # first is not takeoff
+        {"kind": "takeoff", "uav": "uav2", "step": 0, "sync": True, "alt": "high"},  # wrong type
+        {"kind": "fly", "uav": "uav2", "step": 1, "sync": False},  # unknown kind
+        {"kind": "land", "uav": "uav1", "step": 1, "sync": False, "colour": "red"},  # unknown key
     ],
 }
 
 
 RULES_TASK = {
-    "version": 1, "name": "rules", "policy": "abort",
+    "version": 1,
+    "name": "rules",
+    "policy": "abort",
     "actions": [
-        {"kind": "goto", "uav": "uav1", "step": 0, "sync": True, "north": 5, "east": 5},    # first is not takeoff
+        {
+            "kind": "goto",
+            "uav": "uav1",
+            "step": 0,
+            "sync": True,
+            "north": 5,
+            "east": 5,
+        },  # first is not takeoff
         {"kind": "takeoff", "uav": "uav2", "step": 0, "sync": True, "alt": 10},
-        {"kind": "hold", "uav": "uav2", "step": 1, "sync": False, "hold_s": 2},            # last is not land/rtl
+        {
+            "kind": "hold",
+            "uav": "uav2",
+            "step": 1,
+            "sync": False,
+            "hold_s": 2,
+        },  # last is not land/rtl
         {"kind": "land", "uav": "uav1", "step": 1, "sync": False},
     ],
 }
@@ -44,7 +68,11 @@ def test_state_reflects_real_publishers(fleet):
     for key in ("id", "lat", "lon", "alt", "battery_pct", "mode", "step"):
         assert key in u1
     assert u1["mode"] == "MISSION" and u1["step"] == 1 and not u1["lost"]
-    assert 47.39 < u1["lat"] < 47.40 and 8.54 < u1["lon"] < 8.55 and u1["alt"] == pytest.approx(508.0, abs=0.5)
+    assert (
+        47.39 < u1["lat"] < 47.40
+        and 8.54 < u1["lon"] < 8.55
+        and u1["alt"] == pytest.approx(508.0, abs=0.5)
+    )
     assert s1["origin"]["lat"] == pytest.approx(47.397742)
     time.sleep(0.6)
     s2 = mon.get("/api/state")
@@ -64,12 +92,22 @@ def test_events_and_step_progress(fleet):
     mon, fakes = fleet["monitor"], fleet["fakes"]
     fakes.send("event uav2 warning battery_low battery at 25 percent")
     fakes.send("sync search 1 uav1")
-    s = mon.wait_state(lambda s: any(e["kind"] == "battery_low" for e in s["events"])
-                       and any(t["task"] == "search" and t["arrived"] for t in s["steps"]), 10, "event and sync")
+    s = mon.wait_state(
+        lambda s: (
+            any(e["kind"] == "battery_low" for e in s["events"])
+            and any(t["task"] == "search" and t["arrived"] for t in s["steps"])
+        ),
+        10,
+        "event and sync",
+    )
     ev = next(e for e in s["events"] if e["kind"] == "battery_low")
     assert ev["severity"] == "warning" and ev["uav"] == "uav2" and "25 percent" in ev["text"]
     step = next(t for t in s["steps"] if t["task"] == "search")
-    assert step["current_step"] == 1 and step["arrived"] == ["uav1"] and step["waiting_for"] == ["uav2"]
+    assert (
+        step["current_step"] == 1
+        and step["arrived"] == ["uav1"]
+        and step["waiting_for"] == ["uav2"]
+    )
 
 
 def test_command_needs_confirmation_and_shows_the_ack(fleet):
@@ -94,18 +132,26 @@ def test_command_needs_confirmation_and_shows_the_ack(fleet):
 def test_bad_task_file_shows_every_error_and_sends_nothing(fleet):
     mon, fakes = fleet["monitor"], fleet["fakes"]
     before = len(fakes.matching(r"^cmd "))
-    status, body = mon.post("/api/task/start", {"name": "bad.json", "text": json.dumps(BAD_TASK), "confirm": True})
+    status, body = mon.post(
+        "/api/task/start", {"name": "bad.json", "text": json.dumps(BAD_TASK), "confirm": True}
+    )
     assert status == 400 and not body["ok"]
     paths = [p["path"] for p in body["problems"]]
     assert paths == ["actions[1].alt", "actions[2].kind", "actions[3].colour"], body["problems"]
     s = mon.get("/api/state")
-    assert s["task_errors"]["ok"] is False and len(s["task_errors"]["problems"]) == len(body["problems"])
+    assert s["task_errors"]["ok"] is False and len(s["task_errors"]["problems"]) == len(
+        body["problems"]
+    )
     time.sleep(0.5)
     assert len(fakes.matching(r"^cmd ")) == before, "a task with errors must send nothing"
     # a structurally sound task with rule errors: every one of them, and still nothing sent
-    status, body = mon.post("/api/task/start", {"name": "rules.json", "text": json.dumps(RULES_TASK), "confirm": True})
+    status, body = mon.post(
+        "/api/task/start", {"name": "rules.json", "text": json.dumps(RULES_TASK), "confirm": True}
+    )
     assert status == 400
-    assert [p["path"] for p in body["problems"]] == ["actions[0].kind", "actions[2].kind"], body["problems"]
+    assert [p["path"] for p in body["problems"]] == ["actions[0].kind", "actions[2].kind"], body[
+        "problems"
+    ]
     time.sleep(0.3)
     assert len(fakes.matching(r"^cmd ")) == before
     status, body = mon.post("/api/task/validate", {"name": "broken.yaml", "text": "actions: [1, 2"})
@@ -118,32 +164,52 @@ def test_gui_app_callback_over_the_bus(fleet):
     types = [w["type"] for w in spec["panels"][0]["widgets"]]
     assert {"number", "text", "select", "label", "table", "plot", "button"} <= set(types)
     assert spec["overlays"][0]["type"] == "polygon"
-    status, body = mon.post("/api/gui/testapp/event", {"widget": "go", "values": {"count": 4, "note": "x",
-                                                                                  "mode": "fast"}})
+    status, body = mon.post(
+        "/api/gui/testapp/event",
+        {"widget": "go", "values": {"count": 4, "note": "x", "mode": "fast"}},
+    )
     assert status == 200 and body == {"ok": True, "message": "made 4 marks"}
     app.wait_for(r"clicked count=4 mode=fast note=x")
-    s = mon.wait_state(lambda s: any(o["id"] == "marks" for o in s["gui"]["testapp"]["overlays"]), 5, "marks")
+    s = mon.wait_state(
+        lambda s: any(o["id"] == "marks" for o in s["gui"]["testapp"]["overlays"]), 5, "marks"
+    )
     marks = next(o for o in s["gui"]["testapp"]["overlays"] if o["id"] == "marks")
     assert len(marks["points"]) == 4
     # a callback's error comes back to the operator; out-of-range input never reaches the app
-    status, body = mon.post("/api/gui/testapp/event", {"widget": "go", "values": {"count": 2, "note": "fail"}})
+    status, body = mon.post(
+        "/api/gui/testapp/event", {"widget": "go", "values": {"count": 2, "note": "fail"}}
+    )
     assert status == 200 and body["ok"] is False and "fail" in body["message"]
     status, body = mon.post("/api/gui/testapp/event", {"widget": "go", "values": {"count": 99}})
     assert status == 400 and "Count: must be >= 1 and <= 10, got 99" in body["error"]
     assert mon.post("/api/gui/nosuchapp/event", {"widget": "go"})[0] == 404
     # a change of an input calls its on_change, and the inputs then show the operator's values
-    status, body = mon.post("/api/gui/testapp/event", {"widget": "mode", "value": "fast", "values": {"mode": "fast"}})
+    status, body = mon.post(
+        "/api/gui/testapp/event", {"widget": "mode", "value": "fast", "values": {"mode": "fast"}}
+    )
     assert status == 200 and body == {"ok": True, "message": "mode is now fast"}
     app.wait_for(r"mode changed to fast")
-    s = mon.wait_state(lambda s: next(w for w in s["gui"]["testapp"]["panels"][0]["widgets"]
-                                      if w["id"] == "mode")["value"] == "fast", 5, "the select showing fast")
+    s = mon.wait_state(
+        lambda s: (
+            next(w for w in s["gui"]["testapp"]["panels"][0]["widgets"] if w["id"] == "mode")[
+                "value"
+            ]
+            == "fast"
+        ),
+        5,
+        "the select showing fast",
+    )
 
 
 def test_garbage_and_disappearing_uav_are_marked_lost(fleet):
     mon, tmp = fleet["monitor"], fleet["tmp"]
     fakes = start_fakes(tmp, mon.zenoh_port, "uav8,uav9", name="fakes-bad")
     try:
-        mon.wait_state(lambda s: {"uav8", "uav9"} <= {u["id"] for u in s["uavs"] if not u["lost"]}, 15, "uav8, uav9")
+        mon.wait_state(
+            lambda s: {"uav8", "uav9"} <= {u["id"] for u in s["uavs"] if not u["lost"]},
+            15,
+            "uav8, uav9",
+        )
         fakes.send("garbage uav8")
         s = mon.wait_state(lambda s: _uav(s, "uav8")["lost"], 5, "uav8 lost")
         assert "garbage" in _uav(s, "uav8")["lost_reason"] and _uav(s, "uav8")["bad_payloads"] > 0
@@ -168,32 +234,55 @@ def test_search_example_plans_and_shows_the_plan_before_flying(fleet):
 
     mon, tmp = fleet["monitor"], fleet["tmp"]
     dep = tmp / "app.toml"
-    dep.write_text(f'[bus]\nconnect = ["tcp/127.0.0.1:{mon.zenoh_port}"]\nlisten = ["tcp/127.0.0.1:0"]\n'
-                   'rendezvous = "off"\n')
-    app = Proc([sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--zenoh", str(dep)],
-               tmp / "search-app.log")
+    dep.write_text(
+        f'[bus]\nconnect = ["tcp/127.0.0.1:{mon.zenoh_port}"]\nlisten = ["tcp/127.0.0.1:0"]\n'
+        'rendezvous = "off"\n'
+    )
+    app = Proc(
+        [sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--zenoh", str(dep)],
+        tmp / "search-app.log",
+    )
     try:
         app.wait_for("search application ready", 30)
         mon.wait_state(lambda s: "search" in s["gui"], 10, "the search panel")
         # the fake UAVs circle up to 70 m apart: a range that keeps them connected where they stand
-        values = {"uavs": 3, "area": 100, "points": 12, "range": 100, "speed": 4, "seed": 2, "algo": "best"}
+        values = {
+            "uavs": 3,
+            "area": 100,
+            "points": 12,
+            "range": 100,
+            "speed": 4,
+            "seed": 2,
+            "algo": "best",
+        }
         status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": values})
-        assert status == 200 and body == {"ok": False, "message": "3 UAVs asked for, 2 alive: uav1, uav2"}
+        assert status == 200 and body == {
+            "ok": False,
+            "message": "3 UAVs asked for, 2 alive: uav1, uav2",
+        }
         values["uavs"] = 2  # the live fleet: the fake UAVs
         status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": values})
         assert status == 200 and body["ok"], body
         assert "planned 12 targets for 2 UAVs" in body["message"]
-        s = mon.wait_state(lambda s: s["plan"] is not None and s["plan"]["name"] == "search-2", 10, "the plan")
+        s = mon.wait_state(
+            lambda s: s["plan"] is not None and s["plan"]["name"] == "search-2", 10, "the plan"
+        )
         plan = s["plan"]
         assert [r["uav"] for r in plan["routes"]] == ["uav1", "uav2"]
-        assert len(plan["targets"]) == 12 and len(plan["geofence"]) == 4 and plan["comm_range_m"] == 100
+        assert (
+            len(plan["targets"]) == 12
+            and len(plan["geofence"]) == 4
+            and plan["comm_range_m"] == 100
+        )
         assert all(len(r["points"]) == len(r["times"]) >= 2 for r in plan["routes"])
         assert all(r["energy_j"] > 1000 for r in plan["routes"]), "predicted by couav.energy"
         assert s["plan_elapsed_s"] is None, "shown, not flown"
         table = next(w for w in s["gui"]["search"]["panels"][1]["widgets"] if w["id"] == "routes")
         assert len(table["rows"]) == 2 and all(r[3] > 1 for r in table["rows"])
         # bad operator input is refused before the application sees it
-        status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": {**values, "uavs": 0}})
+        status, body = mon.post(
+            "/api/gui/search/event", {"widget": "plan", "values": {**values, "uavs": 0}}
+        )
         assert status == 400
     finally:
         app.stop()
@@ -240,8 +329,18 @@ def test_cli_bad_arguments_are_one_line(tmp_path, capsys):
 def test_task_abort_holds_every_member(fleet):
     mon, fakes = fleet["monitor"], fleet["fakes"]
     assert mon.post("/api/task/control", {"task": "search", "kind": "abort"})[0] == 409
-    assert mon.post("/api/task/control", {"task": "nosuch", "kind": "abort", "confirm": True})[0] == 400
-    status, body = mon.post("/api/task/control", {"task": "search", "kind": "abort", "confirm": True})
-    assert status == 200 and {s["uav"] for s in body["sent"]} == {"uav1", "uav2"}  # the alive members
-    assert all(s["kind"] == "hold" for s in body["sent"]) and all(a["state"] == "done" for a in body["acks"])
+    assert (
+        mon.post("/api/task/control", {"task": "nosuch", "kind": "abort", "confirm": True})[0]
+        == 400
+    )
+    status, body = mon.post(
+        "/api/task/control", {"task": "search", "kind": "abort", "confirm": True}
+    )
+    assert status == 200 and {s["uav"] for s in body["sent"]} == {
+        "uav1",
+        "uav2",
+    }  # the alive members
+    assert all(s["kind"] == "hold" for s in body["sent"]) and all(
+        a["state"] == "done" for a in body["acks"]
+    )
     fakes.wait_for(r"^cmd uav2 hold")

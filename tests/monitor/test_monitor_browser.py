@@ -22,9 +22,17 @@ from tests.monitor.test_monitor_api import BAD_TASK
 pytestmark = pytest.mark.timeout(150)
 
 CHROMIUM = os.environ.get("COUAV_CHROMIUM", "/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync",
-        "--disable-dev-shm-usage"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+]
 ARTIFACTS = REPO / "artifacts"
 
 
@@ -35,8 +43,13 @@ def page(real_fleet, tmp_path_factory):
         pytest.fail(f"{CHROMIUM} is missing: run scripts/ensure-chromium.sh (make test does)")
     profile = tmp_path_factory.mktemp("chromium-profile")
     with sync_api.sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(str(profile), executable_path=CHROMIUM, headless=True, args=ARGS,
-                                                    viewport={"width": 1600, "height": 950})
+        ctx = pw.chromium.launch_persistent_context(
+            str(profile),
+            executable_path=CHROMIUM,
+            headless=True,
+            args=ARGS,
+            viewport={"width": 1600, "height": 950},
+        )
         try:
             pg = ctx.new_page()
             errors: list[str] = []
@@ -51,10 +64,15 @@ def page(real_fleet, tmp_path_factory):
 
 
 def test_page_loads_without_console_errors_and_shows_moving_uavs(page):
-    page.wait_for_function("() => document.querySelector('#conn').textContent === 'live'", timeout=10000)
+    page.wait_for_function(
+        "() => document.querySelector('#conn').textContent === 'live'", timeout=10000
+    )
     rows = page.locator("#fleet tbody tr")
     assert rows.count() >= 2
-    assert page.locator("#fleet tbody tr[data-id=uav1] td").nth(1).inner_text() in ("MISSION", "HOLD")
+    assert page.locator("#fleet tbody tr[data-id=uav1] td").nth(1).inner_text() in (
+        "MISSION",
+        "HOLD",
+    )
     page.wait_for_function("() => S.uavs.every(u => u.in_air && u.rel_alt > 8)", timeout=15000)
     e0 = page.evaluate("() => S.uavs.find(u => u.id === 'uav2').east")
     page.wait_for_timeout(1500)
@@ -81,9 +99,13 @@ def test_control_asks_for_confirmation_and_the_agent_acknowledges(page, real_fle
     page.click("#fleet tbody tr[data-id=uav2] button[data-cmd=hold]")
     page.wait_for_selector("#modal:not(.hidden)")
     page.click("#modal-ok")
-    page.wait_for_selector(".toast:has-text('uav2: hold accepted'), .toast:has-text('uav2: hold done')", timeout=8000)
+    page.wait_for_selector(
+        ".toast:has-text('uav2: hold accepted'), .toast:has-text('uav2: hold done')", timeout=8000
+    )
     page.wait_for_selector("#acks li.ack-done:has-text('uav2')", timeout=10000)
-    s = mon.wait_state(lambda s: next(u for u in s["uavs"] if u["id"] == "uav2")["speed"] < 0.5, 15, "uav2 holding")
+    s = mon.wait_state(
+        lambda s: next(u for u in s["uavs"] if u["id"] == "uav2")["speed"] < 0.5, 15, "uav2 holding"
+    )
     assert next(u for u in s["uavs"] if u["id"] == "uav2")["mode"] == "HOLD"
 
 
@@ -110,7 +132,9 @@ def test_bad_task_file_lists_every_error(page, real_fleet, tmp_path):
     page.wait_for_timeout(800)
     assert page.locator("#modal:not(.hidden)").count() == 0
     s = mon.get("/api/state")
-    assert [a for a in s["acks"] if a["cmd_id"].startswith("monitor-")] == before, "nothing was sent"
+    assert [a for a in s["acks"] if a["cmd_id"].startswith("monitor-")] == before, (
+        "nothing was sent"
+    )
     assert all(u["step"] is None for u in s["uavs"])
 
 

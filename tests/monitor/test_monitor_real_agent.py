@@ -15,12 +15,30 @@ pytestmark = pytest.mark.timeout(120)
 
 
 GOOD_TASK = {
-    "version": 1, "name": "hop", "policy": "abort",
+    "version": 1,
+    "name": "hop",
+    "policy": "abort",
     "actions": [
         {"kind": "takeoff", "uav": "uav1", "step": 0, "sync": True, "alt": 5},
         {"kind": "takeoff", "uav": "uav2", "step": 0, "sync": True, "alt": 5},
-        {"kind": "goby", "uav": "uav1", "step": 1, "sync": True, "north": 10, "east": 0, "speed": 1},
-        {"kind": "goby", "uav": "uav2", "step": 1, "sync": True, "north": 0, "east": 10, "speed": 1},
+        {
+            "kind": "goby",
+            "uav": "uav1",
+            "step": 1,
+            "sync": True,
+            "north": 10,
+            "east": 0,
+            "speed": 1,
+        },
+        {
+            "kind": "goby",
+            "uav": "uav2",
+            "step": 1,
+            "sync": True,
+            "north": 0,
+            "east": 10,
+            "speed": 1,
+        },
         {"kind": "land", "uav": "uav1", "step": 2, "sync": False},
         {"kind": "land", "uav": "uav2", "step": 2, "sync": False},
     ],
@@ -39,29 +57,76 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         mon = start_monitor(tmp_path)
         procs.append(mon.proc)
         peer = tmp_path / "peer.toml"
-        peer.write_text(f'[bus]\nconnect = ["tcp/127.0.0.1:{mon.zenoh_port}"]\nlisten = ["tcp/127.0.0.1:0"]\n'
-                        'rendezvous = "off"\n')
+        peer.write_text(
+            f'[bus]\nconnect = ["tcp/127.0.0.1:{mon.zenoh_port}"]\nlisten = ["tcp/127.0.0.1:0"]\n'
+            'rendezvous = "off"\n'
+        )
         base = _udp_port()
-        sim = Proc([sys.executable, "-m", "couav.cli.main", "sim", "--uavs", "2", "--base-port", str(base),
-                    "--speedup", "10"], tmp_path / "sim.log")
+        sim = Proc(
+            [
+                sys.executable,
+                "-m",
+                "couav.cli.main",
+                "sim",
+                "--uavs",
+                "2",
+                "--base-port",
+                str(base),
+                "--speedup",
+                "10",
+            ],
+            tmp_path / "sim.log",
+        )
         procs.append(sim)
         sim.wait_for("couav sim: 2 vehicle", 30)
         for i in (1, 2):
-            a = Proc([sys.executable, "-m", "couav.cli.main", "agent", "--id", f"uav{i}", "--autopilot",
-                      f"udpin://127.0.0.1:{base + i}", "--zenoh", str(peer)], tmp_path / f"agent{i}.log")
+            a = Proc(
+                [
+                    sys.executable,
+                    "-m",
+                    "couav.cli.main",
+                    "agent",
+                    "--id",
+                    f"uav{i}",
+                    "--autopilot",
+                    f"udpin://127.0.0.1:{base + i}",
+                    "--zenoh",
+                    str(peer),
+                ],
+                tmp_path / f"agent{i}.log",
+            )
             procs.append(a)
         for a in procs[2:]:
             a.wait_for("connected to", 40)
-        s = mon.wait_state(lambda s: {u["id"] for u in s["uavs"] if not u["lost"] and u["battery_pct"] is not None
-                                      and u["gps_ok"]} == {"uav1", "uav2"}, 20, "both agents' full statuses")
+        s = mon.wait_state(
+            lambda s: (
+                {
+                    u["id"]
+                    for u in s["uavs"]
+                    if not u["lost"] and u["battery_pct"] is not None and u["gps_ok"]
+                }
+                == {"uav1", "uav2"}
+            ),
+            20,
+            "both agents' full statuses",
+        )
         u1 = next(u for u in s["uavs"] if u["id"] == "uav1")
         assert u1["battery_pct"] is not None and u1["in_air"] is False and u1["armed"] is False
-        s = mon.wait_state(lambda s: all(u["ground_link"] and u["ground_link"]["rtt_ms"] is not None
-                                         for u in s["uavs"]), 15, "ground-link pings answered by the agents")
+        s = mon.wait_state(
+            lambda s: all(
+                u["ground_link"] and u["ground_link"]["rtt_ms"] is not None for u in s["uavs"]
+            ),
+            15,
+            "ground-link pings answered by the agents",
+        )
         assert all(u["ground_link"]["rtt_ms"] < 500 for u in s["uavs"])
         link = s["links"][0]
-        assert link["class"] == "good" and link["distance_m"] < 15  # 5 m apart on the ground, plus GPS noise
-        status, body = mon.post("/api/command", {"uav": "all", "kind": "hold", "confirm": True, "timeout": 8})
+        assert (
+            link["class"] == "good" and link["distance_m"] < 15
+        )  # 5 m apart on the ground, plus GPS noise
+        status, body = mon.post(
+            "/api/command", {"uav": "all", "kind": "hold", "confirm": True, "timeout": 8}
+        )
         assert status == 200, body
         acks = {a["uav"]: a for a in body["acks"]}
         assert set(acks) == {"uav1", "uav2"}
@@ -75,7 +140,9 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         text = json.dumps(GOOD_TASK)
         status, body = mon.post("/api/task/start", {"name": "hop.json", "text": text})
         assert status == 409 and body["needs_confirmation"]
-        status, body = mon.post("/api/task/start", {"name": "hop.json", "text": text, "confirm": True})
+        status, body = mon.post(
+            "/api/task/start", {"name": "hop.json", "text": text, "confirm": True}
+        )
         assert status == 200 and body["ok"], body
         task_id = body["task"]
 
@@ -83,43 +150,68 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         def ended(s):
             return any(e["kind"] == "task" and "completed in" in e["text"] for e in s["events"])
 
-        mon.wait_state(lambda s: all(u["step"] == 1 for u in s["uavs"]), 30, "both UAVs on their legs")
-        status, body = mon.post("/api/task/control", {"task": task_id, "kind": "pause", "confirm": True})
+        mon.wait_state(
+            lambda s: all(u["step"] == 1 for u in s["uavs"]), 30, "both UAVs on their legs"
+        )
+        status, body = mon.post(
+            "/api/task/control", {"task": task_id, "kind": "pause", "confirm": True}
+        )
         assert status == 200 and [a["state"] for a in body["acks"]] == ["done", "done"], body
         s = mon.wait_state(lambda s: all(u["paused"] for u in s["uavs"]), 5, "both UAVs paused")
         time.sleep(2.0)  # 20 s of vehicle time: the legs would be over by now
         s = mon.get("/api/state")
         assert not ended(s) and all(u["paused"] and u["step"] == 1 for u in s["uavs"]), s["uavs"]
-        status, body = mon.post("/api/task/control", {"task": task_id, "kind": "resume", "confirm": True})
+        status, body = mon.post(
+            "/api/task/control", {"task": task_id, "kind": "resume", "confirm": True}
+        )
         assert status == 200 and [a["state"] for a in body["acks"]] == ["done", "done"], body
         assert all(a["reason"] == "the task goes on" for a in body["acks"]), body
-        s = mon.wait_state(lambda s: any(e["kind"] == "task" and "completed in" in e["text"] for e in s["events"]),
-                           60, "the task's end")
+        s = mon.wait_state(
+            lambda s: any(e["kind"] == "task" and "completed in" in e["text"] for e in s["events"]),
+            60,
+            "the task's end",
+        )
         (end,) = [e for e in s["events"] if e["kind"] == "task" and "completed in" in e["text"]]
         assert "NOT completed" not in end["text"] and end["severity"] == "info", end
         (t,) = [t for t in s["steps"] if t["task"].startswith("hop")]
         assert t["members"] == ["uav1", "uav2"] and t["waiting_for"] == []
-        assert t["steps_total"] == 3 and t["steps_done"] == 3, t  # from the agents' task assignments
-        mon.wait_state(lambda s: all(u["in_air"] is False for u in s["uavs"]), 20, "the task ends with a landing")
+        assert t["steps_total"] == 3 and t["steps_done"] == 3, (
+            t
+        )  # from the agents' task assignments
+        mon.wait_state(
+            lambda s: all(u["in_air"] is False for u in s["uavs"]),
+            20,
+            "the task ends with a landing",
+        )
 
         # the GUI-API search example: plan from where they stand, shown first, then flown when asked to
-        app = Proc([sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--zenoh", str(peer)],
-                   tmp_path / "search-app.log")
+        app = Proc(
+            [sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--zenoh", str(peer)],
+            tmp_path / "search-app.log",
+        )
         procs.append(app)
         app.wait_for("search application ready", 30)
         mon.wait_state(lambda s: "search" in s["gui"], 10, "the search panel")
         v = {"uavs": 2, "area": 40, "points": 6, "range": 40, "speed": 4, "seed": 4, "algo": "best"}
         status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": v})
         assert status == 200 and body["ok"], body
-        s = mon.wait_state(lambda s: s["plan"] is not None and s["plan"]["name"] == "search-4", 10, "the plan")
-        assert s["plan_elapsed_s"] is None and all(not u["in_air"] for u in s["uavs"]), "shown before it flies"
+        s = mon.wait_state(
+            lambda s: s["plan"] is not None and s["plan"]["name"] == "search-4", 10, "the plan"
+        )
+        assert s["plan_elapsed_s"] is None and all(not u["in_air"] for u in s["uavs"]), (
+            "shown before it flies"
+        )
         status, body = mon.post("/api/gui/search/event", {"widget": "fly", "values": v})
         assert status == 200 and body["ok"], body
 
         def summary(s):
-            return next(w for w in s["gui"]["search"]["panels"][0]["widgets"] if w["id"] == "summary")["text"]
+            return next(
+                w for w in s["gui"]["search"]["panels"][0]["widgets"] if w["id"] == "summary"
+            )["text"]
 
-        s = mon.wait_state(lambda s: "completed in" in summary(s) or "failed" in summary(s), 90, "the search flown")
+        s = mon.wait_state(
+            lambda s: "completed in" in summary(s) or "failed" in summary(s), 90, "the search flown"
+        )
         assert "NOT completed" not in summary(s) and "failed" not in summary(s), summary(s)
         assert s["plan_elapsed_s"] is not None, "the plan's clock started at takeoff"
         assert len(s["visited"]) == 6, f"targets visited on the monitor: {s['visited']}"

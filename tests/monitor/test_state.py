@@ -62,7 +62,10 @@ def test_graph_break_is_predicted_from_velocities():
     s.on_status(at("b", 30, 0, vx=2.0))  # flies east at 2 m/s: 50 m is reached after 10 s
     g = s.graph_outlook(clock())
     assert g["connected"] and g["min_margin_m"] == pytest.approx(20.0, abs=0.1)
-    assert g["breaks_in_s"] == pytest.approx(10.5, abs=0.51) and sorted(g["break_link"]) == ["a", "b"]
+    assert g["breaks_in_s"] == pytest.approx(10.5, abs=0.51) and sorted(g["break_link"]) == [
+        "a",
+        "b",
+    ]
     s.on_status(at("b", 30, 0, vx=-1.0))  # turned back: no break ahead
     assert s.graph_outlook(clock())["breaks_in_s"] is None
 
@@ -70,8 +73,13 @@ def test_graph_break_is_predicted_from_velocities():
 def test_graph_break_follows_the_timed_plan_when_flying_it():
     clock = Clock()
     s = MonitorState(MonitorConfig(comm_range_m=50.0, lookahead_s=30.0), clock=clock)
-    plan = PlanView(routes=(RouteView("a", ((0, 0, 20), (0, 0, 20)), (0.0, 100.0)),
-                            RouteView("b", ((30, 0, 20), (130, 0, 20)), (0.0, 100.0))), origin=HOME)
+    plan = PlanView(
+        routes=(
+            RouteView("a", ((0, 0, 20), (0, 0, 20)), (0.0, 100.0)),
+            RouteView("b", ((30, 0, 20), (130, 0, 20)), (0.0, 100.0)),
+        ),
+        origin=HOME,
+    )
     s.set_plan(plan, started=True)
     s.on_status(at("a", 0, 0))
     s.on_status(at("b", 30, 0))  # hovering now, but the plan takes it away at 1 m/s
@@ -86,7 +94,9 @@ def test_links_quality_classes_and_lost_uavs():
     s.on_status(at("b", 10, 0))
     s.on_status(at("c", 55, 0))
     links = {(l["a"], l["b"]): l for l in s.links(clock())}
-    assert links[("a", "b")]["class"] == "good" and links[("a", "b")]["quality"] == pytest.approx(0.8, abs=0.01)
+    assert links[("a", "b")]["class"] == "good" and links[("a", "b")]["quality"] == pytest.approx(
+        0.8, abs=0.01
+    )
     assert links[("b", "c")]["class"] == "weak"
     assert links[("a", "c")]["class"] == "broken" and links[("a", "c")]["quality"] == 0
     clock.t += 5  # nobody spoke for 5 s: all lost
@@ -101,8 +111,13 @@ def test_links_quality_classes_and_lost_uavs():
 def test_targets_visited_energy_and_steps():
     clock = Clock()
     s = MonitorState(MonitorConfig(visit_radius_m=3.0, battery_capacity_j=100_000.0), clock=clock)
-    s.set_plan(PlanView(origin=HOME, targets=((10, 0), (50, 50)),
-                        routes=(RouteView("a", ((0, 0, 20), (10, 0, 20)), None, 20_000.0),)))
+    s.set_plan(
+        PlanView(
+            origin=HOME,
+            targets=((10, 0), (50, 50)),
+            routes=(RouteView("a", ((0, 0, 20), (10, 0, 20)), None, 20_000.0),),
+        )
+    )
     s.on_status(at("a", 0, 0, vt=0.0))
     s.on_status(at("a", 9, 1, vt=2.0))  # 1.4 m from the first target; 160 W for 2 s
     assert s.visited == {0}
@@ -115,18 +130,41 @@ def test_targets_visited_energy_and_steps():
     s.on_sync("t", 0, "b")
     s.on_sync("t", 1, "b")
     (p,) = s.step_progress()
-    assert p["steps_done"] == 1 and p["current_step"] == 1 and p["waiting_for"] == ["a"] and p["steps_total"] == 3
+    assert (
+        p["steps_done"] == 1
+        and p["current_step"] == 1
+        and p["waiting_for"] == ["a"]
+        and p["steps_total"] == 3
+    )
 
 
 def test_plan_document_reports_every_problem():
     with pytest.raises(ValidationError) as e:
-        PlanView.from_json({"routes": [{"uav": "", "points": [[0, "x"]], "times": [0, 1]}],
-                            "targets": [[1]], "geofence": [[0, 0], [1, 1]], "comm_range_m": -1})
+        PlanView.from_json(
+            {
+                "routes": [{"uav": "", "points": [[0, "x"]], "times": [0, 1]}],
+                "targets": [[1]],
+                "geofence": [[0, 0], [1, 1]],
+                "comm_range_m": -1,
+            }
+        )
     paths = {p.path for p in e.value.problems}
-    assert {"routes[0].uav", "routes[0].points[0][1]", "routes[0].times", "targets[0]", "geofence",
-            "comm_range_m"} <= paths
-    good = PlanView(name="p", origin=HOME, routes=(RouteView("a", ((0, 0, 1), (1, 1, 1)), (0.0, 2.0), 5.0),),
-                    targets=((1.0, 2.0),), geofence=((0, 0), (1, 0), (1, 1)), comm_range_m=40.0)
+    assert {
+        "routes[0].uav",
+        "routes[0].points[0][1]",
+        "routes[0].times",
+        "targets[0]",
+        "geofence",
+        "comm_range_m",
+    } <= paths
+    good = PlanView(
+        name="p",
+        origin=HOME,
+        routes=(RouteView("a", ((0, 0, 1), (1, 1, 1)), (0.0, 2.0), 5.0),),
+        targets=((1.0, 2.0),),
+        geofence=((0, 0), (1, 0), (1, 1)),
+        comm_range_m=40.0,
+    )
     assert PlanView.from_json(good.to_json()) == good
 
 
@@ -139,12 +177,16 @@ def test_energy_series_survives_a_vehicle_clock_jump():
     series = s.to_json()["uavs"][0]["energy_series"]
     xs = [x for x, _ in series]
     assert xs == sorted(xs) and xs[-1] == pytest.approx(3.0)
-    assert s.uavs["a"].energy_flown_j == pytest.approx(3 * 160.0)  # the jump itself is not integrated
+    assert s.uavs["a"].energy_flown_j == pytest.approx(
+        3 * 160.0
+    )  # the jump itself is not integrated
 
 
 def test_energy_left_at_landing_with_a_measured_capacity():
     s = MonitorState(MonitorConfig())  # no configured capacity
-    s.set_plan(PlanView(origin=HOME, routes=(RouteView("a", ((0, 0, 20), (10, 0, 20)), None, 10_000.0),)))
+    s.set_plan(
+        PlanView(origin=HOME, routes=(RouteView("a", ((0, 0, 20), (10, 0, 20)), None, 10_000.0),))
+    )
     s.on_status(at("a", 0, 0, vt=0.0, battery_pct=90.0))
     assert s.to_json()["uavs"][0]["energy"]["left_at_landing_pct"] is None  # nothing measured yet
     for k in range(1, 6):  # 160 W x 25 s = 4 kJ for 2 %: 200 kJ a pack

@@ -81,8 +81,11 @@ def test_lower_bound_below_every_verified_plan_in_varied_settings():
     for _ in range(25):
         n, m = int(rng.integers(1, 15)), int(rng.integers(1, 6))
         side = float(rng.uniform(20, 300))
-        kw = dict(depot=tuple(rng.uniform(-50, side + 50, 2)), return_to_depot=bool(rng.integers(0, 2)),
-                  tolerance=float(rng.uniform(0, 3)))
+        kw = dict(
+            depot=tuple(rng.uniform(-50, side + 50, 2)),
+            return_to_depot=bool(rng.integers(0, 2)),
+            tolerance=float(rng.uniform(0, 3)),
+        )
         mode = int(rng.integers(0, 3))
         if mode == 1 and m >= 2:
             kw["connectivity"] = "pairwise"

@@ -3,7 +3,12 @@ import pytest
 
 from couav.plan import Problem, plan
 from couav.plan.lower_bound import lower_bound
-from couav.plan.reach_tour import mean_reach, reach_tour_bound, reach_tour_estimate, reach_tour_length
+from couav.plan.reach_tour import (
+    mean_reach,
+    reach_tour_bound,
+    reach_tour_estimate,
+    reach_tour_length,
+)
 
 
 def small(seed: int, n: int, m: int, **kw) -> Problem:

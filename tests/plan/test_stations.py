@@ -12,10 +12,14 @@ def test_station_program_meets_its_constraints():
     pr = Problem(random_points(15, 200.0, 6), 3, 10.0)
     order = visiting_order(pr.points, pr.depot_xy, True)
     owner = np.arange(15) % 3
-    st = solve_stations(pr.starts, pr.points[order], owner, chain_links(3), 10.0 * (1 - 1e-6), 0.45, pr.depot_xy).stations
+    st = solve_stations(
+        pr.starts, pr.points[order], owner, chain_links(3), 10.0 * (1 - 1e-6), 0.45, pr.depot_xy
+    ).stations
     assert st.shape == (17, 3, 2)
     assert np.allclose(st[0], 0) and np.allclose(st[-1], 0)
-    assert (np.linalg.norm(st[1:-1][np.arange(15), owner] - pr.points[order], axis=1) <= 0.45 + 1e-6).all()
+    assert (
+        np.linalg.norm(st[1:-1][np.arange(15), owner] - pr.points[order], axis=1) <= 0.45 + 1e-6
+    ).all()
     assert (np.linalg.norm(np.diff(st, axis=1), axis=2) <= 10.0).all()
     assert verify(pr, TimedRoutes.from_stations(st, 1.0)).ok
 
@@ -30,9 +34,18 @@ def test_window_reoptimisation_never_lengthens_the_plan():
     steps = np.linalg.norm(np.diff(st, axis=0), axis=2)
     outside = steps.sum(axis=0) - steps[a:b].sum(axis=0)
     ks = np.arange(a, b - 1)
-    win = solve_stations(st[a], tg[ks], owner[ks], chain_links(4), 10.0 * (1 - 1e-6), 0.45, st[b],
-                         time_weight=0.0, route_offsets=outside).stations
+    win = solve_stations(
+        st[a],
+        tg[ks],
+        owner[ks],
+        chain_links(4),
+        10.0 * (1 - 1e-6),
+        0.45,
+        st[b],
+        time_weight=0.0,
+        route_offsets=outside,
+    ).stations
     new = st.copy()
-    new[a:b + 1] = win
+    new[a : b + 1] = win
     assert cs.length(new) <= cs.length(st) + 1e-4
     assert verify(pr, TimedRoutes.from_stations(new, 1.0)).ok

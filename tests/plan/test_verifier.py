@@ -64,7 +64,9 @@ def test_speed_violation_is_caught():
 
 
 def test_start_and_end_are_checked():
-    v = verify(two_uav_problem(), routes([[0, 1, 0], [20, 20, 0], [39, 1, 0]], [[0, 0, 0], [40, 0, 0]]))
+    v = verify(
+        two_uav_problem(), routes([[0, 1, 0], [20, 20, 0], [39, 1, 0]], [[0, 0, 0], [40, 0, 0]])
+    )
     assert v.of_kind("start") and v.of_kind("end")
 
 

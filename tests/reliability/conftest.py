@@ -26,9 +26,15 @@ def example_deployment() -> str:
 
 def make_deployment(folder: Path, port: int | None = None) -> Path:
     """Certificates into ``folder/certs`` and the doc's deployment file with the router on ``port``."""
-    subprocess.run(["sh", str(ROOT / "scripts" / "make-certs.sh"), str(folder / "certs"), *NAMES], check=True,
-                   capture_output=True, timeout=60)
-    text = example_deployment().replace("tls/127.0.0.1:7450", f"tls/127.0.0.1:{port or free_port()}")
+    subprocess.run(
+        ["sh", str(ROOT / "scripts" / "make-certs.sh"), str(folder / "certs"), *NAMES],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
+    text = example_deployment().replace(
+        "tls/127.0.0.1:7450", f"tls/127.0.0.1:{port or free_port()}"
+    )
     path = folder / "deployment.toml"
     path.write_text(text)
     return path
@@ -42,7 +48,9 @@ def deployment(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def secured_router(deployment):
     """``couav router --deployment`` in its own process for the module's tests."""
-    child = Child([sys.executable, "-m", "couav.cli.main", "router", "--deployment", str(deployment)])
+    child = Child(
+        [sys.executable, "-m", "couav.cli.main", "router", "--deployment", str(deployment)]
+    )
     try:
         child.expect("couav router", timeout=30)
         yield child
@@ -76,7 +84,13 @@ class Flock:
     """``couav sim`` with one vehicle per id and one ``couav agent`` process per UAV, on free ports
     (the pattern of tests/swarm's world, with the agents' options and restarts in the test's hands)."""
 
-    def __init__(self, root: Path, uavs: tuple[str, ...], speedup: float = 10.0, agent_args: tuple[str, ...] = ()) -> None:
+    def __init__(
+        self,
+        root: Path,
+        uavs: tuple[str, ...],
+        speedup: float = 10.0,
+        agent_args: tuple[str, ...] = (),
+    ) -> None:
         from couav.supervise import Supervisor, free_udp_block
 
         self.root, self.uavs, self.agent_args = root, uavs, agent_args
@@ -87,8 +101,19 @@ class Flock:
         self.agents: dict = {}
         self.generation = 0
         try:
-            self.sim = self.sup.couav("sim", "sim", "--uavs", str(len(uavs)), "--base-port", str(self.base),
-                                      "--speedup", str(speedup), "--spacing", "8", env=self.env)
+            self.sim = self.sup.couav(
+                "sim",
+                "sim",
+                "--uavs",
+                str(len(uavs)),
+                "--base-port",
+                str(self.base),
+                "--speedup",
+                str(speedup),
+                "--spacing",
+                "8",
+                env=self.env,
+            )
             self.sim.wait_for(rf"uav{len(uavs)} system_id={len(uavs)}", 30)
             for u in uavs:
                 self.start_agent(u, wait=False)
@@ -103,9 +128,23 @@ class Flock:
         self.generation += 1
         rec = self.root / "rec" / f"{uav}-{self.generation}"
         index = self.uavs.index(uav) + 1
-        child = self.sup.couav(f"agent-{uav}-{self.generation}", "agent", "--id", uav, "--autopilot",
-                               f"udpin://127.0.0.1:{self.base + index}", "--connect-timeout", "30", "--record",
-                               str(rec), "--record-source", "sim", *self.agent_args, *extra, env=self.env)
+        child = self.sup.couav(
+            f"agent-{uav}-{self.generation}",
+            "agent",
+            "--id",
+            uav,
+            "--autopilot",
+            f"udpin://127.0.0.1:{self.base + index}",
+            "--connect-timeout",
+            "30",
+            "--record",
+            str(rec),
+            "--record-source",
+            "sim",
+            *self.agent_args,
+            *extra,
+            env=self.env,
+        )
         child.rec_dir = rec
         self.agents[uav] = child
         if wait:

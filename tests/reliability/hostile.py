@@ -20,25 +20,81 @@ def valid_examples() -> dict[str, list[m.Record]]:
     """Valid messages, by KIND, of the payloads an agent receives (and a few it sends)."""
     return {
         "command": [
-            m.Command(cmd_id="c1", kind="goto", args={"lat": 47.3978, "lon": 8.5457, "alt": 12.0, "speed": 4.0},
-                      seq=7, t=NOW, sender="gs"),
-            m.Command(cmd_id="c2", kind="mission", args={"items": [{"lat": 47.3978, "lon": 8.5457, "alt": 10.0}]},
-                      seq=8, t=NOW, sender="gs"),
-            m.Command(cmd_id="c3", kind="takeoff", args={"alt": 10.0}, priority="high", seq=9, t=NOW, sender="gs"),
+            m.Command(
+                cmd_id="c1",
+                kind="goto",
+                args={"lat": 47.3978, "lon": 8.5457, "alt": 12.0, "speed": 4.0},
+                seq=7,
+                t=NOW,
+                sender="gs",
+            ),
+            m.Command(
+                cmd_id="c2",
+                kind="mission",
+                args={"items": [{"lat": 47.3978, "lon": 8.5457, "alt": 10.0}]},
+                seq=8,
+                t=NOW,
+                sender="gs",
+            ),
+            m.Command(
+                cmd_id="c3",
+                kind="takeoff",
+                args={"alt": 10.0},
+                priority="high",
+                seq=9,
+                t=NOW,
+                sender="gs",
+            ),
         ],
         "param": [
-            m.ParamSet(geofence={"shape": "polygon", "ceiling_m": 50,
-                                 "polygon": [[47.0, 8.0], [47.0, 8.01], [47.01, 8.01]]}, default_speed=3.0, seq=2),
-            m.ParamSet(geofence={"shape": "circle", "ceiling_m": 80, "lat": 47.39, "lon": 8.54, "radius_m": 300},
-                       battery_warn_pct=30, battery_crit_pct=15, battery_crit_action="rtl", status_rate_hz=5.0),
+            m.ParamSet(
+                geofence={
+                    "shape": "polygon",
+                    "ceiling_m": 50,
+                    "polygon": [[47.0, 8.0], [47.0, 8.01], [47.01, 8.01]],
+                },
+                default_speed=3.0,
+                seq=2,
+            ),
+            m.ParamSet(
+                geofence={
+                    "shape": "circle",
+                    "ceiling_m": 80,
+                    "lat": 47.39,
+                    "lon": 8.54,
+                    "radius_m": 300,
+                },
+                battery_warn_pct=30,
+                battery_crit_pct=15,
+                battery_crit_action="rtl",
+                status_rate_hz=5.0,
+            ),
         ],
         "task": [
-            m.TaskAssignment(task_id="t1", uav_id="uav1", members=("uav1", "uav2"), policy="abort", actions=(
-                m.TaskAction(kind="takeoff", step=0, sync=True, alt=10.0),
-                m.TaskAction(kind="goto", step=1, sync=False, lat=47.3979, lon=8.5458, alt=15.0, speed=5.0),
-                m.TaskAction(kind="land", step=2, sync=False)), t=NOW),
+            m.TaskAssignment(
+                task_id="t1",
+                uav_id="uav1",
+                members=("uav1", "uav2"),
+                policy="abort",
+                actions=(
+                    m.TaskAction(kind="takeoff", step=0, sync=True, alt=10.0),
+                    m.TaskAction(
+                        kind="goto",
+                        step=1,
+                        sync=False,
+                        lat=47.3979,
+                        lon=8.5458,
+                        alt=15.0,
+                        speed=5.0,
+                    ),
+                    m.TaskAction(kind="land", step=2, sync=False),
+                ),
+                t=NOW,
+            ),
         ],
-        "syncmsg": [m.SyncMsg(info={"hello": [1, 2.5, "x", None, {"deep": True}]}, t=NOW, sender="uav2")],
+        "syncmsg": [
+            m.SyncMsg(info={"hello": [1, 2.5, "x", None, {"deep": True}]}, t=NOW, sender="uav2")
+        ],
         "ping": [m.Ping(t=NOW, seq=3)],
     }
 
@@ -47,16 +103,31 @@ def _int64() -> st.SearchStrategy:
     return st.integers(min_value=-(2**63), max_value=2**64 - 1)
 
 
-SCALARS = (st.none() | st.booleans() | _int64() | st.floats(allow_nan=True, allow_infinity=True)
-           | st.text(max_size=40) | st.binary(max_size=40))
-WIRE_VALUES = st.recursive(SCALARS, lambda c: st.lists(c, max_size=5) | st.dictionaries(
-    st.text(max_size=12), c, max_size=5), max_leaves=20)
+SCALARS = (
+    st.none()
+    | st.booleans()
+    | _int64()
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=40)
+    | st.binary(max_size=40)
+)
+WIRE_VALUES = st.recursive(
+    SCALARS,
+    lambda c: st.lists(c, max_size=5) | st.dictionaries(st.text(max_size=12), c, max_size=5),
+    max_leaves=20,
+)
 """Anything msgpack can carry (ints within 64 bits, NaN and inf, bytes)."""
 
 JSON_VALUES = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.integers(min_value=10**300, max_value=10**400)
-    | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=30),
-    lambda c: st.lists(c, max_size=5) | st.dictionaries(st.text(max_size=12), c, max_size=5), max_leaves=20)
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.integers(min_value=10**300, max_value=10**400)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=30),
+    lambda c: st.lists(c, max_size=5) | st.dictionaries(st.text(max_size=12), c, max_size=5),
+    max_leaves=20,
+)
 """Anything a JSON/YAML document parses to (and Python ints of any size: JSON has no limit)."""
 
 
@@ -68,7 +139,9 @@ def field_names(cls) -> list[str]:
 def wrong_fields(draw, cls) -> bytes:
     """A map with the right kind and version whose fields are anything (wrongly typed, out of range)."""
     names = field_names(cls)
-    body = draw(st.dictionaries(st.sampled_from(names + ["_x", ""]), WIRE_VALUES, max_size=len(names) + 2))
+    body = draw(
+        st.dictionaries(st.sampled_from(names + ["_x", ""]), WIRE_VALUES, max_size=len(names) + 2)
+    )
     body["_k"] = draw(st.sampled_from([cls.KIND, cls.KIND, cls.KIND, "command", 1, None]))
     body["_v"] = draw(st.sampled_from([cls.VERSION, cls.VERSION, cls.VERSION + 1, "1", True, -1]))
     return msgpack.packb(body, use_bin_type=True)
@@ -88,9 +161,9 @@ def mutated(draw, valid: bytes) -> bytes:
         elif how == "insert":
             data[i:i] = draw(st.binary(min_size=1, max_size=8))
         elif how == "delete" and data:
-            del data[i: i + draw(st.integers(1, 8))]
+            del data[i : i + draw(st.integers(1, 8))]
         elif how == "splice":
-            data[i: i + 4] = draw(st.binary(max_size=16))
+            data[i : i + 4] = draw(st.binary(max_size=16))
     return bytes(data)
 
 
@@ -122,12 +195,28 @@ def random_payloads(rng: random.Random, valid: list[bytes], kind: str, cls) -> "
     def anything(depth: int = 0):
         r = rng.random()
         if depth > 2 or r < 0.5:
-            return rng.choice([None, True, False, rng.randint(-(2**63), 2**63 - 1), rng.random() * 1e9,
-                               float("nan"), float("inf"), -0.0, "x" * rng.randint(0, 80), b"\x00\xff",
-                               rng.randint(-5, 5), "../../etc", "couav/**"])
+            return rng.choice(
+                [
+                    None,
+                    True,
+                    False,
+                    rng.randint(-(2**63), 2**63 - 1),
+                    rng.random() * 1e9,
+                    float("nan"),
+                    float("inf"),
+                    -0.0,
+                    "x" * rng.randint(0, 80),
+                    b"\x00\xff",
+                    rng.randint(-5, 5),
+                    "../../etc",
+                    "couav/**",
+                ]
+            )
         if r < 0.75:
             return [anything(depth + 1) for _ in range(rng.randint(0, 4))]
-        return {rng.choice(names + ["_k", "zz"]): anything(depth + 1) for _ in range(rng.randint(0, 4))}
+        return {
+            rng.choice(names + ["_k", "zz"]): anything(depth + 1) for _ in range(rng.randint(0, 4))
+        }
 
     while True:
         base = rng.choice(valid)
@@ -151,13 +240,20 @@ def random_payloads(rng: random.Random, valid: list[bytes], kind: str, cls) -> "
             body[rng.choice(names)] = anything()
             yield msgpack.packb(body, use_bin_type=True)
         elif c == 4:  # not msgpack, or msgpack that is not a map, or the wrong kind/version
-            yield rng.choice([
-                bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 64))),
-                msgpack.packb([1, 2, 3]), msgpack.packb("command"), b"",
-                msgpack.packb({"_k": rng.choice(["status", "ack", kind + "x", None]), "_v": 1}),
-                msgpack.packb({**msgpack.unpackb(base, raw=False), "_v": rng.choice([0, 2, "1", None])}),
-                b"\xdd\xff\xff\xff\xff", b"\xc1" * 8,
-            ])
+            yield rng.choice(
+                [
+                    bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 64))),
+                    msgpack.packb([1, 2, 3]),
+                    msgpack.packb("command"),
+                    b"",
+                    msgpack.packb({"_k": rng.choice(["status", "ack", kind + "x", None]), "_v": 1}),
+                    msgpack.packb(
+                        {**msgpack.unpackb(base, raw=False), "_v": rng.choice([0, 2, "1", None])}
+                    ),
+                    b"\xdd\xff\xff\xff\xff",
+                    b"\xc1" * 8,
+                ]
+            )
         else:  # deep nesting
             nest: object = 1
             for _ in range(rng.randint(10, 200)):

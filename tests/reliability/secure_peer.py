@@ -34,11 +34,28 @@ def message_for(key: str, tag: str):
     if kind == "param":
         return m.ParamSet(status_rate_hz=5.0, seq=_num(tag))
     if kind == "task":
-        return m.TaskAssignment(task_id="t1", uav_id=uav, members=(uav,), policy="abort", actions=(), t=float(_num(tag)))
+        return m.TaskAssignment(
+            task_id="t1", uav_id=uav, members=(uav,), policy="abort", actions=(), t=float(_num(tag))
+        )
     if kind == "status":
-        return m.Status(id=uav, t=time.time(), vt=0.0, lat=47.0, lon=8.0, alt=500.0, rel_alt=0.0, vx=0.0, vy=0.0,
-                        vz=0.0, heading=0.0, armed=False, mode="HOLD", in_air=False, battery_pct=90.0,
-                        queue_len=_num(tag))
+        return m.Status(
+            id=uav,
+            t=time.time(),
+            vt=0.0,
+            lat=47.0,
+            lon=8.0,
+            alt=500.0,
+            rel_alt=0.0,
+            vx=0.0,
+            vy=0.0,
+            vz=0.0,
+            heading=0.0,
+            armed=False,
+            mode="HOLD",
+            in_air=False,
+            battery_pct=90.0,
+            queue_len=_num(tag),
+        )
     raise SystemExit(f"no message for {key}")
 
 
@@ -62,7 +79,9 @@ def main() -> int:
     try:
         if "deployment" in conf:
             config = Deployment.from_file(conf["deployment"]).bus_config(conf["identity"])
-            if conf.get("override"):  # the tests' forgeries: another identity's password, no certificate
+            if conf.get(
+                "override"
+            ):  # the tests' forgeries: another identity's password, no certificate
                 config = config.replace(**conf["override"])
         else:
             config = BusConfig(**conf)
@@ -79,7 +98,9 @@ def main() -> int:
     with bus:
         if role == "listen":
             for key in keys_:
-                bus.subscribe(key, TYPES[key.rsplit("/", 1)[-1]], lambda k, msg: say(f"GOT {k} {tag_of(msg)}"))
+                bus.subscribe(
+                    key, TYPES[key.rsplit("/", 1)[-1]], lambda k, msg: say(f"GOT {k} {tag_of(msg)}")
+                )
             say("READY")
             for _ in sys.stdin:
                 pass

@@ -39,29 +39,45 @@ def quiet(child, prefix: str, seconds: float) -> list[str]:
 
 # ---- the generated configuration --------------------------------------------------------------
 
+
 def test_generated_acl_is_default_deny_with_one_policy_per_identity(deployment):
     dep = Deployment.from_file(deployment)
     acl = dep.access_control()
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
-    assert rules["uav1-put"]["key_exprs"] == ["couav/uav1/status", "couav/uav1/ack", "couav/uav1/event",
-                                              "couav/sync/*/*/uav1"]
+    assert rules["uav1-put"]["key_exprs"] == [
+        "couav/uav1/status",
+        "couav/uav1/ack",
+        "couav/uav1/event",
+        "couav/sync/*/*/uav1",
+    ]
     assert all(r["permission"] == "allow" for r in acl["rules"])
     # no UAV rule allows a put on a command, parameter or task key
     for r in acl["rules"]:
         if r["id"].startswith("uav") and "put" in r["messages"] and "ingress" in r["flows"]:
-            assert not any(k.endswith(("/cmd", "/param", "/task")) or k.endswith("**") for k in r["key_exprs"]), r
+            assert not any(
+                k.endswith(("/cmd", "/param", "/task")) or k.endswith("**") for k in r["key_exprs"]
+            ), r
     ground = next(p for p in acl["policies"] if p["id"] == "ground")
     assert set(ground["subjects"]) == {"gs", "mission"}
     subj = {s["id"]: s for s in acl["subjects"]}
     assert subj["uav2"] == {"id": "uav2", "cert_common_names": ["uav2"], "usernames": ["uav2"]}
     router = dep.bus_config("router")
     assert router.mode == "router" and router.listen == (dep.router,) and router.tls.mutual
-    assert open(router.auth_file).read().splitlines() == [f"{n}:{n}-Secret-1" for n in
-                                                         ("gs", "mission", "uav1", "uav2", "uav3")]
+    assert open(router.auth_file).read().splitlines() == [
+        f"{n}:{n}-Secret-1" for n in ("gs", "mission", "uav1", "uav2", "uav3")
+    ]
     uav = dep.bus_config("uav1")
-    assert uav.mode == "client" and uav.connect == (dep.router,) and not uav.gossip and not uav.multicast
-    assert uav.to_zenoh()["transport"]["auth"]["usrpwd"] == {"user": "uav1", "password": "uav1-Secret-1"}
+    assert (
+        uav.mode == "client"
+        and uav.connect == (dep.router,)
+        and not uav.gossip
+        and not uav.multicast
+    )
+    assert uav.to_zenoh()["transport"]["auth"]["usrpwd"] == {
+        "user": "uav1",
+        "password": "uav1-Secret-1",
+    }
     assert "access_control" not in uav.to_zenoh()
 
 
@@ -80,28 +96,34 @@ def test_bus_config_from_file_takes_the_identity(deployment, tmp_path, monkeypat
         bus_config_from_file(bad)
 
 
-@pytest.mark.parametrize("edit, path", [
-    (lambda t: t.replace('name = "uav3"', 'name = "uav1"'), "identity[5].name"),
-    (lambda t: t.replace('certs/uav2.key', 'certs/nope.key'), "identity[4].key"),
-    (lambda t: t.replace('"uav3-Secret-1"', '"a:b"'), "identity[5].password"),
-    (lambda t: t.replace('role = "router"', 'role = "ground"'), "identity"),
-    (lambda t: t.replace('name = "uav2"', 'name = "Uav 2"'), "identity[4].name"),
-    (lambda t: t.replace('role = "app"', 'role = "boss"'), "identity[2].role"),
-    (lambda t: t.replace('tls/127.0.0.1', 'tcp/127.0.0.1'), "deployment.router"),
-    (lambda t: t.replace('lease_ms = 10000', 'lease_ms = "x"'), "deployment.lease_ms"),
-    (lambda t: t + '\n[[identity]]\nname = "uav4"\nrole = "uav"\n', "identity[6].cert"),
-])
+@pytest.mark.parametrize(
+    "edit, path",
+    [
+        (lambda t: t.replace('name = "uav3"', 'name = "uav1"'), "identity[5].name"),
+        (lambda t: t.replace("certs/uav2.key", "certs/nope.key"), "identity[4].key"),
+        (lambda t: t.replace('"uav3-Secret-1"', '"a:b"'), "identity[5].password"),
+        (lambda t: t.replace('role = "router"', 'role = "ground"'), "identity"),
+        (lambda t: t.replace('name = "uav2"', 'name = "Uav 2"'), "identity[4].name"),
+        (lambda t: t.replace('role = "app"', 'role = "boss"'), "identity[2].role"),
+        (lambda t: t.replace("tls/127.0.0.1", "tcp/127.0.0.1"), "deployment.router"),
+        (lambda t: t.replace("lease_ms = 10000", 'lease_ms = "x"'), "deployment.lease_ms"),
+        (lambda t: t + '\n[[identity]]\nname = "uav4"\nrole = "uav"\n', "identity[6].cert"),
+    ],
+)
 def test_bad_deployment_names_the_field(deployment, edit, path):
     import tomllib
+
     doc = tomllib.loads(edit(deployment.read_text()))
     with pytest.raises(ValidationError) as e:
-        bus_config_from_dict({**doc}, base=deployment.parent) if "identity" not in doc else \
-            Deployment.from_dict(doc, base=deployment.parent)
+        bus_config_from_dict(
+            {**doc}, base=deployment.parent
+        ) if "identity" not in doc else Deployment.from_dict(doc, base=deployment.parent)
     assert path in [p.path for p in e.value.problems], e.value
 
 
 def test_doc_example_lists_a_router_a_ground_station_and_three_uavs():
     import tomllib
+
     doc = tomllib.loads(example_deployment())
     roles = [i["role"] for i in doc["identity"]]
     assert roles.count("router") == 1 and roles.count("uav") == 3 and "ground" in roles
@@ -109,13 +131,16 @@ def test_doc_example_lists_a_router_a_ground_station_and_three_uavs():
 
 # ---- real processes -------------------------------------------------------------------------
 
+
 def test_sessions_without_valid_credentials_cannot_open(deployment, secured_router, peers):
     dep = Deployment.from_file(deployment)
     forged = [
         ident(deployment, "uav1", password="wrong-password"),
         ident(deployment, "uav1", user=None, password=None),
         ident(deployment, "uav1", tls={"root_ca": dep.ca, "mutual": True}),  # no client certificate
-        ident(deployment, "uav1", tls=None, connect=(dep.router.replace("tls/", "tcp/"),)),  # plain TCP
+        ident(
+            deployment, "uav1", tls=None, connect=(dep.router.replace("tls/", "tcp/"),)
+        ),  # plain TCP
     ]
     children = [peers({**f}, "put") for f in forged]
     for conf, child in zip(forged, children):
@@ -128,7 +153,9 @@ def test_uav_cannot_command_another_uav_but_ground_station_can(deployment, secur
     agent_side = peers(ident(deployment, "uav2"), "listen", *targets)
     gs_side = peers(ident(deployment, "gs"), "listen", "couav/uav1/status")
     intruder = peers(ident(deployment, "uav1"), "put")
-    mixed = peers(ident(deployment, "uav1", user="gs", password="gs-Secret-1"), "put")  # uav1's cert, gs's password
+    mixed = peers(
+        ident(deployment, "uav1", user="gs", password="gs-Secret-1"), "put"
+    )  # uav1's cert, gs's password
     gs = peers(ident(deployment, "gs"), "put")
     app = peers(ident(deployment, "mission"), "put")
     for c in (agent_side, gs_side, intruder, mixed, gs, app):
@@ -145,7 +172,9 @@ def test_uav_cannot_command_another_uav_but_ground_station_can(deployment, secur
     gs.send("couav/uav2/param good-2")
     app.send("couav/uav2/task good-3")
     got = quiet(agent_side, "GOT", 4.0)
-    assert sorted(got) == sorted(["GOT couav/uav2/cmd good-1", "GOT couav/uav2/param 2", "GOT couav/uav2/task 3"]), got
+    assert sorted(got) == sorted(
+        ["GOT couav/uav2/cmd good-1", "GOT couav/uav2/param 2", "GOT couav/uav2/task 3"]
+    ), got
     assert not any("evil" in line or "mixed" in line for line in agent_side.seen)
     assert gs_side.expect("GOT couav/uav1/status", timeout=5) == "GOT couav/uav1/status 7"
 
@@ -153,10 +182,38 @@ def test_uav_cannot_command_another_uav_but_ground_station_can(deployment, secur
 def test_router_cli_refuses_a_bad_deployment_in_one_line(tmp_path, deployment):
     import subprocess
     import sys
-    missing = subprocess.run([sys.executable, "-m", "couav.cli.main", "router", "--deployment",
-                              str(tmp_path / "nope.toml")], capture_output=True, text=True, timeout=60)
+
+    missing = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "couav.cli.main",
+            "router",
+            "--deployment",
+            str(tmp_path / "nope.toml"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert missing.returncode == 1 and "does not exist" in missing.stderr
     assert len(missing.stderr.strip().splitlines()) == 1 and "Traceback" not in missing.stderr
-    both = subprocess.run([sys.executable, "-m", "couav.cli.main", "router", "--deployment", str(deployment),
-                           "--listen", "tcp/127.0.0.1:1"], capture_output=True, text=True, timeout=60)
-    assert both.returncode == 1 and "--deployment gives the router's whole configuration" in both.stderr
+    both = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "couav.cli.main",
+            "router",
+            "--deployment",
+            str(deployment),
+            "--listen",
+            "tcp/127.0.0.1:1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert (
+        both.returncode == 1
+        and "--deployment gives the router's whole configuration" in both.stderr
+    )

@@ -35,7 +35,9 @@ def test_silent_partition_is_detected_within_the_lease(bench, tmp_path):
     assert r["partition_losses_before_cut"] == 0, r
     assert None not in r["partition_detect_s_each"], r
     # not before the lease could have run out, and within the lease plus 1 s
-    assert all(lease_ms / 1000 - 1.5 <= d <= lease_ms / 1000 + 1.0 for d in r["partition_detect_s_each"]), r
+    assert all(
+        lease_ms / 1000 - 1.5 <= d <= lease_ms / 1000 + 1.0 for d in r["partition_detect_s_each"]
+    ), r
     assert r["partition_continued_alone"], r  # policy continue: each side goes on without the other
     # healed: the sessions come back through the relay, and the task goes on as declared: step 2
     # released on each side, without waiting for the member it lost (lost stays lost for the task)
@@ -49,7 +51,9 @@ def test_partition_with_policy_abort_aborts_and_stays_aborted_when_it_heals(benc
     assert r["partition_detect_s"] is not None and r["partition_detect_s"] <= 3.0 + 1.0, r
     assert r["partition_aborted"], r  # both sides abort at step 1
     assert r["partition_heal_reconnect_s"] is not None, r
-    assert r["partition_heal_policy_kept"], r  # arriving again after the heal: aborted at once, not resumed
+    assert r["partition_heal_policy_kept"], (
+        r
+    )  # arriving again after the heal: aborted at once, not resumed
 
 
 def test_minute_soak_loses_nothing(bench, tmp_path):
@@ -57,5 +61,7 @@ def test_minute_soak_loses_nothing(bench, tmp_path):
     assert r["soak_messages_expected"] == 20 * 600 and r["soak_events_expected"] == 20 * 60
     assert r["soak_messages_lost"] == 0 and r["soak_duplicates"] == 0, r
     assert r["soak_events_lost"] == 0 and r["soak_event_duplicates"] == 0, r
-    assert r["soak_messages_received"] >= 20 * 590, r  # the first messages may go before links are up, no more
+    assert r["soak_messages_received"] >= 20 * 590, (
+        r
+    )  # the first messages may go before links are up, no more
     assert r["soak_memory_growth_pct"] < 5.0, r

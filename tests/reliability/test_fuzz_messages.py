@@ -11,14 +11,25 @@ from hypothesis import strategies as st
 
 from couav.errors import CouavError, DecodeError
 from couav.transport import messages as m
-from tests.reliability.hostile import WIRE_VALUES, field_swapped, mutated, valid_examples, wrong_fields
+from tests.reliability.hostile import (
+    WIRE_VALUES,
+    field_swapped,
+    mutated,
+    valid_examples,
+    wrong_fields,
+)
 
 KINDS = sorted(m.REGISTRY)
 EXAMPLES = valid_examples()
 RANDOM = os.environ.get("COUAV_FUZZ_RANDOM") == "1"
 """``make test`` replays the same examples every run (a new find must not turn main red at random);
 ``COUAV_FUZZ_RANDOM=1`` explores new ones (run it, then pin what it finds with an xfail test)."""
-FUZZ = settings(max_examples=120, deadline=None, derandomize=not RANDOM, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=120,
+    deadline=None,
+    derandomize=not RANDOM,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 EACH_KIND = settings(FUZZ, max_examples=40)  # every registered kind, fewer examples each
 
 
@@ -80,19 +91,30 @@ def test_oversized_and_deeply_nested(kind):
     base = m.encode(EXAMPLES[kind][0])
     assert decode_or_error(cls, base + b"\x00" * m.MAX_PAYLOAD) is None
     import msgpack
+
     body = msgpack.unpackb(base)
     nest: object = 1
     for _ in range(500):
         nest = [nest]
     for name in [k for k in body if not k.startswith("_")]:
-        assert decode_or_error(cls, msgpack.packb({**body, name: nest})) is None or kind == "syncmsg"
+        assert (
+            decode_or_error(cls, msgpack.packb({**body, name: nest})) is None or kind == "syncmsg"
+        )
 
 
 @FUZZ
-@given(args=st.dictionaries(st.sampled_from(["lat", "lon", "alt", "speed", "north", "east", "up", "hold_s",
-                                             "items", "yaw", "x"]), WIRE_VALUES, max_size=6))
+@given(
+    args=st.dictionaries(
+        st.sampled_from(
+            ["lat", "lon", "alt", "speed", "north", "east", "up", "hold_s", "items", "yaw", "x"]
+        ),
+        WIRE_VALUES,
+        max_size=6,
+    )
+)
 def test_command_args_checked_on_decode(args):
     import msgpack
+
     body = msgpack.unpackb(m.encode(EXAMPLES["command"][0]))
     body["args"] = args
     decode_or_error(m.Command, msgpack.packb(body, use_bin_type=True))

@@ -29,7 +29,17 @@ def rejoin_task() -> couav.swarm.task.Task:
     for i, (u, lengths) in enumerate(legs.items()):
         acts.append({"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 8.0 + 2 * i})
         for k, north in enumerate(lengths, 1):
-            acts.append({"kind": "goby", "uav": u, "step": k, "sync": True, "north": north, "east": 0.0, "speed": 5})
+            acts.append(
+                {
+                    "kind": "goby",
+                    "uav": u,
+                    "step": k,
+                    "sync": True,
+                    "north": north,
+                    "east": 0.0,
+                    "speed": 5,
+                }
+            )
         acts.append({"kind": "land", "uav": u, "step": len(lengths) + 1, "sync": False})
     return check_task({"name": "kill-rejoin", "policy": "continue", "actions": acts})
 
@@ -63,7 +73,10 @@ def test_a_killed_agent_restarted_mid_task_rejoins_cleanly_and_its_record_is_val
             again = await loop.run_in_executor(None, f.start_agent, "uav2")
             await fleet.wait_for_uavs(["uav2"], 30)
             st1 = fleet.status("uav1")
-            assert st1.task == task_id, ("uav1 finished before uav2 was back: the test proves nothing", st1)
+            assert st1.task == task_id, (
+                "uav1 finished before uav2 was back: the test proves nothing",
+                st1,
+            )
             report = await run
             seen_after = []
             fleet.on_status(lambda st: seen_after.append(st) if st.id == "uav2" else None)
@@ -91,5 +104,7 @@ def test_a_killed_agent_restarted_mid_task_rejoins_cleanly_and_its_record_is_val
     # (Below zero: the kill time is estimated from the last status received, which a loaded
     # machine delivers late, so rows can reach past it; never by much.)
     assert -1.0 < lost_wall_s <= 1.0, (vt_kill, float(rec.t[-1]) + t0)
-    assert rec["z"].max() > 5.0  # the flight is in it (where along the leg depends on the last flush:
+    assert (
+        rec["z"].max() > 5.0
+    )  # the flight is in it (where along the leg depends on the last flush:
     # 0.5 s of wall time is 5 s of flight at 10x)

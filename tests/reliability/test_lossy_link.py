@@ -29,14 +29,22 @@ LEGS = 5
 LAST_LEG_M = 30.0  # long enough (~1 s here) for its done to fall inside a blackout for sure
 
 
-def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_twice(flock, tmp_path):
+def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_twice(
+    flock, tmp_path
+):
     pa = free_port()
-    agent_bus = tmp_path / "agent.toml"  # the agent listens on UDP only, tells no one about other paths
-    agent_bus.write_text(f'[bus]\nlisten = ["udp/127.0.0.1:{pa}"]\nrendezvous = "off"\ngossip = false\n')
+    agent_bus = (
+        tmp_path / "agent.toml"
+    )  # the agent listens on UDP only, tells no one about other paths
+    agent_bus.write_text(
+        f'[bus]\nlisten = ["udp/127.0.0.1:{pa}"]\nrendezvous = "off"\ngossip = false\n'
+    )
     f = flock(("uav1",), agent_args=("--zenoh", str(agent_bus), "--status-rate", "10"))
     # no loss while the session opens (a lost handshake is retried only after Zenoh's open timeout)
     with LossyUdpRelay(pa, loss=0.0, delay_s=DELAY_S) as relay:
-        ground = BusConfig(mode="peer", connect=(f"udp/127.0.0.1:{relay.port}",), rendezvous=None, gossip=False)
+        ground = BusConfig(
+            mode="peer", connect=(f"udp/127.0.0.1:{relay.port}",), rendezvous=None, gossip=False
+        )
 
         async def go():
             async with couav.Fleet(ground, name="lossy", command_retries=6, retry_s=0.5) as fleet:
@@ -47,25 +55,43 @@ def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_tw
                 arrivals: list[float] = []
                 running: list[str | None] = []
                 loop = asyncio.get_running_loop()
-                fleet.on_status(lambda st: (arrivals.append(loop.time()), running.append(st.cmd_id)))
+                fleet.on_status(
+                    lambda st: (arrivals.append(loop.time()), running.append(st.cmd_id))
+                )
                 await asyncio.sleep(4.0)
                 statuses_4s = len(arrivals)
 
                 done_ids = []
                 for i in range(LEGS - 1):
                     if i == 1:
-                        relay.blackout("up", 0.3)  # this command's first transmission is lost for sure
+                        relay.blackout(
+                            "up", 0.3
+                        )  # this command's first transmission is lost for sure
                     if i == 2:
-                        relay.blackout("down", 1.0)  # and this one's acks (and statuses) for a second
-                    ack = await fleet.command_one("uav1", "goby", {"north": LEG_M, "east": 0.0, "speed": 5.0},
-                                                  wait="done", timeout=40)
+                        relay.blackout(
+                            "down", 1.0
+                        )  # and this one's acks (and statuses) for a second
+                    ack = await fleet.command_one(
+                        "uav1",
+                        "goby",
+                        {"north": LEG_M, "east": 0.0, "speed": 5.0},
+                        wait="done",
+                        timeout=40,
+                    )
                     done_ids.append(ack.cmd_id)
                     assert ack.state == "done"
                 # the last leg's done is lost for sure: no random loss until the agent has it, then
                 # nothing comes back for 2.5 s (the leg takes ~1 s here); a poll fetches the done
                 relay.loss, polls, lossy_arrivals = 0.0, fleet.ack_polls, list(arrivals)
-                leg = asyncio.ensure_future(fleet.command_one("uav1", "goby", {"north": LAST_LEG_M, "east": 0.0, "speed": 5.0},
-                                                              wait="done", timeout=40))
+                leg = asyncio.ensure_future(
+                    fleet.command_one(
+                        "uav1",
+                        "goby",
+                        {"north": LAST_LEG_M, "east": 0.0, "speed": 5.0},
+                        wait="done",
+                        timeout=40,
+                    )
+                )
                 for _ in range(200):  # the agent runs it: a status names a command not done before
                     if running and running[-1] is not None and running[-1] not in done_ids:
                         break
@@ -73,18 +99,36 @@ def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_tw
                 relay.blackout("down", 2.5)
                 relay.loss = LOSS
                 ack = await leg
-                assert ack.state == "done" and fleet.ack_polls > polls, (ack, fleet.ack_polls, polls)
+                assert ack.state == "done" and fleet.ack_polls > polls, (
+                    ack,
+                    fleet.ack_polls,
+                    polls,
+                )
                 done_ids.append(ack.cmd_id)
                 n_done = len(running)
                 await asyncio.sleep(1.5)  # 15 s of simulated time: a goby run again would show
-                gaps = np.diff(lossy_arrivals)  # the statuses under random loss and the short blackouts
-                return (start, fleet.position("uav1"), statuses_4s, float(gaps.max()), done_ids,
-                        running, n_done, fleet.retransmissions)
+                gaps = np.diff(
+                    lossy_arrivals
+                )  # the statuses under random loss and the short blackouts
+                return (
+                    start,
+                    fleet.position("uav1"),
+                    statuses_4s,
+                    float(gaps.max()),
+                    done_ids,
+                    running,
+                    n_done,
+                    fleet.retransmissions,
+                )
 
-        start, end, statuses_4s, max_gap, done_ids, running, n_done, retransmissions = asyncio.run(go())
+        start, end, statuses_4s, max_gap, done_ids, running, n_done, retransmissions = asyncio.run(
+            go()
+        )
 
-    print(f"statuses in 4 s: {statuses_4s}, longest gap {max_gap:.2f} s, dropped {relay.dropped}, "
-          f"sent {relay.sent}, retransmissions {retransmissions}, north {end[1] - start[1]:.1f} m")
+    print(
+        f"statuses in 4 s: {statuses_4s}, longest gap {max_gap:.2f} s, dropped {relay.dropped}, "
+        f"sent {relay.sent}, retransmissions {retransmissions}, north {end[1] - start[1]:.1f} m"
+    )
     # status flows: 10 Hz less the loss, no long silence (the 1 s blackout is the longest gap)
     assert statuses_4s >= 0.5 * 40 * (1 - LOSS), statuses_4s
     assert max_gap < 2.0, max_gap
@@ -96,7 +140,7 @@ def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_tw
     assert flown - LEGS * 1.0 <= north <= flown + LEGS * 1.0, north
     for k, cid in enumerate(done_ids):
         assert cid not in running[n_done:], (cid, "running again after the last leg")
-        later = [c for c in done_ids[k + 1:]]
+        later = [c for c in done_ids[k + 1 :]]
         if later:  # once the next leg ran, this one never showed again
             first_next = next((j for j, c in enumerate(running) if c == later[0]), None)
             assert first_next is None or cid not in running[first_next:], cid

@@ -84,8 +84,10 @@ def recv_exactly(sock: socket.socket, n: int, timeout: float = 5.0) -> bytes:
 
 
 def test_tcp_relay_delays_each_way_blackholes_when_cut_and_forwards_again_when_healed(echo_tcp):
-    with TcpRelay(echo_tcp.port, delay_s=DELAY_S).start() as relay, \
-            socket.create_connection(("127.0.0.1", relay.port), timeout=5) as c:
+    with (
+        TcpRelay(echo_tcp.port, delay_s=DELAY_S).start() as relay,
+        socket.create_connection(("127.0.0.1", relay.port), timeout=5) as c,
+    ):
         t0 = time.monotonic()
         c.sendall(b"ping")
         assert recv_exactly(c, 4) == b"ping"
@@ -99,7 +101,9 @@ def test_tcp_relay_delays_each_way_blackholes_when_cut_and_forwards_again_when_h
         relay.cut()
         c.sendall(b"lost")
         c.settimeout(4 * DELAY_S)
-        with pytest.raises(socket.timeout):  # nothing arrives, and the connection is not closed (b"")
+        with pytest.raises(
+            socket.timeout
+        ):  # nothing arrives, and the connection is not closed (b"")
             c.recv(64)
         assert relay.stats()["dropped_chunks"] >= 1
         assert relay.connections == 1
@@ -107,18 +111,34 @@ def test_tcp_relay_delays_each_way_blackholes_when_cut_and_forwards_again_when_h
         relay.heal()
         assert relay.forwarded == 0
         c.sendall(b"back")
-        assert recv_exactly(c, 4) == b"back"  # the same connection, and nothing of what the cut dropped
+        assert (
+            recv_exactly(c, 4) == b"back"
+        )  # the same connection, and nothing of what the cut dropped
         assert relay.connections == 1 and relay.forwarded == 8
         stats = relay.stats()
-        assert stats["cut"] is False and stats["late_ms_median"] is not None and stats["late_ms_median"] >= 0
-    assert not any(t.name == "netem-tcp" for t in threading.enumerate())  # close() joined its thread
+        assert (
+            stats["cut"] is False
+            and stats["late_ms_median"] is not None
+            and stats["late_ms_median"] >= 0
+        )
+    assert not any(
+        t.name == "netem-tcp" for t in threading.enumerate()
+    )  # close() joined its thread
 
 
 def test_tcp_relay_process_prints_its_ports_and_answers_stats(echo_tcp):
-    child = Child.python(NETEM, "tcp", "--target-port", str(echo_tcp.port), "--count", "2",
-                         "--delay-ms", str(DELAY_S * 1000))
+    child = Child.python(
+        NETEM,
+        "tcp",
+        "--target-port",
+        str(echo_tcp.port),
+        "--count",
+        "2",
+        "--delay-ms",
+        str(DELAY_S * 1000),
+    )
     try:
-        ports = [int(p) for p in child.expect("ports ", 20)[len("ports "):].split(",")]
+        ports = [int(p) for p in child.expect("ports ", 20)[len("ports ") :].split(",")]
         assert len(ports) == 2
         for port in ports:
             with socket.create_connection(("127.0.0.1", port), timeout=5) as c:
@@ -127,7 +147,7 @@ def test_tcp_relay_process_prints_its_ports_and_answers_stats(echo_tcp):
                 assert recv_exactly(c, 5) == b"hello"
                 assert time.monotonic() - t0 >= 2 * DELAY_S
         child.send("stats")
-        stats = json.loads(child.expect("relay ", 10)[len("relay "):])
+        stats = json.loads(child.expect("relay ", 10)[len("relay ") :])
         assert stats["connections"] == 2 and stats["chunks"] >= 4 and stats["bytes"] >= 20, stats
         assert stats["delay_ms"] == DELAY_S * 1000
     finally:

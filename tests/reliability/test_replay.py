@@ -49,7 +49,9 @@ def test_replayed_seq_is_refused_and_says_from_whom(clock):
     g = ReplayGuard(10.0, clock=clock)
     assert g.admit(17, clock.t, "gs") is None
     assert g.admit(17, clock.t, "gs") == "replayed: seq 17 already seen from gs"
-    assert g.admit(16, clock.t, "gs") == "replayed: seq 16 from gs is not after the last accepted 17"
+    assert (
+        g.admit(16, clock.t, "gs") == "replayed: seq 16 from gs is not after the last accepted 17"
+    )
     assert g.admit(18, clock.t, "gs") is None
     assert g.rejected == {"stale": 0, "future": 0, "replayed": 2}
 

@@ -22,8 +22,14 @@ from tests.agent.test_agent_logic import make_agent
 
 
 def command(cid: str, seq: int, t: float | None = None, sender: str = "gs") -> Command:
-    return Command(cmd_id=cid, kind="goby", args={"north": 5.0, "east": 0.0}, seq=seq,
-                   t=time.time() if t is None else t, sender=sender)
+    return Command(
+        cmd_id=cid,
+        kind="goby",
+        args={"north": 5.0, "east": 0.0},
+        seq=seq,
+        t=time.time() if t is None else t,
+        sender=sender,
+    )
 
 
 def test_the_agent_refuses_stale_future_and_replayed_commands_before_anything_else():
@@ -32,13 +38,21 @@ def test_the_agent_refuses_stale_future_and_replayed_commands_before_anything_el
     agent._on_command("k", command("ahead", 6, t=time.time() + 30))
     agent._on_command("k", command("ok", 7))
     agent._on_command("k", command("again", 7))
-    assert [(c, s) for c, s, _ in acks] == [("old", "rejected"), ("ahead", "rejected"), ("ok", "accepted"),
-                                            ("again", "rejected")]
+    assert [(c, s) for c, s, _ in acks] == [
+        ("old", "rejected"),
+        ("ahead", "rejected"),
+        ("ok", "accepted"),
+        ("again", "rejected"),
+    ]
     assert acks[0][2] == "stale: sent 30 s ago, window 10 s"
     assert acks[1][2].startswith("from the future: sent 30 s ahead")
     assert acks[3][2] == "replayed: seq 7 already seen from gs"
     assert len(agent.queue) == 1  # only "ok"
-    assert agent.replay.accepted == 1 and agent.replay.rejected == {"stale": 1, "future": 1, "replayed": 1}
+    assert agent.replay.accepted == 1 and agent.replay.rejected == {
+        "stale": 1,
+        "future": 1,
+        "replayed": 1,
+    }
     # refused commands leave no trace: the stale one's cmd_id is free for a fresh command
     agent._on_command("k", command("old", 8))
     assert acks[-1] == ("old", "accepted", "")
@@ -58,7 +72,9 @@ def test_a_retransmission_gets_the_latest_ack_and_is_not_queued_again():
     # what a retransmission is told
     agent._on_command("k", command("g1", 11))
     assert acks[-1][1] == "rejected" and "duplicate cmd_id" in acks[-1][2]
-    agent._on_bad_command("k", msgpack.packb({"_k": "command", "cmd_id": "g1", "kind": 5}), DecodeError("bad"))
+    agent._on_bad_command(
+        "k", msgpack.packb({"_k": "command", "cmd_id": "g1", "kind": 5}), DecodeError("bad")
+    )
     assert acks[-1][:2] == ("g1", "rejected")
     agent._on_command("k", first)
     assert acks[-1] == ("g1", "done", "")
@@ -76,7 +92,13 @@ def test_send_sequence_increases_and_starts_above_a_predecessor():
     now = [1_000.0]
     first = SendSequence(clock=lambda: now[0])
     seqs = [first.next() for _ in range(5)]
-    assert seqs == [1_000_000, 1_000_001, 1_000_002, 1_000_003, 1_000_004]  # one millisecond, five commands
+    assert seqs == [
+        1_000_000,
+        1_000_001,
+        1_000_002,
+        1_000_003,
+        1_000_004,
+    ]  # one millisecond, five commands
     now[0] += 0.5  # a restart half a second later starts above all of them
     assert SendSequence(clock=lambda: now[0]).next() == 1_000_500 > seqs[-1]
     now[0] -= 10.0  # the clock stepped back: still increasing
@@ -119,11 +141,15 @@ def test_fleet_retries_the_same_command_until_acknowledged(lossy_agent):
     port, received = lossy_agent
 
     async def go():
-        async with couav.Fleet(BusConfig.for_test(None, [port]), heartbeat_s=None, retry_s=0.2) as fleet:
+        async with couav.Fleet(
+            BusConfig.for_test(None, [port]), heartbeat_s=None, retry_s=0.2
+        ) as fleet:
             await fleet.wait_for_uavs(["mute"], timeout=10, with_status=False)
             ack = await fleet.command_one("mute", "hold", timeout=5.0)
             retried = fleet.retransmissions
-            async with couav.Fleet(BusConfig.for_test(None, [port]), heartbeat_s=None, command_retries=0) as once:
+            async with couav.Fleet(
+                BusConfig.for_test(None, [port]), heartbeat_s=None, command_retries=0
+            ) as once:
                 await once.wait_for_uavs(["mute"], timeout=10, with_status=False)
                 with pytest.raises(CommandTimeout):
                     await once.command_one("mute", "hold", timeout=1.0)
@@ -133,7 +159,9 @@ def test_fleet_retries_the_same_command_until_acknowledged(lossy_agent):
     assert ack.state == "accepted" and retried >= 1
     sent = [c for c in received if c.cmd_id == ack.cmd_id]
     assert len(sent) == retried + 1
-    assert len({(c.cmd_id, c.seq, c.t, c.sender) for c in sent}) == 1  # each time the very same command
+    assert (
+        len({(c.cmd_id, c.seq, c.t, c.sender) for c in sent}) == 1
+    )  # each time the very same command
     assert len(received) == len(sent) + 1  # and the Fleet without retries sent its command once
 
 
@@ -155,7 +183,9 @@ def test_fleet_polls_an_acknowledged_command_for_its_lost_done(done_lost_agent):
             t0 = time.monotonic()
             ack = await fleet.command_one("slow", "hold", wait="done", timeout=5.0)
             took, polls, retried = time.monotonic() - t0, fleet.ack_polls, fleet.retransmissions
-        async with couav.Fleet(cfg, heartbeat_s=None, ack_poll_s=None) as patient:  # no polls: it waits
+        async with couav.Fleet(
+            cfg, heartbeat_s=None, ack_poll_s=None
+        ) as patient:  # no polls: it waits
             await patient.wait_for_uavs(["slow"], timeout=10, with_status=False)
             with pytest.raises(CommandTimeout):
                 await patient.command_one("slow", "hold", wait="done", timeout=1.5)
@@ -168,9 +198,18 @@ def test_fleet_polls_an_acknowledged_command_for_its_lost_done(done_lost_agent):
     assert unpolled == 0 and len(received) == 2 + 1  # the polled command twice, the unpolled once
 
 
-@pytest.mark.parametrize("kw", [{"command_retries": -1}, {"command_retries": 1.5}, {"retry_s": 0.0},
-                                {"retry_s": float("nan")}, {"retry_s": True}, {"ack_poll_s": 0.0},
-                                {"ack_poll_s": "2"}])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"command_retries": -1},
+        {"command_retries": 1.5},
+        {"retry_s": 0.0},
+        {"retry_s": float("nan")},
+        {"retry_s": True},
+        {"ack_poll_s": 0.0},
+        {"ack_poll_s": "2"},
+    ],
+)
 def test_bad_retry_settings_are_refused(kw):
     with pytest.raises(ValidationError) as e:
         couav.Fleet(**kw)

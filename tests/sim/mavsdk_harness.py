@@ -60,15 +60,38 @@ class SimProcess:
 
 
 @contextlib.contextmanager
-def start_sim(uavs: int = 1, speedup: float = 10.0, extra: list[str] | None = None, ready_timeout: float = 60.0):
+def start_sim(
+    uavs: int = 1,
+    speedup: float = 10.0,
+    extra: list[str] | None = None,
+    ready_timeout: float = 60.0,
+):
     """``couav sim`` in a new process group; yields once it printed its vehicle lines."""
     base = free_udp_block(uavs)
-    verbose = ["-vv"] if os.environ.get("COUAV_SIM_DEBUG") else []  # simulator debug log into its stderr file
-    cmd = [sys.executable, "-m", "couav.cli.main", *verbose, "sim", "--uavs", str(uavs), "--base-port", str(base),
-           "--speedup", str(speedup), "--seed", "1", *(extra or [])]
+    verbose = (
+        ["-vv"] if os.environ.get("COUAV_SIM_DEBUG") else []
+    )  # simulator debug log into its stderr file
+    cmd = [
+        sys.executable,
+        "-m",
+        "couav.cli.main",
+        *verbose,
+        "sim",
+        "--uavs",
+        str(uavs),
+        "--base-port",
+        str(base),
+        "--speedup",
+        str(speedup),
+        "--seed",
+        "1",
+        *(extra or []),
+    ]
     # stderr to a file, never an unread pipe: a full pipe would block the simulator mid-flight.
     err = tempfile.NamedTemporaryFile("w+", prefix="couav-sim-", suffix=".log", delete=False)
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True, start_new_session=True
+    )
     sim = SimProcess(proc, base, uavs, [])
     ok = False
     try:
@@ -76,7 +99,9 @@ def start_sim(uavs: int = 1, speedup: float = 10.0, extra: list[str] | None = No
         while time.monotonic() < deadline:
             line = proc.stdout.readline()
             if not line:
-                raise RuntimeError(f"couav sim exited early ({proc.wait()}): {Path(err.name).read_text()[-2000:]}")
+                raise RuntimeError(
+                    f"couav sim exited early ({proc.wait()}): {Path(err.name).read_text()[-2000:]}"
+                )
             sim.lines.append(line.rstrip("\n"))
             if line.startswith("couav sim:"):
                 break
@@ -90,9 +115,13 @@ def start_sim(uavs: int = 1, speedup: float = 10.0, extra: list[str] | None = No
         err.close()
         if os.environ.get("COUAV_SIM_DEBUG"):
             import shutil
+
             shutil.copy(err.name, os.environ["COUAV_SIM_DEBUG"])
         if not ok:  # show what the simulator said, in the failing test's report
-            print(f"--- couav sim stderr (tail) ---\n{Path(err.name).read_text()[-4000:]}", file=sys.stderr)
+            print(
+                f"--- couav sim stderr (tail) ---\n{Path(err.name).read_text()[-4000:]}",
+                file=sys.stderr,
+            )
         os.unlink(err.name)
 
 
@@ -108,7 +137,9 @@ class Vehicle:
     geofence: GeofenceAsync
     offboard: OffboardAsync
 
-    async def until(self, predicate, timeout: float = 20.0, every: float = 0.05, what: str = "condition"):
+    async def until(
+        self, predicate, timeout: float = 20.0, every: float = 0.05, what: str = "condition"
+    ):
         """Poll ``await predicate()`` until true; fail the test with ``what`` after ``timeout`` wall seconds."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -126,8 +157,17 @@ async def connect(url: str, timeout: float = 30.0):
         await mavsdk.add_any_connection(url)
         system = await mavsdk.first_autopilot(timeout)
         assert system is not None, f"no autopilot on {url} within {timeout} s"
-        v = Vehicle(mavsdk, system, ActionAsync(system), TelemetryAsync(system), MissionAsync(system),
-                    ParamAsync(system), InfoAsync(system), GeofenceAsync(system), OffboardAsync(system))
+        v = Vehicle(
+            mavsdk,
+            system,
+            ActionAsync(system),
+            TelemetryAsync(system),
+            MissionAsync(system),
+            ParamAsync(system),
+            InfoAsync(system),
+            GeofenceAsync(system),
+            OffboardAsync(system),
+        )
         await v.until(lambda: _health_ok(v), 30.0, what="health all ok (position, home, armable)")
         yield v
     finally:
@@ -148,7 +188,9 @@ async def take_off(v: Vehicle, alt: float, timeout: float = 45.0, *, in_hold: bo
 
     async def at_alt():
         p = await v.telemetry.position()
-        return abs(p.relative_altitude_m - alt) < 0.5 and (not in_hold or await v.telemetry.flight_mode() == FlightMode.HOLD)
+        return abs(p.relative_altitude_m - alt) < 0.5 and (
+            not in_hold or await v.telemetry.flight_mode() == FlightMode.HOLD
+        )
 
     await v.until(at_alt, timeout, what=f"hovering at {alt} m" + (" in Hold" if in_hold else ""))
 
@@ -162,7 +204,9 @@ async def home_frame(v: Vehicle) -> LocalFrame:
 async def local_position(v: Vehicle, frame: LocalFrame) -> np.ndarray:
     """The vehicle's reported position in ``frame`` (east, north, up; m)."""
     p = await v.telemetry.position()
-    return np.array([float(c) for c in frame.to_enu(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)])
+    return np.array(
+        [float(c) for c in frame.to_enu(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)]
+    )
 
 
 def run(coro):

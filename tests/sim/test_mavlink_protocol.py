@@ -65,7 +65,9 @@ class Gcs:
 
     def command(self, cmd: int, *params: float, target: int | None = None):
         p = list(params) + [0.0] * (7 - len(params))
-        self.send(C.MAVLink_command_long_message(self.target if target is None else target, 1, cmd, 0, *p))
+        self.send(
+            C.MAVLink_command_long_message(self.target if target is None else target, 1, cmd, 0, *p)
+        )
         return self.wait("COMMAND_ACK", 1.0, lambda m: m.command == cmd)
 
 
@@ -97,11 +99,16 @@ def test_heartbeat_is_px4_quadrotor_and_beats_in_wall_time(gcs):
     span_s = (times[-1] - times[0]) / 1000.0
     # ~10 vehicle seconds per wall second (less when the shared machine is loaded: the clock slips)
     assert 4.0 <= span_s <= 12.5
-    assert abs(len(hbs) - span_s) <= 3.0  # 1 Hz of vehicle time however fast it runs (window edges: +-1 each)
+    assert (
+        abs(len(hbs) - span_s) <= 3.0
+    )  # 1 Hz of vehicle time however fast it runs (window edges: +-1 each)
 
 
 def test_ignores_messages_for_another_system(gcs):
-    assert gcs.command(C.MAV_CMD_REQUEST_MESSAGE, C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, target=99) is None
+    assert (
+        gcs.command(C.MAV_CMD_REQUEST_MESSAGE, C.MAVLINK_MSG_ID_AUTOPILOT_VERSION, target=99)
+        is None
+    )
     ack = gcs.command(C.MAV_CMD_REQUEST_MESSAGE, C.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert ack is not None and ack.result == C.MAV_RESULT_ACCEPTED
     assert ack.target_system == 245 and ack.target_component == 190
@@ -123,26 +130,41 @@ def test_unknown_command_is_unsupported_and_bad_ones_denied(gcs):
     assert gcs.command(C.MAV_CMD_REQUEST_MESSAGE, 9999).result == C.MAV_RESULT_UNSUPPORTED
     assert gcs.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5).result == C.MAV_RESULT_DENIED
     assert gcs.command(C.MAV_CMD_NAV_TAKEOFF).result == C.MAV_RESULT_DENIED  # disarmed
-    assert gcs.command(C.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == C.MAV_RESULT_DENIED  # offboard, no setpoints
+    assert (
+        gcs.command(C.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == C.MAV_RESULT_DENIED
+    )  # offboard, no setpoints
     assert gcs.command(C.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == C.MAV_RESULT_ACCEPTED
 
 
 def test_message_interval_is_honoured_in_vehicle_time(gcs):
     gpi = C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
-    assert gcs.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 1e6).result == C.MAV_RESULT_ACCEPTED  # 1 Hz
+    assert (
+        gcs.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 1e6).result == C.MAV_RESULT_ACCEPTED
+    )  # 1 Hz
     gcs.recv(0.3)
     got = [m.time_boot_ms for m in gcs.recv(2.0) if m.get_type() == "GLOBAL_POSITION_INT"]
-    assert len(got) >= 8 and abs(len(got) - 1 - (got[-1] - got[0]) / 1000.0) <= 1.5  # 1 Hz of vehicle time
-    assert gcs.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, -1).result == C.MAV_RESULT_ACCEPTED  # off
+    assert (
+        len(got) >= 8 and abs(len(got) - 1 - (got[-1] - got[0]) / 1000.0) <= 1.5
+    )  # 1 Hz of vehicle time
+    assert (
+        gcs.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, -1).result == C.MAV_RESULT_ACCEPTED
+    )  # off
     gcs.recv(0.3)
     assert not any(m.get_type() == "GLOBAL_POSITION_INT" for m in gcs.recv(1.0))
-    assert gcs.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 0).result == C.MAV_RESULT_ACCEPTED  # default
+    assert (
+        gcs.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 0).result == C.MAV_RESULT_ACCEPTED
+    )  # default
     gcs.recv(0.3)
     got = [m.time_boot_ms for m in gcs.recv(1.0) if m.get_type() == "GLOBAL_POSITION_INT"]
     span_s = (got[-1] - got[0]) / 1000.0
     assert len(got) <= 55  # 10 Hz of vehicle time would be ~100 per wall second: capped at 50
-    assert len(got) < 10 * span_s - 5 or span_s < 5  # fewer than the vehicle-time rate asks, i.e. capped
-    assert gcs.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, C.MAVLINK_MSG_ID_HEARTBEAT, -1).result == C.MAV_RESULT_DENIED
+    assert (
+        len(got) < 10 * span_s - 5 or span_s < 5
+    )  # fewer than the vehicle-time rate asks, i.e. capped
+    assert (
+        gcs.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, C.MAVLINK_MSG_ID_HEARTBEAT, -1).result
+        == C.MAV_RESULT_DENIED
+    )
 
 
 def test_ping_and_timesync_are_answered(gcs):
@@ -158,23 +180,33 @@ def test_parameter_protocol_bytewise_and_errors(gcs):
     gcs.send(C.MAVLink_param_request_read_message(2, 1, b"CAL_ACC0_ID", -1))
     pv = gcs.wait("PARAM_VALUE", 1.0, lambda m: m.param_id == "CAL_ACC0_ID")
     assert pv.param_type == C.MAV_PARAM_TYPE_INT32
-    assert struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 1310988  # bytes, not a float cast
+    assert (
+        struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 1310988
+    )  # bytes, not a float cast
     gcs.send(C.MAVLink_param_request_read_message(2, 1, b"", 0))  # by index
     first = gcs.wait("PARAM_VALUE", 1.0, lambda m: m.param_index == 0)
     assert first is not None and first.param_count > 20
     gcs.send(C.MAVLink_param_request_read_message(2, 1, b"NOPE", -1))
     err = gcs.wait("PARAM_ERROR", 1.0)
     assert err is not None and err.error == C.MAV_PARAM_ERROR_DOES_NOT_EXIST
-    gcs.send(C.MAVLink_param_set_message(2, 1, b"MAV_SYS_ID", struct.unpack("<f", struct.pack("<i", 7))[0],
-                                         C.MAV_PARAM_TYPE_INT32))
+    gcs.send(
+        C.MAVLink_param_set_message(
+            2,
+            1,
+            b"MAV_SYS_ID",
+            struct.unpack("<f", struct.pack("<i", 7))[0],
+            C.MAV_PARAM_TYPE_INT32,
+        )
+    )
     err = gcs.wait("PARAM_ERROR", 1.0)
     assert err is not None and err.error == C.MAV_PARAM_ERROR_READ_ONLY
 
 
 def test_mission_upload_refused_item_keeps_old_plan(gcs):
     def item(seq, cmd, lat=47.3978, lon=8.5456, frame=C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-        return C.MAVLink_mission_item_int_message(2, 1, seq, frame, cmd, 0, 1, 0, 1, 0, 0, int(lat * 1e7),
-                                                  int(lon * 1e7), 10.0, 0)
+        return C.MAVLink_mission_item_int_message(
+            2, 1, seq, frame, cmd, 0, 1, 0, 1, 0, 0, int(lat * 1e7), int(lon * 1e7), 10.0, 0
+        )
 
     def upload(items):
         gcs.send(C.MAVLink_mission_count_message(2, 1, len(items), 0))
@@ -202,9 +234,13 @@ def test_mission_upload_refused_item_keeps_old_plan(gcs):
     assert gcs.command(C.MAV_CMD_DO_SET_MISSION_CURRENT, 1).result == C.MAV_RESULT_ACCEPTED
     assert gcs.wait("MISSION_CURRENT", 1.0, lambda m: m.seq == 1) is not None
     assert gcs.command(C.MAV_CMD_DO_SET_MISSION_CURRENT, 5).result == C.MAV_RESULT_DENIED
-    assert gcs.command(C.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == C.MAV_RESULT_ACCEPTED  # back to Hold
+    assert (
+        gcs.command(C.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == C.MAV_RESULT_ACCEPTED
+    )  # back to Hold
     gcs.send(C.MAVLink_mission_clear_all_message(2, 1, 0))
     assert gcs.wait("MISSION_ACK", 1.0).type == C.MAV_MISSION_ACCEPTED
     gcs.send(C.MAVLink_mission_request_list_message(2, 1, 0))
     assert gcs.wait("MISSION_COUNT", 1.0).count == 0
-    assert gcs.command(C.MAV_CMD_MISSION_START, 0, 0).result == C.MAV_RESULT_DENIED  # nothing to fly
+    assert (
+        gcs.command(C.MAV_CMD_MISSION_START, 0, 0).result == C.MAV_RESULT_DENIED
+    )  # nothing to fly

@@ -17,14 +17,24 @@ from sim.clock import SimClock
 from sim.mavlink import mission as msn
 from sim.mavlink.autopilot import ACCEPTED, DENIED, IN_AIR, ON_GROUND, Autopilot
 from sim.mavlink.bodies import make_body, wind_spec
-from sim.mavlink.params import MAV_PARAM_TYPE_INT32, ParamStore, int_to_wire, param_value_frame, raw_param_int, wire_to_int
+from sim.mavlink.params import (
+    MAV_PARAM_TYPE_INT32,
+    ParamStore,
+    int_to_wire,
+    param_value_frame,
+    raw_param_int,
+    wire_to_int,
+)
 from sim.mavlink.px4_modes import FlightMode, decode_custom_mode, from_main_sub
 
 
 # --- PX4 modes ----------------------------------------------------------------------------
 
+
 def test_px4_custom_mode_bytes():
-    assert FlightMode.HOLD.custom_mode == 0x03040000  # main 4 (AUTO) in byte 2, sub 3 (LOITER) in byte 3
+    assert (
+        FlightMode.HOLD.custom_mode == 0x03040000
+    )  # main 4 (AUTO) in byte 2, sub 3 (LOITER) in byte 3
     assert FlightMode.MISSION.custom_mode == 0x04040000
     assert FlightMode.POSCTL.custom_mode == 0x00030000
     for mode in FlightMode:
@@ -36,7 +46,8 @@ def test_px4_custom_mode_bytes():
 
 # --- parameters ---------------------------------------------------------------------------
 
-@given(st.integers(min_value=-2**31, max_value=2**31 - 1))
+
+@given(st.integers(min_value=-(2**31), max_value=2**31 - 1))
 def test_int32_bytewise_encoding_round_trips_on_the_wire(v):
     """Every int32, including those whose bytes are a signalling NaN a Python float would change."""
     mav = C.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -65,7 +76,12 @@ def test_bytewise_is_not_a_float_cast():
 
 def test_param_validation_names_the_parameter_and_keeps_the_value():
     p = ParamStore()
-    for name, bad in (("MIS_TAKEOFF_ALT", -1.0), ("NAV_DLL_ACT", 1.5), ("SIM_BAT_SOC", 2.0), ("RTL_RETURN_ALT", math.nan)):
+    for name, bad in (
+        ("MIS_TAKEOFF_ALT", -1.0),
+        ("NAV_DLL_ACT", 1.5),
+        ("SIM_BAT_SOC", 2.0),
+        ("RTL_RETURN_ALT", math.nan),
+    ):
         before = p.get(name)
         with pytest.raises(ValidationError) as e:
             p.set(name, bad)
@@ -87,9 +103,11 @@ def test_param_hooks_run_on_set():
 
 # --- mission protocol ---------------------------------------------------------------------
 
+
 def _item(seq, cmd=C.MAV_CMD_NAV_WAYPOINT, mt=0, frame=C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-    m = C.MAVLink_mission_item_int_message(1, 1, seq, frame, cmd, 0, 1, 0.0, 1.0, 0.0, 0.0, 473977000 + seq,
-                                           85456000, 10.0, mt)
+    m = C.MAVLink_mission_item_int_message(
+        1, 1, seq, frame, cmd, 0, 1, 0.0, 1.0, 0.0, 0.0, 473977000 + seq, 85456000, 10.0, mt
+    )
     m._header = C.MAVLink_header(m.id, srcSystem=245, srcComponent=190)
     return m
 
@@ -143,7 +161,9 @@ def test_fence_items_go_to_their_own_plan_and_are_checked():
     bad = _item(0, C.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, mt=msn.FENCE)
     bad.param1 = 0.0  # no radius
     assert srv.upload([bad], mt=msn.FENCE).type == 6  # MAV_MISSION_INVALID_PARAM1
-    assert srv.upload([_item(0, mt=msn.FENCE)], mt=msn.FENCE).type == msn.UNSUPPORTED  # a waypoint is no fence item
+    assert (
+        srv.upload([_item(0, mt=msn.FENCE)], mt=msn.FENCE).type == msn.UNSUPPORTED
+    )  # a waypoint is no fence item
 
 
 def test_lost_request_is_repeated_then_given_up():
@@ -170,6 +190,7 @@ def test_download_and_clear():
 
 
 # --- clock --------------------------------------------------------------------------------
+
 
 class _Wall:
     def __init__(self):
@@ -198,6 +219,7 @@ def test_clock_runs_at_the_speedup_and_lets_excess_lag_slip():
 
 # --- the autopilot on the real flight model -------------------------------------------------
 
+
 class _Cfg:
     vehicle_type = "quad-3s"
     home = GeoPoint(47.397742, 8.545594, 488.0)
@@ -211,7 +233,13 @@ def _autopilot():
     texts = []
     from sim.mavlink.autopilot import Events
 
-    ap = Autopilot(body, LocalFrame(_Cfg.home), params, Events(text=lambda s, t: texts.append(t)), gcs_silence=lambda: 0.0)
+    ap = Autopilot(
+        body,
+        LocalFrame(_Cfg.home),
+        params,
+        Events(text=lambda s, t: texts.append(t)),
+        gcs_silence=lambda: 0.0,
+    )
     return ap, texts
 
 
@@ -289,8 +317,15 @@ def test_vehicle_messages_for_a_hexa_on_6s():
     sent = []
     body = make_body(HexaCfg, 3, np.zeros(3))
     clock = SimClock(speedup=1.0)
-    v = MavlinkVehicle(3, body, LocalFrame(HexaCfg.home), clock, ("127.0.0.1", 9), lambda data, peer: sent.append(data),
-                       vehicle_type=body.mav_type)
+    v = MavlinkVehicle(
+        3,
+        body,
+        LocalFrame(HexaCfg.home),
+        clock,
+        ("127.0.0.1", 9),
+        lambda data, peer: sent.append(data),
+        vehicle_type=body.mav_type,
+    )
     parser = C.MAVLink(None, 250, 190)
 
     def decoded():
@@ -300,14 +335,24 @@ def test_vehicle_messages_for_a_hexa_on_6s():
 
     v.send_due(wall=1e9)
     msgs = {m.get_type(): m for m in decoded()}
-    assert msgs["HEARTBEAT"].type == C.MAV_TYPE_HEXAROTOR and msgs["HEARTBEAT"].autopilot == C.MAV_AUTOPILOT_PX4
+    assert (
+        msgs["HEARTBEAT"].type == C.MAV_TYPE_HEXAROTOR
+        and msgs["HEARTBEAT"].autopilot == C.MAV_AUTOPILOT_PX4
+    )
     bat = msgs["BATTERY_STATUS"]
-    assert sum(1 for c in bat.voltages if c != 65535) == 6 and 24.0 < sum(c for c in bat.voltages if c != 65535) / 1000 < 25.3
+    assert (
+        sum(1 for c in bat.voltages if c != 65535) == 6
+        and 24.0 < sum(c for c in bat.voltages if c != 65535) / 1000 < 25.3
+    )
     gcs = C.MAVLink(None, 250, 190)
-    arm_other = C.MAVLink_command_long_message(4, 1, C.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs)
+    arm_other = C.MAVLink_command_long_message(
+        4, 1, C.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+    ).pack(gcs)
     v.datagram(arm_other, ("127.0.0.1", 5000))
     assert not any(m.get_type() == "COMMAND_ACK" for m in decoded()) and not v.autopilot.armed
-    arm_me = C.MAVLink_command_long_message(3, 1, C.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs)
+    arm_me = C.MAVLink_command_long_message(
+        3, 1, C.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+    ).pack(gcs)
     v.datagram(arm_me, ("127.0.0.1", 5000))
     acks = [m for m in decoded() if m.get_type() == "COMMAND_ACK"]
     assert len(acks) == 2 and all(a.result == C.MAV_RESULT_ACCEPTED for a in acks)  # to both peers
@@ -315,7 +360,20 @@ def test_vehicle_messages_for_a_hexa_on_6s():
 
 
 def _mission_item(seq, cmd, frame, p1=0.0, p2=0.0, x=0, y=0, z=0.0):
-    return msn.Item(seq, frame, cmd, 0, 1, p1, p2, -1.0 if cmd == C.MAV_CMD_DO_CHANGE_SPEED else 0.0, 0.0, x, y, z)
+    return msn.Item(
+        seq,
+        frame,
+        cmd,
+        0,
+        1,
+        p1,
+        p2,
+        -1.0 if cmd == C.MAV_CMD_DO_CHANGE_SPEED else 0.0,
+        0.0,
+        x,
+        y,
+        z,
+    )
 
 
 def test_mission_flies_each_leg_at_its_do_change_speed_and_reports_every_item():
@@ -327,11 +385,13 @@ def test_mission_flies_each_leg_at_its_do_change_speed_and_reports_every_item():
     pts = [frame.to_geodetic(60.0, 0.0, 0.0), frame.to_geodetic(0.0, 0.0, 0.0)]
     wp = [(int(round(lat * 1e7)), int(round(lon * 1e7))) for lat, lon, _ in pts]
     rel = C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    items = [_mission_item(0, C.MAV_CMD_DO_CHANGE_SPEED, msn.FRAME_MISSION, 1.0, 2.0),
-             _mission_item(1, C.MAV_CMD_NAV_WAYPOINT, rel, 0.0, 1.0, *wp[0], 8.0),
-             _mission_item(2, C.MAV_CMD_DO_CHANGE_SPEED, msn.FRAME_MISSION, 1.0, 6.0),
-             _mission_item(3, C.MAV_CMD_NAV_WAYPOINT, rel, 0.0, 1.0, *wp[1], 8.0),
-             _mission_item(4, C.MAV_CMD_NAV_LAND, rel, 0.0, 0.0, *wp[1], 0.0)]
+    items = [
+        _mission_item(0, C.MAV_CMD_DO_CHANGE_SPEED, msn.FRAME_MISSION, 1.0, 2.0),
+        _mission_item(1, C.MAV_CMD_NAV_WAYPOINT, rel, 0.0, 1.0, *wp[0], 8.0),
+        _mission_item(2, C.MAV_CMD_DO_CHANGE_SPEED, msn.FRAME_MISSION, 1.0, 6.0),
+        _mission_item(3, C.MAV_CMD_NAV_WAYPOINT, rel, 0.0, 1.0, *wp[1], 8.0),
+        _mission_item(4, C.MAV_CMD_NAV_LAND, rel, 0.0, 0.0, *wp[1], 0.0),
+    ]
     ap.mission_changed(msn.MISSION, items)
     ap.arm()
     assert ap.start_mission()[0] == ACCEPTED

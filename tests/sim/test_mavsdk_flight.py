@@ -80,7 +80,9 @@ def test_telemetry_at_rest(sim):
             await v.until(measured, 10, every=0.2, what="MAVSDK's speed-factor estimate")
             time.sleep(1.5)  # let its running estimate settle
             factors.append(await v.info.get_speed_factor())
-            assert SPEEDUP * 0.3 < factors[-1] < SPEEDUP * 1.3, factors[-1]  # slower only if the machine is loaded
+            assert SPEEDUP * 0.3 < factors[-1] < SPEEDUP * 1.3, factors[
+                -1
+            ]  # slower only if the machine is loaded
 
     run(body())
 
@@ -133,7 +135,9 @@ def test_takeoff_goto_hold_land(sim):
             p2 = await local_position(v, frame)
             assert np.linalg.norm(p2 - p1) < 1.0  # holds its position (within GPS noise)
             await _land_and_disarm(v)
-            assert np.linalg.norm((await local_position(v, frame))[:2] - goal[:2]) < 3.0  # landed where it was
+            assert (
+                np.linalg.norm((await local_position(v, frame))[:2] - goal[:2]) < 3.0
+            )  # landed where it was
             assert await v.telemetry.flight_mode() == FlightMode.LAND
 
     run(body())
@@ -145,21 +149,34 @@ def test_mission_upload_download_run_then_return(sim):
             frame = await home_frame(v)
             await v.param.set_param_float("RTL_RETURN_ALT", 12.0)
             await v.param.set_param_float("RTL_DESCEND_ALT", 6.0)
-            legs = [(15.0, 0.0, 8.0, 6.0), (15.0, 15.0, 10.0, None), (0.0, 15.0, 8.0, 4.0), (5.0, 5.0, 8.0, None)]
+            legs = [
+                (15.0, 0.0, 8.0, 6.0),
+                (15.0, 15.0, 10.0, None),
+                (0.0, 15.0, 8.0, 4.0),
+                (5.0, 5.0, 8.0, None),
+            ]
             items = []
             for e, n, up, speed in legs:
                 lat, lon, _ = frame.to_geodetic(e, n, 0.0)
-                items.append(MissionItem(float(lat), float(lon), up, speed, False, acceptance_radius_m=1.0))
+                items.append(
+                    MissionItem(float(lat), float(lon), up, speed, False, acceptance_radius_m=1.0)
+                )
             await v.mission.upload_mission(MissionPlan(items))
             got = (await v.mission.download_mission()).mission_items
             assert len(got) == len(items)
             for a, b in zip(items, got):
-                assert abs(a.latitude_deg - b.latitude_deg) < 1e-7 and abs(a.longitude_deg - b.longitude_deg) < 1e-7
+                assert (
+                    abs(a.latitude_deg - b.latitude_deg) < 1e-7
+                    and abs(a.longitude_deg - b.longitude_deg) < 1e-7
+                )
                 assert abs(a.relative_altitude_m - b.relative_altitude_m) < 1e-3
             assert math.isclose(got[0].speed_m_s, 6.0) and math.isclose(got[2].speed_m_s, 4.0)
 
             await v.action.arm()
-            plan_frame, frame = frame, await home_frame(v)  # waypoints were placed from the old home; RTL goes to the new one
+            plan_frame, frame = (
+                frame,
+                await home_frame(v),
+            )  # waypoints were placed from the old home; RTL goes to the new one
             await v.mission.start_mission()
             seen = []
 
@@ -198,14 +215,18 @@ def test_parameters_get_set_and_integer_encoding(sim):
             assert await v.param.get_param_int("NAV_DLL_ACT") == 0
             await v.param.set_param_int("NAV_DLL_ACT", 2)
             assert await v.param.get_param_int("NAV_DLL_ACT") == 2  # int32 bytes in the float field
-            assert await v.param.get_param_int("CAL_GYRO0_ID") == 1310988  # a large int survives the encoding
+            assert (
+                await v.param.get_param_int("CAL_GYRO0_ID") == 1310988
+            )  # a large int survives the encoding
             await v.param.set_param_float("MIS_TAKEOFF_ALT", 7.5)
             assert await v.param.get_param_float("MIS_TAKEOFF_ALT") == 7.5
             assert await v.action.get_takeoff_altitude() == 7.5
             await v.action.set_return_to_launch_altitude(25.0)  # MAVSDK writes RTL_RETURN_ALT
             assert await v.param.get_param_float("RTL_RETURN_ALT") == 25.0
             all_params = await v.param.get_all_params()
-            names = {p.name for p in all_params.int_params} | {p.name for p in all_params.float_params}
+            names = {p.name for p in all_params.int_params} | {
+                p.name for p in all_params.float_params
+            }
             assert {"SIM_BAT_SOC", "SIM_GPS_FAIL", "SIM_LINK_OFF_S", "RTL_RETURN_ALT"} <= names
             with pytest.raises(ParamError) as e:
                 await v.param.get_param_float("NO_SUCH_PARAM")
@@ -214,7 +235,9 @@ def test_parameters_get_set_and_integer_encoding(sim):
                 await v.param.set_param_float("MIS_TAKEOFF_ALT", -5.0)  # impossible: refused, kept
             assert await v.param.get_param_float("MIS_TAKEOFF_ALT") == 7.5
             with pytest.raises(ParamError):
-                await v.param.set_param_float("NAV_DLL_ACT", 1.0)  # an INT32 parameter written as float
+                await v.param.set_param_float(
+                    "NAV_DLL_ACT", 1.0
+                )  # an INT32 parameter written as float
             assert await v.param.get_param_int("NAV_DLL_ACT") == 2
 
     run(body())
@@ -284,7 +307,9 @@ def test_geofence_upload_and_breach_holds(sim):
                 return p[0] > 19.0 and math.hypot(vel.north_m_s, vel.east_m_s) < 0.3
 
             await v.until(stopped_at_fence, 60, what="hold after the geofence breach")
-            assert (await local_position(v, frame))[0] < 30.0  # braked near the fence, far short of 60 m
+            assert (await local_position(v, frame))[
+                0
+            ] < 30.0  # braked near the fence, far short of 60 m
             await v.geofence.clear_geofence()
             await _land_and_disarm(v)
 
@@ -310,14 +335,18 @@ def test_link_drop_is_seen_by_mavsdk_and_recovers(sim):
                 async def lost():
                     return not await v.system.is_connected()
 
-                await v.until(lost, 6, what="MAVSDK noticing the dropped link (3 s heartbeat timeout)")
+                await v.until(
+                    lost, 6, what="MAVSDK noticing the dropped link (3 s heartbeat timeout)"
+                )
 
                 async def back():
                     return await v.system.is_connected()
 
                 await v.until(back, 30, what="the link coming back")
                 assert False in states and states[-1] is True
-                assert await v.param.get_param_float("SIM_LINK_OFF_S") == 0.0  # reset when the link returns
+                assert (
+                    await v.param.get_param_float("SIM_LINK_OFF_S") == 0.0
+                )  # reset when the link returns
                 assert await v.telemetry.in_air() is True  # it kept flying (NAV_DLL_ACT 0)
                 await _land_and_disarm(v)
             finally:
@@ -334,9 +363,22 @@ def test_mission_pause_resume_set_current_and_land_item(sim):
             items = []
             for k, (e, n) in enumerate(pts):
                 lat, lon, _ = frame.to_geodetic(e, n, 0.0)
-                action = MissionItem.VehicleAction.LAND if k == len(pts) - 1 else MissionItem.VehicleAction.NONE
-                items.append(MissionItem(float(lat), float(lon), 6.0, 5.0, True, acceptance_radius_m=1.5,
-                                         vehicle_action=action))
+                action = (
+                    MissionItem.VehicleAction.LAND
+                    if k == len(pts) - 1
+                    else MissionItem.VehicleAction.NONE
+                )
+                items.append(
+                    MissionItem(
+                        float(lat),
+                        float(lon),
+                        6.0,
+                        5.0,
+                        True,
+                        acceptance_radius_m=1.5,
+                        vehicle_action=action,
+                    )
+                )
             await v.mission.upload_mission(MissionPlan(items))
             await v.action.arm()
             await v.mission.start_mission()
@@ -352,9 +394,14 @@ def test_mission_pause_resume_set_current_and_land_item(sim):
             await v.until(lambda: at_item(3), 10, what="jump to the last item")
 
             async def landed_finished():
-                state.update(finished=await v.mission.is_mission_finished(), in_air=await v.telemetry.in_air(),
-                             mode=await v.telemetry.flight_mode(), progress=str(await v.mission.mission_progress()),
-                             alt=(await v.telemetry.position()).relative_altitude_m, armed=await v.telemetry.armed())
+                state.update(
+                    finished=await v.mission.is_mission_finished(),
+                    in_air=await v.telemetry.in_air(),
+                    mode=await v.telemetry.flight_mode(),
+                    progress=str(await v.mission.mission_progress()),
+                    alt=(await v.telemetry.position()).relative_altitude_m,
+                    armed=await v.telemetry.armed(),
+                )
                 return state["finished"] and not state["in_air"]
 
             state = {}
@@ -362,7 +409,9 @@ def test_mission_pause_resume_set_current_and_land_item(sim):
                 await v.until(landed_finished, 90, what="mission ending with its landing")
             except AssertionError:
                 raise AssertionError(f"mission did not end with its landing: {state}") from None
-            assert np.linalg.norm((await local_position(v, frame))[:2]) < 4.0  # the landing item is at home
+            assert (
+                np.linalg.norm((await local_position(v, frame))[:2]) < 4.0
+            )  # the landing item is at home
 
     run(body())
 
@@ -383,7 +432,10 @@ def test_offboard_position_and_velocity_setpoints(sim):
 
             async def at_setpoint():
                 p = (await v.telemetry.position_velocity_ned()).position
-                return math.hypot(p.north_m - n0 - 8.0, p.east_m - e0 + 6.0) < 0.7 and abs(p.down_m + 6.0) < 0.5
+                return (
+                    math.hypot(p.north_m - n0 - 8.0, p.east_m - e0 + 6.0) < 0.7
+                    and abs(p.down_m + 6.0) < 0.5
+                )
 
             await v.until(at_setpoint, 60, what="the offboard position setpoint")
             await v.offboard.set_velocity_ned(VelocityNedYaw(0.0, 2.0, 0.0, 0.0))  # 2 m/s east

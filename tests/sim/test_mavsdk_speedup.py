@@ -24,6 +24,7 @@ async def _stays_connected(v, wall_s: float) -> None:
 @pytest.mark.parametrize("speedup", [1.0, 20.0])
 def test_mavsdk_stays_connected_and_flies(speedup):
     with start_sim(uavs=1, speedup=speedup) as sim:
+
         async def body():
             async with connect(sim.url(1)) as v:
                 await take_off(v, 2.0, 15 if speedup == 1 else 5)
@@ -37,6 +38,7 @@ def test_mavsdk_stays_connected_and_flies(speedup):
 
 def test_sigterm_stops_cleanly_and_closes_records(tmp_path):
     with start_sim(uavs=2, speedup=10.0, extra=["--record", str(tmp_path)]) as sim:
+
         async def body():
             async with connect(sim.url(1)) as v:
                 await take_off(v, 4.0, 10, in_hold=False)
@@ -47,11 +49,17 @@ def test_sigterm_stops_cleanly_and_closes_records(tmp_path):
     true = read_record(tmp_path / "uav1.truth.csv")
     other = read_record(tmp_path / "uav2.truth.csv")
     assert len(true) > 20 and len(measured) > 20 and len(other) > 20
-    assert true.meta.uav_type == "quad-3s" and true.meta.source == "sim" and true.meta.battery.cells == 3
+    assert (
+        true.meta.uav_type == "quad-3s"
+        and true.meta.source == "sim"
+        and true.meta.battery.cells == 3
+    )
     assert true.frame == measured.frame == "local"
     assert measured.meta.extra["position"] == "gps" and true.meta.extra["position"] == "true"
     z = true.local_position()[:, 2]
-    assert z.max() > 3.5 and z[0] == 0.0  # true altitude: from the ground to above the takeoff height
+    assert (
+        z.max() > 3.5 and z[0] == 0.0
+    )  # true altitude: from the ground to above the takeoff height
     assert set(true["mode"]) >= {"Hold", "Takeoff"}
     assert true["armed"].max() == 1.0 and other["armed"].max() == 0.0
     # Measured and true tracks are the same flight, apart by the GPS error.

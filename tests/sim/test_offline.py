@@ -14,29 +14,48 @@ from sim.offline import FlightSpec, simulate
 from sim.sensors import Gps, GpsSpec
 from sim.wind import WindField, WindSpec
 
-SQUARE = Mission([[0, 0, 10], [80, 0, 10], [80, 80, 10], [0, 80, 10]], speed_mps=5.0, hold_s=[0, 2.0, 0, 0])
+SQUARE = Mission(
+    [[0, 0, 10], [80, 0, 10], [80, 80, 10], [0, 80, 10]], speed_mps=5.0, hold_s=[0, 2.0, 0, 0]
+)
 
 
 def test_flights_come_back_as_measured_and_true_records(tmp_path):
-    flights = simulate([FlightSpec(SQUARE, uav_id="a", wind=WindSpec(3, 90, 0.5)),
-                        FlightSpec(SQUARE, vehicle="hexa-6s", uav_id="b", payload_kg=1.0)], seed=1)
+    flights = simulate(
+        [
+            FlightSpec(SQUARE, uav_id="a", wind=WindSpec(3, 90, 0.5)),
+            FlightSpec(SQUARE, vehicle="hexa-6s", uav_id="b", payload_kg=1.0),
+        ],
+        seed=1,
+    )
     assert [f.name for f in flights] == ["a", "b"]
     for f in flights:
         m, t = f.measured, f.truth
         assert len(m) == len(t) and np.array_equal(m.t, t.t)
         gaps = np.diff(m.t)
-        assert np.allclose(gaps[:-1], 0.2) and 0 < gaps[-1] <= 0.2  # a row per 5 Hz GPS fix, and the landing
+        assert (
+            np.allclose(gaps[:-1], 0.2) and 0 < gaps[-1] <= 0.2
+        )  # a row per 5 Hz GPS fix, and the landing
         err = np.linalg.norm(m.local_position() - t.local_position(), axis=1)
-        assert 0.3 < np.mean(err) < 5.0                          # GPS noise and bias, not a copy
+        assert 0.3 < np.mean(err) < 5.0  # GPS noise and bias, not a copy
         assert np.all(t["z"] >= 0) and t["z"].max() == pytest.approx(10.0, abs=0.3)
         assert m.meta.extra["position"] == "gps" and t.meta.extra["position"] == "true"
-        assert m.meta.commanded.waypoints == SQUARE.waypoints and m.meta.commanded.hold_s == [0, 2.0, 0, 0]
+        assert m.meta.commanded.waypoints == SQUARE.waypoints and m.meta.commanded.hold_s == [
+            0,
+            2.0,
+            0,
+            0,
+        ]
         assert "airspeed" in t and "airspeed" not in m and "wind_x" in t
         assert m["mode"][0] == "takeoff" and m["mode"][-1] == "landed"
         e = np.sum(m.power()[:-1] * np.diff(m.t))
-        assert e == pytest.approx(f.energy_j, rel=0.03)           # the record's power integrates to the energy
+        assert e == pytest.approx(
+            f.energy_j, rel=0.03
+        )  # the record's power integrates to the energy
         assert 60 < f.flight_time_s < 200
-    assert flights[1].measured.meta.uav_type == "hexa-6s" and flights[1].measured.meta.battery.cells == 6
+    assert (
+        flights[1].measured.meta.uav_type == "hexa-6s"
+        and flights[1].measured.meta.battery.cells == 6
+    )
     kinds = [e.kind for e in flights[0].events]
     assert kinds.count("reached") == 4 and kinds[-1] == "landed"
     paths = flights[0].write(tmp_path)
@@ -49,11 +68,15 @@ def test_flights_come_back_as_measured_and_true_records(tmp_path):
 
 def test_per_flight_overrides_change_the_energy():
     base = FlightSpec(SQUARE, gps=GpsSpec.perfect())
-    specs = [base,
-             FlightSpec(SQUARE, gps=GpsSpec.perfect(), payload_kg=0.5),
-             FlightSpec(SQUARE, gps=GpsSpec.perfect(), air_density=1.0),
-             FlightSpec(SQUARE, gps=GpsSpec.perfect(), overrides={"rotor.drag_area_m2": 0.2}),
-             FlightSpec(SQUARE, gps=GpsSpec.perfect(), overrides={"battery.internal_resistance_ohm": 0.2})]
+    specs = [
+        base,
+        FlightSpec(SQUARE, gps=GpsSpec.perfect(), payload_kg=0.5),
+        FlightSpec(SQUARE, gps=GpsSpec.perfect(), air_density=1.0),
+        FlightSpec(SQUARE, gps=GpsSpec.perfect(), overrides={"rotor.drag_area_m2": 0.2}),
+        FlightSpec(
+            SQUARE, gps=GpsSpec.perfect(), overrides={"battery.internal_resistance_ohm": 0.2}
+        ),
+    ]
     e = [f.energy_j for f in simulate(specs)]
     assert e[1] > 1.1 * e[0] and e[2] > 1.05 * e[0] and e[3] > 1.01 * e[0]
     sag = simulate(specs)[4].measured
@@ -98,14 +121,22 @@ def test_series_of_the_world_equal_its_steps():
 
 def test_twenty_uavs_ten_minutes_fly_fast():
     rng = np.random.default_rng(2)
-    specs = [FlightSpec(Mission(np.column_stack([rng.uniform(-300, 300, (30, 2)), np.full(30, 15.0)]).tolist(),
-                                speed_mps=5.0), wind=WindSpec(3, 270, 0.7)) for _ in range(20)]
-    simulate(specs[:1], max_time_s=5)           # compile outside the clock
+    specs = [
+        FlightSpec(
+            Mission(
+                np.column_stack([rng.uniform(-300, 300, (30, 2)), np.full(30, 15.0)]).tolist(),
+                speed_mps=5.0,
+            ),
+            wind=WindSpec(3, 270, 0.7),
+        )
+        for _ in range(20)
+    ]
+    simulate(specs[:1], max_time_s=5)  # compile outside the clock
     t0 = time.perf_counter()
     out = simulate(specs, max_time_s=600)
     wall = time.perf_counter() - t0
     assert len(out) == 20 and all(f.measured.t[-1] == pytest.approx(600, abs=0.2) for f in out)
-    assert wall < 3.0                            # the bench measures the real factor (target >= 1000x)
+    assert wall < 3.0  # the bench measures the real factor (target >= 1000x)
 
 
 def test_simulated_uav_keeps_true_and_measured_and_writes_both(tmp_path):
@@ -115,10 +146,31 @@ def test_simulated_uav_keeps_true_and_measured_and_writes_both(tmp_path):
     u = SimulatedUAV(UAVConfig(uav_id="7", wind=WindSpec(4, 45, 0.8), seed=3))
     assert u.model.on_ground and not u.model.armed
     u.start_mission(Mission([[0, 0, 10], [60, 0, 10]], speed_mps=5))
-    cols = ["t", "x", "y", "z", "vx", "vy", "vz", "voltage", "current", "power", "payload_kg", "mode", "armed",
-            "tx", "ty", "tz", "cmd_speed"]
-    with RecordWriter(tmp_path / "m.csv", cols, u.record_meta()) as wm, \
-            RecordWriter(tmp_path / "t.csv", cols + ["airspeed", "wind_x", "wind_y"], u.record_meta()) as wt:
+    cols = [
+        "t",
+        "x",
+        "y",
+        "z",
+        "vx",
+        "vy",
+        "vz",
+        "voltage",
+        "current",
+        "power",
+        "payload_kg",
+        "mode",
+        "armed",
+        "tx",
+        "ty",
+        "tz",
+        "cmd_speed",
+    ]
+    with (
+        RecordWriter(tmp_path / "m.csv", cols, u.record_meta()) as wm,
+        RecordWriter(
+            tmp_path / "t.csv", cols + ["airspeed", "wind_x", "wind_y"], u.record_meta()
+        ) as wt,
+    ):
         for k in range(2000):
             u.step(0.05)
             if k % 4 == 3:
@@ -130,7 +182,11 @@ def test_simulated_uav_keeps_true_and_measured_and_writes_both(tmp_path):
     m, t = read_record(tmp_path / "m.csv"), read_record(tmp_path / "t.csv")
     err = np.linalg.norm(m.local_position() - t.local_position(), axis=1)
     assert 0.3 < err.mean() < 5 and np.all(t["z"] >= 0)
-    assert m.meta.uav_id == "7" and m.meta.source == "sim" and m.meta.origin["lat"] == pytest.approx(31.887)
+    assert (
+        m.meta.uav_id == "7"
+        and m.meta.source == "sim"
+        and m.meta.origin["lat"] == pytest.approx(31.887)
+    )
     assert np.isfinite(t["airspeed"]).all() and np.mean(np.abs(t["wind_x"])) > 1.0
     g = u.measured_geodetic()
     assert g.lat == pytest.approx(31.887, abs=0.01)
@@ -144,19 +200,25 @@ def test_simulated_uav_keeps_true_and_measured_and_writes_both(tmp_path):
 
 
 def test_gust_and_gps_statistics_match_their_specs():
-    w = WindField(WindSpec(0.0, 0.0, gust_std_mps=1.5, gust_tau_s=4.0), 1, 1).series(0.1, 200_000)[:, 0]
-    assert np.std(w[:, 0]) == pytest.approx(1.5, rel=0.1) and np.std(w[:, 2]) == pytest.approx(0.75, rel=0.1)
+    w = WindField(WindSpec(0.0, 0.0, gust_std_mps=1.5, gust_tau_s=4.0), 1, 1).series(0.1, 200_000)[
+        :, 0
+    ]
+    assert np.std(w[:, 0]) == pytest.approx(1.5, rel=0.1) and np.std(w[:, 2]) == pytest.approx(
+        0.75, rel=0.1
+    )
     x = w[:, 0] - w[:, 0].mean()
     lag = int(4.0 / 0.1)
     rho = np.dot(x[:-lag], x[lag:]) / np.dot(x, x)
-    assert rho == pytest.approx(np.exp(-1.0), abs=0.08)          # correlation time 4 s
+    assert rho == pytest.approx(np.exp(-1.0), abs=0.08)  # correlation time 4 s
     spec = GpsSpec(noise_h_m=0.3, bias_h_m=1.0, bias_tau_s=30.0)
     t = np.arange(0, 20_000, 0.2)
     zero = np.zeros((len(t), 1, 3))
     pos, _ = Gps(spec, 1, 2).series(t, zero, zero)
     e = pos[:, 0, 0]
     assert np.std(e) == pytest.approx(np.hypot(0.3, 1.0), rel=0.15)
-    assert np.std(np.diff(e)) == pytest.approx(0.3 * np.sqrt(2), rel=0.1)  # fix to fix: the white noise
+    assert np.std(np.diff(e)) == pytest.approx(
+        0.3 * np.sqrt(2), rel=0.1
+    )  # fix to fix: the white noise
 
 
 def test_offline_flight_equals_the_stepped_world_with_the_same_seed():

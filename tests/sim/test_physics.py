@@ -7,8 +7,16 @@ import json
 import numpy as np
 import pytest
 
-from couav.energy.model import (FleetModel, Mission, Multirotor, Navigator, hover_power_w, load_vehicle_type,
-                                power_terms, power_w)
+from couav.energy.model import (
+    FleetModel,
+    Mission,
+    Multirotor,
+    Navigator,
+    hover_power_w,
+    load_vehicle_type,
+    power_terms,
+    power_w,
+)
 from couav.energy.model.fly import fly
 from couav.errors import ValidationError
 from sim.offline import FlightSpec, simulate
@@ -26,7 +34,9 @@ def test_speed_acceleration_and_jerk_limits_hold():
     tr = fly([QUAD], [m], dt=0.05)
     lim = QUAD.limits
     v, a = tr.velocity[:, 0], tr.acceleration[:, 0]
-    assert _hspeed(v).max() == pytest.approx(lim.speed_h_mps, abs=0.05)   # cruises at the commanded speed
+    assert _hspeed(v).max() == pytest.approx(
+        lim.speed_h_mps, abs=0.05
+    )  # cruises at the commanded speed
     assert _hspeed(v).max() <= lim.speed_h_mps + 0.05
     assert v[:, 2].max() <= lim.speed_up_mps + 0.05
     assert v[:, 2].min() >= -lim.speed_down_mps - 0.05
@@ -66,27 +76,32 @@ def test_more_waypoints_at_same_length_take_longer():
 
 def test_flying_time_against_speed_bends_like_the_field_tests(shared_dir):
     """Time falls with speed, but less than 1/speed: acceleration at every waypoint (paper, speed sweep)."""
-    rows = np.loadtxt(shared_dir / "data/couav-paper/speed_sweep_flying_time.csv", delimiter=",", skiprows=1)
+    rows = np.loadtxt(
+        shared_dir / "data/couav-paper/speed_sweep_flying_time.csv", delimiter=",", skiprows=1
+    )
     rng = np.random.default_rng(3)
     wps = np.column_stack([rng.uniform(0, 120, (30, 2)), np.full(30, 10.0)]).tolist()
     speeds = rows[:, 0]
     t = np.array([fly([QUAD], [Mission(wps, speed_mps=float(s))], dt=0.1).end_s[0] for s in speeds])
     assert np.all(np.diff(t) < 0)
     ratio_sim, ratio_field = t[0] / t[-1], rows[0, 1] / rows[-1, 1]
-    assert ratio_sim < 0.75 * speeds[-1] / speeds[0]        # far from time ~ 1 / speed
+    assert ratio_sim < 0.75 * speeds[-1] / speeds[0]  # far from time ~ 1 / speed
     assert abs(ratio_sim - ratio_field) < 0.5 * ratio_field  # the field's bend, qualitatively
 
 
 def test_crosswind_drift_is_corrected_and_airspeed_differs_from_ground_speed():
     # Wind from the north at 6 m/s with gusts while flying east along y = 0.
-    spec = FlightSpec(Mission([[0, 0, 15], [250, 0, 15]], speed_mps=5.0, land=False),
-                      wind=WindSpec(6.0, 0.0, gust_std_mps=1.0), seed=11)
+    spec = FlightSpec(
+        Mission([[0, 0, 15], [250, 0, 15]], speed_mps=5.0, land=False),
+        wind=WindSpec(6.0, 0.0, gust_std_mps=1.0),
+        seed=11,
+    )
     f = simulate([spec])[0]
     tr = f.truth
     cruise = (tr["x"] > 20) & (tr["x"] < 230)
     cross = np.abs(tr["y"][cruise])
-    assert cross.max() > 0.05          # the wind pushes it off the line
-    assert cross.max() < 3.0           # and the controller pulls it back
+    assert cross.max() > 0.05  # the wind pushes it off the line
+    assert cross.max() < 3.0  # and the controller pulls it back
     assert np.abs(tr["y"][-1]) < 1.0 and abs(tr["x"][-1] - 250) < 2.0
     ground = np.hypot(tr["vx"], tr["vy"])[cruise]
     assert np.mean(np.abs(tr["airspeed"][cruise] - ground)) > 1.0
@@ -106,7 +121,7 @@ def test_hover_holds_position_in_steady_wind():
 
 def test_voltage_sags_under_load_and_over_the_flight():
     m = Multirotor(QUAD)
-    m.step(0.1)                                      # armed on the ground: idle
+    m.step(0.1)  # armed on the ground: idle
     v_idle, i_idle = m.battery.voltage, m.battery.current
     m.goto((0, 0, 30), speed_up=2.5)
     for _ in range(40):
@@ -115,48 +130,74 @@ def test_voltage_sags_under_load_and_over_the_flight():
     assert i_climb > 5 * i_idle and v_climb < v_idle - 0.3
     assert m.battery.voltage * m.battery.current == pytest.approx(m.power_w, rel=1e-9)
     r = QUAD.battery.internal_resistance_ohm
-    assert v_idle - v_climb == pytest.approx((i_climb - i_idle) * r, rel=0.1)  # sag = I R (soc barely moved)
-    tr = fly([QUAD], [Mission([[0, 0, 10], [300, 0, 10], [0, 0, 10], [300, 0, 10]], speed_mps=5)], dt=0.1)
+    assert v_idle - v_climb == pytest.approx(
+        (i_climb - i_idle) * r, rel=0.1
+    )  # sag = I R (soc barely moved)
+    tr = fly(
+        [QUAD], [Mission([[0, 0, 10], [300, 0, 10], [0, 0, 10], [300, 0, 10]], speed_mps=5)], dt=0.1
+    )
     cruise = (tr.phase[:, 0] == 2) & (np.abs(tr.power_w[:, 0] - np.median(tr.power_w[:, 0])) < 3)
     v = tr.voltage[cruise, 0]
-    assert v[-1] < v[0] - 0.05                      # same power, lower voltage later: the charge went down
+    assert v[-1] < v[0] - 0.05  # same power, lower voltage later: the charge went down
     assert tr.current[cruise, 0][-1] > tr.current[cruise, 0][0]  # so the current rises
     assert np.all(np.diff(tr.soc[:, 0]) <= 0)
 
 
 def test_power_from_rotor_physics():
     hover = hover_power_w(QUAD.rotor, QUAD.mass_kg)
-    assert 130 <= hover <= 180                      # the field logs: ~17 kJ over ~127 s
+    assert 130 <= hover <= 180  # the field logs: ~17 kJ over ~127 s
     more = hover_power_w(QUAD.rotor, QUAD.mass_kg + 0.5)
-    ideal = lambda m: m ** 1.5                      # noqa: E731  momentum theory
+    ideal = lambda m: m**1.5  # noqa: E731  momentum theory
     assert (more - QUAD.rotor.avionics_w) / (hover - QUAD.rotor.avionics_w) == pytest.approx(
-        ideal(QUAD.mass_kg + 0.5) / ideal(QUAD.mass_kg), rel=1e-6)
+        ideal(QUAD.mass_kg + 0.5) / ideal(QUAD.mass_kg), rel=1e-6
+    )
     assert hover_power_w(QUAD.rotor, QUAD.mass_kg, 1.0) > hover  # thinner air costs more
     z = np.zeros(3)
     speeds = np.array([[s, 0.0, 0.0] for s in (0, 4, 8, 16)])
     p = power_w(QUAD.rotor, speeds, np.zeros((4, 3)), speeds, QUAD.mass_kg, 1.225)
-    assert p[1] < p[0] and p[3] > p[1]              # the bucket: induced falls, parasitic + profile grow
+    assert p[1] < p[0] and p[3] > p[1]  # the bucket: induced falls, parasitic + profile grow
     climb = power_terms(QUAD.rotor, z, z, (0, 0, 2.0), QUAD.mass_kg, 1.225)
     assert climb.climb_w == pytest.approx(QUAD.mass_kg * 9.80665 * 2.0)
     acc = power_terms(QUAD.rotor, (3, 0, 0), (1, 0, 0), (3, 0, 0), QUAD.mass_kg, 1.225)
     assert acc.accel_w == pytest.approx(QUAD.mass_kg * 3.0)
     off = QUAD.with_overrides({"rotor.accel_factor": 0.0, "rotor.climb_factor": 0.0})
-    assert power_terms(off.rotor, (3, 0, 0), (1, 0, 0), (3, 0, 0), QUAD.mass_kg, 1.225).accel_w == 0.0
+    assert (
+        power_terms(off.rotor, (3, 0, 0), (1, 0, 0), (3, 0, 0), QUAD.mass_kg, 1.225).accel_w == 0.0
+    )
     from couav.energy.model import air_density
+
     assert air_density(0.0) == pytest.approx(1.225, abs=0.001)
     assert air_density(2000.0) == pytest.approx(1.007, abs=0.002)
     assert air_density(0.0, temperature_c=35.0) == pytest.approx(1.146, abs=0.002)
     # Broadcasting: per-sample masses and rotor fields as arrays.
-    pw = power_w(QUAD.rotor, np.zeros((5, 3)), np.zeros((5, 3)), np.zeros((5, 3)), np.linspace(1.4, 1.8, 5), 1.225)
+    pw = power_w(
+        QUAD.rotor,
+        np.zeros((5, 3)),
+        np.zeros((5, 3)),
+        np.zeros((5, 3)),
+        np.linspace(1.4, 1.8, 5),
+        1.225,
+    )
     assert pw.shape == (5,) and np.all(np.diff(pw) > 0)
 
 
 def test_power_w_along_a_recorded_flight_is_the_simulators_power():
-    tr = fly([QUAD], [Mission([[0, 0, 10], [80, 0, 14], [80, 60, 8]], speed_mps=5)], dt=0.1,
-             wind=(2.0, 1.0, 0.0), payload_kg=0.3)
+    tr = fly(
+        [QUAD],
+        [Mission([[0, 0, 10], [80, 0, 14], [80, 60, 8]], speed_mps=5)],
+        dt=0.1,
+        wind=(2.0, 1.0, 0.0),
+        payload_kg=0.3,
+    )
     fl = (tr.phase[:, 0] >= 1) & (tr.phase[:, 0] <= 3) & (tr.position[:, 0, 2] > 0.1)
-    p = power_w(QUAD.rotor, tr.velocity[fl, 0] - tr.wind[fl, 0], tr.acceleration[fl, 0], tr.velocity[fl, 0],
-                QUAD.mass_kg + 0.3, 1.225)
+    p = power_w(
+        QUAD.rotor,
+        tr.velocity[fl, 0] - tr.wind[fl, 0],
+        tr.acceleration[fl, 0],
+        tr.velocity[fl, 0],
+        QUAD.mass_kg + 0.3,
+        1.225,
+    )
     np.testing.assert_allclose(p, tr.power_w[fl, 0], rtol=1e-12)
 
 
@@ -171,9 +212,11 @@ def test_multirotor_flies_the_same_physics_as_the_fleet():
         nav.step(0.1)
         pos.append(m.position)
         assert len(pos) < 5000
-    tr = fly([QUAD, "hexa-6s"], [mission, mission], dt=0.1, payload_kg=[0.2, 0.0], wind=(1.0, 0.5, 0.0))
+    tr = fly(
+        [QUAD, "hexa-6s"], [mission, mission], dt=0.1, payload_kg=[0.2, 0.0], wind=(1.0, 0.5, 0.0)
+    )
     n = len(pos)
-    np.testing.assert_array_equal(np.array(pos), tr.position[1:n + 1, 0])
+    np.testing.assert_array_equal(np.array(pos), tr.position[1 : n + 1, 0])
     kinds = [e.kind for e in nav.events]
     assert kinds == ["takeoff_done", "reached", "reached", "reached", "mission_done", "landed"]
 
@@ -181,7 +224,7 @@ def test_multirotor_flies_the_same_physics_as_the_fleet():
 def test_ground_contact_goto_hold_land_and_disarm():
     m = Multirotor(QUAD)
     assert m.on_ground
-    m.goto((0, 0, -5))                   # cannot go below the ground
+    m.goto((0, 0, -5))  # cannot go below the ground
     for _ in range(20):
         m.step(0.1)
     assert m.position[2] == 0.0 and m.on_ground
@@ -202,7 +245,7 @@ def test_ground_contact_goto_hold_land_and_disarm():
             break
     assert m.on_ground and m.position[2] == 0.0 and m.arrived()
     m.goto((0, 0, 10))
-    m.armed = False                      # disarmed: no thrust, no lift, avionics only
+    m.armed = False  # disarmed: no thrust, no lift, avionics only
     for _ in range(10):
         m.step(0.1)
     assert m.on_ground and m.power_w == pytest.approx(QUAD.rotor.avionics_w)
@@ -210,18 +253,18 @@ def test_ground_contact_goto_hold_land_and_disarm():
     flying.armed = False
     for _ in range(50):
         flying.step(0.1)
-    assert flying.on_ground                  # falls
+    assert flying.on_ground  # falls
 
 
 def test_attitude_follows_acceleration_and_heading():
     m = Multirotor(QUAD, position=(0, 0, 10))
-    m.goto((0, 100, 10))                  # north: heading 0, accelerating forward = nose down
+    m.goto((0, 100, 10))  # north: heading 0, accelerating forward = nose down
     for _ in range(10):
         m.step(0.1)
     roll, pitch, yaw = m.attitude
     assert yaw == pytest.approx(0.0, abs=1e-6) and pitch < -0.02 and abs(roll) < 0.01
     m2 = Multirotor(QUAD, position=(0, 0, 10))
-    m2.goto((100, 0, 10))                 # east: heading +90 degrees, turning at the yaw-rate limit
+    m2.goto((100, 0, 10))  # east: heading +90 degrees, turning at the yaw-rate limit
     yaws = []
     for _ in range(15):
         m2.step(0.1)
@@ -244,6 +287,7 @@ def test_same_seed_same_flight_and_independent_of_companions():
 
 # --- bad input ------------------------------------------------------------------
 
+
 def test_unknown_vehicle_type_is_refused_naming_it():
     with pytest.raises(ValidationError, match="quad-9s"):
         load_vehicle_type("quad-9s")
@@ -256,22 +300,25 @@ def test_malformed_vehicle_file_is_refused_naming_the_file(tmp_path):
     bad.write_text('{"name": "mine", "mass_kg": 1.2,,}')
     with pytest.raises(ValidationError, match="mine.json is not valid JSON"):
         load_vehicle_type(bad)
-    bad.write_text('[1, 2]')
+    bad.write_text("[1, 2]")
     with pytest.raises(ValidationError, match="must be a JSON object"):
         load_vehicle_type(bad)
 
 
-@pytest.mark.parametrize("change, field", [
-    ({"mass_kg": -1.0}, "mass_kg"),
-    ({"battery": {"capacity_mah": 0}}, "battery.capacity_mah"),
-    ({"battery": {"cells": 2.5}}, "battery.cells"),
-    ({"rotor": {"figure_of_merit": 1.4}}, "rotor.figure_of_merit"),
-    ({"rotor": {"rotor_radius_m": "big"}}, "rotor.rotor_radius_m"),
-    ({"limits": {"accel_h_mps2": 0}}, "limits.accel_h_mps2"),
-    ({"limits": {"sped_h_mps": 4}}, "limits.sped_h_mps"),
-    ({"battery": {"ocv_curve": [[0, 4.2], [1, 3.0]]}}, "battery.ocv_curve"),
-    ({"name": ""}, "name"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"mass_kg": -1.0}, "mass_kg"),
+        ({"battery": {"capacity_mah": 0}}, "battery.capacity_mah"),
+        ({"battery": {"cells": 2.5}}, "battery.cells"),
+        ({"rotor": {"figure_of_merit": 1.4}}, "rotor.figure_of_merit"),
+        ({"rotor": {"rotor_radius_m": "big"}}, "rotor.rotor_radius_m"),
+        ({"limits": {"accel_h_mps2": 0}}, "limits.accel_h_mps2"),
+        ({"limits": {"sped_h_mps": 4}}, "limits.sped_h_mps"),
+        ({"battery": {"ocv_curve": [[0, 4.2], [1, 3.0]]}}, "battery.ocv_curve"),
+        ({"name": ""}, "name"),
+    ],
+)
 def test_impossible_parameter_is_refused_naming_the_field(tmp_path, change, field):
     d = QUAD.to_json()
     for k, v in change.items():
@@ -293,7 +340,9 @@ def test_user_vehicle_file_is_loaded(tmp_path):
     p = tmp_path / "heavy.json"
     p.write_text(json.dumps(d))
     vt = load_vehicle_type(str(p))
-    assert vt.name == "heavy-quad" and hover_power_w(vt.rotor, vt.mass_kg) > hover_power_w(QUAD.rotor, QUAD.mass_kg)
+    assert vt.name == "heavy-quad" and hover_power_w(vt.rotor, vt.mass_kg) > hover_power_w(
+        QUAD.rotor, QUAD.mass_kg
+    )
     assert load_vehicle_type("hexa-6s").battery.cells == 6
 
 
@@ -319,6 +368,7 @@ def test_bad_commands_and_missions_are_refused():
 
 # --- the mission sequencer ---------------------------------------------------------
 
+
 def _run(m: Multirotor, nav: Navigator, dt: float = 0.1, limit_s: float = 600.0, until=None):
     events = []
     t = 0.0
@@ -340,20 +390,24 @@ def test_hold_time_stop_at_waypoints_and_return_home():
     reached = {e.item: e.time_s for e in ev if e.kind == "reached"}
     assert sorted(reached) == [0, 1, 2]
     landed = [e for e in ev if e.kind == "landed"][0]
-    assert np.linalg.norm(m.position[:2]) < 2.5 and m.on_ground and not m.armed   # back home, landed, disarmed
+    assert (
+        np.linalg.norm(m.position[:2]) < 2.5 and m.on_ground and not m.armed
+    )  # back home, landed, disarmed
     assert landed.time_s > reached[2] + 40 / 4
     plain = Multirotor(QUAD)
     nav2 = Navigator(plain)
     nav2.start(Mission(wps, speed_mps=4))
     r2 = {e.item: e.time_s for e in _run(plain, nav2) if e.kind == "reached"}
-    assert reached[2] - reached[1] > 6.0 + 40 / 4         # held 6 s, then 40 m from rest
-    assert reached[2] > r2[2] + 6.0 + 1.0                 # the hold, and the stop before it
+    assert reached[2] - reached[1] > 6.0 + 40 / 4  # held 6 s, then 40 m from rest
+    assert reached[2] > r2[2] + 6.0 + 1.0  # the hold, and the stop before it
     stop = Multirotor(QUAD)
     nav3 = Navigator(stop)
     nav3.start(Mission(_zigzag(6, 120.0), speed_mps=4, stop_at_waypoints=True))
     free = fly([QUAD], [Mission(_zigzag(6, 120.0), speed_mps=4)], dt=0.1).end_s[0]
     ev3 = _run(stop, nav3)
-    assert ev3[-1].time_s > free + 5 * 0.5   # a full stop at each of the 5 corners costs more than passing
+    assert (
+        ev3[-1].time_s > free + 5 * 0.5
+    )  # a full stop at each of the 5 corners costs more than passing
 
 
 def test_pause_resume_and_change_speed():
@@ -380,7 +434,9 @@ def test_pause_resume_and_change_speed():
         nav.start(Mission([[0, 0, 10]]), item=3)
     with pytest.raises(ValidationError, match="speed_mps"):
         nav.set_speed(-1.0)
-    nav.start(Mission([[300, 0, 5], [300, 10, 5]]))   # a second mission on the same navigator: its events
+    nav.start(
+        Mission([[300, 0, 5], [300, 10, 5]])
+    )  # a second mission on the same navigator: its events
     ev2 = _run(m, nav)
     assert [e.kind for e in ev2][:2] == ["takeoff_done", "reached"] and ev2[-1].kind == "landed"
 
@@ -399,15 +455,16 @@ def test_battery_polarisation_builds_up_under_load():
             gap.append(plain.battery.voltage - pol.battery.voltage)
             vpol.append(float(pol.fleet.v_pol[0]))
     i = pol.battery.current
-    assert vpol[0] < 0.1 * 0.04 * i                           # little at first
+    assert vpol[0] < 0.1 * 0.04 * i  # little at first
     assert vpol[1] == pytest.approx(0.04 * i * (1 - np.exp(-20.1 / 20.0)), rel=0.1)
-    assert vpol[2] == pytest.approx(0.04 * i, rel=0.02)       # settled at I * R_pol
+    assert vpol[2] == pytest.approx(0.04 * i, rel=0.02)  # settled at I * R_pol
     # The terminal voltage sags by that, and a little more: a lower voltage draws more current.
     assert all(g >= v for g, v in zip(gap, vpol)) and gap[2] < vpol[2] * 1.2
     assert pol.battery.voltage * pol.battery.current == pytest.approx(pol.power_w, rel=1e-9)
 
 
 # --- the vehicle flies its navigation estimate, as a real autopilot does -------------------------
+
 
 def _hover_at(target, seed: int, wait_s: float = 40.0):
     """A SimulatedUAV armed and sent to ``target``: estimate, truth, estimate error, GPS bias over the last 5 s."""
@@ -420,7 +477,9 @@ def _hover_at(target, seed: int, wait_s: float = 40.0):
     for k in range(int(wait_s / 0.02)):
         u.step(0.02)
         if k * 0.02 > wait_s - 5.0:  # settled
-            rows.append((u.estimated_position, u.true_position, u.estimate_error, u.gps.bias[0].copy()))
+            rows.append(
+                (u.estimated_position, u.true_position, u.estimate_error, u.gps.bias[0].copy())
+            )
     est, true, err, bias = (np.array(c) for c in zip(*rows))
     return est, true, err, bias, u
 
@@ -429,7 +488,9 @@ def _hover_at(target, seed: int, wait_s: float = 40.0):
 def test_reported_position_converges_on_the_target_and_the_truth_carries_the_gps_bias(seed):
     target = np.array([30.0, 20.0, 10.0])
     est, true, err, bias, u = _hover_at(target, seed)
-    assert np.linalg.norm(err.mean(axis=0)[:2]) > 0.8   # a GPS bias big enough to tell the frames apart
+    assert (
+        np.linalg.norm(err.mean(axis=0)[:2]) > 0.8
+    )  # a GPS bias big enough to tell the frames apart
     # What the vehicle reports (the estimate) is on the target, as PX4's controller puts it there ...
     assert np.linalg.norm(est.mean(axis=0) - target) < 0.3
     assert np.percentile(np.linalg.norm(est - target, axis=1), 95) < 0.5
@@ -437,7 +498,9 @@ def test_reported_position_converges_on_the_target_and_the_truth_carries_the_gps
     np.testing.assert_allclose(true.mean(axis=0), (target - err).mean(axis=0), atol=0.3)
     assert np.linalg.norm((true - (target - bias)).mean(axis=0)[:2]) < 0.5
     # and the raw GPS fix (GPS_RAW_INT, the measured record) is true + bias + white noise.
-    np.testing.assert_allclose(u.measured_position - u.gps.bias[0], u.true_position, atol=4 * 0.6 + 0.5)
+    np.testing.assert_allclose(
+        u.measured_position - u.gps.bias[0], u.true_position, atol=4 * 0.6 + 0.5
+    )
 
 
 def test_estimate_is_the_gps_bias_with_smoothed_noise_and_baro_height():
@@ -446,12 +509,16 @@ def test_estimate_is_the_gps_bias_with_smoothed_noise_and_baro_height():
     spec = GpsSpec(noise_h_m=0.3, bias_h_m=1.0, bias_tau_s=60.0, bias_v_m=1.5)
     t = np.arange(0, 20_000, 0.2)
     gerr, _ = Gps(spec, 1, 5).error_series(t)
-    e = NavEstimator(EstimateSpec(gps_tau_s=1.0, baro_std_m=0.3, baro_tau_s=120.0), 1, 6).series(t, gerr)[:, 0]
+    e = NavEstimator(EstimateSpec(gps_tau_s=1.0, baro_std_m=0.3, baro_tau_s=120.0), 1, 6).series(
+        t, gerr
+    )[:, 0]
     g = gerr[:, 0]
     # Horizontally: the bias stays (std ~1 m), fix-to-fix jitter is a fraction of the GPS's.
     assert np.std(e[:, 0]) == pytest.approx(1.0, rel=0.2)
     assert np.std(np.diff(e[:, 0])) < 0.3 * np.std(np.diff(g[:, 0]))
-    assert np.std(e[:, 0] - g[:, 0]) == pytest.approx(0.3, rel=0.2)  # the white noise is what it drops
+    assert np.std(e[:, 0] - g[:, 0]) == pytest.approx(
+        0.3, rel=0.2
+    )  # the white noise is what it drops
     # Vertically: the baro's drift, not the GPS's 1.5 m.
     assert np.std(e[:, 2]) == pytest.approx(0.3, rel=0.25)
     assert np.std(e[:, 2] - g[:, 2]) > 1.2
@@ -471,28 +538,37 @@ def test_estimator_series_equals_stepping_and_a_lost_gps_holds_the_error():
     np.testing.assert_allclose(np.array(stepped), ser, atol=1e-12)
     held = b.error[:, :2].copy()
     b.update(60.0, np.ones(2, bool), g[-1] + 5.0, gps_ok=np.array([False, True]))
-    np.testing.assert_array_equal(b.error[0, :2], held[0])   # GPS lost: dead reckoning keeps the error
-    assert np.all(np.abs(b.error[1, :2] - held[1]) > 0.5)     # GPS fine: it takes the (jumped) fix
+    np.testing.assert_array_equal(
+        b.error[0, :2], held[0]
+    )  # GPS lost: dead reckoning keeps the error
+    assert np.all(np.abs(b.error[1, :2] - held[1]) > 0.5)  # GPS fine: it takes the (jumped) fix
 
 
 def test_offline_flights_fly_the_estimate_and_keep_true_and_measured(tmp_path):
-    m = Mission([[0, 0, 10], [40, 0, 10], [40, 30, 12]], speed_mps=4.0, hold_s=[0, 0, 5], land=False)
+    m = Mission(
+        [[0, 0, 10], [40, 0, 10], [40, 30, 12]], speed_mps=4.0, hold_s=[0, 0, 5], land=False
+    )
     f = simulate([FlightSpec(m, seed=4)], dt=0.1)[0]
     last = np.array(m.waypoints[-1])
-    hover = f.truth.t >= f.truth.t[-1] - 3.0      # holding at the last waypoint
+    hover = f.truth.t >= f.truth.t[-1] - 3.0  # holding at the last waypoint
     est = f.estimate[hover]
     true = f.truth.local_position()[hover]
     meas = f.measured.local_position()[hover]
-    assert np.linalg.norm(est.mean(axis=0) - last) < 0.3               # reported: on the target
+    assert np.linalg.norm(est.mean(axis=0) - last) < 0.3  # reported: on the target
     off = np.linalg.norm(true.mean(axis=0)[:2] - last[:2])
-    assert off > 0.1 and off == pytest.approx(np.linalg.norm((est - true).mean(axis=0)[:2]), abs=0.3)
+    assert off > 0.1 and off == pytest.approx(
+        np.linalg.norm((est - true).mean(axis=0)[:2]), abs=0.3
+    )
     # The measured record is the raw GPS: the energy diagnosis's gps_noise effect (distance inflated
     # by the white noise) is still there.
     dist = lambda p: np.sum(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1))  # noqa: E731
     all_meas, all_true = f.measured.local_position(), f.truth.local_position()
     assert dist(all_meas) > 1.1 * dist(all_true) and dist(f.estimate) < 1.05 * dist(all_true)
-    assert np.std(meas[:, 0] - true[:, 0]) > 0.2             # hovering, the GPS still jitters
-    assert f.measured.meta.extra["position"] == "gps" and f.measured.meta.extra["estimate"]["gps_tau_s"] == 1.0
+    assert np.std(meas[:, 0] - true[:, 0]) > 0.2  # hovering, the GPS still jitters
+    assert (
+        f.measured.meta.extra["position"] == "gps"
+        and f.measured.meta.extra["estimate"]["gps_tau_s"] == 1.0
+    )
 
 
 def test_landed_vehicle_does_not_hop_when_its_estimate_drifts():
@@ -509,9 +585,9 @@ def test_landed_vehicle_does_not_hop_when_its_estimate_drifts():
         u.step(0.02)
         zs.append(u.true_position[2])
         ests.append(u.estimated_position[2])
-    assert z0 - min(ests) > 0.3     # the estimate drifted down: a fixed height setpoint would lift it
+    assert z0 - min(ests) > 0.3  # the estimate drifted down: a fixed height setpoint would lift it
     assert max(zs) == 0.0 and u.model.on_ground
-    u.model.goto(u.estimated_position + np.array([0.0, 0.0, 5.0]))   # a real takeoff still lifts it
+    u.model.goto(u.estimated_position + np.array([0.0, 0.0, 5.0]))  # a real takeoff still lifts it
     for _ in range(int(10 / 0.02)):
         u.step(0.02)
     assert u.true_position[2] > 3.0
@@ -531,6 +607,7 @@ def test_mavsdk_sees_the_vehicle_on_its_target_while_the_truth_carries_the_bias(
 
     reported = []
     with start_sim(uavs=1, speedup=10.0, extra=["--record", str(tmp_path)]) as s:
+
         async def body():
             async with connect(s.url(1)) as v:
                 await take_off(v, 5.0, in_hold=False)
@@ -556,12 +633,14 @@ def test_mavsdk_sees_the_vehicle_on_its_target_while_the_truth_carries_the_bias(
     assert len(est) > 5 and np.linalg.norm(est.mean(axis=0)[:2] - goal[:2]) < 0.3
     truth, meas = read_record(tmp_path / "uav1.truth.csv"), read_record(tmp_path / "uav1.csv")
     origin = truth.meta.origin
-    goal_rec = np.array(LocalFrame(GeoPoint(origin["lat"], origin["lon"], origin["alt"])).to_enu(*goal_geo), float)
-    window = truth.t >= truth.t[-1] - 6.0                      # the hover at the goal, vehicle time
+    goal_rec = np.array(
+        LocalFrame(GeoPoint(origin["lat"], origin["lon"], origin["alt"])).to_enu(*goal_geo), float
+    )
+    window = truth.t >= truth.t[-1] - 6.0  # the hover at the goal, vehicle time
     true_h = truth.local_position()[window, :2].mean(axis=0)
     gps_h = meas.local_position()[meas.t >= meas.t[-1] - 6.0, :2].mean(axis=0)
-    assert np.linalg.norm(true_h - goal_rec[:2]) > 0.3        # truly off the target, by the GPS error ...
-    assert np.linalg.norm(gps_h - goal_rec[:2]) < 0.5          # ... that the GPS sees as being on it
+    assert np.linalg.norm(true_h - goal_rec[:2]) > 0.3  # truly off the target, by the GPS error ...
+    assert np.linalg.norm(gps_h - goal_rec[:2]) < 0.5  # ... that the GPS sees as being on it
 
 
 def test_bad_estimate_parameters_are_refused_naming_them():

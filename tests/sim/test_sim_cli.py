@@ -45,17 +45,20 @@ def test_impossible_vehicle_parameter(capsys, tmp_path):
     assert "mass_kg" in err and "capacity_mah" in err
 
 
-@pytest.mark.parametrize("argv, rc, word", [
-    (["--uavs", "0"], 1, "--uavs: must be >= 1 and <= 250, got 0"),
-    (["--speedup", "0"], 1, "--speedup: must be > 0 and <= 1000, got 0"),
-    (["--speedup", "nan"], 1, "--speedup: must be a finite number, got nan"),
-    (["--spacing", "-3"], 1, "--spacing: must be >= 0, got -3"),
-    (["--base-port", "65530", "--uavs", "10"], 1, "--base-port: base port 65530 + 10 vehicles"),
-    (["--wind", "5"], 2, "--wind"),
-    (["--wind", "-2,90"], 2, "--wind"),
-    (["--home", "91,0,0"], 2, "--home"),
-    (["--uavs", "two"], 2, "--uavs"),
-])
+@pytest.mark.parametrize(
+    "argv, rc, word",
+    [
+        (["--uavs", "0"], 1, "--uavs: must be >= 1 and <= 250, got 0"),
+        (["--speedup", "0"], 1, "--speedup: must be > 0 and <= 1000, got 0"),
+        (["--speedup", "nan"], 1, "--speedup: must be a finite number, got nan"),
+        (["--spacing", "-3"], 1, "--spacing: must be >= 0, got -3"),
+        (["--base-port", "65530", "--uavs", "10"], 1, "--base-port: base port 65530 + 10 vehicles"),
+        (["--wind", "5"], 2, "--wind"),
+        (["--wind", "-2,90"], 2, "--wind"),
+        (["--home", "91,0,0"], 2, "--home"),
+        (["--uavs", "two"], 2, "--uavs"),
+    ],
+)
 def test_bad_arguments(capsys, argv, rc, word):
     got_rc, err = _run(capsys, *argv)
     assert got_rc == rc and len(err.splitlines()) == 1 and word in err, err
@@ -69,7 +72,12 @@ def test_unwritable_record_directory(capsys, tmp_path):
 
 
 def test_error_is_one_line_and_exit_1_from_the_program():
-    p = subprocess.run([sys.executable, "-m", "couav.cli.main", "sim", "--type", "nope"], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [sys.executable, "-m", "couav.cli.main", "sim", "--type", "nope"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 1
     assert p.stderr.strip().count("\n") == 0 and "nope" in p.stderr and "Traceback" not in p.stderr

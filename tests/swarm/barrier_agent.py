@@ -48,9 +48,17 @@ async def main(uav: str, incarnation: str, config: BusConfig) -> None:
                 cmd = json.loads(line)
                 task = cmd["task"]
                 if cmd["op"] == "join":
-                    b = StepBarrier(bus, task, uav, cmd["members"], incarnation=incarnation, policy=cmd["policy"],
-                                    steps=cmd.get("steps"), join_grace_s=cmd.get("grace", 5.0),
-                                    on_member_lost=lambda lost, t=task: say("lost", t, lost.uav_id, lost.step))
+                    b = StepBarrier(
+                        bus,
+                        task,
+                        uav,
+                        cmd["members"],
+                        incarnation=incarnation,
+                        policy=cmd["policy"],
+                        steps=cmd.get("steps"),
+                        join_grace_s=cmd.get("grace", 5.0),
+                        on_member_lost=lambda lost, t=task: say("lost", t, lost.uav_id, lost.step),
+                    )
                     barriers[task] = await b.start()
                     say("joined", task)
                 elif cmd["op"] == "arrive":

@@ -37,8 +37,14 @@ def mute_agent():
 
 def test_unknown_timeout_and_gone_are_distinct(mute_agent):
     port, child = mute_agent
-    task = check_task({"actions": [{"kind": "takeoff", "uav": "ghost", "step": 0, "sync": False, "alt": 5},
-                                   {"kind": "land", "uav": "ghost", "step": 1, "sync": False}]})
+    task = check_task(
+        {
+            "actions": [
+                {"kind": "takeoff", "uav": "ghost", "step": 0, "sync": False, "alt": 5},
+                {"kind": "land", "uav": "ghost", "step": 1, "sync": False},
+            ]
+        }
+    )
 
     async def go():
         async with couav.Fleet(BusConfig.for_test(None, [port]), heartbeat_s=None) as fleet:
@@ -69,9 +75,15 @@ def test_a_task_nobody_accepts_is_reported_not_flown(mute_agent):
     from couav.swarm.run import run_task
 
     port, _child = mute_agent
-    task = check_task({"name": "quiet", "actions": [
-        {"kind": "takeoff", "uav": "mute", "step": 0, "sync": False, "alt": 5},
-        {"kind": "land", "uav": "mute", "step": 1, "sync": False}]})
+    task = check_task(
+        {
+            "name": "quiet",
+            "actions": [
+                {"kind": "takeoff", "uav": "mute", "step": 0, "sync": False, "alt": 5},
+                {"kind": "land", "uav": "mute", "step": 1, "sync": False},
+            ],
+        }
+    )
 
     async def go():
         async with couav.Fleet(BusConfig.for_test(None, [port]), heartbeat_s=None) as fleet:

@@ -44,9 +44,21 @@ class World:
         # agent may then wait forever. A tighter radius on the vehicle keeps the two consistent.
         vehicle["nav"]["acceptance_radius_m"] = 0.5
         (root / "quad-test.json").write_text(json.dumps(vehicle))
-        self.sim = self.sup.couav("sim", "sim", "--uavs", str(len(UAVS)), "--base-port", str(self.base),
-                                  "--speedup", str(SPEEDUP), "--spacing", "8", "--type", str(root / "quad-test.json"),
-                                  env=self.env)
+        self.sim = self.sup.couav(
+            "sim",
+            "sim",
+            "--uavs",
+            str(len(UAVS)),
+            "--base-port",
+            str(self.base),
+            "--speedup",
+            str(SPEEDUP),
+            "--spacing",
+            "8",
+            "--type",
+            str(root / "quad-test.json"),
+            env=self.env,
+        )
         self.sim.wait_for(rf"uav{len(UAVS)} system_id={len(UAVS)}", 30)
         self.agents = {}
         self.generation = 0
@@ -59,9 +71,21 @@ class World:
         index = index or UAVS.index(uav) + 1
         self.generation += 1
         rec = self.root / "rec" / f"{uav}-{self.generation}"
-        self.agents[uav] = self.sup.couav(f"agent-{uav}-{self.generation}", "agent", "--id", uav, "--autopilot",
-                                          f"udpin://127.0.0.1:{self.base + index}", "--connect-timeout", "30",
-                                          "--record", str(rec), "--status-rate", "20", env=self.env)
+        self.agents[uav] = self.sup.couav(
+            f"agent-{uav}-{self.generation}",
+            "agent",
+            "--id",
+            uav,
+            "--autopilot",
+            f"udpin://127.0.0.1:{self.base + index}",
+            "--connect-timeout",
+            "30",
+            "--record",
+            str(rec),
+            "--status-rate",
+            "20",
+            env=self.env,
+        )
         self.agents[uav].rec_dir = rec
         return self.agents[uav]
 
@@ -89,14 +113,28 @@ def run(coro):
     return asyncio.run(coro)
 
 
-def sync_task(legs: dict[str, list[float]], policy: str = "abort", name: str = "sync3") -> couav.swarm.task.Task:
+def sync_task(
+    legs: dict[str, list[float]], policy: str = "abort", name: str = "sync3"
+) -> couav.swarm.task.Task:
     """Each UAV: takeoff (sync), then one east leg per step (sync), then land. Legs differ in
     length, so the barriers really make the fast ones wait."""
     acts = []
     for u, lengths in legs.items():
-        acts.append({"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 8 + 2 * UAVS.index(u)})
+        acts.append(
+            {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 8 + 2 * UAVS.index(u)}
+        )
         for k, east in enumerate(lengths, 1):
-            acts.append({"kind": "goby", "uav": u, "step": k, "sync": True, "north": 0.0, "east": east, "speed": 5})
+            acts.append(
+                {
+                    "kind": "goby",
+                    "uav": u,
+                    "step": k,
+                    "sync": True,
+                    "north": 0.0,
+                    "east": east,
+                    "speed": 5,
+                }
+            )
         acts.append({"kind": "land", "uav": u, "step": len(lengths) + 1, "sync": False})
     return check_task({"name": name, "policy": policy, "actions": acts})
 
@@ -123,7 +161,11 @@ class Track:
     def __init__(self, fleet) -> None:
         self.fleet = fleet
         self.samples: list[dict[str, np.ndarray]] = []
-        fleet.on_status(lambda st: self.samples.append({u: p for u in fleet.uavs if (p := fleet.position(u)) is not None}))
+        fleet.on_status(
+            lambda st: self.samples.append(
+                {u: p for u in fleet.uavs if (p := fleet.position(u)) is not None}
+            )
+        )
 
     def min_distance(self, a: str, b: str) -> float:
         return min(float(np.linalg.norm(s[a] - s[b])) for s in self.samples if a in s and b in s)
@@ -133,26 +175,46 @@ class Track:
         (horizontally): what a collision service controls. On the home grid they start 8 m apart,
         which the simulated GPS bias can make look like 6 m before anyone moves."""
         first = next(s for s in self.samples if a in s and b in s)
-        return min(float(np.linalg.norm(s[a] - s[b])) for s in self.samples if a in s and b in s
-                   and max(np.linalg.norm((s[u] - first[u])[:2]) for u in (a, b)) > moved)
+        return min(
+            float(np.linalg.norm(s[a] - s[b]))
+            for s in self.samples
+            if a in s
+            and b in s
+            and max(np.linalg.norm((s[u] - first[u])[:2]) for u in (a, b)) > moved
+        )
 
 
 async def _settled(fleet, uavs=UAVS, timeout: float = 40.0) -> None:
     """Wait until the UAVs are alive, on the ground and disarmed. (A takeoff sent while the
     autopilot is about to auto-disarm after a landing can be refused: wait that out.)"""
     await fleet.wait_for_uavs(uavs, timeout=timeout)
-    await fleet.until(lambda: all((s := fleet.statuses().get(u)) is not None and not s.in_air and not s.armed
-                                  for u in uavs), timeout, f"{', '.join(uavs)} landed and disarmed")
+    await fleet.until(
+        lambda: all(
+            (s := fleet.statuses().get(u)) is not None and not s.in_air and not s.armed
+            for u in uavs
+        ),
+        timeout,
+        f"{', '.join(uavs)} landed and disarmed",
+    )
 
 
 async def _airborne(fleet, alts: dict[str, float]) -> None:
-    res = await fleet.fan_out(alts, lambda u: fleet.command_one(u, "takeoff", {"alt": alts[u]}, wait="done", timeout=60))
+    res = await fleet.fan_out(
+        alts, lambda u: fleet.command_one(u, "takeoff", {"alt": alts[u]}, wait="done", timeout=60)
+    )
     assert all(r.ok for r in res.values()), res
 
 
 async def _arrive(fleet, uav: str, target, tol: float = 2.0, timeout: float = 60.0) -> None:
-    await fleet.until(lambda: (p := fleet.position(uav)) is not None and np.linalg.norm(p[:2] - np.asarray(target)[:2]) < tol
-                      and uav not in fleet.legs, timeout, f"{uav} at {target}")
+    await fleet.until(
+        lambda: (
+            (p := fleet.position(uav)) is not None
+            and np.linalg.norm(p[:2] - np.asarray(target)[:2]) < tol
+            and uav not in fleet.legs
+        ),
+        timeout,
+        f"{uav} at {target}",
+    )
 
 
 def test_a_move_that_would_break_connectivity_is_held_until_it_would_not(world):
@@ -171,13 +233,23 @@ def test_a_move_that_would_break_connectivity_is_held_until_it_would_not(world):
             async with CooperationServices(fleet, connectivity=cfg) as svc:
                 far = base["uav2"][:2] + np.array([0.0, 45.0])
                 await fleet.goto_enu("uav2", *far, alt=12.0, speed=5.0)
-                await fleet.until(lambda: any(e.kind == "connectivity_hold" for e in svc.events), 10, "a hold")
+                await fleet.until(
+                    lambda: any(e.kind == "connectivity_hold" for e in svc.events), 10, "a hold"
+                )
                 await asyncio.sleep(1.5)
                 moved = float(np.linalg.norm(fleet.position("uav2")[:2] - base["uav2"][:2]))
-                assert moved < comm / 2, (moved, [(e.uav_id, e.kind, e.message) for e in svc.events])  # held near where it started
+                assert moved < comm / 2, (
+                    moved,
+                    [(e.uav_id, e.kind, e.message) for e in svc.events],
+                )  # held near where it started
                 # uav1 and uav3 follow north: now uav2's move keeps everyone connected
                 for u in ("uav1", "uav3"):
-                    await fleet.goto_enu(u, *(base[u][:2] + np.array([0.0, 30.0])), alt=fleet.position(u)[2], speed=5.0)
+                    await fleet.goto_enu(
+                        u,
+                        *(base[u][:2] + np.array([0.0, 30.0])),
+                        alt=fleet.position(u)[2],
+                        speed=5.0,
+                    )
                 await _arrive(fleet, "uav2", far, timeout=90)
                 await _arrive(fleet, "uav1", base["uav1"][:2] + np.array([0.0, 30.0]))
             await fleet.command(list(UAVS), "land", wait="done", timeout=60)
@@ -186,13 +258,17 @@ def test_a_move_that_would_break_connectivity_is_held_until_it_would_not(world):
     track, events, quality = run(go())
     kinds = [(e.uav_id, e.kind) for e in events]
     assert ("uav2", "connectivity_hold") in kinds and ("uav2", "connectivity_clear") in kinds
-    assert ("gs", "uav1") in quality and quality[("gs", "uav1")].loss == 0.0  # links measured by ping
+    assert ("gs", "uav1") in quality and quality[
+        ("gs", "uav1")
+    ].loss == 0.0  # links measured by ping
     limits = LinkLimits(comm)
     broken = [s for s in track.samples if len(s) == 3 and not is_connected(link_graph(s, limits))]
     assert not broken, f"{len(broken)} of {len(track.samples)} samples disconnected"
 
 
-def test_a_planned_move_inside_a_task_that_would_break_connectivity_is_held_until_it_would_not(world):
+def test_a_planned_move_inside_a_task_that_would_break_connectivity_is_held_until_it_would_not(
+    world,
+):
     """Step 1 of a task sends uav2 60 m north at 5 m/s while uav1 and uav3 follow 30 m at 1.5 m/s:
     flown as planned, uav2 would leave the 30 m range of both. The service pauses uav2's task
     (the task stays alive) and resumes it once the others have come far enough; the task completes
@@ -204,10 +280,20 @@ def test_a_planned_move_inside_a_task_that_would_break_connectivity_is_held_unti
     north = {"uav1": (30.0, 1.5), "uav2": (60.0, 5.0), "uav3": (30.0, 1.5)}
     acts = []
     for u, (n, speed) in north.items():
-        acts += [{"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 8 + 4 * UAVS.index(u)},
-                 {"kind": "goto", "uav": u, "step": 1, "sync": True, "north": n, "east": 0.0,
-                  "alt": 8 + 4 * UAVS.index(u), "speed": speed},
-                 {"kind": "land", "uav": u, "step": 2, "sync": False}]
+        acts += [
+            {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 8 + 4 * UAVS.index(u)},
+            {
+                "kind": "goto",
+                "uav": u,
+                "step": 1,
+                "sync": True,
+                "north": n,
+                "east": 0.0,
+                "alt": 8 + 4 * UAVS.index(u),
+                "speed": speed,
+            },
+            {"kind": "land", "uav": u, "step": 2, "sync": False},
+        ]
     task = check_task({"name": "reach", "policy": "abort", "actions": acts})
 
     async def go():
@@ -228,9 +314,13 @@ def test_a_planned_move_inside_a_task_that_would_break_connectivity_is_held_unti
     assert hold.data["task"] == report.task_id and "paused" in hold.message
     agent = [(e["kind"], e["data"]) for e in events_of(world.agents["uav2"])]
     assert any(k == "task_paused" and d["by"] == "connectivity" for k, d in agent)
-    assert any(k == "task_resumed" for k, _ in agent) and not any(k == "task_failed" for k, _ in agent)
+    assert any(k == "task_resumed" for k, _ in agent) and not any(
+        k == "task_failed" for k, _ in agent
+    )
     # it did reach its target 60 m north, after the pause
-    assert max(s["uav2"][1] for s in track.samples if "uav2" in s) - track.samples[0]["uav2"][1] > 55.0
+    assert (
+        max(s["uav2"][1] for s in track.samples if "uav2" in s) - track.samples[0]["uav2"][1] > 55.0
+    )
     limits = LinkLimits(comm)
     broken = [s for s in track.samples if len(s) == 3 and not is_connected(link_graph(s, limits))]
     assert not broken, f"{len(broken)} of {len(track.samples)} samples disconnected"
@@ -246,10 +336,25 @@ def test_a_service_pause_that_the_barrier_would_keep_for_ever_is_lifted_with_an_
     acts = []
     for u in UAVS:
         alt = 8 + 4 * UAVS.index(u)
-        step1 = ({"kind": "goto", "uav": u, "step": 1, "sync": True, "north": 60.0, "east": 0.0, "alt": alt, "speed": 5}
-                 if u == "uav2" else {"kind": "hold", "uav": u, "step": 1, "sync": True, "hold_s": 1.0})
-        acts += [{"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": alt}, step1,
-                 {"kind": "land", "uav": u, "step": 2, "sync": False}]
+        step1 = (
+            {
+                "kind": "goto",
+                "uav": u,
+                "step": 1,
+                "sync": True,
+                "north": 60.0,
+                "east": 0.0,
+                "alt": alt,
+                "speed": 5,
+            }
+            if u == "uav2"
+            else {"kind": "hold", "uav": u, "step": 1, "sync": True, "hold_s": 1.0}
+        )
+        acts += [
+            {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": alt},
+            step1,
+            {"kind": "land", "uav": u, "step": 2, "sync": False},
+        ]
     task = check_task({"name": "stall", "policy": "abort", "actions": acts})
 
     async def go():
@@ -257,7 +362,9 @@ def test_a_service_pause_that_the_barrier_would_keep_for_ever_is_lifted_with_an_
             await _settled(fleet)
             cfg = ConnectivityConfig(comm_range=30.0, horizon_s=12.0, ping_period_s=0.0)
             heard = []  # the services' events as any application hears them: on couav/<id>/event
-            stop = fleet.on_event(lambda ev: heard.append(ev) if ev.data.get("source") == "services" else None)
+            stop = fleet.on_event(
+                lambda ev: heard.append(ev) if ev.data.get("source") == "services" else None
+            )
             stream = fleet.event_stream()
 
             async def first_lift():
@@ -283,8 +390,14 @@ def test_a_service_pause_that_the_barrier_would_keep_for_ever_is_lifted_with_an_
     assert lifted and lifted[0].uav_id == "uav2" and lifted[0].data["cause"] == "deadlock", said
     assert lifted[0].data["step"] == 1 and lifted[0].data["task"] == report.task_id
     # it was lifted only once both others waited at barrier 1 (from their own records)
-    waits = [e["t"] for u in ("uav1", "uav3") for e in events_of(world.agents[u])
-             if e["kind"] == "step_arrived" and e["data"].get("task") == report.task_id and e["data"]["step"] == 1]
+    waits = [
+        e["t"]
+        for u in ("uav1", "uav3")
+        for e in events_of(world.agents[u])
+        if e["kind"] == "step_arrived"
+        and e["data"].get("task") == report.task_id
+        and e["data"]["step"] == 1
+    ]
     assert len(waits) == 2 and lifted[0].t >= max(waits)
     # and not paused again for that step: one hold, one lift
     assert kinds.count(("uav2", "connectivity_hold")) == 1
@@ -314,12 +427,16 @@ def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
             # Without the service this is a collision course: the commanded straight paths, flown at
             # the commanded speed from where each UAV is now, pass closer than the minimum. (From the
             # commands, not from what the service sees after them: it may already hold the yielder.)
-            planned = [UAVState(u, p, np.zeros(3), Leg(p, np.r_[t, p[2]], 5.0))
-                       for u, p, t in (("uav2", p1, t1), ("uav3", p2, t2))]
+            planned = [
+                UAVState(u, p, np.zeros(3), Leg(p, np.r_[t, p[2]], 5.0))
+                for u, p, t in (("uav2", p1, t1), ("uav3", p2, t2))
+            ]
             t_cpa, d_cpa = separation_along(*planned, horizon=60.0)
             assert d_cpa < min_sep / 2 and t_cpa > 3.0, (t_cpa, d_cpa)
             track = Track(fleet)
-            async with CooperationServices(fleet, collision=CollisionConfig(min_sep=min_sep, horizon_s=10.0)) as svc:
+            async with CooperationServices(
+                fleet, collision=CollisionConfig(min_sep=min_sep, horizon_s=10.0)
+            ) as svc:
                 await fleet.goto_enu("uav2", *t1, alt=10.0, speed=5.0)
                 await fleet.goto_enu("uav3", *t2, alt=10.0, speed=5.0)
                 await _arrive(fleet, "uav2", t1)
@@ -329,10 +446,15 @@ def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
 
     track, events = run(go())
     kinds = [(e.uav_id, e.kind) for e in events]
-    assert ("uav3", "collision_hold") in kinds and ("uav3", "collision_clear") in kinds  # the fixed rule: uav3 yields
+    assert ("uav3", "collision_hold") in kinds and (
+        "uav3",
+        "collision_clear",
+    ) in kinds  # the fixed rule: uav3 yields
     assert ("uav2", "collision_hold") not in kinds
     assert track.min_distance_under_way("uav2", "uav3") >= min_sep, (
-        track.min_distance_under_way("uav2", "uav3"), [(e.t, e.uav_id, e.kind, e.message) for e in events])
+        track.min_distance_under_way("uav2", "uav3"),
+        [(e.t, e.uav_id, e.kind, e.message) for e in events],
+    )
 
 
 def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yielder(world):
@@ -346,23 +468,45 @@ def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yi
         async with world.fleet() as fleet:
             await _settled(fleet)
             frame = fleet.frame
-            homes = {u: np.array(frame.to_enu(st.home_lat, st.home_lon, st.home_alt))
-                     for u in ("uav2", "uav3") if (st := fleet.status(u)) is not None}
-            d = (homes["uav3"] - homes["uav2"])[:2] / np.linalg.norm((homes["uav3"] - homes["uav2"])[:2])
+            homes = {
+                u: np.array(frame.to_enu(st.home_lat, st.home_lon, st.home_alt))
+                for u in ("uav2", "uav3")
+                if (st := fleet.status(u)) is not None
+            }
+            d = (homes["uav3"] - homes["uav2"])[:2] / np.linalg.norm(
+                (homes["uav3"] - homes["uav2"])[:2]
+            )
             perp = np.array([-d[1], d[0]])
             # they swap sides on the way out: the tracks cross half way, 35 m ahead (see the test above);
             # the ends are 23 m apart, so the one that waits is not kept waiting by the other hovering there
-            ends = {"uav2": homes["uav3"][:2] + 70 * perp + 6 * d, "uav3": homes["uav2"][:2] + 70 * perp - 6 * d}
+            ends = {
+                "uav2": homes["uav3"][:2] + 70 * perp + 6 * d,
+                "uav3": homes["uav2"][:2] + 70 * perp - 6 * d,
+            }
             acts = []
             for u in ("uav2", "uav3"):
-                e, n = ends[u] - homes[u][:2]  # a task's north/east are metres from the UAV's own home
-                acts += [{"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 10},
-                         {"kind": "goto", "uav": u, "step": 1, "sync": True, "north": float(n), "east": float(e),
-                          "alt": 10, "speed": 5},
-                         {"kind": "land", "uav": u, "step": 2, "sync": False}]
+                e, n = (
+                    ends[u] - homes[u][:2]
+                )  # a task's north/east are metres from the UAV's own home
+                acts += [
+                    {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 10},
+                    {
+                        "kind": "goto",
+                        "uav": u,
+                        "step": 1,
+                        "sync": True,
+                        "north": float(n),
+                        "east": float(e),
+                        "alt": 10,
+                        "speed": 5,
+                    },
+                    {"kind": "land", "uav": u, "step": 2, "sync": False},
+                ]
             task = check_task({"name": "cross", "policy": "abort", "actions": acts})
             track = Track(fleet)
-            async with CooperationServices(fleet, collision=CollisionConfig(min_sep=min_sep, horizon_s=10.0)) as svc:
+            async with CooperationServices(
+                fleet, collision=CollisionConfig(min_sep=min_sep, horizon_s=10.0)
+            ) as svc:
                 report = await fleet.run(task, timeout=120)
             return report, track, svc.events
 
@@ -378,7 +522,9 @@ def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yi
     assert paused and paused[0]["by"] == "collision" and paused[0]["task"] == report.task_id
     assert any(k == "task_resumed" for k, _ in agent)
     assert not any(k == "task_failed" for k, _ in agent)  # paused, never pre-empted
-    assert track.min_distance_under_way("uav2", "uav3") >= min_sep, track.min_distance_under_way("uav2", "uav3")
+    assert track.min_distance_under_way("uav2", "uav3") >= min_sep, track.min_distance_under_way(
+        "uav2", "uav3"
+    )
 
 
 def test_a_uav_pushed_off_its_path_is_brought_back(world):
@@ -392,13 +538,31 @@ def test_a_uav_pushed_off_its_path_is_brought_back(world):
             await _airborne(fleet, {"uav3": 12.0})
             start = fleet.position("uav3")
             target = start[:2] + np.array([0.0, 50.0])
-            async with CooperationServices(fleet, divergence=DivergenceConfig(threshold=3.0, settle_s=1.5)) as svc:
+            async with CooperationServices(
+                fleet, divergence=DivergenceConfig(threshold=3.0, settle_s=1.5)
+            ) as svc:
                 await fleet.goto_enu("uav3", *target, alt=12.0, speed=5.0)
-                await fleet.until(lambda: fleet.position("uav3")[1] - start[1] > 15, 30, "uav3 under way")
+                await fleet.until(
+                    lambda: fleet.position("uav3")[1] - start[1] > 15, 30, "uav3 under way"
+                )
                 # the gust: something outside the fleet's plan shoves uav3 15 m east (it pre-empts the goto)
-                fleet.bus.put(keys.cmd("uav3"), Command(cmd_id="gust-1", kind="goby", args={"north": 0.0, "east": 15.0},
-                                                        priority="high", seq=1, t=time.time(), sender="wind"))
-                await fleet.until(lambda: any(e.kind == "divergence_reissue" for e in svc.events), 30, "a re-issue")
+                fleet.bus.put(
+                    keys.cmd("uav3"),
+                    Command(
+                        cmd_id="gust-1",
+                        kind="goby",
+                        args={"north": 0.0, "east": 15.0},
+                        priority="high",
+                        seq=1,
+                        t=time.time(),
+                        sender="wind",
+                    ),
+                )
+                await fleet.until(
+                    lambda: any(e.kind == "divergence_reissue" for e in svc.events),
+                    30,
+                    "a re-issue",
+                )
                 await _arrive(fleet, "uav3", target, tol=1.5)
             await fleet.command_one("uav3", "land", wait="done", timeout=60)
             return svc.events
@@ -409,6 +573,7 @@ def test_a_uav_pushed_off_its_path_is_brought_back(world):
 
 def _fly_task(world, task, uavs: list[str], timeout: float = 300.0):
     """Fly ``task`` on the settled ``uavs`` to its end; its report."""
+
     async def go():
         async with world.fleet() as fleet:
             await _settled(fleet, uavs)
@@ -444,8 +609,21 @@ def _redirect_behind_the_agents_back(world, system_id: int, lat: float, lon: flo
     from pymavlink.dialects.v20 import common as C
 
     mav = C.MAVLink(None, srcSystem=200, srcComponent=190)
-    msg = mav.command_int_encode(system_id, 1, C.MAV_FRAME_GLOBAL_INT, C.MAV_CMD_DO_REPOSITION, 0, 0, -1.0, 0, 0,
-                                 float("nan"), int(round(lat * 1e7)), int(round(lon * 1e7)), float("nan"))
+    msg = mav.command_int_encode(
+        system_id,
+        1,
+        C.MAV_FRAME_GLOBAL_INT,
+        C.MAV_CMD_DO_REPOSITION,
+        0,
+        0,
+        -1.0,
+        0,
+        0,
+        float("nan"),
+        int(round(lat * 1e7)),
+        int(round(lon * 1e7)),
+        float("nan"),
+    )
     data = msg.pack(mav)
     ports = _sim_udp_ports(world.sim.pid)
     assert ports, "no UDP socket of the simulator found"
@@ -461,9 +639,20 @@ def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
     completes with uav3 at its target."""
     from couav.swarm.services.runner import CooperationServices, DivergenceConfig
 
-    acts = [{"kind": "takeoff", "uav": "uav3", "step": 0, "sync": True, "alt": 12},
-            {"kind": "goto", "uav": "uav3", "step": 1, "sync": True, "north": 50.0, "east": 0.0, "alt": 12, "speed": 5},
-            {"kind": "land", "uav": "uav3", "step": 2, "sync": False}]
+    acts = [
+        {"kind": "takeoff", "uav": "uav3", "step": 0, "sync": True, "alt": 12},
+        {
+            "kind": "goto",
+            "uav": "uav3",
+            "step": 1,
+            "sync": True,
+            "north": 50.0,
+            "east": 0.0,
+            "alt": 12,
+            "speed": 5,
+        },
+        {"kind": "land", "uav": "uav3", "step": 2, "sync": False},
+    ]
     task = check_task({"name": "pushed", "policy": "abort", "actions": acts})
 
     async def go():
@@ -473,7 +662,9 @@ def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
             st = fleet.status("uav3")
             home = np.array(frame.to_enu(st.home_lat, st.home_lon, st.home_alt))
             track = Track(fleet)
-            async with CooperationServices(fleet, divergence=DivergenceConfig(threshold=3.0, settle_s=1.5)) as svc:
+            async with CooperationServices(
+                fleet, divergence=DivergenceConfig(threshold=3.0, settle_s=1.5)
+            ) as svc:
                 run_ = asyncio.ensure_future(fleet.run(task, timeout=150))
 
                 def under_way() -> bool:
@@ -483,12 +674,18 @@ def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
                     return s is not None and s.step == 1 and p is not None and p[1] - home[1] > 15
 
                 await fleet.until(under_way, 60, "uav3 under way in step 1")
-                st = fleet.status("uav3")  # where its agent flies it (from its own home, in its own estimate)
+                st = fleet.status(
+                    "uav3"
+                )  # where its agent flies it (from its own home, in its own estimate)
                 target = np.array(frame.to_enu(st.target_lat, st.target_lon, st.target_alt))[:2]
                 p = fleet.position("uav3")
                 lat, lon, _ = frame.to_geodetic(float(p[0]) + 15.0, float(p[1]), 0.0)
                 _redirect_behind_the_agents_back(world, 3, float(lat), float(lon))
-                await fleet.until(lambda: any(e.kind == "divergence_reissue" for e in svc.events), 20, "a re-issue")
+                await fleet.until(
+                    lambda: any(e.kind == "divergence_reissue" for e in svc.events),
+                    20,
+                    "a re-issue",
+                )
                 report = await run_
             return report, track, svc.events, target
 
@@ -514,7 +711,9 @@ def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world
         async with world.fleet() as fleet:
             await _settled(fleet)
             seen = []
-            report = await fleet.run(task, timeout=240, on_progress=lambda p: seen.append((p.uav_id, p.steps_done)))
+            report = await fleet.run(
+                task, timeout=240, on_progress=lambda p: seen.append((p.uav_id, p.steps_done))
+            )
             return report, seen
 
     report, seen = run(go())
@@ -529,8 +728,13 @@ def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world
     arrived_vt: dict[int, dict[str, float]] = {}
     for u in UAVS:
         for e in events_of(world.agents[u]):
-            if e["data"].get("task") == report.task_id and e["kind"] in ("step_arrived", "step_released"):
-                (arrived if e["kind"] == "step_arrived" else released).setdefault(e["data"]["step"], {})[u] = e["t"]
+            if e["data"].get("task") == report.task_id and e["kind"] in (
+                "step_arrived",
+                "step_released",
+            ):
+                (arrived if e["kind"] == "step_arrived" else released).setdefault(
+                    e["data"]["step"], {}
+                )[u] = e["t"]
                 if e["kind"] == "step_arrived":
                     arrived_vt.setdefault(e["data"]["step"], {})[u] = e["vt"]
     assert sorted(arrived) == [0, 1, 2]
@@ -549,14 +753,18 @@ def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world
             window = (vt >= mine) & (vt < last)
             if window.sum() >= 2:
                 xs = tx[window]
-                assert (abs(xs - xs[0]) < 0.5).all(), f"{u} got a new target in step {k + 1} before everyone finished step {k}"
+                assert (abs(xs - xs[0]) < 0.5).all(), (
+                    f"{u} got a new target in step {k + 1} before everyone finished step {k}"
+                )
     # the fast ones waited: uav2 finished leg 1 (5 m) well before uav1 (30 m)
     assert arrived_vt[1]["uav1"] - arrived_vt[1]["uav2"] > 2.0
 
 
 def test_the_legacy_multiple_drones_file_flies(world, shared_dir):
     doc = json.loads((shared_dir / "data" / "couav-tasks" / "multiple-drones.json").read_text())
-    task = check_task(legacy_to_document(doc, cid_map={1: "uav1", 2: "uav2"}, name="multiple-drones"))
+    task = check_task(
+        legacy_to_document(doc, cid_map={1: "uav1", 2: "uav2"}, name="multiple-drones")
+    )
     report = _fly_task(world, task, ["uav1", "uav2"])
     assert report.completed, report.summary()
     assert report.uavs["uav1"].steps_done == report.uavs["uav1"].steps_total
@@ -565,8 +773,11 @@ def test_the_legacy_multiple_drones_file_flies(world, shared_dir):
 def test_the_legacy_psa_file_converted_with_repairs_flies_to_the_end(world, shared_dir):
     """PSA.json needs ``--renumber-steps --finish land`` to validate; then it flies (15 steps each)."""
     doc = json.loads((shared_dir / "data" / "couav-tasks" / "PSA.json").read_text())
-    task = check_task(legacy_to_document(doc, cid_map={1: "uav1", 2: "uav2"}, name="PSA", renumber_steps=True,
-                                         finish="land"))
+    task = check_task(
+        legacy_to_document(
+            doc, cid_map={1: "uav1", 2: "uav2"}, name="PSA", renumber_steps=True, finish="land"
+        )
+    )
     report = _fly_task(world, task, ["uav1", "uav2"])
     assert report.completed, report.summary()
     assert all(p.steps_done == p.steps_total == 15 for p in report.uavs.values()), report.summary()
@@ -601,10 +812,13 @@ def test_fleet_api_status_commands_ping_sync_msg_and_errors(world):
                 await fleet.ping("uav9")
             # a set of UAVs at once; each answers for itself
             res = await fleet.command(["uav1", "uav2"], "set_speed", {"speed": 4.0})
-            assert set(res) == {"uav1", "uav2"} and all(r.ok and r.value.state == "accepted" for r in res.values())
+            assert set(res) == {"uav1", "uav2"} and all(
+                r.ok and r.value.state == "accepted" for r in res.values()
+            )
             # a bad command is refused by the agent with its reason (nothing moves)
             res = await fleet.command("uav1", "goto", {"lat": 47.0})
             assert not res["uav1"].ok and isinstance(res["uav1"].error, CommandRejected)
+
     run(go())
 
 
@@ -614,8 +828,13 @@ def _couav(world, *args, timeout=120):
     import sys
 
     env = dict(os.environ, **world.env)
-    return subprocess.run([sys.executable, "-m", "couav.cli.main", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "couav.cli.main", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 def test_command_line_fleet_status_cmd_and_task_run(world, tmp_path):
@@ -628,15 +847,19 @@ def test_command_line_fleet_status_cmd_and_task_run(world, tmp_path):
     ack = _couav(world, "cmd", "uav2", "set_speed", "speed=5")
     assert ack.returncode == 0 and ack.stdout.strip() == "uav2: accepted", (ack.stdout, ack.stderr)
     bad = _couav(world, "cmd", "all", "goto", "lat=47.0")
-    assert bad.returncode == 1 and all("CommandRejected" in line for line in bad.stdout.splitlines())
+    assert bad.returncode == 1 and all(
+        "CommandRejected" in line for line in bad.stdout.splitlines()
+    )
     assert len(bad.stdout.splitlines()) == 3
     nobody = _couav(world, "cmd", "zulu", "hold")
     assert nobody.returncode == 1 and "no live agent 'zulu'" in nobody.stderr
 
     # a task with an error: refused with every problem, and nothing moves
-    acts = [{"kind": "takeoff", "uav": "uav1", "step": 0, "sync": True, "alt": 5},
-            {"kind": "goby", "uav": "uav1", "step": 1, "sync": False, "north": "ten", "east": 0},
-            {"kind": "land", "uav": "uav1", "step": 2, "sync": False}]
+    acts = [
+        {"kind": "takeoff", "uav": "uav1", "step": 0, "sync": True, "alt": 5},
+        {"kind": "goby", "uav": "uav1", "step": 1, "sync": False, "north": "ten", "east": 0},
+        {"kind": "land", "uav": "uav1", "step": 2, "sync": False},
+    ]
     bad_task = tmp_path / "bad.json"
     bad_task.write_text(json.dumps({"actions": acts}))
     r = _couav(world, "task", "run", str(bad_task), "--no-progress")
@@ -670,6 +893,7 @@ def _kill_mid_task(world, policy: str):
         async with world.fleet() as fleet:
             await _settled(fleet)
             run_ = asyncio.ensure_future(fleet.run(task, timeout=240))
+
             # kill uav3 while it flies its long second leg (the others wait at barrier 2)
             def in_step_2():
                 if run_.done():  # the task ended before uav3 reached its long leg: say why

@@ -5,8 +5,15 @@ import pytest
 
 from couav.swarm.services.collision import closest_approach, may_resume, predict_conflicts, yielder
 from couav.swarm.services.connectivity import (
-    LinkLimits, LinkQuality, components, degraded_links, first_disconnection, is_connected, link_graph,
-    may_release, runaways,
+    LinkLimits,
+    LinkQuality,
+    components,
+    degraded_links,
+    first_disconnection,
+    is_connected,
+    link_graph,
+    may_release,
+    runaways,
 )
 from couav.swarm.services.divergence import DivergenceTracker, deviation
 from couav.swarm.services.state import Leg, UAVState
@@ -38,7 +45,11 @@ def test_conflicts_and_the_fixed_priority_rule():
     b = uav("bravo", (-30, 0), target=(30, 0))  # east at 5 m/s: they meet at (0, 0) at t = 6 s
     c = uav("charlie", (200, 200))
     conflicts = predict_conflicts([a, b, c], min_sep=5, horizon=10)
-    assert len(conflicts) == 1 and conflicts[0].yielder == "bravo" and conflicts[0].t_cpa == pytest.approx(6.0)
+    assert (
+        len(conflicts) == 1
+        and conflicts[0].yielder == "bravo"
+        and conflicts[0].t_cpa == pytest.approx(6.0)
+    )
     assert predict_conflicts([a, b], min_sep=5, horizon=4) == []  # not within the look-ahead
     assert yielder("alpha", "bravo", priority=["bravo"]) == "alpha"
     assert yielder("u2", "u10") == "u2"  # same rank: the larger id (string order) yields
@@ -66,13 +77,17 @@ def test_look_ahead_holds_the_runaway_until_it_would_stay_connected():
     a = uav("a", (0, 0))
     b = uav("b", (20, 0), target=(100, 0))  # runs away east
     c = uav("c", (0, 20))
-    assert first_disconnection([a, b, c], lim, horizon=20) == pytest.approx(4.5)  # b passes 40 m from a and c
+    assert first_disconnection([a, b, c], lim, horizon=20) == pytest.approx(
+        4.5
+    )  # b passes 40 m from a and c
     assert runaways([a, b, c], lim, horizon=20) == ["b"]
     held = [a, UAVState("b", b.pos, P(0, 0, 0), b.leg, held=True), c]
     assert not may_release("b", held, lim, horizon=20)
     # once a and c follow east, b may go
     a2, c2 = uav("a", (0, 0), target=(80, 0)), uav("c", (0, 20), target=(80, 20))
-    assert may_release("b", [a2, UAVState("b", b.pos, P(0, 0, 0), b.leg, held=True), c2], lim, horizon=20)
+    assert may_release(
+        "b", [a2, UAVState("b", b.pos, P(0, 0, 0), b.leg, held=True), c2], lim, horizon=20
+    )
     # a fixed ground station counts as a node
     assert first_disconnection([a, c], lim, horizon=5, fixed={"gs": P(100, 100, 0)}) == 0.0
 
@@ -192,7 +207,9 @@ def test_a_pause_that_cannot_clear_is_lifted_with_its_cause():
 
 def test_no_runaway_is_held_when_holding_would_not_reconnect_the_fleet():
     lim = LinkLimits(comm_range=30)
-    apart = uav("a", (0, 0), target=(0, 5), speed=1.0)  # 60 m from b already: no hold reconnects them
+    apart = uav(
+        "a", (0, 0), target=(0, 5), speed=1.0
+    )  # 60 m from b already: no hold reconnects them
     b = uav("b", (0, 60))
     assert runaways([apart, b], lim, horizon=12.0) == []
 
@@ -201,16 +218,25 @@ def test_the_planner_hook_replans_the_unvisited_targets_from_the_current_positio
     from couav.plan.problem import Problem
     from couav.swarm.services.divergence import PlanReplanner
 
-    problem = Problem(points=np.array([[10.0, 0.0], [20.0, 0.0], [30.0, 5.0], [40.0, 0.0]]), n_uavs=2,
-                      comm_range=50.0)
+    problem = Problem(
+        points=np.array([[10.0, 0.0], [20.0, 0.0], [30.0, 5.0], [40.0, 0.0]]),
+        n_uavs=2,
+        comm_range=50.0,
+    )
     visited = np.array([True, False, False, True])
     got = []
-    hook = PlanReplanner(problem, lambda: visited, lambda plan, sub, idx: got.append((plan, sub, idx)) or "applied",
-                         algo="greedy")
+    hook = PlanReplanner(
+        problem,
+        lambda: visited,
+        lambda plan, sub, idx: got.append((plan, sub, idx)) or "applied",
+        algo="greedy",
+    )
     assert hook({"b": np.array([15.0, 2.0, 10.0]), "a": np.array([12.0, 0.0, 10.0])}) == "applied"
-    (plan, sub, idx), = got
+    ((plan, sub, idx),) = got
     assert list(idx) == [1, 2]  # only the targets not visited yet
-    assert np.allclose(sub.starts, [[12.0, 0.0], [15.0, 2.0]])  # from where the UAVs are (in id order)
+    assert np.allclose(
+        sub.starts, [[12.0, 0.0], [15.0, 2.0]]
+    )  # from where the UAVs are (in id order)
     assert plan is not None
 
 

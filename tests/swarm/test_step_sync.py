@@ -45,7 +45,9 @@ class Swarm:
 
     def join(self, task, members, policy="abort", steps=None, grace=5.0, who=None):
         for u in who or members:
-            self.send(u, op="join", task=task, members=members, policy=policy, steps=steps, grace=grace)
+            self.send(
+                u, op="join", task=task, members=members, policy=policy, steps=steps, grace=grace
+            )
         for u in who or members:
             self.children[u].expect(f"joined {task}", 10)
 
@@ -53,7 +55,11 @@ class Swarm:
         self.send(uav, op="arrive", task=task, step=step)
 
     def result(self, uav, task, step, timeout=15.0):
-        return expect_any(self.children[uav], (f"released {task} {step} ", f"aborted {task} {step} ", f"timeout {task} {step}"), timeout)
+        return expect_any(
+            self.children[uav],
+            (f"released {task} {step} ", f"aborted {task} {step} ", f"timeout {task} {step}"),
+            timeout,
+        )
 
     def stop(self) -> None:
         for c in self.children.values():
@@ -67,7 +73,9 @@ def expect_any(child: Child, prefixes, timeout):
     while True:
         left = deadline - time.monotonic()
         if left <= 0:
-            raise TimeoutError(f"none of {prefixes}; seen {child.seen[-6:]}; stderr {child.stderr_lines[-6:]}")
+            raise TimeoutError(
+                f"none of {prefixes}; seen {child.seen[-6:]}; stderr {child.stderr_lines[-6:]}"
+            )
         line = child.expect("", left)
         if line.startswith(tuple(prefixes)):
             return line
@@ -104,7 +112,11 @@ def test_nobody_is_released_before_the_last_arrival_and_two_tasks_run_at_once(sw
         two = [_released(swarm.result(u, "two", step)) for u in ("a", "b")]
         assert all(rel >= max(arr for arr, _ in two) for _, rel in two)
         time.sleep(0.3)
-        assert not any(line.startswith(f"released one {step}") for u in ("a", "b") for line in swarm.children[u].seen)
+        assert not any(
+            line.startswith(f"released one {step}")
+            for u in ("a", "b")
+            for line in swarm.children[u].seen
+        )
         swarm.arrive("c", "one", step)
         got = {u: _released(swarm.result(u, "one", step)) for u in members}
         last_arrival = max(arr for arr, _ in got.values())
@@ -146,13 +158,18 @@ def test_continue_drops_the_dead_member_and_a_restarted_one_cannot_rejoin(swarm)
     swarm.arrive("a", "t", 1)
     swarm.arrive("b", "t", 1)
     for u in ("a", "b"):
-        assert expect_any(swarm.children[u], ["lost t c "], 15).split()[3] == "1"  # c was lost in step 1
+        assert (
+            expect_any(swarm.children[u], ["lost t c "], 15).split()[3] == "1"
+        )  # c was lost in step 1
         _released(swarm.result(u, "t", 1))
     # c comes back with a new incarnation and claims step 2: it must not stand in for b.
     swarm.children["c"].stop()
     swarm.start("c", incarnation="c-second").expect("ready", 20)
     swarm.join("t", members, policy="continue", who=["c"])
-    swarm.hub.put(keys.sync("t", 2, "c"), SyncArrival(task_id="t", step=2, id="c", t=time.time(), incarnation="c-second"))
+    swarm.hub.put(
+        keys.sync("t", 2, "c"),
+        SyncArrival(task_id="t", step=2, id="c", t=time.time(), incarnation="c-second"),
+    )
     swarm.arrive("a", "t", 2)
     time.sleep(0.6)
     assert not any(line.startswith("released t 2") for line in swarm.children["a"].seen)
@@ -170,8 +187,14 @@ def test_duplicate_late_foreign_and_restarted_announcements(swarm):
     hub = swarm.hub
     # A stranger and another task's arrivals do not count; neither do duplicates of a's own.
     swarm.arrive("a", "t", 0)
-    hub.put(keys.sync("t", 0, "zed"), SyncArrival(task_id="t", step=0, id="zed", t=time.time(), incarnation="z"))
-    hub.put(keys.sync("other", 0, "b"), SyncArrival(task_id="other", step=0, id="b", t=time.time(), incarnation="b-1"))
+    hub.put(
+        keys.sync("t", 0, "zed"),
+        SyncArrival(task_id="t", step=0, id="zed", t=time.time(), incarnation="z"),
+    )
+    hub.put(
+        keys.sync("other", 0, "b"),
+        SyncArrival(task_id="other", step=0, id="b", t=time.time(), incarnation="b-1"),
+    )
     time.sleep(0.5)
     assert not any(line.startswith("released t 0") for line in swarm.children["a"].seen)
     swarm.arrive("b", "t", 0)
@@ -179,12 +202,18 @@ def test_duplicate_late_foreign_and_restarted_announcements(swarm):
         _released(swarm.result(u, "t", 0))
     # Late duplicates of step 0 change nothing in step 1.
     for _ in range(3):
-        hub.put(keys.sync("t", 0, "b"), SyncArrival(task_id="t", step=0, id="b", t=time.time(), incarnation="b-1"))
+        hub.put(
+            keys.sync("t", 0, "b"),
+            SyncArrival(task_id="t", step=0, id="b", t=time.time(), incarnation="b-1"),
+        )
     swarm.arrive("a", "t", 1)
     time.sleep(0.5)
     assert not any(line.startswith("released t 1") for line in swarm.children["a"].seen)
     # b's id arriving with another incarnation means b restarted: with abort, the task stops.
-    hub.put(keys.sync("t", 1, "b"), SyncArrival(task_id="t", step=1, id="b", t=time.time(), incarnation="b-2"))
+    hub.put(
+        keys.sync("t", 1, "b"),
+        SyncArrival(task_id="t", step=1, id="b", t=time.time(), incarnation="b-2"),
+    )
     line = swarm.result("a", "t", 1)
     assert line.startswith("aborted t 1") and "b restarted" in line
 
@@ -209,7 +238,9 @@ def test_an_agent_that_joins_late_catches_up_and_a_finished_member_may_leave(swa
     time.sleep(0.3)
     swarm.children["c"].stop()
     time.sleep(0.5)
-    assert not any(line.startswith(("aborted", "lost")) for u in ("a", "b") for line in swarm.children[u].seen)
+    assert not any(
+        line.startswith(("aborted", "lost")) for u in ("a", "b") for line in swarm.children[u].seen
+    )
 
 
 def test_a_member_whose_run_failed_is_lost_while_its_agent_lives(swarm):
@@ -222,7 +253,16 @@ def test_a_member_whose_run_failed_is_lost_while_its_agent_lives(swarm):
     swarm.arrive("a", "t", 0)
     time.sleep(0.3)
     # b's agent is alive, but its task ended (say an action timed out): a must not wait forever
-    swarm.hub.put(keys.event("b"), Event(id="b", t=time.time(), severity="warning", kind="task_failed",
-                                         message="goby not done within 42 s", data={"task": "t"}))
+    swarm.hub.put(
+        keys.event("b"),
+        Event(
+            id="b",
+            t=time.time(),
+            severity="warning",
+            kind="task_failed",
+            message="goby not done within 42 s",
+            data={"task": "t"},
+        ),
+    )
     line = swarm.result("a", "t", 0)
     assert line.startswith("aborted t 0") and "b's run of the task ended: goby not done" in line

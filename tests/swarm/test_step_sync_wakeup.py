@@ -37,8 +37,10 @@ def test_a_cancelled_wait_leaves_the_barrier_usable_and_the_release_is_prompt(bu
     async def scenario():
         bus_a.declare_liveliness(keys.alive("w1"))
         bus_b.declare_liveliness(keys.alive("w2"))
-        async with StepBarrier(bus_a, "wake", "w1", ["w1", "w2"], incarnation="i1", resync_s=2.0) as a, \
-                StepBarrier(bus_b, "wake", "w2", ["w1", "w2"], incarnation="i2", resync_s=2.0) as b:
+        async with (
+            StepBarrier(bus_a, "wake", "w1", ["w1", "w2"], incarnation="i1", resync_s=2.0) as a,
+            StepBarrier(bus_b, "wake", "w2", ["w1", "w2"], incarnation="i2", resync_s=2.0) as b,
+        ):
             # a waits alone: it times out naming w2, then a wait that is cancelled leaves it in step 0
             with pytest.raises(CouavTimeout, match="w2"):
                 await a.arrive_and_wait(0, timeout=0.3)
@@ -57,7 +59,9 @@ def test_a_cancelled_wait_leaves_the_barrier_usable_and_the_release_is_prompt(bu
             assert (ra.step, rb.step, a.current, b.current) == (0, 0, 1, 1)
             assert ra.released_at >= rb.arrived_at
             assert ra.known_at is not None and ra.known_at <= ra.released_at
-            assert ra.released_at - rb.arrived_at < 1.0, "the release waited for a timer, not the arrival"
+            assert ra.released_at - rb.arrived_at < 1.0, (
+                "the release waited for a timer, not the arrival"
+            )
             # the next step works the same way round
             rb1 = asyncio.ensure_future(b.arrive_and_wait(1, timeout=5.0))
             ra1 = await a.arrive_and_wait(1, timeout=5.0)

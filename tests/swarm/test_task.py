@@ -16,14 +16,29 @@ def good_doc():
     for u, side in (("alpha", 1.0), ("bravo", -1.0)):
         acts += [
             {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 10},
-            {"kind": "goto", "uav": u, "step": 1, "sync": False, "north": 20.0 * side, "east": 10.0, "speed": 5},
+            {
+                "kind": "goto",
+                "uav": u,
+                "step": 1,
+                "sync": False,
+                "north": 20.0 * side,
+                "east": 10.0,
+                "speed": 5,
+            },
             {"kind": "goby", "uav": u, "step": 2, "sync": True, "north": 0.0, "east": 10.0},
             {"kind": "hold", "uav": u, "step": 3, "sync": True, "hold_s": 2},
             {"kind": "land", "uav": u, "step": 4, "sync": False},
         ]
-    return {"version": 1, "name": "demo", "policy": "abort",
-            "geofence": {"polygon": [[-100, -100], [100, -100], [100, 100], [-100, 100]], "max_alt": 50},
-            "actions": acts}
+    return {
+        "version": 1,
+        "name": "demo",
+        "policy": "abort",
+        "geofence": {
+            "polygon": [[-100, -100], [100, -100], [100, 100], [-100, 100]],
+            "max_alt": 50,
+        },
+        "actions": acts,
+    }
 
 
 def paths(doc):
@@ -75,11 +90,22 @@ def test_unknown_key():
     assert set(paths(doc)) == {"actions[4].Alt", "extra"}
 
 
-@pytest.mark.parametrize("key,value,word", [
-    ("step", "1", "whole number"), ("step", True, "whole number"), ("step", -1, ">= 0"), ("sync", 1, "true or false"),
-    ("kind", "fly", "one of"), ("uav", 7, "UAV id"), ("uav", "Alpha", "not a valid UAV id"), ("uav", "all", "reserved"),
-    ("north", "10", "number"), ("speed", 0, "> 0"), ("alt", float("nan"), "number"),
-])
+@pytest.mark.parametrize(
+    "key,value,word",
+    [
+        ("step", "1", "whole number"),
+        ("step", True, "whole number"),
+        ("step", -1, ">= 0"),
+        ("sync", 1, "true or false"),
+        ("kind", "fly", "one of"),
+        ("uav", 7, "UAV id"),
+        ("uav", "Alpha", "not a valid UAV id"),
+        ("uav", "all", "reserved"),
+        ("north", "10", "number"),
+        ("speed", 0, "> 0"),
+        ("alt", float("nan"), "number"),
+    ],
+)
 def test_wrong_types_and_values(key, value, word):
     doc = good_doc()
     doc["actions"][1][key] = value
@@ -95,7 +121,12 @@ def test_kind_specific_keys():
     doc["actions"][6]["lat"] = 1.0  # goto with lat and north
     doc["actions"][6]["lon"] = 1.0
     got = paths(doc)
-    assert "actions[0].alt" in got and "actions[1].east" in got and "actions[3].north" in got and "actions[6].lat" in got
+    assert (
+        "actions[0].alt" in got
+        and "actions[1].east" in got
+        and "actions[3].north" in got
+        and "actions[6].lat" in got
+    )
 
 
 def test_first_action_must_be_takeoff():
@@ -104,14 +135,20 @@ def test_first_action_must_be_takeoff():
     doc["actions"][5]["hold_s"] = 1
     doc["actions"][5].pop("alt")
     problems = problems_of(doc)
-    assert [(p.path, "first action must be takeoff" in p.message) for p in problems] == [("actions[5].kind", True)]
+    assert [(p.path, "first action must be takeoff" in p.message) for p in problems] == [
+        ("actions[5].kind", True)
+    ]
 
 
 def test_last_action_must_be_land_or_rtl():
     doc = good_doc()
     doc["actions"][4] = {"kind": "hold", "uav": "alpha", "step": 4, "sync": False, "hold_s": 1}
     problems = problems_of(doc)
-    assert len(problems) == 1 and problems[0].path == "actions[4].kind" and "land or rtl" in problems[0].message
+    assert (
+        len(problems) == 1
+        and problems[0].path == "actions[4].kind"
+        and "land or rtl" in problems[0].message
+    )
     doc["actions"][4] = {"kind": "rtl", "uav": "alpha", "step": 4, "sync": False}
     assert problems_of(doc) == []
 
@@ -121,7 +158,10 @@ def test_different_numbers_of_synchronised_actions():
     doc["actions"][8]["sync"] = False  # bravo's hold no longer a barrier
     problems = problems_of(doc)
     assert len(problems) == 1
-    assert problems[0].path == "actions[7].sync" and "bravo has 2 synchronised actions but alpha has 3" in problems[0].message
+    assert (
+        problems[0].path == "actions[7].sync"
+        and "bravo has 2 synchronised actions but alpha has 3" in problems[0].message
+    )
 
 
 def test_targets_outside_the_geofence():
@@ -151,14 +191,18 @@ def test_steps_out_of_order():
     doc["actions"][3]["step"] = 1
     problems = problems_of(doc)
     assert [p.path for p in problems] == ["actions[3].step"]
-    assert "out of order" in problems[0].message and "step 1 comes after step 2" in problems[0].message
+    assert (
+        "out of order" in problems[0].message and "step 1 comes after step 2" in problems[0].message
+    )
 
 
 def test_synchronised_action_must_end_its_step():
     doc = good_doc()
     doc["actions"][1]["step"] = 0  # alpha's goto in step 0, after the takeoff barrier
     problems = problems_of(doc)
-    assert [p.path for p in problems] == ["actions[1].step"] and "already ended" in problems[0].message
+    assert [p.path for p in problems] == ["actions[1].step"] and "already ended" in problems[
+        0
+    ].message
 
 
 def test_top_level_problems():
@@ -204,7 +248,9 @@ def test_assignments_carry_each_uavs_own_actions():
     assert set(a) == {"alpha", "bravo"} and a["alpha"].members == ("alpha", "bravo")
     goto = a["alpha"].actions[1]
     assert goto.north is None and abs(goto.lat - 47.00018) < 1e-5  # 20 m north as lat/lon
-    assert a["alpha"].actions[2].north == 0.0 and a["alpha"].actions[2].east == 10.0  # goby stays relative
+    assert (
+        a["alpha"].actions[2].north == 0.0 and a["alpha"].actions[2].east == 10.0
+    )  # goby stays relative
     assert [x.sync for x in a["bravo"].actions] == [True, False, True, True, False]
 
 
@@ -227,13 +273,25 @@ def test_schema_names_the_same_keys_and_kinds_as_the_code():
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-_junk = st.recursive(st.none() | st.booleans() | st.integers(-5, 10**7) | st.floats(allow_nan=True) | st.text(max_size=8),
-                     lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
-                     max_leaves=6)
+_junk = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-5, 10**7)
+    | st.floats(allow_nan=True)
+    | st.text(max_size=8),
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3)
+    ),
+    max_leaves=6,
+)
 
 
 @settings(max_examples=80, deadline=None)
-@given(index=st.integers(0, 9), key=st.sampled_from(task_mod.COMPULSORY + task_mod.OPTIONAL + ("zzz",)), value=_junk)
+@given(
+    index=st.integers(0, 9),
+    key=st.sampled_from(task_mod.COMPULSORY + task_mod.OPTIONAL + ("zzz",)),
+    value=_junk,
+)
 def test_any_bad_value_is_a_problem_with_a_path_never_a_crash(index, key, value):
     doc = good_doc()
     doc["actions"][index][key] = value

@@ -62,7 +62,9 @@ class StandIn:
 
 
 def assignment(actions, members=("solo",), policy="abort"):
-    return TaskAssignment(task_id="t-run", uav_id="solo", members=members, policy=policy, actions=tuple(actions))
+    return TaskAssignment(
+        task_id="t-run", uav_id="solo", members=members, policy=policy, actions=tuple(actions)
+    )
 
 
 def A(kind, step, sync=False, **kw):
@@ -79,18 +81,23 @@ def run(coro):
 
 def test_task_actions_become_the_agents_actions_and_barriers_emit_events():
     ctx = StandIn()
-    acts = [A("takeoff", 0, True, alt=10.0, hold_s=2.0),
-            A("goto", 1, north=20.0, east=10.0, alt=12.0, speed=4.0),
-            A("goby", 2, True, north=0.0, east=5.0),
-            A("land", 3, north=0.0, east=0.0),
-            A("rtl", 4, speed=3.0)]
+    acts = [
+        A("takeoff", 0, True, alt=10.0, hold_s=2.0),
+        A("goto", 1, north=20.0, east=10.0, alt=12.0, speed=4.0),
+        A("goby", 2, True, north=0.0, east=5.0),
+        A("land", 3, north=0.0, east=0.0),
+        A("rtl", 4, speed=3.0),
+    ]
     run(lambda bus: TaskRunner(None, bus, ctx).run(assignment(acts)))
     kinds = [a.kind for a in ctx.performed]
     assert kinds == ["takeoff", "hold", "goto", "goby", "goto", "land", "set_speed", "rtl"]
     assert ctx.performed[1].hold_s == 2.0
     goto = ctx.performed[2]
     e, n, _ = LocalFrame(HOME).to_enu(goto.lat, goto.lon, HOME.alt)
-    assert (round(float(e), 3), round(float(n), 3)) == (10.0, 20.0) and goto.speed == 4.0  # north/east from home
+    assert (round(float(e), 3), round(float(n), 3)) == (
+        10.0,
+        20.0,
+    ) and goto.speed == 4.0  # north/east from home
     assert ctx.performed[6].speed == 3.0
     ev = [k for k, _ in ctx.events]
     assert ev == ["step_arrived", "step_released", "step_arrived", "step_released"]
@@ -98,9 +105,17 @@ def test_task_actions_become_the_agents_actions_and_barriers_emit_events():
 
 
 def test_a_time_limit_is_vehicle_time():
-    ctx = StandIn(action_s=10.0)  # each action takes 10 s on the vehicle's clock, 50 ms of wall time
-    acts = [A("takeoff", 0, alt=5.0), A("goby", 1, north=50.0, east=0.0, time_limit_s=4.0), A("land", 2)]
-    with pytest.raises(CouavTimeout, match=r"actions\[1\] \(goby\) took longer than its time limit 4 s"):
+    ctx = StandIn(
+        action_s=10.0
+    )  # each action takes 10 s on the vehicle's clock, 50 ms of wall time
+    acts = [
+        A("takeoff", 0, alt=5.0),
+        A("goby", 1, north=50.0, east=0.0, time_limit_s=4.0),
+        A("land", 2),
+    ]
+    with pytest.raises(
+        CouavTimeout, match=r"actions\[1\] \(goby\) took longer than its time limit 4 s"
+    ):
         run(lambda bus: TaskRunner(None, bus, ctx).run(assignment(acts)))
     assert [a.kind for a in ctx.performed] == ["takeoff", "goby"]
 
@@ -117,16 +132,26 @@ def test_abort_stops_the_action_under_way_and_holds():
     ctx.perform = perform
     acts = [A("takeoff", 0, alt=5.0), A("goby", 1, True, north=50.0, east=0.0), A("land", 2)]
     with pytest.raises(StepAborted, match="other never came alive"):
-        run(lambda bus: TaskRunner(None, bus, ctx, join_grace_s=0.3).run(assignment(acts, members=("solo", "other"))))
-    assert [a.kind for a in ctx.performed] == ["takeoff", "hold"]  # the goby never finished; held instead
-    assert ("task_aborted" in [k for k, _ in ctx.events])
+        run(
+            lambda bus: TaskRunner(None, bus, ctx, join_grace_s=0.3).run(
+                assignment(acts, members=("solo", "other"))
+            )
+        )
+    assert [a.kind for a in ctx.performed] == [
+        "takeoff",
+        "hold",
+    ]  # the goby never finished; held instead
+    assert "task_aborted" in [k for k, _ in ctx.events]
 
 
 def test_continue_goes_on_without_a_member_that_never_came():
     ctx = StandIn()
     acts = [A("takeoff", 0, True, alt=5.0), A("land", 1)]
-    run(lambda bus: TaskRunner(None, bus, ctx, join_grace_s=0.2).run(
-        assignment(acts, members=("solo", "other"), policy="continue")))
+    run(
+        lambda bus: TaskRunner(None, bus, ctx, join_grace_s=0.2).run(
+            assignment(acts, members=("solo", "other"), policy="continue")
+        )
+    )
     assert [a.kind for a in ctx.performed] == ["takeoff", "land"]
     lost = [d for k, d in ctx.events if k == "member_lost"]
     assert lost and lost[0]["uav"] == "other"
@@ -147,7 +172,11 @@ def test_a_paused_action_does_not_run_out_of_its_time_limit_and_a_hold_resumes_f
         await slow(action)
 
     ctx.perform = perform
-    acts = [A("takeoff", 0, alt=5.0), A("goby", 1, north=20.0, east=0.0, time_limit_s=5.0), A("land", 2)]
+    acts = [
+        A("takeoff", 0, alt=5.0),
+        A("goby", 1, north=20.0, east=0.0, time_limit_s=5.0),
+        A("land", 2),
+    ]
 
     async def scenario(bus):
         runner = TaskRunner(None, bus, ctx)

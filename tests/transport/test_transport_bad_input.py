@@ -19,12 +19,12 @@ def test_receiving_process_rejects_bad_payloads_and_keeps_running(spawn):
     wrong_type = msgpack.unpackb(good)
     wrong_type["lat"] = "north"
     bad = [
-        b"\xc1\xc1\xc1",                                    # not msgpack
-        b"\x93\x01\x02\x03",                                # msgpack, not a map
+        b"\xc1\xc1\xc1",  # not msgpack
+        b"\x93\x01\x02\x03",  # msgpack, not a map
         msgpack.packb({**msgpack.unpackb(good), "lat": float("nan")}),
-        msgpack.packb(wrong_type),                          # wrongly typed field
-        m.encode(m.Ack(cmd_id="c1", state="done")),         # another message kind on a status key
-        b"\x80" * (m.MAX_PAYLOAD + 1),                      # oversized
+        msgpack.packb(wrong_type),  # wrongly typed field
+        m.encode(m.Ack(cmd_id="c1", state="done")),  # another message kind on a status key
+        b"\x80" * (m.MAX_PAYLOAD + 1),  # oversized
     ]
     with Bus(BusConfig.for_test(None, [port])) as bus:
         assert bus.wait_matching(keys.status("uav1"), 10)
@@ -47,8 +47,12 @@ def test_rejections_are_counted_per_key_and_reason(caplog):
     with Bus(BusConfig.for_test(port)) as rx, Bus(BusConfig.for_test(None, [port])) as tx:
         got = []
         errors = []
-        rx.subscribe(keys.all_status(), m.Status, lambda k, s: got.append(s),
-                     on_reject=lambda k, data, e: errors.append((k, e.path)))
+        rx.subscribe(
+            keys.all_status(),
+            m.Status,
+            lambda k, s: got.append(s),
+            on_reject=lambda k, data, e: errors.append((k, e.path)),
+        )
         assert tx.wait_matching(keys.status("a"), 5)
         with caplog.at_level(logging.WARNING, logger="couav.transport.bus"):
             tx.put_raw(keys.status("a"), b"junk")

@@ -7,8 +7,12 @@ import sys
 
 
 def couav(*args: str, timeout: float = 30) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "couav.cli.main", *args], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "couav.cli.main", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_bad_listen_endpoint_is_one_line_exit_2():
@@ -22,7 +26,11 @@ def test_bad_deployment_file_is_one_line_exit_1(tmp_path):
     f.write_text('[bus]\nlease_ms = "long"\n')
     r = couav("router", "--config", str(f))
     assert r.returncode == 1
-    assert r.stderr.strip().count("\n") == 0 and "bus.lease_ms" in r.stderr and "Traceback" not in r.stderr
+    assert (
+        r.stderr.strip().count("\n") == 0
+        and "bus.lease_ms" in r.stderr
+        and "Traceback" not in r.stderr
+    )
 
 
 def test_router_help_lists_its_options():

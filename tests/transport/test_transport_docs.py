@@ -18,12 +18,19 @@ def test_message_tables_are_current():
     end = text.index("<!-- end of message tables -->")
     assert text[begin:end] == schema_markdown(), (
         "docs/protocol.md is stale: regenerate its message tables with "
-        ".venv/bin/python -c 'from couav.transport.messages import update_doc; update_doc()'")
+        ".venv/bin/python -c 'from couav.transport.messages import update_doc; update_doc()'"
+    )
 
 
 def test_every_key_function_is_documented():
     text = DOC.read_text()
-    skip = {"validate_uav_id", "validate_task_id", "validate_step", "validate_app", "is_valid_uav_id"}
+    skip = {
+        "validate_uav_id",
+        "validate_task_id",
+        "validate_step",
+        "validate_app",
+        "is_valid_uav_id",
+    }
     for name, fn in inspect.getmembers(keys, inspect.isfunction):
         if fn.__module__ == keys.__name__ and not name.startswith("_") and name not in skip:
             assert f"{name}(" in text, f"keys.{name} is not in docs/protocol.md"

@@ -8,8 +8,30 @@ from couav.errors import ValidationError
 from couav.transport import keys
 
 
-@pytest.mark.parametrize("bad", ["*", "**", "a/b", "a*", "$*", "uav 1", "Uav1", "1uav", "", "-a", "a" * 33,
-                                 "sync", "alive", "gs", "all", "fleet", "status", None, 7])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        "*",
+        "**",
+        "a/b",
+        "a*",
+        "$*",
+        "uav 1",
+        "Uav1",
+        "1uav",
+        "",
+        "-a",
+        "a" * 33,
+        "sync",
+        "alive",
+        "gs",
+        "all",
+        "fleet",
+        "status",
+        None,
+        7,
+    ],
+)
 def test_bad_ids_are_rejected_with_their_name(bad):
     with pytest.raises(ValidationError) as e:
         keys.validate_uav_id(bad)
@@ -56,7 +78,9 @@ def test_wildcards_match_only_what_they_should():
     assert not status.intersects(zenoh.KeyExpr(keys.sync("t1", 0, "uav1")))
     assert not status.intersects(zenoh.KeyExpr(keys.alive("uav1")))
     assert zenoh.KeyExpr(keys.sync_step("t1", 2)).intersects(zenoh.KeyExpr(keys.sync("t1", 2, "b")))
-    assert not zenoh.KeyExpr(keys.sync_step("t1", 2)).intersects(zenoh.KeyExpr(keys.sync("t1", 3, "b")))
+    assert not zenoh.KeyExpr(keys.sync_step("t1", 2)).intersects(
+        zenoh.KeyExpr(keys.sync("t1", 3, "b"))
+    )
 
 
 def test_parse_back():
@@ -64,8 +88,13 @@ def test_parse_back():
     assert keys.parse_uav_id("couav/alive/uav9", "alive") == "uav9"
     assert keys.parse_uav_id("couav/sync/t/2/uav3", "sync") == "uav3"
     assert keys.parse_sync("couav/sync/t/2/uav3") == ("t", 2, "uav3")
-    for bad, kind in [("couav/uav1/cmd", "status"), ("couav/sync/status", "status"), ("other/uav1/status", "status"),
-                      ("couav/alive/UAV", "alive"), ("couav/alive/a/b", "alive")]:
+    for bad, kind in [
+        ("couav/uav1/cmd", "status"),
+        ("couav/sync/status", "status"),
+        ("other/uav1/status", "status"),
+        ("couav/alive/UAV", "alive"),
+        ("couav/alive/a/b", "alive"),
+    ]:
         with pytest.raises(ValidationError):
             keys.parse_uav_id(bad, kind)
 

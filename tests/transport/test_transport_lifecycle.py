@@ -18,7 +18,8 @@ from couav.transport.bus import Stream
 def test_a_process_that_forgets_to_close_its_bus_still_exits(tmp_path):
     port = free_port()
     script = tmp_path / "forgetful.py"
-    script.write_text(textwrap.dedent(f"""
+    script.write_text(
+        textwrap.dedent(f"""
         from couav.transport import Bus, BusConfig, keys, messages as m
         bus = Bus(BusConfig.for_test({port}))
         bus.subscribe(keys.all_status(), m.Status, lambda k, s: None)
@@ -27,7 +28,8 @@ def test_a_process_that_forgets_to_close_its_bus_still_exits(tmp_path):
         bus.declare_liveliness(keys.alive("uav1"))
         print("opened", flush=True)
         # no close: the atexit hook must undeclare everything and close the session
-    """))
+    """)
+    )
     t0 = time.monotonic()
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
@@ -79,8 +81,12 @@ def test_async_context_manager_and_stream_between_two_sessions():
         async with Bus(BusConfig.for_test(port)) as rx, Bus(BusConfig.for_test(None, [port])) as tx:
             async with rx.stream(keys.all_events(), m.Event) as events:
                 assert tx.wait_matching(keys.event("uav1"), 5)
-                tx.put(keys.event("uav1"), m.Event(id="uav1", t=1.0, severity="critical", kind="battery_low",
-                                                    data={"pct": 9.5}))
+                tx.put(
+                    keys.event("uav1"),
+                    m.Event(
+                        id="uav1", t=1.0, severity="critical", kind="battery_low", data={"pct": 9.5}
+                    ),
+                )
                 return await events.get(5)
 
     key, ev = asyncio.run(run())
@@ -94,6 +100,7 @@ def test_async_callbacks_run_on_the_loop_and_their_errors_are_counted():
         loop = asyncio.get_running_loop()
         seen: list[int] = []
         async with Bus(BusConfig.for_test(port)) as rx, Bus(BusConfig.for_test(None, [port])) as tx:
+
             async def on_status(key, s):
                 await asyncio.sleep(0)
                 seen.append(s.queue_len)
@@ -101,7 +108,9 @@ def test_async_callbacks_run_on_the_loop_and_their_errors_are_counted():
                     raise ValueError("async bug")
 
             rx.subscribe(keys.all_status(), m.Status, on_status, loop=loop)
-            rx.subscribe(keys.all_status(), m.Status, on_status)  # async without loop=: counted error
+            rx.subscribe(
+                keys.all_status(), m.Status, on_status
+            )  # async without loop=: counted error
             assert tx.wait_matching(keys.status("a"), 5)
             from transport_peer import status
 

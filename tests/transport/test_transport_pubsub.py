@@ -13,6 +13,7 @@ def test_typed_status_crosses_processes(spawn):
     got: list[tuple[str, m.Status]] = []
     done = threading.Event()
     with Bus(BusConfig.for_test(port)) as bus:
+
         def on_status(key: str, s: m.Status) -> None:
             got.append((key, s))
             if len(got) == 20:
@@ -26,7 +27,9 @@ def test_typed_status_crosses_processes(spawn):
     assert all(k == "couav/uav1/status" for k, _ in got)
     assert [s.queue_len for _, s in got] == list(range(20))  # in order, none lost
     s = got[0][1]
-    assert isinstance(s, m.Status) and s.id == "uav1" and s.battery_pct == 80.0 and s.battery_v is None
+    assert (
+        isinstance(s, m.Status) and s.id == "uav1" and s.battery_pct == 80.0 and s.battery_v is None
+    )
 
 
 def test_wildcard_fan_in_from_three_processes(spawn):
@@ -34,6 +37,7 @@ def test_wildcard_fan_in_from_three_processes(spawn):
     seen: dict[str, int] = {}
     lock = threading.Lock()
     with Bus(BusConfig.for_test(port)) as bus:
+
         def on_status(key: str, s: m.Status) -> None:
             assert keys.parse_uav_id(key, "status") == s.id
             with lock:
@@ -41,7 +45,10 @@ def test_wildcard_fan_in_from_three_processes(spawn):
 
         bus.subscribe(keys.all_status(), m.Status, on_status)
         ids = ["uav-a", "uav-b", "uav-c"]
-        children = [spawn("status", BusConfig.for_test(None, [port]), "--id", i, "--count", "30") for i in ids]
+        children = [
+            spawn("status", BusConfig.for_test(None, [port]), "--id", i, "--count", "30")
+            for i in ids
+        ]
         for c in children:
             c.expect("SENT", timeout=20)
         deadline = time.monotonic() + 5

@@ -22,15 +22,18 @@ def test_query_gets_a_reply_from_every_peer(spawn):
 
         async def ask():
             pongs = await bus.query("couav/*/ping", m.Ping(t=time.time(), seq=5), m.Pong, timeout=3)
-            one = await bus.query(keys.sync_msg("uav2"), m.SyncMsg(info={"hello": [1, 2]}), m.SyncMsgReply, timeout=3)
+            one = await bus.query(
+                keys.sync_msg("uav2"), m.SyncMsg(info={"hello": [1, 2]}), m.SyncMsgReply, timeout=3
+            )
             nobody = await bus.query(keys.ping("ghost"), m.Ping(t=time.time()), m.Pong, timeout=0.5)
             return pongs, one, nobody
 
         pongs, one, nobody = asyncio.run(ask())
     assert sorted(r.msg.id for r in pongs) == ids
     assert all(r.key == keys.ping(r.msg.id) and r.msg.seq == 5 for r in pongs)
-    assert [(k, msg.id, msg.info) for k, msg in one] == [("couav/uav2/syncmsg", "uav2",
-                                                         {"echo": {"hello": [1, 2]}, "from": "uav2"})]
+    assert [(k, msg.id, msg.info) for k, msg in one] == [
+        ("couav/uav2/syncmsg", "uav2", {"echo": {"hello": [1, 2]}, "from": "uav2"})
+    ]
     assert nobody == []
 
 
@@ -43,7 +46,9 @@ def test_bad_query_payload_gets_no_reply_and_responder_survives():
         # a Pong where a Ping is expected: wrong kind -> error reply, skipped by the querier
         assert client.query_sync(keys.ping("uav1"), m.Pong(id="x", t=1.0), m.Pong, timeout=2) == []
         assert server.rejected[("couav/uav1/ping", "wrong_kind")] == 1
-        assert [r.msg.id for r in client.query_sync(keys.ping("uav1"), m.Ping(t=2.0), m.Pong, timeout=2)] == ["uav1"]
+        assert [
+            r.msg.id for r in client.query_sync(keys.ping("uav1"), m.Ping(t=2.0), m.Pong, timeout=2)
+        ] == ["uav1"]
 
 
 def test_liveliness_appears_goes_and_dies_with_sigkill(spawn):
@@ -119,10 +124,15 @@ def test_wildcard_queryable_answers_with_a_concrete_key_or_not_at_all():
         a.queryable(keys.sync_member("t1", "u1"), m.SyncArrival, answer)
         assert b.wait_for_peers(1)
         time.sleep(0.2)
-        ask = lambda step: b.query_sync(keys.sync_step("t1", step),  # noqa: E731
-                                        m.SyncArrival(task_id="t1", step=step, id="u2", t=1.0, incarnation="i2"),
-                                        m.SyncArrival, timeout=2)
+        ask = lambda step: b.query_sync(
+            keys.sync_step("t1", step),  # noqa: E731
+            m.SyncArrival(task_id="t1", step=step, id="u2", t=1.0, incarnation="i2"),
+            m.SyncArrival,
+            timeout=2,
+        )
         replies = ask(3)
-        assert [(r.key, keys.parse_sync(r.key)) for r in replies] == [("couav/sync/t1/3/u1", ("t1", 3, "u1"))]
+        assert [(r.key, keys.parse_sync(r.key)) for r in replies] == [
+            ("couav/sync/t1/3/u1", ("t1", 3, "u1"))
+        ]
         assert ask(4) == []
         assert a.callback_errors == 0

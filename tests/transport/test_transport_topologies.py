@@ -43,7 +43,9 @@ def test_peers_mesh_by_gossip_without_router_and_survive_the_first_peer(spawn):
     port = free_port()
     first = spawn("mesh", BusConfig.for_test(port), "--id", "first")
     first.expect("READY")
-    others = {i: spawn("mesh", BusConfig.for_test(None, [port]), "--id", i) for i in ("p1", "p2", "p3")}
+    others = {
+        i: spawn("mesh", BusConfig.for_test(None, [port]), "--id", i) for i in ("p1", "p2", "p3")
+    }
     everyone = {"first", *others}
     for i, c in others.items():
         assert _seen(c, everyone) >= everyone, f"{i} saw {c.seen}"
@@ -52,17 +54,30 @@ def test_peers_mesh_by_gossip_without_router_and_survive_the_first_peer(spawn):
     for i, c in others.items():
         heard = _heard(c, set(others), gone={"first"})
         assert heard == set(others), f"{i} heard {heard} after the first peer died"
-    lonely = spawn("mesh", BusConfig.for_test(None, []), "--id", "lonely")  # no endpoint, no multicast
+    lonely = spawn(
+        "mesh", BusConfig.for_test(None, []), "--id", "lonely"
+    )  # no endpoint, no multicast
     lonely.expect("READY")
     time.sleep(1.0)
     lonely.send("report")
-    assert lonely.expect("HEARD").split()[1] == "lonely"  # reaches nobody: nothing leaks off loopback config
+    assert (
+        lonely.expect("HEARD").split()[1] == "lonely"
+    )  # reaches nobody: nothing leaks off loopback config
 
 
 def test_client_router_client_through_couav_router(spawn):
     port = free_port()
-    router = Child([sys.executable, "-m", "couav.cli.main", "router", "--no-rendezvous",
-                    "--listen", f"tcp/127.0.0.1:{port}"])
+    router = Child(
+        [
+            sys.executable,
+            "-m",
+            "couav.cli.main",
+            "router",
+            "--no-rendezvous",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+        ]
+    )
     try:
         assert "listening on tcp/127.0.0.1:" in router.expect("couav router", timeout=15)
         client = BusConfig.client(f"tcp/127.0.0.1:{port}")
@@ -126,17 +141,26 @@ def test_a_plain_zenoh_peer_on_the_rendezvous_hears_couav(spawn):
     env = {"COUAV_RENDEZVOUS": str(port)}
     talker = spawn("mesh", LOCAL, "--id", "talker", env=env)
     assert talker.expect("READY", timeout=15).split()[2] == "HOLDER"
-    conf = zenoh.Config.from_json5(json.dumps({
-        "mode": "peer", "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
-        "listen": {"endpoints": ["tcp/127.0.0.1:0"]}, "scouting": {"multicast": {"enabled": False}},
-    }))
+    conf = zenoh.Config.from_json5(
+        json.dumps(
+            {
+                "mode": "peer",
+                "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+                "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+                "scouting": {"multicast": {"enabled": False}},
+            }
+        )
+    )
     got: list[tuple[str, dict]] = []
     alive: list[str] = []
     with zenoh.open(conf) as session:
         sub = session.declare_subscriber(
-            "couav/*/status", lambda s: got.append((str(s.key_expr), msgpack.unpackb(s.payload.to_bytes()))))
+            "couav/*/status",
+            lambda s: got.append((str(s.key_expr), msgpack.unpackb(s.payload.to_bytes()))),
+        )
         tokens = session.liveliness().declare_subscriber(
-            "couav/alive/*", lambda s: alive.append(str(s.key_expr)), history=True)
+            "couav/alive/*", lambda s: alive.append(str(s.key_expr)), history=True
+        )
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and not (got and alive):
             time.sleep(0.05)
@@ -144,9 +168,13 @@ def test_a_plain_zenoh_peer_on_the_rendezvous_hears_couav(spawn):
         tokens.undeclare()
     assert got and got[0][0] == "couav/talker/status"
     body = got[0][1]
-    assert body["_k"] == "status" and body["_v"] == 1 and body["id"] == "talker" and -90 <= body["lat"] <= 90
+    assert (
+        body["_k"] == "status"
+        and body["_v"] == 1
+        and body["id"] == "talker"
+        and -90 <= body["lat"] <= 90
+    )
     assert alive == ["couav/alive/talker"]
-
 
 
 def test_a_foreign_program_on_the_rendezvous_port_is_reported(caplog, monkeypatch):
@@ -168,4 +196,7 @@ def test_a_foreign_program_on_the_rendezvous_port_is_reported(caplog, monkeypatc
                 assert not bus.holds_rendezvous
                 time.sleep(1.0)
     assert opened_in < 5.0  # the handshake with the squatter times out after 2 s, not Zenoh's 10
-    assert any("no Zenoh peer answers" in r.message and "COUAV_RENDEZVOUS" in r.message for r in caplog.records)
+    assert any(
+        "no Zenoh peer answers" in r.message and "COUAV_RENDEZVOUS" in r.message
+        for r in caplog.records
+    )

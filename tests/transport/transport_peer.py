@@ -28,9 +28,24 @@ from couav.transport import Bus, BusConfig, keys, messages as m
 
 
 def status(uav_id: str, seq: int = 0) -> m.Status:
-    return m.Status(id=uav_id, t=time.time(), vt=float(seq), lat=47.0, lon=8.0, alt=500.0, rel_alt=10.0,
-                    vx=0.0, vy=0.0, vz=0.0, heading=90.0, armed=True, mode="HOLD", in_air=True,
-                    battery_pct=80.0, queue_len=seq)
+    return m.Status(
+        id=uav_id,
+        t=time.time(),
+        vt=float(seq),
+        lat=47.0,
+        lon=8.0,
+        alt=500.0,
+        rel_alt=10.0,
+        vx=0.0,
+        vy=0.0,
+        vz=0.0,
+        heading=90.0,
+        armed=True,
+        mode="HOLD",
+        in_air=True,
+        battery_pct=80.0,
+        queue_len=seq,
+    )
 
 
 def main() -> int:
@@ -77,16 +92,32 @@ def main() -> int:
             bus.declare_liveliness(keys.alive(args.id))
             say(f"READY {bus.zid}")
         elif args.role == "responder":
-            bus.queryable(keys.ping(args.id), m.Ping,
-                          lambda k, r: m.Pong(id=args.id, t=r.t, seq=r.seq, t_reply=time.time()))
-            bus.queryable(keys.sync_msg(args.id), m.SyncMsg,
-                          lambda k, r: m.SyncMsgReply(id=args.id, info={"echo": r.info, "from": args.id}))
+            bus.queryable(
+                keys.ping(args.id),
+                m.Ping,
+                lambda k, r: m.Pong(id=args.id, t=r.t, seq=r.seq, t_reply=time.time()),
+            )
+            bus.queryable(
+                keys.sync_msg(args.id),
+                m.SyncMsg,
+                lambda k, r: m.SyncMsgReply(id=args.id, info={"echo": r.info, "from": args.id}),
+            )
             bus.declare_liveliness(keys.alive(args.id))
             say(f"READY {bus.zid}")
         elif args.role == "listen":
-            bus.subscribe(keys.all_status(), m.Status, lambda k, s: say(f"STATUS {s.id} {s.queue_len}"),
-                          on_reject=lambda k, data, err: say(f"REJECTED {k} {bus.rejected_total} {err.path or '-'}"))
-            bus.subscribe(keys.all_events(), m.Event, lambda k, e: say(f"EVENT {e.id} {e.data.get('seq', -1)}"))
+            bus.subscribe(
+                keys.all_status(),
+                m.Status,
+                lambda k, s: say(f"STATUS {s.id} {s.queue_len}"),
+                on_reject=lambda k, data, err: say(
+                    f"REJECTED {k} {bus.rejected_total} {err.path or '-'}"
+                ),
+            )
+            bus.subscribe(
+                keys.all_events(),
+                m.Event,
+                lambda k, e: say(f"EVENT {e.id} {e.data.get('seq', -1)}"),
+            )
             say(f"READY {bus.zid}")
         elif args.role == "mesh":
             seen: set[str] = set()

@@ -22,19 +22,26 @@ def _plt():
 
 def summary(d: Diagnosis) -> str:
     b, x = d.baseline, d.extended
-    lines = [f"{len(d.flights)} flights of {d.vehicle_type}; held out (leave one flight out):",
-             f"  baseline: energy {b.energy_error_pct:.2f} %, time {b.time_error_pct:.2f} %, distance "
-             f"{b.distance_error_pct:.2f} %, power RMSE {b.power_rmse_w:.1f} W",
-             f"  extended: energy {x.energy_error_pct:.2f} %, time {x.time_error_pct:.2f} %, distance "
-             f"{x.distance_error_pct:.2f} %, power RMSE {x.power_rmse_w:.1f} W",
-             f"  gain (baseline / extended energy error): {d.gain:.2f}"]
+    lines = [
+        f"{len(d.flights)} flights of {d.vehicle_type}; held out (leave one flight out):",
+        f"  baseline: energy {b.energy_error_pct:.2f} %, time {b.time_error_pct:.2f} %, distance "
+        f"{b.distance_error_pct:.2f} %, power RMSE {b.power_rmse_w:.1f} W",
+        f"  extended: energy {x.energy_error_pct:.2f} %, time {x.time_error_pct:.2f} %, distance "
+        f"{x.distance_error_pct:.2f} %, power RMSE {x.power_rmse_w:.1f} W",
+        f"  gain (baseline / extended energy error): {d.gain:.2f}",
+    ]
     if not d.causes:
         lines.append("causes: none (no candidate cut the held-out error enough)")
     for c in d.causes:
-        p = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in c.params.items()
-                      if not isinstance(v, dict))
-        lines.append(f"cause: {c.name} ({p}); held-out {c.evidence['channel']} MSE "
-                     f"-{100 * c.evidence['heldout_mse_reduction']:.0f} %")
+        p = ", ".join(
+            f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+            for k, v in c.params.items()
+            if not isinstance(v, dict)
+        )
+        lines.append(
+            f"cause: {c.name} ({p}); held-out {c.evidence['channel']} MSE "
+            f"-{100 * c.evidence['heldout_mse_reduction']:.0f} %"
+        )
     return "\n".join(lines)
 
 
@@ -52,14 +59,19 @@ def write_report(d: Diagnosis, out_dir: str | Path) -> Path:
         ax[0].plot(s.t, s.power, color="0.5", lw=0.8, label="measured")
         ax[0].plot(s.t, c.baseline_power, lw=1.0, label="baseline model along the flight")
         ax[0].plot(s.t, c.extended_power, lw=1.0, label="extended model along the flight")
-        for sim, name in ((c.baseline, "baseline re-simulated"), (c.extended, "extended re-simulated")):
+        for sim, name in (
+            (c.baseline, "baseline re-simulated"),
+            (c.extended, "extended re-simulated"),
+        ):
             ax[0].plot(sim.t, sim["power"], lw=0.8, ls="--", label=name)
         ax[0].set_ylabel("power (W)")
         ax[0].set_title(f"{c.name}: power, simulated against measured (held out)")
         ax[0].legend(fontsize=7, ncol=2)
         ax[1].plot(c.measured.t, cumulative_distance(c.measured), color="0.3", label="measured")
         ax[1].plot(c.baseline.t, cumulative_distance(c.baseline), label="baseline re-simulated")
-        ax[1].plot(c.extended.t, cumulative_distance(c.extended), ls="--", label="extended re-simulated")
+        ax[1].plot(
+            c.extended.t, cumulative_distance(c.extended), ls="--", label="extended re-simulated"
+        )
         ax[1].set_xlabel("time (s)")
         ax[1].set_ylabel("distance (m)")
         ax[1].legend(fontsize=7)
@@ -73,26 +85,57 @@ def write_report(d: Diagnosis, out_dir: str | Path) -> Path:
         name = _cause_plot(plt, d, cause.name, out)
         if name:
             cause_figs.append((cause.name, name))
-    md = ["# Energy diagnosis", "", f"{len(d.flights)} flights of `{d.vehicle_type}`: " + ", ".join(d.flights), "",
-          "Every figure below is held out: each flight is predicted by a model fitted without it.", "",
-          "| model | energy error % | time error % | distance error % | power RMSE W |", "|---|---|---|---|---|"]
+    md = [
+        "# Energy diagnosis",
+        "",
+        f"{len(d.flights)} flights of `{d.vehicle_type}`: " + ", ".join(d.flights),
+        "",
+        "Every figure below is held out: each flight is predicted by a model fitted without it.",
+        "",
+        "| model | energy error % | time error % | distance error % | power RMSE W |",
+        "|---|---|---|---|---|",
+    ]
     for label, e in (("baseline", d.baseline), ("extended", d.extended)):
-        md.append(f"| {label} | {e.energy_error_pct:.2f} | {e.time_error_pct:.2f} | {e.distance_error_pct:.2f} | "
-                  f"{e.power_rmse_w:.1f} |")
-    md += ["", f"Gain (baseline energy error / extended): **{d.gain:.2f}**; by channel: " +
-           ", ".join(f"{k} {v:.2f}" for k, v in d.gain_by_channel.items()), "", "## Causes", ""]
+        md.append(
+            f"| {label} | {e.energy_error_pct:.2f} | {e.time_error_pct:.2f} | {e.distance_error_pct:.2f} | "
+            f"{e.power_rmse_w:.1f} |"
+        )
+    md += [
+        "",
+        f"Gain (baseline energy error / extended): **{d.gain:.2f}**; by channel: "
+        + ", ".join(f"{k} {v:.2f}" for k, v in d.gain_by_channel.items()),
+        "",
+        "## Causes",
+        "",
+    ]
     if not d.causes:
         md.append("**none**: no candidate cut the held-out error enough.")
     for c in d.causes:
-        md.append(f"- **{c.name}**: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
-                                                 for k, v in c.params.items()))
-    md += ["", f"Test: {d.test}.", "", "| candidate | channel | given | held-out MSE reduction | flights improved | named | note |",
-           "|---|---|---|---|---|---|---|"]
+        md.append(
+            f"- **{c.name}**: "
+            + ", ".join(
+                f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
+                for k, v in c.params.items()
+            )
+        )
+    md += [
+        "",
+        f"Test: {d.test}.",
+        "",
+        "| candidate | channel | given | held-out MSE reduction | flights improved | named | note |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for t in d.tested:
-        red = "" if t["heldout_mse_reduction"] is None else f"{100 * t['heldout_mse_reduction']:.1f} %"
+        red = (
+            ""
+            if t["heldout_mse_reduction"] is None
+            else f"{100 * t['heldout_mse_reduction']:.1f} %"
+        )
         imp = "" if t["flights_improved"] is None else f"{100 * t['flights_improved']:.0f} %"
-        md.append(f"| {t['cause']} | {t['channel']} | {', '.join(t['given']) or '-'} | {red} | {imp} | "
-                  f"{'yes' if t['named'] else ''} | {t['note']} |")
+        md.append(
+            f"| {t['cause']} | {t['channel']} | {', '.join(t['given']) or '-'} | {red} | {imp} | "
+            f"{'yes' if t['named'] else ''} | {t['note']} |"
+        )
     for cname, f in cause_figs:
         md += ["", f"### Residuals against {cname}", "", f"![{cname}]({f})"]
     md += ["", "## Flights", ""]
@@ -121,7 +164,9 @@ def _cause_plot(plt, d: Diagnosis, cause: str, out: Path) -> str | None:
             ax.scatter(x[use], res[use], s=3, alpha=0.4, label=c.name)
             ax.set_xlabel("ground velocity along the fitted wind (m/s)")
         elif cause == "speed":
-            ax.scatter(np.hypot(s.vel[use, 0], s.vel[use, 1]), res[use], s=3, alpha=0.4, label=c.name)
+            ax.scatter(
+                np.hypot(s.vel[use, 0], s.vel[use, 1]), res[use], s=3, alpha=0.4, label=c.name
+            )
             ax.set_xlabel("horizontal speed (m/s)")
         elif cause == "climb":
             ax.scatter(s.vel[use, 2], res[use], s=3, alpha=0.4, label=c.name)
@@ -143,8 +188,12 @@ def _cause_plot(plt, d: Diagnosis, cause: str, out: Path) -> str | None:
             ax.set_xlabel("current (A)")
             ax.set_ylabel("OCV(charge used) - measured voltage (V)")
         elif cause == "gps_noise":
-            ax.scatter([np.nanmax(cumulative_distance(c.measured))], [np.nanmax(cumulative_distance(c.baseline))],
-                       s=30, label=c.name)
+            ax.scatter(
+                [np.nanmax(cumulative_distance(c.measured))],
+                [np.nanmax(cumulative_distance(c.baseline))],
+                s=30,
+                label=c.name,
+            )
             ax.set_xlabel("measured distance (m)")
             ax.set_ylabel("re-simulated distance (m)")
     if cause not in ("battery_sag", "gps_noise"):

@@ -26,7 +26,7 @@ EFFECTS = CAUSES + ("none",)
 class Truth:
     effect: str
     effects: Effects
-    params: dict                       # the hidden parameters, in the units the diagnosis reports
+    params: dict  # the hidden parameters, in the units the diagnosis reports
     flights: list[dict] = field(default_factory=list)
 
 
@@ -34,7 +34,9 @@ def _truth_effect(effect: str, rng: np.random.Generator, veh: VehicleType) -> tu
     e = Effects()
     if effect == "wind":
         speed, toward = rng.uniform(4.0, 9.0), rng.uniform(0, 360)
-        e = e.replace(wind_e=speed * np.sin(np.radians(toward)), wind_n=speed * np.cos(np.radians(toward)))
+        e = e.replace(
+            wind_e=speed * np.sin(np.radians(toward)), wind_n=speed * np.cos(np.radians(toward))
+        )
         return e, {"speed_mps": speed, "toward_deg": toward}
     if effect == "payload":
         return e.replace(payload_factor=1.0), {"payload_factor": 1.0}
@@ -68,7 +70,11 @@ def _random_mission(rng: np.random.Generator, effect: str) -> tuple[Mission, lis
         leg = rng.uniform(20, 90)
         p = p + leg * np.array([np.sin(heading), np.cos(heading)])
         if effect == "climb" or rng.random() < 0.3:
-            alt = float(np.clip(alt + rng.uniform(-25, 25) if effect == "climb" else rng.uniform(-10, 10), 4, 50))
+            alt = float(
+                np.clip(
+                    alt + rng.uniform(-25, 25) if effect == "climb" else rng.uniform(-10, 10), 4, 50
+                )
+            )
         pts.append([float(p[0]), float(p[1]), alt])
     speed = float(rng.uniform(3.0, 6.5))
     holds = [float(h) for h in rng.uniform(0, 3, n)]
@@ -86,15 +92,18 @@ def _gauss_markov(rng: np.random.Generator, t: np.ndarray, sigma: float, tau: fl
     return out
 
 
-def generate(effect: str, seed: int, flights: int = 6, vehicle: str = "quad-3s", dt: float = 0.1
-             ) -> tuple[list[FlightRecord], Truth]:
+def generate(
+    effect: str, seed: int, flights: int = 6, vehicle: str = "quad-3s", dt: float = 0.1
+) -> tuple[list[FlightRecord], Truth]:
     """``flights`` measured-like records with ``effect`` hidden (``none``: nothing hidden)."""
     if effect not in EFFECTS:
         raise ValueError(f"unknown effect {effect!r}; one of {EFFECTS}")
     rng = np.random.default_rng(seed)
     base = load_vehicle_type(vehicle)
     truth_e, params = _truth_effect(effect, rng, base)
-    fm0 = base.rotor.figure_of_merit * rng.uniform(0.9, 1.1)   # the type's nominal is off, as in life
+    fm0 = base.rotor.figure_of_merit * rng.uniform(
+        0.9, 1.1
+    )  # the type's nominal is off, as in life
     truth = Truth(effect, truth_e.replace(figure_of_merit=fm0), params)
     records = []
     for k in range(flights):
@@ -115,8 +124,16 @@ def generate(effect: str, seed: int, flights: int = 6, vehicle: str = "quad-3s",
                 g = gust_amp * np.array([np.sin(0.2 * t + _ph[0]), np.sin(0.13 * t + _ph[1]), 0.0])
                 return np.broadcast_to(_w + g, pos.shape).copy()
 
-        tr = fly([veh], [mission], dt=dt, payload_kg=payload, air_density=rho_used,
-                 wind=wind_fn if wind_fn is not None else e.wind_enu, record_every=2, max_time_s=1800)
+        tr = fly(
+            [veh],
+            [mission],
+            dt=dt,
+            payload_kg=payload,
+            air_density=rho_used,
+            wind=wind_fn if wind_fn is not None else e.wind_enu,
+            record_every=2,
+            max_time_s=1800,
+        )
         end = tr.end_s[0]
         keep = tr.t <= end + 1e-9
         t = tr.t[keep]
@@ -134,24 +151,48 @@ def generate(effect: str, seed: int, flights: int = 6, vehicle: str = "quad-3s",
         i_true = tr.current[keep, 0]
         volt = v_true + rng.normal(0, 0.02, len(t))
         curr = i_true * drift * (1 + rng.normal(0, 0.02, len(t)))
-        cols = {"t": t, "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2], "vx": vel[:, 0], "vy": vel[:, 1],
-                "vz": vel[:, 2], "voltage": volt, "current": curr, "tx": tr.target[keep, 0, 0],
-                "ty": tr.target[keep, 0, 1], "tz": tr.target[keep, 0, 2]}
-        meta = RecordMeta(uav_id=f"uav{k}", uav_type=vehicle, source="sim", mass_kg=base.mass_kg, payload_kg=payload,
-                          battery=Battery(base.battery.cells, base.battery.capacity_mah),
-                          commanded=Commanded(mission.speed_mps, [[0.0, 0.0, 0.0]] + mission.waypoints,
-                                              [0.0] + holds),
-                          notes=f"synthetic flight, seed {seed}, hidden effect hidden from the diagnosis")
+        cols = {
+            "t": t,
+            "x": pos[:, 0],
+            "y": pos[:, 1],
+            "z": pos[:, 2],
+            "vx": vel[:, 0],
+            "vy": vel[:, 1],
+            "vz": vel[:, 2],
+            "voltage": volt,
+            "current": curr,
+            "tx": tr.target[keep, 0, 0],
+            "ty": tr.target[keep, 0, 1],
+            "tz": tr.target[keep, 0, 2],
+        }
+        meta = RecordMeta(
+            uav_id=f"uav{k}",
+            uav_type=vehicle,
+            source="sim",
+            mass_kg=base.mass_kg,
+            payload_kg=payload,
+            battery=Battery(base.battery.cells, base.battery.capacity_mah),
+            commanded=Commanded(
+                mission.speed_mps, [[0.0, 0.0, 0.0]] + mission.waypoints, [0.0] + holds
+            ),
+            notes=f"synthetic flight, seed {seed}, hidden effect hidden from the diagnosis",
+        )
         meta.extra["air_density_kgm3"] = rho
         records.append(FlightRecord(cols, meta, f"s{seed}-f{k}"))
-        truth.flights.append({"energy_j": float(tr.energy_j[0]), "payload_kg": payload, "air_density": rho,
-                              "time_s": float(end)})
+        truth.flights.append(
+            {
+                "energy_j": float(tr.energy_j[0]),
+                "payload_kg": payload,
+                "air_density": rho,
+                "time_s": float(end),
+            }
+        )
     return records, truth
 
 
 # --- scoring a diagnosis against the truth --------------------------------------------------------
 
-REL_TOL = 0.20      # parameters within 20 %
+REL_TOL = 0.20  # parameters within 20 %
 ANGLE_TOL_DEG = 20.0  # directions within 20 degrees
 # the channel on which each effect's gain is measured: its energy, except where the effect does not
 # change the energy drawn (internal resistance changes the charge; GPS noise only the measured distance)
@@ -177,9 +218,17 @@ def score(diagnosis, truth: Truth) -> dict:
             params_ok = all(_close(k, got.get(k), v) for k, v in truth.params.items())
         gain = diagnosis.gain_by_channel.get(GAIN_CHANNEL.get(hidden, "energy"), float("nan"))
         gain_ok = bool(gain >= 2.0)
-    return {"effect": hidden, "named": names, "named_correctly": named_ok, "false_discovery": false,
-            "params_ok": params_ok, "gain": gain, "gain_ok": gain_ok, "truth": truth.params,
-            "estimated": {c.name: c.params for c in diagnosis.causes}}
+    return {
+        "effect": hidden,
+        "named": names,
+        "named_correctly": named_ok,
+        "false_discovery": false,
+        "params_ok": params_ok,
+        "gain": gain,
+        "gain_ok": gain_ok,
+        "truth": truth.params,
+        "estimated": {c.name: c.params for c in diagnosis.causes},
+    }
 
 
 def _close(key: str, got, want: float) -> bool:

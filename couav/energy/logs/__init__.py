@@ -49,8 +49,10 @@ def log_format(path: str | Path) -> str:
     first = head.split(b"\n", 1)[0].decode("utf-8", "replace")
     if p.suffix == ".csv" or ("t," in first and ("x" in first or "lat" in first)):
         return "record"
-    raise ValidationError(f"{p} is not a flight log couav reads (flight record CSV, ArduPilot DataFlash "
-                          ".log/.bin, MAVLink .tlog or PX4 .ulg): its content matches none of them")
+    raise ValidationError(
+        f"{p} is not a flight log couav reads (flight record CSV, ArduPilot DataFlash "
+        ".log/.bin, MAVLink .tlog or PX4 .ulg): its content matches none of them"
+    )
 
 
 def read_flights(path: str | Path) -> list[FlightRecord]:
@@ -63,8 +65,10 @@ def read_flights(path: str | Path) -> list[FlightRecord]:
         return _read_log(p, kind)
     except (KeyError, AttributeError, IndexError, TypeError) as e:
         # a format definition (FMT, ULog format) damaged or missing a field the reader needs
-        raise ValidationError(f"{p.name}: damaged {kind} log: a message lacks a field the reader needs "
-                              f"({type(e).__name__}: {e})") from None
+        raise ValidationError(
+            f"{p.name}: damaged {kind} log: a message lacks a field the reader needs "
+            f"({type(e).__name__}: {e})"
+        ) from None
 
 
 def _read_log(p: Path, kind: str) -> list[FlightRecord]:
@@ -90,8 +94,10 @@ def read_flight(path: str | Path) -> FlightRecord:
     if len(flights) > 1:
         longest = max(flights, key=lambda r: r.t[-1])
         others = [f"{r.name} ({r.t[-1]:.0f} s)" for r in flights if r is not longest]
-        warn(f"{Path(path).name}: {len(flights)} flights in the log; taking {longest.name} "
-             f"({longest.t[-1]:.0f} s), leaving out {', '.join(others)} (read_flights returns all)")
+        warn(
+            f"{Path(path).name}: {len(flights)} flights in the log; taking {longest.name} "
+            f"({longest.t[-1]:.0f} s), leaving out {', '.join(others)} (read_flights returns all)"
+        )
         return longest
     return flights[0]
 
@@ -116,12 +122,23 @@ def _per_cycle(parts, cycles, localise) -> list[FlightRecord]:
         p.meta = copy.deepcopy(parts.meta)
         p.source_name = f"{Path(name).stem}" + (f"#{i + 1}" if len(cycles) > 1 else "")
         rec = assemble(p, t0, t1)
-        rec.meta.extra.setdefault("log", {}).update({"file": name, "cycle": i + 1, "cycles": len(cycles),
-                                                     "t_armed_s": t0, "t_disarmed_s": t1})
+        rec.meta.extra.setdefault("log", {}).update(
+            {
+                "file": name,
+                "cycle": i + 1,
+                "cycles": len(cycles),
+                "t_armed_s": t0,
+                "t_disarmed_s": t1,
+            }
+        )
         records.append(rec)
     if skipped:
-        warn(f"{name}: {len(skipped)} arming cycle(s) too short to be a flight, left out: {', '.join(skipped)}")
+        warn(
+            f"{name}: {len(skipped)} arming cycle(s) too short to be a flight, left out: {', '.join(skipped)}"
+        )
     if not records:
-        raise ValidationError(f"{name}: no arming cycle in the log has a flight (positions over more than "
-                              f"{MIN_FLIGHT_S:.0f} s)")
+        raise ValidationError(
+            f"{name}: no arming cycle in the log has a flight (positions over more than "
+            f"{MIN_FLIGHT_S:.0f} s)"
+        )
     return records

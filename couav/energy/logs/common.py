@@ -28,12 +28,25 @@ def warn(msg: str) -> None:
 
 # Unit strings (as FMTU/UNIT/MULT give them, or as a reader knows them) -> factor to SI.
 UNIT_TO_SI = {
-    "V": 1.0, "cV": 1e-2, "mV": 1e-3,
-    "A": 1.0, "cA": 1e-2, "mA": 1e-3,
-    "m": 1.0, "cm": 1e-2, "mm": 1e-3,
-    "m/s": 1.0, "cm/s": 1e-2, "mm/s": 1e-3,
-    "mAh": 1.0, "Ah": 1000.0,  # charge is kept in mAh, as the record's battery is
-    "W": 1.0, "s": 1.0, "ms": 1e-3, "us": 1e-6, "μs": 1e-6,
+    "V": 1.0,
+    "cV": 1e-2,
+    "mV": 1e-3,
+    "A": 1.0,
+    "cA": 1e-2,
+    "mA": 1e-3,
+    "m": 1.0,
+    "cm": 1e-2,
+    "mm": 1e-3,
+    "m/s": 1.0,
+    "cm/s": 1e-2,
+    "mm/s": 1e-3,
+    "mAh": 1.0,
+    "Ah": 1000.0,  # charge is kept in mAh, as the record's battery is
+    "W": 1.0,
+    "s": 1.0,
+    "ms": 1e-3,
+    "us": 1e-6,
+    "μs": 1e-6,
 }
 
 
@@ -41,7 +54,9 @@ def si_factor(unit: str, what: str) -> float:
     try:
         return UNIT_TO_SI[unit.strip()]
     except KeyError:
-        raise ValidationError(f"{what}: unit {unit!r} is not one couav knows how to convert to SI") from None
+        raise ValidationError(
+            f"{what}: unit {unit!r} is not one couav knows how to convert to SI"
+        ) from None
 
 
 @dataclass
@@ -68,11 +83,13 @@ class LogParts:
     """What a reader found in a log, before it becomes a record."""
 
     source_name: str
-    position_geo: Series              # lat, lon, alt (deg, deg, m AMSL); optional vx, vy, vz
-    battery: Series                   # voltage (V), current (A) and/or power (W)
-    target_local: Series = field(default_factory=Series.empty)  # tx, ty, tz in ENU from `home`; optional
-                                                                # ex, ey, ez: the autopilot's own position estimate
-    rel_alt: Series = field(default_factory=Series.empty)       # z: height above home, m
+    position_geo: Series  # lat, lon, alt (deg, deg, m AMSL); optional vx, vy, vz
+    battery: Series  # voltage (V), current (A) and/or power (W)
+    target_local: Series = field(
+        default_factory=Series.empty
+    )  # tx, ty, tz in ENU from `home`; optional
+    # ex, ey, ez: the autopilot's own position estimate
+    rel_alt: Series = field(default_factory=Series.empty)  # z: height above home, m
     modes: list[tuple[float, str]] = field(default_factory=list)
     armed_intervals: list[tuple[float, float]] = field(default_factory=list)
     home: GeoPoint | None = None
@@ -82,7 +99,9 @@ class LogParts:
     max_gap_s: float = 1.0
 
 
-def interp_gapped(t_out: np.ndarray, t_in: np.ndarray, v: np.ndarray, max_gap_s: float) -> np.ndarray:
+def interp_gapped(
+    t_out: np.ndarray, t_in: np.ndarray, v: np.ndarray, max_gap_s: float
+) -> np.ndarray:
     """Linear interpolation that leaves NaN outside the samples and across gaps longer than max_gap_s."""
     out = np.full(len(t_out), np.nan)
     ok = np.isfinite(v)
@@ -101,7 +120,9 @@ def interp_gapped(t_out: np.ndarray, t_in: np.ndarray, v: np.ndarray, max_gap_s:
     return out
 
 
-STOP_HOLD_MIN_S = 0.1  # a stop with no dwell after arrival: still a stop (the model stops where hold > 0)
+STOP_HOLD_MIN_S = (
+    0.1  # a stop with no dwell after arrival: still a stop (the model stops where hold > 0)
+)
 
 
 def simplify_3d(points: np.ndarray, tol_m: float) -> np.ndarray:
@@ -115,7 +136,7 @@ def simplify_3d(points: np.ndarray, tol_m: float) -> np.ndarray:
             continue
         d = points[b] - points[a]
         n = float(np.linalg.norm(d))
-        rel = points[a + 1:b] - points[a]
+        rel = points[a + 1 : b] - points[a]
         if n < 1e-9:
             dist = np.linalg.norm(rel, axis=1)
         else:
@@ -156,9 +177,16 @@ def _target_stops(t: np.ndarray, p: np.ndarray, tol_m: float, still_mps: float, 
     return tg, P, stops
 
 
-def reconstruct_waypoints(t: np.ndarray, target: np.ndarray, tol_m: float = 1.0, still_mps: float = 0.05,
-                          min_still_s: float = 0.5, position: np.ndarray | None = None, radius_m: float = 2.0,
-                          arrive_mps: float = 0.5) -> tuple[list[list[float]], list[float]]:
+def reconstruct_waypoints(
+    t: np.ndarray,
+    target: np.ndarray,
+    tol_m: float = 1.0,
+    still_mps: float = 0.05,
+    min_still_s: float = 0.5,
+    position: np.ndarray | None = None,
+    radius_m: float = 2.0,
+    arrive_mps: float = 0.5,
+) -> tuple[list[list[float]], list[float]]:
     """The commanded points of a flight from the position controller's target, and the hold at each.
 
     An autopilot's target slides along straight legs and stands still at each commanded point
@@ -192,7 +220,7 @@ def reconstruct_waypoints(t: np.ndarray, target: np.ndarray, tol_m: float = 1.0,
         """Points passed without stopping between grid rows a and b (exclusive)."""
         if b - a < 3:
             return
-        seg = P[a:b + 1]
+        seg = P[a : b + 1]
         if np.ptp(seg, axis=0).max() < tol_m:
             return
         for c in simplify_3d(seg, tol_m)[1:-1]:
@@ -210,7 +238,7 @@ def reconstruct_waypoints(t: np.ndarray, target: np.ndarray, tol_m: float = 1.0,
         if pos_ok:
             near = (np.linalg.norm(X - c, axis=1) <= radius_m) & (vel <= arrive_mps)
             lo = prev  # since the vehicle left the previous stop
-            arrived = np.flatnonzero(near[lo:b + 1])
+            arrived = np.flatnonzero(near[lo : b + 1])
             hold = (b + 1 - (lo + arrived[0])) * dt if len(arrived) else 0.0
         waypoints.append([float(x) for x in c])
         holds.append(max(float(hold), STOP_HOLD_MIN_S) if a > 0 else float(hold))
@@ -228,13 +256,17 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
     name = parts.source_name
     pos = parts.position_geo
     if not pos:
-        raise ValidationError(f"{name}: the log has no position messages (GPS / global position): "
-                              "a flight record needs a position")
+        raise ValidationError(
+            f"{name}: the log has no position messages (GPS / global position): "
+            "a flight record needs a position"
+        )
     lo = pos.t[0] if t0 is None else t0
     hi = pos.t[-1] if t1 is None else t1
     pos = pos.window(lo, hi)
     if len(pos.t) < 2:
-        raise ValidationError(f"{name}: fewer than two position fixes between t={lo:.1f} s and t={hi:.1f} s")
+        raise ValidationError(
+            f"{name}: fewer than two position fixes between t={lo:.1f} s and t={hi:.1f} s"
+        )
     bat = parts.battery.window(lo, hi) if parts.battery else parts.battery
     tgt = parts.target_local.window(lo, hi) if parts.target_local else parts.target_local
     rel = parts.rel_alt.window(lo, hi) if parts.rel_alt else parts.rel_alt
@@ -243,7 +275,9 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
     t_abs = np.unique(np.concatenate([pos.t, bat.t if bat else np.zeros(0)]))
     t_abs = t_abs[(t_abs >= pos.t[0]) & (t_abs <= pos.t[-1])]
     gap = parts.max_gap_s
-    home = parts.home or GeoPoint(float(pos.values["lat"][0]), float(pos.values["lon"][0]), float(pos.values["alt"][0]))
+    home = parts.home or GeoPoint(
+        float(pos.values["lat"][0]), float(pos.values["lon"][0]), float(pos.values["alt"][0])
+    )
     frame = LocalFrame(home)
     e, n, u = frame.to_enu(pos.values["lat"], pos.values["lon"], pos.values["alt"])
     cols: dict[str, np.ndarray] = {"t": t_abs - t_abs[0]}
@@ -261,8 +295,10 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
             if k in bat.values:
                 cols[k] = interp_gapped(t_abs, bat.t, bat.values[k], gap)
     else:
-        warn(f"{name}: no battery data (voltage/current) in the log: the record has positions only, "
-             "and no measured energy")
+        warn(
+            f"{name}: no battery data (voltage/current) in the log: the record has positions only, "
+            "and no measured energy"
+        )
     if tgt:
         for k in ("tx", "ty", "tz"):
             cols[k] = interp_gapped(t_abs, tgt.t, tgt.values[k], gap)
@@ -278,8 +314,10 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
         cols["armed"] = armed
     dts = np.diff(t_abs)
     if len(dts) and dts.max() > gap:
-        warn(f"{name}: {int(np.sum(dts > gap))} gap(s) in the log between t={lo:.1f} s and t={hi:.1f} s "
-             f"(longest {dts.max():.1f} s); no values are invented across them")
+        warn(
+            f"{name}: {int(np.sum(dts > gap))} gap(s) in the log between t={lo:.1f} s and t={hi:.1f} s "
+            f"(longest {dts.max():.1f} s); no values are invented across them"
+        )
 
     meta = parts.meta
     meta.origin = home.as_dict()
@@ -292,8 +330,9 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
         if "ex" in tgt.values:
             t_est = tgt.t - t_abs[0]
             xyz = np.column_stack([tgt.values[k] for k in ("ex", "ey", "ez")])
-            wps, holds = reconstruct_waypoints(t_est, np.column_stack([tgt.values[k] for k in ("tx", "ty", "tz")]),
-                                               position=xyz)
+            wps, holds = reconstruct_waypoints(
+                t_est, np.column_stack([tgt.values[k] for k in ("tx", "ty", "tz")]), position=xyz
+            )
         else:
             xyz = np.column_stack([cols["x"], cols["y"], cols["z"]])
             wps, holds = reconstruct_waypoints(cols["t"], tp, position=xyz)
@@ -301,9 +340,13 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
     elif parts.mission_geo:
         la, lo_, al = (np.array(v) for v in zip(*parts.mission_geo))
         me, mn, _ = frame.to_enu(la, lo_, home.alt + al)
-        commanded = Commanded(parts.speed_mps, [[float(a), float(b), float(c)] for a, b, c in zip(me, mn, al)], None)
+        commanded = Commanded(
+            parts.speed_mps, [[float(a), float(b), float(c)] for a, b, c in zip(me, mn, al)], None
+        )
     else:
-        warn(f"{name}: no commanded path (no position targets or mission items): the record has no 'commanded'")
+        warn(
+            f"{name}: no commanded path (no position targets or mission items): the record has no 'commanded'"
+        )
     meta.commanded = commanded
     rec = FlightRecord(cols, meta, name)
     return rec

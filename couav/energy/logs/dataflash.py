@@ -22,19 +22,52 @@ from couav.records import RecordMeta
 
 from .common import LogParts, Series, battery_meta, si_factor, warn
 
-WANTED = ["CURR", "BAT", "BATT", "GPS", "NTUN", "PSCN", "PSCE", "PSCD", "CTUN", "EV", "ARM", "MODE", "ORGN",
-          "CMD", "PARM", "MSG"]
+WANTED = [
+    "CURR",
+    "BAT",
+    "BATT",
+    "GPS",
+    "NTUN",
+    "PSCN",
+    "PSCE",
+    "PSCD",
+    "CTUN",
+    "EV",
+    "ARM",
+    "MODE",
+    "ORGN",
+    "CMD",
+    "PARM",
+    "MSG",
+]
 
 # (message, column, format char) -> unit, for logs without FMTU. Values of format chars with
 # their own multiplier (c, C, e, E, L) are already scaled by pymavlink to the column's base unit.
 LEGACY_UNITS = {
-    ("CURR", "Volt", "h"): "cV", ("CURR", "Curr", "h"): "cA",
-    ("CURR", "Volt", "f"): "V", ("CURR", "Curr", "f"): "A", ("CURR", "CurrTot", "f"): "mAh",
-    ("BAT", "Volt", "f"): "V", ("BAT", "Curr", "f"): "A", ("BATT", "Volt", "f"): "V", ("BATT", "Curr", "f"): "A",
-    ("NTUN", "DPosX", "f"): "cm", ("NTUN", "DPosY", "f"): "cm", ("NTUN", "PosX", "f"): "cm", ("NTUN", "PosY", "f"): "cm",
-    ("CTUN", "DAlt", "f"): "m", ("CTUN", "Alt", "f"): "m", ("CTUN", "DAlt", "e"): "m", ("CTUN", "Alt", "e"): "m",
-    ("GPS", "Alt", "e"): "m", ("GPS", "Alt", "f"): "m", ("GPS", "Spd", "f"): "m/s", ("GPS", "VZ", "f"): "m/s",
-    ("PSCN", "TPN", "f"): "m", ("PSCE", "TPE", "f"): "m", ("PSCD", "TPD", "f"): "m",
+    ("CURR", "Volt", "h"): "cV",
+    ("CURR", "Curr", "h"): "cA",
+    ("CURR", "Volt", "f"): "V",
+    ("CURR", "Curr", "f"): "A",
+    ("CURR", "CurrTot", "f"): "mAh",
+    ("BAT", "Volt", "f"): "V",
+    ("BAT", "Curr", "f"): "A",
+    ("BATT", "Volt", "f"): "V",
+    ("BATT", "Curr", "f"): "A",
+    ("NTUN", "DPosX", "f"): "cm",
+    ("NTUN", "DPosY", "f"): "cm",
+    ("NTUN", "PosX", "f"): "cm",
+    ("NTUN", "PosY", "f"): "cm",
+    ("CTUN", "DAlt", "f"): "m",
+    ("CTUN", "Alt", "f"): "m",
+    ("CTUN", "DAlt", "e"): "m",
+    ("CTUN", "Alt", "e"): "m",
+    ("GPS", "Alt", "e"): "m",
+    ("GPS", "Alt", "f"): "m",
+    ("GPS", "Spd", "f"): "m/s",
+    ("GPS", "VZ", "f"): "m/s",
+    ("PSCN", "TPN", "f"): "m",
+    ("PSCE", "TPE", "f"): "m",
+    ("PSCD", "TPD", "f"): "m",
 }
 # ArduCopter event ids (AP_Logger LogEvent)
 EV_ARMED, EV_DISARMED = 10, 11
@@ -46,7 +79,9 @@ def is_dataflash_text(head: bytes) -> bool:
 
 
 def is_dataflash_binary(head: bytes) -> bool:
-    return head[:2] == DF_BINARY_MAGIC and len(head) > 2 and head[2] == 128  # the FMT-of-FMT message
+    return (
+        head[:2] == DF_BINARY_MAGIC and len(head) > 2 and head[2] == 128
+    )  # the FMT-of-FMT message
 
 
 class _Units:
@@ -68,8 +103,10 @@ class _Units:
             key = f"{msg}.{col}"
             if key not in self.warned:
                 self.warned.add(key)
-                warn(f"{msg}.{col}: the log gives no unit and couav knows none for format "
-                     f"{fmt.msg_fmts[fmt.colhash[col]]!r}: column left out")
+                warn(
+                    f"{msg}.{col}: the log gives no unit and couav knows none for format "
+                    f"{fmt.msg_fmts[fmt.colhash[col]]!r}: column left out"
+                )
             return None
         return si_factor(unit, f"{msg}.{col}")
 
@@ -104,12 +141,23 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
                 break
             msgs[m.get_type()].append(m)
     except Exception as e:  # a torn or corrupted tail: keep what was read
-        warn(f"{path.name}: log unreadable after {sum(map(len, msgs.values()))} messages ({e}); the rest is left out")
+        warn(
+            f"{path.name}: log unreadable after {sum(map(len, msgs.values()))} messages ({e}); the rest is left out"
+        )
     if not any(msgs[k] for k in ("GPS", "CURR", "BAT", "BATT", "NTUN", "CTUN", "EV", "MODE")):
-        raise ValidationError(f"{path}: no flight messages (GPS, CURR/BAT, NTUN, CTUN, EV, MODE): not a flight log")
+        raise ValidationError(
+            f"{path}: no flight messages (GPS, CURR/BAT, NTUN, CTUN, EV, MODE): not a flight log"
+        )
 
     params = {m.Name: m.Value for m in msgs["PARM"]}
-    firmware = next((m.Message for m in msgs["MSG"] if re.search(r"Copter|Plane|Rover|Sub|ArduPilot", m.Message)), "")
+    firmware = next(
+        (
+            m.Message
+            for m in msgs["MSG"]
+            if re.search(r"Copter|Plane|Rover|Sub|ArduPilot", m.Message)
+        ),
+        "",
+    )
     frame_msg = next((m.Message for m in msgs["MSG"] if m.Message.startswith("Frame")), "")
 
     # --- position (GPS instance 0) ---------------------------------------------------
@@ -119,9 +167,13 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
         t = np.array([_time_s(m) for m in gps])
         spd = np.array([m.Spd for m in gps], float)
         crs = np.radians(np.array([m.GCrs for m in gps], float))
-        vals = {"lat": np.array([m.Lat for m in gps], float), "lon": np.array([m.Lng for m in gps], float),
-                "alt": np.array([m.Alt for m in gps], float) * fa,
-                "vx": spd * np.sin(crs), "vy": spd * np.cos(crs)}
+        vals = {
+            "lat": np.array([m.Lat for m in gps], float),
+            "lon": np.array([m.Lng for m in gps], float),
+            "alt": np.array([m.Alt for m in gps], float) * fa,
+            "vx": spd * np.sin(crs),
+            "vy": spd * np.cos(crs),
+        }
         if "VZ" in gps[0]._fieldnames:
             vals["vz"] = -np.array([m.VZ for m in gps], float)  # logged positive down
         position = _increasing(Series(t, vals))
@@ -162,7 +214,9 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
             t_arm = None
     if t_arm is not None:
         end = max(position.t[-1] if position else t_arm, battery.t[-1] if battery else t_arm)
-        warn(f"{path.name}: armed at t={t_arm:.1f} s and never disarmed in the log (log cut short?)")
+        warn(
+            f"{path.name}: armed at t={t_arm:.1f} s and never disarmed in the log (log cut short?)"
+        )
         cycles.append((t_arm, end))
     if not cycles and position:
         warn(f"{path.name}: no arm/disarm events: the whole log is taken as one flight")
@@ -183,31 +237,56 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
             # the vehicle's own position estimate: what the controller and the agent act on (GPS lags it)
             px, py = units.factor("NTUN", "PosX"), units.factor("NTUN", "PosY")
             if px and py:
-                est = {"pn": np.array([m.PosX for m in msgs["NTUN"]], float) * px,
-                       "pe": np.array([m.PosY for m in msgs["NTUN"]], float) * py}
+                est = {
+                    "pn": np.array([m.PosX for m in msgs["NTUN"]], float) * px,
+                    "pe": np.array([m.PosY for m in msgs["NTUN"]], float) * py,
+                }
         else:
             fx, fy = units.factor("PSCN", "TPN"), units.factor("PSCE", "TPE")
             tn = np.array([_time_s(m) for m in msgs["PSCN"]])
             north = np.array([m.TPN for m in msgs["PSCN"]], float) * (fx or np.nan)
             te = np.array([_time_s(m) for m in msgs["PSCE"]])
-            east = np.interp(tn, te, np.array([m.TPE for m in msgs["PSCE"]], float) * (fy or np.nan))
+            east = np.interp(
+                tn, te, np.array([m.TPE for m in msgs["PSCE"]], float) * (fy or np.nan)
+            )
         target = _increasing(Series(tn, {"n": north, "e": east} | est))
     if msgs["CTUN"]:
         fd, fa = units.factor("CTUN", "DAlt"), units.factor("CTUN", "Alt")
         tc = np.array([_time_s(m) for m in msgs["CTUN"]])
-        rel_alt = _increasing(Series(tc, {"z": np.array([m.Alt for m in msgs["CTUN"]], float) * (fa or np.nan),
-                                          "tz": np.array([m.DAlt for m in msgs["CTUN"]], float) * (fd or np.nan)}))
-    mission = [(float(m.Lat), float(m.Lng), float(m.Alt)) for m in msgs["CMD"]
-               if abs(m.Lat) > 1e-6 or abs(m.Lng) > 1e-6]
+        rel_alt = _increasing(
+            Series(
+                tc,
+                {
+                    "z": np.array([m.Alt for m in msgs["CTUN"]], float) * (fa or np.nan),
+                    "tz": np.array([m.DAlt for m in msgs["CTUN"]], float) * (fd or np.nan),
+                },
+            )
+        )
+    mission = [
+        (float(m.Lat), float(m.Lng), float(m.Alt))
+        for m in msgs["CMD"]
+        if abs(m.Lat) > 1e-6 or abs(m.Lng) > 1e-6
+    ]
 
-    meta = RecordMeta(source="converted", uav_type=_uav_type(frame_msg, params),
-                      notes=f"converted from {path.name}" + (f" ({firmware})" if firmware else ""))
+    meta = RecordMeta(
+        source="converted",
+        uav_type=_uav_type(frame_msg, params),
+        notes=f"converted from {path.name}" + (f" ({firmware})" if firmware else ""),
+    )
     if battery and "voltage" in battery.values:
         meta.battery = battery_meta(battery.values["voltage"], params.get("BATT_CAPACITY"))
     meta.extra["autopilot"] = autopilot_meta(firmware, params)
     speed = params.get("WPNAV_SPEED")
-    parts = LogParts(path.name, position, battery, modes=modes, armed_intervals=cycles, meta=meta,
-                     speed_mps=float(speed) / 100.0 if speed else None, mission_geo=mission)
+    parts = LogParts(
+        path.name,
+        position,
+        battery,
+        modes=modes,
+        armed_intervals=cycles,
+        meta=meta,
+        speed_mps=float(speed) / 100.0 if speed else None,
+        mission_geo=mission,
+    )
     parts.extra = {"ekf_origins": ekf_origins, "homes": homes, "target_ne": target, "ctun": rel_alt}  # type: ignore[attr-defined]
     return parts, cycles
 
@@ -220,7 +299,9 @@ def localise(parts: LogParts, t0: float) -> None:
     if home is None and parts.position_geo:
         p = parts.position_geo.window(t0, np.inf)
         if p:
-            home = GeoPoint(float(p.values["lat"][0]), float(p.values["lon"][0]), float(p.values["alt"][0]))
+            home = GeoPoint(
+                float(p.values["lat"][0]), float(p.values["lon"][0]), float(p.values["alt"][0])
+            )
     parts.home = home
     ekf = ekf or home
     if home is None or ekf is None:
@@ -232,11 +313,27 @@ def localise(parts: LogParts, t0: float) -> None:
         parts.rel_alt = Series(ctun.t, {"z": ctun.values["z"] + off_u})
     tgt: Series = extra["target_ne"]
     if tgt:
-        tz = np.interp(tgt.t, ctun.t, ctun.values["tz"] + off_u) if ctun else np.full(len(tgt.t), np.nan)
-        cols = {"tx": tgt.values["e"] + float(off_e), "ty": tgt.values["n"] + float(off_n), "tz": tz}
+        tz = (
+            np.interp(tgt.t, ctun.t, ctun.values["tz"] + off_u)
+            if ctun
+            else np.full(len(tgt.t), np.nan)
+        )
+        cols = {
+            "tx": tgt.values["e"] + float(off_e),
+            "ty": tgt.values["n"] + float(off_n),
+            "tz": tz,
+        }
         if "pe" in tgt.values:
-            z = np.interp(tgt.t, ctun.t, ctun.values["z"] + off_u) if ctun else np.full(len(tgt.t), np.nan)
-            cols |= {"ex": tgt.values["pe"] + float(off_e), "ey": tgt.values["pn"] + float(off_n), "ez": z}
+            z = (
+                np.interp(tgt.t, ctun.t, ctun.values["z"] + off_u)
+                if ctun
+                else np.full(len(tgt.t), np.nan)
+            )
+            cols |= {
+                "ex": tgt.values["pe"] + float(off_e),
+                "ey": tgt.values["pn"] + float(off_n),
+                "ez": z,
+            }
         parts.target_local = Series(tgt.t, cols)
 
 
@@ -258,8 +355,18 @@ def _increasing(s: Series) -> Series:
     return Series(s.t[keep], {k: v[keep] for k, v in s.values.items()})
 
 
-NAV_PARAMS = ("WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_ACCEL_Z", "WPNAV_RADIUS", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
-              "LAND_SPEED", "POS_XY_P", "VEL_XY_P", "VEL_XY_I")
+NAV_PARAMS = (
+    "WPNAV_SPEED",
+    "WPNAV_ACCEL",
+    "WPNAV_ACCEL_Z",
+    "WPNAV_RADIUS",
+    "WPNAV_SPEED_UP",
+    "WPNAV_SPEED_DN",
+    "LAND_SPEED",
+    "POS_XY_P",
+    "VEL_XY_P",
+    "VEL_XY_I",
+)
 
 
 def autopilot_meta(firmware: str, params: dict) -> dict:
@@ -269,7 +376,11 @@ def autopilot_meta(firmware: str, params: dict) -> dict:
     S-curves, which couav does not model (re-simulated with the direct navigator)."""
     m = re.search(r"Copter V(\d+)\.(\d+)", firmware)
     nav = "leash" if m and (int(m.group(1)), int(m.group(2))) <= (4, 0) else "direct"
-    return {"firmware": firmware, "navigation": nav, "params": {k: float(params[k]) for k in NAV_PARAMS if k in params}}
+    return {
+        "firmware": firmware,
+        "navigation": nav,
+        "params": {k: float(params[k]) for k in NAV_PARAMS if k in params},
+    }
 
 
 def _uav_type(frame_msg: str, params: dict) -> str | None:

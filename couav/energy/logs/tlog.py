@@ -33,8 +33,16 @@ def read_tlog(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
     boot_offset = None  # vehicle time - log time, from messages that carry time_boot_ms
     try:
         while True:
-            m = conn.recv_match(type=["GLOBAL_POSITION_INT", "SYS_STATUS", "BATTERY_STATUS", "HEARTBEAT",
-                                      "POSITION_TARGET_GLOBAL_INT", "MISSION_ITEM_INT"])
+            m = conn.recv_match(
+                type=[
+                    "GLOBAL_POSITION_INT",
+                    "SYS_STATUS",
+                    "BATTERY_STATUS",
+                    "HEARTBEAT",
+                    "POSITION_TARGET_GLOBAL_INT",
+                    "MISSION_ITEM_INT",
+                ]
+            )
             if m is None:
                 break
             typ = m.get_type()
@@ -43,29 +51,60 @@ def read_tlog(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
                 boot_offset = m.time_boot_ms * 1e-3 - tlog_t
             t = tlog_t + boot_offset if boot_offset is not None else None
             if typ == "GLOBAL_POSITION_INT":
-                pos.append((m.time_boot_ms * 1e-3, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, m.relative_alt * 1e-3,
-                            m.vy * 1e-2, m.vx * 1e-2, -m.vz * 1e-2))
+                pos.append(
+                    (
+                        m.time_boot_ms * 1e-3,
+                        m.lat * 1e-7,
+                        m.lon * 1e-7,
+                        m.alt * 1e-3,
+                        m.relative_alt * 1e-3,
+                        m.vy * 1e-2,
+                        m.vx * 1e-2,
+                        -m.vz * 1e-2,
+                    )
+                )
             elif t is None:
                 continue
             elif typ == "SYS_STATUS" and m.voltage_battery not in (0, 65535):
-                bat.append((t, m.voltage_battery * 1e-3, m.current_battery * 1e-2 if m.current_battery >= 0 else np.nan))
+                bat.append(
+                    (
+                        t,
+                        m.voltage_battery * 1e-3,
+                        m.current_battery * 1e-2 if m.current_battery >= 0 else np.nan,
+                    )
+                )
             elif typ == "HEARTBEAT" and m.type not in (6,):  # 6: a ground station's heartbeat
-                hb.append((t, bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED), mavutil.mode_string_v10(m)))
+                hb.append(
+                    (t, bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED), mavutil.mode_string_v10(m))
+                )
             elif typ == "POSITION_TARGET_GLOBAL_INT":
                 tgt.append((m.time_boot_ms * 1e-3, m.lat_int * 1e-7, m.lon_int * 1e-7, m.alt))
             elif typ == "MISSION_ITEM_INT" and m.command == 16:  # NAV_WAYPOINT
                 mission[m.seq] = (m.x * 1e-7, m.y * 1e-7, m.z)
     except Exception as e:
-        warn(f"{path.name}: telemetry log unreadable after some messages ({e}); the rest is left out")
+        warn(
+            f"{path.name}: telemetry log unreadable after some messages ({e}); the rest is left out"
+        )
     if not (pos or bat or hb):
-        raise ValidationError(f"{path}: no GLOBAL_POSITION_INT, SYS_STATUS or HEARTBEAT messages: not a flight log")
+        raise ValidationError(
+            f"{path}: no GLOBAL_POSITION_INT, SYS_STATUS or HEARTBEAT messages: not a flight log"
+        )
     position = Series.empty()
     rel = Series.empty()
     if pos:
         a = np.array(pos)
         a = a[np.concatenate([[True], np.diff(a[:, 0]) > 0])]
-        position = Series(a[:, 0], {"lat": a[:, 1], "lon": a[:, 2], "alt": a[:, 3], "vx": a[:, 5], "vy": a[:, 6],
-                                    "vz": a[:, 7]})
+        position = Series(
+            a[:, 0],
+            {
+                "lat": a[:, 1],
+                "lon": a[:, 2],
+                "alt": a[:, 3],
+                "vx": a[:, 5],
+                "vy": a[:, 6],
+                "vz": a[:, 7],
+            },
+        )
         rel = Series(a[:, 0], {"z": a[:, 4]})
     else:
         warn(f"{path.name}: no GLOBAL_POSITION_INT messages")
@@ -93,21 +132,37 @@ def read_tlog(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
     meta = RecordMeta(source="converted", notes=f"converted from {path.name}")
     if battery:
         meta.battery = battery_meta(battery.values["voltage"], None)
-    parts = LogParts(path.name, position, battery, rel_alt=rel, modes=modes, armed_intervals=cycles, meta=meta,
-                     mission_geo=[mission[k] for k in sorted(mission)])
+    parts = LogParts(
+        path.name,
+        position,
+        battery,
+        rel_alt=rel,
+        modes=modes,
+        armed_intervals=cycles,
+        meta=meta,
+        mission_geo=[mission[k] for k in sorted(mission)],
+    )
     if tgt and position:
         from couav.geo import GeoPoint, LocalFrame
 
         g = np.array(tgt)
         g = g[np.concatenate([[True], np.diff(g[:, 0]) > 0])]
-        home = GeoPoint(float(position.values["lat"][0]), float(position.values["lon"][0]),
-                        float(position.values["alt"][0] - rel.values["z"][0]))
+        home = GeoPoint(
+            float(position.values["lat"][0]),
+            float(position.values["lon"][0]),
+            float(position.values["alt"][0] - rel.values["z"][0]),
+        )
         parts.home = home
         e, n, _ = LocalFrame(home).to_enu(g[:, 1], g[:, 2], home.alt)
-        parts.target_local = Series(g[:, 0], {"tx": np.asarray(e), "ty": np.asarray(n), "tz": g[:, 3]})
+        parts.target_local = Series(
+            g[:, 0], {"tx": np.asarray(e), "ty": np.asarray(n), "tz": g[:, 3]}
+        )
     elif position:
         from couav.geo import GeoPoint
 
-        parts.home = GeoPoint(float(position.values["lat"][0]), float(position.values["lon"][0]),
-                              float(position.values["alt"][0] - rel.values["z"][0]))
+        parts.home = GeoPoint(
+            float(position.values["lat"][0]),
+            float(position.values["lon"][0]),
+            float(position.values["alt"][0] - rel.values["z"][0]),
+        )
     return parts, cycles

@@ -33,12 +33,24 @@ def read_ulog(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
 
     path = Path(path)
     try:
-        ulog = ULog(str(path), ["vehicle_gps_position", "sensor_gps", "battery_status", "vehicle_status",
-                                "vehicle_local_position", "vehicle_local_position_setpoint", "vehicle_global_position"])
+        ulog = ULog(
+            str(path),
+            [
+                "vehicle_gps_position",
+                "sensor_gps",
+                "battery_status",
+                "vehicle_status",
+                "vehicle_local_position",
+                "vehicle_local_position_setpoint",
+                "vehicle_global_position",
+            ],
+        )
     except Exception as e:
         raise ValidationError(f"{path}: not a readable PX4 ULog ({e})") from None
     if ulog.dropouts:
-        warn(f"{path.name}: {len(ulog.dropouts)} dropout(s) in the log (total {sum(d.duration for d in ulog.dropouts)} ms)")
+        warn(
+            f"{path.name}: {len(ulog.dropouts)} dropout(s) in the log (total {sum(d.duration for d in ulog.dropouts)} ms)"
+        )
     gps = _topic(ulog, "vehicle_gps_position") or _topic(ulog, "sensor_gps")
     position = Series.empty()
     if gps is not None:
@@ -48,9 +60,15 @@ def read_ulog(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
             lat, lon, alt = gps["lat"] * 1e-7, gps["lon"] * 1e-7, gps["alt"] * 1e-3
         else:
             lon, alt = _col(gps, "longitude_deg"), _col(gps, "altitude_msl_m")
-        vals = {"lat": np.asarray(lat, float), "lon": np.asarray(lon, float), "alt": np.asarray(alt, float)}
+        vals = {
+            "lat": np.asarray(lat, float),
+            "lon": np.asarray(lon, float),
+            "alt": np.asarray(alt, float),
+        }
         if "vel_e_m_s" in gps:
-            vals.update(vx=_col(gps, "vel_e_m_s"), vy=_col(gps, "vel_n_m_s"), vz=-_col(gps, "vel_d_m_s"))
+            vals.update(
+                vx=_col(gps, "vel_e_m_s"), vy=_col(gps, "vel_n_m_s"), vz=-_col(gps, "vel_d_m_s")
+            )
         keep = np.concatenate([[True], np.diff(t) > 0])
         position = Series(t[keep], {k: v[keep] for k, v in vals.items()})
     else:
@@ -82,7 +100,9 @@ def read_ulog(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
         warn(f"{path.name}: no vehicle_status arming states: the whole log is taken as one flight")
         cycles = [(float(position.t[0]), float(position.t[-1]))]
     if not position and not battery:
-        raise ValidationError(f"{path}: a ULog without GPS or battery topics: not a flight log couav can use")
+        raise ValidationError(
+            f"{path}: a ULog without GPS or battery topics: not a flight log couav can use"
+        )
     meta = RecordMeta(source="converted", notes=f"converted from {path.name}")
     if battery:
         meta.battery = battery_meta(battery.values["voltage"], None)
@@ -96,7 +116,12 @@ def read_ulog(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
         parts.home = ref
         parts.rel_alt = Series(lp["timestamp"] * 1e-6, {"z": -np.asarray(lp["z"], float)})
         if sp is not None:
-            parts.target_local = Series(sp["timestamp"] * 1e-6, {"tx": np.asarray(sp["y"], float),
-                                                                 "ty": np.asarray(sp["x"], float),
-                                                                 "tz": -np.asarray(sp["z"], float)})
+            parts.target_local = Series(
+                sp["timestamp"] * 1e-6,
+                {
+                    "tx": np.asarray(sp["y"], float),
+                    "ty": np.asarray(sp["x"], float),
+                    "tz": -np.asarray(sp["z"], float),
+                },
+            )
     return parts, cycles

@@ -9,13 +9,51 @@ from couav.energy.model.battery import current_for_power, ocv_of
 from couav.energy.model.fleet import FleetModel
 from couav.energy.model.multirotor import Multirotor
 from couav.energy.model.navigator import FleetNavigator, Mission, NavEvent, Navigator, Phase
-from couav.energy.model.power import G, PowerTerms, air_density, hover_power_w, power_scalar, power_terms, power_w
-from couav.energy.model.vehicle import (BatteryParams, ControllerParams, LimitParams, NavParams, RotorParams,
-                                        VehicleType, list_vehicle_types, load_vehicle_type, vehicle_type_from_dict)
+from couav.energy.model.power import (
+    G,
+    PowerTerms,
+    air_density,
+    hover_power_w,
+    power_scalar,
+    power_terms,
+    power_w,
+)
+from couav.energy.model.vehicle import (
+    BatteryParams,
+    ControllerParams,
+    LimitParams,
+    NavParams,
+    RotorParams,
+    VehicleType,
+    list_vehicle_types,
+    load_vehicle_type,
+    vehicle_type_from_dict,
+)
 
 __all__ = [
-    "FleetModel", "Multirotor", "FleetNavigator", "Navigator", "Mission", "NavEvent", "Phase",
-    "G", "PowerTerms", "air_density", "power_terms", "power_w", "hover_power_w", "power_scalar", "current_for_power", "ocv_of",
-    "VehicleType", "RotorParams", "BatteryParams", "LimitParams", "ControllerParams", "NavParams",
-    "load_vehicle_type", "list_vehicle_types", "vehicle_type_from_dict",
+    "FleetModel",
+    "Multirotor",
+    "FleetNavigator",
+    "Navigator",
+    "Mission",
+    "NavEvent",
+    "Phase",
+    "G",
+    "PowerTerms",
+    "air_density",
+    "power_terms",
+    "power_w",
+    "hover_power_w",
+    "power_scalar",
+    "current_for_power",
+    "ocv_of",
+    "VehicleType",
+    "RotorParams",
+    "BatteryParams",
+    "LimitParams",
+    "ControllerParams",
+    "NavParams",
+    "load_vehicle_type",
+    "list_vehicle_types",
+    "vehicle_type_from_dict",
 ]

@@ -49,8 +49,12 @@ def _ocv_many(table, rows, soc, out):
 def ocv_table(batteries: list[BatteryParams]) -> np.ndarray:
     """Pack open-circuit voltage on the soc grid, shape (n, GRID_POINTS)."""
     grid = np.linspace(0.0, 1.0, GRID_POINTS)
-    return np.stack([np.interp(grid, [p[0] for p in b.ocv_curve], [p[1] for p in b.ocv_curve]) * b.cells
-                     for b in batteries])
+    return np.stack(
+        [
+            np.interp(grid, [p[0] for p in b.ocv_curve], [p[1] for p in b.ocv_curve]) * b.cells
+            for b in batteries
+        ]
+    )
 
 
 def ocv(table: np.ndarray, soc: np.ndarray) -> np.ndarray:
@@ -110,5 +114,13 @@ class BatteryView:
         return bool(self._fleet.battery_empty[self._i])
 
 
-__all__ = ["GRID_POINTS", "ocv_table", "ocv", "ocv_of", "ocv_scalar", "current_for_power", "current_scalar",
-           "BatteryView"]
+__all__ = [
+    "GRID_POINTS",
+    "ocv_table",
+    "ocv",
+    "ocv_of",
+    "ocv_scalar",
+    "current_for_power",
+    "current_scalar",
+    "BatteryView",
+]

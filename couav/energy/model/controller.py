@@ -72,8 +72,20 @@ def shape_reference(vdx, vdy, vdz, v_ref, a_ref, gain, accel_h, accel_z, jerk, d
 
 
 @numba.njit(cache=True)
-def tracking_accel(v_ref, a_ref, v, vel_int, k_drag, vel_gain, vel_i_gain, int_max, tilt_accel_max,
-                   climb_accel_max, dt, out):
+def tracking_accel(
+    v_ref,
+    a_ref,
+    v,
+    vel_int,
+    k_drag,
+    vel_gain,
+    vel_i_gain,
+    int_max,
+    tilt_accel_max,
+    climb_accel_max,
+    dt,
+    out,
+):
     """Commanded acceleration into ``out``: reference + PI on velocity error + still-air drag feed-forward.
 
     Updates the integral in place (anti-windup: its norm stays below ``int_max``); the result
@@ -90,7 +102,12 @@ def tracking_accel(v_ref, a_ref, v, vel_int, k_drag, vel_gain, vel_i_gain, int_m
             vel_int[j] *= int_max / n
     for j in range(3):
         # The feed-forward assumes still air: the controller does not know the wind.
-        out[j] = a_ref[j] + vel_gain * (v_ref[j] - v[j]) + vel_i_gain * vel_int[j] + k_drag * speed * v[j]
+        out[j] = (
+            a_ref[j]
+            + vel_gain * (v_ref[j] - v[j])
+            + vel_i_gain * vel_int[j]
+            + k_drag * speed * v[j]
+        )
     ah = math.sqrt(out[0] * out[0] + out[1] * out[1])
     if ah > tilt_accel_max:
         out[0] *= tilt_accel_max / ah

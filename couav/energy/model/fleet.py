@@ -23,7 +23,9 @@ from couav.errors import ValidationError, check_number
 
 def _stack(objs, cls):
     """One dataclass of per-vehicle arrays from n dataclasses of scalars."""
-    return cls(**{f.name: np.array([getattr(o, f.name) for o in objs], dtype=float) for f in fields(cls)})
+    return cls(
+        **{f.name: np.array([getattr(o, f.name) for o in objs], dtype=float) for f in fields(cls)}
+    )
 
 
 def _vec3(v, n: int, what: str) -> np.ndarray:
@@ -31,7 +33,9 @@ def _vec3(v, n: int, what: str) -> np.ndarray:
     if a.shape == (3,):
         a = np.tile(a, (n, 1))
     if a.shape != (n, 3) or not np.all(np.isfinite(a)):
-        raise ValidationError(f"must be 3 finite numbers (east, north, up) per vehicle, got {v!r}", what)
+        raise ValidationError(
+            f"must be 3 finite numbers (east, north, up) per vehicle, got {v!r}", what
+        )
     return a
 
 
@@ -40,13 +44,29 @@ def _per_vehicle(v, n: int, what: str, lo: float, hi: float, lo_open: bool = Fal
     a = np.full(n, float(a)) if a.ndim == 0 else a
     bad = ~np.isfinite(a) | ((a <= lo) if lo_open else (a < lo)) | (a > hi)
     if a.shape != (n,) or bad.any():
-        raise ValidationError(f"must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {v!r}", what)
+        raise ValidationError(
+            f"must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {v!r}", what
+        )
     return a
 
 
 # Columns of the per-vehicle controller/airframe matrix the step kernel reads.
-(_POS_GAIN, _VEL_GAIN, _VEL_I_GAIN, _INT_MAX, _SHAPE_GAIN, _ACCEL_H, _ACCEL_Z, _JERK, _TILT_ACC, _CLIMB_ACC,
- _K_DRAG, _IDLE, _YAW_RATE, _NC) = range(14)
+(
+    _POS_GAIN,
+    _VEL_GAIN,
+    _VEL_I_GAIN,
+    _INT_MAX,
+    _SHAPE_GAIN,
+    _ACCEL_H,
+    _ACCEL_Z,
+    _JERK,
+    _TILT_ACC,
+    _CLIMB_ACC,
+    _K_DRAG,
+    _IDLE,
+    _YAW_RATE,
+    _NC,
+) = range(14)
 
 
 # On the ground, a target less than this above the estimate does not lift the vehicle (PX4's takeoff
@@ -55,9 +75,45 @@ TAKEOFF_TRIGGER_M = 0.2
 
 
 @numba.njit(cache=True)
-def _step_fleet(dt, rp, cp, ocv_table, r_int, r_pol, tau_pol, v_pol, capacity_c, v_empty, armed, mass, rho, target, speed_h, speed_up,
-                speed_down, wind, pos, est_err, vel, acc, acc_cmd, v_ref, a_ref, vel_int, yaw, on_ground, soc, power,
-                voltage, current, energy, charge, empty, target_dist, speed):
+def _step_fleet(
+    dt,
+    rp,
+    cp,
+    ocv_table,
+    r_int,
+    r_pol,
+    tau_pol,
+    v_pol,
+    capacity_c,
+    v_empty,
+    armed,
+    mass,
+    rho,
+    target,
+    speed_h,
+    speed_up,
+    speed_down,
+    wind,
+    pos,
+    est_err,
+    vel,
+    acc,
+    acc_cmd,
+    v_ref,
+    a_ref,
+    vel_int,
+    yaw,
+    on_ground,
+    soc,
+    power,
+    voltage,
+    current,
+    energy,
+    charge,
+    empty,
+    target_dist,
+    speed,
+):
     """One step of every vehicle: controller, point-mass dynamics with drag and ground, power, battery.
 
     The controller flies the estimate ``pos + est_err`` to the target (as an autopilot flies its
@@ -74,11 +130,44 @@ def _step_fleet(dt, rp, cp, ocv_table, r_int, r_pol, tau_pol, v_pol, capacity_c,
             # its setpoint to the current state while landed), so a drifting estimate does not lift it.
             target[i, 2] = pos[i, 2] + est_err[i, 2]
             ez = 0.0
-        vdx, vdy, vdz = velocity_demand(ex, ey, ez, speed_h[i], speed_up[i], speed_down[i], c[_POS_GAIN],
-                                        c[_ACCEL_H], c[_ACCEL_Z], dt)
-        shape_reference(vdx, vdy, vdz, v_ref[i], a_ref[i], c[_SHAPE_GAIN], c[_ACCEL_H], c[_ACCEL_Z], c[_JERK], dt)
-        tracking_accel(v_ref[i], a_ref[i], vel[i], vel_int[i], c[_K_DRAG], c[_VEL_GAIN], c[_VEL_I_GAIN],
-                       c[_INT_MAX], c[_TILT_ACC], c[_CLIMB_ACC], dt, acc_cmd[i])
+        vdx, vdy, vdz = velocity_demand(
+            ex,
+            ey,
+            ez,
+            speed_h[i],
+            speed_up[i],
+            speed_down[i],
+            c[_POS_GAIN],
+            c[_ACCEL_H],
+            c[_ACCEL_Z],
+            dt,
+        )
+        shape_reference(
+            vdx,
+            vdy,
+            vdz,
+            v_ref[i],
+            a_ref[i],
+            c[_SHAPE_GAIN],
+            c[_ACCEL_H],
+            c[_ACCEL_Z],
+            c[_JERK],
+            dt,
+        )
+        tracking_accel(
+            v_ref[i],
+            a_ref[i],
+            vel[i],
+            vel_int[i],
+            c[_K_DRAG],
+            c[_VEL_GAIN],
+            c[_VEL_I_GAIN],
+            c[_INT_MAX],
+            c[_TILT_ACC],
+            c[_CLIMB_ACC],
+            dt,
+            acc_cmd[i],
+        )
         if not armed[i]:  # motors off: nothing holds the vehicle up
             acc_cmd[i, 0] = 0.0
             acc_cmd[i, 1] = 0.0
@@ -122,9 +211,32 @@ def _step_fleet(dt, rp, cp, ocv_table, r_int, r_pol, tau_pol, v_pol, capacity_c,
             p = rp[i, 7] + (c[_IDLE] if armed[i] else 0.0)
         else:
             r = rp[i]
-            p = power_scalar(r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11], r[12],
-                             vel[i, 0] - wind[i, 0], vel[i, 1] - wind[i, 1], vel[i, 2] - wind[i, 2],
-                             acc[i, 0], acc[i, 1], acc[i, 2], vel[i, 0], vel[i, 1], vel[i, 2], mass[i], rho[i])[7]
+            p = power_scalar(
+                r[0],
+                r[1],
+                r[2],
+                r[3],
+                r[4],
+                r[5],
+                r[6],
+                r[7],
+                r[8],
+                r[9],
+                r[10],
+                r[11],
+                r[12],
+                vel[i, 0] - wind[i, 0],
+                vel[i, 1] - wind[i, 1],
+                vel[i, 2] - wind[i, 2],
+                acc[i, 0],
+                acc[i, 1],
+                acc[i, 2],
+                vel[i, 0],
+                vel[i, 1],
+                vel[i, 2],
+                mass[i],
+                rho[i],
+            )[7]
         # The polarisation branch's voltage lags the current (first order, time constant tau_pol).
         e = ocv_scalar(ocv_table, i, soc[i]) - v_pol[i]
         cur = current_scalar(p, e, r_int[i])
@@ -152,8 +264,15 @@ class FleetModel:
     a real autopilot; the dynamics, the ground and the power move the true state.
     """
 
-    def __init__(self, types: Sequence[VehicleType | str], payload_kg=0.0, position=(0.0, 0.0, 0.0),
-                 air_density=1.225, soc=1.0, armed=True) -> None:
+    def __init__(
+        self,
+        types: Sequence[VehicleType | str],
+        payload_kg=0.0,
+        position=(0.0, 0.0, 0.0),
+        air_density=1.225,
+        soc=1.0,
+        armed=True,
+    ) -> None:
         self.types = [load_vehicle_type(t) for t in types]
         n = self.n = len(self.types)
         if n == 0:
@@ -163,8 +282,10 @@ class FleetModel:
         self.soc = _per_vehicle(soc, n, "soc", 0.0, 1.0)
         for i, t in enumerate(self.types):
             if self.payload_kg[i] > t.max_payload_kg:
-                raise ValidationError(f"{self.payload_kg[i]} kg exceeds {t.name}'s max_payload_kg {t.max_payload_kg}",
-                                      "payload_kg")
+                raise ValidationError(
+                    f"{self.payload_kg[i]} kg exceeds {t.name}'s max_payload_kg {t.max_payload_kg}",
+                    "payload_kg",
+                )
         self.rotor = _stack([t.rotor for t in self.types], RotorParams)
         self.mass0 = np.array([t.mass_kg for t in self.types])
         L = [t.limits for t in self.types]
@@ -231,8 +352,8 @@ class FleetModel:
         self.energy_j = np.zeros(n)
         self.charge_used_c = np.zeros(n)
         self.battery_empty = self.voltage < self.v_empty
-        self.target_dist = np.zeros(n)   # |target - position| after the last step
-        self.speed = np.zeros(n)         # |velocity| after the last step
+        self.target_dist = np.zeros(n)  # |target - position| after the last step
+        self.speed = np.zeros(n)  # |velocity| after the last step
 
     def set_mass(self, payload_kg=None) -> None:
         """Change the payload (kg per vehicle) in flight, e.g. after a drop."""
@@ -249,12 +370,16 @@ class FleetModel:
         """Position-controller target for vehicle(s) ``i``; a speed of None is the vehicle's default."""
         t = np.asarray(target, float)
         if t.shape[-1:] != (3,) or not np.all(np.isfinite(t)):
-            raise ValidationError(f"target must be 3 finite numbers (east, north, up), got {target!r}", "target")
+            raise ValidationError(
+                f"target must be 3 finite numbers (east, north, up), got {target!r}", "target"
+            )
         self.target[i] = t
         self._refresh_dist()
-        for arr, default, v, name in ((self.speed_h, self.default_speed_h, speed_h, "speed_h"),
-                                      (self.speed_up, self.default_speed_up, speed_up, "speed_up"),
-                                      (self.speed_down, self.default_speed_down, speed_down, "speed_down")):
+        for arr, default, v, name in (
+            (self.speed_h, self.default_speed_h, speed_h, "speed_h"),
+            (self.speed_up, self.default_speed_up, speed_up, "speed_up"),
+            (self.speed_down, self.default_speed_down, speed_down, "speed_down"),
+        ):
             if v is None:
                 arr[i] = default[i]
             else:
@@ -307,14 +432,48 @@ class FleetModel:
             try:
                 self.wind[:] = wind_enu
             except (ValueError, TypeError):
-                raise ValidationError(f"wind must be (3,) or ({self.n}, 3) m/s, got {wind_enu!r}", "wind_enu") from None
-        _step_fleet(dt, self._rp, self._cp, self.ocv_table, self.r_int, self.r_pol, self.tau_pol, self.v_pol,
-                    self.capacity_c, self.v_empty,
-                    self.armed, self.mass, self.air_density, self.target, self.speed_h, self.speed_up,
-                    self.speed_down, self.wind, self.position, self.estimate_error, self.velocity, self.acceleration, self.accel_cmd,
-                    self.v_ref, self.a_ref, self.vel_int, self.yaw, self.on_ground, self.soc, self.power_w,
-                    self.voltage, self.current, self.energy_j, self.charge_used_c, self.battery_empty,
-                    self.target_dist, self.speed)
+                raise ValidationError(
+                    f"wind must be (3,) or ({self.n}, 3) m/s, got {wind_enu!r}", "wind_enu"
+                ) from None
+        _step_fleet(
+            dt,
+            self._rp,
+            self._cp,
+            self.ocv_table,
+            self.r_int,
+            self.r_pol,
+            self.tau_pol,
+            self.v_pol,
+            self.capacity_c,
+            self.v_empty,
+            self.armed,
+            self.mass,
+            self.air_density,
+            self.target,
+            self.speed_h,
+            self.speed_up,
+            self.speed_down,
+            self.wind,
+            self.position,
+            self.estimate_error,
+            self.velocity,
+            self.acceleration,
+            self.accel_cmd,
+            self.v_ref,
+            self.a_ref,
+            self.vel_int,
+            self.yaw,
+            self.on_ground,
+            self.soc,
+            self.power_w,
+            self.voltage,
+            self.current,
+            self.energy_j,
+            self.charge_used_c,
+            self.battery_empty,
+            self.target_dist,
+            self.speed,
+        )
         self.time_s += dt
 
     # --- derived ---------------------------------------------------------------
@@ -332,7 +491,6 @@ class FleetModel:
 
     def airspeed(self) -> np.ndarray:
         return np.linalg.norm(self.velocity - self.wind, axis=1)
-
 
 
 __all__ = ["FleetModel"]

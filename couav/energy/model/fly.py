@@ -39,8 +39,8 @@ class FleetTrajectory:
     armed: np.ndarray
     cmd_speed: np.ndarray
     events: list[list[NavEvent]]
-    end_s: np.ndarray          # per vehicle: when it landed (or the last sample's time)
-    energy_j: np.ndarray       # per vehicle: energy drawn from the battery over the flight
+    end_s: np.ndarray  # per vehicle: when it landed (or the last sample's time)
+    energy_j: np.ndarray  # per vehicle: energy drawn from the battery over the flight
     types: list[VehicleType]
     payload_kg: np.ndarray
 
@@ -52,10 +52,20 @@ class FleetTrajectory:
         return np.linalg.norm(self.velocity - self.wind, axis=-1)
 
 
-def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: float = 0.1,
-        payload_kg=0.0, air_density=1.225, soc=1.0, start=None, wind: WindFn | np.ndarray | None = None,
-        max_time_s: float = 3600.0, record_every: int = 1, estimate_error: np.ndarray | None = None,
-        navigator: Callable[[FleetModel], FleetNavigator] = FleetNavigator) -> FleetTrajectory:
+def fly(
+    types: Sequence[VehicleType | str],
+    missions: Sequence[Mission],
+    dt: float = 0.1,
+    payload_kg=0.0,
+    air_density=1.225,
+    soc=1.0,
+    start=None,
+    wind: WindFn | np.ndarray | None = None,
+    max_time_s: float = 3600.0,
+    record_every: int = 1,
+    estimate_error: np.ndarray | None = None,
+    navigator: Callable[[FleetModel], FleetNavigator] = FleetNavigator,
+) -> FleetTrajectory:
     """Fly ``missions[i]`` with vehicle ``types[i]`` from ``start[i]`` (default home, on the ground).
 
     ``wind`` (m/s, toward) is a steady (3,) or (n, 3) vector, a series (steps, n, 3) whose row k is the
@@ -74,21 +84,28 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
         raise ValidationError(f"{len(missions)} missions for {n} vehicles", "missions")
     if not (0.001 <= dt <= 0.5):
         raise ValidationError(f"dt must be in [0.001, 0.5] s, got {dt!r}", "dt")
-    fleet = FleetModel(types, payload_kg, (0.0, 0.0, 0.0) if start is None else start, air_density, soc)
+    fleet = FleetModel(
+        types, payload_kg, (0.0, 0.0, 0.0) if start is None else start, air_density, soc
+    )
     err_series = None
     if estimate_error is not None:
         e = np.asarray(estimate_error, float)
         if e.ndim == 3:
             if e.shape[1:] != (n, 3) or len(e) == 0:
-                raise ValidationError(f"estimate error series must be (steps, {n}, 3), got {e.shape}", "estimate_error")
+                raise ValidationError(
+                    f"estimate error series must be (steps, {n}, 3), got {e.shape}",
+                    "estimate_error",
+                )
             err_series = e
             fleet.estimate_error[:] = e[0]
         else:
             try:
                 fleet.estimate_error[:] = np.broadcast_to(e, (n, 3))
             except ValueError:
-                raise ValidationError(f"estimate error must be (3,), ({n}, 3) or (steps, {n}, 3), got {e.shape}",
-                                      "estimate_error") from None
+                raise ValidationError(
+                    f"estimate error must be (3,), ({n}, 3) or (steps, {n}, 3), got {e.shape}",
+                    "estimate_error",
+                ) from None
         if not np.all(np.isfinite(e)):
             raise ValidationError("estimate error must be finite", "estimate_error")
     nav = navigator(fleet)
@@ -107,7 +124,9 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
             steady = np.broadcast_to(w, (n, 3)).copy()
     steps = int(np.ceil(max_time_s / dt))
     cap = steps // record_every + 2
-    rec = {k: np.empty((cap, n, 3)) for k in ("position", "velocity", "acceleration", "target", "wind")}
+    rec = {
+        k: np.empty((cap, n, 3)) for k in ("position", "velocity", "acceleration", "target", "wind")
+    }
     rec1 = {k: np.empty((cap, n)) for k in ("power_w", "voltage", "current", "soc", "cmd_speed")}
     phase = np.empty((cap, n), dtype=np.int8)
     armed = np.empty((cap, n), dtype=bool)
@@ -157,9 +176,17 @@ def fly(types: Sequence[VehicleType | str], missions: Sequence[Mission], dt: flo
     end_s[np.isnan(end_s)] = fleet.time_s
     cut = slice(0, r)
     return FleetTrajectory(
-        t=ts[cut].copy(), **{k: v[cut].copy() for k, v in rec.items()}, **{k: v[cut].copy() for k, v in rec1.items()},
-        phase=phase[cut].copy(), armed=armed[cut].copy(), events=[nav.events(i) for i in range(n)], end_s=end_s,
-        energy_j=fleet.energy_j.copy(), types=types, payload_kg=fleet.payload_kg.copy())
+        t=ts[cut].copy(),
+        **{k: v[cut].copy() for k, v in rec.items()},
+        **{k: v[cut].copy() for k, v in rec1.items()},
+        phase=phase[cut].copy(),
+        armed=armed[cut].copy(),
+        events=[nav.events(i) for i in range(n)],
+        end_s=end_s,
+        energy_j=fleet.energy_j.copy(),
+        types=types,
+        payload_kg=fleet.payload_kg.copy(),
+    )
 
 
 PHASE_NAMES = {int(p): p.name.lower() for p in Phase}

@@ -25,7 +25,7 @@ import numpy as np
 from couav.energy.model.fleet import FleetModel
 from couav.energy.model.navigator import FleetNavigator, Phase
 
-LEASH_MIN_M = 1.0          # POSCONTROL_LEASH_LENGTH_MIN
+LEASH_MIN_M = 1.0  # POSCONTROL_LEASH_LENGTH_MIN
 TRACK_SPEED_MIN_MPS = 0.5  # WPNAV_WP_TRACK_SPEED_MIN: the target never crawls slower near a stop
 
 
@@ -59,9 +59,9 @@ class LeashNavigator(FleetNavigator):
         self._origin = np.zeros((n, 3))
         self._unit = np.zeros((n, 3))
         self._length = np.zeros(n)
-        self._desired = np.zeros(n)      # how far along the leg the target is
-        self._limited = np.zeros(n)      # the target's speed along the leg
-        self._track = np.zeros((n, 4))   # speed, accel, leash, slow-down distance along the leg
+        self._desired = np.zeros(n)  # how far along the leg the target is
+        self._limited = np.zeros(n)  # the target's speed along the leg
+        self._track = np.zeros((n, 4))  # speed, accel, leash, slow-down distance along the leg
         self._slowing = np.zeros(n, bool)
         self._sliding = np.zeros(n, bool)  # a leg whose target has not reached its end
 
@@ -122,9 +122,14 @@ class LeashNavigator(FleetNavigator):
         err = delta - u * covered
         err_xy, err_z = math.hypot(err[0], err[1]), abs(err[2])
         leash_xy = leash_length(float(plan.speeds[k]), t.limits.accel_h_mps2, kp)
-        leash_z = leash_length(t.limits.speed_up_mps if err[2] >= 0 else t.limits.speed_down_mps,
-                               t.limits.accel_z_mps2, kp)
-        slack = min(track_leash * (leash_z - err_z) / leash_z, track_leash * (leash_xy - err_xy) / leash_xy)
+        leash_z = leash_length(
+            t.limits.speed_up_mps if err[2] >= 0 else t.limits.speed_down_mps,
+            t.limits.accel_z_mps2,
+            kp,
+        )
+        slack = min(
+            track_leash * (leash_z - err_z) / leash_z, track_leash * (leash_xy - err_xy) / leash_xy
+        )
         desired_max = covered if slack < 0 else covered + slack
         at_leash = self._desired[i] > desired_max
         along = float(f.velocity[i] @ u)
@@ -141,7 +146,9 @@ class LeashNavigator(FleetNavigator):
                 if not self._slowing[i] and to_go <= slow_dist:
                     self._slowing[i] = True
                 if self._slowing[i]:
-                    lim = min(lim, max(math.sqrt(max(4.0 * to_go * accel, 0.0)), TRACK_SPEED_MIN_MPS))
+                    lim = min(
+                        lim, max(math.sqrt(max(4.0 * to_go * accel, 0.0)), TRACK_SPEED_MIN_MPS)
+                    )
             if abs(along) < linear:
                 lim = min(max(lim, along - linear), along + linear)
         if not at_leash:

@@ -17,9 +17,18 @@ from couav.errors import CouavError
 class Multirotor:
     """True state of one vehicle (ENU m from home) and its position controller."""
 
-    def __init__(self, vehicle_type: VehicleType | str, payload_kg: float = 0.0, position=(0.0, 0.0, 0.0),
-                 air_density: float = 1.225, soc: float = 1.0, armed: bool = True) -> None:
-        self._init_view(FleetModel([vehicle_type], payload_kg, position, air_density, soc, armed), 0, owner=True)
+    def __init__(
+        self,
+        vehicle_type: VehicleType | str,
+        payload_kg: float = 0.0,
+        position=(0.0, 0.0, 0.0),
+        air_density: float = 1.225,
+        soc: float = 1.0,
+        armed: bool = True,
+    ) -> None:
+        self._init_view(
+            FleetModel([vehicle_type], payload_kg, position, air_density, soc, armed), 0, owner=True
+        )
 
     @classmethod
     def view(cls, fleet: FleetModel, index: int) -> "Multirotor":
@@ -34,8 +43,13 @@ class Multirotor:
         self.battery = BatteryView(fleet, i)
 
     # --- commands --------------------------------------------------------------
-    def goto(self, target_enu, speed_h: float | None = None, speed_up: float | None = None,
-             speed_down: float | None = None) -> None:
+    def goto(
+        self,
+        target_enu,
+        speed_h: float | None = None,
+        speed_up: float | None = None,
+        speed_down: float | None = None,
+    ) -> None:
         self.fleet.goto(self.index, target_enu, speed_h, speed_up, speed_down)
 
     def hold(self) -> None:

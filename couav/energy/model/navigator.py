@@ -20,16 +20,21 @@ from couav.errors import Problem, ValidationError, check_number, number_or_probl
 
 
 class Phase(IntEnum):
-    IDLE = 0        # no mission running: the navigator leaves the vehicle alone
+    IDLE = 0  # no mission running: the navigator leaves the vehicle alone
     TAKEOFF = 1
     MISSION = 2
     RETURN = 3
     LAND = 4
-    LANDED = 5      # done (and disarmed if the navigator disarms on landing)
-    PAUSED = 6      # braking or holding mid-mission; resume() continues
+    LANDED = 5  # done (and disarmed if the navigator disarms on landing)
+    PAUSED = 6  # braking or holding mid-mission; resume() continues
 
 
-_IDLE, _TAKEOFF, _LAND, _LANDED = int(Phase.IDLE), int(Phase.TAKEOFF), int(Phase.LAND), int(Phase.LANDED)
+_IDLE, _TAKEOFF, _LAND, _LANDED = (
+    int(Phase.IDLE),
+    int(Phase.TAKEOFF),
+    int(Phase.LAND),
+    int(Phase.LANDED),
+)
 
 
 @dataclass
@@ -37,26 +42,34 @@ class Mission:
     """What one vehicle is to fly, local ENU metres from home."""
 
     waypoints: list[list[float]]
-    speed_mps: float | None = None           # None: the vehicle type's cruise speed
-    speeds: list[float | None] | None = None  # per waypoint: speed on the leg toward it (DO_CHANGE_SPEED)
+    speed_mps: float | None = None  # None: the vehicle type's cruise speed
+    speeds: list[float | None] | None = (
+        None  # per waypoint: speed on the leg toward it (DO_CHANGE_SPEED)
+    )
     hold_s: list[float] | None = None
-    takeoff_alt_m: float | None = None       # None: the first waypoint's altitude
-    land: bool = True                        # land at the end (at home when return_home)
+    takeoff_alt_m: float | None = None  # None: the first waypoint's altitude
+    land: bool = True  # land at the end (at home when return_home)
     return_home: bool = False
     acceptance_radius_m: float | None = None
-    stop_at_waypoints: bool = False          # stop at every waypoint, as a go-to per point does (GUIDED)
+    stop_at_waypoints: bool = False  # stop at every waypoint, as a go-to per point does (GUIDED)
 
     def __post_init__(self) -> None:
         problems: list[Problem] = []
         try:
             wps = np.array(self.waypoints, dtype=float)
         except (TypeError, ValueError):
-            raise ValidationError("must be a list of [east, north, up] points", "waypoints") from None
+            raise ValidationError(
+                "must be a list of [east, north, up] points", "waypoints"
+            ) from None
         if wps.ndim != 2 or wps.shape[1] != 3 or len(wps) == 0:
-            raise ValidationError("must be a non-empty list of [east, north, up] points", "waypoints")
+            raise ValidationError(
+                "must be a non-empty list of [east, north, up] points", "waypoints"
+            )
         for k, w in enumerate(wps):
             if not np.all(np.isfinite(w)):
-                problems.append(Problem(f"waypoints[{k}]", f"must be finite numbers, got {list(w)}"))
+                problems.append(
+                    Problem(f"waypoints[{k}]", f"must be finite numbers, got {list(w)}")
+                )
             elif w[2] < 0:
                 problems.append(Problem(f"waypoints[{k}].z", f"is below the ground: {w[2]}"))
         self.waypoints = wps.tolist()
@@ -85,9 +98,9 @@ class Mission:
 
 @dataclass
 class NavEvent:
-    uav: int            # vehicle index in the fleet
-    kind: str           # "takeoff_done", "reached", "mission_done", "landed"
-    item: int           # waypoint index for "reached", else -1
+    uav: int  # vehicle index in the fleet
+    kind: str  # "takeoff_done", "reached", "mission_done", "landed"
+    item: int  # waypoint index for "reached", else -1
     time_s: float
 
 
@@ -98,7 +111,7 @@ class _Plan:
     wps: np.ndarray
     speeds: np.ndarray
     hold: np.ndarray
-    stop: np.ndarray      # must stop at waypoint k (hold or last)
+    stop: np.ndarray  # must stop at waypoint k (hold or last)
     radius: float
     events: list[NavEvent] = field(default_factory=list)
 
@@ -115,20 +128,28 @@ class FleetNavigator:
         self.hold_left = np.full(n, np.nan)
         self._plans: list[_Plan | None] = [None] * n
         self._paused_phase = np.full(n, Phase.IDLE, dtype=np.int64)
-        self._screen = np.full(n, 1.0)  # a vehicle farther than this from its target has nothing to do
-        self._watch = np.full(n, -1.0)  # per vehicle: the screen of its phase (-1 idle, inf while landing)
+        self._screen = np.full(
+            n, 1.0
+        )  # a vehicle farther than this from its target has nothing to do
+        self._watch = np.full(
+            n, -1.0
+        )  # per vehicle: the screen of its phase (-1 idle, inf while landing)
         self._changed = False
 
     # --- control --------------------------------------------------------------
     def start(self, i: int, mission: Mission, item: int = 0) -> None:
         """Start ``mission`` on vehicle ``i`` at waypoint ``item`` (taking off first when on the ground)."""
         if not 0 <= item < len(mission.waypoints):
-            raise ValidationError(f"mission has no item {item} (it has {len(mission.waypoints)})", "item")
+            raise ValidationError(
+                f"mission has no item {item} (it has {len(mission.waypoints)})", "item"
+            )
         f = self.fleet
         t = f.types[i]
         wps = np.array(mission.waypoints, float)
         base = mission.speed_mps if mission.speed_mps is not None else t.limits.speed_h_mps
-        speeds = np.array([base if s is None else s for s in (mission.speeds or [None] * len(wps))], float)
+        speeds = np.array(
+            [base if s is None else s for s in (mission.speeds or [None] * len(wps))], float
+        )
         hold = np.array(mission.hold_s or [0.0] * len(wps), float)
         stop = (hold > 0) | bool(mission.stop_at_waypoints)
         stop[-1] = True
@@ -142,8 +163,14 @@ class FleetNavigator:
             f.v_ref[i] = f.a_ref[i] = f.vel_int[i] = 0.0
         self.item[i] = item
         self.hold_left[i] = np.nan
-        if f.position[i, 2] < 0.5:  # on the ground (a land detector knows it, whatever the estimate says)
-            alt = mission.takeoff_alt_m if mission.takeoff_alt_m is not None else max(wps[item, 2], 1.0)
+        if (
+            f.position[i, 2] < 0.5
+        ):  # on the ground (a land detector knows it, whatever the estimate says)
+            alt = (
+                mission.takeoff_alt_m
+                if mission.takeoff_alt_m is not None
+                else max(wps[item, 2], 1.0)
+            )
             self._set_phase(i, Phase.TAKEOFF)
             f.goto(i, (est[0], est[1], alt))
         else:
@@ -170,7 +197,7 @@ class FleetNavigator:
         plan = self._plans[i]
         if plan is None:
             return
-        plan.speeds[max(self.item[i], 0):] = speed_mps
+        plan.speeds[max(self.item[i], 0) :] = speed_mps
         if self.phase[i] in (Phase.MISSION, Phase.RETURN):
             self._retarget(i)
 
@@ -187,7 +214,9 @@ class FleetNavigator:
         self.phase[i] = phase
         self._changed = True
         p = int(phase)
-        self._watch[i] = np.inf if p == _LAND else (self._screen[i] if _TAKEOFF <= p < _LAND else -1.0)
+        self._watch[i] = (
+            np.inf if p == _LAND else (self._screen[i] if _TAKEOFF <= p < _LAND else -1.0)
+        )
 
     def _goto_item(self, i: int, k: int) -> None:
         plan = self._plans[i]
@@ -202,7 +231,11 @@ class FleetNavigator:
         if ph == Phase.MISSION:
             self._goto_item(i, int(self.item[i]))
         elif ph == Phase.TAKEOFF:
-            alt = plan.mission.takeoff_alt_m if plan.mission.takeoff_alt_m is not None else max(plan.wps[0, 2], 1.0)
+            alt = (
+                plan.mission.takeoff_alt_m
+                if plan.mission.takeoff_alt_m is not None
+                else max(plan.wps[0, 2], 1.0)
+            )
             f.goto(i, (plan.home[0], plan.home[1], alt))
         elif ph == Phase.RETURN:
             f.goto(i, (plan.home[0], plan.home[1], self._est_z(i)), speed_h=float(plan.speeds[-1]))
@@ -289,7 +322,9 @@ class Navigator:
         self.vehicle = vehicle
         self._nav = FleetNavigator(vehicle.fleet, disarm_on_land) if vehicle._owner else None
         if self._nav is None:
-            raise ValidationError("a Navigator drives a Multirotor that owns its model; use FleetNavigator for a fleet")
+            raise ValidationError(
+                "a Navigator drives a Multirotor that owns its model; use FleetNavigator for a fleet"
+            )
         self._seen = 0
 
     def start(self, mission: Mission, item: int = 0) -> None:
@@ -312,7 +347,7 @@ class Navigator:
         """Sequence after the vehicle's step; returns the events of this step (e.g. waypoint reached)."""
         self._nav.step(dt)
         ev = self._nav.events(0)
-        new, self._seen = ev[self._seen:], len(ev)
+        new, self._seen = ev[self._seen :], len(ev)
         return new
 
     @property

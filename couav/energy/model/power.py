@@ -19,14 +19,50 @@ from couav.energy.model.vehicle import RotorParams
 G = 9.80665  # m/s^2
 
 # The RotorParams fields the power formula reads, in the order power_scalar takes them.
-POWER_FIELDS = ("rotors", "rotor_radius_m", "figure_of_merit", "induced_factor", "tip_speed_mps", "drag_area_m2",
-                "drivetrain_efficiency", "avionics_w", "accel_factor", "brake_recovery", "climb_factor",
-                "descent_recovery", "forward_flight")
+POWER_FIELDS = (
+    "rotors",
+    "rotor_radius_m",
+    "figure_of_merit",
+    "induced_factor",
+    "tip_speed_mps",
+    "drag_area_m2",
+    "drivetrain_efficiency",
+    "avionics_w",
+    "accel_factor",
+    "brake_recovery",
+    "climb_factor",
+    "descent_recovery",
+    "forward_flight",
+)
 
 
 @numba.njit(cache=True, fastmath=False)
-def power_scalar(rotors, radius, fm, kappa, tip_speed, cda, eta, avionics, accel_f, brake_r, climb_f, descent_r,
-                 forward, vax, vay, vaz, ax, ay, az, vx, vy, vz, m, rho):
+def power_scalar(
+    rotors,
+    radius,
+    fm,
+    kappa,
+    tip_speed,
+    cda,
+    eta,
+    avionics,
+    accel_f,
+    brake_r,
+    climb_f,
+    descent_r,
+    forward,
+    vax,
+    vay,
+    vaz,
+    ax,
+    ay,
+    az,
+    vx,
+    vy,
+    vz,
+    m,
+    rho,
+):
     """Power terms of one vehicle at one instant.
 
     ``va*``: airspeed vector (vehicle minus wind), ``a*``: acceleration, ``v*``: ground velocity
@@ -40,7 +76,7 @@ def power_scalar(rotors, radius, fm, kappa, tip_speed, cda, eta, avionics, accel
     tz = m * (az + G) + hd * sa * vaz
     thrust = math.sqrt(tx * tx + ty * ty + tz * tz)
     area = math.pi * rotors * radius * radius
-    v0 = math.sqrt(thrust / (2.0 * rho * area))          # induced velocity of hover at this thrust
+    v0 = math.sqrt(thrust / (2.0 * rho * area))  # induced velocity of hover at this thrust
     ideal = thrust * v0
     # Forward flight: Glauert's momentum theory for the induced velocity; profile power grows as
     # (1 + 3 mu^2). The rotor disk sees the horizontal airspeed.
@@ -65,11 +101,37 @@ def _power_loop(p, va, a, v, m, rho, out):
     # An input with one row is the same for every sample (a scalar broadcast without copying).
     for i in range(out.shape[1]):
         k = 0 if p.shape[0] == 1 else i
-        iv, ia, iw = (0 if va.shape[0] == 1 else i), (0 if a.shape[0] == 1 else i), (0 if v.shape[0] == 1 else i)
-        r = power_scalar(p[k, 0], p[k, 1], p[k, 2], p[k, 3], p[k, 4], p[k, 5], p[k, 6], p[k, 7], p[k, 8], p[k, 9],
-                         p[k, 10], p[k, 11], p[k, 12], va[iv, 0], va[iv, 1], va[iv, 2], a[ia, 0], a[ia, 1], a[ia, 2],
-                         v[iw, 0], v[iw, 1], v[iw, 2], m[0 if m.shape[0] == 1 else i],
-                         rho[0 if rho.shape[0] == 1 else i])
+        iv, ia, iw = (
+            (0 if va.shape[0] == 1 else i),
+            (0 if a.shape[0] == 1 else i),
+            (0 if v.shape[0] == 1 else i),
+        )
+        r = power_scalar(
+            p[k, 0],
+            p[k, 1],
+            p[k, 2],
+            p[k, 3],
+            p[k, 4],
+            p[k, 5],
+            p[k, 6],
+            p[k, 7],
+            p[k, 8],
+            p[k, 9],
+            p[k, 10],
+            p[k, 11],
+            p[k, 12],
+            va[iv, 0],
+            va[iv, 1],
+            va[iv, 2],
+            a[ia, 0],
+            a[ia, 1],
+            a[ia, 2],
+            v[iw, 0],
+            v[iw, 1],
+            v[iw, 2],
+            m[0 if m.shape[0] == 1 else i],
+            rho[0 if rho.shape[0] == 1 else i],
+        )
         for j in range(8):
             out[j, i] = r[j]
 
@@ -99,8 +161,9 @@ def power_terms(rotor: RotorParams, airspeed, accel, velocity, mass, air_density
     v = np.asarray(velocity, float)
     fields_ = [np.asarray(getattr(rotor, f), float) for f in POWER_FIELDS]
     m, rho = np.asarray(mass, float), np.asarray(air_density, float)
-    lead = np.broadcast_shapes(va.shape[:-1], a.shape[:-1], v.shape[:-1], m.shape, rho.shape,
-                               *(x.shape for x in fields_))
+    lead = np.broadcast_shapes(
+        va.shape[:-1], a.shape[:-1], v.shape[:-1], m.shape, rho.shape, *(x.shape for x in fields_)
+    )
     size = int(np.prod(lead))
 
     def rows(x: np.ndarray, width: int) -> np.ndarray:
@@ -108,14 +171,18 @@ def power_terms(rotor: RotorParams, airspeed, accel, velocity, mass, air_density
         shape = x.shape[:-1] if width == 3 else x.shape
         if int(np.prod(shape)) == 1:
             return np.ascontiguousarray(x.reshape(1, width))
-        return np.ascontiguousarray(np.broadcast_to(x, lead + ((3,) if width == 3 else ())).reshape(size, width))
+        return np.ascontiguousarray(
+            np.broadcast_to(x, lead + ((3,) if width == 3 else ())).reshape(size, width)
+        )
 
     if all(x.ndim == 0 for x in fields_):
         params = np.array([[float(x) for x in fields_]])
     else:
         params = np.column_stack([np.broadcast_to(x, lead).reshape(-1) for x in fields_])
     out = np.empty((8, size))
-    _power_loop(params, rows(va, 3), rows(a, 3), rows(v, 3), rows(m, 1)[:, 0], rows(rho, 1)[:, 0], out)
+    _power_loop(
+        params, rows(va, 3), rows(a, 3), rows(v, 3), rows(m, 1)[:, 0], rows(rho, 1)[:, 0], out
+    )
     return PowerTerms(*(o.reshape(lead) for o in out))
 
 
@@ -137,7 +204,11 @@ def air_density(altitude_m=0.0, temperature_c=None, pressure_pa=None):
     """
     h = np.asarray(altitude_m, float)
     t_std = 288.15 - 0.0065 * h
-    p = 101325.0 * (t_std / 288.15) ** 5.25588 if pressure_pa is None else np.asarray(pressure_pa, float)
+    p = (
+        101325.0 * (t_std / 288.15) ** 5.25588
+        if pressure_pa is None
+        else np.asarray(pressure_pa, float)
+    )
     t = t_std if temperature_c is None else np.asarray(temperature_c, float) + 273.15
     return p / (287.05 * t)
 
@@ -149,5 +220,14 @@ def rotor_param_matrix(rotors: list[RotorParams]) -> np.ndarray:
 
 assert set(POWER_FIELDS) <= {f.name for f in fields(RotorParams)}
 
-__all__ = ["G", "POWER_FIELDS", "PowerTerms", "power_scalar", "power_terms", "power_w", "hover_power_w",
-           "air_density", "rotor_param_matrix"]
+__all__ = [
+    "G",
+    "POWER_FIELDS",
+    "PowerTerms",
+    "power_scalar",
+    "power_terms",
+    "power_w",
+    "hover_power_w",
+    "air_density",
+    "rotor_param_matrix",
+]

@@ -50,8 +50,13 @@ def yielder(a: str, b: str, priority: Sequence[str] = ()) -> str:
     return max((a, b), key=key)
 
 
-def predict_conflicts(states: Sequence[UAVState], min_sep: float, horizon: float,
-                      priority: Sequence[str] = (), margin: float = 0.0) -> list[Conflict]:
+def predict_conflicts(
+    states: Sequence[UAVState],
+    min_sep: float,
+    horizon: float,
+    priority: Sequence[str] = (),
+    margin: float = 0.0,
+) -> list[Conflict]:
     """Every pair predicted closer than ``min_sep`` within ``horizon`` s, with who yields.
 
     ``margin``: a pair predicted closer than ``min_sep + margin`` is a conflict too when its
@@ -75,27 +80,46 @@ def predict_conflicts(states: Sequence[UAVState], min_sep: float, horizon: float
         if (-(dp @ dv) / n if n > 1e-9 else float(np.linalg.norm(dv))) < AT_REST_MPS:
             continue  # not closing in faster than a hover's noise
         t, d = closest_approach(s1.pos, v1, s2.pos, v2, horizon)
-        if t > 0.0 and (d < min_sep or (d < min_sep + margin and n - d > margin)):  # closing in: a pair already apart and not closing gains nothing by a hold
+        if t > 0.0 and (
+            d < min_sep or (d < min_sep + margin and n - d > margin)
+        ):  # closing in: a pair already apart and not closing gains nothing by a hold
             rest1, rest2 = (float(np.linalg.norm(v[:2])) < AT_REST_MPS for v in (v1, v2))
-            y = s2.uav_id if rest1 and not rest2 else s1.uav_id if rest2 and not rest1 else \
-                yielder(s1.uav_id, s2.uav_id, priority)
-            out.append(Conflict(s1.uav_id, s2.uav_id, t, d, y, s2.uav_id if y == s1.uav_id else s1.uav_id))
+            y = (
+                s2.uav_id
+                if rest1 and not rest2
+                else s1.uav_id
+                if rest2 and not rest1
+                else yielder(s1.uav_id, s2.uav_id, priority)
+            )
+            out.append(
+                Conflict(s1.uav_id, s2.uav_id, t, d, y, s2.uav_id if y == s1.uav_id else s1.uav_id)
+            )
     return out
 
 
-def separation_along(a: UAVState, b: UAVState, horizon: float, a_moving: bool = True, b_moving: bool = True,
-                     dt: float = 0.1) -> tuple[float, float]:
+def separation_along(
+    a: UAVState,
+    b: UAVState,
+    horizon: float,
+    a_moving: bool = True,
+    b_moving: bool = True,
+    dt: float = 0.1,
+) -> tuple[float, float]:
     """``(t, d)``: the closest two UAVs come within ``horizon`` s, each flying its leg *and stopping at
     its target* (or straight on at its velocity without a leg; at rest when not moving)."""
     best_t, best_d = 0.0, float(np.linalg.norm(a.pos - b.pos))
     for t in np.arange(dt, horizon + 1e-9, dt):
-        d = float(np.linalg.norm(a.position_at(float(t), a_moving) - b.position_at(float(t), b_moving)))
+        d = float(
+            np.linalg.norm(a.position_at(float(t), a_moving) - b.position_at(float(t), b_moving))
+        )
         if d < best_d:
             best_t, best_d = float(t), d
     return best_t, best_d
 
 
-def resume_separations(held: UAVState, others: Sequence[UAVState], horizon: float) -> tuple[float, float]:
+def resume_separations(
+    held: UAVState, others: Sequence[UAVState], horizon: float
+) -> tuple[float, float]:
     """How close ``held``, moving on along its leg, would come within ``horizon`` to the moving
     UAVs, and to the UAVs at rest (held), as ``(d_moving, d_at_rest)``.
 
@@ -120,8 +144,9 @@ def min_separation_if_resumed(held: UAVState, others: Sequence[UAVState], horizo
     return min(resume_separations(held, others, horizon))
 
 
-def may_resume(held: UAVState, others: Sequence[UAVState], min_sep: float, horizon: float,
-               margin: float = 0.0) -> bool:
+def may_resume(
+    held: UAVState, others: Sequence[UAVState], min_sep: float, horizon: float, margin: float = 0.0
+) -> bool:
     """Would ``held``, moving on along its leg, stay ``min_sep + margin`` from every moving UAV and
     ``min_sep`` from every held one over ``horizon``?
 

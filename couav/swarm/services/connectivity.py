@@ -35,20 +35,29 @@ class LinkLimits:
     def good(self, q: LinkQuality | None) -> bool:
         if q is None:
             return True
-        return (q.rtt_s is None or q.rtt_s <= self.max_rtt_s) and (q.loss is None or q.loss <= self.max_loss)
+        return (q.rtt_s is None or q.rtt_s <= self.max_rtt_s) and (
+            q.loss is None or q.loss <= self.max_loss
+        )
 
 
 def _pair(a: str, b: str) -> tuple[str, str]:
     return (a, b) if a <= b else (b, a)
 
 
-def link_graph(positions: Mapping[str, np.ndarray], limits: LinkLimits,
-               quality: Mapping[tuple[str, str], LinkQuality] | None = None) -> dict[str, set[str]]:
+def link_graph(
+    positions: Mapping[str, np.ndarray],
+    limits: LinkLimits,
+    quality: Mapping[tuple[str, str], LinkQuality] | None = None,
+) -> dict[str, set[str]]:
     """Adjacency of the nodes: within range, and not degraded where quality was measured."""
     quality = quality or {}
     adj: dict[str, set[str]] = {u: set() for u in positions}
     for a, b in combinations(positions, 2):
-        d = float(np.linalg.norm(np.asarray(positions[a], float)[:2] - np.asarray(positions[b], float)[:2]))
+        d = float(
+            np.linalg.norm(
+                np.asarray(positions[a], float)[:2] - np.asarray(positions[b], float)[:2]
+            )
+        )
         if d <= limits.comm_range and limits.good(quality.get(_pair(a, b))):
             adj[a].add(b)
             adj[b].add(a)
@@ -77,13 +86,20 @@ def is_connected(adj: Mapping[str, set[str]]) -> bool:
     return len(components(adj)) <= 1
 
 
-def degraded_links(limits: LinkLimits, quality: Mapping[tuple[str, str], LinkQuality]) -> list[tuple[str, str]]:
+def degraded_links(
+    limits: LinkLimits, quality: Mapping[tuple[str, str], LinkQuality]
+) -> list[tuple[str, str]]:
     return sorted(p for p, q in quality.items() if not limits.good(q))
 
 
-def first_disconnection(states: Sequence[UAVState], limits: LinkLimits, horizon: float, dt: float = 0.5,
-                        fixed: Mapping[str, np.ndarray] | None = None,
-                        quality: Mapping[tuple[str, str], LinkQuality] | None = None) -> float | None:
+def first_disconnection(
+    states: Sequence[UAVState],
+    limits: LinkLimits,
+    horizon: float,
+    dt: float = 0.5,
+    fixed: Mapping[str, np.ndarray] | None = None,
+    quality: Mapping[tuple[str, str], LinkQuality] | None = None,
+) -> float | None:
     """The first time within ``horizon`` s at which the predicted graph is not connected (None: never).
 
     ``fixed``: nodes that do not move (the ground station). Held UAVs stay where they are.
@@ -97,9 +113,14 @@ def first_disconnection(states: Sequence[UAVState], limits: LinkLimits, horizon:
     return None
 
 
-def runaways(states: Sequence[UAVState], limits: LinkLimits, horizon: float, dt: float = 0.5,
-             fixed: Mapping[str, np.ndarray] | None = None,
-             quality: Mapping[tuple[str, str], LinkQuality] | None = None) -> list[str]:
+def runaways(
+    states: Sequence[UAVState],
+    limits: LinkLimits,
+    horizon: float,
+    dt: float = 0.5,
+    fixed: Mapping[str, np.ndarray] | None = None,
+    quality: Mapping[tuple[str, str], LinkQuality] | None = None,
+) -> list[str]:
     """The UAVs to hold so that the look-ahead stays connected (empty if it already does, or if
     holding every moving UAV would not make it: a fleet already apart is reported, not frozen).
 
@@ -112,7 +133,11 @@ def runaways(states: Sequence[UAVState], limits: LinkLimits, horizon: float, dt:
     current = list(states)
     held: list[str] = []
     while first_disconnection(current, limits, horizon, dt, fixed, quality) is not None:
-        moving = [s for s in current if not s.held and s.leg is not None and np.linalg.norm(s.moving_velocity) > 0]
+        moving = [
+            s
+            for s in current
+            if not s.held and s.leg is not None and np.linalg.norm(s.moving_velocity) > 0
+        ]
         if not moving:
             break  # nothing left to hold: disconnected where they are (the caller reports it)
 
@@ -138,9 +163,15 @@ def runaways(states: Sequence[UAVState], limits: LinkLimits, horizon: float, dt:
     return held
 
 
-def may_release(held_id: str, states: Sequence[UAVState], limits: LinkLimits, horizon: float, dt: float = 0.5,
-                fixed: Mapping[str, np.ndarray] | None = None,
-                quality: Mapping[tuple[str, str], LinkQuality] | None = None) -> bool:
+def may_release(
+    held_id: str,
+    states: Sequence[UAVState],
+    limits: LinkLimits,
+    horizon: float,
+    dt: float = 0.5,
+    fixed: Mapping[str, np.ndarray] | None = None,
+    quality: Mapping[tuple[str, str], LinkQuality] | None = None,
+) -> bool:
     """Would the look-ahead stay connected with ``held_id`` moving again?"""
     trial = [replace(s, held=False) if s.uav_id == held_id else s for s in states]
     return first_disconnection(trial, limits, horizon, dt, fixed, quality) is None

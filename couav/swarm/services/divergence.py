@@ -37,7 +37,11 @@ def closing_speed(s: UAVState) -> float:
     assert s.leg is not None
     d = (s.leg.target - s.pos)[:2]
     n = float(np.linalg.norm(d))
-    return float(np.linalg.norm(np.asarray(s.vel, float)[:2])) if n < 1e-9 else float(np.asarray(s.vel, float)[:2] @ d / n)
+    return (
+        float(np.linalg.norm(np.asarray(s.vel, float)[:2]))
+        if n < 1e-9
+        else float(np.asarray(s.vel, float)[:2] @ d / n)
+    )
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,9 @@ class DivergenceTracker:
     threshold: float = 3.0  # m
     max_reissues: int = 2
     settle_s: float = 3.0  # after a re-issue, give the UAV this long before judging again
-    progress: float = 0.5  # closing on its target faster than this fraction of the leg speed: on its way
+    progress: float = (
+        0.5  # closing on its target faster than this fraction of the leg speed: on its way
+    )
     # A slow UAV (on its line, but behind): its progress along the leg over the last ``slow_window_s``
     # vehicle seconds below ``slow_fraction`` of the leg's speed. Off (None) by default. Not judged
     # while it speeds up (the first speed/accel + window seconds of a leg, or after a hold), nor
@@ -66,7 +72,9 @@ class DivergenceTracker:
 
     def __post_init__(self) -> None:
         self._tries: dict[str, tuple[int, int, float]] = {}  # uav -> (leg id, tries, last time)
-        self._along: dict[str, tuple[int, float, list[tuple[float, float]]]] = {}  # uav -> (leg id, vt0, (vt, progress))
+        self._along: dict[
+            str, tuple[int, float, list[tuple[float, float]]]
+        ] = {}  # uav -> (leg id, vt0, (vt, progress))
 
     def slow(self, s: UAVState) -> bool:
         """Is ``s`` on its leg but slower than ``slow_fraction`` of the leg's speed? (Needs ``s.vt``.)"""
@@ -85,10 +93,15 @@ class DivergenceTracker:
         _, vt0, hist = rec
         along = float((np.asarray(s.pos, float) - leg.start)[:2] @ line / length)
         hist.append((s.vt, along))
-        while len(hist) > 1 and hist[1][0] <= s.vt - self.slow_window_s:  # keep one sample a window back
+        while (
+            len(hist) > 1 and hist[1][0] <= s.vt - self.slow_window_s
+        ):  # keep one sample a window back
             hist.pop(0)
         v = leg.speed
-        if s.vt - vt0 < v / self.accel + self.slow_window_s or length - along < v * v / (2 * self.accel) + self.threshold:
+        if (
+            s.vt - vt0 < v / self.accel + self.slow_window_s
+            or length - along < v * v / (2 * self.accel) + self.threshold
+        ):
             return False
         (t_a, a_a), (t_b, a_b) = hist[0], hist[-1]
         if t_b - t_a < 0.8 * self.slow_window_s:
@@ -125,8 +138,13 @@ class PlanReplanner:
     """Adapter from the divergence service to :mod:`couav.plan`: replans the unvisited targets
     of ``problem`` from the current positions and hands the new plan to ``apply``."""
 
-    def __init__(self, problem: Any, visited: Callable[[], np.ndarray], apply: Callable[[Any, Any, np.ndarray], Any],
-                 algo: str = "best") -> None:
+    def __init__(
+        self,
+        problem: Any,
+        visited: Callable[[], np.ndarray],
+        apply: Callable[[Any, Any, np.ndarray], Any],
+        algo: str = "best",
+    ) -> None:
         self.problem, self.visited, self.apply, self.algo = problem, visited, apply, algo
 
     def __call__(self, positions: Mapping[str, np.ndarray]) -> Any:

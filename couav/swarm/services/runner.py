@@ -82,8 +82,12 @@ class DivergenceConfig:
     threshold: float = 3.0
     max_reissues: int = 2
     settle_s: float = 2.0
-    progress: float = 0.5  # closing on the target faster than this fraction of the leg speed: on its way back
-    slow_fraction: float | None = None  # set (e.g. 0.5): a UAV on its line but slower than this is diverging too
+    progress: float = (
+        0.5  # closing on the target faster than this fraction of the leg speed: on its way back
+    )
+    slow_fraction: float | None = (
+        None  # set (e.g. 0.5): a UAV on its line but slower than this is diverging too
+    )
     slow_window_s: float = 5.0  # vehicle seconds over which its progress is judged
     replan: Callable[[Mapping[str, np.ndarray]], Any] | None = None  # e.g. divergence.PlanReplanner
 
@@ -100,40 +104,73 @@ class ServiceEvent:
 class CooperationServices:
     """``async with CooperationServices(fleet, collision=CollisionConfig(), ...):`` runs them in the background."""
 
-    def __init__(self, fleet, *, collision: CollisionConfig | None = None, connectivity: ConnectivityConfig | None = None,
-                 divergence: DivergenceConfig | None = None, period_s: float = 0.05,
-                 max_pause_s: float | None = 120.0) -> None:
+    def __init__(
+        self,
+        fleet,
+        *,
+        collision: CollisionConfig | None = None,
+        connectivity: ConnectivityConfig | None = None,
+        divergence: DivergenceConfig | None = None,
+        period_s: float = 0.05,
+        max_pause_s: float | None = 120.0,
+    ) -> None:
         if max_pause_s is not None:
-            check_number(max_pause_s, "max_pause_s", lo=0, lo_open=True)  # seconds, or None: no limit
+            check_number(
+                max_pause_s, "max_pause_s", lo=0, lo_open=True
+            )  # seconds, or None: no limit
         self.fleet = fleet
-        self.max_pause_s = max_pause_s  # wall seconds a service may keep a task paused (see services.stall)
+        self.max_pause_s = (
+            max_pause_s  # wall seconds a service may keep a task paused (see services.stall)
+        )
         self.collision = collision
         self.connectivity = connectivity
         self.divergence = divergence
         self.period_s = period_s
-        self.held: dict[str, set[str]] = {}  # uav -> the services holding it ("collision", "connectivity")
-        self.paused: dict[str, tuple[str, str]] = {}  # uav flying a task -> (task, by): paused, not held
+        self.held: dict[
+            str, set[str]
+        ] = {}  # uav -> the services holding it ("collision", "connectivity")
+        self.paused: dict[
+            str, tuple[str, str]
+        ] = {}  # uav flying a task -> (task, by): paused, not held
         self.events: list[ServiceEvent] = []
         self.quality: dict[tuple[str, str], con.LinkQuality] = {}
-        self._tracker = DivergenceTracker(divergence.threshold, divergence.max_reissues, divergence.settle_s,
-                                          divergence.progress, divergence.slow_fraction,
-                                          divergence.slow_window_s) if divergence else None
-        self._task_legs: dict[str, tuple[tuple, Leg]] = {}  # uav -> (its task's target, the leg toward it)
+        self._tracker = (
+            DivergenceTracker(
+                divergence.threshold,
+                divergence.max_reissues,
+                divergence.settle_s,
+                divergence.progress,
+                divergence.slow_fraction,
+                divergence.slow_window_s,
+            )
+            if divergence
+            else None
+        )
+        self._task_legs: dict[
+            str, tuple[tuple, Leg]
+        ] = {}  # uav -> (its task's target, the leg toward it)
         self._tasks: list[asyncio.Task] = []
         self._pings: dict[str, list[bool]] = {}
         self._degraded: set[tuple[str, str]] = set()
         self._disconnected_reported = False
-        self._arrived: dict[tuple[str, int], set[str]] = {}  # (task, step) -> who has arrived at its barrier
+        self._arrived: dict[
+            tuple[str, int], set[str]
+        ] = {}  # (task, step) -> who has arrived at its barrier
         self._paused_since: dict[str, float] = {}  # uav -> monotonic time its task was paused
-        self._exempt: dict[str, tuple[str, int]] = {}  # uav -> (task, step) in which a stalled pause was lifted
+        self._exempt: dict[
+            str, tuple[str, int]
+        ] = {}  # uav -> (task, step) in which a stalled pause was lifted
         self._sync_handle = None
-        self._stall_seen: dict[str, float] = {}  # uav -> when a deadlock of its pause was first seen
+        self._stall_seen: dict[
+            str, float
+        ] = {}  # uav -> when a deadlock of its pause was first seen
 
     STALL_GRACE_S = 1.0  # a deadlock must last this long (wall s) before its pause is lifted
 
     async def __aenter__(self) -> "CooperationServices":
-        self._sync_handle = self.fleet.bus.subscribe(keys.all_sync(), SyncArrival, self._on_arrival,
-                                                     loop=asyncio.get_running_loop())
+        self._sync_handle = self.fleet.bus.subscribe(
+            keys.all_sync(), SyncArrival, self._on_arrival, loop=asyncio.get_running_loop()
+        )
         if self.collision is not None:
             self.fleet.gates.append(self._collision_gate)
         if self.connectivity is not None:
@@ -156,7 +193,9 @@ class CooperationServices:
         for uav, (task, by) in list(self.paused.items()):  # never leave a task paused behind
             self.paused.pop(uav, None)
             try:
-                await self.fleet.command_one(uav, "resume", {"task": task, "by": by}, priority="high", _service=True)
+                await self.fleet.command_one(
+                    uav, "resume", {"task": task, "by": by}, priority="high", _service=True
+                )
             except CouavError as e:
                 log.warning("%s: resuming task %s on exit failed: %s", uav, task, e)
 
@@ -169,7 +208,11 @@ class CooperationServices:
             if pos is None or st is None:
                 continue
             leg = fleet.legs.get(u) or self._task_leg(st, pos)
-            out.append(UAVState(u, pos, np.array([st.vx, st.vy, st.vz]), leg, bool(self.held.get(u)), st.vt))
+            out.append(
+                UAVState(
+                    u, pos, np.array([st.vx, st.vy, st.vz]), leg, bool(self.held.get(u)), st.vt
+                )
+            )
         return out
 
     def _task_of(self, uav: str) -> str | None:
@@ -191,7 +234,13 @@ class CooperationServices:
         the target does: divergence measures the distance from that segment and counts its re-issues
         per leg."""
         frame = self.fleet.frame
-        if st.task is None or st.target_lat is None or st.target_lon is None or st.target_alt is None or frame is None:
+        if (
+            st.task is None
+            or st.target_lat is None
+            or st.target_lon is None
+            or st.target_alt is None
+            or frame is None
+        ):
             self._task_legs.pop(st.id, None)
             return None
         key = (st.task, st.target_lat, st.target_lon, st.target_alt, st.target_speed)
@@ -204,12 +253,23 @@ class CooperationServices:
         self._task_legs[st.id] = (key, leg)
         return leg
 
-    def _event(self, uav: str, kind: str, message: str, severity: str = "warning", **data: Any) -> None:
+    def _event(
+        self, uav: str, kind: str, message: str, severity: str = "warning", **data: Any
+    ) -> None:
         self.events.append(ServiceEvent(time.time(), uav, kind, message, data))
         log.info("%s %s: %s", uav, kind, message)
         try:
-            self.fleet.bus.put(keys.event(uav), Event(id=uav, t=time.time(), severity=severity, kind=kind,
-                                                      message=message[:1024], data={"source": "services", **data}))
+            self.fleet.bus.put(
+                keys.event(uav),
+                Event(
+                    id=uav,
+                    t=time.time(),
+                    severity=severity,
+                    kind=kind,
+                    message=message[:1024],
+                    data={"source": "services", **data},
+                ),
+            )
         except CouavError as e:
             log.warning("service event not published: %s", e)
 
@@ -223,20 +283,28 @@ class CooperationServices:
         first = not self.held.get(uav)
         self.held.setdefault(uav, set()).add(why)
         if first:
-            self._event(uav, f"{why}_hold", message + (f" (task {task} paused)" if task else ""),
-                        **({"task": task} if task else {}), **data)
+            self._event(
+                uav,
+                f"{why}_hold",
+                message + (f" (task {task} paused)" if task else ""),
+                **({"task": task} if task else {}),
+                **data,
+            )
             try:
                 if task:  # inside a task: pause it (the task stays alive), never a hold (that would end it)
                     self.paused[uav] = (task, why)
                     self._paused_since[uav] = time.monotonic()
-                    await self.fleet.command_one(uav, "pause", {"task": task, "by": why}, priority="high",
-                                                 _service=True)
+                    await self.fleet.command_one(
+                        uav, "pause", {"task": task, "by": why}, priority="high", _service=True
+                    )
                 else:
                     await self.fleet.command_one(uav, "hold", priority="high", _service=True)
             except CouavError as e:
                 self.paused.pop(uav, None)
                 self._paused_since.pop(uav, None)
-                self._event(uav, "service_failed", f"hold for {why} failed: {e}", severity="critical")
+                self._event(
+                    uav, "service_failed", f"hold for {why} failed: {e}", severity="critical"
+                )
 
     async def _release(self, uav: str, why: str, message: str, **data: Any) -> None:
         reasons = self.held.get(uav, set())
@@ -256,21 +324,39 @@ class CooperationServices:
     async def _resume_task(self, uav: str, task: str, by: str, context: str) -> None:
         """Lift ``by``'s pause of ``task`` on ``uav``; a failure is a critical event naming ``context``."""
         try:
-            await self.fleet.command_one(uav, "resume", {"task": task, "by": by}, priority="high", _service=True)
+            await self.fleet.command_one(
+                uav, "resume", {"task": task, "by": by}, priority="high", _service=True
+            )
         except CouavError as e:
-            self._event(uav, "service_failed", f"resuming task {task} ({context}) failed: {e}", severity="critical")
+            self._event(
+                uav,
+                "service_failed",
+                f"resuming task {task} ({context}) failed: {e}",
+                severity="critical",
+            )
 
     async def _reissue_task(self, uav: str, task: str, why: str) -> None:
         """Re-issue a task's current target: a pause and a resume by ``why``; the agent issues the
         suspended action again toward the same target (its task stays alive, its barrier waits)."""
         try:
-            await self.fleet.command_one(uav, "pause", {"task": task, "by": why}, priority="high", wait="done",
-                                         _service=True)
-            await self.fleet.command_one(uav, "resume", {"task": task, "by": why}, priority="high", wait="done",
-                                         _service=True)
+            await self.fleet.command_one(
+                uav, "pause", {"task": task, "by": why}, priority="high", wait="done", _service=True
+            )
+            await self.fleet.command_one(
+                uav,
+                "resume",
+                {"task": task, "by": why},
+                priority="high",
+                wait="done",
+                _service=True,
+            )
         except CouavError as e:
-            self._event(uav, "service_failed", f"re-issuing task {task}'s target ({why}) failed: {e}",
-                        severity="critical")
+            self._event(
+                uav,
+                "service_failed",
+                f"re-issuing task {task}'s target ({why}) failed: {e}",
+                severity="critical",
+            )
 
     async def _reissue(self, uav: str, why: str) -> None:
         leg = self.fleet.legs.get(uav)
@@ -282,34 +368,57 @@ class CooperationServices:
         home_alt = st.home_alt if st is not None and st.home_alt is not None else frame.origin.alt
         alt = float(leg.target[2]) + frame.origin.alt - home_alt
         try:
-            await self.fleet.command_one(uav, "goto", {"lat": float(lat), "lon": float(lon), "alt": alt,
-                                                       "speed": leg.speed}, _service=True)
+            await self.fleet.command_one(
+                uav,
+                "goto",
+                {"lat": float(lat), "lon": float(lon), "alt": alt, "speed": leg.speed},
+                _service=True,
+            )
         except CouavError as e:
-            self._event(uav, "service_failed", f"re-issuing the target ({why}) failed: {e}", severity="critical")
+            self._event(
+                uav,
+                "service_failed",
+                f"re-issuing the target ({why}) failed: {e}",
+                severity="critical",
+            )
 
     # ---- the services -----------------------------------------------------------------------
 
     async def _collision(self, states: list[UAVState]) -> None:
         cfg = self.collision
         states = self._airborne(states)  # UAVs on the ground do not collide (and cannot yield)
-        conflicts = col.predict_conflicts(states, cfg.min_sep, cfg.horizon_s, cfg.priority, cfg.hold_margin)
+        conflicts = col.predict_conflicts(
+            states, cfg.min_sep, cfg.horizon_s, cfg.priority, cfg.hold_margin
+        )
         for c in conflicts:
             if "collision" not in self.held.get(c.yielder, set()):
-                await self._hold(c.yielder, "collision", f"yields to {c.right_of_way}: predicted {c.d_cpa:.1f} m "
-                                 f"apart in {c.t_cpa:.1f} s (minimum {cfg.min_sep:g} m)", other=c.right_of_way,
-                                 d_cpa=round(c.d_cpa, 2), t_cpa=round(c.t_cpa, 2))
+                await self._hold(
+                    c.yielder,
+                    "collision",
+                    f"yields to {c.right_of_way}: predicted {c.d_cpa:.1f} m "
+                    f"apart in {c.t_cpa:.1f} s (minimum {cfg.min_sep:g} m)",
+                    other=c.right_of_way,
+                    d_cpa=round(c.d_cpa, 2),
+                    t_cpa=round(c.t_cpa, 2),
+                )
         # One yielder goes on per round, the first by the fixed rule: two yielders that wait for
         # each other (each clear of the other at rest) must not both start at once.
         rank = {u: i for i, u in enumerate(cfg.priority)}
         for s in sorted(states, key=lambda s: (rank.get(s.uav_id, len(rank)), s.uav_id)):
             if "collision" not in self.held.get(s.uav_id, set()):
                 continue
-            d_moving, d_rest = col.resume_separations(s, states, cfg.horizon_s)  # sampled: computed once
+            d_moving, d_rest = col.resume_separations(
+                s, states, cfg.horizon_s
+            )  # sampled: computed once
             if col.resume_clear(d_moving, d_rest, cfg.min_sep, cfg.resume_margin):
                 d = min(d_moving, d_rest)
-                await self._release(s.uav_id, "collision", f"conflict gone (going on, it would keep {d:.1f} m): "
-                                    "resuming its move", d_min=round(d, 2) if math.isfinite(d) else None,
-                                    leg=s.leg is not None)
+                await self._release(
+                    s.uav_id,
+                    "collision",
+                    f"conflict gone (going on, it would keep {d:.1f} m): resuming its move",
+                    d_min=round(d, 2) if math.isfinite(d) else None,
+                    leg=s.leg is not None,
+                )
                 break
 
     def _collision_gate(self, uav: str, leg) -> str | None:
@@ -323,7 +432,9 @@ class CooperationServices:
 
     def _limits(self) -> tuple[con.LinkLimits, dict | None]:
         cfg = self.connectivity
-        return con.LinkLimits(cfg.comm_range, cfg.max_rtt_s, cfg.max_loss), ({"gs": cfg.ground} if cfg.ground is not None else None)
+        return con.LinkLimits(cfg.comm_range, cfg.max_rtt_s, cfg.max_loss), (
+            {"gs": cfg.ground} if cfg.ground is not None else None
+        )
 
     def _connectivity_gate(self, uav: str, leg) -> str | None:
         """Before a new move is sent: would it break the link graph within the look-ahead?"""
@@ -332,11 +443,19 @@ class CooperationServices:
         cfg = self.connectivity
         limits, fixed = self._limits()
         states = [replace(s, leg=leg, held=False) if s.uav_id == uav else s for s in self.states()]
-        if con.first_disconnection(states, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality) is None:
+        if (
+            con.first_disconnection(states, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality)
+            is None
+        ):
             return None
         at_rest = [replace(s, held=True) if s.uav_id == uav else s for s in states]
-        if con.first_disconnection(at_rest, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality) is not None:
-            return None  # disconnected anyway: holding this move would not help (reported by the loop)
+        if (
+            con.first_disconnection(at_rest, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality)
+            is not None
+        ):
+            return (
+                None  # disconnected anyway: holding this move would not help (reported by the loop)
+            )
         reason = f"its move would disconnect the fleet (range {cfg.comm_range:g} m)"
         self.held.setdefault(uav, set()).add("connectivity")
         self._event(uav, "connectivity_hold", reason + "; not started")
@@ -349,23 +468,40 @@ class CooperationServices:
         degraded = set(con.degraded_links(limits, self.quality))
         for pair in degraded - self._degraded:
             q = self.quality[pair]
-            self._event(pair[1] if pair[0] == "gs" else pair[0], "link_degraded",
-                        f"link {pair[0]}-{pair[1]} degraded (rtt {q.rtt_s}, loss {q.loss})", a=pair[0], b=pair[1])
+            self._event(
+                pair[1] if pair[0] == "gs" else pair[0],
+                "link_degraded",
+                f"link {pair[0]}-{pair[1]} degraded (rtt {q.rtt_s}, loss {q.loss})",
+                a=pair[0],
+                b=pair[1],
+            )
         self._degraded = degraded
         for u in con.runaways(states, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality):
-            await self._hold(u, "connectivity", f"its move would disconnect the fleet (range {cfg.comm_range:g} m)")
+            await self._hold(
+                u,
+                "connectivity",
+                f"its move would disconnect the fleet (range {cfg.comm_range:g} m)",
+            )
         states = self.states()
         for s in states:
             if "connectivity" in self.held.get(s.uav_id, set()) and con.may_release(
-                    s.uav_id, states, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality):
-                await self._release(s.uav_id, "connectivity", "the fleet stays connected with it moving: resuming")
+                s.uav_id, states, limits, cfg.horizon_s, cfg.dt_s, fixed, self.quality
+            ):
+                await self._release(
+                    s.uav_id, "connectivity", "the fleet stays connected with it moving: resuming"
+                )
         pos = {s.uav_id: s.pos for s in states}
         if fixed:
             pos.update(fixed)
         now_connected = con.is_connected(con.link_graph(pos, limits, self.quality))
         if not now_connected and not self._disconnected_reported and states:
-            self._event(states[0].uav_id, "fleet_disconnected", "the link graph is not connected now",
-                        severity="critical", components=[sorted(c) for c in con.components(con.link_graph(pos, limits))])
+            self._event(
+                states[0].uav_id,
+                "fleet_disconnected",
+                "the link graph is not connected now",
+                severity="critical",
+                components=[sorted(c) for c in con.components(con.link_graph(pos, limits))],
+            )
         self._disconnected_reported = not now_connected
 
     async def _divergence(self, states: list[UAVState]) -> None:
@@ -375,23 +511,42 @@ class CooperationServices:
         for d in self._tracker.decide(states, time.monotonic()):
             if d.action == "reissue":
                 task = self._task_of(d.uav_id)
-                what = "slower than planned along its leg" if d.slow else f"{d.deviation:.1f} m off its planned leg"
-                self._event(d.uav_id, "divergence_reissue", f"{what}: target re-issued"
-                            + (f" (task {task})" if task else ""), deviation=round(d.deviation, 2), slow=d.slow,
-                            **({"task": task} if task else {}))
+                what = (
+                    "slower than planned along its leg"
+                    if d.slow
+                    else f"{d.deviation:.1f} m off its planned leg"
+                )
+                self._event(
+                    d.uav_id,
+                    "divergence_reissue",
+                    f"{what}: target re-issued" + (f" (task {task})" if task else ""),
+                    deviation=round(d.deviation, 2),
+                    slow=d.slow,
+                    **({"task": task} if task else {}),
+                )
                 if task:
                     await self._reissue_task(d.uav_id, task, "divergence")
                 else:
                     await self._reissue(d.uav_id, "divergence")
             else:
                 what = "still slow" if d.slow else f"{d.deviation:.1f} m off"
-                self._event(d.uav_id, "divergence_replan", f"{what} after re-issuing: asking the planner",
-                            deviation=round(d.deviation, 2), slow=d.slow)
+                self._event(
+                    d.uav_id,
+                    "divergence_replan",
+                    f"{what} after re-issuing: asking the planner",
+                    deviation=round(d.deviation, 2),
+                    slow=d.slow,
+                )
                 if self.divergence.replan is not None:
                     try:
                         self.divergence.replan({s.uav_id: s.pos for s in states})
                     except CouavError as e:
-                        self._event(d.uav_id, "service_failed", f"replanning failed: {e}", severity="critical")
+                        self._event(
+                            d.uav_id,
+                            "service_failed",
+                            f"replanning failed: {e}",
+                            severity="critical",
+                        )
 
     def _on_arrival(self, _key: str, msg: SyncArrival) -> None:
         self._arrived.setdefault((msg.task_id, msg.step), set()).add(msg.id)
@@ -405,9 +560,13 @@ class CooperationServices:
             members = {u for u, s in sts.items() if s.task == task and u in self.fleet.uavs}
             arrived = self._arrived.get((task, step), set()) if step is not None else set()
             since = self._paused_since.get(uav, time.monotonic())
-            cause = stalled_pause(uav, step, members, arrived, time.monotonic() - since, self.max_pause_s)
+            cause = stalled_pause(
+                uav, step, members, arrived, time.monotonic() - since, self.max_pause_s
+            )
             if cause == "deadlock":  # the others may still be settling at their step ends: give the
-                first = self._stall_seen.setdefault(uav, time.monotonic())  # service a moment to clear it
+                first = self._stall_seen.setdefault(
+                    uav, time.monotonic()
+                )  # service a moment to clear it
                 if time.monotonic() - first < self.STALL_GRACE_S:
                     continue
             self._stall_seen.pop(uav, None)
@@ -418,15 +577,34 @@ class CooperationServices:
             self._paused_since.pop(uav, None)
             if step is not None:
                 self._exempt[uav] = (task, step)
-            why = {"at_barrier": f"it has arrived at barrier {step}: the paused move is over",
-                   "deadlock": f"every other member of task {task} waits for it at barrier {step}: nothing would "
-                               "ever clear the pause",
-                   "timeout": f"paused longer than {self.max_pause_s:g} s"}[cause]
-            severity = "info" if cause == "at_barrier" else "critical" if "collision" in reasons else "warning"
-            self._event(uav, "pause_lifted", f"{', '.join(reasons)} pause lifted: {why}"
-                        + ("; it goes on without the service's protection for the rest of the step"
-                           if cause != "at_barrier" else ""),
-                        severity=severity, task=task, step=step, cause=cause, by=reasons)
+            why = {
+                "at_barrier": f"it has arrived at barrier {step}: the paused move is over",
+                "deadlock": f"every other member of task {task} waits for it at barrier {step}: nothing would "
+                "ever clear the pause",
+                "timeout": f"paused longer than {self.max_pause_s:g} s",
+            }[cause]
+            severity = (
+                "info"
+                if cause == "at_barrier"
+                else "critical"
+                if "collision" in reasons
+                else "warning"
+            )
+            self._event(
+                uav,
+                "pause_lifted",
+                f"{', '.join(reasons)} pause lifted: {why}"
+                + (
+                    "; it goes on without the service's protection for the rest of the step"
+                    if cause != "at_barrier"
+                    else ""
+                ),
+                severity=severity,
+                task=task,
+                step=step,
+                cause=cause,
+                by=reasons,
+            )
             await self._resume_task(uav, task, by, cause)
 
     async def step(self) -> None:
@@ -466,5 +644,7 @@ class CooperationServices:
                     rtt = None
                     hist.append(False)
                 del hist[:-10]
-                self.quality[("gs", u)] = con.LinkQuality(rtt_s=rtt, loss=1.0 - sum(hist) / len(hist))
+                self.quality[("gs", u)] = con.LinkQuality(
+                    rtt_s=rtt, loss=1.0 - sum(hist) / len(hist)
+                )
             await asyncio.sleep(cfg.ping_period_s)

@@ -22,8 +22,14 @@ from typing import Collection, Literal
 Cause = Literal["at_barrier", "deadlock", "timeout"]
 
 
-def stalled_pause(uav: str, step: int | None, members: Collection[str], arrived: Collection[str],
-                  paused_for_s: float, max_pause_s: float | None) -> Cause | None:
+def stalled_pause(
+    uav: str,
+    step: int | None,
+    members: Collection[str],
+    arrived: Collection[str],
+    paused_for_s: float,
+    max_pause_s: float | None,
+) -> Cause | None:
     """Why the pause of ``uav`` (flying ``step`` of a task with live ``members``; ``arrived``: who
     has arrived at that step's barrier) must be lifted now, or None while it may still clear."""
     if step is not None and uav in arrived:
