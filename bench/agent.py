@@ -37,10 +37,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
+from agent.ground import Ground  # noqa: E402  (tests/agent/ground.py: the test-side ground station)
+
 from couav.supervise import Supervisor, free_udp_port  # noqa: E402
 from couav.transport.config import free_port  # noqa: E402
-
-from agent.ground import Ground  # noqa: E402  (tests/agent/ground.py: the test-side ground station)
 
 BASELINE = """
 import sys, time

@@ -124,11 +124,7 @@ class TcpRelay:
             await asyncio.gather(
                 self._pipe(reader, up_writer), self._pipe(up_reader, writer), return_exceptions=True
             )
-        except (
-            OSError,
-            asyncio.TimeoutError,
-            asyncio.CancelledError,
-        ):  # refused, or the relay is closing
+        except (TimeoutError, OSError, asyncio.CancelledError):  # refused, or the relay is closing
             pass
         finally:
             for w in (writer, up_writer):
@@ -210,7 +206,7 @@ class TcpRelay:
 
     # ---- in-process: a loop of its own in a background thread -------------------------------
 
-    def start(self, count: int = 1, timeout: float = 10.0) -> "TcpRelay":
+    def start(self, count: int = 1, timeout: float = 10.0) -> TcpRelay:
         """Serve from a background thread's event loop (for a caller with no loop, or its own);
         returns once listening. :meth:`close` stops it."""
         if self._loop is not None:
@@ -241,7 +237,7 @@ class TcpRelay:
             if not thread.is_alive():
                 loop.close()
 
-    def __enter__(self) -> "TcpRelay":
+    def __enter__(self) -> TcpRelay:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -364,7 +360,7 @@ class LossyUdpRelay:
         for s in [self.front, *self._client_of]:
             s.close()
 
-    def __enter__(self) -> "LossyUdpRelay":
+    def __enter__(self) -> LossyUdpRelay:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -70,13 +70,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
+from bench.netem import TcpRelay  # noqa: E402
 from couav.errors import CouavError  # noqa: E402
 from couav.supervise import Supervisor, free_udp_port  # noqa: E402
 from couav.transport import keys  # noqa: E402
 from couav.transport import messages as m  # noqa: E402
 from couav.transport.bus import Bus, BusConfig  # noqa: E402
 from couav.transport.config import free_port  # noqa: E402
-from bench.netem import TcpRelay  # noqa: E402
 from tests.reliability.hostile import random_payloads, valid_examples  # noqa: E402
 
 UAV = "uav1"

@@ -31,7 +31,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from couav.transport import Bus, BusConfig, free_port, keys, messages as m  # noqa: E402
+from couav.transport import Bus, BusConfig, free_port, keys  # noqa: E402
+from couav.transport import messages as m
 from couav.transport.testing import Child, config_json  # noqa: E402
 
 HANG_LEASE_MS = 1000

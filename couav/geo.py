@@ -28,7 +28,7 @@ class GeoPoint:
             object.__setattr__(self, name, check_number(getattr(self, name), name, lo=lo, hi=hi))
 
     @classmethod
-    def parse(cls, text: str) -> "GeoPoint":
+    def parse(cls, text: str) -> GeoPoint:
         """Parse ``LAT,LON,ALT`` as given on a command line."""
         parts = text.split(",")
         if len(parts) != 3:

@@ -14,9 +14,9 @@ import json
 import math
 import os
 import time
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -84,7 +84,7 @@ class RecordMeta:
         return d
 
     @classmethod
-    def from_json(cls, d: Mapping, where: str = "") -> "RecordMeta":
+    def from_json(cls, d: Mapping, where: str = "") -> RecordMeta:
         if not isinstance(d, Mapping):
             raise ValidationError("metadata must be a JSON object", where)
         version = d.get("version", VERSION)
@@ -184,7 +184,7 @@ class FlightRecord:
             return self.columns["voltage"] * self.columns["current"]
         return np.full(len(self), np.nan)
 
-    def slice(self, mask: np.ndarray) -> "FlightRecord":
+    def slice(self, mask: np.ndarray) -> FlightRecord:
         return FlightRecord({k: v[mask] for k, v in self.columns.items()}, self.meta, self.name)
 
     # --- rules --------------------------------------------------------------
@@ -370,7 +370,7 @@ class RecordWriter:
             self.flush()
             self._f.close()
 
-    def __enter__(self) -> "RecordWriter":
+    def __enter__(self) -> RecordWriter:
         return self
 
     def __exit__(self, *exc) -> None:

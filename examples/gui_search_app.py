@@ -21,7 +21,6 @@ import asyncio
 import logging
 import sys
 import threading
-import time
 
 import numpy as np
 

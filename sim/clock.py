@@ -20,7 +20,7 @@ class SimClock:
     speedup: float = 1.0
     dt: float = 0.02
     max_lag_s: float = 0.25
-    wall: "callable" = field(default=time.monotonic, repr=False)
+    wall: callable = field(default=time.monotonic, repr=False)
 
     def __post_init__(self) -> None:
         self.speedup = check_number(self.speedup, "speedup", lo=0, lo_open=True, hi=1000)

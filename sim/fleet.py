@@ -14,9 +14,9 @@ import logging
 import math
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -318,7 +318,7 @@ class Fleet:
 async def run_fleet(
     config: FleetConfig,
     stop: asyncio.Event,
-    on_ready: Callable[["Fleet"], None] | None = None,
+    on_ready: Callable[[Fleet], None] | None = None,
     body_factory: BodyFactory = _default_body,
 ) -> None:
     """Open the fleet, call ``on_ready``, fly until ``stop``; always closes sockets and records."""

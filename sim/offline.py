@@ -21,17 +21,17 @@ at each row (what GLOBAL_POSITION_INT would have reported).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from couav.energy.model import Mission, NavEvent, VehicleType, load_vehicle_type
 from couav.energy.model.fly import PHASE_NAMES, FleetTrajectory, fly
+from couav.errors import Problem, ValidationError
 from couav.geo import GeoPoint
 from couav.records import Battery, Commanded, FlightRecord, RecordMeta, write_record
-from couav.errors import Problem, ValidationError
 from sim.sensors import EstimateSpec, Gps, GpsSpec, NavEstimator
 from sim.wind import WindField, WindSpec
 from sim.world import DEFAULT_HOME

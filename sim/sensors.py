@@ -56,7 +56,7 @@ class GpsSpec:
                 raise ValidationError(f"must be a positive number, got {v!r}", f"gps.{name}")
 
     @classmethod
-    def perfect(cls) -> "GpsSpec":
+    def perfect(cls) -> GpsSpec:
         return cls(noise_h_m=0.0, noise_v_m=0.0, bias_h_m=0.0, bias_v_m=0.0, vel_noise_mps=0.0)
 
 

@@ -54,7 +54,7 @@ class WindSpec:
             )
 
     @classmethod
-    def parse(cls, text: str, gust_std_mps: float = 0.0) -> "WindSpec":
+    def parse(cls, text: str, gust_std_mps: float = 0.0) -> WindSpec:
         """``SPEED,FROM_DEG`` as on the command line."""
         try:
             speed, frm = (float(x) for x in text.split(","))

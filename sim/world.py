@@ -10,7 +10,6 @@ measured (GPS) or true state can be taken at any time.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,8 +17,8 @@ import numpy as np
 from couav.energy.model import (
     Mission,
     Multirotor,
-    Navigator,
     NavEvent,
+    Navigator,
     VehicleType,
     load_vehicle_type,
 )

@@ -33,9 +33,10 @@ import logging
 import math
 import secrets
 import time
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Awaitable, Callable
+from typing import Any
 
 from couav.agent import commands as c
 from couav.agent.autopilot import Autopilot, LinkLost, Telemetry
@@ -49,7 +50,6 @@ from couav.errors import CouavError, DecodeError, ValidationError, is_number
 from couav.geo import GeoPoint
 from couav.transport import keys
 from couav.transport.bus import Bus, BusConfig
-from couav.transport.replay import ReplayGuard
 from couav.transport.messages import (
     Ack,
     Command,
@@ -65,6 +65,7 @@ from couav.transport.messages import (
     TaskAssignment,
     peek,
 )
+from couav.transport.replay import ReplayGuard
 
 log = logging.getLogger(__name__)
 
@@ -229,7 +230,7 @@ class Agent:
 
     # ---- lifecycle -------------------------------------------------------------------------
     async def run(
-        self, stop: asyncio.Event, on_ready: Callable[["Agent"], None] | None = None
+        self, stop: asyncio.Event, on_ready: Callable[[Agent], None] | None = None
     ) -> None:
         loop = asyncio.get_running_loop()
         self.bus = Bus(self.config.bus)
@@ -317,7 +318,7 @@ class Agent:
                     "agent stopping: UAV told to hold",
                     **self._where(tel),
                 )
-            except (CouavError, asyncio.TimeoutError) as e:
+            except (TimeoutError, CouavError) as e:
                 self.emit_event("agent_stopping", "critical", f"agent stopping: hold failed ({e})")
         elif tel.in_air:
             self.emit_event("agent_stopping", "warning", f"agent stopping: UAV left in {tel.mode}")
@@ -572,7 +573,7 @@ class Agent:
         cur = self.queue.current
         return self._task_runners.get(cur) if cur is not None and cur.data == "task" else None
 
-    def _task_control(self, cmd_id: str, action: "c.Pause | c.Resume") -> None:
+    def _task_control(self, cmd_id: str, action: c.Pause | c.Resume) -> None:
         """Pause or resume the running task beside the queue: the task job keeps running."""
         cur, runner = self.queue.current, self._current_runner()
         if runner is None:
@@ -597,7 +598,7 @@ class Agent:
             self._resume_target = (self._target, self._target_speed)
         self._spawn(self._pause_or_resume(cmd_id, runner, action))
 
-    async def _pause_or_resume(self, cmd_id: str, runner, action: "c.Pause | c.Resume") -> None:
+    async def _pause_or_resume(self, cmd_id: str, runner, action: c.Pause | c.Resume) -> None:
         try:
             if isinstance(action, c.Pause):
                 await runner.pause(action.by)

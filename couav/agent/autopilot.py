@@ -25,8 +25,9 @@ from __future__ import annotations
 import asyncio
 import math
 from abc import ABC, abstractmethod
+from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, AsyncIterator, Sequence
+from typing import TYPE_CHECKING
 
 from couav.errors import AutopilotError
 from couav.geo import GeoPoint, LocalFrame
@@ -107,7 +108,7 @@ class Telemetry:
     def ground_speed(self) -> float:
         return math.hypot(self.vx, self.vy)
 
-    def with_(self, **changes) -> "Telemetry":
+    def with_(self, **changes) -> Telemetry:
         return replace(self, **changes)
 
 
@@ -226,7 +227,7 @@ class Autopilot(ABC):
     @abstractmethod
     async def set_param(self, name: str, value: float | int) -> None: ...
 
-    async def upload_geofence(self, fence: "GeofenceSpec | None") -> bool:
+    async def upload_geofence(self, fence: GeofenceSpec | None) -> bool:
         """Give the autopilot the fence too (``None`` clears it), as a second line of defence that
         holds even if the agent dies. Returns False when this autopilot cannot take one. The agent
         enforces the fence itself either way."""

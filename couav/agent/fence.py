@@ -31,7 +31,7 @@ class Fence:
     shape: Polygon
 
     @classmethod
-    def from_spec(cls, spec: GeofenceMsg) -> "Fence":
+    def from_spec(cls, spec: GeofenceMsg) -> Fence:
         problems = spec.check()
         if problems:
             raise ValidationError([type(p)(f"geofence.{p.path}", p.message) for p in problems])

@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from couav.agent import commands as c
 from couav.agent.autopilot import Autopilot, MissionItem, Telemetry

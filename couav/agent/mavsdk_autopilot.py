@@ -33,7 +33,8 @@ import logging
 import math
 import threading
 import time
-from typing import AsyncIterator, Callable, Sequence, TypeVar
+from collections.abc import AsyncIterator, Callable, Sequence
+from typing import TypeVar
 
 from mavsdk import Configuration, Mavsdk
 from mavsdk.component_type import ComponentType
@@ -52,11 +53,12 @@ from mavsdk.plugins.mavlink_direct import MavlinkDirect
 from mavsdk.plugins.mission import (
     Mission,
     MissionError,
-    MissionItem as MsdkMissionItem,
     MissionPlan,
 )
+from mavsdk.plugins.mission import MissionItem as MsdkMissionItem
 from mavsdk.plugins.param import Param, ParamError
-from mavsdk.plugins.telemetry import FixType, FlightMode, LandedState, Telemetry as MsdkTelemetry
+from mavsdk.plugins.telemetry import FixType, FlightMode, LandedState
+from mavsdk.plugins.telemetry import Telemetry as MsdkTelemetry
 
 from couav.agent.autopilot import (
     Autopilot,
@@ -194,7 +196,7 @@ class MavsdkAutopilot(Autopilot):
         handle = self._mavsdk.first_autopilot_async(timeout_s, found)
         try:
             system = await asyncio.wait_for(fut, timeout_s + 2.0)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             system = None
         finally:
             self._mavsdk.cancel_first_autopilot(handle)
@@ -253,7 +255,7 @@ class MavsdkAutopilot(Autopilot):
             )
         try:
             await asyncio.wait_for(asyncio.shield(all_seen), timeout_s)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             log.warning(
                 "no %s from the autopilot within %.0f s: reported as unknown until they come",
                 ", ".join(sorted(missing)),

@@ -39,8 +39,9 @@ import asyncio
 import logging
 import threading
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Literal
+from typing import Literal
 
 from couav.errors import CouavError, CouavTimeout, ValidationError
 from couav.transport import keys
@@ -162,7 +163,7 @@ class StepBarrier:
 
     # ---- lifecycle ------------------------------------------------------------------------
 
-    async def start(self) -> "StepBarrier":
+    async def start(self) -> StepBarrier:
         self._loop = asyncio.get_running_loop()
         self._aborted = asyncio.Event()
         self._started_at = time.monotonic()
@@ -192,7 +193,7 @@ class StepBarrier:
             h.close()
         self._handles.clear()
 
-    async def __aenter__(self) -> "StepBarrier":
+    async def __aenter__(self) -> StepBarrier:
         return await self.start()
 
     async def __aexit__(self, *exc: object) -> None:

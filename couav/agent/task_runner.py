@@ -53,7 +53,7 @@ class TaskRunner:
     """One task on one agent (constructed per assignment by the agent)."""
 
     def __init__(
-        self, autopilot: "Autopilot", bus: "Bus", ctx: "AgentContext", *, join_grace_s: float = 10.0
+        self, autopilot: Autopilot, bus: Bus, ctx: AgentContext, *, join_grace_s: float = 10.0
     ) -> None:
         self.autopilot = autopilot
         self.bus = bus

@@ -48,20 +48,20 @@ class AgentContext(Protocol):
     incarnation: str  # random per agent start (for SyncArrival.incarnation)
 
     @property
-    def params(self) -> "AgentParams": ...
+    def params(self) -> AgentParams: ...
 
     @property
-    def home(self) -> "GeoPoint | None": ...
+    def home(self) -> GeoPoint | None: ...
 
-    def telemetry(self) -> "Telemetry": ...
+    def telemetry(self) -> Telemetry: ...
 
     def set_step(self, task_id: str | None, step: int | None) -> None:
         """The task and step being executed now (``None, None`` when idle)."""
 
-    def action_from_task(self, action: "TaskAction", index: int) -> "Action":
+    def action_from_task(self, action: TaskAction, index: int) -> Action:
         """Validate one task action (problems named ``actions[index].<key>``); raises ValidationError."""
 
-    async def perform(self, action: "Action") -> None:
+    async def perform(self, action: Action) -> None:
         """Fly ``action`` to completion with the agent's checks; raises CouavError with the reason."""
 
     def emit_event(self, kind: str, severity: str, message: str, **data: Any) -> None:
@@ -75,9 +75,9 @@ class AgentContext(Protocol):
 class TaskRunner(Protocol):
     """Implemented by ``couav.agent.task_runner.TaskRunner`` (constructor ``(autopilot, bus, ctx)``)."""
 
-    def __init__(self, autopilot: "Autopilot", bus: "Bus", ctx: AgentContext) -> None: ...
+    def __init__(self, autopilot: Autopilot, bus: Bus, ctx: AgentContext) -> None: ...
 
-    async def run(self, assignment: "TaskAssignment") -> None: ...
+    async def run(self, assignment: TaskAssignment) -> None: ...
 
 
 def load_task_runner() -> type | None:

@@ -7,7 +7,6 @@ from pathlib import Path
 
 from couav.geo import GeoPoint
 
-
 FLAGS = {name: f"--{name}" for name in ("uavs", "points", "area", "speed", "speedup")} | {
     "comm_range": "--range"
 }

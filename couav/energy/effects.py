@@ -13,12 +13,12 @@ piece of physics back, with the parameters the diagnosis estimates.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from couav.energy.model import VehicleType, load_vehicle_type, power_terms
-from couav.energy.model.battery import current_for_power, ocv_of
+from couav.energy.model import VehicleType, power_terms
+from couav.energy.model.battery import ocv_of
 from couav.errors import ValidationError
 from couav.records import FlightRecord
 
@@ -56,7 +56,7 @@ class Effects:
     # wiring): current rises as voltage falls, and so does the loss
     speed_factor: float = 1.0  # calibration: flown cruise speed / commanded speed
 
-    def replace(self, **kw) -> "Effects":
+    def replace(self, **kw) -> Effects:
         return replace(self, **kw)
 
     def as_dict(self) -> dict:

@@ -62,7 +62,7 @@ class PaperModel:
     notes: list[str] = field(default_factory=list)
 
     # -- step 1 -------------------------------------------------------------------------------
-    def fit_energy(self, time_s, distance_m, energy_j, groups=None) -> "PaperModel":
+    def fit_energy(self, time_s, distance_m, energy_j, groups=None) -> PaperModel:
         """Kernel ridge E = f(T, D); hyper-parameters chosen by inner cross-validation."""
         X, y = _check(
             np.column_stack([time_s, distance_m]), np.asarray(energy_j), "paper model step 1"
@@ -90,7 +90,7 @@ class PaperModel:
     # -- step 2 -------------------------------------------------------------------------------
     def fit_sim_to_real(
         self, sim_time_s, sim_distance_m, real_time_s, real_distance_m
-    ) -> "PaperModel":
+    ) -> PaperModel:
         Xs = np.column_stack([sim_time_s, sim_distance_m]).astype(float)
         Yr = np.column_stack([real_time_s, real_distance_m]).astype(float)
         Xs, Yr = _check(Xs, Yr, "paper model step 2")

@@ -9,7 +9,6 @@ The spread of those held-out errors is the uncertainty every prediction carries.
 from __future__ import annotations
 
 import json
-import math
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -65,7 +64,7 @@ class PhysicsModel:
         causes: list[str] = (),
         start: Effects | None = None,
         validate: bool = True,
-    ) -> "PhysicsModel":
+    ) -> PhysicsModel:
         from couav.energy.fitting import CAUSE_PARAMS
 
         base = load_vehicle_type(vehicle)
@@ -135,7 +134,7 @@ class PhysicsModel:
         return p
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "PhysicsModel":
+    def load(cls, path: str | os.PathLike) -> PhysicsModel:
         p = Path(path)
         try:
             d = json.loads(p.read_text(encoding="utf-8"))
@@ -146,7 +145,7 @@ class PhysicsModel:
         return cls.from_json(d, str(p))
 
     @classmethod
-    def from_json(cls, d: dict, where: str = "model") -> "PhysicsModel":
+    def from_json(cls, d: dict, where: str = "model") -> PhysicsModel:
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise ValidationError(
                 f'{where} is not a couav energy model file (no "format": "{FORMAT}")', "format"

@@ -18,7 +18,6 @@ from couav.energy.model.navigator import FleetNavigator
 from couav.errors import ValidationError, is_number
 from couav.records import Commanded, FlightRecord, RecordMeta
 
-
 LAND_IN_PLACE_M = 2.0
 
 

@@ -13,7 +13,7 @@ class HttpAddress:
     port: int = 8080
 
     @classmethod
-    def parse(cls, text: str) -> "HttpAddress":
+    def parse(cls, text: str) -> HttpAddress:
         host, sep, port = text.rpartition(":")
         if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
             raise ValidationError(f"expected HOST:PORT, got {text!r}", path="--http")

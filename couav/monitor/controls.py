@@ -13,7 +13,6 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-
 from couav.errors import CouavError, Problem, ValidationError
 from couav.monitor.state import MonitorState
 from couav.swarm.task import parse_document

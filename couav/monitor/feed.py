@@ -20,24 +20,27 @@ import threading
 import time
 
 from couav.errors import CouavError, DecodeError, ValidationError
-
-from couav.transport.messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
 from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
 from couav.monitor.state import MonitorState
 from couav.transport import Bus, keys
-from couav.transport.replay import SendSequence, sender_name
 from couav.transport.messages import (
     Ack,
     Command,
     Event,
     GsHeartbeat,
+    GuiEvent,
+    GuiReply,
+    GuiSpec,
+    MonitorHello,
+    MonitorPlan,
     Ping,
     Pong,
     Status,
     SyncArrival,
     TaskAssignment,
 )
+from couav.transport.replay import SendSequence, sender_name
 
 log = logging.getLogger("couav.monitor.feed")
 
@@ -67,7 +70,7 @@ class MonitorFeed:
         self._task_watched: set[str] = set()
 
     # ------------------------------------------------------------------ set-up
-    def start(self, heartbeat: bool = True) -> "MonitorFeed":
+    def start(self, heartbeat: bool = True) -> MonitorFeed:
         b = self.bus
         b.subscribe(keys.all_status(), Status, self._on_status, on_reject=self._on_reject("status"))
         b.subscribe(keys.all_events(), Event, self._on_event, on_reject=self._on_reject("event"))

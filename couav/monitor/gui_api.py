@@ -31,14 +31,14 @@ import logging
 import signal
 import threading
 import time
-from typing import Any, Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
 
 from couav.errors import CouavError, ValidationError
-
-from couav.transport.messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
 from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
 from couav.transport import Bus, BusConfig, keys
+from couav.transport.messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
 
 log = logging.getLogger("couav.monitor.gui_api")
 
@@ -49,7 +49,7 @@ Callback = Callable[[Values], "str | None"]
 class Panel:
     """A titled box of widgets on the page. Made by :meth:`GuiApp.panel`."""
 
-    def __init__(self, app: "GuiApp", panel_id: str, title: str) -> None:
+    def __init__(self, app: GuiApp, panel_id: str, title: str) -> None:
         self.app, self.id, self.title = app, panel_id, title
         self.widgets: list[dict] = []
 
@@ -250,7 +250,7 @@ class GuiApp:
             if callback is not None:
                 self._callbacks[widget_id] = callback
 
-    def batch(self) -> "_Batch":
+    def batch(self) -> _Batch:
         """``with app.batch(): ...``: many changes, one publication."""
         return _Batch(self)
 
@@ -431,7 +431,7 @@ class GuiApp:
         if self._own_bus and self.bus is not None:
             self.bus.close()
 
-    def __enter__(self) -> "GuiApp":
+    def __enter__(self) -> GuiApp:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -17,7 +17,8 @@ from __future__ import annotations
 import json
 import math
 import re
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from couav.errors import Problem, ValidationError, is_number, number_or_problem, number_problem
 

@@ -8,8 +8,9 @@ module is that document's typed, validated form; the planner's own types stay in
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from couav.errors import Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint
@@ -99,7 +100,7 @@ class PlanView:
         }
 
     @classmethod
-    def from_json(cls, d: Mapping) -> "PlanView":
+    def from_json(cls, d: Mapping) -> PlanView:
         """Validate a plan document; every problem is reported at once with its path."""
         problems: list[Problem] = []
         if not isinstance(d, Mapping):

@@ -20,8 +20,9 @@ import json
 import logging
 import re
 import time
+from collections.abc import Awaitable, Callable
 from importlib import resources
-from typing import Any, Awaitable, Callable
+from typing import Any
 
 from aiohttp import web
 
@@ -29,9 +30,9 @@ from couav.errors import CouavError, UnknownUAV, ValidationError
 from couav.monitor import controls
 from couav.monitor.address import HttpAddress
 from couav.monitor.feed import MonitorFeed
-from couav.transport.messages import GuiEvent
 from couav.monitor.gui_spec import coerce_values, widget
 from couav.monitor.state import MonitorState
+from couav.transport.messages import GuiEvent
 
 log = logging.getLogger("couav.monitor.server")
 

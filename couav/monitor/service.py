@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
-from typing import Callable
+from collections.abc import Callable
 
 from couav.errors import CouavError
 from couav.monitor.feed import MonitorFeed
@@ -96,7 +96,7 @@ class MonitorService:
         self.url = ""
         self._starter: FleetTaskStarter | None = None
 
-    async def __aenter__(self) -> "MonitorService":
+    async def __aenter__(self) -> MonitorService:
         loop = asyncio.get_running_loop()
         self.bus = await loop.run_in_executor(None, Bus, self.bus_config)
         try:

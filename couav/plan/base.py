@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from typing import Callable
+from collections.abc import Callable
 
 from couav.errors import ValidationError
 from couav.plan.lower_bound import lower_bound

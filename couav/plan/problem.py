@@ -119,7 +119,7 @@ class Problem:
         """Largest extent of a connected fleet: (m-1) links of length ``comm_range``."""
         return (self.n_uavs - 1) * self.comm_range
 
-    def with_points(self, points: np.ndarray, starts: np.ndarray | None = None) -> "Problem":
+    def with_points(self, points: np.ndarray, starts: np.ndarray | None = None) -> Problem:
         """The same fleet on other targets (used by replanning)."""
         return Problem(
             points=points,
@@ -133,7 +133,7 @@ class Problem:
             starts=starts,
         )
 
-    def paper_setting(self) -> "Problem":
+    def paper_setting(self) -> Problem:
         """The paper's costing: no depot, the fleet starts and ends where the planner likes."""
         return Problem(
             points=self.points,

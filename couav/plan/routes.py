@@ -102,7 +102,7 @@ class TimedRoutes:
         return np.stack([r.position(t) for r in self.routes], axis=1)
 
     @classmethod
-    def from_stations(cls, stations: np.ndarray, speed: float) -> "TimedRoutes":
+    def from_stations(cls, stations: np.ndarray, speed: float) -> TimedRoutes:
         """Synchronised steps: ``stations[s, j]`` is UAV j's position at step s.
 
         Every UAV leaves station s and reaches s+1 at the same moments; the step
@@ -132,7 +132,7 @@ class Plan:
 
     algo: str
     routes: TimedRoutes
-    verification: "Verification"
+    verification: Verification
     lower_bound_m: float
     seconds: float = 0.0
     notes: dict = field(default_factory=dict)

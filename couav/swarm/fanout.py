@@ -9,8 +9,9 @@ implements only the single-UAV step; :meth:`FanOut.fan_out` does the rest.
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
-from typing import Awaitable, Callable, Generic, Iterable, TypeVar
+from typing import Generic, TypeVar
 
 from couav.errors import CouavError
 

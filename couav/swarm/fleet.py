@@ -21,7 +21,8 @@ import itertools
 import logging
 import secrets
 import time
-from typing import Any, AsyncIterator, Callable, Iterable, Literal
+from collections.abc import AsyncIterator, Callable, Iterable
+from typing import Any, Literal
 
 import numpy as np
 
@@ -172,7 +173,7 @@ class Fleet(FanOut):
             raise CouavError("the fleet is not open (use 'async with Fleet() as fleet')")
         return self._bus
 
-    async def open(self) -> "Fleet":
+    async def open(self) -> Fleet:
         self._loop = asyncio.get_running_loop()
         self._changed = asyncio.Event()
         if self._bus is None:
@@ -203,7 +204,7 @@ class Fleet(FanOut):
             self._bus.close()
             self._bus = None
 
-    async def __aenter__(self) -> "Fleet":
+    async def __aenter__(self) -> Fleet:
         return await self.open()
 
     async def __aexit__(self, *exc: object) -> None:
@@ -318,7 +319,7 @@ class Fleet(FanOut):
             self._changed.clear()
             try:
                 await asyncio.wait_for(self._changed.wait(), min(left, 0.5))
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
 
     async def wait_for_uavs(
@@ -477,7 +478,7 @@ class Fleet(FanOut):
                         asyncio.wait_for(q.get(), wait_s) if wait_s is not None else q.get()
                     )
                 except (
-                    asyncio.TimeoutError
+                    TimeoutError
                 ):  # the command or its ack was lost: the same command again
                     if heard:
                         self.ack_polls += 1

@@ -17,7 +17,8 @@ or by default ``uav<CID>``.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from couav.errors import Problem, ValidationError, number_problem
 from couav.swarm.task import uav_id_problem

@@ -10,7 +10,7 @@ in plan view never meet in the air.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

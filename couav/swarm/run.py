@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from couav.errors import CouavError, ValidationError
 from couav.swarm.steps import assignments, barrier_count, new_task_id, split_steps
@@ -206,7 +207,7 @@ async def run_task(
             changed.clear()
             try:
                 await asyncio.wait_for(changed.wait(), min(left, 1.0))
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
     finally:
         for u in members:

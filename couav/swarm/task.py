@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path, PurePath
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
@@ -165,7 +166,7 @@ class Task:
     def actions_of(self, uav: str) -> list[Action]:
         return [a for a in self.actions if a.uav == uav]
 
-    def with_policy(self, policy: str) -> "Task":
+    def with_policy(self, policy: str) -> Task:
         if policy not in POLICIES:
             raise ValidationError(f"must be one of {', '.join(POLICIES)}, got {policy!r}", "policy")
         return replace(self, policy=policy)

@@ -23,8 +23,9 @@ import inspect
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable, Generic, Literal, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 import zenoh
 
@@ -38,7 +39,7 @@ log = logging.getLogger(__name__)
 M = TypeVar("M")
 R = TypeVar("R")
 
-_OPEN_BUSES: "set[Bus]" = set()  # strong refs: an unreferenced open Bus still has live callbacks
+_OPEN_BUSES: set[Bus] = set()  # strong refs: an unreferenced open Bus still has live callbacks
 _PRIORITY = {"normal": zenoh.Priority.DATA, "high": zenoh.Priority.INTERACTIVE_HIGH}
 _MAX_REJECT_KEYS = 10_000
 RENDEZVOUS_CHECK_S = 3.0
@@ -78,7 +79,7 @@ def _reason(err: DecodeError) -> str:
 class Handle:
     """A declared subscriber / queryable / liveliness token; :meth:`close` undeclares it (idempotent)."""
 
-    def __init__(self, bus: "Bus", entity: Any, what: str) -> None:
+    def __init__(self, bus: Bus, entity: Any, what: str) -> None:
         self._bus, self._entity, self.what = bus, entity, what
         self._closed = False
 
@@ -98,7 +99,7 @@ class Handle:
 
     undeclare = close
 
-    def __enter__(self) -> "Handle":
+    def __enter__(self) -> Handle:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -137,7 +138,7 @@ class Stream(Generic[R]):
         if self._waiter is not None and not self._waiter.done():
             self._waiter.set_result(None)
 
-    def __aiter__(self) -> "Stream[R]":
+    def __aiter__(self) -> Stream[R]:
         return self
 
     async def __anext__(self) -> R:
@@ -166,13 +167,13 @@ class Stream(Generic[R]):
 
     aclose = close
 
-    async def __aenter__(self) -> "Stream[R]":
+    async def __aenter__(self) -> Stream[R]:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
         self.close()
 
-    def __enter__(self) -> "Stream[R]":
+    def __enter__(self) -> Stream[R]:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -285,13 +286,13 @@ class Bus:
             log.debug("session close: %s", e)
         _OPEN_BUSES.discard(self)
 
-    def __enter__(self) -> "Bus":
+    def __enter__(self) -> Bus:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    async def __aenter__(self) -> "Bus":
+    async def __aenter__(self) -> Bus:
         return self
 
     async def __aexit__(self, *exc: object) -> None:

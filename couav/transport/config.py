@@ -156,7 +156,7 @@ class BusConfig:
     # ---- constructors --------------------------------------------------------------------
 
     @classmethod
-    def local(cls, port: int | str | None = None, **kw: Any) -> "BusConfig":
+    def local(cls, port: int | str | None = None, **kw: Any) -> BusConfig:
         """Zero-config peer on this machine: the rendezvous at ``port``, ``$COUAV_RENDEZVOUS`` or 7447."""
         kw.setdefault("open_timeout_ms", LOCAL_OPEN_TIMEOUT_MS)
         return cls(mode=kw.pop("mode", "peer"), rendezvous=rendezvous_endpoint(port), **kw)
@@ -167,7 +167,7 @@ class BusConfig:
         listen_port: int | None = None,
         connect_ports: tuple[int, ...] | list[int] = (),
         **kw: Any,
-    ) -> "BusConfig":
+    ) -> BusConfig:
         """Explicit loopback endpoints, no rendezvous, no multicast: what tests use.
 
         ``listen_port=None`` listens on an ephemeral loopback port; pass ``mode="client"``
@@ -182,16 +182,16 @@ class BusConfig:
         )
 
     @classmethod
-    def client(cls, *routers: str, **kw: Any) -> "BusConfig":
+    def client(cls, *routers: str, **kw: Any) -> BusConfig:
         return cls(mode="client", connect=tuple(routers), **kw)
 
     @classmethod
-    def router(cls, *listen: str, **kw: Any) -> "BusConfig":
+    def router(cls, *listen: str, **kw: Any) -> BusConfig:
         return cls(
             mode="router", listen=tuple(listen) or (loopback(DEFAULT_RENDEZVOUS_PORT),), **kw
         )
 
-    def replace(self, **changes: Any) -> "BusConfig":
+    def replace(self, **changes: Any) -> BusConfig:
         return dataclasses.replace(self, **changes)
 
     # ---- Zenoh config --------------------------------------------------------------------

@@ -98,7 +98,7 @@ class Deployment:
     # ---- reading -----------------------------------------------------------------------------
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike) -> "Deployment":
+    def from_file(cls, path: str | os.PathLike) -> Deployment:
         return cls.from_dict(
             load_deployment(path), base=Path(path).resolve().parent, source=str(path)
         )
@@ -106,7 +106,7 @@ class Deployment:
     @classmethod
     def from_dict(
         cls, doc: dict[str, Any], base: Path | None = None, source: str = ""
-    ) -> "Deployment":
+    ) -> Deployment:
         """Validate the ``[deployment]`` table and ``[[identity]]`` array (every problem reported)."""
         problems: list[Problem] = []
         dep = doc.get("deployment")

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import re
 import socket
+
 import zenoh
 
 from couav.errors import TransportError

@@ -27,8 +27,8 @@ import secrets
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from couav.errors import check_number
 
@@ -47,7 +47,7 @@ class ReplayGuard:
     rejected: dict[str, int] = field(
         default_factory=lambda: {"stale": 0, "future": 0, "replayed": 0}
     )
-    _last: "OrderedDict[str, int]" = field(default_factory=OrderedDict, repr=False)
+    _last: OrderedDict[str, int] = field(default_factory=OrderedDict, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def __post_init__(self) -> None:
@@ -112,7 +112,7 @@ class SendSequence:
 
     __next__ = next
 
-    def __iter__(self) -> "SendSequence":
+    def __iter__(self) -> SendSequence:
         return self
 
 

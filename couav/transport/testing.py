@@ -18,8 +18,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import asdict
-from typing import Any, Sequence
+from typing import Any
 
 from couav.transport.config import BusConfig, free_port, loopback
 
@@ -63,7 +64,7 @@ class Child:
             cwd=cwd,
             start_new_session=True,
         )
-        self.lines: "queue.Queue[str | None]" = queue.Queue()
+        self.lines: queue.Queue[str | None] = queue.Queue()
         self.seen: list[str] = []
         self.stderr_lines: list[str] = []
         self._readers = [
@@ -74,7 +75,7 @@ class Child:
             t.start()
 
     @classmethod
-    def python(cls, script: str, *args: str, **kw: Any) -> "Child":
+    def python(cls, script: str, *args: str, **kw: Any) -> Child:
         return cls([sys.executable, script, *args], **kw)
 
     @property
@@ -82,7 +83,7 @@ class Child:
         return self.proc.pid
 
     @staticmethod
-    def _pump(stream: Any, q: "queue.Queue[str | None]") -> None:
+    def _pump(stream: Any, q: queue.Queue[str | None]) -> None:
         for line in stream:
             q.put(line.rstrip("\n"))
         q.put(None)
@@ -166,7 +167,7 @@ class Child:
                 if stream is not None:
                     stream.close()
 
-    def __enter__(self) -> "Child":
+    def __enter__(self) -> Child:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as C
@@ -49,9 +49,9 @@ OFFBOARD_TIMEOUT_S = (
 
 
 class Task:
-    def start(self, ap: "Autopilot") -> None: ...
+    def start(self, ap: Autopilot) -> None: ...
 
-    def update(self, ap: "Autopilot", dt: float) -> bool:
+    def update(self, ap: Autopilot, dt: float) -> bool:
         """Advance; True when done."""
         return False
 

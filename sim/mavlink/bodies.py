@@ -16,8 +16,8 @@ from pymavlink.dialects.v20 import common as C
 
 from couav.energy.model import hover_power_w
 from sim.mavlink.airframe import GpsFix
-from sim.world import SimulatedUAV, UAVConfig
 from sim.wind import WindSpec
+from sim.world import SimulatedUAV, UAVConfig
 
 _MAV_TYPES = {
     3: C.MAV_TYPE_TRICOPTER,

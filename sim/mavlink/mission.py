@@ -10,8 +10,8 @@ upload leaves the old plan flying. Pure protocol: messages go out through ``send
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -106,7 +106,7 @@ class Item:
     mission_type: int = MISSION
 
     @classmethod
-    def from_msg(cls, m) -> "Item":
+    def from_msg(cls, m) -> Item:
         if m.get_type() == "MISSION_ITEM":  # legacy float message: degrees as floats
             x = int(round(m.x * 1e7)) if m.frame in GLOBAL_FRAMES else int(m.x)
             y = int(round(m.y * 1e7)) if m.frame in GLOBAL_FRAMES else int(m.y)

@@ -17,8 +17,8 @@ import logging
 import math
 import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as C
@@ -28,7 +28,7 @@ from couav.geo import LocalFrame
 from sim.clock import SimClock
 from sim.mavlink.airframe import Airframe
 from sim.mavlink.autopilot import ACCEPTED, DENIED, UNSUPPORTED, Autopilot, Events
-from sim.mavlink.mission import FENCE, MISSION, MissionServer
+from sim.mavlink.mission import MISSION, MissionServer
 from sim.mavlink.params import ParamStore, param_value_frame, raw_param_int
 from sim.mavlink.px4_modes import FlightMode, from_main_sub
 
@@ -108,7 +108,7 @@ class Command:
     frame: int | None = None  # COMMAND_INT only
 
     @classmethod
-    def from_msg(cls, m) -> "Command":
+    def from_msg(cls, m) -> Command:
         if m.get_type() == "COMMAND_INT":
             glob = m.frame in (
                 C.MAV_FRAME_GLOBAL,

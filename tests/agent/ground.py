@@ -5,7 +5,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from couav.transport import keys
 from couav.transport.bus import Bus, BusConfig

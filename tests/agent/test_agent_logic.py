@@ -194,7 +194,8 @@ def test_a_task_whose_runner_cannot_start_is_refused_with_the_reason(monkeypatch
     assert events[-1][0] == "task_rejected" and "addressed to 'u2'" in events[-1][1]
 
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 _arg = st.one_of(
     st.none(),

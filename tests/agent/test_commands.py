@@ -124,7 +124,8 @@ def test_set_autopilot_param():
     assert {p.path for p in e.value.problems} == {"args.name", "args.value"}
 
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 _values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),

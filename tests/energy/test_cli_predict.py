@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import warnings
 
 import pytest
 
@@ -151,9 +150,10 @@ actions:
 
 
 def test_routes_from_a_swarm_task():
+    import yaml
+
     from couav.energy.predict import routes_from_task
     from couav.swarm.task import parse_task
-    import yaml
 
     task, problems = parse_task(yaml.safe_load(TASK))
     assert not problems

@@ -10,7 +10,7 @@ import pytest
 
 from couav.energy.logs import LogWarning, log_format, read_flight, read_flights
 from couav.errors import ValidationError
-from couav.records import FlightRecord, read_record, write_record
+from couav.records import FlightRecord, write_record
 
 from . import logfiles
 

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from couav.transport import free_port
 from couav.supervise import free_udp_block
+from couav.transport import free_port
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent.parent

@@ -229,8 +229,9 @@ def test_garbage_and_disappearing_uav_are_marked_lost(fleet):
 
 
 def test_search_example_plans_and_shows_the_plan_before_flying(fleet):
-    from tests.monitor.conftest import REPO, Proc
     import sys
+
+    from tests.monitor.conftest import REPO, Proc
 
     mon, tmp = fleet["monitor"], fleet["tmp"]
     dep = tmp / "app.toml"

@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import pytest
 
+from couav.errors import ValidationError
 from couav.geo import GeoPoint, LocalFrame
 from couav.monitor.plan_view import PlanView, RouteView
 from couav.monitor.state import MonitorConfig, MonitorState
-from couav.errors import ValidationError
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 FRAME = LocalFrame(HOME)

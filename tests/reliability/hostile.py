@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import random
-from typing import Iterator
+from collections.abc import Iterator
 
 import msgpack
 from hypothesis import strategies as st
@@ -188,7 +188,7 @@ def field_swapped(draw, msg: m.Record) -> bytes:
 # ---- a fast generator for the live fuzz bench (no hypothesis engine: 100k payloads in seconds) --
 
 
-def random_payloads(rng: random.Random, valid: list[bytes], kind: str, cls) -> "Iterator[bytes]":
+def random_payloads(rng: random.Random, valid: list[bytes], kind: str, cls) -> Iterator[bytes]:
     """An endless stream of bad payloads for ``cls``: every category in turn."""
     names = field_names(cls)
 

@@ -17,7 +17,8 @@ import threading
 import time
 
 from couav.errors import CouavError
-from couav.transport import Bus, BusConfig, messages as m
+from couav.transport import Bus, BusConfig
+from couav.transport import messages as m
 from couav.transport.deployment import Deployment
 
 

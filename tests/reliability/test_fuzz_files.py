@@ -7,10 +7,8 @@ parameters as they were; readers change nothing on disk).
 
 from __future__ import annotations
 
-import os
-
 import json
-import math
+import os
 import warnings
 from pathlib import Path
 
@@ -396,6 +394,7 @@ def logs() -> dict[str, bytes]:
     """One binary DataFlash, one tlog and one ULog, made once (tests/energy/logfiles)."""
     if not _LOGS:
         import tempfile
+
         from tests.energy import logfiles
 
         with tempfile.TemporaryDirectory() as d:

@@ -39,7 +39,7 @@ class Gcs:
         while time.monotonic() < end:
             try:
                 data, addr = self.sock.recvfrom(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             self.peer = addr
             out.extend(m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")

@@ -8,7 +8,8 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as C
 
 from couav.errors import ValidationError
@@ -26,7 +27,6 @@ from sim.mavlink.params import (
     wire_to_int,
 )
 from sim.mavlink.px4_modes import FlightMode, decode_custom_mode, from_main_sub
-
 
 # --- PX4 modes ----------------------------------------------------------------------------
 

@@ -12,13 +12,14 @@ import time
 import numpy as np
 import pytest
 from mavsdk.asyncio.plugins.action import ActionError, ActionResult
-from mavsdk.asyncio.plugins.info import InfoError
 from mavsdk.asyncio.plugins.geofence import FenceType, GeofenceData, Point, Polygon
+from mavsdk.asyncio.plugins.info import InfoError
 from mavsdk.asyncio.plugins.mission import MissionError, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.param import ParamError, ParamResult
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState
 
 from couav.geo import GeoPoint, LocalFrame
+
 from .mavsdk_harness import connect, home_frame, local_position, run, start_sim, take_off
 
 pytestmark = pytest.mark.slow

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from couav.records import read_record
+
 from .mavsdk_harness import connect, run, start_sim, take_off
 
 pytestmark = pytest.mark.slow

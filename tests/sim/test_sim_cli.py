@@ -9,6 +9,7 @@ import sys
 import pytest
 
 from couav.cli.main import main
+
 from .mavsdk_harness import REPO
 
 

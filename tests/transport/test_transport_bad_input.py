@@ -5,10 +5,10 @@ from __future__ import annotations
 import logging
 
 import msgpack
-
-from couav.transport import Bus, BusConfig, free_port, keys, messages as m
-
 from transport_peer import status  # noqa: E402  (tests/transport is on sys.path: rootdir-relative import)
+
+from couav.transport import Bus, BusConfig, free_port, keys
+from couav.transport import messages as m
 
 
 def test_receiving_process_rejects_bad_payloads_and_keeps_running(spawn):

@@ -11,7 +11,8 @@ import time
 import pytest
 
 from couav.errors import TransportError
-from couav.transport import Bus, BusConfig, free_port, keys, messages as m
+from couav.transport import Bus, BusConfig, free_port, keys
+from couav.transport import messages as m
 from couav.transport.bus import Stream
 
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import threading
 import time
 
-from couav.transport import Bus, BusConfig, free_port, keys, messages as m
+from couav.transport import Bus, BusConfig, free_port, keys
+from couav.transport import messages as m
 
 
 def test_typed_status_crosses_processes(spawn):

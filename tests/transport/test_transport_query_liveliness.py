@@ -6,7 +6,8 @@ import asyncio
 import signal
 import time
 
-from couav.transport import Bus, BusConfig, free_port, keys, messages as m
+from couav.transport import Bus, BusConfig, free_port, keys
+from couav.transport import messages as m
 
 
 def test_query_gets_a_reply_from_every_peer(spawn):

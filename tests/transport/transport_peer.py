@@ -24,7 +24,8 @@ import sys
 import threading
 import time
 
-from couav.transport import Bus, BusConfig, keys, messages as m
+from couav.transport import Bus, BusConfig, keys
+from couav.transport import messages as m
 
 
 def status(uav_id: str, seq: int = 0) -> m.Status:

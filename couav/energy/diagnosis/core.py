@@ -20,13 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from couav.energy.effects import (
-    CHANNEL,
     CAUSES,
+    CHANNEL,
     RHO0,
     Effects,
     Sampled,
     estimate_gps_sigma,
-    flight_conditions,
     measured_distance_inflation,
     model_power,
     sample,
@@ -39,7 +38,7 @@ from couav.energy.fitting import (
     power_mse,
     voltage_mse,
 )
-from couav.energy.metrics import cumulative_distance, summarize_airborne
+from couav.energy.metrics import summarize_airborne
 from couav.energy.model import G, VehicleType, hover_power_w, load_vehicle_type, power_terms
 from couav.energy.resim import resimulate
 from couav.errors import ValidationError

@@ -11,7 +11,6 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
-from shapely.geometry import LineString
 
 from couav.errors import ValidationError
 from couav.geo import GeoPoint, LocalFrame
@@ -67,13 +66,13 @@ class Series:
     values: dict[str, np.ndarray]
 
     @classmethod
-    def empty(cls) -> "Series":
+    def empty(cls) -> Series:
         return cls(np.zeros(0), {})
 
     def __bool__(self) -> bool:
         return len(self.t) > 0
 
-    def window(self, t0: float, t1: float) -> "Series":
+    def window(self, t0: float, t1: float) -> Series:
         m = (self.t >= t0) & (self.t <= t1)
         return Series(self.t[m], {k: v[m] for k, v in self.values.items()})
 

@@ -110,7 +110,7 @@ def read_ulog(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
     lp = _topic(ulog, "vehicle_local_position")
     sp = _topic(ulog, "vehicle_local_position_setpoint")
     if lp is not None and position:
-        from couav.geo import GeoPoint, LocalFrame
+        from couav.geo import GeoPoint
 
         ref = GeoPoint(float(lp["ref_lat"][-1]), float(lp["ref_lon"][-1]), float(lp["ref_alt"][-1]))
         parts.home = ref

@@ -8,8 +8,8 @@ shared fleet). So the physics of the two modes cannot drift apart.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import fields
-from typing import Sequence
 
 import numba
 import numpy as np

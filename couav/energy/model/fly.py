@@ -7,8 +7,8 @@ wind, a payload, an air density or any vehicle parameter overridden).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 

@@ -176,7 +176,7 @@ class LeashNavigator(FleetNavigator):
         super()._step_one(i, dist, speed, dt)
 
 
-def leash_navigator(vehicles) -> "callable":
+def leash_navigator(vehicles) -> callable:
     """A navigator factory for ``fly(..., navigator=)`` that flies only ``vehicles`` (indices) on a leash."""
     return lambda fleet: LeashNavigator(fleet, vehicles=vehicles)
 

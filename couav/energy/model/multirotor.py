@@ -31,7 +31,7 @@ class Multirotor:
         )
 
     @classmethod
-    def view(cls, fleet: FleetModel, index: int) -> "Multirotor":
+    def view(cls, fleet: FleetModel, index: int) -> Multirotor:
         """Vehicle ``index`` of a shared fleet; ``fleet.step`` advances it (its own ``step`` refuses)."""
         m = cls.__new__(cls)
         m._init_view(fleet, index, owner=False)

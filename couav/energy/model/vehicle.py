@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from couav.errors import Problem, ValidationError, number_or_problem
 
@@ -137,7 +138,7 @@ class VehicleType:
         d["battery"]["ocv_curve"] = [list(p) for p in self.battery.ocv_curve]
         return d
 
-    def with_overrides(self, overrides: Mapping[str, Any]) -> "VehicleType":
+    def with_overrides(self, overrides: Mapping[str, Any]) -> VehicleType:
         """A copy with dotted fields replaced, e.g. ``{"rotor.drag_area_m2": 0.06, "mass_kg": 1.6}``."""
         d = self.to_json()
         for key, value in overrides.items():

@@ -11,9 +11,9 @@ judged with its *planned* velocity so that it does not resume straight into it.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from itertools import combinations
-from typing import Sequence
 
 import numpy as np
 

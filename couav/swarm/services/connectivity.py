@@ -11,9 +11,9 @@ the look-ahead with them moving again stays connected.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from itertools import combinations
-from typing import Mapping, Sequence
 
 import numpy as np
 

@@ -15,8 +15,9 @@ straight to the target from where the wind left it), and a re-issue would change
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 

@@ -22,8 +22,9 @@ import asyncio
 import logging
 import math
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -31,8 +32,8 @@ from couav.errors import CouavError, check_number
 from couav.swarm.services import collision as col
 from couav.swarm.services import connectivity as con
 from couav.swarm.services.divergence import DivergenceTracker
-from couav.swarm.services.state import Leg, UAVState
 from couav.swarm.services.stall import stalled_pause
+from couav.swarm.services.state import Leg, UAVState
 from couav.transport import keys
 from couav.transport.messages import Event, SyncArrival
 
@@ -167,7 +168,7 @@ class CooperationServices:
 
     STALL_GRACE_S = 1.0  # a deadlock must last this long (wall s) before its pause is lifted
 
-    async def __aenter__(self) -> "CooperationServices":
+    async def __aenter__(self) -> CooperationServices:
         self._sync_handle = self.fleet.bus.subscribe(
             keys.all_sync(), SyncArrival, self._on_arrival, loop=asyncio.get_running_loop()
         )

@@ -17,7 +17,8 @@ impossible; the runner lifts the pause with an event naming the cause:
 
 from __future__ import annotations
 
-from typing import Collection, Literal
+from collections.abc import Collection
+from typing import Literal
 
 Cause = Literal["at_barrier", "deadlock", "timeout"]
 
