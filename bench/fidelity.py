@@ -26,13 +26,13 @@ from couav.energy.logs import read_flight  # noqa: E402
 from couav.energy.metrics import summarize_airborne  # noqa: E402
 from couav.energy.model import Mission, load_vehicle_type  # noqa: E402
 from couav.energy.model.fly import fly  # noqa: E402
-from couav.energy.paper_study import (
+from couav.energy.paper_study import (  # noqa: E402
     load_single_task,
     multi_task_gap,
     segment_power,
     single_task_study,
     speed_sweep_fit,
-)  # noqa: E402
+)
 
 FIELD = ["d2p5-single_CID1_SPD4.log", "d2p5-single_CID2_SPD4.log", "d2p5_CID1_SPD4.log"]
 LAT = 31.887  # the field

@@ -676,7 +676,9 @@ def run_partition(
     spurious = 0
     failures: list[str] = []
     r: dict = {}
-    for i in range(tries):
+    tried = 0
+    for _ in range(tries):
+        tried += 1
         try:
             r = partition_once(workdir, lease_ms, policy, heal)
         except RuntimeError as e:  # the link never came up before the cut: try again
@@ -689,7 +691,7 @@ def run_partition(
         raise RuntimeError("; ".join(failures))
     return {
         **r,
-        "partition_tries": i + 1,
+        "partition_tries": tried,
         "partition_losses_before_cut_all_tries": spurious,
         "partition_failed_tries": failures,
     }

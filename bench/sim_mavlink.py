@@ -63,11 +63,8 @@ async def _fly_and_read(sim, n: int, window_s: float) -> dict:
                 asyncio.create_task(read(tel.subscribe_battery(), "battery")),
                 asyncio.create_task(read(tel.subscribe_flight_mode(), "flight_mode")),
             ]
-        for (
-            s,
-            tel,
-            act,
-        ) in plugins:  # everyone hovering, so the physics and the streams are those of flight
+        # everyone hovering, so the physics and the streams are those of flight
+        for _s, tel, act in plugins:
             async for h in tel.subscribe_health():
                 if h.is_armable and h.is_global_position_ok:
                     break

@@ -221,7 +221,7 @@ def simulate(
     stale = stale[stale > 0]
     mpos_all[stale], mvel_all[stale] = mpos_all[stale - 1], mvel_all[stale - 1]
     out = []
-    for i, (f, vt, s, w) in enumerate(zip(flights, types, seeds, worlds)):
+    for i, (f, vt, s, _w) in enumerate(zip(flights, types, seeds, worlds)):
         name = f.uav_id or f"uav{i + 1}"
         m = f.mission
         meta = dict(

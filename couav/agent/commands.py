@@ -19,7 +19,7 @@ import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import Any
 
 from couav.agent.params import AgentParams
 from couav.errors import Problem, ValidationError, number_or_problem
@@ -127,21 +127,21 @@ class Mission:
     kind = "mission"
 
 
-Action = Union[
-    Arm,
-    Disarm,
-    Takeoff,
-    Goto,
-    Goby,
-    SetSpeed,
-    Hold,
-    Land,
-    Rtl,
-    Mission,
-    SetAutopilotParam,
-    Pause,
-    Resume,
-]
+Action = (
+    Arm
+    | Disarm
+    | Takeoff
+    | Goto
+    | Goby
+    | SetSpeed
+    | Hold
+    | Land
+    | Rtl
+    | Mission
+    | SetAutopilotParam
+    | Pause
+    | Resume
+)
 
 # kind -> (class, required args, optional args)
 _SCHEMA: dict[str, tuple[type, tuple[str, ...], tuple[str, ...]]] = {

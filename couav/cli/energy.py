@@ -67,7 +67,7 @@ def register(subparsers) -> None:
 
 
 def _warnings_to_stderr() -> None:
-    warnings.showwarning = lambda m, c, f, l, file=None, line=None: print(
+    warnings.showwarning = lambda m, c, f, lineno, file=None, line=None: print(
         f"warning: {m}", file=sys.stderr
     )
 

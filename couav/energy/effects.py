@@ -221,13 +221,18 @@ def with_loss(p_model: np.ndarray, voltage: np.ndarray, loss_ohm: float) -> np.n
 def stack(samples: list[Sampled]) -> Sampled:
     """Several flights as one (per-row payload, density and mass), so a fit evaluates them in one call."""
     n = [len(s.t) for s in samples]
-    per_row = lambda f: np.concatenate(
-        [
-            np.full(k, np.nan if getattr(s, f) is None else getattr(s, f), float)  # noqa: E731
-            for s, k in zip(samples, n)
-        ]
-    )
-    cat = lambda f: np.concatenate([getattr(s, f) for s in samples])  # noqa: E731
+
+    def per_row(f):
+        return np.concatenate(
+            [
+                np.full(k, np.nan if getattr(s, f) is None else getattr(s, f), float)
+                for s, k in zip(samples, n)
+            ]
+        )
+
+    def cat(f):
+        return np.concatenate([getattr(s, f) for s in samples])
+
     out = Sampled(
         "+".join(s.name for s in samples),
         cat("t"),

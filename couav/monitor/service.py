@@ -14,6 +14,7 @@ from couav.monitor.state import MonitorConfig, MonitorState
 from couav.transport import Bus, BusConfig
 
 log = logging.getLogger("couav.monitor")
+DEFAULT_HTTP = HttpAddress()  # frozen: one shared default is safe
 
 
 class FleetTaskStarter:
@@ -82,7 +83,7 @@ class MonitorService:
 
     def __init__(
         self,
-        http: HttpAddress = HttpAddress(),
+        http: HttpAddress = DEFAULT_HTTP,
         bus_config: BusConfig | None = None,
         config: MonitorConfig | None = None,
         task_starter: TaskStarter | None = None,

@@ -477,9 +477,7 @@ class Fleet(FanOut):
                     ack = await (
                         asyncio.wait_for(q.get(), wait_s) if wait_s is not None else q.get()
                     )
-                except (
-                    TimeoutError
-                ):  # the command or its ack was lost: the same command again
+                except TimeoutError:  # the command or its ack was lost: the same command again
                     if heard:
                         self.ack_polls += 1
                     else:

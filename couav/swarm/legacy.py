@@ -180,7 +180,7 @@ def convert_legacy(
     table = _cid_table([raw["CID"] for _, raw in parsed], cid_map, problems)
     actions: list[dict[str, Any]] = []
     seq: dict[int, int] = {}
-    for i, raw in parsed:
+    for _, raw in parsed:
         t, cid = raw["Action_type"], raw["CID"]
         a: dict[str, Any] = {
             "kind": ACTION_TYPES[t],

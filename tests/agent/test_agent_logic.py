@@ -4,6 +4,8 @@ import asyncio
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from couav.agent.agent import Agent, AgentConfig
 from couav.agent.autopilot import Autopilot, LinkLost, MissionProgress, Telemetry
@@ -193,9 +195,6 @@ def test_a_task_whose_runner_cannot_start_is_refused_with_the_reason(monkeypatch
     agent._on_task("k", other)
     assert events[-1][0] == "task_rejected" and "addressed to 'u2'" in events[-1][1]
 
-
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st
 
 _arg = st.one_of(
     st.none(),

@@ -292,7 +292,7 @@ def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
     for cid in (g1, g2):
         a = g.final(cid, 5)
         assert a.state == "failed" and "autopilot link lost" in a.reason, a
-    s = g.status_where(lambda s: not s.autopilot_ok, 5, "status says the autopilot is gone")
+    g.status_where(lambda s: not s.autopilot_ok, 5, "status says the autopilot is gone")
     during = g.send("goby", north=5, east=0)
     a = g.final(during, 5)
     assert a.state == "rejected" and "link is down" in a.reason
@@ -449,7 +449,7 @@ def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path):
             for u, a in agents.items():
                 a.wait_for(rf"couav agent {u} connected", 40)
             for u, g in grounds.items():
-                g.wait(lambda: len(g.status) >= 3, 15, f"{u} status")
+                g.wait(lambda g=g: len(g.status) >= 3, 15, f"{u} status")
                 cid = g.send("takeoff", alt=10)
                 assert g.final(cid, 30).state == "done", g.acks
             time.sleep(3.0)  # twice the timeout with no ground station: peers are enough

@@ -3,6 +3,8 @@
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from couav.agent import commands as c
 from couav.agent.params import AgentParams, apply_param_set
@@ -123,9 +125,6 @@ def test_set_autopilot_param():
         c.parse_action("set_autopilot_param", {"name": "sim bat; rm", "value": "x"}, P)
     assert {p.path for p in e.value.problems} == {"args.name", "args.value"}
 
-
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st
 
 _values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),

@@ -91,7 +91,7 @@ def modern_bin(
     w.fmt(130, "GPS", "QBBLLeff", ["TimeUS", "I", "Status", "Lat", "Lng", "Alt", "Spd", "GCrs"])
     w.fmt(147, "BAT", "QBfff", ["TimeUS", "Inst", "Curr", "Volt", "CurrTot"])
     w.fmt(13, "EV", "QB", ["TimeUS", "Id"])
-    for i, (k, lbl) in enumerate(
+    for _, (k, lbl) in enumerate(
         [
             ("s", "s"),
             ("A", "A"),
@@ -247,7 +247,7 @@ def ulog(out: Path, seconds: float = 30.0) -> Path:
         t = int(k * 0.2 * 1e6) + 1_000_000
         north = 5.0 * max(0.0, k * 0.2 - 2.0)
 
-        def data(name, *vals):
+        def data(name, *vals, t=t):
             msg(
                 b"D",
                 struct.pack("<H", ids[name])

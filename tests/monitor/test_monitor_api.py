@@ -83,7 +83,7 @@ def test_state_reflects_real_publishers(fleet):
     assert u1b["energy"]["flown_j"] > u1["energy"]["flown_j"] >= 0
     assert len(u1b["trail"]) > 3
     # uav1 circles at 20 m radius around (0, 0), uav2 around (30, 0): within the 50 m range
-    link = next(l for l in s2["links"] if {l["a"], l["b"]} == {"uav1", "uav2"})
+    link = next(k for k in s2["links"] if {k["a"], k["b"]} == {"uav1", "uav2"})
     assert link["distance_m"] < 90 and 0 <= link["quality"] <= 1
     assert link["class"] in ("good", "weak", "broken")
 
@@ -221,7 +221,7 @@ def test_garbage_and_disappearing_uav_are_marked_lost(fleet):
         # the monitor keeps working: the others still update, and a lost UAV drops out of the link graph
         t0 = _uav(s, "uav1")["t"]
         s = mon.wait_state(lambda s: _uav(s, "uav1")["t"] > t0, 5, "uav1 still updating")
-        assert all("uav9" not in (l["a"], l["b"]) for l in s["links"])
+        assert all("uav9" not in (k["a"], k["b"]) for k in s["links"])
         fakes.send("sane uav8")
         mon.wait_state(lambda s: not _uav(s, "uav8")["lost"], 5, "uav8 back")
     finally:

@@ -93,7 +93,7 @@ def test_links_quality_classes_and_lost_uavs():
     s.on_status(at("a", 0, 0))
     s.on_status(at("b", 10, 0))
     s.on_status(at("c", 55, 0))
-    links = {(l["a"], l["b"]): l for l in s.links(clock())}
+    links = {(k["a"], k["b"]): k for k in s.links(clock())}
     assert links[("a", "b")]["class"] == "good" and links[("a", "b")]["quality"] == pytest.approx(
         0.8, abs=0.01
     )

@@ -747,7 +747,7 @@ def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world
         rec = records_of(world.agents[u])[-1]
         t0 = rec.meta.extra["vehicle_time_t0_s"]
         vt = rec.t + t0
-        tx, ty = rec["tx"], rec["ty"]
+        tx = rec["tx"]
         for k in (0, 1):  # steps 1 and 2 are legs east; a new leg means a new commanded east
             mine, last = arrived_vt[k][u], max(arrived_vt[k].values())
             window = (vt >= mine) & (vt < last)

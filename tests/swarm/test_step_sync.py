@@ -121,7 +121,7 @@ def test_nobody_is_released_before_the_last_arrival_and_two_tasks_run_at_once(sw
         got = {u: _released(swarm.result(u, "one", step)) for u in members}
         last_arrival = max(arr for arr, _ in got.values())
         assert last_arrival - min(arr for arr, _ in got.values()) >= 0.25  # c really was late
-        for u, (arr, rel) in got.items():
+        for u, (_, rel) in got.items():
             assert rel >= last_arrival, f"{u} released before the last arrival"
             assert rel - last_arrival < 2.0
 

@@ -3,6 +3,8 @@
 import json
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from couav.errors import ValidationError
 from couav.swarm import task as task_mod
@@ -269,9 +271,6 @@ def test_schema_names_the_same_keys_and_kinds_as_the_code():
         if names:
             assert set(names["enum"]) == set(task_mod.COMPULSORY) | task_mod.ALLOWED[kind]
 
-
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 _junk = st.recursive(
     st.none()

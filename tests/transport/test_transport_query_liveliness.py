@@ -125,12 +125,15 @@ def test_wildcard_queryable_answers_with_a_concrete_key_or_not_at_all():
         a.queryable(keys.sync_member("t1", "u1"), m.SyncArrival, answer)
         assert b.wait_for_peers(1)
         time.sleep(0.2)
-        ask = lambda step: b.query_sync(
-            keys.sync_step("t1", step),  # noqa: E731
-            m.SyncArrival(task_id="t1", step=step, id="u2", t=1.0, incarnation="i2"),
-            m.SyncArrival,
-            timeout=2,
-        )
+
+        def ask(step):
+            return b.query_sync(
+                keys.sync_step("t1", step),
+                m.SyncArrival(task_id="t1", step=step, id="u2", t=1.0, incarnation="i2"),
+                m.SyncArrival,
+                timeout=2,
+            )
+
         replies = ask(3)
         assert [(r.key, keys.parse_sync(r.key)) for r in replies] == [
             ("couav/sync/t1/3/u1", ("t1", 3, "u1"))

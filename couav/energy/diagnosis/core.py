@@ -304,13 +304,12 @@ def diagnose(
             row["named"] = True
             if "battery_sag" not in named:
                 named.append("battery_sag")
-    gps_sigma = 0.0
     base_eff = fit_power(samples, base, start, ("figure_of_merit",))
     sims0 = [
         resimulate(r, base, base_eff) for r in records
     ]  # in-sample: only for the gps test's distances
     if "gps_noise" in candidates:
-        red, better, gps_sigma, infl = _loo_gps(records, sims0)
+        red, better, _sigma, infl = _loo_gps(records, sims0)
         row = _row(
             "gps_noise",
             "distance",
@@ -323,8 +322,6 @@ def diagnose(
         if red is not None and red >= threshold and better > 0.5 and infl - 1 >= MIN_GPS_INFLATION:
             named.append("gps_noise")
             row["named"] = True
-        else:
-            gps_sigma = 0.0
 
     # --- step 1 and 3: held-out re-simulations of the baseline and of the extended model --------
     # the cruise speed the autopilot really flew is calibrated too when the commanded speed does not

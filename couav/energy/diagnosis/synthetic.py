@@ -120,8 +120,10 @@ def generate(
         if gust_amp:
             phase = rng.uniform(0, 2 * np.pi, 2)
 
-            def wind_fn(t, pos, _w=e.wind_enu, _ph=phase):  # steady wind with a slow gust
-                g = gust_amp * np.array([np.sin(0.2 * t + _ph[0]), np.sin(0.13 * t + _ph[1]), 0.0])
+            def wind_fn(
+                t, pos, _w=e.wind_enu, _ph=phase, _amp=gust_amp
+            ):  # steady wind with a slow gust
+                g = _amp * np.array([np.sin(0.2 * t + _ph[0]), np.sin(0.13 * t + _ph[1]), 0.0])
                 return np.broadcast_to(_w + g, pos.shape).copy()
 
         tr = fly(
@@ -145,7 +147,6 @@ def generate(
             pos[:, :2] += _gauss_markov(rng, t, 0.3, 3000.0) + rng.normal(0, 0.002, (len(t), 2))
         pos[:, 2] += rng.normal(0, 0.05, len(t))
         vel += rng.normal(0, 0.05, vel.shape)
-        p_true = tr.power_w[keep, 0]
         drift = 1.0 + 0.005 * np.sin(2 * np.pi * t / rng.uniform(60, 200) + rng.uniform(0, 6.3))
         v_true = tr.voltage[keep, 0]
         i_true = tr.current[keep, 0]

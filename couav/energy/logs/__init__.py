@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from couav.errors import ValidationError
 from couav.records import FlightRecord, read_record
 

@@ -141,14 +141,14 @@ def runaways(
         if not moving:
             break  # nothing left to hold: disconnected where they are (the caller reports it)
 
-        def away(s: UAVState) -> float:
+        def away(s: UAVState, current: list[UAVState] = current) -> float:
             others = [o.pos for o in current if o.uav_id != s.uav_id] + list((fixed or {}).values())
             centre = np.mean(others, axis=0) if others else s.pos
             out = s.pos - centre
             n = np.linalg.norm(out[:2])
             return float(s.moving_velocity[:2] @ (out[:2] / n)) if n > 1e-9 else 0.0
 
-        def with_held(u: str) -> list[UAVState]:
+        def with_held(u: str, current: list[UAVState] = current) -> list[UAVState]:
             return [replace(s, held=True) if s.uav_id == u else s for s in current]
 
         def kept(s: UAVState) -> float:
