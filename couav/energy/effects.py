@@ -77,7 +77,8 @@ class Effects:
         return base.with_overrides(o)
 
     def rotor(self, base: VehicleType):
-        """The rotor parameters with these effects (no validation: the fit's inner loop calls it)."""
+        """The rotor parameters with these effects (no validation: the fit's inner loop calls
+        it)."""
         kw = {
             "accel_factor": self.accel_factor,
             "brake_recovery": 0.0,
@@ -96,7 +97,8 @@ class Effects:
 
 
 def flight_conditions(record: FlightRecord) -> tuple[float, float]:
-    """(payload kg, air density kg/m^3) a record says it flew with; sea level and none when unsaid."""
+    """(payload kg, air density kg/m^3) a record says it flew with; sea level and none when
+    unsaid."""
     payload = record.meta.payload_kg or 0.0
     if "payload_kg" in record:
         payload = float(np.nanmedian(record["payload_kg"]))
@@ -210,7 +212,8 @@ def model_power(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
 
 
 def with_loss(p_model: np.ndarray, voltage: np.ndarray, loss_ohm: float) -> np.ndarray:
-    """Power at the sensor when the load also burns I^2 R with I = P / V: R P^2 / V^2 - P + P_model = 0."""
+    """Power at the sensor when the load also burns I^2 R with I = P / V: R P^2 / V^2 - P + P_model
+    = 0."""
     if loss_ohm <= 0:
         return p_model
     a = loss_ohm / np.maximum(voltage, 1.0) ** 2
@@ -219,7 +222,8 @@ def with_loss(p_model: np.ndarray, voltage: np.ndarray, loss_ohm: float) -> np.n
 
 
 def stack(samples: list[Sampled]) -> Sampled:
-    """Several flights as one (per-row payload, density and mass), so a fit evaluates them in one call."""
+    """Several flights as one (per-row payload, density and mass), so a fit evaluates them in one
+    call."""
     n = [len(s.t) for s in samples]
 
     def per_row(f):
@@ -301,7 +305,8 @@ def estimate_gps_sigma(record: FlightRecord) -> float:
     p = record.local_position()[:, :2]
     ok = np.all(np.isfinite(p), axis=1)
     p = p[ok]
-    # rows between fixes (a battery sample interpolated onto the path) would hide noise: keep fixes only
+    # rows between fixes (a battery sample interpolated onto the path) would hide noise: keep fixes
+    # only
     keep = np.concatenate([[True], np.any(np.abs(np.diff(p, axis=0)) > 0, axis=1)])
     p = p[keep]
     if len(p) < 10:

@@ -124,7 +124,8 @@ def voltage_mse(s: Sampled, base: VehicleType, e: Effects) -> float:
 
 
 def fit_speed_factor(records, base: VehicleType, e: Effects, bounds=(0.8, 1.15)) -> Effects:
-    """Calibrate the flown cruise speed against the commanded one so re-simulated flying times match."""
+    """Calibrate the flown cruise speed against the commanded one so re-simulated flying times
+    match."""
     from scipy.optimize import minimize_scalar
 
     from couav.energy.metrics import summarize_airborne

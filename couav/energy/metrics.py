@@ -80,7 +80,8 @@ def summarize(record: FlightRecord) -> FlightSummary:
 
 
 def airborne_interval(record: FlightRecord, min_height_m: float = 0.5) -> tuple[float, float]:
-    """First and last time the vehicle was above the ground by ``min_height_m`` (the whole record when never).
+    """First and last time the vehicle was above the ground by ``min_height_m`` (the whole record
+    when never).
 
     The ground is found at each end separately (the lowest height in the first and in the last
     third of the record): a barometer drifts by a metre over a flight, and a simulated record ends

@@ -50,9 +50,9 @@ def segment_power(s: Series) -> tuple[np.ndarray, np.ndarray]:
 def single_task_study(path: str | Path, kernel: str = "rbf", blocks: int = 5) -> dict:
     """The two-step model on the paper's single-task series, every error held out.
 
-    The series is one flight, so its samples (cumulative time, distance, energy at each 20 s) are not
-    independent flights; the held-out error uses contiguous blocks of the flight (blocked k-fold),
-    which is as close to "flights not used to fit" as one flight allows.
+    The series is one flight, so its samples (cumulative time, distance, energy at each 20 s) are
+    not independent flights; the held-out error uses contiguous blocks of the flight (blocked
+    k-fold), which is as close to "flights not used to fit" as one flight allows.
     """
     field, sim = load_single_task(path)
     f = slice(1, None)  # (0, 0, 0) is not a flight
@@ -127,8 +127,9 @@ def multi_task_gap(path: str | Path) -> dict:
 
 
 def speed_sweep_fit(path: str | Path) -> dict:
-    """Flying time against preset speed: T = L / v + c + k v (the k v term: time lost braking into and
-    accelerating out of each waypoint grows with speed, t = v / a per stop). Least squares on each series."""
+    """Flying time against preset speed: T = L / v + c + k v (the k v term: time lost braking into
+    and accelerating out of each waypoint grows with speed, t = v / a per stop). Least squares on
+    each series."""
     rows = list(csv.DictReader(open(path, encoding="utf-8")))
     v = np.array([float(r["preset_speed_mps"]) for r in rows])
     out = {"speeds_mps": v.tolist()}

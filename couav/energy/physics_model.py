@@ -49,7 +49,8 @@ class PhysicsModel:
     nav_overrides: dict = field(default_factory=dict)
 
     def flown_vehicle(self) -> VehicleType:
-        """The vehicle type as it flies a plan: the fitted effects and the autopilot's navigation parameters."""
+        """The vehicle type as it flies a plan: the fitted effects and the autopilot's navigation
+        parameters."""
         base = (
             self.vehicle.with_overrides(self.nav_overrides) if self.nav_overrides else self.vehicle
         )
@@ -191,7 +192,8 @@ class PhysicsModel:
 
 
 def _navigation_of(records: list[FlightRecord]) -> tuple[str, dict]:
-    """How the records' autopilot navigated, when they agree ("direct" and no overrides otherwise)."""
+    """How the records' autopilot navigated, when they agree ("direct" and no overrides
+    otherwise)."""
     from couav.energy.model.leash import LeashNavigator
     from couav.energy.resim import autopilot_navigation
 
@@ -200,7 +202,8 @@ def _navigation_of(records: list[FlightRecord]) -> tuple[str, dict]:
     if kinds != {True}:
         if True in kinds:
             warnings.warn(
-                "the flights were navigated in different ways (ArduCopter's sliding target and others): "
+                "the flights were navigated in different ways (ArduCopter's sliding target and "
+                "others): "
                 "plans are flown with the direct navigator",
                 ModelWarning,
                 stacklevel=3,
@@ -209,7 +212,8 @@ def _navigation_of(records: list[FlightRecord]) -> tuple[str, dict]:
     overrides = found[0][1]
     if any(o != overrides for _, o in found[1:]):
         warnings.warn(
-            "the flights' logged navigation parameters differ: plans are flown with the first flight's",
+            "the flights' logged navigation parameters differ: plans are flown with the first "
+            "flight's",
             ModelWarning,
             stacklevel=3,
         )

@@ -96,7 +96,8 @@ def predict_plan(
     confidence_sigma: float = CONFIDENCE,
     suggest: bool = True,
 ) -> Feasibility:
-    """Energy per UAV with uncertainty, battery left at landing, verdict, and what would fix a failure."""
+    """Energy per UAV with uncertainty, battery left at landing, verdict, and what would fix a
+    failure."""
     if not routes:
         raise ValidationError("the plan has no UAV routes", "uavs")
     by_type = _models_by_type(models)
@@ -117,7 +118,8 @@ def predict_plan(
                     )
                 )
                 continue
-            # the model's vehicle with its fitted effects, navigated as the fitted flights' autopilot did
+            # the model's vehicle with its fitted effects, navigated as the fitted flights'
+            # autopilot did
             v = m.flown_vehicle()
             vehicles.append(v)
             if m.navigation == "leash":
@@ -139,7 +141,8 @@ def predict_plan(
         raise ValidationError(problems)
     if not by_type:
         notes.append(
-            f"no fitted model: the vehicle types' nominal parameters, with a {PRIOR_REL_SIGMA:.0%} prior "
+            "no fitted model: the vehicle types' nominal parameters, with a "
+            f"{PRIOR_REL_SIGMA:.0%} prior "
             "uncertainty that no measured flight has checked"
         )
         warnings.warn(notes[-1], ModelWarning, stacklevel=2)
@@ -239,7 +242,8 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset()) -> list[UAVV
             reason = (
                 "the battery runs empty before landing"
                 if soc_end <= 0.01
-                else f"lands with {100 * low:.0f} % at {k:g} sigma, below the {100 * reserve:.0f} % reserve"
+                else f"lands with {100 * low:.0f} % at {k:g} sigma, below the {100 * reserve:.0f} "
+                "% reserve"
             )
         out.append(
             UAVVerdict(
@@ -278,12 +282,14 @@ def _suggest(
     need = v.charge_used_mah * (1 + k * s) / (1 - reserve)
     if need <= 4 * v.capacity_mah:
         out.append(
-            f"a bigger battery: at least {math.ceil(need / 100) * 100:.0f} mAh (now {v.capacity_mah:.0f} mAh)"
+            f"a bigger battery: at least {math.ceil(need / 100) * 100:.0f} mAh (now "
+            f"{v.capacity_mah:.0f} mAh)"
         )
     share = v.charge_used_mah * (1 + k * s) / ((1 - reserve) * v.capacity_mah)
     n = max(2, math.ceil(share))
     out.append(
-        f"more UAVs: split this route over {n} UAVs of type {veh.name} (each flies about 1/{n} of it)"
+        f"more UAVs: split this route over {n} UAVs of type {veh.name} (each flies about 1/{n} "
+        "of it)"
     )
     # a lower speed, if one makes it: fly the same route at slower speeds
     cruise = r.speed_mps or veh.limits.speed_h_mps
@@ -297,7 +303,8 @@ def _suggest(
             break
         if w.feasible:
             out.append(
-                f"a lower speed: {cruise * f:.1f} m/s lands with {w.battery_left_low_pct:.0f} % at {k:g} sigma"
+                f"a lower speed: {cruise * f:.1f} m/s lands with {w.battery_left_low_pct:.0f} % "
+                f"at {k:g} sigma"
             )
             break
     else:
@@ -325,8 +332,9 @@ def _suggest(
 
 
 def routes_from_document(doc, default_type: str | None = None) -> list[UAVRoute]:
-    """Routes from a plan JSON: couav's energy plan (``uavs: [{id, waypoints, ...}]``) or a ``couav plan``
-    document (``routes`` of [t, x, y] per UAV, ``speed``; flown at ``altitude_m``, default 10 m)."""
+    """Routes from a plan JSON: couav's energy plan (``uavs: [{id, waypoints, ...}]``) or a
+    ``couav plan`` document (``routes`` of [t, x, y] per UAV, ``speed``; flown at ``altitude_m``,
+    default 10 m)."""
     if not isinstance(doc, Mapping):
         raise ValidationError("a plan must be a JSON object")
     vt = doc.get("vehicle_type", default_type)
@@ -400,12 +408,12 @@ def read_plan(path: str | Path, default_type: str | None = None) -> list[UAVRout
 
 
 def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
-    """Routes from a validated swarm task (``couav.swarm.task.Task``; read by attribute, not imported:
-    ``energy`` does not depend on ``swarm``). Takeoff sets the height, goto/goby add waypoints (local
-    north/east, or lat/lon through the task's origin), hold adds to the last waypoint's hold, rtl
-    returns to the start; the route ends with a landing. ``goby`` moves from where the UAV is.
-    Every leg keeps its own speed, and the vehicle stops at every waypoint: an agent flies each
-    action on its own, so the autopilot brakes at every target."""
+    """Routes from a validated swarm task (``couav.swarm.task.Task``; read by attribute, not
+    imported: ``energy`` does not depend on ``swarm``). Takeoff sets the height, goto/goby add
+    waypoints (local north/east, or lat/lon through the task's origin), hold adds to the last
+    waypoint's hold, rtl returns to the start; the route ends with a landing. ``goby`` moves from
+    where the UAV is. Every leg keeps its own speed, and the vehicle stops at every waypoint: an
+    agent flies each action on its own, so the autopilot brakes at every target."""
     from couav.geo import GeoPoint, LocalFrame
 
     frame = (

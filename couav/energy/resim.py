@@ -1,4 +1,5 @@
-"""Re-simulate a commanded path with the shared flight model (the simulator's offline mode, no noise).
+"""Re-simulate a commanded path with the shared flight model (the simulator's offline mode, no
+noise).
 
 The diagnosis and the physics model call this to fly what a measured flight was *asked* to fly,
 with given effects (steady wind, payload, air density, vehicle parameters), and compare.
@@ -24,8 +25,8 @@ LAND_IN_PLACE_M = 2.0
 def mission_from_commanded(
     cmd: Commanded, start: np.ndarray | None = None
 ) -> tuple[Mission, np.ndarray]:
-    """A mission and a start point from a record's ``commanded``: the first points, when on the ground
-    near the start, are where it took off; a last point on the ground is where it landed."""
+    """A mission and a start point from a record's ``commanded``: the first points, when on the
+    ground near the start, are where it took off; a last point on the ground is where it landed."""
     if cmd is None or not cmd.waypoints:
         raise ValidationError(
             "the record has no commanded path (metadata 'commanded', tx/ty/tz columns or "
@@ -82,7 +83,8 @@ def start_of(record: FlightRecord) -> np.ndarray:
 def resimulate(
     record: FlightRecord, base: VehicleType, effects: Effects, dt: float = 0.1, fix_dt: float = 0.2
 ) -> FlightRecord:
-    """Fly ``record``'s commanded path with the model; the result is a flight record (source ``sim``)."""
+    """Fly ``record``'s commanded path with the model; the result is a flight record (source
+    ``sim``)."""
     cmd = commanded_of(record)
     if effects.speed_factor != 1.0 and cmd.speed_mps:
         cmd = Commanded(cmd.speed_mps * effects.speed_factor, cmd.waypoints, cmd.hold_s)
@@ -166,8 +168,9 @@ _NAV_FIELDS = {
 
 
 def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], dict]:
-    """How the record's autopilot flew between waypoints: the navigator, and the vehicle-type overrides
-    its logged navigation parameters give (acceleration limits, climb and descent speeds, radius)."""
+    """How the record's autopilot flew between waypoints: the navigator, and the vehicle-type
+    overrides its logged navigation parameters give (acceleration limits, climb and descent speeds,
+    radius)."""
     ap = record.meta.extra.get("autopilot") if isinstance(record.meta.extra, dict) else None
     if not isinstance(ap, dict):
         return FleetNavigator, {}
@@ -181,7 +184,8 @@ def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], di
 
 
 def height_drift_m(record: FlightRecord) -> float:
-    """How much lower the ground reads at landing than at take-off, m (a barometer's drift over a flight).
+    """How much lower the ground reads at landing than at take-off, m (a barometer's drift over a
+    flight).
 
     The autopilot holds its commanded heights in its drifting frame, so a flight whose ground reads
     1 m low at the end was flying 1 m higher than commanded by then, and lands from that height."""
@@ -194,7 +198,8 @@ def height_drift_m(record: FlightRecord) -> float:
 
 
 def with_height_drift(mission: Mission, drift_m: float) -> Mission:
-    """The mission flown at the true heights of a frame that drifted by ``drift_m`` over it (linearly)."""
+    """The mission flown at the true heights of a frame that drifted by ``drift_m`` over it
+    (linearly)."""
     if abs(drift_m) < 0.2 or len(mission.waypoints) < 2:
         return mission
     w = np.array(mission.waypoints, float)
@@ -203,7 +208,8 @@ def with_height_drift(mission: Mission, drift_m: float) -> Mission:
 
 
 def start_soc(record: FlightRecord, veh: VehicleType) -> float:
-    """State of charge at take-off from the pack's resting voltage in the first seconds (full when unknown)."""
+    """State of charge at take-off from the pack's resting voltage in the first seconds (full when
+    unknown)."""
     from couav.energy.model.battery import ocv_of
 
     if "voltage" not in record:

@@ -1,4 +1,5 @@
-"""The energy diagnosis: what the simulation gets wrong about measured flights, named and measured."""
+"""The energy diagnosis: what the simulation gets wrong about measured flights, named and
+measured."""
 
 from couav.energy.diagnosis import report as _report  # noqa: F401  (adds Diagnosis.summary)
 from couav.energy.diagnosis.core import THRESHOLD, Cause, Diagnosis, Errors, diagnose

@@ -55,8 +55,10 @@ SPEED_CALIBRATION_ABOVE = (
 )
 MIN_GPS_INFLATION = 0.02  # inside the 2 % distance target: not worth naming
 TEST = (
-    "leave-one-flight-out cross-validation: a cause is named when it cuts the held-out mean squared "
-    f"error of its residual by at least {THRESHOLD:.0%} ({LATER_THRESHOLD:.0%} for a cause tested after others "
+    "leave-one-flight-out cross-validation: a cause is named when it cuts the held-out mean "
+    "squared "
+    f"error of its residual by at least {THRESHOLD:.0%} ({LATER_THRESHOLD:.0%} for a cause "
+    "tested after others "
     "were named) and lowers it on more than half of the flights"
 )
 
@@ -187,7 +189,8 @@ def vehicle_for(records: list[FlightRecord], vehicle: VehicleType | str | None) 
         return load_vehicle_type(picked.pop())
     if len(picked) > 1:
         raise ValidationError(
-            f"the flights are of several vehicle types ({sorted(picked)}): diagnose one type at a time"
+            f"the flights are of several vehicle types ({sorted(picked)}): diagnose one type at "
+            "a time"
         )
     raise ValidationError(
         f"cannot tell the vehicle type of the flights (uav_type {sorted(names) or 'not given'}; "
@@ -383,7 +386,8 @@ def diagnose(
             else full.replace(speed_factor=full_base.speed_factor)
         )
         notes.append(
-            f"flying times did not match at the commanded speed (mean {100 * np.mean(t_err):.1f} %): "
+            f"flying times did not match at the commanded speed (mean {100 * np.mean(t_err):.1f} "
+            "%): "
             f"calibrated the flown cruise speed to {full_base.speed_factor:.3f} x commanded"
         )
     causes = []

@@ -97,7 +97,8 @@ def write_report(d: Diagnosis, out_dir: str | Path) -> Path:
     ]
     for label, e in (("baseline", d.baseline), ("extended", d.extended)):
         md.append(
-            f"| {label} | {e.energy_error_pct:.2f} | {e.time_error_pct:.2f} | {e.distance_error_pct:.2f} | "
+            f"| {label} | {e.energy_error_pct:.2f} | {e.time_error_pct:.2f} | "
+            f"{e.distance_error_pct:.2f} | "
             f"{e.power_rmse_w:.1f} |"
         )
     md += [
@@ -122,7 +123,8 @@ def write_report(d: Diagnosis, out_dir: str | Path) -> Path:
         "",
         f"Test: {d.test}.",
         "",
-        "| candidate | channel | given | held-out MSE reduction | flights improved | named | note |",
+        "| candidate | channel | given | held-out MSE reduction | flights improved | named | "
+        "note |",
         "|---|---|---|---|---|---|---|",
     ]
     for t in d.tested:

@@ -196,7 +196,8 @@ def generate(
 REL_TOL = 0.20  # parameters within 20 %
 ANGLE_TOL_DEG = 20.0  # directions within 20 degrees
 # the channel on which each effect's gain is measured: its energy, except where the effect does not
-# change the energy drawn (internal resistance changes the charge; GPS noise only the measured distance)
+# change the energy drawn (internal resistance changes the charge; GPS noise only the measured
+# distance)
 GAIN_CHANNEL = {"battery_sag": "charge", "gps_noise": "distance"}
 
 

@@ -23,7 +23,8 @@ MIN_FLIGHT_S = 2.0
 
 
 def log_format(path: str | Path) -> str:
-    """``record``, ``dataflash-text``, ``dataflash-bin``, ``tlog`` or ``ulog``; ValidationError otherwise."""
+    """``record``, ``dataflash-text``, ``dataflash-bin``, ``tlog`` or ``ulog``; ValidationError
+    otherwise."""
     from .dataflash import is_dataflash_binary, is_dataflash_text
     from .tlog import is_tlog
 
@@ -132,7 +133,8 @@ def _per_cycle(parts, cycles, localise) -> list[FlightRecord]:
         records.append(rec)
     if skipped:
         warn(
-            f"{name}: {len(skipped)} arming cycle(s) too short to be a flight, left out: {', '.join(skipped)}"
+            f"{name}: {len(skipped)} arming cycle(s) too short to be a flight, left out: "
+            f"{', '.join(skipped)}"
         )
     if not records:
         raise ValidationError(

@@ -101,7 +101,8 @@ class LogParts:
 def interp_gapped(
     t_out: np.ndarray, t_in: np.ndarray, v: np.ndarray, max_gap_s: float
 ) -> np.ndarray:
-    """Linear interpolation that leaves NaN outside the samples and across gaps longer than max_gap_s."""
+    """Linear interpolation that leaves NaN outside the samples and across gaps longer than
+    max_gap_s."""
     out = np.full(len(t_out), np.nan)
     ok = np.isfinite(v)
     t_in, v = t_in[ok], v[ok]
@@ -125,7 +126,8 @@ STOP_HOLD_MIN_S = (
 
 
 def simplify_3d(points: np.ndarray, tol_m: float) -> np.ndarray:
-    """Douglas-Peucker in 3-D (shapely's simplify ignores heights, so a climb's corner would be lost)."""
+    """Douglas-Peucker in 3-D (shapely's simplify ignores heights, so a climb's corner would be
+    lost)."""
     keep = np.zeros(len(points), bool)
     keep[[0, -1]] = True
     todo = [(0, len(points) - 1)]
@@ -152,7 +154,8 @@ GRID_S = 0.1
 
 
 def _target_stops(t: np.ndarray, p: np.ndarray, tol_m: float, still_mps: float, min_still_s: float):
-    """The target on a uniform grid, and the [first, last] grid rows of each stretch where it stood still."""
+    """The target on a uniform grid, and the [first, last] grid rows of each stretch where it stood
+    still."""
     tg = np.arange(t[0], t[-1] + 1e-9, GRID_S)
     P = np.column_stack([np.interp(tg, t, p[:, k]) for k in range(3)])
     if len(tg) < 3:
@@ -314,7 +317,8 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
     dts = np.diff(t_abs)
     if len(dts) and dts.max() > gap:
         warn(
-            f"{name}: {int(np.sum(dts > gap))} gap(s) in the log between t={lo:.1f} s and t={hi:.1f} s "
+            f"{name}: {int(np.sum(dts > gap))} gap(s) in the log between t={lo:.1f} s and "
+            f"t={hi:.1f} s "
             f"(longest {dts.max():.1f} s); no values are invented across them"
         )
 
@@ -325,7 +329,8 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
     if tgt:
         tp = np.column_stack([cols["tx"], cols["ty"], cols["tz"]])
         # arrival at each stop from the autopilot's own position estimate when the log has it: the
-        # controller and the commanding agent act on it, and GPS fixes lag it (0.2 s in the field logs)
+        # controller and the commanding agent act on it, and GPS fixes lag it (0.2 s in the field
+        # logs)
         if "ex" in tgt.values:
             t_est = tgt.t - t_abs[0]
             xyz = np.column_stack([tgt.values[k] for k in ("ex", "ey", "ez")])
@@ -344,7 +349,8 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
         )
     else:
         warn(
-            f"{name}: no commanded path (no position targets or mission items): the record has no 'commanded'"
+            f"{name}: no commanded path (no position targets or mission items): the record has "
+            "no 'commanded'"
         )
     meta.commanded = commanded
     rec = FlightRecord(cols, meta, name)

@@ -121,7 +121,8 @@ def _time_s(m) -> float:
 
 
 def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
-    """Parts of a DataFlash log, and its arming cycles as (t_armed, t_disarmed) in vehicle seconds."""
+    """Parts of a DataFlash log, and its arming cycles as (t_armed, t_disarmed) in vehicle
+    seconds."""
     path = Path(path)
     with open(path, "rb") as f:
         head = f.read(64)
@@ -142,7 +143,8 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
             msgs[m.get_type()].append(m)
     except Exception as e:  # a torn or corrupted tail: keep what was read
         warn(
-            f"{path.name}: log unreadable after {sum(map(len, msgs.values()))} messages ({e}); the rest is left out"
+            f"{path.name}: log unreadable after {sum(map(len, msgs.values()))} messages ({e}); "
+            "the rest is left out"
         )
     if not any(msgs[k] for k in ("GPS", "CURR", "BAT", "BATT", "NTUN", "CTUN", "EV", "MODE")):
         raise ValidationError(
@@ -234,7 +236,8 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
             tn = np.array([_time_s(m) for m in msgs["NTUN"]])
             north = np.array([m.DPosX for m in msgs["NTUN"]], float) * (fx or np.nan)
             east = np.array([m.DPosY for m in msgs["NTUN"]], float) * (fy or np.nan)
-            # the vehicle's own position estimate: what the controller and the agent act on (GPS lags it)
+            # the vehicle's own position estimate: what the controller and the agent act on (GPS
+            # lags it)
             px, py = units.factor("NTUN", "PosX"), units.factor("NTUN", "PosY")
             if px and py:
                 est = {

@@ -1,4 +1,5 @@
-"""MAVLink telemetry logs (``.tlog``: each message behind an 8-byte microsecond time stamp), via pymavlink."""
+"""MAVLink telemetry logs (``.tlog``: each message behind an 8-byte microsecond time stamp), via
+pymavlink."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 
 def is_tlog(head: bytes) -> bool:
-    """A tlog starts with an 8-byte big-endian time stamp, then a MAVLink v1 (0xFE) or v2 (0xFD) frame."""
+    """A tlog starts with an 8-byte big-endian time stamp, then a MAVLink v1 (0xFE) or v2 (0xFD)
+    frame."""
     if len(head) < 10 or head[8] not in (0xFE, 0xFD):
         return False
     ts = int.from_bytes(head[:8], "big")

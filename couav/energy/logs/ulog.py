@@ -49,7 +49,8 @@ def read_ulog(path: str | Path) -> tuple[LogParts, list[tuple[float, float]]]:
         raise ValidationError(f"{path}: not a readable PX4 ULog ({e})") from None
     if ulog.dropouts:
         warn(
-            f"{path.name}: {len(ulog.dropouts)} dropout(s) in the log (total {sum(d.duration for d in ulog.dropouts)} ms)"
+            f"{path.name}: {len(ulog.dropouts)} dropout(s) in the log (total "
+            f"{sum(d.duration for d in ulog.dropouts)} ms)"
         )
     gps = _topic(ulog, "vehicle_gps_position") or _topic(ulog, "sensor_gps")
     position = Series.empty()

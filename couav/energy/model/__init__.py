@@ -1,4 +1,5 @@
-"""couav's predictive flight model: vehicle types, dynamics with a position controller, rotor power, battery.
+"""couav's predictive flight model: vehicle types, dynamics with a position controller, rotor power,
+battery.
 
 The simulator (``sim/``) builds its world on this model; planning and the energy models use it
 directly. ``couav.energy.model.fly.fly`` flies missions of a whole fleet fast. See

@@ -19,7 +19,8 @@ GRID_POINTS = 101  # the open-circuit curve is sampled on a 1 % grid of state of
 
 
 def _current(power_w, open_circuit_v, resistance_ohm):
-    """Current, A, that delivers ``power_w`` at the terminals: R I^2 - E I + P = 0 (the smaller root).
+    """Current, A, that delivers ``power_w`` at the terminals: R I^2 - E I + P = 0 (the smaller
+    root).
 
     Beyond the pack's maximum power E^2 / 4R the current stays at the maximum-power current E / 2R.
     """
@@ -66,7 +67,8 @@ def ocv(table: np.ndarray, soc: np.ndarray) -> np.ndarray:
 
 
 def ocv_of(battery: BatteryParams, soc) -> np.ndarray:
-    """Open-circuit voltage of one pack type at ``soc`` (any shape): the same curve the model flies."""
+    """Open-circuit voltage of one pack type at ``soc`` (any shape): the same curve the model
+    flies."""
     s = np.asarray(soc, dtype=float)
     flat = np.ascontiguousarray(s.reshape(-1))
     out = np.empty(len(flat))

@@ -18,7 +18,8 @@ from couav.energy.model.power import G
 
 @numba.njit(cache=True)
 def sqrt_controller(err, gain, limit, dt):
-    """ArduPilot's sqrt controller on an error magnitude >= 0: linear near zero, sqrt(2 a d) far away.
+    """ArduPilot's sqrt controller on an error magnitude >= 0: linear near zero, sqrt(2 a d) far
+    away.
 
     Never asks for more than closes the error in one step.
     """
@@ -42,7 +43,8 @@ def velocity_demand(ex, ey, ez, speed_h, speed_up, speed_down, gain, accel_h, ac
 
 @numba.njit(cache=True)
 def shape_reference(vdx, vdy, vdz, v_ref, a_ref, gain, accel_h, accel_z, jerk, dt):
-    """Move the reference velocity ``v_ref`` toward the demand under acceleration and jerk limits (in place).
+    """Move the reference velocity ``v_ref`` toward the demand under acceleration and jerk limits
+    (in place).
 
     Horizontally as a vector, so a turn is limited like a change of speed.
     """
@@ -86,7 +88,8 @@ def tracking_accel(
     dt,
     out,
 ):
-    """Commanded acceleration into ``out``: reference + PI on velocity error + still-air drag feed-forward.
+    """Commanded acceleration into ``out``: reference + PI on velocity error + still-air drag
+    feed-forward.
 
     Updates the integral in place (anti-windup: its norm stays below ``int_max``); the result
     respects the tilt limit and the thrust available.

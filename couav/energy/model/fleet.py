@@ -114,7 +114,8 @@ def _step_fleet(
     target_dist,
     speed,
 ):
-    """One step of every vehicle: controller, point-mass dynamics with drag and ground, power, battery.
+    """One step of every vehicle: controller, point-mass dynamics with drag and ground, power,
+    battery.
 
     The controller flies the estimate ``pos + est_err`` to the target (as an autopilot flies its
     EKF's estimate); the dynamics move the true ``pos``.
@@ -126,8 +127,9 @@ def _step_fleet(
         ey = target[i, 1] - (pos[i, 1] + est_err[i, 1])
         ez = target[i, 2] - (pos[i, 2] + est_err[i, 2])
         if on_ground[i] and ez < TAKEOFF_TRIGGER_M:
-            # Landed and not asked to take off: the height setpoint follows the estimate (as PX4 resets
-            # its setpoint to the current state while landed), so a drifting estimate does not lift it.
+            # Landed and not asked to take off: the height setpoint follows the estimate (as PX4
+            # resets its setpoint to the current state while landed), so a drifting estimate does
+            # not lift it.
             target[i, 2] = pos[i, 2] + est_err[i, 2]
             ez = 0.0
         vdx, vdy, vdz = velocity_demand(
@@ -185,7 +187,8 @@ def _step_fleet(
         vel[i, 2] += (acc_cmd[i, 2] - kd * vaz) * dt
         for j in range(3):
             pos[i, j] += 0.5 * (v_old[j] + vel[i, j]) * dt  # trapezoidal
-        # Ground: it stops a descent; a vehicle resting on it (not climbing, or motors off) stays put.
+        # Ground: it stops a descent; a vehicle resting on it (not climbing, or motors off) stays
+        # put.
         grounded = False
         if pos[i, 2] <= 0.0:
             pos[i, 2] = 0.0
@@ -367,7 +370,8 @@ class FleetModel:
 
     # --- commands (per vehicle index) -------------------------------------------
     def goto(self, i, target, speed_h=None, speed_up=None, speed_down=None) -> None:
-        """Position-controller target for vehicle(s) ``i``; a speed of None is the vehicle's default."""
+        """Position-controller target for vehicle(s) ``i``; a speed of None is the vehicle's
+        default."""
         t = np.asarray(target, float)
         if t.shape[-1:] != (3,) or not np.all(np.isfinite(t)):
             raise ValidationError(
@@ -388,11 +392,13 @@ class FleetModel:
 
     @property
     def estimate(self) -> np.ndarray:
-        """(n, 3) where the vehicles believe they are (true position + ``estimate_error``): what they fly."""
+        """(n, 3) where the vehicles believe they are (true position + ``estimate_error``): what
+        they fly."""
         return self.position + self.estimate_error
 
     def stopping_point(self, i) -> np.ndarray:
-        """Where vehicle(s) ``i`` believe they come to rest braking from their reference velocity at full deceleration."""
+        """Where vehicle(s) ``i`` believe they come to rest braking from their reference velocity at
+        full deceleration."""
         v = self.v_ref[i]
         ah = self.accel_h[i]
         az = self.accel_z[i]
@@ -423,7 +429,8 @@ class FleetModel:
 
     # --- physics ---------------------------------------------------------------
     def step(self, dt: float, wind_enu=None) -> None:
-        """Advance all vehicles by ``dt`` s in ``wind_enu`` (m/s the air moves toward, (3,) or (n, 3))."""
+        """Advance all vehicles by ``dt`` s in ``wind_enu`` (m/s the air moves toward, (3,) or (n,
+        3))."""
         if not 0.0 < dt <= 1.0:
             raise ValidationError(f"a step must be in (0, 1] s, got {dt!r}", "dt")
         if wind_enu is None:
@@ -478,7 +485,8 @@ class FleetModel:
 
     # --- derived ---------------------------------------------------------------
     def attitude(self) -> np.ndarray:
-        """(n, 3) roll, pitch, yaw in rad (aviation: yaw from north clockwise, pitch nose up), from the thrust."""
+        """(n, 3) roll, pitch, yaw in rad (aviation: yaw from north clockwise, pitch nose up), from
+        the thrust."""
         f = self.accel_cmd.copy()
         f[:, 2] += G
         s, c = np.sin(self.yaw), np.cos(self.yaw)

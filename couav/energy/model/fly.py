@@ -66,17 +66,19 @@ def fly(
     estimate_error: np.ndarray | None = None,
     navigator: Callable[[FleetModel], FleetNavigator] = FleetNavigator,
 ) -> FleetTrajectory:
-    """Fly ``missions[i]`` with vehicle ``types[i]`` from ``start[i]`` (default home, on the ground).
+    """Fly ``missions[i]`` with vehicle ``types[i]`` from ``start[i]`` (default home, on the
+    ground).
 
-    ``wind`` (m/s, toward) is a steady (3,) or (n, 3) vector, a series (steps, n, 3) whose row k is the
-    wind during step k (the last row holds after its end), or a function of time and positions.
+    ``wind`` (m/s, toward) is a steady (3,) or (n, 3) vector, a series (steps, n, 3) whose row k is
+    the wind during step k (the last row holds after its end), or a function of time and positions.
     ``estimate_error`` (m, estimate minus truth; default none) is what the vehicles' navigation gets
-    wrong, as a steady (3,)/(n, 3) vector or a (steps, n, 3) series like the wind's: the controllers fly
-    the estimate, so the true track is off by it (``sim.offline`` passes its GPS/baro estimate).
-    ``navigator`` makes the mission sequencer from the fleet: :class:`FleetNavigator` (the waypoint is
-    the controller's target) or e.g. ``couav.energy.model.leash.LeashNavigator`` (ArduCopter's sliding
-    target; ``leash.leash_navigator(indices)`` for some vehicles only).
-    Stops when every vehicle has landed (or finished a mission without landing) or at ``max_time_s``.
+    wrong, as a steady (3,)/(n, 3) vector or a (steps, n, 3) series like the wind's: the controllers
+    fly the estimate, so the true track is off by it (``sim.offline`` passes its GPS/baro estimate).
+    ``navigator`` makes the mission sequencer from the fleet: :class:`FleetNavigator` (the waypoint
+    is the controller's target) or e.g. ``couav.energy.model.leash.LeashNavigator`` (ArduCopter's
+    sliding target; ``leash.leash_navigator(indices)`` for some vehicles only).
+    Stops when every vehicle has landed (or finished a mission without landing) or at
+    ``max_time_s``.
     """
     types = [load_vehicle_type(t) for t in types]
     n = len(types)

@@ -1,4 +1,5 @@
-"""Waypoint navigation the way ArduCopter 3.x's AC_WPNav flies it: a target that slides along each leg.
+"""Waypoint navigation the way ArduCopter 3.x's AC_WPNav flies it: a target that slides along each
+leg.
 
 :class:`FleetNavigator` hands the position controller the waypoint itself, so the vehicle
 accelerates at its limit to the cruise speed (a trapezoid). ArduCopter (3.2-3.6, the "leash"
@@ -177,7 +178,8 @@ class LeashNavigator(FleetNavigator):
 
 
 def leash_navigator(vehicles) -> callable:
-    """A navigator factory for ``fly(..., navigator=)`` that flies only ``vehicles`` (indices) on a leash."""
+    """A navigator factory for ``fly(..., navigator=)`` that flies only ``vehicles`` (indices) on a
+    leash."""
     return lambda fleet: LeashNavigator(fleet, vehicles=vehicles)
 
 

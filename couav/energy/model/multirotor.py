@@ -32,7 +32,8 @@ class Multirotor:
 
     @classmethod
     def view(cls, fleet: FleetModel, index: int) -> Multirotor:
-        """Vehicle ``index`` of a shared fleet; ``fleet.step`` advances it (its own ``step`` refuses)."""
+        """Vehicle ``index`` of a shared fleet; ``fleet.step`` advances it (its own ``step``
+        refuses)."""
         m = cls.__new__(cls)
         m._init_view(fleet, index, owner=False)
         return m
@@ -69,7 +70,8 @@ class Multirotor:
 
     @armed.setter
     def armed(self, value: bool) -> None:
-        """Motors on or off; switching on resets the controller to rest where the vehicle believes it is."""
+        """Motors on or off; switching on resets the controller to rest where the vehicle believes
+        it is."""
         i = self.index
         if value and not self.fleet.armed[i]:
             self.fleet.target[i] = self.fleet.position[i] + self.fleet.estimate_error[i]
@@ -92,7 +94,8 @@ class Multirotor:
 
     @property
     def estimate(self) -> np.ndarray:
-        """Where the vehicle believes it is (true position + the fleet's ``estimate_error``): what it flies."""
+        """Where the vehicle believes it is (true position + the fleet's ``estimate_error``): what
+        it flies."""
         return self.fleet.position[self.index] + self.fleet.estimate_error[self.index]
 
     @property
@@ -130,7 +133,8 @@ class Multirotor:
 
     @property
     def attitude(self) -> tuple[float, float, float]:
-        """(roll, pitch, yaw) rad; yaw from north clockwise (MAVLink's convention), pitch nose up."""
+        """(roll, pitch, yaw) rad; yaw from north clockwise (MAVLink's convention), pitch nose
+        up."""
         r, p, y = self.fleet.attitude()[self.index]
         return float(r), float(p), float(y)
 
@@ -139,7 +143,8 @@ class Multirotor:
         return float(self.fleet.mass[self.index])
 
     def arrived(self, tol: float | None = None) -> bool:
-        """At the target by its estimate (within ``tol`` m, default the acceptance radius) and nearly stopped."""
+        """At the target by its estimate (within ``tol`` m, default the acceptance radius) and
+        nearly stopped."""
         nav = self.vehicle_type.nav
         tol = nav.acceptance_radius_m if tol is None else tol
         i = self.index

@@ -117,7 +117,8 @@ class _Plan:
 
 
 class FleetNavigator:
-    """Flies one :class:`Mission` per vehicle of a fleet; call :meth:`step` after each ``fleet.step``."""
+    """Flies one :class:`Mission` per vehicle of a fleet; call :meth:`step` after each
+    ``fleet.step``."""
 
     def __init__(self, fleet: FleetModel, disarm_on_land: bool = True) -> None:
         self.fleet = fleet
@@ -138,7 +139,8 @@ class FleetNavigator:
 
     # --- control --------------------------------------------------------------
     def start(self, i: int, mission: Mission, item: int = 0) -> None:
-        """Start ``mission`` on vehicle ``i`` at waypoint ``item`` (taking off first when on the ground)."""
+        """Start ``mission`` on vehicle ``i`` at waypoint ``item`` (taking off first when on the
+        ground)."""
         if not 0 <= item < len(mission.waypoints):
             raise ValidationError(
                 f"mission has no item {item} (it has {len(mission.waypoints)})", "item"
@@ -260,7 +262,8 @@ class FleetNavigator:
             self._set_phase(i, Phase.IDLE)  # hover at the last waypoint
 
     def step(self, dt: float) -> bool:
-        """Advance every running mission by what the vehicles did in the last ``dt``; True if a phase changed."""
+        """Advance every running mission by what the vehicles did in the last ``dt``; True if a
+        phase changed."""
         f = self.fleet
         # Cheap vectorised screen (the distances come from the step kernel); the few vehicles with
         # something to do are handled one by one.
@@ -323,7 +326,8 @@ class Navigator:
         self._nav = FleetNavigator(vehicle.fleet, disarm_on_land) if vehicle._owner else None
         if self._nav is None:
             raise ValidationError(
-                "a Navigator drives a Multirotor that owns its model; use FleetNavigator for a fleet"
+                "a Navigator drives a Multirotor that owns its model; use FleetNavigator for a "
+                "fleet"
             )
         self._seen = 0
 
@@ -344,7 +348,8 @@ class Navigator:
         self._nav.set_speed(0, speed_mps)
 
     def step(self, dt: float) -> list[NavEvent]:
-        """Sequence after the vehicle's step; returns the events of this step (e.g. waypoint reached)."""
+        """Sequence after the vehicle's step; returns the events of this step (e.g. waypoint
+        reached)."""
         self._nav.step(dt)
         ev = self._nav.events(0)
         new, self._seen = ev[self._seen :], len(ev)

@@ -139,7 +139,8 @@ class VehicleType:
         return d
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> VehicleType:
-        """A copy with dotted fields replaced, e.g. ``{"rotor.drag_area_m2": 0.06, "mass_kg": 1.6}``."""
+        """A copy with dotted fields replaced, e.g.
+        ``{"rotor.drag_area_m2": 0.06, "mass_kg": 1.6}``."""
         d = self.to_json()
         for key, value in overrides.items():
             node = d
@@ -285,7 +286,8 @@ def vehicle_type_from_dict(d: Any, where: str = "") -> VehicleType:
     vt = VehicleType(name=name, **{k: v for k, v in kw.items() if v is not None})
     if vt.rotor.figure_of_merit * vt.rotor.induced_factor >= 1.0:
         raise ValidationError(
-            f"{prefix}figure_of_merit x induced_factor must be < 1 (profile power cannot be negative)",
+            f"{prefix}figure_of_merit x induced_factor must be < 1 (profile power cannot be "
+            "negative)",
             "rotor.figure_of_merit",
         )
     if vt.limits.speed_h_mps > vt.limits.max_speed_h_mps:
