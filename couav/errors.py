@@ -62,7 +62,8 @@ def is_number(v: object) -> bool:
 
 
 def describe(v: object) -> str:
-    """A bad value for an error message, with its kind: ``string 'x'``, ``boolean True``, ``null``."""
+    """A bad value for an error message, with its kind: ``string 'x'``, ``boolean True``,
+    ``null``."""
     if v is None:
         return "null"
     if isinstance(v, bool):
@@ -126,7 +127,8 @@ def number_or_problem(
 
 
 def check_number(v: object, path: str, **range_: Any) -> float | int:
-    """As :func:`number_or_problem`, but a problem is raised as :class:`ValidationError` at ``path``."""
+    """As :func:`number_or_problem`, but a problem is raised as :class:`ValidationError` at
+    ``path``."""
     problems: list[Problem] = []
     got = number_or_problem(v, path, problems, **range_)
     if got is None:

@@ -162,7 +162,8 @@ class FlightRecord:
         return "local" if all(c in self.columns for c in LOCAL_POSITION) else "geodetic"
 
     def local_position(self) -> np.ndarray:
-        """Positions as an (n, 3) ENU array, converting from lat/lon/alt via the origin if needed."""
+        """Positions as an (n, 3) ENU array, converting from lat/lon/alt via the origin if
+        needed."""
         if self.frame == "local":
             return np.column_stack([self.columns[c] for c in LOCAL_POSITION])
         from couav.geo import GeoPoint, LocalFrame

@@ -111,12 +111,14 @@ class Child:
                 if self.proc.poll() is not None and not self._reader.is_alive():
                     tail = "\n".join(self._lines[-10:])
                     raise ChildFailed(
-                        f"{self.name} exited with {self.proc.returncode} before printing /{pattern}/; last output:\n{tail}"
+                        f"{self.name} exited with {self.proc.returncode} before printing "
+                        f"/{pattern}/; last output:\n{tail}"
                     )
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise CouavTimeout(
-                        f"{self.name} did not print /{pattern}/ within {timeout:.0f} s (log: {self.log_path})"
+                        f"{self.name} did not print /{pattern}/ within {timeout:.0f} s (log: "
+                        f"{self.log_path})"
                     )
                 self._cond.wait(min(left, 0.2))
 

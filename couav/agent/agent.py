@@ -471,7 +471,8 @@ class Agent:
         )
 
     async def _watch_link(self) -> None:
-        """React to the autopilot link going or coming at once (the status loop would within a period)."""
+        """React to the autopilot link going or coming at once (the status loop would within a
+        period)."""
         async for _up in self.autopilot.link_changes():
             for f in self.monitor.check(self.autopilot.telemetry(), time.monotonic(), self._target):
                 self._react(f)

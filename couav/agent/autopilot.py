@@ -195,7 +195,8 @@ class Autopilot(ABC):
 
     @abstractmethod
     async def goto(self, lat: float, lon: float, alt: float, speed: float | None = None) -> None:
-        """Fly to a position (``alt`` m AMSL) at ``speed`` (m/s, ``None``: the current speed) and hover."""
+        """Fly to a position (``alt`` m AMSL) at ``speed`` (m/s, ``None``: the current speed) and
+        hover."""
 
     @abstractmethod
     async def set_speed(self, speed: float) -> None:

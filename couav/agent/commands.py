@@ -96,7 +96,8 @@ class SetAutopilotParam:
 
 @dataclass(frozen=True)
 class Pause:
-    """Suspend the running task: hold where it is; the task stays alive (``by`` names who pauses)."""
+    """Suspend the running task: hold where it is; the task stays alive (``by`` names who
+    pauses)."""
 
     task: str | None = None  # the task meant; None: whichever runs
     by: str = "operator"
@@ -105,7 +106,8 @@ class Pause:
 
 @dataclass(frozen=True)
 class Resume:
-    """Lift ``by``'s pause; the task goes on (its suspended action re-issued) once no one holds it."""
+    """Lift ``by``'s pause; the task goes on (its suspended action re-issued) once no one holds
+    it."""
 
     task: str | None = None
     by: str = "operator"
@@ -199,7 +201,8 @@ def _numbers(args: Mapping, names: tuple[str, ...], base: str, problems: list[Pr
 
 
 def parse_action(kind: Any, args: Any, params: AgentParams, base: str = "args") -> Action:
-    """A typed action from ``kind`` and ``args``; raises :class:`ValidationError` with every problem."""
+    """A typed action from ``kind`` and ``args``; raises :class:`ValidationError` with every
+    problem."""
     if not isinstance(kind, str) or kind not in _SCHEMA:
         raise ValidationError(
             f"unknown command kind {kind!r} (known: {', '.join(_SCHEMA)})", "kind"
@@ -330,7 +333,8 @@ def parse_command(cmd: Command, params: AgentParams) -> Action:
 
 
 def motion_target(action: Action, start: GeoPoint, home: GeoPoint) -> GeoPoint | None:
-    """Where ``action`` flown from ``start`` ends (AMSL), or None if it does not move the UAV on its own."""
+    """Where ``action`` flown from ``start`` ends (AMSL), or None if it does not move the UAV on its
+    own."""
     if isinstance(action, Takeoff):
         return GeoPoint(start.lat, start.lon, home.alt + action.alt)
     if isinstance(action, Goto):
@@ -369,7 +373,8 @@ def check_target(
                 start = GeoPoint(action.lat, action.lon, home.alt)
             else:
                 raise ValidationError(
-                    f"the UAV's position is not known yet (no GPS fix): cannot check a {action.kind}",
+                    "the UAV's position is not known yet (no GPS fix): cannot check a "
+                    f"{action.kind}",
                     "args",
                 )
         target = motion_target(action, start, home)

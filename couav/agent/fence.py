@@ -77,7 +77,8 @@ class Fence:
         return self.shape.covers(LineString([pa, pb]))
 
     def nearest_inside(self, lat: float, lon: float, margin_m: float) -> tuple[float, float]:
-        """The point at least ``margin_m`` inside the edge nearest to (lat, lon); (lat, lon) if already there."""
+        """The point at least ``margin_m`` inside the edge nearest to (lat, lon); (lat, lon) if
+        already there."""
         p = Point(self._xy(lat, lon))
         inner = self.shape.buffer(-margin_m)
         if inner.is_empty:  # a fence narrower than twice the margin: aim for its middle
@@ -96,5 +97,8 @@ class Fence:
     def describe(self) -> str:
         s = self.spec
         if s.shape == "circle":
-            return f"circle r={s.radius_m:g} m around ({s.lat:.6f}, {s.lon:.6f}), ceiling {s.ceiling_m:g} m"
+            return (
+                f"circle r={s.radius_m:g} m around ({s.lat:.6f}, {s.lon:.6f}), ceiling "
+                f"{s.ceiling_m:g} m"
+            )
         return f"polygon of {len(s.polygon)} vertices, ceiling {s.ceiling_m:g} m"

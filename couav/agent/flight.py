@@ -54,7 +54,8 @@ class Flight:
     async def wait_until(
         self, done: Callable[[Telemetry], bool], vehicle_s: float, what: str
     ) -> Telemetry:
-        """Poll telemetry until ``done``; :class:`CouavTimeout` after ``vehicle_s`` on the vehicle's clock."""
+        """Poll telemetry until ``done``; :class:`CouavTimeout` after ``vehicle_s`` on the vehicle's
+        clock."""
         t0 = self.ap.telemetry().vehicle_time_s
         wall0 = time.monotonic()
         wall_cap = 3.0 * vehicle_s + 10.0

@@ -1,4 +1,5 @@
-"""The :class:`~couav.agent.autopilot.Autopilot` for MAVLink autopilots, through MAVSDK (4.x native API).
+"""The :class:`~couav.agent.autopilot.Autopilot` for MAVLink autopilots, through MAVSDK (4.x native
+API).
 
 This is the only module of couav that calls MAVSDK. It uses MAVSDK's synchronous
 ctypes classes: telemetry getters return MAVSDK's cached latest values in
@@ -267,7 +268,8 @@ class MavsdkAutopilot(Autopilot):
 
     async def _reopen_while_down(self) -> None:
         """Re-open the connection while the link stays down (a serial port that went away and came
-        back, a network interface that was reset): MAVSDK recovers a UDP link by itself, not those."""
+        back, a network interface that was reset): MAVSDK recovers a UDP link by itself, not
+        those."""
         down_since: float | None = None
         while not self._closed:
             await asyncio.sleep(1.0)
@@ -293,7 +295,8 @@ class MavsdkAutopilot(Autopilot):
         log.info("autopilot link down for %.0f s: re-opened %s", self.reopen_after_s, self.url)
 
     def _on_clock_message(self, msg, _user_data=None) -> None:
-        # MAVSDK's thread. GLOBAL_POSITION_INT is preferred; SYSTEM_TIME only when it is all there is.
+        # MAVSDK's thread. GLOBAL_POSITION_INT is preferred; SYSTEM_TIME only when it is all there
+        # is.
         try:
             boot_ms = json.loads(msg.fields_json).get("time_boot_ms")
         except (ValueError, AttributeError):

@@ -30,8 +30,9 @@ from couav.geo import GeoPoint, LocalFrame
 
 BATTERY_HYSTERESIS_PCT = 5.0
 LOOKAHEAD_S = 1.0  # "heading out of the fence within the next second at current velocity"
-# ... or within twice the vehicle time between two checks, if longer: the monitor looks at the status
-# rate (wall clock), and in a simulation at 10x speed-up 10 Hz is one look per vehicle second.
+# ... or within twice the vehicle time between two checks, if longer: the monitor looks at the
+# status rate (wall clock), and in a simulation at 10x speed-up 10 Hz is one look per vehicle
+# second.
 
 
 @dataclass(frozen=True)
@@ -232,7 +233,8 @@ class ExceptionMonitor:
                 Finding(
                     "geofence_breach",
                     "critical",
-                    f"left the geofence at ({tel.lat:.6f}, {tel.lon:.6f}, {tel.rel_alt:.1f} m): {why}; "
+                    f"left the geofence at ({tel.lat:.6f}, {tel.lon:.6f}, {tel.rel_alt:.1f} m): "
+                    f"{why}; "
                     f"holding, then returning to ({lat:.6f}, {lon:.6f}, {alt:.1f} m)",
                     {**where, "return_to": {"lat": lat, "lon": lon, "rel_alt": alt}},
                     action="return_inside",
@@ -262,7 +264,8 @@ class ExceptionMonitor:
                     "geofence_predicted",
                     "warning",
                     f"heading out of the geofence within {la:.1f} s at "
-                    f"{math.hypot(tel.vx, tel.vy):.1f} m/s from ({tel.lat:.6f}, {tel.lon:.6f}): holding",
+                    f"{math.hypot(tel.vx, tel.vy):.1f} m/s from ({tel.lat:.6f}, {tel.lon:.6f}): "
+                    "holding",
                     {**where, "velocity": [round(tel.vx, 2), round(tel.vy, 2), round(tel.vz, 2)]},
                     action="hold",
                     rank=SAFETY,

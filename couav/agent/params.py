@@ -92,7 +92,8 @@ class AgentParams:
 
 
 def apply_param_set(current: AgentParams, ps: ParamSet) -> AgentParams:
-    """The parameters after ``ps``; raises :class:`ValidationError` listing every problem, changing nothing."""
+    """The parameters after ``ps``; raises :class:`ValidationError` listing every problem, changing
+    nothing."""
     changes: dict = {}
     problems: list[Problem] = []
     for name in SETTABLE:
@@ -116,7 +117,8 @@ def apply_param_set(current: AgentParams, ps: ParamSet) -> AgentParams:
 
 
 def param_set_from_mapping(data: Mapping, where: str = "") -> ParamSet:
-    """A :class:`ParamSet` from a parsed file; unknown keys are errors here (a typo must not pass)."""
+    """A :class:`ParamSet` from a parsed file; unknown keys are errors here (a typo must not
+    pass)."""
     if not isinstance(data, Mapping):
         raise ValidationError(f"{where}parameters must be a mapping of name: value")
     unknown = [k for k in data if k not in SETTABLE]

@@ -79,7 +79,8 @@ class CommandQueue:
         return self.current is not None or bool(self._pending)
 
     def planned_end(self) -> Any:
-        """The target of the last job that has one (where the UAV will be when the queue is flown)."""
+        """The target of the last job that has one (where the UAV will be when the queue is
+        flown)."""
         for job in reversed(
             [self.current, *self._pending] if self.current else list(self._pending)
         ):

@@ -96,7 +96,8 @@ class FlightRecorder:
         self._events = open(self.dir / f"{self.name}.events.jsonl", "a", encoding="utf-8")
 
     def command(self, target: GeoPoint | None, speed: float | None) -> None:
-        """The UAV is now commanded to ``target`` (None: no position target, e.g. hold) at ``speed``."""
+        """The UAV is now commanded to ``target`` (None: no position target, e.g. hold) at
+        ``speed``."""
         if speed is not None:
             self._speed = speed
         if target is None:

@@ -101,7 +101,8 @@ class _Member:
 
 
 class StepBarrier:
-    """One agent's side of the barriers of one task. Use ``async with`` (or :meth:`start`/:meth:`close`).
+    """One agent's side of the barriers of one task. Use ``async with`` (or
+    :meth:`start`/:meth:`close`).
 
     ``steps`` is the number of barriers of the task (the same for every member); it lets
     :meth:`finish` announce the end of the task.
@@ -273,7 +274,8 @@ class StepBarrier:
                 if not m.seen_alive and m.lost is None and not m.finished:
                     self._lose(
                         uav,
-                        f"{uav} never came alive within {self.join_grace_s:g} s of the task's start",
+                        f"{uav} never came alive within {self.join_grace_s:g} s of the task's "
+                        "start",
                     )
 
     def _step_of(self, uav: str) -> int:
@@ -333,7 +335,8 @@ class StepBarrier:
         )
 
     def _answer(self, key: str, request: SyncArrival) -> SyncArrival | None:
-        """A peer at ``request.step`` asks who has arrived there: count it, and answer if we have."""
+        """A peer at ``request.step`` asks who has arrived there: count it, and answer if we
+        have."""
         with self._lock:
             self._record(request)
             mine = request.step in self._m[self.uav_id].arrived
@@ -378,7 +381,8 @@ class StepBarrier:
         return self.failure
 
     def check(self) -> None:
-        """Raise :class:`StepAborted` if the task has been aborted (for a runner between actions)."""
+        """Raise :class:`StepAborted` if the task has been aborted (for a runner between
+        actions)."""
         if self.failure is not None:
             raise self.failure
 
@@ -431,7 +435,8 @@ class StepBarrier:
             now = time.monotonic()
             if deadline is not None and now >= deadline:
                 raise CouavTimeout(
-                    f"task {self.task_id} step {step}: still waiting for {', '.join(self.missing(step))} after {timeout:g} s"
+                    f"task {self.task_id} step {step}: still waiting for "
+                    f"{', '.join(self.missing(step))} after {timeout:g} s"
                 )
             if now >= next_query:
                 next_query = now + self.resync_s

@@ -86,7 +86,8 @@ class TaskRunner:
         return self._paused_vt + max(current, 0.0)
 
     async def pause(self, by: str = "operator") -> None:
-        """Suspend the task for ``by``; returns once the UAV is told to hold (CouavError if it cannot)."""
+        """Suspend the task for ``by``; returns once the UAV is told to hold (CouavError if it
+        cannot)."""
         first = not self.pausers
         self.pausers.add(by)
         if not first:
@@ -127,7 +128,8 @@ class TaskRunner:
         return True
 
     def _resumable(self, action, target, hold_vt0: float | None):
-        """What to issue on resume for ``action`` interrupted by a pause: the same target, what was left."""
+        """What to issue on resume for ``action`` interrupted by a pause: the same target, what was
+        left."""
         if isinstance(action, c.Goby) and target is not None:
             home = self.ctx.home
             return (
@@ -142,7 +144,8 @@ class TaskRunner:
         return action
 
     def _target_of(self, action):
-        """Where a relative move would end, from where it starts now (for re-issuing it after a pause)."""
+        """Where a relative move would end, from where it starts now (for re-issuing it after a
+        pause)."""
         if not isinstance(action, c.Goby):
             return None
         tel, home = self.ctx.telemetry(), self.ctx.home
@@ -182,7 +185,8 @@ class TaskRunner:
     # ---- one task action -> the agent's actions ----------------------------------------------
 
     def _expand(self, a: TaskAction, index: int) -> list:
-        """The agent actions that make up task action ``a`` (validated; ValidationError names ``actions[i]``)."""
+        """The agent actions that make up task action ``a`` (validated; ValidationError names
+        ``actions[i]``)."""
         ctx = self.ctx
         kind = a.kind
         out = []

@@ -59,10 +59,12 @@ class AgentContext(Protocol):
         """The task and step being executed now (``None, None`` when idle)."""
 
     def action_from_task(self, action: TaskAction, index: int) -> Action:
-        """Validate one task action (problems named ``actions[index].<key>``); raises ValidationError."""
+        """Validate one task action (problems named ``actions[index].<key>``); raises
+        ValidationError."""
 
     async def perform(self, action: Action) -> None:
-        """Fly ``action`` to completion with the agent's checks; raises CouavError with the reason."""
+        """Fly ``action`` to completion with the agent's checks; raises CouavError with the
+        reason."""
 
     def emit_event(self, kind: str, severity: str, message: str, **data: Any) -> None:
         """Publish (and record) an event on ``couav/<id>/event``."""
@@ -73,7 +75,8 @@ class AgentContext(Protocol):
 
 @runtime_checkable
 class TaskRunner(Protocol):
-    """Implemented by ``couav.agent.task_runner.TaskRunner`` (constructor ``(autopilot, bus, ctx)``)."""
+    """Implemented by ``couav.agent.task_runner.TaskRunner`` (constructor
+    ``(autopilot, bus, ctx)``)."""
 
     def __init__(self, autopilot: Autopilot, bus: Bus, ctx: AgentContext) -> None: ...
 
@@ -81,7 +84,8 @@ class TaskRunner(Protocol):
 
 
 def load_task_runner() -> type | None:
-    """The task runner class if the swarm package provides one, else None (tasks are then refused)."""
+    """The task runner class if the swarm package provides one, else None (tasks are then
+    refused)."""
     import importlib
 
     try:

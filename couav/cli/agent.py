@@ -27,7 +27,8 @@ def register(subparsers) -> None:
         "--record-source",
         choices=("field", "sim"),
         default="field",
-        help="the record's 'source' metadata: 'sim' when the autopilot is simulated (default field)",
+        help="the record's 'source' metadata: 'sim' when the autopilot is simulated (default "
+        "field)",
     )
     p.add_argument("--params", metavar="FILE", help="initial parameters (YAML or JSON)")
     p.add_argument("--status-rate", type=float, metavar="HZ", help="status rate (default 10 Hz)")
@@ -82,7 +83,8 @@ def run(args) -> int:
     def ready(agent) -> None:
         where = f", recording to {agent.recorder.dir}" if agent.recorder else ""
         print(
-            f"couav agent {agent.uav_id} connected to {args.autopilot} (bus {agent.bus.zid}){where}",
+            f"couav agent {agent.uav_id} connected to {args.autopilot} (bus "
+            f"{agent.bus.zid}){where}",
             flush=True,
         )
 

@@ -1,4 +1,5 @@
-"""``couav demo``: the paper's emergency search, planned, flown and watched (what ``make demo`` runs)."""
+"""``couav demo``: the paper's emergency search, planned, flown and watched (what ``make demo``
+runs)."""
 
 from __future__ import annotations
 

@@ -139,10 +139,12 @@ def run_predict(args: argparse.Namespace) -> int:
         return 0 if f.feasible else 3
     for v in f.uavs:
         print(
-            f"{v.uav_id:10s} {v.vehicle_type:10s} {'OK  ' if v.feasible else 'FAIL'} energy {v.energy_j / 1000:7.1f} "
-            f"± {v.energy_sigma_j / 1000:.1f} kJ, {v.flight_time_s:6.0f} s, {v.distance_m:7.0f} m, battery left "
-            f"{v.battery_left_pct:5.1f} % ({v.battery_left_low_pct:.1f} % at {f.confidence_sigma:g} sigma)"
-            + (f"  {v.reason}" if v.reason else "")
+            f"{v.uav_id:10s} {v.vehicle_type:10s} {'OK  ' if v.feasible else 'FAIL'} energy "
+            f"{v.energy_j / 1000:7.1f} "
+            f"± {v.energy_sigma_j / 1000:.1f} kJ, {v.flight_time_s:6.0f} s, {v.distance_m:7.0f} "
+            "m, battery left "
+            f"{v.battery_left_pct:5.1f} % ({v.battery_left_low_pct:.1f} % at "
+            f"{f.confidence_sigma:g} sigma)" + (f"  {v.reason}" if v.reason else "")
         )
     for s in f.suggestions:
         print(f"  to make it feasible: {s}")

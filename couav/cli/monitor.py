@@ -48,7 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=_positive,
         default=60.0,
         metavar="M",
-        help="the fleet's communication range in metres, for link quality (a plan's own range wins)",
+        help="the fleet's communication range in metres, for link quality (a plan's own range "
+        "wins)",
     )
     p.add_argument(
         "--battery-capacity-kj",

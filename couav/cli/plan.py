@@ -55,7 +55,8 @@ def read_points_csv(path: str) -> list[list[float]]:
 def register(sub) -> None:
     p = sub.add_parser(
         "plan",
-        help="plan a connected fleet search over target points, verified, with a proved lower bound",
+        help="plan a connected fleet search over target points, verified, with a proved lower "
+        "bound",
     )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument(
@@ -131,7 +132,8 @@ FLAGS = {
     "n_points": "--random",
     "area": "--area",
 }
-"""Problem and random_points fields by the flags that set them (errors name the flag: couav.cli.main)."""
+"""Problem and random_points fields by the flags that set them (errors name the flag:
+couav.cli.main)."""
 
 
 def run(args) -> int:
@@ -171,10 +173,12 @@ def run(args) -> int:
     else:
         lb = result.lower_bound_m
         print(
-            f"{result.algo}: {problem.n_points} targets, {problem.n_uavs} UAVs, range {problem.comm_range:g} m"
+            f"{result.algo}: {problem.n_points} targets, {problem.n_uavs} UAVs, range "
+            f"{problem.comm_range:g} m"
         )
         print(
-            f"  longest route {result.longest_route_m:.1f} m, mission {result.duration_s:.1f} s at 1 m/s"
+            f"  longest route {result.longest_route_m:.1f} m, mission {result.duration_s:.1f} s "
+            "at 1 m/s"
         )
         print(
             f"  proved lower bound {lb:.1f} m (ratio {result.longest_route_m / lb:.3f})"
@@ -184,7 +188,8 @@ def run(args) -> int:
         print(f"  {result.verification.summary()}")
         if args.out:
             print(
-                f"  wrote {args.out}.json, {args.out}.geojson, {args.out}.uav0..{problem.n_uavs - 1}.plan"
+                f"  wrote {args.out}.json, {args.out}.geojson, "
+                f"{args.out}.uav0..{problem.n_uavs - 1}.plan"
             )
     if not result.verified:
         print(

@@ -34,7 +34,8 @@ def register(subparsers) -> None:
     p.add_argument(
         "--deployment",
         metavar="FILE",
-        help="secured deployment file (docs/deployment.md): TLS, user/password and ACL of its router "
+        help="secured deployment file (docs/deployment.md): TLS, user/password and ACL of its "
+        "router "
         "identity; excludes the other options",
     )
     p.add_argument(

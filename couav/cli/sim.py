@@ -42,7 +42,8 @@ FLAGS = {
     "speedup": "--speedup",
     "wind": "--wind",
 }
-"""The simulator's config fields by the flags that set them (errors name the flag: couav.cli.main)."""
+"""The simulator's config fields by the flags that set them (errors name the flag:
+couav.cli.main)."""
 
 
 def register(subparsers) -> None:
@@ -123,7 +124,8 @@ def run(args) -> int:
                 flush=True,
             )
         print(
-            f"couav sim: {len(fleet.vehicles)} vehicle(s), speed-up {config.speedup:g}x; Ctrl-C to stop",
+            f"couav sim: {len(fleet.vehicles)} vehicle(s), speed-up {config.speedup:g}x; Ctrl-C "
+            "to stop",
             flush=True,
         )
 

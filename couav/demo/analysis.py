@@ -67,9 +67,9 @@ def visited_targets(tracks: list[FlownTrack], points: np.ndarray, radius_m: floa
 def link_margin(
     tracks: list[FlownTrack], comm_range: float, dt: float = 0.2
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The fleet's link margin over the time all UAVs were recorded: ``comm_range`` minus the longest
-    edge of the minimum spanning tree of distances. The graph of links shorter than the range is
-    connected exactly when the margin is positive."""
+    """The fleet's link margin over the time all UAVs were recorded: ``comm_range`` minus the
+    longest edge of the minimum spanning tree of distances. The graph of links shorter than the
+    range is connected exactly when the margin is positive."""
     if len(tracks) < 2:
         return np.array([]), np.array([])
     t0 = max(tr.t[0] for tr in tracks)

@@ -93,7 +93,8 @@ def plot_link_margin(path: Path, t: np.ndarray, margin: np.ndarray, comm_range: 
     ax.set_xlabel("time (s, vehicle clock)")
     ax.set_ylabel("link margin (m)")
     ax.set_title(
-        f"Smallest link margin of the fleet (range {comm_range:g} m minus longest spanning-tree link)"
+        f"Smallest link margin of the fleet (range {comm_range:g} m minus longest spanning-tree "
+        "link)"
     )
     ax.grid(alpha=0.3)
     ax.legend()
@@ -107,10 +108,12 @@ def write_report(out: Path, summary: dict, rows: list[dict]) -> Path:
     lines = [
         "# couav demo: emergency search",
         "",
-        f"{summary['uavs']} UAVs searched {summary['points']} targets; {summary['visited']} visited; "
+        f"{summary['uavs']} UAVs searched {summary['points']} targets; {summary['visited']} "
+        "visited; "
         f"fleet connected throughout: **{summary['connected_throughout']}** "
         f"(smallest link margin {summary.get('min_link_margin_m', float('nan')):.1f} m).",
-        f"Longest planned route {summary['longest_route_m']:.0f} m; flight time {summary['flight_time_s']:.0f} s "
+        f"Longest planned route {summary['longest_route_m']:.0f} m; flight time "
+        f"{summary['flight_time_s']:.0f} s "
         f"on the vehicles' clock.",
         "",
         "| UAV | planned route (m) | predicted energy (kJ) | flown energy (kJ) | error |",

@@ -255,7 +255,8 @@ def _run(opts: DemoOptions, out: Path) -> dict:
             for a in agents:
                 a.wait_for(r"connected to", 90)
             _say(
-                f"simulator with {opts.uavs} UAVs at {opts.speedup:g}x, {opts.uavs} agents connected"
+                f"simulator with {opts.uavs} UAVs at {opts.speedup:g}x, {opts.uavs} agents "
+                "connected"
             )
             flown = asyncio.run(_fly(opts, bus, ids, sup))
             for a in agents:  # SIGTERM: each agent closes its record and leaves its UAV safe
@@ -290,7 +291,8 @@ async def _fly(opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor) -> 
         steps = flight_steps(problem, plan.routes)
         _say(
             f"planned {opts.points} targets in {time.monotonic() - t0:.1f} s: longest route "
-            f"{plan.longest_route_m:.0f} m (proved lower bound {plan.lower_bound_m:.0f} m), verified: {plan.verified}, "
+            f"{plan.longest_route_m:.0f} m (proved lower bound {plan.lower_bound_m:.0f} m), "
+            f"verified: {plan.verified}, "
             f"{len(steps.waypoints[0]) - 1} waypoints per UAV, a barrier at each"
         )
 
@@ -313,8 +315,10 @@ async def _fly(opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor) -> 
         )
         for v in feas.uavs:
             _say(
-                f"  {v.uav_id}: {v.energy_j / 1000:.1f} ± {v.energy_sigma_j / 1000:.1f} kJ predicted, "
-                f"{v.battery_left_pct:.0f} % left at landing: {'ok' if v.feasible else 'NOT FEASIBLE: ' + v.reason}"
+                f"  {v.uav_id}: {v.energy_j / 1000:.1f} ± {v.energy_sigma_j / 1000:.1f} kJ "
+                "predicted, "
+                f"{v.battery_left_pct:.0f} % left at landing: "
+                f"{'ok' if v.feasible else 'NOT FEASIBLE: ' + v.reason}"
             )
         if not feas.feasible:
             raise CouavError(

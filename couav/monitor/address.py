@@ -1,4 +1,5 @@
-"""Where the monitor serves its page (a light module: the CLI parses it before importing the server)."""
+"""Where the monitor serves its page (a light module: the CLI parses it before importing the
+server)."""
 
 from __future__ import annotations
 

@@ -21,7 +21,8 @@ from couav.transport import keys
 UAV_COMMANDS = ("hold", "land", "rtl")
 """One UAV or all: the high-priority commands every agent executes at once."""
 TASK_COMMANDS = ("pause", "resume", "abort")
-"""Task controls, sent to every member of the task (pause/resume keep the task alive; abort holds everyone)."""
+"""Task controls, sent to every member of the task (pause/resume keep the task alive; abort holds
+everyone)."""
 MOVES = frozenset(UAV_COMMANDS + TASK_COMMANDS + ("start",))
 MAX_TASK_BYTES = 2 * 1024 * 1024
 
@@ -38,7 +39,8 @@ class Sent:
 
 
 def parse_task_text(text: str, filename: str = "task.json") -> Any:
-    """A task document from uploaded text (JSON or YAML by extension); ValidationError if unreadable."""
+    """A task document from uploaded text (JSON or YAML by extension); ValidationError if
+    unreadable."""
     if len(text.encode("utf-8", "replace")) > MAX_TASK_BYTES:
         raise ValidationError(f"task file is larger than {MAX_TASK_BYTES} bytes")
     return parse_document(text, filename)
@@ -77,7 +79,8 @@ def targets(state: MonitorState, target: str) -> list[str]:
 def send(
     feed: Any, state: MonitorState, target: str, kind: str, confirm: bool, args: dict | None = None
 ) -> list[Sent]:
-    """Send ``kind`` to ``target`` (a UAV id or ``all``): one Command per UAV, none without confirmation."""
+    """Send ``kind`` to ``target`` (a UAV id or ``all``): one Command per UAV, none without
+    confirmation."""
     if kind not in UAV_COMMANDS + TASK_COMMANDS:
         raise ValidationError(
             f"unknown control {kind!r}: one of {', '.join(UAV_COMMANDS + TASK_COMMANDS)}",

@@ -148,7 +148,8 @@ class MonitorFeed:
         return on_reject
 
     def _own(self, key: str, kind: str, msg: object) -> bool:
-        """Does ``msg`` come from the UAV whose key it is on? If not, it is garbage from that UAV."""
+        """Does ``msg`` come from the UAV whose key it is on? If not, it is garbage from that
+        UAV."""
         try:
             uav_id = keys.parse_uav_id(key, kind)
         except ValidationError:

@@ -148,7 +148,8 @@ class Panel:
         )
 
     def label(self, widget_id: str, text: str, *, level: str = "info") -> dict:
-        """A text panel (``level``: info, ok, warning, critical); change it with :meth:`GuiApp.update`."""
+        """A text panel (``level``: info, ok, warning, critical); change it with
+        :meth:`GuiApp.update`."""
         return self._add(
             {"type": "label", "id": widget_id, "label": "", "text": text, "level": level}, None
         )
@@ -255,7 +256,8 @@ class GuiApp:
         return _Batch(self)
 
     def update(self, widget_id: str, **fields: Any) -> None:
-        """Change a widget (``text=`` of a label, ``rows=`` of a table, ``series=`` of a plot, ``value=``...)."""
+        """Change a widget (``text=`` of a label, ``rows=`` of a table, ``series=`` of a plot,
+        ``value=``...)."""
         with self._lock:
             for p in self.panels:
                 for w in p.widgets:
@@ -331,7 +333,8 @@ class GuiApp:
         self.publish()
 
     def show_plan(self, plan: PlanView, started: bool = False) -> None:
-        """Draw a plan with the monitor's own plan layer (routes, targets visited or not, geofence)."""
+        """Draw a plan with the monitor's own plan layer (routes, targets visited or not,
+        geofence)."""
         msg = MonitorPlan(plan=plan.to_json(), started=started, t=time.time())
         with self._lock:
             first = self._plan is None

@@ -53,7 +53,8 @@ class RouteView:
     energy_j: float | None = None  # predicted energy for the whole route
 
     def position_at(self, t: float) -> tuple[float, float, float] | None:
-        """Planned position ``t`` seconds after the start, by linear interpolation; None without times."""
+        """Planned position ``t`` seconds after the start, by linear interpolation; None without
+        times."""
         if not self.times or not self.points:
             return None
         ts, ps = self.times, self.points
@@ -168,7 +169,8 @@ def plan_view_from_routes(
     comm_range_m: float | None = None,
     energy_j: list[float] | None = None,
 ) -> PlanView:
-    """A :class:`PlanView` of ``couav.plan`` timed routes (``TimedRoutes``: rows ``[t, x, y]`` per UAV).
+    """A :class:`PlanView` of ``couav.plan`` timed routes (``TimedRoutes``: rows ``[t, x, y]`` per
+    UAV).
 
     ``x, y`` of the planner are east, north metres in the same local frame; ``alt`` is the
     flight altitude above home drawn for every waypoint.

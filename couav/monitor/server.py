@@ -268,7 +268,8 @@ class MonitorServer:
             self.state.log(
                 "monitor", "warning", "task", f"abort {task}: hold sent to {', '.join(members)}"
             )
-        else:  # pause/resume: each agent holds its task where it is / re-issues the suspended action
+        else:
+            # pause/resume: each agent holds its task where it is / re-issues the suspended action
             sent = [
                 controls.Sent(u, self.feed.send_command(u, kind, {"task": task}, high=True), kind)
                 for u in members

@@ -1,4 +1,5 @@
-"""One monitor process: a Bus, the view model, the feed and the HTTP server, started and stopped together."""
+"""One monitor process: a Bus, the view model, the feed and the HTTP server, started and stopped
+together."""
 
 from __future__ import annotations
 

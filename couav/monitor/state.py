@@ -193,7 +193,8 @@ class MonitorState:
                 self.task_members.setdefault(str(task), set()).add(s.id)
 
     def on_garbage(self, uav_id: str, key: str, reason: str) -> None:
-        """An undecodable payload on a UAV's key: the UAV is marked lost until it talks sense again."""
+        """An undecodable payload on a UAV's key: the UAV is marked lost until it talks sense
+        again."""
         with self._lock:
             self.counters["garbage"] += 1
             u = self._uav(uav_id)
@@ -334,7 +335,8 @@ class MonitorState:
         ]
 
     def links(self, now: float) -> list[dict]:
-        """Every pair of active UAVs: distance, margin to the range, quality in [0, 1] and a class."""
+        """Every pair of active UAVs: distance, margin to the range, quality in [0, 1] and a
+        class."""
         rng, weak = self.comm_range(), self.config.weak_link_fraction
         out = []
         for a, b in itertools.combinations(sorted(self._active(now), key=lambda u: u.id), 2):
@@ -356,7 +358,8 @@ class MonitorState:
     def _predicted_positions(
         self, active: list[UavView], taus: np.ndarray, now: float
     ) -> np.ndarray:
-        """Positions (len(taus), m, 2) ahead: along the timed plan when it is flown, else the velocity."""
+        """Positions (len(taus), m, 2) ahead: along the timed plan when it is flown, else the
+        velocity."""
         routes = {r.uav: r for r in self.plan.routes} if self.plan else {}
         out = np.empty((len(taus), len(active), 2))
         for j, u in enumerate(active):

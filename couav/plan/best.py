@@ -136,7 +136,8 @@ class ChainSolver:
         half_window: int = 4,
         deadline: float | None = None,
     ) -> np.ndarray:
-        """Local search on owners: hand a target to another UAV, keep it if the longest route shrinks.
+        """Local search on owners: hand a target to another UAV, keep it if the longest route
+        shrinks.
 
         For each target every other UAV is tried, nearest first, until one trial
         improves. Each trial re-optimises only a window of stations around the

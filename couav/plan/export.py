@@ -26,7 +26,8 @@ MAV_TYPE_QUADROTOR = 2
 
 
 def _corners(xy: np.ndarray) -> np.ndarray:
-    """Drop waypoints that lie on the straight line between their neighbours (waits, pass-throughs)."""
+    """Drop waypoints that lie on the straight line between their neighbours (waits,
+    pass-throughs)."""
     keep = [0]
     for k in range(1, len(xy) - 1):
         a, b, c = xy[keep[-1]], xy[k], xy[k + 1]
@@ -95,7 +96,8 @@ def qgc_plan(
 
 
 def geojson(plan: Plan, problem: Problem, frame: LocalFrame) -> dict:
-    """The whole plan as a GeoJSON FeatureCollection: one LineString per UAV, the targets, the depot."""
+    """The whole plan as a GeoJSON FeatureCollection: one LineString per UAV, the targets, the
+    depot."""
 
     def lonlat(xy: np.ndarray) -> list[list[float]]:
         lat, lon, _ = frame.to_geodetic(xy[:, 0], xy[:, 1], np.zeros(len(xy)))

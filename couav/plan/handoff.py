@@ -84,7 +84,8 @@ def _schedule(st: np.ndarray, syncs: list[int], speed: float, t0: float = 0.0) -
 
 
 def flight_steps(problem: Problem, routes: TimedRoutes) -> FlightSteps:
-    """Waypoints and the fewest sync points (greedy, longest windows first) that keep the fleet connected."""
+    """Waypoints and the fewest sync points (greedy, longest windows first) that keep the fleet
+    connected."""
     st = _drop_repeats(common_stations(routes))
     K = len(st)
     syncs = [0]

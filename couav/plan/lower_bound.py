@@ -56,7 +56,8 @@ def _directions(n_dir: int) -> np.ndarray:
 def level_widths(
     points: np.ndarray, radius: float, fixed: np.ndarray, n_dir: int = N_DIRECTIONS
 ) -> np.ndarray:
-    """Least width, per direction, of a curve through every ``fixed`` point passing within ``radius`` of every point."""
+    """Least width, per direction, of a curve through every ``fixed`` point passing within
+    ``radius`` of every point."""
     u = _directions(n_dir)
     proj = points @ u.T  # (n, N)
     hi, lo = proj.max(axis=0) - radius, proj.min(axis=0) + radius
@@ -128,7 +129,8 @@ def lower_bound(problem: Problem, n_dir: int = N_DIRECTIONS) -> LowerBound:
             best = max(best, b)
         parts["every_uav"] = best
     # Bound C (fleet mode, one common start or a free start, few targets): the mean-reach tour,
-    # exact by enumerating the orders (reach_tour.py); less a relative 1e-6 for the solver's accuracy.
+    # exact by enumerating the orders (reach_tour.py); less a relative 1e-6 for the solver's
+    # accuracy.
     if (
         problem.connectivity == "fleet"
         and (at_depot or problem.free_start)

@@ -43,7 +43,8 @@ from couav.plan.routes import TimedRoutes
 
 
 def hull_ccw(pts: np.ndarray) -> np.ndarray:
-    """Hull vertices counter-clockwise; a segment's two ends, or the single point, when degenerate."""
+    """Hull vertices counter-clockwise; a segment's two ends, or the single point, when
+    degenerate."""
     if len(pts) >= 3:
         try:
             return pts[ConvexHull(pts).vertices]

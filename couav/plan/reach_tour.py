@@ -34,7 +34,8 @@ EXACT_MAX_POINTS = 7  # 5040 orders, about 10 s; one SOCP each
 
 
 def mean_reach(problem: Problem) -> float:
-    """rho = tol + (m-1) w / 2: the mean over UAVs of their distance to a target when it is covered."""
+    """rho = tol + (m-1) w / 2: the mean over UAVs of their distance to a target when it is
+    covered."""
     if problem.connectivity != "fleet":
         raise ValueError("the mean-reach bound needs fleet connectivity (pairs may be far apart)")
     return problem.tolerance + (problem.n_uavs - 1) * problem.comm_range / 2
@@ -51,7 +52,8 @@ def _ends(problem: Problem) -> tuple[np.ndarray | None, np.ndarray | None]:
 
 
 def reach_tour_length(problem: Problem, order: np.ndarray) -> float:
-    """F_sigma(rho) for ``order``: a lower bound on every plan that covers the targets in that order."""
+    """F_sigma(rho) for ``order``: a lower bound on every plan that covers the targets in that
+    order."""
     start, end = _ends(problem)
     pts = problem.points[np.asarray(order, int)]
     st = solve_stations(
@@ -69,7 +71,8 @@ def reach_tour_length(problem: Problem, order: np.ndarray) -> float:
 
 
 def reach_tour_bound(problem: Problem) -> float:
-    """min over all orders of F_sigma(rho): proved, by enumeration (at most EXACT_MAX_POINTS targets)."""
+    """min over all orders of F_sigma(rho): proved, by enumeration (at most EXACT_MAX_POINTS
+    targets)."""
     n = problem.n_points
     if n > EXACT_MAX_POINTS:
         raise ValueError(f"enumerating orders is for at most {EXACT_MAX_POINTS} targets, got {n}")

@@ -113,7 +113,8 @@ def solve_stations(
     cones.append(clarabel.NonnegativeConeT(n_nn))
 
     def soc3(head_cols, head_vals, head_b, diff_plus, diff_minus, tail_b):
-        """Cones (t, u, v): row 0 = head, rows 1-2 = x[diff_plus] - x[diff_minus] (as s = b - A x)."""
+        """Cones (t, u, v): row 0 = head, rows 1-2 = x[diff_plus] - x[diff_minus] (as s = b - A
+        x)."""
         q = len(tail_b)
         base = 3 * np.arange(q)
         rows = [base[head_vals != 0]] if head_cols is not None else []

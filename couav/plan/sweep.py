@@ -106,7 +106,8 @@ def sweep_stations(
 
 
 def best_sweep(problem: Problem) -> np.ndarray:
-    """The variant (axis, lane order, first direction, strip width) with the shortest longest route."""
+    """The variant (axis, lane order, first direction, strip width) with the shortest longest
+    route."""
     best, best_len = None, np.inf
     for axis, rl, rf, narrow in itertools.product(
         (0, 1), (False, True), (False, True), (False, True)

@@ -162,7 +162,8 @@ def _check_coverage(problem: Problem, routes: TimedRoutes) -> list[Violation]:
                 "coverage",
                 None,
                 (),
-                f"target {i} {problem.points[i].tolist()} passed at best {best[i]:.3f} m away (tolerance {problem.tolerance:g} m)",
+                f"target {i} {problem.points[i].tolist()} passed at best {best[i]:.3f} m away "
+                f"(tolerance {problem.tolerance:g} m)",
                 target=int(i),
             )
         )

@@ -306,7 +306,8 @@ class Fleet(FanOut):
         return self._events.stream(maxsize)
 
     async def until(self, predicate: Callable[[], Any], timeout: float, what: str) -> Any:
-        """Wait until ``predicate()`` is true (re-checked on every status, event, liveliness change)."""
+        """Wait until ``predicate()`` is true (re-checked on every status, event, liveliness
+        change)."""
         deadline = time.monotonic() + timeout
         while True:
             got = predicate()
@@ -351,7 +352,8 @@ class Fleet(FanOut):
         unknown = [u for u in ids if u not in self._alive]
         if unknown:
             raise UnknownUAV(
-                f"no live agent {', '.join(map(repr, unknown))} (alive: {', '.join(self.uavs) or 'none'})"
+                f"no live agent {', '.join(map(repr, unknown))} (alive: "
+                f"{', '.join(self.uavs) or 'none'})"
             )
         return ids
 
@@ -369,7 +371,8 @@ class Fleet(FanOut):
         return LocalFrame(self._origin) if self._origin is not None else None
 
     def position(self, uav_id: str) -> np.ndarray | None:
-        """``uav_id``'s position (east, north, up) in :attr:`frame`, metres; None before a status."""
+        """``uav_id``'s position (east, north, up) in :attr:`frame`, metres; None before a
+        status."""
         st, frame = self._status.get(uav_id), self.frame
         if st is None or frame is None:
             return None
@@ -416,7 +419,8 @@ class Fleet(FanOut):
         fut.add_done_callback(lambda f: self._pending[uav].discard(f))
 
     async def _await(self, uav: str, aw, timeout: float, timeout_error: CouavError):
-        """Await ``aw`` but fail with UAVGone if ``uav`` goes away, ``timeout_error`` after ``timeout``."""
+        """Await ``aw`` but fail with UAVGone if ``uav`` goes away, ``timeout_error`` after
+        ``timeout``."""
         assert self._loop is not None
         gone = self._loop.create_future()
         self._track(uav, gone)
@@ -520,7 +524,8 @@ class Fleet(FanOut):
                 final(),
                 timeout,
                 CommandTimeout(
-                    f"{uav_id}: no {'acknowledgement' if wait == 'accepted' else 'completion'} of {kind} "
+                    f"{uav_id}: no {'acknowledgement' if wait == 'accepted' else 'completion'} "
+                    f"of {kind} "
                     f"({cmd_id}) within {timeout:g} s"
                 ),
             )
@@ -555,7 +560,8 @@ class Fleet(FanOut):
         wait: Wait = "done",
         timeout: float | None = None,
     ) -> dict[str, PerUAV[Ack]]:
-        """Pause the task each target runs: it holds where it is, the task stays alive (see ``resume``).
+        """Pause the task each target runs: it holds where it is, the task stays alive (see
+        ``resume``).
 
         ``task``: refuse unless that task is the one running; ``by``: who pauses (default the
         operator): a task paused by several goes on when every one of them has resumed it.
@@ -689,7 +695,10 @@ def fleet_snapshot(
 
 
 def format_status_table(rows: list[tuple[str, Status | None]]) -> str:
-    head = f"{'id':<12} {'mode':<10} {'armed':<5} {'lat':>11} {'lon':>11} {'alt m':>7} {'battery':>8} {'step':>5} task"
+    head = (
+        f"{'id':<12} {'mode':<10} {'armed':<5} {'lat':>11} {'lon':>11} {'alt m':>7} "
+        f"{'battery':>8} {'step':>5} task"
+    )
     out = [head]
     for u, s in rows:
         if s is None:

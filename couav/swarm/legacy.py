@@ -71,7 +71,8 @@ def _cid_table(
             problems.append(
                 Problem(
                     "cid_map",
-                    f"gives {len(ids)} UAV ids for {len(distinct)} CIDs ({', '.join(map(str, distinct))})",
+                    f"gives {len(ids)} UAV ids for {len(distinct)} CIDs "
+                    f"({', '.join(map(str, distinct))})",
                 )
             )
         table = dict(zip(distinct, ids))
@@ -153,7 +154,8 @@ def convert_legacy(
                     problems.append(
                         Problem(
                             f"{path}.{k}",
-                            f"unknown key for Action_type {t} (known: {', '.join(sorted(allowed))})",
+                            f"unknown key for Action_type {t} (known: "
+                            f"{', '.join(sorted(allowed))})",
                         )
                     )
             for k in REQUIRED_BY_TYPE[t]:
@@ -171,7 +173,8 @@ def convert_legacy(
                 problems.append(
                     Problem(
                         f"{path}.Lat",
-                        "the original platform read go-to coordinates as GCJ-02, which couav does not convert; "
+                        "the original platform read go-to coordinates as GCJ-02, which couav "
+                        "does not convert; "
                         "if they are WGS-84, convert with goto_datum='wgs84' (--goto-datum wgs84)",
                     )
                 )
@@ -251,7 +254,8 @@ def convert_file(src, dst, **kw):
     kw.setdefault("name", Path(src).stem)
     if not is_legacy(doc):
         raise ValidationError(
-            f"{src} is not an original CoUAV task file (a JSON list of actions with Action_type, CID, Step, Sync)"
+            f"{src} is not an original CoUAV task file (a JSON list of actions with Action_type, "
+            "CID, Step, Sync)"
         )
     problems = legacy_problems(doc, **kw)
     if problems:

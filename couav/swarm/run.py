@@ -107,7 +107,8 @@ async def run_task(
     on_progress: Callable[[UAVProgress], Any] | None = None,
     task_id: str | None = None,
 ) -> TaskReport:
-    """Distribute ``task`` to its UAVs' agents and follow it until every UAV is done, failed or lost.
+    """Distribute ``task`` to its UAVs' agents and follow it until every UAV is done, failed or
+    lost.
 
     ``task_id``: the id to run it under (default a fresh one from its name), for callers that
     must know it before it starts (to pause or resume it, say)."""
@@ -250,7 +251,8 @@ def run_task_file(
             except CouavError:
                 missing = [u for u in task.uavs if not fleet.is_alive(u)]
                 raise ValidationError(
-                    f"no live agent for {', '.join(missing)} (alive: {', '.join(fleet.uavs) or 'none'})"
+                    f"no live agent for {', '.join(missing)} (alive: "
+                    f"{', '.join(fleet.uavs) or 'none'})"
                 ) from None
             bars: dict[str, Any] = {}
             if progress:

@@ -111,7 +111,8 @@ class Origin:
 
 @dataclass(frozen=True)
 class Geofence:
-    """Where targets may lie: a polygon ``[[east, north], ...]`` or a circle, plus altitude limits."""
+    """Where targets may lie: a polygon ``[[east, north], ...]`` or a circle, plus altitude
+    limits."""
 
     polygon: tuple[tuple[float, float], ...] | None = None
     center: tuple[float, float] | None = None  # (east, north)
@@ -238,7 +239,8 @@ def _parse_action(raw: object, i: int, problems: list[Problem]) -> Action | None
             problems.append(
                 Problem(
                     f"{path}.{k}",
-                    f"not allowed for kind {kind} (allowed: {', '.join(sorted(ALLOWED[kind])) or 'none'})",
+                    f"not allowed for kind {kind} (allowed: "
+                    f"{', '.join(sorted(ALLOWED[kind])) or 'none'})",
                 )
             )
             continue

@@ -51,14 +51,16 @@ def _sequence_problems(task: Task, skip: set[str]) -> list[Problem]:
                     problems.append(
                         Problem(
                             f"{a.path}.step",
-                            f"steps out of order for {uav}: step {a.step} comes after step {prev.step} ({prev.path})",
+                            f"steps out of order for {uav}: step {a.step} comes after step "
+                            f"{prev.step} ({prev.path})",
                         )
                     )
                 elif a.step == prev.step and prev.sync:
                     problems.append(
                         Problem(
                             f"{a.path}.step",
-                            f"step {a.step} of {uav} already ended at its synchronised action {prev.path}; a synchronised action must be the last of its step",
+                            f"step {a.step} of {uav} already ended at its synchronised action "
+                            f"{prev.path}; a synchronised action must be the last of its step",
                         )
                     )
             prev = a
@@ -69,7 +71,8 @@ def _sync_count_problems(task: Task) -> list[Problem]:
     counts = {u: sum(a.sync for a in task.actions_of(u)) for u in task.uavs}
     if len(set(counts.values())) <= 1:
         return []
-    # The most common count (on a tie, the larger) is the reference; every UAV off it is named, at its last action.
+    # The most common count (on a tie, the larger) is the reference; every UAV off it is named, at
+    # its last action.
     ref = max(set(counts.values()), key=lambda c: (list(counts.values()).count(c), c))
     ref_uav = next(u for u, c in counts.items() if c == ref)
     problems = []
@@ -81,7 +84,8 @@ def _sync_count_problems(task: Task) -> list[Problem]:
             problems.append(
                 Problem(
                     f"{where}.sync",
-                    f"{u} has {c} synchronised actions but {ref_uav} has {ref}: every UAV must meet every barrier, or they wait forever",
+                    f"{u} has {c} synchronised actions but {ref_uav} has {ref}: every UAV must "
+                    "meet every barrier, or they wait forever",
                 )
             )
     return problems
@@ -143,7 +147,8 @@ def _geofence_problems(task: Task) -> list[Problem]:
                 problems.append(
                     Problem(
                         f"{a.path}.lat" if a.has_geodetic_target else f"{a.path}.north",
-                        "target cannot be checked against the geofence: lat/lon targets need the task's origin",
+                        "target cannot be checked against the geofence: lat/lon targets need the "
+                        "task's origin",
                     )
                 )
             continue
@@ -254,7 +259,8 @@ def describe(task: Task) -> str:
     from couav.swarm.steps import barrier_count
 
     return (
-        f"{task.name}: {len(task.uavs)} UAVs ({', '.join(task.uavs)}), {len(task.actions)} actions, "
+        f"{task.name}: {len(task.uavs)} UAVs ({', '.join(task.uavs)}), {len(task.actions)} "
+        "actions, "
         f"{barrier_count(task)} synchronised steps, policy {task.policy}"
     )
 

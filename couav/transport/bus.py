@@ -77,7 +77,8 @@ def _reason(err: DecodeError) -> str:
 
 
 class Handle:
-    """A declared subscriber / queryable / liveliness token; :meth:`close` undeclares it (idempotent)."""
+    """A declared subscriber / queryable / liveliness token; :meth:`close` undeclares it
+    (idempotent)."""
 
     def __init__(self, bus: Bus, entity: Any, what: str) -> None:
         self._bus, self._entity, self.what = bus, entity, what
@@ -205,7 +206,8 @@ class Bus:
         self._closed = False
         self._warned: set[tuple[str, str]] = set()
         self.rejected: collections.Counter[tuple[str, str]] = collections.Counter()
-        """``(key, reason)`` -> number of payloads rejected (malformed, oversized, wrong type...)."""
+        """``(key, reason)`` -> number of payloads rejected (malformed, oversized, wrong
+        type...)."""
         self.callback_errors = 0
         """Exceptions raised by user callbacks (logged with their traceback)."""
         self._session, self.holds_rendezvous = open_session(self.config)
@@ -221,7 +223,8 @@ class Bus:
         try:
             if not self._closed and not self.peers() and not self.routers():
                 log.warning(
-                    "rendezvous %s is taken but no Zenoh peer answers there after %.0f s: is another "
+                    "rendezvous %s is taken but no Zenoh peer answers there after %.0f s: is "
+                    "another "
                     "program using that port? Set COUAV_RENDEZVOUS to a free port for every couav "
                     "process",
                     self.config.rendezvous,
@@ -254,7 +257,8 @@ class Bus:
         return [str(z) for z in self._session.info.routers_zid()]
 
     def wait_for_peers(self, n: int, timeout: float = 5.0) -> bool:
-        """Block until at least ``n`` peers (or routers, for a client) are linked; False on timeout."""
+        """Block until at least ``n`` peers (or routers, for a client) are linked; False on
+        timeout."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if len(self.peers()) + len(self.routers()) >= n:
@@ -450,7 +454,8 @@ class Bus:
             raise TransportError(f"put on {key!r} failed: {e}") from None
 
     def wait_matching(self, key: str, timeout: float = 5.0) -> bool:
-        """Block until some subscriber matches ``key`` (so a first put is not lost); False on timeout."""
+        """Block until some subscriber matches ``key`` (so a first put is not lost); False on
+        timeout."""
         self._check_open()
         with self._lock:
             pub = self._publishers.get((key, "probe"))
@@ -512,7 +517,8 @@ class Bus:
     # ---- liveliness -------------------------------------------------------------------------
 
     def declare_liveliness(self, key: str) -> Handle:
-        """Declare a liveliness token on ``key`` (e.g. ``keys.alive(id)``); gone on close or death."""
+        """Declare a liveliness token on ``key`` (e.g. ``keys.alive(id)``); gone on close or
+        death."""
         self._check_open()
         try:
             token = self._session.liveliness().declare_token(key)

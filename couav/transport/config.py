@@ -77,7 +77,8 @@ SESSION_TIMING: dict[str, tuple[int, int]] = {
     "connect_timeout_ms": (0, 600_000),
     "open_timeout_ms": (100, 600_000),
 }
-"""The session's timing fields, whole numbers in these ranges: BusConfig's and a deployment file's."""
+"""The session's timing fields, whole numbers in these ranges: BusConfig's and a deployment
+file's."""
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,8 @@ class BusConfig:
     lease_ms: int = 10_000
     keep_alive: int = 4
     connect_timeout_ms: int = 5000
-    """How long a client waits for its router at open (peers never wait: they retry in the background)."""
+    """How long a client waits for its router at open (peers never wait: they retry in the
+    background)."""
     open_timeout_ms: int | None = None
     """Zenoh handshake timeout (``transport/unicast/open_timeout``; None: Zenoh's 10 s). The local
     rendezvous uses 2 s, so a port held by something that is not Zenoh (or a frozen holder) delays
@@ -157,7 +159,8 @@ class BusConfig:
 
     @classmethod
     def local(cls, port: int | str | None = None, **kw: Any) -> BusConfig:
-        """Zero-config peer on this machine: the rendezvous at ``port``, ``$COUAV_RENDEZVOUS`` or 7447."""
+        """Zero-config peer on this machine: the rendezvous at ``port``, ``$COUAV_RENDEZVOUS`` or
+        7447."""
         kw.setdefault("open_timeout_ms", LOCAL_OPEN_TIMEOUT_MS)
         return cls(mode=kw.pop("mode", "peer"), rendezvous=rendezvous_endpoint(port), **kw)
 

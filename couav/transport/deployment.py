@@ -107,7 +107,8 @@ class Deployment:
     def from_dict(
         cls, doc: dict[str, Any], base: Path | None = None, source: str = ""
     ) -> Deployment:
-        """Validate the ``[deployment]`` table and ``[[identity]]`` array (every problem reported)."""
+        """Validate the ``[deployment]`` table and ``[[identity]]`` array (every problem
+        reported)."""
         problems: list[Problem] = []
         dep = doc.get("deployment")
         if not isinstance(dep, dict):
@@ -233,11 +234,13 @@ class Deployment:
         )
 
     def users(self) -> str:
-        """The router's user/password dictionary (``user:password`` lines), every non-router identity."""
+        """The router's user/password dictionary (``user:password`` lines), every non-router
+        identity."""
         return "".join(f"{x.name}:{x.password}\n" for x in self.identities if x.role != "router")
 
     def users_file(self) -> str:
-        """Write :meth:`users` to a private file (mode 600, named by its content) and return its path.
+        """Write :meth:`users` to a private file (mode 600, named by its content) and return its
+        path.
 
         Zenoh reads the dictionary from a file only; the file lives in a per-user directory of the
         temp dir, so the secrets are never written next to the (shareable) deployment file.
@@ -311,7 +314,8 @@ class Deployment:
 
 
 def _subject(name: str) -> dict[str, Any]:
-    # Both lists: Zenoh ANDs across lists, so the certificate and the password must both be this identity's.
+    # Both lists: Zenoh ANDs across lists, so the certificate and the password must both be this
+    # identity's.
     return {"id": name, "cert_common_names": [name], "usernames": [name]}
 
 

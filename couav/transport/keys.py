@@ -62,7 +62,8 @@ def _validate(value: object, what: str) -> str:
         raise ValidationError(f"{what} must be a string, got {type(value).__name__}", path=what)
     if not ID_PATTERN.fullmatch(value):
         raise ValidationError(
-            f"{value!r} is not a valid {what.replace('_', ' ')}: it must match {ID_PATTERN.pattern} "
+            f"{value!r} is not a valid {what.replace('_', ' ')}: it must match "
+            f"{ID_PATTERN.pattern} "
             "(lower-case letter first; letters, digits, '_' and '-'; at most 32 characters)",
             path=what,
         )
@@ -213,7 +214,8 @@ def monitor_plan() -> str:
 
 
 def gui_spec(app: str) -> str:
-    """``couav/monitor/gui/<app>/spec``: an application's panels and overlays (put and queryable)."""
+    """``couav/monitor/gui/<app>/spec``: an application's panels and overlays (put and
+    queryable)."""
     return f"{PREFIX}/monitor/gui/{validate_app(app)}/spec"
 
 

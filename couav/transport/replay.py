@@ -38,7 +38,8 @@ MAX_SENDERS = 4096
 
 @dataclass
 class ReplayGuard:
-    """Accept each (sender, seq) once, increasing per sender, and only within ``window_s`` of now."""
+    """Accept each (sender, seq) once, increasing per sender, and only within ``window_s`` of
+    now."""
 
     window_s: float = 10.0
     clock: Callable[[], float] = time.time
@@ -61,7 +62,10 @@ class ReplayGuard:
         if age > self.window_s:
             return f"stale: sent {age:.0f} s ago, window {self.window_s:g} s"
         if -age > self.window_s:
-            return f"from the future: sent {-age:.0f} s ahead of this clock, window {self.window_s:g} s"
+            return (
+                f"from the future: sent {-age:.0f} s ahead of this clock, window "
+                f"{self.window_s:g} s"
+            )
         last = self._last.get(sender)
         if last is not None and seq <= last:
             if seq == last:
@@ -88,7 +92,8 @@ class ReplayGuard:
             return None
 
     def admit_command(self, cmd) -> str | None:
-        """:meth:`admit` for a :class:`~couav.transport.messages.Command` (its seq, t and sender)."""
+        """:meth:`admit` for a :class:`~couav.transport.messages.Command` (its seq, t and
+        sender)."""
         return self.admit(cmd.seq, cmd.t, cmd.sender)
 
     def last_seq(self, sender: str) -> int | None:

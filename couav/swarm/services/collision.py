@@ -21,7 +21,8 @@ from couav.swarm.services.state import UAVState
 
 
 def closest_approach(p1, v1, p2, v2, horizon: float) -> tuple[float, float]:
-    """``(t, d)``: when within ``[0, horizon]`` s two constant-velocity UAVs are closest, and how close (m)."""
+    """``(t, d)``: when within ``[0, horizon]`` s two constant-velocity UAVs are closest, and how
+    close (m)."""
     dp = np.asarray(p2, float) - np.asarray(p1, float)
     dv = np.asarray(v2, float) - np.asarray(v1, float)
     vv = float(dv @ dv)
@@ -66,10 +67,10 @@ def predict_conflicts(
 
     A held UAV is taken at rest; the others at their commanded (else measured) velocity. A pair
     that is not closing in (closest now), or closing slower than ``AT_REST_MPS`` along the line
-    between them (two hovering UAVs whose velocities are noise), is no conflict: holding one of them would not part them,
-    and pausing a UAV in a task that its neighbour waits for at a barrier would stall both.
-    When one of the pair is at rest (hovering, held, waiting at a barrier) the one that moves
-    yields, whatever the priority: holding a UAV that does not move changes nothing.
+    between them (two hovering UAVs whose velocities are noise), is no conflict: holding one of them
+    would not part them, and pausing a UAV in a task that its neighbour waits for at a barrier would
+    stall both. When one of the pair is at rest (hovering, held, waiting at a barrier) the one that
+    moves yields, whatever the priority: holding a UAV that does not move changes nothing.
     """
     out = []
     for s1, s2 in combinations(states, 2):
@@ -105,8 +106,8 @@ def separation_along(
     b_moving: bool = True,
     dt: float = 0.1,
 ) -> tuple[float, float]:
-    """``(t, d)``: the closest two UAVs come within ``horizon`` s, each flying its leg *and stopping at
-    its target* (or straight on at its velocity without a leg; at rest when not moving)."""
+    """``(t, d)``: the closest two UAVs come within ``horizon`` s, each flying its leg *and stopping
+    at its target* (or straight on at its velocity without a leg; at rest when not moving)."""
     best_t, best_d = 0.0, float(np.linalg.norm(a.pos - b.pos))
     for t in np.arange(dt, horizon + 1e-9, dt):
         d = float(
@@ -140,7 +141,8 @@ def resume_separations(
 
 
 def min_separation_if_resumed(held: UAVState, others: Sequence[UAVState], horizon: float) -> float:
-    """How close ``held``, moving on along its leg, would come to any other UAV within ``horizon``."""
+    """How close ``held``, moving on along its leg, would come to any other UAV within
+    ``horizon``."""
     return min(resume_separations(held, others, horizon))
 
 
@@ -158,5 +160,6 @@ def may_resume(
 
 
 def resume_clear(d_moving: float, d_at_rest: float, min_sep: float, margin: float = 0.0) -> bool:
-    """The rule of :func:`may_resume` on separations already computed by :func:`resume_separations`."""
+    """The rule of :func:`may_resume` on separations already computed by
+    :func:`resume_separations`."""
     return d_moving >= min_sep + margin and d_at_rest >= min_sep

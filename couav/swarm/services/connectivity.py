@@ -100,7 +100,8 @@ def first_disconnection(
     fixed: Mapping[str, np.ndarray] | None = None,
     quality: Mapping[tuple[str, str], LinkQuality] | None = None,
 ) -> float | None:
-    """The first time within ``horizon`` s at which the predicted graph is not connected (None: never).
+    """The first time within ``horizon`` s at which the predicted graph is not connected (None:
+    never).
 
     ``fixed``: nodes that do not move (the ground station). Held UAVs stay where they are.
     """
@@ -159,7 +160,8 @@ def runaways(
         held.append(worst.uav_id)
         current = with_held(worst.uav_id)
     if first_disconnection(current, limits, horizon, dt, fixed, quality) is not None:
-        return []  # holding them would not keep the fleet together (disconnected where they are): hold no one
+        # holding them would not keep the fleet together (disconnected where they are): hold no one
+        return []
     return held
 
 

@@ -55,7 +55,8 @@ class Decision:
 
 @dataclass
 class DivergenceTracker:
-    """Decides per UAV, across calls: re-issue at most ``max_reissues`` times per leg, then replan."""
+    """Decides per UAV, across calls: re-issue at most ``max_reissues`` times per leg, then
+    replan."""
 
     threshold: float = 3.0  # m
     max_reissues: int = 2
@@ -63,10 +64,10 @@ class DivergenceTracker:
     progress: float = (
         0.5  # closing on its target faster than this fraction of the leg speed: on its way
     )
-    # A slow UAV (on its line, but behind): its progress along the leg over the last ``slow_window_s``
-    # vehicle seconds below ``slow_fraction`` of the leg's speed. Off (None) by default. Not judged
-    # while it speeds up (the first speed/accel + window seconds of a leg, or after a hold), nor
-    # within its braking distance of the target.
+    # A slow UAV (on its line, but behind): its progress along the leg over the last
+    # ``slow_window_s`` vehicle seconds below ``slow_fraction`` of the leg's speed. Off (None) by
+    # default. Not judged while it speeds up (the first speed/accel + window seconds of a leg, or
+    # after a hold), nor within its braking distance of the target.
     slow_fraction: float | None = None
     slow_window_s: float = 5.0  # vehicle seconds
     accel: float = 1.0  # m/s², what a leg's start and end are allowed for
@@ -78,7 +79,8 @@ class DivergenceTracker:
         ] = {}  # uav -> (leg id, vt0, (vt, progress))
 
     def slow(self, s: UAVState) -> bool:
-        """Is ``s`` on its leg but slower than ``slow_fraction`` of the leg's speed? (Needs ``s.vt``.)"""
+        """Is ``s`` on its leg but slower than ``slow_fraction`` of the leg's speed? (Needs
+        ``s.vt``.)"""
         if self.slow_fraction is None or s.leg is None or s.vt is None:
             return False
         leg = s.leg

@@ -41,7 +41,8 @@ log = logging.getLogger(__name__)
 
 
 def _positive(cfg: Any, name: str, *fields: str, zero: bool = False) -> None:
-    """ValidationError naming the first field that is not a finite positive (or, ``zero``, >= 0) number."""
+    """ValidationError naming the first field that is not a finite positive (or, ``zero``, >= 0)
+    number."""
     for f in fields:
         check_number(getattr(cfg, f), f"{name}.{f}", lo=0, lo_open=not zero)
 
@@ -52,8 +53,8 @@ class CollisionConfig:
     horizon_s: float = 8.0  # vehicle seconds of look-ahead
     priority: tuple[str, ...] = ()
     # Hysteresis: a yielder goes on only when its predicted separation clears min_sep by this much.
-    # Resuming at exactly min_sep leaves nothing for the status latency, the autopilot's acceleration
-    # and GPS noise: the pair then passes a few centimetres inside the minimum.
+    # Resuming at exactly min_sep leaves nothing for the status latency, the autopilot's
+    # acceleration and GPS noise: the pair then passes a few centimetres inside the minimum.
     resume_margin: float = 1.5  # m
     # A hold is not instant: the status latency (at the simulator's speed-up a loaded machine's
     # 0.1 s is a vehicle second), the pause of a task's action and the brake to a stop carry the
@@ -103,7 +104,8 @@ class ServiceEvent:
 
 
 class CooperationServices:
-    """``async with CooperationServices(fleet, collision=CollisionConfig(), ...):`` runs them in the background."""
+    """``async with CooperationServices(fleet, collision=CollisionConfig(), ...):`` runs them in the
+    background."""
 
     def __init__(
         self,
@@ -217,8 +219,8 @@ class CooperationServices:
         return out
 
     def _task_of(self, uav: str) -> str | None:
-        """The task ``uav`` flies now: one this Fleet runs on it (known before its status says so), or
-        the one its status names; None for a move commanded through the Fleet."""
+        """The task ``uav`` flies now: one this Fleet runs on it (known before its status says so),
+        or the one its status names; None for a move commanded through the Fleet."""
         if uav in self.fleet.legs:
             return None
         st = self.fleet.statuses().get(uav)
@@ -229,7 +231,8 @@ class CooperationServices:
         return [s for s in states if (st := sts.get(s.uav_id)) is not None and st.in_air]
 
     def _task_leg(self, st, pos: np.ndarray) -> Leg | None:
-        """The move a task is flying now, from the target its agent reports (while paused: where it resumes to).
+        """The move a task is flying now, from the target its agent reports (while paused: where it
+        resumes to).
 
         It starts where the UAV was when that target first appeared, and stays the same object while
         the target does: divergence measures the distance from that segment and counts its re-issues
@@ -292,7 +295,8 @@ class CooperationServices:
                 **data,
             )
             try:
-                if task:  # inside a task: pause it (the task stays alive), never a hold (that would end it)
+                # inside a task: pause it (the task stays alive), never a hold (that would end it)
+                if task:
                     self.paused[uav] = (task, why)
                     self._paused_since[uav] = time.monotonic()
                     await self.fleet.command_one(
@@ -323,7 +327,8 @@ class CooperationServices:
                 await self._reissue(uav, f"{why} clear")
 
     async def _resume_task(self, uav: str, task: str, by: str, context: str) -> None:
-        """Lift ``by``'s pause of ``task`` on ``uav``; a failure is a critical event naming ``context``."""
+        """Lift ``by``'s pause of ``task`` on ``uav``; a failure is a critical event naming
+        ``context``."""
         try:
             await self.fleet.command_one(
                 uav, "resume", {"task": task, "by": by}, priority="high", _service=True
@@ -423,7 +428,8 @@ class CooperationServices:
                 break
 
     def _collision_gate(self, uav: str, leg) -> str | None:
-        """Before a new move is sent: a UAV yielding now waits with it (the loop sends it once clear).
+        """Before a new move is sent: a UAV yielding now waits with it (the loop sends it once
+        clear).
 
         Sent at once, the new move would override the hold while the service still took the UAV
         at rest: it would judge the conflict gone and let the pair fly into each other."""
@@ -507,7 +513,8 @@ class CooperationServices:
 
     async def _divergence(self, states: list[UAVState]) -> None:
         sts = self.fleet.statuses()
-        # a task paused by someone (an operator, another service) is not flying its leg: not divergence
+        # a task paused by someone (an operator, another service) is not flying its leg: not
+        # divergence
         states = [s for s in states if not ((st := sts.get(s.uav_id)) is not None and st.paused)]
         for d in self._tracker.decide(states, time.monotonic()):
             if d.action == "reissue":
@@ -553,7 +560,8 @@ class CooperationServices:
         self._arrived.setdefault((msg.task_id, msg.step), set()).add(msg.id)
 
     async def _lift_stalled_pauses(self) -> None:
-        """Lift a service's pause that cannot clear (see :mod:`.stall`), with an event saying why."""
+        """Lift a service's pause that cannot clear (see :mod:`.stall`), with an event saying
+        why."""
         sts = self.fleet.statuses()
         for uav, (task, by) in list(self.paused.items()):
             st = sts.get(uav)
@@ -580,8 +588,10 @@ class CooperationServices:
                 self._exempt[uav] = (task, step)
             why = {
                 "at_barrier": f"it has arrived at barrier {step}: the paused move is over",
-                "deadlock": f"every other member of task {task} waits for it at barrier {step}: nothing would "
-                "ever clear the pause",
+                "deadlock": (
+                    f"every other member of task {task} waits for it at barrier {step}: "
+                    "nothing would ever clear the pause"
+                ),
                 "timeout": f"paused longer than {self.max_pause_s:g} s",
             }[cause]
             severity = (

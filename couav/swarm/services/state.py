@@ -52,5 +52,6 @@ class UAVState:
 
     @property
     def moving_velocity(self) -> np.ndarray:
-        """The velocity it will have when moving: its leg's when it has one (a held UAV is at rest)."""
+        """The velocity it will have when moving: its leg's when it has one (a held UAV is at
+        rest)."""
         return self.leg.planned_velocity(self.pos) if self.leg is not None else self.vel
