@@ -69,7 +69,8 @@ class FleetConfig:
 
 
 def grid_positions(n: int, spacing: float) -> list[np.ndarray]:
-    """n start positions on a square grid of ``spacing`` metres centred on home (ENU, on the ground)."""
+    """n start positions on a square grid of ``spacing`` metres centred on home (ENU, on the
+    ground)."""
     cols = math.ceil(math.sqrt(n))
     rows = math.ceil(n / cols)
     out = []
@@ -179,7 +180,8 @@ class Fleet:
             raise
 
     def _open_records(self, v: MavlinkVehicle) -> tuple[RecordWriter, RecordWriter]:
-        """``uavI.csv`` (GPS-measured, as a field log) and ``uavI.truth.csv``, as the offline mode writes them."""
+        """``uavI.csv`` (GPS-measured, as a field log) and ``uavI.truth.csv``, as the offline mode
+        writes them."""
         b = v.body
         vt = getattr(b, "vehicle_type", None)
         common = dict(
@@ -291,7 +293,8 @@ class Fleet:
             await asyncio.sleep(min(0.01, max(0.001, self.clock.wall_until_next_step())))
 
     def _convert_positions(self) -> None:
-        """Every vehicle's estimate and raw GPS fix to WGS-84 in one pymap3d call (it is costly per call)."""
+        """Every vehicle's estimate and raw GPS fix to WGS-84 in one pymap3d call (it is costly per
+        call)."""
         fixes = [v.body.gps() for v in self.vehicles]
         pts = np.array(
             [f.position for f in fixes] + [f.position if f.raw is None else f.raw for f in fixes],

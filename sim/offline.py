@@ -9,9 +9,9 @@ as two flight records sampled at the GPS fixes:
 - ``truth``: the same rows with the true position and velocity, plus ``airspeed`` and the true
   wind (``wind_x, wind_y``); metadata ``extra.position = "true"``.
 
-:meth:`SimFlight.write` puts them in ``DIR/NAME.csv`` and ``DIR/NAME.truth.csv`` (each with its JSON).
-Every random element comes from the flight's seed: the same seed gives the same flight, whatever
-other flights are flown beside it.
+:meth:`SimFlight.write` puts them in ``DIR/NAME.csv`` and ``DIR/NAME.truth.csv`` (each with its
+JSON). Every random element comes from the flight's seed: the same seed gives the same flight,
+whatever other flights are flown beside it.
 
 The vehicles fly their navigation estimate (``sim.sensors.NavEstimator``), as the MAVLink mode's
 do: the estimate's error does not depend on the flight, so its whole series is drawn first and the
@@ -152,7 +152,8 @@ def simulate(
     max_time_s: float = 3600.0,
     home: GeoPoint = DEFAULT_HOME,
 ) -> list[SimFlight]:
-    """Fly every flight together; records are sampled at each flight's GPS rate (must be the same for all)."""
+    """Fly every flight together; records are sampled at each flight's GPS rate (must be the same
+    for all)."""
     flights = list(flights)
     if not flights:
         return []
@@ -187,8 +188,9 @@ def simulate(
         wind = np.concatenate(
             [WindField(f.wind, 1, w[0]).series(dt, steps) for f, w in zip(flights, worlds)], axis=1
         )
-    # The GPS and the estimate at every fix the flight can have (fix j at j * every steps), drawn first:
-    # their errors do not depend on where the vehicles fly. Step k flies the estimate of fix (k - 1) // every.
+    # The GPS and the estimate at every fix the flight can have (fix j at j * every steps), drawn
+    # first: their errors do not depend on where the vehicles fly. Step k flies the estimate of fix
+    # (k - 1) // every.
     fix_t = np.arange(steps // every + 1) * (every * dt)
     gps_err, vel_err, est_err = [], [], []
     for f, w in zip(flights, worlds):
@@ -210,8 +212,9 @@ def simulate(
         record_every=every,
         estimate_error=np.repeat(est_err, every, axis=0)[:steps],
     )
-    # Rows are at the fixes, and the last one may be where the flight ended between two fixes: there the
-    # GPS still shows its last fix (the row before), while the estimate moves on with the vehicle.
+    # Rows are at the fixes, and the last one may be where the flight ended between two fixes: there
+    # the GPS still shows its last fix (the row before), while the estimate moves on with the
+    # vehicle.
     phase = traj.t / (every * dt)
     fix_of_row = np.minimum(np.floor(phase + 1e-6).astype(int), len(fix_t) - 1)
     mpos_all = traj.position + gps_err[fix_of_row]

@@ -61,7 +61,8 @@ class GpsSpec:
 
 
 class Gps:
-    """GPS receivers of n vehicles. :meth:`update` takes a fix when one is due and keeps the last."""
+    """GPS receivers of n vehicles. :meth:`update` takes a fix when one is due and keeps the
+    last."""
 
     def __init__(
         self, specs: GpsSpec | list[GpsSpec], n: int = 1, seed: int | np.random.SeedSequence = 0
@@ -105,10 +106,11 @@ class Gps:
         return due
 
     def error_series(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Fix errors of every receiver at each time of ``t`` (T,) at once: (T, n, 3) position and velocity.
+        """Fix errors of every receiver at each time of ``t`` (T,) at once: (T, n, 3) position and
+        velocity.
 
-        The same draws in the same order as calling :meth:`update` at those times, so the same values
-        (a fix's error does not depend on where the vehicle is).
+        The same draws in the same order as calling :meth:`update` at those times, so the same
+        values (a fix's error does not depend on where the vehicle is).
         """
         t = np.asarray(t, float)
         T = len(t)
@@ -133,7 +135,8 @@ class Gps:
     def series(
         self, t: np.ndarray, true_position: np.ndarray, true_velocity: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Fixes at each time of ``t`` (T,) of vehicles at ``true_position`` (T, n, 3): (T, n, 3) positions and velocities."""
+        """Fixes at each time of ``t`` (T,) of vehicles at ``true_position`` (T, n, 3): (T, n, 3)
+        positions and velocities."""
         err, verr = self.error_series(t)
         pos, vel = true_position + err, true_velocity + verr
         if len(err):
@@ -143,7 +146,8 @@ class Gps:
 
 @dataclass(frozen=True)
 class EstimateSpec:
-    """The autopilot's position estimate (EKF with GPS and baro): what it reports and what it flies."""
+    """The autopilot's position estimate (EKF with GPS and baro): what it reports and what it
+    flies."""
 
     gps_tau_s: float = 1.0  # horizontal: the GPS error low-passed with this time constant
     baro_std_m: float = 0.3  # vertical: barometer drift std
@@ -160,12 +164,14 @@ class EstimateSpec:
 
 
 class NavEstimator:
-    """Navigation errors (estimate - true position, ENU m) of n vehicles, updated at their GPS fixes.
+    """Navigation errors (estimate - true position, ENU m) of n vehicles, updated at their GPS
+    fixes.
 
-    At a fix ``gap`` s after the previous one, horizontally ``e = a e + (1 - a) g``, ``a = exp(-gap / gps_tau_s)``
-    with ``g`` the fix's error (the first fix sets ``e = g``; while the GPS is lost ``e`` is held);
-    vertically the baro drift ``b = b exp(-gap / tau) + std sqrt(1 - exp(-2 gap / tau)) N(0, 1)``,
-    started in its stationary distribution.
+    At a fix ``gap`` s after the previous one, horizontally ``e = a e + (1 - a) g``,
+    ``a = exp(-gap / gps_tau_s)`` with ``g`` the fix's error (the first fix sets ``e = g``; while
+    the GPS is lost ``e`` is held); vertically the baro drift
+    ``b = b exp(-gap / tau) + std sqrt(1 - exp(-2 gap / tau)) N(0, 1)``, started in its stationary
+    distribution.
     """
 
     def __init__(
@@ -217,8 +223,9 @@ class NavEstimator:
         return e
 
     def series(self, t: np.ndarray, gps_error: np.ndarray) -> np.ndarray:
-        """(T, n, 3) errors after fixes at each time of ``t`` (T,) with errors ``gps_error`` (T, n, 3): the
-        same values as :meth:`update` at those times (every vehicle due at every time, GPS never lost)."""
+        """(T, n, 3) errors after fixes at each time of ``t`` (T,) with errors ``gps_error`` (T, n,
+        3): the same values as :meth:`update` at those times (every vehicle due at every time, GPS
+        never lost)."""
         t = np.asarray(t, float)
         T = len(t)
         out = np.empty((T, self.n, 3))

@@ -18,7 +18,8 @@ from couav.errors import ValidationError
 
 @numba.njit(cache=True)
 def ar1(x0, decay, kicks):
-    """x[k] = decay[k] * x[k-1] + kicks[k] along axis 0, from x[-1] = x0: a Gauss-Markov series, fast."""
+    """x[k] = decay[k] * x[k-1] + kicks[k] along axis 0, from x[-1] = x0: a Gauss-Markov series,
+    fast."""
     out = np.empty_like(kicks)
     x = x0.copy()
     for k in range(kicks.shape[0]):
@@ -100,7 +101,8 @@ class WindField:
         return self.steady + self.gust
 
     def series(self, dt: float, steps: int) -> np.ndarray:
-        """The next ``steps`` results of :meth:`step` at once, (steps, n, 3): same draws, same values."""
+        """The next ``steps`` results of :meth:`step` at once, (steps, n, 3): same draws, same
+        values."""
         decay = np.exp(-dt / self.tau)  # (n, 1)
         kick = self.std * np.sqrt(1.0 - decay**2)  # (n, 3)
         z = self.rng.standard_normal((steps, self.n, 3))

@@ -1,4 +1,5 @@
-"""A simulated UAV: couav's flight model flown in a world with wind, a GPS and a navigation estimate.
+"""A simulated UAV: couav's flight model flown in a world with wind, a GPS and a navigation
+estimate.
 
 ``SimulatedUAV`` is what a MAVLink vehicle wraps: ``step(dt)`` advances the true state (wind ->
 model -> mission sequencer -> GPS -> estimate). Like a real autopilot, the vehicle flies its
@@ -89,7 +90,8 @@ class SimulatedUAV:
         return events
 
     def _sense(self) -> None:
-        """GPS fix when due; the estimate takes it and the controller flies the new estimate from the next step."""
+        """GPS fix when due; the estimate takes it and the controller flies the new estimate from
+        the next step."""
         f = self.model.fleet
         due = self.gps.update(self.time_s, f.position, f.velocity)
         if due.any():
@@ -110,7 +112,8 @@ class SimulatedUAV:
 
     @property
     def estimated_position(self) -> np.ndarray:
-        """Where the vehicle believes it is, ENU m: what it flies and reports (GLOBAL_POSITION_INT)."""
+        """Where the vehicle believes it is, ENU m: what it flies and reports
+        (GLOBAL_POSITION_INT)."""
         return self.model.estimate
 
     @property
@@ -154,7 +157,8 @@ class SimulatedUAV:
         )
 
     def record_row(self, truth: bool = False) -> dict:
-        """One flight-record row (``couav.records`` columns): measured position by default, true with ``truth``."""
+        """One flight-record row (``couav.records`` columns): measured position by default, true
+        with ``truth``."""
         f = self.model.fleet
         pos = f.position[0] if truth else self.gps.position[0]
         vel = f.velocity[0] if truth else self.gps.velocity[0]

@@ -1,4 +1,5 @@
-"""`couav demo --headless` with a small fleet: every target visited, connected throughout, a report."""
+"""`couav demo --headless` with a small fleet: every target visited, connected throughout, a
+report."""
 
 import json
 import subprocess

@@ -43,7 +43,10 @@ def test_timeout(tmp_path):
 
 
 def test_sigterm_ignoring_child_is_killed(tmp_path):
-    code = "import signal,time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('up', flush=True); time.sleep(60)"
+    code = (
+        "import signal,time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('up', "
+        "flush=True); time.sleep(60)"
+    )
     with Supervisor(tmp_path) as sup:
         c = sup.start("stubborn", [sys.executable, "-c", code])
         c.wait_for("up", 10)

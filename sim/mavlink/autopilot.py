@@ -144,7 +144,8 @@ class Land(Task):
 
 
 class Offboard(Task):
-    """Follow the latest offboard setpoint: a position (go there) or a velocity (a target moving ahead)."""
+    """Follow the latest offboard setpoint: a position (go there) or a velocity (a target moving
+    ahead)."""
 
     LOOKAHEAD_S = 2.0
 
@@ -166,7 +167,8 @@ class Offboard(Task):
         else:
             p = ap.pos
             vh = float(np.hypot(vec[0], vec[1]))
-            # far enough ahead that the position controller is speed-limited, not slowing down to arrive
+            # far enough ahead that the position controller is speed-limited, not slowing down to
+            # arrive
             target = p + vec * max(self.LOOKAHEAD_S, float(np.linalg.norm(vec)))
             target[2] = max(target[2], ap.home_local[2] - 1.0)
             ap.body.goto(
@@ -297,7 +299,8 @@ class MissionRun(Task):
         else:
             ap.mission_finished = True
             if item.command != C.MAV_CMD_NAV_LAND:
-                # A finished mission loiters at its last waypoint (trailing DO items have no position).
+                # A finished mission loiters at its last waypoint (trailing DO items have no
+                # position).
                 last = next(
                     (it for it in reversed(ap.mission_items) if it.command in msn.POSITIONED), None
                 )
@@ -806,7 +809,8 @@ class Autopilot:
 
 @dataclass
 class _SwitchMode(Task):
-    """After a takeoff: switch to Hold and hover at the takeoff point (unless the mode changed meanwhile)."""
+    """After a takeoff: switch to Hold and hover at the takeoff point (unless the mode changed
+    meanwhile)."""
 
     mode: FlightMode
     climb: Climb
@@ -820,7 +824,8 @@ class _SwitchMode(Task):
 
 
 def _build_fence(ap: Autopilot, items: list[msn.Item]):
-    """Fence items -> a predicate on local ENU positions (inside every inclusion, outside every exclusion)."""
+    """Fence items -> a predicate on local ENU positions (inside every inclusion, outside every
+    exclusion)."""
     from shapely.geometry import Point, Polygon
 
     inclusions, exclusions = [], []

@@ -99,7 +99,8 @@ class WorldAirframe:
         return self._fix
 
     def param_defaults(self) -> dict[str, float]:
-        """PX4 parameters that describe this vehicle type, so MAVLink flies it like the offline model."""
+        """PX4 parameters that describe this vehicle type, so MAVLink flies it like the offline
+        model."""
         lim, nav = self.vehicle_type.limits, self.vehicle_type.nav
         return {
             "MPC_XY_CRUISE": lim.speed_h_mps,

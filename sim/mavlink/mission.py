@@ -53,7 +53,8 @@ POSITIONED = frozenset(
         C.MAV_CMD_NAV_TAKEOFF,
     }
 )
-# Commands a mission may hold that change nothing a point mass can show: accepted, "reached" at once.
+# Commands a mission may hold that change nothing a point mass can show: accepted, "reached" at
+# once.
 NO_OP_COMMANDS = frozenset(
     {
         C.MAV_CMD_IMAGE_START_CAPTURE,

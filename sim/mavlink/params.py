@@ -132,7 +132,8 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
         10.0,
         lo=5.0,
         hi=300.0,
-        doc="no GCS heartbeat for this long (WALL seconds: a GCS beats in wall time) is a data-link loss",
+        doc="no GCS heartbeat for this long (WALL seconds: a GCS beats in wall time) is a "
+        "data-link loss",
     ),
     ParamSpec(
         "NAV_DLL_ACT",
@@ -263,7 +264,8 @@ class ParamStore:
         self._hooks.setdefault(name, []).append(hook)
 
     def set(self, name: str, value: float, force: bool = False) -> float:
-        """Validate and store; returns the stored value. Raises ValidationError naming the parameter."""
+        """Validate and store; returns the stored value. Raises ValidationError naming the
+        parameter."""
         spec = self._specs.get(name)
         if spec is None:
             raise ValidationError(f"no such parameter {name!r}", name)

@@ -506,7 +506,8 @@ class MavlinkVehicle:
             self.send(C.MAVLink_timesync_message(self.clock.boot_us() * 1000, m.ts1))
 
     def _on_position_target_local(self, m) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame, from the EKF origin): position or velocity."""
+        """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame, from the EKF origin): position or
+        velocity."""
         if m.coordinate_frame not in (C.MAV_FRAME_LOCAL_NED, C.MAV_FRAME_LOCAL_OFFSET_NED):
             return
         self._position_target(
@@ -637,7 +638,8 @@ class MavlinkVehicle:
     def set_geodetic(
         self, estimate: tuple[float, float, float], raw: tuple[float, float, float]
     ) -> None:
-        """This step's estimate and raw fix in WGS-84, converted by the fleet for all vehicles at once."""
+        """This step's estimate and raw fix in WGS-84, converted by the fleet for all vehicles at
+        once."""
         self._geo_cache = (self.clock.steps, estimate, raw)
 
     def _geo_fix(self, raw: bool = False) -> tuple[float, float, float]:
@@ -837,8 +839,8 @@ class MavlinkVehicle:
 
     def _mission_current(self):
         # Unlike PX4, the last MISSION_ITEM_REACHED is repeated with every periodic MISSION_CURRENT:
-        # a GCS that lost it (a dropped packet, a reconnection resets MAVSDK's progress) still learns
-        # that the mission finished.
+        # a GCS that lost it (a dropped packet, a reconnection resets MAVSDK's progress) still
+        # learns that the mission finished.
         ap = self.autopilot
         if 0 <= self._last_reached <= ap.mission_current:  # not one from before a restart
             self.send(C.MAVLink_mission_item_reached_message(self._last_reached))

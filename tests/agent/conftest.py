@@ -34,7 +34,8 @@ class Flying:
 
 @pytest.fixture
 def fly(tmp_path):
-    """``fly(params={...}, rate=10, heartbeat=True)`` starts a simulator and an agent; all stopped after."""
+    """``fly(params={...}, rate=10, heartbeat=True)`` starts a simulator and an agent; all stopped
+    after."""
     sup = Supervisor(tmp_path / "logs")
     grounds: list[Ground] = []
 

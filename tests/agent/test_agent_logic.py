@@ -265,7 +265,8 @@ def test_every_command_gets_exactly_one_first_ack(kind, args, priority):
             sender="test",
         )
     except Exception:
-        return  # the message itself refuses it: the decoder's job (and the agent acks decode errors)
+        # the message itself refuses it: the decoder's job (and the agent acks decode errors)
+        return
 
     async def main():
         agent._on_command("k", c)

@@ -475,8 +475,8 @@ def test_heading_out_of_the_fence_holds_before_it_leaves(fly):
     cid = g.send("goby", north=80, east=0)
     s = g.status_where(lambda s: s.vy > 2.8 and enu(s, home)[1] > 15, 30, "cruising north at 3 m/s")
     _, n, _ = enu(s, home)
-    # a fence whose edge is ~8 m ahead: inside now, out within the monitor's look-ahead at this speed
-    # (2 vehicle seconds here: twice the vehicle time between two looks at 10 Hz and 10x)
+    # a fence whose edge is ~8 m ahead: inside now, out within the monitor's look-ahead at this
+    # speed (2 vehicle seconds here: twice the vehicle time between two looks at 10 Hz and 10x)
     radius = n + 8.0
     g.set_params(
         geofence={

@@ -155,7 +155,8 @@ def test_look_ahead_covers_the_time_until_the_next_look():
     m = ExceptionMonitor(fenced(), 0.0)
     m.note_ground_heartbeat(0.0)
     assert m.check(flying(n=80.0, vy=6.0, vehicle_time_s=10.0), 0.1) == []
-    # one vehicle second between looks (10 Hz status at 10x): it must see 2 s ahead, 80 + 2 * 6 > 100 - 8
+    # one vehicle second between looks (10 Hz status at 10x): it must see 2 s ahead,
+    # 80 + 2 * 6 > 100 - 8
     f = m.check(flying(n=89.0, vy=6.0, vehicle_time_s=11.0), 0.2)
     assert m.lookahead_s == pytest.approx(2.0) and kinds(f) == ["geofence_predicted"]
     assert "within 2.0 s" in f[0].message

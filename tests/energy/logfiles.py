@@ -58,7 +58,8 @@ def text_log_to_bin(
     out: Path,
     keep=("PARM", "MSG", "GPS", "CURR", "NTUN", "CTUN", "EV", "ORGN", "MODE", "STRT"),
 ) -> Path:
-    """The same log in binary form: FMT lines become FMT messages, data lines are packed by their FMT."""
+    """The same log in binary form: FMT lines become FMT messages, data lines are packed by their
+    FMT."""
     w = BinWriter()
     for line in Path(text_path).read_text(encoding="utf-8", errors="replace").splitlines():
         parts = [p.strip() for p in line.split(",")]
@@ -82,8 +83,9 @@ def modern_bin(
     current_mult_id: str = "B",
     mission: list[tuple[float, float]] = (),
 ) -> Path:
-    """A small synthetic ArduCopter-4-style log with FMTU units: BAT columns in a new order, current in
-    centiamps as a float (unit A, multiplier 0.01), a straight 100 m flight at 5 m/s drawing 200 W."""
+    """A small synthetic ArduCopter-4-style log with FMTU units: BAT columns in a new order, current
+    in centiamps as a float (unit A, multiplier 0.01), a straight 100 m flight at 5 m/s drawing 200
+    W."""
     w = BinWriter()
     w.fmt(177, "UNIT", "QbZ", ["TimeUS", "Id", "Label"])
     w.fmt(178, "MULT", "Qbd", ["TimeUS", "Id", "Mult"])
@@ -112,7 +114,8 @@ def modern_bin(
     w.write("FMTU", [0, 147, "s#Avi", "F-" + current_mult_id + "0?"])
     w.write("EV", [1_000_000, 10])
     lat0, lon0 = 47.0, 8.0
-    if mission:  # mission items (AUTO): (north m, up m) from the start, as CMD messages (Lat/Lng in 1e-7 deg)
+    # mission items (AUTO): (north m, up m) from the start, as CMD messages (Lat/Lng in 1e-7 deg)
+    if mission:
         w.fmt(
             145,
             "CMD",

@@ -58,7 +58,8 @@ def test_field_log_matches_readme(field, name):
     )
     plateau = np.percentile(np.linalg.norm(np.diff(tgt, axis=0), axis=1) / 0.5, 90)
     assert r.meta.commanded.speed_mps == pytest.approx(plateau, rel=0.03)
-    # the commanded points: the task's stops plus home, the top of the take-off and the landing point
+    # the commanded points: the task's stops plus home, the top of the take-off and the landing
+    # point
     assert 5 <= len(r.meta.commanded.waypoints) <= 14
     assert r.meta.origin is not None and {"tx", "ty", "tz"} <= set(r.columns)
 
@@ -226,7 +227,8 @@ def test_missing_message_types_warn_what_is_left_out(tmp_path):
 
 
 def test_commanded_path_from_mission_items(tmp_path):
-    # no position targets (NTUN/PSCN) but mission items: the commanded path is the mission, in ENU from home
+    # no position targets (NTUN/PSCN) but mission items: the commanded path is the mission, in ENU
+    # from home
     r = read_flight(logfiles.modern_bin(tmp_path / "m.bin", mission=[(50.0, 10.0), (100.0, 10.0)]))
     wps = np.array(r.meta.commanded.waypoints)
     assert wps.shape == (2, 3)

@@ -56,8 +56,8 @@ def test_sliding_target_stops_at_every_waypoint_and_holds():
 
 
 def _target_path():
-    """A target that slides 0 -> 40 m east, stands 2 s, slides on to 80 m along the same line (a stop
-    a corner search cannot see), stands 2 s, then turns north to (80, 40)."""
+    """A target that slides 0 -> 40 m east, stands 2 s, slides on to 80 m along the same line (a
+    stop a corner search cannot see), stands 2 s, then turns north to (80, 40)."""
     t = np.arange(0.0, 60.0, 0.1)
     x = np.interp(t, [0, 1, 9, 11, 19, 21, 29], [0, 0, 40, 40, 80, 80, 80])
     y = np.interp(t, [0, 21, 29], [0, 0, 40])
@@ -94,7 +94,8 @@ def test_simplify_3d_keeps_a_climbs_corner():
 
 
 def test_airborne_interval_against_each_ends_ground():
-    # a barometer that drifts 1 m low over the flight: take-off and landing each at 0.5 m above their own ground
+    # a barometer that drifts 1 m low over the flight: take-off and landing each at 0.5 m above
+    # their own ground
     t = np.arange(0.0, 100.0, 0.1)
     z_true = np.interp(t, [0, 10, 12, 88, 90, 100], [0, 0, 3, 3, 0, 0])
     drift = -t / 100.0

@@ -27,7 +27,8 @@ def test_two_step_model_on_single_task_series(linear):
     assert 4.0 < s["sim_time_long_pct"] < 6.0
     # step 1 alone, held out by blocks of the flight, is within a few percent ...
     assert s["step1_heldout_energy_error_pct"] < 6.0
-    # ... and both steps on the simulator's totals land within the held-out uncertainty of the field energy
+    # ... and both steps on the simulator's totals land within the held-out uncertainty of the field
+    # energy
     assert abs(s["two_step_energy_kj"] - s["field_energy_kj"]) < 2 * s["two_step_sigma_kj"] + 1.0
     assert s["two_step_sigma_kj"] > 0
 

@@ -90,8 +90,9 @@ def test_unknown_vehicle_type(flights):
 
 
 def test_model_of_arducopter_flights_flies_plans_as_arducopter(shared_dir, tmp_path):
-    """Fitted on the field logs (ArduCopter 3.3), a model remembers the sliding-target navigation and the
-    logged WPNAV parameters; a plan is then flown that way (longer than with the direct navigator)."""
+    """Fitted on the field logs (ArduCopter 3.3), a model remembers the sliding-target navigation
+    and the logged WPNAV parameters; a plan is then flown that way (longer than with the direct
+    navigator)."""
     import warnings
 
     from couav.energy.logs import read_flight

@@ -251,7 +251,8 @@ def start_sim_and_agents(tmp: Path, zenoh_port: int, n: int, speedup: float = 5.
 def send_commands(
     zenoh_port: int, commands: list[tuple[str, str, dict]], timeout: float = 20.0
 ) -> dict:
-    """Send Commands from a test-side bus session; wait for each one's final ack. cmd_id -> state."""
+    """Send Commands from a test-side bus session; wait for each one's final ack. cmd_id ->
+    state."""
     from couav.transport import Bus, BusConfig, keys
     from couav.transport.messages import Ack, Command
     from couav.transport.replay import SendSequence, sender_name
@@ -284,7 +285,8 @@ def send_commands(
 
 @pytest.fixture(scope="module")
 def real_fleet(tmp_path_factory):
-    """A monitor, `couav sim` with two vehicles and their agents, flying, and a GUI test application."""
+    """A monitor, `couav sim` with two vehicles and their agents, flying, and a GUI test
+    application."""
     tmp = tmp_path_factory.mktemp("monitor-real")
     procs: list[Proc] = []
     try:
@@ -308,7 +310,8 @@ def real_fleet(tmp_path_factory):
         ]
         states = send_commands(mon.zenoh_port, cmds, 40)
         assert all(s == "done" for s in states.values()), states
-        # slow, long legs (100 s of vehicle time, 20 s at 5x) so the UAVs are still flying when the page looks
+        # slow, long legs (100 s of vehicle time, 20 s at 5x) so the UAVs are still flying when the
+        # page looks
         moves = send_commands(
             mon.zenoh_port,
             [

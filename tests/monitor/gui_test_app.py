@@ -1,4 +1,5 @@
-"""A GUI-API application in its own process: one panel, inputs, a button that calls back, overlays."""
+"""A GUI-API application in its own process: one panel, inputs, a button that calls back,
+overlays."""
 
 from __future__ import annotations
 

@@ -218,7 +218,8 @@ def test_garbage_and_disappearing_uav_are_marked_lost(fleet):
         fakes.send("vanish uav9")
         s = mon.wait_state(lambda s: _uav(s, "uav9")["lost"], 5, "uav9 lost")
         assert "liveliness" in _uav(s, "uav9")["lost_reason"]
-        # the monitor keeps working: the others still update, and a lost UAV drops out of the link graph
+        # the monitor keeps working: the others still update, and a lost UAV drops out of the link
+        # graph
         t0 = _uav(s, "uav1")["t"]
         s = mon.wait_state(lambda s: _uav(s, "uav1")["t"] > t0, 5, "uav1 still updating")
         assert all("uav9" not in (k["a"], k["b"]) for k in s["links"])

@@ -79,9 +79,11 @@ def test_page_loads_without_console_errors_and_shows_moving_uavs(page):
     assert abs(e1 - e0) > 1.0, f"the page must show uav2 flying east: {e0} -> {e1}"
     assert page.evaluate("() => S.uavs.find(u => u.id === 'uav1').trail.length") > 5
     # the map canvas was drawn (not blank)
-    drawn = page.evaluate("""() => { const c = document.querySelector('#map'); const g = c.getContext('2d');
+    drawn = page.evaluate("""() => { const c = document.querySelector('#map');
+        const g = c.getContext('2d');
         const d = g.getImageData(0, 0, c.width, c.height).data; let n = 0;
-        for (let i = 0; i < d.length; i += 4 * 97) if (d[i] + d[i+1] + d[i+2] > 0) n++; return n; }""")
+        for (let i = 0; i < d.length; i += 4 * 97) if (d[i] + d[i+1] + d[i+2] > 0) n++;
+        return n; }""")
     assert drawn > 100
     assert page.errors == [], page.errors
 

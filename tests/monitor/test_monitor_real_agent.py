@@ -1,4 +1,5 @@
-"""The monitor with the real pieces: `couav sim` and one `couav agent` per UAV, each its own process."""
+"""The monitor with the real pieces: `couav sim` and one `couav agent` per UAV, each its own
+process."""
 
 from __future__ import annotations
 
@@ -130,7 +131,8 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         assert status == 200, body
         acks = {a["uav"]: a for a in body["acks"]}
         assert set(acks) == {"uav1", "uav2"}
-        # the agent answers every command: on the ground a hold is executed or refused, never unanswered
+        # the agent answers every command: on the ground a hold is executed or refused, never
+        # unanswered
         assert all(a["state"] in ("accepted", "done", "rejected") for a in acks.values()), acks
         assert all(a["cmd_id"].startswith("monitor-") for a in acks.values())
         s = mon.get("/api/state")
@@ -146,7 +148,8 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         assert status == 200 and body["ok"], body
         task_id = body["task"]
 
-        # pause in the middle of the legs (10 m at 1 m/s): both agents hold, the task stays alive; resume
+        # pause in the middle of the legs (10 m at 1 m/s): both agents hold, the task stays alive;
+        # resume
         def ended(s):
             return any(e["kind"] == "task" and "completed in" in e["text"] for e in s["events"])
 
@@ -184,7 +187,8 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
             "the task ends with a landing",
         )
 
-        # the GUI-API search example: plan from where they stand, shown first, then flown when asked to
+        # the GUI-API search example: plan from where they stand, shown first, then flown when asked
+        # to
         app = Proc(
             [sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--zenoh", str(peer)],
             tmp_path / "search-app.log",

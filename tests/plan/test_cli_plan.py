@@ -49,7 +49,8 @@ def test_json_output_has_the_documented_fields(capsys):
     ]
     assert max(lengths) == pytest.approx(doc["longest_route_m"])
     assert doc["lower_bound_m"] <= doc["longest_route_m"]
-    # one clock at 1 m/s: the last time is the synchronised mission time, never shorter than the longest route
+    # one clock at 1 m/s: the last time is the synchronised mission time, never shorter than the
+    # longest route
     assert max(r[-1][0] for r in doc["routes"]) >= doc["longest_route_m"] - 1e-6
 
 

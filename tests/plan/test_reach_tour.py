@@ -27,8 +27,8 @@ def test_bound_is_below_every_verified_plan(seed, n, m):
 
 
 def test_single_uav_bound_is_the_optimum():
-    # m = 1: rho is the tolerance and the bound is the shortest tour itself, which best finds (exact order
-    # for n <= 7), except that best aims 0.9 tol from each target: at most 2 n 0.1 tol longer
+    # m = 1: rho is the tolerance and the bound is the shortest tour itself, which best finds (exact
+    # order for n <= 7), except that best aims 0.9 tol from each target: at most 2 n 0.1 tol longer
     pr = small(5, 5, 1)
     assert mean_reach(pr) == pr.tolerance
     b, flown = reach_tour_bound(pr), plan(pr, "best").longest_route_m

@@ -1,4 +1,5 @@
-"""Fixtures for the reliability tests: a secured deployment (certificates by scripts/make-certs.sh)."""
+"""Fixtures for the reliability tests: a secured deployment (certificates by
+scripts/make-certs.sh)."""
 
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ def example_deployment() -> str:
 
 
 def make_deployment(folder: Path, port: int | None = None) -> Path:
-    """Certificates into ``folder/certs`` and the doc's deployment file with the router on ``port``."""
+    """Certificates into ``folder/certs`` and the doc's deployment file with the router on
+    ``port``."""
     subprocess.run(
         ["sh", str(ROOT / "scripts" / "make-certs.sh"), str(folder / "certs"), *NAMES],
         check=True,
@@ -77,12 +79,13 @@ def peers():
             c.stop()
 
 
-# ---- the simulator and real agents (faults) ---------------------------------------------------------
+# ---- the simulator and real agents (faults) ------------------------------------------------------
 
 
 class Flock:
     """``couav sim`` with one vehicle per id and one ``couav agent`` process per UAV, on free ports
-    (the pattern of tests/swarm's world, with the agents' options and restarts in the test's hands)."""
+    (the pattern of tests/swarm's world, with the agents' options and restarts in the test's
+    hands)."""
 
     def __init__(
         self,
@@ -162,7 +165,8 @@ class Flock:
 
 @pytest.fixture
 def flock(tmp_path):
-    """``flock(("uav1", "uav2"), agent_args=(...))``: started on call, every process stopped after."""
+    """``flock(("uav1", "uav2"), agent_args=(...))``: started on call, every process stopped
+    after."""
     made: list[Flock] = []
 
     def start(uavs: tuple[str, ...] = ("uav1",), **kw) -> Flock:

@@ -1,6 +1,7 @@
 """Hostile inputs for the fuzz tests and the live fuzz bench: valid examples of every payload the
 agent takes, and hypothesis strategies that break them (malformed, truncated, oversized, wrongly
-typed). Shared so the bench throws at a live agent exactly what the unit tests throw at the decoders."""
+typed). Shared so the bench throws at a live agent exactly what the unit tests throw at the
+decoders."""
 
 from __future__ import annotations
 
@@ -137,7 +138,8 @@ def field_names(cls) -> list[str]:
 
 @st.composite
 def wrong_fields(draw, cls) -> bytes:
-    """A map with the right kind and version whose fields are anything (wrongly typed, out of range)."""
+    """A map with the right kind and version whose fields are anything (wrongly typed, out of
+    range)."""
     names = field_names(cls)
     body = draw(
         st.dictionaries(st.sampled_from(names + ["_x", ""]), WIRE_VALUES, max_size=len(names) + 2)

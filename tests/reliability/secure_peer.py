@@ -6,7 +6,8 @@ It prints ``READY`` once open, or ``REFUSED <error>`` and exits 3 when the sessi
 
 - ``listen KEY...``: print ``GOT <key> <cmd_id or seq>`` for each message received on the keys
   (Command on cmd, ParamSet on param, TaskAssignment on task, Status on status).
-- ``put``: for each stdin line ``KEY TAG`` put a message of the key's kind tagged TAG, print ``SENT``.
+- ``put``: for each stdin line ``KEY TAG`` put a message of the key's kind tagged TAG, print
+  ``SENT``.
 """
 
 from __future__ import annotations

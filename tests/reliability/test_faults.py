@@ -1,5 +1,6 @@
 """Faults with real processes (the bench's scenarios, shorter): the router killed, a silent
-partition that heals (policy continue and abort), a one-minute soak. bench/reliability.py runs them at full length and prints the figures."""
+partition that heals (policy continue and abort), a one-minute soak. bench/reliability.py runs them
+at full length and prints the figures."""
 
 from __future__ import annotations
 

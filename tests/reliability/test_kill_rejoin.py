@@ -21,8 +21,8 @@ SPEEDUP = 10.0
 
 
 def rejoin_task() -> couav.swarm.task.Task:
-    """uav2 flies a long step 2 (it is killed there); uav1 a long step 3, so that uav2's agent is back
-    while uav1 still has barrier 4 ahead: a survivor that took the restarted agent for the old
+    """uav2 flies a long step 2 (it is killed there); uav1 a long step 3, so that uav2's agent is
+    back while uav1 still has barrier 4 ahead: a survivor that took the restarted agent for the old
     member would wait there for it."""
     legs = {"uav1": [10.0, 10.0, 250.0, 5.0], "uav2": [10.0, 120.0, 10.0, 5.0]}
     acts = []

@@ -46,7 +46,8 @@ def test_the_monitor_shows_the_uavs_again_when_the_router_returns(flock, tmp_pat
     )
     uav = tmp_path / "uav.toml"  # the agent: a peer that knows the router's endpoint
     uav.write_text(
-        f'[bus]\nconnect = ["tcp/127.0.0.1:{port}"]\nlisten = ["tcp/127.0.0.1:0"]\nrendezvous = "off"\n'
+        f'[bus]\nconnect = ["tcp/127.0.0.1:{port}"]\nlisten = ["tcp/127.0.0.1:0"]\nrendezvous = '
+        '"off"\n'
     )
     routers = [start_router(port)]
     mon = None

@@ -140,7 +140,8 @@ class Vehicle:
     async def until(
         self, predicate, timeout: float = 20.0, every: float = 0.05, what: str = "condition"
     ):
-        """Poll ``await predicate()`` until true; fail the test with ``what`` after ``timeout`` wall seconds."""
+        """Poll ``await predicate()`` until true; fail the test with ``what`` after ``timeout`` wall
+        seconds."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if await predicate():

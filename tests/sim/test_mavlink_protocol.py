@@ -17,7 +17,8 @@ SPEEDUP = 10.0
 
 
 class Gcs:
-    """A bare ground station: listens where vehicle ``sysid`` sends, answers to where it came from."""
+    """A bare ground station: listens where vehicle ``sysid`` sends, answers to where it came
+    from."""
 
     def __init__(self, port: int, sysid: int) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -308,7 +308,8 @@ def test_kill_in_flight_drops_the_vehicle():
 
 
 def test_vehicle_messages_for_a_hexa_on_6s():
-    """Heartbeat type and battery cells follow the vehicle type; other systems' commands get no ACK."""
+    """Heartbeat type and battery cells follow the vehicle type; other systems' commands get no
+    ACK."""
     from sim.mavlink.vehicle import MavlinkVehicle
 
     class HexaCfg(_Cfg):

@@ -71,7 +71,8 @@ def test_telemetry_at_rest(sim):
             assert (version.flight_sw_major, version.flight_sw_minor) == (1, 15)
             factors = []
 
-            async def measured():  # MAVSDK estimates it from vehicle timestamps against its wall clock
+            async def measured():
+                # MAVSDK estimates it from vehicle timestamps against its wall clock
                 try:
                     factors.append(await v.info.get_speed_factor())
                 except InfoError:
@@ -204,7 +205,8 @@ def test_mission_upload_download_run_then_return(sim):
 
             await v.until(home_and_disarmed, 90, what="RTL landing and disarm")
             assert peak > 11.0  # climbed to RTL_RETURN_ALT
-            # Landed at home (20 m from the last waypoint); the estimate's GPS bias keeps wandering on the ground.
+            # Landed at home (20 m from the last waypoint); the estimate's GPS bias keeps wandering
+            # on the ground.
             assert np.linalg.norm((await local_position(v, frame))[:2]) < 4.0
 
     run(body())

@@ -1,4 +1,5 @@
-"""Offline mode: fleets of flights as flight records, measured and true, with per-flight conditions."""
+"""Offline mode: fleets of flights as flight records, measured and true, with per-flight
+conditions."""
 
 from __future__ import annotations
 
@@ -222,7 +223,8 @@ def test_gust_and_gps_statistics_match_their_specs():
 
 
 def test_offline_flight_equals_the_stepped_world_with_the_same_seed():
-    """Offline mode and a SimulatedUAV (what a MAVLink vehicle wraps) are one world: same seed, same flight."""
+    """Offline mode and a SimulatedUAV (what a MAVLink vehicle wraps) are one world: same seed, same
+    flight."""
     from sim.world import SimulatedUAV, UAVConfig
 
     mission = Mission([[0, 0, 10], [70, 30, 12], [10, 60, 10]], speed_mps=5, hold_s=[0, 2, 0])

@@ -1,4 +1,5 @@
-"""Physics of the flight model: limits, waypoints, wind, battery, power, reproducibility, bad input."""
+"""Physics of the flight model: limits, waypoints, wind, battery, power, reproducibility, bad
+input."""
 
 from __future__ import annotations
 
@@ -75,7 +76,8 @@ def test_more_waypoints_at_same_length_take_longer():
 
 
 def test_flying_time_against_speed_bends_like_the_field_tests(shared_dir):
-    """Time falls with speed, but less than 1/speed: acceleration at every waypoint (paper, speed sweep)."""
+    """Time falls with speed, but less than 1/speed: acceleration at every waypoint (paper, speed
+    sweep)."""
     rows = np.loadtxt(
         shared_dir / "data/couav-paper/speed_sweep_flying_time.csv", delimiter=",", skiprows=1
     )
@@ -442,7 +444,8 @@ def test_pause_resume_and_change_speed():
 
 
 def test_battery_polarisation_builds_up_under_load():
-    """The optional RC branch: at constant load the sag grows with its time constant, then settles."""
+    """The optional RC branch: at constant load the sag grows with its time constant, then
+    settles."""
     vt = QUAD.with_overrides({"battery.polarization_ohm": 0.04, "battery.polarization_tau_s": 20.0})
     plain, pol = Multirotor(QUAD, position=(0, 0, 10)), Multirotor(vt, position=(0, 0, 10))
     for m in (plain, pol):
@@ -467,7 +470,8 @@ def test_battery_polarisation_builds_up_under_load():
 
 
 def _hover_at(target, seed: int, wait_s: float = 40.0):
-    """A SimulatedUAV armed and sent to ``target``: estimate, truth, estimate error, GPS bias over the last 5 s."""
+    """A SimulatedUAV armed and sent to ``target``: estimate, truth, estimate error, GPS bias over
+    the last 5 s."""
     from sim.world import SimulatedUAV, UAVConfig
 
     u = SimulatedUAV(UAVConfig(seed=seed))
@@ -491,10 +495,12 @@ def test_reported_position_converges_on_the_target_and_the_truth_carries_the_gps
     assert (
         np.linalg.norm(err.mean(axis=0)[:2]) > 0.8
     )  # a GPS bias big enough to tell the frames apart
-    # What the vehicle reports (the estimate) is on the target, as PX4's controller puts it there ...
+    # What the vehicle reports (the estimate) is on the target, as PX4's controller puts it there
+    # ...
     assert np.linalg.norm(est.mean(axis=0) - target) < 0.3
     assert np.percentile(np.linalg.norm(est - target, axis=1), 95) < 0.5
-    # ... the true vehicle is off by the estimate's error, which horizontally is the GPS's slow bias,
+    # ... the true vehicle is off by the estimate's error, which horizontally is the GPS's slow
+    # bias,
     np.testing.assert_allclose(true.mean(axis=0), (target - err).mean(axis=0), atol=0.3)
     assert np.linalg.norm((true - (target - bias)).mean(axis=0)[:2]) < 0.5
     # and the raw GPS fix (GPS_RAW_INT, the measured record) is true + bias + white noise.
@@ -575,8 +581,8 @@ def test_landed_vehicle_does_not_hop_when_its_estimate_drifts():
     from sim.sensors import EstimateSpec
     from sim.world import SimulatedUAV, UAVConfig
 
-    # A large baro drift while armed on the ground: the vehicle stays on it (PX4's takeoff trigger and
-    # setpoint reset while landed).
+    # A large baro drift while armed on the ground: the vehicle stays on it (PX4's takeoff trigger
+    # and setpoint reset while landed).
     u = SimulatedUAV(UAVConfig(seed=2, estimate=EstimateSpec(baro_std_m=1.0, baro_tau_s=300.0)))
     u.model.armed = True
     z0 = u.estimated_position[2]
@@ -595,8 +601,9 @@ def test_landed_vehicle_does_not_hop_when_its_estimate_drifts():
 
 @pytest.mark.slow
 def test_mavsdk_sees_the_vehicle_on_its_target_while_the_truth_carries_the_bias(tmp_path):
-    """Through couav sim and real MAVSDK: the reported position settles on a go-to target (an agent's
-    1 m arrival check passes with room to spare); the true record sits off by the GPS bias."""
+    """Through couav sim and real MAVSDK: the reported position settles on a go-to target (an
+    agent's 1 m arrival check passes with room to spare); the true record sits off by the GPS
+    bias."""
     import asyncio
     import time
 

@@ -34,14 +34,15 @@ class World:
         self.rendezvous = free_port()
         self.env = {"COUAV_RENDEZVOUS": str(self.rendezvous)}
         self.base = free_udp_block(len(UAVS))
-        # the module flies many tasks one after another: a quad with a pack big enough for all of them
+        # the module flies many tasks one after another: a quad with a pack big enough for all of
+        # them
         from importlib.resources import files
 
         vehicle = json.loads(files("couav.energy").joinpath("vehicles/quad-3s.json").read_text())
         vehicle["name"], vehicle["battery"]["capacity_mah"] = "quad-3s-test", 60000
-        # The simulated autopilot calls a waypoint reached within its nav acceptance radius (2 m) and
-        # stops correcting there, while the agent calls a move done within 1 m: with GPS noise the
-        # agent may then wait forever. A tighter radius on the vehicle keeps the two consistent.
+        # The simulated autopilot calls a waypoint reached within its nav acceptance radius (2 m)
+        # and stops correcting there, while the agent calls a move done within 1 m: with GPS noise
+        # the agent may then wait forever. A tighter radius on the vehicle keeps the two consistent.
         vehicle["nav"]["acceptance_radius_m"] = 0.5
         (root / "quad-test.json").write_text(json.dumps(vehicle))
         self.sim = self.sup.couav(
@@ -152,7 +153,7 @@ def records_of(agent):
     return [read_record(p) for p in sorted(Path(agent.rec_dir).glob("*.csv"))]
 
 
-# ---- cooperation services (first: the UAVs are still on their home grid) ----------------------------
+# ---- cooperation services (first: the UAVs are still on their home grid) -------------------------
 
 
 class Track:
@@ -418,15 +419,18 @@ def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
             d = (p2 - p1)[:2] / np.linalg.norm((p2 - p1)[:2])
             perp = np.array([-d[1], d[0]])
             # they swap sides: the tracks cross half way, 35 m (7 s) ahead: the yielder needs about
-            # 13 m to brake from 5 m/s at the vehicle's 1 m/s² (plus the latency of a loaded machine)
-            # the ends are 23 m apart: a yielder resumes only with min_sep + resume_margin to spare, which
-            # ends 8 m apart (6 m through the simulated GPS bias) would not leave it. uav2 and uav3 are
-            # diagonal on the home grid (11.3 m): the one that goes first passes the other's start
-            # about 11 m away, not 7.8 m (uav1-uav2, 8 m), which the GPS bias brought to 5.5 m
+            # 13 m to brake from 5 m/s at the vehicle's 1 m/s² (plus the latency of a loaded
+            # machine)
+            # the ends are 23 m apart: a yielder resumes only with min_sep + resume_margin to spare,
+            # which ends 8 m apart (6 m through the simulated GPS bias) would not leave it. uav2 and
+            # uav3 are diagonal on the home grid (11.3 m): the one that goes first passes the
+            # other's start about 11 m away, not 7.8 m (uav1-uav2, 8 m), which the GPS bias brought
+            # to 5.5 m
             t1, t2 = p2[:2] + 70 * perp + 6 * d, p1[:2] + 70 * perp - 6 * d
             # Without the service this is a collision course: the commanded straight paths, flown at
-            # the commanded speed from where each UAV is now, pass closer than the minimum. (From the
-            # commands, not from what the service sees after them: it may already hold the yielder.)
+            # the commanded speed from where each UAV is now, pass closer than the minimum. (From
+            # the commands, not from what the service sees after them: it may already hold the
+            # yielder.)
             planned = [
                 UAVState(u, p, np.zeros(3), Leg(p, np.r_[t, p[2]], 5.0))
                 for u, p, t in (("uav2", p1, t1), ("uav3", p2, t2))
@@ -477,8 +481,9 @@ def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yi
                 (homes["uav3"] - homes["uav2"])[:2]
             )
             perp = np.array([-d[1], d[0]])
-            # they swap sides on the way out: the tracks cross half way, 35 m ahead (see the test above);
-            # the ends are 23 m apart, so the one that waits is not kept waiting by the other hovering there
+            # they swap sides on the way out: the tracks cross half way, 35 m ahead (see the test
+            # above); the ends are 23 m apart, so the one that waits is not kept waiting by the
+            # other hovering there
             ends = {
                 "uav2": homes["uav3"][:2] + 70 * perp + 6 * d,
                 "uav3": homes["uav2"][:2] + 70 * perp - 6 * d,
@@ -545,7 +550,8 @@ def test_a_uav_pushed_off_its_path_is_brought_back(world):
                 await fleet.until(
                     lambda: fleet.position("uav3")[1] - start[1] > 15, 30, "uav3 under way"
                 )
-                # the gust: something outside the fleet's plan shoves uav3 15 m east (it pre-empts the goto)
+                # the gust: something outside the fleet's plan shoves uav3 15 m east (it pre-empts
+                # the goto)
                 fleet.bus.put(
                     keys.cmd("uav3"),
                     Command(
@@ -603,7 +609,8 @@ def _sim_udp_ports(pid: int) -> list[int]:
 
 def _redirect_behind_the_agents_back(world, system_id: int, lat: float, lon: float) -> None:
     """What a second ground station (or a pilot's stick) does: a MAVLink DO_REPOSITION straight to
-    the vehicle, which flies there and holds; its agent is not told and still waits for its target."""
+    the vehicle, which flies there and holds; its agent is not told and still waits for its
+    target."""
     import socket
 
     from pymavlink.dialects.v20 import common as C
@@ -698,7 +705,8 @@ def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
     assert any(k == "task_paused" and d["by"] == "divergence" for k, d in agent)
     assert not any(k == "task_failed" for k, _ in agent)
     # it went out of its way (off its leg by more than the threshold), and then reached its target
-    # (the agent calls a goto done within 1 m of it; where it lands drifts further, with the GPS bias)
+    # (the agent calls a goto done within 1 m of it; where it lands drifts further, with the GPS
+    # bias)
     assert reissues[0].data["deviation"] > 3.0
     assert min(np.linalg.norm(s["uav3"][:2] - target) for s in track.samples if "uav3" in s) < 2.0
 
@@ -771,7 +779,8 @@ def test_the_legacy_multiple_drones_file_flies(world, shared_dir):
 
 
 def test_the_legacy_psa_file_converted_with_repairs_flies_to_the_end(world, shared_dir):
-    """PSA.json needs ``--renumber-steps --finish land`` to validate; then it flies (15 steps each)."""
+    """PSA.json needs ``--renumber-steps --finish land`` to validate; then it flies (15 steps
+    each)."""
     doc = json.loads((shared_dir / "data" / "couav-tasks" / "PSA.json").read_text())
     task = check_task(
         legacy_to_document(

@@ -146,7 +146,8 @@ def test_the_hold_margin_catches_a_near_miss_ahead_but_not_a_pair_already_that_c
     assert predict_conflicts([a, b], min_sep=6, horizon=10) == []
     (c,) = predict_conflicts([a, b], min_sep=6, horizon=10, margin=1.0)
     assert c.d_cpa == pytest.approx(6.5, abs=0.05)
-    # 6.8 m apart now, closest 6.7 m in a moment: inside min_sep + margin, but a hold would not change that
+    # 6.8 m apart now, closest 6.7 m in a moment: inside min_sep + margin, but a hold would not
+    # change that
     near = uav("a", (0, 0), target=(0, 30))
     other = UAVState("b", P(6.7, 1.0, 10), P(0, 0, 0), None)
     assert predict_conflicts([near, other], min_sep=6, horizon=10, margin=1.0) == []
@@ -244,7 +245,8 @@ def test_a_slow_uav_on_its_line_is_a_divergence_when_asked_for():
     leg = Leg(P(0, 0, 10), P(200, 0, 10), 5.0)
 
     def fly(tr, speed, t_end, held_between=None, dt=0.5):
-        """Decisions for a UAV flying the leg at ``speed`` (vehicle time 0..t_end, one state per dt)."""
+        """Decisions for a UAV flying the leg at ``speed`` (vehicle time 0..t_end, one state per
+        dt)."""
         out, x = [], 0.0
         for k in range(int(t_end / dt) + 1):
             t = k * dt
@@ -256,7 +258,8 @@ def test_a_slow_uav_on_its_line_is_a_divergence_when_asked_for():
 
     # off by default: a crawl along the line is not judged
     assert fly(DivergenceTracker(), 1.0, 30.0) == []
-    # at a fifth of the leg's speed: judged once it had time to speed up (5/1 + 5 s), re-issued twice, then replan
+    # at a fifth of the leg's speed: judged once it had time to speed up (5/1 + 5 s), re-issued
+    # twice, then replan
     got = fly(DivergenceTracker(slow_fraction=0.5, slow_window_s=5.0, settle_s=3.0), 1.0, 30.0)
     actions = [a for _, a, _ in got]
     assert actions[:3] == ["reissue", "reissue", "replan"] and set(actions[3:]) <= {"replan"}

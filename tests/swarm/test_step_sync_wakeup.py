@@ -41,7 +41,8 @@ def test_a_cancelled_wait_leaves_the_barrier_usable_and_the_release_is_prompt(bu
             StepBarrier(bus_a, "wake", "w1", ["w1", "w2"], incarnation="i1", resync_s=2.0) as a,
             StepBarrier(bus_b, "wake", "w2", ["w1", "w2"], incarnation="i2", resync_s=2.0) as b,
         ):
-            # a waits alone: it times out naming w2, then a wait that is cancelled leaves it in step 0
+            # a waits alone: it times out naming w2, then a wait that is cancelled leaves it in step
+            # 0
             with pytest.raises(CouavTimeout, match="w2"):
                 await a.arrive_and_wait(0, timeout=0.3)
             waiting = asyncio.ensure_future(a.arrive_and_wait(0, timeout=5.0))

@@ -24,7 +24,8 @@ HOME = GeoPoint(47.3977, 8.5456, 488.0)
 
 
 class StandIn:
-    """The agent as the runner sees it; ``perform`` takes ``action_s`` of vehicle time per action."""
+    """The agent as the runner sees it; ``perform`` takes ``action_s`` of vehicle time per
+    action."""
 
     def __init__(self, uav_id="solo", action_s=1.0):
         self.uav_id, self.incarnation = uav_id, f"{uav_id}-1"

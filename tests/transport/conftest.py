@@ -13,7 +13,8 @@ PEER = str(Path(__file__).with_name("transport_peer.py"))
 
 @pytest.fixture
 def spawn():
-    """``spawn(role, config, *args)`` starts ``transport_peer.py`` in a child process, stopped at teardown."""
+    """``spawn(role, config, *args)`` starts ``transport_peer.py`` in a child process, stopped at
+    teardown."""
     children: list[Child] = []
 
     def start(role: str, config, *args: str, env: dict[str, str] | None = None) -> Child:

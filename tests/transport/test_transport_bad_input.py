@@ -1,4 +1,5 @@
-"""A malformed, oversized or wrongly typed payload is rejected, counted and logged; the receiver runs on."""
+"""A malformed, oversized or wrongly typed payload is rejected, counted and logged; the receiver
+runs on."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""`couav router`: bad arguments give one line and exit 2; a bad deployment file exits 1 naming the key."""
+"""`couav router`: bad arguments give one line and exit 2; a bad deployment file exits 1 naming the
+key."""
 
 from __future__ import annotations
 
