@@ -162,7 +162,8 @@ def main() -> int:
         ("status_rate_hz", f"{status_rate:.2f}", "10", f"flying the whole window: {still_flying}"),
     ]
     print(
-        f"agent benchmark: one agent, 10 Hz status, flying, {window:g} s window (machine shared with others)"
+        f"agent benchmark: one agent, 10 Hz status, flying, {window:g} s window (machine shared "
+        "with others)"
     )
     print(f"{'figure':24} {'value':>10} {'target':>8}  note")
     for name, value, target, note in rows:

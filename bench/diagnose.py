@@ -48,7 +48,8 @@ def main() -> int:
             )
             rows.append(s)
     print(
-        f"{'effect':13s} {'trials':>6s} {'named ok':>8s} {'false':>6s} {'params ok':>9s} {'gain ok':>7s} "
+        f"{'effect':13s} {'trials':>6s} {'named ok':>8s} {'false':>6s} {'params ok':>9s} "
+        f"{'gain ok':>7s} "
         f"{'median gain':>11s} {'s/trial':>7s}"
     )
     for effect in EFFECTS:
@@ -56,8 +57,10 @@ def main() -> int:
         gains = [x["gain"] for x in r if np.isfinite(x["gain"])]
         print(
             f"{effect:13s} {len(r):6d} {np.mean([x['named_correctly'] for x in r]):8.2f} "
-            f"{np.mean([x['false_discovery'] for x in r]):6.2f} {np.mean([x['params_ok'] for x in r]):9.2f} "
-            f"{np.mean([x['gain_ok'] for x in r]):7.2f} {np.median(gains) if gains else float('nan'):11.2f} "
+            f"{np.mean([x['false_discovery'] for x in r]):6.2f} "
+            f"{np.mean([x['params_ok'] for x in r]):9.2f} "
+            f"{np.mean([x['gain_ok'] for x in r]):7.2f} "
+            f"{np.median(gains) if gains else float('nan'):11.2f} "
             f"{np.mean([x['seconds'] for x in r]):7.2f}"
         )
     misses = [x for x in rows if not (x["named_correctly"] and x["params_ok"] and x["gain_ok"])]

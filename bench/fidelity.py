@@ -96,7 +96,8 @@ def field_study(shared: Path, out: Path) -> dict:
                 "commanded_speed_mps": r.meta.commanded.speed_mps,
             }
         )
-    # the same diagnosis without the flown-speed calibration: how much of the energy figure it carries
+    # the same diagnosis without the flown-speed calibration: how much of the energy figure it
+    # carries
     raw = diagnose(paths, calibrate_speed=False)
     return {
         "diagnosis": d.as_dict(),
@@ -121,8 +122,9 @@ def _legs(record) -> int:
 
 
 def overshoot_m(record) -> list[float]:
-    """How far past each stop (after the first two: home and the top of the take-off) the vehicle went
-    along its arrival direction, m: the target's stops from its NTUN track, the vehicle's from GPS."""
+    """How far past each stop (after the first two: home and the top of the take-off) the vehicle
+    went along its arrival direction, m: the target's stops from its NTUN track, the vehicle's from
+    GPS."""
     from couav.energy.logs.common import _target_stops
 
     tp = np.column_stack([record["tx"], record["ty"], record["tz"]])
@@ -142,7 +144,8 @@ def overshoot_m(record) -> list[float]:
 
 def navigation_study(shared: Path, out: Path) -> dict:
     """What the re-simulation gets wrong about flying the commanded path: the direct navigator (the
-    waypoint is the controller's target) against ArduCopter's sliding target, on the baseline fit."""
+    waypoint is the controller's target) against ArduCopter's sliding target, on the baseline
+    fit."""
     import copy
 
     from couav.energy.fitting import fit_power
@@ -198,7 +201,8 @@ def navigation_study(shared: Path, out: Path) -> dict:
             np.hypot(sim["vx"], sim["vy"]),
             style,
             lw=1.2,
-            label=f"re-simulated, {'waypoint as target' if k == 'direct' else 'sliding target (AC_WPNav)'}",
+            label="re-simulated, "
+            f"{'waypoint as target' if k == 'direct' else 'sliding target (AC_WPNav)'}",
         )
     ax.set_xlim(0, 80)
     ax.set_xlabel("time from take-off (s)")
@@ -291,7 +295,8 @@ def power_offset_evidence(shared: Path) -> dict:
             else:
                 nt.append((m.TimeUS * 1e-6, np.hypot(m.VelX, m.VelY) / 100.0))
         ct, cu, nt = np.array(ct), np.array(cu), np.array(nt)
-        # the same integration on both sides? the log's own charge counter against trapezoids of its current
+        # the same integration on both sides? the log's own charge counter against trapezoids of its
+        # current
         log = recs[FIELD.index(f)].meta.extra.get("log", {})
         arm = (cu[:, 0] >= log.get("t_armed_s", -np.inf)) & (
             cu[:, 0] <= log.get("t_disarmed_s", np.inf)
@@ -326,7 +331,8 @@ def power_offset_evidence(shared: Path) -> dict:
 
 
 def paper_step1_on_field(shared: Path) -> dict:
-    """The paper's step 1 on the field logs, leave one flight out: linear E(T, D), and E = mean power x T."""
+    """The paper's step 1 on the field logs, leave one flight out: linear E(T, D), and E = mean
+    power x T."""
     from sklearn.linear_model import LinearRegression
 
     S = [summarize_airborne(read_flight(shared / "data" / "couav-field" / f)) for f in FIELD]
@@ -389,7 +395,8 @@ def distance_hypotheses(shared: Path, rng: np.random.Generator) -> dict:
 
 
 def speed_bend(out: Path) -> dict:
-    """couav's flight model flying one 30-point task at 2..6 m/s, with WPNAV_ACCEL 1 m/s^2 and with 20."""
+    """couav's flight model flying one 30-point task at 2..6 m/s, with WPNAV_ACCEL 1 m/s^2 and with
+    20."""
     rng = np.random.default_rng(3)
     wps = [
         [float(x), float(y), 10.0] for x, y in nearest_neighbour_tour(rng.uniform(0, 120, (30, 2)))
@@ -463,7 +470,8 @@ def paper_plots(shared: Path, out: Path) -> None:
 
 
 def sag_demo() -> dict:
-    """The hexa-6s of the paper's series flying 580 s: electrical power and current through the flight."""
+    """The hexa-6s of the paper's series flying 580 s: electrical power and current through the
+    flight."""
     veh = load_vehicle_type("hexa-6s")
     wps = [[60.0 * np.cos(a), 60.0 * np.sin(a), 10.0] for a in np.linspace(0, 14 * np.pi, 60)]
     tr = fly(
@@ -511,8 +519,10 @@ def main() -> int:
     print("  without the flown-speed calibration:", json.dumps(field["without_speed_calibration"]))
     for f in field["flights"]:
         print(
-            f"  {f['name']:24s} extended: energy {f['extended_energy_err_pct']:+.2f} %, time {f['extended_time_err_pct']:+.2f} %, "
-            f"distance {f['extended_distance_err_pct']:+.2f} % | baseline energy {f['baseline_energy_err_pct']:+.2f} %"
+            f"  {f['name']:24s} extended: energy {f['extended_energy_err_pct']:+.2f} %, time "
+            f"{f['extended_time_err_pct']:+.2f} %, "
+            f"distance {f['extended_distance_err_pct']:+.2f} % | baseline energy "
+            f"{f['baseline_energy_err_pct']:+.2f} %"
         )
     for row in nav["flights"]:
         print(
@@ -530,7 +540,8 @@ def main() -> int:
         print("  trend", json.dumps(tr))
     for k, s in paper.items():
         print(
-            f"paper series, kernel {k}: step-1 held-out {s['step1_heldout_energy_error_pct']:.2f} %, two-step "
+            f"paper series, kernel {k}: step-1 held-out "
+            f"{s['step1_heldout_energy_error_pct']:.2f} %, two-step "
             f"{s['two_step_error_pct']:+.2f} % (sigma {s['two_step_sigma_kj']:.1f} kJ)"
         )
     print(

@@ -1,4 +1,5 @@
-"""netem on loopback: relays that give a 127.0.0.1 link what a radio link has (latency, loss, a partition).
+"""netem on loopback: relays that give a 127.0.0.1 link what a radio link has (latency, loss, a
+partition).
 
 This kernel has no sch_netem (``tc qdisc add dev lo root netem ...``: "Specified qdisc kind is
 unknown"), so the benches and tests put one of these relays on the only path between two ends:
@@ -86,14 +87,16 @@ class TcpRelay:
         self._cut = True
 
     def heal(self) -> None:
-        """Forward again (what a lease closed during the cut, the peers' connect retries open anew)."""
+        """Forward again (what a lease closed during the cut, the peers' connect retries open
+        anew)."""
         self.forwarded = 0
         self._cut = False
 
     # ---- serving (on whichever loop runs it) -------------------------------------------------
 
     async def listen(self, count: int = 1) -> list[int]:
-        """Open ``count`` ports of its own (127.0.0.1, port 0); returns them (also :attr:`ports`)."""
+        """Open ``count`` ports of its own (127.0.0.1, port 0); returns them (also
+        :attr:`ports`)."""
         for _ in range(count):
             server = await asyncio.start_server(self._serve_one, "127.0.0.1", 0)
             self._servers.append(server)
@@ -101,7 +104,8 @@ class TcpRelay:
         return self.ports
 
     async def aclose(self) -> None:
-        """Stop listening and end every connection still open (each task ends normally, not cancelled)."""
+        """Stop listening and end every connection still open (each task ends normally, not
+        cancelled)."""
         for server in self._servers:
             server.close()
         for task in self._open:
@@ -224,7 +228,8 @@ class TcpRelay:
         return self
 
     def close(self, timeout: float = 10.0) -> None:
-        """Stop a :meth:`start`-ed relay: every connection closed, the thread joined, the loop closed."""
+        """Stop a :meth:`start`-ed relay: every connection closed, the thread joined, the loop
+        closed."""
         loop, thread = self._loop, self._thread
         if loop is None or thread is None:
             return
@@ -368,7 +373,7 @@ class LossyUdpRelay:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="kind", required=True)
     tcp = sub.add_parser("tcp", help="a delaying TCP relay serving --count ports (stats on stdin)")
     tcp.add_argument("--target-port", type=int, required=True)

@@ -51,7 +51,8 @@ def timed(problem: Problem, algo: str, require_verified: bool = True):
 
 
 def reach_tour_check(k: int) -> None:
-    """How far the bench's or-opt estimate of the mean-reach tour bound is from a much stronger search."""
+    """How far the bench's or-opt estimate of the mean-reach tour bound is from a much stronger
+    search."""
     print("seed | LKH order | or-opt (bench) | 2-opt + or-opt + 4 kicks | change | seconds")
     print("--- | --- | --- | --- | --- | ---")
     rows = []
@@ -89,7 +90,8 @@ def main() -> None:
         type=int,
         metavar="K",
         default=0,
-        help="only check the mean-reach tour estimate with a much stronger order search on seeds 0..K-1",
+        help="only check the mean-reach tour estimate with a much stronger order search on seeds "
+        "0..K-1",
     )
     args = ap.parse_args()
     if args.reach_tour_check:
@@ -145,7 +147,8 @@ def main() -> None:
 
     mean = lambda xs: statistics.fmean(xs)  # noqa: E731
     print(
-        f"\nPaper settings: 400 m x 400 m, w = 10 m, {len(seeds)} seeds (numpy default_rng(seed)), depot (0,0) with return unless noted; means in metres"
+        f"\nPaper settings: 400 m x 400 m, w = 10 m, {len(seeds)} seeds (numpy "
+        "default_rng(seed)), depot (0,0) with return unless noted; means in metres"
     )
     hdr = (
         "n",
@@ -193,18 +196,24 @@ def main() -> None:
     paper_psa = paper.get((30, 4), {}).get("psa_m", 2733.867)
     rt = np.array(r["reach_tour"])
     print(
-        f"\nMean-reach tour, n=30 m=4 (any plan's longest route >= the shortest tour through disks of radius "
-        f"tol+(m-1)w/2 = 15.5 m; searched orders, so these are estimates from above of that bound): "
-        f"LKH order {mean(r['reach_tour_lkh']):.0f} m, after or-opt {rt.mean():.0f} m = {rt.mean() / paper_psa:.3f} x paper PSA; "
-        f"best / it: mean {np.mean(np.array(r['best']) / rt):.3f}, max {np.max(np.array(r['best']) / rt):.3f}; "
+        "\nMean-reach tour, n=30 m=4 (any plan's longest route >= the shortest tour through "
+        "disks of radius "
+        "tol+(m-1)w/2 = 15.5 m; searched orders, so these are estimates from above of that "
+        "bound): "
+        f"LKH order {mean(r['reach_tour_lkh']):.0f} m, after or-opt {rt.mean():.0f} m = "
+        f"{rt.mean() / paper_psa:.3f} x paper PSA; "
+        f"best / it: mean {np.mean(np.array(r['best']) / rt):.3f}, max "
+        f"{np.max(np.array(r['best']) / rt):.3f}; "
         f"instances with it <= 0.55 x paper PSA: {(rt <= 0.55 * paper_psa).sum()} of {len(rt)}"
     )
     print(
-        f"PSA as literally described (inner UAVs on parallel offset polygons): {literal_broken}/{literal_total} plans break the range"
+        "PSA as literally described (inner UAVs on parallel offset polygons): "
+        f"{literal_broken}/{literal_total} plans break the range"
     )
 
     print(
-        "\nScaling (best, one seed per row is seed 0..2; seconds include verification and the lower bound)"
+        "\nScaling (best, one seed per row is seed 0..2; seconds include verification and the "
+        "lower bound)"
     )
     print("n | m | longest route (m) | proved LB (m) | chosen | seconds per plan | verified")
     print("--- | --- | --- | --- | --- | --- | ---")
@@ -222,7 +231,8 @@ def main() -> None:
             chosen.append(p.notes["chosen"])
         scaling[(n, m)] = max(secs)
         print(
-            f"{n} | {m} | {mean(lens):.0f} | {mean(lbs):.0f} | {','.join(sorted(set(chosen)))} | {mean(secs):.2f} (max {max(secs):.2f}) | yes"
+            f"{n} | {m} | {mean(lens):.0f} | {mean(lbs):.0f} | {','.join(sorted(set(chosen)))} | "
+            f"{mean(secs):.2f} (max {max(secs):.2f}) | yes"
         )
 
     out = {

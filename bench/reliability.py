@@ -1,8 +1,9 @@
-"""Reliability and security benchmark: hostile payloads, intruders, SIGKILL, partitions, a soak.
+r"""Reliability and security benchmark: hostile payloads, intruders, SIGKILL, partitions, a soak.
 
     .venv/bin/python bench/reliability.py            # quick: 100,000 payloads, 60 s soak
     .venv/bin/python bench/reliability.py --full     # 10-minute soak
-    .venv/bin/python bench/reliability.py --only fuzz,auth,kill9,router,partition,partition_abort,soak
+    .venv/bin/python bench/reliability.py --only \
+        fuzz,auth,kill9,router,partition,partition_abort,soak
 
 Every part runs real processes on free loopback ports (multicast off): ``couav sim`` and
 ``couav agent`` for fuzz, auth and kill9; this process is the ground station.
@@ -222,7 +223,8 @@ def wait(pred, timeout: float, step: float = 0.05) -> bool:
 
 
 def is_bad(kind: str, payload: bytes, params) -> bool:
-    """True when the agent must refuse ``payload`` on ``kind`` (by the shared schema or its own checks)."""
+    """True when the agent must refuse ``payload`` on ``kind`` (by the shared schema or its own
+    checks)."""
     from couav.agent.commands import parse_command
     from couav.agent.params import apply_param_set
 
@@ -797,16 +799,17 @@ def _heal(link: TcpRelay, agents: list[Lines], policy: str, lease_ms: int) -> di
     before = link.connections
     link.heal()
     healed_at = time.monotonic()
-    # a new connection through the relay carrying a session's handshake and declarations (~500 bytes).
-    # A connect attempt made during the cut had its handshake dropped: the peer retries only after
-    # its open timeout (Zenoh's default 10 s; these peers: PARTITION_OPEN_TIMEOUT_MS)
+    # a new connection through the relay carrying a session's handshake and declarations (~500
+    # bytes). A connect attempt made during the cut had its handshake dropped: the peer retries only
+    # after its open timeout (Zenoh's default 10 s; these peers: PARTITION_OPEN_TIMEOUT_MS)
     reconnected = wait(lambda: link.connections > before and link.forwarded > 300, 30)
     reconnect_s = round(time.monotonic() - healed_at, 2) if reconnected else None
     time.sleep(
         lease_ms / 1000
     )  # longer than a lease: a half-open session would have been dropped again
     mark = time.monotonic()
-    # continue: step 1 was released alone, step 2 is next; abort: the barrier stays at step 1, aborted
+    # continue: step 1 was released alone, step 2 is next; abort: the barrier stays at step 1,
+    # aborted
     step, outcome = (2, "released") if policy == "continue" else (1, "aborted")
     for a in agents:
         a.send({"op": "arrive", "task": "pt", "step": step})
@@ -844,11 +847,12 @@ period, n = 0.1, int(seconds * 10)
 t_start = time.monotonic()
 for k in range(n):
     for i in ids:
-        bus.put(keys.status(i), m.Status(id=i, t=time.time(), vt=float(k), lat=47.0, lon=8.0, alt=500.0, rel_alt=10.0,
-                vx=0.0, vy=0.0, vz=0.0, heading=90.0, armed=True, mode="HOLD", in_air=True, battery_pct=80.0,
-                queue_len=k))
+        bus.put(keys.status(i), m.Status(id=i, t=time.time(), vt=float(k), lat=47.0, lon=8.0,
+                alt=500.0, rel_alt=10.0, vx=0.0, vy=0.0, vz=0.0, heading=90.0, armed=True,
+                mode="HOLD", in_air=True, battery_pct=80.0, queue_len=k))
         if k % 10 == 0:  # and an event a second, numbered
-            bus.put(keys.event(i), m.Event(id=i, t=time.time(), severity="info", kind="soak", data={"seq": k // 10}))
+            bus.put(keys.event(i), m.Event(id=i, t=time.time(), severity="info", kind="soak",
+                    data={"seq": k // 10}))
     delay = t_start + (k + 1) * period - time.monotonic()
     if delay > 0:
         time.sleep(delay)

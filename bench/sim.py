@@ -1,11 +1,13 @@
-"""Simulator benchmark: the offline mode's speed (and, from bench/sim_mavlink.py, the MAVLink mode's cost).
+"""Simulator benchmark: the offline mode's speed (and, from bench/sim_mavlink.py, the MAVLink mode's
+cost).
 
 Offline: 20 UAVs each flying a 10-minute mission (30 random waypoints over 600 m x 600 m at 5 m/s,
 3 m/s wind with gusts, 5 Hz GPS), as flight records. Baseline measured in the same run: the same
 physics stepped one vehicle at a time through ``sim.world.SimulatedUAV`` (how a naive offline loop
 over the MAVLink-mode objects would do it).
 
-Run: ``.venv/bin/python bench/sim.py [--repeats 5]`` (best of the repeats). Last line: one JSON object.
+Run: ``.venv/bin/python bench/sim.py [--repeats 5]`` (best of the repeats). Last line: one JSON
+object.
 """
 
 from __future__ import annotations
@@ -81,8 +83,9 @@ def offline_figures(repeats: int) -> dict:
 
 def mavlink_figures(args: argparse.Namespace) -> dict:
     """MAVLINK PART, owned by the MAVLink engineer: ``bench/sim_mavlink.py`` defines
-    ``measure(args) -> {"mavlink_vehicles": 20, "mavlink_cpu_fraction": f, ...}`` (20 MAVLink vehicles in
-    real time with their telemetry read by one MAVSDK instance). Until that file exists, nothing."""
+    ``measure(args) -> {"mavlink_vehicles": 20, "mavlink_cpu_fraction": f, ...}`` (20 MAVLink
+    vehicles in real time with their telemetry read by one MAVSDK instance). Until that file exists,
+    nothing."""
     path = Path(__file__).with_name("sim_mavlink.py")
     if not path.exists():
         return {}
@@ -93,7 +96,7 @@ def mavlink_figures(args: argparse.Namespace) -> dict:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
     args, _ = ap.parse_known_args()
     off = offline_figures(args.repeats)
@@ -101,11 +104,13 @@ def main() -> int:
     print(f"offline mode: {N_UAVS} UAVs x {SIM_S:.0f} s simulated (gusts + GPS, records at 5 Hz)")
     print(f"{'variant':44s} {'wall s':>8s} {'x real time':>12s} {'CPU s':>8s} {'x (CPU)':>9s}")
     print(
-        f"{'batched fleet, dt 0.1 s (default)':44s} {off['wall_dt01']:8.3f} {rt:12.0f} {off['cpu_dt01']:8.3f} "
+        f"{'batched fleet, dt 0.1 s (default)':44s} {off['wall_dt01']:8.3f} {rt:12.0f} "
+        f"{off['cpu_dt01']:8.3f} "
         f"{SIM_S / off['cpu_dt01']:9.0f}"
     )
     print(
-        f"{'batched fleet, dt 0.05 s':44s} {off['wall_dt005']:8.3f} {SIM_S / off['wall_dt005']:12.0f} "
+        f"{'batched fleet, dt 0.05 s':44s} {off['wall_dt005']:8.3f} "
+        f"{SIM_S / off['wall_dt005']:12.0f} "
         f"{off['cpu_dt005']:8.3f} {SIM_S / off['cpu_dt005']:9.0f}"
     )
     print(
@@ -113,7 +118,8 @@ def main() -> int:
         f"{SIM_S / off['baseline_wall']:12.0f}"
     )
     print(
-        f"numba cache load / compile before the first flight: {off['warmup_s']:.2f} s (not in the figures)"
+        f"numba cache load / compile before the first flight: {off['warmup_s']:.2f} s (not in "
+        "the figures)"
     )
     figures = {
         "offline_uavs": N_UAVS,

@@ -1,4 +1,5 @@
-"""MAVLink-mode cost: 20 simulated vehicles in real time, their telemetry read by ONE MAVSDK instance.
+"""MAVLink-mode cost: 20 simulated vehicles in real time, their telemetry read by ONE MAVSDK
+instance.
 
 ``couav sim --uavs 20 --speedup 1`` runs in its own process; this process holds one MAVSDK
 (native 4.x) with 20 ``udpin`` connections, arms and takes off every vehicle and reads position,
@@ -112,7 +113,8 @@ def measure(args: argparse.Namespace) -> dict:
     frac = full["sim_cpu_s"] / full["wall_s"] / CORES
     base_frac = base["sim_cpu_s"] / base["wall_s"] / CORES
     print(
-        f"MAVLink mode, real time, one MAVSDK reading every vehicle ({window:.0f} s window, machine shared)"
+        f"MAVLink mode, real time, one MAVSDK reading every vehicle ({window:.0f} s window, "
+        "machine shared)"
     )
     print(
         f"{'vehicles':>9s} {'sim CPU s':>10s} {'share of 2 cores':>17s} {'pos/s per uav':>14s} "
@@ -121,7 +123,8 @@ def measure(args: argparse.Namespace) -> dict:
     for k, r in ((n, full), (1, base)):
         print(
             f"{k:9d} {r['sim_cpu_s']:10.2f} {r['sim_cpu_s'] / r['wall_s'] / CORES:17.3f} "
-            f"{r['rates']['position']:14.1f} {r['rates']['battery']:7.1f} {r['mavsdk_cpu_s']:13.2f} "
+            f"{r['rates']['position']:14.1f} {r['rates']['battery']:7.1f} "
+            f"{r['mavsdk_cpu_s']:13.2f} "
             f"{r['connected']:>6d}/{k}"
         )
     per_vehicle = (frac - base_frac) / (n - 1)
@@ -139,7 +142,7 @@ def measure(args: argparse.Namespace) -> dict:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
         "--mavlink-window", type=float, default=20.0, help="measurement window, wall seconds"
     )

@@ -355,8 +355,10 @@ STAGES = ("first_heard", "last_heard", "loop_hop", "monitor_heard", "monitor_put
 
 def print_header() -> None:
     print(
-        f"{'N':>3} {'barrier':<18} {'rounds':>6} {'median':>7} {'p90':>7} {'max':>7} | {'heard 1st':>9} "
-        f"{'heard last':>10} {'loop hop':>8} {'mon heard':>9} {'mon put':>7}   (ms after the last arrival's put)"
+        f"{'N':>3} {'barrier':<18} {'rounds':>6} {'median':>7} {'p90':>7} {'max':>7} | "
+        f"{'heard 1st':>9} "
+        f"{'heard last':>10} {'loop hop':>8} {'mon heard':>9} {'mon put':>7}   (ms after the "
+        "last arrival's put)"
     )
 
 
@@ -448,11 +450,13 @@ def main() -> int:
     for delay in [None, *delays]:
         if delay is None:
             print(
-                "peer mesh on loopback (every process a peer; a release is one hop, a central one two)"
+                "peer mesh on loopback (every process a peer; a release is one hop, a central "
+                "one two)"
             )
         else:
             print(
-                f"\nrouted, {delay:g} ms each way on every process-router leg (one couav router, every process "
+                f"\nrouted, {delay:g} ms each way on every process-router leg (one couav router, "
+                "every process "
                 "its client through the delay relay; decentralised: 2 delayed legs, central: 4)"
             )
         print_header()
@@ -462,7 +466,8 @@ def main() -> int:
             if relay_stats is not None:
                 print(
                     f"    relay: {relay_stats['chunks']} chunks; written after their due time by "
-                    f"{relay_stats['late_ms_median']} ms (median), {relay_stats['late_ms_p99']} ms (p99)"
+                    f"{relay_stats['late_ms_median']} ms (median), {relay_stats['late_ms_p99']} "
+                    "ms (p99)"
                 )
                 figures[f"relay_late_ms_median_n{n}_delay{delay:g}ms"] = relay_stats[
                     "late_ms_median"
@@ -470,8 +475,10 @@ def main() -> int:
                 figures[f"relay_late_ms_p99_n{n}_delay{delay:g}ms"] = relay_stats["late_ms_p99"]
     figures["load_avg_1m_end"] = round(os.getloadavg()[0], 2)
     print(
-        "time from the last arrival to the last release; the three barriers interleaved round by round in the same "
-        f"processes; load average {figures['load_avg_1m_start']} at the start, {figures['load_avg_1m_end']} at the end "
+        "time from the last arrival to the last release; the three barriers interleaved round by "
+        "round in the same "
+        f"processes; load average {figures['load_avg_1m_start']} at the start, "
+        f"{figures['load_avg_1m_end']} at the end "
         f"({os.cpu_count()} cores)"
     )
     print(json.dumps(figures))

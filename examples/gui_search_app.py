@@ -39,7 +39,8 @@ VEHICLE = "quad-3s"
 def live_fleet(
     bus_config, settle_s: float = 1.0
 ) -> tuple[list[str], GeoPoint | None, np.ndarray | None]:
-    """The UAVs alive now (each with a status), the home of the first, and where they stand in its frame."""
+    """The UAVs alive now (each with a status), the home of the first, and where they stand in its
+    frame."""
     from couav.swarm.fleet import Fleet
 
     async def look():
@@ -172,16 +173,20 @@ def main() -> int:
                 app.update(
                     "summary",
                     level="ok" if plan.verified else "warning",
-                    text=f"{values['algo']}: longest route {plan.longest_route_m:.0f} m (proved lower bound "
-                    f"{plan.lower_bound_m:.0f} m), {len(steps.sync_points) - 1} synchronised steps, "
-                    f"{steps.duration_s:.0f} s; {'verified connected' if plan.verified else 'NOT verified'}"
+                    text=f"{values['algo']}: longest route {plan.longest_route_m:.0f} m (proved "
+                    "lower bound "
+                    f"{plan.lower_bound_m:.0f} m), {len(steps.sync_points) - 1} synchronised "
+                    "steps, "
+                    f"{steps.duration_s:.0f} s; "
+                    f"{'verified connected' if plan.verified else 'NOT verified'}"
                     + ("" if home else "; no live fleet: planned from home, cannot fly"),
                 )
             app.show_plan(view)
             return f"planned {n} targets for {m} UAVs: longest route {plan.longest_route_m:.0f} m"
 
         def predict(ids, steps, starts, speed) -> dict | None:
-            """Energy per UAV and battery left at landing (couav.energy), or None where unavailable."""
+            """Energy per UAV and battery left at landing (couav.energy), or None where
+            unavailable."""
             if predict_plan is None:
                 return None
             routes = [
