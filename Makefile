@@ -15,6 +15,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP) chromium
+	$(BIN)/ruff format --check .
+	$(BIN)/ruff check .
 	# Integration tests fly real processes on 2 cores: a test that fails is run once more, and the
 	# build fails only if it fails again (pytest prints every rerun, so a flaky test stays visible).
 	$(BIN)/python -m pytest -q -p no:cacheprovider --reruns 1 --reruns-delay 2

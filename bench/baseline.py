@@ -4,7 +4,8 @@ A bench that replaces an implementation compares against the tree of a named com
 number written down once: :func:`tree` extracts that commit (``git archive``, cached under
 ``out/baseline/<commit>``) and :func:`env` gives a subprocess environment in which ``import couav``
 and ``import sim`` load it, with the same virtual environment's libraries. Run the baseline in its
-own process (``subprocess`` with ``env=baseline.env()``): both trees are called ``couav``.
+own process (both trees are called ``couav``) with :func:`run`, or with ``env=baseline.env()`` and a
+working directory outside the repository (Python puts the working directory first on the path).
 
 ``BEFORE`` is the last commit before this round of work (2026-12-20): the figures an issue calls
 "today's".
@@ -52,3 +53,8 @@ def env(commit: str = BEFORE, base: dict[str, str] | None = None) -> dict[str, s
     root = str(tree(commit))
     out["PYTHONPATH"] = root + (os.pathsep + out["PYTHONPATH"] if out.get("PYTHONPATH") else "")
     return out
+
+
+def run(argv: list[str], commit: str = BEFORE, **kw) -> subprocess.CompletedProcess:
+    """``subprocess.run(argv)`` with ``commit``'s ``couav``: its environment, in its tree."""
+    return subprocess.run(argv, env=env(commit, kw.pop("env", None)), cwd=tree(commit), **kw)
