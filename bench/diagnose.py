@@ -4,7 +4,7 @@ Each trial generates 6 measured-like flights with one effect hidden (or none), h
 records to ``couav.energy.diagnose`` and scores the answer (named first, parameters within 20 % /
 20 degrees, held-out gain >= 2 on the effect's channel). Prints a table, then one JSON line.
 
-    .venv/bin/python bench/diagnose.py [--seeds N] [--flights F]
+    .venv/bin/python -m bench.diagnose [--seeds N] [--flights F]
 """
 
 from __future__ import annotations
@@ -14,14 +14,11 @@ import json
 import sys
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from couav.energy.diagnosis import diagnose  # noqa: E402
-from couav.energy.diagnosis.synthetic import EFFECTS, generate, score  # noqa: E402
+from couav.energy.diagnosis import diagnose
+from couav.energy.diagnosis.synthetic import EFFECTS, generate, score
 
 
 def main() -> int:

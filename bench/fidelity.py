@@ -2,7 +2,7 @@
 
 Writes plots to docs/fidelity/ and prints the figures docs/fidelity.md quotes; last line one JSON.
 
-    .venv/bin/python bench/fidelity.py [--shared ../shared]
+    .venv/bin/python -m bench.fidelity [--shared ../shared]
 """
 
 from __future__ import annotations
@@ -16,24 +16,22 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from couav.energy.diagnosis import diagnose  # noqa: E402
-from couav.energy.diagnosis.report import write_report  # noqa: E402
-from couav.energy.effects import Effects, measured_distance_inflation, sample  # noqa: E402
-from couav.energy.logs import read_flight  # noqa: E402
-from couav.energy.metrics import summarize_airborne  # noqa: E402
-from couav.energy.model import Mission, load_vehicle_type  # noqa: E402
-from couav.energy.model.fly import fly  # noqa: E402
-from couav.energy.paper_study import (  # noqa: E402
+from bench.paper_study import (
     load_single_task,
     multi_task_gap,
     segment_power,
     single_task_study,
     speed_sweep_fit,
 )
+from couav.energy.calibration.effects import Effects, measured_distance_inflation, sample
+from couav.energy.diagnosis import diagnose
+from couav.energy.diagnosis.report import write_report
+from couav.energy.logs import read_flight
+from couav.energy.metrics import summarize_airborne
+from couav.energy.model import Mission, load_vehicle_type
+from couav.energy.model.fly import fly
 
+ROOT = Path(__file__).resolve().parent.parent
 FIELD = ["d2p5-single_CID1_SPD4.log", "d2p5-single_CID2_SPD4.log", "d2p5_CID1_SPD4.log"]
 LAT = 31.887  # the field
 
@@ -148,8 +146,8 @@ def navigation_study(shared: Path, out: Path) -> dict:
     fit."""
     import copy
 
-    from couav.energy.fitting import fit_power
-    from couav.energy.resim import resimulate
+    from couav.energy.calibration.fitting import fit_power
+    from couav.energy.calibration.resim import resimulate
 
     recs = [read_flight(shared / "data" / "couav-field" / f) for f in FIELD]
     base = load_vehicle_type("quad-3s")
@@ -262,8 +260,8 @@ def power_offset_evidence(shared: Path) -> dict:
     throttle with voltage, so rotor speed goes as throttle x voltage and thrust as its square)."""
     from pymavlink import DFReader
 
-    from couav.energy.effects import model_power
-    from couav.energy.fitting import fit_power
+    from couav.energy.calibration.effects import model_power
+    from couav.energy.calibration.fitting import fit_power
 
     recs = [read_flight(shared / "data" / "couav-field" / f) for f in FIELD]
     base = load_vehicle_type("quad-3s")

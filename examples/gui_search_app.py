@@ -78,7 +78,7 @@ def main() -> int:
     from couav.plan.problem import Problem, random_points
 
     try:  # imported now, not in the first callback (the flight model compiles on import)
-        from couav.energy.predict import UAVRoute, predict_plan
+        from couav.energy.feasibility import UAVRoute, predict_plan
     except ImportError:
         UAVRoute = predict_plan = None
 

@@ -75,7 +75,7 @@ def _warnings_to_stderr() -> None:
 def run_diagnose(args: argparse.Namespace) -> int:
     from couav.energy.diagnosis import diagnose
     from couav.energy.diagnosis.report import write_report
-    from couav.energy.physics_model import PhysicsModel
+    from couav.energy.estimators.physics import PhysicsModel
 
     _warnings_to_stderr()
     model = PhysicsModel.load(args.model) if args.model else None
@@ -95,7 +95,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
 
 def run_fit(args: argparse.Namespace) -> int:
     from couav.energy.diagnosis.core import load_measured, vehicle_for
-    from couav.energy.physics_model import PhysicsModel
+    from couav.energy.estimators.physics import PhysicsModel
 
     _warnings_to_stderr()
     records = load_measured(args.measured)
@@ -113,8 +113,8 @@ def run_fit(args: argparse.Namespace) -> int:
 
 
 def run_predict(args: argparse.Namespace) -> int:
-    from couav.energy.physics_model import PhysicsModel
-    from couav.energy.predict import predict_plan, read_plan, routes_from_task
+    from couav.energy.estimators.physics import PhysicsModel
+    from couav.energy.feasibility import predict_plan, read_plan, routes_from_task
     from couav.errors import ValidationError
     from couav.swarm.task import parse_task, read_document
 

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from couav.demo import analysis, report
-from couav.energy.predict import predict_plan, routes_from_task
+from couav.energy.feasibility import predict_plan, routes_from_task
 from couav.errors import CouavError, Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint, LocalFrame
 from couav.plan import base as planner

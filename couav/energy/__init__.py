@@ -11,7 +11,7 @@ _LAZY = {
     "diagnose": ("couav.energy.diagnosis", "diagnose"),
     "read_flight": ("couav.energy.logs", "read_flight"),
     "read_flights": ("couav.energy.logs", "read_flights"),
-    "predict_plan": ("couav.energy.predict", "predict_plan"),
+    "predict_plan": ("couav.energy.feasibility", "predict_plan"),
 }
 
 

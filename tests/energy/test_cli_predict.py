@@ -9,8 +9,8 @@ import sys
 import pytest
 
 from couav.energy.diagnosis.synthetic import generate
-from couav.energy.physics_model import ModelWarning, PhysicsModel
-from couav.energy.predict import UAVRoute, predict_plan, routes_from_document
+from couav.energy.estimators.physics import ModelWarning, PhysicsModel
+from couav.energy.feasibility import UAVRoute, predict_plan, routes_from_document
 from couav.errors import ValidationError
 from couav.records import write_record
 
@@ -152,7 +152,7 @@ actions:
 def test_routes_from_a_swarm_task():
     import yaml
 
-    from couav.energy.predict import routes_from_task
+    from couav.energy.feasibility import routes_from_task
     from couav.swarm.task import parse_task
 
     task, problems = parse_task(yaml.safe_load(TASK))

@@ -82,7 +82,7 @@ def test_commanded_path_is_what_the_vehicle_flew(field):
 
 def _legs(record, still_mps=1.0):
     """How many times the vehicle sped up beyond ``still_mps`` (one per leg flown between stops)."""
-    from couav.energy.effects import sample
+    from couav.energy.calibration.effects import sample
 
     s = sample(record)
     moving = np.hypot(s.vel[:, 0], s.vel[:, 1]) > still_mps
@@ -93,10 +93,10 @@ def _legs(record, still_mps=1.0):
 def test_resimulation_stops_where_the_vehicle_stopped(field, name):
     """The re-simulated flight (ArduCopter's sliding target, from the log's WPNAV parameters) makes
     as many legs as the measured one, and its flying time is within 4 %."""
-    from couav.energy.effects import Effects
+    from couav.energy.calibration.effects import Effects
+    from couav.energy.calibration.resim import resimulate
     from couav.energy.metrics import summarize_airborne
     from couav.energy.model import load_vehicle_type
-    from couav.energy.resim import resimulate
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LogWarning)
@@ -237,7 +237,7 @@ def test_commanded_path_from_mission_items(tmp_path):
 
 
 def test_commanded_path_from_target_columns(field):
-    from couav.energy.resim import commanded_of
+    from couav.energy.calibration.resim import commanded_of
 
     r = read_flight(field / "d2p5-single_CID1_SPD4.log")
     from_meta = commanded_of(r)

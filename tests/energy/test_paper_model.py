@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from couav.energy.paper_model import PaperModel
-from couav.energy.paper_study import multi_task_gap, single_task_study, speed_sweep_fit
+from bench.paper_study import multi_task_gap, single_task_study, speed_sweep_fit
+from couav.energy.estimators.paper import PaperModel
 from couav.errors import ValidationError
 
 

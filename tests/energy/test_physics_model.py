@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from couav.energy.calibration.effects import model_power, sample
 from couav.energy.diagnosis.synthetic import generate
-from couav.energy.effects import model_power, sample
+from couav.energy.estimators.physics import ModelWarning, PhysicsModel
 from couav.energy.metrics import summarize_airborne
-from couav.energy.physics_model import ModelWarning, PhysicsModel
 from couav.errors import ValidationError
 from couav.records import FlightRecord
 
@@ -95,8 +95,8 @@ def test_model_of_arducopter_flights_flies_plans_as_arducopter(shared_dir, tmp_p
     navigator)."""
     import warnings
 
+    from couav.energy.feasibility import UAVRoute, predict_plan
     from couav.energy.logs import read_flight
-    from couav.energy.predict import UAVRoute, predict_plan
 
     field = shared_dir / "data" / "couav-field"
     with warnings.catch_warnings():

@@ -12,14 +12,13 @@
 
 from __future__ import annotations
 
-import math
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from couav.energy.effects import (
+from couav.energy.calibration.effects import (
     CAUSES,
     CHANNEL,
     RHO0,
@@ -30,7 +29,7 @@ from couav.energy.effects import (
     model_power,
     sample,
 )
-from couav.energy.fitting import (
+from couav.energy.calibration.fitting import (
     CAUSE_PARAMS,
     fit_power,
     fit_resistance,
@@ -38,9 +37,10 @@ from couav.energy.fitting import (
     power_mse,
     voltage_mse,
 )
+from couav.energy.calibration.resim import resimulate
 from couav.energy.metrics import summarize_airborne
 from couav.energy.model import G, VehicleType, hover_power_w, load_vehicle_type, power_terms
-from couav.energy.resim import resimulate
+from couav.energy.serial import plain
 from couav.errors import ValidationError
 from couav.records import FlightRecord
 
@@ -74,7 +74,7 @@ class Errors:
     charge_error_pct: float = float("nan")
 
     def as_dict(self) -> dict:
-        return {k: _num(v) for k, v in asdict(self).items()}
+        return plain(self)
 
 
 @dataclass
@@ -84,7 +84,7 @@ class Cause:
     evidence: dict
 
     def as_dict(self) -> dict:
-        return {"name": self.name, "params": _clean(self.params), "evidence": _clean(self.evidence)}
+        return plain(self)
 
 
 @dataclass
@@ -122,35 +122,20 @@ class Diagnosis:
         return [c.name for c in self.causes] or ["none"]
 
     def as_dict(self) -> dict:
-        return {
-            "flights": self.flights,
-            "vehicle_type": self.vehicle_type,
-            "baseline": self.baseline.as_dict(),
-            "extended": self.extended.as_dict(),
-            "causes": [c.as_dict() for c in self.causes],
-            "gain": _num(self.gain),
-            "gain_by_channel": _clean(self.gain_by_channel),
-            "test": self.test,
-            "tested": _clean(self.tested),
-            "warnings": self.warnings,
-        }
-
-
-def _num(v):
-    if v is None:
-        return None
-    v = float(v)
-    return round(v, 6) if math.isfinite(v) else None
-
-
-def _clean(o):
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, (float, np.floating, int, np.integer)) and not isinstance(o, bool):
-        return _num(o)
-    return o
+        return plain(
+            {
+                "flights": self.flights,
+                "vehicle_type": self.vehicle_type,
+                "baseline": self.baseline,
+                "extended": self.extended,
+                "causes": self.causes,
+                "gain": self.gain,
+                "gain_by_channel": self.gain_by_channel,
+                "test": self.test,
+                "tested": self.tested,
+                "warnings": self.warnings,
+            }
+        )
 
 
 # --- inputs --------------------------------------------------------------------------------------
@@ -199,7 +184,7 @@ def vehicle_for(records: list[FlightRecord], vehicle: VehicleType | str | None) 
 
 
 def _usable(records: list[FlightRecord], notes: list[str]) -> list[FlightRecord]:
-    from couav.energy.resim import commanded_of
+    from couav.energy.calibration.resim import commanded_of
 
     keep = []
     for r in records:

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from couav.energy.calibration.effects import model_voltage
 from couav.energy.diagnosis.core import Diagnosis
-from couav.energy.effects import model_voltage
 from couav.energy.metrics import cumulative_distance
 
 
@@ -182,7 +182,7 @@ def _cause_plot(plt, d: Diagnosis, cause: str, out: Path) -> str | None:
             ax.scatter([x], [np.nanmean(res[use])], s=30, label=c.name)
             ax.set_xlabel("payload (kg)" if cause == "payload" else "air density (kg/m^3)")
         elif cause == "battery_sag":
-            from couav.energy.effects import Effects
+            from couav.energy.calibration.effects import Effects
 
             v0 = model_voltage(s, d.extended_effects and c.measured and _veh(d), Effects())
             ok = np.isfinite(s.voltage) & np.isfinite(s.current)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from couav.energy.effects import CAUSES, RHO0, Effects
+from couav.energy.calibration.effects import CAUSES, RHO0, Effects
 from couav.energy.model import Mission, VehicleType, load_vehicle_type
 from couav.energy.model.fly import fly
 from couav.records import Battery, Commanded, FlightRecord, RecordMeta

@@ -8,6 +8,7 @@ docs/simulator.md for every parameter and equation.
 
 from couav.energy.model.battery import current_for_power, ocv_of
 from couav.energy.model.fleet import FleetModel
+from couav.energy.model.motion import MOTION_FIELDS, MotionProfile
 from couav.energy.model.multirotor import Multirotor
 from couav.energy.model.navigator import FleetNavigator, Mission, NavEvent, Navigator, Phase
 from couav.energy.model.power import (
@@ -54,6 +55,8 @@ __all__ = [
     "LimitParams",
     "ControllerParams",
     "NavParams",
+    "MotionProfile",
+    "MOTION_FIELDS",
     "load_vehicle_type",
     "list_vehicle_types",
     "vehicle_type_from_dict",

@@ -148,13 +148,17 @@ class FleetNavigator:
         f = self.fleet
         t = f.types[i]
         wps = np.array(mission.waypoints, float)
+        motion = t.motion
         base = mission.speed_mps if mission.speed_mps is not None else t.limits.speed_h_mps
-        speeds = np.array(
+        # the speed the vehicle really cruises at: commanded x its profile's factor (the fleet
+        # model clips it to the type's maximum)
+        speeds = motion.cruise_speed_factor * np.array(
             [base if s is None else s for s in (mission.speeds or [None] * len(wps))], float
         )
         hold = np.array(mission.hold_s or [0.0] * len(wps), float)
-        stop = (hold > 0) | bool(mission.stop_at_waypoints)
+        stop = (hold > 0) | bool(mission.stop_at_waypoints) | (not motion.pass_through)
         stop[-1] = True
+        hold = np.where(stop, hold + motion.dwell_s, hold)
         radius = mission.acceptance_radius_m or t.nav.acceptance_radius_m
         self._screen[i] = max(radius, 1.0)
         est = f.position[i] + f.estimate_error[i]  # the navigator knows the estimate, not the truth
@@ -174,7 +178,7 @@ class FleetNavigator:
                 else max(wps[item, 2], 1.0)
             )
             self._set_phase(i, Phase.TAKEOFF)
-            f.goto(i, (est[0], est[1], alt))
+            f.goto(i, (est[0], est[1], alt), speed_up=t.motion.takeoff_speed_mps)
         else:
             self._goto_item(i, item)
 
@@ -199,7 +203,9 @@ class FleetNavigator:
         plan = self._plans[i]
         if plan is None:
             return
-        plan.speeds[max(self.item[i], 0) :] = speed_mps
+        plan.speeds[max(self.item[i], 0) :] = (
+            speed_mps * self.fleet.types[i].motion.cruise_speed_factor
+        )
         if self.phase[i] in (Phase.MISSION, Phase.RETURN):
             self._retarget(i)
 
@@ -238,7 +244,9 @@ class FleetNavigator:
                 if plan.mission.takeoff_alt_m is not None
                 else max(plan.wps[0, 2], 1.0)
             )
-            f.goto(i, (plan.home[0], plan.home[1], alt))
+            f.goto(
+                i, (plan.home[0], plan.home[1], alt), speed_up=f.types[i].motion.takeoff_speed_mps
+            )
         elif ph == Phase.RETURN:
             f.goto(i, (plan.home[0], plan.home[1], self._est_z(i)), speed_h=float(plan.speeds[-1]))
 
@@ -311,6 +319,10 @@ class FleetNavigator:
                 else:
                     self._set_phase(i, Phase.IDLE)
         elif ph == Phase.LAND:
+            high = f.types[i].motion.land_speed_high_mps
+            if high is not None:  # a two-stage landing: faster until the low altitude
+                low = self._est_z(i) - plan.home[2] <= f.types[i].motion.land_alt_low_m
+                f.speed_down[i] = f.land_speed[i] if low else high
             if f.on_ground[i]:
                 self._set_phase(i, Phase.LANDED)
                 self._emit(i, "landed")

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from couav.energy.model.motion import MotionProfile
 from couav.errors import Problem, ValidationError, number_or_problem
 
 VEHICLES_DIR = Path(__file__).resolve().parent.parent / "vehicles"
@@ -131,6 +132,7 @@ class VehicleType:
     limits: LimitParams = field(default_factory=LimitParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
     nav: NavParams = field(default_factory=NavParams)
+    motion: MotionProfile = field(default_factory=MotionProfile)
     notes: str = ""
 
     def to_json(self) -> dict:
@@ -200,7 +202,14 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "nav.acceptance_radius_m": (0.0, 1000.0, True),
     "nav.arrive_speed_mps": (0.0, 20.0, True),
     "nav.takeoff_alt_m": (0.0, 10000.0, True),
+    "motion.cruise_speed_factor": (0.0, 3.0, True),
+    "motion.dwell_s": (0.0, 3600.0, False),
+    "motion.takeoff_speed_mps": (0.0, 50.0, True),
+    "motion.land_speed_high_mps": (0.0, 50.0, True),
+    "motion.land_alt_low_m": (0.0, 1000.0, False),
 }
+_BOOL_FIELDS = {"motion.pass_through"}
+_OPTIONAL_FIELDS = {"motion.takeoff_speed_mps", "motion.land_speed_high_mps"}  # null: the default
 _INT_FIELDS = {"rotor.rotors", "battery.cells"}
 _GROUPS = {
     "rotor": RotorParams,
@@ -208,6 +217,7 @@ _GROUPS = {
     "limits": LimitParams,
     "controller": ControllerParams,
     "nav": NavParams,
+    "motion": MotionProfile,
 }
 
 
@@ -278,6 +288,13 @@ def vehicle_type_from_dict(d: Any, where: str = "") -> VehicleType:
                 problems.append(Problem(path, "unknown field"))
             elif path == "battery.ocv_curve":
                 gkw[k] = _ocv_curve(path, v, problems)
+            elif path in _BOOL_FIELDS:
+                if isinstance(v, bool):
+                    gkw[k] = v
+                else:
+                    problems.append(Problem(path, f"must be true or false, got {v!r}"))
+            elif path in _OPTIONAL_FIELDS and v is None:
+                continue
             else:
                 gkw[k] = _check_number(path, v, problems)
         kw[group] = cls(**{k: v for k, v in gkw.items() if v is not None})
@@ -335,6 +352,7 @@ __all__ = [
     "LimitParams",
     "ControllerParams",
     "NavParams",
+    "MotionProfile",
     "LIPO_OCV_CURVE",
     "load_vehicle_type",
     "list_vehicle_types",

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from couav.energy.effects import Effects, Sampled, model_power, model_voltage, stack
+from couav.energy.calibration.effects import Effects, Sampled, model_power, model_voltage, stack
 from couav.energy.model import VehicleType
 
 BOUNDS = {
@@ -128,8 +128,8 @@ def fit_speed_factor(records, base: VehicleType, e: Effects, bounds=(0.8, 1.15))
     match."""
     from scipy.optimize import minimize_scalar
 
+    from couav.energy.calibration.resim import resimulate
     from couav.energy.metrics import summarize_airborne
-    from couav.energy.resim import resimulate
 
     meas = np.array([summarize_airborne(r).time_s for r in records])
 

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from couav.energy.effects import Effects, sample
-from couav.energy.fitting import fit_power, fit_resistance
+from couav.energy.calibration.effects import Effects, sample
+from couav.energy.calibration.fitting import fit_power, fit_resistance
+from couav.energy.calibration.resim import resimulate
+from couav.energy.estimators import Prediction
 from couav.energy.metrics import summarize_airborne
 from couav.energy.model import VehicleType, load_vehicle_type, vehicle_type_from_dict
-from couav.energy.paper_model import Prediction
-from couav.energy.resim import resimulate
+from couav.energy.serial import to_json
 from couav.errors import ValidationError
 from couav.records import FlightRecord
 
@@ -66,7 +67,7 @@ class PhysicsModel:
         start: Effects | None = None,
         validate: bool = True,
     ) -> PhysicsModel:
-        from couav.energy.fitting import CAUSE_PARAMS
+        from couav.energy.calibration.fitting import CAUSE_PARAMS
 
         base = load_vehicle_type(vehicle)
         usable = _with_power(records)
@@ -130,7 +131,7 @@ class PhysicsModel:
     def save(self, path: str | os.PathLike) -> Path:
         p = Path(path)
         tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_json(), indent=2, default=_plain), encoding="utf-8")
+        tmp.write_text(to_json(self.to_json(), indent=2), encoding="utf-8")
         os.replace(tmp, p)
         return p
 
@@ -194,8 +195,8 @@ class PhysicsModel:
 def _navigation_of(records: list[FlightRecord]) -> tuple[str, dict]:
     """How the records' autopilot navigated, when they agree ("direct" and no overrides
     otherwise)."""
+    from couav.energy.calibration.resim import autopilot_navigation
     from couav.energy.model.leash import LeashNavigator
-    from couav.energy.resim import autopilot_navigation
 
     found = [autopilot_navigation(r) for r in records]
     kinds = {nav is LeashNavigator for nav, _ in found}
@@ -220,14 +221,6 @@ def _navigation_of(records: list[FlightRecord]) -> tuple[str, dict]:
     return "leash", dict(overrides)
 
 
-def _plain(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o))
-
-
 def _with_power(records: list[FlightRecord]) -> list[FlightRecord]:
     usable, left = [], []
     for r in records:
@@ -250,7 +243,7 @@ def heldout_errors(
     records: list[FlightRecord], base: VehicleType, causes: list[str], start: Effects | None = None
 ) -> dict:
     """Leave one flight out: fit on the others, re-simulate the one left out, compare."""
-    from couav.energy.fitting import CAUSE_PARAMS
+    from couav.energy.calibration.fitting import CAUSE_PARAMS
 
     if len(records) < 2:
         return {}

@@ -69,6 +69,7 @@ class Effects:
             "rotor.climb_factor": self.climb_factor,
             "rotor.descent_recovery": 0.0,
             "battery.internal_resistance_ohm": self.resistance_ohm,
+            "motion.cruise_speed_factor": self.speed_factor,
         }
         if self.figure_of_merit is not None:
             o["rotor.figure_of_merit"] = self.figure_of_merit

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from couav.energy.paper_model import PaperModel
+from couav.energy.estimators.paper import PaperModel
 
 
 @dataclass

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from couav.energy.effects import RHO0, Effects, flight_conditions
+from couav.energy.calibration.effects import RHO0, Effects, flight_conditions
 from couav.energy.model import Mission, VehicleType
 from couav.energy.model.fly import fly
 from couav.energy.model.leash import LeashNavigator
@@ -86,8 +86,6 @@ def resimulate(
     """Fly ``record``'s commanded path with the model; the result is a flight record (source
     ``sim``)."""
     cmd = commanded_of(record)
-    if effects.speed_factor != 1.0 and cmd.speed_mps:
-        cmd = Commanded(cmd.speed_mps * effects.speed_factor, cmd.waypoints, cmd.hold_s)
     mission, start = mission_from_commanded(cmd, start_of(record))
     mission = with_height_drift(mission, height_drift_m(record))
     payload, rho_rec = flight_conditions(record)
@@ -116,7 +114,7 @@ def resimulate(
     if (
         effects.loss_ohm > 0
     ):  # the loss behind the sensor (no hook in the flight model yet: added here)
-        from couav.energy.effects import with_loss
+        from couav.energy.calibration.effects import with_loss
 
         power = np.where(
             tr.armed[:, 0], with_loss(power, tr.voltage[:, 0], effects.loss_ohm), power

@@ -12,14 +12,15 @@ import json
 import math
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from couav.energy.estimators.physics import PRIOR_REL_SIGMA, ModelWarning, PhysicsModel
 from couav.energy.model import Mission, VehicleType, list_vehicle_types, load_vehicle_type
 from couav.energy.model.fly import fly
-from couav.energy.physics_model import PRIOR_REL_SIGMA, ModelWarning, PhysicsModel
+from couav.energy.serial import plain
 from couav.errors import Problem, ValidationError
 
 RESERVE = 0.20  # battery share to land with
@@ -66,17 +67,7 @@ class Feasibility:
     notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict:
-        return _clean(asdict(self))
-
-
-def _clean(o):
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, list):
-        return [_clean(v) for v in o]
-    if isinstance(o, float):
-        return round(o, 4) if math.isfinite(o) else None
-    return o
+        return plain(self)
 
 
 def _models_by_type(models) -> dict[str, PhysicsModel]:

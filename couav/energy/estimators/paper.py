@@ -18,21 +18,11 @@ from sklearn.model_selection import GridSearchCV, KFold, LeaveOneOut, cross_val_
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
+from couav.energy.estimators import Prediction
 from couav.errors import ValidationError
 
 ALPHAS = (1e-3, 1e-2, 1e-1, 1.0)
 GAMMAS = (0.01, 0.1, 0.5, 1.0)
-
-
-@dataclass
-class Prediction:
-    """A value and its one-sigma uncertainty, in the same unit."""
-
-    value: float
-    sigma: float
-
-    def as_dict(self) -> dict:
-        return {"value": self.value, "sigma": self.sigma}
 
 
 def _check(X: np.ndarray, y: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:

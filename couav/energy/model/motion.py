@@ -1,0 +1,65 @@
+"""How a vehicle type flies a commanded path: the part of its motion that is not a controller limit.
+
+A vehicle's motion is what a simulation gets wrong first (where and how fast it flies), so it is a
+model with parameters that the energy diagnosis measures on flights and the re-simulation flies.
+Those parameters live in three groups of the vehicle type, each where the code that flies it reads
+it; :data:`MOTION_FIELDS` names them all (the diagnosis fits them, a model file carries them):
+
+- ``limits``: the position controller's limits: ``accel_h_mps2`` (horizontal acceleration),
+  ``accel_z_mps2`` (vertical), ``speed_up_mps`` / ``speed_down_mps`` (climb and descent speeds),
+  ``land_speed_mps`` (the last part of a landing).
+- ``nav``: ``acceptance_radius_m`` (a waypoint counts as reached inside it).
+- ``motion`` (:class:`MotionProfile`, below): what the navigator adds on top of the controller.
+
+The interface the navigator honours (``couav.energy.model.navigator``):
+
+- ``cruise_speed_factor``: every leg is flown at its commanded speed (or the type's
+  ``limits.speed_h_mps`` when none is commanded) times this, clipped to ``limits.max_speed_h_mps``:
+  what an autopilot really reaches (ArduCopter's WPNAV_SPEED is a ceiling it rarely meets).
+- ``dwell_s``: added to the hold of every stop (a waypoint with a hold, the last one, or every
+  waypoint when not passing through): how long a vehicle really stays after it has arrived.
+- ``pass_through``: True: a waypoint without a hold is flown through, turning at a corner speed
+  that the horizontal acceleration limit allows (PX4 and ArduCopter missions); False: the vehicle
+  stops at every waypoint (a go-to per point, as an agent flying one action at a time commands).
+- ``takeoff_speed_mps``: climb speed of the take-off (None: ``limits.speed_up_mps``).
+- ``land_speed_high_mps`` above ``land_alt_low_m``: a two-stage landing (ArduCopter LAND_SPEED_HIGH
+  and LAND_ALT_LOW, PX4 MPC_LAND_ALT1); None: the whole descent at ``limits.land_speed_mps``.
+
+The defaults fly as couav always has: commanded speed, no dwell, through waypoints without a hold,
+take-off at the climb limit, landing at ``land_speed_mps``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class MotionProfile:
+    """The navigator's part of a vehicle type's motion (see the module docstring)."""
+
+    cruise_speed_factor: float = 1.0  # flown cruise speed / commanded speed
+    dwell_s: float = 0.0  # s: added to the hold of every stop
+    pass_through: bool = True  # a waypoint without a hold is flown through (False: stop at it)
+    takeoff_speed_mps: float | None = None  # None: limits.speed_up_mps
+    land_speed_high_mps: float | None = None  # above land_alt_low_m; None: limits.land_speed_mps
+    land_alt_low_m: float = 10.0
+
+
+# every vehicle-type field (dotted path) that is part of the motion: what the diagnosis may fit
+MOTION_FIELDS = (
+    "motion.cruise_speed_factor",
+    "motion.dwell_s",
+    "motion.pass_through",
+    "motion.takeoff_speed_mps",
+    "motion.land_speed_high_mps",
+    "motion.land_alt_low_m",
+    "limits.accel_h_mps2",
+    "limits.accel_z_mps2",
+    "limits.speed_up_mps",
+    "limits.speed_down_mps",
+    "limits.land_speed_mps",
+    "nav.acceptance_radius_m",
+)
+
+__all__ = ["MotionProfile", "MOTION_FIELDS"]
