@@ -8,11 +8,12 @@ import json
 import sys
 from pathlib import Path
 
-from couav.errors import ValidationError
+from couav.errors import ValidationError, check_number
 
 DEFAULT_ORIGIN = (
-    "47.397742,8.545594"  # PX4 SITL's default home (Zurich), used when no --origin is given
+    "47.397742,8.545594,488"  # PX4 SITL's default home (Zurich), used when no --origin is given
 )
+DEFAULT_SPEED = 4.0  # m/s: the field logs' and the demo's cruise speed
 
 
 def _pair(text: str, what: str) -> tuple[float, float]:
@@ -21,6 +22,19 @@ def _pair(text: str, what: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{what} must be two numbers A,B, got {text!r}") from None
     return a, b
+
+
+def _origin(text: str) -> tuple[float, float, float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) not in (2, 3):
+        raise argparse.ArgumentTypeError(
+            f"--origin must be LAT,LON or LAT,LON,ALT (ALT: the ground's altitude above mean sea "
+            f"level, m), got {text!r}"
+        )
+    return (vals[0], vals[1], vals[2] if len(vals) == 3 else 0.0)
 
 
 def read_points_csv(path: str) -> list[list[float]]:
@@ -109,16 +123,43 @@ def register(sub) -> None:
         help="planner (default best)",
     )
     p.add_argument(
+        "--speed",
+        metavar="M/S",
+        type=float,
+        default=DEFAULT_SPEED,
+        help=f"cruise speed the routes are timed at (m/s, default {DEFAULT_SPEED:g})",
+    )
+    p.add_argument(
         "--out",
         metavar="PREFIX",
         help="write PREFIX.json, PREFIX.geojson and PREFIX.uavN.plan (QGroundControl)",
     )
     p.add_argument(
+        "--qgc",
+        metavar="PREFIX",
+        help="write PREFIX.uavN.plan only: one QGroundControl mission per UAV",
+    )
+    p.add_argument(
+        "--alt",
+        metavar="M",
+        type=float,
+        default=20.0,
+        help="flight altitude of UAV 0 in the .plan files (m above home, default 20)",
+    )
+    p.add_argument(
+        "--layer",
+        metavar="M",
+        type=float,
+        default=3.0,
+        help="altitude step between UAVs in the .plan files (m, default 3)",
+    )
+    p.add_argument(
         "--origin",
-        metavar="LAT,LON",
-        type=lambda t: _pair(t, "--origin"),
-        default=_pair(DEFAULT_ORIGIN, "origin"),
-        help=f"WGS-84 of the local origin for --out (default {DEFAULT_ORIGIN}, PX4 SITL's home)",
+        metavar="LAT,LON[,ALT]",
+        type=_origin,
+        default=_origin(DEFAULT_ORIGIN),
+        help="WGS-84 of the local origin for --out/--qgc, ALT the ground's altitude there (m "
+        f"AMSL, the missions' home altitude; default {DEFAULT_ORIGIN}, PX4 SITL's home)",
     )
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
     p.set_defaults(func=run)
@@ -131,6 +172,9 @@ FLAGS = {
     "depot": "--depot",
     "n_points": "--random",
     "area": "--area",
+    "speed": "--speed",
+    "altitude_m": "--alt",
+    "altitude_step_m": "--layer",
 }
 """Problem and random_points fields by the flags that set them (errors name the flag:
 couav.cli.main)."""
@@ -154,20 +198,26 @@ def run(args) -> int:
         return_to_depot=not args.no_return,
         connectivity=args.connectivity,
         tolerance=args.tolerance,
-        speed=1.0,
+        speed=args.speed,
     )
+    for name in ("alt", "layer"):
+        check_number(
+            getattr(args, name), "altitude_m" if name == "alt" else "altitude_step_m", lo=0
+        )
     result = plan(problem, args.algo, require_verified=False)
     doc = plan_document(result, problem)
-    if args.out:
-        frame = LocalFrame(GeoPoint(args.origin[0], args.origin[1], 0.0))
-        prefix = Path(args.out)
+    frame = LocalFrame(GeoPoint(*args.origin))
+    for prefix, everything in ((args.out, True), (args.qgc, False)):
+        if not prefix:
+            continue
+        prefix = Path(prefix)
         prefix.parent.mkdir(parents=True, exist_ok=True)
-        Path(f"{prefix}.json").write_text(json.dumps(doc))
-        Path(f"{prefix}.geojson").write_text(json.dumps(geojson(result, problem, frame)))
+        if everything:
+            Path(f"{prefix}.json").write_text(json.dumps(doc))
+            Path(f"{prefix}.geojson").write_text(json.dumps(geojson(result, problem, frame)))
         for j in range(problem.n_uavs):
-            Path(f"{prefix}.uav{j}.plan").write_text(
-                json.dumps(qgc_plan(result, problem, j, frame), indent=1)
-            )
+            mission = qgc_plan(result, problem, j, frame, args.alt, args.layer)
+            Path(f"{prefix}.uav{j}.plan").write_text(json.dumps(mission, indent=1))
     if args.json:
         print(json.dumps(doc))
     else:
@@ -178,7 +228,7 @@ def run(args) -> int:
         )
         print(
             f"  longest route {result.longest_route_m:.1f} m, mission {result.duration_s:.1f} s "
-            "at 1 m/s"
+            f"at {problem.speed:g} m/s"
         )
         print(
             f"  proved lower bound {lb:.1f} m (ratio {result.longest_route_m / lb:.3f})"
@@ -191,6 +241,8 @@ def run(args) -> int:
                 f"  wrote {args.out}.json, {args.out}.geojson, "
                 f"{args.out}.uav0..{problem.n_uavs - 1}.plan"
             )
+        if args.qgc:
+            print(f"  wrote {args.qgc}.uav0..{problem.n_uavs - 1}.plan")
     if not result.verified:
         print(
             f"couav plan: error: plan not verified: {result.verification.summary()}",

@@ -3,12 +3,15 @@
 Pure functions returning dicts; the CLI writes the files. Local ENU metres
 become WGS-84 through ``couav.geo.LocalFrame`` (pymap3d). The planner is 2-D;
 each UAV gets its own altitude (``altitude_m + uav * altitude_step_m``) so
-that UAVs sharing the depot are vertically separated. Synchronisation is not
-expressible in a ``.plan`` file: these files show and fly each route alone;
-cooperative flight goes through a couav task (see handoff.py).
+that UAVs sharing the depot are vertically separated. A ``.plan`` file keeps its
+route's timeline (each leg's speed, each wait), so missions started together fly
+the plan's timing as far as open-loop waypoint missions can; they do not watch
+each other: cooperative flight goes through a couav task (see handoff.py).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -18,11 +21,17 @@ from couav.plan.routes import Plan
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_FRAME_MISSION = 2  # "not a coordinate frame, a mission command": items without a position
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
+SPEED_TYPE_GROUND = 1  # DO_CHANGE_SPEED param1
 MAV_AUTOPILOT_PX4 = 12
 MAV_TYPE_QUADROTOR = 2
+ALTITUDE_MODE_RELATIVE = 1  # QGC's AltitudeMode / globalPlanAltitudeMode: above home
+SPEED_STEP_MPS = 0.01  # leg speeds closer than this are one speed (no change-speed item between)
+PLACE_M = 1e-6  # points closer than this are one place
 
 
 def _corners(xy: np.ndarray) -> np.ndarray:
@@ -31,14 +40,60 @@ def _corners(xy: np.ndarray) -> np.ndarray:
     keep = [0]
     for k in range(1, len(xy) - 1):
         a, b, c = xy[keep[-1]], xy[k], xy[k + 1]
-        if np.linalg.norm(b - a) < 1e-6:
+        if np.linalg.norm(b - a) < PLACE_M:
             continue
         cross = abs((b - a)[0] * (c - a)[1] - (b - a)[1] * (c - a)[0])
-        if cross > 1e-6 * max(np.linalg.norm(c - a), 1e-9) or np.dot(b - a, c - b) < 0:
+        if cross > PLACE_M * max(np.linalg.norm(c - a), 1e-9) or np.dot(b - a, c - b) < 0:
             keep.append(k)
-    if len(xy) > 1 and np.linalg.norm(xy[-1] - xy[keep[-1]]) >= 1e-6:
+    if len(xy) > 1 and np.linalg.norm(xy[-1] - xy[keep[-1]]) >= PLACE_M:
         keep.append(len(xy) - 1)
     return xy[keep]
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One mission waypoint of a timed route: flown to at ``speed_mps``, then held ``hold_s``."""
+
+    x: float
+    y: float
+    speed_mps: float
+    hold_s: float = 0.0
+
+
+def mission_legs(waypoints: np.ndarray, speed: float) -> list[Leg]:
+    """A timed route ``[t, x, y]`` as the legs a waypoint mission flies, keeping its timeline.
+
+    Each move keeps the speed the plan gives it (distance over time, never above ``speed``);
+    a stay in place is a hold at the waypoint before it (at the start: a waypoint where the UAV
+    took off). Consecutive moves in one direction at one speed are one leg, so the mission has a
+    waypoint where the route turns, changes speed or waits."""
+    w = np.asarray(waypoints, float)
+    legs: list[Leg] = []
+    origin = here = w[0, 1:]  # where the last leg began, where the route is now
+    for k in range(1, len(w)):
+        dt = float(w[k, 0] - w[k - 1, 0])
+        step = w[k, 1:] - here
+        dist = float(np.linalg.norm(step))
+        if dist < PLACE_M:
+            if dt > 0:
+                if not legs:
+                    legs.append(Leg(float(here[0]), float(here[1]), speed))
+                legs[-1] = replace(legs[-1], hold_s=legs[-1].hold_s + dt)
+            continue
+        v = min(dist / dt, speed) if dt > 0 else speed
+        v = max(round(v / SPEED_STEP_MPS) * SPEED_STEP_MPS, SPEED_STEP_MPS)
+        last = legs[-1] if legs else None
+        if last is not None and last.hold_s == 0 and abs(last.speed_mps - v) < SPEED_STEP_MPS / 2:
+            before = here - origin
+            span = float(np.linalg.norm(before))
+            cross = abs(before[0] * step[1] - before[1] * step[0])
+            if span > PLACE_M and cross <= PLACE_M * span * dist and before @ step > 0:
+                here = w[k, 1:]
+                legs[-1] = replace(last, x=float(here[0]), y=float(here[1]))
+                continue
+        origin, here = here, w[k, 1:]
+        legs.append(Leg(float(here[0]), float(here[1]), v))
+    return legs
 
 
 def qgc_plan(
@@ -49,12 +104,20 @@ def qgc_plan(
     altitude_m: float = 20.0,
     altitude_step_m: float = 3.0,
 ) -> dict:
-    """One UAV's route as a QGroundControl plan document (mission items in WGS-84)."""
+    """One UAV's route as a QGroundControl plan document that an autopilot flies as planned.
+
+    Take off where the UAV starts; one waypoint per leg of its timed route (each leg at the
+    plan's own speed for it, a change-speed item where that changes, a hold where the plan
+    waits); then return to launch if the route ends where it started, else land where it ends.
+    Items without a position (change speed, return) are in ``MAV_FRAME_MISSION``, as QGC and
+    PX4 write them; positions are WGS-84 with altitudes above home, and the planned home is the
+    launch point with ``frame``'s altitude (AMSL). ``frame.origin.alt`` must be the ground's
+    altitude there: an autopilot flies relative altitudes above its own home."""
     alt = altitude_m + uav * altitude_step_m
-    xy = _corners(plan.routes[uav].xy)
-    lat, lon, _ = frame.to_geodetic(xy[:, 0], xy[:, 1], np.zeros(len(xy)))
-    lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
-    home_lat, home_lon, home_alt = frame.to_geodetic(*problem.starts[uav], 0.0)
+    route = plan.routes[uav]
+    start = route.xy[0]
+    legs = mission_legs(route.waypoints, problem.speed)
+    home_lat, home_lon, home_alt = (float(v) for v in frame.to_geodetic(*start, 0.0))
     items = []
 
     def item(cmd: int, params: list, altitude: float | None = None) -> None:
@@ -63,19 +126,46 @@ def qgc_plan(
             "autoContinue": True,
             "command": cmd,
             "doJumpId": len(items) + 1,
-            "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            "frame": MAV_FRAME_MISSION if altitude is None else MAV_FRAME_GLOBAL_RELATIVE_ALT,
             "params": params,
         }
         if altitude is not None:
-            d.update({"Altitude": altitude, "AltitudeMode": 1, "AMSLAltAboveTerrain": None})
+            d.update(
+                {
+                    "Altitude": altitude,
+                    "AltitudeMode": ALTITUDE_MODE_RELATIVE,
+                    "AMSLAltAboveTerrain": None,
+                }
+            )
         items.append(d)
 
-    item(MAV_CMD_NAV_TAKEOFF, [0, 0, 0, None, float(lat[0]), float(lon[0]), alt], alt)
-    item(MAV_CMD_DO_CHANGE_SPEED, [1, problem.speed, -1, 0, 0, 0, 0])
-    for la, lo in zip(lat[1:], lon[1:]):
-        item(MAV_CMD_NAV_WAYPOINT, [0, problem.tolerance, 0, None, float(la), float(lo), alt], alt)
-    if problem.return_to_depot:
+    def at(x: float, y: float) -> tuple[float, float]:
+        lat, lon, _ = frame.to_geodetic(x, y, 0.0)
+        return float(lat), float(lon)
+
+    def change_speed(v: float) -> None:
+        item(MAV_CMD_DO_CHANGE_SPEED, [SPEED_TYPE_GROUND, round(v, 3), -1, 0, 0, 0, 0])
+
+    item(MAV_CMD_NAV_TAKEOFF, [0, 0, 0, None, home_lat, home_lon, alt], alt)
+    speed = None
+    for leg in legs:
+        if speed is None or abs(leg.speed_mps - speed) >= SPEED_STEP_MPS / 2:
+            speed = leg.speed_mps
+            change_speed(speed)
+        lat, lon = at(leg.x, leg.y)
+        item(
+            MAV_CMD_NAV_WAYPOINT,
+            [round(leg.hold_s, 3), problem.tolerance, 0, None, lat, lon, alt],
+            alt,
+        )
+    end = route.xy[-1]
+    if np.linalg.norm(end - start) < problem.tolerance + PLACE_M:
+        if speed != problem.speed:
+            change_speed(problem.speed)
         item(MAV_CMD_NAV_RETURN_TO_LAUNCH, [0, 0, 0, 0, 0, 0, 0])
+    else:
+        lat, lon = at(*end)
+        item(MAV_CMD_NAV_LAND, [0, 0, 0, None, lat, lon, 0], 0)
     return {
         "fileType": "Plan",
         "version": 1,
@@ -86,10 +176,10 @@ def qgc_plan(
             "version": 2,
             "firmwareType": MAV_AUTOPILOT_PX4,
             "vehicleType": MAV_TYPE_QUADROTOR,
-            "globalPlanAltitudeMode": 1,
+            "globalPlanAltitudeMode": ALTITUDE_MODE_RELATIVE,
             "cruiseSpeed": problem.speed,
             "hoverSpeed": problem.speed,
-            "plannedHomePosition": [float(home_lat), float(home_lon), float(home_alt)],
+            "plannedHomePosition": [home_lat, home_lon, home_alt],
             "items": items,
         },
     }

@@ -230,6 +230,8 @@ class MissionRun(Task):
         if self.sub is None:
             self._begin_item(ap, items[ap.mission_current])
             self.reached_sent = False
+            if ap.task is not self:  # the item handed the vehicle to another task (an RTL item)
+                return False
         if self._advance_sub(ap, dt):
             self._item_done(ap)
         return False

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from couav.cli.main import main
+from tests.plan.qgc_format import check_plan
 
 
 def run(capsys, *argv):
@@ -49,9 +50,10 @@ def test_json_output_has_the_documented_fields(capsys):
     ]
     assert max(lengths) == pytest.approx(doc["longest_route_m"])
     assert doc["lower_bound_m"] <= doc["longest_route_m"]
-    # one clock at 1 m/s: the last time is the synchronised mission time, never shorter than the
-    # longest route
-    assert max(r[-1][0] for r in doc["routes"]) >= doc["longest_route_m"] - 1e-6
+    # one clock at the plan's speed (default 4 m/s): the last time is the synchronised mission
+    # time, never shorter than the longest route takes
+    assert doc["speed"] == 4.0
+    assert max(r[-1][0] for r in doc["routes"]) >= doc["longest_route_m"] / 4.0 - 1e-6
 
 
 def test_out_writes_json_geojson_and_qgc_plans(capsys, tmp_path):
@@ -69,7 +71,9 @@ def test_out_writes_json_geojson_and_qgc_plans(capsys, tmp_path):
         "--out",
         str(prefix),
         "--origin",
-        "47.0,8.0",
+        "47.0,8.0,420",
+        "--speed",
+        "3",
     )
     assert rc == 0 and "verified" in out
     gj = json.loads((tmp_path / "out" / "search.geojson").read_text())
@@ -79,7 +83,9 @@ def test_out_writes_json_geojson_and_qgc_plans(capsys, tmp_path):
     assert lat == pytest.approx(47.0) and lon == pytest.approx(8.0)
     for j in range(2):
         qgc = json.loads((tmp_path / "out" / f"search.uav{j}.plan").read_text())
-        assert qgc["fileType"] == "Plan" and qgc["mission"]["version"] == 2
+        assert check_plan(qgc) == []
+        assert qgc["mission"]["cruiseSpeed"] == 3.0
+        assert qgc["mission"]["plannedHomePosition"][2] == pytest.approx(420.0)
         cmds = [it["command"] for it in qgc["mission"]["items"]]
         assert cmds[0] == 22 and cmds[-1] == 20 and 16 in cmds
         for it in qgc["mission"]["items"]:
@@ -95,6 +101,8 @@ def test_out_writes_json_geojson_and_qgc_plans(capsys, tmp_path):
         (["--random", "5", "--uavs", "2", "--range", "0"], "--range: must be > 0, got 0"),
         (["--random", "5", "--uavs", "2", "--range", "-3"], "--range: must be > 0, got -3"),
         (["--random", "0", "--uavs", "2", "--range", "10"], "--random: must be >= 1, got 0"),
+        (["--random", "5", "--uavs", "2", "--range", "10", "--speed", "0"], "--speed: must be > 0"),
+        (["--random", "5", "--uavs", "2", "--range", "10", "--alt", "-1"], "--alt: must be >= 0"),
     ],
 )
 def test_bad_numbers_give_one_line_and_no_plan(capsys, argv, needle):
@@ -135,3 +143,32 @@ def test_literal_psa_is_printed_but_flagged(capsys):
         "--json",
     )
     assert rc == 1 and json.loads(out)["verified"] is False and "connectivity" in err
+
+
+def test_qgc_writes_only_the_missions(capsys, tmp_path):
+    prefix = tmp_path / "m" / "search"
+    rc, out, _ = run(
+        capsys,
+        "--random",
+        "8",
+        "--area",
+        "80",
+        "--uavs",
+        "2",
+        "--range",
+        "15",
+        "--no-return",
+        "--qgc",
+        str(prefix),
+    )
+    assert rc == 0 and sorted(p.name for p in prefix.parent.iterdir()) == [
+        "search.uav0.plan",
+        "search.uav1.plan",
+    ]
+    for j in range(2):
+        doc = json.loads((prefix.parent / f"search.uav{j}.plan").read_text())
+        assert check_plan(doc) == [] and doc["mission"]["items"][-1]["command"] == 21
+    with pytest.raises(SystemExit) as bad:
+        main(["plan", "--random", "5", "--uavs", "2", "--range", "9", "--origin", "47"])
+    assert bad.value.code == 2
+    assert "--origin must be LAT,LON or LAT,LON,ALT" in capsys.readouterr().err

@@ -6,6 +6,7 @@ vehicle, so the tests do not share state.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -145,68 +146,54 @@ def test_takeoff_goto_hold_land(sim):
     run(body())
 
 
-def test_mission_upload_download_run_then_return(sim):
+def test_exported_plan_upload_download_run_then_return(sim):
+    """A ``couav plan`` QGroundControl file, read by MAVSDK's own QGC importer, flies here."""
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+
+    from couav.plan import Problem, plan
+    from couav.plan.export import qgc_plan
+
     async def body():
         async with connect(sim.url(4)) as v:
-            frame = await home_frame(v)
             await v.param.set_param_float("RTL_RETURN_ALT", 12.0)
             await v.param.set_param_float("RTL_DESCEND_ALT", 6.0)
-            legs = [
-                (15.0, 0.0, 8.0, 6.0),
-                (15.0, 15.0, 10.0, None),
-                (0.0, 15.0, 8.0, 4.0),
-                (5.0, 5.0, 8.0, None),
-            ]
-            items = []
-            for e, n, up, speed in legs:
-                lat, lon, _ = frame.to_geodetic(e, n, 0.0)
-                items.append(
-                    MissionItem(float(lat), float(lon), up, speed, False, acceptance_radius_m=1.0)
-                )
-            await v.mission.upload_mission(MissionPlan(items))
-            got = (await v.mission.download_mission()).mission_items
-            assert len(got) == len(items)
-            for a, b in zip(items, got):
-                assert (
-                    abs(a.latitude_deg - b.latitude_deg) < 1e-7
-                    and abs(a.longitude_deg - b.longitude_deg) < 1e-7
-                )
-                assert abs(a.relative_altitude_m - b.relative_altitude_m) < 1e-3
-            assert math.isclose(got[0].speed_m_s, 6.0) and math.isclose(got[2].speed_m_s, 4.0)
-
             await v.action.arm()
-            plan_frame, frame = (
-                frame,
-                await home_frame(v),
-            )  # waypoints were placed from the old home; RTL goes to the new one
-            await v.mission.start_mission()
-            seen = []
-
-            async def finished():
-                prog = await v.mission.mission_progress()
-                if not seen or seen[-1] != prog.current:
-                    seen.append(prog.current)
-                return await v.mission.is_mission_finished()
-
-            await v.until(finished, 90, what="mission finished")
-            assert seen == sorted(seen) and seen[-1] == len(items), seen  # progress never goes back
-            assert await v.telemetry.flight_mode() == FlightMode.MISSION
-            last = await local_position(v, plan_frame)
-            assert np.linalg.norm(last[:2] - np.array([5.0, 5.0])) < 1.2  # at the last waypoint
-
-            await v.action.return_to_launch()
-            await v.until(lambda: _mode_is(v, FlightMode.RETURN_TO_LAUNCH), 5, what="Return mode")
-            peak = 0.0
+            frame = await home_frame(v)  # home is set at arming; the plan is laid out from it
+            problem = Problem([[30.0, 0.0], [30.0, 30.0], [0.0, 30.0]], 1, 50.0, speed=5.0)
+            doc = qgc_plan(plan(problem, "greedy"), problem, 0, frame, altitude_m=8.0)
+            raw = MissionRawAsync(v.system)
+            imported = await raw.import_qgroundcontrol_mission_from_string(json.dumps(doc))
+            items = imported.mission_items
+            assert [it.command for it in items] == [it["command"] for it in doc["mission"]["items"]]
+            await raw.upload_mission(items)
+            got = await raw.download_mission()
+            assert [(it.command, it.frame, it.x, it.y) for it in got] == [
+                (it.command, it.frame, it.x, it.y) for it in items
+            ]
+            wps = [
+                np.array(frame.to_enu(it.x * 1e-7, it.y * 1e-7, frame.origin.alt)[:2], float)
+                for it in items
+                if it.command == 16
+            ]
+            await raw.start_mission()
+            seen, peak, speeds = [], 0.0, []
 
             async def home_and_disarmed():
                 nonlocal peak
+                prog = await raw.mission_progress()
+                if not seen or seen[-1] != prog.current:
+                    seen.append(prog.current)
                 peak = max(peak, (await v.telemetry.position()).relative_altitude_m)
+                vel = await v.telemetry.velocity_ned()
+                speeds.append(math.hypot(vel.north_m_s, vel.east_m_s))
                 return not await v.telemetry.armed()
 
-            await v.until(home_and_disarmed, 90, what="RTL landing and disarm")
-            assert peak > 11.0  # climbed to RTL_RETURN_ALT
-            # Landed at home (20 m from the last waypoint); the estimate's GPS bias keeps wandering
-            # on the ground.
+            await v.until(home_and_disarmed, 120, what="mission, RTL landing and disarm")
+            assert seen == sorted(seen) and seen[-1] >= len(items) - 1, seen  # never goes back
+            assert peak > 11.0  # the mission's RTL item climbed to RTL_RETURN_ALT
+            assert max(speeds) > 4.0  # the plan's speed, not 1 m/s
+            assert len(wps) >= 3
+            # landed at home, where the route began; the estimate's GPS bias wanders on the ground
             assert np.linalg.norm((await local_position(v, frame))[:2]) < 4.0
 
     run(body())
