@@ -47,11 +47,19 @@ class FleetConfig:
     dt: float = 0.02
     max_wall_hz: float = 50.0
     host: str = "127.0.0.1"
+    only: tuple[int, ...] = ()
+    """System ids (of 1..uavs) to simulate here, the others elsewhere: one vehicle per companion
+    computer, each at its own place in the fleet's grid (empty: all of them)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(
             self, "uavs", check_number(self.uavs, "uavs", lo=1, hi=250, integer=True)
         )  # 4.0 is 4
+        object.__setattr__(self, "only", tuple(self.only))
+        for k in self.only:
+            check_number(k, "only", lo=1, hi=self.uavs, integer=True)
+        if len(set(self.only)) != len(self.only):
+            raise ValidationError(f"a system id is given twice in {list(self.only)}", "only")
         if not 0 <= self.base_port <= 65535 - self.uavs:
             raise ValidationError(
                 f"base port {self.base_port} + {self.uavs} vehicles leaves 1..65535", "base_port"
@@ -139,12 +147,10 @@ class Fleet:
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         positions = grid_positions(self.config.uavs, self.config.spacing_m)
-        bodies = [
-            self._body_factory(self.config, i + 1, positions[i]) for i in range(self.config.uavs)
-        ]
+        ids = self.config.only or tuple(range(1, self.config.uavs + 1))
+        bodies = [self._body_factory(self.config, k, positions[k - 1]) for k in ids]
         try:
-            for i, body in enumerate(bodies):
-                sysid = i + 1
+            for sysid, body in zip(ids, bodies):
                 ref: list = []
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 sock.bind((self.config.host, 0))

@@ -23,6 +23,8 @@ ALLOWED: dict[str, set[str]] = {
     "geo": {"errors"},
     "records": {"errors", "geo"},
     "supervise": {"errors"},
+    # a tool around couav (tests, benches, rehearsals): runs ip/tc, writes a deployment file
+    "mesh": {"errors", "transport"},
     "plan": {"geo", "errors"},
     "energy": {"records", "geo", "errors"},
     "agent": {"transport", "records", "geo", "errors"},
@@ -116,3 +118,5 @@ def test_the_rules_see_every_part_of_the_package() -> None:
     )
     # the check can fail: a made-up import of the swarm from the agent is caught
     assert "swarm" not in ALLOWED["agent"] and "transport" not in ALLOWED["plan"]
+    # the mesh tool is no part of an agent or of the library below the CLI and the demo
+    assert all("mesh" not in ALLOWED[p] for p in ALLOWED if p not in ("demo", "cli", "__init__"))

@@ -27,6 +27,7 @@ SUBCOMMANDS = (
     "energy",
     "monitor",
     "demo",
+    "mesh",
 )
 
 

@@ -35,12 +35,22 @@ def _wind(text: str) -> tuple[float, float]:
     return (speed * math.sin(toward), speed * math.cos(toward))
 
 
+def _ids(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(k) for k in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--only: expected system ids like 2 or 1,3, got {text!r}"
+        ) from None
+
+
 FLAGS = {
     "uavs": "--uavs",
     "base_port": "--base-port",
     "spacing": "--spacing",
     "speedup": "--speedup",
     "wind": "--wind",
+    "only": "--only",
 }
 """The simulator's config fields by the flags that set them (errors name the flag:
 couav.cli.main)."""
@@ -93,6 +103,14 @@ def register(subparsers) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of every random element (default 0)")
     p.add_argument(
+        "--only",
+        type=_ids,
+        default=(),
+        metavar="K[,K...]",
+        help="simulate only these vehicles of the --uavs grid (system ids), e.g. one per "
+        "companion computer, each in its own place",
+    )
+    p.add_argument(
         "--record",
         type=Path,
         default=None,
@@ -115,6 +133,7 @@ def run(args) -> int:
         speedup=args.speedup,
         seed=args.seed,
         record_dir=args.record,
+        only=args.only,
     )
 
     def ready(fleet) -> None:

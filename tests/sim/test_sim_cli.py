@@ -58,6 +58,9 @@ def test_impossible_vehicle_parameter(capsys, tmp_path):
         (["--wind", "-2,90"], 2, "--wind"),
         (["--home", "91,0,0"], 2, "--home"),
         (["--uavs", "two"], 2, "--uavs"),
+        (["--uavs", "2", "--only", "3"], 1, "--only: must be >= 1 and <= 2, got 3"),
+        (["--uavs", "3", "--only", "2,2"], 1, "--only: a system id is given twice in [2, 2]"),
+        (["--only", "first"], 2, "--only: expected system ids like 2 or 1,3"),
     ],
 )
 def test_bad_arguments(capsys, argv, rc, word):
