@@ -8,9 +8,9 @@ the multi-hop routes and writes the deployment file every couav process on the m
 :meth:`Mesh.attach` to cut, heal or run something in it.
 
 A cut is silent, as a radio out of range is: both ends of the link go down, nothing tells a
-socket, and only a lease can notice. While links are down the routes are recomputed over the
-links that are up (a mesh routing protocol that converges at once), so a host that still has a
-path keeps it and one that has none is unreachable.
+socket, and only a lease can notice. The routes stay as they are: what is sent across a cut link
+falls into the gap, as it does on a mesh before its routing protocol notices (OLSR's default
+takes about 6 s), so TCP's own retransmissions carry a connection across a short outage.
 """
 
 from __future__ import annotations
@@ -180,7 +180,14 @@ class Mesh:
                 net.batch(
                     self.namespace(h), (net.tbf_line(p, self._st.rate_bits) for p in ports), "tc"
                 )
-        self._apply()
+            net.batch(
+                self.namespace(h),
+                [
+                    f"route add {address(d)}/32 via {address(via)} dev {net.BRIDGE} "
+                    f"proto {net.ROUTE_PROTO}"
+                    for d, via in t.routes(h).items()
+                ],
+            )
 
     # ---- names and places ------------------------------------------------------------------
 
@@ -257,29 +264,17 @@ class Mesh:
             state.write(st, self.dir)
 
     def _apply(self) -> None:
-        """Make the kernel match the state: each port up or down, each host's routes."""
+        """Make the kernel match the state: each port up or down."""
         down = set(self.down_links())
         t = self.topology
         for h in t.hosts:
-            lines = []
-            for n in t.neighbours(h):
-                link = t.check_link(h, n)
-                lines.append(f"link set {net.port(n)} {'down' if link in down else 'up'}")
-            want = {address(d): address(via) for d, via in t.routes(h, down).items()}
-            have = self._routes(h)
-            lines += [f"route del {d}/32 proto {net.ROUTE_PROTO}" for d in have if d not in want]
-            lines += [
-                f"route replace {d}/32 via {via} dev {net.BRIDGE} proto {net.ROUTE_PROTO}"
-                for d, via in want.items()
-                if have.get(d) != via
-            ]
-            net.batch(self.namespace(h), lines)
-
-    def _routes(self, host: str) -> dict[str, str]:
-        out = net.run(
-            ["ip", "-n", self.namespace(host), "-j", "route", "show", "proto", net.ROUTE_PROTO]
-        )
-        return {r["dst"]: r.get("gateway", "") for r in json.loads(out or "[]")}
+            net.batch(
+                self.namespace(h),
+                [
+                    f"link set {net.port(n)} {'down' if t.check_link(h, n) in down else 'up'}"
+                    for n in t.neighbours(h)
+                ],
+            )
 
     # ---- measuring -------------------------------------------------------------------------
 

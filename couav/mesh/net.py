@@ -26,7 +26,7 @@ from couav.errors import CouavError, ValidationError
 BRIDGE = "mesh0"
 """Every host's one mesh interface (the name the deployment file's multicast scouting names)."""
 ROUTE_PROTO = "static"
-"""The routes the mesh installs carry this protocol, so that only they are replaced or removed."""
+"""The routes the mesh installs carry this protocol (``ip route show proto static``)."""
 SYSCTLS = (
     "net.ipv4.ip_forward=1",
     "net.ipv4.conf.all.send_redirects=0",

@@ -50,6 +50,21 @@ def wait_line(child, prefix: str, timeout: float) -> str:
     return line
 
 
+def forget(child) -> None:
+    """Drop every line the child printed so far (read or not): what follows is news."""
+    import queue
+
+    while True:
+        try:
+            line = child.lines.get_nowait()
+        except queue.Empty:
+            break
+        if line is None:
+            child.lines.put(None)
+            break
+    child.seen.clear()
+
+
 def until(predicate, timeout: float, step: float = 0.1):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -11,8 +11,9 @@ namespace of the machine):
   {"op": "status", "uav": U}                         -> "status {json}"
   {"op": "counters"}                                 -> "counters {retransmissions, ack_polls}"
 
-and, as they happen, "alive U true|false T" for every liveliness change and "heard U T" for the
-first status from U after each time it came back. Exits when stdin closes.
+and, as they happen, "alive U true|false T" for every liveliness change and "heard U T ST" for
+the first status from U after each time it came back (ST: that status's own time). Exits when
+stdin closes.
 """
 
 import asyncio
@@ -46,7 +47,7 @@ async def main(config_path: str) -> None:
         def on_status(st) -> None:
             if st.id in fresh:
                 fresh.discard(st.id)
-                say("heard", st.id, f"{time.time():.3f}")
+                say("heard", st.id, f"{time.time():.3f}", f"{st.t:.3f}")
 
         fleet.on_alive(on_alive)
         fleet.on_status(on_status)
@@ -71,7 +72,7 @@ async def main(config_path: str) -> None:
                     say("ack", cmd["uav"], ack.state, f"{time.time():.3f}")
                 elif op == "task":
                     rep = await run_task(fleet, check_task(cmd["task"]), timeout=300)
-                    states = {u: p.state for u, p in rep.progress.items()}
+                    states = {u: [p.state, p.reason] for u, p in rep.uavs.items()}
                     say("task", json.dumps({"completed": rep.completed, "states": states}))
                 elif op == "status":
                     st = fleet.status(cmd["uav"])

@@ -20,9 +20,9 @@ def test_a_line_reaches_the_far_end_only_through_every_host_between():
     assert t.hops("uav4", "gs") == 4 and t.hops("uav1", "gs") == 1
     assert t.routes("gs") == {"uav2": "uav1", "uav3": "uav1", "uav4": "uav1"}
     assert t.routes("uav2") == {"gs": "uav1", "uav4": "uav3"}  # neighbours need no route
-    # cut in the middle: the far side is unreachable, no route is left pointing into the gap
-    assert t.routes("gs", down=[("uav2", "uav3")]) == {"uav2": "uav1"}
+    # cut in the middle: the far side is unreachable
     assert t.hops("gs", "uav4", down=[("uav3", "uav2")]) is None
+    assert t.path("gs", "uav2", down=[("uav3", "uav2")]) == ["gs", "uav1", "uav2"]
 
 
 def test_a_star_joins_the_uavs_through_the_ground_station_and_full_links_everyone():
@@ -34,11 +34,12 @@ def test_a_star_joins_the_uavs_through_the_ground_station_and_full_links_everyon
     assert full.neighbours("uav2") == ["gs", "uav1", "uav3"]
 
 
-def test_an_edge_list_names_its_hosts_and_a_cut_reroutes_around_the_gap():
+def test_an_edge_list_names_its_hosts_and_its_shortest_paths():
     ring = Topology.build("gs-uav1, uav1-uav2, uav2-uav3, uav3-gs")
     assert ring.kind == "edges" and ring.hosts == ("gs", "uav1", "uav2", "uav3")
     assert ring.hops("gs", "uav2") == 2
-    assert ring.routes("gs", down=[("gs", "uav1")]) == {"uav1": "uav3", "uav2": "uav3"}
+    assert ring.routes("gs") == {"uav2": "uav1"}
+    assert ring.path("gs", "uav1", down=[("gs", "uav1")]) == ["gs", "uav3", "uav2", "uav1"]
     assert Topology.build("uav2-gs", 1).links == (("gs", "uav2"),)
 
 
