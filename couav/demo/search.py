@@ -42,7 +42,7 @@ from couav.supervise import Supervisor, free_udp_block
 from couav.swarm.fleet import Fleet
 from couav.swarm.plan_task import task_from_steps
 from couav.swarm.run import run_task
-from couav.swarm.task import Geofence
+from couav.swarm.task import Geofence, dump_task
 from couav.transport import keys
 from couav.transport.bus import Bus
 from couav.transport.config import BusConfig, free_port, loopback
@@ -310,6 +310,7 @@ async def _fly(opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor) -> 
             geofence=Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0),
         )
 
+        dump_task(task, Path(opts.out) / "task.json")  # what flies, for the report and a re-run
         feas = predict_plan(
             routes_from_task(task, opts.vehicle_type), reserve=opts.reserve_pct / 100
         )

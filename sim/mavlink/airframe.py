@@ -13,6 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
+from couav.energy.model import VehicleType
+
 
 @dataclass(frozen=True)
 class GpsFix:
@@ -31,6 +33,8 @@ class GpsFix:
 
 class Airframe(Protocol):
     """One simulated vehicle body. Units SI, positions local ENU metres."""
+
+    vehicle_type: VehicleType  # its limits and controller: how the autopilot plans its corners
 
     @property
     def position(self) -> np.ndarray: ...  # true

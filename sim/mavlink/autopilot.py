@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as C
 
+from couav.energy.model import corner
 from couav.geo import LocalFrame
 from sim.mavlink import mission as msn
 from sim.mavlink.airframe import Airframe
@@ -95,6 +96,48 @@ class Goto(Task):
         return (
             float(np.hypot(d[0], d[1])) <= self.accept_radius and abs(d[2]) <= MISSION_ALT_ACCEPT_M
         )
+
+
+@dataclass
+class PassThrough(Goto):
+    """A mission waypoint flown through, as PX4 flies one without a hold: at the corner speed
+    toward ``next_wp`` (``couav.energy.model.corner``, the flight model's own rule), done inside
+    the acceptance radius or once past the waypoint along its leg from ``origin``."""
+
+    origin: np.ndarray | None = None
+    next_wp: np.ndarray | None = None
+    speed_out: float | None = None
+
+    def start(self, ap):
+        vt = ap.body.vehicle_type
+        speed_in = self.speed_h or ap.cruise_speed
+        v = corner.corner_speed(
+            self.origin,
+            self.target,
+            self.next_wp,
+            speed_in,
+            self.speed_out or speed_in,
+            vt.limits.accel_h_mps2,
+            self.accept_radius,
+            ap.p("MPC_XY_TRAJ_P"),
+        )
+        aim = corner.pass_target(
+            self.origin,
+            self.target,
+            v,
+            self.accept_radius,
+            vt.limits.accel_h_mps2,
+            vt.controller.pos_gain,
+        )
+        ap.body.goto(
+            aim,
+            speed_h=speed_in,
+            speed_up=ap.p("MPC_Z_VEL_MAX_UP"),
+            speed_down=ap.p("MPC_Z_VEL_MAX_DN"),
+        )
+
+    def update(self, ap, dt):
+        return corner.passed(self.origin, self.target, ap.pos, self.accept_radius)
 
 
 @dataclass
@@ -209,9 +252,27 @@ class MissionRun(Task):
     def __init__(self) -> None:
         self.sub: Task | None = None
         self.reached_sent = False
+        self.origin: np.ndarray | None = None  # where the leg being flown began
 
     def start(self, ap):
         self.sub = None
+        self.origin = np.array(ap.pos, float)
+
+    def _next_leg(self, ap) -> tuple[np.ndarray, float] | None:
+        """The waypoint after the current one and the speed toward it, when the vehicle is to fly
+        through the current one (PX4: the next item is a waypoint to fly on to); None: stop."""
+        speed = ap.cruise_speed
+        for item in ap.mission_items[ap.mission_current + 1 :]:
+            if item.command == C.MAV_CMD_DO_CHANGE_SPEED:
+                if item.param2 > 0:
+                    speed = min(max(item.param2, 0.1), ap.p("MPC_XY_VEL_MAX"))
+            elif item.command in msn.POSITIONED:
+                if item.command != C.MAV_CMD_NAV_WAYPOINT:
+                    return None
+                return ap.item_local(item), speed
+            elif item.command not in msn.NO_OP_COMMANDS:
+                return None  # a delay, a return: the vehicle stops here first
+        return None
 
     def update(self, ap, dt):
         items = ap.mission_items
@@ -261,7 +322,14 @@ class MissionRun(Task):
                 if hold is not None and math.isfinite(hold)
                 else (None if cmd == C.MAV_CMD_NAV_LOITER_UNLIM else 0.0)
             )
-            self.sub = _ReachThenWait(Goto(ap.item_local(item), radius), hold)
+            target = ap.item_local(item)
+            through = self._next_leg(ap) if cmd == C.MAV_CMD_NAV_WAYPOINT and hold == 0.0 else None
+            if through is None:
+                goto = Goto(target, radius)
+            else:
+                next_wp, speed_out = through
+                goto = PassThrough(target, radius, None, self.origin, next_wp, speed_out)
+            self.sub = _ReachThenWait(goto, hold)
         elif cmd == C.MAV_CMD_NAV_TAKEOFF:
             alt = (
                 ap.item_local(item)[2]
@@ -295,6 +363,9 @@ class MissionRun(Task):
         item = ap.mission_items[ap.mission_current]
         if not self.reached_sent:
             ap.on_item_reached(ap.mission_current)
+        if item.command in msn.POSITIONED:
+            goal = getattr(self.sub, "goto", None)
+            self.origin = np.array(goal.target if goal is not None else ap.pos, float)
         self.sub = None
         if ap.mission_current + 1 < len(ap.mission_items):
             ap.mission_current += 1

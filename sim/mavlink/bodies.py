@@ -110,6 +110,7 @@ class WorldAirframe:
             "MPC_Z_VEL_MAX_DN": lim.speed_down_mps,
             "MPC_LAND_SPEED": lim.land_speed_mps,
             "NAV_ACC_RAD": nav.acceptance_radius_m,
+            "MPC_XY_TRAJ_P": self.vehicle_type.motion.corner_accel_factor,
         }
 
     # --- faults ------------------------------------------------------------------------

@@ -111,6 +111,14 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
         doc="below this height a landing slows to MPC_LAND_SPEED, m",
     ),
     ParamSpec(
+        "MPC_XY_TRAJ_P",
+        0.5,
+        lo=0.1,
+        hi=1.0,
+        doc="share of the horizontal acceleration a turn through a mission waypoint uses "
+        "sideways (its corner speed)",
+    ),
+    ParamSpec(
         "NAV_ACC_RAD",
         2.0,
         lo=0.05,

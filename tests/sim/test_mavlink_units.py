@@ -426,3 +426,52 @@ def test_offboard_takeoff_from_the_ground_and_setpoint_loss_holds():
     wall[0] += 1.0  # no setpoint for a second of wall time
     ap.step(0.02)
     assert ap.mode == FlightMode.HOLD and any("offboard" in t for t in texts)
+
+
+def _waypoint_mission(frame, points, alt, speed):
+    rel = C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = [_mission_item(0, C.MAV_CMD_DO_CHANGE_SPEED, msn.FRAME_MISSION, 1.0, speed)]
+    for e, n in points:
+        lat, lon, _ = frame.to_geodetic(e, n, 0.0)
+        ll = (int(round(lat * 1e7)), int(round(lon * 1e7)))
+        items.append(_mission_item(len(items), C.MAV_CMD_NAV_WAYPOINT, rel, 0.0, 0.0, *ll, alt))
+    lat, lon, _ = frame.to_geodetic(*points[-1], 0.0)
+    ll = (int(round(lat * 1e7)), int(round(lon * 1e7)))
+    items.append(_mission_item(len(items), C.MAV_CMD_NAV_LAND, rel, 0.0, 0.0, *ll, 0.0))
+    return items
+
+
+def test_mission_waypoints_are_flown_through_like_the_flight_model():
+    """PX4 flies a waypoint without a hold through, at its corner speed; the flight model's
+    navigator does the same, so the same mission takes them the same time."""
+    from couav.energy.model import Mission
+    from couav.energy.model.fly import fly
+
+    points = [(20.0, 0.0), (40.0, 0.0), (60.0, 0.0), (60.0, 40.0), (20.0, 40.0)]
+    ap, _ = _autopilot()
+    ap.mission_changed(msn.MISSION, _waypoint_mission(ap.frame, points, 8.0, 4.0))
+    ap.arm()
+    assert ap.start_mission()[0] == ACCEPTED
+    t, speed_on_line, at_items = 0.0, [], {}
+    while t < 150 and not (ap.mission_finished and not ap.armed):
+        ap.step(0.02)
+        t += 0.02
+        p = ap.pos
+        if 15 < p[0] < 45 and abs(p[1]) < 1 and p[2] > 7:
+            speed_on_line.append(float(np.hypot(*ap.body.velocity[:2])))
+        at_items.setdefault(ap.mission_current, t)
+    assert ap.mission_finished and not ap.armed
+    assert min(speed_on_line) > 3.8  # through the points on a straight line at cruise
+    corner = at_items[5] - at_items[4]  # the 90 degree corner at (60, 0) is not a stop either
+    assert corner < 40.0 / 4.0 + 4.0
+    model = fly(
+        [ap.body.vehicle_type],
+        [Mission([[e, n, 8.0] for e, n in points], speed_mps=4.0)],
+        dt=0.02,
+    )
+    # through the waypoints, from the first to the last corner (the take-offs differ: PX4 climbs
+    # to MIS_TAKEOFF_ALT first; and PX4 counts a stop as reached inside the radius at any speed)
+    mission_time = at_items[5] - at_items[2]
+    reached = {e.item: e.time_s for e in model.events[0] if e.kind == "reached"}
+    model_time = reached[3] - reached[0]
+    assert mission_time == pytest.approx(model_time, abs=0.5)

@@ -21,6 +21,9 @@ The interface the navigator honours (``couav.energy.model.navigator``):
 - ``pass_through``: True: a waypoint without a hold is flown through, turning at a corner speed
   that the horizontal acceleration limit allows (PX4 and ArduCopter missions); False: the vehicle
   stops at every waypoint (a go-to per point, as an agent flying one action at a time commands).
+- ``corner_accel_factor``: the share of the horizontal acceleration limit a turn through a
+  waypoint may use sideways (PX4's MPC_XY_TRAJ_P): the corner speed is
+  ``sqrt(factor * accel_h * acceptance_radius * tan(alpha / 2))`` (``corner.py``).
 - ``takeoff_speed_mps``: climb speed of the take-off (None: ``limits.speed_up_mps``).
 - ``land_speed_high_mps`` above ``land_alt_low_m``: a two-stage landing (ArduCopter LAND_SPEED_HIGH
   and LAND_ALT_LOW, PX4 MPC_LAND_ALT1); None: the whole descent at ``limits.land_speed_mps``.
@@ -41,6 +44,7 @@ class MotionProfile:
     cruise_speed_factor: float = 1.0  # flown cruise speed / commanded speed
     dwell_s: float = 0.0  # s: added to the hold of every stop
     pass_through: bool = True  # a waypoint without a hold is flown through (False: stop at it)
+    corner_accel_factor: float = 0.5  # lateral acceleration in a turn / accel_h (MPC_XY_TRAJ_P)
     takeoff_speed_mps: float | None = None  # None: limits.speed_up_mps
     land_speed_high_mps: float | None = None  # above land_alt_low_m; None: limits.land_speed_mps
     land_alt_low_m: float = 10.0
@@ -51,6 +55,7 @@ MOTION_FIELDS = (
     "motion.cruise_speed_factor",
     "motion.dwell_s",
     "motion.pass_through",
+    "motion.corner_accel_factor",
     "motion.takeoff_speed_mps",
     "motion.land_speed_high_mps",
     "motion.land_alt_low_m",

@@ -2,9 +2,11 @@
 
 :class:`FleetNavigator` sequences missions for every vehicle of a :class:`FleetModel` (the
 offline mode); :class:`Navigator` is the same sequencer for one :class:`Multirotor` (a MAVLink
-vehicle's AUTO mode). A waypoint with no hold is passed once inside its acceptance radius (the
-sqrt controller has slowed the vehicle down before it); a waypoint with a hold, and the last
-one, must be reached and the vehicle nearly stopped.
+vehicle's AUTO mode). A waypoint with no hold is flown through as PX4 does (``corner.py``): at the
+corner speed that the turn, the next leg and the speeds allow, switching to the next leg inside the
+acceptance radius (or once past the waypoint along its leg); a waypoint with a hold, the last one,
+and every one when the vehicle type's motion does not pass through, must be reached and the vehicle
+nearly stopped.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from couav.energy.model.corner import corner_speed, pass_target, passed
 from couav.energy.model.fleet import FleetModel
 from couav.errors import Problem, ValidationError, check_number, number_or_problem
 
@@ -114,6 +117,10 @@ class _Plan:
     stop: np.ndarray  # must stop at waypoint k (hold or last)
     radius: float
     events: list[NavEvent] = field(default_factory=list)
+
+    def origin(self, k: int) -> np.ndarray:
+        """Where leg ``k`` (toward waypoint ``k``) begins: the waypoint before, or the start."""
+        return self.wps[k - 1] if k > 0 else self.home
 
 
 class FleetNavigator:
@@ -228,9 +235,31 @@ class FleetNavigator:
 
     def _goto_item(self, i: int, k: int) -> None:
         plan = self._plans[i]
+        f = self.fleet
         self.item[i] = k
         self._set_phase(i, Phase.MISSION)
-        self.fleet.goto(i, plan.wps[k], speed_h=float(plan.speeds[k]))
+        target = plan.wps[k]
+        if not plan.stop[k]:  # through it at the corner speed: a target beyond it on the leg
+            t = f.types[i]
+            origin = plan.origin(k)
+            v = corner_speed(
+                origin,
+                target,
+                plan.wps[k + 1],
+                float(plan.speeds[k]),
+                float(plan.speeds[k + 1]),
+                t.limits.accel_h_mps2,
+                plan.radius,
+                t.motion.corner_accel_factor,
+            )
+            target = pass_target(
+                origin, target, v, plan.radius, t.limits.accel_h_mps2, t.controller.pos_gain
+            )
+            # the screen must see the waypoint's circle from a target beyond it
+            self._watch[i] = (
+                self._screen[i] + plan.radius + float(np.linalg.norm(target - plan.wps[k]))
+            )
+        f.goto(i, target, speed_h=float(plan.speeds[k]))
 
     def _retarget(self, i: int) -> None:
         ph = self.phase[i]
@@ -293,11 +322,13 @@ class FleetNavigator:
                 self._goto_item(i, int(self.item[i]))
         elif ph == Phase.MISSION:
             k = int(self.item[i])
-            if dist >= plan.radius:
-                return
             if not plan.stop[k]:
-                self._emit(i, "reached", k)
-                self._goto_item(i, k + 1)
+                est = f.position[i] + f.estimate_error[i]
+                if passed(plan.origin(k), plan.wps[k], est, plan.radius):
+                    self._emit(i, "reached", k)
+                    self._goto_item(i, k + 1)
+                return
+            if dist >= plan.radius:
                 return
             if not slow and math.isnan(self.hold_left[i]):
                 return

@@ -204,6 +204,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "nav.takeoff_alt_m": (0.0, 10000.0, True),
     "motion.cruise_speed_factor": (0.0, 3.0, True),
     "motion.dwell_s": (0.0, 3600.0, False),
+    "motion.corner_accel_factor": (0.0, 1.0, True),
     "motion.takeoff_speed_mps": (0.0, 50.0, True),
     "motion.land_speed_high_mps": (0.0, 50.0, True),
     "motion.land_alt_low_m": (0.0, 1000.0, False),
