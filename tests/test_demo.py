@@ -52,6 +52,11 @@ def test_headless_demo_small_fleet(tmp_path):
         (["--uavs", "0"], "--uavs: must be >= 1 and <= 20, got 0"),
         (["--area", "-5"], "--area: must be > 0, got -5"),
         (["--speedup", "nan"], "--speedup: must be a finite number, got nan"),
+        (["--mesh", "ring"], "--mesh: 'ring' is not full, star, line or an edge list"),
+        (["--mesh", "gs-uav1,uav1-uav2", "--uavs", "3"], "--uavs: the edge list names 2 UAVs"),
+        (["--mesh", "line", "--mesh-rate", "2mbps"], "--mesh-rate: '2mbps' is not a rate"),
+        (["--mesh", "line", "--cut-ground", "-1"], "--cut-ground: must be >= 0"),
+        (["--mesh-rate", "2mbit"], "--mesh-rate and --cut-ground need --mesh"),
     ],
 )
 def test_bad_demo_options_are_one_line_naming_the_flag(argv, words, tmp_path, capsys):

@@ -9,7 +9,10 @@ from pathlib import Path
 from couav.geo import GeoPoint
 
 FLAGS = {name: f"--{name}" for name in ("uavs", "points", "area", "speed", "speedup")} | {
-    "comm_range": "--range"
+    "comm_range": "--range",
+    "mesh": "--mesh",
+    "mesh_rate": "--mesh-rate",
+    "cut_ground_s": "--cut-ground",
 }
 """The demo options' fields by the flags that set them (errors name the flag: couav.cli.main)."""
 
@@ -63,6 +66,25 @@ def register(sub) -> None:
         help="where the report and records go (default out/demo)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--mesh",
+        metavar="TOPOLOGY",
+        default=None,
+        help="fly on a field network in a box (couav mesh; root): each UAV's vehicle and agent "
+        "in its own network namespace, the ground station in another; full, star, line or an "
+        "edge list",
+    )
+    p.add_argument(
+        "--mesh-rate", metavar="RATE", default=None, help="cap every mesh link, e.g. 2mbit"
+    )
+    p.add_argument(
+        "--cut-ground",
+        metavar="S",
+        type=float,
+        default=None,
+        help="on a mesh: the ground station out of range of every UAV for S seconds once the "
+        "task has begun (default 5 with --mesh; 0: no cut)",
+    )
     p.set_defaults(func=run)
 
 
@@ -82,10 +104,15 @@ def run(args) -> int:
         base_port=args.base_port,
         out=args.out,
         progress=not args.no_progress,
+        mesh=args.mesh,
+        mesh_rate=args.mesh_rate,
+        cut_ground_s=(5.0 if args.mesh else 0.0) if args.cut_ground is None else args.cut_ground,
     )
     if args.home is not None:
         opts.home = args.home
     summary = run_demo(opts)
     print(json.dumps(summary))
     ok = summary["visited"] == summary["points"] and summary["connected_throughout"]
+    if "mesh" in summary and opts.cut_ground_s:  # the barrier went on without the ground
+        ok = ok and summary["mesh"].get("steps_released_while_ground_cut", 0) > 0
     return 0 if ok else 1

@@ -7,7 +7,10 @@ at every sample, and the energy each battery delivered.
 
 from __future__ import annotations
 
+import json
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.sparse.csgraph import minimum_spanning_tree
@@ -27,8 +30,29 @@ class FlownTrack:
     energy_j: float  # battery energy delivered over the record
 
 
-def track_from_record(record: FlightRecord, frame: LocalFrame) -> FlownTrack:
-    """Re-express a record in ``frame`` and put its time on the shared vehicle clock."""
+Clock = Callable[[np.ndarray], np.ndarray]
+
+
+def agent_events(rec_dir: Path, uav: str = "*") -> list[dict]:
+    """The events the agents recorded beside their flight records (``NAME.events.jsonl``); a
+    line that is not a JSON object is skipped (a record cut short by a kill)."""
+    out = []
+    for f in sorted(rec_dir.glob(f"{uav}-*.events.jsonl")):
+        for line in f.read_text().splitlines():
+            try:
+                ev = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(ev, dict):
+                out.append(ev)
+    return out
+
+
+def track_from_record(
+    record: FlightRecord, frame: LocalFrame, clock: Clock | None = None
+) -> FlownTrack:
+    """Re-express a record in ``frame`` and put its time on the shared vehicle clock (its own
+    autopilot clock, or ``clock`` of it where the vehicles' clocks are not one)."""
     if all(c in record.columns for c in ("lat", "lon", "alt")) and np.isfinite(record["lat"]).any():
         e, n, u = frame.to_enu(record["lat"], record["lon"], record["alt"])
         xyz = np.column_stack([e, n, u])
@@ -38,7 +62,44 @@ def track_from_record(record: FlightRecord, frame: LocalFrame) -> FlownTrack:
     energy = cumulative_energy(record)
     ok = np.all(np.isfinite(xyz), axis=1)
     e_total = float(energy[np.isfinite(energy)][-1]) if np.isfinite(energy).any() else float("nan")
-    return FlownTrack(record.meta.uav_id or record.name, record.t[ok] + t0, xyz[ok], e_total)
+    t = record.t[ok] + t0
+    return FlownTrack(record.meta.uav_id or record.name, clock(t) if clock else t, xyz[ok], e_total)
+
+
+def shared_clocks(rec_dir: Path, ids: list[str], speedup: float) -> dict[str, Clock]:
+    """Each UAV's vehicle time on one clock for the fleet, for vehicles simulated apart.
+
+    A simulator per companion computer gives every vehicle a clock of its own, started and (on a
+    loaded machine) slipping apart from the others. Every event an agent records carries both
+    its wall time and its vehicle time, so each UAV's vehicle time maps to the wall clock through
+    its events (beyond the first and last at ``speedup``); the shared clock is that wall time, in
+    vehicle seconds from the fleet's first event. UAVs with fewer than two events are left out.
+    """
+    pairs: dict[str, np.ndarray] = {}
+    for u in ids:
+        pts = [
+            (float(ev["vt"]), float(ev["t"]))
+            for ev in agent_events(rec_dir, u)
+            if isinstance(ev.get("vt"), (int, float)) and isinstance(ev.get("t"), (int, float))
+        ]
+        if len(pts) >= 2:
+            pairs[u] = np.array(sorted(pts))
+    if not pairs:
+        return {}
+    origin = min(p[0, 1] for p in pairs.values())
+
+    def clock(p: np.ndarray) -> Clock:
+        vt, wall = p[:, 0], p[:, 1]
+
+        def to_shared(x: np.ndarray) -> np.ndarray:
+            w = np.interp(x, vt, wall)
+            w = np.where(x < vt[0], wall[0] + (x - vt[0]) / speedup, w)
+            w = np.where(x > vt[-1], wall[-1] + (x - vt[-1]) / speedup, w)
+            return (w - origin) * speedup
+
+        return to_shared
+
+    return {u: clock(p) for u, p in pairs.items()}
 
 
 def visited_targets(tracks: list[FlownTrack], points: np.ndarray, radius_m: float) -> np.ndarray:

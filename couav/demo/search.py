@@ -6,6 +6,10 @@
    its own process (``couav.supervise``: own process groups, stopped by pid at the end, on an
    error, on Ctrl-C and on SIGTERM). They meet on a private loopback Zenoh endpoint that the
    demo's own session listens on, so the demo never mixes with another couav on the machine.
+   With ``--mesh TOPOLOGY`` (``couav.demo.placement``) the same processes run on a mesh of
+   network stacks instead: the demo and the monitor in the ground station's, each UAV's
+   vehicle and agent in its own, all reading the mesh's deployment file, and with
+   ``--cut-ground S`` the ground station goes out of range mid-task.
 2. Plans the search from where the UAVs really stand with the best planner, keeping only the
    synchronisation points that connectivity needs (``couav.plan.handoff``).
 3. Predicts each UAV's energy for the task as the agents will fly it (couav's flight model) and
@@ -30,22 +34,24 @@ from pathlib import Path
 import numpy as np
 
 from couav.demo import analysis, report
+from couav.demo.placement import OnOneMachine, on_mesh
 from couav.energy.feasibility import predict_plan, routes_from_task
 from couav.errors import CouavError, Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint, LocalFrame
+from couav.mesh import GS, Topology
+from couav.mesh.net import parse_rate
 from couav.plan import base as planner
 from couav.plan.handoff import flight_steps
 from couav.plan.problem import Problem as PlanProblem
 from couav.plan.problem import random_points
 from couav.records import read_record
-from couav.supervise import Supervisor, free_udp_block
+from couav.supervise import Supervisor
 from couav.swarm.fleet import Fleet
 from couav.swarm.plan_task import task_from_steps
 from couav.swarm.run import run_task
 from couav.swarm.task import Geofence, dump_task
 from couav.transport import keys
 from couav.transport.bus import Bus
-from couav.transport.config import BusConfig, free_port, loopback
 from couav.transport.messages import MonitorHello, MonitorPlan
 
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's home: a field near Zurich
@@ -77,6 +83,9 @@ class DemoOptions:
     vehicle_type: str = "quad-3s"
     reserve_pct: float = 20.0  # refuse a plan that would land a pack below this
     progress: bool = True
+    mesh: str | None = None  # fly on a mesh of network namespaces of this topology (root)
+    mesh_rate: str | None = None  # the mesh's per-link rate cap, e.g. 2mbit
+    cut_ground_s: float = 0.0  # on a mesh: the ground station out of range this long mid-task
 
     def check(self) -> None:
         problems = []
@@ -95,6 +104,20 @@ class DemoOptions:
             problems.append(
                 Problem("plan_margin", "must be at least 0 and below the communication range")
             )
+        number_or_problem(self.cut_ground_s, "cut_ground_s", problems, lo=0, hi=3600)
+        if self.mesh is not None:
+            try:
+                Topology.build(self.mesh, self.uavs)
+            except ValidationError as e:
+                problems += [
+                    Problem(p.path.replace("topology", "mesh", 1), p.message) for p in e.problems
+                ]
+            try:
+                parse_rate(self.mesh_rate)
+            except ValidationError as e:
+                problems += [Problem("mesh_rate", p.message) for p in e.problems]
+        elif self.mesh_rate is not None or self.cut_ground_s:
+            problems.append(Problem("mesh", "--mesh-rate and --cut-ground need --mesh"))
         if problems:
             raise ValidationError(problems)
 
@@ -178,95 +201,116 @@ def run_demo(opts: DemoOptions) -> dict:
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGTERM, on_term) if main else None
     try:
-        return _run(opts, out)
+        if opts.mesh is None:
+            return _run(opts, out, OnOneMachine(out, opts.uavs, opts.base_port))
+        http = None if opts.headless else http_or_free(opts.http)
+        with on_mesh(opts.mesh, opts.uavs, opts.mesh_rate, opts.cut_ground_s, http) as place:
+            return _run(opts, out, place)
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
 
 
-def _run(opts: DemoOptions, out: Path) -> dict:
+def _run(opts: DemoOptions, out: Path, place: OnOneMachine) -> dict:
     rec_dir = out / "records"
     for old in rec_dir.glob("*"):  # the report reads this run's records only
         old.unlink()
     ids = [f"uav{i + 1}" for i in range(opts.uavs)]
     frame = LocalFrame(opts.home)
-    zport = free_port()
-    peer_toml = (
-        out / "bus.toml"
-    )  # what every child reads: connect to the demo's session, listen anywhere
-    peer_toml.write_text(
-        f'[bus]\nconnect = ["{loopback(zport)}"]\nlisten = ["{loopback(0)}"]\nrendezvous = "off"\n'
-    )
-    base = opts.base_port if opts.base_port is not None else free_udp_block(opts.uavs)
+    base = place.base_port
     home = f"{opts.home.lat},{opts.home.lon},{opts.home.alt}"
+    conf = str(place.bus_file)  # what every child reads
 
-    bus = Bus(BusConfig(listen=(loopback(zport),)))
+    bus = Bus(place.bus)
     try:
         with Supervisor(out / "logs") as sup:
             if not opts.headless:
-                mon = sup.couav(
+                mon = sup.start(
                     "monitor",
-                    "monitor",
-                    "--http",
-                    http_or_free(opts.http),
-                    "--zenoh",
-                    str(peer_toml),
-                    "--comm-range",
-                    str(opts.comm_range),
+                    place.argv(
+                        GS,
+                        "monitor",
+                        "--http",
+                        place.monitor_http(http_or_free(opts.http)),
+                        "--zenoh",
+                        conf,
+                        "--comm-range",
+                        str(opts.comm_range),
+                    ),
                 )
-                url = mon.wait_for(r"serving (http://\S+)", 60).group(1)
-                _say(f"monitor at {url}")
-            sim = sup.couav(
-                "sim",
-                "sim",
-                "--uavs",
-                str(opts.uavs),
-                "--base-port",
-                str(base),
-                "--home",
-                home,
-                "--spacing",
-                str(opts.spacing),
-                "--speedup",
-                str(opts.speedup),
-                "--seed",
-                str(opts.seed),
-                "--type",
-                opts.vehicle_type,
-                "--record",
-                str(out / "sim"),
-            )
-            sim.wait_for(r"couav sim: \d+ vehicle", 90)
+                url = place.expose(mon.wait_for(r"serving (http://\S+)", 60).group(1))
+                where = f" (forwarded into {place.mesh.namespace(GS)})" if place.mesh else ""
+                _say(f"monitor at {url}{where}")
+            sims = [
+                sup.start(
+                    name,
+                    place.argv(
+                        host,
+                        "sim",
+                        "--uavs",
+                        str(opts.uavs),
+                        *only,
+                        "--base-port",
+                        str(base),
+                        "--home",
+                        home,
+                        "--spacing",
+                        str(opts.spacing),
+                        "--speedup",
+                        str(opts.speedup),
+                        "--seed",
+                        str(opts.seed),
+                        "--type",
+                        opts.vehicle_type,
+                        "--record",
+                        str(out / "sim"),
+                    ),
+                )
+                for name, host, only in place.sims(ids)
+            ]
+            for sim in sims:
+                sim.wait_for(r"couav sim: \d+ vehicle", 90)
             agents = [
-                sup.couav(
+                sup.start(
                     u,
-                    "agent",
-                    "--id",
-                    u,
-                    "--autopilot",
-                    f"udpin://127.0.0.1:{base + i + 1}",
-                    "--zenoh",
-                    str(peer_toml),
-                    "--record",
-                    str(rec_dir),
+                    place.argv(
+                        u,
+                        "agent",
+                        "--id",
+                        u,
+                        "--autopilot",
+                        f"udpin://127.0.0.1:{base + i + 1}",
+                        "--zenoh",
+                        conf,
+                        "--record",
+                        str(rec_dir),
+                    ),
                 )
                 for i, u in enumerate(ids)
             ]
             for a in agents:
                 a.wait_for(r"connected to", 90)
+            on = f", on {place.mesh.describe().splitlines()[0]}" if place.mesh else ""
             _say(
                 f"simulator with {opts.uavs} UAVs at {opts.speedup:g}x, {opts.uavs} agents "
-                "connected"
+                f"connected{on}"
             )
-            flown = asyncio.run(_fly(opts, bus, ids, sup))
+            flown = asyncio.run(_fly(opts, bus, ids, sup, place))
             for a in agents:  # SIGTERM: each agent closes its record and leaves its UAV safe
                 a.stop()
     finally:
         bus.close()
-    return _report(opts, out, frame, ids, rec_dir, flown)
+    clocks = analysis.shared_clocks(rec_dir, ids, opts.speedup) if place.mesh else {}
+    summary = _report(opts, out, frame, ids, rec_dir, flown, clocks)
+    if place.mesh is not None:
+        summary["mesh"] = place.figures(rec_dir)
+        (out / "result.json").write_text(json.dumps(summary, indent=2))
+    return summary
 
 
-async def _fly(opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor) -> Flown:
+async def _fly(
+    opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor, place: OnOneMachine
+) -> Flown:
     """Plan from where the UAVs stand, check energy, publish the plan, fly it."""
     async with Fleet(bus=bus, name="demo", origin=opts.home) as fleet:
         await fleet.wait_for_uavs(ids, timeout=60)
@@ -361,6 +405,7 @@ async def _fly(opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor) -> 
         def progress(p) -> None:
             sup.check()  # a dead simulator or agent ends the demo with its log's name
             ticker.update(p)
+            place.note_progress(p)
 
         t0 = time.monotonic()
         try:
@@ -375,14 +420,21 @@ async def _fly(opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor) -> 
 
 
 def _report(
-    opts: DemoOptions, out: Path, frame: LocalFrame, ids: list[str], rec_dir: Path, f: Flown
+    opts: DemoOptions,
+    out: Path,
+    frame: LocalFrame,
+    ids: list[str],
+    rec_dir: Path,
+    f: Flown,
+    clocks: dict | None = None,
 ) -> dict:
     tracks = []
     for u in ids:
         files = sorted(rec_dir.glob(f"{u}-*.csv"))
         if not files:
             raise CouavError(f"{u} left no flight record in {rec_dir}")
-        tracks.append(analysis.track_from_record(read_record(files[-1]), frame))
+        record = read_record(files[-1])
+        tracks.append(analysis.track_from_record(record, frame, (clocks or {}).get(u)))
     points = f.problem.points
     visited = analysis.visited_targets(tracks, points, opts.visit_radius)
     ts, margin = analysis.link_margin(tracks, opts.comm_range)

@@ -209,6 +209,10 @@ class Mesh:
     def address(self, host: str) -> str:
         return address(self.topology.check_host(host))
 
+    def entered(self, host: str):
+        """``with mesh.entered("gs"):`` this thread (and what it starts) in ``host``'s stack."""
+        return net.entered(self.namespace(host))
+
     def argv(self, host: str, argv: Sequence[str]) -> list[str]:
         """``argv`` to run inside ``host``'s network stack (``ip netns exec``: it execs the
         program, so the pid a caller gets is the program's own)."""

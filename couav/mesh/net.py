@@ -13,13 +13,17 @@ would tell the sender to try a direct path that does not exist.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
+import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 
 from couav.errors import CouavError, ValidationError
 
@@ -150,6 +154,102 @@ def _exists(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+# ---- entering a host -------------------------------------------------------------------------
+
+CLONE_NEWNET = 0x40000000
+
+
+def _setns(fd: int) -> None:
+    if hasattr(os, "setns"):  # Python 3.12
+        os.setns(fd, CLONE_NEWNET)
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.setns(fd, CLONE_NEWNET) != 0:
+        err = ctypes.get_errno()
+        raise MeshError(f"cannot enter a network namespace: {os.strerror(err)}")
+
+
+@contextmanager
+def entered(ns: str) -> Iterator[None]:
+    """Run the calling thread in network namespace ``ns`` for the block.
+
+    Every socket this thread opens in the block, every thread it starts (Zenoh's runtime) and
+    every process it starts lives in that host's network stack, as a process started there
+    would. Threads that were running before (numpy's workers) stay where they were: none of them
+    opens a socket. The thread's own namespace is restored at the end.
+    """
+    own = os.open("/proc/thread-self/ns/net", os.O_RDONLY)
+    try:
+        try:
+            target = os.open(f"/run/netns/{ns}", os.O_RDONLY)
+        except FileNotFoundError:
+            raise MeshError(f"network namespace {ns} does not exist") from None
+        try:
+            _setns(target)
+        finally:
+            os.close(target)
+        try:
+            yield
+        finally:
+            _setns(own)
+    finally:
+        os.close(own)
+
+
+class PortForward:
+    """A TCP port of this host that leads to a port inside a mesh host (the ground station's
+    monitor page, from the browser of the machine the mesh runs on).
+
+    The listening socket is made at once, in the caller's network stack; each connection it
+    accepts is joined to ``127.0.0.1:<target>`` opened from inside namespace ``ns``.
+    """
+
+    def __init__(self, host: str, port: int) -> None:
+        self._server = socket.create_server((host, port), reuse_port=False)
+        self.address = self._server.getsockname()[:2]
+        self._stop = threading.Event()
+
+    def start(self, ns: str, target_port: int) -> None:
+        threading.Thread(
+            target=self._serve, args=(ns, target_port), name="port-forward", daemon=True
+        ).start()
+
+    def _serve(self, ns: str, target_port: int) -> None:
+        with entered(ns):  # sockets this thread opens are the namespace's
+            while not self._stop.is_set():
+                try:
+                    client, _ = self._server.accept()
+                except OSError:  # closed
+                    return
+                try:
+                    inner = socket.create_connection(("127.0.0.1", target_port), timeout=5)
+                except OSError:
+                    client.close()
+                    continue
+                inner.settimeout(None)
+                for a, b in ((client, inner), (inner, client)):
+                    threading.Thread(target=_pump, args=(a, b), daemon=True).start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._server.close()
+
+
+def _pump(src: socket.socket, dst: socket.socket) -> None:
+    try:
+        while data := src.recv(65536):
+            dst.sendall(data)
+    except OSError:
+        pass
+    finally:
+        for s in (src, dst):
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            s.close()
 
 
 # ---- rates -------------------------------------------------------------------------------------

@@ -57,6 +57,11 @@ class Topology:
                 "must be full, star, line or an edge list like gs-uav1,uav1-uav2", "topology"
             )
         kind = kind.strip()
+        if kind not in KINDS and "-" not in kind:
+            raise ValidationError(
+                f"{kind!r} is not full, star, line or an edge list like gs-uav1,uav1-uav2",
+                "topology",
+            )
         if kind not in KINDS:
             return cls.from_edges(kind, uavs)
         if uavs is None:

@@ -57,6 +57,7 @@ def test_an_edge_list_names_its_hosts_and_its_shortest_paths():
         ("line", None, "uavs", "a line mesh needs its number of UAVs"),
         ("star", 2.5, "uavs", "whole number"),
         ("", None, "topology", "full, star, line or an edge list"),
+        ("ring", 3, "topology", "'ring' is not full, star, line or an edge list"),
         ("gs-uav251", None, "topology[0]", "is not a host"),
     ],
 )
