@@ -27,7 +27,7 @@ class FlownTrack:
     uav_id: str
     t: np.ndarray  # s, shared clock
     xyz: np.ndarray  # (n, 3) ENU m in the search frame
-    energy_j: float  # battery energy delivered over the record
+    energy_j: float  # battery energy delivered over the flight: from arming to disarming
 
 
 Clock = Callable[[np.ndarray], np.ndarray]
@@ -61,9 +61,13 @@ def track_from_record(
     t0 = float(record.meta.extra.get("vehicle_time_t0_s", 0.0))
     energy = cumulative_energy(record)
     ok = np.all(np.isfinite(xyz), axis=1)
-    e_total = float(energy[np.isfinite(energy)][-1]) if np.isfinite(energy).any() else float("nan")
     t = record.t[ok] + t0
-    return FlownTrack(record.meta.uav_id or record.name, clock(t) if clock else t, xyz[ok], e_total)
+    return FlownTrack(
+        record.meta.uav_id or record.name,
+        clock(t) if clock else t,
+        xyz[ok],
+        flight_energy_j(record, energy),
+    )
 
 
 def shared_clocks(rec_dir: Path, ids: list[str], speedup: float) -> dict[str, Clock]:
@@ -100,6 +104,25 @@ def shared_clocks(rec_dir: Path, ids: list[str], speedup: float) -> dict[str, Cl
         return to_shared
 
     return {u: clock(p) for u, p in pairs.items()}
+
+
+def flight_energy_j(record: FlightRecord, energy: np.ndarray | None = None) -> float:
+    """Energy the battery delivered from the first arming to the last disarming: the flight the
+    pre-flight prediction is for (a record also holds the minutes before, on the ground disarmed,
+    while the fleet plans)."""
+    energy = cumulative_energy(record) if energy is None else energy
+    fine = np.isfinite(energy)
+    if not fine.any():
+        return float("nan")
+    armed = (
+        np.flatnonzero(np.asarray(record["armed"], float) > 0.5)
+        if "armed" in record.columns
+        else []
+    )
+    if len(armed) == 0:
+        return float(energy[fine][-1])
+    a, b = int(armed[0]), min(int(armed[-1]) + 1, len(energy) - 1)  # to the row that saw it disarm
+    return float(energy[b] - energy[a])
 
 
 def visited_targets(tracks: list[FlownTrack], points: np.ndarray, radius_m: float) -> np.ndarray:

@@ -33,9 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
+from couav.agent.params import AgentParams
 from couav.demo import analysis, report
 from couav.demo.placement import OnOneMachine, on_mesh
 from couav.energy.feasibility import predict_plan, routes_from_task
+from couav.energy.model.steps import AgentRule
 from couav.errors import CouavError, Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint, LocalFrame
 from couav.mesh import GS, Topology
@@ -82,6 +84,10 @@ class DemoOptions:
     home: GeoPoint = field(default_factory=lambda: DEFAULT_HOME)
     vehicle_type: str = "quad-3s"
     reserve_pct: float = 20.0  # refuse a plan that would land a pack below this
+    # wall seconds from a step barrier's last arrival until the UAVs move on (the agents see the
+    # arrival in telemetry, hear it, command the next leg through MAVSDK; measured on the 2-core
+    # machine at 10x: 0.5-1.6 vehicle s a step, varying with the load), flown at the speed-up
+    step_latency_s: float = 0.1
     progress: bool = True
     mesh: str | None = None  # fly on a mesh of network namespaces of this topology (root)
     mesh_rate: str | None = None  # the mesh's per-link rate cap, e.g. 2mbit
@@ -356,7 +362,12 @@ async def _fly(
 
         dump_task(task, Path(opts.out) / "task.json")  # what flies, for the report and a re-run
         feas = predict_plan(
-            routes_from_task(task, opts.vehicle_type), reserve=opts.reserve_pct / 100
+            routes_from_task(task, opts.vehicle_type),
+            reserve=opts.reserve_pct / 100,
+            agent_rule=AgentRule(
+                arrive_radius_m=AgentParams().acceptance_radius_m,
+                barrier_latency_s=opts.step_latency_s * opts.speedup,
+            ),
         )
         for v in feas.uavs:
             _say(

@@ -20,6 +20,7 @@ import numpy as np
 from couav.energy.estimators.physics import PRIOR_REL_SIGMA, ModelWarning, PhysicsModel
 from couav.energy.model import Mission, VehicleType, list_vehicle_types, load_vehicle_type
 from couav.energy.model.fly import fly
+from couav.energy.model.steps import AgentRule, step_navigator
 from couav.energy.serial import plain
 from couav.errors import Problem, ValidationError
 
@@ -38,6 +39,9 @@ class UAVRoute:
     start: list[float] | None = None  # default: home, on the ground
     speeds: list[float] | None = None  # per waypoint: speed on the leg toward it (None: speed_mps)
     stop_at_waypoints: bool = False  # stop at every waypoint, as an agent's go-to per point does
+    # per waypoint: a step barrier after reaching it (a task's synchronised actions); with these
+    # the fleet is flown as its agents fly a task (couav.energy.model.steps)
+    sync: list[bool] | None = None
 
 
 @dataclass
@@ -86,9 +90,14 @@ def predict_plan(
     reserve: float = RESERVE,
     confidence_sigma: float = CONFIDENCE,
     suggest: bool = True,
+    agent_rule: AgentRule | None = None,
 ) -> Feasibility:
     """Energy per UAV with uncertainty, battery left at landing, verdict, and what would fix a
-    failure."""
+    failure.
+
+    Routes with ``sync`` flags are a task of steps: they are flown together, each UAV hovering at
+    every barrier until the slowest has arrived, with the agents' ``agent_rule`` (arrival radius,
+    barrier latency, time armed on the ground after landing)."""
     if not routes:
         raise ValidationError("the plan has no UAV routes", "uavs")
     by_type = _models_by_type(models)
@@ -137,7 +146,7 @@ def predict_plan(
             "uncertainty that no measured flight has checked"
         )
         warnings.warn(notes[-1], ModelWarning, stacklevel=2)
-    verdicts = _fly(routes, vehicles, sigmas, reserve, confidence_sigma, leashed)
+    verdicts = _fly(routes, vehicles, sigmas, reserve, confidence_sigma, leashed, agent_rule)
     suggestions: list[str] = []
     if suggest and not all(v.feasible for v in verdicts):
         for i, (v, r, veh, s) in enumerate(zip(verdicts, routes, vehicles, sigmas)):
@@ -175,14 +184,16 @@ def _missions(routes: Sequence[UAVRoute]) -> list[Mission]:
     return out
 
 
-def _navigator(leashed):
+def _navigator(leashed, routes=(), rule: AgentRule | None = None):
     from couav.energy.model.leash import leash_navigator
     from couav.energy.model.navigator import FleetNavigator
 
+    if any(r.sync for r in routes):  # a task of steps: flown as the agents fly it
+        return step_navigator([r.sync or [False] * len(r.waypoints) for r in routes], rule)
     return leash_navigator(sorted(leashed)) if leashed else FleetNavigator
 
 
-def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset()) -> list[UAVVerdict]:
+def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset(), rule=None) -> list[UAVVerdict]:
     starts = [r.start if r.start is not None else [0.0, 0.0, 0.0] for r in routes]
     longest = sum(_length(r) for r in routes) / max(0.5, min(r.speed_mps or 1.0 for r in routes))
     tr = fly(
@@ -193,7 +204,7 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset()) -> list[UAVV
         start=starts,
         max_time_s=max(1800.0, 4 * longest),
         record_every=5,
-        navigator=_navigator(leashed),
+        navigator=_navigator(leashed, routes, rule),
     )
     out = []
     for i, (r, veh, s) in enumerate(zip(routes, vehicles, sigmas)):
@@ -220,7 +231,7 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset()) -> list[UAVV
                 start=[starts[i]],
                 max_time_s=max(1800.0, 4 * longest),
                 record_every=5,
-                navigator=_navigator({0} if i in leashed else set()),
+                navigator=_navigator({0} if i in leashed else set(), [r], rule),
             )
             used = (1.0 - float(t2.soc[-1, 0])) * 20
             e = float(t2.energy_j[0])
@@ -404,7 +415,9 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
     waypoints (local north/east, or lat/lon through the task's origin), hold adds to the last
     waypoint's hold, rtl returns to the start; the route ends with a landing. ``goby`` moves from
     where the UAV is. Every leg keeps its own speed, and the vehicle stops at every waypoint: an
-    agent flies each action on its own, so the autopilot brakes at every target."""
+    agent flies each action on its own, so the autopilot brakes at every target. ``sync`` marks
+    the waypoints whose action ends a step (the take-off is the first waypoint, above the start):
+    the prediction then flies the fleet's barriers too."""
     from couav.geo import GeoPoint, LocalFrame
 
     frame = (
@@ -416,8 +429,14 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
     problems: list[Problem] = []
     for uav in task.uavs:
         start = list(task.start.get(uav, (0.0, 0.0))) + [0.0]
-        alt, wps, holds, speeds = 10.0, [], [], []
+        alt, wps, holds, speeds, sync = 10.0, [], [], [], []
         for a in task.actions_of(uav):
+            if a.kind == "hold" and holds:
+                holds[-1] += float(a.hold_s or 0.0)
+                sync[-1] = sync[-1] or bool(a.sync)
+                continue
+            if a.kind in ("takeoff", "goto", "goby", "rtl"):
+                sync.append(bool(a.sync))
             if a.kind == "takeoff":
                 alt = float(a.alt)
                 wps.append([start[0], start[1], alt])
@@ -438,12 +457,11 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
                     problems.append(
                         Problem(a.path, f"{uav}: a lat/lon target needs the task's origin")
                     )
+                    sync.pop()
                     continue
                 wps.append([e, n, alt])
                 holds.append(float(a.hold_s or 0.0))
                 speeds.append(float(a.speed) if a.speed else None)
-            elif a.kind == "hold" and holds:
-                holds[-1] += float(a.hold_s or 0.0)
             elif a.kind == "rtl":
                 wps.append([start[0], start[1], alt])
                 holds.append(0.0)
@@ -463,6 +481,7 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
                 start,
                 speeds=speeds,
                 stop_at_waypoints=True,
+                sync=sync if any(sync) else None,
             )
         )
     if problems:

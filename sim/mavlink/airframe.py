@@ -73,6 +73,7 @@ class Airframe(Protocol):
         speed_h: float | None = None,
         speed_up: float | None = None,
         speed_down: float | None = None,
+        velocity: Sequence[float] | None = None,  # the target moves so (a trajectory), ENU m/s
     ) -> None: ...
     def hold(self) -> None: ...
     def land(

@@ -191,6 +191,7 @@ class Offboard(Task):
     ahead)."""
 
     LOOKAHEAD_S = 2.0
+    EXTRAPOLATE_S = 2.0  # vehicle s a moving setpoint is carried on without a new one
 
     def start(self, ap):
         self.update(ap, 0.0)
@@ -199,13 +200,19 @@ class Offboard(Task):
         sp = ap.offboard_setpoint
         if sp is None:
             return False
-        kind, vec = sp
+        kind, vec, velocity = sp
         if kind == "position":
+            if velocity is not None:
+                # a moving setpoint: it moves on at its velocity until the next one arrives (at a
+                # speed-up of K a setpoint stream K times sparser in vehicle time stays smooth)
+                ahead = min(max(ap.t - ap.offboard_setpoint_t, 0.0), self.EXTRAPOLATE_S)
+                vec = vec + velocity * ahead
             ap.body.goto(
                 vec,
                 speed_h=ap.p("MPC_XY_VEL_MAX"),
                 speed_up=ap.p("MPC_Z_VEL_MAX_UP"),
                 speed_down=ap.p("MPC_Z_VEL_MAX_DN"),
+                velocity=velocity,
             )
         else:
             p = ap.pos
@@ -472,8 +479,9 @@ class Autopilot:
         self._gps_lost = False
         self._fence_breached = False
         self._fence = None
-        self.offboard_setpoint: tuple[str, np.ndarray] | None = None
+        self.offboard_setpoint: tuple[str, np.ndarray, np.ndarray | None] | None = None
         self._offboard_at = -math.inf  # wall time of the last setpoint
+        self.offboard_setpoint_t = 0.0
         self.wall: Callable[[], float] = time.monotonic
 
     # --- small helpers --------------------------------------------------------
@@ -709,9 +717,15 @@ class Autopilot:
         if isinstance(t, Goto):
             t.start(self)
 
-    def set_offboard_setpoint(self, kind: str, vec: np.ndarray) -> None:
-        """SET_POSITION_TARGET_*: ``kind`` is "position" (local ENU) or "velocity" (ENU m/s)."""
-        self.offboard_setpoint = (kind, np.asarray(vec, float))
+    def set_offboard_setpoint(self, kind: str, vec: np.ndarray, velocity=None) -> None:
+        """SET_POSITION_TARGET_*: ``kind`` is "position" (local ENU; with ``velocity``, ENU m/s, a
+        point of a trajectory moving so) or "velocity" (ENU m/s)."""
+        self.offboard_setpoint = (
+            kind,
+            np.asarray(vec, float),
+            None if velocity is None else np.asarray(velocity, float),
+        )
+        self.offboard_setpoint_t = self.t  # vehicle time it arrived
         self._offboard_at = self.wall()
 
     # --- mission ----------------------------------------------------------------

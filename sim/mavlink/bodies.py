@@ -101,7 +101,7 @@ class WorldAirframe:
     def param_defaults(self) -> dict[str, float]:
         """PX4 parameters that describe this vehicle type, so MAVLink flies it like the offline
         model."""
-        lim, nav = self.vehicle_type.limits, self.vehicle_type.nav
+        lim, nav, motion = self.vehicle_type.limits, self.vehicle_type.nav, self.vehicle_type.motion
         return {
             "MPC_XY_CRUISE": lim.speed_h_mps,
             "MPC_XY_VEL_MAX": lim.max_speed_h_mps,
@@ -111,6 +111,11 @@ class WorldAirframe:
             "MPC_LAND_SPEED": lim.land_speed_mps,
             "NAV_ACC_RAD": nav.acceptance_radius_m,
             "MPC_XY_TRAJ_P": self.vehicle_type.motion.corner_accel_factor,
+            # PX4 lands fast (MPC_Z_VEL_MAX_DN) above MPC_LAND_ALT1: the type's two-stage landing,
+            # or none (0) when its whole descent is at the landing speed
+            "MPC_LAND_ALT1": motion.land_alt_low_m
+            if motion.land_speed_high_mps is not None
+            else 0.0,
         }
 
     # --- faults ------------------------------------------------------------------------
@@ -133,8 +138,10 @@ class WorldAirframe:
         # arming restarts the model at rest.
         self._pending = None if self.model.armed else (fn, args)
 
-    def goto(self, target, speed_h=None, speed_up=None, speed_down=None) -> None:
-        self._command(self.model.goto, np.asarray(target, float), speed_h, speed_up, speed_down)
+    def goto(self, target, speed_h=None, speed_up=None, speed_down=None, velocity=None) -> None:
+        self._command(
+            self.model.goto, np.asarray(target, float), speed_h, speed_up, speed_down, velocity
+        )
 
     def hold(self) -> None:
         """Brake and hold where braking ends."""

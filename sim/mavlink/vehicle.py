@@ -506,8 +506,8 @@ class MavlinkVehicle:
             self.send(C.MAVLink_timesync_message(self.clock.boot_us() * 1000, m.ts1))
 
     def _on_position_target_local(self, m) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame, from the EKF origin): position or
-        velocity."""
+        """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame, from the EKF origin): position, velocity,
+        or both (a moving setpoint)."""
         if m.coordinate_frame not in (C.MAV_FRAME_LOCAL_NED, C.MAV_FRAME_LOCAL_OFFSET_NED):
             return
         self._position_target(
@@ -535,8 +535,10 @@ class MavlinkVehicle:
 
     def _position_target(self, mask: int, pos_enu, vel_enu, base) -> None:
         if not mask & 0b111 and pos_enu is not None:  # x, y, z used
+            # with vx, vy, vz too: a point of a trajectory, its velocity fed forward (PX4)
+            velocity = None if mask & 0b111000 else np.asarray(vel_enu, float)
             self.autopilot.set_offboard_setpoint(
-                "position", np.asarray(base, float) + np.asarray(pos_enu, float)
+                "position", np.asarray(base, float) + np.asarray(pos_enu, float), velocity
             )
         elif not mask & 0b111000:  # vx, vy, vz used
             self.autopilot.set_offboard_setpoint("velocity", np.asarray(vel_enu, float))

@@ -475,3 +475,32 @@ def test_mission_waypoints_are_flown_through_like_the_flight_model():
     reached = {e.item: e.time_s for e in model.events[0] if e.kind == "reached"}
     model_time = reached[3] - reached[0]
     assert mission_time == pytest.approx(model_time, abs=0.5)
+
+
+def test_offboard_moving_setpoint_is_tracked_with_its_velocity():
+    """A stream of (position, velocity) setpoints along a line at 4 m/s, one per vehicle second (a
+    10 Hz wall stream at 10x): flown on time, not metres behind as a position-only stream is."""
+    lags = {}
+    for with_velocity in (True, False):
+        ap, _ = _autopilot()
+        wall = [0.0]
+        ap.wall = lambda wall=wall: wall[0]
+        start = ap.home_local + np.array([0.0, 0.0, 8.0])
+        ap.set_offboard_setpoint("position", start)
+        ap.set_mode(FlightMode.OFFBOARD)
+        ap.arm()
+        _run(ap, 8.0)
+        v = np.array([4.0, 0.0, 0.0])
+        t, errors = 0.0, []
+        while t < 30.0:
+            if abs(t - round(t)) < 1e-6:  # a new setpoint each vehicle second
+                ap.set_offboard_setpoint("position", start + v * t, v if with_velocity else None)
+            wall[0] += 0.002
+            ap.step(0.02)
+            t = round(t + 0.02, 6)
+            if t > 10.0:
+                errors.append(float(start[0] + v[0] * t - ap.pos[0]))
+        lags[with_velocity] = float(np.mean(errors))
+        assert ap.mode == FlightMode.OFFBOARD
+    assert abs(lags[True]) < 0.5  # on its timeline
+    assert lags[False] > 5.0  # the square-root law's lag at 4 m/s

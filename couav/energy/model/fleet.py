@@ -93,6 +93,8 @@ def _step_fleet(
     speed_h,
     speed_up,
     speed_down,
+    vel_ff,
+    max_speed_h,
     wind,
     pos,
     est_err,
@@ -144,6 +146,16 @@ def _step_fleet(
             c[_ACCEL_Z],
             dt,
         )
+        if vel_ff[i, 0] != 0.0 or vel_ff[i, 1] != 0.0 or vel_ff[i, 2] != 0.0:
+            # a moving setpoint (a trajectory): its velocity plus the correction toward it, no
+            # faster than the vehicle may fly (ArduPilot's and PX4's position controllers)
+            vdx += vel_ff[i, 0]
+            vdy += vel_ff[i, 1]
+            vdz = min(max(vdz + vel_ff[i, 2], -speed_down[i]), speed_up[i])
+            vh = math.sqrt(vdx * vdx + vdy * vdy)
+            if vh > max_speed_h[i]:
+                vdx *= max_speed_h[i] / vh
+                vdy *= max_speed_h[i] / vh
         shape_reference(
             vdx,
             vdy,
@@ -345,6 +357,7 @@ class FleetModel:
         self.speed_h = self.default_speed_h.copy()
         self.speed_up = self.default_speed_up.copy()
         self.speed_down = self.default_speed_down.copy()
+        self.vel_ff = np.zeros((n, 3))  # the target's own velocity (a trajectory), ENU m/s
         self.armed = np.broadcast_to(np.asarray(armed, bool), (n,)).copy()
         self.on_ground = self.position[:, 2] <= 0.0
         self.position[:, 2] = np.maximum(self.position[:, 2], 0.0)
@@ -369,14 +382,26 @@ class FleetModel:
         self._cp[:, _K_DRAG] = 0.5 * self.air_density * self.rotor.drag_area_m2 / self.mass
 
     # --- commands (per vehicle index) -------------------------------------------
-    def goto(self, i, target, speed_h=None, speed_up=None, speed_down=None) -> None:
+    def goto(self, i, target, speed_h=None, speed_up=None, speed_down=None, velocity=None) -> None:
         """Position-controller target for vehicle(s) ``i``; a speed of None is the vehicle's
-        default."""
+        default. ``velocity`` (ENU m/s): the target moves so (a point of a trajectory): the
+        controller flies that velocity plus its correction toward the target, at most the
+        vehicle's maximum speed; None: a fixed target."""
         t = np.asarray(target, float)
         if t.shape[-1:] != (3,) or not np.all(np.isfinite(t)):
             raise ValidationError(
                 f"target must be 3 finite numbers (east, north, up), got {target!r}", "target"
             )
+        if velocity is None:
+            self.vel_ff[i] = 0.0
+        else:
+            v = np.asarray(velocity, float)
+            if v.shape[-1:] != (3,) or not np.all(np.isfinite(v)):
+                raise ValidationError(
+                    f"velocity must be 3 finite numbers (east, north, up), got {velocity!r}",
+                    "velocity",
+                )
+            self.vel_ff[i] = v
         self.target[i] = t
         self._refresh_dist()
         for arr, default, v, name in (
@@ -410,6 +435,7 @@ class FleetModel:
 
     def hold(self, i) -> None:
         """Brake to a stop and hold there."""
+        self.vel_ff[i] = 0.0
         self.target[i] = self.stopping_point(i)
         self._refresh_dist()
 
@@ -417,6 +443,7 @@ class FleetModel:
         """Descend in place at the landing speed until the ground stops the vehicle."""
         if speed is not None:
             speed = check_number(speed, "land_speed", lo=0, lo_open=True)  # m/s
+        self.vel_ff[i] = 0.0
         t = self.stopping_point(i)
         t[..., 2] = -1.0  # below the ground: the vehicle keeps descending until it touches down
         self.target[i] = t
@@ -460,6 +487,8 @@ class FleetModel:
             self.speed_h,
             self.speed_up,
             self.speed_down,
+            self.vel_ff,
+            self.max_speed_h,
             self.wind,
             self.position,
             self.estimate_error,

@@ -50,8 +50,9 @@ class Multirotor:
         speed_h: float | None = None,
         speed_up: float | None = None,
         speed_down: float | None = None,
+        velocity=None,
     ) -> None:
-        self.fleet.goto(self.index, target_enu, speed_h, speed_up, speed_down)
+        self.fleet.goto(self.index, target_enu, speed_h, speed_up, speed_down, velocity)
 
     def hold(self) -> None:
         self.fleet.hold(self.index)

@@ -279,6 +279,14 @@ class FleetNavigator:
         elif ph == Phase.RETURN:
             f.goto(i, (plan.home[0], plan.home[1], self._est_z(i)), speed_h=float(plan.speeds[-1]))
 
+    def _landing_speed(self, i: int) -> None:
+        """A two-stage landing (the type's motion): faster until the low altitude."""
+        f = self.fleet
+        high = f.types[i].motion.land_speed_high_mps
+        if high is not None:
+            low = self._est_z(i) - self._plans[i].home[2] <= f.types[i].motion.land_alt_low_m
+            f.speed_down[i] = f.land_speed[i] if low else high
+
     def _est_z(self, i: int) -> float:
         return float(self.fleet.position[i, 2] + self.fleet.estimate_error[i, 2])
 
@@ -350,10 +358,7 @@ class FleetNavigator:
                 else:
                     self._set_phase(i, Phase.IDLE)
         elif ph == Phase.LAND:
-            high = f.types[i].motion.land_speed_high_mps
-            if high is not None:  # a two-stage landing: faster until the low altitude
-                low = self._est_z(i) - plan.home[2] <= f.types[i].motion.land_alt_low_m
-                f.speed_down[i] = f.land_speed[i] if low else high
+            self._landing_speed(i)
             if f.on_ground[i]:
                 self._set_phase(i, Phase.LANDED)
                 self._emit(i, "landed")

@@ -1,0 +1,187 @@
+"""A task of synchronised steps, flown the way couav's agents fly it: the fleet waits at barriers.
+
+An agent flies a task one action at a time (``couav/agent/task_runner.py``): a take-off, then each
+go-to to a stop (the autopilot's reposition: the target is the point itself), and at the end of a
+synchronised action it waits at the step barrier until every member has arrived; then a landing.
+So a UAV hovers at each barrier until the slowest arrives, and the fleet's flight is coupled: what
+one UAV's leg costs in time, every UAV pays in hover. :class:`StepNavigator` flies exactly that with
+the flight model, for the pre-flight energy prediction (``couav.energy.feasibility``):
+
+- the *arrival rule* is the agent's (:class:`AgentRule`): a go-to is done inside
+  ``arrive_radius_m`` horizontally and ``arrive_radius_m + 0.5`` vertically, at any speed (the
+  vehicle keeps braking onto its target while the agent waits at the barrier); a take-off when
+  ``alt - max(0.5, 5 % of alt)`` is reached;
+- a barrier releases ``barrier_latency_s`` after the last member's arrival (how long an agent takes
+  to see its arrival in telemetry, hear the last member and command the next leg, in vehicle
+  seconds: at a simulator speed-up of K, K times the wall-clock latency);
+- the landing is the vehicle type's (``motion.land_speed_high_mps`` above ``land_alt_low_m``,
+  then ``limits.land_speed_mps``), and the vehicle stays armed on the ground ``disarm_after_s``
+  before the autopilot disarms it (PX4 COM_DISARM_LAND), drawing its idle power.
+
+It is a :class:`~couav.energy.model.navigator.FleetNavigator` for ``fly(..., navigator=)``: each
+vehicle's :class:`~couav.energy.model.navigator.Mission` gives its go-to targets, speeds, holds and
+take-off altitude; ``sync[i][k]`` says whether go-to ``k`` of vehicle ``i`` ends at a barrier (a
+task's take-off is its first waypoint, above where the UAV stands: it is done as soon as the climb
+is, and its flag is the take-off's). Barriers are counted per vehicle in order, so every member must
+have the same number of them, as a task's steps do.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from couav.energy.model.fleet import FleetModel
+from couav.energy.model.navigator import FleetNavigator, Mission, Phase
+from couav.errors import ValidationError
+
+_WAIT = -1  # item value while a vehicle waits at a barrier (the go-to before it is done)
+
+
+@dataclass(frozen=True)
+class AgentRule:
+    """How an agent decides an action is done and moves on (vehicle seconds, metres)."""
+
+    arrive_radius_m: float = 1.0  # couav.agent.params.AgentParams.acceptance_radius_m
+    barrier_latency_s: float = 0.0  # from the last arrival to every member's next command
+    disarm_after_s: float = 2.0  # armed on the ground after touch-down (PX4 COM_DISARM_LAND)
+
+
+class StepNavigator(FleetNavigator):
+    """Flies each vehicle's go-tos to a stop and holds every vehicle at each barrier until all
+    members have arrived (see the module docstring)."""
+
+    def __init__(
+        self,
+        fleet: FleetModel,
+        sync: Sequence[Sequence[bool]],
+        rule: AgentRule | None = None,
+    ) -> None:
+        super().__init__(fleet, disarm_on_land=False)
+        if len(sync) != fleet.n:
+            raise ValidationError(f"{len(sync)} sync lists for {fleet.n} vehicles", "sync")
+        self.sync = [list(map(bool, s)) for s in sync]
+        counts = {sum(s) for s in self.sync}
+        if len(counts) > 1:
+            raise ValidationError(
+                f"every member needs the same number of barriers, got {sorted(counts)}", "sync"
+            )
+        self.rule = rule or AgentRule()
+        n = fleet.n
+        self.barrier = np.zeros(n, dtype=np.int64)  # barriers passed so far
+        self.arrived = np.full(n, -1, dtype=np.int64)  # the barrier it waits at (-1: none)
+        self._release_at: dict[int, float] = {}  # barrier -> vehicle time it releases
+        self._touchdown = np.full(n, np.nan)
+        self._next = np.zeros(n, dtype=np.int64)  # the go-to after the barrier
+
+    @property
+    def done(self) -> np.ndarray:
+        return ((self.phase == int(Phase.LANDED)) & ~self.fleet.armed) | (
+            self.phase == int(Phase.IDLE)
+        )
+
+    def start(self, i: int, mission: Mission, item: int = 0) -> None:
+        if len(self.sync[i]) != len(mission.waypoints):
+            raise ValidationError(
+                f"vehicle {i}: {len(self.sync[i])} sync flags for "
+                f"{len(mission.waypoints)} waypoints",
+                "sync",
+            )
+        stop_everywhere = Mission(
+            mission.waypoints,
+            speed_mps=mission.speed_mps,
+            speeds=mission.speeds,
+            hold_s=mission.hold_s,
+            takeoff_alt_m=mission.takeoff_alt_m,
+            land=mission.land,
+            acceptance_radius_m=self.rule.arrive_radius_m,
+            stop_at_waypoints=True,
+        )
+        super().start(i, stop_everywhere, item)
+
+    # --- the agent's rules ---------------------------------------------------------------------
+    def _arrived(self, i: int) -> bool:
+        f = self.fleet
+        d = f.target[i] - (f.position[i] + f.estimate_error[i])
+        r = self.rule.arrive_radius_m
+        return math.hypot(d[0], d[1]) <= r and abs(d[2]) <= r + 0.5
+
+    def _wait_at_barrier(self, i: int, then: int) -> None:
+        self.arrived[i] = self.barrier[i]
+        self._next[i] = then
+        self.item[i] = _WAIT
+        members = np.flatnonzero(~self.done)
+        b = int(self.barrier[i])
+        if all(self.arrived[j] == b for j in members):
+            self._release_at[b] = self.fleet.time_s + self.rule.barrier_latency_s
+
+    def _after_goto(self, i: int, k: int) -> None:
+        """Go-to ``k`` is done (and its hold over): a barrier, the next go-to, or the landing."""
+        nxt = k + 1 if k + 1 < len(self._plans[i].wps) else -1
+        if self.sync[i][k]:
+            self._wait_at_barrier(i, nxt)
+        else:
+            self._continue(i, nxt)
+
+    def _continue(self, i: int, nxt: int) -> None:
+        if nxt >= 0:
+            self._goto_item(i, nxt)
+        else:
+            self._after_last(i)
+
+    def step(self, dt: float) -> bool:
+        f = self.fleet
+        self._changed = False
+        t = f.time_s
+        for b, at in list(self._release_at.items()):
+            if t + 1e-9 >= at:
+                del self._release_at[b]
+                for j in np.flatnonzero(self.arrived == b):
+                    self.arrived[j] = -1
+                    self.barrier[j] = b + 1
+                    self._emit(int(j), "released", b)
+                    self._continue(int(j), int(self._next[j]))
+        for i in range(f.n):
+            ph = self.phase[i]
+            if ph == Phase.TAKEOFF:
+                alt = float(f.target[i, 2])
+                if self._est_z(i) >= alt - max(0.5, 0.05 * alt):
+                    self._emit(i, "takeoff_done")
+                    self._goto_item(i, int(self.item[i]))
+            elif ph == Phase.MISSION and self.item[i] != _WAIT and self.arrived[i] < 0:
+                k = int(self.item[i])
+                plan = self._plans[i]
+                if math.isnan(self.hold_left[i]):
+                    if not self._arrived(i):
+                        continue
+                    self._emit(i, "reached", k)
+                    self.hold_left[i] = plan.hold[k]
+                if plan.hold[k] > 0:  # the task's hold_s: hover there, then go on
+                    self.hold_left[i] -= dt
+                    if self.hold_left[i] > 0.0:
+                        continue
+                self.hold_left[i] = np.nan
+                self._after_goto(i, k)
+            elif ph == Phase.LAND:
+                self._landing_speed(i)
+                if f.on_ground[i]:
+                    self._set_phase(i, Phase.LANDED)
+                    self._emit(i, "landed")
+                    self._touchdown[i] = t
+                    self._changed = True
+            elif ph == Phase.LANDED and f.armed[i]:
+                if t - self._touchdown[i] >= self.rule.disarm_after_s - 1e-9:
+                    f.armed[i] = False
+                    self._changed = True
+        return self._changed
+
+
+def step_navigator(sync: Sequence[Sequence[bool]], rule: AgentRule | None = None):
+    """A navigator factory for ``fly(..., navigator=)``."""
+    return lambda fleet: StepNavigator(fleet, sync, rule)
+
+
+__all__ = ["AgentRule", "StepNavigator", "step_navigator"]

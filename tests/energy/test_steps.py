@@ -1,0 +1,118 @@
+"""A task of steps flown as the agents fly it: every UAV hovers at a barrier until the slowest."""
+
+import numpy as np
+import pytest
+
+from couav.energy.feasibility import UAVRoute, predict_plan
+from couav.energy.model import Mission, hover_power_w, load_vehicle_type
+from couav.energy.model.fly import fly
+from couav.energy.model.steps import AgentRule, step_navigator
+from couav.errors import ValidationError
+
+QUAD = load_vehicle_type("quad-3s")
+DT = 0.05
+
+
+def _solo_leg_time(length: float, speed: float = 4.0) -> float:
+    """One UAV alone, hovering at 10 m, flying one go-to of ``length`` to its agent's arrival (1 m):
+    the plain navigator, no barrier."""
+    tr = fly(
+        [QUAD],
+        [Mission([[0, 0, 10], [length, 0, 10]], speed_mps=speed, acceptance_radius_m=1.0)],
+        dt=DT,
+    )
+    ev = {(e.kind, e.item): e.time_s for e in tr.events[0]}
+    return ev[("reached", 1)] - ev[("reached", 0)]
+
+
+def _two(short: float, long: float, rule=None, **kw):
+    missions = [
+        Mission([[0, 0, 10], [short, 0, 10], [short, 20, 10]], speed_mps=4.0),
+        Mission([[5, 0, 12], [5 + long, 0, 12], [5 + long, 20, 12]], speed_mps=4.0),
+    ]
+    sync = [[True, True, True], [True, True, True]]
+    return fly(
+        [QUAD, QUAD],
+        missions,
+        dt=DT,
+        start=[[0, 0, 0], [5, 0, 0]],
+        navigator=step_navigator(sync, rule),
+        **kw,
+    )
+
+
+def _events(tr, i, kind):
+    return [e.time_s for e in tr.events[i] if e.kind == kind]
+
+
+def test_the_short_leg_waits_for_the_long_one_at_each_barrier():
+    tr = _two(10.0, 40.0)
+    rel0, rel1 = _events(tr, 0, "released"), _events(tr, 1, "released")
+    assert len(rel0) == len(rel1) == 3 and rel0 == rel1  # everyone leaves a barrier together
+    arrived0, arrived1 = _events(tr, 0, "reached"), _events(tr, 1, "reached")
+    # step 1 (the legs east): the barrier releases when the long leg has arrived
+    assert rel0[1] == pytest.approx(arrived1[1], abs=2 * DT)
+    hover = rel0[1] - arrived0[1]
+    assert hover == pytest.approx(_solo_leg_time(40.0) - _solo_leg_time(10.0), abs=0.5)
+    # the hover costs the short UAV energy it would not spend alone
+    alone = fly(
+        [QUAD],
+        [Mission([[0, 0, 10], [10, 0, 10], [10, 20, 10]], speed_mps=4.0)],
+        dt=DT,
+        navigator=step_navigator([[True, True, True]]),
+    )
+    extra = float(tr.energy_j[0] - alone.energy_j[0])
+    assert extra == pytest.approx(hover * hover_power_w(QUAD.rotor, QUAD.mass_kg, 1.225), rel=0.15)
+
+
+def test_a_barrier_releases_its_latency_after_the_last_arrival():
+    base, slow = _two(10.0, 40.0), _two(10.0, 40.0, AgentRule(barrier_latency_s=1.5))
+    released = _events(slow, 0, "released")
+    last = [max(a, b) for a, b in zip(_events(slow, 0, "reached"), _events(slow, 1, "reached"))]
+    take_off_done = max(_events(slow, 0, "takeoff_done") + _events(slow, 1, "takeoff_done"))
+    assert released[0] == pytest.approx(max(take_off_done, last[0]) + 1.5, abs=2 * DT)
+    for r, a in zip(released[1:], last[1:]):
+        assert r == pytest.approx(a + 1.5, abs=2 * DT)
+    # the whole fleet pays it (less what the vehicles spend braking onto their targets anyway)
+    for i in (0, 1):
+        assert 2.5 < slow.end_s[i] - base.end_s[i] < 4.6
+
+
+def test_landing_is_two_stage_and_stays_armed_before_disarming():
+    tr = _two(10.0, 10.0, AgentRule(disarm_after_s=4.0))
+    landed = _events(tr, 1, "landed")[0]
+    assert tr.end_s[1] == pytest.approx(landed + 4.0, abs=2 * DT)
+    k = np.searchsorted(tr.t, landed + 1.0)
+    assert tr.armed[k, 1] and tr.power_w[k, 1] == pytest.approx(
+        QUAD.rotor.avionics_w + QUAD.rotor.idle_w
+    )
+    # from 12 m: 2 m at 1.5 m/s, then 10 m at 0.5 m/s (the type's two-stage landing)
+    start = _events(tr, 1, "mission_done")[0]
+    assert landed - start == pytest.approx(2 / 1.5 + 10 / 0.5, abs=2.5)
+
+
+def test_members_need_the_same_number_of_barriers():
+    with pytest.raises(ValidationError, match="same number of barriers"):
+        fly(
+            [QUAD, QUAD],
+            [Mission([[0, 0, 10], [9, 0, 10]]), Mission([[5, 0, 10], [9, 5, 10]])],
+            start=[[0, 0, 0], [5, 0, 0]],
+            navigator=step_navigator([[True, True], [True, False]]),
+        )
+
+
+def test_prediction_of_a_task_of_steps_flies_the_barriers():
+    routes = [
+        UAVRoute("a", "quad-3s", [[0, 0, 10], [10, 0, 10]], 4.0, start=[0, 0, 0], sync=[1, 1]),
+        UAVRoute("b", "quad-3s", [[5, 0, 12], [45, 0, 12]], 4.0, start=[5, 0, 0], sync=[1, 1]),
+    ]
+    with pytest.warns(Warning):
+        steps = predict_plan(routes)
+    for r in routes:
+        r.sync = None
+    with pytest.warns(Warning):
+        alone = predict_plan(routes)
+    a_steps, a_alone = steps.uavs[0], alone.uavs[0]
+    assert a_steps.flight_time_s > a_alone.flight_time_s + 5  # it hovered while b flew 40 m
+    assert a_steps.energy_j > a_alone.energy_j
+    assert steps.uavs[1].flight_time_s == pytest.approx(alone.uavs[1].flight_time_s, abs=3.0)
