@@ -322,6 +322,8 @@ class Agent:
                 self.emit_event("agent_stopping", "critical", f"agent stopping: hold failed ({e})")
         elif tel.in_air:
             self.emit_event("agent_stopping", "warning", f"agent stopping: UAV left in {tel.mode}")
+        else:  # said always, so that the token going next reads as an orderly stop, not a loss
+            self.emit_event("agent_stopping", "info", "agent stopping in order: UAV on the ground")
         if self.recorder is not None:
             self.recorder.close()
         if self.bus is not None:

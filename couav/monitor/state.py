@@ -3,7 +3,8 @@
 Everything the page shows is computed here, from what arrived on the bus, so
 that ``GET /api/state`` (scripts, tests) and the page see the same thing. The
 feed (``feed.py``) calls the ``on_*`` methods from Zenoh threads; the HTTP
-server calls :meth:`MonitorState.to_json`. One lock guards both.
+server calls :meth:`MonitorState.to_json` and, for the live page,
+:meth:`MonitorState.stream_view` and :meth:`MonitorState.appended`. One lock guards all.
 
 Positions are kept in the local ENU frame of the home point: the plan's origin
 when a plan is loaded, otherwise the first UAV's home (its position minus its
@@ -17,7 +18,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,9 +28,11 @@ from scipy.sparse.csgraph import connected_components
 
 from couav.errors import is_number
 from couav.geo import GeoPoint, LocalFrame
+from couav.monitor.events import SEVERITIES, EventLog, natural_key
+from couav.monitor.palette import Colours
 from couav.monitor.plan_view import PlanView
 
-SEVERITIES = ("info", "warning", "critical", "emergency")
+__all__ = ["MonitorConfig", "MonitorState", "SEVERITIES", "natural_key"]
 
 STATUS_FIELDS = (
     "t",
@@ -55,7 +58,19 @@ STATUS_FIELDS = (
     "autopilot_ok",
     "queue_len",
     "paused",
+    "target_lat",
+    "target_lon",
+    "target_alt",
+    "target_speed",
 )
+STOP_EVENT = "agent_stopping"
+"""What an agent says as it stops in order; its liveliness token going right after is no loss."""
+STOP_WINDOW_S = 10.0  # a token gone this long after the agent said it stops: an orderly stop
+LOSS_GRACE_S = 1.5  # the stop event may arrive just after the token goes: wait before "critical"
+ALERT_WINDOW_S = 600.0
+TASK_END_EVENTS = {"task_done": "finished", "task_failed": "ended", "task_aborted": "ended"}
+_LANDING_MODES = {"LAND": "landing", "RETURN_TO_LAUNCH": "returning home", "RTL": "returning home"}
+_MODE_DOING = {"TAKEOFF": "taking off", "MISSION": "flying a mission", "OFFBOARD": "offboard"}
 
 
 @dataclass(frozen=True)
@@ -68,51 +83,120 @@ class MonitorConfig:
     visit_radius_m: float = 3.0  # a target is visited when a UAV passes this close (horizontally)
     lookahead_s: float = 30.0  # how far ahead the graph-break prediction looks
     lookahead_step_s: float = 0.5
-    battery_capacity_j: float | None = (
-        None  # usable energy of a full pack, for energy left at landing
-    )
-    events_kept: int = 500
+    battery_capacity_j: float | None = None  # usable energy of a full pack, for energy at landing
+    events_kept: int = 300  # groups of each kind (information, warnings and worse)
     acks_kept: int = 100
+    energy_points: int = 1000  # the whole flight's energy curve, decimated to at most this
+
+
+class History:
+    """A whole flight's samples ``[t, y]`` within ``max_points``: when full, every other sample
+    goes and the spacing doubles (decimated, never truncated). ``epoch`` counts decimations, so
+    a page holding a copy knows to take the whole series again."""
+
+    def __init__(self, max_points: int = 1000, spacing: float = 0.5) -> None:
+        self.max_points, self.spacing = max_points, spacing
+        self.points: list[list[float]] = []
+        self.epoch = 0
+        self.total = 0  # samples ever appended since the last decimation (a page's cursor)
+
+    def add(self, t: float, y: float) -> None:
+        if self.points and t - self.points[-1][0] < self.spacing:
+            return
+        self.points.append([round(t, 1), round(y, 1)])
+        self.total += 1
+        if len(self.points) > self.max_points:
+            self.points = self.points[::2]
+            self.spacing *= 2
+            self.epoch += 1
+            self.total = len(self.points)
+
+    def since(self, epoch: int, n: int) -> tuple[bool, list[list[float]]]:
+        """``(reset, samples)`` a holder of ``n`` samples of ``epoch`` lacks."""
+        if epoch != self.epoch or n > self.total:
+            return True, list(self.points)
+        return False, self.points[len(self.points) - (self.total - n) :]
+
+
+class Trail:
+    """The latest ``keep`` positions, numbered from the first ever kept (a page's cursor)."""
+
+    def __init__(self, keep: int) -> None:
+        self.keep = keep
+        self.points: list[list[float]] = []
+        self.base = 0  # how many were dropped from the front
+        self.epoch = 0  # bumped when the trail restarts (a new frame)
+
+    def add(self, p: list[float]) -> None:
+        self.points.append(p)
+        if len(self.points) > self.keep + self.keep // 4:
+            drop = len(self.points) - self.keep
+            del self.points[:drop]
+            self.base += drop
+
+    def clear(self) -> None:
+        self.points, self.base = [], 0
+        self.epoch += 1
+
+    def last(self) -> list[float] | None:
+        return self.points[-1] if self.points else None
+
+    def window(self) -> list[list[float]]:
+        return self.points[-self.keep :]
+
+    def since(self, epoch: int, n: int) -> tuple[bool, list[list[float]]]:
+        total = self.base + len(self.points)
+        if epoch != self.epoch or n > total or n < total - self.keep:
+            return True, self.window()
+        return False, self.points[n - self.base :]
 
 
 @dataclass
 class UavView:
     id: str
+    color: str = "#42c4f0"
     status: dict[str, Any] = field(default_factory=dict)
     enu: tuple[float, float, float] | None = None
     last_valid: float = 0.0  # monotonic time of the last valid status
     alive: bool = True  # liveliness token present
     garbage: str | None = None  # reason of the last undecodable payload, cleared by a valid status
     bad_payloads: int = 0
-    trail: deque = field(default_factory=lambda: deque(maxlen=600))
+    trail: Trail = field(default_factory=lambda: Trail(600))
     energy_flown_j: float = 0.0
-    energy_series: deque = field(default_factory=lambda: deque(maxlen=400))  # (vt since first, J)
+    energy: History = field(default_factory=History)
+    plan_t0: float | None = None  # energy-series time when the plan's clock started
+    plan_vt0: float | None = None  # vehicle time when the plan's clock started
+    rate: float = 1.0  # vehicle seconds per wall second (the simulator's speed-up)
+    stopping: tuple[float, str, str] | None = None  # (time, severity, text) of its stop event
+    stopped: str | None = None  # why it is offline in order, once its token went after stopping
+    gone_at: float | None = None  # when the token went without a stop event (critical pending)
     _last_power: tuple[float, float] | None = None  # (vt, W)
+    _last_clock: tuple[float, float] | None = None  # (vt, wall t) for the rate
     _vt0: float | None = None
     _pct0: float | None = None  # battery percent when the energy count began
-    pings: deque = field(
-        default_factory=lambda: deque(maxlen=10)
-    )  # round trips in ms, None for a loss
+    pings: deque = field(default_factory=lambda: deque(maxlen=10))  # ms, None for a loss
+
+    def condition(self, now: float, stale_s: float) -> tuple[str, str | None]:
+        """``("ok", None)``, ``("stopped", why)`` (offline in order) or ``("lost", why)``."""
+        if not self.alive:
+            if self.stopped is not None:
+                return "stopped", self.stopped
+            return "lost", "liveliness token gone"
+        if self.garbage is not None:
+            return "lost", f"garbage payload: {self.garbage}"
+        if not self.last_valid:
+            return "lost", "no valid status yet"
+        if now - self.last_valid > stale_s:
+            return "lost", f"silent for {now - self.last_valid:.1f} s"
+        return "ok", None
 
     def lost_reason(self, now: float, stale_s: float) -> str | None:
-        if not self.alive:
-            return "liveliness token gone"
-        if self.garbage is not None:
-            return f"garbage payload: {self.garbage}"
-        if self.last_valid and now - self.last_valid > stale_s:
-            return f"silent for {now - self.last_valid:.1f} s"
-        if not self.last_valid:
-            return "no valid status yet"
-        return None
+        state, why = self.condition(now, stale_s)
+        return why if state == "lost" else None
 
-
-@dataclass(frozen=True)
-class EventEntry:
-    t: float  # wall time
-    uav: str
-    severity: str
-    kind: str
-    text: str
+    def series_time(self) -> float | None:
+        last = self._last_power
+        return None if last is None or self._vt0 is None else last[0] - self._vt0
 
 
 @dataclass(frozen=True)
@@ -120,7 +204,7 @@ class AckEntry:
     t: float
     uav: str
     cmd_id: str
-    state: str  # accepted, done, rejected, failed
+    state: str  # whatever the agent says: accepted, done, rejected, failed, held, refused...
     reason: str
 
 
@@ -137,15 +221,18 @@ class MonitorState:
         self._clock, self._wall = clock, wall
         self._lock = threading.RLock()
         self.uavs: dict[str, UavView] = {}
-        self.events: deque[EventEntry] = deque(maxlen=self.config.events_kept)
+        self.events = EventLog(self.config.events_kept)
         self.acks: deque[AckEntry] = deque(maxlen=self.config.acks_kept)
         self.frame: LocalFrame | None = None
         self.plan: PlanView | None = None
+        self._plan_json: dict | None = None
+        self.plan_id = 0  # bumped by every new plan: the page fits its map to it once
         self.plan_started: float | None = None  # monotonic time the planned routes began
         self.visited: set[int] = set()  # indices into plan.targets
         self.sync: dict[str, dict[int, set[str]]] = {}  # task -> step -> arrived ids
         self.task_members: dict[str, set[str]] = {}
         self.task_steps: dict[str, int] = {}  # task -> number of synchronised steps, when known
+        self.task_ends: dict[str, dict[str, str]] = {}  # task -> uav -> finished/ended
         self.task_errors: dict[str, Any] = {"file": None, "problems": [], "ok": None}
         self.gui: dict[str, dict] = {}  # app name -> validated panel spec (see gui_spec.py)
         self.counters: dict[str, int] = {
@@ -156,12 +243,19 @@ class MonitorState:
             "sync": 0,
         }
         self.tiles_url: str | None = None
+        self.local_tiles = False  # the monitor serves /tiles/{z}/{x}/{y}.png itself
+        self._colours = Colours()
 
     # ----------------------------------------------------------------- inputs (feed)
     def _uav(self, uav_id: str) -> UavView:
         u = self.uavs.get(uav_id)
         if u is None:
-            u = self.uavs[uav_id] = UavView(uav_id, trail=deque(maxlen=self.config.trail_points))
+            u = self.uavs[uav_id] = UavView(
+                uav_id,
+                color=self._colours(uav_id),
+                trail=Trail(self.config.trail_points),
+                energy=History(self.config.energy_points),
+            )
         return u
 
     def on_status(self, s: Any) -> None:
@@ -171,8 +265,8 @@ class MonitorState:
             u = self._uav(s.id)
             u.status = {k: getattr(s, k, None) for k in STATUS_FIELDS}
             u.last_valid = self._clock()
-            u.garbage = None
-            u.alive = True
+            u.garbage = None  # liveliness alone says whether it is alive (a late status may
+            # arrive after its token went)
             if self.frame is None and _finite(s.lat, s.lon, s.alt):
                 hl, ho, ha = (getattr(s, k, None) for k in ("home_lat", "home_lon", "home_alt"))
                 if _finite(hl, ho, ha):
@@ -183,10 +277,11 @@ class MonitorState:
             if self.frame is not None and _finite(s.lat, s.lon, s.alt):
                 e, n, up = self.frame.to_enu(s.lat, s.lon, s.alt)
                 u.enu = (float(e), float(n), float(up))
-                last = u.trail[-1] if u.trail else None
+                last = u.trail.last()
                 if last is None or math.dist(last, u.enu[:2]) >= self.config.trail_min_step_m:
-                    u.trail.append([round(u.enu[0], 2), round(u.enu[1], 2)])  # as the page gets it
+                    u.trail.add([round(u.enu[0], 2), round(u.enu[1], 2)])
                 self._mark_visited(u.enu)
+            self._clock_rate(u, s)
             self._integrate_energy(u, s)
             task = getattr(s, "task", None)
             if task:
@@ -209,14 +304,42 @@ class MonitorState:
     def on_alive(self, uav_id: str, alive: bool) -> None:
         with self._lock:
             u = self._uav(uav_id)
-            if u.alive != alive or not alive:
+            now = self._clock()
+            if alive:
+                if not u.alive or not u.last_valid:
+                    self._log(uav_id, "info", "liveliness", "appeared")
+                u.alive, u.stopped, u.gone_at, u.stopping = True, None, None, None
+                return
+            if not u.alive:
+                return
+            u.alive = False
+            if u.stopping is not None and now - u.stopping[0] <= STOP_WINDOW_S:
+                self._stopped_in_order(u)
+            else:
+                u.gone_at = now  # critical unless its stop event follows within the grace
+
+    def _stopped_in_order(self, u: UavView) -> None:
+        _, severity, text = u.stopping or (0.0, "info", "")
+        u.stopped = text or "stopped in order"
+        u.gone_at = None
+        self._log(
+            u.id,
+            "info" if severity == "info" else "warning",
+            "offline",
+            f"stopped in order: {u.stopped}",
+        )
+
+    def _settle(self, now: float) -> None:
+        """A token gone with no stop event, past the grace: that UAV is lost (critical)."""
+        for u in self.uavs.values():
+            if u.gone_at is not None and not u.alive and now - u.gone_at >= LOSS_GRACE_S:
+                u.gone_at = None
                 self._log(
-                    uav_id,
-                    "info" if alive else "critical",
+                    u.id,
+                    "critical",
                     "liveliness",
-                    "appeared" if alive else "disappeared (liveliness token gone)",
+                    "disappeared (liveliness token gone without an orderly stop)",
                 )
-            u.alive = alive
 
     def on_ping(self, uav_id: str, rtt_ms: float | None) -> None:
         """One ground-link round trip (None: no answer in time)."""
@@ -228,18 +351,33 @@ class MonitorState:
     def on_event(self, e: Any) -> None:
         with self._lock:
             self.counters["events"] += 1
+            uav = str(getattr(e, "id", "?"))
             sev = str(getattr(e, "severity", "info")).lower()
-            self._log(
-                getattr(e, "id", "?"),
-                sev if sev in SEVERITIES else "info",
-                str(getattr(e, "kind", "event")),
-                str(getattr(e, "message", "") or ""),
-            )
+            kind = str(getattr(e, "kind", "event"))
+            text = str(getattr(e, "message", "") or "")
+            data = getattr(e, "data", None) or {}
+            data = data if isinstance(data, dict) else {}
+            self.events.add(self._wall(), uav, sev, kind, text, data)
+            if kind == STOP_EVENT and uav in self.uavs:
+                u = self.uavs[uav]
+                u.stopping = (self._clock(), sev if sev in SEVERITIES else "info", text[:200])
+                if not u.alive and u.gone_at is not None:  # the token went first: still in order
+                    self._stopped_in_order(u)
+            task = data.get("task")
+            if kind in TASK_END_EVENTS and isinstance(task, str):
+                self.task_ends.setdefault(task, {})[uav] = TASK_END_EVENTS[kind]
 
     def on_ack(self, a: Any) -> None:
         with self._lock:
             self.counters["acks"] += 1
-            self.acks.append(AckEntry(self._wall(), str(a.id or "?"), a.cmd_id, a.state, a.reason))
+            self.acks.append(
+                AckEntry(self._wall(), str(a.id or "?"), a.cmd_id, str(a.state), a.reason or "")
+            )
+
+    def acks_for(self, cmd_ids: Iterable[str]) -> list[AckEntry]:
+        want = set(cmd_ids)
+        with self._lock:
+            return [a for a in self.acks if a.cmd_id in want]
 
     def on_sync(self, task: str, step: int, uav_id: str) -> None:
         with self._lock:
@@ -250,17 +388,26 @@ class MonitorState:
     def set_plan(self, plan: PlanView | None, started: bool = False) -> None:
         with self._lock:
             self.plan = plan
+            self._plan_json = plan.to_json() if plan else None
+            self.plan_id += 1
             self.visited = set()
-            self.plan_started = self._clock() if started else None
+            self.plan_started = None
             if plan is not None and plan.origin is not None:
                 self.frame = LocalFrame(plan.origin)
                 for u in self.uavs.values():  # re-project into the plan's frame
                     u.trail.clear()
                     u.enu = None
+            if started:
+                self._start_plan_clock()
 
     def start_plan_clock(self) -> None:
         with self._lock:
-            self.plan_started = self._clock()
+            self._start_plan_clock()
+
+    def _start_plan_clock(self) -> None:
+        self.plan_started = self._clock()
+        for u in self.uavs.values():
+            u.plan_t0, u.plan_vt0 = u.series_time(), _opt(u.status.get("vt"))
 
     def set_task(self, name: str, members: set[str], steps: int) -> None:
         """A task's members and number of synchronised steps (from its assignments)."""
@@ -285,7 +432,7 @@ class MonitorState:
             self._log(uav, severity, kind, text)
 
     def _log(self, uav: str, severity: str, kind: str, text: str) -> None:
-        self.events.append(EventEntry(self._wall(), uav, severity, kind, text))
+        self.events.add(self._wall(), uav, severity, kind, text)
 
     def _mark_visited(self, p: tuple[float, float, float]) -> None:
         if not self.plan or not self.plan.targets:
@@ -294,6 +441,19 @@ class MonitorState:
         for i, (te, tn) in enumerate(self.plan.targets):
             if i not in self.visited and (p[0] - te) ** 2 + (p[1] - tn) ** 2 <= r2:
                 self.visited.add(i)
+
+    def _clock_rate(self, u: UavView, s: Any) -> None:
+        """Vehicle seconds per wall second, smoothed: the simulator's speed-up, 1 in real life."""
+        vt, t = getattr(s, "vt", None), getattr(s, "t", None)
+        if not _finite(vt, t):
+            return
+        if u._last_clock is not None:
+            dvt, dt = float(vt) - u._last_clock[0], float(t) - u._last_clock[1]
+            if dt >= 0.05 and 0 < dvt < 1000 * dt:
+                u.rate = 0.8 * u.rate + 0.2 * min(max(dvt / dt, 0.05), 1000.0)
+            elif dt < 0.05 and 0 <= dvt:
+                return  # too close to tell: keep the reference
+        u._last_clock = (float(vt), float(t))
 
     def _integrate_energy(self, u: UavView, s: Any) -> None:
         """Flown energy: battery power integrated over the vehicle's clock (trapezoids)."""
@@ -309,16 +469,19 @@ class MonitorState:
             u._vt0 = float(vt)
             pct = getattr(s, "battery_pct", None)
             u._pct0 = float(pct) if _finite(pct) else None
+            if self.plan_started is not None and u.plan_t0 is None:
+                u.plan_t0, u.plan_vt0 = 0.0, float(vt)
         if u._last_power is not None:
             dt = float(vt) - u._last_power[0]
             if 0 < dt < 10:
                 u.energy_flown_j += 0.5 * (p + u._last_power[1]) * dt
-                u.energy_series.append([round(float(vt) - u._vt0, 1), round(u.energy_flown_j, 1)])
-            elif (
-                dt != 0
-            ):  # a clock jump or a long gap is not integrated; the series' time goes on from here
-                last_x = u.energy_series[-1][0] if u.energy_series else 0.0  # already rounded: fine
+                u.energy.add(float(vt) - u._vt0, u.energy_flown_j)
+            elif dt != 0:  # a clock jump or a long gap is not integrated; the time goes on
+                last_x = u.energy.points[-1][0] if u.energy.points else 0.0
+                shift = float(vt) - last_x - u._vt0
                 u._vt0 = float(vt) - last_x
+                if u.plan_vt0 is not None:
+                    u.plan_vt0 += shift
         u._last_power = (float(vt), p)
 
     # ----------------------------------------------------------------- derived views
@@ -331,15 +494,21 @@ class MonitorState:
         return [
             u
             for u in self.uavs.values()
-            if u.enu is not None and u.lost_reason(now, self.config.stale_s) is None
+            if u.enu is not None and u.condition(now, self.config.stale_s)[0] == "ok"
         ]
+
+    def alive_ids(self) -> list[str]:
+        """The UAVs a fleet-wide control reaches (their token is there), in natural order."""
+        with self._lock:
+            return sorted((u.id for u in self.uavs.values() if u.alive), key=natural_key)
 
     def links(self, now: float) -> list[dict]:
         """Every pair of active UAVs: distance, margin to the range, quality in [0, 1] and a
         class."""
         rng, weak = self.comm_range(), self.config.weak_link_fraction
         out = []
-        for a, b in itertools.combinations(sorted(self._active(now), key=lambda u: u.id), 2):
+        active = sorted(self._active(now), key=lambda u: natural_key(u.id))
+        for a, b in itertools.combinations(active, 2):
             d = math.dist(a.enu[:2], b.enu[:2]) if a.enu and b.enu else math.inf
             q = max(0.0, min(1.0, 1.0 - d / rng))
             cls = "broken" if d > rng else "weak" if d > weak * rng else "good"
@@ -355,25 +524,36 @@ class MonitorState:
             )
         return out
 
+    def _plan_elapsed_vt(self, u: UavView) -> float | None:
+        """Vehicle seconds since the plan's clock started, on ``u``'s clock."""
+        vt = _opt(u.status.get("vt"))
+        if self.plan_started is None or vt is None:
+            return None
+        if u.plan_vt0 is None:
+            u.plan_vt0 = vt
+        return max(vt - u.plan_vt0, 0.0)
+
     def _predicted_positions(
         self, active: list[UavView], taus: np.ndarray, now: float
     ) -> np.ndarray:
-        """Positions (len(taus), m, 2) ahead: along the timed plan when it is flown, else the
-        velocity."""
+        """Positions (len(taus), m, 2) ``taus`` wall seconds ahead: along the timed plan when it
+        is flown, else the velocity; both on the vehicle's clock (a simulator's speed-up)."""
         routes = {r.uav: r for r in self.plan.routes} if self.plan else {}
         out = np.empty((len(taus), len(active), 2))
         for j, u in enumerate(active):
             r = routes.get(u.id)
-            if r is not None and r.times and self.plan_started is not None:
-                t = now - self.plan_started + taus
+            ahead = taus * u.rate
+            elapsed = self._plan_elapsed_vt(u) if r is not None and r.times else None
+            if elapsed is not None:
+                t = elapsed + ahead
                 ts = np.asarray(r.times)
                 pts = np.asarray(r.points)
                 out[:, j, 0] = np.interp(t, ts, pts[:, 0])
                 out[:, j, 1] = np.interp(t, ts, pts[:, 1])
             else:  # no timed plan: extrapolate the current velocity (vx east, vy north)
                 ve, vn = _f(u.status.get("vx")), _f(u.status.get("vy"))
-                out[:, j, 0] = u.enu[0] + ve * taus
-                out[:, j, 1] = u.enu[1] + vn * taus
+                out[:, j, 0] = u.enu[0] + ve * ahead
+                out[:, j, 1] = u.enu[1] + vn * ahead
         return out
 
     def graph_outlook(self, now: float) -> dict:
@@ -382,11 +562,12 @@ class MonitorState:
         All look-ahead steps at once: reachability by repeated squaring of the adjacency
         matrices (m is small), so the page's 4 Hz refresh stays cheap.
         """
-        active = self._active(now)
+        active = sorted(self._active(now), key=lambda u: natural_key(u.id))
         rng = self.comm_range()
         result = {
             "connected": True,
             "components": 1 if active else 0,
+            "uavs": len(active),
             "breaks_in_s": None,
             "break_link": None,
             "min_margin_m": None,
@@ -421,9 +602,25 @@ class MonitorState:
             result["break_link"] = [ids[i], ids[j]]
         return result
 
+    def _task_state(self, task: str, members: set[str], done: int) -> str:
+        """running, paused, finished (every step done, or every member said so) or ended."""
+        total = self.task_steps.get(task)
+        ends = self.task_ends.get(task, {})
+        if members and members <= set(ends):
+            return "finished" if all(v == "finished" for v in ends.values()) else "ended"
+        if total and done >= total:
+            return "finished"
+        if any(
+            self.uavs[m].status.get("paused") and self.uavs[m].status.get("task") == task
+            for m in members
+            if m in self.uavs
+        ):
+            return "paused"
+        return "running"
+
     def step_progress(self) -> list[dict]:
         out = []
-        for task in sorted(set(self.sync) | set(self.task_members)):
+        for task in sorted(set(self.sync) | set(self.task_members), key=natural_key):
             arrivals = self.sync.get(task, {})
             members = self.task_members.get(task, set())
             done = [k for k in sorted(arrivals) if members and members <= arrivals[k]]
@@ -433,15 +630,29 @@ class MonitorState:
             out.append(
                 {
                     "task": task,
-                    "members": sorted(members),
+                    "members": sorted(members, key=natural_key),
                     "steps_total": self.task_steps.get(task),
                     "steps_done": len(done),
                     "current_step": current,
-                    "arrived": sorted(arrivals.get(current, set())),
-                    "waiting_for": waited,
+                    "arrived": sorted(arrivals.get(current, set()), key=natural_key),
+                    "waiting_for": sorted(waited, key=natural_key),
+                    "state": self._task_state(task, members, len(done)),
                 }
             )
         return out
+
+    def task_outlook(self, task: str) -> tuple[list[str] | None, str | None]:
+        """``(alive members, None)`` of a running task; ``(members, "finished")`` of one that
+        ended; ``(None, None)`` for a task the monitor never heard of."""
+        with self._lock:
+            known = self.task_members.get(task)
+            if not known:
+                return None, None
+            (p,) = [p for p in self.step_progress() if p["task"] == task]
+            alive = [
+                u for u in sorted(known, key=natural_key) if u in self.uavs and self.uavs[u].alive
+            ]
+            return alive, p["state"] if p["state"] in ("finished", "ended") else None
 
     def _energy(self, u: UavView) -> dict:
         """Predicted and flown energy, and the battery percent predicted at landing.
@@ -449,11 +660,11 @@ class MonitorState:
         The pack's usable energy is the configured capacity or, without one, measured: the
         energy flown so far over the percent it took (once at least 2 % went).
         """
-        pred = None
+        pred, duration = None, None
         if self.plan:
             for r in self.plan.routes:
                 if r.uav == u.id:
-                    pred = r.energy_j
+                    pred, duration = r.energy_j, r.duration_s
         pct = u.status.get("battery_pct")
         cap, measured = self.config.battery_capacity_j, False
         if (
@@ -467,72 +678,251 @@ class MonitorState:
         left = None
         if cap and pred is not None and _finite(pct):
             left = round(pct - 100.0 * max(pred - u.energy_flown_j, 0.0) / cap, 1)
+        t = u.series_time()
         return {
             "predicted_j": pred,
             "flown_j": round(u.energy_flown_j, 1),
             "left_at_landing_pct": left,
             "capacity_j": round(cap, 0) if cap else None,
             "capacity_measured": measured,
+            "t": round(t, 1) if t is not None else None,  # series time of flown_j
+            "plan_t0": round(u.plan_t0, 1) if u.plan_t0 is not None else None,
+            "plan_duration_s": duration,
         }
 
+    def _doing(self, u: UavView, state: str) -> str:
+        """What the UAV is doing, in words, from its status (the autopilot mode alone misleads:
+        PX4 flies a go-to leg in HOLD)."""
+        s = u.status
+        if state == "stopped":
+            return "agent stopped"
+        if not s:
+            return "—"
+        mode = str(s.get("mode") or "").upper()
+        if s.get("paused"):
+            return f"paused ({s.get('task')})" if s.get("task") else "paused"
+        if mode in _LANDING_MODES:
+            return _LANDING_MODES[mode]
+        if not s.get("in_air"):
+            return "armed on the ground" if s.get("armed") else "on the ground"
+        if mode in _MODE_DOING:
+            return _MODE_DOING[mode]
+        to_go = self._to_target(u)
+        step = s.get("step")
+        where = f"step {step} " if step is not None else ""
+        if to_go is not None and to_go > 1.5:
+            v = s.get("target_speed")
+            return f"{where}leg: {to_go:.0f} m to go" + (f" at {v:.1f} m/s" if _finite(v) else "")
+        if mode in ("HOLD", "LOITER", "POSHOLD", "BRAKE"):
+            return f"{where}holding" if where else "holding"
+        return mode.lower() or "flying"
+
+    def _to_target(self, u: UavView) -> float | None:
+        s = u.status
+        lat, lon, alt = s.get("target_lat"), s.get("target_lon"), s.get("target_alt")
+        if self.frame is None or u.enu is None or not _finite(lat, lon):
+            return None
+        e, n, _ = self.frame.to_enu(lat, lon, alt if _finite(alt) else self.frame.origin.alt)
+        return math.hypot(float(e) - u.enu[0], float(n) - u.enu[1])
+
+    def _uav_json(self, u: UavView, now: float, quality: dict[str, float]) -> dict:
+        s = u.status
+        state, why = u.condition(now, self.config.stale_s)
+        vx, vy, vz = _f(s.get("vx")), _f(s.get("vy")), _f(s.get("vz"))  # east, north, up
+        return {
+            "id": u.id,
+            "color": u.color,
+            **{k: _clean(s.get(k)) for k in STATUS_FIELDS},
+            "east": _r(u.enu[0]) if u.enu else None,
+            "north": _r(u.enu[1]) if u.enu else None,
+            "up": _r(u.enu[2]) if u.enu else None,
+            "speed": round(math.hypot(vx, vy), 2),
+            "climb": round(vz, 2),
+            "condition": state,
+            "lost": state == "lost",
+            "lost_reason": why if state == "lost" else None,
+            "stopped": why if state == "stopped" else None,
+            "alive": u.alive,
+            "doing": self._doing(u, state),
+            "age_s": round(now - u.last_valid, 2) if u.last_valid else None,
+            "bad_payloads": u.bad_payloads,
+            "link_quality": quality.get(u.id),
+            "ground_link": _ground_link(u.pings),
+            "energy": self._energy(u),
+        }
+
+    def _common(self, now: float) -> tuple[list[dict], dict, dict[str, float]]:
+        links = self.links(now)
+        quality: dict[str, float] = {}
+        for link in links:  # a UAV's link quality: its best link (to stay connected it needs one)
+            for k in ("a", "b"):
+                quality[link[k]] = max(quality.get(link[k], 0.0), link["quality"])
+        return links, self.graph_outlook(now), quality
+
+    def _sorted(self) -> list[UavView]:
+        return sorted(self.uavs.values(), key=lambda x: natural_key(x.id))
+
     def to_json(self) -> dict:
-        """The whole view, as the page and ``GET /api/state`` see it."""
+        """The whole view, as ``GET /api/state`` gives it (with whole trails and energy)."""
         with self._lock:
             now = self._clock()
-            links = self.links(now)
-            quality: dict[str, float] = {}
-            for (
-                link
-            ) in links:  # a UAV's link quality: its best link (to stay connected it needs one)
-                for k in ("a", "b"):
-                    quality[link[k]] = max(quality.get(link[k], 0.0), link["quality"])
+            self._settle(now)
+            links, graph, quality = self._common(now)
             uavs = []
-            for u in sorted(self.uavs.values(), key=lambda x: x.id):
-                s = u.status
-                lost = u.lost_reason(now, self.config.stale_s)
-                vx, vy, vz = _f(s.get("vx")), _f(s.get("vy")), _f(s.get("vz"))  # east, north, up
-                uavs.append(
-                    {
-                        "id": u.id,
-                        **{k: _clean(s.get(k)) for k in STATUS_FIELDS},
-                        "east": _r(u.enu[0]) if u.enu else None,
-                        "north": _r(u.enu[1]) if u.enu else None,
-                        "up": _r(u.enu[2]) if u.enu else None,
-                        "speed": round(math.hypot(vx, vy), 2),
-                        "climb": round(vz, 2),
-                        "lost": lost is not None,
-                        "lost_reason": lost,
-                        "alive": u.alive,
-                        "age_s": round(now - u.last_valid, 2) if u.last_valid else None,
-                        "bad_payloads": u.bad_payloads,
-                        "link_quality": quality.get(u.id),
-                        "ground_link": _ground_link(u.pings),
-                        "trail": list(u.trail),
-                        "energy": self._energy(u),
-                        "energy_series": list(u.energy_series),
-                    }
-                )
-            plan = self.plan.to_json() if self.plan else None
+            for u in self._sorted():
+                j = self._uav_json(u, now, quality)
+                j["trail"] = u.trail.window()
+                j["energy_series"] = list(u.energy.points)
+                uavs.append(j)
             return {
                 "wall_time": self._wall(),
                 "origin": self.frame.origin.as_dict() if self.frame else None,
                 "comm_range_m": self.comm_range(),
                 "uavs": uavs,
                 "links": links,
-                "graph": self.graph_outlook(now),
-                "plan": plan,
+                "graph": graph,
+                "plan": self._plan_json,
+                "plan_id": self.plan_id,
                 "plan_elapsed_s": round(now - self.plan_started, 1)
                 if self.plan_started is not None
                 else None,
                 "visited": sorted(self.visited),
                 "steps": self.step_progress(),
-                "events": [e.__dict__ for e in list(self.events)[-200:]],
+                "events": [g.to_json() for g in self.events.groups(200)],
+                "alerts": [g.id for g in self.events.alerts(self._wall() - ALERT_WINDOW_S)],
                 "acks": [a.__dict__ for a in list(self.acks)[-30:]],
                 "task_errors": self.task_errors,
                 "gui": self.gui,
                 "counters": dict(self.counters),
                 "tiles_url": self.tiles_url,
+                "local_tiles": self.local_tiles,
             }
+
+    def stream_view(self) -> dict:
+        """What the live page needs, at display resolution, keyed for a merge-patch diff
+        (:mod:`couav.monitor.delta`): trails and energy curves travel apart, by cursor
+        (:meth:`appended`)."""
+        with self._lock:
+            now = self._clock()
+            self._settle(now)
+            links, graph, quality = self._common(now)
+            uavs = {}
+            for u in self._sorted():
+                j = self._uav_json(u, now, quality)
+                uavs[u.id] = {k: _display(k, j[k]) for k in _STREAM_UAV_FIELDS}
+            plan_elapsed = round(now - self.plan_started) if self.plan_started is not None else None
+            return {
+                "wall_time": round(self._wall(), 1),
+                "origin": self.frame.origin.as_dict() if self.frame else None,
+                "comm_range_m": self.comm_range(),
+                "weak_link_fraction": self.config.weak_link_fraction,
+                "trail_points": self.config.trail_points,
+                "uavs": uavs,
+                "links": {
+                    f"{k['a']}|{k['b']}": [round(k["quality"] * 20) / 20, k["class"]] for k in links
+                },
+                "graph": {
+                    **graph,
+                    "min_margin_m": _round_or_none(graph["min_margin_m"], 0),
+                    "breaks_in_s": _round_or_none(graph["breaks_in_s"], 1),
+                },
+                "plan": self._plan_json,
+                "plan_id": self.plan_id,
+                "plan_elapsed_s": plan_elapsed,
+                "visited": sorted(self.visited),
+                "steps": {p["task"]: p for p in self.step_progress()},
+                "events": {str(g.id): g.to_json() for g in self.events.groups(150)},
+                "alerts": [g.id for g in self.events.alerts(self._wall() - ALERT_WINDOW_S)][:20],
+                "acks": {a.cmd_id: a.__dict__ for a in list(self.acks)[-30:]},
+                "task_errors": self.task_errors,
+                "gui": dict(self.gui),  # a copy: set_gui changes the dict a page's diff compares
+                "tiles_url": self.tiles_url,
+                "local_tiles": self.local_tiles,
+            }
+
+    def appended(self, cursors: dict[str, tuple[int, int, int, int]]) -> dict:
+        """Trail points and energy samples a page holding ``cursors`` lacks; ``cursors`` is
+        updated in place. A page that must start a series afresh gets ``reset``."""
+        out: dict[str, dict] = {}
+        with self._lock:
+            for u in self._sorted():
+                te, tn, ee, en = cursors.get(u.id, (-1, 0, -1, 0))
+                t_reset, t_new = u.trail.since(te, tn)
+                e_reset, e_new = u.energy.since(ee, en)
+                if t_reset or t_new or e_reset or e_new:
+                    d: dict[str, Any] = {}
+                    if t_reset or t_new:
+                        d["trail"] = t_new
+                        if t_reset:
+                            d["trail_reset"] = True
+                    if e_reset or e_new:
+                        d["energy"] = e_new
+                        if e_reset:
+                            d["energy_reset"] = True
+                    out[u.id] = d
+                cursors[u.id] = (
+                    u.trail.epoch,
+                    u.trail.base + len(u.trail.points),
+                    u.energy.epoch,
+                    u.energy.total,
+                )
+        return out
+
+
+_STREAM_UAV_FIELDS = (
+    "color",
+    "mode",
+    "doing",
+    "armed",
+    "in_air",
+    "rel_alt",
+    "speed",
+    "heading",
+    "battery_v",
+    "battery_pct",
+    "gps_ok",
+    "link_ok",
+    "autopilot_ok",
+    "paused",
+    "step",
+    "task",
+    "east",
+    "north",
+    "condition",
+    "lost",
+    "lost_reason",
+    "stopped",
+    "alive",
+    "age_s",
+    "bad_payloads",
+    "link_quality",
+    "ground_link",
+    "energy",
+)
+_DIGITS = {
+    "rel_alt": 1,
+    "speed": 1,
+    "heading": 0,
+    "battery_v": 2,
+    "battery_pct": 0,
+    "east": 1,
+    "north": 1,
+    "age_s": 0,
+    "link_quality": 2,
+}
+
+
+def _display(key: str, v: Any) -> Any:
+    if key == "energy":
+        return {**v, "flown_j": round(v["flown_j"])}
+    digits = _DIGITS.get(key)
+    if digits is None or not _finite(v):
+        return v
+    return round(float(v), digits) if digits else round(float(v))
+
+
+def _round_or_none(v: float | None, digits: int) -> float | None:
+    return None if v is None else round(v, digits)
 
 
 def _ground_link(pings: deque) -> dict | None:
@@ -561,6 +951,10 @@ def _finite(*xs: Any) -> bool:
 
 def _f(x: Any) -> float:
     return float(x) if _finite(x) else 0.0
+
+
+def _opt(x: Any) -> float | None:
+    return float(x) if _finite(x) else None
 
 
 def _r(x: float) -> float:

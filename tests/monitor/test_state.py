@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import pytest
@@ -37,6 +38,11 @@ class St:
     gps_ok: bool = True
     step: int | None = 0
     task: str | None = None
+    paused: bool = False
+    target_lat: float | None = None
+    target_lon: float | None = None
+    target_alt: float | None = None
+    target_speed: float | None = None
     home_lat: float | None = HOME.lat
     home_lon: float | None = HOME.lon
     home_alt: float | None = HOME.alt
@@ -203,3 +209,184 @@ def test_ground_link_from_pings():
         s.on_ping("a", rtt)
     g = s.to_json()["uavs"][0]["ground_link"]
     assert g == {"rtt_ms": 3.0, "loss": 0.25, "samples": 4}
+
+
+@dataclass
+class Ev:
+    id: str
+    severity: str
+    kind: str
+    message: str
+    data: dict | None = None
+
+
+def test_the_whole_flights_energy_is_kept_decimated_not_cut():
+    s = MonitorState(MonitorConfig(energy_points=60))
+    st = at("a", 0, 0)
+    for k in range(1800):  # half an hour at 1 Hz
+        st.vt = 1.0 * k
+        s.on_status(st)
+    series = s.to_json()["uavs"][0]["energy_series"]
+    assert 30 <= len(series) <= 60
+    assert series[0][0] == pytest.approx(1.0) and series[-1][0] > 1700
+    xs = [x for x, _ in series]
+    assert xs == sorted(xs)
+    gaps = [b - a for a, b in zip(xs, xs[1:])]
+    assert max(gaps) < 2.5 * min(gaps), "evenly thinned over the whole flight"
+    # at 160 W the energy is the integral of the flight, checked at the ends
+    assert series[-1][1] == pytest.approx(160.0 * series[-1][0], rel=1e-3)
+
+
+def test_ids_in_natural_order_everywhere():
+    clock = Clock()
+    s = MonitorState(MonitorConfig(), clock=clock)
+    for uid in ("uav10", "uav2", "uav1", "uav21", "uav3"):
+        s.on_status(at(uid, 0, 0))
+    order = ["uav1", "uav2", "uav3", "uav10", "uav21"]
+    assert [u["id"] for u in s.to_json()["uavs"]] == order
+    assert list(s.stream_view()["uavs"]) == order
+    assert s.alive_ids() == order
+    links = s.links(clock())
+    assert (links[0]["a"], links[0]["b"]) == ("uav1", "uav2")
+
+
+def test_colours_are_distinct_for_a_large_fleet():
+    """Each of 24 UAVs gets its own colour, far apart in CIELAB (computed here independently of
+    how the palette was made), and a UAV keeps its colour."""
+    import math as m
+
+    def lab(hexcolor: str) -> tuple[float, float, float]:
+        rgb = [int(hexcolor[i : i + 2], 16) / 255 for i in (1, 3, 5)]
+        lin = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in rgb]
+        x = (0.4124 * lin[0] + 0.3576 * lin[1] + 0.1805 * lin[2]) / 0.95047
+        y = 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+        z = (0.0193 * lin[0] + 0.1192 * lin[1] + 0.9505 * lin[2]) / 1.08883
+
+        def f(t: float) -> float:
+            return t ** (1 / 3) if t > 0.008856 else 7.787 * t + 16 / 116
+
+        return 116 * f(y) - 16, 500 * (f(x) - f(y)), 200 * (f(y) - f(z))
+
+    s = MonitorState(MonitorConfig())
+    for i in range(24, 0, -1):
+        s.on_status(at(f"uav{i}", 0, 0))
+    colours = {u["id"]: u["color"] for u in s.to_json()["uavs"]}
+    assert len(set(colours.values())) == 24
+    labs = [lab(c) for c in colours.values()]
+    closest = min(m.dist(a, b) for i, a in enumerate(labs) for b in labs[i + 1 :])
+    assert closest > 20, f"two UAV colours only {closest:.1f} apart"
+    s.on_status(at("uav3", 5, 5))
+    assert s.to_json()["uavs"][2]["color"] == colours["uav3"]
+
+
+def test_an_orderly_stop_is_not_a_loss():
+    clock = Clock()
+    s = MonitorState(MonitorConfig(stale_s=3.0), clock=clock)
+    for uid in ("a", "b"):
+        s.on_alive(uid, True)
+        s.on_status(at(uid, 0, 0))
+    s.on_event(Ev("a", "info", "agent_stopping", "agent stopping in order: UAV on the ground"))
+    s.on_alive("a", False)
+    s.on_alive("b", False)  # b just vanished
+    clock.t += 10
+    j = {u["id"]: u for u in s.to_json()["uavs"]}
+    assert (
+        j["a"]["condition"] == "stopped" and not j["a"]["lost"] and "in order" in j["a"]["stopped"]
+    )
+    assert j["b"]["condition"] == "lost" and "liveliness" in j["b"]["lost_reason"]
+    events = s.to_json()["events"]
+    crit = [e for e in events if e["severity"] == "critical"]
+    assert [e["uav"] for e in crit] == ["b"], events
+    assert any(
+        e["uav"] == "a" and e["kind"] == "offline" and e["severity"] == "info" for e in events
+    )
+    # the stop event may arrive just after the token went: still in order, no critical
+    s.on_alive("c", True)
+    s.on_status(at("c", 0, 0))
+    s.on_alive("c", False)
+    clock.t += 0.2
+    s.on_event(Ev("c", "info", "agent_stopping", "agent stopping in order: UAV on the ground"))
+    clock.t += 5
+    j = {u["id"]: u for u in s.to_json()["uavs"]}
+    assert j["c"]["condition"] == "stopped"
+    assert [e["uav"] for e in s.to_json()["events"] if e["severity"] == "critical"] == ["b"]
+    assert s.alive_ids() == []
+
+
+def test_events_are_grouped_and_warnings_survive_a_flood():
+    s = MonitorState(MonitorConfig(events_kept=50))
+    ids = [f"uav{i}" for i in range(1, 21)]
+    for step in range(3):
+        for u in ids:
+            s.on_event(Ev(u, "info", "step_arrived", "waiting", {"task": "t", "step": step}))
+        for u in ids:
+            s.on_event(Ev(u, "info", "step_released", "released", {"task": "t", "step": step}))
+    for k in range(139):  # every agent reporting the same lost member
+        s.on_event(Ev(ids[k % 20], "warning", "member_lost", "uav7 silent for 3.2 s"))
+    s.on_event(Ev("uav7", "critical", "battery", "battery critical: 9 %"))
+    j = s.to_json()
+    steps = [e for e in j["events"] if e["kind"] == "step"]
+    assert len(steps) == 3 and all(e["count"] == 40 and len(e["uavs"]) == 20 for e in steps)
+    assert "20 arrived, 20 released" in steps[0]["text"]
+    lost = [e for e in j["events"] if e["kind"] == "member_lost"]
+    assert len(lost) == 1 and lost[0]["count"] == 139 and len(lost[0]["uavs"]) == 20
+    for k in range(500):  # information of 500 different kinds: the bound keeps 50 of them
+        s.on_event(Ev("uav1", "info", f"chatter{k}", "a message of a kind of its own"))
+    j = s.to_json()
+    kinds = {e["kind"] for e in j["events"]}
+    assert {"battery", "member_lost"} <= kinds, "warnings are not pushed out by information"
+    assert sum(k.startswith("chatter") for k in kinds) == 50
+    alerts = {e["id"]: e for e in j["events"]}
+    assert alerts[j["alerts"][0]]["severity"] == "critical"
+
+
+def test_task_states_and_what_each_uav_is_doing():
+    clock = Clock()
+    s = MonitorState(MonitorConfig(), clock=clock)
+    tlat, tlon, talt = FRAME.to_geodetic(40.0, 0.0, 20.0)
+    s.on_status(at("a", 0, 0, mode="HOLD", step=2, target_lat=tlat, target_lon=tlon, task="t"))
+    s.on_status(at("b", 0, 0, mode="HOLD", task="t"))
+    s.on_status(at("c", 0, 0, mode="RETURN_TO_LAUNCH"))
+    s.on_status(at("d", 0, 0, mode="HOLD", in_air=False, armed=False))
+    doing = {u["id"]: u["doing"] for u in s.to_json()["uavs"]}
+    assert doing["a"] == "step 2 leg: 40 m to go" and doing["b"] == "step 0 holding"
+    assert doing["c"] == "returning home" and doing["d"] == "on the ground"
+    s.set_task("t", {"a", "b"}, steps=2)
+    assert s.task_outlook("t") == (["a", "b"], None)
+    s.on_event(Ev("a", "info", "task_done", "task t complete", {"task": "t"}))
+    assert s.step_progress()[0]["state"] == "running"
+    s.on_event(Ev("b", "warning", "task_failed", "task t ended: hold", {"task": "t"}))
+    assert s.step_progress()[0]["state"] == "ended" and s.task_outlook("t")[1] == "ended"
+    for step in (0, 1):
+        for u in ("a", "b"):
+            s.on_sync("u", step, u)
+    s.set_task("u", {"a", "b"}, steps=2)
+    assert [p["state"] for p in s.step_progress()] == ["ended", "finished"]
+
+
+def test_the_feed_sends_changes_and_new_points_only():
+    from couav.monitor.delta import apply_patch, merge_patch
+
+    s = MonitorState(MonitorConfig())
+    for k in range(50):
+        for i in range(20):
+            s.on_status(at(f"uav{i + 1}", 3.0 * k, 10.0 * i, vt=0.1 * k))
+    cursors: dict = {}
+    v0 = s.stream_view()
+    first = s.appended(cursors)
+    assert len(first["uav1"]["trail"]) == 50 and first["uav1"]["trail_reset"]
+    held = apply_patch({}, merge_patch({}, v0))
+
+    def no_nulls(o):  # a merge patch cannot carry null values: the page reads absent as null
+        return {k: no_nulls(v) for k, v in o.items() if v is not None} if isinstance(o, dict) else o
+
+    assert held == no_nulls(json.loads(json.dumps(v0, allow_nan=False)))
+    s.on_status(at("uav1", 150.0, 0.0, vt=5.0))
+    v1 = s.stream_view()
+    patch = merge_patch(v0, v1)
+    assert set(patch["uavs"]) == {"uav1"}, "only the UAV that moved"
+    more = s.appended(cursors)
+    assert set(more) == {"uav1"} and more["uav1"]["trail"] == [[150.0, 0.0]]
+    assert "trail_reset" not in more["uav1"]
+    assert apply_patch(held, patch)["uavs"]["uav1"]["east"] == 150.0
+    assert s.appended(cursors) == {}, "nothing new: nothing sent"
