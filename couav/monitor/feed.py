@@ -20,7 +20,7 @@ import threading
 import time
 
 from couav.errors import CouavError, DecodeError, ValidationError
-from couav.monitor.gui_spec import parse_spec
+from couav.monitor.gui_cards import AppCards
 from couav.monitor.plan_view import PlanView
 from couav.monitor.state import MonitorState
 from couav.transport import Bus, keys
@@ -62,12 +62,12 @@ class MonitorFeed:
         self._cmd_seq = (
             SendSequence()
         )  # replay protection: increasing, and above a restarted monitor's
-        self._gui_seq: dict[str, int] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._heartbeat: threading.Thread | None = None
         self._pinger: threading.Thread | None = None
         self._task_watched: set[str] = set()
+        self.apps = AppCards(bus, state, self._to_local)
 
     # ------------------------------------------------------------------ set-up
     def start(self, heartbeat: bool = True) -> MonitorFeed:
@@ -77,13 +77,13 @@ class MonitorFeed:
         b.subscribe(keys.all_acks(), Ack, self._on_ack, on_reject=self._on_reject("ack"))
         b.subscribe(keys.all_sync(), SyncArrival, self._on_sync)
         b.subscribe(keys.monitor_plan(), MonitorPlan, self._on_plan, on_reject=self._on_bad_plan)
+        self.apps.start()
         b.subscribe(keys.all_gui_specs(), GuiSpec, self._on_gui_spec, on_reject=self._on_bad_spec)
         b.watch_liveliness(keys.all_alive(), self._on_alive)
-        b.watch_liveliness(keys.all_gui_alive(), self._on_gui_alive)
+        # every application that appears (or was there before the monitor) is asked for its panels
+        b.watch_liveliness(keys.all_gui_alive(), self.apps.on_alive)
         b.declare_liveliness(keys.gs_alive())
-        # applications (and a plan) published before the monitor started: ask for them
-        for reply in b.query_sync(keys.all_gui_specs(), MonitorHello(), GuiSpec, timeout=1.0):
-            self._on_gui_spec(reply.key, reply.msg)
+        # a plan published before the monitor started: ask for it
         for reply in b.query_sync(keys.monitor_plan(), MonitorHello(), MonitorPlan, timeout=0.5):
             self._on_plan(reply.key, reply.msg)
         if heartbeat:
@@ -120,6 +120,7 @@ class MonitorFeed:
 
     def close(self) -> None:
         self._stop.set()
+        self.apps.close()
         for t in (self._heartbeat, self._pinger):
             if t is not None:
                 t.join(3)
@@ -229,36 +230,15 @@ class MonitorFeed:
         self.state.log("monitor", "warning", "plan", f"refused a plan: {err}"[:1000])
 
     def _on_bad_spec(self, key: str, payload: bytes, err: DecodeError) -> None:
-        try:
-            app = keys.parse_app(key)
-        except ValidationError:
-            return
-        self.state.log(app, "warning", "gui", f"refused panels of {app}: {err}"[:1000])
+        self._on_gui_spec(key, None)  # whoever sent it: what counts is what the owner answers
 
-    def _on_gui_spec(self, key: str, msg: GuiSpec) -> None:
+    def _on_gui_spec(self, key: str, msg: GuiSpec | None) -> None:
+        """A spec put on the bus says only that the application changed: anyone can put on that
+        key, so the panels themselves are asked from the session that owns the card."""
         try:
-            app = keys.parse_app(key)
+            self.apps.changed(keys.parse_app(key))
         except ValidationError:
             return
-        try:
-            spec = parse_spec(
-                {
-                    "app": msg.app,
-                    "seq": msg.seq,
-                    "title": msg.title,
-                    "panels": list(msg.panels),
-                    "overlays": list(msg.overlays),
-                },
-                app,
-            )
-        except ValidationError as e:
-            self.state.log(app, "warning", "gui", f"refused panels of {app}: {e}"[:1000])
-            return
-        with self._lock:
-            if spec["seq"] < self._gui_seq.get(app, -1):
-                return  # an older spec arriving late
-            self._gui_seq[app] = spec["seq"]
-        self.state.set_gui(app, self._to_local(spec))
 
     def _to_local(self, spec: dict) -> dict:
         """Overlays given in lat/lon are drawn in the monitor's local frame."""
@@ -271,19 +251,6 @@ class MonitorFeed:
                     pts.append([round(float(e), 2), round(float(n), 2)])
                 o["points"], o["geo"] = pts, False
         return spec
-
-    def _on_gui_alive(self, key: str, alive: bool) -> None:
-        try:
-            app = keys.parse_app(key)
-        except ValidationError:
-            return
-        if not alive:
-            self.state.set_gui(app, None)
-            with self._lock:
-                self._gui_seq.pop(app, None)
-            self.state.log(
-                app, "info", "gui", f"application {app} went away; its panels are removed"
-            )
 
     # ------------------------------------------------------------------ out
     def send_command(
@@ -306,7 +273,4 @@ class MonitorFeed:
 
     def gui_event(self, event: GuiEvent, timeout: float = GUI_EVENT_TIMEOUT_S) -> GuiReply:
         """Deliver an operator action to its application; the callback's reply (blocking)."""
-        replies = self.bus.query_sync(keys.gui_event(event.app), event, GuiReply, timeout=timeout)
-        if not replies:
-            raise CouavError(f"application {event.app!r} did not answer within {timeout:.0f} s")
-        return replies[0].msg
+        return self.apps.event(event, timeout)

@@ -27,11 +27,13 @@ Callbacks run on a Zenoh thread and should finish within a few seconds
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import logging
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 from couav.errors import CouavError, ValidationError
@@ -54,9 +56,9 @@ class Panel:
         self.widgets: list[dict] = []
 
     def _add(self, w: dict, callback: Callback | None) -> dict:
-        self.app._register(w["id"], callback)
-        self.widgets.append(w)
-        self.app.publish()
+        with self.app._change():
+            self.app._register(w["id"], callback)
+            self.widgets.append(w)
         return w
 
     def button(
@@ -229,7 +231,8 @@ class GuiApp:
                 self.bus.queryable(
                     keys.gui_spec(self.name), MonitorHello, lambda k, m: self._spec()
                 ),
-                self.bus.declare_liveliness(keys.gui_alive(self.name)),
+                # the token names this session: the monitor takes the card from it alone
+                self.bus.declare_liveliness(keys.gui_alive(self.name, self.bus.zid)),
             ]
         except BaseException:
             self.close()
@@ -238,9 +241,8 @@ class GuiApp:
     # ------------------------------------------------------------------ building
     def panel(self, panel_id: str, title: str = "") -> Panel:
         p = Panel(self, panel_id, title or panel_id)
-        with self._lock:
+        with self._change():
             self.panels.append(p)
-        self.publish()
         return p
 
     def _register(self, widget_id: str, callback: Callback | None) -> None:
@@ -251,14 +253,57 @@ class GuiApp:
             if callback is not None:
                 self._callbacks[widget_id] = callback
 
-    def batch(self) -> _Batch:
-        """``with app.batch(): ...``: many changes, one publication."""
-        return _Batch(self)
+    def batch(self) -> contextlib.AbstractContextManager[None]:
+        """``with app.batch(): ...``: many changes, one publication; a refused one undoes all."""
+        return self._change()
+
+    @contextlib.contextmanager
+    def _change(self) -> Iterator[None]:
+        """One change of the spec, whole or not at all: checked as the monitor will check it,
+        and on any problem the application's panels and overlays are what they were before
+        (so the next valid change still goes through). Nested changes publish once."""
+        with self._lock:
+            outer = self._batch == 0
+            saved = self._snapshot() if outer else None
+            self._batch += 1
+        try:
+            yield
+        except BaseException:
+            with self._lock:
+                self._batch -= 1
+                if saved is not None:
+                    self._restore(saved)
+            raise
+        with self._lock:
+            self._batch -= 1
+            if not outer or self._closed:
+                return
+            try:
+                spec = self._checked_spec()
+            except BaseException:
+                self._restore(saved)
+                raise
+        self.bus.put(keys.gui_spec(self.name), spec)
+
+    def _snapshot(self) -> tuple:
+        return (
+            [(p, copy.deepcopy(p.widgets)) for p in self.panels],
+            copy.deepcopy(self.overlays),
+            dict(self._callbacks),
+            self.title,
+        )
+
+    def _restore(self, saved: tuple) -> None:
+        panels, overlays, callbacks, title = saved
+        for p, widgets in panels:
+            p.widgets = widgets
+        self.panels = [p for p, _ in panels]
+        self.overlays, self._callbacks, self.title = overlays, callbacks, title
 
     def update(self, widget_id: str, **fields: Any) -> None:
         """Change a widget (``text=`` of a label, ``rows=`` of a table, ``series=`` of a plot,
         ``value=``...)."""
-        with self._lock:
+        with self._change():
             for p in self.panels:
                 for w in p.widgets:
                     if w["id"] == widget_id:
@@ -269,7 +314,6 @@ class GuiApp:
                 break
             else:
                 raise ValidationError(f"no widget {widget_id!r}", path=widget_id)
-        self.publish()
 
     # ------------------------------------------------------------------ map overlays
     def points(
@@ -307,9 +351,8 @@ class GuiApp:
         self._overlay("polygon", overlay_id, points, color, label, geo)
 
     def remove_overlay(self, overlay_id: str) -> None:
-        with self._lock:
+        with self._change():
             self.overlays.pop(overlay_id, None)
-        self.publish()
 
     def _overlay(
         self,
@@ -320,8 +363,13 @@ class GuiApp:
         label: str,
         geo: bool,
     ) -> None:
-        pts = [[float(p[0]), float(p[1])] for p in points]
-        with self._lock:
+        try:
+            pts = [[float(p[0]), float(p[1])] for p in points]
+        except (TypeError, ValueError, IndexError) as e:
+            raise ValidationError(
+                f"points must be pairs of numbers: {e}", path=overlay_id
+            ) from None
+        with self._change():
             self.overlays[overlay_id] = {
                 "type": kind,
                 "id": overlay_id,
@@ -330,7 +378,6 @@ class GuiApp:
                 "label": label,
                 "geo": geo,
             }
-        self.publish()
 
     def show_plan(self, plan: PlanView, started: bool = False) -> None:
         """Draw a plan with the monitor's own plan layer (routes, targets visited or not,
@@ -346,7 +393,7 @@ class GuiApp:
         self.bus.put(keys.monitor_plan(), msg)
 
     # ------------------------------------------------------------------ publication
-    def _spec(self) -> GuiSpec:
+    def _spec(self, seq: int | None = None) -> GuiSpec:
         with self._lock:
             panels = [
                 {"id": p.id, "title": p.title, "widgets": [dict(w) for w in p.widgets]}
@@ -354,21 +401,17 @@ class GuiApp:
             ]
             return GuiSpec(
                 app=self.name,
-                seq=self._seq,
+                seq=self._seq if seq is None else seq,
                 title=self.title,
                 panels=tuple(panels),
                 overlays=tuple(dict(o) for o in self.overlays.values()),
                 t=time.time(),
             )
 
-    def publish(self) -> None:
-        """Send the whole spec (done by every change; call it after editing widgets by hand)."""
-        with self._lock:
-            if self._batch or self._closed:
-                return
-            self._seq += 1
-            spec = self._spec()
-        # the monitor would refuse a bad spec: say so here, where the mistake is
+    def _checked_spec(self) -> GuiSpec:
+        """The next spec, checked with the monitor's own rules (the mistake raises here, where it
+        is made, not on the page); ``seq`` moves only for a good one."""
+        spec = self._spec(self._seq + 1)
         parse_spec(
             {
                 "app": spec.app,
@@ -379,6 +422,15 @@ class GuiApp:
             },
             self.name,
         )
+        self._seq += 1
+        return spec
+
+    def publish(self) -> None:
+        """Send the whole spec (done by every change; call it after editing widgets by hand)."""
+        with self._lock:
+            if self._batch or self._closed:
+                return
+            spec = self._checked_spec()
         self.bus.put(keys.gui_spec(self.name), spec)
 
     # ------------------------------------------------------------------ callbacks
@@ -389,18 +441,21 @@ class GuiApp:
                 self.values[ev.widget] = ev.value
             values = dict(self.values)
             fn = self._callbacks.get(ev.widget)
-            changed = False  # inputs show what the operator set, on every page that is open
-            for p in self.panels:
-                for w in p.widgets:
-                    if (
-                        w["type"] in ("text", "number", "select")
-                        and w["id"] in values
-                        and w["value"] != values[w["id"]]
-                    ):
+            stale = [  # inputs show what the operator set, on every page that is open
+                w
+                for p in self.panels
+                for w in p.widgets
+                if w["type"] in ("text", "number", "select")
+                and w["id"] in values
+                and w["value"] != values[w["id"]]
+            ]
+        if stale:
+            try:
+                with self._change():
+                    for w in stale:
                         w["value"] = values[w["id"]]
-                        changed = True
-        if changed:
-            self.publish()
+            except ValidationError as e:
+                log.warning("operator values not shown: %s", e)
         if fn is None:
             return GuiReply(ok=True, message="", t=time.time())
         try:
@@ -439,19 +494,3 @@ class GuiApp:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-class _Batch:
-    def __init__(self, app: GuiApp) -> None:
-        self.app = app
-
-    def __enter__(self) -> GuiApp:
-        with self.app._lock:
-            self.app._batch += 1
-        return self.app
-
-    def __exit__(self, *exc: object) -> None:
-        with self.app._lock:
-            self.app._batch -= 1
-        if not exc[0]:
-            self.app.publish()

@@ -183,10 +183,12 @@ class Stream(Generic[R]):
 
 @dataclass(frozen=True)
 class QueryReply(Generic[M]):
-    """One reply to :meth:`Bus.query`: the replying key and the decoded message."""
+    """One reply to :meth:`Bus.query`: the replying key, the decoded message and the Zenoh
+    session id of the replier (set by Zenoh, not by the replier's code)."""
 
     key: str
     msg: M
+    replier: str | None = None
 
     def __iter__(self):  # lets callers write ``for key, msg in await bus.query(...)``
         return iter((self.key, self.msg))
@@ -663,8 +665,9 @@ class Bus:
             key = str(sample.key_expr)
             decoded = self._decode(key, reply_type, sample.payload.to_bytes())
             if decoded is not None:
+                rid = reply.replier_id
                 with lock:
-                    replies.append(QueryReply(key, decoded))
+                    replies.append(QueryReply(key, decoded, str(rid.zid) if rid else None))
 
         def on_done() -> None:
             with lock:

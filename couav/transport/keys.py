@@ -224,9 +224,17 @@ def gui_event(app: str) -> str:
     return f"{PREFIX}/monitor/gui/{validate_app(app)}/event"
 
 
-def gui_alive(app: str) -> str:
-    """``couav/monitor/gui/<app>/alive``: the application's liveliness token."""
-    return f"{PREFIX}/monitor/gui/{validate_app(app)}/alive"
+def gui_alive(app: str, zid: str) -> str:
+    """``couav/monitor/gui/<app>/alive/<zid>``: the application's liveliness token, naming the
+    Zenoh session that owns the card (the monitor takes the card's spec from that session
+    only)."""
+    return f"{PREFIX}/monitor/gui/{validate_app(app)}/alive/{_validate_zid(zid)}"
+
+
+def _validate_zid(zid: object) -> str:
+    if not isinstance(zid, str) or not re.fullmatch(r"[0-9a-f]{1,32}", zid):
+        raise ValidationError(f"{zid!r} is not a Zenoh session id (hex)", path="zid")
+    return zid
 
 
 def all_gui_specs() -> str:
@@ -234,7 +242,7 @@ def all_gui_specs() -> str:
 
 
 def all_gui_alive() -> str:
-    return f"{PREFIX}/monitor/gui/*/alive"
+    return f"{PREFIX}/monitor/gui/*/alive/*"
 
 
 def all_sync() -> str:
@@ -248,6 +256,14 @@ def parse_app(key: str) -> str:
     if len(parts) != 5 or parts[:3] != [PREFIX, "monitor", "gui"]:
         raise ValidationError(f"key {key!r} is not a couav GUI key", path="key")
     return validate_app(parts[3])
+
+
+def parse_gui_alive(key: str) -> tuple[str, str]:
+    """``(app, zid)`` of a ``couav/monitor/gui/<app>/alive/<zid>`` token."""
+    parts = str(key).split("/")
+    if len(parts) != 6 or parts[:3] != [PREFIX, "monitor", "gui"] or parts[4] != "alive":
+        raise ValidationError(f"key {key!r} is not a couav GUI liveliness key", path="key")
+    return validate_app(parts[3]), _validate_zid(parts[5])
 
 
 # ---- parsing received keys -------------------------------------------------------------------
