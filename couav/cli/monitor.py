@@ -58,23 +58,37 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="KJ",
         help="usable energy of a full pack, for the predicted energy left at landing",
     )
+    p.add_argument(
+        "--tiles",
+        metavar="DIR|FILE|URL",
+        default=None,
+        help="map tiles under the grid: a {z}/{x}/{y}.png folder or an .mbtiles file (served at "
+        "/tiles/{z}/{x}/{y}.png), or an online http(s) {z}/{x}/{y} template; default: the grid "
+        "only ([monitor] tiles in the deployment file)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from couav.monitor import run_monitor
+    from couav.monitor.settings import settings_from_file
     from couav.monitor.state import MonitorConfig
+    from couav.monitor.tiles import Tiles
     from couav.transport import bus_config_from_file
 
     cap = args.battery_capacity_kj * 1000.0 if args.battery_capacity_kj else None
     config = MonitorConfig(comm_range_m=args.comm_range, battery_capacity_j=cap)
-    bus_config = bus_config_from_file(
-        args.zenoh
-    )  # a bad deployment file: one line, before anything starts
+    # a bad deployment file or tile source: one line, before anything starts
+    bus_config = bus_config_from_file(args.zenoh)
+    settings = settings_from_file(args.zenoh)
+    tiles = Tiles.from_arg(args.tiles or settings.tiles)
     run_monitor(
         args.http,
         bus_config,
         config,
+        # the URL carries the commanding secret, as a notebook server's does: open it
         on_ready=lambda url: print(f"couav monitor: serving {url}", flush=True),
+        secret=settings.secret,
+        tiles=tiles,
     )
     return 0

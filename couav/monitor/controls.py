@@ -1,19 +1,24 @@
-"""What the operator's buttons do: check a task file, start it, command one UAV or all.
+"""What the operator's buttons do: check a request, then command one UAV, all, or a task's members.
 
-Every control that moves a UAV needs ``confirm=True`` (the page asks the
-operator first; a script must say so explicitly). A task with any problem is
-never sent: :func:`check_task_text` returns every problem with its path, the
-page lists them, and nothing goes on the bus.
+Every request is checked whole before anything goes on the bus (:func:`parse_uav_control`,
+:func:`parse_task_control`): an unknown field, a timeout that is not a number in (0, 30], a
+``confirm`` that is not a boolean are each a :class:`ValidationError` naming the field, and
+nothing is sent. A control that moves a UAV needs ``confirm: true`` (the page asks the operator
+first; a script must say so explicitly). The command itself is built in one place,
+:func:`outgoing`, through the shared command vocabulary, so the monitor can send nothing an agent
+would refuse as malformed. A task with any problem is never sent: :func:`check_task_text` returns
+every problem with its path.
 """
 
 from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from couav.errors import CouavError, Problem, ValidationError
+from couav.errors import CouavError, Problem, UnknownUAV, ValidationError, number_problem
 from couav.monitor.state import MonitorState
 from couav.swarm.task import parse_document
 from couav.transport import keys
@@ -23,12 +28,17 @@ UAV_COMMANDS = ("hold", "land", "rtl")
 TASK_COMMANDS = ("pause", "resume", "abort")
 """Task controls, sent to every member of the task (pause/resume keep the task alive; abort holds
 everyone)."""
-MOVES = frozenset(UAV_COMMANDS + TASK_COMMANDS + ("start",))
 MAX_TASK_BYTES = 2 * 1024 * 1024
+DEFAULT_ACK_TIMEOUT_S = 3.0
+MAX_ACK_TIMEOUT_S = 30.0
 
 
 class NeedsConfirmation(CouavError):
     """A control that moves a UAV was asked for without the operator's confirmation."""
+
+
+class Conflict(CouavError):
+    """A control that makes no sense now (a task that has finished): nothing was sent."""
 
 
 @dataclass(frozen=True)
@@ -36,6 +46,177 @@ class Sent:
     uav: str
     cmd_id: str
     kind: str
+
+
+@dataclass(frozen=True)
+class UavControl:
+    """``POST /api/command``, checked."""
+
+    target: str  # a UAV id or "all"
+    kind: str
+    timeout_s: float
+
+
+@dataclass(frozen=True)
+class TaskControl:
+    """``POST /api/task/control``, checked."""
+
+    task: str
+    kind: str
+    timeout_s: float
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """One command as it goes on the bus: its kind, its arguments, its priority."""
+
+    kind: str
+    args: dict[str, Any]
+    high: bool
+
+
+# ---- request bodies ------------------------------------------------------------------------------
+
+
+def _fields(body: Any, allowed: tuple[str, ...], problems: list[Problem]) -> Mapping:
+    if not isinstance(body, Mapping):
+        raise ValidationError("request body must be a JSON object")
+    for k in body:
+        if k not in allowed:
+            problems.append(Problem(str(k)[:40], f"unknown field (known: {', '.join(allowed)})"))
+    return body
+
+
+def _choice(body: Mapping, name: str, options: tuple[str, ...], problems: list[Problem]) -> str:
+    v = body.get(name)
+    if not isinstance(v, str) or v not in options:
+        problems.append(Problem(name, f"must be one of {', '.join(options)}, got {v!r}"[:200]))
+        return ""
+    return v
+
+
+def _timeout(body: Mapping, problems: list[Problem]) -> float:
+    if "timeout" not in body:
+        return DEFAULT_ACK_TIMEOUT_S
+    v = body["timeout"]
+    why = number_problem(v, lo=0, lo_open=True, hi=MAX_ACK_TIMEOUT_S)
+    if why is not None:
+        problems.append(Problem("timeout", f"seconds to wait for the acks: {why}"))
+        return DEFAULT_ACK_TIMEOUT_S
+    return float(v)
+
+
+def _confirmed(body: Mapping, problems: list[Problem]) -> bool:
+    v = body.get("confirm", False)
+    if not isinstance(v, bool):
+        problems.append(Problem("confirm", f"must be true or false, got {v!r}"[:100]))
+        return False
+    return v
+
+
+def _id(body: Mapping, name: str, check, problems: list[Problem]) -> str:
+    v = body.get(name)
+    try:
+        return check(v)
+    except ValidationError as e:
+        problems.append(Problem(name, e.problems[0].message))
+        return ""
+
+
+def _uav_target(v: Any) -> str:
+    return v if v == "all" else keys.validate_uav_id(v)
+
+
+def parse_uav_control(body: Any) -> UavControl:
+    """``{"uav": ID|"all", "kind": "hold"|"land"|"rtl", "confirm": true, "timeout": S}``,
+    checked whole; :class:`NeedsConfirmation` only once every field is right."""
+    problems: list[Problem] = []
+    body = _fields(body, ("uav", "kind", "confirm", "timeout"), problems)
+    kind = _choice(body, "kind", UAV_COMMANDS, problems)
+    target = _id(body, "uav", _uav_target, problems)
+    timeout = _timeout(body, problems)
+    confirmed = _confirmed(body, problems)
+    if problems:
+        raise ValidationError(problems)
+    if not confirmed:
+        raise NeedsConfirmation(f"{kind} moves UAVs: confirm it first")
+    return UavControl(target, kind, timeout)
+
+
+def parse_task_control(body: Any) -> TaskControl:
+    """``{"task": ID, "kind": "pause"|"resume"|"abort", "confirm": true, "timeout": S}``."""
+    problems: list[Problem] = []
+    body = _fields(body, ("task", "kind", "confirm", "timeout"), problems)
+    kind = _choice(body, "kind", TASK_COMMANDS, problems)
+    task = _id(body, "task", keys.validate_task_id, problems)
+    timeout = _timeout(body, problems)
+    confirmed = _confirmed(body, problems)
+    if problems:
+        raise ValidationError(problems)
+    if not confirmed:
+        raise NeedsConfirmation(f"{kind} changes what the UAVs do: confirm it first")
+    return TaskControl(task, kind, timeout)
+
+
+# ---- the commands --------------------------------------------------------------------------------
+
+
+def outgoing(kind: str, args: Mapping[str, Any] | None = None) -> Outgoing:
+    """The one place a command is built: checked against the agents' own command vocabulary, so a
+    malformed command is refused here, before the bus, rather than by every agent."""
+    from couav.agent.commands import parse_action
+    from couav.agent.params import AgentParams
+
+    args = dict(args or {})
+    parse_action(kind, args, AgentParams())
+    return Outgoing(kind, args, high=True)
+
+
+def targets(state: MonitorState, target: str) -> list[str]:
+    """The UAV ids a control addresses: one known UAV, or ``all`` that are alive."""
+    if target == "all":
+        ids = state.alive_ids()
+        if not ids:
+            raise CouavError("no UAV is alive")
+        return ids
+    if target not in state.uavs:
+        raise UnknownUAV(f"no UAV {target!r} has been seen")
+    return [target]
+
+
+def send(feed: Any, ids: list[str], out: Outgoing) -> list[Sent]:
+    """One Command per UAV (``out`` was built and checked once, for all of them)."""
+    return [Sent(u, feed.send_command(u, out.kind, out.args, high=out.high), out.kind) for u in ids]
+
+
+def send_uav_control(feed: Any, state: MonitorState, control: UavControl) -> list[Sent]:
+    out = outgoing(control.kind)
+    return send(feed, targets(state, control.target), out)
+
+
+def send_task_control(feed: Any, state: MonitorState, control: TaskControl) -> list[Sent]:
+    """Pause/resume: every live member holds its task where it is / re-issues its action. Abort:
+    a high-priority hold to every member (an agent ends its task when a hold takes over)."""
+    members, finished = state.task_outlook(control.task)
+    if members is None:
+        raise ValidationError(f"no task {control.task!r} is known to the monitor", path="task")
+    if finished:
+        raise Conflict(f"task {control.task} has {finished}: nothing to {control.kind}")
+    if not members:
+        raise CouavError(f"no member of task {control.task!r} is alive")
+    if control.kind == "abort":
+        sent = send(feed, members, outgoing("hold"))
+        state.log(
+            "monitor",
+            "warning",
+            "task",
+            f"abort {control.task}: hold sent to {', '.join(members)}",
+        )
+        return sent
+    return send(feed, members, outgoing(control.kind, {"task": control.task}))
+
+
+# ---- task files ----------------------------------------------------------------------------------
 
 
 def parse_task_text(text: str, filename: str = "task.json") -> Any:
@@ -60,47 +241,18 @@ def check_task_text(text: str, filename: str = "task.json") -> tuple[Any, list[P
         return None, list(e.problems)
 
 
-def targets(state: MonitorState, target: str) -> list[str]:
-    """The UAV ids a control addresses: one known UAV, or ``all`` that are not lost."""
-    if target == "all":
-        data = state.to_json()["uavs"]
-        ids = [u["id"] for u in data if u["alive"]]
-        if not ids:
-            raise CouavError("no UAV is alive")
-        return ids
-    keys.validate_uav_id(target)
-    if target not in state.uavs:
-        from couav.errors import UnknownUAV
-
-        raise UnknownUAV(f"no UAV {target!r} has been seen")
-    return [target]
-
-
-def send(
-    feed: Any, state: MonitorState, target: str, kind: str, confirm: bool, args: dict | None = None
-) -> list[Sent]:
-    """Send ``kind`` to ``target`` (a UAV id or ``all``): one Command per UAV, none without
-    confirmation."""
-    if kind not in UAV_COMMANDS + TASK_COMMANDS:
-        raise ValidationError(
-            f"unknown control {kind!r}: one of {', '.join(UAV_COMMANDS + TASK_COMMANDS)}",
-            path="kind",
-        )
-    if kind in MOVES and not confirm:
-        raise NeedsConfirmation(f"{kind} moves UAVs: confirm it first")
-    ids = targets(state, target)
-    high = kind in UAV_COMMANDS
-    return [Sent(u, feed.send_command(u, kind, args or {}, high=high), kind) for u in ids]
+# ---- acknowledgements ----------------------------------------------------------------------------
 
 
 async def wait_acks(state: MonitorState, sent: list[Sent], timeout: float = 3.0) -> list[dict]:
-    """The acknowledgements of ``sent`` that arrive within ``timeout`` (the latest per command)."""
+    """The acknowledgements of ``sent`` that arrive within ``timeout``: the first per command, or
+    its final state when that came too (whatever the agent calls it: done, held, refused...)."""
     want = {s.cmd_id: s for s in sent}
     deadline = time.monotonic() + timeout
     got: dict[str, dict] = {}
     while time.monotonic() < deadline:
-        for a in list(state.acks):
-            if a.cmd_id in want and (a.cmd_id not in got or got[a.cmd_id]["state"] == "accepted"):
+        for a in state.acks_for(want):
+            if a.cmd_id not in got or got[a.cmd_id]["state"] == "accepted":
                 got[a.cmd_id] = {
                     "uav": a.uav,
                     "cmd_id": a.cmd_id,
@@ -119,7 +271,7 @@ async def wait_acks(state: MonitorState, sent: list[Sent], timeout: float = 3.0)
                     "uav": s.uav,
                     "cmd_id": cmd_id,
                     "state": "no ack",
-                    "reason": f"no acknowledgement within {timeout:.0f} s",
+                    "reason": f"no acknowledgement within {timeout:g} s",
                 },
             )
         )

@@ -1,16 +1,20 @@
-"""The monitor's HTTP side (aiohttp): the page, its live feed and its controls.
+"""The monitor's HTTP side (aiohttp): the page, its live feed, its tiles and its controls.
 
 - ``GET /`` and ``/static/...``: the page; every asset ships in the package.
-- ``GET /api/state``: the whole view as JSON (what the page shows).
-- ``GET /api/stream``: the same, pushed as Server-Sent Events a few times a second.
+- ``GET /api/state``: the whole view as JSON (what the page shows, with whole trails).
+- ``GET /api/stream``: Server-Sent Events, a few times a second: the first frame the whole view,
+  then only what changed (:mod:`couav.monitor.delta`).
+- ``GET /tiles/{z}/{x}/{y}.png``: the local tile folder or MBTiles file, when given one.
 - ``POST /api/command``: ``{"uav": ID|"all", "kind": "hold"|"land"|"rtl", "confirm": true}``.
 - ``POST /api/task/validate``, ``/api/task/start``: ``{"name": FILE, "text": CONTENT}``.
 - ``POST /api/task/control``: ``{"task": ID, "kind": "pause"|"resume"|"abort", "confirm": true}``.
 - ``POST /api/gui/<app>/event``: an operator action on an application's widget.
 - ``POST /api/settings``: ``{"tiles_url": URL|null}``.
 
-Errors are JSON ``{"error": ..., "problems": [...]}`` with 400 (bad input), 404,
-409 (needs confirmation) or 504 (no answer); the server keeps running.
+Every POST needs the secret, a JSON body and the monitor's own Origin (:mod:`.security`).
+Errors are JSON ``{"error": ..., "problems": [...]}`` with 400 (bad input), 401/403 (refused),
+404, 409 (needs confirmation, or makes no sense now), 415 (not JSON) or 504 (no answer); the
+server keeps running.
 """
 
 from __future__ import annotations
@@ -18,47 +22,66 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import re
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
 from importlib import resources
 from typing import Any
 
 from aiohttp import web
 
-from couav.errors import CouavError, UnknownUAV, ValidationError
+from couav.errors import CouavError, Problem, UnknownUAV, ValidationError
 from couav.monitor import controls
 from couav.monitor.address import HttpAddress
+from couav.monitor.delta import merge_patch
 from couav.monitor.feed import MonitorFeed
 from couav.monitor.gui_spec import coerce_values, widget
+from couav.monitor.security import SECURITY_HEADERS, TOKEN_PARAM, Access, Refused
 from couav.monitor.state import MonitorState
+from couav.monitor.tiles import LOCAL_URL, Tiles, check_online, content_type
 from couav.transport.messages import GuiEvent
 
 log = logging.getLogger("couav.monitor.server")
 
 STREAM_PERIOD_S = 0.25
-TILES_URL = re.compile(r"^(https?://[^\s\"'<>]+|/[^\s\"'<>]*)$")
+KEEPALIVE_S = 15.0
 TaskStarter = Callable[[Any], Awaitable[str]]
+_JSON = {"separators": (",", ":")}
 
 
 def _static_dir():
     return resources.files("couav.monitor") / "static"
 
 
+def _dumps(o: Any) -> bytes:
+    return json.dumps(o, **_JSON).encode("utf-8")
+
+
 class MonitorServer:
     """The aiohttp application around one :class:`MonitorState` and its :class:`MonitorFeed`."""
 
     def __init__(
-        self, state: MonitorState, feed: MonitorFeed, task_starter: TaskStarter | None = None
+        self,
+        state: MonitorState,
+        feed: MonitorFeed,
+        task_starter: TaskStarter | None = None,
+        *,
+        secret: str,
+        tiles: Tiles | None = None,
     ) -> None:
         self.state, self.feed = state, feed
         self.task_starter = task_starter
-        self.app = web.Application(client_max_size=4 * 1024 * 1024, middlewares=[self._errors])
+        self.secret = secret
+        self.tiles = tiles or Tiles()
+        self.access = Access(secret)
+        self.app = web.Application(
+            client_max_size=4 * 1024 * 1024, middlewares=[self._headers, self._guard, self._errors]
+        )
         r = self.app.router
         r.add_get("/", self._index)
         r.add_get("/static/{name}", self._static)
         r.add_get("/api/state", self._state)
         r.add_get("/api/stream", self._stream)
+        r.add_get(r"/tiles/{z:\d+}/{x:\d+}/{y:\d+}.{ext:png|jpg|jpeg|webp}", self._tile)
         r.add_post("/api/command", self._command)
         r.add_post("/api/task/validate", self._task_validate)
         r.add_post("/api/task/start", self._task_start)
@@ -66,11 +89,16 @@ class MonitorServer:
         r.add_post("/api/gui/{app}/event", self._gui_event)
         r.add_post("/api/settings", self._settings)
         self._runner: web.AppRunner | None = None
-        self._snap: tuple[float, bytes] | None = None
+        self._view: tuple[float, dict] | None = None
+        self.base_url = ""
         self.url = ""
+        state.tiles_url = self.tiles.url
+        state.local_tiles = self.tiles.store is not None
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self, address: HttpAddress) -> str:
+        """Serve; returns the URL to open, with the secret (``?token=``) as the page needs it."""
+        self.access = Access(self.secret, address.host)
         self._runner = web.AppRunner(self.app, access_log=None)
         await self._runner.setup()
         site = web.TCPSite(self._runner, address.host, address.port)
@@ -82,7 +110,9 @@ class MonitorServer:
                 f"cannot serve on {address.host}:{address.port}: {e.strerror or e}"
             ) from None
         port = site._server.sockets[0].getsockname()[1]  # the real port when 0 was asked
-        self.url = f"http://{address.host}:{port}/"
+        host = f"[{address.host}]" if ":" in address.host else address.host
+        self.base_url = f"http://{host}:{port}/"
+        self.url = f"{self.base_url}?{TOKEN_PARAM}={self.secret}"
         return self.url
 
     async def stop(self) -> None:
@@ -92,13 +122,30 @@ class MonitorServer:
 
     # ------------------------------------------------------------------ plumbing
     @web.middleware
+    async def _headers(self, request: web.Request, handler):
+        try:
+            resp = await handler(request)
+        except web.HTTPException as e:
+            e.headers.update(SECURITY_HEADERS)
+            raise
+        resp.headers.update(SECURITY_HEADERS)
+        return resp
+
+    @web.middleware
+    async def _guard(self, request: web.Request, handler):
+        self.access.check(request)
+        return await handler(request)
+
+    @web.middleware
     async def _errors(self, request: web.Request, handler):
         try:
             return await handler(request)
-        except web.HTTPException:
+        except (web.HTTPException, Refused):
             raise
         except controls.NeedsConfirmation as e:
             return web.json_response({"error": str(e), "needs_confirmation": True}, status=409)
+        except controls.Conflict as e:
+            return web.json_response({"error": str(e)}, status=409)
         except UnknownUAV as e:
             return web.json_response({"error": str(e)}, status=404)
         except ValidationError as e:
@@ -118,7 +165,7 @@ class MonitorServer:
     @staticmethod
     async def _body(request: web.Request) -> dict:
         try:
-            body = await request.json()
+            body = json.loads(await request.text())
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise ValidationError("request body is not JSON") from None
         if not isinstance(body, dict):
@@ -128,7 +175,9 @@ class MonitorServer:
     # ------------------------------------------------------------------ page
     async def _index(self, request: web.Request) -> web.Response:
         return web.Response(
-            text=(_static_dir() / "index.html").read_text("utf-8"), content_type="text/html"
+            text=(_static_dir() / "index.html").read_text("utf-8"),
+            content_type="text/html",
+            headers={"Cache-Control": "no-cache"},
         )
 
     async def _static(self, request: web.Request) -> web.Response:
@@ -151,27 +200,61 @@ class MonitorServer:
             headers={"Cache-Control": "no-cache"},
         )
 
-    def _snapshot(self) -> bytes:
-        """The view as JSON, computed at most once per stream period however many pages watch."""
-        now = time.monotonic()
-        if self._snap is None or now - self._snap[0] >= STREAM_PERIOD_S * 0.8:
-            self._snap = (
-                now,
-                json.dumps(self.state.to_json(), separators=(",", ":")).encode("utf-8"),
+    async def _tile(self, request: web.Request) -> web.Response:
+        z, x, y = (int(request.match_info[k]) for k in ("z", "x", "y"))
+        if self.tiles.store is None:
+            return web.json_response(
+                {"error": "this monitor has no local tiles: start it with --tiles DIR|FILE"},
+                status=404,
             )
-        return self._snap[1]
+        data = await asyncio.get_running_loop().run_in_executor(None, self.tiles.get, z, x, y)
+        if data is None:
+            raise web.HTTPNotFound()
+        return web.Response(
+            body=data,
+            content_type=content_type(data),
+            headers={"Cache-Control": "max-age=86400"},
+        )
 
     async def _state(self, request: web.Request) -> web.Response:
-        return web.json_response(self.state.to_json())
+        return web.Response(body=_dumps(self.state.to_json()), content_type="application/json")
+
+    def _shared_view(self) -> dict:
+        """The live view, built at most once per stream period however many pages watch."""
+        now = time.monotonic()
+        if self._view is None or now - self._view[0] >= STREAM_PERIOD_S * 0.8:
+            self._view = (now, self.state.stream_view())
+        return self._view[1]
 
     async def _stream(self, request: web.Request) -> web.StreamResponse:
         resp = web.StreamResponse(
-            headers={"Content-Type": "text/event-stream", "Cache-Control": "no-cache"}
+            headers={
+                "Content-Type": "text/event-stream",
+                "Cache-Control": "no-cache",
+                **SECURITY_HEADERS,
+            }
         )
         await resp.prepare(request)
+        held: dict = {}  # what this page holds
+        cursors: dict = {}
+        first, quiet = True, 0.0
         try:
             while True:
-                await resp.write(b"data: " + self._snapshot() + b"\n\n")
+                view = self._shared_view()
+                frame: dict[str, Any] = {"full": True} if first else {}
+                patch = merge_patch(held, view)
+                if patch:
+                    frame["patch"] = patch
+                added = self.state.appended(cursors)
+                if added:
+                    frame["append"] = added
+                held, first = view, False
+                if frame:
+                    await resp.write(b"data: " + _dumps(frame) + b"\n\n")
+                    quiet = 0.0
+                elif (quiet := quiet + STREAM_PERIOD_S) >= KEEPALIVE_S:
+                    await resp.write(b": keep-alive\n\n")
+                    quiet = 0.0
                 await asyncio.sleep(STREAM_PERIOD_S)
         except (ConnectionResetError, asyncio.CancelledError):
             pass
@@ -179,22 +262,30 @@ class MonitorServer:
 
     # ------------------------------------------------------------------ controls
     async def _command(self, request: web.Request) -> web.Response:
-        body = await self._body(request)
-        kind, target = body.get("kind"), body.get("uav")
-        if kind not in controls.UAV_COMMANDS:
-            raise ValidationError(
-                f"kind must be one of {', '.join(controls.UAV_COMMANDS)}, got {kind!r}", path="kind"
-            )
-        if not isinstance(target, str):
-            raise ValidationError("uav must be a UAV id or 'all'", path="uav")
-        sent = controls.send(self.feed, self.state, target, kind, body.get("confirm") is True)
-        acks = await controls.wait_acks(self.state, sent, float(body.get("timeout", 3.0)))
+        control = controls.parse_uav_control(await self._body(request))
+        sent = controls.send_uav_control(self.feed, self.state, control)
+        acks = await controls.wait_acks(self.state, sent, control.timeout_s)
         return web.json_response({"sent": [s.__dict__ for s in sent], "acks": acks})
 
-    def _checked(self, body: dict) -> tuple[str, Any, list]:
+    async def _task_control(self, request: web.Request) -> web.Response:
+        control = controls.parse_task_control(await self._body(request))
+        sent = controls.send_task_control(self.feed, self.state, control)
+        acks = await controls.wait_acks(self.state, sent, control.timeout_s)
+        return web.json_response({"sent": [s.__dict__ for s in sent], "acks": acks})
+
+    def _checked(self, body: Mapping, allowed: tuple[str, ...]) -> tuple[str, Any, list]:
+        problems = [
+            Problem(str(k)[:40], f"unknown field (known: {', '.join(allowed)})")
+            for k in body
+            if k not in allowed
+        ]
         name, text = body.get("name", "task.json"), body.get("text")
-        if not isinstance(name, str) or not isinstance(text, str):
-            raise ValidationError("expected {name: string, text: string}")
+        if not isinstance(name, str) or len(name) > 200:
+            problems.append(Problem("name", "must be a file name (a string)"))
+        if not isinstance(text, str):
+            problems.append(Problem("text", "must be the file's content (a string)"))
+        if problems:
+            raise ValidationError(problems)
         task, problems = controls.check_task_text(text, name)
         self.state.set_task_errors(name, [p.__dict__ for p in problems], not problems)
         if problems:
@@ -207,7 +298,7 @@ class MonitorServer:
         return name, task, problems
 
     async def _task_validate(self, request: web.Request) -> web.Response:
-        name, task, problems = self._checked(await self._body(request))
+        name, task, problems = self._checked(await self._body(request), ("name", "text"))
         return web.json_response(
             {
                 "ok": not problems,
@@ -219,7 +310,10 @@ class MonitorServer:
 
     async def _task_start(self, request: web.Request) -> web.Response:
         body = await self._body(request)
-        name, task, problems = self._checked(body)
+        confirm = body.get("confirm", False)
+        if not isinstance(confirm, bool):
+            raise ValidationError(f"must be true or false, got {confirm!r}"[:100], path="confirm")
+        name, task, problems = self._checked(body, ("name", "text", "confirm"))
         if problems:
             return web.json_response(
                 {
@@ -230,7 +324,7 @@ class MonitorServer:
                 },
                 status=400,
             )
-        if body.get("confirm") is not True:
+        if not confirm:
             raise controls.NeedsConfirmation("starting a task moves UAVs: confirm it first")
         if self.task_starter is None:
             raise CouavError(
@@ -239,43 +333,6 @@ class MonitorServer:
         task_id = await self.task_starter(task)
         self.state.log("monitor", "info", "task", f"started {name} as task {task_id}")
         return web.json_response({"ok": True, "task": task_id})
-
-    async def _task_control(self, request: web.Request) -> web.Response:
-        body = await self._body(request)
-        kind, task = body.get("kind"), body.get("task")
-        if kind not in controls.TASK_COMMANDS:
-            raise ValidationError(
-                f"kind must be one of {', '.join(controls.TASK_COMMANDS)}", path="kind"
-            )
-        from couav.transport.keys import validate_task_id
-
-        validate_task_id(task)
-        known = self.state.task_members.get(task, set())
-        if not known:
-            raise ValidationError(f"no task {task!r} is known to the monitor", path="task")
-        members = sorted(u for u in known if u in self.state.uavs and self.state.uavs[u].alive)
-        if not members:
-            raise CouavError(f"no member of task {task!r} is alive")
-        if body.get("confirm") is not True:
-            raise controls.NeedsConfirmation(f"{kind} changes what the UAVs do: confirm it first")
-        if (
-            kind == "abort"
-        ):  # an agent ends its task when a hold takes over: everyone holds, the task stops
-            sent = [
-                controls.Sent(u, self.feed.send_command(u, "hold", {}, high=True), "hold")
-                for u in members
-            ]
-            self.state.log(
-                "monitor", "warning", "task", f"abort {task}: hold sent to {', '.join(members)}"
-            )
-        else:
-            # pause/resume: each agent holds its task where it is / re-issues the suspended action
-            sent = [
-                controls.Sent(u, self.feed.send_command(u, kind, {"task": task}, high=True), kind)
-                for u in members
-            ]
-        acks = await controls.wait_acks(self.state, sent, 3.0)
-        return web.json_response({"sent": [s.__dict__ for s in sent], "acks": acks})
 
     async def _gui_event(self, request: web.Request) -> web.Response:
         app = request.match_info["app"]
@@ -286,18 +343,28 @@ class MonitorServer:
                 content_type="application/json",
             )
         body = await self._body(request)
+        problems = [
+            Problem(str(k)[:40], "unknown field (known: widget, value, values)")
+            for k in body
+            if k not in ("widget", "value", "values")
+        ]
         w = widget(spec, body.get("widget", ""))
         if w is None:
-            raise ValidationError(f"{app} has no widget {body.get('widget')!r}", path="widget")
+            problems.append(Problem("widget", f"{app} has no widget {body.get('widget')!r}"[:200]))
         values = body.get("values", {})
         if not isinstance(values, dict):
-            raise ValidationError("values must be an object", path="values")
+            problems.append(Problem("values", "must be an object"))
+        if problems:
+            raise ValidationError(problems)
         values = coerce_values(spec, values)
+        value = body.get("value")
+        if value is not None and w["type"] != "button":
+            value = coerce_values(spec, {w["id"]: value}).get(w["id"])
         event = GuiEvent(
             app=app,
             widget=w["id"],
             kind="click" if w["type"] == "button" else "change",
-            value=body.get("value"),
+            value=None if w["type"] == "button" else value,
             values=values,
             t=time.time(),
         )
@@ -308,15 +375,13 @@ class MonitorServer:
 
     async def _settings(self, request: web.Request) -> web.Response:
         body = await self._body(request)
+        unknown = [k for k in body if k != "tiles_url"]
+        if unknown:
+            raise ValidationError("unknown field (known: tiles_url)", path=str(unknown[0])[:40])
         url = body.get("tiles_url")
-        if url is not None and (
-            not isinstance(url, str)
-            or not TILES_URL.match(url)
-            or len(url) > 500
-            or not all(k in url for k in ("{z}", "{x}", "{y}"))
-        ):
-            raise ValidationError(
-                "tiles_url must be an http(s) URL with {z}, {x} and {y}", path="tiles_url"
-            )
+        if url is not None and url != LOCAL_URL:
+            check_online(url, "tiles_url")
+        if url == LOCAL_URL and self.tiles.store is None:
+            raise ValidationError("this monitor has no local tiles (--tiles)", path="tiles_url")
         self.state.tiles_url = url or None
         return web.json_response({"tiles_url": self.state.tiles_url})

@@ -10,8 +10,10 @@ from collections.abc import Callable
 
 from couav.errors import CouavError
 from couav.monitor.feed import MonitorFeed
+from couav.monitor.security import new_secret
 from couav.monitor.server import HttpAddress, MonitorServer, TaskStarter
 from couav.monitor.state import MonitorConfig, MonitorState
+from couav.monitor.tiles import Tiles
 from couav.transport import Bus, BusConfig
 
 log = logging.getLogger("couav.monitor")
@@ -88,9 +90,14 @@ class MonitorService:
         bus_config: BusConfig | None = None,
         config: MonitorConfig | None = None,
         task_starter: TaskStarter | None = None,
+        *,
+        secret: str | None = None,
+        tiles: Tiles | None = None,
     ) -> None:
         self.http, self.bus_config, self.config = http, bus_config, config or MonitorConfig()
         self.task_starter = task_starter
+        self.secret = secret or new_secret()
+        self.tiles = tiles
         self.bus: Bus | None = None
         self.state = MonitorState(self.config)
         self.feed: MonitorFeed | None = None
@@ -106,8 +113,10 @@ class MonitorService:
             await loop.run_in_executor(None, self.feed.start)
             if self.task_starter is None:
                 self.task_starter = self._starter = FleetTaskStarter(self.bus, self.state)
-            self.server = MonitorServer(self.state, self.feed, self.task_starter)
-            self.url = await self.server.start(self.http)
+            self.server = MonitorServer(
+                self.state, self.feed, self.task_starter, secret=self.secret, tiles=self.tiles
+            )
+            self.url = await self.server.start(self.http)  # with ?token=: what the operator opens
         except BaseException:
             await self.__aexit__(None, None, None)
             raise
@@ -129,6 +138,8 @@ async def _serve(
     bus_config: BusConfig | None,
     config: MonitorConfig,
     on_ready: Callable[[str], None],
+    secret: str | None,
+    tiles: Tiles | None,
 ) -> None:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -137,7 +148,7 @@ async def _serve(
             loop.add_signal_handler(sig, stop.set)
         except (NotImplementedError, RuntimeError):  # not the main thread
             pass
-    async with MonitorService(http, bus_config, config) as m:
+    async with MonitorService(http, bus_config, config, secret=secret, tiles=tiles) as m:
         on_ready(m.url)
         await stop.wait()
 
@@ -147,6 +158,10 @@ def run_monitor(
     bus_config: BusConfig | None = None,
     config: MonitorConfig | None = None,
     on_ready: Callable[[str], None] = print,
+    *,
+    secret: str | None = None,
+    tiles: Tiles | None = None,
 ) -> None:
-    """Serve until SIGINT or SIGTERM; ``on_ready(url)`` once the page can be loaded."""
-    asyncio.run(_serve(http, bus_config, config or MonitorConfig(), on_ready))
+    """Serve until SIGINT or SIGTERM; ``on_ready(url)`` once the page can be loaded (the URL
+    carries the commanding secret: a fresh one per run unless ``secret`` is given)."""
+    asyncio.run(_serve(http, bus_config, config or MonitorConfig(), on_ready, secret, tiles))
