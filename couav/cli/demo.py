@@ -13,6 +13,7 @@ FLAGS = {name: f"--{name}" for name in ("uavs", "points", "area", "speed", "spee
     "mesh": "--mesh",
     "mesh_rate": "--mesh-rate",
     "cut_ground_s": "--cut-ground",
+    "keep_open": "--keep-open",
 }
 """The demo options' fields by the flags that set them (errors name the flag: couav.cli.main)."""
 
@@ -45,6 +46,11 @@ def register(sub) -> None:
         help="communication range, m (default 20)",
     )
     p.add_argument("--headless", action="store_true", help="no monitor")
+    p.add_argument(
+        "--keep-open",
+        action="store_true",
+        help="after landing, keep the monitor up for review until Ctrl-C",
+    )
     p.add_argument(
         "--http",
         default="127.0.0.1:8080",
@@ -100,6 +106,7 @@ def run(args) -> int:
         seed=args.seed,
         comm_range=args.comm_range,
         headless=args.headless,
+        keep_open=args.keep_open,
         http=args.http,
         base_port=args.base_port,
         out=args.out,

@@ -92,6 +92,7 @@ class DemoOptions:
     mesh: str | None = None  # fly on a mesh of network namespaces of this topology (root)
     mesh_rate: str | None = None  # the mesh's per-link rate cap, e.g. 2mbit
     cut_ground_s: float = 0.0  # on a mesh: the ground station out of range this long mid-task
+    keep_open: bool = False  # after landing, keep the monitor up for review until Ctrl-C
 
     def check(self) -> None:
         problems = []
@@ -124,6 +125,8 @@ class DemoOptions:
                 problems += [Problem("mesh_rate", p.message) for p in e.problems]
         elif self.mesh_rate is not None or self.cut_ground_s:
             problems.append(Problem("mesh", "--mesh-rate and --cut-ground need --mesh"))
+        if self.keep_open and self.headless:
+            problems.append(Problem("keep_open", "keeps the monitor open: not with --headless"))
         if problems:
             raise ValidationError(problems)
 
@@ -228,6 +231,8 @@ def _run(opts: DemoOptions, out: Path, place: OnOneMachine) -> dict:
     conf = str(place.bus_file)  # what every child reads
 
     bus = Bus(place.bus)
+    url = None
+    summary = None
     try:
         with Supervisor(out / "logs") as sup:
             if not opts.headless:
@@ -304,14 +309,47 @@ def _run(opts: DemoOptions, out: Path, place: OnOneMachine) -> dict:
             flown = asyncio.run(_fly(opts, bus, ids, sup, place))
             for a in agents:  # SIGTERM: each agent closes its record and leaves its UAV safe
                 a.stop()
+            if opts.keep_open and url is not None:
+                for sim in sims:
+                    sim.stop()
+                summary = _summary(opts, out, frame, ids, rec_dir, flown, place)
+                _keep_open(url, summary["report"], mon)
     finally:
         bus.close()
+    if summary is None:
+        summary = _summary(opts, out, frame, ids, rec_dir, flown, place)
+    return summary
+
+
+def _summary(
+    opts: DemoOptions,
+    out: Path,
+    frame: LocalFrame,
+    ids: list[str],
+    rec_dir: Path,
+    flown: Flown,
+    place: OnOneMachine,
+) -> dict:
+    """The report from the agents' records (with --keep-open, written before the review)."""
     clocks = analysis.shared_clocks(rec_dir, ids, opts.speedup) if place.mesh else {}
     summary = _report(opts, out, frame, ids, rec_dir, flown, clocks)
     if place.mesh is not None:
         summary["mesh"] = place.figures(rec_dir)
         (out / "result.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _keep_open(url: str, report_path: str, monitor) -> None:
+    """The flight is over and reported: the monitor stays up (trails, energy curves, events)
+    until Ctrl-C or SIGTERM, or until the monitor itself stops."""
+    _say(f"landed; report in {report_path}")
+    _say(f"the monitor stays up for review at {url} (Ctrl-C to stop)")
+    try:
+        while monitor.alive():
+            time.sleep(0.5)
+        _say("the monitor stopped")
+    except KeyboardInterrupt:
+        _say("stopping the monitor")
 
 
 async def _fly(
