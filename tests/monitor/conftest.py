@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -96,19 +97,30 @@ class Proc:
 
 
 class Monitor:
-    def __init__(self, proc: Proc, url: str, port: int) -> None:
-        self.proc, self.url, self.zenoh_port = proc, url, port
+    """A running monitor: ``url`` is its base, ``page_url`` what the operator opens (with the
+    secret), ``token`` the secret."""
+
+    def __init__(self, proc: Proc, page_url: str, port: int) -> None:
+        parts = urllib.parse.urlsplit(page_url)
+        self.proc, self.page_url, self.zenoh_port = proc, page_url, port
+        self.url = f"{parts.scheme}://{parts.netloc}/"
+        self.token = urllib.parse.parse_qs(parts.query)["token"][0]
 
     def get(self, path: str) -> dict:
         with urllib.request.urlopen(self.url + path.lstrip("/"), timeout=5) as r:
             return json.loads(r.read())
 
     def post(self, path: str, body: dict) -> tuple[int, dict]:
+        """A POST as the page sends it: JSON, with the secret."""
+        return self.post_raw(
+            path,
+            json.dumps(body).encode(),
+            {"Content-Type": "application/json", "Authorization": f"Bearer {self.token}"},
+        )
+
+    def post_raw(self, path: str, data: bytes, headers: dict) -> tuple[int, dict]:
         req = urllib.request.Request(
-            self.url + path.lstrip("/"),
-            data=json.dumps(body).encode(),
-            headers={"Content-Type": "application/json"},
-            method="POST",
+            self.url + path.lstrip("/"), data=data, headers=headers, method="POST"
         )
         try:
             with urllib.request.urlopen(req, timeout=45) as r:
@@ -130,7 +142,16 @@ class Monitor:
         )
 
 
-def start_monitor(tmp: Path) -> Monitor:
+def has_widget(state: dict, app: str, widget_id: str) -> bool:
+    """Does ``app``'s card on the monitor have ``widget_id`` yet (a card fills in as its
+    application builds it)?"""
+    spec = state["gui"].get(app)
+    return spec is not None and any(
+        w["id"] == widget_id for p in spec["panels"] for w in p["widgets"]
+    )
+
+
+def start_monitor(tmp: Path, *extra: str) -> Monitor:
     port = free_port()
     dep = tmp / "deploy.toml"
     dep.write_text(f'[bus]\nlisten = ["tcp/127.0.0.1:{port}"]\nrendezvous = "off"\n')
@@ -146,6 +167,7 @@ def start_monitor(tmp: Path) -> Monitor:
             str(dep),
             "--comm-range",
             "50",
+            *extra,
         ],
         tmp / "monitor.log",
     )
@@ -153,9 +175,17 @@ def start_monitor(tmp: Path) -> Monitor:
     return Monitor(proc, m.group(1), port)
 
 
-def start_fakes(tmp: Path, port: int, uavs: str, name: str = "fakes") -> Proc:
+def start_fakes(tmp: Path, port: int, uavs: str, name: str = "fakes", *extra: str) -> Proc:
     proc = Proc(
-        [sys.executable, str(HERE / "fake_uavs.py"), "--connect", str(port), "--uavs", uavs],
+        [
+            sys.executable,
+            str(HERE / "fake_uavs.py"),
+            "--connect",
+            str(port),
+            "--uavs",
+            uavs,
+            *extra,
+        ],
         tmp / f"{name}.log",
     )
     proc.wait_for("fake uavs ready", 30)
@@ -184,7 +214,9 @@ def fleet(tmp_path_factory):
         app = start_app(tmp, mon.zenoh_port)
         procs.append(app)
         mon.wait_state(
-            lambda s: {u["id"] for u in s["uavs"]} >= {"uav1", "uav2"} and "testapp" in s["gui"],
+            lambda s: (
+                {u["id"] for u in s["uavs"]} >= {"uav1", "uav2"} and has_widget(s, "testapp", "go")
+            ),
             20,
             "both UAVs and the application on the monitor",
         )
@@ -298,7 +330,7 @@ def real_fleet(tmp_path_factory):
         mon.wait_state(
             lambda s: (
                 {u["id"] for u in s["uavs"] if not u["lost"] and u["gps_ok"]} == {"uav1", "uav2"}
-                and "testapp" in s["gui"]
+                and has_widget(s, "testapp", "go")
             ),
             30,
             "both agents and the application on the monitor",

@@ -5,8 +5,11 @@ drains), declares its liveliness token, publishes Status at ``--rate`` Hz, and
 acknowledges every Command it receives (``done``). Lines on stdin steer it:
 
 - ``garbage ID``: ID's next statuses are random bytes (until ``sane ID``)
-- ``vanish ID``: ID stops talking and its liveliness token goes
-- ``event ID SEVERITY KIND TEXT``: publish an Event
+- ``vanish ID``: ID stops talking and its liveliness token goes (a crash)
+- ``stop ID``: ID stops in order, as an agent does: its ``agent_stopping`` event, then the token
+- ``park ID``: ID sits at home (labels of UAVs on one spot)
+- ``pause ID TASK`` / ``gpsbad ID`` / ``target ID EAST NORTH``: status flags and a go-to target
+- ``event ID SEVERITY KIND [k=v ...] TEXT``: publish an Event (``k=v`` words go to its data)
 - ``sync TASK STEP ID``: publish a step arrival
 - ``quit``
 """
@@ -33,11 +36,13 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=10.0)
     ap.add_argument("--radius", type=float, default=20.0)
     ap.add_argument("--speed", type=float, default=5.0)
+    ap.add_argument("--spacing", type=float, default=30.0, help="east metres between circles")
     args = ap.parse_args()
     ids = args.uavs.split(",")
     bus = Bus(BusConfig.for_test(None, [args.connect]))
     tokens = {u: bus.declare_liveliness(keys.alive(u)) for u in ids}
     mode = {u: "ok" for u in ids}
+    flags: dict[str, dict] = {u: {} for u in ids}
     lock = threading.Lock()
     out_lock = threading.Lock()
     last_cmd: dict[str, str] = {}
@@ -78,7 +83,35 @@ def main() -> int:
                 elif parts[0] == "vanish":
                     mode[parts[1]] = "gone"
                     tokens.pop(parts[1]).close()
+                elif parts[0] == "park":
+                    flags[parts[1]]["park"] = True
+                elif parts[0] == "pause":
+                    flags[parts[1]].update(paused=True, task=parts[2])
+                elif parts[0] == "gpsbad":
+                    flags[parts[1]]["gps_ok"] = False
+                elif parts[0] == "target":
+                    flags[parts[1]]["target"] = (float(parts[2]), float(parts[3]))
+            if parts[0] == "stop":
+                with lock:
+                    mode[parts[1]] = "gone"
+                bus.put(
+                    keys.event(parts[1]),
+                    Event(
+                        id=parts[1],
+                        t=time.time(),
+                        severity="info",
+                        kind="agent_stopping",
+                        message="agent stopping in order: UAV on the ground",
+                    ),
+                )
+                time.sleep(0.05)
+                tokens.pop(parts[1]).close()
             if parts[0] == "event":
+                words = parts[4:]
+                data = {}
+                while words and "=" in words[0]:
+                    k, _, v = words.pop(0).partition("=")
+                    data[k] = int(v) if v.isdigit() else v
                 bus.put(
                     keys.event(parts[1]),
                     Event(
@@ -86,7 +119,8 @@ def main() -> int:
                         t=time.time(),
                         severity=parts[2],
                         kind=parts[3],
-                        message=" ".join(parts[4:]),
+                        message=" ".join(words),
+                        data=data,
                     ),
                 )
             elif parts[0] == "sync":
@@ -117,15 +151,27 @@ def main() -> int:
                 if m == "garbage":
                     bus.put_raw(keys.status(u), os.urandom(40))
                     continue
+                f = flags[u]
                 phase = 0.0 if held else omega * t + i * 2 * math.pi / len(ids)
-                cx, cy = 30.0 * i, 0.0
+                cx, cy = args.spacing * i, 0.0
                 e, n = cx + args.radius * math.cos(phase), cy + args.radius * math.sin(phase)
                 ve, vn = (
                     (0.0, 0.0)
                     if held
                     else (-args.speed * math.sin(phase), args.speed * math.cos(phase))
                 )
+                if f.get("park"):
+                    e, n, ve, vn = 0.0, 0.0, 0.0, 0.0
                 lat, lon, alt = frame.to_geodetic(e, n, 20.0)
+                target = {}
+                if "target" in f:
+                    tl, to, ta = frame.to_geodetic(*f["target"], 20.0)
+                    target = dict(
+                        target_lat=float(tl),
+                        target_lon=float(to),
+                        target_alt=float(ta),
+                        target_speed=args.speed,
+                    )
                 heading = math.degrees(math.atan2(ve, vn)) % 360.0
                 bus.put(
                     keys.status(u),
@@ -147,12 +193,14 @@ def main() -> int:
                         battery_v=16.4 - 0.01 * t,
                         battery_a=12.0,
                         battery_pct=max(0.0, 95.0 - 0.1 * t),
-                        gps_ok=True,
+                        gps_ok=f.get("gps_ok", True),
                         step=1,
-                        task="search",
+                        task=f.get("task", "search"),
+                        paused=f.get("paused", False),
                         home_lat=HOME[0],
                         home_lon=HOME[1],
                         home_alt=HOME[2],
+                        **target,
                     ),
                 )
             time.sleep(period)

@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from tests.monitor.conftest import start_fakes
+from couav.errors import ValidationError
+from tests.monitor.conftest import has_widget, start_fakes
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -246,7 +247,7 @@ def test_search_example_plans_and_shows_the_plan_before_flying(fleet):
     )
     try:
         app.wait_for("search application ready", 30)
-        mon.wait_state(lambda s: "search" in s["gui"], 10, "the search panel")
+        mon.wait_state(lambda s: has_widget(s, "search", "fly"), 10, "the search panel")
         # the fake UAVs circle up to 70 m apart: a range that keeps them connected where they stand
         values = {
             "uavs": 3,
@@ -346,3 +347,216 @@ def test_task_abort_holds_every_member(fleet):
         a["state"] == "done" for a in body["acks"]
     )
     fakes.wait_for(r"^cmd uav2 hold")
+
+
+# ---- who may command -----------------------------------------------------------------------------
+
+
+def _cmds(fakes) -> int:
+    return len(fakes.matching(r"^cmd "))
+
+
+def test_commands_need_the_secret_json_and_the_monitors_own_origin(fleet):
+    """A page from another origin (a no-cors text/plain POST), a request without the secret or
+    with a wrong one, a non-JSON body: each refused with 4xx, and nothing reaches a UAV."""
+    mon, fakes = fleet["monitor"], fleet["fakes"]
+    body = json.dumps({"uav": "uav2", "kind": "hold", "confirm": True}).encode()
+    auth = {"Authorization": f"Bearer {mon.token}"}
+    before = _cmds(fakes)
+    evil = {"Content-Type": "text/plain", "Origin": "http://evil.example"}
+    cases = {
+        "cross-origin text/plain, no secret": (evil, 403),
+        "cross-origin text/plain, with the secret": ({**evil, **auth}, 403),
+        "another port on this host": (
+            {"Content-Type": "application/json", "Origin": "http://127.0.0.1:1", **auth},
+            403,
+        ),
+        "cross-site fetch metadata": (
+            {"Content-Type": "application/json", "Sec-Fetch-Site": "cross-site", **auth},
+            403,
+        ),
+        "no secret": ({"Content-Type": "application/json"}, 401),
+        "wrong secret": (
+            {"Content-Type": "application/json", "Authorization": "Bearer x" * 3},
+            403,
+        ),
+        "not JSON": ({"Content-Type": "text/plain", **auth}, 415),
+    }
+    for what, (headers, code) in cases.items():
+        status, reply = mon.post_raw("/api/command", body, headers)
+        assert status == code, (what, status, reply)
+        assert reply["refused"] is True and reply["error"], what
+    for path in ("/api/task/control", "/api/settings", "/api/task/start", "/api/gui/testapp/event"):
+        assert mon.post_raw(path, b"{}", {"Content-Type": "application/json"})[0] == 401, path
+    time.sleep(0.5)
+    assert _cmds(fakes) == before, "a refused request must send nothing"
+    # the page's own origin with the secret is what goes through
+    origin = mon.url.rstrip("/")
+    status, reply = mon.post_raw(
+        "/api/command", body, {"Content-Type": "application/json", "Origin": origin, **auth}
+    )
+    assert status == 200 and [a["state"] for a in reply["acks"]] == ["done"], reply
+    fakes.wait_for(r"^cmd uav2 hold")
+    # read-only views stay open on loopback, but not to a rebound host name
+    assert mon.get("/api/state")["uavs"]
+    import urllib.error
+    import urllib.request
+
+    req = urllib.request.Request(mon.url + "api/state", headers={"Host": "evil.example"})
+    try:
+        urllib.request.urlopen(req, timeout=5)
+        raise AssertionError("a rebound Host must be refused")
+    except urllib.error.HTTPError as e:
+        assert e.code == 403
+
+
+def test_every_field_is_checked_before_anything_is_sent(fleet):
+    mon, fakes = fleet["monitor"], fleet["fakes"]
+    before = _cmds(fakes)
+    good = {"uav": "uav1", "kind": "hold", "confirm": True}
+    bad = {
+        "timeout": ({**good, "timeout": "x"}, "timeout"),
+        "timeout null": ({**good, "timeout": None}, "timeout"),
+        "timeout -5": ({**good, "timeout": -5}, "timeout"),
+        "timeout 0": ({**good, "timeout": 0}, "timeout"),
+        "timeout 1e9": ({**good, "timeout": 1e9}, "timeout"),
+        "confirm 'yes'": ({**good, "confirm": "yes"}, "confirm"),
+        "uav 5": ({**good, "uav": 5}, "uav"),
+        "uav null": ({**good, "uav": None}, "uav"),
+        "kind": ({**good, "kind": "explode"}, "kind"),
+        "unknown field": ({**good, "speed": 3}, "speed"),
+    }
+    for what, (body, path) in bad.items():
+        status, reply = mon.post("/api/command", body)
+        assert status == 400, (what, status, reply)
+        assert path in [p["path"] for p in reply["problems"]], (what, reply)
+    status, reply = mon.post("/api/command", {"uav": 7, "kind": "fly", "timeout": "x"})
+    assert status == 400 and {p["path"] for p in reply["problems"]} == {"uav", "kind", "timeout"}
+    for body, path in (
+        ({"task": "search", "kind": "pause", "confirm": True, "timeout": -1}, "timeout"),
+        ({"task": "no such/task", "kind": "pause", "confirm": True}, "task"),
+    ):
+        status, reply = mon.post("/api/task/control", body)
+        assert status == 400 and path in [p["path"] for p in reply["problems"]], reply
+    status, reply = mon.post("/api/task/start", {"name": "t.json", "text": 5, "confirm": "yes"})
+    assert status == 400 and reply["problems"][0]["path"] == "confirm"
+    time.sleep(0.5)
+    assert _cmds(fakes) == before, "a request with a bad field must send nothing"
+    assert mon.post("/api/command", {**good, "timeout": 2.5})[0] == 200
+
+
+def test_a_finished_task_cannot_be_paused(fleet):
+    mon, fakes = fleet["monitor"], fleet["fakes"]
+    for u in ("uav1", "uav2"):
+        fakes.send(f"sync done9 0 {u}")
+        fakes.send(f"event {u} info task_done task=done9 task done9 complete")
+    mon.wait_state(
+        lambda s: any(t["task"] == "done9" and t["state"] == "finished" for t in s["steps"]),
+        5,
+        "the task finished",
+    )
+    before = _cmds(fakes)
+    for kind in ("pause", "resume", "abort"):
+        status, reply = mon.post(
+            "/api/task/control", {"task": "done9", "kind": kind, "confirm": True}
+        )
+        assert status == 409 and "finished" in reply["error"], reply
+    time.sleep(0.3)
+    assert _cmds(fakes) == before
+
+
+# ---- GUI APIs that recover -----------------------------------------------------------------------
+
+
+def test_no_other_session_can_take_over_an_applications_card(fleet):
+    """A rogue session puts a spec for the test application with seq 10**9, declares the
+    application's liveliness under its own session id and answers spec queries: the real card
+    stays, and the real application's later updates still show."""
+    from couav.transport import Bus, BusConfig, keys
+    from couav.transport.messages import GuiSpec, MonitorHello
+
+    mon, app = fleet["monitor"], fleet["app"]
+    title = mon.get("/api/state")["gui"]["testapp"]["title"]
+    rogue_spec = GuiSpec(app="testapp", seq=10**9, title="PWNED", panels=(), overlays=(), t=0.0)
+    with Bus(BusConfig.for_test(None, [mon.zenoh_port])) as bus:
+        bus.queryable(keys.gui_spec("testapp"), MonitorHello, lambda k, m: rogue_spec)
+        bus.declare_liveliness(keys.gui_alive("testapp", bus.zid))
+        time.sleep(0.3)
+        for _ in range(3):
+            bus.put(keys.gui_spec("testapp"), rogue_spec)
+        s = mon.wait_state(
+            lambda s: any("another session" in e["text"] for e in s["events"]), 5, "the warning"
+        )
+        time.sleep(1.0)  # the monitor asks the owner after each put: its answers win
+        s = mon.get("/api/state")
+        assert s["gui"]["testapp"]["title"] == title and s["gui"]["testapp"]["seq"] < 10**9
+        status, body = mon.post(
+            "/api/gui/testapp/event",
+            {"widget": "go", "values": {"count": 3, "note": "owner", "mode": "fast"}},
+        )
+        assert status == 200 and body == {"ok": True, "message": "made 3 marks"}, body
+        app.wait_for(r"clicked count=3 mode=fast note=owner")
+        mon.wait_state(
+            lambda s: "count=3" in _widget(s, "testapp", "result")["text"], 5, "the owner's update"
+        )
+        assert mon.get("/api/state")["gui"]["testapp"]["title"] == title
+
+
+def _widget(s: dict, app: str, wid: str) -> dict:
+    for p in s["gui"][app]["panels"]:
+        for w in p["widgets"]:
+            if w["id"] == wid:
+                return w
+    raise KeyError(wid)
+
+
+def test_an_app_whose_publications_are_lost_still_appears(fleet):
+    """The monitor asks every application that appears, and asks again: an application whose
+    every spec put is lost still gets its card."""
+    from couav.monitor.gui_api import GuiApp
+    from couav.transport import Bus, BusConfig
+
+    mon = fleet["monitor"]
+    bus = Bus(BusConfig.for_test(None, [mon.zenoh_port]))
+    real_put = bus.put
+    bus.put = lambda key, msg, **kw: None if key.endswith("/spec") else real_put(key, msg, **kw)
+    try:
+        with GuiApp("quiet", title="Lost publications", bus=bus) as app:
+            p = app.panel("p", "P")
+            p.label("l", "hello")
+            s = mon.wait_state(lambda s: "quiet" in s["gui"], 12, "the card without any put")
+            assert _widget(s, "quiet", "l")["text"] == "hello"
+        mon.wait_state(lambda s: "quiet" not in s["gui"], 5, "the card gone with its app")
+    finally:
+        bus.close()
+
+
+def test_a_refused_change_is_rolled_back(fleet):
+    """A refused change (a bad widget, a bad overlay, a bad batch) leaves the application's
+    spec as it was, so the next valid change goes through."""
+    from couav.monitor.gui_api import GuiApp
+    from couav.transport import Bus, BusConfig
+
+    mon = fleet["monitor"]
+    with Bus(BusConfig.for_test(None, [mon.zenoh_port])) as bus, GuiApp("undo", bus=bus) as app:
+        p = app.panel("p", "P")
+        p.number("n", "N", value=1, min=0, max=5)
+        with pytest.raises(ValidationError):
+            p.number("m", "M", value=9, min=0, max=5)  # value outside its bounds
+        with pytest.raises(ValidationError):
+            app.points("o", [(0.0, float("nan"))])
+        with pytest.raises(ValidationError):
+            app.update("n", value=99)
+        with pytest.raises(ValidationError), app.batch():
+            p.label("ok", "fine")
+            app.line("bad", [(0, 0)], color="red")  # not #rrggbb, one point
+        assert [w["id"] for w in p.widgets] == ["n"] and app.overlays == {}
+        assert p.widgets[0]["value"] == 1
+        p.label("after", "still works")
+        app.update("n", value=4)
+        s = mon.wait_state(
+            lambda s: "undo" in s["gui"] and len(s["gui"]["undo"]["panels"][0]["widgets"]) == 2,
+            8,
+            "the valid changes on the page",
+        )
+        assert _widget(s, "undo", "n")["value"] == 4 and _widget(s, "undo", "after")

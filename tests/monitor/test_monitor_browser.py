@@ -54,7 +54,7 @@ def page(real_fleet, tmp_path_factory):
             errors: list[str] = []
             pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             pg.on("pageerror", lambda e: errors.append(str(e)))
-            pg.goto(real_fleet["monitor"].url)
+            pg.goto(real_fleet["monitor"].page_url)
             pg.wait_for_selector("#fleet tbody tr[data-id=uav2]", timeout=15000)
             pg.errors = errors  # type: ignore[attr-defined]
             yield pg
@@ -68,16 +68,20 @@ def test_page_loads_without_console_errors_and_shows_moving_uavs(page):
     )
     rows = page.locator("#fleet tbody tr")
     assert rows.count() >= 2
-    assert page.locator("#fleet tbody tr[data-id=uav1] td").nth(1).inner_text() in (
-        "MISSION",
-        "HOLD",
+    # PX4 flies a go-to leg in HOLD: the page says what the UAV is doing beside the mode
+    page.wait_for_function(
+        "() => document.querySelector('#fleet tbody tr[data-id=uav1] td.mode .doing')"
+        ".textContent.includes('leg:')",
+        timeout=10000,
     )
-    page.wait_for_function("() => S.uavs.every(u => u.in_air && u.rel_alt > 8)", timeout=15000)
-    e0 = page.evaluate("() => S.uavs.find(u => u.id === 'uav2').east")
+    mode = page.locator("#fleet tbody tr[data-id=uav1] td.mode .m").inner_text()
+    assert mode == "HOLD", mode
+    page.wait_for_function("() => uavs().every(u => u.in_air && u.rel_alt > 8)", timeout=15000)
+    e0 = page.evaluate("() => uavs().find(u => u.id === 'uav2').east")
     page.wait_for_timeout(1500)
-    e1 = page.evaluate("() => S.uavs.find(u => u.id === 'uav2').east")
+    e1 = page.evaluate("() => uavs().find(u => u.id === 'uav2').east")
     assert abs(e1 - e0) > 1.0, f"the page must show uav2 flying east: {e0} -> {e1}"
-    assert page.evaluate("() => S.uavs.find(u => u.id === 'uav1').trail.length") > 5
+    assert page.evaluate("() => uavs().find(u => u.id === 'uav1').trail.length") > 5
     # the map canvas was drawn (not blank)
     drawn = page.evaluate("""() => { const c = document.querySelector('#map');
         const g = c.getContext('2d');
@@ -103,7 +107,7 @@ def test_control_asks_for_confirmation_and_the_agent_acknowledges(page, real_fle
     page.wait_for_selector(
         ".toast:has-text('uav2: hold accepted'), .toast:has-text('uav2: hold done')", timeout=8000
     )
-    page.wait_for_selector("#acks li.ack-done:has-text('uav2')", timeout=10000)
+    page.wait_for_selector("#acks li.ack-good[data-state=done]:has-text('uav2')", timeout=10000)
     s = mon.wait_state(
         lambda s: next(u for u in s["uavs"] if u["id"] == "uav2")["speed"] < 0.5, 15, "uav2 holding"
     )

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from tests.monitor.conftest import REPO, Proc, start_monitor
+from tests.monitor.conftest import REPO, Proc, has_widget, start_monitor
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -195,7 +195,7 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         )
         procs.append(app)
         app.wait_for("search application ready", 30)
-        mon.wait_state(lambda s: "search" in s["gui"], 10, "the search panel")
+        mon.wait_state(lambda s: has_widget(s, "search", "fly"), 10, "the search panel")
         v = {"uavs": 2, "area": 40, "points": 6, "range": 40, "speed": 4, "seed": 4, "algo": "best"}
         status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": v})
         assert status == 200 and body["ok"], body
