@@ -705,14 +705,15 @@ class MonitorState:
             return _LANDING_MODES[mode]
         if not s.get("in_air"):
             return "armed on the ground" if s.get("armed") else "on the ground"
-        if mode in _MODE_DOING:
-            return _MODE_DOING[mode]
         to_go = self._to_target(u)
         step = s.get("step")
         where = f"step {step} " if step is not None else ""
-        if to_go is not None and to_go > 1.5:
+        if to_go is not None and to_go > 1.5 and mode != "TAKEOFF":
             v = s.get("target_speed")
-            return f"{where}leg: {to_go:.0f} m to go" + (f" at {v:.1f} m/s" if _finite(v) else "")
+            what = "mission leg" if mode == "MISSION" else f"{where}leg"
+            return f"{what}: {to_go:.0f} m to go" + (f" at {v:.1f} m/s" if _finite(v) else "")
+        if mode in _MODE_DOING:
+            return _MODE_DOING[mode]
         if mode in ("HOLD", "LOITER", "POSHOLD", "BRAKE"):
             return f"{where}holding" if where else "holding"
         return mode.lower() or "flying"

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
+import shutil
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -13,6 +16,7 @@ import time
 import urllib.error
 import urllib.parse
 import urllib.request
+import zlib
 from pathlib import Path
 
 import pytest
@@ -356,3 +360,80 @@ def real_fleet(tmp_path_factory):
     finally:
         for p in reversed(procs):
             p.stop()
+
+
+# ---- the page in headless Chromium ---------------------------------------------------------------
+
+CHROMIUM = os.environ.get("COUAV_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-dev-shm-usage",
+]
+ARTIFACTS = REPO / "artifacts"
+
+
+@contextlib.contextmanager
+def chromium(profile: Path, width: int = 1600, height: int = 950):
+    """Debian's Chromium driven by Playwright with a fresh profile (Playwright's own browser is
+    never downloaded); yields the browser context."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    if not shutil.which(CHROMIUM):
+        pytest.fail(f"{CHROMIUM} is missing: run scripts/ensure-chromium.sh (make test does)")
+    with sync_api.sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(
+            str(profile),
+            executable_path=CHROMIUM,
+            headless=True,
+            args=CHROMIUM_ARGS,
+            viewport={"width": width, "height": height},
+        )
+        try:
+            yield ctx
+        finally:
+            ctx.close()
+
+
+def open_page(ctx, url: str):
+    """A page on ``url`` that records console errors in ``page.errors``."""
+    pg = ctx.new_page()
+    errors: list[str] = []
+    pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.errors = errors  # type: ignore[attr-defined]
+    pg.goto(url)
+    return pg
+
+
+def screenshot(page, name: str, selector: str | None = None) -> Path:
+    """Keep what the page shows (or one element of it) as ``artifacts/<name>.png``."""
+    ARTIFACTS.mkdir(exist_ok=True)
+    out = ARTIFACTS / f"{name}.png"
+    if selector:
+        page.locator(selector).screenshot(path=str(out))
+    else:
+        page.screenshot(path=str(out))
+    return out
+
+
+def solid_png(rgb: tuple[int, int, int], size: int = 256) -> bytes:
+    """A one-colour PNG (map tiles for the tests), written with zlib as the format says."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
+
+    row = b"\x00" + bytes(rgb) * size
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", size, size, 8, 2, 0, 0, 0))
+        + chunk(b"IDAT", zlib.compress(row * size, 9))
+        + chunk(b"IEND", b"")
+    )

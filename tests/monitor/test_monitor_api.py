@@ -280,8 +280,10 @@ def test_search_example_plans_and_shows_the_plan_before_flying(fleet):
         assert all(len(r["points"]) == len(r["times"]) >= 2 for r in plan["routes"])
         assert all(r["energy_j"] > 1000 for r in plan["routes"]), "predicted by couav.energy"
         assert s["plan_elapsed_s"] is None, "shown, not flown"
-        table = next(w for w in s["gui"]["search"]["panels"][1]["widgets"] if w["id"] == "routes")
-        assert len(table["rows"]) == 2 and all(r[3] > 1 for r in table["rows"])
+        s = mon.wait_state(  # the card follows its application within a round trip
+            lambda s: len(_widget(s, "search", "routes")["rows"]) == 2, 5, "the routes table"
+        )
+        assert all(r[3] > 1 for r in _widget(s, "search", "routes")["rows"])
         # bad operator input is refused before the application sees it
         status, body = mon.post(
             "/api/gui/search/event", {"widget": "plan", "values": {**values, "uavs": 0}}

@@ -10,56 +10,21 @@ artifacts/monitor.png.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 
 import pytest
 
-from tests.monitor.conftest import REPO
+from tests.monitor.conftest import chromium, open_page, screenshot
 from tests.monitor.test_monitor_api import BAD_TASK
 
 pytestmark = pytest.mark.timeout(150)
 
-CHROMIUM = os.environ.get("COUAV_CHROMIUM", "/usr/bin/chromium")
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--disable-dev-shm-usage",
-]
-ARTIFACTS = REPO / "artifacts"
-
 
 @pytest.fixture(scope="module")
 def page(real_fleet, tmp_path_factory):
-    sync_api = pytest.importorskip("playwright.sync_api")
-    if not shutil.which(CHROMIUM):
-        pytest.fail(f"{CHROMIUM} is missing: run scripts/ensure-chromium.sh (make test does)")
-    profile = tmp_path_factory.mktemp("chromium-profile")
-    with sync_api.sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            str(profile),
-            executable_path=CHROMIUM,
-            headless=True,
-            args=ARGS,
-            viewport={"width": 1600, "height": 950},
-        )
-        try:
-            pg = ctx.new_page()
-            errors: list[str] = []
-            pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-            pg.on("pageerror", lambda e: errors.append(str(e)))
-            pg.goto(real_fleet["monitor"].page_url)
-            pg.wait_for_selector("#fleet tbody tr[data-id=uav2]", timeout=15000)
-            pg.errors = errors  # type: ignore[attr-defined]
-            yield pg
-        finally:
-            ctx.close()
+    with chromium(tmp_path_factory.mktemp("chromium-profile")) as ctx:
+        pg = open_page(ctx, real_fleet["monitor"].page_url)
+        pg.wait_for_selector("#fleet tbody tr[data-id=uav2]", timeout=15000)
+        yield pg
 
 
 def test_page_loads_without_console_errors_and_shows_moving_uavs(page):
@@ -144,9 +109,30 @@ def test_bad_task_file_lists_every_error(page, real_fleet, tmp_path):
 
 
 def test_screenshot_artifact(page):
-    ARTIFACTS.mkdir(exist_ok=True)
     page.wait_for_timeout(1500)  # let trails grow
-    out = ARTIFACTS / "monitor.png"
-    page.screenshot(path=str(out))
+    out = screenshot(page, "monitor")
     assert out.stat().st_size > 20000
     assert page.errors == [], page.errors
+
+
+def test_enter_does_not_confirm_a_fleet_wide_land_and_escape_closes(page, real_fleet):
+    mon = real_fleet["monitor"]
+
+    def mine():
+        return [a for a in mon.get("/api/state")["acks"] if a["cmd_id"].startswith("monitor-")]
+
+    n = len(mine())
+    page.click("button[data-cmd=land][data-uav=all]")
+    page.wait_for_selector("#modal:not(.hidden)")
+    assert page.evaluate("() => document.activeElement.id") == "modal-cancel"
+    page.keyboard.press("Enter")
+    page.wait_for_selector("#modal", state="hidden")
+    page.click("button[data-cmd=land][data-uav=all]")
+    page.wait_for_selector("#modal:not(.hidden)")
+    page.keyboard.press("Tab")  # the focus stays in the dialog
+    assert page.evaluate("() => !!document.activeElement.closest('#modal')")
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#modal", state="hidden")
+    page.wait_for_timeout(800)
+    assert len(mine()) == n, "neither Enter nor Escape may send the fleet-wide land"
+    assert all(u["in_air"] for u in mon.get("/api/state")["uavs"]), "nobody landed"

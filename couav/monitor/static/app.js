@@ -585,6 +585,7 @@ function drawEnergy(list) {
   const span = Math.max(...series.flatMap((s) => s.pts.map((p) => p[0])), 0);
   const xfmt = span >= 1200 ? (x) => `${(x / 60).toFixed(0)} min` : (x, st) => `${tickLabel(x, st)} s`;
   linePlot($("#energy"), series, { legend: true, ylabel: `${unit}: flown — / predicted - -`, xfmt });
+  window.energyPlot = { unit, series: series.map((s) => ({ name: s.name || "", dash: !!s.dash, first: s.pts[0], last: s.pts[s.pts.length - 1], n: s.pts.length })) };
   $("#energy-unit").textContent = unit;
   const lg = $("#energy-legend"), key = raw.map((r) => r.u.id + r.u.color + fmt((r.u.energy || {}).flown_j / 1000, 1)).join(",");
   if (lg.dataset.key !== key) {
