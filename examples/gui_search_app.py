@@ -3,7 +3,7 @@ application plans, shows the plan on the map, and flies it only when asked to.
 
 Run beside a monitor and a fleet (for example the simulator with its agents)::
 
-    couav monitor &                      # then open http://127.0.0.1:8080/
+    couav monitor &                      # then open the URL it prints (with its ?token=)
     python examples/gui_search_app.py
 
 The card "Emergency search" appears on the page. "Plan" draws random targets in the

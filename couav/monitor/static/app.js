@@ -14,6 +14,10 @@ const el = (tag, props = {}, ...kids) => {
   for (const k of kids) e.append(k);
   return e;
 };
+// DOM writes only where something changed: each write makes the browser lay the page out again
+const setText = (e, v) => { if (e.textContent !== v) e.textContent = v; };
+const setClass = (e, v) => { if (e.className !== v) e.className = v; };
+const setTitle = (e, v) => { if (e.title !== v) e.title = v; };
 const fmt = (v, d = 1) => (v == null || Number.isNaN(v)) ? "—" : Number(v).toFixed(d);
 const css = (name) => getComputedStyle(document.body).getPropertyValue(name).trim();
 // uav2 before uav10, everywhere
@@ -213,7 +217,7 @@ function render() {
   if (S.plan && S.plan_id !== view.planId) { view.planId = S.plan_id; fit(); view.fitted = true; }
   else if (!view.fitted && list.some((u) => u.east != null)) { fit(); view.fitted = true; }
   else if (view.follow) keepInView(list);
-  drawMap();
+  drawMap(list);
 }
 
 function renderSummary(list) {
@@ -222,27 +226,28 @@ function renderSummary(list) {
   const air = list.filter((u) => u.in_air && !u.lost && u.condition !== "stopped").length;
   const groups = Object.values(S.events || {});
   const warn = groups.filter((e) => e.severity !== "info").length;
-  const s = $("#summary");
-  s.innerHTML = "";
-  s.append(el("span", {}, el("b", { text: String(n) }), " UAVs · ", el("b", { text: String(air) }), " in air · "));
-  s.append(el("span", { class: lost ? "bad" : "", text: `${lost} lost` }));
-  if (stopped) s.append(el("span", { text: ` · ${stopped} stopped` }));
-  s.append(el("span", { text: ` · range ${fmt(S.comm_range_m, 0)} m · ${warn} warning group${warn === 1 ? "" : "s"}` }));
+  const s = $("#summary"), skey = [n, air, lost, stopped, S.comm_range_m, warn].join(",");
+  if (s.dataset.key !== skey) {
+    s.dataset.key = skey; s.innerHTML = "";
+    s.append(el("span", {}, el("b", { text: String(n) }), " UAVs · ", el("b", { text: String(air) }), " in air · "));
+    s.append(el("span", { class: lost ? "bad" : "", text: `${lost} lost` }));
+    if (stopped) s.append(el("span", { text: ` · ${stopped} stopped` }));
+    s.append(el("span", { text: ` · range ${fmt(S.comm_range_m, 0)} m · ${warn} warning group${warn === 1 ? "" : "s"}` }));
+  }
   const crit = groups.filter((e) => e.severity === "critical" || e.severity === "emergency").sort((a, b) => a.t - b.t);
   const last = crit[crit.length - 1], a = $("#alert");
   if (last && S.wall_time - last.t < 120 && `${last.id}:${last.count}` !== dismissed) {
-    a.textContent = `${last.severity.toUpperCase()} ${last.uav}: ${last.kind} ${last.text}${last.count > 1 ? ` (×${last.count})` : ""}`;
+    setText(a, `${last.severity.toUpperCase()} ${last.uav}: ${last.kind} ${last.text}${last.count > 1 ? ` (×${last.count})` : ""}`);
     a.dataset.key = `${last.id}:${last.count}`; a.classList.remove("hidden");
   } else a.classList.add("hidden");
   const g = S.graph, b = $("#graph-badge");
-  if (!g || g.components === 0) { b.textContent = "graph: no UAVs"; b.className = "badge"; }
-  else if (g.uavs === 1) { b.textContent = "graph: 1 UAV, no links"; b.className = "badge"; }
-  else if (!g.connected) { b.textContent = `graph BROKEN: ${g.components} parts`; b.className = "badge bad"; }
-  else if (g.breaks_in_s != null) {
-    b.textContent = `graph breaks in ${fmt(g.breaks_in_s, 1)} s (${g.break_link.join("–")})`; b.className = "badge warn";
-  } else {
-    b.textContent = `graph connected · margin ${fmt(g.min_margin_m, 0)} m`; b.className = "badge ok";
-  }
+  let text, cls;
+  if (!g || g.components === 0) { text = "graph: no UAVs"; cls = "badge"; }
+  else if (g.uavs === 1) { text = "graph: 1 UAV, no links"; cls = "badge"; }
+  else if (!g.connected) { text = `graph BROKEN: ${g.components} parts`; cls = "badge bad"; }
+  else if (g.breaks_in_s != null) { text = `graph breaks in ${fmt(g.breaks_in_s, 1)} s (${g.break_link.join("–")})`; cls = "badge warn"; }
+  else { text = `graph connected · margin ${fmt(g.min_margin_m, 0)} m`; cls = "badge ok"; }
+  setText(b, text); setClass(b, cls);
 }
 
 const rows = {};
@@ -256,7 +261,7 @@ function health(u) {
 }
 function renderFleet(list) {
   const tb = $("#fleet tbody");
-  $("#fleet-count").textContent = `${list.length} UAVs`;
+  setText($("#fleet-count"), `${list.length} UAVs`);
   const seen = new Set();
   list.forEach((u, i) => {
     seen.add(u.id);
@@ -277,37 +282,54 @@ function renderFleet(list) {
     }
     if (tb.children[i] !== r) tb.insertBefore(r, tb.children[i] || null);
     const c = r.cells;
-    c[0].firstChild.style.background = u.color;
-    c[0].lastChild.textContent = u.id;
-    c[0].title = u.lost ? `lost: ${u.lost_reason}` : u.condition === "stopped" ? `offline in order: ${u.stopped}` : `last status ${fmt(u.age_s, 0)} s ago`;
-    c[1].firstChild.textContent = u.mode || "—";
+    if (c[0].firstChild.dataset.c !== u.color) { c[0].firstChild.dataset.c = u.color; c[0].firstChild.style.background = u.color; }
+    setText(c[0].lastChild, u.id);
+    setTitle(c[0], u.lost ? `lost: ${u.lost_reason}` : u.condition === "stopped" ? `offline in order: ${u.stopped}` : `last status ${fmt(u.age_s, 0)} s ago`);
+    setText(c[1].firstChild, u.mode || "—");
     c[1].children[1].classList.toggle("hidden", !!u.armed);
     c[1].children[2].classList.toggle("hidden", !u.paused);
-    c[1].lastChild.textContent = u.doing || "";
-    c[1].title = `autopilot mode ${u.mode || "?"}; doing: ${u.doing || "?"}`;
+    setText(c[1].lastChild, u.doing || "");
+    setTitle(c[1], `autopilot mode ${u.mode || "?"}; doing: ${u.doing || "?"}`);
     const hs = health(u);
-    c[2].textContent = hs.map((h) => h[0]).join(" ");
-    c[2].className = hs.some((h) => h[1] === "crit") ? "crit" : hs.some((h) => h[1] === "low") ? "low" : "okc";
-    c[2].title = hs.map((h) => h[2]).join("; ");
-    c[3].textContent = fmt(u.rel_alt, 1);
-    c[4].textContent = fmt(u.speed, 1);
-    c[5].textContent = `${fmt(u.battery_v, 1)} V ${fmt(u.battery_pct, 0)} %`;
-    c[5].className = u.battery_pct != null && u.battery_pct < 15 ? "crit" : u.battery_pct != null && u.battery_pct < 30 ? "low" : "";
+    setText(c[2], hs.map((h) => h[0]).join(" "));
+    setClass(c[2], hs.some((h) => h[1] === "crit") ? "crit" : hs.some((h) => h[1] === "low") ? "low" : "okc");
+    setTitle(c[2], hs.map((h) => h[2]).join("; "));
+    setText(c[3], fmt(u.rel_alt, 1));
+    setText(c[4], fmt(u.speed, 1));
+    setText(c[5], `${fmt(u.battery_v, 1)} V ${fmt(u.battery_pct, 0)} %`);
+    setClass(c[5], u.battery_pct != null && u.battery_pct < 15 ? "crit" : u.battery_pct != null && u.battery_pct < 30 ? "low" : "");
     const en = u.energy || {}, left = en.left_at_landing_pct;
-    c[6].textContent = left == null ? "—" : fmt(left, 0) + " %";
-    c[6].className = left != null && left < 10 ? "crit" : left != null && left < 20 ? "low" : "";
-    c[6].title = en.capacity_j ? `pack ${fmt(en.capacity_j / 1000, 0)} kJ (${en.capacity_measured ? "measured in flight" : "configured"}); predicted ${fmt((en.predicted_j || 0) / 1000, 1)} kJ, flown ${fmt(en.flown_j / 1000, 1)} kJ` : "needs a plan with predicted energy";
-    c[7].textContent = u.link_quality == null ? "—" : fmt(u.link_quality * 100, 0) + " %";
-    c[7].className = u.link_quality == null ? "" : u.link_quality <= 0 ? "crit" : u.link_quality < 1 - S.weak_link_fraction ? "low" : "";
+    setText(c[6], left == null ? "—" : fmt(left, 0) + " %");
+    setClass(c[6], left != null && left < 10 ? "crit" : left != null && left < 20 ? "low" : "");
+    setTitle(c[6], en.capacity_j ? `pack ${fmt(en.capacity_j / 1000, 0)} kJ (${en.capacity_measured ? "measured in flight" : "configured"}); predicted ${fmt((en.predicted_j || 0) / 1000, 1)} kJ, flown ${fmt(en.flown_j / 1000, 1)} kJ` : "needs a plan with predicted energy");
+    setText(c[7], u.link_quality == null ? "—" : fmt(u.link_quality * 100, 0) + " %");
     const gl = u.ground_link;
-    c[7].title = "best link to another UAV (distance against the range)" + (gl ? `; ground: ${gl.rtt_ms == null ? "no answer" : fmt(gl.rtt_ms, 1) + " ms"}, ${fmt(gl.loss * 100, 0)} % lost of the last ${gl.samples} pings` : "");
-    if (gl && gl.loss >= 0.5) c[7].className = "crit";
-    c[8].textContent = u.step == null ? "—" : String(u.step);
+    setClass(c[7], gl && gl.loss >= 0.5 ? "crit" : u.link_quality == null ? "" : u.link_quality <= 0 ? "crit" : u.link_quality < 1 - S.weak_link_fraction ? "low" : "");
+    setTitle(c[7], "best link to another UAV (distance against the range)" + (gl ? `; ground: ${gl.rtt_ms == null ? "no answer" : fmt(gl.rtt_ms, 1) + " ms"}, ${fmt(gl.loss * 100, 0)} % lost of the last ${gl.samples} pings` : ""));
+    setText(c[8], u.step == null ? "—" : String(u.step));
     const off = u.condition === "stopped";
     for (const b of c[COLS - 1].children) b.disabled = !TOKEN || !u.alive;
-    r.className = (u.lost ? "lost " : "") + (off ? "stopped " : "") + (selected === u.id ? "sel" : "");
+    setClass(r, (u.lost ? "lost " : "") + (off ? "stopped " : "") + (selected === u.id ? "sel" : ""));
   });
   for (const id of Object.keys(rows)) if (!seen.has(id)) { rows[id].remove(); delete rows[id]; }
+}
+
+function stepRow(t) {
+  const out = [];
+  const bar = el("div", { class: "step-bar" }, el("div"));
+  const fin = t.state === "finished" || t.state === "ended";
+  // without the task's size (no assignment seen) the bar stays empty rather than guess
+  bar.firstChild.style.width = fin ? "100%" : t.steps_total ? `${Math.min(100, 100 * t.steps_done / t.steps_total)}%` : "0%";
+  bar.classList.toggle("done", t.state === "finished");
+  bar.classList.toggle("ended", t.state === "ended");
+  const label = t.state === "finished" ? "✔ finished" : t.state === "ended" ? "ended (not completed)"
+    : `step ${t.current_step}${t.steps_total ? " / " + t.steps_total : ""}${t.state === "paused" ? " · paused" : ""}`;
+  out.push(el("div", { class: "step-row", "data-task": t.task, "data-state": t.state }, el("b", { text: t.task }),
+    el("span", { class: "step-state", text: label }), bar));
+  if (!fin && t.waiting_for.length) {
+    out.push(el("div", { class: "waiting", text: `waiting for ${t.waiting_for.join(", ")} (arrived: ${t.arrived.join(", ") || "none"})` }));
+  }
+  return out;
 }
 
 function renderTask() {
@@ -323,21 +345,11 @@ function renderTask() {
       box.append(ul);
     }
   }
-  const st = $("#steps"); st.innerHTML = "";
-  for (const t of Object.values(S.steps || {}).sort((a, b) => natural(a.task, b.task))) {
-    const bar = el("div", { class: "step-bar" }, el("div"));
-    const fin = t.state === "finished" || t.state === "ended";
-    // without the task's size (no assignment seen) the bar stays empty rather than guess
-    bar.firstChild.style.width = fin ? "100%" : t.steps_total ? `${Math.min(100, 100 * t.steps_done / t.steps_total)}%` : "0%";
-    bar.classList.toggle("done", t.state === "finished");
-    bar.classList.toggle("ended", t.state === "ended");
-    const label = t.state === "finished" ? "✔ finished" : t.state === "ended" ? "ended (not completed)"
-      : `step ${t.current_step}${t.steps_total ? " / " + t.steps_total : ""}${t.state === "paused" ? " · paused" : ""}`;
-    st.append(el("div", { class: "step-row", "data-task": t.task, "data-state": t.state }, el("b", { text: t.task }),
-      el("span", { class: "step-state", text: label }), bar));
-    if (!fin && t.waiting_for.length) {
-      st.append(el("div", { class: "waiting", text: `waiting for ${t.waiting_for.join(", ")} (arrived: ${t.arrived.join(", ") || "none"})` }));
-    }
+  const st = $("#steps"), tasks = Object.values(S.steps || {}).sort((a, b) => natural(a.task, b.task));
+  const tkey = JSON.stringify(tasks);
+  if (st.dataset.key !== tkey) {
+    st.dataset.key = tkey; st.innerHTML = "";
+    for (const t of tasks) st.append(...stepRow(t));
   }
   // the controls act on a running (or paused) task only: a finished one cannot be paused
   const active = activeTasks(), sel = $("#task-select");
@@ -529,7 +541,18 @@ function linePlot(c, series, opt = {}) {
   for (const s of series) {
     if (s.pts.length < 1) continue;
     g.strokeStyle = s.color; g.lineWidth = s.width || 1.8; g.setLineDash(s.dash ? [5, 4] : []);
-    g.beginPath(); s.pts.forEach(([x, y], i) => (i ? g.lineTo(X(x), Y(y)) : g.moveTo(X(x), Y(y)))); g.stroke();
+    // at most about one vertex per pixel column: a whole flight's curve costs what the plot is wide
+    g.beginPath();
+    let lastX = -Infinity;
+    const n = s.pts.length;
+    for (let i = 0; i < n; i++) {
+      const px = X(s.pts[i][0]);
+      if (i && i < n - 1 && px - lastX < 1) continue;
+      const py = Y(s.pts[i][1]);
+      if (i) g.lineTo(px, py); else g.moveTo(px, py);
+      lastX = px;
+    }
+    g.stroke();
   }
   g.setLineDash([]);
   if (!opt.legend) {  // a plot of an application: names inline, wrapped, never past the edge
@@ -577,25 +600,26 @@ function drawEnergy(list) {
   }
   const kj = peak >= 1000, unit = kj ? "kJ" : "J", k = kj ? 1 / 1000 : 1;
   const series = [];
+  let span = 0;
   for (const { u, pts, pred } of raw) {
     const wide = selected === u.id ? 3 : 1.6;
     series.push({ name: u.id, color: u.color, width: wide, pts: pts.map(([t, e]) => [t, e * k]) });
     if (pred) series.push({ color: u.color, dash: true, width: wide, pts: pred.map(([t, e]) => [t, e * k]) });
+    if (pts.length) span = Math.max(span, pts[pts.length - 1][0]);
   }
-  const span = Math.max(...series.flatMap((s) => s.pts.map((p) => p[0])), 0);
   const xfmt = span >= 1200 ? (x) => `${(x / 60).toFixed(0)} min` : (x, st) => `${tickLabel(x, st)} s`;
   linePlot($("#energy"), series, { legend: true, ylabel: `${unit}: flown — / predicted - -`, xfmt });
   window.energyPlot = { unit, series: series.map((s) => ({ name: s.name || "", dash: !!s.dash, first: s.pts[0], last: s.pts[s.pts.length - 1], n: s.pts.length })) };
   $("#energy-unit").textContent = unit;
-  const lg = $("#energy-legend"), key = raw.map((r) => r.u.id + r.u.color + fmt((r.u.energy || {}).flown_j / 1000, 1)).join(",");
+  const lg = $("#energy-legend"), key = raw.map((r) => r.u.id + r.u.color).join(",");
   if (lg.dataset.key !== key) {
     lg.dataset.key = key; lg.innerHTML = "";
-    for (const { u } of raw) {
-      const en = u.energy || {};
-      lg.append(el("span", { class: "lg", title: `${u.id}: flown ${fmt(en.flown_j / 1000, 2)} kJ` + (en.predicted_j != null ? `, predicted for the plan ${fmt(en.predicted_j / 1000, 2)} kJ` : "") },
-        el("i", { style: `background:${u.color}` }), u.id));
-    }
+    for (const { u } of raw) lg.append(el("span", { class: "lg" }, el("i", { style: `background:${u.color}` }), u.id));
   }
+  raw.forEach(({ u }, i) => {  // figures in the tooltips: no re-layout of the legend per frame
+    const en = u.energy || {};
+    lg.children[i].title = `${u.id}: flown ${fmt(en.flown_j / 1000, 2)} kJ` + (en.predicted_j != null ? `, predicted for the plan ${fmt(en.predicted_j / 1000, 2)} kJ` : "");
+  });
 }
 
 // ------------------------------------------------------------------ map
@@ -721,9 +745,9 @@ function placeLabels(g, list, w, h) {
   }
   window.mapLabels = placed.map(({ x, y, w, h, id, more }) => ({ x, y, w, h, id, more }));
 }
-function drawMap() {
+function drawMap(list) {
   if (!S || !S.uavs) return;
-  const list = uavs();
+  list = list || uavs();
   const { g, w, h } = setupCanvas(map);
   g.clearRect(0, 0, w, h);
   drawTiles(g, w, h);
