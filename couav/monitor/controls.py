@@ -49,19 +49,11 @@ class Sent:
 
 
 @dataclass(frozen=True)
-class UavControl:
-    """``POST /api/command``, checked."""
+class Control:
+    """``POST /api/command`` (``target``: a UAV id or "all") or ``POST /api/task/control``
+    (``target``: a task id), checked."""
 
-    target: str  # a UAV id or "all"
-    kind: str
-    timeout_s: float
-
-
-@dataclass(frozen=True)
-class TaskControl:
-    """``POST /api/task/control``, checked."""
-
-    task: str
+    target: str
     kind: str
     timeout_s: float
 
@@ -127,7 +119,7 @@ def _uav_target(v: Any) -> str:
     return v if v == "all" else keys.validate_uav_id(v)
 
 
-def parse_uav_control(body: Any) -> UavControl:
+def parse_uav_control(body: Any) -> Control:
     """``{"uav": ID|"all", "kind": "hold"|"land"|"rtl", "confirm": true, "timeout": S}``,
     checked whole; :class:`NeedsConfirmation` only once every field is right."""
     problems: list[Problem] = []
@@ -140,10 +132,10 @@ def parse_uav_control(body: Any) -> UavControl:
         raise ValidationError(problems)
     if not confirmed:
         raise NeedsConfirmation(f"{kind} moves UAVs: confirm it first")
-    return UavControl(target, kind, timeout)
+    return Control(target, kind, timeout)
 
 
-def parse_task_control(body: Any) -> TaskControl:
+def parse_task_control(body: Any) -> Control:
     """``{"task": ID, "kind": "pause"|"resume"|"abort", "confirm": true, "timeout": S}``."""
     problems: list[Problem] = []
     body = _fields(body, ("task", "kind", "confirm", "timeout"), problems)
@@ -155,7 +147,7 @@ def parse_task_control(body: Any) -> TaskControl:
         raise ValidationError(problems)
     if not confirmed:
         raise NeedsConfirmation(f"{kind} changes what the UAVs do: confirm it first")
-    return TaskControl(task, kind, timeout)
+    return Control(task, kind, timeout)
 
 
 # ---- the commands --------------------------------------------------------------------------------
@@ -189,31 +181,31 @@ def send(feed: Any, ids: list[str], out: Outgoing) -> list[Sent]:
     return [Sent(u, feed.send_command(u, out.kind, out.args, high=out.high), out.kind) for u in ids]
 
 
-def send_uav_control(feed: Any, state: MonitorState, control: UavControl) -> list[Sent]:
+def send_uav_control(feed: Any, state: MonitorState, control: Control) -> list[Sent]:
     out = outgoing(control.kind)
     return send(feed, targets(state, control.target), out)
 
 
-def send_task_control(feed: Any, state: MonitorState, control: TaskControl) -> list[Sent]:
+def send_task_control(feed: Any, state: MonitorState, control: Control) -> list[Sent]:
     """Pause/resume: every live member holds its task where it is / re-issues its action. Abort:
     a high-priority hold to every member (an agent ends its task when a hold takes over)."""
-    members, finished = state.task_outlook(control.task)
+    members, finished = state.task_outlook(control.target)
     if members is None:
-        raise ValidationError(f"no task {control.task!r} is known to the monitor", path="task")
+        raise ValidationError(f"no task {control.target!r} is known to the monitor", path="task")
     if finished:
-        raise Conflict(f"task {control.task} has {finished}: nothing to {control.kind}")
+        raise Conflict(f"task {control.target} has {finished}: nothing to {control.kind}")
     if not members:
-        raise CouavError(f"no member of task {control.task!r} is alive")
+        raise CouavError(f"no member of task {control.target!r} is alive")
     if control.kind == "abort":
         sent = send(feed, members, outgoing("hold"))
         state.log(
             "monitor",
             "warning",
             "task",
-            f"abort {control.task}: hold sent to {', '.join(members)}",
+            f"abort {control.target}: hold sent to {', '.join(members)}",
         )
         return sent
-    return send(feed, members, outgoing(control.kind, {"task": control.task}))
+    return send(feed, members, outgoing(control.kind, {"task": control.target}))
 
 
 # ---- task files ----------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable
 
 from couav.errors import CouavError, ValidationError
@@ -29,6 +30,7 @@ from couav.transport.messages import GuiEvent, GuiReply, GuiSpec, MonitorHello
 log = logging.getLogger("couav.monitor.gui_cards")
 
 REPAIR_S = 5.0  # every live card is asked again this often: a lost publication heals
+SOON_S = (0.5, 1.5, 3.0)  # and sooner after it appears, while the application builds its panels
 ASK_TIMEOUT_S = 1.0
 
 
@@ -42,6 +44,7 @@ class AppCards:
         self._seq: dict[str, int] = {}  # app -> seq shown
         self._warned: set[tuple[str, str]] = set()
         self._asks: queue.Queue[str | None] = queue.Queue()
+        self._soon: list[tuple[float, str]] = []  # (monotonic time, app): asks due then
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -92,6 +95,9 @@ class AppCards:
                 )
             if owner is not None:
                 self._asks.put(app)
+                now = time.monotonic()
+                with self._lock:
+                    self._soon += [(now + dt, app) for dt in SOON_S]
 
     def changed(self, app: str) -> None:
         """A spec was put for ``app``: ask its owner (whoever put it)."""
@@ -100,14 +106,23 @@ class AppCards:
 
     # ---- asking -----------------------------------------------------------------------------
     def _run(self) -> None:
+        repair_at = time.monotonic() + REPAIR_S
         while not self._stop.is_set():
-            try:
-                first = self._asks.get(timeout=REPAIR_S)
-            except queue.Empty:
+            now = time.monotonic()
+            with self._lock:
+                due = {a for t, a in self._soon if t <= now}
+                self._soon = [(t, a) for t, a in self._soon if t > now]
+                wake = min([t for t, _ in self._soon] + [repair_at])
+            wanted: set[str | None] = set(due)
+            if now >= repair_at:
+                repair_at = now + REPAIR_S
                 with self._lock:
-                    wanted = {a for a, c in self._claims.items() if c}
-            else:
-                wanted = {first}
+                    wanted |= {a for a, c in self._claims.items() if c}
+            if not wanted:
+                try:
+                    wanted = {self._asks.get(timeout=max(wake - now, 0.01))}
+                except queue.Empty:
+                    continue
                 while True:  # a burst of changes is one question per application
                     try:
                         wanted.add(self._asks.get_nowait())

@@ -326,7 +326,7 @@ class MonitorState:
             u.id,
             "info" if severity == "info" else "warning",
             "offline",
-            f"stopped in order: {u.stopped}",
+            f"offline: {u.stopped}",
         )
 
     def _settle(self, now: float) -> None:

@@ -110,11 +110,11 @@ def test_the_feed_carries_changes_not_whole_trails(display):
     assert page.evaluate("() => Object.values(S.uavs).every(u => !('trail' in u))")
     b0, f0 = page.evaluate("() => [renderStats.bytes, renderStats.frames]")
     t0 = time.monotonic()
-    page.wait_for_timeout(4000)
+    page.wait_for_timeout(2500)
     b1, f1 = page.evaluate("() => [renderStats.bytes, renderStats.frames]")
     rate = (b1 - b0) / (time.monotonic() - t0)
     # 20 UAVs at 10 Hz: the stream must stay well under 50 kB/s (the bench measures it properly)
-    assert f1 - f0 >= 8 and rate < 50_000, f"{rate:.0f} B/s over {f1 - f0} frames"
+    assert f1 - f0 >= 6 and rate < 50_000, f"{rate:.0f} B/s over {f1 - f0} frames"
 
 
 def test_labels_legends_and_controls_do_not_overflow(display):

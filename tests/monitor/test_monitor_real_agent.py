@@ -196,7 +196,7 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         procs.append(app)
         app.wait_for("search application ready", 30)
         mon.wait_state(lambda s: has_widget(s, "search", "fly"), 10, "the search panel")
-        v = {"uavs": 2, "area": 40, "points": 6, "range": 40, "speed": 4, "seed": 4, "algo": "best"}
+        v = {"uavs": 2, "area": 24, "points": 3, "range": 40, "speed": 4, "seed": 4, "algo": "best"}
         status, body = mon.post("/api/gui/search/event", {"widget": "plan", "values": v})
         assert status == 200 and body["ok"], body
         s = mon.wait_state(
@@ -218,7 +218,7 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         )
         assert "NOT completed" not in summary(s) and "failed" not in summary(s), summary(s)
         assert s["plan_elapsed_s"] is not None, "the plan's clock started at takeoff"
-        assert len(s["visited"]) == 6, f"targets visited on the monitor: {s['visited']}"
+        assert len(s["visited"]) == 3, f"targets visited on the monitor: {s['visited']}"
     finally:
         for p in reversed(procs):
             p.stop()

@@ -710,9 +710,17 @@ function drawGrid(g, w, h) {
   g.beginPath(); g.moveTo(w - 24, 60); g.lineTo(w - 30, 76); g.lineTo(w - 18, 76); g.closePath(); g.fill();
   g.fillText("N", w - 28, 52);
 }
-function poly(g, pts, w, h, close) {
+function poly(g, pts, w, h, close, minPx = 0) {
+  // minPx: skip vertices closer than that to the last one drawn (a 600-point trail at low zoom)
   g.beginPath();
-  pts.forEach((p, i) => { const [x, y] = toScreen(p[0], p[1], w, h); i ? g.lineTo(x, y) : g.moveTo(x, y); });
+  let lx = 0, ly = 0;
+  const n = pts.length;
+  for (let i = 0; i < n; i++) {
+    const [x, y] = toScreen(pts[i][0], pts[i][1], w, h);
+    if (i && i < n - 1 && minPx && Math.abs(x - lx) + Math.abs(y - ly) < minPx) continue;
+    if (i) g.lineTo(x, y); else g.moveTo(x, y);
+    lx = x; ly = y;
+  }
   if (close) g.closePath();
 }
 const overlaps = (a, b) => a.x < b.x + b.w && b.x < a.x + a.w && a.y < b.y + b.h && b.y < a.y + a.h;
@@ -805,7 +813,7 @@ function drawMap(list) {
   for (const u of list) {
     if (u.east == null) continue;
     const c = u.color, off = u.condition === "stopped";
-    if (u.trail.length > 1) { g.strokeStyle = c; g.lineWidth = 1.5; g.globalAlpha = 0.55; poly(g, u.trail, w, h, false); g.stroke(); g.globalAlpha = 1; }
+    if (u.trail.length > 1) { g.strokeStyle = c; g.lineWidth = 1.5; g.globalAlpha = 0.55; poly(g, u.trail, w, h, false, 1.5); g.stroke(); g.globalAlpha = 1; }
     const [x, y] = toScreen(u.east, u.north, w, h);
     const a = (u.heading || 0) * Math.PI / 180;
     g.save(); g.translate(x, y); g.rotate(a); g.globalAlpha = off ? 0.45 : 1;
