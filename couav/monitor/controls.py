@@ -153,14 +153,25 @@ def parse_task_control(body: Any) -> Control:
 # ---- the commands --------------------------------------------------------------------------------
 
 
-def outgoing(kind: str, args: Mapping[str, Any] | None = None) -> Outgoing:
-    """The one place a command is built: checked against the agents' own command vocabulary, so a
-    malformed command is refused here, before the bus, rather than by every agent."""
-    from couav.agent.commands import parse_action
-    from couav.agent.params import AgentParams
+_ARGS = {"hold": (), "land": (), "rtl": (), "pause": ("task",), "resume": ("task",)}
 
+
+def outgoing(kind: str, args: Mapping[str, Any] | None = None) -> Outgoing:
+    """The one place a command is built and checked, so a malformed command is refused here,
+    before the bus, rather than by every agent."""
     args = dict(args or {})
-    parse_action(kind, args, AgentParams())
+    if kind not in _ARGS:
+        raise ValidationError(f"the monitor does not send {kind!r}", path="kind")
+    problems = [
+        Problem(f"args.{k}", f"is not an argument of {kind}") for k in args if k not in _ARGS[kind]
+    ]
+    if "task" in _ARGS[kind]:
+        try:
+            keys.validate_task_id(args.get("task"))
+        except ValidationError as e:
+            problems.append(Problem("args.task", e.problems[0].message))
+    if problems:
+        raise ValidationError(problems)
     return Outgoing(kind, args, high=True)
 
 
