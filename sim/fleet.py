@@ -130,7 +130,7 @@ class _Endpoint(asyncio.DatagramProtocol):
         pass
 
 
-class Fleet:
+class SimFleet:
     """The vehicles, their sockets and their records. ``run`` until ``stop`` is set."""
 
     def __init__(self, config: FleetConfig, body_factory: BodyFactory = _default_body) -> None:
@@ -327,11 +327,11 @@ class Fleet:
 async def run_fleet(
     config: FleetConfig,
     stop: asyncio.Event,
-    on_ready: Callable[[Fleet], None] | None = None,
+    on_ready: Callable[[SimFleet], None] | None = None,
     body_factory: BodyFactory = _default_body,
 ) -> None:
     """Open the fleet, call ``on_ready``, fly until ``stop``; always closes sockets and records."""
-    fleet = Fleet(config, body_factory)
+    fleet = SimFleet(config, body_factory)
     await fleet.open()
     try:
         if on_ready is not None:

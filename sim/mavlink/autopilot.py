@@ -46,10 +46,10 @@ OFFBOARD_TIMEOUT_S = (
 )
 
 
-# --- tasks: one thing the vehicle is doing, advanced every step ---------------------------
+# --- behaviours: one thing the vehicle is doing, advanced every step ---------------------------
 
 
-class Task:
+class Behaviour:
     def start(self, ap: Autopilot) -> None: ...
 
     def update(self, ap: Autopilot, dt: float) -> bool:
@@ -58,7 +58,7 @@ class Task:
 
 
 @dataclass
-class Climb(Task):
+class Climb(Behaviour):
     """Vertical takeoff (or altitude change) to ``alt`` above the local origin."""
 
     alt: float
@@ -78,7 +78,7 @@ class Climb(Task):
 
 
 @dataclass
-class Goto(Task):
+class FlyTo(Behaviour):
     target: np.ndarray
     accept_radius: float = 1.0
     speed_h: float | None = None
@@ -99,7 +99,7 @@ class Goto(Task):
 
 
 @dataclass
-class PassThrough(Goto):
+class PassThrough(FlyTo):
     """A mission waypoint flown through, as PX4 flies one without a hold: at the corner speed
     toward ``next_wp`` (``couav.energy.model.corner``, the flight model's own rule), done inside
     the acceptance radius or once past the waypoint along its leg from ``origin``."""
@@ -141,7 +141,7 @@ class PassThrough(Goto):
 
 
 @dataclass
-class Wait(Task):
+class Wait(Behaviour):
     """Hover for ``seconds`` (None: forever), where it is or at ``at``."""
 
     seconds: float | None
@@ -165,7 +165,7 @@ class Wait(Task):
 
 
 @dataclass
-class Land(Task):
+class Descend(Behaviour):
     def start(self, ap):
         ap.landed_state = LANDING if ap.in_air else ap.landed_state
         self._fast = None
@@ -186,7 +186,7 @@ class Land(Task):
         return False
 
 
-class Offboard(Task):
+class Offboard(Behaviour):
     """Follow the latest offboard setpoint: a position (go there) or a velocity (a target moving
     ahead)."""
 
@@ -232,32 +232,32 @@ class Offboard(Task):
         return False
 
 
-class Chain(Task):
-    """Tasks one after another (RTL is climb, return, descend, wait, land)."""
+class Chain(Behaviour):
+    """Behaviours one after another (RTL is climb, return, descend, wait, land)."""
 
-    def __init__(self, tasks: list[Task]) -> None:
-        self.tasks = tasks
+    def __init__(self, steps: list[Behaviour]) -> None:
+        self.steps = steps
         self.i = 0
 
     def start(self, ap):
-        if self.tasks:
-            self.tasks[0].start(ap)
+        if self.steps:
+            self.steps[0].start(ap)
 
     def update(self, ap, dt):
-        while self.i < len(self.tasks):
-            if not self.tasks[self.i].update(ap, dt):
+        while self.i < len(self.steps):
+            if not self.steps[self.i].update(ap, dt):
                 return False
             self.i += 1
-            if self.i < len(self.tasks):
-                self.tasks[self.i].start(ap)
+            if self.i < len(self.steps):
+                self.steps[self.i].start(ap)
         return True
 
 
-class MissionRun(Task):
+class MissionRun(Behaviour):
     """Flies the stored mission from ``ap.mission_current``; reports current and reached items."""
 
     def __init__(self) -> None:
-        self.sub: Task | None = None
+        self.sub: Behaviour | None = None
         self.reached_sent = False
         self.origin: np.ndarray | None = None  # where the leg being flown began
 
@@ -298,7 +298,7 @@ class MissionRun(Task):
         if self.sub is None:
             self._begin_item(ap, items[ap.mission_current])
             self.reached_sent = False
-            if ap.task is not self:  # the item handed the vehicle to another task (an RTL item)
+            if ap.behaviour is not self:  # the item handed the vehicle to another behaviour (RTL)
                 return False
         if self._advance_sub(ap, dt):
             self._item_done(ap)
@@ -332,7 +332,7 @@ class MissionRun(Task):
             target = ap.item_local(item)
             through = self._next_leg(ap) if cmd == C.MAV_CMD_NAV_WAYPOINT and hold == 0.0 else None
             if through is None:
-                goto = Goto(target, radius)
+                goto = FlyTo(target, radius)
             else:
                 next_wp, speed_out = through
                 goto = PassThrough(target, radius, None, self.origin, next_wp, speed_out)
@@ -344,12 +344,12 @@ class MissionRun(Task):
                 else ap.home_local[2] + item.z
             )
             ap.landed_state = TAKING_OFF if ap.body.on_ground else ap.landed_state
-            self.sub = _Takeoff(Climb(alt))
+            self.sub = _TakeoffClimb(Climb(alt))
         elif cmd == C.MAV_CMD_NAV_LAND:
             target = ap.item_local(item) if (item.x or item.y) else ap.pos
             p = ap.pos
             self.sub = Chain(
-                [Goto(np.array([target[0], target[1], p[2]]), ap.p("NAV_ACC_RAD")), Land()]
+                [FlyTo(np.array([target[0], target[1], p[2]]), ap.p("NAV_ACC_RAD")), Descend()]
             )
         elif cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self.sub = None
@@ -393,10 +393,10 @@ class MissionRun(Task):
             ap.on_item_reached(ap.mission_current)
 
 
-class _ReachThenWait(Task):
+class _ReachThenWait(Behaviour):
     """Fly to a waypoint; on arrival report it reached, then hover for its hold time."""
 
-    def __init__(self, goto: Goto, hold: float | None) -> None:
+    def __init__(self, goto: FlyTo, hold: float | None) -> None:
         self.goto, self.hold, self.waiting = goto, hold, None
 
     def start(self, ap):
@@ -406,7 +406,7 @@ class _ReachThenWait(Task):
         if self.waiting is None:
             if not self.goto.update(ap, dt):
                 return False
-            ap.mission_task_reached()
+            ap.mission_item_arrived()
             if self.hold == 0.0:
                 return True
             self.waiting = Wait(
@@ -416,7 +416,7 @@ class _ReachThenWait(Task):
         return self.waiting.update(ap, dt)
 
 
-class _Takeoff(Task):
+class _TakeoffClimb(Behaviour):
     def __init__(self, climb: Climb) -> None:
         self.climb = climb
 
@@ -464,7 +464,7 @@ class Autopilot:
         self.mode = FlightMode.HOLD
         self.landed_state = ON_GROUND
         self.home_local = np.array(body.gps().position, float)
-        self.task: Task | None = None
+        self.behaviour: Behaviour | None = None
         self.mission_items: list[msn.Item] = []
         self.fence_items: list[msn.Item] = []
         self.mission_current = 0
@@ -525,17 +525,17 @@ class Autopilot:
         self._text(C.MAV_SEVERITY_CRITICAL, text)
         return result, text
 
-    def _set_task(self, task: Task | None, landed_state: int | None = None) -> None:
+    def _set_behaviour(self, behaviour: Behaviour | None, landed_state: int | None = None) -> None:
         """Replace what the vehicle is doing; an interrupted takeoff or landing leaves it in air."""
         if landed_state is not None:
             self.landed_state = landed_state
         elif self.landed_state in (TAKING_OFF, LANDING):
             self.landed_state = IN_AIR
-        self.task = task
-        if task is not None:
-            task.start(self)
+        self.behaviour = behaviour
+        if behaviour is not None:
+            behaviour.start(self)
 
-    # --- hooks from tasks -----------------------------------------------------
+    # --- hooks from behaviours -----------------------------------------------------
     def touched_down(self) -> None:
         self.landed_state = ON_GROUND
         self._landed_at = self.t
@@ -547,9 +547,9 @@ class Autopilot:
     def on_item_reached(self, seq: int) -> None:
         self.events.item_reached(seq)
 
-    def mission_task_reached(self) -> None:
-        if isinstance(self.task, MissionRun):
-            self.task.mark_reached(self)
+    def mission_item_arrived(self) -> None:
+        if isinstance(self.behaviour, MissionRun):
+            self.behaviour.mark_reached(self)
 
     # --- commands -------------------------------------------------------------
     def arm(self, force: bool = False) -> Result:
@@ -591,7 +591,7 @@ class Autopilot:
 
     def _disarm(self, why: str) -> None:
         self.armed = False
-        self.task = None
+        self.behaviour = None
         self._text(C.MAV_SEVERITY_INFO, why)
 
     def takeoff(self, alt_amsl: float | None = None) -> Result:
@@ -608,8 +608,8 @@ class Autopilot:
             return self._deny(f"Takeoff denied: altitude {rel:.1f} m above home is out of range")
         self.mode = FlightMode.TAKEOFF
         climb = Climb(self.home_local[2] + rel)
-        self._set_task(
-            Chain([_Takeoff(climb), _SwitchMode(FlightMode.HOLD, climb)]),
+        self._set_behaviour(
+            Chain([_TakeoffClimb(climb), _SwitchMode(FlightMode.HOLD, climb)]),
             TAKING_OFF if not self.in_air else IN_AIR,
         )
         return ACCEPTED, ""
@@ -617,7 +617,7 @@ class Autopilot:
     def land(self) -> Result:
         self.mode = FlightMode.LAND
         if self.in_air:
-            self._set_task(Land())
+            self._set_behaviour(Descend())
         return ACCEPTED, ""
 
     def hold(self) -> Result:
@@ -628,7 +628,7 @@ class Autopilot:
                 "",
             )  # too close to the ground to stop: the climb finishes, then it holds
         if self.in_air:
-            self._set_task(Wait(None))
+            self._set_behaviour(Wait(None))
         return ACCEPTED, ""
 
     def start_rtl(self) -> Result:
@@ -642,13 +642,13 @@ class Autopilot:
         ret_alt = max(p[2], home[2] + self.p("RTL_RETURN_ALT"))
         desc_alt = min(ret_alt, home[2] + self.p("RTL_DESCEND_ALT"))
         delay = self.p("RTL_LAND_DELAY")
-        tasks: list[Task] = [Climb(ret_alt), Goto(np.array([home[0], home[1], ret_alt]), 1.0)]
+        steps: list[Behaviour] = [Climb(ret_alt), FlyTo(np.array([home[0], home[1], ret_alt]), 1.0)]
         if desc_alt < ret_alt - ALT_TOLERANCE_M:
-            tasks.append(Climb(desc_alt))
+            steps.append(Climb(desc_alt))
         if delay != 0:
-            tasks.append(Wait(None if delay < 0 else delay))
-        tasks.append(Land())
-        self._set_task(Chain(tasks))
+            steps.append(Wait(None if delay < 0 else delay))
+        steps.append(Descend())
+        self._set_behaviour(Chain(steps))
         return ACCEPTED, ""
 
     def set_mode(self, mode: FlightMode) -> Result:
@@ -668,7 +668,7 @@ class Autopilot:
             if self.wall() - self._offboard_at > OFFBOARD_TIMEOUT_S:
                 return self._deny("Switching to Offboard denied: no offboard setpoints")
             self.mode = FlightMode.OFFBOARD
-            self._set_task(Offboard())
+            self._set_behaviour(Offboard())
             return ACCEPTED, ""
         return self._deny(f"Switching to {mode.label} denied: no RC")
 
@@ -687,8 +687,8 @@ class Autopilot:
         self.mode = FlightMode.HOLD
         p = self.pos
         t = p.copy() if target is None else np.where(np.isfinite(target), target, p)
-        self._set_task(
-            Chain([Goto(t, 0.5), Wait(None, at=t)])
+        self._set_behaviour(
+            Chain([FlyTo(t, 0.5), Wait(None, at=t)])
         )  # PX4 loiters AT the reposition point
         return ACCEPTED, ""
 
@@ -706,15 +706,15 @@ class Autopilot:
 
     def _retarget_speed(self) -> None:
         """Re-issue the current go-to so a new cruise speed applies to the leg in flight."""
-        t = self.task
+        t = self.behaviour
         while isinstance(t, (Chain, MissionRun, _ReachThenWait)):
             if isinstance(t, Chain):
-                t = t.tasks[t.i] if t.i < len(t.tasks) else None
+                t = t.steps[t.i] if t.i < len(t.steps) else None
             elif isinstance(t, MissionRun):
                 t = t.sub
             else:
                 t = t.goto if t.waiting is None else None
-        if isinstance(t, Goto):
+        if isinstance(t, FlyTo):
             t.start(self)
 
     def set_offboard_setpoint(self, kind: str, vec: np.ndarray, velocity=None) -> None:
@@ -734,8 +734,8 @@ class Autopilot:
             self.mission_items = list(items)
             self.mission_current = 0
             self.mission_finished = False
-            if isinstance(self.task, MissionRun):
-                self.task.start(self)
+            if isinstance(self.behaviour, MissionRun):
+                self.behaviour.start(self)
             self.on_mission_current(0)
         elif mission_type == msn.FENCE:
             self.fence_items = list(items)
@@ -754,7 +754,7 @@ class Autopilot:
             self.mission_current = 0
             self.mission_finished = False
         self.mode = FlightMode.MISSION
-        self._set_task(MissionRun())
+        self._set_behaviour(MissionRun())
         self.on_mission_current(self.mission_current)
         return ACCEPTED, ""
 
@@ -763,8 +763,8 @@ class Autopilot:
             return self._deny(f"Mission item {seq} does not exist")
         self.mission_current = seq
         self.mission_finished = False
-        if isinstance(self.task, MissionRun):
-            self.task.start(self)
+        if isinstance(self.behaviour, MissionRun):
+            self.behaviour.start(self)
         self.on_mission_current(seq)
         return ACCEPTED, ""
 
@@ -778,9 +778,9 @@ class Autopilot:
     def step(self, dt: float) -> None:
         """Advance the flight logic by ``dt`` vehicle seconds, then the body."""
         self.t += dt
-        if self.task is not None and self.armed:
-            if self.task.update(self, dt) and not isinstance(self.task, MissionRun):
-                self.task = None
+        if self.behaviour is not None and self.armed:
+            if self.behaviour.update(self, dt) and not isinstance(self.behaviour, MissionRun):
+                self.behaviour = None
                 if self.mode == FlightMode.TAKEOFF:
                     self.mode = FlightMode.HOLD
         self._failsafes()
@@ -881,13 +881,13 @@ class Autopilot:
     @property
     def target(self) -> np.ndarray | None:
         """Where the current go-to leads (for records' tx, ty, tz)."""
-        t = self.task
-        while isinstance(t, (Chain, MissionRun, _ReachThenWait, _Takeoff)):
+        t = self.behaviour
+        while isinstance(t, (Chain, MissionRun, _ReachThenWait, _TakeoffClimb)):
             if isinstance(t, Chain):
-                t = t.tasks[t.i] if t.i < len(t.tasks) else None
+                t = t.steps[t.i] if t.i < len(t.steps) else None
             elif isinstance(t, MissionRun):
                 t = t.sub
-            elif isinstance(t, _Takeoff):
+            elif isinstance(t, _TakeoffClimb):
                 t = t.climb
             else:
                 t = t.goto if t.waiting is None else None
@@ -895,7 +895,7 @@ class Autopilot:
 
 
 @dataclass
-class _SwitchMode(Task):
+class _SwitchMode(Behaviour):
     """After a takeoff: switch to Hold and hover at the takeoff point (unless the mode changed
     meanwhile)."""
 
@@ -905,7 +905,7 @@ class _SwitchMode(Task):
     def update(self, ap, dt):
         if ap.mode == FlightMode.TAKEOFF:
             ap.mode = self.mode
-            ap._set_task(Wait(None, at=self.climb.target))
+            ap._set_behaviour(Wait(None, at=self.climb.target))
             return False
         return True
 
