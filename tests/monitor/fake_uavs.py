@@ -10,6 +10,7 @@ acknowledges every Command it receives (``done``). Lines on stdin steer it:
 - ``park ID``: ID sits at home (labels of UAVs on one spot)
 - ``pause ID TASK`` / ``gpsbad ID`` / ``target ID EAST NORTH``: status flags and a go-to target
 - ``event ID SEVERITY KIND [k=v ...] TEXT``: publish an Event (``k=v`` words go to its data)
+- ``ack ID STATE REASON``: ID answers its next commands with STATE (any word) and REASON
 - ``sync TASK STEP ID``: publish a step arrival
 - ``quit``
 """
@@ -46,6 +47,7 @@ def main() -> int:
     lock = threading.Lock()
     out_lock = threading.Lock()
     last_cmd: dict[str, str] = {}
+    answers: dict[str, tuple[str, str]] = {}
 
     def say(line: str) -> None:  # callbacks run on several threads: one whole line at a time
         with out_lock:
@@ -58,9 +60,10 @@ def main() -> int:
             if mode.get(uav) != "ok":
                 return
             last_cmd[uav] = cmd.kind
+        state, reason = answers.get(uav, ("done", f"{cmd.kind} done"))
         bus.put(
             keys.ack(uav),
-            Ack(cmd_id=cmd.cmd_id, state="done", reason=f"{cmd.kind} done", t=time.time(), id=uav),
+            Ack(cmd_id=cmd.cmd_id, state=state, reason=reason, t=time.time(), id=uav),
         )
         say(f"cmd {uav} {cmd.kind} {cmd.cmd_id}")
 
@@ -83,6 +86,8 @@ def main() -> int:
                 elif parts[0] == "vanish":
                     mode[parts[1]] = "gone"
                     tokens.pop(parts[1]).close()
+                elif parts[0] == "ack":
+                    answers[parts[1]] = (parts[2], " ".join(parts[3:]))
                 elif parts[0] == "park":
                     flags[parts[1]]["park"] = True
                 elif parts[0] == "pause":

@@ -321,3 +321,28 @@ def test_another_origin_cannot_command_and_a_page_without_the_token_is_read_only
     assert not ro.is_enabled("tr[data-id=uav2] button[data-cmd=hold]")
     screenshot(ro, "monitor-readonly")
     ro.close()
+
+
+def test_an_ack_is_shown_with_the_state_and_reason_the_agent_gave(display):
+    mon, page, fakes = display["monitor"], display["page"], display["fakes"]
+    fakes.send("ack uav4 rejected inside the geofence margin: refused")
+    page.wait_for_timeout(300)
+    status, body = mon.post("/api/command", {"uav": "uav4", "kind": "hold", "confirm": True})
+    assert status == 200 and body["acks"][0]["state"] == "rejected", body
+    li = page.locator("#acks li[data-state=rejected]").first
+    li.wait_for(timeout=5000)
+    assert "inside the geofence margin: refused" in li.inner_text()
+    assert "ack-bad" in li.get_attribute("class")
+
+
+def test_with_one_uav_left_the_graph_badge_says_so(display):
+    """Last in this module: every UAV but one goes."""
+    page, fakes = display["page"], display["fakes"]
+    for u in IDS[1:18]:
+        fakes.send(f"vanish {u}")
+    page.wait_for_function(
+        "() => document.querySelector('#graph-badge').textContent === 'graph: 1 UAV, no links'",
+        timeout=8000,
+    )
+    assert "margin" not in page.inner_text("#graph-badge")
+    screenshot(page, "monitor-one-uav")
