@@ -46,7 +46,10 @@ PUBLISHER = r"""
 import math, sys, time
 from couav.geo import GeoPoint, LocalFrame
 from couav.transport import Bus, BusConfig, keys
-from couav.transport.messages import Status
+try:  # the message module's name differs between the two trees
+    from couav.transport.schemas import Status
+except ImportError:
+    from couav.transport.messages import Status
 port, n, seconds = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
 home = GeoPoint(47.397742, 8.545594, 488.0)
 frame = LocalFrame(home)
