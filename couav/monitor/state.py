@@ -70,7 +70,11 @@ LOSS_GRACE_S = 1.5  # the stop event may arrive just after the token goes: wait 
 ALERT_WINDOW_S = 600.0
 TASK_END_EVENTS = {"task_done": "finished", "task_failed": "ended", "task_aborted": "ended"}
 _LANDING_MODES = {"LAND": "landing", "RETURN_TO_LAUNCH": "returning home", "RTL": "returning home"}
-_MODE_DOING = {"TAKEOFF": "taking off", "MISSION": "flying a mission", "OFFBOARD": "offboard"}
+_MODE_DOING = {
+    "TAKEOFF": "taking off",
+    "MISSION": "flying a mission",
+    "OFFBOARD": "following a trajectory",
+}
 
 
 @dataclass(frozen=True)
