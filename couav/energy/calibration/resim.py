@@ -14,9 +14,9 @@ import numpy as np
 from couav.energy.calibration.effects import RHO0, Effects, flight_conditions
 from couav.energy.model import Mission, VehicleType
 from couav.energy.model.fly import fly
-from couav.energy.model.leash import LeashNavigator
+from couav.energy.model.leash import LeashNavigator, wpnav_overrides
 from couav.energy.model.navigator import FleetNavigator
-from couav.errors import ValidationError, is_number
+from couav.errors import ValidationError
 from couav.records import Commanded, FlightRecord, RecordMeta
 
 LAND_IN_PLACE_M = 2.0
@@ -151,20 +151,6 @@ def resimulate(
     return FlightRecord(cols, meta, f"{record.name}.sim")
 
 
-# ArduPilot parameter -> (vehicle-type field, factor to SI)
-_NAV_FIELDS = {
-    "WPNAV_ACCEL": ("limits.accel_h_mps2", 0.01),
-    "WPNAV_ACCEL_Z": ("limits.accel_z_mps2", 0.01),
-    "WPNAV_SPEED_UP": ("limits.speed_up_mps", 0.01),
-    "WPNAV_SPEED_DN": ("limits.speed_down_mps", 0.01),
-    "WPNAV_RADIUS": ("nav.acceptance_radius_m", 0.01),
-    "LAND_SPEED": ("limits.land_speed_mps", 0.01),
-    "POS_XY_P": ("controller.pos_gain", 1.0),
-    "VEL_XY_P": ("controller.vel_gain", 1.0),
-    "VEL_XY_I": ("controller.vel_i_gain", 1.0),
-}
-
-
 def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], dict]:
     """How the record's autopilot flew between waypoints: the navigator, and the vehicle-type
     overrides its logged navigation parameters give (acceleration limits, climb and descent speeds,
@@ -172,12 +158,7 @@ def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], di
     ap = record.meta.extra.get("autopilot") if isinstance(record.meta.extra, dict) else None
     if not isinstance(ap, dict):
         return FleetNavigator, {}
-    params = ap.get("params") or {}
-    over = {}
-    for k, (path, f) in _NAV_FIELDS.items():
-        v = params.get(k)
-        if is_number(v) and v > 0:
-            over[path] = float(v) * f
+    over = wpnav_overrides(ap.get("params") or {})
     return (LeashNavigator if ap.get("navigation") == "leash" else FleetNavigator), over
 
 

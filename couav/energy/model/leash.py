@@ -25,6 +25,7 @@ import numpy as np
 
 from couav.energy.model.fleet import FleetModel
 from couav.energy.model.navigator import FleetNavigator, Phase
+from couav.errors import is_number
 
 LEASH_MIN_M = 1.0  # POSCONTROL_LEASH_LENGTH_MIN
 TRACK_SPEED_MIN_MPS = 0.5  # WPNAV_WP_TRACK_SPEED_MIN: the target never crawls slower near a stop
@@ -39,6 +40,146 @@ def leash_length(speed: float, accel: float, kp: float) -> float:
     else:
         leash = accel / (2.0 * kp * kp) + speed * speed / (2.0 * accel)
     return max(leash, LEASH_MIN_M)
+
+
+# ArduCopter parameter -> (vehicle-type field, factor to SI): what AC_WPNav and its position
+# controller fly with, by the 3.x names the field logs carry and their 3.6+ successors.
+WPNAV_FIELDS: dict[str, tuple[str, float]] = {
+    "WPNAV_ACCEL": ("limits.accel_h_mps2", 0.01),
+    "WPNAV_ACCEL_Z": ("limits.accel_z_mps2", 0.01),
+    "WPNAV_SPEED_UP": ("limits.speed_up_mps", 0.01),
+    "WPNAV_SPEED_DN": ("limits.speed_down_mps", 0.01),
+    "WPNAV_RADIUS": ("nav.acceptance_radius_m", 0.01),
+    "LAND_SPEED": ("limits.land_speed_mps", 0.01),
+    "POS_XY_P": ("controller.pos_gain", 1.0),
+    "VEL_XY_P": ("controller.vel_gain", 1.0),
+    "VEL_XY_I": ("controller.vel_i_gain", 1.0),
+    "PSC_POSXY_P": ("controller.pos_gain", 1.0),
+    "PSC_VELXY_P": ("controller.vel_gain", 1.0),
+    "PSC_VELXY_I": ("controller.vel_i_gain", 1.0),
+}
+
+
+def wpnav_overrides(params) -> dict[str, float]:
+    """Vehicle-type overrides (dotted fields, SI) from ArduCopter parameters (a name -> value
+    mapping in ArduPilot's units); parameters that are missing, not numbers or not positive are
+    left to the type."""
+    over = {}
+    for name, (path, factor) in WPNAV_FIELDS.items():
+        v = params.get(name)
+        if is_number(v) and v > 0:
+            over[path] = float(v) * factor
+    return over
+
+
+class LeashLeg:
+    """One leg of AC_WPNav: the intermediate target sliding from ``origin`` to ``dest``.
+
+    ``origin`` is where the position controller's target is when the leg starts (AC_WPNav takes
+    it from the controller). :meth:`advance` moves the target along the leg for one step and
+    returns it; the vehicle flies to it with the square-root position controller. With ``stop``
+    the target slows on ``v = sqrt(4 a d)`` to end at rest on ``dest`` (a waypoint with a hold,
+    the last one, a GUIDED destination); without it, it runs into the end at speed (a "fast"
+    waypoint that the next leg continues from)."""
+
+    def __init__(
+        self,
+        origin,
+        dest,
+        velocity,
+        *,
+        speed_h: float,
+        speed_up: float,
+        speed_down: float,
+        accel_h: float,
+        accel_z: float,
+        kp: float,
+        stop: bool = True,
+    ) -> None:
+        self.origin = np.array(origin, float)
+        self.dest = np.array(dest, float)
+        d = self.dest - self.origin
+        self.length = float(np.linalg.norm(d))
+        self.unit = d / self.length if self.length > 0 else np.zeros(3)
+        self.speed_h, self.speed_up, self.speed_down = speed_h, speed_up, speed_down
+        self.accel_h, self.accel_z, self.kp = accel_h, accel_z, kp
+        self.stop = bool(stop)
+        speed_z = speed_up if d[2] >= 0 else speed_down
+        leash_xy = leash_length(speed_h, accel_h, kp)
+        leash_z = leash_length(speed_z, accel_z, kp)
+        u = self.unit
+        uxy, uz = math.hypot(u[0], u[1]), abs(u[2])
+        cand = []
+        if uxy > 1e-9:
+            cand.append((speed_h / uxy, accel_h / uxy, leash_xy / uxy))
+        if uz > 1e-9:
+            cand.append((speed_z / uz, accel_z / uz, leash_z / uz))
+        if cand:
+            self.speed, self.accel, self.leash = (min(c[j] for c in cand) for j in range(3))
+        else:
+            self.speed, self.accel, self.leash = 0.0, 0.0, LEASH_MIN_M
+        self.slow_dist = self.speed**2 / (4.0 * self.accel) if self.accel > 0 else 0.0
+        self.desired = 0.0  # how far along the leg the target is
+        self.limited = min(max(float(np.asarray(velocity, float) @ u), 0.0), self.speed)
+        self.slowing = False
+        self.sliding = self.length > 0  # False once the target has reached the end
+
+    def advance(self, position, velocity, dt: float) -> np.ndarray:
+        """The target after one step of ``dt`` s, from the vehicle's estimated ``position`` and
+        its ``velocity`` (AC_WPNav::advance_wp_target_along_track)."""
+        u, kp = self.unit, self.kp
+        delta = np.asarray(position, float) - self.origin
+        covered = float(delta @ u)
+        err = delta - u * covered
+        err_xy, err_z = math.hypot(err[0], err[1]), abs(err[2])
+        leash_xy = leash_length(self.speed_h, self.accel_h, kp)
+        leash_z = leash_length(self.speed_up if err[2] >= 0 else self.speed_down, self.accel_z, kp)
+        slack = min(
+            self.leash * (leash_z - err_z) / leash_z,
+            self.leash * (leash_xy - err_xy) / leash_xy,
+        )
+        desired_max = covered if slack < 0 else covered + slack
+        at_leash = self.desired > desired_max
+        along = float(np.asarray(velocity, float) @ u)
+        accel, speed = self.accel, self.speed
+        linear = accel / kp if kp > 0 else speed
+        lim = self.limited
+        if along < -linear:
+            lim = 0.0
+        else:
+            if not at_leash:
+                lim += 2.0 * accel * dt
+            lim = min(max(lim, 0.0), speed)
+            if self.stop:
+                to_go = self.length - self.desired
+                if not self.slowing and to_go <= self.slow_dist:
+                    self.slowing = True
+                if self.slowing:
+                    lim = min(
+                        lim,
+                        max(
+                            math.sqrt(max(4.0 * to_go * accel, 0.0)),
+                            TRACK_SPEED_MIN_MPS,
+                        ),
+                    )
+            if abs(along) < linear:
+                lim = min(max(lim, along - linear), along + linear)
+        if not at_leash:
+            self.desired += lim * dt
+            if self.desired > desired_max:
+                self.desired = desired_max
+                lim = max(lim - 2.0 * accel * dt, 0.0)
+        self.desired = min(max(self.desired, 0.0), self.length)
+        self.limited = lim
+        if self.desired >= self.length:
+            self.sliding = False
+            return self.dest.copy()
+        return self.origin + u * self.desired
+
+    @property
+    def target(self) -> np.ndarray:
+        """Where the target is now."""
+        return self.dest.copy() if not self.sliding else self.origin + self.unit * self.desired
 
 
 class LeashNavigator(FleetNavigator):
@@ -57,13 +198,7 @@ class LeashNavigator(FleetNavigator):
         else:
             self._use = np.zeros(n, bool)
             self._use[np.asarray(vehicles)] = True
-        self._origin = np.zeros((n, 3))
-        self._unit = np.zeros((n, 3))
-        self._length = np.zeros(n)
-        self._desired = np.zeros(n)  # how far along the leg the target is
-        self._limited = np.zeros(n)  # the target's speed along the leg
-        self._track = np.zeros((n, 4))  # speed, accel, leash, slow-down distance along the leg
-        self._slowing = np.zeros(n, bool)
+        self._legs: list[LeashLeg | None] = [None] * n
         self._sliding = np.zeros(n, bool)  # a leg whose target has not reached its end
 
     def _goto_item(self, i: int, k: int) -> None:
@@ -74,96 +209,32 @@ class LeashNavigator(FleetNavigator):
         f = self.fleet
         self.item[i] = k
         self._set_phase(i, Phase.MISSION)
-        t = f.types[i]
-        origin = f.target[i].copy()  # the controller's current target, as AC_WPNav takes it
-        dest = plan.wps[k]
-        d = dest - origin
-        length = float(np.linalg.norm(d))
-        u = d / length if length > 0 else np.zeros(3)
+        lim = f.types[i].limits
         speed_h = float(plan.speeds[k])
-        kp = t.controller.pos_gain
-        a_h, a_z = t.limits.accel_h_mps2, t.limits.accel_z_mps2
-        up = d[2] >= 0
-        speed_z = t.limits.speed_up_mps if up else t.limits.speed_down_mps
-        leash_xy = leash_length(speed_h, a_h, kp)
-        leash_z = leash_length(speed_z, a_z, kp)
-        uxy, uz = math.hypot(u[0], u[1]), abs(u[2])
-        cand = []
-        if uxy > 1e-9:
-            cand.append((speed_h / uxy, a_h / uxy, leash_xy / uxy))
-        if uz > 1e-9:
-            cand.append((speed_z / uz, a_z / uz, leash_z / uz))
-        if cand:
-            speed, accel, leash = (min(c[j] for c in cand) for j in range(3))
-        else:
-            speed, accel, leash = 0.0, 0.0, LEASH_MIN_M
-        slow = speed * speed / (4.0 * accel) if accel > 0 else 0.0
-        self._origin[i], self._unit[i], self._length[i] = origin, u, length
-        self._desired[i] = 0.0
-        v = f.velocity[i]
-        self._limited[i] = min(max(float(v @ u), 0.0), speed)
-        self._track[i] = (speed, accel, leash, slow)
-        self._slowing[i] = False
-        self._sliding[i] = length > 0
-        f.goto(i, origin, speed_h=speed_h)
-        if length == 0:
-            f.goto(i, dest, speed_h=speed_h)
+        leg = LeashLeg(
+            f.target[i].copy(),  # the controller's current target, as AC_WPNav takes it
+            plan.wps[k],
+            f.velocity[i],
+            speed_h=speed_h,
+            speed_up=lim.speed_up_mps,
+            speed_down=lim.speed_down_mps,
+            accel_h=lim.accel_h_mps2,
+            accel_z=lim.accel_z_mps2,
+            kp=f.types[i].controller.pos_gain,
+            stop=bool(plan.stop[k]),
+        )
+        self._legs[i] = leg
+        self._sliding[i] = leg.sliding
+        f.goto(i, leg.origin, speed_h=speed_h)
+        if not leg.sliding:
+            f.goto(i, leg.dest, speed_h=speed_h)
 
     def _advance(self, i: int, dt: float) -> None:
         f = self.fleet
-        t = f.types[i]
-        plan = self._plans[i]
-        k = int(self.item[i])
-        speed, accel, track_leash, slow_dist = self._track[i]
-        u, origin, length = self._unit[i], self._origin[i], self._length[i]
-        kp = t.controller.pos_gain
-        pos = f.position[i] + f.estimate_error[i]
-        delta = pos - origin
-        covered = float(delta @ u)
-        err = delta - u * covered
-        err_xy, err_z = math.hypot(err[0], err[1]), abs(err[2])
-        leash_xy = leash_length(float(plan.speeds[k]), t.limits.accel_h_mps2, kp)
-        leash_z = leash_length(
-            t.limits.speed_up_mps if err[2] >= 0 else t.limits.speed_down_mps,
-            t.limits.accel_z_mps2,
-            kp,
-        )
-        slack = min(
-            track_leash * (leash_z - err_z) / leash_z, track_leash * (leash_xy - err_xy) / leash_xy
-        )
-        desired_max = covered if slack < 0 else covered + slack
-        at_leash = self._desired[i] > desired_max
-        along = float(f.velocity[i] @ u)
-        linear = accel / kp if kp > 0 else speed
-        lim = self._limited[i]
-        if along < -linear:
-            lim = 0.0
-        else:
-            if not at_leash:
-                lim += 2.0 * accel * dt
-            lim = min(max(lim, 0.0), speed)
-            if plan.stop[k]:
-                to_go = length - self._desired[i]
-                if not self._slowing[i] and to_go <= slow_dist:
-                    self._slowing[i] = True
-                if self._slowing[i]:
-                    lim = min(
-                        lim, max(math.sqrt(max(4.0 * to_go * accel, 0.0)), TRACK_SPEED_MIN_MPS)
-                    )
-            if abs(along) < linear:
-                lim = min(max(lim, along - linear), along + linear)
-        if not at_leash:
-            self._desired[i] += lim * dt
-            if self._desired[i] > desired_max:
-                self._desired[i] = desired_max
-                lim = max(lim - 2.0 * accel * dt, 0.0)
-        self._desired[i] = min(max(self._desired[i], 0.0), length)
-        self._limited[i] = lim
-        target = origin + u * self._desired[i]
-        if self._desired[i] >= length:
-            target = plan.wps[k].copy()
-            self._sliding[i] = False
-        f.goto(i, target, speed_h=float(plan.speeds[k]))
+        leg = self._legs[i]
+        target = leg.advance(f.position[i] + f.estimate_error[i], f.velocity[i], dt)
+        self._sliding[i] = leg.sliding
+        f.goto(i, target, speed_h=float(self._plans[i].speeds[int(self.item[i])]))
 
     def step(self, dt: float) -> bool:
         mission = np.flatnonzero(self._sliding & (self.phase == int(Phase.MISSION)))
@@ -183,4 +254,11 @@ def leash_navigator(vehicles) -> callable:
     return lambda fleet: LeashNavigator(fleet, vehicles=vehicles)
 
 
-__all__ = ["LeashNavigator", "leash_length", "leash_navigator"]
+__all__ = [
+    "LeashLeg",
+    "LeashNavigator",
+    "WPNAV_FIELDS",
+    "leash_length",
+    "leash_navigator",
+    "wpnav_overrides",
+]
