@@ -23,6 +23,7 @@ from couav.energy.model import corner
 from couav.geo import LocalFrame
 from sim.mavlink import mission as msn
 from sim.mavlink.airframe import Airframe
+from sim.mavlink.logic import VehicleState
 from sim.mavlink.params import ParamStore
 from sim.mavlink.px4_modes import FlightMode
 
@@ -444,7 +445,7 @@ class Events:
     home_changed: Callable[[], None] = lambda: None
 
 
-class Autopilot:
+class Autopilot(VehicleState):
     def __init__(
         self,
         body: Airframe,
@@ -484,40 +485,7 @@ class Autopilot:
         self.offboard_setpoint_t = 0.0
         self.wall: Callable[[], float] = time.monotonic
 
-    # --- small helpers --------------------------------------------------------
-    @property
-    def pos(self) -> np.ndarray:
-        """Where the autopilot believes it is (its estimate): what it reports and flies."""
-        return self.body.gps().position
-
-    def p(self, name: str) -> float:
-        return self.params.get(name)
-
-    @property
-    def in_air(self) -> bool:
-        return self.landed_state != ON_GROUND
-
-    @property
-    def home_local(self) -> np.ndarray:
-        return self._home_local
-
-    @home_local.setter
-    def home_local(self, enu) -> None:
-        self._home_local = np.array(enu, float)
-        self._home_geo = self.frame.point(
-            *(float(c) for c in self._home_local)
-        )  # converted once, read often
-
-    @property
-    def home_geo(self):
-        return self._home_geo
-
-    def item_local(self, item: msn.Item) -> np.ndarray:
-        """A mission item's position in the local frame (relative altitudes are above home)."""
-        alt = item.z + (self.home_geo.alt if item.frame in msn.RELATIVE_FRAMES else 0.0)
-        e, n, u = self.frame.to_enu(item.lat, item.lon, alt)
-        return np.array([float(e), float(n), float(u)])
-
+    # --- small helpers (pos, p, in_air, home_local, home_geo, item_local: VehicleState)
     def _text(self, severity: int, text: str) -> None:
         self.events.text(severity, text)
 

@@ -172,8 +172,11 @@ class WorldAirframe:
             self.set_soc(max(0.0, m.battery.soc - (self._drain - 1.0) * used))
 
 
-def make_body(config, system_id: int, position: np.ndarray) -> WorldAirframe:
-    """The world body of vehicle ``system_id`` of a :class:`sim.fleet.FleetConfig`."""
+def make_body(
+    config, system_id: int, position: np.ndarray, overrides: dict | None = None
+) -> WorldAirframe:
+    """The world body of vehicle ``system_id`` of a :class:`sim.fleet.FleetConfig`;
+    ``overrides``: vehicle-type fields a parameter file tunes."""
     uav = SimulatedUAV(
         UAVConfig(
             uav_id=f"uav{system_id}",
@@ -182,6 +185,7 @@ def make_body(config, system_id: int, position: np.ndarray) -> WorldAirframe:
             home=config.home,
             wind=wind_spec(config.wind_enu, getattr(config, "gust_std_mps", 0.0)),
             seed=config.seed * 1000 + system_id,
+            overrides=dict(overrides or {}),
         )
     )
     return WorldAirframe(uav, seed=config.seed * 1000 + system_id)

@@ -194,16 +194,24 @@ class _Upload:
 class MissionServer:
     """Stores one plan per mission type and runs the transfers for them.
 
-    ``on_changed(mission_type)`` is called after a plan is replaced or cleared.
+    ``on_changed(mission_type)`` is called after a plan is replaced or cleared. With
+    ``home_item`` (ArduPilot) a mission's item 0 is home: a download always has it, and it is
+    where home is now, whatever was uploaded there.
     """
 
     REQUEST_TIMEOUT_S = 0.5  # wall time: MAVSDK's own timeouts are wall time
     MAX_RETRIES = 5
 
-    def __init__(self, send: Callable[[object], None], on_changed: Callable[[int], None]) -> None:
+    def __init__(
+        self,
+        send: Callable[[object], None],
+        on_changed: Callable[[int], None],
+        home_item: Callable[[], Item] | None = None,
+    ) -> None:
         self.plans: dict[int, list[Item]] = {MISSION: [], FENCE: [], RALLY: []}
         self._send = send
         self._on_changed = on_changed
+        self._home_item = home_item
         self._upload: _Upload | None = None
 
     # --- upload -------------------------------------------------------------
@@ -277,16 +285,20 @@ class MissionServer:
         if mt not in self.plans:
             self._ack(src, UNSUPPORTED, mt)
             return
-        self._send(mavlink.MAVLink_mission_count_message(src[0], src[1], len(self.plans[mt]), mt))
+        count = len(self.plans[mt])
+        if mt == MISSION and self._home_item is not None:
+            count = max(count, 1)
+        self._send(mavlink.MAVLink_mission_count_message(src[0], src[1], count, mt))
 
     def handle_request(self, m) -> None:
         mt = getattr(m, "mission_type", MISSION)
         src = (m.get_srcSystem(), m.get_srcComponent())
         plan = self.plans.get(mt)
-        if plan is None or not 0 <= m.seq < len(plan):
+        home = mt == MISSION and self._home_item is not None and m.seq == 0
+        if plan is None or not (home or 0 <= m.seq < len(plan)):
             self._ack(src, INVALID_SEQUENCE, mt)
             return
-        item = plan[m.seq]
+        item = self._home_item() if home else plan[m.seq]
         if m.get_type() == "MISSION_REQUEST":  # legacy: answer with the float message
             g = item.frame in GLOBAL_FRAMES
             self._send(

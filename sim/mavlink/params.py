@@ -1,9 +1,11 @@
-"""The PX4 parameter table of one simulated vehicle, with PX4's wire encoding.
+"""A simulated vehicle's parameter table, PX4's parameters, and the two wire encodings.
 
 PX4 sends an INT32 parameter as its four bytes reinterpreted as the float field
 of PARAM_VALUE/PARAM_SET (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), not
 converted to a float; MAVSDK decodes it the same way when the autopilot is PX4.
 Getting this wrong gives 1.4e-45 for the integer 1, so it is done in one place.
+ArduPilot casts every value to a float (PARAM_ENCODE_C_CAST): a store made with
+``encoding="cast"`` does that (``sim/mavlink/ardupilot/params.py`` has its table).
 """
 
 from __future__ import annotations
@@ -34,14 +36,23 @@ def wire_to_int(value: float) -> int:
 
 
 def param_value_frame(
-    mav, name: str, value: float, is_int: bool, mav_type: int, count: int, index: int
+    mav,
+    name: str,
+    value: float,
+    is_int: bool,
+    mav_type: int,
+    count: int,
+    index: int,
+    bytewise: bool = True,
 ) -> bytes:
-    """A PARAM_VALUE frame whose value field holds the exact bytes (int32 bytewise or float32)."""
+    """A PARAM_VALUE frame whose value field holds the exact bytes (an integer bytewise, or
+    cast to a float as ArduPilot sends it; a float as float32)."""
     from pymavlink.dialects.v20 import common as C
 
     msg = C.MAVLink_param_value_message(name.encode(), 0.0, mav_type, count, index)
-    raw = struct.pack("<i", int(value)) if is_int else struct.pack("<f", value)
-    payload = raw + struct.pack("<HH16sB", count, index, name.encode()[:16], mav_type)
+    bytes_ = is_int and bytewise
+    raw = struct.pack("<i", int(value)) if bytes_ else struct.pack("<f", float(value))
+    payload = raw + struct.pack("<HH16sB", count, index & 0xFFFF, name.encode()[:16], mav_type)
     return msg._pack(mav, msg.crc_extra, payload)
 
 
@@ -63,11 +74,53 @@ class ParamSpec:
     lo: float = -math.inf
     hi: float = math.inf
     doc: str = ""
+    int_type: int = MAV_PARAM_TYPE_INT32  # MAV_PARAM_TYPE_INT8/16/32 of an integer parameter
+    checked: bool = True  # False: any value is stored, an integer truncated into lo..hi
 
     @property
     def mav_type(self) -> int:
-        return MAV_PARAM_TYPE_INT32 if self.is_int else MAV_PARAM_TYPE_REAL32
+        return self.int_type if self.is_int else MAV_PARAM_TYPE_REAL32
 
+
+# fault injection, in every personality (docs/simulator-mavlink.md, SIM_* parameters)
+SIM_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec(
+        "SIM_BAT_SOC",
+        -1.0,
+        lo=-1.0,
+        hi=1.0,
+        doc="set the battery's state of charge now (0..1); -1: untouched",
+    ),
+    ParamSpec(
+        "SIM_BAT_DRAIN",
+        1.0,
+        lo=0.0,
+        hi=100.0,
+        doc="multiplies the battery current drawn (faster drain for tests)",
+    ),
+    ParamSpec(
+        "SIM_GPS_FAIL",
+        0,
+        is_int=True,
+        lo=0,
+        hi=1,
+        doc="1: GPS has no fix (no position, arming refused, lands if flying)",
+    ),
+    ParamSpec(
+        "SIM_LINK_OFF_S",
+        0.0,
+        lo=0.0,
+        hi=3600.0,
+        doc="drop the MAVLink link (both ways) for this many vehicle seconds",
+    ),
+    ParamSpec(
+        "SIM_LINK_LOSS",
+        0.0,
+        lo=0.0,
+        hi=1.0,
+        doc="probability of dropping each MAVLink packet, both ways (seeded)",
+    ),
+)
 
 # PX4's names and defaults for what this simulator uses, then SIM_* fault injection.
 PX4_PARAMS: tuple[ParamSpec, ...] = (
@@ -193,53 +246,29 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
         hi=250,
         doc="this vehicle's MAVLink system id (read-only here)",
     ),
-    ParamSpec(
-        "SIM_BAT_SOC",
-        -1.0,
-        lo=-1.0,
-        hi=1.0,
-        doc="set the battery's state of charge now (0..1); -1: untouched",
-    ),
-    ParamSpec(
-        "SIM_BAT_DRAIN",
-        1.0,
-        lo=0.0,
-        hi=100.0,
-        doc="multiplies the battery current drawn (faster drain for tests)",
-    ),
-    ParamSpec(
-        "SIM_GPS_FAIL",
-        0,
-        is_int=True,
-        lo=0,
-        hi=1,
-        doc="1: GPS has no fix (no position, arming refused, lands if flying)",
-    ),
-    ParamSpec(
-        "SIM_LINK_OFF_S",
-        0.0,
-        lo=0.0,
-        hi=3600.0,
-        doc="drop the MAVLink link (both ways) for this many vehicle seconds",
-    ),
-    ParamSpec(
-        "SIM_LINK_LOSS",
-        0.0,
-        lo=0.0,
-        hi=1.0,
-        doc="probability of dropping each MAVLink packet, both ways (seeded)",
-    ),
-)
+) + SIM_PARAMS
 
 READ_ONLY = frozenset({"MAV_SYS_ID"})
 
 
 class ParamStore:
-    """Typed values in PX4's order; ``on_set`` hooks react to SIM_* writes."""
+    """Typed values in the table's order; ``on_set`` hooks react to writes.
+
+    ``encoding``: ``"bytewise"`` (PX4's integers) or ``"cast"`` (ArduPilot's). ``errors``: a
+    write or read the store cannot take is answered with PARAM_ERROR (this simulator's PX4; MAVSDK
+    4 understands it), or with nothing at all (ArduPilot)."""
 
     def __init__(
-        self, specs: tuple[ParamSpec, ...] = PX4_PARAMS, overrides: dict[str, float] | None = None
+        self,
+        specs: tuple[ParamSpec, ...] = PX4_PARAMS,
+        overrides: dict[str, float] | None = None,
+        encoding: str = "bytewise",
+        errors: bool = True,
     ) -> None:
+        if encoding not in ("bytewise", "cast"):
+            raise ValidationError(f"unknown parameter encoding {encoding!r}", "encoding")
+        self.bytewise = encoding == "bytewise"
+        self.errors = errors
         self._specs = {s.name: s for s in specs}
         self._order = [s.name for s in specs]
         self._values: dict[str, float] = {s.name: s.default for s in specs}
@@ -281,13 +310,15 @@ class ParamStore:
             raise ValidationError(f"{name} is read-only", name)
         if not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ValidationError(f"{name} must be a finite number, got {value!r}", name)
-        if spec.is_int:
+        if not spec.checked:  # ArduPilot stores what it is sent, cast to the parameter's type
+            value = int(min(max(value, spec.lo), spec.hi)) if spec.is_int else float(value)
+        elif spec.is_int:
             if float(value) != int(value):
                 raise ValidationError(f"{name} is an integer parameter, got {value!r}", name)
             value = int(value)
         else:
             value = float(value)
-        if not spec.lo <= value <= spec.hi:
+        if spec.checked and not spec.lo <= value <= spec.hi:
             raise ValidationError(f"{name} must be in [{spec.lo}, {spec.hi}], got {value!r}", name)
         self._values[name] = value
         for hook in self._hooks.get(name, ()):
@@ -299,7 +330,7 @@ class ParamStore:
         """(param_value, param_type) as PARAM_VALUE carries them."""
         spec = self._specs[name]
         v = self._values[name]
-        return (int_to_wire(int(v)) if spec.is_int else float(v)), spec.mav_type
+        return (int_to_wire(int(v)) if spec.is_int and self.bytewise else float(v)), spec.mav_type
 
     @staticmethod
     def from_wire(value: float, mav_type: int) -> float:

@@ -1,7 +1,8 @@
-"""One simulated PX4 vehicle on MAVLink: its system id, its UDP peer(s), its streams.
+"""One simulated vehicle on MAVLink: its system id, its UDP peer(s), its streams.
 
-It answers what MAVSDK asks the way PX4 does (commands with COMMAND_ACK, parameters,
-missions, message requests and intervals, PING, TIMESYNC) and streams telemetry at
+It answers what MAVSDK asks (commands with COMMAND_ACK, parameters, missions, message
+requests and intervals, PING, TIMESYNC) the way its autopilot personality does (PX4 or
+ArduPilot, ``sim/mavlink/personality.py``) and streams telemetry at
 rates given in vehicle time. Rates are capped in wall time (``max_wall_hz``) so that a
 high speed-up does not turn into thousands of packets per second, and the heartbeat is
 kept at least at 1 Hz of wall time whatever the speed-up, because MAVSDK's connection
@@ -27,15 +28,15 @@ from couav.errors import ValidationError
 from couav.geo import LocalFrame
 from sim.clock import SimClock
 from sim.mavlink.airframe import Airframe
-from sim.mavlink.autopilot import ACCEPTED, DENIED, UNSUPPORTED, Autopilot, Events
-from sim.mavlink.mission import MISSION, MissionServer
+from sim.mavlink.autopilot import ACCEPTED, DENIED, UNSUPPORTED, Events
+from sim.mavlink.command import Command, global_target
+from sim.mavlink.mission import MISSION, Item, MissionServer
 from sim.mavlink.params import ParamStore, param_value_frame, raw_param_int
-from sim.mavlink.px4_modes import FlightMode, from_main_sub
+from sim.mavlink.personality import Personality, personality
 
 log = logging.getLogger(__name__)
 
 AUTOPILOT_COMPONENT = C.MAV_COMP_ID_AUTOPILOT1
-PX4_VERSION = (1, 15, 0)
 
 # Default stream rates in vehicle Hz, close to PX4's "normal" UDP profile.
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -75,17 +76,6 @@ SENSORS = (
     | C.MAV_SYS_STATUS_PREARM_CHECK
 )
 
-CAPABILITIES = (
-    C.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-    | C.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | C.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | C.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | C.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    | C.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | C.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-    | C.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-)
-
 Send = Callable[[bytes, tuple[str, int]], None]
 MAX_PEERS = (
     8  # addresses a vehicle streams to: its configured one and the first others it hears from
@@ -97,33 +87,6 @@ class _Stream:
     interval_s: float  # vehicle seconds; <= 0 means off
     next_sim: float = 0.0
     last_wall: float = -math.inf
-
-
-@dataclass
-class Command:
-    """COMMAND_LONG and COMMAND_INT as one thing (x, y in degrees for global frames)."""
-
-    command: int
-    params: tuple[float, float, float, float, float, float, float]
-    frame: int | None = None  # COMMAND_INT only
-
-    @classmethod
-    def from_msg(cls, m) -> Command:
-        if m.get_type() == "COMMAND_INT":
-            glob = m.frame in (
-                C.MAV_FRAME_GLOBAL,
-                C.MAV_FRAME_GLOBAL_INT,
-                C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                C.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-                C.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
-            )
-            x = m.x * 1e-7 if glob else float(m.x)
-            y = m.y * 1e-7 if glob else float(m.y)
-            return cls(m.command, (m.param1, m.param2, m.param3, m.param4, x, y, m.z), m.frame)
-        return cls(
-            m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
-        )
 
 
 class MavlinkVehicle:
@@ -143,6 +106,7 @@ class MavlinkVehicle:
         max_wall_hz: float = 50.0,
         param_overrides: dict[str, float] | None = None,
         unix_epoch: float | None = None,
+        autopilot: Personality | str = "px4",
     ) -> None:
         if not 1 <= system_id <= 250:
             raise ValidationError(f"system id must be in 1..250, got {system_id}", "system_id")
@@ -160,11 +124,13 @@ class MavlinkVehicle:
         self._mav.robust_parsing = True
         self._parser = C.MAVLink(None, srcSystem=system_id, srcComponent=AUTOPILOT_COMPONENT)
         self._parser.robust_parsing = True
-        defaults = body.param_defaults() if hasattr(body, "param_defaults") else {}
-        self.params = ParamStore(
-            overrides={"MAV_SYS_ID": system_id, **defaults, **(param_overrides or {})}
+        self.personality = (
+            autopilot if isinstance(autopilot, Personality) else personality(autopilot)
         )
-        self.autopilot = Autopilot(
+        self.params: ParamStore = self.personality.make_params(
+            body, {self.personality.system_id_param: system_id, **(param_overrides or {})}
+        )
+        self.autopilot = self.personality.make_logic(
             body,
             frame,
             self.params,
@@ -177,7 +143,11 @@ class MavlinkVehicle:
             gcs_silence=lambda: time.monotonic() - self._last_gcs_wall,
         )
         self._last_gcs_wall = time.monotonic()
-        self.missions = MissionServer(self.send, self._mission_changed)
+        self.missions = MissionServer(
+            self.send,
+            self._mission_changed,
+            self._home_item if self.personality.home_item else None,
+        )
         self.origin_local = np.array(
             body.gps().position, float
         )  # the EKF origin LOCAL_POSITION_NED is relative to
@@ -199,7 +169,6 @@ class MavlinkVehicle:
         p.on_set("SIM_BAT_DRAIN", lambda n, v: self.body.set_drain_factor(v))
         p.on_set("SIM_GPS_FAIL", lambda n, v: self.body.set_gps_failed(bool(v)))
         p.on_set("SIM_LINK_OFF_S", lambda n, v: setattr(self, "_pending_link_off", v))
-        p.on_set("MPC_XY_CRUISE", lambda n, v: setattr(self.autopilot, "cruise_speed", v))
 
     @property
     def link_up(self) -> bool:
@@ -266,9 +235,9 @@ class MavlinkVehicle:
     def _on_command(self, m) -> None:
         cmd = Command.from_msg(m)
         log.debug("uav%d: command %d %s", self.system_id, cmd.command, cmd.params)
-        before = (self.autopilot.mode, self.autopilot.armed, self.autopilot.landed_state)
+        before = self.autopilot.state_key
         result, _ = self._execute(cmd)
-        if (self.autopilot.mode, self.autopilot.armed, self.autopilot.landed_state) != before:
+        if self.autopilot.state_key != before:
             # State a GCS shows: send it now rather than at the next 1 Hz heartbeat.
             self._queue_now(C.MAVLINK_MSG_ID_HEARTBEAT)
             self._queue_now(C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
@@ -283,34 +252,12 @@ class MavlinkVehicle:
         self._after_ack = []
 
     def _execute(self, cmd: Command) -> tuple[int, str]:
-        ap = self.autopilot
+        """The flight logic's answer to a flight command, else the MAVLink side's own."""
+        flight = self.autopilot.command(cmd)
+        if flight is not None:
+            return flight
         p = cmd.params
         c = cmd.command
-        if c == C.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = abs(p[1] - 21196.0) < 0.5
-            return ap.arm(force) if p[0] >= 0.5 else ap.disarm(force)
-        if c == C.MAV_CMD_NAV_TAKEOFF:
-            return ap.takeoff(p[6] if math.isfinite(p[6]) else None)
-        if c == C.MAV_CMD_NAV_LAND:
-            return ap.land()
-        if c == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return ap.start_rtl()
-        if c == C.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                return DENIED, "only PX4 custom modes are supported"
-            mode = from_main_sub(int(p[1]), int(p[2]))
-            if mode is None:
-                return UNSUPPORTED, f"mode {int(p[1])}/{int(p[2])} is not simulated"
-            return ap.set_mode(mode)
-        if c == C.MAV_CMD_DO_REPOSITION:
-            return ap.reposition(self._global_target(cmd), p[0] if p[0] > 0 else None)
-        if c == C.MAV_CMD_DO_CHANGE_SPEED:
-            return ap.change_speed(int(p[0]), p[1])
-        if c == C.MAV_CMD_MISSION_START:
-            first = int(p[0]) if math.isfinite(p[0]) and p[0] > 0 else None
-            return ap.start_mission(first)
-        if c == C.MAV_CMD_DO_SET_MISSION_CURRENT:
-            return ap.set_mission_current(int(p[0]))
         if c == C.MAV_CMD_DO_SET_HOME:
             return self._set_home(cmd)
         if c == C.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -334,31 +281,12 @@ class MavlinkVehicle:
             return self._request(C.MAVLINK_MSG_ID_FLIGHT_INFORMATION)
         return UNSUPPORTED, ""
 
-    def _global_target(self, cmd: Command) -> np.ndarray | None:
-        lat, lon, alt = cmd.params[4], cmd.params[5], cmd.params[6]
-        relative = cmd.frame in (
-            C.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-            C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-        )
-        cur = self.autopilot.pos
-        if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0 and lon == 0):
-            e, n = cur[0], cur[1]
-        else:
-            e, n, _ = (float(v) for v in self.frame.to_enu(lat, lon, self.frame.origin.alt))
-        if math.isfinite(alt):
-            amsl = alt + self.autopilot.home_geo.alt if relative else alt
-            u = amsl - self.frame.origin.alt
-        else:
-            u = cur[2]
-        return np.array([e, n, u])
-
     def _set_home(self, cmd: Command) -> tuple[int, str]:
         ap = self.autopilot
         if cmd.params[0] >= 0.5:
             ap.home_local = np.array(ap.pos, float)
         else:
-            t = self._global_target(cmd)
-            ap.home_local = t
+            ap.home_local = global_target(cmd, self.frame, ap.home_geo, ap.pos)
         self._queue_now(C.MAVLINK_MSG_ID_HOME_POSITION)
         return ACCEPTED, ""
 
@@ -385,7 +313,7 @@ class MavlinkVehicle:
         return UNSUPPORTED, f"message {mid} is not provided"
 
     # --- parameters --------------------------------------------------------------------
-    def _param_value(self, name: str) -> None:
+    def _param_value(self, name: str, index: int | None = None) -> None:
         spec = self.params.spec(name)
         self.send_frame(
             param_value_frame(
@@ -395,7 +323,8 @@ class MavlinkVehicle:
                 spec.is_int,
                 spec.mav_type,
                 len(self.params),
-                self.params.index(name),
+                self.params.index(name) if index is None else index,
+                bytewise=self.params.bytewise,
             )
         )
 
@@ -407,7 +336,7 @@ class MavlinkVehicle:
         name = self.params.name_at(m.param_index) if m.param_index >= 0 else _param_name(m.param_id)
         if name is not None and name in self.params:
             self._param_value(name)
-        else:
+        elif self.params.errors:  # ArduPilot answers a name it does not have with nothing
             self._param_error(
                 m, _param_name(m.param_id), m.param_index, C.MAV_PARAM_ERROR_DOES_NOT_EXIST
             )
@@ -415,20 +344,28 @@ class MavlinkVehicle:
     def _on_param_set(self, m) -> None:
         name = _param_name(m.param_id)
         if name not in self.params:
-            self._param_error(m, name, -1, C.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+            if self.params.errors:
+                self._param_error(m, name, -1, C.MAV_PARAM_ERROR_DOES_NOT_EXIST)
             return
         spec = self.params.spec(name)
+        if not self.params.bytewise:  # ArduPilot: the value cast to the parameter's own type
+            self._set_param(m, name, float(m.param_value), index=-1)
+            return
         if m.param_type != spec.mav_type:
             self.send_text(C.MAV_SEVERITY_ERROR, f"{name}: wrong type {m.param_type}")
             self._param_error(
                 m, name, self.params.index(name), 6
             )  # MAV_PARAM_ERROR_TYPE_UNSUPPORTED
             return
+        raw = raw_param_int(m) if m.param_type == C.MAV_PARAM_TYPE_INT32 else None
+        value = raw if raw is not None else ParamStore.from_wire(m.param_value, m.param_type)
+        self._set_param(m, name, value)
+
+    def _set_param(self, m, name: str, value: float, index: int | None = None) -> None:
+        """Store and answer with the stored value; a value refused is a STATUSTEXT and a
+        PARAM_ERROR (only this simulator's checked parameters, SIM_* among them, refuse)."""
         try:
-            raw = raw_param_int(m) if m.param_type == C.MAV_PARAM_TYPE_INT32 else None
-            self.params.set(
-                name, raw if raw is not None else ParamStore.from_wire(m.param_value, m.param_type)
-            )
+            self.params.set(name, value)
         except ValidationError as e:
             self.send_text(C.MAV_SEVERITY_ERROR, str(e))
             code = (
@@ -438,7 +375,7 @@ class MavlinkVehicle:
             )
             self._param_error(m, name, self.params.index(name), code)
             return
-        self._param_value(name)
+        self._param_value(name, index)
 
     def _param_error(self, m, name: str, index: int, error: int) -> None:
         """PARAM_ERROR (MAVLink's answer to a failed read or write; MAVSDK 4 understands it)."""
@@ -469,25 +406,17 @@ class MavlinkVehicle:
     def _on_mission_clear_all(self, m) -> None:
         self.missions.handle_clear_all(m)
 
+    def _home_item(self) -> Item:
+        """Item 0 of an ArduPilot mission: where home is now."""
+        h = self.autopilot.home_geo
+        return Item(0, 0, C.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, _i7(h.lat), _i7(h.lon), h.alt)
+
     def _on_mission_set_current(self, m) -> None:
         result, _ = self.autopilot.set_mission_current(m.seq)
         self._send_mission_current()
 
     def _send_mission_current(self) -> None:
-        ap = self.autopilot
-        n = len(ap.mission_items)
-        if n == 0:
-            state = C.MISSION_STATE_NO_MISSION
-        elif ap.mission_finished:
-            state = C.MISSION_STATE_COMPLETE
-        elif ap.mode == FlightMode.MISSION and ap.armed:
-            state = C.MISSION_STATE_ACTIVE
-        elif ap.mission_current > 0:
-            state = C.MISSION_STATE_PAUSED
-        else:
-            state = C.MISSION_STATE_NOT_STARTED
-        mode = 1 if ap.mode == FlightMode.MISSION else 2
-        self.send(C.MAVLink_mission_current_message(ap.mission_current, n, state, mode))
+        self.send(C.MAVLink_mission_current_message(*self.autopilot.mission_status(False)))
 
     def _send_item_reached(self, seq: int) -> None:
         log.debug("uav%d: mission item %d reached", self.system_id, seq)
@@ -537,17 +466,15 @@ class MavlinkVehicle:
         if not mask & 0b111 and pos_enu is not None:  # x, y, z used
             # with vx, vy, vz too: a point of a trajectory, its velocity fed forward (PX4)
             velocity = None if mask & 0b111000 else np.asarray(vel_enu, float)
-            self.autopilot.set_offboard_setpoint(
+            self.autopilot.position_target(
                 "position", np.asarray(base, float) + np.asarray(pos_enu, float), velocity
             )
         elif not mask & 0b111000:  # vx, vy, vz used
-            self.autopilot.set_offboard_setpoint("velocity", np.asarray(vel_enu, float))
+            self.autopilot.position_target("velocity", np.asarray(vel_enu, float))
         # acceleration, attitude and rate setpoints are not simulated: ignored
 
     def _on_set_mode(self, m) -> None:
-        mode = from_main_sub((m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF)
-        if m.base_mode & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and mode is not None:
-            self.autopilot.set_mode(mode)
+        self.autopilot.set_mode_message(m.base_mode, m.custom_mode)
 
     _HANDLERS: dict[str, Callable] = {
         "HEARTBEAT": _on_heartbeat,
@@ -617,20 +544,9 @@ class MavlinkVehicle:
             self.send(build(self))
 
     def _heartbeat(self):
-        ap = self.autopilot
-        base = (
-            C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            | C.MAV_MODE_FLAG_STABILIZE_ENABLED
-            | C.MAV_MODE_FLAG_GUIDED_ENABLED
-            | C.MAV_MODE_FLAG_AUTO_ENABLED
-        )
-        if ap.armed:
-            base |= C.MAV_MODE_FLAG_SAFETY_ARMED
-        status = C.MAV_STATE_ACTIVE if ap.armed else C.MAV_STATE_STANDBY
-        if ap.battery_level >= 2 and ap.armed:
-            status = C.MAV_STATE_CRITICAL
+        base, custom, status = self.autopilot.heartbeat()
         return C.MAVLink_heartbeat_message(
-            self.vehicle_type, C.MAV_AUTOPILOT_PX4, base, ap.mode.custom_mode, status, 3
+            self.vehicle_type, self.personality.autopilot, base, custom, status, 3
         )
 
     def _geo(self, enu) -> tuple[float, float, float]:
@@ -725,7 +641,7 @@ class MavlinkVehicle:
         health = SENSORS
         if not self._fix().ok:
             health &= ~C.MAV_SYS_STATUS_SENSOR_GPS
-        if not self._fix().ok or self.body.soc <= self.params.get("BAT_CRIT_THR"):
+        if not self.autopilot.armable:
             health &= ~C.MAV_SYS_STATUS_PREARM_CHECK
         if ap.battery_level >= 2:
             health &= ~C.MAV_SYS_STATUS_SENSOR_BATTERY
@@ -736,7 +652,7 @@ class MavlinkVehicle:
             250,
             int(self.body.voltage * 1000),
             int(self.body.current * 100),
-            int(round(self.body.soc * 100)),
+            self.autopilot.battery_remaining_pct,
             0,
             0,
             0,
@@ -767,7 +683,7 @@ class MavlinkVehicle:
             int(b.current * 100),
             consumed,
             -1,
-            int(round(b.soc * 100)),
+            self.autopilot.battery_remaining_pct,
             0,
             charge,
             ext,
@@ -846,28 +762,25 @@ class MavlinkVehicle:
         ap = self.autopilot
         if 0 <= self._last_reached <= ap.mission_current:  # not one from before a restart
             self.send(C.MAVLink_mission_item_reached_message(self._last_reached))
-        n = len(ap.mission_items)
-        state = (
-            C.MISSION_STATE_NO_MISSION
-            if n == 0
-            else C.MISSION_STATE_COMPLETE
-            if ap.mission_finished
-            else (
-                C.MISSION_STATE_ACTIVE
-                if ap.mode == FlightMode.MISSION and ap.armed
-                else C.MISSION_STATE_NOT_STARTED
-            )
-        )
-        return C.MAVLink_mission_current_message(
-            ap.mission_current, n, state, 1 if ap.mode == FlightMode.MISSION else 2
-        )
+        return C.MAVLink_mission_current_message(*ap.mission_status(True))
 
     def _autopilot_version(self):
-        major, minor, patch = PX4_VERSION
+        major, minor, patch = self.personality.version
         sw = (major << 24) | (minor << 16) | (patch << 8) | 0xFF
         uid = 0x434F554156000000 | self.system_id  # "COUAV" + system id
         return C.MAVLink_autopilot_version_message(
-            CAPABILITIES, sw, 0, 0, 0, list(b"couavsim"), [0] * 8, [0] * 8, 0, 0, uid, [0] * 18
+            self.personality.capabilities,
+            sw,
+            0,
+            0,
+            0,
+            list(b"couavsim"),
+            [0] * 8,
+            [0] * 8,
+            0,
+            0,
+            uid,
+            [0] * 18,
         )
 
     def _flight_information(self):
