@@ -24,6 +24,7 @@ from couav.errors import ValidationError, check_number
 from couav.geo import GeoPoint, LocalFrame
 from couav.records import Battery, RecordMeta, RecordWriter
 from sim.clock import SimClock
+from sim.mavlink.personality import personality
 from sim.mavlink.vehicle import MavlinkVehicle
 
 log = logging.getLogger(__name__)
@@ -50,6 +51,8 @@ class FleetConfig:
     only: tuple[int, ...] = ()
     """System ids (of 1..uavs) to simulate here, the others elsewhere: one vehicle per companion
     computer, each at its own place in the fleet's grid (empty: all of them)."""
+    autopilot: str = "px4"  # the personality: px4 or ardupilot (sim/mavlink/personality.py)
+    param_file: Path | None = None  # parameters every vehicle boots with (ArduPilot's format)
 
     def __post_init__(self) -> None:
         object.__setattr__(
@@ -60,6 +63,7 @@ class FleetConfig:
             check_number(k, "only", lo=1, hi=self.uavs, integer=True)
         if len(set(self.only)) != len(self.only):
             raise ValidationError(f"a system id is given twice in {list(self.only)}", "only")
+        personality(self.autopilot)  # an unknown name is refused here, before anything opens
         if not 0 <= self.base_port <= 65535 - self.uavs:
             raise ValidationError(
                 f"base port {self.base_port} + {self.uavs} vehicles leaves 1..65535", "base_port"
@@ -109,13 +113,13 @@ _COLUMNS = [
 ]
 _TRUTH_COLUMNS = ["airspeed", "wind_x", "wind_y"]
 
-BodyFactory = Callable[[FleetConfig, int, np.ndarray], object]
+BodyFactory = Callable[..., object]  # (config, system id, position, overrides) -> body
 
 
-def _default_body(config: FleetConfig, system_id: int, position: np.ndarray):
+def _default_body(config: FleetConfig, system_id: int, position: np.ndarray, overrides=None):
     from sim.mavlink.bodies import make_body
 
-    return make_body(config, system_id, position)
+    return make_body(config, system_id, position, overrides)
 
 
 class _Endpoint(asyncio.DatagramProtocol):
@@ -143,12 +147,18 @@ class SimFleet:
         self._body_factory = body_factory
         self._next_record = 0.0
         self._unix_epoch = time.time()
+        self.personality = personality(config.autopilot)
+        self.param_values: dict[str, float] = {}
+        self.param_renames: dict[str, str] = {}  # 3.x names of the file read as their new ones
+        if config.param_file is not None:
+            self.param_values, self.param_renames = self.personality.load_params(config.param_file)
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         positions = grid_positions(self.config.uavs, self.config.spacing_m)
         ids = self.config.only or tuple(range(1, self.config.uavs + 1))
-        bodies = [self._body_factory(self.config, k, positions[k - 1]) for k in ids]
+        tuning = self.personality.body_overrides(self.param_values)
+        bodies = [self._body_factory(self.config, k, positions[k - 1], tuning) for k in ids]
         try:
             for sysid, body in zip(ids, bodies):
                 ref: list = []
@@ -169,6 +179,8 @@ class SimFleet:
                     seed=self.config.seed,
                     max_wall_hz=self.config.max_wall_hz,
                     unix_epoch=self._unix_epoch,
+                    autopilot=self.personality,
+                    param_overrides=self.param_values,
                 )
                 ref.append(vehicle)
                 self.vehicles.append(vehicle)
@@ -204,6 +216,7 @@ class SimFleet:
             "speedup": self.config.speedup,
             "system_id": v.system_id,
             "wind_enu": list(self.config.wind_enu),
+            "autopilot": self.config.autopilot,
         }
         d = Path(self.config.record_dir)
         measured = RecordWriter(
@@ -239,7 +252,7 @@ class SimFleet:
                 "current": b.current,
                 "power": b.power_w,
                 "payload_kg": getattr(b, "payload_kg", 0.0),
-                "mode": ap.mode.label,
+                "mode": ap.mode_label,
                 "armed": ap.armed,
                 "tx": None if tgt is None else tgt[0],
                 "ty": None if tgt is None else tgt[1],

@@ -1,4 +1,4 @@
-"""``couav sim``: N simulated PX4 vehicles on MAVLink, until interrupted."""
+"""``couav sim``: N simulated PX4 or ArduPilot vehicles on MAVLink, until interrupted."""
 
 from __future__ import annotations
 
@@ -51,6 +51,8 @@ FLAGS = {
     "speedup": "--speedup",
     "wind": "--wind",
     "only": "--only",
+    "autopilot": "--autopilot",
+    "params": "--params",
 }
 """The simulator's config fields by the flags that set them (errors name the flag:
 couav.cli.main)."""
@@ -59,8 +61,9 @@ couav.cli.main)."""
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "sim",
-        help="run simulated PX4 vehicles that MAVSDK can fly",
-        description="Simulated PX4 multirotors on MAVLink/UDP. Vehicle i has system id i "
+        help="run simulated PX4 or ArduPilot vehicles that MAVSDK can fly",
+        description="Simulated PX4 or ArduCopter multirotors on MAVLink/UDP. Vehicle i has "
+        "system id i "
         "and sends to 127.0.0.1:(BASE_PORT+i): connect MAVSDK with "
         "udpin://127.0.0.1:<BASE_PORT+i>.",
     )
@@ -111,6 +114,20 @@ def register(subparsers) -> None:
         "companion computer, each in its own place",
     )
     p.add_argument(
+        "--autopilot",
+        default="px4",
+        metavar="{px4,ardupilot}",
+        help="the autopilot the vehicles behave as (default px4)",
+    )
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="parameters every vehicle boots with, NAME VALUE per line (ArduPilot's .param "
+        "format; a field log's .param file flies as that vehicle)",
+    )
+    p.add_argument(
         "--record",
         type=Path,
         default=None,
@@ -134,17 +151,24 @@ def run(args) -> int:
         seed=args.seed,
         record_dir=args.record,
         only=args.only,
+        autopilot=args.autopilot,
+        param_file=args.params,
     )
 
     def ready(fleet) -> None:
+        if fleet.param_values:
+            renamed = "".join(
+                f", {old} read as {new}" for old, new in sorted(fleet.param_renames.items())
+            )
+            print(f"parameters: {len(fleet.param_values)} from {args.params}{renamed}", flush=True)
         for v in fleet.vehicles:
             print(
                 f"uav{v.system_id} system_id={v.system_id} {config.address(v.system_id)}",
                 flush=True,
             )
         print(
-            f"couav sim: {len(fleet.vehicles)} vehicle(s), speed-up {config.speedup:g}x; Ctrl-C "
-            "to stop",
+            f"couav sim: {len(fleet.vehicles)} vehicle(s) ({config.autopilot}), speed-up "
+            f"{config.speedup:g}x; Ctrl-C to stop",
             flush=True,
         )
 

@@ -85,3 +85,23 @@ def test_error_is_one_line_and_exit_1_from_the_program():
     )
     assert p.returncode == 1
     assert p.stderr.strip().count("\n") == 0 and "nope" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_unknown_autopilot(capsys):
+    rc, err = _run(capsys, "--autopilot", "betaflight", "--base-port", "30000")
+    assert rc == 1 and err.endswith(
+        "--autopilot: unknown autopilot 'betaflight' (known: px4, ardupilot)"
+    )
+
+
+def test_bad_parameter_files_name_the_line_or_the_names(capsys, tmp_path):
+    f = tmp_path / "bad.param"
+    f.write_text("WPNAV_SPEED 400\nRTL_ALT\n", encoding="utf-8")
+    rc, err = _run(capsys, "--autopilot", "ardupilot", "--params", str(f), "--base-port", "30000")
+    assert rc == 1 and len(err.splitlines()) == 1
+    assert "--params: bad.param line 2: expected NAME VALUE, got 'RTL_ALT'" in err
+    field = REPO.parent / "shared" / "data" / "couav-field" / "d2p5_CID1_SPD4.param"
+    rc, err = _run(capsys, "--params", str(field), "--base-port", "30000")  # PX4: not its names
+    assert rc == 1 and "not PX4 parameters of this simulator: ACCEL_Z_D" in err
+    rc, err = _run(capsys, "--params", str(tmp_path / "none.param"), "--base-port", "30000")
+    assert rc == 1 and "--params: cannot read" in err
