@@ -2,7 +2,10 @@
 
 Writes plots to docs/fidelity/ and prints the figures docs/fidelity.md quotes; last line one JSON.
 
-    .venv/bin/python -m bench.fidelity [--shared ../shared]
+    .venv/bin/python -m bench.fidelity [--shared ../shared] [--ardupilot-only]
+
+``--ardupilot-only``: only the field logs re-flown by the simulator's ArduPilot personality
+(``bench/ardupilot_reflight.py``), its table and its JSON.
 """
 
 from __future__ import annotations
@@ -487,15 +490,39 @@ def sag_demo() -> dict:
     }
 
 
+def ardupilot_section(shared: Path) -> dict:
+    """The field logs' commanded paths re-flown by ``couav sim``'s ArduPilot personality with each
+    log's WPNAV_* parameters: time and distance against the real flights."""
+    from bench import ardupilot_reflight
+
+    r = ardupilot_reflight.study(shared, FIELD)
+    print("ArduPilot personality re-flying the field logs (its WPNAV_* parameters):")
+    print(f"  {'log':26s} {'time real':>9s} {'re-flown':>9s} {'err':>7s}   {'dist real':>9s} "
+          f"{'re-flown':>9s} {'err':>7s}   {'energy err':>10s}")  # fmt: skip
+    for f in r["flights"]:
+        print(
+            f"  {f['flight']:26s} {f['time_real_s']:8.1f}s {f['time_ardupilot_s']:8.1f}s "
+            f"{f['time_err_pct']:+6.2f}%   {f['distance_real_m']:8.1f}m "
+            f"{f['distance_ardupilot_m']:8.1f}m {f['distance_err_pct']:+6.2f}%   "
+            f"{f['energy_err_pct']:+9.2f}%"
+        )
+    return r
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--shared", default=str(ROOT.parent / "shared"))
     ap.add_argument("--out", default=str(ROOT / "docs" / "fidelity"))
+    ap.add_argument("--ardupilot-only", action="store_true")
     a = ap.parse_args()
     shared, out = Path(a.shared), Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     warnings.simplefilter("ignore")
     t0 = time.time()
+    if a.ardupilot_only:
+        ardu = ardupilot_section(shared)
+        print(json.dumps(_ardupilot_figures(ardu) | {"seconds": round(time.time() - t0, 1)}))
+        return 0
     field = field_study(shared, out)
     nav = navigation_study(shared, out)
     offset = power_offset_evidence(shared)
@@ -513,6 +540,7 @@ def main() -> int:
     bend = speed_bend(out)
     sag = sag_demo()
     paper_plots(shared, out)
+    ardu = ardupilot_section(shared)
     print(field["summary"])
     print("  without the flown-speed calibration:", json.dumps(field["without_speed_calibration"]))
     for f in field["flights"]:
@@ -572,11 +600,22 @@ def main() -> int:
                 },
                 "paper_two_step_error_pct": paper["linear"]["two_step_error_pct"],
                 "paper_multi_task_gap_pct": multi["energy_gap_pct_mean_abs_over_field"],
+                **_ardupilot_figures(ardu),
                 "seconds": round(time.time() - t0, 1),
             }
         )
     )
     return 0
+
+
+def _ardupilot_figures(r: dict) -> dict:
+    return {
+        "ardupilot_flights": [f["flight"] for f in r["flights"]],
+        "ardupilot_time_err_pct": r["time_err_pct"],
+        "ardupilot_distance_err_pct": r["distance_err_pct"],
+        "ardupilot_mean_abs_time_err_pct": round(r["mean_abs_time_err_pct"], 2),
+        "ardupilot_mean_abs_distance_err_pct": round(r["mean_abs_distance_err_pct"], 2),
+    }
 
 
 if __name__ == "__main__":
