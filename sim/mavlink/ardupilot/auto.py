@@ -110,7 +110,8 @@ class AutoMission(Behaviour):
             return Chain(steps)
         if cmd == C.MAV_CMD_NAV_LOITER_UNLIM:
             return Chain([WpLeg(dest), Hover(at=dest)])
-        delay = max(it.param1, 0.0) if np.isfinite(it.param1) else 0.0
+        # AP_Mission keeps a waypoint's delay and a loiter's time in whole seconds (uint16 p1)
+        delay = float(int(min(max(it.param1, 0.0), 65535.0))) if np.isfinite(it.param1) else 0.0
         if cmd == C.MAV_CMD_NAV_LOITER_TIME:
             return Chain([WpLeg(dest), Hover(at=dest, seconds=delay)])
         fast = delay == 0.0 and self._flies_on(cop, k)
