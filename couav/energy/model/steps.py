@@ -24,18 +24,25 @@ take-off altitude; ``sync[i][k]`` says whether go-to ``k`` of vehicle ``i`` ends
 task's take-off is its first waypoint, above where the UAV stands: it is done as soon as the climb
 is, and its flag is the take-off's). Barriers are counted per vehicle in order, so every member must
 have the same number of them, as a task's steps do.
+
+A waypoint may instead be the end of a timed trajectory (``timelines[i][k]``, a
+:class:`~couav.energy.model.trajectory.Timeline`): the UAV flies it as its agent does, the
+timeline's point and velocity given to the position controller at every instant, from
+``trajectory_lead_s`` after the action began (the agents agree on that start: the barrier before it
+releases them together) until the timeline's end has been reached by the arrival rule.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from couav.energy.model.fleet import FleetModel
 from couav.energy.model.navigator import FleetNavigator, Mission, Phase
+from couav.energy.model.trajectory import Timeline
 from couav.errors import ValidationError
 
 _WAIT = -1  # item value while a vehicle waits at a barrier (the go-to before it is done)
@@ -48,6 +55,7 @@ class AgentRule:
     arrive_radius_m: float = 1.0  # couav.agent.params.AgentParams.acceptance_radius_m
     barrier_latency_s: float = 0.0  # from the last arrival to every member's next command
     disarm_after_s: float = 2.0  # armed on the ground after touch-down (PX4 COM_DISARM_LAND)
+    trajectory_lead_s: float = 1.0  # a trajectory starts this long after its action begins
 
 
 class StepNavigator(FleetNavigator):
@@ -59,8 +67,15 @@ class StepNavigator(FleetNavigator):
         fleet: FleetModel,
         sync: Sequence[Sequence[bool]],
         rule: AgentRule | None = None,
+        timelines: Sequence[Mapping[int, Timeline]] | None = None,
     ) -> None:
         super().__init__(fleet, disarm_on_land=False)
+        self.timelines = [dict(t) for t in timelines] if timelines is not None else []
+        if timelines is not None and len(self.timelines) != fleet.n:
+            raise ValidationError(
+                f"{len(self.timelines)} timeline maps for {fleet.n} vehicles", "timelines"
+            )
+        self._following: dict[int, tuple[Timeline, float]] = {}  # vehicle -> (timeline, start)
         if len(sync) != fleet.n:
             raise ValidationError(f"{len(sync)} sync lists for {fleet.n} vehicles", "sync")
         self.sync = [list(map(bool, s)) for s in sync]
@@ -101,6 +116,24 @@ class StepNavigator(FleetNavigator):
             stop_at_waypoints=True,
         )
         super().start(i, stop_everywhere, item)
+
+    def _goto_item(self, i: int, k: int) -> None:
+        tl = self.timelines[i].get(k) if self.timelines else None
+        if tl is None:
+            self._following.pop(i, None)
+            super()._goto_item(i, k)
+            return
+        self.item[i] = k
+        self._set_phase(i, Phase.MISSION)
+        self._following[i] = (tl, self.fleet.time_s + self.rule.trajectory_lead_s)
+        self._follow(i)
+
+    def _follow(self, i: int) -> None:
+        """Give the controller the timeline's point and velocity at this instant."""
+        tl, t0 = self._following[i]
+        f = self.fleet
+        point, velocity = tl.at(f.time_s - t0 + float(tl.points[0, 0]))
+        f.goto(i, point, speed_h=float(f.max_speed_h[i]), velocity=velocity)
 
     # --- the agent's rules ---------------------------------------------------------------------
     def _arrived(self, i: int) -> bool:
@@ -154,6 +187,12 @@ class StepNavigator(FleetNavigator):
             elif ph == Phase.MISSION and self.item[i] != _WAIT and self.arrived[i] < 0:
                 k = int(self.item[i])
                 plan = self._plans[i]
+                if i in self._following:
+                    tl, t0 = self._following[i]
+                    self._follow(i)
+                    if t - t0 < tl.duration_s or not self._arrived(i):
+                        continue
+                    del self._following[i]
                 if math.isnan(self.hold_left[i]):
                     if not self._arrived(i):
                         continue
@@ -179,9 +218,13 @@ class StepNavigator(FleetNavigator):
         return self._changed
 
 
-def step_navigator(sync: Sequence[Sequence[bool]], rule: AgentRule | None = None):
+def step_navigator(
+    sync: Sequence[Sequence[bool]],
+    rule: AgentRule | None = None,
+    timelines: Sequence[Mapping[int, Timeline]] | None = None,
+):
     """A navigator factory for ``fly(..., navigator=)``."""
-    return lambda fleet: StepNavigator(fleet, sync, rule)
+    return lambda fleet: StepNavigator(fleet, sync, rule, timelines)
 
 
 __all__ = ["AgentRule", "StepNavigator", "step_navigator"]

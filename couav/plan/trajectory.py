@@ -1,0 +1,271 @@
+"""From timed routes to trajectories a fleet can fly together: one time warp, rounded corners.
+
+A plan's routes turn instantly at their waypoints and change speed in a step; a multirotor cannot:
+at 1 m/s^2 a 90 degree turn at 4 m/s takes six seconds and passes metres from the corner. Flown
+as they are, the UAVs fall behind their timelines at every corner, each by its own amount, and the
+formation the plan verified comes apart. :func:`flyable` turns the routes into trajectories that
+the vehicles can follow and that keep the plan's formation:
+
+1. **One time warp for the whole fleet.** The fleet flies the plan at a rate ``rho`` (plan seconds
+   per second, at most 1) that is the same for every UAV at every instant, so the UAVs' positions
+   relative to each other are the plan's own at every instant: what the plan verified still holds,
+   only later. ``rho`` starts and ends at 0 (the fleet starts and stops together), falls where a
+   UAV must turn more sharply than its acceleration allows within ``max_deviation_m`` of the corner
+   (a velocity change ``dv`` rounded at acceleration ``a`` passes ``dv^2 / 8a`` from the corner, so
+   the fleet slows until ``rho |dv| <= sqrt(8 a d)``), and changes no faster than ``a`` lets the
+   fastest UAV follow.
+2. **Rounded corners.** Each warped route is smoothed by a moving average of width
+   ``sqrt(8 a d) / a`` seconds, which turns every remaining velocity step into a ramp at ``a``
+   passing within ``d`` of its corner, with the timing kept (the average is symmetric). Where
+   corners close together still ask for more than ``a``, the warp slows there too, until none do.
+
+The result is dense timed routes (``[t, x, y]`` every ``dt_s``), checked for connectivity exactly
+like any plan (:func:`couav.plan.verifier.check_connectivity`), for the agents to fly against the
+fleet's clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from couav.errors import Problem as Issue
+from couav.errors import ValidationError, number_or_problem
+from couav.plan.routes import Route, TimedRoutes
+
+PLAN_STEP_S = 0.02  # plan-time grid of the warp
+MIN_SPEED = 0.1  # m/s: below this the fleet's fastest UAV does not limit how fast the warp changes
+REFINE = 8  # passes that slow the warp where the smoothed trajectories still ask too much
+
+
+@dataclass(frozen=True)
+class FlightLimits:
+    """What the trajectories may ask of the vehicles (SI units)."""
+
+    accel_mps2: float  # a share of the vehicles' horizontal acceleration (the rest for tracking)
+    max_deviation_m: float = 1.0  # how far a rounded corner may pass from the planned one
+    dt_s: float = 0.25  # spacing of the trajectories' points
+    target_deviation_m: float | None = None  # at a corner on a target, when it must pass closer
+    target_radius_m: float = 0.5  # a corner within this of a target is on it
+
+    def __post_init__(self) -> None:
+        problems: list[Issue] = []
+        number_or_problem(self.accel_mps2, "accel_mps2", problems, lo=0, lo_open=True, hi=50)
+        number_or_problem(
+            self.max_deviation_m, "max_deviation_m", problems, lo=0, lo_open=True, hi=100
+        )
+        number_or_problem(self.dt_s, "dt_s", problems, lo=0.01, hi=5)
+        if self.target_deviation_m is not None:
+            number_or_problem(
+                self.target_deviation_m,
+                "target_deviation_m",
+                problems,
+                lo=0,
+                lo_open=True,
+                hi=self.max_deviation_m,
+            )
+        number_or_problem(self.target_radius_m, "target_radius_m", problems, lo=0, hi=100)
+        if problems:
+            raise ValidationError(problems)
+
+    @property
+    def corner_dv(self) -> float:
+        """The largest velocity change rounded within ``max_deviation_m`` (m/s)."""
+        return math.sqrt(8.0 * self.accel_mps2 * self.max_deviation_m)
+
+    @property
+    def window_s(self) -> float:
+        """The smoothing width (s)."""
+        return self.corner_dv / self.accel_mps2
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectories:
+    """Flyable trajectories and how they relate to the plan."""
+
+    routes: TimedRoutes  # dense [t, x, y] per UAV on the fleet's clock from the start
+    plan_time: np.ndarray  # (K,) plan time at each of ``real_time``
+    real_time: np.ndarray  # (K,) the fleet's clock, s
+    plan_duration_s: float
+    max_deviation_m: float  # farthest any trajectory passes from its warped route
+    max_accel_mps2: float  # the largest acceleration any trajectory asks
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.real_time[-1])
+
+    def at_plan_time(self, tau) -> np.ndarray:
+        """The fleet's clock when the plan reaches ``tau`` (s)."""
+        return np.interp(tau, self.plan_time, self.real_time)
+
+
+def _segment_velocities(w: np.ndarray) -> np.ndarray:
+    """(K-1, 2) the velocity of each segment of one route's ``[t, x, y]`` rows (a wait: 0)."""
+    dt = np.diff(w[:, 0])
+    step = np.diff(w[:, 1:], axis=0)
+    return np.where(dt[:, None] > 1e-12, step / np.maximum(dt, 1e-12)[:, None], 0.0)
+
+
+def _velocities(routes: TimedRoutes, tau: np.ndarray) -> np.ndarray:
+    """(K, m, 2) each UAV's planned velocity on the segment holding each plan time."""
+    out = np.zeros((len(tau), len(routes), 2))
+    for j, r in enumerate(routes):
+        w = r.waypoints
+        if len(w) < 2:
+            continue
+        v = _segment_velocities(w)
+        inside = (tau >= w[0, 0]) & (tau < w[-1, 0])
+        k = np.clip(np.searchsorted(w[:, 0], tau[inside], side="right") - 1, 0, len(v) - 1)
+        out[inside, j] = v[k]
+    return out
+
+
+def _corner_caps(
+    routes: TimedRoutes, tau: np.ndarray, limits: FlightLimits, targets: np.ndarray | None
+) -> np.ndarray:
+    """Upper bound of the warp rate at each plan time from every UAV's corners (closer ones on
+    targets)."""
+    cap = np.ones(len(tau))
+    strict = limits.corner_dv * math.sqrt(
+        (limits.target_deviation_m or limits.max_deviation_m) / limits.max_deviation_m
+    )
+    for r in routes:
+        w = r.waypoints
+        if len(w) < 2:
+            continue
+        v = _segment_velocities(w)
+        # velocity steps at every breakpoint, from rest before the first and to rest after the last
+        before = np.vstack([np.zeros(2), v])
+        after = np.vstack([v, np.zeros(2)])
+        dv = np.linalg.norm(after - before, axis=1)
+        on_target = np.zeros(len(w), bool)
+        if targets is not None and len(targets) and limits.target_deviation_m is not None:
+            gap = np.linalg.norm(w[:, None, 1:] - targets[None, :, :], axis=2).min(axis=1)
+            on_target = gap <= limits.target_radius_m
+        for tc, d, tgt in zip(w[:, 0], dv, on_target):
+            allowed = strict if tgt else limits.corner_dv
+            if d > allowed:
+                k = int(np.clip(np.searchsorted(tau, tc), 0, len(tau) - 1))
+                cap[k] = min(cap[k], allowed / d)
+    return cap
+
+
+def _target_visits(routes, tau, targets, limits) -> list[tuple[int, int, np.ndarray]]:
+    """(UAV, plan-time index, target) for every waypoint of a route that is on a target."""
+    if targets is None or not len(targets) or limits.target_deviation_m is None:
+        return []
+    out = []
+    for j, r in enumerate(routes):
+        w = r.waypoints
+        gap = np.linalg.norm(w[:, None, 1:] - targets[None, :, :], axis=2)
+        for i, q in zip(*np.nonzero(gap <= limits.target_radius_m)):
+            k = int(np.clip(np.searchsorted(tau, w[i, 0]), 0, len(tau) - 1))
+            out.append((j, k, targets[q]))
+    return out
+
+
+def _missed_targets(routes, visits, t, tau, smooth, grid, limits) -> list[tuple[int, float]]:
+    """(plan-time index, rate factor) where a smoothed trajectory passes a target it visits
+    farther than ``target_deviation_m``: slowing there by the factor brings it closer."""
+    out = []
+    half = limits.window_s
+    for j, k, q in visits:
+        tc = t[k]
+        near = (grid >= tc - half) & (grid <= tc + half)
+        if not near.any():
+            continue
+        gap = float(np.linalg.norm(smooth[near, j] - q, axis=1).min())
+        want = limits.target_deviation_m
+        if gap > 1.05 * want:
+            out.append((k, max(min(want / gap, 0.95), 0.3)))
+    return out
+
+
+def _profile(cap: np.ndarray, fastest: np.ndarray, limits: FlightLimits) -> np.ndarray:
+    """The largest warp rate under ``cap`` that starts and ends at 0 and changes no faster than the
+    acceleration lets the fastest UAV follow: d(rho^2)/dtau <= 2 a / speed."""
+    n = len(cap)
+    rho2 = np.minimum(cap, 1.0) ** 2
+    rho2[0] = rho2[-1] = 0.0
+    step = 2.0 * limits.accel_mps2 / np.maximum(fastest, MIN_SPEED) * PLAN_STEP_S
+    for k in range(1, n):
+        rho2[k] = min(rho2[k], rho2[k - 1] + step[k - 1])
+    for k in range(n - 2, -1, -1):
+        rho2[k] = min(rho2[k], rho2[k + 1] + step[k])
+    return np.sqrt(rho2)
+
+
+def _real_time(tau: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """The fleet's clock at each plan time: the integral of dtau / rho (rho ~ sqrt at the ends)."""
+    mid = np.sqrt(np.maximum(0.5 * (rho[:-1] ** 2 + rho[1:] ** 2), 1e-12))
+    return np.concatenate([[0.0], np.cumsum(np.diff(tau) / mid)])
+
+
+def _smooth(p: np.ndarray, width: int) -> np.ndarray:
+    """Moving average over ``width`` samples along axis 0, the ends held (the fleet is at rest
+    there)."""
+    if width <= 1:
+        return p.copy()
+    half = width // 2
+    padded = np.concatenate([np.repeat(p[:1], half, 0), p, np.repeat(p[-1:], half, 0)])
+    c = np.cumsum(np.concatenate([np.zeros((1,) + p.shape[1:]), padded]), axis=0)
+    return (c[2 * half + 1 :] - c[: -2 * half - 1]) / (2 * half + 1)
+
+
+def flyable(
+    routes: TimedRoutes, limits: FlightLimits, targets: np.ndarray | None = None
+) -> Trajectories:
+    """Trajectories for ``routes`` that every vehicle can fly within ``limits`` (module doc); a
+    corner on one of ``targets`` ((n, 2) m) passes within ``limits.target_deviation_m`` of it."""
+    T = routes.duration_s
+    n = max(int(math.ceil(T / PLAN_STEP_S)), 1) + 1
+    tau = np.linspace(0.0, T, n)
+    vel = _velocities(routes, tau)
+    fastest = np.linalg.norm(vel, axis=2).max(axis=1)
+    pts = None if targets is None else np.asarray(targets, float).reshape(-1, 2)
+    cap = _corner_caps(routes, tau, limits, pts)
+    visits = _target_visits(routes, tau, pts, limits)
+    fine_dt = min(limits.dt_s, 0.05)
+    width = max(int(round(limits.window_s / fine_dt)) | 1, 1)
+    for _ in range(REFINE):
+        rho = _profile(cap, fastest, limits)
+        t = _real_time(tau, rho)
+        grid = np.arange(0.0, t[-1] + fine_dt, fine_dt)
+        tau_at = np.interp(grid, t, tau)
+        warped = routes.positions(tau_at)  # (G, m, 2)
+        smooth = _smooth(warped, width)
+        acc = np.zeros(len(grid))
+        if len(grid) > 2:
+            a2 = (smooth[2:] - 2 * smooth[1:-1] + smooth[:-2]) / fine_dt**2
+            acc[1:-1] = np.linalg.norm(a2, axis=2).max(axis=1)
+        over = acc > 1.05 * limits.accel_mps2
+        far = _missed_targets(routes, visits, t, tau, smooth, grid, limits)
+        if not over.any() and not far:
+            break
+        # slow the warp where the trajectories still ask too much (by how much they do), or pass
+        # a target too far off
+        for g in np.flatnonzero(over):
+            k = int(np.clip(np.searchsorted(tau, tau_at[g]), 0, n - 1))
+            cap[k] = min(cap[k], rho[k] * math.sqrt(limits.accel_mps2 / acc[g]))
+        for k, factor in far:
+            cap[k] = min(cap[k], rho[k] * factor)
+    rows = np.arange(0, len(grid), max(int(round(limits.dt_s / fine_dt)), 1))
+    if rows[-1] != len(grid) - 1:
+        rows = np.append(rows, len(grid) - 1)
+    dense = TimedRoutes(
+        tuple(Route(np.column_stack([grid[rows], smooth[rows, j]])) for j in range(len(routes)))
+    )
+    deviation = float(np.linalg.norm(smooth - warped, axis=2).max()) if len(grid) else 0.0
+    return Trajectories(
+        dense,
+        plan_time=tau_at[rows],
+        real_time=grid[rows],
+        plan_duration_s=T,
+        max_deviation_m=deviation,
+        max_accel_mps2=float(acc.max()) if len(acc) else 0.0,
+    )
+
+
+__all__ = ["FlightLimits", "Trajectories", "flyable"]
