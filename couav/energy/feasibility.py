@@ -21,6 +21,7 @@ from couav.energy.estimators.physics import PRIOR_REL_SIGMA, ModelWarning, Physi
 from couav.energy.model import Mission, VehicleType, list_vehicle_types, load_vehicle_type
 from couav.energy.model.fly import fly
 from couav.energy.model.steps import AgentRule, step_navigator
+from couav.energy.model.trajectory import Timeline
 from couav.energy.serial import plain
 from couav.errors import Problem, ValidationError
 
@@ -42,6 +43,9 @@ class UAVRoute:
     # per waypoint: a step barrier after reaching it (a task's synchronised actions); with these
     # the fleet is flown as its agents fly a task (couav.energy.model.steps)
     sync: list[bool] | None = None
+    # waypoint index -> the timed trajectory ending there ([[t, east, north, up], ...], t from its
+    # start): flown along its timeline, not as a go-to
+    timelines: dict[int, list[list[float]]] | None = None
 
 
 @dataclass
@@ -188,8 +192,11 @@ def _navigator(leashed, routes=(), rule: AgentRule | None = None):
     from couav.energy.model.leash import leash_navigator
     from couav.energy.model.navigator import FleetNavigator
 
-    if any(r.sync for r in routes):  # a task of steps: flown as the agents fly it
-        return step_navigator([r.sync or [False] * len(r.waypoints) for r in routes], rule)
+    if any(r.sync or r.timelines for r in routes):  # a task: flown as the agents fly it
+        timelines = [{int(k): Timeline(v) for k, v in (r.timelines or {}).items()} for r in routes]
+        return step_navigator(
+            [r.sync or [False] * len(r.waypoints) for r in routes], rule, timelines
+        )
     return leash_navigator(sorted(leashed)) if leashed else FleetNavigator
 
 

@@ -38,6 +38,7 @@ from couav.plan.routes import Route, TimedRoutes
 PLAN_STEP_S = 0.02  # plan-time grid of the warp
 MIN_SPEED = 0.1  # m/s: below this the fleet's fastest UAV does not limit how fast the warp changes
 REFINE = 8  # passes that slow the warp where the smoothed trajectories still ask too much
+ACCEL_SPAN_S = 0.5  # the trajectories' acceleration is judged over this span
 
 
 @dataclass(frozen=True)
@@ -199,19 +200,21 @@ def _profile(cap: np.ndarray, fastest: np.ndarray, limits: FlightLimits) -> np.n
 
 def _real_time(tau: np.ndarray, rho: np.ndarray) -> np.ndarray:
     """The fleet's clock at each plan time: the integral of dtau / rho (rho ~ sqrt at the ends)."""
-    mid = np.sqrt(np.maximum(0.5 * (rho[:-1] ** 2 + rho[1:] ** 2), 1e-12))
-    return np.concatenate([[0.0], np.cumsum(np.diff(tau) / mid)])
+    # rho^2 is linear in tau on each step (the profile's ramps): the exact integral of 1 / rho
+    a, b = rho[:-1], rho[1:]
+    dt = 2.0 * np.diff(tau) / np.maximum(a + b, 1e-9)
+    return np.concatenate([[0.0], np.cumsum(dt)])
 
 
 def _smooth(p: np.ndarray, width: int) -> np.ndarray:
-    """Moving average over ``width`` samples along axis 0, the ends held (the fleet is at rest
-    there)."""
-    if width <= 1:
-        return p.copy()
-    half = width // 2
-    padded = np.concatenate([np.repeat(p[:1], half, 0), p, np.repeat(p[-1:], half, 0)])
-    c = np.cumsum(np.concatenate([np.zeros((1,) + p.shape[1:]), padded]), axis=0)
-    return (c[2 * half + 1 :] - c[: -2 * half - 1]) / (2 * half + 1)
+    """Symmetric moving average over ``width`` samples along axis 0, narrowing toward the ends so
+    that it starts and ends exactly where ``p`` does (the fleet is at rest there: the warp starts
+    and stops at 0)."""
+    n = len(p)
+    half = np.minimum(width // 2, np.minimum(np.arange(n), np.arange(n)[::-1]))
+    c = np.cumsum(np.concatenate([np.zeros((1,) + p.shape[1:]), p]), axis=0)
+    i = np.arange(n)
+    return (c[i + half + 1] - c[i - half]) / (2 * half + 1)[(...,) + (None,) * (p.ndim - 1)]
 
 
 def flyable(
@@ -236,10 +239,13 @@ def flyable(
         tau_at = np.interp(grid, t, tau)
         warped = routes.positions(tau_at)  # (G, m, 2)
         smooth = _smooth(warped, width)
+        # the acceleration the controller sees: second differences over ACCEL_SPAN_S (the grid's own
+        # would count the warp's sample-sized kinks, which the vehicle's jerk limit smooths away)
+        h = max(int(round(ACCEL_SPAN_S / fine_dt)), 1)
         acc = np.zeros(len(grid))
-        if len(grid) > 2:
-            a2 = (smooth[2:] - 2 * smooth[1:-1] + smooth[:-2]) / fine_dt**2
-            acc[1:-1] = np.linalg.norm(a2, axis=2).max(axis=1)
+        if len(grid) > 2 * h:
+            a2 = (smooth[2 * h :] - 2 * smooth[h:-h] + smooth[: -2 * h]) / (h * fine_dt) ** 2
+            acc[h:-h] = np.linalg.norm(a2, axis=2).max(axis=1)
         over = acc > 1.05 * limits.accel_mps2
         far = _missed_targets(routes, visits, t, tau, smooth, grid, limits)
         if not over.any() and not far:
@@ -268,4 +274,21 @@ def flyable(
     )
 
 
-__all__ = ["FlightLimits", "Trajectories", "flyable"]
+def with_return(routes: TimedRoutes, homes, speed: float) -> TimedRoutes:
+    """``routes`` each followed by a straight flight back to its ``homes`` row ((m, 2) m), all
+    arriving together: the longest way back at ``speed``, the others slower (as the handoff's
+    windows are flown), so the fleet comes home as one, with nobody hovering for the others."""
+    h = np.asarray(homes, float).reshape(len(routes), 2)
+    T = routes.duration_s
+    back = max(float(np.linalg.norm(r.xy[-1] - h[j])) for j, r in enumerate(routes)) / speed
+    out = []
+    for j, r in enumerate(routes):
+        rows = [r.waypoints]
+        if r.end_time < T:  # a route that ended early waits for the others' end
+            rows.append([[T, *r.xy[-1]]])
+        rows.append([[T + back, *h[j]]])
+        out.append(Route(np.vstack(rows)))
+    return TimedRoutes(tuple(out))
+
+
+__all__ = ["FlightLimits", "Trajectories", "flyable", "with_return"]

@@ -116,3 +116,31 @@ def test_prediction_of_a_task_of_steps_flies_the_barriers():
     assert a_steps.flight_time_s > a_alone.flight_time_s + 5  # it hovered while b flew 40 m
     assert a_steps.energy_j > a_alone.energy_j
     assert steps.uavs[1].flight_time_s == pytest.approx(alone.uavs[1].flight_time_s, abs=3.0)
+
+
+def test_a_trajectory_is_flown_on_its_timeline():
+    from couav.energy.model.trajectory import Timeline
+
+    # 60 m east at 3 m/s after a smooth start, then 30 m north at 2 m/s, stopping at the end
+    pts = [[0, 0, 0, 10]]
+    for t in np.arange(0.5, 4.01, 0.5):  # 0 -> 3 m/s at 0.75 m/s^2
+        pts.append([t, 0.375 * t * t, 0, 10])
+    x4 = pts[-1][1]
+    pts += [[4 + (60 - x4) / 3, 60, 0, 10], [4 + (60 - x4) / 3 + 15, 60, 30, 10]]
+    tl = Timeline(pts)
+    tr = fly(
+        [QUAD],
+        [Mission([[0, 0, 10], [60, 30, 10]], speed_mps=4.0)],
+        dt=DT,
+        navigator=step_navigator([[True, False]], AgentRule(), [{1: tl}]),
+    )
+    start = _events(tr, 0, "released")[0] + 1.0  # the trajectory's lead after the take-off step
+    corner = pts[-2][0]
+    on = (tr.t > start) & (tr.t < start + corner)  # the smooth start and the east leg
+    ref = np.array([tl.at(t - start)[0] for t in tr.t[on]])
+    err = np.linalg.norm(tr.position[on, 0] - ref, axis=1)
+    assert err.max() < 0.5  # on its timeline (the instant corner after it is no one's to keep)
+    reached = _events(tr, 0, "reached")[-1]
+    assert reached == pytest.approx(start + tl.duration_s, abs=2.0)
+    with pytest.raises(ValidationError, match="backwards"):
+        Timeline([[0, 0, 0, 10], [-1, 5, 0, 10]])

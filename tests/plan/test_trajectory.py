@@ -1,0 +1,91 @@
+"""Flyable trajectories: one time warp for the fleet, rounded corners, the plan's formation kept."""
+
+import numpy as np
+import pytest
+
+from couav.errors import ValidationError
+from couav.plan import Problem, plan, random_points
+from couav.plan.handoff import flight_steps
+from couav.plan.routes import Route, TimedRoutes
+from couav.plan.trajectory import FlightLimits, flyable, with_return
+from couav.plan.verifier import check_connectivity
+
+
+def _pairwise(routes: TimedRoutes, t: np.ndarray) -> np.ndarray:
+    p = routes.positions(t)
+    return np.linalg.norm(p[:, :, None] - p[:, None, :], axis=3)
+
+
+@pytest.fixture(scope="module")
+def demo_like():
+    starts = np.array([[-2.5, -2.5], [2.5, -2.5], [-2.5, 2.5], [2.5, 2.5]])
+    pr = Problem(
+        points=random_points(30, 120.0, 4),
+        n_uavs=4,
+        comm_range=15.0,
+        return_to_depot=False,
+        starts=starts,
+        speed=4.0,
+    )
+    steps = flight_steps(pr, plan(pr, "best").routes)
+    return pr, steps, starts
+
+
+def test_the_warp_keeps_the_formation_and_the_limits(demo_like):
+    pr, steps, starts = demo_like
+    lim = FlightLimits(0.9, max_deviation_m=2.5, target_deviation_m=1.5)
+    tj = flyable(with_return(steps.routes, starts, 4.0), lim, pr.points)
+    assert tj.duration_s > tj.plan_duration_s  # slower than the plan's instant turns
+    assert tj.max_accel_mps2 <= 1.2 * lim.accel_mps2  # within what the vehicles have (1 m/s^2)
+    assert tj.max_deviation_m <= lim.max_deviation_m + 0.1
+    assert check_connectivity(tj.routes, pr.comm_range) == []
+    # the same formation as the plan at the same plan time (the warp is common), up to the
+    # corners' rounding: every pairwise distance within twice the deviation of the plan's
+    warped = with_return(steps.routes, starts, 4.0).positions(tj.plan_time)
+    d_plan = np.linalg.norm(warped[:, :, None] - warped[:, None, :], axis=3)
+    d_fly = _pairwise(tj.routes, tj.real_time)
+    assert np.abs(d_fly - d_plan).max() <= 2 * lim.max_deviation_m + 0.1
+    # starts and ends at rest, where the routes do
+    for r, home in zip(tj.routes, starts):
+        v = np.linalg.norm(np.diff(r.xy, axis=0), axis=1) / np.diff(r.times)
+        assert v[0] < 0.2 and v[-1] < 0.2
+        assert np.allclose(r.xy[-1], home, atol=1e-6)
+    # every target passed within the target deviation (and the tracking's share of the radius)
+    dense = np.linspace(0, tj.duration_s, 6000)
+    track = tj.routes.positions(dense)
+    gaps = np.linalg.norm(track[:, :, None, :] - pr.points[None, None], axis=3).min(axis=(0, 1))
+    assert gaps.max() <= 1.6
+
+
+def test_a_sharp_corner_slows_the_whole_fleet_and_a_gentle_fleet_is_not():
+    # UAV 0 turns 90 degrees at 4 m/s at t = 10 s; UAV 1 flies straight beside it
+    turn = Route([[0, 0, 0], [10, 40, 0], [20, 40, 40]])
+    straight = Route([[0, 0, 10], [20, 80, 10]])
+    lim = FlightLimits(1.0, max_deviation_m=1.0)
+    tj = flyable(TimedRoutes((turn, straight)), lim)
+    rate = np.gradient(tj.plan_time, tj.real_time)
+    at_corner = rate[np.argmin(np.abs(tj.plan_time - 10.0))]
+    # at most what rounds the corner within 1 m (the refinement may slow it a little more)
+    assert 0.25 < at_corner <= 1.05 * lim.corner_dv / (4 * np.sqrt(2))
+    speed = np.linalg.norm(np.diff(tj.routes[1].xy, axis=0), axis=1) / np.diff(tj.real_time)
+    k = np.argmin(np.abs(tj.plan_time[1:] - 10.0))
+    assert speed[k] < 0.6 * 4.0  # the straight UAV slows as much: it keeps beside the turning one
+    gentle = flyable(TimedRoutes((straight,)), lim)
+    # only the start and the stop cost time: from rest to 4 m/s at 1 m/s^2 and back, 4 s, and
+    # the rounding of the ramps' ends
+    assert 3.5 < gentle.duration_s - 20.0 < 6.0
+
+
+def test_with_return_brings_everyone_home_together():
+    a = Route([[0, 0, 0], [10, 40, 0]])
+    b = Route([[0, 5, 0], [6, 5, 24]])
+    back = with_return(TimedRoutes((a, b)), [[0, 0], [5, 0]], 4.0)
+    assert back[0].end_time == back[1].end_time == pytest.approx(10 + 40 / 4)
+    assert np.allclose(back[1].position(10.0), [5, 24])  # waited at its end for a's
+
+
+def test_bad_limits_are_refused_naming_them():
+    with pytest.raises(ValidationError, match="accel_mps2"):
+        FlightLimits(0.0)
+    with pytest.raises(ValidationError, match="target_deviation_m"):
+        FlightLimits(1.0, max_deviation_m=1.0, target_deviation_m=2.0)
