@@ -228,6 +228,17 @@ class Autopilot(ABC):
     @abstractmethod
     async def set_param(self, name: str, value: float | int) -> None: ...
 
+    async def follow(self, point: GeoPoint, velocity_enu: Sequence[float]) -> None:
+        """One point of a trajectory: be at ``point`` (AMSL) moving at ``velocity_enu`` (east,
+        north, up m/s) now. The first call hands the position controller to the agent (PX4's
+        offboard control, MAVLink position and velocity setpoints); :meth:`stop_following` hands it
+        back. Points must keep coming (a few a second) or the autopilot holds."""
+        raise AutopilotError("this autopilot cannot follow a trajectory")
+
+    async def stop_following(self) -> None:
+        """End a trajectory: the autopilot holds where the vehicle is."""
+        await self.hold()
+
     async def upload_geofence(self, fence: GeofenceSpec | None) -> bool:
         """Give the autopilot the fence too (``None`` clears it), as a second line of defence that
         holds even if the agent dies. Returns False when this autopilot cannot take one. The agent

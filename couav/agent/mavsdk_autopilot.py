@@ -37,6 +37,7 @@ import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from typing import TypeVar
 
+import numpy as np
 from mavsdk import Configuration, Mavsdk
 from mavsdk.component_type import ComponentType
 from mavsdk.logging import LogLevel, log_subscribe
@@ -57,6 +58,7 @@ from mavsdk.plugins.mission import (
     MissionPlan,
 )
 from mavsdk.plugins.mission import MissionItem as MsdkMissionItem
+from mavsdk.plugins.offboard import Offboard, OffboardError, PositionNedYaw, VelocityNedYaw
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FixType, FlightMode, LandedState
 from mavsdk.plugins.telemetry import Telemetry as MsdkTelemetry
@@ -70,7 +72,7 @@ from couav.agent.autopilot import (
     Telemetry,
 )
 from couav.errors import AutopilotError, CouavTimeout
-from couav.geo import GeoPoint
+from couav.geo import GeoPoint, LocalFrame
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -162,6 +164,9 @@ class MavsdkAutopilot(Autopilot):
         self._watchdog: asyncio.Task | None = None
         self._mavsdk: Mavsdk | None = None
         self._system = None
+        self._offboard: Offboard | None = None
+        self._following = False  # offboard started by follow(), not yet stopped
+        self._local_offset: np.ndarray | None = None
         self._pool = concurrent.futures.ThreadPoolExecutor(
             command_threads, thread_name_prefix="mavsdk-cmd"
         )
@@ -210,6 +215,8 @@ class MavsdkAutopilot(Autopilot):
         self._param = Param(system)
         self._geofence = Geofence(system)
         self._direct = MavlinkDirect(system)
+        self._offboard = Offboard(system)
+        self._local_offset = None  # the EKF origin in home's ENU frame (m), found by follow()
         h = system.subscribe_is_connected(lambda connected, _ud: self._on_link(bool(connected)))
         self._subs.append((system.unsubscribe_is_connected, h))
         for name in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):
@@ -426,7 +433,7 @@ class MavsdkAutopilot(Autopilot):
             result = await loop.run_in_executor(self._pool, fn, *args)
         except ActionError as e:
             raise self._action_error(what, e.result) from None
-        except (MissionError, ParamError, GeofenceError) as e:
+        except (MissionError, ParamError, GeofenceError, OffboardError) as e:
             raise AutopilotError(f"{what} failed: {getattr(e.result, 'name', e.result)}") from None
         except RuntimeError as e:  # pool shut down
             raise LinkLost(f"{what}: the autopilot interface is closed ({e})") from None
@@ -464,6 +471,39 @@ class MavsdkAutopilot(Autopilot):
 
     async def set_speed(self, speed: float) -> None:
         await self._call("set speed", self._action.set_current_speed, float(speed))
+
+    async def follow(self, point: GeoPoint, velocity_enu) -> None:
+        tel = self.telemetry()
+        if tel.home is None or not tel.has_position:
+            raise AutopilotError("follow refused: no home or position yet")
+        frame = LocalFrame(tel.home)
+        if self._local_offset is None:
+            # PX4's local frame starts at its EKF origin, not at home: the offset between the two
+            # is where the global position and the local one disagree (one snapshot)
+            here = np.array(frame.to_enu(tel.lat, tel.lon, tel.alt), float)
+            ned = self._telemetry.position_velocity_ned().position
+            self._local_offset = here - np.array([ned.east_m, ned.north_m, -ned.down_m])
+        e, n, u = (
+            np.array(frame.to_enu(point.lat, point.lon, point.alt), float) - self._local_offset
+        )
+        ve, vn, vu = (float(c) for c in velocity_enu)
+        yaw = math.degrees(math.atan2(ve, vn)) if math.hypot(ve, vn) > 0.5 else tel.heading
+        await self._call(
+            "trajectory point",
+            self._offboard.set_position_velocity_ned,
+            PositionNedYaw(float(n), float(e), float(-u), yaw),
+            VelocityNedYaw(vn, ve, -vu, yaw),
+        )
+        if not self._following:  # MAVSDK's is_active() is true once any setpoint is set
+            await self._call("start offboard", self._offboard.start)
+            self._following = True
+
+    async def stop_following(self) -> None:
+        self._local_offset = None
+        if self._following:
+            self._following = False
+            await self._call("stop offboard", self._offboard.stop)
+        await self.hold()
 
     async def hold(self) -> None:
         await self._call("hold", self._action.hold)

@@ -176,20 +176,24 @@ def test_exported_plan_upload_download_run_then_return(sim):
                 if it.command == 16
             ]
             await raw.start_mission()
-            seen, peak, speeds = [], 0.0, []
+            track, peak, speeds = [], 0.0, []
 
             async def home_and_disarmed():
                 nonlocal peak
-                prog = await raw.mission_progress()
-                if not seen or seen[-1] != prog.current:
-                    seen.append(prog.current)
+                track.append((await local_position(v, frame))[:2])
                 peak = max(peak, (await v.telemetry.position()).relative_altitude_m)
                 vel = await v.telemetry.velocity_ned()
                 speeds.append(math.hypot(vel.north_m_s, vel.east_m_s))
                 return not await v.telemetry.armed()
 
             await v.until(home_and_disarmed, 120, what="mission, RTL landing and disarm")
-            assert seen == sorted(seen) and seen[-1] >= len(items) - 1, seen  # never goes back
+            # through every waypoint, in order (MAVSDK's raw mission progress is not relied on: it
+            # is not always updated)
+            track, after = np.array(track), 0
+            for w in wps:  # each waypoint passed within 3 m, after the one before
+                gaps = np.linalg.norm(track[after:] - w, axis=1)
+                assert gaps.min() < 3.0, (w, gaps.min())
+                after += int(np.argmin(gaps))
             assert peak > 11.0  # the mission's RTL item climbed to RTL_RETURN_ALT
             assert max(speeds) > 4.0  # the plan's speed, not 1 m/s
             assert len(wps) >= 3
