@@ -1,0 +1,94 @@
+"""Flying a timed trajectory on the fleet's clock: where to be now, how the fleet keeps together.
+
+A trajectory is a UAV's timed route (``[t, east, north]`` rows, seconds from its start, at one
+altitude). Every member of a task starts its own at the same moment (the step barrier before it
+releases them together) and, at every tick, streams the point and velocity of its timeline at the
+fleet's *reference time* to its autopilot (:meth:`couav.agent.autopilot.Autopilot.follow`).
+
+Soft synchronisation, without a coordinator: each member measures its own *lag* (how many seconds
+of its timeline it is behind the reference, from its position along the timeline's direction) and
+tells the others. Every member runs the same :class:`ReferenceClock` on the same lags: while the
+worst lag is within ``tolerance_s`` the reference runs with the clock; beyond it the reference slows
+(and stops at twice the tolerance), for everyone alike, until the late UAV has caught up. The
+formation is the plan's at every reference time, so slowing all together keeps it; only the whole
+fleet arrives later.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numpy as np
+
+from couav.errors import ValidationError
+
+SLOW_SPEED = 0.3  # m/s: a timeline slower than this here gives no lag (a wait has no direction)
+
+
+class TimedPath:
+    """One UAV's trajectory: rows ``[t, east, north]`` in home's ENU frame, flown at ``alt``."""
+
+    def __init__(self, points, alt: float) -> None:
+        p = np.asarray(points, float)
+        if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2:
+            raise ValidationError("a trajectory needs at least two rows [t, east, north]", "points")
+        if not np.isfinite(p).all() or np.any(np.diff(p[:, 0]) < 0):
+            raise ValidationError("a trajectory's rows must be finite, in time order", "points")
+        self.t = p[:, 0] - p[0, 0]
+        self.xy = p[:, 1:]
+        self.alt = float(alt)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1])
+
+    @property
+    def end(self) -> np.ndarray:
+        return np.array([*self.xy[-1], self.alt])
+
+    def at(self, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Point (east, north, up) and velocity at ``s`` seconds of the timeline."""
+        s = min(max(s, 0.0), self.duration_s)
+        x = np.interp(s, self.t, self.xy[:, 0])
+        y = np.interp(s, self.t, self.xy[:, 1])
+        k = min(int(np.searchsorted(self.t, s, side="right")), len(self.t) - 1)
+        span = self.t[k] - self.t[k - 1] if k > 0 else 0.0
+        v = (self.xy[k] - self.xy[k - 1]) / span if span > 1e-9 and s < self.duration_s else (0, 0)
+        return np.array([x, y, self.alt]), np.array([v[0], v[1], 0.0])
+
+    def lag_s(self, s: float, position) -> float:
+        """How far behind its timeline at ``s`` a UAV at ``position`` (ENU m) is, in seconds (< 0:
+        ahead); 0 where the timeline hardly moves."""
+        point, v = self.at(s)
+        speed = math.hypot(v[0], v[1])
+        if speed < SLOW_SPEED:
+            return 0.0
+        gap = point[:2] - np.asarray(position, float)[:2]
+        return float(gap @ v[:2]) / (speed * speed)
+
+
+class ReferenceClock:
+    """The fleet's reference time on a trajectory, from the members' lags (module docstring)."""
+
+    def __init__(self, tolerance_s: float = 2.0) -> None:
+        if not tolerance_s > 0:
+            raise ValidationError(f"must be > 0, got {tolerance_s!r}", "tolerance_s")
+        self.tolerance_s = tolerance_s
+        self.s = 0.0  # reference time, s of the timeline
+        self.rate = 1.0
+        self.held_s = 0.0  # how far the reference has fallen behind the clock
+
+    def rate_for(self, lags: Iterable[float]) -> float:
+        worst = max(lags, default=0.0)
+        return min(max(1.0 - (worst - self.tolerance_s) / self.tolerance_s, 0.0), 1.0)
+
+    def advance(self, dt: float, lags: Iterable[float]) -> float:
+        """Move the reference on by ``dt`` clock seconds at the rate the worst lag allows."""
+        self.rate = self.rate_for(lags)
+        self.s += self.rate * dt
+        self.held_s += (1.0 - self.rate) * dt
+        return self.s
+
+
+__all__ = ["TimedPath", "ReferenceClock"]
