@@ -74,8 +74,9 @@ sys.path.insert(0, str(ROOT))
 from bench.netem import TcpRelay  # noqa: E402
 from couav.errors import CouavError  # noqa: E402
 from couav.supervise import Supervisor, free_udp_port  # noqa: E402
-from couav.transport import keys  # noqa: E402
-from couav.transport import messages as m  # noqa: E402
+from couav.transport import codec, keys  # noqa: E402
+from couav.transport import schemas as m  # noqa: E402
+from couav.transport.actions import parse as parse_action  # noqa: E402
 from couav.transport.bus import Bus, BusConfig  # noqa: E402
 from couav.transport.config import free_port  # noqa: E402
 from tests.reliability.hostile import random_payloads, valid_examples  # noqa: E402
@@ -229,7 +230,7 @@ def is_bad(kind: str, payload: bytes, params) -> bool:
     from couav.agent.params import apply_param_set
 
     try:
-        msg = m.decode(TYPES[kind], payload)
+        msg = codec.decode(TYPES[kind], payload)
     except CouavError:
         return True
     try:
@@ -247,7 +248,7 @@ def make_payloads(n: int, seed: int) -> list[tuple[str, bytes]]:
     examples = valid_examples()
     gens = {}
     for kind, _ in SHARE:
-        valid = [m.encode(x) for x in examples[EXAMPLE_KIND[kind]]]
+        valid = [codec.encode(x) for x in examples[EXAMPLE_KIND[kind]]]
         gens[kind] = random_payloads(rng, valid, kind, TYPES[kind])
     from couav.agent.params import AgentParams
 
@@ -404,8 +405,7 @@ def run_auth(workdir: Path, n: int = 300) -> dict:
                 keys.cmd("uav2"),
                 m.Command(
                     cmd_id=f"evil-{i}",
-                    kind=("arm", "takeoff")[i % 2],
-                    args={} if i % 2 == 0 else {"alt": 10.0},
+                    action=parse_action(*(("arm", {}), ("takeoff", {"alt": 10.0}))[i % 2]),
                     seq=i,
                     t=time.time(),
                     sender="intruder",
@@ -428,7 +428,9 @@ def run_auth(workdir: Path, n: int = 300) -> dict:
         time.sleep(2.0)
         gs.put(
             keys.cmd("uav2"),
-            m.Command(cmd_id="gs-1", kind="disarm", args={}, seq=1, t=time.time(), sender="gs"),
+            m.Command(
+                cmd_id="gs-1", action=parse_action("disarm", {}), seq=1, t=time.time(), sender="gs"
+            ),
         )
         got_gs = wait(lambda: any("gs-1" in ids for ids in watch.ack_ids.values()), 15)
         evil_acked = sum(1 for ids in watch.ack_ids.values() for c in ids if c.startswith("evil"))
@@ -477,7 +479,11 @@ def run_kill9(workdir: Path, seed: int) -> dict:
         bus.put(
             keys.cmd(UAV),
             m.Command(
-                cmd_id="k-takeoff", kind="takeoff", args={"alt": 10.0}, seq=1, t=t, sender="bench"
+                cmd_id="k-takeoff",
+                action=parse_action("takeoff", {"alt": 10.0}),
+                seq=1,
+                t=t,
+                sender="bench",
             ),
         )
         if not wait(lambda: "k-takeoff" in watch.ack_ids["done"], 60):
@@ -486,8 +492,7 @@ def run_kill9(workdir: Path, seed: int) -> dict:
             keys.cmd(UAV),
             m.Command(
                 cmd_id="k-leg",
-                kind="goby",
-                args={"north": 150.0, "east": 0.0, "speed": 5.0},
+                action=parse_action("goby", {"north": 150.0, "east": 0.0, "speed": 5.0}),
                 seq=2,
                 t=time.time(),
                 sender="bench",
@@ -836,7 +841,9 @@ def _heal(link: TcpRelay, agents: list[Lines], policy: str, lease_ms: int) -> di
 
 PUBLISHER = r"""
 import sys, time, threading
-from couav.transport import Bus, BusConfig, keys, messages as m
+from couav.transport import Bus, BusConfig, codec, keys
+from couav.transport import schemas as m
+from couav.transport.actions import parse as parse_action
 port, seconds, ids = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3].split(",")
 bus = Bus(BusConfig.for_test(None, [port]))
 for i in ids:

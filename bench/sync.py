@@ -64,7 +64,7 @@ from couav.agent.step_sync import StepBarrier  # noqa: E402
 from couav.transport import keys  # noqa: E402
 from couav.transport.bus import Bus  # noqa: E402
 from couav.transport.config import BusConfig, free_port, loopback  # noqa: E402
-from couav.transport.messages import SyncArrival  # noqa: E402
+from couav.transport.schemas import SyncArrival  # noqa: E402
 from couav.transport.testing import Child, config_json  # noqa: E402
 
 DEC, CEN, CENB = (

@@ -48,9 +48,12 @@ from couav.agent.recorder import FlightRecorder
 from couav.agent.tasking import load_task_runner
 from couav.errors import CouavError, DecodeError, ValidationError, is_number
 from couav.geo import GeoPoint
+from couav.transport import actions as act
 from couav.transport import keys
 from couav.transport.bus import Bus, BusConfig
-from couav.transport.messages import (
+from couav.transport.codec import peek
+from couav.transport.replay import ReplayGuard
+from couav.transport.schemas import (
     Ack,
     Command,
     Event,
@@ -61,11 +64,8 @@ from couav.transport.messages import (
     Status,
     SyncMsg,
     SyncMsgReply,
-    TaskAction,
     TaskAssignment,
-    peek,
 )
-from couav.transport.replay import ReplayGuard
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,6 @@ SyncMsgHandler = Callable[[SyncMsg], "dict | Awaitable[dict]"]
 RECENT_CMD_IDS = (
     4096  # a cmd_id seen among the last this many is a duplicate (never executed twice)
 )
-MOTION_KINDS = ("takeoff", "goto", "goby", "mission")
 PEER_WAIT_S = 3.0  # how long a starting agent looks for peers before it takes its id as free
 
 
@@ -186,10 +185,10 @@ class Agent:
     def set_step(self, task_id: str | None, step: int | None) -> None:
         self._task_id, self._step = task_id, step
 
-    def action_from_task(self, action: TaskAction, index: int) -> c.Action:
+    def action_from_task(self, action: Any, index: int) -> act.Action:
         return c.action_from_task(action, index, self._params)
 
-    async def perform(self, action: c.Action) -> None:
+    async def perform(self, action: act.Action) -> None:
         await self.flight.perform(action)
 
     def alive_peers(self) -> frozenset[str]:
@@ -447,7 +446,7 @@ class Agent:
             lat, lon, rel_alt = f.target
             run = lambda: self._return_inside(lat, lon, rel_alt)  # noqa: E731
         else:
-            action = {"hold": c.Hold(), "land": c.Land(), "rtl": c.Rtl()}[f.action]
+            action = {"hold": act.Hold(), "land": act.Land(), "rtl": act.Rtl()}[f.action]
             run = lambda: self.flight.perform(action)  # noqa: E731
         try:
             self.queue.submit(
@@ -460,7 +459,7 @@ class Agent:
 
     async def _return_inside(self, lat: float, lon: float, rel_alt: float) -> None:
         """Hold (stop the excursion), then fly back to a point inside the fence."""
-        await self.flight.perform(c.Hold())
+        await self.flight.perform(act.Hold())
         if self.autopilot.telemetry().ground_speed >= 0.5:
             await self.flight.wait_until(
                 lambda t: t.ground_speed < 0.5, 5.0, "stop before returning inside"
@@ -526,14 +525,14 @@ class Agent:
             self._recent_cmds.popitem(last=False)
         try:
             action, target = self._accept(cmd)
-            if isinstance(action, (c.Pause, c.Resume)):
+            if isinstance(action, (act.Pause, act.Resume)):
                 self._task_control(cmd.cmd_id, action)
                 return
         except (ValidationError, QueueRefused) as e:
             self._answer(cmd.cmd_id, "rejected", str(e))
             return
         epoch = self.autopilot.link_epoch
-        if cmd.kind in c.IMMEDIATE_KINDS:
+        if isinstance(action, act.IMMEDIATE):
             self._answer(cmd.cmd_id, "accepted")
             self._spawn(self._run_immediate(cmd.cmd_id, action, epoch))
             return
@@ -554,12 +553,12 @@ class Agent:
             return
         self._answer(cmd.cmd_id, "accepted")
 
-    def _accept(self, cmd: Command) -> tuple[c.Action, GeoPoint | None]:
+    def _accept(self, cmd: Command) -> tuple[act.Action, GeoPoint | None]:
         action = c.parse_command(cmd, self._params)
         tel = self.autopilot.telemetry()
         if not tel.connected:
             raise ValidationError("the autopilot link is down: command not accepted", "kind")
-        if cmd.kind in MOTION_KINDS and self.monitor.battery_critical:
+        if isinstance(action, act.MOTION) and self.monitor.battery_critical:
             raise ValidationError(
                 f"battery {tel.battery_pct:.0f}% is below the critical threshold "
                 f"{self._params.battery_crit_pct:g}%: no new flight",
@@ -576,22 +575,22 @@ class Agent:
         cur = self.queue.current
         return self._task_runners.get(cur) if cur is not None and cur.data == "task" else None
 
-    def _task_control(self, cmd_id: str, action: c.Pause | c.Resume) -> None:
+    def _task_control(self, cmd_id: str, action: act.Pause | act.Resume) -> None:
         """Pause or resume the running task beside the queue: the task job keeps running."""
         cur, runner = self.queue.current, self._current_runner()
         if runner is None:
             raise ValidationError(f"no task is running: nothing to {action.kind}", "kind")
         if action.task is not None and action.task != cur.job_id:
             raise ValidationError(
-                f"task {action.task!r} is not the one running ({cur.job_id!r})", "args.task"
+                f"task {action.task!r} is not the one running ({cur.job_id!r})", "action.task"
             )
-        if isinstance(action, c.Resume) and action.by not in runner.pausers:
+        if isinstance(action, act.Resume) and action.by not in runner.pausers:
             who = ", ".join(sorted(runner.pausers)) or "no one"
             raise ValidationError(
-                f"task {cur.job_id} is not paused by {action.by} (paused by: {who})", "args.by"
+                f"task {cur.job_id} is not paused by {action.by} (paused by: {who})", "action.by"
             )
         self._answer(cmd_id, "accepted")
-        if isinstance(action, c.Pause):
+        if isinstance(action, act.Pause):
             if runner.paused:
                 runner.pausers.add(action.by)
                 self._answer(
@@ -601,9 +600,9 @@ class Agent:
             self._resume_target = (self._target, self._target_speed)
         self._spawn(self._pause_or_resume(cmd_id, runner, action))
 
-    async def _pause_or_resume(self, cmd_id: str, runner, action: c.Pause | c.Resume) -> None:
+    async def _pause_or_resume(self, cmd_id: str, runner, action: act.Pause | act.Resume) -> None:
         try:
-            if isinstance(action, c.Pause):
+            if isinstance(action, act.Pause):
                 await runner.pause(action.by)
                 self._answer(cmd_id, "done", "holding; the task is paused")
             else:
@@ -623,7 +622,7 @@ class Agent:
             self._answer(cmd_id, "failed", "the agent is stopping")
             raise
 
-    async def _run_immediate(self, cmd_id: str, action: c.Action, epoch: int) -> None:
+    async def _run_immediate(self, cmd_id: str, action: act.Action, epoch: int) -> None:
         try:
             await self._run_command(action, epoch)
         except CouavError as e:
@@ -634,7 +633,7 @@ class Agent:
         else:
             self._answer(cmd_id, "done")
 
-    async def _run_command(self, action: c.Action, epoch: int) -> None:
+    async def _run_command(self, action: act.Action, epoch: int) -> None:
         if self.autopilot.link_epoch != epoch:
             raise LinkLost(
                 "accepted before the autopilot link was lost; not executed on the new link"

@@ -33,7 +33,7 @@ from couav.errors import AutopilotError
 from couav.geo import GeoPoint, LocalFrame
 
 if TYPE_CHECKING:  # pragma: no cover
-    from couav.transport.messages import Geofence as GeofenceSpec
+    from couav.transport.schemas import Geofence as GeofenceSpec
 
 
 class LinkLost(AutopilotError):

@@ -1,352 +1,142 @@
-"""Commands the agent executes: one typed action per kind, and their validation.
+"""The agent's side of a command: an action checked against this agent, and where it goes.
 
-A :class:`~couav.transport.messages.Command` off the bus carries a ``kind`` and
-free-form ``args``. :func:`parse_command` turns it into one of the typed actions
-below or raises :class:`ValidationError` naming every problem (unknown kind,
-unknown or missing argument, wrong type, NaN, out of range). :func:`check_target`
-then checks where a motion would take the UAV against the geofence and its
-ceiling, from the position the UAV will start it at. A command that fails either
-is acknowledged ``rejected`` with the reason, and nothing else changes: the queue
-keeps flying.
+Actions are the structs of :mod:`couav.transport.actions`, the one vocabulary of the bus, the
+task file and this parser: a command off the bus arrives decoded and validated, its fields in
+range. What is left depends on the agent: its parameters (:func:`check_action`: the maximum
+speed, the default take-off altitude), where a motion would take the UAV (:func:`check_target`:
+the geofence and its ceiling, from the position the UAV will start it at) and how an action is
+flown as the autopilot's single steps (:func:`expand`). A command that fails a check is
+acknowledged ``rejected`` with the reason, and nothing else changes: the queue keeps flying.
 
-Altitudes in commands are metres above home (``alt``), like task actions and
-mission waypoints; the agent converts to AMSL for the autopilot.
+Altitudes in actions are metres above home (``alt``), like task actions and mission waypoints;
+the agent converts to AMSL for the autopilot.
 """
 
 from __future__ import annotations
 
-import math
-import re
-from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
+import msgspec
+
 from couav.agent.params import AgentParams
-from couav.errors import Problem, ValidationError, number_or_problem
+from couav.errors import CouavError, Problem, ValidationError
 from couav.geo import GeoPoint, LocalFrame
-from couav.transport.messages import COMMAND_KINDS, HIGH_PRIORITY_KINDS, Command
-
-
-@dataclass(frozen=True)
-class Arm:
-    kind = "arm"
-
-
-@dataclass(frozen=True)
-class Disarm:
-    kind = "disarm"
-
-
-@dataclass(frozen=True)
-class Takeoff:
-    alt: float  # m above home
-    kind = "takeoff"
-
-
-@dataclass(frozen=True)
-class Goto:
-    lat: float
-    lon: float
-    alt: float | None = None  # m above home; None keeps the altitude the leg starts at
-    speed: float | None = None
-    kind = "goto"
-
-
-@dataclass(frozen=True)
-class Goby:
-    north: float
-    east: float
-    up: float = 0.0
-    speed: float | None = None
-    kind = "goby"
-
-
-@dataclass(frozen=True)
-class SetSpeed:
-    speed: float
-    kind = "set_speed"
-
-
-@dataclass(frozen=True)
-class Hold:
-    hold_s: float | None = (
-        None  # hover this long, then the command is done; None: done once holding
-    )
-    kind = "hold"
-
-
-@dataclass(frozen=True)
-class Land:
-    kind = "land"
-
-
-@dataclass(frozen=True)
-class Rtl:
-    kind = "rtl"
-
-
-@dataclass(frozen=True)
-class SetAutopilotParam:
-    """Write one autopilot parameter (``RTL_RETURN_ALT``, the simulator's ``SIM_*`` faults...)."""
-
-    name: str
-    value: float | int  # an int is written as an integer parameter, a float as a float one
-    kind = "set_autopilot_param"
-
-
-@dataclass(frozen=True)
-class Pause:
-    """Suspend the running task: hold where it is; the task stays alive (``by`` names who
-    pauses)."""
-
-    task: str | None = None  # the task meant; None: whichever runs
-    by: str = "operator"
-    kind = "pause"
-
-
-@dataclass(frozen=True)
-class Resume:
-    """Lift ``by``'s pause; the task goes on (its suspended action re-issued) once no one holds
-    it."""
-
-    task: str | None = None
-    by: str = "operator"
-    kind = "resume"
-
-
-@dataclass(frozen=True)
-class MissionWaypoint:
-    lat: float
-    lon: float
-    alt: float  # m above home
-    speed: float | None = None
-    hold_s: float | None = None
-
-
-@dataclass(frozen=True)
-class Mission:
-    items: tuple[MissionWaypoint, ...]
-    kind = "mission"
-
-
-Action = (
-    Arm
-    | Disarm
-    | Takeoff
-    | Goto
-    | Goby
-    | SetSpeed
-    | Hold
-    | Land
-    | Rtl
-    | Mission
-    | SetAutopilotParam
-    | Pause
-    | Resume
+from couav.transport import codec
+from couav.transport.actions import (
+    HIGH_PRIORITY,
+    Action,
+    Goby,
+    Goto,
+    Hold,
+    Land,
+    Mission,
+    Rtl,
+    SetSpeed,
+    Takeoff,
+    plain,
 )
+from couav.transport.schemas import Command
 
-# kind -> (class, required args, optional args)
-_SCHEMA: dict[str, tuple[type, tuple[str, ...], tuple[str, ...]]] = {
-    "arm": (Arm, (), ()),
-    "disarm": (Disarm, (), ()),
-    "takeoff": (Takeoff, (), ("alt",)),
-    "goto": (Goto, ("lat", "lon"), ("alt", "speed")),
-    "goby": (Goby, ("north", "east"), ("up", "speed")),
-    "set_speed": (SetSpeed, ("speed",), ()),
-    "hold": (Hold, (), ("hold_s",)),
-    "land": (Land, (), ()),
-    "rtl": (Rtl, (), ()),
-    "mission": (Mission, ("items",), ()),
-    "set_autopilot_param": (SetAutopilotParam, ("name", "value"), ()),
-    "pause": (Pause, (), ("task", "by")),
-    "resume": (Resume, (), ("task", "by")),
-}
-assert set(COMMAND_KINDS) <= set(_SCHEMA), "every transport COMMAND_KINDS kind needs a schema here"
-
-IMMEDIATE_KINDS = ("set_autopilot_param",)
-"""Kinds that do not move the UAV: run at once beside the queue, not after it."""
-PARAM_NAME = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")  # a MAVLink param id: at most 16 characters
-TASK_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-PAUSER = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
-
-_RANGES = {
-    "lat": (-90.0, 90.0),
-    "lon": (-180.0, 180.0),
-    "alt": (-100.0, 10_000.0),
-    "north": (-1e5, 1e5),
-    "east": (-1e5, 1e5),
-    "up": (-1e4, 1e4),
-    "speed": (0.0, 100.0),
-    "hold_s": (0.0, 86_400.0),
-}
-MIN_FLIGHT_ALT = 1.0  # a go-to or takeoff below this many metres above home is refused
+ACTION_TYPE = Action
+"""What the agent's parser decodes into: the bus's own action union."""
+MAX_TARGET_ALT = 10_000.0  # m above home: beyond this (or below -100 m) a target is not plausible
+MIN_TARGET_ALT = -100.0
 
 
 def is_high_priority(cmd: Command) -> bool:
-    """hold, land and rtl always pre-empt; any kind may be sent with ``priority="high"``."""
-    return cmd.kind in HIGH_PRIORITY_KINDS or cmd.priority == "high"
+    """hold, land and rtl always pre-empt; any action may be sent with ``priority="high"``."""
+    return isinstance(cmd.action, HIGH_PRIORITY) or cmd.priority == "high"
 
 
-def _number(value: Any, path: str, problems: list[Problem]) -> float | None:
-    lo, hi = _RANGES.get(path.rsplit(".", 1)[-1], (-math.inf, math.inf))
-    return number_or_problem(value, path, problems, lo=lo, hi=hi)
-
-
-def _numbers(args: Mapping, names: tuple[str, ...], base: str, problems: list[Problem]) -> dict:
-    out = {}
-    for name in names:
-        if name in args and args[name] is not None:
-            out[name] = _number(args[name], f"{base}.{name}", problems)
-    return out
-
-
-def parse_action(kind: Any, args: Any, params: AgentParams, base: str = "args") -> Action:
-    """A typed action from ``kind`` and ``args``; raises :class:`ValidationError` with every
-    problem."""
-    if not isinstance(kind, str) or kind not in _SCHEMA:
-        raise ValidationError(
-            f"unknown command kind {kind!r} (known: {', '.join(_SCHEMA)})", "kind"
-        )
-    if not isinstance(args, Mapping):
-        raise ValidationError(f"expected a map of arguments, got {type(args).__name__}", base)
-    cls, required, optional = _SCHEMA[kind]
+def check_action(action: Action, params: AgentParams, base: str = "action") -> Action:
+    """``action`` checked against this agent's parameters (the bare action, a take-off's
+    default altitude filled in); :class:`ValidationError` names every problem."""
+    action = plain(action)
     problems: list[Problem] = []
-    for name in args:
-        if name not in required and name not in optional:
-            takes = ", ".join(required + optional) or "no arguments"
-            problems.append(
-                Problem(f"{base}.{name}", f"is not an argument of {kind} (it takes {takes})")
-            )
-    for name in required:
-        if name not in args or args[name] is None:
-            problems.append(Problem(f"{base}.{name}", f"is required for {kind}"))
-    if kind == "mission":
-        items = _mission_items(args.get("items"), f"{base}.items", params, problems)
-        if problems:
-            raise ValidationError(problems)
-        return Mission(items)
-    if kind == "set_autopilot_param":
-        name = args.get("name")
-        if name is not None and (not isinstance(name, str) or not PARAM_NAME.fullmatch(name)):
-            problems.append(
-                Problem(f"{base}.name", f"{name!r} is not a parameter name ({PARAM_NAME.pattern})")
-            )
-        value = (
-            _number(args["value"], f"{base}.value", problems)
-            if args.get("value") is not None
-            else None
-        )
-        if problems:
-            raise ValidationError(problems)
-        return SetAutopilotParam(
-            name, int(args["value"]) if isinstance(args["value"], int) else value
-        )
-    if kind in ("pause", "resume"):
-        task, by = args.get("task"), args.get("by", "operator")
-        if task is not None and (not isinstance(task, str) or not TASK_ID.fullmatch(task)):
-            problems.append(
-                Problem(f"{base}.task", f"{task!r} is not a task id ({TASK_ID.pattern})"[:200])
-            )
-        if not isinstance(by, str) or not PAUSER.fullmatch(by):
-            problems.append(
-                Problem(f"{base}.by", f"{by!r} is not a pauser name ({PAUSER.pattern})"[:200])
-            )
-        if problems:
-            raise ValidationError(problems)
-        return cls(task=task, by=by)
-    values = _numbers(args, required + optional, base, problems)
-    if "speed" in values and values["speed"] is not None:
-        if values["speed"] <= 0 or values["speed"] > params.max_speed:
-            problems.append(
-                Problem(
-                    f"{base}.speed", f"{values['speed']:g} m/s is outside (0, {params.max_speed:g}]"
-                )
-            )
-    if kind == "takeoff":
-        values.setdefault("alt", params.takeoff_alt_m)
-    if (
-        kind in ("takeoff", "goto")
-        and values.get("alt") is not None
-        and values["alt"] < MIN_FLIGHT_ALT
-    ):
-        problems.append(
-            Problem(
-                f"{base}.alt",
-                f"{values['alt']:g} m is below the minimum flight altitude "
-                f"{MIN_FLIGHT_ALT:g} m above home",
-            )
-        )
+
+    def speed_ok(v: float | None, path: str) -> None:
+        if v is not None and v > params.max_speed:
+            problems.append(Problem(path, f"{v:g} m/s is outside (0, {params.max_speed:g}]"))
+
+    speed_ok(getattr(action, "speed", None), f"{base}.speed")
+    if isinstance(action, Mission):
+        for i, w in enumerate(action.items):
+            speed_ok(w.speed, f"{base}.items[{i}].speed")
     if problems:
         raise ValidationError(problems)
-    return cls(**values)
+    if isinstance(action, Takeoff) and action.alt is None:
+        action = msgspec.structs.replace(action, alt=params.takeoff_alt_m)
+    return action
 
 
-def _mission_items(
-    items: Any, base: str, params: AgentParams, problems: list[Problem]
-) -> tuple[MissionWaypoint, ...]:
-    if items is None:
-        return ()
-    if not isinstance(items, (list, tuple)) or not items:
-        problems.append(Problem(base, "expected a non-empty list of waypoints"))
-        return ()
-    out = []
-    for i, item in enumerate(items):
-        path = f"{base}[{i}]"
-        if not isinstance(item, Mapping):
-            problems.append(Problem(path, "expected a map with lat, lon, alt"))
-            continue
-        n_before = len(problems)
-        for name in item:
-            if name not in ("lat", "lon", "alt", "speed", "hold_s"):
-                problems.append(
-                    Problem(
-                        f"{path}.{name}", "is not a waypoint field (lat, lon, alt, speed, hold_s)"
-                    )
-                )
-        for name in ("lat", "lon", "alt"):
-            if item.get(name) is None:
-                problems.append(Problem(f"{path}.{name}", "is required"))
-        v = _numbers(item, ("lat", "lon", "alt", "speed", "hold_s"), path, problems)
-        if len(problems) == n_before:
-            if v.get("speed") is not None and not 0 < v["speed"] <= params.max_speed:
-                problems.append(
-                    Problem(
-                        f"{path}.speed", f"{v['speed']:g} m/s is outside (0, {params.max_speed:g}]"
-                    )
-                )
-            if v["alt"] < MIN_FLIGHT_ALT:
-                problems.append(
-                    Problem(
-                        f"{path}.alt", f"{v['alt']:g} m is below {MIN_FLIGHT_ALT:g} m above home"
-                    )
-                )
-            out.append(MissionWaypoint(**v))
-    return tuple(out)
+def parse_action(data: Any, params: AgentParams, base: str = "action") -> Action:
+    """The checked action of plain data (``{"kind": "goto", "lat": ...}``); raises
+    :class:`ValidationError` with every problem, paths under ``base``."""
+    return check_action(codec.convert(data, ACTION_TYPE, base), params, base)
 
 
 def parse_command(cmd: Command, params: AgentParams) -> Action:
-    """The typed action of a decoded bus command (see :func:`parse_action`)."""
-    return parse_action(cmd.kind, cmd.args, params)
+    """The checked action of a decoded bus command."""
+    return check_action(cmd.action, params)
+
+
+def action_from_task(action: Any, index: int, params: AgentParams) -> Action:
+    """The checked action of a task's action number ``index`` (problems at ``actions[i]``)."""
+    return check_action(action, params, f"actions[{index}]")
+
+
+def expand(action: Action, home: GeoPoint | None) -> list[Action]:
+    """The single steps ``action`` is flown as: a local (north/east) target from home as
+    lat/lon, a land at a target as a goto then a land, an rtl at a speed as that speed then the
+    rtl, a ``hold_s`` after a move as a hold. Steps expand to themselves."""
+    hold_s = getattr(action, "hold_s", None) if isinstance(action, (Takeoff, Goto, Goby)) else None
+    main = msgspec.structs.replace(action, hold_s=None) if hold_s is not None else action
+    if isinstance(main, Land) and main.has_target:
+        leg = Goto(lat=main.lat, lon=main.lon, north=main.north, east=main.east, speed=main.speed)
+        return [*expand(leg, home), Land()]
+    if isinstance(main, Rtl) and main.speed is not None:
+        return [SetSpeed(speed=main.speed), Rtl()]
+    if isinstance(main, Goto) and main.has_local_target:
+        if home is None:
+            raise CouavError("a north/east target needs the home position, not known yet")
+        lat, lon, _ = LocalFrame(home).to_geodetic(main.east, main.north, 0.0)
+        main = msgspec.structs.replace(main, lat=float(lat), lon=float(lon), north=None, east=None)
+    return [main, Hold(hold_s=hold_s)] if hold_s else [main]
 
 
 # ---- where a motion goes ---------------------------------------------------------------------
 
 
+def _moves(action: Action) -> bool:
+    return isinstance(action, (Takeoff, Goto, Goby)) or (
+        isinstance(action, Land) and action.has_target
+    )
+
+
 def motion_target(action: Action, start: GeoPoint, home: GeoPoint) -> GeoPoint | None:
-    """Where ``action`` flown from ``start`` ends (AMSL), or None if it does not move the UAV on its
-    own."""
+    """Where ``action`` flown from ``start`` ends (AMSL; a land at a target: above it), or None
+    if it does not move the UAV on its own."""
     if isinstance(action, Takeoff):
-        return GeoPoint(start.lat, start.lon, home.alt + action.alt)
-    if isinstance(action, Goto):
-        alt = start.alt if action.alt is None else home.alt + action.alt
-        return GeoPoint(action.lat, action.lon, alt)
+        return GeoPoint(start.lat, start.lon, home.alt + (action.alt or 0.0))
+    if isinstance(action, (Goto, Land)) and (action.lat is not None or action.north is not None):
+        alt = getattr(action, "alt", None)
+        up = start.alt if alt is None else home.alt + alt
+        if action.lat is not None:
+            return GeoPoint(action.lat, action.lon, up)
+        p = LocalFrame(home).point(action.east, action.north, 0.0)
+        return GeoPoint(p.lat, p.lon, up)
     if isinstance(action, Goby):
-        return LocalFrame(start).point(action.east, action.north, action.up)
+        p = LocalFrame(start).point(action.east, action.north, action.up or 0.0)
+        return p if action.alt is None else GeoPoint(p.lat, p.lon, home.alt + action.alt)
     return None
 
 
 def check_target(
-    action: Action, start: GeoPoint | None, home: GeoPoint | None, params: AgentParams
+    action: Action,
+    start: GeoPoint | None,
+    home: GeoPoint | None,
+    params: AgentParams,
+    base: str = "action",
 ) -> GeoPoint | None:
     """Check the geofence and ceiling for ``action`` flown from ``start``; returns its target.
 
@@ -358,33 +148,36 @@ def check_target(
     if isinstance(action, Mission):
         if home is None:
             raise ValidationError(
-                "home is not known yet (no GPS fix): cannot check the mission", "args.items"
+                "home is not known yet (no GPS fix): cannot check the mission", f"{base}.items"
             )
         prev = start
         for i, w in enumerate(action.items):
             t = GeoPoint(w.lat, w.lon, home.alt + w.alt)
-            legs.append((prev if prev is not None else t, t, f"args.items[{i}]"))
+            legs.append((prev if prev is not None else t, t, f"{base}.items[{i}]"))
             prev = t
     else:
-        if not isinstance(action, (Takeoff, Goto, Goby)):
+        if not _moves(action):
             return None
         if start is None or home is None:
-            if isinstance(action, Goto) and home is not None:
-                start = GeoPoint(action.lat, action.lon, home.alt)
+            if isinstance(action, Goto) and home is not None:  # checked from its target itself
+                over = motion_target(action, home, home)
+                start = GeoPoint(over.lat, over.lon, home.alt)
             else:
                 raise ValidationError(
                     "the UAV's position is not known yet (no GPS fix): cannot check a "
                     f"{action.kind}",
-                    "args",
+                    base,
                 )
         target = motion_target(action, start, home)
-        path = {"takeoff": "args.alt", "goby": "args.north"}.get(action.kind, "args.lat")
+        local = isinstance(action, (Goto, Land)) and action.north is not None
+        key = {"takeoff": "alt", "goby": "north"}.get(action.kind, "north" if local else "lat")
+        path = f"{base}.{key}"
         legs.append((start, target, path))
     fence = params.geofence
     problems: list[Problem] = []
     for a, b, path in legs:
         rel = b.alt - home.alt
-        if rel > 10_000.0 or rel < -100.0:
+        if rel > MAX_TARGET_ALT or rel < MIN_TARGET_ALT:
             problems.append(
                 Problem(path, f"target altitude {rel:.1f} m above home is not plausible")
             )
@@ -414,44 +207,3 @@ def check_target(
     if problems:
         raise ValidationError(problems)
     return legs[-1][1] if legs else None
-
-
-# ---- task actions ----------------------------------------------------------------------------
-
-_TASK_FIELDS = {
-    "takeoff": ("alt",),
-    "goto": ("lat", "lon", "alt", "speed"),
-    "goby": ("north", "east", "speed"),
-    "hold": ("hold_s",),
-    "land": (),
-    "rtl": (),
-    "set_speed": ("speed",),
-}
-
-
-def action_from_task(action: Any, index: int, params: AgentParams) -> Action:
-    """The typed action of a task's :class:`~couav.transport.messages.TaskAction` number ``index``.
-
-    Only the keys the kind uses are taken; a key the kind does not use but that is
-    set (say ``lat`` on a land) is an error, as in a command.
-    """
-    base = f"actions[{index}]"
-    kind = action.kind
-    if kind not in _TASK_FIELDS:
-        raise ValidationError(
-            f"unknown action kind {kind!r} (known: {', '.join(_TASK_FIELDS)})", f"{base}.kind"
-        )
-    wanted = _TASK_FIELDS[kind]
-    problems = []
-    args = {}
-    for name in ("alt", "lat", "lon", "north", "east", "speed", "hold_s"):
-        value = getattr(action, name, None)
-        if value is None:
-            continue
-        if name in wanted:
-            args[name] = value
-        else:
-            problems.append(Problem(f"{base}.{name}", f"is not used by a {kind} action"))
-    if problems:
-        raise ValidationError(problems)
-    return parse_action(kind, args, params, base)

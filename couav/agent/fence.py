@@ -17,7 +17,7 @@ from shapely.ops import nearest_points
 
 from couav.errors import ValidationError
 from couav.geo import GeoPoint, LocalFrame
-from couav.transport.messages import Geofence as GeofenceMsg
+from couav.transport.schemas import Geofence as GeofenceMsg
 
 CIRCLE_SEGMENTS = 64  # per quarter circle: the polygon is within r * 3e-5 of the true circle
 
@@ -32,7 +32,7 @@ class Fence:
 
     @classmethod
     def from_spec(cls, spec: GeofenceMsg) -> Fence:
-        problems = spec.check()
+        problems = spec.problems()
         if problems:
             raise ValidationError([type(p)(f"geofence.{p.path}", p.message) for p in problems])
         if spec.shape == "circle":

@@ -19,6 +19,7 @@ from couav.agent.autopilot import Autopilot, MissionItem, Telemetry
 from couav.agent.params import AgentParams
 from couav.errors import AutopilotError, CouavTimeout
 from couav.geo import GeoPoint, LocalFrame
+from couav.transport import actions as act
 
 POLL_S = 0.05  # wall seconds between telemetry looks while waiting
 MIN_SPEED_FOR_ETA = 0.5
@@ -88,22 +89,24 @@ class Flight:
             await asyncio.sleep(min(POLL_S, max(seconds / 20, 0.005)))
 
     # ---- actions ----------------------------------------------------------------------------
-    async def perform(self, action: c.Action) -> None:
-        handler = getattr(self, f"_do_{action.kind}")
-        await handler(action)
+    async def perform(self, action: act.Action) -> None:
+        """Fly ``action`` to completion, step by step (:func:`~couav.agent.commands.expand`)."""
+        for step in c.expand(action, self.ap.telemetry().home):
+            await getattr(self, f"_do_{step.kind}")(step)
 
-    async def _do_arm(self, a: c.Arm) -> None:
+    async def _do_arm(self, a: act.Arm) -> None:
         if not self.ap.telemetry().armed:
             await self.ap.arm()
             await self.wait_until(lambda t: t.armed, 10.0, "arm")
 
-    async def _do_disarm(self, a: c.Disarm) -> None:
+    async def _do_disarm(self, a: act.Disarm) -> None:
         if self.ap.telemetry().in_air:
             raise AutopilotError("disarm refused: the UAV is in the air (land first)")
         await self.ap.disarm()
         await self.wait_until(lambda t: not t.armed, 10.0, "disarm")
 
-    async def _do_takeoff(self, a: c.Takeoff) -> None:
+    async def _do_takeoff(self, a: act.Takeoff) -> None:
+        a = c.check_action(a, self.params)  # the default altitude where none is given
         tel = self.ap.telemetry()
         home = tel.home
         if home is None or not tel.has_position:
@@ -127,23 +130,23 @@ class Flight:
             f"takeoff to {a.alt:g} m",
         )
 
-    async def _do_goto(self, a: c.Goto) -> None:
+    async def _do_goto(self, a: act.Goto) -> None:
         tel = self._flying("goto")
         target = c.check_target(a, tel.position, tel.home, self.params)
         await self.fly_to(target, a.speed, "goto")
 
-    async def _do_goby(self, a: c.Goby) -> None:
+    async def _do_goby(self, a: act.Goby) -> None:
         tel = self._flying("goby")
         target = c.check_target(a, tel.position, tel.home, self.params)
         await self.fly_to(target, a.speed, "goby")
 
-    async def _do_set_speed(self, a: c.SetSpeed) -> None:
+    async def _do_set_speed(self, a: act.SetSpeed) -> None:
         self.speed = a.speed
         self._on_speed(a.speed)
         if self.ap.telemetry().in_air:
             await self.ap.set_speed(a.speed)
 
-    async def _do_hold(self, a: c.Hold) -> None:
+    async def _do_hold(self, a: act.Hold) -> None:
         tel = self.ap.telemetry()
         if not tel.in_air:
             if a.hold_s:
@@ -155,7 +158,7 @@ class Flight:
         if a.hold_s:
             await self.sleep_vehicle(a.hold_s)
 
-    async def _do_land(self, a: c.Land) -> None:
+    async def _do_land(self, a: act.Land) -> None:
         tel = self.ap.telemetry()
         if not tel.in_air:
             return
@@ -164,7 +167,7 @@ class Flight:
         await self.ap.land()
         await self.wait_until(lambda t: not t.in_air, max(tel.rel_alt, 1.0) / 0.3 + 60.0, "land")
 
-    async def _do_rtl(self, a: c.Rtl) -> None:
+    async def _do_rtl(self, a: act.Rtl) -> None:
         tel = self.ap.telemetry()
         if not tel.in_air:
             return
@@ -180,7 +183,7 @@ class Flight:
         await self.ap.rtl()
         await self.wait_until(lambda t: not t.in_air, eta, "return to launch")
 
-    async def _do_mission(self, a: c.Mission) -> None:
+    async def _do_mission(self, a: act.Mission) -> None:
         tel = self._flying("mission")
         c.check_target(a, tel.position, tel.home, self.params)
         items = [MissionItem(w.lat, w.lon, w.alt, w.speed, w.hold_s) for w in a.items]
@@ -215,7 +218,7 @@ class Flight:
             progressed, 3.0 * legs / max(self.cruise_speed, MIN_SPEED_FOR_ETA) + 60.0, "mission"
         )
 
-    async def _do_set_autopilot_param(self, a: c.SetAutopilotParam) -> None:
+    async def _do_set_autopilot_param(self, a: act.SetAutopilotParam) -> None:
         await self.ap.set_param(a.name, a.value)
 
     # ---- helpers ----------------------------------------------------------------------------

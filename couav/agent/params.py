@@ -1,6 +1,6 @@
 """The agent's parameters, and how a parameter setting changes them.
 
-A :class:`~couav.transport.messages.ParamSet` (from the bus or a file) is merged
+A :class:`~couav.transport.schemas.ParamSet` (from the bus or a file) is merged
 into the current :class:`AgentParams` and the *result* validated as a whole, so a
 setting that would leave the agent inconsistent (a critical battery threshold
 above the warning one, counting the values already in force) is refused and
@@ -20,7 +20,8 @@ import yaml
 
 from couav.agent.fence import Fence
 from couav.errors import Problem, ValidationError
-from couav.transport.messages import ParamSet
+from couav.transport import codec
+from couav.transport.schemas import ParamSet
 
 SETTABLE = (
     "geofence",
@@ -129,7 +130,7 @@ def param_set_from_mapping(data: Mapping, where: str = "") -> ParamSet:
                 for k in unknown
             ]
         )
-    return ParamSet(**dict(data))
+    return codec.convert(dict(data), ParamSet)
 
 
 def load_params_file(path: str | Path, base: AgentParams | None = None) -> AgentParams:

@@ -46,7 +46,7 @@ from typing import Literal
 from couav.errors import CouavError, CouavTimeout, ValidationError
 from couav.transport import keys
 from couav.transport.bus import Bus, Handle
-from couav.transport.messages import Event, SyncArrival
+from couav.transport.schemas import Event, SyncArrival
 
 log = logging.getLogger(__name__)
 

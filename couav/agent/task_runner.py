@@ -8,11 +8,10 @@ barrier (:mod:`couav.agent.step_sync`) and waits until every live member has too
 
 Task-action semantics beyond one agent action:
 
-- ``goto``/``land`` with ``north``/``east``: metres from this UAV's home point (the
-  swarm side sends lat/lon when the task has an origin);
-- ``land`` with a target: fly there, then land;
-- ``hold_s`` on takeoff/goto/goby: hover that long after reaching the target;
-- ``speed`` on goto/goby: that leg's speed; on rtl: the cruise speed for the return;
+- each action is flown as the agent flies the same action in a command
+  (:func:`couav.agent.commands.expand`): ``north``/``east`` targets are metres from this UAV's
+  home point (the swarm side sends lat/lon when the task has an origin), a ``land`` with a
+  target flies there first, ``hold_s`` on takeoff/goto/goby hovers that long after;
 - ``time_limit_s``: the action fails when it runs longer, in vehicle time.
 
 A member lost under policy ``abort`` (at a barrier or mid-step) makes the runner stop
@@ -38,8 +37,9 @@ from typing import TYPE_CHECKING
 from couav.agent import commands as c
 from couav.agent.step_sync import MemberLost, StepAborted, StepBarrier
 from couav.errors import CouavError, CouavTimeout
-from couav.geo import LocalFrame
-from couav.transport.messages import TaskAction, TaskAssignment
+from couav.transport import actions as act
+from couav.transport.actions import TaskAction
+from couav.transport.schemas import TaskAssignment
 
 if TYPE_CHECKING:  # pragma: no cover
     from couav.agent.autopilot import Autopilot
@@ -102,7 +102,7 @@ class TaskRunner:
         self.ctx.emit_event(
             "task_paused", "info", f"task {self.task_id} paused by {by}", task=self.task_id, by=by
         )
-        hold = asyncio.ensure_future(self.ctx.perform(c.Hold()))
+        hold = asyncio.ensure_future(self.ctx.perform(act.Hold()))
         self._pause_hold = hold
         await asyncio.shield(hold)
 
@@ -130,23 +130,25 @@ class TaskRunner:
     def _resumable(self, action, target, hold_vt0: float | None):
         """What to issue on resume for ``action`` interrupted by a pause: the same target, what was
         left."""
-        if isinstance(action, c.Goby) and target is not None:
+        if isinstance(action, act.Goby) and target is not None:
             home = self.ctx.home
             return (
-                c.Goto(target.lat, target.lon, target.alt - home.alt, action.speed)
+                act.Goto(
+                    lat=target.lat, lon=target.lon, alt=target.alt - home.alt, speed=action.speed
+                )
                 if home is not None
                 else action
             )
-        if isinstance(action, c.Hold) and action.hold_s and hold_vt0 is not None:
+        if isinstance(action, act.Hold) and action.hold_s and hold_vt0 is not None:
             now = self._paused_vt0 if self._paused_vt0 is not None else self._vt()
             done = now - hold_vt0 if now is not None else 0.0
-            return c.Hold(max(action.hold_s - max(done, 0.0), 0.0))
+            return act.Hold(hold_s=max(action.hold_s - max(done, 0.0), 0.0))
         return action
 
     def _target_of(self, action):
         """Where a relative move would end, from where it starts now (for re-issuing it after a
         pause)."""
-        if not isinstance(action, c.Goby):
+        if not isinstance(action, act.Goby):
             return None
         tel, home = self.ctx.telemetry(), self.ctx.home
         if home is None or not tel.has_position:
@@ -163,7 +165,7 @@ class TaskRunner:
             action = actions[i]
             if fresh:
                 target = self._target_of(action)
-            hold_vt0 = self._vt() if isinstance(action, c.Hold) else None
+            hold_vt0 = self._vt() if isinstance(action, act.Hold) else None
             work = asyncio.ensure_future(self.ctx.perform(action))
             self._action = work
             try:
@@ -185,70 +187,13 @@ class TaskRunner:
     # ---- one task action -> the agent's actions ----------------------------------------------
 
     def _expand(self, a: TaskAction, index: int) -> list:
-        """The agent actions that make up task action ``a`` (validated; ValidationError names
+        """The agent actions that make up task action ``a`` (checked; ValidationError names
         ``actions[i]``)."""
-        ctx = self.ctx
-        kind = a.kind
-        out = []
-        if kind in ("goto", "land") and a.north is not None and a.east is not None:
-            home = ctx.home
-            if home is None:
-                raise CouavError(
-                    f"actions[{index}]: a north/east target needs the home position, not known yet"
-                )
-            lat, lon, _ = LocalFrame(home).to_geodetic(a.east, a.north, 0.0)
-            a = TaskAction(
-                kind=kind,
-                step=a.step,
-                sync=a.sync,
-                alt=a.alt,
-                lat=float(lat),
-                lon=float(lon),
-                speed=a.speed,
-                hold_s=a.hold_s,
-                time_limit_s=a.time_limit_s,
-            )
-        if kind == "land" and a.lat is not None and a.lon is not None:
-            out.append(
-                ctx.action_from_task(
-                    TaskAction(
-                        kind="goto", step=a.step, sync=False, lat=a.lat, lon=a.lon, speed=a.speed
-                    ),
-                    index,
-                )
-            )
-            out.append(
-                ctx.action_from_task(TaskAction(kind="land", step=a.step, sync=False), index)
-            )
-            return out
-        if kind == "rtl" and a.speed is not None:
-            out.append(
-                ctx.action_from_task(
-                    TaskAction(kind="set_speed", step=a.step, sync=False, speed=a.speed), index
-                )
-            )
-            a = TaskAction(kind="rtl", step=a.step, sync=a.sync)
-        hold_after = a.hold_s if kind in ("takeoff", "goto", "goby") else None
-        main = TaskAction(
-            kind=kind,
-            step=a.step,
-            sync=a.sync,
-            alt=a.alt if kind in ("takeoff", "goto") else None,
-            lat=a.lat,
-            lon=a.lon,
-            north=a.north if kind == "goby" else None,
-            east=a.east if kind == "goby" else None,
-            speed=a.speed if kind in ("goto", "goby") else None,
-            hold_s=a.hold_s if kind == "hold" else None,
-        )
-        out.append(ctx.action_from_task(main, index))
-        if hold_after:
-            out.append(
-                ctx.action_from_task(
-                    TaskAction(kind="hold", step=a.step, sync=False, hold_s=hold_after), index
-                )
-            )
-        return out
+        action = self.ctx.action_from_task(a, index)
+        try:
+            return c.expand(action, self.ctx.home)
+        except CouavError as e:
+            raise CouavError(f"actions[{index}]: {e}") from None
 
     async def _timed(self, coro, limit_s: float | None, what: str) -> None:
         """Run ``coro``; fail it when it takes longer than ``limit_s`` of vehicle time."""
@@ -301,9 +246,7 @@ class TaskRunner:
         if not tel.in_air:
             return
         try:
-            await self.ctx.perform(
-                self.ctx.action_from_task(TaskAction(kind="hold", step=0, sync=False), index)
-            )
+            await self.ctx.perform(act.Hold())
         except CouavError as e:  # the abort's reason matters more; say the hold failed too
             log.error("hold after abort failed: %s", e)
 

@@ -1,7 +1,7 @@
 """The seam between the agent and the task runner (swarm issue).
 
 The agent subscribes to ``couav/<id>/task``; each decoded
-:class:`~couav.transport.messages.TaskAssignment` becomes one *normal* job in the
+:class:`~couav.transport.schemas.TaskAssignment` becomes one *normal* job in the
 agent's command queue (so it starts after the commands queued before it, and
 commands sent after it wait for it). The job does::
 
@@ -36,8 +36,9 @@ if TYPE_CHECKING:  # pragma: no cover
     from couav.agent.commands import Action
     from couav.agent.params import AgentParams
     from couav.geo import GeoPoint
+    from couav.transport.actions import TaskAction
     from couav.transport.bus import Bus
-    from couav.transport.messages import TaskAction, TaskAssignment
+from couav.transport.schemas import TaskAssignment
 
 
 @runtime_checkable

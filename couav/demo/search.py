@@ -54,7 +54,7 @@ from couav.swarm.run import run_task
 from couav.swarm.task import Geofence, dump_task
 from couav.transport import keys
 from couav.transport.bus import Bus
-from couav.transport.messages import MonitorHello, MonitorPlan
+from couav.transport.schemas import MonitorHello, MonitorPlan
 
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's home: a field near Zurich
 

@@ -23,8 +23,9 @@ from couav.errors import CouavError, DecodeError, ValidationError
 from couav.monitor.gui_cards import AppCards
 from couav.monitor.plan_view import PlanView
 from couav.monitor.state import MonitorState
-from couav.transport import Bus, keys
-from couav.transport.messages import (
+from couav.transport import Bus, actions, keys
+from couav.transport.replay import SendSequence, sender_name
+from couav.transport.schemas import (
     Ack,
     Command,
     Event,
@@ -40,7 +41,6 @@ from couav.transport.messages import (
     SyncArrival,
     TaskAssignment,
 )
-from couav.transport.replay import SendSequence, sender_name
 
 log = logging.getLogger("couav.monitor.feed")
 
@@ -260,8 +260,7 @@ class MonitorFeed:
         cmd_id = f"{self.sender}.{next(self._seq)}"
         msg = Command(
             cmd_id=cmd_id,
-            kind=kind,
-            args=dict(args or {}),
+            action=actions.parse(kind, args),
             priority="high" if high else "normal",
             seq=self._cmd_seq.next(),
             t=time.time(),

@@ -40,7 +40,7 @@ from couav.errors import CouavError, ValidationError
 from couav.monitor.gui_spec import parse_spec
 from couav.monitor.plan_view import PlanView
 from couav.transport import Bus, BusConfig, keys
-from couav.transport.messages import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
+from couav.transport.schemas import GuiEvent, GuiReply, GuiSpec, MonitorHello, MonitorPlan
 
 log = logging.getLogger("couav.monitor.gui_api")
 

@@ -38,7 +38,7 @@ from couav.monitor.gui_spec import coerce_values, widget
 from couav.monitor.security import SECURITY_HEADERS, TOKEN_PARAM, Access, Refused
 from couav.monitor.state import MonitorState
 from couav.monitor.tiles import LOCAL_URL, Tiles, check_online, content_type
-from couav.transport.messages import GuiEvent
+from couav.transport.schemas import GuiEvent
 
 log = logging.getLogger("couav.monitor.server")
 

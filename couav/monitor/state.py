@@ -263,7 +263,7 @@ class MonitorState:
         return u
 
     def on_status(self, s: Any) -> None:
-        """A decoded Status message (``couav.transport.messages.Status``)."""
+        """A decoded Status message (``couav.transport.schemas.Status``)."""
         with self._lock:
             self.counters["status"] += 1
             u = self._uav(s.id)

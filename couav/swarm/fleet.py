@@ -37,10 +37,13 @@ from couav.errors import (
 )
 from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.fanout import FanOut, PerUAV
-from couav.transport import keys
+from couav.transport import actions as act
+from couav.transport import codec, keys
+from couav.transport.actions import Action
 from couav.transport.bus import Bus, Handle
 from couav.transport.config import BusConfig
-from couav.transport.messages import (
+from couav.transport.replay import SendSequence
+from couav.transport.schemas import (
     Ack,
     Command,
     Event,
@@ -51,7 +54,6 @@ from couav.transport.messages import (
     SyncMsg,
     SyncMsgReply,
 )
-from couav.transport.replay import SendSequence
 
 log = logging.getLogger(__name__)
 
@@ -378,24 +380,21 @@ class Fleet(FanOut):
             return None
         return np.array(frame.to_enu(st.lat, st.lon, st.alt), float)
 
-    def _leg_for(self, uav_id: str, kind: str, args: dict):
+    def _leg_for(self, uav_id: str, action: Action):
         from couav.swarm.services.state import Leg
 
         start, frame, st = self.position(uav_id), self.frame, self._status.get(uav_id)
         if start is None or frame is None or st is None:
             return None
-        speed = float(args.get("speed") or 5.0)
-        if kind == "goto" and "lat" in args and "lon" in args:
+        speed = float(action.speed or 5.0)
+        if isinstance(action, act.Goto) and action.lat is not None:
             home_alt = st.home_alt if st.home_alt is not None else frame.origin.alt
-            up = home_alt + float(args["alt"]) - frame.origin.alt if "alt" in args else start[2]
-            e, n, _ = frame.to_enu(float(args["lat"]), float(args["lon"]), frame.origin.alt)
+            up = home_alt + action.alt - frame.origin.alt if action.alt is not None else start[2]
+            e, n, _ = frame.to_enu(action.lat, action.lon, frame.origin.alt)
             return Leg(start, np.array([float(e), float(n), up]), speed)
-        if kind == "goby" and "north" in args and "east" in args:
+        if isinstance(action, act.Goby):
             return Leg(
-                start,
-                start
-                + np.array([float(args["east"]), float(args["north"]), float(args.get("up", 0.0))]),
-                speed,
+                start, start + np.array([action.east, action.north, action.up or 0.0]), speed
             )
         return None
 
@@ -407,10 +406,9 @@ class Fleet(FanOut):
         if frame is None:
             raise CouavError("the fleet's frame is not known yet (no home position reported)")
         lat, lon, _ = frame.to_geodetic(east, north, 0.0)
-        args = {"lat": float(lat), "lon": float(lon), "alt": alt}
-        if speed is not None:
-            args["speed"] = speed
-        return self.command_one(uav_id, "goto", args, **kw)
+        return self.command_one(
+            uav_id, act.Goto(lat=float(lat), lon=float(lon), alt=alt, speed=speed), **kw
+        )
 
     # ---- commands ---------------------------------------------------------------------------
 
@@ -442,7 +440,7 @@ class Fleet(FanOut):
     async def command_one(
         self,
         uav_id: str,
-        kind: str,
+        action: Action | str,
         args: dict | None = None,
         *,
         wait: Wait = "accepted",
@@ -450,23 +448,25 @@ class Fleet(FanOut):
         priority: str = "normal",
         _service: bool = False,
     ) -> Ack:
-        """Send one command to one UAV; the ``accepted`` (or with ``wait="done"``, the final) ack.
+        """Send one action to one UAV; the ``accepted`` (or with ``wait="done"``, the final) ack.
 
-        Raises UnknownUAV, UAVGone, CommandTimeout, or CommandRejected (rejected or failed).
+        ``action``: an :data:`~couav.transport.actions.Action` struct, or its kind with ``args``
+        (``"goto", {"lat": ...}``: input from a person). Raises ValidationError (before anything
+        is sent), UnknownUAV, UAVGone, CommandTimeout, or CommandRejected (rejected or failed).
         """
+        action = _action(action, args)
         self.resolve(uav_id)
         timeout = self.command_timeout if timeout is None else timeout
         cmd_id = f"{self._prefix}-{next(self._seq)}"
-        # validated here: a bad command never leaves
         cmd = Command(
             cmd_id=cmd_id,
-            kind=kind,
-            args=dict(args or {}),
+            action=action,
             priority=priority,
             seq=self._cmd_seq.next(),
             t=time.time(),
             sender=self._prefix,
         )
+        kind = action.kind
         q: asyncio.Queue[Ack] = asyncio.Queue()
         self._acks[cmd_id] = q
 
@@ -496,8 +496,8 @@ class Fleet(FanOut):
                     return ack
 
         if not _service:  # what the application wants a UAV to do (the services keep it going)
-            if kind in ("goto", "goby"):
-                leg = self._leg_for(uav_id, kind, cmd.args)
+            if isinstance(action, (act.Goto, act.Goby)):
+                leg = self._leg_for(uav_id, action)
                 if leg is not None:
                     self.legs[uav_id], self._leg_cmd[uav_id] = leg, cmd_id
                     for gate in list(self.gates):
@@ -510,10 +510,10 @@ class Fleet(FanOut):
                                 t=time.time(),
                                 id=uav_id,
                             )
-            elif kind in ("hold", "land", "rtl", "mission", "takeoff"):
+            elif isinstance(action, (act.Hold, act.Land, act.Rtl, act.Mission, act.Takeoff)):
                 self.legs.pop(uav_id, None)
                 self._leg_cmd.pop(uav_id, None)
-        elif kind == "goto" and uav_id in self.legs:
+        elif isinstance(action, act.Goto) and uav_id in self.legs:
             self._leg_cmd[uav_id] = (
                 cmd_id  # a service re-issued the move: its completion ends the leg
             )
@@ -535,21 +535,168 @@ class Fleet(FanOut):
     async def command(
         self,
         targets: Targets,
-        kind: str,
+        action: Action | str,
         args: dict | None = None,
         *,
         wait: Wait = "accepted",
         timeout: float | None = None,
         priority: str = "normal",
     ) -> dict[str, PerUAV[Ack]]:
-        """Send a command to one UAV, a set, or ``"all"`` at once; a result or an error per UAV."""
+        """Send one action to one UAV, a set, or ``"all"`` at once; a result or an error per UAV.
+
+        ``action``: any :data:`~couav.transport.actions.Action` struct (the typed methods below
+        build them), or its kind with ``args`` as plain data. A bad action raises
+        ValidationError before anything is sent.
+        """
+        action = _action(action, args)
         ids = self.resolve(targets)
         return await self.fan_out(
             ids,
-            lambda u: self.command_one(
-                u, kind, args, wait=wait, timeout=timeout, priority=priority
-            ),
+            lambda u: self.command_one(u, action, wait=wait, timeout=timeout, priority=priority),
         )
+
+    # ---- the actions, typed -----------------------------------------------------------------
+    # Each returns what command() returns: a PerUAV[Ack] per target (``.ok``, ``.value``,
+    # ``.error``; ``.unwrap()`` raises the error). A bad argument raises ValidationError before
+    # anything is sent; per UAV the errors are UnknownUAV, UAVGone, CommandTimeout and
+    # CommandRejected. ``wait="done"`` returns when the UAV has done it, ``"accepted"`` (default)
+    # when its agent has queued it; ``priority="high"`` pre-empts what the UAV is doing.
+
+    async def takeoff(
+        self,
+        targets: Targets,
+        alt: float | None = None,
+        *,
+        hold_s: float | None = None,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+        priority: str = "normal",
+    ) -> dict[str, PerUAV[Ack]]:
+        """Arm if needed and climb straight up to ``alt`` metres above home (in the air: climb
+        or descend there); done at that altitude.
+
+        ``alt``: metres above home, [1, 10000] (None: the agent's default take-off altitude);
+        ``hold_s``: hover that long once there (seconds).
+        """
+        a = act.Takeoff(alt=alt, hold_s=hold_s)
+        return await self.command(targets, a, wait=wait, timeout=timeout, priority=priority)
+
+    async def goto(
+        self,
+        targets: Targets,
+        lat: float | None = None,
+        lon: float | None = None,
+        alt: float | None = None,
+        *,
+        north: float | None = None,
+        east: float | None = None,
+        speed: float | None = None,
+        hold_s: float | None = None,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+        priority: str = "normal",
+    ) -> dict[str, PerUAV[Ack]]:
+        """Fly straight to a point and hover there; done within the agent's acceptance radius.
+
+        The point: ``lat``/``lon`` (degrees WGS-84), or ``north``/``east`` (metres from the UAV's
+        home). ``alt``: metres above home (None: the altitude the leg starts at); ``speed``: m/s
+        for this leg (None: the cruise speed); ``hold_s``: hover that long once there. The
+        agent refuses a target outside its geofence or above its ceiling (CommandRejected).
+        """
+        a = act.Goto(lat=lat, lon=lon, north=north, east=east, alt=alt, speed=speed, hold_s=hold_s)
+        return await self.command(targets, a, wait=wait, timeout=timeout, priority=priority)
+
+    async def goby(
+        self,
+        targets: Targets,
+        north: float,
+        east: float,
+        up: float | None = None,
+        *,
+        alt: float | None = None,
+        speed: float | None = None,
+        hold_s: float | None = None,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+        priority: str = "normal",
+    ) -> dict[str, PerUAV[Ack]]:
+        """Fly ``north``/``east`` metres (and ``up`` metres, or to ``alt`` above home) from where
+        each UAV is when it starts, and hover there; ``speed`` m/s, ``hold_s`` as for goto."""
+        a = act.Goby(north=north, east=east, up=up, alt=alt, speed=speed, hold_s=hold_s)
+        return await self.command(targets, a, wait=wait, timeout=timeout, priority=priority)
+
+    async def hold(
+        self,
+        targets: Targets,
+        hold_s: float | None = None,
+        *,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+    ) -> dict[str, PerUAV[Ack]]:
+        """Stop and hover where each UAV is, pre-empting what it does (its task ends); done once
+        holding, or after ``hold_s`` seconds of hovering."""
+        return await self.command(targets, act.Hold(hold_s=hold_s), wait=wait, timeout=timeout)
+
+    async def land(
+        self,
+        targets: Targets,
+        *,
+        lat: float | None = None,
+        lon: float | None = None,
+        north: float | None = None,
+        east: float | None = None,
+        speed: float | None = None,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+    ) -> dict[str, PerUAV[Ack]]:
+        """Land where each UAV is (pre-empting what it does), or first fly to ``lat``/``lon`` or
+        ``north``/``east`` (metres from home) at ``speed`` m/s; done on the ground."""
+        a = act.Land(lat=lat, lon=lon, north=north, east=east, speed=speed)
+        return await self.command(targets, a, wait=wait, timeout=timeout)
+
+    async def rtl(
+        self,
+        targets: Targets,
+        speed: float | None = None,
+        *,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+    ) -> dict[str, PerUAV[Ack]]:
+        """Return to launch and land (pre-empting what the UAV does), at ``speed`` m/s if given;
+        done on the ground."""
+        return await self.command(targets, act.Rtl(speed=speed), wait=wait, timeout=timeout)
+
+    async def set_speed(
+        self,
+        targets: Targets,
+        speed: float,
+        *,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+        priority: str = "normal",
+    ) -> dict[str, PerUAV[Ack]]:
+        """The cruise speed, m/s in (0, the agent's maximum], of the legs that follow."""
+        a = act.SetSpeed(speed=speed)
+        return await self.command(targets, a, wait=wait, timeout=timeout, priority=priority)
+
+    async def mission(
+        self,
+        targets: Targets,
+        items: Iterable[act.Waypoint | dict],
+        *,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+        priority: str = "normal",
+    ) -> dict[str, PerUAV[Ack]]:
+        """Upload ``items`` (waypoints: ``lat``, ``lon``, ``alt`` metres above home, optional
+        ``speed`` m/s and ``hold_s``) as the autopilot's mission and fly it; done after the
+        last item. Every leg is checked against the geofence first."""
+        wps = tuple(
+            w if isinstance(w, act.Waypoint) else codec.convert(w, act.Waypoint, f"items[{i}]")
+            for i, w in enumerate(items)
+        )
+        a = act.Mission(items=wps)
+        return await self.command(targets, a, wait=wait, timeout=timeout, priority=priority)
 
     async def pause(
         self,
@@ -566,9 +713,8 @@ class Fleet(FanOut):
         ``task``: refuse unless that task is the one running; ``by``: who pauses (default the
         operator): a task paused by several goes on when every one of them has resumed it.
         """
-        return await self.command(
-            targets, "pause", _task_args(task, by), wait=wait, timeout=timeout, priority="high"
-        )
+        a = act.Pause(task=task, by=by or "operator")
+        return await self.command(targets, a, wait=wait, timeout=timeout, priority="high")
 
     async def resume(
         self,
@@ -580,9 +726,8 @@ class Fleet(FanOut):
         timeout: float | None = None,
     ) -> dict[str, PerUAV[Ack]]:
         """Lift ``by``'s pause; the suspended action is issued again toward the same target."""
-        return await self.command(
-            targets, "resume", _task_args(task, by), wait=wait, timeout=timeout, priority="high"
-        )
+        a = act.Resume(task=task, by=by or "operator")
+        return await self.command(targets, a, wait=wait, timeout=timeout, priority="high")
 
     async def ping(self, uav_id: str, timeout: float = 2.0) -> float:
         """Round-trip time to ``uav_id``'s agent, in seconds (the paper's ``ping(ID)``)."""
@@ -664,8 +809,16 @@ class Fleet(FanOut):
         )
 
 
-def _task_args(task: str | None, by: str | None) -> dict[str, str]:
-    return {k: v for k, v in (("task", task), ("by", by)) if v is not None}
+def _action(action: Action | str, args: dict | None) -> Action:
+    """A validated action: a struct as given (checked as if decoded), or built from its kind and
+    plain ``args``; ValidationError names what is wrong, before anything is sent."""
+    if isinstance(action, str):
+        return act.parse(action, args)
+    if args:
+        raise ValidationError("give either an action struct or a kind with args, not both")
+    if not isinstance(action, act.ActionBase):
+        raise ValidationError(f"must be an action, got {type(action).__name__}", "action")
+    return codec.validate(action)
 
 
 # ---- one-shot helpers for the command line ------------------------------------------------------

@@ -21,7 +21,8 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from couav.errors import Problem, ValidationError, number_problem
-from couav.swarm.task import uav_id_problem
+from couav.transport import codec
+from couav.transport.fields import UavId
 
 ACTION_TYPES = {0: "takeoff", 1: "goto", 2: "goby", 3: "land"}
 COMPULSORY = ("Action_type", "CID", "Step", "Sync")
@@ -77,8 +78,7 @@ def _cid_table(
             )
         table = dict(zip(distinct, ids))
     for c, u in table.items():
-        if why := uav_id_problem(u):
-            problems.append(Problem(f"cid_map.{c}", why))
+        problems += codec.parse(u, UavId, f"cid_map.{c}")[1]
     if len(set(table.values())) != len(table):
         problems.append(Problem("cid_map", "maps two CIDs to the same UAV id"))
     return table

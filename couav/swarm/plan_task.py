@@ -17,8 +17,9 @@ import numpy as np
 from couav.errors import ValidationError
 from couav.geo import GeoPoint
 from couav.plan.handoff import FlightSteps
-from couav.swarm.task import Action, Geofence, Origin, Task
+from couav.swarm.task import EastNorth, Geofence, Origin, Task
 from couav.swarm.validate import validate_task
+from couav.transport.actions import TaskAction, TaskGoto, TaskLand, TaskTakeoff
 
 MIN_SPEED = 0.2  # m/s: below this an autopilot's speed setpoint means little; such legs are waits
 
@@ -53,13 +54,13 @@ def task_from_steps(
         if sync_every_waypoint
         else set(steps.sync_points[1:])
     )
-    actions: list[Action] = []
+    actions: list[TaskAction] = []
     for j, uav in enumerate(uav_ids):
         wp = steps.waypoints[j]
         alt = alt_m + j * layer_m
         timed = steps.routes[j].waypoints  # [t, x, y] of the schedule actually flown
         step = 0
-        actions.append(Action("takeoff", uav, step, True, alt=alt))
+        actions.append(TaskTakeoff(uav=uav, step=step, sync=True, alt=alt))
         step += 1
         for k in range(1, len(wp)):
             dt = float(timed[k, 0] - timed[k - 1, 0])
@@ -67,11 +68,10 @@ def task_from_steps(
             speed = max(dist / dt, MIN_SPEED) if dt > 1e-9 else steps.speed
             sync = k in sync_at
             actions.append(
-                Action(
-                    "goto",
-                    uav,
-                    step,
-                    sync,
+                TaskGoto(
+                    uav=uav,
+                    step=step,
+                    sync=sync,
                     alt=alt,
                     east=float(wp[k, 1]),
                     north=float(wp[k, 2]),
@@ -83,11 +83,10 @@ def task_from_steps(
         if return_home:
             home = wp[0]
             actions.append(
-                Action(
-                    "goto",
-                    uav,
-                    step,
-                    True,
+                TaskGoto(
+                    uav=uav,
+                    step=step,
+                    sync=True,
                     alt=alt,
                     east=float(home[1]),
                     north=float(home[2]),
@@ -95,15 +94,17 @@ def task_from_steps(
                 )
             )
             step += 1
-        actions.append(Action("land", uav, step, False))
+        actions.append(TaskLand(uav=uav, step=step, sync=False))
     task = Task(
-        tuple(actions),
+        actions=tuple(actions),
         name=name,
         policy=policy,
-        origin=Origin(origin.lat, origin.lon, origin.alt),
+        origin=Origin(lat=origin.lat, lon=origin.lon, alt=origin.alt),
         geofence=geofence,
         start={
-            u: (float(steps.waypoints[j][0, 1]), float(steps.waypoints[j][0, 2]))
+            u: EastNorth(
+                east=float(steps.waypoints[j][0, 1]), north=float(steps.waypoints[j][0, 2])
+            )
             for j, u in enumerate(uav_ids)
         },
     )

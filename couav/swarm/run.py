@@ -20,7 +20,8 @@ from couav.swarm.steps import assignments, barrier_count, new_task_id, split_ste
 from couav.swarm.task import Task
 from couav.swarm.validate import load_task, planned_positions, validate_task
 from couav.transport import keys
-from couav.transport.messages import Event, SyncArrival
+from couav.transport.actions import Goby, Goto, Hold, Land
+from couav.transport.schemas import Event, SyncArrival
 
 TERMINAL = ("done", "failed", "lost", "rejected")
 
@@ -89,11 +90,9 @@ def _not_visited(task: Task, uav: str, from_step: int) -> list[NotVisited]:
     pos = planned_positions(task)
     out = []
     for s in split_steps(task)[uav][from_step:]:
-        for a in s.actions:
-            if a.kind in ("goto", "goby") or (
-                a.kind == "land" and (a.has_local_target or a.has_geodetic_target)
-            ):
-                out.append(NotVisited(uav, a.index, a.kind, pos.get(a.index)))
+        for i, a in zip(s.indexes, s.actions):
+            if isinstance(a, (Goto, Goby)) or (isinstance(a, Land) and a.has_target):
+                out.append(NotVisited(uav, i, a.kind, pos.get(i)))
     return out
 
 
@@ -190,7 +189,7 @@ async def run_task(
             # nobody may wait at a barrier for a member that never started: stop the task everywhere
             await fleet.command(
                 [u for u in members if fleet.is_alive(u) and u not in refused],
-                "hold",
+                Hold(),
                 priority="high",
             )
             report.reason = "; ".join(f"{u}: {progress[u].reason}" for u in refused)
@@ -201,7 +200,7 @@ async def run_task(
             left = deadline - time.monotonic()
             if left <= 0:
                 await fleet.command(
-                    [u for u in members if fleet.is_alive(u)], "hold", priority="high"
+                    [u for u in members if fleet.is_alive(u)], Hold(), priority="high"
                 )
                 report.reason = f"timed out after {timeout:g} s"
                 break

@@ -14,9 +14,12 @@ import secrets
 import time
 from dataclasses import dataclass
 
+import msgspec
+
 from couav.geo import GeoPoint, LocalFrame
-from couav.swarm.task import Action, Task
-from couav.transport.messages import TaskAction, TaskAssignment
+from couav.swarm.task import Task
+from couav.transport.actions import Goto, Land, TaskAction
+from couav.transport.schemas import TaskAssignment
 
 
 @dataclass(frozen=True)
@@ -25,8 +28,9 @@ class Step:
 
     index: int
     uav: str
-    actions: tuple[Action, ...]
+    actions: tuple[TaskAction, ...]
     barrier: bool
+    indexes: tuple[int, ...] = ()  # each action's index in the task (``actions[i]``)
 
 
 def split_steps(task: Task) -> dict[str, list[Step]]:
@@ -34,16 +38,20 @@ def split_steps(task: Task) -> dict[str, list[Step]]:
     out: dict[str, list[Step]] = {}
     for uav in task.uavs:
         steps: list[Step] = []
-        run: list[Action] = []
-        for a in task.actions_of(uav):
-            run.append(a)
+        run: list[tuple[int, TaskAction]] = []
+        for i, a in task.indexed(uav):
+            run.append((i, a))
             if a.sync:
-                steps.append(Step(len(steps), uav, tuple(run), True))
+                steps.append(_step(len(steps), uav, run, True))
                 run = []
         if run:
-            steps.append(Step(len(steps), uav, tuple(run), False))
+            steps.append(_step(len(steps), uav, run, False))
         out[uav] = steps
     return out
+
+
+def _step(k: int, uav: str, run: list[tuple[int, TaskAction]], barrier: bool) -> Step:
+    return Step(k, uav, tuple(a for _, a in run), barrier, tuple(i for i, _ in run))
 
 
 def barrier_count(task: Task) -> int:
@@ -60,25 +68,12 @@ def new_task_id(name: str) -> str:
     return f"{slug[:22]}-{secrets.token_hex(4)}"
 
 
-def _task_action(a: Action, frame: LocalFrame | None) -> TaskAction:
-    lat, lon, north, east = a.lat, a.lon, a.north, a.east
-    if frame is not None and a.kind in ("goto", "land") and a.has_local_target:
+def _task_action(a: TaskAction, frame: LocalFrame | None) -> TaskAction:
+    if frame is not None and isinstance(a, (Goto, Land)) and a.north is not None:
         # An absolute local target travels as lat/lon: every agent then agrees on the frame.
         la, lo, _ = frame.to_geodetic(a.east, a.north, 0.0)
-        lat, lon, north, east = float(la), float(lo), None, None
-    return TaskAction(
-        kind=a.kind,
-        step=a.step,
-        sync=a.sync,
-        alt=a.alt,
-        lat=lat,
-        lon=lon,
-        north=north,
-        east=east,
-        speed=a.speed,
-        hold_s=a.hold_s,
-        time_limit_s=a.time_limit_s,
-    )
+        return msgspec.structs.replace(a, lat=float(la), lon=float(lo), north=None, east=None)
+    return a
 
 
 def assignments(

@@ -13,9 +13,22 @@ from pathlib import Path
 
 from couav.errors import Problem, ValidationError
 from couav.geo import GeoPoint, LocalFrame
-from couav.swarm.task import Action, Task, parse_task_detailed, read_document
+from couav.swarm.task import Task, parse_task_detailed, read_document
+from couav.transport.actions import Goby, Goto, Land, Rtl, Takeoff, TaskAction
 
 FINAL_KINDS = ("land", "rtl")
+
+
+def _path(index: int) -> str:
+    return f"actions[{index}]"
+
+
+def _geodetic(a: TaskAction) -> bool:
+    return isinstance(a, (Goto, Land)) and a.lat is not None
+
+
+def _local(a: TaskAction) -> bool:
+    return isinstance(a, (Goto, Land)) and a.north is not None
 
 
 def _ordinal(n: int) -> str:
@@ -29,41 +42,43 @@ def _sequence_problems(task: Task, skip: set[str]) -> list[Problem]:
     for uav in task.uavs:
         if uav in skip:
             continue
-        acts = task.actions_of(uav)
-        if acts[0].kind != "takeoff":
+        acts = task.indexed(uav)
+        (i0, first), (i1, last) = acts[0], acts[-1]
+        if first.kind != "takeoff":
             problems.append(
                 Problem(
-                    f"{acts[0].path}.kind",
-                    f"{uav}'s first action must be takeoff, got {acts[0].kind}",
+                    f"{_path(i0)}.kind",
+                    f"{uav}'s first action must be takeoff, got {first.kind}",
                 )
             )
-        if acts[-1].kind not in FINAL_KINDS:
+        if last.kind not in FINAL_KINDS:
             problems.append(
                 Problem(
-                    f"{acts[-1].path}.kind",
-                    f"{uav}'s last action must be land or rtl, got {acts[-1].kind}",
+                    f"{_path(i1)}.kind",
+                    f"{uav}'s last action must be land or rtl, got {last.kind}",
                 )
             )
-        prev: Action | None = None
-        for a in acts:
+        prev: tuple[int, TaskAction] | None = None
+        for i, a in acts:
             if prev is not None:
-                if a.step < prev.step:
+                j, p = prev
+                if a.step < p.step:
                     problems.append(
                         Problem(
-                            f"{a.path}.step",
+                            f"{_path(i)}.step",
                             f"steps out of order for {uav}: step {a.step} comes after step "
-                            f"{prev.step} ({prev.path})",
+                            f"{p.step} ({_path(j)})",
                         )
                     )
-                elif a.step == prev.step and prev.sync:
+                elif a.step == p.step and p.sync:
                     problems.append(
                         Problem(
-                            f"{a.path}.step",
+                            f"{_path(i)}.step",
                             f"step {a.step} of {uav} already ended at its synchronised action "
-                            f"{prev.path}; a synchronised action must be the last of its step",
+                            f"{_path(j)}; a synchronised action must be the last of its step",
                         )
                     )
-            prev = a
+            prev = (i, a)
     return problems
 
 
@@ -78,9 +93,9 @@ def _sync_count_problems(task: Task) -> list[Problem]:
     problems = []
     for u, c in counts.items():
         if c != ref:
-            acts = task.actions_of(u)
-            syncs = [a for a in acts if a.sync]
-            where = (syncs[-1] if syncs else acts[-1]).path
+            acts = task.indexed(u)
+            syncs = [(i, a) for i, a in acts if a.sync]
+            where = _path((syncs[-1] if syncs else acts[-1])[0])
             problems.append(
                 Problem(
                     f"{where}.sync",
@@ -104,28 +119,30 @@ def planned_positions(task: Task) -> dict[int, tuple[float, float, float] | None
     )
     out: dict[int, tuple[float, float, float] | None] = {}
     for uav in task.uavs:
-        e0, n0 = task.start.get(uav, (0.0, 0.0))
+        e0, n0 = task.start_of(uav)
         pos: tuple[float, float, float] | None = (e0, n0, 0.0)
-        for a in task.actions_of(uav):
-            if a.kind == "takeoff":
+        for i, a in task.indexed(uav):
+            alt = getattr(a, "alt", None)
+            if isinstance(a, Takeoff):
                 pos = None if pos is None else (pos[0], pos[1], a.alt)
-            elif a.kind in ("goto", "land") and a.has_geodetic_target:
+            elif _geodetic(a):
                 if frame is None:
                     pos = None
                 else:
                     e, n, _ = frame.to_enu(a.lat, a.lon, task.origin.alt)
-                    up = a.alt if a.alt is not None else (pos[2] if pos else None)
+                    up = alt if alt is not None else (pos[2] if pos else None)
                     pos = None if up is None else (float(e), float(n), up)
-            elif a.kind in ("goto", "land") and a.has_local_target:
-                up = a.alt if a.alt is not None else (pos[2] if pos else None)
+            elif _local(a):
+                up = alt if alt is not None else (pos[2] if pos else None)
                 pos = None if up is None else (a.east, a.north, up)
-            elif a.kind == "goby" and pos is not None:
-                pos = (pos[0] + a.east, pos[1] + a.north, a.alt if a.alt is not None else pos[2])
-            elif a.kind == "rtl":
+            elif isinstance(a, Goby) and pos is not None:
+                up = alt if alt is not None else pos[2] + (a.up or 0.0)
+                pos = (pos[0] + a.east, pos[1] + a.north, up)
+            elif isinstance(a, Rtl):
                 pos = (e0, n0, pos[2] if pos else 0.0)
-            if a.kind == "land" and pos is not None:
+            if isinstance(a, Land) and pos is not None:
                 pos = (pos[0], pos[1], 0.0)
-            out[a.index] = pos
+            out[i] = pos
     return out
 
 
@@ -136,58 +153,53 @@ def _geofence_problems(task: Task) -> list[Problem]:
     problems = []
     horizontal = fence.polygon is not None or fence.center is not None
     positions = planned_positions(task)
-    for a in task.actions:
-        pos = positions.get(a.index)
+    for i, a in task.indexed():
+        path = _path(i)
+        pos = positions.get(i)
         if pos is None:
-            if (
-                horizontal
-                and a.kind in ("goto", "goby", "land")
-                and (a.has_geodetic_target or a.has_local_target)
-            ):
+            if horizontal and (_geodetic(a) or _local(a) or isinstance(a, Goby)):
                 problems.append(
                     Problem(
-                        f"{a.path}.lat" if a.has_geodetic_target else f"{a.path}.north",
+                        f"{path}.lat" if _geodetic(a) else f"{path}.north",
                         "target cannot be checked against the geofence: lat/lon targets need the "
                         "task's origin",
                     )
                 )
             continue
         e, n, up = pos
-        moves = a.kind in ("goto", "goby", "rtl") or (
-            a.kind == "land" and (a.has_local_target or a.has_geodetic_target)
-        )
+        moves = isinstance(a, (Goto, Goby, Rtl)) or _geodetic(a) or _local(a)
         if moves and not fence.contains_horizontal(e, n):
-            key = "lat" if a.has_geodetic_target else "north" if a.has_local_target else "kind"
+            key = "lat" if _geodetic(a) else "north" if _local(a) or isinstance(a, Goby) else "kind"
             problems.append(
                 Problem(
-                    f"{a.path}.{key}",
+                    f"{path}.{key}",
                     f"target (east {e:.1f} m, north {n:.1f} m) is outside the geofence",
                 )
             )
-        if a.kind == "takeoff" and not fence.contains_horizontal(e, n):
+        if isinstance(a, Takeoff) and not fence.contains_horizontal(e, n):
             problems.append(
                 Problem(
-                    f"{a.path}.kind",
+                    f"{path}.kind",
                     f"{a.uav} starts (east {e:.1f} m, north {n:.1f} m) outside the geofence",
                 )
             )
-        sets_alt = a.kind == "takeoff" or a.alt is not None
+        sets_alt = isinstance(a, Takeoff) or getattr(a, "alt", None) is not None
         if sets_alt and fence.max_alt is not None and up > fence.max_alt:
             problems.append(
                 Problem(
-                    f"{a.path}.alt",
+                    f"{path}.alt",
                     f"altitude {up:g} m is above the geofence's max_alt {fence.max_alt:g} m",
                 )
             )
         if (
             sets_alt
             and fence.min_alt is not None
-            and a.kind in ("goto", "goby")
+            and isinstance(a, (Goto, Goby))
             and up < fence.min_alt
         ):
             problems.append(
                 Problem(
-                    f"{a.path}.alt",
+                    f"{path}.alt",
                     f"altitude {up:g} m is below the geofence's min_alt {fence.min_alt:g} m",
                 )
             )

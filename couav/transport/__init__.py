@@ -1,10 +1,11 @@
-"""Zenoh transport: the key scheme (:mod:`.keys`), message schemas (:mod:`.messages`),
+"""Zenoh transport: the key scheme (:mod:`.keys`), the table of ranges (:mod:`.fields`), the
+actions (:mod:`.actions`), message schemas (:mod:`.schemas`) and their codec (:mod:`.codec`),
 configuration (:mod:`.config`) and the session wrapper (:class:`Bus`).
 
 Nothing else in couav imports ``zenoh`` or spells a key by hand.
 """
 
-from couav.transport import keys, messages  # noqa: F401
+from couav.transport import actions, codec, fields, keys, schemas  # noqa: F401
 from couav.transport.bus import Bus, Handle, QueryReply, Stream  # noqa: F401
 from couav.transport.config import (  # noqa: F401
     BusConfig,

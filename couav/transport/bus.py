@@ -30,9 +30,10 @@ from typing import Any, Generic, Literal, TypeVar
 import zenoh
 
 from couav.errors import CouavError, DecodeError, TransportError
-from couav.transport import messages
+from couav.transport import codec
 from couav.transport.config import BusConfig, free_port, loopback  # noqa: F401 (re-exported)
 from couav.transport.rendezvous import open_session
+from couav.transport.schemas import Command, Event
 
 log = logging.getLogger(__name__)
 
@@ -382,7 +383,7 @@ class Bus:
 
     def _decode(self, key: str, msg_type: type[M], payload: bytes) -> M | None:
         try:
-            return messages.decode(msg_type, payload)
+            return codec.decode(msg_type, payload)
         except DecodeError as e:
             self._reject(key, e)
             return None
@@ -392,7 +393,7 @@ class Bus:
     def put(
         self,
         key: str,
-        msg: messages.Record,
+        msg: codec.Message,
         *,
         block: bool = True,
         express: bool = False,
@@ -406,11 +407,11 @@ class Bus:
         high-priority commands and critical/emergency events, else ``"normal"``.
         """
         if priority is None:
-            urgent = (isinstance(msg, messages.Command) and msg.priority == "high") or (
-                isinstance(msg, messages.Event) and msg.severity in ("critical", "emergency")
+            urgent = (isinstance(msg, Command) and msg.priority == "high") or (
+                isinstance(msg, Event) and msg.severity in ("critical", "emergency")
             )
             priority = "high" if urgent else "normal"
-        self.put_raw(key, messages.encode(msg), block=block, express=express, priority=priority)
+        self.put_raw(key, codec.encode(msg), block=block, express=express, priority=priority)
 
     def put_raw(
         self,
@@ -493,7 +494,7 @@ class Bus:
             key = str(sample.key_expr)
             payload = sample.payload.to_bytes()
             try:
-                msg = messages.decode(msg_type, payload)
+                msg = codec.decode(msg_type, payload)
             except DecodeError as e:
                 self._reject(key, e)
                 if rejected is not None:
@@ -616,7 +617,7 @@ class Bus:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             try:
                 try:
-                    request = messages.decode(msg_type, payload)
+                    request = codec.decode(msg_type, payload)
                 except DecodeError as e:
                     self._reject(qkey, e)
                     _reply_err(query, f"bad request: {e}")
@@ -628,7 +629,7 @@ class Bus:
                     reply_key, reply = reply
                 else:
                     reply_key = key if wildcard_query(qkey) and not wildcard else qkey
-                query.reply(reply_key, messages.encode(reply))
+                query.reply(reply_key, codec.encode(reply))
             except Exception as e:
                 with self._lock:
                     self.callback_errors += 1
@@ -646,13 +647,13 @@ class Bus:
     def _start_query(
         self,
         keyexpr: str,
-        msg: messages.Record,
+        msg: codec.Message,
         reply_type: type[M],
         timeout: float,
         done: Callable[[list[QueryReply[M]]], None],
     ) -> None:
         self._check_open()
-        payload = messages.encode(msg)
+        payload = codec.encode(msg)
         replies: list[QueryReply[M]] = []
         lock = threading.Lock()
 
@@ -687,7 +688,7 @@ class Bus:
             raise TransportError(f"query {keyexpr!r} failed: {e}") from None
 
     async def query(
-        self, keyexpr: str, msg: messages.Record, reply_type: type[M], timeout: float = 1.0
+        self, keyexpr: str, msg: codec.Message, reply_type: type[M], timeout: float = 1.0
     ) -> list[QueryReply[M]]:
         """Ask every queryable matching ``keyexpr``; return each valid reply (``.key``, ``.msg``)
         once all answered or after ``timeout`` seconds. No reply gives ``[]``, not an error."""
@@ -708,7 +709,7 @@ class Bus:
         return await asyncio.wait_for(fut, timeout + 2.0)
 
     def query_sync(
-        self, keyexpr: str, msg: messages.Record, reply_type: type[M], timeout: float = 1.0
+        self, keyexpr: str, msg: codec.Message, reply_type: type[M], timeout: float = 1.0
     ) -> list[QueryReply[M]]:
         """Blocking :meth:`query`, for code without an event loop (CLI, tests)."""
         event = threading.Event()

@@ -12,67 +12,25 @@ Functions return plain ``str`` key expressions, ready for :class:`couav.transpor
 
 from __future__ import annotations
 
-import re
-
 from couav.errors import ValidationError, check_number
+from couav.transport import codec, fields
 
 PREFIX = "couav"
 
-ID_PATTERN = re.compile(r"^[a-z][a-z0-9_-]{0,31}$")
-"""UAV ids and task ids: a lower-case letter, then up to 31 of ``[a-z0-9_-]``."""
-
-RESERVED = frozenset(
-    {
-        # chunks the scheme uses in the id position or in per-UAV keys
-        "sync",
-        "alive",
-        "gs",
-        "all",
-        "fleet",
-        "admin",
-        "router",
-        "monitor",
-        "sim",
-        "swarm",
-        "status",
-        "cmd",
-        "ack",
-        "param",
-        "event",
-        "task",
-        "ping",
-        "syncmsg",
-        "heartbeat",
-        # words that read as wildcards or broadcast in CLIs and logs
-        "any",
-        "none",
-        "null",
-        "self",
-        "star",
-    }
-)
-"""Words that are never a UAV or task id (``couav cmd all ...`` means every UAV)."""
+ID_PATTERN = fields.ID_PATTERN
+"""UAV ids, task ids and application names: the one definition (:mod:`couav.transport.fields`)
+that the schemas check too."""
+RESERVED = fields.RESERVED
 
 # Per-UAV key kinds: couav/<id>/<kind>. Queryables (ping, syncmsg) follow the same shape.
 UAV_KINDS = ("status", "cmd", "ack", "param", "event", "task", "ping", "syncmsg")
 
 
+_ID_TYPES = {"uav_id": fields.UavId, "task_id": fields.TaskId, "app": fields.AppName}
+
+
 def _validate(value: object, what: str) -> str:
-    if not isinstance(value, str):
-        raise ValidationError(f"{what} must be a string, got {type(value).__name__}", path=what)
-    if not ID_PATTERN.fullmatch(value):
-        raise ValidationError(
-            f"{value!r} is not a valid {what.replace('_', ' ')}: it must match "
-            f"{ID_PATTERN.pattern} "
-            "(lower-case letter first; letters, digits, '_' and '-'; at most 32 characters)",
-            path=what,
-        )
-    if value in RESERVED:
-        raise ValidationError(
-            f"{value!r} is a reserved word of the key scheme, not a {what.replace('_', ' ')}",
-            path=what,
-        )
-    return value
+    return codec.convert(value, _ID_TYPES[what], what)
 
 
 def validate_uav_id(uav_id: object) -> str:
@@ -86,7 +44,7 @@ def validate_task_id(task_id: object) -> str:
 
 
 def validate_step(step: object) -> int:
-    return check_number(step, "step", lo=0, hi=1_000_000, integer=True)
+    return check_number(step, "step", lo=0, hi=fields.MAX_STEP, integer=True)
 
 
 def is_valid_uav_id(uav_id: object) -> bool:
@@ -102,32 +60,32 @@ def _uav_key(uav_id: str, kind: str) -> str:
 
 
 def status(uav_id: str) -> str:
-    """``couav/<id>/status``: the agent's periodic :class:`~couav.transport.messages.Status`."""
+    """``couav/<id>/status``: the agent's periodic :class:`~couav.transport.schemas.Status`."""
     return _uav_key(uav_id, "status")
 
 
 def cmd(uav_id: str) -> str:
-    """``couav/<id>/cmd``: :class:`~couav.transport.messages.Command` to one UAV."""
+    """``couav/<id>/cmd``: :class:`~couav.transport.schemas.Command` to one UAV."""
     return _uav_key(uav_id, "cmd")
 
 
 def ack(uav_id: str) -> str:
-    """``couav/<id>/ack``: the agent's :class:`~couav.transport.messages.Ack` of each command."""
+    """``couav/<id>/ack``: the agent's :class:`~couav.transport.schemas.Ack` of each command."""
     return _uav_key(uav_id, "ack")
 
 
 def param(uav_id: str) -> str:
-    """``couav/<id>/param``: :class:`~couav.transport.messages.ParamSet` for one UAV."""
+    """``couav/<id>/param``: :class:`~couav.transport.schemas.ParamSet` for one UAV."""
     return _uav_key(uav_id, "param")
 
 
 def event(uav_id: str) -> str:
-    """``couav/<id>/event``: the agent's :class:`~couav.transport.messages.Event` (exceptions)."""
+    """``couav/<id>/event``: the agent's :class:`~couav.transport.schemas.Event` (exceptions)."""
     return _uav_key(uav_id, "event")
 
 
 def task(uav_id: str) -> str:
-    """``couav/<id>/task``: a :class:`~couav.transport.messages.TaskAssignment` for one UAV."""
+    """``couav/<id>/task``: a :class:`~couav.transport.schemas.TaskAssignment` for one UAV."""
     return _uav_key(uav_id, "task")
 
 

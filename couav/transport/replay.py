@@ -92,7 +92,7 @@ class ReplayGuard:
             return None
 
     def admit_command(self, cmd) -> str | None:
-        """:meth:`admit` for a :class:`~couav.transport.messages.Command` (its seq, t and
+        """:meth:`admit` for a :class:`~couav.transport.schemas.Command` (its seq, t and
         sender)."""
         return self.admit(cmd.seq, cmd.t, cmd.sender)
 

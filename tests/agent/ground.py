@@ -7,10 +7,10 @@ import threading
 import time
 from collections.abc import Callable
 
-from couav.transport import keys
+from couav.transport import codec, keys
 from couav.transport.bus import Bus, BusConfig
-from couav.transport.messages import Ack, Command, Event, GsHeartbeat, ParamSet, Status
 from couav.transport.replay import SendSequence, sender_name
+from couav.transport.schemas import Ack, Event, GsHeartbeat, ParamSet, Status
 
 
 class Ground:
@@ -48,28 +48,29 @@ class Ground:
 
     # ---- sending --------------------------------------------------------------------------
     def send(self, kind: str, priority: str = "normal", cmd_id: str | None = None, **args) -> str:
+        """Send a command as any peer may: the bytes go out unchecked (a bad one too), so that
+        what the agent refuses is the agent's doing."""
         cmd_id = cmd_id or f"c{next(self._ids)}"
-        self.bus.put(
-            keys.cmd(self.uav_id),
-            Command(
-                cmd_id=cmd_id,
-                kind=kind,
-                args=args,
-                priority=priority,
-                seq=self._seq.next(),
-                t=time.time(),
-                sender=self.sender,
-            ),
+        self.send_raw(
+            {
+                "cmd_id": cmd_id,
+                "action": {**args, "kind": kind},
+                "priority": priority,
+                "seq": self._seq.next(),
+                "t": time.time(),
+                "sender": self.sender,
+            }
         )
         return cmd_id
 
     def send_raw(self, body: dict) -> None:
         import msgpack
 
-        self.bus.put_raw(keys.cmd(self.uav_id), msgpack.packb({"_k": "command", "_v": 1, **body}))
+        payload = {"_k": "command", "_v": codec.VERSION, **body}
+        self.bus.put_raw(keys.cmd(self.uav_id), msgpack.packb(payload))
 
     def set_params(self, **values) -> None:
-        self.bus.put(keys.param(self.uav_id), ParamSet(**values))
+        self.bus.put(keys.param(self.uav_id), codec.convert(values, ParamSet))
 
     def start_heartbeat(self, period_s: float = 0.2) -> None:
         def beat():

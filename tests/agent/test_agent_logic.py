@@ -3,17 +3,20 @@
 import asyncio
 import time
 
+import msgpack
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from couav.agent.agent import Agent, AgentConfig
 from couav.agent.autopilot import Autopilot, LinkLost, MissionProgress, Telemetry
-from couav.agent.commands import Hold
 from couav.agent.params import AgentParams, apply_param_set
+from couav.errors import DecodeError
 from couav.geo import GeoPoint, LocalFrame
-from couav.transport.messages import Command, Geofence, ParamSet
+from couav.transport import codec
+from couav.transport.actions import Hold
 from couav.transport.replay import SendSequence
+from couav.transport.schemas import Command, Geofence, ParamSet
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 F = LocalFrame(HOME)
@@ -108,8 +111,18 @@ def make_agent(params=None):
 _SEQ = SendSequence()
 
 
-def cmd(cid, kind, **args):
-    return Command(cmd_id=cid, kind=kind, args=args, seq=_SEQ.next(), t=time.time(), sender="test")
+def send(agent, cid, kind, priority="normal", **args):
+    """Deliver a command to ``agent`` as the bus does: the bytes a peer would put, decoded, then
+    ``_on_command`` (or ``_on_bad_command`` for bytes that do not decode)."""
+    body = {"_k": "command", "_v": codec.VERSION, "cmd_id": cid, "action": {**args, "kind": kind}}
+    body.update(priority=priority, seq=_SEQ.next(), t=time.time(), sender="test")
+    payload = msgpack.packb(body)
+    try:
+        command = codec.decode(Command, payload)
+    except DecodeError as e:
+        agent._on_bad_command("k", payload, e)
+        return
+    agent._on_command("k", command)
 
 
 def fenced():
@@ -125,8 +138,8 @@ def fenced():
 
 def test_duplicate_cmd_id_never_runs_twice():
     agent, ap, acks = make_agent()
-    agent._on_command("k", cmd("a1", "goby", north=5, east=0))
-    agent._on_command("k", cmd("a1", "goby", north=5, east=0))
+    send(agent, "a1", "goby", north=5, east=0)
+    send(agent, "a1", "goby", north=5, east=0)
     assert acks[0] == ("a1", "accepted", "")
     assert acks[1][1] == "rejected" and "duplicate cmd_id" in acks[1][2]
     assert len(agent.queue) == 1
@@ -135,12 +148,12 @@ def test_duplicate_cmd_id_never_runs_twice():
 def test_queued_gobys_are_checked_from_where_the_queue_leaves_the_uav():
     agent, ap, acks = make_agent(fenced())
     for i in range(3):
-        agent._on_command("k", cmd(f"g{i}", "goby", north=40, east=0))
+        send(agent, f"g{i}", "goby", north=40, east=0)
     states = [(cid, st) for cid, st, _ in acks]
     assert states == [("g0", "accepted"), ("g1", "accepted"), ("g2", "rejected")]
     assert "outside the geofence" in acks[2][2]  # the third would end 120 m north
     # a hold does not inherit the plan: it is checked from where the UAV is
-    agent._on_command("k", cmd("h", "hold"))
+    send(agent, "h", "hold")
     assert acks[-1] == ("h", "accepted", "")
 
 
@@ -148,12 +161,12 @@ def test_no_flight_on_a_critical_battery_and_nothing_while_the_link_is_down():
     agent, ap, acks = make_agent()
     ap.tel = ap.tel.with_(battery_pct=10.0)
     agent.monitor.check(ap.tel, 0.0)
-    agent._on_command("k", cmd("t", "takeoff", alt=5))
-    agent._on_command("k", cmd("l", "land"))
+    send(agent, "t", "takeoff", alt=5)
+    send(agent, "l", "land")
     assert acks[0][1] == "rejected" and "critical" in acks[0][2]
     assert acks[1] == ("l", "accepted", "")
     ap.tel = ap.tel.with_(connected=False)
-    agent._on_command("k", cmd("h", "hold"))
+    send(agent, "h", "hold")
     assert acks[2][1] == "rejected" and "link is down" in acks[2][2]
 
 
@@ -171,7 +184,8 @@ def test_a_command_from_before_a_reconnection_is_not_flown():
 
 def test_a_task_whose_runner_cannot_start_is_refused_with_the_reason(monkeypatch):
     from couav.agent import agent as agent_module
-    from couav.transport.messages import TaskAction, TaskAssignment
+    from couav.transport.actions import TaskTakeoff
+    from couav.transport.schemas import TaskAssignment
 
     class Broken:
         def __init__(self, autopilot, bus, ctx):
@@ -186,7 +200,7 @@ def test_a_task_whose_runner_cannot_start_is_refused_with_the_reason(monkeypatch
         uav_id="u1",
         members=("u1",),
         policy="abort",
-        actions=(TaskAction(kind="takeoff", step=0, sync=True, alt=10.0),),
+        actions=(TaskTakeoff(uav="u1", step=0, sync=True, alt=10.0),),
     )
     agent._on_task("k", task)
     assert events == [("task_rejected", "task t1 not started: barrier unavailable")]
@@ -254,22 +268,9 @@ _arg = st.one_of(
 )
 def test_every_command_gets_exactly_one_first_ack(kind, args, priority):
     agent, ap, acks = make_agent(fenced())
-    try:
-        c = Command(
-            cmd_id="f1",
-            kind=kind,
-            args=args,
-            priority=priority,
-            seq=_SEQ.next(),
-            t=time.time(),
-            sender="test",
-        )
-    except Exception:
-        # the message itself refuses it: the decoder's job (and the agent acks decode errors)
-        return
 
-    async def main():
-        agent._on_command("k", c)
+    async def main():  # what the bus would deliver: decoded, or refused with its cmd_id
+        send(agent, "f1", kind, priority, **args)
 
     asyncio.run(main())
     firsts = [a for a in acks if a[0] == "f1"]
@@ -282,9 +283,10 @@ def test_every_command_gets_exactly_one_first_ack(kind, args, priority):
 
 
 def test_pause_holds_a_running_task_and_resume_reissues_the_same_target():
+    from couav.transport.actions import TaskGoby
     from couav.transport.bus import Bus
     from couav.transport.config import BusConfig
-    from couav.transport.messages import TaskAction, TaskAssignment
+    from couav.transport.schemas import TaskAssignment
 
     agent, ap, acks = make_agent()
 
@@ -303,11 +305,9 @@ def test_pause_holds_a_running_task_and_resume_reissues_the_same_target():
             agent.bus = bus
             q = asyncio.create_task(agent.queue.run())
             try:
-                agent._on_command("k", cmd("p0", "pause"))  # nothing to pause yet
+                send(agent, "p0", "pause")  # nothing to pause yet
                 assert acks[-1][:2] == ("p0", "rejected") and "no task is running" in acks[-1][2]
-                acts = (
-                    TaskAction(kind="goby", step=0, sync=True, north=30.0, east=0.0, speed=4.0),
-                )
+                acts = (TaskGoby(uav="u1", step=0, sync=True, north=30.0, east=0.0, speed=4.0),)
                 agent._on_task(
                     "k",
                     TaskAssignment(
@@ -316,13 +316,13 @@ def test_pause_holds_a_running_task_and_resume_reissues_the_same_target():
                 )
                 await until(lambda: any(c[0] == "goto" for c in ap.calls), "the goby under way")
                 first = next(c for c in ap.calls if c[0] == "goto")
-                agent._on_command("k", cmd("r0", "resume"))  # not paused
+                send(agent, "r0", "resume")  # not paused
                 assert acks[-1][:2] == ("r0", "rejected") and "not paused" in acks[-1][2]
-                agent._on_command("k", cmd("p1", "pause", task="other"))  # not the task that runs
+                send(agent, "p1", "pause", task="other")  # not the task that runs
                 assert acks[-1][:2] == ("p1", "rejected") and "'t1'" in acks[-1][2]
-                agent._on_command("k", cmd("p2", "pause", task="t1", by="Bad By"))
-                assert acks[-1][:2] == ("p2", "rejected") and "args.by" in acks[-1][2]
-                agent._on_command("k", cmd("p3", "pause", task="t1"))
+                send(agent, "p2", "pause", task="t1", by="Bad By")
+                assert acks[-1][:2] == ("p2", "rejected") and "action.by" in acks[-1][2]
+                send(agent, "p3", "pause", task="t1")
                 await until(lambda: "done" in state("p3"), "pause done")
                 assert state("p3") == ["accepted", "done"] and ap.calls[-1] == ("hold",)
                 assert (
@@ -335,15 +335,15 @@ def test_pause_holds_a_running_task_and_resume_reissues_the_same_target():
                     0.0,
                     30.0,
                 )  # where it resumes to, not the hold
-                agent._on_command("k", cmd("p4", "pause", by="connectivity"))  # a second pauser
+                send(agent, "p4", "pause", by="connectivity")  # a second pauser
                 await until(lambda: "done" in state("p4"), "second pause done")
-                agent._on_command("k", cmd("r1", "resume"))
+                send(agent, "r1", "resume")
                 await until(lambda: "done" in state("r1"), "resume by the operator")
                 assert "still paused by connectivity" in acks[-1][2]
                 assert (
                     sum(c[0] == "goto" for c in ap.calls) == 1
                 )  # not re-issued while someone holds it
-                agent._on_command("k", cmd("r2", "resume", by="connectivity"))
+                send(agent, "r2", "resume", by="connectivity")
                 await until(lambda: "done" in state("r2"), "resume by the service")
                 await until(
                     lambda: sum(c[0] == "goto" for c in ap.calls) == 2, "the goby re-issued"

@@ -102,14 +102,14 @@ def test_goto_queue_in_order_and_bad_input_rejected(fly):
     # bad input while the queue flies: each rejected with the reason, the queue goes on
     out = frame.point(0, 300, 0)
     bad = {
-        "unknown kind": (g.send("teleport", x=1), "unknown command kind 'teleport'"),
+        "unknown kind": (g.send("teleport", x=1), "action.kind: must be one of arm, disarm"),
         "outside fence": (g.send("goto", lat=out.lat, lon=out.lon, alt=10), "outside the geofence"),
         "above ceiling": (g.send("goby", north=0, east=0, up=80), "above the geofence ceiling"),
     }
-    g.send_raw({"cmd_id": "wrongtype", "kind": "goto", "args": {"lat": "north", "lon": 8.5}})
-    g.send_raw({"cmd_id": "nan", "kind": "goto", "args": {"lat": math.nan, "lon": 8.5}})
-    bad["wrong type"] = ("wrongtype", "args.lat: must be a number, got string 'north'")
-    bad["nan"] = ("nan", "args.lat: must be a finite number, got nan")
+    g.send("goto", cmd_id="wrongtype", lat="north", lon=8.5)
+    g.send("goto", cmd_id="nan", lat=math.nan, lon=8.5)
+    bad["wrong type"] = ("wrongtype", "action.lat: must be a number, got string 'north'")
+    bad["nan"] = ("nan", "action.lat: must be a finite number, got nan")
     for what, (cid, words) in bad.items():
         a = g.final(cid, 5)
         assert a.state == "rejected" and words in a.reason, (what, a)
@@ -311,7 +311,7 @@ def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
 
 def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
     from couav.transport import keys
-    from couav.transport.messages import Ping, Pong, SyncMsg, SyncMsgReply
+    from couav.transport.schemas import Ping, Pong, SyncMsg, SyncMsgReply
 
     f = fly()
     g = f.ground
@@ -385,15 +385,10 @@ def test_mission_command_flies_every_waypoint(fly):
         track = [enu(s, home) for _, s in g.status]
     for e, n in pts:
         assert min(math.hypot(x - e, y - n) for x, y, _ in track) < 2.5, (e, n)
-    g.send_raw(
-        {
-            "cmd_id": "badmission",
-            "kind": "mission",
-            "args": {"items": [{"lat": items[0]["lat"], "lon": items[0]["lon"], "alt": "high"}]},
-        }
-    )
+    bad = [{"lat": items[0]["lat"], "lon": items[0]["lon"], "alt": "high"}]
+    g.send("mission", cmd_id="badmission", items=bad)
     a = g.final("badmission", 5)
-    assert a.state == "rejected" and "args.items[0].alt" in a.reason
+    assert a.state == "rejected" and "action.items[0].alt" in a.reason
 
 
 def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path):

@@ -20,7 +20,7 @@ def run(*args, timeout=30):
     "args, code, words",
     [
         (["--autopilot", "udpin://127.0.0.1:1"], 2, "the following arguments are required: --id"),
-        (["--id", "UAV 1", "--autopilot", "udpin://127.0.0.1:1"], 1, "is not a valid uav id"),
+        (["--id", "UAV 1", "--autopilot", "udpin://127.0.0.1:1"], 1, "is not a valid UAV id"),
         (
             ["--id", "u1", "--autopilot", "udpin://127.0.0.1:1", "--status-rate", "0"],
             1,

@@ -10,7 +10,10 @@ from couav.agent import commands as c
 from couav.agent.params import AgentParams, apply_param_set
 from couav.errors import ValidationError
 from couav.geo import GeoPoint, LocalFrame
-from couav.transport.messages import Command, Geofence, ParamSet, TaskAction
+from couav.transport import actions as act
+from couav.transport import codec
+from couav.transport.actions import KINDS, TaskGoto, TaskLand
+from couav.transport.schemas import Command, Geofence, ParamSet
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 F = LocalFrame(HOME)
@@ -25,63 +28,67 @@ FENCED = apply_param_set(
 )
 
 
+def action(kind, args, params=P):
+    return c.parse_action({**args, "kind": kind}, params)
+
+
 def test_typed_actions():
-    assert c.parse_action("goto", {"lat": 47.4, "lon": 8.5, "alt": 20, "speed": 4}, P) == c.Goto(
-        47.4, 8.5, 20.0, 4.0
+    assert action("goto", {"lat": 47.4, "lon": 8.5, "alt": 20, "speed": 4}) == act.Goto(
+        lat=47.4, lon=8.5, alt=20.0, speed=4.0
     )
-    assert c.parse_action("takeoff", {}, P) == c.Takeoff(P.takeoff_alt_m)
-    assert c.parse_action("goby", {"north": 10, "east": -5}, P) == c.Goby(10.0, -5.0)
-    assert c.parse_action("hold", {"hold_s": 3}, P) == c.Hold(3.0)
-    m = c.parse_action("mission", {"items": [{"lat": 47.4, "lon": 8.5, "alt": 10}]}, P)
+    assert action("takeoff", {}) == act.Takeoff(alt=P.takeoff_alt_m)
+    assert action("goby", {"north": 10, "east": -5}) == act.Goby(north=10.0, east=-5.0)
+    assert action("hold", {"hold_s": 3}) == act.Hold(hold_s=3.0)
+    m = action("mission", {"items": [{"lat": 47.4, "lon": 8.5, "alt": 10}]})
     assert m.items[0].alt == 10.0
 
 
 def test_unknown_kind():
     with pytest.raises(ValidationError) as e:
-        c.parse_action("teleport", {}, P)
-    assert e.value.path == "kind" and "unknown command kind 'teleport'" in str(e.value)
+        action("teleport", {})
+    assert e.value.path == "action.kind" and "got string 'teleport'" in str(e.value)
 
 
 @pytest.mark.parametrize(
     "args, path, words",
     [
-        ({"lat": "47.4", "lon": 8.5}, "args.lat", "must be a number, got string '47.4'"),
-        ({"lat": True, "lon": 8.5}, "args.lat", "must be a number, got boolean True"),
-        ({"lat": math.nan, "lon": 8.5}, "args.lat", "must be a finite number, got nan"),
-        ({"lat": 47.4, "lon": math.inf}, "args.lon", "must be a finite number, got inf"),
-        ({"lat": 95.0, "lon": 8.5}, "args.lat", "must be >= -90 and <= 90, got 95"),
-        ({"lon": 8.5}, "args.lat", "is required"),
-        ({"lat": 47.4, "lon": 8.5, "latt": 1}, "args.latt", "is not an argument of goto"),
-        ({"lat": 47.4, "lon": 8.5, "speed": 0}, "args.speed", "outside (0, 20]"),
-        ({"lat": 47.4, "lon": 8.5, "alt": 0.2}, "args.alt", "below the minimum flight altitude"),
+        ({"lat": "47.4", "lon": 8.5}, "action.lat", "must be a number, got string '47.4'"),
+        ({"lat": True, "lon": 8.5}, "action.lat", "must be a number, got boolean True"),
+        ({"lat": math.nan, "lon": 8.5}, "action.lat", "must be a finite number, got nan"),
+        ({"lat": 47.4, "lon": math.inf}, "action.lon", "must be a finite number, got inf"),
+        ({"lat": 95.0, "lon": 8.5}, "action.lat", "must be >= -90 and <= 90, got 95"),
+        ({"lon": 8.5}, "action.lat", "is missing: lat and lon go together"),
+        ({"lat": 47.4, "lon": 8.5, "latt": 1}, "action.latt", "is not a field of goto"),
+        ({"lat": 47.4, "lon": 8.5, "speed": 0}, "action.speed", "must be > 0 and <= 100, got 0"),
+        ({"lat": 47.4, "lon": 8.5, "speed": 30}, "action.speed", "30 m/s is outside (0, 20]"),
+        ({"lat": 47.4, "lon": 8.5, "alt": 0.2}, "action.alt", "must be >= 1 and <= 10000, got 0.2"),
     ],
 )
 def test_bad_goto_args(args, path, words):
     with pytest.raises(ValidationError) as e:
-        c.parse_action("goto", args, P)
+        action("goto", args)
     assert any(p.path == path and words in p.message for p in e.value.problems), e.value.problems
 
 
 def test_every_problem_reported():
     with pytest.raises(ValidationError) as e:
-        c.parse_action("goby", {"north": "x", "east": math.nan, "foo": 1}, P)
-    assert {p.path for p in e.value.problems} == {"args.north", "args.east", "args.foo"}
+        action("goby", {"north": "x", "east": math.nan, "foo": 1})
+    assert {p.path for p in e.value.problems} == {"action.north", "action.east", "action.foo"}
 
 
 def test_mission_item_problems_are_indexed():
     with pytest.raises(ValidationError) as e:
-        c.parse_action(
+        action(
             "mission",
             {"items": [{"lat": 47.4, "lon": 8.5, "alt": 10}, {"lat": 47.4, "alt": "high"}]},
-            P,
         )
     paths = {p.path for p in e.value.problems}
-    assert paths == {"args.items[1].lon", "args.items[1].alt"}
+    assert paths == {"action.items[1].lon", "action.items[1].alt"}
 
 
 def test_target_outside_geofence_says_where():
     out = F.point(0, 150, 0)
-    a = c.parse_action("goto", {"lat": out.lat, "lon": out.lon, "alt": 20}, FENCED)
+    a = action("goto", {"lat": out.lat, "lon": out.lon, "alt": 20}, FENCED)
     with pytest.raises(ValidationError) as e:
         c.check_target(a, HOME, HOME, FENCED)
     msg = str(e.value)
@@ -91,39 +98,48 @@ def test_target_outside_geofence_says_where():
 def test_goby_checked_from_planned_start_and_ceiling():
     start = F.point(0, 80, 20)
     with pytest.raises(ValidationError, match="outside the geofence"):
-        c.check_target(c.Goby(30.0, 0.0), start, HOME, FENCED)
-    assert c.check_target(c.Goby(-30.0, 0.0), start, HOME, FENCED) is not None
+        c.check_target(act.Goby(north=30.0, east=0.0), start, HOME, FENCED)
+    assert c.check_target(act.Goby(north=-30.0, east=0.0), start, HOME, FENCED) is not None
     with pytest.raises(ValidationError, match="above the geofence ceiling 50"):
-        c.check_target(c.Takeoff(60.0), HOME, HOME, FENCED)
+        c.check_target(act.Takeoff(alt=60.0), HOME, HOME, FENCED)
 
 
 def test_unknown_position_refuses_relative_motion():
     with pytest.raises(ValidationError, match="not known yet"):
-        c.check_target(c.Goby(1.0, 1.0), None, None, P)
+        c.check_target(act.Goby(north=1.0, east=1.0), None, None, P)
 
 
 def test_high_priority():
-    assert c.is_high_priority(Command(cmd_id="a", kind="hold", args={}))
-    assert c.is_high_priority(Command(cmd_id="a", kind="goto", args={}, priority="high"))
-    assert not c.is_high_priority(Command(cmd_id="a", kind="goto", args={}))
+    assert c.is_high_priority(Command(cmd_id="a", action=act.Hold()))
+    goto = act.Goto(lat=47.4, lon=8.5)
+    assert c.is_high_priority(Command(cmd_id="a", action=goto, priority="high"))
+    assert not c.is_high_priority(Command(cmd_id="a", action=goto))
 
 
 def test_task_action():
-    a = TaskAction(kind="goto", step=1, sync=True, lat=47.4, lon=8.5, alt=15.0)
-    assert c.action_from_task(a, 3, P) == c.Goto(47.4, 8.5, 15.0)
-    bad = TaskAction(kind="land", step=2, sync=False, lat=47.4)
-    with pytest.raises(ValidationError) as e:
-        c.action_from_task(bad, 4, P)
-    assert e.value.path == "actions[4].lat"
+    a = TaskGoto(uav="u1", step=1, sync=True, lat=47.4, lon=8.5, alt=15.0)
+    assert c.action_from_task(a, 3, P) == act.Goto(lat=47.4, lon=8.5, alt=15.0)
+    fast = TaskGoto(uav="u1", step=1, sync=True, lat=47.4, lon=8.5, speed=30.0)
+    with pytest.raises(ValidationError) as e:  # above this agent's maximum speed
+        c.action_from_task(fast, 4, P)
+    assert e.value.path == "actions[4].speed"
+    with pytest.raises(ValidationError) as e:  # a task's land at a target needs lat and lon
+        codec.convert(
+            {"kind": "land", "uav": "u1", "step": 2, "sync": False, "lat": 47.4},
+            TaskLand,
+            "actions[4]",
+        )
+    assert e.value.path == "actions[4].lon"
 
 
 def test_set_autopilot_param():
-    assert c.parse_action(
-        "set_autopilot_param", {"name": "SIM_BAT_SOC", "value": 0.1}, P
-    ) == c.SetAutopilotParam("SIM_BAT_SOC", 0.1)
+    assert action("set_autopilot_param", {"name": "SIM_BAT_SOC", "value": 0.1}) == (
+        act.SetAutopilotParam(name="SIM_BAT_SOC", value=0.1)
+    )
+    assert type(action("set_autopilot_param", {"name": "SIM_GPS_FAIL", "value": 1}).value) is int
     with pytest.raises(ValidationError) as e:
-        c.parse_action("set_autopilot_param", {"name": "sim bat; rm", "value": "x"}, P)
-    assert {p.path for p in e.value.problems} == {"args.name", "args.value"}
+        action("set_autopilot_param", {"name": "sim bat; rm", "value": "x"})
+    assert {p.path for p in e.value.problems} == {"action.name", "action.value"}
 
 
 _values = st.recursive(
@@ -137,7 +153,7 @@ _values = st.recursive(
 
 @settings(max_examples=300, deadline=None)
 @given(
-    kind=st.sampled_from(sorted(c._SCHEMA)) | st.text(max_size=10),
+    kind=st.sampled_from(sorted(KINDS)) | st.text(max_size=10),
     args=st.dictionaries(
         st.sampled_from(
             [
@@ -161,15 +177,15 @@ _values = st.recursive(
 )
 def test_any_input_is_an_action_or_a_validation_error(kind, args):
     try:
-        action = c.parse_action(kind, args, FENCED)
+        got = action(kind, args, FENCED)
     except ValidationError as e:
         assert e.problems and all(p.message for p in e.problems)
         return
     for name in ("lat", "lon", "alt", "north", "east", "up", "speed", "hold_s"):
-        v = getattr(action, name, None)
+        v = getattr(got, name, None)
         assert v is None or math.isfinite(v)
-    if action.kind in ("goto", "goby", "takeoff"):
+    if got.kind in ("goto", "goby", "takeoff"):
         try:
-            c.check_target(action, HOME, HOME, FENCED)
+            c.check_target(got, HOME, HOME, FENCED)
         except ValidationError:
             pass

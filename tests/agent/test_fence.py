@@ -4,7 +4,7 @@ import pytest
 
 from couav.agent.fence import Fence
 from couav.geo import GeoPoint, LocalFrame
-from couav.transport.messages import Geofence
+from couav.transport.schemas import Geofence
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 F = LocalFrame(HOME)

@@ -9,7 +9,7 @@ from couav.agent.monitor import ExceptionMonitor
 from couav.agent.params import AgentParams, apply_param_set
 from couav.agent.queue import CRITICAL, OPERATOR, SAFETY
 from couav.geo import GeoPoint, LocalFrame
-from couav.transport.messages import Geofence, ParamSet
+from couav.transport.schemas import Geofence, ParamSet
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 F = LocalFrame(HOME)

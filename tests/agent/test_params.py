@@ -9,7 +9,7 @@ from couav.agent.params import (
     param_set_from_mapping,
 )
 from couav.errors import ValidationError
-from couav.transport.messages import Geofence, ParamSet
+from couav.transport.schemas import Geofence, ParamSet
 
 HOME = (47.397742, 8.545594)
 

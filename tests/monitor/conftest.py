@@ -23,6 +23,7 @@ import pytest
 
 from couav.supervise import free_udp_block
 from couav.transport import free_port
+from couav.transport.actions import parse as parse_action
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent.parent
@@ -290,8 +291,8 @@ def send_commands(
     """Send Commands from a test-side bus session; wait for each one's final ack. cmd_id ->
     state."""
     from couav.transport import Bus, BusConfig, keys
-    from couav.transport.messages import Ack, Command
     from couav.transport.replay import SendSequence, sender_name
+    from couav.transport.schemas import Ack, Command
 
     bus = Bus(BusConfig.for_test(None, [zenoh_port]))
     states: dict[str, str] = {}
@@ -306,7 +307,11 @@ def send_commands(
             bus.put(
                 keys.cmd(uav),
                 Command(
-                    cmd_id=cid, kind=kind, args=args, seq=seq.next(), t=time.time(), sender=sender
+                    cmd_id=cid,
+                    action=parse_action(kind, args),
+                    seq=seq.next(),
+                    t=time.time(),
+                    sender=sender,
                 ),
             )
         deadline = time.monotonic() + timeout

@@ -25,7 +25,7 @@ import threading
 import time
 
 from couav.transport import Bus, BusConfig, keys
-from couav.transport.messages import Ack, Command, Event, Status, SyncArrival
+from couav.transport.schemas import Ack, Command, Event, Status, SyncArrival
 
 HOME = (47.397742, 8.545594, 488.0)
 

@@ -5,42 +5,46 @@ decoders."""
 
 from __future__ import annotations
 
-import dataclasses
 import random
 from collections.abc import Iterator
 
 import msgpack
+import msgspec.inspect
 from hypothesis import strategies as st
 
-from couav.transport import messages as m
+from couav.transport import codec
+from couav.transport import schemas as m
+from couav.transport.actions import TaskGoto, TaskLand, TaskTakeoff
+from couav.transport.actions import parse as parse_action
 
 NOW = 1_765_000_000.0
 
 
-def valid_examples() -> dict[str, list[m.Record]]:
+def valid_examples() -> dict[str, list[codec.Message]]:
     """Valid messages, by KIND, of the payloads an agent receives (and a few it sends)."""
     return {
         "command": [
             m.Command(
                 cmd_id="c1",
-                kind="goto",
-                args={"lat": 47.3978, "lon": 8.5457, "alt": 12.0, "speed": 4.0},
+                action=parse_action(
+                    "goto", {"lat": 47.3978, "lon": 8.5457, "alt": 12.0, "speed": 4.0}
+                ),
                 seq=7,
                 t=NOW,
                 sender="gs",
             ),
             m.Command(
                 cmd_id="c2",
-                kind="mission",
-                args={"items": [{"lat": 47.3978, "lon": 8.5457, "alt": 10.0}]},
+                action=parse_action(
+                    "mission", {"items": [{"lat": 47.3978, "lon": 8.5457, "alt": 10.0}]}
+                ),
                 seq=8,
                 t=NOW,
                 sender="gs",
             ),
             m.Command(
                 cmd_id="c3",
-                kind="takeoff",
-                args={"alt": 10.0},
+                action=parse_action("takeoff", {"alt": 10.0}),
                 priority="high",
                 seq=9,
                 t=NOW,
@@ -48,27 +52,33 @@ def valid_examples() -> dict[str, list[m.Record]]:
             ),
         ],
         "param": [
-            m.ParamSet(
-                geofence={
-                    "shape": "polygon",
-                    "ceiling_m": 50,
-                    "polygon": [[47.0, 8.0], [47.0, 8.01], [47.01, 8.01]],
-                },
-                default_speed=3.0,
-                seq=2,
+            codec.convert(
+                dict(
+                    geofence={
+                        "shape": "polygon",
+                        "ceiling_m": 50,
+                        "polygon": [[47.0, 8.0], [47.0, 8.01], [47.01, 8.01]],
+                    },
+                    default_speed=3.0,
+                    seq=2,
+                ),
+                m.ParamSet,
             ),
-            m.ParamSet(
-                geofence={
-                    "shape": "circle",
-                    "ceiling_m": 80,
-                    "lat": 47.39,
-                    "lon": 8.54,
-                    "radius_m": 300,
-                },
-                battery_warn_pct=30,
-                battery_crit_pct=15,
-                battery_crit_action="rtl",
-                status_rate_hz=5.0,
+            codec.convert(
+                dict(
+                    geofence={
+                        "shape": "circle",
+                        "ceiling_m": 80,
+                        "lat": 47.39,
+                        "lon": 8.54,
+                        "radius_m": 300,
+                    },
+                    battery_warn_pct=30,
+                    battery_crit_pct=15,
+                    battery_crit_action="rtl",
+                    status_rate_hz=5.0,
+                ),
+                m.ParamSet,
             ),
         ],
         "task": [
@@ -78,9 +88,9 @@ def valid_examples() -> dict[str, list[m.Record]]:
                 members=("uav1", "uav2"),
                 policy="abort",
                 actions=(
-                    m.TaskAction(kind="takeoff", step=0, sync=True, alt=10.0),
-                    m.TaskAction(
-                        kind="goto",
+                    TaskTakeoff(uav="uav1", step=0, sync=True, alt=10.0),
+                    TaskGoto(
+                        uav="uav1",
                         step=1,
                         sync=False,
                         lat=47.3979,
@@ -88,7 +98,7 @@ def valid_examples() -> dict[str, list[m.Record]]:
                         alt=15.0,
                         speed=5.0,
                     ),
-                    m.TaskAction(kind="land", step=2, sync=False),
+                    TaskLand(uav="uav1", step=2, sync=False),
                 ),
                 t=NOW,
             ),
@@ -133,7 +143,7 @@ JSON_VALUES = st.recursive(
 
 
 def field_names(cls) -> list[str]:
-    return [f.name for f in dataclasses.fields(cls)]
+    return [f.encode_name for f in msgspec.inspect.type_info(cls).fields if f.encode_name != "_v"]
 
 
 @st.composite
@@ -144,8 +154,9 @@ def wrong_fields(draw, cls) -> bytes:
     body = draw(
         st.dictionaries(st.sampled_from(names + ["_x", ""]), WIRE_VALUES, max_size=len(names) + 2)
     )
-    body["_k"] = draw(st.sampled_from([cls.KIND, cls.KIND, cls.KIND, "command", 1, None]))
-    body["_v"] = draw(st.sampled_from([cls.VERSION, cls.VERSION, cls.VERSION + 1, "1", True, -1]))
+    kind, version = codec.kind_of(cls), codec.VERSION
+    body["_k"] = draw(st.sampled_from([kind, kind, kind, "command", 1, None]))
+    body["_v"] = draw(st.sampled_from([version, version, version + 1, "1", True, -1]))
     return msgpack.packb(body, use_bin_type=True)
 
 
@@ -170,9 +181,9 @@ def mutated(draw, valid: bytes) -> bytes:
 
 
 @st.composite
-def field_swapped(draw, msg: m.Record) -> bytes:
+def field_swapped(draw, msg: codec.Message) -> bytes:
     """A valid message's wire map with one field (possibly nested) replaced by anything."""
-    body = msgpack.unpackb(m.encode(msg), raw=False)
+    body = msgpack.unpackb(codec.encode(msg), raw=False)
     target = body
     path = [k for k in body if k not in ("_k", "_v")]
     key = draw(st.sampled_from(path))
@@ -232,10 +243,10 @@ def random_payloads(rng: random.Random, valid: list[bytes], kind: str, cls) -> I
             yield bytes(b)
         elif c == 2:  # oversized (over MAX_PAYLOAD), or a huge field under it
             if rng.random() < 0.5:
-                yield base + b"\x00" * (m.MAX_PAYLOAD + 1 - len(base) + rng.randrange(1000))
+                yield base + b"\x00" * (codec.MAX_PAYLOAD + 1 - len(base) + rng.randrange(1000))
             else:
                 body = msgpack.unpackb(base, raw=False)
-                body[rng.choice(names)] = "A" * rng.randint(1000, m.MAX_PAYLOAD - 200)
+                body[rng.choice(names)] = "A" * rng.randint(1000, codec.MAX_PAYLOAD - 200)
                 yield msgpack.packb(body, use_bin_type=True)
         elif c == 3:  # wrongly typed field
             body = msgpack.unpackb(base, raw=False)

@@ -19,7 +19,8 @@ import time
 
 from couav.errors import CouavError
 from couav.transport import Bus, BusConfig
-from couav.transport import messages as m
+from couav.transport import schemas as m
+from couav.transport.actions import parse as parse_action
 from couav.transport.deployment import Deployment
 
 
@@ -32,7 +33,7 @@ def message_for(key: str, tag: str):
     kind = key.rsplit("/", 1)[-1]
     uav = key.split("/")[1]
     if kind == "cmd":
-        return m.Command(cmd_id=tag, kind="arm", args={}, t=time.time(), sender="test")
+        return m.Command(cmd_id=tag, action=parse_action("arm", {}), t=time.time(), sender="test")
     if kind == "param":
         return m.ParamSet(status_rate_hz=5.0, seq=_num(tag))
     if kind == "task":

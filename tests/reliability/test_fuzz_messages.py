@@ -10,7 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from couav.errors import CouavError, DecodeError
-from couav.transport import messages as m
+from couav.transport import codec
+from couav.transport import schemas as m
 from tests.reliability.hostile import (
     WIRE_VALUES,
     field_swapped,
@@ -36,7 +37,7 @@ EACH_KIND = settings(FUZZ, max_examples=40)  # every registered kind, fewer exam
 def decode_or_error(cls, data: bytes):
     """The message, or None for a DecodeError; any other exception fails the test with its type."""
     try:
-        msg = m.decode(cls, data)
+        msg = codec.decode(cls, data)
     except DecodeError as e:
         assert str(e), "a DecodeError must say what is wrong"
         return None
@@ -45,7 +46,7 @@ def decode_or_error(cls, data: bytes):
     except Exception as e:  # noqa: BLE001 - this is what the test looks for
         pytest.fail(f"{cls.__name__}: {type(e).__name__} on {data[:80]!r}: {e}")
     assert isinstance(msg, cls)
-    again = m.decode(cls, m.encode(msg))  # a decoded message is a valid one
+    again = codec.decode(cls, codec.encode(msg))  # a decoded message is a valid one
     assert again == msg
     return msg
 
@@ -74,7 +75,7 @@ def test_wrongly_typed_fields(kind, data):
 @given(data=st.data())
 def test_mutated_and_truncated_valid_payloads(kind, data):
     msg = data.draw(st.sampled_from(EXAMPLES[kind]))
-    decode_or_error(type(msg), data.draw(mutated(m.encode(msg))))
+    decode_or_error(type(msg), data.draw(mutated(codec.encode(msg))))
 
 
 @pytest.mark.parametrize("kind", sorted(EXAMPLES))
@@ -88,8 +89,8 @@ def test_one_field_replaced_by_anything(kind, data):
 @pytest.mark.parametrize("kind", ["command", "param", "task", "syncmsg"])
 def test_oversized_and_deeply_nested(kind):
     cls = m.REGISTRY[kind]
-    base = m.encode(EXAMPLES[kind][0])
-    assert decode_or_error(cls, base + b"\x00" * m.MAX_PAYLOAD) is None
+    base = codec.encode(EXAMPLES[kind][0])
+    assert decode_or_error(cls, base + b"\x00" * codec.MAX_PAYLOAD) is None
     import msgpack
 
     body = msgpack.unpackb(base)
@@ -104,19 +105,20 @@ def test_oversized_and_deeply_nested(kind):
 
 @FUZZ
 @given(
+    kind=st.sampled_from(["goto", "goby", "mission", "takeoff", "hold", "land", "x"]) | WIRE_VALUES,
     args=st.dictionaries(
         st.sampled_from(
             ["lat", "lon", "alt", "speed", "north", "east", "up", "hold_s", "items", "yaw", "x"]
         ),
         WIRE_VALUES,
         max_size=6,
-    )
+    ),
 )
-def test_command_args_checked_on_decode(args):
+def test_command_args_checked_on_decode(kind, args):
     import msgpack
 
-    body = msgpack.unpackb(m.encode(EXAMPLES["command"][0]))
-    body["args"] = args
+    body = msgpack.unpackb(codec.encode(EXAMPLES["command"][0]))
+    body["action"] = {**args, "kind": kind}
     decode_or_error(m.Command, msgpack.packb(body, use_bin_type=True))
 
 
@@ -124,4 +126,4 @@ def test_command_args_checked_on_decode(args):
 @given(data=st.data())
 def test_peek_never_raises(data):
     payload = data.draw(st.binary(max_size=100) | wrong_fields(m.Command))
-    m.peek(payload, "cmd_id")  # the agent reads a bad command's id with it: it must not raise
+    codec.peek(payload, "cmd_id")  # the agent reads a bad command's id with it: it must not raise

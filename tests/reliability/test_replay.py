@@ -7,8 +7,9 @@ import threading
 import pytest
 
 from couav.errors import ValidationError
-from couav.transport.messages import Command
+from couav.transport.actions import parse as parse_action
 from couav.transport.replay import ReplayGuard
+from couav.transport.schemas import Command
 
 
 class Clock:
@@ -75,7 +76,7 @@ def test_window_boundary_and_time_passing(clock):
 
 def test_admit_command_uses_seq_t_and_sender(clock):
     g = ReplayGuard(10.0, clock=clock)
-    cmd = Command(cmd_id="c1", kind="arm", args={}, seq=3, t=clock.t, sender="gs")
+    cmd = Command(cmd_id="c1", action=parse_action("arm", {}), seq=3, t=clock.t, sender="gs")
     assert g.admit_command(cmd) is None
     assert g.admit_command(cmd) == "replayed: seq 3 already seen from gs"
 

@@ -14,18 +14,18 @@ import pytest
 import couav
 from couav.errors import CommandTimeout, DecodeError, ValidationError
 from couav.transport import keys
+from couav.transport.actions import parse as parse_action
 from couav.transport.bus import Bus
 from couav.transport.config import BusConfig, free_port
-from couav.transport.messages import Ack, Command
 from couav.transport.replay import SendSequence, sender_name
+from couav.transport.schemas import Ack, Command
 from tests.agent.test_agent_logic import make_agent
 
 
 def command(cid: str, seq: int, t: float | None = None, sender: str = "gs") -> Command:
     return Command(
         cmd_id=cid,
-        kind="goby",
-        args={"north": 5.0, "east": 0.0},
+        action=parse_action("goby", {"north": 5.0, "east": 0.0}),
         seq=seq,
         t=time.time() if t is None else t,
         sender=sender,

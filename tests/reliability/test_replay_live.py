@@ -12,8 +12,9 @@ import pytest
 
 from couav.geo import GeoPoint, LocalFrame
 from couav.transport import keys
-from couav.transport.messages import Command
+from couav.transport.actions import parse as parse_action
 from couav.transport.replay import SendSequence
+from couav.transport.schemas import Command
 from tests.agent.ground import Ground
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
@@ -43,7 +44,7 @@ def test_replayed_stale_and_future_commands_are_refused_and_a_retransmission_is_
         def put(
             cmd_id: str, kind: str, args: dict, seq: int, t: float, who: str = sender
         ) -> Command:
-            cmd = Command(cmd_id=cmd_id, kind=kind, args=args, seq=seq, t=t, sender=who)
+            cmd = Command(cmd_id=cmd_id, action=parse_action(kind, args), seq=seq, t=t, sender=who)
             g.bus.put(keys.cmd("uav1"), cmd)
             return cmd
 

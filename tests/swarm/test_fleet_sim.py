@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 import couav
-from couav.errors import CommandRejected, UnknownUAV
+from couav.errors import CommandRejected, UnknownUAV, ValidationError
 from couav.supervise import Supervisor, free_udp_block
 from couav.swarm.legacy import legacy_to_document
 from couav.swarm.validate import check_task
+from couav.transport.actions import parse as parse_action
 from couav.transport.config import BusConfig, free_port
 
 pytestmark = pytest.mark.slow
@@ -535,7 +536,7 @@ def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yi
 def test_a_uav_pushed_off_its_path_is_brought_back(world):
     from couav.swarm.services.runner import CooperationServices, DivergenceConfig
     from couav.transport import keys
-    from couav.transport.messages import Command
+    from couav.transport.schemas import Command
 
     async def go():
         async with world.fleet() as fleet:
@@ -556,8 +557,7 @@ def test_a_uav_pushed_off_its_path_is_brought_back(world):
                     keys.cmd("uav3"),
                     Command(
                         cmd_id="gust-1",
-                        kind="goby",
-                        args={"north": 0.0, "east": 15.0},
+                        action=parse_action("goby", {"north": 0.0, "east": 15.0}),
                         priority="high",
                         seq=1,
                         t=time.time(),
@@ -824,9 +824,13 @@ def test_fleet_api_status_commands_ping_sync_msg_and_errors(world):
             assert set(res) == {"uav1", "uav2"} and all(
                 r.ok and r.value.state == "accepted" for r in res.values()
             )
-            # a bad command is refused by the agent with its reason (nothing moves)
-            res = await fleet.command("uav1", "goto", {"lat": 47.0})
+            # a malformed command never leaves the application (lat without lon: typed, checked)
+            with pytest.raises(ValidationError, match="lon: is missing"):
+                await fleet.command("uav1", "goto", {"lat": 47.0})
+            # one the agent's own rules refuse comes back refused, with its reason (nothing moves)
+            res = await fleet.goto("uav1", lat=47.0, lon=8.0, speed=50.0)
             assert not res["uav1"].ok and isinstance(res["uav1"].error, CommandRejected)
+            assert "50 m/s is outside (0, 20]" in str(res["uav1"].error)
 
     run(go())
 

@@ -16,7 +16,7 @@ import pytest
 from couav.transport import keys
 from couav.transport.bus import Bus
 from couav.transport.config import BusConfig, free_port
-from couav.transport.messages import SyncArrival
+from couav.transport.schemas import SyncArrival
 from couav.transport.testing import Child, config_json
 
 AGENT = str(Path(__file__).with_name("barrier_agent.py"))
@@ -244,7 +244,7 @@ def test_an_agent_that_joins_late_catches_up_and_a_finished_member_may_leave(swa
 
 
 def test_a_member_whose_run_failed_is_lost_while_its_agent_lives(swarm):
-    from couav.transport.messages import Event
+    from couav.transport.schemas import Event
 
     for u in ("a", "b"):
         swarm.start(u)

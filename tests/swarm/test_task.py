@@ -50,7 +50,7 @@ def paths(doc):
 def test_good_task_parses_into_dataclasses():
     t = check_task(good_doc())
     assert t.uavs == ["alpha", "bravo"]
-    assert t.actions[1].north == 20.0 and t.actions[1].index == 1 and t.actions[1].speed == 5.0
+    assert t.actions[1].north == 20.0 and t.indexed()[1][0] == 1 and t.actions[1].speed == 5.0
     assert barrier_count(t) == 3
     steps = split_steps(t)
     assert [len(s.actions) for s in steps["alpha"]] == [1, 2, 1, 1]
@@ -260,16 +260,17 @@ def test_schema_names_the_same_keys_and_kinds_as_the_code():
     from importlib.resources import files
 
     schema = json.loads(files("couav.swarm").joinpath("task_schema.json").read_text())
-    action = schema["$defs"]["action"]
-    assert set(action["properties"]) == set(task_mod.COMPULSORY + task_mod.OPTIONAL)
-    assert action["required"] == list(task_mod.COMPULSORY)
-    assert action["properties"]["kind"]["enum"] == list(task_mod.KINDS)
-    assert set(schema["properties"]) == set(task_mod.TOP_LEVEL)
-    for rule in action["allOf"]:
-        kind = rule["if"]["properties"]["kind"]["const"]
-        names = rule["then"].get("propertyNames")
-        if names:
-            assert set(names["enum"]) == set(task_mod.COMPULSORY) | task_mod.ALLOWED[kind]
+    defs = schema["$defs"]
+    assert set(defs["Task"]["properties"]) == set(task_mod.TOP_LEVEL)
+    kinds = {}
+    for ref in defs["Task"]["properties"]["actions"]["items"]["anyOf"]:
+        d = defs[ref["$ref"].rsplit("/", 1)[1]]
+        kinds[d["properties"]["kind"]["enum"][0]] = d
+    assert list(kinds) == list(task_mod.KINDS)
+    for kind, d in kinds.items():
+        assert set(d["properties"]) == set(task_mod.COMPULSORY) | task_mod.ALLOWED[kind]
+        assert set(task_mod.COMPULSORY) <= set(d["required"])
+        assert d["additionalProperties"] is False
 
 
 _junk = st.recursive(

@@ -16,9 +16,11 @@ from couav.agent.step_sync import StepAborted
 from couav.agent.task_runner import TaskRunner
 from couav.errors import CouavTimeout
 from couav.geo import GeoPoint, LocalFrame
+from couav.transport import actions as act
+from couav.transport.actions import task_action
 from couav.transport.bus import Bus
 from couav.transport.config import BusConfig
-from couav.transport.messages import TaskAction, TaskAssignment
+from couav.transport.schemas import TaskAssignment
 
 HOME = GeoPoint(47.3977, 8.5456, 488.0)
 
@@ -49,7 +51,7 @@ class StandIn:
 
     async def perform(self, action):
         self.performed.append(action)
-        if isinstance(action, c.Hold) and action.hold_s is None:
+        if isinstance(action, act.Hold) and action.hold_s is None:
             return
         for _ in range(10):  # vehicle time passes while it flies
             await asyncio.sleep(0.005)
@@ -69,7 +71,7 @@ def assignment(actions, members=("solo",), policy="abort"):
 
 
 def A(kind, step, sync=False, **kw):
-    return TaskAction(kind=kind, step=step, sync=sync, **kw)
+    return task_action(kind, uav="solo", step=step, sync=sync, **kw)
 
 
 def run(coro):
@@ -126,7 +128,7 @@ def test_abort_stops_the_action_under_way_and_holds():
     slow = ctx.perform
 
     async def perform(action):  # the goby takes long in wall time: the abort comes meanwhile
-        if isinstance(action, c.Goby):
+        if isinstance(action, act.Goby):
             await asyncio.sleep(5.0)
         await slow(action)
 
@@ -164,7 +166,7 @@ def test_a_paused_action_does_not_run_out_of_its_time_limit_and_a_hold_resumes_f
     gate = {"goby_calls": 0}
 
     async def perform(action):
-        if isinstance(action, c.Goby):  # the leg takes 3 s of vehicle time, 150 ms of wall time
+        if isinstance(action, act.Goby):  # the leg takes 3 s of vehicle time, 150 ms of wall time
             gate["goby_calls"] += 1
             for _ in range(30):
                 await asyncio.sleep(0.005)
@@ -186,7 +188,7 @@ def test_a_paused_action_does_not_run_out_of_its_time_limit_and_a_hold_resumes_f
             await asyncio.sleep(0.005)
         await asyncio.sleep(0.05)
         await runner.pause()
-        assert runner.paused and isinstance(ctx.performed[-1], c.Hold)
+        assert runner.paused and isinstance(ctx.performed[-1], act.Hold)
         for _ in range(40):  # 20 s of vehicle time pass while paused: far over the 5 s limit
             ctx.vt += 0.5
             await asyncio.sleep(0.005)

@@ -8,15 +8,15 @@ import logging
 import msgpack
 from transport_peer import status  # noqa: E402  (tests/transport is on sys.path: rootdir-relative import)
 
-from couav.transport import Bus, BusConfig, free_port, keys
-from couav.transport import messages as m
+from couav.transport import Bus, BusConfig, codec, free_port, keys
+from couav.transport import schemas as m
 
 
 def test_receiving_process_rejects_bad_payloads_and_keeps_running(spawn):
     port = free_port()
     child = spawn("listen", BusConfig.for_test(port))
     child.expect("READY")
-    good = m.encode(status("uav1", 7))
+    good = codec.encode(status("uav1", 7))
     wrong_type = msgpack.unpackb(good)
     wrong_type["lat"] = "north"
     bad = [
@@ -24,8 +24,8 @@ def test_receiving_process_rejects_bad_payloads_and_keeps_running(spawn):
         b"\x93\x01\x02\x03",  # msgpack, not a map
         msgpack.packb({**msgpack.unpackb(good), "lat": float("nan")}),
         msgpack.packb(wrong_type),  # wrongly typed field
-        m.encode(m.Ack(cmd_id="c1", state="done")),  # another message kind on a status key
-        b"\x80" * (m.MAX_PAYLOAD + 1),  # oversized
+        codec.encode(m.Ack(cmd_id="c1", state="done")),  # another message kind on a status key
+        b"\x80" * (codec.MAX_PAYLOAD + 1),  # oversized
     ]
     with Bus(BusConfig.for_test(None, [port])) as bus:
         assert bus.wait_matching(keys.status("uav1"), 10)
@@ -58,7 +58,7 @@ def test_rejections_are_counted_per_key_and_reason(caplog):
         with caplog.at_level(logging.WARNING, logger="couav.transport.bus"):
             tx.put_raw(keys.status("a"), b"junk")
             tx.put_raw(keys.status("a"), b"junk")
-            tx.put_raw(keys.status("b"), b"\x00" * (m.MAX_PAYLOAD + 5))
+            tx.put_raw(keys.status("b"), b"\x00" * (codec.MAX_PAYLOAD + 5))
             tx.put(keys.status("b"), status("b", 1))
             import time
 

@@ -1,25 +1,31 @@
-"""docs/protocol.md matches the code: the generated message tables and every key function."""
+"""docs/protocol.md and the task file's JSON schema match the code: what
+scripts/protocol_doc.py writes, and every key function documented."""
 
 from __future__ import annotations
 
+import importlib.util
 import inspect
 from pathlib import Path
 
 from couav.transport import keys
-from couav.transport.messages import schema_markdown
 
-DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
+ROOT = Path(__file__).resolve().parents[2]
+DOC = ROOT / "docs" / "protocol.md"
 
 
-def test_message_tables_are_current():
-    text = DOC.read_text()
-    begin = text.index("<!-- message tables:")
-    begin = text.index("\n", begin) + 1
-    end = text.index("<!-- end of message tables -->")
-    assert text[begin:end] == schema_markdown(), (
-        "docs/protocol.md is stale: regenerate its message tables with "
-        ".venv/bin/python -c 'from couav.transport.messages import update_doc; update_doc()'"
-    )
+def _script():
+    spec = importlib.util.spec_from_file_location("protocol_doc", ROOT / "scripts/protocol_doc.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_message_tables_and_task_schema_are_what_the_script_writes():
+    script = _script()
+    fix = "regenerate them with .venv/bin/python scripts/protocol_doc.py"
+    assert DOC.read_text() == script.protocol_text(DOC.read_text()), f"docs/protocol.md: {fix}"
+    assert script.TASK_SCHEMA.read_text() == script.task_schema_text(), f"task_schema.json: {fix}"
+    assert "#### `Goto` (kind `goto`)" in DOC.read_text()  # the tables are really there
 
 
 def test_every_key_function_is_documented():

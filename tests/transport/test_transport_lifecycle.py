@@ -12,7 +12,7 @@ import pytest
 
 from couav.errors import TransportError
 from couav.transport import Bus, BusConfig, free_port, keys
-from couav.transport import messages as m
+from couav.transport import schemas as m
 from couav.transport.bus import Stream
 
 
@@ -21,7 +21,8 @@ def test_a_process_that_forgets_to_close_its_bus_still_exits(tmp_path):
     script = tmp_path / "forgetful.py"
     script.write_text(
         textwrap.dedent(f"""
-        from couav.transport import Bus, BusConfig, keys, messages as m
+        from couav.transport import Bus, BusConfig, keys
+        from couav.transport import schemas as m
         bus = Bus(BusConfig.for_test({port}))
         bus.subscribe(keys.all_status(), m.Status, lambda k, s: None)
         bus.watch_liveliness(keys.all_alive(), lambda k, a: None)

@@ -6,7 +6,7 @@ import threading
 import time
 
 from couav.transport import Bus, BusConfig, free_port, keys
-from couav.transport import messages as m
+from couav.transport import schemas as m
 
 
 def test_typed_status_crosses_processes(spawn):

@@ -7,7 +7,7 @@ import signal
 import time
 
 from couav.transport import Bus, BusConfig, free_port, keys
-from couav.transport import messages as m
+from couav.transport import schemas as m
 
 
 def test_query_gets_a_reply_from_every_peer(spawn):

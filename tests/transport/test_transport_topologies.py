@@ -170,7 +170,7 @@ def test_a_plain_zenoh_peer_on_the_rendezvous_hears_couav(spawn):
     body = got[0][1]
     assert (
         body["_k"] == "status"
-        and body["_v"] == 1
+        and body["_v"] == 2  # the wire version, couav.transport.codec.VERSION
         and body["id"] == "talker"
         and -90 <= body["lat"] <= 90
     )

@@ -25,7 +25,7 @@ import threading
 import time
 
 from couav.transport import Bus, BusConfig, keys
-from couav.transport import messages as m
+from couav.transport import schemas as m
 
 
 def status(uav_id: str, seq: int = 0) -> m.Status:

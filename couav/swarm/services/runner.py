@@ -35,7 +35,8 @@ from couav.swarm.services.divergence import DivergenceTracker
 from couav.swarm.services.stall import stalled_pause
 from couav.swarm.services.state import Leg, UAVState
 from couav.transport import keys
-from couav.transport.messages import Event, SyncArrival
+from couav.transport.actions import Goto, Hold, Pause, Resume
+from couav.transport.schemas import Event, SyncArrival
 
 log = logging.getLogger(__name__)
 
@@ -197,7 +198,7 @@ class CooperationServices:
             self.paused.pop(uav, None)
             try:
                 await self.fleet.command_one(
-                    uav, "resume", {"task": task, "by": by}, priority="high", _service=True
+                    uav, Resume(task=task, by=by), priority="high", _service=True
                 )
             except CouavError as e:
                 log.warning("%s: resuming task %s on exit failed: %s", uav, task, e)
@@ -300,10 +301,10 @@ class CooperationServices:
                     self.paused[uav] = (task, why)
                     self._paused_since[uav] = time.monotonic()
                     await self.fleet.command_one(
-                        uav, "pause", {"task": task, "by": why}, priority="high", _service=True
+                        uav, Pause(task=task, by=why), priority="high", _service=True
                     )
                 else:
-                    await self.fleet.command_one(uav, "hold", priority="high", _service=True)
+                    await self.fleet.command_one(uav, Hold(), priority="high", _service=True)
             except CouavError as e:
                 self.paused.pop(uav, None)
                 self._paused_since.pop(uav, None)
@@ -331,7 +332,7 @@ class CooperationServices:
         ``context``."""
         try:
             await self.fleet.command_one(
-                uav, "resume", {"task": task, "by": by}, priority="high", _service=True
+                uav, Resume(task=task, by=by), priority="high", _service=True
             )
         except CouavError as e:
             self._event(
@@ -346,12 +347,11 @@ class CooperationServices:
         suspended action again toward the same target (its task stays alive, its barrier waits)."""
         try:
             await self.fleet.command_one(
-                uav, "pause", {"task": task, "by": why}, priority="high", wait="done", _service=True
+                uav, Pause(task=task, by=why), priority="high", wait="done", _service=True
             )
             await self.fleet.command_one(
                 uav,
-                "resume",
-                {"task": task, "by": why},
+                Resume(task=task, by=why),
                 priority="high",
                 wait="done",
                 _service=True,
@@ -376,8 +376,7 @@ class CooperationServices:
         try:
             await self.fleet.command_one(
                 uav,
-                "goto",
-                {"lat": float(lat), "lon": float(lon), "alt": alt, "speed": leg.speed},
+                Goto(lat=float(lat), lon=float(lon), alt=alt, speed=leg.speed),
                 _service=True,
             )
         except CouavError as e:
