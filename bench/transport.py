@@ -15,6 +15,12 @@ Figures (the last line of output is one JSON object with them):
   Baseline: a clean exit (``liveliness_exit_ms``).
 - ``liveliness_hang_s``: SIGSTOP of a peer -> the watcher sees its token go; the lease is
   tuned (``lease_ms``), since a frozen process keeps its TCP socket open.
+- ``status_encode_us`` / ``status_decode_us`` / ``status_build_encode_us``: microseconds per
+  ``Status`` through the codec alone (no network): encode a built message (the new codec checks
+  it by decoding what it would send), decode and validate its bytes, and build one from its
+  fields then encode it (the old messages validated when built). Baseline in the same run: the
+  tree at ``bench/baseline.py``'s ``BEFORE`` (``*_before_us``), timed by the same code in its own
+  process; each figure is the best of 7 rounds of 2000.
 """
 
 from __future__ import annotations
@@ -24,15 +30,18 @@ import json
 import os
 import signal
 import statistics
+import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
-from couav.transport import Bus, BusConfig, free_port, keys  # noqa: E402
-from couav.transport import messages as m
+from bench import baseline  # noqa: E402
+from couav.transport import Bus, BusConfig, codec, free_port, keys  # noqa: E402
+from couav.transport import schemas as m  # noqa: E402
 from couav.transport.testing import Child, config_json  # noqa: E402
 
 HANG_LEASE_MS = 1000
@@ -66,6 +75,58 @@ def status(uav_id: str, seq: int, t: float | None = None) -> m.Status:
     )
 
 
+# ---- the codec alone: today's tree against BEFORE's, the same code in a process each -------
+
+CODEC_TIMING = r"""
+import json, time
+import couav.transport as t
+
+FIELDS = dict(
+    id="uav1", t=1.7e9, vt=12.5, lat=47.3977, lon=8.5456, alt=488.0, rel_alt=20.0, vx=1.2,
+    vy=-0.4, vz=0.0, heading=271.5, armed=True, mode="MISSION", in_air=True, battery_v=15.8,
+    battery_a=9.3, battery_pct=76.0, gps_ok=True, step=2, task="survey", queue_len=3,
+    cmd_id="c-000123",
+)
+if hasattr(t, "codec"):  # this tree: msgspec structs, checked on encode and decode
+    from couav.transport import codec, schemas
+    Status, encode, decode = schemas.Status, codec.encode, codec.decode
+else:  # BEFORE: validating dataclasses
+    from couav.transport import messages
+    Status, encode, decode = messages.Status, messages.encode, messages.decode
+
+msg = Status(**FIELDS)
+data = encode(msg)
+assert decode(Status, data) == msg
+
+
+def best_us(fn, n=2000, rounds=7):
+    best = float("inf")
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best * 1e6
+
+
+print(json.dumps({
+    "encode_us": best_us(lambda: encode(msg)),
+    "decode_us": best_us(lambda: decode(Status, data)),
+    "build_encode_us": best_us(lambda: encode(Status(**FIELDS))),
+    "bytes": len(data),
+}))
+"""
+
+
+def measure_codec(before: bool) -> dict:
+    argv = [sys.executable, "-c", CODEC_TIMING]
+    if before:
+        out = baseline.run(argv, capture_output=True, text=True, check=True)
+    else:
+        out = subprocess.run(argv, capture_output=True, text=True, check=True, cwd=ROOT)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 # ---- child roles ----------------------------------------------------------------------------
 
 
@@ -82,7 +143,7 @@ def child_latency(config: BusConfig, count: int, rate: float, raw: bool) -> None
                 key, congestion_control=zenoh.CongestionControl.BLOCK
             )
             for i in range(count):
-                pub.put(m.encode(status("lat", i)))
+                pub.put(codec.encode(status("lat", i)))
                 time.sleep(1.0 / rate)
             pub.undeclare()
         else:
@@ -312,6 +373,7 @@ def main() -> int:
     duration = 3.0 if args.quick else 10.0
     rounds = 3 if args.quick else 7
     t_start = time.time()
+    codec_now, codec_before = measure_codec(before=False), measure_codec(before=True)
     raw = measure_latency(count, raw=True)
     typed = measure_latency(count, raw=False)
     expected, delivered, dupes = measure_fanin(5, 10, duration, 10.0)
@@ -329,7 +391,15 @@ def main() -> int:
         "raw_latency_ms_median": round(statistics.median(raw), 3),
         "raw_latency_ms_p99": round(pct(raw, 0.99), 3),
         "latency_samples": len(typed),
-        "status_bytes": len(m.encode(status("lat", 0))),
+        "status_bytes": len(codec.encode(status("lat", 0))),
+        "status_encode_us": round(codec_now["encode_us"], 2),
+        "status_decode_us": round(codec_now["decode_us"], 2),
+        "status_build_encode_us": round(codec_now["build_encode_us"], 2),
+        "status_encode_before_us": round(codec_before["encode_us"], 2),
+        "status_decode_before_us": round(codec_before["decode_us"], 2),
+        "status_build_encode_before_us": round(codec_before["build_encode_us"], 2),
+        "status_bytes_before": codec_before["bytes"],
+        "baseline_commit": baseline.BEFORE[:12],
         "fanin_publishers": 50,
         "fanin_rate_hz": 10.0,
         "fanin_duration_s": duration,
@@ -349,6 +419,20 @@ def main() -> int:
         "wall_s": round(time.time() - t_start, 1),
     }
     rows = [
+        ("Status encode (us)", result["status_encode_us"], result["status_encode_before_us"], ""),
+        (
+            "Status decode + validate (us)",
+            result["status_decode_us"],
+            result["status_decode_before_us"],
+            "",
+        ),
+        (
+            "Status build + encode (us)",
+            result["status_build_encode_us"],
+            result["status_build_encode_before_us"],
+            "",
+        ),
+        ("Status bytes", result["status_bytes"], result["status_bytes_before"], ""),
         (
             "status latency median (ms)",
             result["status_latency_ms_median"],
@@ -379,7 +463,8 @@ def main() -> int:
     for name, value, base, target in rows:
         print(f"{name:44} {value!s:>10} {base!s:>10} {target:>8}")
     print(
-        "baselines: raw Zenoh pub/sub of the same bytes; clean exit for liveliness. "
+        f"baselines: the codec of {baseline.BEFORE[:12]} (bench/baseline.py BEFORE); "
+        "raw Zenoh pub/sub of the same bytes; clean exit for liveliness. "
         f"load average {result['load_avg_1m']} on {result['cpus']} CPUs"
     )
     print(json.dumps(result))
