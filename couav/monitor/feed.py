@@ -12,12 +12,13 @@ logs and counts a callback that raises; the subscription goes on.
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import logging
 import os
 import threading
 import time
+
+import msgspec
 
 from couav.errors import CouavError, DecodeError, ValidationError
 from couav.monitor.gui_cards import AppCards
@@ -189,7 +190,7 @@ class MonitorFeed:
     def _on_ack(self, key: str, msg: Ack) -> None:
         if self._own(key, "ack", msg):
             if msg.id is None:
-                msg = dataclasses.replace(msg, id=keys.parse_uav_id(key, "ack"))
+                msg = msgspec.structs.replace(msg, id=keys.parse_uav_id(key, "ack"))
             self.state.on_ack(msg)
 
     def _on_sync(self, key: str, msg: SyncArrival) -> None:

@@ -17,10 +17,11 @@ stdin closes.
 """
 
 import asyncio
-import dataclasses
 import json
 import sys
 import time
+
+import msgspec
 
 from couav.swarm.fleet import Fleet
 from couav.swarm.run import run_task
@@ -76,7 +77,7 @@ async def main(config_path: str) -> None:
                     say("task", json.dumps({"completed": rep.completed, "states": states}))
                 elif op == "status":
                     st = fleet.status(cmd["uav"])
-                    say("status", json.dumps(dataclasses.asdict(st) if st else None))
+                    say("status", json.dumps(msgspec.structs.asdict(st) if st else None))
                 elif op == "counters":
                     c = {"retransmissions": fleet.retransmissions, "ack_polls": fleet.ack_polls}
                     say("counters", json.dumps(c))
