@@ -160,7 +160,7 @@ class Task(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
 
     def to_dict(self) -> dict[str, Any]:
         """The task as written in a task file (unset keys left out)."""
-        d = msgspec.json.decode(msgspec.json.encode(self))
+        d = codec.plain(self)
         for key in ("origin", "geofence", "start"):
             if not d.get(key):
                 d.pop(key, None)

@@ -194,6 +194,12 @@ def validate(obj: T) -> T:
     return convert(data, type(obj))
 
 
+def plain(obj: Any) -> Any:
+    """A struct (or anything msgspec encodes) as JSON-able plain data: maps, lists, numbers
+    (numpy scalars too), strings, null."""
+    return msgspec.json.decode(msgspec.json.encode(obj, enc_hook=_enc_hook))
+
+
 # ---- free-form data ----------------------------------------------------------------------------
 
 

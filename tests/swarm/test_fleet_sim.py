@@ -859,7 +859,13 @@ def test_command_line_fleet_status_cmd_and_task_run(world, tmp_path):
 
     ack = _couav(world, "cmd", "uav2", "set_speed", "speed=5")
     assert ack.returncode == 0 and ack.stdout.strip() == "uav2: accepted", (ack.stdout, ack.stderr)
-    bad = _couav(world, "cmd", "all", "goto", "lat=47.0")
+    malformed = _couav(world, "cmd", "all", "goto", "lat=47.0")  # refused before it is sent
+    assert malformed.returncode == 1 and malformed.stdout == ""
+    assert (
+        malformed.stderr.strip()
+        == "couav cmd: error: action.lon: is missing: lat and lon go together"
+    )
+    bad = _couav(world, "cmd", "all", "goto", "lat=47.0", "lon=8.0", "speed=50")  # agents refuse it
     assert bad.returncode == 1 and all(
         "CommandRejected" in line for line in bad.stdout.splitlines()
     )
