@@ -25,7 +25,7 @@ from couav.errors import CouavError, ValidationError
 from couav.monitor.gui_spec import parse_spec
 from couav.monitor.state import MonitorState
 from couav.transport import Bus, keys
-from couav.transport.messages import GuiEvent, GuiReply, GuiSpec, MonitorHello
+from couav.transport.schemas import GuiEvent, GuiReply, GuiSpec, MonitorHello
 
 log = logging.getLogger("couav.monitor.gui_cards")
 

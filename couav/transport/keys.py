@@ -12,6 +12,8 @@ Functions return plain ``str`` key expressions, ready for :class:`couav.transpor
 
 from __future__ import annotations
 
+import re
+
 from couav.errors import ValidationError, check_number
 from couav.transport import codec, fields
 

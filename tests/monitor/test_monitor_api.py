@@ -481,7 +481,7 @@ def test_no_other_session_can_take_over_an_applications_card(fleet):
     application's liveliness under its own session id and answers spec queries: the real card
     stays, and the real application's later updates still show."""
     from couav.transport import Bus, BusConfig, keys
-    from couav.transport.messages import GuiSpec, MonitorHello
+    from couav.transport.schemas import GuiSpec, MonitorHello
 
     mon, app = fleet["monitor"], fleet["app"]
     title = mon.get("/api/state")["gui"]["testapp"]["title"]

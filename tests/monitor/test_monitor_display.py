@@ -153,7 +153,7 @@ def test_energy_plot_units_and_the_prediction_over_the_time_flown(display):
     flown since the plan's clock started (both curves end now), the ticks read in kJ with as
     many decimals as their step, and the map fits the new plan."""
     from couav.transport import Bus, BusConfig, keys
-    from couav.transport.messages import MonitorPlan
+    from couav.transport.schemas import MonitorPlan
 
     mon, page = display["monitor"], display["page"]
     frame = LocalFrame(GeoPoint(*HOME))
