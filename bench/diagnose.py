@@ -1,86 +1,168 @@
-"""Hidden-effect sweep of the energy diagnosis: many seeds per effect, truth known only here.
+"""The energy diagnosis against an independent truth, and its speed, beside today's implementation.
 
-Each trial generates 6 measured-like flights with one effect hidden (or none), hands only the
-records to ``couav.energy.diagnose`` and scores the answer (named first, parameters within 20 % /
-20 degrees, held-out gain >= 2 on the effect's channel). Prints a table, then one JSON line.
+Each trial writes flight records with one hidden effect from the independent rotorcraft of
+``tests/energy/truth`` (its own power model, navigation, battery and sensors, field-sized effects
+drawn per seed) and hands only the files and the vehicle type to ``couav energy diagnose --json``,
+in a subprocess, as a user runs it: today's (the tree at ``bench.baseline.BEFORE``) and this
+tree's. Per effect: named correctly (the hidden effect, parameters within the truth's stated
+tolerance), false causes, the extended model's held-out energy error. Then the wall time of both
+on 30 flights of 10 minutes. Prints a table, then one JSON line.
 
-    .venv/bin/python -m bench.diagnose [--seeds N] [--flights F]
+    .venv/bin/python -m bench.diagnose [--seeds N] [--today-seeds M] [--flights F]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
+import tempfile
 import time
-import warnings
+from pathlib import Path
 
 import numpy as np
 
-from couav.energy.diagnosis import diagnose
-from couav.energy.diagnosis.synthetic import EFFECTS, generate, score
+from bench import baseline
+from tests.energy.truth import EFFECTS, OUT_OF_VOCABULARY, generate, score
+
+REPO = Path(__file__).resolve().parent.parent
+ARGV = [sys.executable, "-c", "import sys; from couav.cli.main import main; sys.exit(main())"]
+
+
+def diagnose_json(paths, vehicle_type, today: bool) -> tuple[dict | None, float, str]:
+    """``couav energy diagnose PATHS --vehicle-type T --json`` (today's or this tree's): the JSON,
+    the wall time, and the error when it failed."""
+    argv = ARGV + ["energy", "diagnose", *map(str, paths), "--vehicle-type", str(vehicle_type)]
+    argv.append("--json")
+    t = time.perf_counter()
+    if today:
+        p = baseline.run(argv, capture_output=True, text=True, timeout=3600)
+    else:
+        p = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=3600)
+    wall = time.perf_counter() - t
+    if p.returncode != 0:
+        return None, wall, (p.stderr.strip().splitlines() or ["no output"])[-1]
+    return json.loads(p.stdout.strip().splitlines()[-1]), wall, ""
+
+
+def trial(effect: str, seed: int, flights: int, today: bool, tmp: Path) -> dict:
+    paths, truth = generate(effect, seed, tmp / f"{effect}-{seed}", flights=flights)
+    d, wall, err = diagnose_json(paths, truth.vehicle_type, today)
+    if d is None:
+        return {"effect": effect, "seed": seed, "error": err, "seconds": wall}
+    s = score(d, truth)
+    s.update(seed=seed, seconds=wall)
+    return s
+
+
+def summarize(rows: list[dict]) -> dict:
+    out = {}
+    for effect in dict.fromkeys(r["effect"] for r in rows):
+        r = [x for x in rows if x["effect"] == effect]
+        ok = [x for x in r if "error" not in x]
+        out[effect] = {
+            "trials": len(r),
+            "failed": len(r) - len(ok),
+            "named_correctly": float(np.mean([x["named_correctly"] for x in ok])) if ok else 0.0,
+            "false_causes": float(np.mean([bool(x["false_causes"]) for x in ok])) if ok else None,
+            "extended_energy_pct": float(np.mean([x["extended_energy_pct"] for x in ok]))
+            if ok
+            else None,
+            "baseline_energy_pct": float(np.mean([x["baseline_energy_pct"] for x in ok]))
+            if ok
+            else None,
+        }
+    return out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=12, help="seeds per effect (default 12)")
-    ap.add_argument("--flights", type=int, default=6)
-    ap.add_argument("--first-seed", type=int, default=1000)
+    ap.add_argument("--seeds", type=int, default=3, help="trials per effect, this tree (3)")
+    ap.add_argument("--today-seeds", type=int, default=1, help="trials per effect, today's (1)")
+    ap.add_argument("--flights", type=int, default=6, help="flights per trial (6)")
+    ap.add_argument("--first-seed", type=int, default=100)
+    ap.add_argument("--speed-flights", type=int, default=30)
+    ap.add_argument("--speed-minutes", type=float, default=10.0)
+    ap.add_argument("--effects", default=",".join(EFFECTS + ("commercial",)))
     args = ap.parse_args()
-    warnings.simplefilter("ignore")
-    rows = []
-    t0 = time.time()
-    for effect in EFFECTS:
-        for k in range(args.seeds):
-            seed = args.first_seed + 97 * k + EFFECTS.index(effect)
-            recs, truth = generate(effect, seed, flights=args.flights)
-            t = time.time()
-            d = diagnose(recs)
-            s = score(d, truth)
-            s.update(
-                seed=seed,
-                seconds=time.time() - t,
-                baseline_energy_pct=d.baseline.energy_error_pct,
-                extended_energy_pct=d.extended.energy_error_pct,
-            )
-            rows.append(s)
+    effects = [e for e in args.effects.split(",") if e]
+    rows = {"today": [], "new": []}
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        for effect in effects:
+            flights = 12 if effect == "commercial" else args.flights
+            for k in range(max(args.seeds, args.today_seeds)):
+                seed = args.first_seed + 101 * k + (effects.index(effect))
+                if k < args.seeds:
+                    rows["new"].append(trial(effect, seed, flights, False, tmp))
+                if k < args.today_seeds:
+                    rows["today"].append(trial(effect, seed, flights, True, tmp))
+        speed_paths, truth = generate(
+            "payload", 7, tmp / "speed", flights=args.speed_flights, minutes=args.speed_minutes
+        )
+        minutes = float(
+            np.mean([f["time_s"] for f in truth.flights]) / 60.0 if truth.flights else 0.0
+        )
+        new_d, new_s, new_err = diagnose_json(speed_paths, truth.vehicle_type, False)
+        old_d, old_s, old_err = diagnose_json(speed_paths, truth.vehicle_type, True)
+    table = {k: summarize(v) for k, v in rows.items()}
     print(
-        f"{'effect':13s} {'trials':>6s} {'named ok':>8s} {'false':>6s} {'params ok':>9s} "
-        f"{'gain ok':>7s} "
-        f"{'median gain':>11s} {'s/trial':>7s}"
+        f"{'effect':17s} | {'this tree: named ok':>19s} {'false':>6s} {'E base %':>8s} "
+        f"{'E ext %':>7s} | {'today: named ok':>15s} {'false':>6s} {'E ext %':>7s}"
     )
-    for effect in EFFECTS:
-        r = [x for x in rows if x["effect"] == effect]
-        gains = [x["gain"] for x in r if np.isfinite(x["gain"])]
+    for effect in effects:
+        n = table["new"].get(effect, {})
+        o = table["today"].get(effect, {})
+
+        def f(v, fmt):
+            return format(v, fmt) if isinstance(v, (int, float)) else "-"
+
         print(
-            f"{effect:13s} {len(r):6d} {np.mean([x['named_correctly'] for x in r]):8.2f} "
-            f"{np.mean([x['false_discovery'] for x in r]):6.2f} "
-            f"{np.mean([x['params_ok'] for x in r]):9.2f} "
-            f"{np.mean([x['gain_ok'] for x in r]):7.2f} "
-            f"{np.median(gains) if gains else float('nan'):11.2f} "
-            f"{np.mean([x['seconds'] for x in r]):7.2f}"
+            f"{effect:17s} | {f(n.get('named_correctly'), '19.2f')} "
+            f"{f(n.get('false_causes'), '6.2f')} {f(n.get('baseline_energy_pct'), '8.2f')} "
+            f"{f(n.get('extended_energy_pct'), '7.2f')} | {f(o.get('named_correctly'), '15.2f')} "
+            f"{f(o.get('false_causes'), '6.2f')} {f(o.get('extended_energy_pct'), '7.2f')}"
         )
-    misses = [x for x in rows if not (x["named_correctly"] and x["params_ok"] and x["gain_ok"])]
-    for x in misses[:20]:
-        print(
-            f"  miss: {x['effect']} seed {x['seed']}: named {x['named']}, truth {x['truth']}, "
-            f"estimated {x['estimated']}, gain {x['gain']:.2f}"
-        )
-    effect_rows = [x for x in rows if x["effect"] != "none"]
-    gains = [x["gain"] for x in effect_rows if np.isfinite(x["gain"])]
+    for x in rows["new"]:
+        if not x.get("named_correctly") or x.get("false_causes") or "error" in x:
+            print(
+                f"  miss: {x['effect']} seed {x['seed']}: named {x.get('named')}, "
+                f"truth {x.get('truth')}, estimated {x.get('estimated')} {x.get('error', '')}"
+            )
+    print(
+        f"{args.speed_flights} flights of {minutes:.1f} min: this tree {new_s:.1f} s "
+        f"{new_err}, today's {old_s:.1f} s {old_err}"
+    )
+    vocab = [e for e in effects if e not in ("none", "commercial") + OUT_OF_VOCABULARY]
+    new = table["new"]
     out = {
-        "trials": len(rows),
         "seeds_per_effect": args.seeds,
         "flights_per_trial": args.flights,
-        "named_correctly_fraction": float(np.mean([x["named_correctly"] for x in rows])),
-        "false_discovery_fraction": float(np.mean([x["false_discovery"] for x in rows])),
-        "params_recovered_fraction": float(np.mean([x["params_ok"] for x in effect_rows])),
-        "gain_at_least_2_fraction": float(np.mean([x["gain_ok"] for x in effect_rows])),
-        "median_gain": float(np.median(gains)) if gains else None,
-        "none_correct_fraction": float(
-            np.mean([x["named_correctly"] for x in rows if x["effect"] == "none"])
+        "effects": new,
+        "today": table["today"],
+        "every_effect_named": all(new[e]["named_correctly"] == 1.0 for e in vocab if e in new),
+        "false_cause_on_none": new.get("none", {}).get("false_causes"),
+        "false_cause_out_of_vocabulary": {
+            e: new[e]["false_causes"] for e in OUT_OF_VOCABULARY if e in new
+        },
+        "worst_extended_energy_pct": max(
+            (
+                v["extended_energy_pct"]
+                for v in new.values()
+                if v["extended_energy_pct"] is not None
+            ),
+            default=None,
         ),
-        "seconds": round(time.time() - t0, 1),
+        "speed": {
+            "flights": args.speed_flights,
+            "mean_minutes": round(minutes, 2),
+            "seconds": round(new_s, 1),
+            "today_seconds": round(old_s, 1),
+            "error": new_err or None,
+            "today_error": old_err or None,
+        },
+        "today_commit": baseline.BEFORE,
     }
     print(json.dumps(out))
     return 0

@@ -97,22 +97,23 @@ def field_study(shared: Path, out: Path) -> dict:
                 "commanded_speed_mps": r.meta.commanded.speed_mps,
             }
         )
-    # the same diagnosis without the flown-speed calibration: how much of the energy figure it
-    # carries
-    raw = diagnose(paths, calibrate_speed=False)
+    # today's diagnosis on the same logs, in the same run (its flown-speed calibration, fitted on
+    # the other flights of each fold, offset part of the power error by time)
+    from bench.diagnose import diagnose_json
+
+    today, _, err = diagnose_json(paths, "quad-3s", today=True)
     return {
         "diagnosis": d.as_dict(),
         "summary": d.summary(),
         "flights": flights,
         "power_trends": trends,
         "calibration": d.warnings,
-        "without_speed_calibration": {
-            m: {
-                k: getattr(getattr(raw, m), k)
-                for k in ("energy_error_pct", "time_error_pct", "distance_error_pct")
-            }
+        "today": {
+            m: {k: today[m][k] for k in ("energy_error_pct", "time_error_pct")}
             for m in ("baseline", "extended")
-        },
+        }
+        if today
+        else {"error": err},
     }
 
 
@@ -542,7 +543,7 @@ def main() -> int:
     paper_plots(shared, out)
     ardu = ardupilot_section(shared)
     print(field["summary"])
-    print("  without the flown-speed calibration:", json.dumps(field["without_speed_calibration"]))
+    print("  today's diagnosis on the same logs:", json.dumps(field["today"]))
     for f in field["flights"]:
         print(
             f"  {f['name']:24s} extended: energy {f['extended_energy_err_pct']:+.2f} %, time "
@@ -593,7 +594,9 @@ def main() -> int:
                 "field_extended_time_error_pct": d["extended"]["time_error_pct"],
                 "field_causes": [c["name"] for c in d["causes"]],
                 "field_gain": d["gain"],
-                "field_without_speed_calibration": field["without_speed_calibration"],
+                "field_extended_energy_power_part_pct": d["extended"]["energy_power_part_pct"],
+                "field_extended_energy_time_part_pct": d["extended"]["energy_time_part_pct"],
+                "field_today": field["today"],
                 "field_resim_time_err_pct": {
                     k: [round(r[f"time_err_{k}_pct"], 2) for r in nav["flights"]]
                     for k in ("direct", "leash")

@@ -30,6 +30,12 @@ def register(subparsers) -> None:
     )
     d.add_argument("--report", metavar="DIR", help="write a Markdown report with plots to DIR")
     d.add_argument("--json", action="store_true", help="print one JSON object")
+    d.add_argument(
+        "--save-model",
+        metavar="FILE",
+        help="write the model these flights calibrate (every named cause, motion included) for "
+        "`couav energy predict --model FILE`",
+    )
     d.set_defaults(func=run_diagnose)
 
     f = sub.add_parser("fit", help="fit a physics model to measured flights of one vehicle type")
@@ -86,6 +92,10 @@ def run_diagnose(args: argparse.Namespace) -> int:
         path = write_report(d, args.report)
         if not args.json:
             print(f"report: {path}")
+    if args.save_model:
+        path = d.model().save(args.save_model)
+        if not args.json:
+            print(f"model: {path}")
     if args.json:
         print(json.dumps(d.as_dict()))
     else:

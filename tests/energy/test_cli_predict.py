@@ -8,19 +8,20 @@ import sys
 
 import pytest
 
-from couav.energy.diagnosis.synthetic import generate
 from couav.energy.estimators.physics import ModelWarning, PhysicsModel
 from couav.energy.feasibility import UAVRoute, predict_plan, routes_from_document
 from couav.errors import ValidationError
 from couav.records import write_record
+
+from .truth import records
 
 SQUARE = [[60, 0, 10], [60, 60, 10], [0, 60, 10], [0, 0, 10]]
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    recs, _ = generate("none", 21, flights=3)
     d = tmp_path_factory.mktemp("m")
+    recs, _ = records("none", 21, d / "flights", flights=3)
     m = PhysicsModel.fit(recs, "quad-3s")
     return m, m.save(d / "quad.json"), [write_record(d / r.name, r) for r in recs]
 
@@ -99,6 +100,49 @@ def test_cli_predict_and_diagnose_json(model, tmp_path):
     assert (tmp_path / "rep" / "report.md").exists() and list(
         (tmp_path / "rep").glob("flight-*.png")
     )
+
+
+def test_a_spec_sheet_vehicle_is_diagnosed_then_calibrated(tmp_path):
+    """The issue's new user: a commercial 6S quad, its vehicle type written from the maker's
+    spec sheet (examples/vehicles/commercial-6s.json), its commanded paths only as the flown
+    track. Diagnosed on 6 flights, the saved model predicts a flight it never saw far better
+    than the spec sheet does (half the error or less)."""
+    from couav.energy.calibration.effects import Effects
+    from couav.energy.metrics import summarize_airborne
+    from couav.energy.model import load_vehicle_type
+    from couav.records import read_record
+
+    from .truth import generate
+    from .truth.scenarios import COMMERCIAL_SPEC
+
+    paths, _ = generate("commercial", 31, tmp_path / "fit", flights=6)
+    saved = tmp_path / "commercial.json"
+    p = _cli("diagnose", *paths, "--vehicle-type", COMMERCIAL_SPEC, "--json", "--save-model", saved)
+    assert p.returncode == 0, p.stderr
+    j = json.loads(p.stdout)
+    for part in ("baseline", "extended"):  # the keys users rely on, and the time/power split
+        assert set(j[part]) >= {
+            "energy_error_pct",
+            "time_error_pct",
+            "distance_error_pct",
+            "power_rmse_w",
+            "energy_power_part_pct",
+            "energy_time_part_pct",
+        }
+    assert all(set(c) == {"name", "params", "evidence"} for c in j["causes"])
+    assert "gain" in j and "unexplained" in j
+    assert j["extended"]["energy_power_part_pct"] < 0.5 * j["baseline"]["energy_power_part_pct"]
+    model = PhysicsModel.load(saved)
+    spec = PhysicsModel(load_vehicle_type(COMMERCIAL_SPEC), Effects())
+    new, _ = generate("commercial", 32, tmp_path / "new", flights=1)
+    for path in new:
+        r = read_record(path)
+        measured = summarize_airborne(r).energy_j
+        calibrated = abs(model.predict_energy(r).value / measured - 1)
+        nominal = abs(spec.predict_energy(r).value / measured - 1)
+        # the rest is the re-simulation passing through the track's corners (couav's navigator
+        # still slows at each; the issue's item 6 and #16 fly through them)
+        assert calibrated < 0.10 and calibrated < 0.5 * nominal, (calibrated, nominal)
 
 
 def test_cli_bad_input_is_one_line(tmp_path):

@@ -1,10 +1,14 @@
-"""The diagnosis against hidden effects (a fast subset of bench/diagnose.py) and bad input.
+"""The diagnosis against an independent truth (a fast subset of bench/diagnose.py) and bad input.
 
-Each trial: 6 measured-like flights from the flight model with one effect switched on, random
-parameters and flight conditions; only the records reach the diagnosis. It must name the effect
-first, recover its parameters within 20 % (directions within 20 degrees), and cut the held-out
-error at least in half (energy; charge for battery_sag; measured distance for gps_noise).
-No hidden effect must give no cause.
+Each trial: 6 flight records written by the independent rotorcraft of ``truth/`` (Zeng et al.'s
+power model, its own trapezoidal navigation, Tremblay's battery curve, its own sensors) with one
+field-sized effect hidden, drawn from the trial's seed; only the files and the vehicle type reach
+the diagnosis. The hidden effect must be named with its parameters within the truth's stated
+tolerance and no other cause; flights with nothing hidden, and a motor that wears (outside the
+vocabulary), must give no cause, with what is left reported as unexplained. Against today's
+diagnosis (bench.baseline.BEFORE) these fail: it names climb, acceleration and battery_sag on
+flights with nothing hidden, misses every motion effect, and leaves 13-17 % energy error on the
+acceleration and landing flights (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -16,46 +20,81 @@ import numpy as np
 import pytest
 
 from couav.energy.diagnosis import diagnose
-from couav.energy.diagnosis.synthetic import EFFECTS, generate, score
 from couav.errors import ValidationError
-from couav.records import FlightRecord, read_record, write_record
+from couav.records import FlightRecord
+
+from .truth import EFFECTS, OUT_OF_VOCABULARY, generate, records, score
 
 SEEDS = {e: 11 + i for i, e in enumerate(EFFECTS)}
+EXTENDED_ENERGY_PCT = 3.5  # one seed per effect; the bench holds the mean over seeds to 3 %
+
+
+def _diagnose(paths, vehicle_type):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return diagnose([str(p) for p in paths], vehicle=str(vehicle_type))
 
 
 @pytest.mark.parametrize("effect", EFFECTS)
-def test_hidden_effect_is_found(effect):
-    recs, truth = generate(effect, SEEDS[effect], flights=6)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        d = diagnose(recs)
-    s = score(d, truth)
-    assert s["named_correctly"], s
-    assert not s["false_discovery"], s
-    assert s["params_ok"], s
-    assert s["gain_ok"], s
+def test_hidden_effect_is_named_and_nothing_else(effect, tmp_path):
+    paths, truth = generate(effect, SEEDS[effect], tmp_path)
+    d = _diagnose(paths, truth.vehicle_type)
     j = json.loads(json.dumps(d.as_dict()))
-    for k in ("flights", "baseline", "extended", "causes", "gain"):
-        assert k in j
+    s = score(j, truth)
+    assert s["false_causes"] == [], s
+    assert s["named_correctly"], s
+    assert j["extended"]["energy_error_pct"] <= EXTENDED_ENERGY_PCT, j["extended"]
     for part in ("baseline", "extended"):
-        assert set(j[part]) >= {
-            "energy_error_pct",
-            "time_error_pct",
-            "distance_error_pct",
-            "power_rmse_w",
-        }
-    if effect == "none":
-        assert j["causes"] == []
+        e = j[part]
+        # every energy error with its two halves: the power along the measured motion, and the
+        # re-simulated motion
+        assert e["energy_power_part_pct"] >= 0 and e["energy_time_part_pct"] >= 0
+        assert (
+            e["energy_error_pct"] <= e["energy_power_part_pct"] + e["energy_time_part_pct"] + 1e-6
+        )
+    u = j["unexplained"]
+    assert {"energy_power_part_pct", "energy_time_part_pct", "power_drift_w_per_10min"} <= set(u)
+    if effect in OUT_OF_VOCABULARY:  # the wearing motor: power that rises within every flight
+        assert u["power_drift_w_per_10min"] > 0, u
 
 
-def test_too_few_flights_is_a_clear_error():
-    recs, _ = generate("none", 3, flights=2)
+def test_battery_sag_is_tested_against_the_vehicle_types_own_resistance(tmp_path):
+    """The truth's pack has the spec sheet's resistance: a model with R = 0 would 'find' it."""
+    paths, truth = generate("none", 5, tmp_path)
+    d = _diagnose(paths, truth.vehicle_type)
+    row = next(t for t in d.tested if t["cause"] == "battery_sag")
+    assert not row["named"]
+    assert row["vehicle_type_resistance_ohm"] == pytest.approx(0.08)
+    assert row["resistance_ohm"] == pytest.approx(0.08, rel=0.25)
+
+
+def test_a_fit_stays_inside_physics(tmp_path):
+    """A vehicle far more efficient than its type: the hover efficiency it wants is beyond what
+    the type's induced factor allows; the fit stops at the bound instead of crashing (the
+    README's command on couav's demo records did)."""
+    from couav.energy.calibration.effects import Effects, sample
+    from couav.energy.calibration.fitting import bounds, fit_power
+    from couav.energy.model import load_vehicle_type
+
+    recs, _ = records("none", 9, tmp_path, flights=3)
+    quad = load_vehicle_type("quad-3s")
+    for r in recs:  # a third of the power: no figure of merit below 1 / induced factor gives it
+        r.columns["current"] = r["current"] / 3.0
+    e = fit_power([sample(r) for r in recs], quad, Effects(), ("figure_of_merit",))
+    assert e.figure_of_merit == pytest.approx(bounds("figure_of_merit", quad)[1], rel=1e-3)
+    e.vehicle(quad)  # a valid vehicle type
+    d = diagnose(recs, vehicle=quad)
+    assert np.isfinite(d.baseline.energy_error_pct)
+
+
+def test_too_few_flights_is_a_clear_error(tmp_path):
+    recs, _ = records("none", 3, tmp_path, flights=2)
     with pytest.raises(ValidationError, match="at least 3 flights"):
         diagnose(recs)
 
 
-def test_flight_without_battery_is_left_out_with_a_warning():
-    recs, _ = generate("none", 4, flights=4)
+def test_flight_without_battery_is_left_out_with_a_warning(tmp_path):
+    recs, _ = records("none", 4, tmp_path, flights=4)
     bare = FlightRecord(
         {k: v for k, v in recs[0].columns.items() if k not in ("voltage", "current")},
         recs[0].meta,
@@ -71,7 +110,7 @@ def test_record_without_position_is_refused(tmp_path):
     p.write_text("t,voltage,current\n0,12,10\n1,12,10\n")
     with pytest.raises(ValidationError, match="needs a position"):
         diagnose([p, p, p])
-    recs, _ = generate("none", 5, flights=3)
+    recs, _ = records("none", 5, tmp_path, flights=3)
     empty = FlightRecord(
         {**recs[0].columns, "x": np.full(len(recs[0]), np.nan)}, recs[0].meta, "empty"
     )
@@ -79,21 +118,15 @@ def test_record_without_position_is_refused(tmp_path):
         diagnose([empty] + recs[1:])
 
 
-def test_unknown_vehicle_type_is_a_clear_error():
-    recs, _ = generate("none", 6, flights=3)
+def test_unknown_vehicle_type_is_a_clear_error(tmp_path):
+    recs, _ = records("none", 6, tmp_path, flights=3)
     for r in recs:
         r.meta.uav_type = "blimp"
     with pytest.raises(ValidationError, match="cannot tell the vehicle type"):
         diagnose(recs)
 
 
-def test_records_from_files(tmp_path):
-    recs, _ = generate("none", 8, flights=3)
-    paths = [write_record(tmp_path / r.name, r) for r in recs]
-    assert read_record(paths[0]).meta.commanded.speed_mps == recs[0].meta.commanded.speed_mps
-    import couav.energy
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        d = couav.energy.diagnose(paths)  # the issue's entry point, from files
-    assert d.flights == [r.name for r in recs]
+def test_unknown_candidate_is_a_clear_error(tmp_path):
+    recs, _ = records("none", 6, tmp_path, flights=3)
+    with pytest.raises(ValidationError, match="unknown candidate cause.*'gremlins'"):
+        diagnose(recs, candidates=["wind", "gremlins"])

@@ -8,27 +8,35 @@ import numpy as np
 import pytest
 
 from couav.energy.calibration.effects import model_power, sample
-from couav.energy.diagnosis.synthetic import generate
 from couav.energy.estimators.physics import ModelWarning, PhysicsModel
 from couav.energy.metrics import summarize_airborne
 from couav.errors import ValidationError
 from couav.records import FlightRecord
 
+from .truth import records
+
 
 @pytest.fixture(scope="module")
-def flights():
-    recs, truth = generate("none", seed=7, flights=4)
-    return recs, truth
+def flights(tmp_path_factory):
+    return records("none", 7, tmp_path_factory.mktemp("flights"), flights=4)
 
 
-def test_fit_recovers_hover_efficiency_and_holds_out(flights):
+def test_fit_calibrates_hover_efficiency_and_holds_out(flights):
     recs, truth = flights
     m = PhysicsModel.fit(recs, "quad-3s")
-    assert m.effects.figure_of_merit == pytest.approx(truth.effects.figure_of_merit, rel=0.02)
+    # the independent truth's hover power is the figure couav's model must reach by its own
+    # hover efficiency (a different power formula: no parameter to compare directly)
+    from couav.energy.model import hover_power_w
+
+    from .truth.rotorcraft import Airframe
+    from .truth.rotorcraft import hover_power_w as truth_hover
+
+    model_hover = float(hover_power_w(m.effects.rotor(m.vehicle), 1.45))
+    assert model_hover == pytest.approx(truth_hover(Airframe(), 1.45), rel=0.08)
     h = m.heldout
     assert h["cv"] == "leave-one-flight-out" and len(h["flights"]) == 4
-    assert h["energy_error_pct"] < 2.0
-    assert 0 < m.energy_rel_sigma < 0.03
+    assert h["energy_error_pct"] < 3.0  # an independent truth: the bench holds the mean to 3 %
+    assert 0 < m.energy_rel_sigma < 0.04
     p = m.predict_energy(recs[0])
     assert p.sigma == pytest.approx(abs(p.value) * m.energy_rel_sigma)
     measured = summarize_airborne(recs[0]).energy_j

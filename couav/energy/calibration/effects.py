@@ -13,7 +13,7 @@ piece of physics back, with the parameters the diagnosis estimates.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -49,12 +49,16 @@ class Effects:
     payload_factor: float = 0.0  # payload: share of the record's payload mass that is flown
     accel_factor: float = 0.0  # acceleration: x kinetic-energy rate when speeding up
     climb_factor: float = 0.0  # climb: x potential-energy rate when climbing
+    descent_recovery: float = 0.0  # climb: share of the potential energy given back descending
     density_exponent: float = 0.0  # air_density: rho used = RHO0 * (rho_record / RHO0) ** k
-    resistance_ohm: float = 0.0  # battery_sag: pack internal resistance
+    resistance_ohm: float | None = None  # battery_sag: pack resistance (None: the type's own)
     gps_sigma_m: float = 0.0  # gps_noise: position noise per axis of the measurement
     loss_ohm: float = 0.0  # battery_sag: I^2 R loss behind the power sensor (ESCs, motors,
     # wiring): current rises as voltage falls, and so does the loss
     speed_factor: float = 1.0  # calibration: flown cruise speed / commanded speed
+    # the rest of the motion the vehicle was found to fly: vehicle-type overrides of
+    # couav.energy.model.MOTION_FIELDS (accelerations, climb and landing speeds, dwell, stops)
+    motion: dict = field(default_factory=dict)
 
     def replace(self, **kw) -> Effects:
         return replace(self, **kw)
@@ -67,10 +71,12 @@ class Effects:
             "rotor.accel_factor": self.accel_factor,
             "rotor.brake_recovery": 0.0,
             "rotor.climb_factor": self.climb_factor,
-            "rotor.descent_recovery": 0.0,
-            "battery.internal_resistance_ohm": self.resistance_ohm,
+            "rotor.descent_recovery": self.descent_recovery,
             "motion.cruise_speed_factor": self.speed_factor,
+            **self.motion,
         }
+        if self.resistance_ohm is not None:
+            o["battery.internal_resistance_ohm"] = self.resistance_ohm
         if self.figure_of_merit is not None:
             o["rotor.figure_of_merit"] = self.figure_of_merit
         if self.drag_area_m2 is not None:
@@ -84,7 +90,7 @@ class Effects:
             "accel_factor": self.accel_factor,
             "brake_recovery": 0.0,
             "climb_factor": self.climb_factor,
-            "descent_recovery": 0.0,
+            "descent_recovery": self.descent_recovery,
         }
         if self.figure_of_merit is not None:
             kw["figure_of_merit"] = self.figure_of_merit
@@ -191,6 +197,40 @@ def sample(record: FlightRecord, dt: float = GRID_DT) -> Sampled:
     )
 
 
+def coarsen(s: Sampled, seconds: float = 1.0) -> Sampled:
+    """The flight in bins of ``seconds`` (means of each row's quantities): what the fits evaluate,
+    about five times fewer rows than the grid, in the same 1 s bins their residuals use."""
+    b = np.floor((s.t - s.t[0]) / seconds).astype(int)
+    cnt = np.bincount(b)
+    keep = cnt > 0
+
+    def mean(x):
+        x = np.asarray(x, float)
+        if x.ndim == 1:
+            ok = np.isfinite(x)
+            tot = np.bincount(b[ok], x[ok], minlength=len(cnt))
+            n = np.bincount(b[ok], minlength=len(cnt))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                return (tot / n)[keep]
+        return np.column_stack([mean(x[:, k]) for k in range(x.shape[1])])
+
+    return Sampled(
+        s.name,
+        mean(s.t),
+        mean(s.pos),
+        mean(s.vel),
+        mean(s.acc),
+        mean(s.airborne.astype(float)) > 0.5,
+        mean(s.power),
+        mean(s.voltage),
+        mean(s.current),
+        s.payload_kg,
+        s.air_density,
+        s.capacity_mah,
+        s.mass_kg,
+    )
+
+
 def model_power(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
     """The flight model's electrical power along a measured flight (W, one per grid row)."""
     rotor = e.rotor(base)
@@ -279,7 +319,8 @@ def model_voltage(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
     grid = np.linspace(0, 1, 201)
     ocv = ocv_of(veh.battery, grid)
     soc0 = float(np.interp(v0, ocv, grid)) if np.isfinite(v0) else 1.0
-    return ocv_of(veh.battery, np.clip(soc - (1.0 - soc0), 0, 1)) - i * e.resistance_ohm
+    r = veh.battery.internal_resistance_ohm if e.resistance_ohm is None else e.resistance_ohm
+    return ocv_of(veh.battery, np.clip(soc - (1.0 - soc0), 0, 1)) - i * r
 
 
 def measured_distance_inflation(step_m: np.ndarray, sigma: float, rng_seed: int = 0) -> float:

@@ -10,6 +10,9 @@ from scipy.optimize import least_squares
 from couav.energy.calibration.effects import Effects, Sampled, model_power, model_voltage, stack
 from couav.energy.model import VehicleType
 
+# Each parameter's physically possible range. The hover efficiency's upper end also depends on the
+# vehicle type (figure of merit x induced factor < 1: profile power cannot be negative), see
+# ``bounds``; a fit never leaves these, so its result is always a valid vehicle type.
 BOUNDS = {
     "figure_of_merit": (0.15, 0.98),
     "drag_area_m2": (0.0, 1.0),
@@ -18,6 +21,7 @@ BOUNDS = {
     "payload_factor": (0.0, 10.0),
     "accel_factor": (0.0, 20.0),
     "climb_factor": (0.0, 10.0),
+    "descent_recovery": (0.0, 1.0),
     "density_exponent": (-3.0, 5.0),
     "loss_ohm": (0.0, 2.0),
 }
@@ -26,12 +30,20 @@ CAUSE_PARAMS = {
     "wind": ("wind_e", "wind_n"),
     "payload": ("payload_factor",),
     "acceleration": ("accel_factor",),
-    "climb": ("climb_factor",),
+    "climb": ("climb_factor", "descent_recovery"),
     "speed": ("drag_area_m2",),
     "air_density": ("density_exponent",),
     "battery_sag": ("loss_ohm",),
 }
 BIN_S = 1.0
+
+
+def bounds(name: str, base: VehicleType) -> tuple[float, float]:
+    """The range a fit may give ``name`` for vehicle type ``base``."""
+    lo, hi = BOUNDS[name]
+    if name == "figure_of_merit":
+        hi = min(hi, 0.995 / base.rotor.induced_factor)
+    return lo, hi
 
 
 def _bins(s: Sampled) -> tuple[np.ndarray, np.ndarray]:
@@ -74,7 +86,7 @@ def fit_power(
             v = getattr(base.rotor, k)
         if k == "loss_ohm" and v == 0:
             v = 0.05
-        lo, hi = BOUNDS[k]
+        lo, hi = bounds(k, base)
         x0.append(float(np.clip(v, lo + 1e-6, hi - 1e-6)))
 
     def make(x) -> Effects:
@@ -87,10 +99,19 @@ def fit_power(
 
     if not free:
         return start
-    lo = [BOUNDS[k][0] for k in free]
-    hi = [BOUNDS[k][1] for k in free]
+    lo = [bounds(k, base)[0] for k in free]
+    hi = [bounds(k, base)[1] for k in free]
+    # parameters to a part in 10^5 are far finer than any flight tells them apart
     sol = least_squares(
-        res, np.array(x0), bounds=(lo, hi), x_scale="jac", diff_step=1e-3, max_nfev=200
+        res,
+        np.array(x0),
+        bounds=(lo, hi),
+        x_scale="jac",
+        diff_step=1e-3,
+        max_nfev=200,
+        ftol=1e-5,
+        xtol=1e-5,
+        gtol=1e-5,
     )
     return make(sol.x)
 

@@ -14,12 +14,15 @@ import numpy as np
 from couav.energy.calibration.effects import RHO0, Effects, flight_conditions
 from couav.energy.model import Mission, VehicleType
 from couav.energy.model.fly import fly
-from couav.energy.model.leash import LeashNavigator, wpnav_overrides
+from couav.energy.model.leash import LeashNavigator, leash_navigator, wpnav_overrides
 from couav.energy.model.navigator import FleetNavigator
 from couav.errors import ValidationError
 from couav.records import Commanded, FlightRecord, RecordMeta
 
 LAND_IN_PLACE_M = 2.0
+DENSE_SPACING_M = 5.0  # commanded points closer than this (median) are a track, not waypoints
+DENSE_MIN_POINTS = 20
+DENSE_TOLERANCE_M = 1.5  # Douglas-Peucker tolerance that turns such a track into its corners
 
 
 def mission_from_commanded(
@@ -34,6 +37,11 @@ def mission_from_commanded(
             "commanded",
         )
     w = np.array(cmd.waypoints, float)
+    if not cmd.hold_s and is_dense(w):
+        # a path known only as points along the flown track: its corners are the waypoints
+        from couav.energy.logs.common import simplify_3d
+
+        w = simplify_3d(w, DENSE_TOLERANCE_M)
     holds = list(cmd.hold_s) if cmd.hold_s else [0.0] * len(w)
     if start is None:
         start = np.array([w[0, 0], w[0, 1], 0.0])
@@ -51,6 +59,15 @@ def mission_from_commanded(
     w[:, 2] = np.maximum(w[:, 2], 1.0)
     holds = [float(h) if np.isfinite(h) else 0.0 for h in holds]
     return Mission(w.tolist(), speed_mps=cmd.speed_mps, hold_s=holds, land=land), start
+
+
+def is_dense(waypoints: np.ndarray) -> bool:
+    """Points a few metres apart along a track (a path recorded as flown, not a plan's
+    waypoints)."""
+    if len(waypoints) < DENSE_MIN_POINTS:
+        return False
+    step = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
+    return bool(np.median(step) < DENSE_SPACING_M)
 
 
 def commanded_of(record: FlightRecord) -> Commanded:
@@ -85,11 +102,59 @@ def resimulate(
 ) -> FlightRecord:
     """Fly ``record``'s commanded path with the model; the result is a flight record (source
     ``sim``)."""
-    cmd = commanded_of(record)
-    mission, start = mission_from_commanded(cmd, start_of(record))
-    mission = with_height_drift(mission, height_drift_m(record))
+    return resimulate_many([record], [base], [effects], dt, fix_dt)[0]
+
+
+def resimulate_many(
+    records: list[FlightRecord],
+    bases: list[VehicleType],
+    effects: list[Effects],
+    dt: float = 0.1,
+    fix_dt: float = 0.2,
+) -> list[FlightRecord]:
+    """:func:`resimulate` of many records at once: one fleet of the flight model flies them all
+    (each with its own vehicle, effects, payload, air, wind and start charge), which costs about
+    what one flight costs in Python overhead."""
+    if not (len(records) == len(bases) == len(effects)):
+        raise ValidationError("one vehicle type and one set of effects per record")
+    setups = [_setup(r, b, e) for r, b, e in zip(records, bases, effects)]
+    leashed = [k for k, s in enumerate(setups) if s["navigator"] is LeashNavigator]
+    if not leashed:
+        navigator = FleetNavigator
+    elif len(leashed) == len(setups):
+        navigator = LeashNavigator
+    else:
+        navigator = leash_navigator(leashed)
+    longest = max(float(r.t[-1] - r.t[0]) for r in records)
+    tr = fly(
+        [s["vehicle"] for s in setups],
+        [s["mission"] for s in setups],
+        dt=dt,
+        payload_kg=[s["payload"] for s in setups],
+        air_density=[s["rho"] for s in setups],
+        soc=[s["soc"] for s in setups],
+        start=[s["start"] for s in setups],
+        wind=np.array([e.wind_enu for e in effects]),
+        max_time_s=max(600.0, 4 * longest),
+        record_every=max(1, int(round(fix_dt / dt))),
+        navigator=navigator,
+    )
+    return [
+        _record(tr, k, r, b, e, setups[k])
+        for k, (r, b, e) in enumerate(zip(records, bases, effects))
+    ]
+
+
+def mission_of(record: FlightRecord) -> Mission:
+    """The mission a re-simulation of ``record`` flies (its commanded path, as flown)."""
+    mission, _ = mission_from_commanded(commanded_of(record), start_of(record))
+    return with_height_drift(mission, height_drift_m(record))
+
+
+def _setup(record: FlightRecord, base: VehicleType, effects: Effects) -> dict:
+    start = start_of(record)
+    mission = mission_of(record)
     payload, rho_rec = flight_conditions(record)
-    rho = RHO0 * (rho_rec / RHO0) ** effects.density_exponent
     navigator, nav_overrides = autopilot_navigation(record)
     veh = effects.vehicle(base.with_overrides(nav_overrides) if nav_overrides else base)
     cap = record.meta.battery.capacity_mah if record.meta.battery else None
@@ -97,53 +162,49 @@ def resimulate(
         veh = veh.with_overrides({"battery.capacity_mah": cap})
     if record.meta.mass_kg:
         veh = veh.with_overrides({"mass_kg": record.meta.mass_kg})
-    tr = fly(
-        [veh],
-        [mission],
-        dt=dt,
-        payload_kg=effects.payload_factor * payload,
-        air_density=rho,
-        soc=start_soc(record, veh),
-        start=[start.tolist()],
-        wind=effects.wind_enu,
-        max_time_s=max(600.0, 4 * float(record.t[-1])),
-        record_every=max(1, int(round(fix_dt / dt))),
-        navigator=navigator,
-    )
-    power = tr.power_w[:, 0]
-    if (
-        effects.loss_ohm > 0
-    ):  # the loss behind the sensor (no hook in the flight model yet: added here)
+    return {
+        "vehicle": veh,
+        "mission": mission,
+        "start": start.tolist(),
+        "payload": effects.payload_factor * payload,
+        "rho": RHO0 * (rho_rec / RHO0) ** effects.density_exponent,
+        "soc": start_soc(record, veh),
+        "navigator": navigator,
+    }
+
+
+def _record(tr, k: int, record: FlightRecord, base: VehicleType, effects: Effects, setup: dict):
+    power = tr.power_w[:, k]
+    if effects.loss_ohm > 0:  # the loss behind the sensor (no hook in the flight model yet)
         from couav.energy.calibration.effects import with_loss
 
         power = np.where(
-            tr.armed[:, 0], with_loss(power, tr.voltage[:, 0], effects.loss_ohm), power
+            tr.armed[:, k], with_loss(power, tr.voltage[:, k], effects.loss_ohm), power
         )
     cols = {
         "t": tr.t,
-        "x": tr.position[:, 0, 0],
-        "y": tr.position[:, 0, 1],
-        "z": tr.position[:, 0, 2],
-        "vx": tr.velocity[:, 0, 0],
-        "vy": tr.velocity[:, 0, 1],
-        "vz": tr.velocity[:, 0, 2],
-        "voltage": tr.voltage[:, 0],
-        "current": tr.current[:, 0],
+        "x": tr.position[:, k, 0],
+        "y": tr.position[:, k, 1],
+        "z": tr.position[:, k, 2],
+        "vx": tr.velocity[:, k, 0],
+        "vy": tr.velocity[:, k, 1],
+        "vz": tr.velocity[:, k, 2],
+        "voltage": tr.voltage[:, k],
+        "current": tr.current[:, k],
         "power": power,
-        "tx": tr.target[:, 0, 0],
-        "ty": tr.target[:, 0, 1],
-        "tz": tr.target[:, 0, 2],
-        "armed": tr.armed[:, 0].astype(float),
+        "tx": tr.target[:, k, 0],
+        "ty": tr.target[:, k, 1],
+        "tz": tr.target[:, k, 2],
+        "armed": tr.armed[:, k].astype(float),
     }
-    end = tr.end_s[0]
-    keep = cols["t"] <= end + 1e-9
-    cols = {k: v[keep] for k, v in cols.items()}
+    keep = cols["t"] <= tr.end_s[k] + 1e-9
+    cols = {c: v[keep] for c, v in cols.items()}
     meta = RecordMeta(
         uav_id=record.meta.uav_id,
         uav_type=base.name,
         source="sim",
-        mass_kg=veh.mass_kg,
-        payload_kg=effects.payload_factor * payload,
+        mass_kg=setup["vehicle"].mass_kg,
+        payload_kg=setup["payload"],
         origin=record.meta.origin,
         commanded=commanded_of(record),
         notes=f"re-simulation of {record.name}",

@@ -1,13 +1,24 @@
 """What the simulation gets wrong about measured flights, why, and how much a fix gains.
 
-1. The baseline (the flight model with every effect off, hover efficiency calibrated) is fitted
-   and each flight's commanded path re-simulated; time, distance, energy and power are compared.
-2. Candidate causes are tested by forward selection on held-out error (leave one flight out):
-   a cause is named when adding it cuts the held-out mean squared error of its residual (power,
-   voltage or distance) by at least ``THRESHOLD`` (20 %) *and* lowers it on most flights. Fitting
-   noise never passes that on flights it did not see, so ``none`` is a normal answer.
-3. The model extended with the named causes is re-simulated on held-out flights and the gain
-   measured.
+1. The baseline: the flight model with the vehicle type's motion and pack resistance, every power
+   effect off, its hover efficiency calibrated. Each flight's commanded path is re-simulated by a
+   model fitted without it, and every energy error is split in two: the power part (the model's
+   power along the *measured* motion against the measured energy) and the time part (the
+   re-simulation against that: where and how fast the vehicle flew).
+2. Candidate causes, power (``wind``, ``payload``, ``acceleration``, ``climb``, ``speed``,
+   ``air_density``), battery (``battery_sag``), measurement (``gps_noise``) and motion
+   (``cruise_speed``, ``horizontal_accel``, ``vertical_speed``, ``landing``, ``dwell``,
+   ``waypoint_stops``, measured on the flights: ``motion.py``). A cause is named only when it
+   shows in its evidence (power, voltage or the motion statistics, held out) *and* lowers the
+   held-out error of its channel: energy (its power part for power causes, its time part for
+   motion causes), charge (``battery_sag``) or distance (``gps_noise``).
+3. Selection is nested in the cross-validation: the causes that predict a flight were chosen and
+   fitted on the other flights only (inner folds inside each outer fold), so the extended model's
+   errors are as held out as the baseline's. The causes reported are those chosen on all flights.
+4. What is left is reported as unexplained, with its size, not pinned on the nearest candidate.
+
+Folds: leave one flight out up to 8 flights, 5 interleaved folds beyond (every flight is still
+predicted by a model that never saw it). Re-simulations of many flights are flown as one fleet.
 """
 
 from __future__ import annotations
@@ -19,59 +30,80 @@ from pathlib import Path
 import numpy as np
 
 from couav.energy.calibration.effects import (
-    CAUSES,
-    CHANNEL,
+    CAUSES as POWER_VOCABULARY,
+)
+from couav.energy.calibration.effects import (
     RHO0,
     Effects,
     Sampled,
+    coarsen,
     estimate_gps_sigma,
     measured_distance_inflation,
     model_power,
+    model_voltage,
     sample,
 )
 from couav.energy.calibration.fitting import (
     CAUSE_PARAMS,
     fit_power,
     fit_resistance,
-    fit_speed_factor,
     power_mse,
     voltage_mse,
 )
-from couav.energy.calibration.resim import resimulate
-from couav.energy.metrics import summarize_airborne
+from couav.energy.calibration.resim import commanded_of, mission_of, resimulate_many
+from couav.energy.diagnosis.motion import MOTION_CAUSES, MotionStats, fit_motion, measure
+from couav.energy.estimators.physics import navigation_of
+from couav.energy.metrics import airborne_interval, summarize_airborne
 from couav.energy.model import G, VehicleType, hover_power_w, load_vehicle_type, power_terms
 from couav.energy.serial import plain
 from couav.errors import ValidationError
 from couav.records import FlightRecord
 
-THRESHOLD = 0.30  # the first cause must cut held-out MSE by this share
-LATER_THRESHOLD = (
-    0.40  # each further cause, given the ones named: residuals of a misspecified model invite
-)
-# small real-but-spurious fixes, so the bar is higher
-MAX_CAUSES = 3
-SPEED_CALIBRATION_ABOVE = (
-    0.02  # mean flying-time error (the 2 % target) above which the flown speed is calibrated
-)
-MIN_GPS_INFLATION = 0.02  # inside the 2 % distance target: not worth naming
+POWER_CAUSES = ("wind", "payload", "acceleration", "climb", "speed", "air_density")
+CAUSES = POWER_CAUSES + ("battery_sag", "gps_noise") + MOTION_CAUSES
+assert set(POWER_CAUSES) | {"battery_sag", "gps_noise"} == set(POWER_VOCABULARY)
+CHANNEL = {
+    **{c: "energy (power part)" for c in POWER_CAUSES},
+    **{c: "energy (time part)" for c in MOTION_CAUSES},
+    "battery_sag": "charge",
+    "gps_noise": "distance",
+}
+# a cause must lower its channel's held-out mean absolute error by this share and this much
+GATE_REL = 0.20
+GATE_ABS_PCT = 0.25
+EVIDENCE_POWER = 0.10  # ... and its evidence: held-out power MSE cut by at least this share
+EVIDENCE_VOLTAGE = 0.30  # battery_sag: held-out voltage MSE
+MIN_GPS_INFLATION = 0.02  # gps_noise must explain at least this much extra measured distance
+MIN_GPS_SIGMA_M = 0.15  # and be noisier than a good receiver (a few cm per fix is normal)
+MAX_POWER_CAUSES = 3
+LOO_UP_TO = 8  # flights: leave one out; more: K_FOLDS interleaved folds
+K_FOLDS = 5
+UNEXPLAINED_PCT = 1.0  # a held-out error part above this is reported as unexplained
+FIT_BIN_S = 2.0  # s: the fits see each flight in bins this long
+GATE_DT = 0.2  # s: the step of the re-simulations that test a motion cause
+THRESHOLD = GATE_REL
 TEST = (
-    "leave-one-flight-out cross-validation: a cause is named when it cuts the held-out mean "
-    "squared "
-    f"error of its residual by at least {THRESHOLD:.0%} ({LATER_THRESHOLD:.0%} for a cause "
-    "tested after others "
-    "were named) and lowers it on more than half of the flights"
+    "nested cross-validation (leave one flight out up to 8 flights, 5 folds beyond; causes are "
+    f"chosen and fitted inside each fold): a cause is named when it lowers the held-out error of "
+    f"its channel by at least {GATE_REL:.0%} and {GATE_ABS_PCT} points on more than half of the "
+    "flights, and its own evidence shows held out (power or voltage MSE, or the motion measured)"
 )
 
 
 @dataclass
 class Errors:
-    """Held-out errors of one model over the flights (mean absolute %, RMS W)."""
+    """Held-out errors of one model over the flights (mean absolute %, RMS W).
+
+    ``energy_power_part_pct``: the model's power along the measured motion against the measured
+    energy; ``energy_time_part_pct``: the re-simulation's energy against that (the motion)."""
 
     energy_error_pct: float
     time_error_pct: float
     distance_error_pct: float
     power_rmse_w: float
     charge_error_pct: float = float("nan")
+    energy_power_part_pct: float = float("nan")
+    energy_time_part_pct: float = float("nan")
 
     def as_dict(self) -> dict:
         return plain(self)
@@ -116,6 +148,11 @@ class Diagnosis:
     baseline_effects: Effects | None = None
     extended_effects: Effects | None = None
     comparisons: list[FlightComparison] = field(default_factory=list)
+    unexplained: dict = field(default_factory=dict)
+    per_flight: list[dict] = field(default_factory=list)
+    folds: list[dict] = field(default_factory=list)
+    vehicle: VehicleType | None = None
+    navigation: tuple = ("direct", {})  # how the flights' autopilot navigated (model files)
 
     @property
     def cause_names(self) -> list[str]:
@@ -131,10 +168,33 @@ class Diagnosis:
                 "causes": self.causes,
                 "gain": self.gain,
                 "gain_by_channel": self.gain_by_channel,
+                "unexplained": self.unexplained,
+                "per_flight": self.per_flight,
+                "folds": self.folds,
                 "test": self.test,
                 "tested": self.tested,
                 "warnings": self.warnings,
             }
+        )
+
+    def model(self):
+        """The physics model these flights calibrate: the vehicle type with every named cause
+        fitted on all flights (power, battery and motion), its held-out error as the
+        uncertainty; save it and ``couav energy predict --model`` flies plans with it."""
+        from couav.energy.estimators.physics import PhysicsModel
+
+        rel = [r["extended"]["energy_error_pct"] / 100 for r in self.per_flight]
+        return PhysicsModel(
+            self.vehicle,
+            self.extended_effects,
+            ("figure_of_merit",)
+            + tuple(p for c in self.causes for p in CAUSE_PARAMS.get(c.name, ())),
+            [c.name for c in self.causes],
+            float(np.sqrt(np.mean(np.square(rel)))) if rel else 0.1,
+            {"cv": "nested", "energy_error_pct": self.extended.energy_error_pct},
+            list(self.flights),
+            self.navigation[0],
+            dict(self.navigation[1]),
         )
 
 
@@ -179,13 +239,11 @@ def vehicle_for(records: list[FlightRecord], vehicle: VehicleType | str | None) 
         )
     raise ValidationError(
         f"cannot tell the vehicle type of the flights (uav_type {sorted(names) or 'not given'}; "
-        f"known types: {known}): pass one"
+        f"known types: {known}): pass one (--vehicle-type NAME or FILE.json)"
     )
 
 
 def _usable(records: list[FlightRecord], notes: list[str]) -> list[FlightRecord]:
-    from couav.energy.calibration.resim import commanded_of
-
     keep = []
     for r in records:
         if np.isfinite(r.power()).sum() < 10:
@@ -202,6 +260,125 @@ def _usable(records: list[FlightRecord], notes: list[str]) -> list[FlightRecord]
     return keep
 
 
+# --- one flight's figures ----------------------------------------------------------------------
+
+
+@dataclass
+class _Flight:
+    record: FlightRecord
+    fine: Sampled  # the measured motion on the 0.2 s grid
+    coarse: Sampled  # in 1 s bins, for the fits
+    interval: tuple[float, float]
+    energy_j: float  # measured, take-off to touch-down
+    charge_mah: float
+    mission: object
+    motion: MotionStats
+    gps_sigma: float
+    # from the baseline's held-out re-simulation: its distance and steps (for the GPS test) and
+    # the time part of its energy error (what a motion cause must lower)
+    sim_distance: tuple = ()
+    time_part_pct: float = float("nan")
+
+
+def _prepare(r: FlightRecord) -> _Flight:
+    s = sample(r)
+    t0, t1 = airborne_interval(r)
+    meas = summarize_airborne(r)
+    mission = mission_of(r)
+    return _Flight(
+        r,
+        s,
+        coarsen(s, FIT_BIN_S),
+        (t0, t1),
+        meas.energy_j,
+        _charge(r),
+        mission,
+        measure(r, mission),
+        estimate_gps_sigma(r),
+    )
+
+
+def _along(f: _Flight, base: VehicleType, e: Effects) -> tuple[float, np.ndarray]:
+    """The model's energy along the measured motion from take-off to touch-down, and its power."""
+    p = model_power(f.fine, base, e)
+    m = (f.fine.t >= f.interval[0]) & (f.fine.t <= f.interval[1])
+    return float(np.trapezoid(p[m], f.fine.t[m])) if m.sum() > 1 else float("nan"), p
+
+
+def _charge_along(f: _Flight, base: VehicleType, e: Effects) -> float:
+    """Charge the modelled pack would give for the measured power, mAh (take-off to
+    touch-down)."""
+    s = f.fine
+    v = model_voltage(s, base, e)
+    m = (s.t >= f.interval[0]) & (s.t <= f.interval[1]) & np.isfinite(s.power) & (v > 1)
+    if m.sum() < 2:
+        return float("nan")
+    return float(np.trapezoid(s.power[m] / v[m], s.t[m]) / 3.6)
+
+
+def _charge(r: FlightRecord) -> float:
+    if "current" not in r:
+        return float("nan")
+    t0, t1 = airborne_interval(r)
+    m = (r.t >= t0) & (r.t <= t1) & np.isfinite(r["current"])
+    if m.sum() < 2:
+        return float("nan")
+    return float(np.trapezoid(r["current"][m], r.t[m]) / 3.6)
+
+
+# --- the nested folds ----------------------------------------------------------------------------
+
+
+def fold_groups(n: int) -> list[int]:
+    """Fold of each flight: its own up to LOO_UP_TO flights, else K_FOLDS interleaved."""
+    return list(range(n)) if n <= LOO_UP_TO else [i % K_FOLDS for i in range(n)]
+
+
+class _Fits:
+    """Power fits cached by (training set, causes): the nested folds share most of them."""
+
+    def __init__(self, flights: list[_Flight], base: VehicleType) -> None:
+        self.flights, self.base = flights, base
+        self._cache: dict = {}
+
+    def power(self, train: frozenset, causes: tuple[str, ...]) -> Effects:
+        key = (train, tuple(sorted(causes)))
+        if key not in self._cache:
+            everyone = frozenset(range(len(self.flights)))
+            # every fold starts from the fit on all flights: a few steps from its own optimum
+            start = Effects() if train == everyone else self.power(everyone, causes)
+            samples = [self.flights[i].coarse for i in sorted(train)]
+            free = ("figure_of_merit",) + tuple(
+                p for c in sorted(causes) for p in CAUSE_PARAMS.get(c, ())
+            )
+            self._cache[key] = fit_power(samples, self.base, start, free)
+        return self._cache[key]
+
+    def resistance(self, train: frozenset) -> float:
+        key = (train, "R")
+        if key not in self._cache:
+            samples = [self.flights[i].coarse for i in sorted(train)]
+            self._cache[key] = fit_resistance(samples, self.base, Effects()).resistance_ohm
+        return self._cache[key]
+
+
+def _schemes(groups: list[int]) -> tuple[list[tuple[int, frozenset]], dict]:
+    """The outer scheme (each flight with the flights it may be fitted on) and, per outer fold,
+    the inner scheme (each training flight with the flights of neither its fold nor the outer
+    one)."""
+    n = len(groups)
+    folds = sorted(set(groups))
+    outer = [(i, frozenset(j for j in range(n) if groups[j] != groups[i])) for i in range(n)]
+    inner = {}
+    for g in folds:
+        inner[g] = [
+            (i, frozenset(j for j in range(n) if groups[j] not in (g, groups[i])))
+            for i in range(n)
+            if groups[i] != g
+        ]
+    return outer, inner
+
+
 # --- the diagnosis -------------------------------------------------------------------------------
 
 
@@ -210,14 +387,9 @@ def diagnose(
     vehicle: VehicleType | str | None = None,
     model=None,
     candidates=CAUSES,
-    threshold: float = THRESHOLD,
     keep_comparisons: bool = False,
-    calibrate_speed: bool | None = None,
 ) -> Diagnosis:
-    """Diagnose measured flights (records or log paths) of one vehicle type; see the module doc.
-
-    ``calibrate_speed``: calibrate the flown cruise speed (True), never (False), or when the
-    re-simulated flying times miss by more than the 2 % target on average (None)."""
+    """Diagnose measured flights (records or log paths) of one vehicle type; see the module doc."""
     notes: list[str] = []
     records = load_measured(measured)
     if model is not None:
@@ -237,156 +409,72 @@ def diagnose(
         raise ValidationError(
             f"unknown candidate cause(s) {unknown}; known: {list(CAUSES)}", "candidates"
         )
-    samples = [sample(r) for r in records]
-    n = len(records)
-    start = Effects()
-
-    # --- step 2: forward selection on held-out error ---------------------------------------
-    named: list[str] = []
+    flights = [_prepare(r) for r in records]
+    n = len(flights)
+    groups = fold_groups(n)
+    outer, inner = _schemes(groups)
+    fits = _Fits(flights, base)
     tested: list[dict] = []
-    # battery_sag has a power part too (the I^2 R loss behind the sensor grows as the voltage falls)
-    power_cands = [c for c in candidates if c not in CHANNEL or c == "battery_sag"]
-    current_pw = _loo_power(samples, base, start, named)
-    while len(named) < MAX_CAUSES:
-        best = None
-        for c in power_cands:
-            if c in named:
-                continue
-            if c == "payload" and all(s.payload_kg == 0 for s in samples):
-                tested.append(
-                    _row(c, "power", None, None, "no flight carried a payload: not testable")
-                )
-                power_cands = [x for x in power_cands if x != c]
-                continue
-            if c == "air_density" and len({round(s.air_density, 4) for s in samples}) < 2:
-                tested.append(
-                    _row(
-                        c,
-                        "power",
-                        None,
-                        None,
-                        "every flight at one air density: absorbed by the "
-                        "calibrated hover efficiency, not testable",
-                    )
-                )
-                power_cands = [x for x in power_cands if x != c]
-                continue
-            trial = _loo_power(samples, base, start, named + [c])
-            red = 1.0 - np.nansum(trial) / np.nansum(current_pw)
-            better = float(np.mean(trial < current_pw))
-            row = _row(c, "power", red, better, "", after=named)
-            tested.append(row)
-            bar = threshold if not named else max(threshold, LATER_THRESHOLD)
-            if red >= bar and better > 0.5 and (best is None or red > best[1]):
-                best = (c, red, trial, row)
-        if best is None:
-            break
-        named.append(best[0])
-        best[3]["named"] = True
-        current_pw = best[2]
-    if "battery_sag" in candidates:
-        red, better, r_fold = _loo_voltage(samples, base)
-        row = _row("battery_sag", "voltage", red, better, "")
-        tested.append(row)
-        if red is not None and red >= threshold and better > 0.5:
-            row["named"] = True
-            if "battery_sag" not in named:
-                named.append("battery_sag")
-    base_eff = fit_power(samples, base, start, ("figure_of_merit",))
-    sims0 = [
-        resimulate(r, base, base_eff) for r in records
-    ]  # in-sample: only for the gps test's distances
-    if "gps_noise" in candidates:
-        red, better, _sigma, infl = _loo_gps(records, sims0)
-        row = _row(
-            "gps_noise",
-            "distance",
-            red,
-            better,
-            f"explains a {100 * (infl - 1):.2f} % longer measured "
-            f"distance (named only above {100 * MIN_GPS_INFLATION:.0f} %)",
-        )
-        tested.append(row)
-        if red is not None and red >= threshold and better > 0.5 and infl - 1 >= MIN_GPS_INFLATION:
-            named.append("gps_noise")
-            row["named"] = True
 
-    # --- step 1 and 3: held-out re-simulations of the baseline and of the extended model --------
-    # the cruise speed the autopilot really flew is calibrated too when the commanded speed does not
-    # reproduce the flying times (ArduCopter rarely reaches WPNAV_SPEED on short legs)
-    t_err = [
-        abs(summarize_airborne(s).time_s / summarize_airborne(r).time_s - 1)
-        for r, s in zip(records, sims0)
-    ]
-    if calibrate_speed is None:
-        calibrate_speed = bool(np.mean(t_err) > SPEED_CALIBRATION_ABOVE)
-    base_rows, ext_rows, comps = [], [], []
-    sigmas = [estimate_gps_sigma(r) for r in records]
-    for i, r in enumerate(records):
-        train = [s for j, s in enumerate(samples) if j != i]
-        e0 = fit_power(train, base, start, ("figure_of_merit",))
-        e1 = _fit(train, base, start, named)
-        if (
-            calibrate_speed
-        ):  # each model its own: a named wind, say, already explains part of the time
-            train_r = [x for j, x in enumerate(records) if j != i]
-            e0 = fit_speed_factor(train_r, base, e0)
-            e1 = (
-                fit_speed_factor(train_r, base, e1)
-                if named
-                else e1.replace(speed_factor=e0.speed_factor)
-            )
-        s_i = (
-            float(np.median([sg for j, sg in enumerate(sigmas) if j != i]))
-            if "gps_noise" in named
-            else 0.0
+    # the baseline, re-simulated held out: the motion statistics of its re-simulations are what
+    # each motion statistic measured on a flight is compared with
+    base_eff = [fits.power(train, ()) for _, train in outer]
+    base_sims = resimulate_many(records, [base] * n, base_eff)
+    sim_motion = [measure(s, f.mission) for s, f in zip(base_sims, flights)]
+    rows_b = [_compare(f, s, base, e, 0.0) for f, s, e in zip(flights, base_sims, base_eff)]
+    for f, s, r in zip(flights, base_sims, rows_b):
+        f.sim_distance = (summarize_airborne(s).distance_m, _steps(s))
+        # an inner fold compares a motion cause with this (the outer fold's baseline): the
+        # baseline's motion is the vehicle type's in every fold, and its hover efficiency,
+        # the only thing fitted, scales the re-simulated and the along-motion energy alike
+        f.time_part_pct = 100 * abs(r["energy_sim_j"] - r["energy_along_j"]) / r["energy_meas_j"]
+    ctx = _Context(flights, base, fits, sim_motion, groups, candidates)
+
+    # causes chosen on each outer fold's training flights only (nested), and on all flights
+    chosen = {g: ctx.select(inner[g], None) for g in inner}
+    reported = ctx.select(outer, tested)
+
+    # the extended model of each outer fold, re-simulated on its held-out flight
+    ext_eff = [ctx.model(train, chosen[groups[i]]) for i, train in outer]
+    ext_sims = resimulate_many(records, [base] * n, ext_eff)
+    rows_x, per_flight, comps = [], [], []
+    for i, f in enumerate(flights):
+        b = rows_b[i]
+        gps = 0.0
+        if "gps_noise" in chosen[groups[i]]:
+            gps = float(np.median([flights[j].gps_sigma for j in outer[i][1]]))
+        x = _compare(f, ext_sims[i], base, ext_eff[i], gps)
+        rows_x.append(x)
+        per_flight.append(
+            {
+                "flight": f.record.name,
+                "fold": groups[i],
+                "causes": sorted(chosen[groups[i]]),
+                "baseline": _row_pct(b),
+                "extended": _row_pct(x),
+            }
         )
-        sim0, sim1 = resimulate(r, base, e0), resimulate(r, base, e1)
-        meas = summarize_airborne(r)
-        b = _compare(r, sim0, meas, samples[i], base, e0, 0.0)
-        x = _compare(r, sim1, meas, samples[i], base, e1, s_i)
-        base_rows.append(b)
-        ext_rows.append(x)
         if keep_comparisons:
             comps.append(
                 FlightComparison(
-                    r.name,
-                    r,
-                    sim0,
-                    sim1,
-                    model_power(samples[i], base, e0),
-                    model_power(samples[i], base, e1),
-                    samples[i],
+                    f.record.name,
+                    f.record,
+                    base_sims[i],
+                    ext_sims[i],
+                    model_power(f.fine, base, base_eff[i]),
+                    model_power(f.fine, base, ext_eff[i]),
+                    f.fine,
                     {"baseline": b, "extended": x},
                 )
             )
-    baseline, extended = _errors(base_rows), _errors(ext_rows)
-    full = _fit(samples, base, start, named)
-    full_base = fit_power(samples, base, start, ("figure_of_merit",))
-    if calibrate_speed:
-        full_base = fit_speed_factor(records, base, full_base)
-        full = (
-            fit_speed_factor(records, base, full)
-            if named
-            else full.replace(speed_factor=full_base.speed_factor)
-        )
-        notes.append(
-            f"flying times did not match at the commanded speed (mean {100 * np.mean(t_err):.1f} "
-            "%): "
-            f"calibrated the flown cruise speed to {full_base.speed_factor:.3f} x commanded"
-        )
-    causes = []
-    for name in named:
-        ev = next(t for t in tested if t["cause"] == name and t.get("named"))
-        ev = {k: v for k, v in ev.items() if k not in ("cause", "named")}
-        ev["test"] = TEST
-        causes.append(
-            Cause(
-                name,
-                _report_params(name, full, base, samples, records, float(np.median(sigmas))),
-                ev,
-            )
-        )
+    baseline, extended = _errors(rows_b), _errors(rows_x)
+    everyone = frozenset(range(n))
+    full = ctx.model(everyone, reported)
+    full_base = fits.power(everyone, ())
+    causes = [
+        Cause(name, ctx.report_params(name, full, reported), reported[name]["evidence"])
+        for name in _ordered(reported)
+    ]
     ratio = lambda a, b: a / b if b > 0 else float("inf")  # noqa: E731
     gain = ratio(baseline.energy_error_pct, extended.energy_error_pct)
     by_channel = {
@@ -395,85 +483,320 @@ def diagnose(
         "distance": ratio(baseline.distance_error_pct, extended.distance_error_pct),
         "power": ratio(baseline.power_rmse_w, extended.power_rmse_w),
     }
+    fold_rows = [
+        {"fold": g, "flights": [flights[i].record.name for i in range(n) if groups[i] == g]}
+        | {"causes": sorted(chosen[g])}
+        for g in sorted(chosen)
+    ]
+    disagree = [r for r in fold_rows if set(r["causes"]) != set(reported)]
+    if disagree:
+        notes.append(
+            f"{len(disagree)} of {len(fold_rows)} folds chose other causes than all flights "
+            "together: " + "; ".join(f"fold {r['fold']}: {r['causes'] or 'none'}" for r in disagree)
+        )
     return Diagnosis(
-        [r.name for r in records],
+        [f.record.name for f in flights],
         base.name,
         baseline,
         extended,
         causes,
         gain,
         by_channel,
-        TEST.replace(f"least {THRESHOLD:.0%}", f"least {threshold:.0%}"),
+        TEST,
         notes,
         tested,
         full_base,
         full,
         comps,
+        _unexplained(flights, base, ext_eff, extended, rows_x),
+        per_flight,
+        fold_rows,
+        base,
+        navigation_of(records),
     )
 
 
-def _row(cause, channel, red, better, note, after=()):
+def _ordered(reported: dict) -> list[str]:
+    return sorted(reported, key=lambda c: -reported[c]["evidence"].get("error_cut_points", 0.0))
+
+
+class _Context:
+    """Everything a selection needs, shared by the outer and the inner schemes."""
+
+    def __init__(self, flights, base, fits, sim_motion, groups, candidates) -> None:
+        self.flights, self.base, self.fits = flights, base, fits
+        self.sim_motion, self.groups = sim_motion, groups
+        self.candidates = [c for c in candidates]
+        self._motion_cache: dict = {}
+
+    # -- models --------------------------------------------------------------------------------
+    def model(self, train: frozenset, chosen: dict) -> Effects:
+        """Effects of the causes ``chosen`` (name -> what the selection found) fitted on
+        ``train``: the power causes together, then each motion cause in the order it was
+        chosen, against the re-simulations that had the ones before it."""
+        power = tuple(c for c in chosen if c in POWER_CAUSES)
+        e = self.fits.power(train, power)
+        if "battery_sag" in chosen:
+            e = e.replace(resistance_ohm=self.fits.resistance(train))
+        over: dict = {}
+        for c in [c for c in chosen if c in MOTION_CAUSES]:
+            before = chosen[c]["stats_before"] if chosen[c] else self.sim_motion
+            fitted = self.motion_fit(train, c, before, over)
+            if fitted is not None:
+                over.update(fitted[0])
+        return self._with_motion(e, over)
+
+    @staticmethod
+    def _with_motion(e: Effects, over: dict) -> Effects:
+        if not over:
+            return e
+        over = dict(over)
+        speed = over.pop("motion.cruise_speed_factor", e.speed_factor)
+        return e.replace(speed_factor=speed, motion=over)
+
+    def motion_fit(self, train: frozenset, cause: str, sims, current: dict):
+        idx = sorted(train)
+        cur = dict(current)
+        speed = cur.get("motion.cruise_speed_factor", 1.0)
+        return fit_motion(
+            cause,
+            [self.flights[i].motion for i in idx],
+            [sims[i] for i in idx],
+            self.base,
+            cur,
+            speed,
+        )
+
+    # -- selection -----------------------------------------------------------------------------
+    def select(self, scheme: list[tuple[int, frozenset]], tested: list | None) -> dict:
+        """The causes this scheme's held-out figures name: name -> {evidence, ...}."""
+        chosen: dict = {}
+        self._select_power(scheme, chosen, tested)
+        if "battery_sag" in self.candidates:
+            self._battery(scheme, chosen, tested)
+        if "gps_noise" in self.candidates:
+            self._gps(scheme, chosen, tested)
+        self._motion(scheme, chosen, tested)
+        return chosen
+
+    def _power_figures(self, scheme, causes):
+        """Per held-out flight: |power part of the energy error| %, power MSE."""
+        err, mse = [], []
+        for i, train in scheme:
+            f = self.flights[i]
+            e = self.fits.power(train, causes)
+            along, _ = _along(f, self.base, e)
+            err.append(100 * abs(along / f.energy_j - 1))
+            mse.append(power_mse(f.coarse, self.base, e))
+        return np.array(err), np.array(mse)
+
+    def _select_power(self, scheme, chosen, tested) -> None:
+        cands = [c for c in POWER_CAUSES if c in self.candidates]
+        train_all = set().union(*(t for _, t in scheme)) | {i for i, _ in scheme}
+        payloads = {round(float(np.mean(self.flights[i].fine.payload_kg)), 3) for i in train_all}
+        densities = {round(float(np.mean(self.flights[i].fine.air_density)), 4) for i in train_all}
+        if "payload" in cands and payloads == {0.0}:
+            cands.remove("payload")
+            _note(tested, "payload", "no flight carried a payload: not testable")
+        if "air_density" in cands and len(densities) < 2:
+            cands.remove("air_density")
+            _note(tested, "air_density", "every flight at one air density: not testable")
+        named: list[str] = []
+        err0, mse0 = self._power_figures(scheme, ())
+        while len(named) < MAX_POWER_CAUSES:
+            best = None
+            for c in cands:
+                if c in named:
+                    continue
+                err1, mse1 = self._power_figures(scheme, tuple(named + [c]))
+                cut = 1.0 - np.nansum(mse1) / max(np.nansum(mse0), 1e-12)
+                row = _gate_row(c, err0, err1, given=named)
+                row["heldout_power_mse_reduction"] = float(cut)
+                row["named"] = bool(row["passes"] and cut >= EVIDENCE_POWER)
+                if tested is not None:
+                    tested.append(row)
+                if row["named"] and (best is None or row["error_cut_points"] > best[1]):
+                    best = (c, row["error_cut_points"], err1, mse1, row)
+            if best is None:
+                break
+            named.append(best[0])
+            chosen[best[0]] = {"evidence": _evidence(best[4])}
+            err0, mse0 = best[2], best[3]
+
+    def _battery(self, scheme, chosen, tested) -> None:
+        b_err, x_err, b_v, x_v, rs = [], [], [], [], []
+        for i, train in scheme:
+            f = self.flights[i]
+            e0 = self.fits.power(train, ())
+            r = self.fits.resistance(train)
+            e1 = e0.replace(resistance_ohm=r)
+            rs.append(r)
+            if not np.isfinite(f.charge_mah):
+                continue
+            b_err.append(100 * abs(_charge_along(f, self.base, e0) / f.charge_mah - 1))
+            x_err.append(100 * abs(_charge_along(f, self.base, e1) / f.charge_mah - 1))
+            b_v.append(voltage_mse(f.coarse, self.base, e0))
+            x_v.append(voltage_mse(f.coarse, self.base, e1))
+        if not b_err:
+            _note(tested, "battery_sag", "no voltage and current measured: not testable")
+            return
+        row = _gate_row("battery_sag", np.array(b_err), np.array(x_err))
+        cut = 1.0 - np.nansum(x_v) / max(np.nansum(b_v), 1e-12)
+        row["heldout_voltage_mse_reduction"] = float(cut)
+        row["resistance_ohm"] = float(np.median(rs))
+        row["vehicle_type_resistance_ohm"] = self.base.battery.internal_resistance_ohm
+        row["named"] = bool(row["passes"] and cut >= EVIDENCE_VOLTAGE)
+        if tested is not None:
+            tested.append(row)
+        if row["named"]:
+            chosen["battery_sag"] = {"evidence": _evidence(row)}
+
+    def _gps(self, scheme, chosen, tested) -> None:
+        b, x, infl, sig = [], [], [], {}
+        for i, train in scheme:
+            f = self.flights[i]
+            s = float(np.median([self.flights[j].gps_sigma for j in train]))
+            sig[i] = s
+            d_meas = summarize_airborne(f.record).distance_m
+            sim = f.sim_distance
+            k = measured_distance_inflation(sim[1], s)
+            infl.append(k)
+            b.append(100 * abs(sim[0] / d_meas - 1))
+            x.append(100 * abs(sim[0] * k / d_meas - 1))
+        row = _gate_row("gps_noise", np.array(b), np.array(x))
+        row["sigma_m"] = float(np.median(list(sig.values())))
+        row["distance_inflation_pct"] = 100 * (float(np.median(infl)) - 1)
+        row["named"] = bool(
+            row["passes"]
+            and np.median(infl) - 1 >= MIN_GPS_INFLATION
+            and row["sigma_m"] >= MIN_GPS_SIGMA_M
+        )
+        if tested is not None:
+            tested.append(row)
+        if row["named"]:
+            chosen["gps_noise"] = {"evidence": _evidence(row), "sigma": sig}
+
+    def _motion(self, scheme, chosen, tested) -> None:
+        """Forward selection of the motion causes: each round fits every remaining cause against
+        the re-simulations with the causes chosen so far, names the one that lowers the time part
+        of the energy error most (when it passes), and re-simulates with it."""
+        from couav.energy.diagnosis.motion import RELEVANT
+
+        cands = [c for c in MOTION_CAUSES if c in self.candidates]
+        stats = dict(enumerate(self.sim_motion))
+        err0 = np.array([self.flights[i].time_part_pct for i, _ in scheme])
+        over = {i: {} for i, _ in scheme}  # the motion chosen so far, per held-out flight
+        named: list[str] = []
+        while cands:
+            trials = {}
+            for c in cands:
+                fitted = [(i, self.motion_fit(train, c, stats, over[i])) for i, train in scheme]
+                shown = [x for x in fitted if x[1] is not None]
+                if len(shown) <= len(fitted) / 2:
+                    if not named:
+                        _note(
+                            tested,
+                            c,
+                            "within the measuring spread of the model's own motion "
+                            f"({RELEVANT[c]:g}) or not shown by the flights",
+                        )
+                    continue
+                agree = float(np.median([x[1][1] for x in shown]))
+                trials[c] = (agree, {i: over[i] | (fx[0] if fx else {}) for i, fx in fitted})
+            if not trials:
+                break
+            # every candidate of the round in one fleet
+            results = self.motion_errors(scheme, [t[1] for t in trials.values()])
+            best = None
+            for (c, (agree, trial)), (err1, sims1) in zip(trials.items(), results):
+                row = _gate_row(c, err0, err1, given=named)
+                row["flights_agreeing"] = agree
+                row["named"] = bool(row["passes"] and agree >= 2 / 3)
+                if tested is not None:
+                    tested.append(row)
+                if row["named"] and (best is None or row["error_cut_points"] > best[1]):
+                    best = (c, row["error_cut_points"], err1, sims1, trial, row)
+            if best is None:
+                break
+            c, _, err0, sims1, trial, row = best
+            chosen[c] = {"evidence": _evidence(row), "stats_before": dict(stats)}
+            named.append(c)
+            cands.remove(c)
+            over = trial
+            for (i, _), sim in zip(scheme, sims1):
+                stats[i] = measure(sim, self.flights[i].mission)
+
+    def motion_errors(self, scheme, trials: list[dict]) -> list[tuple[np.ndarray, list]]:
+        """For each trial (motion overrides per held-out flight): |time part of the energy
+        error| % of each held-out flight re-simulated with them, and the re-simulations; all
+        trials of the scheme flown as one fleet."""
+        recs, effs = [], []
+        for over in trials:
+            for i, train in scheme:
+                recs.append(self.flights[i].record)
+                effs.append(self._with_motion(self.fits.power(train, ()), over[i]))
+        sims = resimulate_many(recs, [self.base] * len(recs), effs, dt=GATE_DT)
+        out = []
+        k = 0
+        for _ in trials:
+            err, mine = [], []
+            for i, _train in scheme:
+                f, e, sim = self.flights[i], effs[k], sims[k]
+                along, _ = _along(f, self.base, e)
+                err.append(100 * abs((summarize_airborne(sim).energy_j - along) / f.energy_j))
+                mine.append(sim)
+                k += 1
+            out.append((np.array(err), mine))
+        return out
+
+    # -- reporting -----------------------------------------------------------------------------
+    def report_params(self, name: str, e: Effects, found_all: dict) -> dict:
+        everyone = frozenset(range(len(self.flights)))
+        if name in MOTION_CAUSES:
+            over: dict = {}
+            for c in [c for c in found_all if c in MOTION_CAUSES]:
+                fitted = self.motion_fit(everyone, c, found_all[c]["stats_before"], over)
+                if fitted is None:
+                    continue
+                over.update(fitted[0])
+                if c == name:
+                    return dict(fitted[2])
+            return {}
+        if name == "gps_noise":
+            return {"sigma_m": float(np.median([f.gps_sigma for f in self.flights]))}
+        samples = [f.fine for f in self.flights]
+        return _power_params(name, e, self.base, samples, [f.record for f in self.flights])
+
+
+def _note(tested, cause, note) -> None:
+    if tested is not None:
+        tested.append({"cause": cause, "channel": CHANNEL[cause], "note": note, "named": False})
+
+
+def _gate_row(cause: str, err0: np.ndarray, err1: np.ndarray, given=()) -> dict:
+    m0, m1 = float(np.nanmean(err0)), float(np.nanmean(err1))
+    better = float(np.mean(err1 < err0)) if len(err0) else 0.0
+    passes = m1 <= (1 - GATE_REL) * m0 and m0 - m1 >= GATE_ABS_PCT and better > 0.5
     return {
         "cause": cause,
-        "channel": channel,
-        "heldout_mse_reduction": red,
+        "channel": CHANNEL[cause],
+        "given": list(given),
+        "heldout_error_pct_without": m0,
+        "heldout_error_pct_with": m1,
+        "error_cut_points": m0 - m1,
         "flights_improved": better,
-        "given": list(after),
-        "note": note,
+        "passes": bool(passes),
         "named": False,
     }
 
 
-def _fit(train: list[Sampled], base: VehicleType, start: Effects, causes: list[str]) -> Effects:
-    free = ("figure_of_merit",) + tuple(p for c in causes for p in CAUSE_PARAMS.get(c, ()))
-    e = fit_power(train, base, start, free)
-    if "battery_sag" in causes:
-        e = fit_resistance(train, base, e)
-    return e
+def _evidence(row: dict) -> dict:
+    ev = {k: v for k, v in row.items() if k not in ("cause", "named", "passes")}
+    ev["test"] = TEST
+    return ev
 
 
-def _loo_power(
-    samples: list[Sampled], base: VehicleType, start: Effects, causes: list[str]
-) -> np.ndarray:
-    out = []
-    for i, s in enumerate(samples):
-        e = _fit([x for j, x in enumerate(samples) if j != i], base, start, causes)
-        out.append(power_mse(s, base, e))
-    return np.array(out)
-
-
-def _loo_voltage(samples: list[Sampled], base: VehicleType):
-    b, x, rs = [], [], []
-    for i, s in enumerate(samples):
-        train = [t for j, t in enumerate(samples) if j != i]
-        e = fit_resistance(train, base, Effects())
-        rs.append(e.resistance_ohm)
-        b.append(voltage_mse(s, base, Effects()))
-        x.append(voltage_mse(s, base, e))
-    b, x = np.array(b), np.array(x)
-    if not np.any(np.isfinite(b)):
-        return None, None, rs
-    return 1.0 - np.nansum(x) / np.nansum(b), float(np.mean(x < b)), rs
-
-
-def _loo_gps(records: list[FlightRecord], sims: list[FlightRecord]):
-    sig = [estimate_gps_sigma(r) for r in records]
-    b, x, infls = [], [], []
-    for i, (r, s) in enumerate(zip(records, sims)):
-        d_meas = summarize_airborne(r).distance_m
-        d_sim = summarize_airborne(s).distance_m
-        si = float(np.median([v for j, v in enumerate(sig) if j != i]))
-        infl = measured_distance_inflation(_steps(s), si)
-        infls.append(infl)
-        b.append(((d_sim - d_meas) / d_meas) ** 2)
-        x.append(((d_sim * infl - d_meas) / d_meas) ** 2)
-    b, x = np.array(b), np.array(x)
-    return (
-        1.0 - x.sum() / max(b.sum(), 1e-18),
-        float(np.mean(x < b)),
-        float(np.median(sig)),
-        float(np.median(infls)),
-    )
+# --- comparing and summing up --------------------------------------------------------------------
 
 
 def _steps(sim: FlightRecord) -> np.ndarray:
@@ -481,47 +804,44 @@ def _steps(sim: FlightRecord) -> np.ndarray:
     return np.linalg.norm(np.diff(p, axis=0), axis=1)
 
 
-def _compare(
-    r: FlightRecord,
-    sim: FlightRecord,
-    meas,
-    s: Sampled,
-    base: VehicleType,
-    e: Effects,
-    gps_sigma: float,
-) -> dict:
+def _compare(f: _Flight, sim: FlightRecord, base: VehicleType, e: Effects, gps: float) -> dict:
     ss = summarize_airborne(sim)
-    infl = measured_distance_inflation(_steps(sim), gps_sigma) if gps_sigma > 0 else 1.0
-    pm = model_power(s, base, e)
+    meas = summarize_airborne(f.record)
+    infl = measured_distance_inflation(_steps(sim), gps) if gps > 0 else 1.0
+    along, pm = _along(f, base, e)
+    s = f.fine
     use = s.airborne & np.isfinite(s.power)
-    charge_meas = _charge(r)
-    charge_sim = _charge(sim)
     return {
-        "flight": r.name,
+        "flight": f.record.name,
         "time_meas_s": meas.time_s,
         "time_sim_s": ss.time_s,
         "distance_meas_m": meas.distance_m,
         "distance_sim_m": ss.distance_m * infl,
         "energy_meas_j": meas.energy_j,
         "energy_sim_j": ss.energy_j,
-        "charge_meas_mah": charge_meas,
-        "charge_sim_mah": charge_sim,
+        "energy_along_j": along,
+        "charge_meas_mah": f.charge_mah,
+        "charge_sim_mah": _charge(sim),
         "power_rmse_w": float(np.sqrt(np.mean((pm[use] - s.power[use]) ** 2)))
         if use.any()
         else float("nan"),
     }
 
 
-def _charge(r: FlightRecord) -> float:
-    from couav.energy.metrics import airborne_interval
+def _row_pct(r: dict) -> dict:
+    def pct(a, b):
+        return 100 * (r[a] / r[b] - 1) if r[b] else float("nan")
 
-    if "current" not in r:
-        return float("nan")
-    t0, t1 = airborne_interval(r)
-    m = (r.t >= t0) & (r.t <= t1) & np.isfinite(r["current"])
-    if m.sum() < 2:
-        return float("nan")
-    return float(np.trapezoid(r["current"][m], r.t[m]) / 3.6)
+    return {
+        "energy_error_pct": pct("energy_sim_j", "energy_meas_j"),
+        "energy_power_part_pct": pct("energy_along_j", "energy_meas_j"),
+        "energy_time_part_pct": 100
+        * (r["energy_sim_j"] - r["energy_along_j"])
+        / r["energy_meas_j"],
+        "time_error_pct": pct("time_sim_s", "time_meas_s"),
+        "distance_error_pct": pct("distance_sim_m", "distance_meas_m"),
+        "charge_error_pct": pct("charge_sim_mah", "charge_meas_mah"),
+    }
 
 
 def _errors(rows: list[dict]) -> Errors:
@@ -534,17 +854,73 @@ def _errors(rows: list[dict]) -> Errors:
         return 100 * float(np.mean(v)) if v else float("nan")
 
     p = [r["power_rmse_w"] for r in rows if np.isfinite(r["power_rmse_w"])]
+    time_part = [abs(r["energy_sim_j"] - r["energy_along_j"]) / r["energy_meas_j"] for r in rows]
     return Errors(
         pct("energy_sim_j", "energy_meas_j"),
         pct("time_sim_s", "time_meas_s"),
         pct("distance_sim_m", "distance_meas_m"),
         float(np.sqrt(np.mean(np.square(p)))) if p else float("nan"),
         pct("charge_sim_mah", "charge_meas_mah"),
+        pct("energy_along_j", "energy_meas_j"),
+        100 * float(np.nanmean(time_part)),
     )
 
 
-def _report_params(
-    name: str, e: Effects, base: VehicleType, samples: list[Sampled], records, gps_sigma
+def _unexplained(flights, base, effs, extended: Errors, rows) -> dict:
+    """What the extended model still gets wrong, held out, and how it looks: a steady offset, a
+    drift over each flight, or scatter."""
+    trends, offsets = [], []
+    for f, e in zip(flights, effs):
+        _, p = _along(f, base, e)
+        s = f.fine
+        # the middle of the flight: take-off and landing would read as a drift
+        t0, t1 = f.interval
+        pad = 0.15 * (t1 - t0)
+        m = s.airborne & np.isfinite(s.power) & (s.t >= t0 + pad) & (s.t <= t1 - pad)
+        if m.sum() < 20:
+            continue
+        r = s.power[m] - p[m]
+        tt = s.t[m] - s.t[m][0]
+        # the drift with time, apart from what the residual owes to speed and climb (the power
+        # curve's shape): a least-squares fit of the residual on time, speed, speed^2, climb
+        h = np.hypot(s.vel[m, 0], s.vel[m, 1])
+        X = np.column_stack([np.ones(m.sum()), tt, h, h * h, s.vel[m, 2]])
+        coef = np.linalg.lstsq(X, r, rcond=None)[0]
+        trends.append(float(coef[1]) * 600.0)
+        offsets.append(float(np.mean(r)))
+    hover = float(hover_power_w(base.rotor, base.mass_kg))
+    out = {
+        "energy_pct": extended.energy_error_pct,
+        "energy_power_part_pct": extended.energy_power_part_pct,
+        "energy_time_part_pct": extended.energy_time_part_pct,
+        "time_pct": extended.time_error_pct,
+        "power_rmse_w": extended.power_rmse_w,
+        "power_drift_w_per_10min": float(np.median(trends)) if trends else float("nan"),
+        "power_offset_spread_w": float(np.std(offsets)) if offsets else float("nan"),
+    }
+    said = []
+    if extended.energy_power_part_pct > UNEXPLAINED_PCT:
+        said.append(
+            f"the power along the measured motion is still off by "
+            f"{extended.energy_power_part_pct:.1f} % of the energy"
+        )
+    if extended.energy_time_part_pct > UNEXPLAINED_PCT:
+        said.append(
+            f"the re-simulated motion costs {extended.energy_time_part_pct:.1f} % of the energy "
+            f"off (time {extended.time_error_pct:.1f} %)"
+        )
+    drift = out["power_drift_w_per_10min"]
+    if np.isfinite(drift) and abs(drift) > 0.02 * hover:
+        said.append(
+            f"the measured power drifts {drift:+.1f} W per 10 min against the model within "
+            "flights (no cause in the vocabulary drifts with time)"
+        )
+    out["said"] = said
+    return out
+
+
+def _power_params(
+    name: str, e: Effects, base: VehicleType, samples: list[Sampled], records
 ) -> dict:
     veh = e.vehicle(base)
     eta = veh.rotor.drivetrain_efficiency
@@ -560,7 +936,7 @@ def _report_params(
             "north_mps": e.wind_n,
         }
     if name == "payload":
-        pl = [s.payload_kg for s in samples if s.payload_kg > 0]
+        pl = [float(np.mean(s.payload_kg)) for s in samples if np.mean(s.payload_kg) > 0]
         p = float(np.mean(pl)) if pl else 0.5
         dp = float(hover_power_w(veh.rotor, m + e.payload_factor * p) - hover_power_w(veh.rotor, m))
         return {"power_per_kg_w": dp / p, "payload_factor": e.payload_factor, "at_payload_kg": p}
@@ -583,6 +959,7 @@ def _report_params(
     if name == "climb":
         return {
             "climb_factor": e.climb_factor,
+            "descent_recovery": e.descent_recovery,
             "power_per_mps_climb_w": e.climb_factor * m * G / eta,
         }
     if name == "speed":
@@ -603,7 +980,11 @@ def _report_params(
             "hover_power_change_pct_per_10pct_density": 100 * (h1 / h0 - 1),
         }
     if name == "battery_sag":
-        return {"resistance_ohm": e.resistance_ohm, "loss_ohm": e.loss_ohm}
-    if name == "gps_noise":
-        return {"sigma_m": gps_sigma}
+        return {
+            "resistance_ohm": veh.battery.internal_resistance_ohm,
+            "vehicle_type_resistance_ohm": base.battery.internal_resistance_ohm,
+        }
     return {}
+
+
+__all__ = ["diagnose", "Diagnosis", "Cause", "Errors", "CAUSES", "CHANNEL", "TEST"]

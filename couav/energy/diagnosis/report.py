@@ -22,26 +22,30 @@ def _plt():
 
 def summary(d: Diagnosis) -> str:
     b, x = d.baseline, d.extended
-    lines = [
-        f"{len(d.flights)} flights of {d.vehicle_type}; held out (leave one flight out):",
-        f"  baseline: energy {b.energy_error_pct:.2f} %, time {b.time_error_pct:.2f} %, distance "
-        f"{b.distance_error_pct:.2f} %, power RMSE {b.power_rmse_w:.1f} W",
-        f"  extended: energy {x.energy_error_pct:.2f} %, time {x.time_error_pct:.2f} %, distance "
-        f"{x.distance_error_pct:.2f} %, power RMSE {x.power_rmse_w:.1f} W",
-        f"  gain (baseline / extended energy error): {d.gain:.2f}",
-    ]
+    lines = [f"{len(d.flights)} flights of {d.vehicle_type}; held out (nested cross-validation):"]
+    for label, e in (("baseline", b), ("extended", x)):
+        lines.append(
+            f"  {label}: energy {e.energy_error_pct:.2f} % (power part "
+            f"{e.energy_power_part_pct:.2f} %, time part {e.energy_time_part_pct:.2f} %), time "
+            f"{e.time_error_pct:.2f} %, distance {e.distance_error_pct:.2f} %, power RMSE "
+            f"{e.power_rmse_w:.1f} W"
+        )
+    lines.append(f"  gain (baseline / extended energy error): {d.gain:.2f}")
     if not d.causes:
-        lines.append("causes: none (no candidate cut the held-out error enough)")
+        lines.append("causes: none (no candidate lowered its held-out error enough)")
     for c in d.causes:
         p = ", ".join(
             f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
             for k, v in c.params.items()
             if not isinstance(v, dict)
         )
+        ev = c.evidence
         lines.append(
-            f"cause: {c.name} ({p}); held-out {c.evidence['channel']} MSE "
-            f"-{100 * c.evidence['heldout_mse_reduction']:.0f} %"
+            f"cause: {c.name} ({p}); held-out {ev['channel']} error "
+            f"{ev['heldout_error_pct_without']:.2f} % -> {ev['heldout_error_pct_with']:.2f} %"
         )
+    for said in d.unexplained.get("said", []):
+        lines.append(f"unexplained: {said}")
     return "\n".join(lines)
 
 
@@ -92,14 +96,18 @@ def write_report(d: Diagnosis, out_dir: str | Path) -> Path:
         "",
         "Every figure below is held out: each flight is predicted by a model fitted without it.",
         "",
-        "| model | energy error % | time error % | distance error % | power RMSE W |",
-        "|---|---|---|---|---|",
+        "The energy error splits into its power part (the model's power along the measured "
+        "motion) and its time part (the re-simulated motion against that).",
+        "",
+        "| model | energy error % | power part % | time part % | time error % | "
+        "distance error % | power RMSE W |",
+        "|---|---|---|---|---|---|---|",
     ]
     for label, e in (("baseline", d.baseline), ("extended", d.extended)):
         md.append(
-            f"| {label} | {e.energy_error_pct:.2f} | {e.time_error_pct:.2f} | "
-            f"{e.distance_error_pct:.2f} | "
-            f"{e.power_rmse_w:.1f} |"
+            f"| {label} | {e.energy_error_pct:.2f} | {e.energy_power_part_pct:.2f} | "
+            f"{e.energy_time_part_pct:.2f} | {e.time_error_pct:.2f} | "
+            f"{e.distance_error_pct:.2f} | {e.power_rmse_w:.1f} |"
         )
     md += [
         "",
@@ -119,24 +127,28 @@ def write_report(d: Diagnosis, out_dir: str | Path) -> Path:
                 for k, v in c.params.items()
             )
         )
+    md += ["", "## Unexplained", ""]
+    md += [f"- {x}" for x in d.unexplained.get("said", [])] or ["- nothing above 1 %"]
     md += [
         "",
         f"Test: {d.test}.",
         "",
-        "| candidate | channel | given | held-out MSE reduction | flights improved | named | "
-        "note |",
-        "|---|---|---|---|---|---|---|",
+        "| candidate | channel | given | held-out error without % | with % | flights improved | "
+        "named | note |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+
+    def pct(t, k):
+        v = t.get(k)
+        return "" if v is None else f"{v:.2f}"
+
     for t in d.tested:
-        red = (
-            ""
-            if t["heldout_mse_reduction"] is None
-            else f"{100 * t['heldout_mse_reduction']:.1f} %"
-        )
-        imp = "" if t["flights_improved"] is None else f"{100 * t['flights_improved']:.0f} %"
+        imp = t.get("flights_improved")
         md.append(
-            f"| {t['cause']} | {t['channel']} | {', '.join(t['given']) or '-'} | {red} | {imp} | "
-            f"{'yes' if t['named'] else ''} | {t['note']} |"
+            f"| {t['cause']} | {t['channel']} | {', '.join(t.get('given', [])) or '-'} | "
+            f"{pct(t, 'heldout_error_pct_without')} | {pct(t, 'heldout_error_pct_with')} | "
+            f"{'' if imp is None else f'{100 * imp:.0f} %'} | {'yes' if t['named'] else ''} | "
+            f"{t.get('note', '')} |"
         )
     for cname, f in cause_figs:
         md += ["", f"### Residuals against {cname}", "", f"![{cname}]({f})"]

@@ -76,7 +76,7 @@ class PhysicsModel:
         e = fit_power(samples, base, start or Effects(), free)
         if "battery_sag" in causes:
             e = fit_resistance(samples, base, e)
-        navigation, nav_overrides = _navigation_of(usable)
+        navigation, nav_overrides = navigation_of(usable)
         model = cls(
             base,
             e,
@@ -192,7 +192,7 @@ class PhysicsModel:
         )
 
 
-def _navigation_of(records: list[FlightRecord]) -> tuple[str, dict]:
+def navigation_of(records: list[FlightRecord]) -> tuple[str, dict]:
     """How the records' autopilot navigated, when they agree ("direct" and no overrides
     otherwise)."""
     from couav.energy.calibration.resim import autopilot_navigation

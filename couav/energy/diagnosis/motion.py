@@ -1,0 +1,353 @@
+"""The motion a vehicle really flies, measured on a flight record, and the motion causes.
+
+The same statistics are measured on a measured record and on its re-simulation (same estimator,
+same commanded path), so an estimator's own bias cancels: a motion parameter is fitted as the
+vehicle type's value times the median ratio of measured to re-simulated statistic over the
+training flights (a difference, for the dwell). Statistics a flight cannot show (no climb, no
+stop) are NaN and left out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from couav.energy.metrics import airborne_interval
+from couav.energy.model import VehicleType
+from couav.records import FlightRecord
+
+# the motion causes: name -> the statistics they are fitted on
+MOTION_CAUSES = (
+    "cruise_speed",
+    "horizontal_accel",
+    "vertical_speed",
+    "landing",
+    "dwell",
+    "waypoint_stops",
+)
+STILL_MPS = 0.3  # slower than this near a stop is standing still
+NEAR_STOP_M = 3.0
+SLOW_NEAR_M = 5.0  # around a stop, slower than SLOW_MPS counts as the stop's time
+SLOW_MPS = 1.0
+
+
+@dataclass
+class MotionStats:
+    """What one flight shows of its motion (NaN: the flight cannot show it)."""
+
+    cruise_mps: float = math.nan  # 95th percentile of the horizontal speed, airborne
+    cruise_ratio: float = math.nan  # that / the commanded speed
+    accel_h_mps2: float = math.nan  # median acceleration out of a stop (20 % -> 70 % of cruise)
+    takeoff_climb_mps: float = math.nan  # median climb speed through the take-off's middle
+    climb_mps: float = math.nan  # 90th percentile of climb speed in the mission's climbs
+    descent_mps: float = math.nan  # 90th percentile of descent speed in the mission's descents
+    land_high_mps: float = math.nan  # median descent speed in the landing's upper part
+    land_low_mps: float = math.nan  # and its last metre and a half
+    land_slow_alt_m: float = math.nan  # height where the landing slows to its last speed
+    stay_s: float = math.nan  # median time slow around a commanded stop, minus its hold
+    corner_mps: float = math.nan  # median slowest speed at the waypoints without a hold
+    moving_s: float = math.nan  # time moving faster than SLOW_MPS between take-off and landing
+    airborne_s: float = math.nan  # take-off to touch-down
+    stops: int = 0  # commanded stops (holds, the last waypoint, every one when stopping)
+
+
+def _series(r: FlightRecord):
+    p = r.local_position()
+    ok = np.all(np.isfinite(p), axis=1)
+    t = r.t[ok]
+    p = p[ok]
+    if all(c in r for c in ("vx", "vy", "vz")):
+        v = np.column_stack([r[c][ok] for c in ("vx", "vy", "vz")])
+        if not np.all(np.isfinite(v)):
+            v = None
+    else:
+        v = None
+    if v is None:
+        v = np.gradient(p, t, axis=0) if len(t) > 2 else np.zeros_like(p)
+    return t, p, v
+
+
+def _smooth(x: np.ndarray, t: np.ndarray, seconds: float) -> np.ndarray:
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    n = max(1, int(round(seconds / max(dt, 1e-3))))
+    if n <= 1 or len(x) < n:
+        return x
+    k = np.ones(n) / n
+    return np.convolve(np.pad(x, (n // 2, n - 1 - n // 2), mode="edge"), k, mode="valid")
+
+
+def measure(r: FlightRecord, mission) -> MotionStats:
+    """The motion statistics of record ``r`` flying ``mission`` (its commanded path, as the
+    re-simulation flies it: ``couav.energy.calibration.resim.mission_from_commanded``)."""
+    s = MotionStats()
+    t, p, v = _series(r)
+    if len(t) < 10:
+        return s
+    t0, t1 = airborne_interval(r)
+    air = (t >= t0) & (t <= t1)
+    if air.sum() < 10:
+        return s
+    h = _smooth(np.hypot(v[:, 0], v[:, 1]), t, 1.0)
+    vz = _smooth(v[:, 2], t, 1.0)
+    idx = np.flatnonzero(air)
+    third = max(1, len(p) // 3)
+    ground0 = float(np.percentile(p[:third, 2], 2))
+    ground1 = float(np.percentile(p[-third:, 2], 2))
+    z0 = p[:, 2] - ground0
+    z1 = p[:, 2] - ground1
+    cmd = mission.speed_mps
+    s.cruise_mps = float(np.percentile(h[air], 95))
+    s.airborne_s = float(t1 - t0)
+    if cmd:
+        s.cruise_ratio = s.cruise_mps / cmd
+    wps = np.array(mission.waypoints, float)
+    # the mission is between the first and the last horizontal movement: before it the take-off,
+    # after it the landing
+    moving = idx[h[idx] > SLOW_MPS]
+    if len(moving) < 2:
+        return s
+    k1, k2 = moving[0], moving[-1]
+    up = idx[idx <= k1]
+    top = float(np.max(z0[up])) if len(up) else 0.0
+    mid = up[(z0[up] > 0.2 * top) & (z0[up] < 0.8 * top)]
+    if len(mid) >= 3 and top > 3.0:
+        s.takeoff_climb_mps = float(np.median(vz[mid]))
+    land = idx[idx >= k2]
+    last_h = float(np.max(z1[land])) if len(land) else 0.0
+    if last_h > 6.0:
+        upper = land[(z1[land] < 0.9 * last_h) & (z1[land] > max(0.5 * last_h, 4.5))]
+        if len(upper) >= 3:
+            s.land_high_mps = float(np.median(-vz[upper]))
+    lower = land[(z1[land] < 1.5) & (z1[land] > 0.3)]
+    if len(lower) >= 3:
+        s.land_low_mps = float(np.median(-vz[lower]))
+    if np.isfinite(s.land_high_mps) and np.isfinite(s.land_low_mps):
+        half = 0.5 * (s.land_high_mps + s.land_low_mps)
+        slow = land[(-vz[land] < half) & (z1[land] > 0.3) & (z1[land] < 0.9 * last_h)]
+        if len(slow) and s.land_high_mps > 1.3 * s.land_low_mps:
+            s.land_slow_alt_m = float(z1[slow[0]])
+    # the mission between take-off and landing
+    mis = idx[(idx > k1) & (idx < k2)]
+    if len(mis) > 10:
+        dt = np.diff(t, append=t[-1])
+        s.moving_s = float(np.sum(dt[mis][h[mis] > SLOW_MPS]))
+        up = mis[vz[mis] > 0.4]
+        dn = mis[vz[mis] < -0.4]
+        if len(up) * float(np.median(np.diff(t))) > 3.0:
+            s.climb_mps = float(np.percentile(vz[up], 90))
+        if len(dn) * float(np.median(np.diff(t))) > 3.0:
+            s.descent_mps = float(np.percentile(-vz[dn], 90))
+        s.accel_h_mps2 = _accel_out_of_stops(t[mis], h[mis], s.cruise_mps)
+        holds = np.array(mission.hold_s or [0.0] * len(wps), float)
+        stop = (holds > 0) | bool(mission.stop_at_waypoints)
+        stop[-1] = True
+        s.stops = int(stop.sum())
+        stays, stopped = [], []
+        for k, w in enumerate(wps):
+            d = np.linalg.norm(p[mis] - w, axis=1)
+            near = d < NEAR_STOP_M
+            if not near.any():
+                continue
+            if stop[k]:
+                # the time spent slow around the stop (coming in, standing, leaving): what a
+                # stop costs beyond its commanded hold
+                slow = (d < SLOW_NEAR_M) & (h[mis] < SLOW_MPS)
+                stays.append(_longest_run(t[mis], slow) - holds[k])
+            elif k < len(wps) - 1:
+                stopped.append(float(np.min(h[mis][d < 2 * NEAR_STOP_M])))
+        if stays:
+            s.stay_s = float(np.median(stays))
+        if stopped:
+            s.corner_mps = float(np.median(stopped))
+    return s
+
+
+def _longest_run(t: np.ndarray, mask: np.ndarray) -> float:
+    best, start = 0.0, None
+    for k, m in enumerate(mask):
+        if m and start is None:
+            start = k
+        if (not m or k == len(mask) - 1) and start is not None:
+            end = k if m else k - 1
+            best = max(best, float(t[end] - t[start]))
+            start = None
+    return best
+
+
+def _accel_out_of_stops(t: np.ndarray, h: np.ndarray, cruise: float) -> float:
+    """Median acceleration from 20 % to 70 % of the cruise speed, each time the vehicle leaves a
+    standstill."""
+    if not np.isfinite(cruise) or cruise < 1.0:
+        return math.nan
+    lo, hi = 0.2 * cruise, 0.7 * cruise
+    out = []
+    k = 0
+    n = len(h)
+    while k < n:
+        if h[k] < STILL_MPS:
+            j = k
+            while j < n and h[j] < lo:
+                j += 1
+            m = j
+            while m < n and h[m] < hi and h[m] >= STILL_MPS:
+                m += 1
+            if j < n and m < n and h[m] >= hi and t[m] > t[j]:
+                out.append((hi - lo) / float(t[m] - t[j]))
+            k = max(m, k + 1)
+        else:
+            k += 1
+    return float(np.median(out)) if out else math.nan
+
+
+def ratio(meas: list[MotionStats], sims: list[MotionStats], name: str) -> float:
+    """Median of measured / re-simulated statistic over the flights that show it."""
+    r = [
+        getattr(a, name) / getattr(b, name)
+        for a, b in zip(meas, sims)
+        if np.isfinite(getattr(a, name)) and np.isfinite(getattr(b, name)) and getattr(b, name) > 0
+    ]
+    return float(np.median(r)) if r else math.nan
+
+
+def difference(meas: list[MotionStats], sims: list[MotionStats], name: str) -> float:
+    d = [
+        getattr(a, name) - getattr(b, name)
+        for a, b in zip(meas, sims)
+        if np.isfinite(getattr(a, name)) and np.isfinite(getattr(b, name))
+    ]
+    return float(np.median(d)) if d else math.nan
+
+
+def agreement(meas: list[MotionStats], sims: list[MotionStats], name: str, diff=False) -> float:
+    """Share of the flights whose statistic is off the re-simulation's in the median's
+    direction."""
+    pairs = [
+        (getattr(a, name), getattr(b, name))
+        for a, b in zip(meas, sims)
+        if np.isfinite(getattr(a, name)) and np.isfinite(getattr(b, name))
+    ]
+    if not pairs:
+        return 0.0
+    d = np.array([a - b for a, b in pairs])
+    sign = np.sign(np.median(d))
+    return float(np.mean(np.sign(d) == sign)) if sign else 0.0
+
+
+# how far a statistic must be from the re-simulation's before it is a cause at all (the
+# estimators' own spread on flights with nothing hidden is well inside these)
+RELEVANT = {
+    "cruise_speed": 0.05,
+    "leg_time": 0.02,  # the time-moving fallback of cruise_speed
+    "horizontal_accel": 0.30,
+    "vertical_speed": 0.20,
+    "landing": 0.35,
+    "dwell": 1.0,  # s
+    "waypoint_stops": 0.5,  # the corner speed halved (stops) or doubled (passes)
+}
+
+
+def fit_motion(
+    cause: str,
+    meas: list[MotionStats],
+    sims: list[MotionStats],
+    base: VehicleType,
+    current: dict,
+    speed_factor: float,
+) -> tuple[dict, float, dict] | None:
+    """The vehicle-type overrides ``cause`` fits on these flights, the share of flights that
+    agree, and the parameters as reported; None when the flights do not show it or it is within
+    the estimators' own spread of the model's motion."""
+    lim, mo = base.limits, base.motion
+    get = lambda path, default: current.get(path, default)  # noqa: E731
+    if cause == "cruise_speed":
+        r = ratio(meas, sims, "cruise_mps")
+        stat = "cruise_mps"
+        if not np.isfinite(r) or abs(r - 1) < RELEVANT[cause]:
+            # the top speed is right, but the legs still take longer (or shorter) than the model
+            # flies them: the speed the vehicle keeps over its legs is what is off
+            r = 1.0 / ratio(meas, sims, "moving_s")
+            stat = "moving_s"
+            if not np.isfinite(r) or abs(r - 1) < RELEVANT["leg_time"]:
+                return None
+        f = float(np.clip(speed_factor * r, 0.3, 1.5))
+        return (
+            {"motion.cruise_speed_factor": f},
+            agreement(meas, sims, stat),
+            {"cruise_speed_factor": f, "from": "top speed" if stat == "cruise_mps" else "leg time"},
+        )
+    if cause == "horizontal_accel":
+        r = ratio(meas, sims, "accel_h_mps2")
+        if not np.isfinite(r) or abs(math.log(r)) < math.log(1 + RELEVANT[cause]):
+            return None
+        a = float(np.clip(get("limits.accel_h_mps2", lim.accel_h_mps2) * r, 0.2, 15.0))
+        return (
+            {"limits.accel_h_mps2": a},
+            agreement(meas, sims, "accel_h_mps2"),
+            {"accel_h_mps2": a},
+        )
+    if cause == "vertical_speed":
+        over, params, agree = {}, {}, []
+        for stat, path, key in (
+            ("takeoff_climb_mps", "limits.speed_up_mps", "speed_up_mps"),
+            ("descent_mps", "limits.speed_down_mps", "speed_down_mps"),
+        ):
+            r = ratio(meas, sims, stat)
+            if stat == "takeoff_climb_mps" and np.isfinite(ratio(meas, sims, "climb_mps")):
+                r = float(np.nanmedian([r, ratio(meas, sims, "climb_mps")]))
+            if np.isfinite(r) and abs(math.log(r)) >= math.log(1 + RELEVANT[cause]):
+                default = lim.speed_up_mps if key == "speed_up_mps" else lim.speed_down_mps
+                v = float(np.clip(get(path, default) * r, 0.2, 20.0))
+                over[path] = v
+                params[key] = v
+                agree.append(agreement(meas, sims, stat))
+        if not over:
+            return None
+        if "limits.speed_up_mps" in over:
+            over["motion.takeoff_speed_mps"] = None  # the take-off climbs at the climb speed
+        return over, float(np.min(agree)), params
+    if cause == "landing":
+        r = ratio(meas, sims, "land_high_mps")
+        if not np.isfinite(r) or abs(math.log(r)) < math.log(1 + RELEVANT[cause]):
+            return None
+        now = mo.land_speed_high_mps or lim.land_speed_mps
+        v = float(np.clip(get("motion.land_speed_high_mps", now) * r, 0.1, 10.0))
+        alts = [m.land_slow_alt_m for m in meas if np.isfinite(m.land_slow_alt_m)]
+        low = float(np.clip(np.median(alts), 0.5, 50.0)) if alts else mo.land_alt_low_m
+        over = {"motion.land_speed_high_mps": v, "motion.land_alt_low_m": low}
+        return (
+            over,
+            agreement(meas, sims, "land_high_mps"),
+            {"land_speed_high_mps": v, "land_alt_low_m": low},
+        )
+    if cause == "dwell":
+        d = difference(meas, sims, "stay_s")
+        if not np.isfinite(d) or d < RELEVANT[cause]:
+            return None
+        # how long: every second of dwell adds a second per stop to a flight, so the flying time
+        # the re-simulation misses per stop measures it without the shape of a stop in it (which
+        # differs between a vehicle and the model even with no dwell at all)
+        per_stop = [
+            (a.airborne_s - b.airborne_s) / a.stops
+            for a, b in zip(meas, sims)
+            if a.stops and np.isfinite(a.airborne_s) and np.isfinite(b.airborne_s)
+        ]
+        if per_stop:
+            d = float(np.clip(np.median(per_stop), 0.0, 1.5 * d))
+        dwell = float(min(get("motion.dwell_s", mo.dwell_s) + d, 600.0))
+        return {"motion.dwell_s": dwell}, agreement(meas, sims, "stay_s"), {"dwell_s": dwell}
+    if cause == "waypoint_stops":
+        r = ratio(meas, sims, "corner_mps")
+        if not np.isfinite(r) or abs(math.log(max(r, 1e-3))) < math.log(1 / RELEVANT[cause]):
+            return None
+        through = bool(r > 1)
+        return (
+            {"motion.pass_through": through},
+            agreement(meas, sims, "corner_mps"),
+            {"pass_through": through},
+        )
+    raise ValueError(cause)
+
+
+__all__ = ["MotionStats", "MOTION_CAUSES", "measure", "fit_motion", "RELEVANT"]
