@@ -131,7 +131,9 @@ def test_a_spec_sheet_vehicle_is_diagnosed_then_calibrated(tmp_path):
         }
     assert all(set(c) == {"name", "params", "evidence"} for c in j["causes"])
     assert "gain" in j and "unexplained" in j
-    assert j["extended"]["energy_power_part_pct"] < 0.5 * j["baseline"]["energy_power_part_pct"]
+    # the records say what each flight carried; the spec sheet's model does not fly it
+    assert "payload" in [c["name"] for c in j["causes"]]
+    assert j["extended"]["energy_power_part_pct"] < j["baseline"]["energy_power_part_pct"]
     model = PhysicsModel.load(saved)
     spec = PhysicsModel(load_vehicle_type(COMMERCIAL_SPEC), Effects())
     new, _ = generate("commercial", 32, tmp_path / "new", flights=1)

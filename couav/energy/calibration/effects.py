@@ -5,10 +5,10 @@ arguments for a re-simulation with the shared flight model (``couav.energy.model
 model's power evaluated along a *measured* flight (its own velocities and accelerations), which
 is what fitting uses: one vectorised call per evaluation instead of a simulation.
 
-The baseline couav calibrates is the flight model with every effect off: still air, payload
-ignored, no extra energy to accelerate or climb, the vehicle type's power-versus-airspeed curve,
-sea-level air, a battery without internal resistance, exact positions. Each effect adds one
-piece of physics back, with the parameters the diagnosis estimates.
+The baseline couav calibrates is the vehicle type as written (its acceleration and climb physics,
+its power-versus-airspeed curve, its pack resistance, its motion) in still air, payload ignored,
+sea-level air, exact positions. Each effect adds one condition the type does not know, or refits
+one piece of its physics, with the parameters the diagnosis estimates.
 """
 
 from __future__ import annotations
@@ -47,9 +47,10 @@ class Effects:
     wind_e: float = 0.0  # wind: steady wind, m/s toward east / north
     wind_n: float = 0.0
     payload_factor: float = 0.0  # payload: share of the record's payload mass that is flown
-    accel_factor: float = 0.0  # acceleration: x kinetic-energy rate when speeding up
-    climb_factor: float = 0.0  # climb: x potential-energy rate when climbing
-    descent_recovery: float = 0.0  # climb: share of the potential energy given back descending
+    # acceleration and climb: the vehicle type's physics unless fitted (None)
+    accel_factor: float | None = None  # x kinetic-energy rate when speeding up
+    climb_factor: float | None = None  # x potential-energy rate when climbing
+    descent_recovery: float | None = None  # share of the potential energy given back descending
     density_exponent: float = 0.0  # air_density: rho used = RHO0 * (rho_record / RHO0) ** k
     resistance_ohm: float | None = None  # battery_sag: pack resistance (None: the type's own)
     gps_sigma_m: float = 0.0  # gps_noise: position noise per axis of the measurement
@@ -66,37 +67,26 @@ class Effects:
     def as_dict(self) -> dict:
         return asdict(self)
 
-    def vehicle(self, base: VehicleType) -> VehicleType:
-        o = {
-            "rotor.accel_factor": self.accel_factor,
-            "rotor.brake_recovery": 0.0,
-            "rotor.climb_factor": self.climb_factor,
-            "rotor.descent_recovery": self.descent_recovery,
-            "motion.cruise_speed_factor": self.speed_factor,
-            **self.motion,
+    def _rotor_fields(self) -> dict:
+        names = ("figure_of_merit", "drag_area_m2", "accel_factor", "climb_factor")
+        return {
+            k: getattr(self, k)
+            for k in names + ("descent_recovery",)
+            if getattr(self, k) is not None
         }
+
+    def vehicle(self, base: VehicleType) -> VehicleType:
+        o = {f"rotor.{k}": v for k, v in self._rotor_fields().items()}
+        o["motion.cruise_speed_factor"] = self.speed_factor
+        o.update(self.motion)
         if self.resistance_ohm is not None:
             o["battery.internal_resistance_ohm"] = self.resistance_ohm
-        if self.figure_of_merit is not None:
-            o["rotor.figure_of_merit"] = self.figure_of_merit
-        if self.drag_area_m2 is not None:
-            o["rotor.drag_area_m2"] = self.drag_area_m2
         return base.with_overrides(o)
 
     def rotor(self, base: VehicleType):
         """The rotor parameters with these effects (no validation: the fit's inner loop calls
         it)."""
-        kw = {
-            "accel_factor": self.accel_factor,
-            "brake_recovery": 0.0,
-            "climb_factor": self.climb_factor,
-            "descent_recovery": self.descent_recovery,
-        }
-        if self.figure_of_merit is not None:
-            kw["figure_of_merit"] = self.figure_of_merit
-        if self.drag_area_m2 is not None:
-            kw["drag_area_m2"] = self.drag_area_m2
-        return replace(base.rotor, **kw)
+        return replace(base.rotor, **self._rotor_fields())
 
     @property
     def wind_enu(self) -> np.ndarray:

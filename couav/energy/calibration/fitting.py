@@ -19,7 +19,7 @@ BOUNDS = {
     "wind_e": (-20.0, 20.0),
     "wind_n": (-20.0, 20.0),
     "payload_factor": (0.0, 10.0),
-    "accel_factor": (0.0, 20.0),
+    "accel_factor": (0.0, 10.0),
     "climb_factor": (0.0, 10.0),
     "descent_recovery": (0.0, 1.0),
     "density_exponent": (-3.0, 5.0),

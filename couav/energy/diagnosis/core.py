@@ -1,8 +1,9 @@
 """What the simulation gets wrong about measured flights, why, and how much a fix gains.
 
-1. The baseline: the flight model with the vehicle type's motion and pack resistance, every power
-   effect off, its hover efficiency calibrated. Each flight's commanded path is re-simulated by a
-   model fitted without it, and every energy error is split in two: the power part (the model's
+1. The baseline: the flight model with the vehicle type as written (its motion, acceleration and
+   climb physics, pack resistance) in still air, no payload, its hover efficiency calibrated.
+   Each flight's commanded path is re-simulated by a model fitted without it, and every energy
+   error is split in two: the power part (the model's
    power along the *measured* motion against the measured energy) and the time part (the
    re-simulation against that: where and how fast the vehicle flew).
 2. Candidate causes, power (``wind``, ``payload``, ``acceleration``, ``climb``, ``speed``,
@@ -71,8 +72,11 @@ CHANNEL = {
 # a cause must lower its channel's held-out mean absolute error by this share and this much
 GATE_REL = 0.20
 GATE_ABS_PCT = 0.25
+LATER_GATE_REL = 0.35  # ... and a cause tested after others were named, these
+LATER_GATE_ABS_PCT = 0.5
 EVIDENCE_POWER = 0.10  # ... and its evidence: held-out power MSE cut by at least this share
 EVIDENCE_VOLTAGE = 0.30  # battery_sag: held-out voltage MSE
+RESISTANCE_OFF = 0.30  # battery_sag: and a resistance this far from the vehicle type's
 MIN_GPS_INFLATION = 0.02  # gps_noise must explain at least this much extra measured distance
 MIN_GPS_SIGMA_M = 0.15  # and be noisier than a good receiver (a few cm per fix is normal)
 MAX_POWER_CAUSES = 3
@@ -85,8 +89,9 @@ THRESHOLD = GATE_REL
 TEST = (
     "nested cross-validation (leave one flight out up to 8 flights, 5 folds beyond; causes are "
     f"chosen and fitted inside each fold): a cause is named when it lowers the held-out error of "
-    f"its channel by at least {GATE_REL:.0%} and {GATE_ABS_PCT} points on more than half of the "
-    "flights, and its own evidence shows held out (power or voltage MSE, or the motion measured)"
+    f"its channel by at least {GATE_REL:.0%} and {GATE_ABS_PCT} points ({LATER_GATE_REL:.0%} and "
+    f"{LATER_GATE_ABS_PCT} given causes named before it) on more than half of the flights, and its "
+    "own evidence shows held out (power or voltage MSE, or the motion measured)"
 )
 
 
@@ -645,7 +650,9 @@ class _Context:
         row["heldout_voltage_mse_reduction"] = float(cut)
         row["resistance_ohm"] = float(np.median(rs))
         row["vehicle_type_resistance_ohm"] = self.base.battery.internal_resistance_ohm
-        row["named"] = bool(row["passes"] and cut >= EVIDENCE_VOLTAGE)
+        # a pack's resistance is known to a third from its spec sheet: closer is not a cause
+        off = abs(row["resistance_ohm"] / max(row["vehicle_type_resistance_ohm"], 1e-6) - 1)
+        row["named"] = bool(row["passes"] and cut >= EVIDENCE_VOLTAGE and off > RESISTANCE_OFF)
         if tested is not None:
             tested.append(row)
         if row["named"]:
@@ -776,7 +783,10 @@ def _note(tested, cause, note) -> None:
 def _gate_row(cause: str, err0: np.ndarray, err1: np.ndarray, given=()) -> dict:
     m0, m1 = float(np.nanmean(err0)), float(np.nanmean(err1))
     better = float(np.mean(err1 < err0)) if len(err0) else 0.0
-    passes = m1 <= (1 - GATE_REL) * m0 and m0 - m1 >= GATE_ABS_PCT and better > 0.5
+    # a cause tested given others must clear a higher bar: what is left of a misspecified
+    # model's error invites small real-but-spurious fixes
+    rel, gap = (GATE_REL, GATE_ABS_PCT) if not given else (LATER_GATE_REL, LATER_GATE_ABS_PCT)
+    passes = m1 <= (1 - rel) * m0 and m0 - m1 >= gap and better > 0.5
     return {
         "cause": cause,
         "channel": CHANNEL[cause],
@@ -952,15 +962,15 @@ def _power_params(
             )
         )
         return {
-            "accel_factor": e.accel_factor,
-            "energy_per_speed_up_j": e.accel_factor * 0.5 * m * v * v / eta,
+            "accel_factor": veh.rotor.accel_factor,
+            "energy_per_speed_up_j": veh.rotor.accel_factor * 0.5 * m * v * v / eta,
             "at_speed_mps": v,
         }
     if name == "climb":
         return {
-            "climb_factor": e.climb_factor,
-            "descent_recovery": e.descent_recovery,
-            "power_per_mps_climb_w": e.climb_factor * m * G / eta,
+            "climb_factor": veh.rotor.climb_factor,
+            "descent_recovery": veh.rotor.descent_recovery,
+            "power_per_mps_climb_w": veh.rotor.climb_factor * m * G / eta,
         }
     if name == "speed":
         z = np.zeros((4, 3))

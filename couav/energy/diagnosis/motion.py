@@ -50,6 +50,7 @@ class MotionStats:
     corner_mps: float = math.nan  # median slowest speed at the waypoints without a hold
     moving_s: float = math.nan  # time moving faster than SLOW_MPS between take-off and landing
     airborne_s: float = math.nan  # take-off to touch-down
+    slow_s: float = math.nan  # time slower than SLOW_MPS between take-off and landing
     stops: int = 0  # commanded stops (holds, the last waypoint, every one when stopping)
 
 
@@ -133,6 +134,7 @@ def measure(r: FlightRecord, mission) -> MotionStats:
     if len(mis) > 10:
         dt = np.diff(t, append=t[-1])
         s.moving_s = float(np.sum(dt[mis][h[mis] > SLOW_MPS]))
+        s.slow_s = float(t[k2] - t[k1]) - s.moving_s
         up = mis[vz[mis] > 0.4]
         dn = mis[vz[mis] < -0.4]
         if len(up) * float(np.median(np.diff(t))) > 3.0:
@@ -308,33 +310,48 @@ def fit_motion(
             over["motion.takeoff_speed_mps"] = None  # the take-off climbs at the climb speed
         return over, float(np.min(agree)), params
     if cause == "landing":
-        r = ratio(meas, sims, "land_high_mps")
-        if not np.isfinite(r) or abs(math.log(r)) < math.log(1 + RELEVANT[cause]):
+        # either part of the landing off (its upper part, or its last metre and a half)
+        rs = [ratio(meas, sims, k) for k in ("land_high_mps", "land_low_mps")]
+        rs = [r for r in rs if np.isfinite(r) and r > 0]
+        if not rs or max(abs(math.log(r)) for r in rs) < math.log(1 + RELEVANT[cause]):
             return None
-        now = mo.land_speed_high_mps or lim.land_speed_mps
-        v = float(np.clip(get("motion.land_speed_high_mps", now) * r, 0.1, 10.0))
+
+        # a steady descent's speed is measured without bias: the landing is taken as measured,
+        # fast down to where it slowed (to the ground when it never did)
+        def med(k, default):
+            v = [getattr(m, k) for m in meas if np.isfinite(getattr(m, k))]
+            return float(np.median(v)) if v else default
+
+        high = float(np.clip(med("land_high_mps", lim.land_speed_mps), 0.1, 10.0))
+        low_v = float(np.clip(med("land_low_mps", lim.land_speed_mps), 0.1, 10.0))
         alts = [m.land_slow_alt_m for m in meas if np.isfinite(m.land_slow_alt_m)]
-        low = float(np.clip(np.median(alts), 0.5, 50.0)) if alts else mo.land_alt_low_m
-        over = {"motion.land_speed_high_mps": v, "motion.land_alt_low_m": low}
+        low = float(np.clip(np.median(alts), 0.5, 50.0)) if len(alts) > len(meas) / 2 else 0.0
+        over = {
+            "motion.land_speed_high_mps": high,
+            "motion.land_alt_low_m": low,
+            "limits.land_speed_mps": low_v,
+        }
+        agree = max(agreement(meas, sims, k) for k in ("land_high_mps", "land_low_mps"))
         return (
             over,
-            agreement(meas, sims, "land_high_mps"),
-            {"land_speed_high_mps": v, "land_alt_low_m": low},
+            agree,
+            {"land_speed_high_mps": high, "land_alt_low_m": low, "land_speed_mps": low_v},
         )
     if cause == "dwell":
         d = difference(meas, sims, "stay_s")
         if not np.isfinite(d) or d < RELEVANT[cause]:
             return None
         # how long: every second of dwell adds a second per stop to a flight, so the flying time
-        # the re-simulation misses per stop measures it without the shape of a stop in it (which
-        # differs between a vehicle and the model even with no dwell at all)
+        # the re-simulation misses per stop measures it without the shape of one stop in it
+        # (which differs between a vehicle and the model even with no dwell at all); it also
+        # takes whatever else the re-simulation misses of the time, shared over the stops
         per_stop = [
             (a.airborne_s - b.airborne_s) / a.stops
             for a, b in zip(meas, sims)
             if a.stops and np.isfinite(a.airborne_s) and np.isfinite(b.airborne_s)
         ]
         if per_stop:
-            d = float(np.clip(np.median(per_stop), 0.0, 1.5 * d))
+            d = float(np.clip(np.median(per_stop), 0.0, 3.0 * d))
         dwell = float(min(get("motion.dwell_s", mo.dwell_s) + d, 600.0))
         return {"motion.dwell_s": dwell}, agreement(meas, sims, "stay_s"), {"dwell_s": dwell}
     if cause == "waypoint_stops":

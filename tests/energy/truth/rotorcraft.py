@@ -30,6 +30,7 @@ from scipy.signal import lfilter
 
 G = 9.81
 DT = 0.1  # s: the truth is integrated at 10 Hz
+TAKEOFF_DONE_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,7 @@ class Airframe:
     resistance_ohm: float = 0.06  # whole pack
     wear_per_600s: float = 0.0  # a motor that degrades: efficiency falls by this share per 600 s
     induced_flatten: float = 1.0  # < 1: the induced power falls less with speed than Zeng's
+    climb_cost: float = 1.0  # x W Vz climbing (> 1: a rotor that climbs less efficiently)
 
     @property
     def disc_area_m2(self) -> float:
@@ -87,7 +89,7 @@ def shaft_power_w(
     induced = pi * np.sqrt(np.sqrt(1.0 + Vi**4 / (4.0 * v0**4)) - Vi**2 / (2.0 * v0**2))
     parasitic = 0.5 * af.fuselage_drag_ratio * rho * af.solidity * A * airspeed_3d**3
     weight = thrust_n  # close enough in the climb term: the vertical work of the thrust
-    climb = np.where(climb_mps > 0, weight * climb_mps, 0.3 * weight * climb_mps)
+    climb = np.where(climb_mps > 0, af.climb_cost * weight * climb_mps, 0.3 * weight * climb_mps)
     accel = np.maximum(kinetic_w, 0.0)
     return np.maximum(p0 + induced + parasitic + climb + accel, 0.6 * (p0 + induced))
 
@@ -127,9 +129,12 @@ class Motion:
     land_alt_low: float = 4.0
     dwell_s: float = 0.0  # extra pause at every stop
     pass_through: bool = True  # waypoints without a hold: flown through at a corner speed
-    lateral_accel: float = 1.5  # m/s^2 in a turn
-    corner_radius_m: float = 2.5  # the turn's radius at a right angle
-    lag_omega: float = 2.2  # rad/s: the tracking lag (critically damped second order)
+    # the corner speed as PX4 documents it: a turn on the circle tangent to both legs at the
+    # acceptance radius, at corner_factor x accel_h sideways (MPC_XY_TRAJ_P); a corner where the
+    # altitude changes is a stop
+    corner_factor: float = 0.5
+    corner_radius_m: float = 2.0
+    lag_omega: float = 3.5  # rad/s: the tracking lag (critically damped second order)
     ground_before_s: float = 3.0  # armed on the ground before take-off
     ground_after_s: float = 2.0  # and after touch-down
 
@@ -181,7 +186,7 @@ def _corner_speed(m: Motion, cruise: float, a_in: np.ndarray, a_out: np.ndarray)
     if theta < math.radians(12):
         return cruise
     r = m.corner_radius_m / max(math.tan(theta / 2.0), 0.05)
-    return min(cruise, max(0.7, math.sqrt(m.lateral_accel * r)))
+    return min(cruise, max(0.3, math.sqrt(m.corner_factor * m.accel_h * r)))
 
 
 def fly_path(
@@ -221,12 +226,19 @@ def fly_path(
     take_off = steps
     top = np.array([home[0], home[1], float(waypoints[0][2])])
     leg(home, top, 0.0, 0.0, 1e9, m.takeoff_speed, m.speed_down)
-    pause(top, 0.8)  # the autopilot settles at the top of the take-off
-    prev, v_in = top, 0.0
+    # the take-off is done within TAKEOFF_DONE_M of its height: the mission starts from there
+    # and the first leg climbs the rest
+    climb = planned[-1]
+    done = int(np.argmax(climb[:, 2] >= top[2] - TAKEOFF_DONE_M)) + 1
+    steps -= len(climb) - done
+    planned[-1] = climb[:done]
+    prev, v_in = climb[done - 1].copy(), 0.0
     cruise = speed * m.cruise_factor
     W = np.asarray(waypoints, float)
     for k in range(len(W)):
         stop_here = k == len(W) - 1 or holds[k] > 0 or not m.pass_through
+        if not stop_here and (abs(W[k + 1][2] - W[k][2]) > 0.8 or abs(W[k][2] - prev[2]) > 0.8):
+            stop_here = True  # a corner where the altitude changes
         v_out = 0.0 if stop_here else _corner_speed(m, cruise, W[k] - prev, W[k + 1] - W[k])
         leg(prev, W[k], v_in, v_out, cruise, m.speed_up, m.speed_down)
         if stop_here:
@@ -235,8 +247,13 @@ def fly_path(
     # landing in place: fast down to the low altitude, then slowly
     low = np.array([prev[0], prev[1], min(m.land_alt_low, prev[2])])
     ground = np.array([prev[0], prev[1], 0.0])
-    leg(prev, low, 0.0, m.land_speed_low, 1e9, m.speed_up, m.land_speed_high)
-    leg(low, ground, m.land_speed_low, 0.0, 1e9, m.speed_up, m.land_speed_low)
+    # the autopilot starts slowing to the last speed when it passes the low altitude
+    leg(prev, low, 0.0, m.land_speed_high, 1e9, m.speed_up, m.land_speed_high)
+    hi, lo = m.land_speed_high, m.land_speed_low
+    brake = min(max((hi * hi - lo * lo) / (2 * m.accel_z), 0.0), 0.9 * low[2])
+    mid = np.array([low[0], low[1], low[2] - brake])
+    leg(low, mid, hi, lo, 1e9, m.speed_up, hi)
+    leg(mid, ground, lo, 0.0, 1e9, m.speed_up, lo)
     touch_down = steps
     pause(ground, m.ground_after_s)
     path = np.concatenate(planned)

@@ -53,7 +53,9 @@ QUAD_SPEC = {
     "accel_z": 1.0,
     "speed_up": 2.5,
     "speed_down": 1.5,
-    "land_speed": 0.5,
+    "land_speed": 0.5,  # below land_alt_low
+    "land_speed_high": 1.5,  # above it: a two-stage landing, as ArduCopter and PX4 land
+    "land_alt_low": 10.0,
 }
 
 
@@ -79,8 +81,9 @@ def _hidden(effect: str, rng: np.random.Generator) -> tuple[dict, dict]:
         return {"wind": (speed, toward)}, {"speed_mps": speed, "toward_deg": toward}
     if effect == "payload":
         return {"payload": True}, {}
-    if effect == "climb":  # the truth's climb power, W Vz / efficiency: about 19 W per m/s
-        return {"climbs": True}, {"power_per_mps_climb_w": 1.45 * 9.81 / 0.74}
+    if effect == "climb":  # hills, climbed by a rotor that climbs at 1.6-2.2 x W Vz
+        k = rng.uniform(1.6, 2.2)
+        return {"climbs": True, "climb_cost": k}, {"power_per_mps_climb_w": k * 1.45 * 9.81 / 0.74}
     if effect == "battery_sag":
         r = QUAD_SPEC["resistance_ohm"] * rng.uniform(2.0, 3.0)
         return {"resistance_ohm": r}, {"resistance_ohm": r}
@@ -96,11 +99,11 @@ def _hidden(effect: str, rng: np.random.Generator) -> tuple[dict, dict]:
     if effect == "vertical_speed":  # a slow climber: take-offs and climbs
         up = rng.uniform(1.0, 1.6)
         return {"motion": {"speed_up": up, "takeoff_speed": up}}, {"speed_up_mps": up}
-    if effect == "landing":
-        high = rng.uniform(1.2, 2.0)
+    if effect == "landing":  # a fast lander: one stage, all the way down
+        v = rng.uniform(1.2, 1.8)
         return (
-            {"motion": {"land_speed_high": high, "land_alt_low": 3.0}},
-            {"land_speed_high_mps": high},
+            {"motion": {"land_speed_high": v, "land_speed_low": v, "land_alt_low": 0.0}},
+            {"land_speed_high_mps": v},
         )
     if effect == "dwell":
         d = rng.uniform(2.0, 5.0)
@@ -203,7 +206,7 @@ def generate(
             land_speed_low=0.6,
             land_alt_low=5.0,
             dwell_s=rng.uniform(0.5, 1.5),
-            lateral_accel=2.5,
+            corner_factor=0.8,
         )
         params = {
             "cruise_speed_factor": motion.cruise_factor,
@@ -220,6 +223,7 @@ def generate(
             resistance_ohm=changes.get("resistance_ohm", s["resistance_ohm"]),
             efficiency=0.74 * rng.uniform(0.95, 1.05),  # the type's nominal is off, as in life
             wear_per_600s=changes.get("wear_per_600s", 0.0),
+            climb_cost=changes.get("climb_cost", 1.0),
         )
         motion = Motion(
             accel_h=s["accel_h"],
@@ -227,8 +231,9 @@ def generate(
             speed_up=s["speed_up"],
             takeoff_speed=s["speed_up"],
             speed_down=s["speed_down"],
-            land_speed_high=s["land_speed"],
+            land_speed_high=s["land_speed_high"],
             land_speed_low=s["land_speed"],
+            land_alt_low=s["land_alt_low"],
         )
         motion = replace(motion, **changes.get("motion", {}))
     truth = Truth(effect, params, vtype)
@@ -329,7 +334,9 @@ TOLERANCE = {
     "speed_up_mps": 0.20,
     "speed_down_mps": 0.20,
     "land_speed_high_mps": 0.25,
-    "dwell_s": 0.30,
+    # the diagnosis measures a dwell as the flying time missed per stop: it also takes the rest
+    # of what its re-simulation misses (take-off and landing transitions), a few stops per flight
+    "dwell_s": 0.50,
     "power_per_mps_climb_w": 0.30,
 }
 
