@@ -5,9 +5,9 @@ Every request is checked whole before anything goes on the bus (:func:`parse_uav
 ``confirm`` that is not a boolean are each a :class:`ValidationError` naming the field, and
 nothing is sent. A control that moves a UAV needs ``confirm: true`` (the page asks the operator
 first; a script must say so explicitly). The command itself is built in one place,
-:func:`outgoing`, through the shared command vocabulary, so the monitor can send nothing an agent
-would refuse as malformed. A task with any problem is never sent: :func:`check_task_text` returns
-every problem with its path.
+:func:`outgoing`: decoded into the shared vocabulary's action struct, so the monitor can send
+nothing an agent would refuse as malformed. A task with any problem is never sent:
+:func:`check_task_text` returns every problem with its path.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from typing import Any
 from couav.errors import CouavError, Problem, UnknownUAV, ValidationError, number_problem
 from couav.monitor.state import MonitorState
 from couav.swarm.task import parse_document
-from couav.transport import keys
+from couav.transport import actions, keys
 
 UAV_COMMANDS = ("hold", "land", "rtl")
 """One UAV or all: the high-priority commands every agent executes at once."""
@@ -60,11 +60,15 @@ class Control:
 
 @dataclass(frozen=True)
 class Outgoing:
-    """One command as it goes on the bus: its kind, its arguments, its priority."""
+    """One command as it goes on the bus: its action (a struct of the shared vocabulary) and its
+    priority."""
 
-    kind: str
-    args: dict[str, Any]
+    action: actions.Action
     high: bool
+
+    @property
+    def kind(self) -> str:
+        return self.action.kind
 
 
 # ---- request bodies ------------------------------------------------------------------------------
@@ -153,26 +157,11 @@ def parse_task_control(body: Any) -> Control:
 # ---- the commands --------------------------------------------------------------------------------
 
 
-_ARGS = {"hold": (), "land": (), "rtl": (), "pause": ("task",), "resume": ("task",)}
-
-
 def outgoing(kind: str, args: Mapping[str, Any] | None = None) -> Outgoing:
-    """The one place a command is built and checked, so a malformed command is refused here,
-    before the bus, rather than by every agent."""
-    args = dict(args or {})
-    if kind not in _ARGS:
-        raise ValidationError(f"the monitor does not send {kind!r}", path="kind")
-    problems = [
-        Problem(f"args.{k}", f"is not an argument of {kind}") for k in args if k not in _ARGS[kind]
-    ]
-    if "task" in _ARGS[kind]:
-        try:
-            keys.validate_task_id(args.get("task"))
-        except ValidationError as e:
-            problems.append(Problem("args.task", e.problems[0].message))
-    if problems:
-        raise ValidationError(problems)
-    return Outgoing(kind, args, high=True)
+    """The one place a command is built: decoded into the action struct of the vocabulary every
+    agent decodes it with (:mod:`couav.transport.actions`), so anything malformed is refused here,
+    with its field named, before the bus. The operator's controls all pre-empt the queue."""
+    return Outgoing(actions.parse(kind, args), high=True)
 
 
 def targets(state: MonitorState, target: str) -> list[str]:
@@ -189,7 +178,7 @@ def targets(state: MonitorState, target: str) -> list[str]:
 
 def send(feed: Any, ids: list[str], out: Outgoing) -> list[Sent]:
     """One Command per UAV (``out`` was built and checked once, for all of them)."""
-    return [Sent(u, feed.send_command(u, out.kind, out.args, high=out.high), out.kind) for u in ids]
+    return [Sent(u, feed.send_command(u, out.action, high=out.high), out.kind) for u in ids]
 
 
 def send_uav_control(feed: Any, state: MonitorState, control: Control) -> list[Sent]:

@@ -254,14 +254,14 @@ class MonitorFeed:
         return spec
 
     # ------------------------------------------------------------------ out
-    def send_command(
-        self, uav_id: str, kind: str, args: dict | None = None, high: bool = False
-    ) -> str:
-        """Publish one Command; returns its ``cmd_id`` (the ack comes back through the state)."""
+    def send_command(self, uav_id: str, action: actions.Action, high: bool = False) -> str:
+        """Publish one Command of a checked ``action`` (:func:`couav.monitor.controls.outgoing`);
+        returns its ``cmd_id`` (the ack comes back through the state)."""
         cmd_id = f"{self.sender}.{next(self._seq)}"
+        kind = action.kind
         msg = Command(
             cmd_id=cmd_id,
-            action=actions.parse(kind, args),
+            action=action,
             priority="high" if high else "normal",
             seq=self._cmd_seq.next(),
             t=time.time(),

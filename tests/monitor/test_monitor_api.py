@@ -568,3 +568,22 @@ def test_a_refused_change_is_rolled_back(fleet):
             "the valid changes on the page",
         )
         assert _widget(s, "undo", "n")["value"] == 4 and _widget(s, "undo", "after")
+
+
+def test_commands_are_built_through_the_shared_vocabulary():
+    """What the monitor sends is decoded into the action struct every agent decodes it with:
+    a field the vocabulary does not know, or a bad value, is refused with its path."""
+    from couav.monitor import controls
+    from couav.transport import actions
+
+    out = controls.outgoing("pause", {"task": "search-1"})
+    assert isinstance(out.action, actions.Pause) and out.action.task == "search-1" and out.high
+    assert isinstance(controls.outgoing("rtl").action, actions.Rtl)
+    for kind, args, path in (
+        ("hold", {"speed": 3}, "action.speed"),
+        ("pause", {"task": "no/such task"}, "action.task"),
+        ("fly", {}, "action"),
+    ):
+        with pytest.raises(ValidationError) as e:
+            controls.outgoing(kind, args)
+        assert any(p.path.startswith(path) for p in e.value.problems), (kind, e.value.problems)
