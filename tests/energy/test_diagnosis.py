@@ -132,3 +132,14 @@ def test_unknown_candidate_is_a_clear_error(tmp_path):
     recs, _ = records("none", 6, tmp_path, flights=3)
     with pytest.raises(ValidationError, match="unknown candidate cause.*'gremlins'"):
         diagnose(recs, candidates=["wind", "gremlins"])
+
+
+def test_a_motion_statistic_a_flight_did_not_show_is_left_out():
+    """couav's demo records (flights that hover at step barriers) gave a descent 'speed' below
+    zero, and the log of its ratio crashed the diagnosis."""
+    from couav.energy.diagnosis.motion import MotionStats, ratio
+
+    meas = [MotionStats(descent_mps=-0.1), MotionStats(descent_mps=1.0)]
+    sims = [MotionStats(descent_mps=0.5), MotionStats(descent_mps=0.5)]
+    assert ratio(meas, sims, "descent_mps") == pytest.approx(2.0)
+    assert np.isnan(ratio(meas[:1], sims[:1], "descent_mps"))

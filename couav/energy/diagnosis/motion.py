@@ -204,11 +204,15 @@ def _accel_out_of_stops(t: np.ndarray, h: np.ndarray, cruise: float) -> float:
 
 
 def ratio(meas: list[MotionStats], sims: list[MotionStats], name: str) -> float:
-    """Median of measured / re-simulated statistic over the flights that show it."""
+    """Median of measured / re-simulated statistic over the flights that show it (both sides
+    positive: a speed or a time that a flight did not really show is left out)."""
     r = [
         getattr(a, name) / getattr(b, name)
         for a, b in zip(meas, sims)
-        if np.isfinite(getattr(a, name)) and np.isfinite(getattr(b, name)) and getattr(b, name) > 0
+        if np.isfinite(getattr(a, name))
+        and np.isfinite(getattr(b, name))
+        and getattr(a, name) > 0
+        and getattr(b, name) > 0
     ]
     return float(np.median(r)) if r else math.nan
 
