@@ -179,6 +179,10 @@ def entered(ns: str) -> Iterator[None]:
     every process it starts lives in that host's network stack, as a process started there
     would. Threads that were running before (numpy's workers) stay where they were: none of them
     opens a socket. The thread's own namespace is restored at the end.
+
+    Zenoh's runtime is one set of threads for the whole process, started by its first session
+    and opening the sockets of every later one: open every Zenoh session of a process in one
+    network stack (the demo opens all of its own in the ground station's).
     """
     own = os.open("/proc/thread-self/ns/net", os.O_RDONLY)
     try:
