@@ -56,6 +56,7 @@ from couav.mesh import GS, Mesh, Topology  # noqa: E402
 from couav.mesh.net import has_capabilities  # noqa: E402
 from couav.transport.config import bus_config_from_file  # noqa: E402
 from couav.transport.testing import Child, config_json  # noqa: E402
+from tests.mesh.lines import wait_line  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -230,16 +231,6 @@ def _cap_figures(
 # ---- a cut link -------------------------------------------------------------------------------
 
 
-def _line(c: Child, prefix: str, timeout: float) -> str:
-    for line in c.seen:
-        if line.startswith(prefix):
-            c.seen.remove(line)
-            return line
-    line = c.expect(prefix, timeout)
-    c.seen.remove(line)
-    return line
-
-
 def run_cut(cut_s: float = 10.0, trials: int = 3) -> dict:
     figures: dict = {}
     detect, recover = [], []
@@ -252,11 +243,11 @@ def run_cut(cut_s: float = 10.0, trials: int = 3) -> dict:
                 gs.seen.clear()
                 mesh.cut("uav1", "uav2")
                 cut_at = time.time()
-                lost = _line(gs, "alive uav2 false", 15)
+                lost = wait_line(gs, "alive uav2 false", 15)
                 time.sleep(max(0.0, cut_at + cut_s - time.time()))
                 mesh.heal("uav1", "uav2")
                 healed_at = time.time()
-                heard = _line(gs, "heard uav2", 60)
+                heard = wait_line(gs, "heard uav2", 60)
                 detect.append(float(lost.split()[3]) - cut_at)
                 recover.append(float(heard.split()[2]) - healed_at)
                 time.sleep(2.0)
@@ -288,7 +279,7 @@ def run_cut(cut_s: float = 10.0, trials: int = 3) -> dict:
                     # a session that will not ride it out is gone a lease after the cut began
                     survived = not _dropped(gs, cut_at + lease_ms / 1e3 + 2.0)
                     if not survived:
-                        _line(gs, "heard uav2", 60)
+                        wait_line(gs, "heard uav2", 60)
                     time.sleep(1.0)
                     silence = report(gs)["uav2"]["gap_s_max"]
                     print(
@@ -358,16 +349,7 @@ def run_barrier(rounds: int, warmup: int = 3, spread_ms: float = 200.0) -> dict:
             for c in [mon, *agents]:
                 c.expect("ready", 120)
             time.sleep(5.0)  # scouting and gossip: every agent linked to every other
-            for c in agents:
-                c.send("go")
-            rows = []
-            for c in agents:
-                rows += json.loads(c.expect("result ", 120 + rounds * 5)[len("result ") :])
-            mon.send("dump")
-            timing = {
-                m: {int(k): tuple(v) for k, v in per.items()}
-                for m, per in json.loads(mon.expect("monitor ", 30)[len("monitor ") :]).items()
-            }
+            rows, timing = sync.fly_rounds(agents, mon, rounds)
         finally:
             stop([*agents, mon])
     by_mode = sync.summarise(rows, timing, len(uavs), warmup, rounds)

@@ -323,16 +323,7 @@ def run_size(
         while len(hub.alive(keys.all_alive())) < n and time.monotonic() < deadline:
             time.sleep(0.1)
         time.sleep(1.0)  # let gossip finish the mesh
-        for c in agents:
-            c.send("go")
-        rows = []
-        for c in agents:
-            rows += json.loads(c.expect("result ", 60 + rounds * 5)[len("result ") :])
-        mon.send("dump")
-        timing = {
-            m: {int(k): tuple(v) for k, v in per.items()}
-            for m, per in json.loads(mon.expect("monitor ", 30)[len("monitor ") :]).items()
-        }
+        rows, timing = fly_rounds(agents, mon, rounds)
         relay_stats = None
         if relay is not None:
             relay.send("stats")
@@ -343,6 +334,21 @@ def run_size(
         if hub is not None:
             hub.close()
     return summarise(rows, timing, n, warmup, rounds), relay_stats
+
+
+def fly_rounds(agents: list[Child], mon: Child, rounds: int) -> tuple[list[tuple], dict]:
+    """Start the agents' rounds; every agent's rows and the monitor's timing once all are done."""
+    for c in agents:
+        c.send("go")
+    rows = []
+    for c in agents:
+        rows += json.loads(c.expect("result ", 60 + rounds * 5)[len("result ") :])
+    mon.send("dump")
+    timing = {
+        m: {int(k): tuple(v) for k, v in per.items()}
+        for m, per in json.loads(mon.expect("monitor ", 30)[len("monitor ") :]).items()
+    }
+    return rows, timing
 
 
 def median_of(rs: list[Round], name: str) -> float | None:

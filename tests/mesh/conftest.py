@@ -38,33 +38,6 @@ def left_behind(run: str) -> list[str]:
     return [ns for ns in mesh_net.namespaces() if ns.startswith(f"couav-{run}-")]
 
 
-def wait_line(child, prefix: str, timeout: float) -> str:
-    """A line starting with ``prefix`` that the child printed already or prints within
-    ``timeout`` (lines of other kinds interleave: the ground station reports as things happen)."""
-    for line in child.seen:
-        if line.startswith(prefix):
-            child.seen.remove(line)
-            return line
-    line = child.expect(prefix, timeout)
-    child.seen.remove(line)
-    return line
-
-
-def forget(child) -> None:
-    """Drop every line the child printed so far (read or not): what follows is news."""
-    import queue
-
-    while True:
-        try:
-            line = child.lines.get_nowait()
-        except queue.Empty:
-            break
-        if line is None:
-            child.lines.put(None)
-            break
-    child.seen.clear()
-
-
 def until(predicate, timeout: float, step: float = 0.1):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

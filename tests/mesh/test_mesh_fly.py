@@ -21,7 +21,8 @@ from couav.mesh import Mesh, Topology
 from couav.records import read_record
 from couav.supervise import Supervisor
 from couav.transport.testing import Child
-from tests.mesh.conftest import forget, left_behind, needs_namespaces, new_run, until, wait_line
+from tests.mesh.conftest import left_behind, needs_namespaces, new_run, until
+from tests.mesh.lines import forget, wait_line
 
 pytestmark = [pytest.mark.slow, needs_namespaces]
 

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
@@ -22,6 +23,7 @@ from tests.mesh.conftest import left_behind, needs_namespaces, new_run, until
 
 pytestmark = [pytest.mark.slow, needs_namespaces]
 
+REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
 COUAV = [PY, "-m", "couav.cli.main"]
 RATE_BITS = 2_000_000
@@ -340,3 +342,36 @@ def test_a_mesh_whose_owner_was_killed_is_cleared_by_the_next_up_processes_and_a
         c.stop()
         sleeper.stop()
     assert left_behind(crashed) == []
+
+
+def test_a_router_in_the_ground_station_serves_a_client_that_has_no_multicast(mesh, tmp_path):
+    """The router is optional: peers need none, a client (a laptop on the ground station's side,
+    a secured deployment's processes) reaches the fleet through the one at the ground station."""
+    gs = mesh.address("gs")
+    client_file = tmp_path / "client.toml"
+    client_file.write_text(f'[bus]\nmode = "client"\nconnect = ["tcp/{gs}:7447"]\n')
+    peer = str(REPO / "tests" / "mesh" / "status_peer.py")
+    conf = str(mesh.deployment_file)
+    router = Child(
+        mesh.argv(
+            "gs",
+            [*COUAV, "router", "--config", conf, "--no-rendezvous", "--listen", f"tcp/{gs}:7447"],
+        )
+    )
+    kids = [router]
+    try:
+        router.expect("couav router", 30)
+        # uav1 a peer the router finds by scouting; uav3, three links away, a client of it
+        kids.append(Child(mesh.argv("uav1", [PY, peer, conf, "--id", "uav1"])))
+        kids.append(Child(mesh.argv("uav3", [PY, peer, str(client_file)])))
+        for c in kids[1:]:
+            c.expect("ready", 30)
+
+        def heard() -> dict:
+            kids[2].send("report")
+            return json.loads(kids[2].expect("report ", 10)[len("report ") :])
+
+        assert until(lambda: heard().get("uav1", {}).get("received", 0) >= 5, 20, step=1.0)
+    finally:
+        for c in reversed(kids):
+            c.stop()
