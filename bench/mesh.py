@@ -24,8 +24,10 @@ status, as agents do for their cooperation services.
   implies: what a deployment's rate is sized from).
 - **cut**: gs - uav1 - uav2, the link uav1-uav2 cut for 10 s (uav2 out of range of everyone) and
   healed, three times: the time until gs declares uav2 gone (its liveliness) and until its status
-  comes again after the heal. Then short outages (1, 2, 4 s) under a 3 s and a 10 s lease: does
-  the session ride them out (no liveliness lost), and the longest status silence at gs.
+  comes again after the heal, and the longest silence at gs of uav1, the host uav2 vanished
+  from, whose own link to gs stays up (against its longest silence over 10 s with nothing cut).
+  Then short outages (1, 2, 4 s) under a 3 s and a 10 s lease: does the session ride them out
+  (no liveliness lost), and the longest status silence at gs.
 - **barrier**: the same line of 5 hosts capped at 2 Mbit/s, ``bench/sync.py``'s barrier agents
   in uav1..uav4 and its central monitor in gs: couav's decentralised barrier against the
   paper's central one (every arrival to the ground station's monitor, which confirms to each
@@ -233,14 +235,18 @@ def _cap_figures(
 
 def run_cut(cut_s: float = 10.0, trials: int = 3) -> dict:
     figures: dict = {}
-    detect, recover = [], []
+    detect, recover, stall = [], [], []
     with Mesh.up(Topology.build("line", 2), lease_ms=3000) as mesh:
         kids = peers(mesh, ["uav1", "uav2"], [GS])
         gs = kids[GS]
         try:
             until_heard({GS: gs}, ["uav1", "uav2"], 60)
+            report(gs)
+            time.sleep(cut_s)  # the baseline: uav1's longest silence at gs with nothing cut
+            quiet = report(gs)["uav1"]["gap_s_max"]
             for _ in range(trials):
                 gs.seen.clear()
+                report(gs)
                 mesh.cut("uav1", "uav2")
                 cut_at = time.time()
                 lost = wait_line(gs, "alive uav2 false", 15)
@@ -250,12 +256,20 @@ def run_cut(cut_s: float = 10.0, trials: int = 3) -> dict:
                 heard = wait_line(gs, "heard uav2", 60)
                 detect.append(float(lost.split()[3]) - cut_at)
                 recover.append(float(heard.split()[2]) - healed_at)
+                # uav1, the neighbour uav2 vanished from, and its link to gs never cut
+                stall.append(report(gs)["uav1"]["gap_s_max"])
                 time.sleep(2.0)
         finally:
             stop(kids.values())
     print(f"\nuav2 out of range for {cut_s:g} s (lease 3 s), {trials} times")
     print(f"  gone at gs after {', '.join(f'{x:.1f}' for x in detect)} s")
     print(f"  its status at gs again {', '.join(f'{x:.1f}' for x in recover)} s after the heal")
+    print(
+        f"  meanwhile uav1 (whose link to gs was never cut) was silent at gs for up to "
+        f"{', '.join(f'{x:.1f}' for x in stall)} s (with nothing cut: {quiet:.1f} s)"
+    )
+    figures["cut_neighbour_silence_s"] = stall
+    figures["cut_neighbour_silence_s_baseline"] = quiet
     figures["cut_detect_s"] = [round(x, 2) for x in detect]
     figures["cut_recover_s"] = [round(x, 2) for x in recover]
     figures["cut_detect_s_median"] = round(statistics.median(detect), 2)
