@@ -21,7 +21,7 @@ import threading
 import time
 
 from couav.transport import keys
-from couav.transport import messages as m
+from couav.transport import schemas as m
 from couav.transport.bus import Bus
 from couav.transport.config import bus_config_from_file
 
