@@ -194,6 +194,10 @@ class Agent:
     def alive_peers(self) -> frozenset[str]:
         return frozenset(self._peers)
 
+    def fly_trajectories_with(self, sync: Any) -> dict | None:
+        self.flight.timeline_sync = sync
+        return self.flight.last_trajectory
+
     def emit_event(self, kind: str, severity: str, message: str, **data: Any) -> None:
         t = time.time()
         data = _clean(data)

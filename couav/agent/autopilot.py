@@ -75,6 +75,9 @@ class Telemetry:
     vehicle_time_s: float | None = (
         None  # the autopilot's clock (boot time), s; runs at the sim speed-up
     )
+    # the autopilot's clock in the last message that carried it (the position's own time; not
+    # extrapolated, so it never runs ahead of a vehicle whose clock slips)
+    stamp_s: float | None = None
     lat: float = math.nan
     lon: float = math.nan
     alt: float = math.nan  # m AMSL

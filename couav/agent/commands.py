@@ -33,6 +33,7 @@ from couav.transport.actions import (
     Rtl,
     SetSpeed,
     Takeoff,
+    Trajectory,
     plain,
 )
 from couav.transport.schemas import Command
@@ -107,6 +108,14 @@ def expand(action: Action, home: GeoPoint | None) -> list[Action]:
 # ---- where a motion goes ---------------------------------------------------------------------
 
 
+def trajectory_frame(action: Trajectory, home: GeoPoint) -> LocalFrame:
+    """The frame of a trajectory's points: its origin (or home), at home's altitude (its ``alt``
+    is above home, like a goto's)."""
+    if action.origin_lat is None:
+        return LocalFrame(GeoPoint(home.lat, home.lon, home.alt))
+    return LocalFrame(GeoPoint(action.origin_lat, action.origin_lon, home.alt))
+
+
 def _moves(action: Action) -> bool:
     return isinstance(action, (Takeoff, Goto, Goby)) or (
         isinstance(action, Land) and action.has_target
@@ -128,6 +137,9 @@ def motion_target(action: Action, start: GeoPoint, home: GeoPoint) -> GeoPoint |
     if isinstance(action, Goby):
         p = LocalFrame(start).point(action.east, action.north, action.up or 0.0)
         return p if action.alt is None else GeoPoint(p.lat, p.lon, home.alt + action.alt)
+    if isinstance(action, Trajectory):
+        _, east, north = action.points[-1]
+        return trajectory_frame(action, home).point(east, north, action.alt)
     return None
 
 
@@ -145,7 +157,20 @@ def check_target(
     and is refused rather than flown blind.
     """
     legs: list[tuple[GeoPoint, GeoPoint, str]] = []
-    if isinstance(action, Mission):
+    if isinstance(action, Trajectory):
+        if home is None:
+            raise ValidationError(
+                "home is not known yet (no GPS fix): cannot check the trajectory", f"{base}.points"
+            )
+        frame = trajectory_frame(action, home)
+        prev = start
+        every = max(len(action.points) // 200, 1)  # every point's place, at most ~200 checked
+        for i in [*range(0, len(action.points), every), len(action.points) - 1]:
+            _, east, north = action.points[i]
+            t = frame.point(east, north, action.alt)
+            legs.append((prev if prev is not None else t, t, f"{base}.points[{i}]"))
+            prev = t
+    elif isinstance(action, Mission):
         if home is None:
             raise ValidationError(
                 "home is not known yet (no GPS fix): cannot check the mission", f"{base}.items"

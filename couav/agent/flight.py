@@ -14,14 +14,20 @@ import math
 import time
 from collections.abc import Callable
 
+import numpy as np
+
 from couav.agent import commands as c
 from couav.agent.autopilot import Autopilot, MissionItem, Telemetry
 from couav.agent.params import AgentParams
+from couav.agent.trajectory import ReferenceClock, TimedPath
 from couav.errors import AutopilotError, CouavTimeout
 from couav.geo import GeoPoint, LocalFrame
 from couav.transport import actions as act
 
 POLL_S = 0.05  # wall seconds between telemetry looks while waiting
+TRAJECTORY_LEAD_S = 1.0  # a trajectory starts this long (vehicle s) after its action begins
+TRAJECTORY_TOLERANCE_S = 3.0  # behind a trajectory by more: the fleet slows
+LAG_SMOOTH_S = 2.0  # vehicle s over which a UAV's lag is averaged before it slows anyone
 MIN_SPEED_FOR_ETA = 0.5
 
 
@@ -42,6 +48,9 @@ class Flight:
         )
         self._on_speed = on_speed
         self.speed: float | None = None  # the commanded horizontal speed (None: the default speed)
+        # a task's step sets this while its trajectory flies (soft synchronisation with the others)
+        self.timeline_sync = None
+        self.last_trajectory: dict | None = None  # what the last trajectory measured
 
     @property
     def params(self) -> AgentParams:
@@ -217,6 +226,76 @@ class Flight:
         await self.wait_until(
             progressed, 3.0 * legs / max(self.cruise_speed, MIN_SPEED_FOR_ETA) + 60.0, "mission"
         )
+
+    async def _do_trajectory(self, a: act.Trajectory) -> None:
+        """Keep to ``a.points`` on the vehicle's clock (module :mod:`couav.agent.trajectory`): each
+        tick the timeline's point and velocity at the reference time go to the autopilot; with
+        ``self.timeline_sync`` (a task's step) the reference slows alike on every member's worst
+        lag. Done once the reference has reached the end and the UAV its last point."""
+        tel = self._flying("trajectory")
+        home = tel.home
+        frame = c.trajectory_frame(a, home)
+        c.check_target(a, tel.position, home, self.params)
+        path = TimedPath(a.points, a.alt)
+        clock = ReferenceClock(a.tolerance_s or TRAJECTORY_TOLERANCE_S)
+        sync = self.timeline_sync
+        lead = a.lead_s if a.lead_s is not None else TRAJECTORY_LEAD_S
+        vt_start = (tel.stamp_s if tel.stamp_s is not None else tel.vehicle_time_s or 0.0) + lead
+        limit = lead + 3.0 * path.duration_s + 60.0  # vehicle s
+        r = self.params.acceptance_radius_m
+        end = frame.point(*path.end)
+        self._on_command(end, None)
+        worst = 0.0
+        own = 0.0
+        last_vt = None
+        wall0 = time.monotonic()
+        try:
+            while True:
+                tel = self.ap.telemetry()
+                if not tel.connected:
+                    raise AutopilotError("trajectory: the autopilot link was lost")
+                # the position's own time: the reference is where the UAV should have been when
+                # it was where telemetry says (an extrapolated clock runs ahead while the
+                # vehicle's slips, and would read as lag)
+                vt = tel.stamp_s if tel.stamp_s is not None else (tel.vehicle_time_s or 0.0)
+                vt = max(vt, last_vt or vt)  # never back
+                if vt - vt_start + lead > limit or time.monotonic() - wall0 > 3 * limit + 10:
+                    raise CouavTimeout(f"trajectory not flown within {limit:.0f} s")
+                here = np.array(frame.to_enu(tel.lat, tel.lon, tel.alt), float)
+                if vt >= vt_start:
+                    dt = vt - max(last_vt or vt_start, vt_start)
+                    # the lag low-passed over LAG_SMOOTH_S: a telemetry hiccup is no reason to
+                    # slow the fleet, a UAV really behind stays behind
+                    raw = path.lag_s(clock.s, here)
+                    keep = math.exp(-dt / LAG_SMOOTH_S) if dt > 0 else 1.0
+                    own = keep * own + (1.0 - keep) * raw
+                    worst = max(worst, abs(raw))
+                    clock.advance(dt, [own])
+                    if sync is not None:  # never ahead of the slowest member's reference
+                        bound = sync.bound(vt)
+                        if bound is not None:
+                            clock.hold_to(bound, vt - vt_start)
+                        sync.publish(own, clock.s, vt)
+                last_vt = vt
+                point, velocity = path.at(clock.s)
+                await self.ap.follow(frame.point(*point), velocity * clock.rate)
+                gap = here - path.end
+                if (
+                    clock.s >= path.duration_s
+                    and math.hypot(gap[0], gap[1]) <= r
+                    and abs(gap[2]) <= r + 0.5
+                ):
+                    break
+                await asyncio.sleep(POLL_S)
+        finally:
+            self.last_trajectory = {
+                "timeline_error_s_max": round(worst, 3),
+                "held_s": round(clock.held_s, 3),
+                "duration_s": round(path.duration_s, 3),
+                **({"clock_skew_s": round(sync.skew_s, 3)} if sync is not None else {}),
+                "offboard_restarts": getattr(self.ap, "offboard_restarts", 0),
+            }
+            await asyncio.shield(self.ap.stop_following())
 
     async def _do_set_autopilot_param(self, a: act.SetAutopilotParam) -> None:
         await self.ap.set_param(a.name, a.value)

@@ -141,6 +141,11 @@ class VehicleClock:
             self._last = (vehicle_s, mono)
             self.source = source
 
+    def stamp(self) -> float | None:
+        """The vehicle time of the last message that carried it."""
+        with self._lock:
+            return None if self._last is None else self._last[0]
+
     def now(self, mono: float | None = None) -> float | None:
         mono = time.monotonic() if mono is None else mono
         with self._lock:
@@ -166,6 +171,7 @@ class MavsdkAutopilot(Autopilot):
         self._system = None
         self._offboard: Offboard | None = None
         self._following = False  # offboard started by follow(), not yet stopped
+        self.offboard_restarts = 0  # times follow() had to switch offboard on again
         self._local_offset: np.ndarray | None = None
         self._pool = concurrent.futures.ThreadPoolExecutor(
             command_threads, thread_name_prefix="mavsdk-cmd"
@@ -402,6 +408,7 @@ class MavsdkAutopilot(Autopilot):
         return Telemetry(
             connected=self._connected,
             vehicle_time_s=vt,
+            stamp_s=self._clock.stamp(),
             lat=pos.latitude_deg,
             lon=pos.longitude_deg,
             alt=pos.absolute_altitude_m,
@@ -494,16 +501,42 @@ class MavsdkAutopilot(Autopilot):
             PositionNedYaw(float(n), float(e), float(-u), yaw),
             VelocityNedYaw(vn, ve, -vu, yaw),
         )
-        if not self._following:  # MAVSDK's is_active() is true once any setpoint is set
-            await self._call("start offboard", self._offboard.start)
+        if not self._following or tel.mode == "HOLD":
+            # MAVSDK's is_active() is true once any setpoint is set, before the mode switch; and
+            # an autopilot that fell back to Hold (PX4's failsafe when its setpoints were lost for
+            # a moment) needs offboard again (any other mode is someone's decision: left alone)
+            if self._following:
+                self.offboard_restarts += 1
+            for attempt in range(3):
+                try:
+                    await self._call("start offboard", self._offboard.start)
+                    break
+                except LinkLost:
+                    raise
+                except AutopilotError as e:  # a lost ack on a loaded link: the next point tries
+                    if self._following or attempt == 2:
+                        log.warning("offboard start: %s", e)
+                        if not self._following:
+                            raise
+                        break
             self._following = True
 
     async def stop_following(self) -> None:
         self._local_offset = None
         if self._following:
             self._following = False
-            await self._call("stop offboard", self._offboard.stop)
-        await self.hold()
+            try:
+                await self._call("stop offboard", self._offboard.stop)
+            except LinkLost:
+                raise
+            except AutopilotError as e:  # the hold below switches modes as well
+                log.warning("offboard stop: %s", e)
+        try:
+            await self.hold()
+        except LinkLost:
+            raise
+        except AutopilotError as e:  # still in offboard at the last point (at rest): it hovers
+            log.warning("hold after a trajectory: %s", e)
 
     async def hold(self) -> None:
         await self._call("hold", self._action.hold)

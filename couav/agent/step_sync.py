@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -46,7 +47,7 @@ from typing import Literal
 from couav.errors import CouavError, CouavTimeout, ValidationError
 from couav.transport import keys
 from couav.transport.bus import Bus, Handle
-from couav.transport.schemas import Event, SyncArrival
+from couav.transport.schemas import Event, SyncArrival, TimelineLag
 
 log = logging.getLogger(__name__)
 
@@ -465,3 +466,89 @@ class StepBarrier:
             }
             for u, m in self._m.items()
         }
+
+
+class TimelineSync:
+    """Soft synchronisation of a task's trajectory step, without a coordinator.
+
+    Each member publishes, a few times a second on ``couav/<id>/timeline``, its lag behind its
+    timeline and its reference time ``s`` (with its vehicle and wall times); every member hears
+    the others'. A member never lets its own reference run more than ``SLACK_S`` ahead of any
+    other's (each carried forward on the vehicle clock to now): a member that slows its reference
+    because its UAV is behind (:class:`~couav.agent.trajectory.ReferenceClock`) holds everyone's,
+    so the fleet slows together and keeps the formation. This assumes the members' vehicle clocks
+    are one clock (GPS time in the field, one simulator here); :attr:`skew_s` measures how far
+    they are apart (vehicle time against wall time, per message)."""
+
+    STALE_S = 2.0  # wall s: an older message no longer counts (the member is gone or silent)
+    EVERY_S = 0.1  # wall s between this member's own messages
+    SLACK_S = 1.0  # vehicle s a reference may run ahead of the slowest member's
+
+    def __init__(self, bus: Bus, task_id: str, step: int, uav_id: str, members) -> None:
+        self.bus, self.task_id, self.step, self.uav_id = bus, task_id, step, uav_id
+        self.members = frozenset(members) - {uav_id}
+        self._heard: dict[str, tuple[TimelineLag, float]] = {}  # member -> (message, monotonic)
+        self._lock = threading.Lock()
+        self._sent = -math.inf
+        self._own: tuple[float, float] | None = None  # this member's latest (vehicle, wall) time
+        self._rate = 1.0  # vehicle s per wall s, from this member's own times
+        self._first: tuple[float, float] | None = None
+        self.worst_heard = 0.0  # the largest lag heard from another member
+        self.skew_s = 0.0  # the largest clock difference seen between this member and another
+        self._handle = bus.subscribe(keys.all_timelines(), TimelineLag, self._on_lag)
+
+    def _on_lag(self, key: str, msg: TimelineLag) -> None:
+        if msg.task_id != self.task_id or msg.step != self.step or msg.id not in self.members:
+            return
+        with self._lock:
+            self._heard[msg.id] = (msg, time.monotonic())
+            self.worst_heard = max(self.worst_heard, msg.lag_s)
+            if self._own is not None:
+                vt, t = self._own
+                skew = abs((msg.vt - vt) - self._rate * (msg.t - t))
+                self.skew_s = max(self.skew_s, skew)
+
+    def _fresh(self) -> list[TimelineLag]:
+        now = time.monotonic()
+        return [m for m, at in self._heard.values() if now - at <= self.STALE_S]
+
+    def lags(self) -> list[float]:
+        """The other members' latest lags (s), those heard in the last ``STALE_S``."""
+        with self._lock:
+            return [m.lag_s for m in self._fresh()]
+
+    def bound(self, vt: float) -> float | None:
+        """The latest reference time this member may have at vehicle time ``vt``: the slowest
+        member's, carried forward to ``vt``, plus ``SLACK_S``; None when no one is heard."""
+        with self._lock:
+            fresh = self._fresh()
+        if not fresh:
+            return None
+        return min(m.s + max(vt - m.vt, 0.0) for m in fresh) + self.SLACK_S
+
+    def publish(self, lag_s: float, s: float, vt: float | None) -> None:
+        now = time.monotonic()
+        wall = time.time()
+        vt = max(float(vt or 0.0), 0.0)
+        with self._lock:
+            if self._first is None:
+                self._first = (vt, wall)
+            elif wall - self._first[1] > 1.0:
+                self._rate = (vt - self._first[0]) / (wall - self._first[1])
+            self._own = (vt, wall)
+        if now - self._sent < self.EVERY_S:
+            return
+        self._sent = now
+        msg = TimelineLag(
+            task_id=self.task_id,
+            step=self.step,
+            id=self.uav_id,
+            lag_s=max(min(float(lag_s), 86_400.0), -86_400.0),
+            s=max(float(s), 0.0),
+            vt=vt,
+            t=wall,
+        )
+        self.bus.put(keys.timeline(self.uav_id), msg, block=False)
+
+    def close(self) -> None:
+        self._handle.close()

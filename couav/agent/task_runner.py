@@ -35,7 +35,7 @@ import logging
 from typing import TYPE_CHECKING
 
 from couav.agent import commands as c
-from couav.agent.step_sync import MemberLost, StepAborted, StepBarrier
+from couav.agent.step_sync import MemberLost, StepAborted, StepBarrier, TimelineSync
 from couav.errors import CouavError, CouavTimeout
 from couav.transport import actions as act
 from couav.transport.actions import TaskAction
@@ -241,6 +241,27 @@ class TaskRunner:
                     t.cancel()
             await asyncio.gather(work, aborted, return_exceptions=True)
 
+    async def _trajectory(self, a, index: int, assignment: TaskAssignment, k: int) -> None:
+        """A trajectory of a task: flown with the step's other members (soft synchronisation);
+        what it measured goes out as a ``trajectory_flown`` event."""
+        sync = TimelineSync(self.bus, assignment.task_id, k, self.ctx.uav_id, assignment.members)
+        self.ctx.fly_trajectories_with(sync)
+        try:
+            await self._perform(a, index)
+        finally:
+            figures = self.ctx.fly_trajectories_with(None) or {}
+            sync.close()
+        self.ctx.emit_event(
+            "trajectory_flown",
+            "info",
+            f"trajectory of step {k} flown: at most {figures.get('timeline_error_s_max', 0):g} s "
+            f"off its timeline, the fleet held {figures.get('held_s', 0):g} s",
+            task=assignment.task_id,
+            step=k,
+            worst_heard_s=round(sync.worst_heard, 3),
+            **figures,
+        )
+
     async def _hold_after_abort(self, index: int) -> None:
         tel = self.ctx.telemetry()
         if not tel.in_air:
@@ -286,7 +307,10 @@ class TaskRunner:
                 for index, a in enumerate(assignment.actions):
                     ctx.set_step(assignment.task_id, k)
                     barrier.check()
-                    await self._perform(a, index)
+                    if isinstance(a, act.Trajectory):
+                        await self._trajectory(a, index, assignment, k)
+                    else:
+                        await self._perform(a, index)
                     if a.sync:
                         ctx.emit_event(
                             "step_arrived",

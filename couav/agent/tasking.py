@@ -73,6 +73,10 @@ class AgentContext(Protocol):
     def alive_peers(self) -> frozenset[str]:
         """Ids of the other agents whose liveliness token is present now."""
 
+    def fly_trajectories_with(self, sync: Any) -> dict | None:
+        """The soft synchronisation the next trajectories fly with (``None``: none); returns
+        what the last trajectory flown measured."""
+
 
 @runtime_checkable
 class TaskRunner(Protocol):

@@ -6,12 +6,12 @@ releases them together) and, at every tick, streams the point and velocity of it
 fleet's *reference time* to its autopilot (:meth:`couav.agent.autopilot.Autopilot.follow`).
 
 Soft synchronisation, without a coordinator: each member measures its own *lag* (how many seconds
-of its timeline it is behind the reference, from its position along the timeline's direction) and
-tells the others. Every member runs the same :class:`ReferenceClock` on the same lags: while the
-worst lag is within ``tolerance_s`` the reference runs with the clock; beyond it the reference slows
-(and stops at twice the tolerance), for everyone alike, until the late UAV has caught up. The
-formation is the plan's at every reference time, so slowing all together keeps it; only the whole
-fleet arrives later.
+of its timeline it is behind the reference, from its position along the timeline's direction).
+Its :class:`ReferenceClock` runs with the clock while the lag is within ``tolerance_s`` and slows
+beyond it (stopping at twice the tolerance) until its UAV has caught up; and no member's reference
+runs ahead of another's (:class:`couav.agent.step_sync.TimelineSync`), so when one slows, all do.
+The formation is the plan's at every reference time, so slowing all together keeps it; only the
+whole fleet arrives later.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import numpy as np
 from couav.errors import ValidationError
 
 SLOW_SPEED = 0.3  # m/s: a timeline slower than this here gives no lag (a wait has no direction)
+LAG_SPEED = 1.0  # m/s: a gap on a slower timeline counts as at this speed (metres matter there)
 
 
 class TimedPath:
@@ -59,13 +60,14 @@ class TimedPath:
 
     def lag_s(self, s: float, position) -> float:
         """How far behind its timeline at ``s`` a UAV at ``position`` (ENU m) is, in seconds (< 0:
-        ahead); 0 where the timeline hardly moves."""
+        ahead); 0 where the timeline hardly moves, and on a slow one the gap at ``LAG_SPEED`` (a
+        metre behind at 0.3 m/s is not three seconds that matter)."""
         point, v = self.at(s)
         speed = math.hypot(v[0], v[1])
         if speed < SLOW_SPEED:
             return 0.0
         gap = point[:2] - np.asarray(position, float)[:2]
-        return float(gap @ v[:2]) / (speed * speed)
+        return float(gap @ v[:2]) / (speed * max(speed, LAG_SPEED))
 
 
 class ReferenceClock:
@@ -78,13 +80,21 @@ class ReferenceClock:
         self.s = 0.0  # reference time, s of the timeline
         self.rate = 1.0
         self.held_s = 0.0  # how far the reference has fallen behind the clock
+        self._last = 0.0  # the reference before the last advance (hold_to never goes below it)
 
     def rate_for(self, lags: Iterable[float]) -> float:
         worst = max(lags, default=0.0)
         return min(max(1.0 - (worst - self.tolerance_s) / self.tolerance_s, 0.0), 1.0)
 
+    def hold_to(self, bound: float, elapsed: float) -> None:
+        """Never beyond ``bound`` (another member's reference), never back; ``elapsed``: clock
+        seconds since the start (what the reference would be had nothing slowed it)."""
+        self.s = max(min(self.s, bound), self._last)
+        self.held_s = max(elapsed - self.s, 0.0)
+
     def advance(self, dt: float, lags: Iterable[float]) -> float:
         """Move the reference on by ``dt`` clock seconds at the rate the worst lag allows."""
+        self._last = self.s
         self.rate = self.rate_for(lags)
         self.s += self.rate * dt
         self.held_s += (1.0 - self.rate) * dt

@@ -45,6 +45,13 @@ def register(sub) -> None:
         default=20.0,
         help="communication range, m (default 20)",
     )
+    p.add_argument(
+        "--flight",
+        choices=("trajectory", "steps"),
+        default="trajectory",
+        help="trajectory: every UAV flies its timed trajectory on the fleet's clock (default); "
+        "steps: a go-to per waypoint with a step barrier at each, as the CoUAV platform flew",
+    )
     p.add_argument("--headless", action="store_true", help="no monitor")
     p.add_argument(
         "--keep-open",
@@ -111,6 +118,7 @@ def run(args) -> int:
         base_port=args.base_port,
         out=args.out,
         progress=not args.no_progress,
+        flight=args.flight,
         mesh=args.mesh,
         mesh_rate=args.mesh_rate,
         cut_ground_s=(5.0 if args.mesh else 0.0) if args.cut_ground is None else args.cut_ground,

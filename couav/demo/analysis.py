@@ -171,3 +171,56 @@ def link_margin(
         mst = minimum_spanning_tree(np.maximum(d, 1e-9)).toarray()
         margins[i] = comm_range - mst.max()
     return ts, margins
+
+
+def hover_s(track: FlownTrack, speed_mps: float = 0.3, above_m: float = 1.0) -> float:
+    """Seconds a UAV spent in the air standing still (slower than ``speed_mps`` horizontally and
+    vertically): waiting at barriers, for the others, for a start."""
+    t, p = track.t, track.xyz
+    if len(t) < 2:
+        return 0.0
+    dt = np.diff(t)
+    v = np.diff(p, axis=0) / np.maximum(dt, 1e-9)[:, None]
+    still = (
+        (np.hypot(v[:, 0], v[:, 1]) < speed_mps)
+        & (np.abs(v[:, 2]) < speed_mps)
+        & (p[:-1, 2] > above_m)
+        & (p[1:, 2] > above_m)
+    )
+    return float(dt[still].sum())
+
+
+def climb_and_descent_s(track: FlownTrack, alt_m: float, within_m: float = 0.5) -> float:
+    """Seconds from lift-off to the cruise altitude and from leaving it to touch-down."""
+    z, t = track.xyz[:, 2], track.t
+    air = np.flatnonzero(z > 0.3)
+    up = np.flatnonzero(z >= alt_m - within_m)
+    if len(air) == 0 or len(up) == 0:
+        return 0.0
+    return float((t[up[0]] - t[air[0]]) + (t[air[-1]] - t[up[-1]]))
+
+
+def timeline_error_s(rec_dir: Path, uav: str) -> float:
+    """The farthest ``uav`` was off its trajectory's timeline (s), from its ``trajectory_flown``
+    events (0 when it flew none)."""
+    values = [
+        ev.get("data", {}).get("timeline_error_s_max", 0.0)
+        for ev in agent_events(rec_dir, uav)
+        if ev.get("kind") == "trajectory_flown"
+    ]
+    return float(max(values, default=0.0))
+
+
+def true_tracks(sim_dir: Path, ids: list[str]) -> list[FlownTrack]:
+    """The vehicles' true positions from the simulator's truth records (``NAME.truth.csv``, local
+    ENU from the fleet's home on the simulator's one clock); empty when there are none."""
+    from couav.records import read_record
+
+    out = []
+    for u in ids:
+        f = sim_dir / f"{u}.truth.csv"
+        if not f.exists():
+            return []
+        r = read_record(f)
+        out.append(FlownTrack(u, r.t, r.local_position(), float("nan")))
+    return out

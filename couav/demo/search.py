@@ -37,6 +37,7 @@ from couav.agent.params import AgentParams
 from couav.demo import analysis, report
 from couav.demo.placement import OnOneMachine, on_mesh
 from couav.energy.feasibility import predict_plan, routes_from_task
+from couav.energy.model import load_vehicle_type
 from couav.energy.model.steps import AgentRule
 from couav.errors import CouavError, Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint, LocalFrame
@@ -46,16 +47,18 @@ from couav.plan import base as planner
 from couav.plan.handoff import flight_steps
 from couav.plan.problem import Problem as PlanProblem
 from couav.plan.problem import random_points
+from couav.plan.trajectory import FlightLimits, flyable, with_return
 from couav.records import read_record
 from couav.supervise import Supervisor
 from couav.swarm.fleet import Fleet
-from couav.swarm.plan_task import task_from_steps
+from couav.swarm.plan_task import task_from_steps, task_from_trajectories
 from couav.swarm.run import run_task
 from couav.swarm.task import Geofence, dump_task
 from couav.transport import keys
 from couav.transport.bus import Bus
 from couav.transport.schemas import MonitorHello, MonitorPlan
 
+TRAJECTORY_ACCEL_SHARE = 0.9  # of the vehicle's acceleration: the trajectories' (the rest tracks)
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's home: a field near Zurich
 
 
@@ -88,6 +91,11 @@ class DemoOptions:
     # arrival in telemetry, hear it, command the next leg through MAVSDK; measured on the 2-core
     # machine at 10x: 0.5-1.6 vehicle s a step, varying with the load), flown at the speed-up
     step_latency_s: float = 0.1
+    flight: str = "trajectory"  # "trajectory": timed trajectories; "steps": a barrier per waypoint
+    corner_deviation: float = (
+        2.5  # m: how far a trajectory's rounded corner may pass from the plan's
+    )
+    target_deviation: float = 1.5  # m: ... and from a target it visits
     progress: bool = True
     mesh: str | None = None  # fly on a mesh of network namespaces of this topology (root)
     mesh_rate: str | None = None  # the mesh's per-link rate cap, e.g. 2mbit
@@ -103,8 +111,22 @@ class DemoOptions:
                 )
             ) is not None:
                 setattr(self, name, n)  # 4.0 is 4, as range() needs
-        for name in ("area", "speed", "speedup", "comm_range", "alt", "spacing", "visit_radius"):
+        for name in (
+            "area",
+            "speed",
+            "speedup",
+            "comm_range",
+            "alt",
+            "spacing",
+            "visit_radius",
+            "corner_deviation",
+            "target_deviation",
+        ):
             number_or_problem(getattr(self, name), name, problems, lo=0, lo_open=True)
+        if self.flight not in ("trajectory", "steps"):
+            problems.append(
+                Problem("flight", f"must be 'trajectory' or 'steps', got {self.flight!r}")
+            )
         if not (
             isinstance(self.plan_margin, (int, float)) and 0 <= self.plan_margin < self.comm_range
         ):
@@ -196,6 +218,7 @@ class Flown:
     steps: object
     feasibility: object
     task_seconds: float
+    trajectories: object = None  # couav.plan.trajectory.Trajectories when flown so
 
 
 def run_demo(opts: DemoOptions) -> dict:
@@ -377,25 +400,51 @@ async def _fly(
         t0 = time.monotonic()
         plan = await asyncio.to_thread(planner.plan, problem, "best")
         steps = flight_steps(problem, plan.routes)
-        _say(
-            f"planned {opts.points} targets in {time.monotonic() - t0:.1f} s: longest route "
-            f"{plan.longest_route_m:.0f} m (proved lower bound {plan.lower_bound_m:.0f} m), "
-            f"verified: {plan.verified}, "
-            f"{len(steps.waypoints[0]) - 1} waypoints per UAV, a barrier at each"
-        )
-
         lo = np.minimum(points.min(axis=0), starts.min(axis=0)) - 15.0
         hi = np.maximum(points.max(axis=0), starts.max(axis=0)) + 15.0
         fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
-        task = task_from_steps(
-            steps,
-            ids,
-            opts.home,
-            alt_m=opts.alt,
-            layer_m=opts.layer,
-            name=f"search-{opts.seed}",
-            sync_every_waypoint=True,
-            geofence=Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0),
+        geofence = Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0)
+        trajectories = None
+        if opts.flight == "trajectory":
+            vt = load_vehicle_type(opts.vehicle_type)
+            trajectories = flyable(
+                with_return(steps.routes, starts, opts.speed),
+                FlightLimits(
+                    TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
+                    max_deviation_m=opts.corner_deviation,
+                    target_deviation_m=min(opts.target_deviation, opts.corner_deviation),
+                ),
+                points,
+            )
+            task = task_from_trajectories(
+                trajectories.routes,
+                ids,
+                opts.home,
+                alt_m=opts.alt,
+                layer_m=opts.layer,
+                name=f"search-{opts.seed}",
+                geofence=geofence,
+            )
+            how = (
+                f"timed trajectories of {trajectories.duration_s:.0f} s (the schedule and the way "
+                f"home {trajectories.plan_duration_s:.0f} s)"
+            )
+        else:
+            task = task_from_steps(
+                steps,
+                ids,
+                opts.home,
+                alt_m=opts.alt,
+                layer_m=opts.layer,
+                name=f"search-{opts.seed}",
+                sync_every_waypoint=True,
+                geofence=geofence,
+            )
+            how = f"{len(steps.waypoints[0]) - 1} waypoints per UAV, a barrier at each"
+        _say(
+            f"planned {opts.points} targets in {time.monotonic() - t0:.1f} s: longest route "
+            f"{plan.longest_route_m:.0f} m (proved lower bound {plan.lower_bound_m:.0f} m), "
+            f"verified: {plan.verified}, {how}"
         )
 
         dump_task(task, Path(opts.out) / "task.json")  # what flies, for the report and a re-run
@@ -465,7 +514,41 @@ async def _fly(
         if not rep.completed:
             raise CouavError(f"the task did not complete: {rep.reason}")
         _say(f"task completed in {time.monotonic() - t0:.0f} s wall time")
-        return Flown(problem, plan, steps, feas, time.monotonic() - t0)
+        return Flown(problem, plan, steps, feas, time.monotonic() - t0, trajectories)
+
+
+def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flown_kj) -> dict:
+    """How the fleet flew its plan: the flight mode, hover while waiting, the timelines kept,
+    the plan's own duration against the flight's, the prediction's error, and the smallest link
+    margin of the vehicles' true positions (the simulator's truth records)."""
+    alts = [opts.alt + j * opts.layer for j in range(len(ids))]
+    climbs = [analysis.climb_and_descent_s(tr, a) for tr, a in zip(tracks, alts)]
+    if f.trajectories is not None:
+        plan_s = f.trajectories.plan_duration_s
+    else:
+        plan_s = (
+            f.steps.duration_s
+            + max(float(np.linalg.norm(w[-1, 1:] - w[0, 1:])) for w in f.steps.waypoints)
+            / opts.speed
+        )  # the way home, as the trajectories fly it
+    errors = [analysis.timeline_error_s(rec_dir, u) for u in ids if f.trajectories is not None]
+    out_figs = {
+        "flight": opts.flight,
+        "hover_wait_s": [round(analysis.hover_s(tr), 1) for tr in tracks],
+        "timeline_error_s_max": round(max(errors), 2) if errors else None,
+        "plan_duration_s": round(float(plan_s), 1),
+        "takeoff_landing_s": round(float(np.mean(climbs)), 1),
+        "flight_time_ratio": round((flight_time - float(np.mean(climbs))) / plan_s, 3),
+        "prediction_error_pct": [round(100 * (p / fl - 1), 2) for p, fl in zip(pred_kj, flown_kj)],
+    }
+    if f.trajectories is not None:
+        out_figs["trajectory_duration_s"] = round(f.trajectories.duration_s, 1)
+    truth = analysis.true_tracks(out / "sim", ids)
+    if truth:
+        _, margin = analysis.link_margin(truth, opts.comm_range)
+        if len(margin):
+            out_figs["min_link_margin_true_m"] = round(float(margin.min()), 2)
+    return out_figs
 
 
 def _report(
@@ -513,6 +596,7 @@ def _report(
         "flight_time_s": round(float(flight_time), 1),
         "energy_predicted_kj": [round(x, 2) for x in pred_kj],
         "energy_flown_kj": [round(x, 2) for x in flown_kj],
+        **_flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flown_kj),
     }
     rows = [
         {

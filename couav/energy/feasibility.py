@@ -437,7 +437,21 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
     for uav in task.uavs:
         start = list(task.start.get(uav, (0.0, 0.0))) + [0.0]
         alt, wps, holds, speeds, sync = 10.0, [], [], [], []
+        timelines: dict[int, list[list[float]]] = {}
         for a in task.actions_of(uav):
+            if a.kind == "trajectory":  # flown along its timeline, ending at its last point
+                shift = [0.0, 0.0]
+                if a.origin_lat is not None and frame is not None:
+                    e0, n0, _ = frame.to_enu(a.origin_lat, a.origin_lon, frame.origin.alt)
+                    shift = [float(e0), float(n0)]
+                alt = float(a.alt)
+                pts = [[t, e + shift[0], n + shift[1], alt] for t, e, n in a.points]
+                timelines[len(wps)] = pts
+                wps.append(pts[-1][1:])
+                holds.append(0.0)
+                speeds.append(None)
+                sync.append(bool(a.sync))
+                continue
             if a.kind == "hold" and holds:
                 holds[-1] += float(a.hold_s or 0.0)
                 sync[-1] = sync[-1] or bool(a.sync)
@@ -489,6 +503,7 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
                 speeds=speeds,
                 stop_at_waypoints=True,
                 sync=sync if any(sync) else None,
+                timelines=timelines or None,
             )
         )
     if problems:

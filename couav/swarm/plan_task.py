@@ -17,9 +17,10 @@ import numpy as np
 from couav.errors import ValidationError
 from couav.geo import GeoPoint
 from couav.plan.handoff import FlightSteps
+from couav.plan.routes import TimedRoutes
 from couav.swarm.task import EastNorth, Geofence, Origin, Task
 from couav.swarm.validate import validate_task
-from couav.transport.actions import TaskAction, TaskGoto, TaskLand, TaskTakeoff
+from couav.transport.actions import TaskAction, TaskGoto, TaskLand, TaskTakeoff, TaskTrajectory
 
 MIN_SPEED = 0.2  # m/s: below this an autopilot's speed setpoint means little; such legs are waits
 
@@ -104,6 +105,60 @@ def task_from_steps(
         start={
             u: EastNorth(
                 east=float(steps.waypoints[j][0, 1]), north=float(steps.waypoints[j][0, 2])
+            )
+            for j, u in enumerate(uav_ids)
+        },
+    )
+    return validate_task(task)
+
+
+def task_from_trajectories(
+    trajectories: TimedRoutes,
+    uav_ids: Sequence[str],
+    origin: GeoPoint,
+    *,
+    alt_m: float = 10.0,
+    layer_m: float = 2.0,
+    name: str = "search",
+    policy: str = "abort",
+    geofence: Geofence | None = None,
+    tolerance_s: float | None = None,
+) -> Task:
+    """One takeoff (a barrier: the fleet starts its trajectories together), each UAV's trajectory
+    (``couav.plan.trajectory.flyable``: dense ``[t, x, y]`` on the fleet's clock), then land.
+    The trajectories keep the formation the plan verified as long as every UAV keeps to its
+    timeline: the agents slow together when one falls behind (soft synchronisation)."""
+    if len(trajectories) != len(uav_ids):
+        raise ValidationError(
+            f"{len(trajectories)} trajectories but {len(uav_ids)} UAV ids were given", "uav_ids"
+        )
+    actions: list[TaskAction] = []
+    for j, uav in enumerate(uav_ids):
+        alt = alt_m + j * layer_m
+        rows = trajectories[j].waypoints
+        actions.append(TaskTakeoff(uav=uav, step=0, sync=True, alt=alt))
+        actions.append(
+            TaskTrajectory(
+                uav=uav,
+                step=1,
+                sync=False,
+                alt=alt,
+                points=tuple(
+                    (round(float(t), 3), round(float(x), 3), round(float(y), 3)) for t, x, y in rows
+                ),
+                tolerance_s=tolerance_s,
+            )
+        )
+        actions.append(TaskLand(uav=uav, step=1, sync=False))
+    task = Task(
+        actions=tuple(actions),
+        name=name,
+        policy=policy,
+        origin=Origin(lat=origin.lat, lon=origin.lon, alt=origin.alt),
+        geofence=geofence,
+        start={
+            u: EastNorth(
+                east=float(trajectories[j].xy[0, 0]), north=float(trajectories[j].xy[0, 1])
             )
             for j, u in enumerate(uav_ids)
         },

@@ -18,7 +18,7 @@ import msgspec
 
 from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.task import Task
-from couav.transport.actions import Goto, Land, TaskAction
+from couav.transport.actions import Goto, Land, TaskAction, Trajectory
 from couav.transport.schemas import TaskAssignment
 
 
@@ -69,6 +69,9 @@ def new_task_id(name: str) -> str:
 
 
 def _task_action(a: TaskAction, frame: LocalFrame | None) -> TaskAction:
+    if frame is not None and isinstance(a, Trajectory) and a.origin_lat is None:
+        # the points are in the task frame: every agent flies them from the task's origin
+        return msgspec.structs.replace(a, origin_lat=frame.origin.lat, origin_lon=frame.origin.lon)
     if frame is not None and isinstance(a, (Goto, Land)) and a.north is not None:
         # An absolute local target travels as lat/lon: every agent then agrees on the frame.
         la, lo, _ = frame.to_geodetic(a.east, a.north, 0.0)

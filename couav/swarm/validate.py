@@ -11,10 +11,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from couav.errors import Problem, ValidationError
 from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.task import Task, parse_task_detailed, read_document
-from couav.transport.actions import Goby, Goto, Land, Rtl, Takeoff, TaskAction
+from couav.transport.actions import Goby, Goto, Land, Rtl, Takeoff, TaskAction, Trajectory
 
 FINAL_KINDS = ("land", "rtl")
 
@@ -106,17 +108,19 @@ def _sync_count_problems(task: Task) -> list[Problem]:
     return problems
 
 
+def _task_frame(task: Task) -> LocalFrame | None:
+    if not task.origin:
+        return None
+    return LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt))
+
+
 def planned_positions(task: Task) -> dict[int, tuple[float, float, float] | None]:
     """Where each action leaves its UAV (east, north, up) in the task frame, by action index.
 
     None where it cannot be known before flight (a lat/lon target without a task origin,
     or a goby after one). ``goby`` accumulates from the previous planned position.
     """
-    frame = (
-        LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt))
-        if task.origin
-        else None
-    )
+    frame = _task_frame(task)
     out: dict[int, tuple[float, float, float] | None] = {}
     for uav in task.uavs:
         e0, n0 = task.start_of(uav)
@@ -138,12 +142,27 @@ def planned_positions(task: Task) -> dict[int, tuple[float, float, float] | None
             elif isinstance(a, Goby) and pos is not None:
                 up = alt if alt is not None else pos[2] + (a.up or 0.0)
                 pos = (pos[0] + a.east, pos[1] + a.north, up)
+            elif isinstance(a, Trajectory):
+                ends = _trajectory_points(a, frame)
+                pos = None if ends is None else (*ends[-1], a.alt)
             elif isinstance(a, Rtl):
                 pos = (e0, n0, pos[2] if pos else 0.0)
             if isinstance(a, Land) and pos is not None:
                 pos = (pos[0], pos[1], 0.0)
             out[i] = pos
     return out
+
+
+def _trajectory_points(a: Trajectory, frame: LocalFrame | None) -> list[tuple[float, float]] | None:
+    """A trajectory's points (east, north) in the task frame; None when they cannot be known
+    (an origin of their own and no task origin to relate it to)."""
+    pts = [(float(e), float(n)) for _, e, n in a.points]
+    if a.origin_lat is None:
+        return pts
+    if frame is None:
+        return None
+    origin = np.array(frame.to_enu(a.origin_lat, a.origin_lon, frame.origin.alt)[:2], float)
+    return [(e + origin[0], n + origin[1]) for e, n in pts]
 
 
 def _geofence_problems(task: Task) -> list[Problem]:
@@ -167,6 +186,17 @@ def _geofence_problems(task: Task) -> list[Problem]:
                 )
             continue
         e, n, up = pos
+        if isinstance(a, Trajectory) and horizontal:
+            frame = _task_frame(task)
+            for k, (pe, pn) in enumerate(_trajectory_points(a, frame) or []):
+                if not fence.contains_horizontal(pe, pn):
+                    problems.append(
+                        Problem(
+                            f"{path}.points[{k}]",
+                            f"point (east {pe:.1f} m, north {pn:.1f} m) is outside the geofence",
+                        )
+                    )
+                    break
         moves = isinstance(a, (Goto, Goby, Rtl)) or _geodetic(a) or _local(a)
         if moves and not fence.contains_horizontal(e, n):
             key = "lat" if _geodetic(a) else "north" if _local(a) or isinstance(a, Goby) else "kind"
@@ -183,7 +213,7 @@ def _geofence_problems(task: Task) -> list[Problem]:
                     f"{a.uav} starts (east {e:.1f} m, north {n:.1f} m) outside the geofence",
                 )
             )
-        sets_alt = isinstance(a, Takeoff) or getattr(a, "alt", None) is not None
+        sets_alt = isinstance(a, (Takeoff, Trajectory)) or getattr(a, "alt", None) is not None
         if sets_alt and fence.max_alt is not None and up > fence.max_alt:
             problems.append(
                 Problem(

@@ -30,6 +30,7 @@ from couav.errors import Problem, ValidationError
 from couav.transport import codec
 from couav.transport.fields import (
     MISSION_ITEMS,
+    TRAJECTORY_POINTS,
     DurationS,
     FlightAlt,
     IntParam,
@@ -43,6 +44,7 @@ from couav.transport.fields import (
     Step,
     TaskId,
     TimeLimitS,
+    ToleranceS,
     UavId,
     UpM,
     doc,
@@ -192,6 +194,46 @@ class Mission(ActionBase, tag="mission"):
     items: Annotated[tuple[Waypoint, ...], MISSION_ITEMS]
 
 
+class Trajectory(ActionBase, tag="trajectory"):
+    """Fly a timed path on the fleet's clock: at every instant, be where ``points`` say (through
+    the autopilot's position and velocity setpoints), speeding up or slowing within the vehicle's
+    limits to keep to it; done at its last point. In a task every member's starts together (the
+    barrier before it releases them at once), and a member behind its timeline by more than
+    ``tolerance_s`` slows every member's reference alike (soft synchronisation)."""
+
+    points: Annotated[
+        tuple[tuple[DurationS, LocalM, LocalM], ...],
+        TRAJECTORY_POINTS,
+        doc("[[t, east, north], ...]: s from the start, m from the frame's origin"),
+    ]
+    alt: FlightAlt
+    origin_lat: Annotated[Lat, doc("the frame's origin; None: home")] | None = None
+    origin_lon: Lon | None = None
+    lead_s: Annotated[DurationS, doc("the path starts this long after the action")] | None = None
+    tolerance_s: Annotated[ToleranceS, doc("behind by more: the fleet slows")] | None = None
+
+    def problems(self) -> list[Problem]:
+        out = []
+        if (self.origin_lat is None) != (self.origin_lon is None):
+            missing = "origin_lon" if self.origin_lon is None else "origin_lat"
+            out.append(Problem(missing, "is missing: origin_lat and origin_lon go together"))
+        for k in range(1, len(self.points)):
+            if self.points[k][0] < self.points[k - 1][0]:
+                out.append(
+                    Problem(
+                        f"points[{k}]",
+                        f"goes back in time: t {self.points[k][0]:g} after "
+                        f"{self.points[k - 1][0]:g}",
+                    )
+                )
+                break
+        return out
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.points[-1][0] - self.points[0][0])
+
+
 class SetAutopilotParam(ActionBase, tag="set_autopilot_param"):
     """Write one autopilot parameter (``RTL_RETURN_ALT``, the simulator's ``SIM_*`` faults...);
     runs at once, beside the queue."""
@@ -225,6 +267,7 @@ Action = Union[  # noqa: UP007 - msgspec needs the union as an object
     Rtl,
     SetSpeed,
     Mission,
+    Trajectory,
     SetAutopilotParam,
     Pause,
     Resume,
@@ -239,7 +282,7 @@ TASK_CONTROL = (Pause, Resume)
 """Actions that act at once on the running task without ending it (never queued)."""
 IMMEDIATE = (SetAutopilotParam,)
 """Actions that do not move the UAV: run at once beside the queue, not after it."""
-MOTION = (Takeoff, Goto, Goby, Mission)
+MOTION = (Takeoff, Goto, Goby, Mission, Trajectory)
 """Actions that start a flight (refused on a critical battery)."""
 
 
@@ -261,7 +304,7 @@ TASK_FIELDS = (
 )
 """What a task adds to an action: whose it is, its step, whether the step's barrier follows."""
 
-TASK_KINDS: tuple[type[ActionBase], ...] = (Takeoff, Goto, Goby, Hold, Land, Rtl)
+TASK_KINDS: tuple[type[ActionBase], ...] = (Takeoff, Goto, Goby, Hold, Land, Rtl, Trajectory)
 """The actions a task may use (the file's ``kind``)."""
 
 
@@ -288,11 +331,17 @@ TaskGoby = _task_form(Goby)
 TaskHold = _task_form(Hold)
 TaskLand = _task_form(Land)
 TaskRtl = _task_form(Rtl)
+TaskTrajectory = _task_form(Trajectory)
 TASK_FORMS: dict[type[ActionBase], type] = dict(
-    zip(TASK_KINDS, (TaskTakeoff, TaskGoto, TaskGoby, TaskHold, TaskLand, TaskRtl))
+    zip(
+        TASK_KINDS,
+        (TaskTakeoff, TaskGoto, TaskGoby, TaskHold, TaskLand, TaskRtl, TaskTrajectory),
+    )
 )
 
-TaskAction = Union[TaskTakeoff, TaskGoto, TaskGoby, TaskHold, TaskLand, TaskRtl]  # noqa: UP007
+TaskAction = Union[  # noqa: UP007
+    TaskTakeoff, TaskGoto, TaskGoby, TaskHold, TaskLand, TaskRtl, TaskTrajectory
+]
 """One action of a task: the action's fields plus ``uav``, ``step``, ``sync``, ``time_limit_s``."""
 
 
@@ -331,6 +380,7 @@ __all__ = [
     "SetSpeed",
     "Waypoint",
     "Mission",
+    "Trajectory",
     "SetAutopilotParam",
     "Pause",
     "Resume",
@@ -345,6 +395,7 @@ __all__ = [
     "TaskHold",
     "TaskLand",
     "TaskRtl",
+    "TaskTrajectory",
     "task_action",
     "plain",
 ]

@@ -45,6 +45,7 @@ RESERVED = frozenset(
         "task",
         "ping",
         "syncmsg",
+        "timeline",
         "heartbeat",
         # words that read as wildcards or broadcast in CLIs and logs
         "any",
@@ -162,6 +163,10 @@ SpeedMps = Annotated[float, Meta(gt=0.0, le=100.0, description="m/s")]
 SpeedReading = Annotated[float, Meta(ge=0.0, le=100.0, description="m/s")]
 VelMps = Annotated[float, Meta(ge=-500.0, le=500.0, description="m/s")]
 DurationS = Annotated[float, Meta(ge=0.0, le=86_400.0, description="s")]
+LagS = Annotated[
+    float, Meta(ge=-86_400.0, le=86_400.0, description="s behind a timeline (< 0: ahead)")
+]
+ToleranceS = Annotated[float, Meta(gt=0.0, le=3600.0, description="s")]
 TimeLimitS = Annotated[float, Meta(gt=0.0, le=86_400.0, description="s of vehicle time")]
 TimeoutS = Annotated[float, Meta(gt=0.0, le=3600.0, description="s")]
 RateHz = Annotated[float, Meta(ge=0.1, le=100.0, description="Hz")]
@@ -192,6 +197,7 @@ RealParam = Annotated[float, Meta(ge=-3.4e38, le=3.4e38, description="a float pa
 MAX_ACTIONS = Meta(max_length=10_000)
 MAX_MEMBERS = Meta(max_length=256)
 MISSION_ITEMS = Meta(min_length=1, max_length=1000)
+TRAJECTORY_POINTS = Meta(min_length=2, max_length=5000)
 POLYGON = Meta(min_length=3, max_length=1000)
 EVENT_DATA = Meta(max_length=256)
 APP_DATA = Meta(max_length=1024)

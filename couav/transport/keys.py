@@ -25,7 +25,7 @@ that the schemas check too."""
 RESERVED = fields.RESERVED
 
 # Per-UAV key kinds: couav/<id>/<kind>. Queryables (ping, syncmsg) follow the same shape.
-UAV_KINDS = ("status", "cmd", "ack", "param", "event", "task", "ping", "syncmsg")
+UAV_KINDS = ("status", "cmd", "ack", "param", "event", "task", "ping", "syncmsg", "timeline")
 
 
 _ID_TYPES = {"uav_id": fields.UavId, "task_id": fields.TaskId, "app": fields.AppName}
@@ -99,6 +99,17 @@ def ping(uav_id: str) -> str:
 def sync_msg(uav_id: str) -> str:
     """``couav/<id>/syncmsg``: queryable for the paper's ``sendSyncMsg`` (application data)."""
     return _uav_key(uav_id, "syncmsg")
+
+
+def timeline(uav_id: str) -> str:
+    """``couav/<id>/timeline``: how far behind its trajectory's timeline the UAV is
+    (:class:`~couav.transport.schemas.TimelineLag`), for soft synchronisation."""
+    return _uav_key(uav_id, "timeline")
+
+
+def all_timelines() -> str:
+    """``couav/*/timeline``: every UAV's :class:`~couav.transport.schemas.TimelineLag`."""
+    return f"{PREFIX}/*/timeline"
 
 
 def sync(task_id: str, step: int, uav_id: str) -> str:

@@ -45,8 +45,10 @@ from couav.transport.fields import (
     CeilingM,
     CmdId,
     Count,
+    DurationS,
     Heading,
     KindName,
+    LagS,
     Lat,
     Lon,
     Percent,
@@ -274,6 +276,20 @@ class SyncArrival(Message, tag="sync"):
     incarnation: Annotated[Text64, doc("random per agent start: tells a restarted agent apart")]
 
 
+class TimelineLag(Message, tag="timeline"):
+    """ "I am ``lag_s`` behind my trajectory at reference time ``s``" on ``couav/<id>/timeline``:
+    every member of the trajectory's step slows the fleet's reference alike on the worst lag
+    (soft synchronisation, :mod:`couav.agent.trajectory`)."""
+
+    task_id: TaskId
+    step: Step
+    id: UavId
+    lag_s: LagS
+    s: Annotated[DurationS, doc("the reference time on the trajectory")]
+    vt: VehicleTime
+    t: UnixTime
+
+
 class GsHeartbeat(Message, tag="gs_heartbeat"):
     """The ground station is there, on ``couav/gs/heartbeat`` (agents' link-loss detection)."""
 
@@ -387,6 +403,7 @@ MESSAGES: tuple[type[Message], ...] = (
     ParamSet,
     TaskAssignment,
     SyncArrival,
+    TimelineLag,
     GsHeartbeat,
     Ping,
     Pong,

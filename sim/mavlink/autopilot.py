@@ -42,6 +42,7 @@ ALT_TOLERANCE_M = 0.3  # takeoff / altitude targets count as reached within this
 MISSION_ALT_ACCEPT_M = 0.8
 
 Result = tuple[int, str]
+STALL_S = 0.2  # wall s between two physics steps beyond which the simulator itself stalled
 OFFBOARD_TIMEOUT_S = (
     0.5  # wall time, as PX4's COM_OF_LOSS_T: setpoints must keep coming (MAVSDK sends 20 Hz)
 )
@@ -483,6 +484,7 @@ class Autopilot(VehicleState):
         self.offboard_setpoint: tuple[str, np.ndarray, np.ndarray | None] | None = None
         self._offboard_at = -math.inf  # wall time of the last setpoint
         self.offboard_setpoint_t = 0.0
+        self._stepped_at = -math.inf  # wall time of the last physics step
         self.wall: Callable[[], float] = time.monotonic
 
     # --- small helpers (pos, p, in_air, home_local, home_geo, item_local: VehicleState)
@@ -688,12 +690,22 @@ class Autopilot(VehicleState):
     def set_offboard_setpoint(self, kind: str, vec: np.ndarray, velocity=None) -> None:
         """SET_POSITION_TARGET_*: ``kind`` is "position" (local ENU; with ``velocity``, ENU m/s, a
         point of a trajectory moving so) or "velocity" (ENU m/s)."""
-        self.offboard_setpoint = (
+        new = (
             kind,
             np.asarray(vec, float),
             None if velocity is None else np.asarray(velocity, float),
         )
-        self.offboard_setpoint_t = self.t  # vehicle time it arrived
+        old = self.offboard_setpoint
+        repeat = (
+            old is not None
+            and old[0] == kind
+            and np.array_equal(old[1], new[1])
+            and (old[2] is None) == (new[2] is None)
+            and (new[2] is None or np.array_equal(old[2], new[2]))
+        )
+        if not repeat:  # MAVSDK repeats the last setpoint at 20 Hz: that is no new point
+            self.offboard_setpoint = new
+            self.offboard_setpoint_t = self.t  # vehicle time it arrived
         self._offboard_at = self.wall()
 
     # --- mission ----------------------------------------------------------------
@@ -746,6 +758,13 @@ class Autopilot(VehicleState):
     def step(self, dt: float) -> None:
         """Advance the flight logic by ``dt`` vehicle seconds, then the body."""
         self.t += dt
+        wall = self.wall()
+        stalled = wall - self._stepped_at
+        if self._stepped_at > -math.inf and stalled > STALL_S:
+            # the simulator itself did not run (a loaded machine): setpoints that waited in the
+            # socket meanwhile are not late, so the offboard-loss timer does not count the stall
+            self._offboard_at += stalled
+        self._stepped_at = wall
         if self.behaviour is not None and self.armed:
             if self.behaviour.update(self, dt) and not isinstance(self.behaviour, MissionRun):
                 self.behaviour = None

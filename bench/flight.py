@@ -1,0 +1,139 @@
+"""How a fleet flies its plan: timed trajectories against stop-and-go, and the energy prediction.
+
+For each seed, ``couav demo`` (4 UAVs, 30 targets, its default options otherwise) is run twice in
+this one bench run, on the same plan (the same targets, the same grid of starts): once flying
+timed trajectories on the fleet's clock (``--flight trajectory``, the default) and once as
+the CoUAV platform flew (``--flight steps``: a go-to per waypoint, a step barrier at each). Every
+figure comes from the demo's own JSON (the agents' flight records, the simulator's truth records,
+the agents' events): per UAV the energy flown and predicted before take-off, the prediction's
+error, the hover while waiting; per flight the flight time against the plan's own duration (the
+schedule and the way home) plus take-off and landing, the timeline error, connectivity (reported
+and true positions) and the targets visited.
+
+    .venv/bin/python -m bench.flight [--seeds 1,2,3,4,5] [--modes trajectory,steps] [--out DIR]
+
+Prints a table, then as its last line one JSON object with the figures issue #16 and item 6 of
+issue #13 name.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run_demo(mode: str, seed: int, out: Path) -> dict:
+    cmd = [
+        sys.executable,
+        "-m",
+        "couav.cli.main",
+        "demo",
+        "--headless",
+        "--no-progress",
+        "--flight",
+        mode,
+        "--seed",
+        str(seed),
+        "--out",
+        str(out),
+    ]
+    t0 = time.monotonic()
+    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+    if not lines:
+        return {"error": (p.stderr.strip().splitlines() or ["no output"])[-1], "wall_s": 0}
+    doc = json.loads(lines[-1])
+    doc["wall_s"] = round(time.monotonic() - t0, 1)
+    doc["exit"] = p.returncode
+    return doc
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1,2,3,4,5")
+    ap.add_argument("--modes", default="trajectory,steps")
+    ap.add_argument("--out", default="out/bench-flight")
+    args = ap.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",")]
+    modes = args.modes.split(",")
+    runs: dict[str, dict[int, dict]] = {m: {} for m in modes}
+    for seed in seeds:
+        for m in modes:
+            r = run_demo(m, seed, Path(args.out) / f"{m}-{seed}")
+            runs[m][seed] = r
+            print(f"seed {seed} {m}: {json.dumps(r)}", file=sys.stderr, flush=True)
+
+    head = (
+        f"{'mode':<11}{'seed':>5}{'flight s':>10}{'plan s':>8}{'ratio':>7}{'hover s max':>12}"
+        f"{'tl err s':>9}{'visited':>8}{'margin':>8}{'true':>7}{'flown kJ':>10}"
+        f"{'pred err %':>22}"
+    )
+    print(head)
+    for m in modes:
+        for seed in seeds:
+            r = runs[m][seed]
+            if "error" in r:
+                print(f"{m:<11}{seed:>5}  failed: {r['error']}")
+                continue
+            errs = ",".join(f"{e:+.1f}" for e in r["prediction_error_pct"])
+            tl = r.get("timeline_error_s_max")
+            true_m = r.get("min_link_margin_true_m", float("nan"))
+            print(
+                f"{m:<11}{seed:>5}{r['flight_time_s']:>10.1f}{r['plan_duration_s']:>8.1f}"
+                f"{r['flight_time_ratio']:>7.3f}{max(r['hover_wait_s']):>12.1f}"
+                f"{'-' if tl is None else f'{tl:.2f}':>9}{r['visited']:>5}/{r['points']:<2}"
+                f"{r['min_link_margin_m']:>8.2f}{true_m:>7.2f}"
+                f"{sum(r['energy_flown_kj']) / len(r['energy_flown_kj']):>10.2f}{errs:>22}"
+            )
+
+    def ok(m):
+        return [runs[m][s] for s in seeds if "error" not in runs[m][s]]
+
+    figures: dict = {"seeds": seeds}
+    for m in modes:
+        good = ok(m)
+        if not good:
+            figures[m] = {"runs_ok": 0}
+            continue
+        pred = [abs(e) for r in good for e in r["prediction_error_pct"]]
+        figures[m] = {
+            "runs_ok": len(good),
+            "runs_failed": len(seeds) - len(good),
+            "flight_time_s": [r["flight_time_s"] for r in good],
+            "flight_time_ratio_max": max(r["flight_time_ratio"] for r in good),
+            "hover_wait_s_max": max(max(r["hover_wait_s"]) for r in good),
+            "timeline_error_s_max": max((r["timeline_error_s_max"] or 0.0) for r in good),
+            "connected_throughout": all(r["connected_throughout"] for r in good),
+            "min_link_margin_m": min(r["min_link_margin_m"] for r in good),
+            "min_link_margin_true_m": min(
+                r.get("min_link_margin_true_m", float("inf")) for r in good
+            ),
+            "every_target_visited": all(r["visited"] == r["points"] for r in good),
+            "energy_flown_kj_mean": round(
+                sum(sum(r["energy_flown_kj"]) / len(r["energy_flown_kj"]) for r in good)
+                / len(good),
+                2,
+            ),
+            "prediction_error_pct_worst": max(pred),
+        }
+    if "trajectory" in modes and "steps" in modes:
+        lower = []
+        for s in seeds:
+            a, b = runs["trajectory"][s], runs["steps"][s]
+            if "error" in a or "error" in b:
+                continue
+            lower.append(all(x < y for x, y in zip(a["energy_flown_kj"], b["energy_flown_kj"])))
+        figures["trajectory_energy_lower_every_uav"] = bool(lower) and all(lower)
+        figures["trajectory_energy_lower_seeds"] = f"{sum(lower)}/{len(lower)}"
+    print(json.dumps(figures))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
