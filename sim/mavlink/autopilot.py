@@ -193,7 +193,7 @@ class Offboard(Behaviour):
     ahead)."""
 
     LOOKAHEAD_S = 2.0
-    EXTRAPOLATE_S = 2.0  # vehicle s a moving setpoint is carried on without a new one
+    EXTRAPOLATE_S = 5.0  # vehicle s a moving setpoint is carried on without a new one
 
     def start(self, ap):
         self.update(ap, 0.0)

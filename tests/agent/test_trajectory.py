@@ -31,3 +31,47 @@ def test_the_reference_slows_for_the_worst_lag_and_catches_up():
     # every member computes the same rate from the same lags (no coordinator)
     other = ReferenceClock(tolerance_s=2.0)
     assert other.rate_for([0.0, 3.0]) == clock.rate_for([3.0, 0.0]) == 0.5
+
+
+class _Bus:
+    """What TimelineSync uses of a bus, to test its rule alone (its messages are real)."""
+
+    def __init__(self):
+        self.put_msgs, self.callback = [], None
+
+    def subscribe(self, key, msg_type, callback):
+        self.callback = callback
+
+        class _Handle:
+            def close(self):
+                pass
+
+        return _Handle()
+
+    def put(self, key, msg, block=True):
+        self.put_msgs.append((key, msg))
+
+
+def test_no_reference_runs_ahead_of_the_slowest_members():
+    import time
+
+    from couav.agent.step_sync import TimelineSync
+    from couav.transport.schemas import TimelineLag
+
+    bus = _Bus()
+    sync = TimelineSync(bus, "t-1", 1, "a", ["a", "b", "c"])
+    assert sync.bound(100.0) is None  # nobody heard: nothing bounds
+    now = time.time()
+    for uav, s, vt, lag in (("b", 10.0, 99.0, 0.2), ("c", 8.0, 99.5, 4.0), ("x", 0.0, 99.0, 9.0)):
+        bus.callback("k", TimelineLag(task_id="t-1", step=1, id=uav, lag_s=lag, s=s, vt=vt, t=now))
+    bus.callback("k", TimelineLag(task_id="t-2", step=1, id="b", lag_s=9, s=0.0, vt=99, t=now))
+    # c's reference carried forward to now, plus the slack; x is no member, t-2 another task
+    assert sync.bound(100.0) == pytest.approx(8.0 + 0.5 + sync.SLACK_S)
+    assert sorted(sync.lags()) == [0.2, 4.0] and sync.worst_heard == 4.0
+    sync.publish(1.5, 9.0, 100.0)
+    key, msg = bus.put_msgs[-1]
+    assert key == "couav/a/timeline" and (msg.lag_s, msg.s, msg.step) == (1.5, 9.0, 1)
+    clock = ReferenceClock(tolerance_s=3.0)
+    clock.advance(12.0, [0.0])
+    clock.hold_to(sync.bound(100.0), 12.0)  # a is held at c's reference
+    assert clock.s == pytest.approx(8.0 + 0.5 + sync.SLACK_S) and clock.held_s > 0

@@ -885,14 +885,27 @@ def test_command_line_fleet_status_cmd_and_task_run(world, tmp_path):
     assert r.returncode == 1 and "actions[1].north" in r.stderr
     assert all(not s.in_air for s in _statuses(world).values())
 
-    acts[1]["north"] = 10.0
+    # the three UAVs each fly a timed trajectory (from their own homes, all starting together
+    # after the take-off's barrier): through the command line, as any task
+    path = [[0, 0, 0], [4, 2, 0], [8, 8, 0], [12, 14, 0], [16, 16, 0], [20, 16, 4], [24, 16, 6]]
+    acts = []
+    for u in UAVS:
+        acts += [
+            {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 5},
+            {"kind": "trajectory", "uav": u, "step": 1, "sync": False, "alt": 5, "points": path},
+            {"kind": "land", "uav": u, "step": 1, "sync": False},
+        ]
     _statuses(world)  # (waits until every UAV is on the ground and disarmed)
     good = tmp_path / "good.yaml"
     good.write_text(json.dumps({"name": "cli-run", "actions": acts}))
     r = _couav(world, "task", "run", str(good))
     assert r.returncode == 0, (r.stdout, r.stderr)
-    assert "completed" in r.stdout and "uav1: done, 2/2 steps" in r.stdout
+    assert "completed" in r.stdout and all(f"{u}: done, 2/2 steps" in r.stdout for u in UAVS)
     assert "uav1" in r.stderr  # the progress bar
+    for u in UAVS:
+        flown = [e for e in events_of(world.agents[u]) if e["kind"] == "trajectory_flown"]
+        assert flown and flown[-1]["data"]["duration_s"] == 24
+        assert flown[-1]["data"]["timeline_error_s_max"] < 3.0
 
 
 def _statuses(world):

@@ -162,3 +162,26 @@ def test_no_module_but_fields_writes_a_range():
                 if name == "Meta":
                     bad.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert bad == []
+
+
+def test_a_trajectory_is_checked_like_every_action():
+    from couav.transport.actions import Trajectory, parse, task_action
+
+    ok = parse("trajectory", {"points": [[0, 0, 0], [10, 40, 0]], "alt": 12})
+    assert isinstance(ok, Trajectory) and ok.duration_s == 10
+    for args, needle in (
+        ({"points": [[0, 0, 0], [-1, 5, 0]], "alt": 12}, "action.points[1]"),
+        ({"points": [[0, 0, 0]], "alt": 12}, "action.points"),
+        ({"points": [[0, 0, 0], [1, 1e9, 0]], "alt": 12}, "action.points"),
+        ({"points": [[0, 0, 0], [1, 1, 0]], "alt": 12, "origin_lat": 47.0}, "origin_lon"),
+        ({"points": [[0, 0, 0], [1, 1, 0]]}, "alt"),
+        ({"points": [[0, 0, 0], [1, 1, 0]], "alt": 12, "tolerance_s": 0}, "tolerance_s"),
+    ):
+        try:
+            parse("trajectory", args)
+        except ValidationError as e:
+            assert needle in str(e), (args, str(e))
+        else:
+            raise AssertionError(f"accepted {args}")
+    t = task_action("trajectory", uav="a", step=1, sync=False, points=[[0, 0, 0], [5, 5, 5]], alt=9)
+    assert isinstance(t, Trajectory) and codec.convert(codec.plain(t), type(t)) == t
