@@ -423,9 +423,22 @@ def test_offboard_takeoff_from_the_ground_and_setpoint_loss_holds():
         ap.step(0.02)
     assert ap.landed_state == IN_AIR and ap.mode == FlightMode.OFFBOARD
     assert np.linalg.norm(ap.pos - ap.home_local - np.array([3.0, 0.0, 5.0])) < 0.5
-    wall[0] += 1.0  # no setpoint for a second of wall time
-    ap.step(0.02)
+    for _ in range(50):  # the simulator runs on, but no setpoint comes for a second of wall time
+        wall[0] += 0.02
+        ap.step(0.02)
     assert ap.mode == FlightMode.HOLD and any("offboard" in t for t in texts)
+
+
+def test_a_stalled_simulator_does_not_blame_the_setpoints_for_its_own_stall():
+    ap, texts = _autopilot()
+    wall = [0.0]
+    ap.wall = lambda: wall[0]
+    ap.set_offboard_setpoint("position", ap.home_local + np.array([0.0, 0.0, 5.0]))
+    assert ap.set_mode(FlightMode.OFFBOARD)[0] == ACCEPTED and ap.arm()[0] == ACCEPTED
+    ap.step(0.02)
+    wall[0] += 1.0  # the simulator itself did not run for a second (a loaded machine)
+    ap.step(0.02)
+    assert ap.mode == FlightMode.OFFBOARD
 
 
 def _waypoint_mission(frame, points, alt, speed):
