@@ -96,6 +96,12 @@ def task_from_steps(
             )
             step += 1
         actions.append(TaskLand(uav=uav, step=step, sync=False))
+    starts = [w[0, 1:] for w in steps.waypoints]
+    return _task(actions, uav_ids, starts, origin, name, policy, geofence)
+
+
+def _task(actions, uav_ids, starts, origin: GeoPoint, name, policy, geofence) -> Task:
+    """The validated task of ``actions``, its UAVs starting at ``starts`` ((east, north) each)."""
     task = Task(
         actions=tuple(actions),
         name=name,
@@ -103,9 +109,7 @@ def task_from_steps(
         origin=Origin(lat=origin.lat, lon=origin.lon, alt=origin.alt),
         geofence=geofence,
         start={
-            u: EastNorth(
-                east=float(steps.waypoints[j][0, 1]), north=float(steps.waypoints[j][0, 2])
-            )
+            u: EastNorth(east=float(starts[j][0]), north=float(starts[j][1]))
             for j, u in enumerate(uav_ids)
         },
     )
@@ -150,17 +154,5 @@ def task_from_trajectories(
             )
         )
         actions.append(TaskLand(uav=uav, step=1, sync=False))
-    task = Task(
-        actions=tuple(actions),
-        name=name,
-        policy=policy,
-        origin=Origin(lat=origin.lat, lon=origin.lon, alt=origin.alt),
-        geofence=geofence,
-        start={
-            u: EastNorth(
-                east=float(trajectories[j].xy[0, 0]), north=float(trajectories[j].xy[0, 1])
-            )
-            for j, u in enumerate(uav_ids)
-        },
-    )
-    return validate_task(task)
+    starts = [r.xy[0] for r in trajectories]
+    return _task(actions, uav_ids, starts, origin, name, policy, geofence)
