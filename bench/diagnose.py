@@ -30,16 +30,21 @@ REPO = Path(__file__).resolve().parent.parent
 ARGV = [sys.executable, "-c", "import sys; from couav.cli.main import main; sys.exit(main())"]
 
 
-def diagnose_json(paths, vehicle_type, today: bool) -> tuple[dict | None, float, str]:
+def diagnose_json(
+    paths, vehicle_type, today: bool, timeout: float = 3600
+) -> tuple[dict | None, float, str]:
     """``couav energy diagnose PATHS --vehicle-type T --json`` (today's or this tree's): the JSON,
-    the wall time, and the error when it failed."""
+    the wall time, and the error when it failed (or took longer than ``timeout`` s)."""
     argv = ARGV + ["energy", "diagnose", *map(str, paths), "--vehicle-type", str(vehicle_type)]
     argv.append("--json")
     t = time.perf_counter()
-    if today:
-        p = baseline.run(argv, capture_output=True, text=True, timeout=3600)
-    else:
-        p = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=3600)
+    try:
+        if today:
+            p = baseline.run(argv, capture_output=True, text=True, timeout=timeout)
+        else:
+            p = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None, time.perf_counter() - t, f"still running after {timeout:.0f} s: stopped"
     wall = time.perf_counter() - t
     if p.returncode != 0:
         return None, wall, (p.stderr.strip().splitlines() or ["no output"])[-1]
@@ -85,6 +90,9 @@ def main() -> int:
     ap.add_argument("--speed-flights", type=int, default=30)
     ap.add_argument("--speed-minutes", type=float, default=10.0)
     ap.add_argument("--effects", default=",".join(EFFECTS + ("commercial",)))
+    ap.add_argument(
+        "--today-timeout", type=float, default=1800, help="s for today's 30 flights (1800)"
+    )
     args = ap.parse_args()
     effects = [e for e in args.effects.split(",") if e]
     rows = {"today": [], "new": []}
@@ -94,10 +102,20 @@ def main() -> int:
             flights = 12 if effect == "commercial" else args.flights
             for k in range(max(args.seeds, args.today_seeds)):
                 seed = args.first_seed + 101 * k + (effects.index(effect))
-                if k < args.seeds:
-                    rows["new"].append(trial(effect, seed, flights, False, tmp))
-                if k < args.today_seeds:
-                    rows["today"].append(trial(effect, seed, flights, True, tmp))
+                for which, n, today in (
+                    ("new", args.seeds, False),
+                    ("today", args.today_seeds, True),
+                ):
+                    if k < n:
+                        r = trial(effect, seed, flights, today, tmp)
+                        rows[which].append(r)
+                        # as it goes: a run stopped early still says what it measured
+                        print(
+                            f"  {which:5s} {effect} seed {seed}: named {r.get('named')}, "
+                            f"E ext {r.get('extended_energy_pct', float('nan')):.2f} %, "
+                            f"{r['seconds']:.1f} s {r.get('error', '')}",
+                            flush=True,
+                        )
         speed_paths, truth = generate(
             "payload", 7, tmp / "speed", flights=args.speed_flights, minutes=args.speed_minutes
         )
@@ -105,7 +123,10 @@ def main() -> int:
             np.mean([f["time_s"] for f in truth.flights]) / 60.0 if truth.flights else 0.0
         )
         new_d, new_s, new_err = diagnose_json(speed_paths, truth.vehicle_type, False)
-        old_d, old_s, old_err = diagnose_json(speed_paths, truth.vehicle_type, True)
+        print(f"  speed: this tree {new_s:.1f} s {new_err}", flush=True)
+        old_d, old_s, old_err = diagnose_json(
+            speed_paths, truth.vehicle_type, True, timeout=args.today_timeout
+        )
     table = {k: summarize(v) for k, v in rows.items()}
     print(
         f"{'effect':17s} | {'this tree: named ok':>19s} {'false':>6s} {'E base %':>8s} "
