@@ -41,6 +41,7 @@ from couav.transport.schemas import (
     Status,
     SyncArrival,
     TaskAssignment,
+    TimelineLag,
 )
 
 log = logging.getLogger("couav.monitor.feed")
@@ -77,6 +78,7 @@ class MonitorFeed:
         b.subscribe(keys.all_events(), Event, self._on_event, on_reject=self._on_reject("event"))
         b.subscribe(keys.all_acks(), Ack, self._on_ack, on_reject=self._on_reject("ack"))
         b.subscribe(keys.all_sync(), SyncArrival, self._on_sync)
+        b.subscribe(keys.all_timelines(), TimelineLag, self._on_timeline)
         b.subscribe(keys.monitor_plan(), MonitorPlan, self._on_plan, on_reject=self._on_bad_plan)
         self.apps.start()
         b.subscribe(keys.all_gui_specs(), GuiSpec, self._on_gui_spec, on_reject=self._on_bad_spec)
@@ -192,6 +194,10 @@ class MonitorFeed:
             if msg.id is None:
                 msg = msgspec.structs.replace(msg, id=keys.parse_uav_id(key, "ack"))
             self.state.on_ack(msg)
+
+    def _on_timeline(self, key: str, msg: TimelineLag) -> None:
+        if self._own(key, "timeline", msg):
+            self.state.on_timeline(msg)
 
     def _on_sync(self, key: str, msg: SyncArrival) -> None:
         try:

@@ -68,6 +68,7 @@ STOP_EVENT = "agent_stopping"
 STOP_WINDOW_S = 10.0  # a token gone this long after the agent said it stops: an orderly stop
 LOSS_GRACE_S = 1.5  # the stop event may arrive just after the token goes: wait before "critical"
 ALERT_WINDOW_S = 600.0
+TIMELINE_FRESH_S = 2.0  # an agent flying a trajectory says its lag a few times a second
 TASK_END_EVENTS = {"task_done": "finished", "task_failed": "ended", "task_aborted": "ended"}
 _LANDING_MODES = {"LAND": "landing", "RETURN_TO_LAUNCH": "returning home", "RTL": "returning home"}
 _MODE_DOING = {
@@ -172,6 +173,7 @@ class UavView:
     plan_vt0: float | None = None  # vehicle time when the plan's clock started
     rate: float = 1.0  # vehicle seconds per wall second (the simulator's speed-up)
     stopping: tuple[float, str, str] | None = None  # (time, severity, text) of its stop event
+    timeline: tuple[float, float, float] | None = None  # (received, s into it, lag s): trajectory
     stopped: str | None = None  # why it is offline in order, once its token went after stopping
     gone_at: float | None = None  # when the token went without a stop event (critical pending)
     _last_power: tuple[float, float] | None = None  # (vt, W)
@@ -370,6 +372,13 @@ class MonitorState:
             task = data.get("task")
             if kind in TASK_END_EVENTS and isinstance(task, str):
                 self.task_ends.setdefault(task, {})[uav] = TASK_END_EVENTS[kind]
+
+    def on_timeline(self, m: Any) -> None:
+        """A UAV flying a trajectory: how far into it, and how far behind its timeline."""
+        with self._lock:
+            u = self.uavs.get(m.id)
+            if u is not None and _finite(m.s, m.lag_s):
+                u.timeline = (self._clock(), float(m.s), float(m.lag_s))
 
     def on_ack(self, a: Any) -> None:
         with self._lock:
@@ -709,9 +718,20 @@ class MonitorState:
             return _LANDING_MODES[mode]
         if not s.get("in_air"):
             return "armed on the ground" if s.get("armed") else "on the ground"
-        to_go = self._to_target(u)
         step = s.get("step")
         where = f"step {step} " if step is not None else ""
+        tl = u.timeline
+        if tl is not None and self._clock() - tl[0] <= TIMELINE_FRESH_S:
+            _, into, lag = tl
+            late = (
+                "on time"
+                if abs(lag) < 0.5
+                else f"{lag:.1f} s behind"
+                if lag > 0
+                else f"{-lag:.1f} s ahead"
+            )
+            return f"{where}trajectory: {into:.0f} s in, {late}"
+        to_go = self._to_target(u)
         if to_go is not None and to_go > 1.5 and mode != "TAKEOFF":
             v = s.get("target_speed")
             what = "mission leg" if mode == "MISSION" else f"{where}leg"

@@ -587,3 +587,29 @@ def test_commands_are_built_through_the_shared_vocabulary():
         with pytest.raises(ValidationError) as e:
             controls.outgoing(kind, args)
         assert any(p.path.startswith(path) for p in e.value.problems), (kind, e.value.problems)
+
+
+def test_a_task_with_trajectories_goes_through_the_upload(fleet):
+    """The trajectory action of the shared vocabulary is a task action like any other: checked
+    with every problem named; flown through the upload in test_monitor_real_agent.py."""
+    mon = fleet["monitor"]
+    path = [[0, 0, 0], [4, 2, 0], [8, 8, 0]]
+    acts = []
+    for u in ("uav1", "uav2", "uav3"):
+        acts += [
+            {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 5},
+            {"kind": "trajectory", "uav": u, "step": 1, "sync": False, "alt": 5, "points": path},
+            {"kind": "land", "uav": u, "step": 1, "sync": False},
+        ]
+    doc = {"version": 1, "name": "traj", "actions": acts}
+    status, body = mon.post("/api/task/validate", {"name": "traj.json", "text": json.dumps(doc)})
+    assert status == 200 and body["ok"] and body["uavs"] == ["uav1", "uav2", "uav3"], body
+    acts[1] = {**acts[1], "points": [[0, 0, 0], [4, 2, 0], [2, 8, 0]]}  # back in time
+    acts[4] = {**acts[4], "speed": 3}  # not a field of a trajectory
+    status, body = mon.post(
+        "/api/task/start", {"name": "t.json", "text": json.dumps(doc), "confirm": True}
+    )
+    assert status == 400 and not body["ok"]
+    paths = [p["path"] for p in body["problems"]]
+    assert any(p.startswith("actions[1].points") for p in paths), paths
+    assert any(p.startswith("actions[4].speed") for p in paths), paths

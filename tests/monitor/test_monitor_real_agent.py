@@ -40,6 +40,23 @@ GOOD_TASK = {
             "east": 10,
             "speed": 1,
         },
+        # a timed trajectory from where each leg ended (m from home: t, east, north)
+        {
+            "kind": "trajectory",
+            "uav": "uav1",
+            "step": 2,
+            "sync": False,
+            "alt": 5,
+            "points": [[0, 0, 10], [4, 3, 10], [8, 6, 10]],
+        },
+        {
+            "kind": "trajectory",
+            "uav": "uav2",
+            "step": 2,
+            "sync": False,
+            "alt": 5,
+            "points": [[0, 10, 0], [4, 10, 3], [8, 10, 6]],
+        },
         {"kind": "land", "uav": "uav1", "step": 2, "sync": False},
         {"kind": "land", "uav": "uav2", "step": 2, "sync": False},
     ],
@@ -138,7 +155,8 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         s = mon.get("/api/state")
         assert {a["cmd_id"] for a in s["acks"]} >= {a["cmd_id"] for a in acks.values()}
 
-        # a valid task file started from the page: asks for confirmation, then flies with step sync
+        # a valid task file started from the page (goby legs, then a timed trajectory): asks for
+        # confirmation, then flies with step sync
         text = json.dumps(GOOD_TASK)
         status, body = mon.post("/api/task/start", {"name": "hop.json", "text": text})
         assert status == 409 and body["needs_confirmation"]
@@ -176,6 +194,8 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         )
         (end,) = [e for e in s["events"] if e["kind"] == "task" and "completed in" in e["text"]]
         assert "NOT completed" not in end["text"] and end["severity"] == "info", end
+        flown = [e for e in s["events"] if e["kind"] == "trajectory_flown"]
+        assert flown and set(flown[0]["uavs"]) == {"uav1", "uav2"}, "the trajectories flown"
         (t,) = [t for t in s["steps"] if t["task"].startswith("hop")]
         assert t["members"] == ["uav1", "uav2"] and t["waiting_for"] == []
         assert t["steps_total"] == 3 and t["steps_done"] == 3, (

@@ -390,3 +390,25 @@ def test_the_feed_sends_changes_and_new_points_only():
     assert "trail_reset" not in more["uav1"]
     assert apply_patch(held, patch)["uavs"]["uav1"]["east"] == 150.0
     assert s.appended(cursors) == {}, "nothing new: nothing sent"
+
+
+@dataclass
+class Lag:
+    id: str
+    lag_s: float
+    s: float
+    task_id: str = "t"
+    step: int = 1
+
+
+def test_a_uav_flying_a_trajectory_says_how_far_in_and_how_late():
+    clock = Clock()
+    s = MonitorState(MonitorConfig(), clock=clock)
+    s.on_status(at("a", 0, 0, mode="OFFBOARD", step=1))
+    assert s.to_json()["uavs"][0]["doing"] == "following a trajectory"
+    s.on_timeline(Lag("a", 2.34, 41.0))
+    assert s.to_json()["uavs"][0]["doing"] == "step 1 trajectory: 41 s in, 2.3 s behind"
+    s.on_timeline(Lag("a", 0.2, 42.0))
+    assert s.to_json()["uavs"][0]["doing"].endswith("42 s in, on time")
+    clock.t += 5  # no lag said for 5 s: the trajectory is over
+    assert "trajectory:" not in s.to_json()["uavs"][0]["doing"]
