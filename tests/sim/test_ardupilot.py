@@ -135,6 +135,64 @@ def test_guided_leg_takes_the_flight_models_leash_time():
     assert t == pytest.approx(t_model, rel=0.05), (t, t_model)
 
 
+def test_guided_posvel_targets_move_on_and_stop_after_three_seconds():
+    """A trajectory's points (position and velocity, SET_POSITION_TARGET_LOCAL_NED): the target
+    moves on at its velocity between points, so a 5 m/s line is flown without the leash's lag;
+    the same point repeated (MAVSDK's 20 Hz) does not pull it back; 3 s without a point: the
+    velocity is zeroed and it holds the last target."""
+    s = Stepped()
+    s.take_off(10.0)
+    o, up = s.v.origin_local, -(10.0 + s.ap.home_local[2])
+
+    def point(north: float, vn: float) -> None:
+        s.send(
+            C.MAVLink_set_position_target_local_ned_message(
+                0,
+                1,
+                1,
+                C.MAV_FRAME_LOCAL_NED,
+                0b110111000000,
+                north - o[1],
+                -o[0],
+                up + o[2],
+                vn,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )  # fmt: skip
+        )
+
+    lags, last = [], (0.0, 0.0)
+    for k in range(200):  # 20 s: ramp to 5 m/s over 5 s, then on at 5 m/s, a point every 0.5 s
+        t = k * 0.1
+        vn = min(t, 5.0)
+        north = 0.5 * t * t if t < 5.0 else 12.5 + 5.0 * (t - 5.0)
+        if k % 5 == 0:
+            last = (north, vn)
+        point(*last)  # between two points, the last one again
+        s.step(0.1)
+        if t >= 10.0:
+            lags.append(north - s.local()[1])
+    assert s.ap.mode_label == "GUIDED"
+    assert max(abs(x) for x in lags) < 1.5, lags  # the leash alone lags ~5 m at 4 m/s
+    last_north = s.local()[1]
+    point(last_north, 5.0)  # the last point, still moving, then silence
+    s.step(2.0)
+    assert np.hypot(*s.body.velocity[:2]) > 4.0  # carried on inside the 3 s
+    stop_at = last_north + 5.0 * 3.0  # where the target stops, 3 s on
+    s.step(15.0)
+    assert np.hypot(*s.body.velocity[:2]) < 0.3  # stopped and holding
+    held = s.local().copy()
+    # (this test's wall clock ticks in whole seconds: the time-out comes up to 1 s late)
+    assert stop_at - 1.0 < held[1] < stop_at + 5.0 + 1.0, (held, stop_at)
+    s.step(3.0)  # and holds there (the estimate wanders by GPS noise: a metre or so)
+    assert np.linalg.norm(s.local()[:2] - held[:2]) < 1.5
+
+
 def test_auto_mission_item_zero_is_home_and_waits_for_mission_start():
     s = Stepped()
     items = [

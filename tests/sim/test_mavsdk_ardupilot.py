@@ -81,8 +81,8 @@ def test_mavsdk_flies_it_with_arducopters_rules(sim):
                     here.latitude_deg + 1e-4, here.longitude_deg, here.absolute_altitude_m, 0.0
                 )
             assert e.value.result == ActionResult.UNSUPPORTED
-            await v.action.hold()  # MAVSDK's Hold is ArduCopter's LOITER
-            await v.until(lambda: _mode_is(v, FlightMode.HOLD), 10, what="LOITER (MAVSDK's Hold)")
+            await v.action.hold()  # MAVSDK 4's Hold is ArduCopter's BRAKE (LOITER before)
+            await v.until(lambda: _mode_is(v, FlightMode.HOLD), 10, what="BRAKE (MAVSDK's Hold)")
             # a mission through MissionRaw: item 0 is home, never flown
             lat, lon, _ = frame.to_geodetic(0.0, 30.0, 0.0)
 

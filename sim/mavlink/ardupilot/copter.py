@@ -41,6 +41,7 @@ from sim.mavlink.ardupilot.wpnav import (
     Climb,
     Descend,
     Hover,
+    PosVelTarget,
     Takeoff,
     VelocityTarget,
     WpLeg,
@@ -97,6 +98,7 @@ class ArduCopter(VehicleState):
         self.landed_state = ON_GROUND
         self.home_local = np.array(body.gps().position, float)
         self.behaviour: Behaviour | None = None
+        self._posvel_sent: tuple[np.ndarray, np.ndarray] | None = None  # the last posvel target
         self.wpnav = WpNav(self)
         self.mission_items: list[msn.Item] = []
         self.fence_items: list[msn.Item] = []
@@ -376,9 +378,25 @@ class ArduCopter(VehicleState):
 
     def position_target(self, kind: str, vec: np.ndarray, velocity=None) -> None:
         """SET_POSITION_TARGET_*: flown in GUIDED only (ModeGuided::set_destination /
-        set_velocity), ignored in any other mode, as ArduCopter does. A velocity given with a
-        position is not fed forward: the position is flown as a destination."""
+        set_velocity / set_destination_posvel), ignored in any other mode, as ArduCopter does. A
+        position with a velocity is a moving target (:class:`PosVelTarget`); MAVSDK's repeats
+        of the same one (20 Hz of wall time, sparse in vehicle time at a speed-up) only keep it
+        alive instead of pulling it back to where it was sent."""
         if self.mode != M.GUIDED or not self.armed:
+            return
+        if kind == "position" and velocity is not None:
+            b = self.behaviour
+            sent = (np.asarray(vec, float), np.asarray(velocity, float))
+            if isinstance(b, PosVelTarget):
+                if self._posvel_sent is not None and all(
+                    np.array_equal(a, c) for a, c in zip(sent, self._posvel_sent, strict=True)
+                ):
+                    b.at_wall = self.wall()
+                else:
+                    b.set(*sent, self.wall())
+            else:
+                self._set(PosVelTarget(*sent, self.wall()))
+            self._posvel_sent = sent
             return
         if kind == "position":
             dest = np.asarray(vec, float)

@@ -216,4 +216,54 @@ class VelocityTarget(Behaviour):
         return False
 
 
-__all__ = ["WpNav", "WpLeg", "Hover", "Climb", "Takeoff", "Descend", "VelocityTarget"]
+class PosVelTarget(Behaviour):
+    """GUIDED's position-velocity control (ModeGuided::posvel_control_run, 4.0), a target with
+    both set (a trajectory's point): between updates the position target moves on at the velocity
+    target, which is also fed forward to the controller; with no new target for 3 s the velocity
+    is zeroed and it holds the last position target."""
+
+    TIMEOUT_S = 3.0  # GUIDED_POSVEL_TIMEOUT_MS
+
+    def __init__(self, pos, velocity, wall: float) -> None:
+        self.pos = np.asarray(pos, float)
+        self.velocity = np.asarray(velocity, float)
+        self.at_wall = wall
+
+    def set(self, pos, velocity, wall: float) -> None:
+        self.pos = np.asarray(pos, float)
+        self.velocity = np.asarray(velocity, float)
+        self.at_wall = wall
+
+    def start(self, cop) -> None:
+        self.update(cop, 0.0)
+
+    def update(self, cop, dt) -> bool:
+        if cop.wall() - self.at_wall > self.TIMEOUT_S:
+            self.velocity = np.zeros(3)
+        self.pos = self.pos + self.velocity * dt
+        v = self.velocity
+        cop.body.goto(
+            self.pos,
+            # the controller's limits are WPNAV's; a faster feed-forward is flown as it is
+            speed_h=max(cop.wpnav.speed_h, math.hypot(v[0], v[1])),
+            speed_up=max(cop.wpnav.speed_up, v[2]),
+            speed_down=max(cop.wpnav.speed_down, -v[2]),
+            velocity=v,
+        )
+        return False
+
+    @property
+    def target(self) -> np.ndarray:
+        return self.pos
+
+
+__all__ = [
+    "WpNav",
+    "WpLeg",
+    "Hover",
+    "Climb",
+    "Takeoff",
+    "Descend",
+    "VelocityTarget",
+    "PosVelTarget",
+]
