@@ -40,7 +40,7 @@ from typing import Any
 
 from couav.agent import commands as c
 from couav.agent.autopilot import Autopilot, LinkLost, Telemetry
-from couav.agent.flight import Flight
+from couav.agent.flight import TAKEOVER, Flight
 from couav.agent.monitor import ExceptionMonitor, Finding
 from couav.agent.params import AgentParams, apply_param_set
 from couav.agent.queue import NORMAL, OPERATOR, CommandQueue, Job, QueueRefused
@@ -312,7 +312,7 @@ class Agent:
                 pass
         tel = self.autopilot.telemetry()
         # HOLD is not enough to skip: PX4 flies a go-to (reposition) in HOLD mode too.
-        if tel.connected and tel.in_air and tel.mode not in ("LAND", "RTL"):
+        if tel.connected and tel.in_air and tel.activity not in ("land", "rtl"):
             try:
                 await asyncio.wait_for(self.autopilot.hold(), 5.0)
                 self.emit_event(
@@ -358,6 +358,7 @@ class Agent:
         self.monitor.note_peers(len(self._peers), now)
         for f in self.monitor.check(tel, now, self._target):
             self._react(f)
+        self._note_takeover(self._last_tel, tel)
         self._last_tel = tel
         status = self._status(tel, now)
         if status is not None:
@@ -366,6 +367,30 @@ class Agent:
             self.status_count += 1
         if self.recorder is not None:
             self.recorder.write(tel)
+
+    def _note_takeover(self, before: Telemetry, tel: Telemetry) -> None:
+        """An autopilot that starts returning or landing by itself (its battery, fence or link
+        failsafe) is reported, with what it said; the command it cut short fails (flight.py)."""
+        if tel.activity not in TAKEOVER or before.activity == tel.activity:
+            return
+        if self.flight.returning:
+            return  # it was told to (a command, a task's step, the monitor's reaction)
+        text = self.autopilot.recent_text(10.0)
+        self.emit_event(
+            "autopilot_takeover",
+            "critical",
+            f"the autopilot switched to {tel.mode} by itself" + (f": {text}" if text else ""),
+            mode=tel.mode,
+            activity=tel.activity,
+            text=text,
+        )
+
+    def _activity(self, tel: Telemetry) -> str:
+        """The autopilot's activity, with the agent's own knowledge: a go-to it is flying is a
+        leg, not the hold mode the autopilot flies it in."""
+        if tel.activity == "hold" and self.flight.leg:
+            return "leg"
+        return tel.activity
 
     def _status(self, tel: Telemetry, now: float) -> Status | None:
         if not tel.has_position:
@@ -386,6 +411,7 @@ class Agent:
             heading=tel.heading % 360.0,
             armed=tel.armed,
             mode=tel.mode,
+            activity=self._activity(tel),
             in_air=tel.in_air,
             battery_v=_finite(tel.battery_v),
             battery_a=_finite(tel.battery_a),
@@ -628,21 +654,21 @@ class Agent:
 
     async def _run_immediate(self, cmd_id: str, action: act.Action, epoch: int) -> None:
         try:
-            await self._run_command(action, epoch)
+            said = await self._run_command(action, epoch)
         except CouavError as e:
             self._answer(cmd_id, "failed", str(e))
         except asyncio.CancelledError:
             self._answer(cmd_id, "failed", "the agent is stopping")
             raise
         else:
-            self._answer(cmd_id, "done")
+            self._answer(cmd_id, "done", said or "")
 
-    async def _run_command(self, action: act.Action, epoch: int) -> None:
+    async def _run_command(self, action: act.Action, epoch: int) -> str | None:
         if self.autopilot.link_epoch != epoch:
             raise LinkLost(
                 "accepted before the autopilot link was lost; not executed on the new link"
             )
-        await self.flight.perform(action)
+        return await self.flight.perform(action)
 
     def _on_job_end(self, job: Job, state: str, reason: str) -> None:
         if self._task_runners.pop(job, None) is not None:

@@ -44,7 +44,8 @@ class CommandDenied(AutopilotError):
     """The autopilot answered and refused the command (for example takeoff while disarmed)."""
 
 
-# Flight-mode names the agent reports (``Status.mode``), whatever the autopilot calls them.
+# PX4's flight modes as MAVSDK names them (an ArduPilot vehicle reports ArduCopter's own names,
+# ``couav.agent.ardupilot.COPTER_MODES``; what it is doing is ``Telemetry.activity`` either way).
 MODES = (
     "UNKNOWN",
     "READY",
@@ -89,7 +90,8 @@ class Telemetry:
     armed: bool = False
     in_air: bool = False
     landed_state: str = "UNKNOWN"  # ON_GROUND, IN_AIR, TAKING_OFF, LANDING, UNKNOWN
-    mode: str = "UNKNOWN"  # one of MODES
+    mode: str = "UNKNOWN"  # the autopilot's own name (PX4: MODES; ArduPilot: GUIDED, LOITER, ...)
+    activity: str = "unknown"  # couav's words, the same for every autopilot: schemas.ACTIVITIES
     battery_v: float = math.nan
     battery_a: float = math.nan
     battery_pct: float = math.nan  # 0..100
@@ -224,6 +226,11 @@ class Autopilot(ABC):
 
     @abstractmethod
     def mission_progress(self) -> MissionProgress: ...
+
+    def recent_text(self, within_s: float = 1.5) -> str | None:
+        """The autopilot's last text message if it came within ``within_s`` (a refusal's or a
+        failsafe's reason); None when it said nothing or cannot say."""
+        return None
 
     @abstractmethod
     async def get_param(self, name: str) -> float | int: ...

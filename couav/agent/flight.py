@@ -10,6 +10,7 @@ generous wall-clock cap in case that clock stalls.
 from __future__ import annotations
 
 import asyncio
+import contextvars
 import math
 import time
 from collections.abc import Callable
@@ -28,6 +29,10 @@ POLL_S = 0.05  # wall seconds between telemetry looks while waiting
 TRAJECTORY_LEAD_S = 1.0  # a trajectory starts this long (vehicle s) after its action begins
 TRAJECTORY_TOLERANCE_S = 3.0  # behind a trajectory by more: the fleet slows
 LAG_SMOOTH_S = 2.0  # vehicle s over which a UAV's lag is averaged before it slows anyone
+# activities an autopilot may switch to by itself (a failsafe): a command that is not one of them
+# fails at once instead of waiting for its end
+TAKEOVER = ("rtl", "land")
+_STEP: contextvars.ContextVar[str | None] = contextvars.ContextVar("flight_step", default=None)
 MIN_SPEED_FOR_ETA = 0.5
 
 
@@ -51,6 +56,8 @@ class Flight:
         # a task's step sets this while its trajectory flies (soft synchronisation with the others)
         self.timeline_sync = None
         self.last_trajectory: dict | None = None  # what the last trajectory measured
+        self.leg = False  # a go-to is being flown (the status says "leg", not the autopilot's hold)
+        self.returning = 0  # land and RTL steps being flown: the autopilot was told to
 
     @property
     def params(self) -> AgentParams:
@@ -75,6 +82,11 @@ class Flight:
                 return tel
             if not tel.connected:
                 raise AutopilotError(f"{what}: the autopilot link was lost")
+            if tel.activity in TAKEOVER and _STEP.get() not in TAKEOVER:
+                text = self.ap.recent_text(10.0)
+                raise AutopilotError(
+                    f"{what}: the autopilot took over ({tel.mode}" + (f": {text})" if text else ")")
+                )
             vt = tel.vehicle_time_s
             if (
                 vt is not None and t0 is not None and vt - t0 > vehicle_s
@@ -98,10 +110,21 @@ class Flight:
             await asyncio.sleep(min(POLL_S, max(seconds / 20, 0.005)))
 
     # ---- actions ----------------------------------------------------------------------------
-    async def perform(self, action: act.Action) -> None:
-        """Fly ``action`` to completion, step by step (:func:`~couav.agent.commands.expand`)."""
+    async def perform(self, action: act.Action) -> str | None:
+        """Fly ``action`` to completion, step by step (:func:`~couav.agent.commands.expand`);
+        returns what the last step has to say about it (a parameter read back), if anything."""
+        said = None
         for step in c.expand(action, self.ap.telemetry().home):
-            await getattr(self, f"_do_{step.kind}")(step)
+            # per asyncio task: a command run beside the queue keeps its own step
+            token = _STEP.set(step.kind)
+            told = step.kind in TAKEOVER
+            self.returning += told
+            try:
+                said = await getattr(self, f"_do_{step.kind}")(step) or said
+            finally:
+                _STEP.reset(token)
+                self.returning -= told
+        return said
 
     async def _do_arm(self, a: act.Arm) -> None:
         if not self.ap.telemetry().armed:
@@ -163,7 +186,7 @@ class Flight:
             return
         self._on_command(tel.position, None)
         await self.ap.hold()
-        await self.wait_until(lambda t: t.mode == "HOLD" or not t.in_air, 10.0, "hold")
+        await self.wait_until(lambda t: t.activity == "hold" or not t.in_air, 10.0, "hold")
         if a.hold_s:
             await self.sleep_vehicle(a.hold_s)
 
@@ -297,8 +320,13 @@ class Flight:
             }
             await asyncio.shield(self.ap.stop_following())
 
-    async def _do_set_autopilot_param(self, a: act.SetAutopilotParam) -> None:
+    async def _do_set_autopilot_param(self, a: act.SetAutopilotParam) -> str:
+        """Write, then read back: done says what the autopilot holds now."""
         await self.ap.set_param(a.name, a.value)
+        got = await self.ap.get_param(a.name)
+        if not math.isclose(float(got), float(a.value), rel_tol=1e-6, abs_tol=1e-6):
+            raise AutopilotError(f"{a.name}: wrote {a.value!r}, the autopilot holds {got!r}")
+        return f"{a.name} = {got!r} (read back)"
 
     # ---- helpers ----------------------------------------------------------------------------
     def _flying(self, what: str) -> Telemetry:
@@ -315,6 +343,13 @@ class Flight:
         tel = self.ap.telemetry()
         frame = LocalFrame(target)
         self._on_command(target, speed)
+        self.leg = True
+        try:
+            await self._fly_to(target, speed, what, tel, frame)
+        finally:
+            self.leg = False
+
+    async def _fly_to(self, target: GeoPoint, speed: float, what: str, tel, frame) -> None:
         await self.ap.goto(target.lat, target.lon, target.alt, speed)
         r = self.params.acceptance_radius_m
         e, n, u = frame.to_enu(tel.lat, tel.lon, tel.alt)

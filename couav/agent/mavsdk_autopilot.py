@@ -17,6 +17,13 @@ retransmissions would otherwise deliver it after the link came back), and a
 command that was sent just before the loss and whose acknowledgement arrives on
 a later link is reported failed, never silently kept.
 
+Autopilot families: MAVSDK tells PX4 from ArduPilot by the heartbeat, and so does this class:
+PX4 is flown through MAVSDK's plugins; for ArduPilot, what those plugins do not cover (its own
+mode names, custom modes, GUIDED take-off and position targets, missions with home at item 0,
+typed parameter writes) is :mod:`couav.agent.ardupilot`, through MAVSDK's MAVLink passthrough.
+Either way the agent sees the same interface, and :attr:`Telemetry.activity` says what the UAV is
+doing in couav's own words, the same for both.
+
 Vehicle time: MAVSDK's telemetry does not expose the autopilot's boot clock, so
 it is read from ``GLOBAL_POSITION_INT.time_boot_ms`` (then ``SYSTEM_TIME``) with
 MAVSDK's MavlinkDirect plugin, and extrapolated between messages with the rate
@@ -39,6 +46,7 @@ from typing import TypeVar
 
 import numpy as np
 from mavsdk import Configuration, Mavsdk
+from mavsdk.autopilot import Autopilot as AutopilotType
 from mavsdk.component_type import ComponentType
 from mavsdk.logging import LogLevel, log_subscribe
 from mavsdk.plugins.action import Action, ActionError, ActionResult
@@ -51,18 +59,20 @@ from mavsdk.plugins.geofence import (
     Point,
     Polygon,
 )
-from mavsdk.plugins.mavlink_direct import MavlinkDirect
+from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkDirectError
 from mavsdk.plugins.mission import (
     Mission,
     MissionError,
     MissionPlan,
 )
 from mavsdk.plugins.mission import MissionItem as MsdkMissionItem
+from mavsdk.plugins.mission_raw import MissionRawError
 from mavsdk.plugins.offboard import Offboard, OffboardError, PositionNedYaw, VelocityNedYaw
 from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import FixType, FlightMode, LandedState
 from mavsdk.plugins.telemetry import Telemetry as MsdkTelemetry
 
+from couav.agent import ardupilot
 from couav.agent.autopilot import (
     Autopilot,
     CommandDenied,
@@ -79,6 +89,17 @@ T = TypeVar("T")
 
 _MODE_NAMES = {
     FlightMode.RETURN_TO_LAUNCH: "RTL",
+}
+# couav's neutral activity for a PX4 mode, as MAVSDK names it (the agent refines "hold" to "leg"
+# while a go-to runs: PX4 flies it in HOLD)
+_PX4_ACTIVITY = {
+    "TAKEOFF": "takeoff",
+    "HOLD": "hold",
+    "MISSION": "mission",
+    "RTL": "rtl",
+    "LAND": "land",
+    "OFFBOARD": "offboard",
+    "FOLLOW_ME": "mission",
 }
 _DENIED = {
     ActionResult.COMMAND_DENIED,
@@ -184,6 +205,9 @@ class MavsdkAutopilot(Autopilot):
         self._mono_at_connect = time.monotonic()
         self._subs: list[tuple[Callable, object]] = []
         self._closed = False
+        self.family = "unknown"  # "px4" or "ardupilot", from the heartbeat once connected
+        self._apm: ardupilot.ArduPilotCommands | None = None
+        self._texts: list[tuple[float, str]] = []  # the autopilot's last STATUSTEXTs (refusals)
 
     # ---- link ---------------------------------------------------------------------------
     async def connect(self, timeout_s: float = 30.0) -> None:
@@ -225,6 +249,18 @@ class MavsdkAutopilot(Autopilot):
         self._local_offset = None  # the EKF origin in home's ENU frame (m), found by follow()
         h = system.subscribe_is_connected(lambda connected, _ud: self._on_link(bool(connected)))
         self._subs.append((system.unsubscribe_is_connected, h))
+        h = self._telemetry.subscribe_status_text(lambda t, _ud: self._on_text(t.text))
+        self._subs.append((self._telemetry.unsubscribe_status_text, h))
+        if system.autopilot_type() == AutopilotType.ARDUPILOT:
+            self.family = "ardupilot"
+            self._apm = ardupilot.ArduPilotCommands(system, self._direct)
+            for name in ("HEARTBEAT", "MISSION_ITEM_REACHED", "MISSION_CURRENT"):
+                h = self._direct.subscribe_message(
+                    name, lambda m, _ud=None: self._apm.on_message(m)
+                )
+                self._subs.append((self._direct.unsubscribe_message, h))
+        else:
+            self.family = "px4"
         for name in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):
             h = self._direct.subscribe_message(name, self._on_clock_message)
             self._subs.append((self._direct.unsubscribe_message, h))
@@ -320,6 +356,17 @@ class MavsdkAutopilot(Autopilot):
             return
         self._clock.observe(boot_ms / 1000.0, time.monotonic(), msg.message_name)
 
+    def _on_text(self, text: str) -> None:
+        # MAVSDK's thread; a refusal's reason comes as a STATUSTEXT just before its COMMAND_ACK
+        self._texts = [*self._texts[-7:], (time.monotonic(), text)]
+
+    def recent_text(self, within_s: float = 1.5) -> str | None:
+        """The autopilot's last STATUSTEXT if it came within ``within_s`` (a refusal's reason)."""
+        texts = self._texts
+        if texts and time.monotonic() - texts[-1][0] <= within_s:
+            return texts[-1][1]
+        return None
+
     def _on_link(self, connected: bool) -> None:
         loop = self._loop
         if loop is not None and not loop.is_closed():
@@ -392,7 +439,21 @@ class MavsdkAutopilot(Autopilot):
         if not math.isfinite(heading):
             heading = t.attitude_euler().yaw_deg
         heading = heading % 360.0 if math.isfinite(heading) else 0.0
-        mode = t.flight_mode()
+        if self._apm is not None:
+            mode_name = self._apm.mode
+            activity = ardupilot.MODE_ACTIVITY.get(mode_name, "manual")
+        else:
+            mode = t.flight_mode()
+            mode_name = _MODE_NAMES.get(mode, FlightMode(mode).name)
+            activity = _PX4_ACTIVITY.get(mode_name, "manual")
+        landed = LandedState(t.landed_state()).name
+        in_air = bool(t.in_air())
+        if not in_air:
+            activity = "idle"
+        elif landed == "TAKING_OFF":
+            activity = "takeoff"
+        elif landed == "LANDING" and activity != "rtl":
+            activity = "land"
         pct = bat.remaining_percent  # MAVSDK 2+ reports 0..100
         vt = self._clock.now()
         if vt is None:
@@ -418,9 +479,10 @@ class MavsdkAutopilot(Autopilot):
             vz=-vel.down_m_s,
             heading=heading,
             armed=bool(t.armed()),
-            in_air=bool(t.in_air()),
-            landed_state=LandedState(t.landed_state()).name,
-            mode=_MODE_NAMES.get(mode, FlightMode(mode).name),
+            in_air=in_air,
+            landed_state=landed,
+            mode=mode_name,
+            activity=activity,
             battery_v=bat.voltage_v,
             battery_a=bat.current_battery_a,
             battery_pct=pct,
@@ -440,8 +502,17 @@ class MavsdkAutopilot(Autopilot):
             result = await loop.run_in_executor(self._pool, fn, *args)
         except ActionError as e:
             raise self._action_error(what, e.result) from None
-        except (MissionError, ParamError, GeofenceError, OffboardError) as e:
+        except (
+            MissionError,
+            MissionRawError,
+            ParamError,
+            GeofenceError,
+            OffboardError,
+            MavlinkDirectError,
+        ) as e:
             raise AutopilotError(f"{what} failed: {getattr(e.result, 'name', e.result)}") from None
+        except CommandDenied as e:
+            raise self._with_reason(e) from None
         except RuntimeError as e:  # pool shut down
             raise LinkLost(f"{what}: the autopilot interface is closed ({e})") from None
         if epoch != self._epoch:
@@ -451,25 +522,45 @@ class MavsdkAutopilot(Autopilot):
             )
         return result
 
+    def _with_reason(self, e: CommandDenied) -> CommandDenied:
+        text = self.recent_text()
+        return CommandDenied(f"{e} ({text})") if text else e
+
     def _action_error(self, what: str, result: ActionResult) -> AutopilotError:
         name = getattr(result, "name", str(result))
-        if result in _DENIED:
-            return CommandDenied(f"{what} refused by the autopilot: {name}")
+        if result in _DENIED or (result == ActionResult.FAILED and self._apm is not None):
+            # ArduPilot answers a refusal with FAILED, and its reason as a STATUSTEXT
+            return self._with_reason(CommandDenied(f"{what} refused by the autopilot: {name}"))
         if result in (ActionResult.NO_SYSTEM, ActionResult.CONNECTION_ERROR, ActionResult.TIMEOUT):
             return LinkLost(f"{what}: no answer from the autopilot ({name})")
         return AutopilotError(f"{what} failed: {name}")
 
     async def arm(self) -> None:
+        if self._apm is not None:  # from a mode it arms in (a landing leaves it in LAND)
+            if self._apm.mode not in ardupilot.ARMABLE:
+                await self._call("arm", self._apm.set_mode, ardupilot.GUIDED, "arm")
+            await self._call("arm", self._apm.arm)
+            return
         await self._call("arm", self._action.arm)
 
     async def disarm(self) -> None:
         await self._call("disarm", self._action.disarm)
 
     async def takeoff(self, rel_alt: float) -> None:
+        if self._apm is not None:  # ArduCopter takes off only in GUIDED: switch first
+            await self._call("takeoff", self._apm.set_mode, ardupilot.GUIDED, "takeoff")
+            await self._call("takeoff", self._apm.takeoff, float(rel_alt))
+            return
         await self._call("set takeoff altitude", self._action.set_takeoff_altitude, float(rel_alt))
         await self._call("takeoff", self._action.takeoff)
 
     async def goto(self, lat: float, lon: float, alt: float, speed: float | None = None) -> None:
+        if self._apm is not None:  # a GUIDED position target (DO_REPOSITION is 4.1+)
+            await self._call("goto", self._apm.set_mode, ardupilot.GUIDED, "goto")
+            if speed is not None:
+                await self.set_speed(speed)
+            await self._call("goto", self._apm.goto, float(lat), float(lon), float(alt))
+            return
         if speed is not None:
             await self.set_speed(speed)
         await self._call(
@@ -539,7 +630,10 @@ class MavsdkAutopilot(Autopilot):
             log.warning("hold after a trajectory: %s", e)
 
     async def hold(self) -> None:
+        # ArduPilot: MAVSDK 4 takes its Hold for BRAKE (older MAVSDK for LOITER): it stops there
         await self._call("hold", self._action.hold)
+        if self._apm is not None:
+            return
         # PX4 flies a go-to (reposition) in HOLD mode, and a switch to the mode it is already in may
         # leave that reposition running: pin the hold to where the vehicle is now.
         tel = self.telemetry()
@@ -563,6 +657,12 @@ class MavsdkAutopilot(Autopilot):
         await self._call("return to launch", self._action.return_to_launch)
 
     async def upload_mission(self, items: Sequence[MissionItem]) -> None:
+        if self._apm is not None:
+            home = self.telemetry().home
+            if home is None:
+                raise AutopilotError("mission upload: no home position yet (ArduPilot's item 0)")
+            await self._call("mission upload", self._apm.upload_mission, list(items), home)
+            return
         plan = MissionPlan(
             [
                 MsdkMissionItem(
@@ -579,9 +679,14 @@ class MavsdkAutopilot(Autopilot):
         await self._call("mission upload", self._mission.upload_mission, plan)
 
     async def start_mission(self) -> None:
+        if self._apm is not None:
+            await self._call("mission start", self._apm.start_mission)
+            return
         await self._call("mission start", self._mission.start_mission)
 
     def mission_progress(self) -> MissionProgress:
+        if self._apm is not None:
+            return self._apm.mission_progress()
         p = self._mission.mission_progress()
         return MissionProgress(int(p.current), int(p.total))
 
@@ -613,7 +718,12 @@ class MavsdkAutopilot(Autopilot):
         return await self._call(f"get {name}", self._param.get_param_int, name)
 
     async def set_param(self, name: str, value: float | int) -> None:
-        """Write as the type ``value`` has; if the autopilot holds the other type, as that one."""
+        """Write as the type ``value`` has; if the autopilot holds the other type, as that one.
+        ArduPilot: as the type it holds, read first (a write of the other type is answered with
+        the parameter's own type, which MAVSDK takes for a lost write and retries until timeout)."""
+        if self._apm is not None:
+            held = await self.get_param(name)
+            value = int(value) if isinstance(held, int) else float(value)
         as_int = isinstance(value, int) and not isinstance(value, bool)
         first = (
             (self._param.set_param_int, int(value))

@@ -21,7 +21,7 @@ tables of ``docs/protocol.md``.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import msgspec
 
@@ -84,6 +84,15 @@ def _raise(problems: list[Problem]) -> None:
         raise ValidationError(problems)
 
 
+# What a UAV is doing, in couav's words whatever its autopilot: on the ground; taking off; flying a
+# go-to (the agent's own command); holding; landing; returning; flying a mission; following
+# offboard setpoints (a trajectory); flown by a pilot mode, or one couav does not use.
+Activity = Literal[
+    "unknown", "idle", "takeoff", "leg", "hold", "land", "rtl", "mission", "offboard", "manual"
+]  # fmt: skip
+ACTIVITIES: tuple[str, ...] = get_args(Activity)
+
+
 class Status(Message, tag="status"):
     """An agent's periodic report (paper packet 2), on ``couav/<id>/status``."""
 
@@ -99,7 +108,13 @@ class Status(Message, tag="status"):
     vz: Annotated[VelMps, doc("up velocity, m/s")]
     heading: Heading
     armed: bool
-    mode: Annotated[Text32, doc("flight mode name, e.g. HOLD, TAKEOFF, MISSION")]
+    mode: Annotated[
+        Text32,
+        doc(
+            "flight mode as the autopilot names it: PX4 as MAVSDK does (HOLD, TAKEOFF, MISSION), "
+            "ArduPilot as ArduCopter (GUIDED, LOITER, AUTO)"
+        ),
+    ]
     in_air: bool
     battery_v: Annotated[Volts, doc("V; None if not measured")] | None = None
     battery_a: Annotated[Amps, doc("A; None if not measured")] | None = None
@@ -127,6 +142,13 @@ class Status(Message, tag="status"):
     ) = None
     target_speed: Annotated[SpeedReading, doc("the commanded speed, m/s")] | None = None
     paused: Annotated[bool, doc("its task is paused (pause command): holding, task alive")] = False
+    activity: Annotated[
+        Activity,
+        doc(
+            "what the UAV is doing, the same words whatever the autopilot: idle (on the ground), "
+            "takeoff, leg (flying a go-to), hold, land, rtl, mission, offboard, manual"
+        ),
+    ] = "unknown"
 
 
 class Command(Message, tag="command"):

@@ -14,6 +14,8 @@ from couav.transport.config import free_port
 from .ground import Ground
 
 SPEEDUP = 10.0
+FAST = 20.0  # for the tests whose checks do not depend on the speed-up: half the wall time
+AUTOPILOTS = ("px4", "ardupilot")  # every integration test flies both simulated autopilots
 
 
 @dataclass
@@ -24,6 +26,7 @@ class Flying:
     sup: Supervisor
     record_dir: Path
     rendezvous: str
+    autopilot: str = "px4"
     speedup: float = SPEEDUP
 
     def takeoff(self, alt: float = 10.0) -> None:
@@ -32,10 +35,16 @@ class Flying:
         assert g.final(cid, 30).state == "done", g.acks
 
 
+@pytest.fixture(params=AUTOPILOTS)
+def autopilot(request) -> str:
+    """The simulator's personality (``couav sim --autopilot``): each test runs with each."""
+    return request.param
+
+
 @pytest.fixture
-def fly(tmp_path):
-    """``fly(params={...}, rate=10, heartbeat=True)`` starts a simulator and an agent; all stopped
-    after."""
+def fly(tmp_path, autopilot):
+    """``fly(params={...}, rate=10, heartbeat=True)`` starts a simulator (as ``autopilot``) and an
+    agent; all stopped after."""
     sup = Supervisor(tmp_path / "logs")
     grounds: list[Ground] = []
 
@@ -44,6 +53,7 @@ def fly(tmp_path):
         rate: float | None = None,
         heartbeat: bool = True,
         record: bool = True,
+        speedup: float = SPEEDUP,
     ) -> Flying:
         udp = free_udp_port()
         rendezvous = free_port()
@@ -56,7 +66,9 @@ def fly(tmp_path):
             "--base-port",
             str(udp - 1),
             "--speedup",
-            str(SPEEDUP),
+            str(speedup),
+            "--autopilot",
+            autopilot,
             env=env,
         )
         sim.wait_for(r"uav1 system_id=1", 30)
@@ -87,7 +99,9 @@ def fly(tmp_path):
         agent = sup.couav("agent", *args, env=env)
         agent.wait_for(r"couav agent u1 connected", 40)
         ground.wait(lambda: len(ground.status) >= 3, 15, "first status")
-        return Flying(ground, sim, agent, sup, tmp_path / "rec", str(rendezvous))
+        return Flying(
+            ground, sim, agent, sup, tmp_path / "rec", str(rendezvous), autopilot, speedup
+        )
 
     try:
         yield start

@@ -37,6 +37,7 @@ class ScriptedAutopilot(Autopilot):
             armed=True,
             in_air=True,
             mode="HOLD",
+            activity="hold",
             battery_pct=80.0,
             gps_ok=True,
             home=HOME,

@@ -12,6 +12,8 @@ import pytest
 from couav.geo import GeoPoint, LocalFrame
 from couav.records import read_record
 
+from .conftest import FAST
+
 pytestmark = pytest.mark.slow
 
 STATUS_FIELDS = (
@@ -88,7 +90,8 @@ def test_goto_queue_in_order_and_bad_input_rejected(fly):
                 "radius_m": 200,
                 "ceiling_m": 60,
             }
-        }
+        },
+        speedup=FAST,
     )
     g = f.ground
     home = home_of(g)
@@ -132,7 +135,7 @@ def test_goto_queue_in_order_and_bad_input_rejected(fly):
 
 
 def test_high_priority_hold_preempts_queue(fly):
-    f = fly()
+    f = fly()  # its bound is in vehicle s: at 20x the command's wall latency would weigh double
     g = f.ground
     home = home_of(g)
     f.takeoff(10)
@@ -153,7 +156,7 @@ def test_high_priority_hold_preempts_queue(fly):
         recent = [s for _, s in g.status if s.vt >= g.status[-1][1].vt - 2.0]
         return (
             recent[-1].vt - recent[0].vt >= 1.8
-            and recent[-1].mode == "HOLD"
+            and recent[-1].activity == "hold"
             and all(math.hypot(s.vx, s.vy) < 0.5 for s in recent)
             and recent
         )
@@ -183,7 +186,7 @@ def test_critical_battery_lands(fly):
     assert ev.severity == "emergency" and "landing" in ev.message
     a = g.final(cid, 10)
     assert a.state == "failed" and "pre-empted by land" in a.reason
-    g.status_where(lambda s: s.mode == "LAND", 10, "landing")
+    g.status_where(lambda s: s.activity == "land", 10, "landing")
     s = g.status_where(lambda s: not s.in_air, 60, "landed")
     assert s.battery_pct <= 15
     # no new flight on a critical battery
@@ -201,7 +204,7 @@ def test_critical_battery_lands(fly):
 
 
 def test_geofence_breach_holds_and_returns_inside(fly):
-    f = fly()
+    f = fly(speedup=FAST)
     g = f.ground
     home = home_of(g)
     f.takeoff(10)
@@ -247,15 +250,15 @@ def test_ground_heartbeat_loss_holds_then_rtl(fly):
     t_stop = time.monotonic()
     ev = g.event("link_lost", 10)
     assert "holding" in ev.message and ev.severity == "warning"
-    g.status_where(lambda s: s.mode == "HOLD", 5, "hold after link loss")
+    g.status_where(lambda s: s.activity == "hold", 5, "hold after link loss")
     assert g.final(cid, 5).state == "failed"
     ev2 = g.event("link_lost_rtl", 10)
     assert time.monotonic() - t_stop >= 3.0 and ev2.severity == "critical"
-    g.status_where(lambda s: s.mode == "RTL", 5, "returning to launch")
+    g.status_where(lambda s: s.activity == "rtl", 5, "returning to launch")
 
 
 def test_sigkill_record_valid_to_last_second(fly):
-    f = fly()
+    f = fly(speedup=FAST)
     g = f.ground
     f.takeoff(10)
     g.send("goby", north=50, east=0)
@@ -300,7 +303,7 @@ def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
     # down long enough for the agent to re-open its MAVLink connection once, and recover through it
     assert any("re-opened" in line for line in f.agent.lines()), f.agent.lines()[-5:]
     g.status_where(
-        lambda s: s.autopilot_ok and s.mode == "HOLD", 10, "holding after the link returned"
+        lambda s: s.autopilot_ok and s.activity == "hold", 10, "holding after the link returned"
     )
     # nothing stale was flown after the reconnection: neither the goto nor the goby resumed
     time.sleep(1.0)
@@ -313,7 +316,7 @@ def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
     from couav.transport import keys
     from couav.transport.schemas import Ping, Pong, SyncMsg, SyncMsgReply
 
-    f = fly()
+    f = fly(speedup=FAST)
     g = f.ground
     replies = g.bus.query_sync(keys.ping("u1"), Ping(t=time.time(), seq=7), Pong, timeout=2.0)
     assert len(replies) == 1 and replies[0].msg.seq == 7 and replies[0].msg.id == "u1"
@@ -368,7 +371,7 @@ def test_gps_loss_event_and_hold(fly):
 
 
 def test_mission_command_flies_every_waypoint(fly):
-    f = fly()
+    f = fly(speedup=FAST)
     g = f.ground
     home = home_of(g)
     frame = LocalFrame(home)
@@ -391,7 +394,7 @@ def test_mission_command_flies_every_waypoint(fly):
     assert a.state == "rejected" and "action.items[0].alt" in a.reason
 
 
-def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path):
+def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path, autopilot):
     """No ground station at all: two agents hear each other, so neither holds; when one is killed,
     the survivor has neither ground nor peer and holds after the link-loss timeout."""
     import json
@@ -423,6 +426,8 @@ def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path):
             str(udp - 1),
             "--speedup",
             str(SPEEDUP),
+            "--autopilot",
+            autopilot,
             env=env,
         )
         sim.wait_for(r"uav2 system_id=2", 30)
@@ -454,7 +459,7 @@ def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path):
             ev = grounds["u1"].event("link_lost", 15)
             assert "no peer" in ev.message
             grounds["u1"].status_where(
-                lambda s: s.mode == "HOLD" and not s.link_ok, 5, "u1 holding, link not ok"
+                lambda s: s.activity == "hold" and not s.link_ok, 5, "u1 holding, link not ok"
             )
         finally:
             for g in grounds.values():
@@ -491,3 +496,41 @@ def test_heading_out_of_the_fence_holds_before_it_leaves(fly):
     s = g.status_where(lambda s: math.hypot(s.vx, s.vy) < 0.3, 20, "stopped")
     e, n2, _ = enu(s, home)
     assert math.hypot(e, n2) <= radius
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot"])
+def test_arducopter_takeoff_parameters_and_its_own_fence_failsafe(fly):
+    """ArduCopter boots in STABILIZE, where it refuses a take-off: the agent switches to GUIDED
+    first. Its parameters are read and written by their ArduPilot names and types. A fence the
+    autopilot enforces itself (FENCE_*, no geofence of the agent's) makes it return on its own: the
+    agent fails the go-to it cut short and reports the take-over with ArduPilot's text."""
+    f = fly(speedup=FAST)
+    g = f.ground
+    assert g.last().mode == "STABILIZE" and g.last().activity == "idle"
+    for name, value, said in (
+        ("WPNAV_SPEED", 350.0, "WPNAV_SPEED = 350.0 (read back)"),
+        ("RTL_ALT", 1200, "RTL_ALT = 1200 (read back)"),  # an INT16 on ArduPilot, in cm
+        ("FENCE_TYPE", 2, "FENCE_TYPE = 2 (read back)"),  # the circle around home only
+        ("FENCE_RADIUS", 30.0, "FENCE_RADIUS = 30.0 (read back)"),
+        ("FENCE_ENABLE", 1, "FENCE_ENABLE = 1 (read back)"),
+    ):
+        a = g.final(g.send("set_autopilot_param", name=name, value=value), 15)
+        assert (a.state, a.reason) == ("done", said), a
+    a = g.final(g.send("set_autopilot_param", name="MPC_XY_CRUISE", value=5.0), 20)
+    assert a.state == "failed" and "MPC_XY_CRUISE" in a.reason  # a PX4 name: no answer
+    f.takeoff(10)
+    assert g.last().mode == "GUIDED"  # switched before NAV_TAKEOFF, and holding there
+    home = home_of(g)
+    far = LocalFrame(home).point(0, 60, 10)
+    cid = g.send("goto", lat=far.lat, lon=far.lon, alt=10)
+    g.status_where(lambda s: s.activity == "leg" and s.vy > 1.0, 20, "a leg north in GUIDED")
+    ev = g.event("autopilot_takeover", 30)
+    assert ev.severity == "critical" and ev.data["mode"] == "RTL"
+    assert "Fence Breached: Circle" in ev.message
+    a = g.final(cid, 10)
+    assert (
+        a.state == "failed" and "the autopilot took over (RTL: Fence Breached: Circle)" in a.reason
+    )
+    s = g.status_where(lambda s: not s.armed, 90, "RTL landed and disarmed")
+    e, n, _ = enu(s, home)
+    assert math.hypot(e, n) < 3.0 and s.mode == "RTL" and s.activity == "idle"
