@@ -47,6 +47,7 @@ STATUS_FIELDS = (
     "heading",
     "armed",
     "mode",
+    "activity",
     "in_air",
     "battery_v",
     "battery_a",
@@ -71,6 +72,17 @@ ALERT_WINDOW_S = 600.0
 TIMELINE_FRESH_S = 2.0  # an agent flying a trajectory says its lag a few times a second
 TASK_END_EVENTS = {"task_done": "finished", "task_failed": "ended", "task_aborted": "ended"}
 _LANDING_MODES = {"LAND": "landing", "RETURN_TO_LAUNCH": "returning home", "RTL": "returning home"}
+# couav's activity (Status.activity: the same words for PX4 and ArduPilot) read as the PX4 mode
+# it stands for, where an agent sends one (an ArduCopter holds in GUIDED, flies missions in AUTO)
+_ACTIVITY_MODE = {
+    "takeoff": "TAKEOFF",
+    "leg": "HOLD",
+    "hold": "HOLD",
+    "land": "LAND",
+    "rtl": "RTL",
+    "mission": "MISSION",
+    "offboard": "OFFBOARD",
+}
 _MODE_DOING = {
     "TAKEOFF": "taking off",
     "MISSION": "flying a mission",
@@ -711,7 +723,7 @@ class MonitorState:
             return "agent stopped"
         if not s:
             return "—"
-        mode = str(s.get("mode") or "").upper()
+        mode = _ACTIVITY_MODE.get(s.get("activity"), str(s.get("mode") or "").upper())
         if s.get("paused"):
             return f"paused ({s.get('task')})" if s.get("task") else "paused"
         if mode in _LANDING_MODES:

@@ -31,6 +31,7 @@ class St:
     heading: float = 0.0
     armed: bool = True
     mode: str = "MISSION"
+    activity: str = "unknown"
     in_air: bool = True
     battery_v: float | None = 16.0
     battery_a: float | None = 10.0
@@ -351,6 +352,12 @@ def test_task_states_and_what_each_uav_is_doing():
     doing = {u["id"]: u["doing"] for u in s.to_json()["uavs"]}
     assert doing["a"] == "step 2 leg: 40 m to go" and doing["b"] == "step 0 holding"
     assert doing["c"] == "returning home" and doing["d"] == "on the ground"
+    # an ArduCopter's modes say little (it holds and flies legs in GUIDED): its activity speaks
+    s.on_status(at("e", 0, 0, mode="GUIDED", activity="hold", step=None))
+    s.on_status(at("f", 0, 0, mode="AUTO", activity="mission", step=None))
+    s.on_status(at("g", 0, 0, mode="SMART_RTL", activity="rtl", step=None))
+    doing = {u["id"]: u["doing"] for u in s.to_json()["uavs"]}
+    assert (doing["e"], doing["f"], doing["g"]) == ("holding", "flying a mission", "returning home")
     s.set_task("t", {"a", "b"}, steps=2)
     assert s.task_outlook("t") == (["a", "b"], None)
     s.on_event(Ev("a", "info", "task_done", "task t complete", {"task": "t"}))
