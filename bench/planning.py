@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from couav.plan import Problem, plan, random_points  # noqa: E402
+from couav.plan import PlanningProblem, plan, random_points  # noqa: E402
 from couav.plan.reach_tour import reach_tour_estimate  # noqa: E402
 
 PAPER_CSV = (
@@ -44,7 +44,7 @@ def paper_numbers() -> dict[tuple[int, int], dict[str, float]]:
         }
 
 
-def timed(problem: Problem, algo: str, require_verified: bool = True):
+def timed(problem: PlanningProblem, algo: str, require_verified: bool = True):
     t = time.perf_counter()
     p = plan(problem, algo, require_verified=require_verified)
     return p, time.perf_counter() - t
@@ -57,7 +57,7 @@ def reach_tour_check(k: int) -> None:
     print("--- | --- | --- | --- | --- | ---")
     rows = []
     for s in range(k):
-        pr = Problem(random_points(30, 400.0, s), 4, 10.0)
+        pr = PlanningProblem(random_points(30, 400.0, s), 4, 10.0)
         quick = reach_tour_estimate(pr)
         t = time.perf_counter()
         strong = reach_tour_estimate(pr, kicks=4, seed=s)
@@ -106,7 +106,7 @@ def main() -> None:
         acc: dict[str, list[float]] = {}
         for s in seeds:
             pts = random_points(n, 400.0, s)
-            pr = Problem(pts, m, 10.0)
+            pr = PlanningProblem(pts, m, 10.0)
             row = {}
             for algo in ("greedy", "psa", "best"):
                 p, dt = timed(pr, algo, require_verified=False)
@@ -130,7 +130,9 @@ def main() -> None:
             literal_broken += not lit.verified
             row["psa_literal"] = lit.longest_route_m
             pw, _ = timed(
-                Problem(pts, m, 10.0, connectivity="pairwise"), "best", require_verified=False
+                PlanningProblem(pts, m, 10.0, connectivity="pairwise"),
+                "best",
+                require_verified=False,
             )
             verified += pw.verified
             total += 1
@@ -221,7 +223,7 @@ def main() -> None:
     for n, m in SCALING:
         secs, lens, lbs, chosen = [], [], [], []
         for s in range(3):
-            pr = Problem(random_points(n, 400.0, s), m, 10.0)
+            pr = PlanningProblem(random_points(n, 400.0, s), m, 10.0)
             p, dt = timed(pr, "best", require_verified=False)
             verified += p.verified
             total += 1

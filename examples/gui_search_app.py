@@ -73,17 +73,16 @@ def main() -> int:
     logging.basicConfig(level=logging.INFO)
     bus_config = bus_config_from_file(args.zenoh)
 
-    from couav.plan import base as planning
+    from couav.plan import planners
     from couav.plan.handoff import flight_steps
-    from couav.plan.problem import Problem, random_points
+    from couav.plan.problem import PlanningProblem, random_points
 
     try:  # imported now, not in the first callback (the flight model compiles on import)
         from couav.energy.feasibility import UAVRoute, predict_plan
     except ImportError:
         UAVRoute = predict_plan = None
 
-    planning._load()
-    algos = sorted(planning.REGISTRY)
+    algos = planners.algorithms()
     with GuiApp("search", title="Emergency search", bus_config=bus_config) as app:
         last: dict = {}
         setup = app.panel("setup", "Search set-up")
@@ -113,7 +112,7 @@ def main() -> int:
             else:  # planning ahead of the flight: from home
                 ids, home, starts = [f"uav{i + 1}" for i in range(m)], None, np.zeros((m, 2))
             targets = random_points(n, side, int(values["seed"])) - side / 2  # centred on home
-            problem = Problem(
+            problem = PlanningProblem(
                 points=targets,
                 n_uavs=m,
                 comm_range=rng - MARGIN_M,
@@ -121,7 +120,7 @@ def main() -> int:
                 starts=starts,
                 return_to_depot=False,
             )
-            plan = planning.plan(problem, values["algo"])
+            plan = planners.plan(problem, values["algo"])
             steps = flight_steps(problem, plan.routes)
             energy = predict(ids, steps, starts, speed)
             half = (
@@ -218,9 +217,9 @@ def main() -> int:
                 raise CouavError(
                     "the plan was made without a live fleet: plan again with the UAVs up"
                 )
+            from couav.swarm.distribute import run_task
             from couav.swarm.fleet import Fleet
             from couav.swarm.plan_task import task_from_steps
-            from couav.swarm.run import run_task
 
             task = task_from_steps(
                 last["steps"],

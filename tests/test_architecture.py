@@ -120,3 +120,99 @@ def test_the_rules_see_every_part_of_the_package() -> None:
     assert "swarm" not in ALLOWED["agent"] and "transport" not in ALLOWED["plan"]
     # the mesh tool is no part of an agent or of the library below the CLI and the demo
     assert all("mesh" not in ALLOWED[p] for p in ALLOWED if p not in ("demo", "cli", "__init__"))
+
+
+# ---- no import cycles between modules ---------------------------------------------------------
+# A cycle is two modules that each need the other: one of them holds code in the wrong place
+# (and hides the dependency behind an import inside a function). Every import counts, at module
+# level or inside a function; only those under ``if TYPE_CHECKING:`` do not (they never run).
+
+
+def _module(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module(p): p for p in COUAV_FILES}
+
+
+def _type_checking_only(tree: ast.Module) -> set[int]:
+    skip: set[int] = set()
+    for n in ast.walk(tree):
+        if isinstance(n, ast.If) and "TYPE_CHECKING" in ast.unparse(n.test):
+            skip |= {id(m) for stmt in n.body for m in ast.walk(stmt)}
+    return skip
+
+
+def module_imports(path: Path) -> set[str]:
+    """The couav modules ``path`` imports (``from couav.transport import keys`` is the module
+    ``couav.transport.keys``; ``from couav.transport import Bus`` the package)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    skip = _type_checking_only(tree)
+    here = _module(path)
+    package = here if path.name == "__init__.py" else here.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(up + ([base] if base else []))
+            names = [f"{base}.{a.name}" for a in node.names]
+            out |= {n if n in MODULES else base for n in names}
+    return {m for m in out if m in MODULES and m != here}
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected groups of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                found.append(sorted(group))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(found)
+
+
+def test_no_two_modules_import_each_other() -> None:
+    graph = {m: module_imports(p) for m, p in MODULES.items()}
+    found = cycles(graph)
+    assert not found, "import cycles: " + "; ".join(
+        " <-> ".join(group)
+        + " ("
+        + ", ".join(f"{a} imports {b}" for a in group for b in sorted(graph[a]) if b in group)
+        + ")"
+        for group in found
+    )
+    # the check can fail: two modules that import each other, and a ring of three, are found
+    assert cycles({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [["a", "b"]]
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c"]]
+    assert module_imports(MODULES["couav.swarm.fleet"]) >= {"couav.transport.keys"}

@@ -63,7 +63,7 @@ def run(args) -> int:
     from couav.agent.agent import AgentConfig, serve
     from couav.agent.params import AgentParams, load_params_file
     from couav.errors import check_number
-    from couav.transport.config import bus_config_from_file
+    from couav.transport.deployment import bus_config_from_file
 
     params = load_params_file(args.params) if args.params else AgentParams()
     if args.status_rate is not None:

@@ -48,7 +48,7 @@ def parse_args(pairs: list[str]) -> dict:
 
 def run(args) -> int:
     from couav.swarm.fleet import command_once
-    from couav.transport.config import bus_config_from_file
+    from couav.transport.deployment import bus_config_from_file
 
     targets = args.target if args.target == "all" else [t for t in args.target.split(",") if t]
     results = command_once(

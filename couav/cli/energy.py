@@ -126,7 +126,8 @@ def run_predict(args: argparse.Namespace) -> int:
     from couav.energy.estimators.physics import PhysicsModel
     from couav.energy.feasibility import predict_plan, read_plan, routes_from_task
     from couav.errors import ValidationError
-    from couav.swarm.task import parse_task, read_document
+    from couav.swarm.task import parse_task
+    from couav.swarm.task_file import read_document
 
     _warnings_to_stderr()
     models = [PhysicsModel.load(m) for m in args.model or []]

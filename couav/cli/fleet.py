@@ -24,7 +24,7 @@ def register(sub) -> None:
 
 def run_status(args) -> int:
     from couav.swarm.fleet import fleet_snapshot, format_status_table
-    from couav.transport.config import bus_config_from_file
+    from couav.transport.deployment import bus_config_from_file
 
     rows = fleet_snapshot(bus_config_from_file(args.config) if args.config else None, args.wait)
     print(format_status_table(rows))

@@ -176,13 +176,13 @@ FLAGS = {
     "altitude_m": "--alt",
     "altitude_step_m": "--layer",
 }
-"""Problem and random_points fields by the flags that set them (errors name the flag:
+"""PlanningProblem and random_points fields by the flags that set them (errors name the flag:
 couav.cli.main)."""
 
 
 def run(args) -> int:
     from couav.geo import GeoPoint, LocalFrame
-    from couav.plan import Problem, plan, random_points
+    from couav.plan import PlanningProblem, plan, random_points
     from couav.plan.export import geojson, plan_document, qgc_plan
 
     points = (
@@ -190,7 +190,7 @@ def run(args) -> int:
         if args.points
         else random_points(args.random, args.area, args.seed)
     )
-    problem = Problem(
+    problem = PlanningProblem(
         points,
         args.uavs,
         args.comm_range,

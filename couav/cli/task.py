@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
 import sys
+from typing import Any
 
-from couav.errors import ValidationError
+from couav.errors import CouavError, ValidationError
 
 
 def register(sub) -> None:
@@ -84,7 +86,8 @@ def _print_problems(problems) -> None:
 
 
 def run_validate(args) -> int:
-    from couav.swarm.validate import describe, load_task, validate_file
+    from couav.swarm.task_file import load_task, validate_file
+    from couav.swarm.validate import describe
 
     problems = validate_file(args.file)
     if problems:
@@ -95,7 +98,7 @@ def run_validate(args) -> int:
 
 
 def run_convert(args) -> int:
-    from couav.swarm.legacy import convert_file
+    from couav.swarm.task_file import convert_file
     from couav.swarm.validate import describe
 
     kw = dict(
@@ -129,14 +132,48 @@ def run_convert(args) -> int:
 
 
 def run_run(args) -> int:
-    from couav.swarm.run import run_task_file
+    from couav.swarm.task_file import load_task
+    from couav.transport.deployment import bus_config_from_file
 
-    report = run_task_file(
-        args.file,
-        policy=args.policy,
-        config=args.config,
-        timeout=args.timeout,
-        progress=not args.no_progress,
+    task = load_task(args.file, args.policy)  # every problem before anything moves
+    report = asyncio.run(
+        _run_with_progress(
+            task, bus_config_from_file(args.config), args.timeout, not args.no_progress
+        )
     )
     print(report.summary())
     return 0 if report.completed else 1
+
+
+async def _run_with_progress(task, bus_config, timeout: float, progress: bool):
+    """Open a Fleet, wait for the task's UAVs, run it with a progress bar per UAV."""
+    from couav.swarm.fleet import Fleet
+    from couav.swarm.steps import split_steps
+
+    async with Fleet(bus_config, name="task-run") as fleet:
+        try:
+            await fleet.wait_for_uavs(task.uavs, timeout=15.0)
+        except CouavError:
+            missing = [u for u in task.uavs if not fleet.is_alive(u)]
+            raise ValidationError(
+                f"no live agent for {', '.join(missing)} (alive: {', '.join(fleet.uavs) or 'none'})"
+            ) from None
+        bars: dict[str, Any] = {}
+        if progress:
+            from tqdm import tqdm
+
+            for i, (u, steps) in enumerate(split_steps(task).items()):
+                bars[u] = tqdm(total=len(steps), desc=u, position=i, unit="step", leave=True)
+
+        def on_progress(p) -> None:
+            bar = bars.get(p.uav_id)
+            if bar is not None:
+                bar.n = p.steps_done
+                bar.set_postfix_str(p.state)
+                bar.refresh()
+
+        try:
+            return await fleet.run(task, timeout=timeout, on_progress=on_progress)
+        finally:
+            for bar in bars.values():
+                bar.close()

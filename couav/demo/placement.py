@@ -23,7 +23,8 @@ from couav.demo.analysis import agent_events
 from couav.mesh import GS, Mesh, Topology
 from couav.mesh.net import PortForward
 from couav.supervise import free_udp_block
-from couav.transport.config import BusConfig, bus_config_from_file, free_port, loopback
+from couav.transport.config import BusConfig, free_port, loopback
+from couav.transport.deployment import bus_config_from_file
 
 MESH_LEASE_MS = 10_000
 """The demo mesh's lease (Zenoh's and couav's default): a ground station out of range for a few

@@ -43,17 +43,17 @@ from couav.errors import CouavError, Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint, LocalFrame
 from couav.mesh import GS, Topology
 from couav.mesh.net import parse_rate
-from couav.plan import base as planner
+from couav.plan import planners
 from couav.plan.handoff import flight_steps
-from couav.plan.problem import Problem as PlanProblem
-from couav.plan.problem import random_points
+from couav.plan.problem import PlanningProblem, random_points
 from couav.plan.trajectory import FlightLimits, flyable, with_return
 from couav.records import read_record
 from couav.supervise import Supervisor
+from couav.swarm.distribute import run_task
 from couav.swarm.fleet import Fleet
 from couav.swarm.plan_task import task_from_steps, task_from_trajectories
-from couav.swarm.run import run_task
-from couav.swarm.task import Geofence, dump_task
+from couav.swarm.task import Geofence
+from couav.swarm.task_file import dump_task
 from couav.transport import keys
 from couav.transport.bus import Bus
 from couav.transport.schemas import MonitorHello, MonitorPlan
@@ -213,7 +213,7 @@ def _say(text: str) -> None:
 class Flown:
     """What the flying part decided and measured, for the report."""
 
-    problem: PlanProblem
+    problem: PlanningProblem
     plan: object
     steps: object
     feasibility: object
@@ -388,7 +388,7 @@ async def _fly(
         )
         starts = np.array([fleet.position(u)[:2] for u in ids])
         points = random_points(opts.points, opts.area, opts.seed)
-        problem = PlanProblem(
+        problem = PlanningProblem(
             points=points,
             n_uavs=opts.uavs,
             comm_range=opts.comm_range - opts.plan_margin,
@@ -398,7 +398,7 @@ async def _fly(
             speed=opts.speed,
         )
         t0 = time.monotonic()
-        plan = await asyncio.to_thread(planner.plan, problem, "best")
+        plan = await asyncio.to_thread(planners.plan, problem, "best")
         steps = flight_steps(problem, plan.routes)
         lo = np.minimum(points.min(axis=0), starts.min(axis=0)) - 15.0
         hi = np.maximum(points.max(axis=0), starts.max(axis=0)) + 15.0

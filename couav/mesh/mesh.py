@@ -26,7 +26,7 @@ from couav.errors import ValidationError
 from couav.mesh import net, state
 from couav.mesh.state import MeshState
 from couav.mesh.topology import PREFIX_LEN, Topology, address
-from couav.transport.config import bus_config_from_file
+from couav.transport.deployment import bus_config_from_file
 
 LEASE_MS = 3000
 """The mesh deployment's Zenoh lease: a host out of range is declared gone within 3 s."""

@@ -20,7 +20,7 @@ from typing import Any
 
 from couav.errors import CouavError, Problem, UnknownUAV, ValidationError, number_problem
 from couav.monitor.state import MonitorState
-from couav.swarm.task import parse_document
+from couav.swarm.task_file import couav_document, parse_document
 from couav.transport import actions, keys
 
 UAV_COMMANDS = ("hold", "land", "rtl")
@@ -221,14 +221,10 @@ def parse_task_text(text: str, filename: str = "task.json") -> Any:
 
 def check_task_text(text: str, filename: str = "task.json") -> tuple[Any, list[Problem]]:
     """``(task, [])`` for a good task file, ``(None, problems)`` with every problem otherwise."""
-    from couav.swarm.legacy import is_legacy, legacy_to_document
     from couav.swarm.validate import check_task
 
     try:
-        doc = parse_task_text(text, filename)
-        if is_legacy(doc):
-            doc = legacy_to_document(doc)
-        return check_task(doc), []
+        return check_task(couav_document(parse_task_text(text, filename))), []
     except ValidationError as e:
         return None, list(e.problems)
 

@@ -41,7 +41,7 @@ def settings_from_file(path: str | os.PathLike | None) -> MonitorSettings:
     """The ``[monitor]`` table of a deployment file (every problem named), or the defaults."""
     if path is None:
         return MonitorSettings()
-    from couav.transport.config import load_deployment
+    from couav.transport.deployment import load_deployment
 
     doc = load_deployment(path)
     table = doc.get("monitor", {})

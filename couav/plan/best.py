@@ -28,8 +28,8 @@ import time
 
 import numpy as np
 
-from couav.plan.base import Planner, register
-from couav.plan.problem import Problem
+from couav.plan.base import Planner
+from couav.plan.problem import PlanningProblem
 from couav.plan.routes import Route, TimedRoutes
 from couav.plan.stations import PlanningFailed, solve_stations
 from couav.plan.sweep import best_sweep
@@ -85,7 +85,7 @@ class ChainSolver:
 
     def __init__(
         self,
-        problem: Problem,
+        problem: PlanningProblem,
         uavs: list[int],
         starts: np.ndarray | None,
         links,
@@ -238,8 +238,8 @@ def _sectors(points: np.ndarray, depot: np.ndarray, groups: int) -> list[np.ndar
     return [order[k] for k in np.array_split(np.arange(len(points)), groups) if len(k)]
 
 
-@register("best")
 class BestPlanner(Planner):
+    name = "best"
     time_weight = 0.05
     iterations = 3
     polish_passes = 4
@@ -253,7 +253,7 @@ class BestPlanner(Planner):
     def notes(self) -> dict:
         return self._notes
 
-    def routes(self, problem: Problem) -> TimedRoutes:
+    def routes(self, problem: PlanningProblem) -> TimedRoutes:
         self._deadline = time.perf_counter() + self.polish_seconds
         proposals: list[tuple[str, TimedRoutes]] = []
         why: list[str] = []
@@ -276,14 +276,14 @@ class BestPlanner(Planner):
             why.append(f"{name}: {v.summary()}")
         raise PlanningFailed("best: no candidate plan passed the verifier (" + "; ".join(why) + ")")
 
-    def _with_fallback(self, problem: Problem, proposals):
+    def _with_fallback(self, problem: PlanningProblem, proposals):
         yield from proposals
         if not any(n == "greedy" for n, _ in proposals):
             from couav.plan.greedy import GreedyPlanner  # only if all else failed: slow for large n
 
             yield "greedy", GreedyPlanner().routes(problem)
 
-    def _candidates(self, problem: Problem):
+    def _candidates(self, problem: PlanningProblem):
         if problem.n_points <= TOUR_MAX_POINTS:
             yield "chain-tour", lambda: self._chain_tour(problem)
         if problem.n_uavs > 1 and problem.starts_at_depot or problem.free_start:
@@ -298,7 +298,7 @@ class BestPlanner(Planner):
         yield "psa", lambda: PSAPlanner().routes(problem)
 
     def _group_stations(
-        self, problem: Problem, uavs: list[int], points: np.ndarray, pairwise: bool
+        self, problem: PlanningProblem, uavs: list[int], points: np.ndarray, pairwise: bool
     ) -> np.ndarray:
         m = len(uavs)
         starts = None if problem.free_start else problem.starts[uavs]
@@ -320,11 +320,11 @@ class BestPlanner(Planner):
         iterations = self.iterations if len(points) <= 100 else 1
         return solver.plan(points[order], iterations, passes, deadline=self._deadline)
 
-    def _chain_tour(self, problem: Problem) -> TimedRoutes:
+    def _chain_tour(self, problem: PlanningProblem) -> TimedRoutes:
         st = self._group_stations(problem, list(range(problem.n_uavs)), problem.points, False)
         return TimedRoutes.from_stations(st, problem.speed)
 
-    def _pairs(self, problem: Problem) -> TimedRoutes:
+    def _pairs(self, problem: PlanningProblem) -> TimedRoutes:
         """Pairwise mode: ⌊m/2⌋ groups (pairs, one triple if m is odd), one sector each."""
         m = problem.n_uavs
         groups = [list(range(k, k + 2)) for k in range(0, m - m % 2 - 2, 2)]

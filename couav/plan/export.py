@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from couav.geo import LocalFrame
-from couav.plan.problem import Problem
+from couav.plan.problem import PlanningProblem
 from couav.plan.routes import Plan
 
 MAV_CMD_NAV_WAYPOINT = 16
@@ -98,7 +98,7 @@ def mission_legs(waypoints: np.ndarray, speed: float) -> list[Leg]:
 
 def qgc_plan(
     plan: Plan,
-    problem: Problem,
+    problem: PlanningProblem,
     uav: int,
     frame: LocalFrame,
     altitude_m: float = 20.0,
@@ -185,7 +185,7 @@ def qgc_plan(
     }
 
 
-def geojson(plan: Plan, problem: Problem, frame: LocalFrame) -> dict:
+def geojson(plan: Plan, problem: PlanningProblem, frame: LocalFrame) -> dict:
     """The whole plan as a GeoJSON FeatureCollection: one LineString per UAV, the targets, the
     depot."""
 
@@ -241,7 +241,7 @@ def geojson(plan: Plan, problem: Problem, frame: LocalFrame) -> dict:
     }
 
 
-def plan_document(plan: Plan, problem: Problem) -> dict:
+def plan_document(plan: Plan, problem: PlanningProblem) -> dict:
     """The JSON that ``couav plan --json`` prints (routes as [t, x, y] on the shared clock)."""
     return {
         "algo": plan.algo,

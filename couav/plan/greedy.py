@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from couav.plan.base import Planner, register
-from couav.plan.problem import Problem
+from couav.plan.base import Planner
+from couav.plan.problem import PlanningProblem
 from couav.plan.routes import TimedRoutes
 
 
@@ -30,9 +30,10 @@ def _passed(pts: np.ndarray, a: np.ndarray, b: np.ndarray, tol: float) -> np.nda
     return (np.linalg.norm(pts[:, None, :] - near, axis=2) <= tol).any(axis=1)
 
 
-@register("greedy")
 class GreedyPlanner(Planner):
-    def routes(self, problem: Problem) -> TimedRoutes:
+    name = "greedy"
+
+    def routes(self, problem: PlanningProblem) -> TimedRoutes:
         m, w, pts = problem.n_uavs, problem.comm_range, problem.points
         off = line_offsets(m, w * (1 - 1e-9))
         tol = problem.tolerance * 0.999

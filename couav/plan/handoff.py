@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from couav.plan.problem import Problem
+from couav.plan.problem import PlanningProblem
 from couav.plan.routes import Route, TimedRoutes
 from couav.plan.verifier import check_connectivity
 
@@ -83,7 +83,7 @@ def _schedule(st: np.ndarray, syncs: list[int], speed: float, t0: float = 0.0) -
     return TimedRoutes(tuple(Route(np.array(r)) for r in rows))
 
 
-def flight_steps(problem: Problem, routes: TimedRoutes) -> FlightSteps:
+def flight_steps(problem: PlanningProblem, routes: TimedRoutes) -> FlightSteps:
     """Waypoints and the fewest sync points (greedy, longest windows first) that keep the fleet
     connected."""
     st = _drop_repeats(common_stations(routes))

@@ -31,7 +31,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from couav.plan.problem import Problem
+from couav.plan.problem import PlanningProblem
 
 N_DIRECTIONS = 720
 REACH_TOUR_IN_BOUND_MAX_POINTS = 5  # 60 orders, a few tens of ms
@@ -77,7 +77,7 @@ def open_bound(widths: np.ndarray) -> float:
     return float(max(widths.sum() / width_constant(len(widths)), widths.max(initial=0.0)))
 
 
-def reach_levels(problem: Problem) -> list[float]:
+def reach_levels(problem: PlanningProblem) -> list[float]:
     """Fact 1: how close the i-th nearest UAV is guaranteed to come to each target."""
     tol, w, m = problem.tolerance, problem.comm_range, problem.n_uavs
     if problem.connectivity == "pairwise":
@@ -91,7 +91,7 @@ class LowerBound:
     parts: dict = field(default_factory=dict)
 
 
-def lower_bound(problem: Problem, n_dir: int = N_DIRECTIONS) -> LowerBound:
+def lower_bound(problem: PlanningProblem, n_dir: int = N_DIRECTIONS) -> LowerBound:
     """Largest of the proved bounds that apply to ``problem``; see the module docstring."""
     pts, m, d = problem.points, problem.n_uavs, problem.depot_xy
     parts: dict[str, float] = {}

@@ -12,15 +12,14 @@ from typing import Literal
 
 import numpy as np
 
-from couav.errors import Problem as Issue
-from couav.errors import ValidationError, check_number, number_or_problem
+from couav.errors import Problem, ValidationError, check_number, number_or_problem
 
 Connectivity = Literal["fleet", "pairwise"]
 CONNECTIVITY_MODES: tuple[str, ...] = ("fleet", "pairwise")
 
 
 @dataclass(frozen=True, eq=False)
-class Problem:
+class PlanningProblem:
     """m UAVs with range ``comm_range`` must pass within ``tolerance`` of every point.
 
     ``connectivity='fleet'``: at every moment the graph of UAV pairs closer than
@@ -42,11 +41,11 @@ class Problem:
     free_start: bool = False
 
     def __post_init__(self) -> None:
-        issues: list[Issue] = []
+        issues: list[Problem] = []
         pts = _as_points(self.points, "points", issues)
         if pts is not None:
             if len(pts) == 0:
-                issues.append(Issue("points", "no target points"))
+                issues.append(Problem("points", "no target points"))
             else:
                 _check_duplicates(pts, "points", issues)
         n_uavs = number_or_problem(self.n_uavs, "n_uavs", issues, lo=1, integer=True)
@@ -59,11 +58,11 @@ class Problem:
             if len(depot) != 2 or not all(math.isfinite(v) for v in depot):
                 raise ValueError
         except (TypeError, ValueError, OverflowError):
-            issues.append(Issue("depot", f"must be two finite numbers x,y, got {self.depot!r}"))
+            issues.append(Problem("depot", f"must be two finite numbers x,y, got {self.depot!r}"))
             depot = None
         if self.connectivity not in CONNECTIVITY_MODES:
             issues.append(
-                Issue(
+                Problem(
                     "connectivity",
                     f"must be one of {', '.join(CONNECTIVITY_MODES)}, got {self.connectivity!r}",
                 )
@@ -71,20 +70,20 @@ class Problem:
         tolerance = number_or_problem(self.tolerance, "tolerance", issues, lo=0)  # m
         speed = number_or_problem(self.speed, "speed", issues, lo=0, lo_open=True)  # m/s
         if not isinstance(self.free_start, bool):
-            issues.append(Issue("free_start", f"must be true or false, got {self.free_start!r}"))
+            issues.append(Problem("free_start", f"must be true or false, got {self.free_start!r}"))
         if not isinstance(self.return_to_depot, bool):
             issues.append(
-                Issue("return_to_depot", f"must be true or false, got {self.return_to_depot!r}")
+                Problem("return_to_depot", f"must be true or false, got {self.return_to_depot!r}")
             )
         starts = None
         if self.starts is not None:
             starts = _as_points(self.starts, "starts", issues)
             if starts is not None and n_uavs is not None and len(starts) != n_uavs:
                 issues.append(
-                    Issue("starts", f"need one start per UAV ({n_uavs}), got {len(starts)}")
+                    Problem("starts", f"need one start per UAV ({n_uavs}), got {len(starts)}")
                 )
         if not issues and self.connectivity == "pairwise" and n_uavs < 2:
-            issues.append(Issue("connectivity", "pairwise connectivity needs at least two UAVs"))
+            issues.append(Problem("connectivity", "pairwise connectivity needs at least two UAVs"))
         if issues:
             raise ValidationError(issues)
         object.__setattr__(self, "points", pts)
@@ -119,9 +118,9 @@ class Problem:
         """Largest extent of a connected fleet: (m-1) links of length ``comm_range``."""
         return (self.n_uavs - 1) * self.comm_range
 
-    def with_points(self, points: np.ndarray, starts: np.ndarray | None = None) -> Problem:
+    def with_points(self, points: np.ndarray, starts: np.ndarray | None = None) -> PlanningProblem:
         """The same fleet on other targets (used by replanning)."""
-        return Problem(
+        return PlanningProblem(
             points=points,
             n_uavs=self.n_uavs,
             comm_range=self.comm_range,
@@ -133,9 +132,9 @@ class Problem:
             starts=starts,
         )
 
-    def paper_setting(self) -> Problem:
+    def paper_setting(self) -> PlanningProblem:
         """The paper's costing: no depot, the fleet starts and ends where the planner likes."""
-        return Problem(
+        return PlanningProblem(
             points=self.points,
             n_uavs=self.n_uavs,
             comm_range=self.comm_range,
@@ -148,35 +147,35 @@ class Problem:
         )
 
 
-def _as_points(value: object, path: str, issues: list[Issue]) -> np.ndarray | None:
+def _as_points(value: object, path: str, issues: list[Problem]) -> np.ndarray | None:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError, OverflowError):
-        issues.append(Issue(path, "must be a list of [x, y] pairs of numbers"))
+        issues.append(Problem(path, "must be a list of [x, y] pairs of numbers"))
         return None
     if arr.size == 0:
         return arr.reshape(0, 2)
     if arr.ndim != 2 or arr.shape[1] != 2:
-        issues.append(Issue(path, f"must be a list of [x, y] pairs, got shape {arr.shape}"))
+        issues.append(Problem(path, f"must be a list of [x, y] pairs, got shape {arr.shape}"))
         return None
     bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
     for i in bad[:10]:
-        issues.append(Issue(f"{path}[{i}]", f"must be finite numbers, got {arr[i].tolist()}"))
+        issues.append(Problem(f"{path}[{i}]", f"must be finite numbers, got {arr[i].tolist()}"))
     if len(bad) > 10:
-        issues.append(Issue(path, f"{len(bad) - 10} more non-finite points"))
+        issues.append(Problem(path, f"{len(bad) - 10} more non-finite points"))
     if len(bad):
         return None
     arr.setflags(write=False)
     return arr
 
 
-def _check_duplicates(pts: np.ndarray, path: str, issues: list[Issue]) -> None:
+def _check_duplicates(pts: np.ndarray, path: str, issues: list[Problem]) -> None:
     _, first, counts = np.unique(pts, axis=0, return_index=True, return_counts=True)
     dup_rows = np.flatnonzero(counts > 1)
     for r in dup_rows[:10]:
         i = int(first[r])
         j = [int(k) for k in np.flatnonzero((pts == pts[i]).all(axis=1)) if k != i]
-        issues.append(Issue(f"{path}[{j[0]}]", f"duplicates {path}[{i}] {pts[i].tolist()}"))
+        issues.append(Problem(f"{path}[{j[0]}]", f"duplicates {path}[{i}] {pts[i].tolist()}"))
 
 
 def random_points(n: int, side: float, seed: int) -> np.ndarray:

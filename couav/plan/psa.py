@@ -37,8 +37,8 @@ import shapely
 import shapely.ops
 from scipy.spatial import ConvexHull, QhullError
 
-from couav.plan.base import Planner, register
-from couav.plan.problem import Problem
+from couav.plan.base import Planner
+from couav.plan.problem import PlanningProblem
 from couav.plan.routes import TimedRoutes
 
 
@@ -127,8 +127,8 @@ def _slide(depth: float, w: float, m: int) -> float:
     return max(depth - k * w, 0.0)
 
 
-@register("psa")
 class PSAPlanner(Planner):
+    name = "psa"
     corner = "pivot"
 
     def __init__(self) -> None:
@@ -137,7 +137,7 @@ class PSAPlanner(Planner):
     def notes(self) -> dict:
         return self._notes
 
-    def routes(self, problem: Problem) -> TimedRoutes:
+    def routes(self, problem: PlanningProblem) -> TimedRoutes:
         m, w, pts = problem.n_uavs, problem.comm_range, problem.points
         ww = w * (1 - 1e-9)  # spacing a hair inside the range
         width = (m - 1) * w
@@ -232,9 +232,9 @@ class PSAPlanner(Planner):
         return TimedRoutes.from_stations(np.array(stations), problem.speed)
 
 
-@register("psa-paper")
 class LiteralPSAPlanner(PSAPlanner):
     """PSA with the paper's parallel inner boundaries taken literally (breaks links at corners)."""
 
+    name = "psa-paper"
     corner = "offset"
     may_violate = True

@@ -26,14 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from couav.plan.problem import Problem
+from couav.plan.problem import PlanningProblem
 from couav.plan.stations import solve_stations
 from couav.plan.tour import visiting_order
 
 EXACT_MAX_POINTS = 7  # 5040 orders, about 10 s; one SOCP each
 
 
-def mean_reach(problem: Problem) -> float:
+def mean_reach(problem: PlanningProblem) -> float:
     """rho = tol + (m-1) w / 2: the mean over UAVs of their distance to a target when it is
     covered."""
     if problem.connectivity != "fleet":
@@ -41,7 +41,7 @@ def mean_reach(problem: Problem) -> float:
     return problem.tolerance + (problem.n_uavs - 1) * problem.comm_range / 2
 
 
-def _ends(problem: Problem) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _ends(problem: PlanningProblem) -> tuple[np.ndarray | None, np.ndarray | None]:
     if problem.free_start:
         start = None
     elif problem.starts_at_depot:
@@ -51,7 +51,7 @@ def _ends(problem: Problem) -> tuple[np.ndarray | None, np.ndarray | None]:
     return start, (problem.depot_xy if problem.return_to_depot else None)
 
 
-def reach_tour_length(problem: Problem, order: np.ndarray) -> float:
+def reach_tour_length(problem: PlanningProblem, order: np.ndarray) -> float:
     """F_sigma(rho) for ``order``: a lower bound on every plan that covers the targets in that
     order."""
     start, end = _ends(problem)
@@ -70,7 +70,7 @@ def reach_tour_length(problem: Problem, order: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(st, axis=0), axis=1).sum())
 
 
-def reach_tour_bound(problem: Problem) -> float:
+def reach_tour_bound(problem: PlanningProblem) -> float:
     """min over all orders of F_sigma(rho): proved, by enumeration (at most EXACT_MAX_POINTS
     targets)."""
     n = problem.n_points
@@ -95,7 +95,7 @@ class ReachTourEstimate:
 
 
 def reach_tour_estimate(
-    problem: Problem, passes: int = 2, kicks: int = 0, seed: int = 0
+    problem: PlanningProblem, passes: int = 2, kicks: int = 0, seed: int = 0
 ) -> ReachTourEstimate:
     """Search the orders for the bound: LKH's order of the targets, then moves costed exactly.
 
@@ -123,7 +123,7 @@ def reach_tour_estimate(
 
 
 def _or_opt(
-    problem: Problem, order: np.ndarray, best: float, passes: int
+    problem: PlanningProblem, order: np.ndarray, best: float, passes: int
 ) -> tuple[float, np.ndarray]:
     n = len(order)
     for _ in range(passes):
@@ -142,7 +142,9 @@ def _or_opt(
     return best, order
 
 
-def _local_optimum(problem: Problem, order: np.ndarray, best: float) -> tuple[float, np.ndarray]:
+def _local_optimum(
+    problem: PlanningProblem, order: np.ndarray, best: float
+) -> tuple[float, np.ndarray]:
     """2-opt (reverse a stretch) then or-opt, repeated until neither helps."""
     n = len(order)
     while True:

@@ -6,12 +6,12 @@ import numpy as np
 import shapely
 
 from couav.errors import ValidationError
-from couav.plan.base import plan
-from couav.plan.problem import Problem
+from couav.plan.planners import plan
+from couav.plan.problem import PlanningProblem
 from couav.plan.routes import Plan, TimedRoutes
 
 
-def visited_by(problem: Problem, routes: TimedRoutes, t: float) -> np.ndarray:
+def visited_by(problem: PlanningProblem, routes: TimedRoutes, t: float) -> np.ndarray:
     """Which targets the routes have passed (within tolerance) by time ``t``."""
     pts = shapely.points(problem.points)
     seen = np.zeros(problem.n_points, bool)
@@ -24,8 +24,8 @@ def visited_by(problem: Problem, routes: TimedRoutes, t: float) -> np.ndarray:
 
 
 def replan(
-    problem: Problem, positions: np.ndarray, visited: np.ndarray, algo: str = "best"
-) -> tuple[Plan, Problem, np.ndarray]:
+    problem: PlanningProblem, positions: np.ndarray, visited: np.ndarray, algo: str = "best"
+) -> tuple[Plan, PlanningProblem, np.ndarray]:
     """A new verified plan from ``positions`` (m, 2) over the unvisited targets.
 
     Returns the plan, the sub-problem it solves, and the original indices of

@@ -16,7 +16,7 @@ import itertools
 
 import numpy as np
 
-from couav.plan.problem import Problem
+from couav.plan.problem import PlanningProblem
 
 SPACING_MARGIN = 1e-6
 
@@ -30,7 +30,11 @@ def _pull(y: np.ndarray, j: int, s: float) -> None:
 
 
 def sweep_stations(
-    problem: Problem, axis: int, reverse_lanes: bool, reverse_first: bool, narrow: bool = False
+    problem: PlanningProblem,
+    axis: int,
+    reverse_lanes: bool,
+    reverse_first: bool,
+    narrow: bool = False,
 ) -> np.ndarray:
     """Stations (S, m, 2) of a sweep with lanes along ``axis`` (0: x, 1: y).
 
@@ -105,7 +109,7 @@ def sweep_stations(
     return st
 
 
-def best_sweep(problem: Problem) -> np.ndarray:
+def best_sweep(problem: PlanningProblem) -> np.ndarray:
     """The variant (axis, lane order, first direction, strip width) with the shortest longest
     route."""
     best, best_len = None, np.inf

@@ -31,8 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from couav.errors import Problem as Issue
-from couav.errors import ValidationError, number_or_problem
+from couav.errors import Problem, ValidationError, number_or_problem
 from couav.plan.routes import Route, TimedRoutes
 
 PLAN_STEP_S = 0.02  # plan-time grid of the warp
@@ -52,7 +51,7 @@ class FlightLimits:
     target_radius_m: float = 0.5  # a corner within this of a target is on it
 
     def __post_init__(self) -> None:
-        problems: list[Issue] = []
+        problems: list[Problem] = []
         number_or_problem(self.accel_mps2, "accel_mps2", problems, lo=0, lo_open=True, hi=50)
         number_or_problem(
             self.max_deviation_m, "max_deviation_m", problems, lo=0, lo_open=True, hi=100

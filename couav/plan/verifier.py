@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from couav.plan.problem import Problem
+from couav.plan.problem import PlanningProblem
 from couav.plan.routes import TimedRoutes
 
 REL_SLACK = 1e-9
@@ -79,7 +79,7 @@ def within(d: np.ndarray | float, limit: float) -> np.ndarray:
     return np.asarray(d) <= limit * (1 + REL_SLACK) + ABS_SLACK
 
 
-def verify(problem: Problem, routes: TimedRoutes) -> Verification:
+def verify(problem: PlanningProblem, routes: TimedRoutes) -> Verification:
     """Every violation of ``problem`` by ``routes``, each with its time and UAV(s)."""
     out: list[Violation] = []
     if len(routes) != problem.n_uavs:
@@ -93,7 +93,7 @@ def verify(problem: Problem, routes: TimedRoutes) -> Verification:
     return Verification(not out, tuple(out))
 
 
-def _check_clock_and_ends(problem: Problem, routes: TimedRoutes) -> list[Violation]:
+def _check_clock_and_ends(problem: PlanningProblem, routes: TimedRoutes) -> list[Violation]:
     out = []
     for j, r in enumerate(routes):
         if abs(r.times[0]) > ABS_SLACK:
@@ -128,7 +128,7 @@ def _check_clock_and_ends(problem: Problem, routes: TimedRoutes) -> list[Violati
     return out
 
 
-def _check_speed(problem: Problem, routes: TimedRoutes) -> list[Violation]:
+def _check_speed(problem: PlanningProblem, routes: TimedRoutes) -> list[Violation]:
     out = []
     v = problem.speed
     for j, r in enumerate(routes):
@@ -149,7 +149,7 @@ def _check_speed(problem: Problem, routes: TimedRoutes) -> list[Violation]:
     return out
 
 
-def _check_coverage(problem: Problem, routes: TimedRoutes) -> list[Violation]:
+def _check_coverage(problem: PlanningProblem, routes: TimedRoutes) -> list[Violation]:
     pts = shapely.points(problem.points)
     best = np.full(problem.n_points, np.inf)
     for r in routes:

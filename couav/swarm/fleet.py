@@ -5,7 +5,7 @@ latest :class:`Status` of each is kept; statuses and events reach the applicatio
 callbacks or async streams. Commands go to one UAV, a set, or all at once (sent
 concurrently through :class:`~couav.swarm.fanout.FanOut`), and come back as the
 agents' acknowledgements. ``ping`` and ``send_sync_msg`` are the paper's swarm APIs;
-``run`` hands out a task and follows it to the end (:mod:`couav.swarm.run`).
+``run`` hands out a task and follows it to the end (:mod:`couav.swarm.distribute`).
 
 Errors are distinct: :class:`UnknownUAV` (no live agent has that id),
 :class:`UAVGone` (it was alive and went away while we waited),
@@ -36,6 +36,7 @@ from couav.errors import (
     check_number,
 )
 from couav.geo import GeoPoint, LocalFrame
+from couav.swarm.distribute import TaskReport, run_task
 from couav.swarm.fanout import FanOut, PerUAV
 from couav.transport import actions as act
 from couav.transport import codec, keys
@@ -798,12 +799,10 @@ class Fleet(FanOut):
         timeout: float = 3600.0,
         on_progress: Callable[[Any], Any] | None = None,
         task_id: str | None = None,
-    ):
+    ) -> TaskReport:
         """Distribute ``task`` (a :class:`~couav.swarm.task.Task` or a file path) and follow it to
-        the end; returns a :class:`~couav.swarm.run.TaskReport` (``.completed``). ``task_id``: run
+        the end; a :class:`~couav.swarm.distribute.TaskReport` (``.completed``). ``task_id``: run
         it under that id (default: a fresh one from its name)."""
-        from couav.swarm.run import run_task
-
         return await run_task(
             self, task, policy=policy, timeout=timeout, on_progress=on_progress, task_id=task_id
         )

@@ -10,8 +10,8 @@ agent flew a go-by at distance / Time (0 = its default speed), so a go-by's Time
 
 Conversion is one action to one action, in file order, so an index in a problem is the
 same in both files; problems found by couav's rules are reported with the old key names
-(``actions[60].Step``). CIDs become UAV ids through a table, a list taken in CID order,
-or by default ``uav<CID>``.
+(``actions[60].Step``, by :mod:`couav.swarm.task_file`). CIDs become UAV ids through a
+table, a list taken in CID order, or by default ``uav<CID>``.
 """
 
 from __future__ import annotations
@@ -229,37 +229,3 @@ def to_legacy_path(path: str) -> str:
     if head.startswith("actions[") and key in NEW_TO_OLD:
         return f"{head}.{NEW_TO_OLD[key]}"
     return path
-
-
-def legacy_problems(doc: object, **kw) -> list[Problem]:
-    """Every problem of an old task file: its own format's, then couav's rules on the
-    converted task (one action to one action, so indexes are the old file's)."""
-    from couav.swarm.validate import problems_of
-
-    new, problems = convert_legacy(doc, **kw)
-    if problems:
-        return problems
-    return [Problem(to_legacy_path(p.path), p.message) for p in problems_of(new)]
-
-
-def convert_file(src, dst, **kw):
-    """Convert an old task file to a checked couav task file (JSON or YAML by ``dst``'s
-    extension). Nothing is written unless the converted task passes every check."""
-    from pathlib import Path
-
-    from couav.swarm.task import dump_task, read_document
-    from couav.swarm.validate import check_task
-
-    doc = read_document(src)
-    kw.setdefault("name", Path(src).stem)
-    if not is_legacy(doc):
-        raise ValidationError(
-            f"{src} is not an original CoUAV task file (a JSON list of actions with Action_type, "
-            "CID, Step, Sync)"
-        )
-    problems = legacy_problems(doc, **kw)
-    if problems:
-        raise ValidationError(problems)
-    task = check_task(legacy_to_document(doc, **kw))
-    dump_task(task, dst)
-    return task

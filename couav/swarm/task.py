@@ -10,6 +10,9 @@ a :class:`~couav.errors.Problem` with its path (``actions[3].alt``), and the sem
 schema, ``couav/swarm/task_schema.json``, is generated from these structs
 (``scripts/protocol_doc.py``).
 
+Files (JSON, YAML, the original platform's format) are read and written by
+:mod:`couav.swarm.task_file`.
+
 Frames: ``north``/``east`` are metres in the task's local frame (ENU, origin the task's
 ``origin`` if given, else the fleet's home point); ``alt`` is metres above that origin;
 ``lat``/``lon`` are WGS-84 degrees. ``goby`` moves by ``north``/``east`` metres from where the
@@ -18,13 +21,10 @@ UAV is when the action starts.
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path, PurePath
 from typing import Annotated, Any, Literal
 
 import msgspec
-import yaml
 
 from couav.errors import Problem, ValidationError, describe
 from couav.transport import codec
@@ -257,50 +257,3 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
             problems.append(Problem(f"start.{u}", "names a UAV that has no actions"))
     task = msgspec.structs.replace(header, actions=tuple(actions))
     return task, problems, incomplete
-
-
-# ---- files ----------------------------------------------------------------------------------
-
-
-def read_document(path: str | Path) -> object:
-    """Load a JSON or YAML file (by extension; YAML also reads JSON) into plain data."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ValidationError(f"no such file: {p}") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValidationError(f"cannot read {p}: {e}") from None
-    return parse_document(text, str(p))
-
-
-def parse_document(text: str, name: str) -> object:
-    """JSON or YAML text (by the extension of ``name``; YAML also reads JSON) into plain data."""
-    try:
-        if PurePath(name).suffix.lower() == ".json":
-            return json.loads(text)
-        return yaml.safe_load(text)
-    except json.JSONDecodeError as e:
-        raise ValidationError(
-            f"{name}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}"
-        ) from None
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1} column {mark.column + 1}" if mark else ""
-        raise ValidationError(
-            f"{name}: not valid YAML{where}: {getattr(e, 'problem', e)}"
-        ) from None
-
-
-def dump_task(task: Task, path: str | Path) -> Path:
-    """Write a task as JSON or YAML (by extension), in the documented format."""
-    p = Path(path)
-    doc = task.to_dict()
-    if p.suffix.lower() in (".yaml", ".yml"):
-        text = yaml.safe_dump(doc, sort_keys=False)
-    else:
-        text = json.dumps(doc, indent=2) + "\n"
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(p)
-    return p

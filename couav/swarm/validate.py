@@ -2,20 +2,19 @@
 
 :func:`problems_of` returns every problem of a task document, structural (from
 :func:`couav.swarm.task.parse_task`) and semantic (here), each with its path, so a
-user fixes a file in one pass. :func:`check_task` and :func:`load_task` raise one
-:class:`~couav.errors.ValidationError` carrying all of them; a task with any problem
-is never distributed.
+user fixes a file in one pass. :func:`check_task` raises one
+:class:`~couav.errors.ValidationError` carrying all of them; a task with any problem is never
+distributed. Files are read by :mod:`couav.swarm.task_file`.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 
 from couav.errors import Problem, ValidationError
 from couav.geo import GeoPoint, LocalFrame
-from couav.swarm.task import Task, parse_task_detailed, read_document
+from couav.swarm.steps import barrier_count
+from couav.swarm.task import Task, parse_task_detailed
 from couav.transport.actions import Goby, Goto, Land, Rtl, Takeoff, TaskAction, Trajectory
 
 FINAL_KINDS = ("land", "rtl")
@@ -286,30 +285,10 @@ def validate_task(task: Task) -> Task:
     return check_task(task.to_dict())
 
 
-def load_task(path: str | Path, policy: str | None = None) -> Task:
-    """Read and check a task file (JSON or YAML; the original platform's format too)."""
-    from couav.swarm.legacy import is_legacy, legacy_to_document
-
-    doc = read_document(path)
-    if is_legacy(doc):
-        doc = legacy_to_document(doc)
-    return check_task(doc, policy)
-
-
 def describe(task: Task) -> str:
     """One line a person reads after a task passed: who flies, how many actions and barriers."""
-    from couav.swarm.steps import barrier_count
-
     return (
         f"{task.name}: {len(task.uavs)} UAVs ({', '.join(task.uavs)}), {len(task.actions)} "
         "actions, "
         f"{barrier_count(task)} synchronised steps, policy {task.policy}"
     )
-
-
-def validate_file(path: str | Path) -> list[Problem]:
-    """Every problem of a task file, new format or the original platform's (old key names)."""
-    from couav.swarm.legacy import is_legacy, legacy_problems
-
-    doc = read_document(path)
-    return legacy_problems(doc) if is_legacy(doc) else problems_of(doc)

@@ -1,5 +1,6 @@
-"""Bus configuration: one typed :class:`BusConfig`, the deployment TOML that fills it, and the
-one function that turns it into a Zenoh JSON5 config.
+"""Bus configuration: one typed :class:`BusConfig` and the one function that turns it into a
+Zenoh JSON5 config (the deployment file that fills it is read by
+:mod:`couav.transport.deployment`).
 
 Safe defaults: multicast scouting off, loopback only. Zero configuration on one machine
 comes from the local rendezvous endpoint (``tcp/127.0.0.1:7447``, see
@@ -14,9 +15,7 @@ import json
 import os
 import re
 import socket
-import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Literal
 
 from couav.errors import Problem, ValidationError, number_or_problem
@@ -27,7 +26,7 @@ RENDEZVOUS_ENV = "COUAV_RENDEZVOUS"
 """Environment variable overriding the rendezvous: a port (``17447``) or an endpoint
 (``tcp/127.0.0.1:17447``). Tests set it to a free port so they never touch 7447."""
 
-_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")
+ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")
 Mode = Literal["peer", "client", "router"]
 
 
@@ -129,7 +128,7 @@ class BusConfig:
             problems.append(Problem("mode", f"{self.mode!r} is not one of peer, client, router"))
         for name in ("listen", "connect"):
             for i, ep in enumerate(getattr(self, name)):
-                if not isinstance(ep, str) or not _ENDPOINT.match(ep):
+                if not isinstance(ep, str) or not ENDPOINT.match(ep):
                     problems.append(
                         Problem(
                             f"{name}[{i}]", f"{ep!r} is not an endpoint like tcp/127.0.0.1:7447"
@@ -265,155 +264,3 @@ class BusConfig:
 
     def to_json5(self, listen: tuple[str, ...] | None = None) -> str:
         return json.dumps(self.to_zenoh(listen))
-
-
-# ---- deployment file --------------------------------------------------------------------------
-
-_BUS_KEYS = {
-    "mode",
-    "listen",
-    "connect",
-    "rendezvous",
-    "multicast",
-    "multicast_interface",
-    "gossip",
-    "lease_ms",
-    "keep_alive",
-    "connect_timeout_ms",
-    "open_timeout_ms",
-    "user",
-    "password",
-    "auth_file",
-    "tls",
-    "zenoh",
-    "deployment",
-    "identity",
-}
-_TLS_KEYS = {"root_ca", "cert", "key", "mutual", "verify_name"}
-
-
-def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusConfig:
-    """The ``[bus]`` table of a deployment file -> :class:`BusConfig` (every problem reported)."""
-    problems: list[Problem] = []
-    bus = doc.get("bus", {})
-    if not isinstance(bus, dict):
-        raise ValidationError("bus must be a table", path="bus")
-    if "deployment" in doc or "deployment" in bus:
-        return _secured_bus_config(doc, bus, base)
-    for k in bus:
-        if k not in _BUS_KEYS:
-            problems.append(
-                Problem(f"bus.{k}", f"unknown key (known: {', '.join(sorted(_BUS_KEYS))})")
-            )
-    kw: dict[str, Any] = {}
-    for k in (
-        "mode",
-        "rendezvous",
-        "multicast",
-        "multicast_interface",
-        "gossip",
-        "lease_ms",
-        "keep_alive",
-        "connect_timeout_ms",
-        "open_timeout_ms",
-        "user",
-        "password",
-        "auth_file",
-    ):
-        if k in bus:
-            kw[k] = bus[k]
-    for k in ("listen", "connect"):
-        if k in bus:
-            if not isinstance(bus[k], list):
-                problems.append(Problem(f"bus.{k}", "must be a list of endpoints"))
-            else:
-                kw[k] = tuple(bus[k])
-    if "rendezvous" in bus and bus["rendezvous"] in (False, "off", "none"):
-        kw["rendezvous"] = None
-    elif "rendezvous" not in bus and not bus.get("listen") and not bus.get("connect"):
-        kw["rendezvous"] = rendezvous_endpoint(None)  # zero-config default
-        kw.setdefault("open_timeout_ms", LOCAL_OPEN_TIMEOUT_MS)
-    if "tls" in bus:
-        t = bus["tls"]
-        if not isinstance(t, dict):
-            problems.append(Problem("bus.tls", "must be a table"))
-        else:
-            for k in t:
-                if k not in _TLS_KEYS:
-                    problems.append(Problem(f"bus.tls.{k}", "unknown key"))
-            files = {k: _resolve(t[k], base) for k in ("root_ca", "cert", "key") if k in t}
-            kw["tls"] = TlsConfig(
-                **files,
-                mutual=bool(t.get("mutual", False)),
-                verify_name=bool(t.get("verify_name", True)),
-            )
-    if "auth_file" in kw and isinstance(kw["auth_file"], str):
-        kw["auth_file"] = _resolve(kw["auth_file"], base)
-    if "zenoh" in bus:
-        if not isinstance(bus["zenoh"], dict):
-            problems.append(Problem("bus.zenoh", "must be a table of raw Zenoh config paths"))
-        else:
-            kw["extra"] = dict(bus["zenoh"])
-    try:
-        config = BusConfig(**kw)
-    except ValidationError as e:
-        problems.extend(Problem(f"bus.{p.path}", p.message) for p in e.problems)
-    except TypeError as e:
-        problems.append(Problem("bus", f"bad value: {e}"))
-    if problems:
-        raise ValidationError(problems)
-    return config
-
-
-def _secured_bus_config(doc: dict[str, Any], bus: dict[str, Any], base: Path | None) -> BusConfig:
-    """A secured deployment (``couav.transport.deployment``): either this file is the deployment
-    (``[deployment]`` + ``[[identity]]``) or its ``[bus]`` names one (``deployment = "file"``) and
-    ``identity``. The identity may also come from ``$COUAV_IDENTITY``."""
-    from couav.transport.deployment import IDENTITY_ENV, Deployment
-
-    extra = sorted(set(bus) - {"deployment", "identity"})
-    if extra:
-        raise ValidationError(
-            [
-                Problem(f"bus.{k}", "set by the deployment file in a secured deployment")
-                for k in extra
-            ]
-        )
-    identity = bus.get("identity") or os.environ.get(IDENTITY_ENV)
-    if not isinstance(identity, str) or not identity:
-        raise ValidationError(
-            f"a secured deployment needs this process's identity (bus.identity or ${IDENTITY_ENV})",
-            path="bus.identity",
-        )
-    if "deployment" in bus:
-        ref = bus["deployment"]
-        if not isinstance(ref, str):
-            raise ValidationError("must be the path of a deployment file", path="bus.deployment")
-        path = Path(_resolve(ref, base))
-        return Deployment.from_file(path).bus_config(identity)
-    return Deployment.from_dict(doc, base=base).bus_config(identity)
-
-
-def _resolve(value: Any, base: Path | None) -> Any:
-    if isinstance(value, str) and base is not None and not os.path.isabs(value):
-        return str((base / value).resolve())
-    return value
-
-
-def load_deployment(path: str | os.PathLike) -> dict[str, Any]:
-    """Parse a deployment TOML file (every couav process reads the same one)."""
-    p = Path(path)
-    try:
-        with p.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ValidationError(f"deployment file {p} does not exist", path=str(p)) from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValidationError(f"{p}: not valid TOML: {e}", path=str(p)) from None
-
-
-def bus_config_from_file(path: str | os.PathLike | None) -> BusConfig:
-    """The BusConfig of a deployment file, or the zero-config default when ``path`` is None."""
-    if path is None:
-        return BusConfig.local()
-    return bus_config_from_dict(load_deployment(path), base=Path(path).resolve().parent)

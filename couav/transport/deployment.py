@@ -1,4 +1,8 @@
-"""Who may do what: one deployment file, every process's authenticated Zenoh config.
+"""The deployment file: the one TOML every couav process reads, and who may do what.
+
+:func:`bus_config_from_file` reads it (``--config FILE`` on every command) into a
+:class:`~couav.transport.config.BusConfig`: its ``[bus]`` table, or, for a secured deployment,
+the identity's authenticated config below.
 
 A secured couav deployment is one router (the ground station's) that every other process
 reaches as a Zenoh *client* over mutual TLS, authenticating twice: by its certificate
@@ -28,13 +32,21 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 from couav.errors import Problem, ValidationError, number_or_problem
 from couav.transport import keys
-from couav.transport.config import _ENDPOINT, SESSION_TIMING, BusConfig, TlsConfig, load_deployment
+from couav.transport.config import (
+    ENDPOINT,
+    LOCAL_OPEN_TIMEOUT_MS,
+    SESSION_TIMING,
+    BusConfig,
+    TlsConfig,
+    rendezvous_endpoint,
+)
 
 Role = Literal["router", "ground", "app", "uav"]
 ROLES = ("router", "ground", "app", "uav")
@@ -127,7 +139,7 @@ class Deployment:
         router = dep.get("router")
         if (
             not isinstance(router, str)
-            or not _ENDPOINT.match(router)
+            or not ENDPOINT.match(router)
             or not router.startswith("tls/")
         ):
             problems.append(
@@ -385,3 +397,153 @@ def router_bus_config(path: str | os.PathLike) -> BusConfig:
     """The router's BusConfig in the deployment file ``path`` (``couav router --deployment``)."""
     dep = Deployment.from_file(path)
     return dep.bus_config(dep.router_identity.name)
+
+
+# ---- deployment file --------------------------------------------------------------------------
+
+_BUS_KEYS = {
+    "mode",
+    "listen",
+    "connect",
+    "rendezvous",
+    "multicast",
+    "multicast_interface",
+    "gossip",
+    "lease_ms",
+    "keep_alive",
+    "connect_timeout_ms",
+    "open_timeout_ms",
+    "user",
+    "password",
+    "auth_file",
+    "tls",
+    "zenoh",
+    "deployment",
+    "identity",
+}
+_TLS_KEYS = {"root_ca", "cert", "key", "mutual", "verify_name"}
+
+
+def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusConfig:
+    """The ``[bus]`` table of a deployment file -> :class:`BusConfig` (every problem reported)."""
+    problems: list[Problem] = []
+    bus = doc.get("bus", {})
+    if not isinstance(bus, dict):
+        raise ValidationError("bus must be a table", path="bus")
+    if "deployment" in doc or "deployment" in bus:
+        return _secured_bus_config(doc, bus, base)
+    for k in bus:
+        if k not in _BUS_KEYS:
+            problems.append(
+                Problem(f"bus.{k}", f"unknown key (known: {', '.join(sorted(_BUS_KEYS))})")
+            )
+    kw: dict[str, Any] = {}
+    for k in (
+        "mode",
+        "rendezvous",
+        "multicast",
+        "multicast_interface",
+        "gossip",
+        "lease_ms",
+        "keep_alive",
+        "connect_timeout_ms",
+        "open_timeout_ms",
+        "user",
+        "password",
+        "auth_file",
+    ):
+        if k in bus:
+            kw[k] = bus[k]
+    for k in ("listen", "connect"):
+        if k in bus:
+            if not isinstance(bus[k], list):
+                problems.append(Problem(f"bus.{k}", "must be a list of endpoints"))
+            else:
+                kw[k] = tuple(bus[k])
+    if "rendezvous" in bus and bus["rendezvous"] in (False, "off", "none"):
+        kw["rendezvous"] = None
+    elif "rendezvous" not in bus and not bus.get("listen") and not bus.get("connect"):
+        kw["rendezvous"] = rendezvous_endpoint(None)  # zero-config default
+        kw.setdefault("open_timeout_ms", LOCAL_OPEN_TIMEOUT_MS)
+    if "tls" in bus:
+        t = bus["tls"]
+        if not isinstance(t, dict):
+            problems.append(Problem("bus.tls", "must be a table"))
+        else:
+            for k in t:
+                if k not in _TLS_KEYS:
+                    problems.append(Problem(f"bus.tls.{k}", "unknown key"))
+            files = {k: _resolve(t[k], base) for k in ("root_ca", "cert", "key") if k in t}
+            kw["tls"] = TlsConfig(
+                **files,
+                mutual=bool(t.get("mutual", False)),
+                verify_name=bool(t.get("verify_name", True)),
+            )
+    if "auth_file" in kw and isinstance(kw["auth_file"], str):
+        kw["auth_file"] = _resolve(kw["auth_file"], base)
+    if "zenoh" in bus:
+        if not isinstance(bus["zenoh"], dict):
+            problems.append(Problem("bus.zenoh", "must be a table of raw Zenoh config paths"))
+        else:
+            kw["extra"] = dict(bus["zenoh"])
+    try:
+        config = BusConfig(**kw)
+    except ValidationError as e:
+        problems.extend(Problem(f"bus.{p.path}", p.message) for p in e.problems)
+    except TypeError as e:
+        problems.append(Problem("bus", f"bad value: {e}"))
+    if problems:
+        raise ValidationError(problems)
+    return config
+
+
+def _secured_bus_config(doc: dict[str, Any], bus: dict[str, Any], base: Path | None) -> BusConfig:
+    """A secured deployment (``couav.transport.deployment``): either this file is the deployment
+    (``[deployment]`` + ``[[identity]]``) or its ``[bus]`` names one (``deployment = "file"``) and
+    ``identity``. The identity may also come from ``$COUAV_IDENTITY``."""
+    extra = sorted(set(bus) - {"deployment", "identity"})
+    if extra:
+        raise ValidationError(
+            [
+                Problem(f"bus.{k}", "set by the deployment file in a secured deployment")
+                for k in extra
+            ]
+        )
+    identity = bus.get("identity") or os.environ.get(IDENTITY_ENV)
+    if not isinstance(identity, str) or not identity:
+        raise ValidationError(
+            f"a secured deployment needs this process's identity (bus.identity or ${IDENTITY_ENV})",
+            path="bus.identity",
+        )
+    if "deployment" in bus:
+        ref = bus["deployment"]
+        if not isinstance(ref, str):
+            raise ValidationError("must be the path of a deployment file", path="bus.deployment")
+        path = Path(_resolve(ref, base))
+        return Deployment.from_file(path).bus_config(identity)
+    return Deployment.from_dict(doc, base=base).bus_config(identity)
+
+
+def _resolve(value: Any, base: Path | None) -> Any:
+    if isinstance(value, str) and base is not None and not os.path.isabs(value):
+        return str((base / value).resolve())
+    return value
+
+
+def load_deployment(path: str | os.PathLike) -> dict[str, Any]:
+    """Parse a deployment TOML file (every couav process reads the same one)."""
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ValidationError(f"deployment file {p} does not exist", path=str(p)) from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValidationError(f"{p}: not valid TOML: {e}", path=str(p)) from None
+
+
+def bus_config_from_file(path: str | os.PathLike | None) -> BusConfig:
+    """The BusConfig of a deployment file, or the zero-config default when ``path`` is None."""
+    if path is None:
+        return BusConfig.local()
+    return bus_config_from_dict(load_deployment(path), base=Path(path).resolve().parent)

@@ -10,7 +10,8 @@ import logging
 import threading
 
 from couav.transport.bus import Bus
-from couav.transport.config import BusConfig, TlsConfig, bus_config_from_file
+from couav.transport.config import BusConfig, TlsConfig
+from couav.transport.deployment import bus_config_from_file
 
 log = logging.getLogger(__name__)
 

@@ -23,10 +23,10 @@ import time
 
 import msgspec
 
+from couav.swarm.distribute import run_task
 from couav.swarm.fleet import Fleet
-from couav.swarm.run import run_task
 from couav.swarm.validate import check_task
-from couav.transport.config import bus_config_from_file
+from couav.transport.deployment import bus_config_from_file
 
 
 def say(*parts) -> None:

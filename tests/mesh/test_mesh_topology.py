@@ -9,7 +9,7 @@ import pytest
 from couav.errors import ValidationError
 from couav.mesh import Topology, address, deployment_toml
 from couav.mesh.net import parse_rate, tbf_line
-from couav.transport.config import bus_config_from_dict
+from couav.transport.deployment import bus_config_from_dict
 
 
 def test_a_line_reaches_the_far_end_only_through_every_host_between():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from couav.geo import GeoPoint, LocalFrame
-from couav.plan import Problem, plan
+from couav.plan import PlanningProblem, plan
 from couav.plan.export import _corners, geojson, mission_legs, qgc_plan
 from tests.plan.qgc_format import check_plan
 
@@ -36,7 +36,7 @@ def test_mission_legs_keep_the_timeline():
 
 def _plan(return_to_depot: bool, speed: float = 4.0):
     rng = np.random.default_rng(3)
-    pr = Problem(
+    pr = PlanningProblem(
         rng.uniform(0, 120, (12, 2)), 3, 15.0, speed=speed, return_to_depot=return_to_depot
     )
     return pr, plan(pr, "best")
@@ -109,7 +109,7 @@ def test_the_checker_finds_what_an_autopilot_refuses():
 
 
 def test_qgc_waypoints_are_the_route_in_wgs84():
-    pr = Problem([[100.0, 0.0], [100.0, 60.0]], 2, 10.0)
+    pr = PlanningProblem([[100.0, 0.0], [100.0, 60.0]], 2, 10.0)
     p = plan(pr, "greedy")
     frame = LocalFrame(GeoPoint(47.0, 8.0, 400.0))
     doc = qgc_plan(p, pr, 1, frame, altitude_m=20, altitude_step_m=3)

@@ -2,13 +2,13 @@ import numpy as np
 import pytest
 
 from couav.errors import ValidationError
-from couav.plan import Problem, plan, random_points, verify
+from couav.plan import PlanningProblem, plan, random_points, verify
 from couav.plan.handoff import flight_steps
 from couav.plan.replan import replan, visited_by
 
 
 def test_flight_steps_keep_connectivity_with_fewer_barriers():
-    pr = Problem(random_points(25, 300.0, 4), 4, 10.0)
+    pr = PlanningProblem(random_points(25, 300.0, 4), 4, 10.0)
     p = plan(pr)
     fs = flight_steps(pr, p.routes)
     K = len(fs.waypoints[0])
@@ -21,7 +21,7 @@ def test_flight_steps_keep_connectivity_with_fewer_barriers():
 
 
 def test_replan_from_mid_flight_covers_the_rest():
-    pr = Problem(random_points(20, 300.0, 8), 3, 10.0)
+    pr = PlanningProblem(random_points(20, 300.0, 8), 3, 10.0)
     first = plan(pr)
     t = first.duration_s / 2
     seen = visited_by(pr, first.routes, t)
@@ -35,7 +35,7 @@ def test_replan_from_mid_flight_covers_the_rest():
 
 
 def test_replan_rejects_bad_input():
-    pr = Problem(random_points(5, 100.0, 1), 2, 10.0)
+    pr = PlanningProblem(random_points(5, 100.0, 1), 2, 10.0)
     with pytest.raises(ValidationError, match="nothing to replan"):
         replan(pr, np.zeros((2, 2)), np.ones(5, bool))
     with pytest.raises(ValidationError, match="visited"):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from couav.plan.lower_bound import closed_bound, level_widths, lower_bound, width_constant
-from couav.plan.problem import Problem
+from couav.plan.problem import PlanningProblem
 
 
 def tsp_brute(depot, pts):
@@ -21,7 +21,7 @@ def test_never_exceeds_exact_optimum_single_uav(seed):
     rng = np.random.default_rng(seed)
     pts = rng.uniform(0, 100, (int(rng.integers(1, 7)), 2))
     opt = tsp_brute(np.zeros(2), pts)
-    lb = lower_bound(Problem(pts, 1, 10.0, tolerance=0.0)).value_m
+    lb = lower_bound(PlanningProblem(pts, 1, 10.0, tolerance=0.0)).value_m
     assert 0 < lb <= opt + 1e-9
 
 
@@ -31,7 +31,7 @@ def test_never_exceeds_exact_optimum_on_a_line(m):
     D, tol = 80.0, 0.5
     pts = np.array([[16.0, 0.0], [40.0, 0.0], [D, 0.0]])
     opt = 2 * (D - tol)
-    lb = lower_bound(Problem(pts, m, 10.0, tolerance=tol)).value_m
+    lb = lower_bound(PlanningProblem(pts, m, 10.0, tolerance=tol)).value_m
     assert lb <= opt + 1e-9
     assert lb >= 0.6 * opt  # and it is not trivially weak
 
@@ -52,6 +52,6 @@ def test_closed_bound_is_below_a_known_perimeter():
 
 def test_pairwise_bound_is_weaker_than_fleet():
     pts = np.random.default_rng(3).uniform(0, 400, (30, 2))
-    fleet = lower_bound(Problem(pts, 4, 10.0)).value_m
-    pair = lower_bound(Problem(pts, 4, 10.0, connectivity="pairwise")).value_m
+    fleet = lower_bound(PlanningProblem(pts, 4, 10.0)).value_m
+    pair = lower_bound(PlanningProblem(pts, 4, 10.0, connectivity="pairwise")).value_m
     assert pair < fleet

@@ -3,7 +3,7 @@ import pytest
 
 from couav.errors import ValidationError
 from couav.plan import plan
-from couav.plan.problem import Problem, random_points
+from couav.plan.problem import PlanningProblem, random_points
 from couav.plan.verifier import verify
 
 CASES = [(1, 6, 0), (2, 7, 1), (3, 8, 2), (4, 12, 3), (5, 9, 4)]
@@ -12,7 +12,7 @@ CASES = [(1, 6, 0), (2, 7, 1), (3, 8, 2), (4, 12, 3), (5, 9, 4)]
 @pytest.mark.parametrize("algo", ["greedy", "psa", "best"])
 @pytest.mark.parametrize("m,n,seed", CASES)
 def test_each_algorithm_returns_verified_plans(algo, m, n, seed):
-    pr = Problem(random_points(n, 200.0, seed), m, 10.0)
+    pr = PlanningProblem(random_points(n, 200.0, seed), m, 10.0)
     p = plan(pr, algo)
     assert p.verified and verify(pr, p.routes).ok
     assert p.lower_bound_m <= p.longest_route_m + 1e-6
@@ -24,7 +24,7 @@ def test_each_algorithm_returns_verified_plans(algo, m, n, seed):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_best_beats_the_baselines_and_respects_the_bound(seed):
-    pr = Problem(random_points(20, 400.0, seed), 4, 10.0)
+    pr = PlanningProblem(random_points(20, 400.0, seed), 4, 10.0)
     best = plan(pr, "best")
     assert best.longest_route_m <= plan(pr, "psa").longest_route_m
     assert best.longest_route_m <= plan(pr, "greedy").longest_route_m
@@ -32,7 +32,7 @@ def test_best_beats_the_baselines_and_respects_the_bound(seed):
 
 
 def test_literal_psa_breaks_links_at_corners_and_the_verifier_says_so():
-    pr = Problem(random_points(15, 400.0, 5), 4, 10.0)
+    pr = PlanningProblem(random_points(15, 400.0, 5), 4, 10.0)
     with pytest.raises(Exception, match="connectivity"):
         plan(pr, "psa-paper")
     p = plan(pr, "psa-paper", require_verified=False)
@@ -41,34 +41,34 @@ def test_literal_psa_breaks_links_at_corners_and_the_verifier_says_so():
 
 def test_pairwise_option_is_verified_and_no_longer_than_fleet():
     pts = random_points(24, 400.0, 11)
-    fleet = plan(Problem(pts, 4, 10.0), "best")
-    pair = plan(Problem(pts, 4, 10.0, connectivity="pairwise"), "best")
+    fleet = plan(PlanningProblem(pts, 4, 10.0), "best")
+    pair = plan(PlanningProblem(pts, 4, 10.0, connectivity="pairwise"), "best")
     assert pair.verified
     assert pair.longest_route_m <= fleet.longest_route_m + 1e-6
 
 
 def test_paper_setting_free_start_open_end():
-    pr = Problem(random_points(15, 400.0, 2), 3, 10.0).paper_setting()
+    pr = PlanningProblem(random_points(15, 400.0, 2), 3, 10.0).paper_setting()
     for algo in ("greedy", "psa", "best"):
         assert plan(pr, algo).verified
 
 
 def test_unknown_algorithm():
     with pytest.raises(ValidationError, match="unknown algorithm"):
-        plan(Problem([[1.0, 2.0]], 2, 10.0), "nope")
+        plan(PlanningProblem([[1.0, 2.0]], 2, 10.0), "nope")
 
 
 def test_single_target_and_collinear_targets():
     for pts in ([[30.0, 40.0]], [[10.0, 10.0], [20.0, 20.0], [30.0, 30.0]]):
         for algo in ("greedy", "psa", "best"):
-            assert plan(Problem(pts, 3, 10.0), algo).verified
+            assert plan(PlanningProblem(pts, 3, 10.0), algo).verified
 
 
 def test_sweep_is_connected_by_construction_on_dense_targets():
     from couav.plan.routes import TimedRoutes
     from couav.plan.sweep import sweep_stations
 
-    pr = Problem(random_points(400, 200.0, 9), 8, 10.0)
+    pr = PlanningProblem(random_points(400, 200.0, 9), 8, 10.0)
     for narrow in (False, True):
         for axis in (0, 1):
             st = sweep_stations(pr, axis, False, False, narrow)
@@ -89,7 +89,7 @@ def test_lower_bound_below_every_verified_plan_in_varied_settings():
         mode = int(rng.integers(0, 3))
         if mode == 1 and m >= 2:
             kw["connectivity"] = "pairwise"
-        pr = Problem(rng.uniform(0, side, (n, 2)), m, float(rng.uniform(3, 40)), **kw)
+        pr = PlanningProblem(rng.uniform(0, side, (n, 2)), m, float(rng.uniform(3, 40)), **kw)
         if mode == 2:
             pr = pr.paper_setting()
         p = plan(pr, "best")
@@ -97,5 +97,5 @@ def test_lower_bound_below_every_verified_plan_in_varied_settings():
 
 
 def test_pairwise_with_fewer_targets_than_pairs():
-    p = plan(Problem([[50.0, 40.0]], 6, 10.0, connectivity="pairwise"), "best")
+    p = plan(PlanningProblem([[50.0, 40.0]], 6, 10.0, connectivity="pairwise"), "best")
     assert p.verified

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from couav.plan import Problem, plan
+from couav.plan import PlanningProblem, plan
 from couav.plan.lower_bound import lower_bound
 from couav.plan.reach_tour import (
     mean_reach,
@@ -11,9 +11,9 @@ from couav.plan.reach_tour import (
 )
 
 
-def small(seed: int, n: int, m: int, **kw) -> Problem:
+def small(seed: int, n: int, m: int, **kw) -> PlanningProblem:
     rng = np.random.default_rng(seed)
-    return Problem(rng.uniform(0, 120, (n, 2)), m, 10.0, **kw)
+    return PlanningProblem(rng.uniform(0, 120, (n, 2)), m, 10.0, **kw)
 
 
 @pytest.mark.parametrize("seed,n,m", [(0, 5, 2), (1, 5, 3), (2, 5, 4), (3, 4, 6), (4, 6, 3)])
@@ -37,7 +37,7 @@ def test_single_uav_bound_is_the_optimum():
 
 def test_on_a_ray_the_bound_is_out_to_d_minus_rho_and_back():
     pts = np.array([[16.0, 0.0], [40.0, 0.0], [80.0, 0.0]])
-    pr = Problem(pts, 3, 10.0)  # rho = 0.5 + 10
+    pr = PlanningProblem(pts, 3, 10.0)  # rho = 0.5 + 10
     assert reach_tour_bound(pr) == pytest.approx(2 * (80.0 - 10.5), rel=1e-6)
 
 

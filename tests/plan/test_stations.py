@@ -1,6 +1,6 @@
 import numpy as np
 
-from couav.plan import Problem, random_points
+from couav.plan import PlanningProblem, random_points
 from couav.plan.best import ChainSolver, chain_links
 from couav.plan.routes import TimedRoutes
 from couav.plan.stations import solve_stations
@@ -9,7 +9,7 @@ from couav.plan.verifier import verify
 
 
 def test_station_program_meets_its_constraints():
-    pr = Problem(random_points(15, 200.0, 6), 3, 10.0)
+    pr = PlanningProblem(random_points(15, 200.0, 6), 3, 10.0)
     order = visiting_order(pr.points, pr.depot_xy, True)
     owner = np.arange(15) % 3
     st = solve_stations(
@@ -25,7 +25,7 @@ def test_station_program_meets_its_constraints():
 
 
 def test_window_reoptimisation_never_lengthens_the_plan():
-    pr = Problem(random_points(20, 300.0, 2), 4, 10.0)
+    pr = PlanningProblem(random_points(20, 300.0, 2), 4, 10.0)
     tg = pr.points[visiting_order(pr.points, pr.depot_xy, True)]
     cs = ChainSolver(pr, list(range(4)), pr.starts, chain_links(4), 0.05)
     st = cs.plan(tg, 1, 0)

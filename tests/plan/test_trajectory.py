@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from couav.errors import ValidationError
-from couav.plan import Problem, plan, random_points
+from couav.plan import PlanningProblem, plan, random_points
 from couav.plan.handoff import flight_steps
 from couav.plan.routes import Route, TimedRoutes
 from couav.plan.trajectory import FlightLimits, flyable, with_return
@@ -19,7 +19,7 @@ def _pairwise(routes: TimedRoutes, t: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def demo_like():
     starts = np.array([[-2.5, -2.5], [2.5, -2.5], [-2.5, 2.5], [2.5, 2.5]])
-    pr = Problem(
+    pr = PlanningProblem(
         points=random_points(30, 120.0, 4),
         n_uavs=4,
         comm_range=15.0,

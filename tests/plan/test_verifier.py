@@ -1,6 +1,6 @@
 import numpy as np
 
-from couav.plan.problem import Problem
+from couav.plan.problem import PlanningProblem
 from couav.plan.routes import Route, TimedRoutes
 from couav.plan.verifier import check_connectivity, verify
 
@@ -10,7 +10,7 @@ def routes(*rows):
 
 
 def two_uav_problem(**kw):
-    return Problem([[20.0, 0.0]], 2, 10.0, **kw)
+    return PlanningProblem([[20.0, 0.0]], 2, 10.0, **kw)
 
 
 def good_plan():
@@ -40,16 +40,16 @@ def test_disconnection_is_caught_with_time_and_uav():
 
 
 def test_skipped_target_is_caught():
-    p = Problem([[20.0, 0.0], [0.0, 30.0]], 2, 10.0)
+    p = PlanningProblem([[20.0, 0.0], [0.0, 30.0]], 2, 10.0)
     v = verify(p, good_plan())
     cov = v.of_kind("coverage")
     assert [c.target for c in cov] == [1]
 
 
 def test_target_within_tolerance_counts():
-    p = Problem([[20.0, 0.4]], 2, 10.0, tolerance=0.5)
+    p = PlanningProblem([[20.0, 0.4]], 2, 10.0, tolerance=0.5)
     assert verify(p, good_plan()).ok
-    p = Problem([[20.0, 0.6]], 2, 10.0, tolerance=0.5)
+    p = PlanningProblem([[20.0, 0.6]], 2, 10.0, tolerance=0.5)
     assert verify(p, good_plan()).of_kind("coverage")
 
 
@@ -87,7 +87,7 @@ def test_gap_between_trees_is_found_exactly():
 
 
 def test_pairwise_mode_allows_two_pairs_apart():
-    p = Problem([[0.0, 50.0], [50.0, 0.0]], 4, 10.0, connectivity="pairwise")
+    p = PlanningProblem([[0.0, 50.0], [50.0, 0.0]], 4, 10.0, connectivity="pairwise")
     r = routes(
         [[0, 0, 0], [51, 0, 50], [102, 0, 0]],
         [[0, 0, 0], [51, 5, 50], [102, 0, 0]],
@@ -95,5 +95,5 @@ def test_pairwise_mode_allows_two_pairs_apart():
         [[0, 0, 0], [51, 50, 5], [102, 0, 0]],
     )
     assert verify(p, r).ok
-    fleet = Problem(p.points, 4, 10.0)
+    fleet = PlanningProblem(p.points, 4, 10.0)
     assert verify(fleet, r).of_kind("connectivity")

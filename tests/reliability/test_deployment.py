@@ -11,8 +11,7 @@ import time
 import pytest
 
 from couav.errors import ValidationError
-from couav.transport.config import bus_config_from_dict, bus_config_from_file
-from couav.transport.deployment import Deployment
+from couav.transport.deployment import Deployment, bus_config_from_dict, bus_config_from_file
 from tests.reliability.conftest import example_deployment
 
 pytestmark = pytest.mark.timeout(120)

@@ -166,7 +166,7 @@ def test_task_documents_of_any_shape(doc):
 @FILES
 @given(data=st.data())
 def test_task_files_truncated_or_damaged(tmp_path_factory, data):
-    from couav.swarm.validate import load_task
+    from couav.swarm.task_file import load_task
 
     folder = tmp_path_factory.mktemp("task")
     for name, text in (
@@ -272,12 +272,12 @@ def test_monitor_plans_of_any_shape(doc):
     )
 )
 def test_planning_problems(kw):
-    from couav.plan import Problem
+    from couav.plan import PlanningProblem
 
     kw.setdefault("points", [[0, 0], [10, 0]])
     kw.setdefault("n_uavs", 2)
     kw.setdefault("comm_range", 50.0)
-    only_couav_errors(Problem, **kw)
+    only_couav_errors(PlanningProblem, **kw)
 
 
 # ---- flight records -----------------------------------------------------------------------------
@@ -380,9 +380,9 @@ def test_record_metadata_with_a_huge_capacity_is_a_validation_error():
 
 
 def test_planning_problem_with_a_huge_integer_is_a_validation_error():
-    from couav.plan import Problem
+    from couav.plan import PlanningProblem
 
-    strict(Problem, points=[[0, 0], [10, 0]], n_uavs=2, comm_range=50.0, tolerance=10**400)
+    strict(PlanningProblem, points=[[0, 0], [10, 0]], n_uavs=2, comm_range=50.0, tolerance=10**400)
 
 
 # ---- flight logs --------------------------------------------------------------------------------

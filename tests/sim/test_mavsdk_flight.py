@@ -150,7 +150,7 @@ def test_exported_plan_upload_download_run_then_return(sim):
     """A ``couav plan`` QGroundControl file, read by MAVSDK's own QGC importer, flies here."""
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 
-    from couav.plan import Problem, plan
+    from couav.plan import PlanningProblem, plan
     from couav.plan.export import qgc_plan
 
     async def body():
@@ -159,7 +159,7 @@ def test_exported_plan_upload_download_run_then_return(sim):
             await v.param.set_param_float("RTL_DESCEND_ALT", 6.0)
             await v.action.arm()
             frame = await home_frame(v)  # home is set at arming; the plan is laid out from it
-            problem = Problem([[30.0, 0.0], [30.0, 30.0], [0.0, 30.0]], 1, 50.0, speed=5.0)
+            problem = PlanningProblem([[30.0, 0.0], [30.0, 30.0], [0.0, 30.0]], 1, 50.0, speed=5.0)
             doc = qgc_plan(plan(problem, "greedy"), problem, 0, frame, altitude_m=8.0)
             raw = MissionRawAsync(v.system)
             imported = await raw.import_qgroundcontrol_mission_from_string(json.dumps(doc))

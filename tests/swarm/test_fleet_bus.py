@@ -72,7 +72,7 @@ def test_unknown_timeout_and_gone_are_distinct(mute_agent):
 
 
 def test_a_task_nobody_accepts_is_reported_not_flown(mute_agent):
-    from couav.swarm.run import run_task
+    from couav.swarm.distribute import run_task
 
     port, _child = mute_agent
     task = check_task(

@@ -7,8 +7,9 @@ import sys
 import pytest
 
 from couav.errors import ValidationError
-from couav.swarm.legacy import convert_file, convert_legacy, legacy_problems, legacy_to_document
-from couav.swarm.validate import check_task, load_task
+from couav.swarm.legacy import convert_legacy, legacy_to_document
+from couav.swarm.task_file import convert_file, legacy_problems, load_task
+from couav.swarm.validate import check_task
 
 PY = sys.executable
 

@@ -216,10 +216,10 @@ def test_no_runaway_is_held_when_holding_would_not_reconnect_the_fleet():
 
 
 def test_the_planner_hook_replans_the_unvisited_targets_from_the_current_positions():
-    from couav.plan.problem import Problem
+    from couav.plan.problem import PlanningProblem
     from couav.swarm.services.divergence import PlanReplanner
 
-    problem = Problem(
+    problem = PlanningProblem(
         points=np.array([[10.0, 0.0], [20.0, 0.0], [30.0, 5.0], [40.0, 0.0]]),
         n_uavs=2,
         comm_range=50.0,

@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 from couav.errors import ValidationError
 from couav.swarm import task as task_mod
 from couav.swarm.steps import assignments, barrier_count, split_steps
-from couav.swarm.task import dump_task, read_document
-from couav.swarm.validate import check_task, load_task, planned_positions, problems_of
+from couav.swarm.task_file import dump_task, load_task, read_document
+from couav.swarm.validate import check_task, planned_positions, problems_of
 
 
 def good_doc():

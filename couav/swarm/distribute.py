@@ -1,4 +1,4 @@
-"""Hand a task to the agents and follow it to the end (``Fleet.run``, ``couav task run``).
+"""Hand a task to the agents and follow it to the end (``Fleet.run``; ``couav task run``).
 
 The ground side only distributes and watches: each agent gets its own actions on
 ``couav/<id>/task`` and from then on the agents synchronise among themselves. Progress
@@ -15,10 +15,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from couav.errors import CouavError, ValidationError
+from couav.errors import CouavError
 from couav.swarm.steps import assignments, barrier_count, new_task_id, split_steps
 from couav.swarm.task import Task
-from couav.swarm.validate import load_task, planned_positions, validate_task
+from couav.swarm.task_file import load_task
+from couav.swarm.validate import planned_positions, validate_task
 from couav.transport import keys
 from couav.transport.actions import Goby, Goto, Hold, Land
 from couav.transport.schemas import Event, SyncArrival
@@ -226,53 +227,3 @@ async def run_task(
         bad = [f"{u} {p.state}: {p.reason}" for u, p in progress.items() if p.state != "done"]
         report.reason = "; ".join(bad)
     return report
-
-
-def run_task_file(
-    path: str,
-    *,
-    policy: str | None = None,
-    config: str | None = None,
-    timeout: float = 3600.0,
-    progress: bool = True,
-) -> TaskReport:
-    """``couav task run``: validate, open a Fleet, run, with a progress bar per UAV."""
-    from couav.swarm.fleet import Fleet
-    from couav.transport.config import bus_config_from_file
-
-    task = load_task(path, policy)  # every problem before anything moves
-    bus_config = bus_config_from_file(config) if config else None
-
-    async def main() -> TaskReport:
-        async with Fleet(bus_config, name="task-run") as fleet:
-            try:
-                await fleet.wait_for_uavs(task.uavs, timeout=15.0)
-            except CouavError:
-                missing = [u for u in task.uavs if not fleet.is_alive(u)]
-                raise ValidationError(
-                    f"no live agent for {', '.join(missing)} (alive: "
-                    f"{', '.join(fleet.uavs) or 'none'})"
-                ) from None
-            bars: dict[str, Any] = {}
-            if progress:
-                from tqdm import tqdm
-
-                for i, u in enumerate(task.uavs):
-                    bars[u] = tqdm(
-                        total=len(split_steps(task)[u]), desc=u, position=i, unit="step", leave=True
-                    )
-
-            def on_progress(p: UAVProgress) -> None:
-                bar = bars.get(p.uav_id)
-                if bar is not None:
-                    bar.n = p.steps_done
-                    bar.set_postfix_str(p.state)
-                    bar.refresh()
-
-            try:
-                return await fleet.run(task, timeout=timeout, on_progress=on_progress)
-            finally:
-                for bar in bars.values():
-                    bar.close()
-
-    return asyncio.run(main())
