@@ -13,8 +13,8 @@ One process, one :class:`~couav.transport.bus.Bus` (Zenoh session), one
   always with the reason), run from a FIFO queue, hold/land/rtl pre-empting it;
   ``pause``/``resume`` act at once on the running task without ending it;
 - takes :class:`ParamSet`\\ s on ``couav/<id>/param``, validated as a whole;
-- takes :class:`TaskAssignment`\\ s on ``couav/<id>/task`` and hands them to the
-  task runner (:mod:`couav.agent.tasking`);
+- takes :class:`TaskAssignment`\\ s on ``couav/<id>/task`` and hands them to a task
+  runner (:mod:`couav.agent.task_runner`);
 - answers ``ping`` and ``syncmsg`` queries (the paper's ``ping(ID)`` and
   ``sendSyncMsg``; the application's sync-message handler is a hook, echo by default);
 - runs the exception monitor on every status and acts on what it finds;
@@ -45,7 +45,7 @@ from couav.agent.monitor import ExceptionMonitor, Finding
 from couav.agent.params import AgentParams, apply_param_set
 from couav.agent.queue import NORMAL, OPERATOR, CommandQueue, Job, QueueRefused
 from couav.agent.recorder import FlightRecorder
-from couav.agent.tasking import load_task_runner
+from couav.agent.task_runner import TaskRunner
 from couav.errors import CouavError, DecodeError, ValidationError, is_number
 from couav.geo import GeoPoint
 from couav.transport import actions as act
@@ -749,10 +749,7 @@ class Agent:
             )
             return
         try:
-            runner_cls = load_task_runner()
-            if runner_cls is None:
-                raise CouavError("this agent has no task runner (couav.agent.task_runner)")
-            runner = runner_cls(self.autopilot, self.bus, self)
+            runner = TaskRunner(self.autopilot, self.bus, self)
         except (
             Exception
         ) as e:  # a broken runner must not take the agent down: refuse the task, say why

@@ -1,7 +1,7 @@
 """Executes one UAV's part of a task, step by step, through the agent.
 
-The agent hands each :class:`TaskAssignment` to :class:`TaskRunner` (the seam is
-:mod:`couav.agent.tasking`). The runner turns each task action into the agent's own
+The agent hands each :class:`TaskAssignment` to a :class:`TaskRunner`, constructed with what
+the agent offers it (:class:`AgentContext`). The runner turns each task action into the agent's own
 actions (so geofence checks, completion and vehicle-time timeouts stay the agent's)
 and, at the end of every synchronised action, arrives at the task's decentralised
 barrier (:mod:`couav.agent.step_sync`) and waits until every live member has too.
@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 from couav.agent import commands as c
 from couav.agent.step_sync import MemberLost, StepAborted, StepBarrier, TimelineSync
@@ -42,15 +42,59 @@ from couav.transport.actions import TaskAction
 from couav.transport.schemas import TaskAssignment
 
 if TYPE_CHECKING:  # pragma: no cover
-    from couav.agent.autopilot import Autopilot
-    from couav.agent.tasking import AgentContext
+    from couav.agent.autopilot import Autopilot, Telemetry
+    from couav.agent.params import AgentParams
+    from couav.geo import GeoPoint
     from couav.transport.bus import Bus
 
 log = logging.getLogger(__name__)
 
 
+class AgentContext(Protocol):
+    """What the agent offers a task runner (the agent itself implements it).
+
+    ``perform`` has the agent's semantics: geofence and ceiling checks, go-to completion by
+    distance, takeoff by altitude, timeouts in vehicle time; it raises a
+    :class:`~couav.errors.CouavError` saying why an action failed. The runner never commands
+    the autopilot for motion itself (``perform`` keeps the fence checks and the flight record's
+    commanded targets right); it reads ``telemetry()`` and uses the bus for the sync keys.
+    """
+
+    uav_id: str
+    incarnation: str  # random per agent start (for SyncArrival.incarnation)
+
+    @property
+    def params(self) -> AgentParams: ...
+
+    @property
+    def home(self) -> GeoPoint | None: ...
+
+    def telemetry(self) -> Telemetry: ...
+
+    def set_step(self, task_id: str | None, step: int | None) -> None:
+        """The task and step being executed now (``None, None`` when idle)."""
+
+    def action_from_task(self, action: TaskAction, index: int) -> act.Action:
+        """One task action checked against the agent (problems named ``actions[index]``)."""
+
+    async def perform(self, action: act.Action) -> None:
+        """Fly ``action`` to completion with the agent's checks; CouavError with the reason."""
+
+    def emit_event(self, kind: str, severity: str, message: str, **data: Any) -> None:
+        """Publish (and record) an event on ``couav/<id>/event``."""
+
+    def alive_peers(self) -> frozenset[str]:
+        """Ids of the other agents whose liveliness token is present now."""
+
+    def fly_trajectories_with(self, sync: Any) -> dict | None:
+        """The soft synchronisation the next trajectories fly with (``None``: none); returns
+        what the last trajectory flown measured."""
+
+
 class TaskRunner:
-    """One task on one agent (constructed per assignment by the agent)."""
+    """One task on one agent, constructed per assignment by the agent: ``await run(assignment)``
+    flies it (returns when complete; raises CouavError when it fails or its policy aborts it)
+    and may be cancelled at any await (a hold, land, rtl or emergency takes over)."""
 
     def __init__(
         self, autopilot: Autopilot, bus: Bus, ctx: AgentContext, *, join_grace_s: float = 10.0

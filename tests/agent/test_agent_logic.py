@@ -195,7 +195,7 @@ def test_a_task_whose_runner_cannot_start_is_refused_with_the_reason(monkeypatch
     agent, ap, acks = make_agent()
     events = []
     agent.emit_event = lambda kind, severity, message, **data: events.append((kind, message))
-    monkeypatch.setattr(agent_module, "load_task_runner", lambda: Broken)
+    monkeypatch.setattr(agent_module, "TaskRunner", Broken)
     task = TaskAssignment(
         task_id="t1",
         uav_id="u1",
