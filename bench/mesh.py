@@ -57,7 +57,8 @@ from bench import sync  # noqa: E402
 from couav.mesh import GS, Mesh, Topology  # noqa: E402
 from couav.mesh.net import has_capabilities  # noqa: E402
 from couav.transport.config import bus_config_from_file  # noqa: E402
-from couav.transport.testing import Child, config_json  # noqa: E402
+from couav.supervise import Child  # noqa: E402
+from couav.transport.testing import config_json  # noqa: E402
 from tests.mesh.lines import wait_line  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent

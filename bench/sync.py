@@ -61,11 +61,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from couav.agent.step_sync import StepBarrier  # noqa: E402
+from couav.supervise import Child  # noqa: E402
 from couav.transport import keys  # noqa: E402
 from couav.transport.bus import Bus  # noqa: E402
 from couav.transport.config import BusConfig, free_port, loopback  # noqa: E402
 from couav.transport.schemas import SyncArrival  # noqa: E402
-from couav.transport.testing import Child, config_json  # noqa: E402
+from couav.transport.testing import config_json  # noqa: E402
 
 DEC, CEN, CENB = (
     "bench-dec",

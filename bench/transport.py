@@ -40,9 +40,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench import baseline  # noqa: E402
+from couav.supervise import Child  # noqa: E402
 from couav.transport import Bus, BusConfig, codec, free_port, keys  # noqa: E402
 from couav.transport import schemas as m  # noqa: E402
-from couav.transport.testing import Child, config_json  # noqa: E402
+from couav.transport.testing import config_json  # noqa: E402
 
 HANG_LEASE_MS = 1000
 HANG_KEEP_ALIVE = 4

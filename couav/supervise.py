@@ -55,103 +55,202 @@ class ChildFailed(CouavError):
 
 
 class Child:
-    """One child process, its output teed to a log file and scanned for a ready line."""
+    """One child process in its own process group, stopped by its own pid.
+
+    Its output is kept line by line (stdout in :meth:`lines`, stderr in :attr:`stderr_lines`),
+    and teed to ``<log_dir>/<name>.log`` when a log directory is given. Wait for a line with
+    :meth:`wait_for` (a pattern anywhere in the output so far) or :meth:`expect` (the next line
+    with a prefix, a line protocol's reply); ``stdin=True`` opens a pipe for :meth:`send`, and
+    :meth:`stop` then closes it first, a clean exit, before SIGTERM and SIGKILL.
+    """
 
     def __init__(
-        self, name: str, argv: Sequence[str], log_dir: Path, env: dict | None = None
+        self,
+        argv: Sequence[str],
+        *,
+        name: str | None = None,
+        log_dir: str | os.PathLike | None = None,
+        env: dict | None = None,
+        cwd: str | os.PathLike | None = None,
+        stdin: bool = True,
     ) -> None:
-        self.name = name
         self.argv = list(argv)
-        log_dir.mkdir(parents=True, exist_ok=True)
-        self.log_path = log_dir / f"{name}.log"
-        self._lines: list[str] = []
+        self.name = name or Path(self.argv[0]).name
+        self.log_path = Path(log_dir) / f"{self.name}.log" if log_dir is not None else None
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "w", encoding="utf-8") if self.log_path else None
+        self._lines: list[str] = []  # stdout
+        self.stderr_lines: list[str] = []
+        self._all: list[str] = []  # both, as they came
+        self.seen: list[str] = []  # the lines expect() went past
+        self._cursor = 0
         self._cond = threading.Condition()
-        full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
-        self._log = open(self.log_path, "w", encoding="utf-8")
         self.proc = subprocess.Popen(
             self.argv,
+            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
             stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            env=full_env,
+            stderr=subprocess.PIPE,
+            env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
+            cwd=cwd,
             start_new_session=True,
             text=True,
             bufsize=1,
         )
-        self._reader = threading.Thread(target=self._drain, name=f"drain-{name}", daemon=True)
-        self._reader.start()
+        self._readers = [
+            threading.Thread(target=self._read, args=(self.proc.stdout, self._lines), daemon=True),
+            threading.Thread(
+                target=self._read, args=(self.proc.stderr, self.stderr_lines), daemon=True
+            ),
+        ]
+        for t in self._readers:
+            t.start()
+
+    @classmethod
+    def python(cls, script: str, *args: str, **kw) -> Child:
+        """A Python script run by this interpreter."""
+        return cls([sys.executable, script, *args], **kw)
 
     @property
     def pid(self) -> int:
         return self.proc.pid
 
-    def _drain(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self._log.write(line)
-            self._log.flush()
+    def _read(self, stream, into: list[str]) -> None:
+        for line in stream:
             with self._cond:
-                self._lines.append(line.rstrip("\n"))
+                if self._log is not None:
+                    self._log.write(line)
+                    self._log.flush()
+                into.append(line.rstrip("\n"))
+                self._all.append(into[-1])
                 self._cond.notify_all()
         with self._cond:
             self._cond.notify_all()
 
+    def _ended(self) -> bool:
+        return self.proc.poll() is not None and not self._readers[0].is_alive()
+
+    def _tail(self) -> str:
+        return f"last output: {self._lines[-5:]}; stderr: {self.stderr_lines[-8:]}"
+
     def wait_for(self, pattern: str, timeout: float) -> re.Match:
-        """Block until a line of output matches ``pattern``; returns the match."""
+        """Block until a line of output (stdout or stderr) matches ``pattern``; the match."""
         rx = re.compile(pattern)
         deadline = time.monotonic() + timeout
-        seen = 0
         with self._cond:
             while True:
-                for line in self._lines[seen:]:
-                    m = rx.search(line)
-                    if m:
+                for line in self._all:
+                    if m := rx.search(line):
                         return m
-                seen = len(self._lines)
-                if self.proc.poll() is not None and not self._reader.is_alive():
-                    tail = "\n".join(self._lines[-10:])
+                if self._ended():
                     raise ChildFailed(
                         f"{self.name} exited with {self.proc.returncode} before printing "
-                        f"/{pattern}/; last output:\n{tail}"
+                        f"/{pattern}/; {self._tail()}"
                     )
                 left = deadline - time.monotonic()
                 if left <= 0:
+                    where = f" (log: {self.log_path})" if self.log_path else f"; {self._tail()}"
                     raise CouavTimeout(
-                        f"{self.name} did not print /{pattern}/ within {timeout:.0f} s (log: "
-                        f"{self.log_path})"
+                        f"{self.name} did not print /{pattern}/ within {timeout:.0f} s{where}"
                     )
                 self._cond.wait(min(left, 0.2))
 
-    def lines(self) -> list[str]:
+    def expect(self, prefix: str, timeout: float = 10.0) -> str:
+        """The next stdout line starting with ``prefix`` (the lines before it are kept in
+        :attr:`seen`)."""
+        deadline = time.monotonic() + timeout
         with self._cond:
-            return list(self._lines)
+            while True:
+                while self._cursor < len(self._lines):
+                    line = self._lines[self._cursor]
+                    self._cursor += 1
+                    self.seen.append(line)
+                    if line.startswith(prefix):
+                        return line
+                if self._ended():
+                    raise EOFError(
+                        f"{self.argv[1:3]} exited ({self.proc.returncode}) before {prefix!r}; "
+                        f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}"
+                    )
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(
+                        f"no line {prefix!r} from {self.argv[1:3]} in {timeout}s; "
+                        f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}"
+                    )
+                self._cond.wait(min(left, 0.2))
+
+    def forget(self) -> None:
+        """Drop every line printed so far, read or not: :meth:`expect` sees only what follows."""
+        with self._cond:
+            self._cursor = len(self._lines)
+            self.seen.clear()
+
+    def send(self, line: str) -> None:
+        """Write one line to the child's stdin."""
+        assert self.proc.stdin is not None, "started without stdin=True"
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def lines(self) -> list[str]:
+        """Every line of output so far, stdout and stderr as they came."""
+        with self._cond:
+            return list(self._all)
 
     def alive(self) -> bool:
         return self.proc.poll() is None
 
     def signal(self, sig: int) -> None:
-        if self.alive():
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                pass
+        """Signal the child's process group, only while the child is alive (never a reused id)."""
+        if self.proc.poll() is not None:
+            return
+        try:
+            os.killpg(self.proc.pid, sig)
+        except ProcessLookupError:
+            pass
 
-    def stop(self, timeout: float = 10.0) -> int | None:
-        """SIGTERM the child's group, then SIGKILL after ``timeout``; returns the exit code."""
-        self.signal(signal.SIGTERM)
+    def stop(self, timeout: float | None = None) -> int | None:
+        """Close stdin (a clean exit), then SIGTERM, then SIGKILL the group; the exit code.
+        ``timeout``: for each of the first two (default 2.5 s with stdin, else 10 s for SIGTERM)."""
+        if timeout is None:
+            timeout = 5.0 if self.proc.stdin is not None else 10.0
+        if self.proc.poll() is None:
+            self.signal(signal.SIGCONT)  # a stopped child cannot exit cleanly
+            if self.proc.stdin is not None:
+                try:
+                    self.proc.stdin.close()
+                except OSError:
+                    pass
+                self._wait(timeout / 2)
+            if self.proc.poll() is None:
+                self.signal(signal.SIGTERM)
+                if not self._wait(timeout / 2 if self.proc.stdin is not None else timeout):
+                    self.signal(signal.SIGKILL)
+                    self._wait(5.0)
+        for t in self._readers:
+            t.join(1.0)
+        if not any(t.is_alive() for t in self._readers):  # a grandchild may still hold a pipe
+            for stream in (self.proc.stdout, self.proc.stderr):
+                if stream is not None:
+                    stream.close()
+        with self._cond:
+            if self._log is not None:
+                self._log.close()
+                self._log = None
+        return self.proc.returncode
+
+    def _wait(self, timeout: float) -> bool:
         try:
             self.proc.wait(timeout)
+            return True
         except subprocess.TimeoutExpired:
-            self.signal(signal.SIGKILL)
-            self.proc.wait(5)
-        # the group may hold grandchildren that ignored SIGTERM
-        try:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-        self._reader.join(2)
-        self._log.close()
-        return self.proc.returncode
+            return False
+
+    def __enter__(self) -> Child:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
 
 
 class Supervisor:
@@ -162,7 +261,7 @@ class Supervisor:
         self.children: list[Child] = []
 
     def start(self, name: str, argv: Sequence[str], env: dict | None = None) -> Child:
-        child = Child(name, argv, self.log_dir, env)
+        child = Child(argv, name=name, log_dir=self.log_dir, env=env, stdin=False)
         self.children.append(child)
         return child
 

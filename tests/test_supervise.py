@@ -52,3 +52,29 @@ def test_sigterm_ignoring_child_is_killed(tmp_path):
         c.wait_for("up", 10)
         assert c.stop(timeout=0.5) is not None
         assert not c.alive()
+
+
+def test_one_child_for_a_line_protocol_too(tmp_path):
+    """The same Child talks a line protocol on stdin/stdout, hears stderr, and exits cleanly
+    when its stdin closes."""
+    from couav.supervise import Child
+
+    code = (
+        "import sys\n"
+        "print('hello', flush=True); print('warned', file=sys.stderr, flush=True)\n"
+        "for line in sys.stdin: print('echo ' + line.strip(), flush=True)\n"
+        "print('bye', flush=True)\n"
+    )
+    with Child([sys.executable, "-c", code], name="echo", log_dir=tmp_path) as c:
+        assert c.expect("hello", 10) == "hello"
+        assert c.wait_for("warned", 10)  # stderr is heard too
+        c.send("one")
+        c.send("two")
+        assert c.expect("echo two", 10) == "echo two" and "echo one" in c.seen
+        c.send("three")
+        c.expect("echo three", 10)
+        c.forget()
+        with pytest.raises(TimeoutError):
+            c.expect("echo", 0.3)  # nothing new after forget
+    assert c.proc.returncode == 0 and "bye" in c.lines()  # a clean exit on stdin's end
+    assert "warned" in (tmp_path / "echo.log").read_text()

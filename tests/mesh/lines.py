@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import queue
-
 
 def wait_line(child, prefix: str, timeout: float) -> str:
     """A line starting with ``prefix`` that the child printed already or prints within
@@ -19,12 +17,4 @@ def wait_line(child, prefix: str, timeout: float) -> str:
 
 def forget(child) -> None:
     """Drop every line the child printed so far (read or not): what follows is news."""
-    while True:
-        try:
-            line = child.lines.get_nowait()
-        except queue.Empty:
-            break
-        if line is None:
-            child.lines.put(None)
-            break
-    child.seen.clear()
+    child.forget()

@@ -19,8 +19,7 @@ import pytest
 
 from couav.mesh import Mesh, Topology
 from couav.records import read_record
-from couav.supervise import Supervisor
-from couav.transport.testing import Child
+from couav.supervise import Child, Supervisor
 from tests.mesh.conftest import left_behind, needs_namespaces, new_run, until
 from tests.mesh.lines import forget, wait_line
 

@@ -18,7 +18,7 @@ import pytest
 
 from couav.mesh import Mesh, Topology
 from couav.mesh import state as mesh_state
-from couav.transport.testing import Child
+from couav.supervise import Child
 from tests.mesh.conftest import left_behind, needs_namespaces, new_run, until
 
 pytestmark = [pytest.mark.slow, needs_namespaces]

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from couav.supervise import Child
 from couav.transport.config import free_port
-from couav.transport.testing import Child
 
 ROOT = Path(__file__).resolve().parents[2]
 PEER = str(Path(__file__).with_name("secure_peer.py"))

@@ -13,7 +13,7 @@ import pytest
 
 from bench import netem
 from bench.netem import LossyUdpRelay, TcpRelay
-from couav.transport.testing import Child
+from couav.supervise import Child
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -10,8 +10,8 @@ import sys
 
 import pytest
 
+from couav.supervise import Child
 from couav.transport.config import free_port
-from couav.transport.testing import Child
 from tests.monitor.conftest import Monitor, Proc
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]

@@ -14,10 +14,11 @@ import pytest
 
 import couav
 from couav.errors import CommandTimeout, UAVGone, UnknownUAV
+from couav.supervise import Child
 from couav.swarm.validate import check_task
 from couav.transport.bus import Bus
 from couav.transport.config import BusConfig, free_port
-from couav.transport.testing import Child, config_json
+from couav.transport.testing import config_json
 
 AGENT = str(Path(__file__).with_name("barrier_agent.py"))
 

@@ -13,11 +13,12 @@ from pathlib import Path
 
 import pytest
 
+from couav.supervise import Child
 from couav.transport import keys
 from couav.transport.bus import Bus
 from couav.transport.config import BusConfig, free_port
 from couav.transport.schemas import SyncArrival
-from couav.transport.testing import Child, config_json
+from couav.transport.testing import config_json
 
 AGENT = str(Path(__file__).with_name("barrier_agent.py"))
 

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from couav.transport.testing import Child, config_json
+from couav.supervise import Child
+from couav.transport.testing import config_json
 
 PEER = str(Path(__file__).with_name("transport_peer.py"))
 

@@ -7,8 +7,8 @@ import signal
 import sys
 import time
 
+from couav.supervise import Child
 from couav.transport import BusConfig, free_port
-from couav.transport.testing import Child
 
 LOCAL = '{"local": true}'
 
