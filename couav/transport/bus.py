@@ -54,13 +54,30 @@ def _close_all() -> None:
             pass
 
 
-# Zenoh's callback threads are not daemons, and the interpreter joins those *before* it runs
-# atexit hooks: a forgotten session would hang the process at exit. threading's own exit hook
-# runs before that join, so close every open Bus there (plain atexit as a fallback).
-try:
-    threading._register_atexit(_close_all)  # type: ignore[attr-defined]
-except (AttributeError, RuntimeError):  # pragma: no cover - other Pythons
-    atexit.register(_close_all)
+# Zenoh runs each Python callback in a thread that is no daemon, and the interpreter joins those
+# *before* it runs atexit hooks: a forgotten session would hang the process at exit. The main
+# thread counts as ended before that join begins, so a thread waiting on it closes every open
+# Bus in time. It is no daemon either, so that the interpreter waits for the close to finish
+# (a daemon thread would be cut off inside Zenoh). atexit stays, for an exit that never reaches
+# the join.
+_EXIT_WATCH: threading.Thread | None = None
+
+
+def _close_when_main_ends() -> None:
+    threading.main_thread().join()
+    _close_all()
+
+
+def _watch_exit() -> None:
+    global _EXIT_WATCH
+    if _EXIT_WATCH is None:
+        _EXIT_WATCH = threading.Thread(
+            target=_close_when_main_ends, name="couav-bus-exit", daemon=False
+        )
+        _EXIT_WATCH.start()
+
+
+atexit.register(_close_all)
 
 
 def _reason(err: DecodeError) -> str:
@@ -215,6 +232,7 @@ class Bus:
         """Exceptions raised by user callbacks (logged with their traceback)."""
         self._session, self.holds_rendezvous = open_session(self.config)
         _OPEN_BUSES.add(self)
+        _watch_exit()
         self._rendezvous_check: threading.Timer | None = None
         if self.config.rendezvous and not self.holds_rendezvous:
             self._rendezvous_check = threading.Timer(RENDEZVOUS_CHECK_S, self._check_rendezvous)
