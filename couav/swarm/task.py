@@ -199,20 +199,26 @@ def parse_task(doc: object) -> tuple[Task | None, list[Problem]]:
 def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[str] | None]:
     """Parse a task document (already loaded from JSON/YAML) into a :class:`Task`.
 
-    Returns the task built from every well-formed part and the list of problems found;
-    the task is None only when the document has no usable actions list at all. The third
-    item names the UAVs with an action that did not parse (their sequence cannot be
-    judged), or is None when an action's UAV itself is unknown. Callers that must not
-    proceed on problems use :func:`couav.swarm.validate.check_task`.
+    Returns the task built from every well-formed part and the list of problems found (the
+    document's own first, then by action); the task is None only when the document has no
+    usable actions list at all. The third item names the UAVs with an action that did not parse
+    (their sequence cannot be judged), or is None when an action's UAV itself is unknown.
+    Callers that must not proceed on problems use :func:`couav.swarm.validate.check_task`.
     """
+    task, found, incomplete = parse_task_indexed(doc)
+    return task, [p for _, p in found], incomplete
+
+
+def parse_task_indexed(
+    doc: object,
+) -> tuple[Task | None, list[tuple[int, Problem]], set[str] | None]:
+    """As :func:`parse_task_detailed`, each problem with the index of its action (-1: the
+    document's own keys), in that order."""
     if isinstance(doc, list):
         doc = {"actions": doc}  # a bare list of actions, as the original platform wrote them
     if not isinstance(doc, dict):
-        return (
-            None,
-            [Problem("", f"a task must be an object with an 'actions' list, got {describe(doc)}")],
-            None,
-        )
+        message = f"a task must be an object with an 'actions' list, got {describe(doc)}"
+        return None, [(-1, Problem("", message))], None
     problems: list[Problem] = []
     good: dict[str, Any] = {}
     for key, value in doc.items():  # key by key, so that one bad key keeps the others
@@ -229,15 +235,16 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
     raw_actions = doc.get("actions")
     if raw_actions is None:
         problems.append(Problem("actions", "is missing (a task is an ordered list of actions)"))
-        return None, problems, None
+        return None, [(-1, p) for p in problems], None
     if not isinstance(raw_actions, list):
         problems.append(
             Problem("actions", f"must be a list of actions, got {describe(raw_actions)}")
         )
-        return None, problems, None
+        return None, [(-1, p) for p in problems], None
     if not raw_actions:
         problems.append(Problem("actions", "is empty: a task needs at least one UAV's actions"))
     actions: list[TaskAction] = []
+    per_action: list[tuple[int, Problem]] = []
     incomplete: set[str] | None = set()
     for i, raw in enumerate(raw_actions):
         a, p = codec.parse(raw, TaskAction, f"actions[{i}]")
@@ -245,7 +252,7 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
         if not p:
             actions.append(a)
             continue
-        problems += p
+        per_action += [(i, x) for x in p]
         if incomplete is not None:
             uav = raw.get("uav") if isinstance(raw, dict) else None
             if codec.parse(uav, UavId)[1]:
@@ -256,4 +263,4 @@ def parse_task_detailed(doc: object) -> tuple[Task | None, list[Problem], set[st
         if all(a.uav != u for a in actions):
             problems.append(Problem(f"start.{u}", "names a UAV that has no actions"))
     task = msgspec.structs.replace(header, actions=tuple(actions))
-    return task, problems, incomplete
+    return task, [(-1, p) for p in problems] + per_action, incomplete

@@ -14,7 +14,7 @@ import numpy as np
 from couav.errors import Problem, ValidationError
 from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.steps import barrier_count
-from couav.swarm.task import Task, parse_task_detailed
+from couav.swarm.task import Task, parse_task_indexed
 from couav.transport.actions import Goby, Goto, Land, Rtl, Takeoff, TaskAction, Trajectory
 
 FINAL_KINDS = ("land", "rtl")
@@ -22,6 +22,10 @@ FINAL_KINDS = ("land", "rtl")
 
 def _path(index: int) -> str:
     return f"actions[{index}]"
+
+
+Found = list[tuple[int, Problem]]
+"""Problems with the index of the action each is about (they are reported in that order)."""
 
 
 def _geodetic(a: TaskAction) -> bool:
@@ -37,53 +41,41 @@ def _ordinal(n: int) -> str:
     return f"{n}{suffix}"
 
 
-def _sequence_problems(task: Task, skip: set[str]) -> list[Problem]:
+def _sequence_problems(task: Task, skip: set[str]) -> Found:
     """First/last kinds, step order, and where synchronised actions may stand."""
-    problems: list[Problem] = []
+    problems: Found = []
     for uav in task.uavs:
         if uav in skip:
             continue
         acts = task.indexed(uav)
         (i0, first), (i1, last) = acts[0], acts[-1]
         if first.kind != "takeoff":
-            problems.append(
-                Problem(
-                    f"{_path(i0)}.kind",
-                    f"{uav}'s first action must be takeoff, got {first.kind}",
-                )
-            )
+            message = f"{uav}'s first action must be takeoff, got {first.kind}"
+            problems.append((i0, Problem(f"{_path(i0)}.kind", message)))
         if last.kind not in FINAL_KINDS:
-            problems.append(
-                Problem(
-                    f"{_path(i1)}.kind",
-                    f"{uav}'s last action must be land or rtl, got {last.kind}",
-                )
-            )
+            message = f"{uav}'s last action must be land or rtl, got {last.kind}"
+            problems.append((i1, Problem(f"{_path(i1)}.kind", message)))
         prev: tuple[int, TaskAction] | None = None
         for i, a in acts:
             if prev is not None:
                 j, p = prev
                 if a.step < p.step:
-                    problems.append(
-                        Problem(
-                            f"{_path(i)}.step",
-                            f"steps out of order for {uav}: step {a.step} comes after step "
-                            f"{p.step} ({_path(j)})",
-                        )
+                    message = (
+                        f"steps out of order for {uav}: step {a.step} comes after step "
+                        f"{p.step} ({_path(j)})"
                     )
+                    problems.append((i, Problem(f"{_path(i)}.step", message)))
                 elif a.step == p.step and p.sync:
-                    problems.append(
-                        Problem(
-                            f"{_path(i)}.step",
-                            f"step {a.step} of {uav} already ended at its synchronised action "
-                            f"{_path(j)}; a synchronised action must be the last of its step",
-                        )
+                    message = (
+                        f"step {a.step} of {uav} already ended at its synchronised action "
+                        f"{_path(j)}; a synchronised action must be the last of its step"
                     )
+                    problems.append((i, Problem(f"{_path(i)}.step", message)))
             prev = (i, a)
     return problems
 
 
-def _sync_count_problems(task: Task) -> list[Problem]:
+def _sync_count_problems(task: Task) -> Found:
     counts = {u: sum(a.sync for a in task.actions_of(u)) for u in task.uavs}
     if len(set(counts.values())) <= 1:
         return []
@@ -96,14 +88,12 @@ def _sync_count_problems(task: Task) -> list[Problem]:
         if c != ref:
             acts = task.indexed(u)
             syncs = [(i, a) for i, a in acts if a.sync]
-            where = _path((syncs[-1] if syncs else acts[-1])[0])
-            problems.append(
-                Problem(
-                    f"{where}.sync",
-                    f"{u} has {c} synchronised actions but {ref_uav} has {ref}: every UAV must "
-                    "meet every barrier, or they wait forever",
-                )
+            at = (syncs[-1] if syncs else acts[-1])[0]
+            message = (
+                f"{u} has {c} synchronised actions but {ref_uav} has {ref}: every UAV must "
+                "meet every barrier, or they wait forever"
             )
+            problems.append((at, Problem(f"{_path(at)}.sync", message)))
     return problems
 
 
@@ -164,24 +154,25 @@ def _trajectory_points(a: Trajectory, frame: LocalFrame | None) -> list[tuple[fl
     return [(e + origin[0], n + origin[1]) for e, n in pts]
 
 
-def _geofence_problems(task: Task) -> list[Problem]:
+def _geofence_problems(task: Task) -> Found:
     fence = task.geofence
     if fence is None:
         return []
-    problems = []
+    problems: Found = []
     horizontal = fence.polygon is not None or fence.center is not None
     positions = planned_positions(task)
     for i, a in task.indexed():
-        path = _path(i)
+
+        def problem(key: str, message: str, i: int = i) -> None:
+            problems.append((i, Problem(f"{_path(i)}.{key}", message)))
+
         pos = positions.get(i)
         if pos is None:
             if horizontal and (_geodetic(a) or _local(a) or isinstance(a, Goby)):
-                problems.append(
-                    Problem(
-                        f"{path}.lat" if _geodetic(a) else f"{path}.north",
-                        "target cannot be checked against the geofence: lat/lon targets need the "
-                        "task's origin",
-                    )
+                problem(
+                    "lat" if _geodetic(a) else "north",
+                    "target cannot be checked against the geofence: lat/lon targets need the "
+                    "task's origin",
                 )
             continue
         e, n, up = pos
@@ -189,53 +180,28 @@ def _geofence_problems(task: Task) -> list[Problem]:
             frame = _task_frame(task)
             for k, (pe, pn) in enumerate(_trajectory_points(a, frame) or []):
                 if not fence.contains_horizontal(pe, pn):
-                    problems.append(
-                        Problem(
-                            f"{path}.points[{k}]",
-                            f"point (east {pe:.1f} m, north {pn:.1f} m) is outside the geofence",
-                        )
+                    problem(
+                        f"points[{k}]",
+                        f"point (east {pe:.1f} m, north {pn:.1f} m) is outside the geofence",
                     )
                     break
+        where = f"(east {e:.1f} m, north {n:.1f} m)"
         moves = isinstance(a, (Goto, Goby, Rtl)) or _geodetic(a) or _local(a)
         if moves and not fence.contains_horizontal(e, n):
             key = "lat" if _geodetic(a) else "north" if _local(a) or isinstance(a, Goby) else "kind"
-            problems.append(
-                Problem(
-                    f"{path}.{key}",
-                    f"target (east {e:.1f} m, north {n:.1f} m) is outside the geofence",
-                )
-            )
+            problem(key, f"target {where} is outside the geofence")
         if isinstance(a, Takeoff) and not fence.contains_horizontal(e, n):
-            problems.append(
-                Problem(
-                    f"{path}.kind",
-                    f"{a.uav} starts (east {e:.1f} m, north {n:.1f} m) outside the geofence",
-                )
-            )
+            problem("kind", f"{a.uav} starts {where} outside the geofence")
         sets_alt = isinstance(a, (Takeoff, Trajectory)) or getattr(a, "alt", None) is not None
         if sets_alt and fence.max_alt is not None and up > fence.max_alt:
-            problems.append(
-                Problem(
-                    f"{path}.alt",
-                    f"altitude {up:g} m is above the geofence's max_alt {fence.max_alt:g} m",
-                )
-            )
-        if (
-            sets_alt
-            and fence.min_alt is not None
-            and isinstance(a, (Goto, Goby))
-            and up < fence.min_alt
-        ):
-            problems.append(
-                Problem(
-                    f"{path}.alt",
-                    f"altitude {up:g} m is below the geofence's min_alt {fence.min_alt:g} m",
-                )
-            )
+            problem("alt", f"altitude {up:g} m is above the geofence's max_alt {fence.max_alt:g} m")
+        low = fence.min_alt is not None and isinstance(a, (Goto, Goby)) and up < fence.min_alt
+        if sets_alt and low:
+            problem("alt", f"altitude {up:g} m is below the geofence's min_alt {fence.min_alt:g} m")
     return problems
 
 
-def semantic_problems(task: Task, incomplete: set[str] | None = frozenset()) -> list[Problem]:
+def semantic_problems(task: Task, incomplete: set[str] | None = frozenset()) -> Found:
     """Problems of the well-formed part of a task (kinds in sequence, barriers, geofence).
 
     ``incomplete``: UAVs with an action that did not parse, whose sequence is not judged
@@ -252,19 +218,11 @@ def semantic_problems(task: Task, incomplete: set[str] | None = frozenset()) -> 
 
 
 def _all_problems(doc: object) -> tuple[Task | None, list[Problem]]:
-    task, problems, incomplete = parse_task_detailed(doc)
+    task, found, incomplete = parse_task_indexed(doc)
     if task is not None:
-        problems = problems + semantic_problems(task, incomplete)
-    return task, sorted(problems, key=lambda p: (_index_of(p.path), p.path))
-
-
-def _index_of(path: str) -> int:
-    if path.startswith("actions[") and "]" in path:
-        try:
-            return int(path[len("actions[") : path.index("]")])
-        except ValueError:
-            pass
-    return -1
+        found = found + semantic_problems(task, incomplete)
+    # by action, the document's own keys first; within an action as they were found
+    return task, [p for _, p in sorted(found, key=lambda x: x[0])]
 
 
 def problems_of(doc: object) -> list[Problem]:

@@ -215,7 +215,8 @@ def test_top_level_problems():
     doc["policy"] = "retry"
     doc["version"] = 2
     doc["geofence"] = {"polygon": [[0, 0], [1, 1]], "max_alt": -1}
-    assert paths(doc) == ["geofence.max_alt", "geofence.polygon", "policy", "version"]
+    # in the order the file says them (not sorted by their text)
+    assert paths(doc) == ["version", "policy", "geofence.polygon", "geofence.max_alt"]
 
 
 def test_check_task_raises_with_all_problems():
