@@ -49,7 +49,7 @@ from couav.agent.task_runner import TaskRunner
 from couav.errors import CouavError, DecodeError, ValidationError, is_number
 from couav.geo import GeoPoint
 from couav.transport import actions as act
-from couav.transport import keys
+from couav.transport import codec, keys
 from couav.transport.bus import Bus, BusConfig
 from couav.transport.codec import peek
 from couav.transport.replay import ReplayGuard
@@ -110,19 +110,6 @@ class _Received:
 def _finite(v: float) -> float | None:
     """A telemetry reading, or None where the autopilot gave none (NaN)."""
     return v if is_number(v) else None
-
-
-def _clean(data: Any) -> Any:
-    """Event data as msgpack-able, finite values (NaN becomes None)."""
-    if isinstance(data, float):
-        return data if math.isfinite(data) else None
-    if isinstance(data, dict):
-        return {str(k): _clean(v) for k, v in data.items()}
-    if isinstance(data, (list, tuple)):
-        return [_clean(v) for v in data]
-    if data is None or isinstance(data, (bool, int, str)):
-        return data
-    return str(data)
 
 
 class Agent:
@@ -200,7 +187,7 @@ class Agent:
 
     def emit_event(self, kind: str, severity: str, message: str, **data: Any) -> None:
         t = time.time()
-        data = _clean(data)
+        data = codec.plain(data, otherwise=str)  # msgpack-able, finite (NaN: null)
         level = {"info": logging.INFO, "warning": logging.WARNING}.get(severity, logging.ERROR)
         log.log(level, "%s [%s] %s: %s", self.uav_id, severity, kind, message)
         if self.recorder is not None:

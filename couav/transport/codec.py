@@ -194,10 +194,20 @@ def validate(obj: T) -> T:
     return convert(data, type(obj))
 
 
-def plain(obj: Any) -> Any:
+def plain(obj: Any, otherwise: Any = None) -> Any:
     """A struct (or anything msgspec encodes) as JSON-able plain data: maps, lists, numbers
-    (numpy scalars too), strings, null."""
-    return msgspec.json.decode(msgspec.json.encode(obj, enc_hook=_enc_hook))
+    (numpy scalars too), strings, null; NaN and infinity become null. ``otherwise``: what to
+    make of any other object (say ``str``); without it such an object is a TypeError."""
+
+    def hook(o: Any) -> Any:
+        try:
+            return _enc_hook(o)
+        except TypeError:
+            if otherwise is None:
+                raise
+            return otherwise(o)
+
+    return msgspec.json.decode(msgspec.json.encode(obj, enc_hook=hook))
 
 
 # ---- free-form data ----------------------------------------------------------------------------
