@@ -1,6 +1,6 @@
 """Agent benchmark: what one agent costs on its companion computer, and how fast it acknowledges.
 
-    .venv/bin/python bench/agent.py [--seconds 20]
+    .venv/bin/python -m bench.agent [--seconds 20]
 
 A ``couav sim`` (one vehicle, real time) and a ``couav agent`` (10 Hz status, recording)
 run as separate processes on free loopback ports; this process is the ground station.
@@ -33,14 +33,11 @@ import threading
 import time
 from pathlib import Path
 
+from couav.supervise import Supervisor, free_udp_port
+from couav.transport.config import free_port
+from tests.agent.ground import Ground  # the test-side ground station
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-
-from agent.ground import Ground  # noqa: E402  (tests/agent/ground.py: the test-side ground station)
-
-from couav.supervise import Supervisor, free_udp_port  # noqa: E402
-from couav.transport.config import free_port  # noqa: E402
 
 BASELINE = """
 import sys, time

@@ -1,8 +1,8 @@
 r"""Reliability and security benchmark: hostile payloads, intruders, SIGKILL, partitions, a soak.
 
-    .venv/bin/python bench/reliability.py            # quick: 100,000 payloads, 60 s soak
-    .venv/bin/python bench/reliability.py --full     # 10-minute soak
-    .venv/bin/python bench/reliability.py --only \
+    .venv/bin/python -m bench.reliability            # quick: 100,000 payloads, 60 s soak
+    .venv/bin/python -m bench.reliability --full     # 10-minute soak
+    .venv/bin/python -m bench.reliability --only \
         fuzz,auth,kill9,router,partition,partition_abort,soak
 
 Every part runs real processes on free loopback ports (multicast off): ``couav sim`` and
@@ -67,19 +67,17 @@ import threading
 import time
 from pathlib import Path
 
+from bench.netem import TcpRelay
+from couav.errors import CouavError
+from couav.supervise import Supervisor, free_udp_port
+from couav.transport import codec, keys
+from couav.transport import schemas as m
+from couav.transport.actions import parse as parse_action
+from couav.transport.bus import Bus, BusConfig
+from couav.transport.config import free_port
+from tests.reliability.hostile import random_payloads, valid_examples  # shared with the fuzz tests
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-
-from bench.netem import TcpRelay  # noqa: E402
-from couav.errors import CouavError  # noqa: E402
-from couav.supervise import Supervisor, free_udp_port  # noqa: E402
-from couav.transport import codec, keys  # noqa: E402
-from couav.transport import schemas as m  # noqa: E402
-from couav.transport.actions import parse as parse_action  # noqa: E402
-from couav.transport.bus import Bus, BusConfig  # noqa: E402
-from couav.transport.config import free_port  # noqa: E402
-from tests.reliability.hostile import random_payloads, valid_examples  # noqa: E402
 
 UAV = "uav1"
 SHARE = (("cmd", 0.50), ("param", 0.20), ("task", 0.20), ("syncmsg", 0.05), ("ping", 0.05))
