@@ -3,7 +3,7 @@
 One Zenoh session. Agents are discovered by liveliness (``couav/alive/<id>``); the
 latest :class:`Status` of each is kept; statuses and events reach the application as
 callbacks or async streams. Commands go to one UAV, a set, or all at once (sent
-concurrently through :class:`~couav.swarm.fanout.FanOut`), and come back as the
+concurrently through :meth:`Fleet.fan_out`), and come back as the
 agents' acknowledgements. ``ping`` and ``send_sync_msg`` are the paper's swarm APIs;
 ``run`` hands out a task and follows it to the end (:mod:`couav.swarm.distribute`).
 
@@ -21,8 +21,9 @@ import itertools
 import logging
 import secrets
 import time
-from collections.abc import AsyncIterator, Callable, Iterable
-from typing import Any, Literal
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Generic, Literal, TypeVar
 
 import numpy as np
 
@@ -37,7 +38,6 @@ from couav.errors import (
 )
 from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.distribute import TaskReport, run_task
-from couav.swarm.fanout import FanOut, PerUAV
 from couav.transport import actions as act
 from couav.transport import codec, keys
 from couav.transport.actions import Action
@@ -57,6 +57,26 @@ from couav.transport.schemas import (
 )
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class PerUAV(Generic[T]):
+    """The outcome for one UAV: ``value`` or ``error`` (a :class:`CouavError`)."""
+
+    uav_id: str
+    value: T | None = None
+    error: CouavError | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+    def unwrap(self) -> T:
+        if self.error is not None:
+            raise self.error
+        return self.value  # type: ignore[return-value]
+
 
 Wait = Literal["accepted", "done"]
 Targets = str | Iterable[str]
@@ -92,7 +112,7 @@ class _Broadcast:
             self.queues.remove(q)
 
 
-class Fleet(FanOut):
+class Fleet:
     """The fleet as an application sees it. ``async with couav.Fleet() as fleet: ...``
 
     ``config``: how to join the bus (default: the zero-config local rendezvous).
@@ -360,6 +380,28 @@ class Fleet(FanOut):
             )
         return ids
 
+    async def fan_out(
+        self, targets: Targets, one: Callable[[str], Awaitable[T]]
+    ) -> dict[str, PerUAV[T]]:
+        """``one(uav_id)`` for every target at once: a :class:`PerUAV` per UAV, in order.
+
+        The one fan-out of every fleet-wide operation (Skybrush-style: an operation writes only
+        its single-UAV step). Targets are resolved first (UnknownUAV before anything is sent);
+        a UAV's CouavError is that UAV's ``error``, never everyone's; anything else is a bug and
+        is raised.
+        """
+        ids = self.resolve(targets)
+        results = await asyncio.gather(*(one(u) for u in ids), return_exceptions=True)
+        out: dict[str, PerUAV[T]] = {}
+        for u, r in zip(ids, results):
+            if isinstance(r, CouavError):
+                out[u] = PerUAV(u, error=r)
+            elif isinstance(r, BaseException):
+                raise r
+            else:
+                out[u] = PerUAV(u, value=r)
+        return out
+
     # ---- the common frame -------------------------------------------------------------------
 
     @property
@@ -550,9 +592,8 @@ class Fleet(FanOut):
         ValidationError before anything is sent.
         """
         action = _action(action, args)
-        ids = self.resolve(targets)
         return await self.fan_out(
-            ids,
+            targets,
             lambda u: self.command_one(u, action, wait=wait, timeout=timeout, priority=priority),
         )
 
@@ -752,7 +793,7 @@ class Fleet(FanOut):
     async def ping_many(
         self, targets: Targets = "all", timeout: float = 2.0
     ) -> dict[str, PerUAV[float]]:
-        return await self.fan_out(self.resolve(targets), lambda u: self.ping(u, timeout))
+        return await self.fan_out(targets, lambda u: self.ping(u, timeout))
 
     async def send_sync_msg(
         self,
