@@ -50,3 +50,16 @@ def test_bad_params_file_names_the_problem(tmp_path):
         and "below battery_warn_pct" in p.stderr
     )
     assert "Traceback" not in p.stderr
+
+
+def test_the_deployment_file_is_config_and_the_old_name_still_works_with_a_warning():
+    for flag in ("--config", "--zenoh"):
+        p = run("--id", "u1", "--autopilot", "udpin://127.0.0.1:1", flag, "/nonexistent.toml")
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == 1 and "deployment file /nonexistent.toml does not exist" in lines[-1]
+        old = [line for line in lines if "deprecated" in line]
+        assert old == (
+            []
+            if flag == "--config"
+            else ["couav agent: --zenoh is deprecated and goes in the next release: use --config"]
+        )

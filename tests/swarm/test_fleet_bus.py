@@ -20,7 +20,7 @@ from couav.transport.bus import Bus
 from couav.transport.config import BusConfig, free_port
 from couav.transport.testing import config_json
 
-AGENT = str(Path(__file__).with_name("barrier_agent.py"))
+AGENT = str(Path(__file__).parents[1] / "agent" / "barrier_agent.py")
 
 
 @pytest.fixture
