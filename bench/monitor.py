@@ -220,7 +220,7 @@ def measure(which: str, args, tmp: Path) -> dict:
     dep.write_text(f'[bus]\nlisten = ["tcp/127.0.0.1:{port}"]\nrendezvous = "off"\n')
     py = sys.executable
     mon = Child(
-        [py, "-m", "couav.cli.main", "monitor", "--http", "127.0.0.1:0", "--zenoh", str(dep)],
+        [py, "-m", "couav.cli.main", "monitor", "--http", "127.0.0.1:0", "--config", str(dep)],
         env,
         cwd,
         tmp / f"{which}-monitor.log",

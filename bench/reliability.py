@@ -22,7 +22,7 @@ Every part runs real processes on free loopback ports (multicast off): ``couav s
   bad query. The agent exposes no rejection counter of its own, so these observed rejections
   are what is counted.
 - **auth**: a secured deployment (docs/deployment.md, certificates by scripts/make-certs.sh) with
-  ``couav router --deployment`` and the agent as identity ``uav2``; an intruder authenticated as
+  ``couav router --config`` and the agent as identity ``uav2``; an intruder authenticated as
   ``uav1`` puts commands, parameter sets and tasks on ``couav/uav2/*``; ``unauthorised_commands_
   accepted`` counts acks (any state) of the intruder's commands seen by the ground station (which
   would mean the agent received them); the ground station's own command must be acknowledged.
@@ -37,7 +37,7 @@ Every part runs real processes on free loopback ports (multicast off): ``couav s
   ``listen``). ``soak_messages_lost``: sequence numbers missing per UAV after each one's first
   message; ``soak_memory_growth_pct``: the subscriber's VmRSS at the end against 10 s in.
 
-- **router**: two StepBarrier agents (tests/swarm/barrier_agent.py) that only know a ``couav
+- **router**: two StepBarrier agents (tests/agent/barrier_agent.py) that only know a ``couav
   router``; the router gets SIGKILL after step 0; ``router_kill_sync_continued``: steps 1-5 still
   release on both, peer to peer.
 - **partition**: two StepBarrier agents whose only link is a TCP relay in this process
@@ -380,7 +380,7 @@ def run_auth(workdir: Path, n: int = 300) -> dict:
     stop = threading.Event()
     buses: list[Bus] = []
     try:
-        router = sup.couav("router", "router", "--deployment", str(path))
+        router = sup.couav("router", "router", "--config", str(path))
         router.wait_for("couav router", 30)
         gs = Bus(dep.bus_config("gs"))
         buses.append(gs)
@@ -390,7 +390,7 @@ def run_auth(workdir: Path, n: int = 300) -> dict:
             sup,
             {},
             uav="uav2",
-            agent_args=("--zenoh", str(path)),
+            agent_args=("--config", str(path)),
             agent_env={"COUAV_IDENTITY": "uav2"},
         )
         wait(lambda: len(watch.status_rx) >= 5, 20)
@@ -546,9 +546,9 @@ def run_kill9_trials(workdir: Path, seed: int, trials: int) -> dict:
     }
 
 
-# ---- router kill and partition: StepBarrier agents (tests/swarm/barrier_agent.py) -------------
+# ---- router kill and partition: StepBarrier agents (tests/agent/barrier_agent.py) -------------
 
-BARRIER_AGENT = str(ROOT / "tests" / "swarm" / "barrier_agent.py")
+BARRIER_AGENT = str(ROOT / "tests" / "agent" / "barrier_agent.py")
 
 
 class Lines:

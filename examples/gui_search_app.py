@@ -68,10 +68,10 @@ def live_fleet(
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--zenoh", metavar="CONFIG", help="deployment file (TOML) with a [bus] table")
+    ap.add_argument("--config", metavar="FILE", help="deployment file (TOML) with a [bus] table")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO)
-    bus_config = bus_config_from_file(args.zenoh)
+    bus_config = bus_config_from_file(args.config)
 
     from couav.plan import planners
     from couav.plan.handoff import flight_steps

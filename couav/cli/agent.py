@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from couav.cli.options import add_config
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -19,9 +21,7 @@ def register(subparsers) -> None:
         metavar="URL",
         help="MAVSDK connection URL, e.g. udpin://127.0.0.1:14541 (the simulator's vehicle 1)",
     )
-    p.add_argument(
-        "--zenoh", metavar="CONFIG", help="deployment file (TOML) with the bus configuration"
-    )
+    add_config(p)
     p.add_argument("--record", metavar="DIR", help="write the flight record into DIR")
     p.add_argument(
         "--record-source",
@@ -72,7 +72,7 @@ def run(args) -> int:
     config = AgentConfig(
         uav_id=args.id,
         autopilot_url=args.autopilot,
-        bus=bus_config_from_file(args.zenoh) if args.zenoh else None,
+        bus=bus_config_from_file(args.config) if args.config else None,
         record_dir=Path(args.record) if args.record else None,
         params=params,
         connect_timeout_s=args.connect_timeout,

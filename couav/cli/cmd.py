@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from couav.cli.options import add_config
 from couav.errors import ValidationError
 
 
@@ -29,7 +30,7 @@ def register(sub) -> None:
     )
     p.add_argument("--timeout", type=float, default=5.0, metavar="S")
     p.add_argument("--priority", choices=("normal", "high"), default="normal")
-    p.add_argument("--config", help="deployment file (TOML) with the bus configuration")
+    add_config(p)
     p.set_defaults(func=run)
 
 

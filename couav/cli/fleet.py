@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from couav.cli.options import add_config
+
 
 def register(sub) -> None:
     p = sub.add_parser("fleet", help="the fleet: who is alive, and their state")
@@ -11,7 +13,7 @@ def register(sub) -> None:
     s = fsub.add_parser(
         "status", help="table of the UAVs alive now (id, mode, armed, position, battery, step)"
     )
-    s.add_argument("--config", help="deployment file (TOML) with the bus configuration")
+    add_config(s)
     s.add_argument(
         "--wait",
         type=float,

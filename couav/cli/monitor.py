@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from couav.cli.options import add_config
+
 
 def _address(text: str):
     from couav.errors import ValidationError
@@ -38,11 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="HOST:PORT",
         help="address to serve the page on (default 127.0.0.1:8080; port 0 picks a free one)",
     )
-    p.add_argument(
-        "--zenoh",
-        metavar="CONFIG",
-        help="deployment file (TOML) whose [bus] table says how to join",
-    )
+    add_config(p, "the deployment file (TOML): its [bus] table says how to join")
     p.add_argument(
         "--comm-range",
         type=_positive,
@@ -79,8 +77,8 @@ def run(args: argparse.Namespace) -> int:
     cap = args.battery_capacity_kj * 1000.0 if args.battery_capacity_kj else None
     config = MonitorConfig(comm_range_m=args.comm_range, battery_capacity_j=cap)
     # a bad deployment file or tile source: one line, before anything starts
-    bus_config = bus_config_from_file(args.zenoh)
-    settings = settings_from_file(args.zenoh)
+    bus_config = bus_config_from_file(args.config)
+    settings = settings_from_file(args.config)
     tiles = Tiles.from_arg(args.tiles or settings.tiles)
     run_monitor(
         args.http,

@@ -7,6 +7,8 @@ import re
 import signal
 import threading
 
+from couav.cli.options import add_config
+
 
 def _endpoint(text: str) -> str:
     if not re.fullmatch(r"(tcp|udp|tls|quic|ws)/.+:\d{1,5}", text):
@@ -30,13 +32,10 @@ def register(subparsers) -> None:
         type=_endpoint,
         help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)",
     )
-    p.add_argument("--config", metavar="FILE", help="deployment file (TOML)")
-    p.add_argument(
-        "--deployment",
-        metavar="FILE",
-        help="secured deployment file (docs/deployment.md): TLS, user/password and ACL of its "
-        "router "
-        "identity; excludes the other options",
+    add_config(
+        p,
+        "the deployment file (TOML); a secured one (docs/deployment.md) gives the router's TLS, "
+        "user/password and ACL, and excludes the other options",
     )
     p.add_argument(
         "--auth", metavar="FILE", help="user/password file, one 'user:password' per line"
@@ -51,25 +50,17 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from couav.errors import ValidationError
+    from couav.transport.deployment import is_secured, router_bus_config
     from couav.transport.router import serve
 
-    if args.deployment:
-        if (
-            args.config
-            or args.listen
-            or args.auth
-            or args.tls_cert
-            or args.tls_key
-            or args.tls_root_ca
-        ):
+    if args.config and is_secured(args.config):
+        if args.listen or args.auth or args.tls_cert or args.tls_key or args.tls_root_ca:
             raise ValidationError(
-                "--deployment gives the router's whole configuration: drop --config, --listen, "
+                "a secured deployment gives the router's whole configuration: drop --listen, "
                 "--auth and --tls-*",
-                path="deployment",
+                path="config",
             )
-        from couav.transport.deployment import router_bus_config
-
-        config = router_bus_config(args.deployment)
+        config = router_bus_config(args.config)
     else:
         config = _flags_config(args)
     stop = threading.Event()

@@ -6,6 +6,7 @@ import asyncio
 import sys
 from typing import Any
 
+from couav.cli.options import add_config
 from couav.errors import CouavError, ValidationError
 
 
@@ -59,7 +60,7 @@ def register(sub) -> None:
         choices=("abort", "continue"),
         help="override the task's policy for a dead member",
     )
-    r.add_argument("--config", help="deployment file (TOML)")
+    add_config(r)
     r.add_argument("--timeout", type=float, default=3600.0, help="give up after this many seconds")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
     r.set_defaults(func=run_run)

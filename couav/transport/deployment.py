@@ -393,8 +393,14 @@ def bus_config_for(path: str | os.PathLike, identity: str | None = None) -> BusC
     return Deployment.from_file(path).bus_config(name)
 
 
+def is_secured(path: str | os.PathLike) -> bool:
+    """``path`` is a secured deployment (it has a ``[deployment]`` table and its identities)."""
+    return "deployment" in load_deployment(path)
+
+
 def router_bus_config(path: str | os.PathLike) -> BusConfig:
-    """The router's BusConfig in the deployment file ``path`` (``couav router --deployment``)."""
+    """The router's BusConfig in the secured deployment file ``path`` (``couav router
+    --config``)."""
     dep = Deployment.from_file(path)
     return dep.bus_config(dep.router_identity.name)
 

@@ -84,7 +84,7 @@ class Field:
                         u,
                         "--autopilot",
                         f"udpin://127.0.0.1:{14540 + k}",
-                        "--zenoh",
+                        "--config",
                         conf,
                         "--record",
                         str(root / "rec" / u),

@@ -242,7 +242,7 @@ def test_search_example_plans_and_shows_the_plan_before_flying(fleet):
         'rendezvous = "off"\n'
     )
     app = Proc(
-        [sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--zenoh", str(dep)],
+        [sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--config", str(dep)],
         tmp / "search-app.log",
     )
     try:
@@ -320,20 +320,20 @@ def test_cli_bad_arguments_are_one_line(tmp_path, capsys):
     assert rc == 2 and "--http" in err and len(err.strip().splitlines()) == 1
     rc, err = run("--comm-range", "-5")
     assert rc == 2 and "--comm-range: must be > 0, got -5" in err
-    rc, err = run("--zenoh", str(tmp_path / "missing.toml"), "--http", "127.0.0.1:0")
+    rc, err = run("--config", str(tmp_path / "missing.toml"), "--http", "127.0.0.1:0")
     assert rc == 1 and "does not exist" in err and len(err.strip().splitlines()) == 1
     rc, err = run("--tiles", str(tmp_path / "nowhere"), "--http", "127.0.0.1:0")
     assert rc == 1 and "no such folder" in err and len(err.strip().splitlines()) == 1
     weak = tmp_path / "weak.toml"
     weak.write_text('[monitor]\nsecret = "short"\ncolour = 1\n')
-    rc, err = run("--zenoh", str(weak), "--http", "127.0.0.1:0")
+    rc, err = run("--config", str(weak), "--http", "127.0.0.1:0")
     assert rc == 1 and "monitor.secret" in err and "monitor.colour" in err, err
     dep = tmp_path / "d.toml"
     dep.write_text(f'[bus]\nlisten = ["tcp/127.0.0.1:{free_port()}"]\nrendezvous = "off"\n')
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
-        rc, err = run("--zenoh", str(dep), "--http", f"127.0.0.1:{busy.getsockname()[1]}")
+        rc, err = run("--config", str(dep), "--http", f"127.0.0.1:{busy.getsockname()[1]}")
     assert rc == 1 and "cannot serve" in err and len(err.strip().splitlines()) == 1, err
 
 

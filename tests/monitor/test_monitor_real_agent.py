@@ -108,7 +108,7 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
                     f"uav{i}",
                     "--autopilot",
                     f"udpin://127.0.0.1:{base + i}",
-                    "--zenoh",
+                    "--config",
                     str(peer),
                 ],
                 tmp_path / f"agent{i}.log",
@@ -210,7 +210,7 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         # the GUI-API search example: plan from where they stand, shown first, then flown when asked
         # to
         app = Proc(
-            [sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--zenoh", str(peer)],
+            [sys.executable, str(REPO / "examples" / "gui_search_app.py"), "--config", str(peer)],
             tmp_path / "search-app.log",
         )
         procs.append(app)

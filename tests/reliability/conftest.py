@@ -49,10 +49,8 @@ def deployment(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def secured_router(deployment):
-    """``couav router --deployment`` in its own process for the module's tests."""
-    child = Child(
-        [sys.executable, "-m", "couav.cli.main", "router", "--deployment", str(deployment)]
-    )
+    """``couav router --config`` (a secured deployment) in its own process, for the module."""
+    child = Child([sys.executable, "-m", "couav.cli.main", "router", "--config", str(deployment)])
     try:
         child.expect("couav router", timeout=30)
         yield child

@@ -1,7 +1,7 @@
 """Who may do what: a secured deployment (mutual TLS, user/password, ACL) with real processes.
 
 The worked example of docs/deployment.md, certificates from scripts/make-certs.sh, the router
-``couav router --deployment`` on a free port, every other identity in its own process.
+``couav router --config`` on a free port, every other identity in its own process.
 """
 
 from __future__ import annotations
@@ -188,7 +188,7 @@ def test_router_cli_refuses_a_bad_deployment_in_one_line(tmp_path, deployment):
             "-m",
             "couav.cli.main",
             "router",
-            "--deployment",
+            "--config",
             str(tmp_path / "nope.toml"),
         ],
         capture_output=True,
@@ -203,7 +203,7 @@ def test_router_cli_refuses_a_bad_deployment_in_one_line(tmp_path, deployment):
             "-m",
             "couav.cli.main",
             "router",
-            "--deployment",
+            "--config",
             str(deployment),
             "--listen",
             "tcp/127.0.0.1:1",
@@ -214,5 +214,5 @@ def test_router_cli_refuses_a_bad_deployment_in_one_line(tmp_path, deployment):
     )
     assert (
         both.returncode == 1
-        and "--deployment gives the router's whole configuration" in both.stderr
+        and "a secured deployment gives the router's whole configuration" in both.stderr
     )

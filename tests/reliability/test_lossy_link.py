@@ -39,7 +39,7 @@ def test_under_loss_and_delay_status_flows_commands_are_retried_and_none_runs_tw
     agent_bus.write_text(
         f'[bus]\nlisten = ["udp/127.0.0.1:{pa}"]\nrendezvous = "off"\ngossip = false\n'
     )
-    flock(("uav1",), agent_args=("--zenoh", str(agent_bus), "--status-rate", "10"))
+    flock(("uav1",), agent_args=("--config", str(agent_bus), "--status-rate", "10"))
     # no loss while the session opens (a lost handshake is retried only after Zenoh's open timeout)
     with LossyUdpRelay(pa, loss=0.0, delay_s=DELAY_S) as relay:
         ground = BusConfig(

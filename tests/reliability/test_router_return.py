@@ -52,7 +52,7 @@ def test_the_monitor_shows_the_uavs_again_when_the_router_returns(flock, tmp_pat
     routers = [start_router(port)]
     mon = None
     try:
-        f = flock(("uav1",), agent_args=("--zenoh", str(uav)))
+        f = flock(("uav1",), agent_args=("--config", str(uav)))
         proc = Proc(
             [
                 sys.executable,
@@ -61,7 +61,7 @@ def test_the_monitor_shows_the_uavs_again_when_the_router_returns(flock, tmp_pat
                 "monitor",
                 "--http",
                 "127.0.0.1:0",
-                "--zenoh",
+                "--config",
                 str(ground),
             ],
             tmp_path / "monitor.log",
