@@ -173,7 +173,7 @@ def parse(obj: Any, type_: Any, path: str = "") -> tuple[Any, list[Problem]]:
         pass
     except RecursionError:
         return None, [Problem(path, "nested too deeply")]
-    fixed, problems = _walk(obj, mi.type_info(type_), path, {})
+    fixed, problems = _walk(obj, _info(type_), path, {})
     if problems:
         return None, problems
     try:  # the walk found nothing (a whole float for an int, say): msgspec judges once more
@@ -249,6 +249,17 @@ def _data_problems(value: Any, path: str, depth: int, problems: list[Problem]) -
 # ---- errors in couav's words ----------------------------------------------------------------
 
 
+_INFOS: dict[Any, mi.Type] = {}
+
+
+def _info(type_: Any) -> mi.Type:
+    """msgspec's description of ``type_``, built once per type (it is not cheap)."""
+    info = _INFOS.get(type_)
+    if info is None:
+        info = _INFOS[type_] = mi.type_info(type_)
+    return info
+
+
 def _join(base: str, name: str) -> str:
     return f"{base}.{name}" if base else name
 
@@ -296,46 +307,51 @@ def _struct_name(t: mi.StructType) -> str:
 
 def _walk(value: Any, t: mi.Type, path: str, hints: dict) -> tuple[Any, list[Problem]]:
     """``(value made canonical, problems)`` of ``value`` against type info ``t``."""
-    if isinstance(t, mi.Metadata):
-        return _walk(value, t.type, path, {**hints, **(t.extra or {})})
-    if isinstance(t, mi.AnyType):
+    walker = _WALKERS.get(type(t))
+    if walker is None:
+        return value, []  # a type couav does not use: msgspec judges it alone
+    return walker(value, t, path, hints)
+
+
+def _walk_meta(value: Any, t: mi.Metadata, path: str, hints: dict) -> tuple[Any, list[Problem]]:
+    return _walk(value, t.type, path, {**hints, **t.extra} if t.extra else hints)
+
+
+def _walk_none(value: Any, t: mi.NoneType, path: str, hints: dict) -> tuple[Any, list[Problem]]:
+    if value is None:
+        return None, []
+    return None, [Problem(path, f"must be null, got {describe(value)}")]
+
+
+def _walk_int(value: Any, t: mi.IntType, path: str, hints: dict) -> tuple[Any, list[Problem]]:
+    why = number_problem(value, integer=True, **_bounds(t))
+    return (None, [Problem(path, why)]) if why else (int(value), [])
+
+
+def _walk_float(value: Any, t: mi.FloatType, path: str, hints: dict) -> tuple[Any, list[Problem]]:
+    why = number_problem(value, **_bounds(t))
+    return (None, [Problem(path, why)]) if why else (float(value), [])
+
+
+def _walk_bool(value: Any, t: mi.BoolType, path: str, hints: dict) -> tuple[Any, list[Problem]]:
+    if isinstance(value, bool):
         return value, []
-    if isinstance(t, mi.NoneType):
-        return value, [] if value is None else [
-            Problem(path, f"must be null, got {describe(value)}")
-        ]
-    if isinstance(t, mi.UnionType):
-        return _walk_union(value, t, path, hints)
-    if isinstance(t, mi.StructType):
-        return _walk_struct(value, t, path)
-    if isinstance(t, (mi.ListType, mi.VarTupleType, mi.SetType, mi.FrozenSetType)):
-        return _walk_items(value, [t.item_type], t, path, hints)
-    if isinstance(t, mi.TupleType):
-        return _walk_items(value, list(t.item_types), t, path, hints)
-    if isinstance(t, mi.DictType):
-        return _walk_dict(value, t, path, hints)
-    if isinstance(t, mi.IntType):
-        why = number_problem(value, integer=True, **_bounds(t))
-        return (None, [Problem(path, why)]) if why else (int(value), [])
-    if isinstance(t, mi.FloatType):
-        why = number_problem(value, **_bounds(t))
-        return (None, [Problem(path, why)]) if why else (float(value), [])
-    if isinstance(t, mi.BoolType):
-        if isinstance(value, bool):
-            return value, []
-        return None, [Problem(path, f"must be true or false, got {describe(value)}")]
-    if isinstance(t, mi.StrType):
-        return _walk_str(value, t, path, hints)
-    if isinstance(t, mi.LiteralType):
-        if value in t.values and type(value) in {type(v) for v in t.values}:
-            return value, []
-        choices = ", ".join(map(str, t.values))
-        return None, [Problem(path, f"must be one of {choices}, got {describe(value)}")]
-    if isinstance(t, mi.BytesType):
-        if isinstance(value, bytes):
-            return value, []
-        return None, [Problem(path, f"must be bytes, got {describe(value)}")]
-    return value, []  # a type couav does not use: msgspec judges it alone
+    return None, [Problem(path, f"must be true or false, got {describe(value)}")]
+
+
+def _walk_literal(
+    value: Any, t: mi.LiteralType, path: str, hints: dict
+) -> tuple[Any, list[Problem]]:
+    if value in t.values and type(value) in {type(v) for v in t.values}:
+        return value, []
+    choices = ", ".join(map(str, t.values))
+    return None, [Problem(path, f"must be one of {choices}, got {describe(value)}")]
+
+
+def _walk_bytes(value: Any, t: mi.BytesType, path: str, hints: dict) -> tuple[Any, list[Problem]]:
+    if isinstance(value, bytes):
+        return value, []
+    return None, [Problem(path, f"must be bytes, got {describe(value)}")]
 
 
 def _walk_union(value: Any, t: mi.UnionType, path: str, hints: dict) -> tuple[Any, list[Problem]]:
@@ -374,7 +390,9 @@ def _walk_union(value: Any, t: mi.UnionType, path: str, hints: dict) -> tuple[An
     return None, first
 
 
-def _walk_struct(value: Any, t: mi.StructType, path: str) -> tuple[Any, list[Problem]]:
+def _walk_struct(
+    value: Any, t: mi.StructType, path: str, hints: dict | None = None
+) -> tuple[Any, list[Problem]]:
     name = _struct_name(t)
     if not isinstance(value, Mapping):
         return None, [Problem(path, f"must be a map ({name}), got {describe(value)}")]
@@ -480,3 +498,33 @@ def _walk_str(value: Any, t: mi.StrType, path: str, hints: dict) -> tuple[Any, l
             return None, [Problem(path, f"{shown} is not a valid {what} ({hints.get('help')})")]
         return None, [Problem(path, f"{shown} does not match {t.pattern}")]
     return value, []
+
+
+def _walk_list(value: Any, t: Any, path: str, hints: dict) -> tuple[Any, list[Problem]]:
+    return _walk_items(value, [t.item_type], t, path, hints)
+
+
+def _walk_tuple(value: Any, t: mi.TupleType, path: str, hints: dict) -> tuple[Any, list[Problem]]:
+    return _walk_items(value, list(t.item_types), t, path, hints)
+
+
+_WALKERS: dict[type, Any] = {
+    mi.Metadata: _walk_meta,
+    mi.AnyType: lambda value, t, path, hints: (value, []),
+    mi.NoneType: _walk_none,
+    mi.UnionType: _walk_union,
+    mi.StructType: _walk_struct,
+    mi.ListType: _walk_list,
+    mi.VarTupleType: _walk_list,
+    mi.SetType: _walk_list,
+    mi.FrozenSetType: _walk_list,
+    mi.TupleType: _walk_tuple,
+    mi.DictType: _walk_dict,
+    mi.IntType: _walk_int,
+    mi.FloatType: _walk_float,
+    mi.BoolType: _walk_bool,
+    mi.StrType: _walk_str,
+    mi.LiteralType: _walk_literal,
+    mi.BytesType: _walk_bytes,
+}
+"""How each kind of msgspec type is walked (dispatch on the type info's class)."""
