@@ -130,54 +130,67 @@ class Child:
     def _ended(self) -> bool:
         return self.proc.poll() is not None and not self._readers[0].is_alive()
 
-    def _tail(self) -> str:
-        return f"last output: {self._lines[-5:]}; stderr: {self.stderr_lines[-8:]}"
-
     def wait_for(self, pattern: str, timeout: float) -> re.Match:
         """Block until a line of output (stdout or stderr) matches ``pattern``; the match."""
         rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while True:
-                for line in self._all:
-                    if m := rx.search(line):
-                        return m
-                if self._ended():
-                    raise ChildFailed(
-                        f"{self.name} exited with {self.proc.returncode} before printing "
-                        f"/{pattern}/; {self._tail()}"
-                    )
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    where = f" (log: {self.log_path})" if self.log_path else f"; {self._tail()}"
-                    raise CouavTimeout(
-                        f"{self.name} did not print /{pattern}/ within {timeout:.0f} s{where}"
-                    )
-                self._cond.wait(min(left, 0.2))
+
+        def ended() -> Exception:
+            return ChildFailed(
+                f"{self.name} exited with {self.proc.returncode} before printing /{pattern}/; "
+                f"last output: {self._lines[-5:]}; stderr: {self.stderr_lines[-8:]}"
+            )
+
+        def late() -> Exception:
+            where = f"log: {self.log_path}" if self.log_path else f"seen {self._lines[-5:]}"
+            return CouavTimeout(
+                f"{self.name} did not print /{pattern}/ within {timeout:.0f} s ({where})"
+            )
+
+        return self._until(
+            lambda: next(filter(None, map(rx.search, self._all)), None), timeout, ended, late
+        )
 
     def expect(self, prefix: str, timeout: float = 10.0) -> str:
         """The next stdout line starting with ``prefix`` (the lines before it are kept in
         :attr:`seen`)."""
+
+        def next_match() -> str | None:
+            while self._cursor < len(self._lines):
+                line = self._lines[self._cursor]
+                self._cursor += 1
+                self.seen.append(line)
+                if line.startswith(prefix):
+                    return line
+            return None
+
+        def ended() -> Exception:
+            return EOFError(
+                f"{self.argv[1:3]} exited ({self.proc.returncode}) before {prefix!r}; "
+                f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}"
+            )
+
+        def late() -> Exception:
+            return TimeoutError(
+                f"no line {prefix!r} from {self.argv[1:3]} in {timeout}s; "
+                f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}"
+            )
+
+        return self._until(next_match, timeout, ended, late)
+
+    def _until(self, found, timeout: float, ended, late):
+        """``found()`` once it is not None, re-asked as output comes; ``ended()`` raised if the
+        child's output ends first, ``late()`` after ``timeout`` seconds."""
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
-                while self._cursor < len(self._lines):
-                    line = self._lines[self._cursor]
-                    self._cursor += 1
-                    self.seen.append(line)
-                    if line.startswith(prefix):
-                        return line
+                got = found()
+                if got is not None:
+                    return got
                 if self._ended():
-                    raise EOFError(
-                        f"{self.argv[1:3]} exited ({self.proc.returncode}) before {prefix!r}; "
-                        f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}"
-                    )
+                    raise ended()
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise TimeoutError(
-                        f"no line {prefix!r} from {self.argv[1:3]} in {timeout}s; "
-                        f"seen {self.seen[-5:]}; stderr {self.stderr_lines[-8:]}"
-                    )
+                    raise late()
                 self._cond.wait(min(left, 0.2))
 
     def forget(self) -> None:

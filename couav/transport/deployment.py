@@ -407,10 +407,8 @@ def router_bus_config(path: str | os.PathLike) -> BusConfig:
 
 # ---- deployment file --------------------------------------------------------------------------
 
-_BUS_KEYS = {
+_SCALAR_KEYS = (
     "mode",
-    "listen",
-    "connect",
     "rendezvous",
     "multicast",
     "multicast_interface",
@@ -422,11 +420,9 @@ _BUS_KEYS = {
     "user",
     "password",
     "auth_file",
-    "tls",
-    "zenoh",
-    "deployment",
-    "identity",
-}
+)
+"""``[bus]`` keys that are BusConfig fields as they are."""
+_BUS_KEYS = {*_SCALAR_KEYS, "listen", "connect", "tls", "zenoh", "deployment", "identity"}
 _TLS_KEYS = {"root_ca", "cert", "key", "mutual", "verify_name"}
 
 
@@ -443,23 +439,7 @@ def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusCo
             problems.append(
                 Problem(f"bus.{k}", f"unknown key (known: {', '.join(sorted(_BUS_KEYS))})")
             )
-    kw: dict[str, Any] = {}
-    for k in (
-        "mode",
-        "rendezvous",
-        "multicast",
-        "multicast_interface",
-        "gossip",
-        "lease_ms",
-        "keep_alive",
-        "connect_timeout_ms",
-        "open_timeout_ms",
-        "user",
-        "password",
-        "auth_file",
-    ):
-        if k in bus:
-            kw[k] = bus[k]
+    kw: dict[str, Any] = {k: bus[k] for k in _SCALAR_KEYS if k in bus}
     for k in ("listen", "connect"):
         if k in bus:
             if not isinstance(bus[k], list):
