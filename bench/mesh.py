@@ -51,15 +51,13 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from bench import sync  # noqa: E402
-from couav.mesh import GS, Mesh, Topology  # noqa: E402
-from couav.mesh.net import has_capabilities  # noqa: E402
-from couav.transport.config import bus_config_from_file  # noqa: E402
-from couav.supervise import Child  # noqa: E402
-from couav.transport.testing import config_json  # noqa: E402
-from tests.mesh.lines import wait_line  # noqa: E402
+from bench import sync
+from couav.mesh import GS, Mesh, Topology
+from couav.mesh.net import has_capabilities
+from couav.supervise import Child
+from couav.transport.deployment import bus_config_from_file
+from couav.transport.testing import config_json
+from tests.mesh.lines import wait_line
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable

@@ -23,7 +23,7 @@ import time
 from couav.transport import keys
 from couav.transport import schemas as m
 from couav.transport.bus import Bus
-from couav.transport.config import bus_config_from_file
+from couav.transport.deployment import bus_config_from_file
 
 
 def flying_status(uav: str, seq: int) -> m.Status:
