@@ -21,7 +21,7 @@ import msgspec
 from couav.agent.params import AgentParams
 from couav.errors import CouavError, Problem, ValidationError
 from couav.geo import GeoPoint, LocalFrame
-from couav.transport import codec
+from couav.transport import codec, fields
 from couav.transport.actions import (
     HIGH_PRIORITY,
     Action,
@@ -40,8 +40,6 @@ from couav.transport.schemas import Command
 
 ACTION_TYPE = Action
 """What the agent's parser decodes into: the bus's own action union."""
-MAX_TARGET_ALT = 10_000.0  # m above home: beyond this (or below -100 m) a target is not plausible
-MIN_TARGET_ALT = -100.0
 
 
 def is_high_priority(cmd: Command) -> bool:
@@ -202,7 +200,7 @@ def check_target(
     problems: list[Problem] = []
     for a, b, path in legs:
         rel = b.alt - home.alt
-        if rel > MAX_TARGET_ALT or rel < MIN_TARGET_ALT:
+        if not fields.MIN_TARGET_ALT <= rel <= fields.MAX_FLIGHT_ALT:
             problems.append(
                 Problem(path, f"target altitude {rel:.1f} m above home is not plausible")
             )

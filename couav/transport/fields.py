@@ -138,6 +138,9 @@ AltRel = Annotated[float, Meta(ge=-10_000.0, le=100_000.0, description="m above 
 MIN_FLIGHT_ALT = 1.0
 """A target closer to home than this is not flown (a go-to or take-off to 0.2 m is a mistake)."""
 MAX_FLIGHT_ALT = 10_000.0
+MIN_TARGET_ALT = -100.0
+"""The lowest a motion may end below home (a goby down a slope, a point in a valley): lower is a
+sign error, not a flight. The highest is MAX_FLIGHT_ALT, as for a commanded altitude."""
 FlightAlt = Annotated[
     float,
     Meta(ge=MIN_FLIGHT_ALT, le=MAX_FLIGHT_ALT, description="m above home (task: above its origin)"),

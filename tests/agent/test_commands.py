@@ -11,7 +11,7 @@ from couav.agent.params import AgentParams, apply_param_set
 from couav.errors import ValidationError
 from couav.geo import GeoPoint, LocalFrame
 from couav.transport import actions as act
-from couav.transport import codec
+from couav.transport import codec, fields
 from couav.transport.actions import KINDS, TaskGoto, TaskLand
 from couav.transport.schemas import Command, Geofence, ParamSet
 
@@ -102,6 +102,17 @@ def test_goby_checked_from_planned_start_and_ceiling():
     assert c.check_target(act.Goby(north=-30.0, east=0.0), start, HOME, FENCED) is not None
     with pytest.raises(ValidationError, match="above the geofence ceiling 50"):
         c.check_target(act.Takeoff(alt=60.0), HOME, HOME, FENCED)
+
+
+def test_a_motion_that_ends_beyond_the_vocabularys_altitudes_is_refused():
+    """A goby's ``up`` is a relative range: where it ends is checked against the absolute one."""
+    start = F.point(0, 0, 20)
+    for up in (fields.MIN_TARGET_ALT - 21.0, fields.MAX_FLIGHT_ALT - 19.0):
+        with pytest.raises(ValidationError, match="not plausible") as e:
+            c.check_target(act.Goby(north=0.0, east=0.0, up=up), start, HOME, P)
+        assert e.value.problems[0].path == "action.north"
+    for up in (fields.MIN_TARGET_ALT - 19.0, fields.MAX_FLIGHT_ALT - 21.0):
+        assert c.check_target(act.Goby(north=0.0, east=0.0, up=up), start, HOME, P) is not None
 
 
 def test_unknown_position_refuses_relative_motion():
