@@ -68,6 +68,10 @@ def test_battery_sag_is_tested_against_the_vehicle_types_own_resistance(tmp_path
     assert not row["named"]
     assert row["vehicle_type_resistance_ohm"] == pytest.approx(0.08)
     assert row["resistance_ohm"] == pytest.approx(0.08, rel=0.25)
+    said = d.summary().splitlines()  # what `couav energy diagnose` prints without --json
+    assert said[0].startswith(f"{len(d.flights)} flights of {truth.vehicle_type}")
+    assert "causes: none (no candidate lowered its held-out error enough)" in said
+    assert f"  gain (baseline / extended energy error): {d.gain:.2f}" in said
 
 
 def test_a_fit_stays_inside_physics(tmp_path):

@@ -1,7 +1,6 @@
 """The energy diagnosis: what the simulation gets wrong about measured flights, named and
 measured."""
 
-from couav.energy.diagnosis import report as _report  # noqa: F401  (adds Diagnosis.summary)
 from couav.energy.diagnosis.core import THRESHOLD, Cause, Diagnosis, Errors, diagnose
 
 __all__ = ["diagnose", "Diagnosis", "Cause", "Errors", "THRESHOLD"]

@@ -182,6 +182,36 @@ class Diagnosis:
             }
         )
 
+    def summary(self) -> str:
+        """What the diagnosis found, in a few lines for a terminal."""
+        b, x = self.baseline, self.extended
+        held_out = "held out (nested cross-validation)"
+        lines = [f"{len(self.flights)} flights of {self.vehicle_type}; {held_out}:"]
+        for label, e in (("baseline", b), ("extended", x)):
+            lines.append(
+                f"  {label}: energy {e.energy_error_pct:.2f} % (power part "
+                f"{e.energy_power_part_pct:.2f} %, time part {e.energy_time_part_pct:.2f} %), time "
+                f"{e.time_error_pct:.2f} %, distance {e.distance_error_pct:.2f} %, power RMSE "
+                f"{e.power_rmse_w:.1f} W"
+            )
+        lines.append(f"  gain (baseline / extended energy error): {self.gain:.2f}")
+        if not self.causes:
+            lines.append("causes: none (no candidate lowered its held-out error enough)")
+        for c in self.causes:
+            p = ", ".join(
+                f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                for k, v in c.params.items()
+                if not isinstance(v, dict)
+            )
+            ev = c.evidence
+            lines.append(
+                f"cause: {c.name} ({p}); held-out {ev['channel']} error "
+                f"{ev['heldout_error_pct_without']:.2f} % -> {ev['heldout_error_pct_with']:.2f} %"
+            )
+        for said in self.unexplained.get("said", []):
+            lines.append(f"unexplained: {said}")
+        return "\n".join(lines)
+
     def model(self):
         """The physics model these flights calibrate: the vehicle type with every named cause
         fitted on all flights (power, battery and motion), its held-out error as the

@@ -20,38 +20,6 @@ def _plt():
     return plt
 
 
-def summary(d: Diagnosis) -> str:
-    b, x = d.baseline, d.extended
-    lines = [f"{len(d.flights)} flights of {d.vehicle_type}; held out (nested cross-validation):"]
-    for label, e in (("baseline", b), ("extended", x)):
-        lines.append(
-            f"  {label}: energy {e.energy_error_pct:.2f} % (power part "
-            f"{e.energy_power_part_pct:.2f} %, time part {e.energy_time_part_pct:.2f} %), time "
-            f"{e.time_error_pct:.2f} %, distance {e.distance_error_pct:.2f} %, power RMSE "
-            f"{e.power_rmse_w:.1f} W"
-        )
-    lines.append(f"  gain (baseline / extended energy error): {d.gain:.2f}")
-    if not d.causes:
-        lines.append("causes: none (no candidate lowered its held-out error enough)")
-    for c in d.causes:
-        p = ", ".join(
-            f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
-            for k, v in c.params.items()
-            if not isinstance(v, dict)
-        )
-        ev = c.evidence
-        lines.append(
-            f"cause: {c.name} ({p}); held-out {ev['channel']} error "
-            f"{ev['heldout_error_pct_without']:.2f} % -> {ev['heldout_error_pct_with']:.2f} %"
-        )
-    for said in d.unexplained.get("said", []):
-        lines.append(f"unexplained: {said}")
-    return "\n".join(lines)
-
-
-Diagnosis.summary = summary  # type: ignore[attr-defined]
-
-
 def write_report(d: Diagnosis, out_dir: str | Path) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
