@@ -23,11 +23,10 @@ from typing import Any
 import msgspec
 import msgspec.inspect as mi
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from couav.swarm.task import Task
+from couav.transport import actions, codec, schemas
 
-from couav.swarm.task import Task  # noqa: E402
-from couav.transport import actions, codec, schemas  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 DOC = ROOT / "docs" / "protocol.md"
 TASK_SCHEMA = ROOT / "couav" / "swarm" / "task_schema.json"
