@@ -17,6 +17,7 @@ import logging
 import os
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import msgspec
 
@@ -50,6 +51,7 @@ GUI_EVENT_TIMEOUT_S = 30.0  # an application's callback may plan; the operator s
 HEARTBEAT_PERIOD_S = 1.0
 PING_PERIOD_S = 2.0
 PING_TIMEOUT_S = 0.5
+PING_WORKERS = 32  # a round of pings in one timeout up to this many UAVs
 
 
 class MonitorFeed:
@@ -101,25 +103,28 @@ class MonitorFeed:
         return self
 
     def _ping_loop(self) -> None:
-        """The ground link's round trip to every live UAV (the agents answer ``ping`` queries)."""
-        seq = 0
-        while not self._stop.wait(PING_PERIOD_S):
-            for uav_id in [u.id for u in list(self.state.uavs.values()) if u.alive]:
-                if self._stop.is_set():
-                    return
-                seq += 1
-                t0 = time.monotonic()
-                try:
-                    replies = self.bus.query_sync(
-                        keys.ping(uav_id),
-                        Ping(t=time.time(), seq=seq),
-                        Pong,
-                        timeout=PING_TIMEOUT_S,
-                    )
-                except CouavError:
-                    replies = []
-                ok = any(r.msg.seq == seq and r.msg.id == uav_id for r in replies)
-                self.state.on_ping(uav_id, (time.monotonic() - t0) * 1000.0 if ok else None)
+        """The ground link's round trip to every live UAV (the agents answer ``ping`` queries),
+        all of a round at once: twenty UAVs that do not answer cost one timeout, not twenty, so
+        each is still pinged every period."""
+        seq = itertools.count(1)
+        with ThreadPoolExecutor(PING_WORKERS, thread_name_prefix="monitor-ping") as pool:
+            while not self._stop.wait(PING_PERIOD_S):
+                ids = [u.id for u in list(self.state.uavs.values()) if u.alive]
+                for _ in pool.map(lambda u: self._ping(u, next(seq)), ids):
+                    pass
+
+    def _ping(self, uav_id: str, seq: int) -> None:
+        if self._stop.is_set():
+            return
+        t0 = time.monotonic()
+        try:
+            replies = self.bus.query_sync(
+                keys.ping(uav_id), Ping(t=time.time(), seq=seq), Pong, timeout=PING_TIMEOUT_S
+            )
+        except CouavError:
+            replies = []
+        ok = any(r.msg.seq == seq and r.msg.id == uav_id for r in replies)
+        self.state.on_ping(uav_id, (time.monotonic() - t0) * 1000.0 if ok else None)
 
     def close(self) -> None:
         self._stop.set()

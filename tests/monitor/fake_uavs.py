@@ -1,8 +1,8 @@
 """A separate process that speaks for a few UAVs on the real bus: the monitor's tests drive it.
 
 Each UAV flies a circle around home (position, heading, velocity, battery that
-drains), declares its liveliness token, publishes Status at ``--rate`` Hz, and
-acknowledges every Command it receives (``done``). Lines on stdin steer it:
+drains), declares its liveliness token, publishes Status at ``--rate`` Hz, answers the
+ground's pings and acknowledges every Command it receives (``done``). Lines on stdin steer it:
 
 - ``garbage ID``: ID's next statuses are random bytes (until ``sane ID``)
 - ``vanish ID``: ID stops talking and its liveliness token goes (a crash)
@@ -10,6 +10,7 @@ acknowledges every Command it receives (``done``). Lines on stdin steer it:
 - ``park ID``: ID sits at home (labels of UAVs on one spot)
 - ``pause ID TASK`` / ``gpsbad ID`` / ``target ID EAST NORTH``: status flags and a go-to target
 - ``event ID SEVERITY KIND [k=v ...] TEXT``: publish an Event (``k=v`` words go to its data)
+- ``mute ID``: ID stops answering pings (a lossy ground link; its statuses still come)
 - ``ack ID STATE REASON``: ID answers its next commands with STATE (any word) and REASON
 - ``sync TASK STEP ID``: publish a step arrival
 - ``quit``
@@ -25,7 +26,7 @@ import threading
 import time
 
 from couav.transport import Bus, BusConfig, keys
-from couav.transport.schemas import Ack, Command, Event, Status, SyncArrival
+from couav.transport.schemas import Ack, Command, Event, Ping, Pong, Status, SyncArrival
 
 HOME = (47.397742, 8.545594, 488.0)
 
@@ -67,8 +68,16 @@ def main() -> int:
         )
         say(f"cmd {uav} {cmd.kind} {cmd.cmd_id}")
 
+    def on_ping(key: str, ping: Ping) -> Pong | None:
+        uav = keys.parse_uav_id(key, "ping")
+        with lock:
+            if mode.get(uav) != "ok" or flags[uav].get("mute"):
+                return None
+        return Pong(id=uav, t=ping.t, seq=ping.seq, t_reply=time.time())
+
     for u in ids:
         bus.subscribe(keys.cmd(u), Command, on_cmd)
+        bus.queryable(keys.ping(u), Ping, on_ping)
 
     def commands() -> None:
         for line in sys.stdin:
@@ -88,6 +97,8 @@ def main() -> int:
                     tokens.pop(parts[1]).close()
                 elif parts[0] == "ack":
                     answers[parts[1]] = (parts[2], " ".join(parts[3:]))
+                elif parts[0] == "mute":
+                    flags[parts[1]]["mute"] = True
                 elif parts[0] == "park":
                     flags[parts[1]]["park"] = True
                 elif parts[0] == "pause":

@@ -63,6 +63,7 @@ def display(tmp_path_factory):
         procs.append(mon.proc)
         fakes = start_fakes(tmp, mon.zenoh_port, ",".join(IDS), "fakes20", "--spacing", "12")
         procs.append(fakes)
+        fakes.send("mute uav6")  # a lossy ground link from the start (its statuses still come)
         mon.wait_state(lambda s: len(s["uavs"]) == 20, 20, "twenty UAVs")
         with chromium(tmp / "profile") as ctx:
             pg = open_page(ctx, mon.page_url)
@@ -101,6 +102,23 @@ def test_twenty_uavs_in_natural_order_distinct_colours_and_health(display):
     assert page.inner_text("tr[data-id=uav7] td.mode .m") == "MISSION"
     screenshot(page, "monitor-20-uavs")
     assert page.errors == [], page.errors
+
+
+def test_a_lossy_ground_link_is_a_health_problem_not_a_bad_uav_link(display):
+    """uav6 answers none of the monitor's pings while its statuses come: its health says so;
+    its link column keeps the colour of its link to the other UAVs."""
+    page = display["page"]
+    page.wait_for_function(
+        "() => document.querySelector('tr[data-id=uav6] td:nth-child(3)').textContent"
+        ".includes('GS loss 100%')",
+        timeout=15000,  # pings every 2 s
+    )
+    health = "tr[data-id={}] td:nth-child(3)"
+    assert "crit" in page.get_attribute(health.format("uav6"), "class")
+    assert page.inner_text(health.format("uav8")) == "GPS ✓", "the others answer their pings"
+    link = "tr[data-id={}] td:nth-child(8)"
+    assert page.get_attribute(link.format("uav6"), "class") in ("", None)
+    assert page.inner_text(link.format("uav6")).endswith("%")
 
 
 def test_the_feed_carries_changes_not_whole_trails(display):
@@ -142,6 +160,8 @@ def test_labels_legends_and_controls_do_not_overflow(display):
     for u in IDS:
         box = page.locator(f"tr[data-id={u}] button[data-cmd=land]").bounding_box()
         assert box is not None and box["x"] + box["width"] <= wrap + 0.5, f"{u}'s land is hidden"
+    hidden = page.eval_on_selector("#fleet-card .table-wrap", "e => e.scrollWidth - e.clientWidth")
+    assert hidden <= 1, f"{hidden} px of the fleet table are under the sticky controls"
     for sel in ("#energy-legend", "#legend"):
         over = page.eval_on_selector(sel, "e => e.scrollWidth - e.clientWidth")
         assert over <= 1, f"{sel} overflows by {over} px"

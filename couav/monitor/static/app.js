@@ -257,7 +257,9 @@ function health(u) {
   if (u.gps_ok === false) bad.push(["NO GPS", "crit", "no GPS fix / estimator not healthy: positions may be wrong"]);
   if (u.autopilot_ok === false) bad.push(["AP LINK", "crit", "the agent lost its link to the autopilot"]);
   if (u.link_ok === false) bad.push(["no GS", "low", "the agent hears no ground-station heartbeat"]);
-  return bad.length ? bad : [["GPS ✓", "okc", "GPS fix, autopilot link and ground heartbeat all fine"]];
+  const gl = u.ground_link;  // the monitor's own pings: the ground link seen from here
+  if (gl && gl.loss >= 0.5) bad.push([`GS loss ${fmt(gl.loss * 100, 0)}%`, gl.loss >= 1 ? "crit" : "low", `${fmt(gl.loss * 100, 0)} % of the last ${gl.samples} pings from the monitor got no answer`]);
+  return bad.length ? bad : [["GPS ✓", "okc", "GPS fix, autopilot link, ground heartbeat and pings all fine"]];
 }
 function renderFleet(list) {
   const tb = $("#fleet tbody");
@@ -291,8 +293,14 @@ function renderFleet(list) {
     setText(c[1].lastChild, u.doing || "");
     setTitle(c[1], `autopilot mode ${u.mode || "?"}; doing: ${u.doing || "?"}`);
     const hs = health(u);
-    setText(c[2], hs.map((h) => h[0]).join(" "));
-    setClass(c[2], hs.some((h) => h[1] === "crit") ? "crit" : hs.some((h) => h[1] === "low") ? "low" : "okc");
+    const hkey = hs.map((h) => h[0]).join(" ");
+    if (c[2].dataset.key !== hkey) {  // one span per problem: the cell wraps between them only
+      c[2].dataset.key = hkey; c[2].innerHTML = "";
+      const box = el("div", { class: "hbox" });
+      hs.forEach((h, k) => box.append(...(k ? [" "] : []), el("span", { text: h[0] })));
+      c[2].append(box);
+    }
+    setClass(c[2], "health " + (hs.some((h) => h[1] === "crit") ? "crit" : hs.some((h) => h[1] === "low") ? "low" : "okc"));
     setTitle(c[2], hs.map((h) => h[2]).join("; "));
     setText(c[3], fmt(u.rel_alt, 1));
     setText(c[4], fmt(u.speed, 1));
@@ -304,7 +312,8 @@ function renderFleet(list) {
     setTitle(c[6], en.capacity_j ? `pack ${fmt(en.capacity_j / 1000, 0)} kJ (${en.capacity_measured ? "measured in flight" : "configured"}); predicted ${fmt((en.predicted_j || 0) / 1000, 1)} kJ, flown ${fmt(en.flown_j / 1000, 1)} kJ` : "needs a plan with predicted energy");
     setText(c[7], u.link_quality == null ? "—" : fmt(u.link_quality * 100, 0) + " %");
     const gl = u.ground_link;
-    setClass(c[7], gl && gl.loss >= 0.5 ? "crit" : u.link_quality == null ? "" : u.link_quality <= 0 ? "crit" : u.link_quality < 1 - S.weak_link_fraction ? "low" : "");
+    // the UAV's best link to another UAV; the ground link's losses are in the health column
+    setClass(c[7], u.link_quality == null ? "" : u.link_quality <= 0 ? "crit" : u.link_quality < 1 - S.weak_link_fraction ? "low" : "");
     setTitle(c[7], "best link to another UAV (distance against the range)" + (gl ? `; ground: ${gl.rtt_ms == null ? "no answer" : fmt(gl.rtt_ms, 1) + " ms"}, ${fmt(gl.loss * 100, 0)} % lost of the last ${gl.samples} pings` : ""));
     setText(c[8], u.step == null ? "—" : String(u.step));
     const off = u.condition === "stopped";
