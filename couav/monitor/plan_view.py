@@ -8,6 +8,7 @@ module is that document's typed, validated form; the planner's own types stay in
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -43,6 +44,18 @@ def _points(raw: Any, path: str, problems: list[Problem], dims: int) -> list[tup
     return out
 
 
+PROGRESS_LEGS = 16  # legs ahead of the current one a UAV's position is matched against
+PROGRESS_TIE_M = 1.0  # a planned wait this much farther than the nearest leg is still "here"
+
+
+@dataclass(frozen=True)
+class RouteProgress:
+    """A UAV's progress along its timed route: the leg it is on and the planned time reached."""
+
+    leg: int = 0
+    s: float = 0.0
+
+
 @dataclass(frozen=True)
 class RouteView:
     """One UAV's planned route in local ENU metres, optionally with planned times (s from start)."""
@@ -67,6 +80,37 @@ class RouteView:
                 a, b = ps[i - 1], ps[i]
                 return tuple(a[k] + f * (b[k] - a[k]) for k in range(3))  # type: ignore[return-value]
         return ps[-1]
+
+    def progress(
+        self, east: float, north: float, at: RouteProgress, dt: float, radius: float
+    ) -> RouteProgress:
+        """How far along its timed route a UAV at ``(east, north)`` is, as the planned time of
+        the furthest point it reached (never back). Only the next few legs after the one it was
+        on are candidates, so a route that crosses itself is not skipped ahead. A planned wait
+        (a leg shorter than 0.5 m) advances with the vehicle time ``dt`` spent within ``radius``
+        of it, up to its planned end."""
+        ts, ps = self.times, self.points
+        if not ts or not ps:
+            return at
+        if len(ps) == 1:
+            return RouteProgress(0, max(at.s, ts[0]))
+        legs = []  # (distance, leg, fraction along it, a planned wait)
+        for j in range(at.leg, min(at.leg + PROGRESS_LEGS, len(ps) - 1)):
+            (ax, ay, _), (bx, by, _) = ps[j], ps[j + 1]
+            dx, dy = bx - ax, by - ay
+            length2 = dx * dx + dy * dy
+            wait = length2 < 0.25
+            f = 0.0 if wait else min(max(((east - ax) * dx + (north - ay) * dy) / length2, 0), 1)
+            legs.append((math.hypot(east - ax - f * dx, north - ay - f * dy), j, f, wait))
+        nearest = min(leg[0] for leg in legs)
+        # at a corner the legs on either side are as near as the wait there: the wait goes first
+        waits = [g for g in legs if g[3] and g[0] <= min(nearest + PROGRESS_TIE_M, radius)]
+        d, j, f, wait = waits[0] if waits else min(legs)
+        if wait:  # waited for there only while there
+            s = min(ts[j + 1], max(at.s, ts[j]) + dt) if d <= radius else ts[j]
+        else:
+            s = ts[j] + f * (ts[j + 1] - ts[j])
+        return RouteProgress(j, max(at.s, s))
 
     @property
     def duration_s(self) -> float | None:

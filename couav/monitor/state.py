@@ -30,7 +30,7 @@ from couav.errors import is_number
 from couav.geo import GeoPoint, LocalFrame
 from couav.monitor.events import SEVERITIES, EventLog, natural_key
 from couav.monitor.palette import Colours
-from couav.monitor.plan_view import PlanView
+from couav.monitor.plan_view import PlanView, RouteProgress, RouteView
 
 __all__ = ["MonitorConfig", "MonitorState", "SEVERITIES", "natural_key"]
 
@@ -117,10 +117,11 @@ class History:
         self.epoch = 0
         self.total = 0  # samples ever appended since the last decimation (a page's cursor)
 
-    def add(self, t: float, y: float) -> None:
+    def add(self, t: float, y: float, p: float | None = None) -> None:
+        """A sample ``[t, y]``, or ``[t, y, p]`` with a second value (the prediction so far)."""
         if self.points and t - self.points[-1][0] < self.spacing:
             return
-        self.points.append([round(t, 1), round(y, 1)])
+        self.points.append([round(t, 1), round(y, 1)] + ([round(p, 1)] if p is not None else []))
         self.total += 1
         if len(self.points) > self.max_points:
             self.points = self.points[::2]
@@ -183,6 +184,9 @@ class UavView:
     energy: History = field(default_factory=History)
     plan_t0: float | None = None  # energy-series time when the plan's clock started
     plan_vt0: float | None = None  # vehicle time when the plan's clock started
+    plan_e0: float = 0.0  # energy flown when the plan's clock started
+    progress: RouteProgress | None = None  # along its planned route, once the plan's clock runs
+    predicted_now_j: float | None = None  # the plan's energy for the part of the route flown
     rate: float = 1.0  # vehicle seconds per wall second (the simulator's speed-up)
     stopping: tuple[float, str, str] | None = None  # (time, severity, text) of its stop event
     timeline: tuple[float, float, float] | None = None  # (received, s into it, lag s): trajectory
@@ -243,6 +247,7 @@ class MonitorState:
         self.acks: deque[AckEntry] = deque(maxlen=self.config.acks_kept)
         self.frame: LocalFrame | None = None
         self.plan: PlanView | None = None
+        self._routes: dict[str, RouteView] = {}
         self._plan_json: dict | None = None
         self.plan_id = 0  # bumped by every new plan: the page fits its map to it once
         self.plan_started: float | None = None  # monotonic time the planned routes began
@@ -413,6 +418,7 @@ class MonitorState:
     def set_plan(self, plan: PlanView | None, started: bool = False) -> None:
         with self._lock:
             self.plan = plan
+            self._routes = {r.uav: r for r in plan.routes} if plan else {}
             self._plan_json = plan.to_json() if plan else None
             self.plan_id += 1
             self.visited = set()
@@ -433,6 +439,7 @@ class MonitorState:
         self.plan_started = self._clock()
         for u in self.uavs.values():
             u.plan_t0, u.plan_vt0 = u.series_time(), _opt(u.status.get("vt"))
+            u.plan_e0, u.progress, u.predicted_now_j = u.energy_flown_j, None, None
 
     def set_task(self, name: str, members: set[str], steps: int) -> None:
         """A task's members and number of synchronised steps (from its assignments)."""
@@ -495,12 +502,12 @@ class MonitorState:
             pct = getattr(s, "battery_pct", None)
             u._pct0 = float(pct) if _finite(pct) else None
             if self.plan_started is not None and u.plan_t0 is None:
-                u.plan_t0, u.plan_vt0 = 0.0, float(vt)
+                u.plan_t0, u.plan_vt0, u.plan_e0 = 0.0, float(vt), 0.0
         if u._last_power is not None:
             dt = float(vt) - u._last_power[0]
             if 0 < dt < 10:
                 u.energy_flown_j += 0.5 * (p + u._last_power[1]) * dt
-                u.energy.add(float(vt) - u._vt0, u.energy_flown_j)
+                u.energy.add(float(vt) - u._vt0, u.energy_flown_j, self._predicted_so_far(u, dt))
             elif dt != 0:  # a clock jump or a long gap is not integrated; the time goes on
                 last_x = u.energy.points[-1][0] if u.energy.points else 0.0
                 shift = float(vt) - last_x - u._vt0
@@ -508,6 +515,22 @@ class MonitorState:
                 if u.plan_vt0 is not None:
                     u.plan_vt0 += shift
         u._last_power = (float(vt), p)
+
+    def _predicted_so_far(self, u: UavView, dt: float) -> float | None:
+        """The plan's energy for the part of its route the UAV has flown (against its progress
+        along the route, not the clock: a UAV that waits or flies slower than planned is not
+        predicted to have used the energy of legs it has not flown yet)."""
+        r = self._routes.get(u.id)
+        if self.plan_started is None or r is None or r.energy_j is None or u.enu is None:
+            return None
+        duration = r.duration_s
+        if not duration or not r.times:
+            return None
+        at = u.progress or RouteProgress(0, r.times[0])
+        u.progress = r.progress(u.enu[0], u.enu[1], at, dt, self.config.visit_radius_m)
+        share = min(max((u.progress.s - r.times[0]) / duration, 0.0), 1.0)
+        u.predicted_now_j = u.plan_e0 + r.energy_j * share
+        return u.predicted_now_j
 
     # ----------------------------------------------------------------- derived views
     def comm_range(self) -> float:
@@ -713,6 +736,9 @@ class MonitorState:
             "t": round(t, 1) if t is not None else None,  # series time of flown_j
             "plan_t0": round(u.plan_t0, 1) if u.plan_t0 is not None else None,
             "plan_duration_s": duration,
+            # the plan's energy for the route flown so far (flight progress, not the clock)
+            "predicted_so_far_j": _round_or_none(u.predicted_now_j, 0),
+            "route_progress_s": round(u.progress.s, 1) if u.progress is not None else None,
         }
 
     def _doing(self, u: UavView, state: str) -> str:
@@ -950,8 +976,11 @@ _DIGITS = {
 
 
 def _display(key: str, v: Any) -> Any:
-    if key == "energy":
-        return {**v, "flown_j": round(v["flown_j"])}
+    if key == "energy":  # the route progress changes every frame: /api/state has it
+        return {
+            **{k: x for k, x in v.items() if k != "route_progress_s"},
+            "flown_j": round(v["flown_j"]),
+        }
     digits = _DIGITS.get(key)
     if digits is None or not _finite(v):
         return v

@@ -168,10 +168,11 @@ def test_labels_legends_and_controls_do_not_overflow(display):
     screenshot(page, "monitor-labels")
 
 
-def test_energy_plot_units_and_the_prediction_over_the_time_flown(display):
-    """A started plan with a predicted energy per UAV: the prediction is drawn over the time
-    flown since the plan's clock started (both curves end now), the ticks read in kJ with as
-    many decimals as their step, and the map fits the new plan."""
+def test_energy_plot_units_and_the_prediction_against_flight_progress(display):
+    """A started plan with a predicted energy per UAV: the prediction drawn is the plan's energy
+    for the part of the route flown (the fakes circle within 20 m of their routes' start, so
+    at most 20/900 of it), both curves end now, the ticks read in kJ with as many decimals as
+    their step, and the map fits the new plan."""
     from couav.transport import Bus, BusConfig, keys
     from couav.transport.schemas import MonitorPlan
 
@@ -202,10 +203,13 @@ def test_energy_plot_units_and_the_prediction_over_the_time_flown(display):
     flown = {s["name"]: s for s in plot["series"] if not s["dash"]}
     pred = [s for s in plot["series"] if s["dash"]]
     assert plot["unit"] == "kJ" and len(flown) == 20 and len(pred) == 20
+    state = {u["id"]: u["energy"] for u in mon.get("/api/state")["uavs"]}
     for f, p in zip(flown.values(), pred):
         assert p["last"][0] == pytest.approx(f["last"][0], abs=0.5), "both end at the time flown"
-        tau = p["last"][0] - p["first"][0]
-        assert p["last"][1] - p["first"][1] == pytest.approx(120.0 * tau / 600.0, rel=0.02)
+        assert 0 <= p["last"][1] - p["first"][1] <= 120.0 * 21.0 / 900.0, (f["name"], p)
+        so_far = state[f["name"]]["predicted_so_far_j"] / 1000.0
+        assert p["last"][1] == pytest.approx(so_far, abs=0.5), "the line is the monitor's figure"
+    assert any(p["last"][1] > p["first"][1] for p in pred), "progress along some routes"
     assert flown["uav1"]["first"][0] < 5, "the whole flight, from its start"
     ticks = page.get_attribute("#energy", "data-yticks").split("|")
     assert len(ticks) == len(set(ticks)) >= 2, f"every tick reads differently: {ticks}"

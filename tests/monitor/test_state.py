@@ -419,3 +419,62 @@ def test_a_uav_flying_a_trajectory_says_how_far_in_and_how_late():
     assert s.to_json()["uavs"][0]["doing"].endswith("42 s in, on time")
     clock.t += 5  # no lag said for 5 s: the trajectory is over
     assert "trajectory:" not in s.to_json()["uavs"][0]["doing"]
+
+
+def test_route_progress_follows_the_legs_and_the_waits_never_back():
+    from couav.monitor.plan_view import RouteProgress
+
+    # east 100 m in 100 s, wait there 30 s, north 100 m in 100 s, then back west over the start
+    r = RouteView(
+        "a",
+        ((0, 0, 20), (100, 0, 20), (100, 0, 20), (100, 100, 20), (0, 100, 20), (0, -50, 20)),
+        (0.0, 100.0, 130.0, 230.0, 330.0, 480.0),
+    )
+    at = RouteProgress()
+    at = r.progress(50.0, 3.0, at, 1.0, 3.0)
+    assert at.s == pytest.approx(50.0)
+    assert r.progress(40.0, 0.0, at, 1.0, 3.0).s == pytest.approx(50.0), "never back"
+    at = r.progress(99.6, 0.2, at, 1.0, 3.0)  # at the corner: the wait begins (1 s)
+    for _ in range(4):
+        at = r.progress(100.2, 0.3, at, 5.0, 3.0)
+    assert at.s == pytest.approx(121.0) and at.leg == 1, at  # 1 s at the corner, then 4 x 5 s
+    for _ in range(4):
+        at = r.progress(100.2, 0.3, at, 5.0, 3.0)
+    assert at.s == pytest.approx(130.0), "a wait ends at its planned end"
+    at = r.progress(100.0, 50.0, at, 1.0, 3.0)
+    assert at.s == pytest.approx(180.0)
+    at = r.progress(0.0, 100.0, at, 1.0, 3.0)
+    at = r.progress(0.0, 1.0, at, 1.0, 3.0)  # back over the route's start: the last leg
+    assert at.s == pytest.approx(330.0 + 99.0 / 150.0 * 150.0)
+    # a UAV that skips the wait flies on: its progress is where it is
+    skip = r.progress(100.0, 60.0, r.progress(99.0, 0.0, RouteProgress(), 1.0, 3.0), 1.0, 3.0)
+    assert skip.s == pytest.approx(190.0)
+
+
+def test_the_prediction_follows_the_route_flown_not_the_clock():
+    """A UAV that flies half its route in twice the planned time is predicted half the plan's
+    energy (a clock-based line would say all of it); one that waits at the start, none."""
+    clock = Clock()
+    s = MonitorState(MonitorConfig(), clock=clock)
+    plan = PlanView(
+        name="p",
+        routes=(
+            RouteView("a", ((0, 0, 20), (200, 0, 20)), (0.0, 100.0), energy_j=40_000.0),
+            RouteView("b", ((0, 30, 20), (200, 30, 20)), (0.0, 100.0), energy_j=40_000.0),
+        ),
+        origin=HOME,
+    )
+    s.set_plan(plan, started=True)
+    for k in range(201):  # 200 s of vehicle time: a at 0.5 m/s, b still at its start
+        s.on_status(at("a", 0.5 * k, 0, vt=float(k), battery_a=10.0))
+        s.on_status(at("b", 0, 30, vt=float(k), battery_a=10.0))
+    en = {u["id"]: u["energy"] for u in s.to_json()["uavs"]}
+    assert en["a"]["route_progress_s"] == pytest.approx(50.0)
+    assert en["a"]["predicted_so_far_j"] == pytest.approx(20_000.0, rel=0.01)
+    assert en["b"]["predicted_so_far_j"] == pytest.approx(0.0, abs=1.0)
+    assert en["a"]["flown_j"] == pytest.approx(200 * 160.0, rel=0.01)  # 16 V x 10 A
+    series = s.to_json()["uavs"][0]["energy_series"]
+    assert all(len(p) == 3 for p in series), "every sample carries the prediction so far"
+    assert series[-1][2] == pytest.approx(20_000.0, rel=0.02)
+    mid = min(series, key=lambda p: abs(p[0] - 100.0))
+    assert mid[2] == pytest.approx(10_000.0, rel=0.03), "the prediction at each moment"

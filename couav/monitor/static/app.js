@@ -574,36 +574,22 @@ function linePlot(c, series, opt = {}) {
     }
   }
 }
-function interp(pts, x) {
-  if (!pts.length) return 0;
-  if (x <= pts[0][0]) return pts[0][1];
-  for (let i = 1; i < pts.length; i++) if (x <= pts[i][0]) {
-    const [a, ya] = pts[i - 1], [b, yb] = pts[i];
-    return b > a ? ya + (yb - ya) * (x - a) / (b - a) : yb;
-  }
-  return pts[pts.length - 1][1];
-}
 // Flown energy over the whole flight (decimated on the monitor, never cut) against the plan's
-// prediction, drawn over the time actually flown since the plan's clock started: at every moment
-// the two curves end at the same time, so the gap between them is the error so far.
+// prediction for the part of the route flown so far (the monitor matches each position to the
+// route: flight progress, not the clock). Both curves end now, so the gap is the model's error
+// on the legs actually flown; a UAV that waits makes no progress and is predicted no energy.
 function drawEnergy(list) {
   const raw = [];
   let peak = 0;
   for (const u of list) {
     const en = u.energy || {};
     const pts = (EN[u.id] || []).slice();
-    if (en.t != null && (!pts.length || en.t > pts[pts.length - 1][0])) pts.push([en.t, en.flown_j]);
+    if (en.t != null && (!pts.length || en.t > pts[pts.length - 1][0])) pts.push([en.t, en.flown_j, en.predicted_so_far_j]);
     for (const p of pts) peak = Math.max(peak, p[1]);
     const one = { u, pts, pred: null };
-    if (en.predicted_j != null && en.plan_t0 != null && en.t != null && en.t > en.plan_t0) {
-      const dur = en.plan_duration_s || null, e0 = interp(pts, en.plan_t0), flown = en.t - en.plan_t0;
-      const p = [[en.plan_t0, e0]];
-      const steps = 20;
-      for (let k = 1; k <= steps; k++) {
-        const tau = flown * k / steps;
-        p.push([en.plan_t0 + tau, e0 + en.predicted_j * (dur ? Math.min(tau / dur, 1) : 0)]);
-      }
-      if (dur) { one.pred = p; for (const q of p) peak = Math.max(peak, q[1]); }
+    if (en.predicted_j != null) {
+      const p = pts.filter((q) => q.length > 2 && q[2] != null).map((q) => [q[0], q[2]]);
+      if (p.length) { one.pred = p; for (const q of p) peak = Math.max(peak, q[1]); }
     }
     raw.push(one);
   }
@@ -627,7 +613,7 @@ function drawEnergy(list) {
   }
   raw.forEach(({ u }, i) => {  // figures in the tooltips: no re-layout of the legend per frame
     const en = u.energy || {};
-    lg.children[i].title = `${u.id}: flown ${fmt(en.flown_j / 1000, 2)} kJ` + (en.predicted_j != null ? `, predicted for the plan ${fmt(en.predicted_j / 1000, 2)} kJ` : "");
+    lg.children[i].title = `${u.id}: flown ${fmt(en.flown_j / 1000, 2)} kJ` + (en.predicted_j != null ? `, predicted ${fmt((en.predicted_so_far_j || 0) / 1000, 2)} kJ for the route flown so far, ${fmt(en.predicted_j / 1000, 2)} kJ for the whole plan` : "");
   });
 }
 
