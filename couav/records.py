@@ -223,6 +223,69 @@ def _float_or_nan(s: str) -> float:
     return float(s) if s.strip() != "" else math.nan
 
 
+def _column_cells(csv_path: Path, name: str, col, lines: list[int]) -> np.ndarray:
+    """One numeric column cell by cell (empty cells are NaN), naming the first cell that is not
+    a number."""
+    out = np.empty(len(col))
+    for k, cell in enumerate(col):
+        try:
+            out[k] = _float_or_nan(cell)
+        except ValueError:
+            raise ValidationError(
+                f"{csv_path}:{lines[k]}: column {name!r} is not a number: {cell!r}", name
+            ) from None
+    return out
+
+
+def _numeric_fast(body: str, header: list[str], wanted) -> dict | None:
+    """Every wanted column at once by numpy's C parser, when the rows are all whole and every
+    wanted cell is a number (a record as couav writes it); None otherwise."""
+    if any(h in TEXT_COLUMNS for _, h in wanted) or not wanted or not body.strip():
+        return None
+    rows = body.count("\n") - body.count("\n\n")
+    if body.count(",") != (len(header) - 1) * rows:  # a short, long or quoted row: by rows
+        return None
+    try:
+        a = np.loadtxt(
+            io.StringIO(body),
+            delimiter=",",
+            comments=None,
+            ndmin=2,
+            usecols=[i for i, _ in wanted],
+            dtype=float,
+        )
+    except ValueError:
+        return None
+    if a.shape != (rows, len(wanted)):
+        return None
+    return {h: a[:, k].copy() for k, (_, h) in enumerate(wanted)}
+
+
+def _columns_by_row(csv_path: Path, body: str, header: list[str], wanted) -> dict:
+    reader = csv.reader(io.StringIO(body))
+    rows, lines = [], []
+    for row in reader:
+        if not row:
+            continue
+        if len(row) < len(header):
+            # A writer flushes whole rows only; a short row can only be a torn final line.
+            break
+        rows.append(row)
+        lines.append(reader.line_num + 1)
+    cells = list(zip(*rows)) if rows else [()] * len(header)
+    columns = {}
+    for i, h in wanted:
+        col = cells[i]
+        if h in TEXT_COLUMNS:
+            columns[h] = np.array(col, dtype=object)
+            continue
+        try:
+            columns[h] = np.fromiter(map(float, col), float, len(col))
+        except ValueError:
+            columns[h] = _column_cells(csv_path, h, col, lines)
+    return columns
+
+
 def read_record(path: str | os.PathLike) -> FlightRecord:
     """Read ``NAME.csv`` and, when present, ``NAME.json``. Unknown columns are ignored."""
     path = Path(path)
@@ -238,34 +301,14 @@ def read_record(path: str | os.PathLike) -> FlightRecord:
         text = text[
             : text.rfind("\n") + 1
         ]  # a torn final line (writer killed mid-write) is dropped
-    reader = csv.reader(io.StringIO(text))
-    try:
-        header = [h.strip() for h in next(reader)]
-    except StopIteration:
-        raise ValidationError(f"{csv_path} is empty: a flight record needs a header line") from None
+    head, _, body = text.partition("\n")
+    header = [h.strip() for h in next(csv.reader([head]), [])]
+    if not header:
+        raise ValidationError(f"{csv_path} is empty: a flight record needs a header line")
     wanted = [(i, h) for i, h in enumerate(header) if h in KNOWN_COLUMNS]
-    data: dict[str, list] = {h: [] for _, h in wanted}
-    for lineno, row in enumerate(reader, start=2):
-        if not row:
-            continue
-        if len(row) < len(header):
-            # A writer flushes whole rows only; a short row can only be a torn final line.
-            break
-        for i, h in wanted:
-            cell = row[i]
-            if h in TEXT_COLUMNS:
-                data[h].append(cell)
-            else:
-                try:
-                    data[h].append(_float_or_nan(cell))
-                except ValueError:
-                    raise ValidationError(
-                        f"{csv_path}:{lineno}: column {h!r} is not a number: {cell!r}", h
-                    ) from None
-    columns = {
-        h: (np.array(v, dtype=object) if h in TEXT_COLUMNS else np.array(v, dtype=float))
-        for h, v in data.items()
-    }
+    columns = _numeric_fast(body, header, wanted)
+    if columns is None:
+        columns = _columns_by_row(csv_path, body, header, wanted)
     meta = RecordMeta()
     if json_path.exists():
         try:

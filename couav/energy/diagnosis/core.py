@@ -81,6 +81,9 @@ MIN_GPS_INFLATION = 0.02  # gps_noise must explain at least this much extra meas
 MIN_GPS_SIGMA_M = 0.15  # and be noisier than a good receiver (a few cm per fix is normal)
 MAX_POWER_CAUSES = 3
 LOO_UP_TO = 8  # flights: leave one out; more: K_FOLDS interleaved folds
+# a selection judges a cause on at least this many held-out flights, as a diagnosis needs: an
+# inner fold of fewer training flights (each predicted from one other) names nothing
+MIN_SELECT_FLIGHTS = 3
 K_FOLDS = 5
 UNEXPLAINED_PCT = 1.0  # a held-out error part above this is reported as unexplained
 FIT_BIN_S = 2.0  # s: the fits see each flight in bins this long
@@ -467,6 +470,12 @@ def diagnose(
 
     # causes chosen on each outer fold's training flights only (nested), and on all flights
     chosen = {g: ctx.select(inner[g], None) for g in inner}
+    small = sorted(g for g in inner if len(inner[g]) < MIN_SELECT_FLIGHTS)
+    if small:
+        notes.append(
+            f"{len(small)} of {len(inner)} folds have fewer than {MIN_SELECT_FLIGHTS} training "
+            "flights to choose causes on held out: their extended model is the baseline"
+        )
     reported = ctx.select(outer, tested)
 
     # the extended model of each outer fold, re-simulated on its held-out flight
@@ -606,6 +615,8 @@ class _Context:
     def select(self, scheme: list[tuple[int, frozenset]], tested: list | None) -> dict:
         """The causes this scheme's held-out figures name: name -> {evidence, ...}."""
         chosen: dict = {}
+        if len(scheme) < MIN_SELECT_FLIGHTS:
+            return chosen
         self._select_power(scheme, chosen, tested)
         if "battery_sag" in self.candidates:
             self._battery(scheme, chosen, tested)
