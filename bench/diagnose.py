@@ -8,13 +8,20 @@ tree's. Per effect: named correctly (the hidden effect, parameters within the tr
 tolerance), false causes, the extended model's held-out energy error. Then the wall time of both
 on 30 flights of 10 minutes. Prints a table, then one JSON line.
 
-    .venv/bin/python -m bench.diagnose [--seeds N] [--today-seeds M] [--flights F]
+    .venv/bin/python -m bench.diagnose [--seeds N] [--today-seeds M] [--flights F] [--lock FILE]
+
+``--lock FILE`` (e.g. the machine's /tmp/couav-slow-tests.lock) holds that lock around each
+trial and each timed run only, so a bench of many minutes lets other runs in between and no single
+hold is longer than today's speed run (``--today-timeout``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -49,6 +56,20 @@ def diagnose_json(
     if p.returncode != 0:
         return None, wall, (p.stderr.strip().splitlines() or ["no output"])[-1]
     return json.loads(p.stdout.strip().splitlines()[-1]), wall, ""
+
+
+@contextlib.contextmanager
+def held(lock: str | None):
+    """The machine lock ``lock`` (a file) for the length of the block; nothing when None."""
+    if not lock:
+        yield
+        return
+    with open(lock, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def trial(effect: str, seed: int, flights: int, today: bool, tmp: Path) -> dict:
@@ -93,6 +114,7 @@ def main() -> int:
     ap.add_argument(
         "--today-timeout", type=float, default=1800, help="s for today's 30 flights (1800)"
     )
+    ap.add_argument("--lock", default=None, help="a lock file held around each trial (none)")
     args = ap.parse_args()
     effects = [e for e in args.effects.split(",") if e]
     rows = {"today": [], "new": []}
@@ -107,7 +129,8 @@ def main() -> int:
                     ("today", args.today_seeds, True),
                 ):
                     if k < n:
-                        r = trial(effect, seed, flights, today, tmp)
+                        with held(args.lock):
+                            r = trial(effect, seed, flights, today, tmp)
                         rows[which].append(r)
                         # as it goes: a run stopped early still says what it measured
                         print(
@@ -122,11 +145,16 @@ def main() -> int:
         minutes = float(
             np.mean([f["time_s"] for f in truth.flights]) / 60.0 if truth.flights else 0.0
         )
-        new_d, new_s, new_err = diagnose_json(speed_paths, truth.vehicle_type, False)
-        print(f"  speed: this tree {new_s:.1f} s {new_err}", flush=True)
-        old_d, old_s, old_err = diagnose_json(
-            speed_paths, truth.vehicle_type, True, timeout=args.today_timeout
-        )
+        with held(args.lock):
+            load = os.getloadavg()[0]
+            new_d, new_s, new_err = diagnose_json(speed_paths, truth.vehicle_type, False)
+        print(f"  speed: this tree {new_s:.1f} s {new_err} (load {load:.1f})", flush=True)
+        with held(args.lock):
+            old_load = os.getloadavg()[0]
+            old_d, old_s, old_err = diagnose_json(
+                speed_paths, truth.vehicle_type, True, timeout=args.today_timeout
+            )
+        print(f"  speed: today's {old_s:.1f} s {old_err} (load {old_load:.1f})", flush=True)
     table = {k: summarize(v) for k, v in rows.items()}
     print(
         f"{'effect':17s} | {'this tree: named ok':>19s} {'false':>6s} {'E base %':>8s} "
@@ -182,6 +210,8 @@ def main() -> int:
             "today_seconds": round(old_s, 1),
             "error": new_err or None,
             "today_error": old_err or None,
+            "load_1min": round(load, 1),
+            "today_load_1min": round(old_load, 1),
         },
         "today_commit": baseline.BEFORE,
     }

@@ -79,6 +79,24 @@ def summarize(record: FlightRecord) -> FlightSummary:
     )
 
 
+# median |second difference| of the heights above this: a noisy altimeter (a GPS altitude jumps
+# by a metre from fix to fix, and would be "airborne" on the ground)
+NOISY_HEIGHT_M = 0.1
+DENOISE_S = 1.0
+
+
+def _noisy(z: np.ndarray) -> bool:
+    return len(z) >= 5 and float(np.median(np.abs(np.diff(z, 2)))) > NOISY_HEIGHT_M
+
+
+def _median(z: np.ndarray, t: np.ndarray) -> np.ndarray:
+    from scipy.ndimage import median_filter
+
+    dt = float(np.median(np.diff(t)))
+    n = max(3, int(round(DENOISE_S / max(dt, 1e-3))) | 1)
+    return median_filter(z, size=n, mode="nearest")
+
+
 def airborne_interval(record: FlightRecord, min_height_m: float = 0.5) -> tuple[float, float]:
     """First and last time the vehicle was above the ground by ``min_height_m`` (the whole record
     when never).
@@ -92,6 +110,15 @@ def airborne_interval(record: FlightRecord, min_height_m: float = 0.5) -> tuple[
     ok = np.isfinite(z)
     if ok.sum() < 2:
         return float(record.t[0]), float(record.t[-1])
+    if _noisy(z[ok]):
+        # an altimeter that cannot tell the ground from half a metre above it: never airborne
+        # while disarmed, and its heights over a second's median
+        if "armed" in record:
+            armed = np.nan_to_num(np.asarray(record["armed"], float)) > 0.5
+            if (ok & armed).sum() >= 2:
+                ok &= armed
+        z = z.copy()
+        z[ok] = _median(z[ok], record.t[ok])
     idx = np.flatnonzero(ok)
     third = max(1, len(idx) // 3)
     ground0 = float(np.percentile(z[idx[:third]], 2))

@@ -7,6 +7,7 @@ with given effects (steady wind, payload, air density, vehicle parameters), and 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 
 import numpy as np
@@ -71,20 +72,119 @@ def is_dense(waypoints: np.ndarray) -> bool:
 
 
 def commanded_of(record: FlightRecord) -> Commanded:
+    """What ``record`` was asked to fly: its metadata's ``commanded``, else the targets of its
+    tx/ty/tz columns; when neither describes the flight (a path that covers less than half of
+    the distance flown, targets on a few rows only: a timed trajectory's offboard setpoints are
+    not position targets), the flown track itself, with a warning."""
+    flown = _track_length_m(record)
+    cmd = None
     if record.meta.commanded is not None and record.meta.commanded.waypoints:
-        return record.meta.commanded
-    if all(c in record for c in ("tx", "ty", "tz")):
+        cmd = record.meta.commanded
+    elif all(c in record for c in ("tx", "ty", "tz")):
         from couav.energy.logs.common import reconstruct_waypoints
 
         tp = np.column_stack([record["tx"], record["ty"], record["tz"]])
-        wps, holds = reconstruct_waypoints(record.t, tp, position=record.local_position())
-        speed = float(np.nanmedian(record["cmd_speed"])) if "cmd_speed" in record else None
-        return Commanded(speed, wps, holds)
-    raise ValidationError(
-        f"{record.name}: no commanded path (metadata 'commanded' or tx/ty/tz columns): "
-        "cannot re-simulate it",
-        "commanded",
+        if np.all(np.isfinite(tp), axis=1).mean() >= TARGETS_COVER:
+            wps, holds = reconstruct_waypoints(record.t, tp, position=record.local_position())
+            cmd = Commanded(_commanded_speed(record), wps, holds)
+    if cmd is not None and _path_length_m(cmd.waypoints) >= DESCRIBES * flown:
+        return cmd
+    track = _from_track(record)
+    if track is None:
+        if cmd is not None:
+            return cmd
+        raise ValidationError(
+            f"{record.name}: no commanded path (metadata 'commanded' or tx/ty/tz columns): "
+            "cannot re-simulate it",
+            "commanded",
+        )
+    why = (
+        f"its commanded path ({_path_length_m(cmd.waypoints):.0f} m) is not what it flew "
+        f"({flown:.0f} m)"
+        if cmd is not None
+        else "it has no position targets on most rows"
     )
+    warnings.warn(
+        f"{record.name}: {why}; the re-simulation flies its flown track instead (stops and "
+        "corners of the smoothed positions)",
+        TrackWarning,
+        stacklevel=1,
+    )
+    return track
+
+
+class TrackWarning(UserWarning):
+    """A record re-simulated along its flown track: what it was commanded is not in it."""
+
+
+TARGETS_COVER = 0.5  # tx/ty/tz must be given on at least this share of the rows
+DESCRIBES = 0.5  # a commanded path this much shorter than the track flown does not describe it
+TRACK_SMOOTH_S = 1.0  # s: positions smoothed over this before a track is made a path
+TRACK_STILL_MPS = 0.3  # slower than this for TRACK_STILL_S on the track: a stop
+TRACK_STILL_S = 1.0
+
+
+def _commanded_speed(record: FlightRecord) -> float | None:
+    if "cmd_speed" in record and np.isfinite(record["cmd_speed"]).any():
+        return float(np.nanmedian(record["cmd_speed"]))
+    c = record.meta.commanded
+    return c.speed_mps if c is not None else None
+
+
+def _path_length_m(waypoints) -> float:
+    w = np.asarray(waypoints, float)
+    if len(w) < 2:
+        return 0.0
+    return float(np.sum(np.hypot(*np.diff(w[:, :2], axis=0).T)))
+
+
+def _smoothed_track(record: FlightRecord) -> tuple[np.ndarray, np.ndarray] | None:
+    """The airborne positions on a 0.1 s grid, smoothed over TRACK_SMOOTH_S (GPS noise off)."""
+    from couav.energy.metrics import airborne_interval
+
+    p = record.local_position()
+    ok = np.all(np.isfinite(p), axis=1)
+    if ok.sum() < 10:
+        return None
+    t0, t1 = airborne_interval(record)
+    tg = np.arange(t0, t1 + 1e-9, 0.1)
+    if len(tg) < 10:
+        return None
+    P = np.column_stack([np.interp(tg, record.t[ok], p[ok, k]) for k in range(3)])
+    n = int(round(TRACK_SMOOTH_S / 0.1))
+    k = np.ones(n) / n
+    pad = np.pad(P, ((n // 2, n - 1 - n // 2), (0, 0)), mode="edge")
+    return tg, np.column_stack([np.convolve(pad[:, j], k, mode="valid") for j in range(3)])
+
+
+def _track_length_m(record: FlightRecord) -> float:
+    s = _smoothed_track(record)
+    if s is None:
+        return 0.0
+    every = s[1][::20]  # every 2 s: what is left of the noise does not add up
+    return _path_length_m(np.vstack([every, s[1][-1:]]))
+
+
+def _from_track(record: FlightRecord) -> Commanded | None:
+    """The flown track as a commanded path: where the vehicle stood still (stops, with the time it
+    stood) and the corners of its smoothed track between them."""
+    from couav.energy.logs.common import reconstruct_waypoints
+
+    s = _smoothed_track(record)
+    if s is None:
+        return None
+    tg, P = s
+    wps, holds = reconstruct_waypoints(
+        tg,
+        P,
+        tol_m=DENSE_TOLERANCE_M,
+        still_mps=TRACK_STILL_MPS,
+        min_still_s=TRACK_STILL_S,
+        position=P,
+    )
+    if len(wps) < 2:
+        return None
+    return Commanded(_commanded_speed(record), wps, holds)
 
 
 def start_of(record: FlightRecord) -> np.ndarray:

@@ -51,7 +51,12 @@ from couav.energy.calibration.fitting import (
     power_mse,
     voltage_mse,
 )
-from couav.energy.calibration.resim import commanded_of, mission_of, resimulate_many
+from couav.energy.calibration.resim import (
+    TrackWarning,
+    commanded_of,
+    mission_of,
+    resimulate_many,
+)
 from couav.energy.diagnosis.motion import MOTION_CAUSES, MotionStats, fit_motion, measure
 from couav.energy.estimators.physics import navigation_of
 from couav.energy.metrics import airborne_interval, summarize_airborne
@@ -290,10 +295,13 @@ def _usable(records: list[FlightRecord], notes: list[str]) -> list[FlightRecord]
             )
             continue
         try:
-            commanded_of(r)
+            with warnings.catch_warnings(record=True) as seen:
+                warnings.simplefilter("always")
+                commanded_of(r)
         except ValidationError:
             notes.append(f"{r.name}: no commanded path, left out (nothing to re-simulate)")
             continue
+        notes.extend(str(w.message) for w in seen if issubclass(w.category, TrackWarning))
         keep.append(r)
     return keep
 
@@ -428,6 +436,13 @@ def diagnose(
     keep_comparisons: bool = False,
 ) -> Diagnosis:
     """Diagnose measured flights (records or log paths) of one vehicle type; see the module doc."""
+    with warnings.catch_warnings():
+        # said once per record, in the diagnosis' warnings, not at every re-simulation
+        warnings.simplefilter("ignore", TrackWarning)
+        return _diagnose(measured, vehicle, model, candidates, keep_comparisons)
+
+
+def _diagnose(measured, vehicle, model, candidates, keep_comparisons) -> Diagnosis:
     notes: list[str] = []
     records = load_measured(measured)
     if model is not None:
@@ -441,7 +456,7 @@ def diagnose(
             + (f" ({'; '.join(notes)})" if notes else "")
         )
     for n in notes:
-        warnings.warn(n, stacklevel=2)
+        warnings.warn(n, stacklevel=3)
     unknown = [c for c in candidates if c not in CAUSES]
     if unknown:
         raise ValidationError(
