@@ -80,8 +80,8 @@ def summarize(record: FlightRecord) -> FlightSummary:
 
 
 # median |second difference| of the heights above this: a noisy altimeter (a GPS altitude jumps
-# by a metre from fix to fix, and would be "airborne" on the ground)
-NOISY_HEIGHT_M = 0.1
+# by a metre from fix to fix, and would be "airborne" on the ground; a barometer's few cm are not)
+NOISY_HEIGHT_M = 0.3
 DENOISE_S = 1.0
 
 
