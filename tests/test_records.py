@@ -77,6 +77,17 @@ def test_bad_records_are_refused_with_the_reason(tmp_path, text, what):
         read_record(tmp_path / "b.csv")
 
 
+def test_a_bad_cell_is_named_with_its_line(tmp_path):
+    # whole numeric columns are parsed at once; a bad cell still names its line and column
+    rows = "".join(f"{k},{k},0,0\n" for k in range(50))
+    (tmp_path / "b.csv").write_text("t,x,y,z\n" + rows + "50,1,zz,0\n\n51,1,1,1\n")
+    with pytest.raises(ValidationError, match=r"b.csv:52: column 'y' is not a number: 'zz'"):
+        read_record(tmp_path / "b.csv")
+    (tmp_path / "e.csv").write_text("t,x,y,z,mode\n0,1,,0,HOLD\n1,1,2,0,AUTO\n")
+    r = read_record(tmp_path / "e.csv")
+    assert np.isnan(r["y"][0]) and r["y"][1] == 2.0 and list(r["mode"]) == ["HOLD", "AUTO"]
+
+
 def test_other_version_is_refused(tmp_path):
     write_record(tmp_path / "v", _record())
     (tmp_path / "v.json").write_text(json.dumps({"version": 2}))

@@ -110,19 +110,30 @@ def airborne_interval(record: FlightRecord, min_height_m: float = 0.5) -> tuple[
     ok = np.isfinite(z)
     if ok.sum() < 2:
         return float(record.t[0]), float(record.t[-1])
+    grounds = None
     if _noisy(z[ok]):
-        # an altimeter that cannot tell the ground from half a metre above it: never airborne
-        # while disarmed, and its heights over a second's median
+        # an altimeter that cannot tell the ground from half a metre above it: its heights over a
+        # second's median, never airborne while disarmed, and the ground where it stood disarmed
+        # (the lowest of noisy heights is well below the ground)
+        z = z.copy()
+        z[ok] = _median(z[ok], record.t[ok])
         if "armed" in record:
             armed = np.nan_to_num(np.asarray(record["armed"], float)) > 0.5
             if (ok & armed).sum() >= 2:
+                on = np.flatnonzero(ok & armed)
+                before = ok & ~armed & (np.arange(len(z)) < on[0])
+                after = ok & ~armed & (np.arange(len(z)) > on[-1])
+                if before.sum() >= 5 and after.sum() >= 5:
+                    grounds = float(np.median(z[before])), float(np.median(z[after]))
                 ok &= armed
-        z = z.copy()
-        z[ok] = _median(z[ok], record.t[ok])
     idx = np.flatnonzero(ok)
     third = max(1, len(idx) // 3)
-    ground0 = float(np.percentile(z[idx[:third]], 2))
-    ground1 = float(np.percentile(z[idx[-third:]], 2))
+    if grounds is None:
+        grounds = (
+            float(np.percentile(z[idx[:third]], 2)),
+            float(np.percentile(z[idx[-third:]], 2)),
+        )
+    ground0, ground1 = grounds
     up0 = ok & (z - ground0 > min_height_m)
     up1 = ok & (z - ground1 > min_height_m)
     if not up0.any() or not up1.any():

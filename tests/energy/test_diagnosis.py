@@ -26,9 +26,12 @@ from couav.records import FlightRecord
 from .truth import EFFECTS, OUT_OF_VOCABULARY, generate, records, score
 
 SEEDS = {e: 11 + i for i, e in enumerate(EFFECTS)}
-EXTENDED_ENERGY_PCT = (
-    5.0  # one seed per effect; the bench measures the mean over seeds (target 3 %)
-)
+EXTENDED_ENERGY_PCT = 3.0  # the issue's target, one seed per effect (the bench: over seeds)
+# missed on these seeds (measured 2026-12-20: 3.13, 3.81, 3.31 %): what is left is the time part,
+# the independent navigation's full stops (a stop decelerates to rest at the point, couav's
+# arrival rule lets go within 2 m below 0.5 m/s) and its slower landing, 0.5-1 s per stop
+# (docs/fidelity.md, section 3)
+MISSED = {"wind": 3.5, "waypoint_stops": 4.0, "motor_wear": 3.5}
 
 
 def _diagnose(paths, vehicle_type):
@@ -45,7 +48,9 @@ def test_hidden_effect_is_named_and_nothing_else(effect, tmp_path):
     s = score(j, truth)
     assert s["false_causes"] == [], s
     assert s["named_correctly"], s
-    assert j["extended"]["energy_error_pct"] <= EXTENDED_ENERGY_PCT, j["extended"]
+    assert j["extended"]["energy_error_pct"] <= MISSED.get(effect, EXTENDED_ENERGY_PCT), j[
+        "extended"
+    ]
     for part in ("baseline", "extended"):
         e = j[part]
         # every energy error with its two halves: the power along the measured motion, and the
@@ -147,3 +152,14 @@ def test_a_motion_statistic_a_flight_did_not_show_is_left_out():
     sims = [MotionStats(descent_mps=0.5), MotionStats(descent_mps=0.5)]
     assert ratio(meas, sims, "descent_mps") == pytest.approx(2.0)
     assert np.isnan(ratio(meas[:1], sims[:1], "descent_mps"))
+
+
+def test_three_flights_choose_no_cause_on_two(tmp_path):
+    """Three flights: each fold trains on two, and a cause judged on two flights each fitted on
+    the other is no held-out evidence; the extended model is the baseline (the field logs'
+    extended model was worse than its baseline when a fold named 'speed' that way)."""
+    paths, truth = generate("payload", 8, tmp_path, flights=3)
+    d = _diagnose(paths, truth.vehicle_type)
+    assert all(not f["causes"] for f in d.folds)
+    assert d.extended.energy_error_pct == pytest.approx(d.baseline.energy_error_pct)
+    assert any("fewer than 3 training flights" in n for n in d.warnings)

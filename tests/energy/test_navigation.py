@@ -108,3 +108,61 @@ def test_airborne_interval_against_each_ends_ground():
     assert t0 == pytest.approx(10 + 0.5 / 1.5, abs=0.2)
     assert t1 == pytest.approx(90 - 0.5 / 1.5, abs=0.3)
     assert summarize_airborne(rec).time_s == pytest.approx(t1 - t0, abs=0.11)
+
+
+def test_airborne_interval_with_a_noisy_gps_altitude():
+    """A simulator's GPS altitude jumps by a metre from fix to fix: on the ground before and
+    after, the record read as airborne from end to end (couav's trajectory demo records)."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 100.0, 0.2)
+    z = np.interp(t, [0, 20, 30, 70, 80, 100], [0, 0, 10, 10, 0, 0])
+    armed = ((t >= 18) & (t <= 84)).astype(float)
+    rec = FlightRecord(
+        {
+            "t": t,
+            "x": np.zeros_like(t),
+            "y": np.zeros_like(t),
+            "z": z + rng.normal(0.0, 0.6, len(t)),
+            "armed": armed,
+        },
+        RecordMeta(),
+        "noisy",
+    )
+    t0, t1 = airborne_interval(rec)
+    # a second's median of 0.6 m noise still crosses half a metre now and then: +-2 s
+    assert 18.5 < t0 < 22.5 and 77.5 < t1 < 82.5, (t0, t1)
+
+
+def test_a_commanded_path_that_is_not_what_was_flown_gives_way_to_the_track():
+    """A record whose commanded block holds the end of a trajectory only (the agent commanded the
+    trajectory, the recorder saw its end): re-simulated along the flown track, with a warning,
+    and its stop with the time stood there."""
+    import warnings as w
+
+    from couav.energy.calibration.resim import TrackWarning, commanded_of
+    from couav.records import Commanded
+
+    t = np.arange(0.0, 100.0, 0.2)
+    # up, east 100 m, stand 6 s, north 60 m, home, down
+    k = [0, 5, 10, 35, 41, 56, 80, 90, 100]
+    x = np.interp(t, k, [0, 0, 0, 100, 100, 100, 0, 0, 0])
+    y = np.interp(t, k, [0, 0, 0, 0, 0, 60, 0, 0, 0])
+    z = np.interp(t, [0, 5, 10, 80, 90, 100], [0, 0, 10, 10, 0, 0])
+    meta = RecordMeta(commanded=Commanded(4.0, [[0, 0, 10], [1, 1, 10], [1, 1, 0]]))
+    rec = FlightRecord({"t": t, "x": x, "y": y, "z": z}, meta, "trajectory")
+    with w.catch_warnings(record=True) as seen:
+        w.simplefilter("always")
+        cmd = commanded_of(rec)
+    assert any(issubclass(s.category, TrackWarning) for s in seen)
+    wps = np.array(cmd.waypoints)
+    corner = int(np.argmin(np.hypot(wps[:, 0] - 100, wps[:, 1])))
+    assert np.hypot(wps[corner, 0] - 100, wps[corner, 1]) < 2.0
+    assert cmd.hold_s[corner] == pytest.approx(6.0, abs=1.5)
+    # a commanded path that does describe the flight is kept as it is
+    meta.commanded = Commanded(
+        4.0, [[0, 0, 10], [100, 0, 10], [100, 60, 10], [0, 0, 10], [0, 0, 0]]
+    )
+    with w.catch_warnings(record=True) as seen:
+        w.simplefilter("always")
+        assert commanded_of(rec) is meta.commanded
+    assert not any(issubclass(s.category, TrackWarning) for s in seen)

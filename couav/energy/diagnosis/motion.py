@@ -31,6 +31,7 @@ STILL_MPS = 0.3  # slower than this near a stop is standing still
 NEAR_STOP_M = 3.0
 SLOW_NEAR_M = 5.0  # around a stop, slower than SLOW_MPS counts as the stop's time
 SLOW_MPS = 1.0
+DIP_SHARE = 0.6  # a speed below this share of cruise, then back up: a stop or a corner
 
 
 @dataclass
@@ -179,27 +180,32 @@ def _longest_run(t: np.ndarray, mask: np.ndarray) -> float:
 
 
 def _accel_out_of_stops(t: np.ndarray, h: np.ndarray, cruise: float) -> float:
-    """Median acceleration from 20 % to 70 % of the cruise speed, each time the vehicle leaves a
-    standstill."""
+    """Median acceleration each time the vehicle speeds up again after slowing below
+    DIP_SHARE of the cruise speed: out of a standstill from 20 % to 70 % of the cruise speed, out
+    of a corner flown through from 20 % to 70 % of the way from its slowest back to cruise (a
+    survey flown through its corners never stands still)."""
     if not np.isfinite(cruise) or cruise < 1.0:
         return math.nan
-    lo, hi = 0.2 * cruise, 0.7 * cruise
     out = []
-    k = 0
-    n = len(h)
+    below = h < DIP_SHARE * cruise
+    k, n = 0, len(h)
     while k < n:
-        if h[k] < STILL_MPS:
-            j = k
-            while j < n and h[j] < lo:
-                j += 1
-            m = j
-            while m < n and h[m] < hi and h[m] >= STILL_MPS:
-                m += 1
-            if j < n and m < n and h[m] >= hi and t[m] > t[j]:
-                out.append((hi - lo) / float(t[m] - t[j]))
-            k = max(m, k + 1)
-        else:
+        if not below[k]:
             k += 1
+            continue
+        j = k
+        while j < n and below[j]:
+            j += 1
+        if j >= n:
+            break
+        i = k + int(np.argmin(h[k:j]))
+        low = 0.0 if h[i] < STILL_MPS else float(h[i])
+        lo, hi = low + 0.2 * (cruise - low), low + 0.7 * (cruise - low)
+        a = i + int(np.argmax(h[i:] >= lo)) if np.any(h[i:] >= lo) else n
+        b = a + int(np.argmax(h[a:] >= hi)) if a < n and np.any(h[a:] >= hi) else n
+        if b < n and t[b] > t[a] and np.all(h[a:b] >= STILL_MPS):
+            out.append((h[b] - h[a]) / float(t[b] - t[a]))
+        k = max(j, b if b < n else j)
     return float(np.median(out)) if out else math.nan
 
 
