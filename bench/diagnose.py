@@ -10,9 +10,9 @@ on 30 flights of 10 minutes. Prints a table, then one JSON line.
 
     .venv/bin/python -m bench.diagnose [--seeds N] [--today-seeds M] [--flights F] [--lock FILE]
 
-``--lock FILE`` (e.g. the machine's /tmp/couav-slow-tests.lock) holds that lock around each
-trial and each timed run only, so a bench of many minutes lets other runs in between and no single
-hold is longer than today's speed run (``--today-timeout``).
+``--lock FILE`` (e.g. the machine's /tmp/couav-slow-tests.lock) holds that lock while trials run,
+for at most ``--lock-hold`` s at a time (today's speed run gets its own hold of up to
+``--today-timeout``), so a bench of many minutes lets other runs in between.
 """
 
 from __future__ import annotations
@@ -58,18 +58,34 @@ def diagnose_json(
     return json.loads(p.stdout.strip().splitlines()[-1]), wall, ""
 
 
-@contextlib.contextmanager
-def held(lock: str | None):
-    """The machine lock ``lock`` (a file) for the length of the block; nothing when None."""
-    if not lock:
-        yield
-        return
-    with open(lock, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
+class Lock:
+    """The machine lock (a file) held across trials up to ``hold_s`` at a time, then let go so
+    that other runs get in between; nothing when ``path`` is None."""
+
+    def __init__(self, path: str | None, hold_s: float) -> None:
+        self.path, self.hold_s = path, hold_s
+        self._f = None
+        self._since = 0.0
+
+    @contextlib.contextmanager
+    def held(self, need_s: float = 0.0):
+        if self.path is None:
             yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+            return
+        if self._f is not None and time.monotonic() - self._since + need_s > self.hold_s:
+            self.release()
+            time.sleep(5.0)  # a waiting run takes it now (flock is no queue)
+        if self._f is None:
+            self._f = open(self.path, "a")
+            fcntl.flock(self._f, fcntl.LOCK_EX)
+            self._since = time.monotonic()
+        yield
+
+    def release(self) -> None:
+        if self._f is not None:
+            fcntl.flock(self._f, fcntl.LOCK_UN)
+            self._f.close()
+            self._f = None
 
 
 def trial(effect: str, seed: int, flights: int, today: bool, tmp: Path) -> dict:
@@ -114,10 +130,12 @@ def main() -> int:
     ap.add_argument(
         "--today-timeout", type=float, default=1800, help="s for today's 30 flights (1800)"
     )
-    ap.add_argument("--lock", default=None, help="a lock file held around each trial (none)")
+    ap.add_argument("--lock", default=None, help="a lock file held while trials run (none)")
+    ap.add_argument("--lock-hold", type=float, default=480.0, help="s per hold of --lock (480)")
     args = ap.parse_args()
     effects = [e for e in args.effects.split(",") if e]
     rows = {"today": [], "new": []}
+    lock = Lock(args.lock, args.lock_hold)
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         for effect in effects:
@@ -129,7 +147,7 @@ def main() -> int:
                     ("today", args.today_seeds, True),
                 ):
                     if k < n:
-                        with held(args.lock):
+                        with lock.held(60.0):
                             r = trial(effect, seed, flights, today, tmp)
                         rows[which].append(r)
                         # as it goes: a run stopped early still says what it measured
@@ -145,15 +163,18 @@ def main() -> int:
         minutes = float(
             np.mean([f["time_s"] for f in truth.flights]) / 60.0 if truth.flights else 0.0
         )
-        with held(args.lock):
+        with lock.held(60.0):
             load = os.getloadavg()[0]
             new_d, new_s, new_err = diagnose_json(speed_paths, truth.vehicle_type, False)
         print(f"  speed: this tree {new_s:.1f} s {new_err} (load {load:.1f})", flush=True)
-        with held(args.lock):
+        lock.release()  # a fresh hold for today's long run
+        time.sleep(5.0 if args.lock else 0.0)
+        with lock.held(args.today_timeout):
             old_load = os.getloadavg()[0]
             old_d, old_s, old_err = diagnose_json(
                 speed_paths, truth.vehicle_type, True, timeout=args.today_timeout
             )
+        lock.release()
         print(f"  speed: today's {old_s:.1f} s {old_err} (load {old_load:.1f})", flush=True)
     table = {k: summarize(v) for k, v in rows.items()}
     print(
