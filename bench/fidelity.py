@@ -30,7 +30,7 @@ from couav.energy.calibration.effects import Effects, measured_distance_inflatio
 from couav.energy.diagnosis import diagnose
 from couav.energy.diagnosis.report import write_report
 from couav.energy.logs import read_flight
-from couav.energy.metrics import summarize_airborne
+from couav.energy.metrics import airborne_interval, summarize_airborne
 from couav.energy.model import Mission, load_vehicle_type
 from couav.energy.model.fly import fly
 
@@ -102,7 +102,13 @@ def field_study(shared: Path, out: Path) -> dict:
     from bench.diagnose import diagnose_json
 
     today, _, err = diagnose_json(paths, "quad-3s", today=True)
+    phases = []
+    for c in d.comparisons:
+        m, b = phase_times(c.measured), phase_times(c.baseline)
+        phases.append({"flight": c.name} | {f"{k}_meas": round(v, 1) for k, v in m.items()})
+        phases[-1] |= {f"{k}_sim": round(v, 1) for k, v in b.items()}
     return {
+        "phases": phases,
         "diagnosis": d.as_dict(),
         "summary": d.summary(),
         "flights": flights,
@@ -115,6 +121,23 @@ def field_study(shared: Path, out: Path) -> dict:
         if today
         else {"error": err},
     }
+
+
+def phase_times(record) -> dict:
+    """Seconds of take-off (airborne to the first horizontal movement above 0.7 m/s), mission
+    (to the last one) and landing (to touch-down): where a re-simulation's time goes missing."""
+    t0, t1 = airborne_interval(record)
+    p = record.local_position()
+    ok = np.all(np.isfinite(p), axis=1)
+    tg = np.arange(t0, t1, 0.1)
+    P = np.column_stack([np.interp(tg, record.t[ok], p[ok, k]) for k in range(3)])
+    v = np.gradient(P, 0.1, axis=0)
+    vh = np.convolve(np.hypot(v[:, 0], v[:, 1]), np.ones(5) / 5, "same")
+    moving = np.flatnonzero(vh > 0.7)
+    if len(moving) < 2:
+        return {}
+    a, b = tg[moving[0]], tg[moving[-1]]
+    return {"takeoff_s": a - t0, "mission_s": b - a, "landing_s": t1 - b}
 
 
 def _legs(record) -> int:
@@ -544,13 +567,19 @@ def main() -> int:
     ardu = ardupilot_section(shared)
     print(field["summary"])
     print("  today's diagnosis on the same logs:", json.dumps(field["today"]))
+    split = {r["flight"]: r for r in field["diagnosis"]["per_flight"]}
     for f in field["flights"]:
+        b = split.get(f["name"], {}).get("baseline", {})
         print(
             f"  {f['name']:24s} extended: energy {f['extended_energy_err_pct']:+.2f} %, time "
             f"{f['extended_time_err_pct']:+.2f} %, "
             f"distance {f['extended_distance_err_pct']:+.2f} % | baseline energy "
-            f"{f['baseline_energy_err_pct']:+.2f} %"
+            f"{f['baseline_energy_err_pct']:+.2f} % = power part "
+            f"{b.get('energy_power_part_pct', float('nan')):+.2f} % + time part "
+            f"{b.get('energy_time_part_pct', float('nan')):+.2f} %"
         )
+    for row in field["phases"]:
+        print("  phases (measured / baseline re-simulation)", json.dumps(row))
     for row in nav["flights"]:
         print(
             "  navigation",
