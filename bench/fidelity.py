@@ -140,6 +140,42 @@ def phase_times(record) -> dict:
     return {"takeoff_s": a - t0, "mission_s": b - a, "landing_s": t1 - b}
 
 
+def power_shape_study(shared: Path) -> list[dict]:
+    """Held-out power part of each field flight (its model power along its measured motion, hover
+    efficiency fitted on the two others) under other shapes of the power curve: whether any
+    shape explains the flights' differences."""
+    from couav.energy.calibration.effects import coarsen, model_power
+    from couav.energy.calibration.fitting import fit_power
+
+    recs = [read_flight(shared / "data" / "couav-field" / f) for f in FIELD]
+    fine = [sample(r) for r in recs]
+    bins = [coarsen(s, 2.0) for s in fine]
+    quad = load_vehicle_type("quad-3s")
+    shapes = {"as written": {}}
+    shapes |= {f"forward_flight {v}": {"rotor.forward_flight": v} for v in (0.6, 0.0)}
+    shapes |= {f"drag_area {v} m^2": {"rotor.drag_area_m2": v} for v in (0.02, 0.08)}
+    shapes |= {f"accel_factor {v}": {"rotor.accel_factor": v} for v in (0.0, 2.0)}
+    out = []
+    for name, over in shapes.items():
+        base = quad.with_overrides(over) if over else quad
+        errs = []
+        for i, (r, s) in enumerate(zip(recs, fine)):
+            train = [b for j, b in enumerate(bins) if j != i]
+            e = fit_power(train, base, Effects(), ("figure_of_merit",))
+            t0, t1 = airborne_interval(r)
+            m = (s.t >= t0) & (s.t <= t1)
+            model = np.trapezoid(model_power(s, base, e)[m], s.t[m])
+            errs.append(100 * (model / np.trapezoid(np.nan_to_num(s.power[m]), s.t[m]) - 1))
+        out.append(
+            {
+                "shape": name,
+                "power_part_pct": [round(x, 2) for x in errs],
+                "mean_abs_pct": round(float(np.mean(np.abs(errs))), 2),
+            }
+        )
+    return out
+
+
 def _legs(record) -> int:
     s = sample(record)
     moving = np.hypot(s.vel[:, 0], s.vel[:, 1]) > 1.0
@@ -578,6 +614,8 @@ def main() -> int:
             f"{b.get('energy_power_part_pct', float('nan')):+.2f} % + time part "
             f"{b.get('energy_time_part_pct', float('nan')):+.2f} %"
         )
+    for row in power_shape_study(shared):
+        print("  power curve shape, held-out power part", json.dumps(row))
     for row in field["phases"]:
         print("  phases (measured / baseline re-simulation)", json.dumps(row))
     for row in nav["flights"]:
