@@ -1,7 +1,7 @@
 """Transport benchmark: latency, fan-in, liveliness detection, over real Zenoh sessions in
 separate processes on 127.0.0.1 (multicast off, free ports).
 
-    .venv/bin/python bench/transport.py [--quick]
+    .venv/bin/python -m bench.transport [--quick]
 
 Figures (the last line of output is one JSON object with them):
 - ``status_latency_ms_median`` / ``_p99``: one-way latency of a Status (couav Bus: encode,
@@ -36,14 +36,13 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from bench import baseline
+from couav.supervise import Child
+from couav.transport import Bus, BusConfig, codec, free_port, keys
+from couav.transport import schemas as m
+from couav.transport.testing import config_json
 
-from bench import baseline  # noqa: E402
-from couav.supervise import Child  # noqa: E402
-from couav.transport import Bus, BusConfig, codec, free_port, keys  # noqa: E402
-from couav.transport import schemas as m  # noqa: E402
-from couav.transport.testing import config_json  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 HANG_LEASE_MS = 1000
 HANG_KEEP_ALIVE = 4
@@ -190,7 +189,8 @@ def child_token(config: BusConfig, uav_id: str) -> None:
 
 
 def spawn(role: str, config: BusConfig, *args: str) -> Child:
-    return Child.python(__file__, "--child", role, "--config", config_json(config), *args)
+    argv = [sys.executable, "-m", "bench.transport", "--child", role]
+    return Child([*argv, "--config", config_json(config), *args], cwd=ROOT)
 
 
 def pct(values: list[float], q: float) -> float:
