@@ -33,7 +33,7 @@ from couav.errors import AutopilotError
 from couav.geo import GeoPoint, LocalFrame
 
 if TYPE_CHECKING:  # pragma: no cover
-    from couav.transport.schemas import Geofence as GeofenceSpec
+    from couav.transport.schemas import Geofence
 
 
 class LinkLost(AutopilotError):
@@ -249,7 +249,7 @@ class Autopilot(ABC):
         """End a trajectory: the autopilot holds where the vehicle is."""
         await self.hold()
 
-    async def upload_geofence(self, fence: GeofenceSpec | None) -> bool:
+    async def upload_geofence(self, fence: Geofence | None) -> bool:
         """Give the autopilot the fence too (``None`` clears it), as a second line of defence that
         holds even if the agent dies. Returns False when this autopilot cannot take one. The agent
         enforces the fence itself either way."""

@@ -17,7 +17,7 @@ from shapely.ops import nearest_points
 
 from couav.errors import ValidationError
 from couav.geo import GeoPoint, LocalFrame
-from couav.transport.schemas import Geofence as GeofenceMsg
+from couav.transport.schemas import Geofence
 
 CIRCLE_SEGMENTS = 64  # per quarter circle: the polygon is within r * 3e-5 of the true circle
 
@@ -26,12 +26,12 @@ CIRCLE_SEGMENTS = 64  # per quarter circle: the polygon is within r * 3e-5 of th
 class Fence:
     """A validated geofence. ``ceiling_m`` is metres above home."""
 
-    spec: GeofenceMsg
+    spec: Geofence
     frame: LocalFrame
     shape: Polygon
 
     @classmethod
-    def from_spec(cls, spec: GeofenceMsg) -> Fence:
+    def from_spec(cls, spec: Geofence) -> Fence:
         problems = spec.problems()
         if problems:
             raise ValidationError([type(p)(f"geofence.{p.path}", p.message) for p in problems])
