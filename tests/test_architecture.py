@@ -216,3 +216,31 @@ def test_no_two_modules_import_each_other() -> None:
     assert cycles({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [["a", "b"]]
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c"]]
     assert module_imports(MODULES["couav.swarm.fleet"]) >= {"couav.transport.keys"}
+
+
+def renamed_classes(tree: ast.AST) -> list[str]:
+    """``from couav... import Name as Other`` of a class: a second name for one thing, or one
+    name for two things that a rename would end (``Problem as Issue`` hid two Problems)."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] in (
+            "couav",
+            "sim",
+        ):
+            for a in node.names:
+                is_class = a.name[:1].isupper() and not a.name.isupper()
+                if is_class and a.asname not in (None, a.name) and not a.asname.startswith("_"):
+                    out.append(f"line {node.lineno}: {a.name} as {a.asname}")
+    return out
+
+
+def test_no_class_of_couav_is_imported_under_another_name() -> None:
+    found = {
+        str(p.relative_to(ROOT)): r
+        for p in COUAV_FILES + SIM_FILES
+        if (r := renamed_classes(ast.parse(p.read_text())))
+    }
+    assert found == {}
+    # the check can fail: a class renamed on import is found, a module or constant is not
+    code = "from couav.errors import Problem as Issue\nfrom couav.x import CAUSES as C, y as z\n"
+    assert renamed_classes(ast.parse(code)) == ["line 1: Problem as Issue"]
