@@ -35,6 +35,7 @@ if TYPE_CHECKING:  # editors and type checkers see these; at run time they load 
         Rtl,
         SetSpeed,
         Takeoff,
+        Trajectory,
         Waypoint,
     )
 
@@ -54,6 +55,7 @@ __all__ = [
     "SetSpeed",
     "Mission",
     "Waypoint",
+    "Trajectory",
     "Pause",
     "Resume",
     "CouavError",

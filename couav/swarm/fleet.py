@@ -21,7 +21,7 @@ import itertools
 import logging
 import secrets
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Iterable
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, Literal, TypeVar
 
@@ -738,6 +738,30 @@ class Fleet:
             for i, w in enumerate(items)
         )
         a = act.Mission(items=wps)
+        return await self.command(targets, a, wait=wait, timeout=timeout, priority=priority)
+
+    async def trajectory(
+        self,
+        targets: Targets,
+        points: Iterable[Sequence[float]],
+        alt: float,
+        *,
+        origin_lat: float | None = None,
+        origin_lon: float | None = None,
+        lead_s: float | None = None,
+        wait: Wait = "accepted",
+        timeout: float | None = None,
+        priority: str = "normal",
+    ) -> dict[str, PerUAV[Ack]]:
+        """Fly a timed path: ``points`` are ``[t, east, north]`` rows (seconds from its start,
+        metres from ``origin_lat``/``origin_lon``, or from home), ``alt`` metres above home; the
+        UAV is where a row says at its time, within its limits; done at the last row. ``lead_s``:
+        seconds from the command to the path's start. Every point is checked against the
+        geofence first. Several UAVs keep to one another's timelines only inside a task."""
+        rows = points.tolist() if hasattr(points, "tolist") else list(points)  # numpy as well
+        args = {"points": rows, "alt": alt, "origin_lat": origin_lat, "origin_lon": origin_lon}
+        args["lead_s"] = lead_s
+        a = act.parse("trajectory", {k: v for k, v in args.items() if v is not None}, "")
         return await self.command(targets, a, wait=wait, timeout=timeout, priority=priority)
 
     async def pause(

@@ -21,6 +21,7 @@ task may use it), and its ``_do_<kind>`` handler in :class:`couav.agent.flight.F
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Annotated, Any, Union
 
@@ -194,6 +195,12 @@ class Mission(ActionBase, tag="mission"):
     items: Annotated[tuple[Waypoint, ...], MISSION_ITEMS]
 
 
+def _time_of(row: Any) -> float:
+    """A trajectory row's time, NaN when the row is not ``[t, east, north]`` numbers."""
+    ok = isinstance(row, (tuple, list)) and row and isinstance(row[0], (int, float))
+    return float(row[0]) if ok else math.nan
+
+
 class Trajectory(ActionBase, tag="trajectory"):
     """Fly a timed path on the fleet's clock: at every instant, be where ``points`` say (through
     the autopilot's position and velocity setpoints), speeding up or slowing within the vehicle's
@@ -217,15 +224,13 @@ class Trajectory(ActionBase, tag="trajectory"):
         if (self.origin_lat is None) != (self.origin_lon is None):
             missing = "origin_lon" if self.origin_lon is None else "origin_lat"
             out.append(Problem(missing, "is missing: origin_lat and origin_lon go together"))
-        for k in range(1, len(self.points)):
-            if self.points[k][0] < self.points[k - 1][0]:
-                out.append(
-                    Problem(
-                        f"points[{k}]",
-                        f"goes back in time: t {self.points[k][0]:g} after "
-                        f"{self.points[k - 1][0]:g}",
-                    )
-                )
+        # times in order; rows of the wrong shape are the type check's to name (codec.validate)
+        rows = self.points if isinstance(self.points, (tuple, list)) else ()
+        t = [_time_of(r) for r in rows]
+        for k in range(1, len(t)):
+            if t[k] < t[k - 1]:
+                message = f"goes back in time: t {t[k]:g} after {t[k - 1]:g}"
+                out.append(Problem(f"points[{k}]", message))
                 break
         return out
 

@@ -6,17 +6,28 @@ from __future__ import annotations
 import asyncio
 import inspect
 
+import numpy as np
 import pytest
 
 import couav
 from couav.errors import CommandTimeout, ValidationError
 from couav.transport import keys
-from couav.transport.actions import Goby, Goto, Hold, Land, Mission, Rtl, SetSpeed, Takeoff
+from couav.transport.actions import (
+    Goby,
+    Goto,
+    Hold,
+    Land,
+    Mission,
+    Rtl,
+    SetSpeed,
+    Takeoff,
+    Trajectory,
+)
 from couav.transport.bus import Bus
 from couav.transport.config import BusConfig
 from couav.transport.schemas import Command
 
-TYPED = ("takeoff", "goto", "goby", "hold", "land", "rtl", "set_speed", "mission")
+TYPED = ("takeoff", "goto", "goby", "hold", "land", "rtl", "set_speed", "mission", "trajectory")
 
 
 def sent_by(calls):
@@ -55,6 +66,8 @@ def test_each_method_sends_the_action_it_names():
         await _expect_timeout(
             fleet.mission("u1", [{"lat": 47.4, "lon": 8.5, "alt": 10}], timeout=t)
         )
+        path = np.array([[0.0, 0.0, 0.0], [10.0, 40.0, -5.0]])  # rows [t, east, north]
+        await _expect_timeout(fleet.trajectory("u1", path, 15, lead_s=2, timeout=t))
         await _expect_timeout(fleet.command("u1", "takeoff", {"alt": 10}, timeout=t))
 
     got = [c.action for c in sent_by(calls)]
@@ -68,6 +81,7 @@ def test_each_method_sends_the_action_it_names():
         Rtl(speed=6.0),
         SetSpeed(speed=4.5),
         Mission(items=(couav.Waypoint(lat=47.4, lon=8.5, alt=10.0),)),
+        Trajectory(points=((0.0, 0.0, 0.0), (10.0, 40.0, -5.0)), alt=15.0, lead_s=2.0),
         Takeoff(alt=10.0),  # the kind-and-arguments form builds the same struct
     ]
 
@@ -81,6 +95,18 @@ def test_each_method_sends_the_action_it_names():
         (lambda f: f.goby("u1", "north", 0), "north", "must be a number, got string 'north'"),
         (lambda f: f.set_speed("u1", float("nan")), "speed", "must be a finite number, got nan"),
         (lambda f: f.mission("u1", []), "items", "must have at least 1 items, got 0"),
+        (
+            lambda f: f.trajectory("u1", [[0, 0, 0], [-1, 5, 0]], 12),
+            "points[1][0]",
+            "must be >= 0 and <= 86400, got -1",
+        ),
+        (
+            lambda f: f.trajectory("u1", [[0, 0, 0], [5, 1, 1], [3, 0, 0]], 12),
+            "points[2]",
+            "goes back in time: t 3 after 5",
+        ),
+        (lambda f: f.trajectory("u1", [[0, 0, 0]], 12), "points", "at least 2 items"),
+        (lambda f: f.command("u1", Trajectory(points=(1, 2), alt=12)), "points[0]", "a list"),
         (lambda f: f.command("u1", "teleport", {}), "action.kind", "got string 'teleport'"),
         (lambda f: f.command("u1", Goto(lat=1, lon=2, alt=-3)), "alt", "got -3"),
     ],
