@@ -374,9 +374,11 @@ class Agent:
 
     def _activity(self, tel: Telemetry) -> str:
         """The autopilot's activity, with the agent's own knowledge: a go-to it is flying is a
-        leg, not the hold mode the autopilot flies it in."""
+        leg, a trajectory is offboard, not the hold mode the autopilot flies them in."""
         if tel.activity == "hold" and self.flight.leg:
             return "leg"
+        if tel.activity == "hold" and self.flight.following:
+            return "offboard"  # PX4 says OFFBOARD; ArduPilot follows setpoints in GUIDED
         return tel.activity
 
     def _status(self, tel: Telemetry, now: float) -> Status | None:

@@ -57,6 +57,7 @@ class Flight:
         self.timeline_sync = None
         self.last_trajectory: dict | None = None  # what the last trajectory measured
         self.leg = False  # a go-to is being flown (the status says "leg", not the autopilot's hold)
+        self.following = False  # a trajectory is being flown (ArduPilot follows it in GUIDED)
         self.returning = 0  # land and RTL steps being flown: the autopilot was told to
 
     @property
@@ -82,17 +83,23 @@ class Flight:
                 return tel
             if not tel.connected:
                 raise AutopilotError(f"{what}: the autopilot link was lost")
-            if tel.activity in TAKEOVER and _STEP.get() not in TAKEOVER:
-                text = self.ap.recent_text(10.0)
-                raise AutopilotError(
-                    f"{what}: the autopilot took over ({tel.mode}" + (f": {text})" if text else ")")
-                )
+            self._not_taken_over(tel, what)
             vt = tel.vehicle_time_s
             if (
                 vt is not None and t0 is not None and vt - t0 > vehicle_s
             ) or time.monotonic() - wall0 > wall_cap:
                 raise CouavTimeout(f"{what} not done within {vehicle_s:.0f} s")
             await asyncio.sleep(POLL_S)
+
+    def _not_taken_over(self, tel: Telemetry, what: str) -> None:
+        """Raise if the autopilot is returning or landing by itself (a failsafe) while this step
+        is not a return or a landing: the move cannot be finished, and waiting would only time
+        out."""
+        if tel.activity in TAKEOVER and _STEP.get() not in TAKEOVER:
+            text = self.ap.recent_text(10.0)
+            raise AutopilotError(
+                f"{what}: the autopilot took over ({tel.mode}" + (f": {text})" if text else ")")
+            )
 
     async def sleep_vehicle(self, seconds: float) -> None:
         """Wait ``seconds`` on the vehicle's clock."""
@@ -272,11 +279,13 @@ class Flight:
         own = 0.0
         last_vt = None
         wall0 = time.monotonic()
+        self.following = True
         try:
             while True:
                 tel = self.ap.telemetry()
                 if not tel.connected:
                     raise AutopilotError("trajectory: the autopilot link was lost")
+                self._not_taken_over(tel, "trajectory")
                 # the position's own time: the reference is where the UAV should have been when
                 # it was where telemetry says (an extrapolated clock runs ahead while the
                 # vehicle's slips, and would read as lag)
@@ -311,6 +320,7 @@ class Flight:
                     break
                 await asyncio.sleep(POLL_S)
         finally:
+            self.following = False
             self.last_trajectory = {
                 "timeline_error_s_max": round(worst, 3),
                 "held_s": round(clock.held_s, 3),

@@ -364,3 +364,56 @@ def test_pause_holds_a_running_task_and_resume_reissues_the_same_target():
                 await asyncio.gather(q, return_exceptions=True)
 
     asyncio.run(main())
+
+
+def test_an_autopilot_that_takes_over_fails_the_move_and_is_reported_once():
+    """A go-to under way; the autopilot switches to RTL by itself (an ArduCopter fence failsafe,
+    in its own mode name): the go-to fails at once with the autopilot's text, the agent reports
+    the take-over once, and the status says "leg" while the go-to ran, "rtl" after. An RTL the
+    agent was told to fly is no take-over."""
+    from dataclasses import replace
+
+    agent, ap, acks = make_agent()
+    events = []
+    agent.emit_event = lambda kind, severity, message, **data: events.append(
+        (kind, severity, message, data)
+    )
+    ap.recent_text = lambda within_s=1.5: "Fence Breached: Circle"
+
+    async def until(pred, what, timeout=5.0):
+        for _ in range(int(timeout / 0.01)):
+            if pred():
+                return
+            await asyncio.sleep(0.01)
+        raise AssertionError(f"not within {timeout} s: {what}; acks {acks}, calls {ap.calls}")
+
+    async def main():
+        q = asyncio.create_task(agent.queue.run())
+        try:
+            ap.tel = replace(ap.tel, mode="GUIDED", activity="hold")
+            send(agent, "g1", "goby", north=50.0, east=0.0)
+            await until(lambda: any(c[0] == "goto" for c in ap.calls), "the go-to sent")
+            assert agent._activity(ap.tel) == "leg"
+            before = ap.tel
+            ap.tel = replace(ap.tel, mode="RTL", activity="rtl")
+            agent._note_takeover(before, ap.tel)
+            agent._note_takeover(ap.tel, ap.tel)  # still RTL: said once
+            await until(lambda: any(c == "g1" and s == "failed" for c, s, _ in acks), "g1 failed")
+            reason = next(r for c, s, r in acks if c == "g1" and s == "failed")
+            assert "the autopilot took over (RTL: Fence Breached: Circle)" in reason
+            assert [(k, s) for k, s, _, _ in events] == [("autopilot_takeover", "critical")]
+            assert events[0][3]["mode"] == "RTL" and "by itself" in events[0][2]
+            assert agent._activity(ap.tel) == "rtl"
+            # told to return: no take-over
+            events.clear()
+            ap.tel = replace(ap.tel, mode="GUIDED", activity="hold")
+            agent.flight.returning += 1
+            agent._note_takeover(ap.tel, replace(ap.tel, mode="RTL", activity="rtl"))
+            agent.flight.returning -= 1
+            assert events == []
+            agent.flight.following = True  # a trajectory flown in GUIDED
+            assert agent._activity(ap.tel) == "offboard"
+        finally:
+            q.cancel()
+
+    asyncio.run(main())
