@@ -1,5 +1,5 @@
-"""`couav demo --headless` with a small fleet: every target visited, connected throughout, a
-report."""
+"""`couav demo --headless` with a small fleet, on either simulated autopilot: every target
+visited, connected throughout, a report."""
 
 import json
 import subprocess
@@ -9,7 +9,8 @@ import pytest
 
 
 @pytest.mark.slow
-def test_headless_demo_small_fleet(tmp_path):
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_headless_demo_small_fleet(tmp_path, autopilot):
     out = tmp_path / "demo"
     proc = subprocess.run(
         [
@@ -26,6 +27,8 @@ def test_headless_demo_small_fleet(tmp_path):
             "50",
             "--speedup",
             "10",
+            "--autopilot",
+            autopilot,
             "--out",
             str(out),
             "--no-progress",
@@ -37,7 +40,7 @@ def test_headless_demo_small_fleet(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert result["uavs"] == 3 and result["points"] == 8
+    assert result["uavs"] == 3 and result["points"] == 8 and result["autopilot"] == autopilot
     assert result["visited"] == 8
     assert result["connected_throughout"] is True and result["min_link_margin_m"] > 0
     assert len(result["energy_predicted_kj"]) == 3 and all(e > 0 for e in result["energy_flown_kj"])
@@ -57,6 +60,10 @@ def test_headless_demo_small_fleet(tmp_path):
         (["--mesh", "line", "--mesh-rate", "2mbps"], "--mesh-rate: '2mbps' is not a rate"),
         (["--mesh", "line", "--cut-ground", "-1"], "--cut-ground: must be >= 0"),
         (["--mesh-rate", "2mbit"], "--mesh-rate and --cut-ground need --mesh"),
+        (
+            ["--autopilot", "betaflight"],
+            "--autopilot: must be one of px4, ardupilot, got 'betaflight'",
+        ),
     ],
 )
 def test_bad_demo_options_are_one_line_naming_the_flag(argv, words, tmp_path, capsys):

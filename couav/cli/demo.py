@@ -14,6 +14,7 @@ FLAGS = {name: f"--{name}" for name in ("uavs", "points", "area", "speed", "spee
     "mesh_rate": "--mesh-rate",
     "cut_ground_s": "--cut-ground",
     "keep_open": "--keep-open",
+    "autopilot": "--autopilot",
 }
 """The demo options' fields by the flags that set them (errors name the flag: couav.cli.main)."""
 
@@ -51,6 +52,12 @@ def register(sub) -> None:
         default="trajectory",
         help="trajectory: every UAV flies its timed trajectory on the fleet's clock (default); "
         "steps: a go-to per waypoint with a step barrier at each, as the CoUAV platform flew",
+    )
+    p.add_argument(
+        "--autopilot",
+        default="px4",
+        metavar="{px4,ardupilot}",
+        help="the autopilot the simulated UAVs behave as (default px4)",
     )
     p.add_argument("--headless", action="store_true", help="no monitor")
     p.add_argument(
@@ -113,6 +120,7 @@ def run(args) -> int:
         seed=args.seed,
         comm_range=args.comm_range,
         headless=args.headless,
+        autopilot=args.autopilot,
         keep_open=args.keep_open,
         http=args.http,
         base_port=args.base_port,

@@ -60,6 +60,7 @@ from couav.transport.schemas import MonitorHello, MonitorPlan
 
 TRAJECTORY_ACCEL_SHARE = 0.9  # of the vehicle's acceleration: the trajectories' (the rest tracks)
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's home: a field near Zurich
+AUTOPILOTS = ("px4", "ardupilot")  # the simulator's personalities (couav sim --autopilot)
 
 
 @dataclass
@@ -86,6 +87,7 @@ class DemoOptions:
     http: str = "127.0.0.1:8080"
     home: GeoPoint = field(default_factory=lambda: DEFAULT_HOME)
     vehicle_type: str = "quad-3s"
+    autopilot: str = "px4"  # the simulated autopilot: px4 or ardupilot (couav sim --autopilot)
     reserve_pct: float = 20.0  # refuse a plan that would land a pack below this
     # wall seconds from a step barrier's last arrival until the UAVs move on (the agents see the
     # arrival in telemetry, hear it, command the next leg through MAVSDK; measured on the 2-core
@@ -147,6 +149,12 @@ class DemoOptions:
                 problems += [Problem("mesh_rate", p.message) for p in e.problems]
         elif self.mesh_rate is not None or self.cut_ground_s:
             problems.append(Problem("mesh", "--mesh-rate and --cut-ground need --mesh"))
+        if self.autopilot not in AUTOPILOTS:
+            problems.append(
+                Problem(
+                    "autopilot", f"must be one of {', '.join(AUTOPILOTS)}, got {self.autopilot!r}"
+                )
+            )
         if self.keep_open and self.headless:
             problems.append(Problem("keep_open", "keeps the monitor open: not with --headless"))
         if problems:
@@ -296,6 +304,8 @@ def _run(opts: DemoOptions, out: Path, place: OnOneMachine) -> dict:
                         str(opts.seed),
                         "--type",
                         opts.vehicle_type,
+                        "--autopilot",
+                        opts.autopilot,
                         "--record",
                         str(out / "sim"),
                     ),
@@ -533,6 +543,7 @@ def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flow
         )  # the way home, as the trajectories fly it
     errors = [analysis.timeline_error_s(rec_dir, u) for u in ids if f.trajectories is not None]
     out_figs = {
+        "autopilot": opts.autopilot,
         "flight": opts.flight,
         "hover_wait_s": [round(analysis.hover_s(tr), 1) for tr in tracks],
         "timeline_error_s_max": round(max(errors), 2) if errors else None,
