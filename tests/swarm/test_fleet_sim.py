@@ -1,6 +1,8 @@
 """End to end: ``couav sim`` with 3 vehicles, one ``couav agent`` process per UAV, a Fleet.
 
-Each test gets its own simulator and three agents (see the ``world`` fixture for why).
+Every test flies both simulated autopilots (PX4 and ArduPilot), except the cooperation-service
+tests (PX4 only). The tests share one simulator and three agents per autopilot (see the ``world``
+fixture), except those marked ``own_world``.
 """
 
 from __future__ import annotations
@@ -26,11 +28,17 @@ pytestmark = pytest.mark.slow
 
 SPEEDUP = 10.0
 UAVS = ("uav1", "uav2", "uav3")
+AUTOPILOTS = ("px4", "ardupilot")
+# The cooperation-service tests (they move into the agents, #15): PX4 only, each in a world of its
+# own, from the home grid.
+px4_only = pytest.mark.parametrize("autopilot", ["px4"], scope="module")
+home_grid = pytest.mark.own_world
 
 
 class World:
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, autopilot: str = "px4") -> None:
         self.root = root
+        self.autopilot = autopilot  # the simulator's personality (couav sim --autopilot)
         self.sup = Supervisor(root / "logs")
         self.rendezvous = free_port()
         self.env = {"COUAV_RENDEZVOUS": str(self.rendezvous)}
@@ -59,6 +67,8 @@ class World:
             "8",
             "--type",
             str(root / "quad-test.json"),
+            "--autopilot",
+            autopilot,
             env=self.env,
         )
         self.sim.wait_for(rf"uav{len(UAVS)} system_id={len(UAVS)}", 30)
@@ -97,14 +107,55 @@ class World:
     def close(self) -> None:
         self.sup.stop_all()
 
+    def reset(self) -> None:
+        """Back to every agent alive and every UAV on the ground, disarmed, after whatever the
+        last test did (wherever it landed them)."""
+        for u in UAVS:
+            if not self.agents[u].alive():
+                self.start_agent(u).wait_for(rf"couav agent {u} connected", 60)
+
+        async def go():
+            async with self.fleet() as fleet:
+                await fleet.wait_for_uavs(UAVS, timeout=30)
+                up = [u for u, s in fleet.statuses().items() if s.in_air]
+                if up:
+                    res = await fleet.fan_out(
+                        up, lambda u: fleet.command_one(u, "land", {}, wait="done", timeout=90)
+                    )
+                    assert all(r.ok for r in res.values()), res
+                await _settled(fleet)
+
+        run(go())
+
+
+@pytest.fixture(scope="module", params=AUTOPILOTS)
+def autopilot(request) -> str:
+    """The simulator's personality (``couav sim --autopilot``)."""
+    return request.param
+
+
+@pytest.fixture(scope="module")
+def shared_world(tmp_path_factory, autopilot):
+    w = World(tmp_path_factory.mktemp(f"fleet-{autopilot}"), autopilot)
+    try:
+        yield w
+    finally:
+        w.close()
+
 
 @pytest.fixture
-def world(tmp_path_factory):
-    # A fresh simulator per test: the simulated GPS bias wanders (std 1 m, 60 s) while the
-    # simulated autopilot flies its true position; the agent calls a move done within 1 m of
-    # the reported one. Long sessions then stall on "not done" (an open simulator issue), so
-    # each test starts from a fresh world where the bias starts at zero.
-    w = World(tmp_path_factory.mktemp("fleet"))
+def world(request, tmp_path_factory, autopilot):
+    """The module's simulator and agents for this autopilot, reset (every agent alive, every UAV
+    landed and disarmed, wherever the last test left it: the simulated autopilot flies its GPS
+    estimate, as the agent sees it, so a long session does not drift apart). A test marked
+    ``own_world`` gets a fresh one of its own: the cooperation-service tests start from the home
+    grid."""
+    if request.node.get_closest_marker("own_world") is None:
+        w = request.getfixturevalue("shared_world")
+        w.reset()
+        yield w
+        return
+    w = World(tmp_path_factory.mktemp("fleet"), autopilot)
     try:
         yield w
     finally:
@@ -219,6 +270,8 @@ async def _arrive(fleet, uav: str, target, tol: float = 2.0, timeout: float = 60
     )
 
 
+@px4_only
+@home_grid
 def test_a_move_that_would_break_connectivity_is_held_until_it_would_not(world):
     from couav.swarm.services.connectivity import LinkLimits, is_connected, link_graph
     from couav.swarm.services.runner import ConnectivityConfig, CooperationServices
@@ -268,6 +321,8 @@ def test_a_move_that_would_break_connectivity_is_held_until_it_would_not(world):
     assert not broken, f"{len(broken)} of {len(track.samples)} samples disconnected"
 
 
+@px4_only
+@home_grid
 def test_a_planned_move_inside_a_task_that_would_break_connectivity_is_held_until_it_would_not(
     world,
 ):
@@ -328,6 +383,8 @@ def test_a_planned_move_inside_a_task_that_would_break_connectivity_is_held_unti
     assert not broken, f"{len(broken)} of {len(track.samples)} samples disconnected"
 
 
+@px4_only
+@home_grid
 def test_a_service_pause_that_the_barrier_would_keep_for_ever_is_lifted_with_an_event(world):
     """Step 1: uav2 flies 60 m north while uav1 and uav3 only hover a moment. The connectivity
     service pauses uav2 (it would leave the 30 m range); uav1 and uav3 reach barrier 1 and wait for
@@ -405,6 +462,8 @@ def test_a_service_pause_that_the_barrier_would_keep_for_ever_is_lifted_with_an_
     assert kinds.count(("uav2", "connectivity_hold")) == 1
 
 
+@px4_only
+@home_grid
 def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
     from couav.swarm.services.collision import separation_along
     from couav.swarm.services.runner import CollisionConfig, CooperationServices
@@ -462,6 +521,8 @@ def test_crossing_paths_never_come_closer_than_the_minimum_separation(world):
     )
 
 
+@px4_only
+@home_grid
 def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yielder(world):
     """The collision service acts on UAVs flying a task: it pauses the yielder's task (which stays
     alive, so its barrier waits for it) and resumes it when clear; the task still completes."""
@@ -533,6 +594,8 @@ def test_a_crossing_inside_a_task_keeps_the_minimum_separation_by_pausing_the_yi
     )
 
 
+@px4_only
+@home_grid
 def test_a_uav_pushed_off_its_path_is_brought_back(world):
     from couav.swarm.services.runner import CooperationServices, DivergenceConfig
     from couav.transport import keys
@@ -639,6 +702,8 @@ def _redirect_behind_the_agents_back(world, system_id: int, lat: float, lon: flo
             sock.sendto(data, ("127.0.0.1", port))
 
 
+@px4_only
+@home_grid
 def test_a_uav_pushed_off_its_path_inside_a_task_is_brought_back(world):
     """Mid-leg, uav3's autopilot is sent 15 m east behind its agent's back and holds there: the task
     would wait for ever. The divergence service sees it off its planned leg and not on its way,
@@ -937,6 +1002,15 @@ def _kill_mid_task(world, policy: str):
             await asyncio.sleep(0.3)
             world.agents["uav3"].signal(signal.SIGKILL)
             report = await run_
+            if policy == "abort":  # the report may come a status before their hold shows
+                await fleet.until(
+                    lambda: all(
+                        (s := fleet.status(u)) is not None and s.activity == "hold"
+                        for u in ("uav1", "uav2")
+                    ),
+                    10,
+                    "uav1 and uav2 holding after the abort",
+                )
             return report, {u: fleet.status(u) for u in ("uav1", "uav2")}
 
     return run(go())
@@ -950,7 +1024,7 @@ def test_killing_an_agent_with_policy_abort_stops_everyone(world):
         p = report.uavs[u]
         assert p.state == "failed" and "uav3" in p.reason, report.summary()
         assert p.steps_done == 2  # they passed barriers 0 and 1, then held at 2
-        assert statuses[u].in_air and statuses[u].mode == "HOLD"
+        assert statuses[u].in_air and statuses[u].activity == "hold"
     assert [n.index for n in report.not_visited if n.uav_id == "uav3"]  # its remaining legs
 
 
