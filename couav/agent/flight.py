@@ -29,6 +29,7 @@ POLL_S = 0.05  # wall seconds between telemetry looks while waiting
 TRAJECTORY_LEAD_S = 1.0  # a trajectory starts this long (vehicle s) after its action begins
 TRAJECTORY_TOLERANCE_S = 3.0  # behind a trajectory by more: the fleet slows
 LAG_SMOOTH_S = 2.0  # vehicle s over which a UAV's lag is averaged before it slows anyone
+SETPOINT_AHEAD_MAX_S = 1.0  # vehicle s: how far past the position's time a setpoint may be aimed
 # activities an autopilot may switch to by itself (a failsafe): a command that is not one of them
 # fails at once instead of waiting for its end
 TAKEOVER = ("rtl", "land")
@@ -309,7 +310,14 @@ class Flight:
                             clock.hold_to(bound, vt - vt_start)
                         sync.publish(own, clock.s, vt)
                 last_vt = vt
-                point, velocity = path.at(clock.s)
+                # the setpoint is aimed at the vehicle's now, not at the position's time: it takes
+                # effect when it arrives, and the telemetry it answers is already that old
+                # (measured at 10x: 0.2 s median, 0.6 s p90 of vehicle time), so aimed at the
+                # position's time the vehicle trails its timeline by that much, every UAV by its
+                # own amount
+                now = tel.vehicle_time_s if tel.vehicle_time_s is not None else vt
+                ahead = min(max(now - vt, 0.0), SETPOINT_AHEAD_MAX_S) if vt >= vt_start else 0.0
+                point, velocity = path.at(clock.s + clock.rate * ahead)
                 await self.ap.follow(frame.point(*point), velocity * clock.rate)
                 gap = here - path.end
                 if (

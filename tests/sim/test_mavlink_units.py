@@ -203,16 +203,23 @@ class _Wall:
 def test_clock_runs_at_the_speedup_and_lets_excess_lag_slip():
     wall = _Wall()
     c = SimClock(speedup=10.0, dt=0.02, max_lag_s=0.25, wall=wall)
-    wall.t += 0.1  # 1 s of vehicle time due
+    wall.t += 0.02  # 0.2 s of vehicle time due: within the catch-up bound
     n = c.steps_due()
-    assert n == 50
+    assert n == 10 and c.slipped_s == 0.0
     c.advance(n)
-    assert c.now == pytest.approx(1.0) and c.boot_ms() == 1000
-    wall.t += 5.0  # a 5 s stall of the process: only 0.25 s of wall time is caught up
+    assert c.now == pytest.approx(0.2) and c.boot_ms() == 200
+    wall.t += 5.0  # a 5 s stall of the process: only 0.25 s of vehicle time is caught up
     n = c.steps_due()
-    assert n == pytest.approx(0.25 * 10 / 0.02, abs=1)
-    assert c.slipped_s == pytest.approx(4.75, abs=0.01)
-    for bad in ({"speedup": 0}, {"speedup": -1}, {"dt": 0}, {"dt": 1.0}):
+    assert n == pytest.approx(0.25 / 0.02, abs=1)
+    assert c.slipped_s == pytest.approx(5.0 - 0.025, abs=0.01)
+    c.advance(n)
+    wall.t += 0.01  # back on time: the next steps are due at the speed-up again
+    assert c.steps_due() == 5
+    # at 1x the same bound is the same vehicle time
+    c1 = SimClock(speedup=1.0, dt=0.02, max_lag_s=0.25, wall=wall)
+    wall.t += 3.0
+    assert c1.steps_due() == pytest.approx(0.25 / 0.02, abs=1)
+    for bad in ({"speedup": 0}, {"speedup": -1}, {"dt": 0}, {"dt": 1.0}, {"max_lag_s": 0}):
         with pytest.raises(ValidationError):
             SimClock(**bad)
 
