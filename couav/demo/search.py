@@ -418,7 +418,13 @@ async def _fly(
         if opts.flight == "trajectory":
             vt = load_vehicle_type(opts.vehicle_type)
             trajectories = flyable(
-                with_return(steps.routes, starts, opts.speed),
+                with_return(
+                    steps.routes,
+                    starts,
+                    opts.speed,
+                    comm_range=problem.comm_range,
+                    connectivity=problem.connectivity,
+                ),
                 FlightLimits(
                     TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
                     max_deviation_m=opts.corner_deviation,
@@ -532,7 +538,12 @@ def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flow
     the plan's own duration against the flight's, the prediction's error, and the smallest link
     margin of the vehicles' true positions (the simulator's truth records)."""
     alts = [opts.alt + j * opts.layer for j in range(len(ids))]
-    climbs = [analysis.climb_and_descent_s(tr, a) for tr, a in zip(tracks, alts)]
+    # hover, take-off and landing from the true positions where the simulator wrote them: an
+    # agent's record repeats a position its telemetry has not renewed (a loaded machine at 10x:
+    # 0.4-1 s at a time, several dozen times a flight), which reads as standing still, and its GPS
+    # altitude strays past the cruise altitude's half-metre band, which reads as a descent
+    truth = analysis.true_tracks(out / "sim", ids)
+    climbs = [analysis.climb_and_descent_s(tr, a) for tr, a in zip(truth or tracks, alts)]
     if f.trajectories is not None:
         plan_s = f.trajectories.plan_duration_s
     else:
@@ -545,7 +556,7 @@ def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flow
     out_figs = {
         "autopilot": opts.autopilot,
         "flight": opts.flight,
-        "hover_wait_s": [round(analysis.hover_s(tr), 1) for tr in tracks],
+        "hover_wait_s": [round(analysis.hover_s(tr), 1) for tr in (truth or tracks)],
         "timeline_error_s_max": round(max(errors), 2) if errors else None,
         "plan_duration_s": round(float(plan_s), 1),
         "takeoff_landing_s": round(float(np.mean(climbs)), 1),
@@ -554,7 +565,6 @@ def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flow
     }
     if f.trajectories is not None:
         out_figs["trajectory_duration_s"] = round(f.trajectories.duration_s, 1)
-    truth = analysis.true_tracks(out / "sim", ids)
     if truth:
         _, margin = analysis.link_margin(truth, opts.comm_range)
         if len(margin):

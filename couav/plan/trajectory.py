@@ -33,6 +33,7 @@ import numpy as np
 
 from couav.errors import Problem, ValidationError, number_or_problem
 from couav.plan.routes import Route, TimedRoutes
+from couav.plan.verifier import check_connectivity
 
 PLAN_STEP_S = 0.02  # plan-time grid of the warp
 MIN_SPEED = 0.1  # m/s: below this the fleet's fastest UAV does not limit how fast the warp changes
@@ -273,21 +274,54 @@ def flyable(
     )
 
 
-def with_return(routes: TimedRoutes, homes, speed: float) -> TimedRoutes:
+def _without_final_wait(w: np.ndarray, still_m: float = 0.5) -> np.ndarray:
+    """A route's rows without the wait at its end: the last rows that stay within ``still_m`` of
+    the first of them (a handoff window ends so, a crawl of centimetres for seconds)."""
+    k = len(w) - 1
+    while k > 0 and np.all(np.linalg.norm(w[k - 1 :, 1:] - w[k - 1, 1:], axis=1) <= still_m):
+        k -= 1
+    return w[: k + 1]
+
+
+def with_return(
+    routes: TimedRoutes,
+    homes,
+    speed: float,
+    comm_range: float | None = None,
+    connectivity: str = "fleet",
+) -> TimedRoutes:
     """``routes`` each followed by a straight flight back to its ``homes`` row ((m, 2) m), all
     arriving together: the longest way back at ``speed``, the others slower (as the handoff's
-    windows are flown), so the fleet comes home as one, with nobody hovering for the others."""
+    windows are flown), so the fleet comes home as one, with nobody hovering for the others.
+
+    With ``comm_range``, a route that ends before the others' (or ends waiting, or crawling
+    within half a metre, where it stopped: the handoff's routes all end together) sets off home
+    at once (slower, to
+    arrive with them) instead of hovering at its end until the last one ends, when the fleet stays
+    connected so (checked exactly, as a plan is); otherwise, and without ``comm_range``, it waits.
+    """
     h = np.asarray(homes, float).reshape(len(routes), 2)
     T = routes.duration_s
-    back = max(float(np.linalg.norm(r.xy[-1] - h[j])) for j, r in enumerate(routes)) / speed
-    out = []
+    dist = [float(np.linalg.norm(r.xy[-1] - h[j])) for j, r in enumerate(routes)]
+    back = max(dist) / speed
+    waiting = []
     for j, r in enumerate(routes):
         rows = [r.waypoints]
         if r.end_time < T:  # a route that ended early waits for the others' end
             rows.append([[T, *r.xy[-1]]])
         rows.append([[T + back, *h[j]]])
-        out.append(Route(np.vstack(rows)))
-    return TimedRoutes(tuple(out))
+        waiting.append(Route(np.vstack(rows)))
+    waits = TimedRoutes(tuple(waiting))
+    moving = [_without_final_wait(r.waypoints) for r in routes]
+    if comm_range is None or all(w[-1, 0] >= T for w in moving):
+        return waits
+    home_at = max(w[-1, 0] + d / speed for w, d in zip(moving, dist))
+    early = TimedRoutes(
+        tuple(Route(np.vstack([w, [[home_at, *h[j]]]])) for j, w in enumerate(moving))
+    )
+    if check_connectivity(early, comm_range, connectivity):
+        return waits
+    return early
 
 
 __all__ = ["FlightLimits", "Trajectories", "flyable", "with_return"]

@@ -84,6 +84,37 @@ def test_with_return_brings_everyone_home_together():
     assert np.allclose(back[1].position(10.0), [5, 24])  # waited at its end for a's
 
 
+def test_a_route_that_ends_early_sets_off_home_at_once_when_the_fleet_stays_connected():
+    a = Route([[0, 0, 0], [10, 40, 0]])
+    b = Route([[0, 5, 0], [6, 5, 24]])  # ends 4 s before a
+    homes = [[0, 0], [5, 0]]
+    early = with_return(TimedRoutes((a, b)), homes, 4.0, comm_range=100.0)
+    assert early[0].end_time == early[1].end_time == pytest.approx(10 + 40 / 4)
+    # b leaves its end at 6 s (slower than 4 m/s, to arrive with a): no hover at its end
+    assert not np.allclose(early[1].position(8.0), [5, 24])
+    v = np.linalg.norm(np.diff(early[1].xy, axis=0), axis=1) / np.diff(early[1].times)
+    assert v[-1] < 4.0 and v.min() > 0.5
+    assert check_connectivity(early, 100.0) == []
+    # a route that ends together with the others but crawls its last 4 s within half a metre (a
+    # handoff window) leaves as if it had ended there
+    crawl = Route([[0, 5, 0], [6, 5, 24], [10, 5.3, 24.2]])
+    left = with_return(TimedRoutes((a, crawl)), homes, 4.0, comm_range=100.0)
+    assert np.allclose(left[1].waypoints[:-1], b.waypoints)
+    # c flies to (40, 0), then slowly north; d ends beside it at 10 s and its home is 40 m
+    # behind: leaving at once takes it out of a 12 m range of c, so it waits with c as planned
+    c = Route([[0, 0, 0], [10, 40, 0], [20, 40, 10]])
+    d = Route([[0, 0, 5], [10, 40, 5]])
+    homes2 = [[0, 0], [0, 5]]
+    routes = TimedRoutes((c, d))
+    assert check_connectivity(with_return(routes, homes2, 4.0, comm_range=100.0), 12.0)
+    kept = with_return(routes, homes2, 4.0, comm_range=12.0)
+    assert np.allclose(kept[1].position(18.0), [40, 5])  # it hovered at its end
+    assert np.allclose(kept[1].waypoints, with_return(routes, homes2, 4.0)[1].waypoints)
+    # a route that does not end early is the same either way
+    same = with_return(TimedRoutes((a, a)), homes, 4.0, comm_range=100.0)
+    assert np.allclose(same[1].waypoints, with_return(TimedRoutes((a, a)), homes, 4.0)[1].waypoints)
+
+
 def test_bad_limits_are_refused_naming_them():
     with pytest.raises(ValidationError, match="accel_mps2"):
         FlightLimits(0.0)
