@@ -190,14 +190,18 @@ def hover_s(track: FlownTrack, speed_mps: float = 0.3, above_m: float = 1.0) -> 
     return float(dt[still].sum())
 
 
-def climb_and_descent_s(track: FlownTrack, alt_m: float, within_m: float = 0.5) -> float:
-    """Seconds from lift-off to the cruise altitude and from leaving it to touch-down."""
+def climb_and_descent_s(
+    track: FlownTrack, alt_m: float, within_m: float = 0.5, land_from_m: float | None = None
+) -> float:
+    """Seconds from lift-off to the take-off altitude ``alt_m`` and from leaving the cruise
+    altitude (``land_from_m``, default ``alt_m``) to touch-down."""
     z, t = track.xyz[:, 2], track.t
     air = np.flatnonzero(z > 0.3)
     up = np.flatnonzero(z >= alt_m - within_m)
-    if len(air) == 0 or len(up) == 0:
+    down = np.flatnonzero(z >= (alt_m if land_from_m is None else land_from_m) - within_m)
+    if len(air) == 0 or len(up) == 0 or len(down) == 0:
         return 0.0
-    return float((t[up[0]] - t[air[0]]) + (t[air[-1]] - t[up[-1]]))
+    return float((t[up[0]] - t[air[0]]) + (t[air[-1]] - t[down[-1]]))
 
 
 def timeline_error_s(rec_dir: Path, uav: str) -> float:

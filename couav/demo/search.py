@@ -543,7 +543,11 @@ def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flow
     # 0.4-1 s at a time, several dozen times a flight), which reads as standing still, and its GPS
     # altitude strays past the cruise altitude's half-metre band, which reads as a descent
     truth = analysis.true_tracks(out / "sim", ids)
-    climbs = [analysis.climb_and_descent_s(tr, a) for tr, a in zip(truth or tracks, alts)]
+    takeoff_alt = opts.alt if f.trajectories is not None else None  # (plan_task: one take-off)
+    climbs = [
+        analysis.climb_and_descent_s(tr, takeoff_alt or a, land_from_m=a)
+        for tr, a in zip(truth or tracks, alts)
+    ]
     if f.trajectories is not None:
         plan_s = f.trajectories.plan_duration_s
     else:

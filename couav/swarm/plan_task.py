@@ -131,7 +131,12 @@ def task_from_trajectories(
     """One takeoff (a barrier: the fleet starts its trajectories together), each UAV's trajectory
     (``couav.plan.trajectory.flyable``: dense ``[t, x, y]`` on the fleet's clock), then land.
     The trajectories keep the formation the plan verified as long as every UAV keeps to its
-    timeline: the agents slow together when one falls behind (soft synchronisation)."""
+    timeline: the agents slow together when one falls behind (soft synchronisation).
+
+    Every UAV takes off to ``alt_m`` and climbs to its own layer (``alt_m + j * layer_m``) as its
+    trajectory starts (from rest, slowly): taken off to their layers, the lower UAVs hovered at
+    the barrier while the highest climbed (measured: up to 3.6 s of the 4 UAVs' demo, 2 m
+    layers)."""
     if len(trajectories) != len(uav_ids):
         raise ValidationError(
             f"{len(trajectories)} trajectories but {len(uav_ids)} UAV ids were given", "uav_ids"
@@ -140,7 +145,7 @@ def task_from_trajectories(
     for j, uav in enumerate(uav_ids):
         alt = alt_m + j * layer_m
         rows = trajectories[j].waypoints
-        actions.append(TaskTakeoff(uav=uav, step=0, sync=True, alt=alt))
+        actions.append(TaskTakeoff(uav=uav, step=0, sync=True, alt=alt_m))
         actions.append(
             TaskTrajectory(
                 uav=uav,
