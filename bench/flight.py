@@ -11,6 +11,10 @@ schedule and the way home) plus take-off and landing, the timeline error, connec
 and true positions) and the targets visited.
 
     .venv/bin/python -m bench.flight [--seeds 1,2,3,4,5] [--modes trajectory,steps] [--out DIR]
+        [--lock /tmp/couav-slow-tests.lock]
+
+With ``--lock FILE`` each demo runs under ``flock FILE`` (the machine-wide lock of the shared
+development machine): one demo at a time holds it, not the whole bench.
 
 Prints a table, then as its last line one JSON object with the figures issue #16 and item 6 of
 issue #13 name.
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -28,7 +33,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_demo(mode: str, seed: int, out: Path) -> dict:
+def run_demo(mode: str, seed: int, out: Path, lock: str | None = None) -> dict:
     cmd = [
         sys.executable,
         "-m",
@@ -43,6 +48,8 @@ def run_demo(mode: str, seed: int, out: Path) -> dict:
         "--out",
         str(out),
     ]
+    if lock:
+        cmd = ["flock", lock, *cmd]
     t0 = time.monotonic()
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
@@ -51,6 +58,7 @@ def run_demo(mode: str, seed: int, out: Path) -> dict:
     doc = json.loads(lines[-1])
     doc["wall_s"] = round(time.monotonic() - t0, 1)
     doc["exit"] = p.returncode
+    doc["load_avg_1m"] = round(os.getloadavg()[0], 2)
     return doc
 
 
@@ -59,13 +67,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="1,2,3,4,5")
     ap.add_argument("--modes", default="trajectory,steps")
     ap.add_argument("--out", default="out/bench-flight")
+    ap.add_argument("--lock", default=None, help="run each demo under flock on this file")
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     modes = args.modes.split(",")
     runs: dict[str, dict[int, dict]] = {m: {} for m in modes}
     for seed in seeds:
         for m in modes:
-            r = run_demo(m, seed, Path(args.out) / f"{m}-{seed}")
+            r = run_demo(m, seed, Path(args.out) / f"{m}-{seed}", args.lock)
             runs[m][seed] = r
             print(f"seed {seed} {m}: {json.dumps(r)}", file=sys.stderr, flush=True)
 
@@ -121,7 +130,18 @@ def main(argv=None) -> int:
                 2,
             ),
             "prediction_error_pct_worst": max(pred),
+            "load_avg_1m": [r["load_avg_1m"] for r in good],
         }
+        if m == "trajectory":
+            # what the fleet added to its trajectories, and the hover beyond what the plan asks
+            figures[m]["flight_to_trajectory_ratio_max"] = max(
+                r["flight_to_trajectory_ratio"] for r in good
+            )
+            figures[m]["hover_beyond_plan_s_max"] = round(
+                max(h - p for r in good for h, p in zip(r["hover_wait_s"], r["planned_hover_s"])),
+                1,
+            )
+            figures[m]["planned_hover_s_max"] = max(max(r["planned_hover_s"]) for r in good)
     if "trajectory" in modes and "steps" in modes:
         lower = []
         for s in seeds:

@@ -568,7 +568,18 @@ def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flow
         "prediction_error_pct": [round(100 * (p / fl - 1), 2) for p, fl in zip(pred_kj, flown_kj)],
     }
     if f.trajectories is not None:
-        out_figs["trajectory_duration_s"] = round(f.trajectories.duration_s, 1)
+        tj = f.trajectories
+        out_figs["trajectory_duration_s"] = round(tj.duration_s, 1)
+        # how closely the fleet kept to its trajectories (flight against what it was given to fly),
+        # and the hover the plan itself asks (its handoff windows wait for connectivity)
+        out_figs["flight_to_trajectory_ratio"] = round(
+            (flight_time - float(np.mean(climbs))) / tj.duration_s, 3
+        )
+        out_figs["planned_hover_s"] = [
+            round(analysis.hover_s(analysis.FlownTrack(u, r.times, xyz, float("nan"))), 1)
+            for u, r in zip(ids, tj.routes)
+            for xyz in [np.column_stack([r.xy, np.full(len(r.xy), opts.alt)])]
+        ]
     if truth:
         _, margin = analysis.link_margin(truth, opts.comm_range)
         if len(margin):
