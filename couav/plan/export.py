@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from couav.errors import ValidationError
 from couav.geo import LocalFrame
 from couav.plan.problem import PlanningProblem
 from couav.plan.routes import Plan
@@ -260,3 +261,38 @@ def plan_document(plan: Plan, problem: PlanningProblem) -> dict:
         "violations": [str(v) for v in plan.verification.violations[:50]],
         "routes": plan.routes.as_lists(),
     }
+
+
+def qgc_waypoints(doc: dict) -> list[dict]:
+    """A QGroundControl plan's waypoints as the items of a ``mission`` action: lat, lon, the
+    altitude above home, the speed of the change-speed item before it (if any) and its hold, in
+    order. What an agent uploads and flies as a MAVSDK mission; the take-off, the return and the
+    landing are the agent's own actions. Only what :func:`qgc_plan` writes is read: waypoints in
+    the relative-altitude frame; an item of another kind that moves the vehicle is refused."""
+    try:
+        raw = doc["mission"]["items"]
+    except (KeyError, TypeError):
+        raise ValidationError("not a QGroundControl plan: no mission.items", "mission") from None
+    out: list[dict] = []
+    speed = None
+    for k, it in enumerate(raw):
+        where = f"mission.items[{k}]"
+        if not isinstance(it, dict) or it.get("type") != "SimpleItem":
+            raise ValidationError("only simple items are read", where)
+        cmd, p = it.get("command"), it.get("params") or []
+        if cmd == MAV_CMD_DO_CHANGE_SPEED:
+            speed = float(p[1]) if len(p) > 1 and p[1] is not None and p[1] > 0 else None
+        elif cmd == MAV_CMD_NAV_WAYPOINT:
+            if it.get("frame") != MAV_FRAME_GLOBAL_RELATIVE_ALT or len(p) < 7:
+                raise ValidationError("a waypoint must be lat/lon/altitude above home", where)
+            w = {"lat": float(p[4]), "lon": float(p[5]), "alt": float(p[6])}
+            if speed is not None:
+                w["speed"] = speed
+            if p[0]:
+                w["hold_s"] = float(p[0])
+            out.append(w)
+        elif cmd not in (MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_LAND):
+            raise ValidationError(f"command {cmd} is not one couav writes", where)
+    if not out:
+        raise ValidationError("the plan has no waypoint", "mission.items")
+    return out

@@ -370,24 +370,33 @@ def test_gps_loss_event_and_hold(fly):
     g.status_where(lambda s: not s.gps_ok, 5, "status reports the GPS loss")
 
 
-def test_mission_command_flies_every_waypoint(fly):
+def test_an_exported_plan_flies_through_the_agent_as_its_mission(fly):
+    """``couav plan --qgc``'s file (checked against QGC's format) goes to an agent as a mission
+    action, which uploads it to the autopilot through MAVSDK and flies every waypoint."""
+    from couav.plan import PlanningProblem, plan
+    from couav.plan.export import qgc_plan, qgc_waypoints
+    from tests.plan.qgc_format import check_plan
+
     f = fly(speedup=FAST)
     g = f.ground
     home = home_of(g)
     frame = LocalFrame(home)
     f.takeoff(10)
-    pts = [(0, 20), (20, 20), (20, 0)]
-    items = [
-        dict(zip(("lat", "lon"), (frame.point(e, n, 0).lat, frame.point(e, n, 0).lon)), alt=12.0)
-        for e, n in pts
-    ]
+    problem = PlanningProblem([[0.0, 20.0], [20.0, 20.0], [20.0, 0.0]], 1, 50.0, speed=5.0)
+    doc = qgc_plan(plan(problem, "greedy"), problem, 0, frame, altitude_m=12.0)
+    assert check_plan(doc) == []
+    items = qgc_waypoints(doc)
+    pts = [frame.to_enu(w["lat"], w["lon"], home.alt)[:2] for w in items]
+    assert len(pts) >= 3 and all(w["speed"] == 5.0 and w["alt"] == 12.0 for w in items)
     cid = g.send("mission", items=items)
     assert g.final(cid, 60).state == "done", g.acks[-3:]
     time.sleep(0.5)
     with g.lock:
         track = [enu(s, home) for _, s in g.status]
+        fastest = max(math.hypot(s.vx, s.vy) for _, s in g.status)
     for e, n in pts:
         assert min(math.hypot(x - e, y - n) for x, y, _ in track) < 2.5, (e, n)
+    assert fastest > 4.0  # the plan's speed, not the agent's default
     bad = [{"lat": items[0]["lat"], "lon": items[0]["lon"], "alt": "high"}]
     g.send("mission", cmd_id="badmission", items=bad)
     a = g.final("badmission", 5)

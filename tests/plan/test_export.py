@@ -3,9 +3,10 @@ import copy
 import numpy as np
 import pytest
 
+from couav.errors import ValidationError
 from couav.geo import GeoPoint, LocalFrame
 from couav.plan import PlanningProblem, plan
-from couav.plan.export import _corners, geojson, mission_legs, qgc_plan
+from couav.plan.export import _corners, geojson, mission_legs, qgc_plan, qgc_waypoints
 from tests.plan.qgc_format import check_plan
 
 FRAME = LocalFrame(GeoPoint(47.397742, 8.545594, 488.0))
@@ -126,3 +127,33 @@ def test_qgc_waypoints_are_the_route_in_wgs84():
     gj = geojson(p, pr, frame)
     assert gj["properties"]["verified"] is True
     assert sum(f["properties"]["kind"] == "route" for f in gj["features"]) == 2
+
+
+def test_a_plan_read_back_as_a_missions_items_keeps_its_waypoints_speeds_and_holds():
+    pr, p = _plan(False)
+    doc = qgc_plan(p, pr, 0, FRAME, altitude_m=20, altitude_step_m=3)
+    items = qgc_waypoints(doc)
+    wps = [it for it in doc["mission"]["items"] if it["command"] == 16]
+    assert [(w["lat"], w["lon"], w["alt"]) for w in items] == [
+        (it["params"][4], it["params"][5], 20) for it in wps
+    ]
+    speeds, v = [], None  # each waypoint at the change-speed item before it
+    for it in doc["mission"]["items"]:
+        if it["command"] == 178:
+            v = it["params"][1]
+        elif it["command"] == 16:
+            speeds.append(v)
+    assert [w["speed"] for w in items] == speeds
+    assert [w.get("hold_s", 0) for w in items] == [it["params"][0] for it in wps]
+    # what it cannot fly is refused, naming the item
+    bad = copy.deepcopy(doc)
+    bad["mission"]["items"][1]["command"] = 31  # a loiter-to-altitude couav never writes
+    with pytest.raises(ValidationError, match=r"mission\.items\[1\]"):
+        qgc_waypoints(bad)
+    bad = copy.deepcopy(doc)
+    k = next(i for i, it in enumerate(bad["mission"]["items"]) if it["command"] == 16)
+    bad["mission"]["items"][k]["frame"] = 0  # AMSL, not above home
+    with pytest.raises(ValidationError, match=rf"mission\.items\[{k}\]"):
+        qgc_waypoints(bad)
+    with pytest.raises(ValidationError, match="mission"):
+        qgc_waypoints({"fileType": "Plan"})
