@@ -617,7 +617,11 @@ class MavsdkAutopilot(Autopilot):
         if self._following:
             self._following = False
             try:
+                # MAVSDK's stop switches to Hold itself (PX4 loiters where it is as it leaves
+                # offboard): a hold and its pin after it cost two more round trips at the
+                # trajectory's end (about a second of hover at 10x)
                 await self._call("stop offboard", self._offboard.stop)
+                return
             except LinkLost:
                 raise
             except AutopilotError as e:  # the hold below switches modes as well
