@@ -75,3 +75,57 @@ def test_no_reference_runs_ahead_of_the_slowest_members():
     clock.advance(12.0, [0.0])
     clock.hold_to(sync.bound(100.0), 12.0)  # a is held at c's reference
     assert clock.s == pytest.approx(8.0 + 0.5 + sync.SLACK_S) and clock.held_s > 0
+
+
+def test_each_setpoint_is_aimed_at_the_vehicles_now_not_at_the_positions_time():
+    """The telemetry a setpoint answers is already old when it is sent (its position's stamp lags
+    the vehicle's clock): the point sent is the timeline's at the vehicle's now, so the vehicle
+    does not trail its timeline by that age (at most SETPOINT_AHEAD_MAX_S of it)."""
+    import asyncio
+
+    from couav.agent.autopilot import Telemetry
+    from couav.agent.flight import SETPOINT_AHEAD_MAX_S, Flight
+    from couav.agent.params import AgentParams
+    from couav.geo import GeoPoint, LocalFrame
+    from couav.transport.actions import Trajectory
+
+    home = GeoPoint(47.397742, 8.545594, 488.0)
+    frame = LocalFrame(home)
+
+    class Stale:
+        """An autopilot's telemetry and follow only: moves the UAV onto each point it is sent and
+        reports it ``age`` s late."""
+
+        def __init__(self, age):
+            self.age, self.now, self.sent, self.here = age, 100.0, [], (0.0, 0.0)
+            self.start = None  # the stamp when the trajectory began (lead 0: its time 0)
+
+        def telemetry(self):
+            self.now += 0.25  # vehicle seconds per look
+            if self.start is None:
+                self.start = self.now - self.age
+            p = frame.point(*self.here, 10.0)
+            return Telemetry(
+                connected=True, vehicle_time_s=self.now, stamp_s=self.now - self.age,
+                lat=p.lat, lon=p.lon, alt=p.alt, rel_alt=10.0, armed=True, in_air=True,
+                mode="OFFBOARD", gps_ok=True, home=home,
+            )  # fmt: skip
+
+        async def follow(self, point, velocity_enu):
+            e, n, _ = frame.to_enu(point.lat, point.lon, point.alt)
+            self.sent.append((self.now - self.age, float(e)))
+            self.here = (float(e), float(n))
+
+        async def stop_following(self):
+            pass
+
+    for age, ahead in ((0.5, 0.5), (3.0, SETPOINT_AHEAD_MAX_S)):
+        ap = Stale(age)
+        flight = Flight(ap, params=lambda: AgentParams())
+        # east at 4 m/s for 8 s, starting at once
+        a = Trajectory(points=((0, 0, 0), (8, 32, 0)), alt=10, lead_s=0.0)
+        asyncio.run(asyncio.wait_for(flight._do_trajectory(a), 30))
+        moving = [(t - ap.start, e) for t, e in ap.sent if 1.0 < t - ap.start < 6.0]
+        assert moving
+        for s, e in moving:  # the timeline's point `ahead` s past the position's stamp
+            assert e == pytest.approx(4.0 * (s + ahead), abs=0.05), (age, s, e)
