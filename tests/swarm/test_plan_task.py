@@ -1,0 +1,26 @@
+"""A plan's trajectories as a task: one take-off altitude, each UAV's trajectory on its layer."""
+
+import pytest
+
+from couav.errors import ValidationError
+from couav.geo import GeoPoint
+from couav.plan.routes import Route, TimedRoutes
+from couav.swarm.plan_task import task_from_trajectories
+
+HOME = GeoPoint(47.397742, 8.545594, 488.0)
+
+
+def test_every_uav_takes_off_to_the_lowest_layer_and_flies_its_trajectory_on_its_own():
+    routes = TimedRoutes(
+        tuple(Route([[0, 5 * j, 0], [4, 5 * j, 16], [8, 5 * j, 32]]) for j in range(3))
+    )
+    task = task_from_trajectories(routes, ["a", "b", "c"], HOME, alt_m=10.0, layer_m=2.0)
+    for j, u in enumerate(["a", "b", "c"]):
+        kinds = [(x.kind, x.step, x.sync) for x in task.actions_of(u)]
+        assert kinds == [("takeoff", 0, True), ("trajectory", 1, False), ("land", 1, False)]
+        takeoff, trajectory, _ = task.actions_of(u)
+        assert takeoff.alt == 10.0  # nobody hovers at the barrier for the highest
+        assert trajectory.alt == 10.0 + 2.0 * j  # the layers keep crossing routes apart
+        assert [list(p) for p in trajectory.points] == routes[j].waypoints.tolist()
+    with pytest.raises(ValidationError, match="uav_ids"):
+        task_from_trajectories(routes, ["a", "b"], HOME)
