@@ -118,6 +118,32 @@ def summarize(rows: list[dict]) -> dict:
     return out
 
 
+READ = (
+    "import sys, time\n"
+    "from couav.records import read_record\n"
+    "t = time.perf_counter()\n"
+    "rs = [read_record(p) for p in sys.argv[1:]]\n"
+    "print(time.perf_counter() - t, sum(len(r) for r in rs))\n"
+)
+
+
+def read_times(paths) -> dict:
+    """Seconds to read ``paths`` with ``couav.records.read_record``, this tree's and today's, each
+    in a fresh process (best of three)."""
+    out = {}
+    for which, today in (("this_tree", False), ("today", True)):
+        argv = [sys.executable, "-c", READ, *map(str, paths)]
+        runs = []
+        for _ in range(3):
+            if today:
+                p = baseline.run(argv, capture_output=True, text=True, check=True)
+            else:
+                p = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, check=True)
+            runs.append(float(p.stdout.split()[0]))
+        out[f"{which}_s"] = round(min(runs), 3)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3, help="trials per effect, this tree (3)")
@@ -131,6 +157,11 @@ def main() -> int:
         "--today-timeout", type=float, default=1800, help="s for today's 30 flights (1800)"
     )
     ap.add_argument("--lock", default=None, help="a lock file held while trials run (none)")
+    ap.add_argument(
+        "--read-only",
+        action="store_true",
+        help="only the time to read the speed run's records, this tree's and today's",
+    )
     ap.add_argument("--lock-hold", type=float, default=480.0, help="s per hold of --lock (480)")
     args = ap.parse_args()
     effects = [e for e in args.effects.split(",") if e]
@@ -163,6 +194,14 @@ def main() -> int:
         minutes = float(
             np.mean([f["time_s"] for f in truth.flights]) / 60.0 if truth.flights else 0.0
         )
+        if args.read_only:
+            with lock.held(60.0):
+                load = os.getloadavg()[0]
+                r = read_times(speed_paths)
+            lock.release()
+            print(f"reading {len(speed_paths)} records of {minutes:.1f} min: {r}")
+            print(json.dumps({"read_records": len(speed_paths)} | r | {"load_1min": load}))
+            return 0
         with lock.held(60.0):
             load = os.getloadavg()[0]
             new_d, new_s, new_err = diagnose_json(speed_paths, truth.vehicle_type, False)
