@@ -353,7 +353,10 @@ def write_record(path: str | os.PathLike, record: FlightRecord) -> Path:
 class RecordWriter:
     """Streams rows to ``NAME.csv``; whole rows only, flushed at least every ``flush_s``.
 
-    A process killed at any moment leaves a valid record up to its last flushed row.
+    A process killed at any moment leaves a valid record up to its last flushed row (the
+    kernel has it); the rows reach the disk (fsync) every ``sync_s``, so that a power loss
+    costs at most that much. An fsync per flush would be most of a recording process's
+    system time.
     """
 
     def __init__(
@@ -362,6 +365,7 @@ class RecordWriter:
         columns: Iterable[str],
         meta: RecordMeta | None = None,
         flush_s: float = 0.5,
+        sync_s: float = 5.0,
     ) -> None:
         self.columns = list(columns)
         unknown = [c for c in self.columns if c not in KNOWN_COLUMNS]
@@ -383,7 +387,8 @@ class RecordWriter:
         self._f.flush()
         self._buf: list[str] = []
         self._flush_s = flush_s
-        self._last_flush = time.monotonic()
+        self._sync_s = sync_s
+        self._last_flush = self._last_sync = time.monotonic()
         self._last_t = -math.inf
         self.rows = 0
 
@@ -397,13 +402,16 @@ class RecordWriter:
         if time.monotonic() - self._last_flush >= self._flush_s:
             self.flush()
 
-    def flush(self) -> None:
+    def flush(self, sync: bool = False) -> None:
+        now = time.monotonic()
         if self._buf and not self._f.closed:
             self._f.write("".join(self._buf))  # whole lines only
             self._buf.clear()
             self._f.flush()
-            os.fsync(self._f.fileno())
-        self._last_flush = time.monotonic()
+            if sync or now - self._last_sync >= self._sync_s:
+                os.fsync(self._f.fileno())
+                self._last_sync = now
+        self._last_flush = now
 
     def update_meta(self, meta: RecordMeta) -> None:
         self.meta = meta
@@ -411,7 +419,7 @@ class RecordWriter:
 
     def close(self) -> None:
         if not self._f.closed:
-            self.flush()
+            self.flush(sync=True)
             self._f.close()
 
     def __enter__(self) -> RecordWriter:

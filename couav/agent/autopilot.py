@@ -173,6 +173,11 @@ class Autopilot(ABC):
     def telemetry(self) -> Telemetry:
         """The latest snapshot; non-blocking."""
 
+    def use_rate(self, hz: float) -> None:
+        """The agent reads :meth:`telemetry` ``hz`` times a wall second: an implementation may ask
+        its autopilot to send no more than that (every sample costs the companion computer)."""
+        return None
+
     async def telemetry_stream(self, rate_hz: float) -> AsyncIterator[Telemetry]:
         """Snapshots at ``rate_hz`` (wall clock), for as long as the caller iterates."""
         period = 1.0 / rate_hz

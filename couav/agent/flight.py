@@ -13,7 +13,7 @@ import asyncio
 import contextvars
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 
 import numpy as np
 
@@ -46,8 +46,12 @@ class Flight:
         params: Callable[[], AgentParams],
         on_command: Callable[[GeoPoint | None, float | None], None] = lambda t, s: None,
         on_speed: Callable[[float], None] = lambda s: None,
+        next_telemetry: Callable[[], Awaitable[Telemetry]] | None = None,
     ) -> None:
         self.ap = autopilot
+        # the agent's next status snapshot: a wait shares the status loop's wake-ups instead of
+        # polling on its own (None: poll every POLL_S)
+        self._next_telemetry = next_telemetry
         self._params = params
         self._on_command = (
             on_command  # a new position target (None: none, e.g. holding) and its speed
@@ -75,11 +79,11 @@ class Flight:
     ) -> Telemetry:
         """Poll telemetry until ``done``; :class:`CouavTimeout` after ``vehicle_s`` on the vehicle's
         clock."""
-        t0 = self.ap.telemetry().vehicle_time_s
+        tel = self.ap.telemetry()
+        t0 = tel.vehicle_time_s
         wall0 = time.monotonic()
         wall_cap = 3.0 * vehicle_s + 10.0
         while True:
-            tel = self.ap.telemetry()
             if done(tel):
                 return tel
             if not tel.connected:
@@ -90,7 +94,13 @@ class Flight:
                 vt is not None and t0 is not None and vt - t0 > vehicle_s
             ) or time.monotonic() - wall0 > wall_cap:
                 raise CouavTimeout(f"{what} not done within {vehicle_s:.0f} s")
-            await asyncio.sleep(POLL_S)
+            tel = await self._next()
+
+    async def _next(self) -> Telemetry:
+        if self._next_telemetry is not None:
+            return await self._next_telemetry()
+        await asyncio.sleep(POLL_S)
+        return self.ap.telemetry()
 
     def _not_taken_over(self, tel: Telemetry, what: str) -> None:
         """Raise if the autopilot is returning or landing by itself (a failsafe) while this step

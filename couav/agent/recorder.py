@@ -3,9 +3,10 @@
 One row per status the agent publishes: time on the vehicle's clock (seconds since
 the record started), position both in the local ENU frame from home and in
 WGS-84, velocity, battery, mode, and what the UAV was commanded at that moment
-(``tx``, ``ty``, ``tz``, ``cmd_speed``). Rows are flushed whole at least every
-half second (:class:`couav.records.RecordWriter`), so an agent killed with SIGKILL
-leaves a valid record missing at most its last second.
+(``tx``, ``ty``, ``tz``, ``cmd_speed``). Rows are gathered and written in a batch
+every half second, their positions converted to ENU in one call, and flushed whole
+(:class:`couav.records.RecordWriter`), so an agent killed with SIGKILL leaves a valid
+record missing at most its last second.
 
 Beside ``NAME.csv`` and ``NAME.json`` the recorder keeps ``NAME.events.jsonl``:
 every exception the agent published, one JSON object per line, flushed at once.
@@ -22,6 +23,8 @@ import os
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from couav.agent.autopilot import Telemetry
 from couav.geo import GeoPoint, LocalFrame
@@ -71,6 +74,8 @@ class FlightRecorder:
         self._speed: float | None = None
         self._events = None
         self._pending_target: GeoPoint | None = None
+        self._rows: list[dict[str, Any]] = []  # rows of the batch being gathered (no x, y, z yet)
+        self._last_batch = time.monotonic()
         stamp = f"{uav_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
         self.name, n = stamp, 1
         while (self.dir / f"{self.name}.csv").exists() or (
@@ -134,14 +139,10 @@ class FlightRecorder:
                 self._t0
             )  # t = 0 on the autopilot's clock (Status.vt)
             self.writer.update_meta(self.meta)
-        e, n, u = self.frame.to_enu(tel.lat, tel.lon, tel.alt)
         tx, ty, tz = self._target if self._target is not None else (None, None, None)
-        self.writer.write_row(
+        self._rows.append(
             {
                 "t": tel.vehicle_time_s - self._t0,
-                "x": float(e),
-                "y": float(n),
-                "z": float(u),
                 "lat": tel.lat,
                 "lon": tel.lon,
                 "alt": tel.alt,
@@ -158,6 +159,25 @@ class FlightRecorder:
                 "cmd_speed": self._speed,
             }
         )
+        if time.monotonic() - self._last_batch >= self.flush_s:
+            self._write_batch()
+
+    def _write_batch(self) -> None:
+        """The rows since the last batch, their ENU positions in one conversion (pymap3d costs as
+        much for one point as for a hundred), then flushed whole."""
+        self._last_batch = time.monotonic()
+        rows, self._rows = self._rows, []
+        if not rows or self.writer is None:
+            return
+        e, n, u = self.frame.to_enu(
+            np.array([r["lat"] for r in rows]),
+            np.array([r["lon"] for r in rows]),
+            np.array([r["alt"] for r in rows]),
+        )
+        for r, x, y, z in zip(rows, e.tolist(), n.tolist(), u.tolist()):
+            r["x"], r["y"], r["z"] = x, y, z
+            self.writer.write_row(r)
+        self.writer.flush()
 
     def event(self, record: dict[str, Any]) -> None:
         if self._events is None:
@@ -167,6 +187,7 @@ class FlightRecorder:
         self._events.flush()
 
     def close(self) -> None:
+        self._write_batch()
         if self.writer is not None:
             self.writer.close()
         if self._events is not None:

@@ -70,9 +70,7 @@ def test_vehicle_clock_rate_and_reboot():
         c.observe(100.0 + i, 0.1 * i, "GLOBAL_POSITION_INT")
     assert c.rate == pytest.approx(10.0)
     assert c.now(3.05) == pytest.approx(130.5)  # extrapolated between messages
-    assert c.now(10.0) == pytest.approx(
-        130.0 + 10.0 * c.MAX_EXTRAPOLATE_S
-    )  # stale: stops advancing
+    assert c.now(10.0) == pytest.approx(130.0 + c.MAX_AHEAD_S)  # stale: stops advancing
     c.observe(1.0, 3.2, "GLOBAL_POSITION_INT")  # autopilot rebooted
     assert c.now(3.2) == pytest.approx(1.0)
 
