@@ -40,9 +40,10 @@ from typing import Any
 
 from couav.agent import commands as c
 from couav.agent.autopilot import Autopilot, LinkLost, Telemetry
-from couav.agent.flight import TAKEOVER, Flight
+from couav.agent.flight import POLL_S, TAKEOVER, Flight
 from couav.agent.monitor import ExceptionMonitor, Finding
 from couav.agent.params import AgentParams, apply_param_set
+from couav.agent.peers import PeerStatuses
 from couav.agent.queue import NORMAL, OPERATOR, CommandQueue, Job, QueueRefused
 from couav.agent.recorder import FlightRecorder
 from couav.agent.task_runner import TaskRunner
@@ -50,7 +51,7 @@ from couav.errors import CouavError, DecodeError, ValidationError, is_number
 from couav.geo import GeoPoint
 from couav.transport import actions as act
 from couav.transport import codec, keys
-from couav.transport.bus import Bus, BusConfig
+from couav.transport.bus import Bus, BusConfig, Handle
 from couav.transport.codec import peek
 from couav.transport.replay import ReplayGuard
 from couav.transport.schemas import (
@@ -120,8 +121,17 @@ class Agent:
         config: AgentConfig,
         autopilot: Autopilot | None = None,
         sync_msg_handler: SyncMsgHandler | None = None,
+        *,
+        bus: Bus | None = None,
+        peers: PeerStatuses | None = None,
     ) -> None:
+        """``bus`` and ``peers``: a session and a peer-status table shared with other agents of
+        the same process (:mod:`couav.agent.host`); by default the agent opens its own."""
         self.config = config
+        self._shared_bus = bus
+        self.peers = peers  # every UAV's latest status (couav.agent.peers)
+        self._own_peers = peers is None
+        self._handles: list[Handle] = []  # what this agent declared (undeclared when it stops)
         self.uav_id = config.uav_id
         self.incarnation = secrets.token_hex(8)
         self._params = config.params
@@ -133,7 +143,13 @@ class Agent:
         self.bus: Bus | None = None
         self._sync_msg_handler = sync_msg_handler or (lambda msg: dict(msg.info))
         self.queue = CommandQueue(self._on_job_end)
-        self.flight = Flight(autopilot, lambda: self._params, self._on_commanded, self._on_speed)
+        self.flight = Flight(
+            autopilot,
+            lambda: self._params,
+            self._on_commanded,
+            self._on_speed,
+            self._next_telemetry,
+        )
         self.monitor = ExceptionMonitor(self._params, time.monotonic())
         self.recorder = (
             FlightRecorder(config.record_dir, self.uav_id, config.record_source)
@@ -156,6 +172,9 @@ class Agent:
         self._last_status: Status | None = None
         self.status_count = 0
         self._immediate: set[asyncio.Future] = set()
+        self._tick_waiters: list[asyncio.Future[Telemetry]] = []
+        self._status_key = keys.status(self.uav_id)
+        self._ticking = False  # the status loop runs (and so wakes the flight's waits)
 
     # ---- AgentContext (for the task runner) --------------------------------------------------
     @property
@@ -223,10 +242,14 @@ class Agent:
         self, stop: asyncio.Event, on_ready: Callable[[Agent], None] | None = None
     ) -> None:
         loop = asyncio.get_running_loop()
-        self.bus = Bus(self.config.bus)
+        self.bus = self._shared_bus if self._shared_bus is not None else Bus(self.config.bus)
         tasks: list[asyncio.Task] = []
         try:
-            await self._refuse_duplicate(loop)
+            if self.peers is None:
+                self.peers = PeerStatuses(self.bus)
+            if self._shared_bus is None:  # a host checks the ids of all its agents at once
+                await refuse_taken_ids(self.bus, [self.uav_id])
+            self.autopilot.use_rate(self._params.status_rate_hz)
             await self.autopilot.connect(self.config.connect_timeout_s)
             self._declare(loop)
             tasks = [
@@ -247,44 +270,29 @@ class Agent:
         finally:
             await self._shutdown(tasks)
 
-    async def _refuse_duplicate(self, loop: asyncio.AbstractEventLoop) -> None:
-        """Two agents under one id would both take its commands: refuse to be the second."""
-        key = keys.alive(self.uav_id)
-        if not await loop.run_in_executor(None, self.bus.wait_for_peers, 1, PEER_WAIT_S):
-            return  # alone on the bus: nobody to clash with
-        # the first peer reached may not be the twin: gossip connects us to the others over the
-        # next moments, so look for the token for a while before taking the id as free
-        deadline = time.monotonic() + PEER_WAIT_S
-        while key not in await loop.run_in_executor(None, self.bus.alive, key, 1.0):
-            if time.monotonic() >= deadline:
-                return
-        for _ in range(
-            3
-        ):  # a predecessor killed a moment ago may still be listed: give it time to go
-            await asyncio.sleep(1.0)
-            if key not in await loop.run_in_executor(None, self.bus.alive, key, 1.0):
-                return
-        raise CouavError(
-            f"an agent with id {self.uav_id!r} is already running (its liveliness token {key} "
-            "is present); stop it or choose another --id"
-        )
-
     def _declare(self, loop: asyncio.AbstractEventLoop) -> None:
         bus, uid = self.bus, self.uav_id
-        bus.subscribe(
-            keys.cmd(uid), Command, self._on_command, loop=loop, on_reject=self._on_bad_command
-        )
-        bus.subscribe(
-            keys.param(uid), ParamSet, self._on_param, loop=loop, on_reject=self._on_bad_param
-        )
-        bus.subscribe(
-            keys.task(uid), TaskAssignment, self._on_task, loop=loop, on_reject=self._on_bad_task
-        )
-        bus.subscribe(keys.gs_heartbeat(), GsHeartbeat, self._on_heartbeat, loop=loop)
-        bus.watch_liveliness(keys.all_alive(), self._on_alive, loop=loop)
-        bus.queryable(keys.ping(uid), Ping, self._on_ping)
-        bus.queryable(keys.sync_msg(uid), SyncMsg, self._on_sync_msg, loop=loop)
-        bus.declare_liveliness(keys.alive(uid))
+        self._handles += [
+            bus.subscribe(
+                keys.cmd(uid), Command, self._on_command, loop=loop, on_reject=self._on_bad_command
+            ),
+            bus.subscribe(
+                keys.param(uid), ParamSet, self._on_param, loop=loop, on_reject=self._on_bad_param
+            ),
+            bus.subscribe(
+                keys.task(uid),
+                TaskAssignment,
+                self._on_task,
+                loop=loop,
+                on_reject=self._on_bad_task,
+            ),
+            # on Zenoh's thread: a heartbeat only stamps the time, it need not wake the loop
+            bus.subscribe(keys.gs_heartbeat(), GsHeartbeat, self._on_heartbeat),
+            bus.watch_liveliness(keys.all_alive(), self._on_alive, loop=loop),
+            bus.queryable(keys.ping(uid), Ping, self._on_ping),
+            bus.queryable(keys.sync_msg(uid), SyncMsg, self._on_sync_msg, loop=loop),
+            bus.declare_liveliness(keys.alive(uid)),
+        ]
 
     async def _shutdown(self, tasks: list[asyncio.Task]) -> None:
         self.queue.close("the agent is stopping")  # every queued command gets its final ack
@@ -316,8 +324,14 @@ class Agent:
             self.emit_event("agent_stopping", "info", "agent stopping in order: UAV on the ground")
         if self.recorder is not None:
             self.recorder.close()
-        if self.bus is not None:
+        if self._own_peers and self.peers is not None:
+            self.peers.close()
+        if self._shared_bus is None:
             self.bus.close()
+        else:  # the session goes on for the other agents: take back what this one declared
+            for h in reversed(self._handles):  # the liveliness token first
+                h.close()
+        self._handles.clear()
         await self.autopilot.close()
 
     # ---- status and monitor ----------------------------------------------------------------
@@ -325,19 +339,33 @@ class Agent:
         loop = asyncio.get_running_loop()
         next_t = loop.time()
         failures = 0
-        while True:
-            try:
-                self._tick()
-                failures = 0
-            except (CouavError, ValueError) as e:  # one bad snapshot must not stop the status
-                failures += 1
-                if failures in (1, 10, 100) or failures % 1000 == 0:
-                    log.error("%s: status tick failed (%d in a row): %s", self.uav_id, failures, e)
-            next_t += 1.0 / self._params.status_rate_hz
-            delay = next_t - loop.time()
-            if delay < -0.5:
-                next_t, delay = loop.time(), 0.0
-            await asyncio.sleep(max(delay, 0.0))
+        self._ticking = True
+        try:
+            while True:
+                try:
+                    self._tick()
+                    failures = 0
+                except (CouavError, ValueError) as e:  # one bad snapshot must not stop the status
+                    failures += 1
+                    if failures in (1, 10, 100) or failures % 1000 == 0:
+                        log.error(
+                            "%s: status tick failed (%d in a row): %s", self.uav_id, failures, e
+                        )
+                self._wake_waiters()
+                next_t += 1.0 / self._params.status_rate_hz
+                delay = next_t - loop.time()
+                if delay < -0.5:
+                    next_t, delay = loop.time(), 0.0
+                await asyncio.sleep(max(delay, 0.0))
+        finally:
+            self._ticking = False
+            self._wake_waiters()
+
+    def _wake_waiters(self) -> None:
+        waiters, self._tick_waiters = self._tick_waiters, []
+        for w in waiters:
+            if not w.done():
+                w.set_result(self._last_tel)
 
     def _tick(self) -> None:
         tel = self.autopilot.telemetry()
@@ -349,7 +377,7 @@ class Agent:
         self._last_tel = tel
         status = self._status(tel, now)
         if status is not None:
-            self.bus.put(keys.status(self.uav_id), status)
+            self.bus.put(self._status_key, status)
             self._last_status = status
             self.status_count += 1
         if self.recorder is not None:
@@ -380,6 +408,15 @@ class Agent:
         if tel.activity == "hold" and self.flight.following:
             return "offboard"  # PX4 says OFFBOARD; ArduPilot follows setpoints in GUIDED
         return tel.activity
+
+    async def _next_telemetry(self) -> Telemetry:
+        """The snapshot of the next status tick (flight waits share the status loop's wake-ups)."""
+        if not self._ticking:  # no status loop (an agent driven by hand, in a test): poll
+            await asyncio.sleep(POLL_S)
+            return self.autopilot.telemetry()
+        fut = asyncio.get_running_loop().create_future()
+        self._tick_waiters.append(fut)
+        return await fut
 
     def _status(self, tel: Telemetry, now: float) -> Status | None:
         if not tel.has_position:
@@ -493,8 +530,10 @@ class Agent:
     async def _watch_link(self) -> None:
         """React to the autopilot link going or coming at once (the status loop would within a
         period)."""
-        async for _up in self.autopilot.link_changes():
-            for f in self.monitor.check(self.autopilot.telemetry(), time.monotonic(), self._target):
+        async for up in self.autopilot.link_changes():
+            # the change as it happened: a loss judged and recovered at once is still a loss
+            tel = self.autopilot.telemetry().with_(connected=up)
+            for f in self.monitor.check(tel, time.monotonic(), self._target):
                 self._react(f)
 
     # ---- bus callbacks (all on the event loop) ---------------------------------------------
@@ -695,6 +734,7 @@ class Agent:
         fence_changed = ps.geofence is not None
         self._params = new
         self.monitor.params = new
+        self.autopilot.use_rate(new.status_rate_hz)
         self.emit_event("params_set", "info", "parameters applied", seq=ps.seq, **new.describe())
         if fence_changed:
             self._spawn(self._upload_fence())
@@ -787,6 +827,8 @@ class Agent:
         if uid == self.uav_id:
             return
         (self._peers.add if alive else self._peers.discard)(uid)
+        if not alive and self.peers is not None:
+            self.peers.forget(uid)
 
     def _on_ping(self, key: str, ping: Ping) -> Pong:
         # runs on a Zenoh thread: reads nothing mutable, answers at once
@@ -806,6 +848,38 @@ class Agent:
                 reason=f"{type(e).__name__}: {e}"[:1024],
                 t=time.time(),
             )
+
+
+async def refuse_taken_ids(bus: Bus, uav_ids: list[str]) -> None:
+    """Two agents under one id would both take its commands: refuse to be the second.
+
+    Raises :class:`CouavError` naming the ids whose liveliness token is already on the bus."""
+    loop = asyncio.get_running_loop()
+    if not await loop.run_in_executor(None, bus.wait_for_peers, 1, PEER_WAIT_S):
+        return  # alone on the bus: nobody to clash with
+
+    def taken() -> set[str]:
+        alive = set(bus.alive(keys.all_alive(), 1.0))
+        return {u for u in uav_ids if keys.alive(u) in alive}
+
+    # the first peer reached may not be the twin: gossip connects us to the others over the
+    # next moments, so look for the tokens for a while before taking the ids as free
+    deadline = time.monotonic() + PEER_WAIT_S
+    clash = await loop.run_in_executor(None, taken)
+    while not clash and time.monotonic() < deadline:
+        clash = await loop.run_in_executor(None, taken)
+    for _ in range(3):  # a predecessor killed a moment ago may still be listed: give it time to go
+        if not clash:
+            return
+        await asyncio.sleep(1.0)
+        clash &= await loop.run_in_executor(None, taken)
+    if clash:
+        names = ", ".join(repr(u) for u in sorted(clash))
+        tokens = ", ".join(keys.alive(u) for u in sorted(clash))
+        raise CouavError(
+            f"an agent with id {names} is already running (its liveliness token {tokens} "
+            "is present); stop it or choose another --id"
+        )
 
 
 def serve(config: AgentConfig, on_ready: Callable[[Agent], None] | None = None) -> None:

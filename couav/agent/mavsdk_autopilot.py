@@ -36,9 +36,9 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
-import json
 import logging
 import math
+import re
 import threading
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -110,6 +110,13 @@ _DENIED = {
     ActionResult.INVALID_ARGUMENT,
 }
 _LOG_HOOKED = False
+_BOOT_MS = re.compile(r'"time_boot_ms"\s*:\s*(\d+)')
+LINK_GRACE_S = 5.0
+"""Wall seconds an autopilot may stay silent past MAVSDK's own heartbeat timeout (3 s of wall
+clock) before it is declared lost: a loaded machine starves processes for seconds."""
+SILENCE_VEHICLE_S = 5.0
+"""Vehicle seconds of silence that make a lost link, judged on the autopilot's clock when it
+speaks again."""
 
 
 def _route_mavsdk_logs() -> None:
@@ -136,7 +143,9 @@ def _route_mavsdk_logs() -> None:
 class VehicleClock:
     """The autopilot's boot clock, extrapolated between messages at its observed rate."""
 
-    MAX_EXTRAPOLATE_S = 1.0  # wall seconds; beyond that the clock is stale and stops advancing
+    MAX_AHEAD_S = 2.5
+    """Vehicle seconds the clock is guessed past the autopilot's last word; then it stops: a
+    silent autopilot's clock is not known to run (SYSTEM_TIME comes once a vehicle second)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -145,6 +154,7 @@ class VehicleClock:
         )
         self._last: tuple[float, float] | None = None
         self.rate = 1.0  # vehicle seconds per wall second
+        self.rate_known = False
         self.source = "monotonic"
 
     def observe(self, vehicle_s: float, mono: float, source: str) -> None:
@@ -156,7 +166,7 @@ class VehicleClock:
             elif mono - self._ref[1] >= 2.0:
                 rate = (vehicle_s - self._ref[0]) / (mono - self._ref[1])
                 if 0.05 <= rate <= 1000.0:
-                    self.rate = rate
+                    self.rate, self.rate_known = rate, True
                 if mono - self._ref[1] >= 10.0:  # a sliding-ish window: follow a changed speed-up
                     self._ref = self._last
             self._last = (vehicle_s, mono)
@@ -173,15 +183,114 @@ class VehicleClock:
             if self._last is None:
                 return None
             v, m = self._last
-            return v + self.rate * min(max(mono - m, 0.0), self.MAX_EXTRAPOLATE_S)
+            return v + min(self.rate * max(mono - m, 0.0), self.MAX_AHEAD_S)
+
+
+class MavsdkHub:
+    """One MAVSDK instance for the autopilots of one process: MAVSDK 4 serves many systems on many
+    connections, told apart by their system ids. A lone agent has a hub of its own; agents hosted
+    together (:mod:`couav.agent.host`) share one, and with it MAVSDK's threads."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._mavsdk: Mavsdk | None = None
+        self._users = 0
+        self._claimed: set[int] = set()
+        self._new_system_handle = None
+        self._changed: list[tuple[asyncio.AbstractEventLoop, asyncio.Event]] = []
+
+    def acquire(self) -> Mavsdk:
+        with self._lock:
+            if self._mavsdk is None:
+                _route_mavsdk_logs()
+                # As a ground station (system id 245): a companion computer would take the
+                # vehicle's own system id, which some autopilots (and the simulator) drop as their
+                # own echo.
+                config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+                self._mavsdk = Mavsdk(config)
+                self._new_system_handle = self._mavsdk.subscribe_on_new_system(self._on_new_system)
+            self._users += 1
+            return self._mavsdk
+
+    def release(self, system_id: int | None) -> None:
+        with self._lock:
+            self._claimed.discard(system_id)
+            self._users -= 1
+            if self._users > 0 or self._mavsdk is None:
+                return
+            mavsdk, self._mavsdk = self._mavsdk, None
+        mavsdk.destroy()
+
+    def _on_new_system(self, _user_data=None) -> None:  # MAVSDK's thread
+        with self._lock:
+            waiting = list(self._changed)
+        for loop, event in waiting:
+            try:
+                loop.call_soon_threadsafe(event.set)
+            except RuntimeError:  # loop closed
+                pass
+
+    async def system(self, system_id: int | None, timeout_s: float):
+        """The autopilot with ``system_id`` (None: the first one not taken by another user), once
+        MAVSDK has heard it; None after ``timeout_s``."""
+        loop = asyncio.get_running_loop()
+        changed = asyncio.Event()
+        entry = (loop, changed)
+        with self._lock:
+            self._changed.append(entry)
+        deadline = loop.time() + timeout_s
+        try:
+            while True:
+                changed.clear()
+                found = self._find(system_id)
+                if found is not None or loop.time() >= deadline:
+                    return found
+                try:  # woken by a new system, or look again: has_autopilot may come a bit later
+                    await asyncio.wait_for(changed.wait(), min(0.5, deadline - loop.time()))
+                except TimeoutError:
+                    pass
+        finally:
+            with self._lock:
+                self._changed.remove(entry)
+
+    def _find(self, system_id: int | None):
+        mavsdk = self._mavsdk
+        if mavsdk is None:
+            return None
+        for system in mavsdk.get_systems():
+            sid = system.get_system_id()
+            if not system.has_autopilot():
+                continue
+            with self._lock:
+                if sid in self._claimed or (system_id is not None and sid != system_id):
+                    continue
+                self._claimed.add(sid)
+            return system
+        return None
 
 
 class MavsdkAutopilot(Autopilot):
     """One MAVLink vehicle reached at a MAVSDK connection URL (``udpin://127.0.0.1:14541``)."""
 
-    def __init__(self, url: str, command_threads: int = 3, reopen_after_s: float = 5.0) -> None:
+    def __init__(
+        self,
+        url: str,
+        command_threads: int = 3,
+        reopen_after_s: float = 5.0,
+        link_grace_s: float = LINK_GRACE_S,
+        silence_vehicle_s: float = SILENCE_VEHICLE_S,
+        *,
+        hub: MavsdkHub | None = None,
+        system_id: int | None = None,
+    ) -> None:
         self.url = url
+        self.system_id = system_id  # None: the first autopilot heard on the URL
+        self._hub = hub if hub is not None else MavsdkHub()
         self.reopen_after_s = reopen_after_s
+        self.link_grace_s = link_grace_s
+        self.silence_vehicle_s = silence_vehicle_s
+        self.telemetry_hz = 10.0  # what the agent reads at (wall Hz): the rates asked follow it
+        self.silences_forgiven = 0  # MAVSDK timeouts the autopilot's own clock did not confirm
         self.state_timeout_s = (
             10.0  # connect() waits this long for the first value of each telemetry kind
         )
@@ -198,7 +307,13 @@ class MavsdkAutopilot(Autopilot):
             command_threads, thread_name_prefix="mavsdk-cmd"
         )
         self._epoch = 0
-        self._connected = False
+        self._connected = False  # the agent's judgement of the link (see _on_mavsdk_link)
+        self._mavsdk_up = False  # MAVSDK's (heartbeats within its 3 s wall-clock timeout)
+        self._mavsdk_up_event = asyncio.Event()
+        self._suspect: asyncio.TimerHandle | None = None  # MAVSDK said down: lost if it lasts
+        self._silent_from: float | None = None  # vehicle time last heard before MAVSDK's timeout
+        self._judging: asyncio.TimerHandle | None = None  # back: waiting for the clock to judge
+        self._rates_asked: tuple[float, float, int] | None = None  # (wall Hz, clock rate, epoch)
         self._listeners: list[asyncio.Queue[bool]] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._clock = VehicleClock()
@@ -211,33 +326,19 @@ class MavsdkAutopilot(Autopilot):
 
     # ---- link ---------------------------------------------------------------------------
     async def connect(self, timeout_s: float = 30.0) -> None:
-        _route_mavsdk_logs()
         self._loop = asyncio.get_running_loop()
-        # As a ground station (system id 245): a companion computer would take the vehicle's own
-        # system id, which some autopilots (and the simulator) drop as their own echo.
-        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        self._mavsdk = Mavsdk(config)
+        self._mavsdk = self._hub.acquire()
         try:
             self._conn = await self._loop.run_in_executor(
                 self._pool, self._mavsdk.add_any_connection_with_handle, self.url
             )
         except Exception as e:
             raise AutopilotError(f"cannot open MAVLink connection {self.url!r}: {e}") from None
-        fut: asyncio.Future = self._loop.create_future()
-        loop = self._loop
-
-        def found(system) -> None:
-            loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(system))
-
-        handle = self._mavsdk.first_autopilot_async(timeout_s, found)
-        try:
-            system = await asyncio.wait_for(fut, timeout_s + 2.0)
-        except TimeoutError:
-            system = None
-        finally:
-            self._mavsdk.cancel_first_autopilot(handle)
+        system = await self._hub.system(self.system_id, timeout_s)
         if system is None:
-            raise CouavTimeout(f"no autopilot heard on {self.url} within {timeout_s:g} s")
+            which = "" if self.system_id is None else f" with system id {self.system_id}"
+            raise CouavTimeout(f"no autopilot{which} heard on {self.url} within {timeout_s:g} s")
+        self.system_id = system.get_system_id()
         self._system = system
         self._action = Action(system)
         self._telemetry = MsdkTelemetry(system)
@@ -261,12 +362,15 @@ class MavsdkAutopilot(Autopilot):
                 self._subs.append((self._direct.unsubscribe_message, h))
         else:
             self.family = "px4"
-        for name in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):
-            h = self._direct.subscribe_message(name, self._on_clock_message)
-            self._subs.append((self._direct.unsubscribe_message, h))
+        # SYSTEM_TIME alone (once a vehicle second): each message read here is decoded from JSON
+        # in Python, so GLOBAL_POSITION_INT (ten times as often) is read only when it is all
+        # there is (_watch)
+        self._watch_clock("SYSTEM_TIME")
         await self._first_values(min(timeout_s, self.state_timeout_s))
+        self._mavsdk_up = True
+        self._mavsdk_up_event.set()
         self._set_link(True)
-        self._watchdog = asyncio.create_task(self._reopen_while_down(), name="mavlink-reopen")
+        self._watchdog = asyncio.create_task(self._watch(), name="mavlink-watch")
 
     async def _first_values(self, timeout_s: float) -> None:
         """Wait until every telemetry value the status reports has arrived once.
@@ -315,15 +419,30 @@ class MavsdkAutopilot(Autopilot):
             for name, handle in handles.items():
                 streams[name][1](handle)
 
-    async def _reopen_while_down(self) -> None:
-        """Re-open the connection while the link stays down (a serial port that went away and came
-        back, a network interface that was reset): MAVSDK recovers a UDP link by itself, not
-        those."""
+    def _watch_clock(self, name: str) -> None:
+        h = self._direct.subscribe_message(name, self._on_clock_message)
+        self._subs.append((self._direct.unsubscribe_message, h))
+
+    async def _watch(self) -> None:
+        """Once a second: re-open a connection that stays down (a serial port that went away and
+        came back, a network interface that was reset: MAVSDK recovers a UDP link by itself, not
+        those), and ask the autopilot again for the telemetry rates when the link or the vehicle
+        clock's speed changed."""
         down_since: float | None = None
+        started = time.monotonic()
+        fallback = False
         while not self._closed:
             await asyncio.sleep(1.0)
-            if self._connected:
+            if (
+                not fallback
+                and self._clock.source == "monotonic"
+                and time.monotonic() - started > 3
+            ):
+                fallback = True  # no SYSTEM_TIME: take the clock from the position messages
+                self._watch_clock("GLOBAL_POSITION_INT")
+            if self._mavsdk_up:
                 down_since = None
+                await self._ask_rates()
                 continue
             now = time.monotonic()
             if down_since is None:
@@ -334,6 +453,45 @@ class MavsdkAutopilot(Autopilot):
                     await asyncio.get_running_loop().run_in_executor(self._pool, self._reopen)
                 except Exception as e:  # stay down, try again later
                     log.warning("re-opening %s failed: %s", self.url, e)
+
+    def use_rate(self, hz: float) -> None:
+        self.telemetry_hz = float(hz)
+
+    def _wanted_rates(self, hz: float, k: float) -> dict[str, float]:
+        """Vehicle-clock Hz for each MAVSDK telemetry setter: what the agent reads at ``hz`` wall
+        Hz and no more (``k`` vehicle seconds per wall second); -1 stops a stream it never
+        reads."""
+        w = hz / k  # one new sample per status
+        heading_ok = math.isfinite(self._telemetry.heading().heading_deg)
+        return {
+            "position": w,  # GLOBAL_POSITION_INT: position, velocity, heading
+            "position_velocity_ned": w,  # LOCAL_POSITION_NED: follow()'s frame offset
+            "in_air": min(w, 1.0),  # EXTENDED_SYS_STATE: in air, landed state
+            "gps_info": min(w, 1.0 / k),  # GPS_RAW_INT: fix type, satellites (1 Hz of wall)
+            "battery": min(w, 1.0 / k),  # BATTERY_STATUS: a pack drains over minutes
+            "home": min(w, 0.5 / k),  # HOME_POSITION: changes when it is set
+            "attitude_euler": -1.0 if heading_ok else w,  # ATTITUDE: heading when GPI has none
+            "attitude_quaternion": -1.0,
+            "altitude": -1.0,
+            "fixedwing_metrics": -1.0,  # VFR_HUD
+        }
+
+    async def _ask_rates(self) -> None:
+        k = self._clock.rate if self._clock.rate_known else 1.0
+        asked = self._rates_asked
+        if (
+            asked is not None
+            and asked[2] == self._epoch
+            and asked[0] == self.telemetry_hz
+            and abs(k - asked[1]) <= 0.25 * asked[1]
+        ):
+            return
+        self._rates_asked = (self.telemetry_hz, k, self._epoch)
+        for name, rate in self._wanted_rates(self.telemetry_hz, k).items():
+            try:
+                await self._call(f"rate {name}", getattr(self._telemetry, f"set_rate_{name}"), rate)
+            except AutopilotError as e:  # an autopilot that streams at its own rates: fine
+                log.debug("telemetry rate %s %.2f Hz not taken: %s", name, rate, e)
 
     def _reopen(self) -> None:
         if self._mavsdk is None or self._closed:
@@ -346,15 +504,21 @@ class MavsdkAutopilot(Autopilot):
     def _on_clock_message(self, msg, _user_data=None) -> None:
         # MAVSDK's thread. GLOBAL_POSITION_INT is preferred; SYSTEM_TIME only when it is all there
         # is.
-        try:
-            boot_ms = json.loads(msg.fields_json).get("time_boot_ms")
-        except (ValueError, AttributeError):
+        try:  # one field of the message's JSON: a regular expression, not a whole decode
+            found = _BOOT_MS.search(msg.fields_json)
+        except (TypeError, AttributeError):
             return
-        if not isinstance(boot_ms, (int, float)) or boot_ms <= 0:
+        boot_ms = int(found.group(1)) if found else 0
+        if boot_ms <= 0:
             return
-        if msg.message_name == "SYSTEM_TIME" and self._clock.source == "GLOBAL_POSITION_INT":
+        if msg.message_name == "GLOBAL_POSITION_INT" and self._clock.source == "SYSTEM_TIME":
             return
         self._clock.observe(boot_ms / 1000.0, time.monotonic(), msg.message_name)
+        if self._judging is not None and self._loop is not None:
+            try:
+                self._loop.call_soon_threadsafe(self._judge, boot_ms / 1000.0)
+            except RuntimeError:  # loop closed
+                pass
 
     def _on_text(self, text: str) -> None:
         # MAVSDK's thread; a refusal's reason comes as a STATUSTEXT just before its COMMAND_ACK
@@ -371,9 +535,81 @@ class MavsdkAutopilot(Autopilot):
         loop = self._loop
         if loop is not None and not loop.is_closed():
             try:
-                loop.call_soon_threadsafe(self._set_link, connected)
+                loop.call_soon_threadsafe(self._on_mavsdk_link, connected)
             except RuntimeError:
                 pass
+
+    def _on_mavsdk_link(self, up: bool) -> None:
+        """MAVSDK's view (heartbeats within 3 s of the wall clock), judged in the clock that
+        matters: a silent autopilot is lost when its own clock, once heard again, moved on by
+        more than ``silence_vehicle_s``, or when it stays silent ``link_grace_s`` more wall
+        seconds. A simulator starved of CPU on a loaded machine stops its clock too: its
+        silence is forgiven. An autopilot without a clock of its own is judged by MAVSDK alone."""
+        if up == self._mavsdk_up or self._closed:
+            return
+        self._mavsdk_up = up
+        loop = asyncio.get_running_loop()
+        if not up:
+            self._mavsdk_up_event.clear()
+            self._cancel_judging()
+            if not self._connected:
+                return
+            if self._clock.source == "monotonic" or self.link_grace_s <= 0:
+                self._set_link(False)
+                return
+            if self._suspect is None:
+                self._silent_from = self._clock.stamp()
+                self._suspect = loop.call_later(self.link_grace_s, self._silence_too_long)
+            return
+        self._mavsdk_up_event.set()
+        if not self._connected:
+            self._set_link(True)
+            return
+        if self._suspect is not None:  # back within the grace: the next clock message judges
+            self._suspect.cancel()
+            self._suspect = None
+            self._judging = loop.call_later(
+                max(3.0, 3.0 / max(self._clock.rate, 0.05)), self._judge, None
+            )
+
+    def _silence_too_long(self) -> None:
+        self._suspect = None
+        log.warning(
+            "autopilot silent for %.0f s beyond MAVSDK's heartbeat timeout: link lost",
+            self.link_grace_s,
+        )
+        self._set_link(False)
+
+    def _cancel_judging(self) -> None:
+        for h in (self._suspect, self._judging):
+            if h is not None:
+                h.cancel()
+        self._suspect = self._judging = None
+
+    def _judge(self, vehicle_s: float | None) -> None:
+        """The autopilot speaks again after MAVSDK's timeout: how long was it silent on its own
+        clock? (``None``: no clock came either: the silence is not held against it.)"""
+        if self._judging is None:
+            return
+        self._judging.cancel()
+        self._judging = None
+        before = self._silent_from
+        silent = None if vehicle_s is None or before is None else vehicle_s - before
+        if silent is not None and (silent > self.silence_vehicle_s or silent < -0.5):
+            log.warning(
+                "autopilot silent for %.1f s of its own clock (more than %.1f s): link lost",
+                silent,
+                self.silence_vehicle_s,
+            )
+            self._set_link(False)
+            self._set_link(True)
+            return
+        self.silences_forgiven += 1
+        log.info(
+            "MAVSDK's heartbeat timeout passed, but the autopilot's clock moved %s: "
+            "a starved process, not a lost link",
+            "an unknown time" if silent is None else f"{silent:.2f} s",
+        )
 
     def _set_link(self, connected: bool) -> None:
         if connected == self._connected:
@@ -390,6 +626,7 @@ class MavsdkAutopilot(Autopilot):
             return
         self._closed = True
         self._connected = False
+        self._cancel_judging()
         if self._watchdog is not None:
             self._watchdog.cancel()
         for unsubscribe, handle in self._subs:
@@ -400,8 +637,13 @@ class MavsdkAutopilot(Autopilot):
         self._subs.clear()
         self._pool.shutdown(wait=False, cancel_futures=True)
         if self._mavsdk is not None:
-            self._mavsdk.destroy()
+            if self._conn is not None:
+                try:
+                    self._mavsdk.remove_connection(self._conn)
+                except Exception as e:  # pragma: no cover - teardown is best effort
+                    log.debug("remove connection: %s", e)
             self._mavsdk = None
+            self._hub.release(self.system_id)
 
     @property
     def connected(self) -> bool:
@@ -497,6 +739,13 @@ class MavsdkAutopilot(Autopilot):
         if not self._connected or self._system is None:
             raise LinkLost(f"{what}: the autopilot link is down; command not sent")
         epoch = self._epoch
+        if not self._mavsdk_up:  # silent but not judged lost: MAVSDK would refuse it, so wait
+            try:
+                await asyncio.wait_for(self._mavsdk_up_event.wait(), self.link_grace_s + 1.0)
+            except TimeoutError:
+                pass
+            if not self._connected or not self._mavsdk_up or epoch != self._epoch:
+                raise LinkLost(f"{what}: the autopilot link is down; command not sent")
         loop = asyncio.get_running_loop()
         try:
             result = await loop.run_in_executor(self._pool, fn, *args)

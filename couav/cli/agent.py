@@ -1,4 +1,5 @@
-"""``couav agent``: run the UAV agent for one autopilot until SIGINT/SIGTERM."""
+"""``couav agent``: run the UAV agent for one autopilot until SIGINT/SIGTERM; several agents in
+one process for simulation (``--id uav1,uav2,...``)."""
 
 from __future__ import annotations
 
@@ -14,12 +15,32 @@ def register(subparsers) -> None:
         description="Connect to one autopilot (MAVSDK connection URL) and serve it on "
         "the couav bus: status, commands, parameters, tasks, exceptions.",
     )
-    p.add_argument("--id", required=True, metavar="ID", help="this UAV's id, e.g. uav1")
     p.add_argument(
-        "--autopilot",
+        "--id",
         required=True,
-        metavar="URL",
-        help="MAVSDK connection URL, e.g. udpin://127.0.0.1:14541 (the simulator's vehicle 1)",
+        metavar="ID[,ID...]",
+        help="this UAV's id, e.g. uav1; several (uav1,uav2,...) host one agent each in this "
+        "process (for simulation: one MAVSDK, one Zenoh session; on the bus each is its own agent)",
+    )
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument(
+        "--autopilot",
+        metavar="URL[,URL...]",
+        help="MAVSDK connection URL, e.g. udpin://127.0.0.1:14541 (the simulator's vehicle 1); "
+        "one per id",
+    )
+    where.add_argument(
+        "--base-port",
+        type=int,
+        metavar="P",
+        help="the i-th id's autopilot is udpin://127.0.0.1:P+i with system id i, as "
+        "`couav sim --base-port P` places its vehicles",
+    )
+    p.add_argument(
+        "--system-id",
+        metavar="N[,N...]",
+        help="with several ids and --autopilot: the MAVLink system id of each autopilot "
+        "(default: the first autopilot heard on each URL)",
     )
     add_config(p)
     p.add_argument("--record", metavar="DIR", help="write the flight record into DIR")
@@ -62,31 +83,64 @@ def run(args) -> int:
 
     from couav.agent.agent import AgentConfig, serve
     from couav.agent.params import AgentParams, load_params_file
-    from couav.errors import check_number
+    from couav.errors import ValidationError, check_number
     from couav.transport.deployment import bus_config_from_file
 
+    ids = [u.strip() for u in args.id.split(",")]
+    if args.base_port is not None:
+        check_number(args.base_port, "--base-port", lo=0, hi=65535 - len(ids), integer=True)
+        urls = [f"udpin://127.0.0.1:{args.base_port + i + 1}" for i in range(len(ids))]
+        system_ids: list[int | None] = list(range(1, len(ids) + 1))
+    else:
+        urls = [u.strip() for u in args.autopilot.split(",")]
+        if len(urls) != len(ids):
+            raise ValidationError(f"{len(urls)} URLs for {len(ids)} ids: one each", "--autopilot")
+        system_ids = [None] * len(ids)
+    if args.system_id is not None:
+        try:
+            system_ids = [int(v) for v in args.system_id.split(",")]
+        except ValueError:
+            raise ValidationError(
+                f"must be whole numbers N,N,..., got {args.system_id!r}", "--system-id"
+            ) from None
+        if len(system_ids) != len(ids) or not all(1 <= v <= 255 for v in system_ids):
+            raise ValidationError(
+                f"must be {len(ids)} system ids in 1..255, got {args.system_id!r}", "--system-id"
+            )
     params = load_params_file(args.params) if args.params else AgentParams()
     if args.status_rate is not None:
         rate = check_number(args.status_rate, "--status-rate", lo=0.1, hi=100.0)
         params = dataclasses.replace(params, status_rate_hz=rate)
-    config = AgentConfig(
-        uav_id=args.id,
-        autopilot_url=args.autopilot,
-        bus=bus_config_from_file(args.config) if args.config else None,
-        record_dir=Path(args.record) if args.record else None,
-        params=params,
-        connect_timeout_s=args.connect_timeout,
-        record_source=args.record_source,
-        replay_window_s=args.replay_window,
-    )
+    configs = [
+        AgentConfig(
+            uav_id=uid,
+            autopilot_url=url,
+            bus=bus_config_from_file(args.config, identity=uid if len(ids) > 1 else None)
+            if args.config
+            else None,
+            record_dir=Path(args.record) if args.record else None,
+            params=params,
+            connect_timeout_s=args.connect_timeout,
+            record_source=args.record_source,
+            replay_window_s=args.replay_window,
+        )
+        for uid, url in zip(ids, urls)
+    ]
 
     def ready(agent) -> None:
         where = f", recording to {agent.recorder.dir}" if agent.recorder else ""
         print(
-            f"couav agent {agent.uav_id} connected to {args.autopilot} (bus "
+            f"couav agent {agent.uav_id} connected to {agent.config.autopilot_url} (bus "
             f"{agent.bus.zid}){where}",
             flush=True,
         )
 
-    serve(config, ready)
-    return 0
+    if len(configs) == 1 and args.system_id is None and args.base_port is None:
+        serve(configs[0], ready)
+        return 0
+    from couav.agent.host import serve_many
+
+    errors = serve_many(configs, system_ids, ready)
+    for uid, e in errors.items():
+        print(f"couav agent {uid}: {e}", flush=True)
+    return 1 if errors else 0

@@ -426,14 +426,19 @@ _BUS_KEYS = {*_SCALAR_KEYS, "listen", "connect", "tls", "zenoh", "deployment", "
 _TLS_KEYS = {"root_ca", "cert", "key", "mutual", "verify_name"}
 
 
-def bus_config_from_dict(doc: dict[str, Any], base: Path | None = None) -> BusConfig:
-    """The ``[bus]`` table of a deployment file -> :class:`BusConfig` (every problem reported)."""
+def bus_config_from_dict(
+    doc: dict[str, Any], base: Path | None = None, identity: str | None = None
+) -> BusConfig:
+    """The ``[bus]`` table of a deployment file -> :class:`BusConfig` (every problem reported).
+
+    ``identity``: in a secured deployment, whose session this is (agents hosted in one process
+    each open their own as themselves); otherwise ignored."""
     problems: list[Problem] = []
     bus = doc.get("bus", {})
     if not isinstance(bus, dict):
         raise ValidationError("bus must be a table", path="bus")
     if "deployment" in doc or "deployment" in bus:
-        return _secured_bus_config(doc, bus, base)
+        return _secured_bus_config(doc, {**bus, "identity": identity} if identity else bus, base)
     for k in bus:
         if k not in _BUS_KEYS:
             problems.append(
@@ -528,8 +533,8 @@ def load_deployment(path: str | os.PathLike) -> dict[str, Any]:
         raise ValidationError(f"{p}: not valid TOML: {e}", path=str(p)) from None
 
 
-def bus_config_from_file(path: str | os.PathLike | None) -> BusConfig:
+def bus_config_from_file(path: str | os.PathLike | None, identity: str | None = None) -> BusConfig:
     """The BusConfig of a deployment file, or the zero-config default when ``path`` is None."""
     if path is None:
         return BusConfig.local()
-    return bus_config_from_dict(load_deployment(path), base=Path(path).resolve().parent)
+    return bus_config_from_dict(load_deployment(path), Path(path).resolve().parent, identity)

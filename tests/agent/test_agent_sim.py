@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import signal
-import socket
 import time
 
 import pytest
@@ -403,74 +402,94 @@ def test_an_exported_plan_flies_through_the_agent_as_its_mission(fly):
     assert a.state == "rejected" and "action.items[0].alt" in a.reason
 
 
-def test_peers_keep_the_link_alive_until_the_last_one_goes(tmp_path, autopilot):
-    """No ground station at all: two agents hear each other, so neither holds; when one is killed,
-    the survivor has neither ground nor peer and holds after the link-loss timeout."""
+def test_hosted_agents_are_agents_on_the_bus(tmp_path, autopilot):
+    """Three agents hosted in one process (one MAVSDK, one Zenoh session) and no ground station:
+    each takes its own commands and acks them, the peers keep each other's link alive; one stopped
+    alone takes its liveliness token with it and nobody else's; the last one left, with neither
+    ground nor peer, holds after the link-loss timeout (as separate processes do)."""
     import json
+    import sys
+    from pathlib import Path
 
-    from couav.supervise import Supervisor
+    from couav.supervise import Supervisor, free_udp_block
+    from couav.transport import keys
+    from couav.transport.bus import Bus, BusConfig
     from couav.transport.config import free_port
 
-    from .conftest import SPEEDUP, free_udp_port
+    from .conftest import SPEEDUP
     from .ground import Ground
 
-    udp, rendezvous = free_udp_port(), free_port()
-    for _ in range(20):  # vehicle 2 sends to udp + 1: make sure that one is free too
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", udp + 1))
-                break
-            except OSError:
-                udp = free_udp_port()
+    ids = ("u1", "u2", "u3")
+    base, rendezvous = free_udp_block(len(ids)), free_port()
     env = {"COUAV_RENDEZVOUS": str(rendezvous)}
     params = tmp_path / "p.json"
     params.write_text(json.dumps({"link_loss_timeout_s": 1.5, "link_loss_rtl_s": 30}))
+    control = tmp_path / "control"
+    control.mkdir()
+    driver = Path(__file__).with_name("hosted_driver.py")
     with Supervisor(tmp_path / "logs") as sup:
         sim = sup.couav(
             "sim",
             "sim",
             "--uavs",
-            "2",
+            "3",
             "--base-port",
-            str(udp - 1),
+            str(base),
             "--speedup",
             str(SPEEDUP),
             "--autopilot",
             autopilot,
             env=env,
         )
-        sim.wait_for(r"uav2 system_id=2", 30)
-        grounds = {u: Ground(u, rendezvous) for u in ("u1", "u2")}  # listeners only: no heartbeat
+        sim.wait_for(r"uav3 system_id=3", 30)
+        grounds = {u: Ground(u, rendezvous) for u in ids}  # listeners only: no heartbeat
+        watcher = Bus(BusConfig.local(rendezvous))
         try:
-            agents = {}
-            for i, u in enumerate(("u1", "u2")):
-                agents[u] = sup.couav(
-                    u,
-                    "agent",
-                    "--id",
-                    u,
-                    "--autopilot",
-                    f"udpin://127.0.0.1:{udp + i}",
-                    "--params",
-                    str(params),
-                    env=env,
-                )
-            for u, a in agents.items():
-                a.wait_for(rf"couav agent {u} connected", 40)
-            for u, g in grounds.items():
-                g.wait(lambda g=g: len(g.status) >= 3, 15, f"{u} status")
-                cid = g.send("takeoff", alt=10)
-                assert g.final(cid, 30).state == "done", g.acks
+            host = sup.start(
+                "host",
+                [sys.executable, str(driver), str(control), str(base), ",".join(ids), str(params)],
+                env=env,
+            )
+            zids = {host.wait_for(rf"hosted {u} connected \(bus (\w+)\)", 60).group(1) for u in ids}
+            assert len(zids) == 1, zids  # one session for the three
+
+            def tokens() -> set[str]:
+                return {keys.parse_uav_id(k, "alive") for k in watcher.alive(keys.all_alive())}
+
+            grounds["u1"].wait(lambda: tokens() >= set(ids), 15, "every hosted agent's token")
+            for g in grounds.values():
+                g.wait(lambda g=g: len(g.status) >= 3, 15, f"{g.uav_id} status")
+            c1 = grounds["u1"].send("takeoff", alt=10)
+            assert grounds["u1"].final(c1, 30).state == "done", grounds["u1"].acks
+            # the command was u1's alone: no other agent acked it, no other UAV took off
+            for u in ("u2", "u3"):
+                assert not any(a.cmd_id == c1 for a in grounds[u].acks)
+                assert not grounds[u].last().in_air
+            c2 = grounds["u2"].send("takeoff", alt=12)
+            assert grounds["u2"].final(c2, 30).state == "done", grounds["u2"].acks
             time.sleep(3.0)  # twice the timeout with no ground station: peers are enough
             for g in grounds.values():
                 assert not any(e.kind == "link_lost" for e in g.events) and g.last().link_ok
-            agents["u2"].signal(signal.SIGKILL)
+
+            (control / "stop-u2").touch()  # u2 alone stops, as one process would on SIGTERM
+            ev = grounds["u2"].event("agent_stopping", 15)
+            assert "told to hold" in ev.message, ev
+            grounds["u1"].wait(lambda: "u2" not in tokens(), 10, "u2's token gone")
+            assert tokens() >= {"u1", "u3"}  # ... and only u2's
+            n1, n3 = len(grounds["u1"].status), len(grounds["u3"].status)
+            time.sleep(1.0)
+            assert len(grounds["u1"].status) > n1 and len(grounds["u3"].status) > n3
+            assert not any(e.kind == "link_lost" for e in grounds["u1"].events)  # u3 is a peer
+
+            (control / "stop-u3").touch()
             ev = grounds["u1"].event("link_lost", 15)
             assert "no peer" in ev.message
             grounds["u1"].status_where(
                 lambda s: s.activity == "hold" and not s.link_ok, 5, "u1 holding, link not ok"
             )
+            assert host.stop(15) == 0, host.lines()[-10:]
         finally:
+            watcher.close()
             for g in grounds.values():
                 g.close()
 
