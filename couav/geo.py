@@ -5,6 +5,7 @@ The conversions are pymap3d's; couav never writes its own geodesy.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,6 +63,18 @@ class LocalFrame:
     def point(self, east: float, north: float, up: float) -> GeoPoint:
         lat, lon, alt = self.to_geodetic(east, north, up)
         return GeoPoint(float(lat), float(lon), float(alt))
+
+
+def grid_positions(n: int, spacing: float) -> list[np.ndarray]:
+    """n start positions on a square grid of ``spacing`` metres centred on home (ENU, on the
+    ground): where ``couav sim`` stands its vehicles, and the offline demo too."""
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    out = []
+    for i in range(n):
+        r, c = divmod(i, cols)
+        out.append(np.array([(c - (cols - 1) / 2) * spacing, (r - (rows - 1) / 2) * spacing, 0.0]))
+    return out
 
 
 def distance_enu(a, b) -> float:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from couav.errors import ValidationError, check_number
-from couav.geo import GeoPoint, LocalFrame
+from couav.geo import GeoPoint, LocalFrame, grid_positions
 from couav.records import Battery, RecordMeta, RecordWriter
 from sim.clock import SimClock
 from sim.mavlink.personality import personality
@@ -78,18 +78,6 @@ class FleetConfig:
     def address(self, system_id: int) -> str:
         """The URL an agent gives MAVSDK to reach vehicle ``system_id``."""
         return f"udpin://{self.host}:{self.base_port + system_id}"
-
-
-def grid_positions(n: int, spacing: float) -> list[np.ndarray]:
-    """n start positions on a square grid of ``spacing`` metres centred on home (ENU, on the
-    ground)."""
-    cols = math.ceil(math.sqrt(n))
-    rows = math.ceil(n / cols)
-    out = []
-    for i in range(n):
-        r, c = divmod(i, cols)
-        out.append(np.array([(c - (cols - 1) / 2) * spacing, (r - (rows - 1) / 2) * spacing, 0.0]))
-    return out
 
 
 _COLUMNS = [

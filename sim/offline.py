@@ -22,13 +22,15 @@ at each row (what GLOBAL_POSITION_INT would have reported).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from couav.energy.feasibility import UAVRoute, route_missions, route_navigator
 from couav.energy.model import Mission, NavEvent, VehicleType, load_vehicle_type
 from couav.energy.model.fly import PHASE_NAMES, FleetTrajectory, fly
+from couav.energy.model.steps import AgentRule
 from couav.errors import Problem, ValidationError
 from couav.geo import GeoPoint
 from couav.records import Battery, Commanded, FlightRecord, RecordMeta, write_record
@@ -71,12 +73,30 @@ class SimFlight:
     def name(self) -> str:
         return self.measured.name
 
-    def write(self, directory: str | Path) -> tuple[Path, Path]:
+    def write(self, directory: str | Path, estimate: bool = False) -> tuple[Path, ...]:
+        """``NAME.csv`` (GPS-measured), ``NAME.truth.csv`` and with ``estimate`` also
+        ``NAME.estimate.csv``: the navigation estimate, what an agent records from its autopilot's
+        GLOBAL_POSITION_INT."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        return write_record(d / f"{self.name}.csv", self.measured), write_record(
-            d / f"{self.name}.truth.csv", self.truth
+        out = (
+            write_record(d / f"{self.name}.csv", self.measured),
+            write_record(d / f"{self.name}.truth.csv", self.truth),
         )
+        if estimate and self.estimate is not None:
+            out += (write_record(d / f"{self.name}.estimate.csv", self.estimate_record()),)
+        return out
+
+    def estimate_record(self) -> FlightRecord:
+        """The measured record with the navigation estimate as its position."""
+        cols = dict(self.measured.columns)
+        cols["x"], cols["y"], cols["z"] = (self.estimate[:, k].copy() for k in range(3))
+        meta = replace(
+            self.measured.meta,
+            notes="couav offline simulation: the navigation estimate (what the autopilot reports)",
+            extra={**self.measured.meta.extra, "position": "estimate"},
+        )
+        return FlightRecord(cols, meta, f"{self.name}.estimate")
 
 
 def _columns(
@@ -151,9 +171,11 @@ def simulate(
     dt: float = 0.1,
     max_time_s: float = 3600.0,
     home: GeoPoint = DEFAULT_HOME,
+    navigator=None,
 ) -> list[SimFlight]:
     """Fly every flight together; records are sampled at each flight's GPS rate (must be the same
-    for all)."""
+    for all). ``navigator``: the flight model's mission sequencer (default: each mission on its
+    own; :func:`fly_routes` gives a task's, barriers included)."""
     flights = list(flights)
     if not flights:
         return []
@@ -211,6 +233,7 @@ def simulate(
         max_time_s=max_time_s,
         record_every=every,
         estimate_error=np.repeat(est_err, every, axis=0)[:steps],
+        **({"navigator": navigator} if navigator is not None else {}),
     )
     # Rows are at the fixes, and the last one may be where the flight ended between two fixes: there
     # the GPS still shows its last fix (the row before), while the estimate moves on with the
@@ -287,4 +310,45 @@ def simulate(
     return out
 
 
-__all__ = ["FlightSpec", "SimFlight", "simulate"]
+def fly_routes(
+    routes: Sequence[UAVRoute],
+    seed: int = 0,
+    dt: float = 0.1,
+    rule: AgentRule | None = None,
+    home: GeoPoint = DEFAULT_HOME,
+    wind: WindSpec | None = None,
+) -> list[SimFlight]:
+    """A plan's or a task's routes (``couav.energy.feasibility``) flown in the simulated world as
+    couav's agents fly them, step barriers included: what flying the task through ``couav sim``
+    and the agents would record, without MAVLink, in a fraction of the time. The flight ends when
+    every UAV has landed (at most 3x the routes' flying time, plus 10 minutes)."""
+    missions = route_missions(routes)
+    specs = [
+        FlightSpec(
+            mission=m,
+            vehicle=r.vehicle_type,
+            uav_id=r.uav_id,
+            payload_kg=r.payload_kg,
+            start=tuple(r.start) if r.start is not None else (0.0, 0.0, 0.0),
+            wind=wind or WindSpec(),
+        )
+        for r, m in zip(routes, missions)
+    ]
+    speed = max(0.5, min((r.speed_mps or 1.0) for r in routes))
+    longest = max(_route_length(r) for r in routes) / speed
+    return simulate(
+        specs,
+        seed=seed,
+        dt=dt,
+        max_time_s=min(3.0 * longest + 600.0, 36_000.0),
+        home=home,
+        navigator=route_navigator(routes, rule),
+    )
+
+
+def _route_length(r: UAVRoute) -> float:
+    pts = np.asarray([r.start or [0.0, 0.0, 0.0], *r.waypoints], float)
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) + sum(r.hold_s or [])
+
+
+__all__ = ["FlightSpec", "SimFlight", "fly_routes", "simulate"]

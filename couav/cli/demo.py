@@ -15,6 +15,7 @@ FLAGS = {name: f"--{name}" for name in ("uavs", "points", "area", "speed", "spee
     "cut_ground_s": "--cut-ground",
     "keep_open": "--keep-open",
     "autopilot": "--autopilot",
+    "offline": "--offline",
 }
 """The demo options' fields by the flags that set them (errors name the flag: couav.cli.main)."""
 
@@ -60,6 +61,12 @@ def register(sub) -> None:
         help="the autopilot the simulated UAVs behave as (default px4)",
     )
     p.add_argument("--headless", action="store_true", help="no monitor")
+    p.add_argument(
+        "--offline",
+        action="store_true",
+        help="no MAVLink, no agents, no monitor: the simulator's offline mode flies the planned "
+        "task as the agents would (up to 250 UAVs and 5000 targets)",
+    )
     p.add_argument(
         "--keep-open",
         action="store_true",
@@ -119,9 +126,10 @@ def run(args) -> int:
         speedup=args.speedup,
         seed=args.seed,
         comm_range=args.comm_range,
-        headless=args.headless,
+        headless=args.headless or args.offline,
         autopilot=args.autopilot,
         keep_open=args.keep_open,
+        offline=args.offline,
         http=args.http,
         base_port=args.base_port,
         out=args.out,

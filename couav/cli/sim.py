@@ -134,10 +134,57 @@ def register(subparsers) -> None:
         metavar="DIR",
         help="write a flight record per vehicle here",
     )
+    p.add_argument(
+        "--offline",
+        type=Path,
+        default=None,
+        metavar="TASK",
+        help="no MAVLink: fly the task file's routes in the simulated world as couav's agents fly "
+        "them (step barriers included), write the records into --record DIR and exit",
+    )
     p.set_defaults(func=run)
 
 
+def run_offline(args) -> int:
+    import json
+    import time
+
+    from couav.energy.feasibility import routes_from_task
+    from couav.swarm.validate import load_task
+    from sim.offline import fly_routes
+    from sim.wind import WindSpec
+
+    if args.record is None:
+        raise ValidationError("--offline writes the flight records: give --record DIR", "record")
+    t0 = time.perf_counter()
+    task = load_task(args.offline)
+    routes = routes_from_task(task, args.vehicle_type)
+    we, wn = args.wind  # --wind's vector (toward) back to a speed and where it blows from
+    toward = math.degrees(math.atan2(we, wn))
+    wind = WindSpec(speed_mps=math.hypot(we, wn), from_deg=(toward + 180.0) % 360.0)
+    home = GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt) if task.origin else None
+    flights = fly_routes(routes, seed=args.seed, wind=wind, **({"home": home} if home else {}))
+    for f in flights:
+        f.write(args.record, estimate=True)
+    print(
+        json.dumps(
+            {
+                "task": task.name,
+                "uavs": len(flights),
+                "flight_time_s": round(max(f.flight_time_s for f in flights), 1),
+                "energy_j": {f.measured.meta.uav_id: round(f.energy_j, 1) for f in flights},
+                "records": str(args.record),
+                "wall_s": round(time.perf_counter() - t0, 2),
+            }
+        ),
+        flush=True,
+    )
+    return 0
+
+
 def run(args) -> int:
+    if args.offline is not None:
+        return run_offline(args)
     from sim.fleet import DEFAULT_HOME, FleetConfig, run_fleet
 
     config = FleetConfig(

@@ -2,7 +2,8 @@
 
 ``run_demo`` is what ``couav demo`` (and so ``make demo``) runs:
 
-1. Starts ``couav sim`` (N vehicles), one ``couav agent`` per UAV and ``couav monitor``, each
+1. Starts ``couav sim`` (N vehicles), one ``couav agent`` per UAV (above ``HOST_AGENTS_ABOVE``
+   UAVs, one ``couav agent --id uav1,uav2,...`` hosting them all) and ``couav monitor``, each
    its own process (``couav.supervise``: own process groups, stopped by pid at the end, on an
    error, on Ctrl-C and on SIGTERM). They meet on a private loopback Zenoh endpoint that the
    demo's own session listens on, so the demo never mixes with another couav on the machine.
@@ -40,7 +41,7 @@ from couav.energy.feasibility import predict_plan, routes_from_task
 from couav.energy.model import load_vehicle_type
 from couav.energy.model.steps import AgentRule
 from couav.errors import CouavError, Problem, ValidationError, number_or_problem
-from couav.geo import GeoPoint, LocalFrame
+from couav.geo import GeoPoint, LocalFrame, grid_positions
 from couav.mesh import GS, Topology
 from couav.mesh.net import parse_rate
 from couav.plan import planners
@@ -61,6 +62,9 @@ from couav.transport.schemas import MonitorHello, MonitorPlan
 TRAJECTORY_ACCEL_SHARE = 0.9  # of the vehicle's acceleration: the trajectories' (the rest tracks)
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's home: a field near Zurich
 AUTOPILOTS = ("px4", "ardupilot")  # the simulator's personalities (couav sim --autopilot)
+HOST_AGENTS_ABOVE = 4
+"""Fleets larger than this fly with their agents hosted in one process (``couav agent --id
+uav1,uav2,...``); up to it (the default demo, the tests) each agent is its own process."""
 
 
 @dataclass
@@ -103,10 +107,15 @@ class DemoOptions:
     mesh_rate: str | None = None  # the mesh's per-link rate cap, e.g. 2mbit
     cut_ground_s: float = 0.0  # on a mesh: the ground station out of range this long mid-task
     keep_open: bool = False  # after landing, keep the monitor up for review until Ctrl-C
+    offline: bool = False  # no MAVLink, no agents: the simulator's offline mode flies the task
 
     def check(self) -> None:
         problems = []
-        for name, hi in (("uavs", 20), ("points", 1000)):
+        # live: what 2 cores fly in real time; offline: what the planner and the model handle
+        for name, hi in (
+            ("uavs", 250 if self.offline else 20),
+            ("points", 5000 if self.offline else 1000),
+        ):
             if (
                 n := number_or_problem(
                     getattr(self, name), name, problems, lo=1, hi=hi, integer=True
@@ -154,6 +163,10 @@ class DemoOptions:
                 Problem(
                     "autopilot", f"must be one of {', '.join(AUTOPILOTS)}, got {self.autopilot!r}"
                 )
+            )
+        if self.offline and (self.mesh is not None or self.keep_open):
+            problems.append(
+                Problem("offline", "flies no processes: not with --mesh or --keep-open")
             )
         if self.keep_open and self.headless:
             problems.append(Problem("keep_open", "keeps the monitor open: not with --headless"))
@@ -241,6 +254,8 @@ def run_demo(opts: DemoOptions) -> dict:
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGTERM, on_term) if main else None
     try:
+        if opts.offline:
+            return _run_offline(opts, out)
         if opts.mesh is None:
             return _run(opts, out, OnOneMachine(out, opts.uavs, opts.base_port))
         http = None if opts.headless else http_or_free(opts.http)
@@ -314,26 +329,49 @@ def _run(opts: DemoOptions, out: Path, place: OnOneMachine) -> dict:
             ]
             for sim in sims:
                 sim.wait_for(r"couav sim: \d+ vehicle", 90)
-            agents = [
-                sup.start(
-                    u,
-                    place.argv(
+            if place.mesh is None and opts.uavs > HOST_AGENTS_ABOVE:
+                # one process for every agent (one MAVSDK, one Zenoh session): on the bus each is
+                # its own agent, and twenty interpreters do not fight the simulator for 2 cores
+                agents = [
+                    sup.start(
+                        "agents",
+                        place.argv(
+                            GS,
+                            "agent",
+                            "--id",
+                            ",".join(ids),
+                            "--base-port",
+                            str(base),
+                            "--config",
+                            conf,
+                            "--record",
+                            str(rec_dir),
+                        ),
+                    )
+                ]
+                for u in ids:
+                    agents[0].wait_for(rf"couav agent {u} connected to", 120)
+            else:
+                agents = [
+                    sup.start(
                         u,
-                        "agent",
-                        "--id",
-                        u,
-                        "--autopilot",
-                        f"udpin://127.0.0.1:{base + i + 1}",
-                        "--config",
-                        conf,
-                        "--record",
-                        str(rec_dir),
-                    ),
-                )
-                for i, u in enumerate(ids)
-            ]
-            for a in agents:
-                a.wait_for(r"connected to", 90)
+                        place.argv(
+                            u,
+                            "agent",
+                            "--id",
+                            u,
+                            "--autopilot",
+                            f"udpin://127.0.0.1:{base + i + 1}",
+                            "--config",
+                            conf,
+                            "--record",
+                            str(rec_dir),
+                        ),
+                    )
+                    for i, u in enumerate(ids)
+                ]
+                for a in agents:
+                    a.wait_for(r"connected to", 90)
             on = f", on {place.mesh.describe().splitlines()[0]}" if place.mesh else ""
             _say(
                 f"simulator with {opts.uavs} UAVs at {opts.speedup:g}x, {opts.uavs} agents "
@@ -351,6 +389,60 @@ def _run(opts: DemoOptions, out: Path, place: OnOneMachine) -> dict:
         bus.close()
     if summary is None:
         summary = _summary(opts, out, frame, ids, rec_dir, flown, place)
+    return summary
+
+
+def _run_offline(opts: DemoOptions, out: Path) -> dict:
+    """The same search without MAVLink or a bus: planned, verified and checked as the live demo
+    does, flown by the simulator's offline mode (``couav sim --offline``, a process of its own:
+    couav never imports the simulator) as the agents would fly it, barriers included, and reported
+    from the navigation estimate the agents would have recorded."""
+    rec_dir = out / "records"
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    for old in rec_dir.glob("*"):
+        old.unlink()
+    ids = [f"uav{i + 1}" for i in range(opts.uavs)]
+    t0 = time.monotonic()
+    starts = np.array([p[:2] for p in grid_positions(opts.uavs, opts.spacing)])
+    problem = PlanningProblem(
+        points=random_points(opts.points, opts.area, opts.seed),
+        n_uavs=opts.uavs,
+        comm_range=opts.comm_range - opts.plan_margin,
+        depot=(0.0, 0.0),
+        return_to_depot=False,
+        starts=starts,
+        speed=opts.speed,
+    )
+    plan, steps, task, _fence, feas, trajectories = _plan_task(opts, ids, problem)
+    t_fly = time.monotonic()
+    with Supervisor(out / "logs") as sup:
+        sim = sup.couav(
+            "sim",
+            "sim",
+            "--offline",
+            str(out / "task.json"),
+            "--record",
+            str(rec_dir),
+            "--seed",
+            str(opts.seed),
+            "--type",
+            opts.vehicle_type,
+        )
+        done = sim.wait_for(r'^\{"task"', 3600)
+        if sim.proc.wait(60) != 0:
+            raise CouavError(f"the offline simulator failed: {sim.lines()[-1:]}")
+    flown = json.loads(done.string)
+    _say(
+        f"flown offline: {opts.uavs} UAVs, {flown['flight_time_s']:.0f} s of flight in "
+        f"{time.monotonic() - t_fly:.1f} s"
+    )
+    f = Flown(problem, plan, steps, feas, flown["flight_time_s"], trajectories)
+    frame = LocalFrame(opts.home)
+    summary = _report(
+        opts, out, frame, ids, rec_dir, f, record_of=lambda u: rec_dir / f"{u}.estimate.csv"
+    )
+    summary["wall_s"] = round(time.monotonic() - t0, 1)
+    (out / "result.json").write_text(json.dumps(summary, indent=2))
     return summary
 
 
@@ -385,6 +477,92 @@ def _keep_open(url: str, report_path: str, monitor) -> None:
         _say("stopping the monitor")
 
 
+def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
+    """Plan (verified), the synchronisation points or the timed trajectories, the task and its
+    energy check: what flies."""
+    points, starts = problem.points, problem.starts
+    t0 = time.monotonic()
+    plan = planners.plan(problem, "best")
+    steps = flight_steps(problem, plan.routes)
+    lo = np.minimum(points.min(axis=0), starts.min(axis=0)) - 15.0
+    hi = np.maximum(points.max(axis=0), starts.max(axis=0)) + 15.0
+    fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
+    geofence = Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0)
+    trajectories = None
+    if opts.flight == "trajectory":
+        vt = load_vehicle_type(opts.vehicle_type)
+        trajectories = flyable(
+            with_return(
+                steps.routes,
+                starts,
+                opts.speed,
+                comm_range=problem.comm_range,
+                connectivity=problem.connectivity,
+            ),
+            FlightLimits(
+                TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
+                max_deviation_m=opts.corner_deviation,
+                target_deviation_m=min(opts.target_deviation, opts.corner_deviation),
+            ),
+            points,
+        )
+        task = task_from_trajectories(
+            trajectories.routes,
+            ids,
+            opts.home,
+            alt_m=opts.alt,
+            layer_m=opts.layer,
+            name=f"search-{opts.seed}",
+            geofence=geofence,
+        )
+        how = (
+            f"timed trajectories of {trajectories.duration_s:.0f} s (the schedule and the way "
+            f"home {trajectories.plan_duration_s:.0f} s)"
+        )
+    else:
+        task = task_from_steps(
+            steps,
+            ids,
+            opts.home,
+            alt_m=opts.alt,
+            layer_m=opts.layer,
+            name=f"search-{opts.seed}",
+            sync_every_waypoint=True,
+            geofence=geofence,
+        )
+        how = f"{len(steps.waypoints[0]) - 1} waypoints per UAV, a barrier at each"
+    _say(
+        f"planned {opts.points} targets in {time.monotonic() - t0:.1f} s: longest route "
+        f"{plan.longest_route_m:.0f} m (proved lower bound {plan.lower_bound_m:.0f} m), "
+        f"verified: {plan.verified}, {how}"
+    )
+
+    dump_task(task, Path(opts.out) / "task.json")  # what flies, for the report and a re-run
+    feas = predict_plan(
+        routes_from_task(task, opts.vehicle_type),
+        reserve=opts.reserve_pct / 100,
+        agent_rule=AgentRule(
+            arrive_radius_m=AgentParams().acceptance_radius_m,
+            barrier_latency_s=opts.step_latency_s * opts.speedup,
+        ),
+    )
+    for v in feas.uavs:
+        _say(
+            f"  {v.uav_id}: {v.energy_j / 1000:.1f} ± {v.energy_sigma_j / 1000:.1f} kJ "
+            "predicted, "
+            f"{v.battery_left_pct:.0f} % left at landing: "
+            f"{'ok' if v.feasible else 'NOT FEASIBLE: ' + v.reason}"
+        )
+    if not feas.feasible:
+        raise CouavError(
+            "energy check: nothing flies: "
+            + "; ".join(
+                feas.suggestions or [f"{v.uav_id}: {v.reason}" for v in feas.uavs if not v.feasible]
+            )
+        )
+    return plan, steps, task, fence, feas, trajectories
+
+
 async def _fly(
     opts: DemoOptions, bus: Bus, ids: list[str], sup: Supervisor, place: OnOneMachine
 ) -> Flown:
@@ -407,86 +585,9 @@ async def _fly(
             starts=starts,
             speed=opts.speed,
         )
-        t0 = time.monotonic()
-        plan = await asyncio.to_thread(planners.plan, problem, "best")
-        steps = flight_steps(problem, plan.routes)
-        lo = np.minimum(points.min(axis=0), starts.min(axis=0)) - 15.0
-        hi = np.maximum(points.max(axis=0), starts.max(axis=0)) + 15.0
-        fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
-        geofence = Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0)
-        trajectories = None
-        if opts.flight == "trajectory":
-            vt = load_vehicle_type(opts.vehicle_type)
-            trajectories = flyable(
-                with_return(
-                    steps.routes,
-                    starts,
-                    opts.speed,
-                    comm_range=problem.comm_range,
-                    connectivity=problem.connectivity,
-                ),
-                FlightLimits(
-                    TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
-                    max_deviation_m=opts.corner_deviation,
-                    target_deviation_m=min(opts.target_deviation, opts.corner_deviation),
-                ),
-                points,
-            )
-            task = task_from_trajectories(
-                trajectories.routes,
-                ids,
-                opts.home,
-                alt_m=opts.alt,
-                layer_m=opts.layer,
-                name=f"search-{opts.seed}",
-                geofence=geofence,
-            )
-            how = (
-                f"timed trajectories of {trajectories.duration_s:.0f} s (the schedule and the way "
-                f"home {trajectories.plan_duration_s:.0f} s)"
-            )
-        else:
-            task = task_from_steps(
-                steps,
-                ids,
-                opts.home,
-                alt_m=opts.alt,
-                layer_m=opts.layer,
-                name=f"search-{opts.seed}",
-                sync_every_waypoint=True,
-                geofence=geofence,
-            )
-            how = f"{len(steps.waypoints[0]) - 1} waypoints per UAV, a barrier at each"
-        _say(
-            f"planned {opts.points} targets in {time.monotonic() - t0:.1f} s: longest route "
-            f"{plan.longest_route_m:.0f} m (proved lower bound {plan.lower_bound_m:.0f} m), "
-            f"verified: {plan.verified}, {how}"
+        plan, steps, task, fence, feas, trajectories = await asyncio.to_thread(
+            _plan_task, opts, ids, problem
         )
-
-        dump_task(task, Path(opts.out) / "task.json")  # what flies, for the report and a re-run
-        feas = predict_plan(
-            routes_from_task(task, opts.vehicle_type),
-            reserve=opts.reserve_pct / 100,
-            agent_rule=AgentRule(
-                arrive_radius_m=AgentParams().acceptance_radius_m,
-                barrier_latency_s=opts.step_latency_s * opts.speedup,
-            ),
-        )
-        for v in feas.uavs:
-            _say(
-                f"  {v.uav_id}: {v.energy_j / 1000:.1f} ± {v.energy_sigma_j / 1000:.1f} kJ "
-                "predicted, "
-                f"{v.battery_left_pct:.0f} % left at landing: "
-                f"{'ok' if v.feasible else 'NOT FEASIBLE: ' + v.reason}"
-            )
-        if not feas.feasible:
-            raise CouavError(
-                "energy check: nothing flies: "
-                + "; ".join(
-                    feas.suggestions
-                    or [f"{v.uav_id}: {v.reason}" for v in feas.uavs if not v.feasible]
-                )
-            )
 
         energies = {v.uav_id: v.energy_j for v in feas.uavs}
         view = {
@@ -595,10 +696,17 @@ def _report(
     rec_dir: Path,
     f: Flown,
     clocks: dict | None = None,
+    record_of=None,
 ) -> dict:
+    """The figures and plots from each UAV's record (``record_of(id)``: default its agent's latest
+    record in ``rec_dir``)."""
     tracks = []
     for u in ids:
-        files = sorted(rec_dir.glob(f"{u}-*.csv"))
+        files = (
+            sorted(rec_dir.glob(f"{u}-*.csv"))
+            if record_of is None
+            else [p for p in [record_of(u)] if p.exists()]
+        )
         if not files:
             raise CouavError(f"{u} left no flight record in {rec_dir}")
         record = read_record(files[-1])

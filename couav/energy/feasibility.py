@@ -167,7 +167,8 @@ def predict_plan(
     )
 
 
-def _missions(routes: Sequence[UAVRoute]) -> list[Mission]:
+def route_missions(routes: Sequence[UAVRoute]) -> list[Mission]:
+    """Each route as the flight model's mission (bad fields refused with ``uavs[i]`` paths)."""
     out = []
     for i, r in enumerate(routes):
         try:
@@ -188,6 +189,12 @@ def _missions(routes: Sequence[UAVRoute]) -> list[Mission]:
     return out
 
 
+def route_navigator(routes: Sequence[UAVRoute], rule: AgentRule | None = None):
+    """The sequencer that flies ``routes`` as couav flies them: a task's steps with the agents'
+    barriers (``sync`` flags, timelines), else each route on its own."""
+    return _navigator(frozenset(), routes, rule)
+
+
 def _navigator(leashed, routes=(), rule: AgentRule | None = None):
     from couav.energy.model.leash import leash_navigator
     from couav.energy.model.navigator import FleetNavigator
@@ -205,7 +212,7 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset(), rule=None) -
     longest = sum(_length(r) for r in routes) / max(0.5, min(r.speed_mps or 1.0 for r in routes))
     tr = fly(
         vehicles,
-        _missions(routes),
+        route_missions(routes),
         dt=0.2,
         payload_kg=[r.payload_kg for r in routes],
         start=starts,
@@ -232,7 +239,7 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset(), rule=None) -
             big = veh.with_overrides({"battery.capacity_mah": cap * 20})
             t2 = fly(
                 [big],
-                [_missions([r])[0]],
+                [route_missions([r])[0]],
                 dt=0.2,
                 payload_kg=r.payload_kg,
                 start=[starts[i]],
