@@ -186,6 +186,27 @@ class VehicleClock:
             return v + min(self.rate * max(mono - m, 0.0), self.MAX_AHEAD_S)
 
 
+COMMAND_TIMEOUT_S = 1.5
+"""MAVSDK's wait for a COMMAND_ACK before it retries (its default 0.5 s, three tries): a loaded
+machine delays an ack by more than that, and a command that timed out is failed although the
+vehicle took it."""
+
+
+def _set_command_timeout(mavsdk: Mavsdk, timeout_s: float) -> None:
+    """``mavsdk_set_timeout_s`` of MAVSDK's C API (the Python wrapper does not expose it)."""
+    import ctypes
+
+    from mavsdk.cmavsdk_loader import _cmavsdk_lib
+
+    fn = getattr(_cmavsdk_lib, "mavsdk_set_timeout_s", None)
+    if fn is None:  # pragma: no cover - another MAVSDK build
+        log.warning("this MAVSDK cannot set its command timeout: %.1f s not applied", timeout_s)
+        return
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_double]
+    fn.restype = None
+    fn(mavsdk._handle, float(timeout_s))
+
+
 class MavsdkHub:
     """One MAVSDK instance for the autopilots of one process: MAVSDK 4 serves many systems on many
     connections, told apart by their system ids. A lone agent has a hub of its own; agents hosted
@@ -208,17 +229,25 @@ class MavsdkHub:
                 # own echo.
                 config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
                 self._mavsdk = Mavsdk(config)
+                _set_command_timeout(self._mavsdk, COMMAND_TIMEOUT_S)
                 self._new_system_handle = self._mavsdk.subscribe_on_new_system(self._on_new_system)
             self._users += 1
             return self._mavsdk
 
-    def release(self, system_id: int | None) -> None:
+    def release(self, system_id: int | None, connection=None) -> None:
+        """A user is done: its connection goes (the others' stay); the last one destroys MAVSDK."""
         with self._lock:
             self._claimed.discard(system_id)
             self._users -= 1
-            if self._users > 0 or self._mavsdk is None:
+            mavsdk = self._mavsdk
+            if mavsdk is None:
                 return
-            mavsdk, self._mavsdk = self._mavsdk, None
+            if self._users <= 0:
+                self._mavsdk = None
+        if self._users > 0:
+            if connection is not None:
+                mavsdk.remove_connection(connection)
+            return
         mavsdk.destroy()
 
     def _on_new_system(self, _user_data=None) -> None:  # MAVSDK's thread
@@ -637,13 +666,11 @@ class MavsdkAutopilot(Autopilot):
         self._subs.clear()
         self._pool.shutdown(wait=False, cancel_futures=True)
         if self._mavsdk is not None:
-            if self._conn is not None:
-                try:
-                    self._mavsdk.remove_connection(self._conn)
-                except Exception as e:  # pragma: no cover - teardown is best effort
-                    log.debug("remove connection: %s", e)
             self._mavsdk = None
-            self._hub.release(self.system_id)
+            try:
+                self._hub.release(self.system_id, self._conn)
+            except Exception as e:  # pragma: no cover - teardown is best effort
+                log.debug("release MAVSDK: %s", e)
 
     @property
     def connected(self) -> bool:

@@ -286,7 +286,9 @@ class BestPlanner(Planner):
     def _candidates(self, problem: PlanningProblem):
         if problem.n_points <= TOUR_MAX_POINTS:
             yield "chain-tour", lambda: self._chain_tour(problem)
-        if problem.n_uavs > 1 and problem.starts_at_depot or problem.free_start:
+        if problem.n_uavs > 1 and (
+            problem.starts_at_depot or problem.free_start or problem.n_points > TOUR_MAX_POINTS
+        ):  # from other starts too when no tour is tried: the verifier judges the first leg
             yield "sweep", lambda: TimedRoutes.from_stations(best_sweep(problem), problem.speed)
         if problem.connectivity == "pairwise" and problem.n_uavs >= 4 and problem.starts_at_depot:
             yield "pairs-sectors", lambda: self._pairs(problem)

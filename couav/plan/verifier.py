@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from couav.plan.problem import PlanningProblem
 from couav.plan.routes import TimedRoutes
@@ -151,18 +153,33 @@ def _check_speed(problem: PlanningProblem, routes: TimedRoutes) -> list[Violatio
 
 def _check_coverage(problem: PlanningProblem, routes: TimedRoutes) -> list[Violation]:
     pts = shapely.points(problem.points)
-    best = np.full(problem.n_points, np.inf)
+    limit = problem.tolerance * (1 + REL_SLACK) + ABS_SLACK
+    # every route's segments in one spatial index: a target is covered when one of them passes
+    # within the tolerance (100 routes x 2,000 targets: a query, not 200,000 exact distances)
+    geoms = []
     for r in routes:
-        geom = shapely.Point(r.xy[0]) if len(r.xy) == 1 else shapely.LineString(r.xy)
-        best = np.minimum(best, shapely.distance(pts, geom))
+        xy = np.asarray(r.xy, float)
+        if len(xy) == 1:
+            geoms.append(shapely.points(xy))
+        else:
+            geoms.append(shapely.linestrings(np.stack([xy[:-1], xy[1:]], axis=1)))
+    tree = shapely.STRtree(np.concatenate(geoms))
+    covered = np.zeros(problem.n_points, bool)
+    covered[tree.query(pts, predicate="dwithin", distance=limit)[0]] = True
     out = []
-    for i in np.flatnonzero(~within(best, problem.tolerance)):
+    for i in np.flatnonzero(~covered):
+        best = min(
+            shapely.distance(
+                pts[i], shapely.Point(r.xy[0]) if len(r.xy) == 1 else shapely.LineString(r.xy)
+            )
+            for r in routes
+        )
         out.append(
             Violation(
                 "coverage",
                 None,
                 (),
-                f"target {i} {problem.points[i].tolist()} passed at best {best[i]:.3f} m away "
+                f"target {i} {problem.points[i].tolist()} passed at best {best:.3f} m away "
                 f"(tolerance {problem.tolerance:g} m)",
                 target=int(i),
             )
@@ -178,17 +195,24 @@ def _links_ok(held: np.ndarray, pairs: np.ndarray, m: int, mode: str) -> np.ndar
             deg[:, a] += held[:, p]
             deg[:, b] += held[:, p]
         return (deg > 0).all(axis=1)
-    labels = np.tile(np.arange(m), (len(held), 1))
-    for _ in range(m):
-        before = labels.copy()
-        for p, (a, b) in enumerate(pairs):
-            h = held[:, p]
-            lo = np.minimum(labels[:, a], labels[:, b])
-            labels[h, a] = lo[h]
-            labels[h, b] = lo[h]
-        if np.array_equal(before, labels):
-            break
-    return (labels == 0).all(axis=1)
+    # one connected-components search per distinct row (a plan holds the same links for long
+    # stretches): scipy's graph search, not a label propagation over every pair in Python, which
+    # at 100 UAVs (4,950 pairs) took minutes
+    out = np.empty(len(held), bool)
+    seen: dict[bytes, bool] = {}
+    for k, row in enumerate(held):
+        key = np.packbits(row).tobytes()
+        ok = seen.get(key)
+        if ok is None:
+            links = pairs[row]
+            if len(links) < m - 1:  # fewer links than a spanning tree has
+                ok = False
+            else:
+                graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(m, m))
+                ok = connected_components(graph, directed=False, return_labels=False) == 1
+            seen[key] = ok
+        out[k] = ok
+    return out
 
 
 def _cut_off(pos: np.ndarray, w: float, mode: str) -> tuple[int, ...]:
@@ -225,9 +249,8 @@ def check_connectivity(
     P = routes.positions(T)  # (K, m, 2)
     ia, ib = np.triu_indices(m, 1)
     pairs = np.column_stack([ia, ib])
-    D = np.linalg.norm(P[:, ia, :] - P[:, ib, :], axis=2)  # (K, n_pairs)
-    ok_at = within(D, comm_range)
     if len(T) == 1:
+        ok_at = within(np.linalg.norm(P[:, ia, :] - P[:, ib, :], axis=2), comm_range)
         if _links_ok(ok_at, pairs, m, mode)[0]:
             return []
         return [
@@ -235,8 +258,14 @@ def check_connectivity(
                 "connectivity", float(T[0]), _cut_off(P[0], comm_range, mode), "fleet not connected"
             )
         ]
-    held = ok_at[:-1] & ok_at[1:]
-    fine = _links_ok(held, pairs, m, mode)
+    # in chunks of moments: 100 UAVs have 4,950 pairs, and a plan thousands of breakpoints
+    fine = np.empty(len(T) - 1, bool)
+    chunk = max(1, 2_000_000 // max(len(pairs), 1))
+    for k0 in range(0, len(T) - 1, chunk):
+        k1 = min(k0 + chunk, len(T) - 1)
+        D = np.linalg.norm(P[k0 : k1 + 1, ia, :] - P[k0 : k1 + 1, ib, :], axis=2)
+        ok_at = within(D, comm_range)
+        fine[k0:k1] = _links_ok(ok_at[:-1] & ok_at[1:], pairs, m, mode)
     raw: list[tuple[float, float, tuple[int, ...]]] = []
     for k in np.flatnonzero(~fine):
         raw += _exact_interval(T[k], T[k + 1], P[k], P[k + 1], pairs, comm_range, mode)
