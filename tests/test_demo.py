@@ -73,3 +73,66 @@ def test_bad_demo_options_are_one_line_naming_the_flag(argv, words, tmp_path, ca
     err = capsys.readouterr().err
     assert code == 1 and not (tmp_path / "out").exists(), err  # nothing started or written
     assert words in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_offline_demo_plans_flies_and_reports_without_mavlink(tmp_path):
+    """``couav demo --offline``: the same plan, verification and energy check, flown by the
+    simulator's offline mode (its own process) and reported from the navigation estimates."""
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "couav.cli.main",
+            "demo",
+            "--offline",
+            "--flight",
+            "steps",
+            "--uavs",
+            "3",
+            "--points",
+            "10",
+            "--area",
+            "50",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        start_new_session=True,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["uavs"] == 3 and result["visited"] == 10 and result["plan_verified"] is True
+    assert result["connected_throughout"] is True and result["flight_time_s"] > 0
+    assert all(e > 0 for e in result["energy_flown_kj"])
+    records = sorted(p.name for p in (out / "records").glob("*.estimate.csv"))
+    assert records == ["uav1.estimate.csv", "uav2.estimate.csv", "uav3.estimate.csv"]
+    assert (out / "report.md").exists() and (out / "task.json").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--offline", "--mesh", "line"], "flies no processes: not with --mesh or --keep-open"),
+        (["--offline", "--uavs", "251"], "--uavs: must be >= 1 and <= 250, got 251"),
+    ],
+)
+def test_bad_offline_demo_options_name_the_flag(argv, words, tmp_path, capsys):
+    from couav.cli.main import main
+
+    code = main(["demo", "--out", str(tmp_path / "out"), *argv])
+    err = capsys.readouterr().err
+    assert code == 1 and not (tmp_path / "out").exists(), err
+    assert words in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_offline_sim_needs_a_record_directory(tmp_path, capsys):
+    from couav.cli.main import main
+
+    task = tmp_path / "task.json"
+    task.write_text("{}")
+    code = main(["sim", "--offline", str(task)])
+    err = capsys.readouterr().err
+    assert code == 1 and "--record" in err and len(err.strip().splitlines()) == 1, err

@@ -3,8 +3,6 @@ conditions."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -120,7 +118,9 @@ def test_series_of_the_world_equal_its_steps():
     np.testing.assert_array_equal(np.array(fixes), g2.series(t, pos, pos)[0])
 
 
-def test_twenty_uavs_ten_minutes_fly_fast():
+def test_twenty_uavs_fly_ten_minutes():
+    """The fleet the bench times (bench/scale.py: its wall time against today's): every flight
+    gets its ten minutes."""
     rng = np.random.default_rng(2)
     specs = [
         FlightSpec(
@@ -132,12 +132,9 @@ def test_twenty_uavs_ten_minutes_fly_fast():
         )
         for _ in range(20)
     ]
-    simulate(specs[:1], max_time_s=5)  # compile outside the clock
-    t0 = time.perf_counter()
     out = simulate(specs, max_time_s=600)
-    wall = time.perf_counter() - t0
     assert len(out) == 20 and all(f.measured.t[-1] == pytest.approx(600, abs=0.2) for f in out)
-    assert wall < 3.0  # the bench measures the real factor (target >= 1000x)
+    assert all(f.truth.t[-1] == pytest.approx(600, abs=0.2) for f in out)
 
 
 def test_simulated_uav_keeps_true_and_measured_and_writes_both(tmp_path):
