@@ -346,6 +346,7 @@ class MavsdkAutopilot(Autopilot):
         self._listeners: list[asyncio.Queue[bool]] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._clock = VehicleClock()
+        self._position_stamp: float | None = None  # vehicle s of the last GLOBAL_POSITION_INT
         self._mono_at_connect = time.monotonic()
         self._subs: list[tuple[Callable, object]] = []
         self._closed = False
@@ -377,6 +378,7 @@ class MavsdkAutopilot(Autopilot):
         self._direct = MavlinkDirect(system)
         self._offboard = Offboard(system)
         self._local_offset = None  # the EKF origin in home's ENU frame (m), found by follow()
+        self._position_stamp = None
         h = system.subscribe_is_connected(lambda connected, _ud: self._on_link(bool(connected)))
         self._subs.append((system.unsubscribe_is_connected, h))
         h = self._telemetry.subscribe_status_text(lambda t, _ud: self._on_text(t.text))
@@ -391,10 +393,12 @@ class MavsdkAutopilot(Autopilot):
                 self._subs.append((self._direct.unsubscribe_message, h))
         else:
             self.family = "px4"
-        # SYSTEM_TIME alone (once a vehicle second): each message read here is decoded from JSON
-        # in Python, so GLOBAL_POSITION_INT (ten times as often) is read only when it is all
-        # there is (_watch)
+        # the clock from SYSTEM_TIME (once a vehicle second); GLOBAL_POSITION_INT (one per
+        # status, as asked in _wanted_rates) stamps the position with its own time, which a timed
+        # trajectory's lag is measured at, and is the clock when the autopilot sends no SYSTEM_TIME.
+        # Each is read through one regular expression, not a JSON decode.
         self._watch_clock("SYSTEM_TIME")
+        self._watch_clock("GLOBAL_POSITION_INT")
         await self._first_values(min(timeout_s, self.state_timeout_s))
         self._mavsdk_up = True
         self._mavsdk_up_event.set()
@@ -458,17 +462,8 @@ class MavsdkAutopilot(Autopilot):
         those), and ask the autopilot again for the telemetry rates when the link or the vehicle
         clock's speed changed."""
         down_since: float | None = None
-        started = time.monotonic()
-        fallback = False
         while not self._closed:
             await asyncio.sleep(1.0)
-            if (
-                not fallback
-                and self._clock.source == "monotonic"
-                and time.monotonic() - started > 3
-            ):
-                fallback = True  # no SYSTEM_TIME: take the clock from the position messages
-                self._watch_clock("GLOBAL_POSITION_INT")
             if self._mavsdk_up:
                 down_since = None
                 await self._ask_rates()
@@ -531,8 +526,8 @@ class MavsdkAutopilot(Autopilot):
         log.info("autopilot link down for %.0f s: re-opened %s", self.reopen_after_s, self.url)
 
     def _on_clock_message(self, msg, _user_data=None) -> None:
-        # MAVSDK's thread. GLOBAL_POSITION_INT is preferred; SYSTEM_TIME only when it is all there
-        # is.
+        # MAVSDK's thread. SYSTEM_TIME is the clock; GLOBAL_POSITION_INT stamps the position, and
+        # is the clock only when there is no SYSTEM_TIME.
         try:  # one field of the message's JSON: a regular expression, not a whole decode
             found = _BOOT_MS.search(msg.fields_json)
         except (TypeError, AttributeError):
@@ -540,8 +535,10 @@ class MavsdkAutopilot(Autopilot):
         boot_ms = int(found.group(1)) if found else 0
         if boot_ms <= 0:
             return
-        if msg.message_name == "GLOBAL_POSITION_INT" and self._clock.source == "SYSTEM_TIME":
-            return
+        if msg.message_name == "GLOBAL_POSITION_INT":
+            self._position_stamp = boot_ms / 1000.0
+            if self._clock.source == "SYSTEM_TIME":
+                return
         self._clock.observe(boot_ms / 1000.0, time.monotonic(), msg.message_name)
         if self._judging is not None and self._loop is not None:
             try:
@@ -738,7 +735,9 @@ class MavsdkAutopilot(Autopilot):
         return Telemetry(
             connected=self._connected,
             vehicle_time_s=vt,
-            stamp_s=self._clock.stamp(),
+            stamp_s=self._position_stamp
+            if self._position_stamp is not None
+            else self._clock.stamp(),
             lat=pos.latitude_deg,
             lon=pos.longitude_deg,
             alt=pos.absolute_altitude_m,
