@@ -484,11 +484,8 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
     t0 = time.monotonic()
     plan = planners.plan(problem, "best")
     steps = flight_steps(problem, plan.routes)
-    lo = np.minimum(points.min(axis=0), starts.min(axis=0)) - 15.0
-    hi = np.maximum(points.max(axis=0), starts.max(axis=0)) + 15.0
-    fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
-    geofence = Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0)
     trajectories = None
+    flown = [points, starts, *(r.xy for r in steps.routes.routes)]  # relays range past targets
     if opts.flight == "trajectory":
         vt = load_vehicle_type(opts.vehicle_type)
         trajectories = flyable(
@@ -506,6 +503,12 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             ),
             points,
         )
+        flown += [r.xy for r in trajectories.routes.routes]  # and the rounded corners
+    lo = np.min([f.min(axis=0) for f in flown], axis=0) - 15.0
+    hi = np.max([f.max(axis=0) for f in flown], axis=0) + 15.0
+    fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
+    geofence = Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0)
+    if trajectories is not None:
         task = task_from_trajectories(
             trajectories.routes,
             ids,
