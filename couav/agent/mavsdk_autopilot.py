@@ -774,7 +774,16 @@ class MavsdkAutopilot(Autopilot):
                 raise LinkLost(f"{what}: the autopilot link is down; command not sent")
         loop = asyncio.get_running_loop()
         try:
-            result = await loop.run_in_executor(self._pool, fn, *args)
+            try:
+                result = await loop.run_in_executor(self._pool, fn, *args)
+            except ActionError as e:
+                # no COMMAND_ACK within MAVSDK's three tries while heartbeats still come: a
+                # starved simulator or a busy link, not a lost one; an action is idempotent
+                # (arm, take-off, go-to, hold, land, return, speed), so it is sent once more
+                if e.result != ActionResult.TIMEOUT or not self._mavsdk_up or epoch != self._epoch:
+                    raise
+                log.warning("%s: no answer from the autopilot yet; sent again", what)
+                result = await loop.run_in_executor(self._pool, fn, *args)
         except ActionError as e:
             raise self._action_error(what, e.result) from None
         except (
