@@ -18,7 +18,7 @@ from collections.abc import Awaitable, Callable
 import numpy as np
 
 from couav.agent import commands as c
-from couav.agent.autopilot import Autopilot, MissionItem, Telemetry
+from couav.agent.autopilot import Autopilot, CommandDenied, MissionItem, Telemetry
 from couav.agent.params import AgentParams
 from couav.agent.trajectory import ReferenceClock, TimedPath
 from couav.errors import AutopilotError, CouavTimeout
@@ -173,7 +173,16 @@ class Flight:
         if not tel.armed:
             await self.ap.arm()
             await self.wait_until(lambda t: t.armed, 10.0, "arm for takeoff")
-        await self.ap.takeoff(a.alt)
+        try:
+            await self.ap.takeoff(a.alt)
+        except CommandDenied:
+            # disarmed by its own preflight timeout before the take-off came (PX4: 10 vehicle s,
+            # one wall second at 10x on a starved machine): armed once more, tried once more
+            if (await self._next()).armed:
+                raise
+            await self.ap.arm()
+            await self.wait_until(lambda t: t.armed, 10.0, "arm for takeoff")
+            await self.ap.takeoff(a.alt)
         await self.wait_until(
             lambda t: t.in_air and t.rel_alt >= a.alt - max(0.5, 0.05 * a.alt),
             a.alt / 0.5 + 30.0,

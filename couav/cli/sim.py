@@ -150,7 +150,7 @@ def run_offline(args) -> int:
     import time
 
     from couav.energy.feasibility import routes_from_task
-    from couav.swarm.validate import load_task
+    from couav.swarm.task_file import load_task
     from sim.offline import fly_routes
     from sim.wind import WindSpec
 
