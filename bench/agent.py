@@ -1,55 +1,46 @@
-"""Agent benchmark: what one agent costs on its companion computer, and how fast it acknowledges.
+"""Agent benchmark: what an agent costs, for 1, 5 and 20 UAVs, as processes and hosted together.
 
-    .venv/bin/python -m bench.agent [--seconds 20]
+    .venv/bin/python -m bench.agent [--counts 1,5,20] [--seconds 15] [--no-today]
 
-A ``couav sim`` (one vehicle, real time) and a ``couav agent`` (10 Hz status, recording)
-run as separate processes on free loopback ports; this process is the ground station.
-The UAV takes off and flies a slow leg; while it flies:
+For each fleet size N: one ``couav sim --uavs N`` (real time) and N agents (10 Hz status,
+recording), either as N ``couav agent`` processes or hosted in one (``couav agent --id
+uav1,...,uavN --base-port P``); every UAV takes off and flies a slow leg (``couav cmd``), and
+over a window while they fly:
 
-- ``agent_rss_mib``: the agent process's resident memory (VmRSS) at the end of the window;
-- ``agent_cpu_fraction``: its CPU time (user + system) over the window / the window's wall
-  time, as a fraction of one core;
-- ``cmd_to_ack_ms_median`` / ``_p99``: a ``set_speed`` command put on the bus -> its
-  ``accepted`` ack received here (one every 100 ms; the agent validates, queues and acks);
-- ``status_rate_hz``: statuses received per second.
+- ``cpu``: the agents' CPU time (user + system, /proc/<pid>/stat) over the window's wall time,
+  per agent, as a fraction of one core;
+- ``rss_mib``: the agents' resident memory (VmRSS) at the end of the window, per agent (hosted:
+  the one process's / N);
+- ``sim_cpu``: the simulator's, for the whole fleet;
+- ``status_hz``: the rows per second of each agent's record (one per status published), the
+  slowest agent's: a cheaper agent that stopped publishing would show here.
 
-Baseline in the same run: a bare process that imports the same libraries (MAVSDK, Zenoh,
-numpy, shapely, pymap3d) and holds one open Zenoh session, idle (``baseline_rss_mib``,
-``baseline_cpu_fraction``): what any Python agent pays before doing anything.
+Today's figures come from the same run: the tree at ``bench.baseline.BEFORE`` (its simulator, its
+agent, its ``couav cmd``), which has no hosting, flown as processes (``--no-today`` skips it).
+Every child runs with its tree first on ``PYTHONPATH`` from a scratch working directory.
 
-Targets: under 80 MiB and under 10 % of one core (a Raspberry Pi class computer).
+Targets (issue #17): at most 1.5 % of a core and 60 MiB per agent at 10 Hz with recording.
 The last line of output is one JSON object with the figures.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
-import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
-from couav.supervise import Supervisor, free_udp_port
+from bench import baseline
+from couav.supervise import Supervisor, free_udp_block
 from couav.transport.config import free_port
-from tests.agent.ground import Ground  # the test-side ground station
 
 ROOT = Path(__file__).resolve().parents[1]
-
-BASELINE = """
-import sys, time
-import mavsdk, numpy, shapely, pymap3d, zenoh
-from couav.transport.bus import Bus, BusConfig
-bus = Bus(BusConfig.local())
-print("baseline ready", flush=True)
-time.sleep(float(sys.argv[1]))
-bus.close()
-"""
-
 TICK = os.sysconf("SC_CLK_TCK")
+CPU_TARGET, RSS_TARGET = 0.015, 60.0
 
 
 def cpu_seconds(pid: int) -> float:
@@ -64,121 +55,127 @@ def rss_mib(pid: int) -> float:
     return float("nan")
 
 
-def measure(pid: int, seconds: float) -> tuple[float, float]:
-    c0, t0 = cpu_seconds(pid), time.monotonic()
-    time.sleep(seconds)
-    c1, t1 = cpu_seconds(pid), time.monotonic()
-    return (c1 - c0) / (t1 - t0), rss_mib(pid)
+def record_rate_hz(rec_dir: Path, uav: str) -> float:
+    """Rows per second of the agent's record over its last 10 s."""
+    files = sorted(rec_dir.glob(f"{uav}-*.csv"))
+    if not files:
+        return 0.0
+    with files[-1].open() as f:
+        t = [float(r["t"]) for r in csv.DictReader(f) if r.get("t")]
+    if len(t) < 2:
+        return 0.0
+    last = [x for x in t if x >= t[-1] - 10.0]
+    return (len(last) - 1) / max(last[-1] - last[0], 1e-9)
+
+
+def fly(tree: str, n: int, hosted: bool, window: float, scratch: Path) -> dict:
+    """One configuration: N UAVs in the air, the agents' cost over ``window`` seconds."""
+    out = Path(tempfile.mkdtemp(prefix=f"{tree}-{n}-", dir=scratch))
+    root = str(baseline.tree()) if tree == "today" else str(ROOT)
+    env = {"COUAV_RENDEZVOUS": str(free_port()), "PYTHONPATH": root}
+    base = free_udp_block(n)
+    ids = [f"uav{i + 1}" for i in range(n)]
+    rec = out / "rec"
+    common = ("--record", str(rec), "--status-rate", "10")
+    with Supervisor(out / "logs") as sup:
+        sim = sup.couav("sim", "sim", "--uavs", str(n), "--base-port", str(base), env=env)
+        sim.wait_for(rf"uav{n} system_id={n}", 60)
+        if hosted:
+            agents = [
+                sup.couav(
+                    "agents",
+                    "agent",
+                    "--id",
+                    ",".join(ids),
+                    "--base-port",
+                    str(base),
+                    *common,
+                    env=env,
+                )
+            ]
+            for u in ids:
+                agents[0].wait_for(rf"couav agent {u} connected", 120)
+        else:
+            agents = []
+            for i, u in enumerate(ids):
+                url = f"udpin://127.0.0.1:{base + i + 1}"
+                agents.append(
+                    sup.couav(u, "agent", "--id", u, "--autopilot", url, *common, env=env)
+                )
+            for u, a in zip(ids, agents):
+                a.wait_for(rf"couav agent {u} connected", 120)
+
+        def cmd(*args: str) -> None:
+            c = sup.couav("cmd", "cmd", ",".join(ids), *args, env=env)
+            if c.proc.wait(180) != 0:
+                raise RuntimeError(f"couav cmd {' '.join(args)} failed: {c.lines()[-3:]}")
+
+        cmd("takeoff", "alt=10", "--wait", "done", "--timeout", "120")
+        cmd("set_speed", "speed=2", "--timeout", "30")
+        cmd("goby", "north=200", "east=0", "--timeout", "30")  # 100 s at 2 m/s: the whole window
+        time.sleep(3.0)
+        pids = [a.pid for a in agents]
+        c0, s0, t0 = sum(cpu_seconds(p) for p in pids), cpu_seconds(sim.pid), time.monotonic()
+        time.sleep(window)
+        c1, s1, t1 = sum(cpu_seconds(p) for p in pids), cpu_seconds(sim.pid), time.monotonic()
+        rss = sum(rss_mib(p) for p in pids)
+        alive = all(a.alive() for a in agents)
+    rates = [record_rate_hz(rec, u) for u in ids]
+    return {
+        "cpu": round((c1 - c0) / (t1 - t0) / n, 4),
+        "rss_mib": round(rss / n, 1),
+        "sim_cpu": round((s1 - s0) / (t1 - t0), 3),
+        "status_hz": round(min(rates), 2),
+        "alive": alive,
+    }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument(
-        "--seconds", type=float, default=20.0, help="measurement window while flying (default 20)"
-    )
+    ap.add_argument("--counts", default="1,5,20", help="fleet sizes (default 1,5,20)")
+    ap.add_argument("--seconds", type=float, default=15.0, help="measurement window (default 15)")
+    ap.add_argument("--no-today", action="store_true", help="skip today's tree")
     args = ap.parse_args()
-    window = args.seconds
+    counts = [int(x) for x in args.counts.split(",")]
+    scratch = Path(tempfile.mkdtemp(prefix="couav-bench-agent-"))
+    os.chdir(scratch)  # python -m puts the working directory first: no tree from there
+    load0 = os.getloadavg()[0]
+    runs: list[tuple[str, int, str, dict]] = []
+    for n in counts:
+        plans = ([] if args.no_today else [("today", False)]) + [("new", False)]
+        if n > 1:
+            plans.append(("new", True))
+        for tree, hosted in plans:
+            mode = "hosted" if hosted else "processes"
+            print(f"... {tree}, {n} agents as {mode}", flush=True)
+            runs.append((tree, n, mode, fly(tree, n, hosted, args.seconds, scratch)))
+    load1 = os.getloadavg()[0]
 
-    tmp = Path(tempfile.mkdtemp(prefix="couav-bench-agent-"))
-    udp, rendezvous = free_udp_port(), free_port()
-    env = {"COUAV_RENDEZVOUS": str(rendezvous)}
-    with Supervisor(tmp / "logs") as sup:
-        sim = sup.couav("sim", "sim", "--uavs", "1", "--base-port", str(udp - 1), env=env)
-        sim.wait_for(r"uav1 system_id=1", 30)
-        g = Ground("u1", rendezvous)
-        try:
-            g.start_heartbeat(0.5)
-            agent = sup.couav(
-                "agent",
-                "agent",
-                "--id",
-                "u1",
-                "--autopilot",
-                f"udpin://127.0.0.1:{udp}",
-                "--record",
-                str(tmp / "rec"),
-                "--status-rate",
-                "10",
-                env=env,
-            )
-            agent.wait_for(r"couav agent u1 connected", 40)
-            g.wait(lambda: len(g.status) >= 5, 15, "status")
-            cid = g.send("takeoff", alt=10)
-            assert g.final(cid, 60).state == "done", g.acks
-            g.send("set_speed", speed=2.0)
-            g.send("goby", north=200, east=0)  # 100 s at 2 m/s: flying for the whole window
-            g.status_where(lambda s: s.vy > 1.0, 30, "flying")
-
-            # ack latency while flying, and the agent's cost over the same window
-            lat_ms: list[float] = []
-            stop = threading.Event()
-
-            def ack_probe() -> None:
-                n = 0
-                while not stop.is_set():
-                    n += 1
-                    t_put = time.time()
-                    c = g.send("set_speed", speed=2.0, cmd_id=f"probe{n}")
-                    try:
-                        g.ack(c, "accepted", 2.0)
-                        with g.lock:
-                            lat_ms.append((g.ack_rx[(c, "accepted")] - t_put) * 1000.0)
-                    except AssertionError:  # no ack within 2 s: counted as lost
-                        lost.append(c)
-                    stop.wait(0.1)
-
-            lost: list[str] = []
-            n_status0 = len(g.status)
-            t_status0 = time.monotonic()
-            probe = threading.Thread(target=ack_probe, daemon=True)
-            probe.start()
-            agent_cpu, agent_rss = measure(agent.pid, window)
-            stop.set()
-            probe.join(5)
-            status_rate = (len(g.status) - n_status0) / (time.monotonic() - t_status0)
-            still_flying = g.last().in_air
-        finally:
-            g.close()
-        base = sup.start("baseline", [sys.executable, "-c", BASELINE, str(window + 5)], env=env)
-        base.wait_for("baseline ready", 30)
-        time.sleep(1.0)
-        base_cpu, base_rss = measure(base.pid, min(window, 10.0))
-
-    lat = sorted(x for x in lat_ms if x == x)
-    med = statistics.median(lat) if lat else float("nan")
-    p99 = lat[min(len(lat) - 1, int(0.99 * len(lat)))] if lat else float("nan")
-    rows = [
-        (
-            "agent_rss_mib",
-            f"{agent_rss:.1f}",
-            "< 80",
-            f"baseline {base_rss:.1f} MiB (libraries + one Zenoh session)",
-        ),
-        ("agent_cpu_fraction", f"{agent_cpu:.3f}", "< 0.10", f"baseline {base_cpu:.3f} (idle)"),
-        ("cmd_to_ack_ms_median", f"{med:.2f}", "", f"p99 {p99:.2f} ms over {len(lat)} commands"),
-        ("status_rate_hz", f"{status_rate:.2f}", "10", f"flying the whole window: {still_flying}"),
-    ]
     print(
-        f"agent benchmark: one agent, 10 Hz status, flying, {window:g} s window (machine shared "
-        "with others)"
+        f"agent benchmark: 10 Hz status, recording, flying; {args.seconds:g} s window; load "
+        f"average {load0:.2f} at the start, {load1:.2f} at the end"
     )
-    print(f"{'figure':24} {'value':>10} {'target':>8}  note")
-    for name, value, target, note in rows:
-        print(f"{name:24} {value:>10} {target:>8}  {note}")
+    print(
+        f"{'tree':6} {'agents':>6} {'as':10} {'cpu/agent':>10} {'MiB/agent':>10} {'sim cpu':>8} "
+        f"{'status Hz':>9}"
+    )
+    for tree, n, mode, r in runs:
+        print(
+            f"{tree:6} {n:>6} {mode:10} {r['cpu']:>10.4f} {r['rss_mib']:>10.1f} "
+            f"{r['sim_cpu']:>8.3f} {r['status_hz']:>9.2f}"
+        )
+    print(f"targets: cpu/agent <= {CPU_TARGET}, MiB/agent <= {RSS_TARGET:g} (the new tree's)")
+    figures = {f"{tree}_{mode}_{n}": r for tree, n, mode, r in runs}
+    new = [r for tree, _, _, r in runs if tree == "new"]
     print(
         json.dumps(
             {
-                "agent_rss_mib": round(agent_rss, 1),
-                "agent_cpu_fraction": round(agent_cpu, 4),
-                "cmd_to_ack_ms_median": round(med, 2),
-                "cmd_to_ack_ms_p99": round(p99, 2),
-                "cmd_samples": len(lat),
-                "cmd_acks_lost": len(lost),
-                "status_rate_hz": round(status_rate, 2),
-                "baseline_rss_mib": round(base_rss, 1),
-                "baseline_cpu_fraction": round(base_cpu, 4),
-                "window_s": window,
-                "flying": bool(still_flying),
+                **figures,
+                "cpu_target_met": all(r["cpu"] <= CPU_TARGET for r in new),
+                "rss_target_met": all(r["rss_mib"] <= RSS_TARGET for r in new),
+                "window_s": args.seconds,
+                "load": [round(load0, 2), round(load1, 2)],
+                "baseline_commit": baseline.BEFORE[:12],
             }
         )
     )

@@ -1,0 +1,292 @@
+"""Scale benchmark: a hundred UAVs offline, twenty live on this machine (issue #17).
+
+    .venv/bin/python -m bench.scale [--parts offline,twenty,demo] [--seed 5] [--speedup 10]
+                                    [--today-timeout 120] [--no-today]
+
+- ``offline``: ``couav demo --offline --flight steps --uavs 100 --points 2000 --area 400 --range
+  30`` (plan, verify, energy check, fly with the simulator's offline mode, report): its wall time
+  (target: under 60 s), targets visited, connected throughout. At the demo's default range (20 m,
+  planned at 15) no fast candidate of the best planner keeps 100 UAVs leaving their start grid
+  connected and its greedy fallback takes minutes: 30 m (planned at 25) is the range this part
+  flies. Today's tree (``BEFORE`` in bench/baseline.py) has no offline demo: its planner and
+  verifier on the same problem are timed, stopped at ``--today-timeout``.
+- ``twenty``: the simulator's offline mode alone, 20 UAVs x 10 min (the fleet of
+  tests/sim/test_offline.py::test_twenty_uavs_fly_ten_minutes, whose 3 s limit lived in that
+  test), best of three, against today's tree in the same run.
+- ``demo``: ``couav demo --headless --uavs 20 --points 60 --area 200 --seed S --speedup X``: its
+  wall time and the CPU of the demo and every process it started (getrusage of the children),
+  targets visited, connected throughout; today's tree flies the same command (``--no-today``
+  skips it), stopped at 10 minutes.
+
+Every child runs with its tree first on ``PYTHONPATH`` from a scratch working directory. The last
+line is one JSON object with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench import baseline
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TWENTY = """
+import json, time
+import numpy as np
+from couav.energy.model import Mission
+from sim.offline import FlightSpec, simulate
+from sim.wind import WindSpec
+rng = np.random.default_rng(2)
+specs = [FlightSpec(Mission(np.column_stack([rng.uniform(-300, 300, (30, 2)),
+                                             np.full(30, 15.0)]).tolist(), speed_mps=5.0),
+                    wind=WindSpec(3, 270, 0.7)) for _ in range(20)]
+simulate(specs[:1], max_time_s=5)  # compile outside the clock
+walls = []
+for _ in range(3):
+    t0 = time.perf_counter()
+    out = simulate(specs, max_time_s=600)
+    walls.append(time.perf_counter() - t0)
+assert len(out) == 20 and all(abs(f.measured.t[-1] - 600) < 0.2 for f in out)
+print(json.dumps({"wall_s": min(walls)}))
+"""
+
+TODAY_PLAN = """
+import json, sys, time
+import numpy as np
+from couav.plan import base as planner
+from couav.plan.problem import Problem, random_points
+a = json.loads(sys.argv[1])
+p = Problem(points=random_points(a["points"], a["area"], a["seed"]), n_uavs=a["uavs"],
+            comm_range=a["comm_range"], depot=(0.0, 0.0), return_to_depot=False,
+            starts=np.array(a["starts"]), speed=a["speed"])
+t0 = time.perf_counter()
+plan = planner.plan(p, "best")
+print(json.dumps({"plan_s": time.perf_counter() - t0, "verified": bool(plan.verified)}))
+"""
+
+
+def env_for(tree: str) -> dict[str, str]:
+    root = str(baseline.tree()) if tree == "today" else str(ROOT)
+    return dict(os.environ, PYTHONPATH=root, PYTHONUNBUFFERED="1")
+
+
+def last_json(text: str) -> dict | None:
+    for line in reversed(text.splitlines()):
+        if line.startswith("{"):
+            try:
+                return json.loads(line)
+            except ValueError:
+                return None
+    return None
+
+
+def run_timed(argv: list[str], tree: str, timeout: float) -> dict:
+    """``argv`` in ``tree``: wall time, CPU of it and its descendants, its output (last JSON)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.monotonic()
+    with tempfile.TemporaryFile("w+") as log:
+        p = subprocess.Popen(
+            argv, env=env_for(tree), stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+        try:
+            rc = p.wait(timeout)
+        except subprocess.TimeoutExpired:  # SIGTERM: the demo stops what it started
+            p.terminate()
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+            rc = None
+        log.seek(0)
+        out = log.read()
+    wall = time.monotonic() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return {"wall_s": round(wall, 1), "cpu_s": round(cpu, 1), "rc": rc, "out": out}
+
+
+def couav(*args: str) -> list[str]:
+    return [sys.executable, "-m", "couav.cli.main", *args]
+
+
+def part_offline(scratch: Path, seed: int, today: bool, today_timeout: float) -> dict:
+    n, pts, area, comm_range = 100, 2000, 400.0, 30.0
+    out = scratch / "offline"
+    r = run_timed(
+        couav(
+            "demo",
+            "--offline",
+            "--flight",
+            "steps",
+            "--uavs",
+            str(n),
+            "--points",
+            str(pts),
+            "--area",
+            str(area),
+            "--range",
+            str(comm_range),
+            "--seed",
+            str(seed),
+            "--out",
+            str(out),
+        ),
+        "new",
+        600,
+    )
+    res = last_json(r["out"]) or {}
+    planned = re.search(r"planned \d+ targets in ([\d.]+) s", r["out"])
+    fig = {
+        "wall_s": r["wall_s"],
+        "plan_s": float(planned.group(1)) if planned else None,
+        "visited": res.get("visited"),
+        "points": pts,
+        "connected_throughout": res.get("connected_throughout"),
+        "plan_verified": res.get("plan_verified"),
+        "ok": r["rc"] == 0,
+    }
+    if r["rc"] != 0:
+        fig["error"] = r["out"].strip().splitlines()[-1:]
+    if today:
+        from couav.demo.search import DemoOptions
+        from couav.geo import grid_positions
+
+        o = DemoOptions()
+        starts = [[float(p[0]), float(p[1])] for p in grid_positions(n, o.spacing)]
+        args = {
+            "points": pts,
+            "area": area,
+            "seed": seed,
+            "uavs": n,
+            "comm_range": comm_range - o.plan_margin,
+            "starts": starts,
+            "speed": o.speed,
+        }
+        t = run_timed([sys.executable, "-c", TODAY_PLAN, json.dumps(args)], "today", today_timeout)
+        got = last_json(t["out"]) if t["rc"] == 0 else None
+        fig["today_plan_s"] = round(got["plan_s"], 1) if got else None
+        fig["today_plan_stopped_at_s"] = None if got else today_timeout
+    return fig
+
+
+def part_twenty(today: bool) -> dict:
+    fig = {}
+    for tree in ("new", "today") if today else ("new",):
+        r = run_timed([sys.executable, "-c", TWENTY], tree, 300)
+        got = last_json(r["out"]) if r["rc"] == 0 else None
+        fig[f"{tree}_wall_s"] = round(got["wall_s"], 3) if got else None
+        if got:
+            fig[f"{tree}_realtime_factor"] = round(600.0 / got["wall_s"], 0)
+    return fig
+
+
+def part_demo(scratch: Path, seed: int, speedup: float, today: bool) -> dict:
+    fig = {}
+    for tree in ("new", "today") if today else ("new",):
+        out = scratch / f"demo-{tree}"
+        r = run_timed(
+            couav(
+                "demo",
+                "--headless",
+                "--no-progress",
+                "--uavs",
+                "20",
+                "--points",
+                "60",
+                "--area",
+                "200",
+                "--seed",
+                str(seed),
+                "--speedup",
+                f"{speedup:g}",
+                "--out",
+                str(out),
+            ),
+            tree,
+            600,
+        )
+        res = last_json(r["out"]) or {}
+        fig[tree] = {
+            "wall_s": r["wall_s"],
+            "cpu_s": r["cpu_s"],
+            "cores": round(r["cpu_s"] / r["wall_s"], 2) if r["wall_s"] else None,
+            "visited": res.get("visited"),
+            "connected_throughout": res.get("connected_throughout"),
+            "ok": r["rc"] == 0,
+        }
+        if r["rc"] != 0:
+            fig[tree]["error"] = [ln[:300] for ln in r["out"].strip().splitlines()[-2:]]
+    return fig
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--parts", default="offline,twenty,demo")
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--speedup", type=float, default=10.0, help="the demo's (default 10)")
+    ap.add_argument("--today-timeout", type=float, default=120.0)
+    ap.add_argument("--no-today", action="store_true", help="skip today's tree")
+    args = ap.parse_args()
+    parts = args.parts.split(",")
+    scratch = Path(tempfile.mkdtemp(prefix="couav-bench-scale-"))
+    os.chdir(scratch)  # python -m puts the working directory first: no tree from there
+    today = not args.no_today
+    load0 = os.getloadavg()[0]
+    figures: dict = {}
+    if "twenty" in parts:
+        figures["twenty_offline"] = part_twenty(today)
+    if "offline" in parts:
+        figures["hundred_offline"] = part_offline(scratch, args.seed, today, args.today_timeout)
+    if "demo" in parts:
+        figures["twenty_demo"] = part_demo(scratch, args.seed, args.speedup, today)
+    load1 = os.getloadavg()[0]
+
+    print(f"scale benchmark (load average {load0:.2f} at the start, {load1:.2f} at the end)")
+    if "twenty_offline" in figures:
+        f = figures["twenty_offline"]
+        print(
+            f"offline mode, 20 UAVs x 10 min: {f.get('new_wall_s')} s "
+            f"(today {f.get('today_wall_s')} s); was a 3 s limit in a test"
+        )
+    if "hundred_offline" in figures:
+        f = figures["hundred_offline"]
+        print(
+            f"couav demo --offline, 100 UAVs x 2000 targets: {f['wall_s']} s (target < 60), "
+            f"plan {f['plan_s']} s, visited {f['visited']}/{f['points']}, connected "
+            f"{f['connected_throughout']}; today's plan: {f.get('today_plan_s')} s "
+            f"(stopped at {f.get('today_plan_stopped_at_s')} s)"
+        )
+    if "twenty_demo" in figures:
+        for tree, f in figures["twenty_demo"].items():
+            print(
+                f"couav demo, 20 UAVs, --speedup {args.speedup:g}, {tree}: {f['wall_s']} s wall, "
+                f"{f['cpu_s']} s CPU ({f['cores']} cores), visited {f['visited']}/60, connected "
+                f"{f['connected_throughout']}, ok {f['ok']}"
+            )
+    print(
+        json.dumps(
+            {
+                **figures,
+                "seed": args.seed,
+                "speedup": args.speedup,
+                "load": [round(load0, 2), round(load1, 2)],
+                "baseline_commit": baseline.BEFORE[:12],
+            }
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
