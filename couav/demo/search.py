@@ -403,16 +403,7 @@ def _run_offline(opts: DemoOptions, out: Path) -> dict:
         old.unlink()
     ids = [f"uav{i + 1}" for i in range(opts.uavs)]
     t0 = time.monotonic()
-    starts = np.array([p[:2] for p in grid_positions(opts.uavs, opts.spacing)])
-    problem = PlanningProblem(
-        points=random_points(opts.points, opts.area, opts.seed),
-        n_uavs=opts.uavs,
-        comm_range=opts.comm_range - opts.plan_margin,
-        depot=(0.0, 0.0),
-        return_to_depot=False,
-        starts=starts,
-        speed=opts.speed,
-    )
+    problem = _problem(opts, np.array([p[:2] for p in grid_positions(opts.uavs, opts.spacing)]))
     plan, steps, task, _fence, feas, trajectories = _plan_task(opts, ids, problem)
     t_fly = time.monotonic()
     with Supervisor(out / "logs") as sup:
@@ -475,6 +466,19 @@ def _keep_open(url: str, report_path: str, monitor) -> None:
         _say("the monitor stopped")
     except KeyboardInterrupt:
         _say("stopping the monitor")
+
+
+def _problem(opts: DemoOptions, starts: np.ndarray) -> PlanningProblem:
+    """The search's planning problem from where the UAVs stand."""
+    return PlanningProblem(
+        points=random_points(opts.points, opts.area, opts.seed),
+        n_uavs=opts.uavs,
+        comm_range=opts.comm_range - opts.plan_margin,
+        depot=(0.0, 0.0),
+        return_to_depot=False,
+        starts=starts,
+        speed=opts.speed,
+    )
 
 
 def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
@@ -577,17 +581,8 @@ async def _fly(
             60.0,
             "every UAV with a GPS fix",
         )
-        starts = np.array([fleet.position(u)[:2] for u in ids])
-        points = random_points(opts.points, opts.area, opts.seed)
-        problem = PlanningProblem(
-            points=points,
-            n_uavs=opts.uavs,
-            comm_range=opts.comm_range - opts.plan_margin,
-            depot=(0.0, 0.0),
-            return_to_depot=False,
-            starts=starts,
-            speed=opts.speed,
-        )
+        problem = _problem(opts, np.array([fleet.position(u)[:2] for u in ids]))
+        points = problem.points
         plan, steps, task, fence, feas, trajectories = await asyncio.to_thread(
             _plan_task, opts, ids, problem
         )
