@@ -219,8 +219,9 @@ def measure(which: str, args, tmp: Path) -> dict:
     dep = tmp / f"{which}.toml"
     dep.write_text(f'[bus]\nlisten = ["tcp/127.0.0.1:{port}"]\nrendezvous = "off"\n')
     py = sys.executable
+    flag = "--zenoh" if which == "before" else "--config"  # the BEFORE tree's name for it
     mon = Child(
-        [py, "-m", "couav.cli.main", "monitor", "--http", "127.0.0.1:0", "--config", str(dep)],
+        [py, "-m", "couav.cli.main", "monitor", "--http", "127.0.0.1:0", flag, str(dep)],
         env,
         cwd,
         tmp / f"{which}-monitor.log",
