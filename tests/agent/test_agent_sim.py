@@ -15,6 +15,11 @@ from .conftest import FAST
 
 pytestmark = pytest.mark.slow
 
+# Tests of the agent's own logic (its record, its shutdown, its ping and sync messages, its fence
+# look-ahead) fly PX4 only: the autopilot family changes none of it, and the suite's time budget
+# pays for both families where the family matters (commands, modes, failsafes, missions).
+AGENT_LOGIC_ONLY = pytest.mark.parametrize("autopilot", ["px4"])
+
 STATUS_FIELDS = (
     "id",
     "t",
@@ -256,6 +261,7 @@ def test_ground_heartbeat_loss_holds_then_rtl(fly):
     g.status_where(lambda s: s.activity == "rtl", 5, "returning to launch")
 
 
+@AGENT_LOGIC_ONLY
 def test_sigkill_record_valid_to_last_second(fly):
     f = fly(speedup=FAST)
     g = f.ground
@@ -311,6 +317,7 @@ def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
     assert g.final(after, 30).state == "done"
 
 
+@AGENT_LOGIC_ONLY
 def test_sigterm_leaves_uav_holding_and_ping_syncmsg(fly):
     from couav.transport import keys
     from couav.transport.schemas import Ping, Pong, SyncMsg, SyncMsgReply
@@ -494,6 +501,7 @@ def test_hosted_agents_are_agents_on_the_bus(tmp_path, autopilot):
                 g.close()
 
 
+@AGENT_LOGIC_ONLY
 def test_heading_out_of_the_fence_holds_before_it_leaves(fly):
     f = fly()
     g = f.ground
