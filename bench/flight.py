@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+DEMO_TIMEOUT_S = 1800
 
 
 def run_demo(mode: str, seed: int, out: Path, lock: str | None = None) -> dict:
@@ -48,10 +49,15 @@ def run_demo(mode: str, seed: int, out: Path, lock: str | None = None) -> dict:
         "--out",
         str(out),
     ]
-    if lock:
-        cmd = ["flock", lock, *cmd]
+    if lock:  # the demo's own time is bounded, not its wait for the lock (a long queue)
+        cmd = ["flock", lock, "timeout", str(DEMO_TIMEOUT_S), *cmd]
     t0 = time.monotonic()
-    p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1800)
+    try:
+        p = subprocess.run(
+            cmd, cwd=REPO, capture_output=True, text=True, timeout=None if lock else DEMO_TIMEOUT_S
+        )
+    except subprocess.TimeoutExpired:
+        return {"error": f"no result within {DEMO_TIMEOUT_S} s", "wall_s": DEMO_TIMEOUT_S}
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
     if not lines:
         return {"error": (p.stderr.strip().splitlines() or ["no output"])[-1], "wall_s": 0}
