@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from couav.errors import (
+    CommandRefused,
     CommandRejected,
     CommandTimeout,
     CouavError,
@@ -63,6 +64,7 @@ __all__ = [
     "CouavTimeout",
     "CommandTimeout",
     "CommandRejected",
+    "CommandRefused",
     "UnknownUAV",
     "UAVGone",
 ]

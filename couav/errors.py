@@ -173,3 +173,13 @@ class CommandRejected(CouavError):
     def __init__(self, uav_id: str, cmd_id: str, reason: str) -> None:
         self.uav_id, self.cmd_id, self.reason = uav_id, cmd_id, reason
         super().__init__(f"{uav_id}: command {cmd_id} rejected: {reason}")
+
+
+class CommandRefused(CommandRejected):
+    """An agent's safety service refused a command, or ended it (ack ``refused``): a valid
+    command that would have been unsafe (it would disconnect the fleet, say); ``reason`` says
+    which service and why."""
+
+    def __init__(self, uav_id: str, cmd_id: str, reason: str) -> None:
+        super().__init__(uav_id, cmd_id, reason)
+        self.args = (f"{uav_id}: command {cmd_id} refused: {reason}",)

@@ -157,6 +157,8 @@ Heading = Annotated[
 ]
 RadiusM = Annotated[float, Meta(gt=0.0, le=1e6, description="m")]
 RangeM = Annotated[float, Meta(gt=0.0, le=1e6, description="m")]
+SeparationM = Annotated[float, Meta(gt=0.0, le=1000.0, description="m")]
+MarginM = Annotated[float, Meta(ge=0.0, le=1000.0, description="m")]
 CeilingM = Annotated[float, Meta(gt=0.0, le=MAX_FLIGHT_ALT, description="m above home")]
 FloorM = Annotated[float, Meta(ge=0.0, le=MAX_FLIGHT_ALT, description="m above home")]
 
@@ -172,6 +174,9 @@ LagS = Annotated[
 ToleranceS = Annotated[float, Meta(gt=0.0, le=3600.0, description="s")]
 TimeLimitS = Annotated[float, Meta(gt=0.0, le=86_400.0, description="s of vehicle time")]
 TimeoutS = Annotated[float, Meta(gt=0.0, le=3600.0, description="s")]
+LookaheadS = Annotated[float, Meta(gt=0.0, le=3600.0, description="s (vehicle time)")]
+AccelMps2 = Annotated[float, Meta(gt=0.0, le=50.0, description="m/s^2")]
+Retries = Annotated[int, Meta(ge=0, le=100)]
 RateHz = Annotated[float, Meta(ge=0.1, le=100.0, description="Hz")]
 UnixTime = Annotated[
     float, Meta(ge=0.0, le=1e11, description="unix time, s (wall clock of the sender)")

@@ -149,6 +149,12 @@ class Status(Message, tag="status"):
             "takeoff, leg (flying a go-to), hold, land, rtl, mission, offboard, manual"
         ),
     ] = "unknown"
+    avoids: Annotated[
+        bool, doc("its agent steers it clear of others now (it takes its share of each avoidance)")
+    ] = False
+    held: Annotated[Text200, doc("why its agent's safety services hold or steer it now")] | None = (
+        None
+    )
 
 
 class Command(Message, tag="command"):
@@ -173,7 +179,13 @@ class Ack(Message, tag="ack"):
     """An agent's acknowledgement of one command, on ``couav/<id>/ack``."""
 
     cmd_id: Annotated[Text64, doc("the command's id ('' if the command was unreadable)")]
-    state: Literal["accepted", "done", "rejected", "failed"]
+    state: Annotated[
+        Literal["accepted", "held", "done", "rejected", "refused", "failed"],
+        doc(
+            "held: a safety service holds it (not final); refused: a safety service refused or "
+            "ended it (final)"
+        ),
+    ]
     reason: Text1024 = ""
     t: UnixTime = 0.0
     id: Annotated[UavId, doc("the acknowledging UAV")] | None = None
@@ -268,6 +280,13 @@ class TaskAssignment(Message, tag="task"):
     policy: Literal["abort", "continue"]
     actions: Annotated[tuple[TaskAction, ...], MAX_ACTIONS]
     t: UnixTime = 0.0
+    geofence: (
+        Annotated[Geofence, doc("the task's geofence: enforced in flight while the task runs")]
+        | None
+    ) = None
+    comm_range_m: (
+        Annotated[RangeM, doc("the fleet's communication range while the task runs")] | None
+    ) = None
 
     def __post_init__(self) -> None:
         problems = []
