@@ -18,6 +18,9 @@ One process, one :class:`~couav.transport.bus.Bus` (Zenoh session), one
 - answers ``ping`` and ``syncmsg`` queries (the paper's ``ping(ID)`` and
   ``sendSyncMsg``; the application's sync-message handler is a hook, echo by default);
 - runs the exception monitor on every status and acts on what it finds;
+- protects its own UAV from its peers' statuses (``couav/*/status``), whatever commanded it:
+  collision avoidance, connectivity maintenance, the geofences in flight, divergence
+  (:mod:`couav.agent.services`, configured by the deployment file's ``[services]`` table);
 - records the flight (:mod:`couav.agent.recorder`).
 
 On stop (SIGINT/SIGTERM in ``couav agent``) it leaves the UAV safe: flying and not
@@ -40,12 +43,15 @@ from typing import Any
 
 from couav.agent import commands as c
 from couav.agent.autopilot import Autopilot, LinkLost, Telemetry
+from couav.agent.fence import Fence
 from couav.agent.flight import POLL_S, TAKEOVER, Flight
 from couav.agent.monitor import ExceptionMonitor, Finding
 from couav.agent.params import AgentParams, apply_param_set
 from couav.agent.peers import PeerStatuses
-from couav.agent.queue import NORMAL, OPERATOR, CommandQueue, Job, QueueRefused
+from couav.agent.queue import NORMAL, OPERATOR, SAFETY, CommandQueue, Job, QueueRefused
 from couav.agent.recorder import FlightRecorder
+from couav.agent.services.config import ServicesConfig
+from couav.agent.services.guard import Guard, GuardedAutopilot, Refused
 from couav.agent.task_runner import TaskRunner
 from couav.errors import CouavError, DecodeError, ValidationError, is_number
 from couav.geo import GeoPoint
@@ -89,6 +95,7 @@ class AgentConfig:
     replay_window_s: float = (
         10.0  # a command sent longer ago (or ahead) than this is refused as stale
     )
+    services: ServicesConfig = field(default_factory=ServicesConfig)
 
     def __post_init__(self) -> None:
         keys.validate_uav_id(self.uav_id)
@@ -143,14 +150,32 @@ class Agent:
         self.bus: Bus | None = None
         self._sync_msg_handler = sync_msg_handler or (lambda msg: dict(msg.info))
         self.queue = CommandQueue(self._on_job_end)
-        self.flight = Flight(
+        self._task_fence: Fence | None = None  # the running task's geofence
+        self._task_comm_range: float | None = None  # ... and its communication range
+        self.guard = Guard(
+            self.uav_id,
             autopilot,
+            config.services,
+            self.fences,
+            self.emit_event,
+            on_hold=self._on_guard_hold,
+            on_fence_action=self._on_fence_action,
+            waited_for=self._waited_for,
+            comm_range=self.comm_range,
+        )
+        self.flight = Flight(
+            GuardedAutopilot(autopilot, self.guard),
             lambda: self._params,
             self._on_commanded,
             self._on_speed,
             self._next_telemetry,
+            fences=self.fences,
+            held_s=self.guard.held_s,
+            failure=lambda: self.guard.failure,
         )
         self.monitor = ExceptionMonitor(self._params, time.monotonic())
+        self.monitor.predict_fence = not config.services.geofence.enabled
+        self.monitor.fences = self.fences
         self.recorder = (
             FlightRecorder(config.record_dir, self.uav_id, config.record_source)
             if config.record_dir is not None
@@ -190,6 +215,15 @@ class Agent:
 
     def set_step(self, task_id: str | None, step: int | None) -> None:
         self._task_id, self._step = task_id, step
+        self.guard.set_task(task_id, step)
+
+    def fences(self) -> list[Fence]:
+        """The geofences in force: the agent's parameter and the running task's."""
+        return [f for f in (self._params.geofence, self._task_fence) if f is not None]
+
+    def comm_range(self) -> float | None:
+        """The fleet's communication range in force: the running task's, else the agent's."""
+        return self._task_comm_range or self._params.comm_range_m
 
     def action_from_task(self, action: Any, index: int) -> act.Action:
         return c.action_from_task(action, index, self._params)
@@ -288,6 +322,9 @@ class Agent:
             ),
             # on Zenoh's thread: a heartbeat only stamps the time, it need not wake the loop
             bus.subscribe(keys.gs_heartbeat(), GsHeartbeat, self._on_heartbeat),
+            # peers' statuses go straight into the services' table on Zenoh's thread: no loop
+            # wake-up per peer status
+            bus.subscribe(keys.all_status(), Status, self.guard.peers.update),
             bus.watch_liveliness(keys.all_alive(), self._on_alive, loop=loop),
             bus.queryable(keys.ping(uid), Ping, self._on_ping),
             bus.queryable(keys.sync_msg(uid), SyncMsg, self._on_sync_msg, loop=loop),
@@ -322,6 +359,7 @@ class Agent:
             self.emit_event("agent_stopping", "warning", f"agent stopping: UAV left in {tel.mode}")
         else:  # said always, so that the token going next reads as an orderly stop, not a loss
             self.emit_event("agent_stopping", "info", "agent stopping in order: UAV on the ground")
+        await self.guard.close()
         if self.recorder is not None:
             self.recorder.close()
         if self._own_peers and self.peers is not None:
@@ -375,6 +413,7 @@ class Agent:
             self._react(f)
         self._note_takeover(self._last_tel, tel)
         self._last_tel = tel
+        self.guard.tick(tel)
         status = self._status(tel, now)
         if status is not None:
             self.bus.put(self._status_key, status)
@@ -454,6 +493,8 @@ class Agent:
             home_lat=home.lat if home else None,
             home_lon=home.lon if home else None,
             home_alt=home.alt if home else None,
+            avoids=self.guard.avoids,
+            held=self.guard.held,
             **self._target_fields(),
         )
 
@@ -490,10 +531,12 @@ class Agent:
         return {"lat": tel.lat, "lon": tel.lon, "rel_alt": tel.rel_alt} if tel.has_position else {}
 
     def _react(self, f: Finding) -> None:
-        self.emit_event(f.kind, f.severity, f.message, **f.data)
+        """Publish a finding and queue its reaction; the event says what the UAV really does."""
         if f.action is None:
+            self.emit_event(f.kind, f.severity, f.message, **f.data)
             return
         if f.action == "drop":
+            self.emit_event(f.kind, f.severity, f.message, **f.data)
             self.queue.drop_all(f"autopilot link lost before it was done: {f.message}")
             return
         self._monitor_seq += 1
@@ -511,7 +554,19 @@ class Agent:
                 )
             )
         except QueueRefused as e:
-            log.info("%s: monitor action %s not taken: %s", self.uav_id, f.action, e)
+            what = f.action.replace("_", " ")
+            self.emit_event(
+                f.kind, f.severity, f"{f.condition} ({what} not taken: {e})", **f.data, taken=False
+            )
+            self.emit_event(
+                "failsafe_refused",
+                "warning",
+                f"{f.kind}: its {what} is not taken: {e}",
+                finding=f.kind,
+                action=f.action,
+            )
+            return
+        self.emit_event(f.kind, f.severity, f.message, **f.data)
 
     async def _return_inside(self, lat: float, lon: float, rel_alt: float) -> None:
         """Hold (stop the excursion), then fly back to a point inside the fence."""
@@ -589,6 +644,9 @@ class Agent:
         except (ValidationError, QueueRefused) as e:
             self._answer(cmd.cmd_id, "rejected", str(e))
             return
+        except Refused as e:  # a safety service refuses it: nothing queued
+            self._answer(cmd.cmd_id, "refused", str(e))
+            return
         epoch = self.autopilot.link_epoch
         if isinstance(action, act.IMMEDIATE):
             self._answer(cmd.cmd_id, "accepted")
@@ -625,7 +683,9 @@ class Agent:
         high = c.is_high_priority(cmd)
         planned = None if high else self.queue.planned_end()
         start = planned if planned is not None else (tel.position if tel.has_position else None)
-        target = c.check_target(action, start, tel.home, self._params)
+        target = c.check_target(action, start, tel.home, self._params, fences=self.fences())
+        if not high and not self.queue.busy:  # flown now: the services judge it from here
+            self.guard.admit(action.kind, target, getattr(action, "speed", None))
         return action, target
 
     # ---- pause / resume of the running task -------------------------------------------------
@@ -698,9 +758,44 @@ class Agent:
             )
         return await self.flight.perform(action)
 
+    # ---- what the safety services ask of the agent ----------------------------------------------
+    def _on_guard_hold(self, reason: str | None) -> None:
+        """A service holds the command under way (its ack: ``held``), or lets it go on."""
+        cur = self.queue.current
+        if cur is None or cur.data != "command":
+            return
+        received = self._recent_cmds.get(cur.job_id)
+        if reason is not None:
+            self._answer(cur.job_id, "held", reason)
+        elif received is not None and received.state == "held":
+            self._answer(cur.job_id, "accepted", "going on: the hold is over")
+
+    def _on_fence_action(self, action: str) -> None:
+        """The geofence service held the UAV at the fence: its fence action (land, rtl)."""
+        self._react(
+            Finding(
+                "geofence_action",
+                "warning",
+                f"held at the geofence: {action}",
+                {"action": action},
+                action=action,
+                rank=SAFETY,
+            )
+        )
+
+    def _waited_for(self) -> bool:
+        """Whether every other live member of the running task waits for us at our barrier."""
+        runner = self._current_runner()
+        barrier = getattr(runner, "barrier", None)
+        if barrier is None:
+            return False
+        return not barrier.missing(barrier.current) and len(barrier.required()) > 1
+
     def _on_job_end(self, job: Job, state: str, reason: str) -> None:
         if self._task_runners.pop(job, None) is not None:
             self._resume_target = None
+        if state != "done" and self.queue.current is None:
+            self.guard.command_ended()
         if job.data == "command":
             self._answer(job.job_id, state, reason)
         elif job.data == "task":
@@ -791,9 +886,28 @@ class Agent:
                 task=assignment.task_id,
             )
             return
-        job = Job(
-            assignment.task_id, "task", lambda: runner.run(assignment), rank=NORMAL, data="task"
-        )
+        try:
+            fence = (
+                Fence.from_spec(assignment.geofence) if assignment.geofence is not None else None
+            )
+        except ValidationError as e:
+            self.emit_event(
+                "task_rejected",
+                "warning",
+                f"task {assignment.task_id}: its geofence is unusable: {e}",
+                task=assignment.task_id,
+            )
+            return
+
+        async def fly() -> None:
+            # the task's fence and range are in force while it runs, and only then
+            self._task_fence, self._task_comm_range = fence, assignment.comm_range_m
+            try:
+                await runner.run(assignment)
+            finally:
+                self._task_fence = self._task_comm_range = None
+
+        job = Job(assignment.task_id, "task", fly, rank=NORMAL, data="task")
         self._task_runners[job] = runner
         try:
             self.queue.submit(job)
@@ -829,6 +943,8 @@ class Agent:
         (self._peers.add if alive else self._peers.discard)(uid)
         if not alive and self.peers is not None:
             self.peers.forget(uid)
+        if not alive:
+            self.guard.peers.forget(uid)
 
     def _on_ping(self, key: str, ping: Ping) -> Pong:
         # runs on a Zenoh thread: reads nothing mutable, answers at once

@@ -14,10 +14,12 @@ the agent converts to AMSL for the autopilot.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import msgspec
 
+from couav.agent.fence import Fence
 from couav.agent.params import AgentParams
 from couav.errors import CouavError, Problem, ValidationError
 from couav.geo import GeoPoint, LocalFrame
@@ -147,13 +149,17 @@ def check_target(
     home: GeoPoint | None,
     params: AgentParams,
     base: str = "action",
+    fences: Sequence[Fence] | None = None,
 ) -> GeoPoint | None:
-    """Check the geofence and ceiling for ``action`` flown from ``start``; returns its target.
+    """Check the geofences and ceilings for ``action`` flown from ``start``; returns its target.
 
-    Raises :class:`ValidationError` saying where the target is and what it breaks.
-    Without a known start or home (no GPS yet) a relative motion cannot be checked
-    and is refused rather than flown blind.
+    ``fences``: the fences in force (default: the agent's ``geofence`` parameter; a running
+    task adds its own). Raises :class:`ValidationError` saying where the target is and what it
+    breaks. Without a known start or home (no GPS yet) a relative motion cannot be checked and
+    is refused rather than flown blind.
     """
+    if fences is None:
+        fences = [params.geofence] if params.geofence is not None else []
     legs: list[tuple[GeoPoint, GeoPoint, str]] = []
     if isinstance(action, Trajectory):
         if home is None:
@@ -196,15 +202,14 @@ def check_target(
         key = {"takeoff": "alt", "goby": "north"}.get(action.kind, "north" if local else "lat")
         path = f"{base}.{key}"
         legs.append((start, target, path))
-    fence = params.geofence
     problems: list[Problem] = []
-    for a, b, path in legs:
+    for (a, b, path), fence in [(leg, f) for leg in legs for f in [None, *fences]]:
         rel = b.alt - home.alt
-        if not fields.MIN_TARGET_ALT <= rel <= fields.MAX_FLIGHT_ALT:
-            problems.append(
-                Problem(path, f"target altitude {rel:.1f} m above home is not plausible")
-            )
         if fence is None:
+            if not fields.MIN_TARGET_ALT <= rel <= fields.MAX_FLIGHT_ALT:
+                problems.append(
+                    Problem(path, f"target altitude {rel:.1f} m above home is not plausible")
+                )
             continue
         where = f"({b.lat:.6f}, {b.lon:.6f}, {rel:.1f} m above home)"
         if rel > fence.ceiling_m:

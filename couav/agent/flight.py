@@ -4,7 +4,9 @@ The autopilot acknowledges a command when it accepts it; *done* is for the agent
 to see in telemetry: a go-to is done within the acceptance radius, a take-off at
 its altitude, a landing on the ground. Time limits are counted on the vehicle's
 clock (so a flight at 10x speed-up times out as the same flight would), with a
-generous wall-clock cap in case that clock stalls.
+generous wall-clock cap in case that clock stalls. Time the agent's safety services hold or
+steer the UAV (``held_s``) is not counted against a limit, and a command they end (``failure``:
+refused, diverged beyond recovery) ends the wait with their reason.
 """
 
 from __future__ import annotations
@@ -13,15 +15,16 @@ import asyncio
 import contextvars
 import math
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 
 import numpy as np
 
 from couav.agent import commands as c
 from couav.agent.autopilot import Autopilot, CommandDenied, MissionItem, Telemetry
+from couav.agent.fence import Fence
 from couav.agent.params import AgentParams
 from couav.agent.trajectory import ReferenceClock, TimedPath
-from couav.errors import AutopilotError, CouavTimeout
+from couav.errors import AutopilotError, CouavError, CouavTimeout
 from couav.geo import GeoPoint, LocalFrame
 from couav.transport import actions as act
 
@@ -47,12 +50,22 @@ class Flight:
         on_command: Callable[[GeoPoint | None, float | None], None] = lambda t, s: None,
         on_speed: Callable[[float], None] = lambda s: None,
         next_telemetry: Callable[[], Awaitable[Telemetry]] | None = None,
+        *,
+        fences: Callable[[], Sequence[Fence]] | None = None,
+        held_s: Callable[[], float] = lambda: 0.0,
+        failure: Callable[[], CouavError | None] = lambda: None,
     ) -> None:
         self.ap = autopilot
         # the agent's next status snapshot: a wait shares the status loop's wake-ups instead of
         # polling on its own (None: poll every POLL_S)
         self._next_telemetry = next_telemetry
         self._params = params
+        # the fences in force (the agent's parameter and the running task's)
+        self._fences = fences or (
+            lambda: [self.params.geofence] if self.params.geofence is not None else []
+        )
+        self._held_s = held_s  # vehicle s the safety services have held or steered the UAV
+        self._failure = failure  # set when they end the command under way
         self._on_command = (
             on_command  # a new position target (None: none, e.g. holding) and its speed
         )
@@ -70,6 +83,10 @@ class Flight:
         return self._params()
 
     @property
+    def fences(self) -> list[Fence]:
+        return list(self._fences())
+
+    @property
     def cruise_speed(self) -> float:
         return self.speed if self.speed is not None else self.params.default_speed
 
@@ -78,21 +95,30 @@ class Flight:
         self, done: Callable[[Telemetry], bool], vehicle_s: float, what: str
     ) -> Telemetry:
         """Poll telemetry until ``done``; :class:`CouavTimeout` after ``vehicle_s`` on the vehicle's
-        clock."""
+        clock (not counting the time the safety services hold the UAV)."""
         tel = self.ap.telemetry()
         t0 = tel.vehicle_time_s
+        held0 = self._held_s()
         wall0 = time.monotonic()
-        wall_cap = 3.0 * vehicle_s + 10.0
+        rate = None
         while True:
             if done(tel):
                 return tel
             if not tel.connected:
                 raise AutopilotError(f"{what}: the autopilot link was lost")
             self._not_taken_over(tel, what)
+            failure = self._failure()
+            if failure is not None:
+                raise failure
             vt = tel.vehicle_time_s
+            held = self._held_s() - held0
+            wall = time.monotonic() - wall0
+            if vt is not None and t0 is not None and wall > 1.0:
+                rate = max(vt - t0, 1e-3) / wall  # vehicle s per wall s: the held time's wall cap
+            wall_cap = 3.0 * vehicle_s + 10.0 + (held / rate if rate else held)
             if (
-                vt is not None and t0 is not None and vt - t0 > vehicle_s
-            ) or time.monotonic() - wall0 > wall_cap:
+                vt is not None and t0 is not None and vt - t0 - held > vehicle_s
+            ) or wall > wall_cap:
                 raise CouavTimeout(f"{what} not done within {vehicle_s:.0f} s")
             tel = await self._next()
 
@@ -161,7 +187,7 @@ class Flight:
         home = tel.home
         if home is None or not tel.has_position:
             raise AutopilotError("takeoff refused: no home position / GPS fix yet")
-        c.check_target(a, tel.position, home, self.params)
+        c.check_target(a, tel.position, home, self.params, fences=self.fences)
         if (
             tel.in_air
         ):  # already flying: a take-off to an altitude is a climb or descent where it is
@@ -191,12 +217,12 @@ class Flight:
 
     async def _do_goto(self, a: act.Goto) -> None:
         tel = self._flying("goto")
-        target = c.check_target(a, tel.position, tel.home, self.params)
+        target = c.check_target(a, tel.position, tel.home, self.params, fences=self.fences)
         await self.fly_to(target, a.speed, "goto")
 
     async def _do_goby(self, a: act.Goby) -> None:
         tel = self._flying("goby")
-        target = c.check_target(a, tel.position, tel.home, self.params)
+        target = c.check_target(a, tel.position, tel.home, self.params, fences=self.fences)
         await self.fly_to(target, a.speed, "goby")
 
     async def _do_set_speed(self, a: act.SetSpeed) -> None:
@@ -231,6 +257,15 @@ class Flight:
         if not tel.in_air:
             return
         home = tel.home
+        fences = self.fences
+        if fences and home is not None and tel.has_position:
+            # the autopilot's own return climbs to its return altitude (PX4 RTL_RETURN_ALT, 60 m
+            # by default), which a fence's ceiling may forbid: fly home below it, then land
+            top = min(f.ceiling_m for f in fences) - self.params.fence_margin_m
+            alt = min(max(tel.rel_alt, 2.0), max(top, 2.0))
+            await self.fly_to(GeoPoint(home.lat, home.lon, home.alt + alt), None, "return home")
+            await self._do_land(act.Land())
+            return
         eta = 120.0
         if home is not None and tel.has_position:
             self._on_command(home, None)
@@ -244,7 +279,7 @@ class Flight:
 
     async def _do_mission(self, a: act.Mission) -> None:
         tel = self._flying("mission")
-        c.check_target(a, tel.position, tel.home, self.params)
+        c.check_target(a, tel.position, tel.home, self.params, fences=self.fences)
         items = [MissionItem(w.lat, w.lon, w.alt, w.speed, w.hold_s) for w in a.items]
         await self.ap.upload_mission(items)
         await self.ap.set_speed(

@@ -44,6 +44,14 @@ class Finding:
     action: str | None = None  # hold, land, rtl, return_inside
     rank: int = 0
     target: tuple[float, float, float] | None = None  # return_inside: lat, lon, m above home
+    reaction: str = ""  # the end of ``message`` that says what the UAV does about it
+
+    @property
+    def condition(self) -> str:
+        """``message`` without its reaction: what is said when the reaction is not taken."""
+        if self.reaction and self.message.endswith(self.reaction):
+            return self.message[: -len(self.reaction)].rstrip(":; ")
+        return self.message
 
 
 def _pos(tel: Telemetry) -> dict[str, float]:
@@ -67,6 +75,10 @@ class ExceptionMonitor:
         self._ap_lost = False
         self._last_vt: float | None = None
         self.lookahead_s = LOOKAHEAD_S
+        # the agent's geofence service, when on, predicts fence exits (and holds without ending
+        # a task); the monitor then reports only a breach
+        self.predict_fence = True
+        self.fences = lambda: [self.params.geofence] if self.params.geofence is not None else []
 
     # ---- inputs besides telemetry ----------------------------------------------------------
     def note_ground_heartbeat(self, now: float) -> None:
@@ -130,6 +142,7 @@ class ExceptionMonitor:
                     _pos(tel) if tel.has_position else {},
                     action="hold" if tel.in_air else None,
                     rank=SAFETY,
+                    reaction="holding",
                 )
             )
 
@@ -156,6 +169,7 @@ class ExceptionMonitor:
                     {**data, "action": action},
                     action=action,
                     rank=CRITICAL,
+                    reaction=verb if tel.in_air else "",
                 )
             )
         elif pct <= p.battery_warn_pct and not self._battery_warned:
@@ -203,15 +217,22 @@ class ExceptionMonitor:
                     where,
                     action="hold" if tel.in_air else None,
                     rank=SAFETY,
+                    reaction="holding",
                 )
             )
 
     def _geofence(self, tel: Telemetry, target: GeoPoint | None, out: list[Finding]) -> None:
-        fence = self.params.geofence
-        if fence is None or not tel.has_position or not tel.gps_ok or not tel.in_air:
+        fences = self.fences()
+        if not fences or not tel.has_position or not tel.gps_ok or not tel.in_air:
             return
-        margin = fence.margin(tel.lat, tel.lon)
-        above = tel.rel_alt - fence.ceiling_m if math.isfinite(tel.rel_alt) else -math.inf
+
+        def how_far(f) -> tuple[float, float]:
+            above = tel.rel_alt - f.ceiling_m if math.isfinite(tel.rel_alt) else -math.inf
+            return f.margin(tel.lat, tel.lon), above
+
+        # the fence broken (or, inside all, the one nearest its edge) is the one judged
+        fence = min(fences, key=lambda f: min(how_far(f)[0], -how_far(f)[1]))
+        margin, above = how_far(fence)
         la = self.lookahead_s
         ahead = LocalFrame(tel.position).point(tel.vx * la, tel.vy * la, tel.vz * la)
         ahead_margin = fence.margin(ahead.lat, ahead.lon)
@@ -224,6 +245,7 @@ class ExceptionMonitor:
             lat, lon = fence.nearest_inside(tel.lat, tel.lon, m)
             top = max(fence.ceiling_m - m, 0.5 * fence.ceiling_m)
             alt = min(max(tel.rel_alt, 2.0), top) if math.isfinite(tel.rel_alt) else top
+            reaction = f"holding, then returning to ({lat:.6f}, {lon:.6f}, {alt:.1f} m)"
             why = (
                 (f"{-margin:.1f} m outside the edge" if margin < 0 else "")
                 + (" and " if margin < 0 and above > 0 else "")
@@ -234,12 +256,12 @@ class ExceptionMonitor:
                     "geofence_breach",
                     "critical",
                     f"left the geofence at ({tel.lat:.6f}, {tel.lon:.6f}, {tel.rel_alt:.1f} m): "
-                    f"{why}; "
-                    f"holding, then returning to ({lat:.6f}, {lon:.6f}, {alt:.1f} m)",
+                    f"{why}; {reaction}",
                     {**where, "return_to": {"lat": lat, "lon": lon, "rel_alt": alt}},
                     action="return_inside",
                     rank=SAFETY,
                     target=(lat, lon, alt),
+                    reaction=reaction,
                 )
             )
             return
@@ -257,7 +279,13 @@ class ExceptionMonitor:
             to_go = math.sqrt(e * e + n * n + u * u)
             speed = math.sqrt(tel.vx**2 + tel.vy**2 + tel.vz**2)
             heading_out = to_go > speed * la + self.params.acceptance_radius_m
-        if heading_out and not outside and not self._predicted and not self._outside:
+        if (
+            heading_out
+            and self.predict_fence
+            and not outside
+            and not self._predicted
+            and not self._outside
+        ):
             self._predicted = True
             out.append(
                 Finding(
@@ -269,6 +297,7 @@ class ExceptionMonitor:
                     {**where, "velocity": [round(tel.vx, 2), round(tel.vy, 2), round(tel.vz, 2)]},
                     action="hold",
                     rank=SAFETY,
+                    reaction="holding",
                 )
             )
         elif not heading_out and self._predicted:
@@ -305,6 +334,8 @@ class ExceptionMonitor:
                     data,
                     action="hold",
                     rank=OPERATOR,
+                    reaction=f"holding; return to launch in {p.link_loss_rtl_s:g} s unless the "
+                    "link returns",
                 )
             )
         elif not self._link_rtl and age > p.link_loss_timeout_s + p.link_loss_rtl_s:
@@ -317,5 +348,6 @@ class ExceptionMonitor:
                     data,
                     action="rtl",
                     rank=OPERATOR,
+                    reaction="returning to launch",
                 )
             )

@@ -41,7 +41,7 @@ class AgentParams:
     """Everything the agent can be told. Times are seconds, speeds m/s, distances m."""
 
     geofence: Fence | None = None
-    comm_range_m: float = 500.0
+    comm_range_m: float | None = None  # the fleet's range: connectivity maintenance is on with it
     battery_warn_pct: float = 30.0
     battery_crit_pct: float = 15.0
     battery_crit_action: Literal["land", "rtl"] = "rtl"

@@ -10,7 +10,8 @@ means "stop what you were told"; resuming an old plan afterwards would be a
 surprise. A pre-empting job must rank at least as high as the one running, so an
 operator's hold cannot interrupt an emergency landing on a critical battery.
 
-Every job ends in exactly one report: ``done``, or ``failed`` with a reason.
+Every job ends in exactly one report: ``done``, or ``failed`` with a reason (``refused`` when the
+agent's safety services ended it: the exception's ``ack_state``).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ class Job:
         return f"{self.kind} ({self.job_id})"
 
 
-Report = Callable[[Job, str, str], None]  # job, "done" | "failed", reason
+Report = Callable[[Job, str, str], None]  # job, "done" | "failed" | "refused", reason
 
 
 class CommandQueue:
@@ -152,7 +153,7 @@ class CommandQueue:
                     exc, CouavError
                 ):  # an expected failure is a CouavError; anything else is a bug
                     log.error("job %s crashed", job.label, exc_info=exc)
-                self._report(job, "failed", reason)
+                self._report(job, getattr(exc, "ack_state", "failed"), reason)
             else:
                 self._report(job, "done", "")
 

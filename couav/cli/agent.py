@@ -61,6 +61,27 @@ def register(subparsers) -> None:
         help="refuse a command sent more than S seconds ago or ahead of this clock (default 10)",
     )
     p.add_argument(
+        "--min-sep",
+        type=float,
+        metavar="M",
+        help="collision avoidance keeps UAVs this far apart (default 5, or [services.collision])",
+    )
+    p.add_argument(
+        "--comm-range",
+        type=float,
+        metavar="M",
+        help="the fleet's communication range: connectivity maintenance is on with it",
+    )
+    p.add_argument(
+        "--no-service",
+        action="append",
+        default=[],
+        metavar="NAME",
+        choices=("collision", "connectivity", "geofence", "divergence", "all"),
+        help="switch a safety service off (collision, connectivity, geofence, divergence, all); "
+        "repeatable",
+    )
+    p.add_argument(
         "--connect-timeout",
         type=float,
         default=30.0,
@@ -74,6 +95,8 @@ FLAGS = {
     "uav_id": "--id",
     "replay_window_s": "--replay-window",
     "connect_timeout_s": "--connect-timeout",
+    "services.collision.min_sep_m": "--min-sep",
+    "services.connectivity.comm_range_m": "--comm-range",
 }
 """AgentConfig's fields by the flags that set them (errors name the flag: couav.cli.main)."""
 
@@ -83,6 +106,7 @@ def run(args) -> int:
 
     from couav.agent.agent import AgentConfig, serve
     from couav.agent.params import AgentParams, load_params_file
+    from couav.agent.services.config import SERVICES, services_from_file
     from couav.errors import ValidationError, check_number
     from couav.transport.deployment import bus_config_from_file
 
@@ -107,10 +131,23 @@ def run(args) -> int:
             raise ValidationError(
                 f"must be {len(ids)} system ids in 1..255, got {args.system_id!r}", "--system-id"
             )
+
+    services = services_from_file(args.config)  # the deployment file's [services], then flags
+    if args.min_sep is not None:
+        sep = check_number(args.min_sep, "--min-sep", lo=0, lo_open=True, hi=1000.0)
+        services = services.replace("collision", min_sep_m=sep)
+    if args.comm_range is not None:
+        rng = check_number(args.comm_range, "--comm-range", lo=0, lo_open=True, hi=1e6)
+        services = services.replace("connectivity", comm_range_m=rng)
+    for name in args.no_service:
+        for n in SERVICES if name == "all" else (name,):
+            services = services.replace(n, enabled=False)
     params = load_params_file(args.params) if args.params else AgentParams()
     if args.status_rate is not None:
         rate = check_number(args.status_rate, "--status-rate", lo=0.1, hi=100.0)
         params = dataclasses.replace(params, status_rate_hz=rate)
+    if args.comm_range is not None or params.comm_range_m is None:
+        params = dataclasses.replace(params, comm_range_m=services.connectivity.comm_range_m)
     configs = [
         AgentConfig(
             uav_id=uid,
@@ -123,6 +160,7 @@ def run(args) -> int:
             connect_timeout_s=args.connect_timeout,
             record_source=args.record_source,
             replay_window_s=args.replay_window,
+            services=services,
         )
         for uid, url in zip(ids, urls)
     ]

@@ -62,5 +62,8 @@ def run(args) -> int:
         config=bus_config_from_file(args.config) if args.config else None,
     )
     for uav, r in results.items():
-        print(f"{uav}: {r.value.state}" if r.ok else f"{uav}: {type(r.error).__name__}: {r.error}")
+        if r.ok:
+            print(f"{uav}: {r.value.state}" + (f" ({r.value.reason})" if r.value.reason else ""))
+        else:
+            print(f"{uav}: {type(r.error).__name__}: {r.error}")
     return 0 if all(r.ok for r in results.values()) else 1

@@ -172,8 +172,9 @@ async def run_task(
     stop_event = fleet.on_event(on_event)
     stop_alive = fleet.on_alive(on_alive)
     try:
-        for u, a in assignments(task, tid, members).items():
-            fleet.tasks[u] = tid  # before it is sent: a service must pause this UAV, never hold it
+        sts = fleet.statuses()
+        home_alts = {u: st.home_alt for u, st in sts.items() if st.home_alt is not None}
+        for u, a in assignments(task, tid, members, fleet.frame, home_alts).items():
             fleet.bus.put(keys.task(u), a)
 
         async def accept(u: str) -> bool:
@@ -211,9 +212,6 @@ async def run_task(
             except TimeoutError:
                 pass
     finally:
-        for u in members:
-            if fleet.tasks.get(u) == tid:
-                del fleet.tasks[u]
         handle.close()
         stop_event()
         stop_alive()

@@ -28,6 +28,7 @@ from typing import Any, Generic, Literal, TypeVar
 import numpy as np
 
 from couav.errors import (
+    CommandRefused,
     CommandRejected,
     CommandTimeout,
     CouavError,
@@ -177,16 +178,6 @@ class Fleet:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._changed: asyncio.Event | None = None
         self._origin = origin
-        self.legs: dict[
-            str, Any
-        ] = {}  # uav -> services.state.Leg: the move the application commanded
-        self.tasks: dict[
-            str, str
-        ] = {}  # uav -> id of the task this Fleet runs on it now (see run())
-        self._leg_cmd: dict[str, str] = {}  # uav -> cmd_id of that move
-        self.gates: list[Callable[[str, Any], str | None]] = []
-        """Checks a new move must pass before it is sent: ``gate(uav_id, leg)`` returns why it must
-        wait, or None. The cooperation services register theirs and send a held move later."""
 
     # ---- lifecycle --------------------------------------------------------------------------
 
@@ -274,11 +265,6 @@ class Fleet:
         self._kick()
 
     def _on_ack(self, key: str, ack: Ack) -> None:
-        if ack.id is not None and ack.state == "done" and self._leg_cmd.get(ack.id) == ack.cmd_id:
-            self.legs.pop(
-                ack.id, None
-            )  # the move is over (a cancelled one stays: services resume it)
-            self._leg_cmd.pop(ack.id, None)
         q = self._acks.get(ack.cmd_id)
         if q is not None:
             q.put_nowait(ack)
@@ -423,24 +409,6 @@ class Fleet:
             return None
         return np.array(frame.to_enu(st.lat, st.lon, st.alt), float)
 
-    def _leg_for(self, uav_id: str, action: Action):
-        from couav.swarm.services.state import Leg
-
-        start, frame, st = self.position(uav_id), self.frame, self._status.get(uav_id)
-        if start is None or frame is None or st is None:
-            return None
-        speed = float(action.speed or 5.0)
-        if isinstance(action, act.Goto) and action.lat is not None:
-            home_alt = st.home_alt if st.home_alt is not None else frame.origin.alt
-            up = home_alt + action.alt - frame.origin.alt if action.alt is not None else start[2]
-            e, n, _ = frame.to_enu(action.lat, action.lon, frame.origin.alt)
-            return Leg(start, np.array([float(e), float(n), up]), speed)
-        if isinstance(action, act.Goby):
-            return Leg(
-                start, start + np.array([action.east, action.north, action.up or 0.0]), speed
-            )
-        return None
-
     def goto_enu(
         self, uav_id: str, east: float, north: float, alt: float, speed: float | None = None, **kw
     ):
@@ -489,13 +457,15 @@ class Fleet:
         wait: Wait = "accepted",
         timeout: float | None = None,
         priority: str = "normal",
-        _service: bool = False,
     ) -> Ack:
         """Send one action to one UAV; the ``accepted`` (or with ``wait="done"``, the final) ack.
 
         ``action``: an :data:`~couav.transport.actions.Action` struct, or its kind with ``args``
         (``"goto", {"lat": ...}``: input from a person). Raises ValidationError (before anything
-        is sent), UnknownUAV, UAVGone, CommandTimeout, or CommandRejected (rejected or failed).
+        is sent), UnknownUAV, UAVGone, CommandTimeout, CommandRefused (a safety service of the
+        agent refused it or ended it: it would disconnect the fleet, say) or CommandRejected
+        (rejected or failed). A command the agent's services hold (ack ``held``) is waited for
+        with ``wait="done"``; a timeout then says what held it.
         """
         action = _action(action, args)
         self.resolve(uav_id)
@@ -512,6 +482,8 @@ class Fleet:
         kind = action.kind
         q: asyncio.Queue[Ack] = asyncio.Queue()
         self._acks[cmd_id] = q
+
+        held: list[str] = []  # why the agent's services hold it, if they do
 
         async def final() -> Ack:
             gap, retries = self.retry_s, self.command_retries
@@ -533,33 +505,20 @@ class Fleet:
                     self.bus.put(keys.cmd(uav_id), cmd)
                     continue
                 heard = True
+                if ack.state == "refused":
+                    raise CommandRefused(uav_id, cmd_id, ack.reason or ack.state)
                 if ack.state in ("rejected", "failed"):
                     raise CommandRejected(uav_id, cmd_id, ack.reason or ack.state)
+                if ack.state == "held":
+                    held[:] = [ack.reason]
+                    if wait == "accepted":
+                        return ack
+                    continue
+                if ack.state == "accepted":
+                    held.clear()
                 if ack.state == wait or ack.state == "done":
                     return ack
 
-        if not _service:  # what the application wants a UAV to do (the services keep it going)
-            if isinstance(action, (act.Goto, act.Goby)):
-                leg = self._leg_for(uav_id, action)
-                if leg is not None:
-                    self.legs[uav_id], self._leg_cmd[uav_id] = leg, cmd_id
-                    for gate in list(self.gates):
-                        why = gate(uav_id, leg)
-                        if why:  # not sent now: the service that holds it sends it when it may go
-                            return Ack(
-                                cmd_id=cmd_id,
-                                state="accepted",
-                                reason=f"held: {why}",
-                                t=time.time(),
-                                id=uav_id,
-                            )
-            elif isinstance(action, (act.Hold, act.Land, act.Rtl, act.Mission, act.Takeoff)):
-                self.legs.pop(uav_id, None)
-                self._leg_cmd.pop(uav_id, None)
-        elif isinstance(action, act.Goto) and uav_id in self.legs:
-            self._leg_cmd[uav_id] = (
-                cmd_id  # a service re-issued the move: its completion ends the leg
-            )
         try:
             self.bus.put(keys.cmd(uav_id), cmd)
             return await self._await(
@@ -572,6 +531,10 @@ class Fleet:
                     f"({cmd_id}) within {timeout:g} s"
                 ),
             )
+        except CommandTimeout as e:
+            if held:  # say what kept it: the agent's safety services hold it
+                raise CommandTimeout(f"{e}; held: {held[0]}") from None
+            raise
         finally:
             self._acks.pop(cmd_id, None)
 

@@ -15,11 +15,13 @@ import time
 from dataclasses import dataclass
 
 import msgspec
+import numpy as np
 
 from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.task import Task
 from couav.transport.actions import Goto, Land, TaskAction, Trajectory
-from couav.transport.schemas import TaskAssignment
+from couav.transport.fields import MAX_FLIGHT_ALT
+from couav.transport.schemas import Geofence, TaskAssignment
 
 
 @dataclass(frozen=True)
@@ -79,18 +81,48 @@ def _task_action(a: TaskAction, frame: LocalFrame | None) -> TaskAction:
     return a
 
 
+def fence_of(task: Task, frame: LocalFrame | None, home_alt: float | None = None):
+    """The task's geofence as the agents take it (lat/lon, ceiling above the UAV's home
+    ``home_alt``), in the task's frame (its origin, else ``frame``); None without one."""
+    g = task.geofence
+    if g is None or frame is None:
+        return None
+    o = frame.origin
+    ceiling = g.max_alt if g.max_alt is not None else MAX_FLIGHT_ALT
+    if home_alt is not None:  # the task's altitudes are above its origin, the agent's above home
+        ceiling = min(max(ceiling + o.alt - home_alt, 1.0), MAX_FLIGHT_ALT)
+    if g.polygon is not None:
+        xy = np.array(g.polygon, float)
+        lat, lon, _ = frame.to_geodetic(xy[:, 0], xy[:, 1], np.zeros(len(xy)))
+        poly = tuple((float(a), float(b)) for a, b in zip(lat, lon))
+        return Geofence(shape="polygon", polygon=poly, ceiling_m=ceiling)
+    if g.center is not None:
+        la, lo, _ = frame.to_geodetic(g.center.east, g.center.north, 0.0)
+        return Geofence(
+            shape="circle", lat=float(la), lon=float(lo), radius_m=g.radius, ceiling_m=ceiling
+        )
+    # a ceiling alone: a circle too wide to matter carries it
+    return Geofence(shape="circle", lat=o.lat, lon=o.lon, radius_m=1e6, ceiling_m=ceiling)
+
+
 def assignments(
-    task: Task, task_id: str | None = None, members: list[str] | None = None
+    task: Task,
+    task_id: str | None = None,
+    members: list[str] | None = None,
+    frame: LocalFrame | None = None,
+    home_alts: dict[str, float] | None = None,
 ) -> dict[str, TaskAssignment]:
     """Every UAV's :class:`TaskAssignment` (``couav/<id>/task``).
 
     ``goto``/``land`` targets given as north/east are converted to lat/lon when the task
     has an ``origin``; without one they stay local and the agent reads them as metres
-    from its own home point.
+    from its own home point. The task's geofence and communication range travel with it
+    (the fence in the task's frame: its origin, else ``frame``, the fleet's), so that the
+    agents enforce them in flight.
     """
     tid = task_id or new_task_id(task.name)
     mem = tuple(members or task.uavs)
-    frame = (
+    origin = (
         LocalFrame(GeoPoint(task.origin.lat, task.origin.lon, task.origin.alt))
         if task.origin
         else None
@@ -102,8 +134,10 @@ def assignments(
             uav_id=u,
             members=mem,
             policy=task.policy,
-            actions=tuple(_task_action(a, frame) for a in task.actions_of(u)),
+            actions=tuple(_task_action(a, origin) for a in task.actions_of(u)),
             t=now,
+            geofence=fence_of(task, origin or frame, (home_alts or {}).get(u)),
+            comm_range_m=task.comm_range_m,
         )
         for u in task.uavs
     }

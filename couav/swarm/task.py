@@ -39,6 +39,7 @@ from couav.transport.fields import (
     LocalM,
     Lon,
     RadiusM,
+    RangeM,
     TaskName,
     UavId,
     doc,
@@ -130,6 +131,13 @@ class Task(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
     ] = "abort"
     origin: Origin | None = None
     geofence: Geofence | None = None
+    comm_range_m: (
+        Annotated[
+            RangeM,
+            doc("the fleet's communication range: the agents keep it connected while it runs"),
+        ]
+        | None
+    ) = None
     start: Annotated[
         dict[UavId, EastNorth], doc("where each UAV starts, when not at the origin")
     ] = {}
@@ -161,7 +169,7 @@ class Task(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
     def to_dict(self) -> dict[str, Any]:
         """The task as written in a task file (unset keys left out)."""
         d = codec.plain(self)
-        for key in ("origin", "geofence", "start"):
+        for key in ("origin", "geofence", "start", "comm_range_m"):
             if not d.get(key):
                 d.pop(key, None)
         return d

@@ -123,7 +123,7 @@ class Ground:
                 (
                     a
                     for a in self.acks
-                    if a.cmd_id == cmd_id and a.state in ("done", "failed", "rejected")
+                    if a.cmd_id == cmd_id and a.state in ("done", "failed", "rejected", "refused")
                 ),
                 None,
             ),

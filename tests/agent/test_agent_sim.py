@@ -523,10 +523,13 @@ def test_heading_out_of_the_fence_holds_before_it_leaves(fly):
             "ceiling_m": 50,
         }
     )
-    ev = g.event("geofence_predicted", 10)
-    assert ev.severity == "warning" and "heading out of the geofence within" in ev.message
-    a = g.final(cid, 10)
-    assert a.state == "failed" and "pre-empted by hold" in a.reason
+    # the agent's geofence service holds it inside: the command is held, then refused (its way
+    # leads outside)
+    ev = g.event("geofence_hold", 10)
+    assert ev.severity == "warning" and "holding inside" in ev.message
+    a = g.final(cid, 20)
+    assert a.state == "refused" and "its command leads outside" in a.reason, a
+    assert (cid, "held") in g.ack_rx
     s = g.status_where(lambda s: math.hypot(s.vx, s.vy) < 0.3, 20, "stopped")
     time.sleep(2.0)  # if it slid out while braking, the breach rule brings it back
     s = g.status_where(lambda s: math.hypot(s.vx, s.vy) < 0.3, 20, "stopped")

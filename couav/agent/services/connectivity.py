@@ -1,0 +1,195 @@
+"""Connectivity maintenance: keep the fleet's link graph in one piece.
+
+A link joins two UAVs within the communication range. Every agent looks ahead along every UAV's
+commanded leg (its own intent; each peer's reported target and speed, or where it is when it
+reports none or is held) and, when the graph would come apart within the horizon, computes the
+same greedy set of UAVs to hold (:func:`runaways`: first the one whose hold alone keeps the graph
+together longest, then the one running away from the others fastest, ties by id) from the same
+statuses; an agent in that set holds its own UAV, and goes on once the look-ahead with it moving
+stays connected (:func:`may_release`). A new command whose target would leave the fleet
+disconnected where everyone is headed is refused before it is accepted (:meth:`admit`). A fleet
+already apart is reported, not frozen: holding would not join it.
+
+The graph functions take plain arrays: positions ``(n, 2)``, targets ``(n, 2)`` (NaN: none),
+speeds ``(n,)``, a held mask; index 0 is this UAV.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from couav.agent.services.base import GO, Decision, Intent, Own, Peers
+from couav.agent.services.config import ConnectivityConfig
+
+DT_S = 0.5  # look-ahead step, vehicle s
+
+
+def adjacency(pos: np.ndarray, comm_range: float) -> np.ndarray:
+    """(n, n) bool: within range (horizontally)."""
+    d = np.linalg.norm(pos[:, None, :2] - pos[None, :, :2], axis=-1)
+    return d <= comm_range
+
+
+def components(adj: np.ndarray) -> list[list[int]]:
+    n = len(adj)
+    seen = np.zeros(n, bool)
+    out = []
+    for s in range(n):
+        if seen[s]:
+            continue
+        comp, todo = [], [s]
+        seen[s] = True
+        while todo:
+            u = todo.pop()
+            comp.append(u)
+            nxt = np.flatnonzero(adj[u] & ~seen)
+            seen[nxt] = True
+            todo.extend(nxt.tolist())
+        out.append(sorted(comp))
+    return out
+
+
+def connected(pos: np.ndarray, comm_range: float) -> bool:
+    return len(pos) < 2 or len(components(adjacency(pos, comm_range))) == 1
+
+
+def positions_at(pos, target, speed, held, t: float) -> np.ndarray:
+    """Where each UAV is after ``t`` s flying straight to its target at its speed and stopping
+    there (held, or without a target: where it is)."""
+    out = pos.copy()
+    moving = ~held & np.isfinite(target[:, 0]) & (speed > 0)
+    if moving.any():
+        d = target[moving] - pos[moving]
+        dist = np.linalg.norm(d, axis=1)
+        step = np.minimum(dist, speed[moving] * t)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[moving] = pos[moving] + np.where(
+                dist[:, None] > 1e-9, d / dist[:, None] * step[:, None], 0.0
+            )
+    return out
+
+
+def first_disconnection(
+    pos, target, speed, held, comm_range: float, horizon: float
+) -> float | None:
+    """The first time within ``horizon`` at which the look-ahead graph is not connected."""
+    for t in np.arange(0.0, horizon + 1e-9, DT_S):
+        if not connected(positions_at(pos, target, speed, held, float(t)), comm_range):
+            return float(t)
+    return None
+
+
+def runaways(ids, pos, target, speed, held, comm_range: float, horizon: float) -> list[str]:
+    """The UAVs to hold so that the look-ahead stays connected (empty when it does, or when
+    holding every moving UAV would not make it)."""
+    held = held.copy()
+    chosen: list[str] = []
+    while first_disconnection(pos, target, speed, held, comm_range, horizon) is not None:
+        moving = [
+            i
+            for i in range(len(ids))
+            if not held[i]
+            and np.isfinite(target[i, 0])
+            and speed[i] > 0
+            and np.linalg.norm(target[i] - pos[i]) > 0.5
+        ]
+        if not moving:
+            break
+
+        def key(i: int) -> tuple[float, float, str]:
+            trial = held.copy()
+            trial[i] = True
+            t = first_disconnection(pos, target, speed, trial, comm_range, horizon)
+            others = np.delete(pos, i, axis=0)
+            out = pos[i] - others.mean(axis=0) if len(others) else np.zeros(2)
+            n = float(np.linalg.norm(out))
+            d = target[i] - pos[i]
+            away = float(d @ out) / (n * max(float(np.linalg.norm(d)), 1e-9)) if n > 1e-9 else 0.0
+            return (math.inf if t is None else t, away, ids[i])
+
+        worst = max(moving, key=key)
+        held[worst] = True
+        chosen.append(ids[worst])
+    if first_disconnection(pos, target, speed, held, comm_range, horizon) is not None:
+        return []
+    return chosen
+
+
+class ConnectivityMaintenance:
+    """The service (see the module docstring). ``comm_range`` (m) is set by the agent: its
+    parameter, or the running task's; None switches the service off."""
+
+    name = "connectivity"
+
+    def __init__(self, config: ConnectivityConfig) -> None:
+        self.config = config
+        self.comm_range: float | None = config.comm_range_m
+        self.holding = False
+
+    def _fleet(self, own: Own, peers: Peers, intent: Intent):
+        ids = (own.uav_id, *peers.ids)
+        pos = np.vstack([own.pos[:2], peers.pos[:, :2]]) if peers.n else own.pos[None, :2].copy()
+        target = np.full((len(ids), 2), np.nan)
+        speed = np.zeros(len(ids))
+        if intent.moving and intent.target is not None:
+            target[0] = intent.target[:2]
+            speed[0] = intent.speed or float(np.hypot(*own.vel[:2])) or 1.0
+        if peers.n:
+            target[1:] = peers.target[:, :2]
+            s = np.where(np.isfinite(peers.speed), peers.speed, np.hypot(*peers.vel[:, :2].T))
+            speed[1:] = np.maximum(s, 0.5)
+        held = np.zeros(len(ids), bool)
+        held[1:] = peers.held
+        return ids, pos, target, speed, held
+
+    def decide(self, own: Own, peers: Peers, intent: Intent, now: float) -> Decision:
+        r = self.comm_range
+        if r is None or peers.n == 0 or not intent.moving:
+            self.holding = False
+            return GO
+        ids, pos, target, speed, held = self._fleet(own, peers, intent)
+        if not connected(pos, r):
+            self.holding = False  # already apart: reported by the guard, not frozen
+            return GO
+        h = self.config.horizon_s
+        if self.holding:
+            if first_disconnection(pos, target, speed, held, r, h) is None:
+                self.holding = False
+                return GO
+            return self._hold(pos, r)
+        if own.uav_id in runaways(ids, pos, target, speed, held, r, h):
+            self.holding = True
+            return self._hold(pos, r)
+        return GO
+
+    def _hold(self, pos: np.ndarray, r: float) -> Decision:
+        return Decision(
+            "hold",
+            self.name,
+            f"its move would disconnect the fleet (range {r:g} m)",
+            data={"comm_range_m": r},
+        )
+
+    def admit(self, own: Own, peers: Peers, intent: Intent) -> Decision:
+        """Refuse a new move whose target leaves this UAV out of range of the fleet where every
+        UAV is headed (when the fleet is connected now)."""
+        r = self.comm_range
+        if r is None or peers.n == 0 or not intent.moving or intent.target is None:
+            return GO
+        ids, pos, target, speed, held = self._fleet(own, peers, intent)
+        if not connected(pos, r):
+            return GO
+        end = np.where(np.isfinite(target) & ~held[:, None], target, pos)
+        if connected(end, r):
+            return GO
+        d = np.linalg.norm(end[1:] - end[0], axis=1)
+        k = int(np.argmin(d))
+        return Decision(
+            "refuse",
+            self.name,
+            f"its target would be {d[k]:.0f} m from the nearest other UAV ({ids[k + 1]}), beyond "
+            f"the communication range {r:g} m: the fleet would disconnect",
+            data={"comm_range_m": r, "nearest": ids[k + 1], "distance_m": round(float(d[k]), 1)},
+        )

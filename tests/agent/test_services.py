@@ -1,0 +1,329 @@
+"""The agent's safety services: the pure logic (no bus, no simulator).
+
+The closed-loop tests fly the collision service on point masses written here, apart from the
+simulator: an acceleration-limited position controller that flies to the last point it was
+sent, statuses that reach the others a status period late, commands that take a while to land,
+and a GPS bias per UAV; the separation is measured on the true positions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from couav.agent.services import orca
+from couav.agent.services.base import Intent, Own, Peers
+from couav.agent.services.collision import CollisionAvoidance, min_separation
+from couav.agent.services.config import (
+    CollisionConfig,
+    ConnectivityConfig,
+    DivergenceConfig,
+    services_from_mapping,
+)
+from couav.agent.services.connectivity import (
+    ConnectivityMaintenance,
+    components,
+    connected,
+    first_disconnection,
+    runaways,
+)
+from couav.agent.services.divergence import DivergenceWatch, deviation
+from couav.errors import ValidationError
+
+
+def P(*xs):
+    return np.array(xs, float)
+
+
+def peers(ids, pos, vel=None, target=None, speed=None, avoids=True, held=None, age=0.0):
+    n = len(ids)
+    pos = np.array([np.r_[p, 10.0][:3] if len(p) == 2 else p for p in pos], float)
+    vel = np.zeros((n, 3)) if vel is None else np.array([np.r_[v, 0.0][:3] for v in vel], float)
+    tgt = np.full((n, 3), np.nan)
+    if target is not None:
+        for i, t in enumerate(target):
+            if t is not None:
+                tgt[i] = np.r_[t, 10.0][:3]
+    spd = np.full(n, np.nan) if speed is None else np.array(speed, float)
+    return Peers(
+        tuple(ids),
+        pos,
+        vel,
+        tgt,
+        spd,
+        np.full(n, age),
+        np.ones(n, bool),
+        np.full(n, avoids, bool),
+        np.zeros(n, bool) if held is None else np.array(held, bool),
+    )
+
+
+def own(pos, vel=(0, 0), uid="me", period=0.25, lag=0.05):
+    return Own(uid, np.r_[pos, 10.0], np.r_[vel, 0.0], True, 0.0, 1.0, period, lag)
+
+
+def goto(target, speed=5.0, start=None, since=-100.0):
+    t = np.r_[target, 10.0]
+    s = None if start is None else np.r_[start, 10.0]
+    return Intent("goto", t, speed, None, s, "goto", since)
+
+
+# ---- the rule: the same side for both of a pair, from mirrored inputs --------------------------
+
+
+def test_a_head_on_pair_takes_the_same_side_and_each_keeps_the_other_on_its_left():
+    # a east-bound at (0, 0), b west-bound at (30, 0): mirror images of each other
+    la, side_a = orca.pair_line((30, 0), (10, 0), (5, 0), 8.0, 0.5, 2.0)
+    lb, side_b = orca.pair_line((-30, 0), (-10, 0), (-5, 0), 8.0, 0.5, 2.0)
+    assert side_a == side_b == "right"
+    va = orca.solve([la], (5, 0), 5.0)
+    vb = orca.solve([lb], (-5, 0), 5.0)
+    assert va[1] < -0.5 and vb[1] > 0.5  # a turns south (its right), b north (its right)
+    assert va == pytest.approx(-vb)  # mirror images: neither decides for the other
+
+
+def test_the_side_does_not_hang_on_noise_near_the_line_between_them():
+    sides = {orca.pair_line((30, e), (10, 0), (5, 0), 8.0, 0.5, 2.0)[1] for e in (-0.3, 0, 0.3)}
+    assert sides == {"right"}
+    # a pair already passing clear on its left keeps that side
+    _, side = orca.pair_line((30, -12), (10, 0), (5, 0), 8.0, 0.5, 2.0)
+    assert side == "left"
+
+
+def test_a_pair_hovering_inside_the_radius_stays_put_and_one_too_close_gets_apart():
+    line, side = orca.pair_line((7, 0), (0, 0), (0, 0), 8.0, 0.5, 2.0, hard_radius=5.0)
+    assert side == "keep" and not orca.violates(line, 0.0, 0.0)  # hovering is fine
+    assert orca.violates(line, 1.0, 0.0)  # closing in is not
+    line, side = orca.pair_line((3, 0), (0, 0), (0, 0), 8.0, 0.5, 2.0, hard_radius=5.0)
+    assert side == "apart" and orca.violates(line, 0.0, 0.0)
+
+
+def test_closest_approach_of_crossing_and_parallel_tracks():
+    t, d = orca.closest_approach((10, -10), (1, -1), horizon=60)  # both at (10, 0) at t=10
+    assert t == pytest.approx(10.0) and d == pytest.approx(0.0, abs=1e-9)
+    t, d = orca.closest_approach((0, 3), (0, 0), horizon=60)
+    assert t == 0.0 and d == pytest.approx(3.0)
+    t, d = orca.closest_approach((100, 0), (2, 0), horizon=10)
+    assert t == 10.0 and d == pytest.approx(80.0)
+
+
+# ---- the service -------------------------------------------------------------------------------
+
+
+def test_a_clear_way_goes_on_and_a_conflict_is_a_sidestep_to_the_right():
+    svc = CollisionAvoidance(CollisionConfig(min_sep_m=5.0))
+    far = peers(["b"], [(0, 200)])
+    assert svc.decide(own((0, 0)), far, goto((40, 0)), 0.0).go
+    b = peers(["b"], [(34, 0)], vel=[(-5, 0)])
+    d = svc.decide(own((0, 0), (5, 0)), b, goto((40, 0)), 0.0)
+    assert d.verdict == "sidestep" and d.by == "collision" and "b" in d.reason
+    assert d.point[1] < 0 and d.point[0] > 0  # ahead, to its right (south of an east-bound)
+    assert d.data["sides"] == ["right"]
+    assert d.data["radius_m"] > 5.0 + 3.5  # min_sep + the position uncertainty + the reaction
+
+
+def test_a_neighbour_on_the_ground_or_far_above_is_no_conflict():
+    svc = CollisionAvoidance(CollisionConfig())
+    b = peers(["b"], [(20, 0, 10)], vel=[(-5, 0)])
+    grounded = Peers(
+        *(b.ids, b.pos, b.vel, b.target, b.speed, b.age_s), np.zeros(1, bool), b.avoids, b.held
+    )
+    assert svc.decide(own((0, 0), (5, 0)), grounded, goto((40, 0)), 0.0).go
+    high = peers(["b"], [(20, 0, 40)], vel=[(-5, 0)])
+    assert svc.decide(own((0, 0), (5, 0)), high, goto((40, 0)), 0.0).go
+
+
+def test_the_radius_grows_with_reaction_time_and_status_age_not_with_a_test():
+    svc = CollisionAvoidance(CollisionConfig(min_sep_m=5.0, position_uncertainty_m=2.0))
+    fast, slow = own((0, 0), period=1.0, lag=0.2), own((0, 0), period=0.1, lag=0.02)
+    r_fast = svc.radius(fast, np.array([10.0]), np.array([1.0]))[0]
+    r_slow = svc.radius(slow, np.array([10.0]), np.array([0.1]))[0]
+    assert r_slow == pytest.approx(5 + 2 + 10 * 0.12 + 0.5 * 0.01)
+    assert r_fast == pytest.approx(5 + 2 + 10 * 1.2 + 0.5 * 1.0)
+
+
+def test_a_neighbour_that_does_not_avoid_is_cleared_alone():
+    svc = CollisionAvoidance(CollisionConfig())
+    coop = svc.decide(own((0, 0), (5, 0)), peers(["b"], [(30, 0)], [(-5, 0)]), goto((60, 0)), 0)
+    alone = svc.decide(
+        own((0, 0), (5, 0)), peers(["b"], [(30, 0)], [(-5, 0)], avoids=False), goto((60, 0)), 0
+    )
+    assert alone.point[1] < coop.point[1] < 0  # the whole avoidance, not half: farther right
+
+
+# ---- closed loop on point masses ---------------------------------------------------------------
+
+
+def fly(starts, targets, *, hover=(), period=0.5, lag=0.2, gps=1.0, seed=0, speed=5.0, a=1.0):
+    """Fly point masses to their targets with every agent's collision service deciding at its
+    status period; returns (the smallest true separation, when all were within 1 m of their
+    targets, or None, how many times any UAV went from steering to its command and back)."""
+    rng = np.random.default_rng(seed)
+    n, dt = len(starts), 0.05
+    p, v = np.array(starts, float), np.zeros((len(starts), 2))
+    tgt = np.array(targets, float)
+    aim, aim_speed = tgt.copy(), np.full(n, speed)
+    svc = [CollisionAvoidance(CollisionConfig(min_sep_m=5.0, accel_mps2=a)) for _ in range(n)]
+    bias = rng.normal(0.0, gps, (n, 2))
+    seen = (p.copy(), v.copy(), 0.0)  # the statuses every agent has of the others
+    pending: list[tuple[float, int, np.ndarray, float]] = []
+    t, next_decision, d_min, flips = 0.0, 0.0, math.inf, 0
+    was = [False] * n
+    while t < 120.0:
+        if t >= next_decision:
+            next_decision += period
+            sp, sv, st = seen
+            for i in range(n):
+                it = (
+                    Intent("hold", np.r_[tgt[i], 10.0], None, None, None, "hover")
+                    if i in hover
+                    else goto(tgt[i], speed)
+                )
+                others = [j for j in range(n) if j != i]
+                age = t - st
+                pe = peers(
+                    [f"u{j}" for j in others],
+                    [sp[j] + bias[j] + sv[j] * age for j in others],
+                    [sv[j] for j in others],
+                    age=age,
+                )
+                me = Own(
+                    f"u{i}",
+                    np.r_[p[i] + bias[i], 10.0],
+                    np.r_[v[i], 0.0],
+                    True,
+                    t,
+                    1.0,
+                    period,
+                    lag,
+                )
+                d = svc[i].decide(me, pe, it, t)
+                steering = not d.go
+                flips += steering != was[i] and not steering
+                was[i] = steering
+                point = tgt[i] if d.go else (p[i] if d.verdict == "hold" else d.point[:2] - bias[i])
+                pending.append((t + lag, i, np.array(point, float), d.speed or speed))
+            seen = (p.copy(), v.copy(), t)
+        for item in [x for x in pending if x[0] <= t]:
+            aim[item[1]], aim_speed[item[1]] = item[2], item[3]
+        pending = [x for x in pending if x[0] > t]
+        for i in range(n):  # a position controller: fly to the aim, brake to arrive, accel-limited
+            d = aim[i] - p[i]
+            dist = float(np.linalg.norm(d))
+            want = d / dist * min(aim_speed[i], math.sqrt(2 * a * dist), dist) if dist > 1e-6 else 0
+            dv = want - v[i]
+            ndv = float(np.linalg.norm(dv))
+            v[i] += dv * min(1.0, a * dt / ndv) if ndv > 0 else 0
+        p += v * dt
+        t += dt
+        d_min = min(d_min, min_separation(p))
+        if (np.linalg.norm(p - tgt, axis=1) < 1.0).all():
+            return d_min, t, flips
+    return d_min, None, flips
+
+
+SCENARIOS = {
+    "head-on": ([(0, 30), (34, 30)], [(40, 30), (-6, 30)], ()),  # the issue's deadlock
+    "crossing": ([(-30, 0), (0, -30)], [(30, 0), (0, 30)], ()),
+    "overtaking": ([(0, 0), (12, 0)], [(80, 0), (40, 0)], ()),
+    "four through the centre": (
+        [(0, 0), (40, 0), (40, 40), (0, 40)],
+        [(40, 40), (0, 40), (0, 0), (40, 0)],
+        (),
+    ),
+    "hovering on the path": ([(0, 0), (30, 0)], [(60, 0), (30, 0)], (1,)),
+}
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("period,lag", [(0.25, 0.05), (1.0, 0.3)])
+def test_every_encounter_keeps_the_minimum_and_everyone_arrives(name, period, lag):
+    starts, targets, hover = SCENARIOS[name]
+    d_min, arrived, flips = fly(starts, targets, hover=hover, period=period, lag=lag)
+    assert arrived is not None and arrived < 60.0, (name, d_min)
+    assert d_min >= 5.0, (name, d_min)
+    assert flips <= 2 * len(starts), (name, flips)  # no oscillation between steering and going
+
+
+def test_without_the_service_the_same_moves_collide():
+    """The scenarios are real conflicts: flown straight, each comes closer than the minimum."""
+    for name, (starts, targets, hover) in SCENARIOS.items():
+        p, t = np.array(starts, float), np.array(targets, float)
+        s = np.linspace(0.0, 1.0, 400)[:, None, None]
+        track = p[None] + (t - p)[None] * s  # straight lines, the same pace (hover: stays)
+        for i in hover:
+            track[:, i] = p[i]
+        assert min(min_separation(q) for q in track) < 5.0, name
+
+
+# ---- connectivity ------------------------------------------------------------------------------
+
+
+def test_link_graph_components_and_the_look_ahead():
+    pos = np.array([[0, 0], [40, 0], [90, 0]], float)
+    assert connected(pos, 50.0) and not connected(pos, 45.0)
+    assert components(np.linalg.norm(pos[:, None] - pos[None], axis=-1) <= 45) == [[0, 1], [2]]
+    target = np.array([[np.nan, np.nan], [100, 0], [np.nan, np.nan]])
+    speed = np.array([0, 5, 0], float)
+    held = np.zeros(3, bool)
+    pos3 = np.array([[0, 0], [20, 0], [0, 20]], float)
+    t = first_disconnection(pos3, target, speed, held, 40.0, 20.0)
+    assert t == pytest.approx(4.5)  # b passes 40 m from a and c
+    assert runaways(("a", "b", "c"), pos3, target, speed, held, 40.0, 20.0) == ["b"]
+
+
+def test_a_move_that_would_disconnect_is_refused_or_held_and_released_when_followed():
+    svc = ConnectivityMaintenance(ConnectivityConfig(comm_range_m=40.0))
+    others = peers(["a", "c"], [(0, 0), (0, 20)])
+    me = own((20, 0))
+    refused = svc.admit(me, others, goto((100, 0)))
+    assert refused.verdict == "refuse" and "beyond the communication range 40 m" in refused.reason
+    assert svc.admit(me, others, goto((30, 0))).go
+    assert svc.decide(me, others, goto((100, 0)), 0.0).verdict == "hold"
+    following = peers(["a", "c"], [(0, 0), (0, 20)], target=[(80, 0), (80, 20)], speed=[5, 5])
+    assert svc.decide(me, following, goto((100, 0)), 1.0).go
+    svc.comm_range = None  # no range: the service is off
+    assert svc.decide(me, others, goto((100, 0)), 2.0).go
+
+
+def test_a_fleet_already_apart_is_not_frozen():
+    svc = ConnectivityMaintenance(ConnectivityConfig(comm_range_m=40.0))
+    assert svc.decide(own((0, 0)), peers(["a"], [(100, 0)]), goto((200, 0)), 0.0).go
+
+
+# ---- divergence --------------------------------------------------------------------------------
+
+
+def test_divergence_reissues_then_gives_up():
+    assert deviation(P(50, 4), P(0, 0), P(100, 0)) == pytest.approx(4.0)
+    assert deviation(P(-3, 4), P(0, 0), P(100, 0)) == pytest.approx(5.0)
+    svc = DivergenceWatch(DivergenceConfig(threshold_m=3.0, max_reissues=2, settle_s=3.0))
+    leg = goto((100, 0), start=(0, 0))
+    pushed = own((50, 6), (0.3, 2.0))
+    # a re-issued move gets the time to turn onto it: speed / accel (5 s at 5 m/s and 1 m/s^2)
+    assert svc.decide(pushed, Peers.none(), leg, 0.0).verdict == "reissue"
+    assert svc.decide(pushed, Peers.none(), leg, 4.0).go  # turning onto it
+    assert svc.decide(pushed, Peers.none(), leg, 6.0).verdict == "reissue"
+    assert svc.decide(pushed, Peers.none(), leg, 12.0).verdict == "unrecoverable"
+    homing = own((50, 6), (4.9, -0.6))  # off its segment but flying to its target at speed
+    assert DivergenceWatch(DivergenceConfig()).decide(homing, Peers.none(), leg, 0.0).go
+    # just after a sidestep across its leg the UAV still drifts: not judged while it turns
+    fresh = goto((100, 0), start=(50, 0), since=0.0)
+    drifting = own((50, 6), (0.0, 4.0))
+    assert DivergenceWatch(DivergenceConfig()).decide(drifting, Peers.none(), fresh, 3.0).go
+
+
+# ---- configuration -----------------------------------------------------------------------------
+
+
+def test_the_services_table_defaults_shorthands_and_errors():
+    c = services_from_mapping(None)
+    assert c.collision.enabled and c.collision.min_sep_m == 5.0
+    assert c.connectivity.enabled and c.connectivity.comm_range_m is None
+    c = services_from_mapping({"collision": False, "connectivity": {"comm_range_m": 80}})
+    assert not c.collision.enabled and c.connectivity.comm_range_m == 80
+    with pytest.raises(ValidationError, match="services.collision.min_sep_m"):
+        services_from_mapping({"collision": {"min_sep_m": -1}})
+    with pytest.raises(ValidationError, match="min_sepp"):
+        services_from_mapping({"collision": {"min_sepp": 3}})

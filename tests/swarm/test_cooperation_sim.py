@@ -1,0 +1,517 @@
+"""The agents protect their UAVs themselves: ``couav sim``, four ``couav agent`` processes and
+commands (a Fleet that only sends commands, as ``couav cmd`` does, and ``couav cmd`` itself); no
+application-side service, no ground station logic.
+
+Separations are measured on the simulator's TRUE positions (``couav sim --record``: one
+``uavN.truth.csv`` per vehicle, on the simulator's clock, which is the vehicles' boot clock),
+never on what the agents saw: GPS puts every reported position a metre or two off, and the
+agents must keep ``min_sep`` through that. One simulator and one set of agents serve every test
+of the module (in order: the UAVs fly on from where the previous test left them).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import couav
+from couav.records import read_record
+from couav.supervise import Supervisor, free_udp_block
+from couav.swarm.validate import check_task
+from couav.transport.config import BusConfig, free_port
+
+pytestmark = pytest.mark.slow
+
+SPEEDUP = 5.0
+MIN_SEP = 5.0  # the agents' default
+UAVS = ("uav1", "uav2", "uav3", "uav4")
+ALT = 10.0
+PARK = {"uav1": (-30, -40), "uav2": (-10, -40), "uav3": (10, -40), "uav4": (30, -40)}
+
+
+class World:
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.sup = Supervisor(root / "logs")
+        self.rendezvous = free_port()
+        self.env = {"COUAV_RENDEZVOUS": str(self.rendezvous)}
+        self.base = free_udp_block(len(UAVS))
+        from importlib.resources import files
+
+        vehicle = json.loads(files("couav.energy").joinpath("vehicles/quad-3s.json").read_text())
+        vehicle["name"], vehicle["battery"]["capacity_mah"] = "quad-3s-test", 60000
+        vehicle["nav"]["acceptance_radius_m"] = 0.5  # as in test_fleet_sim: the agent's 1 m
+        (root / "quad-test.json").write_text(json.dumps(vehicle))
+        self.truth = root / "truth"
+        self.sim = self.sup.couav(
+            "sim",
+            "sim",
+            "--uavs",
+            str(len(UAVS)),
+            "--base-port",
+            str(self.base),
+            "--speedup",
+            str(SPEEDUP),
+            "--spacing",
+            "10",
+            "--type",
+            str(root / "quad-test.json"),
+            "--record",
+            str(self.truth),
+            env=self.env,
+        )
+        self.sim.wait_for(rf"uav{len(UAVS)} system_id={len(UAVS)}", 30)
+        self.agents = {}
+        for i, u in enumerate(UAVS, 1):
+            self.agents[u] = self.sup.couav(
+                f"agent-{u}",
+                "agent",
+                "--id",
+                u,
+                "--autopilot",
+                f"udpin://127.0.0.1:{self.base + i}",
+                "--record",
+                str(root / "rec" / u),
+                "--status-rate",
+                "20",
+                env=self.env,
+            )
+        for u in UAVS:
+            self.agents[u].wait_for(rf"couav agent {u} connected", 60)
+
+    def fleet(self) -> couav.Fleet:
+        return couav.Fleet(BusConfig.local(self.rendezvous), name="test", command_timeout=10)
+
+    def truth_between(self, vt0: float, vt1: float, uavs=UAVS) -> dict[str, tuple]:
+        """Each UAV's true (t, position) on the simulator's clock within [vt0, vt1]."""
+        time.sleep(0.6)  # the records are flushed every 0.5 s
+        out = {}
+        for u in uavs:
+            r = read_record(self.truth / f"{u}.truth.csv")
+            t, p = np.asarray(r.t, float), r.local_position()
+            keep = (t >= vt0) & (t <= vt1)
+            out[u] = (t[keep], p[keep])
+        return out
+
+    def close(self) -> None:
+        self.sup.stop_all()
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    w = World(tmp_path_factory.mktemp("coop"))
+    try:
+        asyncio.run(_take_off(w))
+        yield w
+    finally:
+        w.close()
+
+
+async def _take_off(w: World) -> None:
+    async with w.fleet() as fleet:
+        await fleet.wait_for_uavs(UAVS, timeout=60)
+        res = await fleet.takeoff("all", alt=ALT, wait="done", timeout=90)
+        assert all(r.ok for r in res.values()), res
+
+
+def closest(truth: dict[str, tuple]) -> tuple[float, tuple[str, str]]:
+    """The smallest true 3-D distance of any pair (tracks interpolated on a common time base)."""
+    best = (np.inf, ("", ""))
+    ids = sorted(truth)
+    for i, a in enumerate(ids):
+        for b in ids[i + 1 :]:
+            (ta, pa), (tb, pb) = truth[a], truth[b]
+            t = np.union1d(ta, tb)
+            t = t[(t >= max(ta[0], tb[0])) & (t <= min(ta[-1], tb[-1]))]
+            qa = np.column_stack([np.interp(t, ta, pa[:, k]) for k in range(3)])
+            qb = np.column_stack([np.interp(t, tb, pb[:, k]) for k in range(3)])
+            d = float(np.linalg.norm(qa - qb, axis=1).min())
+            if d < best[0]:
+                best = (d, (a, b))
+    return best
+
+
+def vt_now(fleet, uavs=UAVS) -> float:
+    return max(fleet.status(u).vt for u in uavs)
+
+
+async def fly_all(fleet, targets: dict, speeds: dict | None = None, timeout: float = 60.0):
+    """Send every UAV its go-to at once (fleet frame, east/north; 5 m/s unless ``speeds`` says
+    otherwise); wait until each is done."""
+    speeds = speeds or {}
+    res = await asyncio.gather(
+        *(
+            fleet.goto_enu(
+                u, *targets[u], alt=ALT, speed=speeds.get(u, 5.0), wait="done", timeout=timeout
+            )
+            for u in targets
+        ),
+        return_exceptions=True,
+    )
+    assert all(getattr(r, "state", None) == "done" for r in res), res
+
+
+async def encounter(
+    fleet, starts: dict, targets: dict, events: list, speeds: dict | None = None
+) -> tuple[float, float]:
+    """Put the UAVs at ``starts`` (the others parked away), then send them all to ``targets`` at
+    once; the vehicle times the moves began and ended (every UAV back within 3 m of its target:
+    one that arrived first may have stepped aside for another since)."""
+    await fleet.wait_for_uavs(UAVS, timeout=10)
+    parked = {u: PARK[u] for u in UAVS if u not in starts}
+    await fly_all(fleet, {**starts, **parked})
+    await asyncio.sleep(1.0)
+    del events[:]
+    vt0 = vt_now(fleet)
+    await fly_all(fleet, targets, speeds)
+
+    def there() -> bool:
+        return all(np.linalg.norm(fleet.position(u)[:2] - targets[u]) < 3.0 for u in targets)
+
+    await fleet.until(there, 20.0, "every UAV back at its target")
+    return vt0, vt_now(fleet)
+
+
+SCENARIOS = {
+    # the issue's deadlock: uav1 (0,30)->(40,30), uav2 (34,30)->(-6,30)
+    "head-on": ({"uav1": (0, 30), "uav2": (34, 30)}, {"uav1": (40, 30), "uav2": (-6, 30)}),
+    "crossing": ({"uav1": (-30, 40), "uav2": (0, 10)}, {"uav1": (30, 40), "uav2": (0, 70)}),
+    # uav1 at 5 m/s catches up with uav2 at 2 m/s on the same line
+    "overtaking": (
+        {"uav1": (-20, 40), "uav2": (-8, 40)},
+        {"uav1": (60, 40), "uav2": (30, 40)},
+        {"uav2": 2.0},
+    ),
+    "four corners through the centre": (
+        {"uav1": (-20, 20), "uav2": (20, 20), "uav3": (20, 60), "uav4": (-20, 60)},
+        {"uav1": (20, 60), "uav2": (-20, 60), "uav3": (-20, 20), "uav4": (20, 20)},
+    ),
+}
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_encounters_keep_the_minimum_separation_and_everyone_reaches_its_target(world, name):
+    starts, targets, *speeds = SCENARIOS[name]
+
+    async def go():
+        async with world.fleet() as fleet:
+            events: list = []
+            fleet.on_event(lambda ev: events.append(ev))
+            vt0, vt1 = await encounter(fleet, starts, targets, events, *speeds)
+            ends = {u: fleet.position(u) for u in targets}
+            return vt0, vt1, events, ends
+
+    vt0, vt1, events, ends = asyncio.run(go())
+    d, pair = closest(world.truth_between(vt0, vt1, list(starts)))
+    said = [(e.id, e.kind, e.message) for e in events if e.kind.startswith("collision")]
+    assert d >= MIN_SEP, (name, d, pair, said)
+    assert any(k == "collision_avoid" for _, k, _ in said), said  # a real conflict, resolved
+    assert not any(k == "collision_hold" for _, k, _ in said), said  # by sidestepping: no stall
+    for u, p in ends.items():  # each was done (within 1 m, as its agent saw it); still near it
+        assert np.linalg.norm(p[:2] - np.asarray(targets[u])) < 3.0, (u, p, targets[u])
+    assert vt1 - vt0 < 45.0, (name, vt1 - vt0)  # vehicle seconds; ~15-25 s for these moves
+
+
+def test_a_uav_hovering_on_anothers_path_steps_aside_and_both_end_where_they_belong(world):
+    async def go():
+        async with world.fleet() as fleet:
+            events: list = []
+            fleet.on_event(lambda ev: events.append(ev))
+            starts = {"uav1": (-30, 30), "uav2": (0, 30)}
+            vt0, vt1 = await encounter(fleet, starts, {"uav1": (30, 30)}, events)
+            await asyncio.sleep(3.0)  # uav2 comes back to where it hovers
+            return vt0, vt1, events, fleet.position("uav2")
+
+    vt0, vt1, events, hover = asyncio.run(go())
+    d, _ = closest(world.truth_between(vt0, vt1, ["uav1", "uav2"]))
+    assert d >= MIN_SEP, d
+    kinds = {(e.id, e.kind) for e in events}
+    assert ("uav2", "collision_avoid") in kinds  # the hovering one steps aside too (reciprocal)
+    assert np.linalg.norm(hover[:2] - np.array([0.0, 30.0])) < 2.0, hover
+
+
+def _couav(world, *args, timeout=60):
+    env = dict(os.environ, **world.env)
+    return subprocess.run(
+        [sys.executable, "-m", "couav.cli.main", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+def _set_params(world, **params) -> None:
+    async def go():
+        from couav.transport import keys
+        from couav.transport.schemas import ParamSet
+
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=10)
+            for u in UAVS:
+                fleet.bus.put(keys.param(u), ParamSet(**params, t=time.time()))
+            await asyncio.sleep(1.0)
+
+    asyncio.run(go())
+
+
+def test_a_couav_cmd_goto_that_would_disconnect_the_fleet_is_refused_and_it_stays_connected(
+    world,
+):
+    comm = 60.0
+    asyncio.run(_park(world))
+    _set_params(world, comm_range_m=comm)
+    try:
+        # uav4 told to fly 150 m east of the others: out of everyone's range
+        r = _couav(world, "cmd", "uav4", "goto", "north=-40", "east=180", "--wait", "done")
+        assert r.returncode == 1, (r.stdout, r.stderr)
+        assert "CommandRefused" in r.stdout and "refused: connectivity" in r.stdout, r.stdout
+        assert "beyond the communication range 60 m" in r.stdout, r.stdout
+        # a move that keeps it in range is flown
+        ok = _couav(world, "cmd", "uav4", "goto", "north=-40", "east=45", "--wait", "done")
+        assert ok.returncode == 0 and "uav4: done" in ok.stdout, (ok.stdout, ok.stderr)
+
+        async def positions():
+            async with world.fleet() as fleet:
+                await fleet.wait_for_uavs(UAVS, timeout=10)
+                return {u: fleet.position(u) for u in UAVS}
+
+        pos = asyncio.run(positions())
+        from couav.agent.services.connectivity import connected
+
+        assert connected(np.array([p[:2] for p in pos.values()]), comm), pos
+    finally:
+        _set_params(world, comm_range_m=1e6)
+
+
+async def _park(world) -> None:
+    async with world.fleet() as fleet:
+        await fleet.wait_for_uavs(UAVS, timeout=10)
+        await fly_all(fleet, PARK)
+
+
+def test_a_planned_move_inside_a_task_that_would_break_the_link_is_held_until_it_would_not(
+    world,
+):
+    """The task gives the range (``comm_range_m``, 30 m): uav2 is sent 60 m north at 5 m/s while
+    uav1 and uav3 follow 30 m at 1.5 m/s. Flown as planned uav2 would leave the range of both;
+    its agent holds it (the task stays alive) until the others have come near enough, and the
+    link graph never comes apart."""
+    asyncio.run(_park(world))
+    comm = 30.0
+    moves = {"uav1": (30.0, 1.5), "uav2": (60.0, 5.0), "uav3": (30.0, 1.5)}
+
+    async def go():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=10)
+            frame = fleet.frame
+            here = {u: fleet.position(u) for u in moves}
+            acts = []
+            for u, (north, speed) in moves.items():
+                e, n = here[u][:2]
+                acts += [
+                    {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": ALT},
+                    {
+                        "kind": "goto",
+                        "uav": u,
+                        "step": 1,
+                        "sync": True,
+                        "north": float(n + north),
+                        "east": float(e),
+                        "alt": ALT,
+                        "speed": speed,
+                    },
+                    {"kind": "hold", "uav": u, "step": 2, "sync": False, "hold_s": 1.0},
+                    {"kind": "land", "uav": u, "step": 2, "sync": False},
+                ]
+            o = frame.origin
+            task = check_task(
+                {
+                    "name": "reach",
+                    "origin": {"lat": o.lat, "lon": o.lon, "alt": o.alt},
+                    "start": {
+                        u: {"east": float(p[0]), "north": float(p[1])} for u, p in here.items()
+                    },
+                    "comm_range_m": comm,
+                    "actions": acts,
+                }
+            )
+            events: list = []
+            fleet.on_event(lambda ev: events.append(ev))
+            track: list = []
+            fleet.on_status(lambda st: track.append({u: fleet.position(u) for u in moves}))
+            vt0 = vt_now(fleet)
+            report = await fleet.run(task, timeout=150)
+            return report, events, track, vt0, vt_now(fleet)
+
+    report, events, track, vt0, vt1 = asyncio.run(go())
+    said = [
+        (e.id, e.kind, e.message) for e in events if "connectivity" in e.kind or "task" in e.kind
+    ]
+    assert report.completed, (report.summary(), said)
+    holds = [e for e in events if e.kind == "connectivity_hold"]
+    assert holds and holds[0].id == "uav2" and holds[0].data["task"] == report.task_id, said
+    assert any(e.kind == "connectivity_clear" and e.id == "uav2" for e in events), said
+    from couav.agent.services.connectivity import connected
+
+    apart = [
+        s
+        for s in track
+        if all(p is not None for p in s.values())
+        and not connected(np.array([p[:2] for p in s.values()]), comm)
+    ]
+    assert not apart, f"{len(apart)} of {len(track)} samples disconnected"
+    # and it did fly its 60 m: from the truth, uav2's end is 60 m north of its start
+    truth = world.truth_between(vt0, vt1, ["uav2"])["uav2"][1]
+    assert truth[:, 1].max() - truth[0, 1] > 55.0
+    asyncio.run(_take_off(world))  # the task landed them: up again for the next tests
+
+
+# ---- fence and divergence: the UAV pushed behind its agent's back --------------------------
+
+
+def _sim_udp_ports(pid: int) -> list[int]:
+    """The UDP ports the simulator process has bound (one per vehicle), from /proc."""
+    inodes = []
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            link = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            inodes.append(link[8:-1])
+    ports = {}
+    for line in Path(f"/proc/{pid}/net/udp").read_text().splitlines()[1:]:
+        f = line.split()
+        ports[f[9]] = int(f[1].split(":")[1], 16)
+    return [ports[i] for i in inodes if i in ports]
+
+
+def push(world, system_id: int, lat: float, lon: float) -> None:
+    """What a second ground station or a pilot's stick does: a MAVLink DO_REPOSITION straight to
+    the vehicle, which flies there; its agent is not told."""
+    from pymavlink.dialects.v20 import common as C
+
+    mav = C.MAVLink(None, srcSystem=200, srcComponent=190)
+    msg = mav.command_int_encode(
+        system_id,
+        1,
+        C.MAV_FRAME_GLOBAL_INT,
+        C.MAV_CMD_DO_REPOSITION,
+        0,
+        0,
+        -1.0,
+        0,
+        0,
+        float("nan"),
+        int(round(lat * 1e7)),
+        int(round(lon * 1e7)),
+        float("nan"),
+    )
+    data = msg.pack(mav)
+    ports = _sim_udp_ports(world.sim.pid)
+    assert ports, "no UDP socket of the simulator found"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for port in ports:  # only the vehicle with that system id acts on it
+            sock.sendto(data, ("127.0.0.1", port))
+
+
+def test_a_uav_pushed_off_its_leg_is_brought_back_by_its_agent(world):
+    asyncio.run(_park(world))
+
+    async def go():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=10)
+            events: list = []
+            fleet.on_event(lambda ev: events.append(ev))
+            start = fleet.position("uav3")
+            target = start[:2] + np.array([0.0, 50.0])
+            move = asyncio.ensure_future(
+                fleet.goto_enu("uav3", *target, alt=ALT, speed=5.0, wait="done", timeout=60)
+            )
+            await fleet.until(lambda: fleet.position("uav3")[1] - start[1] > 15, 20, "under way")
+            p = fleet.position("uav3")
+            lat, lon, _ = fleet.frame.to_geodetic(float(p[0]) + 15.0, float(p[1]), 0.0)
+            push(world, 3, float(lat), float(lon))
+            ack = await move
+            return ack, events, fleet.position("uav3"), target
+
+    ack, events, end, target = asyncio.run(go())
+    reissues = [e for e in events if e.kind == "divergence_reissue" and e.id == "uav3"]
+    assert reissues and reissues[0].data["deviation_m"] > 3.0, [(e.kind, e.message) for e in events]
+    assert ack.state == "done" and np.linalg.norm(end[:2] - target) < 1.5
+
+
+def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
+    """A task with a geofence (sent with the task): uav4 flies a leg inside it; mid-leg something
+    pushes the vehicle toward the outside behind its agent's back. The agent holds it inside the
+    fence, then (the fence action ``resume``) flies the task on: the task completes and no
+    position the agent reported was outside the fence."""
+    asyncio.run(_park(world))
+
+    async def go():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=10)
+            frame = fleet.frame
+            o = frame.origin
+            p = fleet.position("uav4")
+            e, n = float(p[0]), float(p[1])
+            fence = [[e - 15, n - 10], [e + 15, n - 10], [e + 15, n + 60], [e - 15, n + 60]]
+            acts = [
+                {"kind": "takeoff", "uav": "uav4", "step": 0, "sync": True, "alt": ALT},
+                {
+                    "kind": "goto",
+                    "uav": "uav4",
+                    "step": 1,
+                    "sync": True,
+                    "north": n + 50,
+                    "east": e,
+                    "alt": ALT,
+                    "speed": 4,
+                },
+                {"kind": "land", "uav": "uav4", "step": 2, "sync": False},
+            ]
+            task = check_task(
+                {
+                    "name": "fenced",
+                    "origin": {"lat": o.lat, "lon": o.lon, "alt": o.alt},
+                    "start": {"uav4": {"east": e, "north": n}},
+                    "geofence": {"polygon": fence, "max_alt": 30},
+                    "actions": acts,
+                }
+            )
+            events: list = []
+            fleet.on_event(lambda ev: events.append(ev))
+            seen: list = []
+            fleet.on_status(
+                lambda st: seen.append(fleet.position("uav4")) if st.id == "uav4" else None
+            )
+            run = asyncio.ensure_future(fleet.run(task, timeout=120))
+            await fleet.until(lambda: fleet.position("uav4")[1] - n > 15, 30, "uav4 under way")
+            q = fleet.position("uav4")
+            lat, lon, _ = frame.to_geodetic(float(q[0]) + 40.0, float(q[1]), 0.0)  # 25 m outside
+            push(world, 4, float(lat), float(lon))
+            report = await run
+            return report, events, seen, fence
+
+    report, events, seen, fence = asyncio.run(go())
+    said = [(e.id, e.kind, e.message) for e in events if e.id == "uav4"]
+    assert report.completed, (report.summary(), said)
+    holds = [e for e in events if e.kind == "geofence_hold" and e.id == "uav4"]
+    assert holds and holds[0].data.get("task") == report.task_id, said
+    assert not any(e.kind == "geofence_breach" for e in events), said
+    from shapely.geometry import Point, Polygon
+
+    poly = Polygon(fence)
+    outside = [s for s in seen if s is not None and not poly.buffer(0.5).covers(Point(s[:2]))]
+    assert not outside, (outside[:3], said)
+    asyncio.run(_take_off(world))
