@@ -320,7 +320,7 @@ class Flight:
         tel = self._flying("trajectory")
         home = tel.home
         frame = c.trajectory_frame(a, home)
-        c.check_target(a, tel.position, home, self.params)
+        c.check_target(a, tel.position, home, self.params, fences=self.fences)
         path = TimedPath(a.points, a.alt)
         clock = ReferenceClock(a.tolerance_s or TRAJECTORY_TOLERANCE_S)
         sync = self.timeline_sync
@@ -335,18 +335,26 @@ class Flight:
         last_vt = None
         wall0 = time.monotonic()
         self.following = True
+        held0 = self._held_s()
         try:
             while True:
                 tel = self.ap.telemetry()
                 if not tel.connected:
                     raise AutopilotError("trajectory: the autopilot link was lost")
                 self._not_taken_over(tel, "trajectory")
+                failure = self._failure()
+                if failure is not None:
+                    raise failure
+                held = self._held_s() - held0  # held or steered by the safety services
                 # the position's own time: the reference is where the UAV should have been when
                 # it was where telemetry says (an extrapolated clock runs ahead while the
                 # vehicle's slips, and would read as lag)
                 vt = tel.stamp_s if tel.stamp_s is not None else (tel.vehicle_time_s or 0.0)
                 vt = max(vt, last_vt or vt)  # never back
-                if vt - vt_start + lead > limit or time.monotonic() - wall0 > 3 * limit + 10:
+                if (
+                    vt - vt_start + lead - held > limit
+                    or time.monotonic() - wall0 > 3 * (limit + held) + 10
+                ):
                     raise CouavTimeout(f"trajectory not flown within {limit:.0f} s")
                 here = np.array(frame.to_enu(tel.lat, tel.lon, tel.alt), float)
                 if vt >= vt_start:

@@ -6,13 +6,14 @@ Separations are measured on the simulator's TRUE positions (``couav sim --record
 ``uavN.truth.csv`` per vehicle, on the simulator's clock, which is the vehicles' boot clock),
 never on what the agents saw: GPS puts every reported position a metre or two off, and the
 agents must keep ``min_sep`` through that. One simulator and one set of agents serve every test
-of the module (in order: the UAVs fly on from where the previous test left them).
+of the module (in order: the UAVs fly on from where the previous test left them). The world and
+the encounters are ``bench/cooperation.py``'s, which flies the same scenarios with the services
+off for comparison.
 """
 
 from __future__ import annotations
 
 import asyncio
-import json
 import os
 import socket
 import subprocess
@@ -23,190 +24,44 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import couav
-from couav.records import read_record
-from couav.supervise import Supervisor, free_udp_block
+from bench.cooperation import (
+    ALT,
+    MIN_SEP,
+    PARK,
+    SCENARIOS,
+    UAVS,
+    World,
+    closest,
+    encounter,
+    fly_all,
+    vt_now,
+)
 from couav.swarm.validate import check_task
-from couav.transport.config import BusConfig, free_port
 
 pytestmark = pytest.mark.slow
 
 SPEEDUP = 5.0
-MIN_SEP = 5.0  # the agents' default
-UAVS = ("uav1", "uav2", "uav3", "uav4")
-ALT = 10.0
-PARK = {"uav1": (-30, -40), "uav2": (-10, -40), "uav3": (10, -40), "uav4": (30, -40)}
-
-
-class World:
-    def __init__(self, root: Path) -> None:
-        self.root = root
-        self.sup = Supervisor(root / "logs")
-        self.rendezvous = free_port()
-        self.env = {"COUAV_RENDEZVOUS": str(self.rendezvous)}
-        self.base = free_udp_block(len(UAVS))
-        from importlib.resources import files
-
-        vehicle = json.loads(files("couav.energy").joinpath("vehicles/quad-3s.json").read_text())
-        vehicle["name"], vehicle["battery"]["capacity_mah"] = "quad-3s-test", 60000
-        vehicle["nav"]["acceptance_radius_m"] = 0.5  # as in test_fleet_sim: the agent's 1 m
-        (root / "quad-test.json").write_text(json.dumps(vehicle))
-        self.truth = root / "truth"
-        self.sim = self.sup.couav(
-            "sim",
-            "sim",
-            "--uavs",
-            str(len(UAVS)),
-            "--base-port",
-            str(self.base),
-            "--speedup",
-            str(SPEEDUP),
-            "--spacing",
-            "10",
-            "--type",
-            str(root / "quad-test.json"),
-            "--record",
-            str(self.truth),
-            env=self.env,
-        )
-        self.sim.wait_for(rf"uav{len(UAVS)} system_id={len(UAVS)}", 30)
-        self.agents = {}
-        for i, u in enumerate(UAVS, 1):
-            self.agents[u] = self.sup.couav(
-                f"agent-{u}",
-                "agent",
-                "--id",
-                u,
-                "--autopilot",
-                f"udpin://127.0.0.1:{self.base + i}",
-                "--record",
-                str(root / "rec" / u),
-                "--status-rate",
-                "20",
-                env=self.env,
-            )
-        for u in UAVS:
-            self.agents[u].wait_for(rf"couav agent {u} connected", 60)
-
-    def fleet(self) -> couav.Fleet:
-        return couav.Fleet(BusConfig.local(self.rendezvous), name="test", command_timeout=10)
-
-    def truth_between(self, vt0: float, vt1: float, uavs=UAVS) -> dict[str, tuple]:
-        """Each UAV's true (t, position) on the simulator's clock within [vt0, vt1]."""
-        time.sleep(0.6)  # the records are flushed every 0.5 s
-        out = {}
-        for u in uavs:
-            r = read_record(self.truth / f"{u}.truth.csv")
-            t, p = np.asarray(r.t, float), r.local_position()
-            keep = (t >= vt0) & (t <= vt1)
-            out[u] = (t[keep], p[keep])
-        return out
-
-    def close(self) -> None:
-        self.sup.stop_all()
 
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    w = World(tmp_path_factory.mktemp("coop"))
+    w = World(tmp_path_factory.mktemp("coop"), SPEEDUP)
     try:
-        asyncio.run(_take_off(w))
+        asyncio.run(w.take_off())
         yield w
     finally:
         w.close()
 
 
-async def _take_off(w: World) -> None:
-    async with w.fleet() as fleet:
-        await fleet.wait_for_uavs(UAVS, timeout=60)
-        res = await fleet.takeoff("all", alt=ALT, wait="done", timeout=90)
-        assert all(r.ok for r in res.values()), res
-
-
-def closest(truth: dict[str, tuple]) -> tuple[float, tuple[str, str]]:
-    """The smallest true 3-D distance of any pair (tracks interpolated on a common time base)."""
-    best = (np.inf, ("", ""))
-    ids = sorted(truth)
-    for i, a in enumerate(ids):
-        for b in ids[i + 1 :]:
-            (ta, pa), (tb, pb) = truth[a], truth[b]
-            t = np.union1d(ta, tb)
-            t = t[(t >= max(ta[0], tb[0])) & (t <= min(ta[-1], tb[-1]))]
-            qa = np.column_stack([np.interp(t, ta, pa[:, k]) for k in range(3)])
-            qb = np.column_stack([np.interp(t, tb, pb[:, k]) for k in range(3)])
-            d = float(np.linalg.norm(qa - qb, axis=1).min())
-            if d < best[0]:
-                best = (d, (a, b))
-    return best
-
-
-def vt_now(fleet, uavs=UAVS) -> float:
-    return max(fleet.status(u).vt for u in uavs)
-
-
-async def fly_all(fleet, targets: dict, speeds: dict | None = None, timeout: float = 60.0):
-    """Send every UAV its go-to at once (fleet frame, east/north; 5 m/s unless ``speeds`` says
-    otherwise); wait until each is done."""
-    speeds = speeds or {}
-    res = await asyncio.gather(
-        *(
-            fleet.goto_enu(
-                u, *targets[u], alt=ALT, speed=speeds.get(u, 5.0), wait="done", timeout=timeout
-            )
-            for u in targets
-        ),
-        return_exceptions=True,
-    )
-    assert all(getattr(r, "state", None) == "done" for r in res), res
-
-
-async def encounter(
-    fleet, starts: dict, targets: dict, events: list, speeds: dict | None = None
-) -> tuple[float, float]:
-    """Put the UAVs at ``starts`` (the others parked away), then send them all to ``targets`` at
-    once; the vehicle times the moves began and ended (every UAV back within 3 m of its target:
-    one that arrived first may have stepped aside for another since)."""
-    await fleet.wait_for_uavs(UAVS, timeout=10)
-    parked = {u: PARK[u] for u in UAVS if u not in starts}
-    await fly_all(fleet, {**starts, **parked})
-    await asyncio.sleep(1.0)
-    del events[:]
-    vt0 = vt_now(fleet)
-    await fly_all(fleet, targets, speeds)
-
-    def there() -> bool:
-        return all(np.linalg.norm(fleet.position(u)[:2] - targets[u]) < 3.0 for u in targets)
-
-    await fleet.until(there, 20.0, "every UAV back at its target")
-    return vt0, vt_now(fleet)
-
-
-SCENARIOS = {
-    # the issue's deadlock: uav1 (0,30)->(40,30), uav2 (34,30)->(-6,30)
-    "head-on": ({"uav1": (0, 30), "uav2": (34, 30)}, {"uav1": (40, 30), "uav2": (-6, 30)}),
-    "crossing": ({"uav1": (-30, 40), "uav2": (0, 10)}, {"uav1": (30, 40), "uav2": (0, 70)}),
-    # uav1 at 5 m/s catches up with uav2 at 2 m/s on the same line
-    "overtaking": (
-        {"uav1": (-20, 40), "uav2": (-8, 40)},
-        {"uav1": (60, 40), "uav2": (30, 40)},
-        {"uav2": 2.0},
-    ),
-    "four corners through the centre": (
-        {"uav1": (-20, 20), "uav2": (20, 20), "uav3": (20, 60), "uav4": (-20, 60)},
-        {"uav1": (20, 60), "uav2": (-20, 60), "uav3": (-20, 20), "uav4": (20, 20)},
-    ),
-}
-
-
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_encounters_keep_the_minimum_separation_and_everyone_reaches_its_target(world, name):
-    starts, targets, *speeds = SCENARIOS[name]
+    starts, targets, speeds = SCENARIOS[name]
 
     async def go():
         async with world.fleet() as fleet:
             events: list = []
             fleet.on_event(lambda ev: events.append(ev))
-            vt0, vt1 = await encounter(fleet, starts, targets, events, *speeds)
+            vt0, vt1 = await encounter(fleet, starts, targets, events, speeds)
             ends = {u: fleet.position(u) for u in targets}
             return vt0, vt1, events, ends
 
@@ -373,7 +228,7 @@ def test_a_planned_move_inside_a_task_that_would_break_the_link_is_held_until_it
     # and it did fly its 60 m: from the truth, uav2's end is 60 m north of its start
     truth = world.truth_between(vt0, vt1, ["uav2"])["uav2"][1]
     assert truth[:, 1].max() - truth[0, 1] > 55.0
-    asyncio.run(_take_off(world))  # the task landed them: up again for the next tests
+    asyncio.run(world.take_off())  # the task landed them: up again for the next tests
 
 
 # ---- fence and divergence: the UAV pushed behind its agent's back --------------------------
@@ -514,4 +369,4 @@ def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
     poly = Polygon(fence)
     outside = [s for s in seen if s is not None and not poly.buffer(0.5).covers(Point(s[:2]))]
     assert not outside, (outside[:3], said)
-    asyncio.run(_take_off(world))
+    asyncio.run(world.take_off())

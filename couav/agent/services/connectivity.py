@@ -51,34 +51,53 @@ def components(adj: np.ndarray) -> list[list[int]]:
     return out
 
 
+def connected_over(pos: np.ndarray, comm_range: float) -> np.ndarray:
+    """(T,) bool: whether the graph of each of ``pos`` (T, n, 2) is connected. The set reached
+    from UAV 0 grows by one hop per round on every time step at once (a batched matrix
+    product), at most n rounds: no Python loop over time steps or nodes."""
+    if pos.shape[1] < 2:
+        return np.ones(len(pos), bool)
+    d = pos[:, :, None, :2] - pos[:, None, :, :2]
+    adj = ((d * d).sum(axis=-1) <= comm_range * comm_range).astype(np.float32)
+    reach = adj[:, :1, :]  # (T, 1, n): UAV 0 and its neighbours
+    for _ in range(pos.shape[1]):
+        grown = (reach @ adj > 0).astype(np.float32)
+        if np.array_equal(grown, reach):
+            break
+        reach = grown
+    return reach[:, 0, :].all(axis=1)
+
+
 def connected(pos: np.ndarray, comm_range: float) -> bool:
-    return len(pos) < 2 or len(components(adjacency(pos, comm_range))) == 1
+    return bool(connected_over(np.asarray(pos, float)[None], comm_range)[0])
 
 
-def positions_at(pos, target, speed, held, t: float) -> np.ndarray:
-    """Where each UAV is after ``t`` s flying straight to its target at its speed and stopping
-    there (held, or without a target: where it is)."""
-    out = pos.copy()
+def positions_at(pos, target, speed, held, t) -> np.ndarray:
+    """Where each UAV is after ``t`` s (a number, or an array of T times: then (T, n, 2))
+    flying straight to its target at its speed and stopping there (held, or without a target:
+    where it is)."""
+    ts = np.atleast_1d(np.asarray(t, float))
+    out = np.repeat(pos[None], len(ts), axis=0)
     moving = ~held & np.isfinite(target[:, 0]) & (speed > 0)
     if moving.any():
         d = target[moving] - pos[moving]
         dist = np.linalg.norm(d, axis=1)
-        step = np.minimum(dist, speed[moving] * t)
         with np.errstate(invalid="ignore", divide="ignore"):
-            out[moving] = pos[moving] + np.where(
-                dist[:, None] > 1e-9, d / dist[:, None] * step[:, None], 0.0
-            )
-    return out
+            unit = np.where(dist[:, None] > 1e-9, d / dist[:, None], 0.0)
+        step = np.minimum(dist[None, :], speed[moving][None, :] * ts[:, None])  # (T, m)
+        out[:, moving] = pos[moving][None] + unit[None] * step[:, :, None]
+    return out if np.ndim(t) else out[0]
 
 
 def first_disconnection(
     pos, target, speed, held, comm_range: float, horizon: float
 ) -> float | None:
     """The first time within ``horizon`` at which the look-ahead graph is not connected."""
-    for t in np.arange(0.0, horizon + 1e-9, DT_S):
-        if not connected(positions_at(pos, target, speed, held, float(t)), comm_range):
-            return float(t)
-    return None
+    ts = np.arange(0.0, horizon + 1e-9, DT_S)
+    ok = connected_over(positions_at(pos, target, speed, held, ts), comm_range)
+    if ok.all():
+        return None
+    return float(ts[int(np.argmin(ok))])
 
 
 def runaways(ids, pos, target, speed, held, comm_range: float, horizon: float) -> list[str]:
