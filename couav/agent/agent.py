@@ -45,6 +45,7 @@ from couav.agent import commands as c
 from couav.agent.autopilot import Autopilot, LinkLost, Telemetry
 from couav.agent.fence import Fence
 from couav.agent.flight import POLL_S, TAKEOVER, Flight
+from couav.agent.handlers import AgentLink, HandlerFactory, load_factory, make_handler
 from couav.agent.monitor import ExceptionMonitor, Finding
 from couav.agent.params import AgentParams, apply_param_set
 from couav.agent.peers import PeerStatuses
@@ -69,6 +70,7 @@ from couav.transport.schemas import (
     Ping,
     Pong,
     Status,
+    SwarmMsg,
     SyncMsg,
     SyncMsgReply,
     TaskAssignment,
@@ -96,6 +98,7 @@ class AgentConfig:
         10.0  # a command sent longer ago (or ahead) than this is refused as stale
     )
     services: ServicesConfig = field(default_factory=ServicesConfig)
+    handler: str | None = None  # MODULE:FACTORY of the application's handler (agent/handlers.py)
 
     def __post_init__(self) -> None:
         keys.validate_uav_id(self.uav_id)
@@ -131,6 +134,7 @@ class Agent:
         *,
         bus: Bus | None = None,
         peers: PeerStatuses | None = None,
+        handler: HandlerFactory | None = None,
     ) -> None:
         """``bus`` and ``peers``: a session and a peer-status table shared with other agents of
         the same process (:mod:`couav.agent.host`); by default the agent opens its own."""
@@ -149,6 +153,12 @@ class Agent:
         self.autopilot = autopilot
         self.bus: Bus | None = None
         self._sync_msg_handler = sync_msg_handler or (lambda msg: dict(msg.info))
+        # the application's handler (couav agent --handler): loaded now, so that a bad one stops
+        # the agent before it starts; made once the agent is on the bus
+        self._handler_factory = handler or (
+            load_factory(config.handler) if config.handler is not None else None
+        )
+        self.handler: Any = None
         self.queue = CommandQueue(self._on_job_end)
         self._task_fence: Fence | None = None  # the running task's geofence
         self._task_comm_range: float | None = None  # ... and its communication range
@@ -286,6 +296,11 @@ class Agent:
             self.autopilot.use_rate(self._params.status_rate_hz)
             await self.autopilot.connect(self.config.connect_timeout_s)
             self._declare(loop)
+            if self._handler_factory is not None:
+                link = AgentLink(
+                    self.uav_id, self.autopilot.telemetry, self.bus.put, self.emit_event
+                )
+                self.handler = make_handler(self._handler_factory, link)
             tasks = [
                 asyncio.create_task(self.queue.run(), name="queue"),
                 asyncio.create_task(self._status_loop(), name="status"),
@@ -328,6 +343,8 @@ class Agent:
             bus.watch_liveliness(keys.all_alive(), self._on_alive, loop=loop),
             bus.queryable(keys.ping(uid), Ping, self._on_ping),
             bus.queryable(keys.sync_msg(uid), SyncMsg, self._on_sync_msg, loop=loop),
+            bus.subscribe(keys.all_msg(), SwarmMsg, self._on_swarm_msg, loop=loop),
+            bus.subscribe(keys.msg(uid), SwarmMsg, self._on_swarm_msg, loop=loop),
             bus.declare_liveliness(keys.alive(uid)),
         ]
 
@@ -950,9 +967,29 @@ class Agent:
         # runs on a Zenoh thread: reads nothing mutable, answers at once
         return Pong(id=self.uav_id, t=ping.t, seq=ping.seq, t_reply=time.time())
 
+    async def _on_swarm_msg(self, key: str, msg: SwarmMsg) -> None:
+        """A swarm message (``couav/all/msg``, ``couav/<id>/msg``) for the application's handler;
+        without one, or from this agent itself, nothing."""
+        on_message = getattr(self.handler, "on_message", None)
+        if on_message is None or msg.sender == self.uav_id:
+            return
+        try:
+            result = on_message(msg)
+            if asyncio.iscoroutine(result) or isinstance(result, asyncio.Future):
+                await result
+        except Exception as e:  # the application's code failed: say so, keep the agent running
+            self.emit_event(
+                "handler_failed",
+                "warning",
+                f"the handler's on_message failed on a message from {msg.sender or '?'}: "
+                f"{type(e).__name__}: {e}"[:1000],
+                sender=msg.sender,
+            )
+
     async def _on_sync_msg(self, key: str, msg: SyncMsg) -> SyncMsgReply:
         try:
-            result = self._sync_msg_handler(msg)
+            on_sync = getattr(self.handler, "on_sync_msg", None)
+            result = on_sync(msg) if on_sync is not None else self._sync_msg_handler(msg)
             if asyncio.iscoroutine(result) or isinstance(result, asyncio.Future):
                 result = await result
             return SyncMsgReply(id=self.uav_id, info=dict(result or {}), ok=True, t=time.time())

@@ -82,6 +82,12 @@ def register(subparsers) -> None:
         "repeatable",
     )
     p.add_argument(
+        "--handler",
+        metavar="MODULE:FACTORY",
+        help="the application's handler of swarm and sync messages, run beside the agent "
+        "(MODULE or FILE.py, and the function that makes it; docs/agent.md)",
+    )
+    p.add_argument(
         "--connect-timeout",
         type=float,
         default=30.0,
@@ -161,6 +167,7 @@ def run(args) -> int:
             record_source=args.record_source,
             replay_window_s=args.replay_window,
             services=services,
+            handler=args.handler,
         )
         for uid, url in zip(ids, urls)
     ]

@@ -53,6 +53,7 @@ from couav.transport.schemas import (
     Ping,
     Pong,
     Status,
+    SwarmMsg,
     SyncMsg,
     SyncMsgReply,
 )
@@ -816,6 +817,16 @@ class Fleet:
             if asyncio.iscoroutine(r):
                 await r
         return dict(reply.info)
+
+    def broadcast(self, info: dict[str, Any]) -> None:
+        """Tell every agent's handler ``info``: one put on ``couav/all/msg``, no reply (an agent
+        without a handler ignores it; see ``couav agent --handler``)."""
+        self.bus.put(keys.all_msg(), SwarmMsg(info=dict(info), sender=self.name, t=time.time()))
+
+    def send_msg(self, uav_id: str, info: dict[str, Any]) -> None:
+        """Tell one agent's handler ``info``: one put on ``couav/<id>/msg``, no reply."""
+        self.resolve(uav_id)
+        self.bus.put(keys.msg(uav_id), SwarmMsg(info=dict(info), sender=self.name, t=time.time()))
 
     # ---- tasks ------------------------------------------------------------------------------
 

@@ -46,6 +46,7 @@ RESERVED = frozenset(
         "ping",
         "syncmsg",
         "timeline",
+        "msg",
         "heartbeat",
         # words that read as wildcards or broadcast in CLIs and logs
         "any",

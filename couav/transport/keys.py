@@ -25,7 +25,18 @@ that the schemas check too."""
 RESERVED = fields.RESERVED
 
 # Per-UAV key kinds: couav/<id>/<kind>. Queryables (ping, syncmsg) follow the same shape.
-UAV_KINDS = ("status", "cmd", "ack", "param", "event", "task", "ping", "syncmsg", "timeline")
+UAV_KINDS = (
+    "status",
+    "cmd",
+    "ack",
+    "param",
+    "event",
+    "task",
+    "ping",
+    "syncmsg",
+    "timeline",
+    "msg",
+)
 
 
 _ID_TYPES = {"uav_id": fields.UavId, "task_id": fields.TaskId, "app": fields.AppName}
@@ -99,6 +110,18 @@ def ping(uav_id: str) -> str:
 def sync_msg(uav_id: str) -> str:
     """``couav/<id>/syncmsg``: queryable for the paper's ``sendSyncMsg`` (application data)."""
     return _uav_key(uav_id, "syncmsg")
+
+
+def msg(uav_id: str) -> str:
+    """``couav/<id>/msg``: application data for one agent (a ``SwarmMsg``, no reply): another
+    UAV's handler or an application telling it something."""
+    return _uav_key(uav_id, "msg")
+
+
+def all_msg() -> str:
+    """``couav/all/msg``: application data for every agent, one put (``all`` is reserved: no UAV
+    is called that)."""
+    return f"{PREFIX}/all/msg"
 
 
 def timeline(uav_id: str) -> str:

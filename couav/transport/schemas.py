@@ -366,6 +366,18 @@ class SyncMsg(Message, tag="syncmsg"):
         check_data(self.info, "info")
 
 
+class SwarmMsg(Message, tag="msg"):
+    """Application data on ``couav/all/msg`` (every agent) or ``couav/<id>/msg`` (one): a put, no
+    reply; the receiving agent hands it to its handler (``couav agent --handler``)."""
+
+    info: Annotated[Data, APP_DATA, doc("application data")]
+    sender: Annotated[Text64, doc("the UAV or application that sent it")] = ""
+    t: UnixTime = 0.0
+
+    def __post_init__(self) -> None:
+        check_data(self.info, "info")
+
+
 class SyncMsgReply(Message, tag="syncmsg_reply"):
     """The agent's answer to a :class:`SyncMsg`."""
 
@@ -450,6 +462,7 @@ MESSAGES: tuple[type[Message], ...] = (
     Pong,
     SyncMsg,
     SyncMsgReply,
+    SwarmMsg,
     MonitorPlan,
     GuiSpec,
     GuiEvent,
