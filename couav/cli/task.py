@@ -63,6 +63,16 @@ def register(sub) -> None:
     add_config(r)
     r.add_argument("--timeout", type=float, default=3600.0, help="give up after this many seconds")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.add_argument(
+        "--vehicle",
+        metavar="TYPE",
+        help="vehicle type (name or JSON file) the energy check predicts (default quad-3s)",
+    )
+    r.add_argument(
+        "--force",
+        action="store_true",
+        help="fly even when the energy check says a battery cannot finish the task",
+    )
     r.set_defaults(func=run_run)
 
 
@@ -139,15 +149,23 @@ def run_run(args) -> int:
     task = load_task(args.file, args.policy)  # every problem before anything moves
     report = asyncio.run(
         _run_with_progress(
-            task, bus_config_from_file(args.config), args.timeout, not args.no_progress
+            task,
+            bus_config_from_file(args.config),
+            args.timeout,
+            not args.no_progress,
+            vehicle_type=args.vehicle,
+            force=args.force,
         )
     )
     print(report.summary())
     return 0 if report.completed else 1
 
 
-async def _run_with_progress(task, bus_config, timeout: float, progress: bool):
-    """Open a Fleet, wait for the task's UAVs, run it with a progress bar per UAV."""
+async def _run_with_progress(
+    task, bus_config, timeout: float, progress: bool, vehicle_type=None, force=False
+):
+    """Open a Fleet, wait for the task's UAVs, run it with a progress bar per UAV (after the
+    energy gate: ``vehicle_type``, ``force``)."""
     from couav.swarm.fleet import Fleet
     from couav.swarm.steps import split_steps
 
@@ -174,7 +192,13 @@ async def _run_with_progress(task, bus_config, timeout: float, progress: bool):
                 bar.refresh()
 
         try:
-            return await fleet.run(task, timeout=timeout, on_progress=on_progress)
+            return await fleet.run(
+                task,
+                timeout=timeout,
+                on_progress=on_progress,
+                vehicle_type=vehicle_type,
+                force=force,
+            )
         finally:
             for bar in bars.values():
                 bar.close()

@@ -37,7 +37,6 @@ import numpy as np
 from couav.agent.params import AgentParams
 from couav.demo import analysis, report
 from couav.demo.placement import OnOneMachine, on_mesh
-from couav.energy.feasibility import predict_plan, routes_from_task
 from couav.energy.model import load_vehicle_type
 from couav.energy.model.steps import AgentRule
 from couav.errors import CouavError, Problem, ValidationError, number_or_problem
@@ -51,6 +50,7 @@ from couav.plan.trajectory import FlightLimits, flyable, with_return
 from couav.records import read_record
 from couav.supervise import Supervisor
 from couav.swarm.distribute import run_task
+from couav.swarm.energy_gate import EnergyRefused, energy_gate
 from couav.swarm.fleet import Fleet
 from couav.swarm.plan_task import task_from_steps, task_from_trajectories
 from couav.swarm.task import Geofence
@@ -545,14 +545,23 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
     )
 
     dump_task(task, Path(opts.out) / "task.json")  # what flies, for the report and a re-run
-    feas = predict_plan(
-        routes_from_task(task, opts.vehicle_type),
-        reserve=opts.reserve_pct / 100,
-        agent_rule=AgentRule(
-            arrive_radius_m=AgentParams().acceptance_radius_m,
-            barrier_latency_s=opts.step_latency_s * opts.speedup,
-        ),
-    )
+    # the same energy gate as Fleet.run and couav task run
+    refused = None
+    try:
+        feas = energy_gate(
+            task,
+            None,
+            opts.vehicle_type,
+            reserve=opts.reserve_pct / 100,
+            agent_rule=AgentRule(
+                arrive_radius_m=AgentParams().acceptance_radius_m,
+                barrier_latency_s=opts.step_latency_s * opts.speedup,
+            ),
+        )
+    except EnergyRefused as e:
+        refused, feas = e, e.feasibility
+    if feas is None:
+        raise CouavError("energy check: the energy model cannot fly this plan's task")
     for v in feas.uavs:
         _say(
             f"  {v.uav_id}: {v.energy_j / 1000:.1f} ± {v.energy_sigma_j / 1000:.1f} kJ "
@@ -560,13 +569,8 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             f"{v.battery_left_pct:.0f} % left at landing: "
             f"{'ok' if v.feasible else 'NOT FEASIBLE: ' + v.reason}"
         )
-    if not feas.feasible:
-        raise CouavError(
-            "energy check: nothing flies: "
-            + "; ".join(
-                feas.suggestions or [f"{v.uav_id}: {v.reason}" for v in feas.uavs if not v.feasible]
-            )
-        )
+    if refused is not None:
+        raise refused
     return plan, steps, task, fence, feas, trajectories
 
 
@@ -622,7 +626,7 @@ async def _fly(
 
         t0 = time.monotonic()
         try:
-            rep = await run_task(fleet, task, on_progress=progress, timeout=3600)
+            rep = await run_task(fleet, task, on_progress=progress, timeout=3600, energy=feas)
         finally:
             ticker.close()
             answer.close()

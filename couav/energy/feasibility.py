@@ -8,6 +8,7 @@ planning and swarm code call this before a task starts; ``couav energy predict``
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import warnings
@@ -46,6 +47,7 @@ class UAVRoute:
     # waypoint index -> the timed trajectory ending there ([[t, east, north, up], ...], t from its
     # start): flown along its timeline, not as a go-to
     timelines: dict[int, list[list[float]]] | None = None
+    soc: float = 1.0  # the battery's state of charge at take-off (0-1), e.g. from its status
 
 
 @dataclass
@@ -216,6 +218,7 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset(), rule=None) -
         dt=0.2,
         payload_kg=[r.payload_kg for r in routes],
         start=starts,
+        soc=[r.soc for r in routes],
         max_time_s=max(1800.0, 4 * longest),
         record_every=5,
         navigator=_navigator(leashed, routes, rule),
@@ -225,8 +228,8 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset(), rule=None) -
         e = float(tr.energy_j[i])
         cap = veh.battery.capacity_mah
         soc_end = float(tr.soc[-1, i])
-        used = 1.0 - soc_end
-        low = 1.0 - used * (1.0 + k * s)
+        used = r.soc - soc_end
+        low = r.soc - used * (1.0 + k * s)
         empty = bool(
             np.any(tr.voltage[:, i] < veh.battery.min_cell_v * veh.battery.cells * 0.98)
             & (soc_end <= 0.01)
@@ -249,7 +252,7 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset(), rule=None) -
             )
             used = (1.0 - float(t2.soc[-1, 0])) * 20
             e = float(t2.energy_j[0])
-            low = 1.0 - used * (1.0 + k * s)
+            low = r.soc - used * (1.0 + k * s)
             tr_end, dist_pos = float(t2.end_s[0]), t2.position[:, 0, :2]
         else:
             tr_end, dist_pos = float(tr.end_s[i]), tr.position[:, i, :2]
@@ -270,7 +273,7 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset(), rule=None) -
                 e * s,
                 tr_end,
                 dist,
-                100 * max(0.0, 1.0 - used),
+                100 * max(0.0, r.soc - used),
                 100 * low,
                 used * cap,
                 cap,
@@ -285,6 +288,13 @@ def _length(r: UAVRoute) -> float:
     return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
 
 
+def _at_speed(r: UAVRoute, speed: float) -> UAVRoute:
+    """The same route and battery flown at one speed, straight through its waypoints."""
+    return dataclasses.replace(
+        r, speed_mps=speed, speeds=None, stop_at_waypoints=False, sync=None, timelines=None
+    )
+
+
 def _suggest(
     v: UAVVerdict,
     r: UAVRoute,
@@ -295,6 +305,15 @@ def _suggest(
     leash: bool = False,
 ) -> list[str]:
     out = []
+    if r.soc < 0.99:  # a partly charged battery: a full one may be all it takes
+        full = _fly(
+            [dataclasses.replace(r, soc=1.0)], [veh], [s], reserve, k, {0} if leash else set()
+        )
+        if full[0].feasible:
+            out.append(
+                f"a full battery (now {100 * r.soc:.0f} %): it lands with "
+                f"{full[0].battery_left_low_pct:.0f} % at {k:g} sigma"
+            )
     need = v.charge_used_mah * (1 + k * s) / (1 - reserve)
     if need <= 4 * v.capacity_mah:
         out.append(
@@ -310,9 +329,7 @@ def _suggest(
     # a lower speed, if one makes it: fly the same route at slower speeds
     cruise = r.speed_mps or veh.limits.speed_h_mps
     for f in (0.8, 0.6):
-        slower = UAVRoute(
-            r.uav_id, r.vehicle_type, r.waypoints, cruise * f, r.hold_s, r.payload_kg, r.start
-        )
+        slower = _at_speed(r, cruise * f)
         try:
             w = _fly([slower], [veh], [s], reserve, k, {0} if leash else set())[0]
         except ValidationError:
@@ -324,15 +341,7 @@ def _suggest(
             )
             break
     else:
-        faster = UAVRoute(
-            r.uav_id,
-            r.vehicle_type,
-            r.waypoints,
-            min(cruise * 1.3, veh.limits.max_speed_h_mps),
-            r.hold_s,
-            r.payload_kg,
-            r.start,
-        )
+        faster = _at_speed(r, min(cruise * 1.3, veh.limits.max_speed_h_mps))
         w = _fly([faster], [veh], [s], reserve, k, {0} if leash else set())[0]
         if w.feasible:
             out.append(

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from couav.errors import CouavError
+from couav.swarm.energy_gate import energy_gate
 from couav.swarm.steps import assignments, barrier_count, new_task_id, split_steps
 from couav.swarm.task import Task
 from couav.swarm.task_file import load_task
@@ -63,6 +64,7 @@ class TaskReport:
     reason: str = ""
     not_visited: list[NotVisited] = field(default_factory=list)
     duration_s: float = 0.0
+    energy: Any = None  # the energy gate's prediction (couav.energy.feasibility.Feasibility)
 
     def summary(self) -> str:
         lines = [
@@ -106,22 +108,38 @@ async def run_task(
     accept_timeout: float = 10.0,
     on_progress: Callable[[UAVProgress], Any] | None = None,
     task_id: str | None = None,
+    vehicle_type: str | None = None,
+    force: bool = False,
+    energy: Any = None,
 ) -> TaskReport:
     """Distribute ``task`` to its UAVs' agents and follow it until every UAV is done, failed or
     lost.
 
     ``task_id``: the id to run it under (default a fresh one from its name), for callers that
-    must know it before it starts (to pause or resume it, say)."""
+    must know it before it starts (to pause or resume it, say). First the energy gate
+    (:mod:`couav.swarm.energy_gate`): every member's route predicted for ``vehicle_type`` from its
+    battery now; a task a battery cannot finish raises ``EnergyRefused`` before anything is sent,
+    unless ``force``. ``energy``: the gate's prediction, made already by the caller (``couav
+    demo``, with its own agent rule): not made again."""
     task = load_task(task) if isinstance(task, (str, Path)) else validate_task(task)
     if policy is not None:
         task = task.with_policy(policy)
     members = fleet.resolve(task.uavs)  # UnknownUAV before anything is sent
     tid = keys.validate_task_id(task_id) if task_id is not None else new_task_id(task.name)
+    socs = {
+        u: (st.battery_pct / 100.0 if st is not None and st.battery_pct is not None else None)
+        for u in members
+        for st in [fleet.statuses().get(u)]
+    }
+    loop = asyncio.get_running_loop()
+    if energy is None:
+        energy = await loop.run_in_executor(  # seconds of model flight: not on the loop
+            None, lambda: energy_gate(task, socs, vehicle_type, force=force)
+        )
     n_barriers = barrier_count(task)
     steps = split_steps(task)
     progress = {u: UAVProgress(u, len(steps[u])) for u in members}
-    report = TaskReport(tid, task.name, task.policy, progress)
-    loop = asyncio.get_running_loop()
+    report = TaskReport(tid, task.name, task.policy, progress, energy=energy)
     changed = asyncio.Event()
     accepted: dict[str, asyncio.Future] = {u: loop.create_future() for u in members}
     t0 = time.monotonic()

@@ -838,12 +838,24 @@ class Fleet:
         timeout: float = 3600.0,
         on_progress: Callable[[Any], Any] | None = None,
         task_id: str | None = None,
+        vehicle_type: str | None = None,
+        force: bool = False,
     ) -> TaskReport:
         """Distribute ``task`` (a :class:`~couav.swarm.task.Task` or a file path) and follow it to
         the end; a :class:`~couav.swarm.distribute.TaskReport` (``.completed``). ``task_id``: run
-        it under that id (default: a fresh one from its name)."""
+        it under that id (default: a fresh one from its name). A task some member's battery
+        cannot finish (predicted for ``vehicle_type``, default ``quad-3s``, from its battery now)
+        raises :class:`~couav.swarm.energy_gate.EnergyRefused` before anything is sent, unless
+        ``force``."""
         return await run_task(
-            self, task, policy=policy, timeout=timeout, on_progress=on_progress, task_id=task_id
+            self,
+            task,
+            policy=policy,
+            timeout=timeout,
+            on_progress=on_progress,
+            task_id=task_id,
+            vehicle_type=vehicle_type,
+            force=force,
         )
 
 

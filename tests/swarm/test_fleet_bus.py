@@ -94,3 +94,31 @@ def test_a_task_nobody_accepts_is_reported_not_flown(mute_agent):
     report = asyncio.run(go())
     assert not report.completed and report.uavs["mute"].state == "rejected"
     assert "no answer within 1 s" in report.reason and "NOT completed" in report.summary()
+    assert report.energy is not None and report.energy.feasible  # the gate let it go
+
+
+def test_a_task_a_battery_cannot_finish_is_refused_before_it_is_sent(mute_agent):
+    """The mute agent would never accept it: refused with the prediction, at once, instead of
+    the acceptance timeout a sent task would run into."""
+    from couav.swarm.energy_gate import EnergyRefused
+
+    port, _child = mute_agent
+    far = {"kind": "goto", "uav": "mute", "step": 1, "sync": False, "north": 8000.0, "east": 0.0}
+    task = check_task(
+        {
+            "name": "far",
+            "actions": [
+                {"kind": "takeoff", "uav": "mute", "step": 0, "sync": False, "alt": 5},
+                far,
+                {"kind": "land", "uav": "mute", "step": 2, "sync": False},
+            ],
+        }
+    )
+
+    async def go():
+        async with couav.Fleet(BusConfig.for_test(None, [port]), heartbeat_s=None) as fleet:
+            await fleet.wait_for_uavs(["mute"], timeout=10, with_status=False)
+            with pytest.raises(EnergyRefused, match="mute: the battery runs empty before landing"):
+                await fleet.run(task, timeout=5)
+
+    asyncio.run(go())
