@@ -27,7 +27,7 @@ ALLOWED: dict[str, set[str]] = {
     "mesh": {"errors", "transport"},
     "plan": {"geo", "errors"},
     "energy": {"records", "geo", "errors"},
-    "agent": {"transport", "records", "geo", "errors"},
+    "agent": {"transport", "records", "geo", "plan", "errors"},
     "swarm": {"transport", "plan", "energy", "records", "geo", "errors"},
     "monitor": {"transport", "swarm", "plan", "energy", "records", "geo", "errors"},
     "demo": {"*"},

@@ -366,6 +366,10 @@ class StepBarrier:
         """The members a barrier waits for now: those not lost (policy continue)."""
         return tuple(m for m in self.members if self._m[m].lost is None)
 
+    def flying(self) -> tuple[str, ...]:
+        """The members still in the task: not lost, not finished with it."""
+        return tuple(m for m in self.required() if not self._m[m].finished)
+
     def missing(self, step: int) -> tuple[str, ...]:
         return tuple(
             m

@@ -16,7 +16,10 @@ Task-action semantics beyond one agent action:
 
 A member lost under policy ``abort`` (at a barrier or mid-step) makes the runner stop
 the current action, hold where it is, and fail with the reason; under ``continue`` the
-runner goes on and reports the lost member as an event.
+runner goes on and reports the lost member as an event; under ``replan`` it goes on too, and
+flies its own share of the lost member's remaining targets after its own last target, before it
+lands: every survivor computes the same shares from the same inputs
+(:mod:`couav.agent.replan`), with no one to coordinate them.
 
 Pause and resume (:meth:`TaskRunner.pause`, :meth:`TaskRunner.resume`, the agent's
 ``pause``/``resume`` commands) suspend the task without ending it: the action under way
@@ -113,6 +116,10 @@ class TaskRunner:
         self._pause_hold: asyncio.Task | None = None
         self._paused_vt0: float | None = None  # vehicle time the current pause began
         self._paused_vt = 0.0  # vehicle seconds spent paused before it
+        self._assignment: TaskAssignment | None = None
+        self._actions: list[TaskAction] = []  # the task's actions, a re-plan's share inserted
+        self._index = 0  # the action being flown
+        self._extra_at = 0  # where a re-plan's share goes: before the closing landing
 
     # ---- pause and resume --------------------------------------------------------------------
 
@@ -319,6 +326,7 @@ class TaskRunner:
 
     def _on_lost(self, lost: MemberLost) -> None:
         assert self.barrier is not None
+        a = self._assignment
         self.ctx.emit_event(
             "member_lost",
             "warning",
@@ -326,7 +334,55 @@ class TaskRunner:
             task=self.barrier.task_id,
             uav=lost.uav_id,
             step=lost.step,
-            policy=self.barrier.policy,
+            policy=a.policy if a is not None else self.barrier.policy,
+        )
+        if a is not None and a.policy == "replan" and a.plan is not None:
+            self._replan(a, lost)
+
+    def _replan(self, a: TaskAssignment, lost: MemberLost) -> None:
+        """Take this UAV's share of ``lost``'s remaining targets (module docstring)."""
+        from couav.agent.replan import share_of
+
+        assert self.barrier is not None
+        survivors = [u for u in self.barrier.flying() if u != lost.uav_id]
+        try:
+            share = share_of(
+                a.plan, lost.uav_id, lost.step, survivors, self.ctx.uav_id, a.comm_range_m
+            )
+        except Exception as e:  # a planner's failure must not end the task: say so, go on
+            log.error("re-plan of %s failed", lost.uav_id, exc_info=e)
+            self.ctx.emit_event(
+                "task_replan_failed",
+                "critical",
+                f"re-planning the targets of {lost.uav_id} failed: {type(e).__name__}: {e}",
+                task=a.task_id,
+                uav=lost.uav_id,
+            )
+            return
+        late = self._index >= self._extra_at  # its closing landing has begun
+        step = self._actions[min(self._extra_at, len(self._actions) - 1)].step
+        moves = [
+            act.task_action(
+                "goto", uav=self.ctx.uav_id, step=step, sync=False, lat=la, lon=lo, alt=alt
+            )
+            for la, lo, alt in share.points
+        ]
+        if moves and not late:
+            self._actions[self._extra_at : self._extra_at] = moves
+            self._extra_at += len(moves)
+        self.ctx.emit_event(
+            "task_replanned",
+            "warning" if share.connected else "critical",
+            f"{lost.uav_id} lost at step {lost.step}: its {share.targets} remaining targets "
+            f"re-planned for {', '.join(share.survivors)} ({share.how}); this UAV flies "
+            + (f"{len(moves)} of the waypoints" if not late else "none (it is landing already)"),
+            task=a.task_id,
+            uav=lost.uav_id,
+            step=lost.step,
+            targets=share.targets,
+            mine=0 if late else len(moves),
+            survivors=list(share.survivors),
+            connected=share.connected,
         )
 
     async def run(self, assignment: TaskAssignment) -> None:
@@ -339,16 +395,22 @@ class TaskRunner:
             ctx.uav_id,
             assignment.members,
             incarnation=ctx.incarnation,
-            policy=assignment.policy,
+            # replan: the barrier goes on without the lost member, as under continue
+            policy="continue" if assignment.policy == "replan" else assignment.policy,
             steps=steps,
             join_grace_s=self.join_grace_s,
             on_member_lost=self._on_lost,
         )
         k = 0
         index = 0
+        self._assignment = assignment
+        self._actions = list(assignment.actions)
+        self._extra_at = _closing(self._actions)
         async with self.barrier as barrier:
             try:
-                for index, a in enumerate(assignment.actions):
+                while index < len(self._actions):
+                    a = self._actions[index]
+                    self._index = index
                     ctx.set_step(assignment.task_id, k)
                     barrier.check()
                     if isinstance(a, act.Trajectory):
@@ -374,6 +436,7 @@ class TaskRunner:
                             lost=list(release.lost),
                         )
                         k += 1
+                    index += 1
                 barrier.finish()
             except StepAborted as e:
                 ctx.emit_event(
@@ -390,3 +453,12 @@ class TaskRunner:
                 ctx.set_step(None, None)
                 if self._pause_hold is not None and not self._pause_hold.done():
                     self._pause_hold.cancel()
+
+
+def _closing(actions: list[TaskAction]) -> int:
+    """Where the closing landing (the trailing ``land``/``rtl`` actions) begins: a re-plan's
+    share is flown before it."""
+    i = len(actions)
+    while i > 0 and actions[i - 1].kind in ("land", "rtl"):
+        i -= 1
+    return i

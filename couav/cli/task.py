@@ -50,14 +50,14 @@ def register(sub) -> None:
         choices=("wgs84",),
         help="the go-to coordinates are WGS-84 (the old platform assumed GCJ-02)",
     )
-    c.add_argument("--policy", choices=("abort", "continue"), default="abort")
+    c.add_argument("--policy", choices=("abort", "continue", "replan"), default="abort")
     c.set_defaults(func=run_convert)
 
     r = tsub.add_parser("run", help="distribute a task to the live agents and follow it to the end")
     r.add_argument("file")
     r.add_argument(
         "--policy",
-        choices=("abort", "continue"),
+        choices=("abort", "continue", "replan"),
         help="override the task's policy for a dead member",
     )
     add_config(r)

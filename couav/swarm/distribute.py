@@ -65,6 +65,7 @@ class TaskReport:
     not_visited: list[NotVisited] = field(default_factory=list)
     duration_s: float = 0.0
     energy: Any = None  # the energy gate's prediction (couav.energy.feasibility.Feasibility)
+    replanned: dict[str, list[str]] = field(default_factory=dict)  # lost -> survivors that took it
 
     def summary(self) -> str:
         lines = [
@@ -172,6 +173,8 @@ async def run_task(
             p.state, p.steps_done = "done", p.steps_total
         elif ev.kind == "task_failed" and not p.terminal:
             p.state, p.reason = "failed", ev.message
+        elif ev.kind == "task_replanned":  # a survivor took its share of a lost member's targets
+            report.replanned.setdefault(str(ev.data.get("uav")), []).append(ev.id)
         else:
             return
         note(p)
@@ -235,10 +238,16 @@ async def run_task(
         stop_alive()
         report.duration_s = time.monotonic() - t0
 
+    def taken_over(u: str) -> bool:  # policy replan: the survivors re-planned its targets
+        return task.policy == "replan" and bool(report.replanned.get(u))
+
     for u, p in progress.items():
-        if p.state in ("lost", "failed"):
+        if p.state in ("lost", "failed") and not taken_over(u):
             report.not_visited += _not_visited(task, u, min(len(p.arrivals), len(steps[u])))
-    report.completed = all(p.state == "done" for p in progress.values())
+    report.completed = all(
+        p.state == "done" or (p.state in ("lost", "failed") and taken_over(u))
+        for u, p in progress.items()
+    )
     if not report.reason and not report.completed:
         bad = [f"{u} {p.state}: {p.reason}" for u, p in progress.items() if p.state != "done"]
         report.reason = "; ".join(bad)

@@ -21,7 +21,7 @@ from couav.geo import GeoPoint, LocalFrame
 from couav.swarm.task import Task
 from couav.transport.actions import Goto, Land, TaskAction, Trajectory
 from couav.transport.fields import MAX_FLIGHT_ALT
-from couav.transport.schemas import Geofence, TaskAssignment
+from couav.transport.schemas import Geofence, MemberTargets, PlannedTarget, TaskAssignment
 
 
 @dataclass(frozen=True)
@@ -128,6 +128,7 @@ def assignments(
         else None
     )
     now = time.time()
+    plan = _plan_of(task, mem, origin) if task.policy == "replan" else None
     return {
         u: TaskAssignment(
             task_id=tid,
@@ -138,6 +139,22 @@ def assignments(
             t=now,
             geofence=fence_of(task, origin or frame, (home_alts or {}).get(u)),
             comm_range_m=task.comm_range_m,
+            plan=plan,
         )
         for u in task.uavs
     }
+
+
+def _plan_of(task: Task, members, frame: LocalFrame | None) -> tuple[MemberTargets, ...]:
+    """Every member's go-to targets with the step each is flown in: what the survivors of a
+    lost member re-plan from (policy ``replan``), the same in every assignment."""
+    out = []
+    for u in members:
+        k, targets = 0, []
+        for a in task.actions_of(u):
+            a = _task_action(a, frame)
+            if isinstance(a, Goto) and a.lat is not None and a.lon is not None:
+                targets.append(PlannedTarget(k, a.lat, a.lon, a.alt))
+            k += bool(a.sync)
+        out.append(MemberTargets(uav=u, targets=tuple(targets)))
+    return tuple(out)

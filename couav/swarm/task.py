@@ -46,7 +46,7 @@ from couav.transport.fields import (
 )
 
 FORMAT_VERSION = 1
-POLICIES = ("abort", "continue")
+POLICIES = ("abort", "continue", "replan")
 
 
 class Origin(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -126,8 +126,11 @@ class Task(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
     version: Literal[1] = FORMAT_VERSION
     name: TaskName = "task"
     policy: Annotated[
-        Literal["abort", "continue"],
-        doc("when a member is lost: abort (everyone holds) or continue (survivors go on)"),
+        Literal["abort", "continue", "replan"],
+        doc(
+            "when a member is lost: abort (everyone holds), continue (survivors go on) or "
+            "replan (survivors go on and fly its remaining targets too; needs an origin)"
+        ),
     ] = "abort"
     origin: Origin | None = None
     geofence: Geofence | None = None
@@ -164,6 +167,8 @@ class Task(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
     def with_policy(self, policy: str) -> Task:
         if policy not in POLICIES:
             raise ValidationError(f"must be one of {', '.join(POLICIES)}, got {policy!r}", "policy")
+        if policy == "replan" and self.origin is None:
+            raise ValidationError("policy replan needs the task's origin", "policy")
         return msgspec.structs.replace(self, policy=policy)
 
     def to_dict(self) -> dict[str, Any]:

@@ -209,9 +209,19 @@ def semantic_problems(task: Task, incomplete: set[str] | None = frozenset()) -> 
     """
     if not task.actions:
         return []
+    replan = (
+        [
+            Problem(
+                "origin",
+                "policy replan needs the task's origin (every member's targets on one map)",
+            )
+        ]
+        if task.policy == "replan" and task.origin is None
+        else []
+    )
     if incomplete is None:
-        return _geofence_problems(task)
-    problems = _sequence_problems(task, incomplete) + _geofence_problems(task)
+        return replan + _geofence_problems(task)
+    problems = replan + _sequence_problems(task, incomplete) + _geofence_problems(task)
     if not incomplete:
         problems += _sync_count_problems(task)
     return problems

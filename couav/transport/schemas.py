@@ -271,13 +271,34 @@ class ParamSet(Message, tag="param"):
             raise ValidationError(f"{c} must be below battery_warn_pct {w}", "battery_crit_pct")
 
 
+class PlannedTarget(msgspec.Struct, frozen=True, array_like=True):
+    """One go-to target of a member's part of a task: in which step it is flown (the barriers
+    passed before it), where (WGS-84) and how high (m above that member's home; None: at the
+    altitude it flies)."""
+
+    step: Step
+    lat: Lat
+    lon: Lon
+    alt: AltRel | None = None
+
+
+class MemberTargets(msgspec.Struct, frozen=True, kw_only=True):
+    """Every planned go-to target of one member, in order (policy ``replan``)."""
+
+    uav: UavId
+    targets: Annotated[tuple[PlannedTarget, ...], MAX_ACTIONS]
+
+
 class TaskAssignment(Message, tag="task"):
     """A UAV's own actions of a task (paper packet 4 for a sub-task), on ``couav/<id>/task``."""
 
     task_id: TaskId
     uav_id: UavId
     members: Annotated[tuple[UavId, ...], MAX_MEMBERS]
-    policy: Literal["abort", "continue"]
+    policy: Annotated[
+        Literal["abort", "continue", "replan"],
+        doc("a member lost: everyone holds; the others go on; they re-plan its targets"),
+    ]
     actions: Annotated[tuple[TaskAction, ...], MAX_ACTIONS]
     t: UnixTime = 0.0
     geofence: (
@@ -286,6 +307,14 @@ class TaskAssignment(Message, tag="task"):
     ) = None
     comm_range_m: (
         Annotated[RangeM, doc("the fleet's communication range while the task runs")] | None
+    ) = None
+    plan: (
+        Annotated[
+            tuple[MemberTargets, ...],
+            MAX_MEMBERS,
+            doc("policy replan: every member's go-to targets, the same for all (re-plan inputs)"),
+        ]
+        | None
     ) = None
 
     def __post_init__(self) -> None:
