@@ -65,11 +65,13 @@ class World:
         self.sup = Supervisor(root / "logs")
         self.rendezvous = free_port()
         self.env = {"COUAV_RENDEZVOUS": str(self.rendezvous)}
-        base = free_udp_block(len(UAVS))
+        base = self.base = free_udp_block(len(UAVS))
+        self.agent_args = tuple(agent_args)
         vehicle = json.loads(files("couav.energy").joinpath("vehicles/quad-3s.json").read_text())
         vehicle["name"], vehicle["battery"]["capacity_mah"] = "quad-3s-test", 60000
         vehicle["nav"]["acceptance_radius_m"] = 0.5  # inside the agent's 1 m
         (root / "quad-test.json").write_text(json.dumps(vehicle))
+        self.vehicle_type = str(root / "quad-test.json")  # what the energy gate predicts
         self.truth = root / "truth"
         self.sim = self.sup.couav(
             "sim",
@@ -91,26 +93,33 @@ class World:
         try:
             self.sim.wait_for(rf"uav{len(UAVS)} system_id={len(UAVS)}", 30)
             self.agents = {}
-            for i, u in enumerate(UAVS, 1):
-                self.agents[u] = self.sup.couav(
-                    f"agent-{u}",
-                    "agent",
-                    "--id",
-                    u,
-                    "--autopilot",
-                    f"udpin://127.0.0.1:{base + i}",
-                    "--record",
-                    str(root / "rec" / u),
-                    "--status-rate",
-                    "20",
-                    *agent_args,
-                    env=self.env,
-                )
+            for u in UAVS:
+                self.start_agent(u, wait=False)
             for u in UAVS:
                 self.agents[u].wait_for(rf"couav agent {u} connected", 60)
         except BaseException:
             self.close()
             raise
+
+    def start_agent(self, uav: str, wait: bool = True) -> None:
+        """(Re)start ``uav``'s agent (its vehicle flies on in the simulator meanwhile)."""
+        i = UAVS.index(uav) + 1
+        self.agents[uav] = self.sup.couav(
+            f"agent-{uav}",
+            "agent",
+            "--id",
+            uav,
+            "--autopilot",
+            f"udpin://127.0.0.1:{self.base + i}",
+            "--record",
+            str(self.root / "rec" / uav),
+            "--status-rate",
+            "20",
+            *self.agent_args,
+            env=self.env,
+        )
+        if wait:
+            self.agents[uav].wait_for(rf"couav agent {uav} connected", 60)
 
     def fleet(self):
         import couav

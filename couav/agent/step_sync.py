@@ -366,6 +366,11 @@ class StepBarrier:
         """The members a barrier waits for now: those not lost (policy continue)."""
         return tuple(m for m in self.members if self._m[m].lost is None)
 
+    def arrived(self, member: str, step: int) -> bool:
+        """Whether ``member``'s arrival at barrier ``step`` has been seen."""
+        m = self._m.get(member)
+        return m is not None and step in m.arrived
+
     def flying(self) -> tuple[str, ...]:
         """The members still in the task: not lost, not finished with it."""
         return tuple(m for m in self.required() if not self._m[m].finished)

@@ -345,10 +345,10 @@ class TaskRunner:
 
         assert self.barrier is not None
         survivors = [u for u in self.barrier.flying() if u != lost.uav_id]
+        # lost waiting at a barrier it had reached: that step's targets are behind it
+        start = lost.step + 1 if self.barrier.arrived(lost.uav_id, lost.step) else lost.step
         try:
-            share = share_of(
-                a.plan, lost.uav_id, lost.step, survivors, self.ctx.uav_id, a.comm_range_m
-            )
+            share = share_of(a.plan, lost.uav_id, start, survivors, self.ctx.uav_id, a.comm_range_m)
         except Exception as e:  # a planner's failure must not end the task: say so, go on
             log.error("re-plan of %s failed", lost.uav_id, exc_info=e)
             self.ctx.emit_event(

@@ -370,3 +370,70 @@ def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
     outside = [s for s in seen if s is not None and not poly.buffer(0.5).covers(Point(s[:2]))]
     assert not outside, (outside[:3], said)
     asyncio.run(world.take_off())
+
+
+def test_a_lost_members_targets_are_replanned_by_the_survivors_and_flown(world):
+    """Policy replan, with no ground station deciding anything: uav2's agent is killed once it
+    has reached its first target (off to the side, where its vehicle then hovers); uav1 and uav3
+    each compute the same re-plan of uav2's two remaining targets and fly their shares before
+    landing. From the simulator's truth, a survivor passes within 3 m of each of them."""
+    import signal
+
+    asyncio.run(_park(world))
+    lane = {"uav1": 0.0, "uav2": 20.0, "uav3": 40.0}  # east of each UAV's lane
+    first = {"uav1": (0.0, 10.0), "uav2": (60.0, -20.0), "uav3": (40.0, 10.0)}
+
+    async def go():
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=10)
+            o = fleet.frame.origin
+            acts = []
+            for u, e in lane.items():
+                fe, fn = first[u]
+                acts += [
+                    {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": ALT},
+                    {"kind": "goto", "uav": u, "step": 1, "sync": True, "east": fe, "north": fn},
+                    {"kind": "goto", "uav": u, "step": 2, "sync": True, "east": e, "north": 40.0},
+                    {"kind": "goto", "uav": u, "step": 3, "sync": True, "east": e, "north": 70.0},
+                    {"kind": "land", "uav": u, "step": 4, "sync": False},
+                ]  # fmt: skip
+            task = check_task(
+                {
+                    "name": "replan",
+                    "policy": "replan",
+                    "origin": {"lat": o.lat, "lon": o.lon, "alt": o.alt},
+                    "start": {u: {"east": float(PARK[u][0]), "north": float(PARK[u][1])}
+                              for u in lane},
+                    "comm_range_m": 200.0,
+                    "actions": acts,
+                }
+            )  # fmt: skip
+            events: list = []
+
+            def on_event(ev):
+                events.append(ev)
+                if (ev.id, ev.kind, ev.data.get("step")) == ("uav2", "step_arrived", 1):
+                    world.agents["uav2"].signal(signal.SIGKILL)
+
+            fleet.on_event(on_event)
+            vt0 = vt_now(fleet)
+            report = await fleet.run(task, timeout=180, vehicle_type=world.vehicle_type)
+            return report, events, vt0, vt_now(fleet, ["uav1", "uav3"])
+
+    try:
+        report, events, vt0, vt1 = asyncio.run(go())
+    finally:
+        world.start_agent("uav2")
+    said = [(e.id, e.kind, e.message) for e in events if "replan" in e.kind or "lost" in e.kind]
+    assert report.uavs["uav2"].state == "lost", report.summary()
+    assert sorted(report.replanned.get("uav2", [])) == ["uav1", "uav3"], said
+    assert report.completed, (report.summary(), said)
+    assert not report.not_visited, report.summary()
+    truth = world.truth_between(vt0, vt1, ["uav1", "uav3"])
+    for north in (40.0, 70.0):  # uav2's targets of steps 2 and 3
+        d = min(
+            np.linalg.norm(p[:, :2] - [lane["uav2"], north], axis=1).min()
+            for _, p in truth.values()
+        )
+        assert d < 3.0, (north, d, said)
+    asyncio.run(world.take_off())
