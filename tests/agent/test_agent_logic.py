@@ -417,3 +417,45 @@ def test_an_autopilot_that_takes_over_fails_the_move_and_is_reported_once():
             q.cancel()
 
     asyncio.run(main())
+
+
+def test_a_failsafe_the_queue_refuses_is_a_warning_and_its_event_does_not_claim_it():
+    """During a critical-battery return (rank 3) the geofence's hold (rank 2) is not taken: the
+    finding's event says so instead of "holding", and a failsafe_refused warning names it."""
+    from couav.agent.monitor import Finding
+    from couav.agent.queue import CRITICAL, SAFETY, Job
+
+    agent, _ap, _acks = make_agent()
+    said = []
+    agent.emit_event = lambda kind, sev, msg, **data: said.append((kind, sev, msg, data))
+
+    async def go():
+        runner = asyncio.create_task(agent.queue.run())
+        returning = asyncio.Event()
+
+        async def rtl():
+            returning.set()
+            await asyncio.sleep(30)
+
+        agent.queue.submit(Job("monitor-battery", "rtl", rtl, rank=CRITICAL, data="battery"))
+        await returning.wait()
+        agent._react(
+            Finding(
+                "geofence_predicted",
+                "warning",
+                "heading out of the geofence within 1 s: holding",
+                {},
+                action="hold",
+                rank=SAFETY,
+                reaction="holding",
+            )
+        )
+        runner.cancel()
+        await asyncio.gather(runner, return_exceptions=True)
+
+    asyncio.run(go())
+    (finding,) = [s for s in said if s[0] == "geofence_predicted"]
+    assert "holding" not in finding[2].split("(")[0] and "hold not taken" in finding[2], finding
+    assert finding[3]["taken"] is False
+    (refused,) = [s for s in said if s[0] == "failsafe_refused"]
+    assert refused[1] == "warning" and "outranks hold" in refused[2], refused
