@@ -82,10 +82,10 @@ def share_of(
 
 
 def _planned(pts: np.ndarray, starts: np.ndarray, comm_range: float) -> list[np.ndarray]:
-    from couav.plan.base import plan
-    from couav.plan.problem import Problem
+    from couav.plan.planners import plan
+    from couav.plan.problem import PlanningProblem
 
-    problem = Problem(
+    problem = PlanningProblem(
         points=pts,
         n_uavs=len(starts),
         comm_range=comm_range,

@@ -124,6 +124,6 @@ def services_from_file(path: str | None) -> ServicesConfig:
     """The ``[services]`` table of a deployment file (the defaults without a file or table)."""
     if path is None:
         return ServicesConfig()
-    from couav.transport.config import load_deployment
+    from couav.transport.deployment import load_deployment
 
     return services_from_mapping(load_deployment(path).get("services"), f"{path}: ")
