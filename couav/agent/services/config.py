@@ -22,11 +22,15 @@ import msgspec
 
 from couav.errors import Problem, ValidationError
 from couav.transport import codec
-from couav.transport.fields import AccelMps2 as Accel
-from couav.transport.fields import LookaheadS as Seconds
-from couav.transport.fields import MarginM as MetresOrZero
-from couav.transport.fields import RangeM, Retries, doc
-from couav.transport.fields import SeparationM as Metres
+from couav.transport.fields import (
+    AccelMps2,
+    LookaheadS,
+    MarginM,
+    RangeM,
+    Retries,
+    SeparationM,
+    doc,
+)
 
 
 class _Table(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -36,19 +40,19 @@ class _Table(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
 class CollisionConfig(_Table, frozen=True, kw_only=True):
     """Collision avoidance (:mod:`couav.agent.services.collision`)."""
 
-    min_sep_m: Annotated[Metres, doc("no two UAVs closer than this (true positions)")] = 5.0
+    min_sep_m: Annotated[SeparationM, doc("no two UAVs closer than this (true positions)")] = 5.0
     position_uncertainty_m: Annotated[
-        MetresOrZero, doc("how far two UAVs' reported positions may disagree")
+        MarginM, doc("how far two UAVs' reported positions may disagree")
     ] = 3.5
     accel_mps2: Annotated[
-        Accel,
+        AccelMps2,
         doc("the vehicle's horizontal acceleration (PX4 MPC_ACC_HOR, ArduCopter WPNAV_ACCEL)"),
     ] = 1.0
-    horizon_s: Annotated[Seconds, doc("pairs that would meet later than this are left alone")] = (
-        30.0
-    )
+    horizon_s: Annotated[
+        LookaheadS, doc("pairs that would meet later than this are left alone")
+    ] = 30.0
     vertical_sep_m: Annotated[
-        Metres, doc("UAVs farther apart vertically than this do not conflict")
+        SeparationM, doc("UAVs farther apart vertically than this do not conflict")
     ] = 5.0
 
 
@@ -59,9 +63,9 @@ class ConnectivityConfig(_Table, frozen=True, kw_only=True):
     comm_range_m: Annotated[RangeM, doc("the fleet's communication range (None: off)")] | None = (
         None
     )
-    horizon_s: Annotated[Seconds, doc("look-ahead along every UAV's commanded leg")] = 10.0
+    horizon_s: Annotated[LookaheadS, doc("look-ahead along every UAV's commanded leg")] = 10.0
     max_hold_s: Annotated[
-        Seconds, doc("a command held longer than this for connectivity is refused")
+        LookaheadS, doc("a command held longer than this for connectivity is refused")
     ] = 60.0
 
 
@@ -77,9 +81,11 @@ class GeofenceConfig(_Table, frozen=True, kw_only=True):
 class DivergenceConfig(_Table, frozen=True, kw_only=True):
     """Divergence from the commanded leg (:mod:`couav.agent.services.divergence`)."""
 
-    threshold_m: Annotated[Metres, doc("off the leg by more than this, and not on its way")] = 3.0
+    threshold_m: Annotated[
+        SeparationM, doc("off the leg by more than this, and not on its way")
+    ] = 3.0
     max_reissues: Annotated[Retries, doc("re-issues before giving up")] = 2
-    settle_s: Annotated[Seconds, doc("after a re-issue, judge again only this much later")] = 3.0
+    settle_s: Annotated[LookaheadS, doc("after a re-issue, judge again only this much later")] = 3.0
 
 
 class ServicesConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -90,7 +96,7 @@ class ServicesConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     geofence: GeofenceConfig = GeofenceConfig()
     divergence: DivergenceConfig = DivergenceConfig()
     stale_s: Annotated[
-        Seconds, doc("a peer's status older than this (wall s) no longer counts")
+        LookaheadS, doc("a peer's status older than this (wall s) no longer counts")
     ] = 3.0
 
     def replace(self, service: str, **changes: Any) -> ServicesConfig:
