@@ -172,6 +172,7 @@ class Agent:
             on_fence_action=self._on_fence_action,
             waited_for=self._waited_for,
             comm_range=self.comm_range,
+            range_of_task=lambda: self._task_comm_range is not None,
         )
         self.flight = Flight(
             GuardedAutopilot(autopilot, self.guard),

@@ -149,8 +149,12 @@ def test_a_couav_cmd_goto_that_would_disconnect_the_fleet_is_refused_and_it_stay
 
 
 async def _park(world) -> None:
+    """Every UAV in the air at its parking spot (one an earlier test left landed takes off)."""
     async with world.fleet() as fleet:
         await fleet.wait_for_uavs(UAVS, timeout=10)
+        if not all(fleet.status(u).in_air for u in UAVS):
+            res = await fleet.takeoff("all", alt=ALT, wait="done", timeout=90)
+            assert all(r.ok for r in res.values()), res
         await fly_all(fleet, PARK)
 
 
@@ -331,7 +335,7 @@ def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
                     "north": n + 50,
                     "east": e,
                     "alt": ALT,
-                    "speed": 4,
+                    "speed": 2,  # 25 vehicle s on the leg: the push lands mid-leg under load too
                 },
                 {"kind": "land", "uav": "uav4", "step": 2, "sync": False},
             ]
@@ -351,7 +355,7 @@ def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
                 lambda st: seen.append(fleet.position("uav4")) if st.id == "uav4" else None
             )
             run = asyncio.ensure_future(fleet.run(task, timeout=120))
-            await fleet.until(lambda: fleet.position("uav4")[1] - n > 15, 30, "uav4 under way")
+            await fleet.until(lambda: fleet.position("uav4")[1] - n > 10, 30, "uav4 under way")
             q = fleet.position("uav4")
             lat, lon, _ = frame.to_geodetic(float(q[0]) + 40.0, float(q[1]), 0.0)  # 25 m outside
             push(world, 4, float(lat), float(lon))

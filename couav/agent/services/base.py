@@ -84,6 +84,26 @@ class Peers:
     def index(self, uav_id: str) -> int:
         return self.ids.index(uav_id)
 
+    def of_task(self, task: str) -> Peers:
+        """The peers flying ``task`` (a task's own communication range joins its members only)."""
+        keep = np.array([t == task for t in self.task], bool)
+        if keep.all():
+            return self
+        ids = tuple(u for u, k in zip(self.ids, keep) if k)
+        return Peers(
+            ids,
+            self.pos[keep],
+            self.vel[keep],
+            self.target[keep],
+            self.speed[keep],
+            self.age_s[keep],
+            self.in_air[keep],
+            self.avoids[keep],
+            self.held[keep],
+            tuple(t for t, k in zip(self.task, keep) if k),
+            tuple(s for s, k in zip(self.step, keep) if k),
+        )
+
 
 @dataclass(frozen=True, slots=True)
 class Intent:

@@ -81,6 +81,7 @@ class Guard:
         on_fence_action: Callable[[str], None] = lambda action: None,
         waited_for: Callable[[], bool] = lambda: False,
         comm_range: Callable[[], float | None] = lambda: None,
+        range_of_task: Callable[[], bool] = lambda: False,
     ) -> None:
         self.uav_id = uav_id
         self.raw = autopilot
@@ -92,6 +93,7 @@ class Guard:
         self._on_fence_action = on_fence_action
         self._waited_for = waited_for
         self._comm_range = comm_range
+        self._range_of_task = range_of_task  # the range is the running task's: its members only
         c = config
         self.collision = CollisionAvoidance(c.collision) if c.collision.enabled else None
         self.connectivity = (
@@ -326,7 +328,7 @@ class Guard:
         holds: list[Decision] = []
         if self.connectivity is not None:
             self.connectivity.comm_range = self._comm_range()
-            d = self.connectivity.decide(own, peers, intent, now)
+            d = self.connectivity.decide(own, self._linked(peers), intent, now)
             if d.verdict == "hold":
                 d = self._connectivity_bounds(own, d)
             if d.verdict == "hold":
@@ -366,6 +368,13 @@ class Guard:
                 return d
         return GO
 
+    def _linked(self, peers: Peers) -> Peers:
+        """The UAVs whose links the connectivity service keeps: a task's range joins the task's
+        members (a UAV parked beside it is no part of that fleet), the agent's range everyone."""
+        if self.task is not None and self._range_of_task():
+            return peers.of_task(self.task)
+        return peers
+
     def _connectivity_bounds(self, own: Own, d: Decision) -> Decision:
         """A connectivity hold that must end: in a task, once every other member waits for
         this UAV at its barrier (nothing would ever move to clear it: it goes on, as the task
@@ -395,6 +404,7 @@ class Guard:
     def _watch_fleet(self, own: Own, peers: Peers) -> None:
         """Report the link graph coming apart (and together again), once."""
         r = self._comm_range() if self.connectivity is not None else None
+        peers = self._linked(peers)
         if r is None or peers.n == 0:
             return
         pos = np.vstack([own.pos[:2], peers.pos[:, :2]])
