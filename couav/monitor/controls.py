@@ -232,22 +232,26 @@ def check_task_text(text: str, filename: str = "task.json") -> tuple[Any, list[P
 # ---- acknowledgements ----------------------------------------------------------------------------
 
 
+NOT_FINAL = ("accepted", "held")  # an agent acks these, then the command's end
+
+
 async def wait_acks(state: MonitorState, sent: list[Sent], timeout: float = 3.0) -> list[dict]:
     """The acknowledgements of ``sent`` that arrive within ``timeout``: the first per command, or
-    its final state when that came too (whatever the agent calls it: done, held, refused...)."""
+    the latest when the first was not final (``accepted``; ``held``: a safety service holds it)
+    and more came (whatever the agent calls it: done, refused...)."""
     want = {s.cmd_id: s for s in sent}
     deadline = time.monotonic() + timeout
     got: dict[str, dict] = {}
     while time.monotonic() < deadline:
         for a in state.acks_for(want):
-            if a.cmd_id not in got or got[a.cmd_id]["state"] == "accepted":
+            if a.cmd_id not in got or got[a.cmd_id]["state"] in NOT_FINAL:
                 got[a.cmd_id] = {
                     "uav": a.uav,
                     "cmd_id": a.cmd_id,
                     "state": a.state,
                     "reason": a.reason,
                 }
-        if len(got) == len(want):
+        if len(got) == len(want):  # the page's list shows what follows (done, refused...)
             break
         await asyncio.sleep(0.05)
     out = []

@@ -59,6 +59,8 @@ STATUS_FIELDS = (
     "autopilot_ok",
     "queue_len",
     "paused",
+    "avoids",  # its agent takes its share of every avoidance (cooperation services, #15)
+    "held",  # what a safety service of its agent does to it now (holds or steers it), or None
     "target_lat",
     "target_lon",
     "target_alt",
@@ -758,6 +760,8 @@ class MonitorState:
             return "armed on the ground" if s.get("armed") else "on the ground"
         step = s.get("step")
         where = f"step {step} " if step is not None else ""
+        if s.get("held"):  # the agent's own words for it, ahead of the leg it is kept from
+            return f"{where}held: {s['held']}"
         tl = u.timeline
         if tl is not None and self._clock() - tl[0] <= TIMELINE_FRESH_S:
             _, into, lag = tl
@@ -947,6 +951,8 @@ _STREAM_UAV_FIELDS = (
     "link_ok",
     "autopilot_ok",
     "paused",
+    "avoids",
+    "held",
     "step",
     "task",
     "east",

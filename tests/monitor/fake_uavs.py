@@ -10,6 +10,8 @@ ground's pings and acknowledges every Command it receives (``done``). Lines on s
 - ``park ID``: ID sits at home (labels of UAVs on one spot)
 - ``pause ID TASK`` / ``gpsbad ID`` / ``target ID EAST NORTH``: status flags and a go-to target
 - ``event ID SEVERITY KIND [k=v ...] TEXT``: publish an Event (``k=v`` words go to its data)
+- ``held ID TEXT`` / ``avoids ID``: a safety service of its agent holds it (TEXT, the agent's
+  words) / it takes its share of every avoidance
 - ``mute ID``: ID stops answering pings (a lossy ground link; its statuses still come)
 - ``ack ID STATE REASON``: ID answers its next commands with STATE (any word) and REASON
 - ``sync TASK STEP ID``: publish a step arrival
@@ -97,6 +99,10 @@ def main() -> int:
                     tokens.pop(parts[1]).close()
                 elif parts[0] == "ack":
                     answers[parts[1]] = (parts[2], " ".join(parts[3:]))
+                elif parts[0] == "held":
+                    flags[parts[1]]["held"] = " ".join(parts[2:])
+                elif parts[0] == "avoids":
+                    flags[parts[1]]["avoids"] = True
                 elif parts[0] == "mute":
                     flags[parts[1]]["mute"] = True
                 elif parts[0] == "park":
@@ -188,6 +194,7 @@ def main() -> int:
                         target_alt=float(ta),
                         target_speed=args.speed,
                     )
+                safety = {k: f[k] for k in ("held", "avoids") if k in f}  # set: #15's fields
                 heading = math.degrees(math.atan2(ve, vn)) % 360.0
                 bus.put(
                     keys.status(u),
@@ -217,6 +224,7 @@ def main() -> int:
                         home_lon=HOME[1],
                         home_alt=HOME[2],
                         **target,
+                        **safety,
                     ),
                 )
             time.sleep(period)

@@ -121,6 +121,22 @@ def test_a_lossy_ground_link_is_a_health_problem_not_a_bad_uav_link(display):
     assert page.inner_text(link.format("uav6")).endswith("%")
 
 
+def test_a_uav_its_agent_holds_says_why_and_one_that_cooperates_is_marked(display):
+    """The agents' safety services (#15): uav9 held by its connectivity service, with the
+    agent's reason; uav10 taking its share of every avoidance."""
+    page, fakes = display["page"], display["fakes"]
+    why = "connectivity: its move would disconnect the fleet (range 60 m)"
+    fakes.send(f"held uav9 {why}")
+    fakes.send("avoids uav10")
+    page.wait_for_selector("tr[data-id=uav9] .heldtag:not(.hidden)", timeout=5000)
+    page.wait_for_selector("tr[data-id=uav10] .coop:not(.hidden)", timeout=5000)
+    doing = page.locator("tr[data-id=uav9] .doing")
+    assert doing.text_content() == f"step 1 held: {why}"
+    assert "held" in doing.get_attribute("class")
+    assert page.is_hidden("tr[data-id=uav10] .heldtag") and page.is_hidden("tr[data-id=uav8] .coop")
+    screenshot(page, "monitor-held", "#fleet-card")
+
+
 def test_the_feed_carries_changes_not_whole_trails(display):
     page = display["page"]
     page.wait_for_timeout(1500)  # trails grow

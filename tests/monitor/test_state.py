@@ -32,6 +32,8 @@ class St:
     armed: bool = True
     mode: str = "MISSION"
     activity: str = "unknown"
+    avoids: bool = False
+    held: str | None = None
     in_air: bool = True
     battery_v: float | None = 16.0
     battery_a: float | None = 10.0
@@ -358,6 +360,16 @@ def test_task_states_and_what_each_uav_is_doing():
     s.on_status(at("g", 0, 0, mode="SMART_RTL", activity="rtl", step=None))
     doing = {u["id"]: u["doing"] for u in s.to_json()["uavs"]}
     assert (doing["e"], doing["f"], doing["g"]) == ("holding", "flying a mission", "returning home")
+    # a safety service of its agent holds or steers it: its words, ahead of the leg it flies
+    why = "collision: sidestepping uav2 (right, 7.1 m)"
+    s.on_status(at("a", 0, 0, mode="HOLD", step=2, target_lat=tlat, target_lon=tlon, held=why))
+    s.on_status(at("h", 0, 0, mode="HOLD", avoids=True, step=None))
+    view = {u["id"]: u for u in s.to_json()["uavs"]}
+    assert view["a"]["doing"] == f"step 2 held: {why}" and view["a"]["held"] == why
+    assert view["h"]["avoids"] is True and view["h"]["held"] is None
+    assert view["h"]["doing"] == "holding" and view["b"]["avoids"] is False
+    streamed = s.stream_view()["uavs"]["a"]
+    assert streamed["held"] == why and streamed["avoids"] is False
     s.set_task("t", {"a", "b"}, steps=2)
     assert s.task_outlook("t") == (["a", "b"], None)
     s.on_event(Ev("a", "info", "task_done", "task t complete", {"task": "t"}))
@@ -478,3 +490,28 @@ def test_the_prediction_follows_the_route_flown_not_the_clock():
     assert series[-1][2] == pytest.approx(20_000.0, rel=0.02)
     mid = min(series, key=lambda p: abs(p[0] - 100.0))
     assert mid[2] == pytest.approx(10_000.0, rel=0.03), "the prediction at each moment"
+
+
+@dataclass
+class AckMsg:
+    id: str
+    cmd_id: str
+    state: str
+    reason: str = ""
+
+
+def test_a_command_held_by_a_safety_service_is_answered_with_what_followed():
+    """A hold ack is not final: the answer is what came after it; a final first ack stays."""
+    import asyncio
+
+    from couav.monitor.controls import Sent, wait_acks
+
+    s = MonitorState(MonitorConfig())
+    s.on_ack(AckMsg("a", "c1", "held", "connectivity: would disconnect the fleet"))
+    s.on_ack(AckMsg("a", "c1", "refused", "connectivity: still disconnects after 30 s"))
+    s.on_ack(AckMsg("b", "c2", "done", "hold done"))
+    s.on_ack(AckMsg("b", "c2", "failed", "a later, unrelated line"))
+    s.on_ack(AckMsg("c", "c3", "held", "collision: sidestepping a"))
+    sent = [Sent("a", "c1", "goto"), Sent("b", "c2", "hold"), Sent("c", "c3", "goto")]
+    got = {a["cmd_id"]: a["state"] for a in asyncio.run(wait_acks(s, sent, timeout=0.2))}
+    assert got == {"c1": "refused", "c2": "done", "c3": "held"}

@@ -274,7 +274,9 @@ function renderFleet(list) {
       r.cells[0].append(el("span", { class: "swatch" }), el("span"));
       r.cells[1].className = "mode";
       r.cells[1].append(el("span", { class: "m" }), el("span", { class: "tag disarmed", text: "disarmed" }),
-        el("span", { class: "tag pausedtag hidden", text: "paused" }), el("div", { class: "doing" }));
+        el("span", { class: "tag pausedtag hidden", text: "paused" }), el("span", { class: "tag heldtag hidden", text: "held" }),
+        el("span", { class: "tag coop hidden", text: "⇄", title: "its agent takes its share of every avoidance" }),
+        el("div", { class: "doing" }));
       const act = r.cells[COLS - 1]; act.className = "act";
       for (const k of ["hold", "rtl", "land"]) {
         act.append(el("button", { "data-cmd": k, "data-uav": u.id, class: k === "land" ? "danger" : "warn",
@@ -290,7 +292,10 @@ function renderFleet(list) {
     setText(c[1].firstChild, u.mode || "—");
     c[1].children[1].classList.toggle("hidden", !!u.armed);
     c[1].children[2].classList.toggle("hidden", !u.paused);
+    c[1].children[3].classList.toggle("hidden", !u.held);  // a safety service holds or steers it
+    c[1].children[4].classList.toggle("hidden", !u.avoids);
     setText(c[1].lastChild, u.doing || "");
+    c[1].lastChild.classList.toggle("held", !!u.held);
     setTitle(c[1], `autopilot mode ${u.mode || "?"}; doing: ${u.doing || "?"}`);
     const hs = health(u);
     const hkey = hs.map((h) => h[0]).join(" ");
