@@ -376,7 +376,13 @@ def test_gps_loss_event_and_hold(fly):
     g.status_where(lambda s: not s.gps_ok, 5, "status reports the GPS loss")
 
 
-def test_an_exported_plan_flies_through_the_agent_as_its_mission(fly):
+# How close a mission flown through its corners passes each waypoint: PX4 turns inside its
+# acceptance radius; ArduCopter ends a "fast" waypoint when its leash target reaches it, so the
+# vehicle, a leash behind at 5 m/s, cuts the corner by more (2.9 m measured).
+CORNER_PASS_M = {"px4": 2.5, "ardupilot": 4.0}
+
+
+def test_an_exported_plan_flies_through_the_agent_as_its_mission(fly, autopilot):
     """``couav plan --qgc``'s file (checked against QGC's format) goes to an agent as a mission
     action, which uploads it to the autopilot through MAVSDK and flies every waypoint."""
     from couav.plan import PlanningProblem, plan
@@ -388,7 +394,7 @@ def test_an_exported_plan_flies_through_the_agent_as_its_mission(fly):
     home = home_of(g)
     frame = LocalFrame(home)
     f.takeoff(10)
-    problem = PlanningProblem([[0.0, 20.0], [20.0, 20.0], [20.0, 0.0]], 1, 50.0, speed=5.0)
+    problem = PlanningProblem([[0.0, 40.0], [40.0, 40.0], [40.0, 0.0]], 1, 100.0, speed=5.0)
     doc = qgc_plan(plan(problem, "greedy"), problem, 0, frame, altitude_m=12.0)
     assert check_plan(doc) == []
     items = qgc_waypoints(doc)
@@ -401,7 +407,7 @@ def test_an_exported_plan_flies_through_the_agent_as_its_mission(fly):
         track = [enu(s, home) for _, s in g.status]
         fastest = max(math.hypot(s.vx, s.vy) for _, s in g.status)
     for e, n in pts:
-        assert min(math.hypot(x - e, y - n) for x, y, _ in track) < 2.5, (e, n)
+        assert min(math.hypot(x - e, y - n) for x, y, _ in track) < CORNER_PASS_M[autopilot], (e, n)
     assert fastest > 4.0  # the plan's speed, not the agent's default
     bad = [{"lat": items[0]["lat"], "lon": items[0]["lon"], "alt": "high"}]
     g.send("mission", cmd_id="badmission", items=bad)
