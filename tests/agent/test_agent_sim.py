@@ -16,8 +16,9 @@ from .conftest import FAST
 pytestmark = pytest.mark.slow
 
 # Tests of the agent's own logic (its record, its shutdown, its ping and sync messages, its fence
-# look-ahead) fly PX4 only: the autopilot family changes none of it, and the suite's time budget
-# pays for both families where the family matters (commands, modes, failsafes, missions).
+# look-ahead and breach, a lost autopilot link) fly PX4 only: the autopilot family changes none of
+# it, and the suite's time budget pays for both families where the family matters (commands,
+# modes, failsafes, missions).
 AGENT_LOGIC_ONLY = pytest.mark.parametrize("autopilot", ["px4"])
 
 STATUS_FIELDS = (
@@ -207,6 +208,7 @@ def test_critical_battery_lands(fly):
     assert crit["severity"] == "emergency" and crit["vt"] > 0 and crit["data"]["battery_pct"] <= 15
 
 
+@AGENT_LOGIC_ONLY
 def test_geofence_breach_holds_and_returns_inside(fly):
     f = fly(speedup=FAST)
     g = f.ground
@@ -282,6 +284,7 @@ def test_sigkill_record_valid_to_last_second(fly):
     assert rec["z"].max() > 8.0 and "tx" in rec and "cmd_speed" in rec
 
 
+@AGENT_LOGIC_ONLY
 def test_autopilot_link_loss_drops_stale_commands_and_holds_after(fly):
     f = fly()
     g = f.ground

@@ -25,6 +25,9 @@ pytestmark = pytest.mark.slow
 
 SPEEDUP = 10.0
 UAVS = ("uav1", "uav2", "uav3")
+# The fleet's own logic (the Fleet API, the CLI, legacy files, policies) flies PX4; the synchronised
+# task flies both families too. tests/agent flies both where the family matters (commands, modes,
+# failsafes, missions), so the suite's time budget is not spent twice on the swarm's logic.
 AUTOPILOTS = ("px4", "ardupilot")
 
 
@@ -121,7 +124,7 @@ class World:
         run(go())
 
 
-@pytest.fixture(scope="module", params=AUTOPILOTS)
+@pytest.fixture(scope="module", params=AUTOPILOTS[:1])
 def autopilot(request) -> str:
     """The simulator's personality (``couav sim --autopilot``)."""
     return request.param
@@ -222,6 +225,7 @@ def _fly_task(world, task, uavs: list[str], timeout: float = 300.0):
     return run(go())
 
 
+@pytest.mark.parametrize("autopilot", AUTOPILOTS, scope="module")
 def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world):
     legs = {"uav1": [30.0, 5.0], "uav2": [5.0, 30.0], "uav3": [15.0, 15.0]}
     task = sync_task(legs)
