@@ -74,11 +74,13 @@ def test_autopilot_refusal_and_link_loss_inside_a_task(flock):
                 60,
                 "uav1 on its long leg",
             )
+            # accepted, not done: the agent reads a written parameter back, and this one takes
+            # the link down before the read-back can answer (the agent then says so)
             await fleet.command_one(
                 "uav1",
                 "set_autopilot_param",
                 {"name": "SIM_LINK_OFF_S", "value": 60.0},
-                wait="done",
+                wait="accepted",
                 timeout=15,
             )
             report = await asyncio.wait_for(run, 60)
@@ -92,6 +94,13 @@ def test_autopilot_refusal_and_link_loss_inside_a_task(flock):
                 15,
                 "holding after the link returned",
             )
+            # the first statuses on the new link may still carry the last position from before
+            # it dropped (the vehicle flew on meanwhile): wait until two agree (bounded)
+            for _ in range(20):
+                before = fleet.position("uav1")
+                await asyncio.sleep(0.3)
+                if math.dist(before[:2], fleet.position("uav1")[:2]) < 1.0:
+                    break
             north_then = fleet.position("uav1")[1]
             await asyncio.sleep(1.0)  # 10 s simulated: the interrupted leg must not resume
             st = fleet.status("uav1")
