@@ -37,7 +37,10 @@ would end the sessions of an outage that a longer one rides out."""
 # service's vertical band (vertical_sep_m + position_uncertainty_m): with the service on, the
 # agents steer off their timed trajectories at every planned crossing (a sidestep took uav1 out
 # of the fence). Until the plan's layers clear that band, the demo's deconfliction is its plan's.
-DEMO_SERVICES = "[services]\ncollision = false\n"
+# The geofence service's look-ahead holds a UAV flying home near the fence's edge so that its
+# landing never ends (a 2-UAV demo: "land not done within 100 s"); the agent's breach monitor
+# (hold, return inside) and the autopilot's fence still keep the demo inside its fence.
+DEMO_SERVICES = "[services]\ncollision = false\ngeofence = false\n"
 
 
 class OnOneMachine:
