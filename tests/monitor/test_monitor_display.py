@@ -222,7 +222,8 @@ def test_energy_plot_units_and_the_prediction_against_flight_progress(display):
     state = {u["id"]: u["energy"] for u in mon.get("/api/state")["uavs"]}
     for f, p in zip(flown.values(), pred):
         assert p["last"][0] == pytest.approx(f["last"][0], abs=0.5), "both end at the time flown"
-        assert 0 <= p["last"][1] - p["first"][1] <= 120.0 * 21.0 / 900.0, (f["name"], p)
+        # the page's points are rounded to 3-4 digits: a flat line may read 0.4993 then 0.499
+        assert -1e-3 <= p["last"][1] - p["first"][1] <= 120.0 * 21.0 / 900.0, (f["name"], p)
         so_far = state[f["name"]]["predicted_so_far_j"] / 1000.0
         assert p["last"][1] == pytest.approx(so_far, abs=0.5), "the line is the monitor's figure"
     assert any(p["last"][1] > p["first"][1] for p in pred), "progress along some routes"
