@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench venv clean chromium
+.PHONY: demo test test-extended bench venv clean chromium
 
 venv: $(STAMP)
 
@@ -19,7 +19,11 @@ test: $(STAMP) chromium
 	$(BIN)/ruff check .
 	# Integration tests fly real processes on 2 cores: a test that fails is run once more, and the
 	# build fails only if it fails again (pytest prints every rerun, so a flaky test stays visible).
-	$(BIN)/python -m pytest -q -p no:cacheprovider --reruns 1 --reruns-delay 2
+	$(BIN)/python -m pytest -q -p no:cacheprovider --reruns 1 --reruns-delay 2 -m "not extended"
+
+# The integration tests make test leaves out (pyproject.toml's `extended` marker).
+test-extended: $(STAMP) chromium
+	$(BIN)/python -m pytest -q -p no:cacheprovider --reruns 1 --reruns-delay 2 -m extended
 
 chromium:
 	sh scripts/ensure-chromium.sh

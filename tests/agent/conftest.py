@@ -15,7 +15,10 @@ from .ground import Ground
 
 SPEEDUP = 10.0
 FAST = 20.0  # for the tests whose checks do not depend on the speed-up: half the wall time
-AUTOPILOTS = ("px4", "ardupilot")  # every integration test flies both simulated autopilots
+# Every integration test flies both simulated autopilots; the ArduPilot runs are `extended`
+# (make test-extended): make test flies ArduPilot in tests/sim, the fleet's synchronised task and
+# the demo, within its 20-minute budget.
+AUTOPILOTS = ("px4", pytest.param("ardupilot", marks=pytest.mark.extended))
 
 
 @dataclass
