@@ -24,9 +24,24 @@ from msgspec import Meta
 
 # ---- ids: the key scheme's chunks ------------------------------------------------------------
 
+# Per-UAV key kinds: couav/<id>/<kind>. Queryables (ping, syncmsg) follow the same shape.
+UAV_KINDS = (
+    "status",
+    "cmd",
+    "ack",
+    "param",
+    "event",
+    "task",
+    "ping",
+    "syncmsg",
+    "timeline",
+    "msg",
+)
+
 RESERVED = frozenset(
     {
         # chunks the scheme uses in the id position or in per-UAV keys
+        *UAV_KINDS,
         "sync",
         "alive",
         "gs",
@@ -37,16 +52,6 @@ RESERVED = frozenset(
         "monitor",
         "sim",
         "swarm",
-        "status",
-        "cmd",
-        "ack",
-        "param",
-        "event",
-        "task",
-        "ping",
-        "syncmsg",
-        "timeline",
-        "msg",
         "heartbeat",
         # words that read as wildcards or broadcast in CLIs and logs
         "any",

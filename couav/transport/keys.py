@@ -24,19 +24,7 @@ ID_PATTERN = fields.ID_PATTERN
 that the schemas check too."""
 RESERVED = fields.RESERVED
 
-# Per-UAV key kinds: couav/<id>/<kind>. Queryables (ping, syncmsg) follow the same shape.
-UAV_KINDS = (
-    "status",
-    "cmd",
-    "ack",
-    "param",
-    "event",
-    "task",
-    "ping",
-    "syncmsg",
-    "timeline",
-    "msg",
-)
+UAV_KINDS = fields.UAV_KINDS  # couav/<id>/<kind>
 
 
 _ID_TYPES = {"uav_id": fields.UavId, "task_id": fields.TaskId, "app": fields.AppName}
