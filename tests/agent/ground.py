@@ -137,6 +137,13 @@ class Ground:
         )
 
     def status_where(self, pred: Callable[[Status], bool], timeout: float, what: str) -> Status:
+        """The first status received from now on that satisfies ``pred``.
+
+        Only statuses that arrive after the call count: one from before (a hover before a breach,
+        say) would otherwise answer for the state the test is waiting for.
+        """
+        with self.lock:
+            start = len(self.status)
         return self.wait(
-            lambda: next((s for _, s in reversed(self.status[-5:]) if pred(s)), None), timeout, what
+            lambda: next((s for _, s in self.status[start:] if pred(s)), None), timeout, what
         )
