@@ -33,16 +33,6 @@ get through about 1.4 s (3 s lease) or 6 s (10 s lease) after the first loss: a 
 would end the sessions of an outage that a longer one rides out."""
 
 
-# The demo's plan keeps crossing routes apart by altitude layers 2 m apart, inside the collision
-# service's vertical band (vertical_sep_m + position_uncertainty_m): with the service on, the
-# agents steer off their timed trajectories at every planned crossing (a sidestep took uav1 out
-# of the fence). Until the plan's layers clear that band, the demo's deconfliction is its plan's.
-# The geofence service's look-ahead holds a UAV flying home near the fence's edge so that its
-# landing never ends (a 2-UAV demo: "land not done within 100 s"); the agent's breach monitor
-# (hold, return inside) and the autopilot's fence still keep the demo inside its fence.
-DEMO_SERVICES = "[services]\ncollision = false\ngeofence = false\n"
-
-
 class OnOneMachine:
     """Every process on this host; they meet on the demo's own loopback endpoint."""
 
@@ -54,7 +44,7 @@ class OnOneMachine:
         self.bus_file = out / "bus.toml"  # every child connects to it, listens anywhere
         self.bus_file.write_text(
             f'[bus]\nconnect = ["{loopback(port)}"]\nlisten = ["{loopback(0)}"]\n'
-            'rendezvous = "off"\n' + DEMO_SERVICES
+            'rendezvous = "off"\n'
         )
         self.base_port = base_port if base_port is not None else free_udp_block(uavs)
 

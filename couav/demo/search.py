@@ -82,8 +82,8 @@ class DemoOptions:
         5.0  # planned links stay this much shorter than the range (GPS, tracking, altitude layers)
     )
     alt: float = 10.0  # lowest flight altitude above home, m
-    layer: float = 2.0  # altitude step between UAVs, so that crossing routes never meet, m
-    spacing: float = 5.0  # metres between vehicles on the ground
+    layer: float = 3.0  # altitude step between UAVs, so that crossing routes never meet, m
+    spacing: float = 10.0  # metres between vehicles on the ground
     visit_radius: float = (
         2.0  # a target counts as visited when a flown track passes this close (GPS-class)
     )

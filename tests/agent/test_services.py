@@ -134,6 +134,69 @@ def test_a_neighbour_on_the_ground_or_far_above_is_no_conflict():
     assert svc.decide(own((0, 0), (5, 0)), high, goto((40, 0)), 0.0).go
 
 
+def test_altitude_layers_clear_of_the_band_never_conflict_and_a_climb_through_one_does():
+    # the demo's plan: crossing routes on layers 3 m apart; the band is vertical_sep_m (1) +
+    # altitude_uncertainty_m (1) = 2 m
+    svc = CollisionAvoidance(CollisionConfig())
+    me = Own("me", P(0, 0, 10), P(5, 0, 0), True, 0.0, 1.0, 0.25, 0.05)
+    east = Intent("goto", P(40, 0, 10), 5.0, None, P(0, 0, 10), "goto", -100.0)
+    up, level = P(20, 0, 13), P(20, 0, 11)
+    for where, conflict in ((up, False), (level, True)):
+        b = peers(["b"], [where], vel=[(-5, 0)], target=[(-20, 0, where[2])])
+        assert svc.decide(me, b, east, 0.0).go is not conflict, where
+    # a peer at 13 m climbing to 20 m is no conflict; one descending to land through 10 m is
+    b = peers(["b"], [up], vel=[(-5, 0)], target=[(-20, 0, 20.0)])
+    assert svc.decide(me, b, east, 0.0).go
+    b = peers(["b"], [up], vel=[(-5, 0)], target=[(-20, 0, 0.0)])
+    assert not svc.decide(me, b, east, 0.0).go
+    # so is one without a target sinking fast (a landing): its vertical speed carries it down
+    sinking = peers(["b"], [up], vel=[(-5, 0)])
+    sinking.vel[0, 2] = -2.0
+    assert not svc.decide(me, sinking, east, 0.0).go
+    # and our own climb through its layer
+    climb = Intent("goto", P(40, 0, 16), 5.0, None, P(0, 0, 10), "goto", -100.0)
+    b = peers(["b"], [up], vel=[(-5, 0)], target=[(-20, 0, 13.0)])
+    assert not svc.decide(me, b, climb, 0.0).go
+
+
+def test_the_fence_look_ahead_lets_a_uav_stop_at_its_target_near_the_edge_not_drift_past_it():
+    from couav.agent.fence import Fence
+    from couav.agent.services.config import GeofenceConfig
+    from couav.agent.services.geofence import FenceKeeping
+    from couav.geo import GeoPoint, LocalFrame
+    from couav.transport.schemas import Geofence
+
+    frame = LocalFrame(GeoPoint(47.0, 8.0, 500.0))
+    corners = [
+        frame.point(e, n, 0.0) for e, n in ((-100, -100), (10, -100), (10, 100), (-100, 100))
+    ]
+    spec = Geofence(shape="polygon", ceiling_m=40.0, polygon=tuple((c.lat, c.lon) for c in corners))
+    fence = Fence.from_spec(spec)
+    svc = FenceKeeping(GeofenceConfig(), lambda: [fence], lambda: frame, 1.0)
+    # 3 m short of a target 2 m inside the east edge, at 5 m/s (braking: 12.5 m): it arrives
+    me = Own("me", P(5, 0, 10), P(5, 0, 0), True, 0.0, 10.0, 1.0, 0.2)
+    home = Intent("goto", P(8, 0, 10), 5.0, None, P(-50, 0, 10), "goto", -100.0)
+    assert svc.decide(me, Peers.none(), home, 0.0).go
+    # pushed sideways toward the edge while its command goes north: held inside
+    fresh = FenceKeeping(GeofenceConfig(), lambda: [fence], lambda: frame, 1.0)
+    pushed = Own("me", P(3, 0, 10), P(4, 3, 0), True, 0.0, 10.0, 1.0, 0.2)
+    north = Intent("goto", P(3, 60, 10), 3.0, None, P(3, -50, 10), "goto", -100.0)
+    d = fresh.decide(pushed, Peers.none(), north, 0.0)
+    assert d.verdict == "hold" and d.by == "geofence"
+    # a trajectory toward the edge at its own speed, or lagging far behind its point: it goes on
+    fast = Own("me", P(0, 0, 10), P(4, 0, 0), True, 0.0, 10.0, 1.0, 0.2)
+    slow = Own("me", P(0, 0, 10), P(0.2, 0, 0), True, 0.0, 10.0, 1.0, 0.2)
+    for me in (fast, slow):
+        fresh = FenceKeeping(GeofenceConfig(), lambda: [fence], lambda: frame, 1.0)
+        point = Intent("follow", P(8, 0, 10), 4.0, P(4, 0, 0), None, "trajectory", -100.0)
+        assert fresh.decide(me, Peers.none(), point, 0.0).go
+    # faster than its trajectory toward the edge (pushed): held
+    fresh = FenceKeeping(GeofenceConfig(), lambda: [fence], lambda: frame, 1.0)
+    point = Intent("follow", P(4, 0, 10), 1.0, P(1, 0, 0), None, "trajectory", -100.0)
+    ahead = Own("me", P(3, 0, 10), P(4, 0, 0), True, 0.0, 10.0, 1.0, 0.2)
+    assert fresh.decide(ahead, Peers.none(), point, 0.0).verdict == "hold"
+
+
 def test_the_radius_grows_with_reaction_time_and_status_age_not_with_a_test():
     svc = CollisionAvoidance(CollisionConfig(min_sep_m=5.0, position_uncertainty_m=2.0))
     fast, slow = own((0, 0), period=1.0, lag=0.2), own((0, 0), period=0.1, lag=0.02)

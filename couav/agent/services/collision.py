@@ -25,6 +25,11 @@ measured, not tuned:
 - half the acceleration times the square of the neighbour's status age: what extrapolating its
   position along its velocity may miss.
 
+Vertically, a pair conflicts only while the altitudes the two will fly at (from where each is
+to its commanded altitude) come closer than ``vertical_sep_m`` + ``altitude_uncertainty_m``:
+routes that cross on altitude layers clear of that band are no conflict, a climb or a landing
+through a layer is.
+
 A sidestep point is far enough ahead (the distance to brake from the chosen speed at
 ``accel_mps2``, plus a reaction time's travel) for the autopilot's position controller to fly the
 chosen velocity rather than slow down to arrive.
@@ -70,6 +75,26 @@ class CollisionAvoidance:
             + 0.5 * c.accel_mps2 * age * age
         )
 
+    def vertical_gap(self, own: Own, peers: Peers, intent: Intent) -> np.ndarray:
+        """How far apart (m) the altitudes each pair will fly at stay: the band from where
+        each UAV is to its commanded altitude (a peer's: its reported target), widened by what
+        its vertical speed carries it within a reaction time and a little more (a take-off or a
+        landing, which has no target to go by). Two UAVs on altitude layers clear of each other
+        never conflict, however their routes cross."""
+        lead = own.period_s + own.command_lag_s + 1.0
+        z = own.pos[2]
+        lo = hi = z
+        if intent.target is not None and intent.steerable:
+            lo, hi = min(lo, float(intent.target[2])), max(hi, float(intent.target[2]))
+        drift = z + own.vel[2] * lead
+        lo, hi = min(lo, drift), max(hi, drift)
+        pz = peers.pos[:, 2]
+        tz = np.where(np.isfinite(peers.target[:, 2]), peers.target[:, 2], pz)
+        pd = pz + peers.vel[:, 2] * (lead + peers.age_s)
+        p_lo = np.minimum(np.minimum(pz, tz), pd)
+        p_hi = np.maximum(np.maximum(pz, tz), pd)
+        return np.maximum(np.maximum(p_lo - hi, lo - p_hi), 0.0)
+
     def decide(self, own: Own, peers: Peers, intent: Intent, now: float) -> Decision:
         c = self.config
         if not own.in_air or not intent.steerable or peers.n == 0:
@@ -88,7 +113,7 @@ class CollisionAvoidance:
         horizon = np.minimum(c.horizon_s, 2.0 * closing / c.accel_mps2 + LOOK_MIN_S)
         near = (
             peers.in_air
-            & (np.abs(rel[:, 2]) < c.vertical_sep_m + c.position_uncertainty_m)
+            & (self.vertical_gap(own, peers, intent) < c.vertical_sep_m + c.altitude_uncertainty_m)
             & (
                 (dist < radius)
                 | (

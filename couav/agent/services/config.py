@@ -10,7 +10,11 @@ The margins of collision avoidance are not tuned here: the guard computes them f
 speed, ``accel_mps2`` and the status ages and command latency it observes (see
 :mod:`couav.agent.services.collision`). ``position_uncertainty_m`` is what two positions of the
 fleet's receivers may disagree by: 3.5 m by default, 2.5 standard deviations of the difference of
-two independent standard GPS fixes whose slow bias is 1 m per axis (RTK: 0.1 m).
+two independent standard GPS fixes whose slow bias is 1 m per axis (RTK: 0.1 m). Vertically the
+autopilots hold a barometric altitude: ``altitude_uncertainty_m`` (1.0) is 2.5 standard deviations
+of the difference of two baro drifts of 0.3 m each, and ``vertical_sep_m`` (1.0) the true gap two
+UAVs passing over each other keep; altitude layers farther apart than their sum (the demo's 3 m)
+never conflict.
 """
 
 from __future__ import annotations
@@ -52,8 +56,12 @@ class CollisionConfig(_Table, frozen=True, kw_only=True):
         LookaheadS, doc("pairs that would meet later than this are left alone")
     ] = 30.0
     vertical_sep_m: Annotated[
-        SeparationM, doc("UAVs farther apart vertically than this do not conflict")
-    ] = 5.0
+        SeparationM,
+        doc("UAVs whose altitudes stay farther apart than this (true) do not conflict"),
+    ] = 1.0
+    altitude_uncertainty_m: Annotated[
+        MarginM, doc("how far two UAVs' reported altitudes may disagree (baro-held)")
+    ] = 1.0
 
 
 class ConnectivityConfig(_Table, frozen=True, kw_only=True):

@@ -60,15 +60,38 @@ class FenceKeeping:
                 return f, f"{rel - f.ceiling_m:.1f} m above its ceiling {f.ceiling_m:g} m"
         return None
 
-    def stopping_point(self, own: Own) -> np.ndarray:
+    def stopping_point(self, own: Own, intent: Intent | None = None) -> np.ndarray:
+        """Where the UAV would stop if told to now: its velocity carried on for the reaction
+        time, then braked. What its own command asks does not count: the command's way is
+        inside (checked when it was accepted) and ends where the command does. So a go-to's
+        look-ahead along its leg stops at its target (a UAV heading for a target near the
+        fence's edge is not held short of it), and of a trajectory's only what goes beyond its
+        velocity counts (the trajectory slows to its end itself); what carries the UAV off its
+        command (a sidestep, the wind, a push) is braked in full."""
         react = own.period_s + own.command_lag_s
-        v = own.vel
+        v = own.vel.copy()
+        moving = intent is not None and intent.moving and intent.target is not None
+        if moving and intent.kind == "follow" and intent.velocity is not None:
+            w = np.asarray(intent.velocity[:2], float)
+            ws = math.hypot(w[0], w[1])
+            along = float(v[:2] @ w) / ws if ws > STOPPED_MPS else 0.0
+            if along > 0.0:  # the part along its trajectory is the trajectory's own
+                v[:2] -= w / ws * min(along, ws)
         out = own.pos + v * react
         vh = math.hypot(v[0], v[1])
         if vh > 1e-6:
             out[:2] += v[:2] / vh * (vh * vh / (2.0 * self.accel))
         if abs(v[2]) > 1e-6:
             out[2] += math.copysign(v[2] * v[2] / (2.0 * self.accel), v[2])
+        if moving and intent.kind == "goto":
+            leg = intent.target[:2] - own.pos[:2]
+            dist = math.hypot(leg[0], leg[1])
+            if dist > 1e-6:
+                u = leg / dist
+                off = out[:2] - own.pos[:2]
+                along = float(off @ u)
+                if along > dist:  # its position controller arrives: the stop is the target
+                    out[:2] = own.pos[:2] + (off - along * u) + dist * u
         return out
 
     def decide(self, own: Own, peers: Peers, intent: Intent, now: float) -> Decision:
@@ -80,7 +103,7 @@ class FenceKeeping:
         if self._outside(frame, own.pos, home_alt) is not None:
             self.holding = False
             return GO  # outside already: the exception monitor brings it back
-        stop = self.stopping_point(own)
+        stop = self.stopping_point(own, intent)
         out = self._outside(frame, stop, home_alt)
         if out is not None and not self.holding:
             self.holding, self.acted = True, False
