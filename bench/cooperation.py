@@ -11,6 +11,7 @@ peers, each heard at the status rate), against the same guard with every service
 process time each adds per status tick, as a share of one core at 10 Hz.
 
     .venv/bin/python -m bench.cooperation [--speedup 5] [--peers 20] [--ticks 2000] [--no-flight]
+                                          [--keep DIR]
 
 Prints a table, then as its last line one JSON object with the figures issue #15 names.
 """
@@ -207,11 +208,17 @@ async def encounter(
     return vt0, vt_now(fleet)
 
 
-def fly_scenarios(speedup: float, agent_args: tuple) -> dict[str, dict]:
-    """Every scenario on one world: the smallest true separation and the time to all at target."""
+def fly_scenarios(speedup: float, agent_args: tuple, keep: Path | None = None) -> dict[str, dict]:
+    """Every scenario on one world: the smallest true separation and the time to all at target.
+    With ``keep``, the world's logs, records and truth stay there (else in a temporary
+    directory)."""
     out = {}
     with tempfile.TemporaryDirectory(prefix="couav-coop-") as d:
-        w = World(Path(d), speedup, agent_args)
+        root = Path(d)
+        if keep is not None:
+            root = keep / ("services" if not agent_args else "none")
+            root.mkdir(parents=True, exist_ok=True)
+        w = World(root, speedup, agent_args)
         try:
             asyncio.run(w.take_off())
             for name, (starts, targets, speeds) in SCENARIOS.items():
@@ -363,6 +370,7 @@ def main(argv=None) -> int:
     ap.add_argument("--peers", type=int, default=20)
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--no-flight", action="store_true", help="only the CPU part")
+    ap.add_argument("--keep", type=Path, help="keep the worlds' logs and records in this directory")
     args = ap.parse_args(argv)
 
     cpu_on = guard_cpu(args.peers, args.ticks, True)
@@ -379,8 +387,8 @@ def main(argv=None) -> int:
 
     flights: dict[str, dict] = {}
     if not args.no_flight:
-        flights["services"] = fly_scenarios(args.speedup, ())
-        flights["none"] = fly_scenarios(args.speedup, ("--no-service", "all"))
+        flights["services"] = fly_scenarios(args.speedup, (), args.keep)
+        flights["none"] = fly_scenarios(args.speedup, ("--no-service", "all"), args.keep)
         print(f"\nEncounters (couav sim at {args.speedup:g}x, 4 agents, commands only):")
         print(f"{'scenario':34s} {'min sep on':>10s} {'off':>8s} {'time on':>9s} {'off':>8s}")
         for name in SCENARIOS:
