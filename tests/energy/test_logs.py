@@ -245,3 +245,63 @@ def test_commanded_path_from_target_columns(field):
     from_cols = commanded_of(r)
     assert len(from_cols.waypoints) == len(from_meta.waypoints)
     assert np.allclose(from_cols.waypoints, from_meta.waypoints, atol=0.5)
+
+
+def _flown_in_wind(wind_en, headings_deg, speed=4.5, k_quad=0.05, leg_s=15.0):
+    """Legs at ``speed`` in still-air-free conditions, and the attitude a vehicle with *quadratic*
+    drag (D/m = k |v_air| v_air, not the estimator's linear law) holds in ``wind_en``."""
+    dt = 0.1
+    t, v = [], []
+    for i, h in enumerate(headings_deg):
+        tt = np.arange(0, leg_s, dt)
+        ramp = np.clip(np.minimum(tt, leg_s - tt) / 3.0, 0, 1)  # accelerate, cruise, brake
+        d = np.array([np.sin(np.radians(h)), np.cos(np.radians(h))])
+        t.append(tt + i * leg_s)
+        v.append(np.outer(speed * ramp, d))
+    t, v = np.concatenate(t), np.concatenate(v)
+    a = np.gradient(v, dt, axis=0)
+    va = v - np.asarray(wind_en)
+    f = a + k_quad * np.linalg.norm(va, axis=1)[:, None] * va  # east, north specific force
+    yaw = np.radians(30.0) * np.ones(len(t))  # the nose held at 30 deg: roll and pitch both act
+    # invert thrust_tilt_ne: the force along the nose (north-east rotated) and across it
+    fwd = f[:, 1] * np.cos(yaw) + f[:, 0] * np.sin(yaw)
+    right = -f[:, 1] * np.sin(yaw) + f[:, 0] * np.cos(yaw)
+    pitch = -np.arctan(fwd / 9.80665)
+    roll = np.arctan(right * np.cos(pitch) / 9.80665)
+    return t, v, roll, pitch, yaw
+
+
+@pytest.mark.parametrize("wind", [(-2.0, 1.2), (3.0, 0.0), (0.0, 0.0)])
+def test_wind_from_attitude_recovers_a_steady_wind(wind):
+    from couav.energy.logs.wind import wind_from_attitude
+
+    rng = np.random.default_rng(7)
+    t, v, roll, pitch, yaw = _flown_in_wind(wind, [160, 55, 0, 258, 290, 110])
+    noisy = [x + rng.normal(0, np.radians(0.5), len(x)) for x in (roll, pitch)]
+    est = wind_from_attitude(t, v, np.ones(len(t), bool), t, *noisy, yaw)
+    assert est is not None
+    assert abs(est.east_mps - wind[0]) < 0.5 and abs(est.north_mps - wind[1]) < 0.5, est
+
+
+def test_wind_from_attitude_refuses_a_flight_along_one_line():
+    from couav.energy.logs.wind import wind_from_attitude
+
+    t, v, roll, pitch, yaw = _flown_in_wind((2.0, 0.0), [90, 90, 90, 90])
+    assert wind_from_attitude(t, v, np.ones(len(t), bool), t, roll, pitch, yaw) is None
+
+
+def test_field_logs_measure_one_wind(field):
+    """The three flights of one afternoon measure the same wind from their attitude (toward
+    ~300 deg, 1.5-3 m/s), and the records carry it as the spec's measured wind columns."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        recs = [read_flight(field / n) for n in sorted(README) + ["d2p5_CID1_SPD4.log"]]
+    toward = []
+    for r in recs:
+        w = r.meta.extra["wind_from_attitude"]
+        assert 1.2 < np.hypot(w["east_mps"], w["north_mps"]) < 3.5, w
+        assert 0.1 < w["drag_per_s"] < 0.5, w
+        toward.append(np.degrees(np.arctan2(w["east_mps"], w["north_mps"])) % 360)
+        assert np.allclose(r["wind_x"], w["east_mps"], atol=1e-3)
+        assert np.allclose(r["wind_y"], w["north_mps"], atol=1e-3)
+    assert max(toward) - min(toward) < 15, toward

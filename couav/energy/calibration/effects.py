@@ -120,6 +120,19 @@ class Sampled:
     air_density: float | np.ndarray
     capacity_mah: float | None
     mass_kg: float | np.ndarray | None
+    # the wind the record measured (its wind_x/wind_y columns: logs/wind.py), m/s ENU per row;
+    # zero when unmeasured. The ``wind`` effect is wind beyond it.
+    wind: np.ndarray | None = None
+
+    def measured_wind(self) -> np.ndarray:
+        return np.zeros((len(self.t), 3)) if self.wind is None else self.wind
+
+
+def measured_wind(record: FlightRecord) -> np.ndarray:
+    """The steady wind a record says it measured (m/s toward east, north, up; zero when unsaid)."""
+    w = [record[c] if c in record else np.full(len(record.t), np.nan) for c in ("wind_x", "wind_y")]
+    out = [float(np.nanmedian(c)) if np.any(np.isfinite(c)) else 0.0 for c in w]
+    return np.array(out + [0.0])
 
 
 def _smooth(x: np.ndarray, n: int) -> np.ndarray:
@@ -184,6 +197,9 @@ def sample(record: FlightRecord, dt: float = GRID_DT) -> Sampled:
         rho,
         cap,
         record.meta.mass_kg,
+        np.column_stack(
+            [np.nan_to_num(col(c)) for c in ("wind_x", "wind_y")] + [np.zeros(len(tg))]
+        ),
     )
 
 
@@ -218,6 +234,7 @@ def coarsen(s: Sampled, seconds: float = 1.0) -> Sampled:
         s.air_density,
         s.capacity_mah,
         s.mass_kg,
+        mean(s.measured_wind()),
     )
 
 
@@ -229,7 +246,7 @@ def model_power(s: Sampled, base: VehicleType, e: Effects) -> np.ndarray:
         s.payload_kg, float
     )
     rho = RHO0 * (s.air_density / RHO0) ** e.density_exponent
-    air = s.vel - e.wind_enu
+    air = s.vel - s.measured_wind() - e.wind_enu
     p = power_terms(rotor, air, s.acc, s.vel, mass, rho).electrical_w
     if e.loss_ohm > 0:
         v = (
@@ -282,6 +299,7 @@ def stack(samples: list[Sampled]) -> Sampled:
         per_row("air_density"),
         None,
         per_row("mass_kg"),
+        np.concatenate([s.measured_wind() for s in samples]),
     )
     # 1 s bins that never straddle two flights
     bins, off = [], 0

@@ -12,7 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from couav.energy.calibration.effects import RHO0, Effects, flight_conditions
+from couav.energy.calibration.effects import RHO0, Effects, flight_conditions, measured_wind
 from couav.energy.model import Mission, VehicleType
 from couav.energy.model.fly import fly
 from couav.energy.model.leash import LeashNavigator, leash_navigator, wpnav_overrides
@@ -234,7 +234,7 @@ def resimulate_many(
         air_density=[s["rho"] for s in setups],
         soc=[s["soc"] for s in setups],
         start=[s["start"] for s in setups],
-        wind=np.array([e.wind_enu for e in effects]),
+        wind=np.array([s["wind"] for s in setups]),
         max_time_s=max(600.0, 4 * longest),
         record_every=max(1, int(round(fix_dt / dt))),
         navigator=navigator,
@@ -270,6 +270,8 @@ def _setup(record: FlightRecord, base: VehicleType, effects: Effects) -> dict:
         "rho": RHO0 * (rho_rec / RHO0) ** effects.density_exponent,
         "soc": start_soc(record, veh),
         "navigator": navigator,
+        # the wind the record measured (its attitude, logs/wind.py), and any the effects add
+        "wind": measured_wind(record) + effects.wind_enu,
     }
 
 

@@ -96,6 +96,7 @@ class LogParts:
     speed_mps: float | None = None
     meta: RecordMeta = field(default_factory=RecordMeta)
     max_gap_s: float = 1.0
+    attitude: Series = field(default_factory=Series.empty)  # Roll, Pitch, Yaw (rad); optional
 
 
 def interp_gapped(
@@ -323,6 +324,7 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
         )
 
     meta = parts.meta
+    _measured_wind(parts, lo, hi, t_abs, cols, meta)
     meta.origin = home.as_dict()
     meta.source = meta.source or "converted"
     commanded = None
@@ -355,6 +357,35 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
     meta.commanded = commanded
     rec = FlightRecord(cols, meta, name)
     return rec
+
+
+def _measured_wind(parts: LogParts, lo: float, hi: float, t_abs, cols: dict, meta) -> None:
+    """The flight's steady wind from its attitude (logs/wind.py) as the record's measured
+    ``wind_x``/``wind_y`` columns, and how it was found in ``meta.extra["wind_from_attitude"]``."""
+    from .wind import wind_from_attitude
+
+    att = parts.attitude.window(lo, hi) if parts.attitude else parts.attitude
+    if not att or "vx" not in cols or "vy" not in cols:
+        return
+    z = cols["z"]
+    zok = np.isfinite(z)
+    if zok.sum() < 10:
+        return
+    ground = np.nanpercentile(z, 2)
+    est = wind_from_attitude(
+        cols["t"],
+        np.column_stack([cols["vx"], cols["vy"]]),
+        np.where(zok, z - ground, 0.0) > 1.0,
+        att.t - t_abs[0],
+        att.values["Roll"],
+        att.values["Pitch"],
+        att.values["Yaw"],
+    )
+    if est is None:
+        return
+    cols["wind_x"] = np.full(len(cols["t"]), est.east_mps)
+    cols["wind_y"] = np.full(len(cols["t"]), est.north_mps)
+    meta.extra["wind_from_attitude"] = est.as_dict()
 
 
 def battery_meta(voltage: np.ndarray, capacity_mah: float | None) -> Battery | None:

@@ -32,6 +32,7 @@ WANTED = [
     "PSCE",
     "PSCD",
     "CTUN",
+    "ATT",
     "EV",
     "ARM",
     "MODE",
@@ -265,6 +266,18 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
                 },
             )
         )
+    # attitude (degrees in every ArduPilot version): the wind a flight measures (logs/wind.py)
+    attitude = Series.empty()
+    if msgs["ATT"]:
+        attitude = _increasing(
+            Series(
+                np.array([_time_s(m) for m in msgs["ATT"]]),
+                {
+                    k: np.radians(np.array([getattr(m, k) for m in msgs["ATT"]], float))
+                    for k in ("Roll", "Pitch", "Yaw")
+                },
+            )
+        )
     mission = [
         (float(m.Lat), float(m.Lng), float(m.Alt))
         for m in msgs["CMD"]
@@ -289,6 +302,7 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
         meta=meta,
         speed_mps=float(speed) / 100.0 if speed else None,
         mission_geo=mission,
+        attitude=attitude,
     )
     parts.extra = {"ekf_origins": ekf_origins, "homes": homes, "target_ne": target, "ctun": rel_alt}  # type: ignore[attr-defined]
     return parts, cycles
