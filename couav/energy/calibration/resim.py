@@ -300,7 +300,8 @@ def _record(tr, k: int, record: FlightRecord, base: VehicleType, effects: Effect
         "armed": tr.armed[:, k].astype(float),
     }
     keep = cols["t"] <= tr.end_s[k] + 1e-9
-    cols = {c: v[keep] for c, v in cols.items()}
+    fix_s = float(np.median(np.diff(tr.t))) if len(tr.t) > 1 else 0.2
+    cols = on_the_ground({c: v[keep] for c, v in cols.items()}, setup["vehicle"], fix_s)
     meta = RecordMeta(
         uav_id=record.meta.uav_id,
         uav_type=base.name,
@@ -312,6 +313,42 @@ def _record(tr, k: int, record: FlightRecord, base: VehicleType, effects: Effect
         notes=f"re-simulation of {record.name}",
     )
     return FlightRecord(cols, meta, f"{record.name}.sim")
+
+
+GROUND_S = 2.0  # armed on the ground before take-off and after touch-down, as a log has it
+
+
+def on_the_ground(cols: dict, veh: VehicleType, fix_s: float, seconds: float = GROUND_S) -> dict:
+    """The re-simulated rows with the vehicle standing armed at its start and at its touch-down
+    for ``seconds`` each (idle power), as a log records it between arming and take-off and between
+    touch-down and disarming.
+
+    Without them a record that starts at take-off and ends at touch-down has hardly a row on the
+    ground, and :func:`~couav.energy.metrics.airborne_interval` finds its ground (the lowest 2 % of
+    each third) 0.3-0.5 m up: the landing was cut a second early and the take-off late, against a
+    log whose ground it finds right."""
+    n = max(1, int(round(seconds / fix_s)))
+    idle = veh.rotor.avionics_w + veh.rotor.idle_w
+    out = {}
+    for c, v in cols.items():
+        a, b = np.repeat(v[:1], n), np.repeat(v[-1:], n)
+        if c in ("vx", "vy", "vz"):
+            a, b = np.zeros(n), np.zeros(n)
+        elif c == "power":
+            a, b = np.full(n, idle), np.full(n, idle)
+        elif c == "current":
+            a = np.full(n, idle) / np.maximum(cols["voltage"][:1], 1.0)
+            b = np.full(n, idle) / np.maximum(cols["voltage"][-1:], 1.0)
+        elif c in ("tx", "ty", "tz"):
+            a, b = np.full(n, np.nan), np.full(n, np.nan)
+        elif c == "armed":
+            a, b = np.ones(n), np.ones(n)
+        out[c] = np.concatenate([a, v, b])
+    step = np.arange(1, n + 1) * fix_s
+    t = cols["t"]
+    out["t"] = np.concatenate([t[0] - step[::-1], t, t[-1] + step])
+    out["t"] -= out["t"][0]
+    return out
 
 
 def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], dict]:
