@@ -5,8 +5,9 @@ this one bench run, on the same plan (the same targets, the same grid of starts)
 timed trajectories on the fleet's clock (``--flight trajectory``, the default) and once as
 the CoUAV platform flew (``--flight steps``: a go-to per waypoint, a step barrier at each). Every
 figure comes from the demo's own JSON (the agents' flight records, the simulator's truth records,
-the agents' events): per UAV the energy flown and predicted before take-off, the prediction's
-error, the hover while waiting; per flight the flight time against the plan's own duration (the
+the agents' events): per UAV the energy flown (the simulator's battery from arming to disarming;
+the agents' records beside it) and predicted before take-off, the prediction's error against
+both, the hover while waiting; per flight the flight time against the plan's own duration (the
 schedule and the way home) plus take-off and landing, the timeline error, connectivity (reported
 and true positions) and the targets visited.
 
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
     head = (
         f"{'mode':<11}{'seed':>5}{'flight s':>10}{'plan s':>8}{'ratio':>7}{'hover s max':>12}"
         f"{'tl err s':>9}{'visited':>8}{'margin':>8}{'true':>7}{'flown kJ':>10}"
-        f"{'pred err %':>22}"
+        f"{'pred err %':>22}{'vs records %':>22}"
     )
     print(head)
     for m in modes:
@@ -97,6 +98,7 @@ def main(argv=None) -> int:
                 print(f"{m:<11}{seed:>5}  failed: {r['error']}")
                 continue
             errs = ",".join(f"{e:+.1f}" for e in r["prediction_error_pct"])
+            rec = ",".join(f"{e:+.1f}" for e in r.get("prediction_error_recorded_pct", []))
             tl = r.get("timeline_error_s_max")
             true_m = r.get("min_link_margin_true_m", float("nan"))
             print(
@@ -105,6 +107,7 @@ def main(argv=None) -> int:
                 f"{'-' if tl is None else f'{tl:.2f}':>9}{r['visited']:>5}/{r['points']:<2}"
                 f"{r['min_link_margin_m']:>8.2f}{true_m:>7.2f}"
                 f"{sum(r['energy_flown_kj']) / len(r['energy_flown_kj']):>10.2f}{errs:>22}"
+                f"{rec:>22}"
             )
 
     def ok(m):
@@ -136,6 +139,11 @@ def main(argv=None) -> int:
                 2,
             ),
             "prediction_error_pct_worst": max(pred),
+            "energy_flown_from": sorted({r.get("energy_flown_from", "records") for r in good}),
+            "prediction_error_recorded_pct_worst": max(
+                (abs(e) for r in good for e in r.get("prediction_error_recorded_pct", [])),
+                default=None,
+            ),
             "load_avg_1m": [r["load_avg_1m"] for r in good],
         }
         if m == "trajectory":

@@ -44,6 +44,14 @@ def test_headless_demo_small_fleet(tmp_path, autopilot):
     assert result["visited"] == 8
     assert result["connected_throughout"] is True and result["min_link_margin_m"] > 0
     assert len(result["energy_predicted_kj"]) == 3 and all(e > 0 for e in result["energy_flown_kj"])
+    # flown: the simulator's packs; the agents' records integrate BATTERY_STATUS, streamed at the
+    # autopilot's 1 vehicle Hz, and agree with them (at a tenth of that they read 1-7 % high)
+    assert result["energy_flown_from"] == "simulator"
+    for flown, rec in zip(result["energy_flown_kj"], result["energy_recorded_kj"]):
+        assert abs(rec / flown - 1) < 0.03, (
+            result["energy_flown_kj"],
+            result["energy_recorded_kj"],
+        )
     report = (out / "report.md").read_text()
     assert "trajectories.png" in report and (out / "trajectories.png").stat().st_size > 10_000
     assert (out / "link_margin.png").exists() and (out / "energy.png").exists()

@@ -492,7 +492,10 @@ class MavsdkAutopilot(Autopilot):
             "position_velocity_ned": w,  # LOCAL_POSITION_NED: follow()'s frame offset
             "in_air": min(w, 1.0),  # EXTENDED_SYS_STATE: in air, landed state
             "gps_info": min(w, 1.0 / k),  # GPS_RAW_INT: fix type, satellites (1 Hz of wall)
-            "battery": min(w, 1.0 / k),  # BATTERY_STATUS: a pack drains over minutes
+            # BATTERY_STATUS at the autopilot's own 1 Hz of vehicle time: the record integrates its
+            # power into the flight's energy (at a tenth of a vehicle Hz, a 10x simulator's, a
+            # take-off's peak was held for 10 s: the demo's records read 1-7 % too much)
+            "battery": min(w, 1.0),
             "home": min(w, 0.5 / k),  # HOME_POSITION: changes when it is set
             "attitude_euler": -1.0 if heading_ok else w,  # ATTITUDE: heading when GPI has none
             "attitude_quaternion": -1.0,

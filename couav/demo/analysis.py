@@ -217,7 +217,9 @@ def timeline_error_s(rec_dir: Path, uav: str) -> float:
 
 def true_tracks(sim_dir: Path, ids: list[str]) -> list[FlownTrack]:
     """The vehicles' true positions from the simulator's truth records (``NAME.truth.csv``, local
-    ENU from the fleet's home on the simulator's one clock); empty when there are none."""
+    ENU from the fleet's home on the simulator's one clock), each with the energy its battery
+    really delivered from arming to disarming (the simulated pack's power at every step); empty
+    when there are none."""
     from couav.records import read_record
 
     out = []
@@ -226,5 +228,5 @@ def true_tracks(sim_dir: Path, ids: list[str]) -> list[FlownTrack]:
         if not f.exists():
             return []
         r = read_record(f)
-        out.append(FlownTrack(u, r.t, r.local_position(), float("nan")))
+        out.append(FlownTrack(u, r.t, r.local_position(), flight_energy_j(r)))
     return out

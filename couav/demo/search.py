@@ -636,7 +636,7 @@ async def _fly(
         return Flown(problem, plan, steps, feas, time.monotonic() - t0, trajectories)
 
 
-def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flown_kj) -> dict:
+def _flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, flown_kj) -> dict:
     """How the fleet flew its plan: the flight mode, hover while waiting, the timelines kept,
     the plan's own duration against the flight's, the prediction's error, and the smallest link
     margin of the vehicles' true positions (the simulator's truth records)."""
@@ -645,7 +645,6 @@ def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flow
     # agent's record repeats a position its telemetry has not renewed (a loaded machine at 10x:
     # 0.4-1 s at a time, several dozen times a flight), which reads as standing still, and its GPS
     # altitude strays past the cruise altitude's half-metre band, which reads as a descent
-    truth = analysis.true_tracks(out / "sim", ids)
     takeoff_alt = opts.alt if f.trajectories is not None else None  # (plan_task: one take-off)
     climbs = [
         analysis.climb_and_descent_s(tr, takeoff_alt or a, land_from_m=a)
@@ -669,6 +668,9 @@ def _flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flow
         "takeoff_landing_s": round(float(np.mean(climbs)), 1),
         "flight_time_ratio": round((flight_time - float(np.mean(climbs))) / plan_s, 3),
         "prediction_error_pct": [round(100 * (p / fl - 1), 2) for p, fl in zip(pred_kj, flown_kj)],
+        "prediction_error_recorded_pct": [
+            round(100 * (p / tr.energy_j * 1000 - 1), 2) for p, tr in zip(pred_kj, tracks)
+        ],
     }
     if f.trajectories is not None:
         tj = f.trajectories
@@ -722,7 +724,13 @@ def _report(
 
     pred_kj = [v.energy_j / 1000 for v in f.feasibility.uavs]
     sig_kj = [v.energy_sigma_j / 1000 for v in f.feasibility.uavs]
-    flown_kj = [tr.energy_j / 1000 for tr in tracks]
+    # what the packs delivered: the simulator's own battery where it wrote its truth (an agent's
+    # record integrates BATTERY_STATUS, which a 10x simulator streams at a tenth of a vehicle Hz,
+    # so a take-off's peak or a hover's power is held for 10 s: 1-7 % off per UAV, measured), else
+    # the agents' records
+    truth = analysis.true_tracks(out / "sim", ids)
+    recorded_kj = [tr.energy_j / 1000 for tr in tracks]
+    flown_kj = [tr.energy_j / 1000 for tr in truth] if truth else recorded_kj
     report.plot_trajectories(
         out / "trajectories.png", [w[:, 1:] for w in f.steps.waypoints], tracks, points, visited
     )
@@ -742,7 +750,9 @@ def _report(
         "flight_time_s": round(float(flight_time), 1),
         "energy_predicted_kj": [round(x, 2) for x in pred_kj],
         "energy_flown_kj": [round(x, 2) for x in flown_kj],
-        **_flow_figures(opts, out, ids, rec_dir, f, tracks, flight_time, pred_kj, flown_kj),
+        "energy_flown_from": "simulator" if truth else "records",
+        "energy_recorded_kj": [round(x, 2) for x in recorded_kj],
+        **_flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, flown_kj),
     }
     rows = [
         {
