@@ -86,7 +86,8 @@ def main(argv=None) -> int:
             print(f"seed {seed} {m}: {json.dumps(r)}", file=sys.stderr, flush=True)
 
     head = (
-        f"{'mode':<11}{'seed':>5}{'flight s':>10}{'plan s':>8}{'ratio':>7}{'hover s max':>12}"
+        f"{'mode':<11}{'seed':>5}{'flight s':>10}{'plan s':>8}{'alone s':>8}{'traj s':>8}"
+        f"{'ratio':>7}{'/traj':>7}{'hover s max':>12}"
         f"{'tl err s':>9}{'visited':>8}{'margin':>8}{'true':>7}{'flown kJ':>10}"
         f"{'pred err %':>22}{'vs records %':>22}"
     )
@@ -101,9 +102,14 @@ def main(argv=None) -> int:
             rec = ",".join(f"{e:+.1f}" for e in r.get("prediction_error_recorded_pct", []))
             tl = r.get("timeline_error_s_max")
             true_m = r.get("min_link_margin_true_m", float("nan"))
+            alone, traj = r.get("trajectory_alone_s"), r.get("trajectory_duration_s")
+            per_traj = r.get("flight_to_trajectory_ratio")
             print(
                 f"{m:<11}{seed:>5}{r['flight_time_s']:>10.1f}{r['plan_duration_s']:>8.1f}"
-                f"{r['flight_time_ratio']:>7.3f}{max(r['hover_wait_s']):>12.1f}"
+                f"{'-' if alone is None else f'{alone:.1f}':>8}"
+                f"{'-' if traj is None else f'{traj:.1f}':>8}"
+                f"{r['flight_time_ratio']:>7.3f}{'-' if per_traj is None else f'{per_traj:.3f}':>7}"
+                f"{max(r['hover_wait_s']):>12.1f}"
                 f"{'-' if tl is None else f'{tl:.2f}':>9}{r['visited']:>5}/{r['points']:<2}"
                 f"{r['min_link_margin_m']:>8.2f}{true_m:>7.2f}"
                 f"{sum(r['energy_flown_kj']) / len(r['energy_flown_kj']):>10.2f}{errs:>22}"
@@ -156,6 +162,17 @@ def main(argv=None) -> int:
                 1,
             )
             figures[m]["planned_hover_s_max"] = max(max(r["planned_hover_s"]) for r in good)
+            # where the time over the plan's instant turns goes: the vehicle (each route flown
+            # alone within the same limits), the formation (every UAV slowing at every UAV's
+            # corners), the flight (tracking, the agents' latencies)
+            alone = [r for r in good if r.get("trajectory_alone_s")]
+            if alone:
+                figures[m]["alone_to_plan_ratio_max"] = round(
+                    max(r["trajectory_alone_s"] / r["plan_duration_s"] for r in alone), 3
+                )
+                figures[m]["trajectory_to_alone_ratio_max"] = round(
+                    max(r["trajectory_duration_s"] / r["trajectory_alone_s"] for r in alone), 3
+                )
     if "trajectory" in modes and "steps" in modes:
         lower = []
         for s in seeds:

@@ -29,7 +29,7 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +46,7 @@ from couav.mesh.net import parse_rate
 from couav.plan import planners
 from couav.plan.handoff import flight_steps
 from couav.plan.problem import PlanningProblem, random_points
-from couav.plan.trajectory import FlightLimits, flyable, with_return
+from couav.plan.trajectory import FlightLimits, alone_duration_s, flyable, with_return
 from couav.records import read_record
 from couav.supervise import Supervisor
 from couav.swarm.distribute import run_task
@@ -492,20 +492,21 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
     flown = [points, starts, *(r.xy for r in steps.routes.routes)]  # relays range past targets
     if opts.flight == "trajectory":
         vt = load_vehicle_type(opts.vehicle_type)
-        trajectories = flyable(
-            with_return(
-                steps.routes,
-                starts,
-                opts.speed,
-                comm_range=problem.comm_range,
-                connectivity=problem.connectivity,
-            ),
-            FlightLimits(
-                TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
-                max_deviation_m=opts.corner_deviation,
-                target_deviation_m=min(opts.target_deviation, opts.corner_deviation),
-            ),
-            points,
+        back = with_return(
+            steps.routes,
+            starts,
+            opts.speed,
+            comm_range=problem.comm_range,
+            connectivity=problem.connectivity,
+        )
+        limits = FlightLimits(
+            TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
+            max_deviation_m=opts.corner_deviation,
+            target_deviation_m=min(opts.target_deviation, opts.corner_deviation),
+        )
+        trajectories = replace(
+            flyable(back, limits, points),
+            alone_duration_s=alone_duration_s(back, limits, points),
         )
         flown += [r.xy for r in trajectories.routes.routes]  # and the rounded corners
     lo = np.min([f.min(axis=0) for f in flown], axis=0) - 15.0
@@ -675,6 +676,8 @@ def _flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, fl
     if f.trajectories is not None:
         tj = f.trajectories
         out_figs["trajectory_duration_s"] = round(tj.duration_s, 1)
+        if tj.alone_duration_s is not None:  # the longest route flown alone, same limits
+            out_figs["trajectory_alone_s"] = round(tj.alone_duration_s, 1)
         # how closely the fleet kept to its trajectories (flight against what it was given to fly),
         # and the hover the plan itself asks (its handoff windows wait for connectivity)
         out_figs["flight_to_trajectory_ratio"] = round(

@@ -92,6 +92,9 @@ class Trajectories:
     plan_duration_s: float
     max_deviation_m: float  # farthest any trajectory passes from its warped route
     max_accel_mps2: float  # the largest acceleration any trajectory asks
+    # the longest of the routes each flown alone within the same limits: what the vehicle itself
+    # costs over the plan's instant turns, apart from what keeping the formation costs
+    alone_duration_s: float | None = None
 
     @property
     def duration_s(self) -> float:
@@ -274,6 +277,15 @@ def flyable(
     )
 
 
+def alone_duration_s(
+    routes: TimedRoutes, limits: FlightLimits, targets: np.ndarray | None = None
+) -> float:
+    """The longest of ``routes`` each made flyable on its own (:func:`flyable` of one route): the
+    fleet's trajectories last longer by what flying them together costs, every UAV slowing at
+    every UAV's corners."""
+    return max(flyable(TimedRoutes((r,)), limits, targets).duration_s for r in routes)
+
+
 def _without_final_wait(w: np.ndarray, still_m: float = 0.5) -> np.ndarray:
     """A route's rows without the wait at its end: the last rows that stay within ``still_m`` of
     the first of them (a handoff window ends so, a crawl of centimetres for seconds)."""
@@ -324,4 +336,4 @@ def with_return(
     return early
 
 
-__all__ = ["FlightLimits", "Trajectories", "flyable", "with_return"]
+__all__ = ["FlightLimits", "Trajectories", "alone_duration_s", "flyable", "with_return"]
