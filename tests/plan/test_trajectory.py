@@ -7,7 +7,7 @@ from couav.errors import ValidationError
 from couav.plan import PlanningProblem, plan, random_points
 from couav.plan.handoff import flight_steps
 from couav.plan.routes import Route, TimedRoutes
-from couav.plan.trajectory import FlightLimits, flyable, with_return
+from couav.plan.trajectory import FlightLimits, alone_duration_s, flyable, with_return
 from couav.plan.verifier import check_connectivity
 
 
@@ -120,3 +120,14 @@ def test_bad_limits_are_refused_naming_them():
         FlightLimits(0.0)
     with pytest.raises(ValidationError, match="target_deviation_m"):
         FlightLimits(1.0, max_deviation_m=1.0, target_deviation_m=2.0)
+
+
+def test_the_formation_costs_beyond_each_route_alone():
+    # two UAVs each turning once at 4 m/s, at different times: together the fleet slows at both
+    a = Route([[0, 0, 0], [10, 40, 0], [20, 40, 40]])
+    b = Route([[0, 0, 10], [5, 20, 10], [20, 20, 70]])
+    lim = FlightLimits(1.0, max_deviation_m=1.0)
+    both = TimedRoutes((a, b))
+    alone = alone_duration_s(both, lim)
+    assert alone == pytest.approx(max(flyable(TimedRoutes((r,)), lim).duration_s for r in (a, b)))
+    assert 20.0 < alone < flyable(both, lim).duration_s - 1.0
