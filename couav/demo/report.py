@@ -129,7 +129,14 @@ def write_report(out: Path, summary: dict, rows: list[dict]) -> Path:
             f"| {r['id']} | {r['route_m']:.0f} | {r['predicted_kj']:.1f} ± {r['sigma_kj']:.1f} | "
             f"{r['flown_kj']:.1f} | {err:+.1f} % |"
         )
+    source = (
+        "the simulator's packs (its truth records)"
+        if summary.get("energy_flown_from") == "simulator"
+        else "the agents' flight records"
+    )
     lines += [
+        "",
+        f"Flown energy: {source}, from arming to disarming; error: (flown - predicted) / flown.",
         "",
         "![trajectories](trajectories.png)",
         "",
