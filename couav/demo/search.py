@@ -504,10 +504,11 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             max_deviation_m=opts.corner_deviation,
             target_deviation_m=min(opts.target_deviation, opts.corner_deviation),
         )
-        trajectories = replace(
-            flyable(back, limits, points),
-            alone_duration_s=alone_duration_s(back, limits, points),
-        )
+        trajectories = flyable(back, limits, points)
+        if opts.uavs <= HOST_AGENTS_ABOVE:  # one flyable per route: 7x flyable's time at 20 UAVs
+            trajectories = replace(
+                trajectories, alone_duration_s=alone_duration_s(back, limits, points)
+            )
         flown += [r.xy for r in trajectories.routes.routes]  # and the rounded corners
     lo = np.min([f.min(axis=0) for f in flown], axis=0) - 15.0
     hi = np.max([f.max(axis=0) for f in flown], axis=0) + 15.0
