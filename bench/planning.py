@@ -1,6 +1,6 @@
 """Planning benchmark: the paper's settings beside its numbers, and scaling.
 
-    .venv/bin/python bench/planning.py [--seeds 50] [--quick]
+    .venv/bin/python -m bench.planning [--seeds 50] [--quick]
 
 Paper settings: 400 m x 400 m, w = 10 m, uniform points from numpy
 default_rng(seed), seeds 0..49; n = 10, 20, 30, 40 with m = 4 and m = 2, 4, 6
@@ -22,10 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from couav.plan import PlanningProblem, plan, random_points  # noqa: E402
-from couav.plan.reach_tour import reach_tour_estimate  # noqa: E402
+from couav.plan import PlanningProblem, plan, random_points
+from couav.plan.reach_tour import reach_tour_estimate
 
 PAPER_CSV = (
     Path(__file__).resolve().parents[2] / "shared" / "data" / "couav-paper" / "planner_results.csv"

@@ -6,27 +6,23 @@ Offline: 20 UAVs each flying a 10-minute mission (30 random waypoints over 600 m
 physics stepped one vehicle at a time through ``sim.world.SimulatedUAV`` (how a naive offline loop
 over the MAVLink-mode objects would do it).
 
-Run: ``.venv/bin/python bench/sim.py [--repeats 5]`` (best of the repeats). Last line: one JSON
+Run: ``.venv/bin/python -m bench.sim [--repeats 5]`` (best of the repeats). Last line: one JSON
 object.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from couav.energy.model import Mission  # noqa: E402
-from sim.offline import FlightSpec, simulate  # noqa: E402
-from sim.wind import WindSpec  # noqa: E402
-from sim.world import SimulatedUAV, UAVConfig  # noqa: E402
+from bench import sim_mavlink
+from couav.energy.model import Mission
+from sim.offline import FlightSpec, simulate
+from sim.wind import WindSpec
+from sim.world import SimulatedUAV, UAVConfig
 
 N_UAVS = 20
 SIM_S = 600.0
@@ -82,17 +78,8 @@ def offline_figures(repeats: int) -> dict:
 
 
 def mavlink_figures(args: argparse.Namespace) -> dict:
-    """MAVLINK PART, owned by the MAVLink engineer: ``bench/sim_mavlink.py`` defines
-    ``measure(args) -> {"mavlink_vehicles": 20, "mavlink_cpu_fraction": f, ...}`` (20 MAVLink
-    vehicles in real time with their telemetry read by one MAVSDK instance). Until that file exists,
-    nothing."""
-    path = Path(__file__).with_name("sim_mavlink.py")
-    if not path.exists():
-        return {}
-    spec = importlib.util.spec_from_file_location("sim_mavlink_bench", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.measure(args)
+    """20 MAVLink vehicles in real time, their telemetry read by one MAVSDK (bench.sim_mavlink)."""
+    return sim_mavlink.measure(args)
 
 
 def main() -> int:

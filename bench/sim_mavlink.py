@@ -7,7 +7,7 @@ battery and flight mode of all of them. The figure is the simulator process's CP
 (``/proc/<pid>/stat`` utime + stime) over a window, as a share of the machine's 2 cores. Baseline
 in the same run: one vehicle, same everything, so the per-vehicle cost is visible.
 
-Run alone: ``.venv/bin/python bench/sim_mavlink.py [--mavlink-window 20]``; ``bench/sim.py`` calls
+Run alone: ``.venv/bin/python -m bench.sim_mavlink [--mavlink-window 20]``; ``bench/sim.py`` calls
 :func:`measure` and merges its figures. Last line: one JSON object.
 """
 
@@ -15,19 +15,19 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "sim"))
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from mavsdk_harness import start_sim  # noqa: E402
+from couav.supervise import Child, free_udp_block
 
 CORES = 2
 TICK = os.sysconf("SC_CLK_TCK")
@@ -95,8 +95,28 @@ async def _fly_and_read(sim, n: int, window_s: float) -> dict:
         mavsdk.destroy()
 
 
+@dataclass
+class _Sim:
+    proc: Child
+    base_port: int
+
+    def url(self, system_id: int) -> str:
+        return f"udpin://127.0.0.1:{self.base_port + system_id}"
+
+
+@contextlib.contextmanager
+def _start_sim(uavs: int):
+    """``couav sim`` in real time in its own process group, stopped by its pid when done."""
+    base = free_udp_block(uavs)
+    argv = [sys.executable, "-m", "couav.cli.main", "sim", "--uavs", str(uavs)]
+    argv += ["--base-port", str(base), "--speedup", "1", "--seed", "1"]
+    with Child(argv, name="couav-sim", stdin=False) as child:
+        child.wait_for(r"^couav sim:", 60)
+        yield _Sim(child, base)
+
+
 def _one(n: int, window_s: float) -> dict:
-    with start_sim(uavs=n, speedup=1.0) as sim:
+    with _start_sim(n) as sim:
         return asyncio.run(_fly_and_read(sim, n, window_s))
 
 

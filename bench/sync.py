@@ -36,7 +36,7 @@ that holds every chunk L ms each way, in order. A decentralised release then cro
 delayed legs (agent -> router -> agents), a central one four (agent -> router -> monitor ->
 router -> agents); the three barriers share the topology, the processes and the relay.
 
-    .venv/bin/python bench/sync.py [--rounds 40] [--sizes 4,10,20] [--link-delay-ms 0,2,5,10]
+    .venv/bin/python -m bench.sync [--rounds 40] [--sizes 4,10,20] [--link-delay-ms 0,2,5,10]
 
 Last line: one JSON object (``sync_ms_median_n20``, ``central_ms_median_n20`` and
 ``sync_to_central_ratio_n20`` against the paper's way, ``central_broadcast_ms_median_n20`` and
@@ -58,15 +58,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from couav.agent.step_sync import StepBarrier  # noqa: E402
-from couav.supervise import Child  # noqa: E402
-from couav.transport import keys  # noqa: E402
-from couav.transport.bus import Bus  # noqa: E402
-from couav.transport.config import BusConfig, free_port, loopback  # noqa: E402
-from couav.transport.schemas import SyncArrival  # noqa: E402
-from couav.transport.testing import config_json  # noqa: E402
+from couav.agent.step_sync import StepBarrier
+from couav.supervise import Child
+from couav.transport import keys
+from couav.transport.bus import Bus
+from couav.transport.config import BusConfig, free_port, loopback
+from couav.transport.schemas import SyncArrival
+from couav.transport.testing import config_json
 
 DEC, CEN, CENB = (
     "bench-dec",
