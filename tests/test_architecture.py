@@ -244,3 +244,27 @@ def test_no_class_of_couav_is_imported_under_another_name() -> None:
     # the check can fail: a class renamed on import is found, a module or constant is not
     code = "from couav.errors import Problem as Issue\nfrom couav.x import CAUSES as C, y as z\n"
     assert renamed_classes(ast.parse(code)) == ["line 1: Problem as Issue"]
+
+
+def test_every_module_has_its_line_in_docs_modules_md() -> None:
+    """docs/modules.md maps every module to its job: a module added, moved or removed without its
+    line there fails here."""
+    listed: set[str] = set()
+    package = None
+    for line in (ROOT / "docs" / "modules.md").read_text().splitlines():
+        if line.startswith("## `") and line.endswith("/`"):
+            package = line[4:-2]
+        elif line.startswith("| `") and package is not None:
+            listed.add(f"{package}/{line.split('`')[1]}")
+    modules = {
+        p.relative_to(ROOT).as_posix()
+        for top in ("couav", "sim")
+        for p in (ROOT / top).rglob("*.py")
+        if p.name != "__init__.py"
+    }
+    assert not modules - listed, (
+        f"modules without a line in docs/modules.md: {sorted(modules - listed)}"
+    )
+    assert not listed - modules, (
+        f"docs/modules.md lists modules that do not exist: {sorted(listed - modules)}"
+    )

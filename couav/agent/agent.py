@@ -48,11 +48,11 @@ from couav.agent.flight import POLL_S, TAKEOVER, Flight
 from couav.agent.handlers import AgentLink, HandlerFactory, load_factory, make_handler
 from couav.agent.monitor import ExceptionMonitor, Finding
 from couav.agent.params import AgentParams, apply_param_set
-from couav.agent.peers import PeerStatuses
 from couav.agent.queue import NORMAL, OPERATOR, SAFETY, CommandQueue, Job, QueueRefused
 from couav.agent.recorder import FlightRecorder
 from couav.agent.services.config import ServicesConfig
 from couav.agent.services.guard import Guard, GuardedAutopilot, Refused
+from couav.agent.services.peers import PeerTable, subscribe_peers
 from couav.agent.task_runner import TaskRunner
 from couav.errors import CouavError, DecodeError, ValidationError, is_number
 from couav.geo import GeoPoint
@@ -133,14 +133,14 @@ class Agent:
         sync_msg_handler: SyncMsgHandler | None = None,
         *,
         bus: Bus | None = None,
-        peers: PeerStatuses | None = None,
+        peers: PeerTable | None = None,
         handler: HandlerFactory | None = None,
     ) -> None:
-        """``bus`` and ``peers``: a session and a peer-status table shared with other agents of
-        the same process (:mod:`couav.agent.host`); by default the agent opens its own."""
+        """``bus`` and ``peers``: a session and the table of every UAV's latest status, shared
+        with other agents of the same process (:mod:`couav.agent.host`), which feeds the table;
+        by default the agent opens its own session and feeds a table of its own."""
         self.config = config
         self._shared_bus = bus
-        self.peers = peers  # every UAV's latest status (couav.agent.peers)
         self._own_peers = peers is None
         self._handles: list[Handle] = []  # what this agent declared (undeclared when it stops)
         self.uav_id = config.uav_id
@@ -173,6 +173,7 @@ class Agent:
             waited_for=self._waited_for,
             comm_range=self.comm_range,
             range_of_task=lambda: self._task_comm_range is not None,
+            peers=peers,
         )
         self.flight = Flight(
             GuardedAutopilot(autopilot, self.guard),
@@ -290,8 +291,6 @@ class Agent:
         self.bus = self._shared_bus if self._shared_bus is not None else Bus(self.config.bus)
         tasks: list[asyncio.Task] = []
         try:
-            if self.peers is None:
-                self.peers = PeerStatuses(self.bus)
             if self._shared_bus is None:  # a host checks the ids of all its agents at once
                 await refuse_taken_ids(self.bus, [self.uav_id])
             self.autopilot.use_rate(self._params.status_rate_hz)
@@ -338,9 +337,6 @@ class Agent:
             ),
             # on Zenoh's thread: a heartbeat only stamps the time, it need not wake the loop
             bus.subscribe(keys.gs_heartbeat(), GsHeartbeat, self._on_heartbeat),
-            # peers' statuses go straight into the services' table on Zenoh's thread: no loop
-            # wake-up per peer status
-            bus.subscribe(keys.all_status(), Status, self.guard.peers.update),
             bus.watch_liveliness(keys.all_alive(), self._on_alive, loop=loop),
             bus.queryable(keys.ping(uid), Ping, self._on_ping),
             bus.queryable(keys.sync_msg(uid), SyncMsg, self._on_sync_msg, loop=loop),
@@ -348,6 +344,10 @@ class Agent:
             bus.subscribe(keys.msg(uid), SwarmMsg, self._on_swarm_msg, loop=loop),
             bus.declare_liveliness(keys.alive(uid)),
         ]
+        if self._own_peers:
+            # statuses go straight into the services' table on Zenoh's thread: no loop wake-up
+            # per status (a host feeds the table it shares, once for all its agents)
+            self._handles.append(subscribe_peers(bus, self.guard.peers))
 
     async def _shutdown(self, tasks: list[asyncio.Task]) -> None:
         self.queue.close("the agent is stopping")  # every queued command gets its final ack
@@ -380,8 +380,6 @@ class Agent:
         await self.guard.close()
         if self.recorder is not None:
             self.recorder.close()
-        if self._own_peers and self.peers is not None:
-            self.peers.close()
         if self._shared_bus is None:
             self.bus.close()
         else:  # the session goes on for the other agents: take back what this one declared
@@ -959,8 +957,6 @@ class Agent:
         if uid == self.uav_id:
             return
         (self._peers.add if alive else self._peers.discard)(uid)
-        if not alive and self.peers is not None:
-            self.peers.forget(uid)
         if not alive:
             self.guard.peers.forget(uid)
 

@@ -13,8 +13,9 @@ sessions meshed with each other for the same work; here the agents of one proces
   separate process would be, except for the Zenoh session id, which couav never ties to a UAV.
   In a secured deployment each agent opens its own session as its own identity (the router's
   access control lets identity X put only X's keys: one session cannot speak for two UAVs);
-- one table of peer statuses (:class:`~couav.agent.peers.PeerStatuses`): each status on the bus
-  is decoded once for all the agents of the process, not once per agent.
+- one table of every UAV's latest status (:class:`~couav.agent.services.peers.PeerTable`), fed
+  by one subscription: each status on the bus is decoded once for all the agents of the
+  process, not once per agent.
 
 An agent that fails (its autopilot not heard, an error) ends alone, as its process would; the
 others fly on. SIGINT/SIGTERM stops them all, each leaving its UAV safe.
@@ -27,7 +28,7 @@ import logging
 from collections.abc import Callable, Sequence
 
 from couav.agent.agent import Agent, AgentConfig, refuse_taken_ids
-from couav.agent.peers import PeerStatuses
+from couav.agent.services.peers import PeerTable, subscribe_peers
 from couav.errors import CouavError, ValidationError
 from couav.transport.bus import Bus, BusConfig
 
@@ -86,7 +87,8 @@ class AgentHost:
         )
         # the peers' table rides on the shared session, or on one of its own (as the first agent)
         bus = Bus(self.configs[0].bus)
-        peers = PeerStatuses(bus)
+        peers = PeerTable()
+        feed = subscribe_peers(bus, peers)
         tasks: dict[str, asyncio.Task] = {}
         try:
             if shared:
@@ -121,7 +123,7 @@ class AgentHost:
                 ev.set()
             if tasks:
                 await asyncio.gather(*tasks.values(), return_exceptions=True)
-            peers.close()
+            feed.close()
             bus.close()
 
     def _failed(self, uav_id: str, e: BaseException) -> None:

@@ -1,1 +1,2 @@
-"""Fleet API, task files, decentralised step synchronisation, cooperation services."""
+"""Fleet API, task files and their validation, handing a task to the agents (the step barrier and
+the cooperation services run in the agents, `couav.agent`)."""

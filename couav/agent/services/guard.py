@@ -82,11 +82,14 @@ class Guard:
         waited_for: Callable[[], bool] = lambda: False,
         comm_range: Callable[[], float | None] = lambda: None,
         range_of_task: Callable[[], bool] = lambda: False,
+        peers: PeerTable | None = None,
     ) -> None:
+        """``peers``: the process's table of statuses (shared by hosted agents); a table of its
+        own by default, which the caller feeds."""
         self.uav_id = uav_id
         self.raw = autopilot
         self.config = config
-        self.peers = PeerTable(uav_id)
+        self.peers = peers if peers is not None else PeerTable()
         self._fences = fences
         self._emit = emit_event
         self._on_hold = on_hold
@@ -280,7 +283,7 @@ class Guard:
             self.task,
             self.step,
         )
-        return own, self.peers.snapshot(self._frame, rate, self.config.stale_s)
+        return own, self.peers.snapshot(self.uav_id, self._frame, rate, self.config.stale_s)
 
     def tick(self, tel: Telemetry) -> None:
         """One round of every service on a fresh telemetry snapshot (the agent's status tick)."""

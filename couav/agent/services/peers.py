@@ -1,8 +1,10 @@
-"""The latest status of every peer, kept in preallocated arrays.
+"""The latest status of every UAV on the bus, kept in preallocated arrays: one table per process.
 
-Statuses arrive on Zenoh's threads (10-20 Hz from each peer); :meth:`PeerTable.update` writes
-one row under a lock and wakes nothing, so a fleet of N costs each agent N row writes per status
-period, not N event-loop wake-ups. :meth:`PeerTable.snapshot` turns the rows into
+Statuses arrive on Zenoh's threads (10-20 Hz from each UAV); :meth:`PeerTable.update` writes
+one row under a lock and wakes nothing, so a fleet of N costs a process N row writes per status
+period, not N event-loop wake-ups. Agents hosted in one process (:mod:`couav.agent.host`) share
+one table and one subscription: each status is decoded once for all of them, and each sees what
+a separate process would receive, no later. :meth:`PeerTable.snapshot` turns the rows into
 :class:`~couav.agent.services.base.Peers` in the agent's frame once per decision: one vectorised
 geodetic -> ENU conversion for all peers, positions carried forward along each peer's velocity
 by the age of its status.
@@ -18,6 +20,8 @@ import numpy as np
 
 from couav.agent.services.base import Peers
 from couav.geo import LocalFrame
+from couav.transport import keys
+from couav.transport.bus import Bus, Handle
 from couav.transport.schemas import Status
 
 # per-peer float columns
@@ -26,11 +30,10 @@ _NCOL = 12
 
 
 class PeerTable:
-    """Every other agent's latest status (thread-safe; rows are reused, never reallocated per
-    status)."""
+    """Every UAV's latest status (thread-safe; rows are reused, never reallocated per status).
+    Each reader leaves its own UAV out of its :meth:`snapshot`."""
 
-    def __init__(self, own_id: str, capacity: int = 32) -> None:
-        self.own_id = own_id
+    def __init__(self, capacity: int = 32) -> None:
         self._lock = threading.Lock()
         self._slot: dict[str, int] = {}
         self._f = np.full((capacity, _NCOL), np.nan)
@@ -52,9 +55,7 @@ class PeerTable:
         self._ids += [None] * n
 
     def update(self, key: str, st: Status) -> None:
-        """Take one peer status (a bus callback; any thread)."""
-        if st.id == self.own_id:
-            return
+        """Take one status (a bus callback; any thread)."""
         with self._lock:
             i = self._slot.get(st.id)
             if i is None:
@@ -87,15 +88,15 @@ class PeerTable:
                 self._ids[i] = None
                 self._f[i] = np.nan
 
-    def snapshot(self, frame: LocalFrame, rate: float, stale_s: float) -> Peers:
-        """The peers heard within ``stale_s`` wall seconds, in ``frame``; ``rate``: vehicle
-        seconds per wall second (ages are in vehicle seconds)."""
+    def snapshot(self, own_id: str, frame: LocalFrame, rate: float, stale_s: float) -> Peers:
+        """``own_id``'s peers heard within ``stale_s`` wall seconds, in ``frame``; ``rate``:
+        vehicle seconds per wall second (ages are in vehicle seconds)."""
         now_wall, now_mono = time.time(), time.monotonic()
         with self._lock:
             live = [
                 i
-                for i in self._slot.values()
-                if now_mono - self._f[i, _RECV] <= stale_s  # heard lately
+                for uid, i in self._slot.items()
+                if uid != own_id and now_mono - self._f[i, _RECV] <= stale_s  # heard lately
             ]
             if not live:
                 return Peers.none()
@@ -129,3 +130,8 @@ class PeerTable:
             task=task,
             step=step,
         )
+
+
+def subscribe_peers(bus: Bus, table: PeerTable) -> Handle:
+    """Feed ``table`` with every status on ``bus`` (on Zenoh's thread); undeclare to stop."""
+    return bus.subscribe(keys.all_status(), Status, table.update)
