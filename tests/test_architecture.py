@@ -246,6 +246,24 @@ def test_no_class_of_couav_is_imported_under_another_name() -> None:
     assert renamed_classes(ast.parse(code)) == ["line 1: Problem as Issue"]
 
 
+# names still shared by two classes, each with the reason it waits (one name for one thing)
+SHARED_CLASS_NAMES = {
+    # the flight model's waypoint mission (couav.energy.model) and the `mission` action: the
+    # model's to be renamed once the energy work of issue 13 has landed
+    "Mission": {"couav/energy/model/navigator.py", "couav/transport/actions.py"},
+}
+
+
+def test_no_two_classes_share_a_name() -> None:
+    where: dict[str, set[str]] = {}
+    for p in COUAV_FILES + SIM_FILES:
+        for node in ast.parse(p.read_text()).body:
+            if isinstance(node, ast.ClassDef):
+                where.setdefault(node.name, set()).add(p.relative_to(ROOT).as_posix())
+    shared = {name: files for name, files in where.items() if len(files) > 1}
+    assert shared == SHARED_CLASS_NAMES
+
+
 def test_every_module_has_its_line_in_docs_modules_md() -> None:
     """docs/modules.md maps every module to its job: a module added, moved or removed without its
     line there fails here."""

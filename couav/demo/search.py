@@ -53,7 +53,7 @@ from couav.swarm.distribute import run_task
 from couav.swarm.energy_gate import EnergyRefused, energy_gate
 from couav.swarm.fleet import Fleet
 from couav.swarm.plan_task import task_from_steps, task_from_trajectories
-from couav.swarm.task import Geofence
+from couav.swarm.task import TaskGeofence
 from couav.swarm.task_file import dump_task
 from couav.transport import keys
 from couav.transport.bus import Bus
@@ -513,7 +513,7 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
     lo = np.min([f.min(axis=0) for f in flown], axis=0) - 15.0
     hi = np.max([f.max(axis=0) for f in flown], axis=0) + 15.0
     fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
-    geofence = Geofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0)
+    geofence = TaskGeofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0)
     if trajectories is not None:
         task = task_from_trajectories(
             trajectories.routes,

@@ -65,7 +65,7 @@ def _is_ip(name: str) -> bool:
         return False
 
 
-class Refused(web.HTTPException):
+class RequestRefused(web.HTTPException):
     """A request the access rules turn away, answered as JSON like every other error."""
 
     def __init__(self, status: int, message: str) -> None:
@@ -106,25 +106,27 @@ class Access:
         return None if hmac.compare_digest(given.encode(), self.secret.encode()) else "wrong"
 
     def check(self, request: web.Request) -> None:
-        """Raise :class:`Refused` (4xx) unless ``request`` may do what it asks."""
+        """Raise :class:`RequestRefused` (4xx) unless ``request`` may do what it asks."""
         if not self._host_ok(request):
-            raise Refused(403, "unexpected Host header: open the monitor by its address")
+            raise RequestRefused(403, "unexpected Host header: open the monitor by its address")
         if request.method in ("GET", "HEAD"):
             if not self.reads_open and request.path.startswith("/api/"):
                 why = self._secret_ok(request, allow_query=True)
                 if why is not None:
-                    raise Refused(401, f"{why} secret: open the URL the monitor printed")
+                    raise RequestRefused(401, f"{why} secret: open the URL the monitor printed")
             return
         origin = request.headers.get("Origin")
         if origin is not None and origin != f"{request.scheme}://{request.headers.get('Host')}":
-            raise Refused(403, f"cross-origin request from {origin[:100]} refused")
+            raise RequestRefused(403, f"cross-origin request from {origin[:100]} refused")
         if request.headers.get("Sec-Fetch-Site", "same-origin") not in ("same-origin", "none"):
-            raise Refused(403, "cross-site request refused")
+            raise RequestRefused(403, "cross-site request refused")
         if request.content_type != "application/json":
-            raise Refused(415, "the body must be JSON, sent as Content-Type: application/json")
+            raise RequestRefused(
+                415, "the body must be JSON, sent as Content-Type: application/json"
+            )
         why = self._secret_ok(request, allow_query=False)
         if why is not None:
-            raise Refused(
+            raise RequestRefused(
                 401 if why == "missing" else 403,
                 f"{why} secret: send Authorization: Bearer <the token in the monitor's URL>",
             )

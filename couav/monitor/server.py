@@ -35,7 +35,7 @@ from couav.monitor.address import HttpAddress
 from couav.monitor.delta import merge_patch
 from couav.monitor.feed import MonitorFeed
 from couav.monitor.gui_spec import coerce_values, widget
-from couav.monitor.security import SECURITY_HEADERS, TOKEN_PARAM, Access, Refused
+from couav.monitor.security import SECURITY_HEADERS, TOKEN_PARAM, Access, RequestRefused
 from couav.monitor.state import MonitorState
 from couav.monitor.tiles import LOCAL_URL, Tiles, check_online, content_type
 from couav.transport.schemas import GuiEvent
@@ -140,7 +140,7 @@ class MonitorServer:
     async def _errors(self, request: web.Request, handler):
         try:
             return await handler(request)
-        except (web.HTTPException, Refused):
+        except (web.HTTPException, RequestRefused):
             raise
         except controls.NeedsConfirmation as e:
             return web.json_response({"error": str(e), "needs_confirmation": True}, status=409)

@@ -18,7 +18,7 @@ from couav.errors import ValidationError
 from couav.geo import GeoPoint
 from couav.plan.handoff import FlightSteps
 from couav.plan.routes import TimedRoutes
-from couav.swarm.task import EastNorth, Geofence, Origin, Task
+from couav.swarm.task import EastNorth, Origin, Task, TaskGeofence
 from couav.swarm.validate import validate_task
 from couav.transport.actions import TaskAction, TaskGoto, TaskLand, TaskTakeoff, TaskTrajectory
 
@@ -34,7 +34,7 @@ def task_from_steps(
     layer_m: float = 2.0,
     name: str = "search",
     policy: str = "abort",
-    geofence: Geofence | None = None,
+    geofence: TaskGeofence | None = None,
     return_home: bool = True,
     sync_every_waypoint: bool = False,
 ) -> Task:
@@ -125,7 +125,7 @@ def task_from_trajectories(
     layer_m: float = 2.0,
     name: str = "search",
     policy: str = "abort",
-    geofence: Geofence | None = None,
+    geofence: TaskGeofence | None = None,
     tolerance_s: float | None = None,
 ) -> Task:
     """One takeoff (a barrier: the fleet starts its trajectories together), each UAV's trajectory

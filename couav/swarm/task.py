@@ -67,7 +67,7 @@ class EastNorth(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         return iter((self.east, self.north))
 
 
-class Geofence(
+class TaskGeofence(
     msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, forbid_unknown_fields=True
 ):
     """Where targets may lie: a polygon ``[[east, north], ...]`` or a circle, plus altitude
@@ -133,7 +133,7 @@ class Task(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
         ),
     ] = "abort"
     origin: Origin | None = None
-    geofence: Geofence | None = None
+    geofence: TaskGeofence | None = None
     comm_range_m: (
         Annotated[
             RangeM,

@@ -52,9 +52,9 @@ OFFBOARD_TIMEOUT_S = (
 
 
 class Behaviour:
-    def start(self, ap: Autopilot) -> None: ...
+    def start(self, ap: Px4FlightLogic) -> None: ...
 
-    def update(self, ap: Autopilot, dt: float) -> bool:
+    def update(self, ap: Px4FlightLogic, dt: float) -> bool:
         """Advance; True when done."""
         return False
 
@@ -446,7 +446,7 @@ class Events:
     home_changed: Callable[[], None] = lambda: None
 
 
-class Autopilot(VehicleState):
+class Px4FlightLogic(VehicleState):
     def __init__(
         self,
         body: Airframe,
@@ -897,7 +897,7 @@ class _SwitchMode(Behaviour):
         return True
 
 
-def _build_fence(ap: Autopilot, items: list[msn.Item]):
+def _build_fence(ap: Px4FlightLogic, items: list[msn.Item]):
     """Fence items -> a predicate on local ENU positions (inside every inclusion, outside every
     exclusion)."""
     from shapely.geometry import Point, Polygon

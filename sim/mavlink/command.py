@@ -24,7 +24,7 @@ RELATIVE_ALT = frozenset({C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RE
 
 
 @dataclass
-class Command:
+class MavCommand:
     """A command's number and seven parameters (x, y in degrees for global frames)."""
 
     command: int
@@ -32,7 +32,7 @@ class Command:
     frame: int | None = None  # COMMAND_INT only
 
     @classmethod
-    def from_msg(cls, m) -> Command:
+    def from_msg(cls, m) -> MavCommand:
         if m.get_type() == "COMMAND_INT":
             glob = m.frame in _GLOBAL
             x = m.x * 1e-7 if glob else float(m.x)
@@ -44,7 +44,7 @@ class Command:
 
 
 def global_target(
-    cmd: Command, frame: LocalFrame, home: GeoPoint, current: np.ndarray
+    cmd: MavCommand, frame: LocalFrame, home: GeoPoint, current: np.ndarray
 ) -> np.ndarray:
     """A command's lat/lon/alt (params 5-7) as local ENU; NaN, or a 0/0 position, keeps the
     current value; a relative-altitude frame is above ``home``."""
@@ -61,4 +61,4 @@ def global_target(
     return np.array([e, n, u])
 
 
-__all__ = ["Command", "RELATIVE_ALT", "global_target"]
+__all__ = ["MavCommand", "RELATIVE_ALT", "global_target"]

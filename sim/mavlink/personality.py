@@ -23,7 +23,7 @@ from typing import Protocol
 import numpy as np
 
 from couav.errors import ValidationError
-from sim.mavlink.command import Command
+from sim.mavlink.command import MavCommand
 from sim.mavlink.params import ParamStore
 
 Result = tuple[int, str]
@@ -61,7 +61,7 @@ class FlightLogic(Protocol):
     def armable(self) -> bool: ...  # SYS_STATUS pre-arm check bit
 
     def heartbeat(self) -> tuple[int, int, int]: ...  # base_mode, custom_mode, system_status
-    def command(self, cmd: Command) -> Result | None: ...  # None: not a flight command
+    def command(self, cmd: MavCommand) -> Result | None: ...  # None: not a flight command
     def set_mode_message(self, base_mode: int, custom_mode: int) -> None: ...  # legacy SET_MODE
     def position_target(self, kind: str, vec: np.ndarray, velocity=None) -> None: ...
     def mission_changed(self, mission_type: int, items: list) -> None: ...

@@ -2,7 +2,7 @@
 
 What PX4 does with each command, how it encodes its modes in the heartbeat (``px4_modes.py``),
 its parameter table (``params.py``) with PX4's bytewise integers. The flight logic itself
-(behaviours, missions, failsafes) is :class:`sim.mavlink.autopilot.Autopilot`.
+(behaviours, missions, failsafes) is :class:`sim.mavlink.autopilot.Px4FlightLogic`.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from pymavlink.dialects.v20 import common as C
 
 from couav.errors import ValidationError
 from sim.mavlink.ardupilot.params import read_param_file
-from sim.mavlink.autopilot import DENIED, UNSUPPORTED, Autopilot
-from sim.mavlink.command import Command, global_target
+from sim.mavlink.autopilot import DENIED, UNSUPPORTED, Px4FlightLogic
+from sim.mavlink.command import MavCommand, global_target
 from sim.mavlink.params import PX4_PARAMS, ParamStore
 from sim.mavlink.personality import Personality, Result
 from sim.mavlink.px4_modes import FlightMode, from_main_sub
@@ -34,8 +34,8 @@ CAPABILITIES = (
 )
 
 
-class Px4Logic(Autopilot):
-    """PX4's :class:`Autopilot` with the faces the MAVLink vehicle asks of a flight logic."""
+class Px4Logic(Px4FlightLogic):
+    """PX4's :class:`Px4FlightLogic` with the faces the MAVLink vehicle asks of a flight logic."""
 
     def __init__(self, body, frame, params, events=None, gcs_silence=None) -> None:
         super().__init__(body, frame, params, events, gcs_silence)
@@ -71,7 +71,7 @@ class Px4Logic(Autopilot):
             status = C.MAV_STATE_CRITICAL
         return base, self.mode.custom_mode, status
 
-    def command(self, cmd: Command) -> Result | None:
+    def command(self, cmd: MavCommand) -> Result | None:
         p, c = cmd.params, cmd.command
         if c == C.MAV_CMD_COMPONENT_ARM_DISARM:
             force = abs(p[1] - 21196.0) < 0.5

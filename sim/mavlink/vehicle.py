@@ -29,7 +29,7 @@ from couav.geo import LocalFrame
 from sim.clock import SimClock
 from sim.mavlink.airframe import Airframe
 from sim.mavlink.autopilot import ACCEPTED, DENIED, UNSUPPORTED, Events
-from sim.mavlink.command import Command, global_target
+from sim.mavlink.command import MavCommand, global_target
 from sim.mavlink.mission import MISSION, Item, MissionServer
 from sim.mavlink.params import ParamStore, param_value_frame, raw_param_int
 from sim.mavlink.personality import Personality, personality
@@ -233,7 +233,7 @@ class MavlinkVehicle:
             self.autopilot.gcs_heartbeat()
 
     def _on_command(self, m) -> None:
-        cmd = Command.from_msg(m)
+        cmd = MavCommand.from_msg(m)
         log.debug("uav%d: command %d %s", self.system_id, cmd.command, cmd.params)
         before = self.autopilot.state_key
         result, _ = self._execute(cmd)
@@ -251,7 +251,7 @@ class MavlinkVehicle:
             self._send_message(mid, m.get_srcSystem(), m.get_srcComponent())
         self._after_ack = []
 
-    def _execute(self, cmd: Command) -> tuple[int, str]:
+    def _execute(self, cmd: MavCommand) -> tuple[int, str]:
         """The flight logic's answer to a flight command, else the MAVLink side's own."""
         flight = self.autopilot.command(cmd)
         if flight is not None:
@@ -281,7 +281,7 @@ class MavlinkVehicle:
             return self._request(C.MAVLINK_MSG_ID_FLIGHT_INFORMATION)
         return UNSUPPORTED, ""
 
-    def _set_home(self, cmd: Command) -> tuple[int, str]:
+    def _set_home(self, cmd: MavCommand) -> tuple[int, str]:
         ap = self.autopilot
         if cmd.params[0] >= 0.5:
             ap.home_local = np.array(ap.pos, float)

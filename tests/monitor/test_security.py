@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 from aiohttp.test_utils import make_mocked_request
 
-from couav.monitor.security import Access, Refused
+from couav.monitor.security import Access, RequestRefused
 
 SECRET = "s3cret-of-this-run-0123"
 
@@ -19,7 +19,7 @@ def _req(method: str, path: str, **headers: str):
 def _status(access: Access, req) -> int:
     try:
         access.check(req)
-    except Refused as e:
+    except RequestRefused as e:
         return e.status
     return 200
 

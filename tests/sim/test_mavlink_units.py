@@ -16,7 +16,7 @@ from couav.errors import ValidationError
 from couav.geo import GeoPoint, LocalFrame
 from sim.clock import SimClock
 from sim.mavlink import mission as msn
-from sim.mavlink.autopilot import ACCEPTED, DENIED, IN_AIR, ON_GROUND, Autopilot
+from sim.mavlink.autopilot import ACCEPTED, DENIED, IN_AIR, ON_GROUND, Px4FlightLogic
 from sim.mavlink.bodies import make_body, wind_spec
 from sim.mavlink.params import (
     MAV_PARAM_TYPE_INT32,
@@ -240,7 +240,7 @@ def _autopilot():
     texts = []
     from sim.mavlink.autopilot import Events
 
-    ap = Autopilot(
+    ap = Px4FlightLogic(
         body,
         LocalFrame(_Cfg.home),
         params,

@@ -17,7 +17,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as C
 
 from sim.mavlink import mission as msn
-from sim.mavlink.ardupilot.wpnav import Descend, Hover, Takeoff, WpLeg
+from sim.mavlink.ardupilot.wpnav import CopterLand, CopterTakeoff, Hover, WpLeg
 from sim.mavlink.autopilot import Behaviour, Chain
 
 NAV = msn.NAV_COMMANDS | {C.MAV_CMD_NAV_DELAY}  # what AP_Mission::is_nav_cmd flies here
@@ -95,7 +95,7 @@ class AutoMission(Behaviour):
             if cop.pos[2] >= alt - 0.5 and cop.in_air:
                 return Hover(seconds=0.0)
             cop.begin_takeoff()
-            return Takeoff(alt)
+            return CopterTakeoff(alt)
         if cmd == C.MAV_CMD_NAV_DELAY:
             return Hover(seconds=max(it.param1, 0.0))
         if cmd == C.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -106,7 +106,7 @@ class AutoMission(Behaviour):
             steps: list[Behaviour] = []
             if it.x or it.y:
                 steps.append(WpLeg(np.array([dest[0], dest[1], p[2]])))
-            steps.append(Descend())
+            steps.append(CopterLand())
             return Chain(steps)
         if cmd == C.MAV_CMD_NAV_LOITER_UNLIM:
             return Chain([WpLeg(dest), Hover(at=dest)])

@@ -38,11 +38,11 @@ from sim.mavlink.airframe import Airframe
 from sim.mavlink.ardupilot.auto import AutoMission, starts_with_takeoff
 from sim.mavlink.ardupilot.modes import RULES, CopterMode, mode_name
 from sim.mavlink.ardupilot.wpnav import (
-    Climb,
-    Descend,
+    CopterClimb,
+    CopterLand,
+    CopterTakeoff,
     Hover,
     PosVelTarget,
-    Takeoff,
     VelocityTarget,
     WpLeg,
     WpNav,
@@ -61,7 +61,7 @@ from sim.mavlink.autopilot import (
     Events,
     _build_fence,
 )
-from sim.mavlink.command import Command
+from sim.mavlink.command import MavCommand
 from sim.mavlink.logic import VehicleState
 from sim.mavlink.params import ParamStore
 
@@ -209,7 +209,7 @@ class ArduCopter(VehicleState):
         self.events.mission_current(seq)
 
     # --- commands ----------------------------------------------------------------------------
-    def command(self, cmd: Command) -> Result | None:
+    def command(self, cmd: MavCommand) -> Result | None:
         """A flight command's MAV_RESULT (GCS_MAVLINK_Copter::handle_command_*); None: not
         one the flight logic takes."""
         c, p = cmd.command, cmd.params
@@ -341,7 +341,7 @@ class ArduCopter(VehicleState):
         self.auto_armed = True
         self.begin_takeoff()
         if self.mode == M.GUIDED:
-            self._set(Chain([Takeoff(alt), _HoverAtEnd()]))
+            self._set(Chain([CopterTakeoff(alt), _HoverAtEnd()]))
         else:
             self._set(Chain([_ClimbThenFly(alt), Hover()]))
         return ACCEPTED, ""
@@ -370,7 +370,7 @@ class ArduCopter(VehicleState):
                 b = b.steps[b.i] if b.i < len(b.steps) else None
             elif isinstance(b, AutoMission):
                 b = b.nav
-            elif isinstance(b, Takeoff):
+            elif isinstance(b, CopterTakeoff):
                 b = b.leg
             else:
                 break
@@ -455,7 +455,7 @@ class ArduCopter(VehicleState):
         elif mode == M.RTL:
             self._set(self.rtl_behaviour() if self.in_air else None)
         elif mode == M.LAND:
-            self._set(Descend() if self.in_air else None)
+            self._set(CopterLand() if self.in_air else None)
         elif self.in_air:
             self._set(Hover())  # GUIDED, LOITER, BRAKE and the pilot modes: stop and hold
         else:
@@ -485,7 +485,7 @@ class ArduCopter(VehicleState):
             low = np.array([home[0], home[1], home[2] + final])
             steps += [WpLeg(low), Hover(at=low)]
         else:
-            steps.append(Descend())
+            steps.append(CopterLand())
         return Chain(steps)
 
     # --- missions ----------------------------------------------------------------------------
@@ -553,7 +553,7 @@ class ArduCopter(VehicleState):
     def _behaviour_done(self) -> None:
         finished, self.behaviour = self.behaviour, None
         landing = self.mode in (M.LAND, M.RTL) and self.body.on_ground
-        if landing or isinstance(finished, Descend):
+        if landing or isinstance(finished, CopterLand):
             self._touchdown(disarm=True)
 
     def _land_detector(self) -> None:
@@ -723,7 +723,7 @@ class _HoverAtEnd(Behaviour):
         cop.wpnav.fly(cop.controller_target())
 
 
-class _ClimbThenFly(Climb):
+class _ClimbThenFly(CopterClimb):
     def update(self, cop, dt) -> bool:
         if super().update(cop, dt):
             cop.takeoff_done()

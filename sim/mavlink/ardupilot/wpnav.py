@@ -106,7 +106,7 @@ class Hover(Behaviour):
         return self.seconds is not None and self.elapsed >= self.seconds
 
 
-class Climb(Behaviour):
+class CopterClimb(Behaviour):
     """A user take-off (LOITER, POSHOLD): straight up at PILOT_SPEED_UP to ``alt`` (local)."""
 
     def __init__(self, alt: float) -> None:
@@ -130,7 +130,7 @@ class Climb(Behaviour):
         return self.top
 
 
-class Takeoff(Behaviour):
+class CopterTakeoff(Behaviour):
     """An autopilot take-off (GUIDED's NAV_TAKEOFF, AUTO's NAV_TAKEOFF item): a vertical leash
     leg to ``alt`` (local) over where the vehicle stands; it is taking off until reached."""
 
@@ -154,7 +154,7 @@ class Takeoff(Behaviour):
         return self.leg.dest
 
 
-class Descend(Behaviour):
+class CopterLand(Behaviour):
     """ArduCopter's landing (LAND, RTL, a mission's NAV_LAND): hold position while descending at
     LAND_SPEED_HIGH (0: WPNAV_SPEED_DN) above LAND_ALT_LOW, then at LAND_SPEED; done on the
     ground (the caller disarms)."""
@@ -261,9 +261,9 @@ __all__ = [
     "WpNav",
     "WpLeg",
     "Hover",
-    "Climb",
-    "Takeoff",
-    "Descend",
+    "CopterClimb",
+    "CopterTakeoff",
+    "CopterLand",
     "VelocityTarget",
     "PosVelTarget",
 ]
