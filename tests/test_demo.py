@@ -43,6 +43,8 @@ def test_headless_demo_small_fleet(tmp_path, autopilot):
     assert result["uavs"] == 3 and result["points"] == 8 and result["autopilot"] == autopilot
     assert result["visited"] == 8
     assert result["connected_throughout"] is True and result["min_link_margin_m"] > 0
+    # its agents run their collision service (the defaults): within its vertical band, min_sep
+    assert result["closest_pass_true_m"] is None or result["closest_pass_true_m"] >= 5.0, result
     assert len(result["energy_predicted_kj"]) == 3 and all(e > 0 for e in result["energy_flown_kj"])
     # flown: the simulator's packs; the agents' records integrate BATTERY_STATUS, streamed at the
     # autopilot's 1 vehicle Hz, and agree with them (at a tenth of that they read 1-7 % high)

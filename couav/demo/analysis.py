@@ -8,6 +8,7 @@ at every sample, and the energy each battery delivered.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -171,6 +172,36 @@ def link_margin(
         mst = minimum_spanning_tree(np.maximum(d, 1e-9)).toarray()
         margins[i] = comm_range - mst.max()
     return ts, margins
+
+
+def closest_pass(
+    tracks: list[FlownTrack], vertical_m: float, above_m: float = 2.0, dt: float = 0.1
+) -> float:
+    """The smallest horizontal distance (m) between two airborne UAVs (higher than ``above_m``)
+    while their altitudes were less than ``vertical_m`` apart: the separation the collision
+    service keeps (UAVs on altitude layers farther apart than that cross freely). inf when no
+    two were ever that close in altitude."""
+    best = math.inf
+    if len(tracks) < 2:
+        return best
+    t0, t1 = max(tr.t[0] for tr in tracks), min(tr.t[-1] for tr in tracks)
+    if t1 <= t0:
+        return best
+    ts = np.arange(t0, t1, dt)
+    pos = np.stack(
+        [np.column_stack([np.interp(ts, tr.t, tr.xyz[:, k]) for k in range(3)]) for tr in tracks],
+        axis=1,
+    )  # (T, n, 3)
+    for i in range(len(tracks)):
+        for j in range(i + 1, len(tracks)):
+            a, b = pos[:, i], pos[:, j]
+            near = (
+                (a[:, 2] > above_m) & (b[:, 2] > above_m) & (np.abs(a[:, 2] - b[:, 2]) < vertical_m)
+            )
+            if near.any():
+                h = np.hypot(a[near, 0] - b[near, 0], a[near, 1] - b[near, 1])
+                best = min(best, float(h.min()))
+    return best
 
 
 def hover_s(track: FlownTrack, speed_mps: float = 0.3, above_m: float = 1.0) -> float:

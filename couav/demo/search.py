@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import signal
 import socket
 import sys
@@ -35,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from couav.agent.params import AgentParams
+from couav.agent.services.config import CollisionConfig
 from couav.demo import analysis, report
 from couav.demo.placement import OnOneMachine, on_mesh
 from couav.energy.model import load_vehicle_type
@@ -693,6 +695,12 @@ def _flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, fl
         _, margin = analysis.link_margin(truth, opts.comm_range)
         if len(margin):
             out_figs["min_link_margin_true_m"] = round(float(margin.min()), 2)
+        # what the agents' collision service keeps: min_sep between any two whose altitudes are
+        # inside its vertical band (layers farther apart cross freely)
+        c = CollisionConfig()
+        band = c.vertical_sep_m + c.altitude_uncertainty_m
+        closest = analysis.closest_pass(truth, band)
+        out_figs["closest_pass_true_m"] = round(closest, 2) if math.isfinite(closest) else None
     return out_figs
 
 

@@ -40,9 +40,9 @@ from couav.swarm.validate import check_task
 
 pytestmark = pytest.mark.slow
 
-# make test flies the encounters; the rest are extended (make test-extended): three of them failed
-# in their last full run and their fixes have not yet flown on the CI machine
-UNPROVEN_ON_CI = pytest.mark.extended
+# make test-extended only: the planned move held for connectivity (~40 s) and the re-plan of a lost
+# member (~45 s), beyond the suite's budget
+EXTENDED = pytest.mark.extended
 
 SPEEDUP = 5.0
 
@@ -80,7 +80,6 @@ def test_encounters_keep_the_minimum_separation_and_everyone_reaches_its_target(
     assert vt1 - vt0 < 45.0, (name, vt1 - vt0)  # vehicle seconds; ~15-25 s for these moves
 
 
-@UNPROVEN_ON_CI
 def test_a_uav_hovering_on_anothers_path_steps_aside_and_both_end_where_they_belong(world):
     async def go():
         async with world.fleet() as fleet:
@@ -110,48 +109,43 @@ def _couav(world, *args, timeout=60):
     )
 
 
-def _set_params(world, **params) -> None:
-    async def go():
-        from couav.transport import keys
-        from couav.transport.schemas import ParamSet
+async def _set_params(fleet, **params) -> None:
+    from couav.transport import keys
+    from couav.transport.schemas import ParamSet
 
-        async with world.fleet() as fleet:
-            await fleet.wait_for_uavs(UAVS, timeout=10)
-            for u in UAVS:
-                fleet.bus.put(keys.param(u), ParamSet(**params, t=time.time()))
-            await asyncio.sleep(1.0)
-
-    asyncio.run(go())
+    for u in UAVS:
+        fleet.bus.put(keys.param(u), ParamSet(**params, t=time.time()))
+    await asyncio.sleep(1.0)
 
 
-@UNPROVEN_ON_CI
 def test_a_couav_cmd_goto_that_would_disconnect_the_fleet_is_refused_and_it_stays_connected(
     world,
 ):
+    from couav.agent.services.connectivity import connected
+
     comm = 60.0
-    asyncio.run(_park(world))
-    _set_params(world, comm_range_m=comm)
-    try:
-        # uav4 told to fly 150 m east of the others: out of everyone's range
-        r = _couav(world, "cmd", "uav4", "goto", "north=-40", "east=180", "--wait", "done")
-        assert r.returncode == 1, (r.stdout, r.stderr)
-        assert "CommandRefused" in r.stdout and "refused: connectivity" in r.stdout, r.stdout
-        assert "beyond the communication range 60 m" in r.stdout, r.stdout
-        # a move that keeps it in range is flown
-        ok = _couav(world, "cmd", "uav4", "goto", "north=-40", "east=45", "--wait", "done")
-        assert ok.returncode == 0 and "uav4: done" in ok.stdout, (ok.stdout, ok.stderr)
 
-        async def positions():
-            async with world.fleet() as fleet:
-                await fleet.wait_for_uavs(UAVS, timeout=10)
-                return {u: fleet.position(u) for u in UAVS}
+    async def go():
+        await _park(world)
+        async with world.fleet() as fleet:
+            await fleet.wait_for_uavs(UAVS, timeout=10)
+            await _set_params(fleet, comm_range_m=comm)
+            try:
+                # uav4 told to fly 150 m east of the others: out of everyone's range
+                args = ("cmd", "uav4", "goto", "north=-40", "east=180", "--wait", "done")
+                r = await asyncio.to_thread(_couav, world, *args)
+                # a move that keeps it in range is flown
+                ok = await fleet.goto_enu("uav4", 45.0, -40.0, alt=ALT, wait="done", timeout=30)
+                return r, ok, {u: fleet.position(u) for u in UAVS}
+            finally:
+                await _set_params(fleet, comm_range_m=1e6)
 
-        pos = asyncio.run(positions())
-        from couav.agent.services.connectivity import connected
-
-        assert connected(np.array([p[:2] for p in pos.values()]), comm), pos
-    finally:
-        _set_params(world, comm_range_m=1e6)
+    r, ok, pos = asyncio.run(go())
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert "CommandRefused" in r.stdout and "refused: connectivity" in r.stdout, r.stdout
+    assert "beyond the communication range 60 m" in r.stdout, r.stdout
+    assert ok.state == "done", ok
+    assert connected(np.array([p[:2] for p in pos.values()]), comm), pos
 
 
 async def _park(world) -> None:
@@ -164,17 +158,18 @@ async def _park(world) -> None:
         await fly_all(fleet, PARK)
 
 
-@UNPROVEN_ON_CI
+@EXTENDED
 def test_a_planned_move_inside_a_task_that_would_break_the_link_is_held_until_it_would_not(
     world,
 ):
-    """The task gives the range (``comm_range_m``, 30 m): uav2 is sent 60 m north at 5 m/s while
-    uav1 and uav3 follow 30 m at 1.5 m/s. Flown as planned uav2 would leave the range of both;
-    its agent holds it (the task stays alive) until the others have come near enough, and the
-    link graph never comes apart."""
+    """The task gives the range (``comm_range_m``, 30 m): from their parking spots 20 m apart,
+    uav2 is sent 45 m north at 5 m/s while uav1 and uav3 on either side follow 30 m at 1.5 m/s
+    (where they end, uav2's target is 25 m from each). Flown as planned uav2 would leave the range
+    of both some 22 m ahead of them; its agent holds it (the task stays alive) until the others
+    have come near enough, and the link graph never comes apart."""
     asyncio.run(_park(world))
     comm = 30.0
-    moves = {"uav1": (30.0, 1.5), "uav2": (60.0, 5.0), "uav3": (30.0, 1.5)}
+    moves = {"uav1": (30.0, 1.5), "uav2": (45.0, 5.0), "uav3": (30.0, 1.5)}
 
     async def go():
         async with world.fleet() as fleet:
@@ -236,10 +231,9 @@ def test_a_planned_move_inside_a_task_that_would_break_the_link_is_held_until_it
         and not connected(np.array([p[:2] for p in s.values()]), comm)
     ]
     assert not apart, f"{len(apart)} of {len(track)} samples disconnected"
-    # and it did fly its 60 m: from the truth, uav2's end is 60 m north of its start
+    # and it did fly its 45 m: from the truth, uav2's end is 45 m north of its start
     truth = world.truth_between(vt0, vt1, ["uav2"])["uav2"][1]
-    assert truth[:, 1].max() - truth[0, 1] > 55.0
-    asyncio.run(world.take_off())  # the task landed them: up again for the next tests
+    assert truth[:, 1].max() - truth[0, 1] > 42.0
 
 
 # ---- fence and divergence: the UAV pushed behind its agent's back --------------------------
@@ -291,7 +285,6 @@ def push(world, system_id: int, lat: float, lon: float) -> None:
             sock.sendto(data, ("127.0.0.1", port))
 
 
-@UNPROVEN_ON_CI
 def test_a_uav_pushed_off_its_leg_is_brought_back_by_its_agent(world):
     asyncio.run(_park(world))
 
@@ -318,12 +311,12 @@ def test_a_uav_pushed_off_its_leg_is_brought_back_by_its_agent(world):
     assert ack.state == "done" and np.linalg.norm(end[:2] - target) < 1.5
 
 
-@UNPROVEN_ON_CI
 def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
-    """A task with a geofence (sent with the task): uav4 flies a leg inside it; mid-leg something
-    pushes the vehicle toward the outside behind its agent's back. The agent holds it inside the
-    fence, then (the fence action ``resume``) flies the task on: the task completes and no
-    position the agent reported was outside the fence."""
+    """A task with a geofence (sent with the task): uav4 flies a leg 5 m inside its east edge;
+    mid-leg something pushes the vehicle east behind its agent's back. The agent holds it inside
+    the fence (before it is 3 m off its leg, where divergence would bring it back), then (the
+    fence action ``resume``) flies the task on: the task completes and no position the agent
+    reported was outside the fence."""
     asyncio.run(_park(world))
 
     async def go():
@@ -333,7 +326,7 @@ def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
             o = frame.origin
             p = fleet.position("uav4")
             e, n = float(p[0]), float(p[1])
-            fence = [[e - 15, n - 10], [e + 15, n - 10], [e + 15, n + 60], [e - 15, n + 60]]
+            fence = [[e - 15, n - 10], [e + 5, n - 10], [e + 5, n + 60], [e - 15, n + 60]]
             acts = [
                 {"kind": "takeoff", "uav": "uav4", "step": 0, "sync": True, "alt": ALT},
                 {
@@ -366,7 +359,7 @@ def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
             run = asyncio.ensure_future(fleet.run(task, timeout=120))
             await fleet.until(lambda: fleet.position("uav4")[1] - n > 10, 30, "uav4 under way")
             q = fleet.position("uav4")
-            lat, lon, _ = frame.to_geodetic(float(q[0]) + 40.0, float(q[1]), 0.0)  # 25 m outside
+            lat, lon, _ = frame.to_geodetic(float(q[0]) + 30.0, float(q[1]), 0.0)  # 25 m outside
             push(world, 4, float(lat), float(lon))
             report = await run
             return report, events, seen, fence
@@ -382,10 +375,9 @@ def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
     poly = Polygon(fence)
     outside = [s for s in seen if s is not None and not poly.buffer(0.5).covers(Point(s[:2]))]
     assert not outside, (outside[:3], said)
-    asyncio.run(world.take_off())
 
 
-@UNPROVEN_ON_CI
+@EXTENDED
 def test_a_lost_members_targets_are_replanned_by_the_survivors_and_flown(world):
     """Policy replan, with no ground station deciding anything: uav2's agent is killed once it
     has reached its first target (off to the side, where its vehicle then hovers); uav1 and uav3
@@ -450,4 +442,3 @@ def test_a_lost_members_targets_are_replanned_by_the_survivors_and_flown(world):
             for _, p in truth.values()
         )
         assert d < 3.0, (north, d, said)
-    asyncio.run(world.take_off())

@@ -62,7 +62,7 @@ class FenceKeeping:
 
     def stopping_point(self, own: Own, intent: Intent | None = None) -> np.ndarray:
         """Where the UAV would stop if told to now: its velocity carried on for the reaction
-        time, then braked. What its own command asks does not count: the command's way is
+        time (and the speed it may still gain in it), then braked. What its own command asks does not count: the command's way is
         inside (checked when it was accepted) and ends where the command does. So a go-to's
         look-ahead along its leg stops at its target (a UAV heading for a target near the
         fence's edge is not held short of it), and of a trajectory's only what goes beyond its
@@ -80,7 +80,9 @@ class FenceKeeping:
         out = own.pos + v * react
         vh = math.hypot(v[0], v[1])
         if vh > 1e-6:
-            out[:2] += v[:2] / vh * (vh * vh / (2.0 * self.accel))
+            # it may still be gaining speed for a reaction time before the hold reaches it
+            vb = vh + self.accel * react
+            out[:2] += v[:2] / vh * (self.accel * react * react / 2.0 + vb * vb / (2.0 * self.accel))
         if abs(v[2]) > 1e-6:
             out[2] += math.copysign(v[2] * v[2] / (2.0 * self.accel), v[2])
         if moving and intent.kind == "goto":
