@@ -40,8 +40,11 @@ from couav.swarm.validate import check_task
 
 pytestmark = pytest.mark.slow
 
-# make test-extended only: the planned move held for connectivity (~40 s) and the re-plan of a lost
-# member (~45 s), beyond the suite's budget
+# make test flies the encounters, the couav cmd goto refused for connectivity and the task fence
+# held at the fence (the list); make test-extended the rest, beyond the suite's budget: the
+# hovering UAV stepping aside (14 s) and the pushed one brought back (6 s), which passed in every
+# run since 00:15 UTC 2026-12-21, the planned move held for connectivity and the re-plan of a lost
+# member (~45 s each)
 EXTENDED = pytest.mark.extended
 
 SPEEDUP = 5.0
@@ -80,6 +83,7 @@ def test_encounters_keep_the_minimum_separation_and_everyone_reaches_its_target(
     assert vt1 - vt0 < 45.0, (name, vt1 - vt0)  # vehicle seconds; ~15-25 s for these moves
 
 
+@EXTENDED
 def test_a_uav_hovering_on_anothers_path_steps_aside_and_both_end_where_they_belong(world):
     async def go():
         async with world.fleet() as fleet:
@@ -285,6 +289,7 @@ def push(world, system_id: int, lat: float, lon: float) -> None:
             sock.sendto(data, ("127.0.0.1", port))
 
 
+@EXTENDED
 def test_a_uav_pushed_off_its_leg_is_brought_back_by_its_agent(world):
     asyncio.run(_park(world))
 
@@ -339,8 +344,8 @@ def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
                     "alt": ALT,
                     "speed": 2,  # 25 vehicle s on the leg: the push lands mid-leg under load too
                 },
-                {"kind": "land", "uav": "uav4", "step": 2, "sync": False},
-            ]
+                {"kind": "hold", "uav": "uav4", "step": 2, "sync": False, "hold_s": 1.0},
+            ]  # it ends hovering: the next test needs no take-off
             task = check_task(
                 {
                     "name": "fenced",

@@ -61,14 +61,17 @@ class FenceKeeping:
         return None
 
     def stopping_point(self, own: Own, intent: Intent | None = None) -> np.ndarray:
-        """Where the UAV would stop if told to now: its velocity carried on for the reaction
-        time (and the speed it may still gain in it), then braked. What its own command asks does not count: the command's way is
-        inside (checked when it was accepted) and ends where the command does. So a go-to's
+        """Where the UAV would stop if it were told at the next look: its velocity carried on
+        for that reaction time (and the speed it may still gain in it), then braked. What its
+        own command asks does not count: the command's way is inside (checked when it was
+        accepted) and ends where the command does. So a go-to's
         look-ahead along its leg stops at its target (a UAV heading for a target near the
         fence's edge is not held short of it), and of a trajectory's only what goes beyond its
         velocity counts (the trajectory slows to its end itself); what carries the UAV off its
         command (a sidestep, the wind, a push) is braked in full."""
-        react = own.period_s + own.command_lag_s
+        # a hold decided now must do until the next decision could act: two status periods
+        # (this one and the next look) and the command's way to the autopilot
+        react = 2.0 * own.period_s + own.command_lag_s
         v = own.vel.copy()
         moving = intent is not None and intent.moving and intent.target is not None
         if moving and intent.kind == "follow" and intent.velocity is not None:
@@ -82,7 +85,9 @@ class FenceKeeping:
         if vh > 1e-6:
             # it may still be gaining speed for a reaction time before the hold reaches it
             vb = vh + self.accel * react
-            out[:2] += v[:2] / vh * (self.accel * react * react / 2.0 + vb * vb / (2.0 * self.accel))
+            out[:2] += (
+                v[:2] / vh * (self.accel * react * react / 2.0 + vb * vb / (2.0 * self.accel))
+            )
         if abs(v[2]) > 1e-6:
             out[2] += math.copysign(v[2] * v[2] / (2.0 * self.accel), v[2])
         if moving and intent.kind == "goto":
