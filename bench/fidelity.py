@@ -144,13 +144,16 @@ def power_shape_study(shared: Path) -> list[dict]:
     """Held-out power part of each field flight (its model power along its measured motion, hover
     efficiency fitted on the two others) under other shapes of the power curve: whether any
     shape explains the flights' differences."""
-    from couav.energy.calibration.effects import coarsen, model_power
+    from couav.energy.calibration.effects import coarsen, model_power, with_hover_masses
     from couav.energy.calibration.fitting import fit_power
 
-    recs = [read_flight(shared / "data" / "couav-field" / f) for f in FIELD]
+    quad = load_vehicle_type("quad-3s")
+    # each flight's weight from its hover thrust demand, as the diagnosis takes it
+    recs = with_hover_masses(
+        [read_flight(shared / "data" / "couav-field" / f) for f in FIELD], quad
+    )
     fine = [sample(r) for r in recs]
     bins = [coarsen(s, 2.0) for s in fine]
-    quad = load_vehicle_type("quad-3s")
     shapes = {"as written": {}}
     shapes |= {f"forward_flight {v}": {"rotor.forward_flight": v} for v in (0.6, 0.0)}
     shapes |= {f"drag_area {v} m^2": {"rotor.drag_area_m2": v} for v in (0.02, 0.08)}

@@ -305,3 +305,30 @@ def test_field_logs_measure_one_wind(field):
         assert np.allclose(r["wind_x"], w["east_mps"], atol=1e-3)
         assert np.allclose(r["wind_y"], w["north_mps"], atol=1e-3)
     assert max(toward) - min(toward) < 15, toward
+
+
+def test_field_logs_weigh_themselves_in_hover(field):
+    """The hover thrust demand (throttle x voltage^2 where the vehicle stood in the air) compares
+    the take-off weights: UAV 1's flight on the partly used pack needs more than its other flight,
+    and every mass stays within a few per cent of the type's. Records are copied, not changed;
+    a record that says its mass, or one without the demand, leaves every mass alone."""
+    from couav.energy.calibration.effects import with_hover_masses
+    from couav.energy.model import load_vehicle_type
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LogWarning)
+        recs = [read_flight(field / n) for n in sorted(README) + ["d2p5_CID1_SPD4.log"]]
+    for r in recs:
+        d = r.meta.extra["hover_thrust_demand"]
+        assert d["seconds"] >= 3.0 and 35.0 < d["throttle_v2"] < 55.0, d
+    quad = load_vehicle_type("quad-3s")
+    weighed = with_hover_masses(recs, quad)
+    masses = [r.meta.mass_kg for r in weighed]
+    assert all(abs(m / quad.mass_kg - 1) < 0.03 for m in masses), masses
+    assert np.isclose(np.mean(masses), quad.mass_kg)
+    assert masses[2] > masses[0]  # UAV 1: the second flight (low pack) heavier than the first
+    assert all(r.meta.mass_kg is None for r in recs)
+    said = [recs[0]] + [weighed[1]] + [recs[2]]
+    assert with_hover_masses(said, quad) is said
+    del recs[1].meta.extra["hover_thrust_demand"]
+    assert with_hover_masses(recs, quad) is recs

@@ -103,6 +103,39 @@ def flight_conditions(record: FlightRecord) -> tuple[float, float]:
     return float(payload), float(rho)
 
 
+def with_hover_masses(records: list[FlightRecord], base: VehicleType) -> list[FlightRecord]:
+    """The records, each with the mass its hover thrust demand measures, when every one of them
+    measured it and none says its mass: ``base.mass_kg`` x its demand / the records' mean demand
+    (``meta.extra["hover_thrust_demand"]``, logs/common.py).
+
+    In hover thrust is weight, and thrust goes as (throttle x voltage)^2, so the demand compares
+    the take-off weights of flights of one airframe (another pack, a camera) without their energy;
+    the absolute scale (the airframe's thrust constant) is left to the calibrated hover
+    efficiency. The records are copies; the input is not changed."""
+    import copy
+
+    demand = [
+        (r.meta.extra.get("hover_thrust_demand") or {}).get("throttle_v2")
+        if isinstance(r.meta.extra, dict)
+        else None
+        for r in records
+    ]
+    if (
+        len(records) < 2
+        or any(d is None or not d > 0 for d in demand)
+        or any(r.meta.mass_kg for r in records)
+    ):
+        return records
+    mean = float(np.mean(demand))
+    out = []
+    for r, d in zip(records, demand):
+        c = copy.copy(r)
+        c.meta = copy.deepcopy(r.meta)
+        c.meta.mass_kg = base.mass_kg * d / mean
+        out.append(c)
+    return out
+
+
 @dataclass
 class Sampled:
     """A measured flight on a uniform grid: what the power model needs, and what was measured."""

@@ -43,6 +43,7 @@ from couav.energy.calibration.effects import (
     model_power,
     model_voltage,
     sample,
+    with_hover_masses,
 )
 from couav.energy.calibration.fitting import (
     CAUSE_PARAMS,
@@ -462,6 +463,8 @@ def _diagnose(measured, vehicle, model, candidates, keep_comparisons) -> Diagnos
         raise ValidationError(
             f"unknown candidate cause(s) {unknown}; known: {list(CAUSES)}", "candidates"
         )
+    # each flight's weight from its hover thrust demand, when the logs measured it
+    records = with_hover_masses(records, base)
     flights = [_prepare(r) for r in records]
     n = len(flights)
     groups = fold_groups(n)

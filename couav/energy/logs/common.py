@@ -325,6 +325,7 @@ def assemble(parts: LogParts, t0: float | None = None, t1: float | None = None) 
 
     meta = parts.meta
     _measured_wind(parts, lo, hi, t_abs, cols, meta)
+    _hover_thrust_demand(rel, t_abs, cols, meta)
     meta.origin = home.as_dict()
     meta.source = meta.source or "converted"
     commanded = None
@@ -386,6 +387,44 @@ def _measured_wind(parts: LogParts, lo: float, hi: float, t_abs, cols: dict, met
     cols["wind_x"] = np.full(len(cols["t"]), est.east_mps)
     cols["wind_y"] = np.full(len(cols["t"]), est.north_mps)
     meta.extra["wind_from_attitude"] = est.as_dict()
+
+
+HOVER_MIN_S = 2.0
+
+
+def _hover_thrust_demand(rel: Series, t_abs, cols: dict, meta) -> None:
+    """How hard the motors worked to hold the vehicle still in the air: the mean of throttle x
+    voltage^2 over the hover rows (airborne, below 0.4 m/s over the ground and 0.2 m/s vertically)
+    in ``meta.extra["hover_thrust_demand"]``.
+
+    A rotor's thrust goes as its speed squared, and its speed as throttle x voltage (ArduCopter with
+    MOT_THST_BAT_MAX 0 does not compensate the voltage), so in hover, where thrust is weight, the
+    demand measures the take-off weight up to the airframe's thrust constant: flights of one
+    airframe compare by it (:func:`couav.energy.calibration.effects.with_hover_masses`)."""
+    if not rel or "thr" not in rel.values or "voltage" not in cols or "vx" not in cols:
+        return
+    t = cols["t"]
+    thr = np.interp(t_abs, rel.t, rel.values["thr"])
+    z = cols["z"]
+    if np.isfinite(z).sum() < 10:
+        return
+    vz = cols.get("vz", np.zeros(len(t)))
+    still = (
+        (z - np.nanpercentile(z, 2) > 1.0)
+        & (np.hypot(cols["vx"], cols["vy"]) < 0.4)
+        & (np.abs(vz) < 0.2)
+        & np.isfinite(cols["voltage"])
+        & (thr > 0.05)
+    )
+    dt = np.gradient(t)
+    seconds = float(np.sum(dt[still]))
+    if seconds < HOVER_MIN_S:
+        return
+    demand = float(np.sum((thr * cols["voltage"] ** 2 * dt)[still]) / seconds)
+    meta.extra["hover_thrust_demand"] = {
+        "throttle_v2": round(demand, 4),
+        "seconds": round(seconds, 1),
+    }
 
 
 def battery_meta(voltage: np.ndarray, capacity_mah: float | None) -> Battery | None:

@@ -257,15 +257,17 @@ def read_dataflash(path: str | Path) -> tuple[LogParts, list[tuple[float, float]
     if msgs["CTUN"]:
         fd, fa = units.factor("CTUN", "DAlt"), units.factor("CTUN", "Alt")
         tc = np.array([_time_s(m) for m in msgs["CTUN"]])
-        rel_alt = _increasing(
-            Series(
-                tc,
-                {
-                    "z": np.array([m.Alt for m in msgs["CTUN"]], float) * (fa or np.nan),
-                    "tz": np.array([m.DAlt for m in msgs["CTUN"]], float) * (fd or np.nan),
-                },
-            )
-        )
+        ctun = {
+            "z": np.array([m.Alt for m in msgs["CTUN"]], float) * (fa or np.nan),
+            "tz": np.array([m.DAlt for m in msgs["CTUN"]], float) * (fd or np.nan),
+        }
+        # the throttle the attitude controller put out, 0-1 (3.x ThrOut in 0-1000, 4.x ThO)
+        names = msgs["CTUN"][0]._fieldnames
+        if "ThrOut" in names:
+            ctun["thr"] = np.array([m.ThrOut for m in msgs["CTUN"]], float) / 1000.0
+        elif "ThO" in names:
+            ctun["thr"] = np.array([m.ThO for m in msgs["CTUN"]], float)
+        rel_alt = _increasing(Series(tc, ctun))
     # attitude (degrees in every ArduPilot version): the wind a flight measures (logs/wind.py)
     attitude = Series.empty()
     if msgs["ATT"]:
@@ -327,7 +329,11 @@ def localise(parts: LogParts, t0: float) -> None:
     off_u = ekf.alt - home.alt  # heights in CTUN/NTUN are relative to the EKF origin
     ctun: Series = extra["ctun"]
     if ctun:
-        parts.rel_alt = Series(ctun.t, {"z": ctun.values["z"] + off_u})
+        parts.rel_alt = Series(
+            ctun.t,
+            {"z": ctun.values["z"] + off_u}
+            | ({"thr": ctun.values["thr"]} if "thr" in ctun.values else {}),
+        )
     tgt: Series = extra["target_ne"]
     if tgt:
         tz = (
