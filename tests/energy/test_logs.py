@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import warnings
 
@@ -30,6 +31,19 @@ def _distance_m(r: FlightRecord) -> float:
 @pytest.fixture(scope="module")
 def field(shared_dir):
     return shared_dir / "data" / "couav-field"
+
+
+_READ: dict = {}
+
+
+def _field_flight(field, name: str) -> FlightRecord:
+    """A field log read once per module, as a copy (a test may change it): parsing a log is most
+    of these tests' time."""
+    if name not in _READ:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", LogWarning)
+            _READ[name] = read_flight(field / name)
+    return copy.deepcopy(_READ[name])
 
 
 # Figures the field README states (~ by GPS): duration s, distance m, energy kJ.
@@ -65,7 +79,7 @@ def test_field_log_matches_readme(field, name):
 
 
 def test_commanded_path_is_what_the_vehicle_flew(field):
-    r = read_flight(field / "d2p5-single_CID1_SPD4.log")
+    r = _field_flight(field, "d2p5-single_CID1_SPD4.log")
     pos = r.local_position()
     wps = np.array(r.meta.commanded.waypoints)
     # every commanded corner was visited within a few metres (the leash of WPNAV is ~8 m at 4 m/s)
@@ -100,7 +114,7 @@ def test_resimulation_stops_where_the_vehicle_stopped(field, name):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LogWarning)
-        r = read_flight(field / name)
+        r = _field_flight(field, name)
     assert r.meta.extra["autopilot"]["navigation"] == "leash"
     assert r.meta.extra["autopilot"]["params"]["WPNAV_ACCEL"] == 100
     sim = resimulate(r, load_vehicle_type("quad-3s"), Effects())
@@ -161,7 +175,7 @@ def test_tlog_with_gap(tmp_path):
 
 
 def test_record_files_round_trip(tmp_path, field):
-    r = read_flight(field / "d2p5-single_CID2_SPD4.log")
+    r = _field_flight(field, "d2p5-single_CID2_SPD4.log")
     p = write_record(tmp_path / "cid2", r)
     back = read_flights(p)[0]
     assert _energy_j(back) == pytest.approx(_energy_j(r), rel=1e-6)
@@ -239,7 +253,7 @@ def test_commanded_path_from_mission_items(tmp_path):
 def test_commanded_path_from_target_columns(field):
     from couav.energy.calibration.resim import commanded_of
 
-    r = read_flight(field / "d2p5-single_CID1_SPD4.log")
+    r = _field_flight(field, "d2p5-single_CID1_SPD4.log")
     from_meta = commanded_of(r)
     r.meta.commanded = None  # only the tx, ty, tz columns are left
     from_cols = commanded_of(r)
@@ -290,12 +304,16 @@ def test_wind_from_attitude_refuses_a_flight_along_one_line():
     assert wind_from_attitude(t, v, np.ones(len(t), bool), t, roll, pitch, yaw) is None
 
 
-def test_field_logs_measure_one_wind(field):
+@pytest.fixture(scope="module")
+def field_records(field):
+    """The three field flights, for the tests of what they measure."""
+    return [_field_flight(field, n) for n in sorted(README) + ["d2p5_CID1_SPD4.log"]]
+
+
+def test_field_logs_measure_one_wind(field_records):
     """The three flights of one afternoon measure the same wind from their attitude (toward
     ~300 deg, 1.5-3 m/s), and the records carry it as the spec's measured wind columns."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", LogWarning)
-        recs = [read_flight(field / n) for n in sorted(README) + ["d2p5_CID1_SPD4.log"]]
+    recs = field_records
     toward = []
     for r in recs:
         w = r.meta.extra["wind_from_attitude"]
@@ -307,7 +325,7 @@ def test_field_logs_measure_one_wind(field):
     assert max(toward) - min(toward) < 15, toward
 
 
-def test_field_logs_weigh_themselves_in_hover(field):
+def test_field_logs_weigh_themselves_in_hover(field_records):
     """The hover thrust demand (throttle x voltage^2 where the vehicle stood in the air) compares
     the take-off weights: UAV 1's flight on the partly used pack needs more than its other flight,
     and every mass stays within a few per cent of the type's. Records are copied, not changed;
@@ -315,9 +333,7 @@ def test_field_logs_weigh_themselves_in_hover(field):
     from couav.energy.calibration.effects import with_hover_masses
     from couav.energy.model import load_vehicle_type
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", LogWarning)
-        recs = [read_flight(field / n) for n in sorted(README) + ["d2p5_CID1_SPD4.log"]]
+    recs = field_records  # copies: the test removes a demand below
     for r in recs:
         d = r.meta.extra["hover_thrust_demand"]
         assert d["seconds"] >= 3.0 and 35.0 < d["throttle_v2"] < 55.0, d
