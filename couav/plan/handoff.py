@@ -19,7 +19,7 @@ import numpy as np
 
 from couav.plan.problem import PlanningProblem
 from couav.plan.routes import Route, TimedRoutes
-from couav.plan.verifier import check_connectivity
+from couav.plan.verifier import connected_throughout
 
 MAX_WINDOW = 64  # bounds the search cost; a sync every 64 stations at the least
 
@@ -95,10 +95,8 @@ def flight_steps(problem: PlanningProblem, routes: TimedRoutes) -> FlightSteps:
         nxt = min(a + MAX_WINDOW, K - 1)
         while b < nxt:
             trial = _schedule(st[a : b + 2], [0, b + 1 - a], problem.speed)
-            if (
-                check_connectivity(trial, problem.comm_range, problem.connectivity)
-                if problem.n_uavs > 1
-                else []
+            if problem.n_uavs > 1 and not connected_throughout(
+                trial, problem.comm_range, problem.connectivity
             ):
                 break
             b += 1

@@ -240,6 +240,24 @@ def _cut_off(pos: np.ndarray, w: float, mode: str) -> tuple[int, ...]:
     return tuple(sorted(int(i) for c in comps[1:] for i in c))
 
 
+def _fine_segments(P: np.ndarray, pairs: np.ndarray, w: float, m: int, mode: str) -> np.ndarray:
+    """Per segment between breakpoints: connected by the links held at both of its ends.
+
+    The distance of two UAVs flying straight is convex in time, so a link within range at both
+    ends of a segment is within range throughout it; a segment not fine needs the exact check.
+    """
+    ia, ib = pairs[:, 0], pairs[:, 1]
+    fine = np.empty(len(P) - 1, bool)
+    # in chunks of moments: 100 UAVs have 4,950 pairs, and a plan thousands of breakpoints
+    chunk = max(1, 2_000_000 // max(len(pairs), 1))
+    for k0 in range(0, len(P) - 1, chunk):
+        k1 = min(k0 + chunk, len(P) - 1)
+        D = np.linalg.norm(P[k0 : k1 + 1, ia, :] - P[k0 : k1 + 1, ib, :], axis=2)
+        ok_at = within(D, w)
+        fine[k0:k1] = _links_ok(ok_at[:-1] & ok_at[1:], pairs, m, mode)
+    return fine
+
+
 def check_connectivity(
     routes: TimedRoutes, comm_range: float, mode: str = "fleet"
 ) -> list[Violation]:
@@ -247,25 +265,16 @@ def check_connectivity(
     m = len(routes)
     T = routes.breakpoints()
     P = routes.positions(T)  # (K, m, 2)
-    ia, ib = np.triu_indices(m, 1)
-    pairs = np.column_stack([ia, ib])
+    pairs = np.column_stack(np.triu_indices(m, 1))
     if len(T) == 1:
-        ok_at = within(np.linalg.norm(P[:, ia, :] - P[:, ib, :], axis=2), comm_range)
-        if _links_ok(ok_at, pairs, m, mode)[0]:
+        if connected_throughout(routes, comm_range, mode):
             return []
         return [
             Violation(
                 "connectivity", float(T[0]), _cut_off(P[0], comm_range, mode), "fleet not connected"
             )
         ]
-    # in chunks of moments: 100 UAVs have 4,950 pairs, and a plan thousands of breakpoints
-    fine = np.empty(len(T) - 1, bool)
-    chunk = max(1, 2_000_000 // max(len(pairs), 1))
-    for k0 in range(0, len(T) - 1, chunk):
-        k1 = min(k0 + chunk, len(T) - 1)
-        D = np.linalg.norm(P[k0 : k1 + 1, ia, :] - P[k0 : k1 + 1, ib, :], axis=2)
-        ok_at = within(D, comm_range)
-        fine[k0:k1] = _links_ok(ok_at[:-1] & ok_at[1:], pairs, m, mode)
+    fine = _fine_segments(P, pairs, comm_range, m, mode)
     raw: list[tuple[float, float, tuple[int, ...]]] = []
     for k in np.flatnonzero(~fine):
         raw += _exact_interval(T[k], T[k + 1], P[k], P[k + 1], pairs, comm_range, mode)
@@ -284,23 +293,86 @@ def check_connectivity(
     return out
 
 
-def _exact_interval(t0, t1, P0, P1, pairs, w, mode) -> list[tuple[float, float, tuple[int, ...]]]:
+def connected_throughout(routes: TimedRoutes, comm_range: float, mode: str = "fleet") -> bool:
+    """Whether :func:`check_connectivity` finds nothing, answered at the first cut without
+    naming culprits: the handoff's search for sync points asks it thousands of times."""
+    m = len(routes)
+    T = routes.breakpoints()
+    P = routes.positions(T)
+    pairs = np.column_stack(np.triu_indices(m, 1))
+    if len(T) == 1:
+        d = np.linalg.norm(P[0, pairs[:, 0]] - P[0, pairs[:, 1]], axis=1)
+        return bool(_links_ok(within(d, comm_range)[None, :], pairs, m, mode)[0])
+    fine = _fine_segments(P, pairs, comm_range, m, mode)
+    return all(
+        _segment_connected(P[k], P[k + 1], pairs, comm_range, m, mode)
+        for k in np.flatnonzero(~fine)
+    )
+
+
+def _segment_connected(P0, P1, pairs, w, m, mode) -> bool:
+    """Connected at every moment of one straight segment, by halving it.
+
+    Each pair is within range during one interval of the segment (its distance is convex in
+    time). The links held over all of a piece make a graph that holds throughout that piece: if
+    it is connected, so is the fleet there. If not, the piece is split at its middle range
+    crossing; a piece with no crossing inside holds one graph between its ends, checked there.
+    """
+    r0 = P0[pairs[:, 0]] - P0[pairs[:, 1]]
+    dr = (P1[pairs[:, 0]] - P1[pairs[:, 1]]) - r0
+    a = (dr * dr).sum(axis=1)
+    b = 2 * (r0 * dr).sum(axis=1)
+    reach = w * (1 + REL_SLACK) + ABS_SLACK  # the limit within() allows
+    c = (r0 * r0).sum(axis=1) - reach * reach
+    disc = b * b - 4 * a * c
+    moving = a > 1e-15
+    sq = np.sqrt(np.where(moving & (disc >= 0), disc, 0.0))
+    den = 2 * np.where(moving, a, 1.0)
+    # in range for s in [lo, hi]; never: lo > hi; a pair not moving apart: its start decides
+    lo = np.where(moving, (-b - sq) / den, np.where(c <= 0, -np.inf, np.inf))
+    hi = np.where(moving, (-b + sq) / den, np.where(c <= 0, np.inf, -np.inf))
+    never = moving & (disc < 0)
+    lo[never], hi[never] = np.inf, -np.inf
+    crossings = np.concatenate([lo, hi])
+    crossings = np.unique(crossings[(crossings > 0.0) & (crossings < 1.0)])
+
+    def graph_ok(held: np.ndarray) -> bool:
+        return bool(_links_ok(held[None, :], pairs, m, mode)[0])
+
+    def ok(s0: float, s1: float) -> bool:
+        if graph_ok((lo <= s0) & (hi >= s1)):
+            return True
+        i0, i1 = np.searchsorted(crossings, [s0, s1], side="right")
+        inside = crossings[i0:i1][crossings[i0:i1] < s1]
+        if len(inside) == 0:  # one graph on the open piece, and its ends
+            mid = 0.5 * (s0 + s1)
+            return all(graph_ok((lo <= s) & (hi >= s)) for s in (s0, mid, s1))
+        cut = float(inside[len(inside) // 2])
+        return ok(s0, cut) and ok(cut, s1)
+
+    return ok(0.0, 1.0)
+
+
+def _interval_samples(P0, P1, pairs, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fractions of a straight segment where the link graph can change (every pair's range
+    crossings) and one between each two: the graph is constant between crossings, so these
+    samples see every graph the segment holds. Also each pair's offset and its change."""
     r0 = P0[pairs[:, 0]] - P0[pairs[:, 1]]
     dr = (P1[pairs[:, 0]] - P1[pairs[:, 1]]) - r0
     a = (dr * dr).sum(axis=1)
     b = 2 * (r0 * dr).sum(axis=1)
     c = (r0 * r0).sum(axis=1) - w * w
-    events = [0.0, 1.0]
     disc = b * b - 4 * a * c
     nz = (a > 1e-15) & (disc >= 0)
     sq = np.sqrt(np.where(nz, disc, 0.0))
-    for root in (
-        ((-b - sq) / (2 * np.where(nz, a, 1)))[nz],
-        ((-b + sq) / (2 * np.where(nz, a, 1)))[nz],
-    ):
-        events += [float(s) for s in root if 0.0 < s < 1.0]
-    ev = np.unique(events)
-    samples = np.unique(np.concatenate([ev, (ev[:-1] + ev[1:]) / 2]))
+    den = 2 * np.where(nz, a, 1)
+    roots = np.concatenate([((-b - sq) / den)[nz], ((-b + sq) / den)[nz]])
+    ev = np.unique(np.concatenate([[0.0, 1.0], roots[(roots > 0.0) & (roots < 1.0)]]))
+    return np.unique(np.concatenate([ev, (ev[:-1] + ev[1:]) / 2])), r0, dr
+
+
+def _exact_interval(t0, t1, P0, P1, pairs, w, mode) -> list[tuple[float, float, tuple[int, ...]]]:
+    samples, r0, dr = _interval_samples(P0, P1, pairs, w)
     # Runs of bad samples; a run reaches out to the neighbouring good samples,
     # which are the roots where the link graph changes (exact boundaries).
     runs: list[list] = []

@@ -2,7 +2,7 @@ import numpy as np
 
 from couav.plan.problem import PlanningProblem
 from couav.plan.routes import Route, TimedRoutes
-from couav.plan.verifier import check_connectivity, verify
+from couav.plan.verifier import check_connectivity, connected_throughout, verify
 
 
 def routes(*rows):
@@ -97,3 +97,36 @@ def test_pairwise_mode_allows_two_pairs_apart():
     assert verify(p, r).ok
     fleet = PlanningProblem(p.points, 4, 10.0)
     assert verify(fleet, r).of_kind("connectivity")
+
+
+def _connected_by_sampling(r: TimedRoutes, w: float, n: int = 2001) -> bool:
+    """The truth by another way: the fleet at n instants, reachability by powers of the
+    adjacency matrix."""
+    pos = r.positions(np.linspace(0.0, r.duration_s, n))  # (n, m, 2)
+    m = pos.shape[1]
+    adj = (np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=3) <= w - 1e-6).astype(int)
+    reach = adj
+    for _ in range(m):
+        reach = np.minimum(reach @ adj + reach, 1)
+    return bool(reach.all())
+
+
+def test_connected_throughout_answers_as_the_full_check_and_as_sampling():
+    rng = np.random.default_rng(7)
+    answers = []
+    for _ in range(40):
+        m, k = int(rng.integers(3, 7)), int(rng.integers(2, 6))
+        times = np.concatenate([[0.0], np.cumsum(rng.uniform(1.0, 10.0, k - 1))])
+        plan = routes(
+            *(
+                np.column_stack([times, np.cumsum(rng.normal(0.0, 6.0, (k, 2)), axis=0)])
+                for _ in range(m)
+            )
+        )
+        w = float(rng.uniform(6.0, 20.0))
+        fast = connected_throughout(plan, w)
+        assert fast == (check_connectivity(plan, w) == [])
+        if not _connected_by_sampling(plan, w):
+            assert not fast  # a cut the samples see is a cut
+        answers.append(fast)
+    assert 5 <= sum(answers) <= 35  # both answers were exercised
