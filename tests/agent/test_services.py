@@ -390,3 +390,46 @@ def test_the_services_table_defaults_shorthands_and_errors():
         services_from_mapping({"collision": {"min_sep_m": -1}})
     with pytest.raises(ValidationError, match="min_sepp"):
         services_from_mapping({"collision": {"min_sepp": 3}})
+
+
+# ---- the guard's commands against the autopilot's own manoeuvres --------------------------------
+
+
+def test_a_landing_is_never_cut_short_by_a_sidestep_the_guard_had_not_yet_sent():
+    """The demo's landing that never ended: a sidestep decided a tick before the landing reached
+    the autopilot after it, and the UAV hovered. A manoeuvre waits for the guard's command under
+    way and voids the one not yet sent."""
+    import asyncio
+
+    from couav.agent.autopilot import Telemetry
+    from couav.agent.services.config import ServicesConfig
+    from couav.agent.services.guard import Guard, GuardedAutopilot
+    from couav.geo import GeoPoint, LocalFrame
+
+    calls: list[str] = []
+
+    class Autopilot:
+        def telemetry(self):
+            return Telemetry()
+
+        async def goto(self, *a, **k):
+            calls.append("goto start")
+            await asyncio.sleep(0.05)  # a command takes a while to be acknowledged
+            calls.append("goto done")
+
+        async def land(self):
+            calls.append("land")
+
+    async def go():
+        ap = Autopilot()
+        guard = Guard("me", ap, ServicesConfig(), lambda: [], lambda *a, **k: None)
+        guard._frame = LocalFrame(GeoPoint(47.0, 8.0, 500.0))
+        guard._send("sidestep", P(5, 0, 10), 2.0, 0.0)  # under way
+        await asyncio.sleep(0.01)
+        guard._send("sidestep", P(6, 0, 10), 2.0, 0.1)  # decided, not yet sent
+        await GuardedAutopilot(ap, guard).land()
+        await asyncio.sleep(0.1)
+        await guard.close()
+
+    asyncio.run(go())
+    assert calls == ["goto start", "goto done", "land"], calls

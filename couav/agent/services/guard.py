@@ -132,6 +132,7 @@ class Guard:
         self._lock = asyncio.Lock()
         self._busy: asyncio.Task | None = None
         self._pending: Callable[[], Any] | None = None
+        self._epoch = 0  # a hold or a manoeuvre of the autopilot's own voids commands not yet sent
         self._disconnected = False
 
     # ---- what the agent publishes -----------------------------------------------------------
@@ -232,7 +233,10 @@ class Guard:
         self._reset(what)
 
     def _reset(self, why: str) -> None:
-        """A hold or a manoeuvre of the autopilot's own ends what the guard was doing."""
+        """A hold or a manoeuvre of the autopilot's own ends what the guard was doing; a
+        sidestep or hold it has not yet sent is never sent (it would cut a landing short)."""
+        self._epoch += 1
+        self._pending = None
         if not self.decision.go:
             self._transition(GO, why)
         self._flown = None
@@ -507,8 +511,11 @@ class Guard:
             return
         geo = frame.point(float(point[0]), float(point[1]), float(point[2]))
         following = self.intent.kind == "follow"
+        epoch = self._epoch
 
         async def command() -> None:
+            if epoch != self._epoch:  # a hold, landing, return or take-off came first
+                return
             t0 = time.monotonic()
             if following:
                 here = self._here()
@@ -587,16 +594,20 @@ class GuardedAutopilot:
 
     async def takeoff(self, rel_alt: float) -> None:
         self.guard.intend_autopilot("takeoff")
-        await self._ap.takeoff(rel_alt)
+        async with self.guard._lock:  # after any guard command under way, never before it
+            await self._ap.takeoff(rel_alt)
 
     async def land(self) -> None:
         self.guard.intend_autopilot("land")
-        await self._ap.land()
+        async with self.guard._lock:  # after any guard command under way, never before it
+            await self._ap.land()
 
     async def rtl(self) -> None:
         self.guard.intend_autopilot("rtl")
-        await self._ap.rtl()
+        async with self.guard._lock:  # after any guard command under way, never before it
+            await self._ap.rtl()
 
     async def start_mission(self) -> None:
         self.guard.intend_autopilot("mission")
-        await self._ap.start_mission()
+        async with self.guard._lock:  # after any guard command under way, never before it
+            await self._ap.start_mission()
