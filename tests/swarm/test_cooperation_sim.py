@@ -344,8 +344,8 @@ def test_a_task_fence_breach_is_held_at_the_fence_and_the_task_goes_on(world):
                     "alt": ALT,
                     "speed": 2,  # 25 vehicle s on the leg: the push lands mid-leg under load too
                 },
-                {"kind": "hold", "uav": "uav4", "step": 2, "sync": False, "hold_s": 1.0},
-            ]  # it ends hovering: the next test needs no take-off
+                {"kind": "land", "uav": "uav4", "step": 2, "sync": False},
+            ]  # (a task ends landed: the next test's _park takes off again)
             task = check_task(
                 {
                     "name": "fenced",
