@@ -1,5 +1,9 @@
 """``couav demo --keep-open``: after landing and the report, the monitor stays up for review
-with the whole flight on it (the agents shown stopped in order, not lost), until Ctrl-C."""
+with the whole flight on it (the agents shown stopped in order, not lost), until Ctrl-C.
+
+Real agents, stopped in order after a finished task, are what an operator reviews: the page (in
+headless Chromium) shows them *stopped*, not LOST, no CRITICAL banner, the task finished with
+its controls off, and the energy curves from take-off on."""
 
 from __future__ import annotations
 
@@ -9,7 +13,7 @@ import sys
 
 import pytest
 
-from tests.monitor.conftest import Monitor, Proc
+from tests.monitor.conftest import Monitor, Proc, chromium, open_page, screenshot
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -51,6 +55,8 @@ def test_the_monitor_stays_up_after_landing_until_ctrl_c(tmp_path):
         assert s["plan"] is not None and len(s["visited"]) == 2, "the flight is there to review"
         assert not [e for e in s["events"] if e["severity"] in ("critical", "emergency")]
         assert any(e["kind"] == "offline" and e["count"] == 2 for e in s["events"])
+        assert s["steps"] and all(t["state"] == "finished" for t in s["steps"]), s["steps"]
+        _review_page(url, tmp_path)
         assert demo.p.poll() is None, "still up after landing"
         demo.p.send_signal(signal.SIGINT)  # what Ctrl-C sends
         assert demo.p.wait(30) == 0
@@ -59,3 +65,22 @@ def test_the_monitor_stays_up_after_landing_until_ctrl_c(tmp_path):
         assert last["visited"] == 2 and last["report"].endswith("report.md")
     finally:
         demo.stop()
+
+
+def _review_page(url: str, tmp) -> None:
+    with chromium(tmp / "profile") as ctx:
+        page = open_page(ctx, url)
+        page.wait_for_selector("#fleet tbody tr[data-id=uav2].stopped", timeout=15000)
+        page.wait_for_selector("#steps .step-row[data-state=finished]", timeout=5000)
+        page.wait_for_function("() => window.energyPlot && window.energyPlot.series.length >= 2")
+        assert page.eval_on_selector_all("#fleet tbody tr.lost", "rs => rs.length") == 0
+        assert not page.is_visible("#alert"), page.inner_text("#alert")
+        for k in ("pause", "resume", "abort"):
+            assert not page.is_enabled(f"button[data-task={k}]"), f"{k} after the task ended"
+        assert "finished" in page.inner_text("#steps")
+        series = [x for x in page.evaluate("() => window.energyPlot.series") if not x["dash"]]
+        assert len(series) == 2 and all(x["n"] > 10 for x in series), series
+        # the curve starts with the flight, before the take-off had used 1 % of its energy
+        assert all(x["first"][1] <= 0.01 * x["last"][1] for x in series), series
+        screenshot(page, "monitor-review-after-landing")
+        assert page.errors == [], page.errors
