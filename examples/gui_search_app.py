@@ -27,7 +27,7 @@ import numpy as np
 from couav.errors import CouavError
 from couav.geo import GeoPoint, LocalFrame
 from couav.monitor.gui_api import GuiApp
-from couav.monitor.plan_view import PlanView, RouteView
+from couav.monitor.plan_view import PlanView, RouteView, route_energy
 from couav.transport import bus_config_from_file
 
 ALT_M = 15.0
@@ -142,6 +142,7 @@ def main() -> int:
                         ),
                         tuple(float(t) for t in steps.routes[j].waypoints[:, 0]),
                         energy[u][0] if energy else None,
+                        *(energy[u][2] if energy else (None, None)),
                     )
                     for j, u in enumerate(ids)
                 ),
@@ -202,7 +203,13 @@ def main() -> int:
                 for j, u in enumerate(ids)
             ]
             feas = predict_plan(routes)
-            return {v.uav_id: (v.energy_j, v.battery_left_pct) for v in feas.uavs}
+            out = {}
+            for j, v in enumerate(feas.uavs):  # the prediction flew from each UAV's start
+                track = v.track.copy()
+                track[:, 1:3] += starts[j]
+                points = [(x, y) for _, x, y in steps.routes[j].waypoints]
+                out[v.uav_id] = (v.energy_j, v.battery_left_pct, route_energy(points, track))
+            return out
 
         @setup.button(
             "fly",

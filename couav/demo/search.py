@@ -45,6 +45,7 @@ from couav.errors import CouavError, Problem, ValidationError, number_or_problem
 from couav.geo import GeoPoint, LocalFrame, grid_positions
 from couav.mesh import GS, Topology
 from couav.mesh.net import parse_rate
+from couav.monitor.plan_view import route_energy
 from couav.plan import planners
 from couav.plan.handoff import flight_steps
 from couav.plan.problem import PlanningProblem, random_points
@@ -595,7 +596,7 @@ async def _fly(
             _plan_task, opts, ids, problem
         )
 
-        energies = {v.uav_id: v.energy_j for v in feas.uavs}
+        verdicts = {v.uav_id: v for v in feas.uavs}
         view = {
             "name": task.name,
             "origin": opts.home.as_dict(),
@@ -610,11 +611,15 @@ async def _fly(
                         for _, x, y in steps.routes[j].waypoints
                     ],
                     "times": [float(t) for t, _, _ in steps.routes[j].waypoints],
-                    "energy_j": energies[u],
+                    "energy_j": verdicts[u].energy_j,
                 }
                 for j, u in enumerate(ids)
             ],
         }
+        for r in view["routes"]:  # the prediction's energy where it passes each point
+            if verdicts[r["uav"]].track is not None:
+                at, r["end_s"] = route_energy(r["points"], verdicts[r["uav"]].track)
+                r["energy_at"] = list(at)
         shown = MonitorPlan(plan=view, started=True, t=time.time())
         answer = bus.queryable(
             keys.monitor_plan(), MonitorHello, lambda k, m: shown

@@ -65,6 +65,10 @@ class UAVVerdict:
     capacity_mah: float
     reason: str = ""
     suggestions: list[str] = field(default_factory=list)
+    # the predicted flight, for a display that follows it (the monitor's energy line): rows
+    # [t s, east, north, up m, energy J drawn so far, navigator Phase], about one a second; not
+    # in as_dict()
+    track: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -77,7 +81,24 @@ class Feasibility:
     notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict:
-        return plain(self)
+        d = plain(dataclasses.replace(self, uavs=[_untracked(v) for v in self.uavs]))
+        for v in d["uavs"]:
+            del v["track"]
+        return d
+
+
+def _untracked(v: UAVVerdict) -> UAVVerdict:
+    return dataclasses.replace(v, track=None)
+
+
+def _track(tr, i: int, energy_j: float) -> np.ndarray:
+    """Vehicle ``i``'s predicted flight with the energy drawn so far (the recorded power
+    integrated, scaled to the model's own total)."""
+    t, p = tr.t, tr.power_w[:, i]
+    e = np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(t))])
+    if e[-1] > 0:
+        e *= energy_j / e[-1]
+    return np.column_stack([t, tr.position[:, i, :], e, tr.phase[:, i]])
 
 
 def _models_by_type(models) -> dict[str, PhysicsModel]:
@@ -254,8 +275,10 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset(), rule=None) -
             e = float(t2.energy_j[0])
             low = r.soc - used * (1.0 + k * s)
             tr_end, dist_pos = float(t2.end_s[0]), t2.position[:, 0, :2]
+            track = _track(t2, 0, e)
         else:
             tr_end, dist_pos = float(tr.end_s[i]), tr.position[:, i, :2]
+            track = _track(tr, i, e)
         dist = float(np.sum(np.linalg.norm(np.diff(dist_pos, axis=0), axis=1)))
         if not feasible:
             reason = (
@@ -278,6 +301,7 @@ def _fly(routes, vehicles, sigmas, reserve, k, leashed=frozenset(), rule=None) -
                 used * cap,
                 cap,
                 reason,
+                track=track,
             )
         )
     return out

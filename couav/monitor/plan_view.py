@@ -63,7 +63,12 @@ class RouteView:
     uav: str
     points: tuple[tuple[float, float, float], ...]
     times: tuple[float, ...] | None = None
-    energy_j: float | None = None  # predicted energy for the whole route
+    energy_j: float | None = None  # predicted energy for the whole flight, arming to disarming
+    # the prediction's energy drawn (J) when the flight reaches each point (the take-off is in
+    # the first), and its seconds from the last point to the end (the way home, the landing):
+    # from route_energy(); without them the whole energy is spread over the points' times
+    energy_at: tuple[float, ...] | None = None
+    end_s: float | None = None
 
     def position_at(self, t: float) -> tuple[float, float, float] | None:
         """Planned position ``t`` seconds after the start, by linear interpolation; None without
@@ -112,9 +117,66 @@ class RouteView:
             s = ts[j] + f * (ts[j + 1] - ts[j])
         return RouteProgress(j, max(at.s, s))
 
+    def energy_so_far(self, at: RouteProgress) -> float | None:
+        """The predicted energy drawn (J) at ``at`` along the points (no take-off before the
+        first, no way home after the last: :meth:`energy_at` covers those)."""
+        ts, es = self.times, self.energy_at
+        if not ts or es is None or self.energy_j is None:
+            if not ts or self.energy_j is None or not self.duration_s:
+                return None
+            return self.energy_j * min(max((at.s - ts[0]) / self.duration_s, 0.0), 1.0)
+        j = min(at.leg, len(ts) - 1)
+        if j + 1 >= len(ts):
+            return es[-1]
+        span = ts[j + 1] - ts[j]
+        f = 1.0 if span <= 0 else min(max((at.s - ts[j]) / span, 0.0), 1.0)
+        return es[j] + f * (es[j + 1] - es[j])
+
     @property
     def duration_s(self) -> float | None:
         return (self.times[-1] - self.times[0]) if self.times else None
+
+
+ROUTE_MATCH_M = 6.0  # a predicted flight passes a route's point within this (corners are cut)
+
+
+def route_energy(points, track, radius: float = ROUTE_MATCH_M) -> tuple[tuple[float, ...], float]:
+    """The predicted energy drawn (J) when a predicted flight reaches each of a route's points,
+    and its seconds from the last point to the end of the flight.
+
+    ``track`` is a prediction's flight (``couav.energy.feasibility.UAVVerdict.track``: rows
+    ``[t, east, north, up, energy so far, phase]``). Points are matched in order, each at the
+    flight's closest pass after the previous one (horizontally; the first after the take-off); a
+    point repeated (a planned wait) where the flight leaves it."""
+    import numpy as np
+
+    from couav.energy.model.navigator import Phase
+
+    tr = np.asarray(track, float)
+    if tr.ndim != 2 or tr.shape[1] < 6 or not len(tr):
+        raise ValidationError("a predicted flight is rows [t, east, north, up, energy, phase]")
+    t, xy, e, phase = tr[:, 0], tr[:, 1:3], tr[:, 4], tr[:, 5].astype(int)
+    flying = np.nonzero(phase > int(Phase.TAKEOFF))[0]
+    k = max(int(flying[0]) - 1, 0) if len(flying) else 0  # the top of the climb
+    out: list[float] = []
+    prev = None
+    for p in points:
+        here = np.asarray(p[:2], float)
+        d = np.linalg.norm(xy[k:] - here, axis=1)
+        if prev is not None and np.linalg.norm(here - prev) < 0.5:  # a wait: until it leaves
+            out_of_reach = np.nonzero(d > radius)[0]
+            k += max(int(out_of_reach[0]) - 1, 0) if len(out_of_reach) else len(d) - 1
+        else:
+            within = np.nonzero(d <= radius)[0]
+            i = int(within[0]) if len(within) else int(np.argmin(d))
+            while i + 1 < len(d) and d[i + 1] < d[i]:  # on to the closest pass
+                i += 1
+            k += i
+        out.append(float(e[k]))
+        prev = here
+    landed = np.nonzero(phase[k:] == int(Phase.LANDED))[0]
+    end = k + int(landed[0]) if len(landed) else len(t) - 1
+    return tuple(out), float(t[end] - t[k])
 
 
 @dataclass(frozen=True)
@@ -136,6 +198,8 @@ class PlanView:
                     "points": [list(p) for p in r.points],
                     "times": list(r.times) if r.times else None,
                     "energy_j": r.energy_j,
+                    "energy_at": list(r.energy_at) if r.energy_at is not None else None,
+                    "end_s": r.end_s,
                 }
                 for r in self.routes
             ],
@@ -188,7 +252,10 @@ class PlanView:
             energy = None
             if r.get("energy_j") is not None:
                 energy = _num(r["energy_j"], f"{p}.energy_j", problems)
-            routes.append(RouteView(uav, tuple(pts), times, energy))  # type: ignore[arg-type]
+            energy_at, end_s = _energy_at(r, p, len(pts), times, energy, problems)
+            routes.append(
+                RouteView(uav, tuple(pts), times, energy, energy_at, end_s)  # type: ignore[arg-type]
+            )
         targets = _points(d.get("targets", []), "targets", problems, 2)
         fence = _points(d.get("geofence", []) or [], "geofence", problems, 2)
         if fence and len(fence) < 3:
@@ -199,6 +266,26 @@ class PlanView:
         if problems:
             raise ValidationError(problems)
         return cls(name, origin, tuple(routes), tuple(targets), tuple(fence), rng)  # type: ignore[arg-type]
+
+
+def _energy_at(r: Mapping, p: str, n: int, times, energy, problems: list[Problem]):
+    """A route's ``energy_at`` and ``end_s``, checked: one rising figure per point, up to the
+    route's whole energy, with the times and the whole energy they divide."""
+    raw, end = r.get("energy_at"), r.get("end_s")
+    if raw is None:
+        if end is not None:
+            problems.append(Problem(f"{p}.end_s", "comes with energy_at"))
+        return None, None
+    if not isinstance(raw, list) or len(raw) != n:
+        problems.append(Problem(f"{p}.energy_at", "must be a list with one energy per point"))
+        return None, None
+    es = tuple(_num(x, f"{p}.energy_at[{j}]", problems) for j, x in enumerate(raw))
+    if times is None or energy is None:
+        problems.append(Problem(f"{p}.energy_at", "needs the route's times and energy_j"))
+    elif any(b < a for a, b in zip(es, es[1:])) or es[0] < 0 or es[-1] > energy * (1 + 1e-9):
+        problems.append(Problem(f"{p}.energy_at", "must rise from 0 up to energy_j"))
+    end_s = None if end is None else number_or_problem(end, f"{p}.end_s", problems, lo=0)
+    return es, end_s
 
 
 def plan_view_from_routes(

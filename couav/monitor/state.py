@@ -171,6 +171,9 @@ class Trail:
         return False, self.points[n - self.base :]
 
 
+CLIMBED = 0.95  # share of its first point's height at which a UAV's take-off is over
+
+
 @dataclass
 class UavView:
     id: str
@@ -189,6 +192,7 @@ class UavView:
     plan_e0: float = 0.0  # energy flown when the plan's clock started
     progress: RouteProgress | None = None  # along its planned route, once the plan's clock runs
     predicted_now_j: float | None = None  # the plan's energy for the part of the route flown
+    after_route_s: float | None = None  # vehicle time since it reached its route's last point
     rate: float = 1.0  # vehicle seconds per wall second (the simulator's speed-up)
     stopping: tuple[float, str, str] | None = None  # (time, severity, text) of its stop event
     timeline: tuple[float, float, float] | None = None  # (received, s into it, lag s): trajectory
@@ -442,6 +446,7 @@ class MonitorState:
         for u in self.uavs.values():
             u.plan_t0, u.plan_vt0 = u.series_time(), _opt(u.status.get("vt"))
             u.plan_e0, u.progress, u.predicted_now_j = u.energy_flown_j, None, None
+            u.after_route_s = None
 
     def set_task(self, name: str, members: set[str], steps: int) -> None:
         """A task's members and number of synchronised steps (from its assignments)."""
@@ -519,19 +524,44 @@ class MonitorState:
         u._last_power = (float(vt), p)
 
     def _predicted_so_far(self, u: UavView, dt: float) -> float | None:
-        """The plan's energy for the part of its route the UAV has flown (against its progress
+        """The plan's energy for the part of its flight the UAV has flown (against its progress
         along the route, not the clock: a UAV that waits or flies slower than planned is not
-        predicted to have used the energy of legs it has not flown yet)."""
+        predicted to have used the energy of legs it has not flown yet). With the prediction's
+        energy at each point, the take-off goes with the height climbed and the way home and
+        the landing with the time since the last point, all of it once landed."""
         r = self._routes.get(u.id)
         if self.plan_started is None or r is None or r.energy_j is None or u.enu is None:
             return None
-        duration = r.duration_s
-        if not duration or not r.times:
+        if not r.times:
             return None
         at = u.progress or RouteProgress(0, r.times[0])
         u.progress = r.progress(u.enu[0], u.enu[1], at, dt, self.config.visit_radius_m)
-        share = min(max((u.progress.s - r.times[0]) / duration, 0.0), 1.0)
-        u.predicted_now_j = u.plan_e0 + r.energy_j * share
+        e = r.energy_so_far(u.progress)
+        if e is None:
+            return None
+        if r.energy_at is not None:
+            in_air, (le, ln, _) = u.status.get("in_air"), r.points[-1]
+            if u.after_route_s is not None:  # the legs are done: the way home, the landing
+                u.after_route_s += dt
+            elif (
+                in_air
+                and u.progress.leg >= len(r.points) - 2
+                and (
+                    u.progress.s >= r.times[-1]
+                    or math.hypot(u.enu[0] - le, u.enu[1] - ln) <= self.config.visit_radius_m
+                )
+            ):
+                u.after_route_s = 0.0
+            if u.after_route_s is not None:
+                share = 1.0 if not r.end_s else min(u.after_route_s / r.end_s, 1.0)
+                last = r.energy_at[-1]
+                e = last + (r.energy_j - last) * (1.0 if in_air is False else share)
+            elif u.progress.leg == 0:  # before its first leg: the take-off, by height climbed
+                alt, up = _opt(u.status.get("rel_alt")) or 0.0, r.points[0][2]
+                climbed = alt / up if up > 1.0 else float(bool(in_air))
+                if climbed < CLIMBED:
+                    e = r.energy_at[0] * max(climbed, 0.0)
+        u.predicted_now_j = u.plan_e0 + e
         return u.predicted_now_j
 
     # ----------------------------------------------------------------- derived views

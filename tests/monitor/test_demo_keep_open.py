@@ -56,6 +56,8 @@ def test_the_monitor_stays_up_after_landing_until_ctrl_c(tmp_path):
         assert not [e for e in s["events"] if e["severity"] in ("critical", "emergency")]
         assert any(e["kind"] == "offline" and e["count"] == 2 for e in s["events"])
         assert s["steps"] and all(t["state"] == "finished" for t in s["steps"]), s["steps"]
+        for u in s["uavs"]:
+            _prediction_covers_the_whole_flight(u["id"], u["energy"], u["energy_series"])
         _review_page(url, tmp_path)
         assert demo.p.poll() is None, "still up after landing"
         demo.p.send_signal(signal.SIGINT)  # what Ctrl-C sends
@@ -65,6 +67,18 @@ def test_the_monitor_stays_up_after_landing_until_ctrl_c(tmp_path):
         assert last["visited"] == 2 and last["report"].endswith("report.md")
     finally:
         demo.stop()
+
+
+def _prediction_covers_the_whole_flight(uav: str, energy: dict, series: list) -> None:
+    """The prediction line reaches the UAV's predicted total when it lands, not when its legs
+    are done (the way home and the landing are a good part of the demo's flight: its legs are
+    over at about half of it)."""
+    rows = [p for p in series if len(p) == 3]
+    t0, t1, end = rows[0][0], rows[-1][0], rows[-1][2]
+    e0 = min(series, key=lambda p: abs(p[0] - energy["plan_t0"]))[1]  # flown when it began
+    assert end == pytest.approx(e0 + energy["predicted_j"], rel=0.1), (uav, energy, rows[:5])
+    t95 = next(t for t, _, p in rows if p >= 0.95 * end)
+    assert t95 >= t0 + 0.75 * (t1 - t0), (uav, "the line reached its end too early", t95, rows)
 
 
 def _review_page(url: str, tmp) -> None:

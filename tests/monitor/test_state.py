@@ -9,7 +9,7 @@ import pytest
 
 from couav.errors import ValidationError
 from couav.geo import GeoPoint, LocalFrame
-from couav.monitor.plan_view import PlanView, RouteView
+from couav.monitor.plan_view import PlanView, RouteView, route_energy
 from couav.monitor.state import MonitorConfig, MonitorState
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
@@ -515,3 +515,96 @@ def test_a_command_held_by_a_safety_service_is_answered_with_what_followed():
     sent = [Sent("a", "c1", "goto"), Sent("b", "c2", "hold"), Sent("c", "c3", "goto")]
     got = {a["cmd_id"]: a["state"] for a in asyncio.run(wait_acks(s, sent, timeout=0.2))}
     assert got == {"c1": "refused", "c2": "done", "c3": "held"}
+
+
+def _track(rows):
+    """A predicted flight by hand: [t, east, north, up, energy, phase] (1 take-off, 2 mission,
+    4 land, 5 landed), the energy 100 J a second."""
+    return [[t, e, n, u, 100.0 * t, ph] for t, e, n, u, ph in rows]
+
+
+def test_the_predictions_energy_at_each_point_of_a_route():
+    """Each point takes the energy of the flight's closest pass after the previous point (the
+    first after the take-off, a repeated point where the flight leaves it); the rest of the
+    flight after the last point is its way home and landing."""
+    rows = [(t, 0, 0, 2 * t, 1) for t in range(11)]  # 10 s climb to 20 m
+    rows += [(10 + t, 10 * t, 0, 20, 2) for t in range(1, 11)]  # 100 m east in 10 s
+    rows += [(20 + t, 100, 0, 20, 2) for t in range(1, 6)]  # 5 s there
+    rows += [(25 + t, 100 - 10 * t, 0, 20, 2) for t in range(1, 11)]  # home
+    rows += [(35 + t, 0, 0, 20 - 4 * t, 4) for t in range(1, 6)] + [(41, 0, 0, 0, 5)]
+    at, end_s = route_energy([(0, 0), (51, 0), (100, 0), (100, 0)], _track(rows))
+    assert at == pytest.approx((1000.0, 1500.0, 2000.0, 2500.0), abs=1.0)
+    assert end_s == pytest.approx(41 - 25)
+    at, _ = route_energy([(0, 0), (100, 0), (0, 0)], _track(rows))
+    assert at[2] == pytest.approx(3500.0), "the start passed again on the way home, not at 0 s"
+
+
+def test_the_prediction_covers_the_take_off_the_legs_and_the_way_home():
+    """With the prediction's energy at each point: the take-off is predicted as the UAV climbs,
+    the legs as it flies them, the way home with the time since the last point, and the whole
+    energy once it has landed (the last point is not the end of the flight)."""
+    clock = Clock()
+    s = MonitorState(MonitorConfig(), clock=clock)
+    route = RouteView(
+        "a",
+        ((0, 0, 20), (100, 0, 20)),
+        (0.0, 20.0),
+        energy_j=10_000.0,
+        energy_at=(2_000.0, 6_000.0),
+        end_s=40.0,
+    )
+    s.set_plan(PlanView(name="p", routes=(route,), origin=HOME), started=True)
+    vt = 0.0
+
+    def fly(e, alt, **kw):
+        nonlocal vt
+        vt += 1.0
+        s.on_status(at("a", e, 0, vt=vt, rel_alt=alt, **kw))
+        return s.to_json()["uavs"][0]["energy"]["predicted_so_far_j"]
+
+    fly(1, 0, in_air=False)  # the energy count begins
+    # 1 m along its first leg (where it stands, or its GPS): no take-off yet
+    assert fly(1, 0, in_air=False) == pytest.approx(0.0, abs=1.0)
+    assert fly(0, 10) == pytest.approx(1_000.0, abs=1.0), "half the climb"
+    assert fly(0, 20) == pytest.approx(2_000.0, abs=50.0), "the take-off done (the 1 m kept)"
+    assert fly(50, 20) == pytest.approx(4_000.0, abs=1.0), "half the leg"
+    assert fly(100, 20) == pytest.approx(6_000.0, abs=1.0), "the legs done, not the flight"
+    for _ in range(19):
+        e = fly(100 - 5 * (_ + 1), 20)
+    assert e == pytest.approx(6_000.0 + 4_000.0 * 20 / 40, abs=150.0), "half the way home"
+    assert fly(0, 0, in_air=False) == pytest.approx(10_000.0, abs=1.0), "all of it, landed"
+
+
+def test_energy_at_is_checked_with_the_plan():
+    good = {"uav": "a", "points": [[0, 0], [10, 0]], "times": [0, 5], "energy_j": 100.0}
+    assert PlanView.from_json({"routes": [good]}).routes[0].energy_at is None
+    ok = PlanView.from_json({"routes": [{**good, "energy_at": [10, 60], "end_s": 3}]})
+    assert ok.routes[0].energy_at == (10.0, 60.0) and ok.routes[0].end_s == 3.0
+    assert PlanView.from_json(ok.to_json()) == ok
+    for bad, path in (
+        ({"energy_at": [10]}, "routes[0].energy_at"),
+        ({"energy_at": [60, 10]}, "routes[0].energy_at"),
+        ({"energy_at": [10, 600]}, "routes[0].energy_at"),
+        ({"energy_at": [10, "x"]}, "routes[0].energy_at[1]"),
+        ({"energy_at": [10, 60], "end_s": -1}, "routes[0].end_s"),
+        ({"end_s": 3}, "routes[0].end_s"),
+    ):
+        with pytest.raises(ValidationError) as e:
+            PlanView.from_json({"routes": [{**good, **bad}]})
+        assert path in {p.path for p in e.value.problems}, (bad, e.value)
+
+
+def test_a_real_prediction_is_matched_to_its_route():
+    """predict_plan's own flight (out 100 m, back, land): the far point is reached with less
+    than the whole energy, and the way home takes about the time a 100 m leg at 5 m/s and the
+    descent from 20 m take."""
+    from couav.energy.feasibility import UAVRoute, predict_plan
+
+    with pytest.warns(Warning):
+        feas = predict_plan([UAVRoute("a", "quad-3s", [[0, 0, 20], [100, 0, 20], [0, 0, 20]], 5)])
+    v = feas.uavs[0]
+    (e0, e1), end_s = route_energy([(0, 0), (100, 0)], v.track)
+    assert 0 < e0 < e1 < v.energy_j
+    assert 0.3 < (e1 - e0) / (v.energy_j - e0) < 0.7, "out is about half of out and back"
+    assert 20 + 20 / 3 < end_s < 20 + 20 / 0.5 + 10, end_s
+    assert "track" not in feas.as_dict()["uavs"][0]
