@@ -562,11 +562,14 @@ def test_a_refused_change_is_rolled_back(fleet):
         assert p.widgets[0]["value"] == 1
         p.label("after", "still works")
         app.update("n", value=4)
-        s = mon.wait_state(
-            lambda s: "undo" in s["gui"] and len(s["gui"]["undo"]["panels"][0]["widgets"]) == 2,
-            8,
-            "the valid changes on the page",
-        )
+
+        def both_changes(s):  # one spec a change: the label's may come before the update's
+            if "undo" not in s["gui"]:
+                return False
+            ids = {w["id"]: w for w in s["gui"]["undo"]["panels"][0]["widgets"]}
+            return set(ids) == {"n", "after"} and ids["n"].get("value") == 4
+
+        s = mon.wait_state(both_changes, 8, "the valid changes on the page")
         assert _widget(s, "undo", "n")["value"] == 4 and _widget(s, "undo", "after")
 
 

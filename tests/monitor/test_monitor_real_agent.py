@@ -12,7 +12,9 @@ import pytest
 
 from tests.monitor.conftest import REPO, Proc, has_widget, start_monitor
 
-pytestmark = pytest.mark.timeout(120)
+# it flies the simulator with two agents at 10x: it takes the machine's slow-test lock, so that
+# no other engineer's integration test runs beside it (its landings timed out under load 8)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 GOOD_TASK = {
@@ -236,9 +238,22 @@ def test_real_agent_status_and_acknowledged_commands(tmp_path):
         s = mon.wait_state(
             lambda s: "completed in" in summary(s) or "failed" in summary(s), 90, "the search flown"
         )
-        assert "NOT completed" not in summary(s) and "failed" not in summary(s), summary(s)
+        assert "NOT completed" not in summary(s) and "failed" not in summary(s), (
+            summary(s),
+            _what_the_uavs_did(s),
+        )
         assert s["plan_elapsed_s"] is not None, "the plan's clock started at takeoff"
         assert len(s["visited"]) == 3, f"targets visited on the monitor: {s['visited']}"
     finally:
         for p in reversed(procs):
             p.stop()
+
+
+def _what_the_uavs_did(s: dict) -> dict:
+    """Each UAV's last status as the monitor shows it, and the last events: why a flight
+    failed, in the assertion's message."""
+    keys = ("mode", "doing", "activity", "held", "in_air", "rel_alt", "step", "task", "paused")
+    return {
+        "uavs": {u["id"]: {k: u.get(k) for k in keys} for u in s["uavs"]},
+        "events": [(e["uav"], e["severity"], e["kind"], e["text"]) for e in s["events"][-12:]],
+    }
