@@ -561,7 +561,8 @@ class MonitorState:
                 climbed = alt / up if up > 1.0 else float(bool(in_air))
                 if climbed < CLIMBED:
                     e = r.energy_at[0] * max(climbed, 0.0)
-        u.predicted_now_j = u.plan_e0 + e
+        # never back (a barometer's noise on the ground is no take-off undone)
+        u.predicted_now_j = max(u.plan_e0 + e, u.predicted_now_j or 0.0)
         return u.predicted_now_j
 
     # ----------------------------------------------------------------- derived views

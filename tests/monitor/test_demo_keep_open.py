@@ -56,8 +56,11 @@ def test_the_monitor_stays_up_after_landing_until_ctrl_c(tmp_path):
         assert not [e for e in s["events"] if e["severity"] in ("critical", "emergency")]
         assert any(e["kind"] == "offline" and e["count"] == 2 for e in s["events"])
         assert s["steps"] and all(t["state"] == "finished" for t in s["steps"]), s["steps"]
+        routes = {r["uav"]: r for r in s["plan"]["routes"]}
         for u in s["uavs"]:
-            _prediction_covers_the_whole_flight(u["id"], u["energy"], u["energy_series"])
+            _prediction_covers_the_whole_flight(
+                u["id"], u["energy"], u["energy_series"], routes[u["id"]]
+            )
         _review_page(url, tmp_path)
         assert demo.p.poll() is None, "still up after landing"
         demo.p.send_signal(signal.SIGINT)  # what Ctrl-C sends
@@ -69,16 +72,18 @@ def test_the_monitor_stays_up_after_landing_until_ctrl_c(tmp_path):
         demo.stop()
 
 
-def _prediction_covers_the_whole_flight(uav: str, energy: dict, series: list) -> None:
-    """The prediction line reaches the UAV's predicted total when it lands, not when its legs
-    are done (the way home and the landing are a good part of the demo's flight: its legs are
-    over at about half of it)."""
+def _prediction_covers_the_whole_flight(uav: str, energy: dict, series: list, route: dict) -> None:
+    """The prediction line reaches the UAV's predicted total at the end of its flight, not when
+    its legs are done: from the energy of its route's last point it goes on rising over the way
+    home and the landing (about half the demo's flight)."""
     rows = [p for p in series if len(p) == 3]
-    t0, t1, end = rows[0][0], rows[-1][0], rows[-1][2]
+    end = rows[-1][2]
     e0 = min(series, key=lambda p: abs(p[0] - energy["plan_t0"]))[1]  # flown when it began
     assert end == pytest.approx(e0 + energy["predicted_j"], rel=0.1), (uav, energy, rows[:5])
+    assert route["energy_at"][-1] < 0.8 * route["energy_j"], route
+    legs_done = next(t for t, _, p in rows if p >= e0 + route["energy_at"][-1] - 1.0)
     t95 = next(t for t, _, p in rows if p >= 0.95 * end)
-    assert t95 >= t0 + 0.75 * (t1 - t0), (uav, "the line reached its end too early", t95, rows)
+    assert t95 - legs_done >= 0.5 * route["end_s"], (uav, legs_done, t95, route, rows[::5])
 
 
 def _review_page(url: str, tmp) -> None:
