@@ -166,3 +166,26 @@ def test_a_commanded_path_that_is_not_what_was_flown_gives_way_to_the_track():
         w.simplefilter("always")
         assert commanded_of(rec) is meta.commanded
     assert not any(issubclass(s.category, TrackWarning) for s in seen)
+
+
+def test_a_climbing_leg_is_flown_on_its_line_and_its_corner_is_a_stop():
+    """A mission leg that descends 20 m over 40 m is flown straight, as PX4 and ArduCopter fly
+    one (the descent speed sets the pace, the horizontal is slowed to arrive with it), not
+    horizontal first and the descent finished standing; the waypoint before the next climb is a
+    stop (its corner speed is 0)."""
+    from couav.energy.model.navigator import FleetNavigator
+
+    veh = load_vehicle_type("quad-3s")  # 4 m/s horizontal, 1.5 m/s down, 2.5 m/s up
+    m = Mission([[0.0, 0.0, 30.0], [40.0, 0.0, 10.0], [80.0, 0.0, 30.0]], speed_mps=4.0)
+    tr = fly([veh], [m], dt=0.05, max_time_s=300, navigator=FleetNavigator)
+    p, v = tr.position[:, 0], tr.velocity[:, 0]
+    down = (p[:, 0] > 8.0) & (p[:, 0] < 32.0)  # the middle of the descending leg
+    assert down.any()
+    # on the line: the height where the leg's line has it, and 1.5 m/s down with 3 m/s east
+    line_z = 30.0 - 20.0 * p[down, 0] / 40.0
+    assert np.max(np.abs(p[down, 2] - line_z)) < 1.5
+    assert np.median(v[down, 0]) == pytest.approx(3.0, abs=0.2)
+    assert np.median(-v[down, 2]) == pytest.approx(1.5, abs=0.1)
+    reached = next(e for e in tr.events[0] if e.kind == "reached" and e.item == 1)
+    k = int(np.searchsorted(tr.t, reached.time_s))
+    assert np.linalg.norm(v[k]) < 0.6  # stopped at the corner before the climb

@@ -17,7 +17,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from couav.energy.model.corner import corner_speed, pass_target, passed
+from couav.energy.model.corner import ALT_SAME_M, corner_speed, pass_target, passed
 from couav.energy.model.fleet import FleetModel
 from couav.errors import Problem, ValidationError, check_number, number_or_problem
 
@@ -164,6 +164,9 @@ class FleetNavigator:
         )
         hold = np.array(mission.hold_s or [0.0] * len(wps), float)
         stop = (hold > 0) | bool(mission.stop_at_waypoints) | (not motion.pass_through)
+        # a corner where the altitude changes is a stop (corner.py: its speed is 0), reached and
+        # slowed to as any stop is, not let go of at the acceptance radius still moving
+        stop[:-1] |= np.abs(np.diff(wps[:, 2])) > ALT_SAME_M
         stop[-1] = True
         hold = np.where(stop, hold + motion.dwell_s, hold)
         radius = mission.acceptance_radius_m or t.nav.acceptance_radius_m
@@ -259,7 +262,16 @@ class FleetNavigator:
             self._watch[i] = (
                 self._screen[i] + plan.radius + float(np.linalg.norm(target - plan.wps[k]))
             )
-        f.goto(i, target, speed_h=float(plan.speeds[k]))
+        speed_h, speed_z = _straight_leg(
+            plan.wps[k] - (f.position[i] + f.estimate_error[i]),
+            float(plan.speeds[k]),
+            float(f.default_speed_up[i]),
+            float(f.default_speed_down[i]),
+        )
+        if speed_z is None:
+            f.goto(i, target, speed_h=speed_h)
+        else:
+            f.goto(i, target, speed_h=speed_h, speed_up=speed_z, speed_down=speed_z)
 
     def _retarget(self, i: int) -> None:
         ph = self.phase[i]
@@ -423,3 +435,20 @@ class Navigator:
 
 
 __all__ = ["Phase", "Mission", "NavEvent", "FleetNavigator", "Navigator"]
+
+
+def _straight_leg(
+    leg: np.ndarray, speed_h: float, speed_up: float, speed_down: float
+) -> tuple[float, float | None]:
+    """(horizontal, vertical speed) that fly a leg climbing or descending on its straight line,
+    as PX4's and ArduCopter's missions do: the slower axis sets the pace and the other is slowed
+    to arrive with it (a controller limiting each axis alone flies the horizontal part first and
+    finishes the climb standing). ``None``: the vertical speeds as the vehicle type has them."""
+    dh, dz = float(np.hypot(leg[0], leg[1])), float(leg[2])
+    if dh < 0.5 or abs(dz) < 0.5 or speed_h <= 0:
+        return speed_h, None
+    vz = speed_up if dz > 0 else speed_down
+    t_h, t_z = dh / speed_h, abs(dz) / vz
+    if t_z > t_h:
+        return dh / t_z, None
+    return speed_h, abs(dz) / t_h
