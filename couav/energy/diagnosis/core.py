@@ -47,6 +47,7 @@ from couav.energy.calibration.effects import (
 )
 from couav.energy.calibration.fitting import (
     CAUSE_PARAMS,
+    bounds,
     fit_power,
     fit_resistance,
     power_mse,
@@ -80,7 +81,15 @@ GATE_REL = 0.20
 GATE_ABS_PCT = 0.25
 LATER_GATE_REL = 0.35  # ... and a cause tested after others were named, these
 LATER_GATE_ABS_PCT = 0.5
-EVIDENCE_POWER = 0.10  # ... and its evidence: held-out power MSE cut by at least this share
+# ... and its evidence: the held-out power MSE cut by at least this share. A hidden effect of field
+# size explains most of the misfit (0.75-0.97 on the independent truth's wind, payload and climb);
+# a candidate that fits part of a power curve of another shape than couav's (drag area for a
+# flatter curve, on flights with nothing hidden) explains 0.3-0.6 of it
+EVIDENCE_POWER = 2 / 3
+# ... except a payload the records state (each record's payload_kg): the baseline ignores a known
+# mass, and the cause only fits what it costs; its evidence bar is the noise floor (the commercial
+# quad's payload explains 0.64 of a misfit that its other differences share)
+EVIDENCE_KNOWN = 0.10
 EVIDENCE_VOLTAGE = 0.30  # battery_sag: held-out voltage MSE
 RESISTANCE_OFF = 0.30  # battery_sag: and a resistance this far from the vehicle type's
 MIN_GPS_INFLATION = 0.02  # gps_noise must explain at least this much extra measured distance
@@ -668,7 +677,7 @@ class _Context:
         named: list[str] = []
         err0, mse0 = self._power_figures(scheme, ())
         while len(named) < MAX_POWER_CAUSES:
-            best = None
+            rows = []
             for c in cands:
                 if c in named:
                     continue
@@ -676,7 +685,14 @@ class _Context:
                 cut = 1.0 - np.nansum(mse1) / max(np.nansum(mse0), 1e-12)
                 row = _gate_row(c, err0, err1, given=named)
                 row["heldout_power_mse_reduction"] = float(cut)
-                row["named"] = bool(row["passes"] and cut >= EVIDENCE_POWER)
+                at = self._at_bound(train_all, tuple(named + [c]), c)
+                if at:
+                    row["fit_at_bound"] = at
+                bar = EVIDENCE_KNOWN if c == "payload" else EVIDENCE_POWER
+                row["named"] = bool(row["passes"] and cut >= bar and not at)
+                rows.append((c, err1, mse1, row))
+            best = None
+            for c, err1, mse1, row in rows:
                 if tested is not None:
                     tested.append(row)
                 if row["named"] and (best is None or row["error_cut_points"] > best[1]):
@@ -686,6 +702,18 @@ class _Context:
             named.append(best[0])
             chosen[best[0]] = {"evidence": _evidence(best[4])}
             err0, mse0 = best[2], best[3]
+
+    def _at_bound(self, train: frozenset | set, causes: tuple, cause: str) -> str:
+        """The parameter of ``cause`` that its fit on ``train`` left at a physical bound, or "":
+        a cause that must be pushed to the edge of physics to help has another shape than the
+        residual (the battery's sag 'explained' by climbs costing nothing)."""
+        e = self.fits.power(frozenset(train), causes)
+        for name in CAUSE_PARAMS.get(cause, ())[:1]:
+            lo, hi = bounds(name, self.base)
+            v = float(getattr(e, name))
+            if min(v - lo, hi - v) <= 1e-3 * (hi - lo):
+                return f"{name} {v:.3g} (bounds {lo:g}..{hi:g})"
+        return ""
 
     def _battery(self, scheme, chosen, tested) -> None:
         b_err, x_err, b_v, x_v, rs = [], [], [], [], []

@@ -153,6 +153,8 @@ def measure(r: FlightRecord, mission) -> MotionStats:
             near = d < NEAR_STOP_M
             if not near.any():
                 continue
+            if stop[k] and k == len(wps) - 1:
+                continue  # the last stop runs into the landing, which the mission leaves out
             if stop[k]:
                 # the time spent slow around the stop (coming in, standing, leaving): what a
                 # stop costs beyond its commanded hold
