@@ -12,7 +12,10 @@ on 30 flights of 10 minutes. Prints a table, then one JSON line.
 
 ``--lock FILE`` (e.g. the machine's /tmp/couav-slow-tests.lock) holds that lock while trials run,
 for at most ``--lock-hold`` s at a time (today's speed run gets its own hold of up to
-``--today-timeout``), so a bench of many minutes lets other runs in between.
+``--today-timeout``, by default one hold), so a bench of many minutes lets other runs in between.
+Today's speed run still going at its timeout is stopped and reported as "still running after N s"
+(a lower bound on its time): the bench always ends with its last line. ``--effects ''`` runs the
+speed case alone.
 """
 
 from __future__ import annotations
@@ -154,7 +157,11 @@ def main() -> int:
     ap.add_argument("--speed-minutes", type=float, default=10.0)
     ap.add_argument("--effects", default=",".join(EFFECTS + ("commercial",)))
     ap.add_argument(
-        "--today-timeout", type=float, default=1800, help="s for today's 30 flights (1800)"
+        "--today-timeout",
+        type=float,
+        default=None,
+        help="s for today's 30 flights (1800; with --lock, one hold: --lock-hold): a run still "
+        "going then is stopped and reported as such",
     )
     ap.add_argument("--lock", default=None, help="a lock file held while trials run (none)")
     ap.add_argument(
@@ -165,6 +172,8 @@ def main() -> int:
     ap.add_argument("--lock-hold", type=float, default=480.0, help="s per hold of --lock (480)")
     args = ap.parse_args()
     effects = [e for e in args.effects.split(",") if e]
+    if args.today_timeout is None:
+        args.today_timeout = args.lock_hold if args.lock else 1800.0
     rows = {"today": [], "new": []}
     lock = Lock(args.lock, args.lock_hold)
     with tempfile.TemporaryDirectory() as tmpdir:
@@ -250,7 +259,9 @@ def main() -> int:
         "flights_per_trial": args.flights,
         "effects": new,
         "today": table["today"],
-        "every_effect_named": all(new[e]["named_correctly"] == 1.0 for e in vocab if e in new),
+        "every_effect_named": all(new[e]["named_correctly"] == 1.0 for e in vocab if e in new)
+        if any(e in new for e in vocab)
+        else None,
         "false_cause_on_none": new.get("none", {}).get("false_causes"),
         "false_cause_out_of_vocabulary": {
             e: new[e]["false_causes"] for e in OUT_OF_VOCABULARY if e in new
