@@ -8,6 +8,7 @@ also on an exception or Ctrl-C.
 from __future__ import annotations
 
 import os
+import random
 import re
 import signal
 import socket
@@ -28,13 +29,26 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def _ephemeral_low() -> int:
+    """The lowest port the OS hands out to a bind on port 0 (Linux: ip_local_port_range)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768  # Linux's default
+
+
 def free_udp_block(n: int) -> int:
     """A base port P such that UDP ports P+1..P+n are free on loopback now (simulated vehicle i
-    sends to P+i)."""
+    sends to P+i).
+
+    Drawn at random below the OS's ephemeral range: the agents bind the block seconds after this
+    probe (once the simulator is up), and a block inside that range was taken in between by some
+    other process's port-0 socket (a demo's agent failed with BIND_ERROR on a loaded machine).
+    """
+    low = _ephemeral_low()
+    lo, hi = (10000, low - n - 1) if low - n - 1 > 10000 else (1024, 65535 - n)
     for _ in range(50):
-        base = free_udp_port() - 1
-        if base + n > 65535:
-            continue
+        base = random.randint(lo, hi)
         socks = []
         try:
             for i in range(1, n + 1):

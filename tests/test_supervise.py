@@ -78,3 +78,19 @@ def test_one_child_for_a_line_protocol_too(tmp_path):
             c.expect("echo", 0.3)  # nothing new after forget
     assert c.proc.returncode == 0 and "bye" in c.lines()  # a clean exit on stdin's end
     assert "warned" in (tmp_path / "echo.log").read_text()
+
+
+def test_a_udp_block_is_free_and_below_the_ephemeral_ports():
+    import socket
+
+    from couav.supervise import _ephemeral_low, free_udp_block
+
+    base = free_udp_block(4)
+    assert base + 4 < _ephemeral_low()  # no port-0 socket of another process can take it
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(4)]
+    try:
+        for i, s in enumerate(socks, 1):
+            s.bind(("127.0.0.1", base + i))
+    finally:
+        for s in socks:
+            s.close()
