@@ -654,7 +654,7 @@ def _flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, fl
     # agent's record repeats a position its telemetry has not renewed (a loaded machine at 10x:
     # 0.4-1 s at a time, several dozen times a flight), which reads as standing still, and its GPS
     # altitude strays past the cruise altitude's half-metre band, which reads as a descent
-    takeoff_alt = opts.alt if f.trajectories is not None else None  # (plan_task: one take-off)
+    takeoff_alt = None  # every UAV takes off to its own layer (plan_task)
     climbs = [
         analysis.climb_and_descent_s(tr, takeoff_alt or a, land_from_m=a)
         for tr, a in zip(truth or tracks, alts)

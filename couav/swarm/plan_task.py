@@ -127,16 +127,20 @@ def task_from_trajectories(
     policy: str = "abort",
     geofence: TaskGeofence | None = None,
     tolerance_s: float | None = None,
+    climb_in_trajectory: bool = False,
 ) -> Task:
     """One takeoff (a barrier: the fleet starts its trajectories together), each UAV's trajectory
     (``couav.plan.trajectory.flyable``: dense ``[t, x, y]`` on the fleet's clock), then land.
     The trajectories keep the formation the plan verified as long as every UAV keeps to its
     timeline: the agents slow together when one falls behind (soft synchronisation).
 
-    Every UAV takes off to ``alt_m`` and climbs to its own layer (``alt_m + j * layer_m``) as its
-    trajectory starts (from rest, slowly): taken off to their layers, the lower UAVs hovered at
-    the barrier while the highest climbed (measured: up to 3.6 s of the 4 UAVs' demo, 2 m
-    layers)."""
+    Every UAV takes off to its own layer (``alt_m + j * layer_m``), so that the fleet is apart in
+    altitude before anyone moves: climbing through the others' layers as the trajectories set off
+    side by side, the agents' collision avoidance sidestepped them at the start and the formation
+    came apart (the demo's seed 4: 11 s out of range). The lower UAVs hover at the barrier while
+    the highest climbs (up to 3.6 s of the 4 UAVs' demo with 2 m layers). With
+    ``climb_in_trajectory`` every UAV takes off to ``alt_m`` and climbs to its layer as its
+    trajectory starts instead (for fleets flown without collision avoidance)."""
     if len(trajectories) != len(uav_ids):
         raise ValidationError(
             f"{len(trajectories)} trajectories but {len(uav_ids)} UAV ids were given", "uav_ids"
@@ -145,7 +149,9 @@ def task_from_trajectories(
     for j, uav in enumerate(uav_ids):
         alt = alt_m + j * layer_m
         rows = trajectories[j].waypoints
-        actions.append(TaskTakeoff(uav=uav, step=0, sync=True, alt=alt_m))
+        actions.append(
+            TaskTakeoff(uav=uav, step=0, sync=True, alt=alt_m if climb_in_trajectory else alt)
+        )
         actions.append(
             TaskTrajectory(
                 uav=uav,

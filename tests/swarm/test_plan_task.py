@@ -1,4 +1,4 @@
-"""A plan's trajectories as a task: one take-off altitude, each UAV's trajectory on its layer."""
+"""A plan's trajectories as a task: each UAV takes off to its layer and flies on it."""
 
 import pytest
 
@@ -10,7 +10,7 @@ from couav.swarm.plan_task import task_from_trajectories
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 
 
-def test_every_uav_takes_off_to_the_lowest_layer_and_flies_its_trajectory_on_its_own():
+def test_every_uav_takes_off_to_its_layer_and_flies_its_trajectory_on_it():
     routes = TimedRoutes(
         tuple(Route([[0, 5 * j, 0], [4, 5 * j, 16], [8, 5 * j, 32]]) for j in range(3))
     )
@@ -19,8 +19,14 @@ def test_every_uav_takes_off_to_the_lowest_layer_and_flies_its_trajectory_on_its
         kinds = [(x.kind, x.step, x.sync) for x in task.actions_of(u)]
         assert kinds == [("takeoff", 0, True), ("trajectory", 1, False), ("land", 1, False)]
         takeoff, trajectory, _ = task.actions_of(u)
-        assert takeoff.alt == 10.0  # nobody hovers at the barrier for the highest
-        assert trajectory.alt == 10.0 + 2.0 * j  # the layers keep crossing routes apart
+        # apart in altitude before anyone moves: the layers keep crossing routes apart
+        assert takeoff.alt == trajectory.alt == 10.0 + 2.0 * j
         assert [list(p) for p in trajectory.points] == routes[j].waypoints.tolist()
+    low = task_from_trajectories(
+        routes, ["a", "b", "c"], HOME, alt_m=10.0, layer_m=2.0, climb_in_trajectory=True
+    )
+    for j, u in enumerate(["a", "b", "c"]):
+        takeoff, trajectory, _ = low.actions_of(u)
+        assert takeoff.alt == 10.0 and trajectory.alt == 10.0 + 2.0 * j  # climbs as it sets off
     with pytest.raises(ValidationError, match="uav_ids"):
         task_from_trajectories(routes, ["a", "b"], HOME)
