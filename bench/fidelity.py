@@ -107,6 +107,7 @@ def field_study(shared: Path, out: Path) -> dict:
         m, b = phase_times(c.measured), phase_times(c.baseline)
         phases.append({"flight": c.name} | {f"{k}_meas": round(v, 1) for k, v in m.items()})
         phases[-1] |= {f"{k}_sim": round(v, 1) for k, v in b.items()}
+        phases[-1] |= {"legs_meas_s": leg_times(c.measured), "legs_sim_s": leg_times(c.baseline)}
     return {
         "phases": phases,
         "diagnosis": d.as_dict(),
@@ -138,6 +139,27 @@ def phase_times(record) -> dict:
         return {}
     a, b = tg[moving[0]], tg[moving[-1]]
     return {"takeoff_s": a - t0, "mission_s": b - a, "landing_s": t1 - b}
+
+
+def leg_times(record) -> list[float]:
+    """Seconds of each movement above 0.7 m/s between take-off and touch-down (a leg between two
+    stops; pauses under 0.5 s do not split one): where in the mission a re-simulation's time goes
+    missing."""
+    t0, t1 = airborne_interval(record)
+    p = record.local_position()
+    ok = np.all(np.isfinite(p), axis=1)
+    tg = np.arange(t0, t1, 0.1)
+    xy = np.column_stack([np.interp(tg, record.t[ok], p[ok, k]) for k in range(2)])
+    v = np.gradient(xy, 0.1, axis=0)
+    moving = np.convolve(np.hypot(v[:, 0], v[:, 1]), np.ones(5) / 5, "same") > 0.7
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], moving.astype(int), [0]])))
+    legs: list[list[int]] = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        if legs and a - legs[-1][1] < 5:
+            legs[-1][1] = b  # a pause under 0.5 s
+        else:
+            legs.append([a, b])
+    return [round(float(b - a) * 0.1, 1) for a, b in legs if b - a >= 5]
 
 
 def power_shape_study(shared: Path) -> list[dict]:
