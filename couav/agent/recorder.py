@@ -133,8 +133,13 @@ class FlightRecorder:
                 self._pending_target = None
         if not tel.has_position or tel.vehicle_time_s is None:
             return
+        # a row is the position at its own time: at a status tick that comes before the next
+        # position message, the clock's now with the last position would stamp where the UAV was
+        # a while ago as where it is (at 10x and 1 position per vehicle second, 10 m off), and the
+        # writer drops the row whose time did not advance
+        vt = tel.stamp_s if tel.stamp_s is not None else tel.vehicle_time_s
         if self._t0 is None:
-            self._t0 = tel.vehicle_time_s
+            self._t0 = vt
             self.meta.extra["vehicle_time_t0_s"] = (
                 self._t0
             )  # t = 0 on the autopilot's clock (Status.vt)
@@ -142,7 +147,7 @@ class FlightRecorder:
         tx, ty, tz = self._target if self._target is not None else (None, None, None)
         self._rows.append(
             {
-                "t": tel.vehicle_time_s - self._t0,
+                "t": vt - self._t0,
                 "lat": tel.lat,
                 "lon": tel.lon,
                 "alt": tel.alt,

@@ -1,6 +1,7 @@
 """The flight recorder and the vehicle clock, without an autopilot."""
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -61,6 +62,20 @@ def test_record_rows_targets_and_events(tmp_path):
         json.loads(line) for line in (tmp_path / f"{r.name}.events.jsonl").read_text().splitlines()
     ]
     assert events == [{"kind": "geofence_breach", "severity": "critical"}]
+
+
+def test_a_row_is_the_position_at_its_own_time(tmp_path):
+    """A status tick before the next position message repeats the last position: the record
+    keeps it once, at the time the autopilot stamped it, not at the tick's time."""
+    r = FlightRecorder(tmp_path, "u1", flush_s=0.0)
+    r.write(replace(tel(10.0, 0, 0, 10), stamp_s=10.0))
+    r.write(replace(tel(10.9, 0, 0, 10), stamp_s=10.0))  # no new position yet
+    r.write(replace(tel(11.3, 0, 6, 10), stamp_s=11.0))  # 6 m/s north, stamped at 11.0
+    r.write(replace(tel(11.4, 0, 6, 10)))  # no stamp (no GLOBAL_POSITION_INT time): the clock's
+    r.close()
+    rec = read_record(r.path)
+    assert list(rec.t) == pytest.approx([0.0, 1.0, 1.4])
+    assert list(rec["y"]) == pytest.approx([0.0, 6.0, 6.0], abs=1e-6)
 
 
 def test_vehicle_clock_rate_and_reboot():
