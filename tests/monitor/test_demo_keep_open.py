@@ -31,8 +31,8 @@ def test_the_monitor_stays_up_after_landing_until_ctrl_c(tmp_path):
             "2",
             "--area",
             "20",
-            "--speedup",
-            "20",
+            # at the demo's own 10x: at 20x the agents' fence look-ahead (two status periods, 4
+            # vehicle s) reached 20 m past a UAV in this 20 m area and held it off its target
             "--keep-open",
             "--no-progress",
             "--http",
