@@ -31,7 +31,7 @@ from couav.energy.diagnosis import diagnose
 from couav.energy.diagnosis.report import write_report
 from couav.energy.logs import read_flight
 from couav.energy.metrics import airborne_interval, summarize_airborne
-from couav.energy.model import Mission, load_vehicle_type
+from couav.energy.model import WaypointMission, load_vehicle_type
 from couav.energy.model.fly import fly
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -497,7 +497,7 @@ def speed_bend(out: Path) -> dict:
                 "limits.jerk_mps3": 50.0 if acc > 5 else base.limits.jerk_mps3,
             }
         )
-        ms = [Mission(wps, speed_mps=v, land=True) for v in speeds]
+        ms = [WaypointMission(wps, speed_mps=v, land=True) for v in speeds]
         tr = fly([veh] * len(speeds), ms, dt=0.1, max_time_s=1500, record_every=10)
         t = tr.end_s
         X = np.column_stack([1 / np.array(speeds), np.ones(5), np.array(speeds)])
@@ -561,7 +561,11 @@ def sag_demo() -> dict:
     veh = load_vehicle_type("hexa-6s")
     wps = [[60.0 * np.cos(a), 60.0 * np.sin(a), 10.0] for a in np.linspace(0, 14 * np.pi, 60)]
     tr = fly(
-        [veh], [Mission(wps, speed_mps=4.0, land=True)], dt=0.1, max_time_s=700, record_every=10
+        [veh],
+        [WaypointMission(wps, speed_mps=4.0, land=True)],
+        dt=0.1,
+        max_time_s=700,
+        record_every=10,
     )
     air = tr.position[:, 0, 2] > 5
     t, p, i, v = tr.t[air], tr.power_w[air, 0], tr.current[air, 0], tr.voltage[air, 0]

@@ -43,11 +43,11 @@ ROOT = Path(__file__).resolve().parents[1]
 TWENTY = """
 import json, time
 import numpy as np
-from couav.energy.model import Mission
+from couav.energy.model import WaypointMission
 from sim.offline import FlightSpec, simulate
 from sim.wind import WindSpec
 rng = np.random.default_rng(2)
-specs = [FlightSpec(Mission(np.column_stack([rng.uniform(-300, 300, (30, 2)),
+specs = [FlightSpec(WaypointMission(np.column_stack([rng.uniform(-300, 300, (30, 2)),
                                              np.full(30, 15.0)]).tolist(), speed_mps=5.0),
                     wind=WindSpec(3, 270, 0.7)) for _ in range(20)]
 simulate(specs[:1], max_time_s=5)  # compile outside the clock

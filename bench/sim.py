@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from bench import sim_mavlink
-from couav.energy.model import Mission
+from couav.energy.model import WaypointMission
 from sim.offline import FlightSpec, simulate
 from sim.wind import WindSpec
 from sim.world import SimulatedUAV, UAVConfig
@@ -28,10 +28,10 @@ N_UAVS = 20
 SIM_S = 600.0
 
 
-def _missions(seed: int = 0) -> list[Mission]:
+def _missions(seed: int = 0) -> list[WaypointMission]:
     rng = np.random.default_rng(seed)
     return [
-        Mission(
+        WaypointMission(
             np.column_stack([rng.uniform(-300, 300, (30, 2)), np.full(30, 15.0)]).tolist(),
             speed_mps=5.0,
         )

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from couav.energy.feasibility import UAVRoute, route_missions, route_navigator
-from couav.energy.model import Mission, NavEvent, VehicleType, load_vehicle_type
+from couav.energy.model import NavEvent, VehicleType, WaypointMission, load_vehicle_type
 from couav.energy.model.fly import PHASE_NAMES, FleetTrajectory, fly
 from couav.energy.model.steps import AgentRule
 from couav.errors import Problem, ValidationError
@@ -43,7 +43,7 @@ from sim.world import DEFAULT_HOME
 class FlightSpec:
     """One vehicle's flight: its mission and every condition it flies in."""
 
-    mission: Mission
+    mission: WaypointMission
     vehicle: str | VehicleType = "quad-3s"
     uav_id: str | None = None  # default: uav<index+1>
     payload_kg: float = 0.0
@@ -141,7 +141,7 @@ def _check(flights: list, dt: float, max_time_s: float) -> None:
             )
             continue
         for name, cls in (
-            ("mission", Mission),
+            ("mission", WaypointMission),
             ("wind", WindSpec),
             ("gps", GpsSpec),
             ("estimate", EstimateSpec),

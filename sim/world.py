@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from couav.energy.model import (
-    Mission,
     Multirotor,
     NavEvent,
     Navigator,
     VehicleType,
+    WaypointMission,
     load_vehicle_type,
 )
 from couav.energy.model.fly import PHASE_NAMES
@@ -98,7 +98,7 @@ class SimulatedUAV:
             self.estimator.update(self.time_s, due, self.gps.error, not self.gps_failed)
             f.estimate_error[self.model.index] = self.estimator.error[0]
 
-    def start_mission(self, mission: Mission, item: int = 0) -> None:
+    def start_mission(self, mission: WaypointMission, item: int = 0) -> None:
         self.navigator.start(mission, item)
 
     # --- state -----------------------------------------------------------------

@@ -247,11 +247,7 @@ def test_no_class_of_couav_is_imported_under_another_name() -> None:
 
 
 # names still shared by two classes, each with the reason it waits (one name for one thing)
-SHARED_CLASS_NAMES = {
-    # the flight model's waypoint mission (couav.energy.model) and the `mission` action: the
-    # model's to be renamed once the energy work of issue 13 has landed
-    "Mission": {"couav/energy/model/navigator.py", "couav/transport/actions.py"},
-}
+SHARED_CLASS_NAMES: dict[str, set[str]] = {}
 
 
 def test_no_two_classes_share_a_name() -> None:

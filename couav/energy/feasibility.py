@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from couav.energy.estimators.physics import PRIOR_REL_SIGMA, ModelWarning, PhysicsModel
-from couav.energy.model import Mission, VehicleType, list_vehicle_types, load_vehicle_type
+from couav.energy.model import VehicleType, WaypointMission, list_vehicle_types, load_vehicle_type
 from couav.energy.model.fly import fly
 from couav.energy.model.steps import AgentRule, step_navigator
 from couav.energy.model.trajectory import Timeline
@@ -190,13 +190,13 @@ def predict_plan(
     )
 
 
-def route_missions(routes: Sequence[UAVRoute]) -> list[Mission]:
+def route_missions(routes: Sequence[UAVRoute]) -> list[WaypointMission]:
     """Each route as the flight model's mission (bad fields refused with ``uavs[i]`` paths)."""
     out = []
     for i, r in enumerate(routes):
         try:
             out.append(
-                Mission(
+                WaypointMission(
                     r.waypoints,
                     speed_mps=r.speed_mps,
                     speeds=r.speeds,

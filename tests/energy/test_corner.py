@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from couav.energy.model import Mission, load_vehicle_type
+from couav.energy.model import WaypointMission, load_vehicle_type
 from couav.energy.model.corner import corner_speed, lead_m, pass_target, passed
 from couav.energy.model.fly import fly
 
@@ -66,20 +66,20 @@ def test_collinear_waypoints_are_flown_at_cruise_and_stops_cost_time():
     flown = {}
     for through in (True, False):
         v = QUAD.with_overrides({"motion.pass_through": through})
-        tr = fly([v], [Mission(wps, speed_mps=4)], dt=0.05)
+        tr = fly([v], [WaypointMission(wps, speed_mps=4)], dt=0.05)
         speed = np.linalg.norm(tr.velocity[:, 0, :2], axis=1)
         middle = (tr.position[:, 0, 0] > 20) & (tr.position[:, 0, 0] < 80)
         flown[through] = (float(tr.end_s[0]), float(tr.energy_j[0]), float(speed[middle].min()))
     assert flown[True][2] > 3.9  # never slows down between the points
     assert flown[False][2] < 0.6  # stops at each
     assert flown[True][0] < 0.75 * flown[False][0] and flown[True][1] < 0.75 * flown[False][1]
-    one_leg = fly([QUAD], [Mission([[100, 0, 10]], speed_mps=4)], dt=0.05)
+    one_leg = fly([QUAD], [WaypointMission([[100, 0, 10]], speed_mps=4)], dt=0.05)
     assert flown[True][0] == pytest.approx(float(one_leg.end_s[0]), abs=1.0)
 
 
 def test_square_corners_are_flown_through_close_to_each_corner():
     sq = [[40, 0, 10], [40, 40, 10], [0, 40, 10], [0, 0, 10]]
-    tr = fly([QUAD], [Mission(sq, speed_mps=4)], dt=0.05)
+    tr = fly([QUAD], [WaypointMission(sq, speed_mps=4)], dt=0.05)
     reached = [e for e in tr.events[0] if e.kind == "reached"]
     assert [e.item for e in reached] == [0, 1, 2, 3]
     for e in reached[:3]:  # the corners: through them without stopping
@@ -88,5 +88,7 @@ def test_square_corners_are_flown_through_close_to_each_corner():
     track = tr.position[:, 0, :2]
     for c in sq[:3]:
         assert float(np.min(np.linalg.norm(track - np.array(c[:2]), axis=1))) < 2.0
-    stopped = fly([QUAD.with_overrides({"motion.pass_through": False})], [Mission(sq, speed_mps=4)])
+    stopped = fly(
+        [QUAD.with_overrides({"motion.pass_through": False})], [WaypointMission(sq, speed_mps=4)]
+    )
     assert tr.end_s[0] < stopped.end_s[0] - 3

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from couav.energy.model import MOTION_FIELDS, Mission, load_vehicle_type
+from couav.energy.model import MOTION_FIELDS, WaypointMission, load_vehicle_type
 from couav.energy.model.fly import fly
 from couav.errors import ValidationError
 
@@ -16,7 +16,7 @@ SQUARE = [[0.0, 0.0, 10.0], [60.0, 0.0, 10.0], [60.0, 60.0, 10.0], [0.0, 60.0, 1
 
 def _fly(overrides: dict, hold=None, speed=4.0):
     veh = QUAD.with_overrides(overrides) if overrides else QUAD
-    m = Mission(SQUARE, speed_mps=speed, hold_s=hold)
+    m = WaypointMission(SQUARE, speed_mps=speed, hold_s=hold)
     return fly([veh], [m], dt=0.1, max_time_s=900, record_every=2)
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from couav.energy.logs.common import reconstruct_waypoints, simplify_3d
 from couav.energy.metrics import airborne_interval, summarize_airborne
-from couav.energy.model import Mission, load_vehicle_type
+from couav.energy.model import WaypointMission, load_vehicle_type
 from couav.energy.model.fly import fly
 from couav.energy.model.leash import LeashNavigator, leash_length
 from couav.records import FlightRecord, RecordMeta
@@ -25,7 +25,7 @@ def _fly(navigator, legs_m=(60.0,), speed=5.0):
     veh = load_vehicle_type("quad-3s")
     x = np.cumsum([0.0, *legs_m])
     wps = [[float(v), 0.0, 5.0] for v in x]
-    m = Mission(wps, speed_mps=speed, hold_s=[1.0] * len(wps))
+    m = WaypointMission(wps, speed_mps=speed, hold_s=[1.0] * len(wps))
     return fly([veh], [m], dt=0.05, max_time_s=300, navigator=navigator)
 
 
@@ -176,7 +176,7 @@ def test_a_climbing_leg_is_flown_on_its_line_and_its_corner_is_a_stop():
     from couav.energy.model.navigator import FleetNavigator
 
     veh = load_vehicle_type("quad-3s")  # 4 m/s horizontal, 1.5 m/s down, 2.5 m/s up
-    m = Mission([[0.0, 0.0, 30.0], [40.0, 0.0, 10.0], [80.0, 0.0, 30.0]], speed_mps=4.0)
+    m = WaypointMission([[0.0, 0.0, 30.0], [40.0, 0.0, 10.0], [80.0, 0.0, 30.0]], speed_mps=4.0)
     tr = fly([veh], [m], dt=0.05, max_time_s=300, navigator=FleetNavigator)
     p, v = tr.position[:, 0], tr.velocity[:, 0]
     down = (p[:, 0] > 8.0) & (p[:, 0] < 32.0)  # the middle of the descending leg

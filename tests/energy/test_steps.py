@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from couav.energy.feasibility import UAVRoute, predict_plan
-from couav.energy.model import Mission, hover_power_w, load_vehicle_type
+from couav.energy.model import WaypointMission, hover_power_w, load_vehicle_type
 from couav.energy.model.fly import fly
 from couav.energy.model.steps import AgentRule, step_navigator
 from couav.errors import ValidationError
@@ -18,7 +18,7 @@ def _solo_leg_time(length: float, speed: float = 4.0) -> float:
     the plain navigator, no barrier."""
     tr = fly(
         [QUAD],
-        [Mission([[0, 0, 10], [length, 0, 10]], speed_mps=speed, acceptance_radius_m=1.0)],
+        [WaypointMission([[0, 0, 10], [length, 0, 10]], speed_mps=speed, acceptance_radius_m=1.0)],
         dt=DT,
     )
     ev = {(e.kind, e.item): e.time_s for e in tr.events[0]}
@@ -27,8 +27,8 @@ def _solo_leg_time(length: float, speed: float = 4.0) -> float:
 
 def _two(short: float, long: float, rule=None, **kw):
     missions = [
-        Mission([[0, 0, 10], [short, 0, 10], [short, 20, 10]], speed_mps=4.0),
-        Mission([[5, 0, 12], [5 + long, 0, 12], [5 + long, 20, 12]], speed_mps=4.0),
+        WaypointMission([[0, 0, 10], [short, 0, 10], [short, 20, 10]], speed_mps=4.0),
+        WaypointMission([[5, 0, 12], [5 + long, 0, 12], [5 + long, 20, 12]], speed_mps=4.0),
     ]
     sync = [[True, True, True], [True, True, True]]
     return fly(
@@ -57,7 +57,7 @@ def test_the_short_leg_waits_for_the_long_one_at_each_barrier():
     # the hover costs the short UAV energy it would not spend alone
     alone = fly(
         [QUAD],
-        [Mission([[0, 0, 10], [10, 0, 10], [10, 20, 10]], speed_mps=4.0)],
+        [WaypointMission([[0, 0, 10], [10, 0, 10], [10, 20, 10]], speed_mps=4.0)],
         dt=DT,
         navigator=step_navigator([[True, True, True]]),
     )
@@ -95,7 +95,7 @@ def test_members_need_the_same_number_of_barriers():
     with pytest.raises(ValidationError, match="same number of barriers"):
         fly(
             [QUAD, QUAD],
-            [Mission([[0, 0, 10], [9, 0, 10]]), Mission([[5, 0, 10], [9, 5, 10]])],
+            [WaypointMission([[0, 0, 10], [9, 0, 10]]), WaypointMission([[5, 0, 10], [9, 5, 10]])],
             start=[[0, 0, 0], [5, 0, 0]],
             navigator=step_navigator([[True, True], [True, False]]),
         )
@@ -130,7 +130,7 @@ def test_a_trajectory_is_flown_on_its_timeline():
     tl = Timeline(pts)
     tr = fly(
         [QUAD],
-        [Mission([[0, 0, 10], [60, 30, 10]], speed_mps=4.0)],
+        [WaypointMission([[0, 0, 10], [60, 30, 10]], speed_mps=4.0)],
         dt=DT,
         navigator=step_navigator([[True, False]], AgentRule(), [{1: tl}]),
     )

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as C
 
-from couav.energy.model import Mission, load_vehicle_type
+from couav.energy.model import WaypointMission, load_vehicle_type
 from couav.energy.model.fly import fly
 from couav.energy.model.leash import LeashNavigator
 from couav.errors import ValidationError
@@ -128,7 +128,7 @@ def test_guided_leg_takes_the_flight_models_leash_time():
         s.step(0.2)
         t += 0.2
     vt = load_vehicle_type("quad-3s")
-    mission = Mission([[80.0, 0.0, 10.0]], speed_mps=4.0, land=False)
+    mission = WaypointMission([[80.0, 0.0, 10.0]], speed_mps=4.0, land=False)
     tr = fly([vt], [mission], dt=0.02, start=[[*start[:2], 10.0]], navigator=LeashNavigator)
     d = np.linalg.norm(tr.position[:, 0, :2] - np.array([80.0, 0.0]), axis=1)
     t_model = float(tr.t[np.argmax(d <= 1.0)])

@@ -464,7 +464,7 @@ def _waypoint_mission(frame, points, alt, speed):
 def test_mission_waypoints_are_flown_through_like_the_flight_model():
     """PX4 flies a waypoint without a hold through, at its corner speed; the flight model's
     navigator does the same, so the same mission takes them the same time."""
-    from couav.energy.model import Mission
+    from couav.energy.model import WaypointMission
     from couav.energy.model.fly import fly
 
     points = [(20.0, 0.0), (40.0, 0.0), (60.0, 0.0), (60.0, 40.0), (20.0, 40.0)]
@@ -486,7 +486,7 @@ def test_mission_waypoints_are_flown_through_like_the_flight_model():
     assert corner < 40.0 / 4.0 + 4.0
     model = fly(
         [ap.body.vehicle_type],
-        [Mission([[e, n, 8.0] for e, n in points], speed_mps=4.0)],
+        [WaypointMission([[e, n, 8.0] for e, n in points], speed_mps=4.0)],
         dt=0.02,
     )
     # through the waypoints, from the first to the last corner (the take-offs differ: PX4 climbs

@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from couav.energy.model import Mission
+from couav.energy.model import WaypointMission
 from couav.errors import ValidationError
 from couav.records import read_record
 from sim.offline import FlightSpec, simulate
 from sim.sensors import Gps, GpsSpec
 from sim.wind import WindField, WindSpec
 
-SQUARE = Mission(
+SQUARE = WaypointMission(
     [[0, 0, 10], [80, 0, 10], [80, 80, 10], [0, 80, 10]], speed_mps=5.0, hold_s=[0, 2.0, 0, 0]
 )
 
@@ -124,7 +124,7 @@ def test_twenty_uavs_fly_ten_minutes():
     rng = np.random.default_rng(2)
     specs = [
         FlightSpec(
-            Mission(
+            WaypointMission(
                 np.column_stack([rng.uniform(-300, 300, (30, 2)), np.full(30, 15.0)]).tolist(),
                 speed_mps=5.0,
             ),
@@ -143,7 +143,7 @@ def test_simulated_uav_keeps_true_and_measured_and_writes_both(tmp_path):
 
     u = SimulatedUAV(UAVConfig(uav_id="7", wind=WindSpec(4, 45, 0.8), seed=3))
     assert u.model.on_ground and not u.model.armed
-    u.start_mission(Mission([[0, 0, 10], [60, 0, 10]], speed_mps=5))
+    u.start_mission(WaypointMission([[0, 0, 10], [60, 0, 10]], speed_mps=5))
     cols = [
         "t",
         "x",
@@ -190,7 +190,7 @@ def test_simulated_uav_keeps_true_and_measured_and_writes_both(tmp_path):
     assert g.lat == pytest.approx(31.887, abs=0.01)
     # Same config, same seed: the same world.
     u2 = SimulatedUAV(UAVConfig(uav_id="7", wind=WindSpec(4, 45, 0.8), seed=3))
-    u2.start_mission(Mission([[0, 0, 10], [60, 0, 10]], speed_mps=5))
+    u2.start_mission(WaypointMission([[0, 0, 10], [60, 0, 10]], speed_mps=5))
     for _ in range(k + 1):
         u2.step(0.05)
     np.testing.assert_array_equal(u2.true_position, u.true_position)
@@ -224,7 +224,9 @@ def test_offline_flight_equals_the_stepped_world_with_the_same_seed():
     flight."""
     from sim.world import SimulatedUAV, UAVConfig
 
-    mission = Mission([[0, 0, 10], [70, 30, 12], [10, 60, 10]], speed_mps=5, hold_s=[0, 2, 0])
+    mission = WaypointMission(
+        [[0, 0, 10], [70, 30, 12], [10, 60, 10]], speed_mps=5, hold_s=[0, 2, 0]
+    )
     wind = WindSpec(4, 120, 1.0)
     off = simulate([FlightSpec(mission, wind=wind, seed=21, payload_kg=0.2)], dt=0.1)[0]
     u = SimulatedUAV(UAVConfig(wind=wind, seed=21, payload_kg=0.2))

@@ -10,9 +10,9 @@ import pytest
 
 from couav.energy.model import (
     FleetModel,
-    Mission,
     Multirotor,
     Navigator,
+    WaypointMission,
     hover_power_w,
     load_vehicle_type,
     power_terms,
@@ -31,7 +31,7 @@ def _hspeed(v):
 
 
 def test_speed_acceleration_and_jerk_limits_hold():
-    m = Mission([[0, 0, 20], [200, 0, 20], [200, 150, 5]], speed_mps=4.0)
+    m = WaypointMission([[0, 0, 20], [200, 0, 20], [200, 150, 5]], speed_mps=4.0)
     tr = fly([QUAD], [m], dt=0.05)
     lim = QUAD.limits
     v, a = tr.velocity[:, 0], tr.acceleration[:, 0]
@@ -49,7 +49,7 @@ def test_speed_acceleration_and_jerk_limits_hold():
 
 
 def test_commanded_speed_is_clipped_to_vehicle_maximum():
-    tr = fly([QUAD], [Mission([[0, 0, 10], [600, 0, 10]], speed_mps=40.0)], dt=0.1)
+    tr = fly([QUAD], [WaypointMission([[0, 0, 10], [600, 0, 10]], speed_mps=40.0)], dt=0.1)
     assert _hspeed(tr.velocity[:, 0]).max() <= QUAD.limits.max_speed_h_mps + 0.05
 
 
@@ -68,8 +68,8 @@ def test_more_waypoints_at_same_length_take_longer():
     times = []
     for legs in (1, 4, 12):
         wps = _zigzag(legs, 360.0)
-        assert Mission(wps).path_length_m() == pytest.approx(360.0)
-        tr = fly([QUAD], [Mission(wps, speed_mps=4.0)], dt=0.1)
+        assert WaypointMission(wps).path_length_m() == pytest.approx(360.0)
+        tr = fly([QUAD], [WaypointMission(wps, speed_mps=4.0)], dt=0.1)
         times.append(tr.end_s[0])
     assert times[0] < times[1] < times[2]
     assert times[2] - times[0] > 11 * 2.0  # every extra stop-and-go waypoint costs seconds
@@ -84,7 +84,9 @@ def test_flying_time_against_speed_bends_like_the_field_tests(shared_dir):
     rng = np.random.default_rng(3)
     wps = np.column_stack([rng.uniform(0, 120, (30, 2)), np.full(30, 10.0)]).tolist()
     speeds = rows[:, 0]
-    t = np.array([fly([QUAD], [Mission(wps, speed_mps=float(s))], dt=0.1).end_s[0] for s in speeds])
+    t = np.array(
+        [fly([QUAD], [WaypointMission(wps, speed_mps=float(s))], dt=0.1).end_s[0] for s in speeds]
+    )
     assert np.all(np.diff(t) < 0)
     ratio_sim, ratio_field = t[0] / t[-1], rows[0, 1] / rows[-1, 1]
     assert ratio_sim < 0.75 * speeds[-1] / speeds[0]  # far from time ~ 1 / speed
@@ -94,7 +96,7 @@ def test_flying_time_against_speed_bends_like_the_field_tests(shared_dir):
 def test_crosswind_drift_is_corrected_and_airspeed_differs_from_ground_speed():
     # Wind from the north at 6 m/s with gusts while flying east along y = 0.
     spec = FlightSpec(
-        Mission([[0, 0, 15], [250, 0, 15]], speed_mps=5.0, land=False),
+        WaypointMission([[0, 0, 15], [250, 0, 15]], speed_mps=5.0, land=False),
         wind=WindSpec(6.0, 0.0, gust_std_mps=1.0),
         seed=11,
     )
@@ -136,7 +138,9 @@ def test_voltage_sags_under_load_and_over_the_flight():
         (i_climb - i_idle) * r, rel=0.1
     )  # sag = I R (soc barely moved)
     tr = fly(
-        [QUAD], [Mission([[0, 0, 10], [300, 0, 10], [0, 0, 10], [300, 0, 10]], speed_mps=5)], dt=0.1
+        [QUAD],
+        [WaypointMission([[0, 0, 10], [300, 0, 10], [0, 0, 10], [300, 0, 10]], speed_mps=5)],
+        dt=0.1,
     )
     cruise = (tr.phase[:, 0] == 2) & (np.abs(tr.power_w[:, 0] - np.median(tr.power_w[:, 0])) < 3)
     v = tr.voltage[cruise, 0]
@@ -186,7 +190,7 @@ def test_power_from_rotor_physics():
 def test_power_w_along_a_recorded_flight_is_the_simulators_power():
     tr = fly(
         [QUAD],
-        [Mission([[0, 0, 10], [80, 0, 14], [80, 60, 8]], speed_mps=5)],
+        [WaypointMission([[0, 0, 10], [80, 0, 14], [80, 60, 8]], speed_mps=5)],
         dt=0.1,
         wind=(2.0, 1.0, 0.0),
         payload_kg=0.3,
@@ -204,7 +208,9 @@ def test_power_w_along_a_recorded_flight_is_the_simulators_power():
 
 
 def test_multirotor_flies_the_same_physics_as_the_fleet():
-    mission = Mission([[0, 0, 10], [60, 20, 10], [0, 40, 12]], speed_mps=4.0, hold_s=[0, 3.0, 0])
+    mission = WaypointMission(
+        [[0, 0, 10], [60, 20, 10], [0, 40, 12]], speed_mps=4.0, hold_s=[0, 3.0, 0]
+    )
     m = Multirotor(QUAD, payload_kg=0.2)
     nav = Navigator(m)
     nav.start(mission)
@@ -276,10 +282,10 @@ def test_attitude_follows_acceleration_and_heading():
 
 
 def test_same_seed_same_flight_and_independent_of_companions():
-    mission = Mission([[0, 0, 10], [100, 40, 10], [20, 80, 10]], speed_mps=5)
+    mission = WaypointMission([[0, 0, 10], [100, 40, 10], [20, 80, 10]], speed_mps=5)
     spec = lambda seed: FlightSpec(mission, wind=WindSpec(4, 200, 1.5), seed=seed)  # noqa: E731
     a = simulate([spec(5)])[0]
-    b = simulate([FlightSpec(Mission([[0, 0, 5], [10, 0, 5]])), spec(5)])[1]
+    b = simulate([FlightSpec(WaypointMission([[0, 0, 5], [10, 0, 5]])), spec(5)])[1]
     for col in ("x", "y", "z", "power", "voltage"):
         np.testing.assert_array_equal(a.measured[col], b.measured[col])
         np.testing.assert_array_equal(a.truth[col], b.truth[col])
@@ -361,7 +367,7 @@ def test_bad_commands_and_missions_are_refused():
     with pytest.raises(ValidationError, match="dt"):
         m.step(0.0)
     with pytest.raises(ValidationError) as e:
-        Mission([[0, 0, 10], [5, 5, -3]], hold_s=[1.0])
+        WaypointMission([[0, 0, 10], [5, 5, -3]], hold_s=[1.0])
     paths = [p.path for p in e.value.problems]
     assert "waypoints[1].z" in paths and "hold_s" in paths
     with pytest.raises(ValidationError, match="no field"):
@@ -387,7 +393,7 @@ def test_hold_time_stop_at_waypoints_and_return_home():
     m = Multirotor(QUAD)
     nav = Navigator(m)
     wps = [[0, 0, 10], [40, 0, 10], [40, 40, 10]]
-    nav.start(Mission(wps, speed_mps=4, hold_s=[0, 6.0, 0], return_home=True))
+    nav.start(WaypointMission(wps, speed_mps=4, hold_s=[0, 6.0, 0], return_home=True))
     ev = _run(m, nav)
     reached = {e.item: e.time_s for e in ev if e.kind == "reached"}
     assert sorted(reached) == [0, 1, 2]
@@ -398,14 +404,14 @@ def test_hold_time_stop_at_waypoints_and_return_home():
     assert landed.time_s > reached[2] + 40 / 4
     plain = Multirotor(QUAD)
     nav2 = Navigator(plain)
-    nav2.start(Mission(wps, speed_mps=4))
+    nav2.start(WaypointMission(wps, speed_mps=4))
     r2 = {e.item: e.time_s for e in _run(plain, nav2) if e.kind == "reached"}
     assert reached[2] - reached[1] > 6.0 + 40 / 4  # held 6 s, then 40 m from rest
     assert reached[2] > r2[2] + 6.0 + 1.0  # the hold, and the stop before it
     stop = Multirotor(QUAD)
     nav3 = Navigator(stop)
-    nav3.start(Mission(_zigzag(6, 120.0), speed_mps=4, stop_at_waypoints=True))
-    free = fly([QUAD], [Mission(_zigzag(6, 120.0), speed_mps=4)], dt=0.1).end_s[0]
+    nav3.start(WaypointMission(_zigzag(6, 120.0), speed_mps=4, stop_at_waypoints=True))
+    free = fly([QUAD], [WaypointMission(_zigzag(6, 120.0), speed_mps=4)], dt=0.1).end_s[0]
     ev3 = _run(stop, nav3)
     assert (
         ev3[-1].time_s > free + 5 * 0.5
@@ -415,7 +421,7 @@ def test_hold_time_stop_at_waypoints_and_return_home():
 def test_pause_resume_and_change_speed():
     m = Multirotor(QUAD)
     nav = Navigator(m)
-    nav.start(Mission([[0, 0, 10], [300, 0, 10]], speed_mps=4))
+    nav.start(WaypointMission([[0, 0, 10], [300, 0, 10]], speed_mps=4))
     _run(m, nav, limit_s=30)
     assert _hspeed(m.velocity) == pytest.approx(4.0, abs=0.05)
     nav.pause()
@@ -433,11 +439,11 @@ def test_pause_resume_and_change_speed():
     ev = _run(m, nav)
     assert ev[-1].kind == "landed" and abs(m.position[0] - 300) < 2.5
     with pytest.raises(ValidationError, match="item"):
-        nav.start(Mission([[0, 0, 10]]), item=3)
+        nav.start(WaypointMission([[0, 0, 10]]), item=3)
     with pytest.raises(ValidationError, match="speed_mps"):
         nav.set_speed(-1.0)
     nav.start(
-        Mission([[300, 0, 5], [300, 10, 5]])
+        WaypointMission([[300, 0, 5], [300, 10, 5]])
     )  # a second mission on the same navigator: its events
     ev2 = _run(m, nav)
     assert [e.kind for e in ev2][:2] == ["takeoff_done", "reached"] and ev2[-1].kind == "landed"
@@ -551,7 +557,7 @@ def test_estimator_series_equals_stepping_and_a_lost_gps_holds_the_error():
 
 
 def test_offline_flights_fly_the_estimate_and_keep_true_and_measured(tmp_path):
-    m = Mission(
+    m = WaypointMission(
         [[0, 0, 10], [40, 0, 10], [40, 30, 12]], speed_mps=4.0, hold_s=[0, 0, 5], land=False
     )
     f = simulate([FlightSpec(m, seed=4)], dt=0.1)[0]
@@ -658,6 +664,6 @@ def test_bad_estimate_parameters_are_refused_naming_them():
     with pytest.raises(ValidationError, match="estimate.gps_tau_s"):
         EstimateSpec(gps_tau_s=0.0)
     with pytest.raises(ValidationError, match=r"flights\[0\].estimate"):
-        simulate([FlightSpec(Mission([[0, 0, 5]]), estimate={"gps_tau_s": 1.0})])
+        simulate([FlightSpec(WaypointMission([[0, 0, 5]]), estimate={"gps_tau_s": 1.0})])
     with pytest.raises(ValidationError, match="estimate_error"):
-        fly([QUAD], [Mission([[0, 0, 5]])], estimate_error=np.zeros((10, 2, 3)))
+        fly([QUAD], [WaypointMission([[0, 0, 5]])], estimate_error=np.zeros((10, 2, 3)))

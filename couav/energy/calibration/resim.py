@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 
 from couav.energy.calibration.effects import RHO0, Effects, flight_conditions, measured_wind
-from couav.energy.model import Mission, VehicleType
+from couav.energy.model import VehicleType, WaypointMission
 from couav.energy.model.fly import fly
 from couav.energy.model.leash import LeashNavigator, leash_navigator, wpnav_overrides
 from couav.energy.model.navigator import FleetNavigator
@@ -28,7 +28,7 @@ DENSE_TOLERANCE_M = 1.5  # Douglas-Peucker tolerance that turns such a track int
 
 def mission_from_commanded(
     cmd: Commanded, start: np.ndarray | None = None
-) -> tuple[Mission, np.ndarray]:
+) -> tuple[WaypointMission, np.ndarray]:
     """A mission and a start point from a record's ``commanded``: the first points, when on the
     ground near the start, are where it took off; a last point on the ground is where it landed."""
     if cmd is None or not cmd.waypoints:
@@ -59,7 +59,7 @@ def mission_from_commanded(
             w[-1, 2] = w[-2, 2]  # the landing point: fly there at the last height, then land
     w[:, 2] = np.maximum(w[:, 2], 1.0)
     holds = [float(h) if np.isfinite(h) else 0.0 for h in holds]
-    return Mission(w.tolist(), speed_mps=cmd.speed_mps, hold_s=holds, land=land), start
+    return WaypointMission(w.tolist(), speed_mps=cmd.speed_mps, hold_s=holds, land=land), start
 
 
 def is_dense(waypoints: np.ndarray) -> bool:
@@ -245,7 +245,7 @@ def resimulate_many(
     ]
 
 
-def mission_of(record: FlightRecord) -> Mission:
+def mission_of(record: FlightRecord) -> WaypointMission:
     """The mission a re-simulation of ``record`` flies (its commanded path, as flown)."""
     mission, _ = mission_from_commanded(commanded_of(record), start_of(record))
     return with_height_drift(mission, height_drift_m(record))
@@ -376,7 +376,7 @@ def height_drift_m(record: FlightRecord) -> float:
     return float(np.percentile(z[idx[-third:]], 2) - np.percentile(z[idx[:third]], 2))
 
 
-def with_height_drift(mission: Mission, drift_m: float) -> Mission:
+def with_height_drift(mission: WaypointMission, drift_m: float) -> WaypointMission:
     """The mission flown at the true heights of a frame that drifted by ``drift_m`` over it
     (linearly)."""
     if abs(drift_m) < 0.2 or len(mission.waypoints) < 2:

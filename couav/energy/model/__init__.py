@@ -10,7 +10,7 @@ from couav.energy.model.battery import current_for_power, ocv_of
 from couav.energy.model.fleet import FleetModel
 from couav.energy.model.motion import MOTION_FIELDS, MotionProfile
 from couav.energy.model.multirotor import Multirotor
-from couav.energy.model.navigator import FleetNavigator, Mission, NavEvent, Navigator, Phase
+from couav.energy.model.navigator import FleetNavigator, NavEvent, Navigator, Phase, WaypointMission
 from couav.energy.model.power import (
     G,
     PowerTerms,
@@ -37,7 +37,7 @@ __all__ = [
     "Multirotor",
     "FleetNavigator",
     "Navigator",
-    "Mission",
+    "WaypointMission",
     "NavEvent",
     "Phase",
     "G",

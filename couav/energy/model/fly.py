@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from couav.energy.model.fleet import FleetModel
-from couav.energy.model.navigator import FleetNavigator, Mission, NavEvent, Phase
+from couav.energy.model.navigator import FleetNavigator, NavEvent, Phase, WaypointMission
 from couav.energy.model.vehicle import VehicleType, load_vehicle_type
 from couav.errors import ValidationError
 
@@ -54,7 +54,7 @@ class FleetTrajectory:
 
 def fly(
     types: Sequence[VehicleType | str],
-    missions: Sequence[Mission],
+    missions: Sequence[WaypointMission],
     dt: float = 0.1,
     payload_kg=0.0,
     air_density=1.225,

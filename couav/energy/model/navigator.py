@@ -41,7 +41,7 @@ _IDLE, _TAKEOFF, _LAND, _LANDED = (
 
 
 @dataclass
-class Mission:
+class WaypointMission:
     """What one vehicle is to fly, local ENU metres from home."""
 
     waypoints: list[list[float]]
@@ -109,7 +109,7 @@ class NavEvent:
 
 @dataclass
 class _Plan:
-    mission: Mission
+    mission: WaypointMission
     home: np.ndarray
     wps: np.ndarray
     speeds: np.ndarray
@@ -124,7 +124,7 @@ class _Plan:
 
 
 class FleetNavigator:
-    """Flies one :class:`Mission` per vehicle of a fleet; call :meth:`step` after each
+    """Flies one :class:`WaypointMission` per vehicle of a fleet; call :meth:`step` after each
     ``fleet.step``."""
 
     def __init__(self, fleet: FleetModel, disarm_on_land: bool = True) -> None:
@@ -145,7 +145,7 @@ class FleetNavigator:
         self._changed = False
 
     # --- control --------------------------------------------------------------
-    def start(self, i: int, mission: Mission, item: int = 0) -> None:
+    def start(self, i: int, mission: WaypointMission, item: int = 0) -> None:
         """Start ``mission`` on vehicle ``i`` at waypoint ``item`` (taking off first when on the
         ground)."""
         if not 0 <= item < len(mission.waypoints):
@@ -391,7 +391,7 @@ class Navigator:
             )
         self._seen = 0
 
-    def start(self, mission: Mission, item: int = 0) -> None:
+    def start(self, mission: WaypointMission, item: int = 0) -> None:
         self._nav.start(0, mission, item)
         self._seen = 0  # a new mission has a new event list
 
@@ -434,7 +434,7 @@ class Navigator:
         return bool(self._nav.done[0])
 
 
-__all__ = ["Phase", "Mission", "NavEvent", "FleetNavigator", "Navigator"]
+__all__ = ["Phase", "WaypointMission", "NavEvent", "FleetNavigator", "Navigator"]
 
 
 def _straight_leg(

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from couav.energy.model.fleet import FleetModel
-from couav.energy.model.navigator import FleetNavigator, Mission, Phase
+from couav.energy.model.navigator import FleetNavigator, Phase, WaypointMission
 from couav.energy.model.trajectory import Timeline
 from couav.errors import ValidationError
 
@@ -98,14 +98,14 @@ class StepNavigator(FleetNavigator):
             self.phase == int(Phase.IDLE)
         )
 
-    def start(self, i: int, mission: Mission, item: int = 0) -> None:
+    def start(self, i: int, mission: WaypointMission, item: int = 0) -> None:
         if len(self.sync[i]) != len(mission.waypoints):
             raise ValidationError(
                 f"vehicle {i}: {len(self.sync[i])} sync flags for "
                 f"{len(mission.waypoints)} waypoints",
                 "sync",
             )
-        stop_everywhere = Mission(
+        stop_everywhere = WaypointMission(
             mission.waypoints,
             speed_mps=mission.speed_mps,
             speeds=mission.speeds,
