@@ -318,21 +318,7 @@ def _segment_connected(P0, P1, pairs, w, m, mode) -> bool:
     it is connected, so is the fleet there. If not, the piece is split at its middle range
     crossing; a piece with no crossing inside holds one graph between its ends, checked there.
     """
-    r0 = P0[pairs[:, 0]] - P0[pairs[:, 1]]
-    dr = (P1[pairs[:, 0]] - P1[pairs[:, 1]]) - r0
-    a = (dr * dr).sum(axis=1)
-    b = 2 * (r0 * dr).sum(axis=1)
-    reach = w * (1 + REL_SLACK) + ABS_SLACK  # the limit within() allows
-    c = (r0 * r0).sum(axis=1) - reach * reach
-    disc = b * b - 4 * a * c
-    moving = a > 1e-15
-    sq = np.sqrt(np.where(moving & (disc >= 0), disc, 0.0))
-    den = 2 * np.where(moving, a, 1.0)
-    # in range for s in [lo, hi]; never: lo > hi; a pair not moving apart: its start decides
-    lo = np.where(moving, (-b - sq) / den, np.where(c <= 0, -np.inf, np.inf))
-    hi = np.where(moving, (-b + sq) / den, np.where(c <= 0, np.inf, -np.inf))
-    never = moving & (disc < 0)
-    lo[never], hi[never] = np.inf, -np.inf
+    _, _, lo, hi = _in_range(P0, P1, pairs, w * (1 + REL_SLACK) + ABS_SLACK)  # within()'s limit
     crossings = np.concatenate([lo, hi])
     crossings = np.unique(crossings[(crossings > 0.0) & (crossings < 1.0)])
 
@@ -353,20 +339,32 @@ def _segment_connected(P0, P1, pairs, w, m, mode) -> bool:
     return ok(0.0, 1.0)
 
 
-def _interval_samples(P0, P1, pairs, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Fractions of a straight segment where the link graph can change (every pair's range
-    crossings) and one between each two: the graph is constant between crossings, so these
-    samples see every graph the segment holds. Also each pair's offset and its change."""
+def _in_range(P0, P1, pairs, limit) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per pair flying one straight segment: its offset at the start and its change, and the
+    fractions ``[lo, hi]`` of the segment during which it is within ``limit`` (its distance is
+    convex: one interval; never in range: ``lo > hi``; not moving apart: its start decides)."""
     r0 = P0[pairs[:, 0]] - P0[pairs[:, 1]]
     dr = (P1[pairs[:, 0]] - P1[pairs[:, 1]]) - r0
     a = (dr * dr).sum(axis=1)
     b = 2 * (r0 * dr).sum(axis=1)
-    c = (r0 * r0).sum(axis=1) - w * w
+    c = (r0 * r0).sum(axis=1) - limit * limit
     disc = b * b - 4 * a * c
-    nz = (a > 1e-15) & (disc >= 0)
-    sq = np.sqrt(np.where(nz, disc, 0.0))
-    den = 2 * np.where(nz, a, 1)
-    roots = np.concatenate([((-b - sq) / den)[nz], ((-b + sq) / den)[nz]])
+    moving = a > 1e-15
+    sq = np.sqrt(np.where(moving & (disc >= 0), disc, 0.0))
+    den = 2 * np.where(moving, a, 1.0)
+    lo = np.where(moving, (-b - sq) / den, np.where(c <= 0, -np.inf, np.inf))
+    hi = np.where(moving, (-b + sq) / den, np.where(c <= 0, np.inf, -np.inf))
+    never = moving & (disc < 0)
+    lo[never], hi[never] = np.inf, -np.inf
+    return r0, dr, lo, hi
+
+
+def _interval_samples(P0, P1, pairs, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fractions of a straight segment where the link graph can change (every pair's range
+    crossings) and one between each two: the graph is constant between crossings, so these
+    samples see every graph the segment holds. Also each pair's offset and its change."""
+    r0, dr, lo, hi = _in_range(P0, P1, pairs, w)
+    roots = np.concatenate([lo, hi])
     ev = np.unique(np.concatenate([[0.0, 1.0], roots[(roots > 0.0) & (roots < 1.0)]]))
     return np.unique(np.concatenate([ev, (ev[:-1] + ev[1:]) / 2])), r0, dr
 
