@@ -124,16 +124,22 @@ def field_study(shared: Path, out: Path) -> dict:
     }
 
 
-def phase_times(record) -> dict:
-    """Seconds of take-off (airborne to the first horizontal movement above 0.7 m/s), mission
-    (to the last one) and landing (to touch-down): where a re-simulation's time goes missing."""
+def _ground_speed(record) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """The airborne interval, a 0.1 s grid over it and the horizontal speed on the grid
+    (smoothed over 0.5 s): what the phases and legs are cut from."""
     t0, t1 = airborne_interval(record)
     p = record.local_position()
     ok = np.all(np.isfinite(p), axis=1)
     tg = np.arange(t0, t1, 0.1)
-    P = np.column_stack([np.interp(tg, record.t[ok], p[ok, k]) for k in range(3)])
-    v = np.gradient(P, 0.1, axis=0)
-    vh = np.convolve(np.hypot(v[:, 0], v[:, 1]), np.ones(5) / 5, "same")
+    xy = np.column_stack([np.interp(tg, record.t[ok], p[ok, k]) for k in range(2)])
+    v = np.gradient(xy, 0.1, axis=0)
+    return t0, t1, tg, np.convolve(np.hypot(v[:, 0], v[:, 1]), np.ones(5) / 5, "same")
+
+
+def phase_times(record) -> dict:
+    """Seconds of take-off (airborne to the first horizontal movement above 0.7 m/s), mission
+    (to the last one) and landing (to touch-down): where a re-simulation's time goes missing."""
+    t0, t1, tg, vh = _ground_speed(record)
     moving = np.flatnonzero(vh > 0.7)
     if len(moving) < 2:
         return {}
@@ -145,13 +151,7 @@ def leg_times(record) -> list[float]:
     """Seconds of each movement above 0.7 m/s between take-off and touch-down (a leg between two
     stops; pauses under 0.5 s do not split one): where in the mission a re-simulation's time goes
     missing."""
-    t0, t1 = airborne_interval(record)
-    p = record.local_position()
-    ok = np.all(np.isfinite(p), axis=1)
-    tg = np.arange(t0, t1, 0.1)
-    xy = np.column_stack([np.interp(tg, record.t[ok], p[ok, k]) for k in range(2)])
-    v = np.gradient(xy, 0.1, axis=0)
-    moving = np.convolve(np.hypot(v[:, 0], v[:, 1]), np.ones(5) / 5, "same") > 0.7
+    moving = _ground_speed(record)[3] > 0.7
     edges = np.flatnonzero(np.diff(np.concatenate([[0], moving.astype(int), [0]])))
     legs: list[list[int]] = []
     for a, b in zip(edges[::2], edges[1::2]):
