@@ -288,7 +288,9 @@ class MavsdkHub:
             return None
         for system in mavsdk.get_systems():
             sid = system.get_system_id()
-            if not system.has_autopilot():
+            # has_autopilot comes with any message of component 1; the autopilot's type only with
+            # its HEARTBEAT: a system taken before would fly an ArduPilot with PX4's commands
+            if not system.has_autopilot() or system.autopilot_type() == AutopilotType.UNKNOWN:
                 continue
             with self._lock:
                 if sid in self._claimed or (system_id is not None and sid != system_id):

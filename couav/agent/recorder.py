@@ -72,6 +72,13 @@ class FlightRecorder:
         self._t0: float | None = None
         self._target: tuple[float, float, float] | None = None
         self._speed: float | None = None
+        # (since, target, speed) on the clock of the latest telemetry, oldest first, the first in
+        # effect: a row's position can be older than the tick that writes it, and its tx, ty, tz,
+        # cmd_speed are what was commanded at the row's own time (the clock events carry)
+        self._now_vt = -math.inf
+        self._commanded: list[tuple[float, tuple[float, float, float] | None, float | None]] = [
+            (-math.inf, None, None)
+        ]
         self._events = None
         self._pending_target: GeoPoint | None = None
         self._rows: list[dict[str, Any]] = []  # rows of the batch being gathered (no x, y, z yet)
@@ -107,12 +114,14 @@ class FlightRecorder:
             self._speed = speed
         if target is None:
             self._target = None
+            self._commanded.append((self._now_vt, self._target, self._speed))
             return
         if self.frame is None:
             self._pending_target = target
             return
         e, n, u = self.frame.to_enu(target.lat, target.lon, target.alt)
         self._target = (float(e), float(n), float(u))
+        self._commanded.append((self._now_vt, self._target, self._speed))
         if self.meta is not None and self.writer is not None:
             self.meta.commanded.waypoints.append([round(v, 3) for v in self._target])
             if self.meta.commanded.speed_mps is None:
@@ -122,6 +131,16 @@ class FlightRecorder:
     def speed(self, speed: float) -> None:
         """The commanded speed changed (the target did not)."""
         self._speed = speed
+        self._commanded.append((self._now_vt, self._target, self._speed))
+
+    def _commanded_at(self, vt: float) -> tuple[tuple[float, float, float] | None, float | None]:
+        """The target and speed in effect at vehicle time ``vt``. Rows come in time order, so a
+        change is dropped once the next one is in effect."""
+        while len(self._commanded) > 1 and (
+            self._commanded[1][0] <= vt or len(self._commanded) > 256  # no rows for long: bounded
+        ):
+            self._commanded.pop(0)
+        return self._commanded[0][1], self._commanded[0][2]
 
     def write(self, tel: Telemetry) -> None:
         if self.writer is None:
@@ -131,6 +150,8 @@ class FlightRecorder:
             if self._pending_target is not None:
                 self.command(self._pending_target, None)
                 self._pending_target = None
+        if tel.vehicle_time_s is not None:
+            self._now_vt = tel.vehicle_time_s  # what is commanded from now on (before: -inf)
         if not tel.has_position or tel.vehicle_time_s is None:
             return
         # a row is the position at its own time: at a status tick that comes before the next
@@ -144,7 +165,8 @@ class FlightRecorder:
                 self._t0
             )  # t = 0 on the autopilot's clock (Status.vt)
             self.writer.update_meta(self.meta)
-        tx, ty, tz = self._target if self._target is not None else (None, None, None)
+        target, speed = self._commanded_at(vt)
+        tx, ty, tz = target if target is not None else (None, None, None)
         self._rows.append(
             {
                 "t": vt - self._t0,
@@ -161,7 +183,7 @@ class FlightRecorder:
                 "tx": tx,
                 "ty": ty,
                 "tz": tz,
-                "cmd_speed": self._speed,
+                "cmd_speed": speed,
             }
         )
         if time.monotonic() - self._last_batch >= self.flush_s:

@@ -175,8 +175,8 @@ def run(args) -> int:
     def ready(agent) -> None:
         where = f", recording to {agent.recorder.dir}" if agent.recorder else ""
         print(
-            f"couav agent {agent.uav_id} connected to {agent.config.autopilot_url} (bus "
-            f"{agent.bus.zid}){where}",
+            f"couav agent {agent.uav_id} connected to {agent.config.autopilot_url} "
+            f"({getattr(agent.autopilot, 'family', 'autopilot')}, bus {agent.bus.zid}){where}",
             flush=True,
         )
 

@@ -78,6 +78,26 @@ def test_a_row_is_the_position_at_its_own_time(tmp_path):
     assert list(rec["y"]) == pytest.approx([0.0, 6.0, 6.0], abs=1e-6)
 
 
+def test_a_row_carries_what_was_commanded_at_its_own_time(tmp_path):
+    """A new target sent after the last position message, at a tick whose clock is ahead of that
+    position, is not written on the older position's row: the row's tx is what was commanded when
+    the UAV was there (a barrier's release looked early in the record otherwise)."""
+    r = FlightRecorder(tmp_path, "u1", flush_s=0.0)
+    r.command(F.point(10, 0, 10), 3.0)  # before the record starts: in effect from its first row
+    r.write(replace(tel(20.0, 0, 0, 10), stamp_s=19.9))
+    r.write(replace(tel(20.3, 1, 0, 10), stamp_s=20.2))
+    r.command(F.point(50, 0, 10), None)  # at vehicle time 20.3 (the last tick's clock)
+    r.speed(5.0)
+    r.write(replace(tel(20.5, 2, 0, 10), stamp_s=20.25))  # a position from before the command
+    r.write(replace(tel(20.6, 3, 0, 10), stamp_s=20.3))
+    r.write(replace(tel(20.9, 4, 0, 10), stamp_s=20.8))
+    r.close()
+    rec = read_record(r.path)
+    assert list(rec.t) == pytest.approx([0.0, 0.3, 0.35, 0.4, 0.9])
+    assert list(rec["tx"]) == pytest.approx([10, 10, 10, 50, 50], abs=1e-6)
+    assert list(rec["cmd_speed"]) == [3.0, 3.0, 3.0, 5.0, 5.0]
+
+
 def test_vehicle_clock_rate_and_reboot():
     c = VehicleClock()
     assert c.now(0.0) is None

@@ -12,6 +12,7 @@ import json
 import signal
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import couav
@@ -245,12 +246,18 @@ def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world
     assert {u for u, _ in seen} == set(UAVS)
 
     # From the agents' own records. Events carry the wall clock (one clock for every process
-    # here, exact at the moment of the event) and the vehicle clock of the last telemetry sample.
+    # here, exact at the moment of the event) and the agent's vehicle clock, which each agent
+    # extrapolates from its autopilot's messages (at 10x, agents disagree by a few tenths of a
+    # vehicle second): a moment is taken from the wall clock into an agent's record through that
+    # agent's own events.
     arrived: dict[int, dict[str, float]] = {}
     released: dict[int, dict[str, float]] = {}
     arrived_vt: dict[int, dict[str, float]] = {}
+    clocks: dict[str, tuple[list[float], list[float]]] = {}
     for u in UAVS:
-        for e in events_of(world.agents[u]):
+        events = events_of(world.agents[u])
+        clocks[u] = ([e["t"] for e in events], [e["vt"] for e in events])
+        for e in events:
             if e["data"].get("task") == report.task_id and e["kind"] in (
                 "step_arrived",
                 "step_released",
@@ -272,7 +279,8 @@ def test_three_uavs_fly_a_synchronised_task_and_nobody_starts_a_step_early(world
         vt = rec.t + t0
         tx = rec["tx"]
         for k in (0, 1):  # steps 1 and 2 are legs east; a new leg means a new commanded east
-            mine, last = arrived_vt[k][u], max(arrived_vt[k].values())
+            mine = arrived_vt[k][u]
+            last = float(np.interp(max(arrived[k].values()), *clocks[u]))  # in u's vehicle clock
             window = (vt >= mine) & (vt < last)
             if window.sum() >= 2:
                 xs = tx[window]
