@@ -80,7 +80,7 @@ class FleetConfig:
         return f"udpin://{self.host}:{self.base_port + system_id}"
 
 
-_COLUMNS = [
+RECORD_COLUMNS = [
     "t",
     "x",
     "y",
@@ -99,7 +99,7 @@ _COLUMNS = [
     "tz",
     "cmd_speed",
 ]
-_TRUTH_COLUMNS = ["airspeed", "wind_x", "wind_y"]
+TRUTH_COLUMNS = ["airspeed", "wind_x", "wind_y"]
 
 BodyFactory = Callable[..., object]  # (config, system id, position, overrides) -> body
 
@@ -209,7 +209,7 @@ class SimFleet:
         d = Path(self.config.record_dir)
         measured = RecordWriter(
             d / f"uav{v.system_id}.csv",
-            _COLUMNS,
+            RECORD_COLUMNS,
             RecordMeta(
                 **common,
                 notes="couav sim (MAVLink mode): GPS-measured position",
@@ -218,7 +218,7 @@ class SimFleet:
         )
         true = RecordWriter(
             d / f"uav{v.system_id}.truth.csv",
-            _COLUMNS + _TRUTH_COLUMNS,
+            RECORD_COLUMNS + TRUTH_COLUMNS,
             RecordMeta(
                 **common,
                 notes="couav sim (MAVLink mode): true position",

@@ -139,35 +139,16 @@ def test_twenty_uavs_fly_ten_minutes():
 
 def test_simulated_uav_keeps_true_and_measured_and_writes_both(tmp_path):
     from couav.records import RecordWriter
+    from sim.fleet import RECORD_COLUMNS, TRUTH_COLUMNS
     from sim.world import SimulatedUAV, UAVConfig
 
     u = SimulatedUAV(UAVConfig(uav_id="7", wind=WindSpec(4, 45, 0.8), seed=3))
     assert u.model.on_ground and not u.model.armed
     u.start_mission(WaypointMission([[0, 0, 10], [60, 0, 10]], speed_mps=5))
-    cols = [
-        "t",
-        "x",
-        "y",
-        "z",
-        "vx",
-        "vy",
-        "vz",
-        "voltage",
-        "current",
-        "power",
-        "payload_kg",
-        "mode",
-        "armed",
-        "tx",
-        "ty",
-        "tz",
-        "cmd_speed",
-    ]
+    cols = RECORD_COLUMNS  # what couav sim records, measured (the truth adds TRUTH_COLUMNS)
     with (
         RecordWriter(tmp_path / "m.csv", cols, u.record_meta()) as wm,
-        RecordWriter(
-            tmp_path / "t.csv", cols + ["airspeed", "wind_x", "wind_y"], u.record_meta()
-        ) as wt,
+        RecordWriter(tmp_path / "t.csv", cols + TRUTH_COLUMNS, u.record_meta()) as wt,
     ):
         for k in range(2000):
             u.step(0.05)
