@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from couav.geo import LocalFrame
+
 UAVS = ("uav1", "uav2", "uav3", "uav4")
 ALT = 10.0
 MIN_SEP = 5.0  # the agents' default
@@ -128,8 +130,12 @@ class World:
 
         return couav.Fleet(BusConfig.local(self.rendezvous), name="coop", command_timeout=10)
 
-    def truth_between(self, vt0: float, vt1: float, uavs=UAVS) -> dict[str, tuple]:
-        """Each UAV's true (t, position) on the simulator's clock within [vt0, vt1]."""
+    def truth_between(
+        self, vt0: float, vt1: float, uavs=UAVS, frame: LocalFrame | None = None
+    ) -> dict[str, tuple]:
+        """Each UAV's true (t, position) on the simulator's clock within [vt0, vt1], in the
+        simulator's frame, or in ``frame`` (the fleet's: its origin is a UAV's home as its GPS
+        put it, metres from the simulator's)."""
         from couav.records import read_record
 
         time.sleep(0.6)  # the records are flushed every 0.5 s
@@ -137,6 +143,9 @@ class World:
         for u in uavs:
             r = read_record(self.truth / f"{u}.truth.csv")
             t, p = np.asarray(r.t, float), r.local_position()
+            if frame is not None:
+                o = r.meta.origin
+                p = p + np.array(frame.to_enu(o["lat"], o["lon"], o["alt"]), float)
             keep = (t >= vt0) & (t <= vt1)
             out[u] = (t[keep], p[keep])
         return out

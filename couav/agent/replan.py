@@ -8,13 +8,15 @@ still in the task. Live positions would differ from agent to agent by the time e
 each survivor starts where its own plan ends (its last target); a survivor without targets
 takes no share.
 
-The lost member's targets from that step on are planned for the survivors with
-:func:`couav.plan.base.plan` (``greedy``: a formation sweep that keeps the link graph connected at
-the task's communication range, verified), starting from those ends, without a return; each
-survivor flies its route's waypoints after its own last target, before its landing. When the
-planner cannot keep the fleet connected from there, each target goes to the survivor whose end
-is nearest (ties by id), flown nearest first: every target is still flown, the connectivity is
-not promised (the result says so).
+The lost member's targets from that step on are planned for the survivors, starting from those
+ends, without a return, keeping the link graph connected at the task's communication range and
+verified: with couav's own planner (:class:`couav.plan.best.BestPlanner`, deterministic: without
+its wall-clock budget, so that every survivor computes the same plan), else with ``greedy`` (a
+formation sweep: always connected, but it first spreads the formation to the full range, a detour
+of hundreds of metres for a few targets). Each survivor flies its route's waypoints after its own
+last target, before its landing. When neither planner can keep the fleet connected from there,
+each target goes to the survivor whose end is nearest (ties by id), flown nearest first: every
+target is still flown, the connectivity is not promised (the result says so).
 """
 
 from __future__ import annotations
@@ -28,7 +30,6 @@ from couav.errors import CouavError, ValidationError
 from couav.geo import GeoPoint, LocalFrame
 from couav.transport.schemas import MemberTargets
 
-ALGO = "greedy"
 NO_RANGE_M = 1e6  # a task without a communication range: connectivity is no constraint
 
 
@@ -69,8 +70,9 @@ def share_of(
     alt = ends[me].alt
     mine = order.index(me)
     try:
-        waypoints = _planned(pts, starts, comm_range_m or NO_RANGE_M)[mine]
-        connected, how = True, f"{ALGO} plan for {len(order)} survivors, connected"
+        algo, routes = _planned(pts, starts, comm_range_m or NO_RANGE_M)
+        waypoints = routes[mine]
+        connected, how = True, f"{algo} plan for {len(order)} survivors, connected"
     except (ValidationError, CouavError) as e:
         waypoints = _nearest(pts, starts)[mine]
         connected, how = False, f"nearest survivor per target (no connected plan: {e})"
@@ -81,7 +83,11 @@ def share_of(
     return Share(tuple(points), len(left), order, connected, how)
 
 
-def _planned(pts: np.ndarray, starts: np.ndarray, comm_range: float) -> list[np.ndarray]:
+def _planned(
+    pts: np.ndarray, starts: np.ndarray, comm_range: float
+) -> tuple[str, list[np.ndarray]]:
+    """The survivors' routes (waypoints after their starts) and the planner that made them."""
+    from couav.plan.best import BestPlanner
     from couav.plan.planners import plan
     from couav.plan.problem import PlanningProblem
 
@@ -94,7 +100,10 @@ def _planned(pts: np.ndarray, starts: np.ndarray, comm_range: float) -> list[np.
         starts=starts,
         tolerance=0.5,
     )
-    routes = plan(problem, ALGO).routes
+    try:
+        algo, routes = "best", BestPlanner(deterministic=True).routes(problem)
+    except CouavError:  # no candidate verified (PlanningFailed): the formation sweep
+        algo, routes = "greedy", plan(problem, "greedy").routes
     out = []
     for i, start in enumerate(starts):
         route: list[np.ndarray] = []
@@ -103,7 +112,7 @@ def _planned(pts: np.ndarray, starts: np.ndarray, comm_range: float) -> list[np.
             if np.linalg.norm(p - (route[-1] if route else start)) > 0.5:
                 route.append(p)
         out.append(np.array(route).reshape(-1, 2))
-    return out
+    return algo, out
 
 
 def _nearest(pts: np.ndarray, starts: np.ndarray) -> list[np.ndarray]:

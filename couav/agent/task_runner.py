@@ -120,6 +120,7 @@ class TaskRunner:
         self._actions: list[TaskAction] = []  # the task's actions, a re-plan's share inserted
         self._index = 0  # the action being flown
         self._extra_at = 0  # where a re-plan's share goes: before the closing landing
+        self._replans: list[asyncio.Task] = []  # re-plans being computed (off the event loop)
 
     # ---- pause and resume --------------------------------------------------------------------
 
@@ -337,10 +338,13 @@ class TaskRunner:
             policy=a.policy if a is not None else self.barrier.policy,
         )
         if a is not None and a.policy == "replan" and a.plan is not None:
-            self._replan(a, lost)
+            task = asyncio.get_running_loop().create_task(self._replan(a, lost))
+            self._replans.append(task)
 
-    def _replan(self, a: TaskAssignment, lost: MemberLost) -> None:
-        """Take this UAV's share of ``lost``'s remaining targets (module docstring)."""
+    async def _replan(self, a: TaskAssignment, lost: MemberLost) -> None:
+        """Take this UAV's share of ``lost``'s remaining targets (module docstring). The plan is
+        computed in a thread (up to a second or two for tens of targets): the agent's status,
+        safety services and commands go on meanwhile, and the closing landing waits for it."""
         from couav.agent.replan import share_of
 
         assert self.barrier is not None
@@ -348,7 +352,9 @@ class TaskRunner:
         # lost waiting at a barrier it had reached: that step's targets are behind it
         start = lost.step + 1 if self.barrier.arrived(lost.uav_id, lost.step) else lost.step
         try:
-            share = share_of(a.plan, lost.uav_id, start, survivors, self.ctx.uav_id, a.comm_range_m)
+            share = await asyncio.to_thread(
+                share_of, a.plan, lost.uav_id, start, survivors, self.ctx.uav_id, a.comm_range_m
+            )
         except Exception as e:  # a planner's failure must not end the task: say so, go on
             log.error("re-plan of %s failed", lost.uav_id, exc_info=e)
             self.ctx.emit_event(
@@ -409,6 +415,10 @@ class TaskRunner:
         async with self.barrier as barrier:
             try:
                 while index < len(self._actions):
+                    if index >= self._extra_at and self._replans:  # a share goes before landing
+                        await asyncio.gather(*self._replans)
+                        self._replans.clear()
+                        continue
                     a = self._actions[index]
                     self._index = index
                     ctx.set_step(assignment.task_id, k)
@@ -453,6 +463,9 @@ class TaskRunner:
                 ctx.set_step(None, None)
                 if self._pause_hold is not None and not self._pause_hold.done():
                     self._pause_hold.cancel()
+                for replanning in self._replans:  # the task ended: its re-plan has no use
+                    replanning.cancel()
+                self._replans.clear()
 
 
 def _closing(actions: list[TaskAction]) -> int:

@@ -246,15 +246,19 @@ class BestPlanner(Planner):
     #: wall-clock budget of the owner search per plan (s); the rest of a plan is bounded work
     polish_seconds = 3.0
 
-    def __init__(self) -> None:
+    def __init__(self, *, deterministic: bool = False) -> None:
+        """``deterministic``: no wall-clock budget, so the same problem gets the same plan in
+        every process that solves it (each agent re-plans a lost member's targets alone, and the
+        survivors' shares must fit together); the polish is then bounded by its passes only."""
         self._notes: dict = {}
         self._deadline: float | None = None
+        self.deterministic = deterministic
 
     def notes(self) -> dict:
         return self._notes
 
     def routes(self, problem: PlanningProblem) -> TimedRoutes:
-        self._deadline = time.perf_counter() + self.polish_seconds
+        self._deadline = None if self.deterministic else time.perf_counter() + self.polish_seconds
         proposals: list[tuple[str, TimedRoutes]] = []
         why: list[str] = []
         for name, make in self._candidates(problem):

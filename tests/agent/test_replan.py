@@ -69,3 +69,44 @@ def test_a_survivor_without_targets_takes_no_share():
     plan = (*PLAN, MemberTargets(uav="uav4", targets=()))
     s = share_of(plan, "uav2", 1, ["uav1", "uav3", "uav4"], "uav4", 60.0)
     assert s.points == () and s.survivors == ("uav1", "uav3")
+
+
+def _length(start, share) -> float:
+    xy = np.vstack([start, enu(share.points)]) if share.points else np.array([start])
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+
+
+def test_the_shares_make_no_detour():
+    """The formation sweep that re-planned before first spread the survivors to the full range
+    (hundreds of metres for three targets); a share is now no longer than one survivor flying every
+    target alone, nearest first (an independent upper bound)."""
+    starts = {"uav1": [0.0, 80.0], "uav3": [40.0, 80.0]}
+    shares = {u: share_of(PLAN, "uav2", 2, ["uav1", "uav3"], u, 200.0) for u in starts}
+    assert all(s.connected and s.how.startswith("best plan") for s in shares.values())
+    assert covered(list(shares.values()), list(starts.values()), 2)
+    pts = [np.array(p, float) for p in ([20, 80], [30, 120], [10, 140])]
+    for u, start in starts.items():
+        here, todo, alone = np.array(start), list(pts), 0.0
+        while todo:
+            k = min(range(len(todo)), key=lambda j: np.linalg.norm(todo[j] - here))
+            alone += float(np.linalg.norm(todo[k] - here))
+            here = todo.pop(k)
+        assert _length(start, shares[u]) <= alone + 1.0, (u, shares[u].points)
+
+
+def test_another_process_computes_the_same_share():
+    """Survivors re-plan each in its own process (on its own companion computer): no wall-clock
+    budget may make their answers differ."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json, tests.agent.test_replan as t; from couav.agent.replan import share_of; "
+        "print(json.dumps(share_of(t.PLAN, 'uav2', 2, ['uav1', 'uav3'], 'uav1', 60.0).points))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    here = share_of(PLAN, "uav2", 2, ["uav1", "uav3"], "uav1", 60.0).points
+    assert [tuple(p) for p in json.loads(out.stdout)] == list(here)

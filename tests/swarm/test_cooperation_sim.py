@@ -429,10 +429,10 @@ def test_a_lost_members_targets_are_replanned_by_the_survivors_and_flown(world):
             fleet.on_event(on_event)
             vt0 = vt_now(fleet)
             report = await fleet.run(task, timeout=180, vehicle_type=world.vehicle_type)
-            return report, events, vt0, vt_now(fleet, ["uav1", "uav3"])
+            return report, events, vt0, vt_now(fleet, ["uav1", "uav3"]), fleet.frame
 
     try:
-        report, events, vt0, vt1 = asyncio.run(go())
+        report, events, vt0, vt1, frame = asyncio.run(go())
     finally:
         world.start_agent("uav2")
     said = [(e.id, e.kind, e.message) for e in events if "replan" in e.kind or "lost" in e.kind]
@@ -440,7 +440,7 @@ def test_a_lost_members_targets_are_replanned_by_the_survivors_and_flown(world):
     assert sorted(report.replanned.get("uav2", [])) == ["uav1", "uav3"], said
     assert report.completed, (report.summary(), said)
     assert not report.not_visited, report.summary()
-    truth = world.truth_between(vt0, vt1, ["uav1", "uav3"])
+    truth = world.truth_between(vt0, vt1, ["uav1", "uav3"], frame)  # the lanes' frame
     for north in (40.0, 70.0):  # uav2's targets of steps 2 and 3
         d = min(
             np.linalg.norm(p[:, :2] - [lane["uav2"], north], axis=1).min()
