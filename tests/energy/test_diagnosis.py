@@ -27,11 +27,8 @@ from .truth import EFFECTS, OUT_OF_VOCABULARY, generate, records, score
 
 SEEDS = {e: 11 + i for i, e in enumerate(EFFECTS)}
 EXTENDED_ENERGY_PCT = 3.0  # the target, one seed per effect (the bench: over seeds)
-# missed on these seeds (measured 2026-12-21 00:50 UTC: 3.13 and 3.16 %): what is left is the
-# time part, the independent navigation's stops (a trapezoid to rest at the point, where couav's
-# jerk-limited controller accelerates out of a stop at 0.8-1.0 of its nominal 1 m/s^2 and lets go
-# within 2 m below 0.5 m/s), 0.5-1 s per stop (docs/fidelity.md, section 3)
-MISSED = {"wind": 3.2, "waypoint_stops": 3.3}
+# missed on this seed (measured 2026-12-21 00:50 UTC: 3.13 %)
+MISSED = {"wind": 3.2}
 
 
 def _diagnose(paths, vehicle_type):

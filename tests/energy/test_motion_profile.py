@@ -48,12 +48,36 @@ def test_takeoff_and_two_stage_landing_speeds():
     assert slow_up.end_s[0] > base.end_s[0] + 4.0
 
 
+@pytest.mark.parametrize("speed", [4.0, 10.0])
+def test_jerk_limited_braking_stops_at_the_point_where_the_sqrt_controller_overshoots(speed):
+    # a stop 100 m out and on: how far past it the vehicle goes before it turns to the next leg
+    def fly_stop(overrides):
+        veh = QUAD.with_overrides({"motion.pass_through": False, **overrides})
+        m = WaypointMission([[0.0, 0.0, 15.0], [100.0, 0.0, 15.0], [100.0, 100.0, 15.0]], speed)
+        tr = fly([veh], [m], dt=0.1, start=[[0.0, 0.0, 15.0]], max_time_s=300)
+        left = [e.time_s for e in tr.events[0] if e.kind == "reached" and e.item == 1][0]
+        x = tr.position[:, 0, 0][tr.t <= left + 1.0]
+        return float(x.max() - 100.0), left
+
+    sqrt_past, sqrt_t = fly_stop({})
+    jerk_past, jerk_t = fly_stop({"motion.jerk_limited_braking": True})
+    assert 0.5 < sqrt_past < 3.5  # passes the point at 1-2.5 m/s (0.7 m at 4 m/s, 3 m at 10)
+    assert jerk_past < 0.4  # let go of at 0.5 m/s half a metre short, it drifts on as it turns
+    # a trapezoid at 1 m/s^2 to rest at the point takes 100 / v + v s; the jerk ramps and the
+    # acceptance radius take a little off and on; overshooting past the radius costs ~3 s
+    assert jerk_t == pytest.approx(100.0 / speed + speed, abs=0.8)
+    if sqrt_past > 2.0:
+        assert sqrt_t > jerk_t + 2.0
+
+
 def test_every_motion_field_is_a_vehicle_type_field_and_bad_values_are_named():
     for path in MOTION_FIELDS:
         group, name = path.split(".")
         assert hasattr(getattr(QUAD, group), name), path
     with pytest.raises(ValidationError, match="motion.pass_through.*true or false"):
         QUAD.with_overrides({"motion.pass_through": "yes"})
+    with pytest.raises(ValidationError, match="motion.jerk_limited_braking.*true or false"):
+        QUAD.with_overrides({"motion.jerk_limited_braking": 1.5})
     with pytest.raises(ValidationError, match="motion.cruise_speed_factor"):
         QUAD.with_overrides({"motion.cruise_speed_factor": 0.0})
     with pytest.raises(ValidationError, match="motion.dwell_s"):

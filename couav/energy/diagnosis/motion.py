@@ -31,6 +31,7 @@ STILL_MPS = 0.3  # slower than this near a stop is standing still
 NEAR_STOP_M = 3.0
 SLOW_NEAR_M = 5.0  # around a stop, slower than SLOW_MPS counts as the stop's time
 SLOW_MPS = 1.0
+OVERSHOOT_M = 0.4  # the model overshooting the stops by this much more than measured: its braking
 DIP_SHARE = 0.6  # a speed below this share of cruise, then back up: a stop or a corner
 
 
@@ -48,6 +49,7 @@ class MotionStats:
     land_low_mps: float = math.nan  # and its last metre and a half
     land_slow_alt_m: float = math.nan  # height where the landing slows to its last speed
     stay_s: float = math.nan  # median time slow around a commanded stop, minus its hold
+    overshoot_m: float = math.nan  # median distance past a commanded stop along its leg, slow
     corner_mps: float = math.nan  # median slowest speed at the waypoints without a hold
     moving_s: float = math.nan  # time moving faster than SLOW_MPS between take-off and landing
     airborne_s: float = math.nan  # take-off to touch-down
@@ -147,7 +149,7 @@ def measure(r: FlightRecord, mission) -> MotionStats:
         stop = (holds > 0) | bool(mission.stop_at_waypoints)
         stop[-1] = True
         s.stops = int(stop.sum())
-        stays, stopped = [], []
+        stays, stopped, past = [], [], []
         for k, w in enumerate(wps):
             d = np.linalg.norm(p[mis] - w, axis=1)
             near = d < NEAR_STOP_M
@@ -160,13 +162,28 @@ def measure(r: FlightRecord, mission) -> MotionStats:
                 # stop costs beyond its commanded hold
                 slow = (d < SLOW_NEAR_M) & (h[mis] < SLOW_MPS)
                 stays.append(_longest_run(t[mis], slow) - holds[k])
+                came_from = wps[k - 1] if k > 0 else p[mis][0]
+                past.append(_past(p[mis][slow], came_from, w))
             elif k < len(wps) - 1:
                 stopped.append(float(np.min(h[mis][d < 2 * NEAR_STOP_M])))
         if stays:
             s.stay_s = float(np.median(stays))
+        past = [x for x in past if np.isfinite(x)]
+        if past:
+            s.overshoot_m = float(np.median(past))
         if stopped:
             s.corner_mps = float(np.median(stopped))
     return s
+
+
+def _past(p: np.ndarray, came_from: np.ndarray, w: np.ndarray) -> float:
+    """How far past the stop ``w`` the slow positions ``p`` around it go, along the leg that
+    came from ``came_from`` (horizontal; NaN for a leg with no horizontal part)."""
+    u = (w - came_from)[:2]
+    n = float(np.hypot(*u))
+    if n < 1.0 or not len(p):
+        return math.nan
+    return float(np.max((p[:, :2] - w[:2]) @ (u / n)))
 
 
 def _longest_run(t: np.ndarray, mask: np.ndarray) -> float:
@@ -371,11 +388,16 @@ def fit_motion(
         if not np.isfinite(r) or abs(math.log(max(r, 1e-3))) < math.log(1 / RELEVANT[cause]):
             return None
         through = bool(r > 1)
-        return (
-            {"motion.pass_through": through},
-            agreement(meas, sims, "corner_mps"),
-            {"pass_through": through},
-        )
+        over, params = {"motion.pass_through": through}, {"pass_through": through}
+        if not through:
+            # how it stops: a vehicle that comes to rest at its stops, where the model overshoots
+            # them, brakes as a jerk-limited profile planned to rest there does (the model's stops
+            # are then flown that way at every waypoint, not only at the holds it saw)
+            d = difference(meas, sims, "overshoot_m")
+            if np.isfinite(d) and d < -OVERSHOOT_M:
+                over["motion.jerk_limited_braking"] = True
+                params["jerk_limited_braking"] = True
+        return over, agreement(meas, sims, "corner_mps"), params
     raise ValueError(cause)
 
 

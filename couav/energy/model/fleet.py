@@ -65,8 +65,9 @@ def _per_vehicle(v, n: int, what: str, lo: float, hi: float, lo_open: bool = Fal
     _K_DRAG,
     _IDLE,
     _YAW_RATE,
+    _BRAKE_JERK,
     _NC,
-) = range(14)
+) = range(15)
 
 
 # On the ground, a target less than this above the estimate does not lift the vehicle (PX4's takeoff
@@ -144,6 +145,7 @@ def _step_fleet(
             c[_POS_GAIN],
             c[_ACCEL_H],
             c[_ACCEL_Z],
+            c[_BRAKE_JERK],
             dt,
         )
         if vel_ff[i, 0] != 0.0 or vel_ff[i, 1] != 0.0 or vel_ff[i, 2] != 0.0:
@@ -341,6 +343,8 @@ class FleetModel:
         self._cp[:, _TILT_ACC] = G * np.tan(self.tilt_max)
         self._cp[:, _IDLE] = self._idle
         self._cp[:, _YAW_RATE] = np.radians(arr(L, "yaw_rate_deg_s"))
+        jerk_limited = np.array([t.motion.jerk_limited_braking for t in self.types], bool)
+        self._cp[:, _BRAKE_JERK] = np.where(jerk_limited, self.jerk, 0.0)
         self.time_s = 0.0
         self.set_mass()
         # State.

@@ -24,6 +24,12 @@ The interface the navigator honours (``couav.energy.model.navigator``):
 - ``corner_accel_factor``: the share of the horizontal acceleration limit a turn through a
   waypoint may use sideways (PX4's MPC_XY_TRAJ_P): the corner speed is
   ``sqrt(factor * accel_h * acceptance_radius * tan(alpha / 2))`` (``corner.py``).
+- ``jerk_limited_braking``: False: a stop is braked for with the square-root controller on the
+  distance alone (ArduPilot's sqrt_controller at ``accel_h``), which the jerk-limited reference
+  follows late: the vehicle passes the point at 1-2.5 m/s, overshoots it by 0.7-3 m at 4-10 m/s
+  and comes back when that is outside the acceptance radius. True: no faster than the speed from
+  which a braking limited by ``accel_h`` and ``limits.jerk_mps3`` stops at the point (PX4's
+  ``computeMaxSpeedFromDistance``): it stops there, as a trajectory planned to rest does.
 - ``takeoff_speed_mps``: climb speed of the take-off (None: ``limits.speed_up_mps``).
 - ``land_speed_high_mps`` above ``land_alt_low_m``: a two-stage landing (ArduCopter LAND_SPEED_HIGH
   and LAND_ALT_LOW, PX4 MPC_LAND_ALT1); None: the whole descent at ``limits.land_speed_mps``.
@@ -45,6 +51,7 @@ class MotionProfile:
     dwell_s: float = 0.0  # s: added to the hold of every stop
     pass_through: bool = True  # a waypoint without a hold is flown through (False: stop at it)
     corner_accel_factor: float = 0.5  # lateral acceleration in a turn / accel_h (MPC_XY_TRAJ_P)
+    jerk_limited_braking: bool = False  # brake for a stop as a jerk-limited profile (no overshoot)
     takeoff_speed_mps: float | None = None  # None: limits.speed_up_mps
     land_speed_high_mps: float | None = None  # above land_alt_low_m; None: limits.land_speed_mps
     land_alt_low_m: float = 10.0
@@ -56,6 +63,7 @@ MOTION_FIELDS = (
     "motion.dwell_s",
     "motion.pass_through",
     "motion.corner_accel_factor",
+    "motion.jerk_limited_braking",
     "motion.takeoff_speed_mps",
     "motion.land_speed_high_mps",
     "motion.land_alt_low_m",
