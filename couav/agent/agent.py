@@ -511,6 +511,7 @@ class Agent:
             home_alt=home.alt if home else None,
             avoids=self.guard.avoids,
             held=self.guard.held,
+            pace=self.guard.pace,
             **self._target_fields(),
         )
 

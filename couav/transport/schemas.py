@@ -155,6 +155,16 @@ class Status(Message, tag="status"):
     held: Annotated[Text200, doc("why its agent's safety services hold or steer it now")] | None = (
         None
     )
+    pace: (
+        Annotated[
+            SpeedReading,
+            doc(
+                "m/s its agent's connectivity service slows its leg to, to keep the fleet's links "
+                "(it still flies to its target; peers project it at this speed); None: not paced"
+            ),
+        ]
+        | None
+    ) = None
 
 
 class Command(Message, tag="command"):

@@ -350,6 +350,72 @@ def test_a_move_that_would_disconnect_is_refused_or_held_and_released_when_follo
     assert svc.decide(me, others, goto((100, 0)), 2.0).go
 
 
+def fly_linked(moves, comm, horizon=10.0, period=0.5, t_max=200.0):
+    """Point masses flying straight at their speeds, each agent's connectivity service deciding
+    at its status period from the others' last statuses (a held peer reported standing, a paced
+    one at its pace, as :class:`PeerTable` reads them). Returns (when all were at their targets,
+    or None; whether the link graph held at every step; the verdicts seen)."""
+    ids = list(moves)
+    p = np.array([moves[u][0] for u in ids], float)
+    tgt = np.array([moves[u][1] for u in ids], float)
+    want = np.array([moves[u][2] for u in ids], float)
+    svc = {u: ConnectivityMaintenance(ConnectivityConfig(comm_range_m=comm, horizon_s=horizon))
+           for u in ids}  # fmt: skip
+    fly_at, held = want.copy(), np.zeros(len(ids), bool)
+    seen_verdicts, linked, t, dt = set(), True, 0.0, 0.05
+    next_decision = 0.0
+    while t < t_max:
+        if t >= next_decision:
+            next_decision += period
+            status = (p.copy(), fly_at.copy(), held.copy())
+            for i, u in enumerate(ids):
+                others = [j for j in range(len(ids)) if j != i]
+                sp, ss, sh = status
+                pe = peers([ids[j] for j in others], [sp[j] for j in others],
+                           target=[tgt[j] for j in others], speed=[ss[j] for j in others],
+                           held=[sh[j] for j in others])  # fmt: skip
+                d = svc[u].decide(own(p[i]), pe, goto(tgt[i], want[i]), t)
+                seen_verdicts.add(d.verdict)
+                held[i] = d.verdict == "hold"
+                fly_at[i] = 0.0 if held[i] else (d.speed if d.verdict == "pace" else want[i])
+        step = tgt - p
+        dist = np.linalg.norm(step, axis=1)
+        move = np.minimum(dist, fly_at * dt)
+        p += (
+            np.where(dist[:, None] > 1e-9, step / np.maximum(dist, 1e-9)[:, None], 0)
+            * move[:, None]
+        )
+        linked &= connected(p, comm)
+        t += dt
+        if (dist < 0.5).all():
+            return t, linked, seen_verdicts
+    return None, linked, seen_verdicts
+
+
+def test_a_uav_sent_ahead_of_those_it_must_keep_in_range_is_paced_with_them_not_deadlocked():
+    """The planned move of tests/swarm/test_cooperation_sim.py: three UAVs 20 m apart in a line,
+    range 30 m; the middle one is sent 45 m north at 5 m/s, its neighbours 30 m at 1.5 m/s (where
+    they end, its target is 25 m from each). Held, it waited for them while they, projecting it
+    standing, waited for it; paced, it flies with them and everyone arrives, linked throughout."""
+    moves = {
+        "uav1": ((-30, -40), (-30, -10), 1.5),
+        "uav2": ((-10, -40), (-10, 5), 5.0),
+        "uav3": ((10, -40), (10, -10), 1.5),
+    }
+    arrived, linked, verdicts = fly_linked(moves, 30.0)
+    assert arrived is not None and arrived < 45.0, verdicts
+    assert linked and "pace" in verdicts
+    # holds alone (no pace): the deadlock this replaced
+    import couav.agent.services.connectivity as con
+
+    paces, con.PACES = con.PACES, ()
+    try:
+        arrived, linked, verdicts = fly_linked(moves, 30.0, t_max=120.0)
+    finally:
+        con.PACES = paces
+    assert arrived is None and "hold" in verdicts
+
+
 def test_a_fleet_already_apart_is_not_frozen():
     svc = ConnectivityMaintenance(ConnectivityConfig(comm_range_m=40.0))
     assert svc.decide(own((0, 0)), peers(["a"], [(100, 0)]), goto((200, 0)), 0.0).go

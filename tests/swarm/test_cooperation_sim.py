@@ -43,8 +43,8 @@ pytestmark = pytest.mark.slow
 # make test flies the encounters, the couav cmd goto refused for connectivity and the task fence
 # held at the fence (the issue's list); make test-extended the rest, beyond the suite's budget: the
 # hovering UAV stepping aside (14 s) and the pushed one brought back (6 s), which passed in every
-# run since 00:15 UTC 2026-12-21, the planned move held for connectivity and the re-plan of a lost
-# member (~45 s each)
+# run since 00:15 UTC 2026-12-21, the planned move paced for connectivity and the re-plan of a lost
+# member (~35 s each; both pass since 03:00 UTC 2026-12-21, after the pace and the re-plan fixes)
 EXTENDED = pytest.mark.extended
 
 SPEEDUP = 5.0
@@ -169,8 +169,9 @@ def test_a_planned_move_inside_a_task_that_would_break_the_link_is_held_until_it
     """The task gives the range (``comm_range_m``, 30 m): from their parking spots 20 m apart,
     uav2 is sent 45 m north at 5 m/s while uav1 and uav3 on either side follow 30 m at 1.5 m/s
     (where they end, uav2's target is 25 m from each). Flown as planned uav2 would leave the range
-    of both some 22 m ahead of them; its agent holds it (the task stays alive) until the others
-    have come near enough, and the link graph never comes apart."""
+    of both some 22 m ahead of them; its agent paces it (held, it waited for them while they,
+    seeing it stand, waited for it: the deadlock this test found), everyone arrives and the link
+    graph never comes apart."""
     asyncio.run(_park(world))
     comm = 30.0
     moves = {"uav1": (30.0, 1.5), "uav2": (45.0, 5.0), "uav3": (30.0, 1.5)}
@@ -223,8 +224,11 @@ def test_a_planned_move_inside_a_task_that_would_break_the_link_is_held_until_it
         (e.id, e.kind, e.message) for e in events if "connectivity" in e.kind or "task" in e.kind
     ]
     assert report.completed, (report.summary(), said)
-    holds = [e for e in events if e.kind == "connectivity_hold"]
-    assert holds and holds[0].id == "uav2" and holds[0].data["task"] == report.task_id, said
+    paces = [e for e in events if e.kind == "connectivity_pace"]
+    assert paces and paces[0].id == "uav2" and paces[0].data["task"] == report.task_id, said
+    # the ones it must keep in range never stand waiting for it (uav2 itself may be held for the
+    # moment its step starts before theirs: they are not moving yet, no pace keeps the links)
+    assert not any(e.kind == "connectivity_hold" and e.id != "uav2" for e in events), said
     assert any(e.kind == "connectivity_clear" and e.id == "uav2" for e in events), said
     from couav.agent.services.connectivity import connected
 

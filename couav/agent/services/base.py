@@ -12,8 +12,9 @@ its origin), every time in vehicle seconds. ``decide`` does no I/O; a service ma
 memory between calls (hysteresis, how often it re-issued a target), nothing else. Services that
 can refuse a new command before it is accepted also implement ``admit(own, peers, intent)``.
 
-A :class:`Decision` is one of: go on (:data:`GO`), hold with a reason, sidestep to a point (fly
-there now instead, at a speed), refuse with a reason, or a fence action. The guard
+A :class:`Decision` is one of: go on (:data:`GO`), hold with a reason, pace (fly on to the same
+target, slower), sidestep to a point (fly there now instead, at a speed), refuse with a reason, or
+a fence action. The guard
 (:mod:`couav.agent.services.guard`) combines the services' decisions and flies the result.
 """
 
@@ -26,7 +27,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-Verdict = Literal["go", "hold", "sidestep", "refuse", "fence", "reissue", "unrecoverable"]
+Verdict = Literal["go", "hold", "pace", "sidestep", "refuse", "fence", "reissue", "unrecoverable"]
 IntentKind = Literal["none", "hold", "goto", "follow", "autopilot"]
 """``none``: on the ground or nothing commanded; ``hold``: hover at ``target``; ``goto``: fly
 straight to ``target`` at ``speed``; ``follow``: a point of a trajectory (``target``, moving at
@@ -147,8 +148,9 @@ class Intent:
 
 @dataclass(frozen=True, slots=True)
 class Decision:
-    """A service's answer: go on, hold, sidestep to ``point`` at ``speed``, refuse, a fence
-    action, or (divergence) re-issue the intent / give up on it."""
+    """A service's answer: go on, hold, pace (on to ``point``, the intent's target, at the slower
+    ``speed``), sidestep to ``point`` at ``speed``, refuse, a fence action, or (divergence)
+    re-issue the intent / give up on it."""
 
     verdict: Verdict = "go"
     by: str = ""  # the service's name

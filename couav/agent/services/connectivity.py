@@ -3,12 +3,18 @@
 A link joins two UAVs within the communication range. Every agent looks ahead along every UAV's
 commanded leg (its own intent; each peer's reported target and speed, or where it is when it
 reports none or is held) and, when the graph would come apart within the horizon, computes the
-same greedy set of UAVs to hold (:func:`runaways`: first the one whose hold alone keeps the graph
-together longest, then the one running away from the others fastest, ties by id) from the same
-statuses; an agent in that set holds its own UAV, and goes on once the look-ahead with it moving
-stays connected (:func:`may_release`). A new command whose target would leave the fleet
-disconnected where everyone is headed is refused before it is accepted (:meth:`admit`). A fleet
-already apart is reported, not frozen: holding would not join it.
+same greedy set of UAVs to restrain (:func:`runaways`: first the one whose hold alone keeps the
+graph together longest, then the one running away from the others fastest, ties by id) from the
+same statuses; an agent in that set restrains its own UAV, and goes on at its speed once the
+look-ahead with it moving at that speed stays connected. Restraining a go-to is **pacing** where it
+can be: the UAV flies on to its target at the fastest of a few fractions of its speed that keeps
+the look-ahead connected (its status says ``pace``, and its peers project it at that pace, not
+standing), and a hold only where no pace does. A UAV sent farther than the others it must keep in
+range thus moves with them: held, it would wait for them while they, projecting it standing,
+waited for it (a deadlock; measured on three UAVs in ``tests/swarm/test_cooperation_sim.py``).
+A new command whose target would leave the fleet disconnected where everyone is headed is refused
+before it is accepted (:meth:`admit`). A fleet already apart is reported, not frozen: holding would
+not join it.
 
 The graph functions take plain arrays: positions ``(n, 2)``, targets ``(n, 2)`` (NaN: none),
 speeds ``(n,)``, a held mask; index 0 is this UAV.
@@ -24,6 +30,9 @@ from couav.agent.services.base import GO, Decision, Intent, Own, Peers
 from couav.agent.services.config import ConnectivityConfig
 
 DT_S = 0.5  # look-ahead step, vehicle s
+PACES = (0.8, 0.6, 0.45, 0.3, 0.2, 0.12)  # fractions of its speed a restrained go-to may fly at
+MIN_PACE_MPS = 0.3  # slower than this is a hold
+PACE_HORIZON_MAX_S = 120.0  # how far a pace's look-ahead runs at most (vehicle s)
 
 
 def adjacency(pos: np.ndarray, comm_range: float) -> np.ndarray:
@@ -177,11 +186,35 @@ class ConnectivityMaintenance:
             if first_disconnection(pos, target, speed, held, r, h) is None:
                 self.holding = False
                 return GO
-            return self._hold(pos, r)
+            return self._restrain(intent, pos, target, speed, held, r)
         if own.uav_id in runaways(ids, pos, target, speed, held, r, h):
             self.holding = True
-            return self._hold(pos, r)
+            return self._restrain(intent, pos, target, speed, held, r)
         return GO
+
+    def _restrain(self, intent: Intent, pos, target, speed, held, r: float) -> Decision:
+        """The fastest pace of :data:`PACES` at which the whole leg stays connected (the
+        look-ahead runs until this UAV arrives at that pace: a pace that only puts the break
+        beyond the horizon would creep to it), else a hold."""
+        if intent.kind == "goto" and intent.target is not None:
+            left = float(np.linalg.norm(target[0] - pos[0]))
+            for f in PACES:
+                paced = speed.copy()
+                paced[0] = speed[0] * f
+                if paced[0] < MIN_PACE_MPS:
+                    break
+                h = min(max(self.config.horizon_s, left / paced[0] + DT_S), PACE_HORIZON_MAX_S)
+                if first_disconnection(pos, target, paced, held, r, h) is None:
+                    return Decision(
+                        "pace",
+                        self.name,
+                        f"slowed to {paced[0]:.1f} m/s: at {speed[0]:g} m/s its move would "
+                        f"disconnect the fleet (range {r:g} m)",
+                        point=np.asarray(intent.target, float).copy(),
+                        speed=float(paced[0]),
+                        data={"comm_range_m": r, "speed_mps": round(float(paced[0]), 2)},
+                    )
+        return self._hold(pos, r)
 
     def _hold(self, pos: np.ndarray, r: float) -> Decision:
         return Decision(

@@ -148,6 +148,12 @@ class Guard:
         d = self.decision
         return None if d.go else f"{d.by}: {d.reason}"[:200]
 
+    @property
+    def pace(self) -> float | None:
+        """The speed connectivity slows its go-to to now (m/s), None when not paced."""
+        d = self.decision
+        return d.speed if d.verdict == "pace" else None
+
     def held_s(self) -> float:
         """Vehicle seconds the guard has held or steered the UAV so far."""
         return self._held_vt
@@ -333,6 +339,7 @@ class Guard:
             return GO
         now = own.vt
         holds: list[Decision] = []
+        pace: Decision | None = None
         if self.connectivity is not None:
             self.connectivity.comm_range = self._comm_range()
             d = self.connectivity.decide(own, self._linked(peers), intent, now)
@@ -342,6 +349,7 @@ class Guard:
                 holds.append(d)
             else:
                 self._con_since = None
+                pace = d if d.verdict == "pace" else None
         if self.geofence is not None:
             d = self.geofence.decide(own, peers, intent, now)
             if d.verdict in ("hold", "fence"):
@@ -353,6 +361,10 @@ class Guard:
             if self._hold_point is None:
                 self._hold_point = own.pos.copy()
             effective = Intent("hold", self._hold_point, None, None, None, "hold", intent.since_vt)
+        elif pace is not None:  # the same leg, slower: collision avoidance judges that
+            effective = Intent(
+                "goto", intent.target, pace.speed, None, intent.start, intent.what, intent.since_vt
+            )
         if self.collision is not None:
             d = self.collision.decide(own, peers, effective, now)
             if not d.go:
@@ -369,6 +381,8 @@ class Guard:
         if holds:
             return holds[0]
         self._hold_point = None
+        if pace is not None:
+            return pace
         if self.divergence is not None and self.decision.go:
             d = self.divergence.decide(own, peers, intent, now)
             if not d.go:
@@ -433,8 +447,11 @@ class Guard:
         old = self.decision
         self.decision = new
         was_hold, is_hold = old.verdict == "hold", new.verdict == "hold"
-        if new.verdict in ("hold", "sidestep") and (old.verdict, old.by) != (new.verdict, new.by):
-            kind = f"{new.by}_hold" if is_hold else f"{new.by}_avoid"
+        if new.verdict in ("hold", "pace", "sidestep") and (old.verdict, old.by) != (
+            new.verdict,
+            new.by,
+        ):
+            kind = f"{new.by}_" + {"hold": "hold", "pace": "pace"}.get(new.verdict, "avoid")
             self._emit(
                 kind,
                 "warning" if is_hold else "info",

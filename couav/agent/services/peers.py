@@ -74,9 +74,12 @@ class PeerTable:
             row[_TLAT] = st.target_lat if has_target else math.nan
             row[_TLON] = st.target_lon if has_target else math.nan
             row[_TALT] = st.target_alt if has_target and st.target_alt is not None else math.nan
-            row[_TSPEED] = st.target_speed if st.target_speed is not None else math.nan
+            # a paced peer flies on to its target at its pace; only a held one stays where it is
+            speed = st.pace if st.pace is not None else st.target_speed
+            row[_TSPEED] = speed if speed is not None else math.nan
             fl = self._flags[i]
-            fl[0], fl[1], fl[2] = st.in_air, st.avoids, st.held is not None or st.paused
+            held = (st.held is not None and st.pace is None) or st.paused
+            fl[0], fl[1], fl[2] = st.in_air, st.avoids, held
             self._task[i], self._step[i] = st.task, st.step
             self.updates += 1
 
