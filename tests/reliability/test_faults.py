@@ -1,5 +1,5 @@
 """Faults with real processes (the bench's scenarios, shorter): the router killed, a silent
-partition that heals (policy continue and abort), a one-minute soak. bench/reliability.py runs them
+partition that heals (policy continue and abort), a 20-second soak. bench/reliability.py runs them
 at full length and prints the figures."""
 
 from __future__ import annotations
@@ -57,12 +57,14 @@ def test_partition_with_policy_abort_aborts_and_stays_aborted_when_it_heals(benc
     )  # arriving again after the heal: aborted at once, not resumed
 
 
-def test_minute_soak_loses_nothing(bench, tmp_path):
-    r = bench.run_soak(tmp_path, seconds=60.0, n_uavs=20, per_process=10)
-    assert r["soak_messages_expected"] == 20 * 600 and r["soak_events_expected"] == 20 * 60
+def test_a_soak_loses_nothing(bench, tmp_path):
+    """20 UAVs' statuses at 10 Hz and events at 1 Hz for 20 s (the minute's soak with its memory
+    figure is bench/reliability.py's: docs/benchmarks.md)."""
+    r = bench.run_soak(tmp_path, seconds=20.0, n_uavs=20, per_process=10)
+    assert r["soak_messages_expected"] == 20 * 200 and r["soak_events_expected"] == 20 * 20
     assert r["soak_messages_lost"] == 0 and r["soak_duplicates"] == 0, r
     assert r["soak_events_lost"] == 0 and r["soak_event_duplicates"] == 0, r
-    assert r["soak_messages_received"] >= 20 * 590, (
+    assert r["soak_messages_received"] >= 20 * 190, (
         r
     )  # the first messages may go before links are up, no more
     assert r["soak_memory_growth_pct"] < 5.0, r
