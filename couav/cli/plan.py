@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from couav.errors import ValidationError, check_number
+from couav.swarm.plan_task import LAYER_M
 
 DEFAULT_ORIGIN = (
     "47.397742,8.545594,488"  # PX4 SITL's default home (Zurich), used when no --origin is given
@@ -150,8 +151,8 @@ def register(sub) -> None:
         "--layer",
         metavar="M",
         type=float,
-        default=3.0,
-        help="altitude step between UAVs in the .plan files (m, default 3)",
+        default=LAYER_M,
+        help=f"altitude step between UAVs in the .plan files (m, default {LAYER_M:g})",
     )
     p.add_argument(
         "--origin",

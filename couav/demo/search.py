@@ -55,7 +55,7 @@ from couav.supervise import Supervisor
 from couav.swarm.distribute import run_task
 from couav.swarm.energy_gate import EnergyRefused, energy_gate
 from couav.swarm.fleet import Fleet
-from couav.swarm.plan_task import task_from_steps, task_from_trajectories
+from couav.swarm.plan_task import LAYER_M, task_from_steps, task_from_trajectories
 from couav.swarm.task import TaskGeofence
 from couav.swarm.task_file import dump_task
 from couav.transport import keys
@@ -85,7 +85,7 @@ class DemoOptions:
         5.0  # planned links stay this much shorter than the range (GPS, tracking, altitude layers)
     )
     alt: float = 10.0  # lowest flight altitude above home, m
-    layer: float = 3.0  # altitude step between UAVs, so that crossing routes never meet, m
+    layer: float = LAYER_M  # altitude step between UAVs, so that crossing routes never meet, m
     spacing: float = 10.0  # metres between vehicles on the ground
     visit_radius: float = (
         2.0  # a target counts as visited when a flown track passes this close (GPS-class)

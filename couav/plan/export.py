@@ -103,7 +103,7 @@ def qgc_plan(
     uav: int,
     frame: LocalFrame,
     altitude_m: float = 20.0,
-    altitude_step_m: float = 3.0,
+    altitude_step_m: float = 3.0,  # couav.swarm.plan_task.LAYER_M: wider than the collision band
 ) -> dict:
     """One UAV's route as a QGroundControl plan document that an autopilot flies as planned.
 

@@ -23,6 +23,10 @@ from couav.swarm.validate import validate_task
 from couav.transport.actions import TaskAction, TaskGoto, TaskLand, TaskTakeoff, TaskTrajectory
 
 MIN_SPEED = 0.2  # m/s: below this an autopilot's speed setpoint means little; such legs are waits
+LAYER_M = 3.0
+"""Altitude step between UAVs: wider than the agents' collision band (``vertical_sep_m`` 1 +
+``altitude_uncertainty_m`` 1, :mod:`couav.agent.services.config`), so that crossing routes on
+neighbouring layers are no conflict; at 2 m they were, and the UAVs sidestepped each other."""
 
 
 def task_from_steps(
@@ -31,7 +35,7 @@ def task_from_steps(
     origin: GeoPoint,
     *,
     alt_m: float = 10.0,
-    layer_m: float = 2.0,
+    layer_m: float = LAYER_M,
     name: str = "search",
     policy: str = "abort",
     geofence: TaskGeofence | None = None,
@@ -122,7 +126,7 @@ def task_from_trajectories(
     origin: GeoPoint,
     *,
     alt_m: float = 10.0,
-    layer_m: float = 2.0,
+    layer_m: float = LAYER_M,
     name: str = "search",
     policy: str = "abort",
     geofence: TaskGeofence | None = None,
