@@ -55,6 +55,32 @@ def test_sliding_target_stops_at_every_waypoint_and_holds():
         assert v[k] < 0.6  # arrived slow (the navigator's arrival speed), then held
 
 
+def test_take_off_is_a_sliding_leg_that_slows_into_the_altitude():
+    # GUIDED's take-off is a wp_nav leg (guided_takeoff_start -> set_wp_destination): the target
+    # climbs at up to 2 x WPNAV_ACCEL_Z to WPNAV_SPEED_UP and slows on v = sqrt(4 a d) to the
+    # altitude; the field logs' NTUN target climbs so (2.0 / 2.8 / 3.0 m at 0 / 0.5 / 1 s)
+    from couav.energy.model.navigator import FleetNavigator
+
+    veh = load_vehicle_type("quad-3s")
+    m = WaypointMission([[0.0, 0.0, 10.0], [20.0, 0.0, 10.0]], speed_mps=4.0, hold_s=[0.1, 0.1])
+    tr = fly([veh], [m], dt=0.05, max_time_s=120, navigator=LeashNavigator)
+    direct = fly([veh], [m], dt=0.05, max_time_s=120, navigator=FleetNavigator)
+    done = next(e.time_s for e in tr.events[0] if e.kind == "takeoff_done")
+    up = tr.t < done
+    tz = tr.target[up, 0, 2]
+    rate = np.diff(tz) / np.diff(tr.t[up])
+    assert tz[0] < 0.5 and tz[-1] == pytest.approx(10.0, abs=0.01)  # slid from the ground
+    assert rate.max() == pytest.approx(veh.limits.speed_up_mps, rel=0.02)
+    assert np.max(np.diff(rate)) / 0.05 <= 2.0 * veh.limits.accel_z_mps2 + 1e-6
+    # near the top the target slows on the square-root law (never under 0.5 m/s)
+    near = (10.0 - tz[:-1] < 1.0) & (10.0 - tz[:-1] > 0.1)
+    to_go = 10.0 - tz[:-1][near]
+    assert np.all(rate[near] <= np.sqrt(4.0 * veh.limits.accel_z_mps2 * to_go) + 0.1)
+    # the vehicle that follows such a target takes longer to reach the altitude than one handed it
+    d_done = next(e.time_s for e in direct.events[0] if e.kind == "takeoff_done")
+    assert done > d_done + 0.3
+
+
 def _target_path():
     """A target that slides 0 -> 40 m east, stands 2 s, slides on to 80 m along the same line (a
     stop a corner search cannot see), stands 2 s, then turns north to (80, 40)."""

@@ -186,7 +186,9 @@ class LeashNavigator(FleetNavigator):
     """A :class:`FleetNavigator` whose mission legs are flown with ArduCopter's sliding target.
 
     Arrival and holds are the base navigator's: once the target has reached a stop, the vehicle
-    must come inside the acceptance radius and slow down, then it holds."""
+    must come inside the acceptance radius and slow down, then it holds. The take-off is such a
+    leg too, straight up (GUIDED's take-off sets a wp_nav destination): it is done once the
+    target has reached the altitude and the vehicle is within 0.5 m of it."""
 
     def __init__(self, fleet: FleetModel, disarm_on_land: bool = True, vehicles=None) -> None:
         """``vehicles``: indices (or a mask) of the vehicles flown this way, the others as the base
@@ -201,6 +203,43 @@ class LeashNavigator(FleetNavigator):
         self._legs: list[LeashLeg | None] = [None] * n
         self._sliding = np.zeros(n, bool)  # a leg whose target has not reached its end
 
+    def start(self, i: int, mission, item: int = 0) -> None:
+        super().start(i, mission, item)
+        if self._use[i] and self.phase[i] == Phase.TAKEOFF:
+            # GUIDED's take-off is a wp_nav leg too (guided_takeoff_start: set_wp_destination to
+            # the take-off altitude): the target climbs at WPNAV_SPEED_UP and slows on the
+            # square-root law into the altitude, and the vehicle follows it
+            f = self.fleet
+            t = f.types[i]
+            climb = t.motion.takeoff_speed_mps or t.limits.speed_up_mps
+            ground = f.position[i] + f.estimate_error[i]
+            self._start_leg(
+                i, ground, f.target[i].copy(), float(f.default_speed_h[i]), speed_up=climb
+            )
+
+    def _start_leg(
+        self, i: int, origin, dest, speed_h: float, stop: bool = True, speed_up=None
+    ) -> None:
+        f = self.fleet
+        lim = f.types[i].limits
+        leg = LeashLeg(
+            origin,
+            dest,
+            f.velocity[i],
+            speed_h=speed_h,
+            speed_up=speed_up or lim.speed_up_mps,
+            speed_down=lim.speed_down_mps,
+            accel_h=lim.accel_h_mps2,
+            accel_z=lim.accel_z_mps2,
+            kp=f.types[i].controller.pos_gain,
+            stop=stop,
+        )
+        self._legs[i] = leg
+        self._sliding[i] = leg.sliding
+        f.goto(i, leg.origin, speed_h=speed_h)
+        if not leg.sliding:
+            f.goto(i, leg.dest, speed_h=speed_h)
+
     def _goto_item(self, i: int, k: int) -> None:
         if not self._use[i]:
             super()._goto_item(i, k)
@@ -209,42 +248,29 @@ class LeashNavigator(FleetNavigator):
         f = self.fleet
         self.item[i] = k
         self._set_phase(i, Phase.MISSION)
-        lim = f.types[i].limits
-        speed_h = float(plan.speeds[k])
-        leg = LeashLeg(
-            f.target[i].copy(),  # the controller's current target, as AC_WPNav takes it
-            plan.wps[k],
-            f.velocity[i],
-            speed_h=speed_h,
-            speed_up=lim.speed_up_mps,
-            speed_down=lim.speed_down_mps,
-            accel_h=lim.accel_h_mps2,
-            accel_z=lim.accel_z_mps2,
-            kp=f.types[i].controller.pos_gain,
-            stop=bool(plan.stop[k]),
+        # the controller's current target is the leg's origin, as AC_WPNav takes it
+        self._start_leg(
+            i, f.target[i].copy(), plan.wps[k], float(plan.speeds[k]), stop=bool(plan.stop[k])
         )
-        self._legs[i] = leg
-        self._sliding[i] = leg.sliding
-        f.goto(i, leg.origin, speed_h=speed_h)
-        if not leg.sliding:
-            f.goto(i, leg.dest, speed_h=speed_h)
 
     def _advance(self, i: int, dt: float) -> None:
         f = self.fleet
         leg = self._legs[i]
         target = leg.advance(f.position[i] + f.estimate_error[i], f.velocity[i], dt)
         self._sliding[i] = leg.sliding
-        f.goto(i, target, speed_h=float(self._plans[i].speeds[int(self.item[i])]))
+        climb = leg.speed_up if self.phase[i] == Phase.TAKEOFF else None
+        f.goto(i, target, speed_h=float(self._plans[i].speeds[int(self.item[i])]), speed_up=climb)
 
     def step(self, dt: float) -> bool:
-        mission = np.flatnonzero(self._sliding & (self.phase == int(Phase.MISSION)))
+        flying = (self.phase == int(Phase.MISSION)) | (self.phase == int(Phase.TAKEOFF))
+        mission = np.flatnonzero(self._sliding & flying)
         for i in mission:
             self._advance(int(i), dt)
         return super().step(dt)
 
     def _step_one(self, i: int, dist: float, speed: float, dt: float) -> None:
-        if self.phase[i] == Phase.MISSION and self._sliding[i]:
-            return  # the target is still on its way to the waypoint
+        if self.phase[i] in (Phase.MISSION, Phase.TAKEOFF) and self._sliding[i]:
+            return  # the target is still on its way to the waypoint or the altitude
         super()._step_one(i, dist, speed, dt)
 
 
