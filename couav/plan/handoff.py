@@ -64,44 +64,59 @@ def _schedule(st: np.ndarray, syncs: list[int], speed: float, t0: float = 0.0) -
     (the longest path at nominal speed, the others slower), so nobody waits at
     intermediate waypoints. A one-step window is exactly the planned lockstep.
     """
-    m = st.shape[1]
-    rows = [[[t0, *st[0, j]]] for j in range(m)]
+    times = [np.full((1, st.shape[1]), t0)]
     t = t0
     for a, b in zip(syncs[:-1], syncs[1:]):
         seg = np.linalg.norm(np.diff(st[a : b + 1], axis=0), axis=2)  # (b-a, m)
         total = seg.sum(axis=0)
         T = float(total.max()) / speed
-        for j in range(m):
-            frac = (
-                np.cumsum(seg[:, j]) / total[j]
-                if total[j] > 0
-                else np.arange(1, b - a + 1) / (b - a)
-            )
-            for k in range(b - a):
-                rows[j].append([t + frac[k] * T, *st[a + k + 1, j]])
+        frac = np.where(
+            total > 0,
+            np.cumsum(seg, axis=0) / np.where(total > 0, total, 1.0),
+            (np.arange(1, b - a + 1) / (b - a))[:, None],
+        )
+        times.append(t + frac * T)
         t += T
-    return TimedRoutes(tuple(Route(np.array(r)) for r in rows))
+    tt = np.concatenate(times)  # (K, m)
+    return TimedRoutes(
+        tuple(Route(np.column_stack([tt[:, j], st[: len(tt), j]])) for j in range(st.shape[1]))
+    )
 
 
 def flight_steps(problem: PlanningProblem, routes: TimedRoutes) -> FlightSteps:
-    """Waypoints and the fewest sync points (greedy, longest windows first) that keep the fleet
-    connected."""
+    """Waypoints and few sync points (longest windows first) that keep the fleet connected.
+
+    From each sync point the next is searched by doubling the window until one fails the exact
+    connectivity check, then halving between the last that passed and the first that failed:
+    a handful of checks per sync point, not one per station (each check of a 100-UAV window
+    costs its breakpoints x 4,950 pairs). Every window chosen passed the check.
+    """
     st = _drop_repeats(common_stations(routes))
     K = len(st)
+
+    def connected(a: int, b: int) -> bool:  # the fleet flies stations a..b unsynchronised
+        if b <= a + 1 or problem.n_uavs == 1:
+            return True  # one step is the planned lockstep
+        trial = _schedule(st[a : b + 1], [0, b - a], problem.speed)
+        return connected_throughout(trial, problem.comm_range, problem.connectivity)
+
     syncs = [0]
     a = 0
     while a < K - 1:
-        b = min(a + 1, K - 1)
-        nxt = min(a + MAX_WINDOW, K - 1)
-        while b < nxt:
-            trial = _schedule(st[a : b + 2], [0, b + 1 - a], problem.speed)
-            if problem.n_uavs > 1 and not connected_throughout(
-                trial, problem.comm_range, problem.connectivity
-            ):
+        last = min(a + MAX_WINDOW, K - 1)
+        good, step = a + 1, 1
+        bad = last + 1
+        while good < last:
+            e = min(good + step, last)
+            if not connected(a, e):
+                bad = e
                 break
-            b += 1
-        syncs.append(b)
-        a = b
+            good, step = e, 2 * step
+        while bad - good > 1:
+            mid = (good + bad) // 2
+            good, bad = (mid, bad) if connected(a, mid) else (good, mid)
+        syncs.append(good)
+        a = good
     sched = _schedule(st, syncs, problem.speed)
     wps = tuple(np.array(r.waypoints) for r in _schedule(st, list(range(K)), problem.speed))
     return FlightSteps(wps, tuple(syncs), problem.speed, sched, routes.duration_s)

@@ -187,32 +187,27 @@ def _check_coverage(problem: PlanningProblem, routes: TimedRoutes) -> list[Viola
     return out
 
 
+def _graphs_ok(n: int, row: np.ndarray, links: np.ndarray, m: int, mode: str) -> np.ndarray:
+    """For ``n`` link graphs given as one edge list (``links[i]`` belongs to graph ``row[i]``):
+    is each connected / everyone partnered.
+
+    All graphs are one block-diagonal graph of ``n * m`` nodes, searched by scipy at once: a
+    plan's check asks this of thousands of moments, and one search each (or a label propagation
+    in Python) took minutes at 100 UAVs.
+    """
+    a, b = links[:, 0] + row * m, links[:, 1] + row * m
+    if mode == "pairwise":
+        deg = np.bincount(np.concatenate([a, b]), minlength=n * m).reshape(n, m)
+        return (deg > 0).all(axis=1)
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n * m, n * m))
+    labels = connected_components(graph, directed=False)[1].reshape(n, m)
+    return (labels == labels[:, :1]).all(axis=1)
+
+
 def _links_ok(held: np.ndarray, pairs: np.ndarray, m: int, mode: str) -> np.ndarray:
     """For each row of ``held`` (K, n_pairs): is the link graph connected / everyone partnered."""
-    if mode == "pairwise":
-        deg = np.zeros((len(held), m), dtype=int)
-        for p, (a, b) in enumerate(pairs):
-            deg[:, a] += held[:, p]
-            deg[:, b] += held[:, p]
-        return (deg > 0).all(axis=1)
-    # one connected-components search per distinct row (a plan holds the same links for long
-    # stretches): scipy's graph search, not a label propagation over every pair in Python, which
-    # at 100 UAVs (4,950 pairs) took minutes
-    out = np.empty(len(held), bool)
-    seen: dict[bytes, bool] = {}
-    for k, row in enumerate(held):
-        key = np.packbits(row).tobytes()
-        ok = seen.get(key)
-        if ok is None:
-            links = pairs[row]
-            if len(links) < m - 1:  # fewer links than a spanning tree has
-                ok = False
-            else:
-                graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(m, m))
-                ok = connected_components(graph, directed=False, return_labels=False) == 1
-            seen[key] = ok
-        out[k] = ok
-    return out
+    row, p = np.nonzero(held)
+    return _graphs_ok(len(held), row, pairs[p], m, mode)
 
 
 def _cut_off(pos: np.ndarray, w: float, mode: str) -> tuple[int, ...]:
@@ -240,22 +235,53 @@ def _cut_off(pos: np.ndarray, w: float, mode: str) -> tuple[int, ...]:
     return tuple(sorted(int(i) for c in comps[1:] for i in c))
 
 
+CHUNK = 16  # breakpoints per bounding box: small enough that a box holds only its neighbours
+BLOCK = 64 * CHUNK  # segments checked at once: bounds the memory at 100 UAVs
+
+
+def _near_pairs(P: np.ndarray, pairs: np.ndarray, w: float) -> np.ndarray:
+    """The pairs that can come within range while the fleet flies through ``P`` (..., k, m, 2):
+    a mask over ``pairs`` (per leading index).
+
+    Between breakpoints every UAV flies straight, so its track stays in the bounding box of its
+    positions; two UAVs whose boxes are farther apart than the range are never linked there.
+    """
+    lo, hi = P.min(axis=-3), P.max(axis=-3)
+    ia, ib = pairs[:, 0], pairs[:, 1]
+    gap = np.maximum(
+        0.0, np.maximum(lo[..., ia, :] - hi[..., ib, :], lo[..., ib, :] - hi[..., ia, :])
+    )
+    return within(np.hypot(gap[..., 0], gap[..., 1]), w)
+
+
 def _fine_segments(P: np.ndarray, pairs: np.ndarray, w: float, m: int, mode: str) -> np.ndarray:
     """Per segment between breakpoints: connected by the links held at both of its ends.
 
     The distance of two UAVs flying straight is convex in time, so a link within range at both
     ends of a segment is within range throughout it; a segment not fine needs the exact check.
+    Distances are taken only for the pairs whose bounding boxes over a chunk of ``CHUNK``
+    segments are within range (of 100 UAVs' 4,950 pairs a UAV has a handful of neighbours).
     """
-    ia, ib = pairs[:, 0], pairs[:, 1]
     fine = np.empty(len(P) - 1, bool)
-    # in chunks of moments: 100 UAVs have 4,950 pairs, and a plan thousands of breakpoints
-    chunk = max(1, 2_000_000 // max(len(pairs), 1))
-    for k0 in range(0, len(P) - 1, chunk):
-        k1 = min(k0 + chunk, len(P) - 1)
-        D = np.linalg.norm(P[k0 : k1 + 1, ia, :] - P[k0 : k1 + 1, ib, :], axis=2)
-        ok_at = within(D, w)
-        fine[k0:k1] = _links_ok(ok_at[:-1] & ok_at[1:], pairs, m, mode)
+    for s0 in range(0, len(P) - 1, BLOCK):
+        s1 = min(s0 + BLOCK, len(P) - 1)
+        fine[s0:s1] = _fine_block(P[s0 : s1 + 1], pairs, w, m, mode)
     return fine
+
+
+def _fine_block(P: np.ndarray, pairs: np.ndarray, w: float, m: int, mode: str) -> np.ndarray:
+    n_seg = len(P) - 1
+    first = np.arange(0, n_seg, CHUNK)
+    k = np.minimum(first[:, None] + np.arange(CHUNK + 1), n_seg)  # each chunk's breakpoints
+    c, p = np.nonzero(_near_pairs(P[k], pairs, w))  # (chunk, pair) that may be linked
+    kk = k[c]  # (n, CHUNK + 1)
+    D = np.linalg.norm(P[kk, pairs[p, 0, None]] - P[kk, pairs[p, 1, None]], axis=2)
+    ok = within(D, w)
+    held = ok[:, :-1] & ok[:, 1:]  # per candidate, per segment of its chunk
+    seg = kk[:, :-1]
+    held &= seg < kk[:, 1:]  # a chunk's padding past the last breakpoint is no segment
+    i, s = np.nonzero(held)
+    return _graphs_ok(n_seg, seg[i, s], pairs[p[i]], m, mode)
 
 
 def check_connectivity(
@@ -277,7 +303,8 @@ def check_connectivity(
     fine = _fine_segments(P, pairs, comm_range, m, mode)
     raw: list[tuple[float, float, tuple[int, ...]]] = []
     for k in np.flatnonzero(~fine):
-        raw += _exact_interval(T[k], T[k + 1], P[k], P[k + 1], pairs, comm_range, mode)
+        near = pairs[_near_pairs(P[k : k + 2], pairs, comm_range)]
+        raw += _exact_interval(T[k], T[k + 1], P[k], P[k + 1], near, comm_range, mode)
     # merge touching pieces with the same culprits into one violation
     out: list[Violation] = []
     for t0, t1, who in raw:
@@ -305,7 +332,9 @@ def connected_throughout(routes: TimedRoutes, comm_range: float, mode: str = "fl
         return bool(_links_ok(within(d, comm_range)[None, :], pairs, m, mode)[0])
     fine = _fine_segments(P, pairs, comm_range, m, mode)
     return all(
-        _segment_connected(P[k], P[k + 1], pairs, comm_range, m, mode)
+        _segment_connected(
+            P[k], P[k + 1], pairs[_near_pairs(P[k : k + 2], pairs, comm_range)], comm_range, m, mode
+        )
         for k in np.flatnonzero(~fine)
     )
 

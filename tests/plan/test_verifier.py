@@ -104,10 +104,10 @@ def _connected_by_sampling(r: TimedRoutes, w: float, n: int = 2001) -> bool:
     adjacency matrix."""
     pos = r.positions(np.linspace(0.0, r.duration_s, n))  # (n, m, 2)
     m = pos.shape[1]
-    adj = (np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=3) <= w - 1e-6).astype(int)
-    reach = adj
-    for _ in range(m):
-        reach = np.minimum(reach @ adj + reach, 1)
+    adj = (np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=3) <= w - 1e-6).astype(float)
+    reach = np.maximum(adj, np.eye(m))
+    for _ in range(int(np.ceil(np.log2(m))) + 1):  # paths of up to 2^i links
+        reach = np.minimum(reach @ reach, 1)
     return bool(reach.all())
 
 
@@ -130,3 +130,33 @@ def test_connected_throughout_answers_as_the_full_check_and_as_sampling():
             assert not fast  # a cut the samples see is a cut
         answers.append(fast)
     assert 5 <= sum(answers) <= 35  # both answers were exercised
+
+
+def test_a_spread_fleet_with_its_own_breakpoints_is_answered_as_by_sampling():
+    # 30 UAVs in a strip 10x longer than the range, each with its own waypoint times: ~290
+    # breakpoints, most pairs never in range (the verifier leaves those out by bounding boxes)
+    rng = np.random.default_rng(11)
+    answers = []
+    for trial in range(8):
+        m, w = 30, 10.0
+        mode = "pairwise" if trial % 4 == 3 else "fleet"
+        spacing = w * (0.35 + 0.01 * trial)
+        base = np.column_stack([np.arange(m) * spacing, rng.uniform(-2.0, 2.0, m)])
+        rows = []
+        for j in range(m):
+            k = int(rng.integers(8, 16))
+            t = np.sort(rng.uniform(0.0, 100.0, k))
+            t[0], t[-1] = 0.0, 100.0
+            drift = np.cumsum(rng.normal(0.0, 0.6, (k, 2)), axis=0)
+            rows.append(np.column_stack([t, base[j] + drift]))
+        plan = routes(*rows)
+        fast = connected_throughout(plan, w, mode)
+        assert fast == (check_connectivity(plan, w, mode) == [])
+        if mode == "fleet":
+            assert fast == _connected_by_sampling(plan, w, 801), trial
+        else:  # everyone has a partner at every sampled instant
+            pos = plan.positions(np.linspace(0.0, plan.duration_s, 801))
+            d = np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=3) + 1e9 * np.eye(m)
+            assert fast == bool((d.min(axis=2) <= w).all()), trial
+        answers.append(fast)
+    assert 2 <= sum(answers) <= 6
