@@ -115,7 +115,7 @@ def test_a_spec_sheet_vehicle_is_diagnosed_then_calibrated(tmp_path):
     from .truth import generate
     from .truth.scenarios import COMMERCIAL_SPEC
 
-    paths, _ = generate("commercial", 31, tmp_path / "fit", flights=6)
+    paths, truth = generate("commercial", 31, tmp_path / "fit", flights=6)
     saved = tmp_path / "commercial.json"
     p = _cli("diagnose", *paths, "--vehicle-type", COMMERCIAL_SPEC, "--json", "--save-model", saved)
     assert p.returncode == 0, p.stderr
@@ -134,6 +134,13 @@ def test_a_spec_sheet_vehicle_is_diagnosed_then_calibrated(tmp_path):
     # the records say what each flight carried; the spec sheet's model does not fly it
     assert "payload" in [c["name"] for c in j["causes"]]
     assert j["extended"]["energy_power_part_pct"] < j["baseline"]["energy_power_part_pct"]
+    # its motion: a cruise 5-10 % below the commanded speed and a landing twice the spec sheet's
+    # speed cancel in a flight's time, so each fails the gate alone; they are named together
+    named = {c["name"]: c["params"] for c in j["causes"]}
+    assert {"cruise_speed", "landing"} <= set(named), named
+    want = truth.params["cruise_speed_factor"]
+    assert named["cruise_speed"]["cruise_speed_factor"] == pytest.approx(want, abs=0.03)
+    assert j["extended"]["energy_time_part_pct"] < 0.5 * j["baseline"]["energy_time_part_pct"]
     model = PhysicsModel.load(saved)
     spec = PhysicsModel(load_vehicle_type(COMMERCIAL_SPEC), Effects())
     new, _ = generate("commercial", 32, tmp_path / "new", flights=1)

@@ -27,7 +27,7 @@ from .truth import EFFECTS, OUT_OF_VOCABULARY, generate, records, score
 
 SEEDS = {e: 11 + i for i, e in enumerate(EFFECTS)}
 EXTENDED_ENERGY_PCT = 3.0  # the target, one seed per effect (the bench: over seeds)
-# missed on this seed (measured 2026-12-21 00:50 UTC: 3.13 %)
+# missed on this seed (measured 2026-12-21 03:20 UTC: 3.13 %, its time part 2.2 %)
 MISSED = {"wind": 3.2}
 
 
@@ -60,6 +60,23 @@ def test_hidden_effect_is_named_and_nothing_else(effect, tmp_path):
     assert {"energy_power_part_pct", "energy_time_part_pct", "power_drift_w_per_10min"} <= set(u)
     if effect in OUT_OF_VOCABULARY:  # the wearing motor: power that rises within every flight
         assert u["power_drift_w_per_10min"] > 0, u
+
+
+def test_a_power_cause_has_its_majority_on_the_power_it_explains():
+    # a wind costs upwind and gives back downwind: the held-out energy error falls on half the
+    # flights only, while the power along every flight is explained
+    from couav.energy.diagnosis.core import _gate_row
+
+    err0 = np.array([1.2, 1.0, 1.4, 1.1, 1.3, 1.2])
+    err1 = np.array([0.5, 1.05, 0.6, 1.15, 0.4, 1.25])
+    mse0, mse1 = np.full(6, 30.0), np.full(6, 8.0)
+    assert not _gate_row("wind", err0, err1)["passes"]  # the energy alone: 3 of 6
+    assert _gate_row("wind", err0, err1, paired=(mse0, mse1))["passes"]
+    # the power explained on half the flights only, or the energy worse on most: not named
+    half = np.array([8.0, 31.0, 8.0, 31.0, 8.0, 31.0])
+    assert not _gate_row("wind", err0, err1, paired=(mse0, half))["passes"]
+    worse = np.array([0.2, 1.05, 0.2, 1.15, 1.4, 1.25])
+    assert not _gate_row("wind", err0, worse, paired=(mse0, mse1))["passes"]
 
 
 def test_battery_sag_is_tested_against_the_vehicle_types_own_resistance(tmp_path):

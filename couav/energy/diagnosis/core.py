@@ -108,8 +108,11 @@ TEST = (
     "nested cross-validation (leave one flight out up to 8 flights, 5 folds beyond; causes are "
     f"chosen and fitted inside each fold): a cause is named when it lowers the held-out error of "
     f"its channel by at least {GATE_REL:.0%} and {GATE_ABS_PCT} points ({LATER_GATE_REL:.0%} and "
-    f"{LATER_GATE_ABS_PCT} given causes named before it) on more than half of the flights, and its "
-    "own evidence shows held out (power or voltage MSE, or the motion measured)"
+    f"{LATER_GATE_ABS_PCT} given causes named before it) on more than half of the flights (a power "
+    "cause: its power MSE lower on more than half, its energy error on at least half), and its "
+    "own evidence shows held out (power or voltage MSE, or the motion measured); motion causes "
+    "that fail alone are tried together, then each dropped whose removal costs the held-out "
+    "error less than the later gate"
 )
 
 
@@ -683,7 +686,7 @@ class _Context:
                     continue
                 err1, mse1 = self._power_figures(scheme, tuple(named + [c]))
                 cut = 1.0 - np.nansum(mse1) / max(np.nansum(mse0), 1e-12)
-                row = _gate_row(c, err0, err1, given=named)
+                row = _gate_row(c, err0, err1, given=named, paired=(mse0, mse1))
                 row["heldout_power_mse_reduction"] = float(cut)
                 at = self._at_bound(train_all, tuple(named + [c]), c)
                 if at:
@@ -811,6 +814,7 @@ class _Context:
                 if row["named"] and (best is None or row["error_cut_points"] > best[1]):
                     best = (c, row["error_cut_points"], err1, sims1, trial, row)
             if best is None:
+                self._motion_together(scheme, chosen, tested, trials, stats, over, err0, named)
                 break
             c, _, err0, sims1, trial, row = best
             chosen[c] = {"evidence": _evidence(row), "stats_before": dict(stats)}
@@ -819,6 +823,55 @@ class _Context:
             over = trial
             for (i, _), sim in zip(scheme, sims1):
                 stats[i] = measure(sim, self.flights[i].mission)
+
+    def _motion_together(self, scheme, chosen, tested, trials, stats, over, err0, named) -> None:
+        """The motion causes left that every flight shows alike (agreeing on >= 2/3), tried
+        together: the time part is a net over a flight, so two errors of the model's motion that
+        cancel (a cruise too fast, a landing too slow) each fail alone, the one fixed showing the
+        other. Named together when they pass the gate as one, then each dropped again whose
+        removal leaves the held-out error as low (backward elimination): none stays that the
+        held-out flights do not need."""
+        group = [c for c, (agree, _) in trials.items() if agree >= 2 / 3]
+        if len(group) < 2:
+            return
+
+        def trial_of(causes):
+            out = {}
+            for i, train in scheme:
+                cur = dict(over[i])
+                for c in causes:
+                    fitted = self.motion_fit(train, c, stats, cur)
+                    if fitted is not None:
+                        cur.update(fitted[0])
+                out[i] = cur
+            return out
+
+        ((err1, _),) = self.motion_errors(scheme, [trial_of(group)])
+        row = _gate_row(group[0], err0, err1, given=named) | {"cause": "+".join(group)}
+        if not row["passes"]:
+            return
+        while len(group) > 1:
+            drops = self.motion_errors(
+                scheme, [trial_of([c for c in group if c != d]) for d in group]
+            )
+            # the cause whose removal costs least; kept when removing it costs the later gate
+            cost, k = min(
+                (float(np.nanmean(e)) - float(np.nanmean(err1)), k)
+                for k, (e, _) in enumerate(drops)
+            )
+            if cost >= LATER_GATE_ABS_PCT:
+                break
+            err1 = drops[k][0]
+            del group[k]
+        row = _gate_row(group[0], err0, err1, given=named) | {"cause": "+".join(group)}
+        if not row["passes"]:
+            return
+        for c in group:
+            ev = _evidence(row) | {"together_with": [x for x in group if x != c]}
+            ev["flights_agreeing"] = trials[c][0]
+            chosen[c] = {"evidence": ev, "stats_before": dict(stats)}
+            if tested is not None:
+                tested.append(dict(row, cause=c, named=True, together_with=ev["together_with"]))
 
     def motion_errors(self, scheme, trials: list[dict]) -> list[tuple[np.ndarray, list]]:
         """For each trial (motion overrides per held-out flight): |time part of the energy
@@ -867,13 +920,25 @@ def _note(tested, cause, note) -> None:
         tested.append({"cause": cause, "channel": CHANNEL[cause], "note": note, "named": False})
 
 
-def _gate_row(cause: str, err0: np.ndarray, err1: np.ndarray, given=()) -> dict:
+def _gate_row(cause: str, err0: np.ndarray, err1: np.ndarray, given=(), paired=None) -> dict:
+    """The gate of a cause on its channel's held-out errors without (``err0``) and with it
+    (``err1``), per flight. ``paired``: (without, with) per flight of the evidence the cause is
+    fitted to explain (a power cause: the power MSE along the measured motion); then the majority
+    is counted on it, and the channel's error need only not rise on more flights than it falls.
+    A flight's energy is a net over its legs: a wind costs upwind and gives back downwind, so the
+    energy error of a flight can hardly move while its power along the flight is explained."""
     m0, m1 = float(np.nanmean(err0)), float(np.nanmean(err1))
     better = float(np.mean(err1 < err0)) if len(err0) else 0.0
     # a cause tested given others must clear a higher bar: what is left of a misspecified
     # model's error invites small real-but-spurious fixes
     rel, gap = (GATE_REL, GATE_ABS_PCT) if not given else (LATER_GATE_REL, LATER_GATE_ABS_PCT)
-    passes = m1 <= (1 - rel) * m0 and m0 - m1 >= gap and better > 0.5
+    if paired is None:
+        majority = better > 0.5
+    else:
+        p0, p1 = (np.asarray(x, float) for x in paired)
+        explained = float(np.mean(p1 < p0)) if len(p0) else 0.0
+        majority = explained > 0.5 and better >= 0.5
+    passes = m1 <= (1 - rel) * m0 and m0 - m1 >= gap and majority
     return {
         "cause": cause,
         "channel": CHANNEL[cause],
@@ -882,6 +947,7 @@ def _gate_row(cause: str, err0: np.ndarray, err1: np.ndarray, given=()) -> dict:
         "heldout_error_pct_with": m1,
         "error_cut_points": m0 - m1,
         "flights_improved": better,
+        **({"flights_explained": explained} if paired is not None else {}),
         "passes": bool(passes),
         "named": False,
     }
