@@ -26,7 +26,12 @@ from bench.paper_study import (
     single_task_study,
     speed_sweep_fit,
 )
-from couav.energy.calibration.effects import Effects, measured_distance_inflation, sample
+from couav.energy.calibration.effects import (
+    Effects,
+    estimate_gps_sigma,
+    measured_distance_inflation,
+    sample,
+)
 from couav.energy.diagnosis import diagnose
 from couav.energy.diagnosis.report import write_report
 from couav.energy.logs import read_flight
@@ -108,6 +113,7 @@ def field_study(shared: Path, out: Path) -> dict:
         phases.append({"flight": c.name} | {f"{k}_meas": round(v, 1) for k, v in m.items()})
         phases[-1] |= {f"{k}_sim": round(v, 1) for k, v in b.items()}
         phases[-1] |= {"legs_meas_s": leg_times(c.measured), "legs_sim_s": leg_times(c.baseline)}
+        phases[-1] |= {"distance_err_own_gps_pct": round(distance_err_own_gps_pct(c), 2)}
     return {
         "phases": phases,
         "diagnosis": d.as_dict(),
@@ -134,6 +140,19 @@ def _ground_speed(record) -> tuple[float, float, np.ndarray, np.ndarray]:
     xy = np.column_stack([np.interp(tg, record.t[ok], p[ok, k]) for k in range(2)])
     v = np.gradient(xy, 0.1, axis=0)
     return t0, t1, tg, np.convolve(np.hypot(v[:, 0], v[:, 1]), np.ones(5) / 5, "same")
+
+
+def distance_err_own_gps_pct(c) -> float:
+    """The baseline re-simulation's distance error when its path is measured as the flight's own
+    receiver measures (the white noise per axis of the log's fixes, from their second differences):
+    what of the distance error is the GPS, not the motion. A check, not part of the diagnosis."""
+    sigma = estimate_gps_sigma(c.measured)
+    p = c.baseline.local_position()[:, :2]
+    a, b = airborne_interval(c.baseline)
+    keep = (c.baseline.t >= a) & (c.baseline.t <= b)
+    infl = measured_distance_inflation(np.linalg.norm(np.diff(p[keep], axis=0), axis=1), sigma)
+    row = c.rows["baseline"]
+    return 100 * (row["distance_sim_m"] * infl / row["distance_meas_m"] - 1)
 
 
 def phase_times(record) -> dict:
@@ -687,6 +706,9 @@ def main() -> int:
                 "field_baseline_energy_error_pct": d["baseline"]["energy_error_pct"],
                 "field_extended_energy_error_pct": d["extended"]["energy_error_pct"],
                 "field_extended_distance_error_pct": d["extended"]["distance_error_pct"],
+                "field_distance_err_own_gps_pct": [
+                    p["distance_err_own_gps_pct"] for p in field["phases"]
+                ],
                 "field_extended_time_error_pct": d["extended"]["time_error_pct"],
                 "field_causes": [c["name"] for c in d["causes"]],
                 "field_gain": d["gain"],

@@ -10,7 +10,7 @@ from couav.energy.logs.common import reconstruct_waypoints, simplify_3d
 from couav.energy.metrics import airborne_interval, summarize_airborne
 from couav.energy.model import WaypointMission, load_vehicle_type
 from couav.energy.model.fly import fly
-from couav.energy.model.leash import LeashNavigator, leash_length
+from couav.energy.model.leash import LeashNavigator, arducopter_overrides, leash_length
 from couav.records import FlightRecord, RecordMeta
 
 
@@ -79,6 +79,34 @@ def test_take_off_is_a_sliding_leg_that_slows_into_the_altitude():
     # the vehicle that follows such a target takes longer to reach the altitude than one handed it
     d_done = next(e.time_s for e in direct.events[0] if e.kind == "takeoff_done")
     assert done > d_done + 0.3
+
+
+def _past_stop_m(tr, x_stop: float) -> float:
+    """How far past a stop at x = x_stop (flown eastward) the vehicle got before coming back."""
+    x = tr.position[:, 0, 0]
+    near = np.abs(x - x_stop) < 5.0
+    return float(np.max(x[near]) - x_stop)
+
+
+def test_arducopter_brakes_to_rest_at_the_point():
+    # the field logs stop short of each point (-0.14 / -0.36 / -0.14 m by GPS); couav's shaped
+    # reference, at the same accel as the sqrt law it follows, overshot 0.4-0.7 m
+    params = {"WPNAV_ACCEL": 100.0, "WPNAV_SPEED": 500.0, "POS_XY_P": 1.0}
+    over = arducopter_overrides(params)
+    assert over["motion.jerk_limited_braking"] is True
+    assert over["limits.accel_h_mps2"] == pytest.approx(1.0)
+    veh = load_vehicle_type("quad-3s")
+    m = WaypointMission([[0.0, 0.0, 5.0], [60.0, 0.0, 5.0]], speed_mps=5.0, hold_s=[1.0, 3.0])
+    shaped = fly([veh], [m], dt=0.05, max_time_s=200, navigator=LeashNavigator)
+    braked = fly([veh.with_overrides(over)], [m], dt=0.05, max_time_s=200, navigator=LeashNavigator)
+    assert _past_stop_m(shaped, 60.0) > 0.5  # 1.06 m
+    assert _past_stop_m(braked, 60.0) < 0.3  # 0.22 m
+    # it comes in more slowly, so it meets the arrival rule later
+    arrive = [
+        next(e.time_s for e in t.events[0] if e.kind == "reached" and e.item == 1)
+        for t in (shaped, braked)
+    ]
+    assert arrive[1] > arrive[0] + 0.1
 
 
 def _target_path():

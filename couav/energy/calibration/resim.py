@@ -15,7 +15,12 @@ import numpy as np
 from couav.energy.calibration.effects import RHO0, Effects, flight_conditions, measured_wind
 from couav.energy.model import VehicleType, WaypointMission
 from couav.energy.model.fly import fly
-from couav.energy.model.leash import LeashNavigator, leash_navigator, wpnav_overrides
+from couav.energy.model.leash import (
+    LeashNavigator,
+    arducopter_overrides,
+    leash_navigator,
+    wpnav_overrides,
+)
 from couav.energy.model.navigator import FleetNavigator
 from couav.errors import ValidationError
 from couav.records import Commanded, FlightRecord, RecordMeta
@@ -358,8 +363,10 @@ def autopilot_navigation(record: FlightRecord) -> tuple[type[FleetNavigator], di
     ap = record.meta.extra.get("autopilot") if isinstance(record.meta.extra, dict) else None
     if not isinstance(ap, dict):
         return FleetNavigator, {}
-    over = wpnav_overrides(ap.get("params") or {})
-    return (LeashNavigator if ap.get("navigation") == "leash" else FleetNavigator), over
+    params = ap.get("params") or {}
+    if ap.get("navigation") == "leash":
+        return LeashNavigator, arducopter_overrides(params)
+    return FleetNavigator, wpnav_overrides(params)
 
 
 def height_drift_m(record: FlightRecord) -> float:

@@ -72,6 +72,20 @@ def wpnav_overrides(params) -> dict[str, float]:
     return over
 
 
+# How ArduCopter's position controller brakes for a stopped target, in couav's flight model: it
+# follows its square-root law with no shaping of the velocity demand, so it comes to rest at the
+# point (the field logs: -0.14 / -0.36 / -0.14 m past it by GPS); couav's reference, shaped at the
+# same WPNAV_ACCEL as that law, cannot follow its last metres and overshoots 0.4-0.7 m and meets the
+# arrival rule early. Braking within the jerk-limited envelope stops it at the point as the logs do.
+ARDUCOPTER_BRAKING: dict[str, bool] = {"motion.jerk_limited_braking": True}
+
+
+def arducopter_overrides(params) -> dict:
+    """Every vehicle-type override an ArduCopter flight flown by AC_WPNav gets: its logged
+    navigation parameters (:func:`wpnav_overrides`) and how it brakes for a stop."""
+    return wpnav_overrides(params) | ARDUCOPTER_BRAKING
+
+
 class LeashLeg:
     """One leg of AC_WPNav: the intermediate target sliding from ``origin`` to ``dest``.
 
@@ -281,9 +295,11 @@ def leash_navigator(vehicles) -> callable:
 
 
 __all__ = [
+    "ARDUCOPTER_BRAKING",
     "LeashLeg",
     "LeashNavigator",
     "WPNAV_FIELDS",
+    "arducopter_overrides",
     "leash_length",
     "leash_navigator",
     "wpnav_overrides",
