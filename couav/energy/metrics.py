@@ -129,9 +129,11 @@ def airborne_interval(record: FlightRecord, min_height_m: float = 0.5) -> tuple[
     idx = np.flatnonzero(ok)
     third = max(1, len(idx) // 3)
     if grounds is None:
+        # a record that starts (ends) on the ground with fewer rows there than 2 % of a third reads
+        # its ground off a climbing (descending) row: its first (last) row is lower then
         grounds = (
-            float(np.percentile(z[idx[:third]], 2)),
-            float(np.percentile(z[idx[-third:]], 2)),
+            min(float(np.percentile(z[idx[:third]], 2)), float(z[idx[0]])),
+            min(float(np.percentile(z[idx[-third:]], 2)), float(z[idx[-1]])),
         )
     ground0, ground1 = grounds
     up0 = ok & (z - ground0 > min_height_m)

@@ -164,6 +164,18 @@ def test_airborne_interval_against_each_ends_ground():
     assert summarize_airborne(rec).time_s == pytest.approx(t1 - t0, abs=0.11)
 
 
+def test_airborne_interval_with_one_row_on_the_ground_at_each_end():
+    # a slow take-off and landing (0.5 m/s) with a single row on the ground at each end: the 2nd
+    # percentile of a third is a climbing row, 0.1 m up
+    t = np.arange(0.0, 100.0, 0.1)
+    z = np.interp(t, [0, 10, 90, 99.9], [0, 5, 5, 0])
+    rec = FlightRecord(
+        {"t": t, "x": np.zeros_like(t), "y": np.zeros_like(t), "z": z}, RecordMeta(), "few"
+    )
+    t0, t1 = airborne_interval(rec)
+    assert t0 == pytest.approx(1.0, abs=0.11) and t1 == pytest.approx(98.9, abs=0.11), (t0, t1)
+
+
 def test_airborne_interval_with_a_noisy_gps_altitude():
     """A simulator's GPS altitude jumps by a metre from fix to fix: on the ground before and
     after, the record read as airborne from end to end (couav's trajectory demo records)."""
