@@ -27,8 +27,7 @@ from .truth import EFFECTS, OUT_OF_VOCABULARY, generate, records, score
 
 SEEDS = {e: 11 + i for i, e in enumerate(EFFECTS)}
 EXTENDED_ENERGY_PCT = 3.0  # the target, one seed per effect (the bench: over seeds)
-# missed on this seed (measured 2026-12-21 03:20 UTC: 3.13 %, its time part 2.2 %)
-MISSED = {"wind": 3.2}
+MISSED: dict[str, float] = {}  # effect -> a looser bound its test seed needs (none now)
 
 
 def _diagnose(paths, vehicle_type):

@@ -489,6 +489,14 @@ def _diagnose(measured, vehicle, model, candidates, keep_comparisons) -> Diagnos
     base_eff = [fits.power(train, ()) for _, train in outer]
     base_sims = resimulate_many(records, [base] * n, base_eff)
     sim_motion = [measure(s, f.mission) for s, f in zip(base_sims, flights)]
+    braked = _braking_to_rest(base, [f.motion for f in flights], sim_motion)
+    if braked is not None:
+        base, note = braked
+        notes.append(note)
+        fits = _Fits(flights, base)
+        base_eff = [fits.power(train, ()) for _, train in outer]
+        base_sims = resimulate_many(records, [base] * n, base_eff)
+        sim_motion = [measure(s, f.mission) for s, f in zip(base_sims, flights)]
     rows_b = [_compare(f, s, base, e, 0.0) for f, s, e in zip(flights, base_sims, base_eff)]
     for f, s, r in zip(flights, base_sims, rows_b):
         f.sim_distance = (summarize_airborne(s).distance_m, _steps(s))
@@ -588,6 +596,32 @@ def _diagnose(measured, vehicle, model, candidates, keep_comparisons) -> Diagnos
         base,
         navigation_of(records),
     )
+
+
+def _braking_to_rest(base: VehicleType, meas: list[MotionStats], sims: list[MotionStats]):
+    """The vehicle type braking to rest at its stops (``motion.jerk_limited_braking``) when the
+    flights' stops show it: the measured stops overshoot less than the re-simulated ones by more
+    than the estimator's spread on most flights. How a vehicle stops is how its autopilot flies,
+    whatever else is hidden, so it is part of the baseline (as the hover efficiency is), not a
+    cause; (vehicle type, note) or None."""
+    from couav.energy.diagnosis.motion import OVERSHOOT_M, agreement, difference
+
+    if base.motion.jerk_limited_braking:
+        return None
+    d = difference(meas, sims, "overshoot_m")
+    shown = sum(
+        np.isfinite(a.overshoot_m) and np.isfinite(b.overshoot_m) for a, b in zip(meas, sims)
+    )
+    if not np.isfinite(d) or d >= -OVERSHOOT_M or shown < len(meas) / 2:
+        return None
+    if agreement(meas, sims, "overshoot_m") < 2 / 3:
+        return None
+    note = (
+        f"the flights' stops come to rest at the point (median {-d:.2f} m less past them than "
+        "the vehicle type's braking flies): the baseline brakes to rest "
+        "(motion.jerk_limited_braking)"
+    )
+    return base.with_overrides({"motion.jerk_limited_braking": True}), note
 
 
 def _ordered(reported: dict) -> list[str]:

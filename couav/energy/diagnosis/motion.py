@@ -31,7 +31,9 @@ STILL_MPS = 0.3  # slower than this near a stop is standing still
 NEAR_STOP_M = 3.0
 SLOW_NEAR_M = 5.0  # around a stop, slower than SLOW_MPS counts as the stop's time
 SLOW_MPS = 1.0
-OVERSHOOT_M = 0.4  # the model overshooting the stops by this much more than measured: its braking
+# the model overshooting the stops by this much more than measured: it brakes otherwise
+# (diagnosis.core._braking_to_rest)
+OVERSHOOT_M = 0.4
 DIP_SHARE = 0.6  # a speed below this share of cruise, then back up: a stop or a corner
 
 
@@ -388,16 +390,11 @@ def fit_motion(
         if not np.isfinite(r) or abs(math.log(max(r, 1e-3))) < math.log(1 / RELEVANT[cause]):
             return None
         through = bool(r > 1)
-        over, params = {"motion.pass_through": through}, {"pass_through": through}
-        if not through:
-            # how it stops: a vehicle that comes to rest at its stops, where the model overshoots
-            # them, brakes as a jerk-limited profile planned to rest there does (the model's stops
-            # are then flown that way at every waypoint, not only at the holds it saw)
-            d = difference(meas, sims, "overshoot_m")
-            if np.isfinite(d) and d < -OVERSHOOT_M:
-                over["motion.jerk_limited_braking"] = True
-                params["jerk_limited_braking"] = True
-        return over, agreement(meas, sims, "corner_mps"), params
+        return (
+            {"motion.pass_through": through},
+            agreement(meas, sims, "corner_mps"),
+            {"pass_through": through},
+        )
     raise ValueError(cause)
 
 

@@ -30,18 +30,19 @@ def sqrt_controller(err, gain, limit, dt):
 
 @numba.njit(cache=True)
 def velocity_demand(
-    ex, ey, ez, speed_h, speed_up, speed_down, gain, accel_h, accel_z, brake_jerk, dt
+    ex, ey, ez, speed_h, speed_up, speed_down, gain, accel_h, accel_z, brake_lag, dt
 ):
     """Velocity demand toward the target from the position error (m, ENU).
 
-    ``brake_jerk`` > 0: horizontally no faster than the speed from which a braking limited by
-    ``accel_h`` and that jerk stops at the target (PX4's computeMaxSpeedFromDistance); the sqrt
-    controller alone asks for a braking the jerk-limited reference follows late (0: as it)."""
+    ``brake_lag`` > 0 (s): horizontally no faster than the speed from which a braking at
+    ``accel_h`` that sets in that late stops at the target, ``v lag + v^2 / 2 a = d`` (the form of
+    PX4's computeMaxSpeedFromDistance, whose lag is 2 a / jerk); the sqrt controller alone asks
+    for a braking that the shaped reference, lagging it, follows late (0: as it)."""
     d = math.sqrt(ex * ex + ey * ey)
     vh = min(sqrt_controller(d, gain, accel_h, dt), speed_h)
-    if brake_jerk > 0.0:
-        b = 4.0 * accel_h * accel_h / brake_jerk
-        vh = min(vh, 0.5 * (math.sqrt(b * b + 8.0 * accel_h * d) - b))
+    if brake_lag > 0.0:
+        late = accel_h * brake_lag
+        vh = min(vh, math.sqrt(late * late + 2.0 * accel_h * d) - late)
     s = vh / d if d > 1e-12 else 0.0
     if ez >= 0.0:
         vz = min(sqrt_controller(ez, gain, accel_z, dt), speed_up)

@@ -65,7 +65,7 @@ def _per_vehicle(v, n: int, what: str, lo: float, hi: float, lo_open: bool = Fal
     _K_DRAG,
     _IDLE,
     _YAW_RATE,
-    _BRAKE_JERK,
+    _BRAKE_LAG,
     _NC,
 ) = range(15)
 
@@ -145,7 +145,7 @@ def _step_fleet(
             c[_POS_GAIN],
             c[_ACCEL_H],
             c[_ACCEL_Z],
-            c[_BRAKE_JERK],
+            c[_BRAKE_LAG],
             dt,
         )
         if vel_ff[i, 0] != 0.0 or vel_ff[i, 1] != 0.0 or vel_ff[i, 2] != 0.0:
@@ -344,7 +344,8 @@ class FleetModel:
         self._cp[:, _IDLE] = self._idle
         self._cp[:, _YAW_RATE] = np.radians(arr(L, "yaw_rate_deg_s"))
         jerk_limited = np.array([t.motion.jerk_limited_braking for t in self.types], bool)
-        self._cp[:, _BRAKE_JERK] = np.where(jerk_limited, self.jerk, 0.0)
+        # the shaped reference follows the demand as a first-order lag of 1 / vel_shape_gain
+        self._cp[:, _BRAKE_LAG] = np.where(jerk_limited, 1.0 / self.shape_gain, 0.0)
         self.time_s = 0.0
         self.set_mass()
         # State.

@@ -28,8 +28,9 @@ The interface the navigator honours (``couav.energy.model.navigator``):
   distance alone (ArduPilot's sqrt_controller at ``accel_h``), which the jerk-limited reference
   follows late: the vehicle passes the point at 1-2.5 m/s, overshoots it by 0.7-3 m at 4-10 m/s
   and comes back when that is outside the acceptance radius. True: no faster than the speed from
-  which a braking limited by ``accel_h`` and ``limits.jerk_mps3`` stops at the point (PX4's
-  ``computeMaxSpeedFromDistance``): it stops there, as a trajectory planned to rest does.
+  which a braking at ``accel_h`` that sets in as late as the jerk-limited reference follows
+  (``1 / controller.vel_shape_gain``) stops at the point, ``v lag + v^2 / 2 a = d`` (the form of
+  PX4's ``computeMaxSpeedFromDistance``): it stops there, as a trajectory planned to rest does.
 - ``takeoff_speed_mps``: climb speed of the take-off (None: ``limits.speed_up_mps``).
 - ``land_speed_high_mps`` above ``land_alt_low_m``: a two-stage landing (ArduCopter LAND_SPEED_HIGH
   and LAND_ALT_LOW, PX4 MPC_LAND_ALT1); None: the whole descent at ``limits.land_speed_mps``.

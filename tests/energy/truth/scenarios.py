@@ -109,11 +109,7 @@ def _hidden(effect: str, rng: np.random.Generator) -> tuple[dict, dict]:
         d = rng.uniform(2.0, 5.0)
         return {"motion": {"dwell_s": d}}, {"dwell_s": d}
     if effect == "waypoint_stops":
-        # its stops are trapezoids to rest at the point: no overshoot
-        return {"motion": {"pass_through": False}}, {
-            "pass_through": False,
-            "jerk_limited_braking": True,
-        }
+        return {"motion": {"pass_through": False}}, {"pass_through": False}
     if effect == "motor_wear":
         w = rng.uniform(0.12, 0.18)
         return {"wear_per_600s": w}, {}
