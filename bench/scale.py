@@ -1,15 +1,24 @@
 """Scale benchmark: a hundred UAVs offline, twenty live on this machine (issue #17).
 
-    .venv/bin/python -m bench.scale [--parts offline,twenty,demo] [--seed 5] [--speedup 10]
-                                    [--today-timeout 120] [--no-today]
+    .venv/bin/python -m bench.scale [--parts handoff,offline,twenty,demo] [--seed 5]
+                                    [--speedup 10] [--today-timeout 120] [--no-today]
 
-- ``offline``: ``couav demo --offline --flight steps --uavs 100 --points 2000 --area 400 --range
-  30`` (plan, verify, energy check, fly with the simulator's offline mode, report): its wall time
-  (target: under 60 s), targets visited, connected throughout. At the demo's default range (20 m,
-  planned at 15) no fast candidate of the best planner keeps 100 UAVs leaving their start grid
-  connected and its greedy fallback takes minutes: 30 m (planned at 25) is the range this part
-  flies. Today's tree (``BEFORE`` in bench/baseline.py) has no offline demo: its planner and
-  verifier on the same problem are timed, stopped at ``--today-timeout``.
+- ``handoff``: the 100-UAV, 2,000-target plan (the offline part's problem, planned once by this
+  tree) to flight steps (``couav.plan.handoff.flight_steps``: the search for sync points, each
+  window checked exactly for connectivity), by this tree and by main at the start of this work
+  (``HANDOFF_BEFORE``, stopped at ``--today-timeout``) on the same routes; this tree's schedule
+  is then verified connected throughout (``verify``, the exact check), and where both finished
+  their sync points are compared.
+- ``offline``: ``couav demo --offline --uavs 100 --points 2000 --area 400 --range 30`` (plan,
+  verify, flight steps, timed trajectories, energy check, fly with the simulator's offline mode,
+  report): its wall time (target: under 60 s), targets visited, connected throughout. At the
+  demo's default range (20 m, planned at 15) no fast candidate of the best planner keeps 100
+  UAVs leaving their start grid connected and its greedy fallback takes minutes: 30 m (planned
+  at 25) is the range this part flies. It flies the demo's default timed trajectories: with
+  ``--flight steps`` (a barrier at each of 2,000 waypoints) the energy check refuses the task
+  (every pack runs empty before landing: 12,200 mAh needed of 5,200). Today's tree (``BEFORE``
+  in bench/baseline.py) has no offline demo: its planner and verifier on the same problem are
+  timed, stopped at ``--today-timeout``.
 - ``twenty``: the simulator's offline mode alone, 20 UAVs x 10 min (the fleet of
   tests/sim/test_offline.py::test_twenty_uavs_fly_ten_minutes, whose 3 s limit lived in that
   test), best of three, against today's tree in the same run.
@@ -75,8 +84,51 @@ print(json.dumps({"plan_s": time.perf_counter() - t0, "verified": bool(plan.veri
 """
 
 
+HANDOFF_BEFORE = "bd6aa93f9026b36f9eae048ae718cb975b2423ed"  # main before the galloping search
+
+PLAN_100 = """
+import json, sys, time
+import numpy as np
+from couav.demo.search import DemoOptions, _problem
+from couav.geo import grid_positions
+from couav.plan import planners
+a = json.loads(sys.argv[1])
+o = DemoOptions(uavs=100, points=2000, area=400.0, comm_range=a["range"], seed=a["seed"])
+problem = _problem(o, np.array([p[:2] for p in grid_positions(o.uavs, o.spacing)]))
+t0 = time.perf_counter()
+plan = planners.plan(problem, "best")
+np.savez(a["out"], *[r.waypoints for r in plan.routes])
+print(json.dumps({"plan_s": time.perf_counter() - t0, "verified": plan.verified}))
+"""
+
+HANDOFF = """
+import json, sys, time
+import numpy as np
+from couav.demo.search import DemoOptions, _problem
+from couav.geo import grid_positions
+from couav.plan.handoff import flight_steps
+from couav.plan.routes import Route, TimedRoutes
+a = json.loads(sys.argv[1])
+o = DemoOptions(uavs=100, points=2000, area=400.0, comm_range=a["range"], seed=a["seed"])
+problem = _problem(o, np.array([p[:2] for p in grid_positions(o.uavs, o.spacing)]))
+z = np.load(a["routes"])
+routes = TimedRoutes(tuple(Route(z[f"arr_{j}"]) for j in range(len(z.files))))
+t0 = time.perf_counter()
+steps = flight_steps(problem, routes)
+out = {"steps_s": time.perf_counter() - t0, "syncs": list(steps.sync_points),
+       "duration_s": steps.duration_s}
+if a["verify"]:
+    from couav.plan.verifier import verify
+    t0 = time.perf_counter()
+    v = verify(problem, steps.routes)
+    out.update(verify_s=time.perf_counter() - t0, verified=v.ok)
+print(json.dumps(out))
+"""
+
+
 def env_for(tree: str) -> dict[str, str]:
-    root = str(baseline.tree()) if tree == "today" else str(ROOT)
+    commit = {"today": baseline.BEFORE, "main": HANDOFF_BEFORE}.get(tree)
+    root = str(ROOT) if commit is None else str(baseline.tree(commit))
     return dict(os.environ, PYTHONPATH=root, PYTHONUNBUFFERED="1")
 
 
@@ -127,8 +179,6 @@ def part_offline(scratch: Path, seed: int, today: bool, today_timeout: float) ->
         couav(
             "demo",
             "--offline",
-            "--flight",
-            "steps",
             "--uavs",
             str(n),
             "--points",
@@ -154,6 +204,7 @@ def part_offline(scratch: Path, seed: int, today: bool, today_timeout: float) ->
         "points": pts,
         "connected_throughout": res.get("connected_throughout"),
         "plan_verified": res.get("plan_verified"),
+        "min_link_margin_m": res.get("min_link_margin_m"),
         "ok": r["rc"] == 0,
     }
     if r["rc"] != 0:
@@ -177,6 +228,36 @@ def part_offline(scratch: Path, seed: int, today: bool, today_timeout: float) ->
         got = last_json(t["out"]) if t["rc"] == 0 else None
         fig["today_plan_s"] = round(got["plan_s"], 1) if got else None
         fig["today_plan_stopped_at_s"] = None if got else today_timeout
+    return fig
+
+
+def part_handoff(scratch: Path, seed: int, today: bool, today_timeout: float) -> dict:
+    a = {"range": 30.0, "seed": seed, "out": str(scratch / "plan100.npz")}
+    r = run_timed([sys.executable, "-c", PLAN_100, json.dumps(a)], "new", 600)
+    got = last_json(r["out"]) if r["rc"] == 0 else None
+    if got is None:
+        return {"error": r["out"].strip().splitlines()[-1:]}
+    fig: dict = {"plan_s": round(got["plan_s"], 1), "plan_verified": got["verified"]}
+    runs = {}
+    for tree in ("new", "main") if today else ("new",):
+        b = {**a, "routes": a["out"], "verify": tree == "new"}
+        r = run_timed(
+            [sys.executable, "-c", HANDOFF, json.dumps(b)],
+            tree,
+            600 if tree == "new" else today_timeout,
+        )
+        runs[tree] = last_json(r["out"]) if r["rc"] == 0 else None
+        if runs[tree] is None:
+            fig[f"{tree}_stopped_at_s"] = r["wall_s"]
+            continue
+        fig[f"{tree}_steps_s"] = round(runs[tree]["steps_s"], 1)
+        fig[f"{tree}_sync_points"] = len(runs[tree]["syncs"])
+        fig[f"{tree}_duration_s"] = round(runs[tree]["duration_s"], 1)
+    if runs.get("new"):
+        fig["new_verify_s"] = round(runs["new"]["verify_s"], 1)
+        fig["new_verified"] = runs["new"]["verified"]
+    if runs.get("new") and runs.get("main"):
+        fig["same_sync_points"] = runs["new"]["syncs"] == runs["main"]["syncs"]
     return fig
 
 
@@ -232,7 +313,7 @@ def part_demo(scratch: Path, seed: int, speedup: float, today: bool) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="offline,twenty,demo")
+    ap.add_argument("--parts", default="handoff,offline,twenty,demo")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--speedup", type=float, default=10.0, help="the demo's (default 10)")
     ap.add_argument("--today-timeout", type=float, default=120.0)
@@ -246,6 +327,8 @@ def main() -> int:
     figures: dict = {}
     if "twenty" in parts:
         figures["twenty_offline"] = part_twenty(today)
+    if "handoff" in parts:
+        figures["hundred_handoff"] = part_handoff(scratch, args.seed, today, args.today_timeout)
     if "offline" in parts:
         figures["hundred_offline"] = part_offline(scratch, args.seed, today, args.today_timeout)
     if "demo" in parts:
@@ -258,6 +341,15 @@ def main() -> int:
         print(
             f"offline mode, 20 UAVs x 10 min: {f.get('new_wall_s')} s "
             f"(today {f.get('today_wall_s')} s); was a 3 s limit in a test"
+        )
+    if "hundred_handoff" in figures:
+        f = figures["hundred_handoff"]
+        print(
+            f"flight steps of the 100-UAV plan (planned in {f.get('plan_s')} s): "
+            f"{f.get('new_steps_s')} s, {f.get('new_sync_points')} sync points, schedule verified "
+            f"{f.get('new_verified')} ({f.get('new_verify_s')} s); main at {HANDOFF_BEFORE[:7]}: "
+            f"{f.get('main_steps_s')} s (stopped at {f.get('main_stopped_at_s')} s), "
+            f"same sync points {f.get('same_sync_points')}"
         )
     if "hundred_offline" in figures:
         f = figures["hundred_offline"]

@@ -86,10 +86,11 @@ def _schedule(st: np.ndarray, syncs: list[int], speed: float, t0: float = 0.0) -
 def flight_steps(problem: PlanningProblem, routes: TimedRoutes) -> FlightSteps:
     """Waypoints and few sync points (longest windows first) that keep the fleet connected.
 
-    From each sync point the next is searched by doubling the window until one fails the exact
-    connectivity check, then halving between the last that passed and the first that failed:
-    a handful of checks per sync point, not one per station (each check of a 100-UAV window
-    costs its breakpoints x 4,950 pairs). Every window chosen passed the check.
+    From each sync point the longest window (``MAX_WINDOW`` stations) is tried first; if it fails
+    the exact connectivity check, the next sync point is searched by doubling the window until
+    one fails, then halving between the last that passed and the first that failed: a handful
+    of checks per sync point, not one per station (a check costs its window's breakpoints, one
+    per UAV per station, times the pairs near each other). Every window chosen passed the check.
     """
     st = _drop_repeats(common_stations(routes))
     K = len(st)
@@ -106,6 +107,8 @@ def flight_steps(problem: PlanningProblem, routes: TimedRoutes) -> FlightSteps:
         last = min(a + MAX_WINDOW, K - 1)
         good, step = a + 1, 1
         bad = last + 1
+        if connected(a, last):  # a formation that holds needs no search
+            good = last
         while good < last:
             e = min(good + step, last)
             if not connected(a, e):
