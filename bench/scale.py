@@ -207,7 +207,7 @@ def part_offline(scratch: Path, seed: int, today: bool, today_timeout: float) ->
         "min_link_margin_m": res.get("min_link_margin_m"),
         "ok": r["rc"] == 0,
     }
-    if r["rc"] != 0:
+    if r["rc"] != 0 and not res:  # the demo exits 1 when not connected: its JSON says why
         fig["error"] = r["out"].strip().splitlines()[-1:]
     if today:
         from couav.demo.search import DemoOptions

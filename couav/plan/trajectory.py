@@ -33,7 +33,7 @@ import numpy as np
 
 from couav.errors import Problem, ValidationError, number_or_problem
 from couav.plan.routes import Route, TimedRoutes
-from couav.plan.verifier import check_connectivity
+from couav.plan.verifier import connected_throughout
 
 PLAN_STEP_S = 0.02  # plan-time grid of the warp
 MIN_SPEED = 0.1  # m/s: below this the fleet's fastest UAV does not limit how fast the warp changes
@@ -331,9 +331,7 @@ def with_return(
     early = TimedRoutes(
         tuple(Route(np.vstack([w, [[home_at, *h[j]]]])) for j, w in enumerate(moving))
     )
-    if check_connectivity(early, comm_range, connectivity):
-        return waits
-    return early
+    return early if connected_throughout(early, comm_range, connectivity) else waits
 
 
 __all__ = ["FlightLimits", "Trajectories", "alone_duration_s", "flyable", "with_return"]
