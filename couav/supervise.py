@@ -2,7 +2,10 @@
 
 Each child runs in its own process group so that stopping it stops whatever it
 started, and every child is stopped by its own pid when the supervisor exits,
-also on an exception or Ctrl-C.
+also on an exception or Ctrl-C. A supervisor that is killed outright (SIGKILL, a CI
+timeout) runs no clean-up: a ``couav`` child then stops itself, on seeing its parent
+gone (:func:`stop_with_parent`), instead of flying on as an orphan that holds its
+ports and a core.
 """
 
 from __future__ import annotations
@@ -64,6 +67,28 @@ def free_udp_block(n: int) -> int:
     raise CouavError(f"no block of {n} free UDP ports on loopback")
 
 
+STOP_WITH_PARENT_ENV = "COUAV_STOP_WITH_PARENT"
+PARENT_POLL_S = 1.0
+
+
+def stop_with_parent() -> None:
+    """In a process a :class:`Child` started: SIGTERM itself once its parent is gone (the
+    child's own clean stop runs). The variable is taken out of the environment, so that what
+    this process starts by other means does not watch a parent that is not its own."""
+    if os.environ.pop(STOP_WITH_PARENT_ENV, None) != "1":
+        return
+    parent = os.getppid()
+    if parent == 1:
+        return  # already an orphan, or a child of init: nothing to watch
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="stop-with-parent", daemon=True).start()
+
+
 class ChildFailed(CouavError):
     """A child process exited before it was ready, or while it was needed."""
 
@@ -105,7 +130,9 @@ class Child:
             stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
-            env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
+            env=dict(
+                os.environ, PYTHONUNBUFFERED="1", **{STOP_WITH_PARENT_ENV: "1"}, **(env or {})
+            ),
             cwd=cwd,
             start_new_session=True,
             text=True,

@@ -94,3 +94,47 @@ def test_a_udp_block_is_free_and_below_the_ephemeral_ports():
     finally:
         for s in socks:
             s.close()
+
+
+def _running(pid) -> bool:
+    """Alive and not a zombie (an orphan's exit is reaped by whoever is PID 1 here, or not)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return not any(line.startswith("State:") and "Z" in line for line in f)
+    except FileNotFoundError:
+        return False
+
+
+def test_a_couav_child_stops_itself_when_its_supervisor_is_killed(tmp_path):
+    """A supervisor killed outright (SIGKILL, a CI timeout) cleans nothing up: its couav
+    children see their parent gone and stop themselves within a few seconds."""
+    import json
+    import signal
+    import subprocess
+    import time
+
+    from couav.supervise import free_udp_block
+
+    base = free_udp_block(1)
+    code = (
+        "import json, os, signal, sys\n"
+        "from couav.supervise import Supervisor\n"
+        f"sup = Supervisor({str(tmp_path)!r})\n"
+        f"c = sup.couav('sim', 'sim', '--uavs', '1', '--base-port', '{base}')\n"
+        "c.wait_for(r'uav1 system_id=1', 30)\n"
+        "print(json.dumps(c.pid), flush=True)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    parent = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60
+    )
+    assert parent.returncode == -signal.SIGKILL, parent.stderr
+    child = json.loads(parent.stdout.strip().splitlines()[-1])
+    try:
+        deadline = time.monotonic() + 10.0
+        while _running(child) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _running(child), "the simulator outlived its supervisor"
+    finally:
+        if _running(child):
+            os.kill(child, signal.SIGKILL)

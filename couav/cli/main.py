@@ -13,6 +13,7 @@ import logging
 import sys
 
 from couav.errors import CouavError, Problem, ValidationError
+from couav.supervise import stop_with_parent
 
 # Subcommand modules, in the order ``couav --help`` lists them. A module that is
 # not there yet is skipped, so the CLI grows with the library.
@@ -67,6 +68,7 @@ def _in_flags(e: ValidationError, func) -> ValidationError:
 
 
 def main(argv: list[str] | None = None) -> int:
+    stop_with_parent()  # started by a supervisor: never outlive it
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
