@@ -94,13 +94,20 @@ def test_autopilot_refusal_and_link_loss_inside_a_task(flock):
                 15,
                 "holding after the link returned",
             )
-            # the first statuses on the new link may still carry the last position from before
-            # it dropped (the vehicle flew on meanwhile): wait until two agree (bounded)
-            for _ in range(20):
-                before = fleet.position("uav1")
-                await asyncio.sleep(0.3)
-                if math.dist(before[:2], fleet.position("uav1")[:2]) < 1.0:
+            # the hold pins the vehicle where it was when the link came back: from 5 m/s it
+            # brakes past that point (12 m at 1 m/s^2) and flies back to it. Wait until it is at
+            # rest over 2 s of vehicle time (bounded): two positions agreeing at the turn of the
+            # overshoot read its way back to the pin as a resumed leg (a 6.8 m "drift" in CI)
+            rest_since = None
+            for _ in range(100):
+                st = fleet.status("uav1")
+                if math.hypot(st.vx, st.vy) >= 0.3:
+                    rest_since = None
+                elif rest_since is None:
+                    rest_since = st.vt
+                elif st.vt - rest_since >= 2.0:
                     break
+                await asyncio.sleep(0.1)
             north_then = fleet.position("uav1")[1]
             await asyncio.sleep(1.0)  # 10 s simulated: the interrupted leg must not resume
             st = fleet.status("uav1")
