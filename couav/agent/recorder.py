@@ -114,14 +114,14 @@ class FlightRecorder:
             self._speed = speed
         if target is None:
             self._target = None
-            self._commanded.append((self._now_vt, self._target, self._speed))
+            self._commanded_changed()
             return
         if self.frame is None:
             self._pending_target = target
             return
         e, n, u = self.frame.to_enu(target.lat, target.lon, target.alt)
         self._target = (float(e), float(n), float(u))
-        self._commanded.append((self._now_vt, self._target, self._speed))
+        self._commanded_changed()
         if self.meta is not None and self.writer is not None:
             self.meta.commanded.waypoints.append([round(v, 3) for v in self._target])
             if self.meta.commanded.speed_mps is None:
@@ -131,6 +131,9 @@ class FlightRecorder:
     def speed(self, speed: float) -> None:
         """The commanded speed changed (the target did not)."""
         self._speed = speed
+        self._commanded_changed()
+
+    def _commanded_changed(self) -> None:
         self._commanded.append((self._now_vt, self._target, self._speed))
 
     def _commanded_at(self, vt: float) -> tuple[tuple[float, float, float] | None, float | None]:

@@ -293,7 +293,7 @@ def check_connectivity(
     P = routes.positions(T)  # (K, m, 2)
     pairs = np.column_stack(np.triu_indices(m, 1))
     if len(T) == 1:
-        if connected_throughout(routes, comm_range, mode):
+        if _connected_at(P[0], pairs, comm_range, m, mode):
             return []
         return [
             Violation(
@@ -328,8 +328,7 @@ def connected_throughout(routes: TimedRoutes, comm_range: float, mode: str = "fl
     P = routes.positions(T)
     pairs = np.column_stack(np.triu_indices(m, 1))
     if len(T) == 1:
-        d = np.linalg.norm(P[0, pairs[:, 0]] - P[0, pairs[:, 1]], axis=1)
-        return bool(_links_ok(within(d, comm_range)[None, :], pairs, m, mode)[0])
+        return _connected_at(P[0], pairs, comm_range, m, mode)
     fine = _fine_segments(P, pairs, comm_range, m, mode)
     return all(
         _segment_connected(
@@ -337,6 +336,12 @@ def connected_throughout(routes: TimedRoutes, comm_range: float, mode: str = "fl
         )
         for k in np.flatnonzero(~fine)
     )
+
+
+def _connected_at(P0: np.ndarray, pairs: np.ndarray, w: float, m: int, mode: str) -> bool:
+    """The link graph of one moment's positions ``P0`` (m, 2): connected / everyone partnered."""
+    d = np.linalg.norm(P0[pairs[:, 0]] - P0[pairs[:, 1]], axis=1)
+    return bool(_links_ok(within(d, w)[None, :], pairs, m, mode)[0])
 
 
 def _segment_connected(P0, P1, pairs, w, m, mode) -> bool:
