@@ -282,3 +282,28 @@ def test_every_module_has_its_line_in_docs_modules_md() -> None:
     assert not listed - modules, (
         f"docs/modules.md lists modules that do not exist: {sorted(listed - modules)}"
     )
+
+
+def test_the_command_line_starts_without_the_planner_or_the_solvers() -> None:
+    """Every couav process (an agent, each ``couav cmd``) builds the whole parser: a subcommand
+    module that imports the planner at its top gave every agent scipy, clarabel and elkai
+    (about 30 MiB of its RSS and 0.8 s of start-up) for nothing."""
+    import subprocess
+    import sys
+
+    heavy = ("scipy", "sklearn", "clarabel", "elkai", "matplotlib", "couav.plan", "couav.energy")
+    code = (
+        "import sys; from couav.cli.main import build_parser; build_parser(); "
+        f"print(' '.join(m for m in {heavy!r} if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", f"the couav parser imports {out.stdout.strip()}"
+
+
+def test_couav_plan_documents_the_layer_spacing_it_uses() -> None:
+    from couav.cli.main import build_parser
+    from couav.swarm.plan_task import LAYER_M
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    layer = next(a for a in sub.choices["plan"]._actions if a.dest == "layer")
+    assert f"LAYER_M: {LAYER_M:g})" in layer.help

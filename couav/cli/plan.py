@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 from couav.errors import ValidationError, check_number
-from couav.swarm.plan_task import LAYER_M
 
 DEFAULT_ORIGIN = (
     "47.397742,8.545594,488"  # PX4 SITL's default home (Zurich), used when no --origin is given
@@ -151,8 +150,9 @@ def register(sub) -> None:
         "--layer",
         metavar="M",
         type=float,
-        default=LAYER_M,
-        help=f"altitude step between UAVs in the .plan files (m, default {LAYER_M:g})",
+        default=None,
+        help="altitude step between UAVs in the .plan files (m, default the library's layer "
+        "spacing, couav.swarm.plan_task.LAYER_M: 3)",
     )
     p.add_argument(
         "--origin",
@@ -185,6 +185,10 @@ def run(args) -> int:
     from couav.geo import GeoPoint, LocalFrame
     from couav.plan import PlanningProblem, plan, random_points
     from couav.plan.export import geojson, plan_document, qgc_plan
+    from couav.swarm.plan_task import LAYER_M  # here: every couav process builds this parser
+
+    if args.layer is None:
+        args.layer = LAYER_M
 
     points = (
         read_points_csv(args.points)
