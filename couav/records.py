@@ -240,25 +240,34 @@ def _column_cells(csv_path: Path, name: str, col, lines: list[int]) -> np.ndarra
 def _numeric_fast(body: str, header: list[str], wanted) -> dict | None:
     """Every wanted column at once by numpy's C parser, when the rows are all whole and every
     wanted cell is a number (a record as couav writes it); None otherwise."""
-    if any(h in TEXT_COLUMNS for _, h in wanted) or not wanted or not body.strip():
+    if not wanted or not body.strip() or '"' in body:
         return None
     rows = body.count("\n") - body.count("\n\n")
     if body.count(",") != (len(header) - 1) * rows:  # a short, long or quoted row: by rows
         return None
-    try:
-        a = np.loadtxt(
-            io.StringIO(body),
-            delimiter=",",
-            comments=None,
-            ndmin=2,
-            usecols=[i for i, _ in wanted],
-            dtype=float,
-        )
-    except ValueError:
-        return None
-    if a.shape != (rows, len(wanted)):
-        return None
-    return {h: a[:, k].copy() for k, (_, h) in enumerate(wanted)}
+    numeric = [(i, h) for i, h in wanted if h not in TEXT_COLUMNS]
+    out = {}
+    if numeric:
+        try:
+            a = np.loadtxt(
+                io.StringIO(body),
+                delimiter=",",
+                comments=None,
+                ndmin=2,
+                usecols=[i for i, _ in numeric],
+                dtype=float,
+            )
+        except ValueError:
+            return None
+        if a.shape != (rows, len(numeric)):
+            return None
+        out = {h: a[:, k].copy() for k, (_, h) in enumerate(numeric)}
+    text = [(i, h) for i, h in wanted if h in TEXT_COLUMNS]
+    if text:  # unquoted cells (checked above): a line's split is its cells
+        cells = [line.split(",") for line in body.splitlines() if line]
+        for i, h in text:
+            out[h] = np.array([c[i] for c in cells], dtype=object)
+    return {h: out[h] for _, h in wanted}
 
 
 def _columns_by_row(csv_path: Path, body: str, header: list[str], wanted) -> dict:
@@ -344,9 +353,7 @@ def write_record(path: str | os.PathLike, record: FlightRecord) -> Path:
     names = [c for c in KNOWN_COLUMNS if c in record.columns]
     csv_path = Path(path).with_suffix(".csv")
     with RecordWriter(csv_path, names, record.meta) as w:
-        cols = [record.columns[c] for c in names]
-        for i in range(len(record)):
-            w.write_row({c: col[i] for c, col in zip(names, cols)})
+        w.write_rows(record.columns)
     return csv_path
 
 
@@ -401,6 +408,29 @@ class RecordWriter:
         self.rows += 1
         if time.monotonic() - self._last_flush >= self._flush_s:
             self.flush()
+
+    def write_rows(self, columns: Mapping[str, np.ndarray]) -> None:
+        """Many rows at once, column by column (``columns[name]``: one value per row; a column
+        missing is empty): the rows :meth:`write_row` would write one by one, in the same text,
+        a whole block per flush."""
+        t = np.asarray(columns["t"], float)
+        if not len(t):
+            return
+        before = np.fmax.accumulate(np.concatenate([[self._last_t], t[:-1]]))
+        keep = t > before  # strictly increasing, as write_row keeps them
+        if not keep.any():
+            return
+        self._last_t = float(np.fmax(self._last_t, np.nanmax(t[keep])))
+        from couav.record_text import render  # numba: not for a process that streams rows
+
+        self._buf.append(
+            render(
+                [np.asarray(columns[c])[keep] if c in columns else None for c in self.columns],
+                _cell,
+            )
+        )
+        self.rows += int(keep.sum())
+        self.flush()
 
     def flush(self, sync: bool = False) -> None:
         now = time.monotonic()

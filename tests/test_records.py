@@ -129,3 +129,35 @@ def test_torn_last_line_is_dropped(tmp_path):
     p.write_text(p.read_text() + "10,10.5")  # what a kill mid-write leaves
     rec = read_record(p)
     assert len(rec) == 10 and rec.t[-1] == 9
+
+
+def test_block_of_rows_is_the_text_of_row_by_row(tmp_path):
+    # write_record writes a block at a time (compiled); a reader must see the same bytes that
+    # write_row writes cell by cell: repr of round(v, 9), the exponent form under 1e-4, -0.0,
+    # empty NaN, Python's own spelling at or above 1e6 and at a 9th-decimal tie
+    rng = np.random.default_rng(7)
+    n = 3000
+    odd = [np.nan, np.inf, -0.0, 0.0, 1e-12, -3e-10, 2.5e-9, 1e-4, 9.99999e-5, -1.2345e-6]
+    odd += [999999.999999999, 1e6, -1.5e7, 1e16, 1 / 1024, 0.0009765625, 123.4567895]
+    cols = {
+        "t": np.concatenate([[0.0, 0.0, -1.0], np.arange(n - 3) * 0.2 + 0.1]),  # not increasing
+        "x": rng.normal(0, 300, n),
+        "y": np.resize(np.array(odd), n),
+        "z": rng.normal(0, 1e-5, n),
+        "vx": np.round(rng.uniform(-5, 5, n), 9) + 5e-10,
+        "voltage": np.arange(n) / 1024.0,
+        "mode": np.resize(np.array(["HOLD", "MISSION", None], dtype=object), n),
+        "armed": (np.arange(n) % 2).astype(bool),
+    }
+    names = ["t", "x", "y", "z", "vx", "vy", "voltage", "mode", "armed"]  # vy: no such column
+    with RecordWriter(tmp_path / "rows", names) as w:
+        for i in range(n):
+            w.write_row({c: v[i] for c, v in cols.items()})
+    with RecordWriter(tmp_path / "block", names) as w:
+        w.write_rows({c: v[: n // 2] for c, v in cols.items()})
+        w.write_rows({c: v[n // 2 :] for c, v in cols.items()})
+        assert w.rows == n - 2
+    rows, block = ((tmp_path / f"{s}.csv").read_text() for s in ("rows", "block"))
+    assert block == rows
+    for cell in (",-0.0,", ",0.0001,", ",-1.234e-06,", ",1e+16,", ",0.000976562,"):
+        assert cell in block  # the odd cells are there, rounded to 9 decimals
