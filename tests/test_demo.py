@@ -146,3 +146,35 @@ def test_offline_sim_needs_a_record_directory(tmp_path, capsys):
     code = main(["sim", "--offline", str(task)])
     err = capsys.readouterr().err
     assert code == 1 and "--record" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_visited_targets_are_those_a_dense_sampling_of_the_tracks_passes():
+    """The report's visits (segments against a KD-tree of targets) against another model: each
+    track sampled every millimetre, every target's nearest sample."""
+    import numpy as np
+
+    from couav.demo.analysis import FlownTrack, visited_targets
+
+    rng = np.random.default_rng(3)
+    tracks = []
+    for k in range(3):
+        xy = np.cumsum(rng.normal(0, 3.0, (60, 2)), axis=0)  # legs of ~3 m, some long ones
+        xy[20] += 25.0
+        tracks.append(FlownTrack(f"u{k}", np.arange(60.0), np.column_stack([xy, np.ones(60)]), 0))
+    lo = np.min([t.xyz[:, :2].min(0) for t in tracks], 0)
+    hi = np.max([t.xyz[:, :2].max(0) for t in tracks], 0)
+    points = rng.uniform(lo, hi, (400, 2))
+    got = visited_targets(tracks, points, 1.5)
+    dense = np.concatenate(
+        [
+            a + np.linspace(0, 1, int(np.linalg.norm(b - a) / 1e-3) + 2)[:, None] * (b - a)
+            for t in tracks
+            for a, b in zip(t.xyz[:-1, :2], t.xyz[1:, :2])
+        ]
+    )
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(dense).query(points)
+    clear = np.abs(d - 1.5) > 2e-3  # the sampling's own error decides nothing
+    assert 20 < got.sum() < 380
+    assert np.array_equal(got[clear], (d <= 1.5)[clear])

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.sparse.csgraph import minimum_spanning_tree
+from scipy.spatial import cKDTree
 
 from couav.energy.metrics import cumulative_energy
 from couav.geo import LocalFrame
@@ -132,20 +133,28 @@ def visited_targets(tracks: list[FlownTrack], points: np.ndarray, radius_m: floa
     The track is taken as straight segments between samples, so a fast pass
     between two samples still counts.
     """
-    pts = np.asarray(points, float)
+    pts = np.asarray(points, float).reshape(-1, 2)
     hit = np.zeros(len(pts), bool)
+    if not len(pts):
+        return hit
+    tree = cKDTree(pts)
     for tr in tracks:
         a, b = tr.xyz[:-1, :2], tr.xyz[1:, :2]
         if len(a) == 0:
             continue
         ab = b - a
         L2 = np.maximum((ab**2).sum(1), 1e-12)
-        for i, p in enumerate(pts):
-            if hit[i]:
-                continue
-            s = np.clip(((p - a) * ab).sum(1) / L2, 0.0, 1.0)
-            d = np.linalg.norm(a + s[:, None] * ab - p, axis=1)
-            hit[i] = bool(d.min() <= radius_m)
+        # a target within radius_m of a segment is within radius_m + half its length of its middle
+        near = tree.query_ball_point((a + b) / 2, radius_m + np.sqrt(L2) / 2 + 1e-6)
+        sizes = np.fromiter(map(len, near), int, len(near))
+        if not sizes.sum():
+            continue
+        seg = np.repeat(np.arange(len(a)), sizes)
+        tgt = np.concatenate(near).astype(int)
+        p = pts[tgt]
+        s = np.clip(((p - a[seg]) * ab[seg]).sum(1) / L2[seg], 0.0, 1.0)
+        d = np.linalg.norm(a[seg] + s[:, None] * ab[seg] - p, axis=1)
+        hit[tgt[d <= radius_m]] = True
     return hit
 
 
