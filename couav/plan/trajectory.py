@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from couav.errors import Problem, ValidationError, number_or_problem
 from couav.plan.routes import Route, TimedRoutes
@@ -126,6 +127,18 @@ def _velocities(routes: TimedRoutes, tau: np.ndarray) -> np.ndarray:
     return out
 
 
+def _on_targets(w: np.ndarray, targets: np.ndarray, radius: float) -> tuple[np.ndarray, ...]:
+    """(row, target) of every row of ``w`` (``[t, x, y]``) within ``radius`` of a target, in
+    row then target order."""
+    near = cKDTree(targets).query_ball_point(w[:, 1:], radius * (1.0 + 1e-9) + 1e-12)
+    rows = np.repeat(np.arange(len(w)), [len(q) for q in near])
+    if not len(rows):
+        return rows, rows
+    cols = np.concatenate([np.sort(q) for q in near if q]).astype(int)
+    keep = np.linalg.norm(w[rows, 1:] - targets[cols], axis=1) <= radius
+    return rows[keep], cols[keep]
+
+
 def _corner_caps(
     routes: TimedRoutes, tau: np.ndarray, limits: FlightLimits, targets: np.ndarray | None
 ) -> np.ndarray:
@@ -146,13 +159,11 @@ def _corner_caps(
         dv = np.linalg.norm(after - before, axis=1)
         on_target = np.zeros(len(w), bool)
         if targets is not None and len(targets) and limits.target_deviation_m is not None:
-            gap = np.linalg.norm(w[:, None, 1:] - targets[None, :, :], axis=2).min(axis=1)
-            on_target = gap <= limits.target_radius_m
-        for tc, d, tgt in zip(w[:, 0], dv, on_target):
-            allowed = strict if tgt else limits.corner_dv
-            if d > allowed:
-                k = int(np.clip(np.searchsorted(tau, tc), 0, len(tau) - 1))
-                cap[k] = min(cap[k], allowed / d)
+            on_target[_on_targets(w, targets, limits.target_radius_m)[0]] = True
+        allowed = np.where(on_target, strict, limits.corner_dv)
+        over = dv > allowed
+        k = np.clip(np.searchsorted(tau, w[over, 0]), 0, len(tau) - 1)
+        np.minimum.at(cap, k, allowed[over] / dv[over])
     return cap
 
 
@@ -163,10 +174,9 @@ def _target_visits(routes, tau, targets, limits) -> list[tuple[int, int, np.ndar
     out = []
     for j, r in enumerate(routes):
         w = r.waypoints
-        gap = np.linalg.norm(w[:, None, 1:] - targets[None, :, :], axis=2)
-        for i, q in zip(*np.nonzero(gap <= limits.target_radius_m)):
-            k = int(np.clip(np.searchsorted(tau, w[i, 0]), 0, len(tau) - 1))
-            out.append((j, k, targets[q]))
+        rows, cols = _on_targets(w, targets, limits.target_radius_m)
+        ks = np.clip(np.searchsorted(tau, w[rows, 0]), 0, len(tau) - 1)
+        out += [(j, int(k), targets[q]) for k, q in zip(ks.tolist(), cols.tolist())]
     return out
 
 
@@ -177,10 +187,11 @@ def _missed_targets(routes, visits, t, tau, smooth, grid, limits) -> list[tuple[
     half = limits.window_s
     for j, k, q in visits:
         tc = t[k]
-        near = (grid >= tc - half) & (grid <= tc + half)
-        if not near.any():
+        lo = np.searchsorted(grid, tc - half, side="left")  # the grid (sorted) within half
+        hi = np.searchsorted(grid, tc + half, side="right")
+        if hi <= lo:
             continue
-        gap = float(np.linalg.norm(smooth[near, j] - q, axis=1).min())
+        gap = float(np.linalg.norm(smooth[lo:hi, j] - q, axis=1).min())
         want = limits.target_deviation_m
         if gap > 1.05 * want:
             out.append((k, max(min(want / gap, 0.95), 0.3)))
@@ -310,7 +321,8 @@ def with_return(
     within half a metre, where it stopped: the handoff's routes all end together) sets off home
     at once (slower, to
     arrive with them) instead of hovering at its end until the last one ends, when the fleet stays
-    connected so (checked exactly, as a plan is); otherwise, and without ``comm_range``, it waits.
+    connected so from the moment the first route stops (checked exactly, as a plan is; before it
+    both ways fly the routes themselves); otherwise, and without ``comm_range``, it waits.
     """
     h = np.asarray(homes, float).reshape(len(routes), 2)
     T = routes.duration_s
@@ -331,7 +343,13 @@ def with_return(
     early = TimedRoutes(
         tuple(Route(np.vstack([w, [[home_at, *h[j]]]])) for j, w in enumerate(moving))
     )
-    return early if connected_throughout(early, comm_range, connectivity) else waits
+    # until the first route stops moving the early way is the routes themselves, as is the
+    # waiting way: only what follows differs (a hundred UAVs' schedule is ~100,000 breakpoints)
+    t0 = min(float(w[-1, 0]) for w in moving)
+    tail = TimedRoutes(
+        tuple(Route(np.vstack([[[t0, *r.position(t0)]], r.waypoints[r.times > t0]])) for r in early)
+    )
+    return early if connected_throughout(tail, comm_range, connectivity) else waits
 
 
 __all__ = ["FlightLimits", "Trajectories", "alone_duration_s", "flyable", "with_return"]
