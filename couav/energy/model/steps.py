@@ -46,6 +46,9 @@ from couav.energy.model.trajectory import Timeline
 from couav.errors import ValidationError
 
 _WAIT = -1  # item value while a vehicle waits at a barrier (the go-to before it is done)
+_TAKEOFF, _MISSION, _LAND, _LANDED = (
+    int(p) for p in (Phase.TAKEOFF, Phase.MISSION, Phase.LAND, Phase.LANDED)
+)
 
 
 @dataclass(frozen=True)
@@ -135,6 +138,28 @@ class StepNavigator(FleetNavigator):
         point, velocity = tl.at(f.time_s - t0 + float(tl.points[0, 0]))
         f.goto(i, point, speed_h=float(f.max_speed_h[i]), velocity=velocity)
 
+    def _follow_all(self) -> None:
+        """:meth:`_follow` for every vehicle flying its timeline now, in one go-to: what a hundred
+        go-tos of one step each set (a timeline's points are finite, checked when it was made)."""
+        idx = [
+            i
+            for i in self._following
+            if self.phase[i] == _MISSION and self.item[i] != _WAIT and self.arrived[i] < 0
+        ]
+        if not idx:
+            return
+        f = self.fleet
+        at = [
+            tl.at(f.time_s - t0 + float(tl.points[0, 0]))
+            for tl, t0 in map(self._following.__getitem__, idx)
+        ]
+        f.goto(
+            np.array(idx),
+            np.array([p for p, _ in at]),
+            velocity=np.array([v for _, v in at]),
+        )
+        f.speed_h[idx] = f.max_speed_h[idx]
+
     # --- the agent's rules ---------------------------------------------------------------------
     def _arrived(self, i: int) -> bool:
         f = self.fleet
@@ -177,19 +202,19 @@ class StepNavigator(FleetNavigator):
                     self.barrier[j] = b + 1
                     self._emit(int(j), "released", b)
                     self._continue(int(j), int(self._next[j]))
+        self._follow_all()
         for i in range(f.n):
             ph = self.phase[i]
-            if ph == Phase.TAKEOFF:
+            if ph == _TAKEOFF:
                 alt = float(f.target[i, 2])
                 if self._est_z(i) >= alt - max(0.5, 0.05 * alt):
                     self._emit(i, "takeoff_done")
                     self._goto_item(i, int(self.item[i]))
-            elif ph == Phase.MISSION and self.item[i] != _WAIT and self.arrived[i] < 0:
+            elif ph == _MISSION and self.item[i] != _WAIT and self.arrived[i] < 0:
                 k = int(self.item[i])
                 plan = self._plans[i]
-                if i in self._following:
+                if i in self._following:  # its point of this instant set above
                     tl, t0 = self._following[i]
-                    self._follow(i)
                     if t - t0 < tl.duration_s or not self._arrived(i):
                         continue
                     del self._following[i]
@@ -204,14 +229,14 @@ class StepNavigator(FleetNavigator):
                         continue
                 self.hold_left[i] = np.nan
                 self._after_goto(i, k)
-            elif ph == Phase.LAND:
+            elif ph == _LAND:
                 self._landing_speed(i)
                 if f.on_ground[i]:
                     self._set_phase(i, Phase.LANDED)
                     self._emit(i, "landed")
                     self._touchdown[i] = t
                     self._changed = True
-            elif ph == Phase.LANDED and f.armed[i]:
+            elif ph == _LANDED and f.armed[i]:
                 if t - self._touchdown[i] >= self.rule.disarm_after_s - 1e-9:
                     f.armed[i] = False
                     self._changed = True
