@@ -21,10 +21,10 @@ UAV is when the action starts.
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Any, Literal
 
 import msgspec
+import numpy as np
 
 from couav.errors import Problem, ValidationError, describe
 from couav.transport import codec
@@ -110,14 +110,20 @@ class TaskGeofence(
             raise ValidationError(problems)
 
     def contains_horizontal(self, east: float, north: float) -> bool:
-        if self.polygon is not None:
-            from shapely.geometry import Point, Polygon
+        return bool(self.covers_horizontal([east], [north])[0])
 
-            return Polygon(self.polygon).covers(Point(east, north))
+    def covers_horizontal(self, east, north) -> np.ndarray:
+        """:meth:`contains_horizontal` of many points at once (a trajectory's thousands)."""
+        e, n = np.asarray(east, float), np.asarray(north, float)
+        if self.polygon is not None:
+            import shapely
+            from shapely.geometry import Polygon
+
+            return np.asarray(shapely.covers(Polygon(self.polygon), shapely.points(e, n)), bool)
         if self.center is not None and self.radius is not None:
             c = self.center
-            return math.hypot(east - c.east, north - c.north) <= self.radius + 1e-9
-        return True
+            return np.hypot(e - c.east, n - c.north) <= self.radius + 1e-9
+        return np.ones(e.shape, bool)
 
 
 class Task(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

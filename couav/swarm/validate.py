@@ -178,13 +178,15 @@ def _geofence_problems(task: Task) -> Found:
         e, n, up = pos
         if isinstance(a, Trajectory) and horizontal:
             frame = _task_frame(task)
-            for k, (pe, pn) in enumerate(_trajectory_points(a, frame) or []):
-                if not fence.contains_horizontal(pe, pn):
-                    problem(
-                        f"points[{k}]",
-                        f"point (east {pe:.1f} m, north {pn:.1f} m) is outside the geofence",
-                    )
-                    break
+            pts = np.array(_trajectory_points(a, frame) or [], float).reshape(-1, 2)
+            outside = np.flatnonzero(~fence.covers_horizontal(pts[:, 0], pts[:, 1]))
+            if len(outside):
+                k = int(outside[0])
+                pe, pn = pts[k]
+                problem(
+                    f"points[{k}]",
+                    f"point (east {pe:.1f} m, north {pn:.1f} m) is outside the geofence",
+                )
         where = f"(east {e:.1f} m, north {n:.1f} m)"
         moves = isinstance(a, (Goto, Goby, Rtl)) or _geodetic(a) or _local(a)
         if moves and not fence.contains_horizontal(e, n):
