@@ -1,7 +1,7 @@
 """Scale benchmark: a hundred UAVs offline, twenty live on this machine (issue #17).
 
     .venv/bin/python -m bench.scale [--parts handoff,offline,twenty,demo] [--seed 5]
-                                    [--speedup 10] [--today-timeout 120] [--no-today]
+                                    [--speedup 10] [--today-timeout 300] [--no-today]
 
 - ``handoff``: the 100-UAV, 2,000-target plan (the offline part's problem, planned once by this
   tree) to flight steps (``couav.plan.handoff.flight_steps``: the search for sync points, each
@@ -10,15 +10,15 @@
   is then verified connected throughout (``verify``, the exact check), and where both finished
   their sync points are compared.
 - ``offline``: ``couav demo --offline --uavs 100 --points 2000 --area 400 --range 30`` (plan,
-  verify, flight steps, timed trajectories, energy check, fly with the simulator's offline mode,
-  report): its wall time (target: under 60 s), targets visited, connected throughout. At the
-  demo's default range (20 m, planned at 15) no fast candidate of the best planner keeps 100
-  UAVs leaving their start grid connected and its greedy fallback takes minutes: 30 m (planned
-  at 25) is the range this part flies. It flies the demo's default timed trajectories: with
-  ``--flight steps`` (a barrier at each of 2,000 waypoints) the energy check refuses the task
-  (every pack runs empty before landing: 12,200 mAh needed of 5,200). Today's tree (``BEFORE``
-  in bench/baseline.py) has no offline demo: its planner and verifier on the same problem are
-  timed, stopped at ``--today-timeout``.
+  verify, flight steps, timed trajectories, altitude layers, energy check, fly with the
+  simulator's offline mode, report): its wall time (target: under 60 s), targets visited,
+  connected throughout (the records' 3-D link margin), the layers flown; then the same command
+  by main before this work (``OFFLINE_BEFORE``: rows written one by one, a layer per UAV),
+  stopped at ``--today-timeout``. At the demo's default range (20 m, planned at 15) no fast
+  candidate of the best planner keeps 100 UAVs leaving their start grid connected and its
+  greedy fallback takes minutes: 30 m (planned at 25) is the range this part flies. It flies
+  the demo's default timed trajectories: with ``--flight steps`` (a barrier at each of 2,000
+  waypoints) the energy check refuses the task (every pack runs empty before landing).
 - ``twenty``: the simulator's offline mode alone, 20 UAVs x 10 min (the fleet of
   tests/sim/test_offline.py::test_twenty_uavs_fly_ten_minutes, whose 3 s limit lived in that
   test), best of three, against today's tree in the same run.
@@ -69,22 +69,8 @@ assert len(out) == 20 and all(abs(f.measured.t[-1] - 600) < 0.2 for f in out)
 print(json.dumps({"wall_s": min(walls)}))
 """
 
-TODAY_PLAN = """
-import json, sys, time
-import numpy as np
-from couav.plan import base as planner
-from couav.plan.problem import Problem, random_points
-a = json.loads(sys.argv[1])
-p = Problem(points=random_points(a["points"], a["area"], a["seed"]), n_uavs=a["uavs"],
-            comm_range=a["comm_range"], depot=(0.0, 0.0), return_to_depot=False,
-            starts=np.array(a["starts"]), speed=a["speed"])
-t0 = time.perf_counter()
-plan = planner.plan(p, "best")
-print(json.dumps({"plan_s": time.perf_counter() - t0, "verified": bool(plan.verified)}))
-"""
-
-
 HANDOFF_BEFORE = "bd6aa93f9026b36f9eae048ae718cb975b2423ed"  # main before the galloping search
+OFFLINE_BEFORE = "f8206a6f41189bd0365e68cd7f4b35b4eb073979"  # main before block records, layers
 
 PLAN_100 = """
 import json, sys, time
@@ -127,7 +113,7 @@ print(json.dumps(out))
 
 
 def env_for(tree: str) -> dict[str, str]:
-    commit = {"today": baseline.BEFORE, "main": HANDOFF_BEFORE}.get(tree)
+    commit = {"today": baseline.BEFORE, "main": HANDOFF_BEFORE, "offline": OFFLINE_BEFORE}.get(tree)
     root = str(ROOT) if commit is None else str(baseline.tree(commit))
     return dict(os.environ, PYTHONPATH=root, PYTHONUNBUFFERED="1")
 
@@ -172,11 +158,35 @@ def couav(*args: str) -> list[str]:
     return [sys.executable, "-m", "couav.cli.main", *args]
 
 
+def _offline_figures(r: dict, pts: int) -> dict:
+    res = last_json(r["out"]) or {}
+    planned = re.search(r"planned \d+ targets in ([\d.]+) s", r["out"])
+    flown = re.search(r"flight in ([\d.]+) s", r["out"])
+    fig = {
+        "wall_s": r["wall_s"] if r["rc"] is not None else None,
+        "stopped_at_s": None if r["rc"] is not None else r["wall_s"],
+        "plan_s": float(planned.group(1)) if planned else None,
+        "fly_s": float(flown.group(1)) if flown else None,
+        "visited": res.get("visited"),
+        "points": pts,
+        "connected_throughout": res.get("connected_throughout"),
+        "plan_verified": res.get("plan_verified"),
+        "min_link_margin_m": res.get("min_link_margin_m"),
+        "layers": res.get("layers"),
+        "ok": r["rc"] == 0,
+    }
+    if r["rc"] != 0 and not res:  # the demo exits 1 when not connected: its JSON says why
+        fig["error"] = r["out"].strip().splitlines()[-1:]
+    return fig
+
+
 def part_offline(scratch: Path, seed: int, today: bool, today_timeout: float) -> dict:
+    """The 100-UAV offline demo by this tree, then by main before this work (``OFFLINE_BEFORE``)
+    on the same command, stopped at ``today_timeout``."""
     n, pts, area, comm_range = 100, 2000, 400.0, 30.0
-    out = scratch / "offline"
-    r = run_timed(
-        couav(
+    fig: dict = {}
+    for tree in ("new", "offline") if today else ("new",):
+        argv = couav(
             "demo",
             "--offline",
             "--uavs",
@@ -190,44 +200,16 @@ def part_offline(scratch: Path, seed: int, today: bool, today_timeout: float) ->
             "--seed",
             str(seed),
             "--out",
-            str(out),
-        ),
-        "new",
-        600,
-    )
-    res = last_json(r["out"]) or {}
-    planned = re.search(r"planned \d+ targets in ([\d.]+) s", r["out"])
-    fig = {
-        "wall_s": r["wall_s"],
-        "plan_s": float(planned.group(1)) if planned else None,
-        "visited": res.get("visited"),
-        "points": pts,
-        "connected_throughout": res.get("connected_throughout"),
-        "plan_verified": res.get("plan_verified"),
-        "min_link_margin_m": res.get("min_link_margin_m"),
-        "ok": r["rc"] == 0,
-    }
-    if r["rc"] != 0 and not res:  # the demo exits 1 when not connected: its JSON says why
-        fig["error"] = r["out"].strip().splitlines()[-1:]
-    if today:
-        from couav.demo.search import DemoOptions
-        from couav.geo import grid_positions
-
-        o = DemoOptions()
-        starts = [[float(p[0]), float(p[1])] for p in grid_positions(n, o.spacing)]
-        args = {
-            "points": pts,
-            "area": area,
-            "seed": seed,
-            "uavs": n,
-            "comm_range": comm_range - o.plan_margin,
-            "starts": starts,
-            "speed": o.speed,
-        }
-        t = run_timed([sys.executable, "-c", TODAY_PLAN, json.dumps(args)], "today", today_timeout)
-        got = last_json(t["out"]) if t["rc"] == 0 else None
-        fig["today_plan_s"] = round(got["plan_s"], 1) if got else None
-        fig["today_plan_stopped_at_s"] = None if got else today_timeout
+            str(scratch / f"offline-{tree}"),
+        )
+        r = run_timed(argv, tree, 600 if tree == "new" else today_timeout)
+        fig["new" if tree == "new" else "main"] = _offline_figures(r, pts)
+    new = fig["new"]
+    fig["offline_100x2000_s"] = new["wall_s"]
+    if "main" in fig and new["wall_s"] and (fig["main"]["wall_s"] or fig["main"]["stopped_at_s"]):
+        fig["speedup_vs_main"] = round(
+            (fig["main"]["wall_s"] or fig["main"]["stopped_at_s"]) / new["wall_s"], 1
+        )
     return fig
 
 
@@ -316,7 +298,7 @@ def main() -> int:
     ap.add_argument("--parts", default="handoff,offline,twenty,demo")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--speedup", type=float, default=10.0, help="the demo's (default 10)")
-    ap.add_argument("--today-timeout", type=float, default=120.0)
+    ap.add_argument("--today-timeout", type=float, default=300.0)
     ap.add_argument("--no-today", action="store_true", help="skip today's tree")
     args = ap.parse_args()
     parts = args.parts.split(",")
@@ -352,13 +334,16 @@ def main() -> int:
             f"same sync points {f.get('same_sync_points')}"
         )
     if "hundred_offline" in figures:
-        f = figures["hundred_offline"]
-        print(
-            f"couav demo --offline, 100 UAVs x 2000 targets: {f['wall_s']} s (target < 60), "
-            f"plan {f['plan_s']} s, visited {f['visited']}/{f['points']}, connected "
-            f"{f['connected_throughout']}; today's plan: {f.get('today_plan_s')} s "
-            f"(stopped at {f.get('today_plan_stopped_at_s')} s)"
-        )
+        for tree, f in figures["hundred_offline"].items():
+            if not isinstance(f, dict):
+                continue
+            print(
+                f"couav demo --offline, 100 UAVs x 2000 targets, {tree}: {f['wall_s']} s "
+                f"(target < 60; stopped at {f['stopped_at_s']}), plan {f['plan_s']} s, flown in "
+                f"{f['fly_s']} s, visited {f['visited']}/{f['points']}, connected "
+                f"{f['connected_throughout']} (min link margin {f['min_link_margin_m']} m, "
+                f"layers {f['layers']})"
+            )
     if "twenty_demo" in figures:
         for tree, f in figures["twenty_demo"].items():
             print(
