@@ -48,6 +48,7 @@ from couav.mesh.net import parse_rate
 from couav.monitor.plan_view import route_energy
 from couav.plan import planners
 from couav.plan.handoff import flight_steps
+from couav.plan.layers import Layers, layers, stacked
 from couav.plan.problem import PlanningProblem, random_points
 from couav.plan.trajectory import FlightLimits, alone_duration_s, flyable, with_return
 from couav.records import read_record
@@ -243,6 +244,7 @@ class Flown:
     feasibility: object
     task_seconds: float
     trajectories: object = None  # couav.plan.trajectory.Trajectories when flown so
+    layers: Layers | None = None  # each UAV's altitude layer (couav.plan.layers)
 
 
 def run_demo(opts: DemoOptions) -> dict:
@@ -407,7 +409,7 @@ def _run_offline(opts: DemoOptions, out: Path) -> dict:
     ids = [f"uav{i + 1}" for i in range(opts.uavs)]
     t0 = time.monotonic()
     problem = _problem(opts, np.array([p[:2] for p in grid_positions(opts.uavs, opts.spacing)]))
-    plan, steps, task, _fence, feas, trajectories = _plan_task(opts, ids, problem)
+    plan, steps, task, _fence, feas, trajectories, layering = _plan_task(opts, ids, problem)
     t_fly = time.monotonic()
     with Supervisor(out / "logs") as sup:
         sim = sup.couav(
@@ -430,7 +432,7 @@ def _run_offline(opts: DemoOptions, out: Path) -> dict:
         f"flown offline: {opts.uavs} UAVs, {flown['flight_time_s']:.0f} s of flight in "
         f"{time.monotonic() - t_fly:.1f} s"
     )
-    f = Flown(problem, plan, steps, feas, flown["flight_time_s"], trajectories)
+    f = Flown(problem, plan, steps, feas, flown["flight_time_s"], trajectories, layering)
     frame = LocalFrame(opts.home)
     summary = _report(
         opts, out, frame, ids, rec_dir, f, record_of=lambda u: rec_dir / f"{u}.estimate.csv"
@@ -513,10 +515,15 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
                 trajectories, alone_duration_s=alone_duration_s(back, limits, points)
             )
         flown += [r.xy for r in trajectories.routes.routes]  # and the rounded corners
+        # layers apart only for UAVs whose trajectories come near each other; a barrier at every
+        # waypoint shifts each UAV's timing by its own stops, so a task of steps keeps a layer each
+        layering = layers(trajectories.routes, opts.comm_range, opts.layer, problem.connectivity)
+    else:
+        layering = Layers(stacked(opts.uavs), math.nan, math.nan, 0)
     lo = np.min([f.min(axis=0) for f in flown], axis=0) - 15.0
     hi = np.max([f.max(axis=0) for f in flown], axis=0) + 15.0
     fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
-    geofence = TaskGeofence(polygon=fence, max_alt=opts.alt + opts.layer * opts.uavs + 10.0)
+    geofence = TaskGeofence(polygon=fence, max_alt=opts.alt + opts.layer * layering.count + 10.0)
     if trajectories is not None:
         task = task_from_trajectories(
             trajectories.routes,
@@ -526,10 +533,13 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             layer_m=opts.layer,
             name=f"search-{opts.seed}",
             geofence=geofence,
+            layers=layering.index,
         )
         how = (
             f"timed trajectories of {trajectories.duration_s:.0f} s (the schedule and the way "
-            f"home {trajectories.plan_duration_s:.0f} s)"
+            f"home {trajectories.plan_duration_s:.0f} s), {layering.count} altitude layers "
+            f"({layering.conflicts} pairs apart; planned link margin {layering.margin_3d_m:.2f} m "
+            f"in 3-D, {layering.margin_m:.2f} m horizontally)"
         )
     else:
         task = task_from_steps(
@@ -541,6 +551,7 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             name=f"search-{opts.seed}",
             sync_every_waypoint=True,
             geofence=geofence,
+            layers=layering.index,
         )
         how = f"{len(steps.waypoints[0]) - 1} waypoints per UAV, a barrier at each"
     _say(
@@ -576,7 +587,7 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
         )
     if refused is not None:
         raise refused
-    return plan, steps, task, fence, feas, trajectories
+    return plan, steps, task, fence, feas, trajectories, layering
 
 
 async def _fly(
@@ -592,7 +603,7 @@ async def _fly(
         )
         problem = _problem(opts, np.array([fleet.position(u)[:2] for u in ids]))
         points = problem.points
-        plan, steps, task, fence, feas, trajectories = await asyncio.to_thread(
+        plan, steps, task, fence, feas, trajectories, layering = await asyncio.to_thread(
             _plan_task, opts, ids, problem
         )
 
@@ -607,7 +618,7 @@ async def _fly(
                 {
                     "uav": u,
                     "points": [
-                        [float(x), float(y), opts.alt + j * opts.layer]
+                        [float(x), float(y), opts.alt + int(layering.index[j]) * opts.layer]
                         for _, x, y in steps.routes[j].waypoints
                     ],
                     "times": [float(t) for t, _, _ in steps.routes[j].waypoints],
@@ -642,14 +653,19 @@ async def _fly(
         if not rep.completed:
             raise CouavError(f"the task did not complete: {rep.reason}")
         _say(f"task completed in {time.monotonic() - t0:.0f} s wall time")
-        return Flown(problem, plan, steps, feas, time.monotonic() - t0, trajectories)
+        return Flown(problem, plan, steps, feas, time.monotonic() - t0, trajectories, layering)
+
+
+def _finite(x: float) -> float | None:
+    return round(float(x), 2) if math.isfinite(x) else None
 
 
 def _flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, flown_kj) -> dict:
     """How the fleet flew its plan: the flight mode, hover while waiting, the timelines kept,
     the plan's own duration against the flight's, the prediction's error, and the smallest link
     margin of the vehicles' true positions (the simulator's truth records)."""
-    alts = [opts.alt + j * opts.layer for j in range(len(ids))]
+    level = f.layers.index if f.layers is not None else stacked(len(ids))
+    alts = [opts.alt + int(k) * opts.layer for k in level]
     # hover, take-off and landing from the true positions where the simulator wrote them: an
     # agent's record repeats a position its telemetry has not renewed (a loaded machine at 10x:
     # 0.4-1 s at a time, several dozen times a flight), which reads as standing still, and its GPS
@@ -761,6 +777,15 @@ def _report(
         if opts.uavs > 1
         else True,
         "min_link_margin_m": round(float(margin.min()), 2) if len(margin) else None,
+        **(
+            {
+                "layers": f.layers.count,
+                "planned_link_margin_3d_m": _finite(f.layers.margin_3d_m),
+                "planned_link_margin_m": _finite(f.layers.margin_m),
+            }
+            if f.layers is not None
+            else {}
+        ),
         "longest_route_m": round(f.plan.longest_route_m, 1),
         "lower_bound_m": round(f.plan.lower_bound_m, 1),
         "plan_verified": f.plan.verified,

@@ -4,8 +4,9 @@
 needs; here each remaining window becomes one task step. Within a window every
 UAV flies its own waypoints at its own constant speed (the planner's schedule),
 so all reach the barrier together and nobody waits at intermediate waypoints.
-UAVs fly on altitude layers (``alt_m + i * layer_m``) so that routes crossing
-in plan view never meet in the air.
+UAVs fly on altitude layers (``alt_m + layer * layer_m``) so that routes crossing
+in plan view never meet in the air: a layer each by default, or the plan's own
+(:mod:`couav.plan.layers`: apart only where two UAVs come near each other).
 """
 
 from __future__ import annotations
@@ -41,8 +42,12 @@ def task_from_steps(
     geofence: TaskGeofence | None = None,
     return_home: bool = True,
     sync_every_waypoint: bool = False,
+    layers: Sequence[int] | None = None,
 ) -> Task:
     """One takeoff, the plan's waypoints (a step per sync window), then home and land.
+
+    ``layers``: each UAV's altitude layer (``alt_m + layers[j] * layer_m``,
+    :func:`couav.plan.layers.layers`); default a layer each, in order.
 
     ``sync_every_waypoint``: a barrier at every waypoint, not only where connectivity needs one.
     Right when the UAVs stop at every waypoint anyway (an agent flies each goto on its own):
@@ -60,9 +65,10 @@ def task_from_steps(
         else set(steps.sync_points[1:])
     )
     actions: list[TaskAction] = []
+    level = _levels(layers, m)
     for j, uav in enumerate(uav_ids):
         wp = steps.waypoints[j]
-        alt = alt_m + j * layer_m
+        alt = alt_m + level[j] * layer_m
         timed = steps.routes[j].waypoints  # [t, x, y] of the schedule actually flown
         step = 0
         actions.append(TaskTakeoff(uav=uav, step=step, sync=True, alt=alt))
@@ -104,6 +110,22 @@ def task_from_steps(
     return _task(actions, uav_ids, starts, origin, name, policy, geofence)
 
 
+def _levels(layers: Sequence[int] | None, m: int) -> list[int]:
+    """Each UAV's layer: ``layers`` checked (one whole number >= 0 per UAV), or one each."""
+    if layers is None:
+        return list(range(m))
+    try:
+        level = [int(v) for v in layers]
+        ok = len(level) == m and all(v >= 0 and v == x for v, x in zip(level, layers))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValidationError(
+            f"layers must be {m} whole numbers >= 0, got {list(layers)}", "layers"
+        )
+    return level
+
+
 def _task(actions, uav_ids, starts, origin: GeoPoint, name, policy, geofence) -> Task:
     """The validated task of ``actions``, its UAVs starting at ``starts`` ((east, north) each)."""
     task = Task(
@@ -132,6 +154,7 @@ def task_from_trajectories(
     geofence: TaskGeofence | None = None,
     tolerance_s: float | None = None,
     climb_in_trajectory: bool = False,
+    layers: Sequence[int] | None = None,
 ) -> Task:
     """One takeoff (a barrier: the fleet starts its trajectories together), each UAV's trajectory
     (``couav.plan.trajectory.flyable``: dense ``[t, x, y]`` on the fleet's clock), then land.
@@ -144,14 +167,16 @@ def task_from_trajectories(
     came apart (the demo's seed 4: 11 s out of range). The lower UAVs hover at the barrier while
     the highest climbs (up to 3.6 s of the 4 UAVs' demo with 2 m layers). With
     ``climb_in_trajectory`` every UAV takes off to ``alt_m`` and climbs to its layer as its
-    trajectory starts instead (for fleets flown without collision avoidance)."""
+    trajectory starts instead (for fleets flown without collision avoidance). ``layers``: as for
+    :func:`task_from_steps`."""
     if len(trajectories) != len(uav_ids):
         raise ValidationError(
             f"{len(trajectories)} trajectories but {len(uav_ids)} UAV ids were given", "uav_ids"
         )
+    level = _levels(layers, len(uav_ids))
     actions: list[TaskAction] = []
     for j, uav in enumerate(uav_ids):
-        alt = alt_m + j * layer_m
+        alt = alt_m + level[j] * layer_m
         rows = trajectories[j].waypoints
         actions.append(
             TaskTakeoff(uav=uav, step=0, sync=True, alt=alt_m if climb_in_trajectory else alt)
