@@ -359,6 +359,7 @@ def main() -> int:
                 "speedup": args.speedup,
                 "load": [round(load0, 2), round(load1, 2)],
                 "baseline_commit": baseline.BEFORE[:12],
+                "offline_baseline_commit": OFFLINE_BEFORE[:12],
             }
         )
     )
