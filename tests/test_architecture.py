@@ -21,7 +21,8 @@ ALLOWED: dict[str, set[str]] = {
     "transport": {"errors"},
     "errors": set(),
     "geo": {"errors"},
-    "records": {"errors", "geo"},
+    "records": {"errors", "geo", "record_text"},
+    "record_text": set(),
     "supervise": {"errors"},
     # a tool around couav (tests, benches, rehearsals): runs ip/tc, writes a deployment file
     "mesh": {"errors", "transport"},
