@@ -87,7 +87,7 @@ def main(argv=None) -> int:
 
     head = (
         f"{'mode':<11}{'seed':>5}{'flight s':>10}{'plan s':>8}{'alone s':>8}{'traj s':>8}"
-        f"{'ratio':>7}{'/traj':>7}{'hover s max':>12}"
+        f"{'ratio':>7}{'/traj':>7}{'lag s':>6}{'wait s max':>11}{'(planned)':>10}"
         f"{'tl err s':>9}{'visited':>8}{'margin':>8}{'true':>7}{'flown kJ':>10}"
         f"{'pred err %':>22}{'vs records %':>22}"
     )
@@ -104,12 +104,16 @@ def main(argv=None) -> int:
             true_m = r.get("min_link_margin_true_m", float("nan"))
             alone, traj = r.get("trajectory_alone_s"), r.get("trajectory_duration_s")
             per_traj = r.get("flight_to_trajectory_ratio")
+            lag = r.get("trajectory_lag_s_max")
+            planned = r.get("planned_hover_s")
             print(
                 f"{m:<11}{seed:>5}{r['flight_time_s']:>10.1f}{r['plan_duration_s']:>8.1f}"
                 f"{'-' if alone is None else f'{alone:.1f}':>8}"
                 f"{'-' if traj is None else f'{traj:.1f}':>8}"
                 f"{r['flight_time_ratio']:>7.3f}{'-' if per_traj is None else f'{per_traj:.3f}':>7}"
-                f"{max(r['hover_wait_s']):>12.1f}"
+                f"{'-' if lag is None else f'{lag:.1f}':>6}"
+                f"{max(r['hover_wait_s']):>11.1f}"
+                f"{'-' if planned is None else f'{max(planned):.1f}':>10}"
                 f"{'-' if tl is None else f'{tl:.2f}':>9}{r['visited']:>5}/{r['points']:<2}"
                 f"{r['min_link_margin_m']:>8.2f}{true_m:>7.2f}"
                 f"{sum(r['energy_flown_kj']) / len(r['energy_flown_kj']):>10.2f}{errs:>22}"
@@ -157,11 +161,13 @@ def main(argv=None) -> int:
             figures[m]["flight_to_trajectory_ratio_max"] = max(
                 r["flight_to_trajectory_ratio"] for r in good
             )
-            figures[m]["hover_beyond_plan_s_max"] = round(
-                max(h - p for r in good for h, p in zip(r["hover_wait_s"], r["planned_hover_s"])),
-                1,
-            )
+            # hover_wait_s is the hover beyond what the plan asks; planned_hover_s the plan's own
             figures[m]["planned_hover_s_max"] = max(max(r["planned_hover_s"]) for r in good)
+            figures[m]["hover_s_max"] = max(max(r["hover_s"]) for r in good)
+            figures[m]["trajectory_lag_s_max"] = max(r["trajectory_lag_s_max"] for r in good)
+            figures[m]["min_link_margin_planned_m"] = min(
+                r.get("min_link_margin_planned_m", float("inf")) for r in good
+            )
             # where the time over the plan's instant turns goes: the vehicle (each route flown
             # alone within the same limits), the formation (every UAV slowing at every UAV's
             # corners), the flight (tracking, the agents' latencies)

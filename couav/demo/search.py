@@ -106,6 +106,9 @@ class DemoOptions:
         2.5  # m: how far a trajectory's rounded corner may pass from the plan's
     )
     target_deviation: float = 1.5  # m: ... and from a target it visits
+    # m/s: the fastest the fleet flies to make up what its corners cost against the plan's
+    # schedule (within the vehicle type's own limit)
+    catch_up_speed: float = 6.0
     progress: bool = True
     mesh: str | None = None  # fly on a mesh of network namespaces of this topology (root)
     mesh_rate: str | None = None  # the mesh's per-link rate cap, e.g. 2mbit
@@ -136,6 +139,7 @@ class DemoOptions:
             "visit_radius",
             "corner_deviation",
             "target_deviation",
+            "catch_up_speed",
         ):
             number_or_problem(getattr(self, name), name, problems, lo=0, lo_open=True)
         if self.flight not in ("trajectory", "steps"):
@@ -508,6 +512,7 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
             max_deviation_m=opts.corner_deviation,
             target_deviation_m=min(opts.target_deviation, opts.corner_deviation),
+            speed_max_mps=min(opts.catch_up_speed, vt.limits.max_speed_h_mps),
         )
         trajectories = flyable(back, limits, points)
         if opts.uavs <= HOST_AGENTS_ABOVE:  # one flyable per route: 7x flyable's time at 20 UAVs
@@ -684,10 +689,11 @@ def _flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, fl
             / opts.speed
         )  # the way home, as the trajectories fly it
     errors = [analysis.timeline_error_s(rec_dir, u) for u in ids if f.trajectories is not None]
+    hover = [analysis.hover_s(tr) for tr in (truth or tracks)]
     out_figs = {
         "autopilot": opts.autopilot,
         "flight": opts.flight,
-        "hover_wait_s": [round(analysis.hover_s(tr), 1) for tr in (truth or tracks)],
+        "hover_s": [round(h, 1) for h in hover],
         "timeline_error_s_max": round(max(errors), 2) if errors else None,
         "plan_duration_s": round(float(plan_s), 1),
         "takeoff_landing_s": round(float(np.mean(climbs)), 1),
@@ -707,11 +713,21 @@ def _flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, fl
         out_figs["flight_to_trajectory_ratio"] = round(
             (flight_time - float(np.mean(climbs))) / tj.duration_s, 3
         )
-        out_figs["planned_hover_s"] = [
-            round(analysis.hover_s(analysis.FlownTrack(u, r.times, xyz, float("nan"))), 1)
-            for u, r in zip(ids, tj.routes)
-            for xyz in [np.column_stack([r.xy, np.full(len(r.xy), opts.alt)])]
+        planned = [
+            analysis.FlownTrack(u, r.times, np.column_stack([r.xy, np.full(len(r.xy), a)]), 0.0)
+            for u, r, a in zip(ids, tj.routes, alts)
         ]
+        planned_hover = [analysis.hover_s(tr) for tr in planned]
+        out_figs["planned_hover_s"] = [round(h, 1) for h in planned_hover]
+        # the hover no part of the plan asks: waiting for the others (the take-off barrier, the
+        # trajectories' common start) and for the autopilot (its switch into offboard)
+        out_figs["hover_wait_s"] = [round(max(h - p, 0.0), 1) for h, p in zip(hover, planned_hover)]
+        out_figs["trajectory_lag_s_max"] = round(tj.lag_s_max, 2)
+        _, planned_margin = analysis.link_margin(planned, opts.comm_range)
+        if len(planned_margin):  # the trajectories' own, in 3-D with the altitude layers
+            out_figs["min_link_margin_planned_m"] = round(float(planned_margin.min()), 2)
+    else:
+        out_figs["hover_wait_s"] = out_figs["hover_s"]  # a stop-and-go plan asks no hover
     if truth:
         _, margin = analysis.link_margin(truth, opts.comm_range)
         if len(margin):

@@ -1,4 +1,5 @@
-"""Flyable trajectories: one time warp for the fleet, rounded corners, the plan's formation kept."""
+"""Flyable trajectories: one time warp for the fleet (or one per UAV, verified), rounded corners,
+the plan's formation kept, a lag made up within the vehicles' speed."""
 
 import numpy as np
 import pytest
@@ -31,9 +32,10 @@ def demo_like():
     return pr, steps, starts
 
 
-def test_the_warp_keeps_the_formation_and_the_limits(demo_like):
+@pytest.mark.parametrize("catch_up", [None, 8.0])
+def test_the_warp_keeps_the_formation_and_the_limits(demo_like, catch_up):
     pr, steps, starts = demo_like
-    lim = FlightLimits(0.9, max_deviation_m=2.5, target_deviation_m=1.5)
+    lim = FlightLimits(0.9, max_deviation_m=2.5, target_deviation_m=1.5, speed_max_mps=catch_up)
     tj = flyable(with_return(steps.routes, starts, 4.0), lim, pr.points)
     assert tj.duration_s > tj.plan_duration_s  # slower than the plan's instant turns
     assert tj.max_accel_mps2 <= 1.2 * lim.accel_mps2  # within what the vehicles have (1 m/s^2)
@@ -41,7 +43,8 @@ def test_the_warp_keeps_the_formation_and_the_limits(demo_like):
     assert check_connectivity(tj.routes, pr.comm_range) == []
     # the same formation as the plan at the same plan time (the warp is common), up to the
     # corners' rounding: every pairwise distance within twice the deviation of the plan's
-    warped = with_return(steps.routes, starts, 4.0).positions(tj.plan_time)
+    assert np.allclose(tj.plan_time, tj.plan_time[:, :1])  # one warp: one plan time for all
+    warped = with_return(steps.routes, starts, 4.0).positions(tj.plan_time[:, 0])
     d_plan = np.linalg.norm(warped[:, :, None] - warped[:, None, :], axis=3)
     d_fly = _pairwise(tj.routes, tj.real_time)
     assert np.abs(d_fly - d_plan).max() <= 2 * lim.max_deviation_m + 0.1
@@ -63,12 +66,13 @@ def test_a_sharp_corner_slows_the_whole_fleet_and_a_gentle_fleet_is_not():
     straight = Route([[0, 0, 10], [20, 80, 10]])
     lim = FlightLimits(1.0, max_deviation_m=1.0)
     tj = flyable(TimedRoutes((turn, straight)), lim)
-    rate = np.gradient(tj.plan_time, tj.real_time)
-    at_corner = rate[np.argmin(np.abs(tj.plan_time - 10.0))]
+    plan_time = tj.plan_time[:, 0]
+    rate = np.gradient(plan_time, tj.real_time)
+    at_corner = rate[np.argmin(np.abs(plan_time - 10.0))]
     # at most what rounds the corner within 1 m (the refinement may slow it a little more)
     assert 0.25 < at_corner <= 1.05 * lim.corner_dv / (4 * np.sqrt(2))
     speed = np.linalg.norm(np.diff(tj.routes[1].xy, axis=0), axis=1) / np.diff(tj.real_time)
-    k = np.argmin(np.abs(tj.plan_time[1:] - 10.0))
+    k = np.argmin(np.abs(plan_time[1:] - 10.0))
     assert speed[k] < 0.6 * 4.0  # the straight UAV slows as much: it keeps beside the turning one
     gentle = flyable(TimedRoutes((straight,)), lim)
     # only the start and the stop cost time: from rest to 4 m/s at 1 m/s^2 and back, 4 s, and
@@ -120,6 +124,8 @@ def test_bad_limits_are_refused_naming_them():
         FlightLimits(0.0)
     with pytest.raises(ValidationError, match="target_deviation_m"):
         FlightLimits(1.0, max_deviation_m=1.0, target_deviation_m=2.0)
+    with pytest.raises(ValidationError, match="speed_max_mps"):
+        FlightLimits(1.0, speed_max_mps=0.0)
 
 
 def test_the_formation_costs_beyond_each_route_alone():
@@ -131,3 +137,48 @@ def test_the_formation_costs_beyond_each_route_alone():
     alone = alone_duration_s(both, lim)
     assert alone == pytest.approx(max(flyable(TimedRoutes((r,)), lim).duration_s for r in (a, b)))
     assert 20.0 < alone < flyable(both, lim).duration_s - 1.0
+
+
+def _speeds(r: Route) -> np.ndarray:
+    return np.linalg.norm(np.diff(r.xy, axis=0), axis=1) / np.diff(r.times)
+
+
+def test_a_lag_is_made_up_within_the_speed_limit():
+    # a U-turn at 4 m/s at t = 10 s, then 60 s straight: slowed at the turn, the UAV flies faster
+    # than the plan afterwards until it is back on the schedule, never above speed_max_mps
+    turn = Route([[0, 0, 0], [10, 40, 0], [12, 40, 8], [72, -200, 8]])
+    slow = flyable(TimedRoutes((turn,)), FlightLimits(1.0, max_deviation_m=1.0))
+    fast = flyable(TimedRoutes((turn,)), FlightLimits(1.0, max_deviation_m=1.0, speed_max_mps=6.0))
+    plan = 72.0
+    assert slow.duration_s - plan > 8.0  # every second lost at the turn is lost for good
+    # made up: what is left is the stop at the end (4 m/s to rest at 1 m/s^2, rounded)
+    assert fast.duration_s - plan < 4.0
+    lag = fast.lag_s()[:, 0]
+    after = (fast.real_time > 40.0) & (fast.real_time < 65.0)
+    assert lag.max() > 2.0 and np.abs(lag[after]).max() < 0.3  # behind at the turn, then on time
+    assert lag.min() > -0.3  # never ahead of the schedule
+    v = _speeds(fast.routes[0])
+    assert v.max() <= 6.0 + 0.1 and v.max() > 4.5
+    assert fast.max_accel_mps2 <= 1.2  # as the one warp: the refinement bounds it at 5-20 % over
+
+
+def test_own_timing_slows_each_uav_at_its_own_corners_where_the_links_allow():
+    # UAV 0 turns 90 degrees at 4 m/s at t = 10 s; UAV 1 flies a straight diagonal (no corner):
+    # timed per UAV, the straight one keeps its pace while the other slows and catches up
+    turn = Route([[0, 0, 0], [10, 40, 0], [20, 40, 40]])
+    diagonal = Route([[0, 0, 10], [20, 40, 50]])
+    lim = FlightLimits(1.0, max_deviation_m=1.0, speed_max_mps=6.0)
+    routes = TimedRoutes((turn, diagonal))
+    free = flyable(routes, lim, comm_range=200.0)
+    assert free.verified and free.coupled_s == 0.0
+    k = np.argmin(np.abs(free.real_time - 11.0))
+    lag = free.lag_s()[k]
+    assert abs(lag[1]) < 0.5  # the straight one back on schedule after its start from rest
+    assert lag[0] > lag[1] + 0.5  # the turning one behind it
+    # the plan keeps them within 36.1 m, one warp within 35.3 m (its corner cut inside); flown
+    # apart after the corner they are 38 m apart: at 36.5 m the fleet flies one warp there
+    assert check_connectivity(free.routes, 36.5)
+    assert check_connectivity(flyable(routes, lim).routes, 36.5) == []
+    tight = flyable(routes, lim, comm_range=36.5)
+    assert tight.verified and 0.0 < tight.coupled_s < 20.0
+    assert check_connectivity(tight.routes, 36.5) == []
