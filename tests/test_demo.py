@@ -46,6 +46,12 @@ def test_headless_demo_small_fleet(tmp_path, autopilot):
     # its agents run their collision service (the defaults): within its vertical band, min_sep
     assert result["closest_pass_true_m"] is None or result["closest_pass_true_m"] >= 5.0, result
     assert len(result["energy_predicted_kj"]) == 3 and all(e > 0 for e in result["energy_flown_kj"])
+    # the hover no part of the plan asks (waiting for the others, for the autopilot) apart from
+    # the plan's own
+    for wait, planned, hover in zip(
+        result["hover_wait_s"], result["planned_hover_s"], result["hover_s"]
+    ):
+        assert wait == pytest.approx(max(hover - planned, 0.0), abs=0.11)
     # flown: the simulator's packs; the agents' records integrate BATTERY_STATUS, streamed at the
     # autopilot's 1 vehicle Hz, and agree with them (at a tenth of that they read 1-7 % high)
     assert result["energy_flown_from"] == "simulator"

@@ -539,6 +539,7 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             name=f"search-{opts.seed}",
             geofence=geofence,
             layers=layering.index,
+            climb_speed_mps=vt.motion.takeoff_speed_mps or vt.limits.speed_up_mps,
         )
         how = (
             f"timed trajectories of {trajectories.duration_s:.0f} s (the schedule and the way "

@@ -48,6 +48,7 @@ class UAVRoute:
     # start): flown along its timeline, not as a go-to
     timelines: dict[int, list[list[float]]] | None = None
     soc: float = 1.0  # the battery's state of charge at take-off (0-1), e.g. from its status
+    ground_s: float = 0.0  # on the ground, disarmed, this long before the take-off (a task's hold)
 
 
 @dataclass
@@ -225,7 +226,10 @@ def _navigator(leashed, routes=(), rule: AgentRule | None = None):
     if any(r.sync or r.timelines for r in routes):  # a task: flown as the agents fly it
         timelines = [{int(k): Timeline(v) for k, v in (r.timelines or {}).items()} for r in routes]
         return step_navigator(
-            [r.sync or [False] * len(r.waypoints) for r in routes], rule, timelines
+            [r.sync or [False] * len(r.waypoints) for r in routes],
+            rule,
+            timelines,
+            ground_s=[r.ground_s for r in routes],
         )
     return leash_navigator(sorted(leashed)) if leashed else FleetNavigator
 
@@ -476,7 +480,7 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
     problems: list[Problem] = []
     for uav in task.uavs:
         start = list(task.start.get(uav, (0.0, 0.0))) + [0.0]
-        alt, wps, holds, speeds, sync = 10.0, [], [], [], []
+        alt, wps, holds, speeds, sync, ground = 10.0, [], [], [], [], 0.0
         timelines: dict[int, list[list[float]]] = {}
         for a in task.actions_of(uav):
             if a.kind == "trajectory":  # flown along its timeline, ending at its last point
@@ -495,6 +499,9 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
             if a.kind == "hold" and holds:
                 holds[-1] += float(a.hold_s or 0.0)
                 sync[-1] = sync[-1] or bool(a.sync)
+                continue
+            if a.kind == "hold":  # before the take-off: the agent waits on the ground
+                ground += float(a.hold_s or 0.0)
                 continue
             if a.kind in ("takeoff", "goto", "goby", "rtl"):
                 sync.append(bool(a.sync))
@@ -544,6 +551,7 @@ def routes_from_task(task, vehicle_type: str) -> list[UAVRoute]:
                 stop_at_waypoints=True,
                 sync=sync if any(sync) else None,
                 timelines=timelines or None,
+                ground_s=ground,
             )
         )
     if problems:

@@ -21,7 +21,14 @@ from couav.plan.handoff import FlightSteps
 from couav.plan.routes import TimedRoutes
 from couav.swarm.task import EastNorth, Origin, Task, TaskGeofence
 from couav.swarm.validate import validate_task
-from couav.transport.actions import TaskAction, TaskGoto, TaskLand, TaskTakeoff, TaskTrajectory
+from couav.transport.actions import (
+    TaskAction,
+    TaskGoto,
+    TaskHold,
+    TaskLand,
+    TaskTakeoff,
+    TaskTrajectory,
+)
 
 MIN_SPEED = 0.2  # m/s: below this an autopilot's speed setpoint means little; such legs are waits
 LAYER_M = 3.0
@@ -155,6 +162,7 @@ def task_from_trajectories(
     tolerance_s: float | None = None,
     climb_in_trajectory: bool = False,
     layers: Sequence[int] | None = None,
+    climb_speed_mps: float | None = None,
 ) -> Task:
     """One takeoff (a barrier: the fleet starts its trajectories together), each UAV's trajectory
     (``couav.plan.trajectory.flyable``: dense ``[t, x, y]`` on the fleet's clock), then land.
@@ -164,20 +172,28 @@ def task_from_trajectories(
     Every UAV takes off to its own layer (``alt_m + j * layer_m``), so that the fleet is apart in
     altitude before anyone moves: climbing through the others' layers as the trajectories set off
     side by side, the agents' collision avoidance sidestepped them at the start and the formation
-    came apart (the demo's seed 4: 11 s out of range). The lower UAVs hover at the barrier while
-    the highest climbs (up to 3.6 s of the 4 UAVs' demo with 2 m layers). With
-    ``climb_in_trajectory`` every UAV takes off to ``alt_m`` and climbs to its layer as its
-    trajectory starts instead (for fleets flown without collision avoidance). ``layers``: as for
-    :func:`task_from_steps`."""
+    came apart (the demo's seed 4: 11 s out of range). With ``climb_speed_mps`` (the autopilot's
+    take-off climb rate) a lower UAV waits on the ground, disarmed, for as long as the highest
+    climbs farther (a hold before its take-off), so that the fleet reaches its layers together:
+    else the lower ones hover at the barrier while the highest climbs (4 s for the demo's 4 UAVs
+    on 3 m layers). With ``climb_in_trajectory`` every UAV takes off to ``alt_m`` and climbs to its
+    layer as its trajectory starts instead (for fleets flown without collision avoidance).
+    ``layers``: as for :func:`task_from_steps`."""
     if len(trajectories) != len(uav_ids):
         raise ValidationError(
             f"{len(trajectories)} trajectories but {len(uav_ids)} UAV ids were given", "uav_ids"
         )
     level = _levels(layers, len(uav_ids))
+    if climb_speed_mps is not None and not climb_speed_mps > 0:
+        raise ValidationError(f"must be above 0 m/s, got {climb_speed_mps!r}", "climb_speed_mps")
     actions: list[TaskAction] = []
+    top = alt_m + max(level) * layer_m
     for j, uav in enumerate(uav_ids):
         alt = alt_m + level[j] * layer_m
         rows = trajectories[j].waypoints
+        wait = (top - alt) / climb_speed_mps if climb_speed_mps and not climb_in_trajectory else 0
+        if wait > 0:
+            actions.append(TaskHold(uav=uav, step=0, sync=False, hold_s=round(wait, 2)))
         actions.append(
             TaskTakeoff(uav=uav, step=0, sync=True, alt=alt_m if climb_in_trajectory else alt)
         )

@@ -48,9 +48,14 @@ def _sequence_problems(task: Task, skip: set[str]) -> Found:
         if uav in skip:
             continue
         acts = task.indexed(uav)
-        (i0, first), (i1, last) = acts[0], acts[-1]
+        (i1, last) = acts[-1]
+        # a hold before the take-off waits on the ground (a lower layer starting later)
+        i0, first = next(((i, a) for i, a in acts if a.kind != "hold"), acts[0])
         if first.kind != "takeoff":
-            message = f"{uav}'s first action must be takeoff, got {first.kind}"
+            message = (
+                f"{uav}'s first action must be takeoff (holds on the ground may come before it),"
+                f" got {first.kind}"
+            )
             problems.append((i0, Problem(f"{_path(i0)}.kind", message)))
         if last.kind not in FINAL_KINDS:
             message = f"{uav}'s last action must be land or rtl, got {last.kind}"

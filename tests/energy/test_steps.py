@@ -144,3 +144,39 @@ def test_a_trajectory_is_flown_on_its_timeline():
     assert reached == pytest.approx(start + tl.duration_s, abs=2.0)
     with pytest.raises(ValidationError, match="backwards"):
         Timeline([[0, 0, 0, 10], [-1, 5, 0, 10]])
+
+
+def test_a_lower_layer_waits_on_the_ground_and_reaches_its_altitude_with_the_highest():
+    # take-offs to 10 and 19 m, a barrier after them; at 2.5 m/s the lower one starts 3.6 s late
+    missions = [
+        WaypointMission([[0, 0, 10], [0, 20, 10]], speed_mps=4.0),
+        WaypointMission([[5, 0, 19], [5, 20, 19]], speed_mps=4.0),
+    ]
+    sync = [[True, False], [True, False]]
+
+    def flown(ground):
+        return fly(
+            [QUAD, QUAD],
+            missions,
+            dt=DT,
+            start=[[0, 0, 0], [5, 0, 0]],
+            navigator=step_navigator(sync, ground_s=ground),
+        )
+
+    together, waits = flown([0.0, 0.0]), flown([9.0 / QUAD.limits.speed_up_mps, 0.0])
+    up = [_events(waits, i, "takeoff_done")[0] for i in range(2)]
+    assert abs(up[0] - up[1]) < 0.6  # at their layers together
+    assert up[1] - _events(together, 0, "takeoff_done")[0] > 3.0  # instead of 3.6 s apart
+    released = _events(waits, 0, "released")[0]
+    assert released - up[0] < 0.6  # next to no hover at the barrier
+    # the fleet leaves no later than by the climbs' own ramps
+    assert _events(waits, 1, "released")[0] == pytest.approx(
+        _events(together, 1, "released")[0], abs=0.5
+    )
+    # on the ground disarmed while it waits: less energy than hovering for the highest
+    assert not waits.armed[waits.t < 3.0, 0].any() and waits.armed[waits.t < 3.0, 1].all()
+    assert waits.energy_j[0] < together.energy_j[0] - 0.8 * 3.6 * hover_power_w(
+        QUAD.rotor, QUAD.mass_kg, 1.225
+    )
+    with pytest.raises(ValidationError, match="ground_s"):
+        flown([-1.0, 0.0])

@@ -30,3 +30,27 @@ def test_every_uav_takes_off_to_its_layer_and_flies_its_trajectory_on_it():
         assert takeoff.alt == 10.0 and trajectory.alt == 10.0 + 2.0 * j  # climbs as it sets off
     with pytest.raises(ValidationError, match="uav_ids"):
         task_from_trajectories(routes, ["a", "b"], HOME)
+
+
+def test_lower_layers_wait_on_the_ground_so_that_the_fleet_reaches_its_layers_together():
+    from couav.energy.feasibility import routes_from_task
+
+    routes = TimedRoutes(
+        tuple(Route([[0, 5 * j, 0], [4, 5 * j, 16], [8, 5 * j, 32]]) for j in range(3))
+    )
+    task = task_from_trajectories(
+        routes, ["a", "b", "c"], HOME, alt_m=10.0, layer_m=3.0, climb_speed_mps=2.5
+    )
+    waits = []
+    for u in ["a", "b"]:
+        hold, takeoff, *_ = task.actions_of(u)
+        assert (hold.kind, hold.step, hold.sync) == ("hold", 0, False)
+        assert (takeoff.kind, takeoff.step, takeoff.sync) == ("takeoff", 0, True)
+        waits.append(hold.hold_s)
+    assert waits == [pytest.approx(6 / 2.5), pytest.approx(3 / 2.5)]
+    assert task.actions_of("c")[0].kind == "takeoff"  # the highest starts at once
+    # the prediction flies the same: on the ground that long before the take-off
+    grounds = [r.ground_s for r in routes_from_task(task, "quad-3s")]
+    assert grounds == [pytest.approx(2.4), pytest.approx(1.2), 0.0]
+    with pytest.raises(ValidationError, match="climb_speed_mps"):
+        task_from_trajectories(routes, ["a", "b", "c"], HOME, climb_speed_mps=0.0)

@@ -137,9 +137,15 @@ def test_first_action_must_be_takeoff():
     doc["actions"][5]["hold_s"] = 1
     doc["actions"][5].pop("alt")
     problems = problems_of(doc)
+    # a hold may wait on the ground before the take-off: the goto after it is what is named
     assert [(p.path, "first action must be takeoff" in p.message) for p in problems] == [
-        ("actions[5].kind", True)
+        ("actions[6].kind", True)
     ]
+    doc["actions"][6]["kind"] = "takeoff"
+    for k in ("east", "north"):
+        doc["actions"][6].pop(k, None)
+    doc["actions"][6]["alt"] = 10.0
+    assert not [p for p in problems_of(doc) if "first action" in p.message]
 
 
 def test_last_action_must_be_land_or_rtl():

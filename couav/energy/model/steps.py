@@ -30,6 +30,10 @@ A waypoint may instead be the end of a timed trajectory (``timelines[i][k]``, a
 timeline's point and velocity given to the position controller at every instant, from
 ``trajectory_lead_s`` after the action began (the agents agree on that start: the barrier before it
 releases them together) until the timeline's end has been reached by the arrival rule.
+
+A vehicle may wait on the ground, disarmed, before its take-off (``ground_s[i]``: a task's hold
+before the take-off, which lets the lower layers of a fleet start later so that all reach their
+altitudes together): its mission starts that late.
 """
 
 from __future__ import annotations
@@ -71,8 +75,16 @@ class StepNavigator(FleetNavigator):
         sync: Sequence[Sequence[bool]],
         rule: AgentRule | None = None,
         timelines: Sequence[Mapping[int, Timeline]] | None = None,
+        ground_s: Sequence[float] | None = None,
     ) -> None:
         super().__init__(fleet, disarm_on_land=False)
+        self.ground_s = [float(g) for g in ground_s] if ground_s is not None else [0.0] * fleet.n
+        if len(self.ground_s) != fleet.n or not all(g >= 0.0 for g in self.ground_s):
+            raise ValidationError(
+                f"ground_s needs one wait >= 0 s per vehicle ({fleet.n}), got {ground_s!r}",
+                "ground_s",
+            )
+        self._waiting: dict[int, tuple[WaypointMission, int]] = {}  # vehicle -> its start
         self.timelines = [dict(t) for t in timelines] if timelines is not None else []
         if timelines is not None and len(self.timelines) != fleet.n:
             raise ValidationError(
@@ -97,9 +109,11 @@ class StepNavigator(FleetNavigator):
 
     @property
     def done(self) -> np.ndarray:
-        return ((self.phase == int(Phase.LANDED)) & ~self.fleet.armed) | (
+        out = ((self.phase == int(Phase.LANDED)) & ~self.fleet.armed) | (
             self.phase == int(Phase.IDLE)
         )
+        out[list(self._waiting)] = False  # on the ground until its take-off
+        return out
 
     def start(self, i: int, mission: WaypointMission, item: int = 0) -> None:
         if len(self.sync[i]) != len(mission.waypoints):
@@ -118,6 +132,10 @@ class StepNavigator(FleetNavigator):
             acceptance_radius_m=self.rule.arrive_radius_m,
             stop_at_waypoints=True,
         )
+        if self.fleet.time_s + 1e-9 < self.ground_s[i]:  # the agent arms once its wait is over
+            self._waiting[i] = (stop_everywhere, item)
+            self.fleet.armed[i] = False
+            return
         super().start(i, stop_everywhere, item)
 
     def _goto_item(self, i: int, k: int) -> None:
@@ -194,6 +212,12 @@ class StepNavigator(FleetNavigator):
         f = self.fleet
         self._changed = False
         t = f.time_s
+        for i, (mission, item) in list(self._waiting.items()):
+            if t + 1e-9 >= self.ground_s[i]:
+                del self._waiting[i]
+                f.armed[i] = True
+                super().start(i, mission, item)
+                self._changed = True
         for b, at in list(self._release_at.items()):
             if t + 1e-9 >= at:
                 del self._release_at[b]
@@ -247,9 +271,10 @@ def step_navigator(
     sync: Sequence[Sequence[bool]],
     rule: AgentRule | None = None,
     timelines: Sequence[Mapping[int, Timeline]] | None = None,
+    ground_s: Sequence[float] | None = None,
 ):
     """A navigator factory for ``fly(..., navigator=)``."""
-    return lambda fleet: StepNavigator(fleet, sync, rule, timelines)
+    return lambda fleet: StepNavigator(fleet, sync, rule, timelines, ground_s)
 
 
 __all__ = ["AgentRule", "StepNavigator", "step_navigator"]
