@@ -74,6 +74,7 @@ class Airframe(Protocol):
         speed_up: float | None = None,
         speed_down: float | None = None,
         velocity: Sequence[float] | None = None,  # the target moves so (a trajectory), ENU m/s
+        braked: bool | None = None,  # True: braked toward it as toward a corner (corner.py)
     ) -> None: ...
     def hold(self) -> None: ...
     def land(

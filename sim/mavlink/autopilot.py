@@ -130,12 +130,14 @@ class PassThrough(FlyTo):
             self.accept_radius,
             vt.limits.accel_h_mps2,
             vt.controller.pos_gain,
+            1.0 / vt.controller.vel_shape_gain,
         )
         ap.body.goto(
             aim,
             speed_h=speed_in,
             speed_up=ap.p("MPC_Z_VEL_MAX_UP"),
             speed_down=ap.p("MPC_Z_VEL_MAX_DN"),
+            braked=True,
         )
 
     def update(self, ap, dt):

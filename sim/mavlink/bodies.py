@@ -138,9 +138,17 @@ class WorldAirframe:
         # arming restarts the model at rest.
         self._pending = None if self.model.armed else (fn, args)
 
-    def goto(self, target, speed_h=None, speed_up=None, speed_down=None, velocity=None) -> None:
+    def goto(
+        self, target, speed_h=None, speed_up=None, speed_down=None, velocity=None, braked=None
+    ) -> None:
         self._command(
-            self.model.goto, np.asarray(target, float), speed_h, speed_up, speed_down, velocity
+            self.model.goto,
+            np.asarray(target, float),
+            speed_h,
+            speed_up,
+            speed_down,
+            velocity,
+            braked,
         )
 
     def hold(self) -> None:

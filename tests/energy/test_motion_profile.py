@@ -32,7 +32,7 @@ def test_dwell_adds_to_every_stop_and_stopping_replaces_passing():
     stopping = _fly({"motion.pass_through": False})
     dwelling = _fly({"motion.pass_through": False, "motion.dwell_s": 3.0})
     # two corners and the last point become stops: braking and accelerating costs time
-    assert stopping.end_s[0] > passing.end_s[0] + 3.0
+    assert stopping.end_s[0] > passing.end_s[0] + 2.0
     # 3 s at each of the 4 stops (the first point, two corners, the last)
     assert dwelling.end_s[0] - stopping.end_s[0] == pytest.approx(12.0, abs=1.0)
 

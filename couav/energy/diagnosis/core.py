@@ -9,10 +9,10 @@
 2. Candidate causes, power (``wind``, ``payload``, ``acceleration``, ``climb``, ``speed``,
    ``air_density``), battery (``battery_sag``), measurement (``gps_noise``) and motion
    (``cruise_speed``, ``horizontal_accel``, ``vertical_speed``, ``landing``, ``dwell``,
-   ``waypoint_stops``, measured on the flights: ``motion.py``). A cause is named only when it
-   shows in its evidence (power, voltage or the motion statistics, held out) *and* lowers the
-   held-out error of its channel: energy (its power part for power causes, its time part for
-   motion causes), charge (``battery_sag``) or distance (``gps_noise``).
+   ``waypoint_stops``, ``corner_speed``, measured on the flights: ``motion.py``). A cause is
+   named only when it shows in its evidence (power, voltage or the motion statistics, held
+   out) *and* lowers the held-out error of its channel: energy (its power part for power
+   causes, its time part for motion causes), charge (``battery_sag``) or distance (``gps_noise``).
 3. Selection is nested in the cross-validation: the causes that predict a flight were chosen and
    fitted on the other flights only (inner folds inside each outer fold), so the extended model's
    errors are as held out as the baseline's. The causes reported are those chosen on all flights.
@@ -59,7 +59,13 @@ from couav.energy.calibration.resim import (
     mission_of,
     resimulate_many,
 )
-from couav.energy.diagnosis.motion import MOTION_CAUSES, MotionStats, fit_motion, measure
+from couav.energy.diagnosis.motion import (
+    CORNER_FACTOR_BOUNDS,
+    MOTION_CAUSES,
+    MotionStats,
+    fit_motion,
+    measure,
+)
 from couav.energy.estimators.physics import navigation_of
 from couav.energy.metrics import airborne_interval, summarize_airborne
 from couav.energy.model import G, VehicleType, hover_power_w, load_vehicle_type, power_terms
@@ -497,6 +503,7 @@ def _diagnose(measured, vehicle, model, candidates, keep_comparisons) -> Diagnos
         base_eff = [fits.power(train, ()) for _, train in outer]
         base_sims = resimulate_many(records, [base] * n, base_eff)
         sim_motion = [measure(s, f.mission) for s, f in zip(base_sims, flights)]
+    corner_exp = _corner_exponent(records, flights, base, base_eff, sim_motion, candidates)
     rows_b = [_compare(f, s, base, e, 0.0) for f, s, e in zip(flights, base_sims, base_eff)]
     for f, s, r in zip(flights, base_sims, rows_b):
         f.sim_distance = (summarize_airborne(s).distance_m, _steps(s))
@@ -504,7 +511,7 @@ def _diagnose(measured, vehicle, model, candidates, keep_comparisons) -> Diagnos
         # baseline's motion is the vehicle type's in every fold, and its hover efficiency,
         # the only thing fitted, scales the re-simulated and the along-motion energy alike
         f.time_part_pct = 100 * abs(r["energy_sim_j"] - r["energy_along_j"]) / r["energy_meas_j"]
-    ctx = _Context(flights, base, fits, sim_motion, groups, candidates)
+    ctx = _Context(flights, base, fits, sim_motion, groups, candidates, corner_exp)
 
     # causes chosen on each outer fold's training flights only (nested), and on all flights
     chosen = {g: ctx.select(inner[g], None) for g in inner}
@@ -624,6 +631,24 @@ def _braking_to_rest(base: VehicleType, meas: list[MotionStats], sims: list[Moti
     return base.with_overrides({"motion.jerk_limited_braking": True}), note
 
 
+def _corner_exponent(records, flights, base, base_eff, sim_motion, candidates) -> float:
+    """How the model's corner statistic moves with its corner factor on these flights (the
+    corner_speed cause's fit, ``motion.corner_exponent``): the baseline re-flown once at twice
+    its factor, when the flights pass corners."""
+    from couav.energy.diagnosis.motion import CORNER_EXPONENT_BOUNDS, corner_exponent
+
+    f0 = base.motion.corner_accel_factor
+    f1 = min(2.0 * f0, CORNER_FACTOR_BOUNDS[1])
+    shown = [np.isfinite(f.motion.corner_mps) for f in flights]
+    if "corner_speed" not in candidates or sum(shown) <= len(flights) / 2 or f1 <= f0:
+        return CORNER_EXPONENT_BOUNDS[1]
+    probe = base.with_overrides({"motion.corner_accel_factor": f1})
+    sims = resimulate_many(records, [probe] * len(records), base_eff)
+    return corner_exponent(
+        sim_motion, [measure(s, f.mission) for s, f in zip(sims, flights)], f0, f1
+    )
+
+
 def _ordered(reported: dict) -> list[str]:
     return sorted(reported, key=lambda c: -reported[c]["evidence"].get("error_cut_points", 0.0))
 
@@ -631,8 +656,9 @@ def _ordered(reported: dict) -> list[str]:
 class _Context:
     """Everything a selection needs, shared by the outer and the inner schemes."""
 
-    def __init__(self, flights, base, fits, sim_motion, groups, candidates) -> None:
+    def __init__(self, flights, base, fits, sim_motion, groups, candidates, corner_exp) -> None:
         self.flights, self.base, self.fits = flights, base, fits
+        self.corner_exp = corner_exp
         self.sim_motion, self.groups = sim_motion, groups
         self.candidates = [c for c in candidates]
         self._motion_cache: dict = {}
@@ -646,13 +672,40 @@ class _Context:
         e = self.fits.power(train, power)
         if "battery_sag" in chosen:
             e = e.replace(resistance_ohm=self.fits.resistance(train))
-        over: dict = {}
-        for c in [c for c in chosen if c in MOTION_CAUSES]:
-            before = chosen[c]["stats_before"] if chosen[c] else self.sim_motion
-            fitted = self.motion_fit(train, c, before, over)
-            if fitted is not None:
-                over.update(fitted[0])
+        steps = [
+            (c, chosen[c]["stats_before"] if chosen[c] else self.sim_motion)
+            for c in chosen
+            if c in MOTION_CAUSES
+        ]
+        over, _ = self.motion_chain(train, steps, {})
         return self._with_motion(e, over)
+
+    def motion_chain(self, train: frozenset, steps: list, over: dict) -> tuple[dict, dict]:
+        """The motion overrides of ``steps`` ((cause, the statistics it is fitted on), in the
+        order chosen) on top of ``over``, and each cause's parameters as reported. Causes
+        chosen together share their statistics: each is fitted against the motion those were
+        flown with, then they are merged; a corner speed goes as sqrt(factor x accel_h), so a
+        horizontal acceleration fitted beside it leaves the lateral acceleration it fitted."""
+        over, params = dict(over), {}
+        k = 0
+        while k < len(steps):
+            stats = steps[k][1]
+            group = [c for c, st in steps[k:] if st is stats]
+            snap, merged = dict(over), {}
+            for c in group:
+                fitted = self.motion_fit(train, c, stats, snap)
+                if fitted is not None:
+                    merged.update(fitted[0])
+                    params[c] = dict(fitted[2])
+            over.update(merged)
+            if "motion.corner_accel_factor" in merged:
+                key, a = "limits.accel_h_mps2", self.base.limits.accel_h_mps2
+                f = merged["motion.corner_accel_factor"] * snap.get(key, a) / over.get(key, a)
+                f = float(np.clip(f, *CORNER_FACTOR_BOUNDS))
+                over["motion.corner_accel_factor"] = f
+                params["corner_speed"]["corner_accel_factor"] = f
+            k += len(group)
+        return over, params
 
     @staticmethod
     def _with_motion(e: Effects, over: dict) -> Effects:
@@ -673,6 +726,7 @@ class _Context:
             self.base,
             cur,
             speed,
+            self.corner_exp,
         )
 
     # -- selection -----------------------------------------------------------------------------
@@ -872,18 +926,12 @@ class _Context:
         def trial_of(causes):
             out = {}
             for i, train in scheme:
-                cur = dict(over[i])
-                for c in causes:
-                    fitted = self.motion_fit(train, c, stats, cur)
-                    if fitted is not None:
-                        cur.update(fitted[0])
-                out[i] = cur
+                out[i], _ = self.motion_chain(train, [(c, stats) for c in causes], over[i])
             return out
 
+        # the whole group first, then backward elimination: a cause whose fit works against the
+        # others' (a climb speed on flights too slow elsewhere) goes before the gate is asked
         ((err1, _),) = self.motion_errors(scheme, [trial_of(group)])
-        row = _gate_row(group[0], err0, err1, given=named) | {"cause": "+".join(group)}
-        if not row["passes"]:
-            return
         while len(group) > 1:
             drops = self.motion_errors(
                 scheme, [trial_of([c for c in group if c != d]) for d in group]
@@ -900,10 +948,11 @@ class _Context:
         row = _gate_row(group[0], err0, err1, given=named) | {"cause": "+".join(group)}
         if not row["passes"]:
             return
+        shared = dict(stats)  # one object: the causes chosen together are fitted together
         for c in group:
             ev = _evidence(row) | {"together_with": [x for x in group if x != c]}
             ev["flights_agreeing"] = trials[c][0]
-            chosen[c] = {"evidence": ev, "stats_before": dict(stats)}
+            chosen[c] = {"evidence": ev, "stats_before": shared}
             if tested is not None:
                 tested.append(dict(row, cause=c, named=True, together_with=ev["together_with"]))
 
@@ -934,15 +983,8 @@ class _Context:
     def report_params(self, name: str, e: Effects, found_all: dict) -> dict:
         everyone = frozenset(range(len(self.flights)))
         if name in MOTION_CAUSES:
-            over: dict = {}
-            for c in [c for c in found_all if c in MOTION_CAUSES]:
-                fitted = self.motion_fit(everyone, c, found_all[c]["stats_before"], over)
-                if fitted is None:
-                    continue
-                over.update(fitted[0])
-                if c == name:
-                    return dict(fitted[2])
-            return {}
+            steps = [(c, found_all[c]["stats_before"]) for c in found_all if c in MOTION_CAUSES]
+            return self.motion_chain(everyone, steps, {})[1].get(name, {})
         if name == "gps_noise":
             return {"sigma_m": float(np.median([f.gps_sigma for f in self.flights]))}
         samples = [f.fine for f in self.flights]

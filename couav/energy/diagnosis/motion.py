@@ -26,6 +26,7 @@ MOTION_CAUSES = (
     "landing",
     "dwell",
     "waypoint_stops",
+    "corner_speed",
 )
 STILL_MPS = 0.3  # slower than this near a stop is standing still
 NEAR_STOP_M = 3.0
@@ -34,6 +35,7 @@ SLOW_MPS = 1.0
 # the model overshooting the stops by this much more than measured: it brakes otherwise
 # (diagnosis.core._braking_to_rest)
 OVERSHOOT_M = 0.4
+DESCENDING_MPS = 0.3  # descending faster than this: the landing has begun
 DIP_SHARE = 0.6  # a speed below this share of cruise, then back up: a stop or a corner
 
 
@@ -51,8 +53,9 @@ class MotionStats:
     land_low_mps: float = math.nan  # and its last metre and a half
     land_slow_alt_m: float = math.nan  # height where the landing slows to its last speed
     stay_s: float = math.nan  # median time slow around a commanded stop, minus its hold
+    last_stay_s: float = math.nan  # at the last stop: from arriving to the landing's descent
     overshoot_m: float = math.nan  # median distance past a commanded stop along its leg, slow
-    corner_mps: float = math.nan  # median slowest speed at the waypoints without a hold
+    corner_mps: float = math.nan  # upper quartile of the slowest speed at waypoints passed
     moving_s: float = math.nan  # time moving faster than SLOW_MPS between take-off and landing
     airborne_s: float = math.nan  # take-off to touch-down
     slow_s: float = math.nan  # time slower than SLOW_MPS between take-off and landing
@@ -170,12 +173,47 @@ def measure(r: FlightRecord, mission) -> MotionStats:
                 stopped.append(float(np.min(h[mis][d < 2 * NEAR_STOP_M])))
         if stays:
             s.stay_s = float(np.median(stays))
+        s.last_stay_s = _last_stay(t, p, h, vz, wps[-1], idx[idx >= k1], holds[-1])
         past = [x for x in past if np.isfinite(x)]
+        if not past and len(wps) > 1:
+            # a survey's only stop is its last: how far past it the vehicle goes before landing
+            after = idx[idx >= k1]
+            d = np.linalg.norm(p[after, :2] - wps[-1][:2], axis=1)
+            slow = after[(d < SLOW_NEAR_M) & (h[after] < SLOW_MPS) & (vz[after] > -DESCENDING_MPS)]
+            past = [x for x in [_past(p[slow], wps[-2], wps[-1])] if np.isfinite(x)]
         if past:
             s.overshoot_m = float(np.median(past))
         if stopped:
-            s.corner_mps = float(np.median(stopped))
+            # the upper quartile: the gentler turns, whose speed the lateral acceleration sets
+            # (the sharpest are slowed by what the turn leaves of the leg, alike in any model)
+            s.corner_mps = float(np.percentile(stopped, 75))
     return s
+
+
+CORNER_EXPONENT_BOUNDS = (0.15, 0.5)  # 0.5: every corner a turn the lateral acceleration sets
+
+
+def corner_exponent(base_sims: list[MotionStats], probe_sims: list[MotionStats], f0, f1) -> float:
+    """How the corner statistic of the model's re-simulations moves with the corner factor:
+    log(statistic at ``f1`` / at ``f0``) / log(f1 / f0), median over the flights, bounded."""
+    r = ratio(probe_sims, base_sims, "corner_mps")
+    lo, hi = CORNER_EXPONENT_BOUNDS
+    if not np.isfinite(r) or f1 <= f0:
+        return hi
+    return float(np.clip(math.log(max(r, 1e-6)) / math.log(f1 / f0), lo, hi))
+
+
+def _last_stay(t, p, h, vz, w, after, hold) -> float:
+    """How long the vehicle stays at the last waypoint beyond its hold: from coming slow within
+    NEAR_STOP_M of it to the landing's descent (a survey's only stop; NaN when not shown)."""
+    d = np.linalg.norm(p[after, :2] - w[:2], axis=1)
+    there = after[(d < NEAR_STOP_M) & (h[after] < SLOW_MPS)]
+    if not len(there):
+        return math.nan
+    down = after[(after > there[0]) & (vz[after] < -DESCENDING_MPS)]
+    if not len(down):
+        return math.nan
+    return float(t[down[0]] - t[there[0]]) - float(hold)
 
 
 def _past(p: np.ndarray, came_from: np.ndarray, w: np.ndarray) -> float:
@@ -278,7 +316,12 @@ RELEVANT = {
     "landing": 0.35,
     "dwell": 1.0,  # s
     "waypoint_stops": 0.5,  # the corner speed halved (stops) or doubled (passes)
+    # the corners flown 25 % slower or faster than re-simulated: the truth of tests/energy
+    # turning at couav's own factor passes its corners up to 20 % slower than couav re-flies
+    # them (its trapezoids reach the corner speed at the waypoint, couav at the radius before)
+    "corner_speed": 0.25,
 }
+CORNER_FACTOR_BOUNDS = (0.05, 1.0)  # a turn uses at most the whole acceleration limit sideways
 
 
 def fit_motion(
@@ -288,6 +331,7 @@ def fit_motion(
     base: VehicleType,
     current: dict,
     speed_factor: float,
+    corner_exp: float = CORNER_EXPONENT_BOUNDS[1],
 ) -> tuple[dict, float, dict] | None:
     """The vehicle-type overrides ``cause`` fits on these flights, the share of flights that
     agree, and the parameters as reported; None when the flights do not show it or it is within
@@ -370,7 +414,19 @@ def fit_motion(
         )
     if cause == "dwell":
         d = difference(meas, sims, "stay_s")
-        if not np.isfinite(d) or d < RELEVANT[cause]:
+        if not np.isfinite(d):
+            # no stop before the last (a survey flown through): what the last one shows, taken
+            # as measured (the time missed per stop would put the whole flight's on one stop)
+            d = difference(meas, sims, "last_stay_s")
+            if not np.isfinite(d) or d < RELEVANT[cause]:
+                return None
+            dwell = float(min(get("motion.dwell_s", mo.dwell_s) + d, 600.0))
+            return (
+                {"motion.dwell_s": dwell},
+                agreement(meas, sims, "last_stay_s"),
+                {"dwell_s": dwell, "from": "last stop"},
+            )
+        if d < RELEVANT[cause]:
             return None
         # how long: every second of dwell adds a second per stop to a flight, so the flying time
         # the re-simulation misses per stop measures it without the shape of one stop in it
@@ -395,7 +451,33 @@ def fit_motion(
             agreement(meas, sims, "corner_mps"),
             {"pass_through": through},
         )
+    if cause == "corner_speed":
+        return _fit_corner_speed(meas, sims, base, get, corner_exp)
     raise ValueError(cause)
 
 
-__all__ = ["MotionStats", "MOTION_CAUSES", "measure", "fit_motion", "RELEVANT"]
+def _fit_corner_speed(meas, sims, base: VehicleType, get, exponent: float):
+    """The speed a vehicle keeps through the corners it flies through, from its lateral
+    acceleration: ``motion.corner_accel_factor`` (PX4's MPC_XY_TRAJ_P), which the flight model's
+    corner rule (``couav.energy.model.corner``) flies. A turn's speed goes as the square root of
+    the lateral acceleration, but a corner of a flown track is also slowed by what its short legs
+    leave, so the statistic moves as factor^exponent, the exponent measured on the model itself
+    (``corner_exponent``): the factor times the measured / re-simulated ratio^(1 / exponent)."""
+    r = ratio(meas, sims, "corner_mps")
+    if not np.isfinite(r) or abs(math.log(max(r, 1e-3))) < math.log(1 + RELEVANT["corner_speed"]):
+        return None
+    lo, hi = CORNER_FACTOR_BOUNDS
+    f0 = get("motion.corner_accel_factor", base.motion.corner_accel_factor)
+    f = float(np.clip(f0 * r ** (1.0 / exponent), lo, hi))
+
+    def med(stats):
+        return float(np.median([x.corner_mps for x in stats if np.isfinite(x.corner_mps)]))
+
+    return (
+        {"motion.corner_accel_factor": f},
+        agreement(meas, sims, "corner_mps"),
+        {"corner_accel_factor": f, "corner_mps_measured": med(meas), "corner_mps_model": med(sims)},
+    )
+
+
+__all__ = ["MotionStats", "MOTION_CAUSES", "measure", "fit_motion", "corner_exponent", "RELEVANT"]

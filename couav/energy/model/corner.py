@@ -15,10 +15,16 @@ inside the acceptance radius.
 
 couav's position controller flies a target with the square-root law, which brakes to a stop *at*
 the target. To pass the waypoint at the corner speed ``v`` instead, the controller is given a target
-on the leg's line beyond the waypoint, so far that the square-root law still asks for ``v`` where
-the turn begins (``R`` before the waypoint): :func:`pass_target`. The navigator (``navigator.py``)
-and the simulator's PX4 personality (``sim/mavlink/autopilot.py``) both fly waypoints this way, so
-a prediction follows what the simulator flies. Both also switch when the vehicle has passed the
+on the leg's line beyond the waypoint, so far that its demand still asks for ``v`` where the turn
+begins (``R`` before the waypoint): :func:`pass_target`. The demand toward such a target brakes as
+PX4 plans a corner (computeMaxSpeedFromDistance with the corner speed as its final speed): no
+faster than the speed from which a braking that sets in as late as the shaped reference follows it
+(``lag`` = 1 / vel_shape_gain) reaches the target, ``v lag + v^2 / 2 a = d`` (the flight model's
+``brake_lag``). With the square-root law alone the reference, lagging it, braked late: a
+right-angle corner at 10 m/s was passed at 1.3-2.2 times the rule, hardly moved by the corner
+factor. The navigator (``navigator.py``) and the simulator's PX4 personality
+(``sim/mavlink/autopilot.py``) both fly waypoints this way, so a prediction follows what the
+simulator flies. Both also switch when the vehicle has passed the
 waypoint along its leg without coming inside the radius (a wide turn out of the previous corner),
 where PX4 would keep chasing it.
 """
@@ -69,24 +75,32 @@ def corner_speed(
     return float(min(turn, math.sqrt(2.0 * accel_h * next_leg), speed_in, speed_out))
 
 
-def lead_m(speed: float, accel: float, pos_gain: float) -> float:
-    """How far from its target the square-root controller asks for ``speed`` (its inverse)."""
+def lead_m(speed: float, accel: float, pos_gain: float, lag: float = 0.0) -> float:
+    """How far from its target the controller asks for ``speed`` (its demand's inverse): the
+    square-root law's, and with a braking ``lag`` > 0 (s) no nearer than ``v lag + v^2 / 2 a``."""
     linear = accel / pos_gain  # the speed where the linear part ends
     if speed <= linear:
-        return speed / pos_gain
-    return speed * speed / (2.0 * accel) + accel / (2.0 * pos_gain * pos_gain)
+        d = speed / pos_gain
+    else:
+        d = speed * speed / (2.0 * accel) + accel / (2.0 * pos_gain * pos_gain)
+    if lag > 0.0:
+        d = max(d, speed * lag + speed * speed / (2.0 * accel))
+    return d
 
 
-def pass_target(origin, wp, speed: float, radius: float, accel: float, pos_gain: float):
+def pass_target(
+    origin, wp, speed: float, radius: float, accel: float, pos_gain: float, lag: float = 0.0
+):
     """The controller target that passes ``wp`` at ``speed``: on the line from ``origin`` through
     ``wp``, beyond it (or, for a slow corner, short of it by at most half the radius); ``wp`` itself
-    when the corner speed is 0 or the leg has no horizontal length."""
+    when the corner speed is 0 or the leg has no horizontal length. ``lag``: the braking lag the
+    controller flies this target with (see the module docstring)."""
     wp = np.asarray(wp, float)
     leg = wp[:2] - np.asarray(origin, float)[:2]
     n = float(np.hypot(*leg))
     if speed <= 0.0 or n < 1e-6:
         return wp.copy()
-    s = max(lead_m(speed, accel, pos_gain) - radius, -0.5 * radius)
+    s = max(lead_m(speed, accel, pos_gain, lag) - radius, -0.5 * radius)
     out = wp.copy()
     out[:2] += leg / n * s
     return out

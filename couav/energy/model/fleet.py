@@ -343,9 +343,9 @@ class FleetModel:
         self._cp[:, _TILT_ACC] = G * np.tan(self.tilt_max)
         self._cp[:, _IDLE] = self._idle
         self._cp[:, _YAW_RATE] = np.radians(arr(L, "yaw_rate_deg_s"))
-        jerk_limited = np.array([t.motion.jerk_limited_braking for t in self.types], bool)
+        self._jerk_limited = np.array([t.motion.jerk_limited_braking for t in self.types], bool)
         # the shaped reference follows the demand as a first-order lag of 1 / vel_shape_gain
-        self._cp[:, _BRAKE_LAG] = np.where(jerk_limited, 1.0 / self.shape_gain, 0.0)
+        self._cp[:, _BRAKE_LAG] = np.where(self._jerk_limited, 1.0 / self.shape_gain, 0.0)
         self.time_s = 0.0
         self.set_mass()
         # State.
@@ -387,11 +387,23 @@ class FleetModel:
         self._cp[:, _K_DRAG] = 0.5 * self.air_density * self.rotor.drag_area_m2 / self.mass
 
     # --- commands (per vehicle index) -------------------------------------------
-    def goto(self, i, target, speed_h=None, speed_up=None, speed_down=None, velocity=None) -> None:
+    def goto(
+        self,
+        i,
+        target,
+        speed_h=None,
+        speed_up=None,
+        speed_down=None,
+        velocity=None,
+        braked: bool | None = None,
+    ) -> None:
         """Position-controller target for vehicle(s) ``i``; a speed of None is the vehicle's
         default. ``velocity`` (ENU m/s): the target moves so (a point of a trajectory): the
         controller flies that velocity plus its correction toward the target, at most the
-        vehicle's maximum speed; None: a fixed target."""
+        vehicle's maximum speed; None: a fixed target. ``braked``: True: brake for this target
+        as a jerk-limited profile does (the horizontal demand capped as
+        ``motion.jerk_limited_braking`` caps it: a corner flown through, ``corner.py``); None:
+        as the vehicle type brakes."""
         t = np.asarray(target, float)
         if t.shape[-1:] != (3,) or not np.all(np.isfinite(t)):
             raise ValidationError(
@@ -408,6 +420,7 @@ class FleetModel:
                 )
             self.vel_ff[i] = v
         self.target[i] = t
+        self._set_braking(i, braked)
         self._refresh_dist()
         for arr, default, v, name in (
             (self.speed_h, self.default_speed_h, speed_h, "speed_h"),
@@ -438,10 +451,16 @@ class FleetModel:
         p[..., 2] = np.maximum(p[..., 2], 0.0)
         return p
 
+    def _set_braking(self, i, braked: bool | None) -> None:
+        """The braking lag of vehicle(s) ``i`` toward their new target (see :meth:`goto`)."""
+        on = self._jerk_limited[i] if braked is None else bool(braked)
+        self._cp[i, _BRAKE_LAG] = np.where(on, 1.0 / self.shape_gain[i], 0.0)
+
     def hold(self, i) -> None:
         """Brake to a stop and hold there."""
         self.vel_ff[i] = 0.0
         self.target[i] = self.stopping_point(i)
+        self._set_braking(i, None)
         self._refresh_dist()
 
     def land(self, i, speed=None) -> None:
@@ -452,6 +471,7 @@ class FleetModel:
         t = self.stopping_point(i)
         t[..., 2] = -1.0  # below the ground: the vehicle keeps descending until it touches down
         self.target[i] = t
+        self._set_braking(i, None)
         self._refresh_dist()
         self.speed_down[i] = self.land_speed[i] if speed is None else speed
 

@@ -51,8 +51,9 @@ class Multirotor:
         speed_up: float | None = None,
         speed_down: float | None = None,
         velocity=None,
+        braked: bool | None = None,
     ) -> None:
-        self.fleet.goto(self.index, target_enu, speed_h, speed_up, speed_down, velocity)
+        self.fleet.goto(self.index, target_enu, speed_h, speed_up, speed_down, velocity, braked)
 
     def hold(self) -> None:
         self.fleet.hold(self.index)

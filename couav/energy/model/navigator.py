@@ -255,8 +255,9 @@ class FleetNavigator:
                 plan.radius,
                 t.motion.corner_accel_factor,
             )
+            lag = 1.0 / t.controller.vel_shape_gain  # braked toward the corner speed
             target = pass_target(
-                origin, target, v, plan.radius, t.limits.accel_h_mps2, t.controller.pos_gain
+                origin, target, v, plan.radius, t.limits.accel_h_mps2, t.controller.pos_gain, lag
             )
             # the screen must see the waypoint's circle from a target beyond it
             self._watch[i] = (
@@ -268,10 +269,11 @@ class FleetNavigator:
             float(f.default_speed_up[i]),
             float(f.default_speed_down[i]),
         )
+        braked = None if plan.stop[k] else True
         if speed_z is None:
-            f.goto(i, target, speed_h=speed_h)
+            f.goto(i, target, speed_h=speed_h, braked=braked)
         else:
-            f.goto(i, target, speed_h=speed_h, speed_up=speed_z, speed_down=speed_z)
+            f.goto(i, target, speed_h=speed_h, speed_up=speed_z, speed_down=speed_z, braked=braked)
 
     def _retarget(self, i: int) -> None:
         ph = self.phase[i]

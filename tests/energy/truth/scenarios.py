@@ -8,9 +8,11 @@ sheet; the truth stays here.
 Effects: the diagnosis' vocabulary (power: ``wind``, ``payload``, ``climb``, ``battery_sag``,
 ``gps_noise``; motion: ``cruise_speed``, ``horizontal_accel``, ``vertical_speed``, ``landing``,
 ``dwell``, ``waypoint_stops``), ``none``, and ``motor_wear`` (outside the vocabulary: the motors'
-efficiency falls over each flight, which no cause describes). ``commercial`` is the issue's new
-user: a 6S quadrotor at 4-12 m/s commanded, payload 0-0.5 kg in each record's metadata, its
-commanded path only as dense points along the flown track, and a vehicle type written from a
+efficiency falls over each flight, which no cause describes). ``corner_speed`` is hidden on a
+survey of the quad (its path only as dense points along the flown track, flown through): the
+corners turned at 0.8-1.0 of the acceleration limit sideways, not couav's 0.5. ``commercial`` is the
+issue's new user: a 6S quadrotor at 4-12 m/s commanded, payload 0-0.5 kg in each record's metadata,
+its commanded path only as dense points along the flown track, and a vehicle type written from a
 spec sheet.
 """
 
@@ -40,6 +42,9 @@ VOCABULARY = (
     "waypoint_stops",
 )
 EFFECTS = ("none",) + VOCABULARY + ("motor_wear",)
+# effects hidden on a survey (a dense flown-track path flown through, no holds), kept out of
+# EFFECTS so the seeds the bench draws for the others stay as they were
+SURVEY_EFFECTS = ("corner_speed",)
 OUT_OF_VOCABULARY = ("motor_wear",)
 FIX_DT = 0.2  # s: GPS and battery rows at 5 Hz
 
@@ -110,6 +115,9 @@ def _hidden(effect: str, rng: np.random.Generator) -> tuple[dict, dict]:
         return {"motion": {"dwell_s": d}}, {"dwell_s": d}
     if effect == "waypoint_stops":
         return {"motion": {"pass_through": False}}, {"pass_through": False}
+    if effect == "corner_speed":  # turns at 0.8-1.0 of the acceleration limit sideways
+        f = rng.uniform(0.8, 1.0)
+        return {"motion": {"corner_factor": f}}, {"corner_accel_factor": f}
     if effect == "motor_wear":
         w = rng.uniform(0.12, 0.18)
         return {"wear_per_600s": w}, {}
@@ -173,12 +181,14 @@ def generate(
 ) -> tuple[list[Path], Truth]:
     """Write ``flights`` records with ``effect`` hidden into ``out_dir``; returns their CSV paths
     and the truth. ``minutes``: make each flight about that long (more waypoints)."""
-    if effect not in EFFECTS + ("commercial",):
-        raise ValueError(f"unknown effect {effect!r}; one of {EFFECTS + ('commercial',)}")
+    known = EFFECTS + SURVEY_EFFECTS + ("commercial",)
+    if effect not in known:
+        raise ValueError(f"unknown effect {effect!r}; one of {known}")
     rng = np.random.default_rng(seed)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     commercial = effect == "commercial"
+    survey = commercial or effect in SURVEY_EFFECTS
     changes, params = _hidden(effect, rng)
     if commercial:
         vtype: str | Path = COMMERCIAL_SPEC
@@ -247,8 +257,8 @@ def generate(
         if minutes:
             n_wp = max(3, int(minutes * 60 / 25))
             wps, holds = _mission(rng, False, n=(n_wp, n_wp + 1), legs=(40.0, 120.0))
-        elif commercial:  # a survey mission: flown through, no holds
-            wps, _ = _mission(rng, False, n=(4, 9), legs=(60.0, 200.0))
+        elif survey:  # a survey mission: flown through, no holds
+            wps, _ = _mission(rng, False, n=(4, 9), legs=(60.0, 200.0) if commercial else (40, 110))
             holds = np.zeros(len(wps))
         else:
             # climbs on some flights only: a hover calibration cannot absorb what differs
@@ -285,7 +295,7 @@ def generate(
             "voltage": volt,
             "current": curr,
         }
-        if commercial:
+        if survey:
             waypoints = _dense_track(fl.pos, fl.airborne)
             hold_s = None
         else:
@@ -338,6 +348,7 @@ TOLERANCE = {
     # of what its re-simulation misses (take-off and landing transitions), a few stops per flight
     "dwell_s": 0.50,
     "power_per_mps_climb_w": 0.30,
+    "corner_accel_factor": 0.30,
 }
 
 
