@@ -81,7 +81,8 @@ def test_per_flight_overrides_change_the_energy():
     sag = simulate(specs)[4].measured
     assert np.min(sag["voltage"]) < np.min(simulate(specs[:1])[0].measured["voltage"]) - 1.0
     perfect = simulate([base])[0]
-    np.testing.assert_array_equal(perfect.measured["x"], perfect.truth["x"])
+    # a perfect receiver measures the truth (to the float noise of a vehicle standing landed)
+    np.testing.assert_allclose(perfect.measured["x"], perfect.truth["x"], rtol=0, atol=1e-6)
 
 
 def test_bad_flight_specs_are_refused():
