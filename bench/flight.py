@@ -143,6 +143,8 @@ def main(argv=None) -> int:
                 r.get("min_link_margin_true_m", float("inf")) for r in good
             ),
             "every_target_visited": all(r["visited"] == r["points"] for r in good),
+            # by the simulator's truth (above: by the agents' tracks)
+            "visited_true": [r.get("visited_true") for r in good],
             "energy_flown_kj_mean": round(
                 sum(sum(r["energy_flown_kj"]) / len(r["energy_flown_kj"]) for r in good)
                 / len(good),

@@ -64,6 +64,7 @@ from couav.transport.bus import Bus
 from couav.transport.schemas import MonitorHello, MonitorPlan
 
 TRAJECTORY_ACCEL_SHARE = 0.9  # of the vehicle's acceleration: the trajectories' (the rest tracks)
+FENCE_MARGIN_M = 15.0  # the geofence beyond everything the plan flies at its speed
 DEFAULT_HOME = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's home: a field near Zurich
 AUTOPILOTS = ("px4", "ardupilot")  # the simulator's personalities (couav sim --autopilot)
 HOST_AGENTS_ABOVE = 4
@@ -525,8 +526,15 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
         layering = layers(trajectories.routes, opts.comm_range, opts.layer, problem.connectivity)
     else:
         layering = Layers(stacked(opts.uavs), math.nan, math.nan, 0)
-    lo = np.min([f.min(axis=0) for f in flown], axis=0) - 15.0
-    hi = np.max([f.max(axis=0) for f in flown], axis=0) + 15.0
+    # the fence stands FENCE_MARGIN_M beyond everything flown, more by the longer braking of a
+    # trajectory that catches up faster than the plan: the agents' fence look-ahead holds a UAV
+    # whose stopping point would be outside (at 6 m/s 18 m of braking at 1 m/s^2, not 8)
+    margin = FENCE_MARGIN_M
+    if trajectories is not None and limits.speed_max_mps is not None:
+        fast = max(limits.speed_max_mps, opts.speed)
+        margin += (fast**2 - opts.speed**2) / (2.0 * vt.limits.accel_h_mps2)
+    lo = np.min([f.min(axis=0) for f in flown], axis=0) - margin
+    hi = np.max([f.max(axis=0) for f in flown], axis=0) + margin
     fence = ((lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]), (lo[0], hi[1]))
     geofence = TaskGeofence(polygon=fence, max_alt=opts.alt + opts.layer * layering.count + 10.0)
     if trajectories is not None:
@@ -766,7 +774,12 @@ def _report(
         record = read_record(files[-1])
         tracks.append(analysis.track_from_record(record, frame, (clocks or {}).get(u)))
     points = f.problem.points
+    truth = analysis.true_tracks(out / "sim", ids)
+    # visited: by the agents' tracks (what the fleet knows, the radius GPS-class); by the
+    # simulator's truth beside it: the vehicles navigate on their estimates, which stray 2-3.6 m
+    # from the truth at times, so neither count is the other's
     visited = analysis.visited_targets(tracks, points, opts.visit_radius)
+    visited_true = analysis.visited_targets(truth, points, opts.visit_radius) if truth else None
     ts, margin = analysis.link_margin(tracks, opts.comm_range)
     airborne = [tr.t[tr.xyz[:, 2] > 1.0] for tr in tracks]
     airborne = [a for a in airborne if len(a)]
@@ -778,7 +791,6 @@ def _report(
     # record integrates BATTERY_STATUS, which a 10x simulator streams at a tenth of a vehicle Hz,
     # so a take-off's peak or a hover's power is held for 10 s: 1-7 % off per UAV, measured), else
     # the agents' records
-    truth = analysis.true_tracks(out / "sim", ids)
     recorded_kj = [tr.energy_j / 1000 for tr in tracks]
     flown_kj = [tr.energy_j / 1000 for tr in truth] if truth else recorded_kj
     report.plot_trajectories(
@@ -790,6 +802,7 @@ def _report(
         "uavs": opts.uavs,
         "points": opts.points,
         "visited": int(visited.sum()),
+        "visited_true": None if visited_true is None else int(visited_true.sum()),
         "connected_throughout": bool(len(margin) > 0 and margin.min() > 0)
         if opts.uavs > 1
         else True,
