@@ -91,6 +91,8 @@ class StepNavigator(FleetNavigator):
                 f"{len(self.timelines)} timeline maps for {fleet.n} vehicles", "timelines"
             )
         self._following: dict[int, tuple[Timeline, float]] = {}  # vehicle -> (timeline, start)
+        self._rows = None  # the followed timelines as arrays (_timeline_rows)
+        self._cursor = np.zeros(fleet.n, dtype=np.int64)  # each one's segment last step
         if len(sync) != fleet.n:
             raise ValidationError(f"{len(sync)} sync lists for {fleet.n} vehicles", "sync")
         self.sync = [list(map(bool, s)) for s in sync]
@@ -141,12 +143,14 @@ class StepNavigator(FleetNavigator):
     def _goto_item(self, i: int, k: int) -> None:
         tl = self.timelines[i].get(k) if self.timelines else None
         if tl is None:
-            self._following.pop(i, None)
+            if self._following.pop(i, None) is not None:
+                self._rows = None
             super()._goto_item(i, k)
             return
         self.item[i] = k
         self._set_phase(i, Phase.MISSION)
         self._following[i] = (tl, self.fleet.time_s + self.rule.trajectory_lead_s)
+        self._rows, self._cursor[i] = None, 0
         self._follow(i)
 
     def _follow(self, i: int) -> None:
@@ -158,7 +162,8 @@ class StepNavigator(FleetNavigator):
 
     def _follow_all(self) -> None:
         """:meth:`_follow` for every vehicle flying its timeline now, in one go-to: what a hundred
-        go-tos of one step each set (a timeline's points are finite, checked when it was made)."""
+        go-tos of one step each set (a timeline's points are finite, checked when it was made).
+        Each vehicle's segment is found from the last one (time only moves on): no search."""
         idx = [
             i
             for i in self._following
@@ -167,16 +172,49 @@ class StepNavigator(FleetNavigator):
         if not idx:
             return
         f = self.fleet
-        at = [
-            tl.at(f.time_s - t0 + float(tl.points[0, 0]))
-            for tl, t0 in map(self._following.__getitem__, idx)
-        ]
-        f.goto(
-            np.array(idx),
-            np.array([p for p, _ in at]),
-            velocity=np.array([v for _, v in at]),
-        )
+        row, T, P, length, start = self._timeline_rows()
+        ii = np.array(idx)
+        r = np.array([row[i] for i in idx])
+        n = length[r]
+        q = f.time_s - start[r] + T[r, 0]
+        k = self._cursor[ii]
+        while True:  # the last point at or before q, as Timeline.at's searchsorted finds it
+            on = (k + 1 < n) & (T[r, np.minimum(k + 1, n - 1)] <= q)
+            if not on.any():
+                break
+            k = k + on
+        self._cursor[ii] = k
+        ka = np.minimum(k, np.maximum(n - 2, 0))
+        kb = np.minimum(ka + 1, T.shape[1] - 1)
+        a, b = P[r, ka], P[r, kb]
+        dt = T[r, kb] - T[r, ka]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = (b - a) / dt[:, None]
+            point = a + v * (q - T[r, ka])[:, None]
+        first = (q <= T[r, 0]) | (n == 1)
+        last = ~first & (q >= T[r, n - 1])
+        flat = ~first & ~last & (dt <= 0)
+        point[first], point[last], point[flat] = P[r[first], 0], P[r[last], n[last] - 1], b[flat]
+        v[first | last | flat] = 0.0
+        f.goto(ii, point, velocity=v)
         f.speed_h[idx] = f.max_speed_h[idx]
+
+    def _timeline_rows(self):
+        """The timelines being followed as padded arrays (rebuilt when one starts or ends):
+        vehicle -> row, times (inf past the end), points, lengths, start times."""
+        if self._rows is None:
+            items = list(self._following.items())
+            width = max(len(tl.points) for _, (tl, _) in items)
+            T = np.full((len(items), width), np.inf)
+            P = np.zeros((len(items), width, 3))
+            length = np.empty(len(items), dtype=np.int64)
+            start = np.empty(len(items))
+            for r, (_, (tl, t0)) in enumerate(items):
+                p = tl.points
+                T[r, : len(p)], P[r, : len(p)] = p[:, 0], p[:, 1:]
+                length[r], start[r] = len(p), t0
+            self._rows = ({i: r for r, (i, _) in enumerate(items)}, T, P, length, start)
+        return self._rows
 
     # --- the agent's rules ---------------------------------------------------------------------
     def _arrived(self, i: int) -> bool:
@@ -242,6 +280,7 @@ class StepNavigator(FleetNavigator):
                     if t - t0 < tl.duration_s or not self._arrived(i):
                         continue
                     del self._following[i]
+                    self._rows = None
                 if math.isnan(self.hold_left[i]):
                     if not self._arrived(i):
                         continue
