@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from bench import baseline
-from tests.energy.truth import EFFECTS, OUT_OF_VOCABULARY, generate, score
+from tests.energy.truth import EFFECTS, OUT_OF_VOCABULARY, SURVEY_EFFECTS, generate, score
 
 REPO = Path(__file__).resolve().parent.parent
 ARGV = [sys.executable, "-c", "import sys; from couav.cli.main import main; sys.exit(main())"]
@@ -155,7 +155,7 @@ def main() -> int:
     ap.add_argument("--first-seed", type=int, default=100)
     ap.add_argument("--speed-flights", type=int, default=30)
     ap.add_argument("--speed-minutes", type=float, default=10.0)
-    ap.add_argument("--effects", default=",".join(EFFECTS + ("commercial",)))
+    ap.add_argument("--effects", default=",".join(EFFECTS + ("commercial",) + SURVEY_EFFECTS))
     ap.add_argument(
         "--today-timeout",
         type=float,
