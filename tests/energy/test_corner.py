@@ -92,3 +92,22 @@ def test_square_corners_are_flown_through_close_to_each_corner():
         [QUAD.with_overrides({"motion.pass_through": False})], [WaypointMission(sq, speed_mps=4)]
     )
     assert tr.end_s[0] < stopped.end_s[0] - 3
+
+
+@pytest.mark.parametrize("speed", [5.0, 10.0])
+def test_a_corner_flown_through_follows_its_rule_and_its_factor(speed):
+    # the demand brakes toward the corner speed as PX4 plans it: the right-angle corner is passed
+    # at its rule (a little above, the reference's last lag), and the factor moves it; with the
+    # square-root braking alone a corner at 10 m/s was passed at 2.8-3.8 m/s for any factor
+    accel = 2.5
+    wps = [[0, 0, 10], [120, 0, 10], [120, 120, 10]]
+    flown = {}
+    for f in (0.3, 1.0):
+        v = QUAD.with_overrides({"limits.accel_h_mps2": accel, "motion.corner_accel_factor": f})
+        tr = fly([v], [WaypointMission(wps, speed_mps=speed)], dt=0.05)
+        near = np.linalg.norm(tr.position[:, 0, :2] - np.array([120.0, 0.0]), axis=1) < 10
+        slowest = float(np.linalg.norm(tr.velocity[near, 0, :2], axis=1).min())
+        rule = corner_speed(*wps, speed, speed, accel, v.nav.acceptance_radius_m, f)
+        assert rule <= slowest <= rule + 0.6, (f, slowest, rule)
+        flown[f] = slowest
+    assert flown[1.0] > 1.3 * flown[0.3]
