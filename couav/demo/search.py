@@ -108,8 +108,10 @@ class DemoOptions:
     )
     target_deviation: float = 1.5  # m: ... and from a target it visits
     # m/s: the fastest the fleet flies to make up what its corners cost against the plan's
-    # schedule (within the vehicle type's own limit)
-    catch_up_speed: float = 6.0
+    # schedule (within the vehicle type's own limit); None: never faster than the plan. Off by
+    # default: at 6 m/s the trajectories were 8-13 % shorter, but at a load of 4-5 the flights
+    # of seeds 4 and 5 lost the link (true margins -1.96 / -1.33 m; docs/benchmarks.md, "Flight")
+    catch_up_speed: float | None = None
     progress: bool = True
     mesh: str | None = None  # fly on a mesh of network namespaces of this topology (root)
     mesh_rate: str | None = None  # the mesh's per-link rate cap, e.g. 2mbit
@@ -140,9 +142,10 @@ class DemoOptions:
             "visit_radius",
             "corner_deviation",
             "target_deviation",
-            "catch_up_speed",
         ):
             number_or_problem(getattr(self, name), name, problems, lo=0, lo_open=True)
+        if self.catch_up_speed is not None:
+            number_or_problem(self.catch_up_speed, "catch_up_speed", problems, lo=0, lo_open=True)
         if self.flight not in ("trajectory", "steps"):
             problems.append(
                 Problem("flight", f"must be 'trajectory' or 'steps', got {self.flight!r}")
@@ -513,7 +516,9 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
             max_deviation_m=opts.corner_deviation,
             target_deviation_m=min(opts.target_deviation, opts.corner_deviation),
-            speed_max_mps=min(opts.catch_up_speed, vt.limits.max_speed_h_mps),
+            speed_max_mps=None
+            if opts.catch_up_speed is None
+            else min(opts.catch_up_speed, vt.limits.max_speed_h_mps),
         )
         trajectories = flyable(back, limits, points)
         if opts.uavs <= HOST_AGENTS_ABOVE:  # one flyable per route: 7x flyable's time at 20 UAVs
