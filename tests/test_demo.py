@@ -9,7 +9,11 @@ import pytest
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+# the ArduPilot demo is make test-extended's: 17 s of make test's 20 min, and the personality
+# keeps its own flights in make test (tests/agent, tests/sim)
+@pytest.mark.parametrize(
+    "autopilot", ["px4", pytest.param("ardupilot", marks=pytest.mark.extended)]
+)
 def test_headless_demo_small_fleet(tmp_path, autopilot):
     out = tmp_path / "demo"
     proc = subprocess.run(

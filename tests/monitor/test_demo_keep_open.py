@@ -18,6 +18,7 @@ from tests.monitor.conftest import Monitor, Proc, chromium, open_page, screensho
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 
+@pytest.mark.extended  # 27 s of make test's 20 min: a whole demo under the monitor
 def test_the_monitor_stays_up_after_landing_until_ctrl_c(tmp_path):
     demo = Proc(
         [

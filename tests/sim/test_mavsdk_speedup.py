@@ -22,7 +22,8 @@ async def _stays_connected(v, wall_s: float) -> None:
         await asyncio.sleep(0.25)
 
 
-@pytest.mark.parametrize("speedup", [1.0, 20.0])
+# real time is make test-extended's (11 s of make test's 20 min): 20x is the harder case
+@pytest.mark.parametrize("speedup", [pytest.param(1.0, marks=pytest.mark.extended), 20.0])
 def test_mavsdk_stays_connected_and_flies(speedup):
     with start_sim(uavs=1, speedup=speedup) as sim:
 

@@ -301,6 +301,8 @@ def test_the_legacy_multiple_drones_file_flies(world, shared_dir):
     assert report.uavs["uav1"].steps_done == report.uavs["uav1"].steps_total
 
 
+# 54 s of make test's 20 min: the multiple-drones file keeps a legacy flight in it
+@pytest.mark.extended
 def test_the_legacy_psa_file_converted_with_repairs_flies_to_the_end(world, shared_dir):
     """PSA.json needs ``--renumber-steps --finish land`` to validate; then it flies (15 steps
     each)."""
