@@ -255,3 +255,20 @@ def test_a_climbing_leg_is_flown_on_its_line_and_its_corner_is_a_stop():
     reached = next(e for e in tr.events[0] if e.kind == "reached" and e.item == 1)
     k = int(np.searchsorted(tr.t, reached.time_s))
     assert np.linalg.norm(v[k]) < 0.6  # stopped at the corner before the climb
+
+
+def test_arducopter_braking_sets_in_as_its_jerk_turns_the_acceleration():
+    # the braking cap holds against the target, which AC_WPNav slides only a leash ahead (8.5 m
+    # at 4 m/s, 1 m/s^2), so its lag sets the legs' speed: v lag + v^2 / 2 a = leash. With the
+    # shaped reference's 1 / vel_shape_gain (0.5 s: 3.65 m/s) the field logs were re-flown
+    # 1.1-1.4 % long; an unshaped demand's 2 a / jerk (0.4 s at quad-3s's 5 m/s^3) 0.2-0.3 %
+    params = {"WPNAV_ACCEL": 100.0, "WPNAV_SPEED": 400.0, "POS_XY_P": 1.0}
+    over = arducopter_overrides(params)
+    assert over["motion.unshaped_braking"] is True
+    veh = load_vehicle_type("quad-3s").with_overrides(over)
+    m = WaypointMission([[0.0, 0.0, 5.0], [120.0, 0.0, 5.0]], speed_mps=4.0, hold_s=[1.0, 1.0])
+    tr = fly([veh], [m], dt=0.05, max_time_s=300, navigator=LeashNavigator)
+    top = float(np.max(np.hypot(tr.velocity[:, 0, 0], tr.velocity[:, 0, 1])))
+    lag = 2.0 * 1.0 / veh.limits.jerk_mps3
+    cap = -lag + np.sqrt(lag * lag + 2.0 * leash_length(4.0, 1.0, 1.0))
+    assert top == pytest.approx(cap, abs=0.03)  # 3.74 m/s

@@ -344,8 +344,13 @@ class FleetModel:
         self._cp[:, _IDLE] = self._idle
         self._cp[:, _YAW_RATE] = np.radians(arr(L, "yaw_rate_deg_s"))
         self._jerk_limited = np.array([t.motion.jerk_limited_braking for t in self.types], bool)
-        # the shaped reference follows the demand as a first-order lag of 1 / vel_shape_gain
-        self._cp[:, _BRAKE_LAG] = np.where(self._jerk_limited, 1.0 / self.shape_gain, 0.0)
+        # how late a braking sets in: the shaped reference follows the demand as a first-order
+        # lag of 1 / vel_shape_gain; an unshaped demand as fast as the jerk turns the acceleration
+        unshaped = np.array([t.motion.unshaped_braking for t in self.types], bool)
+        self.brake_lag = np.where(
+            unshaped, 2.0 * self.accel_h / np.maximum(self.jerk, 1e-9), 1.0 / self.shape_gain
+        )
+        self._cp[:, _BRAKE_LAG] = np.where(self._jerk_limited, self.brake_lag, 0.0)
         self.time_s = 0.0
         self.set_mass()
         # State.
@@ -454,7 +459,7 @@ class FleetModel:
     def _set_braking(self, i, braked: bool | None) -> None:
         """The braking lag of vehicle(s) ``i`` toward their new target (see :meth:`goto`)."""
         on = self._jerk_limited[i] if braked is None else bool(braked)
-        self._cp[i, _BRAKE_LAG] = np.where(on, 1.0 / self.shape_gain[i], 0.0)
+        self._cp[i, _BRAKE_LAG] = np.where(on, self.brake_lag[i], 0.0)
 
     def hold(self, i) -> None:
         """Brake to a stop and hold there."""

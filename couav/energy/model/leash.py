@@ -76,8 +76,12 @@ def wpnav_overrides(params) -> dict[str, float]:
 # follows its square-root law with no shaping of the velocity demand, so it comes to rest at the
 # point (the field logs: -0.14 / -0.36 / -0.14 m past it by GPS); couav's reference, shaped at the
 # same WPNAV_ACCEL as that law, cannot follow its last metres and overshoots 0.4-0.7 m and meets the
-# arrival rule early. Braking within the jerk-limited envelope stops it at the point as the logs do.
-ARDUCOPTER_BRAKING: dict[str, bool] = {"motion.jerk_limited_braking": True}
+# arrival rule early. Braking within the jerk-limited envelope stops it at the point as the logs do,
+# set in as late as the jerk turns its acceleration (no shaped reference: motion.unshaped_braking).
+ARDUCOPTER_BRAKING: dict[str, bool] = {
+    "motion.jerk_limited_braking": True,
+    "motion.unshaped_braking": True,
+}
 
 
 def arducopter_overrides(params) -> dict:

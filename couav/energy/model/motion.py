@@ -31,6 +31,13 @@ The interface the navigator honours (``couav.energy.model.navigator``):
   which a braking at ``accel_h`` that sets in as late as the jerk-limited reference follows
   (``1 / controller.vel_shape_gain``) stops at the point, ``v lag + v^2 / 2 a = d`` (the form of
   PX4's ``computeMaxSpeedFromDistance``): it stops there, as a trajectory planned to rest does.
+- ``unshaped_braking``: True: that braking sets in as late as an acceleration limited by
+  ``limits.jerk_mps3`` turns, ``2 accel_h / jerk`` (PX4's own form of the lag), for an autopilot
+  whose velocity demand is not shaped (ArduCopter's AC_PosControl, ``leash.py``); False: as late
+  as couav's shaped reference follows. The cap holds against the target, and a leash-flown
+  target slides only a leash ahead, so the lag also sets an ArduCopter leg's speed: the field logs
+  re-flown with 1 / vel_shape_gain (0.5 s) took 1.1-1.4 % longer than flown, with 2 a / jerk
+  (0.4 s) 0.2-0.3 % (bench/fidelity.py).
 - ``takeoff_speed_mps``: climb speed of the take-off (None: ``limits.speed_up_mps``).
 - ``land_speed_high_mps`` above ``land_alt_low_m``: a two-stage landing (ArduCopter LAND_SPEED_HIGH
   and LAND_ALT_LOW, PX4 MPC_LAND_ALT1); None: the whole descent at ``limits.land_speed_mps``.
@@ -53,6 +60,7 @@ class MotionProfile:
     pass_through: bool = True  # a waypoint without a hold is flown through (False: stop at it)
     corner_accel_factor: float = 0.5  # lateral acceleration in a turn / accel_h (MPC_XY_TRAJ_P)
     jerk_limited_braking: bool = False  # brake for a stop as a jerk-limited profile (no overshoot)
+    unshaped_braking: bool = False  # that braking's lag 2 accel_h / jerk, not 1 / vel_shape_gain
     takeoff_speed_mps: float | None = None  # None: limits.speed_up_mps
     land_speed_high_mps: float | None = None  # above land_alt_low_m; None: limits.land_speed_mps
     land_alt_low_m: float = 10.0
@@ -65,6 +73,7 @@ MOTION_FIELDS = (
     "motion.pass_through",
     "motion.corner_accel_factor",
     "motion.jerk_limited_braking",
+    "motion.unshaped_braking",
     "motion.takeoff_speed_mps",
     "motion.land_speed_high_mps",
     "motion.land_alt_low_m",

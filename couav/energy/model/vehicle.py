@@ -209,7 +209,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "motion.land_speed_high_mps": (0.0, 50.0, True),
     "motion.land_alt_low_m": (0.0, 1000.0, False),
 }
-_BOOL_FIELDS = {"motion.pass_through", "motion.jerk_limited_braking"}
+_BOOL_FIELDS = {"motion.pass_through", "motion.jerk_limited_braking", "motion.unshaped_braking"}
 _OPTIONAL_FIELDS = {"motion.takeoff_speed_mps", "motion.land_speed_high_mps"}  # null: the default
 _INT_FIELDS = {"rotor.rotors", "battery.cells"}
 _GROUPS = {
