@@ -947,6 +947,8 @@ class _Context:
             del group[k]
         row = _gate_row(group[0], err0, err1, given=named) | {"cause": "+".join(group)}
         if not row["passes"]:
+            if tested is not None:  # what the group left, reported as tried
+                tested.append(dict(row, together_with=list(group)))
             return
         shared = dict(stats)  # one object: the causes chosen together are fitted together
         for c in group:
