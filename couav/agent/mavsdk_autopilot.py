@@ -333,6 +333,7 @@ class MavsdkAutopilot(Autopilot):
         self._offboard: Offboard | None = None
         self._following = False  # offboard started by follow(), not yet stopped
         self.offboard_restarts = 0  # times follow() had to switch offboard on again
+        self._point_at = -math.inf  # wall time follow() last sent a point
         self._local_offset: np.ndarray | None = None
         self._pool = concurrent.futures.ThreadPoolExecutor(
             command_threads, thread_name_prefix="mavsdk-cmd"
@@ -881,12 +882,22 @@ class MavsdkAutopilot(Autopilot):
             PositionNedYaw(float(n), float(e), float(-u), yaw),
             VelocityNedYaw(vn, ve, -vu, yaw),
         )
+        since, self._point_at = time.monotonic() - self._point_at, time.monotonic()
         if not self._following or tel.mode == "HOLD":
             # MAVSDK's is_active() is true once any setpoint is set, before the mode switch; and
             # an autopilot that fell back to Hold (PX4's failsafe when its setpoints were lost for
             # a moment) needs offboard again (any other mode is someone's decision: left alone)
             if self._following:
                 self.offboard_restarts += 1
+                log.warning(
+                    "%s: offboard again (restart %d): autopilot in %s, %.2f wall s since the "
+                    "previous point; its last text: %s",
+                    f"{self.url} system {self.system_id}",
+                    self.offboard_restarts,
+                    tel.mode,
+                    since,
+                    self.recent_text(5.0),
+                )
             for attempt in range(3):
                 try:
                     await self._call("start offboard", self._offboard.start)

@@ -11,6 +11,7 @@ command is refused, as PX4 does.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -40,6 +41,8 @@ LANDING = C.MAV_LANDED_STATE_LANDING
 
 ALT_TOLERANCE_M = 0.3  # takeoff / altitude targets count as reached within this
 MISSION_ALT_ACCEPT_M = 0.8
+
+log = logging.getLogger(__name__)
 
 Result = tuple[int, str]
 STALL_S = 0.2  # wall s between two physics steps beyond which the simulator itself stalled
@@ -486,6 +489,7 @@ class Px4FlightLogic(VehicleState):
         self.offboard_setpoint: tuple[str, np.ndarray, np.ndarray | None] | None = None
         self._offboard_at = -math.inf  # wall time of the last setpoint
         self.offboard_setpoint_t = 0.0
+        self._offboard_vt = 0.0  # vehicle time of the last setpoint (a repeat too)
         self._stepped_at = -math.inf  # wall time of the last physics step
         self.wall: Callable[[], float] = time.monotonic
 
@@ -709,6 +713,7 @@ class Px4FlightLogic(VehicleState):
             self.offboard_setpoint = new
             self.offboard_setpoint_t = self.t  # vehicle time it arrived
         self._offboard_at = self.wall()
+        self._offboard_vt = self.t
 
     # --- mission ----------------------------------------------------------------
     def mission_changed(self, mission_type: int, items: list[msn.Item]) -> None:
@@ -782,7 +787,16 @@ class Px4FlightLogic(VehicleState):
             self.mode == FlightMode.OFFBOARD
             and self.wall() - self._offboard_at > OFFBOARD_TIMEOUT_S
         ):
-            self._text(C.MAV_SEVERITY_CRITICAL, "Failsafe: offboard setpoints lost, holding")
+            gap_wall, gap_vt = self.wall() - self._offboard_at, self.t - self._offboard_vt
+            log.warning(
+                "offboard setpoints lost: none for %.2f wall s (stalls taken out), %.2f vehicle s",
+                gap_wall,
+                gap_vt,
+            )
+            self._text(
+                C.MAV_SEVERITY_CRITICAL,
+                f"Failsafe: offboard lost {gap_wall:.2f}s/{gap_vt:.1f}vs, holding",
+            )
             self.offboard_setpoint = None
             self.hold()
         if not self.armed:
