@@ -290,6 +290,12 @@ class SimFleet:
         """Step and stream in real time (times the speed-up) until ``stop`` is set."""
         max_catch_up = max(1, int(0.1 * self.config.speedup / self.clock.dt))
         while not stop.is_set():
+            # the loop has just delivered every datagram that waited: input is read up to now
+            # (the steps below read none, and at 10x a catch-up of twenty vehicles under load
+            # takes longer than the offboard timeout)
+            heard = time.monotonic()
+            for v in self.vehicles:
+                v.autopilot.heard_at = heard
             n = min(self.clock.steps_due(), max_catch_up)
             if n:
                 self.step(n)

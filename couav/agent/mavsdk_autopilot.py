@@ -117,6 +117,10 @@ clock) before it is declared lost: a loaded machine starves processes for second
 SILENCE_VEHICLE_S = 5.0
 """Vehicle seconds of silence that make a lost link, judged on the autopilot's clock when it
 speaks again."""
+MODE_STALE_S = 1.5
+"""Wall seconds after an offboard start during which a HOLD in telemetry is the mode before the
+start (the next HEARTBEAT has not told), not PX4 falling back: follow() starts offboard again
+only after telemetry showed OFFBOARD, or this long after the start."""
 
 
 def _route_mavsdk_logs() -> None:
@@ -334,6 +338,10 @@ class MavsdkAutopilot(Autopilot):
         self._following = False  # offboard started by follow(), not yet stopped
         self.offboard_restarts = 0  # times follow() had to switch offboard on again
         self._point_at = -math.inf  # wall time follow() last sent a point
+        # offboard as started last (wall time) and whether telemetry has shown it since: a HOLD
+        # read right after the start is the mode before it, not PX4 falling back
+        self._offboard_started = -math.inf
+        self._offboard_seen = False
         self._local_offset: np.ndarray | None = None
         self._pool = concurrent.futures.ThreadPoolExecutor(
             command_threads, thread_name_prefix="mavsdk-cmd"
@@ -882,8 +890,13 @@ class MavsdkAutopilot(Autopilot):
             PositionNedYaw(float(n), float(e), float(-u), yaw),
             VelocityNedYaw(vn, ve, -vu, yaw),
         )
-        since, self._point_at = time.monotonic() - self._point_at, time.monotonic()
-        if not self._following or tel.mode == "HOLD":
+        now = time.monotonic()
+        since, self._point_at = now - self._point_at, now
+        self._offboard_seen |= tel.mode == "OFFBOARD"
+        fell_back = tel.mode == "HOLD" and (
+            self._offboard_seen or now - self._offboard_started > MODE_STALE_S
+        )
+        if not self._following or fell_back:
             # MAVSDK's is_active() is true once any setpoint is set, before the mode switch; and
             # an autopilot that fell back to Hold (PX4's failsafe when its setpoints were lost for
             # a moment) needs offboard again (any other mode is someone's decision: left alone)
@@ -901,6 +914,7 @@ class MavsdkAutopilot(Autopilot):
             for attempt in range(3):
                 try:
                     await self._call("start offboard", self._offboard.start)
+                    self._offboard_started, self._offboard_seen = time.monotonic(), False
                     break
                 except LinkLost:
                     raise

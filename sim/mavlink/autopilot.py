@@ -46,9 +46,13 @@ log = logging.getLogger(__name__)
 
 Result = tuple[int, str]
 STALL_S = 0.2  # wall s between two physics steps beyond which the simulator itself stalled
-OFFBOARD_TIMEOUT_S = (
-    0.5  # wall time, as PX4's COM_OF_LOSS_T: setpoints must keep coming (MAVSDK sends 20 Hz)
-)
+OFFBOARD_TIMEOUT_S = 0.5
+"""Wall s without a setpoint after which offboard is lost, if the vehicle clock agrees
+(``OFFBOARD_LOSS_VEHICLE_S``): MAVSDK resends the last setpoint at 20 Hz of wall time whatever
+the speed-up, so a sender starved for a few hundred milliseconds has not stopped."""
+OFFBOARD_LOSS_VEHICLE_S = 1.0
+"""Vehicle s without a setpoint after which offboard is lost (PX4's COM_OF_LOSS_T default):
+a simulator that itself slows under load (its vehicle clock slips) has not waited that long."""
 
 
 # --- behaviours: one thing the vehicle is doing, advanced every step ---------------------------
@@ -491,6 +495,9 @@ class Px4FlightLogic(VehicleState):
         self.offboard_setpoint_t = 0.0
         self._offboard_vt = 0.0  # vehicle time of the last setpoint (a repeat too)
         self._stepped_at = -math.inf  # wall time of the last physics step
+        # wall time up to which the simulator has read this vehicle's input (None: now, for a
+        # logic stepped without sockets): setpoints still waiting in its socket are not late
+        self.heard_at: float | None = None
         self.wall: Callable[[], float] = time.monotonic
 
     # --- small helpers (pos, p, in_air, home_local, home_geo, item_local: VehicleState)
@@ -782,12 +789,20 @@ class Px4FlightLogic(VehicleState):
         if not self.armed and self.in_air and self.body.on_ground:  # killed in flight: it fell
             self.landed_state = ON_GROUND
 
+    def _offboard_silent(self) -> tuple[float, float] | None:
+        """(wall s, vehicle s) since the last setpoint, once both clocks call it lost: the wall
+        counted only up to what the simulator has read of its socket (a simulator busy stepping
+        twenty vehicles at 10x has not looked), the vehicle clock by its own time."""
+        heard = self.wall() if self.heard_at is None else self.heard_at
+        gap_wall, gap_vt = heard - self._offboard_at, self.t - self._offboard_vt
+        if gap_wall > OFFBOARD_TIMEOUT_S and gap_vt > OFFBOARD_LOSS_VEHICLE_S:
+            return gap_wall, gap_vt
+        return None
+
     def _failsafes(self) -> None:
-        if (
-            self.mode == FlightMode.OFFBOARD
-            and self.wall() - self._offboard_at > OFFBOARD_TIMEOUT_S
-        ):
-            gap_wall, gap_vt = self.wall() - self._offboard_at, self.t - self._offboard_vt
+        silent = self._offboard_silent() if self.mode == FlightMode.OFFBOARD else None
+        if silent is not None:
+            gap_wall, gap_vt = silent
             log.warning(
                 "offboard setpoints lost: none for %.2f wall s (stalls taken out), %.2f vehicle s",
                 gap_wall,

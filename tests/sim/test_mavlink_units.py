@@ -436,6 +436,32 @@ def test_offboard_takeoff_from_the_ground_and_setpoint_loss_holds():
     assert ap.mode == FlightMode.HOLD and any("offboard" in t for t in texts)
 
 
+def test_offboard_loss_needs_the_input_read_and_the_vehicle_clock():
+    """Measured on the 20-UAV demo at 10x: 319 losses declared after 0.50-0.69 wall s while the
+    vehicle clock had moved 0.12-2.2 s, the simulator busy stepping with setpoints in its socket."""
+    ap, texts = _autopilot()
+    wall = [0.0]
+    ap.wall = lambda: wall[0]
+    ap.set_offboard_setpoint("position", ap.home_local + np.array([0.0, 0.0, 5.0]))
+    assert ap.set_mode(FlightMode.OFFBOARD)[0] == ACCEPTED and ap.arm()[0] == ACCEPTED
+    ap.heard_at = wall[0]
+    for _ in range(100):  # a second of wall, two vehicle s: stepping, the socket not read
+        wall[0] += 0.01
+        ap.step(0.02)
+    assert ap.mode == FlightMode.OFFBOARD
+    ap.set_offboard_setpoint("position", ap.home_local + np.array([0.0, 0.0, 5.0]))
+    for _ in range(9):  # read, and silent for 0.9 wall s, but the vehicle clock moved 0.9 s
+        wall[0] += 0.1
+        ap.heard_at = wall[0]
+        ap.step(0.1)
+    assert ap.mode == FlightMode.OFFBOARD
+    for _ in range(3):  # silent on both clocks
+        wall[0] += 0.1
+        ap.heard_at = wall[0]
+        ap.step(0.1)
+    assert ap.mode == FlightMode.HOLD and any("offboard lost" in t for t in texts)
+
+
 def test_a_stalled_simulator_does_not_blame_the_setpoints_for_its_own_stall():
     ap, texts = _autopilot()
     wall = [0.0]
