@@ -14,11 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.sparse.csgraph import minimum_spanning_tree
 from scipy.spatial import cKDTree
 
 from couav.energy.metrics import cumulative_energy
 from couav.geo import LocalFrame
+from couav.plan.verifier import link_margins
 from couav.records import FlightRecord
 
 
@@ -161,9 +161,9 @@ def visited_targets(tracks: list[FlownTrack], points: np.ndarray, radius_m: floa
 def link_margin(
     tracks: list[FlownTrack], comm_range: float, dt: float = 0.2
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The fleet's link margin over the time all UAVs were recorded: ``comm_range`` minus the
-    longest edge of the minimum spanning tree of distances. The graph of links shorter than the
-    range is connected exactly when the margin is positive."""
+    """The fleet's link margin over the time all UAVs were recorded (3-D, every ``dt`` s): the
+    verifier's :func:`~couav.plan.verifier.link_margins`, positive exactly when the links
+    shorter than the range connect the fleet."""
     if len(tracks) < 2:
         return np.array([]), np.array([])
     t0 = max(tr.t[0] for tr in tracks)
@@ -175,12 +175,7 @@ def link_margin(
         [np.column_stack([np.interp(ts, tr.t, tr.xyz[:, k]) for k in range(3)]) for tr in tracks],
         axis=1,
     )
-    margins = np.empty(len(ts))
-    for i, p in enumerate(pos):
-        d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
-        mst = minimum_spanning_tree(np.maximum(d, 1e-9)).toarray()
-        margins[i] = comm_range - mst.max()
-    return ts, margins
+    return ts, link_margins(pos, comm_range)
 
 
 def closest_pass(

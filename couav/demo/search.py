@@ -48,9 +48,10 @@ from couav.mesh.net import parse_rate
 from couav.monitor.plan_view import route_energy
 from couav.plan import planners
 from couav.plan.handoff import flight_steps
-from couav.plan.layers import Layers, layers, stacked
+from couav.plan.layers import KEEP_M, Layers, layers, stacked
 from couav.plan.problem import PlanningProblem, random_points
 from couav.plan.trajectory import FlightLimits, alone_duration_s, flyable, with_return
+from couav.plan.verifier import link_margins
 from couav.records import read_record
 from couav.supervise import Supervisor
 from couav.swarm.distribute import run_task
@@ -70,6 +71,8 @@ AUTOPILOTS = ("px4", "ardupilot")  # the simulator's personalities (couav sim --
 HOST_AGENTS_ABOVE = 4
 """Fleets larger than this fly with their agents hosted in one process (``couav agent --id
 uav1,uav2,...``); up to it (the default demo, the tests) each agent is its own process."""
+REPLANS = 2
+"""Plans at a shorter horizontal range tried where the layers cost the links (``_plan_task``)."""
 
 
 @dataclass
@@ -494,17 +497,27 @@ def _problem(opts: DemoOptions, starts: np.ndarray) -> PlanningProblem:
     )
 
 
-def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
-    """Plan (verified), the synchronisation points or the timed trajectories, the task and its
-    energy check: what flies."""
+@dataclass(frozen=True, eq=False)
+class _Laid:
+    """A plan laid out to fly: its sync points, trajectories (None: steps) and layers."""
+
+    plan: object
+    steps: object
+    trajectories: object
+    layering: Layers
+    limits: FlightLimits | None
+    flown: list  # every horizontal path flown or planned (what the geofence must hold)
+    planned_range_m: float
+
+
+def _lay_out(opts: DemoOptions, problem: PlanningProblem, vt) -> _Laid:
+    """Plan (verified), its synchronisation points or timed trajectories, and their layers."""
     points, starts = problem.points, problem.starts
-    t0 = time.monotonic()
     plan = planners.plan(problem, "best")
     steps = flight_steps(problem, plan.routes)
-    trajectories = None
+    trajectories = limits = None
     flown = [points, starts, *(r.xy for r in steps.routes.routes)]  # relays range past targets
     if opts.flight == "trajectory":
-        vt = load_vehicle_type(opts.vehicle_type)
         back = with_return(
             steps.routes,
             starts,
@@ -531,6 +544,55 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
         layering = layers(trajectories.routes, opts.comm_range, opts.layer, problem.connectivity)
     else:
         layering = Layers(stacked(opts.uavs), math.nan, math.nan, 0)
+    return _Laid(plan, steps, trajectories, layering, limits, flown, problem.comm_range)
+
+
+def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
+    """Plan (verified), the synchronisation points or the timed trajectories, the task and its
+    energy check: what flies.
+
+    Where the layers leave the links less than ``KEEP_M`` in 3-D (twenty UAVs that all come
+    near each other fly twenty layers, 57 m, and links planned horizontally up to the planning
+    range are longer in 3-D by the layers between their ends), the search is planned again with
+    its horizontal range shorter by what is missing, times the 3-D link's length over its
+    horizontal one (1.5: a 15 m link across 12 m of layers), up to ``REPLANS`` times; the plan
+    whose layers keep the largest 3-D margin flies. A plan at a shorter range is connected at the
+    problem's own range as well."""
+    t0 = time.monotonic()
+    vt = load_vehicle_type(opts.vehicle_type)
+    laid = _lay_out(opts, problem, vt)
+    tried = [laid]
+    # never shorter than what links the UAVs where they stand (the plan starts there)
+    floor = 1.02 * float(
+        problem.comm_range - link_margins(problem.starts[None], problem.comm_range)[0]
+    )
+    while (
+        opts.flight == "trajectory"
+        and len(tried) <= REPLANS
+        and max(t.layering.margin_3d_m for t in tried) < KEEP_M
+    ):
+        short = KEEP_M - tried[-1].layering.margin_3d_m
+        narrower = max(tried[-1].planned_range_m - min(1.5 * short, 4.0), floor)
+        if narrower >= tried[-1].planned_range_m - 0.05:
+            break
+        _say(
+            f"the layers leave the links {tried[-1].layering.margin_3d_m:.2f} m in 3-D: planned "
+            f"again at a range of {narrower:.1f} m"
+        )
+        try:
+            tried.append(_lay_out(opts, replace(problem, comm_range=narrower), vt))
+        except (CouavError, ValidationError) as e:  # no plan at that range: the best so far
+            _say(f"no plan at {narrower:.1f} m ({e})")
+            break
+    laid = max(tried, key=lambda t: t.layering.margin_3d_m if opts.flight == "trajectory" else 0)
+    plan, steps, trajectories, layering, limits, flown = (
+        laid.plan,
+        laid.steps,
+        laid.trajectories,
+        laid.layering,
+        laid.limits,
+        laid.flown,
+    )
     # the fence stands FENCE_MARGIN_M beyond everything flown, more by the longer braking of a
     # trajectory that catches up faster than the plan: the agents' fence look-ahead holds a UAV
     # whose stopping point would be outside (at 6 m/s 18 m of braking at 1 m/s^2, not 8)

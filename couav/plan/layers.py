@@ -20,11 +20,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import laplacian, reverse_cuthill_mckee
 from scipy.spatial import cKDTree
 
 from couav.errors import Problem, ValidationError, number_or_problem
 from couav.plan.routes import TimedRoutes
+from couav.plan.verifier import link_margins
 
 BAND_M = 12.0
 """Horizontal distance inside which two UAVs on one layer may conflict: the agents' minimum
@@ -33,6 +35,11 @@ within a reaction time (3.5 m) (``couav.agent.services.config.CollisionConfig``)
 SLACK_S = 5.0
 """How far apart in time two passes still count as meeting (the collision service's shortest
 look-ahead, ``LOOK_MIN_S``; a UAV late on its timeline by as much)."""
+KEEP_M = 3.0
+"""A 3-D link margin the plain colourings leave at least this large is kept as they give it:
+the search for layers that follow the links runs where they cost the fleet its links (the
+4-UAV demo's stack leaves 3.8-4.0 m of its 5 m and keeps its order, which flown figures are
+compared against)."""
 
 
 def conflicts(
@@ -112,20 +119,33 @@ def layers(
     mode: str = "fleet",
     band_m: float = BAND_M,
     slack_s: float = SLACK_S,
+    keep_m: float = KEEP_M,
 ) -> Layers:
     """Layers for ``routes`` (see the module docstring): of the colourings that keep every
     conflicting pair apart (greedy by most conflicts, greedy in the UAVs' order, a layer each),
     the one whose links are longest-lived in 3-D (the largest :func:`link_margin_3d`), the fewest
-    layers among those within 5 cm of it. Where nearly every pair conflicts (a dense formation
-    of twenty) that is the stack; a sweep of a hundred needs a handful."""
+    layers among those within 5 cm of it. Where that margin is below ``keep_m``, the layers
+    follow the plan's links as well: colourings in the order of the links the fleet relies on
+    (:func:`link_order`), then single swaps and moves of the UAVs at the worst moments' longest
+    links while they lift the worst margins (:func:`_improve`). Where nearly every pair conflicts
+    (a dense formation of twenty) that is a layer each, ordered; a sweep of a hundred needs a
+    handful."""
     c = conflicts(routes, band_m, slack_s)
     m = len(routes)
-    candidates = [colour(c), colour_in_order(c, range(m)), stacked(m)]
-    scored = []
-    for idx in candidates:
-        if any(np.array_equal(idx, other) for other, _ in scored):
-            continue
-        scored.append((idx, link_margin_3d(routes, idx * layer_m, comm_range, mode, dt_s=1.0)))
+    score = _Margins(routes, layer_m, comm_range, mode, dt_s=1.0)
+    scored: list[tuple[np.ndarray, float]] = []
+
+    def add(idx: np.ndarray) -> None:
+        if not any(np.array_equal(idx, other) for other, _ in scored):
+            scored.append((idx, float(score.per(idx).min())))
+
+    for idx in (colour(c), colour_in_order(c, range(m)), stacked(m)):
+        add(idx)
+    if m > 2 and max(s for _, s in scored) < keep_m:
+        for order in link_order(score.xy):
+            add(colour_in_order(c, order))
+        for start, _ in sorted(scored, key=lambda t: -t[1])[:STARTS]:
+            add(_improve(start, c, score))
     best = max(s for _, s in scored)
     idx = min(
         (idx for idx, s in scored if s >= best - 0.05), key=lambda i: int(i.max()) if m else 0
@@ -138,6 +158,138 @@ def layers(
     )
 
 
+class _Margins:
+    """The routes' link margins in 3-D at moments ``dt_s`` apart, for any layering."""
+
+    def __init__(self, routes: TimedRoutes, layer_m: float, comm_range: float, mode: str, dt_s):
+        self.ts = np.arange(0.0, routes.duration_s + dt_s, dt_s)
+        self.xy = routes.positions(self.ts)  # (K, m, 2)
+        self.layer_m, self.comm_range, self.mode = layer_m, comm_range, mode
+
+    def positions(self, idx: np.ndarray, at=slice(None)) -> np.ndarray:
+        xy = self.xy[at]
+        z = np.broadcast_to(np.asarray(idx, float) * self.layer_m, xy.shape[:2])
+        return np.concatenate([xy, z[..., None]], axis=2)
+
+    def per(self, idx: np.ndarray, at=slice(None)) -> np.ndarray:
+        return link_margins(self.positions(idx, at), self.comm_range, self.mode)
+
+    def many(self, trials: np.ndarray, at) -> np.ndarray:
+        """(T, len(at)): the margins of each layering of ``trials`` (T, m) at moments ``at``,
+        all in one search."""
+        xy = self.xy[at]  # (S, m, 2)
+        t, (s, m) = len(trials), xy.shape[:2]
+        z = np.broadcast_to(trials[:, None, :] * self.layer_m, (t, s, m)).astype(float)
+        pos = np.concatenate([np.broadcast_to(xy, (t, s, m, 2)), z[..., None]], axis=3)
+        return link_margins(pos.reshape(t * s, m, 3), self.comm_range, self.mode).reshape(t, s)
+
+
+def link_order(xy: np.ndarray) -> list[np.ndarray]:
+    """Orders of the UAVs that keep the links the plan relies on short in the order: the edges
+    of every moment's minimum spanning tree (plan view, ``xy`` (K, m, 2)), counted over the
+    moments, ordered by the Fiedler vector of that graph (spectral ordering: it minimises the
+    sum over the links of their count times their squared distance in the order), by its
+    reverse Cuthill-McKee order, and both with the links weighted by their length as well."""
+    k, m = xy.shape[:2]
+    out = []
+    d = np.linalg.norm(xy[:, :, None] - xy[:, None, :], axis=3)
+    a, b, length = _tree_edges(d)
+    for w in (np.ones(len(a)), length):
+        W = coo_matrix((w, (a, b)), shape=(m, m)).toarray()
+        W = W + W.T
+        _, vec = np.linalg.eigh(laplacian(W))
+        out.append(np.argsort(vec[:, 1], kind="stable"))
+        out.append(reverse_cuthill_mckee(csr_matrix(W > np.median(W[W > 0])), symmetric_mode=True))
+    return out
+
+
+def _tree_edges(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every moment's minimum spanning tree over distances ``d`` (K, m, m) as edges (a, b,
+    length), Prim's algorithm for all moments at once."""
+    k, m = d.shape[:2]
+    rows = np.arange(k)
+    key = d[:, 0].copy()
+    parent = np.zeros((k, m), int)
+    free = np.ones((k, m), bool)
+    free[:, 0] = False
+    a, b, length = [], [], []
+    for _ in range(m - 1):
+        v = np.where(free, key, np.inf).argmin(axis=1)
+        a.append(parent[rows, v])
+        b.append(v)
+        length.append(key[rows, v])
+        free[rows, v] = False
+        closer = d[rows, v] < key
+        parent = np.where(closer, v[:, None], parent)
+        key = np.minimum(key, d[rows, v])
+    return np.concatenate(a), np.concatenate(b), np.concatenate(length)
+
+
+STARTS = 4  # the best layerings so far that each start a hill-climb
+IMPROVE_ROUNDS = 60  # swaps or moves accepted at most (each lifts the worst margins)
+WORST_M = 3.0  # the moments within this of the worst are the ones a change is judged on first
+NEAR_MAX = 24  # ... at most this many of them
+
+
+def _leximin(v: np.ndarray, n: int = 8) -> tuple:
+    return tuple(np.round(np.sort(v)[:n], 3))
+
+
+def _improve(idx: np.ndarray, conflict: np.ndarray, score: _Margins) -> np.ndarray:
+    """Hill-climb the layering on its worst margins (leximin: the worst first, then the next):
+    a UAV at one end of a worst moment's longest link swaps layers with another UAV, or moves
+    to another layer already flown, wherever no conflicting pair ends on one layer. Each change
+    is judged on the moments near the worst, the best few on all moments; the first that lifts
+    them is kept."""
+    c = np.asarray(conflict, bool)
+    idx = np.asarray(idx).copy()
+    cur = score.per(idx)
+    for _ in range(IMPROVE_ROUNDS):
+        near = np.flatnonzero(cur <= cur.min() + WORST_M)
+        near = near[np.argsort(cur[near], kind="stable")[:NEAR_MAX]]
+        ends = _bottleneck_ends(score.positions(idx, near[:5]))
+        count = int(idx.max()) + 1
+        trials = []
+        for a in ends:
+            for b in range(len(idx)):
+                if b != a and idx[b] != idx[a]:
+                    new = idx.copy()
+                    new[a], new[b] = idx[b], idx[a]
+                    trials.append(new)
+            for layer in range(count):
+                if layer != idx[a]:
+                    new = idx.copy()
+                    new[a] = layer
+                    trials.append(new)
+        trials = [t for t in trials if not (c & (t[:, None] == t[None, :])).any()]
+        if not trials:
+            break
+        base = _leximin(cur[near])
+        on_near = score.many(np.array(trials), near)
+        ranked = sorted(((_leximin(v), i) for i, v in enumerate(on_near)), reverse=True)
+        for key, i in ranked[:3]:
+            if key <= base:
+                break
+            full = score.per(trials[i])
+            if _leximin(full) > _leximin(cur):
+                idx, cur = trials[i], full
+                break
+        else:
+            break
+    return idx
+
+
+def _bottleneck_ends(pos: np.ndarray) -> list[int]:
+    """The UAVs at the ends of the longest link of each moment's minimum spanning tree."""
+    ends: set[int] = set()
+    for p in pos:
+        d = np.linalg.norm(p[:, None] - p[None, :], axis=2)
+        a, b, length = _tree_edges(d[None])
+        k = int(np.argmax(length))
+        ends.update((int(a[k]), int(b[k])))
+    return sorted(ends)
+
+
 def link_margin_3d(
     routes: TimedRoutes,
     altitudes,
@@ -148,46 +300,12 @@ def link_margin_3d(
     """The smallest link margin (m) over the routes' time with each UAV at its altitude: the
     range minus the longest link the fleet needs at its worst moment (negative: cut). The
     plan's verification is horizontal; this is what its layers leave of it in 3-D."""
-    from couav.plan.verifier import _graphs_ok  # the verifier's one search of all moments
-
-    m = len(routes)
-    if m < 2:
+    if len(routes) < 2:
         return math.inf
     ts = np.arange(0.0, routes.duration_s + dt_s, dt_s)
     xy = routes.positions(ts)
     z = np.broadcast_to(np.asarray(altitudes, float), xy.shape[:2])
-    pos = np.concatenate([xy, z[..., None]], axis=2)
-    i, j = np.triu_indices(m, 1)
-    pairs = np.column_stack([i, j])
-
-    def links(upto: float):
-        """(moment, pair, distance) of every link not longer than ``upto``, a block at a time."""
-        rows, ps, ds = [], [], []
-        for k0 in range(0, len(ts), 64):
-            d = np.linalg.norm(pos[k0 : k0 + 64, i] - pos[k0 : k0 + 64, j], axis=2)
-            r, q = np.nonzero(d <= upto)
-            rows.append(r + k0)
-            ps.append(q)
-            ds.append(d[r, q])
-        return np.concatenate(rows), np.concatenate(ps), np.concatenate(ds)
-
-    def holds(reach: float, row, p, dist) -> bool:
-        keep = dist <= reach
-        return bool(_graphs_ok(len(ts), row[keep], pairs[p[keep]], m, mode).all())
-
-    # only links up to twice the range count (a fleet cut farther out: every pair)
-    lo, hi = 0.0, 2.0 * comm_range
-    row, p, dist = links(hi)
-    if not holds(hi, row, p, dist):
-        row, p, dist = links(math.inf)
-        hi = float(dist.max())
-    while hi - lo > 1e-3:  # the shortest reach at which every moment's link graph holds
-        mid = 0.5 * (lo + hi)
-        if holds(mid, row, p, dist):
-            hi = mid
-        else:
-            lo = mid
-    return comm_range - hi
+    return float(link_margins(np.concatenate([xy, z[..., None]], axis=2), comm_range, mode).min())
 
 
 def stacked(m: int) -> np.ndarray:
@@ -202,7 +320,9 @@ __all__ = [
     "colour",
     "colour_in_order",
     "conflicts",
+    "KEEP_M",
     "layers",
     "link_margin_3d",
+    "link_order",
     "stacked",
 ]

@@ -204,6 +204,58 @@ def _graphs_ok(n: int, row: np.ndarray, links: np.ndarray, m: int, mode: str) ->
     return (labels == labels[:, :1]).all(axis=1)
 
 
+MARGIN_BLOCK = 2_000_000  # distances held at once by link_margins (16 MB)
+
+
+def link_margins(positions, comm_range: float, mode: str = "fleet") -> np.ndarray:
+    """Per moment of ``positions`` (K, m, d: 2-D or 3-D), the link margin: ``comm_range``
+    minus the shortest reach at which that moment's link graph holds (fleet: the longest edge
+    of the minimum spanning tree, its bottleneck; pairwise: the farthest nearest neighbour).
+    Positive exactly when the UAVs are linked at that moment; +inf for fewer than two UAVs.
+
+    The one measure of how much range a formation has to spare: the layers' planned margin in
+    3-D and the demo's flown one both ask it.
+    """
+    pos = np.asarray(positions, float)
+    if pos.ndim != 3:
+        raise ValueError(f"positions must be (moments, uavs, dims), not {pos.shape}")
+    k, m = pos.shape[:2]
+    if m < 2:
+        return np.full(k, np.inf)
+    reach = np.empty(k)
+    step = max(1, MARGIN_BLOCK // (m * m))
+    for k0 in range(0, k, step):
+        p = pos[k0 : k0 + step]
+        d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=3)  # (B, m, m)
+        reach[k0 : k0 + step] = _bottleneck(d) if mode != "pairwise" else _farthest_partner(d)
+    return comm_range - reach
+
+
+def _bottleneck(d: np.ndarray) -> np.ndarray:
+    """(B,) the longest edge of each moment's minimum spanning tree over distances ``d``
+    (B, m, m): Prim's algorithm, every moment at once."""
+    b, m = d.shape[:2]
+    rows = np.arange(b)
+    key = d[:, 0].copy()  # each UAV's distance to the tree (UAV 0 first)
+    free = np.ones((b, m), bool)
+    free[:, 0] = False
+    longest = np.zeros(b)
+    for _ in range(m - 1):
+        v = np.where(free, key, np.inf).argmin(axis=1)
+        longest = np.maximum(longest, key[rows, v])
+        free[rows, v] = False
+        key = np.minimum(key, d[rows, v])
+    return longest
+
+
+def _farthest_partner(d: np.ndarray) -> np.ndarray:
+    """(B,) the largest distance of a UAV to its nearest other UAV, per moment."""
+    d = d.copy()
+    idx = np.arange(d.shape[1])
+    d[:, idx, idx] = np.inf
+    return d.min(axis=2).max(axis=1)
+
+
 def _links_ok(held: np.ndarray, pairs: np.ndarray, m: int, mode: str) -> np.ndarray:
     """For each row of ``held`` (K, n_pairs): is the link graph connected / everyone partnered."""
     row, p = np.nonzero(held)

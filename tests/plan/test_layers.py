@@ -95,3 +95,42 @@ def test_task_flies_each_uav_at_its_layer_and_refuses_bad_layers():
         with pytest.raises(ValidationError) as e:
             task_from_trajectories(tr, ["a", "b", "c"], GeoPoint(47.0, 8.0, 400.0), layers=bad)
         assert e.value.path == "layers"
+
+
+def test_link_margins_agree_with_a_spanning_tree_per_moment():
+    """Against another model: scipy's minimum spanning tree of each moment's distances (fleet)
+    and each UAV's nearest other by brute force (pairwise), 2-D and 3-D."""
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    from couav.plan.verifier import link_margins
+
+    rng = np.random.default_rng(5)
+    for dims in (2, 3):
+        pos = rng.uniform(0, 30, (40, 9, dims))
+        pos[3, 4] = pos[3, 5]  # two UAVs at one place: a zero-length link
+        got = link_margins(pos, 20.0)
+        got_pairwise = link_margins(pos, 20.0, "pairwise")
+        for k, p in enumerate(pos):
+            d = np.linalg.norm(p[:, None] - p[None], axis=2)
+            longest = minimum_spanning_tree(np.maximum(d, 1e-12)).toarray().max()
+            assert got[k] == pytest.approx(20.0 - longest, abs=1e-9)
+            np.fill_diagonal(d, np.inf)
+            assert got_pairwise[k] == pytest.approx(20.0 - d.min(axis=1).max(), abs=1e-9)
+    assert (got > 0).any() and (got < 0).any()  # the case has both
+    assert np.isinf(link_margins(np.zeros((3, 1, 2)), 20.0)).all()
+
+
+def test_layers_follow_the_links_where_the_stack_would_cut_them():
+    """Six UAVs leave one spot (every pair conflicts: a layer each) for a chain 14 m apart held
+    for a minute, their ids shuffled along it: on the stack's order chain neighbours are up to
+    five layers (15 m) apart and the 20 m links break in 3-D; ordered along the chain they hold."""
+    along = [3, 0, 5, 1, 4, 2]  # uav along[k] ends k-th along the chain
+    rows = [None] * 6
+    for k, j in enumerate(along):
+        rows[j] = [[0, 0.5 * j, 0], [20, 14.0 * k, 0], [80, 14.0 * k, 0]]
+    routes = _routes(*rows)
+    assert link_margin_3d(routes, np.arange(6) * 3.0, 20.0) < 0
+    got = layers(routes, comm_range=20.0, layer_m=3.0)
+    assert got.conflicts == 15 and sorted(got.index.tolist()) == list(range(6))
+    assert got.margin_3d_m > 4.0
+    assert got.margin_3d_m == pytest.approx(link_margin_3d(routes, got.index * 3.0, 20.0))
