@@ -8,8 +8,9 @@ figure comes from the demo's own JSON (the agents' flight records, the simulator
 the agents' events): per UAV the energy flown (the simulator's battery from arming to disarming;
 the agents' records beside it) and predicted before take-off, the prediction's error against
 both, the hover while waiting; per flight the flight time against the plan's own duration (the
-schedule and the way home) plus take-off and landing, the timeline error, connectivity (reported
-and true positions) and the targets visited.
+schedule and the way home, timed by the vehicles' own motion) plus take-off and landing and
+against the same sync points timed as if they turned instantly, the timeline error, connectivity
+(reported and true positions) and the targets visited.
 
     .venv/bin/python -m bench.flight [--seeds 1,2,3,4,5] [--modes trajectory,steps] [--out DIR]
         [--lock /tmp/couav-slow-tests.lock]
@@ -86,7 +87,8 @@ def main(argv=None) -> int:
             print(f"seed {seed} {m}: {json.dumps(r)}", file=sys.stderr, flush=True)
 
     head = (
-        f"{'mode':<11}{'seed':>5}{'flight s':>10}{'plan s':>8}{'alone s':>8}{'traj s':>8}"
+        f"{'mode':<11}{'seed':>5}{'flight s':>10}{'plan s':>8}{'instant s':>10}{'alone s':>8}"
+        f"{'traj s':>8}"
         f"{'ratio':>7}{'/traj':>7}{'lag s':>6}{'wait s max':>11}{'(planned)':>10}"
         f"{'tl err s':>9}{'visited':>8}{'margin':>8}{'true':>7}{'flown kJ':>10}"
         f"{'pred err %':>22}{'vs records %':>22}"
@@ -106,8 +108,10 @@ def main(argv=None) -> int:
             per_traj = r.get("flight_to_trajectory_ratio")
             lag = r.get("trajectory_lag_s_max")
             planned = r.get("planned_hover_s")
+            instant = r.get("plan_instant_duration_s")
             print(
                 f"{m:<11}{seed:>5}{r['flight_time_s']:>10.1f}{r['plan_duration_s']:>8.1f}"
+                f"{'-' if instant is None else f'{instant:.1f}':>10}"
                 f"{'-' if alone is None else f'{alone:.1f}':>8}"
                 f"{'-' if traj is None else f'{traj:.1f}':>8}"
                 f"{r['flight_time_ratio']:>7.3f}{'-' if per_traj is None else f'{per_traj:.3f}':>7}"
@@ -167,6 +171,11 @@ def main(argv=None) -> int:
             figures[m]["planned_hover_s_max"] = max(max(r["planned_hover_s"]) for r in good)
             figures[m]["hover_s_max"] = max(max(r["hover_s"]) for r in good)
             figures[m]["trajectory_lag_s_max"] = max(r["trajectory_lag_s_max"] for r in good)
+            # against the same sync points timed as if the vehicles turned instantly (the plan's
+            # duration before its schedule was timed by the vehicles' own motion)
+            inst = [r["flight_to_instant_ratio"] for r in good if "flight_to_instant_ratio" in r]
+            if inst:
+                figures[m]["flight_to_instant_ratio_max"] = max(inst)
             figures[m]["min_link_margin_planned_m"] = min(
                 r.get("min_link_margin_planned_m", float("inf")) for r in good
             )

@@ -514,17 +514,8 @@ def _lay_out(opts: DemoOptions, problem: PlanningProblem, vt) -> _Laid:
     """Plan (verified), its synchronisation points or timed trajectories, and their layers."""
     points, starts = problem.points, problem.starts
     plan = planners.plan(problem, "best")
-    steps = flight_steps(problem, plan.routes)
     trajectories = limits = None
-    flown = [points, starts, *(r.xy for r in steps.routes.routes)]  # relays range past targets
     if opts.flight == "trajectory":
-        back = with_return(
-            steps.routes,
-            starts,
-            opts.speed,
-            comm_range=problem.comm_range,
-            connectivity=problem.connectivity,
-        )
         limits = FlightLimits(
             TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
             max_deviation_m=opts.corner_deviation,
@@ -532,6 +523,18 @@ def _lay_out(opts: DemoOptions, problem: PlanningProblem, vt) -> _Laid:
             speed_max_mps=None
             if opts.catch_up_speed is None
             else min(opts.catch_up_speed, vt.limits.max_speed_h_mps),
+        )
+    # the schedule timed by each UAV's own motion (a flyable per route: 7x flyable's time at 20
+    # UAVs, so above HOST_AGENTS_ABOVE the instant-turn schedule, made flyable as one warp)
+    steps = flight_steps(problem, plan.routes, limits if opts.uavs <= HOST_AGENTS_ABOVE else None)
+    flown = [points, starts, *(r.xy for r in steps.routes.routes)]  # relays range past targets
+    if limits is not None:
+        back = with_return(
+            steps.routes,
+            starts,
+            opts.speed,
+            comm_range=problem.comm_range,
+            connectivity=problem.connectivity,
         )
         trajectories = flyable(back, limits, points)
         if opts.uavs <= HOST_AGENTS_ABOVE:  # one flyable per route: 7x flyable's time at 20 UAVs
@@ -597,7 +600,7 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
     # trajectory that catches up faster than the plan: the agents' fence look-ahead holds a UAV
     # whose stopping point would be outside (at 6 m/s 18 m of braking at 1 m/s^2, not 8)
     margin = FENCE_MARGIN_M
-    if trajectories is not None and limits.speed_max_mps is not None:
+    if limits is not None and limits.speed_max_mps is not None:
         fast = max(limits.speed_max_mps, opts.speed)
         margin += (fast**2 - opts.speed**2) / (2.0 * vt.limits.accel_h_mps2)
     lo = np.min([f.min(axis=0) for f in flown], axis=0) - margin
@@ -698,11 +701,12 @@ async def _fly(
             "routes": [
                 {
                     "uav": u,
+                    # the schedule at its waypoints (its rows are denser where vehicle-timed)
                     "points": [
                         [float(x), float(y), opts.alt + int(layering.index[j]) * opts.layer]
-                        for _, x, y in steps.routes[j].waypoints
+                        for _, x, y in steps.waypoints[j]
                     ],
-                    "times": [float(t) for t, _, _ in steps.routes[j].waypoints],
+                    "times": [float(t) for t in steps.station_times_s[:, j]],
                     "energy_j": verdicts[u].energy_j,
                 }
                 for j, u in enumerate(ids)
@@ -782,6 +786,12 @@ def _flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, fl
     if f.trajectories is not None:
         tj = f.trajectories
         out_figs["trajectory_duration_s"] = round(tj.duration_s, 1)
+        if f.steps.instant_duration_s is not None:  # the same sync points, turned instantly
+            instant = f.steps.instant_duration_s + plan_s - f.steps.duration_s
+            out_figs["plan_instant_duration_s"] = round(instant, 1)
+            out_figs["flight_to_instant_ratio"] = round(
+                (flight_time - float(np.mean(climbs))) / instant, 3
+            )
         if tj.alone_duration_s is not None:  # the longest route flown alone, same limits
             out_figs["trajectory_alone_s"] = round(tj.alone_duration_s, 1)
         # how closely the fleet kept to its trajectories (flight against what it was given to fly),

@@ -3,25 +3,40 @@
 The planner's routes are synchronised at every station (that is what makes
 them checkable). In flight, a barrier at every waypoint costs waiting time;
 this module keeps only the barriers that connectivity needs. Between two
-sync points every UAV flies its own waypoints without stopping, at its own
-constant speed chosen so that all reach the sync point together (the one
-with the longest path at nominal speed). A window is accepted only if
-the exact connectivity check passes on that unsynchronised motion, so the
-flight steps are as safe as the plan. The conversion of ``FlightSteps`` into a
-couav task document (couav.swarm) is done there, not here.
+sync points every UAV flies its own waypoints without stopping, all reaching
+the sync point together. A window is accepted only if the exact connectivity
+check passes on that unsynchronised motion, so the flight steps are as safe
+as the plan. The conversion of ``FlightSteps`` into a couav task document
+(couav.swarm) is done there, not here.
+
+How a UAV is timed inside a window: without vehicle limits, at its own
+constant speed (the longest path at nominal speed, the others slower), as if
+a vehicle turned instantly: a schedule no multirotor flies, so
+``couav.plan.trajectory.flyable`` slowed the whole fleet at every UAV's
+corners (1.29-1.39 x that schedule on the demo's plans). With
+``FlightLimits``, with the vehicle's own motion: each UAV's stations flown
+alone as ``flyable`` flies them (its acceleration, its corners rounded,
+closer on targets), stretched in time so that all reach the sync point
+together (the slowest unstretched). That schedule is one the vehicles can
+fly; the connectivity check runs on it, sampled densely (``PROFILE_DT_S``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from couav.plan.problem import PlanningProblem
 from couav.plan.routes import Route, TimedRoutes
+from couav.plan.trajectory import FlightLimits, flyable
 from couav.plan.verifier import connected_throughout
 
 MAX_WINDOW = 64  # bounds the search cost; a sync every 64 stations at the least
+# the timed schedule's samples: between two the motion is straight with a speed changing at most
+# at the trajectories' acceleration a, so the piecewise-linear route through them is off it by at
+# most a dt^2 / 8 along its path (1.0 cm at 0.9 m/s^2), two UAVs' distance by twice that
+PROFILE_DT_S = 0.3
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,6 +55,12 @@ class FlightSteps:
     speed: float
     routes: TimedRoutes
     synchronised_duration_s: float
+    # the same sync points timed as if a vehicle turned instantly (each UAV at constant speed in
+    # a window): what ``routes`` is without vehicle limits, and shorter than anything flown
+    instant_duration_s: float | None = None
+    sync_times_s: tuple[float, ...] = ()  # when the fleet is at each sync point, on ``routes``
+    # (K, m) when each UAV is at each of its waypoints on ``routes`` (whose rows may be denser)
+    station_times_s: np.ndarray | None = None
 
     @property
     def duration_s(self) -> float:
@@ -83,7 +104,105 @@ def _schedule(st: np.ndarray, syncs: list[int], speed: float, t0: float = 0.0) -
     )
 
 
-def flight_steps(problem: PlanningProblem, routes: TimedRoutes) -> FlightSteps:
+class _FlownAlone:
+    """One UAV's stations flown alone at the nominal speed, timed as ``flyable`` flies them."""
+
+    def __init__(self, path: np.ndarray, speed: float, limits: FlightLimits, targets) -> None:
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        tp = np.concatenate([[0.0], np.cumsum(seg)]) / speed
+        self.route = Route(np.column_stack([tp, path]))
+        if tp[-1] <= 0.0:
+            self.real = self.plan = np.zeros(1)
+            self.times = np.zeros(len(path))
+            return
+        tj = flyable(TimedRoutes((self.route,)), replace(limits, speed_max_mps=None), targets)
+        self.real, self.plan = tj.real_time, tj.plan_time[:, 0]
+        # the first moment each station's plan time is reached
+        k = np.searchsorted(self.plan, tp, side="left").clip(1, len(self.plan) - 1)
+        p0, p1 = self.plan[k - 1], self.plan[k]
+        f = np.where(p1 > p0, (tp - p0) / np.where(p1 > p0, p1 - p0, 1.0), 1.0).clip(0, 1)
+        self.times = self.real[k - 1] + f * (self.real[k] - self.real[k - 1])
+        self.times[0] = 0.0
+
+    def positions(self, t: np.ndarray) -> np.ndarray:
+        return self.route.position(np.interp(t, self.real, self.plan))
+
+
+class _Profiled:
+    """Each UAV's stations timed by its own motion (:class:`_FlownAlone`), and any window of
+    them flown together: every UAV's timing stretched so that all reach the window's last
+    station together (the slowest unstretched), sampled every ``PROFILE_DT_S`` on a grid common
+    to the fleet with every station among the samples."""
+
+    def __init__(self, st: np.ndarray, speed: float, limits: FlightLimits, targets) -> None:
+        self.st = st
+        self.profiles = [_FlownAlone(st[:, j], speed, limits, targets) for j in range(st.shape[1])]
+        self.times = np.column_stack([p.times for p in self.profiles])  # (K, m)
+
+    def window(
+        self, a: int, b: int, t0: float = 0.0, lockstep: bool = False
+    ) -> tuple[float, list[np.ndarray], np.ndarray]:
+        """The window's duration and each UAV's rows ``[t, x, y]`` from ``t0``. ``lockstep`` (a
+        one-station window): every UAV at the same fraction of its step at every moment, the
+        slowest's (the plan's own formation, which the plan verified), instead of each its own.
+        Last, ``(b - a + 1, m)`` when each UAV is at each station."""
+        own = self.times[b] - self.times[a]
+        D = float(own.max())
+        grid = np.arange(0.0, D, PROFILE_DT_S)
+        rows = []
+        at = np.zeros((b - a + 1, self.st.shape[1]))
+        if lockstep and b == a + 1 and D > 0.0:
+            s = int(np.argmax(own))
+            p = self.profiles[s].positions(self.times[a, s] + grid)
+            step = self.st[b, s] - self.st[a, s]
+            frac = np.concatenate([[0.0], (p - self.st[a, s]) @ step / (step @ step), [1.0]])
+            t = np.concatenate([[0.0], grid, [D]])
+            for j in range(self.st.shape[1]):
+                xy = self.st[a, j] + frac[:, None] * (self.st[b, j] - self.st[a, j])
+                rows.append(np.column_stack([t0 + t, xy]))
+            at[-1] = D
+            return D, rows, t0 + at
+        for j, prof in enumerate(self.profiles):
+            if own[j] <= 0.0:
+                p = self.st[a, j]
+                rows.append(np.array([[t0, *p], [t0 + D, *p]]))
+                at[1:, j] = D  # a UAV that does not move in the window is at all its stations
+                continue
+            k = D / own[j]  # the stretch: this UAV's profile seconds to the fleet's
+            tv = (self.times[a : b + 1, j] - self.times[a, j]) * k
+            at[:, j] = tv
+            pos = prof.positions(self.times[a, j] + grid / k)
+            t = np.concatenate([tv, grid])
+            xy = np.vstack([self.st[a : b + 1, j], pos])
+            order = np.argsort(t, kind="stable")
+            rows.append(np.column_stack([t0 + t[order], xy[order]]))
+        return D, rows, t0 + at
+
+    def schedule(self, syncs: list[int], connected) -> tuple[TimedRoutes, list[float], np.ndarray]:
+        """The windows between ``syncs`` one after the other, when each sync point is reached and
+        each UAV each station; ``connected(a, b)``: whether a one-station window flown with own
+        timings keeps the fleet connected (else it is flown in lockstep)."""
+        m = self.st.shape[1]
+        parts: list[list[np.ndarray]] = [[] for _ in range(m)]
+        at = [0.0]
+        stations = np.zeros((len(self.st), m))
+        for a, b in zip(syncs[:-1], syncs[1:]):
+            lockstep = b == a + 1 and not connected(a, b)
+            D, rows, stations[a : b + 1] = self.window(a, b, at[-1], lockstep)
+            for j in range(m):
+                parts[j].append(rows[j] if not parts[j] else rows[j][1:])
+            at.append(at[-1] + D)
+        if not parts[0]:
+            one = tuple(Route(np.array([[0.0, *self.st[0, j]]])) for j in range(m))
+            return TimedRoutes(one), at, stations
+        return TimedRoutes(tuple(Route(np.vstack(p)) for p in parts)), at, stations
+
+
+def flight_steps(
+    problem: PlanningProblem,
+    routes: TimedRoutes,
+    limits: FlightLimits | None = None,
+) -> FlightSteps:
     """Waypoints and few sync points (longest windows first) that keep the fleet connected.
 
     From each sync point the longest window (``MAX_WINDOW`` stations) is tried first; if it fails
@@ -91,14 +210,22 @@ def flight_steps(problem: PlanningProblem, routes: TimedRoutes) -> FlightSteps:
     one fails, then halving between the last that passed and the first that failed: a handful
     of checks per sync point, not one per station (a check costs its window's breakpoints, one
     per UAV per station, times the pairs near each other). Every window chosen passed the check.
+
+    With ``limits``, the UAVs are timed inside a window by their own motion (module doc); a
+    one-station window whose own timings would cut the fleet is flown in lockstep at the slowest's
+    pace (the planned formation). ``instant_duration_s`` is the same sync points timed as without.
     """
     st = _drop_repeats(common_stations(routes))
     K = len(st)
+    profiled = None if limits is None else _Profiled(st, problem.speed, limits, problem.points)
 
-    def connected(a: int, b: int) -> bool:  # the fleet flies stations a..b unsynchronised
-        if b <= a + 1 or problem.n_uavs == 1:
-            return True  # one step is the planned lockstep
-        trial = _schedule(st[a : b + 1], [0, b - a], problem.speed)
+    def connected(a: int, b: int, own: bool = False) -> bool:  # stations a..b unsynchronised
+        if problem.n_uavs == 1 or (b <= a + 1 and not own):
+            return True  # one step is the planned lockstep (or, with ``own``, flown so if cut)
+        if profiled is None:
+            trial = _schedule(st[a : b + 1], [0, b - a], problem.speed)
+        else:
+            trial = TimedRoutes(tuple(Route(r) for r in profiled.window(a, b)[1]))
         return connected_throughout(trial, problem.comm_range, problem.connectivity)
 
     syncs = [0]
@@ -120,6 +247,20 @@ def flight_steps(problem: PlanningProblem, routes: TimedRoutes) -> FlightSteps:
             good, bad = (mid, bad) if connected(a, mid) else (good, mid)
         syncs.append(good)
         a = good
-    sched = _schedule(st, syncs, problem.speed)
+    instant = _schedule(st, syncs, problem.speed)
+    if profiled is None:
+        sched, at = instant, instant[0].times[syncs].tolist()
+        stations = np.column_stack([r.times for r in instant])
+    else:
+        sched, at, stations = profiled.schedule(syncs, lambda a, b: connected(a, b, own=True))
     wps = tuple(np.array(r.waypoints) for r in _schedule(st, list(range(K)), problem.speed))
-    return FlightSteps(wps, tuple(syncs), problem.speed, sched, routes.duration_s)
+    return FlightSteps(
+        wps,
+        tuple(syncs),
+        problem.speed,
+        sched,
+        routes.duration_s,
+        instant.duration_s,
+        tuple(at),
+        stations,
+    )

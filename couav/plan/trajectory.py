@@ -101,6 +101,12 @@ class FlightLimits:
         return math.sqrt(8.0 * self.accel_mps2 * self.max_deviation_m)
 
     @property
+    def target_corner_dv(self) -> float:
+        """The largest velocity step rounded within ``target_deviation_m`` (m/s)."""
+        dev = self.target_deviation_m or self.max_deviation_m
+        return self.corner_dv * math.sqrt(dev / self.max_deviation_m)
+
+    @property
     def window_s(self) -> float:
         """The smoothing width (s)."""
         return self.corner_dv / self.accel_mps2
@@ -173,9 +179,7 @@ def _corner_caps(
     """(K, m) upper bound of each UAV's warp rate at each plan time from its own corners (closer
     ones on targets)."""
     cap = np.full((len(tau), len(routes)), np.inf)
-    strict = limits.corner_dv * math.sqrt(
-        (limits.target_deviation_m or limits.max_deviation_m) / limits.max_deviation_m
-    )
+    strict = limits.target_corner_dv
     for j, r in enumerate(routes):
         w = r.waypoints
         if len(w) < 2:

@@ -76,12 +76,15 @@ def task_from_steps(
     for j, uav in enumerate(uav_ids):
         wp = steps.waypoints[j]
         alt = alt_m + level[j] * layer_m
-        timed = steps.routes[j].waypoints  # [t, x, y] of the schedule actually flown
+        # when the schedule actually flown is at each waypoint
+        timed = (
+            steps.routes[j].times if steps.station_times_s is None else steps.station_times_s[:, j]
+        )
         step = 0
         actions.append(TaskTakeoff(uav=uav, step=step, sync=True, alt=alt))
         step += 1
         for k in range(1, len(wp)):
-            dt = float(timed[k, 0] - timed[k - 1, 0])
+            dt = float(timed[k] - timed[k - 1])
             dist = float(np.linalg.norm(wp[k, 1:] - wp[k - 1, 1:]))
             speed = max(dist / dt, MIN_SPEED) if dt > 1e-9 else steps.speed
             sync = k in sync_at

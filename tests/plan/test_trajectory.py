@@ -18,7 +18,7 @@ def _pairwise(routes: TimedRoutes, t: np.ndarray) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def demo_like():
+def demo_plan():
     starts = np.array([[-2.5, -2.5], [2.5, -2.5], [-2.5, 2.5], [2.5, 2.5]])
     pr = PlanningProblem(
         points=random_points(30, 120.0, 4),
@@ -28,8 +28,13 @@ def demo_like():
         starts=starts,
         speed=4.0,
     )
-    steps = flight_steps(pr, plan(pr, "best").routes)
-    return pr, steps, starts
+    return pr, plan(pr, "best").routes, starts
+
+
+@pytest.fixture(scope="module")
+def demo_like(demo_plan):
+    pr, routes, starts = demo_plan
+    return pr, flight_steps(pr, routes), starts
 
 
 @pytest.mark.parametrize("catch_up", [None, 8.0])
@@ -182,3 +187,29 @@ def test_own_timing_slows_each_uav_at_its_own_corners_where_the_links_allow():
     tight = flyable(routes, lim, comm_range=36.5)
     assert tight.verified and 0.0 < tight.coupled_s < 20.0
     assert check_connectivity(tight.routes, 36.5) == []
+
+
+def test_a_schedule_timed_by_the_vehicles_is_flown_as_planned(demo_plan, demo_like):
+    """The handoff's schedule timed with each UAV's own motion (its acceleration, its corners):
+    verified as it is, every UAV at every sync point together, and ``flyable`` has (nearly)
+    nothing left to slow, where the instant-turn schedule of the same plan is slowed by a third."""
+    pr, instant, starts = demo_like
+    lim = FlightLimits(0.9, max_deviation_m=2.5, target_deviation_m=1.5)
+    steps = flight_steps(pr, demo_plan[1], lim)
+    assert check_connectivity(steps.routes, pr.comm_range) == []
+    assert steps.sync_points[0] == 0 and steps.sync_points[-1] == len(steps.waypoints[0]) - 1
+    assert steps.instant_duration_s < steps.duration_s  # the vehicles cannot turn instantly
+    # every UAV at each sync point's station at the same moment, on both schedules
+    for fs in (steps, instant):
+        assert len(fs.sync_times_s) == len(fs.sync_points)
+        for r, w in zip(fs.routes, fs.waypoints):
+            assert np.allclose(r.position(np.array(fs.sync_times_s)), w[fs.sync_points, 1:])
+        for j, (r, w) in enumerate(zip(fs.routes, fs.waypoints)):  # and at every waypoint
+            assert np.allclose(r.position(fs.station_times_s[:, j]), w[:, 1:], atol=1e-6)
+    timed = with_return(steps.routes, starts, 4.0)
+    tj = flyable(timed, lim, pr.points)
+    old = flyable(with_return(instant.routes, starts, 4.0), lim, pr.points)
+    assert tj.duration_s <= 1.08 * timed.duration_s
+    assert old.duration_s >= 1.2 * with_return(instant.routes, starts, 4.0).duration_s
+    assert tj.lag_s_max < 0.3 * old.lag_s_max
+    assert check_connectivity(tj.routes, pr.comm_range) == []
