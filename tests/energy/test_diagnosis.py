@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from couav.energy.diagnosis import diagnose
+from couav.energy.diagnosis.motion import STATISTIC
 from couav.errors import ValidationError
 from couav.records import FlightRecord
 
@@ -57,6 +58,10 @@ def test_hidden_effect_is_named_and_nothing_else(effect, tmp_path):
         )
     u = j["unexplained"]
     assert {"energy_power_part_pct", "energy_time_part_pct", "power_drift_w_per_10min"} <= set(u)
+    for row in j["tested"]:
+        # a motion cause not tried says how far the flights were from the model on its statistic
+        if row["cause"] in STATISTIC and row.get("note", "").startswith("within the measuring"):
+            assert STATISTIC[row["cause"]] + "_measured_over_model" in row, row
     if effect in OUT_OF_VOCABULARY:  # the wearing motor: power that rises within every flight
         assert u["power_drift_w_per_10min"] > 0, u
 
@@ -176,3 +181,21 @@ def test_three_flights_choose_no_cause_on_two(tmp_path):
     assert all(not f["causes"] for f in d.folds)
     assert d.extended.energy_error_pct == pytest.approx(d.baseline.energy_error_pct)
     assert any("fewer than 3 training flights" in n for n in d.warnings)
+
+
+def test_a_calibrated_types_own_cruise_factor_is_re_flown(tmp_path):
+    # a vehicle type that carries a cruise factor (a model file, a type the diagnosis calibrated)
+    # is re-simulated at it: the effects' default used to reset it to 1.0
+    from couav.energy.calibration.effects import Effects
+    from couav.energy.calibration.resim import resimulate
+    from couav.energy.metrics import summarize_airborne
+    from couav.energy.model import load_vehicle_type
+
+    (rec,), _ = records("none", 5, tmp_path, flights=1)
+    base = load_vehicle_type("quad-3s")
+    slow = base.with_overrides({"motion.cruise_speed_factor": 0.8})
+    t = [summarize_airborne(resimulate(rec, v, Effects(), dt=0.2)).time_s for v in (base, slow)]
+    assert t[1] > 1.03 * t[0], t  # 79.4 s against 76.0 s (equal before)
+    # an explicit factor of the effects still wins (the cruise_speed cause's fit)
+    fast = Effects(speed_factor=1.0)
+    assert summarize_airborne(resimulate(rec, slow, fast, dt=0.2)).time_s == pytest.approx(t[0])

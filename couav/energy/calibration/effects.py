@@ -56,7 +56,9 @@ class Effects:
     gps_sigma_m: float = 0.0  # gps_noise: position noise per axis of the measurement
     loss_ohm: float = 0.0  # battery_sag: I^2 R loss behind the power sensor (ESCs, motors,
     # wiring): current rises as voltage falls, and so does the loss
-    speed_factor: float = 1.0  # calibration: flown cruise speed / commanded speed
+    # calibration: flown cruise speed / commanded speed (None: the vehicle type's own
+    # motion.cruise_speed_factor, as a calibrated type or a model file carries it)
+    speed_factor: float | None = None
     # the rest of the motion the vehicle was found to fly: vehicle-type overrides of
     # couav.energy.model.MOTION_FIELDS (accelerations, climb and landing speeds, dwell, stops)
     motion: dict = field(default_factory=dict)
@@ -77,7 +79,8 @@ class Effects:
 
     def vehicle(self, base: VehicleType) -> VehicleType:
         o = {f"rotor.{k}": v for k, v in self._rotor_fields().items()}
-        o["motion.cruise_speed_factor"] = self.speed_factor
+        if self.speed_factor is not None:
+            o["motion.cruise_speed_factor"] = self.speed_factor
         o.update(self.motion)
         if self.resistance_ohm is not None:
             o["battery.internal_resistance_ohm"] = self.resistance_ohm

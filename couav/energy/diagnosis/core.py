@@ -672,12 +672,7 @@ class _Context:
         e = self.fits.power(train, power)
         if "battery_sag" in chosen:
             e = e.replace(resistance_ohm=self.fits.resistance(train))
-        steps = [
-            (c, chosen[c]["stats_before"] if chosen[c] else self.sim_motion)
-            for c in chosen
-            if c in MOTION_CAUSES
-        ]
-        over, _ = self.motion_chain(train, steps, {})
+        over, _ = self.motion_chain(train, _motion_steps(chosen, self.sim_motion), {})
         return self._with_motion(e, over)
 
     def motion_chain(self, train: frozenset, steps: list, over: dict) -> tuple[dict, dict]:
@@ -718,7 +713,7 @@ class _Context:
     def motion_fit(self, train: frozenset, cause: str, sims, current: dict):
         idx = sorted(train)
         cur = dict(current)
-        speed = cur.get("motion.cruise_speed_factor", 1.0)
+        speed = cur.get("motion.cruise_speed_factor", self.base.motion.cruise_speed_factor)
         return fit_motion(
             cause,
             [self.flights[i].motion for i in idx],
@@ -865,7 +860,7 @@ class _Context:
         """Forward selection of the motion causes: each round fits every remaining cause against
         the re-simulations with the causes chosen so far, names the one that lowers the time part
         of the energy error most (when it passes), and re-simulates with it."""
-        from couav.energy.diagnosis.motion import RELEVANT
+        from couav.energy.diagnosis.motion import RELEVANT, STATISTIC, ratio
 
         cands = [c for c in MOTION_CAUSES if c in self.candidates]
         stats = dict(enumerate(self.sim_motion))
@@ -885,6 +880,14 @@ class _Context:
                             "within the measuring spread of the model's own motion "
                             f"({RELEVANT[c]:g}) or not shown by the flights",
                         )
+                        if tested is not None and c in STATISTIC:
+                            # its size: the flights' statistic over the baseline's (NaN: not
+                            # shown), so what is left unexplained shows what it measured
+                            meas = [f.motion for f in self.flights]
+                            sims = [stats[i] for i in range(len(self.flights))]
+                            tested[-1][STATISTIC[c] + "_measured_over_model"] = ratio(
+                                meas, sims, STATISTIC[c]
+                            )
                     continue
                 agree = float(np.median([x[1][1] for x in shown]))
                 trials[c] = (agree, {i: over[i] | (fx[0] if fx else {}) for i, fx in fitted})
@@ -923,19 +926,39 @@ class _Context:
         if len(group) < 2:
             return
 
-        def trial_of(causes):
-            out = {}
-            for i, train in scheme:
-                out[i], _ = self.motion_chain(train, [(c, stats) for c in causes], over[i])
-            return out
+        def trials_of(groups):
+            """Each group's overrides per held-out flight, fitted twice: on the statistics the
+            baseline leaves, then each again on those the first fit leaves (a cruise speed
+            measured beside a wrong acceleration is off by what the acceleration costs the
+            legs' top speed: commercial seed 315 fitted 1.04-1.07 for a truth of 0.96 with the
+            acceleration at 2.0 instead of 2.8); the errors of the second, and its
+            statistics."""
+            first = [
+                {
+                    i: self.motion_chain(train, [(c, stats) for c in g], over[i])[0]
+                    for i, train in scheme
+                }
+                for g in groups
+            ]
+            second, refits = [], []
+            for g, (_, sims) in zip(groups, self.motion_errors(scheme, first)):
+                again = dict(stats)
+                for (i, _), sim in zip(scheme, sims):
+                    again[i] = measure(sim, self.flights[i].mission)
+                steps = [(c, stats) for c in g] + [(c, again) for c in g]
+                second.append(
+                    {i: self.motion_chain(train, steps, over[i])[0] for i, train in scheme}
+                )
+                refits.append(again)
+            return [
+                (err, again) for (err, _), again in zip(self.motion_errors(scheme, second), refits)
+            ]
 
         # the whole group first, then backward elimination: a cause whose fit works against the
         # others' (a climb speed on flights too slow elsewhere) goes before the gate is asked
-        ((err1, _),) = self.motion_errors(scheme, [trial_of(group)])
+        ((err1, again),) = trials_of([group])
         while len(group) > 1:
-            drops = self.motion_errors(
-                scheme, [trial_of([c for c in group if c != d]) for d in group]
-            )
+            drops = trials_of([[c for c in group if c != d] for d in group])
             # the cause whose removal costs least; kept when removing it costs the later gate
             cost, k = min(
                 (float(np.nanmean(e)) - float(np.nanmean(err1)), k)
@@ -943,7 +966,7 @@ class _Context:
             )
             if cost >= LATER_GATE_ABS_PCT:
                 break
-            err1 = drops[k][0]
+            err1, again = drops[k]
             del group[k]
         row = _gate_row(group[0], err0, err1, given=named) | {"cause": "+".join(group)}
         if not row["passes"]:
@@ -954,7 +977,7 @@ class _Context:
         for c in group:
             ev = _evidence(row) | {"together_with": [x for x in group if x != c]}
             ev["flights_agreeing"] = trials[c][0]
-            chosen[c] = {"evidence": ev, "stats_before": shared}
+            chosen[c] = {"evidence": ev, "stats_before": shared, "stats_again": again}
             if tested is not None:
                 tested.append(dict(row, cause=c, named=True, together_with=ev["together_with"]))
 
@@ -985,12 +1008,29 @@ class _Context:
     def report_params(self, name: str, e: Effects, found_all: dict) -> dict:
         everyone = frozenset(range(len(self.flights)))
         if name in MOTION_CAUSES:
-            steps = [(c, found_all[c]["stats_before"]) for c in found_all if c in MOTION_CAUSES]
+            steps = _motion_steps(found_all, self.sim_motion)
             return self.motion_chain(everyone, steps, {})[1].get(name, {})
         if name == "gps_noise":
             return {"sigma_m": float(np.median([f.gps_sigma for f in self.flights]))}
         samples = [f.fine for f in self.flights]
         return _power_params(name, e, self.base, samples, [f.record for f in self.flights])
+
+
+def _motion_steps(chosen: dict, baseline_stats) -> list:
+    """The motion causes of ``chosen`` as ``motion_chain`` steps, in the order chosen: each on the
+    statistics it was measured against, then a group chosen together once more on those its
+    first fit left (``_motion_together``)."""
+    steps = [
+        (c, chosen[c]["stats_before"] if chosen[c] else baseline_stats)
+        for c in chosen
+        if c in MOTION_CAUSES
+    ]
+    steps += [
+        (c, chosen[c]["stats_again"])
+        for c in chosen
+        if c in MOTION_CAUSES and chosen[c] and "stats_again" in chosen[c]
+    ]
+    return steps
 
 
 def _note(tested, cause, note) -> None:

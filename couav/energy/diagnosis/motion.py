@@ -321,6 +321,16 @@ RELEVANT = {
     # them (its trapezoids reach the corner speed at the waypoint, couav at the radius before)
     "corner_speed": 0.25,
 }
+# the statistic each motion cause is measured by (its first, where it has several): how far the
+# flights are from the model on it is reported with a cause not tried
+STATISTIC = {
+    "cruise_speed": "cruise_mps",
+    "horizontal_accel": "accel_h_mps2",
+    "vertical_speed": "takeoff_climb_mps",
+    "landing": "land_high_mps",
+    "waypoint_stops": "corner_mps",
+    "corner_speed": "corner_mps",
+}
 CORNER_FACTOR_BOUNDS = (0.05, 1.0)  # a turn uses at most the whole acceleration limit sideways
 
 
@@ -480,4 +490,13 @@ def _fit_corner_speed(meas, sims, base: VehicleType, get, exponent: float):
     )
 
 
-__all__ = ["MotionStats", "MOTION_CAUSES", "measure", "fit_motion", "corner_exponent", "RELEVANT"]
+__all__ = [
+    "MotionStats",
+    "MOTION_CAUSES",
+    "measure",
+    "fit_motion",
+    "corner_exponent",
+    "RELEVANT",
+    "STATISTIC",
+    "ratio",
+]
