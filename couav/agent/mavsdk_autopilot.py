@@ -884,12 +884,11 @@ class MavsdkAutopilot(Autopilot):
         )
         ve, vn, vu = (float(c) for c in velocity_enu)
         yaw = math.degrees(math.atan2(ve, vn)) if math.hypot(ve, vn) > 0.5 else tel.heading
-        await self._call(
-            "trajectory point",
-            self._offboard.set_position_velocity_ned,
+        setpoint = (
             PositionNedYaw(float(n), float(e), float(-u), yaw),
             VelocityNedYaw(vn, ve, -vu, yaw),
         )
+        await self._call("trajectory point", self._offboard.set_position_velocity_ned, *setpoint)
         now = time.monotonic()
         since, self._point_at = now - self._point_at, now
         self._offboard_seen |= tel.mode == "OFFBOARD"
@@ -913,7 +912,7 @@ class MavsdkAutopilot(Autopilot):
                 )
             for attempt in range(3):
                 try:
-                    await self._call("start offboard", self._offboard.start)
+                    await self._call("start offboard", self._start_offboard, setpoint)
                     self._offboard_started, self._offboard_seen = time.monotonic(), False
                     break
                 except LinkLost:
@@ -925,6 +924,14 @@ class MavsdkAutopilot(Autopilot):
                             raise
                         break
             self._following = True
+
+    def _start_offboard(self, setpoint) -> None:
+        """The setpoint again, then the switch, in one worker call: MAVSDK drops its setpoint
+        on any HEARTBEAT not in offboard (PX4 in Hold before the switch) and refuses the start
+        with NO_SETPOINT_SET; twenty agents in one loop took long enough between the two that
+        the 20-UAV demo at 10x aborted at its first trajectory (seeds 2 and 3)."""
+        self._offboard.set_position_velocity_ned(*setpoint)
+        self._offboard.start()
 
     async def stop_following(self) -> None:
         self._local_offset = None
