@@ -46,13 +46,15 @@ log = logging.getLogger(__name__)
 
 Result = tuple[int, str]
 STALL_S = 0.2  # wall s between two physics steps beyond which the simulator itself stalled
-OFFBOARD_TIMEOUT_S = 0.5
-"""Wall s without a setpoint after which offboard is lost, if the vehicle clock agrees
-(``OFFBOARD_LOSS_VEHICLE_S``): MAVSDK resends the last setpoint at 20 Hz of wall time whatever
-the speed-up, so a sender starved for a few hundred milliseconds has not stopped."""
 OFFBOARD_LOSS_VEHICLE_S = 1.0
 """Vehicle s without a setpoint after which offboard is lost (PX4's COM_OF_LOSS_T default):
 a simulator that itself slows under load (its vehicle clock slips) has not waited that long."""
+OFFBOARD_TIMEOUT_S = 1.0
+"""... and wall s, counted up to what the simulator has read of its socket: the sender streams
+on the wall clock (MAVSDK resends the last setpoint at 20 Hz of wall time whatever the
+speed-up), and one starved for less than PX4's own second is late, not gone. At 1x both are
+PX4's COM_OF_LOSS_T. Measured on the 20-UAV demo at 10x with twenty agents in one process at
+a load of 4.4: the silences read were 0.50-1.37 wall s (median 0.56) and 1.0-1.8 vehicle s."""
 
 
 # --- behaviours: one thing the vehicle is doing, advanced every step ---------------------------

@@ -430,7 +430,7 @@ def test_offboard_takeoff_from_the_ground_and_setpoint_loss_holds():
         ap.step(0.02)
     assert ap.landed_state == IN_AIR and ap.mode == FlightMode.OFFBOARD
     assert np.linalg.norm(ap.pos - ap.home_local - np.array([3.0, 0.0, 5.0])) < 0.5
-    for _ in range(50):  # the simulator runs on, but no setpoint comes for a second of wall time
+    for _ in range(60):  # the simulator runs on, but no setpoint comes for 1.2 s of wall time
         wall[0] += 0.02
         ap.step(0.02)
     assert ap.mode == FlightMode.HOLD and any("offboard" in t for t in texts)
@@ -450,13 +450,13 @@ def test_offboard_loss_needs_the_input_read_and_the_vehicle_clock():
         ap.step(0.02)
     assert ap.mode == FlightMode.OFFBOARD
     ap.set_offboard_setpoint("position", ap.home_local + np.array([0.0, 0.0, 5.0]))
-    for _ in range(9):  # read, and silent for 0.9 wall s, but the vehicle clock moved 0.9 s
-        wall[0] += 0.1
+    for _ in range(9):  # read, and silent for 1.35 wall s, but the vehicle clock moved 0.81 s
+        wall[0] += 0.15
         ap.heard_at = wall[0]
-        ap.step(0.1)
+        ap.step(0.09)
     assert ap.mode == FlightMode.OFFBOARD
     for _ in range(3):  # silent on both clocks
-        wall[0] += 0.1
+        wall[0] += 0.05
         ap.heard_at = wall[0]
         ap.step(0.1)
     assert ap.mode == FlightMode.HOLD and any("offboard lost" in t for t in texts)
