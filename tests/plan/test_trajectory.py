@@ -37,11 +37,23 @@ def demo_like(demo_plan):
     return pr, flight_steps(pr, routes), starts
 
 
+@pytest.fixture(scope="module")
+def one_warp(demo_like):
+    """The instant-turn schedule made flyable as the demo did before its schedule was timed."""
+    pr, steps, starts = demo_like
+    lim = FlightLimits(0.9, max_deviation_m=2.5, target_deviation_m=1.5)
+    return flyable(with_return(steps.routes, starts, 4.0), lim, pr.points)
+
+
 @pytest.mark.parametrize("catch_up", [None, 8.0])
-def test_the_warp_keeps_the_formation_and_the_limits(demo_like, catch_up):
+def test_the_warp_keeps_the_formation_and_the_limits(demo_like, one_warp, catch_up):
     pr, steps, starts = demo_like
     lim = FlightLimits(0.9, max_deviation_m=2.5, target_deviation_m=1.5, speed_max_mps=catch_up)
-    tj = flyable(with_return(steps.routes, starts, 4.0), lim, pr.points)
+    tj = (
+        one_warp
+        if catch_up is None
+        else flyable(with_return(steps.routes, starts, 4.0), lim, pr.points)
+    )
     assert tj.duration_s > tj.plan_duration_s  # slower than the plan's instant turns
     assert tj.max_accel_mps2 <= 1.2 * lim.accel_mps2  # within what the vehicles have (1 m/s^2)
     assert tj.max_deviation_m <= lim.max_deviation_m + 0.1
@@ -189,7 +201,7 @@ def test_own_timing_slows_each_uav_at_its_own_corners_where_the_links_allow():
     assert check_connectivity(tight.routes, 36.5) == []
 
 
-def test_a_schedule_timed_by_the_vehicles_is_flown_as_planned(demo_plan, demo_like):
+def test_a_schedule_timed_by_the_vehicles_is_flown_as_planned(demo_plan, demo_like, one_warp):
     """The handoff's schedule timed with each UAV's own motion (its acceleration, its corners):
     verified as it is, every UAV at every sync point together, and ``flyable`` has (nearly)
     nothing left to slow, where the instant-turn schedule of the same plan is slowed by a third."""
@@ -208,7 +220,7 @@ def test_a_schedule_timed_by_the_vehicles_is_flown_as_planned(demo_plan, demo_li
             assert np.allclose(r.position(fs.station_times_s[:, j]), w[:, 1:], atol=1e-6)
     timed = with_return(steps.routes, starts, 4.0)
     tj = flyable(timed, lim, pr.points)
-    old = flyable(with_return(instant.routes, starts, 4.0), lim, pr.points)
+    old = one_warp
     assert tj.duration_s <= 1.08 * timed.duration_s
     assert old.duration_s >= 1.2 * with_return(instant.routes, starts, 4.0).duration_s
     assert tj.lag_s_max < 0.3 * old.lag_s_max
