@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from couav.errors import Problem, ValidationError, number_or_problem
 from couav.plan.routes import TimedRoutes
-from couav.plan.verifier import link_margins
+from couav.plan.verifier import link_margins, spanning_tree_edges
 
 BAND_M = 12.0
 """Horizontal distance inside which two UAVs on one layer may conflict: the agents' minimum
@@ -190,10 +190,10 @@ def link_order(xy: np.ndarray) -> list[np.ndarray]:
     moments, ordered by the Fiedler vector of that graph (spectral ordering: it minimises the
     sum over the links of their count times their squared distance in the order), by its
     reverse Cuthill-McKee order, and both with the links weighted by their length as well."""
-    k, m = xy.shape[:2]
+    m = xy.shape[1]
     out = []
     d = np.linalg.norm(xy[:, :, None] - xy[:, None, :], axis=3)
-    a, b, length = _tree_edges(d)
+    a, b, length = (e.ravel() for e in spanning_tree_edges(d))
     for w in (np.ones(len(a)), length):
         W = coo_matrix((w, (a, b)), shape=(m, m)).toarray()
         W = W + W.T
@@ -201,28 +201,6 @@ def link_order(xy: np.ndarray) -> list[np.ndarray]:
         out.append(np.argsort(vec[:, 1], kind="stable"))
         out.append(reverse_cuthill_mckee(csr_matrix(W > np.median(W[W > 0])), symmetric_mode=True))
     return out
-
-
-def _tree_edges(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every moment's minimum spanning tree over distances ``d`` (K, m, m) as edges (a, b,
-    length), Prim's algorithm for all moments at once."""
-    k, m = d.shape[:2]
-    rows = np.arange(k)
-    key = d[:, 0].copy()
-    parent = np.zeros((k, m), int)
-    free = np.ones((k, m), bool)
-    free[:, 0] = False
-    a, b, length = [], [], []
-    for _ in range(m - 1):
-        v = np.where(free, key, np.inf).argmin(axis=1)
-        a.append(parent[rows, v])
-        b.append(v)
-        length.append(key[rows, v])
-        free[rows, v] = False
-        closer = d[rows, v] < key
-        parent = np.where(closer, v[:, None], parent)
-        key = np.minimum(key, d[rows, v])
-    return np.concatenate(a), np.concatenate(b), np.concatenate(length)
 
 
 STARTS = 4  # the best layerings so far that each start a hill-climb
@@ -284,7 +262,7 @@ def _bottleneck_ends(pos: np.ndarray) -> list[int]:
     ends: set[int] = set()
     for p in pos:
         d = np.linalg.norm(p[:, None] - p[None, :], axis=2)
-        a, b, length = _tree_edges(d[None])
+        a, b, length = (e[:, 0] for e in spanning_tree_edges(d[None]))
         k = int(np.argmax(length))
         ends.update((int(a[k]), int(b[k])))
     return sorted(ends)

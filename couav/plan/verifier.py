@@ -233,19 +233,38 @@ def link_margins(positions, comm_range: float, mode: str = "fleet") -> np.ndarra
 
 def _bottleneck(d: np.ndarray) -> np.ndarray:
     """(B,) the longest edge of each moment's minimum spanning tree over distances ``d``
-    (B, m, m): Prim's algorithm, every moment at once."""
+    (B, m, m)."""
+    return _prim(d, ends=False)[2].max(axis=0)
+
+
+def spanning_tree_edges(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every moment's minimum spanning tree over distances ``d`` (B, m, m): its edges as
+    ``(a, b, length)``, each (m - 1, B), the edge added at each step of each moment."""
+    return _prim(d, ends=True)
+
+
+def _prim(d: np.ndarray, ends: bool):
+    """Prim's algorithm for all moments at once (UAV 0 first): per step and moment the edge's
+    ends (``None`` unless ``ends``: keeping them costs the margins' hot loop a quarter more at
+    twenty UAVs) and its length."""
     b, m = d.shape[:2]
     rows = np.arange(b)
-    key = d[:, 0].copy()  # each UAV's distance to the tree (UAV 0 first)
+    key = d[:, 0].copy()  # each UAV's distance to the tree
+    parent = np.zeros((b, m), int) if ends else None  # ... and the tree's UAV it is that far from
     free = np.ones((b, m), bool)
     free[:, 0] = False
-    longest = np.zeros(b)
-    for _ in range(m - 1):
+    ends_a = np.empty((m - 1, b), int) if ends else None
+    ends_b = np.empty((m - 1, b), int) if ends else None
+    length = np.empty((m - 1, b))
+    for s in range(m - 1):
         v = np.where(free, key, np.inf).argmin(axis=1)
-        longest = np.maximum(longest, key[rows, v])
+        length[s] = key[rows, v]
         free[rows, v] = False
+        if ends:
+            ends_a[s], ends_b[s] = parent[rows, v], v
+            parent = np.where(d[rows, v] < key, v[:, None], parent)
         key = np.minimum(key, d[rows, v])
-    return longest
+    return ends_a, ends_b, length
 
 
 def _farthest_partner(d: np.ndarray) -> np.ndarray:
