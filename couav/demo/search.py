@@ -786,12 +786,11 @@ def _flow_figures(opts, ids, rec_dir, f, tracks, truth, flight_time, pred_kj, fl
     if f.trajectories is not None:
         tj = f.trajectories
         out_figs["trajectory_duration_s"] = round(tj.duration_s, 1)
-        if f.steps.instant_duration_s is not None:  # the same sync points, turned instantly
-            instant = f.steps.instant_duration_s + plan_s - f.steps.duration_s
-            out_figs["plan_instant_duration_s"] = round(instant, 1)
-            out_figs["flight_to_instant_ratio"] = round(
-                (flight_time - float(np.mean(climbs))) / instant, 3
-            )
+        instant = f.steps.instant_duration_s + plan_s - f.steps.duration_s  # turned instantly
+        out_figs["plan_instant_duration_s"] = round(instant, 1)
+        out_figs["flight_to_instant_ratio"] = round(
+            (flight_time - float(np.mean(climbs))) / instant, 3
+        )
         if tj.alone_duration_s is not None:  # the longest route flown alone, same limits
             out_figs["trajectory_alone_s"] = round(tj.alone_duration_s, 1)
         # how closely the fleet kept to its trajectories (flight against what it was given to fly),

@@ -57,10 +57,10 @@ class FlightSteps:
     synchronised_duration_s: float
     # the same sync points timed as if a vehicle turned instantly (each UAV at constant speed in
     # a window): what ``routes`` is without vehicle limits, and shorter than anything flown
-    instant_duration_s: float | None = None
-    sync_times_s: tuple[float, ...] = ()  # when the fleet is at each sync point, on ``routes``
+    instant_duration_s: float
+    sync_times_s: tuple[float, ...]  # when the fleet is at each sync point, on ``routes``
     # (K, m) when each UAV is at each of its waypoints on ``routes`` (whose rows may be denser)
-    station_times_s: np.ndarray | None = None
+    station_times_s: np.ndarray
 
     @property
     def duration_s(self) -> float:

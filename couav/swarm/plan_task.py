@@ -77,9 +77,7 @@ def task_from_steps(
         wp = steps.waypoints[j]
         alt = alt_m + level[j] * layer_m
         # when the schedule actually flown is at each waypoint
-        timed = (
-            steps.routes[j].times if steps.station_times_s is None else steps.station_times_s[:, j]
-        )
+        timed = steps.station_times_s[:, j]
         step = 0
         actions.append(TaskTakeoff(uav=uav, step=step, sync=True, alt=alt))
         step += 1
