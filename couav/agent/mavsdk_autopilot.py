@@ -831,7 +831,10 @@ class MavsdkAutopilot(Autopilot):
             return self._with_reason(CommandDenied(f"{what} refused by the autopilot: {name}"))
         if result in (ActionResult.NO_SYSTEM, ActionResult.CONNECTION_ERROR, ActionResult.TIMEOUT):
             return LinkLost(f"{what}: no answer from the autopilot ({name})")
-        return AutopilotError(f"{what} failed: {name}")
+        # the family says which commands were sent (PX4's or ArduPilot's), the text why
+        text = self.recent_text()
+        why = f", {text}" if text else ""
+        return AutopilotError(f"{what} failed: {name} ({self.family} autopilot{why})")
 
     async def arm(self) -> None:
         if self._apm is not None:  # from a mode it arms in (a landing leaves it in LAND)

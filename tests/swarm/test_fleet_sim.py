@@ -145,8 +145,11 @@ def world(request, tmp_path_factory, autopilot):
     """The module's simulator and agents for this autopilot, reset (every agent alive, every UAV
     landed and disarmed, wherever the last test left it: the simulated autopilot flies its GPS
     estimate, as the agent sees it, so a long session does not drift apart). A test marked
-    ``own_world`` gets a fresh one of its own (a test that must start from the home grid)."""
-    if request.node.get_closest_marker("own_world") is None:
+    ``own_world`` gets a fresh one of its own (a test that must start from the home grid), and
+    so does a rerun (pytest-rerunfailures' ``execution_count``): a failure the shared world caused
+    would otherwise meet the same simulator and agents again."""
+    rerun = getattr(request.node, "execution_count", 1) > 1
+    if request.node.get_closest_marker("own_world") is None and not rerun:
         w = request.getfixturevalue("shared_world")
         w.reset()
         yield w
