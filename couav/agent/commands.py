@@ -109,11 +109,14 @@ def expand(action: Action, home: GeoPoint | None) -> list[Action]:
 
 
 def trajectory_frame(action: Trajectory, home: GeoPoint) -> LocalFrame:
-    """The frame of a trajectory's points: its origin (or home), at home's altitude (its ``alt``
-    is above home, like a goto's)."""
+    """The frame of a trajectory's points: its origin (or home), at its ``origin_alt`` (or home's
+    altitude: ``alt`` above home, like a goto's). With ``origin_alt`` every member of a task flies
+    its layer in one altitude frame: above each UAV's own home, two layers 3 m apart were as far
+    apart as the homes' altitudes at arming let them (the simulator's fixes: up to 1.1 m less)."""
+    up = home.alt if action.origin_alt is None else action.origin_alt
     if action.origin_lat is None:
-        return LocalFrame(GeoPoint(home.lat, home.lon, home.alt))
-    return LocalFrame(GeoPoint(action.origin_lat, action.origin_lon, home.alt))
+        return LocalFrame(GeoPoint(home.lat, home.lon, up))
+    return LocalFrame(GeoPoint(action.origin_lat, action.origin_lon, up))
 
 
 def _moves(action: Action) -> bool:

@@ -618,6 +618,9 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             geofence=geofence,
             layers=layering.index,
             climb_speed_mps=vt.motion.takeoff_speed_mps or vt.limits.speed_up_mps,
+            # twenty layers, each next to a route it crosses: above each UAV's own home fix
+            # adjacent ones flew 1.9 m apart, and collision avoidance sidestepped them off the plan
+            shared_alt=opts.uavs > HOST_AGENTS_ABOVE,
         )
         how = (
             f"timed trajectories of {trajectories.duration_s:.0f} s (the schedule and the way "

@@ -164,6 +164,7 @@ def task_from_trajectories(
     climb_in_trajectory: bool = False,
     layers: Sequence[int] | None = None,
     climb_speed_mps: float | None = None,
+    shared_alt: bool = False,
 ) -> Task:
     """One takeoff (a barrier: the fleet starts its trajectories together), each UAV's trajectory
     (``couav.plan.trajectory.flyable``: dense ``[t, x, y]`` on the fleet's clock), then land.
@@ -179,7 +180,10 @@ def task_from_trajectories(
     else the lower ones hover at the barrier while the highest climbs (4 s for the demo's 4 UAVs
     on 3 m layers). With ``climb_in_trajectory`` every UAV takes off to ``alt_m`` and climbs to its
     layer as its trajectory starts instead (for fleets flown without collision avoidance).
-    ``layers``: as for :func:`task_from_steps`."""
+    ``layers``: as for :func:`task_from_steps`. With ``shared_alt`` the trajectories' altitudes
+    are above ``origin``'s (``Trajectory.origin_alt``), not above each UAV's home: every home is
+    a fix taken at arming, and layers above them are apart by the layer step less the homes'
+    difference (a live 20-UAV demo: 1.89 m for 3 m, inside the collision band)."""
     if len(trajectories) != len(uav_ids):
         raise ValidationError(
             f"{len(trajectories)} trajectories but {len(uav_ids)} UAV ids were given", "uav_ids"
@@ -208,6 +212,7 @@ def task_from_trajectories(
                     (round(float(t), 3), round(float(x), 3), round(float(y), 3)) for t, x, y in rows
                 ),
                 tolerance_s=tolerance_s,
+                origin_alt=origin.alt if shared_alt else None,
             )
         )
         actions.append(TaskLand(uav=uav, step=1, sync=False))

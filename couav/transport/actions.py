@@ -32,6 +32,7 @@ from couav.transport import codec
 from couav.transport.fields import (
     MISSION_ITEMS,
     TRAJECTORY_POINTS,
+    AltAmsl,
     DurationS,
     FlightAlt,
     IntParam,
@@ -216,6 +217,12 @@ class Trajectory(ActionBase, tag="trajectory"):
     alt: FlightAlt
     origin_lat: Annotated[Lat, doc("the frame's origin; None: home")] | None = None
     origin_lon: Lon | None = None
+    origin_alt: (
+        Annotated[
+            AltAmsl, doc("what ``alt`` is above (AMSL): one frame for a fleet's layers; None: home")
+        ]
+        | None
+    ) = None
     lead_s: Annotated[DurationS, doc("the path starts this long after the action")] | None = None
     tolerance_s: Annotated[ToleranceS, doc("behind by more: the fleet slows")] | None = None
 

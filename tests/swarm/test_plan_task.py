@@ -54,3 +54,29 @@ def test_lower_layers_wait_on_the_ground_so_that_the_fleet_reaches_its_layers_to
     assert grounds == [pytest.approx(2.4), pytest.approx(1.2), 0.0]
     with pytest.raises(ValidationError, match="climb_speed_mps"):
         task_from_trajectories(routes, ["a", "b", "c"], HOME, climb_speed_mps=0.0)
+
+
+def test_shared_alt_puts_every_layer_in_the_tasks_altitude_frame_not_above_each_home():
+    """Homes are fixes taken at arming: above them, layers 3 m apart flew 1.9 m apart."""
+    from couav.agent.commands import trajectory_frame
+
+    routes = TimedRoutes(tuple(Route([[0, 5 * j, 0], [8, 5 * j, 32]]) for j in range(2)))
+    own = task_from_trajectories(routes, ["a", "b"], HOME, alt_m=10.0, layer_m=3.0)
+    shared = task_from_trajectories(
+        routes, ["a", "b"], HOME, alt_m=10.0, layer_m=3.0, shared_alt=True
+    )
+    assert [own.actions_of(u)[1].origin_alt for u in "ab"] == [None, None]
+    assert [shared.actions_of(u)[1].origin_alt for u in "ab"] == [488.0, 488.0]
+    homes = {"a": GeoPoint(HOME.lat, HOME.lon, 488.7), "b": GeoPoint(HOME.lat, HOME.lon, 487.6)}
+    up = {
+        u: (
+            trajectory_frame(own.actions_of(u)[1], homes[u]).point(0, 0, own.actions_of(u)[1].alt),
+            trajectory_frame(shared.actions_of(u)[1], homes[u]).point(
+                0, 0, shared.actions_of(u)[1].alt
+            ),
+        )
+        for u in "ab"
+    }
+    assert up["b"][0].alt - up["a"][0].alt == pytest.approx(3.0 - 1.1)  # the homes' difference
+    assert up["b"][1].alt - up["a"][1].alt == pytest.approx(3.0)  # one frame: the layer step
+    assert up["a"][1].alt == pytest.approx(488.0 + 10.0)
