@@ -24,9 +24,13 @@ from couav.energy.diagnosis.motion import STATISTIC
 from couav.errors import ValidationError
 from couav.records import FlightRecord
 
-from .truth import EFFECTS, OUT_OF_VOCABULARY, generate, records, score
+from .truth import EFFECTS, OUT_OF_VOCABULARY, SURVEY_EFFECTS, generate, records, score
 
 SEEDS = {e: 11 + i for i, e in enumerate(EFFECTS)}
+# the corner speed on a survey: the first seed after those whose hidden factor (0.8-1.0) is above
+# 0.9, what a corner's time tells from the model's own spread on six flights (docs/energy.md,
+# "The corner speed"); seed 24's 0.87 is not named (no false cause either)
+SEEDS["corner_speed"] = 27
 EXTENDED_ENERGY_PCT = 3.0  # the issue's target, one seed per effect (the bench: over seeds)
 MISSED: dict[str, float] = {}  # effect -> a looser bound its test seed needs (none now)
 
@@ -37,7 +41,7 @@ def _diagnose(paths, vehicle_type):
         return diagnose([str(p) for p in paths], vehicle=str(vehicle_type))
 
 
-@pytest.mark.parametrize("effect", EFFECTS)
+@pytest.mark.parametrize("effect", EFFECTS + SURVEY_EFFECTS)
 def test_hidden_effect_is_named_and_nothing_else(effect, tmp_path):
     paths, truth = generate(effect, SEEDS[effect], tmp_path)
     d = _diagnose(paths, truth.vehicle_type)

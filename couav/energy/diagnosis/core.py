@@ -639,9 +639,9 @@ def _corner_exponent(records, flights, base, base_eff, sim_motion, candidates) -
 
     f0 = base.motion.corner_accel_factor
     f1 = min(2.0 * f0, CORNER_FACTOR_BOUNDS[1])
-    shown = [np.isfinite(f.motion.corner_mps) for f in flights]
+    shown = [np.isfinite(f.motion.corner_s) for f in flights]
     if "corner_speed" not in candidates or sum(shown) <= len(flights) / 2 or f1 <= f0:
-        return CORNER_EXPONENT_BOUNDS[1]
+        return CORNER_EXPONENT_BOUNDS[0]
     probe = base.with_overrides({"motion.corner_accel_factor": f1})
     sims = resimulate_many(records, [probe] * len(records), base_eff)
     return corner_exponent(

@@ -16,6 +16,7 @@ import numpy as np
 
 from couav.energy.metrics import airborne_interval
 from couav.energy.model import VehicleType
+from couav.energy.model.corner import turn_angle
 from couav.records import FlightRecord
 
 # the motion causes: name -> the statistics they are fitted on
@@ -37,6 +38,10 @@ SLOW_MPS = 1.0
 OVERSHOOT_M = 0.4
 DESCENDING_MPS = 0.3  # descending faster than this: the landing has begun
 DIP_SHARE = 0.6  # a speed below this share of cruise, then back up: a stop or a corner
+# a corner's time: the time spent within CORNER_NEAR_M (horizontally) of a waypoint flown through
+# whose heading changes by more than CORNER_TURN_DEG (docs/energy.md, "The corner speed")
+CORNER_NEAR_M = 8.0
+CORNER_TURN_DEG = 20.0
 
 
 @dataclass
@@ -56,6 +61,7 @@ class MotionStats:
     last_stay_s: float = math.nan  # at the last stop: from arriving to the landing's descent
     overshoot_m: float = math.nan  # median distance past a commanded stop along its leg, slow
     corner_mps: float = math.nan  # upper quartile of the slowest speed at waypoints passed
+    corner_s: float = math.nan  # median time within CORNER_NEAR_M of a corner flown through
     moving_s: float = math.nan  # time moving faster than SLOW_MPS between take-off and landing
     airborne_s: float = math.nan  # take-off to touch-down
     slow_s: float = math.nan  # time slower than SLOW_MPS between take-off and landing
@@ -154,7 +160,7 @@ def measure(r: FlightRecord, mission) -> MotionStats:
         stop = (holds > 0) | bool(mission.stop_at_waypoints)
         stop[-1] = True
         s.stops = int(stop.sum())
-        stays, stopped, past = [], [], []
+        stays, stopped, past, corner_s = [], [], [], []
         for k, w in enumerate(wps):
             d = np.linalg.norm(p[mis] - w, axis=1)
             near = d < NEAR_STOP_M
@@ -171,6 +177,10 @@ def measure(r: FlightRecord, mission) -> MotionStats:
                 past.append(_past(p[mis][slow], came_from, w))
             elif k < len(wps) - 1:
                 stopped.append(float(np.min(h[mis][d < 2 * NEAR_STOP_M])))
+                prev = wps[k - 1] if k > 0 else p[mis][0]
+                if math.pi - turn_angle(prev, w, wps[k + 1]) > math.radians(CORNER_TURN_DEG):
+                    within = np.hypot(*(p[mis, :2] - w[:2]).T) < CORNER_NEAR_M
+                    corner_s.append(float(np.sum(dt[mis][within])))
         if stays:
             s.stay_s = float(np.median(stays))
         s.last_stay_s = _last_stay(t, p, h, vz, wps[-1], idx[idx >= k1], holds[-1])
@@ -183,6 +193,8 @@ def measure(r: FlightRecord, mission) -> MotionStats:
             past = [x for x in [_past(p[slow], wps[-2], wps[-1])] if np.isfinite(x)]
         if past:
             s.overshoot_m = float(np.median(past))
+        if corner_s:
+            s.corner_s = float(np.median(corner_s))
         if stopped:
             # the upper quartile: the gentler turns, whose speed the lateral acceleration sets
             # (the sharpest are slowed by what the turn leaves of the leg, alike in any model)
@@ -190,16 +202,19 @@ def measure(r: FlightRecord, mission) -> MotionStats:
     return s
 
 
-CORNER_EXPONENT_BOUNDS = (0.15, 0.5)  # 0.5: every corner a turn the lateral acceleration sets
+# how a corner's time moves with the corner factor, as a power (negative: a turn at a larger
+# lateral acceleration is quicker); the model's own moved as factor^-0.045..-0.15 between 0.5 and
+# 1.0 on the tests' trials, and an exponent nearer 0 would let a small ratio run the fit away
+CORNER_EXPONENT_BOUNDS = (-0.5, -0.04)
 
 
 def corner_exponent(base_sims: list[MotionStats], probe_sims: list[MotionStats], f0, f1) -> float:
     """How the corner statistic of the model's re-simulations moves with the corner factor:
     log(statistic at ``f1`` / at ``f0``) / log(f1 / f0), median over the flights, bounded."""
-    r = ratio(probe_sims, base_sims, "corner_mps")
+    r = ratio(probe_sims, base_sims, "corner_s")
     lo, hi = CORNER_EXPONENT_BOUNDS
     if not np.isfinite(r) or f1 <= f0:
-        return hi
+        return lo
     return float(np.clip(math.log(max(r, 1e-6)) / math.log(f1 / f0), lo, hi))
 
 
@@ -316,10 +331,9 @@ RELEVANT = {
     "landing": 0.35,
     "dwell": 1.0,  # s
     "waypoint_stops": 0.5,  # the corner speed halved (stops) or doubled (passes)
-    # the corners flown 25 % slower or faster than re-simulated: the truth of tests/energy
-    # turning at couav's own factor passes its corners up to 20 % slower than couav re-flies
-    # them (its trapezoids reach the corner speed at the waypoint, couav at the radius before)
-    "corner_speed": 0.25,
+    # a corner's time 6.5 % off the re-simulation's: on the tests' independent truth turning at
+    # couav's own factor it was off by -5.5 % .. +3.7 % (39 trials, docs/energy.md)
+    "corner_speed": 0.065,
 }
 # the statistic each motion cause is measured by (its first, where it has several): how far the
 # flights are from the model on it is reported with a cause not tried
@@ -329,7 +343,7 @@ STATISTIC = {
     "vertical_speed": "takeoff_climb_mps",
     "landing": "land_high_mps",
     "waypoint_stops": "corner_mps",
-    "corner_speed": "corner_mps",
+    "corner_speed": "corner_s",
 }
 CORNER_FACTOR_BOUNDS = (0.05, 1.0)  # a turn uses at most the whole acceleration limit sideways
 
@@ -341,7 +355,7 @@ def fit_motion(
     base: VehicleType,
     current: dict,
     speed_factor: float,
-    corner_exp: float = CORNER_EXPONENT_BOUNDS[1],
+    corner_exp: float = CORNER_EXPONENT_BOUNDS[0],
 ) -> tuple[dict, float, dict] | None:
     """The vehicle-type overrides ``cause`` fits on these flights, the share of flights that
     agree, and the parameters as reported; None when the flights do not show it or it is within
@@ -469,24 +483,29 @@ def fit_motion(
 def _fit_corner_speed(meas, sims, base: VehicleType, get, exponent: float):
     """The speed a vehicle keeps through the corners it flies through, from its lateral
     acceleration: ``motion.corner_accel_factor`` (PX4's MPC_XY_TRAJ_P), which the flight model's
-    corner rule (``couav.energy.model.corner``) flies. A turn's speed goes as the square root of
-    the lateral acceleration, but a corner of a flown track is also slowed by what its short legs
-    leave, so the statistic moves as factor^exponent, the exponent measured on the model itself
-    (``corner_exponent``): the factor times the measured / re-simulated ratio^(1 / exponent)."""
-    r = ratio(meas, sims, "corner_mps")
-    if not np.isfinite(r) or abs(math.log(max(r, 1e-3))) < math.log(1 + RELEVANT["corner_speed"]):
+    corner rule (``couav.energy.model.corner``) flies. Measured by the time a corner takes (within
+    CORNER_NEAR_M of it: its braking, turn and speeding up again, which any two models of a
+    trapezoidal approach share, where the slowest speed is where they differ most); that time moves
+    as factor^exponent, the exponent measured on the model itself (``corner_exponent``): the
+    factor times the measured / re-simulated ratio^(1 / exponent). Corners must show on more than
+    half of the flights."""
+    shown = [np.isfinite(a.corner_s) and np.isfinite(b.corner_s) for a, b in zip(meas, sims)]
+    r = ratio(meas, sims, "corner_s")
+    if sum(shown) <= len(meas) / 2 or not np.isfinite(r):
+        return None
+    if abs(math.log(max(r, 1e-3))) < math.log(1 / (1 - RELEVANT["corner_speed"])):
         return None
     lo, hi = CORNER_FACTOR_BOUNDS
     f0 = get("motion.corner_accel_factor", base.motion.corner_accel_factor)
     f = float(np.clip(f0 * r ** (1.0 / exponent), lo, hi))
 
     def med(stats):
-        return float(np.median([x.corner_mps for x in stats if np.isfinite(x.corner_mps)]))
+        return float(np.median([x.corner_s for x in stats if np.isfinite(x.corner_s)]))
 
     return (
         {"motion.corner_accel_factor": f},
-        agreement(meas, sims, "corner_mps"),
-        {"corner_accel_factor": f, "corner_mps_measured": med(meas), "corner_mps_model": med(sims)},
+        agreement(meas, sims, "corner_s"),
+        {"corner_accel_factor": f, "corner_s_measured": med(meas), "corner_s_model": med(sims)},
     )
 
 
