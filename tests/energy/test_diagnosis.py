@@ -41,10 +41,24 @@ def _diagnose(paths, vehicle_type):
         return diagnose([str(p) for p in paths], vehicle=str(vehicle_type))
 
 
+@pytest.fixture(scope="module")
+def diagnosed(tmp_path_factory):
+    """Each effect's trial (its test seed), generated and diagnosed once for every test that
+    reads it: (diagnosis, truth)."""
+    done: dict = {}
+
+    def get(effect: str):
+        if effect not in done:
+            paths, truth = generate(effect, SEEDS[effect], tmp_path_factory.mktemp(effect))
+            done[effect] = (_diagnose(paths, truth.vehicle_type), truth)
+        return done[effect]
+
+    return get
+
+
 @pytest.mark.parametrize("effect", EFFECTS + SURVEY_EFFECTS)
-def test_hidden_effect_is_named_and_nothing_else(effect, tmp_path):
-    paths, truth = generate(effect, SEEDS[effect], tmp_path)
-    d = _diagnose(paths, truth.vehicle_type)
+def test_hidden_effect_is_named_and_nothing_else(effect, diagnosed):
+    d, truth = diagnosed(effect)
     j = json.loads(json.dumps(d.as_dict()))
     s = score(j, truth)
     assert s["false_causes"] == [], s
@@ -87,10 +101,9 @@ def test_a_power_cause_has_its_majority_on_the_power_it_explains():
     assert not _gate_row("wind", err0, worse, paired=(mse0, mse1))["passes"]
 
 
-def test_battery_sag_is_tested_against_the_vehicle_types_own_resistance(tmp_path):
+def test_battery_sag_is_tested_against_the_vehicle_types_own_resistance(diagnosed):
     """The truth's pack has the spec sheet's resistance: a model with R = 0 would 'find' it."""
-    paths, truth = generate("none", 5, tmp_path)
-    d = _diagnose(paths, truth.vehicle_type)
+    d, truth = diagnosed("none")
     row = next(t for t in d.tested if t["cause"] == "battery_sag")
     assert not row["named"]
     assert row["vehicle_type_resistance_ohm"] == pytest.approx(0.08)

@@ -204,7 +204,7 @@ def measure(r: FlightRecord, mission) -> MotionStats:
 
 # how a corner's time moves with the corner factor, as a power (negative: a turn at a larger
 # lateral acceleration is quicker); the model's own moved as factor^-0.045..-0.15 between 0.5 and
-# 1.0 on the tests' trials, and an exponent nearer 0 would let a small ratio run the fit away
+# 1.0 on the tests' surveys, and an exponent nearer 0 would let a small ratio run the fit away
 CORNER_EXPONENT_BOUNDS = (-0.5, -0.04)
 
 
@@ -332,7 +332,7 @@ RELEVANT = {
     "dwell": 1.0,  # s
     "waypoint_stops": 0.5,  # the corner speed halved (stops) or doubled (passes)
     # a corner's time 6.5 % off the re-simulation's: on the tests' independent truth turning at
-    # couav's own factor it was off by -5.5 % .. +3.7 % (39 trials, docs/energy.md)
+    # couav's own factor it was off by -5.5 % .. +3.7 % (36 trials, docs/energy.md)
     "corner_speed": 0.065,
 }
 # the statistic each motion cause is measured by (its first, where it has several): how far the
