@@ -84,6 +84,19 @@ def test_hidden_effect_is_named_and_nothing_else(effect, diagnosed):
         assert u["power_drift_w_per_10min"] > 0, u
 
 
+def test_a_corner_speed_below_what_a_corners_time_tells_is_not_pinned_on_another_cause(
+    tmp_path,
+):
+    """Seed 24 hides a corner factor of 0.87 against the type's 0.5: under the detection limit
+    (docs/energy.md, "The corner speed"), so it may go unnamed, but no other cause may take its
+    time, and the model must stay within the issue's energy bound."""
+    paths, truth = generate("corner_speed", 24, tmp_path)
+    assert truth.params["corner_accel_factor"] < 0.9  # the case this test is about
+    s = score(json.loads(json.dumps(_diagnose(paths, truth.vehicle_type).as_dict())), truth)
+    assert [n for n in s["named"] if n != "corner_speed"] == [], s
+    assert s["extended_energy_pct"] <= EXTENDED_ENERGY_PCT, s
+
+
 def test_a_power_cause_has_its_majority_on_the_power_it_explains():
     # a wind costs upwind and gives back downwind: the held-out energy error falls on half the
     # flights only, while the power along every flight is explained
