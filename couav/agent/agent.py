@@ -250,6 +250,12 @@ class Agent:
         self.flight.timeline_sync = sync
         return self.flight.last_trajectory
 
+    def expect(self, action: act.Action | None) -> None:
+        self.flight.expect(action)
+
+    async def ready(self, action: act.Action) -> None:
+        await self.flight.ready(action)
+
     def emit_event(self, kind: str, severity: str, message: str, **data: Any) -> None:
         t = time.time()
         data = codec.plain(data, otherwise=str)  # msgpack-able, finite (NaN: null)

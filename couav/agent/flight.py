@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
+import logging
 import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
@@ -28,8 +29,14 @@ from couav.errors import AutopilotError, CouavError, CouavTimeout
 from couav.geo import GeoPoint, LocalFrame
 from couav.transport import actions as act
 
+log = logging.getLogger(__name__)
+
 POLL_S = 0.05  # wall seconds between telemetry looks while waiting
 TRAJECTORY_LEAD_S = 1.0  # a trajectory starts this long (vehicle s) after its action begins
+# the same for a trajectory the autopilot was readied for (already following its first point:
+# no mode switch to wait for, only the barrier's release heard by every member)
+READY_LEAD_S = 0.3
+READY_ABOVE_M = 2.0  # a take-off readies the trajectory after it once this high (clear of ground)
 TRAJECTORY_TOLERANCE_S = 3.0  # behind a trajectory by more: the fleet slows
 LAG_SMOOTH_S = 2.0  # vehicle s over which a UAV's lag is averaged before it slows anyone
 SETPOINT_AHEAD_MAX_S = 1.0  # vehicle s: how far past the position's time a setpoint may be aimed
@@ -76,6 +83,8 @@ class Flight:
         self.last_trajectory: dict | None = None  # what the last trajectory measured
         self.leg = False  # a go-to is being flown (the status says "leg", not the autopilot's hold)
         self.following = False  # a trajectory is being flown (ArduPilot follows it in GUIDED)
+        self._readied: asyncio.Task | None = None  # holding a trajectory's first point (ready)
+        self._upcoming: act.Trajectory | None = None  # the trajectory after the action under way
         self.returning = 0  # land and RTL steps being flown: the autopilot was told to
 
     @property
@@ -157,6 +166,10 @@ class Flight:
     async def perform(self, action: act.Action) -> str | None:
         """Fly ``action`` to completion, step by step (:func:`~couav.agent.commands.expand`);
         returns what the last step has to say about it (a parameter read back), if anything."""
+        if not isinstance(action, act.Takeoff):
+            self._upcoming = None  # expected after a take-off only
+        if not isinstance(action, act.Trajectory):
+            await self.unready()
         said = None
         for step in c.expand(action, self.ap.telemetry().home):
             # per asyncio task: a command run beside the queue keeps its own step
@@ -170,6 +183,54 @@ class Flight:
                 self.returning -= told
         return said
 
+    def expect(self, action: act.Action | None) -> None:
+        """``action`` comes after the next one: a take-off readies a trajectory while it climbs
+        (:meth:`ready`), so that even the last UAV to arrive at the barrier before it has its
+        mode switch behind it (0.3-0.4 wall s at 10x, more than the barrier takes)."""
+        self._upcoming = action if isinstance(action, act.Trajectory) else None
+
+    async def ready(self, action: act.Action) -> None:
+        """Ready the autopilot for ``action`` while the fleet's barrier before it is waited for:
+        for a trajectory, follow its first point from now on (offboard on PX4), so that the
+        trajectory sets off at the barrier's release instead of one mode switch later (0.3-0.4
+        wall s at 10x: 2-4 s of hover for every UAV at the start). Anything else: nothing."""
+        tel = self.ap.telemetry()
+        if not isinstance(action, act.Trajectory) or self._readied is not None:
+            return
+        if not tel.in_air or not tel.has_position or tel.home is None:
+            return
+        c.check_target(action, tel.position, tel.home, self.params, fences=self.fences)
+        start = c.trajectory_frame(action, tel.home).point(
+            *TimedPath(action.points, action.alt).at(0.0)[0]
+        )
+        self._on_command(start, None)
+        await self.ap.follow(start, (0.0, 0.0, 0.0))
+        self.following = True
+        self._readied = asyncio.ensure_future(self._keep_following(start))
+
+    async def _keep_following(self, point: GeoPoint) -> None:
+        """The readied point, streamed as a trajectory's are (the autopilot's offboard loss
+        timeout is a second of vehicle time) until the trajectory or another action comes."""
+        while True:
+            await asyncio.sleep(POLL_S)
+            await self.ap.follow(point, (0.0, 0.0, 0.0))
+
+    async def _unfollow_ready(self) -> bool:
+        """Stop streaming the readied point; whether the autopilot had been readied."""
+        ready, self._readied = self._readied, None
+        if ready is None:
+            return False
+        ready.cancel()
+        await asyncio.gather(ready, return_exceptions=True)
+        return True
+
+    async def unready(self) -> None:
+        """Undo :meth:`ready` (another action comes instead of the trajectory): the autopilot
+        leaves offboard, holding where it is."""
+        if await self._unfollow_ready():
+            self.following = False
+            await asyncio.shield(self.ap.stop_following())
+
     async def _do_arm(self, a: act.Arm) -> None:
         if not self.ap.telemetry().armed:
             await self.ap.arm()
@@ -182,6 +243,7 @@ class Flight:
         await self.wait_until(lambda t: not t.armed, 10.0, "disarm")
 
     async def _do_takeoff(self, a: act.Takeoff) -> None:
+        upcoming, self._upcoming = self._upcoming, None
         a = c.check_action(a, self.params)  # the default altitude where none is given
         tel = self.ap.telemetry()
         home = tel.home
@@ -209,11 +271,26 @@ class Flight:
             await self.ap.arm()
             await self.wait_until(lambda t: t.armed, 10.0, "arm for takeoff")
             await self.ap.takeoff(a.alt)
-        await self.wait_until(
-            lambda t: t.in_air and t.rel_alt >= a.alt - max(0.5, 0.05 * a.alt),
-            a.alt / 0.5 + 30.0,
-            f"takeoff to {a.alt:g} m",
-        )
+        readying: list[asyncio.Task] = []
+
+        def done(t: Telemetry) -> bool:
+            if upcoming is not None and not readying and t.in_air and t.rel_alt >= READY_ABOVE_M:
+                readying.append(asyncio.ensure_future(self.ready(upcoming)))
+            return t.in_air and t.rel_alt >= a.alt - max(0.5, 0.05 * a.alt)
+
+        try:
+            await self.wait_until(done, a.alt / 0.5 + 30.0, f"takeoff to {a.alt:g} m")
+        except BaseException:
+            for r in readying:
+                r.cancel()
+            await asyncio.gather(*readying, return_exceptions=True)
+            await self.unready()
+            raise
+        for r in readying:  # the take-off is done once the trajectory's start is followed
+            try:
+                await r
+            except CouavError as e:  # not readied: the trajectory switches as it starts
+                log.warning("takeoff: the trajectory after it not readied: %s", e)
 
     async def _do_goto(self, a: act.Goto) -> None:
         tel = self._flying("goto")
@@ -324,7 +401,9 @@ class Flight:
         path = TimedPath(a.points, a.alt)
         clock = ReferenceClock(a.tolerance_s or TRAJECTORY_TOLERANCE_S)
         sync = self.timeline_sync
-        lead = a.lead_s if a.lead_s is not None else TRAJECTORY_LEAD_S
+        readied = await self._unfollow_ready()
+        default_lead = READY_LEAD_S if readied else TRAJECTORY_LEAD_S
+        lead = a.lead_s if a.lead_s is not None else default_lead
         vt_start = (tel.stamp_s if tel.stamp_s is not None else tel.vehicle_time_s or 0.0) + lead
         limit = lead + 3.0 * path.duration_s + 60.0  # vehicle s
         r = self.params.acceptance_radius_m
@@ -379,11 +458,14 @@ class Flight:
                 # own amount
                 now = tel.vehicle_time_s if tel.vehicle_time_s is not None else vt
                 ahead = min(max(now - vt, 0.0), SETPOINT_AHEAD_MAX_S) if vt >= vt_start else 0.0
-                point, velocity = path.at(clock.s + clock.rate * ahead)
+                aimed = clock.s + clock.rate * ahead
+                point, velocity = path.at(aimed)
                 await self.ap.follow(frame.point(*point), velocity * clock.rate)
                 gap = here - path.end
+                # done once the setpoint is the end and the UAV there: the reference itself
+                # reaches the end up to SETPOINT_AHEAD_MAX_S later, which the UAV would hover
                 if (
-                    clock.s >= path.duration_s
+                    aimed >= path.duration_s
                     and math.hypot(gap[0], gap[1]) <= r
                     and abs(gap[2]) <= r + 0.5
                 ):

@@ -343,6 +343,7 @@ class MavsdkAutopilot(Autopilot):
         self._offboard_started = -math.inf
         self._offboard_seen = False
         self._local_offset: np.ndarray | None = None
+        self._rest_offset: np.ndarray | None = None  # the same, taken on the ground (takeoff())
         self._pool = concurrent.futures.ThreadPoolExecutor(
             command_threads, thread_name_prefix="mavsdk-cmd"
         )
@@ -389,6 +390,7 @@ class MavsdkAutopilot(Autopilot):
         self._direct = MavlinkDirect(system)
         self._offboard = Offboard(system)
         self._local_offset = None  # the EKF origin in home's ENU frame (m), found by follow()
+        self._rest_offset = None
         self._position_stamp = None
         h = system.subscribe_is_connected(lambda connected, _ud: self._on_link(bool(connected)))
         self._subs.append((system.unsubscribe_is_connected, h))
@@ -848,6 +850,9 @@ class MavsdkAutopilot(Autopilot):
         await self._call("disarm", self._action.disarm)
 
     async def takeoff(self, rel_alt: float) -> None:
+        tel = self.telemetry()
+        if not tel.in_air and tel.home is not None and tel.has_position:
+            self._rest_offset = self._frame_offset(tel)  # at rest: follow()'s frame offset
         if self._apm is not None:  # ArduCopter takes off only in GUIDED: switch first
             await self._call("takeoff", self._apm.set_mode, ardupilot.GUIDED, "takeoff")
             await self._call("takeoff", self._apm.takeoff, float(rel_alt))
@@ -877,11 +882,11 @@ class MavsdkAutopilot(Autopilot):
             raise AutopilotError("follow refused: no home or position yet")
         frame = LocalFrame(tel.home)
         if self._local_offset is None:
-            # PX4's local frame starts at its EKF origin, not at home: the offset between the two
-            # is where the global position and the local one disagree (one snapshot)
-            here = np.array(frame.to_enu(tel.lat, tel.lon, tel.alt), float)
-            ned = self._telemetry.position_velocity_ned().position
-            self._local_offset = here - np.array([ned.east_m, ned.north_m, -ned.down_m])
+            # taken on the ground before the take-off where there is one: a snapshot while the
+            # UAV climbs pairs two messages of different times (1.3 m low at 2.5 m/s)
+            self._local_offset = (
+                self._rest_offset if self._rest_offset is not None else self._frame_offset(tel)
+            )
         e, n, u = (
             np.array(frame.to_enu(point.lat, point.lon, point.alt), float) - self._local_offset
         )
@@ -927,6 +932,13 @@ class MavsdkAutopilot(Autopilot):
                             raise
                         break
             self._following = True
+
+    def _frame_offset(self, tel: Telemetry) -> np.ndarray:
+        """PX4's local frame starts at its EKF origin, not at home: the offset between the two
+        is where the global position and the local one disagree (one snapshot)."""
+        here = np.array(LocalFrame(tel.home).to_enu(tel.lat, tel.lon, tel.alt), float)
+        ned = self._telemetry.position_velocity_ned().position
+        return here - np.array([ned.east_m, ned.north_m, -ned.down_m])
 
     def _start_offboard(self, setpoint) -> None:
         """The setpoint again, then the switch, in one worker call: MAVSDK drops its setpoint

@@ -93,6 +93,13 @@ class AgentContext(Protocol):
         """The soft synchronisation the next trajectories fly with (``None``: none); returns
         what the last trajectory flown measured."""
 
+    def expect(self, action: act.Action | None) -> None:
+        """``action`` comes after the one about to be performed (a take-off may ready it)."""
+
+    async def ready(self, action: act.Action) -> None:
+        """Ready the autopilot for ``action``, the next one, while the barrier before it is
+        waited for (a trajectory: its first point followed already)."""
+
 
 class TaskRunner:
     """One task on one agent, constructed per assignment by the agent: ``await run(assignment)``
@@ -314,6 +321,27 @@ class TaskRunner:
             **figures,
         )
 
+    def _upcoming(self, index: int) -> act.Action | None:
+        """The trajectory at ``index``, as the agent flies it (else None; a trajectory the agent
+        refuses is refused when it is flown, with its reason)."""
+        if index >= len(self._actions) or not isinstance(self._actions[index], act.Trajectory):
+            return None
+        try:
+            return self.ctx.action_from_task(self._actions[index], index)
+        except CouavError:
+            return None
+
+    async def _ready(self, index: int) -> None:
+        """Ready the autopilot for a trajectory that comes after the barrier about to be waited
+        for (unless the action before it has): the wait then covers its switch into offboard."""
+        action = self._upcoming(index)
+        if action is None:
+            return
+        try:
+            await self.ctx.ready(action)
+        except CouavError as e:  # not ready: the trajectory switches as it starts
+            log.warning("%s: not readied for its trajectory: %s", self.ctx.uav_id, e)
+
     async def _hold_after_abort(self, index: int) -> None:
         tel = self.ctx.telemetry()
         if not tel.in_air:
@@ -426,6 +454,9 @@ class TaskRunner:
                     if isinstance(a, act.Trajectory):
                         await self._trajectory(a, index, assignment, k)
                     else:
+                        upcoming = self._upcoming(index + 1) if a.sync else None
+                        if upcoming is not None:  # a take-off may ready it as it climbs
+                            ctx.expect(upcoming)
                         await self._perform(a, index)
                     if a.sync:
                         ctx.emit_event(
@@ -435,6 +466,7 @@ class TaskRunner:
                             task=assignment.task_id,
                             step=k,
                         )
+                        await self._ready(index + 1)
                         release = await barrier.arrive_and_wait(k)
                         ctx.emit_event(
                             "step_released",

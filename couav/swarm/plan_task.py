@@ -178,12 +178,13 @@ def task_from_trajectories(
     take-off climb rate) a lower UAV waits on the ground, disarmed, for as long as the highest
     climbs farther (a hold before its take-off), so that the fleet reaches its layers together:
     else the lower ones hover at the barrier while the highest climbs (4 s for the demo's 4 UAVs
-    on 3 m layers). With ``climb_in_trajectory`` every UAV takes off to ``alt_m`` and climbs to its
-    layer as its trajectory starts instead (for fleets flown without collision avoidance).
-    ``layers``: as for :func:`task_from_steps`. With ``shared_alt`` the trajectories' altitudes
-    are above ``origin``'s (``Trajectory.origin_alt``), not above each UAV's home: every home is
-    a fix taken at arming, and layers above them are apart by the layer step less the homes'
-    difference (a live 20-UAV demo: 1.89 m for 3 m, inside the collision band)."""
+    on 3 m layers); the fleet meets on the ground first (a step of its own), so that the waits
+    count from one moment. With ``climb_in_trajectory`` every UAV takes off to ``alt_m`` and
+    climbs to its layer as its trajectory starts instead (for fleets flown without collision
+    avoidance). ``layers``: as for :func:`task_from_steps`. With ``shared_alt`` the trajectories'
+    altitudes are above ``origin``'s (``Trajectory.origin_alt``), not above each UAV's home: every
+    home is a fix taken at arming, and layers above them are apart by the layer step less the
+    homes' difference (a live 20-UAV demo: 1.89 m for 3 m, inside the collision band)."""
     if len(trajectories) != len(uav_ids):
         raise ValidationError(
             f"{len(trajectories)} trajectories but {len(uav_ids)} UAV ids were given", "uav_ids"
@@ -193,19 +194,25 @@ def task_from_trajectories(
         raise ValidationError(f"must be above 0 m/s, got {climb_speed_mps!r}", "climb_speed_mps")
     actions: list[TaskAction] = []
     top = alt_m + max(level) * layer_m
+    staggered = bool(climb_speed_mps) and not climb_in_trajectory
+    first = 1 if staggered else 0  # the take-off's step
     for j, uav in enumerate(uav_ids):
         alt = alt_m + level[j] * layer_m
         rows = trajectories[j].waypoints
-        wait = (top - alt) / climb_speed_mps if climb_speed_mps and not climb_in_trajectory else 0
-        if wait > 0:
-            actions.append(TaskHold(uav=uav, step=0, sync=False, hold_s=round(wait, 2)))
+        if staggered:
+            # on the ground together first (a barrier there costs no hover): each agent's task
+            # starts when it reaches it (0.9 s apart on the demo), and each wait counts from there
+            actions.append(TaskHold(uav=uav, step=0, sync=True, hold_s=0.0))
+            wait = (top - alt) / climb_speed_mps
+            if wait > 0:
+                actions.append(TaskHold(uav=uav, step=1, sync=False, hold_s=round(wait, 2)))
         actions.append(
-            TaskTakeoff(uav=uav, step=0, sync=True, alt=alt_m if climb_in_trajectory else alt)
+            TaskTakeoff(uav=uav, step=first, sync=True, alt=alt_m if climb_in_trajectory else alt)
         )
         actions.append(
             TaskTrajectory(
                 uav=uav,
-                step=1,
+                step=first + 1,
                 sync=False,
                 alt=alt,
                 points=tuple(
@@ -215,6 +222,6 @@ def task_from_trajectories(
                 origin_alt=origin.alt if shared_alt else None,
             )
         )
-        actions.append(TaskLand(uav=uav, step=1, sync=False))
+        actions.append(TaskLand(uav=uav, step=first + 1, sync=False))
     starts = [r.xy[0] for r in trajectories]
     return _task(actions, uav_ids, starts, origin, name, policy, geofence)

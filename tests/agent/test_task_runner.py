@@ -107,6 +107,36 @@ def test_task_actions_become_the_agents_actions_and_barriers_emit_events():
     assert ctx.steps[0] == 0 and 1 in ctx.steps and ctx.steps[-1] is None
 
 
+def test_the_trajectory_after_a_barrier_is_expected_by_the_action_before_and_readied_at_it():
+    """The action before a barrier learns of the trajectory after it (a take-off readies it as it
+    climbs), and the agent is told to ready it before the barrier is waited for."""
+
+    class Readying(StandIn):
+        def __init__(self):
+            super().__init__()
+            self.said: list = []
+
+        def expect(self, action):
+            self.said.append(("expect", action.kind, len(self.performed)))
+
+        async def ready(self, action):
+            self.said.append(("ready", action.kind, len(self.performed)))
+
+        def fly_trajectories_with(self, sync):
+            return None
+
+    ctx = Readying()
+    acts = [
+        A("takeoff", 0, True, alt=10.0),
+        A("trajectory", 1, alt=10.0, points=((0.0, 0.0, 0.0), (4.0, 8.0, 0.0))),
+        A("land", 1),
+    ]
+    run(lambda bus: TaskRunner(None, bus, ctx).run(assignment(acts)))
+    # expected before the take-off is performed, readied after it, before the trajectory
+    assert ctx.said == [("expect", "trajectory", 0), ("ready", "trajectory", 1)]
+    assert [a.kind for a in ctx.performed] == ["takeoff", "trajectory", "land"]
+
+
 def test_a_time_limit_is_vehicle_time():
     ctx = StandIn(
         action_s=10.0

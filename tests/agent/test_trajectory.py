@@ -7,6 +7,13 @@ from couav.agent.trajectory import ReferenceClock, TimedPath
 from couav.errors import ValidationError
 
 
+def _fast_polls(monkeypatch):
+    """The flight's wall-time polls shortened: these fakes' clocks move per look, not per second."""
+    from couav.agent import flight
+
+    monkeypatch.setattr(flight, "POLL_S", 0.005)
+
+
 def test_point_velocity_and_lag_along_the_timeline():
     path = TimedPath([[0, 0, 0], [10, 40, 0], [10, 40, 0], [15, 40, 10]], alt=12)
     p, v = path.at(5.0)
@@ -77,10 +84,11 @@ def test_no_reference_runs_ahead_of_the_slowest_members():
     assert clock.s == pytest.approx(8.0 + 0.5 + sync.SLACK_S) and clock.held_s > 0
 
 
-def test_each_setpoint_is_aimed_at_the_vehicles_now_not_at_the_positions_time():
+def test_each_setpoint_is_aimed_at_the_vehicles_now_not_at_the_positions_time(monkeypatch):
     """The telemetry a setpoint answers is already old when it is sent (its position's stamp lags
     the vehicle's clock): the point sent is the timeline's at the vehicle's now, so the vehicle
     does not trail its timeline by that age (at most SETPOINT_AHEAD_MAX_S of it)."""
+    _fast_polls(monkeypatch)
     import asyncio
 
     from couav.agent.autopilot import Telemetry
@@ -129,3 +137,145 @@ def test_each_setpoint_is_aimed_at_the_vehicles_now_not_at_the_positions_time():
         assert moving
         for s, e in moving:  # the timeline's point `ahead` s past the position's stamp
             assert e == pytest.approx(4.0 * (s + ahead), abs=0.05), (age, s, e)
+
+
+class _Climbing:
+    """An autopilot that takes off at 2.5 m/s (0.25 vehicle s per look) and follows setpoints:
+    records what it was told, and when."""
+
+    def __init__(self):
+        from couav.geo import GeoPoint, LocalFrame
+
+        self.home = GeoPoint(47.397742, 8.545594, 488.0)
+        self.frame = LocalFrame(self.home)
+        self.now, self.z, self.climb, self.armed, self.top = 50.0, 0.0, 0.0, False, 0.0
+        self.xy = (0.0, 0.0)
+        self.calls = []
+        self.activity = "offboard"
+
+    def telemetry(self):
+        from couav.agent.autopilot import Telemetry
+
+        self.now += 0.25
+        self.z = min(self.z + self.climb * 0.25, self.top)
+        p = self.frame.point(*self.xy, self.z)
+        return Telemetry(
+            connected=True, vehicle_time_s=self.now, stamp_s=self.now, lat=p.lat, lon=p.lon,
+            alt=p.alt, rel_alt=self.z, armed=self.armed, in_air=self.z > 0.2, mode="OFFBOARD",
+            activity=self.activity, gps_ok=True, home=self.home,
+        )  # fmt: skip
+
+    async def arm(self):
+        self.armed = True
+
+    async def takeoff(self, rel_alt):
+        self.calls.append(("takeoff", self.z))
+        self.climb, self.top = 2.5, rel_alt
+
+    async def follow(self, point, velocity_enu):
+        e, n, u = self.frame.to_enu(point.lat, point.lon, point.alt)
+        self.calls.append(("follow", self.z, self.now, float(e)))
+        self.climb, self.top = 2.5, u
+        self.xy = (float(e), float(n))
+
+    async def stop_following(self):
+        self.calls.append(("stop", self.z))
+
+    async def hold(self):
+        self.calls.append(("hold", self.z))
+        self.activity = "hold"
+
+
+def test_a_take_off_readies_the_trajectory_after_it_while_it_climbs(monkeypatch):
+    """The trajectory after a take-off is followed from READY_ABOVE_M on, so that its mode switch
+    is behind every UAV when the barrier releases them; it then starts READY_LEAD_S after its
+    action begins and never leaves the setpoints in between."""
+    _fast_polls(monkeypatch)
+    import asyncio
+
+    from couav.agent.flight import READY_ABOVE_M, READY_LEAD_S, TRAJECTORY_LEAD_S, Flight
+    from couav.agent.params import AgentParams
+    from couav.transport.actions import Takeoff, Trajectory
+
+    async def fly():
+        ap = _Climbing()
+        flight = Flight(ap, params=lambda: AgentParams())
+        a = Trajectory(points=((0, 0, 0), (4, 16, 0)), alt=10)
+        flight.expect(a)
+        await flight.perform(Takeoff(alt=10))
+        first = next(c for c in ap.calls if c[0] == "follow")
+        assert READY_ABOVE_M <= first[1] < 10.0 - 0.5  # readied while still climbing
+        assert flight.following
+        ready_calls = sum(c[0] == "follow" for c in ap.calls)
+        await asyncio.sleep(0.2)  # at the barrier: the first point is streamed meanwhile
+        assert sum(c[0] == "follow" for c in ap.calls) > ready_calls
+        begun = ap.now
+        await flight.perform(a)
+        moving = [c for c in ap.calls if c[0] == "follow" and c[3] > 0.0]
+        assert [c[0] for c in ap.calls].count("stop") == 1  # only at the trajectory's end
+        # a take-off with nothing expected readies nothing; its trajectory starts a mode
+        # switch's lead later (TRAJECTORY_LEAD_S against READY_LEAD_S)
+        ap2 = _Climbing()
+        flight2 = Flight(ap2, params=lambda: AgentParams())
+        await flight2.perform(Takeoff(alt=10))
+        assert [c[0] for c in ap2.calls] == ["takeoff"]
+        begun2 = ap2.now
+        await flight2.perform(a)
+        moving2 = [c for c in ap2.calls if c[0] == "follow" and c[3] > 0.0]
+        late = (moving2[0][2] - begun2) - (moving[0][2] - begun)
+        assert late == pytest.approx(TRAJECTORY_LEAD_S - READY_LEAD_S, abs=0.26)
+
+    asyncio.run(asyncio.wait_for(fly(), 30))
+
+
+def test_a_readied_trajectory_that_does_not_come_is_undone_by_the_next_action(monkeypatch):
+    _fast_polls(monkeypatch)
+    import asyncio
+
+    from couav.agent.flight import Flight
+    from couav.agent.params import AgentParams
+    from couav.transport.actions import Hold, Takeoff, Trajectory
+
+    async def fly():
+        ap = _Climbing()
+        flight = Flight(ap, params=lambda: AgentParams())
+        flight.expect(Trajectory(points=((0, 0, 0), (4, 16, 0)), alt=10))
+        await flight.perform(Takeoff(alt=10))
+        assert flight.following
+        await flight.perform(Hold(hold_s=0.5))  # e.g. the task aborted at the barrier
+        assert not flight.following
+        kinds = [c[0] for c in ap.calls]
+        assert kinds.index("stop") < kinds.index("hold")
+        n = kinds.count("follow")
+        await asyncio.sleep(0.2)
+        assert [c[0] for c in ap.calls].count("follow") == n  # no longer streamed
+
+    asyncio.run(asyncio.wait_for(fly(), 30))
+
+
+def test_a_trajectory_is_done_once_its_setpoint_is_the_end_not_its_reference(monkeypatch):
+    """Setpoints are aimed ahead of the position's stamp (by its age): the UAV is at the end that
+    much before the reference is, and waiting for the reference would hover it there."""
+    _fast_polls(monkeypatch)
+    import asyncio
+
+    from couav.agent.flight import Flight
+    from couav.agent.params import AgentParams
+    from couav.transport.actions import Trajectory
+
+    ap = _Climbing()
+    ap.z = ap.top = 10.0
+    age = 0.75
+
+    def stale():  # the position is `age` s old by the vehicle's clock
+        tel = _Climbing.telemetry(ap)
+        return type(tel)(**{**tel.__dict__, "stamp_s": tel.vehicle_time_s - age})
+
+    ap.telemetry = stale
+    flight = Flight(ap, params=lambda: AgentParams())
+    a = Trajectory(points=((0, 0, 0), (8, 16, 0)), alt=10, lead_s=0.0)
+    t0 = ap.now
+    asyncio.run(asyncio.wait_for(flight._do_trajectory(a), 30))
+    took = ap.now - t0
+    assert took < 8.0 + age  # the reference would reach the end only at 8 s past the stamp
+    assert took >= 8.0 - 0.5

@@ -134,7 +134,7 @@ def test_a_trajectory_is_flown_on_its_timeline():
         dt=DT,
         navigator=step_navigator([[True, False]], AgentRule(), [{1: tl}]),
     )
-    start = _events(tr, 0, "released")[0] + 1.0  # the trajectory's lead after the take-off step
+    start = _events(tr, 0, "released")[0] + AgentRule().trajectory_lead_s  # the lead after it
     corner = pts[-2][0]
     on = (tr.t > start) & (tr.t < start + corner)  # the smooth start and the east leg
     ref = np.array([tl.at(t - start)[0] for t in tr.t[on]])

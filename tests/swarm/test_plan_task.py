@@ -43,12 +43,15 @@ def test_lower_layers_wait_on_the_ground_so_that_the_fleet_reaches_its_layers_to
     )
     waits = []
     for u in ["a", "b"]:
-        hold, takeoff, *_ = task.actions_of(u)
-        assert (hold.kind, hold.step, hold.sync) == ("hold", 0, False)
-        assert (takeoff.kind, takeoff.step, takeoff.sync) == ("takeoff", 0, True)
+        meet, hold, takeoff, *_ = task.actions_of(u)
+        # the fleet meets on the ground first, so that every wait counts from one moment
+        assert (meet.kind, meet.step, meet.sync, meet.hold_s) == ("hold", 0, True, 0.0)
+        assert (hold.kind, hold.step, hold.sync) == ("hold", 1, False)
+        assert (takeoff.kind, takeoff.step, takeoff.sync) == ("takeoff", 1, True)
         waits.append(hold.hold_s)
     assert waits == [pytest.approx(6 / 2.5), pytest.approx(3 / 2.5)]
-    assert task.actions_of("c")[0].kind == "takeoff"  # the highest starts at once
+    # the highest takes off at once from the meeting
+    assert [a.kind for a in task.actions_of("c")[:2]] == ["hold", "takeoff"]
     # the prediction flies the same: on the ground that long before the take-off
     grounds = [r.ground_s for r in routes_from_task(task, "quad-3s")]
     assert grounds == [pytest.approx(2.4), pytest.approx(1.2), 0.0]

@@ -62,7 +62,10 @@ class AgentRule:
     arrive_radius_m: float = 1.0  # couav.agent.params.AgentParams.acceptance_radius_m
     barrier_latency_s: float = 0.0  # from the last arrival to every member's next command
     disarm_after_s: float = 2.0  # armed on the ground after touch-down (PX4 COM_DISARM_LAND)
-    trajectory_lead_s: float = 1.0  # a trajectory starts this long after its action begins
+    # a trajectory starts this long after its action begins: couav.agent.flight's READY_LEAD_S,
+    # the lead of a trajectory after a barrier (the agent follows its first point already while
+    # it waits there: no mode switch left to wait for)
+    trajectory_lead_s: float = 0.3
 
 
 class StepNavigator(FleetNavigator):
