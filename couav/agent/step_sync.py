@@ -491,10 +491,20 @@ class TimelineSync:
 
     STALE_S = 2.0  # wall s: an older message no longer counts (the member is gone or silent)
     EVERY_S = 0.1  # wall s between this member's own messages
-    SLACK_S = 1.0  # vehicle s a reference may run ahead of the slowest member's
+    SLACK_S = 1.0  # vehicle s a reference may run ahead of the slowest member's (the default)
 
-    def __init__(self, bus: Bus, task_id: str, step: int, uav_id: str, members) -> None:
+    @classmethod
+    def slack_for(cls, tolerance_s: float | None) -> float:
+        """The slack of a trajectory that asks ``tolerance_s`` (None: the agent's default): a
+        third of it, at most ``SLACK_S``. Members sat the whole slack apart (twenty at 10x: the
+        references' spread 1.00 s median), so a fleet kept tighter keeps its references so too."""
+        return cls.SLACK_S if tolerance_s is None else min(cls.SLACK_S, tolerance_s / 3.0)
+
+    def __init__(
+        self, bus: Bus, task_id: str, step: int, uav_id: str, members, slack_s: float = SLACK_S
+    ) -> None:
         self.bus, self.task_id, self.step, self.uav_id = bus, task_id, step, uav_id
+        self.slack_s = slack_s
         self.members = frozenset(members) - {uav_id}
         self._heard: dict[str, tuple[TimelineLag, float]] = {}  # member -> (message, monotonic)
         self._lock = threading.Lock()
@@ -533,7 +543,7 @@ class TimelineSync:
             fresh = self._fresh()
         if not fresh:
             return None
-        return min(m.s + max(vt - m.vt, 0.0) for m in fresh) + self.SLACK_S
+        return min(m.s + max(vt - m.vt, 0.0) for m in fresh) + self.slack_s
 
     def publish(self, lag_s: float, s: float, vt: float | None) -> None:
         now = time.monotonic()

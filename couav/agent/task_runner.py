@@ -303,7 +303,14 @@ class TaskRunner:
     async def _trajectory(self, a, index: int, assignment: TaskAssignment, k: int) -> None:
         """A trajectory of a task: flown with the step's other members (soft synchronisation);
         what it measured goes out as a ``trajectory_flown`` event."""
-        sync = TimelineSync(self.bus, assignment.task_id, k, self.ctx.uav_id, assignment.members)
+        sync = TimelineSync(
+            self.bus,
+            assignment.task_id,
+            k,
+            self.ctx.uav_id,
+            assignment.members,
+            slack_s=TimelineSync.slack_for(a.tolerance_s),
+        )
         self.ctx.fly_trajectories_with(sync)
         try:
             await self._perform(a, index)

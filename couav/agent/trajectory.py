@@ -88,8 +88,13 @@ class ReferenceClock:
 
     def hold_to(self, bound: float, elapsed: float) -> None:
         """Never beyond ``bound`` (another member's reference), never back; ``elapsed``: clock
-        seconds since the start (what the reference would be had nothing slowed it)."""
+        seconds since the start (what the reference would be had nothing slowed it). A cut
+        reference slows ``rate`` by as much: the velocity fed forward at the old rate ran the UAV
+        on past its held reference (twenty members at 10x: lags of -0.66 s, median)."""
+        ran = self.s - self._last
         self.s = max(min(self.s, bound), self._last)
+        if ran > 1e-9:
+            self.rate *= (self.s - self._last) / ran
         self.held_s = max(elapsed - self.s, 0.0)
 
     def advance(self, dt: float, lags: Iterable[float]) -> float:
