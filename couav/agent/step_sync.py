@@ -491,7 +491,11 @@ class TimelineSync:
 
     STALE_S = 2.0  # wall s: an older message no longer counts (the member is gone or silent)
     EVERY_S = 0.1  # wall s between this member's own messages
-    SLACK_S = 1.0  # vehicle s a reference may run ahead of the slowest member's (the default)
+    # vehicle s a reference may run ahead of the slowest member's (the default). It is what keeps
+    # the members' references together: the barrier releases them up to a vehicle second apart,
+    # and a reference that started late never catches up, so at 1 s twenty members flew the
+    # whole flight up to 1.0 s (4 m at 4 m/s) apart (the 20-UAV demo at 1x, seed 3)
+    SLACK_S = 0.25
 
     @classmethod
     def slack_for(cls, tolerance_s: float | None) -> float:

@@ -82,17 +82,18 @@ def test_no_reference_runs_ahead_of_the_slowest_members():
     clock.advance(12.0, [0.0])
     clock.hold_to(sync.bound(100.0), 12.0)  # a is held at c's reference
     assert clock.s == pytest.approx(8.0 + 0.5 + sync.SLACK_S) and clock.held_s > 0
-    # held, the reference moved 9.5 of 12 s: the velocity fed forward slows alike
-    assert clock.rate == pytest.approx(9.5 / 12.0)
+    # held, the reference moved 8.5 s + the slack of 12 s: the velocity fed forward slows alike
+    held = 8.0 + 0.5 + sync.SLACK_S
+    assert clock.rate == pytest.approx(held / 12.0)
     clock.advance(1.0, [0.0])
     clock.hold_to(clock.s - 5.0, 13.0)  # never back: held where it was, rate 0
-    assert clock.s == pytest.approx(9.5) and clock.rate == 0.0
+    assert clock.s == pytest.approx(held) and clock.rate == 0.0
     # a task that keeps its fleet tighter keeps its references tighter: a third of its tolerance
-    assert TimelineSync.slack_for(None) == TimelineSync.SLACK_S == 1.0
-    assert TimelineSync.slack_for(6.0) == 1.0 and TimelineSync.slack_for(0.9) == pytest.approx(0.3)
-    tight = TimelineSync(bus, "t-1", 1, "a", ["a", "c"], slack_s=0.3)
+    assert TimelineSync.slack_for(None) == TimelineSync.SLACK_S == 0.25
+    assert TimelineSync.slack_for(6.0) == 0.25 and TimelineSync.slack_for(0.3) == pytest.approx(0.1)
+    tight = TimelineSync(bus, "t-1", 1, "a", ["a", "c"], slack_s=0.1)
     bus.callback("k", TimelineLag(task_id="t-1", step=1, id="c", lag_s=0, s=8.0, vt=99.5, t=now))
-    assert tight.bound(100.0) == pytest.approx(8.0 + 0.5 + 0.3)
+    assert tight.bound(100.0) == pytest.approx(8.0 + 0.5 + 0.1)
 
 
 def test_each_setpoint_is_aimed_at_the_vehicles_now_not_at_the_positions_time(monkeypatch):
