@@ -150,6 +150,9 @@ def _task(actions, uav_ids, starts, origin: GeoPoint, name, policy, geofence) ->
     return validate_task(task)
 
 
+MEET_S = 2.0  # s on the ground before a fleet's meeting there is announced (task_from_trajectories)
+
+
 def task_from_trajectories(
     trajectories: TimedRoutes,
     uav_ids: Sequence[str],
@@ -201,8 +204,11 @@ def task_from_trajectories(
         rows = trajectories[j].waypoints
         if staggered:
             # on the ground together first (a barrier there costs no hover): each agent's task
-            # starts when it reaches it (0.9 s apart on the demo), and each wait counts from there
-            actions.append(TaskHold(uav=uav, step=0, sync=True, hold_s=0.0))
+            # starts when it reaches it (0.9 s apart on the demo), and each wait counts from there.
+            # Announced MEET_S after the task began: an agent whose task began last listens for
+            # the others' arrivals only from then, and one it missed it asks for a resync later
+            # (0.25 wall s: 2.5 vehicle s at 10x that the others then hovered, waiting for it)
+            actions.append(TaskHold(uav=uav, step=0, sync=True, hold_s=MEET_S))
             wait = (top - alt) / climb_speed_mps
             if wait > 0:
                 actions.append(TaskHold(uav=uav, step=1, sync=False, hold_s=round(wait, 2)))

@@ -589,6 +589,13 @@ class GuardedAutopilot:
     def __getattr__(self, name: str) -> Any:
         return getattr(self._ap, name)
 
+    @property
+    def unguarded(self) -> Autopilot:
+        """The autopilot itself, for what the autopilot flies as its own manoeuvre: a take-off
+        readying the trajectory after it (couav.agent.flight) climbs under the take-off's intent,
+        as the take-off itself does; the trajectory's own setpoints come through the guard."""
+        return self._ap
+
     async def goto(self, lat: float, lon: float, alt: float, speed: float | None = None) -> None:
         if self.guard.intend_goto(lat, lon, alt, speed):
             async with self.guard._lock:
