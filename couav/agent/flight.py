@@ -154,13 +154,18 @@ class Flight:
             await asyncio.sleep(seconds)
             return
         wall0 = time.monotonic()
+        nap = min(POLL_S, max(seconds / 20, 0.005))
         while True:
             vt = self.ap.telemetry().vehicle_time_s
-            if (
-                vt is not None and vt - t0 >= seconds
-            ) or time.monotonic() - wall0 > 3 * seconds + 10:
+            wall = time.monotonic() - wall0
+            if (vt is not None and vt - t0 >= seconds) or wall > 3 * seconds + 10:
                 return
-            await asyncio.sleep(min(POLL_S, max(seconds / 20, 0.005)))
+            if vt is not None and vt > t0 and wall > 0.0:
+                # the rest at the clock's rate seen so far: a poll of POLL_S wall s is 0.5 vehicle
+                # s at 10x, and the demo's lower layers took off that much later than their waits
+                rest = (seconds - (vt - t0)) / ((vt - t0) / wall)
+                nap = min(POLL_S, max(rest, 0.001))
+            await asyncio.sleep(nap)
 
     # ---- actions ----------------------------------------------------------------------------
     async def perform(self, action: act.Action) -> str | None:

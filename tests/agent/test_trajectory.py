@@ -291,3 +291,30 @@ def test_a_trajectory_is_done_once_its_setpoint_is_the_end_not_its_reference(mon
     took = ap.now - t0
     assert took < 8.0 + age  # the reference would reach the end only at 8 s past the stamp
     assert took >= 8.0 - 0.5
+
+
+def test_a_wait_on_the_vehicle_clock_ends_on_time_at_a_speed_up():
+    """At 10x a poll of POLL_S wall s is half a vehicle second: the wait's end is found at the
+    clock's rate, not a poll late (the demo's lower layers took off 0.5-0.9 s after their waits)."""
+    import asyncio
+    import time
+
+    from couav.agent.autopilot import Telemetry
+    from couav.agent.flight import Flight
+    from couav.agent.params import AgentParams
+
+    class TenX:
+        def __init__(self):
+            self.wall0 = time.monotonic()
+
+        def telemetry(self):
+            return Telemetry(connected=True, vehicle_time_s=10.0 * (time.monotonic() - self.wall0))
+
+    ap = TenX()
+    flight = Flight(ap, params=lambda: AgentParams())
+    over = []
+    for seconds in (3.6, 1.2):
+        t0 = ap.telemetry().vehicle_time_s
+        asyncio.run(flight.sleep_vehicle(seconds))
+        over.append(ap.telemetry().vehicle_time_s - t0 - seconds)
+    assert all(0.0 <= o < 0.15 for o in over), over
