@@ -180,3 +180,14 @@ def test_a_lower_layer_waits_on_the_ground_and_reaches_its_altitude_with_the_hig
     )
     with pytest.raises(ValidationError, match="ground_s"):
         flown([-1.0, 0.0])
+
+
+def test_the_predictions_agent_rule_is_the_agents_own():
+    """couav.energy may not import the agent, so AgentRule restates its rules: the prediction
+    flies what the fleet flies only while the two agree."""
+    from couav.agent.flight import READY_LEAD_S
+    from couav.agent.params import AgentParams
+
+    rule = AgentRule()
+    assert rule.trajectory_lead_s == READY_LEAD_S
+    assert rule.arrive_radius_m == AgentParams().acceptance_radius_m
