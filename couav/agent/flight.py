@@ -85,6 +85,8 @@ class Flight:
         self.following = False  # a trajectory is being flown (ArduPilot follows it in GUIDED)
         self._readied: asyncio.Task | None = None  # holding a trajectory's first point (ready)
         self._upcoming: act.Trajectory | None = None  # the trajectory after the action under way
+        # the trajectory readied and the fences it was checked against (its start checks no more)
+        self._checked: tuple[act.Trajectory, list[Fence]] | None = None
         self.returning = 0  # land and RTL steps being flown: the autopilot was told to
 
     @property
@@ -204,7 +206,9 @@ class Flight:
             return
         if not tel.in_air or not tel.has_position or tel.home is None:
             return
-        c.check_target(action, tel.position, tel.home, self.params, fences=self.fences)
+        fences = self.fences
+        c.check_target(action, tel.position, tel.home, self.params, fences=fences)
+        self._checked = (action, fences)
         start = c.trajectory_frame(action, tel.home).point(
             *TimedPath(action.points, action.alt).at(0.0)[0]
         )
@@ -228,6 +232,7 @@ class Flight:
     async def _unfollow_ready(self) -> bool:
         """Stop streaming the readied point; whether the autopilot had been readied."""
         ready, self._readied = self._readied, None
+        self._checked = None
         if ready is None:
             return False
         ready.cancel()
@@ -407,7 +412,13 @@ class Flight:
         tel = self._flying("trajectory")
         home = tel.home
         frame = c.trajectory_frame(a, home)
-        c.check_target(a, tel.position, home, self.params, fences=self.fences)
+        checked, self._checked = self._checked, None
+        fences = self.fences
+        if checked is None or checked[0] != a or not _same(checked[1], fences):
+            # readied, it was checked while the fleet waited: here the check (30-45 ms for a
+            # demo's 740 rows on a quiet machine, 0.3-0.5 vehicle s at 10x) would come out of
+            # the start's lead, and the UAV begin behind its timeline
+            c.check_target(a, tel.position, home, self.params, fences=fences)
         path = TimedPath(a.points, a.alt)
         clock = ReferenceClock(a.tolerance_s or TRAJECTORY_TOLERANCE_S)
         sync = self.timeline_sync
@@ -536,3 +547,8 @@ class Flight:
             2.0 * dist / max(speed, MIN_SPEED_FOR_ETA) + 30.0,
             f"{what} to ({target.lat:.6f}, {target.lon:.6f})",
         )
+
+
+def _same(a: Sequence[Fence], b: Sequence[Fence]) -> bool:
+    """The same fences in force (the very objects: a parameter or task that changed made new)."""
+    return len(a) == len(b) and all(x is y for x, y in zip(a, b))

@@ -37,6 +37,13 @@ MAX_WINDOW = 64  # bounds the search cost; a sync every 64 stations at the least
 # at the trajectories' acceleration a, so the piecewise-linear route through them is off it by at
 # most a dt^2 / 8 along its path (1.0 cm at 0.9 m/s^2), two UAVs' distance by twice that
 PROFILE_DT_S = 0.3
+# where a UAV of a window flown in lockstep would crawl, it flies at the cruise floor instead
+# and stands the rest, this share of it before: tried in this order, the first that keeps the
+# fleet connected flies. After a window that ends standing, standing first (the two stands one,
+# the flight into the next window unbroken), else going first: the trajectories' corner
+# smoothing (~5 s wide) blurs short stands apart into crawls, which the vehicles fly slower still
+CRAWLERS_AFTER_STAND = (1.0, 0.5, 0.0)
+CRAWLERS_AFTER_MOTION = (0.0, 0.5, 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,12 +111,23 @@ def _schedule(st: np.ndarray, syncs: list[int], speed: float, t0: float = 0.0) -
     )
 
 
+def _first_reached(x: np.ndarray, t: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """When the non-decreasing samples ``x`` (at times ``t``) first reach each of ``at``."""
+    k = np.searchsorted(x, at, side="left").clip(1, len(x) - 1)
+    x0, x1 = x[k - 1], x[k]
+    f = np.where(x1 > x0, (at - x0) / np.where(x1 > x0, x1 - x0, 1.0), 1.0).clip(0, 1)
+    out = t[k - 1] + f * (t[k] - t[k - 1])
+    out[at <= x[0]] = t[0]
+    return out
+
+
 class _FlownAlone:
     """One UAV's stations flown alone at the nominal speed, timed as ``flyable`` flies them."""
 
     def __init__(self, path: np.ndarray, speed: float, limits: FlightLimits, targets) -> None:
         seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
         tp = np.concatenate([[0.0], np.cumsum(seg)]) / speed
+        self.speed = speed
         self.route = Route(np.column_stack([tp, path]))
         if tp[-1] <= 0.0:
             self.real = self.plan = np.zeros(1)
@@ -127,6 +145,33 @@ class _FlownAlone:
     def positions(self, t: np.ndarray) -> np.ndarray:
         return self.route.position(np.interp(t, self.real, self.plan))
 
+    def slowed(self, ta: float, tb: float, D: float, cruise_min: float) -> tuple[np.ndarray, ...]:
+        """The profile from its time ``ta`` to ``tb`` flown in ``D`` s instead: the times from 0
+        and the plan times of its samples. Slowed by a cruise (no sample faster than it, the
+        slower ones as they were) that fills ``D``, never below ``cruise_min``: what that leaves
+        of ``D`` is a stop at the end."""
+        inner = (self.real > ta) & (self.real < tb)
+        rt = np.concatenate([[ta], self.real[inner], [tb]])
+        pt = np.interp(rt, self.real, self.plan)
+        dt = np.diff(rt)
+        dx = np.diff(pt) * self.speed  # the path flown in each sample
+        s = dx / np.maximum(dt, 1e-12)
+
+        def seconds(v: float) -> np.ndarray:
+            return np.where(s > v, dx / v, dt)
+
+        lo, hi = min(cruise_min, float(s.max())), float(s.max())
+        if seconds(lo).sum() < D:
+            hi = lo
+        else:
+            for _ in range(40):  # the cruise that fills D, to 1e-12 of the speed range
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if seconds(mid).sum() < D else (mid, hi)
+        nt = np.concatenate([[0.0], np.cumsum(seconds(hi))])
+        if nt[-1] < D - 1e-9:  # a stop where no cruise fits
+            return np.append(nt, D), np.append(pt, pt[-1])
+        return nt * (D / nt[-1]), pt
+
 
 class _Profiled:
     """Each UAV's stations timed by its own motion (:class:`_FlownAlone`), and any window of
@@ -136,16 +181,20 @@ class _Profiled:
 
     def __init__(self, st: np.ndarray, speed: float, limits: FlightLimits, targets) -> None:
         self.st = st
+        self.cruise_min = limits.cruise_min_mps
         self.profiles = [_FlownAlone(st[:, j], speed, limits, targets) for j in range(st.shape[1])]
         self.times = np.column_stack([p.times for p in self.profiles])  # (K, m)
 
     def window(
-        self, a: int, b: int, t0: float = 0.0, lockstep: bool = False
+        self, a: int, b: int, t0: float = 0.0, lockstep: bool = False, crawlers: float | None = None
     ) -> tuple[float, list[np.ndarray], np.ndarray]:
         """The window's duration and each UAV's rows ``[t, x, y]`` from ``t0``. ``lockstep`` (a
         one-station window): every UAV at the same fraction of its step at every moment, the
-        slowest's (the plan's own formation, which the plan verified), instead of each its own.
-        Last, ``(b - a + 1, m)`` when each UAV is at each station."""
+        slowest's (the plan's own formation, which the plan verified), instead of each its own;
+        with ``crawlers``, a UAV whose step that would fly slower than ``cruise_min`` flies it at
+        that speed instead and stands the rest of the window, ``crawlers`` of it before (0: it
+        goes first and waits at the sync point, 1: waits first, 0.5: half and half, around the
+        formation's own moment). Last, ``(b - a + 1, m)`` when each UAV is at each station."""
         own = self.times[b] - self.times[a]
         D = float(own.max())
         grid = np.arange(0.0, D, PROFILE_DT_S)
@@ -158,9 +207,15 @@ class _Profiled:
             frac = np.concatenate([[0.0], (p - self.st[a, s]) @ step / (step @ step), [1.0]])
             t = np.concatenate([[0.0], grid, [D]])
             for j in range(self.st.shape[1]):
-                xy = self.st[a, j] + frac[:, None] * (self.st[b, j] - self.st[a, j])
-                rows.append(np.column_stack([t0 + t, xy]))
-            at[-1] = D
+                d = self.st[b, j] - self.st[a, j]
+                L = float(np.hypot(*d))
+                f = frac
+                if crawlers is not None and 0.0 < L < self.cruise_min * D:
+                    go = crawlers * (D - L / self.cruise_min)
+                    f = np.clip((t - go) * self.cruise_min / L, 0.0, 1.0)
+                    at[-1, j] = go + L / self.cruise_min - D  # there before the others
+                rows.append(np.column_stack([t0 + t, self.st[a, j] + f[:, None] * d]))
+            at[-1] += D
             return D, rows, t0 + at
         for j, prof in enumerate(self.profiles):
             if own[j] <= 0.0:
@@ -168,10 +223,11 @@ class _Profiled:
                 rows.append(np.array([[t0, *p], [t0 + D, *p]]))
                 at[1:, j] = D  # a UAV that does not move in the window is at all its stations
                 continue
-            k = D / own[j]  # the stretch: this UAV's profile seconds to the fleet's
-            tv = (self.times[a : b + 1, j] - self.times[a, j]) * k
+            nt, pt = prof.slowed(self.times[a, j], self.times[b, j], D, self.cruise_min)
+            tv = _first_reached(pt, nt, prof.route.times[a : b + 1])
+            tv[-1] = D  # at the sync point with the others (there since tv[-1] if it stops)
             at[:, j] = tv
-            pos = prof.positions(self.times[a, j] + grid / k)
+            pos = prof.route.position(np.interp(grid, nt, pt))
             t = np.concatenate([tv, grid])
             xy = np.vstack([self.st[a : b + 1, j], pos])
             order = np.argsort(t, kind="stable")
@@ -186,9 +242,15 @@ class _Profiled:
         parts: list[list[np.ndarray]] = [[] for _ in range(m)]
         at = [0.0]
         stations = np.zeros((len(self.st), m))
+        stood = False
         for a, b in zip(syncs[:-1], syncs[1:]):
-            lockstep = b == a + 1 and not connected(a, b)
-            D, rows, stations[a : b + 1] = self.window(a, b, at[-1], lockstep)
+            lockstep, crawlers = b == a + 1 and not connected(a, b), None
+            if lockstep:  # the first of these that keeps the fleet connected, else a crawl
+                order = CRAWLERS_AFTER_STAND if stood else CRAWLERS_AFTER_MOTION
+                crawlers = next((c for c in order if connected(a, b, c)), None)
+            # own timing ends standing where there is time to spare, lockstep never
+            stood = not lockstep or (crawlers is not None and crawlers < 1.0)
+            D, rows, stations[a : b + 1] = self.window(a, b, at[-1], lockstep, crawlers)
             for j in range(m):
                 parts[j].append(rows[j] if not parts[j] else rows[j][1:])
             at.append(at[-1] + D)
@@ -219,13 +281,15 @@ def flight_steps(
     K = len(st)
     profiled = None if limits is None else _Profiled(st, problem.speed, limits, problem.points)
 
-    def connected(a: int, b: int, own: bool = False) -> bool:  # stations a..b unsynchronised
-        if problem.n_uavs == 1 or (b <= a + 1 and not own):
+    def connected(a: int, b: int, own: bool = False, crawlers: float | None = None) -> bool:
+        """Stations a..b unsynchronised (or, with ``crawlers``, in lockstep but for those)."""
+        if problem.n_uavs == 1 or (b <= a + 1 and not own and crawlers is None):
             return True  # one step is the planned lockstep (or, with ``own``, flown so if cut)
         if profiled is None:
             trial = _schedule(st[a : b + 1], [0, b - a], problem.speed)
         else:
-            trial = TimedRoutes(tuple(Route(r) for r in profiled.window(a, b)[1]))
+            w = profiled.window(a, b, lockstep=crawlers is not None, crawlers=crawlers)
+            trial = TimedRoutes(tuple(Route(r) for r in w[1]))
         return connected_throughout(trial, problem.comm_range, problem.connectivity)
 
     syncs = [0]
@@ -252,7 +316,9 @@ def flight_steps(
         sched, at = instant, instant[0].times[syncs].tolist()
         stations = np.column_stack([r.times for r in instant])
     else:
-        sched, at, stations = profiled.schedule(syncs, lambda a, b: connected(a, b, own=True))
+        sched, at, stations = profiled.schedule(
+            syncs, lambda a, b, c=None: connected(a, b, own=c is None, crawlers=c)
+        )
     wps = tuple(np.array(r.waypoints) for r in _schedule(st, list(range(K)), problem.speed))
     return FlightSteps(
         wps,

@@ -70,6 +70,10 @@ class FlightLimits:
     # the fastest a UAV behind its schedule may fly to catch up (within the vehicle's limit);
     # None: never faster than the plan, so that a lag is never made up
     speed_max_mps: float | None = None
+    # the slowest cruise a schedule timed by the vehicles (couav.plan.handoff) asks of a UAV that
+    # has time to spare before a sync point; it stops there for the rest. Slower, the vehicles
+    # crawl below it (0.16-0.26 m/s flown where 0.35 m/s was planned: a hover)
+    cruise_min_mps: float = 1.0
 
     def __post_init__(self) -> None:
         problems: list[Problem] = []
@@ -92,6 +96,9 @@ class FlightLimits:
             number_or_problem(
                 self.speed_max_mps, "speed_max_mps", problems, lo=0, lo_open=True, hi=100
             )
+        number_or_problem(
+            self.cruise_min_mps, "cruise_min_mps", problems, lo=0, lo_open=True, hi=100
+        )
         if problems:
             raise ValidationError(problems)
 

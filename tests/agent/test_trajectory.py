@@ -240,6 +240,48 @@ def test_a_take_off_readies_the_trajectory_after_it_while_it_climbs(monkeypatch)
     asyncio.run(asyncio.wait_for(fly(), 30))
 
 
+def test_a_readied_trajectory_is_checked_once_before_its_start(monkeypatch):
+    """The fence check of a trajectory's rows (tens of ms, vehicle seconds at 10x) is done when
+    it is readied, not again at its start, where it would come out of the start's lead; a
+    trajectory readied under other fences than those in force at its start is checked again."""
+    _fast_polls(monkeypatch)
+    import asyncio
+
+    from couav.agent import commands
+    from couav.agent import flight as flight_mod
+    from couav.agent.fence import Fence
+    from couav.agent.params import AgentParams
+    from couav.transport.actions import Takeoff, Trajectory
+    from couav.transport.schemas import Geofence
+
+    checked = []
+    real = commands.check_target
+
+    def counting(action, *args, **kw):
+        checked.append(action.kind)
+        return real(action, *args, **kw)
+
+    monkeypatch.setattr(flight_mod.c, "check_target", counting)
+
+    async def fly(fences_change: bool):
+        ap = _Climbing()
+        fences = [[]]
+        flight = flight_mod.Flight(ap, params=lambda: AgentParams(), fences=lambda: fences[0])
+        a = Trajectory(points=((0, 0, 0), (4, 16, 0)), alt=10)
+        flight.expect(a)
+        await flight.perform(Takeoff(alt=10))
+        if fences_change:  # a fence set meanwhile (a 20 m circle: the trajectory stays inside)
+            spec = Geofence(shape="circle", lat=ap.home.lat, lon=ap.home.lon, radius_m=20,
+                            ceiling_m=30)  # fmt: skip
+            fences[0] = [Fence.from_spec(spec)]
+        checked.clear()
+        await flight.perform(Trajectory(points=((0, 0, 0), (4, 16, 0)), alt=10))
+        return list(checked)
+
+    assert asyncio.run(asyncio.wait_for(fly(False), 30)) == []
+    assert asyncio.run(asyncio.wait_for(fly(True), 30)) == ["trajectory"]
+
+
 def test_a_readied_trajectory_that_does_not_come_is_undone_by_the_next_action(monkeypatch):
     _fast_polls(monkeypatch)
     import asyncio

@@ -143,6 +143,8 @@ def test_bad_limits_are_refused_naming_them():
         FlightLimits(1.0, max_deviation_m=1.0, target_deviation_m=2.0)
     with pytest.raises(ValidationError, match="speed_max_mps"):
         FlightLimits(1.0, speed_max_mps=0.0)
+    with pytest.raises(ValidationError, match="cruise_min_mps"):
+        FlightLimits(1.0, cruise_min_mps=0.0)
 
 
 def test_the_formation_costs_beyond_each_route_alone():
@@ -225,3 +227,36 @@ def test_a_schedule_timed_by_the_vehicles_is_flown_as_planned(demo_plan, demo_li
     assert old.duration_s >= 1.2 * with_return(instant.routes, starts, 4.0).duration_s
     assert tj.lag_s_max < 0.3 * old.lag_s_max
     assert check_connectivity(tj.routes, pr.comm_range) == []
+
+
+def test_a_uav_with_time_to_spare_cruises_to_its_sync_point_and_waits_there():
+    """A UAV whose leg is short beside another's long one in the same sync window flies it at
+    ``cruise_min_mps`` or faster and stands at the sync point for the rest, instead of crawling
+    the whole window (the vehicles fly a crawl slower still, under a hover's 0.3 m/s)."""
+    pr = PlanningProblem(
+        points=np.array([[40.0, 0.0], [0.0, 8.0]]),
+        n_uavs=2,
+        comm_range=100.0,
+        return_to_depot=False,
+        starts=np.array([[0.0, 0.0], [0.0, 3.0]]),
+        speed=4.0,
+    )
+    routes = TimedRoutes(
+        (Route(np.array([[0, 0, 0], [10, 40, 0]])), Route(np.array([[0, 0, 3], [10, 0, 8]])))
+    )
+
+    def short_leg(cruise_min):
+        lim = FlightLimits(0.9, 2.5, target_deviation_m=1.5, cruise_min_mps=cruise_min)
+        fs = flight_steps(pr, routes, lim)
+        assert fs.sync_points == (0, 1)
+        r = fs.routes[1]
+        dt = np.diff(r.times)
+        v = np.linalg.norm(np.diff(r.xy, axis=0), axis=1) / np.maximum(dt, 1e-12)
+        assert np.allclose(r.position(np.array(fs.sync_times_s)), [[0, 3], [0, 8]])
+        return dt[(v > 0.3) & (v < 0.9)].sum(), dt[v <= 0.3].sum(), v.max()
+
+    crawl, still, fastest = short_leg(1.0)
+    assert crawl < 3.0 and still > 9.0  # 5 m: the ramps, then the wait at the sync point
+    assert fastest == pytest.approx(1.0, abs=0.01)
+    crawl, still, fastest = short_leg(0.05)  # a floor that lets it crawl: the whole window
+    assert crawl > 12.0 and fastest < 0.35
