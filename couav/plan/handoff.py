@@ -16,9 +16,18 @@ a vehicle turned instantly: a schedule no multirotor flies, so
 corners (1.29-1.39 x that schedule on the demo's plans). With
 ``FlightLimits``, with the vehicle's own motion: each UAV's stations flown
 alone as ``flyable`` flies them (its acceleration, its corners rounded,
-closer on targets), stretched in time so that all reach the sync point
-together (the slowest unstretched). That schedule is one the vehicles can
-fly; the connectivity check runs on it, sampled densely (``PROFILE_DT_S``).
+closer on targets), slowed so that all reach the sync point together (the
+slowest as it is). That schedule is one the vehicles can fly; the
+connectivity check runs on it, sampled densely (``PROFILE_DT_S``).
+
+A UAV's slack in a window is not spread as a crawl: it flies a cruise that
+fills the window (its corners as slow as they were), no slower than
+``FlightLimits.cruise_min_mps``, and stands at the sync point for what that
+leaves. Stretched uniformly, a short leg beside a long one was flown at
+0.3-0.4 m/s for seconds, which the vehicles flew at 0.13-0.26 m/s: a hover
+that no plan asked. A one-station window whose own timings cut the
+fleet is flown in lockstep, but a UAV that would crawl there cruises and stands
+too, where the fleet stays connected so (``CRAWLERS_AFTER_STAND``).
 """
 
 from __future__ import annotations
