@@ -14,11 +14,20 @@ What makes it robust:
   The task's policy decides: ``abort`` makes every waiter raise :class:`StepAborted`
   (the runner then holds the UAV), ``continue`` drops the member from every later
   barrier and reports it through ``on_member_lost``.
+- **A late joiner** (an agent whose task starts after the others have arrived) missed
+  their arrivals, published before its subscription existed. At its first barrier an
+  agent therefore asks at once, as it arrives (a Zenoh query on
+  ``couav/sync/<task>/<k>/*``, answered by every member's queryable that has arrived
+  at ``k``): it is released one round trip after the others, who release on the
+  arrival the query carries (or on its put). Only the first barrier needs it: a member
+  arriving at a later step was released from the one before by our own arrival, which
+  came after our subscription's declaration on the same path, so our subscription was
+  known to it before it announced; and a member that announced before our query reached
+  it answers the query. (A query whose route is not yet known, in a session that is
+  just opening, gets no reply at once: the resync below is the fallback.)
 - **Lost or early announcements**: arrivals of future steps are kept; while waiting,
-  an agent asks (a Zenoh query on ``couav/sync/<task>/<k>/*``) every member's
-  queryable for its arrival at ``k`` every ``resync_s``, so a sample published before
-  its subscription existed is not lost, and the query itself carries the asker's own
-  arrival.
+  an agent asks the same query every ``resync_s``, so a lost sample is not lost for
+  good, and the query itself carries the asker's own arrival.
 - **Duplicates and late announcements** are idempotent: an arrival is a set member.
 - **A restarted agent** comes back with a new ``incarnation``: its earlier run (and its
   place in the task) is gone, so an arrival with a different incarnation than the one
@@ -156,6 +165,7 @@ class StepBarrier:
         self._started_at = 0.0
         self._waiting: int | None = None  # the step being waited at, if any
         self._known_at: float | None = None
+        self._first_arrival = True
         # Arrivals are counted on Zenoh's threads under this lock and the event loop is woken
         # only when the awaited barrier completes (or a member is lost): with N agents each
         # sees N arrivals per step, and a loop wake-up per arrival costs more than the count.
@@ -418,6 +428,15 @@ class StepBarrier:
         self.bus.put(keys.sync(self.task_id, step, self.uav_id), self._arrival(step), express=True)
         deadline = None if timeout is None else arrived_at + timeout
         next_query = arrived_at + self.resync_s
+        if self._first_arrival:
+            # Arrivals published before our subscription reached their publisher are missed,
+            # and only this first barrier can have such (see the module docstring): ask now,
+            # a round trip, not at the first resync.
+            self._first_arrival = False
+            with self._lock:
+                missed = bool(self.missing(step))
+            if missed:
+                asyncio.ensure_future(self._catch_up(step))
         while True:
             # The wake-up is armed before the state is checked: a wake-up that runs after the
             # check resolves this future, one that ran before it is seen by the check.

@@ -219,20 +219,29 @@ def test_duplicate_late_foreign_and_restarted_announcements(swarm):
     assert line.startswith("aborted t 1") and "b restarted" in line
 
 
-def test_an_agent_that_joins_late_catches_up_and_a_finished_member_may_leave(swarm):
-    swarm.start("a")
-    swarm.start("b")
+def test_a_late_joiner_is_released_within_a_round_trip_and_a_finished_member_may_leave(swarm):
+    for u in ("a", "b", "c"):
+        swarm.start(u)
     swarm.ready()
     swarm.join("t", ["a", "b", "c"], steps=1, who=["a", "b"])
     swarm.arrive("a", "t", 0)
     swarm.arrive("b", "t", 0)
-    time.sleep(0.5)
-    # c starts only now: the arrivals were published before it listened; it asks for them.
-    swarm.start("c").expect("ready", 20)
+    time.sleep(0.3)
+    # c's task starts only now: a's and b's arrivals went out before it listened. It asks for
+    # them as it arrives, so it is released a round trip after the others (who hear c's own
+    # arrival), not at its first periodic resync (resync_s, 0.25 s: the demo's 2.5 vehicle s).
     swarm.join("t", ["a", "b", "c"], steps=1, who=["c"])
     swarm.arrive("c", "t", 0)
-    for u in ("a", "b", "c"):
-        _released(swarm.result(u, "t", 0))
+    got = {u: _released(swarm.result(u, "t", 0)) for u in ("a", "b", "c")}
+    c_arrived, c_released = got["c"]
+    assert c_arrived - max(got["a"][0], got["b"][0]) >= 0.3  # c really was late
+    releases = [rel for _, rel in got.values()]
+    # 0.1 s: a few round trips' slack on a loaded 2-core machine (measured 3-8 ms), well under
+    # the resync's 0.25 s that a release found only by the periodic query cannot beat
+    assert c_released - c_arrived < 0.1, f"c waited {c_released - c_arrived:.3f} s"
+    assert max(releases) - min(releases) < 0.1, (
+        f"releases {max(releases) - min(releases):.3f} s apart"
+    )
     # c finishes its whole task and exits: that is not a death for a and b.
     swarm.send("c", op="finish", task="t")
     swarm.children["c"].expect("finished t", 5)
