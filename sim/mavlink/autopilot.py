@@ -206,6 +206,11 @@ class Offboard(Behaviour):
     LOOKAHEAD_S = 2.0
     EXTRAPOLATE_S = 5.0  # vehicle s a moving setpoint is carried on without a new one
 
+    def __init__(self) -> None:
+        # the position commanded now (records' tx, ty, tz): a moving setpoint carried on; None
+        # for a velocity setpoint
+        self.target: np.ndarray | None = None
+
     def start(self, ap):
         self.update(ap, 0.0)
 
@@ -220,6 +225,7 @@ class Offboard(Behaviour):
                 # speed-up of K a setpoint stream K times sparser in vehicle time stays smooth)
                 ahead = min(max(ap.t - ap.offboard_setpoint_t, 0.0), self.EXTRAPOLATE_S)
                 vec = vec + velocity * ahead
+            self.target = vec
             ap.body.goto(
                 vec,
                 speed_h=ap.p("MPC_XY_VEL_MAX"),
@@ -228,6 +234,7 @@ class Offboard(Behaviour):
                 velocity=velocity,
             )
         else:
+            self.target = None
             p = ap.pos
             vh = float(np.hypot(vec[0], vec[1]))
             # far enough ahead that the position controller is speed-limited, not slowing down to
