@@ -459,17 +459,21 @@ class Flight:
                 here = np.array(frame.to_enu(tel.lat, tel.lon, tel.alt), float)
                 if vt >= vt_start:
                     dt = vt - max(last_vt or vt_start, vt_start)
-                    # the lag low-passed over LAG_SMOOTH_S: a telemetry hiccup is no reason to
-                    # slow the fleet, a UAV really behind stays behind
-                    raw = path.lag_s(clock.s, here)
-                    keep = math.exp(-dt / LAG_SMOOTH_S) if dt > 0 else 1.0
-                    own = keep * own + (1.0 - keep) * raw
-                    worst = max(worst, abs(raw))
                     clock.advance(dt, [own])
                     if sync is not None:  # never ahead of the slowest member's reference
                         bound = sync.bound(vt)
                         if bound is not None:
                             clock.hold_to(bound, vt - vt_start)
+                    # the position against the reference at its own stamp: taken before the
+                    # advance it met the previous stamp's, a position period early (a vehicle
+                    # second at 10x: every UAV read a second ahead, and a second behind read 0).
+                    # Low-passed over LAG_SMOOTH_S: a telemetry hiccup is no reason to slow the
+                    # fleet, a UAV really behind stays behind
+                    raw = path.lag_s(clock.s, here)
+                    keep = math.exp(-dt / LAG_SMOOTH_S) if dt > 0 else 1.0
+                    own = keep * own + (1.0 - keep) * raw
+                    worst = max(worst, abs(raw))
+                    if sync is not None:
                         sync.publish(own, clock.s, vt)
                 last_vt = vt
                 # the setpoint is aimed at the vehicle's now, not at the position's time: it takes

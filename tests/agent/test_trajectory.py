@@ -151,6 +151,71 @@ def test_each_setpoint_is_aimed_at_the_vehicles_now_not_at_the_positions_time(mo
             assert e == pytest.approx(4.0 * (s + ahead), abs=0.05), (age, s, e)
 
 
+class PublishedLags:
+    """A trajectory's soft sync alone (no other member: nothing bounds it) that keeps every
+    (lag, reference, vehicle time) its member publishes."""
+
+    skew_s = 0.0
+
+    def __init__(self):
+        self.published = []
+
+    def bound(self, vt):
+        return None
+
+    def publish(self, lag_s, s, vt):
+        self.published.append((lag_s, s, round(vt, 6)))
+
+
+def test_a_uav_on_its_timeline_reads_no_lag_when_positions_come_a_second_apart(monkeypatch):
+    """At 10x a position comes once a vehicle second: each is measured against the reference at its
+    own stamp. Measured against the previous stamp's, every UAV of the 20-UAV demo read a second
+    ahead (median -1.02 s published, +0.13 s by the simulator's own positions)."""
+    _fast_polls(monkeypatch)
+    import asyncio
+
+    from couav.agent.autopilot import Telemetry
+    from couav.agent.flight import Flight
+    from couav.agent.params import AgentParams
+    from couav.geo import GeoPoint, LocalFrame
+    from couav.transport.actions import Trajectory
+
+    home = GeoPoint(47.397742, 8.545594, 488.0)
+    frame = LocalFrame(home)
+
+    class OnTime:
+        """Exactly on the timeline (east at 4 m/s from its first stamp), reported once a vehicle
+        second and looked at every 0.25 vehicle s."""
+
+        def __init__(self):
+            self.now, self.t0 = 100.0, None
+
+        def telemetry(self):
+            self.now += 0.25
+            stamp = float(np.floor(self.now))
+            self.t0 = stamp if self.t0 is None else self.t0
+            p = frame.point(min(4.0 * (stamp - self.t0), 32.0), 0.0, 10.0)
+            return Telemetry(
+                connected=True, vehicle_time_s=self.now, stamp_s=stamp, lat=p.lat, lon=p.lon,
+                alt=p.alt, rel_alt=10.0, armed=True, in_air=True, mode="OFFBOARD", gps_ok=True,
+                home=home,
+            )  # fmt: skip
+
+        async def follow(self, point, velocity_enu):
+            pass
+
+        async def stop_following(self):
+            pass
+
+    flight = Flight(OnTime(), params=lambda: AgentParams())
+    flight.timeline_sync = sync = PublishedLags()
+    a = Trajectory(points=((0, 0, 0), (8, 32, 0)), alt=10, lead_s=0.0)
+    asyncio.run(asyncio.wait_for(flight._do_trajectory(a), 30))
+    assert len(sync.published) > 10
+    assert max(abs(lag) for lag, _, _ in sync.published) < 0.05, sync.published
+    assert flight.last_trajectory["timeline_error_s_max"] < 0.05
+
+
 class _Climbing:
     """An autopilot that takes off at 2.5 m/s (0.25 vehicle s per look) and follows setpoints:
     records what it was told, and when."""

@@ -550,3 +550,98 @@ def test_offboard_moving_setpoint_is_tracked_with_its_velocity():
         assert ap.mode == FlightMode.OFFBOARD
     assert abs(lags[True]) < 0.5  # on its timeline
     assert lags[False] > 5.0  # the square-root law's lag at 4 m/s
+
+
+def _agent_on_the_offboard_rule(monkeypatch, ahead_max_s):
+    """The agent's trajectory flight (couav.agent.flight) on this autopilot's Offboard rule, as
+    the 20-UAV demo flies at 10x and without MAVLink: a look at the telemetry every half vehicle
+    second, a position once a vehicle second, each setpoint taking effect 0.2 vehicle s after it
+    was sent. Returns the lags the agent published and the true ones (the vehicle's own position
+    at the same stamps, against the same references)."""
+    import asyncio
+
+    from couav.agent import flight as fl
+    from couav.agent.autopilot import Telemetry
+    from couav.agent.params import AgentParams
+    from couav.agent.trajectory import TimedPath
+    from couav.transport.actions import Trajectory
+    from tests.agent.test_trajectory import PublishedLags
+
+    monkeypatch.setattr(fl, "POLL_S", 0.0)  # the vehicle's clock moves per look
+    monkeypatch.setattr(fl, "SETPOINT_AHEAD_MAX_S", ahead_max_s)
+    ap, _ = _autopilot()
+    wall = [0.0]
+    ap.wall = lambda: wall[0]
+    frame = LocalFrame(_Cfg.home)
+    home = frame.point(*ap.home_local)
+    up = ap.home_local + np.array([0.0, 0.0, 10.0])
+
+    def step():
+        wall[0] += 0.002  # MAVSDK's resend keeps the setpoint current on the wall clock
+        ap.step(0.02)
+
+    ap.set_offboard_setpoint("position", up)
+    ap.set_mode(FlightMode.OFFBOARD)
+    ap.arm()
+    for _ in range(400):
+        ap.set_offboard_setpoint("position", up)
+        step()
+
+    class Link:
+        def __init__(self):
+            self.sent, self.due, self.setpoint = None, None, (up, None)
+            self.fix, self.next_fix, self.history = (ap.t, ap.pos.copy()), ap.t + 0.7, {}
+
+        def telemetry(self):
+            for _ in range(25):  # half a vehicle second
+                if self.sent is not None and ap.t >= self.due - 1e-9:
+                    self.setpoint, self.sent = self.sent, None
+                ap.set_offboard_setpoint("position", *self.setpoint)
+                step()
+                if ap.t >= self.next_fix - 1e-9:
+                    self.fix, self.next_fix = (round(ap.t, 6), ap.pos.copy()), self.next_fix + 1.0
+                    self.history[self.fix[0]] = self.fix[1]
+            stamp, pos = self.fix
+            p = frame.point(*pos)
+            return Telemetry(
+                connected=True, vehicle_time_s=ap.t, stamp_s=stamp, lat=p.lat, lon=p.lon,
+                alt=p.alt, rel_alt=float(pos[2] - ap.home_local[2]), armed=True, in_air=True,
+                mode="OFFBOARD", gps_ok=True, home=home,
+            )  # fmt: skip
+
+        async def follow(self, point, velocity_enu):
+            e, n, u = frame.to_enu(point.lat, point.lon, point.alt)
+            self.sent = (np.array([e, n, u]), np.asarray(velocity_enu, float))
+            self.due = ap.t + 0.2
+
+        async def stop_following(self):
+            pass
+
+    link = Link()
+    flight = fl.Flight(link, params=lambda: AgentParams())
+    flight.timeline_sync = sync = PublishedLags()
+    start = ap.home_local[:2]
+    a = Trajectory(points=((0, *start), (40, start[0] + 160.0, start[1])), alt=10, lead_s=0.0)
+    asyncio.run(asyncio.wait_for(flight._do_trajectory(a), 60))
+    assert ap.mode == FlightMode.OFFBOARD
+    path = TimedPath(a.points, a.alt + ap.home_local[2])
+    published, true = [], []
+    for lag, s, vt in sync.published:
+        if 20.0 < s < 36.0 and vt in link.history:  # on the move, settled; one row per position
+            published.append(lag)
+            true.append(path.lag_s(s, link.history[vt]))
+    assert len(true) >= 10
+    return float(np.median(published)), float(np.median(true))
+
+
+def test_the_agents_aim_and_the_offboard_carry_on_compensate_different_delays(monkeypatch):
+    """The setpoint aimed ahead by its telemetry's age and this autopilot carrying a moving
+    setpoint on from its arrival do not count one delay twice: flown so, the vehicle trails its
+    timeline by about the setpoint's delivery (0.2 s), not ahead of it; aimed at the position's
+    stamp instead, it trails by that age as well. And the agent reads its lag as it truly is (it
+    read a position period ahead at 10x: -1.02 s published against +0.13 s true, 20-UAV demo)."""
+    published, true = _agent_on_the_offboard_rule(monkeypatch, ahead_max_s=1.0)
+    assert 0.0 <= true < 0.35, true
+    assert published == pytest.approx(true, abs=0.1)
+    _, unaimed = _agent_on_the_offboard_rule(monkeypatch, ahead_max_s=0.0)
+    assert unaimed > true + 0.2, (unaimed, true)
