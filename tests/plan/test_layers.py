@@ -49,13 +49,13 @@ def test_conflicts_hold_every_pair_a_dense_sampling_finds():
     pos = routes.positions(ts)
     w = int(round(SLACK_S / 0.05))
     m = len(rows)
-    closest = np.full((m, m), np.inf)
+    closest2 = np.full((m, m), np.inf)  # squared: the root once, at the end
     for s in range(-w, w + 1):
         a = pos[max(0, s) : len(ts) + min(0, s)]
         b = pos[max(0, -s) : len(ts) - max(0, s)]
-        d = np.linalg.norm(a[:, :, None] - b[:, None, :], axis=3).min(axis=0)
-        closest = np.minimum(closest, d)
-    closest = np.minimum(closest, closest.T)
+        d2 = np.einsum("tijk,tijk->tij", *(2 * [a[:, :, None] - b[:, None, :]])).min(axis=0)
+        closest2 = np.minimum(closest2, d2)
+    closest = np.sqrt(np.minimum(closest2, closest2.T))
     np.fill_diagonal(closest, np.inf)
     assert (closest < BAND_M).sum() > 4  # the case has conflicts to find
     assert got[closest < BAND_M].all()
