@@ -342,8 +342,8 @@ class MavsdkAutopilot(Autopilot):
         # read right after the start is the mode before it, not PX4 falling back
         self._offboard_started = -math.inf
         self._offboard_seen = False
-        self._local_offset: np.ndarray | None = None
-        self._rest_offset: np.ndarray | None = None  # the same, taken on the ground (takeoff())
+        self._local_origin: GeoPoint | None = None  # PX4's local frame's origin (follow())
+        self._rest_origin: GeoPoint | None = None  # the same, taken on the ground (takeoff())
         self._pool = concurrent.futures.ThreadPoolExecutor(
             command_threads, thread_name_prefix="mavsdk-cmd"
         )
@@ -389,8 +389,8 @@ class MavsdkAutopilot(Autopilot):
         self._geofence = Geofence(system)
         self._direct = MavlinkDirect(system)
         self._offboard = Offboard(system)
-        self._local_offset = None  # the EKF origin in home's ENU frame (m), found by follow()
-        self._rest_offset = None
+        self._local_origin = None  # the EKF origin, found by follow()
+        self._rest_origin = None
         self._position_stamp = None
         h = system.subscribe_is_connected(lambda connected, _ud: self._on_link(bool(connected)))
         self._subs.append((system.unsubscribe_is_connected, h))
@@ -852,7 +852,7 @@ class MavsdkAutopilot(Autopilot):
     async def takeoff(self, rel_alt: float) -> None:
         tel = self.telemetry()
         if not tel.in_air and tel.home is not None and tel.has_position:
-            self._rest_offset = self._frame_offset(tel)  # at rest: follow()'s frame offset
+            self._rest_origin = self._frame_origin(tel)  # at rest: follow()'s frame
         if self._apm is not None:  # ArduCopter takes off only in GUIDED: switch first
             await self._call("takeoff", self._apm.set_mode, ardupilot.GUIDED, "takeoff")
             await self._call("takeoff", self._apm.takeoff, float(rel_alt))
@@ -880,16 +880,13 @@ class MavsdkAutopilot(Autopilot):
         tel = self.telemetry()
         if tel.home is None or not tel.has_position:
             raise AutopilotError("follow refused: no home or position yet")
-        frame = LocalFrame(tel.home)
-        if self._local_offset is None:
+        if self._local_origin is None:
             # taken on the ground before the take-off where there is one: a snapshot while the
             # UAV climbs pairs two messages of different times (1.3 m low at 2.5 m/s)
-            self._local_offset = (
-                self._rest_offset if self._rest_offset is not None else self._frame_offset(tel)
+            self._local_origin = (
+                self._rest_origin if self._rest_origin is not None else self._frame_origin(tel)
             )
-        e, n, u = (
-            np.array(frame.to_enu(point.lat, point.lon, point.alt), float) - self._local_offset
-        )
+        e, n, u = LocalFrame(self._local_origin).to_enu(point.lat, point.lon, point.alt)
         ve, vn, vu = (float(c) for c in velocity_enu)
         yaw = math.degrees(math.atan2(ve, vn)) if math.hypot(ve, vn) > 0.5 else tel.heading
         setpoint = (
@@ -933,12 +930,17 @@ class MavsdkAutopilot(Autopilot):
                         break
             self._following = True
 
-    def _frame_offset(self, tel: Telemetry) -> np.ndarray:
-        """PX4's local frame starts at its EKF origin, not at home: the offset between the two
-        is where the global position and the local one disagree (one snapshot)."""
-        here = np.array(LocalFrame(tel.home).to_enu(tel.lat, tel.lon, tel.alt), float)
+    def _frame_origin(self, tel: Telemetry) -> GeoPoint:
+        """PX4's local frame starts at its EKF origin, not at home: the origin is the global
+        position less the local one (one snapshot). Kept as a point, not as an offset from home:
+        PX4 moves home at arming, and HOME_POSITION comes every 2 vehicle s, so the home heard at
+        the take-off was the one before; an offset taken against it and applied against the next
+        put every setpoint the home's move off (the 20-UAV demo: one UAV 1.5 m off its whole
+        trajectory, then 300 s hovering short of its end)."""
+        frame = LocalFrame(tel.home)
+        here = np.array(frame.to_enu(tel.lat, tel.lon, tel.alt), float)
         ned = self._telemetry.position_velocity_ned().position
-        return here - np.array([ned.east_m, ned.north_m, -ned.down_m])
+        return frame.point(*(here - np.array([ned.east_m, ned.north_m, -ned.down_m])))
 
     def _start_offboard(self, setpoint) -> None:
         """The setpoint again, then the switch, in one worker call: MAVSDK drops its setpoint
@@ -949,7 +951,7 @@ class MavsdkAutopilot(Autopilot):
         self._offboard.start()
 
     async def stop_following(self) -> None:
-        self._local_offset = None
+        self._local_origin = None
         if self._following:
             self._following = False
             try:

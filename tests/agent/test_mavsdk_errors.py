@@ -37,3 +37,42 @@ def test_a_denied_command_is_a_refusal_with_its_reason_and_a_timeout_a_lost_link
     e = ap._action_error("arm", ActionResult.COMMAND_DENIED)
     assert isinstance(e, CommandDenied) and "Arming denied: GPS" in str(e)
     assert isinstance(ap._action_error("takeoff", ActionResult.TIMEOUT), LinkLost)
+
+
+def test_the_offboard_frame_is_pinned_at_the_ekf_origin_not_at_a_home_that_moves():
+    """PX4 moves home at arming and tells it every 2 vehicle s: the frame taken at the take-off
+    (against the home before) must still put follow()'s points where they are after the new home
+    is heard. Taken as an offset from home, a UAV of the 20-UAV demo flew its trajectory 1.5 m
+    off, then hovered 300 s short of its end."""
+    import asyncio
+    from types import SimpleNamespace as NS
+
+    import numpy as np
+
+    from couav.agent.autopilot import Telemetry
+    from couav.geo import GeoPoint, LocalFrame
+
+    boot_home = GeoPoint(47.397742, 8.545594, 488.0)
+    origin = LocalFrame(boot_home).point(3.0, -2.0, 0.4)  # the EKF origin, where it stands
+    armed_home = LocalFrame(boot_home).point(1.2, -0.7, 0.3)  # the estimate when it armed
+    ap = MavsdkAutopilot("udpin://127.0.0.1:1")  # never connected: calls go to the fakes below
+    sent = []
+    ap._telemetry = NS(position_velocity_ned=lambda: NS(position=NS(north_m=0, east_m=0, down_m=0)))
+    ap._action = NS(set_takeoff_altitude=lambda alt: None, takeoff=lambda: None)
+    ap._offboard = NS(set_position_velocity_ned=lambda p, v: sent.append(p), start=lambda: None)
+
+    async def call(what, fn, *args):
+        return fn(*args)
+
+    ap._call = call
+    home = [boot_home]
+    ap.telemetry = lambda: Telemetry(
+        connected=True, lat=origin.lat, lon=origin.lon, alt=origin.alt, home=home[0],
+        gps_ok=True, armed=True, in_air=home[0] is armed_home, mode="OFFBOARD",
+    )  # fmt: skip
+    asyncio.run(ap.takeoff(10.0))  # on the ground, the boot home still heard
+    home[0] = armed_home  # then HOME_POSITION tells the one set at arming
+    target = LocalFrame(origin).point(10.0, 20.0, 5.0)  # 10 m east, 20 m north, 5 m up of it
+    asyncio.run(ap.follow(target, (0.0, 0.0, 0.0)))
+    p = sent[-1]
+    assert np.allclose([p.east_m, p.north_m, -p.down_m], [10.0, 20.0, 5.0], atol=0.01), p
