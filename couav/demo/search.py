@@ -71,6 +71,11 @@ AUTOPILOTS = ("px4", "ardupilot")  # the simulator's personalities (couav sim --
 HOST_AGENTS_ABOVE = 4
 """Fleets larger than this fly with their agents hosted in one process (``couav agent --id
 uav1,uav2,...``); up to it (the default demo, the tests) each agent is its own process."""
+HOSTED_TARGET_DEVIATION_M = 1.0
+"""Above ``HOST_AGENTS_ABOVE``, the most a rounded corner on a target passes from it: half the
+visit radius left for the flight. At ``DemoOptions.target_deviation`` (1.5 m) the 20-UAV demo at
+1x missed a target on two seeds of five (3 and 5): the trajectories passed them at 1.58 m, the
+tracks at 2.05 and 2.18 m."""
 REPLANS = 2
 """Plans at a shorter horizontal range tried where the layers cost the links (``_plan_task``)."""
 
@@ -519,7 +524,11 @@ def _lay_out(opts: DemoOptions, problem: PlanningProblem, vt) -> _Laid:
         limits = FlightLimits(
             TRAJECTORY_ACCEL_SHARE * vt.limits.accel_h_mps2,
             max_deviation_m=opts.corner_deviation,
-            target_deviation_m=min(opts.target_deviation, opts.corner_deviation),
+            target_deviation_m=min(
+                opts.target_deviation,
+                opts.corner_deviation,
+                HOSTED_TARGET_DEVIATION_M if opts.uavs > HOST_AGENTS_ABOVE else math.inf,
+            ),
             speed_max_mps=None
             if opts.catch_up_speed is None
             else min(opts.catch_up_speed, vt.limits.max_speed_h_mps),
