@@ -150,7 +150,11 @@ def _task(actions, uav_ids, starts, origin: GeoPoint, name, policy, geofence) ->
     return validate_task(task)
 
 
-MEET_S = 2.0  # s on the ground before a fleet's meeting there is announced (task_from_trajectories)
+# s on the ground before a fleet's meeting there is announced (task_from_trajectories). None
+# needed: a member whose task began after the others announced asks for their arrivals as it
+# arrives (the barrier's first-barrier query: one round trip). It was 2 s while it caught up only
+# at its first resync (0.25 wall s: 2.5 vehicle s at 10x that the others then waited for it).
+MEET_S = 0.0
 
 
 def task_from_trajectories(
@@ -205,9 +209,7 @@ def task_from_trajectories(
         if staggered:
             # on the ground together first (a barrier there costs no hover): each agent's task
             # starts when it reaches it (0.9 s apart on the demo), and each wait counts from there.
-            # Announced MEET_S after the task began: an agent whose task began last listens for
-            # the others' arrivals only from then, and one it missed it asks for a resync later
-            # (0.25 wall s: 2.5 vehicle s at 10x that the others then hovered, waiting for it)
+            # Announced MEET_S after the task began (see MEET_S)
             actions.append(TaskHold(uav=uav, step=0, sync=True, hold_s=MEET_S))
             wait = (top - alt) / climb_speed_mps
             if wait > 0:
