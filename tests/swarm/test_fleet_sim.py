@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import signal
 from pathlib import Path
 
@@ -414,10 +415,21 @@ def test_command_line_fleet_status_cmd_and_task_run(world, tmp_path):
     assert all(not s.in_air for s in _statuses(world).values())
 
     # the three UAVs each fly a timed trajectory (from their own homes, all starting together
-    # after the take-off's barrier): through the command line, as any task
-    path = [[0, 0, 0], [4, 2, 0], [8, 8, 0], [12, 14, 0], [16, 16, 0], [20, 16, 4], [24, 16, 6]]
+    # after the take-off's barrier): through the command line, as any task. One shape, its first
+    # leg turned straight away from the grid's centre for each UAV (homes on an 8 m grid: uav1
+    # south-west, uav2 south-east, uav3 north-west): flown unturned, uav1 would trail uav2 by 8 m,
+    # inside the collision service's band (~9 m with its reaction distance), and its sidesteps,
+    # not the timeline keeping, would be measured
+    shape = [[0, 0, 0], [4, 2, 0], [8, 8, 0], [12, 14, 0], [16, 16, 0], [20, 16, 4], [24, 16, 6]]
+    heading = {"uav1": 225.0, "uav2": 315.0, "uav3": 135.0}  # deg from east, counter-clockwise
+
+    def turned(u: str) -> list[list[float]]:
+        c, s = math.cos(math.radians(heading[u])), math.sin(math.radians(heading[u]))
+        return [[t, round(e * c - n * s, 3), round(e * s + n * c, 3)] for t, e, n in shape]
+
     acts = []
     for u in UAVS:
+        path = turned(u)
         acts += [
             {"kind": "takeoff", "uav": u, "step": 0, "sync": True, "alt": 5},
             {"kind": "trajectory", "uav": u, "step": 1, "sync": False, "alt": 5, "points": path},
