@@ -150,13 +150,6 @@ def _task(actions, uav_ids, starts, origin: GeoPoint, name, policy, geofence) ->
     return validate_task(task)
 
 
-# s on the ground before a fleet's meeting there is announced (task_from_trajectories). None
-# needed: a member whose task began after the others announced asks for their arrivals as it
-# arrives (the barrier's first-barrier query: one round trip). It was 2 s while it caught up only
-# at its first resync (0.25 wall s: 2.5 vehicle s at 10x that the others then waited for it).
-MEET_S = 0.0
-
-
 def task_from_trajectories(
     trajectories: TimedRoutes,
     uav_ids: Sequence[str],
@@ -209,8 +202,9 @@ def task_from_trajectories(
         if staggered:
             # on the ground together first (a barrier there costs no hover): each agent's task
             # starts when it reaches it (0.9 s apart on the demo), and each wait counts from there.
-            # Announced MEET_S after the task began (see MEET_S)
-            actions.append(TaskHold(uav=uav, step=0, sync=True, hold_s=MEET_S))
+            # The meeting holds no longer than its barrier: a member whose task began after the
+            # others announced asks for their arrivals as it arrives (the first-barrier query)
+            actions.append(TaskHold(uav=uav, step=0, sync=True, hold_s=0.0))
             wait = (top - alt) / climb_speed_mps
             if wait > 0:
                 actions.append(TaskHold(uav=uav, step=1, sync=False, hold_s=round(wait, 2)))

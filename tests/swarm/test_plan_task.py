@@ -5,7 +5,7 @@ import pytest
 from couav.errors import ValidationError
 from couav.geo import GeoPoint
 from couav.plan.routes import Route, TimedRoutes
-from couav.swarm.plan_task import MEET_S, task_from_trajectories
+from couav.swarm.plan_task import task_from_trajectories
 
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 
@@ -45,7 +45,7 @@ def test_lower_layers_wait_on_the_ground_so_that_the_fleet_reaches_its_layers_to
     for u in ["a", "b"]:
         meet, hold, takeoff, *_ = task.actions_of(u)
         # the fleet meets on the ground first, so that every wait counts from one moment
-        assert (meet.kind, meet.step, meet.sync, meet.hold_s) == ("hold", 0, True, MEET_S)
+        assert (meet.kind, meet.step, meet.sync, meet.hold_s) == ("hold", 0, True, 0.0)
         assert (hold.kind, hold.step, hold.sync) == ("hold", 1, False)
         assert (takeoff.kind, takeoff.step, takeoff.sync) == ("takeoff", 1, True)
         waits.append(hold.hold_s)
@@ -54,7 +54,7 @@ def test_lower_layers_wait_on_the_ground_so_that_the_fleet_reaches_its_layers_to
     assert [a.kind for a in task.actions_of("c")[:2]] == ["hold", "takeoff"]
     # the prediction flies the same: on the ground that long before the take-off
     grounds = [r.ground_s for r in routes_from_task(task, "quad-3s")]
-    assert grounds == [pytest.approx(MEET_S + 2.4), pytest.approx(MEET_S + 1.2), MEET_S]
+    assert grounds == [pytest.approx(2.4), pytest.approx(1.2), 0.0]
     with pytest.raises(ValidationError, match="climb_speed_mps"):
         task_from_trajectories(routes, ["a", "b", "c"], HOME, climb_speed_mps=0.0)
 
