@@ -35,8 +35,12 @@ from pathlib import Path
 
 import numpy as np
 
+from couav.agent.flight import TRAJECTORY_TOLERANCE_S
 from couav.agent.params import AgentParams
+from couav.agent.services.base import Own
+from couav.agent.services.collision import CollisionAvoidance
 from couav.agent.services.config import CollisionConfig
+from couav.agent.step_sync import TimelineSync
 from couav.demo import analysis, report
 from couav.demo.placement import OnOneMachine, on_mesh
 from couav.energy.model import load_vehicle_type
@@ -48,7 +52,7 @@ from couav.mesh.net import parse_rate
 from couav.monitor.plan_view import route_energy
 from couav.plan import planners
 from couav.plan.handoff import flight_steps
-from couav.plan.layers import KEEP_M, Layers, layers, stacked
+from couav.plan.layers import BAND_M, KEEP_M, SLACK_S, Layers, layers, stacked
 from couav.plan.problem import PlanningProblem, random_points
 from couav.plan.trajectory import FlightLimits, alone_duration_s, flyable, with_return
 from couav.plan.verifier import link_margins
@@ -515,6 +519,38 @@ class _Laid:
     planned_range_m: float
 
 
+def layer_separation(speed_mps: float, speedup: float) -> tuple[float, float]:
+    """How near (m) and how far apart in time (s) two UAVs of one altitude layer may pass and
+    still meet the agents' collision service in this flight: the ``band_m`` and ``slack_s`` of
+    :func:`couav.plan.layers.conflicts`, never below its defaults (``BAND_M``, ``SLACK_S``).
+
+    The band is the radius the service keeps for a pair met head-on at the cruise speed
+    (:meth:`CollisionAvoidance.radius`), with its reaction time (a status period and a command's
+    latency) and a peer's status age in vehicle seconds: a wall period is ``speedup`` vehicle
+    seconds, so at 10x the radius is 21 m where ``BAND_M`` is 12 (layer-mates planned 12 m apart
+    sidestepped each other there, the 20-UAV demo's seed 4 at 10x). The slack is the phase gap
+    the soft synchronisation lets two members reach: one behind by up to twice its tolerance
+    (where its reference stops, :class:`couav.agent.trajectory.ReferenceClock`) and the
+    references apart by the sync's slack (that seed's layer-mates met 6.8 s apart, where
+    ``SLACK_S`` is 5)."""
+    period = speedup / AgentParams().status_rate_hz
+    own = Own(
+        "layers",
+        np.zeros(3),
+        np.zeros(3),
+        True,
+        0.0,
+        speedup,
+        period_s=period,
+        command_lag_s=0.05 * speedup,
+    )
+    radius = CollisionAvoidance(CollisionConfig()).radius(
+        own, np.array([2.0 * speed_mps]), np.array([period])
+    )
+    slack = 2.0 * TRAJECTORY_TOLERANCE_S + TimelineSync.SLACK_S
+    return max(BAND_M, float(radius[0])), max(SLACK_S, slack)
+
+
 def _lay_out(opts: DemoOptions, problem: PlanningProblem, vt) -> _Laid:
     """Plan (verified), its synchronisation points or timed trajectories, and their layers."""
     points, starts = problem.points, problem.starts
@@ -553,7 +589,15 @@ def _lay_out(opts: DemoOptions, problem: PlanningProblem, vt) -> _Laid:
         flown += [r.xy for r in trajectories.routes.routes]  # and the rounded corners
         # layers apart only for UAVs whose trajectories come near each other; a barrier at every
         # waypoint shifts each UAV's timing by its own stops, so a task of steps keeps a layer each
-        layering = layers(trajectories.routes, opts.comm_range, opts.layer, problem.connectivity)
+        band_m, slack_s = layer_separation(opts.speed, opts.speedup)
+        layering = layers(
+            trajectories.routes,
+            opts.comm_range,
+            opts.layer,
+            problem.connectivity,
+            band_m=band_m,
+            slack_s=slack_s,
+        )
     else:
         layering = Layers(stacked(opts.uavs), math.nan, math.nan, 0)
     return _Laid(plan, steps, trajectories, layering, limits, flown, problem.comm_range)

@@ -1,0 +1,81 @@
+"""The demo's altitude layers keep layer-mates out of the band the agents really keep: the
+collision service's radius at the demo's speed-up, and the phase gap the soft sync allows."""
+
+import numpy as np
+import pytest
+
+from couav.agent.flight import TRAJECTORY_TOLERANCE_S
+from couav.agent.services.base import Intent, Own, Peers
+from couav.agent.services.collision import CollisionAvoidance
+from couav.agent.services.config import CollisionConfig
+from couav.agent.trajectory import ReferenceClock
+from couav.demo.search import layer_separation
+from couav.plan.layers import BAND_M, SLACK_S, conflicts
+from couav.plan.routes import Route, TimedRoutes
+
+SPEED = 4.0  # the demo's cruise speed, m/s
+STATUS_S = 0.1  # wall s between two statuses (10 Hz)
+
+
+def _head_on(offset_m: float, speedup: float):
+    """What the collision service of a UAV east-bound at SPEED decides about a layer-mate
+    west-bound on a parallel track ``offset_m`` to its north, 40 m ahead, timed as the agents
+    are at ``speedup`` (a status period and a command's latency of wall time, in vehicle s)."""
+    period = STATUS_S * speedup
+    own = Own(
+        "a",
+        np.array([0.0, 0.0, 10.0]),
+        np.array([SPEED, 0.0, 0.0]),
+        True,
+        0.0,
+        speedup,
+        period_s=period,
+        command_lag_s=0.05 * speedup,
+    )
+    peer = Peers(
+        ("b",),
+        np.array([[40.0, offset_m, 10.0]]),
+        np.array([[-SPEED, 0.0, 0.0]]),
+        np.array([[-200.0, offset_m, 10.0]]),
+        np.array([SPEED]),
+        np.array([period]),
+        np.ones(1, bool),
+        np.ones(1, bool),
+        np.zeros(1, bool),
+    )
+    goto = Intent("goto", np.array([200.0, 0.0, 10.0]), SPEED, None, None, "goto", -100.0)
+    return CollisionAvoidance(CollisionConfig()).decide(own, peer, goto, 0.0)
+
+
+@pytest.mark.parametrize("speedup", [1.0, 10.0])
+def test_a_layer_mate_outside_the_demos_band_is_no_conflict_for_the_agents(speedup):
+    band, _ = layer_separation(SPEED, speedup)
+    assert _head_on(band + 0.5, speedup).go
+
+
+def test_at_10x_the_agents_sidestep_a_layer_mate_the_default_band_calls_apart():
+    # 12 m (BAND_M) is clear of the agents' radius at 1x, not at 10x: the seed-4 sidesteps
+    assert _head_on(BAND_M + 0.5, 1.0).go
+    assert _head_on(BAND_M + 0.5, 10.0).verdict == "sidestep"
+    band, _ = layer_separation(SPEED, 10.0)
+    assert band > BAND_M + 5.0
+    a = [[0, -60, 0], [30, 60, 0]]  # east-bound, through x = 0 at t = 15
+    b = [[0, 60, BAND_M + 2.0], [30, -60, BAND_M + 2.0]]  # west-bound, 14 m north
+    routes = TimedRoutes((Route(np.array(a, float)), Route(np.array(b, float))))
+    assert not conflicts(routes)[0, 1]
+    assert conflicts(routes, band_m=band)[0, 1]
+
+
+def test_the_slack_covers_a_member_as_far_behind_as_the_soft_sync_flies_on():
+    clock = ReferenceClock(TRAJECTORY_TOLERANCE_S)
+    behind = 2.0 * TRAJECTORY_TOLERANCE_S - 0.1
+    assert clock.rate_for([behind]) > 0.0  # the fleet's reference still moves: it flies on
+    _, slack = layer_separation(SPEED, 10.0)
+    assert slack > behind > SLACK_S
+    # crossing at the origin 9 s apart at 5 m/s: within the band (12 m) of each other's
+    # positions 6.25 s apart, never 5
+    a = [[0, -50, 0], [20, 50, 0]]  # at the origin at t = 10
+    b = [[0, 0, -95], [20, 0, 5]]  # there at t = 19
+    routes = TimedRoutes((Route(np.array(a, float)), Route(np.array(b, float))))
+    assert not conflicts(routes)[0, 1]
+    assert conflicts(routes, slack_s=slack)[0, 1]
