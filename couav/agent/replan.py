@@ -10,8 +10,8 @@ takes no share.
 
 The lost member's targets from that step on are planned for the survivors, starting from those
 ends, without a return, keeping the link graph connected at the task's communication range and
-verified: with couav's own planner (:class:`couav.plan.best.BestPlanner`, deterministic: without
-its wall-clock budget, so that every survivor computes the same plan), else with ``greedy`` (a
+verified: with couav's own planner (:class:`couav.plan.best.BestPlanner`, whose search is bounded
+in work, not wall clock, so that every survivor computes the same plan), else with ``greedy`` (a
 formation sweep: always connected, but it first spreads the formation to the full range, a detour
 of hundreds of metres for a few targets). Each survivor flies its route's waypoints after its own
 last target, before its landing. When neither planner can keep the fleet connected from there,
@@ -101,7 +101,7 @@ def _planned(
         tolerance=0.5,
     )
     try:
-        algo, routes = "best", BestPlanner(deterministic=True).routes(problem)
+        algo, routes = "best", BestPlanner().routes(problem)
     except CouavError:  # no candidate verified (PlanningFailed): the formation sweep
         algo, routes = "greedy", plan(problem, "greedy").routes
     out = []

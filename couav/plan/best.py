@@ -12,8 +12,9 @@
 4. Repeat 2-3 with the centre taken from the solution, keep the best.
 5. Polish (n <= 60): up to four passes of local search handing each target to
    another UAV (nearest first), each trial re-optimising a window of 9
-   stations, kept when the longest route shrinks; at most ``polish_seconds``
-   of wall clock per plan.
+   stations, kept when the longest route shrinks; at most ``polish_trials``
+   window solves per plan (work, not wall clock: the same problem gets the same plan on any
+   machine, at any load).
 
 Pairwise mode may also split the fleet into pairs (a triple if m is odd),
 each pair taking the targets of one sector around the depot.
@@ -24,7 +25,7 @@ too, so ``best`` is never worse than the baselines it computed.
 
 from __future__ import annotations
 
-import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,6 +40,7 @@ from couav.plan.verifier import verify
 SMALL = 300  # above this, greedy is computed only as a fallback
 TOUR_MAX_POINTS = 200  # LKH on a dense matrix takes ~25 s at n = 1000; sweeps win there anyway
 POLISH_MAX_POINTS = 60  # owner local search costs one SOCP per target and pass
+POLISH_TRIALS = 1200  # its window solves per plan: see BestPlanner.polish_trials
 RANGE_MARGIN = 1e-6  # relative: stations plan links this much inside the range
 REACH_FACTOR = 0.9  # owners are planned within 0.9 * tolerance of their target
 
@@ -134,7 +136,7 @@ class ChainSolver:
         st: np.ndarray,
         passes: int,
         half_window: int = 4,
-        deadline: float | None = None,
+        budget: TrialBudget | None = None,
     ) -> np.ndarray:
         """Local search on owners: hand a target to another UAV, keep it if the longest route
         shrinks.
@@ -144,8 +146,8 @@ class ChainSolver:
         target (the rest of the plan fixed, its lengths carried as offsets), so a
         trial is a tiny SOCP; the accepted plan is always a feasible, fully known
         plan. The search stops after ``passes`` passes, a pass without change, or
-        at ``deadline`` (``time.perf_counter()``). A final full solve with the new
-        owners keeps the better of the two.
+        when ``budget`` (shared by every polish of a plan) is spent. A final full
+        solve with the new owners keeps the better of the two.
         """
         lead = 0 if self.starts is None else 1
         if self.m == 1 or passes <= 0:
@@ -158,7 +160,7 @@ class ChainSolver:
         for _ in range(passes):
             improved = False
             for k in range(len(targets)):
-                if deadline is not None and time.perf_counter() > deadline:
+                if budget is not None and budget.spent:
                     break
                 sk = lead + k
                 a, b = max(0, sk - half_window), min(S - 1, sk + half_window)
@@ -173,6 +175,8 @@ class ChainSolver:
                         continue
                     trial = owner.copy()
                     trial[k] = int(alt)
+                    if budget is not None and not budget.take():
+                        break
                     try:
                         win = solve_stations(
                             st[a],
@@ -208,7 +212,7 @@ class ChainSolver:
         targets: np.ndarray,
         iterations: int = 3,
         polish_passes: int = 0,
-        deadline: float | None = None,
+        budget: TrialBudget | None = None,
     ) -> np.ndarray:
         m, w = self.m, self.p.comm_range
         lead = 0 if self.starts is None else 1
@@ -228,7 +232,7 @@ class ChainSolver:
             if length < best_len:
                 best, best_len = st, length
             centre = st.mean(axis=1)
-        return self.polish(targets, best, polish_passes, deadline=deadline)
+        return self.polish(targets, best, polish_passes, budget=budget)
 
 
 def _sectors(points: np.ndarray, depot: np.ndarray, groups: int) -> list[np.ndarray]:
@@ -238,27 +242,44 @@ def _sectors(points: np.ndarray, depot: np.ndarray, groups: int) -> list[np.ndar
     return [order[k] for k in np.array_split(np.arange(len(points)), groups) if len(k)]
 
 
+@dataclass
+class TrialBudget:
+    """The window solves the owner search may still make in one plan: a bound in work, so that
+    a plan does not depend on the machine's speed or load (every agent that re-plans a lost
+    member's targets must compute the same plan as the others)."""
+
+    left: int
+
+    @property
+    def spent(self) -> bool:
+        return self.left <= 0
+
+    def take(self) -> bool:
+        if self.spent:
+            return False
+        self.left -= 1
+        return True
+
+
 class BestPlanner(Planner):
     name = "best"
     time_weight = 0.05
     iterations = 3
     polish_passes = 4
-    #: wall-clock budget of the owner search per plan (s); the rest of a plan is bounded work
-    polish_seconds = 3.0
+    #: window solves of the owner search per plan (the rest of a plan is bounded work too)
+    polish_trials = POLISH_TRIALS
 
-    def __init__(self, *, deterministic: bool = False) -> None:
-        """``deterministic``: no wall-clock budget, so the same problem gets the same plan in
-        every process that solves it (each agent re-plans a lost member's targets alone, and the
-        survivors' shares must fit together); the polish is then bounded by its passes only."""
+    def __init__(self, *, polish_trials: int | None = None) -> None:
         self._notes: dict = {}
-        self._deadline: float | None = None
-        self.deterministic = deterministic
+        self._budget: TrialBudget | None = None
+        if polish_trials is not None:
+            self.polish_trials = polish_trials
 
     def notes(self) -> dict:
         return self._notes
 
     def routes(self, problem: PlanningProblem) -> TimedRoutes:
-        self._deadline = None if self.deterministic else time.perf_counter() + self.polish_seconds
+        self._budget = TrialBudget(self.polish_trials)
         proposals: list[tuple[str, TimedRoutes]] = []
         why: list[str] = []
         for name, make in self._candidates(problem):
@@ -324,7 +345,7 @@ class BestPlanner(Planner):
         solver = ChainSolver(problem, uavs, starts, links, self.time_weight)
         passes = self.polish_passes if len(points) <= POLISH_MAX_POINTS else 0
         iterations = self.iterations if len(points) <= 100 else 1
-        return solver.plan(points[order], iterations, passes, deadline=self._deadline)
+        return solver.plan(points[order], iterations, passes, budget=self._budget)
 
     def _chain_tour(self, problem: PlanningProblem) -> TimedRoutes:
         st = self._group_stations(problem, list(range(problem.n_uavs)), problem.points, False)

@@ -99,3 +99,48 @@ def test_lower_bound_below_every_verified_plan_in_varied_settings():
 def test_pairwise_with_fewer_targets_than_pairs():
     p = plan(PlanningProblem([[50.0, 40.0]], 6, 10.0, connectivity="pairwise"), "best")
     assert p.verified
+
+
+def _six_from_a_line() -> PlanningProblem:
+    starts = np.array([[5.0 * i, 0.0] for i in range(6)])
+    return PlanningProblem(
+        random_points(20, 200.0, 0), 6, 20.0, starts=starts, return_to_depot=False
+    )
+
+
+def test_best_plans_the_same_on_a_slow_or_loaded_machine(monkeypatch):
+    """The owner search is bounded in work, not wall clock: a clock that runs 100 s per reading
+    (a machine starved by others) gets the plan a quiet one gets (a wall-clock budget would have
+    cut the search at its first target)."""
+    import time
+
+    from couav.plan.best import BestPlanner
+
+    pr = _six_from_a_line()
+    quiet = BestPlanner().routes(pr)
+    unpolished = BestPlanner(polish_trials=0).routes(pr)
+    assert quiet.longest_m < unpolished.longest_m - 10.0  # the search matters on this problem
+    ticks = iter(range(0, 10**9, 100))
+    monkeypatch.setattr(time, "perf_counter", lambda: float(next(ticks)))
+    monkeypatch.setattr(time, "monotonic", lambda: float(next(ticks)))
+    starved = BestPlanner().routes(pr)
+    assert [r.waypoints.tolist() for r in starved] == [r.waypoints.tolist() for r in quiet]
+
+
+def test_best_owner_search_stops_at_its_trial_budget(monkeypatch):
+    import couav.plan.best as best
+
+    windows = []
+    solve = best.solve_stations
+
+    def counted(*args, **kwargs):
+        if "route_offsets" in kwargs:  # a trial of the owner search (a window of the plan)
+            windows.append(1)
+        return solve(*args, **kwargs)
+
+    monkeypatch.setattr(best, "solve_stations", counted)
+    best.BestPlanner().routes(_six_from_a_line())
+    unbounded = len(windows)
+    windows.clear()
+    best.BestPlanner(polish_trials=20).routes(_six_from_a_line())
+    assert unbounded > 20 and len(windows) == 20
