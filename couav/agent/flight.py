@@ -474,7 +474,7 @@ class Flight:
                     own = keep * own + (1.0 - keep) * raw
                     worst = max(worst, abs(raw))
                     if sync is not None:
-                        sync.publish(own, clock.s, vt)
+                        sync.publish(own, clock.s, vt, clock.wanted)
                 last_vt = vt
                 # the setpoint is aimed at the vehicle's now, not at the position's time: it takes
                 # effect when it arrives, and the telemetry it answers is already that old

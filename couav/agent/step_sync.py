@@ -500,9 +500,10 @@ class TimelineSync:
     """Soft synchronisation of a task's trajectory step, without a coordinator.
 
     Each member publishes, a few times a second on ``couav/<id>/timeline``, its lag behind its
-    timeline and its reference time ``s`` (with its vehicle and wall times); every member hears
-    the others'. A member never lets its own reference run more than ``SLACK_S`` ahead of any
-    other's (each carried forward on the vehicle clock to now): a member that slows its reference
+    timeline, its reference time ``s`` and the rate its own lag asks of it (with its vehicle and
+    wall times); every member hears the others'. A member never lets its own reference run more
+    than ``SLACK_S`` ahead of any other's (each carried forward to now on the vehicle clock at
+    that rate): a member that slows its reference
     because its UAV is behind (:class:`~couav.agent.trajectory.ReferenceClock`) holds everyone's,
     so the fleet slows together and keeps the formation. This assumes the members' vehicle clocks
     are one clock (GPS time in the field, one simulator here); :attr:`skew_s` measures how far
@@ -561,14 +562,21 @@ class TimelineSync:
 
     def bound(self, vt: float) -> float | None:
         """The latest reference time this member may have at vehicle time ``vt``: the slowest
-        member's, carried forward to ``vt``, plus ``SLACK_S``; None when no one is heard."""
+        member's, carried forward to ``vt`` at the rate its own lag asks, plus ``SLACK_S``; None
+        when no one is heard.
+
+        Carried forward at the clock's rate instead, a member slowed to half speed drew the
+        others a message period ahead, and its next message cut them back: at 10x a message
+        every vehicle second against a look every half, so every member it bounded flew rate 0
+        and 1 by turns (its velocity fed forward on and off, its aimed setpoint a second of the
+        timeline back and forth) and ran a quarter of a second past the slack."""
         with self._lock:
             fresh = self._fresh()
         if not fresh:
             return None
-        return min(m.s + max(vt - m.vt, 0.0) for m in fresh) + self.slack_s
+        return min(m.s + m.rate * max(vt - m.vt, 0.0) for m in fresh) + self.slack_s
 
-    def publish(self, lag_s: float, s: float, vt: float | None) -> None:
+    def publish(self, lag_s: float, s: float, vt: float | None, rate: float = 1.0) -> None:
         now = time.monotonic()
         wall = time.time()
         vt = max(float(vt or 0.0), 0.0)
@@ -589,6 +597,7 @@ class TimelineSync:
             s=max(float(s), 0.0),
             vt=vt,
             t=wall,
+            rate=min(max(float(rate), 0.0), 1.0),
         )
         self.bus.put(keys.timeline(self.uav_id), msg, block=False)
 

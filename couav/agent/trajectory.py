@@ -78,7 +78,8 @@ class ReferenceClock:
             raise ValidationError(f"must be > 0, got {tolerance_s!r}", "tolerance_s")
         self.tolerance_s = tolerance_s
         self.s = 0.0  # reference time, s of the timeline
-        self.rate = 1.0
+        self.rate = 1.0  # what the reference ran at in the last advance, others' bounds applied
+        self.wanted = 1.0  # ... and what this member's own lag asked of it (what it publishes)
         self.held_s = 0.0  # how far the reference has fallen behind the clock
         self._last = 0.0  # the reference before the last advance (hold_to never goes below it)
 
@@ -100,7 +101,7 @@ class ReferenceClock:
     def advance(self, dt: float, lags: Iterable[float]) -> float:
         """Move the reference on by ``dt`` clock seconds at the rate the worst lag allows."""
         self._last = self.s
-        self.rate = self.rate_for(lags)
+        self.rate = self.wanted = self.rate_for(lags)
         self.s += self.rate * dt
         self.held_s += (1.0 - self.rate) * dt
         return self.s

@@ -178,6 +178,9 @@ LagS = Annotated[
     float, Meta(ge=-86_400.0, le=86_400.0, description="s behind a timeline (< 0: ahead)")
 ]
 ToleranceS = Annotated[float, Meta(gt=0.0, le=3600.0, description="s")]
+ClockRate = Annotated[
+    float, Meta(ge=0.0, le=1.0, description="s of a timeline per s of the clock (1: on time)")
+]
 TimeLimitS = Annotated[float, Meta(gt=0.0, le=86_400.0, description="s of vehicle time")]
 TimeoutS = Annotated[float, Meta(gt=0.0, le=3600.0, description="s")]
 LookaheadS = Annotated[float, Meta(gt=0.0, le=3600.0, description="s (vehicle time)")]

@@ -43,6 +43,7 @@ from couav.transport.fields import (
     Amps,
     AppName,
     CeilingM,
+    ClockRate,
     CmdId,
     Count,
     DurationS,
@@ -368,6 +369,9 @@ class TimelineLag(Message, tag="timeline"):
     s: Annotated[DurationS, doc("the reference time on the trajectory")]
     vt: VehicleTime
     t: UnixTime
+    rate: Annotated[
+        ClockRate, doc("the rate its own lag asks of its reference (the others carry it so)")
+    ] = 1.0
 
 
 class GsHeartbeat(Message, tag="gs_heartbeat"):

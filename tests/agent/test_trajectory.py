@@ -163,7 +163,7 @@ class PublishedLags:
     def bound(self, vt):
         return None
 
-    def publish(self, lag_s, s, vt):
+    def publish(self, lag_s, s, vt, rate=1.0):
         self.published.append((lag_s, s, round(vt, 6)))
 
 
