@@ -674,6 +674,7 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             # twenty layers, each next to a route it crosses: above each UAV's own home fix
             # adjacent ones flew 1.9 m apart, and collision avoidance sidestepped them off the plan
             shared_alt=opts.uavs > HOST_AGENTS_ABOVE,
+            land_together=opts.uavs > HOST_AGENTS_ABOVE,
         )
         how = (
             f"timed trajectories of {trajectories.duration_s:.0f} s (the schedule and the way "

@@ -165,6 +165,7 @@ def task_from_trajectories(
     layers: Sequence[int] | None = None,
     climb_speed_mps: float | None = None,
     shared_alt: bool = False,
+    land_together: bool = False,
 ) -> Task:
     """One takeoff (a barrier: the fleet starts its trajectories together), each UAV's trajectory
     (``couav.plan.trajectory.flyable``: dense ``[t, x, y]`` on the fleet's clock), then land.
@@ -184,7 +185,12 @@ def task_from_trajectories(
     avoidance). ``layers``: as for :func:`task_from_steps`. With ``shared_alt`` the trajectories'
     altitudes are above ``origin``'s (``Trajectory.origin_alt``), not above each UAV's home: every
     home is a fix taken at arming, and layers above them are apart by the layer step less the
-    homes' difference (a live 20-UAV demo: 1.89 m for 3 m, inside the collision band)."""
+    homes' difference (a live 20-UAV demo: 1.89 m for 3 m, inside the collision band). With
+    ``land_together`` the trajectories end at a barrier and the fleet lands as one from there:
+    landing each as its own trajectory ended, a UAV late on its timeline stayed high in the
+    stack while its neighbour below descended away from it (the 20-UAV demo at 10x, seed 4:
+    uav6 still on its trajectory at 31 m while uav1 went down from 16 to 9 m, 4.6 m out of
+    range by the truth)."""
     if len(trajectories) != len(uav_ids):
         raise ValidationError(
             f"{len(trajectories)} trajectories but {len(uav_ids)} UAV ids were given", "uav_ids"
@@ -215,7 +221,7 @@ def task_from_trajectories(
             TaskTrajectory(
                 uav=uav,
                 step=first + 1,
-                sync=False,
+                sync=land_together,
                 alt=alt,
                 points=tuple(
                     (round(float(t), 3), round(float(x), 3), round(float(y), 3)) for t, x, y in rows
@@ -224,6 +230,6 @@ def task_from_trajectories(
                 origin_alt=origin.alt if shared_alt else None,
             )
         )
-        actions.append(TaskLand(uav=uav, step=first + 1, sync=False))
+        actions.append(TaskLand(uav=uav, step=first + 1 + land_together, sync=False))
     starts = [r.xy[0] for r in trajectories]
     return _task(actions, uav_ids, starts, origin, name, policy, geofence)

@@ -32,6 +32,18 @@ def test_every_uav_takes_off_to_its_layer_and_flies_its_trajectory_on_it():
         task_from_trajectories(routes, ["a", "b"], HOME)
 
 
+def test_a_fleet_that_lands_together_meets_at_its_trajectories_ends_first():
+    """Landing one by one, a UAV late on its timeline stayed high while its neighbour below
+    descended out of range; a barrier at the trajectories' ends lands the stack as one."""
+    routes = TimedRoutes(
+        tuple(Route([[0, 5 * j, 0], [4, 5 * j, 16], [8, 5 * j, 32]]) for j in range(3))
+    )
+    task = task_from_trajectories(routes, ["a", "b", "c"], HOME, land_together=True)
+    for u in ["a", "b", "c"]:
+        kinds = [(x.kind, x.step, x.sync) for x in task.actions_of(u)]
+        assert kinds == [("takeoff", 0, True), ("trajectory", 1, True), ("land", 2, False)]
+
+
 def test_lower_layers_wait_on_the_ground_so_that_the_fleet_reaches_its_layers_together():
     from couav.energy.feasibility import routes_from_task
 
