@@ -670,7 +670,14 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
             name=f"search-{opts.seed}",
             geofence=geofence,
             layers=layering.index,
-            climb_speed_mps=vt.motion.takeoff_speed_mps or vt.limits.speed_up_mps,
+            # the lower layers wait on the ground and the fleet reaches its layers together,
+            # except hosted fleets above real time: there a lift-off after its wait came 2.1-7.8
+            # vehicle s late (the hosted agents' arm and take-off round trips; 10x seed 2), so
+            # neighbours climbed up to 14 m off their layers' gap and the links broke (-2.15 m
+            # true); taking off together, neighbours differ by that spread alone while they climb
+            climb_speed_mps=(vt.motion.takeoff_speed_mps or vt.limits.speed_up_mps)
+            if opts.uavs <= HOST_AGENTS_ABOVE or opts.speedup <= 1.0
+            else None,
             # twenty layers, each next to a route it crosses: above each UAV's own home fix
             # adjacent ones flew 1.9 m apart, and collision avoidance sidestepped them off the plan
             shared_alt=opts.uavs > HOST_AGENTS_ABOVE,
