@@ -1,5 +1,6 @@
-"""The demo's altitude layers keep layer-mates out of the band the agents really keep: the
-collision service's radius at the demo's speed-up, and the phase gap the soft sync allows."""
+"""The demo's plan keeps what its agents really keep at the demo's speed-up: layer-mates out of
+the collision service's radius and of the phase gap the soft sync allows, the geofence beyond
+the fence service's look-ahead."""
 
 import numpy as np
 import pytest
@@ -7,9 +8,10 @@ import pytest
 from couav.agent.flight import TRAJECTORY_TOLERANCE_S
 from couav.agent.services.base import Intent, Own, Peers
 from couav.agent.services.collision import CollisionAvoidance
-from couav.agent.services.config import CollisionConfig
+from couav.agent.services.config import CollisionConfig, GeofenceConfig
+from couav.agent.services.geofence import FenceKeeping
 from couav.agent.trajectory import ReferenceClock
-from couav.demo.search import layer_separation
+from couav.demo.search import FENCE_MARGIN_M, fence_margin, layer_separation
 from couav.plan.layers import BAND_M, SLACK_S, conflicts
 from couav.plan.routes import Route, TimedRoutes
 
@@ -79,3 +81,25 @@ def test_the_slack_covers_a_member_as_far_behind_as_the_soft_sync_flies_on():
     routes = TimedRoutes((Route(np.array(a, float)), Route(np.array(b, float))))
     assert not conflicts(routes)[0, 1]
     assert conflicts(routes, slack_s=slack)[0, 1]
+
+
+@pytest.mark.parametrize("speedup", [1.0, 10.0])
+def test_the_fence_stands_beyond_where_the_agents_fence_look_ahead_would_stop_a_uav(speedup):
+    """A UAV off its command at the cruise speed (a corner: its trajectory's velocity turned
+    away from its own) is held where its stopping point would be outside: at 10x, with a
+    reaction of two status periods in vehicle s, that is beyond FENCE_MARGIN_M."""
+    period = STATUS_S * speedup
+    own = Own(
+        "a",
+        np.array([0.0, 0.0, 10.0]),
+        np.array([SPEED, 0.0, 0.0]),
+        True,
+        0.0,
+        speedup,
+        period_s=period,
+        command_lag_s=0.05 * speedup,
+    )
+    keeper = FenceKeeping(GeofenceConfig(), list, lambda: None, CollisionConfig().accel_mps2)
+    reach = float(keeper.stopping_point(own)[0])
+    assert reach <= fence_margin(SPEED, speedup) + 1e-9
+    assert (reach > FENCE_MARGIN_M) == (speedup > 1.0)

@@ -39,7 +39,8 @@ from couav.agent.flight import TRAJECTORY_TOLERANCE_S
 from couav.agent.params import AgentParams
 from couav.agent.services.base import Own
 from couav.agent.services.collision import CollisionAvoidance
-from couav.agent.services.config import CollisionConfig
+from couav.agent.services.config import CollisionConfig, GeofenceConfig
+from couav.agent.services.geofence import FenceKeeping
 from couav.agent.step_sync import TimelineSync
 from couav.demo import analysis, report
 from couav.demo.placement import OnOneMachine, on_mesh
@@ -551,6 +552,28 @@ def layer_separation(speed_mps: float, speedup: float) -> tuple[float, float]:
     return max(BAND_M, float(radius[0])), max(SLACK_S, slack)
 
 
+def fence_margin(speed_mps: float, speedup: float) -> float:
+    """How far (m) the demo's geofence stands beyond everything flown: ``FENCE_MARGIN_M``, or
+    more where the agents' fence look-ahead reaches farther (:meth:`FenceKeeping.stopping_point`
+    of a UAV off its command at the cruise speed, with the reaction time of two status periods
+    and a command's latency in vehicle seconds: 34 m at 10x). Within 15 m, UAVs turning a corner
+    near the area's edge at 10x were held at the fence (6 s on the 20-UAV demo's seed 4: 7 s
+    behind the fleet, 12 m out of range)."""
+    period = speedup / AgentParams().status_rate_hz
+    own = Own(
+        "fence",
+        np.zeros(3),
+        np.array([speed_mps, 0.0, 0.0]),
+        True,
+        0.0,
+        speedup,
+        period_s=period,
+        command_lag_s=0.05 * speedup,
+    )
+    keeper = FenceKeeping(GeofenceConfig(), list, lambda: None, CollisionConfig().accel_mps2)
+    return max(FENCE_MARGIN_M, float(np.hypot(*keeper.stopping_point(own)[:2])))
+
+
 def _lay_out(opts: DemoOptions, problem: PlanningProblem, vt) -> _Laid:
     """Plan (verified), its synchronisation points or timed trajectories, and their layers."""
     points, starts = problem.points, problem.starts
@@ -649,10 +672,10 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
         laid.limits,
         laid.flown,
     )
-    # the fence stands FENCE_MARGIN_M beyond everything flown, more by the longer braking of a
+    # the fence stands fence_margin() beyond everything flown, more by the longer braking of a
     # trajectory that catches up faster than the plan: the agents' fence look-ahead holds a UAV
     # whose stopping point would be outside (at 6 m/s 18 m of braking at 1 m/s^2, not 8)
-    margin = FENCE_MARGIN_M
+    margin = fence_margin(opts.speed, opts.speedup)
     if limits is not None and limits.speed_max_mps is not None:
         fast = max(limits.speed_max_mps, opts.speed)
         margin += (fast**2 - opts.speed**2) / (2.0 * vt.limits.accel_h_mps2)
