@@ -254,6 +254,14 @@ class Autopilot(ABC):
         """End a trajectory: the autopilot holds where the vehicle is."""
         await self.hold()
 
+    async def land_from_following(self) -> None:
+        """End a trajectory by landing where it ends. By default :meth:`stop_following`, then
+        :meth:`land`; an autopilot that takes a land command while it follows (PX4 in offboard)
+        lands straight away, a round trip and a mode switch sooner (hovered at every
+        trajectory's end otherwise)."""
+        await self.stop_following()
+        await self.land()
+
     async def upload_geofence(self, fence: Geofence | None) -> bool:
         """Give the autopilot the fence too (``None`` clears it), as a second line of defence that
         holds even if the agent dies. Returns False when this autopilot cannot take one. The agent

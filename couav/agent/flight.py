@@ -85,6 +85,10 @@ class Flight:
         self.following = False  # a trajectory is being flown (ArduPilot follows it in GUIDED)
         self._readied: asyncio.Task | None = None  # holding a trajectory's first point (ready)
         self._upcoming: act.Trajectory | None = None  # the trajectory after the action under way
+        self._land_next = False  # a land comes right after the trajectory under way
+        # a trajectory ended still following its end point, for the land after it: whatever
+        # else comes first stops following (stop_following) before it
+        self._left_following = False
         # the trajectory readied and the fences it was checked against (its start checks no more)
         self._checked: tuple[act.Trajectory, list[Fence]] | None = None
         self.returning = 0  # land and RTL steps being flown: the autopilot was told to
@@ -176,9 +180,13 @@ class Flight:
         if not isinstance(action, act.Takeoff):
             self._upcoming = None  # expected after a take-off only
         if not isinstance(action, act.Trajectory):
+            self._land_next = False  # expected after a trajectory only
             await self.unready()
         said = None
         for step in c.expand(action, self.ap.telemetry().home):
+            if self._left_following and not isinstance(step, act.Land):
+                self._left_following = False
+                await asyncio.shield(self.ap.stop_following())
             # per asyncio task: a command run beside the queue keeps its own step
             token = _STEP.set(step.kind)
             told = step.kind in TAKEOVER
@@ -195,6 +203,8 @@ class Flight:
         (:meth:`ready`), so that even the last UAV to arrive at the barrier before it has its
         mode switch behind it (0.3-0.4 wall s at 10x, more than the barrier takes)."""
         self._upcoming = action if isinstance(action, act.Trajectory) else None
+        # a trajectory with a land right after it lands out of its following (no hold between)
+        self._land_next = isinstance(action, act.Land) and not action.has_target
 
     async def ready(self, action: act.Action) -> None:
         """Ready the autopilot for ``action`` while the fleet's barrier before it is waited for:
@@ -341,7 +351,11 @@ class Flight:
             return
         if tel.home is not None and tel.has_position:
             self._on_command(GeoPoint(tel.lat, tel.lon, tel.home.alt), None)
-        await self.ap.land()
+        if self._left_following:  # straight out of the trajectory before it
+            self._left_following = False
+            await self.ap.land_from_following()
+        else:
+            await self.ap.land()
         await self.wait_until(lambda t: not t.in_air, max(tel.rel_alt, 1.0) / 0.3 + 60.0, "land")
 
     async def _do_rtl(self, a: act.Rtl) -> None:
@@ -436,6 +450,8 @@ class Flight:
         wall0 = time.monotonic()
         self.following = True
         held0 = self._held_s()
+        land_next, self._land_next = self._land_next, False
+        flown = False
         try:
             while True:
                 tel = self.ap.telemetry()
@@ -494,6 +510,7 @@ class Flight:
                     and math.hypot(gap[0], gap[1]) <= r
                     and abs(gap[2]) <= r + 0.5
                 ):
+                    flown = True
                     break
                 await asyncio.sleep(POLL_S)
         finally:
@@ -505,7 +522,10 @@ class Flight:
                 **({"clock_skew_s": round(sync.skew_s, 3)} if sync is not None else {}),
                 "offboard_restarts": getattr(self.ap, "offboard_restarts", 0),
             }
-            await asyncio.shield(self.ap.stop_following())
+            if flown and land_next:  # the land after it leaves the following (_do_land)
+                self._left_following = True
+            else:
+                await asyncio.shield(self.ap.stop_following())
 
     async def _do_set_autopilot_param(self, a: act.SetAutopilotParam) -> str:
         """Write, then read back: done says what the autopilot holds now."""

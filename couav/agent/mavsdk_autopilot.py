@@ -995,6 +995,17 @@ class MavsdkAutopilot(Autopilot):
     async def land(self) -> None:
         await self._call("land", self._action.land)
 
+    async def land_from_following(self) -> None:
+        if self._apm is not None or not self._following:  # ArduPilot: out of GUIDED first
+            await super().land_from_following()
+            return
+        # PX4 takes NAV_LAND in offboard (the simulator as PX4), and MAVSDK stops streaming the
+        # setpoint at the first HEARTBEAT not in offboard: no stop and Hold in between (their
+        # round trip was 0.2-0.4 s of hover at each trajectory's end at 10x)
+        await self._call("land", self._action.land)
+        self._following = False
+        self._local_origin = None
+
     async def rtl(self) -> None:
         await self._call("return to launch", self._action.return_to_launch)
 

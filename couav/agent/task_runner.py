@@ -94,7 +94,8 @@ class AgentContext(Protocol):
         what the last trajectory flown measured."""
 
     def expect(self, action: act.Action | None) -> None:
-        """``action`` comes after the one about to be performed (a take-off may ready it)."""
+        """``action`` comes after the one about to be performed (a take-off may ready it; a
+        trajectory with a land after it lands straight out of it)."""
 
     async def ready(self, action: act.Action) -> None:
         """Ready the autopilot for ``action``, the next one, while the barrier before it is
@@ -338,6 +339,19 @@ class TaskRunner:
         except CouavError:
             return None
 
+    def _land_after(self, index: int) -> act.Action | None:
+        """The land right after the trajectory at ``index`` with no barrier between (else None):
+        the trajectory ends without its hold, the land's mode switch ends it."""
+        if self._actions[index].sync or index + 1 >= len(self._actions):
+            return None
+        nxt = self._actions[index + 1]
+        if not isinstance(nxt, act.Land) or nxt.has_target:
+            return None
+        try:
+            return self.ctx.action_from_task(nxt, index + 1)
+        except CouavError:
+            return None
+
     async def _ready(self, index: int) -> None:
         """Ready the autopilot for a trajectory that comes after the barrier about to be waited
         for (unless the action before it has): the wait then covers its switch into offboard."""
@@ -459,6 +473,7 @@ class TaskRunner:
                     ctx.set_step(assignment.task_id, k)
                     barrier.check()
                     if isinstance(a, act.Trajectory):
+                        ctx.expect(self._land_after(index))  # landed straight out of it
                         await self._trajectory(a, index, assignment, k)
                     else:
                         upcoming = self._upcoming(index + 1) if a.sync else None

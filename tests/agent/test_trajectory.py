@@ -262,6 +262,14 @@ class _Climbing:
         self.calls.append(("hold", self.z))
         self.activity = "hold"
 
+    async def land(self):
+        self.calls.append(("land", self.z))
+        self.climb, self.top = 0.0, 0.0
+
+    async def land_from_following(self):
+        self.calls.append(("land_from_following", self.z))
+        self.climb, self.top = 0.0, 0.0
+
 
 def test_a_take_off_readies_the_trajectory_after_it_while_it_climbs(monkeypatch):
     """The trajectory after a take-off is followed from READY_ABOVE_M on, so that its mode switch
@@ -425,3 +433,33 @@ def test_a_wait_on_the_vehicle_clock_ends_on_time_at_a_speed_up():
         asyncio.run(flight.sleep_vehicle(seconds))
         over.append(ap.telemetry().vehicle_time_s - t0 - seconds)
     assert all(0.0 <= o < 0.15 for o in over), over
+
+
+def test_a_trajectory_with_a_land_after_it_lands_straight_out_of_it(monkeypatch):
+    """Expected to land after it, a trajectory ends still following its end and the land leaves
+    it (no stop and Hold between: their round trip hovered each UAV at its end); without a
+    land expected, or with something else after it, the trajectory's end stops following."""
+    _fast_polls(monkeypatch)
+    import asyncio
+
+    from couav.agent.flight import Flight
+    from couav.agent.params import AgentParams
+    from couav.transport.actions import Hold, Land, Trajectory
+
+    async def fly(expected, then):
+        ap = _Climbing()
+        ap.z = ap.top = 10.0
+        flight = Flight(ap, params=lambda: AgentParams())
+        flight.expect(expected)
+        await flight.perform(Trajectory(points=((0, 0, 0), (4, 8, 0)), alt=10, lead_s=0.0))
+        ends = len(ap.calls)
+        await flight.perform(then)
+        return [c[0] for c in ap.calls[ends - 1 :] if c[0] != "follow"]
+
+    def run(expected, then):
+        return asyncio.run(asyncio.wait_for(fly(expected, then), 30))
+
+    assert run(Land(), Land()) == ["land_from_following"]
+    assert run(None, Land()) == ["stop", "land"]
+    assert run(Land(), Hold()) == ["stop", "hold"]  # a hold came instead: following stopped first
+    assert run(Land(north=5.0, east=0.0), Land()) == ["stop", "land"]  # a land elsewhere: a leg

@@ -626,6 +626,11 @@ class GuardedAutopilot:
         async with self.guard._lock:  # after any guard command under way, never before it
             await self._ap.land()
 
+    async def land_from_following(self) -> None:
+        self.guard.intend_autopilot("land")
+        async with self.guard._lock:  # after any guard command under way, never before it
+            await self._ap.land_from_following()
+
     async def rtl(self) -> None:
         self.guard.intend_autopilot("rtl")
         async with self.guard._lock:  # after any guard command under way, never before it
