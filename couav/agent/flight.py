@@ -497,8 +497,10 @@ class Flight:
                 # (measured at 10x: 0.2 s median, 0.6 s p90 of vehicle time), so aimed at the
                 # position's time the vehicle trails its timeline by that much, every UAV by its
                 # own amount
+                # (the reference starts at vt_start: a position stamped before it, answered after
+                # it, is aimed at what the reference has run since, not held at its start)
                 now = tel.vehicle_time_s if tel.vehicle_time_s is not None else vt
-                ahead = min(max(now - vt, 0.0), SETPOINT_AHEAD_MAX_S) if vt >= vt_start else 0.0
+                ahead = min(max(now - max(vt, vt_start), 0.0), SETPOINT_AHEAD_MAX_S)
                 aimed = clock.s + clock.rate * ahead
                 point, velocity = path.at(aimed)
                 await self.ap.follow(frame.point(*point), velocity * clock.rate)

@@ -463,3 +463,57 @@ def test_a_trajectory_with_a_land_after_it_lands_straight_out_of_it(monkeypatch)
     assert run(None, Land()) == ["stop", "land"]
     assert run(Land(), Hold()) == ["stop", "hold"]  # a hold came instead: following stopped first
     assert run(Land(north=5.0, east=0.0), Land()) == ["stop", "land"]  # a land elsewhere: a leg
+
+
+def test_a_setpoint_sent_after_the_start_for_a_position_from_before_it_is_aimed_past_the_start(
+    monkeypatch,
+):
+    """The reference starts at the trajectory's start on the vehicle's clock: a position stamped
+    before the start but answered after it gets the point the reference has run to by the
+    vehicle's now, not the start point (held there, the UAV set off a setpoint period late)."""
+    _fast_polls(monkeypatch)
+    import asyncio
+
+    from couav.agent.autopilot import Telemetry
+    from couav.agent.flight import Flight
+    from couav.agent.params import AgentParams
+    from couav.geo import GeoPoint, LocalFrame
+    from couav.transport.actions import Trajectory
+
+    home = GeoPoint(47.397742, 8.545594, 488.0)
+    frame = LocalFrame(home)
+    age, lead = 0.75, 2.0
+
+    class Stale:
+        def __init__(self):
+            self.now, self.sent, self.here, self.start = 100.0, [], (0.0, 0.0), None
+
+        def telemetry(self):
+            self.now += 0.25
+            if self.start is None:  # the trajectory's first look: it starts `lead` past its stamp
+                self.start = self.now - age + lead
+            p = frame.point(*self.here, 10.0)
+            return Telemetry(
+                connected=True, vehicle_time_s=self.now, stamp_s=self.now - age,
+                lat=p.lat, lon=p.lon, alt=p.alt, rel_alt=10.0, armed=True, in_air=True,
+                mode="OFFBOARD", gps_ok=True, home=home,
+            )  # fmt: skip
+
+        async def follow(self, point, velocity_enu):
+            e, n, _ = frame.to_enu(point.lat, point.lon, point.alt)
+            self.sent.append((self.now, self.now - age, float(e)))
+            self.here = (float(e), float(n))
+
+        async def stop_following(self):
+            pass
+
+    ap = Stale()
+    flight = Flight(ap, params=lambda: AgentParams())
+    a = Trajectory(points=((0, 0, 0), (8, 32, 0)), alt=10, lead_s=lead)  # east at 4 m/s
+    asyncio.run(asyncio.wait_for(flight._do_trajectory(a), 30))
+    straddling = [(now, e) for now, stamp, e in ap.sent if stamp < ap.start <= now]
+    assert straddling  # looks whose position is from before the start, sent after it
+    for now, e in straddling:
+        assert e == pytest.approx(4.0 * (now - ap.start), abs=0.05), (now - ap.start, e)
+    before = [e for now, _, e in ap.sent if now < ap.start]
+    assert before and max(abs(e) for e in before) < 1e-6  # before the start: its first point
