@@ -473,7 +473,9 @@ class TaskRunner:
                     ctx.set_step(assignment.task_id, k)
                     barrier.check()
                     if isinstance(a, act.Trajectory):
-                        ctx.expect(self._land_after(index))  # landed straight out of it
+                        land = self._land_after(index)
+                        if land is not None:  # landed straight out of the trajectory
+                            ctx.expect(land)
                         await self._trajectory(a, index, assignment, k)
                     else:
                         upcoming = self._upcoming(index + 1) if a.sync else None

@@ -132,9 +132,26 @@ def test_the_trajectory_after_a_barrier_is_expected_by_the_action_before_and_rea
         A("land", 1),
     ]
     run(lambda bus: TaskRunner(None, bus, ctx).run(assignment(acts)))
-    # expected before the take-off is performed, readied after it, before the trajectory
-    assert ctx.said == [("expect", "trajectory", 0), ("ready", "trajectory", 1)]
+    # expected before the take-off is performed, readied after it, before the trajectory; the
+    # land right after the trajectory expected before the trajectory (it lands out of it)
+    assert ctx.said == [
+        ("expect", "trajectory", 0),
+        ("ready", "trajectory", 1),
+        ("expect", "land", 1),
+    ]
     assert [a.kind for a in ctx.performed] == ["takeoff", "trajectory", "land"]
+    # a barrier after the trajectory, a land elsewhere, another action: it ends as before
+    cases = [(True, A("land", 2)), (False, A("land", 2, north=5.0, east=0.0))]
+    cases.append((False, A("hold", 2, hold_s=1.0)))
+    for sync, last in cases:
+        ctx = Readying()
+        acts = [
+            A("takeoff", 0, True, alt=10.0),
+            A("trajectory", 1, sync, alt=10.0, points=((0.0, 0.0, 0.0), (4.0, 8.0, 0.0))),
+            last,
+        ]
+        run(lambda bus, ctx=ctx, acts=acts: TaskRunner(None, bus, ctx).run(assignment(acts)))
+        assert ctx.said == [("expect", "trajectory", 0), ("ready", "trajectory", 1)], last
 
 
 def test_a_time_limit_is_vehicle_time():
