@@ -520,6 +520,22 @@ class _Laid:
     planned_range_m: float
 
 
+def _as_the_services_see(velocity: np.ndarray, speedup: float) -> Own:
+    """A UAV in the air as its agent's cooperation services see it at the demo's speed-up: their
+    reaction times (a status period, a command's latency of 0.05 wall s) are wall time, so in
+    vehicle seconds they grow with the speed-up."""
+    return Own(
+        "demo",
+        np.zeros(3),
+        velocity,
+        True,
+        0.0,
+        speedup,
+        period_s=speedup / AgentParams().status_rate_hz,
+        command_lag_s=0.05 * speedup,
+    )
+
+
 def layer_separation(speed_mps: float, speedup: float) -> tuple[float, float]:
     """How near (m) and how far apart in time (s) two UAVs of one altitude layer may pass and
     still meet the agents' collision service in this flight: the ``band_m`` and ``slack_s`` of
@@ -534,19 +550,9 @@ def layer_separation(speed_mps: float, speedup: float) -> tuple[float, float]:
     (where its reference stops, :class:`couav.agent.trajectory.ReferenceClock`) and the
     references apart by the sync's slack (that seed's layer-mates met 6.8 s apart, where
     ``SLACK_S`` is 5)."""
-    period = speedup / AgentParams().status_rate_hz
-    own = Own(
-        "layers",
-        np.zeros(3),
-        np.zeros(3),
-        True,
-        0.0,
-        speedup,
-        period_s=period,
-        command_lag_s=0.05 * speedup,
-    )
+    own = _as_the_services_see(np.zeros(3), speedup)
     radius = CollisionAvoidance(CollisionConfig()).radius(
-        own, np.array([2.0 * speed_mps]), np.array([period])
+        own, np.array([2.0 * speed_mps]), np.array([own.period_s])
     )
     slack = 2.0 * TRAJECTORY_TOLERANCE_S + TimelineSync.SLACK_S
     return max(BAND_M, float(radius[0])), max(SLACK_S, slack)
@@ -559,17 +565,7 @@ def fence_margin(speed_mps: float, speedup: float) -> float:
     and a command's latency in vehicle seconds: 34 m at 10x). Within 15 m, UAVs turning a corner
     near the area's edge at 10x were held at the fence (6 s on the 20-UAV demo's seed 4: 7 s
     behind the fleet, 12 m out of range)."""
-    period = speedup / AgentParams().status_rate_hz
-    own = Own(
-        "fence",
-        np.zeros(3),
-        np.array([speed_mps, 0.0, 0.0]),
-        True,
-        0.0,
-        speedup,
-        period_s=period,
-        command_lag_s=0.05 * speedup,
-    )
+    own = _as_the_services_see(np.array([speed_mps, 0.0, 0.0]), speedup)
     keeper = FenceKeeping(GeofenceConfig(), list, lambda: None, CollisionConfig().accel_mps2)
     return max(FENCE_MARGIN_M, float(np.hypot(*keeper.stopping_point(own)[:2])))
 
