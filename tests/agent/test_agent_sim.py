@@ -520,9 +520,12 @@ def test_heading_out_of_the_fence_holds_before_it_leaves(fly):
     cid = g.send("goby", north=80, east=0)
     s = g.status_where(lambda s: s.vy > 2.8 and enu(s, home)[1] > 15, 30, "cruising north at 3 m/s")
     _, n, _ = enu(s, home)
-    # a fence whose edge is ~8 m ahead: inside now, out within the monitor's look-ahead at this
-    # speed (2 vehicle seconds here: twice the vehicle time between two looks at 10 Hz and 10x)
-    radius = n + 8.0
+    # a fence whose edge is ~18 m ahead: inside now, out within the fence service's look-ahead
+    # at this speed (FenceKeeping.stopping_point: 2.5 vehicle s of reaction at 10 Hz and 10x, the
+    # speed it may gain in it, then braked: ~26 m at 3 m/s), and far enough that the hold can act
+    # before the edge (at 8 m ahead the fence's own way over the bus, a vehicle second or two at
+    # 10x, left too little: the vehicle crossed it on half of the runs, also before 2026-12-21)
+    radius = n + 18.0
     g.set_params(
         geofence={
             "shape": "circle",
