@@ -40,7 +40,7 @@ from couav.plan.verifier import verify
 SMALL = 300  # above this, greedy is computed only as a fallback
 TOUR_MAX_POINTS = 200  # LKH on a dense matrix takes ~25 s at n = 1000; sweeps win there anyway
 POLISH_MAX_POINTS = 60  # owner local search costs one SOCP per target and pass
-POLISH_TRIALS = 1200  # its window solves per plan: see BestPlanner.polish_trials
+POLISH_TRIALS = 1200  # its window solves per plan (BestPlanner's polish_trials)
 RANGE_MARGIN = 1e-6  # relative: stations plan links this much inside the range
 REACH_FACTOR = 0.9  # owners are planned within 0.9 * tolerance of their target
 
@@ -266,14 +266,13 @@ class BestPlanner(Planner):
     time_weight = 0.05
     iterations = 3
     polish_passes = 4
-    #: window solves of the owner search per plan (the rest of a plan is bounded work too)
-    polish_trials = POLISH_TRIALS
 
-    def __init__(self, *, polish_trials: int | None = None) -> None:
+    def __init__(self, *, polish_trials: int = POLISH_TRIALS) -> None:
+        """``polish_trials``: window solves of the owner search per plan (the rest of a plan is
+        bounded work too)."""
         self._notes: dict = {}
         self._budget: TrialBudget | None = None
-        if polish_trials is not None:
-            self.polish_trials = polish_trials
+        self.polish_trials = polish_trials
 
     def notes(self) -> dict:
         return self._notes
