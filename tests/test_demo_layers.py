@@ -19,21 +19,27 @@ SPEED = 4.0  # the demo's cruise speed, m/s
 STATUS_S = 0.1  # wall s between two statuses (10 Hz)
 
 
-def _head_on(offset_m: float, speedup: float):
-    """What the collision service of a UAV east-bound at SPEED decides about a layer-mate
-    west-bound on a parallel track ``offset_m`` to its north, 40 m ahead, timed as the agents
-    are at ``speedup`` (a status period and a command's latency of wall time, in vehicle s)."""
-    period = STATUS_S * speedup
-    own = Own(
+def _east_bound(speedup: float) -> Own:
+    """A UAV east-bound at SPEED, timed as the agents are at ``speedup`` (a status period and a
+    command's latency of wall time, in vehicle s)."""
+    return Own(
         "a",
         np.array([0.0, 0.0, 10.0]),
         np.array([SPEED, 0.0, 0.0]),
         True,
         0.0,
         speedup,
-        period_s=period,
+        period_s=STATUS_S * speedup,
         command_lag_s=0.05 * speedup,
     )
+
+
+def _head_on(offset_m: float, speedup: float):
+    """What the collision service of a UAV east-bound at SPEED decides about a layer-mate
+    west-bound on a parallel track ``offset_m`` to its north, 40 m ahead, timed as the agents
+    are at ``speedup`` (a status period and a command's latency of wall time, in vehicle s)."""
+    period = STATUS_S * speedup
+    own = _east_bound(speedup)
     peer = Peers(
         ("b",),
         np.array([[40.0, offset_m, 10.0]]),
@@ -88,17 +94,7 @@ def test_the_fence_stands_beyond_where_the_agents_fence_look_ahead_would_stop_a_
     """A UAV off its command at the cruise speed (a corner: its trajectory's velocity turned
     away from its own) is held where its stopping point would be outside: at 10x, with a
     reaction of two status periods in vehicle s, that is beyond FENCE_MARGIN_M."""
-    period = STATUS_S * speedup
-    own = Own(
-        "a",
-        np.array([0.0, 0.0, 10.0]),
-        np.array([SPEED, 0.0, 0.0]),
-        True,
-        0.0,
-        speedup,
-        period_s=period,
-        command_lag_s=0.05 * speedup,
-    )
+    own = _east_bound(speedup)
     keeper = FenceKeeping(GeofenceConfig(), list, lambda: None, CollisionConfig().accel_mps2)
     reach = float(keeper.stopping_point(own)[0])
     assert reach <= fence_margin(SPEED, speedup) + 1e-9
