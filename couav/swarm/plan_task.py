@@ -230,6 +230,6 @@ def task_from_trajectories(
                 origin_alt=origin.alt if shared_alt else None,
             )
         )
-        actions.append(TaskLand(uav=uav, step=first + 1 + land_together, sync=False))
+        actions.append(TaskLand(uav=uav, step=first + (2 if land_together else 1), sync=False))
     starts = [r.xy[0] for r in trajectories]
     return _task(actions, uav_ids, starts, origin, name, policy, geofence)
