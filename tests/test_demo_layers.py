@@ -99,3 +99,16 @@ def test_the_fence_stands_beyond_where_the_agents_fence_look_ahead_would_stop_a_
     reach = float(keeper.stopping_point(own)[0])
     assert reach <= fence_margin(SPEED, speedup) + 1e-9
     assert (reach > FENCE_MARGIN_M) == (speedup > 1.0)
+
+
+def test_offline_the_layers_and_fence_are_those_of_no_late_reaction():
+    """Offline no agent flies the task (the simulator follows the timelines): its layers and fence
+    take no reaction time at the speed-up (at 10x the 100-UAV demo's 21 m band gave 23 layers
+    where 15 keep it apart, and its layers took 40 s of its minute)."""
+    from couav.demo.search import DemoOptions
+
+    offline, live = DemoOptions(offline=True, speedup=10.0), DemoOptions(speedup=10.0)
+    assert offline.layer_separation() == (BAND_M, SLACK_S)
+    assert offline.fence_margin() == FENCE_MARGIN_M
+    assert live.layer_separation() == layer_separation(SPEED, 10.0)
+    assert live.layer_separation()[0] > BAND_M and live.fence_margin() > FENCE_MARGIN_M

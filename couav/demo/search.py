@@ -132,6 +132,19 @@ class DemoOptions:
     keep_open: bool = False  # after landing, keep the monitor up for review until Ctrl-C
     offline: bool = False  # no MAVLink, no agents: the simulator's offline mode flies the task
 
+    def layer_separation(self) -> tuple[float, float]:
+        """The layers' band (m) and slack (s) for this flight (:func:`layer_separation`). Offline no
+        agent flies the task (the simulator follows the timelines): no collision service reacts
+        late, no soft sync lets a member fall behind, the layers' own defaults hold."""
+        if self.offline:
+            return BAND_M, SLACK_S
+        return layer_separation(self.speed, self.speedup)
+
+    def fence_margin(self) -> float:
+        """How far (m) the geofence stands beyond everything flown (:func:`fence_margin`); offline
+        no fence service looks ahead: ``FENCE_MARGIN_M``."""
+        return FENCE_MARGIN_M if self.offline else fence_margin(self.speed, self.speedup)
+
     def check(self) -> None:
         problems = []
         # live: what 2 cores fly in real time; offline: what the planner and the model handle
@@ -608,7 +621,7 @@ def _lay_out(opts: DemoOptions, problem: PlanningProblem, vt) -> _Laid:
         flown += [r.xy for r in trajectories.routes.routes]  # and the rounded corners
         # layers apart only for UAVs whose trajectories come near each other; a barrier at every
         # waypoint shifts each UAV's timing by its own stops, so a task of steps keeps a layer each
-        band_m, slack_s = layer_separation(opts.speed, opts.speedup)
+        band_m, slack_s = opts.layer_separation()
         layering = layers(
             trajectories.routes,
             opts.comm_range,
@@ -671,7 +684,7 @@ def _plan_task(opts: DemoOptions, ids: list[str], problem: PlanningProblem):
     # the fence stands fence_margin() beyond everything flown, more by the longer braking of a
     # trajectory that catches up faster than the plan: the agents' fence look-ahead holds a UAV
     # whose stopping point would be outside (at 6 m/s 18 m of braking at 1 m/s^2, not 8)
-    margin = fence_margin(opts.speed, opts.speedup)
+    margin = opts.fence_margin()
     if limits is not None and limits.speed_max_mps is not None:
         fast = max(limits.speed_max_mps, opts.speed)
         margin += (fast**2 - opts.speed**2) / (2.0 * vt.limits.accel_h_mps2)
