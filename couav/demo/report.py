@@ -13,6 +13,10 @@ import numpy as np  # noqa: E402
 
 from couav.demo.analysis import FlownTrack  # noqa: E402
 
+# above this many UAVs the trajectories' legend names the line styles, not every UAV: 200 entries
+# (100 UAVs) hid the plot, and placing them took 5 % of the 100-UAV offline demo
+LEGEND_PER_UAV_MAX = 10
+
 
 def plot_trajectories(
     path: Path,
@@ -23,10 +27,23 @@ def plot_trajectories(
 ) -> None:
     fig, ax = plt.subplots(figsize=(7, 7))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    per_uav = len(tracks) <= LEGEND_PER_UAV_MAX
     for i, (wp, tr) in enumerate(zip(planned, tracks)):
         c = colours[i % len(colours)]
-        ax.plot(wp[:, 0], wp[:, 1], "--", color=c, lw=1, alpha=0.7, label=f"{tr.uav_id} planned")
-        ax.plot(tr.xyz[:, 0], tr.xyz[:, 1], "-", color=c, lw=1.6, label=f"{tr.uav_id} flown")
+        named = per_uav or i == 0
+        who = f"{tr.uav_id} " if per_uav else ""
+        ax.plot(
+            wp[:, 0],
+            wp[:, 1],
+            "--",
+            color=c,
+            lw=1,
+            alpha=0.7,
+            label=f"{who}planned" if named else None,
+        )
+        ax.plot(
+            tr.xyz[:, 0], tr.xyz[:, 1], "-", color=c, lw=1.6, label=f"{who}flown" if named else None
+        )
     ax.scatter(
         points[visited, 0],
         points[visited, 1],
@@ -51,7 +68,7 @@ def plot_trajectories(
     ax.set_ylabel("north (m)")
     ax.set_title("Flown trajectories over the planned routes")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="best")
+    ax.legend(fontsize=7, ncol=2, loc="best" if per_uav else "upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
