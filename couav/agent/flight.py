@@ -40,6 +40,12 @@ READY_ABOVE_M = 2.0  # a take-off readies the trajectory after it once this high
 TRAJECTORY_TOLERANCE_S = 3.0  # behind a trajectory by more: the fleet slows
 LAG_SMOOTH_S = 2.0  # vehicle s over which a UAV's lag is averaged before it slows anyone
 SETPOINT_AHEAD_MAX_S = 1.0  # vehicle s: how far past the position's time a setpoint may be aimed
+# A setpoint's velocity is the timeline's mean over the time to the next setpoint (the autopilot
+# runs a moving setpoint on at its velocity until then): that time is the longest gap between this
+# agent's setpoints lately (held, fading over SETPOINT_GAP_MEMORY_S: a gap too long costs little,
+# one too short runs the target past a stand), at most SETPOINT_SPAN_MAX_S
+SETPOINT_GAP_MEMORY_S = 5.0  # vehicle s
+SETPOINT_SPAN_MAX_S = 3.0  # vehicle s
 # activities an autopilot may switch to by itself (a failsafe): a command that is not one of them
 # fails at once instead of waiting for its end
 TAKEOVER = ("rtl", "land")
@@ -447,6 +453,8 @@ class Flight:
         worst = 0.0
         own = 0.0
         last_vt = None
+        last_sent = None  # the vehicle time of this trajectory's last setpoint
+        spacing = 0.0  # the longest gap between its setpoints lately (vehicle s, fading)
         wall0 = time.monotonic()
         self.following = True
         held0 = self._held_s()
@@ -502,8 +510,17 @@ class Flight:
                 now = tel.vehicle_time_s if tel.vehicle_time_s is not None else vt
                 ahead = min(max(now - max(vt, vt_start), 0.0), SETPOINT_AHEAD_MAX_S)
                 aimed = clock.s + clock.rate * ahead
-                point, velocity = path.at(aimed)
-                await self.ap.follow(frame.point(*point), velocity * clock.rate)
+                # its velocity carries it to where the reference will be when the next setpoint
+                # comes (20 agents hosted at 10x on 2 cores: 0.2 vehicle s median, 2.6 s p90, up
+                # to 7 s apart), not on at the instant's velocity past a stand or a corner
+                if last_sent is not None:
+                    since = max(now - last_sent, 0.0)
+                    spacing = max(since, spacing * math.exp(-since / SETPOINT_GAP_MEMORY_S))
+                last_sent = now
+                span = min(spacing, SETPOINT_SPAN_MAX_S)
+                point, _ = path.at(aimed)
+                velocity = path.mean_velocity(aimed, clock.rate * span) * clock.rate
+                await self.ap.follow(frame.point(*point), velocity)
                 gap = here - path.end
                 # done once the setpoint is the end and the UAV there: the reference itself
                 # reaches the end up to SETPOINT_AHEAD_MAX_S later, which the UAV would hover

@@ -58,6 +58,16 @@ class TimedPath:
         v = (self.xy[k] - self.xy[k - 1]) / span if span > 1e-9 and s < self.duration_s else (0, 0)
         return np.array([x, y, self.alt]), np.array([v[0], v[1], 0.0])
 
+    def mean_velocity(self, s: float, span_s: float) -> np.ndarray:
+        """The velocity (east, north, up) that carries the point at ``s`` straight to the point
+        ``span_s`` seconds later: what a setpoint should carry when the autopilot runs it on at
+        its velocity until the next comes (the instantaneous one, ``span_s`` <= 0). Into a stand
+        the instantaneous velocity, run on for the 2-7 vehicle s between setpoints of a starved
+        agent at 10x, carried the target metres past the stand."""
+        if span_s <= 1e-6:
+            return self.at(s)[1]
+        return (self.at(s + span_s)[0] - self.at(s)[0]) / span_s
+
     def lag_s(self, s: float, position) -> float:
         """How far behind its timeline at ``s`` a UAV at ``position`` (ENU m) is, in seconds (< 0:
         ahead); 0 where the timeline hardly moves, and on a slow one the gap at ``LAG_SPEED`` (a

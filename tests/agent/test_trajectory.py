@@ -517,3 +517,57 @@ def test_a_setpoint_sent_after_the_start_for_a_position_from_before_it_is_aimed_
         assert e == pytest.approx(4.0 * (now - ap.start), abs=0.05), (now - ap.start, e)
     before = [e for now, _, e in ap.sent if now < ap.start]
     assert before and max(abs(e) for e in before) < 1e-6  # before the start: its first point
+
+
+def test_a_setpoint_run_on_until_the_next_stops_at_the_stand_not_past_it(monkeypatch):
+    """The autopilot runs a moving setpoint on at its velocity until the next one comes (the
+    simulator does; PX4 feeds the velocity forward): the velocity sent is the timeline's mean over
+    the gap between setpoints, so a target carried on into a stand stops there. With the instant's
+    velocity, 20 agents hosted at 10x (setpoints 2-7 vehicle s apart) ran their targets metres past
+    their stands and the vehicles 10-19 m past them (the 20-UAV demo, seed 4)."""
+    _fast_polls(monkeypatch)
+    import asyncio
+
+    from couav.agent.autopilot import Telemetry
+    from couav.agent.flight import Flight
+    from couav.agent.params import AgentParams
+    from couav.geo import GeoPoint, LocalFrame
+    from couav.transport.actions import Trajectory
+
+    home = GeoPoint(47.397742, 8.545594, 488.0)
+    frame = LocalFrame(home)
+    gap = 1.5  # vehicle s between looks (and so between setpoints)
+
+    class Sparse:
+        """Looked at (and sent a setpoint) every ``gap`` vehicle s; the UAV is where it was sent."""
+
+        def __init__(self):
+            self.now, self.sent, self.here = 100.0, [], (0.0, 0.0)
+
+        def telemetry(self):
+            self.now += gap
+            p = frame.point(*self.here, 10.0)
+            return Telemetry(
+                connected=True, vehicle_time_s=self.now, stamp_s=self.now,
+                lat=p.lat, lon=p.lon, alt=p.alt, rel_alt=10.0, armed=True, in_air=True,
+                mode="OFFBOARD", gps_ok=True, home=home,
+            )  # fmt: skip
+
+        async def follow(self, point, velocity_enu):
+            e, n, _ = frame.to_enu(point.lat, point.lon, point.alt)
+            self.sent.append((float(e), float(velocity_enu[0])))
+            self.here = (float(e), float(n))
+
+        async def stop_following(self):
+            pass
+
+    ap = Sparse()
+    flight = Flight(ap, params=lambda: AgentParams())
+    # east at 4 m/s to a stand at 16 m (t = 4 s), held there 6 s
+    a = Trajectory(points=((0, 0, 0), (4, 16, 0), (10, 16, 0)), alt=10, lead_s=0.0)
+    asyncio.run(asyncio.wait_for(flight._do_trajectory(a), 30))
+    assert len(ap.sent) >= 4
+    run_on = [e + v * gap for e, v in ap.sent]  # where each target is when the next comes
+    assert max(run_on) <= 16.0 + 0.05, ap.sent  # the instant's velocity: 12 + 4 x 1.5 = 18 m
+    assert ap.sent[0][1] == pytest.approx(4.0)  # no gap seen yet: the timeline's own speed
+    assert ap.sent[1][1] == pytest.approx(4.0 / gap)  # 12 m at 3 s: 4 m to the stand in 1.5 s
