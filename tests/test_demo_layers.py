@@ -104,7 +104,7 @@ def test_the_fence_stands_beyond_where_the_agents_fence_look_ahead_would_stop_a_
 def test_offline_the_layers_and_fence_are_those_of_no_late_reaction():
     """Offline no agent flies the task (the simulator follows the timelines): its layers and fence
     take no reaction time at the speed-up (at 10x the 100-UAV demo's 21 m band gave 23 layers
-    where 15 keep it apart, and its layers took 40 s of its minute)."""
+    where 16 keep it apart, and its layers took 40 s of its minute)."""
     from couav.demo.search import DemoOptions
 
     offline, live = DemoOptions(offline=True, speedup=10.0), DemoOptions(speedup=10.0)

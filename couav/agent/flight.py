@@ -518,9 +518,8 @@ class Flight:
                     spacing = max(since, spacing * math.exp(-since / SETPOINT_GAP_MEMORY_S))
                 last_sent = now
                 span = min(spacing, SETPOINT_SPAN_MAX_S)
-                point, _ = path.at(aimed)
-                velocity = path.mean_velocity(aimed, clock.rate * span) * clock.rate
-                await self.ap.follow(frame.point(*point), velocity)
+                point, velocity = path.at(aimed, clock.rate * span)
+                await self.ap.follow(frame.point(*point), velocity * clock.rate)
                 gap = here - path.end
                 # done once the setpoint is the end and the UAV there: the reference itself
                 # reaches the end up to SETPOINT_AHEAD_MAX_S later, which the UAV would hover

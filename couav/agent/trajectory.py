@@ -48,25 +48,26 @@ class TimedPath:
     def end(self) -> np.ndarray:
         return np.array([*self.xy[-1], self.alt])
 
-    def at(self, s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Point (east, north, up) and velocity at ``s`` seconds of the timeline."""
+    def at(self, s: float, mean_over_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Point (east, north, up) and velocity at ``s`` seconds of the timeline: the instant's
+        velocity, or with ``mean_over_s`` > 0 the one that carries the point straight to where the
+        timeline is that much later. A setpoint carries the latter when the autopilot runs it on
+        at its velocity until the next comes: into a stand the instant's, run on for the 2-7
+        vehicle s between setpoints of a starved agent at 10x, carried the target metres past."""
+        point = self._point(s)
+        if mean_over_s > 1e-6:
+            return point, (self._point(s + mean_over_s) - point) / mean_over_s
         s = min(max(s, 0.0), self.duration_s)
-        x = np.interp(s, self.t, self.xy[:, 0])
-        y = np.interp(s, self.t, self.xy[:, 1])
         k = min(int(np.searchsorted(self.t, s, side="right")), len(self.t) - 1)
         span = self.t[k] - self.t[k - 1] if k > 0 else 0.0
         v = (self.xy[k] - self.xy[k - 1]) / span if span > 1e-9 and s < self.duration_s else (0, 0)
-        return np.array([x, y, self.alt]), np.array([v[0], v[1], 0.0])
+        return point, np.array([v[0], v[1], 0.0])
 
-    def mean_velocity(self, s: float, span_s: float) -> np.ndarray:
-        """The velocity (east, north, up) that carries the point at ``s`` straight to the point
-        ``span_s`` seconds later: what a setpoint should carry when the autopilot runs it on at
-        its velocity until the next comes (the instantaneous one, ``span_s`` <= 0). Into a stand
-        the instantaneous velocity, run on for the 2-7 vehicle s between setpoints of a starved
-        agent at 10x, carried the target metres past the stand."""
-        if span_s <= 1e-6:
-            return self.at(s)[1]
-        return (self.at(s + span_s)[0] - self.at(s)[0]) / span_s
+    def _point(self, s: float) -> np.ndarray:
+        s = min(max(s, 0.0), self.duration_s)
+        return np.array(
+            [np.interp(s, self.t, self.xy[:, 0]), np.interp(s, self.t, self.xy[:, 1]), self.alt]
+        )
 
     def lag_s(self, s: float, position) -> float:
         """How far behind its timeline at ``s`` a UAV at ``position`` (ENU m) is, in seconds (< 0:
