@@ -929,11 +929,29 @@ def command_once(
     timeout: float = 5.0,
     discover_s: float = 2.0,
 ) -> dict[str, PerUAV[Ack]]:
-    """Send one command (``couav cmd``) and return each UAV's acknowledgement or error."""
+    """Send one command (``couav cmd``) and return each UAV's acknowledgement or error.
+
+    Named UAVs are waited for, up to ``timeout``, before anything is sent: a new session sees
+    the agents' liveliness tokens one by one, and on a loaded ground station the last of twenty
+    can take seconds. If one is still missing, nothing is sent to any (UnknownUAV). ``"all"``
+    is whoever is seen within ``discover_s``.
+    """
+    named = None if targets == "all" else [targets] if isinstance(targets, str) else list(targets)
+    action = _action(kind, args)  # a bad command or id is refused at once, not after the wait
+    for u in named or ():
+        keys.validate_uav_id(u)
 
     async def send(fleet: Fleet):
-        return await fleet.command(
-            targets, kind, args, wait=wait, timeout=timeout, priority=priority
-        )
+        if named is not None:
+            try:
+                await fleet.wait_for_uavs(named, timeout=timeout, with_status=False)
+            except CouavError:
+                missing = [u for u in named if not fleet.is_alive(u)]
+                raise UnknownUAV(
+                    f"no live agent {', '.join(map(repr, missing))} within {timeout:g} s "
+                    f"(alive: {', '.join(fleet.uavs) or 'none'}): nothing was sent"
+                ) from None
+        return await fleet.command(targets, action, wait=wait, timeout=timeout, priority=priority)
 
-    return asyncio.run(_with_fleet(config, discover_s, send, heartbeat=True))
+    wait_s = discover_s if named is None else 0.0
+    return asyncio.run(_with_fleet(config, wait_s, send, heartbeat=True))

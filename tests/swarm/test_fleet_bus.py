@@ -7,6 +7,8 @@ UAVGone; an id nobody holds gives UnknownUAV, before anything is sent.
 
 import asyncio
 import signal
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -16,8 +18,10 @@ import couav
 from couav.errors import CommandTimeout, UAVGone, UnknownUAV
 from couav.supervise import Child
 from couav.swarm.validate import check_task
+from couav.transport import keys
 from couav.transport.bus import Bus
 from couav.transport.config import BusConfig, free_port
+from couav.transport.schemas import Ack, Command, GsHeartbeat
 from couav.transport.testing import config_json
 
 AGENT = str(Path(__file__).parents[1] / "agent" / "barrier_agent.py")
@@ -122,3 +126,50 @@ def test_a_task_a_battery_cannot_finish_is_refused_before_it_is_sent(mute_agent)
                 await fleet.run(task, timeout=5)
 
     asyncio.run(go())
+
+
+def test_couav_cmd_waits_for_a_named_agent_and_sends_nothing_if_one_never_comes(tmp_path):
+    """A new ``couav cmd`` session sees the agents' tokens one by one (seconds apart for twenty
+    on a loaded machine): a named agent that comes after the command started is waited for
+    within --timeout; one that never comes gets nothing, and neither does any other target."""
+    port = free_port()
+    dep = tmp_path / "deploy.toml"
+    dep.write_text(f'[bus]\nconnect = ["tcp/127.0.0.1:{port}"]\nrendezvous = "off"\n')
+    got: list[tuple[str, str]] = []
+    beat = threading.Event()
+
+    def cmd(*args: str) -> Child:
+        return Child([sys.executable, "-m", "couav.cli.main", "cmd", *args, "--config", str(dep)])
+
+    with Bus(BusConfig.for_test(port)) as hub:
+
+        def answer(key: str, c: Command) -> None:
+            u = keys.parse_uav_id(key, "cmd")
+            got.append((u, c.kind))
+            hub.put(keys.ack(u), Ack(cmd_id=c.cmd_id, state="accepted", t=time.time(), id=u))
+
+        for u in ("late", "ghost"):
+            hub.subscribe(keys.cmd(u), Command, answer)
+        hub.subscribe(keys.gs_heartbeat(), GsHeartbeat, lambda k, h: beat.set())
+
+        with cmd("late", "hold", "--timeout", "10") as child:
+            assert beat.wait(20), "couav cmd never opened its session"
+            time.sleep(1.0)  # the command is waiting: its session is up and 'late' is not alive
+            token = hub.declare_liveliness(keys.alive("late"))
+            child.wait_for(r"^late: accepted", 15)
+            assert child.stop() == 0
+        assert got == [("late", "hold")]
+
+        t0 = time.monotonic()
+        with cmd("late,ghost", "land", "--timeout", "2") as child:
+            child.wait_for(r"no live agent 'ghost' within 2 s .*nothing was sent", 20)
+            assert child.stop() == 1
+        assert time.monotonic() - t0 >= 2.0
+        assert got == [("late", "hold")]  # late, alive, got nothing either
+
+        t0 = time.monotonic()
+        with cmd("ghost", "goto", "lat=47.0", "--timeout", "30") as child:
+            child.wait_for(r"lat and lon go together", 20)  # refused before any wait
+            assert child.stop() == 1
+        assert time.monotonic() - t0 < 15.0
+        token.close()
