@@ -399,7 +399,7 @@ def test_command_line_fleet_status_cmd_and_task_run(world, tmp_path):
         "CommandRejected" in line for line in bad.stdout.splitlines()
     )
     assert len(bad.stdout.splitlines()) == 3
-    nobody = _couav(world, "cmd", "zulu", "hold")
+    nobody = _couav(world, "cmd", "zulu", "hold", "--timeout", "1")  # waited for, then refused
     assert nobody.returncode == 1 and "no live agent 'zulu'" in nobody.stderr
 
     # a task with an error: refused with every problem, and nothing moves
