@@ -11,6 +11,11 @@ over a window while they fly:
   per agent, as a fraction of one core;
 - ``rss_mib``: the agents' resident memory (VmRSS) at the end of the window, per agent (hosted:
   the one process's / N);
+- ``pss_mib``: the same processes' proportional set size (/proc/<pid>/smaps_rollup), per
+  agent: each shared page (the interpreter, numpy, Zenoh's and MAVSDK's libraries) counted once
+  across the processes that map it, so the sum over the machine's processes is what they use
+  together; for one agent alone it is near ``rss_mib`` (the simulator and couav cmd share a few
+  pages with it), for twenty processes well below;
 - ``sim_cpu``: the simulator's, for the whole fleet;
 - ``status_hz``: the rows per second of each agent's record (one per status published), the
   slowest agent's: a cheaper agent that stopped publishing would show here.
@@ -51,6 +56,13 @@ def cpu_seconds(pid: int) -> float:
 def rss_mib(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def pss_mib(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+        if line.startswith("Pss:"):
             return int(line.split()[1]) / 1024.0
     return float("nan")
 
@@ -118,12 +130,13 @@ def fly(tree: str, n: int, hosted: bool, window: float, scratch: Path) -> dict:
         c0, s0, t0 = sum(cpu_seconds(p) for p in pids), cpu_seconds(sim.pid), time.monotonic()
         time.sleep(window)
         c1, s1, t1 = sum(cpu_seconds(p) for p in pids), cpu_seconds(sim.pid), time.monotonic()
-        rss = sum(rss_mib(p) for p in pids)
+        rss, pss = sum(rss_mib(p) for p in pids), sum(pss_mib(p) for p in pids)
         alive = all(a.alive() for a in agents)
     rates = [record_rate_hz(rec, u) for u in ids]
     return {
         "cpu": round((c1 - c0) / (t1 - t0) / n, 4),
         "rss_mib": round(rss / n, 1),
+        "pss_mib": round(pss / n, 1),
         "sim_cpu": round((s1 - s0) / (t1 - t0), 3),
         "status_hz": round(min(rates), 2),
         "alive": alive,
@@ -156,13 +169,13 @@ def main() -> int:
         f"average {load0:.2f} at the start, {load1:.2f} at the end"
     )
     print(
-        f"{'tree':6} {'agents':>6} {'as':10} {'cpu/agent':>10} {'MiB/agent':>10} {'sim cpu':>8} "
-        f"{'status Hz':>9}"
+        f"{'tree':6} {'agents':>6} {'as':10} {'cpu/agent':>10} {'RSS/agent':>10} "
+        f"{'PSS/agent':>10} {'sim cpu':>8} {'status Hz':>9}"
     )
     for tree, n, mode, r in runs:
         print(
             f"{tree:6} {n:>6} {mode:10} {r['cpu']:>10.4f} {r['rss_mib']:>10.1f} "
-            f"{r['sim_cpu']:>8.3f} {r['status_hz']:>9.2f}"
+            f"{r['pss_mib']:>10.1f} {r['sim_cpu']:>8.3f} {r['status_hz']:>9.2f}"
         )
     print(f"targets: cpu/agent <= {CPU_TARGET}, MiB/agent <= {RSS_TARGET:g} (the new tree's)")
     figures = {f"{tree}_{mode}_{n}": r for tree, n, mode, r in runs}
@@ -173,6 +186,7 @@ def main() -> int:
                 **figures,
                 "cpu_target_met": all(r["cpu"] <= CPU_TARGET for r in new),
                 "rss_target_met": all(r["rss_mib"] <= RSS_TARGET for r in new),
+                "pss_target_met": all(r["pss_mib"] <= RSS_TARGET for r in new),
                 "window_s": args.seconds,
                 "load": [round(load0, 2), round(load1, 2)],
                 "baseline_commit": baseline.BEFORE[:12],

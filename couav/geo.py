@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pymap3d
@@ -44,16 +45,29 @@ class GeoPoint:
         return {"lat": self.lat, "lon": self.lon, "alt": self.alt}
 
 
+WGS84 = pymap3d.Ellipsoid.from_name("wgs84")
+
+
 @dataclass(frozen=True)
 class LocalFrame:
     """A local ENU frame (metres) whose origin is a home point."""
 
     origin: GeoPoint
 
-    def to_enu(self, lat, lon, alt):
-        """Geodetic (degrees, m AMSL) to local (east, north, up) in metres; arrays or scalars."""
+    @cached_property
+    def _origin_ecef(self) -> tuple[float, float, float]:
         o = self.origin
-        return pymap3d.geodetic2enu(lat, lon, alt, o.lat, o.lon, o.alt)
+        return pymap3d.geodetic2ecef(o.lat, o.lon, o.alt, WGS84)
+
+    def to_enu(self, lat, lon, alt):
+        """Geodetic (degrees, m AMSL) to local (east, north, up) in metres; arrays or scalars.
+
+        pymap3d's ``geodetic2enu`` step by step, with the origin's ECEF kept: every status tick
+        converts the UAV's own position and its peers', and for one point the origin's
+        conversion and the ellipsoid's look-up were half the time (same numbers to the bit)."""
+        x, y, z = pymap3d.geodetic2ecef(lat, lon, alt, WGS84)
+        x0, y0, z0 = self._origin_ecef
+        return pymap3d.uvw2enu(x - x0, y - y0, z - z0, self.origin.lat, self.origin.lon)
 
     def to_geodetic(self, east, north, up):
         """Local (east, north, up) in metres to (lat, lon, alt); arrays or scalars."""

@@ -359,6 +359,8 @@ class MavsdkAutopilot(Autopilot):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._clock = VehicleClock()
         self._position_stamp: float | None = None  # vehicle s of the last GLOBAL_POSITION_INT
+        self._home_raw: tuple[float, float, float] | None = None  # HOME_POSITION as last read
+        self._home_pt: GeoPoint | None = None
         self._mono_at_connect = time.monotonic()
         self._subs: list[tuple[Callable, object]] = []
         self._closed = False
@@ -740,13 +742,7 @@ class MavsdkAutopilot(Autopilot):
         vt = self._clock.now()
         if vt is None:
             vt = time.monotonic() - self._mono_at_connect
-        home_pt = None
-        if (
-            math.isfinite(home.latitude_deg)
-            and math.isfinite(home.absolute_altitude_m)
-            and (home.latitude_deg != 0.0 or home.longitude_deg != 0.0)
-        ):
-            home_pt = GeoPoint(home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
+        home_pt = self._home_point(home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
         has_fix = gps.fix_type >= FixType.FIX_3D
         return Telemetry(
             connected=self._connected,
@@ -774,6 +770,19 @@ class MavsdkAutopilot(Autopilot):
             gps_sats=int(gps.num_satellites),
             home=home_pt,
         )
+
+    def _home_point(self, lat: float, lon: float, alt: float) -> GeoPoint | None:
+        """The home as a checked GeoPoint, built again only when it moves (every status tick
+        asks; the check is a fifth of the snapshot's cost)."""
+        raw = (lat, lon, alt)
+        if raw != self._home_raw:
+            self._home_raw = raw
+            self._home_pt = (
+                GeoPoint(lat, lon, alt)
+                if math.isfinite(lat) and math.isfinite(alt) and (lat != 0.0 or lon != 0.0)
+                else None
+            )
+        return self._home_pt
 
     # ---- commands -----------------------------------------------------------------------
     async def _call(self, what: str, fn: Callable[..., T], *args) -> T:

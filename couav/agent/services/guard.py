@@ -247,8 +247,9 @@ class Guard:
             self._transition(GO, why)
         self._flown = None
 
-    def _ensure_frame(self) -> None:
-        home = self.raw.telemetry().home
+    def _ensure_frame(self, tel: Telemetry | None = None) -> None:
+        """The frame around the UAV's home (``tel``: the tick's snapshot, not read again)."""
+        home = (tel if tel is not None else self.raw.telemetry()).home
         if home is not None and home != self._home:
             self._home, self._frame = home, LocalFrame(home)
 
@@ -275,7 +276,7 @@ class Guard:
     # ---- the tick ---------------------------------------------------------------------------
 
     def _observe(self, tel: Telemetry) -> tuple[Own | None, Peers]:
-        self._ensure_frame()
+        self._ensure_frame(tel)
         if self._frame is None or not tel.has_position:
             return None, Peers.none()
         pos = self._enu(tel.lat, tel.lon, tel.alt)
