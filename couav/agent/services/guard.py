@@ -114,7 +114,6 @@ class Guard:
         self.task: str | None = None
         self.step: int | None = None
         self.decisions = 0
-        self.cpu_s = 0.0  # process time spent deciding (the bench reads it)
         self._frame: LocalFrame | None = None
         self._home: GeoPoint | None = None
         self._flown: tuple | None = None  # what the guard last sent: (kind, point, speed, vt)
@@ -298,24 +297,20 @@ class Guard:
 
     def tick(self, tel: Telemetry) -> None:
         """One round of every service on a fresh telemetry snapshot (the agent's status tick)."""
-        t0 = time.process_time()
         mono = time.monotonic()
         self._clocks(tel, mono)
         self._last_tel = tel
-        try:
-            own, peers = self._observe(tel)
-            if own is None:
-                return
-            if self._last_vt is not None and not self.decision.go:
-                self._held_vt += max(own.vt - self._last_vt, 0.0)
-            self._last_vt = own.vt
-            self._settle(tel, own)
-            self._watch_fleet(own, peers)
-            decision = self._decide(own, peers)
-            self._act(own, decision)
-            self.decisions += 1
-        finally:
-            self.cpu_s += time.process_time() - t0
+        own, peers = self._observe(tel)
+        if own is None:
+            return
+        if self._last_vt is not None and not self.decision.go:
+            self._held_vt += max(own.vt - self._last_vt, 0.0)
+        self._last_vt = own.vt
+        self._settle(tel, own)
+        self._watch_fleet(own, peers)
+        decision = self._decide(own, peers)
+        self._act(own, decision)
+        self.decisions += 1
 
     def _settle(self, tel: Telemetry, own: Own) -> None:
         """A UAV hovering after the autopilot's own manoeuvre (a take-off, a mission) or found

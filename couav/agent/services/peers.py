@@ -93,33 +93,41 @@ class PeerTable:
 
     def snapshot(self, own_id: str, frame: LocalFrame, rate: float, stale_s: float) -> Peers:
         """``own_id``'s peers heard within ``stale_s`` wall seconds, in ``frame``; ``rate``:
-        vehicle seconds per wall second (ages are in vehicle seconds)."""
+        vehicle seconds per wall second (ages are in vehicle seconds).
+
+        Every agent's status tick asks, at 10 Hz (twenty hosted agents: 200 a second): the
+        rows are picked with one comparison over the table (a free row's NaN never passes) and
+        the positions and targets converted in one call."""
         now_wall, now_mono = time.time(), time.monotonic()
         with self._lock:
-            live = [
-                i
-                for uid, i in self._slot.items()
-                if uid != own_id and now_mono - self._f[i, _RECV] <= stale_s  # heard lately
-            ]
-            if not live:
+            live = np.flatnonzero(now_mono - self._f[:, _RECV] <= stale_s)  # heard lately
+            own = self._slot.get(own_id)
+            if own is not None:
+                live = live[live != own]
+            if not live.size:
                 return Peers.none()
-            f = self._f[live].copy()
-            flags = self._flags[live].copy()
-            ids = tuple(self._ids[i] for i in live)
-            task = tuple(self._task[i] for i in live)
-            step = tuple(self._step[i] for i in live)
-        e, n, u = frame.to_enu(f[:, _LAT], f[:, _LON], f[:, _ALT])
+            f = self._f[live]  # copies
+            flags = self._flags[live]
+            rows = live.tolist()
+            ids = tuple(self._ids[i] for i in rows)
+            task = tuple(self._task[i] for i in rows)
+            step = tuple(self._step[i] for i in rows)
+        k = len(rows)
+        has = np.isfinite(f[:, _TLAT])
+        e, n, u = frame.to_enu(
+            np.concatenate([f[:, _LAT], f[has, _TLAT]]),
+            np.concatenate([f[:, _LON], f[has, _TLON]]),
+            np.concatenate([f[:, _ALT], f[has, _TALT]]),
+        )
+        enu = np.column_stack([e, n, u])
         vel = f[:, _VX : _VZ + 1]
         # the sender's wall clock against ours: NTP-close in the field, one clock in simulation;
         # never negative (a clock a little ahead), and at least the time since we received it
         age_wall = np.maximum(now_wall - f[:, _T], now_mono - f[:, _RECV])
         age = np.clip(age_wall, 0.0, stale_s) * rate
-        pos = np.column_stack([e, n, u]) + vel * age[:, None]
-        has = np.isfinite(f[:, _TLAT])
-        target = np.full((len(live), 3), np.nan)
-        if has.any():
-            te, tn, tu = frame.to_enu(f[has, _TLAT], f[has, _TLON], f[has, _TALT])
-            target[has] = np.column_stack([te, tn, tu])
+        pos = enu[:k] + vel * age[:, None]
+        target = np.full((k, 3), np.nan)
+        target[has] = enu[k:]
         return Peers(
             ids=ids,
             pos=pos,
