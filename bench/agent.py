@@ -17,6 +17,8 @@ over a window while they fly:
   together; for one agent alone it is near ``rss_mib`` (the simulator and couav cmd share a few
   pages with it), for twenty processes well below;
 - ``sim_cpu``: the simulator's, for the whole fleet;
+- ``threads``: the first agent process's busiest threads (the main thread runs the event loop:
+  the status tick, the guard, the record; MAVSDK's own threads are named ``python``);
 - ``status_hz``: the rows per second of each agent's record (one per status published), the
   slowest agent's: a cheaper agent that stopped publishing would show here.
 
@@ -80,6 +82,30 @@ def record_rate_hz(rec_dir: Path, uav: str) -> float:
     return (len(last) - 1) / max(last[-1] - last[0], 1e-9)
 
 
+def thread_times(pid: int) -> dict[int, tuple[str, float]]:
+    """Each thread of ``pid``: its name and CPU seconds (MAVSDK's threads are named after the
+    process, ``python``; Zenoh's after their runtime: ``rx-0``, ``tx-0``, ``net-0``, ...)."""
+    out = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            raw = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except FileNotFoundError:  # ended meanwhile
+            continue
+        name = raw.split("(", 1)[1].rsplit(")", 1)[0]
+        fields = raw.rsplit(")", 1)[1].split()
+        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / TICK)
+    return out
+
+
+def by_thread(before: dict, after: dict, seconds: float, main_tid: int) -> list[tuple[str, float]]:
+    """The busiest threads over the window, as fractions of a core (the main thread named)."""
+    rows = []
+    for tid, (name, cpu) in after.items():
+        used = (cpu - before.get(tid, (name, 0.0))[1]) / seconds
+        rows.append(("main" if tid == main_tid else f"{name}/{tid}", round(used, 4)))
+    return sorted(rows, key=lambda r: -r[1])[:6]
+
+
 def fly(tree: str, n: int, hosted: bool, window: float, scratch: Path) -> dict:
     """One configuration: N UAVs in the air, the agents' cost over ``window`` seconds."""
     out = Path(tempfile.mkdtemp(prefix=f"{tree}-{n}-", dir=scratch))
@@ -127,9 +153,11 @@ def fly(tree: str, n: int, hosted: bool, window: float, scratch: Path) -> dict:
         cmd("goby", "north=200", "east=0", "--timeout", "30")  # 100 s at 2 m/s: the whole window
         time.sleep(3.0)
         pids = [a.pid for a in agents]
+        th0 = thread_times(pids[0])
         c0, s0, t0 = sum(cpu_seconds(p) for p in pids), cpu_seconds(sim.pid), time.monotonic()
         time.sleep(window)
         c1, s1, t1 = sum(cpu_seconds(p) for p in pids), cpu_seconds(sim.pid), time.monotonic()
+        threads = by_thread(th0, thread_times(pids[0]), t1 - t0, pids[0])
         rss, pss = sum(rss_mib(p) for p in pids), sum(pss_mib(p) for p in pids)
         alive = all(a.alive() for a in agents)
     rates = [record_rate_hz(rec, u) for u in ids]
@@ -140,6 +168,7 @@ def fly(tree: str, n: int, hosted: bool, window: float, scratch: Path) -> dict:
         "sim_cpu": round((s1 - s0) / (t1 - t0), 3),
         "status_hz": round(min(rates), 2),
         "alive": alive,
+        "threads": threads,  # the first agent process's busiest threads
     }
 
 
@@ -178,6 +207,10 @@ def main() -> int:
             f"{r['pss_mib']:>10.1f} {r['sim_cpu']:>8.3f} {r['status_hz']:>9.2f}"
         )
     print(f"targets: cpu/agent <= {CPU_TARGET}, MiB/agent <= {RSS_TARGET:g} (the new tree's)")
+    print("busiest threads of the first agent process (fraction of a core):")
+    for tree, n, mode, r in runs:
+        busy = ", ".join(f"{name} {cpu:.4f}" for name, cpu in r["threads"])
+        print(f"  {tree:6} {n:>3} {mode:10} {busy}")
     figures = {f"{tree}_{mode}_{n}": r for tree, n, mode, r in runs}
     new = [r for tree, _, _, r in runs if tree == "new"]
     print(
