@@ -776,12 +776,10 @@ class MavsdkAutopilot(Autopilot):
         asks; the check is a fifth of the snapshot's cost)."""
         raw = (lat, lon, alt)
         if raw != self._home_raw:
+            known = math.isfinite(lat) and math.isfinite(alt) and (lat != 0.0 or lon != 0.0)
+            # a home out of range raises here at every tick, as before: never cached
+            self._home_pt = GeoPoint(lat, lon, alt) if known else None
             self._home_raw = raw
-            self._home_pt = (
-                GeoPoint(lat, lon, alt)
-                if math.isfinite(lat) and math.isfinite(alt) and (lat != 0.0 or lon != 0.0)
-                else None
-            )
         return self._home_pt
 
     # ---- commands -----------------------------------------------------------------------

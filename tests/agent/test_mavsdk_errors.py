@@ -76,3 +76,21 @@ def test_the_offboard_frame_is_pinned_at_the_ekf_origin_not_at_a_home_that_moves
     asyncio.run(ap.follow(target, (0.0, 0.0, 0.0)))
     p = sent[-1]
     assert np.allclose([p.east_m, p.north_m, -p.down_m], [10.0, 20.0, 5.0], atol=0.01), p
+
+
+def test_the_home_point_is_rebuilt_when_it_moves_and_a_bad_one_is_never_kept():
+    import pytest
+
+    from couav.errors import ValidationError
+
+    ap = MavsdkAutopilot("udpin://127.0.0.1:1")  # never connected: only the home's reading
+    first = ap._home_point(47.39, 8.54, 488.0)
+    assert first is not None and ap._home_point(47.39, 8.54, 488.0) is first  # not rebuilt
+    moved = ap._home_point(47.40, 8.54, 489.0)
+    assert (moved.lat, moved.alt) == (47.40, 489.0)
+    assert ap._home_point(0.0, 0.0, 0.0) is None  # PX4's "not set"
+    assert ap._home_point(float("nan"), 8.54, 488.0) is None
+    for _ in range(2):  # out of range: refused at every reading, never served from a cache
+        with pytest.raises(ValidationError, match="lat"):
+            ap._home_point(95.0, 8.54, 488.0)
+    assert ap._home_point(47.40, 8.54, 489.0) == moved
