@@ -354,7 +354,8 @@ class MavsdkAutopilot(Autopilot):
         self._suspect: asyncio.TimerHandle | None = None  # MAVSDK said down: lost if it lasts
         self._silent_from: float | None = None  # vehicle time last heard before MAVSDK's timeout
         self._judging: asyncio.TimerHandle | None = None  # back: waiting for the clock to judge
-        self._rates_asked: tuple[float, float, int] | None = None  # (wall Hz, clock rate, epoch)
+        # (wall Hz, clock rate, epoch, follow()'s frame taken at rest)
+        self._rates_asked: tuple[float, float, int, bool] | None = None
         self._listeners: list[asyncio.Queue[bool]] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self._clock = VehicleClock()
@@ -504,7 +505,10 @@ class MavsdkAutopilot(Autopilot):
         heading_ok = math.isfinite(self._telemetry.heading().heading_deg)
         return {
             "position": w,  # GLOBAL_POSITION_INT: position, velocity, heading
-            "position_velocity_ned": w,  # LOCAL_POSITION_NED: follow()'s frame offset
+            # LOCAL_POSITION_NED pins follow()'s frame: at every status until that frame is taken
+            # at rest (takeoff()), then once a wall second (9 of the 27 messages a second a
+            # vehicle sent at 1x, each a wake-up of MAVSDK's threads and of the simulator's)
+            "position_velocity_ned": w if self._rest_origin is None else min(w, 1.0 / k),
             "in_air": min(w, 1.0),  # EXTENDED_SYS_STATE: in air, landed state
             "gps_info": min(w, 1.0 / k),  # GPS_RAW_INT: fix type, satellites (1 Hz of wall)
             # BATTERY_STATUS at the autopilot's own 1 Hz of vehicle time: the record integrates its
@@ -521,14 +525,16 @@ class MavsdkAutopilot(Autopilot):
     async def _ask_rates(self) -> None:
         k = self._clock.rate if self._clock.rate_known else 1.0
         asked = self._rates_asked
+        at_rest = self._rest_origin is not None
         if (
             asked is not None
             and asked[2] == self._epoch
             and asked[0] == self.telemetry_hz
             and abs(k - asked[1]) <= 0.25 * asked[1]
+            and asked[3] == at_rest
         ):
             return
-        self._rates_asked = (self.telemetry_hz, k, self._epoch)
+        self._rates_asked = (self.telemetry_hz, k, self._epoch, at_rest)
         for name, rate in self._wanted_rates(self.telemetry_hz, k).items():
             try:
                 await self._call(f"rate {name}", getattr(self._telemetry, f"set_rate_{name}"), rate)

@@ -94,3 +94,22 @@ def test_the_home_point_is_rebuilt_when_it_moves_and_a_bad_one_is_never_kept():
         with pytest.raises(ValidationError, match="lat"):
             ap._home_point(95.0, 8.54, 488.0)
     assert ap._home_point(47.40, 8.54, 489.0) == moved
+
+
+def test_the_local_position_is_asked_at_every_status_only_until_the_frame_is_taken_at_rest():
+    """LOCAL_POSITION_NED pins follow()'s frame against the global position (one snapshot of
+    each): at every status while that frame may be taken from it in the air, once a wall second
+    after the take-off took it at rest."""
+    from types import SimpleNamespace as NS
+
+    from couav.geo import GeoPoint
+
+    ap = MavsdkAutopilot("udpin://127.0.0.1:1")  # never connected: the rates alone
+    ap._telemetry = NS(heading=lambda: NS(heading_deg=90.0))
+    for k in (1.0, 10.0):  # vehicle seconds per wall second
+        before = ap._wanted_rates(10.0, k)
+        assert before["position_velocity_ned"] == before["position"] == 10.0 / k
+        ap._rest_origin = GeoPoint(47.39, 8.54, 488.0)
+        after = ap._wanted_rates(10.0, k)
+        assert after["position"] == 10.0 / k and after["position_velocity_ned"] == 1.0 / k
+        ap._rest_origin = None
