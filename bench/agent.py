@@ -50,9 +50,14 @@ TICK = os.sysconf("SC_CLK_TCK")
 CPU_TARGET, RSS_TARGET = 0.015, 60.0
 
 
-def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def stat_cpu_seconds(stat: str) -> float:
+    """User + system CPU seconds from the text of a /proc/.../stat file."""
+    fields = stat.rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / TICK  # utime, stime
+
+
+def cpu_seconds(pid: int) -> float:
+    return stat_cpu_seconds(Path(f"/proc/{pid}/stat").read_text())
 
 
 def rss_mib(pid: int) -> float:
@@ -92,8 +97,7 @@ def thread_times(pid: int) -> dict[int, tuple[str, float]]:
         except FileNotFoundError:  # ended meanwhile
             continue
         name = raw.split("(", 1)[1].rsplit(")", 1)[0]
-        fields = raw.rsplit(")", 1)[1].split()
-        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / TICK)
+        out[int(tid)] = (name, stat_cpu_seconds(raw))
     return out
 
 
